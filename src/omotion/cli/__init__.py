@@ -1,0 +1,1 @@
+"""The omotion command line (click): a thin shell over the library."""

@@ -1,0 +1,61 @@
+"""Locate and load the TOML configuration files (``configs/`` of the project, or a user folder).
+
+Search order: an explicit path; ``$OMOTION_CONFIG_DIR``; the ``configs/`` folder of the source
+checkout. A missing file is not an error where the caller has built-in defaults.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tomllib
+from pathlib import Path
+
+from .errors import ConfigError
+
+_REPO_CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def config_dir() -> Path:
+    env = os.environ.get("OMOTION_CONFIG_DIR")
+    return Path(env) if env else _REPO_CONFIGS
+
+
+def find_config(name: str) -> Path | None:
+    """Path of ``configs/<name>`` (e.g. ``"calibration.toml"``, ``"devices/o-motion.toml"``) or None."""
+    p = config_dir() / name
+    return p if p.is_file() else None
+
+
+def load_toml(path_or_name: str | os.PathLike[str], *, required: bool = False) -> dict:
+    """Load a TOML file by path or by name under the config folder; ``{}`` when absent and optional."""
+    p = Path(path_or_name)
+    if not p.is_file():
+        found = find_config(str(path_or_name))
+        if found is None:
+            if required:
+                raise ConfigError("configuration file not found", where=str(path_or_name),
+                                  expected=f"a TOML file under {config_dir()}")
+            return {}
+        p = found
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"invalid TOML: {exc}", where=p.name) from exc
+
+
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def config_hashes() -> dict[str, str]:
+    """sha256 of every TOML config in use, keyed by its path under the config folder (provenance)."""
+    root = config_dir()
+    if not root.is_dir():
+        return {}
+    return {str(p.relative_to(root)): file_sha256(p) for p in sorted(root.rglob("*.toml"))}

@@ -1,0 +1,88 @@
+"""The filter contract and registry shared by every orientation filter.
+
+A filter is registered under a name with :func:`register`; its ``run`` callable takes the prepared
+inputs and returns an :class:`~omotion.records.Orientation`::
+
+    run(inputs: FusionInputs, params: <its frozen Params dataclass>) -> Orientation
+
+``FusionInputs`` holds the recording's samples after calibration has been applied (gyro bias removed
+when the calibration has one, magnetometer calibrated when given), so filters never see a
+:class:`~omotion.records.Calibration` themselves. A filter's ``Params`` is a frozen dataclass whose
+fields carry unit suffixes; ``params_from_dict`` rejects unknown keys (a typo never silently becomes a
+default).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..errors import FusionError
+from ..records import Orientation
+
+
+@dataclass(frozen=True)
+class FusionInputs:
+    """Inputs of one filter run, SI, sensor frame.
+
+    ``time_ns`` (N,) int64; ``acc`` (N, 3) m/s²; ``gyr`` (N, 3) rad/s (bias-corrected where known);
+    ``mag`` (N, 3) µT calibrated (NaN rows where no sample) or None; ``dt_s`` (N,) sample periods
+    (``dt_s[0]`` = the median period); ``mag_field_ut`` / ``mag_dip_deg`` the session's reference
+    field strength and dip angle when a calibration gives them.
+    """
+
+    time_ns: np.ndarray
+    acc: np.ndarray
+    gyr: np.ndarray
+    mag: np.ndarray | None
+    dt_s: np.ndarray
+    sample_rate_hz: float
+    mag_field_ut: float | None = None
+    mag_dip_deg: float | None = None
+
+
+@dataclass(frozen=True)
+class FilterSpec:
+    name: str
+    run: Callable[[FusionInputs, Any], Orientation]
+    params_type: type
+    description: str = ""
+    needs_mag: bool = False
+
+
+_REGISTRY: dict[str, FilterSpec] = {}
+
+
+def register(spec: FilterSpec) -> FilterSpec:
+    _REGISTRY[spec.name] = spec
+    return spec
+
+
+def registry() -> dict[str, FilterSpec]:
+    from . import _load_builtin_filters
+
+    _load_builtin_filters()
+    return dict(_REGISTRY)
+
+
+def get_filter(name: str) -> FilterSpec:
+    reg = registry()
+    if name not in reg:
+        raise FusionError("unknown filter", where=name, expected=f"one of {', '.join(sorted(reg))}",
+                          found=repr(name))
+    return reg[name]
+
+
+def params_from_dict(params_type: type, values: dict[str, Any] | None, *, where: str = "params") -> Any:
+    """Build a frozen Params dataclass from a dict (TOML), rejecting unknown keys."""
+    values = dict(values or {})
+    names = {f.name for f in dataclasses.fields(params_type)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise FusionError("unknown parameter(s) " + ", ".join(unknown), where=where,
+                          expected="one of " + ", ".join(sorted(names)))
+    return params_type(**values)

@@ -1,0 +1,320 @@
+"""Frozen records passed between the pipeline stages (DESIGN §1, §6, §7).
+
+Arrays are numpy, SI, shapes documented per field. Records are immutable by convention (frozen
+dataclasses; the arrays are set read-only where a stage hands them on). Use
+:func:`dataclasses.replace` to derive a changed copy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from .conventions import NS_PER_S
+
+Severity = Literal["info", "warning", "error"]
+Verdict = Literal["pass", "warn", "fail"]
+
+
+# --------------------------------------------------------------------------------------------------
+# Session metadata and ingest QC
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SessionInfo:
+    """What is known about a recording besides its samples (``omotion.session`` metadata).
+
+    ``start_time`` is the ISO 8601 string as given by the export (with its UTC offset);
+    ``start_time_ns`` the same instant as UTC epoch nanoseconds (the MCAP log_time origin).
+    """
+
+    session: str
+    subject: str = ""
+    activity: str = ""
+    device: str = ""
+    serial: str = ""
+    firmware: str = ""
+    start_time: str = ""
+    start_time_ns: int = 0
+    source_name: str = ""
+    source_sha256: str = ""
+    source_format: str = "omotion"
+    nominal_rate_hz: float | None = None
+    measured_rate_hz: float | None = None
+    mag_rate_hz: float | None = None
+    extra: dict[str, str] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SessionInfo:
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+
+@dataclass(frozen=True)
+class QCFinding:
+    """One ingest finding: a repair, a skipped row, a gap, saturation...
+
+    ``kind`` is a short machine name (``gap``, ``saturation``, ``truncated_line``, ``skipped_row``,
+    ``duplicate_time``, ``mag_lower_rate``, ``extra_column``, ``time_wrap`` ...); ``lines`` the
+    1-based line numbers in the source file (capped, ``count`` is the full number); ``sample_range``
+    the affected sample indices ``[start, stop)`` where it applies.
+    """
+
+    kind: str
+    severity: Severity
+    message: str
+    count: int = 1
+    lines: tuple[int, ...] = ()
+    sample_range: tuple[int, int] | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["lines"] = list(self.lines)
+        d["sample_range"] = list(self.sample_range) if self.sample_range else None
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> QCFinding:
+        return cls(kind=d["kind"], severity=d["severity"], message=d["message"], count=int(d.get("count", 1)),
+                   lines=tuple(d.get("lines") or ()),
+                   sample_range=tuple(d["sample_range"]) if d.get("sample_range") else None)
+
+
+@dataclass(frozen=True)
+class QCReport:
+    """Every repaired or skipped row and every data-quality finding of ingest (``omotion.qc``)."""
+
+    rows_read: int = 0
+    rows_kept: int = 0
+    findings: tuple[QCFinding, ...] = ()
+
+    @property
+    def rows_skipped(self) -> int:
+        return self.rows_read - self.rows_kept
+
+    def by_kind(self, kind: str) -> list[QCFinding]:
+        return [f for f in self.findings if f.kind == kind]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"rows_read": self.rows_read, "rows_kept": self.rows_kept,
+                "findings": [f.to_dict() for f in self.findings]}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> QCReport:
+        return cls(rows_read=int(d.get("rows_read", 0)), rows_kept=int(d.get("rows_kept", 0)),
+                   findings=tuple(QCFinding.from_dict(f) for f in d.get("findings", [])))
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Known truth for a recording: simulated, or optical (BROAD).
+
+    ``quat``: (N, 4) wxyz sensor → ENU, aligned with the recording's samples, NaN where unknown.
+    ``movement``: (N,) bool, the samples errors are computed on (all True when not given).
+    ``params``: the simulator's true sensor errors (JSON-able), empty for optical truth.
+    """
+
+    quat: np.ndarray
+    movement: np.ndarray
+    source: str = "simulator"
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One session's samples, SI, on one time base.
+
+    ``time_ns``: (N,) int64, UTC epoch ns of each acc/gyr sample, strictly increasing.
+    ``acc``: (N, 3) float64 m/s², specific force, sensor frame.
+    ``gyr``: (N, 3) float64 rad/s, sensor frame.
+    ``mag``: (N, 3) float64 µT, sensor frame, NaN rows where the magnetometer had no sample at that
+    time (lower magnetometer rate); ``None`` when the recording has no magnetometer.
+    ``extra``: optional per-sample columns kept from the export (``temp_c``, ``status``), (N,) each.
+    """
+
+    time_ns: np.ndarray
+    acc: np.ndarray
+    gyr: np.ndarray
+    mag: np.ndarray | None
+    info: SessionInfo
+    qc: QCReport = field(default_factory=QCReport)
+    truth: Truth | None = None
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = len(self.time_ns)
+        for name in ("acc", "gyr") + (("mag",) if self.mag is not None else ()):
+            a = getattr(self, name)
+            if a.shape != (n, 3):
+                raise ValueError(f"Recording.{name}: expected shape ({n}, 3), found {a.shape}")
+
+    def __len__(self) -> int:
+        return len(self.time_ns)
+
+    @property
+    def t_s(self) -> np.ndarray:
+        """Seconds since the first sample, float64 (N,)."""
+        return (self.time_ns - self.time_ns[0]) / NS_PER_S if len(self) else np.zeros(0)
+
+    @property
+    def duration_s(self) -> float:
+        return float((self.time_ns[-1] - self.time_ns[0]) / NS_PER_S) if len(self) > 1 else 0.0
+
+    @property
+    def sample_rate_hz(self) -> float:
+        """Measured from the timestamps (median period), never a default."""
+        if len(self) < 2:
+            return float("nan")
+        return float(NS_PER_S / np.median(np.diff(self.time_ns)))
+
+    @property
+    def has_mag(self) -> bool:
+        return self.mag is not None and bool(np.isfinite(self.mag).all(axis=1).any())
+
+    def to_dataframe(self):
+        """pandas DataFrame indexed by UTC time, columns acc_x.. gyr_x.. mag_x.. (SI units) and extras."""
+        import pandas as pd
+
+        cols: dict[str, np.ndarray] = {}
+        for name in ("acc", "gyr", "mag"):
+            a = getattr(self, name)
+            if a is None:
+                continue
+            for i, ax in enumerate("xyz"):
+                cols[f"{name}_{ax}"] = a[:, i]
+        cols.update(self.extra)
+        idx = pd.to_datetime(self.time_ns, unit="ns", utc=True)
+        return pd.DataFrame(cols, index=pd.DatetimeIndex(idx, name="time"))
+
+
+# --------------------------------------------------------------------------------------------------
+# Calibration (DESIGN §6)
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GateResult:
+    verdict: Verdict
+    reasons: tuple[str, ...] = ()
+    thresholds: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class MagCalibration:
+    """Magnetometer model ``M = fitting · (m − offset)`` (µT), with its quality metrics.
+
+    ``metrics`` keys (DESIGN §6): norm_std_ut, norm_std_pct, residual_ut, coverage_pct, dip_std_deg,
+    samples_used, samples_excluded, condition_number, ...
+    """
+
+    method: str
+    offset_ut: np.ndarray  # (3,)
+    fitting: np.ndarray  # (3, 3)
+    field_ut: float
+    metrics: dict[str, float] = field(default_factory=dict)
+    excluded_spans_s: tuple[tuple[float, float], ...] = ()
+
+    def apply(self, mag_ut: np.ndarray) -> np.ndarray:
+        """Calibrated field (N, 3) µT of raw field (N, 3) µT."""
+        return (np.asarray(mag_ut, dtype=float) - self.offset_ut) @ self.fitting.T
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """The per-session calibration record (``calibration.json`` / ``omotion.calibration``)."""
+
+    mag: MagCalibration | None
+    gyro_bias_rad_s: np.ndarray  # (3,)
+    gate: GateResult
+    source: dict[str, str] = field(default_factory=dict)
+    rest_spans_s: tuple[tuple[float, float], ...] = ()
+    acc_check: dict[str, Any] = field(default_factory=dict)
+    device: dict[str, str] = field(default_factory=dict)
+    schema_version: int = 1
+
+    def to_dict(self) -> dict[str, Any]:
+        def lst(a):
+            return np.asarray(a, dtype=float).tolist()
+
+        d: dict[str, Any] = {"schema_version": self.schema_version}
+        if self.mag is not None:
+            d.update(method=self.mag.method, offset_ut=lst(self.mag.offset_ut), fitting=lst(self.mag.fitting),
+                     field_ut=float(self.mag.field_ut), metrics=dict(self.mag.metrics),
+                     excluded_spans_s=[list(s) for s in self.mag.excluded_spans_s])
+        else:
+            d.update(method="none", offset_ut=None, fitting=None, field_ut=None, metrics={},
+                     excluded_spans_s=[])
+        d.update(gyro_bias_rad_s=lst(self.gyro_bias_rad_s),
+                 rest_spans_s=[list(s) for s in self.rest_spans_s],
+                 acc_check=dict(self.acc_check),
+                 gate={"verdict": self.gate.verdict, "reasons": list(self.gate.reasons),
+                       "thresholds": dict(self.gate.thresholds)},
+                 source=dict(self.source), device=dict(self.device))
+        return d
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, ensure_ascii=False)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Calibration:
+        mag = None
+        if d.get("offset_ut") is not None:
+            mag = MagCalibration(method=d["method"], offset_ut=np.asarray(d["offset_ut"], dtype=float),
+                                 fitting=np.asarray(d["fitting"], dtype=float), field_ut=float(d["field_ut"]),
+                                 metrics=dict(d.get("metrics", {})),
+                                 excluded_spans_s=tuple(tuple(s) for s in d.get("excluded_spans_s", [])))
+        g = d.get("gate", {})
+        return cls(mag=mag, gyro_bias_rad_s=np.asarray(d.get("gyro_bias_rad_s", [0, 0, 0]), dtype=float),
+                   gate=GateResult(verdict=g.get("verdict", "pass"), reasons=tuple(g.get("reasons", [])),
+                                   thresholds=dict(g.get("thresholds", {}))),
+                   source=dict(d.get("source", {})),
+                   rest_spans_s=tuple(tuple(s) for s in d.get("rest_spans_s", [])),
+                   acc_check=dict(d.get("acc_check", {})), device=dict(d.get("device", {})),
+                   schema_version=int(d.get("schema_version", 1)))
+
+    @classmethod
+    def from_json(cls, text: str) -> Calibration:
+        return cls.from_dict(json.loads(text))
+
+
+# --------------------------------------------------------------------------------------------------
+# Orientation (DESIGN §7)
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Orientation:
+    """One filter's estimate for every sample of a recording (N in, N out).
+
+    ``quat``: (N, 4) wxyz, sensor → ENU.
+    ``euler_deg``: (N, 3) roll, pitch, yaw in degrees (intrinsic z-y'-x''); yaw NaN when heading is
+    unavailable (no magnetometer).
+    ``sigma_deg``: (N, 3) 1σ of roll, pitch, yaw in degrees, or None when the filter has none.
+    ``cov_rad2``: (N, 3, 3) attitude error covariance (rad², earth-frame small-angle error) or None.
+    ``gyro_bias_rad_s``: (N, 3) bias estimate or None.
+    ``flags``: (N,) bool arrays: ``mag_disturbed``, ``acc_rejected``, ``rest`` (those the filter
+    produces). ``diagnostics``: further per-sample outputs (innovations, filtered signals, ...).
+    """
+
+    filter: str
+    time_ns: np.ndarray
+    quat: np.ndarray
+    euler_deg: np.ndarray
+    sigma_deg: np.ndarray | None = None
+    cov_rad2: np.ndarray | None = None
+    gyro_bias_rad_s: np.ndarray | None = None
+    flags: dict[str, np.ndarray] = field(default_factory=dict)
+    diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+    heading_available: bool = True
+    params: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.time_ns)
