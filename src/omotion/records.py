@@ -239,6 +239,7 @@ class Calibration:
     acc_check: dict[str, Any] = field(default_factory=dict)
     device: dict[str, str] = field(default_factory=dict)
     schema_version: int = 1
+    gyro_check: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         def lst(a):
@@ -254,7 +255,7 @@ class Calibration:
                      excluded_spans_s=[])
         d.update(gyro_bias_rad_s=lst(self.gyro_bias_rad_s),
                  rest_spans_s=[list(s) for s in self.rest_spans_s],
-                 acc_check=dict(self.acc_check),
+                 acc_check=dict(self.acc_check), gyro_check=dict(self.gyro_check),
                  gate={"verdict": self.gate.verdict, "reasons": list(self.gate.reasons),
                        "thresholds": dict(self.gate.thresholds)},
                  source=dict(self.source), device=dict(self.device))
@@ -278,7 +279,8 @@ class Calibration:
                    source=dict(d.get("source", {})),
                    rest_spans_s=tuple(tuple(s) for s in d.get("rest_spans_s", [])),
                    acc_check=dict(d.get("acc_check", {})), device=dict(d.get("device", {})),
-                   schema_version=int(d.get("schema_version", 1)))
+                   schema_version=int(d.get("schema_version", 1)),
+                   gyro_check=dict(d.get("gyro_check", {})))
 
     @classmethod
     def from_json(cls, text: str) -> Calibration:

@@ -47,11 +47,22 @@ class FusionInputs:
 
 @dataclass(frozen=True)
 class FilterSpec:
+    """A registered filter.
+
+    ``run(inputs, params) -> Orientation`` processes a whole recording. Filters with an online form
+    also give ``run_online(inputs, params, state) -> (Orientation, state)``: ``state=None`` starts
+    from the filter's own initialisation; the returned state (an opaque, picklable object) handed to
+    the next call continues the run exactly, so splitting a recording in two and handing the state
+    over gives the same result as one run (checked by ``tests/fusion/test_contract.py``). Offline
+    filters (smoothers, batch-only libraries) leave it None.
+    """
+
     name: str
     run: Callable[[FusionInputs, Any], Orientation]
     params_type: type
     description: str = ""
     needs_mag: bool = False
+    run_online: Callable[[FusionInputs, Any, Any], tuple[Orientation, Any]] | None = None
 
 
 _REGISTRY: dict[str, FilterSpec] = {}

@@ -1,0 +1,634 @@
+"""The per-session pipeline driver and the study runner.
+
+:func:`run_session` runs every stage for one recording (ingest → calibrate → fuse → report) and writes
+every artifact in one folder::
+
+    session.mcap  calibration.json  fused.mcap  report.html  report.pdf  run.json
+
+``run.json`` is the run's manifest: the key (sha256 of the input file, the sweep, the configs' hashes,
+the options and the omotion version), the status, the metrics of the study table and the artifacts.
+A rerun with the same key skips the session.
+
+:func:`run_study` applies :func:`run_session` to every session of a study folder (raw exports or
+session MCAPs) on a local process pool (:class:`concurrent.futures.ProcessPoolExecutor`) or a
+``dask.distributed`` cluster (a :class:`~dask.distributed.LocalCluster` when no scheduler address is
+given), then writes ``study.csv`` (one row per session × metric, provenance as ``#`` lines) and
+``study.html``. A failing session is recorded, never raised, and does not stop the others.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import logging
+import math
+import os
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+from .config import config_hashes, file_sha256
+from .errors import BatchError, CalibrationError, OmotionError, OutputExistsError
+
+log = logging.getLogger(__name__)
+
+#: File suffixes taken as sessions in a study folder.
+RAW_SUFFIXES = (".txt", ".csv", ".tsv")
+SESSION_SUFFIXES = RAW_SUFFIXES + (".mcap",)
+MANIFEST = "run.json"
+ARTIFACTS = ("session.mcap", "calibration.json", "fused.mcap", "report.html", "report.pdf")
+EXECUTORS = ("process", "dask")
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Options of one pipeline run.
+
+    Attributes
+    ----------
+    filters : tuple of str
+        Filters to run; the first is the main one (the report's ±2σ plots), the others are shown
+        beside it. A reference filter that fails is noted in the report; the main one failing fails
+        the session.
+    sweep : str, optional
+        A magnetometer sweep recording (raw export or session MCAP) to fit the calibration from.
+    method : str
+        Calibration method (``auto`` | ``minmax`` | ``sphere`` | ``ellipsoid``).
+    profile : str, optional
+        Device profile for the raw reader.
+    pdf : bool
+        Also write ``report.pdf``.
+    pdf_engine : str
+        ``auto`` | ``chromium`` | ``matplotlib`` (see :mod:`omotion.reports.pdf`).
+    overwrite : bool
+        Replace existing outputs of a changed session (unchanged ones are skipped regardless).
+    command : str
+        The command line, for provenance.
+    """
+
+    filters: tuple[str, ...] = ("omotion", "madgwick")
+    sweep: str | None = None
+    method: str = "auto"
+    profile: str | None = None
+    pdf: bool = True
+    pdf_engine: str = "auto"
+    overwrite: bool = False
+    command: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.filters or not all(isinstance(f, str) and f for f in self.filters):
+            raise BatchError("invalid filters option", expected="one or more filter names",
+                             found=repr(self.filters))
+        if self.pdf_engine not in ("auto", "chromium", "matplotlib"):
+            raise BatchError("invalid pdf_engine option", expected="auto | chromium | matplotlib",
+                             found=repr(self.pdf_engine))
+
+    def key_dict(self) -> dict[str, Any]:
+        """What of the options changes the outputs (part of the rerun key)."""
+        return {"filters": list(self.filters), "method": self.method, "profile": self.profile,
+                "pdf": self.pdf, "pdf_engine": self.pdf_engine}
+
+
+@dataclass(frozen=True)
+class SessionResult:
+    """Outcome of one session (picklable: plain values only).
+
+    ``status``: ``"ok"`` or ``"failed"``; ``skipped``: the outputs were up to date; ``metrics``:
+    (metric, value, unit) rows of the study table (value a float or a string).
+    """
+
+    input_name: str
+    out_dir: str
+    status: str
+    skipped: bool = False
+    error: str = ""
+    subject: str = ""
+    session: str = ""
+    activity: str = ""
+    start_time: str = ""
+    verdict: str = ""
+    metrics: tuple[tuple[str, Any, str], ...] = ()
+    notes: tuple[str, ...] = ()
+    pdf_engine: str = ""
+    elapsed_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def metric(self, name: str) -> Any:
+        for m, v, _ in self.metrics:
+            if m == name:
+                return v
+        raise KeyError(name)
+
+    @property
+    def report_html(self) -> Path:
+        return Path(self.out_dir) / "report.html"
+
+
+@dataclass(frozen=True)
+class StudyResult:
+    """Outcome of a study run: every session's result, and the study files written."""
+
+    sessions: tuple[SessionResult, ...]
+    study_csv: Path
+    study_html: Path
+    executor: str
+    jobs: int
+    elapsed_s: float = 0.0
+
+    @property
+    def n_ok(self) -> int:
+        return sum(1 for s in self.sessions if s.ok)
+
+    @property
+    def n_failed(self) -> int:
+        return sum(1 for s in self.sessions if not s.ok)
+
+    @property
+    def n_skipped(self) -> int:
+        return sum(1 for s in self.sessions if s.skipped)
+
+
+# --------------------------------------------------------------------------------------------------
+# One session
+# --------------------------------------------------------------------------------------------------
+
+
+def _sha_json(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def run_key(input_path: Path, options: RunOptions) -> dict[str, Any]:
+    """The inputs of a run that decide whether its outputs are up to date."""
+    d = {"input_sha256": file_sha256(input_path), "omotion_version": __version__,
+         "config_sha256": _sha_json(config_hashes()), "options": options.key_dict()}
+    sidecar = _truth_sidecar(input_path)
+    if sidecar is not None:
+        d["truth_sha256"] = file_sha256(sidecar)
+    if options.sweep:
+        d["sweep_sha256"] = file_sha256(options.sweep)
+    d["key"] = _sha_json(d)
+    return d
+
+
+def _truth_sidecar(path: Path) -> Path | None:
+    p = path.with_name(path.stem + ".truth.npz")
+    return p if p.is_file() else None
+
+
+def _read_input(path: Path, profile: str | None):
+    """A Recording from a raw export (with its truth sidecar when there is one) or a session MCAP."""
+    if path.suffix.lower() == ".mcap":
+        from .ingest.mcap_io import read_session
+
+        return read_session(path)
+    from .ingest import read_raw
+
+    rec = read_raw(path, profile)
+    side = _truth_sidecar(path)
+    if rec.truth is None and side is not None:
+        from .ingest.simulator import load_truth
+
+        rec = dataclasses.replace(rec, truth=load_truth(side, rec))
+    return rec
+
+
+def _previous(out_dir: Path, key: str) -> dict[str, Any] | None:
+    man = out_dir / MANIFEST
+    if not man.is_file():
+        return None
+    try:
+        d = json.loads(man.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if d.get("key") != key or d.get("status") != "ok":
+        return None
+    need = [a for a in ARTIFACTS if a != "report.pdf" or d.get("options", {}).get("pdf")]
+    if not all((out_dir / a).is_file() for a in need):
+        return None
+    return d
+
+
+def _result_from_manifest(d: dict[str, Any], input_name: str, out_dir: Path, *, skipped: bool) -> SessionResult:
+    return SessionResult(input_name=input_name, out_dir=str(out_dir), status=d.get("status", "failed"),
+                         skipped=skipped, error=d.get("error", ""), subject=d.get("subject", ""),
+                         session=d.get("session", ""), activity=d.get("activity", ""),
+                         start_time=d.get("start_time", ""), verdict=d.get("verdict", ""),
+                         metrics=tuple(tuple(m) for m in d.get("metrics", [])),
+                         notes=tuple(d.get("notes", [])), pdf_engine=d.get("pdf_engine", ""),
+                         elapsed_s=float(d.get("elapsed_s", 0.0)))
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2, ensure_ascii=False, default=str), encoding="utf-8")
+    tmp.replace(path)
+
+
+def _session_metrics(analysis) -> list[tuple[str, Any, str]]:
+    """The study table's metrics of one analysed session."""
+    m: list[tuple[str, Any, str]] = [("duration", round(analysis.duration_s, 3), "s"),
+                                     ("sample_rate", round(analysis.sample_rate_hz, 3), "Hz")]
+    c = analysis.calibration
+    if c is not None:
+        m.append(("calibration_verdict", c.verdict, ""))
+        for name, v, unit in (("mag_field", c.field_ut, "uT"), ("mag_norm_std", c.norm_std_pct, "%"),
+                              ("mag_residual", c.residual_ut, "uT"), ("mag_coverage", c.coverage_pct, "%")):
+            if math.isfinite(v):
+                m.append((name, round(v, 4), unit))
+    for r in analysis.rom:
+        m += [(f"rom_{r.axis}_min", round(r.min_deg, 3), "deg"), (f"rom_{r.axis}_max", round(r.max_deg, 3), "deg"),
+              (f"rom_{r.axis}_range", round(r.range_deg, 3), "deg")]
+    reps = analysis.repetitions
+    if reps is not None:
+        m.append(("main_axis", reps.axis, ""))
+        m.append(("repetitions", reps.count, "count"))
+        if reps.count:
+            m.append(("repetition_amplitude_mean", round(reps.mean_amplitude_deg, 3), "deg"))
+            m.append(("repetition_peak_rate_max", round(reps.max_peak_rate_dps, 3), "deg/s"))
+    for e in analysis.errors:
+        for row in e.rows:
+            if math.isfinite(row.rmse_deg):
+                m.append((f"error_{e.filter}_{row.quantity}_rmse", round(row.rmse_deg, 4), "deg"))
+    for f in analysis.flags:
+        m.append((f"flag_{f.name}" + ("" if f.source == "ingest" else ""), round(f.percent_time, 4), "%time"))
+    return m
+
+
+def run_session(input_path: str | os.PathLike[str], out_dir: str | os.PathLike[str], *,
+                options: RunOptions | None = None, raise_errors: bool = True,
+                input_name: str | None = None) -> SessionResult:
+    """Run ingest → calibrate → fuse → report for one recording; every artifact in ``out_dir``.
+
+    Parameters
+    ----------
+    input_path : path
+        A raw export (a ``<stem>.truth.npz`` sidecar beside it is used as truth) or a session MCAP.
+    out_dir : path
+        Folder of the outputs (created).
+    options : RunOptions, optional
+    raise_errors : bool
+        True (``omotion run``): errors propagate. False (batch): a failure is recorded in the result
+        and in ``run.json``, never raised.
+    input_name : str, optional
+        Name shown for the input (default: the file name).
+
+    Returns
+    -------
+    SessionResult
+    """
+    opts = options or RunOptions()
+    src = Path(input_path)
+    out = Path(out_dir)
+    name = input_name or src.name
+    t0 = time.perf_counter()
+    try:
+        if not src.is_file():
+            raise BatchError("input not found", where=src.name, expected="a raw export or session MCAP file",
+                             found="no such file")
+        key = run_key(src, opts)
+        prev = _previous(out, key["key"])
+        if prev is not None:
+            return _result_from_manifest(prev, name, out, skipped=True)
+        existing = [a for a in ARTIFACTS if (out / a).exists()]
+        if existing and not opts.overwrite:
+            raise OutputExistsError("outputs exist from a different run", where=f"{out.name}/{existing[0]}",
+                                    expected="an empty output folder or --overwrite",
+                                    found=", ".join(existing))
+        out.mkdir(parents=True, exist_ok=True)
+        manifest = _pipeline(src, out, opts, key)
+        manifest["elapsed_s"] = round(time.perf_counter() - t0, 3)
+        _write_json(out / MANIFEST, manifest)
+        return _result_from_manifest(manifest, name, out, skipped=False)
+    except Exception as exc:  # noqa: BLE001 - batch mode records every failure, a bug included
+        if raise_errors:
+            raise
+        msg = str(exc) if isinstance(exc, OmotionError) else f"{type(exc).__name__}: {exc}"
+        if not isinstance(exc, OmotionError):
+            log.debug("session %s failed with an unexpected error:\n%s", name, traceback.format_exc())
+        from .reports.html import scrub_paths
+
+        msg = scrub_paths(msg)
+        res = SessionResult(input_name=name, out_dir=str(out), status="failed", error=msg,
+                            elapsed_s=time.perf_counter() - t0)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            _write_json(out / MANIFEST, {"status": "failed", "error": msg, "input": name,
+                                         "omotion_version": __version__})
+        except OSError:
+            pass
+        return res
+
+
+def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> dict[str, Any]:
+    from .calibration import calibrate
+    from .fusion import fuse
+    from .ingest.mcap_io import write_session
+    from .reports.html import build_report, render_html, write_text_atomic
+    from .reports.pdf import write_pdf
+
+    rec = _read_input(src, opts.profile)
+    prov = {"omotion_version": __version__, "command": opts.command or f"omotion run {src.name}",
+            "pipeline": "ingest > calibrate > fuse > report", "filters": ",".join(opts.filters),
+            "config_sha256": config_hashes(), "source_sha256": key["input_sha256"]}
+    write_session(rec, out / "session.mcap", provenance=prov, overwrite=True)
+    notes: list[str] = []
+    cal = None
+    cal_error = ""
+    sweep = _read_input(Path(opts.sweep), opts.profile) if opts.sweep else None
+    try:
+        cal = calibrate(rec, sweep=sweep, method=opts.method)
+    except CalibrationError as exc:
+        cal_error = f"calibration failed: {exc}"
+        notes.append(cal_error + " (orientation uses the magnetometer as recorded)")
+    if cal is not None:
+        write_text_atomic(out / "calibration.json", cal.to_json(), overwrite=True)
+    else:
+        write_text_atomic(out / "calibration.json", json.dumps({"schema_version": 1, "error": cal_error}),
+                          overwrite=True)
+    orientations = {}
+    for i, name in enumerate(opts.filters):
+        try:
+            orientations[name] = fuse(rec, cal, filter=name)
+        except OmotionError as exc:
+            if i == 0:
+                raise
+            notes.append(f"reference filter {name} not run: {exc}")
+    write_session(rec, out / "fused.mcap", calibration=cal, orientations=list(orientations.values()),
+                  provenance=prov, overwrite=True)
+    report = build_report(rec, orientations, cal, provenance=prov, calibration_error=cal_error)
+    html = render_html(report)
+    write_text_atomic(out / "report.html", html, overwrite=True)
+    engine = ""
+    if opts.pdf:
+        engine = write_pdf(report, out / "report.pdf", engine=opts.pdf_engine, overwrite=True, html=html)
+    a = report.analysis
+    info = rec.info
+    verdict = a.calibration.verdict if a.calibration is not None else "none"
+    return {**key, "status": "ok", "input": src.name, "subject": info.subject, "session": info.session,
+            "activity": info.activity, "start_time": info.start_time, "verdict": verdict,
+            "metrics": _session_metrics(a), "notes": notes + list(a.notes), "pdf_engine": engine,
+            "options": opts.key_dict(), "artifacts": [x for x in ARTIFACTS if (out / x).is_file()]}
+
+
+# --------------------------------------------------------------------------------------------------
+# A study
+# --------------------------------------------------------------------------------------------------
+
+
+def discover_sessions(study_dir: str | os.PathLike[str], *, exclude: Sequence[Path] = ()) -> list[Path]:
+    """Session files of a study folder (recursively; raw exports and MCAPs; hidden files, truth
+    sidecars and anything under ``exclude`` skipped), sorted by relative path."""
+    root = Path(study_dir)
+    if not root.is_dir():
+        raise BatchError("study folder not found", where=root.name, expected="a folder of sessions",
+                         found="no such folder")
+    ex = [Path(e).resolve() for e in exclude]
+    found = []
+    for p in sorted(root.rglob("*")):
+        rel = p.relative_to(root)
+        if not p.is_file() or any(part.startswith(".") for part in rel.parts):
+            continue
+        if p.suffix.lower() not in SESSION_SUFFIXES or p.name.endswith(".truth.npz"):
+            continue
+        if p.suffix.lower() == ".mcap" and p.name in ("fused.mcap",):
+            continue
+        rp = p.resolve()
+        if any(rp == e or e in rp.parents for e in ex):
+            continue
+        found.append(p)
+    return found
+
+
+def _task(args: tuple[str, str, RunOptions, str]) -> SessionResult:
+    """The per-session function every executor runs (module level: picklable)."""
+    src, out, opts, name = args
+    return run_session(src, out, options=opts, raise_errors=False, input_name=name)
+
+
+def run_study(study_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, jobs: int = 1,
+              executor: str = "process", scheduler: str | None = None, options: RunOptions | None = None,
+              progress: Callable[[int, int, SessionResult], None] | None = None) -> StudyResult:
+    """Run every session of a study and write ``study.csv`` and ``study.html`` in ``out_dir``.
+
+    Parameters
+    ----------
+    study_dir : path
+        A folder of raw exports and/or session MCAPs (subfolders allowed, mirrored in ``out_dir``).
+    out_dir : path
+        Output folder: one subfolder per session, plus the study files.
+    jobs : int
+        Parallel workers (process pool size, or Dask workers of a LocalCluster).
+    executor : {"process", "dask"}
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://host:8786``); a LocalCluster when absent.
+    options : RunOptions, optional
+        Applied to every session; a changed session's outputs are replaced.
+    progress : callable (done, total, result), optional
+        Called as each session finishes.
+    """
+    if executor not in EXECUTORS:
+        raise BatchError("unknown executor", expected=" | ".join(EXECUTORS), found=repr(executor))
+    if jobs < 1:
+        raise BatchError("invalid jobs", expected="an integer ≥ 1", found=str(jobs))
+    root = Path(study_dir)
+    out = Path(out_dir)
+    t0 = time.perf_counter()
+    files = discover_sessions(root, exclude=[out])
+    if not files:
+        raise BatchError("no sessions in the study folder", where=root.name,
+                         expected=f"files ending in {', '.join(SESSION_SUFFIXES)}", found="none")
+    opts = dataclasses.replace(options or RunOptions(), overwrite=True)
+    tasks = []
+    used: set[str] = set()
+    for f in files:
+        rel = f.relative_to(root)
+        sub = rel.with_suffix("").as_posix()
+        if sub in used:
+            sub = rel.as_posix().replace(".", "_")
+        used.add(sub)
+        tasks.append((str(f), str(out / sub), opts, rel.as_posix()))
+    out.mkdir(parents=True, exist_ok=True)
+    results: list[SessionResult] = []
+
+    def done(r: SessionResult) -> None:
+        results.append(r)
+        if progress is not None:
+            progress(len(results), len(tasks), r)
+
+    if executor == "process":
+        if jobs == 1:
+            for t in tasks:
+                done(_task(t))
+        else:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+                futs = [pool.submit(_task, t) for t in tasks]
+                for fut in as_completed(futs):
+                    done(fut.result())
+    else:
+        _run_dask(tasks, jobs, scheduler, done)
+    order = {t[3]: i for i, t in enumerate(tasks)}
+    results.sort(key=lambda r: order.get(r.input_name, 0))
+    csv_path = write_study_csv(results, out / "study.csv", study_name=root.name, options=opts)
+    html_path = write_study_html(results, out / "study.html", study_name=root.name, out_dir=out)
+    return StudyResult(tuple(results), csv_path, html_path, executor, jobs, time.perf_counter() - t0)
+
+
+def _run_dask(tasks: list, jobs: int, scheduler: str | None, done: Callable[[SessionResult], None]) -> None:
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError as exc:
+        raise BatchError("the dask executor needs dask.distributed", expected="pip install 'omotion[dask]'",
+                         found=str(exc)) from exc
+    cluster = None
+    try:
+        if scheduler:
+            client = Client(scheduler, timeout="30s")
+        else:
+            cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.ERROR)
+            client = Client(cluster)
+        with client:
+            futs = client.map(_task, tasks, pure=False)
+            for fut in as_completed(futs):
+                done(fut.result())
+    except OSError as exc:
+        raise BatchError(f"cannot reach the Dask scheduler: {exc}", where=scheduler or "LocalCluster") from exc
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+# --------------------------------------------------------------------------------------------------
+# Study files
+# --------------------------------------------------------------------------------------------------
+
+STUDY_COLUMNS = ("input", "subject", "session", "activity", "start_time", "status", "metric", "value", "unit",
+                 "note")
+
+
+def _csv_value(v: Any) -> str:
+    if isinstance(v, float):
+        return "" if not math.isfinite(v) else repr(v)
+    return str(v)
+
+
+def study_csv_text(results: Sequence[SessionResult], *, study_name: str = "",
+                   options: RunOptions | None = None) -> str:
+    """The ``study.csv`` content: provenance as ``#`` lines, then one row per session × metric.
+
+    Deterministic for the same sessions (no times, no executor), so runs on different executors give
+    the same file.
+    """
+    buf = io.StringIO()
+    ok = sum(1 for r in results if r.ok)
+    buf.write("# omotion study table: one row per session x metric\n")
+    buf.write(f"# omotion_version: {__version__}\n")
+    buf.write(f"# study: {study_name}\n")
+    buf.write(f"# sessions: {len(results)} ({ok} ok, {len(results) - ok} failed)\n")
+    buf.write(f"# config_sha256: {_sha_json(config_hashes())}\n")
+    if options is not None:
+        buf.write(f"# options: {json.dumps(options.key_dict(), sort_keys=True)}\n")
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(STUDY_COLUMNS)
+    for r in results:
+        base = [r.input_name, r.subject, r.session, r.activity, r.start_time, r.status]
+        if not r.ok:
+            w.writerow(base + ["", "", "", r.error])
+            continue
+        for metric, value, unit in r.metrics:
+            w.writerow(base + [metric, _csv_value(value), unit, ""])
+        for n in r.notes:
+            w.writerow(base + ["note", "", "", n])
+    return buf.getvalue()
+
+
+def write_study_csv(results: Sequence[SessionResult], path: Path, *, study_name: str = "",
+                    options: RunOptions | None = None) -> Path:
+    """Write ``study.csv`` (see :func:`study_csv_text`)."""
+    from .reports.html import write_text_atomic
+
+    return write_text_atomic(path, study_csv_text(results, study_name=study_name, options=options),
+                             overwrite=True)
+
+
+def write_study_html(results: Sequence[SessionResult], path: Path, *, study_name: str = "",
+                     out_dir: Path | None = None) -> Path:
+    """Write ``study.html``: the sessions table with verdicts, per subject the range of motion across
+    sessions as a trend plot, and the failures."""
+    from datetime import UTC, datetime
+
+    from markupsafe import Markup
+
+    from .reports import figures as F
+    from .reports.html import render_template, scrub_paths, write_text_atomic
+
+    rows = []
+    for r in results:
+        def g(name: str, r=r) -> Any:
+            try:
+                return r.metric(name)
+            except KeyError:
+                return None
+        axis = g("main_axis")
+        rel = ""
+        if out_dir is not None and r.ok:
+            try:
+                rel = Path(r.out_dir).resolve().relative_to(Path(out_dir).resolve()).as_posix() + "/report.html"
+            except ValueError:
+                rel = ""
+        rows.append({"input": r.input_name, "subject": r.subject, "session": r.session, "activity": r.activity,
+                     "date": r.start_time, "status": r.status, "verdict": r.verdict or "—",
+                     "badge": r.verdict if r.verdict in ("pass", "warn", "fail") else "none",
+                     "axis": axis or "—",
+                     "range": _fmt(g(f"rom_{axis}_range")) if axis else "—",
+                     "reps": g("repetitions") if g("repetitions") is not None else "—",
+                     "rate": _fmt(g("repetition_peak_rate_max")), "error": r.error, "href": rel,
+                     "skipped": r.skipped})
+    subjects: dict[str, list[SessionResult]] = {}
+    for r in results:
+        if r.ok:
+            subjects.setdefault(r.subject or "(no subject)", []).append(r)
+    trends = []
+    for subj, rs in sorted(subjects.items()):
+        rs = sorted(rs, key=lambda r: (r.start_time, r.session))
+        series: dict[str, list[tuple[str, float]]] = {}
+        for r in rs:
+            for axis in ("roll", "pitch", "yaw"):
+                try:
+                    v = r.metric(f"rom_{axis}_range")
+                except KeyError:
+                    continue
+                series.setdefault(axis, []).append((r.session or r.input_name, float(v)))
+        fig = F.trend_figure(series, ylabel="range of motion (°)")
+        trends.append({"subject": subj, "n": len(rs), "svg": Markup(F.figure_svg(fig))})
+    ctx = scrub_paths({"study": study_name, "rows": rows, "n": len(results),
+                       "n_ok": sum(1 for r in results if r.ok), "n_failed": sum(1 for r in results if not r.ok),
+                       "generated": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"), "version": __version__})
+    ctx["trends"] = trends
+    return write_text_atomic(path, render_template("study.html.j2", **ctx), overwrite=True)
+
+
+def _fmt(v: Any) -> str:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return "—"
+    return f"{f:.1f}" if math.isfinite(f) else "—"
+
+
+__all__ = ["RunOptions", "SessionResult", "StudyResult", "run_session", "run_study", "discover_sessions",
+           "study_csv_text"]

@@ -1,0 +1,100 @@
+"""The calibration stage: :func:`calibrate` builds the whole record, :func:`apply` uses it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..errors import CalibrationError
+from ..records import Calibration, Recording
+from .gate import evaluate_gate
+from .gyro import check_accelerometer, detect_rest, estimate_gyro_bias
+from .magnetometer import fit_magnetometer
+from .params import CalibrationParams, load_params
+
+
+def calibrate(recording: Recording, *, sweep: Recording | None = None, method: str = "auto",
+              params: CalibrationParams | None = None) -> Calibration:
+    """The per-session calibration record (DESIGN §6).
+
+    Parameters
+    ----------
+    recording
+        The session. Its rest segments give the gyroscope bias and the accelerometer check; its
+        magnetometer is fitted when no ``sweep`` is given.
+    sweep
+        A dedicated magnetometer sweep of the same sensor (rotated through many orientations): the
+        magnetometer is fitted from it, and the session's own field norm under that fit is reported
+        (``session_norm_std_pct``, ``session_residual_ut``) as a check for disturbances in the session.
+    method
+        ``auto`` | ``minmax`` | ``sphere`` | ``ellipsoid``.
+    params
+        :class:`CalibrationParams`; None loads ``configs/calibration.toml`` (defaults when absent).
+
+    Returns
+    -------
+    Calibration
+        mag fit and metrics, gyroscope bias (rad/s) with the rest spans used, accelerometer check,
+        gate (verdict and reasons), source (session name and sha256; the sweep's too when given).
+
+    Raises
+    ------
+    CalibrationError
+        Bad magnetometer input (none, NaN, constant, too few samples, planar, low coverage) or a
+        degenerate fit. A fit that is merely poor is not an error: it is a ``fail`` verdict.
+    """
+    p = params if params is not None else load_params()
+    mag_source = sweep if sweep is not None else recording
+    mag = fit_magnetometer(mag_source, method, params=p.mag, gate=p.gate)
+    if sweep is not None and recording.has_mag:
+        m = np.asarray(recording.mag, dtype=float)
+        ok = np.isfinite(m).all(axis=1)
+        n = np.linalg.norm(mag.apply(m[ok]), axis=1)
+        mag = dataclasses.replace(mag, metrics=dict(
+            mag.metrics, session_norm_std_pct=float(100.0 * n.std() / mag.field_ut),
+            session_residual_ut=float(np.sqrt(np.mean((n - mag.field_ut) ** 2)))))
+    rest = detect_rest(recording, p.rest)
+    bias, gyro_check = estimate_gyro_bias(recording, p.rest, rest=rest)
+    acc_check = check_accelerometer(recording, rest[0], p.gate)
+    gate = evaluate_gate(mag, p.gate, acc_check=acc_check, gyro_check=gyro_check)
+    info = recording.info
+    source = {"session": info.session, "sha256": info.source_sha256}
+    if sweep is not None:
+        source.update(sweep=sweep.info.session, sweep_sha256=sweep.info.source_sha256)
+    device = {k: v for k, v in (("device", info.device), ("serial", info.serial),
+                                ("firmware", info.firmware)) if v}
+    return Calibration(mag=mag, gyro_bias_rad_s=bias, gate=gate, source=source, rest_spans_s=rest[1],
+                       acc_check=acc_check, gyro_check=gyro_check, device=device)
+
+
+def apply(calibration: Calibration, recording: Recording) -> Recording:
+    """A copy of ``recording`` with the calibration applied.
+
+    * ``mag``: ``FITTING · (m − OFFSET)``, µT (NaN rows stay NaN); unchanged when the calibration has
+      no magnetometer part; None stays None.
+    * ``gyr``: ``ω − bias`` (rad/s).
+    * ``acc``: unchanged (the accelerometer is only checked, not corrected).
+
+    ``info``, ``qc``, ``truth`` and ``extra`` are kept.
+
+    Raises
+    ------
+    CalibrationError
+        When the calibration's arrays do not have the shapes (3,), (3, 3) or are not finite.
+    """
+    bias = np.asarray(calibration.gyro_bias_rad_s, dtype=float)
+    if bias.shape != (3,) or not np.isfinite(bias).all():
+        raise CalibrationError("gyroscope bias is unusable", expected="3 finite values (rad/s)",
+                               found=repr(calibration.gyro_bias_rad_s))
+    mag = recording.mag
+    if mag is not None and calibration.mag is not None:
+        c = calibration.mag
+        if np.shape(c.offset_ut) != (3,) or np.shape(c.fitting) != (3, 3) or not (
+                np.isfinite(c.offset_ut).all() and np.isfinite(c.fitting).all()):
+            raise CalibrationError("magnetometer calibration is unusable",
+                                   expected="offset_ut (3,) and fitting (3, 3), finite",
+                                   found=f"shapes {np.shape(c.offset_ut)}, {np.shape(c.fitting)}")
+        mag = c.apply(mag)
+    gyr = np.asarray(recording.gyr, dtype=float) - bias
+    return dataclasses.replace(recording, gyr=gyr, mag=mag)

@@ -1,0 +1,141 @@
+"""Rest detection, gyroscope bias and the accelerometer check."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.ndimage import uniform_filter1d
+
+from ..conventions import NS_PER_S, STANDARD_GRAVITY
+from ..records import Recording
+from .metrics import run_lengths
+from .params import GateThresholds, RestParams
+
+
+def _moving_std(x: np.ndarray, w: int) -> np.ndarray:
+    """Centred moving standard deviation over ``w`` samples, per column, (N, 3)."""
+    x = x - np.nanmean(x, axis=0)
+    m = uniform_filter1d(x, w, axis=0, mode="nearest")
+    m2 = uniform_filter1d(x * x, w, axis=0, mode="nearest")
+    return np.sqrt(np.maximum(m2 - m * m, 0.0))
+
+
+Spans = tuple[tuple[float, float], ...]
+
+
+def detect_rest(recording: Recording, params: RestParams | None = None) -> tuple[np.ndarray, Spans]:
+    """Samples at rest, from gyroscope and accelerometer variance.
+
+    Parameters
+    ----------
+    recording
+        ``gyr`` (N, 3) rad/s and ``acc`` (N, 3) m/s²; the window length comes from the timestamps.
+    params
+        :class:`RestParams` (defaults when None).
+
+    Returns
+    -------
+    mask : numpy.ndarray
+        (N,) bool, True in the rest runs of at least ``min_duration_s``.
+    spans_s : tuple
+        ``(start_s, end_s)`` of those runs, seconds since the first sample.
+    """
+    p = params or RestParams()
+    n = len(recording)
+    if n < 3:
+        return np.zeros(n, dtype=bool), ()
+    rate = recording.sample_rate_hz
+    w = max(3, int(round(p.window_s * rate)))
+    gyr = np.asarray(recording.gyr, dtype=float)
+    acc = np.asarray(recording.acc, dtype=float)
+    finite = np.isfinite(gyr).all(axis=1) & np.isfinite(acc).all(axis=1)
+    g = np.where(finite[:, None], gyr, 0.0)
+    a = np.where(finite[:, None], acc, 0.0)
+    rate_mean = np.linalg.norm(uniform_filter1d(g, w, axis=0, mode="nearest"), axis=1)
+    quiet = ((_moving_std(g, w) < p.gyr_std_max_rad_s).all(axis=1)
+             & (_moving_std(a, w) < p.acc_std_max_m_s2).all(axis=1)
+             & (rate_mean < p.gyr_mean_max_rad_s) & finite)
+    # a window touching a non-finite sample is not quiet
+    if not finite.all():
+        quiet &= uniform_filter1d((~finite).astype(float), w, mode="nearest") == 0
+    starts, stops = run_lengths(quiet)
+    t = (recording.time_ns - recording.time_ns[0]) / NS_PER_S
+    mask = np.zeros(n, dtype=bool)
+    spans = []
+    for s, e in zip(starts, stops, strict=True):
+        if t[e - 1] - t[s] >= p.min_duration_s:
+            mask[s:e] = True
+            spans.append((round(float(t[s]), 4), round(float(t[e - 1]), 4)))
+    return mask, tuple(spans)
+
+
+def estimate_gyro_bias(recording: Recording, params: RestParams | None = None,
+                       rest: tuple[np.ndarray, Spans] | None = None
+                       ) -> tuple[np.ndarray, dict[str, Any]]:
+    """Gyroscope bias: the mean rate over the rest segments.
+
+    Parameters
+    ----------
+    recording
+        ``gyr`` (N, 3) rad/s, sensor frame.
+    params
+        :class:`RestParams` (defaults when None).
+    rest
+        A precomputed :func:`detect_rest` result (mask, spans), or None to detect here.
+
+    Returns
+    -------
+    bias_rad_s : numpy.ndarray
+        (3,) rad/s, zeros when no rest segment was found.
+    check : dict
+        ``estimated`` (bool), ``rest_samples``, ``segments``, ``rest_spans_s``, ``min_duration_s``,
+        ``bias_std_rad_s`` (3 values, spread of the segments' means when there are several) and
+        ``noise_std_rad_s`` (3 values, the rate's std at rest).
+    """
+    p = params or RestParams()
+    mask, spans = rest if rest is not None else detect_rest(recording, p)
+    check: dict[str, Any] = {"estimated": bool(mask.any()), "rest_samples": int(mask.sum()),
+                             "segments": len(spans), "rest_spans_s": [list(s) for s in spans],
+                             "min_duration_s": p.min_duration_s}
+    if not mask.any():
+        return np.zeros(3), check
+    g = np.asarray(recording.gyr, dtype=float)
+    bias = g[mask].mean(axis=0)
+    check["noise_std_rad_s"] = g[mask].std(axis=0).tolist()
+    starts, stops = run_lengths(mask)
+    if len(starts) > 1:
+        seg = np.array([g[s:e].mean(axis=0) for s, e in zip(starts, stops, strict=True)])
+        check["bias_std_rad_s"] = seg.std(axis=0).tolist()
+    return bias, check
+
+
+def check_accelerometer(recording: Recording, rest_mask: np.ndarray,
+                        thresholds: GateThresholds | None = None) -> dict[str, Any]:
+    """|a| at rest against standard gravity.
+
+    Parameters
+    ----------
+    recording
+        ``acc`` (N, 3) m/s².
+    rest_mask
+        (N,) bool, the rest samples (from :func:`detect_rest`).
+    thresholds
+        ``acc_norm_tol_pct`` is the tolerance (defaults when None).
+
+    Returns
+    -------
+    dict
+        ``rest_samples``; when > 0 also ``norm_mean_m_s2``, ``norm_std_m_s2``, ``norm_error_pct``
+        (signed, % of g) and ``flagged`` (|error| above the tolerance); ``tolerance_pct``.
+    """
+    th = thresholds or GateThresholds()
+    out: dict[str, Any] = {"rest_samples": int(np.count_nonzero(rest_mask)),
+                           "tolerance_pct": th.acc_norm_tol_pct, "flagged": False}
+    if not out["rest_samples"]:
+        return out
+    n = np.linalg.norm(np.asarray(recording.acc, dtype=float)[rest_mask], axis=1)
+    err = 100.0 * (float(n.mean()) - STANDARD_GRAVITY) / STANDARD_GRAVITY
+    out.update(norm_mean_m_s2=float(n.mean()), norm_std_m_s2=float(n.std()), norm_error_pct=err,
+               flagged=bool(abs(err) > th.acc_norm_tol_pct))
+    return out

@@ -1,0 +1,497 @@
+"""Magnetometer hard- and soft-iron calibration: ``M = FITTING · (m − OFFSET)`` in µT.
+
+The model
+---------
+A magnetometer rotated through every orientation in a uniform field of strength B measures, without
+errors, points on a sphere of radius B. Hard iron (a field fixed to the sensor) moves the sphere's
+centre to OFFSET; soft iron and the sensor's own scale and misalignment errors (the paper's eq. 2–3,
+FITTING = A·S) deform it into an ellipsoid. The calibration maps the raw field ``m`` back onto the
+sphere::
+
+    M = FITTING · (m − OFFSET)          (µT, sensor frame)
+
+The paper's eq. 4 writes ``M = FITTING·m − OFFSET'``; it is the same affine model with the offset
+re-expressed, ``OFFSET' = FITTING·OFFSET``. The form above is what is stored, because OFFSET then is
+the hard-iron field itself, in the raw sensor's µT, independent of FITTING.
+
+Methods
+-------
+``minmax``
+    The paper's eq. 1. It is printed there as ``B_x = x_max − x_min/2``, a typesetting slip: the centre
+    of the range is ``(x_max + x_min)/2``, which is what is used. FITTING = I, B = mean ``|m − OFFSET|``.
+``sphere``
+    Hard iron and field strength (4 parameters): a linear least-squares sphere fit
+    (``|m|² = 2 m·c + B² − |c|²``), refined by minimising ``Σ(|m − c| − B)²``.
+``ellipsoid``
+    Hard iron and a symmetric soft-iron FITTING (10 parameters of a quadric): the algebraic
+    ellipsoid-specific fit of Li & Griffiths (2004), then a refinement minimising ``Σ(|W(m − c)| − 1)²``
+    over the symmetric W and the centre. The symmetric choice fixes the rotation FITTING cannot be
+    determined up to (any rotation of a sphere is a sphere) as the smallest one. FITTING = B·W with
+    B = det(W)^(-1/3), so det(FITTING) = 1 and the calibrated field strength is the geometric mean of
+    the raw ellipsoid's radii; with a reference ``field_strength_ut`` B is that value instead.
+``auto``
+    The sphere, unless the ellipsoid really fits better: its gate verdict is better, or its residual
+    is at least ``auto_margin_pct`` smaller (and its conditioning acceptable).
+
+Robustness: every method runs inside a trimming loop: fit, residual ``|M| − B`` of every sample,
+exclusion of the samples beyond ``outlier_mad_k`` robust standard deviations (MAD), refit, until the
+excluded set no longer changes. The ellipsoid starts from the sphere's inliers. The excluded samples are
+reported (count and time spans). The fits use at most ``fit_max_samples`` samples (evenly spaced);
+the metrics are computed on every sample.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from ..conventions import STANDARD_GRAVITY
+from ..errors import CalibrationError
+from ..records import MagCalibration, Recording
+from .metrics import dip_angles_deg, mask_spans_s, run_lengths, sphere_coverage_pct
+from .params import METHODS, GateThresholds, MagFitParams
+
+_VERDICT_RANK = {"pass": 0, "warn": 1, "fail": 2}
+
+
+@dataclass(frozen=True)
+class _Fit:
+    """A unit-sphere model in raw units: ``|W (m − c)| = 1`` on the fitted surface."""
+
+    c: np.ndarray  # (3,) µT
+    W: np.ndarray  # (3, 3) 1/µT, symmetric positive definite
+    cond: float
+
+
+# --------------------------------------------------------------------------------------------------
+# Input checks
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MagSamples:
+    """The finite magnetometer rows of a recording with the other channels at the same rows.
+
+    ``index`` (K,) row indices into the recording; ``t_s`` (K,) s since the recording's first sample;
+    ``mag`` (K, 3) µT raw; ``acc`` (K, 3) m/s²; ``gyr`` (K, 3) rad/s.
+    """
+
+    index: np.ndarray
+    t_s: np.ndarray
+    mag: np.ndarray
+    acc: np.ndarray
+    gyr: np.ndarray
+
+
+def mag_samples(recording: Recording, params: MagFitParams | None = None) -> MagSamples:
+    """Check a recording's magnetometer channel and return its finite rows.
+
+    Raises
+    ------
+    CalibrationError
+        No magnetometer channel; rows with some axes NaN/inf; fewer than ``min_samples`` samples; a
+        constant field; samples in a plane (rotation about one axis only).
+    """
+    p = params or MagFitParams()
+    where = f"session {recording.info.session!r}" if recording.info.session else "recording"
+    if recording.mag is None:
+        raise CalibrationError("no magnetometer channel", where=where,
+                               expected="a recording with magnetometer samples (mag)", found="none")
+    m = np.asarray(recording.mag, dtype=float)
+    fin = np.isfinite(m)
+    partial = fin.any(axis=1) & ~fin.all(axis=1)
+    if partial.any():
+        i = int(np.flatnonzero(partial)[0])
+        raise CalibrationError(f"magnetometer has NaN/inf on some axes in {int(partial.sum())} rows "
+                               f"(first at sample {i})", where=where,
+                               expected="each row either all finite or all NaN (no sample)")
+    if np.isinf(m).any():
+        i = int(np.flatnonzero(np.isinf(m).any(axis=1))[0])
+        raise CalibrationError("magnetometer value is infinite", where=f"{where}, sample {i}")
+    ok = fin.all(axis=1)
+    k = int(ok.sum())
+    if k == 0:
+        raise CalibrationError("magnetometer channel has no finite sample (all NaN)", where=where,
+                               expected=f">= {p.min_samples} finite samples", found="0")
+    if k < p.min_samples:
+        raise CalibrationError("too few magnetometer samples to fit a calibration", where=where,
+                               expected=f">= {p.min_samples} finite samples", found=str(k))
+    mk = m[ok]
+    spread = mk.max(axis=0) - mk.min(axis=0)
+    if float(spread.max()) < p.min_spread_ut:
+        raise CalibrationError("magnetometer field is constant: the sensor did not rotate or the "
+                               "magnetometer is stuck", where=where,
+                               expected=f"a peak-to-peak range >= {p.min_spread_ut} µT on some axis",
+                               found=f"ranges {np.array2string(spread, precision=3)} µT")
+    ev = np.linalg.eigvalsh(np.cov(mk.T))
+    planarity = float(np.sqrt(max(ev[0], 0.0) / ev[-1]))
+    if planarity < p.min_planarity:
+        raise CalibrationError(
+            "magnetometer samples lie in a plane (a rotation about one axis only): the offset is not "
+            "determined; rotate the sensor through more orientations, or pass --sweep", where=where,
+            expected=f"thickness ratio sqrt(λmin/λmax) >= {p.min_planarity}", found=f"{planarity:.3f}")
+    idx = np.flatnonzero(ok)
+    t_s = (recording.time_ns[idx] - recording.time_ns[0]) / 1e9
+    return MagSamples(index=idx, t_s=t_s, mag=mk, acc=np.asarray(recording.acc, dtype=float)[idx],
+                      gyr=np.asarray(recording.gyr, dtype=float)[idx])
+
+
+# --------------------------------------------------------------------------------------------------
+# The fits (on normalised coordinates: (m − mean) / scale, for conditioning)
+# --------------------------------------------------------------------------------------------------
+
+
+def _scaled_cond(J: np.ndarray) -> float:
+    norms = np.linalg.norm(J, axis=0)
+    if not np.all(norms > 0):
+        return float("inf")
+    s = np.linalg.svd(J / norms, compute_uv=False)
+    return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
+
+
+def _sphere_jac(x: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    u = x - c
+    n = np.linalg.norm(u, axis=1)
+    return n, np.column_stack([-u / n[:, None], -np.ones(len(x))])
+
+
+def _fit_minmax(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    c = 0.5 * (x.max(axis=0) + x.min(axis=0))
+    n, J = _sphere_jac(x, c)
+    return c, np.eye(3) / n.mean(), J
+
+
+def _fit_sphere(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    A = np.column_stack([2.0 * x, np.ones(len(x))])
+    sol, *_ = np.linalg.lstsq(A, np.einsum("ij,ij->i", x, x), rcond=None)
+    c0 = sol[:3]
+    r0 = float(np.sqrt(max(sol[3] + c0 @ c0, 1e-12)))
+
+    def fun(p):
+        return np.linalg.norm(x - p[:3], axis=1) - p[3]
+
+    def jac(p):
+        return _sphere_jac(x, p[:3])[1]
+
+    res = least_squares(fun, np.r_[c0, r0], jac=jac, method="lm")
+    c, r = res.x[:3], abs(res.x[3])
+    return c, np.eye(3) / r, _sphere_jac(x, c)[1]
+
+
+_SYM = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
+
+
+def _w_from(p: np.ndarray) -> np.ndarray:
+    W = np.empty((3, 3))
+    for k, (i, j) in enumerate(_SYM):
+        W[i, j] = W[j, i] = p[k]
+    return W
+
+
+def _ellipsoid_jac(x: np.ndarray, c: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    u = x - c
+    v = u @ W  # W symmetric
+    n = np.linalg.norm(v, axis=1)
+    cols = [v[:, i] * u[:, i] if i == j else v[:, i] * u[:, j] + v[:, j] * u[:, i] for i, j in _SYM]
+    J = np.column_stack([-(v @ W) / n[:, None], *[col / n for col in cols]])
+    return n, J
+
+
+def _li_griffiths(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ellipsoid-specific algebraic fit (Li & Griffiths 2004, k = 4): centre and ``A/k`` of the quadric."""
+    X, Y, Z = x.T
+    D = np.column_stack([X * X, Y * Y, Z * Z, 2 * Y * Z, 2 * X * Z, 2 * X * Y, 2 * X, 2 * Y, 2 * Z,
+                         np.ones(len(x))])
+    S = D.T @ D
+    S11, S12, S22 = S[:6, :6], S[:6, 6:], S[6:, 6:]
+    k = 4.0
+    C = np.zeros((6, 6))
+    C[:3, :3] = k / 2.0 - 1.0
+    np.fill_diagonal(C[:3, :3], -1.0)
+    C[3:, 3:] = -k * np.eye(3)
+    try:
+        S22_inv_S21 = np.linalg.solve(S22, S12.T)
+        M = np.linalg.solve(C, S11 - S12 @ S22_inv_S21)
+    except np.linalg.LinAlgError as exc:
+        raise CalibrationError("the ellipsoid fit is singular: the samples do not determine an "
+                               "ellipsoid") from exc
+    w, V = np.linalg.eig(M)
+    w, V = np.real(w), np.real(V)
+    i = int(np.argmax(w))
+    if not w[i] > 0:
+        raise CalibrationError("the ellipsoid fit found no ellipsoid (no positive eigenvalue)")
+    v1 = V[:, i]
+    v2 = -S22_inv_S21 @ v1
+    a, b, cc, f, g, h = v1
+    p, q, r, d = v2
+    A = np.array([[a, h, g], [h, b, f], [g, f, cc]])
+    centre = -np.linalg.solve(A, np.array([p, q, r]))
+    kk = float(centre @ A @ centre - d)
+    Q = A / kk
+    return centre, Q
+
+
+def _sqrtm_spd(Q: np.ndarray) -> np.ndarray:
+    e, U = np.linalg.eigh(0.5 * (Q + Q.T))
+    if not np.all(e > 0):
+        raise CalibrationError("the ellipsoid fit is not positive definite (the samples do not "
+                               "determine an ellipsoid); rotate the sensor through more orientations",
+                               found=f"eigenvalues {np.array2string(e, precision=4)}")
+    return (U * np.sqrt(e)) @ U.T
+
+
+def _fit_ellipsoid(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    c0, Q = _li_griffiths(x)
+    W0 = _sqrtm_spd(Q)
+    p0 = np.r_[c0, [W0[i, j] for i, j in _SYM]]
+
+    def fun(p):
+        return np.linalg.norm((x - p[:3]) @ _w_from(p[3:]), axis=1) - 1.0
+
+    def jac(p):
+        return _ellipsoid_jac(x, p[:3], _w_from(p[3:]))[1]
+
+    res = least_squares(fun, p0, jac=jac, method="lm")
+    c, W = res.x[:3], _w_from(res.x[3:])
+    W = _sqrtm_spd(W @ W)  # the symmetric positive-definite root (W and −W fit equally)
+    return c, W, _ellipsoid_jac(x, c, W)[1]
+
+
+_FITTERS = {"minmax": _fit_minmax, "sphere": _fit_sphere, "ellipsoid": _fit_ellipsoid}
+
+
+def _fit_raw(method: str, m: np.ndarray) -> _Fit:
+    mu = m.mean(axis=0)
+    s = float(np.sqrt(np.mean(np.sum((m - mu) ** 2, axis=1))))
+    x = (m - mu) / s
+    c, W, J = _FITTERS[method](x)
+    return _Fit(c=mu + s * c, W=W / s, cond=_scaled_cond(J))
+
+
+def _subsample(idx: np.ndarray, n_max: int) -> np.ndarray:
+    if len(idx) <= n_max:
+        return idx
+    return idx[np.linspace(0, len(idx) - 1, n_max).round().astype(int)]
+
+
+def _hysteresis(strong: np.ndarray, weak: np.ndarray) -> np.ndarray:
+    """The runs of ``weak`` that contain at least one ``strong`` sample (``strong`` implies ``weak``)."""
+    weak = weak | strong
+    starts, stops = run_lengths(weak)
+    if len(starts) == 0:
+        return weak
+    cs = np.r_[0, np.cumsum(strong)]
+    hit = cs[stops] - cs[starts] > 0
+    d = np.zeros(len(weak) + 1, dtype=np.int64)
+    np.add.at(d, starts[hit], 1)
+    np.add.at(d, stops[hit], -1)
+    return np.cumsum(d[:-1]) > 0
+
+
+def _close_in_time(excl: np.ndarray, t_s: np.ndarray, gap_s: float, margin_s: float) -> np.ndarray:
+    """Treat excluded samples as time episodes: fill gaps up to ``gap_s`` between excluded runs, then widen
+    every run by ``margin_s`` on both sides (a disturbance ramps in and out under the threshold)."""
+    if not excl.any() or (gap_s <= 0 and margin_s <= 0):
+        return excl
+    starts, stops = run_lengths(excl)
+    t_start, t_end = t_s[starts], t_s[stops - 1]
+    keep = np.r_[True, t_start[1:] - t_end[:-1] > gap_s]  # a run that does not join the previous one
+    g_start = t_start[keep] - margin_s
+    g_end = np.maximum.reduceat(t_end, np.flatnonzero(keep)) + margin_s
+    i0 = np.searchsorted(t_s, g_start, side="left")
+    i1 = np.searchsorted(t_s, g_end, side="right")
+    d = np.zeros(len(excl) + 1, dtype=np.int64)
+    np.add.at(d, i0, 1)
+    np.add.at(d, i1, -1)
+    return np.cumsum(d[:-1]) > 0
+
+
+def _exclusion(fit: _Fit, m: np.ndarray, t_s: np.ndarray, med: float, mad: float,
+               p: MagFitParams) -> np.ndarray:
+    """Inlier mask (True = kept) of every sample under ``fit``, given the residual's median and MAD."""
+    r = np.linalg.norm((m - fit.c) @ fit.W, axis=1) - 1.0  # relative to B
+    b = float(np.linalg.det(fit.W)) ** (-1.0 / 3.0)
+    dev = np.abs(r - med)
+    strong = dev > max(p.outlier_mad_k * mad, p.outlier_floor_ut / b)
+    weak = dev > max(p.outlier_mad_k_low * mad, p.outlier_floor_ut / b)
+    return ~_close_in_time(_hysteresis(strong, weak), t_s, p.exclusion_gap_fill_s, p.exclusion_margin_s)
+
+
+def _robust_fit(method: str, m: np.ndarray, t_s: np.ndarray, p: MagFitParams,
+                inliers: np.ndarray | None = None) -> tuple[_Fit, np.ndarray, int, float, float]:
+    """Fit → residual of all samples → trim beyond k·MAD (as time episodes) → refit, until stable.
+
+    Returns the fit, the inlier mask, the iterations, and the residual's median and MAD (relative).
+    """
+    inl = np.ones(len(m), dtype=bool) if inliers is None else inliers.copy()
+    fit = None
+    it = 0
+    med = mad = 0.0
+    for _ in range(p.max_robust_iter if p.robust else 1):
+        it += 1
+        idx = _subsample(np.flatnonzero(inl), p.fit_max_samples)
+        if len(idx) < p.min_samples:
+            break
+        fit = _fit_raw(method, m[idx])
+        if not p.robust:
+            break
+        r = np.linalg.norm((m[inl] - fit.c) @ fit.W, axis=1) - 1.0
+        med = float(np.median(r))
+        mad = 1.4826 * float(np.median(np.abs(r - med)))
+        new = _exclusion(fit, m, t_s, med, mad, p)
+        if np.array_equal(new, inl):
+            break
+        inl = new
+    if fit is None:
+        raise CalibrationError("too few samples left after excluding magnetic disturbances",
+                               expected=f">= {p.min_samples}", found=str(int(inl.sum())))
+    return fit, inl, it, med, mad
+
+
+def _robust_fit_all(method: str, s: MagSamples, p: MagFitParams, sub: np.ndarray | None,
+                    init_sub: np.ndarray | None) -> tuple[_Fit, np.ndarray, int, np.ndarray]:
+    """:func:`_robust_fit` on every sample, or on the evenly spaced ``sub`` followed by one exclusion
+    pass over every sample and a final refit (long sessions). Returns fit, full mask, iterations, and
+    the mask on the samples iterated on (to chain methods)."""
+    if sub is None:
+        fit, inl, it, _, _ = _robust_fit(method, s.mag, s.t_s, p, init_sub)
+        return fit, inl, it, inl
+    fit, inl_sub, it, med, mad = _robust_fit(method, s.mag[sub], s.t_s[sub], p, init_sub)
+    if not p.robust:
+        return fit, np.ones(len(s.mag), dtype=bool), it, inl_sub
+    inl = _exclusion(fit, s.mag, s.t_s, med, mad, p)
+    fit = _fit_raw(method, s.mag[_subsample(np.flatnonzero(inl), p.fit_max_samples)])
+    return fit, inl, it, inl_sub
+
+
+# --------------------------------------------------------------------------------------------------
+# Public
+# --------------------------------------------------------------------------------------------------
+
+
+def _metrics(method: str, fit: _Fit, inl: np.ndarray, it: int, s: MagSamples, p: MagFitParams,
+             n_fit: int) -> MagCalibration:
+    b_geo = float(np.linalg.det(fit.W)) ** (-1.0 / 3.0)
+    field = float(p.field_strength_ut) if p.field_strength_ut is not None else b_geo
+    fitting = field * fit.W
+    if method != "ellipsoid" and p.field_strength_ut is None:
+        fitting = np.eye(3)  # exactly I, not I·(1 ± 1e-16)
+    M = (s.mag - fit.c) @ fitting.T
+    norm = np.linalg.norm(M, axis=1)
+    n_in = norm[inl]
+    n_used, n_excl = int(inl.sum()), int((~inl).sum())
+    metrics: dict[str, float] = {
+        "norm_mean_ut": float(n_in.mean()),
+        "norm_std_ut": float(n_in.std()),
+        "norm_std_pct": float(100.0 * n_in.std() / field),
+        "residual_ut": float(np.sqrt(np.mean((n_in - field) ** 2))),
+        "residual_all_ut": float(np.sqrt(np.mean((norm - field) ** 2))),
+        "coverage_pct": sphere_coverage_pct(M[inl], bands=p.coverage_bands),
+        "condition_number": float(fit.cond),
+        "samples_used": n_used,
+        "samples_excluded": n_excl,
+        "excluded_pct": float(100.0 * n_excl / len(inl)),
+        "fit_samples": int(n_fit),
+        "robust_iterations": int(it),
+    }
+    acc_n = np.linalg.norm(s.acc, axis=1)
+    still = (inl & np.isfinite(acc_n) & (np.abs(acc_n - STANDARD_GRAVITY) < p.dip_acc_tol_m_s2)
+             & (np.linalg.norm(s.gyr, axis=1) < p.dip_max_gyr_rad_s))
+    metrics["dip_samples"] = int(still.sum())
+    if still.sum() >= 10:
+        dip = dip_angles_deg(M[still], s.acc[still])
+        metrics["dip_deg"] = float(dip.mean())
+        metrics["dip_std_deg"] = float(dip.std())
+    return MagCalibration(method=method, offset_ut=fit.c.copy(), fitting=fitting, field_ut=field,
+                          metrics=metrics, excluded_spans_s=mask_spans_s(s.t_s, ~inl, p.span_merge_s))
+
+
+def _check_coverage(s: MagSamples, fit: _Fit, inl: np.ndarray, p: MagFitParams, where: str) -> None:
+    cov = sphere_coverage_pct((s.mag[inl] - fit.c) @ fit.W, bands=p.coverage_bands)
+    if cov < p.min_fit_coverage_pct:
+        raise CalibrationError(f"coverage {cov:.0f} %: the samples cover too few field directions to fit "
+                               "a calibration; rotate the sensor through more orientations, or pass --sweep",
+                               where=where, expected=f">= {p.min_fit_coverage_pct:.0f} % of directions")
+
+
+def fit_magnetometer(recording: Recording, method: str = "auto", *, params: MagFitParams | None = None,
+                     gate: GateThresholds | None = None) -> MagCalibration:
+    """Fit the hard- and soft-iron calibration of a recording's magnetometer.
+
+    Parameters
+    ----------
+    recording
+        A sweep (or a session) with ``mag`` (N, 3) µT, sensor frame; NaN rows (no sample) are skipped.
+        ``acc`` and ``gyr`` at the same rows give the dip-angle metric at low-motion samples.
+    method
+        ``"auto"``, ``"minmax"``, ``"sphere"`` or ``"ellipsoid"`` (see the module docstring).
+    params
+        :class:`MagFitParams` (defaults when None).
+    gate
+        Thresholds ``auto`` judges candidates by (defaults when None).
+
+    Returns
+    -------
+    MagCalibration
+        ``offset_ut`` (3,) µT, ``fitting`` (3, 3), ``field_ut`` B (µT), ``metrics`` (norm_std_ut,
+        norm_std_pct, residual_ut, coverage_pct, dip_deg/dip_std_deg when at least 10 low-motion
+        samples, condition_number, samples_used, samples_excluded, ...), ``excluded_spans_s`` (s since
+        the recording's first sample).
+
+    Raises
+    ------
+    CalibrationError
+        Bad input (see :func:`mag_samples`), coverage below ``min_fit_coverage_pct``, more than
+        ``max_excluded_pct`` samples disturbed, or a degenerate fit.
+    """
+    if method not in METHODS:
+        raise CalibrationError(f"unknown calibration method {method!r}", expected=" | ".join(METHODS))
+    p = params or MagFitParams()
+    where = f"session {recording.info.session!r}" if recording.info.session else "recording"
+    s = mag_samples(recording, p)
+    n = len(s.mag)
+    sub = _subsample(np.arange(n), p.robust_max_samples) if n > p.robust_max_samples else None
+    sph, inl_s, it_s, inl_s_sub = _robust_fit_all("sphere", s, p, sub, None)
+    _check_coverage(s, sph, inl_s, p, where)
+
+    def finish(meth: str, fit: _Fit, inl: np.ndarray, it: int, _sub_mask=None) -> MagCalibration:
+        excl = 100.0 * (~inl).sum() / len(inl)
+        if excl > p.max_excluded_pct:
+            raise CalibrationError(f"{excl:.0f} % of the magnetometer samples look magnetically disturbed",
+                                   where=where, expected=f"<= {p.max_excluded_pct:.0f} %; repeat the sweep "
+                                   "away from metal and magnets")
+        return _metrics(meth, fit, inl, it, s, p, min(int(inl.sum()), p.fit_max_samples))
+
+    if method == "sphere":
+        return finish("sphere", sph, inl_s, it_s)
+    if method in ("minmax", "ellipsoid"):
+        return finish(method, *_robust_fit_all(method, s, p, sub, inl_s_sub))
+    # auto
+    from .gate import evaluate_gate
+
+    cal_s = finish("sphere", sph, inl_s, it_s)
+    try:
+        cal_e = finish("ellipsoid", *_robust_fit_all("ellipsoid", s, p, sub, inl_s_sub))
+    except CalibrationError:  # a degenerate ellipsoid: the sphere is the answer
+        metrics = dict(cal_s.metrics, auto_sphere_residual_ut=cal_s.metrics["residual_ut"],
+                       auto_ellipsoid_failed=1)
+        return MagCalibration(method="sphere", offset_ut=cal_s.offset_ut, fitting=cal_s.fitting,
+                              field_ut=cal_s.field_ut, metrics=metrics,
+                              excluded_spans_s=cal_s.excluded_spans_s)
+    g = gate or GateThresholds()
+    v_s = _VERDICT_RANK[evaluate_gate(cal_s, g).verdict]
+    v_e = _VERDICT_RANK[evaluate_gate(cal_e, g).verdict]
+    r_s, r_e = cal_s.metrics["residual_ut"], cal_e.metrics["residual_ut"]
+    take_e = cal_e.metrics["condition_number"] <= p.max_condition_number and (
+        v_e < v_s or r_e <= (1.0 - p.auto_margin_pct / 100.0) * r_s)
+    chosen = cal_e if take_e else cal_s
+    metrics = dict(chosen.metrics, auto_sphere_residual_ut=r_s, auto_ellipsoid_residual_ut=r_e)
+    return MagCalibration(method=chosen.method, offset_ut=chosen.offset_ut, fitting=chosen.fitting,
+                          field_ut=chosen.field_ut, metrics=metrics, excluded_spans_s=chosen.excluded_spans_s)
+
+
+def apply_mag(cal: MagCalibration, mag_ut: np.ndarray) -> np.ndarray:
+    """Calibrated field ``FITTING · (m − OFFSET)``, (N, 3) µT, of raw (N, 3) µT (NaN rows stay NaN)."""
+    return cal.apply(mag_ut)

@@ -1,0 +1,90 @@
+"""Quality metrics of a magnetometer calibration (all vectorised numpy)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def sphere_coverage_pct(directions: np.ndarray, bands: int = 8, min_count: int = 1) -> float:
+    """Percentage of equal-area bins of the unit sphere hit by ``directions``.
+
+    The sphere is cut into ``bands`` bands of equal height in ``z`` (equal height means equal area,
+    Archimedes) and each band into ``2·bands`` equal sectors of azimuth, so every bin has the area
+    ``4π / (2·bands²)``.
+
+    Parameters
+    ----------
+    directions
+        (N, 3) vectors (any length > 0; normalised here), e.g. calibrated field directions, sensor frame.
+    bands
+        Number of z bands.
+    min_count
+        A bin counts as covered with at least this many samples.
+
+    Returns
+    -------
+    float
+        Coverage in % (0–100).
+    """
+    d = np.asarray(directions, dtype=float)
+    n = np.linalg.norm(d, axis=1)
+    ok = np.isfinite(n) & (n > 0)
+    if not ok.any():
+        return 0.0
+    u = d[ok] / n[ok, None]
+    zb = np.clip(((u[:, 2] + 1.0) * 0.5 * bands).astype(int), 0, bands - 1)
+    sectors = 2 * bands
+    az = np.arctan2(u[:, 1], u[:, 0])
+    ab = np.clip(((az + np.pi) / (2 * np.pi) * sectors).astype(int), 0, sectors - 1)
+    counts = np.bincount(zb * sectors + ab, minlength=bands * sectors)
+    return float(100.0 * np.count_nonzero(counts >= min_count) / counts.size)
+
+
+def dip_angles_deg(mag: np.ndarray, acc: np.ndarray) -> np.ndarray:
+    """Magnetic dip (inclination) per sample, degrees, positive when the field points below horizontal.
+
+    Parameters
+    ----------
+    mag
+        (N, 3) calibrated field, µT, sensor frame.
+    acc
+        (N, 3) specific force, m/s², sensor frame (at rest it points up).
+
+    Returns
+    -------
+    numpy.ndarray
+        (N,) ``asin(−M·a / (|M||a|))`` in degrees.
+    """
+    m = np.asarray(mag, dtype=float)
+    a = np.asarray(acc, dtype=float)
+    c = -np.einsum("ij,ij->i", m, a) / (np.linalg.norm(m, axis=1) * np.linalg.norm(a, axis=1))
+    return np.rad2deg(np.arcsin(np.clip(c, -1.0, 1.0)))
+
+
+def mask_spans_s(t_s: np.ndarray, mask: np.ndarray, merge_s: float = 0.0) -> tuple[tuple[float, float], ...]:
+    """Time spans ``(start_s, end_s)`` where ``mask`` is True; runs closer than ``merge_s`` are joined.
+
+    ``t_s`` (N,) seconds, increasing; ``mask`` (N,) bool. A single sample gives ``(t, t)``.
+    """
+    t = np.asarray(t_s, dtype=float)
+    m = np.asarray(mask, dtype=bool)
+    if not m.any():
+        return ()
+    idx = np.flatnonzero(m)
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    starts = np.concatenate([[idx[0]], idx[breaks + 1]])
+    ends = np.concatenate([idx[breaks], [idx[-1]]])
+    spans: list[list[float]] = []
+    for s, e in zip(starts, ends, strict=True):
+        if spans and t[s] - spans[-1][1] <= merge_s:
+            spans[-1][1] = float(t[e])
+        else:
+            spans.append([float(t[s]), float(t[e])])
+    return tuple((round(a, 4), round(b, 4)) for a, b in spans)
+
+
+def run_lengths(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and stop (exclusive) indices of the True runs of a bool (N,) array."""
+    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
+    d = np.diff(m.astype(np.int8))
+    return np.flatnonzero(d == 1), np.flatnonzero(d == -1)

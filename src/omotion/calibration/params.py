@@ -1,0 +1,237 @@
+"""Parameters of the calibration stage: one frozen dataclass per algorithm, validated once.
+
+``configs/calibration.toml`` has one table per dataclass (``[magnetometer]``, ``[rest]``, ``[gate]``);
+:func:`load_params` reads it (built-in defaults when the file or a key is absent) and rejects unknown
+keys, so that a typo never silently becomes a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+from ..config import load_toml
+from ..errors import ConfigError
+
+METHODS = ("auto", "minmax", "sphere", "ellipsoid")
+
+
+def _check(cond: bool, cls: str, name: str, expected: str, value: Any) -> None:
+    if not cond:
+        raise ConfigError(f"{cls}.{name} is invalid", expected=expected, found=repr(value))
+
+
+@dataclass(frozen=True)
+class MagFitParams:
+    """Magnetometer fit parameters.
+
+    Attributes
+    ----------
+    min_samples
+        Fewest finite magnetometer samples a fit accepts.
+    min_spread_ut
+        Below this peak-to-peak range on every axis (µT) the field is "constant": the sensor did not
+        rotate, or the magnetometer is stuck.
+    min_planarity
+        ``sqrt(λ_min / λ_max)`` of the covariance of the raw samples: below it the samples lie in a
+        plane (a rotation about one axis only), which cannot determine a 3-D offset.
+    min_fit_coverage_pct
+        Sphere coverage (%) below which no fit is attempted at all (an error, not a gate verdict).
+    field_strength_ut
+        Reference field strength (µT, e.g. from a geomagnetic model). ``None``: the ellipsoid's
+        FITTING is scaled to determinant 1 (volume preserving), so the calibrated field strength is
+        the geometric mean of the raw ellipsoid's radii; sphere and minmax keep FITTING = I.
+    robust
+        Exclude magnetically disturbed samples by iterative trimming on the field-norm residual.
+    outlier_mad_k
+        A sample is excluded when ``| |M| − B − median | > k · 1.4826 · MAD`` of the residual.
+    outlier_mad_k_low
+        Hysteresis: a run of samples beyond this many robust standard deviations is excluded whole
+        when it holds at least one sample beyond ``outlier_mad_k`` (a disturbance episode fades in and
+        out through small residuals).
+    outlier_floor_ut
+        The exclusion threshold is never below this (µT): a near-perfect fit must not exclude noise.
+    max_robust_iter
+        Iterations of fit → residual → exclusion (stops earlier when the set no longer changes).
+    max_excluded_pct
+        More excluded samples than this (%) is an error: the session is mostly disturbed.
+    fit_max_samples
+        The algebraic fit and its refinement use at most this many samples (evenly spaced in time);
+        the metrics always use every sample.
+    robust_max_samples
+        Longer sessions iterate the exclusion on this many evenly spaced samples, then make one
+        exclusion pass over every sample and refit.
+    span_merge_s
+        Excluded samples closer than this (s) are reported as one span.
+    exclusion_gap_fill_s, exclusion_margin_s
+        Disturbances are episodes in time: samples between two excluded runs less than
+        ``exclusion_gap_fill_s`` apart are excluded too (within an episode the disturbed norm can cross
+        B, where the residual alone cannot see it), and every excluded run is widened by
+        ``exclusion_margin_s`` on both sides (its ramps in and out).
+    auto_margin_pct
+        ``auto`` takes the ellipsoid over the sphere only when its residual is at least this much (%)
+        smaller, or when the sphere fails the gate and the ellipsoid does not.
+    max_condition_number
+        ``auto`` does not take an ellipsoid whose fit condition number exceeds this.
+    coverage_bands
+        Sphere coverage uses ``coverage_bands × 2·coverage_bands`` equal-area bins of the unit sphere.
+    dip_acc_tol_m_s2, dip_max_gyr_rad_s
+        Samples used for the dip angle: ``| |a| − g |`` and ``|ω|`` below these (low motion).
+    """
+
+    min_samples: int = 50
+    min_spread_ut: float = 2.0
+    min_planarity: float = 0.12
+    min_fit_coverage_pct: float = 10.0
+    field_strength_ut: float | None = None
+    robust: bool = True
+    outlier_mad_k: float = 4.0
+    outlier_mad_k_low: float = 2.0
+    outlier_floor_ut: float = 0.5
+    max_robust_iter: int = 10
+    max_excluded_pct: float = 50.0
+    fit_max_samples: int = 20000
+    robust_max_samples: int = 50000
+    span_merge_s: float = 0.5
+    exclusion_gap_fill_s: float = 1.0
+    exclusion_margin_s: float = 0.1
+    auto_margin_pct: float = 20.0
+    max_condition_number: float = 1e4
+    coverage_bands: int = 8
+    dip_acc_tol_m_s2: float = 0.5
+    dip_max_gyr_rad_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        c = "MagFitParams"
+        _check(self.min_samples >= 10, c, "min_samples", ">= 10", self.min_samples)
+        _check(self.min_spread_ut > 0, c, "min_spread_ut", "> 0", self.min_spread_ut)
+        _check(0 <= self.min_planarity < 1, c, "min_planarity", "in [0, 1)", self.min_planarity)
+        _check(0 <= self.min_fit_coverage_pct < 100, c, "min_fit_coverage_pct", "in [0, 100)",
+               self.min_fit_coverage_pct)
+        _check(self.field_strength_ut is None or (math.isfinite(self.field_strength_ut)
+                                                  and self.field_strength_ut > 0),
+               c, "field_strength_ut", "None or > 0", self.field_strength_ut)
+        _check(self.outlier_mad_k > 1, c, "outlier_mad_k", "> 1", self.outlier_mad_k)
+        _check(1 <= self.outlier_mad_k_low <= self.outlier_mad_k, c, "outlier_mad_k_low",
+               "in [1, outlier_mad_k]", self.outlier_mad_k_low)
+        _check(self.outlier_floor_ut >= 0, c, "outlier_floor_ut", ">= 0", self.outlier_floor_ut)
+        _check(self.max_robust_iter >= 1, c, "max_robust_iter", ">= 1", self.max_robust_iter)
+        _check(0 < self.max_excluded_pct < 100, c, "max_excluded_pct", "in (0, 100)", self.max_excluded_pct)
+        _check(self.fit_max_samples >= 100, c, "fit_max_samples", ">= 100", self.fit_max_samples)
+        _check(self.robust_max_samples >= 1000, c, "robust_max_samples", ">= 1000", self.robust_max_samples)
+        _check(self.span_merge_s >= 0, c, "span_merge_s", ">= 0", self.span_merge_s)
+        _check(self.exclusion_gap_fill_s >= 0, c, "exclusion_gap_fill_s", ">= 0", self.exclusion_gap_fill_s)
+        _check(self.exclusion_margin_s >= 0, c, "exclusion_margin_s", ">= 0", self.exclusion_margin_s)
+        _check(self.auto_margin_pct >= 0, c, "auto_margin_pct", ">= 0", self.auto_margin_pct)
+        _check(self.max_condition_number > 1, c, "max_condition_number", "> 1", self.max_condition_number)
+        _check(2 <= self.coverage_bands <= 64, c, "coverage_bands", "in [2, 64]", self.coverage_bands)
+        _check(self.dip_acc_tol_m_s2 > 0, c, "dip_acc_tol_m_s2", "> 0", self.dip_acc_tol_m_s2)
+        _check(self.dip_max_gyr_rad_s > 0, c, "dip_max_gyr_rad_s", "> 0", self.dip_max_gyr_rad_s)
+
+
+@dataclass(frozen=True)
+class RestParams:
+    """Rest detection (gyroscope bias, accelerometer check).
+
+    A sample is at rest when, over a centred window of ``window_s``, the standard deviation of every
+    gyroscope axis is below ``gyr_std_max_rad_s``, that of every accelerometer axis below
+    ``acc_std_max_m_s2``, and the mean rate below ``gyr_mean_max_rad_s`` (a steady slow rotation
+    about the vertical has low variance on both sensors; a rate above any plausible bias is not rest).
+    Runs shorter than ``min_duration_s`` are not used.
+    """
+
+    window_s: float = 0.5
+    gyr_std_max_rad_s: float = 0.03
+    acc_std_max_m_s2: float = 0.1
+    gyr_mean_max_rad_s: float = 0.15
+    min_duration_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        c = "RestParams"
+        for name in ("window_s", "gyr_std_max_rad_s", "acc_std_max_m_s2", "gyr_mean_max_rad_s",
+                     "min_duration_s"):
+            v = getattr(self, name)
+            _check(math.isfinite(v) and v > 0, c, name, "a finite number > 0", v)
+
+
+@dataclass(frozen=True)
+class GateThresholds:
+    """Quality gate thresholds (pass / warn / fail).
+
+    Residual RMS of ``|M| − B``: pass below ``residual_ut`` (the paper's "residual below 1", IV.A),
+    warn below ``residual_ut_warn``, else fail. Field-norm std (% of B): pass ≤ ``norm_std_pct_pass``,
+    warn ≤ ``norm_std_pct_warn``, else fail. Sphere coverage (%): pass ≥ ``coverage_pct_pass``, warn ≥
+    ``coverage_pct_warn``, else fail. Dip-angle std above ``dip_std_deg_warn`` warns. The accelerometer
+    norm at rest off g by more than ``acc_norm_tol_pct`` warns; no rest segment warns (bias unknown).
+    """
+
+    residual_ut: float = 1.0
+    residual_ut_warn: float = 2.0
+    norm_std_pct_pass: float = 2.0
+    norm_std_pct_warn: float = 3.5
+    coverage_pct_pass: float = 50.0
+    coverage_pct_warn: float = 30.0
+    dip_std_deg_warn: float = 5.0
+    acc_norm_tol_pct: float = 3.0
+
+    def __post_init__(self) -> None:
+        c = "GateThresholds"
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            _check(isinstance(v, int | float) and math.isfinite(v) and v > 0, c, f.name, "a number > 0", v)
+        _check(self.residual_ut <= self.residual_ut_warn, c, "residual_ut", "<= residual_ut_warn",
+               self.residual_ut)
+        _check(self.norm_std_pct_pass <= self.norm_std_pct_warn, c, "norm_std_pct_pass",
+               "<= norm_std_pct_warn", self.norm_std_pct_pass)
+        _check(self.coverage_pct_warn <= self.coverage_pct_pass <= 100, c, "coverage_pct_pass",
+               "coverage_pct_warn <= coverage_pct_pass <= 100", self.coverage_pct_pass)
+
+    def to_dict(self) -> dict[str, float]:
+        return {k: float(v) for k, v in dataclasses.asdict(self).items()}
+
+
+@dataclass(frozen=True)
+class CalibrationParams:
+    """Everything :func:`omotion.calibration.calibrate` is tuned by."""
+
+    mag: MagFitParams = field(default_factory=MagFitParams)
+    rest: RestParams = field(default_factory=RestParams)
+    gate: GateThresholds = field(default_factory=GateThresholds)
+
+
+def _from_table(cls: type, table: dict[str, Any], where: str) -> Any:
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{where}] must be a table", found=type(table).__name__)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(table) - names)
+    if unknown:
+        raise ConfigError(f"unknown key(s) in [{where}]: {', '.join(unknown)}",
+                          expected=f"some of {', '.join(sorted(names))}")
+    try:
+        return cls(**table)
+    except TypeError as exc:
+        raise ConfigError(f"[{where}]: {exc}") from exc
+
+
+def params_from_dict(d: dict[str, Any]) -> CalibrationParams:
+    """:class:`CalibrationParams` from a dict with optional ``magnetometer``, ``rest``, ``gate`` tables."""
+    unknown = sorted(set(d) - {"magnetometer", "rest", "gate"})
+    if unknown:
+        raise ConfigError(f"unknown table(s) in calibration config: {', '.join(unknown)}",
+                          expected="magnetometer, rest, gate")
+    return CalibrationParams(mag=_from_table(MagFitParams, d.get("magnetometer", {}), "magnetometer"),
+                             rest=_from_table(RestParams, d.get("rest", {}), "rest"),
+                             gate=_from_table(GateThresholds, d.get("gate", {}), "gate"))
+
+
+def load_params(path: str | os.PathLike[str] | None = None) -> CalibrationParams:
+    """Parameters from ``path`` (required to exist when given) or ``configs/calibration.toml``
+    (built-in defaults when absent)."""
+    if path is None:
+        d = load_toml("calibration.toml")
+    else:
+        d = load_toml(path, required=True)
+    return params_from_dict(d)

@@ -1,0 +1,138 @@
+"""``omotion info``, ``omotion doctor`` and ``omotion recover``: look at, check and salvage MCAP files."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import click
+
+from .common import echo_json, handle_errors, json_option, overwrite_option
+
+log = logging.getLogger("omotion.mcap")
+
+#: ``omotion recover`` exit codes.
+EXIT_NOTHING_LOST = 0
+EXIT_NOTHING_READABLE = 1
+EXIT_SOME_LOST = 3
+
+
+def _fmt_rate(v: float | None) -> str:
+    return f"{v:g} Hz" if v else "-"
+
+
+def _print_summary(s: dict) -> None:
+    click.echo(f"{s['file']}")
+    click.echo(
+        f"  session   {s['session'] or '-'}   subject {s['subject'] or '-'}   activity {s['activity'] or '-'}"
+    )
+    device = " ".join(
+        x for x in (s["device"], s["serial"], f"fw {s['firmware']}" if s["firmware"] else "") if x
+    )
+    click.echo(f"  device    {device or '-'}")
+    click.echo(f"  start     {s['start_time'] or '-'}")
+    r = s["rates_hz"]
+    click.echo(
+        f"  duration  {s['duration_s']:.3f} s   samples {s['samples']}   rate {_fmt_rate(r['imu'])} "
+        f"(nominal {_fmt_rate(r['nominal'])}), mag {_fmt_rate(r['mag'])}"
+    )
+    click.echo(
+        f"  file      {s['bytes'] / 1e6:.2f} MB, {s['chunks']} chunks, {s['messages']} messages, "
+        f"{s['profile']} / {s['library']}"
+    )
+    click.echo("  channels")
+    for c in s["channels"]:
+        click.echo(f"    {c['topic']:<36} {c['schema']:<38} {c['messages']:>10}")
+    qc = s["qc"]
+    if qc["rows_read"] is not None:
+        click.echo(
+            f"  QC        {qc['rows_kept']} of {qc['rows_read']} rows kept, {len(qc['findings'])} finding(s)"
+        )
+    for f in qc["findings"]:
+        lines = f" lines {', '.join(map(str, f['lines']))}" if f["lines"] else ""
+        click.echo(f"    {f['severity']:<8} {f['kind']}: {f['message']} (×{f['count']}){lines}")
+
+
+@click.command("info")
+@click.argument(
+    "files", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path)
+)
+@json_option
+@handle_errors
+def info(files: tuple[Path, ...], as_json: bool) -> None:
+    """Device, subject, duration, rates, channels and QC findings of session MCAP files."""
+    from ..ingest.mcap_tools import session_summary
+
+    summaries = [session_summary(f) for f in files]
+    if as_json:
+        echo_json(summaries)
+        return
+    for i, s in enumerate(summaries):
+        if i:
+            click.echo("")
+        _print_summary(s)
+
+
+@click.command("doctor")
+@click.argument("file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@json_option
+@handle_errors
+def doctor(file: Path, as_json: bool) -> None:
+    """Check an MCAP file's structure (as `mcap doctor` does); exit 1 when a check fails."""
+    from ..ingest.mcap_tools import doctor as run_doctor
+
+    rep = run_doctor(file)
+    if as_json:
+        echo_json(rep.to_dict())
+    else:
+        click.echo(
+            f"{file.name}: {'OK' if rep.ok else 'FAILED'}  ({rep.counts.get('messages', 0)} messages, "
+            f"{rep.counts.get('chunks', 0)} chunks, {rep.header.get('library', '?')})"
+        )
+        for name, verdict in rep.checks.items():
+            click.echo(f"  {verdict:<5} {name}")
+        for f in rep.findings:
+            click.echo(f"  {f}")
+    if not rep.ok:
+        for f in rep.errors()[:3]:
+            log.error("%s: %s", file.name, f)
+        raise SystemExit(1)
+
+
+@click.command("recover")
+@click.argument("broken", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option(
+    "-o",
+    "--output",
+    "fixed",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="The new, valid MCAP file.",
+)
+@overwrite_option
+@json_option
+@handle_errors
+def recover(broken: Path, fixed: Path, overwrite: bool, as_json: bool) -> None:
+    """Salvage every complete chunk and record of a truncated or damaged MCAP file.
+
+    Exit code 0 when nothing was lost, 3 when some messages were lost, 1 when nothing was readable.
+    """
+    from ..ingest.mcap_tools import recover as run_recover
+
+    rep = run_recover(broken, fixed, overwrite=overwrite)
+    if as_json:
+        echo_json(rep.to_dict())
+    else:
+        lost = f"{rep.messages_lost}{'' if rep.lost_exact else '+ (count incomplete)'}"
+        click.echo(
+            f"{broken.name} -> {fixed.name}: {rep.status}; {rep.messages_recovered} messages recovered, "
+            f"{lost} lost; {rep.chunks_recovered} chunks kept, {rep.chunks_damaged} damaged, "
+            f"{rep.bytes_unreadable} bytes unreadable"
+        )
+        for topic, n in sorted(rep.per_topic.items()):
+            click.echo(f"  {topic:<36} {n:>10}")
+        for note in rep.notes:
+            click.echo(f"  note: {note}")
+    if rep.status != "complete":
+        log.warning("%s: some data was lost (%s messages known lost)", broken.name, rep.messages_lost)
+        raise SystemExit(EXIT_SOME_LOST)

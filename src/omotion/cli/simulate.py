@@ -1,0 +1,104 @@
+"""``omotion simulate``: seeded O-Motion sessions with known truth, written as raw exports."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+
+import click
+
+from ..errors import OutputExistsError
+from ..ingest.simulator import MOTIONS, VARIANT_SPECS
+from .common import echo_json, handle_errors, json_option, overwrite_option
+
+log = logging.getLogger(__name__)
+
+
+@click.command("simulate")
+@click.option("--motion", type=click.Choice(list(MOTIONS)), help="Motion to simulate (see --list).")
+@click.option("--list", "list_motions", is_flag=True, help="List the motions with descriptions and exit.")
+@click.option("--duration", "duration_s", type=float, default=None,
+              help="Length in seconds [default: the motion's own].")
+@click.option("--rate", "rate_hz", type=float, default=100.0, show_default=True,
+              help="Accelerometer/gyroscope sample rate, Hz.")
+@click.option("--mag-rate", "mag_rate_hz", type=float, default=None,
+              help="Magnetometer rate, Hz (an integer divisor of --rate) [default: --rate].")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Random seed.")
+@click.option("--sensor", default="typical", show_default=True,
+              help="Sensor error model: ideal, typical, or a TOML file of SensorModel keys.")
+@click.option("--variant", "variants", multiple=True, type=click.Choice(list(VARIANT_SPECS)),
+              help="Raw-export variant to write (repeatable) [default: default].")
+@click.option("--all-variants", is_flag=True, help="Write one file per variant.")
+@click.option("--disturbances", type=click.Choice(["none", "auto"]), default="none", show_default=True,
+              help="Magnetic disturbance episodes.")
+@click.option("--no-linear-acc", is_flag=True, help="Gravity only in the accelerometer.")
+@click.option("--field-ut", type=float, default=48.0, show_default=True, help="Geomagnetic field, µT.")
+@click.option("--dip-deg", type=float, default=60.0, show_default=True, help="Geomagnetic dip, degrees.")
+@click.option("--session", default=None, help="Session id [default: SUBJECT-MOTION].")
+@click.option("--subject", default="SIM01", show_default=True, help="Subject pseudonym.")
+@click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output folder (created).")
+@overwrite_option
+@json_option
+@handle_errors
+def simulate(motion, list_motions, duration_s, rate_hz, mag_rate_hz, seed, sensor, variants, all_variants,
+             disturbances, no_linear_acc, field_ut, dip_deg, session, subject, out_dir, overwrite,
+             as_json) -> None:
+    """Simulate an O-Motion session with known truth and write it as raw export(s).
+
+    Each raw file (``<session>.txt``, or ``<session>-<variant>.txt`` when variants are chosen) gets a
+    ``<stem>.truth.npz`` sidecar: the true orientation, movement mask and sensor errors.
+    """
+    if list_motions:
+        if as_json:
+            echo_json(MOTIONS)
+        else:
+            width = max(map(len, MOTIONS))
+            for name, desc in MOTIONS.items():
+                click.echo(f"{name:<{width}}  {desc}")
+        return
+    if motion is None:
+        raise click.UsageError("missing option --motion (or --list)")
+    if out_dir is None:
+        raise click.UsageError("missing option -o/--out OUT_DIR")
+    if all_variants and variants:
+        raise click.UsageError("--variant and --all-variants are exclusive")
+
+    from ..ingest.rawwrite import write_raw
+    from ..ingest.simulator import VARIANTS, save_truth, sensor_from_option, truth_path
+    from ..ingest.simulator import simulate as simulate_session
+
+    names = list(VARIANT_SPECS) if all_variants else list(dict.fromkeys(variants or ("default",)))
+    model = sensor_from_option(sensor)
+    rec = simulate_session(motion, duration_s=duration_s, sample_rate_hz=rate_hz, seed=seed, sensor=model,
+                           mag_rate_hz=mag_rate_hz, field_ut=field_ut, dip_deg=dip_deg,
+                           disturbances=None if disturbances == "none" else "auto",
+                           linear_acc=not no_linear_acc, session=session, subject=subject)
+    base = rec.info.session
+    plan = []
+    for name in names:
+        sid = base if names == ["default"] else f"{base}-{name}"
+        raw = out_dir / f"{sid}.txt"
+        plan.append((name, sid, raw, truth_path(raw)))
+    if not overwrite:
+        for _, _, raw, tp in plan:
+            for p in (raw, tp):
+                if p.exists():
+                    raise OutputExistsError("output exists (use --overwrite)", where=str(p))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, sid, raw, _ in plan:
+        r = dataclasses.replace(rec, info=dataclasses.replace(rec.info, session=sid))
+        write_raw(r, raw, VARIANTS[name], overwrite=overwrite)
+        tp = save_truth(r, raw, overwrite=overwrite)
+        log.info("wrote %s and %s", raw, tp)
+        written.append({"variant": name, "session": sid, "raw": str(raw), "truth": str(tp),
+                        "samples": len(r), "duration_s": round(r.duration_s, 6), "motion": motion,
+                        "seed": seed, "sensor": model.name})
+    if as_json:
+        echo_json(written)
+    else:
+        for w in written:
+            click.echo(f"wrote {w['raw']} ({w['variant']}, {w['samples']} samples, {w['duration_s']:.2f} s) "
+                       f"+ {Path(w['truth']).name}")

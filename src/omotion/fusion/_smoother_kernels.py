@@ -1,0 +1,374 @@
+"""numba kernels of the error-state Kalman filter and its RTS smoother (see :mod:`omotion.fusion.smoother`).
+
+Everything here works on plain float64 arrays; the meaning of each array and of the packed parameter
+vector is documented in :mod:`omotion.fusion.smoother`, which is the only caller. The error state is
+``x = [δθ (3, earth frame, rad), δb (3, sensor frame, rad/s)]`` with ``q_true = exp(δθ) ⊗ q_est``.
+The covariance is stored row-major as 36 floats per sample.
+
+The same sample-by-sample algorithm is written out in plain numpy in
+:mod:`omotion.fusion.reference_ekf`; the tests compare the two.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# fast-math flags without nnan/ninf: the kernels test for NaN (missing magnetometer samples)
+_FM = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+# indices into the packed parameter vector (smoother.py builds it)
+P_Q_ANGLE = 0  # angle random walk variance rate, rad²/s (gyro noise density²)
+P_Q_ANGLE_RATE = 1  # extra angle variance rate per (rad/s)² of rotation rate, rad²/s / (rad/s)²
+P_Q_BIAS = 2  # bias random walk variance rate, (rad/s)²/s
+P_ZR_VAR = 3  # zero-rate update variance per sample, (rad/s)²
+P_MAG_VAR = 4  # magnetometer horizontal-field variance per sample, µT²
+P_MAG_NORM_REF = 5  # reference field norm, µT
+P_MAG_DIP_REF = 6  # reference dip angle, rad
+P_MAG_NORM_TOL = 7  # norm deviation that counts as disturbed, µT
+P_MAG_DIP_TOL = 8  # dip deviation that counts as disturbed, rad
+P_MAG_MIN_H = 9  # minimum horizontal field to use, µT
+N_PARAMS = 10
+
+
+@njit(cache=True, fastmath=_FM, inline="always")
+def _quat_mul(p0, p1, p2, p3, q0, q1, q2, q3):
+    return (p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3,
+            p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2,
+            p0 * q2 - p1 * q3 + p2 * q0 + p3 * q1,
+            p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0)
+
+
+@njit(cache=True, fastmath=_FM, inline="always")
+def _quat_exp(vx, vy, vz):
+    """Quaternion of rotation vector (vx, vy, vz) rad."""
+    a2 = vx * vx + vy * vy + vz * vz
+    if a2 < 1e-2:
+        # series to a⁴ (error < a⁶/46080 < 3e-11 for a < 0.1 rad; the caller normalises)
+        k = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
+        c = 1.0 - a2 / 8.0 + a2 * a2 / 384.0
+    else:
+        a = math.sqrt(a2)
+        k = math.sin(0.5 * a) / a
+        c = math.cos(0.5 * a)
+    return c, vx * k, vy * k, vz * k
+
+
+@njit(cache=True, fastmath=_FM)
+def _quat_log(w, x, y, z):
+    """Rotation vector (rad) of a unit quaternion (shorter rotation)."""
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        return 2.0 * x, 2.0 * y, 2.0 * z
+    k = 2.0 * math.atan2(s, w) / s
+    return x * k, y * k, z * k
+
+
+@njit(cache=True, fastmath=_FM, inline="always")
+def _rotmat(w, x, y, z, R):
+    R[0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    R[0, 1] = 2.0 * (x * y - w * z)
+    R[0, 2] = 2.0 * (x * z + w * y)
+    R[1, 0] = 2.0 * (x * y + w * z)
+    R[1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    R[1, 2] = 2.0 * (y * z - w * x)
+    R[2, 0] = 2.0 * (x * z - w * y)
+    R[2, 1] = 2.0 * (y * z + w * x)
+    R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
+@njit(cache=True, fastmath=_FM, inline="always")
+def _predict_cov(P, R, dt, w2, prm, out, G, GD):
+    """out = F P Fᵀ + Q with F = [[I, -R dt], [0, I]] (6×6); G, GD are 3×3 scratch arrays."""
+    # G = R dt;  A' = A - G Bᵀ - B Gᵀ + G D Gᵀ + Qa ; B' = B - G D ; D' = D + Qb
+    for i in range(3):
+        for j in range(3):
+            G[i, j] = R[i, j] * dt
+    for i in range(3):
+        for j in range(3):
+            s = 0.0
+            for m in range(3):
+                s += G[i, m] * P[3 + m, 3 + j]
+            GD[i, j] = s
+    for i in range(3):
+        for j in range(3):
+            out[i, 3 + j] = P[i, 3 + j] - GD[i, j]
+    for i in range(3):
+        for j in range(i, 3):
+            s = P[i, j]
+            for m in range(3):
+                s -= G[i, m] * P[j, 3 + m] + P[i, 3 + m] * G[j, m] - GD[i, m] * G[j, m]
+            out[i, j] = s
+            out[j, i] = s
+    qa = (prm[P_Q_ANGLE] + prm[P_Q_ANGLE_RATE] * w2) * dt
+    qb = prm[P_Q_BIAS] * dt
+    for i in range(3):
+        out[i, i] += qa
+        for j in range(3):
+            out[3 + i, 3 + j] = P[3 + i, 3 + j]
+            out[3 + j, i] = out[i, 3 + j]
+        out[3 + i, 3 + i] += qb
+
+
+@njit(cache=True, fastmath=_FM, inline="always")
+def _scalar_update(P, x, idx, nu, r, ph, gain, k, innov, sinv):
+    """Update with a measurement of x[idx] (H = e_idx), innovation nu, variance r; ph 6-scratch.
+
+    ``P ← P - P[:, idx] P[idx, :] / s`` computed on the upper triangle and mirrored, so P stays
+    exactly symmetric. The gain, innovation and 1/s are stored in ``gain[k, idx]``,
+    ``innov[k, idx]``, ``sinv[k, idx]`` for the backward pass.
+    """
+    s = P[idx, idx] + r
+    if not s > 0.0:
+        return
+    inv = 1.0 / s
+    for j in range(6):
+        ph[j] = P[idx, j]
+    for i in range(6):
+        x[i] += ph[i] * inv * nu
+    # ph[i]·ph[j] is commutative in IEEE arithmetic, so P stays exactly symmetric
+    for i in range(6):
+        for j in range(6):
+            P[i, j] -= (ph[i] * ph[j]) * inv
+    # the stores to the output arrays come last: before the P loop they stop LLVM from keeping
+    # P in registers (possible aliasing), which costs 4x
+    for j in range(6):
+        gain[k, idx, j] = ph[j] * inv
+    innov[k, idx] = nu
+    sinv[k, idx] = inv
+
+
+@njit(cache=True, fastmath=_FM)
+def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm,
+                   q_out, b_out, P_out, flags_out, diag_out, gain, innov, sinv):
+    """Forward error-state Kalman filter over all samples.
+
+    Per sample k: predict from k-1 with the gyro sample k-1 (sample 0 is the initial state updated
+    with sample 0), then acc update (x/y of δθ), magnetometer heading update (z of δθ), zero-rate
+    update of the bias at rest. Filtered state and covariance are written to ``q_out`` (N, 4),
+    ``b_out`` (N, 3), ``P_out`` (N, 36). ``flags_out`` (N,) int8: bit 0 acc rejected, bit 1 mag
+    disturbed, bit 2 mag used. ``diag_out`` (N, 4): acc innovation x, y (rad), mag innovation
+    (rad), mag dip deviation (rad). For the backward pass: ``gain`` (N, 6, 6), ``innov`` (N, 6),
+    ``sinv`` (N, 6) the gain column, innovation and inverse innovation variance of the scalar update
+    of state ``j`` at sample ``k`` (slot j observes x[j]: acc → 0, 1, mag → 2, zero rate → 3..5);
+    ``sinv`` is 0 where there was no update (it must be zeroed by the caller).
+    """
+    n = gyr.shape[0]
+    qw, qx, qy, qz = q_init[0], q_init[1], q_init[2], q_init[3]
+    b = np.empty(3)
+    for i in range(3):
+        b[i] = b_init[i]
+    P = np.empty((6, 6))
+    Pp = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            P[i, j] = P_init[i, j]
+    R = np.empty((3, 3))
+    x = np.zeros(6)
+    ph = np.empty(6)
+    G = np.empty((3, 3))
+    GD = np.empty((3, 3))
+    for k in range(n):
+        if k > 0:
+            wx = gyr[k - 1, 0] - b[0]
+            wy = gyr[k - 1, 1] - b[1]
+            wz = gyr[k - 1, 2] - b[2]
+            h = dt[k]
+            e0, e1, e2, e3 = _quat_exp(wx * h, wy * h, wz * h)
+            qw, qx, qy, qz = _quat_mul(qw, qx, qy, qz, e0, e1, e2, e3)
+            nq = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            qw, qx, qy, qz = qw * nq, qx * nq, qy * nq, qz * nq
+            _rotmat(qw, qx, qy, qz, R)
+            _predict_cov(P, R, h, wx * wx + wy * wy + wz * wz, prm, Pp, G, GD)
+            for i in range(6):
+                for j in range(6):
+                    P[i, j] = Pp[i, j]
+        else:
+            _rotmat(qw, qx, qy, qz, R)
+        for i in range(6):
+            x[i] = 0.0
+        fl = 0
+        # accelerometer: earth-frame direction of the specific force vs up
+        ra = acc_var[k]
+        ax, ay, az = acc[k, 0], acc[k, 1], acc[k, 2]
+        an = math.sqrt(ax * ax + ay * ay + az * az)
+        if ra < math.inf and an > 0.0:
+            gx = (R[0, 0] * ax + R[0, 1] * ay + R[0, 2] * az) / an
+            gy = (R[1, 0] * ax + R[1, 1] * ay + R[1, 2] * az) / an
+            # R a/|a| ≈ e_z + e_z × δθ = (-δθy, δθx, 1)
+            nu0 = gy
+            nu1 = -gx
+            diag_out[k, 0] = nu0
+            diag_out[k, 1] = nu1
+            _scalar_update(P, x, 0, nu0 - x[0], ra, ph, gain, k, innov, sinv)
+            _scalar_update(P, x, 1, nu1 - x[1], ra, ph, gain, k, innov, sinv)
+        else:
+            fl |= 1
+            diag_out[k, 0] = math.nan
+            diag_out[k, 1] = math.nan
+        # magnetometer heading: horizontal earth-frame field should point north (+y)
+        mx, my, mz = mag[k, 0], mag[k, 1], mag[k, 2]
+        diag_out[k, 2] = math.nan
+        diag_out[k, 3] = math.nan
+        if not (math.isnan(mx) or math.isnan(my) or math.isnan(mz)):
+            ex = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz
+            ey = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz
+            ez = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz
+            hn = math.sqrt(ex * ex + ey * ey)
+            mn = math.sqrt(hn * hn + ez * ez)
+            dip = math.atan2(-ez, hn)
+            dn = (mn - prm[P_MAG_NORM_REF]) / prm[P_MAG_NORM_TOL]
+            dd = (dip - prm[P_MAG_DIP_REF]) / prm[P_MAG_DIP_TOL]
+            diag_out[k, 3] = dip - prm[P_MAG_DIP_REF]
+            if dn * dn > 1.0 or dd * dd > 1.0 or hn < prm[P_MAG_MIN_H]:
+                fl |= 2
+            else:
+                nu = math.atan2(ex, ey)
+                diag_out[k, 2] = nu
+                # soft down-weighting as the field approaches the tolerance
+                rm = prm[P_MAG_VAR] / (hn * hn) * (1.0 + 3.0 * (dn * dn + dd * dd))
+                _scalar_update(P, x, 2, nu - x[2], rm, ph, gain, k, innov, sinv)
+                fl |= 4
+        if rest[k]:
+            zr = prm[P_ZR_VAR]
+            for i in range(3):
+                _scalar_update(P, x, 3 + i, gyr[k, i] - b[i] - x[3 + i], zr, ph, gain, k, innov, sinv)
+        # inject the error state into the nominal state
+        e0, e1, e2, e3 = _quat_exp(x[0], x[1], x[2])
+        qw, qx, qy, qz = _quat_mul(e0, e1, e2, e3, qw, qx, qy, qz)
+        nq = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        qw, qx, qy, qz = qw * nq, qx * nq, qy * nq, qz * nq
+        for i in range(3):
+            b[i] += x[3 + i]
+        q_out[k, 0] = qw
+        q_out[k, 1] = qx
+        q_out[k, 2] = qy
+        q_out[k, 3] = qz
+        for i in range(3):
+            b_out[k, i] = b[i]
+        for i in range(6):
+            for j in range(6):
+                P_out[k, 6 * i + j] = P[i, j]
+        flags_out[k] = fl
+
+
+@njit(cache=True, fastmath=_FM)
+def backward_kernel(gyr, dt, q_f, b_f, P_f, gain, innov, sinv, q_s, b_s, cov_s):
+    """Smoother pass from the last sample back to the first (modified Bryson–Frazier form of RTS).
+
+    Runs the adjoint (information) recursion ``λ, Λ`` over the stored scalar updates instead of
+    inverting ``P_{k+1|k}``; for a linear(ised) model it gives the RTS estimates exactly:
+    ``x_{k|N} = x_{k|k} - P_{k|k} λ_k``, ``P_{k|N} = P_{k|k} - P_{k|k} Λ_k P_{k|k}``, where the
+    filtered error state ``x_{k|k}`` is zero after injection. Writes the smoothed quaternion
+    ``q_s`` (N, 4), bias ``b_s`` (N, 3) and the attitude block of the smoothed covariance
+    ``cov_s`` (N, 9), earth frame, rad².
+    """
+    n = gyr.shape[0]
+    lam = np.zeros(6)
+    Lam = np.zeros((6, 6))
+    P = np.empty((6, 6))
+    R = np.empty((3, 3))
+    v = np.empty(6)
+    d = np.empty(6)
+    PL = np.empty((3, 6))
+    T = np.empty((3, 3))
+    for k in range(n - 1, -1, -1):
+        for i in range(6):
+            for j in range(6):
+                P[i, j] = P_f[k, 6 * i + j]
+        # smoothed error relative to the filtered nominal state: d = -P λ
+        for i in range(6):
+            s = 0.0
+            for m in range(6):
+                s -= P[i, m] * lam[m]
+            d[i] = s
+        c0, c1, c2, c3 = _quat_exp(d[0], d[1], d[2])
+        rw, rx, ry, rz = _quat_mul(c0, c1, c2, c3, q_f[k, 0], q_f[k, 1], q_f[k, 2], q_f[k, 3])
+        nq = 1.0 / math.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
+        if rw < 0.0:
+            nq = -nq
+        q_s[k, 0] = rw * nq
+        q_s[k, 1] = rx * nq
+        q_s[k, 2] = ry * nq
+        q_s[k, 3] = rz * nq
+        for i in range(3):
+            b_s[k, i] = b_f[k, i] + d[3 + i]
+        # attitude block of P - P Λ P
+        for i in range(3):
+            for j in range(6):
+                s = 0.0
+                for m in range(6):
+                    s += P[i, m] * Lam[m, j]
+                PL[i, j] = s
+        for i in range(3):
+            for j in range(i, 3):
+                s = P[i, j]
+                for m in range(6):
+                    s -= PL[i, m] * P[m, j]
+                T[i, j] = s
+                T[j, i] = s
+        for i in range(3):
+            for j in range(3):
+                cov_s[k, 3 * i + j] = T[i, j]
+        # back through the scalar updates of sample k, last first
+        for jj in range(5, -1, -1):
+            si = sinv[k, jj]
+            if si == 0.0:
+                continue
+            kl = 0.0
+            for m in range(6):
+                kl += gain[k, jj, m] * lam[m]
+            lam[jj] -= kl + innov[k, jj] * si
+            c = 0.0
+            for i in range(6):
+                s = 0.0
+                for m in range(6):
+                    s += Lam[i, m] * gain[k, jj, m]
+                v[i] = s
+                c += gain[k, jj, i] * s
+            for i in range(6):
+                Lam[jj, i] -= v[i]
+                Lam[i, jj] -= v[i]
+            Lam[jj, jj] += c + si
+        if k == 0:
+            break
+        # back through the prediction k-1 → k: λ ← Fᵀ λ, Λ ← Fᵀ Λ F, F = [[I, -G], [0, I]]
+        h = dt[k]
+        wx = gyr[k - 1, 0] - b_f[k - 1, 0]
+        wy = gyr[k - 1, 1] - b_f[k - 1, 1]
+        wz = gyr[k - 1, 2] - b_f[k - 1, 2]
+        e0, e1, e2, e3 = _quat_exp(wx * h, wy * h, wz * h)
+        pw, px, py, pz = _quat_mul(q_f[k - 1, 0], q_f[k - 1, 1], q_f[k - 1, 2], q_f[k - 1, 3], e0, e1, e2, e3)
+        nq = 1.0 / math.sqrt(pw * pw + px * px + py * py + pz * pz)
+        _rotmat(pw * nq, px * nq, py * nq, pz * nq, R)
+        for i in range(3):
+            for j in range(3):
+                R[i, j] *= h  # G
+        for i in range(3):
+            s = 0.0
+            for m in range(3):
+                s += R[m, i] * lam[m]
+            lam[3 + i] -= s
+        # Λθb ← Λθb - Λθθ G ; Λbb ← Λbb - Gᵀ Λθb(old) - Λbθ(old) G + Gᵀ Λθθ G
+        for i in range(3):  # PL[:, :3] = Λθθ G, PL[:, 3:] = Λθb_old
+            for j in range(3):
+                s = 0.0
+                for m in range(3):
+                    s += Lam[i, m] * R[m, j]
+                PL[i, j] = s
+                PL[i, 3 + j] = Lam[i, 3 + j]
+        for i in range(3):
+            for j in range(i, 3):
+                s = Lam[3 + i, 3 + j]
+                for m in range(3):
+                    s += -R[m, i] * PL[m, 3 + j] - PL[m, 3 + i] * R[m, j] + R[m, i] * PL[m, j]
+                Lam[3 + i, 3 + j] = s
+                Lam[3 + j, 3 + i] = s
+        for i in range(3):
+            for j in range(3):
+                Lam[i, 3 + j] = PL[i, 3 + j] - PL[i, j]
+                Lam[3 + j, i] = Lam[i, 3 + j]

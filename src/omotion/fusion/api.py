@@ -1,0 +1,174 @@
+"""``fuse``: run one or more orientation filters on a recording (the fusion stage's entry point).
+
+Input handling, decided once here for every filter:
+
+* **Calibration.** ``calibration=None`` uses the magnetometer as recorded and the gyroscope as
+  recorded. Otherwise the magnetometer is calibrated with ``calibration.mag.apply`` (when the
+  calibration has a magnetometer model) and the calibration's gyroscope bias is subtracted. The
+  reference field strength comes from the calibration (``field_ut``) and the dip angle from its
+  metrics (``dip_deg``) when known.
+* **Device check.** A calibration made on another device is refused: when both the calibration
+  (``device["serial"]``) and the recording (``info.serial``) name a serial and they differ, a
+  :class:`~omotion.errors.FusionError` says which two.
+* **No magnetometer** (``recording.mag is None`` or no finite row): the result is 6-D — Euler yaw is
+  NaN, ``heading_available=False`` and the quaternion's heading is relative to the start. Filters that
+  need a magnetometer (``FilterSpec.needs_mag``) raise a FusionError saying so.
+* **NaN samples.** Magnetometer rows that are NaN are normal (a magnetometer slower than acc/gyr):
+  each filter treats them as "no magnetometer sample" (documented per filter). A NaN or infinite
+  accelerometer or gyroscope sample is a fault ingest should have reported: ``fuse`` raises a
+  FusionError naming the first bad sample index and time rather than guessing.
+* **Time.** ``dt_s`` comes from the timestamps (``dt_s[0]`` is the median period); timestamps must be
+  strictly increasing.
+
+Per-filter parameters come from ``configs/fusion/<filter>.toml`` (section-less keys), overridden by
+``params`` (``{filter: {key: value}}`` or, for one filter, ``{key: value}``); unknown keys are errors.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from ..config import load_toml
+from ..conventions import NS_PER_S
+from ..errors import FusionError
+from ..records import Calibration, Orientation, Recording
+from .base import FusionInputs, get_filter, params_from_dict, registry
+
+#: The filter ``omotion fuse`` runs when none is named: the smoother when registered, else the paper's.
+PREFERRED_DEFAULT_FILTERS = ("smoother", "omotion")
+
+
+def default_filter() -> str:
+    """Name of the default filter (the first of ``PREFERRED_DEFAULT_FILTERS`` that is registered)."""
+    reg = registry()
+    for name in PREFERRED_DEFAULT_FILTERS:
+        if name in reg:
+            return name
+    raise FusionError("no default filter registered", expected=" or ".join(PREFERRED_DEFAULT_FILTERS))
+
+
+def check_calibration_device(recording: Recording, calibration: Calibration | None) -> None:
+    """Raise FusionError when the calibration names a different device serial than the recording."""
+    if calibration is None:
+        return
+    cal_serial = str((calibration.device or {}).get("serial", "") or "").strip()
+    rec_serial = str(recording.info.serial or "").strip()
+    if cal_serial and rec_serial and cal_serial != rec_serial:
+        src = (calibration.source or {}).get("session", "")
+        raise FusionError(
+            "calibration was made on another device" + (f" (session {src})" if src else ""),
+            where=recording.info.session or "recording",
+            expected=f"a calibration of device serial {rec_serial}", found=f"serial {cal_serial}")
+
+
+def prepare_inputs(recording: Recording, calibration: Calibration | None = None) -> FusionInputs:
+    """Apply the calibration and build :class:`FusionInputs` (see the module docstring)."""
+    where = recording.info.session or "recording"
+    n = len(recording)
+    if n < 2:
+        raise FusionError("recording too short to fuse", where=where, expected="at least 2 samples",
+                          found=f"{n}")
+    check_calibration_device(recording, calibration)
+    t = np.asarray(recording.time_ns, dtype=np.int64)
+    d = np.diff(t)
+    if (d <= 0).any():
+        i = int(np.argmax(d <= 0)) + 1
+        raise FusionError("timestamps not strictly increasing", where=f"{where}, sample {i}",
+                          expected="time_ns[i] > time_ns[i-1]", found=f"{t[i - 1]} then {t[i]}")
+    for name in ("acc", "gyr"):
+        a = getattr(recording, name)
+        bad = ~np.isfinite(a).all(axis=1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise FusionError(f"non-finite {name} sample", where=f"{where}, sample {i} "
+                              f"(t = {(t[i] - t[0]) / NS_PER_S:.3f} s)",
+                              expected=f"finite {name} values (ingest reports NaN/inf as faults)",
+                              found=f"{recording.acc[i] if name == 'acc' else recording.gyr[i]} "
+                                    f"in {int(bad.sum())} sample(s)")
+    dt = np.empty(n)
+    dt[1:] = d / NS_PER_S
+    dt[0] = float(np.median(dt[1:]))
+    gyr = np.asarray(recording.gyr, dtype=float)
+    mag = None if recording.mag is None else np.asarray(recording.mag, dtype=float)
+    if mag is not None and not np.isfinite(mag).all(axis=1).any():
+        mag = None
+    field = dip = None
+    if calibration is not None:
+        gb = np.asarray(calibration.gyro_bias_rad_s, dtype=float)
+        if gb.shape == (3,) and np.isfinite(gb).all():
+            gyr = gyr - gb
+        if calibration.mag is not None:
+            if mag is not None:
+                mag = calibration.mag.apply(mag)
+            field = float(calibration.mag.field_ut) if calibration.mag.field_ut else None
+            dip_v = (calibration.mag.metrics or {}).get("dip_deg")
+            dip = float(dip_v) if dip_v is not None else None
+    return FusionInputs(time_ns=t, acc=np.ascontiguousarray(recording.acc, dtype=float),
+                        gyr=np.ascontiguousarray(gyr), mag=mag, dt_s=dt,
+                        sample_rate_hz=float(1.0 / dt[0]), mag_field_ut=field, mag_dip_deg=dip)
+
+
+def filter_params(name: str, params: Mapping[str, Any] | None = None) -> Any:
+    """The frozen Params of filter ``name``: ``configs/fusion/<name>.toml`` merged with ``params``."""
+    spec = get_filter(name)
+    values = dict(load_toml(f"fusion/{name}.toml"))
+    values.update(dict(params or {}))
+    return params_from_dict(spec.params_type, values, where=f"{name} parameters")
+
+
+def _params_for(name: str, params: Any, names: Sequence[str]) -> Mapping[str, Any] | None:
+    if params is None:
+        return None
+    if dataclasses.is_dataclass(params):
+        return dataclasses.asdict(params)
+    if not isinstance(params, Mapping):
+        raise FusionError("params must be a mapping", expected="{filter: {key: value}} or {key: value}",
+                          found=type(params).__name__)
+    if any(isinstance(v, Mapping) for v in params.values()) or any(k in names for k in params):
+        unknown = sorted(set(params) - set(names))
+        if unknown:
+            raise FusionError("params given for filters not run: " + ", ".join(unknown),
+                              expected="one of " + ", ".join(names))
+        return params.get(name)
+    if len(names) != 1:
+        raise FusionError("flat params are ambiguous with several filters",
+                          expected="{filter: {key: value}}", found=", ".join(sorted(params)))
+    return params
+
+
+def run_filter(name: str, inputs: FusionInputs, params: Mapping[str, Any] | None = None) -> Orientation:
+    """Run one registered filter on prepared inputs (parameters resolved as in :func:`fuse`)."""
+    spec = get_filter(name)
+    if spec.needs_mag and inputs.mag is None:
+        raise FusionError("filter needs a magnetometer", where=name,
+                          expected="a recording with magnetometer samples", found="none")
+    p = filter_params(name, params)
+    return spec.run(inputs, p)
+
+
+def fuse(recording: Recording, calibration: Calibration | None = None, filter: str | Sequence[str] = "omotion",
+         params: Mapping[str, Any] | None = None) -> Orientation | dict[str, Orientation]:
+    """Orientation of every sample of ``recording`` by one filter (or a dict of several).
+
+    Parameters
+    ----------
+    recording : the session (SI, sensor frame).
+    calibration : applied as described in the module docstring; None uses the data as recorded.
+    filter : a registered filter name (``omotion.fusion.base.registry()``), or a list of names.
+    params : parameter overrides, ``{key: value}`` for one filter or ``{filter: {key: value}}``.
+
+    Returns
+    -------
+    Orientation (N samples in, N out), or ``dict[name, Orientation]`` when ``filter`` is a list.
+    """
+    inputs = prepare_inputs(recording, calibration)
+    if isinstance(filter, str):
+        return run_filter(filter, inputs, _params_for(filter, params, [filter]))
+    names = list(filter)
+    if not names:
+        raise FusionError("no filter named", expected="at least one filter name")
+    return {n: run_filter(n, inputs, _params_for(n, params, names)) for n in names}

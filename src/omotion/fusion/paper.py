@@ -1,0 +1,676 @@
+"""``omotion``: the paper's method (Duymaz & Işık): noise filtering, tilt compensation, Kalman stage.
+
+Pipeline (paper sections II.A, III.A, III.B; Fig. 3)
+---------------------------------------------------
+1. **Accelerometer and gyroscope noise filtering** (II.A, Fig. 4). Each axis of acc and gyr goes
+   through a scalar Kalman filter with a random-walk signal model, ``s_k = s_{k−1} + w_k``
+   (``var w = q²·dt``, ``q`` = ``*_process_*_sqrt_s``) and ``z_k = s_k + v_k`` (``var v`` =
+   ``*_noise_*²``). Its filtered signal, innovation ``z − ŝ⁻`` ("estimation error") and error
+   variance (the same for the three axes) are returned as diagnostics, as in Fig. 4.
+2. **Tilt compensation** (eq. 5, :mod:`omotion.fusion.ecompass`) of the filtered accelerometer and
+   the calibrated magnetometer gives measured roll, pitch and yaw.
+3. **Kalman stage** (III.B), one filter per Euler angle with the paper's matrices::
+
+       A = [1 −dt 0; 0 1 0; 0 0 1],     C = [1 0 0; 0 1 1]
+
+Interpretation of the state and the measurement (the paper leaves them open)
+----------------------------------------------------------------------------
+We read the model as the classic constant-rate angle filter with gyro bias, written in the sign
+convention ``x = [α, −ω, −b]`` and ``z = [α_tilt, −ω_gyro]``:
+
+* ``α`` the Euler angle (rad), ``ω`` its true rate (rad/s), ``b`` the gyroscope bias expressed as
+  an Euler-angle rate (rad/s);
+* ``α_k = α_{k−1} + dt·ω_{k−1}`` is A's first row (``−dt·x₂ = dt·ω``); ``ω`` and ``b`` are random walks
+  (rows two and three, process noise densities ``rate_walk_rad_s_sqrt_s`` — the angular
+  acceleration — and ``bias_walk_rad_s_sqrt_s``);
+* the measurements are the tilt-compensated angle (C's first row) and the gyroscope's Euler-angle
+  rate ``ω_gyro = ω + b`` (C's second row: ``x₂ + x₃ = −(ω + b)``).
+
+This is exactly the physical model ``x' = [α, ω, b]``, ``A' = [1 dt 0; 0 1 0; 0 0 1]``,
+``C' = [1 0 0; 0 1 1]`` under the similarity ``T = diag(1, −1, −1)``, which leaves every estimate
+unchanged; the filter is observable (the angle is measured, the rate follows from its change, the
+bias is the gyro reading minus that rate: at rest it converges to the gyro's reading, which the
+tests show against a simulated bias). The gyro is used once, as a measurement, not also as a
+control input, so its noise is not counted twice.
+
+The body rates map to Euler rates with the kinematic matrix of z-y'-x''::
+
+    roll' = ωx + sinφ tanθ ωy + cosφ tanθ ωz,   pitch' = cosφ ωy − sinφ ωz,
+    yaw'  = (sinφ ωy + cosφ ωz) / cosθ
+
+evaluated at the predicted roll and pitch (the linearisation point, as an EKF would).
+
+Heading wrap-around and the representation of Euler angles
+----------------------------------------------------------
+The states are continuous angles (not wrapped). Each measured angle is unwrapped against its
+prediction (``z = α̂⁻ + wrap(z − α̂⁻)``), so yaw crosses ±180° without a jump, and the output is
+wrapped again (through the quaternion). Because ``(φ, θ, ψ)`` and ``(φ+π, π−θ, ψ+π)`` are the same
+orientation, the measured triple is first put in the representation closer (in roll and pitch) to
+the prediction: a rotation through pitch 90° then continues to pitch 180° instead of flipping roll
+and yaw by 180°, and the per-angle filters stay continuous through 180° turns about any axis.
+
+The Euler singularity near |pitch| = 90°
+---------------------------------------
+At pitch ±90° roll and yaw rotate about the same axis: the tilt formulas divide by ``g·cosθ`` and
+``B_h``-terms that vanish, and the yaw rate divides by ``cosθ``; their noise grows as ``1/cosθ``.
+Where the predicted |pitch| exceeds ``singular_pitch_deg`` the roll and yaw filters therefore skip
+both their angle and rate measurements and coast on their rate state (flag ``singular_zone``):
+heading is *held* through the singular zone rather than blown up (the paper's Fig. 6). The
+quaternion output stays well defined; Euler output there is flagged ``euler_singular``.
+
+Disturbances
+------------
+Where ``| |a| − g |`` exceeds ``acc_rejection_mps2`` the tilt angles are not used (``acc_rejected``);
+where the field norm departs from the reference (calibration's field, else the recording's median
+norm) by more than ``mag_rejection_pct`` the yaw angle is not used (``mag_disturbed``).
+Magnetometer rows that are NaN (slower magnetometer) simply give no yaw measurement.
+
+Uncertainty
+-----------
+``sigma_deg`` is ``sqrt(P₁₁)`` of each angle filter; ``cov_rad2`` is the earth-frame small-angle
+covariance ``J·diag(σ²)·Jᵀ`` of the (independent) Euler errors.
+
+Implementations
+---------------
+:func:`run_reference` runs the stage-1 filters and the three angle filters with filterpy's
+``KalmanFilter`` one sample at a time (the reference). :func:`run_paper` is the fast path: the same
+recursions in two numba kernels with no per-sample Python code. The covariance recursion of a
+linear Kalman filter does not depend on the data, only on ``dt`` and on which measurements are
+present, so once the covariance has converged for a repeating pattern the gain is reused (steady
+state) and only the state recursion runs; whenever ``dt`` or the pattern changes the full
+recursion runs again. The two are tested equal (1e-9).
+
+Online form: :func:`run_paper_online` returns the complete filter state (stage-1 and stage-3
+states and covariances, the cached gains, the last sample time); handing it to the next call
+continues exactly (contract test).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numba as nb
+import numpy as np
+
+from ..conventions import STANDARD_GRAVITY
+from ..errors import FusionError
+from ..records import Orientation
+from ._common import orientation_from_quat, split_dt
+from .base import FilterSpec, FusionInputs, register
+from .ecompass import tilt_angles
+
+NAME = "omotion"
+
+
+@dataclass(frozen=True)
+class PaperParams:
+    """Parameters of the paper's method (defaults in ``configs/fusion/omotion.toml``).
+
+    Attributes
+    ----------
+    acc_noise_mps2 : white-noise std of one accelerometer sample (stage 1 R), m/s².
+    acc_process_mps2_sqrt_s : random-walk density of the true specific force (stage 1 Q), m/s²/√s.
+    gyr_noise_rad_s : white-noise std of one gyroscope sample (stage 1 R), rad/s.
+    gyr_process_rad_s_sqrt_s : random-walk density of the true angular rate (stage 1 Q), rad/s/√s.
+    tilt_noise_deg : std of the roll/pitch measurement of eq. 5, degrees.
+    yaw_noise_deg : std of the yaw measurement of eq. 5, degrees.
+    rate_noise_rad_s : std of the (filtered) gyroscope rate as a measurement, rad/s.
+    rate_walk_rad_s_sqrt_s : random-walk density of the angle rate (angular acceleration), rad/s/√s.
+    bias_walk_rad_s_sqrt_s : random-walk density of the gyroscope bias, rad/s/√s.
+    initial_angle_sigma_deg : initial std of each angle (initialised from the first measurement), deg.
+    initial_rate_sigma_rad_s : initial std of each rate (initialised from the first gyro sample), rad/s.
+    initial_bias_sigma_rad_s : initial std of the gyroscope bias (initialised to 0), rad/s.
+    singular_pitch_deg : |pitch| above which roll and yaw coast (no measurements), degrees.
+    acc_rejection_mps2 : | |a| − g | above which the tilt angles are not used, m/s² (inf: never).
+    mag_rejection_pct : field-norm deviation above which yaw is not used, % of the reference (inf: never).
+    """
+
+    acc_noise_mps2: float = 0.05
+    acc_process_mps2_sqrt_s: float = 0.3
+    gyr_noise_rad_s: float = 0.01
+    gyr_process_rad_s_sqrt_s: float = 0.2
+    tilt_noise_deg: float = 1.0
+    yaw_noise_deg: float = 2.0
+    rate_noise_rad_s: float = 0.005
+    rate_walk_rad_s_sqrt_s: float = 10.0
+    bias_walk_rad_s_sqrt_s: float = 5e-4
+    initial_angle_sigma_deg: float = 5.0
+    initial_rate_sigma_rad_s: float = 0.5
+    initial_bias_sigma_rad_s: float = 0.02
+    singular_pitch_deg: float = 80.0
+    acc_rejection_mps2: float = 2.0
+    mag_rejection_pct: float = 20.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, int | float) or isinstance(v, bool) or not v > 0:
+                raise FusionError("parameter must be a positive number", where=f"{NAME}.{f.name}",
+                                  expected="> 0", found=repr(v))
+        if not 0 < self.singular_pitch_deg < 90:
+            raise FusionError("parameter out of range", where=f"{NAME}.singular_pitch_deg",
+                              expected="0 < value < 90", found=repr(self.singular_pitch_deg))
+
+
+# ------------------------------------------------------------------------------------------------
+# numba kernels (also used, one sample at a time, by the filterpy reference for the shared logic)
+# ------------------------------------------------------------------------------------------------
+
+
+@nb.njit(cache=True)
+def _wrap(a):
+    # [-π, π); floor form (numba's float % follows Python semantics and is slower)
+    return a - 2.0 * np.pi * np.floor((a + np.pi) / (2.0 * np.pi))
+
+
+@nb.njit(cache=True)
+def _prefilter_kernel(z, dt, r, q2, x, p, init):  # pragma: no cover - compiled
+    """Scalar random-walk Kalman filters on the columns of z (N, m); x (m,), p (1,) updated in place."""
+    n, m = z.shape
+    xf = np.empty((n, m))
+    innov = np.empty((n, m))
+    pv = np.empty(n)
+    for k in range(n):
+        if k == 0 and init:
+            for j in range(m):
+                x[j] = z[0, j]
+                innov[0, j] = 0.0
+            p[0] = r
+        else:
+            pp = p[0] + q2 * dt[k]
+            kg = pp / (pp + r)
+            for j in range(m):
+                y = z[k, j] - x[j]
+                innov[k, j] = y
+                x[j] = x[j] + kg * y
+            p[0] = (1.0 - kg) * pp * (1.0 - kg) + kg * r * kg
+        for j in range(m):
+            xf[k, j] = x[j]
+        pv[k] = p[0]
+    return xf, innov, pv
+
+
+@nb.njit(cache=True)
+def choose_representation(roll_m, pitch_m, yaw_m, roll_p, pitch_p, yaw_p):
+    """Measured angles in the representation nearest the prediction, unwrapped against it.
+
+    ``(φ, θ, ψ)`` and ``(φ+π, π−θ, ψ+π)`` are one orientation; the one closer in roll and pitch to
+    the predicted ``(φ̂, θ̂)`` is chosen, then each angle is unwrapped to within π of its prediction.
+    ``yaw_m`` may be NaN (no magnetometer sample).
+    """
+    da = abs(_wrap(roll_m - roll_p)) + abs(_wrap(pitch_m - pitch_p))
+    db = abs(_wrap(roll_m + np.pi - roll_p)) + abs(_wrap(np.pi - pitch_m - pitch_p))
+    if db < da:
+        roll_m = roll_m + np.pi
+        pitch_m = np.pi - pitch_m
+        yaw_m = yaw_m + np.pi
+    return (roll_p + _wrap(roll_m - roll_p), pitch_p + _wrap(pitch_m - pitch_p),
+            yaw_p + _wrap(yaw_m - yaw_p))
+
+
+@nb.njit(cache=True)
+def euler_rates(roll, pitch, wx, wy, wz):
+    """Euler-angle rates (roll', pitch', yaw') of body rates at (roll, pitch); z-y'-x''."""
+    sr, cr = np.sin(roll), np.cos(roll)
+    cp = np.cos(pitch)
+    tp = np.sin(pitch) / cp
+    return (wx + sr * tp * wy + cr * tp * wz, cr * wy - sr * wz, (sr * wy + cr * wz) / cp)
+
+
+@nb.njit(cache=True)
+def process_noise(dt, qa, qb, out):
+    """Q (3, 3) of the paper's model in its sign convention x = [α, −ω, −b]."""
+    out[:, :] = 0.0
+    out[0, 0] = qa * dt * dt * dt / 3.0
+    out[0, 1] = -qa * dt * dt / 2.0
+    out[1, 0] = out[0, 1]
+    out[1, 1] = qa * dt
+    out[2, 2] = qb * dt
+
+
+@nb.njit(cache=True)
+def _kf_full_step(x, P, dt, Q, za, zr, ma, mr, ra, rr, K, Pprev):  # pragma: no cover - compiled
+    """Predict and update one angle filter (explicit, as filterpy does); K (3, 2) receives the gain."""
+    # predict: x = A x ; P = A P A' + Q, A = [1 -dt 0; 0 1 0; 0 0 1]
+    x[0] = x[0] - dt * x[1]
+    AP = np.empty((3, 3))
+    for j in range(3):
+        AP[0, j] = P[0, j] - dt * P[1, j]
+        AP[1, j] = P[1, j]
+        AP[2, j] = P[2, j]
+    for i in range(3):
+        P[i, 0] = AP[i, 0] - dt * AP[i, 1] + Q[i, 0]
+        P[i, 1] = AP[i, 1] + Q[i, 1]
+        P[i, 2] = AP[i, 2] + Q[i, 2]
+    for i in range(3):
+        for j in range(3):
+            Pprev[i, j] = P[i, j]
+    K[:, :] = 0.0
+    m = int(ma) + int(mr)
+    if m == 0:
+        return
+    H = np.zeros((m, 3))
+    R = np.zeros((m, m))
+    z = np.empty(m)
+    r = 0
+    if ma:
+        H[r, 0] = 1.0
+        R[r, r] = ra
+        z[r] = za
+        r += 1
+    if mr:
+        H[r, 1] = 1.0
+        H[r, 2] = 1.0
+        R[r, r] = rr
+        z[r] = zr
+    PHT = P @ H.T
+    S = H @ PHT + R
+    if m == 1:
+        SI = np.empty((1, 1))
+        SI[0, 0] = 1.0 / S[0, 0]
+    else:
+        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+        SI = np.empty((2, 2))
+        SI[0, 0] = S[1, 1] / det
+        SI[1, 1] = S[0, 0] / det
+        SI[0, 1] = -S[0, 1] / det
+        SI[1, 0] = -S[1, 0] / det
+    Km = PHT @ SI
+    y = z - H @ x
+    dx = Km @ y
+    for i in range(3):
+        x[i] += dx[i]
+    IKH = np.eye(3) - Km @ H
+    Pn = IKH @ P @ IKH.T + Km @ R @ Km.T
+    for i in range(3):
+        for j in range(3):
+            P[i, j] = Pn[i, j]
+    r = 0
+    if ma:
+        for i in range(3):
+            K[i, 0] = Km[i, r]
+        r += 1
+    if mr:
+        for i in range(3):
+            K[i, 1] = Km[i, r]
+
+
+@nb.njit(cache=True)
+def measurement_masks(pitch_p, acc_ok, yaw_ok, cos_lim):
+    """(angle, rate) presence for roll, pitch, yaw given the predicted pitch and the data masks."""
+    sing = abs(np.cos(pitch_p)) < cos_lim
+    return (acc_ok and not sing, not sing, acc_ok, True, yaw_ok and not sing, not sing, sing)
+
+
+@nb.njit(cache=True)
+def _angle_kernel(roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr, dt, ra, rr, qa, qb, cos_lim,
+                  init_sig, X, P, Kc, Pc, meta):  # pragma: no cover - compiled
+    """The three angle filters over all samples; X (3, 3), P (3, 3, 3), Kc (3, 3, 2), Pc (3, 3, 3),
+    meta (3, 4) = [converged, last dt, last mask code, initialised] per angle, updated in place."""
+    n = len(dt)
+    out_x = np.empty((n, 3, 3))
+    out_var = np.empty((n, 3))
+    innov = np.full((n, 3), np.nan)
+    sing_f = np.zeros(n, dtype=np.bool_)
+    Q = np.empty((3, 3))
+    Kt = np.empty((3, 2))
+    Pp = np.empty((3, 3))
+    Pold = np.empty((3, 3))
+    for k in range(n):
+        if meta[0, 3] == 0.0:
+            # initialise from the first sample: angles measured, rates from the gyro, bias 0
+            r0, p0, y0 = roll_m[k], pitch_m[k], yaw_m[k]
+            w = euler_rates(r0, p0, gyr[k, 0], gyr[k, 1], gyr[k, 2])
+            zs = (r0, p0, y0)
+            for a in range(3):
+                X[a, 0] = zs[a]
+                X[a, 1] = -w[a]
+                X[a, 2] = 0.0
+                P[a, :, :] = 0.0
+                P[a, 0, 0] = init_sig[0] ** 2
+                P[a, 1, 1] = init_sig[1] ** 2
+                P[a, 2, 2] = init_sig[2] ** 2
+                meta[a, 0] = 0.0
+                meta[a, 1] = -1.0
+                meta[a, 2] = -1.0
+                meta[a, 3] = 1.0
+            if not np.isfinite(y0):
+                X[2, 0] = 0.0
+                P[2, 0, 0] = np.pi ** 2
+            sing_f[k] = abs(np.cos(p0)) < cos_lim
+        else:
+            dtk = dt[k]
+            # predicted angles for the representation choice and the rate mapping
+            rp = X[0, 0] - dtk * X[0, 1]
+            pp = X[1, 0] - dtk * X[1, 1]
+            yp = X[2, 0] - dtk * X[2, 1]
+            yaw_ok = mag_ok[k] and np.isfinite(yaw_m[k])
+            zr_, zp_, zy_ = choose_representation(roll_m[k], pitch_m[k], yaw_m[k] if yaw_ok else 0.0,
+                                                  rp, pp, yp)
+            w = euler_rates(rp, pp, gyr[k, 0], gyr[k, 1], gyr[k, 2])
+            mk = measurement_masks(pp, acc_ok[k], yaw_ok, cos_lim)
+            sing_f[k] = mk[6]
+            zs = (zr_, zp_, zy_)
+            for a in range(3):
+                ma = mk[2 * a]
+                mr = mk[2 * a + 1]
+                code = float(int(ma) + 2 * int(mr))
+                za = zs[a]
+                zr = -w[a]
+                if ma:
+                    innov[k, a] = za - (X[a, 0] - dtk * X[a, 1])
+                if meta[a, 0] == 1.0 and meta[a, 1] == dtk and meta[a, 2] == code:
+                    # steady state for this dt and pattern: reuse the gain, P stays
+                    x0 = X[a, 0] - dtk * X[a, 1]
+                    x1 = X[a, 1]
+                    x2 = X[a, 2]
+                    ya = za - x0 if ma else 0.0
+                    yr = zr - (x1 + x2) if mr else 0.0
+                    X[a, 0] = x0 + Kc[a, 0, 0] * ya + Kc[a, 0, 1] * yr
+                    X[a, 1] = x1 + Kc[a, 1, 0] * ya + Kc[a, 1, 1] * yr
+                    X[a, 2] = x2 + Kc[a, 2, 0] * ya + Kc[a, 2, 1] * yr
+                else:
+                    for i in range(3):
+                        for j in range(3):
+                            Pold[i, j] = P[a, i, j]
+                    process_noise(dtk, qa, qb, Q)
+                    xa = X[a]
+                    Pa = P[a]
+                    _kf_full_step(xa, Pa, dtk, Q, za, zr, ma, mr, ra[a], rr[a], Kt, Pp)
+                    same = meta[a, 1] == dtk and meta[a, 2] == code
+                    conv = False
+                    if same:
+                        scale = 0.0
+                        diff = 0.0
+                        for i in range(3):
+                            for j in range(3):
+                                scale = max(scale, abs(Pa[i, j]))
+                                diff = max(diff, abs(Pa[i, j] - Pold[i, j]))
+                        conv = diff <= 1e-15 * scale
+                    meta[a, 0] = 1.0 if conv else 0.0
+                    meta[a, 1] = dtk
+                    meta[a, 2] = code
+                    for i in range(3):
+                        Kc[a, i, 0] = Kt[i, 0]
+                        Kc[a, i, 1] = Kt[i, 1]
+        for a in range(3):
+            for i in range(3):
+                out_x[k, a, i] = X[a, i]
+            out_var[k, a] = P[a, 0, 0]
+    return out_x, out_var, innov, sing_f
+
+
+# ------------------------------------------------------------------------------------------------
+# shared preparation and output assembly
+# ------------------------------------------------------------------------------------------------
+
+
+def _mag_reference_ut(inputs: FusionInputs) -> float | None:
+    if inputs.mag is None:
+        return None
+    if inputs.mag_field_ut:
+        return float(inputs.mag_field_ut)
+    norms = np.linalg.norm(inputs.mag, axis=1)
+    norms = norms[np.isfinite(norms)]
+    return float(np.median(norms)) if len(norms) else None
+
+
+def _has_heading(inputs: FusionInputs, state: dict | None) -> bool:
+    if state is not None:
+        return bool(state["heading"])
+    return inputs.mag is not None and bool(np.isfinite(inputs.mag).all(axis=1).any())
+
+
+def _measured(inputs: FusionInputs, acc_f: np.ndarray, params: PaperParams, mag_ref: float | None,
+              heading: bool):
+    """Measured angles (eq. 5 on the filtered acc) and the data masks."""
+    roll_m, pitch_m, _ = tilt_angles(acc_f, None)
+    n = len(acc_f)
+    acc_ok = np.abs(np.linalg.norm(inputs.acc, axis=1) - STANDARD_GRAVITY) <= params.acc_rejection_mps2
+    if heading and inputs.mag is not None:
+        _, _, yaw_m = tilt_angles(acc_f, inputs.mag)
+        finite = np.isfinite(inputs.mag).all(axis=1)
+        if mag_ref:
+            dev = np.abs(np.linalg.norm(inputs.mag, axis=1) - mag_ref) / mag_ref * 100.0
+            mag_ok = finite & (dev <= params.mag_rejection_pct)
+        else:
+            mag_ok = finite
+        disturbed = finite & ~mag_ok
+    else:
+        yaw_m = np.full(n, np.nan)
+        mag_ok = np.zeros(n, dtype=bool)
+        disturbed = np.zeros(n, dtype=bool)
+    return roll_m, pitch_m, yaw_m, acc_ok, mag_ok, disturbed
+
+
+def _noise(params: PaperParams, heading: bool):
+    ra = np.deg2rad([params.tilt_noise_deg, params.tilt_noise_deg, params.yaw_noise_deg]) ** 2
+    rr = np.full(3, params.rate_noise_rad_s**2)
+    init_sig = np.array([np.deg2rad(params.initial_angle_sigma_deg), params.initial_rate_sigma_rad_s,
+                         params.initial_bias_sigma_rad_s])
+    return ra, rr, init_sig
+
+
+def _new_state(heading: bool, mag_ref: float | None) -> dict:
+    return {"acc_x": np.zeros(3), "acc_p": np.zeros(1), "gyr_x": np.zeros(3), "gyr_p": np.zeros(1),
+            "X": np.zeros((3, 3)), "P": np.zeros((3, 3, 3)), "Kc": np.zeros((3, 3, 2)),
+            "Pc": np.zeros((3, 3, 3)), "meta": np.zeros((3, 4)), "last_time_ns": None,
+            "heading": heading, "mag_ref": mag_ref}
+
+
+def _copy_state(state: dict) -> dict:
+    return {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in state.items()}
+
+
+def _body_bias(roll, pitch, b_euler):
+    """Body-frame gyro bias (N, 3) from Euler-rate biases, ``b_body = E⁻¹·b_euler``."""
+    sr, cr, sp, cp = np.sin(roll), np.cos(roll), np.sin(pitch), np.cos(pitch)
+    br, bp, by = b_euler[:, 0], b_euler[:, 1], b_euler[:, 2]
+    return np.stack([br - sp * by, cr * bp + sr * cp * by, -sr * bp + cr * cp * by], axis=1)
+
+
+@nb.njit(cache=True)
+def _output_kernel(out_x, var):  # pragma: no cover - compiled
+    """Quaternion (w ≥ 0), canonical Euler (rad), earth covariance and body bias of the states."""
+    n = out_x.shape[0]
+    q = np.empty((n, 4))
+    eul = np.empty((n, 3))
+    cov = np.empty((n, 3, 3))
+    bias = np.empty((n, 3))
+    for k in range(n):
+        r, p, y = out_x[k, 0, 0], out_x[k, 1, 0], out_x[k, 2, 0]
+        cr, sr = np.cos(0.5 * r), np.sin(0.5 * r)
+        cp, sp = np.cos(0.5 * p), np.sin(0.5 * p)
+        cy, sy = np.cos(0.5 * y), np.sin(0.5 * y)
+        w = cy * cp * cr + sy * sp * sr
+        qx = cy * cp * sr - sy * sp * cr
+        qy = cy * sp * cr + sy * cp * sr
+        qz = sy * cp * cr - cy * sp * sr
+        sgn = -1.0 if w < 0 else 1.0
+        q[k, 0], q[k, 1], q[k, 2], q[k, 3] = sgn * w, sgn * qx, sgn * qy, sgn * qz
+        # full-angle sines/cosines from the half angles
+        sR, cR = 2 * sr * cr, cr * cr - sr * sr
+        sP, cP = 2 * sp * cp, cp * cp - sp * sp
+        sY, cY = 2 * sy * cy, cy * cy - sy * sy
+        # canonical Euler: pitch in [-π/2, π/2] (the other representation when cos(pitch) < 0)
+        if cP < 0:
+            eul[k, 0] = _wrap(r + np.pi)
+            eul[k, 1] = _wrap(np.pi - p)
+            eul[k, 2] = _wrap(y + np.pi)
+        else:
+            eul[k, 0] = _wrap(r)
+            eul[k, 1] = _wrap(p)
+            eul[k, 2] = _wrap(y)
+        # earth-frame covariance J diag(var) J', J = [Rz Ry ex, Rz ey, ez]
+        j00, j10, j20 = cY * cP, sY * cP, -sP
+        j01, j11 = -sY, cY
+        v0, v1, v2 = var[k, 0], var[k, 1], var[k, 2]
+        cov[k, 0, 0] = j00 * j00 * v0 + j01 * j01 * v1
+        cov[k, 0, 1] = j00 * j10 * v0 + j01 * j11 * v1
+        cov[k, 0, 2] = j00 * j20 * v0
+        cov[k, 1, 1] = j10 * j10 * v0 + j11 * j11 * v1
+        cov[k, 1, 2] = j10 * j20 * v0
+        cov[k, 2, 2] = j20 * j20 * v0 + v2
+        cov[k, 1, 0] = cov[k, 0, 1]
+        cov[k, 2, 0] = cov[k, 0, 2]
+        cov[k, 2, 1] = cov[k, 1, 2]
+        # body bias b = E^-1 b_euler
+        br, bp, by = -out_x[k, 0, 2], -out_x[k, 1, 2], -out_x[k, 2, 2]
+        bias[k, 0] = br - sP * by
+        bias[k, 1] = cR * bp + sR * cP * by
+        bias[k, 2] = -sR * bp + cR * cP * by
+    return q, eul, cov, bias
+
+
+def _assemble(inputs, params, heading, out_x, out_var, innov, sing, acc_f, acc_in, acc_pv, gyr_f,
+              gyr_in, gyr_pv, acc_ok, disturbed) -> Orientation:
+    var = out_var.copy()
+    if not heading:
+        var[:, 2] = np.nan
+    sigma_deg = np.rad2deg(np.sqrt(var))
+    q, eul, cov, bias = _output_kernel(out_x, var)
+    b_euler = -out_x[:, :, 2]
+    diagnostics = {
+        "acc_filtered_mps2": acc_f, "acc_innovation_mps2": acc_in, "acc_error_var_mps2_2": acc_pv,
+        "gyr_filtered_rad_s": gyr_f, "gyr_innovation_rad_s": gyr_in, "gyr_error_var_rad2_s2": gyr_pv,
+        "angle_innovation_rad": innov, "euler_rate_rad_s": -out_x[:, :, 1], "euler_bias_rad_s": b_euler,
+    }
+    flags = {"acc_rejected": ~acc_ok, "mag_disturbed": disturbed, "singular_zone": sing}
+    return orientation_from_quat(NAME, inputs, q, heading_available=heading, sigma_deg=sigma_deg,
+                                 cov_rad2=cov, gyro_bias_rad_s=bias, flags=flags,
+                                 diagnostics=diagnostics, params=params, euler_rad=eul)
+
+
+def run_paper_online(inputs: FusionInputs, params: PaperParams,
+                     state: dict | None = None) -> tuple[Orientation, dict]:
+    """Fast path (numba) of the paper's method; returns the result and the state to continue with."""
+    heading = _has_heading(inputs, state)
+    mag_ref = state["mag_ref"] if state is not None else _mag_reference_ut(inputs)
+    st = _copy_state(state) if state is not None else _new_state(heading, mag_ref)
+    init = state is None
+    dt = split_dt(inputs, st["last_time_ns"])
+    acc_f, acc_in, acc_pv = _prefilter_kernel(np.ascontiguousarray(inputs.acc, dtype=float), dt,
+                                              params.acc_noise_mps2**2, params.acc_process_mps2_sqrt_s**2,
+                                              st["acc_x"], st["acc_p"], init)
+    gyr_f, gyr_in, gyr_pv = _prefilter_kernel(np.ascontiguousarray(inputs.gyr, dtype=float), dt,
+                                              params.gyr_noise_rad_s**2, params.gyr_process_rad_s_sqrt_s**2,
+                                              st["gyr_x"], st["gyr_p"], init)
+    roll_m, pitch_m, yaw_m, acc_ok, mag_ok, disturbed = _measured(inputs, acc_f, params, mag_ref, heading)
+    ra, rr, init_sig = _noise(params, heading)
+    cos_lim = float(np.cos(np.deg2rad(params.singular_pitch_deg)))
+    out_x, out_var, innov, sing = _angle_kernel(
+        roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr_f, dt, ra, rr, params.rate_walk_rad_s_sqrt_s**2,
+        params.bias_walk_rad_s_sqrt_s**2, cos_lim, init_sig, st["X"], st["P"], st["Kc"], st["Pc"],
+        st["meta"])
+    if len(inputs.time_ns):
+        st["last_time_ns"] = int(inputs.time_ns[-1])
+    o = _assemble(inputs, params, heading, out_x, out_var, innov, sing, acc_f, acc_in, acc_pv, gyr_f,
+                  gyr_in, gyr_pv, acc_ok, disturbed)
+    return o, st
+
+
+def run_paper(inputs: FusionInputs, params: PaperParams) -> Orientation:
+    """The paper's method over a whole recording (fast path)."""
+    return run_paper_online(inputs, params, None)[0]
+
+
+# ------------------------------------------------------------------------------------------------
+# the reference: filterpy KalmanFilter, one sample at a time
+# ------------------------------------------------------------------------------------------------
+
+
+def run_reference(inputs: FusionInputs, params: PaperParams) -> Orientation:
+    """The same method with filterpy's ``KalmanFilter`` per sample (slow; the fast path's reference)."""
+    from filterpy.kalman import KalmanFilter
+
+    heading = _has_heading(inputs, None)
+    mag_ref = _mag_reference_ut(inputs)
+    dt = np.asarray(inputs.dt_s, dtype=float)
+    n = len(dt)
+
+    def prefilter(z, r, q2):
+        kfs = []
+        for j in range(3):
+            kf = KalmanFilter(dim_x=1, dim_z=1)
+            kf.x = np.array([[z[0, j]]])
+            kf.P = np.array([[r]])
+            kf.H = np.array([[1.0]])
+            kf.F = np.array([[1.0]])
+            kf.R = np.array([[r]])
+            kfs.append(kf)
+        xf = np.empty((n, 3))
+        inn = np.zeros((n, 3))
+        pv = np.empty(n)
+        xf[0] = z[0]
+        pv[0] = r
+        for k in range(1, n):
+            for j, kf in enumerate(kfs):
+                kf.predict(Q=np.array([[q2 * dt[k]]]))
+                kf.update(np.array([[z[k, j]]]))
+                xf[k, j] = kf.x[0, 0]
+                inn[k, j] = kf.y[0, 0]
+            pv[k] = kfs[0].P[0, 0]
+        return xf, inn, pv
+
+    acc_f, acc_in, acc_pv = prefilter(inputs.acc, params.acc_noise_mps2**2, params.acc_process_mps2_sqrt_s**2)
+    gyr_f, gyr_in, gyr_pv = prefilter(inputs.gyr, params.gyr_noise_rad_s**2,
+                                      params.gyr_process_rad_s_sqrt_s**2)
+    roll_m, pitch_m, yaw_m, acc_ok, mag_ok, disturbed = _measured(inputs, acc_f, params, mag_ref, heading)
+    ra, rr, init_sig = _noise(params, heading)
+    cos_lim = float(np.cos(np.deg2rad(params.singular_pitch_deg)))
+    qa, qb = params.rate_walk_rad_s_sqrt_s**2, params.bias_walk_rad_s_sqrt_s**2
+
+    kfs = [KalmanFilter(dim_x=3, dim_z=2) for _ in range(3)]
+    w0 = euler_rates(roll_m[0], pitch_m[0], *gyr_f[0])
+    z0 = (roll_m[0], pitch_m[0], yaw_m[0])
+    for a, kf in enumerate(kfs):
+        kf.x = np.array([[z0[a]], [-w0[a]], [0.0]])
+        kf.P = np.diag(init_sig**2)
+    if not np.isfinite(yaw_m[0]):
+        kfs[2].x[0, 0] = 0.0
+        kfs[2].P[0, 0] = np.pi**2
+    out_x = np.empty((n, 3, 3))
+    out_var = np.empty((n, 3))
+    innov = np.full((n, 3), np.nan)
+    sing = np.zeros(n, dtype=bool)
+    sing[0] = abs(np.cos(pitch_m[0])) < cos_lim
+    Q = np.empty((3, 3))
+    for a, kf in enumerate(kfs):
+        out_x[0, a] = kf.x[:, 0]
+        out_var[0, a] = kf.P[0, 0]
+    for k in range(1, n):
+        F = np.array([[1.0, -dt[k], 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+        process_noise(dt[k], qa, qb, Q)
+        for kf in kfs:
+            kf.predict(F=F, Q=Q)
+        rp, pp, yp = (kf.x[0, 0] for kf in kfs)
+        yaw_ok = bool(mag_ok[k] and np.isfinite(yaw_m[k]))
+        zs = choose_representation(roll_m[k], pitch_m[k], yaw_m[k] if yaw_ok else 0.0, rp, pp, yp)
+        w = euler_rates(rp, pp, *gyr_f[k])
+        mk = measurement_masks(pp, bool(acc_ok[k]), yaw_ok, cos_lim)
+        sing[k] = mk[6]
+        for a, kf in enumerate(kfs):
+            ma, mr = mk[2 * a], mk[2 * a + 1]
+            rows, zz, rd = [], [], []
+            if ma:
+                rows.append([1.0, 0.0, 0.0])
+                zz.append(zs[a])
+                rd.append(ra[a])
+                innov[k, a] = zs[a] - kf.x[0, 0]
+            if mr:
+                rows.append([0.0, 1.0, 1.0])
+                zz.append(-w[a])
+                rd.append(rr[a])
+            if rows:
+                kf.dim_z = len(rows)  # filterpy checks z against dim_z: partial measurement vectors
+                kf.update(np.array(zz)[:, None], R=np.diag(rd), H=np.array(rows))
+            out_x[k, a] = kf.x[:, 0]
+            out_var[k, a] = kf.P[0, 0]
+    return _assemble(inputs, params, heading, out_x, out_var, innov, sing, acc_f, acc_in, acc_pv, gyr_f,
+                     gyr_in, gyr_pv, acc_ok, disturbed)
+
+
+SPEC = register(FilterSpec(name=NAME, run=run_paper, params_type=PaperParams,
+                           description="the paper's method: noise filtering, tilt compensation (eq. 5), "
+                                       "per-angle Kalman stage A=[1 -dt 0;0 1 0;0 0 1], C=[1 0 0;0 1 1]",
+                           run_online=run_paper_online))

@@ -1,0 +1,457 @@
+"""Offline optimal orientation: an error-state quaternion Kalman filter and its RTS smoother.
+
+``smoother`` runs the filter forward over the whole recording and then a Rauch–Tung–Striebel pass
+backward, so every estimate uses the past and the future; ``ekf`` is the forward pass alone.
+
+Model (all choices documented here, parameters in :class:`SmootherParams`)
+---------------------------------------------------------------------------
+* Nominal state: quaternion ``q`` (wxyz, sensor → ENU) and gyro bias ``b`` (rad/s, sensor frame).
+  Error state ``x = [δθ, δb]`` (6): ``δθ`` a small rotation in the **earth** frame,
+  ``q_true = exp(δθ) ⊗ q``, ``b_true = b + δb``. With the earth-frame error the attitude block of
+  the transition is the identity: ``F = [[I, -R dt], [0, I]]`` (``R`` the rotation matrix of ``q``).
+* Propagation with the bias-corrected gyro, ``q ← q ⊗ exp((ω - b) dt)``. Process noise per step:
+  angle ``(n_g² + k_ω² |ω|²) dt`` on each axis (gyro noise density ``n_g``, plus a rate-proportional
+  term ``k_ω`` for scale-factor and misalignment errors, which the white-noise model does not cover
+  in fast rotation), bias random walk ``n_b² dt``.
+* Accelerometer: the earth-frame direction of the specific force, ``R a/|a| ≈ e_z + e_z × δθ``,
+  observes ``δθ_x, δθ_y`` only (two scalar updates). Its noise is the sensor noise at rest and, in
+  motion, sensor noise plus the linear acceleration (σ ``acc_motion_ms2``) treated as coloured noise
+  of correlation time ``acc_motion_corr_s``: a white-noise filter fed correlated errors at every
+  sample would count them as independent, so the per-sample variance is multiplied by ``2τ/dt``
+  (the number of samples per correlation time, the equivalent-information rule). The variance
+  grows with ``(|a| - g)²`` and the update is skipped (``acc_rejected``) beyond ``acc_reject_ms2``
+  (tapping, impacts). ``g`` is the median ``|a|`` at rest in the recording itself.
+* Magnetometer: heading only. The field is rotated to the earth frame with the current estimate,
+  and the angle of its horizontal part against north, ``atan2(m_E, m_N)``, observes ``δθ_z``
+  alone, so the magnetometer cannot tilt the inclination. Noise: ``mag_noise_ut`` over the
+  horizontal field strength (rad), coloured with ``mag_corr_s`` as for the acc. A sample is
+  *disturbed* (``mag_disturbed``, update skipped) when its norm or dip differs from the session's
+  reference by more than ``mag_norm_tol_ut`` / ``mag_dip_tol_deg``; inside the tolerance its
+  variance is inflated smoothly. The reference is ``FusionInputs.mag_field_ut / mag_dip_deg``
+  when a calibration gives them, otherwise the median norm and median dip (from acc and mag,
+  which needs no orientation) over the detected rest samples (all samples if there are none).
+* Rest: a centred window (``rest_window_s``) with low gyro and acc spread and low rotation rate.
+  At rest the acc noise is the sensor noise alone and a zero-rate update ``ω_meas = b + n``
+  tightens the bias.
+* Smoother: standard error-state RTS. The forward pass stores the filtered nominal state and
+  covariance; the backward pass recomputes the prediction ``(q_{k+1|k}, P_{k+1|k})``, forms
+  ``C = P_{k|k} Fᵀ P_{k+1|k}⁻¹`` (Cholesky), takes the smoothed error at ``k+1`` relative to the
+  prediction ``e = [log(q_{k+1|N} ⊗ q_{k+1|k}⁻¹), b_{k+1|N} - b_{k+1|k}]``, and sets
+  ``q_{k|N} = exp((C e)_θ) ⊗ q_{k|k}``, ``P_{k|N} = P_{k|k} + C (P_{k+1|N} - P_{k+1|k}) Cᵀ``.
+* Outputs: ``cov_rad2`` the attitude block of the (smoothed) covariance, earth frame, rad²;
+  ``sigma_deg`` roll/pitch/yaw 1σ from ``J cov Jᵀ`` with ``J`` the Jacobian of the z-y'-x''
+  angles with respect to an earth-frame small rotation (exact to first order; it diverges at
+  |pitch| → 90°, where Euler angles are not meaningful). Flags ``mag_disturbed``,
+  ``acc_rejected``, ``rest``; diagnostics the acc and mag innovations and the dip deviation.
+* Initialisation: tilt from the mean acc of the first ``init_window_s``, heading from the mean
+  mag (TRIAD); bias zero; covariance ``init_angle_sigma_deg``, ``gyr_bias_init_rad_s``. The
+  smoother corrects the start from later data.
+* Without a magnetometer the filter is 6-D: yaw is not observable, ``euler_deg[:, 2]`` is NaN and
+  ``heading_available`` False (the quaternion still carries an arbitrary heading, 0 at the start).
+
+The hot loops are numba kernels in :mod:`omotion.fusion._smoother_kernels` (``cache=True``); the
+same algorithm written sample by sample in numpy is :mod:`omotion.fusion.reference_ekf`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..conventions import DEG, STANDARD_GRAVITY, quat_from_euler, quat_to_euler, xyzw_to_wxyz
+from ..errors import FusionError
+from ..records import Orientation
+from . import _smoother_kernels as K
+from .base import FilterSpec, FusionInputs, register
+
+__all__ = ["SmootherParams", "run_smoother", "forward_filter", "prepare", "euler_sigma_deg"]
+
+
+@dataclass(frozen=True)
+class SmootherParams:
+    """Parameters of the error-state Kalman filter / RTS smoother (one set for every recording).
+
+    Attributes
+    ----------
+    gyr_noise_density_rad_s_sqrt_hz
+        Gyro white noise density, rad/s/√Hz (angle random walk).
+    gyr_rate_noise_sqrt_s
+        Extra angle random walk per unit rotation rate, √s (rad/√s per rad/s): scale-factor and
+        axis-misalignment errors during fast rotation.
+    gyr_bias_walk_rad_s_sqrt_s
+        Gyro bias random walk, rad/s/√s.
+    gyr_bias_init_rad_s
+        1σ of the initial bias, rad/s.
+    acc_noise_ms2
+        Accelerometer white noise, 1σ per sample, m/s² (what remains at rest).
+    acc_motion_ms2
+        1σ of the linear acceleration in motion, m/s².
+    acc_motion_corr_s
+        Correlation time of the linear acceleration, s.
+    acc_reject_ms2
+        ``||a| - g|`` above which the acc sample is not used (flag ``acc_rejected``), m/s².
+    acc_dev_scale_ms2
+        Scale of the smooth variance inflation ``1 + ((|a| - g)/scale)²``, m/s².
+    mag_noise_ut
+        1σ of the magnetometer error (noise and residual calibration error) per sample, µT.
+    mag_corr_s
+        Correlation time of the magnetometer error, s.
+    mag_norm_tol_ut
+        Field-norm deviation from the reference above which a sample is disturbed, µT.
+    mag_dip_tol_deg
+        Dip deviation from the reference above which a sample is disturbed, degrees.
+    mag_min_horizontal_ut
+        Horizontal field below which the heading update is skipped, µT.
+    rest_window_s
+        Length of the centred window of the rest detector, s.
+    rest_gyr_std_rad_s
+        Maximum norm of the per-axis gyro standard deviations in the window, rad/s.
+    rest_gyr_max_rad_s
+        Maximum norm of the window's mean rotation rate (bias included), rad/s.
+    rest_acc_std_ms2
+        Maximum norm of the per-axis acc standard deviations in the window, m/s².
+    init_window_s
+        Averaging window of the initial acc/mag, s.
+    init_angle_sigma_deg
+        1σ of the initial attitude error on each axis, degrees.
+    """
+
+    gyr_noise_density_rad_s_sqrt_hz: float = 1.0e-4
+    gyr_rate_noise_sqrt_s: float = 0.0
+    gyr_bias_walk_rad_s_sqrt_s: float = 3.0e-5
+    gyr_bias_init_rad_s: float = 0.02
+    acc_noise_ms2: float = 0.05
+    acc_motion_ms2: float = 0.5
+    acc_motion_corr_s: float = 0.5
+    acc_reject_ms2: float = 3.0
+    acc_dev_scale_ms2: float = 1.0
+    mag_noise_ut: float = 1.0
+    mag_corr_s: float = 1.0
+    mag_norm_tol_ut: float = 4.0
+    mag_dip_tol_deg: float = 5.0
+    mag_min_horizontal_ut: float = 2.0
+    rest_window_s: float = 0.5
+    rest_gyr_std_rad_s: float = 0.01
+    rest_gyr_max_rad_s: float = 0.05
+    rest_acc_std_ms2: float = 0.2
+    init_window_s: float = 0.1
+    init_angle_sigma_deg: float = 10.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
+                raise FusionError("invalid parameter", where=f"SmootherParams.{f.name}",
+                                  expected="a finite number", found=repr(v))
+            zero_ok = f.name in ("gyr_rate_noise_sqrt_s", "acc_motion_ms2", "gyr_bias_walk_rad_s_sqrt_s")
+            if v < 0 or (v == 0 and not zero_ok):
+                raise FusionError("invalid parameter", where=f"SmootherParams.{f.name}",
+                                  expected=">= 0" if zero_ok else "> 0", found=repr(v))
+
+
+# --------------------------------------------------------------------------------------------------
+# Preparation (vectorised numpy, shared by the fast kernel and the slow reference)
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """Everything the kernels need, derived once from the inputs and the parameters.
+
+    ``acc_var`` (N,) variance of the acc direction per sample, rad² (inf = rejected); ``rest`` (N,)
+    bool; ``mag`` (N, 3) µT with NaN rows where absent; ``prm`` the packed kernel parameters;
+    ``q0`` (4,), ``b0`` (3,), ``P0`` (6, 6) the initial state; ``gravity_ms2``, ``mag_norm_ut``,
+    ``mag_dip_deg`` the references used.
+    """
+
+    gyr: np.ndarray
+    acc: np.ndarray
+    mag: np.ndarray
+    dt: np.ndarray
+    acc_var: np.ndarray
+    rest: np.ndarray
+    prm: np.ndarray
+    q0: np.ndarray
+    b0: np.ndarray
+    P0: np.ndarray
+    has_mag: bool
+    gravity_ms2: float
+    mag_norm_ut: float
+    mag_dip_deg: float
+
+
+def _window_std(x: np.ndarray, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Centred moving mean and per-axis std of (N, 3) over ``w`` samples (edges use what exists)."""
+    n = len(x)
+    c1 = np.vstack([np.zeros((1, 3)), np.cumsum(x, axis=0)])
+    c2 = np.vstack([np.zeros((1, 3)), np.cumsum(x * x, axis=0)])
+    half = w // 2
+    lo = np.clip(np.arange(n) - half, 0, n)
+    hi = np.clip(np.arange(n) + half + 1, 0, n)
+    cnt = (hi - lo)[:, None].astype(float)
+    mean = (c1[hi] - c1[lo]) / cnt
+    var = np.maximum((c2[hi] - c2[lo]) / cnt - mean * mean, 0.0)
+    return mean, np.sqrt(var)
+
+
+def detect_rest(gyr: np.ndarray, acc: np.ndarray, sample_rate_hz: float, params: SmootherParams) -> np.ndarray:
+    """(N,) bool: samples at rest (centred window of ``params.rest_window_s``)."""
+    w = max(3, int(round(params.rest_window_s * sample_rate_hz)))
+    gm, gs = _window_std(gyr - np.median(gyr, axis=0), w)
+    _, as_ = _window_std(acc - np.median(acc, axis=0), w)
+    gm = gm + np.median(gyr, axis=0)
+    return ((np.linalg.norm(gs, axis=1) < params.rest_gyr_std_rad_s)
+            & (np.linalg.norm(gm, axis=1) < params.rest_gyr_max_rad_s)
+            & (np.linalg.norm(as_, axis=1) < params.rest_acc_std_ms2))
+
+
+def _triad(acc: np.ndarray, mag: np.ndarray | None) -> np.ndarray:
+    """Quaternion wxyz sensor → ENU from one acc (3,) and optionally one mag (3,) sample."""
+    from scipy.spatial.transform import Rotation
+
+    up = acc / np.linalg.norm(acc)
+    if mag is not None and np.all(np.isfinite(mag)):
+        east = np.cross(mag, up)
+        if np.linalg.norm(east) > 1e-6 * np.linalg.norm(mag):
+            east /= np.linalg.norm(east)
+            north = np.cross(up, east)
+            rot = np.vstack([east, north, up])  # rows: earth axes in sensor coordinates
+            return xyzw_to_wxyz(Rotation.from_matrix(rot).as_quat())
+    roll = math.atan2(up[1], up[2])
+    pitch = math.atan2(-up[0], math.hypot(up[1], up[2]))
+    return quat_from_euler(roll, pitch, 0.0)
+
+
+def _check_inputs(inputs: FusionInputs) -> int:
+    n = len(inputs.time_ns)
+    if n < 2:
+        raise FusionError("recording too short for the smoother", where="FusionInputs",
+                          expected="at least 2 samples", found=f"{n}")
+    for name in ("acc", "gyr") + (("mag",) if inputs.mag is not None else ()):
+        a = getattr(inputs, name)
+        if a.shape != (n, 3):
+            raise FusionError(f"wrong shape of {name}", where="FusionInputs", expected=f"({n}, 3)",
+                              found=f"{a.shape}")
+    for name in ("acc", "gyr"):
+        bad = ~np.isfinite(getattr(inputs, name)).all(axis=1)
+        if bad.any():
+            raise FusionError(f"non-finite {name} sample", where=f"sample {int(np.argmax(bad))}",
+                              expected="finite values", found=f"{int(bad.sum())} bad rows")
+    dt = np.asarray(inputs.dt_s, dtype=float)
+    if dt.shape != (n,) or not (np.isfinite(dt).all() and (dt > 0).all()):
+        raise FusionError("invalid sample periods dt_s", where="FusionInputs",
+                          expected=f"({n},) positive finite seconds", found=f"shape {dt.shape}")
+    return n
+
+
+def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
+    """Derive the kernel inputs (rest flags, acc variances, references, initial state)."""
+    n = _check_inputs(inputs)
+    fs = float(inputs.sample_rate_hz)
+    gyr = np.ascontiguousarray(inputs.gyr, dtype=float)
+    acc = np.ascontiguousarray(inputs.acc, dtype=float)
+    dt = np.ascontiguousarray(inputs.dt_s, dtype=float)
+    mag_in = inputs.mag
+    has_mag = mag_in is not None and bool(np.isfinite(mag_in).all(axis=1).any())
+    if has_mag:
+        mag = np.array(mag_in, dtype=float)
+        mag[~np.isfinite(mag).all(axis=1)] = np.nan
+    else:
+        mag = np.full((n, 3), np.nan)
+
+    rest = detect_rest(gyr, acc, fs, params)
+    an = np.linalg.norm(acc, axis=1)
+    g = float(np.median(an[rest])) if rest.sum() >= 10 else STANDARD_GRAVITY
+
+    # references of the field: calibration if given, else the recording's rest samples
+    mag_norm = mag_dip = float("nan")
+    if has_mag:
+        mn = np.linalg.norm(mag, axis=1)
+        valid = np.isfinite(mn) & (mn > 0)
+        use = valid & rest if (valid & rest).sum() >= 10 else valid
+        dip = np.degrees(np.arcsin(np.clip(-(acc * mag).sum(axis=1) / (an * mn), -1.0, 1.0)))
+        mag_norm = float(inputs.mag_field_ut) if inputs.mag_field_ut is not None else float(np.median(mn[use]))
+        mag_dip = float(inputs.mag_dip_deg) if inputs.mag_dip_deg is not None else float(np.median(dip[use]))
+
+    # acc direction variance per sample (rad²)
+    p = params
+    med_dt = float(np.median(dt))
+    colour_a = max(1.0, 2.0 * p.acc_motion_corr_s / med_dt)
+    dev = an - g
+    var_motion = (p.acc_noise_ms2**2 + p.acc_motion_ms2**2 * colour_a) * (1.0 + (dev / p.acc_dev_scale_ms2) ** 2)
+    var_rest = np.full(n, p.acc_noise_ms2**2)
+    acc_var = np.where(rest, var_rest, var_motion) / (g * g)
+    acc_var[np.abs(dev) > p.acc_reject_ms2] = np.inf
+    acc_var = np.ascontiguousarray(acc_var)
+
+    colour_m = max(1.0, 2.0 * p.mag_corr_s / med_dt)
+    prm = np.zeros(K.N_PARAMS)
+    prm[K.P_Q_ANGLE] = p.gyr_noise_density_rad_s_sqrt_hz**2
+    prm[K.P_Q_ANGLE_RATE] = p.gyr_rate_noise_sqrt_s**2
+    prm[K.P_Q_BIAS] = p.gyr_bias_walk_rad_s_sqrt_s**2
+    prm[K.P_ZR_VAR] = p.gyr_noise_density_rad_s_sqrt_hz**2 / med_dt
+    prm[K.P_MAG_VAR] = p.mag_noise_ut**2 * colour_m
+    prm[K.P_MAG_NORM_REF] = mag_norm if has_mag else 1.0
+    prm[K.P_MAG_DIP_REF] = mag_dip * DEG if has_mag else 0.0
+    prm[K.P_MAG_NORM_TOL] = p.mag_norm_tol_ut
+    prm[K.P_MAG_DIP_TOL] = p.mag_dip_tol_deg * DEG
+    prm[K.P_MAG_MIN_H] = p.mag_min_horizontal_ut
+
+    m0 = max(1, int(round(p.init_window_s * fs)))
+    a0 = acc[:m0].mean(axis=0)
+    mag0 = None
+    if has_mag:
+        mrows = mag[:m0][np.isfinite(mag[:m0]).all(axis=1)]
+        if len(mrows) == 0:
+            first = int(np.argmax(np.isfinite(mag).all(axis=1)))
+            mrows = mag[first:first + 1]
+        mag0 = mrows.mean(axis=0)
+    q0 = _triad(a0, mag0)
+    P0 = np.zeros((6, 6))
+    s0 = (p.init_angle_sigma_deg * DEG) ** 2
+    P0[0, 0] = P0[1, 1] = P0[2, 2] = s0
+    P0[3, 3] = P0[4, 4] = P0[5, 5] = p.gyr_bias_init_rad_s**2
+    return Prepared(gyr=gyr, acc=acc, mag=np.ascontiguousarray(mag), dt=dt, acc_var=acc_var,
+                    rest=np.ascontiguousarray(rest), prm=prm, q0=np.asarray(q0, dtype=float),
+                    b0=np.zeros(3), P0=P0, has_mag=has_mag, gravity_ms2=g, mag_norm_ut=mag_norm,
+                    mag_dip_deg=mag_dip)
+
+
+# --------------------------------------------------------------------------------------------------
+# Runs
+# --------------------------------------------------------------------------------------------------
+
+
+def _forward_arrays(pr: Prepared) -> dict[str, np.ndarray]:
+    n = len(pr.gyr)
+    q = np.empty((n, 4))
+    b = np.empty((n, 3))
+    P = np.empty((n, 36))
+    fl = np.zeros(n, dtype=np.int8)
+    diag = np.empty((n, 4))
+    gain = np.empty((n, 6, 6))
+    innov = np.empty((n, 6))
+    sinv = np.zeros((n, 6))
+    K.forward_kernel(pr.gyr, pr.acc, pr.mag, pr.dt, pr.acc_var, pr.rest, pr.q0, pr.b0, pr.P0, pr.prm,
+                     q, b, P, fl, diag, gain, innov, sinv)
+    return {"q": q, "b": b, "P": P, "flags": fl, "diag": diag, "gain": gain, "innov": innov, "sinv": sinv}
+
+
+def _backward_arrays(pr: Prepared, fw: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    n = len(pr.gyr)
+    qs = np.empty((n, 4))
+    bs = np.empty((n, 3))
+    cs = np.empty((n, 9))
+    K.backward_kernel(pr.gyr, pr.dt, fw["q"], fw["b"], fw["P"], fw["gain"], fw["innov"], fw["sinv"], qs, bs, cs)
+    return {"q": qs, "b": bs, "cov": cs}
+
+
+def euler_sigma_deg(quat: np.ndarray, cov_rad2: np.ndarray) -> np.ndarray:
+    """1σ of roll, pitch, yaw (degrees) from an earth-frame attitude covariance.
+
+    Parameters
+    ----------
+    quat : (N, 4) wxyz sensor → ENU.
+    cov_rad2 : (N, 3, 3) covariance of the earth-frame small rotation δθ (``q_true = exp(δθ) ⊗ q``), rad².
+
+    Returns
+    -------
+    (N, 3) degrees. With the z-y'-x'' angles (φ, θ, ψ) an earth-frame rotation ω changes them by
+    ``J ω`` with ``J = [[cψ/cθ, sψ/cθ, 0], [-sψ, cψ, 0], [sθ cψ/cθ, sθ sψ/cθ, 1]]``; Σ = J cov Jᵀ.
+    Infinite at |pitch| = 90° (gimbal lock).
+    """
+    eul = quat_to_euler(quat)
+    th, ps = eul[:, 1], eul[:, 2]
+    ct = np.cos(th)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(np.abs(ct) > 1e-12, 1.0 / ct, np.inf)
+        cps, sps, st = np.cos(ps), np.sin(ps), np.sin(th)
+        J = np.zeros((len(quat), 3, 3))
+        J[:, 0, 0] = cps * inv
+        J[:, 0, 1] = sps * inv
+        J[:, 1, 0] = -sps
+        J[:, 1, 1] = cps
+        J[:, 2, 0] = st * cps * inv
+        J[:, 2, 1] = st * sps * inv
+        J[:, 2, 2] = 1.0
+        S = np.einsum("nij,njk,nlk->nil", J, cov_rad2, J)
+        var = np.clip(np.einsum("nii->ni", S), 0.0, None)
+    return np.degrees(np.sqrt(var))
+
+
+def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q: np.ndarray, b: np.ndarray,
+                 cov: np.ndarray, fw: dict[str, np.ndarray], params: SmootherParams) -> Orientation:
+    n = len(q)
+    cov3 = np.ascontiguousarray(cov.reshape(n, 3, 3))
+    eul = np.degrees(quat_to_euler(q))
+    sig = euler_sigma_deg(q, cov3)
+    if not pr.has_mag:
+        eul[:, 2] = np.nan
+        sig[:, 2] = np.nan
+    fl = fw["flags"]
+    flags = {"acc_rejected": (fl & 1).astype(bool), "mag_disturbed": (fl & 2).astype(bool),
+             "rest": pr.rest.copy()}
+    diag = fw["diag"]
+    diagnostics = {"acc_innovation_rad": diag[:, :2].copy(), "mag_innovation_rad": diag[:, 2].copy(),
+                   "mag_dip_deviation_rad": diag[:, 3].copy(), "mag_used": (fl & 4).astype(bool)}
+    info = dataclasses.asdict(params)
+    info.update(gravity_ms2=pr.gravity_ms2, mag_norm_ref_ut=pr.mag_norm_ut, mag_dip_ref_deg=pr.mag_dip_deg)
+    out = Orientation(filter=name, time_ns=np.asarray(inputs.time_ns), quat=q, euler_deg=eul, sigma_deg=sig,
+                      cov_rad2=cov3, gyro_bias_rad_s=b, flags=flags, diagnostics=diagnostics,
+                      heading_available=pr.has_mag, params=info)
+    return out
+
+
+def forward_filter(inputs: FusionInputs, params: SmootherParams | None = None) -> Orientation:
+    """The forward error-state Kalman filter alone (causal; filter name ``ekf``).
+
+    Parameters
+    ----------
+    inputs : the recording (see :class:`~omotion.fusion.base.FusionInputs`).
+    params : :class:`SmootherParams`, defaults when None.
+
+    Returns
+    -------
+    Orientation with the filtered quaternion, bias, covariance, σ and flags. The rest detector
+    and the references are still computed from the whole recording.
+    """
+    params = params or SmootherParams()
+    pr = prepare(inputs, params)
+    fw = _forward_arrays(pr)
+    n = len(pr.gyr)
+    cov = fw["P"].reshape(n, 6, 6)[:, :3, :3].reshape(n, 9)
+    q = fw["q"] * np.where(fw["q"][:, :1] < 0, -1.0, 1.0)
+    return _orientation("ekf", inputs, pr, q, fw["b"].copy(), cov, fw, params)
+
+
+def run_smoother(inputs: FusionInputs, params: SmootherParams | None = None) -> Orientation:
+    """Forward filter then Rauch–Tung–Striebel smoother over the whole recording.
+
+    Parameters
+    ----------
+    inputs : the recording (see :class:`~omotion.fusion.base.FusionInputs`).
+    params : :class:`SmootherParams`, defaults when None.
+
+    Returns
+    -------
+    Orientation (filter ``smoother``): smoothed quaternion (N, 4) wxyz sensor → ENU, bias (N, 3)
+    rad/s, ``cov_rad2`` (N, 3, 3) earth-frame attitude covariance rad², ``sigma_deg`` (N, 3),
+    flags and diagnostics (from the forward pass).
+    """
+    params = params or SmootherParams()
+    pr = prepare(inputs, params)
+    fw = _forward_arrays(pr)
+    bw = _backward_arrays(pr, fw)
+    return _orientation("smoother", inputs, pr, bw["q"], bw["b"], bw["cov"], fw, params)
+
+
+register(FilterSpec(name="smoother", run=run_smoother, params_type=SmootherParams,
+                    description="error-state quaternion Kalman filter + RTS smoother (offline, "
+                                "heading-only magnetometer, disturbance rejection)",
+                    needs_mag=False))
+register(FilterSpec(name="ekf", run=forward_filter, params_type=SmootherParams,
+                    description="forward pass of the smoother's error-state Kalman filter (causal)",
+                    needs_mag=False))
