@@ -45,6 +45,9 @@ SESSION_SUFFIXES = RAW_SUFFIXES + (".mcap",)
 MANIFEST = "run.json"
 ARTIFACTS = ("session.mcap", "calibration.json", "fused.mcap", "report.html", "report.pdf")
 EXECUTORS = ("process", "dask")
+DEFAULT_FILTER = "omotion"
+#: The reference filter shown beside ours by default: the first of these that is registered.
+REFERENCE_FILTERS = ("madgwick", "vqf", "imufusion", "mahony", "complementary", "ecompass")
 
 
 @dataclass(frozen=True)
@@ -56,7 +59,8 @@ class RunOptions:
     filters : tuple of str
         Filters to run; the first is the main one (the report's ±2σ plots), the others are shown
         beside it. A reference filter that fails is noted in the report; the main one failing fails
-        the session.
+        the session. Empty (the default): ``omotion`` and the first registered reference filter of
+        :data:`REFERENCE_FILTERS`.
     sweep : str, optional
         A magnetometer sweep recording (raw export or session MCAP) to fit the calibration from.
     method : str
@@ -73,7 +77,7 @@ class RunOptions:
         The command line, for provenance.
     """
 
-    filters: tuple[str, ...] = ("omotion", "madgwick")
+    filters: tuple[str, ...] = ()
     sweep: str | None = None
     method: str = "auto"
     profile: str | None = None
@@ -83,16 +87,26 @@ class RunOptions:
     command: str = ""
 
     def __post_init__(self) -> None:
-        if not self.filters or not all(isinstance(f, str) and f for f in self.filters):
+        if not all(isinstance(f, str) and f for f in self.filters):
             raise BatchError("invalid filters option", expected="one or more filter names",
                              found=repr(self.filters))
         if self.pdf_engine not in ("auto", "chromium", "matplotlib"):
             raise BatchError("invalid pdf_engine option", expected="auto | chromium | matplotlib",
                              found=repr(self.pdf_engine))
 
+    def resolved_filters(self) -> tuple[str, ...]:
+        """The filters run: as given, or the default main filter and reference."""
+        if self.filters:
+            return tuple(self.filters)
+        from .fusion.base import registry
+
+        reg = registry()
+        ref = next((f for f in REFERENCE_FILTERS if f in reg), None)
+        return (DEFAULT_FILTER,) + ((ref,) if ref else ())
+
     def key_dict(self) -> dict[str, Any]:
         """What of the options changes the outputs (part of the rerun key)."""
-        return {"filters": list(self.filters), "method": self.method, "profile": self.profile,
+        return {"filters": list(self.resolved_filters()), "method": self.method, "profile": self.profile,
                 "pdf": self.pdf, "pdf_engine": self.pdf_engine}
 
 
@@ -337,8 +351,9 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
     from .reports.pdf import write_pdf
 
     rec = _read_input(src, opts.profile)
+    filters = opts.resolved_filters()
     prov = {"omotion_version": __version__, "command": opts.command or f"omotion run {src.name}",
-            "pipeline": "ingest > calibrate > fuse > report", "filters": ",".join(opts.filters),
+            "pipeline": "ingest > calibrate > fuse > report", "filters": ",".join(filters),
             "config_sha256": config_hashes(), "source_sha256": key["input_sha256"]}
     write_session(rec, out / "session.mcap", provenance=prov, overwrite=True)
     notes: list[str] = []
@@ -356,7 +371,7 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
         write_text_atomic(out / "calibration.json", json.dumps({"schema_version": 1, "error": cal_error}),
                           overwrite=True)
     orientations = {}
-    for i, name in enumerate(opts.filters):
+    for i, name in enumerate(filters):
         try:
             orientations[name] = fuse(rec, cal, filter=name)
         except OmotionError as exc:

@@ -1,89 +1,12 @@
-"""A small seeded sweep generator with known hard and soft iron (independent of the product's simulator).
-
-The sensor turns through orientations covering the sphere (three incommensurate sinusoids of the Euler
-angles), after an optional rest at the start. True field in ENU ``B·[0, cos dip, −sin dip]``; the raw
-magnetometer is ``m = FITTING_true⁻¹ · M_true + OFFSET_true + noise``, with a symmetric FITTING_true of
-determinant 1 (so the recovered field strength is the true one); disturbance episodes add a constant
-field in the sensor frame (a magnet brought near the sensor).
-"""
+"""Fixtures of the calibration tests; the sweep generator is in ``calsim.py``."""
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
-
-from omotion.conventions import NS_PER_S, STANDARD_GRAVITY
-from omotion.records import Recording, SessionInfo
-
-T0_NS = 1_773_480_000 * NS_PER_S
-
-
-@dataclass(frozen=True)
-class Sweep:
-    recording: Recording
-    offset_ut: np.ndarray
-    fitting: np.ndarray
-    field_ut: float
-    dip_deg: float
-    gyro_bias_rad_s: np.ndarray
-    disturbed: np.ndarray  # (N,) bool, samples inside a disturbance episode
-
-
-def soft_iron(scales=(1.08, 0.94, 1.0), off=(0.03, -0.02, 0.04)) -> np.ndarray:
-    """A symmetric positive-definite FITTING with determinant 1."""
-    F = np.diag(scales).astype(float)
-    F[0, 1] = F[1, 0] = off[0]
-    F[0, 2] = F[2, 0] = off[1]
-    F[1, 2] = F[2, 1] = off[2]
-    return F / np.linalg.det(F) ** (1.0 / 3.0)
-
-
-def make_sweep(n: int = 6000, rate_hz: float = 100.0, *, seed: int = 0, field_ut: float = 48.0,
-               dip_deg: float = 60.0, offset_ut=(25.0, -40.0, 12.0), fitting: np.ndarray | None = None,
-               noise_ut: float = 0.3, rest_s: float = 3.0, episodes=(), planar: bool = False,
-               gyro_bias_rad_s=(0.01, -0.02, 0.005), gyr_noise: float = 0.003, acc_noise: float = 0.02,
-               acc_scale: float = 1.0, mag_every: int = 1, session: str = "SIM-sweep") -> Sweep:
-    """``episodes``: ((start_s, end_s, amplitude_ut), ...). ``planar``: rotation about z only."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(n) / rate_hz
-    tm = np.maximum(t - rest_s, 0.0)
-    if planar:
-        yaw, pitch, roll = 2 * np.pi * 0.1 * tm, np.zeros(n), np.zeros(n)
-    else:
-        yaw = 2 * np.pi * 0.043 * tm + 0.3
-        pitch = 1.35 * np.sin(2 * np.pi * 0.031 * tm + 0.2)
-        roll = np.pi * np.sin(2 * np.pi * 0.017 * tm + 0.1)
-    R = Rotation.from_euler("ZYX", np.column_stack([yaw, pitch, roll]))  # sensor -> ENU
-    dip = np.deg2rad(dip_deg)
-    b_e = field_ut * np.array([0.0, np.cos(dip), -np.sin(dip)])
-    m_true = R.inv().apply(b_e)
-    F = soft_iron() if fitting is None else np.asarray(fitting, dtype=float)
-    h = np.asarray(offset_ut, dtype=float)
-    raw = m_true @ np.linalg.inv(F).T + h
-    disturbed = np.zeros(n, dtype=bool)
-    for k, (s0, s1, amp) in enumerate(episodes):
-        sel = (t >= s0) & (t < s1)
-        d = np.random.default_rng(seed + 100 + k).normal(size=3)
-        raw[sel] += amp * d / np.linalg.norm(d)
-        disturbed |= sel
-    raw = raw + rng.normal(scale=noise_ut, size=(n, 3))
-    if mag_every > 1:
-        raw[np.arange(n) % mag_every != 0] = np.nan
-    acc = acc_scale * R.inv().apply([0.0, 0.0, STANDARD_GRAVITY]) + rng.normal(scale=acc_noise, size=(n, 3))
-    rv = (R[:-1].inv() * R[1:]).as_rotvec() * rate_hz  # body rate over each step
-    w = np.vstack([rv, rv[-1:]])
-    bias = np.asarray(gyro_bias_rad_s, dtype=float)
-    gyr = w + bias + rng.normal(scale=gyr_noise, size=(n, 3))
-    time_ns = T0_NS + np.round(t * NS_PER_S).astype(np.int64)
-    rec = Recording(time_ns=time_ns, acc=acc, gyr=gyr, mag=raw,
-                    info=SessionInfo(session=session, source_sha256="ab" * 32, device="O-Motion 9DOF AHRS",
-                                     serial="OM9-TEST"))
-    return Sweep(rec, h, F, field_ut, dip_deg, bias, disturbed)
+from calsim import Sweep, make_sweep
 
 
 @pytest.fixture

@@ -40,15 +40,30 @@ def rows(n: int, *, period_ms: float = 10.0, start_ms: float = 0.0) -> list[str]
     return out
 
 
-def literal(tmp_path: Path, body_rows: list[str], *, header: str = HEADER, columns: str = COLUMNS,
-            name: str = "rec.txt", end: str = "\n") -> Path:
+def literal(
+    tmp_path: Path,
+    body_rows: list[str],
+    *,
+    header: str = HEADER,
+    columns: str = COLUMNS,
+    name: str = "rec.txt",
+    end: str = "\n",
+) -> Path:
     p = tmp_path / name
     p.write_text(header + columns + "\n" + "\n".join(body_rows) + end, encoding="utf-8")
     return p
 
 
-def quantized_recording(n: int = 50, *, seed: int = 0, mag: bool = True, mag_nan_every: int = 0,
-                        rate_hz: float = 100.0, decimals: int = 6, start_ns: int = START_NS) -> Recording:
+def quantized_recording(
+    n: int = 50,
+    *,
+    seed: int = 0,
+    mag: bool = True,
+    mag_nan_every: int = 0,
+    rate_hz: float = 100.0,
+    decimals: int = 6,
+    start_ns: int = START_NS,
+) -> Recording:
     """A Recording whose values are exactly representable at ``decimals`` digits in g, dps and µT.
 
     Times are on a whole-microsecond grid, so every variant (time_ms, timestamp_us) is exact.
@@ -65,7 +80,15 @@ def quantized_recording(n: int = 50, *, seed: int = 0, mag: bool = True, mag_nan
         m = mag_ut.copy()
         if mag_nan_every:
             m[np.arange(n) % mag_nan_every == 1] = np.nan
-    info = SessionInfo(session="S012-knee-01", subject="Öğrenci-Şule", activity="diz bükme, oturarak (ığüşöç)",
-                       device="O-Motion 9DOF AHRS", serial="OM9-00421", firmware="3.2.0", start_time=START,
-                       start_time_ns=START_NS, nominal_rate_hz=rate_hz)
+    info = SessionInfo(
+        session="S012-knee-01",
+        subject="Öğrenci-Şule",
+        activity="diz bükme, oturarak (ığüşöç)",
+        device="O-Motion 9DOF AHRS",
+        serial="OM9-00421",
+        firmware="3.2.0",
+        start_time=START,
+        start_time_ns=START_NS,
+        nominal_rate_hz=rate_hz,
+    )
     return Recording(time_ns=time_ns, acc=acc_g * STANDARD_GRAVITY, gyr=gyr_dps * DEG, mag=m, info=info)

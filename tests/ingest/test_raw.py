@@ -37,9 +37,17 @@ VARIANTS = {
     "extra-columns": RawVariant(extra_columns=True, delimiter=";", decimal_comma=True),
     "si-units": RawVariant(acc_unit="m/s2", gyr_unit="rad/s", mag_unit="nT", decimals=9),
     "mag-gauss": RawVariant(mag_unit="G", decimals=9),
-    "everything": RawVariant(delimiter=";", decimal_comma=True, time_column="timestamp_us",
-                             timestamp_us_start=2**32 - 1000, mag_every=3, bom=True, crlf=True,
-                             trailing_blank_lines=1, extra_columns=True),
+    "everything": RawVariant(
+        delimiter=";",
+        decimal_comma=True,
+        time_column="timestamp_us",
+        timestamp_us_start=2**32 - 1000,
+        mag_every=3,
+        bom=True,
+        crlf=True,
+        trailing_blank_lines=1,
+        extra_columns=True,
+    ),
 }
 
 
@@ -139,14 +147,21 @@ def test_truncated_last_line_dropped_and_recorded(tmp_path):
 
 def test_truncated_with_trailing_blank_lines(tmp_path):
     rec = quantized_recording(10, seed=2)
-    p = write_raw(rec, tmp_path / "t.txt", RawVariant(truncate_last_line=True, trailing_blank_lines=2, crlf=True))
+    p = write_raw(
+        rec, tmp_path / "t.txt", RawVariant(truncate_last_line=True, trailing_blank_lines=2, crlf=True)
+    )
     got = read_raw(p)
     assert len(got) == 9 and got.qc.by_kind("truncated_line")[0].lines == (FIRST_DATA_LINE + 9,)
 
 
 def test_design_example_values(tmp_path):
-    p = literal(tmp_path, ["0.00,0.0123,-0.0044,1.0012,0.12,-0.05,0.33,21.3,-3.2,-40.1",
-                           "10.00,0.0100,-0.0040,1.0000,0.10,-0.04,0.30,21.0,-3.0,-40.0"])
+    p = literal(
+        tmp_path,
+        [
+            "0.00,0.0123,-0.0044,1.0012,0.12,-0.05,0.33,21.3,-3.2,-40.1",
+            "10.00,0.0100,-0.0040,1.0000,0.10,-0.04,0.30,21.0,-3.0,-40.0",
+        ],
+    )
     r = read_raw(p)
     assert r.acc[0, 2] == pytest.approx(1.0012 * STANDARD_GRAVITY, rel=1e-15)
     assert r.gyr[0, 2] == pytest.approx(0.33 * np.pi / 180, rel=1e-15)
@@ -161,7 +176,9 @@ def test_design_example_values(tmp_path):
 
 
 def test_other_header_keys_go_to_extra(tmp_path):
-    p = literal(tmp_path, rows(5), header=HEADER + "# operatör: Dr. Işık Güneş\n# room: 3\n# just a comment\n")
+    p = literal(
+        tmp_path, rows(5), header=HEADER + "# operatör: Dr. Işık Güneş\n# room: 3\n# just a comment\n"
+    )
     r = read_raw(p)
     assert r.info.extra == {"operatör": "Dr. Işık Güneş", "room": "3"}
 
@@ -196,11 +213,19 @@ def test_fast_and_slow_path_agree(tmp_path):
         data = p.read_bytes()
         hdr = rawmod._parse_header(data, 0, p.name, rawmod._Findings(p.name))
         layout = rawmod._resolve_columns(hdr, load_profile(None), p.name)
-        body = data[hdr.body_offset:]
+        body = data[hdr.body_offset :]
         dc = v.decimal_comma
         fast = rawmod._parse_fast(body, len(hdr.columns), hdr.delimiter, dc)
-        slow = rawmod._parse_slow(body, hdr.header_line + 1, len(hdr.columns), hdr.delimiter, dc, layout,
-                                  hdr.raw_columns, rawmod._Findings(p.name))
+        slow = rawmod._parse_slow(
+            body,
+            hdr.header_line + 1,
+            len(hdr.columns),
+            hdr.delimiter,
+            dc,
+            layout,
+            hdr.raw_columns,
+            rawmod._Findings(p.name),
+        )
         np.testing.assert_array_equal(fast, slow.table)
         np.testing.assert_array_equal(slow.lines, hdr.header_line + 1 + np.arange(len(rec)))
         # and through read_raw: a blank line in the middle forces the slow path for the whole file
@@ -244,8 +269,10 @@ def test_profile_field_override_changes_saturation(tmp_path):
 
 def test_generic_csv_profile(tmp_path):
     p = tmp_path / "phone.csv"
-    p.write_text("t_s,ax,ay,az,gx,gy,gz,mx,my,mz,pressure\n"
-                 + "".join(f"{i * 0.02:.3f},0.1,0.2,9.8,0.01,0.02,0.03,20,-5,-40,1013.{i}\n" for i in range(10)))
+    p.write_text(
+        "t_s,ax,ay,az,gx,gy,gz,mx,my,mz,pressure\n"
+        + "".join(f"{i * 0.02:.3f},0.1,0.2,9.8,0.01,0.02,0.03,20,-5,-40,1013.{i}\n" for i in range(10))
+    )
     r = read_raw(p, "generic-csv", start_time="2026-01-02T03:04:05Z")
     assert r.sample_rate_hz == pytest.approx(50.0)
     assert r.acc[0].tolist() == [0.1, 0.2, 9.8] and r.gyr[0, 2] == 0.03

@@ -7,6 +7,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from omotion.conventions import (
@@ -22,6 +24,7 @@ from omotion.errors import ConfigError, IngestError, OutputExistsError
 from omotion.ingest import sim_motions
 from omotion.ingest.simulator import (
     MOTIONS,
+    VARIANT_SPECS,
     MagDisturbance,
     SensorModel,
     disturbance_mask,
@@ -84,6 +87,30 @@ def test_random_streams_are_independent_per_component():
     np.testing.assert_array_equal(base.mag[keep], lossy.mag)
 
 
+def test_device_seed_fixes_the_device_errors_across_sessions():
+    device_keys = ("hard_iron_ut", "soft_iron", "acc_bias_mps2", "acc_matrix", "gyr_matrix", "gyr_bias_rad_s")
+    sweep = simulate("figure8", seed=1, device_seed=42, duration_s=20.0)
+    session = simulate("knee-flexion", seed=2, device_seed=42, duration_s=20.0)
+    for key in device_keys:
+        assert sweep.truth.params[key] == session.truth.params[key], key
+    assert sweep.info.serial == session.info.serial == "SIM-00042"
+    other = simulate("knee-flexion", seed=2, device_seed=43, duration_s=20.0)
+    assert other.truth.params["hard_iron_ut"] != session.truth.params["hard_iron_ut"]
+    # the session's noise does not depend on the device: remove each device's own terms, same noise
+    f = simulate("knee-flexion", seed=2, sensor=IDEAL, duration_s=20.0).acc
+
+    def noise(rec):
+        p = rec.truth.params
+        return rec.acc - f @ np.asarray(p["acc_matrix"]).T - p["acc_bias_mps2"]
+
+    assert np.abs(noise(session)).max() > 0.01
+    np.testing.assert_allclose(noise(other), noise(session), atol=1e-12)
+    default = simulate("knee-flexion", seed=2, duration_s=20.0)
+    assert default.truth.params["device_seed"] == 2 and default.info.serial == "SIM-00002"
+    with pytest.raises(ConfigError, match=r"invalid device_seed.*found -1"):
+        simulate("rest", device_seed=-1)
+
+
 def test_truth_sidecar_is_byte_reproducible(tmp_path):
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
@@ -101,7 +128,7 @@ def test_truth_sidecar_is_byte_reproducible(tmp_path):
 @pytest.mark.parametrize("motion", ["slow-rotation", "fast-rotation", "figure8", "knee-flexion", "arm-raise",
                                     "jog", "static", "paper-protocol"])
 def test_integrated_ideal_gyro_reproduces_truth(motion):
-    rec = simulate(motion, seed=1, sensor=IDEAL, duration_s=30.0 if motion != "paper-protocol" else None)
+    rec = simulate(motion, seed=1, sensor=IDEAL, duration_s=60.0 if motion == "paper-protocol" else 30.0)
     q_int = integrate_gyro(rec.truth.quat[0], rec.gyr, 1.0 / 100.0)
     assert max_angle_deg(q_int, rec.truth.quat) < 0.05
 
@@ -125,18 +152,18 @@ def test_keyframe_rate_matches_finite_difference_reference():
     np.testing.assert_allclose(fd, exact, atol=1e-6)
 
 
-def test_lever_arm_acceleration_matches_rigid_body_formula():
+def test_lever_arm_acceleration_matches_finite_differences_of_position():
     traj, params = sim_motions.build_knee_flexion(30.0, np.random.default_rng(4))
     t = np.linspace(0.0, 30.0, 3001)
-    r = np.asarray(params["lever_m"])
-    w = traj.omega_body(t)
-    h = 1e-5
-    dw = (traj.omega_body(t + h) - traj.omega_body(t - h)) / (2 * h)
-    expected_body = np.cross(dw, r) + np.cross(w, np.cross(w, r))
-    expected = scipy_rotation(traj.quat(t)).apply(expected_body)
-    got = traj.linear_acc(t)
-    assert np.abs(got).max() > 0.5
-    np.testing.assert_allclose(got, expected, atol=1e-4)
+    exact = traj.linear_acc(t)
+    # slow reference: the generic second difference of p(t) = R(t)·lever
+    fd = sim_motions.Trajectory.linear_acc(traj, t)
+    assert np.abs(exact).max() > 0.5
+    np.testing.assert_allclose(fd, exact, atol=2e-3)  # FD error peaks where the jerk jumps
+    np.testing.assert_allclose(np.median(np.abs(fd - exact)), 0.0, atol=1e-6)
+    # and at rest (zero rate) it is exactly zero
+    still = np.all(traj.omega_body(t) == 0.0, axis=1)
+    assert still.any() and np.abs(exact[still]).max() == 0.0
 
 
 def test_static_poses_read_gravity_on_the_up_axis():
@@ -212,6 +239,34 @@ def test_hard_and_soft_iron_are_applied_as_documented():
     np.testing.assert_allclose(centre, h, atol=1e-6)
     midrange = 0.5 * (rec_h.mag.max(axis=0) + rec_h.mag.min(axis=0))
     np.testing.assert_allclose(midrange, h, atol=3.0)
+
+
+def test_measurement_model_against_a_per_sample_scipy_reference():
+    """Every noiseless error term, recomputed sample by sample with scipy's Rotation (slow reference)."""
+    sensor = dataclasses.replace(SensorModel.typical(), acc_noise_mps2=0.0, gyr_noise_rad_s=0.0,
+                                 mag_noise_ut=0.0, gyr_bias_walk_rad_s2=0.0)
+    rec = simulate("fast-rotation", seed=12, sensor=sensor, field_ut=47.0, dip_deg=58.0, duration_s=12.0)
+    ideal = simulate("fast-rotation", seed=12, sensor=IDEAL, field_ut=47.0, dip_deg=58.0, duration_s=12.0)
+    p = rec.truth.params
+    acc_m, gyr_m = np.asarray(p["acc_matrix"]), np.asarray(p["gyr_matrix"])
+    soft, hard = np.asarray(p["soft_iron"]), np.asarray(p["hard_iron_ut"])
+    m_e = 47.0 * np.array([0.0, np.cos(np.deg2rad(58.0)), -np.sin(np.deg2rad(58.0))])
+    traj, _ = sim_motions.build_fast_rotation(12.0, np.random.default_rng(0))
+    rng = np.random.default_rng(1)
+    for i in rng.choice(len(rec), 40, replace=False):
+        rot = scipy_rotation(rec.truth.quat[i])
+        # the ideal accelerometer minus gravity is the lever arm's linear acceleration
+        a_lin = rot.apply(ideal.acc[i]) - [0.0, 0.0, STANDARD_GRAVITY]
+        np.testing.assert_allclose(rec.acc[i], acc_m @ rot.inv().apply(a_lin + [0, 0, STANDARD_GRAVITY])
+                                   + p["acc_bias_mps2"], atol=1e-9)
+        np.testing.assert_allclose(rec.gyr[i], gyr_m @ ideal.gyr[i] + p["gyr_bias_rad_s"], atol=1e-12)
+        np.testing.assert_allclose(rec.mag[i], soft @ rot.inv().apply(m_e) + hard, atol=1e-9)
+    # the linear acceleration is the hand's: a few m/s² at these rates, zero at rest
+    a_lin_all = scipy_rotation(ideal.truth.quat).apply(ideal.acc) - [0.0, 0.0, STANDARD_GRAVITY]
+    assert 2.0 < np.linalg.norm(a_lin_all, axis=1).max() < 10.0
+    assert (np.linalg.norm(a_lin_all[~ideal.truth.movement], axis=1) <= 0.05).all()
+    still = np.all(ideal.gyr == 0.0, axis=1)
+    assert still.sum() > 100 and np.abs(a_lin_all[still]).max() < 1e-9
 
 
 def test_typical_sensor_draws_plausible_iron_and_biases():
@@ -350,6 +405,20 @@ def test_paper_protocol_schedule_scales_with_duration():
         paper_protocol_schedule(20.0)
 
 
+def test_paper_protocol_custom_levels():
+    levels = (45.0, 88.0)
+    rec = simulate("paper-protocol", duration_s=40.0, levels_deg=levels, sensor=IDEAL)
+    sched = paper_protocol_schedule(40.0, levels_deg=levels)
+    assert rec.truth.params["motion_params"]["schedule"] == [list(s) for s in sched]
+    euler = np.rad2deg(quat_to_euler(rec.truth.quat))
+    last = (rec.t_s >= sched[-1].start_s)
+    np.testing.assert_allclose(euler[last, 1], 88.0, atol=1e-9)
+    with pytest.raises(ConfigError, match=r"levels_deg does not apply to motion 'jog'"):
+        simulate("jog", levels_deg=levels)
+    with pytest.raises(ConfigError, match=r"within ±90°"):
+        simulate("paper-protocol", levels_deg=(30.0, 95.0))
+
+
 def test_movement_masks():
     rest = simulate("rest", seed=0, duration_s=20.0)
     assert not rest.truth.movement.any()
@@ -372,14 +441,23 @@ def test_movement_masks():
 
 
 def test_knee_and_arm_rotate_about_one_sensor_axis_with_their_amplitude():
-    for motion, axis, sign in (("knee-flexion", 1, 1.0), ("arm-raise", 1, -1.0)):
+    for motion in ("knee-flexion", "arm-raise"):
         rec = simulate(motion, seed=3, sensor=IDEAL)
         w = rec.gyr
-        assert np.abs(w[:, [0, 2]]).max() < 1e-9
+        assert np.abs(w[:, 1:]).max() < 1e-9  # about the sensor's x axis only
+        assert (-w[:, 0]).max() > 1.0 and w[:, 0].min() < -1.0
         swing = np.rad2deg(quat_angle(quat_mul(quat_conj(rec.truth.quat[0]), rec.truth.quat)))
         reps = rec.truth.params["motion_params"]["repetitions"]
         assert swing.max() == pytest.approx(max(r["amplitude_deg"] for r in reps), abs=1e-6)
-        assert (sign * w[:, axis]).max() > 1.0
+        # roll reads the joint angle: 90° at rest, 90° − amplitude at each peak; pitch stays 0
+        euler = np.rad2deg(quat_to_euler(rec.truth.quat))
+        np.testing.assert_allclose(euler[:, 1], 0.0, atol=1e-6)
+        assert euler[0, 0] == pytest.approx(90.0, abs=1e-9)
+        for r in reps:
+            i = np.argmin(np.abs(rec.t_s - r["peak_s"]))
+            assert euler[i, 0] == pytest.approx(90.0 - r["amplitude_deg"], abs=0.01)
+        # at rest the accelerometer reads +g on the sensor's y axis (the segment hangs)
+        np.testing.assert_allclose(rec.acc[0], [0.0, STANDARD_GRAVITY, 0.0], atol=1e-9)
 
 
 @pytest.mark.parametrize("motion", sorted(MOTIONS))
@@ -477,3 +555,85 @@ def test_truth_round_trip_and_alignment(tmp_path):
     (tmp_path / "bad.truth.npz").write_bytes(b"not a zip")
     with pytest.raises(IngestError, match=r"unreadable truth sidecar"):
         load_truth(tmp_path / "bad.truth.npz")
+
+
+# --------------------------------------------------------------------------------------------------
+# simulate → write_raw (every variant) → read_raw, with the truth sidecar aligned
+# --------------------------------------------------------------------------------------------------
+
+# half a unit of the last written digit, in SI, per variant's units (decimals = 6)
+_TOL = (0.5e-6 * STANDARD_GRAVITY, np.deg2rad(0.5e-6), 0.5e-6)
+_TOL_LSB = (0.5 * STANDARD_GRAVITY / 2048.0, np.deg2rad(0.5 / 16.4), 0.5 / 6.842)
+_TOL_SI = (0.5e-6, 0.5e-6, 0.5e-9)
+
+
+@pytest.mark.parametrize("variant", sorted(VARIANT_SPECS))
+def test_round_trip_through_the_raw_export(tmp_path, variant):
+    from omotion.ingest.raw import read_raw
+    from omotion.ingest.rawwrite import write_raw
+    from omotion.ingest.simulator import VARIANTS
+
+    rec = simulate("knee-flexion", seed=3, duration_s=12.0)
+    path = write_raw(rec, tmp_path / f"S-{variant}.txt", VARIANTS[variant])
+    save_truth(rec, path)
+    back = read_raw(path)
+    n = len(rec) - (1 if variant == "truncated" else 0)
+    assert len(back) == n
+    np.testing.assert_array_equal(back.time_ns, rec.time_ns[:n])
+    tol = _TOL_LSB if variant == "lsb" else _TOL_SI if variant == "si-units" else _TOL
+    np.testing.assert_allclose(back.acc, rec.acc[:n], rtol=0, atol=tol[0] * 1.001)
+    np.testing.assert_allclose(back.gyr, rec.gyr[:n], rtol=0, atol=tol[1] * 1.001)
+    mag = rec.mag[:n].copy()
+    if variant == "mag-lower-rate":
+        mag[np.arange(n) % 4 != 0] = np.nan
+    np.testing.assert_allclose(back.mag, mag, rtol=0, atol=tol[2] * 1.001)
+    assert back.info.session == rec.info.session and back.info.subject == "SIM01"
+    tr = load_truth(path, back)
+    assert tr.params["truth_unmatched_samples"] == 0
+    np.testing.assert_array_equal(tr.quat, rec.truth.quat[:n])
+
+
+def test_lossy_low_mag_rate_session_reads_back_with_gaps_and_aligned_truth(tmp_path):
+    from omotion.ingest.raw import read_raw
+    from omotion.ingest.rawwrite import write_raw
+
+    sensor = dataclasses.replace(SensorModel.typical(), drop_rate=0.01)
+    rec = simulate("arm-raise", seed=5, duration_s=30.0, mag_rate_hz=25.0, sensor=sensor)
+    path = write_raw(rec, tmp_path / "lossy.txt")
+    save_truth(rec, path)
+    back = read_raw(path)
+    np.testing.assert_array_equal(back.time_ns, rec.time_ns)
+    np.testing.assert_array_equal(np.isnan(back.mag), np.isnan(rec.mag))
+    gaps = back.qc.by_kind("gap")
+    assert gaps and sum(f.count for f in gaps) >= 1
+    tr = load_truth(path, back)
+    np.testing.assert_array_equal(tr.quat, rec.truth.quat)
+    np.testing.assert_array_equal(tr.movement, rec.truth.movement)
+
+
+# --------------------------------------------------------------------------------------------------
+# property: any keyframe path has an exact rate and acceleration
+# --------------------------------------------------------------------------------------------------
+
+_segment = st.tuples(st.floats(0.3, 3.0), st.lists(st.floats(-7.0, 7.0), min_size=3, max_size=3))
+
+
+@settings(max_examples=25, deadline=None)
+@given(segments=st.lists(_segment, min_size=1, max_size=5),
+       q0=st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(lambda v: np.linalg.norm(v) > 0.1),
+       lever=st.lists(st.floats(-0.3, 0.3), min_size=3, max_size=3))
+def test_keyframe_paths_rate_and_acceleration_match_finite_differences(segments, q0, lever):
+    durations = [d for d, _ in segments]
+    rotvecs = [rv for _, rv in segments]
+    traj = sim_motions.KeyframeTrajectory(np.asarray(q0), durations, rotvecs, lever_m=np.asarray(lever))
+    t = np.linspace(0.0, traj.duration_s, 401)[1:-1]
+    np.testing.assert_allclose(np.linalg.norm(traj.quat(t), axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(sim_motions.omega_body_fd(traj.quat, t, 1e-5), traj.omega_body(t), atol=1e-5)
+    fd = sim_motions.Trajectory.linear_acc(traj, t)
+    scale = 1.0 + np.abs(traj.linear_acc(t)).max()
+    assert np.median(np.abs(fd - traj.linear_acc(t))) < 1e-5 * scale
+    # the path ends where the segments say: the product of their rotations
+    q_end = np.asarray(q0) / np.linalg.norm(q0)
+    for _, rv in segments:
+        q_end = quat_mul(q_end, quat_from_rotvec(np.asarray(rv)))
+    assert max_angle_deg(traj.quat(np.array([traj.duration_s + 1.0])), q_end[None]) < 1e-9

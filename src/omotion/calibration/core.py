@@ -11,6 +11,7 @@ from ..records import Calibration, Recording
 from .gate import evaluate_gate
 from .gyro import check_accelerometer, detect_rest, estimate_gyro_bias
 from .magnetometer import fit_magnetometer
+from .metrics import norm3
 from .params import CalibrationParams, load_params
 
 
@@ -50,7 +51,7 @@ def calibrate(recording: Recording, *, sweep: Recording | None = None, method: s
     if sweep is not None and recording.has_mag:
         m = np.asarray(recording.mag, dtype=float)
         ok = np.isfinite(m).all(axis=1)
-        n = np.linalg.norm(mag.apply(m[ok]), axis=1)
+        n = norm3(mag.apply(m[ok]))
         mag = dataclasses.replace(mag, metrics=dict(
             mag.metrics, session_norm_std_pct=float(100.0 * n.std() / mag.field_ut),
             session_residual_ut=float(np.sqrt(np.mean((n - mag.field_ut) ** 2)))))

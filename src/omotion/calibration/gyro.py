@@ -37,7 +37,8 @@ def detect_rest(recording: Recording, params: RestParams | None = None) -> tuple
     Returns
     -------
     mask : numpy.ndarray
-        (N,) bool, True in the rest runs of at least ``min_duration_s``.
+        (N,) bool, True in the rest runs of at least ``min_duration_s`` (each run shortened by half a
+        window at both ends, where the window may reach into motion).
     spans_s : tuple
         ``(start_s, end_s)`` of those runs, seconds since the first sample.
     """
@@ -63,8 +64,13 @@ def detect_rest(recording: Recording, params: RestParams | None = None) -> tuple
     t = (recording.time_ns - recording.time_ns[0]) / NS_PER_S
     mask = np.zeros(n, dtype=bool)
     spans = []
+    half = w // 2
     for s, e in zip(starts, stops, strict=True):
-        if t[e - 1] - t[s] >= p.min_duration_s:
+        # a sample is quiet when its centred window is: the half window at each end of a run may
+        # reach into the motion's slow start or end, so it is left out (except at the recording's ends)
+        s = s + half if s > 0 else s
+        e = e - half if e < n else e
+        if e - s >= 2 and t[e - 1] - t[s] >= p.min_duration_s:
             mask[s:e] = True
             spans.append((round(float(t[s]), 4), round(float(t[e - 1]), 4)))
     return mask, tuple(spans)

@@ -50,7 +50,7 @@ from scipy.optimize import least_squares
 from ..conventions import STANDARD_GRAVITY
 from ..errors import CalibrationError
 from ..records import MagCalibration, Recording
-from .metrics import dip_angles_deg, mask_spans_s, run_lengths, sphere_coverage_pct
+from .metrics import dip_angles_deg, mask_spans_s, norm3, run_lengths, sphere_coverage_pct
 from .params import METHODS, GateThresholds, MagFitParams
 
 _VERDICT_RANK = {"pass": 0, "warn": 1, "fail": 2}
@@ -118,7 +118,7 @@ def mag_samples(recording: Recording, params: MagFitParams | None = None) -> Mag
     if k < p.min_samples:
         raise CalibrationError("too few magnetometer samples to fit a calibration", where=where,
                                expected=f">= {p.min_samples} finite samples", found=str(k))
-    mk = m[ok]
+    mk = m if k == len(m) else m[ok]
     spread = mk.max(axis=0) - mk.min(axis=0)
     if float(spread.max()) < p.min_spread_ut:
         raise CalibrationError("magnetometer field is constant: the sensor did not rotate or the "
@@ -132,10 +132,15 @@ def mag_samples(recording: Recording, params: MagFitParams | None = None) -> Mag
             "magnetometer samples lie in a plane (a rotation about one axis only): the offset is not "
             "determined; rotate the sensor through more orientations, or pass --sweep", where=where,
             expected=f"thickness ratio sqrt(λmin/λmax) >= {p.min_planarity}", found=f"{planarity:.3f}")
+    acc = np.asarray(recording.acc, dtype=float)
+    gyr = np.asarray(recording.gyr, dtype=float)
+    if k == len(m):  # every row has a sample: views, no copies
+        idx = np.arange(k)
+        return MagSamples(index=idx, t_s=(recording.time_ns - recording.time_ns[0]) / 1e9, mag=m, acc=acc,
+                          gyr=gyr)
     idx = np.flatnonzero(ok)
     t_s = (recording.time_ns[idx] - recording.time_ns[0]) / 1e9
-    return MagSamples(index=idx, t_s=t_s, mag=mk, acc=np.asarray(recording.acc, dtype=float)[idx],
-                      gyr=np.asarray(recording.gyr, dtype=float)[idx])
+    return MagSamples(index=idx, t_s=t_s, mag=mk, acc=acc[idx], gyr=gyr[idx])
 
 
 # --------------------------------------------------------------------------------------------------
@@ -153,7 +158,7 @@ def _scaled_cond(J: np.ndarray) -> float:
 
 def _sphere_jac(x: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     u = x - c
-    n = np.linalg.norm(u, axis=1)
+    n = norm3(u)
     return n, np.column_stack([-u / n[:, None], -np.ones(len(x))])
 
 
@@ -170,7 +175,7 @@ def _fit_sphere(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     r0 = float(np.sqrt(max(sol[3] + c0 @ c0, 1e-12)))
 
     def fun(p):
-        return np.linalg.norm(x - p[:3], axis=1) - p[3]
+        return norm3(x - p[:3]) - p[3]
 
     def jac(p):
         return _sphere_jac(x, p[:3])[1]
@@ -193,7 +198,7 @@ def _w_from(p: np.ndarray) -> np.ndarray:
 def _ellipsoid_jac(x: np.ndarray, c: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     u = x - c
     v = u @ W  # W symmetric
-    n = np.linalg.norm(v, axis=1)
+    n = norm3(v)
     cols = [v[:, i] * u[:, i] if i == j else v[:, i] * u[:, j] + v[:, j] * u[:, i] for i, j in _SYM]
     J = np.column_stack([-(v @ W) / n[:, None], *[col / n for col in cols]])
     return n, J
@@ -248,7 +253,7 @@ def _fit_ellipsoid(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     p0 = np.r_[c0, [W0[i, j] for i, j in _SYM]]
 
     def fun(p):
-        return np.linalg.norm((x - p[:3]) @ _w_from(p[3:]), axis=1) - 1.0
+        return norm3((x - p[:3]) @ _w_from(p[3:])) - 1.0
 
     def jac(p):
         return _ellipsoid_jac(x, p[:3], _w_from(p[3:]))[1]
@@ -311,7 +316,7 @@ def _close_in_time(excl: np.ndarray, t_s: np.ndarray, gap_s: float, margin_s: fl
 def _exclusion(fit: _Fit, m: np.ndarray, t_s: np.ndarray, med: float, mad: float,
                p: MagFitParams) -> np.ndarray:
     """Inlier mask (True = kept) of every sample under ``fit``, given the residual's median and MAD."""
-    r = np.linalg.norm((m - fit.c) @ fit.W, axis=1) - 1.0  # relative to B
+    r = norm3((m - fit.c) @ fit.W) - 1.0  # relative to B
     b = float(np.linalg.det(fit.W)) ** (-1.0 / 3.0)
     dev = np.abs(r - med)
     strong = dev > max(p.outlier_mad_k * mad, p.outlier_floor_ut / b)
@@ -337,7 +342,7 @@ def _robust_fit(method: str, m: np.ndarray, t_s: np.ndarray, p: MagFitParams,
         fit = _fit_raw(method, m[idx])
         if not p.robust:
             break
-        r = np.linalg.norm((m[inl] - fit.c) @ fit.W, axis=1) - 1.0
+        r = norm3((m[inl] - fit.c) @ fit.W) - 1.0
         med = float(np.median(r))
         mad = 1.4826 * float(np.median(np.abs(r - med)))
         new = _exclusion(fit, m, t_s, med, mad, p)
@@ -351,14 +356,18 @@ def _robust_fit(method: str, m: np.ndarray, t_s: np.ndarray, p: MagFitParams,
 
 
 def _robust_fit_all(method: str, s: MagSamples, p: MagFitParams, sub: np.ndarray | None,
-                    init_sub: np.ndarray | None) -> tuple[_Fit, np.ndarray, int, np.ndarray]:
+                    init_sub: np.ndarray | None, full: bool = True
+                    ) -> tuple[_Fit, np.ndarray | None, int, np.ndarray]:
     """:func:`_robust_fit` on every sample, or on the evenly spaced ``sub`` followed by one exclusion
-    pass over every sample and a final refit (long sessions). Returns fit, full mask, iterations, and
-    the mask on the samples iterated on (to chain methods)."""
+    pass over every sample and a final refit (long sessions; ``full=False`` skips that pass and
+    returns None as the full mask). Returns fit, full mask, iterations, and the mask on the samples
+    iterated on (to chain methods)."""
     if sub is None:
         fit, inl, it, _, _ = _robust_fit(method, s.mag, s.t_s, p, init_sub)
         return fit, inl, it, inl
     fit, inl_sub, it, med, mad = _robust_fit(method, s.mag[sub], s.t_s[sub], p, init_sub)
+    if not full:
+        return fit, None, it, inl_sub
     if not p.robust:
         return fit, np.ones(len(s.mag), dtype=bool), it, inl_sub
     inl = _exclusion(fit, s.mag, s.t_s, med, mad, p)
@@ -379,7 +388,7 @@ def _metrics(method: str, fit: _Fit, inl: np.ndarray, it: int, s: MagSamples, p:
     if method != "ellipsoid" and p.field_strength_ut is None:
         fitting = np.eye(3)  # exactly I, not I·(1 ± 1e-16)
     M = (s.mag - fit.c) @ fitting.T
-    norm = np.linalg.norm(M, axis=1)
+    norm = norm3(M)
     n_in = norm[inl]
     n_used, n_excl = int(inl.sum()), int((~inl).sum())
     metrics: dict[str, float] = {
@@ -396,9 +405,9 @@ def _metrics(method: str, fit: _Fit, inl: np.ndarray, it: int, s: MagSamples, p:
         "fit_samples": int(n_fit),
         "robust_iterations": int(it),
     }
-    acc_n = np.linalg.norm(s.acc, axis=1)
+    acc_n = norm3(s.acc)
     still = (inl & np.isfinite(acc_n) & (np.abs(acc_n - STANDARD_GRAVITY) < p.dip_acc_tol_m_s2)
-             & (np.linalg.norm(s.gyr, axis=1) < p.dip_max_gyr_rad_s))
+             & (norm3(s.gyr) < p.dip_max_gyr_rad_s))
     metrics["dip_samples"] = int(still.sum())
     if still.sum() >= 10:
         dip = dip_angles_deg(M[still], s.acc[still])
@@ -408,8 +417,13 @@ def _metrics(method: str, fit: _Fit, inl: np.ndarray, it: int, s: MagSamples, p:
                           metrics=metrics, excluded_spans_s=mask_spans_s(s.t_s, ~inl, p.span_merge_s))
 
 
-def _check_coverage(s: MagSamples, fit: _Fit, inl: np.ndarray, p: MagFitParams, where: str) -> None:
-    cov = sphere_coverage_pct((s.mag[inl] - fit.c) @ fit.W, bands=p.coverage_bands)
+def _check_coverage(s: MagSamples, fit: _Fit, inl: np.ndarray, p: MagFitParams, where: str,
+                    sub: np.ndarray | None) -> None:
+    # ``inl``: the inlier mask of the samples the trimming iterated on (all, or ``sub``)
+    """The pre-fit coverage check (on the evenly spaced subsample of a long session: it only has to see
+    whether enough directions were visited; the reported coverage uses every sample)."""
+    use = inl if sub is None else sub[inl]
+    cov = sphere_coverage_pct((s.mag[use] - fit.c) @ fit.W, bands=p.coverage_bands)
     if cov < p.min_fit_coverage_pct:
         raise CalibrationError(f"coverage {cov:.0f} %: the samples cover too few field directions to fit "
                                "a calibration; rotate the sensor through more orientations, or pass --sweep",
@@ -453,8 +467,10 @@ def fit_magnetometer(recording: Recording, method: str = "auto", *, params: MagF
     s = mag_samples(recording, p)
     n = len(s.mag)
     sub = _subsample(np.arange(n), p.robust_max_samples) if n > p.robust_max_samples else None
-    sph, inl_s, it_s, inl_s_sub = _robust_fit_all("sphere", s, p, sub, None)
-    _check_coverage(s, sph, inl_s, p, where)
+    # the sphere first: the coverage check, the start of the other methods' trimming, auto's candidate
+    sph, inl_s, it_s, inl_s_sub = _robust_fit_all("sphere", s, p, sub, None,
+                                                  full=method in ("sphere", "auto"))
+    _check_coverage(s, sph, inl_s_sub, p, where, sub)
 
     def finish(meth: str, fit: _Fit, inl: np.ndarray, it: int, _sub_mask=None) -> MagCalibration:
         excl = 100.0 * (~inl).sum() / len(inl)

@@ -5,6 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 
+def norm3(v: np.ndarray) -> np.ndarray:
+    """Row norms of an (N, 3) array (faster than ``np.linalg.norm(v, axis=1)``)."""
+    return np.sqrt(np.einsum("ij,ij->i", v, v))
+
+
 def sphere_coverage_pct(directions: np.ndarray, bands: int = 8, min_count: int = 1) -> float:
     """Percentage of equal-area bins of the unit sphere hit by ``directions``.
 
@@ -27,15 +32,23 @@ def sphere_coverage_pct(directions: np.ndarray, bands: int = 8, min_count: int =
         Coverage in % (0–100).
     """
     d = np.asarray(directions, dtype=float)
-    n = np.linalg.norm(d, axis=1)
-    ok = np.isfinite(n) & (n > 0)
-    if not ok.any():
+    if d.size == 0:
         return 0.0
-    u = d[ok] / n[ok, None]
-    zb = np.clip(((u[:, 2] + 1.0) * 0.5 * bands).astype(int), 0, bands - 1)
+    n = norm3(d)
+    ok = np.isfinite(n) & (n > 0)
+    if not ok.all():
+        d, n = d[ok], n[ok]
+    if len(n) == 0:
+        return 0.0
     sectors = 2 * bands
-    az = np.arctan2(u[:, 1], u[:, 0])
-    ab = np.clip(((az + np.pi) / (2 * np.pi) * sectors).astype(int), 0, sectors - 1)
+    zb = ((d[:, 2] / n + 1.0) * (0.5 * bands)).astype(np.intp)
+    np.clip(zb, 0, bands - 1, out=zb)
+    ab = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) * (sectors / (2 * np.pi))).astype(np.intp)
+    np.clip(ab, 0, sectors - 1, out=ab)
+    if min_count <= 1:
+        hit = np.zeros(bands * sectors, dtype=bool)
+        hit[zb * sectors + ab] = True
+        return float(100.0 * np.count_nonzero(hit) / hit.size)
     counts = np.bincount(zb * sectors + ab, minlength=bands * sectors)
     return float(100.0 * np.count_nonzero(counts >= min_count) / counts.size)
 
@@ -57,7 +70,7 @@ def dip_angles_deg(mag: np.ndarray, acc: np.ndarray) -> np.ndarray:
     """
     m = np.asarray(mag, dtype=float)
     a = np.asarray(acc, dtype=float)
-    c = -np.einsum("ij,ij->i", m, a) / (np.linalg.norm(m, axis=1) * np.linalg.norm(a, axis=1))
+    c = -np.einsum("ij,ij->i", m, a) / (norm3(m) * norm3(a))
     return np.rad2deg(np.arcsin(np.clip(c, -1.0, 1.0)))
 
 

@@ -85,7 +85,7 @@ class MagFitParams:
     min_samples: int = 50
     min_spread_ut: float = 2.0
     min_planarity: float = 0.12
-    min_fit_coverage_pct: float = 10.0
+    min_fit_coverage_pct: float = 15.0
     field_strength_ut: float | None = None
     robust: bool = True
     outlier_mad_k: float = 4.0

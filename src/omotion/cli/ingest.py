@@ -44,17 +44,35 @@ def _read_one(path: Path, fmt: str, profile: str | None, strict: bool, options: 
 
 @click.command("ingest")
 @click.argument("raw", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
-@click.option("-o", "--out-dir", required=True, type=click.Path(file_okay=False, path_type=Path),
-              help="Folder for the <session>.mcap files (created if missing).")
-@click.option("--format", "fmt", type=click.Choice(list(_FORMATS)), default="omotion", show_default=True,
-              help="omotion: the O-Motion export; generic: other CSV via a profile; broad: BROAD HDF5 trials.")
+@click.option(
+    "-o",
+    "--out-dir",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Folder for the <session>.mcap files (created if missing).",
+)
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(list(_FORMATS)),
+    default="omotion",
+    show_default=True,
+    help="omotion: the O-Motion export; generic: other CSV via a profile; broad: BROAD HDF5 trials.",
+)
 @click.option("--profile", help="Device profile name (configs/devices/<name>.toml) or TOML path.")
-@click.option("--acc-unit", type=click.Choice(["g", "m/s2", "lsb"], case_sensitive=False),
-              help="Accelerometer unit (must agree with the file's header if it has one).")
-@click.option("--gyr-unit", type=click.Choice(["dps", "rad/s", "lsb"], case_sensitive=False),
-              help="Gyroscope unit.")
-@click.option("--mag-unit", type=click.Choice(["uT", "nT", "mG", "G", "lsb"], case_sensitive=False),
-              help="Magnetometer unit.")
+@click.option(
+    "--acc-unit",
+    type=click.Choice(["g", "m/s2", "lsb"], case_sensitive=False),
+    help="Accelerometer unit (must agree with the file's header if it has one).",
+)
+@click.option(
+    "--gyr-unit", type=click.Choice(["dps", "rad/s", "lsb"], case_sensitive=False), help="Gyroscope unit."
+)
+@click.option(
+    "--mag-unit",
+    type=click.Choice(["uT", "nT", "mG", "G", "lsb"], case_sensitive=False),
+    help="Magnetometer unit.",
+)
 @click.option("--acc-lsb-per-g", type=float, help="Accelerometer counts per g (with --acc-unit lsb).")
 @click.option("--gyr-lsb-per-dps", type=float, help="Gyroscope counts per °/s (with --gyr-unit lsb).")
 @click.option("--mag-lsb-per-ut", type=float, help="Magnetometer counts per µT (with --mag-unit lsb).")
@@ -65,10 +83,24 @@ def _read_one(path: Path, fmt: str, profile: str | None, strict: bool, options: 
 @json_option
 @click.pass_context
 @handle_errors
-def ingest(ctx: click.Context, raw: tuple[Path, ...], out_dir: Path, fmt: str, profile: str | None,
-           acc_unit: str | None, gyr_unit: str | None, mag_unit: str | None, acc_lsb_per_g: float | None,
-           gyr_lsb_per_dps: float | None, mag_lsb_per_ut: float | None, sample_rate_hz: float | None,
-           start_time: str | None, strict: bool, overwrite: bool, as_json: bool) -> None:
+def ingest(
+    ctx: click.Context,
+    raw: tuple[Path, ...],
+    out_dir: Path,
+    fmt: str,
+    profile: str | None,
+    acc_unit: str | None,
+    gyr_unit: str | None,
+    mag_unit: str | None,
+    acc_lsb_per_g: float | None,
+    gyr_lsb_per_dps: float | None,
+    mag_lsb_per_ut: float | None,
+    sample_rate_hz: float | None,
+    start_time: str | None,
+    strict: bool,
+    overwrite: bool,
+    as_json: bool,
+) -> None:
     """Read raw recordings RAW... and write one <session>.mcap per input into OUT_DIR.
 
     The raw files are never modified. A sidecar <stem>.truth.npz beside a raw file (written by
@@ -76,12 +108,21 @@ def ingest(ctx: click.Context, raw: tuple[Path, ...], out_dir: Path, fmt: str, p
     recorded in the session's QC metadata (see `omotion info`). A failed input is reported and the
     other inputs are still ingested; the exit code is then 1.
     """
-    options = {"acc_unit": acc_unit, "gyr_unit": gyr_unit, "mag_unit": mag_unit,
-               "acc_lsb_per_g": acc_lsb_per_g, "gyr_lsb_per_dps": gyr_lsb_per_dps,
-               "mag_lsb_per_ut": mag_lsb_per_ut, "sample_rate_hz": sample_rate_hz, "start_time": start_time}
+    options = {
+        "acc_unit": acc_unit,
+        "gyr_unit": gyr_unit,
+        "mag_unit": mag_unit,
+        "acc_lsb_per_g": acc_lsb_per_g,
+        "gyr_lsb_per_dps": gyr_lsb_per_dps,
+        "mag_lsb_per_ut": mag_lsb_per_ut,
+        "sample_rate_hz": sample_rate_hz,
+        "start_time": start_time,
+    }
     options = {k: v for k, v in options.items() if v is not None}
     if fmt == "broad" and (profile or options or strict):
-        raise click.UsageError("--format broad takes no --profile, unit, rate, start-time or --strict options")
+        raise click.UsageError(
+            "--format broad takes no --profile, unit, rate, start-time or --strict options"
+        )
     if out_dir.exists() and not out_dir.is_dir():
         raise click.BadParameter(f"{out_dir} exists and is not a folder", param_hint="-o/--out-dir")
     from ..ingest.mcap_io import write_session
@@ -98,19 +139,30 @@ def ingest(ctx: click.Context, raw: tuple[Path, ...], out_dir: Path, fmt: str, p
                 rec = _read_one(path, fmt, profile, strict, options)
                 out = out_dir / f"{_safe_stem(rec.info.session)}.mcap"
                 if out in written:
-                    raise OmotionError(f"session {rec.info.session!r} was already written from "
-                                       f"{written[out]} in this run", where=path.name,
-                                       expected="a distinct session name per input")
+                    raise OmotionError(
+                        f"session {rec.info.session!r} was already written from {written[out]} in this run",
+                        where=path.name,
+                        expected="a distinct session name per input",
+                    )
                 write_session(rec, out, overwrite=overwrite)
                 written[out] = path.name
-                entry.update(session=rec.info.session, output=str(out), samples=len(rec),
-                             rate_hz=rec.info.measured_rate_hz, duration_s=rec.duration_s,
-                             findings=len(rec.qc.findings), rows_skipped=rec.qc.rows_skipped,
-                             truth=rec.truth is not None)
+                entry.update(
+                    session=rec.info.session,
+                    output=str(out),
+                    samples=len(rec),
+                    rate_hz=rec.info.measured_rate_hz,
+                    duration_s=rec.duration_s,
+                    findings=len(rec.qc.findings),
+                    rows_skipped=rec.qc.rows_skipped,
+                    truth=rec.truth is not None,
+                )
                 if not as_json:
-                    click.echo(f"{rec.info.session}: {len(rec)} samples, {rec.info.measured_rate_hz:.6g} Hz, "
-                               f"{rec.duration_s:.1f} s, {len(rec.qc.findings)} finding{'s' if len(rec.qc.findings) != 1 else ''} "
-                               f"({rec.qc.rows_skipped} rows skipped) -> {out}")
+                    nf, ns = len(rec.qc.findings), rec.qc.rows_skipped
+                    click.echo(
+                        f"{rec.info.session}: {len(rec)} samples, {rec.info.measured_rate_hz:.6g} Hz, "
+                        f"{rec.duration_s:.1f} s, {nf} finding{'s' if nf != 1 else ''} "
+                        f"({ns} row{'s' if ns != 1 else ''} skipped) -> {out}"
+                    )
             except OmotionError as exc:
                 failed += 1
                 entry["error"] = str(exc)

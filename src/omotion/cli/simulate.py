@@ -10,7 +10,7 @@ import click
 
 from ..errors import OutputExistsError
 from ..ingest.simulator import MOTIONS, VARIANT_SPECS
-from .common import echo_json, handle_errors, json_option, overwrite_option
+from .common import echo_json, handle_errors, json_option, overwrite_option, progress
 
 log = logging.getLogger(__name__)
 
@@ -25,6 +25,9 @@ log = logging.getLogger(__name__)
 @click.option("--mag-rate", "mag_rate_hz", type=float, default=None,
               help="Magnetometer rate, Hz (an integer divisor of --rate) [default: --rate].")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Random seed.")
+@click.option("--device-seed", type=click.IntRange(min=0), default=None,
+              help="Seed of the device's own errors (iron, biases): sessions sharing it come from one "
+                   "device [default: --seed].")
 @click.option("--sensor", default="typical", show_default=True,
               help="Sensor error model: ideal, typical, or a TOML file of SensorModel keys.")
 @click.option("--variant", "variants", multiple=True, type=click.Choice(list(VARIANT_SPECS)),
@@ -42,9 +45,9 @@ log = logging.getLogger(__name__)
 @overwrite_option
 @json_option
 @handle_errors
-def simulate(motion, list_motions, duration_s, rate_hz, mag_rate_hz, seed, sensor, variants, all_variants,
-             disturbances, no_linear_acc, field_ut, dip_deg, session, subject, out_dir, overwrite,
-             as_json) -> None:
+def simulate(motion, list_motions, duration_s, rate_hz, mag_rate_hz, seed, device_seed, sensor, variants,
+             all_variants, disturbances, no_linear_acc, field_ut, dip_deg, session, subject, out_dir,
+             overwrite, as_json) -> None:
     """Simulate an O-Motion session with known truth and write it as raw export(s).
 
     Each raw file (``<session>.txt``, or ``<session>-<variant>.txt`` when variants are chosen) gets a
@@ -74,7 +77,8 @@ def simulate(motion, list_motions, duration_s, rate_hz, mag_rate_hz, seed, senso
     rec = simulate_session(motion, duration_s=duration_s, sample_rate_hz=rate_hz, seed=seed, sensor=model,
                            mag_rate_hz=mag_rate_hz, field_ut=field_ut, dip_deg=dip_deg,
                            disturbances=None if disturbances == "none" else "auto",
-                           linear_acc=not no_linear_acc, session=session, subject=subject)
+                           linear_acc=not no_linear_acc, session=session, subject=subject,
+                           device_seed=device_seed)
     base = rec.info.session
     plan = []
     for name in names:
@@ -88,14 +92,16 @@ def simulate(motion, list_motions, duration_s, rate_hz, mag_rate_hz, seed, senso
                     raise OutputExistsError("output exists (use --overwrite)", where=str(p))
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, sid, raw, _ in plan:
-        r = dataclasses.replace(rec, info=dataclasses.replace(rec.info, session=sid))
-        write_raw(r, raw, VARIANTS[name], overwrite=overwrite)
-        tp = save_truth(r, raw, overwrite=overwrite)
-        log.info("wrote %s and %s", raw, tp)
-        written.append({"variant": name, "session": sid, "raw": str(raw), "truth": str(tp),
-                        "samples": len(r), "duration_s": round(r.duration_s, 6), "motion": motion,
-                        "seed": seed, "sensor": model.name})
+    quiet = bool((click.get_current_context().find_root().obj or {}).get("quiet"))
+    with progress(plan, label="writing raw exports", quiet=quiet or len(plan) == 1) as bar:
+        for name, sid, raw, _ in bar:
+            r = dataclasses.replace(rec, info=dataclasses.replace(rec.info, session=sid))
+            write_raw(r, raw, VARIANTS[name], overwrite=overwrite)
+            tp = save_truth(r, raw, overwrite=overwrite)
+            log.info("wrote %s and %s", raw, tp)
+            written.append({"variant": name, "session": sid, "raw": str(raw), "truth": str(tp),
+                            "samples": len(r), "duration_s": round(r.duration_s, 6), "motion": motion,
+                            "seed": seed, "sensor": model.name})
     if as_json:
         echo_json(written)
     else:

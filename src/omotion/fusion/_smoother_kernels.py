@@ -30,7 +30,8 @@ P_MAG_DIP_REF = 6  # reference dip angle, rad
 P_MAG_NORM_TOL = 7  # norm deviation that counts as disturbed, µT
 P_MAG_DIP_TOL = 8  # dip deviation that counts as disturbed, rad
 P_MAG_MIN_H = 9  # minimum horizontal field to use, µT
-N_PARAMS = 10
+P_MAG_TILT_COUPLING = 10  # 1: heading update with the full Jacobian, 0: heading only
+N_PARAMS = 11
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
@@ -142,12 +143,33 @@ def _scalar_update(P, x, idx, nu, r, ph, gain, k, innov, sinv):
     sinv[k, idx] = inv
 
 
+@njit(cache=True, fastmath=_FM, inline="always")
+def _heading_update(P, x, h0, h1, nu, r, ph, gain, k, innov, sinv):
+    """Update with the scalar measurement ``h·δθ`` (h = (h0, h1, 1), bias part 0), slot 2."""
+    for i in range(6):
+        ph[i] = P[i, 0] * h0 + P[i, 1] * h1 + P[i, 2]
+    s = h0 * ph[0] + h1 * ph[1] + ph[2] + r
+    if not s > 0.0:
+        return
+    inv = 1.0 / s
+    nu = nu - (h0 * x[0] + h1 * x[1] + x[2])
+    for i in range(6):
+        x[i] += ph[i] * inv * nu
+    for i in range(6):
+        for j in range(6):
+            P[i, j] -= (ph[i] * ph[j]) * inv
+    for j in range(6):
+        gain[k, 2, j] = ph[j] * inv
+    innov[k, 2] = nu
+    sinv[k, 2] = inv
+
+
 @njit(cache=True, fastmath=_FM)
 def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm,
-                   q_out, b_out, P_out, flags_out, diag_out, gain, innov, sinv):
+                   q_out, b_out, P_out, flags_out, diag_out, gain, innov, sinv, hvec):
     """Forward error-state Kalman filter over all samples.
 
-    Per sample k: predict from k-1 with the gyro sample k-1 (sample 0 is the initial state updated
+    Per sample k: predict from k-1 with the gyro sample k (sample 0 is the initial state updated
     with sample 0), then acc update (x/y of δθ), magnetometer heading update (z of δθ), zero-rate
     update of the bias at rest. Filtered state and covariance are written to ``q_out`` (N, 4),
     ``b_out`` (N, 3), ``P_out`` (N, 36). ``flags_out`` (N,) int8: bit 0 acc rejected, bit 1 mag
@@ -155,7 +177,8 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
     (rad), mag dip deviation (rad). For the backward pass: ``gain`` (N, 6, 6), ``innov`` (N, 6),
     ``sinv`` (N, 6) the gain column, innovation and inverse innovation variance of the scalar update
     of state ``j`` at sample ``k`` (slot j observes x[j]: acc → 0, 1, mag → 2, zero rate → 3..5);
-    ``sinv`` is 0 where there was no update (it must be zeroed by the caller).
+    ``sinv`` is 0 where there was no update (it must be zeroed by the caller). The heading update
+    (slot 2) observes ``h·δθ`` with ``h = (hvec[k, 0], hvec[k, 1], 1)``.
     """
     n = gyr.shape[0]
     qw, qx, qy, qz = q_init[0], q_init[1], q_init[2], q_init[3]
@@ -174,9 +197,9 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
     GD = np.empty((3, 3))
     for k in range(n):
         if k > 0:
-            wx = gyr[k - 1, 0] - b[0]
-            wy = gyr[k - 1, 1] - b[1]
-            wz = gyr[k - 1, 2] - b[2]
+            wx = gyr[k, 0] - b[0]
+            wy = gyr[k, 1] - b[1]
+            wz = gyr[k, 2] - b[2]
             h = dt[k]
             e0, e1, e2, e3 = _quat_exp(wx * h, wy * h, wz * h)
             qw, qx, qy, qz = _quat_mul(qw, qx, qy, qz, e0, e1, e2, e3)
@@ -231,7 +254,23 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
                 diag_out[k, 2] = nu
                 # soft down-weighting as the field approaches the tolerance
                 rm = prm[P_MAG_VAR] / (hn * hn) * (1.0 + 3.0 * (dn * dn + dd * dd))
-                _scalar_update(P, x, 2, nu - x[2], rm, ph, gain, k, innov, sinv)
+                # ∂ν/∂δθ = (-ez ex/h², -ez ey/h², 1): a tilt error leaks the vertical field into the
+                # horizontal one. With ``P_MAG_TILT_COUPLING`` = 1 the update uses this full Jacobian
+                # (the magnetometer then also corrects the tilt); with 0 it observes δθ_z alone and
+                # the tilt part enters as extra measurement variance hₜᵀ P_tt hₜ (heading only: a
+                # disturbed field cannot tilt the inclination).
+                c = -ez / (hn * hn)
+                h0 = c * ex
+                h1 = c * ey
+                if prm[P_MAG_TILT_COUPLING] > 0.0:
+                    hvec[k, 0] = h0
+                    hvec[k, 1] = h1
+                    _heading_update(P, x, h0, h1, nu, rm, ph, gain, k, innov, sinv)
+                else:
+                    rm += h0 * h0 * P[0, 0] + 2.0 * h0 * h1 * P[0, 1] + h1 * h1 * P[1, 1]
+                    hvec[k, 0] = 0.0
+                    hvec[k, 1] = 0.0
+                    _heading_update(P, x, 0.0, 0.0, nu, rm, ph, gain, k, innov, sinv)
                 fl |= 4
         if rest[k]:
             zr = prm[P_ZR_VAR]
@@ -256,8 +295,47 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
         flags_out[k] = fl
 
 
+@njit(cache=True, fastmath=_FM, inline="always")
+def _adjoint_heading(lam, Lam, gain, k, y, si, h0, h1, v):
+    """Adjoint step through the heading update: λ ← (I - K hᵀ)ᵀ λ - h y/s, Λ ← (I - K hᵀ)ᵀ Λ (I - K hᵀ) + h hᵀ/s."""
+    kl = 0.0
+    for m in range(6):
+        kl += gain[k, 2, m] * lam[m]
+    a = kl + y * si
+    lam[0] -= h0 * a
+    lam[1] -= h1 * a
+    lam[2] -= a
+    c = 0.0
+    for i in range(6):
+        s = 0.0
+        for m in range(6):
+            s += Lam[i, m] * gain[k, 2, m]
+        v[i] = s
+        c += gain[k, 2, i] * s
+    c += si
+    hh0, hh1, hh2 = h0, h1, 1.0
+    for i in range(6):
+        # Λ - h vᵀ - v hᵀ (h has entries 0..2 only)
+        Lam[0, i] -= hh0 * v[i]
+        Lam[1, i] -= hh1 * v[i]
+        Lam[2, i] -= hh2 * v[i]
+    for i in range(6):
+        Lam[i, 0] -= v[i] * hh0
+        Lam[i, 1] -= v[i] * hh1
+        Lam[i, 2] -= v[i] * hh2
+    Lam[0, 0] += c * hh0 * hh0
+    Lam[0, 1] += c * hh0 * hh1
+    Lam[0, 2] += c * hh0 * hh2
+    Lam[1, 0] += c * hh1 * hh0
+    Lam[1, 1] += c * hh1 * hh1
+    Lam[1, 2] += c * hh1 * hh2
+    Lam[2, 0] += c * hh2 * hh0
+    Lam[2, 1] += c * hh2 * hh1
+    Lam[2, 2] += c * hh2 * hh2
+
+
 @njit(cache=True, fastmath=_FM)
-def backward_kernel(gyr, dt, q_f, b_f, P_f, gain, innov, sinv, q_s, b_s, cov_s):
+def backward_kernel(gyr, dt, q_f, b_f, P_f, gain, innov, sinv, hvec, q_s, b_s, cov_s):
     """Smoother pass from the last sample back to the first (modified Bryson–Frazier form of RTS).
 
     Runs the adjoint (information) recursion ``λ, Λ`` over the stored scalar updates instead of
@@ -319,6 +397,9 @@ def backward_kernel(gyr, dt, q_f, b_f, P_f, gain, innov, sinv, q_s, b_s, cov_s):
             si = sinv[k, jj]
             if si == 0.0:
                 continue
+            if jj == 2:
+                _adjoint_heading(lam, Lam, gain, k, innov[k, 2], si, hvec[k, 0], hvec[k, 1], v)
+                continue
             kl = 0.0
             for m in range(6):
                 kl += gain[k, jj, m] * lam[m]
@@ -338,9 +419,9 @@ def backward_kernel(gyr, dt, q_f, b_f, P_f, gain, innov, sinv, q_s, b_s, cov_s):
             break
         # back through the prediction k-1 → k: λ ← Fᵀ λ, Λ ← Fᵀ Λ F, F = [[I, -G], [0, I]]
         h = dt[k]
-        wx = gyr[k - 1, 0] - b_f[k - 1, 0]
-        wy = gyr[k - 1, 1] - b_f[k - 1, 1]
-        wz = gyr[k - 1, 2] - b_f[k - 1, 2]
+        wx = gyr[k, 0] - b_f[k - 1, 0]
+        wy = gyr[k, 1] - b_f[k - 1, 1]
+        wz = gyr[k, 2] - b_f[k - 1, 2]
         e0, e1, e2, e3 = _quat_exp(wx * h, wy * h, wz * h)
         pw, px, py, pz = _quat_mul(q_f[k - 1, 0], q_f[k - 1, 1], q_f[k - 1, 2], q_f[k - 1, 3], e0, e1, e2, e3)
         nq = 1.0 / math.sqrt(pw * pw + px * px + py * py + pz * pz)

@@ -150,7 +150,8 @@ def run_filter(name: str, inputs: FusionInputs, params: Mapping[str, Any] | None
     return spec.run(inputs, p)
 
 
-def fuse(recording: Recording, calibration: Calibration | None = None, filter: str | Sequence[str] = "omotion",
+def fuse(recording: Recording, calibration: Calibration | None = None,
+         filter: str | Sequence[str] = "omotion",
          params: Mapping[str, Any] | None = None) -> Orientation | dict[str, Orientation]:
     """Orientation of every sample of ``recording`` by one filter (or a dict of several).
 

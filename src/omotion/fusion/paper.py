@@ -53,9 +53,11 @@ The Euler singularity near |pitch| = 90°
 ---------------------------------------
 At pitch ±90° roll and yaw rotate about the same axis: the tilt formulas divide by ``g·cosθ`` and
 ``B_h``-terms that vanish, and the yaw rate divides by ``cosθ``; their noise grows as ``1/cosθ``.
-Where the predicted |pitch| exceeds ``singular_pitch_deg`` the roll and yaw filters therefore skip
-both their angle and rate measurements and coast on their rate state (flag ``singular_zone``):
-heading is *held* through the singular zone rather than blown up (the paper's Fig. 6). The
+Above ``noise_scaling_pitch_deg`` the roll and yaw filters therefore inflate the variances of
+their angle and rate measurements by ``(cos θ₀ / cos θ̂)²`` (the noise amplification; θ̂ the predicted
+pitch), so they lean on their own prediction more and more; within ``singular_pitch_deg`` of 90°
+they skip both measurements and coast on their rate state (flag ``singular_zone``): heading is
+*held* through the singularity rather than blown up (the paper's Fig. 6). The
 quaternion output stays well defined; Euler output there is flagged ``euler_singular``.
 
 Disturbances
@@ -120,6 +122,8 @@ class PaperParams:
     initial_angle_sigma_deg : initial std of each angle (initialised from the first measurement), deg.
     initial_rate_sigma_rad_s : initial std of each rate (initialised from the first gyro sample), rad/s.
     initial_bias_sigma_rad_s : initial std of the gyroscope bias (initialised to 0), rad/s.
+    noise_scaling_pitch_deg : |pitch| above which the roll and yaw measurement variances grow as
+        ``(cos θ₀ / cos θ)²`` (their noise amplification near the singularity), degrees.
     singular_pitch_deg : |pitch| above which roll and yaw coast (no measurements), degrees.
     acc_rejection_mps2 : | |a| − g | above which the tilt angles are not used, m/s² (inf: never).
     mag_rejection_pct : field-norm deviation above which yaw is not used, % of the reference (inf: never).
@@ -137,7 +141,8 @@ class PaperParams:
     initial_angle_sigma_deg: float = 5.0
     initial_rate_sigma_rad_s: float = 0.5
     initial_bias_sigma_rad_s: float = 0.02
-    singular_pitch_deg: float = 80.0
+    noise_scaling_pitch_deg: float = 60.0
+    singular_pitch_deg: float = 89.5
     acc_rejection_mps2: float = 2.0
     mag_rejection_pct: float = 20.0
 
@@ -147,9 +152,10 @@ class PaperParams:
             if not isinstance(v, int | float) or isinstance(v, bool) or not v > 0:
                 raise FusionError("parameter must be a positive number", where=f"{NAME}.{f.name}",
                                   expected="> 0", found=repr(v))
-        if not 0 < self.singular_pitch_deg < 90:
-            raise FusionError("parameter out of range", where=f"{NAME}.singular_pitch_deg",
-                              expected="0 < value < 90", found=repr(self.singular_pitch_deg))
+        if not 0 < self.noise_scaling_pitch_deg <= self.singular_pitch_deg < 90:
+            raise FusionError("parameters out of range", where=f"{NAME}.singular_pitch_deg",
+                              expected="0 < noise_scaling_pitch_deg <= singular_pitch_deg < 90",
+                              found=f"{self.noise_scaling_pitch_deg}, {self.singular_pitch_deg}")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -229,11 +235,15 @@ def process_noise(dt, qa, qb, out):
 
 
 @nb.njit(cache=True)
-def _kf_full_step(x, P, dt, Q, za, zr, ma, mr, ra, rr, K, Pprev):  # pragma: no cover - compiled
-    """Predict and update one angle filter (explicit, as filterpy does); K (3, 2) receives the gain."""
+def _kf_full_step(x, P, dt, Q, za, zr, ma, mr, ra, rr, K, W):  # pragma: no cover - compiled
+    """Predict and update one angle filter as filterpy does (Joseph form), without allocations.
+
+    ``K`` (3, 2) receives the gain (column 0 angle, column 1 rate; zero where absent); ``W`` (4, 3, 3)
+    is scratch space.
+    """
+    AP = W[0]
     # predict: x = A x ; P = A P A' + Q, A = [1 -dt 0; 0 1 0; 0 0 1]
     x[0] = x[0] - dt * x[1]
-    AP = np.empty((3, 3))
     for j in range(3):
         AP[0, j] = P[0, j] - dt * P[1, j]
         AP[1, j] = P[1, j]
@@ -243,56 +253,92 @@ def _kf_full_step(x, P, dt, Q, za, zr, ma, mr, ra, rr, K, Pprev):  # pragma: no 
         P[i, 1] = AP[i, 1] + Q[i, 1]
         P[i, 2] = AP[i, 2] + Q[i, 2]
     for i in range(3):
-        for j in range(3):
-            Pprev[i, j] = P[i, j]
-    K[:, :] = 0.0
+        K[i, 0] = 0.0
+        K[i, 1] = 0.0
     m = int(ma) + int(mr)
     if m == 0:
         return
-    H = np.zeros((m, 3))
-    R = np.zeros((m, m))
-    z = np.empty(m)
+    # measurement rows: angle h = [1 0 0], rate h = [0 1 1]; compact index r over present rows
+    H = W[1]
+    for r in range(2):
+        for j in range(3):
+            H[r, j] = 0.0
+    rv0 = 0.0
+    rv1 = 0.0
+    z0 = 0.0
+    z1 = 0.0
     r = 0
     if ma:
-        H[r, 0] = 1.0
-        R[r, r] = ra
-        z[r] = za
-        r += 1
+        H[0, 0] = 1.0
+        rv0 = ra
+        z0 = za
+        r = 1
     if mr:
         H[r, 1] = 1.0
         H[r, 2] = 1.0
-        R[r, r] = rr
-        z[r] = zr
-    PHT = P @ H.T
-    S = H @ PHT + R
-    if m == 1:
-        SI = np.empty((1, 1))
-        SI[0, 0] = 1.0 / S[0, 0]
-    else:
-        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
-        SI = np.empty((2, 2))
-        SI[0, 0] = S[1, 1] / det
-        SI[1, 1] = S[0, 0] / det
-        SI[0, 1] = -S[0, 1] / det
-        SI[1, 0] = -S[1, 0] / det
-    Km = PHT @ SI
-    y = z - H @ x
-    dx = Km @ y
+        if r == 0:
+            rv0 = rr
+            z0 = zr
+        else:
+            rv1 = rr
+            z1 = zr
+    PHT = W[2]
     for i in range(3):
-        x[i] += dx[i]
-    IKH = np.eye(3) - Km @ H
-    Pn = IKH @ P @ IKH.T + Km @ R @ Km.T
+        for c in range(m):
+            PHT[i, c] = P[i, 0] * H[c, 0] + P[i, 1] * H[c, 1] + P[i, 2] * H[c, 2]
+    s00 = H[0, 0] * PHT[0, 0] + H[0, 1] * PHT[1, 0] + H[0, 2] * PHT[2, 0] + rv0
+    if m == 1:
+        i00 = 1.0 / s00
+        c = 0 if ma else 1
+        y0 = z0 - (H[0, 0] * x[0] + H[0, 1] * x[1] + H[0, 2] * x[2])
+        for i in range(3):
+            K[i, c] = PHT[i, 0] * i00
+            x[i] += K[i, c] * y0
+        # P = (I - K H) P (I - K H)' + K R K'
+        for i in range(3):
+            for j in range(3):
+                AP[i, j] = (1.0 if i == j else 0.0) - K[i, c] * H[0, j]
+        Pn = W[3]
+        for i in range(3):
+            for j in range(3):
+                acc = 0.0
+                for a in range(3):
+                    t = 0.0
+                    for b in range(3):
+                        t += P[a, b] * AP[j, b]
+                    acc += AP[i, a] * t
+                Pn[i, j] = acc + K[i, c] * rv0 * K[j, c]
+        for i in range(3):
+            for j in range(3):
+                P[i, j] = Pn[i, j]
+        return
+    s01 = H[0, 0] * PHT[0, 1] + H[0, 1] * PHT[1, 1] + H[0, 2] * PHT[2, 1]
+    s10 = H[1, 0] * PHT[0, 0] + H[1, 1] * PHT[1, 0] + H[1, 2] * PHT[2, 0]
+    s11 = H[1, 0] * PHT[0, 1] + H[1, 1] * PHT[1, 1] + H[1, 2] * PHT[2, 1] + rv1
+    det = s00 * s11 - s01 * s10
+    i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
+    y0 = z0 - (H[0, 0] * x[0] + H[0, 1] * x[1] + H[0, 2] * x[2])
+    y1 = z1 - (H[1, 0] * x[0] + H[1, 1] * x[1] + H[1, 2] * x[2])
+    for i in range(3):
+        K[i, 0] = PHT[i, 0] * i00 + PHT[i, 1] * i10
+        K[i, 1] = PHT[i, 0] * i01 + PHT[i, 1] * i11
+        x[i] += K[i, 0] * y0 + K[i, 1] * y1
+    for i in range(3):
+        for j in range(3):
+            AP[i, j] = (1.0 if i == j else 0.0) - K[i, 0] * H[0, j] - K[i, 1] * H[1, j]
+    Pn = W[3]
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for a in range(3):
+                t = 0.0
+                for b in range(3):
+                    t += P[a, b] * AP[j, b]
+                acc += AP[i, a] * t
+            Pn[i, j] = acc + K[i, 0] * rv0 * K[j, 0] + K[i, 1] * rv1 * K[j, 1]
     for i in range(3):
         for j in range(3):
             P[i, j] = Pn[i, j]
-    r = 0
-    if ma:
-        for i in range(3):
-            K[i, 0] = Km[i, r]
-        r += 1
-    if mr:
-        for i in range(3):
-            K[i, 1] = Km[i, r]
 
 
 @nb.njit(cache=True)
@@ -303,8 +349,17 @@ def measurement_masks(pitch_p, acc_ok, yaw_ok, cos_lim):
 
 
 @nb.njit(cache=True)
+def noise_scale(pitch_p, cos0):
+    """Variance factor of the roll/yaw measurements at predicted pitch: max(1, (cos θ₀/cos θ)²)."""
+    c = abs(np.cos(pitch_p))
+    if c >= cos0:
+        return 1.0
+    return (cos0 / c) ** 2
+
+
+@nb.njit(cache=True)
 def _angle_kernel(roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr, dt, ra, rr, qa, qb, cos_lim,
-                  init_sig, X, P, Kc, Pc, meta):  # pragma: no cover - compiled
+                  init_sig, X, P, Kc, Pc, meta, cos0):  # pragma: no cover - compiled
     """The three angle filters over all samples; X (3, 3), P (3, 3, 3), Kc (3, 3, 2), Pc (3, 3, 3),
     meta (3, 4) = [converged, last dt, last mask code, initialised] per angle, updated in place."""
     n = len(dt)
@@ -314,7 +369,7 @@ def _angle_kernel(roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr, dt, ra, rr, qa, q
     sing_f = np.zeros(n, dtype=np.bool_)
     Q = np.empty((3, 3))
     Kt = np.empty((3, 2))
-    Pp = np.empty((3, 3))
+    Wk = np.empty((4, 3, 3))
     Pold = np.empty((3, 3))
     for k in range(n):
         if meta[0, 3] == 0.0:
@@ -351,10 +406,13 @@ def _angle_kernel(roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr, dt, ra, rr, qa, q
             mk = measurement_masks(pp, acc_ok[k], yaw_ok, cos_lim)
             sing_f[k] = mk[6]
             zs = (zr_, zp_, zy_)
+            sc = noise_scale(pp, cos0)
             for a in range(3):
                 ma = mk[2 * a]
                 mr = mk[2 * a + 1]
-                code = float(int(ma) + 2 * int(mr))
+                s_a = sc if a != 1 else 1.0
+                # pattern code; a scaled R (near the singularity) never reuses a cached gain
+                code = float(int(ma) + 2 * int(mr)) if s_a == 1.0 else -2.0
                 za = zs[a]
                 zr = -w[a]
                 if ma:
@@ -373,11 +431,12 @@ def _angle_kernel(roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr, dt, ra, rr, qa, q
                     for i in range(3):
                         for j in range(3):
                             Pold[i, j] = P[a, i, j]
-                    process_noise(dtk, qa, qb, Q)
+                    # the Euler-rate bias E·b moves with E: its walk grows like the noise scale
+                    process_noise(dtk, qa, qb * s_a, Q)
                     xa = X[a]
                     Pa = P[a]
-                    _kf_full_step(xa, Pa, dtk, Q, za, zr, ma, mr, ra[a], rr[a], Kt, Pp)
-                    same = meta[a, 1] == dtk and meta[a, 2] == code
+                    _kf_full_step(xa, Pa, dtk, Q, za, zr, ma, mr, ra[a] * s_a, rr[a] * s_a, Kt, Wk)
+                    same = meta[a, 1] == dtk and meta[a, 2] == code and code != -2.0
                     conv = False
                     if same:
                         scale = 0.0
@@ -386,7 +445,7 @@ def _angle_kernel(roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr, dt, ra, rr, qa, q
                             for j in range(3):
                                 scale = max(scale, abs(Pa[i, j]))
                                 diff = max(diff, abs(Pa[i, j] - Pold[i, j]))
-                        conv = diff <= 1e-15 * scale
+                        conv = diff <= 1e-14 * scale
                     meta[a, 0] = 1.0 if conv else 0.0
                     meta[a, 1] = dtk
                     meta[a, 2] = code
@@ -561,7 +620,7 @@ def run_paper_online(inputs: FusionInputs, params: PaperParams,
     out_x, out_var, innov, sing = _angle_kernel(
         roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr_f, dt, ra, rr, params.rate_walk_rad_s_sqrt_s**2,
         params.bias_walk_rad_s_sqrt_s**2, cos_lim, init_sig, st["X"], st["P"], st["Kc"], st["Pc"],
-        st["meta"])
+        st["meta"], float(np.cos(np.deg2rad(params.noise_scaling_pitch_deg))))
     if len(inputs.time_ns):
         st["last_time_ns"] = int(inputs.time_ns[-1])
     o = _assemble(inputs, params, heading, out_x, out_var, innov, sing, acc_f, acc_in, acc_pv, gyr_f,
@@ -618,6 +677,7 @@ def run_reference(inputs: FusionInputs, params: PaperParams) -> Orientation:
     roll_m, pitch_m, yaw_m, acc_ok, mag_ok, disturbed = _measured(inputs, acc_f, params, mag_ref, heading)
     ra, rr, init_sig = _noise(params, heading)
     cos_lim = float(np.cos(np.deg2rad(params.singular_pitch_deg)))
+    cos0 = float(np.cos(np.deg2rad(params.noise_scaling_pitch_deg)))
     qa, qb = params.rate_walk_rad_s_sqrt_s**2, params.bias_walk_rad_s_sqrt_s**2
 
     kfs = [KalmanFilter(dim_x=3, dim_z=2) for _ in range(3)]
@@ -640,8 +700,10 @@ def run_reference(inputs: FusionInputs, params: PaperParams) -> Orientation:
         out_var[0, a] = kf.P[0, 0]
     for k in range(1, n):
         F = np.array([[1.0, -dt[k], 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
-        process_noise(dt[k], qa, qb, Q)
-        for kf in kfs:
+        pp_ = kfs[1].x[0, 0] - dt[k] * kfs[1].x[1, 0]  # predicted pitch (sets the noise scale)
+        sc_ = noise_scale(pp_, cos0)
+        for a, kf in enumerate(kfs):
+            process_noise(dt[k], qa, qb * (sc_ if a != 1 else 1.0), Q)
             kf.predict(F=F, Q=Q)
         rp, pp, yp = (kf.x[0, 0] for kf in kfs)
         yaw_ok = bool(mag_ok[k] and np.isfinite(yaw_m[k]))
@@ -649,18 +711,20 @@ def run_reference(inputs: FusionInputs, params: PaperParams) -> Orientation:
         w = euler_rates(rp, pp, *gyr_f[k])
         mk = measurement_masks(pp, bool(acc_ok[k]), yaw_ok, cos_lim)
         sing[k] = mk[6]
+        sc = noise_scale(pp, cos0)
         for a, kf in enumerate(kfs):
             ma, mr = mk[2 * a], mk[2 * a + 1]
+            s_a = sc if a != 1 else 1.0
             rows, zz, rd = [], [], []
             if ma:
                 rows.append([1.0, 0.0, 0.0])
                 zz.append(zs[a])
-                rd.append(ra[a])
+                rd.append(ra[a] * s_a)
                 innov[k, a] = zs[a] - kf.x[0, 0]
             if mr:
                 rows.append([0.0, 1.0, 1.0])
                 zz.append(-w[a])
-                rd.append(rr[a])
+                rd.append(rr[a] * s_a)
             if rows:
                 kf.dim_z = len(rows)  # filterpy checks z against dim_z: partial measurement vectors
                 kf.update(np.array(zz)[:, None], R=np.diag(rd), H=np.array(rows))

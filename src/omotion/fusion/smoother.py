@@ -15,7 +15,8 @@ Model (all choices documented here, parameters in :class:`SmootherParams`)
   in fast rotation), bias random walk ``n_b² dt``.
 * Accelerometer: the earth-frame direction of the specific force, ``R a/|a| ≈ e_z + e_z × δθ``,
   observes ``δθ_x, δθ_y`` only (two scalar updates). Its noise is the sensor noise at rest and, in
-  motion, sensor noise plus the linear acceleration (σ ``acc_motion_ms2``) treated as coloured noise
+  motion, sensor noise plus the linear acceleration (σ² = ``acc_motion_ms2``² + (``acc_lever_arm_m``·|ω|²)²,
+  the second term the centripetal acceleration of a sensor off the rotation axis) treated as coloured noise
   of correlation time ``acc_motion_corr_s``: a white-noise filter fed correlated errors at every
   sample would count them as independent, so the per-sample variance is multiplied by ``2τ/dt``
   (the number of samples per correlation time, the equivalent-information rule). The variance
@@ -61,13 +62,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..conventions import DEG, STANDARD_GRAVITY, quat_from_euler, quat_to_euler, xyzw_to_wxyz
+from ..conventions import (
+    DEG,
+    STANDARD_GRAVITY,
+    quat_conj,
+    quat_from_euler,
+    quat_mul,
+    quat_normalize,
+    quat_to_euler,
+    xyzw_to_wxyz,
+)
 from ..errors import FusionError
 from ..records import Orientation
 from . import _smoother_kernels as K
 from .base import FilterSpec, FusionInputs, register
 
-__all__ = ["SmootherParams", "run_smoother", "forward_filter", "prepare", "euler_sigma_deg"]
+__all__ = ["SmootherParams", "run_smoother", "forward_filter", "prepare", "euler_sigma_deg",
+           "compose_heading_tilt"]
 
 
 @dataclass(frozen=True)
@@ -91,6 +102,12 @@ class SmootherParams:
         1σ of the linear acceleration in motion, m/s².
     acc_motion_corr_s
         Correlation time of the linear acceleration, s.
+    acc_lever_arm_m
+        Typical distance of the sensor from the centre of rotation, m: the centripetal
+        acceleration ``r |ω|²`` is added to the linear-acceleration σ in motion.
+    acc_level_window_s
+        Centred window over which the local linear-acceleration level is measured as the mean of
+        ``(|a| - g)²`` (the vertical part; the horizontal part is assumed as large), s.
     acc_reject_ms2
         ``||a| - g|`` above which the acc sample is not used (flag ``acc_rejected``), m/s².
     acc_dev_scale_ms2
@@ -126,6 +143,8 @@ class SmootherParams:
     acc_noise_ms2: float = 0.05
     acc_motion_ms2: float = 0.5
     acc_motion_corr_s: float = 0.5
+    acc_lever_arm_m: float = 0.1
+    acc_level_window_s: float = 1.0
     acc_reject_ms2: float = 3.0
     acc_dev_scale_ms2: float = 1.0
     mag_noise_ut: float = 1.0
@@ -146,7 +165,8 @@ class SmootherParams:
             if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
                 raise FusionError("invalid parameter", where=f"SmootherParams.{f.name}",
                                   expected="a finite number", found=repr(v))
-            zero_ok = f.name in ("gyr_rate_noise_sqrt_s", "acc_motion_ms2", "gyr_bias_walk_rad_s_sqrt_s")
+            zero_ok = f.name in ("gyr_rate_noise_sqrt_s", "acc_motion_ms2", "gyr_bias_walk_rad_s_sqrt_s",
+                                  "acc_lever_arm_m")
             if v < 0 or (v == 0 and not zero_ok):
                 raise FusionError("invalid parameter", where=f"SmootherParams.{f.name}",
                                   expected=">= 0" if zero_ok else "> 0", found=repr(v))
@@ -281,7 +301,11 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     med_dt = float(np.median(dt))
     colour_a = max(1.0, 2.0 * p.acc_motion_corr_s / med_dt)
     dev = an - g
-    var_motion = (p.acc_noise_ms2**2 + p.acc_motion_ms2**2 * colour_a) * (1.0 + (dev / p.acc_dev_scale_ms2) ** 2)
+    w2 = np.einsum("ij,ij->i", gyr, gyr)
+    wl = max(1, int(round(p.acc_level_window_s * fs)))
+    dev2_local, _ = _window_std(np.repeat((dev * dev)[:, None], 3, axis=1), wl)
+    lin2 = p.acc_motion_ms2**2 + (p.acc_lever_arm_m * w2) ** 2 + dev2_local[:, 0]
+    var_motion = (p.acc_noise_ms2**2 + lin2 * colour_a) * (1.0 + (dev / p.acc_dev_scale_ms2) ** 2)
     var_rest = np.full(n, p.acc_noise_ms2**2)
     acc_var = np.where(rest, var_rest, var_motion) / (g * g)
     acc_var[np.abs(dev) > p.acc_reject_ms2] = np.inf
@@ -299,6 +323,7 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     prm[K.P_MAG_NORM_TOL] = p.mag_norm_tol_ut
     prm[K.P_MAG_DIP_TOL] = p.mag_dip_tol_deg * DEG
     prm[K.P_MAG_MIN_H] = p.mag_min_horizontal_ut
+    prm[K.P_MAG_TILT_COUPLING] = 0.0
 
     m0 = max(1, int(round(p.init_window_s * fs)))
     a0 = acc[:m0].mean(axis=0)
@@ -335,9 +360,11 @@ def _forward_arrays(pr: Prepared) -> dict[str, np.ndarray]:
     gain = np.empty((n, 6, 6))
     innov = np.empty((n, 6))
     sinv = np.zeros((n, 6))
+    hvec = np.zeros((n, 2))
     K.forward_kernel(pr.gyr, pr.acc, pr.mag, pr.dt, pr.acc_var, pr.rest, pr.q0, pr.b0, pr.P0, pr.prm,
-                     q, b, P, fl, diag, gain, innov, sinv)
-    return {"q": q, "b": b, "P": P, "flags": fl, "diag": diag, "gain": gain, "innov": innov, "sinv": sinv}
+                     q, b, P, fl, diag, gain, innov, sinv, hvec)
+    return {"q": q, "b": b, "P": P, "flags": fl, "diag": diag, "gain": gain, "innov": innov, "sinv": sinv,
+            "hvec": hvec}
 
 
 def _backward_arrays(pr: Prepared, fw: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -345,7 +372,8 @@ def _backward_arrays(pr: Prepared, fw: dict[str, np.ndarray]) -> dict[str, np.nd
     qs = np.empty((n, 4))
     bs = np.empty((n, 3))
     cs = np.empty((n, 9))
-    K.backward_kernel(pr.gyr, pr.dt, fw["q"], fw["b"], fw["P"], fw["gain"], fw["innov"], fw["sinv"], qs, bs, cs)
+    K.backward_kernel(pr.gyr, pr.dt, fw["q"], fw["b"], fw["P"], fw["gain"], fw["innov"], fw["sinv"], fw["hvec"],
+                      qs, bs, cs)
     return {"q": qs, "b": bs, "cov": cs}
 
 
@@ -383,7 +411,8 @@ def euler_sigma_deg(quat: np.ndarray, cov_rad2: np.ndarray) -> np.ndarray:
 
 
 def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q: np.ndarray, b: np.ndarray,
-                 cov: np.ndarray, fw: dict[str, np.ndarray], params: SmootherParams) -> Orientation:
+                 cov: np.ndarray, fw: dict[str, np.ndarray], params: SmootherParams,
+                 fw_acc: dict[str, np.ndarray] | None = None) -> Orientation:
     n = len(q)
     cov3 = np.ascontiguousarray(cov.reshape(n, 3, 3))
     eul = np.degrees(quat_to_euler(q))
@@ -392,7 +421,8 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q: np.ndarray, b
         eul[:, 2] = np.nan
         sig[:, 2] = np.nan
     fl = fw["flags"]
-    flags = {"acc_rejected": (fl & 1).astype(bool), "mag_disturbed": (fl & 2).astype(bool),
+    fl_acc = fl if fw_acc is None else fw_acc["flags"]
+    flags = {"acc_rejected": (fl_acc & 1).astype(bool), "mag_disturbed": (fl & 2).astype(bool),
              "rest": pr.rest.copy()}
     diag = fw["diag"]
     diagnostics = {"acc_innovation_rad": diag[:, :2].copy(), "mag_innovation_rad": diag[:, 2].copy(),
@@ -405,8 +435,62 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q: np.ndarray, b
     return out
 
 
+def _with_coupling(pr: Prepared, coupling: float) -> Prepared:
+    prm = pr.prm.copy()
+    prm[K.P_MAG_TILT_COUPLING] = coupling
+    return dataclasses.replace(pr, prm=prm)
+
+
+def compose_heading_tilt(q_heading: np.ndarray, cov_heading: np.ndarray, q_tilt: np.ndarray,
+                         cov_tilt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Orientation with the heading of ``q_heading`` and the inclination of ``q_tilt``.
+
+    Parameters
+    ----------
+    q_heading, q_tilt : (N, 4) wxyz sensor → ENU.
+    cov_heading, cov_tilt : (N, 3, 3) earth-frame attitude covariances, rad².
+
+    Returns
+    -------
+    q : (N, 4) ``Rz(φ) ⊗ q_tilt`` with φ the rotation about up of ``q_heading ⊗ q_tilt⁻¹`` (a
+    rotation about the vertical leaves the inclination unchanged).
+    cov : (N, 3, 3) with the tilt variances of ``cov_tilt``, the heading variance of
+    ``cov_heading`` and the correlations of ``cov_heading`` (positive definite by construction).
+    """
+    d = quat_mul(q_heading, quat_conj(q_tilt))
+    phi = 2.0 * np.arctan2(d[:, 3], d[:, 0])
+    twist = np.stack([np.cos(0.5 * phi), np.zeros_like(phi), np.zeros_like(phi), np.sin(0.5 * phi)], axis=1)
+    q = quat_normalize(quat_mul(twist, q_tilt))
+    sd_h = np.sqrt(np.clip(np.einsum("nii->ni", cov_heading), 1e-300, None))
+    sd_t = np.sqrt(np.clip(np.einsum("nii->ni", cov_tilt), 1e-300, None))
+    corr = cov_heading / (sd_h[:, :, None] * sd_h[:, None, :])
+    sd = np.concatenate([sd_t[:, :2], sd_h[:, 2:]], axis=1)
+    return q, corr * sd[:, :, None] * sd[:, None, :]
+
+
+def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Orientation:
+    pr = prepare(inputs, params)
+    n = len(pr.gyr)
+    name = "smoother" if smooth else "ekf"
+
+    def one(prx: Prepared):
+        fw = _forward_arrays(prx)
+        if smooth:
+            bw = _backward_arrays(prx, fw)
+            return fw, bw["q"], bw["b"], bw["cov"].reshape(n, 3, 3)
+        q = fw["q"] * np.where(fw["q"][:, :1] < 0, -1.0, 1.0)
+        return fw, q, fw["b"].copy(), fw["P"].reshape(n, 6, 6)[:, :3, :3].copy()
+
+    fw_t, q_t, b_t, cov_t = one(_with_coupling(pr, 0.0))
+    if not pr.has_mag:
+        return _orientation(name, inputs, pr, q_t, b_t, cov_t, fw_t, params)
+    fw_h, q_h, b_h, cov_h = one(_with_coupling(pr, 1.0))
+    q, cov = compose_heading_tilt(q_h, cov_h, q_t, cov_t)
+    return _orientation(name, inputs, pr, q, b_h, cov, fw_h, params, fw_acc=fw_t)
+
+
 def forward_filter(inputs: FusionInputs, params: SmootherParams | None = None) -> Orientation:
-    """The forward error-state Kalman filter alone (causal; filter name ``ekf``).
+    """The forward error-state Kalman filter alone (causal passes; filter name ``ekf``).
 
     Parameters
     ----------
@@ -415,16 +499,11 @@ def forward_filter(inputs: FusionInputs, params: SmootherParams | None = None) -
 
     Returns
     -------
-    Orientation with the filtered quaternion, bias, covariance, σ and flags. The rest detector
-    and the references are still computed from the whole recording.
+    Orientation with the filtered quaternion, bias, covariance, σ and flags, composed from the
+    two forward passes as in :func:`run_smoother`. The rest detector and the references are still
+    computed from the whole recording.
     """
-    params = params or SmootherParams()
-    pr = prepare(inputs, params)
-    fw = _forward_arrays(pr)
-    n = len(pr.gyr)
-    cov = fw["P"].reshape(n, 6, 6)[:, :3, :3].reshape(n, 9)
-    q = fw["q"] * np.where(fw["q"][:, :1] < 0, -1.0, 1.0)
-    return _orientation("ekf", inputs, pr, q, fw["b"].copy(), cov, fw, params)
+    return _two_pass(inputs, params or SmootherParams(), smooth=False)
 
 
 def run_smoother(inputs: FusionInputs, params: SmootherParams | None = None) -> Orientation:
@@ -439,13 +518,11 @@ def run_smoother(inputs: FusionInputs, params: SmootherParams | None = None) -> 
     -------
     Orientation (filter ``smoother``): smoothed quaternion (N, 4) wxyz sensor → ENU, bias (N, 3)
     rad/s, ``cov_rad2`` (N, 3, 3) earth-frame attitude covariance rad², ``sigma_deg`` (N, 3),
-    flags and diagnostics (from the forward pass).
+    flags and diagnostics (from the forward passes). With a magnetometer, the heading comes from
+    the pass with the full magnetometer Jacobian and the inclination from the heading-only pass
+    (module docstring).
     """
-    params = params or SmootherParams()
-    pr = prepare(inputs, params)
-    fw = _forward_arrays(pr)
-    bw = _backward_arrays(pr, fw)
-    return _orientation("smoother", inputs, pr, bw["q"], bw["b"], bw["cov"], fw, params)
+    return _two_pass(inputs, params or SmootherParams(), smooth=True)
 
 
 register(FilterSpec(name="smoother", run=run_smoother, params_type=SmootherParams,

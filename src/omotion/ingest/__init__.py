@@ -20,12 +20,23 @@ from .profiles import DeviceProfile, load_profile
 from .raw import read_raw
 from .rawwrite import RawVariant, write_raw
 
-__all__ = ["read_raw", "write_raw", "RawVariant", "DeviceProfile", "load_profile", "read_broad",
-           "write_session", "read_session"]
+__all__ = [
+    "read_raw",
+    "write_raw",
+    "RawVariant",
+    "DeviceProfile",
+    "load_profile",
+    "read_broad",
+    "write_session",
+    "read_session",
+]
 
 # name -> module: imported on first use, so that this package works before (or without) them
-_LAZY = {"read_broad": "omotion.ingest.broad", "write_session": "omotion.ingest.mcap_io",
-         "read_session": "omotion.ingest.mcap_io"}
+_LAZY = {
+    "read_broad": "omotion.ingest.broad",
+    "write_session": "omotion.ingest.mcap_io",
+    "read_session": "omotion.ingest.mcap_io",
+}
 
 
 def __getattr__(name: str) -> Any:

@@ -52,29 +52,51 @@ def read_broad(path: str | os.PathLike[str]) -> Recording:
     try:
         fh = h5py.File(path, "r")
     except OSError as exc:
-        raise IngestError("not an HDF5 file", where=name, expected="a BROAD trial (.hdf5)",
-                          found=str(exc).split("(")[0].strip() or "unreadable file") from exc
+        raise IngestError(
+            "not an HDF5 file",
+            where=name,
+            expected="a BROAD trial (.hdf5)",
+            found=str(exc).split("(")[0].strip() or "unreadable file",
+        ) from exc
     with fh:
         keys = sorted(fh.keys())
         arrays: dict[str, np.ndarray] = {}
         for key, width in _REQUIRED.items():
             if key not in fh:
-                raise IngestError(f"dataset {key} missing", where=name, expected="datasets " + ", ".join(_REQUIRED)
-                                  + ", movement", found=", ".join(keys) or "none")
+                raise IngestError(
+                    f"dataset {key} missing",
+                    where=name,
+                    expected="datasets " + ", ".join(_REQUIRED) + ", movement",
+                    found=", ".join(keys) or "none",
+                )
             a = np.asarray(fh[key][()], dtype=np.float64)
             if a.ndim != 2 or a.shape[1] != width:
-                raise IngestError(f"dataset {key} has the wrong shape", where=name, expected=f"(N, {width})",
-                                  found=str(a.shape))
+                raise IngestError(
+                    f"dataset {key} has the wrong shape",
+                    where=name,
+                    expected=f"(N, {width})",
+                    found=str(a.shape),
+                )
             arrays[key] = a
         n = len(arrays["imu_acc"])
         for key, a in arrays.items():
             if len(a) != n:
-                raise IngestError(f"dataset {key} has a different length", where=name, expected=f"{n} rows",
-                                  found=f"{len(a)} rows")
-        movement = np.asarray(fh["movement"][()], dtype=bool).ravel() if "movement" in fh else np.ones(n, bool)
+                raise IngestError(
+                    f"dataset {key} has a different length",
+                    where=name,
+                    expected=f"{n} rows",
+                    found=f"{len(a)} rows",
+                )
+        movement = (
+            np.asarray(fh["movement"][()], dtype=bool).ravel() if "movement" in fh else np.ones(n, bool)
+        )
         if len(movement) != n:
-            raise IngestError("dataset movement has a different length", where=name, expected=f"{n} rows",
-                              found=f"{len(movement)} rows")
+            raise IngestError(
+                "dataset movement has a different length",
+                where=name,
+                expected=f"{n} rows",
+                found=f"{len(movement)} rows",
+            )
         rate = fh.attrs.get("sampling_rate")
         description = fh.attrs.get("info", "")
         if isinstance(description, bytes):
@@ -84,8 +106,9 @@ def read_broad(path: str | os.PathLike[str]) -> Recording:
     except (TypeError, ValueError, IndexError):
         rate = float("nan")
     if not (np.isfinite(rate) and rate > 0):
-        raise IngestError("no valid sampling_rate attribute", where=name, expected="a positive rate in Hz",
-                          found=repr(rate))
+        raise IngestError(
+            "no valid sampling_rate attribute", where=name, expected="a positive rate in Hz", found=repr(rate)
+        )
     if n < 2:
         raise IngestError("too few samples", where=name, expected="at least 2", found=str(n))
 
@@ -93,25 +116,53 @@ def read_broad(path: str | os.PathLike[str]) -> Recording:
     imu_bad = ~np.isfinite(np.hstack([arrays["imu_acc"], arrays["imu_gyr"], arrays["imu_mag"]])).all(axis=1)
     if imu_bad.any():
         idx = np.flatnonzero(imu_bad)
-        findings.append(QCFinding(kind="nan_value", severity="warning",
-                                  message=f"{len(idx)} IMU samples hold NaN/inf (kept as they are)",
-                                  count=len(idx), sample_range=(int(idx[0]), int(idx[-1]) + 1)))
+        findings.append(
+            QCFinding(
+                kind="nan_value",
+                severity="warning",
+                message=f"{len(idx)} IMU samples hold NaN/inf (kept as they are)",
+                count=len(idx),
+                sample_range=(int(idx[0]), int(idx[-1]) + 1),
+            )
+        )
     lost = ~np.isfinite(arrays["opt_quat"]).all(axis=1)
     if lost.any():
-        findings.append(QCFinding(kind="truth_missing", severity="info",
-                                  message=f"optical tracking lost in {int(lost.sum())} samples "
-                                  f"({100 * lost.mean():.2f} %): truth is NaN there", count=int(lost.sum())))
+        findings.append(
+            QCFinding(
+                kind="truth_missing",
+                severity="info",
+                message=f"optical tracking lost in {int(lost.sum())} samples "
+                f"({100 * lost.mean():.2f} %): truth is NaN there",
+                count=int(lost.sum()),
+            )
+        )
 
     time_ns = np.rint(np.arange(n) * (NS_PER_S / rate)).astype(np.int64)
-    imu_line = next((ln.split(":", 1)[1].strip() for ln in str(description).splitlines()
-                     if ln.startswith("IMU:")), "")
-    info = SessionInfo(session=path.stem, activity=_activity(str(description)), device=imu_line,
-                       source_name=name, source_sha256=file_sha256(path), source_format="broad",
-                       nominal_rate_hz=rate, measured_rate_hz=float(NS_PER_S / np.median(np.diff(time_ns))),
-                       mag_rate_hz=rate, extra={"dataset": "BROAD (Laidig et al. 2021, CC BY 4.0)"})
+    imu_line = next(
+        (ln.split(":", 1)[1].strip() for ln in str(description).splitlines() if ln.startswith("IMU:")), ""
+    )
+    info = SessionInfo(
+        session=path.stem,
+        activity=_activity(str(description)),
+        device=imu_line,
+        source_name=name,
+        source_sha256=file_sha256(path),
+        source_format="broad",
+        nominal_rate_hz=rate,
+        measured_rate_hz=float(NS_PER_S / np.median(np.diff(time_ns))),
+        mag_rate_hz=rate,
+        extra={"dataset": "BROAD (Laidig et al. 2021, CC BY 4.0)"},
+    )
     truth = Truth(quat=arrays["opt_quat"], movement=movement, source="optical")
-    return Recording(time_ns=time_ns, acc=arrays["imu_acc"], gyr=arrays["imu_gyr"], mag=arrays["imu_mag"],
-                     info=info, qc=QCReport(rows_read=n, rows_kept=n, findings=tuple(findings)), truth=truth)
+    return Recording(
+        time_ns=time_ns,
+        acc=arrays["imu_acc"],
+        gyr=arrays["imu_gyr"],
+        mag=arrays["imu_mag"],
+        info=info,
+        qc=QCReport(rows_read=n, rows_kept=n, findings=tuple(findings)),
+        truth=truth,
+    )
 
 
 def _activity(description: str) -> str:

@@ -273,6 +273,21 @@ def _new_records(n: int, dtype: np.dtype, channel_id: int, time_ns: np.ndarray, 
 # ------------------------------------------------------------------------------------------------
 
 
+#: zstd level of the chunks: 1 compresses ~1.3x faster than the default 3 for ~2 % larger files.
+ZSTD_LEVEL = 1
+
+
+def _threads() -> int:
+    """Worker threads for chunk (de)compression: ``$OMOTION_MCAP_THREADS`` or min(4, CPUs)."""
+    env = os.environ.get("OMOTION_MCAP_THREADS")
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise McapFormatError("OMOTION_MCAP_THREADS must be an integer", found=repr(env)) from None
+    return max(1, min(4, os.cpu_count() or 1))
+
+
 class _McapWriter:
     """Writes an MCAP file with the layout described in the module docstring.
 
@@ -280,7 +295,17 @@ class _McapWriter:
     channel, the (log_time, offset) of each message in it.
     """
 
-    def __init__(self, stream: BinaryIO, *, compression: str = "zstd", zstd_level: int = 3) -> None:
+    def __init__(
+        self,
+        stream: BinaryIO,
+        *,
+        compression: str = "zstd",
+        zstd_level: int = ZSTD_LEVEL,
+        threads: int | None = None,
+    ) -> None:
+        import threading
+        from collections import deque
+
         from mcap.data_stream import RecordBuilder
 
         self._f = stream
@@ -288,11 +313,16 @@ class _McapWriter:
         self._pos = 0
         self._crc = 0
         self._compression = compression
-        if compression == "zstd":
-            import zstandard
+        self._zstd_level = zstd_level
+        self._local = threading.local()
+        self._threads = _threads() if threads is None else max(1, threads)
+        self._pool = None
+        if self._threads > 1:
+            from concurrent.futures import ThreadPoolExecutor
 
-            self._zstd = zstandard.ZstdCompressor(level=zstd_level)
-        elif compression not in ("", "lz4"):
+            self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="omotion-mcap")
+        self._pending: deque = deque()
+        if compression not in ("zstd", "", "lz4"):
             raise McapFormatError(
                 "unknown chunk compression", expected="'zstd', 'lz4' or ''", found=repr(compression)
             )
@@ -395,31 +425,59 @@ class _McapWriter:
         """Write one chunk of Message records and its message indexes.
 
         ``index``: channel id → (log_time (n,) uint64, offset (n,) uint64 of each message in ``records``).
+        Compression and CRC run on worker threads (zstd and zlib release the GIL); chunks are
+        written in the order given, so the output does not depend on the thread count.
         """
-        from mcap.records import ChunkIndex
-
-        if not index or all(len(t) == 0 for t, _ in index.values()):
+        index = {cid: v for cid, v in index.items() if len(v[0])}
+        if not index:
             return
         raw = memoryview(records).cast("B")
+        if self._pool is None:
+            self._emit(self._pack(raw), index, len(raw))
+            return
+        self._pending.append((self._pool.submit(self._pack, raw), index, len(raw), records))
+        while len(self._pending) > 2 * self._threads:
+            self._drain_one()
+
+    def close(self) -> None:
+        """Stop the worker threads (idempotent; ``finish`` calls it)."""
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+        self._pending.clear()
+
+    def _pack(self, raw: memoryview) -> tuple[bytes, int]:
+        """(compressed records, crc32 of the uncompressed records)."""
         if self._compression == "zstd":
-            data = self._zstd.compress(raw)
+            import zstandard
+
+            comp = getattr(self._local, "zstd", None)
+            if comp is None:
+                comp = self._local.zstd = zstandard.ZstdCompressor(level=self._zstd_level)
+            data = comp.compress(raw)
         elif self._compression == "lz4":
             import lz4.frame
 
             data = lz4.frame.compress(raw)
         else:
             data = bytes(raw)
-        t_min = min(int(t.min()) for t, _ in index.values() if len(t))
-        t_max = max(int(t.max()) for t, _ in index.values() if len(t))
+        return data, zlib.crc32(raw)
+
+    def _drain_one(self) -> None:
+        fut, index, usize, _keep = self._pending.popleft()
+        self._emit(fut.result(), index, usize)
+
+    def _emit(
+        self, packed: tuple[bytes, int], index: dict[int, tuple[np.ndarray, np.ndarray]], usize: int
+    ) -> None:
+        from mcap.records import ChunkIndex
+
+        data, crc = packed
+        t_min = min(int(t.min()) for t, _ in index.values())
+        t_max = max(int(t.max()) for t, _ in index.values())
         comp = self._compression.encode()
         head = struct.pack(
-            "<BQQQQI",
-            0x06,
-            8 + 8 + 8 + 4 + 4 + len(comp) + 8 + len(data),
-            t_min,
-            t_max,
-            len(raw),
-            zlib.crc32(raw),
+            "<BQQQQI", 0x06, 8 + 8 + 8 + 4 + 4 + len(comp) + 8 + len(data), t_min, t_max, usize, crc
         )
         head += struct.pack("<I", len(comp)) + comp + struct.pack("<Q", len(data))
         chunk_start = self._pos
@@ -429,8 +487,6 @@ class _McapWriter:
         mi_start = self._pos
         offsets: dict[int, int] = {}
         for cid, (t, off) in index.items():
-            if not len(t):
-                continue
             pairs = np.empty((len(t), 2), dtype="<u8")
             pairs[:, 0] = t
             pairs[:, 1] = off
@@ -450,7 +506,7 @@ class _McapWriter:
                 message_index_length=self._pos - mi_start,
                 compression=self._compression,
                 compressed_size=len(data),
-                uncompressed_size=len(raw),
+                uncompressed_size=usize,
             )
         )
         self.t_start = t_min if self.t_start is None else min(self.t_start, t_min)
@@ -458,6 +514,10 @@ class _McapWriter:
 
     def finish(self) -> None:
         from mcap.records import DataEnd, Footer, Statistics, SummaryOffset
+
+        while self._pending:
+            self._drain_one()
+        self.close()
 
         self._write_record(DataEnd(data_section_crc=self._crc))
         summary_start = self._pos
@@ -732,8 +792,23 @@ def _write_to(
     compression: str,
 ) -> None:
     t = _check_recording(rec, where)
-    n = len(t)
     w = _McapWriter(fh, compression=compression)
+    try:
+        _write_body(w, t, rec, calibration, orientations, provenance, where)
+    finally:
+        w.close()
+
+
+def _write_body(
+    w: _McapWriter,
+    t: np.ndarray,
+    rec: Recording,
+    calibration: Calibration | None,
+    orientations: tuple[Orientation, ...],
+    provenance: dict[str, Any] | None,
+    where: str,
+) -> None:
+    n = len(t)
     w.start()
     frame_len = len(FRAME_ID) + 1
     streams: list[_Stream] = []
@@ -760,16 +835,20 @@ def _write_to(
     streams.append(_Stream(cid, _record_dtype(_BODY["imu"], frame_len), all_rows, t, fill_imu))
 
     if rec.mag is not None:
-        mag_t = np.asarray(rec.mag, dtype=np.float64) * UT_TO_T
-        rows = _rows_with_sample(mag_t)
+        mag_ut = np.asarray(rec.mag, dtype=np.float64)
+        rows = _rows_with_sample(mag_ut)
         cid = w.add_channel(TOPIC_MAG, sid_mag, {"frame_id": FRAME_ID, "units": "T"})
         streams.append(
             _Stream(
-                cid, _record_dtype(_BODY["mag"], frame_len), rows, t[rows], _filler("magnetic_field", mag_t)
+                cid,
+                _record_dtype(_BODY["mag"], frame_len),
+                rows,
+                t[rows],
+                _filler("magnetic_field", mag_ut, lambda v: v * UT_TO_T),
             )
         )
         if calibration is not None and calibration.mag is not None:
-            cal_t = calibration.mag.apply(np.asarray(rec.mag, dtype=np.float64)) * UT_TO_T
+            apply = calibration.mag.apply
             cid = w.add_channel(
                 TOPIC_MAG_CAL,
                 sid_mag,
@@ -781,7 +860,7 @@ def _write_to(
                     _record_dtype(_BODY["mag"], frame_len),
                     rows,
                     t[rows],
-                    _filler("magnetic_field", cal_t),
+                    _filler("magnetic_field", mag_ut, lambda v, apply=apply: apply(v) * UT_TO_T),
                 )
             )
 
@@ -794,14 +873,19 @@ def _write_to(
                 expected=f"({n}, 4)",
                 found=str(tq.shape),
             )
-        tq_xyzw = np.roll(tq, -1, axis=1)
         cid = w.add_channel(
             TOPIC_TRUTH,
             sid_quat,
             {"frame_id": FRAME_ID, "source": rec.truth.source, "order": "x, y, z, w; sensor -> ENU"},
         )
         streams.append(
-            _Stream(cid, _record_dtype(_BODY["quat"], frame_len), all_rows, t, _filler("quaternion", tq_xyzw))
+            _Stream(
+                cid,
+                _record_dtype(_BODY["quat"], frame_len),
+                all_rows,
+                t,
+                _filler("quaternion", tq, _wxyz_to_xyzw),
+            )
         )
 
     if rec.extra:
@@ -866,9 +950,17 @@ def _write_to(
     w.finish()
 
 
-def _filler(field_name: str, values: np.ndarray):
+def _wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
+    return q[:, [1, 2, 3, 0]]
+
+
+def _filler(field_name: str, values: np.ndarray, convert=None):
+    """Fill ``field_name`` of a block of records from ``values[rows]`` (converted per block, so no
+    whole-recording converted copy is ever held)."""
+
     def fill(r: np.ndarray, idx: np.ndarray) -> None:
-        r[field_name] = values[idx]
+        v = values[idx]
+        r[field_name] = v if convert is None else convert(v)
 
     return fill
 
@@ -1058,20 +1150,47 @@ class _ChannelData:
     log_time: list[np.ndarray] = field(default_factory=list)
     fields: dict[str, list[np.ndarray]] = field(default_factory=dict)
 
+    def wanted(self) -> tuple[str, ...]:
+        if self.topic == TOPIC_IMU:  # raw IMU: the orientation fields are unused zeros
+            return ("angular_velocity", "linear_acceleration")
+        return _decoded_fields(self.kind)
+
+    def extract(self, rec: np.ndarray) -> dict[str, np.ndarray]:
+        """Contiguous copies of the wanted fields of a records view (thread-safe: no mutation)."""
+        names = rec.dtype.names or ()
+        out = {"log": np.array(rec["log"], dtype=np.int64)}
+        for name in self.wanted():
+            if name in names:
+                out[name] = np.array(rec[name])
+        return out
+
+    def add_parts(self, parts: dict[str, np.ndarray]) -> None:
+        self._times = None
+        self.log_time.append(parts["log"])
+        for name, a in parts.items():
+            if name != "log":
+                self.fields.setdefault(name, []).append(a)
+
     def add(self, rec: np.ndarray) -> None:
-        self.log_time.append(np.array(rec["log"], dtype=np.int64))
-        for name in _decoded_fields(self.kind):
-            if name in (rec.dtype.names or ()):
-                self.fields.setdefault(name, []).append(np.array(rec[name]))
+        self.add_parts(self.extract(rec))
+
+    def clear(self) -> None:
+        self.log_time.clear()
+        self.fields.clear()
+        self._times = None
 
     def times(self) -> np.ndarray:
-        return np.concatenate(self.log_time) if self.log_time else np.zeros(0, dtype=np.int64)
+        t = getattr(self, "_times", None)
+        if t is None:
+            t = np.concatenate(self.log_time) if self.log_time else np.zeros(0, dtype=np.int64)
+            self._times = t
+        return t
 
     def get(self, name: str, width: int) -> np.ndarray:
         parts = self.fields.get(name)
         if not parts:
             return np.zeros((len(self.times()), width))
-        return np.concatenate(parts)
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def _decoded_fields(kind: str) -> tuple[str, ...]:
@@ -1134,30 +1253,53 @@ def _decompress(compression: str, data: bytes, size: int, where: str) -> bytes:
 
 def _read_fast(f: BinaryIO, summary: Any, channels: dict[int, _ChannelData], where: str) -> None:
     """Decode every chunk as one uniform array of one channel's records; raise _FileLayoutError
-    when a chunk is not laid out that way."""
+    when a chunk is not laid out that way. Chunks are read, decompressed and decoded on worker
+    threads (zstd and numpy copies release the GIL) and appended in file order."""
     if summary is None or not summary.chunk_indexes:
         if summary is not None and summary.statistics is not None and summary.statistics.message_count == 0:
             return
         raise _FileLayoutError("no chunk index")
-    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-        f.seek(ci.chunk_start_offset)
-        raw = f.read(ci.chunk_length)
+    cis = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    threads = _threads() if hasattr(os, "pread") else 1
+    fd = f.fileno()
+
+    def job(ci: Any) -> tuple[int, dict[str, np.ndarray]] | None:
+        if threads > 1:
+            raw = os.pread(fd, ci.chunk_length, ci.chunk_start_offset)
+        else:
+            f.seek(ci.chunk_start_offset)
+            raw = f.read(ci.chunk_length)
         if len(raw) < 45 or raw[0] != 0x06:
             raise McapFormatError(
                 "chunk index points at no chunk", where=f"{where} offset {ci.chunk_start_offset}"
             )
-        _, _, _, usize, _crc = struct.unpack_from("<QQQQI", raw, 1)
+        usize = struct.unpack_from("<Q", raw, 25)[0]
         clen = struct.unpack_from("<I", raw, 37)[0]
         compression = raw[41 : 41 + clen].decode()
         dlen = struct.unpack_from("<Q", raw, 41 + clen)[0]
-        data = raw[49 + clen : 49 + clen + dlen]
-        buf = _decompress(compression, data, usize, where)
-        _decode_uniform_chunk(buf, channels)
+        data = memoryview(raw)[49 + clen : 49 + clen + dlen]
+        return _decode_uniform_chunk(_decompress(compression, data, usize, where), channels)
+
+    if threads > 1 and len(cis) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(threads, thread_name_prefix="omotion-mcap") as ex:
+            results = ex.map(job, cis)
+            for r in results:
+                if r is not None:
+                    channels[r[0]].add_parts(r[1])
+    else:
+        for ci in cis:
+            r = job(ci)
+            if r is not None:
+                channels[r[0]].add_parts(r[1])
 
 
-def _decode_uniform_chunk(buf: bytes, channels: dict[int, _ChannelData]) -> None:
+def _decode_uniform_chunk(
+    buf: bytes, channels: dict[int, _ChannelData]
+) -> tuple[int, dict[str, np.ndarray]] | None:
     if not buf:
-        return
+        return None
     if buf[0] != 0x05 or len(buf) < _REC_HEADER + 16:
         raise _FileLayoutError("chunk does not start with a message")
     length = struct.unpack_from("<Q", buf, 1)[0]
@@ -1182,7 +1324,7 @@ def _decode_uniform_chunk(buf: bytes, channels: dict[int, _ChannelData]) -> None
         raise _FileLayoutError("chunk records are not uniform")
     if cd.kind == "state" and not (rec["diag_len"] == int(cd.metadata.get("diagnostics_width", "0"))).all():
         raise _FileLayoutError("diagnostics length differs")
-    cd.add(rec)
+    return ch, cd.extract(rec)
 
 
 def _read_plain(reader: Any, channels: dict[int, _ChannelData], where: str) -> None:
@@ -1254,8 +1396,7 @@ def _load(
                         f"file is not laid out for the fast reader ({exc})", where=where
                     ) from exc
                 for cd in channels.values():
-                    cd.log_time.clear()
-                    cd.fields.clear()
+                    cd.clear()
         if not done:
             f.seek(0)
             reader, _, _ = _summary(f, where)
@@ -1281,7 +1422,10 @@ def read_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
             raise McapFormatError(f"unreadable metadata ({exc})", where=where) from exc
 
 
-def _align_rows(t: np.ndarray, sub_t: np.ndarray, where: str) -> np.ndarray:
+def _align_rows(t: np.ndarray, sub_t: np.ndarray, where: str) -> np.ndarray | slice:
+    """Row index (into ``t``) of each time of ``sub_t``; every one must be a sample time."""
+    if len(sub_t) == len(t) and np.array_equal(sub_t, t):
+        return slice(None)
     pos = np.searchsorted(t, sub_t)
     ok = (
         (pos < len(t)) & (t[np.minimum(pos, max(len(t) - 1, 0))] == sub_t)
@@ -1347,7 +1491,7 @@ def _build_recording(by_topic: dict[str, _ChannelData], meta: dict[str, dict], w
         values = np.full((n, len(cols)), np.nan)
         if cols:
             values[pos] = cd.get("values", len(cols))
-        complete = len(pos) == n
+        complete = isinstance(pos, slice) or len(pos) == n
         for i, c in enumerate(cols):
             v = values[:, i]
             if c.get("dtype") == "str":

@@ -1029,24 +1029,27 @@ def recover(
     try:
         with open(tmp, "wb", buffering=1 << 20) as fh:
             w = _io._McapWriter(fh)
-            w.start(profile=header.profile, library=header.library or _io.LIBRARY)
-            for sid, s in sorted(schemas.items()):
-                w.add_schema(s.name, s.encoding, s.data, schema_id=sid)
-            for cid, c in sorted(channels.items()):
-                w.add_channel(c.topic, c.schema_id, dict(c.metadata), c.message_encoding, channel_id=cid)
-            for m in metadata:
-                w.add_metadata(m.name, dict(m.metadata))
-            for a in attachments:
-                w.add_attachment(a.name, a.media_type, a.data, a.log_time, a.create_time)
-            for recs, chn, lt, off in pieces:
-                if not len(chn):
-                    continue
-                index = {int(c): (lt[chn == c], off[chn == c]) for c in np.unique(chn)}
-                w.add_chunk(recs, index)
-                for c in index:
-                    topic = channels[c].topic
-                    per_topic[topic] = per_topic.get(topic, 0) + len(index[c][0])
-            w.finish()
+            try:
+                w.start(profile=header.profile, library=header.library or _io.LIBRARY)
+                for sid, s in sorted(schemas.items()):
+                    w.add_schema(s.name, s.encoding, s.data, schema_id=sid)
+                for cid, c in sorted(channels.items()):
+                    w.add_channel(c.topic, c.schema_id, dict(c.metadata), c.message_encoding, channel_id=cid)
+                for m in metadata:
+                    w.add_metadata(m.name, dict(m.metadata))
+                for a in attachments:
+                    w.add_attachment(a.name, a.media_type, a.data, a.log_time, a.create_time)
+                for recs, chn, lt, off in pieces:
+                    if not len(chn):
+                        continue
+                    index = {int(c): (lt[chn == c], off[chn == c]) for c in np.unique(chn)}
+                    w.add_chunk(recs, index)
+                    for c in index:
+                        topic = channels[c].topic
+                        per_topic[topic] = per_topic.get(topic, 0) + len(index[c][0])
+                w.finish()
+            finally:
+                w.close()
         os.replace(tmp, out)
     except BaseException:
         tmp.unlink(missing_ok=True)

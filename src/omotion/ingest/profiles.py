@@ -55,7 +55,9 @@ def known_units(sensor: str) -> list[str]:
     return names + ["lsb"]
 
 
-def unit_factor(sensor: str, unit: str, lsb_per_unit: float | None = None, *, where: str | None = None) -> float:
+def unit_factor(
+    sensor: str, unit: str, lsb_per_unit: float | None = None, *, where: str | None = None
+) -> float:
     """Factor that converts a value of ``sensor`` in ``unit`` to omotion's SI (m/s², rad/s, µT).
 
     ``lsb`` needs ``lsb_per_unit`` (counts per g, per °/s or per µT). Unit names are
@@ -70,14 +72,21 @@ def unit_factor(sensor: str, unit: str, lsb_per_unit: float | None = None, *, wh
     key = unit.strip().lower()
     if key == "lsb":
         if lsb_per_unit is None or not lsb_per_unit > 0:
-            raise ConfigError(f"{sensor}_unit is lsb but {LSB_KEYS[sensor]} is not given", where=where,
-                              expected=f"a positive {LSB_KEYS[sensor]} (header, profile or option)",
-                              found=repr(lsb_per_unit))
+            raise ConfigError(
+                f"{sensor}_unit is lsb but {LSB_KEYS[sensor]} is not given",
+                where=where,
+                expected=f"a positive {LSB_KEYS[sensor]} (header, profile or option)",
+                found=repr(lsb_per_unit),
+            )
         return _LSB_BASE[sensor] / float(lsb_per_unit)
     table = _UNIT_TABLES[sensor]
     if key not in table:
-        raise ConfigError(f"unknown {sensor}_unit", where=where,
-                          expected="one of " + ", ".join(known_units(sensor)), found=repr(unit))
+        raise ConfigError(
+            f"unknown {sensor}_unit",
+            where=where,
+            expected="one of " + ", ".join(known_units(sensor)),
+            found=repr(unit),
+        )
     return float(table[key])
 
 
@@ -157,14 +166,22 @@ class DeviceProfile:
             raise ConfigError("time_columns is empty", where=where, expected="at least one time column")
         for name, kind in self.time_columns:
             if kind not in TIME_KINDS:
-                raise ConfigError(f"time column {name!r} has unknown kind", where=where,
-                                  expected="one of " + ", ".join(TIME_KINDS), found=repr(kind))
+                raise ConfigError(
+                    f"time column {name!r} has unknown kind",
+                    where=where,
+                    expected="one of " + ", ".join(TIME_KINDS),
+                    found=repr(kind),
+                )
         if not 0.0 <= self.max_bad_row_fraction <= 1.0:
-            raise ConfigError("max_bad_row_fraction must be in [0, 1]", where=where,
-                              found=repr(self.max_bad_row_fraction))
+            raise ConfigError(
+                "max_bad_row_fraction must be in [0, 1]", where=where, found=repr(self.max_bad_row_fraction)
+            )
         if not 0.0 < self.rate_warn_fraction <= self.rate_error_fraction:
-            raise ConfigError("need 0 < rate_warn_fraction <= rate_error_fraction", where=where,
-                              found=f"{self.rate_warn_fraction}, {self.rate_error_fraction}")
+            raise ConfigError(
+                "need 0 < rate_warn_fraction <= rate_error_fraction",
+                where=where,
+                found=f"{self.rate_warn_fraction}, {self.rate_error_fraction}",
+            )
 
 
 #: The default profile: the O-Motion 9DOF AHRS export (DESIGN §4). The ranges are the O-Motion
@@ -195,8 +212,18 @@ GENERIC_CSV = DeviceProfile(
 BUILTIN_PROFILES: dict[str, DeviceProfile] = {p.name: p for p in (O_MOTION, GENERIC_CSV)}
 DEFAULT_PROFILE = "o-motion"
 
-_TOP_KEYS = {"name", "description", "nominal_rate_hz", "mag_required", "max_bad_row_fraction",
-             "units", "ranges", "columns", "time", "rate"}
+_TOP_KEYS = {
+    "name",
+    "description",
+    "nominal_rate_hz",
+    "mag_required",
+    "max_bad_row_fraction",
+    "units",
+    "ranges",
+    "columns",
+    "time",
+    "rate",
+}
 _SECTION_KEYS = {
     "units": {"acc", "gyr", "mag", "acc_lsb_per_g", "gyr_lsb_per_dps", "mag_lsb_per_ut"},
     "ranges": {"acc_range_g", "gyr_range_dps", "mag_range_ut"},
@@ -215,16 +242,24 @@ def profile_from_dict(d: dict[str, Any], *, where: str = "device profile") -> De
     """
     unknown = set(d) - _TOP_KEYS
     if unknown:
-        raise ConfigError("unknown keys in device profile", where=where,
-                          expected="some of " + ", ".join(sorted(_TOP_KEYS)), found=", ".join(sorted(unknown)))
+        raise ConfigError(
+            "unknown keys in device profile",
+            where=where,
+            expected="some of " + ", ".join(sorted(_TOP_KEYS)),
+            found=", ".join(sorted(unknown)),
+        )
     for sec, keys in _SECTION_KEYS.items():
         sub = d.get(sec, {})
         if not isinstance(sub, dict):
             raise ConfigError(f"[{sec}] must be a table", where=where, found=type(sub).__name__)
         bad = set(sub) - keys
         if bad:
-            raise ConfigError(f"unknown keys in [{sec}]", where=where,
-                              expected="some of " + ", ".join(sorted(keys)), found=", ".join(sorted(bad)))
+            raise ConfigError(
+                f"unknown keys in [{sec}]",
+                where=where,
+                expected="some of " + ", ".join(sorted(keys)),
+                found=", ".join(sorted(bad)),
+            )
     if "name" not in d or not isinstance(d["name"], str):
         raise ConfigError("device profile has no name", where=where, expected='name = "<profile>"')
     kw: dict[str, Any] = {"name": d["name"]}
@@ -247,7 +282,9 @@ def profile_from_dict(d: dict[str, Any], *, where: str = "device profile") -> De
         kw["nominal_rate_hz"] = num(d["nominal_rate_hz"], "nominal_rate_hz")
     if "mag_required" in d:
         if not isinstance(d["mag_required"], bool):
-            raise ConfigError("mag_required must be true or false", where=where, found=repr(d["mag_required"]))
+            raise ConfigError(
+                "mag_required must be true or false", where=where, found=repr(d["mag_required"])
+            )
         kw["mag_required"] = d["mag_required"]
     if "max_bad_row_fraction" in d:
         kw["max_bad_row_fraction"] = num(d["max_bad_row_fraction"], "max_bad_row_fraction")
@@ -264,7 +301,9 @@ def profile_from_dict(d: dict[str, Any], *, where: str = "device profile") -> De
         if sensor in cols:
             v = cols[sensor]
             if not isinstance(v, list) or len(v) != 3 or not all(isinstance(c, str) for c in v):
-                raise ConfigError(f"columns.{sensor} must list three column names", where=where, found=repr(v))
+                raise ConfigError(
+                    f"columns.{sensor} must list three column names", where=where, found=repr(v)
+                )
             kw[f"{sensor}_columns"] = tuple(v)
     if "extra" in cols:
         v = cols["extra"]
@@ -273,9 +312,15 @@ def profile_from_dict(d: dict[str, Any], *, where: str = "device profile") -> De
         kw["extra_columns"] = tuple(v)
     if "time" in d:
         t = d["time"]
-        if not isinstance(t, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in t.items()):
-            raise ConfigError("[time] must map column names to kinds", where=where,
-                              expected='e.g. time_ms = "ms"', found=repr(t))
+        if not isinstance(t, dict) or not all(
+            isinstance(k, str) and isinstance(v, str) for k, v in t.items()
+        ):
+            raise ConfigError(
+                "[time] must map column names to kinds",
+                where=where,
+                expected='e.g. time_ms = "ms"',
+                found=repr(t),
+            )
         kw["time_columns"] = tuple(t.items())
     rate = d.get("rate", {})
     if "warn_fraction" in rate:
@@ -315,8 +360,12 @@ def load_profile(name_or_path: str | os.PathLike[str] | DeviceProfile | None = N
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.is_file():
         if not p.is_file():
-            raise ConfigError("device profile file not found", where=str(p.name),
-                              expected="an existing TOML file", found="no such file")
+            raise ConfigError(
+                "device profile file not found",
+                where=str(p.name),
+                expected="an existing TOML file",
+                found="no such file",
+            )
         return profile_from_dict(load_toml(p, required=True), where=p.name)
     name = str(name_or_path)
     d = load_toml(f"devices/{name}.toml")
@@ -324,9 +373,12 @@ def load_profile(name_or_path: str | os.PathLike[str] | DeviceProfile | None = N
         return profile_from_dict(d, where=f"devices/{name}.toml")
     if name in BUILTIN_PROFILES:
         return BUILTIN_PROFILES[name]
-    raise ConfigError("unknown device profile", where=name,
-                      expected="one of " + ", ".join(available_profiles()) + " or a .toml path",
-                      found=repr(name))
+    raise ConfigError(
+        "unknown device profile",
+        where=name,
+        expected="one of " + ", ".join(available_profiles()) + " or a .toml path",
+        found=repr(name),
+    )
 
 
 def with_overrides(profile: DeviceProfile, **changes: Any) -> DeviceProfile:
@@ -334,6 +386,10 @@ def with_overrides(profile: DeviceProfile, **changes: Any) -> DeviceProfile:
     names = {f.name for f in dataclasses.fields(DeviceProfile)}
     bad = set(changes) - names
     if bad:
-        raise ConfigError("unknown device profile fields", where=profile.name,
-                          expected="some of " + ", ".join(sorted(names)), found=", ".join(sorted(bad)))
+        raise ConfigError(
+            "unknown device profile fields",
+            where=profile.name,
+            expected="some of " + ", ".join(sorted(names)),
+            found=", ".join(sorted(bad)),
+        )
     return dataclasses.replace(profile, **changes)

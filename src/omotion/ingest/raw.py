@@ -54,10 +54,12 @@ two give identical tables (tested).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import os
 import re
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -74,9 +76,22 @@ __all__ = ["read_raw", "HEADER_OPTIONS", "MAX_LINES_PER_FINDING"]
 
 #: Options of :func:`read_raw` that correspond to header keys: given explicitly, they must agree with
 #: the file's header (else :class:`IngestError`).
-HEADER_OPTIONS = ("acc_unit", "gyr_unit", "mag_unit", "acc_lsb_per_g", "gyr_lsb_per_dps", "mag_lsb_per_ut",
-                  "sample_rate_hz", "start_time", "session", "subject", "activity", "device", "serial",
-                  "firmware")
+HEADER_OPTIONS = (
+    "acc_unit",
+    "gyr_unit",
+    "mag_unit",
+    "acc_lsb_per_g",
+    "gyr_lsb_per_dps",
+    "mag_lsb_per_ut",
+    "sample_rate_hz",
+    "start_time",
+    "session",
+    "subject",
+    "activity",
+    "device",
+    "serial",
+    "firmware",
+)
 #: Line numbers kept per finding (``count`` holds the full number).
 MAX_LINES_PER_FINDING = 100
 #: Always allow this many skipped rows, whatever the fraction.
@@ -84,18 +99,36 @@ MIN_BAD_ROWS_ALLOWED = 10
 #: A time step longer than this many median periods is a gap.
 GAP_PERIODS = 1.5
 _COUNTER_MOD = 2**32
-_NUMERIC_BYTES = b"0123456789.,;-+eE\t\r\n "
 _NUMBER_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _NAN_WORDS = {"nan", "+nan", "-nan", "inf", "+inf", "-inf", "infinity", "+infinity", "-infinity", "na", "n/a"}
 _META_RE = re.compile(r"^#\s*([A-Za-z_][\w\-]*)\s*:\s*(.*?)\s*$")
-_RANGE_BASE = {"acc": ("acc_range_g", STANDARD_GRAVITY, "g"), "gyr": ("gyr_range_dps", DEG, "°/s"),
-               "mag": ("mag_range_ut", 1.0, "µT")}
+_RANGE_BASE = {
+    "acc": ("acc_range_g", STANDARD_GRAVITY, "g"),
+    "gyr": ("gyr_range_dps", DEG, "°/s"),
+    "mag": ("mag_range_ut", 1.0, "µT"),
+}
 # kinds whose occurrence strict mode turns into an error (a row was repaired or skipped)
-_REPAIR_KINDS = {"wrong_field_count", "non_numeric", "nan_value", "missing_value", "partial_mag",
-                 "duplicate_time", "backwards_time", "truncated_line", "comment_line"}
+_REPAIR_KINDS = {
+    "wrong_field_count",
+    "non_numeric",
+    "nan_value",
+    "missing_value",
+    "partial_mag",
+    "duplicate_time",
+    "backwards_time",
+    "truncated_line",
+    "comment_line",
+}
 # kinds that remove a row (count towards the bad-row limit)
-_SKIP_KINDS = {"wrong_field_count", "non_numeric", "nan_value", "missing_value", "duplicate_time",
-               "backwards_time", "comment_line"}
+_SKIP_KINDS = {
+    "wrong_field_count",
+    "non_numeric",
+    "nan_value",
+    "missing_value",
+    "duplicate_time",
+    "backwards_time",
+    "comment_line",
+}
 
 
 # --------------------------------------------------------------------------------------------------
@@ -121,13 +154,27 @@ class _Findings:
         self.name = name
         self.kinds: dict[str, _Kind] = {}
 
-    def add(self, kind: str, severity: str, what: str, lines: Any = (), *, count: int | None = None,
-            example: str = "", sample_range: tuple[int, int] | None = None) -> None:
+    def add(
+        self,
+        kind: str,
+        severity: str,
+        what: str,
+        lines: Any = (),
+        *,
+        count: int | None = None,
+        example: str = "",
+        sample_range: tuple[int, int] | None = None,
+    ) -> None:
         lines = [int(x) for x in np.asarray(lines, dtype=np.int64).ravel()[:MAX_LINES_PER_FINDING]]
         k = self.kinds.get(kind)
         if k is None:
-            k = self.kinds[kind] = _Kind(severity, what, example=example,
-                                         first_line=lines[0] if lines else None, sample_range=sample_range)
+            k = self.kinds[kind] = _Kind(
+                severity,
+                what,
+                example=example,
+                first_line=lines[0] if lines else None,
+                sample_range=sample_range,
+            )
         n = count if count is not None else max(len(lines), 1)
         k.count += n
         room = MAX_LINES_PER_FINDING - len(k.lines)
@@ -156,8 +203,16 @@ class _Findings:
     def build(self) -> tuple[QCFinding, ...]:
         out = []
         for kind, k in self.kinds.items():
-            out.append(QCFinding(kind=kind, severity=k.severity, message=self.message(kind), count=k.count,
-                                 lines=tuple(sorted(k.lines)), sample_range=k.sample_range))
+            out.append(
+                QCFinding(
+                    kind=kind,
+                    severity=k.severity,
+                    message=self.message(kind),
+                    count=k.count,
+                    lines=tuple(sorted(k.lines)),
+                    sample_range=k.sample_range,
+                )
+            )
         return tuple(out)
 
 
@@ -181,18 +236,30 @@ def _read_bytes(path: Path, name: str) -> bytes:
     if not path.exists():
         raise IngestError("raw file not found", where=str(path), expected="an existing O-Motion export")
     if not path.is_file():
-        raise IngestError("not a regular file", where=str(path), expected="an O-Motion text export",
-                          found="a directory or special file")
+        raise IngestError(
+            "not a regular file",
+            where=str(path),
+            expected="an O-Motion text export",
+            found="a directory or special file",
+        )
     with open(path, "rb") as fh:  # read-only: the raw file is never modified
         data = fh.read()
-    if not data.strip():
-        raise IngestError("empty file", where=name, expected="an O-Motion text export with a column header row",
-                          found=f"{len(data)} bytes{' of whitespace' if data else ''}")
+    if re.fullmatch(rb"\s*", data[:65536]) and re.fullmatch(rb"\s*", data):
+        raise IngestError(
+            "empty file",
+            where=name,
+            expected="an O-Motion text export with a column header row",
+            found=f"{len(data)} bytes{' of whitespace' if data else ''}",
+        )
     nul = data.find(b"\x00")
     if nul >= 0:
         line = data.count(b"\n", 0, nul) + 1
-        raise IngestError("binary file", where=f"{name}:{line}", expected="a text export (UTF-8)",
-                          found=f"a NUL byte at byte offset {nul}")
+        raise IngestError(
+            "binary file",
+            where=f"{name}:{line}",
+            expected="a text export (UTF-8)",
+            found=f"a NUL byte at byte offset {nul}",
+        )
     return data
 
 
@@ -201,8 +268,9 @@ def _decode(raw: bytes, findings: _Findings, line: int) -> str:
         return raw.decode("utf-8")
     except UnicodeDecodeError:
         if "encoding" not in findings.kinds:
-            findings.add("encoding", "warning", "header is not valid UTF-8: decoded as Windows-1254 (Turkish)",
-                         [line])
+            findings.add(
+                "encoding", "warning", "header is not valid UTF-8: decoded as Windows-1254 (Turkish)", [line]
+            )
         return raw.decode("cp1254", errors="replace")
 
 
@@ -226,9 +294,12 @@ def _parse_header(data: bytes, start: int, name: str, findings: _Findings) -> _H
             if m:
                 key, value = m.group(1).lower(), m.group(2)
                 if key in meta and meta[key] != value:
-                    raise IngestError(f"header key {key!r} given twice with different values",
-                                      where=f"{name}:{line}", expected=f"{meta[key]!r} (line {meta_lines[key]})",
-                                      found=repr(value))
+                    raise IngestError(
+                        f"header key {key!r} given twice with different values",
+                        where=f"{name}:{line}",
+                        expected=f"{meta[key]!r} (line {meta_lines[key]})",
+                        found=repr(value),
+                    )
                 meta.setdefault(key, value)
                 meta_lines.setdefault(key, line)
             pos = nxt
@@ -237,23 +308,36 @@ def _parse_header(data: bytes, start: int, name: str, findings: _Findings) -> _H
         counts = {d: text.count(d) for d in (",", ";", "\t")}
         delim = max(counts, key=lambda d: counts[d])
         if counts[delim] == 0:
-            raise IngestError("no delimited column header row", where=f"{name}:{line}",
-                              expected="a row like 'time_ms,acc_x,acc_y,...' delimited by ',', ';' or tab",
-                              found=repr(text[:80]))
+            raise IngestError(
+                "no delimited column header row",
+                where=f"{name}:{line}",
+                expected="a row like 'time_ms,acc_x,acc_y,...' delimited by ',', ';' or tab",
+                found=repr(text[:80]),
+            )
         raw_cols = [c.strip().strip('"').strip("'").strip() for c in text.split(delim)]
         if _NUMBER_RE.fullmatch(raw_cols[0].replace(",", ".")):
-            raise IngestError("no column header row", where=f"{name}:{line}",
-                              expected="a row of column names (time_ms,acc_x,...) before the data",
-                              found=f"a data row {text[:60]!r}")
+            raise IngestError(
+                "no column header row",
+                where=f"{name}:{line}",
+                expected="a row of column names (time_ms,acc_x,...) before the data",
+                found=f"a data row {text[:60]!r}",
+            )
         cols = [c.lower() for c in raw_cols]
         dup = sorted({c for c in cols if cols.count(c) > 1})
         if dup:
-            raise IngestError("duplicate column names", where=f"{name}:{line}", expected="unique column names",
-                              found=", ".join(dup))
+            raise IngestError(
+                "duplicate column names",
+                where=f"{name}:{line}",
+                expected="unique column names",
+                found=", ".join(dup),
+            )
         return _Header(meta, meta_lines, cols, raw_cols, line, delim, min(nxt, n))
-    raise IngestError("no column header row", where=f"{name}:{line}",
-                      expected="a row of column names (time_ms,acc_x,...) after the '#' header",
-                      found="end of file")
+    raise IngestError(
+        "no column header row",
+        where=f"{name}:{line}",
+        expected="a row of column names (time_ms,acc_x,...) after the '#' header",
+        found="end of file",
+    )
 
 
 @dataclass
@@ -274,8 +358,12 @@ def _resolve_columns(hdr: _Header, profile: DeviceProfile, name: str) -> _Layout
     found = ",".join(hdr.raw_columns)
     time = next(((c.lower(), k) for c, k in profile.time_columns if c.lower() in cols), None)
     if time is None:
-        raise IngestError("missing time column", where=where,
-                          expected="one of " + ", ".join(c for c, _ in profile.time_columns), found=found)
+        raise IngestError(
+            "missing time column",
+            where=where,
+            expected="one of " + ", ".join(c for c, _ in profile.time_columns),
+            found=found,
+        )
 
     def group(sensor: str, required: bool) -> list[int] | None:
         names = [c.lower() for c in getattr(profile, f"{sensor}_columns")]
@@ -284,8 +372,12 @@ def _resolve_columns(hdr: _Header, profile: DeviceProfile, name: str) -> _Layout
             return None
         if len(present) != 3:
             missing = [c for c in names if c not in cols]
-            raise IngestError(f"missing {sensor} column{'s' if len(missing) > 1 else ''} " + ", ".join(missing),
-                              where=where, expected="columns " + ",".join(names), found=found)
+            raise IngestError(
+                f"missing {sensor} column{'s' if len(missing) > 1 else ''} " + ", ".join(missing),
+                where=where,
+                expected="columns " + ",".join(names),
+                found=found,
+            )
         return [cols.index(c) for c in names]
 
     acc = group("acc", True)
@@ -328,8 +420,12 @@ def _merge(key: str, hdr: _Header, options: dict[str, Any], name: str) -> tuple[
     if h is not None and h == "":
         h = None
     if opt is not None and h is not None and not _same(opt, h):
-        raise IngestError(f"the header contradicts the option {key}", where=f"{name}:{hdr.meta_lines[key]}",
-                          expected=f"{key}: {opt} (given as an option)", found=f"{key}: {h} in the header")
+        raise IngestError(
+            f"the header contradicts the option {key}",
+            where=f"{name}:{hdr.meta_lines[key]}",
+            expected=f"{key}: {opt} (given as an option)",
+            found=f"{key}: {h} in the header",
+        )
     if opt is not None:
         return opt, "option"
     if h is not None:
@@ -348,8 +444,9 @@ def _float_meta(key: str, value: Any, hdr: _Header, name: str) -> float:
     return v
 
 
-def _unit_factors(hdr: _Header, profile: DeviceProfile, options: dict[str, Any], name: str,
-                  sensors: tuple[str, ...]) -> tuple[dict[str, float], dict[str, str]]:
+def _unit_factors(
+    hdr: _Header, profile: DeviceProfile, options: dict[str, Any], name: str, sensors: tuple[str, ...]
+) -> tuple[dict[str, float], dict[str, str]]:
     factors, units = {}, {}
     for s in sensors:
         key = f"{s}_unit"
@@ -358,8 +455,12 @@ def _unit_factors(hdr: _Header, profile: DeviceProfile, options: dict[str, Any],
             unit, src = getattr(profile, key), "profile"
         where = f"{name}:{hdr.meta_lines[key]}" if src == "header" else name
         if unit is None:
-            raise IngestError(f"no {key}", where=name, expected=f"'# {key}: ...' in the header, the profile "
-                              f"or an option", found="none of them")
+            raise IngestError(
+                f"no {key}",
+                where=name,
+                expected=f"'# {key}: ...' in the header, the profile or an option",
+                found="none of them",
+            )
         lsb_key = LSB_KEYS[s]
         lsb, lsb_src = _merge(lsb_key, hdr, options, name)
         if lsb is None:
@@ -379,30 +480,46 @@ def _unit_factors(hdr: _Header, profile: DeviceProfile, options: dict[str, Any],
 # --------------------------------------------------------------------------------------------------
 
 
-def _line_table(buf: np.ndarray, delim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Start, end (exclusive, without CR) and field count of every line of ``buf`` (uint8)."""
-    nl = np.flatnonzero(buf == 10)
-    starts = np.concatenate([[0], nl + 1])
-    ends = np.concatenate([nl, [len(buf)]])
-    if starts[-1] >= len(buf):  # the body ends with a newline: no line after it
-        starts, ends = starts[:-1], ends[:-1]
-    cr = np.zeros(len(ends), dtype=bool)
-    nz = ends > starts
-    cr[nz] = buf[ends[nz] - 1] == 13
-    ends = ends - cr
-    dp = np.flatnonzero(buf == delim)
-    nfields = np.searchsorted(dp, ends) - np.searchsorted(dp, starts) + 1
-    return starts, ends, nfields
+class _ViewReader:
+    """A read-only file object over a memoryview: lets pandas parse part of the file without a copy."""
+
+    def __init__(self, view: memoryview) -> None:
+        self._view = view
+        self._pos = 0
+
+    def read(self, size: int = -1) -> bytes:
+        end = len(self._view) if size is None or size < 0 else min(len(self._view), self._pos + size)
+        out = self._view[self._pos : end].tobytes()
+        self._pos = end
+        return out
+
+    def __iter__(self):  # pandas checks for a file-like object by read/__iter__
+        return iter(lambda: self.read(1 << 18), b"")
 
 
-def _parse_fast(body: bytes, ncols: int, delim: str, decimal_comma: bool) -> np.ndarray | None:
-    """The whole body as an (N, ncols) float64 table (NaN for empty fields), or None if pandas fails."""
+def _parse_fast(body: bytes | memoryview, ncols: int, delim: str, decimal_comma: bool) -> np.ndarray | None:
+    """The body as an (N, ncols) float64 table, one row per line (NaN for empty fields).
+
+    None when pandas' C parser refuses the text (a field that is not a number, a row with too many
+    fields): the slow path then locates and classifies the bad lines.
+    """
     import pandas as pd
 
     try:
-        df = pd.read_csv(io.BytesIO(body), sep=delim, decimal="," if decimal_comma else ".", header=None,
-                         names=list(range(ncols)), dtype=np.float64, engine="c", skip_blank_lines=False,
-                         na_filter=True, keep_default_na=False, na_values=[""], index_col=False)
+        df = pd.read_csv(
+            _ViewReader(memoryview(body)),
+            sep=delim,
+            decimal="," if decimal_comma else ".",
+            header=None,
+            names=list(range(ncols)),
+            dtype=np.float64,
+            engine="c",
+            skip_blank_lines=False,
+            na_filter=True,
+            keep_default_na=False,
+            na_values=[""],
+            index_col=False,
+        )
     except (ValueError, pd.errors.ParserError):
         return None
     if df.shape[1] != ncols:
@@ -415,10 +532,19 @@ class _Slow:
     table: np.ndarray
     lines: np.ndarray
     bad_extra: set[int]
+    rows_read: int
 
 
-def _parse_slow(body: bytes, first_line: int, ncols: int, delim: str, decimal_comma: bool, layout: _Layout,
-                colnames: list[str], findings: _Findings) -> _Slow:
+def _parse_slow(
+    body: bytes,
+    first_line: int,
+    ncols: int,
+    delim: str,
+    decimal_comma: bool,
+    layout: _Layout,
+    colnames: list[str],
+    findings: _Findings,
+) -> _Slow:
     """Line-by-line reference parser: classifies every bad line and records it in ``findings``.
 
     Returns the table of the kept lines (NaN for empty fields and for repaired mag fields) and their
@@ -433,6 +559,7 @@ def _parse_slow(body: bytes, first_line: int, ncols: int, delim: str, decimal_co
     if text_lines and text_lines[-1] == b"":
         text_lines.pop()
     nan = float("nan")
+    rows_read = 0
     dec_hint = "a number with a decimal comma" if decimal_comma else "a number"
     for k, raw in enumerate(text_lines):
         ln = first_line + k
@@ -441,14 +568,25 @@ def _parse_slow(body: bytes, first_line: int, ncols: int, delim: str, decimal_co
         if not st:
             findings.add("blank_line", "info", "blank line among the data rows skipped", [ln])
             continue
+        rows_read += 1
         if st.startswith("#"):
-            findings.add("comment_line", "warning", "'#' line among the data rows skipped", [ln],
-                         example=f"found {st[:40]!r}")
+            findings.add(
+                "comment_line",
+                "warning",
+                "'#' line among the data rows skipped",
+                [ln],
+                example=f"found {st[:40]!r}",
+            )
             continue
         fields = s.split(delim)
         if len(fields) != ncols:
-            findings.add("wrong_field_count", "warning", "rows with the wrong number of fields skipped", [ln],
-                         example=f"expected {ncols} fields, found {len(fields)} at line {ln}")
+            findings.add(
+                "wrong_field_count",
+                "warning",
+                "rows with the wrong number of fields skipped",
+                [ln],
+                example=f"expected {ncols} fields, found {len(fields)} at line {ln}",
+            )
             continue
         vals: list[float] = []
         drop_kind = ""
@@ -461,14 +599,18 @@ def _parse_slow(body: bytes, first_line: int, ncols: int, delim: str, decimal_co
                 vals.append(nan)
                 continue
             tt = t.replace(",", ".") if decimal_comma else t
-            if (decimal_comma and "." in t) or (not decimal_comma and "," in t) or not _NUMBER_RE.fullmatch(tt):
+            if (
+                (decimal_comma and "." in t)
+                or (not decimal_comma and "," in t)
+                or not _NUMBER_RE.fullmatch(tt)
+            ):
                 kind = "nan_value" if t.lower() in _NAN_WORDS else "non_numeric"
                 v = nan
             else:
                 v = float(tt)
                 kind = "" if np.isfinite(v) else "nan_value"
             if kind:
-                ex = (f"expected {dec_hint} in column {colnames[j]}, found {t[:30]!r} at line {ln}")
+                ex = f"expected {dec_hint} in column {colnames[j]}, found {t[:30]!r} at line {ln}"
                 if j in core:
                     if not drop_kind:
                         drop_kind, drop_example = kind, ex
@@ -480,20 +622,26 @@ def _parse_slow(body: bytes, first_line: int, ncols: int, delim: str, decimal_co
                 v = nan
             vals.append(v)
         if drop_kind:
-            what = ("rows with a non-numeric field skipped" if drop_kind == "non_numeric"
-                    else "rows with a NaN/inf value skipped")
+            what = (
+                "rows with a non-numeric field skipped"
+                if drop_kind == "non_numeric"
+                else "rows with a NaN/inf value skipped"
+            )
             findings.add(drop_kind, "warning", what, [ln], example=drop_example)
             continue
         if mag_bad:
-            what = ("non-numeric magnetometer field: the row's mag set to NaN" if mag_bad == "non_numeric"
-                    else "NaN/inf magnetometer value: the row's mag set to NaN")
+            what = (
+                "non-numeric magnetometer field: the row's mag set to NaN"
+                if mag_bad == "non_numeric"
+                else "NaN/inf magnetometer value: the row's mag set to NaN"
+            )
             findings.add(mag_bad, "warning", what, [ln], example=mag_example)
             for j in mag:
                 vals[j] = nan
         rows.append(vals)
         lines.append(ln)
     table = np.array(rows, dtype=np.float64).reshape(len(rows), ncols)
-    return _Slow(table, np.array(lines, dtype=np.int64), bad_extra)
+    return _Slow(table, np.array(lines, dtype=np.int64), bad_extra, rows_read)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -501,8 +649,13 @@ def _parse_slow(body: bytes, first_line: int, ncols: int, delim: str, decimal_co
 # --------------------------------------------------------------------------------------------------
 
 
-def read_raw(path: str | os.PathLike[str], profile: str | os.PathLike[str] | DeviceProfile | None = None, *,
-             strict: bool = False, **overrides: Any) -> Recording:
+def read_raw(
+    path: str | os.PathLike[str],
+    profile: str | os.PathLike[str] | DeviceProfile | None = None,
+    *,
+    strict: bool = False,
+    **overrides: Any,
+) -> Recording:
     """Read an O-Motion raw export (or another CSV export described by ``profile``) into a Recording.
 
     Parameters
@@ -546,14 +699,21 @@ def read_raw(path: str | os.PathLike[str], profile: str | os.PathLike[str] | Dev
     findings = _Findings(name)
 
     data = _read_bytes(path, name)
-    sha = hashlib.sha256(data).hexdigest()
+    # sha256 of the source in a thread (hashlib releases the GIL) while the text is parsed
+    digest: dict[str, str] = {}
+    hasher = threading.Thread(target=lambda: digest.update(sha=hashlib.sha256(data).hexdigest()), daemon=True)
+    hasher.start()
     start = 3 if data.startswith(b"\xef\xbb\xbf") else 0
     hdr = _parse_header(data, start, name, findings)
     layout = _resolve_columns(hdr, prof, name)
     fmt = hdr.meta.get("omotion_format")
     if fmt is not None and fmt.strip() != OMOTION_FORMAT_VERSION:
-        raise IngestError("unsupported export format version", where=f"{name}:{hdr.meta_lines['omotion_format']}",
-                          expected=f"omotion_format: {OMOTION_FORMAT_VERSION}", found=f"omotion_format: {fmt}")
+        raise IngestError(
+            "unsupported export format version",
+            where=f"{name}:{hdr.meta_lines['omotion_format']}",
+            expected=f"omotion_format: {OMOTION_FORMAT_VERSION}",
+            found=f"omotion_format: {fmt}",
+        )
     sensors = ("acc", "gyr") + (("mag",) if layout.mag is not None else ())
     factors, units = _unit_factors(hdr, prof, options, name, sensors)
     for key in ("session", "subject", "activity", "device", "serial", "firmware"):
@@ -561,43 +721,106 @@ def read_raw(path: str | os.PathLike[str], profile: str | os.PathLike[str] | Dev
 
     ncols = len(hdr.columns)
     delim = hdr.delimiter
-    body = data[hdr.body_offset:]
+    dbyte = delim.encode()
+    off = hdr.body_offset
     first_line = hdr.header_line + 1
-    buf = np.frombuffer(body, dtype=np.uint8)
-    starts, ends, nfields = _line_table(buf, ord(delim))
-    blank = ends <= starts
-    nonblank = np.flatnonzero(~blank)
-    if len(nonblank) == 0:
-        raise IngestError("no data rows", where=f"{name}:{hdr.header_line}",
-                          expected="sample rows after the column header row", found="none")
-    last = int(nonblank[-1])
-    rows_read = len(nonblank)
-    keep_end = int(ends[last])
-    if nfields[last] < ncols:
-        findings.add("truncated_line", "warning", "last line cut short (recording stopped): dropped",
-                     [first_line + last],
-                     example=f"expected {ncols} fields, found {int(nfields[last])}")
-        last = int(nonblank[-2]) if len(nonblank) > 1 else -1
-        keep_end = int(ends[last]) if last >= 0 else 0
-    if last < 0:
-        raise IngestError("no complete data rows", where=f"{name}:{first_line}",
-                          expected="at least two complete sample rows", found="only a truncated line")
-    body = body[:keep_end]
-    decimal_comma = delim != "," and b"," in body
+    # the tail: trailing blank lines are normal; a last line with too few fields was cut short
+    end = _rstrip_ws(data, off, len(data))
+    if end <= off:
+        raise IngestError(
+            "no data rows",
+            where=f"{name}:{hdr.header_line}",
+            expected="sample rows after the column header row",
+            found="none",
+        )
+    nl = data.rfind(b"\n", off, end)
+    last_start = off if nl < 0 else nl + 1
+    last_fields = data.count(dbyte, last_start, end) + 1
+    truncated = 0
+    keep_end = end
+    if last_fields < ncols:
+        truncated = 1
+        findings.add(
+            "truncated_line",
+            "warning",
+            "last line cut short (recording stopped): dropped",
+            [first_line + data.count(b"\n", off, last_start)],
+            example=f"expected {ncols} fields, found {last_fields}",
+        )
+        keep_end = _rstrip_ws(data, off, last_start)
+        if keep_end <= off:
+            raise IngestError(
+                "no complete data rows",
+                where=f"{name}:{first_line}",
+                expected="at least two complete sample rows",
+                found="only a truncated line",
+            )
+    # decimal comma: with ";" or tab, when commas outnumber points in the first 64 kB of data (a stray
+    # comma in a point-decimal file is then one bad field, not a reason to misread every number)
+    sample = data[off : min(keep_end, off + 65536)]
+    decimal_comma = delim != "," and sample.count(b",") > sample.count(b".")
     colnames = hdr.raw_columns
 
-    clean = (not blank[: last + 1].any() and bool((nfields[: last + 1] == ncols).all())
-             and not body.translate(None, _NUMERIC_BYTES) and not (decimal_comma and b"." in body))
-    table = _parse_fast(body, ncols, delim, decimal_comma) if clean else None
+    # fast path: pandas' C parser on the whole body; it raises on a field that is not a number and on a
+    # row with too many fields. Blank lines and rows with too few fields give NaN: NaN in time/acc/gyr
+    # sends the file to the slow path, and where mag or extra fields are empty (normal with a
+    # lower-rate magnetometer) the delimiter total must be exactly rows × (ncols - 1).
+    body = memoryview(data)[off:keep_end]  # no copy
+    table = None
+    mixed = (body.obj.find(b".", off, keep_end) if decimal_comma else body.obj.find(b",", off, keep_end)) >= 0
+    if not (delim != "," and mixed):
+        table = _parse_fast(body, ncols, delim, decimal_comma)
+    if table is not None:
+        core_idx = [layout.time_index, *layout.acc, *layout.gyr]
+        other = [j for j in range(ncols) if j not in core_idx]
+        if not _columns_finite(table, core_idx) and np.isnan(table[:, core_idx]).any():
+            table = None  # a blank line, an empty field or too few fields: classify line by line
+        elif (
+            other
+            and not _columns_finite(table, other)
+            and np.isnan(table[:, other]).any()
+            and data.count(dbyte, off, keep_end) != len(table) * (ncols - 1)
+        ):
+            table = None  # empty mag/extra fields, and some row has too few fields
     bad_extra: set[int] = set()
-    if table is not None and len(table) == last + 1:
-        lines = first_line + np.arange(last + 1, dtype=np.int64)
+    if table is not None:
+        lines = first_line + np.arange(len(table), dtype=np.int64)
+        rows_read = len(table) + truncated
     else:
-        slow = _parse_slow(body, first_line, ncols, delim, decimal_comma, layout, colnames, findings)
+        slow = _parse_slow(data[off:keep_end], first_line, ncols, delim, decimal_comma, layout, colnames, findings)
         table, lines, bad_extra = slow.table, slow.lines, slow.bad_extra
+        rows_read = slow.rows_read + truncated
 
-    return _assemble(table, lines, layout, hdr, prof, options, factors, units, findings, strict=strict,
-                     name=name, path=path, sha=sha, rows_read=rows_read, bad_extra=bad_extra, colnames=colnames)
+    rec = _assemble(
+        table,
+        lines,
+        layout,
+        hdr,
+        prof,
+        options,
+        factors,
+        units,
+        findings,
+        strict=strict,
+        name=name,
+        path=path,
+        rows_read=rows_read,
+        bad_extra=bad_extra,
+        colnames=colnames,
+    )
+    hasher.join()
+    info = dataclasses.replace(rec.info, source_sha256=digest["sha"])
+    return dataclasses.replace(rec, info=info)
+
+
+def _rstrip_ws(data: bytes, lo: int, hi: int, ws: bytes = b" \r\n") -> int:
+    """End index of ``data[lo:hi]`` without trailing ``ws`` bytes (no copy of the data).
+
+    Tabs are not stripped: in a tab-delimited file, trailing tabs are empty fields.
+    """
+    while hi > lo and data[hi - 1] in ws:
+        hi -= 1
+    return hi
 
 
 def _times_ns(t: np.ndarray, kind: str, lines: np.ndarray, name: str, findings: _Findings) -> np.ndarray:
@@ -605,16 +828,24 @@ def _times_ns(t: np.ndarray, kind: str, lines: np.ndarray, name: str, findings: 
         bad = (t != np.floor(t)) | (t < 0) | (t >= _COUNTER_MOD)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            raise IngestError("invalid timestamp_us", where=f"{name}:{lines[i]}",
-                              expected="an unsigned 32-bit integer microsecond counter (0 .. 4294967295)",
-                              found=repr(float(t[i])))
+            raise IngestError(
+                "invalid timestamp_us",
+                where=f"{name}:{lines[i]}",
+                expected="an unsigned 32-bit integer microsecond counter (0 .. 4294967295)",
+                found=repr(float(t[i])),
+            )
         c = t.astype(np.int64)
         d = np.diff(c) % _COUNTER_MOD
         d[d >= _COUNTER_MOD // 2] -= _COUNTER_MOD  # a step back, not a wrap
         wraps = np.flatnonzero((np.diff(c) < 0) & (d > 0)) + 1
         if len(wraps):
-            findings.add("time_wrap", "info", "the 32-bit microsecond counter wrapped at 2**32 (unwrapped)",
-                         lines[wraps], count=len(wraps))
+            findings.add(
+                "time_wrap",
+                "info",
+                "the 32-bit microsecond counter wrapped at 2**32 (unwrapped)",
+                lines[wraps],
+                count=len(wraps),
+            )
         rel = np.concatenate([[0], np.cumsum(d)])
         return rel * 1000
     scale = {"ms": 1e6, "s": 1e9, "us": 1e3}[kind]
@@ -622,48 +853,96 @@ def _times_ns(t: np.ndarray, kind: str, lines: np.ndarray, name: str, findings: 
     big = np.abs(v) > 9.0e18
     if big.any():
         i = int(np.flatnonzero(big)[0])
-        raise IngestError("time value out of range", where=f"{name}:{lines[i]}",
-                          expected="a time that fits int64 nanoseconds", found=repr(float(t[i])))
+        raise IngestError(
+            "time value out of range",
+            where=f"{name}:{lines[i]}",
+            expected="a time that fits int64 nanoseconds",
+            found=repr(float(t[i])),
+        )
     return np.rint(v).astype(np.int64)
 
 
-def _assemble(table: np.ndarray, lines: np.ndarray, layout: _Layout, hdr: _Header, prof: DeviceProfile,
-              options: dict[str, Any], factors: dict[str, float], units: dict[str, str], findings: _Findings,
-              *, strict: bool, name: str, path: Path, sha: str, rows_read: int, bad_extra: set[int],
-              colnames: list[str]) -> Recording:
+def _assemble(
+    table: np.ndarray,
+    lines: np.ndarray,
+    layout: _Layout,
+    hdr: _Header,
+    prof: DeviceProfile,
+    options: dict[str, Any],
+    factors: dict[str, float],
+    units: dict[str, str],
+    findings: _Findings,
+    *,
+    strict: bool,
+    name: str,
+    path: Path,
+    rows_read: int,
+    bad_extra: set[int],
+    colnames: list[str],
+) -> Recording:
     core_idx = [layout.time_index, *layout.acc, *layout.gyr]
-    core = table[:, core_idx]
-    # overflow ("1e999") and, on the fast path, nothing else can give inf; empty fields give NaN
-    inf_rows = np.isinf(core).any(axis=1)
-    if inf_rows.any():
-        findings.add("nan_value", "warning", "rows with a NaN/inf value skipped", lines[inf_rows],
-                     count=int(inf_rows.sum()), example="expected a finite number, found an overflowing value")
-    nan_rows = np.isnan(core).any(axis=1) & ~inf_rows
-    if nan_rows.any():
-        j = int(np.flatnonzero(np.isnan(core[np.flatnonzero(nan_rows)[0]]))[0])
-        findings.add("missing_value", "warning", "rows with an empty time/acc/gyr field skipped", lines[nan_rows],
-                     count=int(nan_rows.sum()),
-                     example=f"expected a number in column {colnames[core_idx[j]]}, found an empty field")
-    ok = ~(inf_rows | nan_rows)
-    table, lines = table[ok], lines[ok]
+    # "inf" text or an overflow ("1e999") give inf, empty fields NaN; a column sum is finite only if
+    # every value is (one pass, no temporary), so the clean case costs a few reductions
+    all_finite = _columns_finite(table, core_idx)
+    if not all_finite:
+        core = table[:, core_idx]
+        inf_rows = np.isinf(core).any(axis=1)
+        if inf_rows.any():
+            findings.add(
+                "nan_value",
+                "warning",
+                "rows with a NaN/inf value skipped",
+                lines[inf_rows],
+                count=int(inf_rows.sum()),
+                example="expected a finite number, found inf or an overflow",
+            )
+        nan_rows = np.isnan(core).any(axis=1) & ~inf_rows
+        if nan_rows.any():
+            j = int(np.flatnonzero(np.isnan(core[np.flatnonzero(nan_rows)[0]]))[0])
+            findings.add(
+                "missing_value",
+                "warning",
+                "rows with an empty time/acc/gyr field skipped",
+                lines[nan_rows],
+                count=int(nan_rows.sum()),
+                example=f"expected a number in column {colnames[core_idx[j]]}, found an empty field",
+            )
+        ok = ~(inf_rows | nan_rows)
+        table, lines = table[ok], lines[ok]
 
     mag = None
     if layout.mag is not None:
-        mag = table[:, layout.mag].copy()
-        fin = np.isfinite(mag)
-        inf_m = np.isinf(mag).any(axis=1)
-        if inf_m.any():
-            findings.add("nan_value", "warning", "NaN/inf magnetometer value: the row's mag set to NaN",
-                         lines[inf_m], count=int(inf_m.sum()))
-        partial = fin.any(axis=1) & ~fin.all(axis=1) & ~inf_m
-        if partial.any():
-            findings.add("partial_mag", "warning", "rows with one or two empty mag fields: the row's mag set to NaN",
-                         lines[partial], count=int(partial.sum()))
-        mag[~fin.all(axis=1)] = np.nan
+        mag = table[:, layout.mag]  # a copy (fancy indexing)
+        if not _columns_finite(mag, range(3)):
+            bad = ~np.isfinite(mag).all(axis=1)
+            sub, sub_lines = mag[bad], lines[bad]
+            inf_m = np.isinf(sub).any(axis=1)
+            if inf_m.any():
+                findings.add(
+                    "nan_value",
+                    "warning",
+                    "NaN/inf magnetometer value: the row's mag set to NaN",
+                    sub_lines[inf_m],
+                    count=int(inf_m.sum()),
+                )
+            partial = np.isfinite(sub).any(axis=1) & ~inf_m
+            if partial.any():
+                findings.add(
+                    "partial_mag",
+                    "warning",
+                    "rows with one or two empty mag fields: the row's mag set to NaN",
+                    sub_lines[partial],
+                    count=int(partial.sum()),
+                )
+            mag[bad] = np.nan
 
     if len(table) == 0:
-        raise IngestError("no valid samples", where=name, expected="at least two valid sample rows",
-                          found=f"0 of {rows_read} rows usable")
+        raise IngestError(
+            "no valid samples",
+            where=name,
+            expected="at least two valid sample rows",
+            found=f"0 of {rows_read} rows usable",
+        )
     t_rel = _times_ns(table[:, layout.time_index], layout.time_kind, lines, name, findings)
 
     # start time
@@ -671,63 +950,90 @@ def _assemble(table: np.ndarray, lines: np.ndarray, layout: _Layout, hdr: _Heade
     start_ns = 0
     if start_text is None:
         start_text = ""
-        findings.add("no_start_time", "warning", "no start_time in the header: times count from the UNIX epoch")
+        findings.add(
+            "no_start_time", "warning", "no start_time in the header: times count from the UNIX epoch"
+        )
     else:
         try:
             start_ns, has_tz = parse_iso8601_ns(str(start_text))
         except ValueError:
             where = f"{name}:{hdr.meta_lines['start_time']}" if src == "header" else name
-            raise IngestError("invalid start_time", where=where,
-                              expected="an ISO 8601 date-time like 2026-03-14T10:22:05.120+03:00",
-                              found=repr(start_text)) from None
+            raise IngestError(
+                "invalid start_time",
+                where=where,
+                expected="an ISO 8601 date-time like 2026-03-14T10:22:05.120+03:00",
+                found=repr(start_text),
+            ) from None
         if not has_tz:
-            findings.add("start_time_no_offset", "warning", f"start_time {start_text} has no UTC offset: "
-                         "taken as UTC", [hdr.meta_lines.get("start_time", 0)] if src == "header" else [])
+            findings.add(
+                "start_time_no_offset",
+                "warning",
+                f"start_time {start_text} has no UTC offset: taken as UTC",
+                [hdr.meta_lines.get("start_time", 0)] if src == "header" else [],
+            )
     time_ns = np.int64(start_ns) + t_rel
 
     # duplicate / backwards timestamps: keep the rows that extend the time base
-    keep = np.ones(len(time_ns), dtype=bool)
-    if len(time_ns) > 1:
+    if len(time_ns) > 1 and not (np.diff(time_ns) > 0).all():
         prev = np.maximum.accumulate(time_ns)[:-1]
         dup = np.concatenate([[False], time_ns[1:] == prev])
         back = np.concatenate([[False], time_ns[1:] < prev])
         if dup.any():
             i = int(np.flatnonzero(dup)[0])
-            findings.add("duplicate_time", "warning", "rows with a repeated timestamp skipped", lines[dup],
-                         count=int(dup.sum()), example=f"expected a time after the previous row, found the same "
-                         f"time {_fmt_t(time_ns[i] - start_ns)} at line {lines[i]}")
+            findings.add(
+                "duplicate_time",
+                "warning",
+                "rows with a repeated timestamp skipped",
+                lines[dup],
+                count=int(dup.sum()),
+                example=f"expected a time after the previous row, found the same "
+                f"time {_fmt_t(time_ns[i] - start_ns)} at line {lines[i]}",
+            )
         if back.any():
             i = int(np.flatnonzero(back)[0])
-            findings.add("backwards_time", "warning", "rows with a timestamp before an earlier row skipped",
-                         lines[back], count=int(back.sum()),
-                         example=f"expected a time after {_fmt_t(prev[i - 1] - start_ns)}, found "
-                         f"{_fmt_t(time_ns[i] - start_ns)} at line {lines[i]}")
+            findings.add(
+                "backwards_time",
+                "warning",
+                "rows with a timestamp before an earlier row skipped",
+                lines[back],
+                count=int(back.sum()),
+                example=f"expected a time after {_fmt_t(prev[i - 1] - start_ns)}, found "
+                f"{_fmt_t(time_ns[i] - start_ns)} at line {lines[i]}",
+            )
         keep = ~(dup | back)
-    time_ns, table, lines = time_ns[keep], table[keep], lines[keep]
-    if mag is not None:
-        mag = mag[keep]
+        time_ns, table, lines = time_ns[keep], table[keep], lines[keep]
+        if mag is not None:
+            mag = mag[keep]
 
     # limits and strictness
     skipped = sum(k.count for kind, k in findings.kinds.items() if kind in _SKIP_KINDS)
     allowed = max(MIN_BAD_ROWS_ALLOWED, int(prof.max_bad_row_fraction * rows_read))
     if skipped > allowed:
-        worst = min((k for k in findings.kinds if k in _SKIP_KINDS),
-                    key=lambda k: findings.kinds[k].first_line or 0)
-        raise IngestError(f"too many bad rows: {skipped} of {rows_read} rows would be skipped "
-                          f"(first: {findings.message(worst)})", where=findings.where(worst),
-                          expected=f"at most {allowed} (max(10, {prof.max_bad_row_fraction:g} of the rows))",
-                          found=str(skipped))
+        worst = min(
+            (k for k in findings.kinds if k in _SKIP_KINDS), key=lambda k: findings.kinds[k].first_line or 0
+        )
+        raise IngestError(
+            f"too many bad rows: {skipped} of {rows_read} rows would be skipped "
+            f"(first: {findings.message(worst)})",
+            where=findings.where(worst),
+            expected=f"at most {allowed} (max(10, {prof.max_bad_row_fraction:g} of the rows))",
+            found=str(skipped),
+        )
     if strict:
         repairs = [k for k in findings.kinds if k in _REPAIR_KINDS]
         if repairs:
             first = min(repairs, key=lambda k: findings.kinds[k].first_line or 0)
-            raise IngestError(f"strict mode: {findings.message(first)}", where=findings.where(first),
-                              expected="a file that needs no repair", found=f"{len(repairs)} kind(s) of repair: "
-                              + ", ".join(sorted(repairs)))
+            raise IngestError(
+                f"strict mode: {findings.message(first)}",
+                where=findings.where(first),
+                expected="a file that needs no repair",
+                found=f"{len(repairs)} kind(s) of repair: " + ", ".join(sorted(repairs)),
+            )
     n = len(time_ns)
     if n < 2:
-        raise IngestError("too few valid samples", where=name, expected="at least 2 valid sample rows",
-                          found=str(n))
+        raise IngestError(
+            "too few valid samples", where=name, expected="at least 2 valid sample rows", found=str(n)
+        )
 
     # sample rate, gaps
     dt = np.diff(time_ns)
@@ -738,12 +1044,17 @@ def _assemble(table: np.ndarray, lines: np.ndarray, layout: _Layout, hdr: _Heade
         longest = int(np.argmax(dt[gaps]))
         missing = int(np.sum(np.rint(dt[gaps] / period) - 1))
         g = gaps[longest]
-        findings.add("gap", "warning",
-                     f"gaps longer than {GAP_PERIODS} sample periods (> {GAP_PERIODS * period / 1e6:.3g} ms), "
-                     f"about {missing} samples missing",
-                     lines[gaps + 1], count=len(gaps), sample_range=(int(gaps[0]), int(gaps[-1]) + 2),
-                     example=f"longest {dt[g] / 1e6:.6g} ms before line {lines[g + 1]} "
-                     f"(t = {(time_ns[g + 1] - time_ns[0]) / NS_PER_S:.3f} s)")
+        findings.add(
+            "gap",
+            "warning",
+            f"gaps longer than {GAP_PERIODS} sample periods (> {GAP_PERIODS * period / 1e6:.3g} ms), "
+            f"about {missing} samples missing",
+            lines[gaps + 1],
+            count=len(gaps),
+            sample_range=(int(gaps[0]), int(gaps[-1]) + 2),
+            example=f"longest {dt[g] / 1e6:.6g} ms before line {lines[g + 1]} "
+            f"(t = {(time_ns[g + 1] - time_ns[0]) / NS_PER_S:.3f} s)",
+        )
     rate_val, rate_src = _merge("sample_rate_hz", hdr, options, name)
     nominal = None
     if rate_val is not None:
@@ -752,22 +1063,26 @@ def _assemble(table: np.ndarray, lines: np.ndarray, layout: _Layout, hdr: _Heade
         nominal, rate_src = prof.nominal_rate_hz, "profile"
     if nominal is not None:
         rel = abs(measured / nominal - 1.0)
-        msg = (f"measured sample rate {measured:.6g} Hz differs from the nominal {nominal:.6g} Hz "
-               f"({rate_src}) by {100 * rel:.3g} %")
+        msg = (
+            f"measured sample rate {measured:.6g} Hz differs from the nominal {nominal:.6g} Hz "
+            f"({rate_src}) by {100 * rel:.3g} %"
+        )
         if rel > prof.rate_error_fraction and rate_src != "profile":
             where = f"{name}:{hdr.meta_lines['sample_rate_hz']}" if rate_src == "header" else name
-            raise IngestError("sample rate disagrees with the timestamps", where=where,
-                              expected=f"{nominal:.6g} Hz ± {100 * prof.rate_error_fraction:g} % ({rate_src})",
-                              found=f"{measured:.6g} Hz from the median time step")
+            raise IngestError(
+                "sample rate disagrees with the timestamps",
+                where=where,
+                expected=f"{nominal:.6g} Hz ± {100 * prof.rate_error_fraction:g} % ({rate_src})",
+                found=f"{measured:.6g} Hz from the median time step",
+            )
         if rel > prof.rate_warn_fraction:
             findings.add("rate_mismatch", "warning", msg)
 
     # saturation
     arrays: dict[str, np.ndarray] = {}
     for s in ("acc", "gyr") + (("mag",) if mag is not None else ()):
-        a = mag if s == "mag" else table[:, getattr(layout, s)] * factors[s]
-        if s == "mag":
-            a = a * factors["mag"]
+        a = mag if s == "mag" else table[:, getattr(layout, s)]  # fancy indexing: a new array
+        a *= factors[s]
         arrays[s] = a
         rng_key, base, unit_label = _RANGE_BASE[s]
         rng = getattr(prof, rng_key)
@@ -776,21 +1091,35 @@ def _assemble(table: np.ndarray, lines: np.ndarray, layout: _Layout, hdr: _Heade
         limit = rng * base
         tol = factors[s] if units[s].lower() == "lsb" else 1e-6 * limit
         with np.errstate(invalid="ignore"):
+            peak = max(float(np.fmax.reduce(a, axis=None)), -float(np.fmin.reduce(a, axis=None)))
+        if not peak >= limit - tol:
+            continue
+        with np.errstate(invalid="ignore"):
             sat = (np.abs(a) >= limit - tol).any(axis=1)
         if sat.any():
             idx = np.flatnonzero(sat)
             # one "saturation" finding per sensor (grouped under a per-sensor key until built)
-            findings.add(f"saturation_{s}", "warning", f"{s} at its range limit (±{rng:g} {unit_label}) in "
-                         f"{len(idx)} samples", lines[idx], count=len(idx),
-                         sample_range=(int(idx[0]), int(idx[-1]) + 1))
+            findings.add(
+                f"saturation_{s}",
+                "warning",
+                f"{s} at its range limit (±{rng:g} {unit_label}) in {len(idx)} samples",
+                lines[idx],
+                count=len(idx),
+                sample_range=(int(idx[0]), int(idx[-1]) + 1),
+            )
     mag_rate = None
     if mag is not None:
         fin_rows = np.flatnonzero(np.isfinite(arrays["mag"]).all(axis=1))
         if len(fin_rows) >= 2:
             mag_rate = NS_PER_S / float(np.median(np.diff(time_ns[fin_rows])))
             if mag_rate < 0.95 * measured:
-                findings.add("mag_lower_rate", "info", f"magnetometer at {mag_rate:.6g} Hz, acc/gyro at "
-                             f"{measured:.6g} Hz: rows without a mag sample hold NaN", count=n - len(fin_rows))
+                findings.add(
+                    "mag_lower_rate",
+                    "info",
+                    f"magnetometer at {mag_rate:.6g} Hz, acc/gyro at "
+                    f"{measured:.6g} Hz: rows without a mag sample hold NaN",
+                    count=n - len(fin_rows),
+                )
     else:
         findings.add("no_magnetometer", "warning", "no magnetometer columns: heading cannot be estimated")
 
@@ -808,32 +1137,66 @@ def _assemble(table: np.ndarray, lines: np.ndarray, layout: _Layout, hdr: _Heade
         if cname in layout.unknown_extras:
             findings.add("extra_column", "info", f"column {cname!r} not in the profile: kept in extra")
 
-    info = _session_info(hdr, options, path, sha, prof, start_text, start_ns, nominal, measured, mag_rate)
+    info = _session_info(hdr, options, path, "", prof, start_text, start_ns, nominal, measured, mag_rate)
     qc = QCReport(rows_read=rows_read, rows_kept=n, findings=_rename_saturation(findings.build()))
-    return Recording(time_ns=time_ns, acc=arrays["acc"], gyr=arrays["gyr"], mag=arrays.get("mag"), info=info,
-                     qc=qc, extra=extra)
+    return Recording(
+        time_ns=time_ns,
+        acc=arrays["acc"],
+        gyr=arrays["gyr"],
+        mag=arrays.get("mag"),
+        info=info,
+        qc=qc,
+        extra=extra,
+    )
+
+
+def _columns_finite(table: np.ndarray, cols) -> bool:
+    """True when every value of ``table[:, cols]`` is finite (column sums: no temporary arrays)."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        return all(bool(np.isfinite(np.add.reduce(table[:, j]))) for j in cols)
 
 
 def _rename_saturation(findings: tuple[QCFinding, ...]) -> tuple[QCFinding, ...]:
-    import dataclasses
-
-    return tuple(dataclasses.replace(f, kind="saturation") if f.kind.startswith("saturation_") else f
-                 for f in findings)
+    return tuple(
+        dataclasses.replace(f, kind="saturation") if f.kind.startswith("saturation_") else f for f in findings
+    )
 
 
 def _fmt_t(t_ns: int | np.integer) -> str:
     return f"{int(t_ns) / 1e6:.6g} ms"
 
 
-def _session_info(hdr: _Header, options: dict[str, Any], path: Path, sha: str, prof: DeviceProfile,
-                  start_text: str, start_ns: int, nominal: float | None, measured: float,
-                  mag_rate: float | None) -> SessionInfo:
+def _session_info(
+    hdr: _Header,
+    options: dict[str, Any],
+    path: Path,
+    sha: str,
+    prof: DeviceProfile,
+    start_text: str,
+    start_ns: int,
+    nominal: float | None,
+    measured: float,
+    mag_rate: float | None,
+) -> SessionInfo:
     def get(key: str) -> str:
         v, _ = _merge(key, hdr, options, path.name)
         return "" if v is None else str(v)
 
-    consumed = {"omotion_format", "sample_rate_hz", "start_time", "session", "subject", "activity", "device",
-                "serial", "firmware", "acc_unit", "gyr_unit", "mag_unit", *LSB_KEYS.values()}
+    consumed = {
+        "omotion_format",
+        "sample_rate_hz",
+        "start_time",
+        "session",
+        "subject",
+        "activity",
+        "device",
+        "serial",
+        "firmware",
+        "acc_unit",
+        "gyr_unit",
+        "mag_unit",
+        *LSB_KEYS.values(),
+    }
     extra = {k: v for k, v in hdr.meta.items() if k not in consumed}
     return SessionInfo(
         session=get("session") or path.stem,

@@ -132,18 +132,24 @@ class RawVariant:
         if self.delimiter not in (",", ";", "\t"):
             raise ValueError(f"RawVariant.delimiter: expected ',', ';' or '\\t', found {self.delimiter!r}")
         if self.decimal_comma and self.delimiter != ";":
-            raise ValueError("RawVariant.decimal_comma: only allowed with delimiter ';', "
-                             f"found delimiter {self.delimiter!r}")
+            raise ValueError(
+                "RawVariant.decimal_comma: only allowed with delimiter ';', "
+                f"found delimiter {self.delimiter!r}"
+            )
         if self.time_column not in ("time_ms", "timestamp_us"):
-            raise ValueError(f"RawVariant.time_column: expected 'time_ms' or 'timestamp_us', "
-                             f"found {self.time_column!r}")
+            raise ValueError(
+                f"RawVariant.time_column: expected 'time_ms' or 'timestamp_us', found {self.time_column!r}"
+            )
         if not 0 <= self.timestamp_us_start < _COUNTER_MOD:
-            raise ValueError(f"RawVariant.timestamp_us_start: expected 0 <= value < 2**32, "
-                             f"found {self.timestamp_us_start}")
+            raise ValueError(
+                f"RawVariant.timestamp_us_start: expected 0 <= value < 2**32, found {self.timestamp_us_start}"
+            )
         if self.mag_every < 1:
             raise ValueError(f"RawVariant.mag_every: expected >= 1, found {self.mag_every}")
         if self.trailing_blank_lines < 0:
-            raise ValueError(f"RawVariant.trailing_blank_lines: expected >= 0, found {self.trailing_blank_lines}")
+            raise ValueError(
+                f"RawVariant.trailing_blank_lines: expected >= 0, found {self.trailing_blank_lines}"
+            )
         if not 0 <= self.decimals <= 12:
             raise ValueError(f"RawVariant.decimals: expected 0..12, found {self.decimals}")
         for s in ("acc", "gyr", "mag"):
@@ -158,8 +164,13 @@ def _format_rate(v: float) -> str:
     return format(float(v), ".10g")
 
 
-def write_raw(recording: Recording, path: str | os.PathLike[str], variant: RawVariant = RawVariant(), *,
-              overwrite: bool = False) -> Path:
+def write_raw(
+    recording: Recording,
+    path: str | os.PathLike[str],
+    variant: RawVariant = RawVariant(),
+    *,
+    overwrite: bool = False,
+) -> Path:
     """Write ``recording`` as an O-Motion raw text export laid out as ``variant`` says.
 
     The ``# key: value`` header comes from ``recording.info`` (omotion_format, device, serial,
@@ -198,8 +209,10 @@ def write_raw(recording: Recording, path: str | os.PathLike[str], variant: RawVa
     if v.time_column == "time_ms":
         rel = t_ns - np.int64(info.start_time_ns)
         if (rel < 0).any():
-            raise ValueError("write_raw: time_ms must be >= 0; expected time_ns >= info.start_time_ns, "
-                             f"found a sample {int(-rel.min())} ns before it")
+            raise ValueError(
+                "write_raw: time_ms must be >= 0; expected time_ns >= info.start_time_ns, "
+                f"found a sample {int(-rel.min())} ns before it"
+            )
         # integer arithmetic: exact to the nanosecond whatever the magnitude
         ms = pd.Series(rel // 1_000_000).astype(str)
         frac = pd.Series(rel % 1_000_000).astype(str).str.zfill(6)
@@ -208,8 +221,10 @@ def write_raw(recording: Recording, path: str | os.PathLike[str], variant: RawVa
     else:
         rel = t_ns - t_ns[0]
         if (rel % 1000 != 0).any():
-            raise ValueError("write_raw: timestamp_us needs times on a whole-microsecond grid; "
-                             "expected (time_ns - time_ns[0]) % 1000 == 0, found other values")
+            raise ValueError(
+                "write_raw: timestamp_us needs times on a whole-microsecond grid; "
+                "expected (time_ns - time_ns[0]) % 1000 == 0, found other values"
+            )
         cols["timestamp_us"] = (np.int64(v.timestamp_us_start) + rel // 1000) % _COUNTER_MOD
         start_ns = int(t_ns[0])
 
@@ -240,8 +255,12 @@ def write_raw(recording: Recording, path: str | os.PathLike[str], variant: RawVa
         st = np.zeros(n) if status is None else np.asarray(status, dtype=float)
         cols["status"] = pd.array(np.where(np.isfinite(st), st, np.nan), dtype="Float64").astype("Int64")
 
-    header: list[tuple[str, str]] = [("omotion_format", OMOTION_FORMAT_VERSION), ("device", info.device),
-                                     ("serial", info.serial), ("firmware", info.firmware)]
+    header: list[tuple[str, str]] = [
+        ("omotion_format", OMOTION_FORMAT_VERSION),
+        ("device", info.device),
+        ("serial", info.serial),
+        ("firmware", info.firmware),
+    ]
     rate = info.nominal_rate_hz if info.nominal_rate_hz is not None else info.measured_rate_hz
     if rate is None and n > 1:
         rate = recording.sample_rate_hz
@@ -262,15 +281,25 @@ def write_raw(recording: Recording, path: str | os.PathLike[str], variant: RawVa
         start_text = info.start_time if same else format_iso8601_ns(start_ns, _utc_offset_of(info.start_time))
     else:
         start_text = format_iso8601_ns(start_ns, _utc_offset_of(info.start_time))
-    header += [("start_time", start_text), ("subject", info.subject), ("session", info.session),
-               ("activity", info.activity)]
+    header += [
+        ("start_time", start_text),
+        ("subject", info.subject),
+        ("session", info.session),
+        ("activity", info.activity),
+    ]
     reserved = {k for k, _ in header} | {"acc_lsb_per_g", "gyr_lsb_per_dps", "mag_lsb_per_ut"}
     header += [(k, val) for k, val in info.extra.items() if k not in reserved and re.fullmatch(r"\w+", k)]
 
     term = "\r\n" if v.crlf else "\n"
     df = pd.DataFrame(cols)
-    body = df.to_csv(sep=v.delimiter, decimal="," if v.decimal_comma else ".", index=False,
-                     float_format=f"%.{v.decimals}f", na_rep="", lineterminator=term)
+    body = df.to_csv(
+        sep=v.delimiter,
+        decimal="," if v.decimal_comma else ".",
+        index=False,
+        float_format=f"%.{v.decimals}f",
+        na_rep="",
+        lineterminator=term,
+    )
     if v.truncate_last_line:
         body = body[: -len(term)]
         start = body.rfind(term) + len(term)

@@ -13,9 +13,27 @@ Transitions use the quintic smoothstep ``S(s) = 10 s³ − 15 s⁴ + 6 s⁵``, w
 derivatives vanish at both ends: orientation and position are C², so angular velocity and linear
 acceleration are continuous (no infinite jerk at the start of a movement).
 
-Sensor mounting per motion is documented in :data:`MOTIONS` and the builders below. All random choices
-of a motion (heading, repetition timing and amplitude) come from the generator passed in, so a motion
-is deterministic for a seed.
+Motions and sensor mounting (heading drawn per seed unless stated):
+
+=============== ===================================================================================
+static          six poses, each sensor axis up and down (10 s holds, 3 s moves); the x-up/down
+                poses are at pitch ±90° on purpose (Euler singular, quaternion fine)
+rest            one pose (roll, pitch ~ N(0, 3°)) held still
+paper-protocol  yaw 10°, roll 0, pitch held at 0 then stepped 30/60/70/80/85/89° about the sensor's y
+                axis (:func:`paper_protocol_schedule`)
+slow-rotation   level start; ±90/180° about sensor x, y, z (~34°/s peak), then 360° about z
+fast-rotation   hand-held (8 cm lever): ±180° in 0.8 s about each axis (~420°/s), a ±360° tumble
+figure8         hand-held (5 cm lever) sweep: full yaw and roll turns, pitch ±70°, rest at both ends
+knee-flexion    seated, sensor on the front of the shin: x = knee axis (left), y up the shank, z
+                forward; extension about −x, ~90° per repetition; roll = knee flexion angle
+arm-raise       standing, sensor on the lateral right upper arm: x forward, y up the humerus, z
+                lateral; abduction 140–155° about −x; roll = 90° − abduction
+jog             sacrum: x forward, y left, z up; 8° lean, per-step pitch/roll/yaw oscillation, 3 m/s
+                on a gently curving path, vertical bounce with an impact harmonic (2–3 g peaks)
+=============== ===================================================================================
+
+All random choices of a motion (heading, repetition timing and amplitude) come from the generator
+passed in, so a motion is deterministic for a seed.
 """
 
 from __future__ import annotations
@@ -52,6 +70,13 @@ def smoothstep_rate(s: np.ndarray) -> np.ndarray:
     inside = (s > 0.0) & (s < 1.0)
     sc = np.clip(s, 0.0, 1.0)
     return np.where(inside, 30.0 * sc**2 * (1.0 - sc) ** 2, 0.0)
+
+
+def smoothstep_accel(s: np.ndarray) -> np.ndarray:
+    """d²S/ds² of :func:`smoothstep` (zero outside [0, 1])."""
+    inside = (s > 0.0) & (s < 1.0)
+    sc = np.clip(s, 0.0, 1.0)
+    return np.where(inside, 60.0 * sc * (1.0 - sc) * (1.0 - 2.0 * sc), 0.0)
 
 
 def smoothstep_integral(s: np.ndarray) -> np.ndarray:
@@ -145,7 +170,8 @@ class KeyframeTrajectory(Trajectory):
     exceed π (a full turn is one segment). After the last segment the final orientation is held.
 
     ``lever_m``: the sensor's position (3,) m in its own frame relative to the fixed centre of rotation
-    (a joint, the hand's grip); ``p(t) = R(t)·lever``, giving centripetal and tangential acceleration.
+    (a joint, the hand's grip); ``p(t) = R(t)·lever``, giving centripetal and tangential acceleration,
+    exactly ``p̈ = R·(α × r + ω × (ω × r))`` with the sensor-frame ``α = S̈(s)/T_i² · rv_i``.
     """
 
     def __init__(self, q0: np.ndarray, durations: list[float], rotvecs: list[np.ndarray],
@@ -183,10 +209,18 @@ class KeyframeTrajectory(Trajectory):
             return super().position(t)
         return quat_rotate(self.quat(t), self.lever_m)
 
+    def angular_acc_body(self, t: np.ndarray) -> np.ndarray:
+        """Angular acceleration (N, 3), rad/s², sensor frame (exact)."""
+        idx, s = self._locate(t)
+        return (smoothstep_accel(s) / self.durations[idx] ** 2)[:, None] * self.rotvecs[idx]
+
     def linear_acc(self, t: np.ndarray) -> np.ndarray:
         if self.lever_m is None:
             return np.zeros((len(np.atleast_1d(t)), 3))
-        return super().linear_acc(t)
+        r = self.lever_m
+        w = self.omega_body(t)
+        body = np.cross(self.angular_acc_body(t), r) + np.cross(w, np.cross(w, r))
+        return quat_rotate(self.quat(t), body)
 
 
 class KeyframeBuilder:
@@ -221,15 +255,25 @@ class KeyframeBuilder:
 
 
 class EulerTrajectory(Trajectory):
-    """Orientation from smooth roll/pitch/yaw functions of time (rad, intrinsic z-y'-x''), position
-    from a function of time, plus an optional analytic acceleration term ``extra_acc(t)`` (m/s², ENU)
-    for translation that has no closed-form position (a run along a curving path)."""
+    """Orientation from smooth roll/pitch/yaw functions of time (rad, intrinsic z-y'-x'').
+
+    The position is ``position_fn(t)`` (m, ENU) or, with ``lever_m``, ``R(t)·lever`` about a fixed
+    centre of rotation; ``extra_acc_fn(t)`` (m/s², ENU) adds translation that has no closed-form
+    position (a run along a curving path). The parametrisation must stay away from |pitch| = 90°.
+    """
 
     def __init__(self, duration_s: float, euler_fn: Callable[[np.ndarray], tuple[np.ndarray, ...]],
                  position_fn: Callable[[np.ndarray], np.ndarray] | None = None,
-                 extra_acc_fn: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+                 extra_acc_fn: Callable[[np.ndarray], np.ndarray] | None = None,
+                 lever_m: np.ndarray | None = None) -> None:
         super().__init__(duration_s)
         self._euler = euler_fn
+        if lever_m is not None:
+            lever = np.asarray(lever_m, dtype=float)
+
+            def position_fn(t: np.ndarray) -> np.ndarray:
+                return quat_rotate(self.quat(t), lever)
+
         self._position = position_fn
         self._extra_acc = extra_acc_fn
 
@@ -316,8 +360,14 @@ _X, _Y, _Z = np.eye(3)
 
 
 def _repeat_count(duration_s: float, pattern_s: float) -> tuple[int, float]:
-    """Repetitions of a pattern to fill ``duration_s`` and the time scale that makes them fit exactly."""
-    n = max(1, int(round(duration_s / pattern_s)))
+    """Repetitions of a pattern for ``duration_s`` and the time scale (≥ 1) that makes them fit.
+
+    Never faster than designed (the speeds are the motion's character): a session shorter than one
+    pattern is the pattern cut short; a longer one repeats it, slowed by less than 2× to fit exactly.
+    """
+    if duration_s < pattern_s:
+        return 1, 1.0
+    n = int(duration_s // pattern_s)
     return n, duration_s / (n * pattern_s)
 
 
@@ -342,7 +392,8 @@ def build_static(duration_s: float, rng: np.random.Generator) -> tuple[Trajector
             b.hold(hold * k)
         b.to(quats[0], move * k)
     params = {"heading_deg": float(np.rad2deg(heading)),
-              "holds": [{"start_s": a, "stop_s": z, "roll_deg": r, "pitch_deg": p} for a, z, r, p in holds]}
+              "holds": [{"start_s": a, "stop_s": min(z, duration_s), "roll_deg": r, "pitch_deg": p}
+                        for a, z, r, p in holds if a < duration_s]}
     return b.build(), params
 
 
@@ -354,8 +405,10 @@ def build_rest(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory,
                        "heading_deg": float(np.rad2deg(heading))}
 
 
-def build_paper_protocol(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
-    sched = paper_protocol_schedule(duration_s)
+def build_paper_protocol(duration_s: float, rng: np.random.Generator, *,
+                         levels_deg: tuple[float, ...] = PAPER_PITCH_LEVELS_DEG
+                         ) -> tuple[Trajectory, dict[str, Any]]:
+    sched = paper_protocol_schedule(duration_s, levels_deg=levels_deg)
     yaw = PAPER_YAW_DEG * DEG
     b = KeyframeBuilder(quat_from_euler(0.0, sched[0].pitch_deg * DEG, yaw))
     prev = sched[0]
@@ -420,13 +473,8 @@ def build_figure8(duration_s: float, rng: np.random.Generator) -> tuple[Trajecto
         roll = 2 * np.pi * tau / t_roll + 0.3 * np.sin(2 * np.pi * tau / 5.1 + phase[1])
         return roll - 0.3 * np.sin(phase[1]), pitch, yaw
 
-    lever = np.array([0.05, 0.0, 0.0])
-    traj = EulerTrajectory(duration_s, euler)
-
-    def position(t):
-        return quat_rotate(traj.quat(t), lever)
-
-    traj._position = position
+    lever = np.array([0.05, 0.0, 0.0])  # hand-held, 5 cm from the wrist
+    traj = EulerTrajectory(duration_s, euler, lever_m=lever)
     return traj, {"heading_deg": float(np.rad2deg(heading)), "rest_s": rest, "lever_m": lever.tolist(),
                   "cycle_s": {"yaw": t_yaw, "pitch": t_pitch, "roll": t_roll}}
 
@@ -455,47 +503,50 @@ def _rep_motion(duration_s: float, rng: np.random.Generator, *, q_rest: np.ndarr
     return b.build(lever), reps
 
 
-def _mount(x_axis: np.ndarray, z_axis: np.ndarray) -> np.ndarray:
-    """Quaternion sensor → ENU of a sensor whose x and z axes point along the given ENU directions."""
+def _mount(x_axis: np.ndarray, y_axis: np.ndarray) -> np.ndarray:
+    """Quaternion sensor → ENU of a sensor whose x and y axes point along the given ENU directions."""
     from scipy.spatial.transform import Rotation
 
     x = np.asarray(x_axis, dtype=float)
-    z = np.asarray(z_axis, dtype=float)
-    m = np.column_stack([x, np.cross(z, x), z])
-    xyzw = Rotation.from_matrix(m).as_quat()
-    return np.roll(xyzw, 1)
+    y = np.asarray(y_axis, dtype=float)
+    m = np.column_stack([x, y, np.cross(x, y)])
+    return np.roll(Rotation.from_matrix(m).as_quat(), 1)
 
 
 def build_knee_flexion(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
     heading = rng.uniform(0.0, 2 * np.pi)
-    fwd = np.array([np.cos(heading), np.sin(heading), 0.0])
-    # seated, shank hanging: sensor on the front of the shin, x up the shank, z forward (out of the
-    # skin), y to the subject's right = the knee axis. Extension swings the foot forward and up: a
-    # positive rotation about the sensor's +y axis.
-    q_rest = _mount(_Z, fwd)
-    lever = np.array([-0.25, 0.0, 0.04])  # 25 cm below the knee, 4 cm in front of its axis
-    traj, reps = _rep_motion(duration_s, rng, q_rest=q_rest, axis=_Y, amp_deg=(84.0, 96.0), up_s=1.5,
+    left = np.array([-np.sin(heading), np.cos(heading), 0.0])
+    # seated, shank hanging: sensor on the front of the shin, x along the knee axis (to the left),
+    # y up the shank, z forward (out of the skin). Roll is then the knee flexion angle: 90° hanging,
+    # 0° with the leg straight; pitch stays 0, far from the Euler singularity. Extension swings the
+    # foot forward and up: a rotation about the sensor's −x axis.
+    q_rest = _mount(left, _Z)
+    lever = np.array([0.0, -0.25, 0.04])  # 25 cm below the knee, 4 cm in front of its axis
+    traj, reps = _rep_motion(duration_s, rng, q_rest=q_rest, axis=-_X, amp_deg=(84.0, 96.0), up_s=1.5,
                              top_s=0.5, down_s=1.5, rest_s=1.5, lead_s=min(5.0, duration_s / 8),
                              tail_s=min(3.0, duration_s / 10), lever=lever)
     return traj, {"heading_deg": float(np.rad2deg(heading)), "joint": "knee", "segment": "shank",
-                  "rest_knee_flexion_deg": 90.0, "axis_sensor": [0.0, 1.0, 0.0], "lever_m": lever.tolist(),
+                  "rest_knee_flexion_deg": 90.0, "axis_sensor": [-1.0, 0.0, 0.0], "lever_m": lever.tolist(),
                   "repetitions": reps,
-                  "note": "amplitude = shank swing from hanging; knee flexion = 90° − swing"}
+                  "note": "amplitude = knee extension from 90° flexion (shank hanging); "
+                          "knee flexion = 90° − swing = roll"}
 
 
 def build_arm_raise(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
     heading = rng.uniform(0.0, 2 * np.pi)
-    left = np.array([-np.sin(heading), np.cos(heading), 0.0])
-    # standing, right arm hanging: sensor on the lateral upper arm, x down the humerus, z lateral
-    # (out of the skin), y forward. Abduction lifts the arm sideways: a rotation about −y.
-    q_rest = _mount(-_Z, -left)
-    lever = np.array([0.15, 0.0, 0.05])  # 15 cm below the shoulder's centre, 5 cm lateral
-    traj, reps = _rep_motion(duration_s, rng, q_rest=q_rest, axis=-_Y, amp_deg=(140.0, 155.0), up_s=2.5,
+    fwd = np.array([np.cos(heading), np.sin(heading), 0.0])
+    # standing, right arm hanging: sensor on the lateral upper arm, x forward (the abduction axis), y up
+    # the humerus, z lateral (out of the skin). Roll = 90° − abduction (90° → −60° for 150°), pitch 0.
+    # Abduction lifts the arm sideways: a rotation about the sensor's −x axis.
+    q_rest = _mount(fwd, _Z)
+    lever = np.array([0.0, -0.15, 0.05])  # 15 cm below the shoulder's centre, 5 cm lateral
+    traj, reps = _rep_motion(duration_s, rng, q_rest=q_rest, axis=-_X, amp_deg=(140.0, 155.0), up_s=2.5,
                              top_s=1.0, down_s=2.5, rest_s=2.0, lead_s=min(4.0, duration_s / 8),
                              tail_s=min(2.0, duration_s / 10), lever=lever)
     return traj, {"heading_deg": float(np.rad2deg(heading)), "joint": "shoulder", "segment": "upper arm",
-                  "side": "right", "axis_sensor": [0.0, -1.0, 0.0], "lever_m": lever.tolist(),
-                  "repetitions": reps, "note": "amplitude = shoulder abduction from the arm hanging"}
+                  "side": "right", "axis_sensor": [-1.0, 0.0, 0.0], "lever_m": lever.tolist(),
+                  "repetitions": reps,
+                  "note": "amplitude = shoulder abduction from the arm hanging; abduction = 90° − roll"}
 
 
 def build_jog(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
@@ -560,8 +611,10 @@ class MotionSpec:
     name: str
     description: str
     default_duration_s: float
-    build: Callable[[float, np.random.Generator], tuple[Trajectory, dict[str, Any]]]
+    build: Callable[..., tuple[Trajectory, dict[str, Any]]]
     min_duration_s: float = 2.0
+    #: keyword options the builder accepts besides (duration_s, rng)
+    options: tuple[str, ...] = ()
 
 
 MOTION_SPECS: dict[str, MotionSpec] = {
@@ -571,7 +624,7 @@ MOTION_SPECS: dict[str, MotionSpec] = {
                    build_static, 10.0),
         MotionSpec("rest", "one pose held still (gyro bias, noise floor)", 60.0, build_rest),
         MotionSpec("paper-protocol", "the paper's protocol: yaw 10°, pitch held at 0 then stepped to "
-                   "30/60/70/80/85/89°", 164.0, build_paper_protocol, 13.0),
+                   "30/60/70/80/85/89°", 164.0, build_paper_protocol, 13.0, ("levels_deg",)),
         MotionSpec("slow-rotation", "slow rotations about each sensor axis (±90/180°, ~34°/s peak), "
                    "then a full turn about up", 96.0, build_slow_rotation, 10.0),
         MotionSpec("fast-rotation", "fast hand-held rotations about each axis (±180° in 0.8 s, ~420°/s "

@@ -166,7 +166,8 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
              sensor: SensorModel | None = None, mag_rate_hz: float | None = None, field_ut: float = 48.0,
              dip_deg: float = 60.0, disturbances: Sequence[MagDisturbance] | str | None = None,
              linear_acc: bool = True, session: str | None = None, subject: str = "SIM01",
-             start_time: str = "2026-03-14T10:22:05+03:00") -> Recording:
+             start_time: str = "2026-03-14T10:22:05+03:00", device_seed: int | None = None,
+             levels_deg: Sequence[float] | None = None) -> Recording:
     """Simulate one O-Motion session with known truth.
 
     Parameters
@@ -174,12 +175,21 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
     motion : str
         A key of :data:`MOTIONS`.
     duration_s : float, optional
-        Length in s (default: the motion's own, e.g. 164 s for ``paper-protocol``). Repetitive motions
-        fit their repetitions to it; ``N = round(duration_s · sample_rate_hz)`` samples.
+        Length in s (default: the motion's own, e.g. 164 s for ``paper-protocol``);
+        ``N = round(duration_s · sample_rate_hz)`` samples. The paper protocol scales its holds;
+        knee-flexion and arm-raise fit as many repetitions as the duration holds; the rotation and
+        static-pose patterns repeat (slowed < 2× to fit) or, when shorter than one pattern, are cut
+        short: a motion never runs faster than designed.
     sample_rate_hz : float
         Accelerometer/gyroscope rate, Hz.
     seed : int
-        Seed of every random choice (motion details, sensor errors, noise, drops, disturbances).
+        Seed of every random choice of the session (motion details, noise, bias walk, drops,
+        disturbances) and, unless ``device_seed`` is given, of the device's errors.
+    device_seed : int, optional
+        Seed of the device's own errors: hard and soft iron, accelerometer bias, initial gyro bias,
+        scale and misalignment. Sessions with the same device seed (and sensor model) come from the
+        same device, whatever their motion or session seed: a figure-8 sweep calibrates them all.
+        Default: ``seed``.
     sensor : SensorModel, optional
         Sensor errors; default :meth:`SensorModel.typical`. :meth:`SensorModel.ideal` gives exact values.
     mag_rate_hz : float, optional
@@ -193,6 +203,10 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
         (:func:`~omotion.ingest.sim_sensor.auto_disturbances`); None: none.
     linear_acc : bool
         Include the motion's linear acceleration in the accelerometer (False: gravity only).
+    levels_deg : sequence of float, optional
+        ``paper-protocol`` only: its pitch levels in degrees (default
+        :data:`PAPER_PITCH_LEVELS_DEG`); the holds are then laid out by :func:`paper_protocol_schedule`
+        with the same arguments.
     session, subject, start_time : str
         Session metadata; ``session`` defaults to ``"<subject>-<motion>"``; ``start_time`` is ISO 8601
         with its UTC offset (the recording's clock; never the machine's).
@@ -201,7 +215,8 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
     -------
     Recording
         ``time_ns`` (N,) int64 UTC epoch ns; ``acc`` (N, 3) m/s², ``gyr`` (N, 3) rad/s, ``mag`` (N, 3) µT,
-        sensor frame; ``truth.quat`` (N, 4) wxyz sensor → ENU; ``truth.movement`` (N,) True where
+        sensor frame; ``truth.quat`` (N, 4) wxyz sensor → ENU, unit norm, sign continuous in time
+        (not forced to w ≥ 0: compare rotations, not components); ``truth.movement`` (N,) True where
         |ω| > 0.01 rad/s or |a_lin| > 0.05 m/s². ``truth.params`` keys: ``motion``, ``motion_params``
         (schedule, repetitions...), ``seed``, ``sample_rate_hz``, ``mag_rate_hz``, ``duration_s``,
         ``sensor_model``, ``field_ut``, ``dip_deg``, ``field_enu_ut``, ``hard_iron_ut``, ``soft_iron``,
@@ -235,12 +250,42 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
         raise ConfigError("invalid sensor model", expected="a SensorModel", found=type(sensor).__name__)
     mag_every = _mag_every(float(sample_rate_hz), mag_rate_hz)
     t0_ns = _start_time_ns(start_time)
-    if not isinstance(seed, int | np.integer) or seed < 0:
-        raise ConfigError("invalid seed", expected="an integer ≥ 0", found=repr(seed))
+    for name, value in (("seed", seed), ("device_seed", device_seed)):
+        if value is not None and (not isinstance(value, int | np.integer) or value < 0):
+            raise ConfigError(f"invalid {name}", expected="an integer ≥ 0", found=repr(value))
 
-    names = ("motion", "acc", "gyr", "mag", "acc_noise", "gyr_noise", "mag_noise", "drop", "disturb")
-    children = np.random.SeedSequence(int(seed)).spawn(len(names))
-    rngs = {name: np.random.default_rng(child) for name, child in zip(names, children, strict=True)}
+    options: dict[str, Any] = {}
+    if levels_deg is not None:
+        if "levels_deg" not in spec.options:
+            raise ConfigError(f"levels_deg does not apply to motion {motion!r}",
+                              expected="levels_deg only with motion 'paper-protocol'",
+                              found=f"levels_deg={list(levels_deg)!r}")
+        options["levels_deg"] = tuple(float(v) for v in levels_deg)
+        try:
+            paper_protocol_schedule(duration, levels_deg=options["levels_deg"])
+        except ValueError as exc:
+            raise ConfigError(str(exc), where="simulate") from exc
+
+    # one generator per component; the device's own errors (iron, biases, axis matrices) come from
+    # the device seed, everything that varies from session to session from the session seed
+    session_names = ("motion", "acc_noise", "gyr_noise", "mag_noise", "gyr_walk", "drop", "disturb")
+    device_names = ("acc", "gyr", "mag")
+    dseed = int(seed) if device_seed is None else int(device_seed)
+    children = (np.random.SeedSequence([int(seed), 0]).spawn(len(session_names))
+                + np.random.SeedSequence([dseed, 1]).spawn(len(device_names)))
+    rngs = {name: np.random.default_rng(child)
+            for name, child in zip(session_names + device_names, children, strict=True)}
+
+    if isinstance(disturbances, str):
+        if disturbances != "auto":
+            raise ConfigError("invalid disturbances", expected="'auto', None or a sequence of MagDisturbance",
+                              found=repr(disturbances))
+        episodes = auto_disturbances(duration, rngs["disturb"])
+    else:
+        episodes = tuple(disturbances or ())
+        if not all(isinstance(e, MagDisturbance) for e in episodes):
+            raise ConfigError("invalid disturbances", expected="MagDisturbance episodes",
+                              found=", ".join(type(e).__name__ for e in episodes))
 
     # truth ----------------------------------------------------------------------------------------
     n = int(round(duration * sample_rate_hz))
@@ -248,7 +293,7 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
     # sample times on the device's 1 µs clock (exact for 100 Hz; within 0.5 µs of k/rate otherwise)
     rel_ns = np.round(k * (1e6 / float(sample_rate_hz))).astype(np.int64) * 1000
     t = rel_ns / NS_PER_S
-    traj, motion_params = spec.build(duration, rngs["motion"])
+    traj, motion_params = spec.build(duration, rngs["motion"], **options)
     q = traj.quat(t)
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
     omega = traj.omega_body(t)
@@ -269,7 +314,8 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
     rg = rngs["gyr"]
     gyr_m = _axis_matrix(rg, sensor.gyr_scale, sensor.misalignment_rad)
     b0 = rg.normal(0.0, 1.0, 3) * sensor.gyr_bias_rad_s
-    steps = rg.normal(0.0, 1.0, (n, 3)) * (sensor.gyr_bias_walk_rad_s2 * np.sqrt(1.0 / sample_rate_hz))
+    steps = rngs["gyr_walk"].normal(0.0, 1.0, (n, 3)) * (sensor.gyr_bias_walk_rad_s2
+                                                          * np.sqrt(1.0 / sample_rate_hz))
     steps[0] = 0.0
     gyr_bias = b0 + np.cumsum(steps, axis=0)
     gyr = omega @ gyr_m.T + gyr_bias + rngs["gyr_noise"].normal(0.0, 1.0, (n, 3)) * sensor.gyr_noise_rad_s
@@ -277,17 +323,6 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
     # magnetometer ----------------------------------------------------------------------------------
     dip = dip_deg * DEG
     m_e = field_ut * np.array([0.0, np.cos(dip), -np.sin(dip)])
-    rd = rngs["disturb"]
-    if isinstance(disturbances, str):
-        if disturbances != "auto":
-            raise ConfigError("invalid disturbances", expected="'auto', None or a sequence of MagDisturbance",
-                              found=repr(disturbances))
-        episodes = auto_disturbances(duration, rd)
-    else:
-        episodes = tuple(disturbances or ())
-        if not all(isinstance(e, MagDisturbance) for e in episodes):
-            raise ConfigError("invalid disturbances", expected="MagDisturbance episodes",
-                              found=", ".join(type(e).__name__ for e in episodes))
     m_true = quat_rotate(q_inv, m_e + _disturbance_field(t, episodes))
     rm = rngs["mag"]
     hard = (np.asarray(sensor.hard_iron_ut) if sensor.hard_iron_ut is not None
@@ -323,6 +358,7 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
         "motion": motion,
         "motion_params": motion_params,
         "seed": int(seed),
+        "device_seed": dseed,
         "sample_rate_hz": float(sample_rate_hz),
         "mag_rate_hz": float(sample_rate_hz) / mag_every,
         "duration_s": duration,
@@ -352,10 +388,11 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
     mag_rate = float(sample_rate_hz) / mag_every
     info = SessionInfo(
         session=session or f"{subject}-{motion}", subject=subject, activity=spec.description,
-        device=_DEVICE, serial=f"SIM-{int(seed):05d}", firmware="simulator", start_time=start_time,
+        device=_DEVICE, serial=f"SIM-{dseed:05d}", firmware="simulator", start_time=start_time,
         start_time_ns=t0_ns, source_format="simulator", nominal_rate_hz=float(sample_rate_hz),
         measured_rate_hz=float(NS_PER_S / np.median(np.diff(time_ns))) if len(time_ns) > 1 else None,
-        mag_rate_hz=mag_rate, extra={"motion": motion, "seed": str(int(seed)), "sensor_model": sensor.name},
+        mag_rate_hz=mag_rate, extra={"motion": motion, "seed": str(int(seed)), "device_seed": str(dseed),
+               "sensor_model": sensor.name},
     )
     truth = Truth(quat=q[keep], movement=moving[keep], source="simulator", params=params)
     return Recording(time_ns=time_ns, acc=acc[keep], gyr=gyr[keep], mag=mag[keep], info=info, truth=truth)
@@ -414,10 +451,10 @@ def save_truth(recording: Recording, path: str | os.PathLike[str], *, overwrite:
     }
     tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
     try:
-        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
             for name, arr in members.items():
                 info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-                info.compress_type = zipfile.ZIP_DEFLATED
+                info.compress_type = zipfile.ZIP_STORED
                 buf = io.BytesIO()
                 np.lib.format.write_array(buf, arr, allow_pickle=False)
                 zf.writestr(info, buf.getvalue())

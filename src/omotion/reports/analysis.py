@@ -55,6 +55,8 @@ class AnalysisParams:
         Shortest hold counted as a pitch level, seconds.
     plateau_settle_s : float
         Time dropped at the start of each hold before averaging (filter settling), seconds.
+    plateau_trim_end_s : float
+        Time dropped at the end of each hold (the start of the next movement), seconds.
     level_merge_deg : float
         Holds whose truth pitch differ by less than this are the same level, degrees.
     """
@@ -65,6 +67,7 @@ class AnalysisParams:
     plateau_rate_dps: float = 0.5
     plateau_min_s: float = 2.0
     plateau_settle_s: float = 1.0
+    plateau_trim_end_s: float = 0.2
     level_merge_deg: float = 1.0
 
     def __post_init__(self) -> None:
@@ -75,6 +78,7 @@ class AnalysisParams:
             "plateau_rate_dps": self.plateau_rate_dps > 0,
             "plateau_min_s": self.plateau_min_s > 0,
             "plateau_settle_s": self.plateau_settle_s >= 0,
+            "plateau_trim_end_s": self.plateau_trim_end_s >= 0,
             "level_merge_deg": self.level_merge_deg > 0,
         }
         for name, ok in checks.items():
@@ -562,7 +566,8 @@ def table_one(orientations: Mapping[str, Orientation], truth: Truth, *,
     Returns
     -------
     tuple of TableIRow
-        One per hold, in time order; within each hold ``plateau_settle_s`` is dropped at the start.
+        One per hold, in time order; within each hold ``plateau_settle_s`` is dropped at the start and
+        ``plateau_trim_end_s`` at the end.
     """
     p = params or AnalysisParams()
     if not orientations:
@@ -578,7 +583,7 @@ def table_one(orientations: Mapping[str, Orientation], truth: Truth, *,
     rows = []
     for start, stop, level in holds:
         a = float(start) + p.plateau_settle_s
-        sel = (t >= a) & (t <= float(stop)) & np.isfinite(qt).all(axis=1)
+        sel = (t >= a) & (t <= float(stop) - p.plateau_trim_end_s) & np.isfinite(qt).all(axis=1)
         if sel.sum() < 2:
             continue
         tr = e_true[sel]

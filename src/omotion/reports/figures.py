@@ -129,8 +129,8 @@ def _shade_flags(ax, t: np.ndarray, flag_masks: Mapping[str, np.ndarray], spans:
 
 
 def _new(figsize: tuple[float, float]) -> Figure:
-    fig = Figure(figsize=figsize, dpi=100, layout="constrained")
-    return fig
+    # fixed margins: a constrained layout would double the rendering time of every figure
+    return Figure(figsize=figsize, dpi=100)
 
 
 def orientation_figure(t_s: np.ndarray, euler_deg: np.ndarray, *, sigma_deg: np.ndarray | None = None,
@@ -155,7 +155,8 @@ def orientation_figure(t_s: np.ndarray, euler_deg: np.ndarray, *, sigma_deg: np.
         Flags known as spans only (gaps, saturation), shaded.
     """
     fig = _new((10, 6.6))
-    axs = fig.subplots(3, 1, sharex=True)
+    axs = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.09, "right": 0.985, "top": 0.9,
+                                                        "bottom": 0.08, "hspace": 0.12})
     labelled: set[str] = set()
     e = np.asarray(euler_deg, dtype=float)
     for i, (ax, name) in enumerate(zip(axs, AXES, strict=True)):
@@ -188,7 +189,7 @@ def orientation_figure(t_s: np.ndarray, euler_deg: np.ndarray, *, sigma_deg: np.
         handles += h
         labels += lab
     if handles:
-        fig.legend(handles, labels, loc="outside upper center", ncols=min(6, len(handles)), fontsize=8,
+        fig.legend(handles, labels, loc="upper center", ncols=min(6, len(handles)), fontsize=8,
                    frameon=False)
     return fig
 
@@ -205,7 +206,8 @@ def comparison_figure(t_s: np.ndarray, eulers: Mapping[str, np.ndarray], *,
     truth_deg : (N, 3) float, optional
     """
     fig = _new((10, 6.2))
-    axs = fig.subplots(3, 1, sharex=True)
+    axs = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.09, "right": 0.985, "top": 0.93,
+                                                        "bottom": 0.08, "hspace": 0.12})
     names = list(eulers)
     for i, (ax, axis) in enumerate(zip(axs, AXES, strict=True)):
         for k, name in enumerate(names):
@@ -224,7 +226,7 @@ def comparison_figure(t_s: np.ndarray, eulers: Mapping[str, np.ndarray], *,
     axs[-1].set_xlabel("time (s)")
     h, lab = axs[0].get_legend_handles_labels()
     if h:
-        fig.legend(h, lab, loc="outside upper center", ncols=min(6, len(h)), fontsize=8, frameon=False)
+        fig.legend(h, lab, loc="upper center", ncols=min(6, len(h)), fontsize=8, frameon=False)
     return fig
 
 
@@ -241,7 +243,7 @@ def _ellipse_outline(center: np.ndarray, a_mat: np.ndarray, radius: float, dims:
 
 def mag_cloud_figure(raw_ut: np.ndarray, calibrated_ut: np.ndarray | None = None, *,
                      offset_ut: np.ndarray | None = None, fitting: np.ndarray | None = None,
-                     field_ut: float | None = None, seed: int = 0) -> Figure:
+                     field_ut: float | None = None, seed: int = 0, calibrate: bool = False) -> Figure:
     """Raw and calibrated magnetometer clouds in the three 2-D projections (the paper's Fig. 1, 2, 5).
 
     Parameters
@@ -255,15 +257,22 @@ def mag_cloud_figure(raw_ut: np.ndarray, calibrated_ut: np.ndarray | None = None
         ``field_ut`` mapped back by ``fitting⁻¹``) and the sphere over the calibrated one.
     seed : int
         Seed of the subsampling of long clouds (deterministic).
+    calibrate : bool
+        Compute the calibrated cloud as ``fitting · (raw − offset)`` on the drawn points only (instead
+        of passing ``calibrated_ut`` for every sample).
     """
     raw = np.asarray(raw_ut, dtype=float)
     ok = np.isfinite(raw).all(axis=1)
     idx = np.flatnonzero(ok)
     if len(idx) > MAX_CLOUD_POINTS:
         idx = np.sort(np.random.default_rng(seed).choice(idx, MAX_CLOUD_POINTS, replace=False))
+    if calibrate and calibrated_ut is None and offset_ut is not None and fitting is not None:
+        calibrated_ut = np.full_like(raw, np.nan)
+        calibrated_ut[idx] = (raw[idx] - np.asarray(offset_ut, float)) @ np.asarray(fitting, float).T
     rows = 2 if calibrated_ut is not None else 1
     fig = _new((10, 3.4 * rows))
-    axs = np.atleast_2d(fig.subplots(rows, 3))
+    axs = np.atleast_2d(fig.subplots(rows, 3, gridspec_kw={"left": 0.07, "right": 0.985, "top": 0.9,
+                                                           "bottom": 0.08, "wspace": 0.3, "hspace": 0.32}))
     dims_list = ((0, 1), (0, 2), (1, 2))
     names = "xyz"
     have_model = offset_ut is not None and fitting is not None and field_ut is not None and np.isfinite(field_ut)
@@ -300,7 +309,7 @@ def mag_cloud_figure(raw_ut: np.ndarray, calibrated_ut: np.ndarray | None = None
         handles += h
         labels += lab
     if handles:
-        fig.legend(handles, labels, loc="outside upper center", ncols=len(handles), fontsize=8, frameon=False)
+        fig.legend(handles, labels, loc="upper center", ncols=len(handles), fontsize=8, frameon=False)
     return fig
 
 
@@ -317,7 +326,9 @@ def rom_figure(t_s: np.ndarray, angle_deg: np.ndarray, rom: Sequence[AxisRange],
     repetitions : RepetitionResult, optional
     """
     fig = _new((10, 3.4))
-    ax0, ax1 = fig.subplots(1, 2, width_ratios=[1, 3])
+    ax0, ax1 = fig.subplots(1, 2, width_ratios=[1, 3], gridspec_kw={"left": 0.07, "right": 0.985,
+                                                                    "top": 0.9, "bottom": 0.15,
+                                                                    "wspace": 0.2})
     for k, r in enumerate(rom):
         ax0.bar(k, r.range_deg, bottom=r.min_deg, color=_FILTER_COLOURS[k], alpha=0.7, width=0.6)
         ax0.text(k, r.max_deg, f"{r.range_deg:.1f}°", ha="center", va="bottom", fontsize=8)
@@ -351,7 +362,8 @@ def error_figure(t_s: np.ndarray, errors: Mapping[str, Mapping[str, np.ndarray]]
     errors : mapping filter → mapping {"total", "heading", "inclination"} → (N,) degrees
     """
     fig = _new((10, 5.4))
-    axs = fig.subplots(3, 1, sharex=True)
+    axs = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.09, "right": 0.985, "top": 0.92,
+                                                        "bottom": 0.09, "hspace": 0.12})
     for k, (name, errs) in enumerate(errors.items()):
         for ax, q in zip(axs, ("total", "heading", "inclination"), strict=True):
             tt, yy = envelope(t_s, np.asarray(errs[q], dtype=float))
@@ -363,7 +375,7 @@ def error_figure(t_s: np.ndarray, errors: Mapping[str, Mapping[str, np.ndarray]]
     axs[-1].set_xlabel("time (s)")
     h, lab = axs[0].get_legend_handles_labels()
     if h:
-        fig.legend(h, lab, loc="outside upper center", ncols=min(6, len(h)), fontsize=8, frameon=False)
+        fig.legend(h, lab, loc="upper center", ncols=min(6, len(h)), fontsize=8, frameon=False)
     return fig
 
 
@@ -375,7 +387,7 @@ def trend_figure(series: Mapping[str, Sequence[tuple[str, float]]], *, ylabel: s
     series : mapping axis → sequence of (session label, value in degrees), in session order
     """
     fig = _new((7, 3.0))
-    ax = fig.subplots()
+    ax = fig.subplots(gridspec_kw={"left": 0.1, "right": 0.98, "top": 0.95, "bottom": 0.3})
     labels: list[str] = []
     for pts in series.values():
         for lab, _ in pts:

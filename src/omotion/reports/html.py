@@ -33,8 +33,9 @@ from .analysis import AXES, AnalysisParams, SessionAnalysis, analyze_session, er
 
 _TEMPLATES = Path(__file__).resolve().parent / "templates"
 
-#: An absolute or home-relative path (POSIX or Windows) inside a string.
-_PATH_RE = re.compile(r"(?<![\w.~\-])(?:~|[A-Za-z]:|\.{1,2})?(?:[\\/][^\s\\/'\"<>|,;:()]+)+[\\/]?")
+#: An absolute, home- or dot-relative path (POSIX or Windows) of at least two components inside a string
+#: (one component alone, like ``/s`` in ``°/s`` or ``/script`` in ``</script>``, is not a path).
+_PATH_RE = re.compile(r"(?<![\w.~\-<])(?:~|[A-Za-z]:|\.{1,2})?(?:[\\/][^\s\\/'\"<>|,;:()]+){2,}[\\/]?")
 
 
 def scrub_paths(value: Any) -> Any:
@@ -130,9 +131,9 @@ def _make_figures(rec: Recording, oris: Mapping[str, Orientation], cal: Calibrat
     figs: dict[str, Any] = {}
     if rec.mag is not None and np.isfinite(rec.mag).all(axis=1).any():
         m = cal.mag if cal is not None else None
-        figs["mag"] = F.mag_cloud_figure(rec.mag, m.apply(rec.mag) if m is not None else None,
-                                         offset_ut=m.offset_ut if m else None, fitting=m.fitting if m else None,
-                                         field_ut=m.field_ut if m else None)
+        figs["mag"] = F.mag_cloud_figure(rec.mag, None, offset_ut=m.offset_ut if m else None,
+                                         fitting=m.fitting if m else None, field_ut=m.field_ut if m else None,
+                                         calibrate=m is not None)
     truth_deg = None
     if rec.truth is not None and np.asarray(rec.truth.quat).shape == (len(rec), 4):
         truth_deg = np.rad2deg(quat_to_euler(np.asarray(rec.truth.quat, float)))

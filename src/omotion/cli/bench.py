@@ -1,0 +1,117 @@
+"""``omotion bench``: the fusion benchmark tables (Table I, BROAD, speed). Tables, not assertions."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import click
+
+from .common import echo_json, handle_errors, json_option
+
+
+def _filters_option(fn):
+    return click.option(
+        "--filters", default=None, help="Comma-separated filter names (default: every registered filter)."
+    )(fn)
+
+
+def _names(filters: str | None) -> list[str] | None:
+    return [f.strip() for f in filters.split(",") if f.strip()] if filters else None
+
+
+def _f(v, fmt="{:.2f}") -> str:
+    return "-" if v is None else fmt.format(v)
+
+
+def format_table1(setup, rows) -> str:
+    lines = [
+        f"Table I protocol: true yaw 10 deg; seed {setup.seed}, {setup.sample_rate_hz:g} Hz, sensor "
+        f"{setup.sensor}; calibration error: offset {list(setup.mag_offset_error_ut)} uT, fitting "
+        f"max {setup.mag_fitting_error_max:.4f}, gyro bias {list(setup.gyro_bias_error_rad_s)} rad/s",
+        "yaw = mean over the second half of each hold; +-2sigma = mean reported 2 sigma of yaw",
+        f"{'filter':14s} {'pitch':>6s} {'yaw':>8s} {'error':>8s} {'+-2sigma':>9s} "
+        f"{'paper':>7s} {'paper ref':>9s}",
+    ]
+    for r in rows:
+        lines.append(
+            f"{r.filter:14s} {r.pitch_deg:6.0f} {r.yaw_deg:8.2f} {r.yaw_error_deg:+8.2f} "
+            f"{_f(r.yaw_2sigma_deg):>9s} {_f(r.paper_method_deg):>7s} {_f(r.paper_reference_deg):>9s}"
+        )
+    return "\n".join(lines)
+
+
+def format_broad(rows) -> str:
+    lines = [
+        "BROAD: RMSE (deg) over movement samples, NaN truth skipped; cov2s = share of samples with "
+        "total error <= reported 2 sigma",
+        f"{'trial':28s} {'filter':14s} {'total':>7s} {'heading':>8s} {'incl':>7s} {'cov2s%':>7s}",
+    ]
+    for r in rows:
+        lines.append(
+            f"{r.trial:28s} {r.filter:14s} {r.total_rmse_deg:7.2f} {r.heading_rmse_deg:8.2f} "
+            f"{r.inclination_rmse_deg:7.2f} {_f(r.coverage_2sigma_pct, '{:.1f}'):>7s}"
+        )
+    return "\n".join(lines)
+
+
+def format_speed(rows) -> str:
+    lines = [f"{'implementation':58s} {'samples/s':>12s}  note"]
+    for r in rows:
+        lines.append(f"{r.name:58s} {r.samples_per_s:12.3e}  {r.note}")
+    return "\n".join(lines)
+
+
+@click.group("bench")
+def bench() -> None:
+    """Fusion benchmarks: the paper's Table I, BROAD, speed."""
+
+
+@bench.command("table1")
+@_filters_option
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--rate", "rate_hz", type=float, default=100.0, show_default=True)
+@json_option
+@handle_errors
+def table1_cmd(filters: str | None, seed: int, rate_hz: float, as_json: bool) -> None:
+    """Simulate the Table I protocol and print yaw per filter and pitch beside the paper's rows."""
+    from ..fusion import bench as b
+
+    setup, rows = b.table1(_names(filters), seed=seed, sample_rate_hz=rate_hz)
+    if as_json:
+        echo_json({"setup": dataclasses.asdict(setup), "rows": [dataclasses.asdict(r) for r in rows]})
+    else:
+        click.echo(format_table1(setup, rows))
+
+
+@bench.command("broad")
+@click.argument("folder", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@_filters_option
+@click.option("--trials", default=None, help="Comma-separated trial name prefixes (default: all).")
+@json_option
+@handle_errors
+def broad_cmd(folder: Path, filters: str | None, trials: str | None, as_json: bool) -> None:
+    """Score every filter on every BROAD trial in FOLDER."""
+    from ..fusion import bench as b
+
+    rows = b.broad(folder, _names(filters), _names(trials))
+    if as_json:
+        echo_json([dataclasses.asdict(r) for r in rows])
+    else:
+        click.echo(format_broad(rows))
+
+
+@bench.command("speed")
+@_filters_option
+@click.option("--samples", type=click.IntRange(min=1000), default=1_000_000, show_default=True)
+@json_option
+@handle_errors
+def speed_cmd(filters: str | None, samples: int, as_json: bool) -> None:
+    """Samples/s per filter beside VQF, imufusion, ahrs Madgwick and a filterpy loop."""
+    from ..fusion import bench as b
+
+    rows = b.speed(_names(filters), samples=samples)
+    if as_json:
+        echo_json([dataclasses.asdict(r) for r in rows])
+    else:
+        click.echo(format_speed(rows))

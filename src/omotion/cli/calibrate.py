@@ -1,0 +1,135 @@
+"""``omotion calibrate SESSION [--sweep SWEEP] [--method ...] -o calibration.json``.
+
+SESSION and SWEEP are session MCAP files (``omotion ingest``) or Tyrex ``calib_mag_*`` folders. The fit
+comes from the sweep when given, else from the session; gyroscope bias and the accelerometer check come
+from the session's rest segments. A one-screen summary goes to stdout (``--json`` for machines).
+
+A failed gate writes nothing and exits 1 with the reasons (what to do); ``--force`` writes the record
+anyway (its verdict stays ``fail``, so later stages and the report can see it) and exits 0.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import click
+
+from ..errors import CalibrationGateError
+from .common import echo_json, handle_errors, json_option, overwrite_option
+
+log = logging.getLogger("omotion.calibrate")
+
+
+def _read(path: Path):
+    if path.is_dir() and (path / "magnetometer.txt").is_file():
+        from ..ingest.tyrex import read_tyrex_magcal
+
+        return read_tyrex_magcal(path)[0]
+    from ..ingest.mcap_io import read_session
+
+    return read_session(path)
+
+
+def _fmt_spans(spans, limit: int = 4) -> str:
+    parts = [f"{a:.2f} s" if a == b else f"{a:.2f}–{b:.2f} s" for a, b in spans[:limit]]
+    if len(spans) > limit:
+        parts.append(f"... ({len(spans) - limit} more)")
+    return ", ".join(parts)
+
+
+def summary_lines(cal, method_requested: str) -> list[str]:
+    """The one-screen text summary of a calibration record."""
+    m = cal.mag
+    k = m.metrics
+    src = cal.source
+    head = f"calibration of {src.get('session') or '(unnamed session)'}"
+    if src.get("sweep") is not None:
+        head += f" from sweep {src['sweep']}"
+    lines = [f"{head}: {cal.gate.verdict.upper()}"]
+
+    def row(name: str, text: str) -> None:
+        lines.append(f"  {name:<14}{text}")
+
+    row("method", m.method + (f" (chosen by {method_requested})" if method_requested == "auto" else ""))
+    row("field B", f"{m.field_ut:.2f} µT")
+    row("norm std", f"{k['norm_std_ut']:.2f} µT ({k['norm_std_pct']:.2f} % of B)")
+    row("residual", f"{k['residual_ut']:.2f} µT (RMS of |M| − B)")
+    row("coverage", f"{k['coverage_pct']:.0f} % of directions")
+    if "dip_std_deg" in k:
+        row("dip", f"{k['dip_deg']:.1f}° ± {k['dip_std_deg']:.1f}° ({k['dip_samples']} low-motion samples)")
+    else:
+        row("dip", f"not available ({k.get('dip_samples', 0)} low-motion samples)")
+    row("condition", f"{k['condition_number']:.1f}")
+    n_ex = k["samples_excluded"]
+    row("excluded", f"{n_ex} of {n_ex + k['samples_used']} samples"
+        + (f" in {len(m.excluded_spans_s)} span(s): {_fmt_spans(m.excluded_spans_s)}" if n_ex else ""))
+    if "session_norm_std_pct" in k:
+        row("session field", f"norm std {k['session_norm_std_pct']:.2f} % of B, residual "
+            f"{k['session_residual_ut']:.2f} µT under the sweep's fit")
+    row("offset", "[" + ", ".join(f"{v:.2f}" for v in m.offset_ut) + "] µT")
+    b = cal.gyro_bias_rad_s
+    g = cal.gyro_check
+    if g.get("estimated"):
+        dur = sum(e - s for s, e in cal.rest_spans_s)
+        row("gyro bias", "[" + ", ".join(f"{v:.4f}" for v in b) + f"] rad/s from {g['segments']} rest "
+            f"segment(s), {dur:.1f} s")
+    else:
+        row("gyro bias", "not estimated (no rest segment), 0 used")
+    a = cal.acc_check
+    if a.get("rest_samples"):
+        row("accelerometer", f"|a| at rest {a['norm_mean_m_s2']:.3f} m/s² "
+            f"({a['norm_error_pct']:+.2f} % from g)" + (" FLAGGED" if a.get("flagged") else ""))
+    else:
+        row("accelerometer", "not checked (no rest segment)")
+    if cal.gate.reasons:
+        lines.append("reasons:")
+        lines.extend(f"  {r}" for r in cal.gate.reasons)
+    return lines
+
+
+@click.command("calibrate")
+@click.argument("session", type=click.Path(exists=True, path_type=Path))
+@click.option("--sweep", type=click.Path(exists=True, path_type=Path),
+              help="A dedicated magnetometer sweep of the same sensor (session MCAP): the fit comes from it.")
+@click.option("--method", type=click.Choice(["auto", "minmax", "sphere", "ellipsoid"]), default="auto",
+              show_default=True, help="Magnetometer model.")
+@click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="Calibration settings and gate thresholds (default: configs/calibration.toml).")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="calibration.json to write.")
+@click.option("--force", is_flag=True, help="Write the record even when the gate fails (verdict stays fail).")
+@overwrite_option
+@json_option
+@handle_errors
+def calibrate(session: Path, sweep: Path | None, method: str, config_path: Path | None, output: Path,
+              force: bool, overwrite: bool, as_json: bool) -> None:
+    """Fit SESSION's calibration (magnetometer OFFSET/FITTING, gyroscope bias) and write it as JSON."""
+    from ..calibration import calibrate as calibrate_recording
+    from ..calibration import load_params, save_calibration
+    from ..errors import OutputExistsError
+
+    if output.exists() and not overwrite:
+        raise OutputExistsError("output exists (pass --overwrite to replace it)", where=str(output))
+    params = load_params(config_path)
+    rec = _read(session)
+    sweep_rec = _read(sweep) if sweep is not None else None
+    log.info("calibrating %s (%d samples)%s", rec.info.session, len(rec),
+             f" from sweep {sweep_rec.info.session}" if sweep_rec is not None else "")
+    cal = calibrate_recording(rec, sweep=sweep_rec, method=method, params=params)
+    failed = cal.gate.verdict == "fail"
+    written = None
+    if not failed or force:
+        written = save_calibration(cal, output, overwrite=overwrite)
+    if as_json:
+        echo_json({"verdict": cal.gate.verdict, "output": str(written) if written else None,
+                   "calibration": cal.to_dict()})
+    else:
+        for line in summary_lines(cal, method):
+            click.echo(line)
+        click.echo(f"written: {written}" if written else "not written (the gate failed)")
+    if failed and not force:
+        raise CalibrationGateError("calibration failed its quality gate: " + "; ".join(cal.gate.reasons)
+                                   + " (nothing written; --force writes it anyway)", where=str(session))
+    if failed:
+        log.warning("gate failed; written anyway because of --force: %s", output)

@@ -1,0 +1,194 @@
+"""Adapters to third-party filters, for comparison in benchmarks and reports (extra ``compare``).
+
+* ``vqf`` — VQF (Laidig & Seel 2023), ``vqf.VQF(Ts).updateBatch`` (C++), 9-D when a magnetometer is
+  present, else 6-D. VQF's quaternion is already sensor → ENU, scalar-first (the convention omotion
+  follows). Online form: VQF's complete ``state`` dict is handed over between calls.
+* ``vqf-offline`` — ``vqf.offlineVQF`` (acausal; no online form).
+* ``imufusion`` — x-io's Fusion AHRS (``imufusion.Ahrs``), set to ``CONVENTION_ENU`` so no frame
+  conversion is needed; inputs converted to its units (gyroscope °/s, accelerometer g). Fusion has
+  no batch API: one Python call per sample (slow; benchmark only).
+
+Both libraries assume one fixed sample period: ``1 / FusionInputs.sample_rate_hz`` (the median);
+a time gap is not represented. Magnetometer rows that are NaN are given as zeros to VQF (its "no
+sample" value) and as ``update_no_magnetometer`` to Fusion. The libraries are imported lazily; when
+missing, a FusionError says ``pip install omotion[compare]``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..conventions import STANDARD_GRAVITY
+from ..errors import FusionError
+from ..records import Orientation
+from ._common import orientation_from_quat
+from .base import FilterSpec, FusionInputs, register
+
+
+def _require(module: str, filter_name: str) -> Any:
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise FusionError(f"the {filter_name!r} filter needs the Python package {module!r}",
+                          where=filter_name, expected="pip install omotion[compare]",
+                          found="not installed") from exc
+
+
+def _heading(inputs: FusionInputs) -> bool:
+    return inputs.mag is not None and bool(np.isfinite(inputs.mag).all(axis=1).any())
+
+
+@dataclass(frozen=True)
+class VqfParams:
+    """The main VQF parameters (VQF's own names in brackets; its defaults).
+
+    Attributes
+    ----------
+    tau_acc_s : accelerometer low-pass time constant [tauAcc], s.
+    tau_mag_s : magnetometer correction time constant [tauMag], s.
+    motion_bias_estimation : bias estimation during motion [motionBiasEstEnabled].
+    rest_bias_estimation : bias estimation at rest [restBiasEstEnabled].
+    mag_dist_rejection : magnetic disturbance rejection [magDistRejectionEnabled].
+    """
+
+    tau_acc_s: float = 3.0
+    tau_mag_s: float = 9.0
+    motion_bias_estimation: bool = True
+    rest_bias_estimation: bool = True
+    mag_dist_rejection: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("tau_acc_s", "tau_mag_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
+                raise FusionError("parameter must be a positive number", where=f"vqf.{name}",
+                                  expected="> 0", found=repr(v))
+
+    def vqf_kwargs(self) -> dict[str, Any]:
+        return {"tauAcc": float(self.tau_acc_s), "tauMag": float(self.tau_mag_s),
+                "motionBiasEstEnabled": bool(self.motion_bias_estimation),
+                "restBiasEstEnabled": bool(self.rest_bias_estimation),
+                "magDistRejectionEnabled": bool(self.mag_dist_rejection)}
+
+
+def _vqf_arrays(inputs: FusionInputs, heading: bool):
+    gyr = np.ascontiguousarray(inputs.gyr, dtype=float)
+    acc = np.ascontiguousarray(inputs.acc, dtype=float)
+    mag = None
+    if heading:
+        mag = np.ascontiguousarray(np.where(np.isfinite(inputs.mag), inputs.mag, 0.0), dtype=float)
+        mag[~np.isfinite(inputs.mag).all(axis=1)] = 0.0
+    return gyr, acc, mag
+
+
+def _vqf_orientation(name: str, inputs, out: dict, heading: bool, params) -> Orientation:
+    q = out["quat9D"] if heading else out["quat6D"]
+    flags = {"rest": np.asarray(out["restDetected"], dtype=bool)}
+    if heading and "magDistDetected" in out:
+        flags["mag_disturbed"] = np.asarray(out["magDistDetected"], dtype=bool)
+    diag = {}
+    if "biasSigma" in out:
+        diag["bias_sigma_rad_s"] = np.asarray(out["biasSigma"], dtype=float)
+    return orientation_from_quat(name, inputs, np.asarray(q, dtype=float), heading_available=heading,
+                                 gyro_bias_rad_s=np.asarray(out["bias"], dtype=float), flags=flags,
+                                 diagnostics=diag, params=params)
+
+
+def run_vqf_online(inputs: FusionInputs, params: VqfParams,
+                   state: dict | None = None) -> tuple[Orientation, dict]:
+    vqf = _require("vqf", "vqf")
+    heading = bool(state["heading"]) if state is not None else _heading(inputs)
+    ts = float(state["ts"]) if state is not None else 1.0 / inputs.sample_rate_hz
+    f = vqf.VQF(ts, **params.vqf_kwargs())
+    if state is not None:
+        f.state = state["vqf_state"]
+    gyr, acc, mag = _vqf_arrays(inputs, heading)
+    out = f.updateBatch(gyr, acc, mag) if heading else f.updateBatch(gyr, acc)
+    o = _vqf_orientation("vqf", inputs, out, heading, params)
+    return o, {"vqf_state": f.state, "ts": ts, "heading": heading}
+
+
+def run_vqf(inputs: FusionInputs, params: VqfParams) -> Orientation:
+    return run_vqf_online(inputs, params, None)[0]
+
+
+def run_vqf_offline(inputs: FusionInputs, params: VqfParams) -> Orientation:
+    vqf = _require("vqf", "vqf-offline")
+    heading = _heading(inputs)
+    gyr, acc, mag = _vqf_arrays(inputs, heading)
+    out = vqf.offlineVQF(gyr, acc, mag, 1.0 / inputs.sample_rate_hz, params.vqf_kwargs())
+    return _vqf_orientation("vqf-offline", inputs, out, heading, params)
+
+
+@dataclass(frozen=True)
+class ImufusionParams:
+    """x-io Fusion AHRS settings (``imufusion.AhrsSettings``).
+
+    Attributes
+    ----------
+    gain : algorithm gain (Fusion's ``gain``), dimensionless.
+    gyroscope_range_dps : gyroscope range for overflow detection, °/s.
+    acceleration_rejection_deg : acceleration rejection threshold, degrees (0 disables).
+    magnetic_rejection_deg : magnetic rejection threshold, degrees (0 disables).
+    recovery_trigger_period_s : rejection timeout, seconds (converted to samples).
+    """
+
+    gain: float = 0.5
+    gyroscope_range_dps: float = 2000.0
+    acceleration_rejection_deg: float = 10.0
+    magnetic_rejection_deg: float = 10.0
+    recovery_trigger_period_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name in ("gain", "gyroscope_range_dps", "recovery_trigger_period_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
+                raise FusionError("parameter must be a positive number", where=f"imufusion.{name}",
+                                  expected="> 0", found=repr(v))
+
+
+def run_imufusion(inputs: FusionInputs, params: ImufusionParams) -> Orientation:
+    imf = _require("imufusion", "imufusion")
+    heading = _heading(inputs)
+    rate = float(inputs.sample_rate_hz)
+    ahrs = imf.Ahrs()
+    s = imf.AhrsSettings()
+    s.convention = imf.CONVENTION_ENU
+    s.gain = float(params.gain)
+    s.gyroscope_range = float(params.gyroscope_range_dps)
+    s.acceleration_rejection = float(params.acceleration_rejection_deg)
+    s.magnetic_rejection = float(params.magnetic_rejection_deg)
+    s.rejection_timeout = int(round(params.recovery_trigger_period_s * rate))
+    s.sample_rate = int(round(rate))
+    ahrs.set_settings(s)
+    gyr = np.rad2deg(inputs.gyr)
+    acc = inputs.acc / STANDARD_GRAVITY
+    n = len(gyr)
+    q = np.empty((n, 4))
+    if heading:
+        mag = inputs.mag
+        ok = np.isfinite(mag).all(axis=1)
+        for k in range(n):
+            if ok[k]:
+                ahrs.update(gyr[k], acc[k], mag[k])
+            else:
+                ahrs.update_no_magnetometer(gyr[k], acc[k])
+            q[k] = ahrs.get_quaternion()
+    else:
+        for k in range(n):
+            ahrs.update_no_magnetometer(gyr[k], acc[k])
+            q[k] = ahrs.get_quaternion()
+    return orientation_from_quat("imufusion", inputs, q, heading_available=heading, params=params)
+
+
+register(FilterSpec(name="vqf", run=run_vqf, params_type=VqfParams,
+                    description="VQF (Laidig & Seel 2023), C++ updateBatch [extra: compare]",
+                    run_online=run_vqf_online))
+register(FilterSpec(name="vqf-offline", run=run_vqf_offline, params_type=VqfParams,
+                    description="offline (acausal) VQF [extra: compare]"))
+register(FilterSpec(name="imufusion", run=run_imufusion, params_type=ImufusionParams,
+                    description="x-io Fusion AHRS (imufusion), ENU [extra: compare]"))

@@ -1,0 +1,330 @@
+"""Tests of the error-state Kalman filter / RTS smoother (``smoother`` and ``ekf``).
+
+Known truth comes from a small seeded generator in this file (smooth random rotation, linear
+acceleration, magnetic disturbance and tapping episodes at known times); the fast numba kernels are
+checked sample by sample against the numpy reference :mod:`omotion.fusion.reference_ekf`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from omotion.conventions import (
+    DEG,
+    NS_PER_S,
+    orientation_errors_deg,
+    quat_conj,
+    quat_from_rotvec,
+    quat_mul,
+    quat_rotate,
+    quat_to_euler,
+)
+from omotion.errors import FusionError
+from omotion.fusion import reference_ekf
+from omotion.fusion import smoother as S
+from omotion.fusion.base import FusionInputs, get_filter, params_from_dict
+
+REPO = Path(__file__).resolve().parents[2]
+DIP_DEG = 65.0
+FIELD_UT = 45.0
+
+
+def _smooth_noise(rng, n, fs, width_s):
+    x = rng.standard_normal((n, 3))
+    k = max(1, int(width_s * fs))
+    ker = np.hanning(2 * k + 1)
+    ker /= ker.sum()
+    return np.stack([np.convolve(x[:, i], ker, mode="same") for i in range(3)], axis=1)
+
+
+def simulate(seed=0, duration_s=40.0, fs=100.0, rate_rad_s=1.0, rest_s=8.0, lin_acc_ms2=0.5,
+             bias=(0.01, -0.005, 0.008), gyr_noise=0.001, acc_noise=0.05, mag_noise=0.3,
+             mag_error_ut=1.0, mag_disturbances=(), taps=(), with_mag=True):
+    """Seeded session with known truth.
+
+    Rest ``rest_s`` at both ends, smooth random rotation (σ ``rate_rad_s``) and linear acceleration
+    (σ ``lin_acc_ms2``) in between; white sensor noise (per sample) and a slowly varying
+    magnetometer error (σ ``mag_error_ut``, ~1 s correlation: residual calibration error and
+    environment); gyro noise 0.001 rad/s at 100 Hz is the filter's default density. ``mag_disturbances``: ``(t0, t1, vec_ut)`` earth-frame field
+    added; ``taps``: ``(t0, t1, amp_ms2)`` white acceleration bursts. Returns
+    ``(FusionInputs, q_true (N, 4), moving (N,) bool, t (N,) s)``.
+    """
+    rng = np.random.default_rng(seed)
+    n = int(duration_s * fs)
+    dt = 1.0 / fs
+    t = np.arange(n) * dt
+    ramp = np.clip(np.minimum(t - rest_s, duration_s - rest_s - t), 0.0, 1.0)
+    w = _smooth_noise(rng, n, fs, 0.5)
+    w *= rate_rad_s / w.std() * ramp[:, None]
+    q = np.empty((n, 4))
+    q[0] = quat_from_rotvec(rng.normal(size=3) * 0.5)
+    for i in range(1, n):  # gyro sample i is the rate over (i-1, i]
+        q[i] = quat_mul(q[i - 1], quat_from_rotvec(w[i] * dt))
+        q[i] /= np.linalg.norm(q[i])
+    a_lin = _smooth_noise(rng, n, fs, 0.3)
+    a_lin *= lin_acc_ms2 / a_lin.std() * ramp[:, None]
+    for t0, t1, amp in taps:
+        s = (t >= t0) & (t < t1)
+        a_lin[s] += amp * rng.standard_normal((int(s.sum()), 3))
+    dip = np.deg2rad(DIP_DEG)
+    m_e = np.tile([0.0, FIELD_UT * np.cos(dip), -FIELD_UT * np.sin(dip)], (n, 1))
+    for t0, t1, vec in mag_disturbances:
+        m_e[(t >= t0) & (t < t1)] += np.asarray(vec, dtype=float)
+    qc = quat_conj(q)
+    acc = quat_rotate(qc, np.array([0.0, 0.0, 9.81]) + a_lin) + acc_noise * rng.standard_normal((n, 3))
+    m_err = _smooth_noise(rng, n, fs, 1.0)
+    m_err *= mag_error_ut / m_err.std()
+    mag = quat_rotate(qc, m_e) + m_err + mag_noise * rng.standard_normal((n, 3)) if with_mag else None
+    gyr = w + np.asarray(bias) + gyr_noise * rng.standard_normal((n, 3))
+    inputs = FusionInputs(time_ns=(t * NS_PER_S).astype(np.int64), acc=acc, gyr=gyr, mag=mag,
+                          dt_s=np.full(n, dt), sample_rate_hz=fs)
+    return inputs, q, ramp > 0, t
+
+
+def rmse(o, q, mask):
+    e = orientation_errors_deg(o.quat, q)
+    return {k: float(np.sqrt(np.mean(v[mask] ** 2))) for k, v in e.items()}
+
+
+# --------------------------------------------------------------------------------------------------
+# fast kernel vs slow reference
+# --------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def short_session():
+    # 6 s: rest (zero-rate updates), motion, a magnetic disturbance and a tap -> every branch
+    inp, q, _, _ = simulate(seed=3, duration_s=6.0, fs=100.0, rest_s=1.5, rate_rad_s=1.5,
+                            mag_disturbances=[(2.5, 3.0, (0.0, 25.0, 10.0))], taps=[(3.5, 3.6, 20.0)])
+    return inp
+
+
+@pytest.mark.parametrize("coupling", [0.0, 1.0])
+def test_forward_kernel_matches_reference_sample_by_sample(short_session, coupling):
+    pr = S._with_coupling(S.prepare(short_session, S.SmootherParams()), coupling)
+    fast = S._forward_arrays(pr)
+    slow = reference_ekf.forward(pr)
+    fl = fast["flags"]
+    assert (fl & 1).any() and (fl & 2).any() and (fl & 4).any() and pr.rest.any(), "every branch exercised"
+    np.testing.assert_array_equal(fl, slow["flags"])
+    np.testing.assert_allclose(fast["q"], slow["q"], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(fast["b"], slow["b"], rtol=0, atol=1e-12)
+    P_fast = fast["P"].reshape(-1, 6, 6)
+    scale = np.abs(slow["P"]).max(axis=(1, 2))[:, None, None]
+    np.testing.assert_allclose(P_fast / scale, slow["P"] / scale, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("coupling", [0.0, 1.0])
+def test_information_form_smoother_matches_classic_rts(short_session, coupling):
+    pr = S._with_coupling(S.prepare(short_session, S.SmootherParams()), coupling)
+    fw = S._forward_arrays(pr)
+    bw = S._backward_arrays(pr, fw)
+    ref = reference_ekf.smooth(pr, reference_ekf.forward(pr))
+    # the two differ only in second-order terms of the per-sample corrections (largest at the
+    # start, where the initial covariance is wide and the corrections are large)
+    ang = orientation_errors_deg(bw["q"], ref["q"])["total"]
+    assert ang.max() < 5e-3  # degrees
+    assert ang[100:].max() < 2e-4
+    np.testing.assert_allclose(bw["b"], ref["b"], rtol=0, atol=1e-7)
+    cov = bw["cov"].reshape(-1, 3, 3)
+    scale = np.abs(ref["cov"]).max(axis=(1, 2))[:, None, None]
+    np.testing.assert_allclose(cov / scale, ref["cov"] / scale, rtol=0, atol=1e-5)
+
+
+# --------------------------------------------------------------------------------------------------
+# known truth
+# --------------------------------------------------------------------------------------------------
+
+DISTURBED = dict(mag_disturbances=[(14.0, 18.0, (15.0, -10.0, 20.0))], taps=[(24.0, 24.5, 25.0)])
+# also a disturbance during the initial rest: the forward filter starts from a wrong heading
+DISTURBED_START = dict(mag_disturbances=[(0.0, 4.0, (15.0, -10.0, 20.0)), (14.0, 18.0, (15.0, -10.0, 20.0))],
+                       taps=[(24.0, 24.5, 25.0)])
+
+
+def test_smoother_never_worse_than_forward_filter():
+    p = S.SmootherParams()
+    fwd, smo = [], []
+    for seed in range(6):
+        inp, q, moving, _ = simulate(seed=seed, **DISTURBED_START)
+        fwd.append(rmse(S.forward_filter(inp, p), q, moving))
+        smo.append(rmse(S.run_smoother(inp, p), q, moving))
+        # per session: never worse beyond the noise of one seeded run (0.15°)
+        assert smo[-1]["total"] <= fwd[-1]["total"] + 0.15, (seed, smo[-1], fwd[-1])
+        assert smo[-1]["inclination"] <= fwd[-1]["inclination"] + 0.02, (seed, smo[-1], fwd[-1])
+        assert smo[-1]["total"] < 1.5, (seed, smo[-1])  # stated bound on this simulated motion
+    for key in ("total", "heading", "inclination"):
+        assert np.mean([r[key] for r in smo]) < 0.8 * np.mean([r[key] for r in fwd]), key
+
+
+def test_flags_raised_during_disturbances_and_not_outside():
+    inp, q, moving, t = simulate(seed=4, **DISTURBED)
+    o = S.run_smoother(inp, S.SmootherParams())
+    md, ar, rest = o.flags["mag_disturbed"], o.flags["acc_rejected"], o.flags["rest"]
+    inside = (t >= 14.2) & (t < 17.8)
+    outside = (t < 13.5) | (t > 18.5)
+    assert md[inside].mean() > 0.9
+    assert md[outside].mean() < 0.01
+    tap = (t >= 24.0) & (t < 24.5)
+    assert ar[tap].mean() > 0.5
+    assert ar[(t < 23.5) | (t > 25.0)].mean() < 0.01
+    assert rest[t < 7.0].mean() > 0.95 and rest[(t > 10.0) & (t < 30.0)].mean() < 0.01
+    # the disturbance does not leak into the estimate
+    e = orientation_errors_deg(o.quat, q)["total"]
+    assert e[inside].max() < 2.0
+
+
+def test_uncertainty_is_honest_on_simulation():
+    inp, q, moving, _ = simulate(seed=5, **DISTURBED)
+    o = S.run_smoother(inp, S.SmootherParams())
+    e = orientation_errors_deg(o.quat, q)["total"]
+    two_sigma = 2.0 * np.degrees(np.sqrt(np.trace(o.cov_rad2, axis1=1, axis2=2)))
+    share = float(np.mean(e[moving] <= two_sigma[moving]))
+    assert 0.8 <= share <= 1.0
+    assert np.median(two_sigma[moving]) < 5.0  # not honest by being uselessly wide
+
+
+def test_bias_is_estimated():
+    inp, q, _, _ = simulate(seed=6, bias=(0.02, -0.01, 0.015))
+    o = S.run_smoother(inp, S.SmootherParams())
+    np.testing.assert_allclose(o.gyro_bias_rad_s[len(q) // 2], [0.02, -0.01, 0.015], atol=1.5e-3)
+
+
+def test_without_magnetometer_is_6d():
+    inp, q, moving, _ = simulate(seed=7, with_mag=False)
+    o = S.run_smoother(inp, S.SmootherParams())
+    assert not o.heading_available
+    assert np.isnan(o.euler_deg[:, 2]).all() and np.isnan(o.sigma_deg[:, 2]).all()
+    assert np.isfinite(o.euler_deg[:, :2]).all()
+    assert rmse(o, q, moving)["inclination"] < 1.0
+    assert not o.flags["mag_disturbed"].any()
+
+
+def test_lower_rate_magnetometer_rows_are_skipped():
+    inp, q, moving, _ = simulate(seed=8)
+    mag = inp.mag.copy()
+    mag[np.arange(len(mag)) % 4 != 0] = np.nan  # a magnetometer at a quarter of the rate
+    o = S.run_smoother(dataclasses.replace(inp, mag=mag), S.SmootherParams())
+    assert rmse(o, q, moving)["total"] < 1.0
+
+
+def test_outputs_shapes_and_registration():
+    inp, _, _, _ = simulate(seed=9, duration_s=20.0, rest_s=4.0)
+    n = len(inp.time_ns)
+    for name in ("smoother", "ekf"):
+        spec = get_filter(name)
+        o = spec.run(inp, spec.params_type())
+        assert o.filter == name and len(o) == n
+        assert o.quat.shape == (n, 4) and o.euler_deg.shape == (n, 3) and o.sigma_deg.shape == (n, 3)
+        assert o.cov_rad2.shape == (n, 3, 3) and o.gyro_bias_rad_s.shape == (n, 3)
+        np.testing.assert_allclose(np.linalg.norm(o.quat, axis=1), 1.0, atol=1e-12)
+        assert (o.quat[:, 0] >= 0).all()
+        assert set(o.flags) == {"mag_disturbed", "acc_rejected", "rest"}
+        assert all(f.shape == (n,) and f.dtype == bool for f in o.flags.values())
+        np.testing.assert_allclose(o.cov_rad2, np.transpose(o.cov_rad2, (0, 2, 1)), atol=1e-15)
+        assert (np.linalg.eigvalsh(o.cov_rad2) > 0).all()
+
+
+def test_euler_sigma_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(10)
+    q = quat_from_rotvec(rng.normal(size=(20, 3)))
+    q = q[np.abs(quat_to_euler(q)[:, 1]) < np.deg2rad(70)]
+    h = 1e-7
+    for qi in q:
+        J = np.empty((3, 3))
+        for j in range(3):
+            d = np.zeros(3)
+            d[j] = h
+            dp = quat_to_euler(quat_mul(quat_from_rotvec(d), qi)) - quat_to_euler(quat_mul(quat_from_rotvec(-d), qi))
+            J[:, j] = (dp + np.pi) % (2 * np.pi) - np.pi
+        J /= 2 * h
+        cov = np.diag([1e-4, 4e-4, 9e-4])
+        want = np.degrees(np.sqrt(np.diag(J @ cov @ J.T)))
+        got = S.euler_sigma_deg(qi[None], cov[None])[0]
+        np.testing.assert_allclose(got, want, rtol=1e-5)
+
+
+def test_calibration_reference_overrides_recording_estimate():
+    inp, _, _, _ = simulate(seed=11, duration_s=20.0, rest_s=4.0)
+    pr = S.prepare(inp, S.SmootherParams())
+    # the simulated field has a slowly varying 1 µT error per axis
+    assert abs(pr.mag_norm_ut - FIELD_UT) < 1.5 and abs(pr.mag_dip_deg - DIP_DEG) < 2.0
+    pr2 = S.prepare(dataclasses.replace(inp, mag_field_ut=50.0, mag_dip_deg=60.0), S.SmootherParams())
+    assert pr2.mag_norm_ut == 50.0 and pr2.mag_dip_deg == 60.0
+    assert pr2.prm[S.K.P_MAG_DIP_REF] == pytest.approx(60.0 * DEG)
+
+
+# --------------------------------------------------------------------------------------------------
+# parameters and errors
+# --------------------------------------------------------------------------------------------------
+
+
+def test_config_file_is_the_default_parameter_set():
+    with open(REPO / "configs" / "fusion" / "smoother.toml", "rb") as fh:
+        values = tomllib.load(fh)
+    p = params_from_dict(S.SmootherParams, values, where="smoother.toml")
+    assert p == S.SmootherParams()
+    assert set(values) == {f.name for f in dataclasses.fields(S.SmootherParams)}
+
+
+def test_invalid_parameters_are_rejected_with_a_message():
+    with pytest.raises(FusionError, match=r"SmootherParams.mag_noise_ut: invalid parameter; expected > 0, found -1"):
+        S.SmootherParams(mag_noise_ut=-1.0)
+    with pytest.raises(FusionError, match="finite"):
+        S.SmootherParams(acc_noise_ms2=float("nan"))
+    with pytest.raises(FusionError, match="unknown parameter"):
+        params_from_dict(S.SmootherParams, {"mag_noise": 1.0})
+
+
+def test_bad_inputs_are_rejected_with_a_message():
+    inp, _, _, _ = simulate(seed=12, duration_s=5.0, rest_s=1.0)
+    acc = inp.acc.copy()
+    acc[7] = np.nan
+    with pytest.raises(FusionError, match=r"sample 7: non-finite acc sample"):
+        S.run_smoother(dataclasses.replace(inp, acc=acc))
+    with pytest.raises(FusionError, match="at least 2 samples"):
+        S.run_smoother(dataclasses.replace(inp, time_ns=inp.time_ns[:1], acc=inp.acc[:1], gyr=inp.gyr[:1],
+                                           mag=inp.mag[:1], dt_s=inp.dt_s[:1]))
+    with pytest.raises(FusionError, match=r"wrong shape of gyr"):
+        S.run_smoother(dataclasses.replace(inp, gyr=inp.gyr[:, :2]))
+
+
+# --------------------------------------------------------------------------------------------------
+# real data: one BROAD trial
+# --------------------------------------------------------------------------------------------------
+
+
+def _broad_dir() -> Path:
+    env = os.environ.get("OMOTION_DATA")
+    root = Path(env) if env else REPO / ".." / "shared" / "data"
+    return root / "broad" / "data_hdf5"
+
+
+@pytest.mark.dataset
+def test_broad_trial_within_stated_bound():
+    path = _broad_dir() / "14_undisturbed_slow_translation_with_breaks_B.hdf5"
+    if not path.is_file():
+        pytest.skip(f"BROAD trial not found at {path}: dataset tests skipped")
+    import h5py
+
+    with h5py.File(path, "r") as h:
+        acc, gyr, mag = h["imu_acc"][()], h["imu_gyr"][()], h["imu_mag"][()]
+        q_true, movement = h["opt_quat"][()], h["movement"][()].astype(bool)
+        fs = float(h.attrs["sampling_rate"])
+    n = len(acc)
+    inp = FusionInputs(time_ns=(np.arange(n) / fs * NS_PER_S).astype(np.int64), acc=acc, gyr=gyr, mag=mag,
+                       dt_s=np.full(n, 1.0 / fs), sample_rate_hz=fs)
+    o = S.run_smoother(inp, S.SmootherParams())
+    e = orientation_errors_deg(o.quat, q_true)
+    r = {k: float(np.sqrt(np.nanmean(v[movement] ** 2))) for k, v in e.items()}
+    # VQF 9D (default) on this trial: 0.73° total, 0.61° heading, 0.41° inclination
+    assert r["total"] < 0.73, r
+    assert r["inclination"] < 0.41, r
+    ok = np.isfinite(e["total"]) & movement
+    two_sigma = 2.0 * np.degrees(np.sqrt(np.trace(o.cov_rad2, axis1=1, axis2=2)))
+    assert 0.8 <= np.mean(e["total"][ok] <= two_sigma[ok]) <= 1.0

@@ -1,0 +1,131 @@
+"""The per-session pipeline and the study runner: a few small simulated sessions with one corrupt one,
+on the process pool and on a Dask LocalCluster (same study.csv); rerun skip; failures recorded."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("omotion.fusion.api", reason="fusion stage not in the tree yet")
+
+from omotion.batch import RunOptions, discover_sessions, run_session, run_study  # noqa: E402
+from omotion.errors import BatchError, OutputExistsError  # noqa: E402
+from omotion.ingest.rawwrite import write_raw  # noqa: E402
+from omotion.ingest.simulator import save_truth, simulate  # noqa: E402
+
+# the cheapest options: one filter, no PDF (the PDF engines are tested in tests/reports)
+FAST = RunOptions(filters=("omotion",), pdf=False)
+
+
+def _study(root: Path) -> Path:
+    study = root / "study"
+    (study / "S01").mkdir(parents=True)
+    (study / "S02").mkdir(parents=True)
+    for i, (subj, motion, seed) in enumerate((("S01", "arm-raise", 1), ("S01", "arm-raise", 2))):
+        rec = simulate(motion, duration_s=10.0, sample_rate_hz=50.0, seed=seed, subject=subj,
+                       session=f"{subj}-{motion}-{i}",
+                       start_time=f"2026-03-{10 + i:02d}T10:00:00+03:00")
+        p = write_raw(rec, study / subj / f"{subj}-{i}.txt")
+        save_truth(rec, p)
+    # a corrupt export: a header and no samples
+    (study / "S02" / "S02-broken.txt").write_text("# omotion_format: 1\n# session: broken\n"
+                                                  "time_ms,acc_x\nnot,a,number\n", encoding="utf-8")
+    return study
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    return _study(tmp_path_factory.mktemp("batch"))
+
+
+def _rows(p: Path) -> list[list[str]]:
+    lines = [ln for ln in p.read_text(encoding="utf-8").splitlines() if not ln.startswith("#")]
+    return list(csv.reader(lines))
+
+
+@pytest.mark.slow
+def test_study_on_process_pool_then_rerun_skips(study, tmp_path):
+    out = tmp_path / "out"
+    res = run_study(study, out, jobs=2, executor="process", options=FAST)
+    assert len(res.sessions) == 3
+    assert res.n_ok == 2 and res.n_failed == 1
+    bad = next(s for s in res.sessions if not s.ok)
+    assert bad.input_name == "S02/S02-broken.txt"
+    assert "S02-broken.txt" in bad.error and "/" + str(study.name) not in bad.error  # file name, no path
+    for s in res.sessions:
+        if s.ok:
+            d = Path(s.out_dir)
+            for a in ("session.mcap", "calibration.json", "fused.mcap", "report.html", "run.json"):
+                assert (d / a).is_file(), a
+    text = res.study_csv.read_text(encoding="utf-8")
+    assert text.startswith("# omotion study table")
+    assert "# sessions: 3 (2 ok, 1 failed)" in text
+    rows = _rows(res.study_csv)
+    assert rows[0][:7] == ["input", "subject", "session", "activity", "start_time", "status", "metric"]
+    metrics = {(r[0], r[6]): r[7] for r in rows[1:]}
+    assert float(metrics[("S01/S01-0.txt", "rom_roll_range")]) > 0
+    assert ("S02/S02-broken.txt", "") in metrics  # the failure is a row, with its message
+    html = res.study_html.read_text(encoding="utf-8")
+    assert "S01 (2 sessions)" in html and "FAILED" in html and html.count("<svg") == 1
+    assert str(tmp_path) not in html
+    # rerun: nothing changed → every good session skipped, same table
+    res2 = run_study(study, out, jobs=1, executor="process", options=FAST)
+    assert res2.n_skipped == 2
+    assert res2.study_csv.read_text(encoding="utf-8") == text
+    # dask LocalCluster on the same study: the same study.csv
+    pytest.importorskip("dask.distributed")
+    out3 = tmp_path / "out_dask"
+    res3 = run_study(study, out3, jobs=2, executor="dask", options=FAST)
+    assert res3.n_ok == 2 and res3.n_skipped == 0
+    assert res3.study_csv.read_text(encoding="utf-8") == text
+
+
+def test_run_session_artifacts_rerun_and_changed_input(study, tmp_path):
+    src = tmp_path / "one.txt"
+    shutil.copy(study / "S01" / "S01-0.txt", src)
+    shutil.copy(study / "S01" / "S01-0.truth.npz", tmp_path / "one.truth.npz")
+    out = tmp_path / "run"
+    r = run_session(src, out, options=FAST)
+    assert r.ok and not r.skipped
+    man = json.loads((out / "run.json").read_text())
+    assert man["key"] and man["status"] == "ok" and man["input"] == "one.txt"
+    assert any(m[0] == "error_omotion_total_rmse" for m in man["metrics"])  # truth sidecar used
+    html = (out / "report.html").read_text()
+    assert "Errors against truth" in html and str(tmp_path) not in html
+    assert run_session(src, out, options=FAST).skipped
+    # a changed input is not skipped, and without overwrite it refuses to replace the outputs
+    with src.open("a") as fh:
+        fh.write("\n")
+    with pytest.raises(OutputExistsError, match="outputs exist from a different run"):
+        run_session(src, out, options=FAST)
+    r3 = run_session(src, out, options=RunOptions(filters=("omotion",), pdf=False, overwrite=True))
+    assert r3.ok and not r3.skipped
+
+
+def test_failures_are_recorded_in_batch_mode(tmp_path):
+    r = run_session(tmp_path / "missing.txt", tmp_path / "o", options=FAST, raise_errors=False)
+    assert r.status == "failed" and "input not found" in r.error
+    with pytest.raises(BatchError, match="input not found"):
+        run_session(tmp_path / "missing.txt", tmp_path / "o", options=FAST)
+
+
+def test_study_errors(tmp_path):
+    with pytest.raises(BatchError, match="study folder not found"):
+        run_study(tmp_path / "nope", tmp_path / "o")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(BatchError, match="no sessions in the study folder"):
+        run_study(tmp_path / "empty", tmp_path / "o")
+    (tmp_path / "empty" / "a.txt").write_text("x")
+    with pytest.raises(BatchError, match="unknown executor"):
+        run_study(tmp_path / "empty", tmp_path / "o", executor="spark")
+    with pytest.raises(BatchError, match="invalid pdf_engine"):
+        RunOptions(pdf_engine="word")
+
+
+def test_discover_skips_outputs_and_sidecars(study, tmp_path):
+    files = [p.relative_to(study).as_posix() for p in discover_sessions(study, exclude=[study / "out"])]
+    assert files == ["S01/S01-0.txt", "S01/S01-1.txt", "S02/S02-broken.txt"]
