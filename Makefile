@@ -27,6 +27,8 @@ demo: $(STAMP)
 	$(VENV)/bin/omotion simulate --motion knee-flexion --duration 60 --seed 1 -o $(DEMO_OUT)/raw --overwrite
 	$(VENV)/bin/omotion ingest $(DEMO_OUT)/raw/*.txt -o $(DEMO_OUT)/sessions --overwrite
 	$(VENV)/bin/omotion info $(DEMO_OUT)/sessions/*.mcap
+	$(VENV)/bin/omotion simulate --motion figure8 --seed 1 -o $(DEMO_OUT)/sweep --overwrite
+	$(VENV)/bin/omotion run $(DEMO_OUT)/raw/*.txt --sweep $(DEMO_OUT)/sweep/*.txt -o $(DEMO_OUT)/run --overwrite
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks

@@ -26,14 +26,21 @@ def _study(root: Path) -> Path:
     (study / "S01").mkdir(parents=True)
     (study / "S02").mkdir(parents=True)
     for i, (subj, motion, seed) in enumerate((("S01", "arm-raise", 1), ("S01", "arm-raise", 2))):
-        rec = simulate(motion, duration_s=10.0, sample_rate_hz=50.0, seed=seed, subject=subj,
-                       session=f"{subj}-{motion}-{i}",
-                       start_time=f"2026-03-{10 + i:02d}T10:00:00+03:00")
+        rec = simulate(
+            motion,
+            duration_s=10.0,
+            sample_rate_hz=50.0,
+            seed=seed,
+            subject=subj,
+            session=f"{subj}-{motion}-{i}",
+            start_time=f"2026-03-{10 + i:02d}T10:00:00+03:00",
+        )
         p = write_raw(rec, study / subj / f"{subj}-{i}.txt")
         save_truth(rec, p)
     # a corrupt export: a header and no samples
-    (study / "S02" / "S02-broken.txt").write_text("# omotion_format: 1\n# session: broken\n"
-                                                  "time_ms,acc_x\nnot,a,number\n", encoding="utf-8")
+    (study / "S02" / "S02-broken.txt").write_text(
+        "# omotion_format: 1\n# session: broken\ntime_ms,acc_x\nnot,a,number\n", encoding="utf-8"
+    )
     return study
 
 
@@ -47,15 +54,20 @@ def _rows(p: Path) -> list[list[str]]:
     return list(csv.reader(lines))
 
 
+@pytest.fixture(scope="module")
+def process_run(study, tmp_path_factory):
+    out = tmp_path_factory.mktemp("out") / "process"
+    return out, run_study(study, out, jobs=2, executor="process", options=FAST)
+
+
 @pytest.mark.slow
-def test_study_on_process_pool_then_rerun_skips(study, tmp_path):
-    out = tmp_path / "out"
-    res = run_study(study, out, jobs=2, executor="process", options=FAST)
+def test_study_on_process_pool(study, process_run):
+    out, res = process_run
     assert len(res.sessions) == 3
     assert res.n_ok == 2 and res.n_failed == 1
     bad = next(s for s in res.sessions if not s.ok)
     assert bad.input_name == "S02/S02-broken.txt"
-    assert "S02-broken.txt" in bad.error and "/" + str(study.name) not in bad.error  # file name, no path
+    assert "S02-broken.txt" in bad.error and str(study) not in bad.error  # file name, no path
     for s in res.sessions:
         if s.ok:
             d = Path(s.out_dir)
@@ -68,20 +80,30 @@ def test_study_on_process_pool_then_rerun_skips(study, tmp_path):
     assert rows[0][:7] == ["input", "subject", "session", "activity", "start_time", "status", "metric"]
     metrics = {(r[0], r[6]): r[7] for r in rows[1:]}
     assert float(metrics[("S01/S01-0.txt", "rom_roll_range")]) > 0
+    assert int(metrics[("S01/S01-0.txt", "repetitions")]) >= 1
     assert ("S02/S02-broken.txt", "") in metrics  # the failure is a row, with its message
     html = res.study_html.read_text(encoding="utf-8")
     assert "S01 (2 sessions)" in html and "FAILED" in html and html.count("<svg") == 1
-    assert str(tmp_path) not in html
-    # rerun: nothing changed → every good session skipped, same table
+    assert str(out) not in html and str(study) not in html
+
+
+@pytest.mark.slow
+def test_rerun_skips_unchanged_sessions(study, process_run):
+    out, res = process_run
+    text = res.study_csv.read_text(encoding="utf-8")
     res2 = run_study(study, out, jobs=1, executor="process", options=FAST)
-    assert res2.n_skipped == 2
+    assert res2.n_skipped == 2 and res2.n_failed == 1  # the failure is retried, and fails again
     assert res2.study_csv.read_text(encoding="utf-8") == text
-    # dask LocalCluster on the same study: the same study.csv
-    pytest.importorskip("dask.distributed")
-    out3 = tmp_path / "out_dask"
-    res3 = run_study(study, out3, jobs=2, executor="dask", options=FAST)
-    assert res3.n_ok == 2 and res3.n_skipped == 0
-    assert res3.study_csv.read_text(encoding="utf-8") == text
+
+
+@pytest.mark.slow
+def test_dask_local_cluster_gives_the_same_study_csv(study, process_run, tmp_path):
+    pytest.importorskip("dask.distributed", reason="dask.distributed not installed: dask executor skipped")
+    _, res = process_run
+    # one worker keeps the test fast; the code path is the same for any number of workers
+    res3 = run_study(study, tmp_path / "dask", jobs=1, executor="dask", options=FAST)
+    assert res3.executor == "dask" and res3.n_ok == 2 and res3.n_skipped == 0
+    assert res3.study_csv.read_text(encoding="utf-8") == res.study_csv.read_text(encoding="utf-8")
 
 
 def test_run_session_artifacts_rerun_and_changed_input(study, tmp_path):

@@ -7,7 +7,15 @@ import json
 import numpy as np
 import pytest
 
-from omotion.records import Calibration, GateResult, MagCalibration, QCFinding, QCReport, Recording, SessionInfo
+from omotion.records import (
+    Calibration,
+    GateResult,
+    MagCalibration,
+    QCFinding,
+    QCReport,
+    Recording,
+    SessionInfo,
+)
 
 
 def _rec(n=5, mag=True):

@@ -88,11 +88,15 @@ class RunOptions:
 
     def __post_init__(self) -> None:
         if not all(isinstance(f, str) and f for f in self.filters):
-            raise BatchError("invalid filters option", expected="one or more filter names",
-                             found=repr(self.filters))
+            raise BatchError(
+                "invalid filters option", expected="one or more filter names", found=repr(self.filters)
+            )
         if self.pdf_engine not in ("auto", "chromium", "matplotlib"):
-            raise BatchError("invalid pdf_engine option", expected="auto | chromium | matplotlib",
-                             found=repr(self.pdf_engine))
+            raise BatchError(
+                "invalid pdf_engine option",
+                expected="auto | chromium | matplotlib",
+                found=repr(self.pdf_engine),
+            )
 
     def resolved_filters(self) -> tuple[str, ...]:
         """The filters run: as given, or the default main filter and reference."""
@@ -106,8 +110,13 @@ class RunOptions:
 
     def key_dict(self) -> dict[str, Any]:
         """What of the options changes the outputs (part of the rerun key)."""
-        return {"filters": list(self.resolved_filters()), "method": self.method, "profile": self.profile,
-                "pdf": self.pdf, "pdf_engine": self.pdf_engine}
+        return {
+            "filters": list(self.resolved_filters()),
+            "method": self.method,
+            "profile": self.profile,
+            "pdf": self.pdf,
+            "pdf_engine": self.pdf_engine,
+        }
 
 
 @dataclass(frozen=True)
@@ -183,8 +192,12 @@ def _sha_json(obj: Any) -> str:
 
 def run_key(input_path: Path, options: RunOptions) -> dict[str, Any]:
     """The inputs of a run that decide whether its outputs are up to date."""
-    d = {"input_sha256": file_sha256(input_path), "omotion_version": __version__,
-         "config_sha256": _sha_json(config_hashes()), "options": options.key_dict()}
+    d = {
+        "input_sha256": file_sha256(input_path),
+        "omotion_version": __version__,
+        "config_sha256": _sha_json(config_hashes()),
+        "options": options.key_dict(),
+    }
     sidecar = _truth_sidecar(input_path)
     if sidecar is not None:
         d["truth_sha256"] = file_sha256(sidecar)
@@ -232,14 +245,25 @@ def _previous(out_dir: Path, key: str) -> dict[str, Any] | None:
     return d
 
 
-def _result_from_manifest(d: dict[str, Any], input_name: str, out_dir: Path, *, skipped: bool) -> SessionResult:
-    return SessionResult(input_name=input_name, out_dir=str(out_dir), status=d.get("status", "failed"),
-                         skipped=skipped, error=d.get("error", ""), subject=d.get("subject", ""),
-                         session=d.get("session", ""), activity=d.get("activity", ""),
-                         start_time=d.get("start_time", ""), verdict=d.get("verdict", ""),
-                         metrics=tuple(tuple(m) for m in d.get("metrics", [])),
-                         notes=tuple(d.get("notes", [])), pdf_engine=d.get("pdf_engine", ""),
-                         elapsed_s=float(d.get("elapsed_s", 0.0)))
+def _result_from_manifest(
+    d: dict[str, Any], input_name: str, out_dir: Path, *, skipped: bool
+) -> SessionResult:
+    return SessionResult(
+        input_name=input_name,
+        out_dir=str(out_dir),
+        status=d.get("status", "failed"),
+        skipped=skipped,
+        error=d.get("error", ""),
+        subject=d.get("subject", ""),
+        session=d.get("session", ""),
+        activity=d.get("activity", ""),
+        start_time=d.get("start_time", ""),
+        verdict=d.get("verdict", ""),
+        metrics=tuple(tuple(m) for m in d.get("metrics", [])),
+        notes=tuple(d.get("notes", [])),
+        pdf_engine=d.get("pdf_engine", ""),
+        elapsed_s=float(d.get("elapsed_s", 0.0)),
+    )
 
 
 def _write_json(path: Path, obj: Any) -> None:
@@ -250,18 +274,27 @@ def _write_json(path: Path, obj: Any) -> None:
 
 def _session_metrics(analysis) -> list[tuple[str, Any, str]]:
     """The study table's metrics of one analysed session."""
-    m: list[tuple[str, Any, str]] = [("duration", round(analysis.duration_s, 3), "s"),
-                                     ("sample_rate", round(analysis.sample_rate_hz, 3), "Hz")]
+    m: list[tuple[str, Any, str]] = [
+        ("duration", round(analysis.duration_s, 3), "s"),
+        ("sample_rate", round(analysis.sample_rate_hz, 3), "Hz"),
+    ]
     c = analysis.calibration
     if c is not None:
         m.append(("calibration_verdict", c.verdict, ""))
-        for name, v, unit in (("mag_field", c.field_ut, "uT"), ("mag_norm_std", c.norm_std_pct, "%"),
-                              ("mag_residual", c.residual_ut, "uT"), ("mag_coverage", c.coverage_pct, "%")):
+        for name, v, unit in (
+            ("mag_field", c.field_ut, "uT"),
+            ("mag_norm_std", c.norm_std_pct, "%"),
+            ("mag_residual", c.residual_ut, "uT"),
+            ("mag_coverage", c.coverage_pct, "%"),
+        ):
             if math.isfinite(v):
                 m.append((name, round(v, 4), unit))
     for r in analysis.rom:
-        m += [(f"rom_{r.axis}_min", round(r.min_deg, 3), "deg"), (f"rom_{r.axis}_max", round(r.max_deg, 3), "deg"),
-              (f"rom_{r.axis}_range", round(r.range_deg, 3), "deg")]
+        m += [
+            (f"rom_{r.axis}_min", round(r.min_deg, 3), "deg"),
+            (f"rom_{r.axis}_max", round(r.max_deg, 3), "deg"),
+            (f"rom_{r.axis}_range", round(r.range_deg, 3), "deg"),
+        ]
     reps = analysis.repetitions
     if reps is not None:
         m.append(("main_axis", reps.axis, ""))
@@ -278,9 +311,14 @@ def _session_metrics(analysis) -> list[tuple[str, Any, str]]:
     return m
 
 
-def run_session(input_path: str | os.PathLike[str], out_dir: str | os.PathLike[str], *,
-                options: RunOptions | None = None, raise_errors: bool = True,
-                input_name: str | None = None) -> SessionResult:
+def run_session(
+    input_path: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    *,
+    options: RunOptions | None = None,
+    raise_errors: bool = True,
+    input_name: str | None = None,
+) -> SessionResult:
     """Run ingest → calibrate → fuse → report for one recording; every artifact in ``out_dir``.
 
     Parameters
@@ -307,17 +345,24 @@ def run_session(input_path: str | os.PathLike[str], out_dir: str | os.PathLike[s
     t0 = time.perf_counter()
     try:
         if not src.is_file():
-            raise BatchError("input not found", where=src.name, expected="a raw export or session MCAP file",
-                             found="no such file")
+            raise BatchError(
+                "input not found",
+                where=src.name,
+                expected="a raw export or session MCAP file",
+                found="no such file",
+            )
         key = run_key(src, opts)
         prev = _previous(out, key["key"])
         if prev is not None:
             return _result_from_manifest(prev, name, out, skipped=True)
         existing = [a for a in ARTIFACTS if (out / a).exists()]
         if existing and not opts.overwrite:
-            raise OutputExistsError("outputs exist from a different run", where=f"{out.name}/{existing[0]}",
-                                    expected="an empty output folder or --overwrite",
-                                    found=", ".join(existing))
+            raise OutputExistsError(
+                "outputs exist from a different run",
+                where=f"{out.name}/{existing[0]}",
+                expected="an empty output folder or --overwrite",
+                found=", ".join(existing),
+            )
         out.mkdir(parents=True, exist_ok=True)
         manifest = _pipeline(src, out, opts, key)
         manifest["elapsed_s"] = round(time.perf_counter() - t0, 3)
@@ -332,12 +377,15 @@ def run_session(input_path: str | os.PathLike[str], out_dir: str | os.PathLike[s
         from .reports.html import scrub_paths
 
         msg = scrub_paths(msg)
-        res = SessionResult(input_name=name, out_dir=str(out), status="failed", error=msg,
-                            elapsed_s=time.perf_counter() - t0)
+        res = SessionResult(
+            input_name=name, out_dir=str(out), status="failed", error=msg, elapsed_s=time.perf_counter() - t0
+        )
         try:
             out.mkdir(parents=True, exist_ok=True)
-            _write_json(out / MANIFEST, {"status": "failed", "error": msg, "input": name,
-                                         "omotion_version": __version__})
+            _write_json(
+                out / MANIFEST,
+                {"status": "failed", "error": msg, "input": name, "omotion_version": __version__},
+            )
         except OSError:
             pass
         return res
@@ -352,9 +400,14 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
 
     rec = _read_input(src, opts.profile)
     filters = opts.resolved_filters()
-    prov = {"omotion_version": __version__, "command": opts.command or f"omotion run {src.name}",
-            "pipeline": "ingest > calibrate > fuse > report", "filters": ",".join(filters),
-            "config_sha256": config_hashes(), "source_sha256": key["input_sha256"]}
+    prov = {
+        "omotion_version": __version__,
+        "command": opts.command or f"omotion run {src.name}",
+        "pipeline": "ingest > calibrate > fuse > report",
+        "filters": ",".join(filters),
+        "config_sha256": config_hashes(),
+        "source_sha256": key["input_sha256"],
+    }
     write_session(rec, out / "session.mcap", provenance=prov, overwrite=True)
     notes: list[str] = []
     cal = None
@@ -368,8 +421,9 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
     if cal is not None:
         write_text_atomic(out / "calibration.json", cal.to_json(), overwrite=True)
     else:
-        write_text_atomic(out / "calibration.json", json.dumps({"schema_version": 1, "error": cal_error}),
-                          overwrite=True)
+        write_text_atomic(
+            out / "calibration.json", json.dumps({"schema_version": 1, "error": cal_error}), overwrite=True
+        )
     orientations = {}
     for i, name in enumerate(filters):
         try:
@@ -378,9 +432,17 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
             if i == 0:
                 raise
             notes.append(f"reference filter {name} not run: {exc}")
-    write_session(rec, out / "fused.mcap", calibration=cal, orientations=list(orientations.values()),
-                  provenance=prov, overwrite=True)
-    report = build_report(rec, orientations, cal, provenance=prov, calibration_error=cal_error)
+    write_session(
+        rec,
+        out / "fused.mcap",
+        calibration=cal,
+        orientations=list(orientations.values()),
+        provenance=prov,
+        overwrite=True,
+    )
+    report = build_report(
+        rec, orientations, cal, provenance=prov, calibration_error=cal_error, main_filter=filters[0]
+    )
     html = render_html(report)
     write_text_atomic(out / "report.html", html, overwrite=True)
     engine = ""
@@ -389,10 +451,21 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
     a = report.analysis
     info = rec.info
     verdict = a.calibration.verdict if a.calibration is not None else "none"
-    return {**key, "status": "ok", "input": src.name, "subject": info.subject, "session": info.session,
-            "activity": info.activity, "start_time": info.start_time, "verdict": verdict,
-            "metrics": _session_metrics(a), "notes": notes + list(a.notes), "pdf_engine": engine,
-            "options": opts.key_dict(), "artifacts": [x for x in ARTIFACTS if (out / x).is_file()]}
+    return {
+        **key,
+        "status": "ok",
+        "input": src.name,
+        "subject": info.subject,
+        "session": info.session,
+        "activity": info.activity,
+        "start_time": info.start_time,
+        "verdict": verdict,
+        "metrics": _session_metrics(a),
+        "notes": notes + list(a.notes),
+        "pdf_engine": engine,
+        "options": opts.key_dict(),
+        "artifacts": [x for x in ARTIFACTS if (out / x).is_file()],
+    }
 
 
 # --------------------------------------------------------------------------------------------------
@@ -405,8 +478,9 @@ def discover_sessions(study_dir: str | os.PathLike[str], *, exclude: Sequence[Pa
     sidecars and anything under ``exclude`` skipped), sorted by relative path."""
     root = Path(study_dir)
     if not root.is_dir():
-        raise BatchError("study folder not found", where=root.name, expected="a folder of sessions",
-                         found="no such folder")
+        raise BatchError(
+            "study folder not found", where=root.name, expected="a folder of sessions", found="no such folder"
+        )
     ex = [Path(e).resolve() for e in exclude]
     found = []
     for p in sorted(root.rglob("*")):
@@ -424,15 +498,34 @@ def discover_sessions(study_dir: str | os.PathLike[str], *, exclude: Sequence[Pa
     return found
 
 
+#: Modules a worker needs for every session (imported once by the forkserver).
+_PRELOAD = (
+    "omotion.batch",
+    "omotion.ingest",
+    "omotion.ingest.mcap_io",
+    "omotion.calibration",
+    "omotion.fusion.api",
+    "omotion.reports.html",
+    "omotion.reports.pdf",
+)
+
+
 def _task(args: tuple[str, str, RunOptions, str]) -> SessionResult:
     """The per-session function every executor runs (module level: picklable)."""
     src, out, opts, name = args
     return run_session(src, out, options=opts, raise_errors=False, input_name=name)
 
 
-def run_study(study_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, jobs: int = 1,
-              executor: str = "process", scheduler: str | None = None, options: RunOptions | None = None,
-              progress: Callable[[int, int, SessionResult], None] | None = None) -> StudyResult:
+def run_study(
+    study_dir: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    *,
+    jobs: int = 1,
+    executor: str = "process",
+    scheduler: str | None = None,
+    options: RunOptions | None = None,
+    progress: Callable[[int, int, SessionResult], None] | None = None,
+) -> StudyResult:
     """Run every session of a study and write ``study.csv`` and ``study.html`` in ``out_dir``.
 
     Parameters
@@ -460,8 +553,12 @@ def run_study(study_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str]
     t0 = time.perf_counter()
     files = discover_sessions(root, exclude=[out])
     if not files:
-        raise BatchError("no sessions in the study folder", where=root.name,
-                         expected=f"files ending in {', '.join(SESSION_SUFFIXES)}", found="none")
+        raise BatchError(
+            "no sessions in the study folder",
+            where=root.name,
+            expected=f"files ending in {', '.join(SESSION_SUFFIXES)}",
+            found="none",
+        )
     opts = dataclasses.replace(options or RunOptions(), overwrite=True)
     tasks = []
     used: set[str] = set()
@@ -488,7 +585,10 @@ def run_study(study_dir: str | os.PathLike[str], out_dir: str | os.PathLike[str]
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor, as_completed
 
-            ctx = multiprocessing.get_context("spawn")
+            # forkserver: workers fork from a clean server process (never from this one, which may hold
+            # threads) that has imported the pipeline once, so each worker does not pay the imports
+            ctx = multiprocessing.get_context("forkserver")
+            ctx.set_forkserver_preload(list(_PRELOAD))
             with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
                 futs = [pool.submit(_task, t) for t in tasks]
                 for fut in as_completed(futs):
@@ -506,22 +606,30 @@ def _run_dask(tasks: list, jobs: int, scheduler: str | None, done: Callable[[Ses
     try:
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError as exc:
-        raise BatchError("the dask executor needs dask.distributed", expected="pip install 'omotion[dask]'",
-                         found=str(exc)) from exc
+        raise BatchError(
+            "the dask executor needs dask.distributed", expected="pip install 'omotion[dask]'", found=str(exc)
+        ) from exc
     cluster = None
     try:
         if scheduler:
             client = Client(scheduler, timeout="30s")
         else:
-            cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR)
+            cluster = LocalCluster(
+                n_workers=jobs,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=logging.ERROR,
+            )
             client = Client(cluster)
         with client:
             futs = client.map(_task, tasks, pure=False)
             for fut in as_completed(futs):
                 done(fut.result())
     except OSError as exc:
-        raise BatchError(f"cannot reach the Dask scheduler: {exc}", where=scheduler or "LocalCluster") from exc
+        raise BatchError(
+            f"cannot reach the Dask scheduler: {exc}", where=scheduler or "LocalCluster"
+        ) from exc
     finally:
         if cluster is not None:
             cluster.close()
@@ -531,8 +639,18 @@ def _run_dask(tasks: list, jobs: int, scheduler: str | None, done: Callable[[Ses
 # Study files
 # --------------------------------------------------------------------------------------------------
 
-STUDY_COLUMNS = ("input", "subject", "session", "activity", "start_time", "status", "metric", "value", "unit",
-                 "note")
+STUDY_COLUMNS = (
+    "input",
+    "subject",
+    "session",
+    "activity",
+    "start_time",
+    "status",
+    "metric",
+    "value",
+    "unit",
+    "note",
+)
 
 
 def _csv_value(v: Any) -> str:
@@ -541,8 +659,9 @@ def _csv_value(v: Any) -> str:
     return str(v)
 
 
-def study_csv_text(results: Sequence[SessionResult], *, study_name: str = "",
-                   options: RunOptions | None = None) -> str:
+def study_csv_text(
+    results: Sequence[SessionResult], *, study_name: str = "", options: RunOptions | None = None
+) -> str:
     """The ``study.csv`` content: provenance as ``#`` lines, then one row per session × metric.
 
     Deterministic for the same sessions (no times, no executor), so runs on different executors give
@@ -571,17 +690,20 @@ def study_csv_text(results: Sequence[SessionResult], *, study_name: str = "",
     return buf.getvalue()
 
 
-def write_study_csv(results: Sequence[SessionResult], path: Path, *, study_name: str = "",
-                    options: RunOptions | None = None) -> Path:
+def write_study_csv(
+    results: Sequence[SessionResult], path: Path, *, study_name: str = "", options: RunOptions | None = None
+) -> Path:
     """Write ``study.csv`` (see :func:`study_csv_text`)."""
     from .reports.html import write_text_atomic
 
-    return write_text_atomic(path, study_csv_text(results, study_name=study_name, options=options),
-                             overwrite=True)
+    return write_text_atomic(
+        path, study_csv_text(results, study_name=study_name, options=options), overwrite=True
+    )
 
 
-def write_study_html(results: Sequence[SessionResult], path: Path, *, study_name: str = "",
-                     out_dir: Path | None = None) -> Path:
+def write_study_html(
+    results: Sequence[SessionResult], path: Path, *, study_name: str = "", out_dir: Path | None = None
+) -> Path:
     """Write ``study.html``: the sessions table with verdicts, per subject the range of motion across
     sessions as a trend plot, and the failures."""
     from datetime import UTC, datetime
@@ -593,26 +715,41 @@ def write_study_html(results: Sequence[SessionResult], path: Path, *, study_name
 
     rows = []
     for r in results:
+
         def g(name: str, r=r) -> Any:
             try:
                 return r.metric(name)
             except KeyError:
                 return None
+
         axis = g("main_axis")
         rel = ""
         if out_dir is not None and r.ok:
             try:
-                rel = Path(r.out_dir).resolve().relative_to(Path(out_dir).resolve()).as_posix() + "/report.html"
+                rel = (
+                    Path(r.out_dir).resolve().relative_to(Path(out_dir).resolve()).as_posix() + "/report.html"
+                )
             except ValueError:
                 rel = ""
-        rows.append({"input": r.input_name, "subject": r.subject, "session": r.session, "activity": r.activity,
-                     "date": r.start_time, "status": r.status, "verdict": r.verdict or "—",
-                     "badge": r.verdict if r.verdict in ("pass", "warn", "fail") else "none",
-                     "axis": axis or "—",
-                     "range": _fmt(g(f"rom_{axis}_range")) if axis else "—",
-                     "reps": g("repetitions") if g("repetitions") is not None else "—",
-                     "rate": _fmt(g("repetition_peak_rate_max")), "error": r.error, "href": rel,
-                     "skipped": r.skipped})
+        rows.append(
+            {
+                "input": r.input_name,
+                "subject": r.subject,
+                "session": r.session,
+                "activity": r.activity,
+                "date": r.start_time,
+                "status": r.status,
+                "verdict": r.verdict or "—",
+                "badge": r.verdict if r.verdict in ("pass", "warn", "fail") else "none",
+                "axis": axis or "—",
+                "range": _fmt(g(f"rom_{axis}_range")) if axis else "—",
+                "reps": g("repetitions") if g("repetitions") is not None else "—",
+                "rate": _fmt(g("repetition_peak_rate_max")),
+                "error": r.error,
+                "href": rel,
+                "skipped": r.skipped,
+            }
+        )
     subjects: dict[str, list[SessionResult]] = {}
     for r in results:
         if r.ok:
@@ -630,9 +767,17 @@ def write_study_html(results: Sequence[SessionResult], path: Path, *, study_name
                 series.setdefault(axis, []).append((r.session or r.input_name, float(v)))
         fig = F.trend_figure(series, ylabel="range of motion (°)")
         trends.append({"subject": subj, "n": len(rs), "svg": Markup(F.figure_svg(fig))})
-    ctx = scrub_paths({"study": study_name, "rows": rows, "n": len(results),
-                       "n_ok": sum(1 for r in results if r.ok), "n_failed": sum(1 for r in results if not r.ok),
-                       "generated": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"), "version": __version__})
+    ctx = scrub_paths(
+        {
+            "study": study_name,
+            "rows": rows,
+            "n": len(results),
+            "n_ok": sum(1 for r in results if r.ok),
+            "n_failed": sum(1 for r in results if not r.ok),
+            "generated": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+            "version": __version__,
+        }
+    )
     ctx["trends"] = trends
     return write_text_atomic(path, render_template("study.html.j2", **ctx), overwrite=True)
 
@@ -645,5 +790,12 @@ def _fmt(v: Any) -> str:
     return f"{f:.1f}" if math.isfinite(f) else "—"
 
 
-__all__ = ["RunOptions", "SessionResult", "StudyResult", "run_session", "run_study", "discover_sessions",
-           "study_csv_text"]
+__all__ = [
+    "RunOptions",
+    "SessionResult",
+    "StudyResult",
+    "run_session",
+    "run_study",
+    "discover_sessions",
+    "study_csv_text",
+]

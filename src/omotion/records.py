@@ -240,6 +240,7 @@ class Calibration:
     device: dict[str, str] = field(default_factory=dict)
     schema_version: int = 1
     gyro_check: dict[str, Any] = field(default_factory=dict)
+    provenance: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         def lst(a):
@@ -256,6 +257,7 @@ class Calibration:
         d.update(gyro_bias_rad_s=lst(self.gyro_bias_rad_s),
                  rest_spans_s=[list(s) for s in self.rest_spans_s],
                  acc_check=dict(self.acc_check), gyro_check=dict(self.gyro_check),
+                 provenance=dict(self.provenance),
                  gate={"verdict": self.gate.verdict, "reasons": list(self.gate.reasons),
                        "thresholds": dict(self.gate.thresholds)},
                  source=dict(self.source), device=dict(self.device))
@@ -280,7 +282,8 @@ class Calibration:
                    rest_spans_s=tuple(tuple(s) for s in d.get("rest_spans_s", [])),
                    acc_check=dict(d.get("acc_check", {})), device=dict(d.get("device", {})),
                    schema_version=int(d.get("schema_version", 1)),
-                   gyro_check=dict(d.get("gyro_check", {})))
+                   gyro_check=dict(d.get("gyro_check", {})),
+                   provenance=dict(d.get("provenance", {})))
 
     @classmethod
     def from_json(cls, text: str) -> Calibration:

@@ -65,9 +65,8 @@ def test_planar_rotation_only():
 
 def test_low_coverage_small_tilts():
     # a thick enough cap (passes the planarity check) that covers few directions
-    sw = make_sweep(seed=3, planar=False, noise_ut=0.3)
+    sw = make_sweep(seed=3)
     rec = sw.recording
-    keep = np.zeros(len(rec), dtype=bool)
     # keep only the samples whose true field direction is within 35° of one direction
     m_true = (rec.mag - sw.offset_ut) @ sw.fitting.T
     u = m_true / np.linalg.norm(m_true, axis=1, keepdims=True)

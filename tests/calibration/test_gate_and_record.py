@@ -91,6 +91,8 @@ def test_gyro_bias_from_rest_and_acc_check(clean_sweep):
     assert abs(cal.acc_check["norm_error_pct"]) < 0.5
     assert cal.gate.verdict == "pass"
     assert cal.source == {"session": "SIM-sweep", "sha256": "ab" * 32}
+    assert cal.provenance["method_requested"] == "auto"
+    assert cal.provenance["magnetometer_params"]["outlier_mad_k"] == PARAMS.mag.outlier_mad_k
 
 
 def test_no_rest_and_bad_accelerometer_warn():
@@ -115,6 +117,7 @@ def test_calibrate_with_sweep_and_apply():
     assert cal.mag.metrics["samples_used"] + cal.mag.metrics["samples_excluded"] == len(sweep.recording)
     # the session's own field under the sweep's fit shows its disturbance
     assert cal.mag.metrics["session_residual_ut"] > 2.0
+    assert cal.mag.metrics["session_norm_mean_ut"] == pytest.approx(48.0, rel=0.05)
     out = apply(cal, session.recording)
     ok = np.isfinite(session.recording.mag).all(axis=1)
     assert np.array_equal(np.isfinite(out.mag).all(axis=1), ok)  # NaN rows stay NaN
@@ -186,3 +189,16 @@ def test_fit_thresholds_via_gate_argument(clean_sweep):
     # ellipsoid is taken for its better verdict or residual either way
     cal = fit_magnetometer(clean_sweep.recording, "auto", gate=GateThresholds(residual_ut=0.1))
     assert cal.method == "ellipsoid"
+
+
+def test_sweep_from_another_place_or_a_disturbed_session_warns():
+    sweep = make_sweep(seed=15, session="sweep")
+    elsewhere = make_sweep(seed=16, field_ut=52.0, session="elsewhere")  # same device, another field
+    cal = calibrate(elsewhere.recording, sweep=sweep.recording, params=PARAMS)
+    assert cal.gate.verdict == "warn"
+    assert any("+8.3 % from the sweep's B" in r for r in cal.gate.reasons), cal.gate.reasons
+    noisy = make_sweep(seed=17, episodes=((5.0, 40.0, 30.0),), session="disturbed")
+    cal = calibrate(noisy.recording, sweep=sweep.recording, params=PARAMS)
+    assert any("the session has magnetic disturbances" in r for r in cal.gate.reasons), cal.gate.reasons
+    same = make_sweep(seed=18, session="same")
+    assert calibrate(same.recording, sweep=sweep.recording, params=PARAMS).gate.verdict == "pass"

@@ -29,6 +29,23 @@ def test_ellipsoid_recovers_known_hard_and_soft_iron(clean_sweep):
     # the calibrated field keeps the physical strength, and the noise sets the residual (σ = 0.3 µT)
     assert cal.metrics["residual_ut"] == pytest.approx(0.3, abs=0.05)
     assert cal.metrics["norm_std_pct"] < 1.0
+    assert cal.metrics["samples_excluded"] == 0  # no false alarm on a clean sweep
+
+
+@pytest.mark.parametrize("seed", [31, 32, 33])
+def test_ellipsoid_recovery_over_random_devices(seed):
+    """Phone-like hard iron (up to ~400 µT, as in the Tyrex sweeps) and soft iron up to 15 %."""
+    rng = np.random.default_rng(seed)
+    offset = rng.uniform(-400, 400, 3)
+    scales = rng.uniform(0.85, 1.15, 3)
+    off = rng.uniform(-0.06, 0.06, 3)
+    F = soft_iron(tuple(scales), tuple(off))
+    sw = make_sweep(seed=seed, offset_ut=offset, fitting=F, field_ut=float(rng.uniform(25, 65)))
+    cal = fit_magnetometer(sw.recording, "auto")
+    assert cal.method == "ellipsoid"
+    off_err, fit_err = _errors(cal, sw)
+    assert off_err < 0.2 and fit_err < 0.005
+    assert cal.field_ut == pytest.approx(sw.field_ut, rel=0.005)
 
 
 @pytest.mark.parametrize("method", ["sphere", "ellipsoid", "auto"])
@@ -130,6 +147,11 @@ def test_subsampled_fast_path_matches_the_full_fit():
     assert np.linalg.norm(fast.offset_ut - full.offset_ut) < 0.1
     assert np.abs(fast.fitting - full.fitting).max() < 0.003
     assert abs(fast.metrics["samples_excluded"] - full.metrics["samples_excluded"]) < 0.01 * len(sw.recording)
+    auto = fit_magnetometer(sw.recording, "auto",
+                            params=MagFitParams(robust_max_samples=1500, fit_max_samples=800))
+    assert auto.method == "ellipsoid" and auto.metrics["auto_samples_judged"] == 1500
+    assert np.linalg.norm(auto.offset_ut - full.offset_ut) < 0.1
+    assert auto.metrics["samples_used"] + auto.metrics["samples_excluded"] == len(sw.recording)
 
 
 def test_ellipsoid_matches_a_slow_reference_fit(clean_sweep):

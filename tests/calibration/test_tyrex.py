@@ -86,3 +86,22 @@ def test_reader_errors(tmp_path, tyrex_dir):
     (tmp_path / "record.properties").write_text("[Time]\nStartTime = 0\n", encoding="utf-8")
     with pytest.raises(IngestError, match="magnetometer.txt: file missing"):
         read_tyrex_magcal(tmp_path)
+
+
+def test_cli_on_a_tyrex_folder(tmp_path, tyrex_dir):
+    from click.testing import CliRunner
+
+    from omotion.cli.main import cli
+
+    folder = tyrex_dir / "android/calib_mag_Nexus5_d1"
+    if not folder.is_dir():
+        pytest.skip(f"{folder} not found: dataset tests skipped")
+    out = tmp_path / "c.json"
+    r = CliRunner().invoke(cli, ["calibrate", str(folder), "-o", str(out), "--method", "ellipsoid"])
+    assert r.exit_code == 0, r.output
+    assert "calibration of calib_mag_Nexus5_d1: WARN" in r.output  # no rest segment in a sweep: bias unknown
+    assert "no rest segment" in r.output
+    import json
+
+    d = json.loads(out.read_text(encoding="utf-8"))
+    assert d["method"] == "ellipsoid" and d["metrics"]["residual_ut"] < 1.0

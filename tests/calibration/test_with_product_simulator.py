@@ -30,3 +30,11 @@ def test_figure8_with_disturbance(seed):
         assert any(a <= ep["start_s"] + 0.6 and b >= ep["stop_s"] - 0.6 for a, b in m.excluded_spans_s)
     assert np.allclose(cal.gyro_bias_rad_s, p["gyr_bias_mean_rad_s"], atol=5e-4)
     assert cal.gate.verdict == "pass", cal.gate.reasons
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_clean_figure8_has_no_false_disturbance(seed):
+    rec = simulator.simulate("figure8", seed=seed)
+    cal = calibrate(rec, params=CalibrationParams())
+    assert cal.mag.metrics["samples_excluded"] == 0
+    assert cal.mag.excluded_spans_s == ()

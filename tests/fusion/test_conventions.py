@@ -53,9 +53,12 @@ def test_euler_singular_flag():
 
 def test_frame_conversions_match_scipy_and_are_inverse():
     # NWU -> ENU is +90° about up; NED -> ENU swaps x/y and flips z
-    np.testing.assert_allclose(_R(cv.Q_NWU_TO_ENU).as_matrix(), Rotation.from_euler("z", 90, degrees=True)
-                               .as_matrix(), atol=1e-12)
-    np.testing.assert_allclose(_R(cv.Q_NED_TO_ENU).as_matrix(), [[0, 1, 0], [1, 0, 0], [0, 0, -1]], atol=1e-12)
+    np.testing.assert_allclose(
+        _R(cv.Q_NWU_TO_ENU).as_matrix(), Rotation.from_euler("z", 90, degrees=True).as_matrix(), atol=1e-12
+    )
+    np.testing.assert_allclose(
+        _R(cv.Q_NED_TO_ENU).as_matrix(), [[0, 1, 0], [1, 0, 0], [0, 0, -1]], atol=1e-12
+    )
     np.testing.assert_allclose(cv.enu_to_nwu(cv.nwu_to_enu(Q)), Q, atol=1e-12)
     np.testing.assert_allclose(cv.enu_to_ned(cv.ned_to_enu(Q)), Q, atol=1e-12)
 

@@ -20,18 +20,35 @@ def _compare(fast, ref, tol=1e-9):
     np.testing.assert_allclose(fast.sigma_deg, ref.sigma_deg, atol=tol, rtol=1e-9, equal_nan=True)
     np.testing.assert_allclose(fast.gyro_bias_rad_s, ref.gyro_bias_rad_s, atol=tol, rtol=0)
     np.testing.assert_allclose(fast.cov_rad2, ref.cov_rad2, atol=1e-12, rtol=1e-9, equal_nan=True)
-    for k in ("acc_filtered_mps2", "gyr_filtered_rad_s", "acc_error_var_mps2_2", "euler_rate_rad_s",
-              "angle_innovation_rad"):
-        np.testing.assert_allclose(fast.diagnostics[k], ref.diagnostics[k], atol=tol, rtol=0,
-                                   equal_nan=True, err_msg=k)
+    for k in (
+        "acc_filtered_mps2",
+        "gyr_filtered_rad_s",
+        "acc_error_var_mps2_2",
+        "euler_rate_rad_s",
+        "angle_innovation_rad",
+    ):
+        np.testing.assert_allclose(
+            fast.diagnostics[k], ref.diagnostics[k], atol=tol, rtol=0, equal_nan=True, err_msg=k
+        )
     for k in ("singular_zone", "acc_rejected", "mag_disturbed"):
         assert np.array_equal(fast.flags[k], ref.flags[k]), k
 
 
 def _hard_case(seed=1, with_mag=True):
     """Turn through pitch 90°, a linear-acceleration burst, a magnetometer at half rate, dt jitter."""
-    rec = rotation_about(1, np.pi, rate_hz=100.0, hold_s=1.0, turn_s=2.0, acc_noise=0.02, gyr_noise=0.002,
-                         mag_noise=0.3, seed=seed, with_mag=with_mag, gyr_bias=(0.01, -0.005, 0.003))
+    rec = rotation_about(
+        1,
+        np.pi,
+        rate_hz=100.0,
+        hold_s=1.0,
+        turn_s=2.0,
+        acc_noise=0.02,
+        gyr_noise=0.002,
+        mag_noise=0.3,
+        seed=seed,
+        with_mag=with_mag,
+        gyr_bias=(0.01, -0.005, 0.003),
+    )
     acc = rec.acc.copy()
     acc[50:60] *= 1.4  # |a| ≈ 1.4 g: rejected by the acc gate
     rng = np.random.default_rng(seed)
@@ -45,14 +62,18 @@ def _hard_case(seed=1, with_mag=True):
     return dataclasses.replace(rec, time_ns=t, acc=acc, mag=mag)
 
 
-@pytest.mark.parametrize("with_mag", [True, False])
-def test_fast_path_equals_filterpy_reference_on_hard_input(with_mag):
+@pytest.mark.parametrize("with_mag,gate", [(True, None), (False, None), (True, 3.0)])
+def test_fast_path_equals_filterpy_reference_on_hard_input(with_mag, gate):
     rec = _hard_case(with_mag=with_mag)
     inp = api.prepare_inputs(rec)
     p = api.filter_params("omotion")
+    if gate is not None:
+        p = dataclasses.replace(p, gate_sigma=gate, gate_recovery_s=0.2)
     fast = paper.run_paper(inp, p)
     ref = paper.run_reference(inp, p)
     _compare(fast, ref)
+    assert np.array_equal(fast.flags["innovation_rejected"], ref.flags["innovation_rejected"])
+    assert fast.flags["innovation_rejected"].any() == (gate is not None)
     assert fast.flags["singular_zone"].any() and fast.flags["acc_rejected"][50:60].all()
     if with_mag:
         assert fast.flags["mag_disturbed"][200:230:2].all()
@@ -61,8 +82,9 @@ def test_fast_path_equals_filterpy_reference_on_hard_input(with_mag):
 def test_fast_path_equals_reference_in_steady_state():
     # regular timestamps: the fast path reuses its converged gain; still equal to the reference.
     # (A faster bias walk makes the covariance converge within this short recording.)
-    rec = rotation_about(2, 2.0, hold_s=15.0, turn_s=2.0, acc_noise=0.02, gyr_noise=0.002, mag_noise=0.3,
-                         seed=2)
+    rec = rotation_about(
+        2, 2.0, hold_s=15.0, turn_s=2.0, acc_noise=0.02, gyr_noise=0.002, mag_noise=0.3, seed=2
+    )
     inp = api.prepare_inputs(rec)
     p = dataclasses.replace(api.filter_params("omotion"), bias_walk_rad_s_sqrt_s=0.03)
     fast, state = paper.run_paper_online(inp, p)
@@ -75,8 +97,10 @@ def test_stage1_error_variance_reaches_the_riccati_steady_state():
     p = api.filter_params("omotion")
     o = api.fuse(rec, None, "omotion")
     dt = 0.01
-    for key, r, q in (("acc_error_var_mps2_2", p.acc_noise_mps2**2, p.acc_process_mps2_sqrt_s**2 * dt),
-                      ("gyr_error_var_rad2_s2", p.gyr_noise_rad_s**2, p.gyr_process_rad_s_sqrt_s**2 * dt)):
+    for key, r, q in (
+        ("acc_error_var_mps2_2", p.acc_noise_mps2**2, p.acc_process_mps2_sqrt_s**2 * dt),
+        ("gyr_error_var_rad2_s2", p.gyr_noise_rad_s**2, p.gyr_process_rad_s_sqrt_s**2 * dt),
+    ):
         prior = (q + np.sqrt(q * q + 4 * q * r)) / 2
         post = prior * r / (prior + r)
         assert o.diagnostics[key][-1] == pytest.approx(post, rel=1e-9), key
@@ -101,7 +125,9 @@ def test_calibration_gyro_bias_is_removed_before_the_filter():
     from omotion.records import Calibration, GateResult
 
     bias = np.array([0.012, -0.02, 0.008])
-    rec = static([1.0, 0, 0, 0], n=3000, acc_noise=0.02, gyr_noise=0.002, mag_noise=0.3, gyr_bias=bias, seed=7)
+    rec = static(
+        [1.0, 0, 0, 0], n=3000, acc_noise=0.02, gyr_noise=0.002, mag_noise=0.3, gyr_bias=bias, seed=7
+    )
     cal = Calibration(mag=None, gyro_bias_rad_s=bias, gate=GateResult("pass"))
     o = api.fuse(rec, cal, "omotion")
     assert np.abs(o.gyro_bias_rad_s[-300:].mean(axis=0)).max() < 1e-3
@@ -109,8 +135,9 @@ def test_calibration_gyro_bias_is_removed_before_the_filter():
 
 def test_heading_wraps_across_plus_minus_180():
     start = quat_from_euler(0.0, 0.0, np.deg2rad(165.0))
-    rec = rotation_about(2, np.deg2rad(40.0), start=start, acc_noise=0.01, gyr_noise=0.001, mag_noise=0.2,
-                         seed=8)
+    rec = rotation_about(
+        2, np.deg2rad(40.0), start=start, acc_noise=0.01, gyr_noise=0.001, mag_noise=0.2, seed=8
+    )
     o = api.fuse(rec, None, "omotion")
     e = orientation_errors_deg(o.quat, rec.truth.quat)["total"]
     assert e.max() < 2.0

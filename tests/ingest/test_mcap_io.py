@@ -331,12 +331,19 @@ def test_no_magnetometer_and_empty(tmp_path):
     assert len(got) == 0 and got.mag.shape == (0, 3) and got.info.session == "empty"
 
 
-def test_deterministic_bytes(tmp_path):
-    """No wall clock anywhere: the same recording gives the same file."""
-    rec = make_recording(400, seed=11)
+def test_deterministic_bytes(tmp_path, monkeypatch, small_chunks):
+    """No wall clock anywhere, and no dependence on the compression threads: the same recording
+    gives the same file."""
+    rec = make_recording(1500, seed=11)
+    monkeypatch.setenv("OMOTION_MCAP_THREADS", "3")
     a = write_session(rec, tmp_path / "a.mcap").read_bytes()
+    monkeypatch.setenv("OMOTION_MCAP_THREADS", "1")
     b = write_session(rec, tmp_path / "b.mcap").read_bytes()
     assert a == b
+    assert read_session(tmp_path / "b.mcap").info == read_session(tmp_path / "a.mcap", reader="fast").info
+    monkeypatch.setenv("OMOTION_MCAP_THREADS", "many")
+    with pytest.raises(McapFormatError, match="OMOTION_MCAP_THREADS must be an integer"):
+        write_session(rec, tmp_path / "c.mcap")
 
 
 def test_no_clobber_and_atomic(tmp_path):
@@ -464,3 +471,48 @@ def test_other_frame_ids_keep_cdr_alignment(tmp_path, monkeypatch, frame_id):
     assert msgs["/imu/data_raw"].header.frame_id == frame_id
     assert msgs["/imu/data_raw"].linear_acceleration.x == rec.acc[-1, 0]
     assert msgs["/orientation/paper/state"].yaw_sigma_deg == ori.sigma_deg[-1, 2]
+
+
+@pytest.mark.parametrize("compression", ["", "lz4"])
+def test_other_chunk_compressions(tmp_path, small_chunks, compression):
+    from omotion.ingest.mcap_tools import doctor
+
+    rec = make_recording(700, seed=16)
+    p = write_session(rec, tmp_path / "c.mcap", compression=compression)
+    assert doctor(p).ok
+    assert_recordings_equal(read_session(p, reader="fast"), rec)
+    with pytest.raises(McapFormatError, match="unknown chunk compression"):
+        write_session(rec, tmp_path / "x.mcap", compression="bz2")
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_fast_path_rejects_a_chunk_mixing_equal_sized_channels(tmp_path):
+    """Two channels of the same message size in one chunk: the numpy view would misread it, so the
+    fast path must refuse and the fallback must read it right."""
+    n = 200
+    rng = np.random.default_rng(17)
+    t = T0_NS + np.arange(n, dtype=np.int64) * 10_000_000
+    acc, gyr = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    dt = mcap_io._record_dtype(mcap_io._BODY["imu"], 4)
+    p = tmp_path / "mixed.mcap"
+    with open(p, "wb") as fh:
+        w = mcap_io._McapWriter(fh, threads=1)
+        w.start()
+        sid = w.add_schema(mcap_io.IMU_SCHEMA[0], "ros2msg", mcap_io.IMU_SCHEMA[1])
+        imu = w.add_channel("/imu/data_raw", sid)
+        other = w.add_channel("/orientation/x", sid)
+        r = mcap_io._new_records(2 * n, dt, imu, np.repeat(t, 2), 0)
+        r["ch"][1::2] = other
+        r["linear_acceleration"][::2] = acc
+        r["angular_velocity"][::2] = gyr
+        r["linear_acceleration"][1::2] = 99.0
+        offsets = np.arange(2 * n, dtype=np.uint64) * np.uint64(dt.itemsize)
+        w.add_chunk(
+            r.data, {imu: (r["log"][::2].copy(), offsets[::2]), other: (r["log"][1::2].copy(), offsets[1::2])}
+        )
+        w.finish()
+    with pytest.raises(McapFormatError, match="not laid out for the fast reader"):
+        read_session(p, reader="fast")
+    got = read_session(p)
+    assert np.array_equal(got.time_ns, t)
+    assert np.array_equal(got.acc, acc) and np.array_equal(got.gyr, gyr)

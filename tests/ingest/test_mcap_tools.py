@@ -6,6 +6,8 @@ import struct
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mcap_helpers import T0_NS, make_calibration, make_orientation, make_recording
 
 from omotion.errors import McapFormatError, OutputExistsError
@@ -321,3 +323,68 @@ def test_session_summary(good):
     assert [f["kind"] for f in s["qc"]["findings"]] == ["gap", "skipped_row"]
     assert s["attachments"] == ["calibration.json"]
     assert "omotion.calibration" in s["metadata"]
+
+
+def test_doctor_chunk_header_times(tmp_path, good):
+    _, p = good
+    ci = _summary(p).chunk_indexes[1]
+    data = bytearray(p.read_bytes())
+    struct.pack_into("<Q", data, ci.chunk_start_offset + 9, ci.message_start_time - 1)
+    bad = tmp_path / "times.mcap"
+    bad.write_bytes(bytes(data))
+    rep = doctor(bad)
+    assert rep.verdict("chunks") == "fail"
+    assert "chunk header times" in str(rep.errors("chunks")[0])
+    assert rep.verdict("chunk_indexes") == "fail"  # the index no longer matches the chunk either
+    assert rep.verdict("data_crc") == "fail"
+
+
+def test_read_after_losing_an_imu_chunk(tmp_path, good):
+    """A salvaged file whose middle IMU chunk was lost still reads; the magnetometer messages of
+    that block are dropped and reported in the QC record."""
+    rec, p = good
+    s = _summary(p)
+    imu_id = next(c for c, ch in s.channels.items() if ch.topic == "/imu/data_raw")
+    imu_chunks = [ci for ci in s.chunk_indexes if list(ci.message_index_offsets) == [imu_id]]
+    ci = imu_chunks[len(imu_chunks) // 2]
+    bad = _damage(p, tmp_path / "bad.mcap", ci.chunk_start_offset + ci.chunk_length // 2)
+    recover(bad, tmp_path / "fixed.mcap")
+    got = read_session(tmp_path / "fixed.mcap")
+    lost = (rec.time_ns >= ci.message_start_time) & (rec.time_ns <= ci.message_end_time)
+    assert lost.sum() > 0
+    assert np.array_equal(got.time_ns, rec.time_ns[~lost])
+    assert np.array_equal(got.gyr, rec.gyr[~lost])
+    orphan = got.qc.by_kind("orphan_messages")
+    mag_lost = int((lost & ~np.isnan(rec.mag).all(axis=1)).sum())
+    assert [f.count for f in orphan if "/imu/mag " in f.message] == [mag_lost]
+
+
+@settings(max_examples=20, deadline=None)
+@given(frac=st.floats(min_value=0.0, max_value=1.0))
+def test_recover_any_cut_property(tmp_path_factory, frac):
+    """Wherever a file is cut, recover either says nothing is recoverable or writes a valid file
+    holding a prefix of every channel's samples, never more than the original."""
+    tmp = tmp_path_factory.mktemp("cut")
+    rec = make_recording(800, seed=23, extra=False)
+    old = mcap_io.CHUNK_TARGET_BYTES
+    mcap_io.CHUNK_TARGET_BYTES = 20_000
+    try:
+        p = write_session(rec, tmp / "s.mcap")
+    finally:
+        mcap_io.CHUNK_TARGET_BYTES = old
+    data = p.read_bytes()
+    cut = tmp / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * frac)])
+    try:
+        rep = recover(cut, tmp / "fixed.mcap")
+    except McapFormatError as exc:
+        assert "nothing recoverable" in str(exc)
+        assert not (tmp / "fixed.mcap").exists()
+        return
+    assert doctor(tmp / "fixed.mcap").ok
+    got = read_session(tmp / "fixed.mcap")
+    k = len(got)
+    assert np.array_equal(got.time_ns, rec.time_ns[:k])
+    assert rep.status in ("complete", "partial")
+    if rep.status == "complete":
+        assert k == len(rec)

@@ -205,30 +205,42 @@ def test_raw_file_is_not_modified(tmp_path):
     assert (p.read_bytes(), os.stat(p).st_mtime_ns) == before
 
 
-def test_fast_and_slow_path_agree(tmp_path):
-    """The slow line-by-line parser is the reference of the vectorised fast path."""
+def _split(p):
+    data = p.read_bytes()
+    hdr = rawmod._parse_header(data, 0, p.name, rawmod._Findings(p.name))
+    layout = rawmod._resolve_columns(hdr, load_profile(None), p.name)
+    return data, hdr, layout
+
+
+def _slow(p, *, reference, dc):
+    data, hdr, layout = _split(p)
+    findings = rawmod._Findings(p.name)
+    out = rawmod._parse_slow(
+        data[hdr.body_offset :],
+        hdr.header_line + 1,
+        len(hdr.columns),
+        hdr.delimiter,
+        dc,
+        layout,
+        hdr.raw_columns,
+        findings,
+        reference=reference,
+    )
+    return out, findings.build()
+
+
+def test_fast_path_matches_pure_python_reference(tmp_path):
+    """The pure-Python line-by-line parser is the reference of the vectorised fast path."""
     rec = quantized_recording(200, seed=9, mag_nan_every=3)
     for v in (RawVariant(), RawVariant(delimiter=";", decimal_comma=True, extra_columns=True, crlf=True)):
         p = write_raw(rec, tmp_path / "f.txt", v, overwrite=True)
-        data = p.read_bytes()
-        hdr = rawmod._parse_header(data, 0, p.name, rawmod._Findings(p.name))
-        layout = rawmod._resolve_columns(hdr, load_profile(None), p.name)
-        body = data[hdr.body_offset :]
-        dc = v.decimal_comma
-        fast = rawmod._parse_fast(body, len(hdr.columns), hdr.delimiter, dc)
-        slow = rawmod._parse_slow(
-            body,
-            hdr.header_line + 1,
-            len(hdr.columns),
-            hdr.delimiter,
-            dc,
-            layout,
-            hdr.raw_columns,
-            rawmod._Findings(p.name),
-        )
-        np.testing.assert_array_equal(fast, slow.table)
-        np.testing.assert_array_equal(slow.lines, hdr.header_line + 1 + np.arange(len(rec)))
-        # and through read_raw: a blank line in the middle forces the slow path for the whole file
+        data, hdr, layout = _split(p)
+        fast = rawmod._parse_fast(data[hdr.body_offset :], len(hdr.columns), hdr.delimiter, v.decimal_comma)
+        ref, findings = _slow(p, reference=True, dc=v.decimal_comma)
+        assert findings == ()
+        np.testing.assert_array_equal(fast, ref.table)
+        np.testing.assert_array_equal(ref.lines, hdr.header_line + 1 + np.arange(len(rec)))
+        # and through read_raw: a blank line in the middle sends the whole file to the slow path
         lines = data.split(b"\n")
         k = hdr.header_line + 50
         forced = tmp_path / "forced.txt"
@@ -238,6 +250,53 @@ def test_fast_and_slow_path_agree(tmp_path):
         np.testing.assert_array_equal(a.acc, b.acc)
         np.testing.assert_array_equal(a.mag, b.mag)
         assert [f.kind for f in b.qc.findings if f.kind != "mag_lower_rate"] == ["blank_line"]
+
+
+def test_slow_path_matches_reference_on_faulty_lines(tmp_path):
+    """The slow path (regex pre-check + pandas for good lines) classifies exactly like the reference."""
+    rec = quantized_recording(120, seed=11, mag_nan_every=5)
+    for v in (RawVariant(extra_columns=True), RawVariant(delimiter=";", decimal_comma=True)):
+        p = write_raw(rec, tmp_path / "f.txt", v, overwrite=True)
+        d = v.delimiter
+        text = p.read_text().split("\n")
+        first = next(i for i, ln in enumerate(text) if ln.startswith("time_ms")) + 1
+        text[first + 3] = text[first + 3].replace(d, d + "x", 1)  # non-numeric time... acc_x
+        text[first + 7] += d + "1"  # a field too many
+        text[first + 9] = ""  # blank
+        text[first + 11] = "# pause"
+        fields = text[first + 13].split(d)
+        fields[8] = "nan"  # mag_y
+        text[first + 13] = d.join(fields)
+        fields = text[first + 15].split(d)
+        fields[2] = "1e999"  # overflow in acc_y
+        text[first + 15] = d.join(fields)
+        fields = text[first + 17].split(d)
+        fields[1] = ""  # empty acc_x
+        text[first + 17] = d.join(fields)
+        p.write_text("\n".join(text))
+        fast_ish, f1 = _slow(p, reference=False, dc=v.decimal_comma)
+        ref, f2 = _slow(p, reference=True, dc=v.decimal_comma)
+        # the overflow row: the reference drops it at once, the bulk parse leaves inf for read_raw to drop
+        finite = ~np.isinf(fast_ish.table[:, :7]).any(axis=1)
+        assert (~finite).sum() == 1
+        np.testing.assert_array_equal(fast_ish.lines[finite], ref.lines)
+        np.testing.assert_array_equal(fast_ish.table[finite], ref.table)
+        assert fast_ish.rows_read == ref.rows_read == 119
+        kinds1 = {f.kind: f.lines for f in f1}
+        kinds2 = {f.kind: f.lines for f in f2}
+        assert kinds2.pop("nan_value") == (first + 14, first + 16)
+        assert kinds1.pop("nan_value") == (first + 14,)
+        assert kinds1 == kinds2
+        r = read_raw(p, max_bad_row_fraction=0.5)
+        got = {f.kind: f.lines for f in r.qc.findings if f.kind not in ("gap", "mag_lower_rate")}
+        assert got == {
+            "non_numeric": (first + 4,),
+            "wrong_field_count": (first + 8,),
+            "blank_line": (first + 10,),
+            "comment_line": (first + 12,),
+            "nan_value": (first + 14, first + 16),
+            "missing_value": (first + 18,),
+        }
 
 
 def test_units_from_profile_and_options(tmp_path):

@@ -437,3 +437,52 @@ def test_too_few_samples(tmp_path):
         IngestError, match="too few valid samples; expected at least 2 valid sample rows, found 1"
     ):
         read_raw(literal(tmp_path, rows(1)))
+
+
+def test_lone_time_jump_drops_only_that_row(tmp_path):
+    r = read_raw(literal(tmp_path, _with(30, r6="99999.00," + ROW)))
+    f = _one(r, "time_jump")
+    assert f.lines == (L0 + 6,) and "expected a time before 70 ms, found 99999 ms" in f.message
+    assert len(r) == 29 and not r.qc.by_kind("backwards_time")
+    with pytest.raises(
+        IngestError, match=rf"rec.txt:{L0 + 6}: strict mode: rows with a timestamp out of sequence"
+    ):
+        read_raw(literal(tmp_path, _with(30, r6="99999.00," + ROW)), strict=True)
+
+
+def test_device_reset_is_too_many_backwards_rows(tmp_path):
+    body = rows(20) + rows(20)  # the clock restarts at 0 after 20 rows
+    with pytest.raises(
+        IngestError,
+        match=rf"rec.txt:{L0 + 20}: too many bad rows: 20 of 40 .*rows with a timestamp "
+        "before an earlier row skipped",
+    ):
+        read_raw(literal(tmp_path, body))
+
+
+def test_option_equal_to_header_in_another_spelling_is_no_contradiction(tmp_path):
+    p = literal(tmp_path, rows(5), header=HEADER.replace("acc_unit: g", "acc_unit: m/s^2"))
+    r = read_raw(p, acc_unit="m/s2", start_time="2026-03-14T07:22:05.120Z")
+    assert r.acc[0, 2] == pytest.approx(1.0012)
+    assert r.info.start_time_ns == read_raw(p).info.start_time_ns
+
+
+@pytest.mark.parametrize("extra", [False, True])
+def test_short_row_among_empty_mag_rows(tmp_path, extra):
+    """Rows with fewer fields look like empty mag fields to a parser: the field count tells them apart."""
+    cols = COLUMNS + (",temp_c" if extra else "")
+    body = [
+        r.rsplit(",", 3)[0] + ",,," + (",25.0" if extra else "") if i % 2 else r + (",25.0" if extra else "")
+        for i, r in enumerate(rows(30))
+    ]
+    body[7] = body[7].split(",,,")[0] if not extra else body[7].replace(",,,,25.0", ",25.0")
+    r = read_raw(literal(tmp_path, body, columns=cols))
+    f = _one(r, "wrong_field_count")
+    assert f.lines == (L0 + 7,) and len(r) == 29
+
+
+def test_tab_file_with_trailing_empty_column(tmp_path):
+    cols = COLUMNS.replace(",", "\t") + "\t"
+    body = [r.replace(",", "\t") + "\t" for r in rows(10)]
+    r = read_raw(literal(tmp_path, body, columns=cols))
+    assert len(r) == 10 and r.extra == {} and r.mag[0, 2] == -40.1

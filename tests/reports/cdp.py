@@ -16,8 +16,16 @@ import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
 
-BROWSER_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+BROWSER_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 
 
 @dataclass
@@ -107,16 +115,22 @@ async def _drive(ws_url: str, page_url: str, timeout_s: float, settle_s: float) 
 def load_page(chromium: str, page: Path, *, timeout_s: float = 60.0, settle_s: float = 1.0) -> PageLoad:
     """Open ``page`` (a local file) in headless Chromium and record what it does."""
     with tempfile.TemporaryDirectory(prefix="omotion-cdp-") as profile:
-        cmd = [chromium, *BROWSER_FLAGS, f"--user-data-dir={profile}", "--remote-debugging-port=0",
-               "about:blank"]
+        cmd = [
+            chromium,
+            *BROWSER_FLAGS,
+            f"--user-data-dir={profile}",
+            "--remote-debugging-port=0",
+            "about:blank",
+        ]
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
             port = _devtools_port(proc, timeout_s)
             with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10) as r:
                 targets = json.loads(r.read())
             target = next(t for t in targets if t.get("type") == "page")
-            return asyncio.run(_drive(target["webSocketDebuggerUrl"], page.resolve().as_uri(), timeout_s,
-                                      settle_s))
+            return asyncio.run(
+                _drive(target["webSocketDebuggerUrl"], page.resolve().as_uri(), timeout_s, settle_s)
+            )
         finally:
             proc.terminate()
             try:

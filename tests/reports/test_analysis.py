@@ -27,8 +27,9 @@ from omotion.reports.analysis import (
 from omotion.reports.figures import envelope
 
 
-def _orientation(euler_deg: np.ndarray, rate_hz: float = 100.0, name: str = "omotion", sigma=None,
-                 heading: bool = True) -> Orientation:
+def _orientation(
+    euler_deg: np.ndarray, rate_hz: float = 100.0, name: str = "omotion", sigma=None, heading: bool = True
+) -> Orientation:
     n = len(euler_deg)
     t_ns = (np.arange(n) * (NS_PER_S / rate_hz)).astype(np.int64)
     q = quat_from_euler(*np.deg2rad(euler_deg).T)
@@ -227,6 +228,11 @@ def test_analyze_session_picks_ours_and_finds_everything(session):
     assert a.calibration.verdict == "pass" and a.calibration.residual_ut == 0.5
     assert {e.filter for e in a.errors} == {"omotion", "madgwick"}
     assert a.table_one == ()  # a sinusoid is not the paper's protocol
+    b = analyze_session(rec, oris, cal, main_filter="madgwick")
+    assert b.main_filter == "madgwick" and b.reference_filter == "omotion"
+    assert b.differences[0].other == "omotion"
+    with pytest.raises(ReportError, match="main filter not in the session"):
+        analyze_session(rec, oris, cal, main_filter="vqf")
     with pytest.raises(ReportError, match="orientation length differs"):
         analyze_session(rec, {"omotion": dataclasses.replace(oris["omotion"], time_ns=rec.time_ns[:5])})
 

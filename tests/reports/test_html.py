@@ -25,24 +25,56 @@ SECRET_DIR = "/home/alice/patients/secret"
 
 @pytest.fixture(scope="module")
 def hostile_report():
-    rec, oris, cal = make_session(subject=HOSTILE_SUBJECT, session=HOSTILE_SESSION,
-                                  activity="knee & hip <b>bold</b> 'quoted'",
-                                  source_name=f"{SECRET_DIR}/S01 knee.txt", duration_s=12.0)
-    qc = QCReport(rows_read=rec.qc.rows_read, rows_kept=rec.qc.rows_kept, findings=rec.qc.findings + (
-        QCFinding("non_numeric", "warning", f"{SECRET_DIR}/S01 knee.txt:12: field '<svg onload=alert(3)>'",
-                  1, (12,), (10, 11)),))
+    rec, oris, cal = make_session(
+        subject=HOSTILE_SUBJECT,
+        session=HOSTILE_SESSION,
+        activity="knee & hip <b>bold</b> 'quoted'",
+        source_name=f"{SECRET_DIR}/S01 knee.txt",
+        duration_s=12.0,
+    )
+    qc = QCReport(
+        rows_read=rec.qc.rows_read,
+        rows_kept=rec.qc.rows_kept,
+        findings=rec.qc.findings
+        + (
+            QCFinding(
+                "non_numeric",
+                "warning",
+                f"{SECRET_DIR}/S01 knee.txt:12: field '<svg onload=alert(3)>'",
+                1,
+                (12,),
+                (10, 11),
+            ),
+        ),
+    )
     rec = dataclasses.replace(rec, qc=qc)
-    prov = {"omotion_version": "0.1.0", "command": f"omotion run {SECRET_DIR}/S01.txt -o C:\\Users\\bob\\out",
-            "config_sha256": {"fusion/omotion.toml": "0" * 64}}
+    prov = {
+        "omotion_version": "0.1.0",
+        "command": f"omotion run {SECRET_DIR}/S01.txt -o C:\\Users\\bob\\out",
+        "config_sha256": {"fusion/omotion.toml": "0" * 64},
+    }
     rep = build_report(rec, oris, cal, provenance=prov)
     return rep, render_html(rep)
 
 
 def test_sections_and_numbers_present(hostile_report):
     rep, html = hostile_report
-    for text in ("Session report", "Calibration quality", "PASS", "Orientation", "Range of motion",
-                 "Repetitions on pitch", "Errors against truth", "Quality flags", "Appendix: provenance",
-                 "OM9-00421", "O-Motion 9DOF AHRS", "100.00 Hz", "madgwick", "gaps in the recording"):
+    for text in (
+        "Session report",
+        "Calibration quality",
+        "PASS",
+        "Orientation",
+        "Range of motion",
+        "Repetitions on pitch",
+        "Errors against truth",
+        "Quality flags",
+        "Appendix: provenance",
+        "OM9-00421",
+        "O-Motion 9DOF AHRS",
+        "100.00 Hz",
+        "madgwick",
+        "gaps in the recording",
+    ):
         assert text in html, text
     assert html.count("<svg") >= 5  # mag clouds, orientation, comparison, ROM, errors
     # the repetition count and the pitch range appear as computed
@@ -66,6 +98,7 @@ def test_no_file_system_paths(hostile_report):
     _, html = hostile_report
     assert SECRET_DIR not in html and "/home/" not in html and "C:\\Users" not in html
     assert "S01 knee.txt" in html  # the file name alone is shown
+    assert "omotion run S01.txt -o out" in html  # the command line with file names only
     assert "fusion/omotion.toml" in html  # relative config names are kept
     assert not re.search(r"(?<![\w<])/(?:tmp|home|root|work|Users|var)/", html)
 
@@ -96,8 +129,14 @@ def test_no_external_references(hostile_report):
 
 
 def test_scrub_paths():
-    s = scrub_paths({"cmd": "omotion run /tmp/ab/raw.txt -o ./out/x", "k": ["C:\\data\\s1.txt", "~/x/y.csv"],
-                     "cfg": "fusion/omotion.toml", "html": "</script> 10 °/s"})
+    s = scrub_paths(
+        {
+            "cmd": "omotion run /tmp/ab/raw.txt -o ./out/x",
+            "k": ["C:\\data\\s1.txt", "~/x/y.csv"],
+            "cfg": "fusion/omotion.toml",
+            "html": "</script> 10 °/s",
+        }
+    )
     assert s["cmd"] == "omotion run raw.txt -o x"
     assert s["html"] == "</script> 10 °/s"
     assert s["k"] == ["s1.txt", "y.csv"]
@@ -156,7 +195,9 @@ def test_matplotlib_pdf_text(tmp_path, hostile_report):
 
 
 def _pdftotext(p) -> str:
-    return subprocess.run([PDFTOTEXT, "-layout", str(p), "-"], capture_output=True, text=True, check=True).stdout
+    return subprocess.run(
+        [PDFTOTEXT, "-layout", str(p), "-"], capture_output=True, text=True, check=True
+    ).stdout
 
 
 @pytest.mark.browser
@@ -170,14 +211,23 @@ def test_pdf_read_back_with_poppler(tmp_path, hostile_report, engine):
     p = tmp_path / "r.pdf"
     assert write_pdf(rep, p, engine=engine, html=html) == engine
     text = _pdftotext(p)
-    for needle in ("PASS", "Range of motion" if engine == "chromium" else "RANGE OF MOTION", "madgwick",
-                   "OM9-00421", "gaps in the recording", "<script>alert(1)</script>"):
+    for needle in (
+        "PASS",
+        "Range of motion" if engine == "chromium" else "RANGE OF MOTION",
+        "madgwick",
+        "OM9-00421",
+        "gaps in the recording",
+        "<script>alert(1)</script>",
+    ):
         assert needle in text, needle  # the hostile subject shows as text, harmlessly
     assert SECRET_DIR not in text
     a = rep.analysis
     assert f"{next(r for r in a.rom if r.axis == 'pitch').range_deg:.1f}" in text
-    subprocess.run([PDFTOPPM, "-r", "40", "-png", "-f", "1", "-l", "1", str(p), str(tmp_path / "page")],
-                   check=True, capture_output=True)
+    subprocess.run(
+        [PDFTOPPM, "-r", "40", "-png", "-f", "1", "-l", "1", str(p), str(tmp_path / "page")],
+        check=True,
+        capture_output=True,
+    )
     png = next(tmp_path.glob("page*.png"))
     _assert_not_blank(png)
 
@@ -208,9 +258,20 @@ def test_html_in_headless_chromium(tmp_path, hostile_report):
     assert [c for c in res.console if c[0] in ("error", "warning", "assert")] == []
     assert res.exceptions == []
     shot = tmp_path / "shot.png"
-    subprocess.run([CHROMIUM, *BROWSER_FLAGS, f"--user-data-dir={tmp_path / 'profile'}", "--hide-scrollbars",
-                    "--window-size=1100,1600", f"--screenshot={shot}", page.as_uri()],
-                   capture_output=True, timeout=120, check=False)
+    subprocess.run(
+        [
+            CHROMIUM,
+            *BROWSER_FLAGS,
+            f"--user-data-dir={tmp_path / 'profile'}",
+            "--hide-scrollbars",
+            "--window-size=1100,1600",
+            f"--screenshot={shot}",
+            page.as_uri(),
+        ],
+        capture_output=True,
+        timeout=120,
+        check=False,
+    )
     assert shot.is_file(), "chromium wrote no screenshot"
     _assert_not_blank(shot)
 
@@ -224,8 +285,10 @@ def test_devtools_client_sees_bad_pages(tmp_path):
     from cdp import load_page
 
     page = tmp_path / "bad.html"
-    page.write_text('<html><body><img src="http://example.invalid/x.png">'
-                    '<script>console.error("boom"); throw new Error("bad")</script></body></html>')
+    page.write_text(
+        '<html><body><img src="http://example.invalid/x.png">'
+        '<script>console.error("boom"); throw new Error("bad")</script></body></html>'
+    )
     res = load_page(CHROMIUM, page, settle_s=0.5)
     assert "http://example.invalid/x.png" in res.requests
     assert ("error", "boom") in res.console

@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 
+from .. import __version__
 from ..errors import CalibrationError
 from ..records import Calibration, Recording
 from .gate import evaluate_gate
@@ -37,7 +38,8 @@ def calibrate(recording: Recording, *, sweep: Recording | None = None, method: s
     -------
     Calibration
         mag fit and metrics, gyroscope bias (rad/s) with the rest spans used, accelerometer check,
-        gate (verdict and reasons), source (session name and sha256; the sweep's too when given).
+        gate (verdict and reasons), source (session name and sha256; the sweep's too when given),
+        provenance (omotion version, the method asked for, the fit and rest parameters used).
 
     Raises
     ------
@@ -53,7 +55,8 @@ def calibrate(recording: Recording, *, sweep: Recording | None = None, method: s
         ok = np.isfinite(m).all(axis=1)
         n = norm3(mag.apply(m[ok]))
         mag = dataclasses.replace(mag, metrics=dict(
-            mag.metrics, session_norm_std_pct=float(100.0 * n.std() / mag.field_ut),
+            mag.metrics, session_norm_mean_ut=float(n.mean()),
+            session_norm_std_pct=float(100.0 * n.std() / mag.field_ut),
             session_residual_ut=float(np.sqrt(np.mean((n - mag.field_ut) ** 2)))))
     rest = detect_rest(recording, p.rest)
     bias, gyro_check = estimate_gyro_bias(recording, p.rest, rest=rest)
@@ -65,8 +68,10 @@ def calibrate(recording: Recording, *, sweep: Recording | None = None, method: s
         source.update(sweep=sweep.info.session, sweep_sha256=sweep.info.source_sha256)
     device = {k: v for k, v in (("device", info.device), ("serial", info.serial),
                                 ("firmware", info.firmware)) if v}
+    provenance = {"omotion": __version__, "method_requested": method,
+                  "magnetometer_params": dataclasses.asdict(p.mag), "rest_params": dataclasses.asdict(p.rest)}
     return Calibration(mag=mag, gyro_bias_rad_s=bias, gate=gate, source=source, rest_spans_s=rest[1],
-                       acc_check=acc_check, gyro_check=gyro_check, device=device)
+                       acc_check=acc_check, gyro_check=gyro_check, device=device, provenance=provenance)
 
 
 def apply(calibration: Calibration, recording: Recording) -> Recording:

@@ -62,6 +62,18 @@ def evaluate_gate(mag: MagCalibration, thresholds: GateThresholds | None = None,
     if dip is not None and dip > th.dip_std_deg_warn:
         add(1, f"dip-angle std {dip:.1f}° (warn above {th.dip_std_deg_warn:g}°): the field direction moves "
                f"relative to gravity (a disturbance or a soft-iron error); {redo}")
+    s_mean = m.get("session_norm_mean_ut")
+    if s_mean is not None:
+        dev = 100.0 * (s_mean - mag.field_ut) / mag.field_ut
+        if abs(dev) > th.session_field_dev_pct_warn:
+            add(1, f"the session's field strength under the sweep's calibration is {dev:+.1f} % from the "
+                   f"sweep's B (warn beyond {th.session_field_dev_pct_warn:g} %): make the sweep in the same "
+                   "place and with the same sensor and mounting as the session")
+    s_std = m.get("session_norm_std_pct")
+    if s_std is not None and s_std > th.session_norm_std_pct_warn:
+        add(1, f"the session's field-norm std is {s_std:.1f} % of B under the sweep's calibration (warn "
+               f"above {th.session_norm_std_pct_warn:g} %): the session has magnetic disturbances; keep "
+               "metal and magnets away from the sensor, and treat heading with care")
     if acc_check and acc_check.get("flagged"):
         add(1, f"accelerometer |a| at rest {acc_check['norm_mean_m_s2']:.3f} m/s², "
                f"{acc_check['norm_error_pct']:+.1f} % from g (tolerance {th.acc_norm_tol_pct:g} %): "

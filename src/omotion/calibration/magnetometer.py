@@ -31,17 +31,30 @@ Methods
     the raw ellipsoid's radii; with a reference ``field_strength_ut`` B is that value instead.
 ``auto``
     The sphere, unless the ellipsoid really fits better: its gate verdict is better, or its residual
-    is at least ``auto_margin_pct`` smaller (and its conditioning acceptable).
+    is at least ``auto_margin_pct`` smaller (and its conditioning acceptable). ``minmax`` is never
+    chosen by ``auto``: it models the same as the sphere with a worse estimator (the extremes only); it
+    is there to reproduce the paper.
 
-Robustness: every method runs inside a trimming loop: fit, residual ``|M| − B`` of every sample,
-exclusion of the samples beyond ``outlier_mad_k`` robust standard deviations (MAD), refit, until the
-excluded set no longer changes. The ellipsoid starts from the sphere's inliers. The excluded samples are
-reported (count and time spans). The fits use at most ``fit_max_samples`` samples (evenly spaced);
-the metrics are computed on every sample.
+Robustness
+----------
+Every method runs inside a trimming loop: fit, residual ``|M| − B`` of every sample, exclusion, refit,
+until the excluded set no longer changes. A sample beyond ``outlier_mad_k`` robust standard deviations
+(1.4826·MAD) starts an exclusion; the run of adjacent samples beyond ``outlier_mad_k_low`` around it is
+excluded with it (hysteresis: a disturbance fades in and out), runs closer than
+``exclusion_gap_fill_s`` are joined and each is widened by ``exclusion_margin_s`` (a disturbance is an
+episode in time; inside it the disturbed norm can cross B, where the residual alone cannot see it).
+The ellipsoid starts from the sphere's inliers. The excluded samples are reported (count and time
+spans, seconds since the recording's first sample).
+
+Long sessions: the fits use at most ``fit_max_samples`` samples (evenly spaced in time among the
+inliers); the trimming iterates on at most ``robust_max_samples`` evenly spaced samples, then makes one
+exclusion pass over every sample and refits; ``auto`` judges its candidates on those samples and
+finishes only the chosen one on every sample. The reported metrics always use every sample.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -125,7 +138,7 @@ def mag_samples(recording: Recording, params: MagFitParams | None = None) -> Mag
                                "magnetometer is stuck", where=where,
                                expected=f"a peak-to-peak range >= {p.min_spread_ut} µT on some axis",
                                found=f"ranges {np.array2string(spread, precision=3)} µT")
-    ev = np.linalg.eigvalsh(np.cov(mk.T))
+    ev = np.linalg.eigvalsh(np.cov(mk[_subsample(np.arange(k), p.robust_max_samples)].T))
     planarity = float(np.sqrt(max(ev[0], 0.0) / ev[-1]))
     if planarity < p.min_planarity:
         raise CalibrationError(
@@ -146,6 +159,11 @@ def mag_samples(recording: Recording, params: MagFitParams | None = None) -> Mag
 # --------------------------------------------------------------------------------------------------
 # The fits (on normalised coordinates: (m − mean) / scale, for conditioning)
 # --------------------------------------------------------------------------------------------------
+
+
+def _affine(m: np.ndarray, c: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """``A · (m − c)`` per row, (N, 3) (einsum: no BLAS threads for this skinny product)."""
+    return np.einsum("ij,kj->ik", m - c, A)
 
 
 def _scaled_cond(J: np.ndarray) -> float:
@@ -247,9 +265,15 @@ def _sqrtm_spd(Q: np.ndarray) -> np.ndarray:
     return (U * np.sqrt(e)) @ U.T
 
 
-def _fit_ellipsoid(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    c0, Q = _li_griffiths(x)
-    W0 = _sqrtm_spd(Q)
+def _fit_ellipsoid(x: np.ndarray, start: tuple[np.ndarray, np.ndarray] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Li–Griffiths, then the geometric refinement; ``start`` (centre, W) replaces the algebraic step
+    (warm start inside the trimming loop, where the previous iteration's fit is close)."""
+    if start is None:
+        c0, Q = _li_griffiths(x)
+        W0 = _sqrtm_spd(Q)
+    else:
+        c0, W0 = start
     p0 = np.r_[c0, [W0[i, j] for i, j in _SYM]]
 
     def fun(p):
@@ -267,11 +291,14 @@ def _fit_ellipsoid(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 _FITTERS = {"minmax": _fit_minmax, "sphere": _fit_sphere, "ellipsoid": _fit_ellipsoid}
 
 
-def _fit_raw(method: str, m: np.ndarray) -> _Fit:
+def _fit_raw(method: str, m: np.ndarray, start: _Fit | None = None) -> _Fit:
     mu = m.mean(axis=0)
     s = float(np.sqrt(np.mean(np.sum((m - mu) ** 2, axis=1))))
     x = (m - mu) / s
-    c, W, J = _FITTERS[method](x)
+    if method == "ellipsoid" and start is not None:
+        c, W, J = _fit_ellipsoid(x, ((start.c - mu) / s, start.W * s))
+    else:
+        c, W, J = _FITTERS[method](x)
     return _Fit(c=mu + s * c, W=W / s, cond=_scaled_cond(J))
 
 
@@ -316,7 +343,7 @@ def _close_in_time(excl: np.ndarray, t_s: np.ndarray, gap_s: float, margin_s: fl
 def _exclusion(fit: _Fit, m: np.ndarray, t_s: np.ndarray, med: float, mad: float,
                p: MagFitParams) -> np.ndarray:
     """Inlier mask (True = kept) of every sample under ``fit``, given the residual's median and MAD."""
-    r = norm3((m - fit.c) @ fit.W) - 1.0  # relative to B
+    r = norm3(_affine(m, fit.c, fit.W)) - 1.0  # relative to B
     b = float(np.linalg.det(fit.W)) ** (-1.0 / 3.0)
     dev = np.abs(r - med)
     strong = dev > max(p.outlier_mad_k * mad, p.outlier_floor_ut / b)
@@ -339,10 +366,10 @@ def _robust_fit(method: str, m: np.ndarray, t_s: np.ndarray, p: MagFitParams,
         idx = _subsample(np.flatnonzero(inl), p.fit_max_samples)
         if len(idx) < p.min_samples:
             break
-        fit = _fit_raw(method, m[idx])
+        fit = _fit_raw(method, m[idx], start=fit)
         if not p.robust:
             break
-        r = norm3((m[inl] - fit.c) @ fit.W) - 1.0
+        r = norm3(_affine(m[inl], fit.c, fit.W)) - 1.0
         med = float(np.median(r))
         mad = 1.4826 * float(np.median(np.abs(r - med)))
         new = _exclusion(fit, m, t_s, med, mad, p)
@@ -355,24 +382,39 @@ def _robust_fit(method: str, m: np.ndarray, t_s: np.ndarray, p: MagFitParams,
     return fit, inl, it, med, mad
 
 
-def _robust_fit_all(method: str, s: MagSamples, p: MagFitParams, sub: np.ndarray | None,
-                    init_sub: np.ndarray | None, full: bool = True
-                    ) -> tuple[_Fit, np.ndarray | None, int, np.ndarray]:
-    """:func:`_robust_fit` on every sample, or on the evenly spaced ``sub`` followed by one exclusion
-    pass over every sample and a final refit (long sessions; ``full=False`` skips that pass and
-    returns None as the full mask). Returns fit, full mask, iterations, and the mask on the samples
-    iterated on (to chain methods)."""
+@dataclass(frozen=True)
+class _Trim:
+    """A trimmed fit on the samples iterated on (all of them, or the evenly spaced ``sub``)."""
+
+    fit: _Fit
+    inl: np.ndarray  # inlier mask of the iterated samples
+    it: int
+    med: float
+    mad: float
+
+
+def _trim(method: str, s: MagSamples, p: MagFitParams, sub: np.ndarray | None,
+          init: np.ndarray | None) -> _Trim:
     if sub is None:
-        fit, inl, it, _, _ = _robust_fit(method, s.mag, s.t_s, p, init_sub)
-        return fit, inl, it, inl
-    fit, inl_sub, it, med, mad = _robust_fit(method, s.mag[sub], s.t_s[sub], p, init_sub)
-    if not full:
-        return fit, None, it, inl_sub
+        return _Trim(*_robust_fit(method, s.mag, s.t_s, p, init))
+    return _Trim(*_robust_fit(method, s.mag[sub], s.t_s[sub], p, init))
+
+
+def _to_full(method: str, tr: _Trim, s: MagSamples, p: MagFitParams,
+             sub: np.ndarray | None) -> tuple[_Fit, np.ndarray, int]:
+    """Fit, inlier mask of every sample and iterations: a long session's trim (on ``sub``) is followed
+    by one exclusion pass over every sample and a final refit on the samples kept."""
+    if sub is None:
+        return tr.fit, tr.inl, tr.it
     if not p.robust:
-        return fit, np.ones(len(s.mag), dtype=bool), it, inl_sub
-    inl = _exclusion(fit, s.mag, s.t_s, med, mad, p)
-    fit = _fit_raw(method, s.mag[_subsample(np.flatnonzero(inl), p.fit_max_samples)])
-    return fit, inl, it, inl_sub
+        return tr.fit, np.ones(len(s.mag), dtype=bool), tr.it
+    inl = _exclusion(tr.fit, s.mag, s.t_s, tr.med, tr.mad, p)
+    fit = _fit_raw(method, s.mag[_subsample(np.flatnonzero(inl), p.fit_max_samples)], start=tr.fit)
+    return fit, inl, tr.it
+
+
+def _take(s: MagSamples, sub: np.ndarray) -> MagSamples:
+    return MagSamples(index=s.index[sub], t_s=s.t_s[sub], mag=s.mag[sub], acc=s.acc[sub], gyr=s.gyr[sub])
 
 
 # --------------------------------------------------------------------------------------------------
@@ -387,7 +429,7 @@ def _metrics(method: str, fit: _Fit, inl: np.ndarray, it: int, s: MagSamples, p:
     fitting = field * fit.W
     if method != "ellipsoid" and p.field_strength_ut is None:
         fitting = np.eye(3)  # exactly I, not I·(1 ± 1e-16)
-    M = (s.mag - fit.c) @ fitting.T
+    M = _affine(s.mag, fit.c, fitting)
     norm = norm3(M)
     n_in = norm[inl]
     n_used, n_excl = int(inl.sum()), int((~inl).sum())
@@ -413,17 +455,19 @@ def _metrics(method: str, fit: _Fit, inl: np.ndarray, it: int, s: MagSamples, p:
         dip = dip_angles_deg(M[still], s.acc[still])
         metrics["dip_deg"] = float(dip.mean())
         metrics["dip_std_deg"] = float(dip.std())
+    # strict JSON has no NaN/inf: a metric that is not finite is left out rather than written as a token
+    metrics = {k: v for k, v in metrics.items() if np.isfinite(v)}
     return MagCalibration(method=method, offset_ut=fit.c.copy(), fitting=fitting, field_ut=field,
                           metrics=metrics, excluded_spans_s=mask_spans_s(s.t_s, ~inl, p.span_merge_s))
 
 
 def _check_coverage(s: MagSamples, fit: _Fit, inl: np.ndarray, p: MagFitParams, where: str,
                     sub: np.ndarray | None) -> None:
-    # ``inl``: the inlier mask of the samples the trimming iterated on (all, or ``sub``)
     """The pre-fit coverage check (on the evenly spaced subsample of a long session: it only has to see
-    whether enough directions were visited; the reported coverage uses every sample)."""
+    whether enough directions were visited; the reported coverage uses every sample). ``inl`` is the
+    inlier mask of the samples the trimming iterated on (all, or ``sub``)."""
     use = inl if sub is None else sub[inl]
-    cov = sphere_coverage_pct((s.mag[use] - fit.c) @ fit.W, bands=p.coverage_bands)
+    cov = sphere_coverage_pct(_affine(s.mag[use], fit.c, fit.W), bands=p.coverage_bands)
     if cov < p.min_fit_coverage_pct:
         raise CalibrationError(f"coverage {cov:.0f} %: the samples cover too few field directions to fit "
                                "a calibration; rotate the sensor through more orientations, or pass --sweep",
@@ -468,44 +512,49 @@ def fit_magnetometer(recording: Recording, method: str = "auto", *, params: MagF
     n = len(s.mag)
     sub = _subsample(np.arange(n), p.robust_max_samples) if n > p.robust_max_samples else None
     # the sphere first: the coverage check, the start of the other methods' trimming, auto's candidate
-    sph, inl_s, it_s, inl_s_sub = _robust_fit_all("sphere", s, p, sub, None,
-                                                  full=method in ("sphere", "auto"))
-    _check_coverage(s, sph, inl_s_sub, p, where, sub)
+    sph = _trim("sphere", s, p, sub, None)
+    _check_coverage(s, sph.fit, sph.inl, p, where, sub)
 
-    def finish(meth: str, fit: _Fit, inl: np.ndarray, it: int, _sub_mask=None) -> MagCalibration:
+    def finish(meth: str, fit: _Fit, inl: np.ndarray, it: int, on: MagSamples = s) -> MagCalibration:
         excl = 100.0 * (~inl).sum() / len(inl)
         if excl > p.max_excluded_pct:
             raise CalibrationError(f"{excl:.0f} % of the magnetometer samples look magnetically disturbed",
                                    where=where, expected=f"<= {p.max_excluded_pct:.0f} %; repeat the sweep "
                                    "away from metal and magnets")
-        return _metrics(meth, fit, inl, it, s, p, min(int(inl.sum()), p.fit_max_samples))
+        return _metrics(meth, fit, inl, it, on, p, min(int(inl.sum()), p.fit_max_samples))
 
     if method == "sphere":
-        return finish("sphere", sph, inl_s, it_s)
+        return finish("sphere", *_to_full("sphere", sph, s, p, sub))
     if method in ("minmax", "ellipsoid"):
-        return finish(method, *_robust_fit_all(method, s, p, sub, inl_s_sub))
-    # auto
+        return finish(method, *_to_full(method, _trim(method, s, p, sub, sph.inl), s, p, sub))
+    # auto: the candidates are judged on the samples the trimming iterated on (every sample, or the
+    # evenly spaced subsample of a long session); only the chosen one is finished on every sample
     from .gate import evaluate_gate
 
-    cal_s = finish("sphere", sph, inl_s, it_s)
+    s_it = s if sub is None else _take(s, sub)
+    cand_s = finish("sphere", sph.fit, sph.inl, sph.it, s_it)
+    extra: dict[str, float] = {"auto_sphere_residual_ut": cand_s.metrics["residual_ut"],
+                               "auto_samples_judged": len(s_it.mag)}
     try:
-        cal_e = finish("ellipsoid", *_robust_fit_all("ellipsoid", s, p, sub, inl_s_sub))
+        ell = _trim("ellipsoid", s, p, sub, sph.inl)
+        cand_e = finish("ellipsoid", ell.fit, ell.inl, ell.it, s_it)
     except CalibrationError:  # a degenerate ellipsoid: the sphere is the answer
-        metrics = dict(cal_s.metrics, auto_sphere_residual_ut=cal_s.metrics["residual_ut"],
-                       auto_ellipsoid_failed=1)
-        return MagCalibration(method="sphere", offset_ut=cal_s.offset_ut, fitting=cal_s.fitting,
-                              field_ut=cal_s.field_ut, metrics=metrics,
-                              excluded_spans_s=cal_s.excluded_spans_s)
-    g = gate or GateThresholds()
-    v_s = _VERDICT_RANK[evaluate_gate(cal_s, g).verdict]
-    v_e = _VERDICT_RANK[evaluate_gate(cal_e, g).verdict]
-    r_s, r_e = cal_s.metrics["residual_ut"], cal_e.metrics["residual_ut"]
-    take_e = cal_e.metrics["condition_number"] <= p.max_condition_number and (
-        v_e < v_s or r_e <= (1.0 - p.auto_margin_pct / 100.0) * r_s)
-    chosen = cal_e if take_e else cal_s
-    metrics = dict(chosen.metrics, auto_sphere_residual_ut=r_s, auto_ellipsoid_residual_ut=r_e)
-    return MagCalibration(method=chosen.method, offset_ut=chosen.offset_ut, fitting=chosen.fitting,
-                          field_ut=chosen.field_ut, metrics=metrics, excluded_spans_s=chosen.excluded_spans_s)
+        chosen, tr = "sphere", sph
+        extra["auto_ellipsoid_failed"] = 1
+    else:
+        g = gate or GateThresholds()
+        v_s = _VERDICT_RANK[evaluate_gate(cand_s, g).verdict]
+        v_e = _VERDICT_RANK[evaluate_gate(cand_e, g).verdict]
+        r_s, r_e = cand_s.metrics["residual_ut"], cand_e.metrics["residual_ut"]
+        extra["auto_ellipsoid_residual_ut"] = r_e
+        take_e = cand_e.metrics.get("condition_number", np.inf) <= p.max_condition_number and (
+            v_e < v_s or r_e <= (1.0 - p.auto_margin_pct / 100.0) * r_s)
+        chosen, tr = ("ellipsoid", ell) if take_e else ("sphere", sph)
+    if sub is None:
+        final = cand_e if chosen == "ellipsoid" else cand_s
+    else:
+        final = finish(chosen, *_to_full(chosen, tr, s, p, sub))
+    return dataclasses.replace(final, metrics=dict(final.metrics, **extra))
 
 
 def apply_mag(cal: MagCalibration, mag_ut: np.ndarray) -> np.ndarray:

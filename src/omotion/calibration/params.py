@@ -88,7 +88,7 @@ class MagFitParams:
     min_fit_coverage_pct: float = 15.0
     field_strength_ut: float | None = None
     robust: bool = True
-    outlier_mad_k: float = 4.0
+    outlier_mad_k: float = 5.0
     outlier_mad_k_low: float = 2.0
     outlier_floor_ut: float = 0.5
     max_robust_iter: int = 10
@@ -166,6 +166,9 @@ class GateThresholds:
     warn ≤ ``norm_std_pct_warn``, else fail. Sphere coverage (%): pass ≥ ``coverage_pct_pass``, warn ≥
     ``coverage_pct_warn``, else fail. Dip-angle std above ``dip_std_deg_warn`` warns. The accelerometer
     norm at rest off g by more than ``acc_norm_tol_pct`` warns; no rest segment warns (bias unknown).
+    With a separate sweep, the session's own field under the sweep's fit warns when its mean is off B
+    by more than ``session_field_dev_pct_warn`` % (the sweep was made elsewhere, or on another
+    device) or its norm std exceeds ``session_norm_std_pct_warn`` % of B (a disturbed session).
     """
 
     residual_ut: float = 1.0
@@ -176,6 +179,8 @@ class GateThresholds:
     coverage_pct_warn: float = 30.0
     dip_std_deg_warn: float = 5.0
     acc_norm_tol_pct: float = 3.0
+    session_field_dev_pct_warn: float = 5.0
+    session_norm_std_pct_warn: float = 5.0
 
     def __post_init__(self) -> None:
         c = "GateThresholds"

@@ -15,22 +15,46 @@ log = logging.getLogger("omotion.batch")
 
 @click.command("batch")
 @click.argument("study_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
-@click.option("-o", "--out-dir", required=True, type=click.Path(file_okay=False, path_type=Path),
-              help="Output folder: one subfolder per session, study.csv and study.html.")
-@click.option("-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Sessions run in parallel.")
-@click.option("--executor", type=click.Choice(["process", "dask"]), default="process", show_default=True,
-              help="process: a local process pool; dask: a dask.distributed cluster.")
+@click.option(
+    "-o",
+    "--out-dir",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Output folder: one subfolder per session, study.csv and study.html.",
+)
+@click.option(
+    "-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True, help="Sessions run in parallel."
+)
+@click.option(
+    "--executor",
+    type=click.Choice(["process", "dask"]),
+    default="process",
+    show_default=True,
+    help="process: a local process pool; dask: a dask.distributed cluster.",
+)
 @click.option("--scheduler", help="Dask scheduler address (tcp://host:8786); a LocalCluster if absent.")
 @click.option("--filter", "filters", multiple=True, help="Filter to run (repeatable; first = main).")
-@click.option("--sweep", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="A magnetometer sweep used for every session.")
+@click.option(
+    "--sweep",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="A magnetometer sweep used for every session.",
+)
 @click.option("--no-pdf", is_flag=True, help="Skip the PDF reports.")
 @json_option
 @click.pass_context
 @handle_errors
-def batch(ctx: click.Context, study_dir: Path, out_dir: Path, jobs: int, executor: str, scheduler: str | None,
-          filters: tuple[str, ...], sweep: Path | None, no_pdf: bool, as_json: bool) -> None:
+def batch(
+    ctx: click.Context,
+    study_dir: Path,
+    out_dir: Path,
+    jobs: int,
+    executor: str,
+    scheduler: str | None,
+    filters: tuple[str, ...],
+    sweep: Path | None,
+    no_pdf: bool,
+    as_json: bool,
+) -> None:
     """Run every session of STUDY_DIR (raw exports or session MCAPs) and write the study outputs.
 
     A failing session is reported in study.csv/study.html and does not stop the others (exit code 1
@@ -42,27 +66,56 @@ def batch(ctx: click.Context, study_dir: Path, out_dir: Path, jobs: int, executo
     from .common import progress
 
     kw = {"filters": tuple(filters)} if filters else {}
-    opts = RunOptions(**kw, sweep=str(sweep) if sweep else None, pdf=not no_pdf,
-                      command=" ".join(["omotion", *sys.argv[1:]]))
+    opts = RunOptions(
+        **kw,
+        sweep=str(sweep) if sweep else None,
+        pdf=not no_pdf,
+        command=" ".join(["omotion", *sys.argv[1:]]),
+    )
     quiet = bool((ctx.obj or {}).get("quiet"))
     total = len(discover_sessions(study_dir, exclude=[out_dir]))
     with progress(None, label="sessions", length=max(total, 1), quiet=quiet) as bar:
+
         def on_done(done: int, n: int, res) -> None:
             bar.update(1)
             if not res.ok:
                 log.error("%s failed: %s", res.input_name, res.error)
 
-        result = run_study(study_dir, out_dir, jobs=jobs, executor=executor, scheduler=scheduler, options=opts,
-                           progress=on_done)
+        result = run_study(
+            study_dir,
+            out_dir,
+            jobs=jobs,
+            executor=executor,
+            scheduler=scheduler,
+            options=opts,
+            progress=on_done,
+        )
     if as_json:
-        echo_json({"study_csv": str(result.study_csv), "study_html": str(result.study_html),
-                   "ok": result.n_ok, "failed": result.n_failed, "skipped": result.n_skipped,
-                   "elapsed_s": round(result.elapsed_s, 2),
-                   "sessions": [{"input": s.input_name, "status": s.status, "skipped": s.skipped,
-                                 "verdict": s.verdict, "error": s.error} for s in result.sessions]})
+        echo_json(
+            {
+                "study_csv": str(result.study_csv),
+                "study_html": str(result.study_html),
+                "ok": result.n_ok,
+                "failed": result.n_failed,
+                "skipped": result.n_skipped,
+                "elapsed_s": round(result.elapsed_s, 2),
+                "sessions": [
+                    {
+                        "input": s.input_name,
+                        "status": s.status,
+                        "skipped": s.skipped,
+                        "verdict": s.verdict,
+                        "error": s.error,
+                    }
+                    for s in result.sessions
+                ],
+            }
+        )
     else:
-        click.echo(f"{len(result.sessions)} sessions: {result.n_ok} ok ({result.n_skipped} up to date), "
-                   f"{result.n_failed} failed, in {result.elapsed_s:.1f} s")
+        click.echo(
+            f"{len(result.sessions)} sessions: {result.n_ok} ok ({result.n_skipped} up to date), "
+            f"{result.n_failed} failed, in {result.elapsed_s:.1f} s"
+        )
         for s in result.sessions:
             if not s.ok:
                 click.echo(f"  FAILED {s.input_name}: {s.error}")

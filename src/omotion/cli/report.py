@@ -14,18 +14,39 @@ log = logging.getLogger("omotion.report")
 
 @click.command("report")
 @click.argument("fused", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
-              help="The HTML report to write (self-contained: figures inline, no external requests).")
-@click.option("--pdf", "pdf_path", type=click.Path(dir_okay=False, path_type=Path),
-              help="Also write the same content as PDF.")
-@click.option("--pdf-engine", type=click.Choice(["auto", "chromium", "matplotlib"]), default="auto",
-              show_default=True, help="chromium prints the HTML page; matplotlib needs no browser.")
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="The HTML report to write (self-contained: figures inline, no external requests).",
+)
+@click.option(
+    "--pdf",
+    "pdf_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Also write the same content as PDF.",
+)
+@click.option(
+    "--pdf-engine",
+    type=click.Choice(["auto", "chromium", "matplotlib"]),
+    default="auto",
+    show_default=True,
+    help="chromium prints the HTML page; matplotlib needs no browser.",
+)
 @click.option("--main-filter", help="The filter shown with its ±2σ bands (default: omotion if present).")
 @overwrite_option
 @json_option
 @handle_errors
-def report(fused: Path, output: Path, pdf_path: Path | None, pdf_engine: str, main_filter: str | None,
-           overwrite: bool, as_json: bool) -> None:
+def report(
+    fused: Path,
+    output: Path,
+    pdf_path: Path | None,
+    pdf_engine: str,
+    main_filter: str | None,
+    overwrite: bool,
+    as_json: bool,
+) -> None:
     """Write the session report of FUSED (a fused.mcap from `omotion fuse` or `omotion run`).
 
     Header, calibration quality with its verdict, roll/pitch/yaw with ±2σ, the reference filter beside
@@ -39,16 +60,20 @@ def report(fused: Path, output: Path, pdf_path: Path | None, pdf_engine: str, ma
 
     for p in (output, pdf_path):
         if p is not None and p.exists() and not overwrite:
-            raise OutputExistsError("output exists", where=p.name, expected="a new file or --overwrite",
-                                    found="an existing file")
+            raise OutputExistsError(
+                "output exists", where=p.name, expected="a new file or --overwrite", found="an existing file"
+            )
     fs = read_fused(fused)
     oris = dict(fs.orientations)
     if main_filter:
         if main_filter not in oris:
-            raise click.BadParameter(f"{main_filter!r} is not in the file (has: {', '.join(oris)})",
-                                     param_hint="--main-filter")
+            raise click.BadParameter(
+                f"{main_filter!r} is not in the file (has: {', '.join(oris)})", param_hint="--main-filter"
+            )
         oris = {main_filter: oris[main_filter], **{k: v for k, v in oris.items() if k != main_filter}}
-    rep = build_report(fs.recording, oris, fs.calibration, provenance=dict(fs.provenance or {}))
+    rep = build_report(
+        fs.recording, oris, fs.calibration, provenance=dict(fs.provenance or {}), main_filter=main_filter
+    )
     html = render_html(rep)
     write_text_atomic(output, html, overwrite=overwrite)
     log.info("wrote %s", output)

@@ -16,22 +16,45 @@ log = logging.getLogger("omotion.run")
 
 @click.command("run")
 @click.argument("raw", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("-o", "--out-dir", required=True, type=click.Path(file_okay=False, path_type=Path),
-              help="Folder for session.mcap, calibration.json, fused.mcap, report.html, report.pdf.")
-@click.option("--filter", "filters", multiple=True,
-              help="Filter to run (repeatable; the first is the main one). Default: omotion, madgwick.")
-@click.option("--sweep", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="A magnetometer calibration sweep (raw export or session MCAP) of the same sensor.")
+@click.option(
+    "-o",
+    "--out-dir",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Folder for session.mcap, calibration.json, fused.mcap, report.html, report.pdf.",
+)
+@click.option(
+    "--filter",
+    "filters",
+    multiple=True,
+    help="Filter to run (repeatable; the first is the main one). Default: omotion, madgwick.",
+)
+@click.option(
+    "--sweep",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="A magnetometer calibration sweep (raw export or session MCAP) of the same sensor.",
+)
 @click.option("--method", default="auto", show_default=True, help="Calibration method.")
 @click.option("--profile", help="Device profile of the raw export.")
 @click.option("--no-pdf", is_flag=True, help="Skip report.pdf.")
-@click.option("--pdf-engine", type=click.Choice(["auto", "chromium", "matplotlib"]), default="auto",
-              show_default=True)
+@click.option(
+    "--pdf-engine", type=click.Choice(["auto", "chromium", "matplotlib"]), default="auto", show_default=True
+)
 @overwrite_option
 @json_option
 @handle_errors
-def run(raw: Path, out_dir: Path, filters: tuple[str, ...], sweep: Path | None, method: str,
-        profile: str | None, no_pdf: bool, pdf_engine: str, overwrite: bool, as_json: bool) -> None:
+def run(
+    raw: Path,
+    out_dir: Path,
+    filters: tuple[str, ...],
+    sweep: Path | None,
+    method: str,
+    profile: str | None,
+    no_pdf: bool,
+    pdf_engine: str,
+    overwrite: bool,
+    as_json: bool,
+) -> None:
     """Run ingest → calibrate → fuse → report on RAW with sensible defaults; print where the report is.
 
     A rerun with unchanged input and configs does nothing (the outputs are up to date). A <stem>.truth.npz
@@ -40,17 +63,31 @@ def run(raw: Path, out_dir: Path, filters: tuple[str, ...], sweep: Path | None, 
     from ..batch import RunOptions, run_session
 
     kw = {"filters": tuple(filters)} if filters else {}
-    opts = RunOptions(**kw, sweep=str(sweep) if sweep else None, method=method, profile=profile,
-                      pdf=not no_pdf, pdf_engine=pdf_engine, overwrite=overwrite,
-                      command=" ".join(["omotion", *map(shlex.quote, sys.argv[1:])]))
+    opts = RunOptions(
+        **kw,
+        sweep=str(sweep) if sweep else None,
+        method=method,
+        profile=profile,
+        pdf=not no_pdf,
+        pdf_engine=pdf_engine,
+        overwrite=overwrite,
+        command=" ".join(["omotion", *map(shlex.quote, sys.argv[1:])]),
+    )
     res = run_session(raw, out_dir, options=opts, raise_errors=True)
     if res.skipped:
         log.warning("outputs in %s are up to date (same input, configs and options): nothing to do", out_dir)
     for n in res.notes:
         log.warning("%s", n)
     if as_json:
-        echo_json({"report": str(res.report_html), "out_dir": res.out_dir, "skipped": res.skipped,
-                   "verdict": res.verdict, "pdf_engine": res.pdf_engine,
-                   "metrics": {m: v for m, v, _ in res.metrics}})
+        echo_json(
+            {
+                "report": str(res.report_html),
+                "out_dir": res.out_dir,
+                "skipped": res.skipped,
+                "verdict": res.verdict,
+                "pdf_engine": res.pdf_engine,
+                "metrics": {m: v for m, v, _ in res.metrics},
+            }
+        )
     else:
         click.echo(f"report: {res.report_html}")

@@ -116,31 +116,42 @@ def _predict_cov(P, R, dt, w2, prm, out, G, GD):
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
-def _scalar_update(P, x, idx, nu, r, ph, gain, k, innov, sinv):
-    """Update with a measurement of x[idx] (H = e_idx), innovation nu, variance r; ph 6-scratch.
+def _multi_update(P, x, i0, m, z0, z1, z2, r, PH, gain, k, innov, sinv):
+    """``m`` (≤ 3) sequential scalar updates of x[i0], x[i0+1], ... with measurements z0, z1, z2
+    (variance r each), in one sweep over P.
 
-    ``P ← P - P[:, idx] P[idx, :] / s`` computed on the upper triangle and mirrored, so P stays
-    exactly symmetric. The gain, innovation and 1/s are stored in ``gain[k, idx]``,
-    ``innov[k, idx]``, ``sinv[k, idx]`` for the backward pass.
+    Exactly the sequential updates: the j-th uses the covariance column after the previous ones,
+    ``P⁽ʲ⁾[:, i] = P[:, i] - Σ_{l<j} PH_l PH_l[i] / s_l``, and P ← P - Σ_j PH_j PH_jᵀ / s_j.
+    The gain, innovation and 1/s of slot ``i`` are stored in ``gain[k, i]``, ``innov[k, i]``,
+    ``sinv[k, i]`` for the backward pass (stores last: before the P sweep they would stop LLVM
+    from keeping P in registers, which costs 4x).
     """
-    s = P[idx, idx] + r
-    if not s > 0.0:
-        return
-    inv = 1.0 / s
-    for j in range(6):
-        ph[j] = P[idx, j]
+    for j in range(m):
+        idx = i0 + j
+        for i in range(6):
+            PH[j, i] = P[i, idx]
+        for l in range(j):
+            f = PH[l, idx] * sinv[k, i0 + l]
+            for i in range(6):
+                PH[j, i] -= PH[l, i] * f
+        s = PH[j, idx] + r
+        inv = 1.0 / s
+        z = z0 if j == 0 else (z1 if j == 1 else z2)
+        nu = z - x[idx]
+        for i in range(6):
+            x[i] += PH[j, i] * inv * nu
+        innov[k, idx] = nu
+        sinv[k, idx] = inv
     for i in range(6):
-        x[i] += ph[i] * inv * nu
-    # ph[i]·ph[j] is commutative in IEEE arithmetic, so P stays exactly symmetric
-    for i in range(6):
-        for j in range(6):
-            P[i, j] -= (ph[i] * ph[j]) * inv
-    # the stores to the output arrays come last: before the P loop they stop LLVM from keeping
-    # P in registers (possible aliasing), which costs 4x
-    for j in range(6):
-        gain[k, idx, j] = ph[j] * inv
-    innov[k, idx] = nu
-    sinv[k, idx] = inv
+        for jj in range(6):
+            acc = 0.0
+            for j in range(m):
+                acc += (PH[j, i] * PH[j, jj]) * sinv[k, i0 + j]
+            P[i, jj] -= acc
+    for j in range(m):
+        inv = sinv[k, i0 + j]
+        for i in range(6):
+            gain[k, i0 + j, i] = PH[j, i] * inv
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
@@ -192,7 +203,8 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
             P[i, j] = P_init[i, j]
     R = np.empty((3, 3))
     x = np.zeros(6)
-    ph = np.empty(6)
+    ph = np.empty(6)  # heading update scratch
+    PH = np.empty((3, 6))
     G = np.empty((3, 3))
     GD = np.empty((3, 3))
     for k in range(n):
@@ -227,8 +239,7 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
             nu1 = -gx
             diag_out[k, 0] = nu0
             diag_out[k, 1] = nu1
-            _scalar_update(P, x, 0, nu0 - x[0], ra, ph, gain, k, innov, sinv)
-            _scalar_update(P, x, 1, nu1 - x[1], ra, ph, gain, k, innov, sinv)
+            _multi_update(P, x, 0, 2, nu0, nu1, 0.0, ra, PH, gain, k, innov, sinv)
         else:
             fl |= 1
             diag_out[k, 0] = math.nan
@@ -273,9 +284,8 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
                     _heading_update(P, x, 0.0, 0.0, nu, rm, ph, gain, k, innov, sinv)
                 fl |= 4
         if rest[k]:
-            zr = prm[P_ZR_VAR]
-            for i in range(3):
-                _scalar_update(P, x, 3 + i, gyr[k, i] - b[i] - x[3 + i], zr, ph, gain, k, innov, sinv)
+            _multi_update(P, x, 3, 3, gyr[k, 0] - b[0], gyr[k, 1] - b[1], gyr[k, 2] - b[2], prm[P_ZR_VAR], PH,
+                          gain, k, innov, sinv)
         # inject the error state into the nominal state
         e0, e1, e2, e3 = _quat_exp(x[0], x[1], x[2])
         qw, qx, qy, qz = _quat_mul(e0, e1, e2, e3, qw, qx, qy, qz)
@@ -297,7 +307,10 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
 
 @njit(cache=True, fastmath=_FM, inline="always")
 def _adjoint_heading(lam, Lam, gain, k, y, si, h0, h1, v):
-    """Adjoint step through the heading update: λ ← (I - K hᵀ)ᵀ λ - h y/s, Λ ← (I - K hᵀ)ᵀ Λ (I - K hᵀ) + h hᵀ/s."""
+    """Adjoint step through the heading update (slot 2, h = (h0, h1, 1)).
+
+    ``λ ← (I - K hᵀ)ᵀ λ - h y/s``, ``Λ ← (I - K hᵀ)ᵀ Λ (I - K hᵀ) + h hᵀ/s``.
+    """
     kl = 0.0
     for m in range(6):
         kl += gain[k, 2, m] * lam[m]
@@ -453,3 +466,69 @@ def backward_kernel(gyr, dt, q_f, b_f, P_f, gain, innov, sinv, hvec, q_s, b_s, c
             for j in range(3):
                 Lam[i, 3 + j] = PL[i, 3 + j] - PL[i, j]
                 Lam[3 + j, i] = Lam[i, 3 + j]
+
+
+@njit(cache=True, fastmath=_FM)
+def finish_kernel(q_h, cov_h, q_t, cov_t, compose, q_out, cov_out, eul_out, sig_out):
+    """Compose heading and tilt, then Euler angles and their 1σ (the numpy version is
+    :func:`omotion.fusion.smoother.compose_heading_tilt` / ``euler_sigma_deg``, tested equal).
+
+    ``q_h``, ``q_t`` (N, 4); ``cov_h``, ``cov_t`` (N, 9) rad². With ``compose`` False only
+    ``q_t``/``cov_t`` are used. Writes ``q_out`` (N, 4) (w ≥ 0), ``cov_out`` (N, 9), ``eul_out``
+    (N, 3) rad, ``sig_out`` (N, 3) rad.
+    """
+    n = q_t.shape[0]
+    sd = np.empty(3)
+    sh = np.empty(3)
+    for k in range(n):
+        tw, tx, ty, tz = q_t[k, 0], q_t[k, 1], q_t[k, 2], q_t[k, 3]
+        if compose:
+            # d = q_h ⊗ q_t⁻¹, its rotation about up φ = 2 atan2(d_z, d_w)
+            dw, dx, dy, dz = _quat_mul(q_h[k, 0], q_h[k, 1], q_h[k, 2], q_h[k, 3], tw, -tx, -ty, -tz)
+            half = math.atan2(dz, dw)
+            cw, cz = math.cos(half), math.sin(half)
+            w, x, y, z = _quat_mul(cw, 0.0, 0.0, cz, tw, tx, ty, tz)
+            for i in range(3):
+                sh[i] = math.sqrt(max(cov_h[k, 4 * i], 1e-300))
+                sd[i] = math.sqrt(max(cov_t[k, 4 * i], 1e-300))
+            sd[2] = sh[2]
+            for i in range(3):
+                for j in range(3):
+                    cov_out[k, 3 * i + j] = cov_h[k, 3 * i + j] / (sh[i] * sh[j]) * sd[i] * sd[j]
+        else:
+            w, x, y, z = tw, tx, ty, tz
+            for i in range(9):
+                cov_out[k, i] = cov_t[k, i]
+        nq = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        if w < 0.0:
+            nq = -nq
+        w, x, y, z = w * nq, x * nq, y * nq, z * nq
+        q_out[k, 0] = w
+        q_out[k, 1] = x
+        q_out[k, 2] = y
+        q_out[k, 3] = z
+        roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        sp = 2.0 * (w * y - z * x)
+        sp = min(1.0, max(-1.0, sp))
+        pitch = math.asin(sp)
+        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        eul_out[k, 0] = roll
+        eul_out[k, 1] = pitch
+        eul_out[k, 2] = yaw
+        c00, c01, c02 = cov_out[k, 0], cov_out[k, 1], cov_out[k, 2]
+        c11, c12, c22 = cov_out[k, 4], cov_out[k, 5], cov_out[k, 8]
+        cps, sps = math.cos(yaw), math.sin(yaw)
+        ct = math.cos(pitch)
+        horiz = cps * cps * c00 + 2.0 * cps * sps * c01 + sps * sps * c11
+        v1 = sps * sps * c00 - 2.0 * sps * cps * c01 + cps * cps * c11
+        if abs(ct) > 1e-12:
+            inv = 1.0 / ct
+            tt = math.sin(pitch) * inv
+            v0 = horiz * inv * inv
+            v2 = tt * tt * horiz + 2.0 * tt * (cps * c02 + sps * c12) + c22
+        else:
+            v0 = math.inf
+            v2 = math.inf
+        sig_out[k, 0] = math.sqrt(max(v0, 0.0))
+        sig_out[k, 1] = math.sqrt(max(v1, 0.0))
+        sig_out[k, 2] = math.sqrt(max(v2, 0.0))

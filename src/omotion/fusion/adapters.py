@@ -9,8 +9,10 @@
   no batch API: one Python call per sample (slow; benchmark only).
 
 Both libraries assume one fixed sample period: ``1 / FusionInputs.sample_rate_hz`` (the median);
-a time gap is not represented. Magnetometer rows that are NaN are given as zeros to VQF (its "no
-sample" value) and as ``update_no_magnetometer`` to Fusion. The libraries are imported lazily; when
+a time gap is not represented. Magnetometer rows that are NaN are given as zeros to online VQF
+(its "no sample" value); offline VQF (which filters the field over time) and Fusion (whose
+``update_no_magnetometer`` resets the heading while it initialises) get the last sample held.
+Without any magnetometer Fusion gets ``update_no_magnetometer``. The libraries are imported lazily; when
 missing, a FusionError says ``pip install omotion[compare]``.
 """
 
@@ -25,7 +27,7 @@ import numpy as np
 from ..conventions import STANDARD_GRAVITY
 from ..errors import FusionError
 from ..records import Orientation
-from ._common import orientation_from_quat
+from ._common import hold_last, orientation_from_quat
 from .base import FilterSpec, FusionInputs, register
 
 
@@ -119,7 +121,11 @@ def run_vqf(inputs: FusionInputs, params: VqfParams) -> Orientation:
 def run_vqf_offline(inputs: FusionInputs, params: VqfParams) -> Orientation:
     vqf = _require("vqf", "vqf-offline")
     heading = _heading(inputs)
-    gyr, acc, mag = _vqf_arrays(inputs, heading)
+    gyr, acc, _ = _vqf_arrays(inputs, False)
+    mag = None
+    if heading:
+        # offline VQF filters the field over time: zero rows would be averaged in, so hold the last sample
+        mag = np.ascontiguousarray(hold_last(inputs.mag)[0])
     out = vqf.offlineVQF(gyr, acc, mag, 1.0 / inputs.sample_rate_hz, params.vqf_kwargs())
     return _vqf_orientation("vqf-offline", inputs, out, heading, params)
 
@@ -170,13 +176,11 @@ def run_imufusion(inputs: FusionInputs, params: ImufusionParams) -> Orientation:
     n = len(gyr)
     q = np.empty((n, 4))
     if heading:
-        mag = inputs.mag
-        ok = np.isfinite(mag).all(axis=1)
+        # hold the last field sample: Fusion's update_no_magnetometer zeroes the heading while it is
+        # initialising, so interleaving it with magnetometer updates would keep resetting the heading
+        mag = hold_last(inputs.mag)[0]
         for k in range(n):
-            if ok[k]:
-                ahrs.update(gyr[k], acc[k], mag[k])
-            else:
-                ahrs.update_no_magnetometer(gyr[k], acc[k])
+            ahrs.update(gyr[k], acc[k], mag[k])
             q[k] = ahrs.get_quaternion()
     else:
         for k in range(n):

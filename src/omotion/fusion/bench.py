@@ -187,14 +187,17 @@ def table1(
         seed=seed,
         sample_rate_hz=sample_rate_hz,
         sensor=sensor.name,
-        mag_offset_error_ut=tuple(np.round(cal.mag.offset_ut - rec.truth.params["mag_offset_ut"], 4)),
+        mag_offset_error_ut=tuple(
+            float(v) for v in np.round(cal.mag.offset_ut - np.asarray(rec.truth.params["mag_offset_ut"]), 4)
+        ),
         mag_fitting_error_max=float(
             np.abs(
                 cal.mag.fitting @ np.linalg.inv(np.asarray(rec.truth.params["mag_fitting"])) - np.eye(3)
             ).max()
         ),
         gyro_bias_error_rad_s=tuple(
-            np.round(cal.gyro_bias_rad_s - np.asarray(rec.truth.params["gyr_bias_rad_s"]), 6)
+            float(v)
+            for v in np.round(cal.gyro_bias_rad_s - np.asarray(rec.truth.params["gyr_bias_rad_s"]), 6)
         ),
     )
     return setup, rows

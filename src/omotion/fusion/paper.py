@@ -8,7 +8,9 @@ Pipeline (paper sections II.A, III.A, III.B; Fig. 3)
    ``*_noise_*²``). Its filtered signal, innovation ``z − ŝ⁻`` ("estimation error") and error
    variance (the same for the three axes) are returned as diagnostics, as in Fig. 4.
 2. **Tilt compensation** (eq. 5, :mod:`omotion.fusion.ecompass`) of the filtered accelerometer and
-   the calibrated magnetometer gives measured roll, pitch and yaw.
+   the calibrated magnetometer gives measured roll, pitch and yaw (the yaw evaluated with the
+   measured roll and pitch put in the representation of the prediction, see below). De-rotating with
+   the *predicted* tilt instead was tried: no better on BROAD, worse at pitch 89° (Table I).
 3. **Kalman stage** (III.B), one filter per Euler angle with the paper's matrices::
 
        A = [1 −dt 0; 0 1 0; 0 0 1],     C = [1 0 0; 0 1 1]
@@ -33,21 +35,25 @@ bias is the gyro reading minus that rate: at rest it converges to the gyro's rea
 tests show against a simulated bias). The gyro is used once, as a measurement, not also as a
 control input, so its noise is not counted twice.
 
-The body rates map to Euler rates with the kinematic matrix of z-y'-x''::
+The gyroscope's Euler-angle rate measurement is the exact mean rate over the step: the previous
+estimate ``(φ̂, θ̂, ψ̂)`` as a quaternion, rotated by the body rate over ``dt``, back to Euler angles
+(:func:`euler_increment_rates`). Its limit for small steps is the kinematic matrix of z-y'-x''::
 
     roll' = ωx + sinφ tanθ ωy + cosφ tanθ ωz,   pitch' = cosφ ωy − sinφ ωz,
     yaw'  = (sinφ ωy + cosφ ωz) / cosθ
 
-evaluated at the predicted roll and pitch (the linearisation point, as an EKF would).
+but the increment is exact for a body rate constant over the step (the first-order mapping
+has an error of order (ω·dt)² per step, which matters at fast rotations).
 
 Heading wrap-around and the representation of Euler angles
 ----------------------------------------------------------
 The states are continuous angles (not wrapped). Each measured angle is unwrapped against its
 prediction (``z = α̂⁻ + wrap(z − α̂⁻)``), so yaw crosses ±180° without a jump, and the output is
 wrapped again (through the quaternion). Because ``(φ, θ, ψ)`` and ``(φ+π, π−θ, ψ+π)`` are the same
-orientation, the measured triple is first put in the representation closer (in roll and pitch) to
-the prediction: a rotation through pitch 90° then continues to pitch 180° instead of flipping roll
-and yaw by 180°, and the per-angle filters stay continuous through 180° turns about any axis.
+orientation, the measured triple is first put in the representation of the prediction (the second
+form when the predicted pitch is beyond ±90°, which only the gyroscope decides): a rotation through
+pitch 90° then continues to pitch 180° instead of flipping roll and yaw by 180°, and the per-angle
+filters stay continuous through 180° turns about any axis.
 
 The Euler singularity near |pitch| = 90°
 ---------------------------------------
@@ -55,16 +61,21 @@ At pitch ±90° roll and yaw rotate about the same axis: the tilt formulas divid
 ``B_h``-terms that vanish, and the yaw rate divides by ``cosθ``; their noise grows as ``1/cosθ``.
 Above ``noise_scaling_pitch_deg`` the roll and yaw filters therefore inflate the variances of
 their angle and rate measurements by ``(cos θ₀ / cos θ̂)²`` (the noise amplification; θ̂ the predicted
-pitch), so they lean on their own prediction more and more; within ``singular_pitch_deg`` of 90°
-they skip both measurements and coast on their rate state (flag ``singular_zone``): heading is
+pitch), so they lean on their own prediction more and more; above ``singular_pitch_deg`` they
+skip both measurements and coast on their rate state (flag ``singular_zone``): heading is
 *held* through the singularity rather than blown up (the paper's Fig. 6). The
 quaternion output stays well defined; Euler output there is flagged ``euler_singular``.
 
 Disturbances
 ------------
-Where ``| |a| − g |`` exceeds ``acc_rejection_mps2`` the tilt angles are not used (``acc_rejected``);
-where the field norm departs from the reference (calibration's field, else the recording's median
-norm) by more than ``mag_rejection_pct`` the yaw angle is not used (``mag_disturbed``).
+Optionally (``gate_sigma`` finite; off by default) an angle measurement whose innovation exceeds
+``gate_sigma`` predicted standard deviations is rejected as an outlier (flag ``innovation_rejected``): linear acceleration that leaves ``|a| ≈ g``
+but turns its direction passes the norm gate and would otherwise drag the tilt. After
+``gate_recovery_s`` of consecutive rejections the measurement is taken again (the filter, not the
+measurement, may be wrong). Where ``| |a| − g |`` exceeds ``acc_rejection_mps2`` the tilt angles
+are not used (``acc_rejected``); where the field norm departs from the reference (calibration's
+field, else the recording's median norm) by more than ``mag_rejection_pct`` the yaw angle is not
+used (``mag_disturbed``).
 Magnetometer rows that are NaN (slower magnetometer) simply give no yaw measurement.
 
 Uncertainty
@@ -127,6 +138,10 @@ class PaperParams:
     singular_pitch_deg : |pitch| above which roll and yaw coast (no measurements), degrees.
     acc_rejection_mps2 : | |a| − g | above which the tilt angles are not used, m/s² (inf: never).
     mag_rejection_pct : field-norm deviation above which yaw is not used, % of the reference (inf: never).
+    gate_sigma : angle measurements whose innovation exceeds this many predicted σ are rejected
+        (default inf: off — on BROAD and through pitch 90° the gate rejected good measurements after
+        the filter's own error had grown, and did more harm than good).
+    gate_recovery_s : after this long of consecutive rejections a measurement is accepted again, s.
     """
 
     acc_noise_mps2: float = 0.05
@@ -145,6 +160,8 @@ class PaperParams:
     singular_pitch_deg: float = 89.5
     acc_rejection_mps2: float = 2.0
     mag_rejection_pct: float = 20.0
+    gate_sigma: float = float("inf")
+    gate_recovery_s: float = 2.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -198,20 +215,63 @@ def _prefilter_kernel(z, dt, r, q2, x, p, init):  # pragma: no cover - compiled
 
 @nb.njit(cache=True)
 def choose_representation(roll_m, pitch_m, yaw_m, roll_p, pitch_p, yaw_p):
-    """Measured angles in the representation nearest the prediction, unwrapped against it.
+    """Measured angles in the representation of the prediction, unwrapped against it.
 
-    ``(φ, θ, ψ)`` and ``(φ+π, π−θ, ψ+π)`` are one orientation; the one closer in roll and pitch to
-    the predicted ``(φ̂, θ̂)`` is chosen, then each angle is unwrapped to within π of its prediction.
-    ``yaw_m`` may be NaN (no magnetometer sample).
+    ``(φ, θ, ψ)`` and ``(φ+π, π−θ, ψ+π)`` are one orientation. The measurement (pitch in
+    [−π/2, π/2]) is put in the second form when the predicted pitch is beyond ±90° (cos θ̂ < 0):
+    the choice follows the gyro-driven prediction, never a (possibly disturbed) roll measurement.
+    Each angle is then unwrapped to within π of its prediction. ``yaw_m`` may be NaN.
     """
-    da = abs(_wrap(roll_m - roll_p)) + abs(_wrap(pitch_m - pitch_p))
-    db = abs(_wrap(roll_m + np.pi - roll_p)) + abs(_wrap(np.pi - pitch_m - pitch_p))
-    if db < da:
+    if np.cos(pitch_p) < 0.0:
         roll_m = roll_m + np.pi
         pitch_m = np.pi - pitch_m
         yaw_m = yaw_m + np.pi
     return (roll_p + _wrap(roll_m - roll_p), pitch_p + _wrap(pitch_m - pitch_p),
             yaw_p + _wrap(yaw_m - yaw_p))
+
+
+@nb.njit(cache=True)
+def yaw_from_mag(mx, my, mz, roll, pitch):
+    """Tilt-compensated heading (eq. 5 in ENU) of one field sample de-rotated by (roll, pitch)."""
+    sr, cr = np.sin(roll), np.cos(roll)
+    sp, cp = np.sin(pitch), np.cos(pitch)
+    return np.arctan2(mx * cp + sp * (my * sr + mz * cr), my * cr - mz * sr)
+
+
+@nb.njit(cache=True)
+def euler_increment_rates(roll, pitch, yaw, wx, wy, wz, dt):
+    """Mean Euler-angle rates over one step of body rate ω from (roll, pitch, yaw): exact kinematics.
+
+    ``q' = q(roll, pitch, yaw) ⊗ exp(ω·dt/2)``; its Euler angles, put in the representation of the
+    start and unwrapped against it, minus the start, over ``dt``. (The kinematic matrix ``E·ω`` is
+    the limit of this for ``dt → 0``; at fast rotations the exact increment keeps the per-angle
+    integration from drifting.)
+    """
+    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
+    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
+    cy, sy = np.cos(0.5 * yaw), np.sin(0.5 * yaw)
+    qw = cy * cp * cr + sy * sp * sr
+    qx = cy * cp * sr - sy * sp * cr
+    qy = cy * sp * cr + sy * cp * sr
+    qz = sy * cp * cr - cy * sp * sr
+    ax, ay, az = wx * dt, wy * dt, wz * dt
+    ang = np.sqrt(ax * ax + ay * ay + az * az)
+    if ang > 1e-12:
+        k = np.sin(0.5 * ang) / ang
+        dw = np.cos(0.5 * ang)
+    else:
+        k = 0.5
+        dw = 1.0
+    dx, dy, dz = ax * k, ay * k, az * k
+    w = qw * dw - qx * dx - qy * dy - qz * dz
+    x = qw * dx + qx * dw + qy * dz - qz * dy
+    y = qw * dy - qx * dz + qy * dw + qz * dx
+    z = qw * dz + qx * dy - qy * dx + qz * dw
+    r1 = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    p1 = np.arcsin(min(1.0, max(-1.0, 2.0 * (w * y - z * x))))
+    y1 = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    r1, p1, y1 = choose_representation(r1, p1, y1, roll, pitch, yaw)
+    return ((r1 - roll) / dt, (p1 - pitch) / dt, (y1 - yaw) / dt)
 
 
 @nb.njit(cache=True)
@@ -342,6 +402,22 @@ def _kf_full_step(x, P, dt, Q, za, zr, ma, mr, ra, rr, K, W):  # pragma: no cove
 
 
 @nb.njit(cache=True)
+def innovation_gate(y, P, dt, qa, r, gate, meta_a, recovery):
+    """True to use an angle measurement with innovation ``y``; False rejects it as an outlier.
+
+    Rejected when ``|y| > gate·sqrt(P⁻₁₁ + r)`` (P⁻ the predicted covariance, from the posterior
+    ``P`` in closed form), unless measurements have been rejected for ``recovery`` seconds in a row
+    (``meta_a[4]`` counts it): then the filter, which may have diverged, takes the measurement again.
+    """
+    p00 = P[0, 0] - 2.0 * dt * P[0, 1] + dt * dt * P[1, 1] + qa * dt * dt * dt / 3.0
+    if abs(y) > gate * np.sqrt(p00 + r) and meta_a[4] < recovery:
+        meta_a[4] += dt
+        return False
+    meta_a[4] = 0.0
+    return True
+
+
+@nb.njit(cache=True)
 def measurement_masks(pitch_p, acc_ok, yaw_ok, cos_lim):
     """(angle, rate) presence for roll, pitch, yaw given the predicted pitch and the data masks."""
     sing = abs(np.cos(pitch_p)) < cos_lim
@@ -358,8 +434,8 @@ def noise_scale(pitch_p, cos0):
 
 
 @nb.njit(cache=True)
-def _angle_kernel(roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr, dt, ra, rr, qa, qb, cos_lim,
-                  init_sig, X, P, Kc, Pc, meta, cos0):  # pragma: no cover - compiled
+def _angle_kernel(roll_m, pitch_m, yaw_m, mag, acc_ok, mag_ok, gyr, dt, ra, rr, qa, qb, cos_lim,
+                  init_sig, X, P, Kc, Pc, meta, cos0, gate, recovery):  # pragma: no cover - compiled
     """The three angle filters over all samples; X (3, 3), P (3, 3, 3), Kc (3, 3, 2), Pc (3, 3, 3),
     meta (3, 4) = [converged, last dt, last mask code, initialised] per angle, updated in place."""
     n = len(dt)
@@ -367,6 +443,7 @@ def _angle_kernel(roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr, dt, ra, rr, qa, q
     out_var = np.empty((n, 3))
     innov = np.full((n, 3), np.nan)
     sing_f = np.zeros(n, dtype=np.bool_)
+    rej_f = np.zeros(n, dtype=np.bool_)
     Q = np.empty((3, 3))
     Kt = np.empty((3, 2))
     Wk = np.empty((4, 3, 3))
@@ -389,6 +466,7 @@ def _angle_kernel(roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr, dt, ra, rr, qa, q
                 meta[a, 1] = -1.0
                 meta[a, 2] = -1.0
                 meta[a, 3] = 1.0
+                meta[a, 4] = 0.0
             if not np.isfinite(y0):
                 X[2, 0] = 0.0
                 P[2, 0, 0] = np.pi ** 2
@@ -400,9 +478,11 @@ def _angle_kernel(roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr, dt, ra, rr, qa, q
             pp = X[1, 0] - dtk * X[1, 1]
             yp = X[2, 0] - dtk * X[2, 1]
             yaw_ok = mag_ok[k] and np.isfinite(yaw_m[k])
-            zr_, zp_, zy_ = choose_representation(roll_m[k], pitch_m[k], yaw_m[k] if yaw_ok else 0.0,
-                                                  rp, pp, yp)
-            w = euler_rates(rp, pp, gyr[k, 0], gyr[k, 1], gyr[k, 2])
+            zr_, zp_, zy_ = choose_representation(roll_m[k], pitch_m[k], 0.0, rp, pp, yp)
+            if yaw_ok:
+                # eq. 5's heading with the measured tilt, in the predicted representation
+                zy_ = yp + _wrap(yaw_from_mag(mag[k, 0], mag[k, 1], mag[k, 2], zr_, zp_) - yp)
+            w = euler_increment_rates(X[0, 0], X[1, 0], X[2, 0], gyr[k, 0], gyr[k, 1], gyr[k, 2], dtk)
             mk = measurement_masks(pp, acc_ok[k], yaw_ok, cos_lim)
             sing_f[k] = mk[6]
             zs = (zr_, zp_, zy_)
@@ -411,12 +491,16 @@ def _angle_kernel(roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr, dt, ra, rr, qa, q
                 ma = mk[2 * a]
                 mr = mk[2 * a + 1]
                 s_a = sc if a != 1 else 1.0
-                # pattern code; a scaled R (near the singularity) never reuses a cached gain
-                code = float(int(ma) + 2 * int(mr)) if s_a == 1.0 else -2.0
                 za = zs[a]
                 zr = -w[a]
                 if ma:
-                    innov[k, a] = za - (X[a, 0] - dtk * X[a, 1])
+                    y_a = za - (X[a, 0] - dtk * X[a, 1])
+                    innov[k, a] = y_a
+                    ma = innovation_gate(y_a, P[a], dtk, qa, ra[a] * s_a, gate, meta[a], recovery)
+                    if not ma:
+                        rej_f[k] = True
+                # pattern code; a scaled R (near the singularity) never reuses a cached gain
+                code = float(int(ma) + 2 * int(mr)) if s_a == 1.0 else -2.0
                 if meta[a, 0] == 1.0 and meta[a, 1] == dtk and meta[a, 2] == code:
                     # steady state for this dt and pattern: reuse the gain, P stays
                     x0 = X[a, 0] - dtk * X[a, 1]
@@ -456,7 +540,7 @@ def _angle_kernel(roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr, dt, ra, rr, qa, q
             for i in range(3):
                 out_x[k, a, i] = X[a, i]
             out_var[k, a] = P[a, 0, 0]
-    return out_x, out_var, innov, sing_f
+    return out_x, out_var, innov, sing_f, rej_f
 
 
 # ------------------------------------------------------------------------------------------------
@@ -502,6 +586,12 @@ def _measured(inputs: FusionInputs, acc_f: np.ndarray, params: PaperParams, mag_
     return roll_m, pitch_m, yaw_m, acc_ok, mag_ok, disturbed
 
 
+def _mag_array(inputs: FusionInputs, heading: bool) -> np.ndarray:
+    if heading and inputs.mag is not None:
+        return np.ascontiguousarray(inputs.mag, dtype=float)
+    return np.full((len(inputs.time_ns), 3), np.nan)
+
+
 def _noise(params: PaperParams, heading: bool):
     ra = np.deg2rad([params.tilt_noise_deg, params.tilt_noise_deg, params.yaw_noise_deg]) ** 2
     rr = np.full(3, params.rate_noise_rad_s**2)
@@ -513,7 +603,7 @@ def _noise(params: PaperParams, heading: bool):
 def _new_state(heading: bool, mag_ref: float | None) -> dict:
     return {"acc_x": np.zeros(3), "acc_p": np.zeros(1), "gyr_x": np.zeros(3), "gyr_p": np.zeros(1),
             "X": np.zeros((3, 3)), "P": np.zeros((3, 3, 3)), "Kc": np.zeros((3, 3, 2)),
-            "Pc": np.zeros((3, 3, 3)), "meta": np.zeros((3, 4)), "last_time_ns": None,
+            "Pc": np.zeros((3, 3, 3)), "meta": np.zeros((3, 5)), "last_time_ns": None,
             "heading": heading, "mag_ref": mag_ref}
 
 
@@ -582,7 +672,7 @@ def _output_kernel(out_x, var):  # pragma: no cover - compiled
 
 
 def _assemble(inputs, params, heading, out_x, out_var, innov, sing, acc_f, acc_in, acc_pv, gyr_f,
-              gyr_in, gyr_pv, acc_ok, disturbed) -> Orientation:
+              gyr_in, gyr_pv, acc_ok, disturbed, rej) -> Orientation:
     var = out_var.copy()
     if not heading:
         var[:, 2] = np.nan
@@ -594,7 +684,8 @@ def _assemble(inputs, params, heading, out_x, out_var, innov, sing, acc_f, acc_i
         "gyr_filtered_rad_s": gyr_f, "gyr_innovation_rad_s": gyr_in, "gyr_error_var_rad2_s2": gyr_pv,
         "angle_innovation_rad": innov, "euler_rate_rad_s": -out_x[:, :, 1], "euler_bias_rad_s": b_euler,
     }
-    flags = {"acc_rejected": ~acc_ok, "mag_disturbed": disturbed, "singular_zone": sing}
+    flags = {"acc_rejected": ~acc_ok, "mag_disturbed": disturbed, "singular_zone": sing,
+             "innovation_rejected": rej}
     return orientation_from_quat(NAME, inputs, q, heading_available=heading, sigma_deg=sigma_deg,
                                  cov_rad2=cov, gyro_bias_rad_s=bias, flags=flags,
                                  diagnostics=diagnostics, params=params, euler_rad=eul)
@@ -617,14 +708,16 @@ def run_paper_online(inputs: FusionInputs, params: PaperParams,
     roll_m, pitch_m, yaw_m, acc_ok, mag_ok, disturbed = _measured(inputs, acc_f, params, mag_ref, heading)
     ra, rr, init_sig = _noise(params, heading)
     cos_lim = float(np.cos(np.deg2rad(params.singular_pitch_deg)))
-    out_x, out_var, innov, sing = _angle_kernel(
-        roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr_f, dt, ra, rr, params.rate_walk_rad_s_sqrt_s**2,
+    mag_arr = _mag_array(inputs, heading)
+    out_x, out_var, innov, sing, rej = _angle_kernel(
+        roll_m, pitch_m, yaw_m, mag_arr, acc_ok, mag_ok, gyr_f, dt, ra, rr, params.rate_walk_rad_s_sqrt_s**2,
         params.bias_walk_rad_s_sqrt_s**2, cos_lim, init_sig, st["X"], st["P"], st["Kc"], st["Pc"],
-        st["meta"], float(np.cos(np.deg2rad(params.noise_scaling_pitch_deg))))
+        st["meta"], float(np.cos(np.deg2rad(params.noise_scaling_pitch_deg))), params.gate_sigma,
+        params.gate_recovery_s)
     if len(inputs.time_ns):
         st["last_time_ns"] = int(inputs.time_ns[-1])
     o = _assemble(inputs, params, heading, out_x, out_var, innov, sing, acc_f, acc_in, acc_pv, gyr_f,
-                  gyr_in, gyr_pv, acc_ok, disturbed)
+                  gyr_in, gyr_pv, acc_ok, disturbed, rej)
     return o, st
 
 
@@ -693,6 +786,8 @@ def run_reference(inputs: FusionInputs, params: PaperParams) -> Orientation:
     out_var = np.empty((n, 3))
     innov = np.full((n, 3), np.nan)
     sing = np.zeros(n, dtype=bool)
+    rej = np.zeros(n, dtype=bool)
+    meta = np.zeros((3, 5))
     sing[0] = abs(np.cos(pitch_m[0])) < cos_lim
     Q = np.empty((3, 3))
     for a, kf in enumerate(kfs):
@@ -700,6 +795,7 @@ def run_reference(inputs: FusionInputs, params: PaperParams) -> Orientation:
         out_var[0, a] = kf.P[0, 0]
     for k in range(1, n):
         F = np.array([[1.0, -dt[k], 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+        post_P = [kf.P.copy() for kf in kfs]
         pp_ = kfs[1].x[0, 0] - dt[k] * kfs[1].x[1, 0]  # predicted pitch (sets the noise scale)
         sc_ = noise_scale(pp_, cos0)
         for a, kf in enumerate(kfs):
@@ -707,8 +803,11 @@ def run_reference(inputs: FusionInputs, params: PaperParams) -> Orientation:
             kf.predict(F=F, Q=Q)
         rp, pp, yp = (kf.x[0, 0] for kf in kfs)
         yaw_ok = bool(mag_ok[k] and np.isfinite(yaw_m[k]))
-        zs = choose_representation(roll_m[k], pitch_m[k], yaw_m[k] if yaw_ok else 0.0, rp, pp, yp)
-        w = euler_rates(rp, pp, *gyr_f[k])
+        zs = list(choose_representation(roll_m[k], pitch_m[k], 0.0, rp, pp, yp))
+        if yaw_ok:
+            zs[2] = yp + _wrap(yaw_from_mag(*inputs.mag[k], zs[0], zs[1]) - yp)
+        prev = out_x[k - 1, :, 0]
+        w = euler_increment_rates(prev[0], prev[1], prev[2], *gyr_f[k], dt[k])
         mk = measurement_masks(pp, bool(acc_ok[k]), yaw_ok, cos_lim)
         sing[k] = mk[6]
         sc = noise_scale(pp, cos0)
@@ -717,10 +816,14 @@ def run_reference(inputs: FusionInputs, params: PaperParams) -> Orientation:
             s_a = sc if a != 1 else 1.0
             rows, zz, rd = [], [], []
             if ma:
+                innov[k, a] = zs[a] - kf.x[0, 0]
+                ma = innovation_gate(innov[k, a], post_P[a], dt[k], qa, ra[a] * s_a, params.gate_sigma,
+                                     meta[a], params.gate_recovery_s)
+                rej[k] |= not ma
+            if ma:
                 rows.append([1.0, 0.0, 0.0])
                 zz.append(zs[a])
                 rd.append(ra[a] * s_a)
-                innov[k, a] = zs[a] - kf.x[0, 0]
             if mr:
                 rows.append([0.0, 1.0, 1.0])
                 zz.append(-w[a])
@@ -731,7 +834,7 @@ def run_reference(inputs: FusionInputs, params: PaperParams) -> Orientation:
             out_x[k, a] = kf.x[:, 0]
             out_var[k, a] = kf.P[0, 0]
     return _assemble(inputs, params, heading, out_x, out_var, innov, sing, acc_f, acc_in, acc_pv, gyr_f,
-                     gyr_in, gyr_pv, acc_ok, disturbed)
+                     gyr_in, gyr_pv, acc_ok, disturbed, rej)
 
 
 SPEC = register(FilterSpec(name=NAME, run=run_paper, params_type=PaperParams,

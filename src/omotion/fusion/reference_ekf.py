@@ -30,7 +30,8 @@ def _F_Q(q_pred: np.ndarray, w: np.ndarray, dt: float, prm: np.ndarray) -> tuple
     return F, Q
 
 
-def _scalar(P: np.ndarray, x: np.ndarray, idx: int | np.ndarray, z: float, r: float) -> tuple[np.ndarray, np.ndarray]:
+def _scalar(P: np.ndarray, x: np.ndarray, idx: int | np.ndarray, z: float,
+            r: float) -> tuple[np.ndarray, np.ndarray]:
     """Kalman update with one measurement ``z = H x + v``; ``idx`` a state index or the row H (6,)."""
     H = np.zeros((1, 6))
     if isinstance(idx, np.ndarray):

@@ -1,7 +1,8 @@
 """Offline optimal orientation: an error-state quaternion Kalman filter and its RTS smoother.
 
 ``smoother`` runs the filter forward over the whole recording and then a Rauch–Tung–Striebel pass
-backward, so every estimate uses the past and the future; ``ekf`` is the forward pass alone.
+backward, so every estimate uses the past and the future; ``ekf`` is the forward pass alone (the
+same two passes, composed the same way, without the backward smoothing).
 
 Model (all choices documented here, parameters in :class:`SmootherParams`)
 ---------------------------------------------------------------------------
@@ -15,30 +16,47 @@ Model (all choices documented here, parameters in :class:`SmootherParams`)
   in fast rotation), bias random walk ``n_b² dt``.
 * Accelerometer: the earth-frame direction of the specific force, ``R a/|a| ≈ e_z + e_z × δθ``,
   observes ``δθ_x, δθ_y`` only (two scalar updates). Its noise is the sensor noise at rest and, in
-  motion, sensor noise plus the linear acceleration (σ² = ``acc_motion_ms2``² + (``acc_lever_arm_m``·|ω|²)²,
-  the second term the centripetal acceleration of a sensor off the rotation axis) treated as coloured noise
-  of correlation time ``acc_motion_corr_s``: a white-noise filter fed correlated errors at every
-  sample would count them as independent, so the per-sample variance is multiplied by ``2τ/dt``
-  (the number of samples per correlation time, the equivalent-information rule). The variance
-  grows with ``(|a| - g)²`` and the update is skipped (``acc_rejected``) beyond ``acc_reject_ms2``
-  (tapping, impacts). ``g`` is the median ``|a|`` at rest in the recording itself.
-* Magnetometer: heading only. The field is rotated to the earth frame with the current estimate,
-  and the angle of its horizontal part against north, ``atan2(m_E, m_N)``, observes ``δθ_z``
-  alone, so the magnetometer cannot tilt the inclination. Noise: ``mag_noise_ut`` over the
-  horizontal field strength (rad), coloured with ``mag_corr_s`` as for the acc. A sample is
-  *disturbed* (``mag_disturbed``, update skipped) when its norm or dip differs from the session's
-  reference by more than ``mag_norm_tol_ut`` / ``mag_dip_tol_deg``; inside the tolerance its
-  variance is inflated smoothly. The reference is ``FusionInputs.mag_field_ut / mag_dip_deg``
-  when a calibration gives them, otherwise the median norm and median dip (from acc and mag,
-  which needs no orientation) over the detected rest samples (all samples if there are none).
+  motion, sensor noise plus the linear acceleration, σ² = ``acc_motion_ms2``² +
+  (``acc_lever_arm_m``·|ω|²)² + local mean of ``(|a| - g)²`` over ``acc_level_window_s`` (the
+  centripetal acceleration of a sensor off the rotation axis, and the measured local level of
+  translation), treated as coloured noise of correlation time ``acc_motion_corr_s``: a
+  white-noise filter fed correlated errors at every sample would count them as independent, so
+  the per-sample variance is multiplied by ``2τ/dt`` (the number of samples per correlation time,
+  the equivalent-information rule). The variance also grows with ``(|a| - g)²`` of the sample and
+  the update is skipped (``acc_rejected``) beyond ``acc_reject_ms2`` (tapping, impacts). ``g`` is
+  the median ``|a|`` at rest in the recording itself.
+* Magnetometer: the angle of the horizontal part of the field, rotated to the earth frame with
+  the current estimate, against north: ``ν = atan2(m_E, m_N)``. Its exact Jacobian is
+  ``∂ν/∂δθ = (-m_U m_E/h², -m_U m_N/h², 1)``: a tilt error leaks the vertical field into the
+  horizontal one (×tan(dip), 2.6 at BROAD's 69°). Two passes use it differently:
+  *heading-only* observes ``δθ_z`` alone and adds the tilt part as measurement variance
+  ``hₜᵀ P_tt hₜ`` (a disturbed or badly calibrated field cannot tilt the inclination); *coupled*
+  uses the full Jacobian (consistent heading, but magnetometer errors then reach the tilt).
+  Noise: ``mag_noise_ut`` over the horizontal field strength (rad), coloured with ``mag_corr_s``
+  as for the acc. A sample is *disturbed* (``mag_disturbed``, update skipped) when its norm or dip
+  differs from the session's reference by more than ``mag_norm_tol_ut`` / ``mag_dip_tol_deg``;
+  inside the tolerance its variance is inflated smoothly. The reference is
+  ``FusionInputs.mag_field_ut / mag_dip_deg`` when a calibration gives them, otherwise the median
+  norm and median dip (from acc and mag, which needs no orientation) over the detected rest
+  samples (all samples if there are none).
+* Two passes, composed: the result takes the **inclination** of the heading-only pass and the
+  **heading** (rotation about up) of the coupled pass, ``q = Rz(φ) ⊗ q_tilt`` with φ the
+  rotation about up of ``q_coupled ⊗ q_tilt⁻¹`` (:func:`compose_heading_tilt`); the covariance
+  takes the tilt variances of the first, the heading variance and the correlations of the
+  second. On the 14 shared BROAD trials this beats either pass alone (heading of the coupled
+  pass, inclination of the heading-only pass). It costs a second pass (time ×2). Flags and
+  diagnostics of the magnetometer come from the coupled pass, ``acc_rejected`` from the other.
 * Rest: a centred window (``rest_window_s``) with low gyro and acc spread and low rotation rate.
   At rest the acc noise is the sensor noise alone and a zero-rate update ``ω_meas = b + n``
   tightens the bias.
-* Smoother: standard error-state RTS. The forward pass stores the filtered nominal state and
-  covariance; the backward pass recomputes the prediction ``(q_{k+1|k}, P_{k+1|k})``, forms
-  ``C = P_{k|k} Fᵀ P_{k+1|k}⁻¹`` (Cholesky), takes the smoothed error at ``k+1`` relative to the
-  prediction ``e = [log(q_{k+1|N} ⊗ q_{k+1|k}⁻¹), b_{k+1|N} - b_{k+1|k}]``, and sets
-  ``q_{k|N} = exp((C e)_θ) ⊗ q_{k|k}``, ``P_{k|N} = P_{k|k} + C (P_{k+1|N} - P_{k+1|k}) Cᵀ``.
+* Smoother: the error-state Rauch–Tung–Striebel smoother, computed in its modified
+  Bryson–Frazier (information) form, which needs no matrix inverse: the forward pass stores the
+  filtered state, covariance and every scalar update's gain, innovation and ``1/s``; the backward
+  pass runs the adjoint recursion ``λ, Λ`` through the updates and the transitions and gives
+  ``δ_k = -P_{k|k} λ_k`` (then ``q_{k|N} = exp(δ_θ) ⊗ q_{k|k}``, ``b_{k|N} = b_{k|k} + δ_b``) and
+  ``P_{k|N} = P_{k|k} - P_{k|k} Λ_k P_{k|k}``. For the linearised model this equals the classic RTS
+  (``C = P_{k|k} Fᵀ P_{k+1|k}⁻¹``); the numpy reference implements the classic form and the tests
+  compare the two (they differ by ~1e-5 rad, the second-order terms of composing corrections).
 * Outputs: ``cov_rad2`` the attitude block of the (smoothed) covariance, earth frame, rad²;
   ``sigma_deg`` roll/pitch/yaw 1σ from ``J cov Jᵀ`` with ``J`` the Jacobian of the z-y'-x''
   angles with respect to an earth-frame small rotation (exact to first order; it diverges at
@@ -137,7 +155,7 @@ class SmootherParams:
     """
 
     gyr_noise_density_rad_s_sqrt_hz: float = 1.0e-4
-    gyr_rate_noise_sqrt_s: float = 0.0
+    gyr_rate_noise_sqrt_s: float = 0.003
     gyr_bias_walk_rad_s_sqrt_s: float = 3.0e-5
     gyr_bias_init_rad_s: float = 0.02
     acc_noise_ms2: float = 0.05
@@ -146,9 +164,9 @@ class SmootherParams:
     acc_lever_arm_m: float = 0.1
     acc_level_window_s: float = 1.0
     acc_reject_ms2: float = 3.0
-    acc_dev_scale_ms2: float = 1.0
+    acc_dev_scale_ms2: float = 3.0
     mag_noise_ut: float = 1.0
-    mag_corr_s: float = 1.0
+    mag_corr_s: float = 2.0
     mag_norm_tol_ut: float = 4.0
     mag_dip_tol_deg: float = 5.0
     mag_min_horizontal_ut: float = 2.0
@@ -217,7 +235,18 @@ def _window_std(x: np.ndarray, w: int) -> tuple[np.ndarray, np.ndarray]:
     return mean, np.sqrt(var)
 
 
-def detect_rest(gyr: np.ndarray, acc: np.ndarray, sample_rate_hz: float, params: SmootherParams) -> np.ndarray:
+def _moving_mean(x: np.ndarray, w: int) -> np.ndarray:
+    """Centred moving mean of (N,) over ``w`` samples (edges use what exists)."""
+    n = len(x)
+    c1 = np.concatenate([[0.0], np.cumsum(x)])
+    idx = np.arange(n)
+    lo = np.clip(idx - w // 2, 0, n)
+    hi = np.clip(idx + w // 2 + 1, 0, n)
+    return (c1[hi] - c1[lo]) / (hi - lo)
+
+
+def detect_rest(gyr: np.ndarray, acc: np.ndarray, sample_rate_hz: float,
+                params: SmootherParams) -> np.ndarray:
     """(N,) bool: samples at rest (centred window of ``params.rest_window_s``)."""
     w = max(3, int(round(params.rest_window_s * sample_rate_hz)))
     gm, gs = _window_std(gyr - np.median(gyr, axis=0), w)
@@ -293,8 +322,8 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
         valid = np.isfinite(mn) & (mn > 0)
         use = valid & rest if (valid & rest).sum() >= 10 else valid
         dip = np.degrees(np.arcsin(np.clip(-(acc * mag).sum(axis=1) / (an * mn), -1.0, 1.0)))
-        mag_norm = float(inputs.mag_field_ut) if inputs.mag_field_ut is not None else float(np.median(mn[use]))
-        mag_dip = float(inputs.mag_dip_deg) if inputs.mag_dip_deg is not None else float(np.median(dip[use]))
+        mag_norm = float(np.median(mn[use])) if inputs.mag_field_ut is None else float(inputs.mag_field_ut)
+        mag_dip = float(np.median(dip[use])) if inputs.mag_dip_deg is None else float(inputs.mag_dip_deg)
 
     # acc direction variance per sample (rad²)
     p = params
@@ -303,8 +332,7 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     dev = an - g
     w2 = np.einsum("ij,ij->i", gyr, gyr)
     wl = max(1, int(round(p.acc_level_window_s * fs)))
-    dev2_local, _ = _window_std(np.repeat((dev * dev)[:, None], 3, axis=1), wl)
-    lin2 = p.acc_motion_ms2**2 + (p.acc_lever_arm_m * w2) ** 2 + dev2_local[:, 0]
+    lin2 = p.acc_motion_ms2**2 + (p.acc_lever_arm_m * w2) ** 2 + _moving_mean(dev * dev, wl)
     var_motion = (p.acc_noise_ms2**2 + lin2 * colour_a) * (1.0 + (dev / p.acc_dev_scale_ms2) ** 2)
     var_rest = np.full(n, p.acc_noise_ms2**2)
     acc_var = np.where(rest, var_rest, var_motion) / (g * g)
@@ -372,18 +400,20 @@ def _backward_arrays(pr: Prepared, fw: dict[str, np.ndarray]) -> dict[str, np.nd
     qs = np.empty((n, 4))
     bs = np.empty((n, 3))
     cs = np.empty((n, 9))
-    K.backward_kernel(pr.gyr, pr.dt, fw["q"], fw["b"], fw["P"], fw["gain"], fw["innov"], fw["sinv"], fw["hvec"],
-                      qs, bs, cs)
+    K.backward_kernel(pr.gyr, pr.dt, fw["q"], fw["b"], fw["P"], fw["gain"], fw["innov"], fw["sinv"],
+                      fw["hvec"], qs, bs, cs)
     return {"q": qs, "b": bs, "cov": cs}
 
 
-def euler_sigma_deg(quat: np.ndarray, cov_rad2: np.ndarray) -> np.ndarray:
+def euler_sigma_deg(quat: np.ndarray, cov_rad2: np.ndarray,
+                    euler_rad: np.ndarray | None = None) -> np.ndarray:
     """1σ of roll, pitch, yaw (degrees) from an earth-frame attitude covariance.
 
     Parameters
     ----------
     quat : (N, 4) wxyz sensor → ENU.
     cov_rad2 : (N, 3, 3) covariance of the earth-frame small rotation δθ (``q_true = exp(δθ) ⊗ q``), rad².
+    euler_rad : (N, 3) roll, pitch, yaw of ``quat`` when already known (saves recomputing them).
 
     Returns
     -------
@@ -391,32 +421,40 @@ def euler_sigma_deg(quat: np.ndarray, cov_rad2: np.ndarray) -> np.ndarray:
     ``J ω`` with ``J = [[cψ/cθ, sψ/cθ, 0], [-sψ, cψ, 0], [sθ cψ/cθ, sθ sψ/cθ, 1]]``; Σ = J cov Jᵀ.
     Infinite at |pitch| = 90° (gimbal lock).
     """
-    eul = quat_to_euler(quat)
+    eul = quat_to_euler(quat) if euler_rad is None else euler_rad
     th, ps = eul[:, 1], eul[:, 2]
     ct = np.cos(th)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    c = cov_rad2
+    c00, c01, c02, c11, c12, c22 = c[:, 0, 0], c[:, 0, 1], c[:, 0, 2], c[:, 1, 1], c[:, 1, 2], c[:, 2, 2]
+    cps, sps = np.cos(ps), np.sin(ps)
+    # rows of J written out: J0 = (cψ, sψ, 0)/cθ, J1 = (-sψ, cψ, 0), J2 = tθ (cψ, sψ, 0) + (0, 0, 1)
+    horiz = cps * cps * c00 + 2.0 * cps * sps * c01 + sps * sps * c11
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         inv = np.where(np.abs(ct) > 1e-12, 1.0 / ct, np.inf)
-        cps, sps, st = np.cos(ps), np.sin(ps), np.sin(th)
-        J = np.zeros((len(quat), 3, 3))
-        J[:, 0, 0] = cps * inv
-        J[:, 0, 1] = sps * inv
-        J[:, 1, 0] = -sps
-        J[:, 1, 1] = cps
-        J[:, 2, 0] = st * cps * inv
-        J[:, 2, 1] = st * sps * inv
-        J[:, 2, 2] = 1.0
-        S = np.einsum("nij,njk,nlk->nil", J, cov_rad2, J)
-        var = np.clip(np.einsum("nii->ni", S), 0.0, None)
+        tt = np.sin(th) * inv
+        var = np.empty((len(quat), 3))
+        var[:, 0] = horiz * inv * inv
+        var[:, 1] = sps * sps * c00 - 2.0 * sps * cps * c01 + cps * cps * c11
+        var[:, 2] = tt * tt * horiz + 2.0 * tt * (cps * c02 + sps * c12) + c22
+    var = np.clip(var, 0.0, None)
     return np.degrees(np.sqrt(var))
 
 
-def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q: np.ndarray, b: np.ndarray,
-                 cov: np.ndarray, fw: dict[str, np.ndarray], params: SmootherParams,
+def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q_t: np.ndarray, cov_t: np.ndarray,
+                 b: np.ndarray, fw: dict[str, np.ndarray], params: SmootherParams,
+                 q_h: np.ndarray | None = None, cov_h: np.ndarray | None = None,
                  fw_acc: dict[str, np.ndarray] | None = None) -> Orientation:
-    n = len(q)
-    cov3 = np.ascontiguousarray(cov.reshape(n, 3, 3))
-    eul = np.degrees(quat_to_euler(q))
-    sig = euler_sigma_deg(q, cov3)
+    """Build the record; with ``q_h``/``cov_h`` the heading of those is composed onto ``q_t``."""
+    n = len(q_t)
+    compose = q_h is not None
+    q = np.empty((n, 4))
+    cov = np.empty((n, 9))
+    eul = np.empty((n, 3))
+    sig = np.empty((n, 3))
+    K.finish_kernel(q_h if compose else q_t, (cov_h if compose else cov_t).reshape(n, 9), q_t,
+                    cov_t.reshape(n, 9), compose, q, cov, eul, sig)
+    eul = np.degrees(eul)
+    sig = np.degrees(sig)
     if not pr.has_mag:
         eul[:, 2] = np.nan
         sig[:, 2] = np.nan
@@ -429,10 +467,9 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q: np.ndarray, b
                    "mag_dip_deviation_rad": diag[:, 3].copy(), "mag_used": (fl & 4).astype(bool)}
     info = dataclasses.asdict(params)
     info.update(gravity_ms2=pr.gravity_ms2, mag_norm_ref_ut=pr.mag_norm_ut, mag_dip_ref_deg=pr.mag_dip_deg)
-    out = Orientation(filter=name, time_ns=np.asarray(inputs.time_ns), quat=q, euler_deg=eul, sigma_deg=sig,
-                      cov_rad2=cov3, gyro_bias_rad_s=b, flags=flags, diagnostics=diagnostics,
-                      heading_available=pr.has_mag, params=info)
-    return out
+    return Orientation(filter=name, time_ns=np.asarray(inputs.time_ns), quat=q, euler_deg=eul, sigma_deg=sig,
+                       cov_rad2=cov.reshape(n, 3, 3), gyro_bias_rad_s=b, flags=flags, diagnostics=diagnostics,
+                       heading_available=pr.has_mag, params=info)
 
 
 def _with_coupling(pr: Prepared, coupling: float) -> Prepared:
@@ -477,16 +514,14 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
         fw = _forward_arrays(prx)
         if smooth:
             bw = _backward_arrays(prx, fw)
-            return fw, bw["q"], bw["b"], bw["cov"].reshape(n, 3, 3)
-        q = fw["q"] * np.where(fw["q"][:, :1] < 0, -1.0, 1.0)
-        return fw, q, fw["b"].copy(), fw["P"].reshape(n, 6, 6)[:, :3, :3].copy()
+            return fw, bw["q"], bw["b"], bw["cov"]
+        return fw, fw["q"], fw["b"], np.ascontiguousarray(fw["P"].reshape(n, 6, 6)[:, :3, :3]).reshape(n, 9)
 
     fw_t, q_t, b_t, cov_t = one(_with_coupling(pr, 0.0))
     if not pr.has_mag:
-        return _orientation(name, inputs, pr, q_t, b_t, cov_t, fw_t, params)
+        return _orientation(name, inputs, pr, q_t, cov_t, b_t, fw_t, params)
     fw_h, q_h, b_h, cov_h = one(_with_coupling(pr, 1.0))
-    q, cov = compose_heading_tilt(q_h, cov_h, q_t, cov_t)
-    return _orientation(name, inputs, pr, q, b_h, cov, fw_h, params, fw_acc=fw_t)
+    return _orientation(name, inputs, pr, q_t, cov_t, b_h, fw_h, params, q_h=q_h, cov_h=cov_h, fw_acc=fw_t)
 
 
 def forward_filter(inputs: FusionInputs, params: SmootherParams | None = None) -> Orientation:

@@ -15,7 +15,12 @@ Layout written
   ...). Message indexes after each chunk, then DataEnd with the data-section CRC, the summary
   (schemas, channels, statistics, chunk/attachment/metadata indexes, summary offsets) and the footer.
 * ``log_time`` = ``publish_time`` = the sample time (UTC epoch ns of the recording's clock); the
-  message ``header.stamp`` carries the same instant; ``sequence`` is the sample index (mod 2³²).
+  message ``header.stamp`` carries the same instant; ``sequence`` is the message's index in its
+  channel (mod 2³²). Nothing in the file comes from the wall clock: the same recording gives the
+  same bytes.
+* Chunks of different channels overlap in time (valid MCAP: indexed readers merge them by their
+  chunk index; ``mcap doctor`` notes it as a warning). Chunks are compressed on worker threads
+  (``$OMOTION_MCAP_THREADS``, default min(4, CPUs)) and written in a fixed order.
 
 CDR with numpy
 --------------
@@ -35,6 +40,7 @@ quaternions and every other value round-trip bit for bit.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import struct
@@ -51,7 +57,7 @@ from .. import __version__
 from ..config import config_hashes
 from ..conventions import NS_PER_S, UT_TO_T
 from ..errors import McapFormatError, OutputExistsError
-from ..records import Calibration, Orientation, QCReport, Recording, SessionInfo, Truth
+from ..records import Calibration, Orientation, QCFinding, QCReport, Recording, SessionInfo, Truth
 
 __all__ = [
     "FusedSession",
@@ -273,8 +279,10 @@ def _new_records(n: int, dtype: np.dtype, channel_id: int, time_ns: np.ndarray, 
 # ------------------------------------------------------------------------------------------------
 
 
-#: zstd level of the chunks: 1 compresses ~1.3x faster than the default 3 for ~2 % larger files.
-ZSTD_LEVEL = 1
+#: zstd level of the chunks. A fast (negative) level: on these records (mostly constant covariance
+#: and header bytes) -3 compresses ~1.7x and decompresses ~1.3x faster than the default 3 for files
+#: within 1 % of the size (benchmarks/bench_ingest.py). Any zstd decoder reads every level.
+ZSTD_LEVEL = -3
 
 
 def _threads() -> int:
@@ -300,7 +308,7 @@ class _McapWriter:
         stream: BinaryIO,
         *,
         compression: str = "zstd",
-        zstd_level: int = ZSTD_LEVEL,
+        zstd_level: int | None = None,
         threads: int | None = None,
     ) -> None:
         import threading
@@ -308,12 +316,16 @@ class _McapWriter:
 
         from mcap.data_stream import RecordBuilder
 
+        if compression not in ("zstd", "", "lz4"):
+            raise McapFormatError(
+                "unknown chunk compression", expected="'zstd', 'lz4' or ''", found=repr(compression)
+            )
         self._f = stream
         self._rb = RecordBuilder
         self._pos = 0
         self._crc = 0
         self._compression = compression
-        self._zstd_level = zstd_level
+        self._zstd_level = ZSTD_LEVEL if zstd_level is None else zstd_level
         self._local = threading.local()
         self._threads = _threads() if threads is None else max(1, threads)
         self._pool = None
@@ -322,10 +334,6 @@ class _McapWriter:
 
             self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="omotion-mcap")
         self._pending: deque = deque()
-        if compression not in ("zstd", "", "lz4"):
-            raise McapFormatError(
-                "unknown chunk compression", expected="'zstd', 'lz4' or ''", found=repr(compression)
-            )
         self.schemas: dict[int, Any] = {}
         self.channels: dict[int, Any] = {}
         self.chunk_indexes: list[Any] = []
@@ -1150,6 +1158,14 @@ class _ChannelData:
     log_time: list[np.ndarray] = field(default_factory=list)
     fields: dict[str, list[np.ndarray]] = field(default_factory=dict)
 
+    def dtype_for(self, frame_len: int) -> np.dtype:
+        """The record dtype of this channel's messages with a frame_id of ``frame_len`` bytes (cached)."""
+        cache = self.__dict__.setdefault("_dtypes", {})
+        dt = cache.get(frame_len)
+        if dt is None:
+            dt = cache[frame_len] = _record_dtype(_body_of(self.kind, self.metadata), frame_len)
+        return dt
+
     def wanted(self) -> tuple[str, ...]:
         if self.topic == TOPIC_IMU:  # raw IMU: the orientation fields are unused zeros
             return ("angular_velocity", "linear_acceleration")
@@ -1260,6 +1276,10 @@ def _read_fast(f: BinaryIO, summary: Any, channels: dict[int, _ChannelData], whe
             return
         raise _FileLayoutError("no chunk index")
     cis = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    # chunks whose message index names only channels not asked for are not even read
+    cis = [
+        c for c in cis if not c.message_index_offsets or any(k in channels for k in c.message_index_offsets)
+    ]
     threads = _threads() if hasattr(os, "pread") else 1
     fd = f.fileno()
 
@@ -1278,7 +1298,7 @@ def _read_fast(f: BinaryIO, summary: Any, channels: dict[int, _ChannelData], whe
         compression = raw[41 : 41 + clen].decode()
         dlen = struct.unpack_from("<Q", raw, 41 + clen)[0]
         data = memoryview(raw)[49 + clen : 49 + clen + dlen]
-        return _decode_uniform_chunk(_decompress(compression, data, usize, where), channels)
+        return _decode_uniform_chunk(_decompress(compression, data, usize, where), channels, summary.channels)
 
     if threads > 1 and len(cis) > 1:
         from concurrent.futures import ThreadPoolExecutor
@@ -1296,8 +1316,10 @@ def _read_fast(f: BinaryIO, summary: Any, channels: dict[int, _ChannelData], whe
 
 
 def _decode_uniform_chunk(
-    buf: bytes, channels: dict[int, _ChannelData]
+    buf: bytes, channels: dict[int, _ChannelData], known: Any
 ) -> tuple[int, dict[str, np.ndarray]] | None:
+    """Decode a chunk of equal-sized messages of one channel as a numpy view (None: a channel not
+    asked for); _FileLayoutError when the chunk is not laid out that way."""
     if not buf:
         return None
     if buf[0] != 0x05 or len(buf) < _REC_HEADER + 16:
@@ -1305,21 +1327,49 @@ def _decode_uniform_chunk(
     length = struct.unpack_from("<Q", buf, 1)[0]
     ch = struct.unpack_from("<H", buf, 9)[0]
     size = 9 + length
-    if len(buf) % size or ch not in channels:
+    if len(buf) % size:
+        raise _FileLayoutError("chunk records are not uniform")
+    if ch not in channels:
+        head = np.frombuffer(
+            buf,
+            dtype=np.dtype(
+                {
+                    "names": ["op", "len", "ch"],
+                    "formats": ["u1", "<u8", "<u2"],
+                    "offsets": [0, 1, 9],
+                    "itemsize": size,
+                }
+            ),
+        )
+        uniform = (head["op"] == 0x05).all() and (head["len"] == length).all() and (head["ch"] == ch).all()
+        if uniform and ch in known:  # one channel not asked for (or not one omotion decodes)
+            return None
         raise _FileLayoutError("chunk records are not uniform")
     frame_len = struct.unpack_from("<I", buf, _REC_HEADER + 12)[0]
     cd = channels[ch]
-    dt = _record_dtype(_body_of(cd.kind, cd.metadata), frame_len)
+    dt = cd.dtype_for(frame_len)
     if dt.itemsize != size:
         raise _FileLayoutError("message size does not match the schema")
     rec = np.frombuffer(buf, dtype=dt)
+    # every record: the same opcode, length and channel (bytes 0..10) and the same CDR
+    # encapsulation and frame_id length (bytes 31..34, 43..46) as the first
+    probe = np.frombuffer(
+        buf,
+        dtype=np.dtype(
+            {
+                "names": ["a", "b", "c"],
+                "formats": ["V11", "V4", "V4"],
+                "offsets": [0, 31, 43],
+                "itemsize": size,
+            }
+        ),
+    )
+    first = probe[:1]
     if not (
-        (rec["op"] == 0x05).all()
-        and (rec["len"] == length).all()
-        and (rec["ch"] == ch).all()
-        and (rec["frame_len"] == frame_len).all()
-        and (rec["encap"][:, 1] == 1).all()
-        and (rec["encap"][:, 0] == 0).all()
+        (probe["a"] == first["a"]).all()
+        and (probe["b"] == first["b"]).all()
+        and (probe["c"] == first["c"]).all()
+        and buf[31:33] == b"\x00\x01"
     ):
         raise _FileLayoutError("chunk records are not uniform")
     if cd.kind == "state" and not (rec["diag_len"] == int(cd.metadata.get("diagnostics_width", "0"))).all():
@@ -1341,7 +1391,6 @@ def _read_plain(reader: Any, channels: dict[int, _ChannelData], where: str) -> N
     for cid, items in payloads.items():
         cd = channels[cid]
         items.sort(key=lambda x: x[0])  # stable: messages of one time keep their order
-        body = _body_of(cd.kind, cd.metadata)
         for log_time, data in items:
             if len(data) < 16 or data[1] != 1:
                 raise McapFormatError(
@@ -1350,7 +1399,7 @@ def _read_plain(reader: Any, channels: dict[int, _ChannelData], where: str) -> N
                     found=f"encapsulation {data[:4]!r}",
                 )
             frame_len = struct.unpack_from("<I", data, 12)[0] if len(data) >= 16 else 0
-            dt = _record_dtype(body, frame_len)
+            dt = cd.dtype_for(frame_len)
             if len(data) != dt.itemsize - _REC_HEADER:
                 raise McapFormatError(
                     "message payload size does not match its schema",
@@ -1363,9 +1412,13 @@ def _read_plain(reader: Any, channels: dict[int, _ChannelData], where: str) -> N
             cd.add(r)
 
 
+_SESSION_TOPICS = frozenset({TOPIC_IMU, TOPIC_MAG, TOPIC_TRUTH, TOPIC_EXTRA})
+
+
 def _load(
-    path: str | os.PathLike[str], reader_kind: str
+    path: str | os.PathLike[str], reader_kind: str, topics: frozenset[str] | None = None
 ) -> tuple[dict[str, _ChannelData], dict[str, dict], Any]:
+    """Decode the ROS 2 channels (only ``topics`` when given) and the metadata of a file."""
     if reader_kind not in ("auto", "fast", "plain"):
         raise McapFormatError("unknown reader", expected="'auto', 'fast' or 'plain'", found=repr(reader_kind))
     where = str(path)
@@ -1383,7 +1436,7 @@ def _load(
         for cid, ch in summary.channels.items():
             schema = summary.schemas.get(ch.schema_id)
             kind = _kind_of_schema(schema.name) if schema is not None else None
-            if kind is not None and ch.message_encoding == "cdr":
+            if kind is not None and ch.message_encoding == "cdr" and (topics is None or ch.topic in topics):
                 channels[cid] = _ChannelData(ch.topic, kind, dict(ch.metadata))
         done = False
         if reader_kind in ("auto", "fast"):
@@ -1410,7 +1463,15 @@ def _load(
 
 
 def read_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
-    """Every metadata record of an MCAP file: name → {key: decoded JSON value (or the raw string)}."""
+    """Every metadata record of an MCAP file.
+
+    Returns
+    -------
+    dict
+        Record name (``omotion.session``, ``omotion.qc``, ``omotion.calibration``,
+        ``omotion.provenance``, ``omotion.truth``, ...) → {key: JSON-decoded value, or the raw string
+        where a value is not JSON}.
+    """
     from mcap.exceptions import McapError
 
     where = str(path)
@@ -1422,22 +1483,27 @@ def read_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
             raise McapFormatError(f"unreadable metadata ({exc})", where=where) from exc
 
 
-def _align_rows(t: np.ndarray, sub_t: np.ndarray, where: str) -> np.ndarray | slice:
-    """Row index (into ``t``) of each time of ``sub_t``; every one must be a sample time."""
+def _align_rows(
+    t: np.ndarray, sub_t: np.ndarray, topic: str, orphans: dict[str, int]
+) -> tuple[np.ndarray | slice, np.ndarray | slice]:
+    """(rows of ``t``, selection of ``sub_t``) for the messages at sample times.
+
+    Messages at a time with no ``/imu/data_raw`` sample (possible only in a salvaged file, where an
+    IMU chunk was lost and the same instant's magnetometer chunk was not) are dropped and counted in
+    ``orphans[topic]``; the caller reports them in the QC record.
+    """
     if len(sub_t) == len(t) and np.array_equal(sub_t, t):
-        return slice(None)
+        return slice(None), slice(None)
+    if not len(t):
+        if len(sub_t):
+            orphans[topic] = len(sub_t)
+        return np.zeros(0, dtype=np.intp), np.zeros(len(sub_t), dtype=bool)
     pos = np.searchsorted(t, sub_t)
-    ok = (
-        (pos < len(t)) & (t[np.minimum(pos, max(len(t) - 1, 0))] == sub_t)
-        if len(t)
-        else np.zeros(len(sub_t), bool)
-    )
-    if not np.all(ok):
-        i = int(np.flatnonzero(~ok)[0])
-        raise McapFormatError(
-            "message at a time with no /imu/data_raw sample", where=where, found=f"log_time {int(sub_t[i])}"
-        )
-    return pos
+    ok = (pos < len(t)) & (t[np.minimum(pos, len(t) - 1)] == sub_t)
+    if ok.all():
+        return pos, slice(None)
+    orphans[topic] = int((~ok).sum())
+    return pos[ok], ok
 
 
 def _build_recording(by_topic: dict[str, _ChannelData], meta: dict[str, dict], where: str) -> Recording:
@@ -1451,13 +1517,15 @@ def _build_recording(by_topic: dict[str, _ChannelData], meta: dict[str, dict], w
         )
     t = imu.times()
     n = len(t)
+    orphans: dict[str, int] = {}
     acc = imu.get("linear_acceleration", 3)
     gyr = imu.get("angular_velocity", 3)
     mag = None
     if TOPIC_MAG in by_topic:
         cd = by_topic[TOPIC_MAG]
         mag = np.full((n, 3), np.nan)
-        mag[_align_rows(t, cd.times(), f"{where} {TOPIC_MAG}")] = cd.get("magnetic_field", 3) / UT_TO_T
+        rows, sel = _align_rows(t, cd.times(), TOPIC_MAG, orphans)
+        mag[rows] = cd.get("magnetic_field", 3)[sel] / UT_TO_T
     info = (
         SessionInfo.from_dict(meta[META_SESSION])
         if META_SESSION in meta
@@ -1468,9 +1536,8 @@ def _build_recording(by_topic: dict[str, _ChannelData], meta: dict[str, dict], w
     if TOPIC_TRUTH in by_topic:
         cd = by_topic[TOPIC_TRUTH]
         quat = np.full((n, 4), np.nan)
-        quat[_align_rows(t, cd.times(), f"{where} {TOPIC_TRUTH}")] = np.roll(
-            cd.get("quaternion", 4), 1, axis=1
-        )
+        rows, sel = _align_rows(t, cd.times(), TOPIC_TRUTH, orphans)
+        quat[rows] = np.roll(cd.get("quaternion", 4)[sel], 1, axis=1)
         tm = meta.get(META_TRUTH, {})
         movement = (
             _intervals_to_mask(tm["movement_intervals"], n)
@@ -1487,10 +1554,10 @@ def _build_recording(by_topic: dict[str, _ChannelData], meta: dict[str, dict], w
     if TOPIC_EXTRA in by_topic:
         cd = by_topic[TOPIC_EXTRA]
         cols = json.loads(cd.metadata.get("columns", "[]"))
-        pos = _align_rows(t, cd.times(), f"{where} {TOPIC_EXTRA}")
+        pos, sel = _align_rows(t, cd.times(), TOPIC_EXTRA, orphans)
         values = np.full((n, len(cols)), np.nan)
         if cols:
-            values[pos] = cd.get("values", len(cols))
+            values[pos] = cd.get("values", len(cols))[sel]
         complete = isinstance(pos, slice) or len(pos) == n
         for i, c in enumerate(cols):
             v = values[:, i]
@@ -1502,6 +1569,18 @@ def _build_recording(by_topic: dict[str, _ChannelData], meta: dict[str, dict], w
                 extra[c["name"]] = v.astype(np.dtype(c["dtype"]))
             else:  # rows missing (a recovered file): integers cannot hold NaN, keep float64
                 extra[c["name"]] = v
+    if orphans:
+        found = tuple(
+            QCFinding(
+                kind="orphan_messages",
+                severity="warning",
+                message=f"{k} {topic} message(s) at times with no {TOPIC_IMU} sample were dropped "
+                "(an IMU chunk of a salvaged file is missing)",
+                count=k,
+            )
+            for topic, k in orphans.items()
+        )
+        qc = dataclasses.replace(qc, findings=qc.findings + found)
     return Recording(time_ns=t, acc=acc, gyr=gyr, mag=mag, info=info, qc=qc, truth=truth, extra=extra)
 
 
@@ -1524,12 +1603,28 @@ def read_session(path: str | os.PathLike[str], *, reader: str = "auto") -> Recor
         rad/s; ``mag`` (N, 3) µT (NaN rows where no sample) or None when the file has no
         ``/imu/mag``; ``info`` / ``qc`` from the metadata; ``truth`` and ``extra`` when present.
     """
-    by_topic, meta, _ = _load(path, reader)
+    by_topic, meta, _ = _load(path, reader, _SESSION_TOPICS)
     return _build_recording(by_topic, meta, str(path))
 
 
 def read_fused(path: str | os.PathLike[str], *, reader: str = "auto") -> FusedSession:
-    """Read a ``fused.mcap``: the recording, calibration, calibrated field and every orientation."""
+    """Read a ``fused.mcap``: the recording, calibration, calibrated field and every orientation.
+
+    Parameters
+    ----------
+    path
+        The MCAP file (a ``session.mcap`` works too: no calibration, no orientations).
+    reader
+        As for :func:`read_session`.
+
+    Returns
+    -------
+    FusedSession
+        ``orientations`` maps each filter name to its :class:`~omotion.records.Orientation`
+        (``quat`` (N, 4) wxyz sensor → ENU, ``euler_deg`` (N, 3), ``sigma_deg`` / ``cov_rad2`` /
+        ``gyro_bias_rad_s`` or None as written, ``flags``, ``diagnostics`` with their dtypes and
+        shapes, ``params``); ``mag_calibrated_ut`` (N, 3) µT or None.
+    """
     where = str(path)
     by_topic, meta, _ = _load(path, reader)
     rec = _build_recording(by_topic, meta, where)
@@ -1538,9 +1633,8 @@ def read_fused(path: str | os.PathLike[str], *, reader: str = "auto") -> FusedSe
     if TOPIC_MAG_CAL in by_topic:
         cd = by_topic[TOPIC_MAG_CAL]
         mag_cal = np.full((len(rec), 3), np.nan)
-        mag_cal[_align_rows(rec.time_ns, cd.times(), f"{where} {TOPIC_MAG_CAL}")] = (
-            cd.get("magnetic_field", 3) / UT_TO_T
-        )
+        rows, sel = _align_rows(rec.time_ns, cd.times(), TOPIC_MAG_CAL, {})
+        mag_cal[rows] = cd.get("magnetic_field", 3)[sel] / UT_TO_T
     orientations: dict[str, Orientation] = {}
     for topic, cd in by_topic.items():
         if not topic.startswith(ORIENTATION_PREFIX) or cd.kind != "imu":

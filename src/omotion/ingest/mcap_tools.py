@@ -15,6 +15,7 @@ channel's equal-sized messages, and one by one otherwise.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import io
 import os
 import struct
@@ -99,6 +100,14 @@ def _parse(op: int, body: bytes | memoryview) -> Any:
     if cls is None:
         return None
     return cls.read(s)
+
+
+def _message_index(body: bytes | memoryview) -> tuple[int, np.ndarray]:
+    """(channel id, (n, 2) uint64 [log_time, offset]) of a MessageIndex record body (numpy)."""
+    channel, length = struct.unpack_from("<HI", body, 0)
+    if 6 + length > len(body) or length % 16:
+        raise ValueError(f"message index records length {length} does not fit the record")
+    return channel, np.frombuffer(body, dtype="<u8", count=length // 8, offset=6).reshape(-1, 2)
 
 
 @dataclass
@@ -237,6 +246,19 @@ def _chunk_content(buf: bytes) -> _ChunkContent:
         len(buf) - pos,
         None,
     )
+
+
+def _messages_only(raw: bytes, content: _ChunkContent) -> tuple[bytes, np.ndarray]:
+    """The message records of a chunk, back to back (schema/channel records and any cut-off tail
+    left out), and their new offsets."""
+    if content.uniform_size is None and not content.others and len(content.offset):
+        stop = int(content.offset[-1] + content.size[-1])
+        if stop == int(content.size.sum()):  # already back to back from offset 0
+            return raw[:stop], content.offset
+    if not content.others and content.uniform_size is not None:
+        return raw, content.offset
+    recs = b"".join(raw[int(o) : int(o + z)] for o, z in zip(content.offset, content.size, strict=True))
+    return recs, np.concatenate([[0], np.cumsum(content.size)[:-1]]).astype(np.uint64)
 
 
 def _records(buf: memoryview, pos: int) -> Iterator[tuple[int, int, int]]:
@@ -461,7 +483,11 @@ def doctor(path: str | os.PathLike[str]) -> DoctorReport:
             if op != OP_HEADER:
                 d.err("header", f"first record is {_OP_NAMES.get(op, hex(op))}, expected Header", start)
             else:
-                h = _parse(op, body)
+                try:
+                    h = _parse(op, body)
+                except (struct.error, UnicodeDecodeError, ValueError, EOFError) as exc:
+                    d.err("header", f"malformed Header record: {exc}", start)
+                    continue
                 header = {"profile": h.profile, "library": h.library}
                 if h.profile not in _PROFILES:
                     d.warn("header", f"profile {h.profile!r} is not a well-known profile", start)
@@ -474,18 +500,17 @@ def doctor(path: str | os.PathLike[str]) -> DoctorReport:
                 continue
         try:
             if op in (OP_MESSAGE_INDEX,) and last_chunk is not None and not in_summary:
-                mi = _parse(op, body)
+                mi_channel, recs = _message_index(body)
                 run = mi_after.setdefault(last_chunk, {})
-                run[mi.channel_id] = (start, end - start)
+                run[mi_channel] = (start, end - start)
                 chunk, found = chunks[last_chunk]
-                actual = found.get(mi.channel_id)
-                recs = np.array(mi.records, dtype=np.uint64).reshape(-1, 2)
+                actual = found.get(mi_channel)
                 if actual is None or not (
                     np.array_equal(recs[:, 0], actual[0]) and np.array_equal(recs[:, 1], actual[1])
                 ):
                     d.err(
                         "message_indexes",
-                        f"message index of channel {mi.channel_id} does not match the "
+                        f"message index of channel {mi_channel} does not match the "
                         f"messages of the chunk at {last_chunk}",
                         start,
                     )
@@ -537,14 +562,15 @@ def doctor(path: str | os.PathLike[str]) -> DoctorReport:
                         d.err("chunks", f"{_OP_NAMES.get(rop, hex(rop))} record inside a chunk", start)
                 if len(content.log_time):
                     lo, hi = int(content.log_time.min()), int(content.log_time.max())
-                    if lo < ch.start or hi > ch.end:
+                    if (lo, hi) != (ch.start, ch.end):
                         d.err(
                             "chunks",
-                            f"chunk message times [{lo}, {hi}] outside its header's [{ch.start}, {ch.end}]",
+                            f"chunk header times [{ch.start}, {ch.end}] differ from its messages' "
+                            f"[{lo}, {hi}]",
                             start,
                         )
-                    elif (lo, hi) != (ch.start, ch.end):
-                        d.warn("chunks", "chunk header times are wider than its messages", start)
+                    if lo < t_max:  # valid MCAP (indexed readers merge), but `mcap doctor` warns
+                        counts["chunks_overlapping_earlier"] = counts.get("chunks_overlapping_earlier", 0) + 1
                 check_messages(content.channel, content.log_time, start)
                 for cid in np.unique(content.channel):
                     sel = content.channel == cid
@@ -669,6 +695,16 @@ def _check_summary(
                 f"[{s}, {e}) does not cover a group of them",
                 at,
             )
+    summary_channels = {r.id for op, _, _, r in summary_recs if op == OP_CHANNEL}
+    summary_schemas = {r.id for op, _, _, r in summary_recs if op == OP_SCHEMA}
+    if summary_channels or summary_schemas:
+        used = {c for _, found in chunks.values() for c in found}
+        for cid in sorted(used - summary_channels):
+            d.err(
+                "schemas_channels", f"channel {cid} has messages in indexed chunks but is not in the summary"
+            )
+        for sid in sorted({channels[c].schema_id for c in used if c in channels} - summary_schemas - {0}):
+            d.err("schemas_channels", f"schema {sid} is used by messages but is not in the summary")
     for op, at, _, r in summary_recs:
         if op == OP_SCHEMA and (r.id not in schemas or schemas[r.id].data != r.data):
             d.err("schemas_channels", f"summary schema {r.id} differs from the data section", at)
@@ -849,7 +885,8 @@ def recover(
     channels: dict[int, Any] = {}
     metadata: list[Any] = []
     attachments: list[Any] = []
-    pieces: list[tuple[bytes, np.ndarray, np.ndarray, np.ndarray]] = []  # records, channel, log_time, offset
+    # (records or a callable returning them, channel ids, log times, record offsets) per output chunk
+    pieces: list[tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = []
     loose: list[bytes] = []  # message records outside chunks, flushed into chunks in order
     lost = 0
     lost_exact = True
@@ -884,9 +921,15 @@ def recover(
                     raw = _decompress(ch)
                     content = _chunk_content(raw)
                     keep = len(content.log_time)
+                    for rop, _o, rec in content.others:
+                        if rop == OP_SCHEMA:
+                            schemas.setdefault(rec.id, rec)
+                        elif rop == OP_CHANNEL:
+                            channels.setdefault(rec.id, rec)
                     if keep:
-                        stop = int(content.offset[-1] + content.size[-1])
-                        pieces.append((raw[:stop], content.channel, content.log_time, content.offset))
+                        flush_loose()
+                        recs, off = _messages_only(raw, content)
+                        pieces.append((recs, content.channel, content.log_time, off))
                         notes.append(f"kept {keep} messages of the chunk cut short at offset {start}")
                     if content.uniform_size or (keep and len(np.unique(content.size)) == 1):
                         size = int(content.size[0]) if keep else 0
@@ -894,8 +937,6 @@ def recover(
                         lost += max(total - keep, 0)
                     else:
                         lost_exact = False
-                    if keep:
-                        flush_loose()
                 except (struct.error, McapFormatError, ValueError):
                     lost_exact = False
             else:
@@ -913,7 +954,7 @@ def recover(
                 continue
             if op == OP_MESSAGE_INDEX:
                 if pending_lost_chunk:
-                    lost += len(_parse(op, body).records)
+                    lost += len(_message_index(body)[1])
                     pending_counted = True
                 continue
             if pending_lost_chunk:
@@ -950,14 +991,18 @@ def recover(
                 flush_loose()
                 if len(content.log_time):
                     if content.others:
-                        recs = b"".join(
-                            raw[int(o) : int(o + s)]
-                            for o, s in zip(content.offset, content.size, strict=True)
-                        )
-                        off = np.concatenate([[0], np.cumsum(content.size)[:-1]]).astype(np.uint64)
+                        recs, off = _messages_only(raw, content)
                         pieces.append((recs, content.channel, content.log_time, off))
-                    else:
-                        pieces.append((raw, content.channel, content.log_time, content.offset))
+                    else:  # decompressed again when written: memory stays one chunk, not the file
+                        pieces.append(
+                            (
+                                functools.partial(_decompress, ch),
+                                content.channel,
+                                content.log_time,
+                                content.offset,
+                            )
+                        )
+                del raw
                 recovered_chunks += 1
             elif op == OP_METADATA:
                 metadata.append(_parse(op, body))
@@ -998,6 +1043,7 @@ def recover(
     for i, (recs, chn, lt, off) in enumerate(pieces):
         ok = np.isin(chn, known)
         if not ok.all():
+            recs = recs() if callable(recs) else recs
             dropped += int((~ok).sum())
             sizes = np.diff(np.append(off, len(recs))).astype(np.int64)
             keep = np.flatnonzero(ok)
@@ -1042,6 +1088,8 @@ def recover(
                 for recs, chn, lt, off in pieces:
                     if not len(chn):
                         continue
+                    if callable(recs):
+                        recs = recs()
                     index = {int(c): (lt[chn == c], off[chn == c]) for c in np.unique(chn)}
                     w.add_chunk(recs, index)
                     for c in index:

@@ -12,31 +12,32 @@ Faults either stop ingest with an :class:`~omotion.errors.IngestError` that says
 what was found and where (``file:line``), or are repaired/skipped and recorded as a
 :class:`~omotion.records.QCFinding` with the 1-based line numbers of the file:
 
-===================  =========================================================  ==================
-kind                 what happens                                               strict
-===================  =========================================================  ==================
-wrong_field_count    row skipped                                                error
-non_numeric          row skipped (time/acc/gyr), or its mag set NaN             error
-nan_value            NaN/inf text or overflow: row skipped, or its mag set NaN  error
-missing_value        empty time/acc/gyr field: row skipped                      error
-partial_mag          one or two mag fields empty: the row's mag set NaN         error
-duplicate_time       row with a time equal to an earlier one skipped            error
-backwards_time       row with a time before an earlier one skipped              error
-truncated_line       last line with too few fields dropped                      error
-comment_line         ``#`` line among the data rows skipped                     error
-blank_line           blank line among the data rows skipped                     finding only
-gap                  time step > 1.5 sample periods (kept, reported)            finding only
-saturation           |value| at the profile's range limit (kept, reported)      finding only
-rate_mismatch        measured rate off the nominal rate by > warn fraction      finding only
-time_wrap            the µs counter wrapped at 2**32 (unwrapped)                finding only
-mag_lower_rate       magnetometer sampled at a lower rate than acc/gyro         finding only
-no_magnetometer      no mag columns                                             finding only
-extra_column         a column the profile does not know, kept                   finding only
-extra_ignored        an extra column that is not numeric, ignored               finding only
-no_start_time        no start_time: times count from the UNIX epoch             finding only
-start_time_no_offset start_time without a UTC offset, taken as UTC              finding only
-encoding             not UTF-8, decoded as Windows-1254                         finding only
-===================  =========================================================  ==================
+====================  =========================================================  ============
+kind                  what happens                                               strict
+====================  =========================================================  ============
+wrong_field_count     row skipped                                                error
+non_numeric           row skipped (time/acc/gyr), or its mag set NaN             error
+nan_value             NaN/inf text or overflow: row skipped, or its mag set NaN  error
+missing_value         empty time/acc/gyr field: row skipped                      error
+partial_mag           one or two mag fields empty: the row's mag set NaN         error
+duplicate_time        row with a time equal to an earlier one skipped            error
+backwards_time        row with a time before an earlier one skipped              error
+time_jump             lone row with a time later than the rows after it skipped  error
+truncated_line        last line with too few fields dropped                      error
+comment_line          ``#`` line among the data rows skipped                     error
+blank_line            blank line among the data rows skipped                     finding only
+gap                   time step > 1.5 sample periods (kept, reported)            finding only
+saturation            |value| at the profile's range limit (kept, reported)      finding only
+rate_mismatch         measured rate off the nominal rate by > warn fraction      finding only
+time_wrap             the µs counter wrapped at 2**32 (unwrapped)                finding only
+mag_lower_rate        magnetometer sampled at a lower rate than acc/gyro         finding only
+no_magnetometer       no mag columns                                             finding only
+extra_column          a column the profile does not know, kept                   finding only
+extra_ignored         an extra column that is not numeric, ignored               finding only
+no_start_time         no start_time: times count from the UNIX epoch             finding only
+start_time_no_offset  start_time without a UTC offset, taken as UTC              finding only
+encoding              not UTF-8, decoded as Windows-1254                         finding only
+====================  =========================================================  ============
 
 Always errors: a missing, empty or binary file; no column header row; a missing required column
 (time, acc, gyr; a partial set of mag columns); unknown units or ``lsb`` without its scale; a header
@@ -45,18 +46,24 @@ start_time, omotion_format); a ``timestamp_us`` value that is not a 32-bit count
 valid samples; more skipped rows than ``max(10, profile.max_bad_row_fraction · rows)``; a measured
 rate off the header's (or option's) nominal rate by more than ``profile.rate_error_fraction``.
 
-Speed: a vectorised fast path (a numpy scan of line and delimiter positions, then pandas' C parser
-on the whole body, validation on arrays) handles every clean variant; only when the body holds text
-that cannot be a number, a wrong field count, a blank or ``#`` line, does the slow line-by-line
-reference parser (:func:`_parse_slow`) run, to locate and classify the bad lines. On clean files the
-two give identical tables (tested).
+Speed: a vectorised fast path handles every clean variant: pandas' C parser on the whole body (read
+through a memoryview, no copy), then validation on arrays; the only whole-text scans are the sha256
+(in a thread) and, when mag/extra fields are empty, one delimiter count. When pandas refuses the text
+or the arrays show a problem (NaN in time/acc/gyr, a delimiter count off), the slow path runs: a strict
+regular expression accepts the good lines, which pandas then parses together, and only the other
+lines are classified field by field (:class:`_LineClassifier`). ``_parse_slow(..., reference=True)``
+classifies every line in pure Python: the reference the tests hold both paths to.
+
+Limits: ingest fails when more than ``max(10, profile.max_bad_row_fraction · rows)`` rows (1 % by
+default) would be skipped: beyond that the file is more likely misread (wrong delimiter, units,
+profile) than damaged, and a silent repair would hide it. Line numbers are kept for the first
+:data:`MAX_LINES_PER_FINDING` occurrences of each kind; ``count`` is always the full number.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-import io
 import os
 import re
 import threading
@@ -109,6 +116,7 @@ _RANGE_BASE = {
 }
 # kinds whose occurrence strict mode turns into an error (a row was repaired or skipped)
 _REPAIR_KINDS = {
+    "time_jump",
     "wrong_field_count",
     "non_numeric",
     "nan_value",
@@ -121,6 +129,7 @@ _REPAIR_KINDS = {
 }
 # kinds that remove a row (count towards the bad-row limit)
 _SKIP_KINDS = {
+    "time_jump",
     "wrong_field_count",
     "non_numeric",
     "nan_value",
@@ -187,7 +196,7 @@ class _Findings:
 
     def message(self, kind: str) -> str:
         k = self.kinds[kind]
-        msg = f"{k.what} ({k.count} rows)" if k.count > 1 and k.lines else k.what
+        msg = f"{k.what} (count: {k.count})" if k.count > 1 and k.lines else k.what
         if k.lines:
             shown = ", ".join(str(x) for x in sorted(k.lines)[:5])
             more = ", ..." if k.count > 5 and len(k.lines) > 5 else ""
@@ -285,7 +294,8 @@ def _parse_header(data: bytes, start: int, name: str, findings: _Findings) -> _H
         raw = data[pos:end].rstrip(b"\r")
         line += 1
         nxt = end + 1
-        text = _decode(raw, findings, line).strip()
+        full = _decode(raw, findings, line).strip(" \r\n")  # keep tabs: trailing ones are empty columns
+        text = full.strip()
         if not text:
             pos = nxt
             continue
@@ -314,7 +324,7 @@ def _parse_header(data: bytes, start: int, name: str, findings: _Findings) -> _H
                 expected="a row like 'time_ms,acc_x,acc_y,...' delimited by ',', ';' or tab",
                 found=repr(text[:80]),
             )
-        raw_cols = [c.strip().strip('"').strip("'").strip() for c in text.split(delim)]
+        raw_cols = [c.strip().strip('"').strip("'").strip() for c in full.split(delim)]
         if _NUMBER_RE.fullmatch(raw_cols[0].replace(",", ".")):
             raise IngestError(
                 "no column header row",
@@ -413,13 +423,28 @@ def _same(a: Any, b: Any) -> bool:
     return str(a).strip().lower() == str(b).strip().lower()
 
 
+def _same_value(key: str, a: Any, b: Any) -> bool:
+    """Whether an option and a header value say the same (units by their factor, times by instant)."""
+    if _same(a, b):
+        return True
+    try:
+        if key.endswith("_unit"):
+            sensor = key.split("_")[0]
+            return unit_factor(sensor, str(a), 1.0) == unit_factor(sensor, str(b), 1.0)
+        if key == "start_time":
+            return parse_iso8601_ns(str(a)) == parse_iso8601_ns(str(b))
+    except (ConfigError, ValueError):
+        return False
+    return False
+
+
 def _merge(key: str, hdr: _Header, options: dict[str, Any], name: str) -> tuple[Any, str]:
     """Value of ``key`` from an explicit option or the header (option and header must agree)."""
     opt = options.get(key)
     h = hdr.meta.get(key)
     if h is not None and h == "":
         h = None
-    if opt is not None and h is not None and not _same(opt, h):
+    if opt is not None and h is not None and not _same_value(key, opt, h):
         raise IngestError(
             f"the header contradicts the option {key}",
             where=f"{name}:{hdr.meta_lines[key]}",
@@ -535,40 +560,43 @@ class _Slow:
     rows_read: int
 
 
-def _parse_slow(
-    body: bytes,
-    first_line: int,
-    ncols: int,
-    delim: str,
-    decimal_comma: bool,
-    layout: _Layout,
-    colnames: list[str],
-    findings: _Findings,
-) -> _Slow:
-    """Line-by-line reference parser: classifies every bad line and records it in ``findings``.
+def _line_regex(ncols: int, delim: str, decimal_comma: bool) -> re.Pattern[bytes]:
+    """A line of ``ncols`` fields that are numbers or empty (what pandas parses without surprise)."""
+    sep = rb"," if decimal_comma else rb"\."
+    num = rb"[+-]?(?:\d+(?:" + sep + rb"\d*)?|" + sep + rb"\d+)(?:[eE][+-]?\d+)?"
+    field = rb" *(?:" + num + rb")? *"
+    return re.compile(field + (re.escape(delim.encode()) + field) * (ncols - 1) + rb"\r?")
 
-    Returns the table of the kept lines (NaN for empty fields and for repaired mag fields) and their
-    1-based file line numbers.
-    """
-    core = {layout.time_index, *layout.acc, *layout.gyr}
-    mag = set(layout.mag or [])
-    rows: list[list[float]] = []
-    lines: list[int] = []
-    bad_extra: set[int] = set()
-    text_lines = body.split(b"\n")
-    if text_lines and text_lines[-1] == b"":
-        text_lines.pop()
-    nan = float("nan")
-    rows_read = 0
-    dec_hint = "a number with a decimal comma" if decimal_comma else "a number"
-    for k, raw in enumerate(text_lines):
-        ln = first_line + k
+
+class _LineClassifier:
+    """Parses one data line field by field, in pure Python, recording what is wrong with it."""
+
+    def __init__(
+        self,
+        ncols: int,
+        delim: str,
+        decimal_comma: bool,
+        layout: _Layout,
+        colnames: list[str],
+        findings: _Findings,
+    ) -> None:
+        self.ncols, self.delim, self.decimal_comma = ncols, delim, decimal_comma
+        self.core = {layout.time_index, *layout.acc, *layout.gyr}
+        self.mag = set(layout.mag or [])
+        self.colnames = colnames
+        self.findings = findings
+        self.bad_extra: set[int] = set()
+        self.hint = "a number with a decimal comma" if decimal_comma else "a number"
+
+    def __call__(self, raw: bytes, ln: int) -> tuple[bool, list[float] | None]:
+        """(whether the line is a row, its values or None when it is skipped)."""
+        findings = self.findings
+        nan = float("nan")
         s = raw.rstrip(b"\r").decode("utf-8", errors="replace")
         st = s.strip()
         if not st:
             findings.add("blank_line", "info", "blank line among the data rows skipped", [ln])
-            continue
-        rows_read += 1
+            return False, None
         if st.startswith("#"):
             findings.add(
                 "comment_line",
@@ -577,48 +605,42 @@ def _parse_slow(
                 [ln],
                 example=f"found {st[:40]!r}",
             )
-            continue
-        fields = s.split(delim)
-        if len(fields) != ncols:
+            return True, None
+        fields = s.split(self.delim)
+        if len(fields) != self.ncols:
             findings.add(
                 "wrong_field_count",
                 "warning",
                 "rows with the wrong number of fields skipped",
                 [ln],
-                example=f"expected {ncols} fields, found {len(fields)} at line {ln}",
+                example=f"expected {self.ncols} fields, found {len(fields)} at line {ln}",
             )
-            continue
+            return True, None
         vals: list[float] = []
-        drop_kind = ""
-        drop_example = ""
-        mag_bad = ""
-        mag_example = ""
+        drop_kind = drop_example = mag_bad = mag_example = ""
+        dc = self.decimal_comma
         for j, f in enumerate(fields):
             t = f.strip()
             if not t:
                 vals.append(nan)
                 continue
-            tt = t.replace(",", ".") if decimal_comma else t
-            if (
-                (decimal_comma and "." in t)
-                or (not decimal_comma and "," in t)
-                or not _NUMBER_RE.fullmatch(tt)
-            ):
+            tt = t.replace(",", ".") if dc else t
+            if (dc and "." in t) or (not dc and "," in t) or not _NUMBER_RE.fullmatch(tt):
                 kind = "nan_value" if t.lower() in _NAN_WORDS else "non_numeric"
                 v = nan
             else:
                 v = float(tt)
                 kind = "" if np.isfinite(v) else "nan_value"
             if kind:
-                ex = f"expected {dec_hint} in column {colnames[j]}, found {t[:30]!r} at line {ln}"
-                if j in core:
+                ex = f"expected {self.hint} in column {self.colnames[j]}, found {t[:30]!r} at line {ln}"
+                if j in self.core:
                     if not drop_kind:
                         drop_kind, drop_example = kind, ex
-                elif j in mag:
+                elif j in self.mag:
                     if not mag_bad:
                         mag_bad, mag_example = kind, ex
-                else:
-                    bad_extra.add(j)
+                elif kind == "non_numeric":
+                    self.bad_extra.add(j)  # text in an extra column: the column is ignored
                 v = nan
             vals.append(v)
         if drop_kind:
@@ -628,7 +650,7 @@ def _parse_slow(
                 else "rows with a NaN/inf value skipped"
             )
             findings.add(drop_kind, "warning", what, [ln], example=drop_example)
-            continue
+            return True, None
         if mag_bad:
             what = (
                 "non-numeric magnetometer field: the row's mag set to NaN"
@@ -636,12 +658,64 @@ def _parse_slow(
                 else "NaN/inf magnetometer value: the row's mag set to NaN"
             )
             findings.add(mag_bad, "warning", what, [ln], example=mag_example)
-            for j in mag:
+            for j in self.mag:
                 vals[j] = nan
-        rows.append(vals)
-        lines.append(ln)
-    table = np.array(rows, dtype=np.float64).reshape(len(rows), ncols)
-    return _Slow(table, np.array(lines, dtype=np.int64), bad_extra, rows_read)
+        return True, vals
+
+
+def _parse_slow(
+    body: bytes,
+    first_line: int,
+    ncols: int,
+    delim: str,
+    decimal_comma: bool,
+    layout: _Layout,
+    colnames: list[str],
+    findings: _Findings,
+    *,
+    reference: bool = False,
+) -> _Slow:
+    """Locate and classify the bad lines of ``body``; the table of the kept ones and their line numbers.
+
+    Lines that a strict regular expression accepts as ``ncols`` numeric-or-empty fields are parsed
+    together by pandas; every other line goes through :class:`_LineClassifier`, which records in
+    ``findings`` why it was skipped or repaired. With ``reference=True`` every line goes through the
+    classifier (pure Python, the slow reference of both paths; used by the tests).
+    """
+    classify = _LineClassifier(ncols, delim, decimal_comma, layout, colnames, findings)
+    good = None if reference else _line_regex(ncols, delim, decimal_comma).fullmatch
+    text_lines = body.split(b"\n")
+    if text_lines and text_lines[-1] == b"":
+        text_lines.pop()
+    lines: list[int] = []
+    bulk: list[int] = []  # positions (in the kept rows) parsed by pandas
+    bulk_src: list[bytes] = []
+    single: dict[int, list[float]] = {}  # positions parsed by the classifier
+    rows_read = 0
+    for k, raw in enumerate(text_lines):
+        ln = first_line + k
+        if good is not None and good(raw):
+            rows_read += 1
+            bulk.append(len(lines))
+            bulk_src.append(raw)
+            lines.append(ln)
+            continue
+        counted, vals = classify(raw, ln)
+        rows_read += counted
+        if vals is not None:
+            single[len(lines)] = vals
+            lines.append(ln)
+    table = np.empty((len(lines), ncols), dtype=np.float64)
+    if bulk:
+        parsed = _parse_fast(b"\n".join(bulk_src), ncols, delim, decimal_comma)
+        if parsed is None or parsed.shape != (len(bulk), ncols):  # pragma: no cover - the regex prevents it
+            raise IngestError(
+                "internal error: pandas refused lines the line check accepted", where=findings.name
+            )
+        table[bulk] = parsed
+    for pos, vals in single.items():
+        table[pos] = vals
+    return _Slow(table, np.array(lines, dtype=np.int64), classify.bad_extra, rows_read)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -763,31 +837,34 @@ def read_raw(
 
     # fast path: pandas' C parser on the whole body; it raises on a field that is not a number and on a
     # row with too many fields. Blank lines and rows with too few fields give NaN: NaN in time/acc/gyr
-    # sends the file to the slow path, and where mag or extra fields are empty (normal with a
-    # lower-rate magnetometer) the delimiter total must be exactly rows × (ncols - 1).
+    # sends the file to the slow path, and NaN in the last column needs the delimiter total to be
+    # exactly rows × (ncols - 1).
     body = memoryview(data)[off:keep_end]  # no copy
     table = None
-    mixed = (body.obj.find(b".", off, keep_end) if decimal_comma else body.obj.find(b",", off, keep_end)) >= 0
-    if not (delim != "," and mixed):
+    # with ";" or tab, the other decimal separator anywhere means some field is misformatted
+    mixed = delim != "," and data.find(b"." if decimal_comma else b",", off, keep_end) >= 0
+    if not mixed:
         table = _parse_fast(body, ncols, delim, decimal_comma)
     if table is not None:
         core_idx = [layout.time_index, *layout.acc, *layout.gyr]
-        other = [j for j in range(ncols) if j not in core_idx]
         if not _columns_finite(table, core_idx) and np.isnan(table[:, core_idx]).any():
             table = None  # a blank line, an empty field or too few fields: classify line by line
         elif (
-            other
-            and not _columns_finite(table, other)
-            and np.isnan(table[:, other]).any()
+            not _columns_finite(table, [ncols - 1])
+            and np.isnan(table[:, ncols - 1]).any()
             and data.count(dbyte, off, keep_end) != len(table) * (ncols - 1)
         ):
-            table = None  # empty mag/extra fields, and some row has too few fields
+            # a row with too few fields has NaN in the last column; when that column has empty fields
+            # anyway (a lower-rate mag last), only the delimiter total can tell them apart
+            table = None
     bad_extra: set[int] = set()
     if table is not None:
         lines = first_line + np.arange(len(table), dtype=np.int64)
         rows_read = len(table) + truncated
     else:
-        slow = _parse_slow(data[off:keep_end], first_line, ncols, delim, decimal_comma, layout, colnames, findings)
+        slow = _parse_slow(
+            data[off:keep_end], first_line, ncols, delim, decimal_comma, layout, colnames, findings
+        )
         table, lines, bad_extra = slow.table, slow.lines, slow.bad_extra
         rows_read = slow.rows_read + truncated
 
@@ -914,27 +991,37 @@ def _assemble(
     if layout.mag is not None:
         mag = table[:, layout.mag]  # a copy (fancy indexing)
         if not _columns_finite(mag, range(3)):
-            bad = ~np.isfinite(mag).all(axis=1)
-            sub, sub_lines = mag[bad], lines[bad]
-            inf_m = np.isinf(sub).any(axis=1)
-            if inf_m.any():
-                findings.add(
-                    "nan_value",
-                    "warning",
-                    "NaN/inf magnetometer value: the row's mag set to NaN",
-                    sub_lines[inf_m],
-                    count=int(inf_m.sum()),
+            nan_x = np.isnan(mag[:, 0])
+            with np.errstate(invalid="ignore"):
+                has_inf = bool(
+                    np.isinf(np.fmax.reduce(mag, axis=None)) or np.isinf(np.fmin.reduce(mag, axis=None))
                 )
-            partial = np.isfinite(sub).any(axis=1) & ~inf_m
-            if partial.any():
-                findings.add(
-                    "partial_mag",
-                    "warning",
-                    "rows with one or two empty mag fields: the row's mag set to NaN",
-                    sub_lines[partial],
-                    count=int(partial.sum()),
-                )
-            mag[bad] = np.nan
+            # the normal lower-rate case: whole rows empty, nothing else to look at
+            whole_rows = (
+                not has_inf and (nan_x == np.isnan(mag[:, 1])).all() and (nan_x == np.isnan(mag[:, 2])).all()
+            )
+            if not whole_rows:
+                bad = ~np.isfinite(mag).all(axis=1)
+                sub, sub_lines = mag[bad], lines[bad]
+                inf_m = np.isinf(sub).any(axis=1)
+                if inf_m.any():
+                    findings.add(
+                        "nan_value",
+                        "warning",
+                        "NaN/inf magnetometer value: the row's mag set to NaN",
+                        sub_lines[inf_m],
+                        count=int(inf_m.sum()),
+                    )
+                partial = np.isfinite(sub).any(axis=1) & ~inf_m
+                if partial.any():
+                    findings.add(
+                        "partial_mag",
+                        "warning",
+                        "rows with one or two empty mag fields: the row's mag set to NaN",
+                        sub_lines[partial],
+                        count=int(partial.sum()),
+                    )
+                mag[bad] = np.nan
 
     if len(table) == 0:
         raise IngestError(
@@ -975,6 +1062,24 @@ def _assemble(
 
     # duplicate / backwards timestamps: keep the rows that extend the time base
     if len(time_ns) > 1 and not (np.diff(time_ns) > 0).all():
+        # a lone timestamp later than the rows after it (a corrupted counter): drop that one row,
+        # not every row that follows it
+        spike = _time_spikes(time_ns)
+        if spike.any():
+            i = int(np.flatnonzero(spike)[0])
+            findings.add(
+                "time_jump",
+                "warning",
+                "rows with a timestamp out of sequence (later than the rows after them) skipped",
+                lines[spike],
+                count=int(spike.sum()),
+                example=f"expected a time before {_fmt_t(time_ns[i + 1] - start_ns)}, found "
+                f"{_fmt_t(time_ns[i] - start_ns)} at line {lines[i]}",
+            )
+            keep = ~spike
+            time_ns, table, lines = time_ns[keep], table[keep], lines[keep]
+            if mag is not None:
+                mag = mag[keep]
         prev = np.maximum.accumulate(time_ns)[:-1]
         dup = np.concatenate([[False], time_ns[1:] == prev])
         back = np.concatenate([[False], time_ns[1:] < prev])
@@ -1001,9 +1106,10 @@ def _assemble(
                 f"{_fmt_t(time_ns[i] - start_ns)} at line {lines[i]}",
             )
         keep = ~(dup | back)
-        time_ns, table, lines = time_ns[keep], table[keep], lines[keep]
-        if mag is not None:
-            mag = mag[keep]
+        if not keep.all():
+            time_ns, table, lines = time_ns[keep], table[keep], lines[keep]
+            if mag is not None:
+                mag = mag[keep]
 
     # limits and strictness
     skipped = sum(k.count for kind, k in findings.kinds.items() if kind in _SKIP_KINDS)
@@ -1109,7 +1215,7 @@ def _assemble(
             )
     mag_rate = None
     if mag is not None:
-        fin_rows = np.flatnonzero(np.isfinite(arrays["mag"]).all(axis=1))
+        fin_rows = np.flatnonzero(~np.isnan(arrays["mag"][:, 0]))  # rows are whole: all NaN or none
         if len(fin_rows) >= 2:
             mag_rate = NS_PER_S / float(np.median(np.diff(time_ns[fin_rows])))
             if mag_rate < 0.95 * measured:
@@ -1129,7 +1235,7 @@ def _assemble(
         if j in bad_extra:
             findings.add("extra_ignored", "info", f"extra column {cname!r} is not numeric: ignored")
             continue
-        col = table[:, j]
+        col = np.ascontiguousarray(table[:, j])  # its own memory, not a view that keeps the table alive
         fin = np.isfinite(col)
         if fin.all() and np.array_equal(col, np.round(col)) and np.abs(col).max(initial=0) < 2**53:
             col = col.astype(np.int64)
@@ -1148,6 +1254,25 @@ def _assemble(
         qc=qc,
         extra=extra,
     )
+
+
+def _time_spikes(t: np.ndarray, max_candidates: int = 10_000) -> np.ndarray:
+    """Rows whose time is later than the next row's while the rows around them are in order.
+
+    ``t[i] > t[i+2] > t[i+1] > t[i-1]`` (or ``i`` the first row): row ``i`` is later than both rows
+    after it, which are in order with the row before it, so row ``i`` is out of sequence, not the rows
+    after it. (When ``t[i+2] > t[i]``, row ``i+1`` is the one out of sequence: a step back.) (N,) bool.
+    """
+    n = len(t)
+    mask = np.zeros(n, dtype=bool)
+    i = np.flatnonzero(np.diff(t) < 0)
+    if len(i) == 0 or len(i) > max_candidates:
+        return mask
+    before_ok = (i == 0) | (t[np.maximum(i - 1, 0)] < t[i + 1])
+    t2 = t[np.minimum(i + 2, n - 1)]
+    after_ok = (i + 2 < n) & (t2 > t[i + 1]) & (t2 < t[i])
+    mask[i[before_ok & after_ok]] = True
+    return mask
 
 
 def _columns_finite(table: np.ndarray, cols) -> bool:

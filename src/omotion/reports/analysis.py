@@ -83,9 +83,12 @@ class AnalysisParams:
         }
         for name, ok in checks.items():
             if not ok:
-                raise ReportError("invalid analysis parameter", where=f"AnalysisParams.{name}",
-                                  expected="a positive value (rel_prominence in [0, 1))",
-                                  found=repr(getattr(self, name)))
+                raise ReportError(
+                    "invalid analysis parameter",
+                    where=f"AnalysisParams.{name}",
+                    expected="a positive value (rel_prominence in [0, 1))",
+                    found=repr(getattr(self, name)),
+                )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -366,22 +369,31 @@ def range_of_motion(orientation: Orientation, *, mask: np.ndarray | None = None)
         if not np.isfinite(u).any():
             continue
         imin, imax = int(np.nanargmin(u)), int(np.nanargmax(u))
-        out.append(AxisRange(axis, float(u[imin]), float(u[imax]), float(u[imax] - u[imin]),
-                             float(t[imin]), float(t[imax])))
+        out.append(
+            AxisRange(
+                axis, float(u[imin]), float(u[imax]), float(u[imax] - u[imin]), float(t[imin]), float(t[imax])
+            )
+        )
     return tuple(out)
 
 
 def main_axis(rom: Sequence[AxisRange]) -> str:
     """The axis with the largest range of motion (the movement's main axis)."""
     if not rom:
-        raise ReportError("no axis has a range of motion", expected="at least one finite angle",
-                          found="all NaN")
+        raise ReportError(
+            "no axis has a range of motion", expected="at least one finite angle", found="all NaN"
+        )
     return max(rom, key=lambda r: r.range_deg).axis
 
 
-def find_repetitions(t_s: np.ndarray, angle_deg: np.ndarray, *, axis: str = "angle",
-                     rate_dps: np.ndarray | None = None,
-                     params: AnalysisParams | None = None) -> RepetitionResult:
+def find_repetitions(
+    t_s: np.ndarray,
+    angle_deg: np.ndarray,
+    *,
+    axis: str = "angle",
+    rate_dps: np.ndarray | None = None,
+    params: AnalysisParams | None = None,
+) -> RepetitionResult:
     """Repetitions of a movement on one axis and the peak angular rate in each.
 
     Peaks are excursions away from the rest position (the side of the median with the larger
@@ -410,8 +422,12 @@ def find_repetitions(t_s: np.ndarray, angle_deg: np.ndarray, *, axis: str = "ang
     t = np.asarray(t_s, dtype=float)
     x = np.asarray(angle_deg, dtype=float)
     if t.shape != x.shape or t.ndim != 1:
-        raise ReportError("time and angle must be 1-D arrays of one length", where="find_repetitions",
-                          expected="(N,) and (N,)", found=f"{t.shape} and {x.shape}")
+        raise ReportError(
+            "time and angle must be 1-D arrays of one length",
+            where="find_repetitions",
+            expected="(N,) and (N,)",
+            found=f"{t.shape} and {x.shape}",
+        )
     ok = np.isfinite(x)
     if ok.sum() < 3:
         return RepetitionResult(axis, 1, math.nan, (), "none")
@@ -423,8 +439,12 @@ def find_repetitions(t_s: np.ndarray, angle_deg: np.ndarray, *, axis: str = "ang
     else:
         rate = np.abs(np.asarray(rate_dps, dtype=float))
         if rate.shape != x.shape:
-            raise ReportError("angular rate must have one value per sample", where="find_repetitions",
-                              expected=str(x.shape), found=str(rate.shape))
+            raise ReportError(
+                "angular rate must have one value per sample",
+                where="find_repetitions",
+                expected=str(x.shape),
+                found=str(rate.shape),
+            )
         rate_source = "gyroscope"
     med = float(np.median(x))
     direction = 1 if (np.max(x) - med) >= (med - np.min(x)) else -1
@@ -438,11 +458,14 @@ def find_repetitions(t_s: np.ndarray, angle_deg: np.ndarray, *, axis: str = "ang
     for k, pk in enumerate(peaks):
         lo = peaks[k - 1] if k > 0 else 0
         hi = peaks[k + 1] if k + 1 < len(peaks) else len(y) - 1
-        start = lo + int(np.argmin(y[lo:pk + 1]))
-        end = pk + int(np.argmin(y[pk:hi + 1]))
-        peak_rate = float(np.nanmax(rate[start:end + 1])) if end >= start else math.nan
-        reps.append(Repetition(k + 1, float(t[start]), float(t[pk]), float(t[end]),
-                               float(props["prominences"][k]), peak_rate))
+        start = lo + int(np.argmin(y[lo : pk + 1]))
+        end = pk + int(np.argmin(y[pk : hi + 1]))
+        peak_rate = float(np.nanmax(rate[start : end + 1])) if end >= start else math.nan
+        reps.append(
+            Repetition(
+                k + 1, float(t[start]), float(t[pk]), float(t[end]), float(props["prominences"][k]), peak_rate
+            )
+        )
     return RepetitionResult(axis, direction, float(prominence), tuple(reps), rate_source)
 
 
@@ -492,16 +515,25 @@ def error_table(orientation: Orientation, truth: Truth) -> ErrorTable:
     q = np.asarray(orientation.quat, dtype=float)
     qt = np.asarray(truth.quat, dtype=float)
     if qt.shape != q.shape:
-        raise ReportError("truth and estimate differ in length", where=f"filter {orientation.filter}",
-                          expected=f"truth quat {q.shape}", found=str(qt.shape))
+        raise ReportError(
+            "truth and estimate differ in length",
+            where=f"filter {orientation.filter}",
+            expected=f"truth quat {q.shape}",
+            found=str(qt.shape),
+        )
     use = np.asarray(truth.movement, dtype=bool) if truth.movement is not None else np.ones(len(q), bool)
     if use.shape != (len(q),) or not use.any():
         use = np.ones(len(q), dtype=bool)
     use = use & np.isfinite(qt).all(axis=1) & np.isfinite(q).all(axis=1)
     if not use.any():
-        return ErrorTable(orientation.filter, truth.source, 0,
-                          tuple(ErrorRow(n, math.nan, math.nan, math.nan)
-                                for n in (*AXES, "total", "heading", "inclination")))
+        return ErrorTable(
+            orientation.filter,
+            truth.source,
+            0,
+            tuple(
+                ErrorRow(n, math.nan, math.nan, math.nan) for n in (*AXES, "total", "heading", "inclination")
+            ),
+        )
     qe, qr = q[use], qt[use]
     e_est = np.asarray(orientation.euler_deg, dtype=float)[use]
     e_ref = np.rad2deg(quat_to_euler(qr))
@@ -519,8 +551,9 @@ def error_series(orientation: Orientation, truth: Truth) -> dict[str, np.ndarray
     return errs
 
 
-def pitch_plateaus(t_s: np.ndarray, truth_pitch_deg: np.ndarray,
-                   params: AnalysisParams | None = None) -> list[tuple[float, float, float]]:
+def pitch_plateaus(
+    t_s: np.ndarray, truth_pitch_deg: np.ndarray, params: AnalysisParams | None = None
+) -> list[tuple[float, float, float]]:
     """Held pitch levels of a truth trajectory: ``(start_s, stop_s, level_deg)`` in time order.
 
     A sample belongs to a hold when the truth pitch rate is below ``plateau_rate_dps``; holds shorter
@@ -547,9 +580,13 @@ def pitch_plateaus(t_s: np.ndarray, truth_pitch_deg: np.ndarray,
     return out
 
 
-def table_one(orientations: Mapping[str, Orientation], truth: Truth, *,
-              schedule: Sequence[tuple[float, float, float]] | None = None,
-              params: AnalysisParams | None = None) -> tuple[TableIRow, ...]:
+def table_one(
+    orientations: Mapping[str, Orientation],
+    truth: Truth,
+    *,
+    schedule: Sequence[tuple[float, float, float]] | None = None,
+    params: AnalysisParams | None = None,
+) -> tuple[TableIRow, ...]:
     """The paper's Table I: per held pitch level, truth and each filter's mean estimate with ±2σ.
 
     Parameters
@@ -576,8 +613,12 @@ def table_one(orientations: Mapping[str, Orientation], truth: Truth, *,
     t = _t_s(first.time_ns)
     qt = np.asarray(truth.quat, dtype=float)
     if len(qt) != len(t):
-        raise ReportError("truth and estimate differ in length", where="table_one",
-                          expected=f"{len(t)} truth samples", found=str(len(qt)))
+        raise ReportError(
+            "truth and estimate differ in length",
+            where="table_one",
+            expected=f"{len(t)} truth samples",
+            found=str(len(qt)),
+        )
     e_true = np.rad2deg(quat_to_euler(qt))
     holds = list(schedule) if schedule is not None else pitch_plateaus(t, e_true[:, 1], p)
     rows = []
@@ -592,29 +633,61 @@ def table_one(orientations: Mapping[str, Orientation], truth: Truth, *,
         for name, o in orientations.items():
             e = np.asarray(o.euler_deg, dtype=float)[sel]
             yaw = _unwrap_deg(e[:, 2])
-            means = [float(np.nanmean(e[:, 0])), float(np.nanmean(e[:, 1])),
-                     float(_wrap_deg(np.nanmean(yaw))) if np.isfinite(yaw).any() else math.nan]
+            means = [
+                float(np.nanmean(e[:, 0])),
+                float(np.nanmean(e[:, 1])),
+                float(_wrap_deg(np.nanmean(yaw))) if np.isfinite(yaw).any() else math.nan,
+            ]
             if o.sigma_deg is not None and np.isfinite(np.asarray(o.sigma_deg)[sel]).any():
                 two = [float(2.0 * np.nanmean(np.asarray(o.sigma_deg, float)[sel][:, i])) for i in range(3)]
                 src = "filter"
             else:
-                two = [float(2.0 * np.nanstd(e[:, 0])), float(2.0 * np.nanstd(e[:, 1])),
-                       float(2.0 * np.nanstd(yaw)) if np.isfinite(yaw).any() else math.nan]
+                two = [
+                    float(2.0 * np.nanstd(e[:, 0])),
+                    float(2.0 * np.nanstd(e[:, 1])),
+                    float(2.0 * np.nanstd(yaw)) if np.isfinite(yaw).any() else math.nan,
+                ]
                 src = "spread"
             if not o.heading_available:
                 means[2], two[2] = math.nan, math.nan
-            entries.append(TableIEntry(name, means[0], means[1], means[2], two[0], two[1], two[2],
-                                       float(_wrap_deg(means[2] - true_yaw)), src))
-        rows.append(TableIRow(float(level), float(start), float(stop), float(np.mean(tr[:, 0])),
-                              float(np.mean(tr[:, 1])), true_yaw, tuple(entries)))
+            entries.append(
+                TableIEntry(
+                    name,
+                    means[0],
+                    means[1],
+                    means[2],
+                    two[0],
+                    two[1],
+                    two[2],
+                    float(_wrap_deg(means[2] - true_yaw)),
+                    src,
+                )
+            )
+        rows.append(
+            TableIRow(
+                float(level),
+                float(start),
+                float(stop),
+                float(np.mean(tr[:, 0])),
+                float(np.mean(tr[:, 1])),
+                true_yaw,
+                tuple(entries),
+            )
+        )
     return tuple(rows)
 
 
-def filter_differences(orientations: Mapping[str, Orientation], reference: str) -> tuple[FilterDifference, ...]:
+def filter_differences(
+    orientations: Mapping[str, Orientation], reference: str
+) -> tuple[FilterDifference, ...]:
     """Each filter against ``reference`` (no truth needed): Euler and BROAD-style differences."""
     if reference not in orientations:
-        raise ReportError("reference filter not among the orientations", where="filter_differences",
-                          expected=", ".join(orientations), found=repr(reference))
+        raise ReportError(
+            "reference filter not among the orientations",
+            where="filter_differences",
+            expected=", ".join(orientations),
+            found=repr(reference),
+        )
     ref = orientations[reference]
     out = []
     for name, o in orientations.items():
@@ -622,12 +695,14 @@ def filter_differences(orientations: Mapping[str, Orientation], reference: str) 
             continue
         q, qr = np.asarray(o.quat, float), np.asarray(ref.quat, float)
         if q.shape != qr.shape:
-            raise ReportError("filters differ in length", where=name, expected=str(qr.shape),
-                              found=str(q.shape))
+            raise ReportError(
+                "filters differ in length", where=name, expected=str(qr.shape), found=str(q.shape)
+            )
         ok = np.isfinite(q).all(axis=1) & np.isfinite(qr).all(axis=1)
         heading = bool(o.heading_available and ref.heading_available)
-        rows = _euler_error_rows(np.asarray(o.euler_deg, float)[ok], np.asarray(ref.euler_deg, float)[ok],
-                                 heading) + _broad_rows(q[ok], qr[ok], heading)
+        rows = _euler_error_rows(
+            np.asarray(o.euler_deg, float)[ok], np.asarray(ref.euler_deg, float)[ok], heading
+        ) + _broad_rows(q[ok], qr[ok], heading)
         out.append(FilterDifference(reference, name, tuple(rows)))
     return tuple(out)
 
@@ -637,8 +712,18 @@ def filter_differences(orientations: Mapping[str, Orientation], reference: str) 
 # --------------------------------------------------------------------------------------------------
 
 #: ingest QC kinds whose rows were dropped (omotion.ingest.raw's table).
-_SKIP_KINDS = ("skipped_row", "wrong_field_count", "non_numeric", "nan_value", "missing_value",
-               "duplicate_time", "backwards_time", "truncated_line", "comment_line", "blank_line")
+_SKIP_KINDS = (
+    "skipped_row",
+    "wrong_field_count",
+    "non_numeric",
+    "nan_value",
+    "missing_value",
+    "duplicate_time",
+    "backwards_time",
+    "truncated_line",
+    "comment_line",
+    "blank_line",
+)
 #: ingest QC kinds whose rows were kept with a repair.
 _REPAIR_KINDS = ("partial_mag", "repaired_row", "time_wrap")
 
@@ -649,8 +734,9 @@ _ORIENTATION_FLAGS = {
 }
 
 
-def quality_flags(recording: Recording, orientation: Orientation | None = None,
-                  qc: QCReport | None = None) -> tuple[FlagSummary, ...]:
+def quality_flags(
+    recording: Recording, orientation: Orientation | None = None, qc: QCReport | None = None
+) -> tuple[FlagSummary, ...]:
     """Quality flags of a session as % of time and as spans.
 
     * ``gap``: from the timestamps (periods > 1.5 × the median period), % of the recording's duration.
@@ -680,9 +766,17 @@ def quality_flags(recording: Recording, orientation: Orientation | None = None,
         big = np.flatnonzero(dt > 1.5 * med)
         spans = tuple((float(t[i]), float(t[i + 1])) for i in big)
         missing = float(sum(b - a for a, b in spans) - len(spans) * med / NS_PER_S)
-        out.append(FlagSummary("gap", "gaps in the recording", "ingest",
-                               100.0 * missing / dur if dur > 0 else 0.0, len(spans), spans,
-                               f"{missing:.2f} s missing" if spans else ""))
+        out.append(
+            FlagSummary(
+                "gap",
+                "gaps in the recording",
+                "ingest",
+                100.0 * missing / dur if dur > 0 else 0.0,
+                len(spans),
+                spans,
+                f"{missing:.2f} s missing" if spans else "",
+            )
+        )
 
     def finding_spans(kinds: Sequence[str]) -> tuple[tuple[tuple[float, float], ...], int, int]:
         spans, count, samples = [], 0, 0
@@ -698,30 +792,66 @@ def quality_flags(recording: Recording, orientation: Orientation | None = None,
         return tuple(spans), count, samples
 
     sat_spans, sat_count, sat_samples = finding_spans(("saturation",))
-    out.append(FlagSummary("saturation", "sensor saturation", "ingest",
-                           100.0 * (sat_samples or sat_count) / n if n else 0.0, sat_count, sat_spans))
+    out.append(
+        FlagSummary(
+            "saturation",
+            "sensor saturation",
+            "ingest",
+            100.0 * (sat_samples or sat_count) / n if n else 0.0,
+            sat_count,
+            sat_spans,
+        )
+    )
     skipped = max(0, qc.rows_skipped)
     sk_spans, _, _ = finding_spans(_SKIP_KINDS)
-    out.append(FlagSummary("skipped_rows", "skipped rows", "ingest",
-                           100.0 * skipped / qc.rows_read if qc.rows_read else 0.0, skipped, sk_spans))
+    out.append(
+        FlagSummary(
+            "skipped_rows",
+            "skipped rows",
+            "ingest",
+            100.0 * skipped / qc.rows_read if qc.rows_read else 0.0,
+            skipped,
+            sk_spans,
+        )
+    )
     repaired = [f for f in qc.findings if f.kind in _REPAIR_KINDS or "repair" in f.kind]
-    rp_spans = tuple(s for f in repaired if f.sample_range is not None and n
-                     for s in [(float(t[min(f.sample_range[0], n - 1)]),
-                                float(t[min(max(f.sample_range[1] - 1, 0), n - 1)]))])
+    rp_spans = tuple(
+        s
+        for f in repaired
+        if f.sample_range is not None and n
+        for s in [
+            (float(t[min(f.sample_range[0], n - 1)]), float(t[min(max(f.sample_range[1] - 1, 0), n - 1)]))
+        ]
+    )
     rp_count = sum(int(f.count) for f in repaired)
-    out.append(FlagSummary("repaired_rows", "repaired rows", "ingest",
-                           100.0 * rp_count / qc.rows_read if qc.rows_read else 0.0, rp_count, rp_spans))
+    out.append(
+        FlagSummary(
+            "repaired_rows",
+            "repaired rows",
+            "ingest",
+            100.0 * rp_count / qc.rows_read if qc.rows_read else 0.0,
+            rp_count,
+            rp_spans,
+        )
+    )
     if orientation is not None:
         for name, label in _ORIENTATION_FLAGS.items():
             if name not in orientation.flags:
                 continue
             m = np.asarray(orientation.flags[name], dtype=bool)
             if m.shape != (n,):
-                raise ReportError("flag has the wrong length", where=f"{orientation.filter}.flags[{name}]",
-                                  expected=f"({n},)", found=str(m.shape))
+                raise ReportError(
+                    "flag has the wrong length",
+                    where=f"{orientation.filter}.flags[{name}]",
+                    expected=f"({n},)",
+                    found=str(m.shape),
+                )
             spans = spans_from_mask(m, t)
-            out.append(FlagSummary(name, label, orientation.filter, 100.0 * float(m.mean()) if n else 0.0,
-                                   len(spans), spans))
+            out.append(
+                FlagSummary(
+                    name, label, orientation.filter, 100.0 * float(m.mean()) if n else 0.0, len(spans), spans
+                )
+            )
     return tuple(out)
 
 
@@ -735,8 +865,20 @@ def summarize_calibration(calibration: Calibration | None, error: str = "") -> C
     if calibration is None:
         if not error:
             return None
-        return CalibrationSummary("fail", (error,), "none", math.nan, math.nan, math.nan, math.nan,
-                                  math.nan, math.nan, math.nan, (math.nan,) * 3, error=error)
+        return CalibrationSummary(
+            "fail",
+            (error,),
+            "none",
+            math.nan,
+            math.nan,
+            math.nan,
+            math.nan,
+            math.nan,
+            math.nan,
+            math.nan,
+            (math.nan,) * 3,
+            error=error,
+        )
     m = calibration.mag
     met = dict(m.metrics) if m is not None else {}
 
@@ -746,11 +888,19 @@ def summarize_calibration(calibration: Calibration | None, error: str = "") -> C
 
     bias = np.rad2deg(np.asarray(calibration.gyro_bias_rad_s, dtype=float).reshape(-1))
     bias3 = tuple(float(b) for b in (list(bias) + [math.nan] * 3)[:3])
-    return CalibrationSummary(str(calibration.gate.verdict), tuple(str(r) for r in calibration.gate.reasons),
-                              m.method if m is not None else "none",
-                              float(m.field_ut) if m is not None else math.nan,
-                              g("norm_std_ut"), g("norm_std_pct"), g("residual_ut"), g("coverage_pct"),
-                              g("dip_std_deg"), g("samples_excluded"), bias3)
+    return CalibrationSummary(
+        str(calibration.gate.verdict),
+        tuple(str(r) for r in calibration.gate.reasons),
+        m.method if m is not None else "none",
+        float(m.field_ut) if m is not None else math.nan,
+        g("norm_std_ut"),
+        g("norm_std_pct"),
+        g("residual_ut"),
+        g("coverage_pct"),
+        g("dip_std_deg"),
+        g("samples_excluded"),
+        bias3,
+    )
 
 
 def gyro_rate_dps(recording: Recording, calibration: Calibration | None = None) -> np.ndarray:
@@ -766,18 +916,27 @@ def pick_filters(names: Sequence[str]) -> tuple[str, str | None]:
     beside it (the first other one)."""
     names = list(names)
     if not names:
-        raise ReportError("the session has no orientation estimate", expected="at least one "
-                          "/orientation/<filter> topic", found="none")
+        raise ReportError(
+            "the session has no orientation estimate",
+            expected="at least one /orientation/<filter> topic",
+            found="none",
+        )
     main = next((n for n in ("omotion", "smoother") if n in names), names[0])
     ref = next((n for n in names if n != main), None)
     return main, ref
 
 
-def analyze_session(recording: Recording, orientations: Mapping[str, Orientation],
-                    calibration: Calibration | None = None, *, provenance: Mapping[str, Any] | None = None,
-                    schedule: Sequence[tuple[float, float, float]] | None = None,
-                    calibration_error: str = "", main_filter: str | None = None,
-                    params: AnalysisParams | None = None) -> SessionAnalysis:
+def analyze_session(
+    recording: Recording,
+    orientations: Mapping[str, Orientation],
+    calibration: Calibration | None = None,
+    *,
+    provenance: Mapping[str, Any] | None = None,
+    schedule: Sequence[tuple[float, float, float]] | None = None,
+    calibration_error: str = "",
+    main_filter: str | None = None,
+    params: AnalysisParams | None = None,
+) -> SessionAnalysis:
     """Compute everything a session report shows.
 
     Parameters
@@ -802,15 +961,20 @@ def analyze_session(recording: Recording, orientations: Mapping[str, Orientation
     main, ref = pick_filters(list(orientations))
     if main_filter is not None:
         if main_filter not in orientations:
-            raise ReportError("main filter not in the session", expected=", ".join(orientations),
-                              found=repr(main_filter))
+            raise ReportError(
+                "main filter not in the session", expected=", ".join(orientations), found=repr(main_filter)
+            )
         main = main_filter
         ref = next((n for n in orientations if n != main), None)
     n = len(recording)
     for name, o in orientations.items():
         if len(o) != n:
-            raise ReportError("orientation length differs from the recording", where=f"filter {name}",
-                              expected=f"{n} samples", found=f"{len(o)}")
+            raise ReportError(
+                "orientation length differs from the recording",
+                where=f"filter {name}",
+                expected=f"{n} samples",
+                found=f"{len(o)}",
+            )
     o = orientations[main]
     notes = []
     rom = range_of_motion(o)
@@ -821,8 +985,9 @@ def analyze_session(recording: Recording, orientations: Mapping[str, Orientation
         a = o.euler_deg[:, i].astype(float).copy()
         if ax != "pitch":
             a[np.abs(o.euler_deg[:, 1]) > 89.0] = np.nan
-        reps = find_repetitions(recording.t_s, _unwrap_deg(a), axis=ax,
-                                rate_dps=gyro_rate_dps(recording, calibration), params=p)
+        reps = find_repetitions(
+            recording.t_s, _unwrap_deg(a), axis=ax, rate_dps=gyro_rate_dps(recording, calibration), params=p
+        )
     if not o.heading_available:
         notes.append(f"{main}: no heading (no magnetometer), yaw not shown")
     errors: list[ErrorTable] = []
@@ -834,12 +999,24 @@ def analyze_session(recording: Recording, orientations: Mapping[str, Orientation
             rows = table_one(orientations, truth, schedule=schedule, params=p)
     diffs = filter_differences(orientations, main) if len(orientations) > 1 else ()
     return SessionAnalysis(
-        info=recording.info, duration_s=recording.duration_s, sample_rate_hz=recording.sample_rate_hz,
-        n_samples=n, main_filter=main, reference_filter=ref, filters=tuple(orientations),
-        calibration=summarize_calibration(calibration, calibration_error), rom=rom, repetitions=reps,
-        errors=tuple(errors), table_one=rows, differences=diffs,
-        flags=quality_flags(recording, o), qc=recording.qc, provenance=dict(provenance or {}),
-        notes=tuple(notes))
+        info=recording.info,
+        duration_s=recording.duration_s,
+        sample_rate_hz=recording.sample_rate_hz,
+        n_samples=n,
+        main_filter=main,
+        reference_filter=ref,
+        filters=tuple(orientations),
+        calibration=summarize_calibration(calibration, calibration_error),
+        rom=rom,
+        repetitions=reps,
+        errors=tuple(errors),
+        table_one=rows,
+        differences=diffs,
+        flags=quality_flags(recording, o),
+        qc=recording.qc,
+        provenance=dict(provenance or {}),
+        notes=tuple(notes),
+    )
 
 
 def _looks_like_protocol(recording: Recording, truth: Truth, p: AnalysisParams) -> bool:

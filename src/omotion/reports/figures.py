@@ -107,8 +107,9 @@ def _mask_envelope(t: np.ndarray, mask: np.ndarray, max_buckets: int = MAX_BUCKE
     return t_out, np.repeat(m2, 2)
 
 
-def _shade_flags(ax, t: np.ndarray, flag_masks: Mapping[str, np.ndarray], spans: Sequence[FlagSummary],
-                 labelled: set[str]) -> None:
+def _shade_flags(
+    ax, t: np.ndarray, flag_masks: Mapping[str, np.ndarray], spans: Sequence[FlagSummary], labelled: set[str]
+) -> None:
     trans = ax.get_xaxis_transform()
     for name, mask in flag_masks.items():
         if not np.any(mask):
@@ -116,16 +117,32 @@ def _shade_flags(ax, t: np.ndarray, flag_masks: Mapping[str, np.ndarray], spans:
         tt, mm = _mask_envelope(t, mask)
         lab = None if name in labelled else safe_label(name.replace("_", " "))
         labelled.add(name)
-        ax.fill_between(tt, 0, 1, where=mm, transform=trans, color=_FLAG_COLOURS.get(name, "#bbbbbb"),
-                        alpha=0.18, linewidth=0, label=lab, step="post")
+        ax.fill_between(
+            tt,
+            0,
+            1,
+            where=mm,
+            transform=trans,
+            color=_FLAG_COLOURS.get(name, "#bbbbbb"),
+            alpha=0.18,
+            linewidth=0,
+            label=lab,
+            step="post",
+        )
     for f in spans:
         if not f.spans_s or f.name in flag_masks:
             continue
         lab = None if f.name in labelled else safe_label(f.label)
         labelled.add(f.name)
         for k, (a, b) in enumerate(f.spans_s[:500]):
-            ax.axvspan(a, max(b, a + 1e-3), color=_FLAG_COLOURS.get(f.name, "#bbbbbb"), alpha=0.3,
-                       linewidth=0, label=lab if k == 0 else None)
+            ax.axvspan(
+                a,
+                max(b, a + 1e-3),
+                color=_FLAG_COLOURS.get(f.name, "#bbbbbb"),
+                alpha=0.3,
+                linewidth=0,
+                label=lab if k == 0 else None,
+            )
 
 
 def _new(figsize: tuple[float, float]) -> Figure:
@@ -133,10 +150,17 @@ def _new(figsize: tuple[float, float]) -> Figure:
     return Figure(figsize=figsize, dpi=100)
 
 
-def orientation_figure(t_s: np.ndarray, euler_deg: np.ndarray, *, sigma_deg: np.ndarray | None = None,
-                       truth_deg: np.ndarray | None = None, flag_masks: Mapping[str, np.ndarray] | None = None,
-                       flag_spans: Sequence[FlagSummary] = (), filter_name: str = "omotion",
-                       heading_available: bool = True) -> Figure:
+def orientation_figure(
+    t_s: np.ndarray,
+    euler_deg: np.ndarray,
+    *,
+    sigma_deg: np.ndarray | None = None,
+    truth_deg: np.ndarray | None = None,
+    flag_masks: Mapping[str, np.ndarray] | None = None,
+    flag_spans: Sequence[FlagSummary] = (),
+    filter_name: str = "omotion",
+    heading_available: bool = True,
+) -> Figure:
     """Roll, pitch, yaw vs time with ±2σ bands (the paper's Fig. 6, 7) and shaded quality flags.
 
     Parameters
@@ -155,8 +179,12 @@ def orientation_figure(t_s: np.ndarray, euler_deg: np.ndarray, *, sigma_deg: np.
         Flags known as spans only (gaps, saturation), shaded.
     """
     fig = _new((10, 6.6))
-    axs = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.09, "right": 0.985, "top": 0.9,
-                                                        "bottom": 0.08, "hspace": 0.12})
+    axs = fig.subplots(
+        3,
+        1,
+        sharex=True,
+        gridspec_kw={"left": 0.09, "right": 0.985, "top": 0.9, "bottom": 0.08, "hspace": 0.12},
+    )
     labelled: set[str] = set()
     e = np.asarray(euler_deg, dtype=float)
     for i, (ax, name) in enumerate(zip(axs, AXES, strict=True)):
@@ -169,16 +197,38 @@ def orientation_figure(t_s: np.ndarray, euler_deg: np.ndarray, *, sigma_deg: np.
         dec = envelope(t_s, *series)
         tt = dec[0]
         if name == "yaw" and not heading_available:
-            ax.text(0.5, 0.5, "no heading (no magnetometer)", transform=ax.transAxes, ha="center",
-                    va="center", color="#666666")
+            ax.text(
+                0.5,
+                0.5,
+                "no heading (no magnetometer)",
+                transform=ax.transAxes,
+                ha="center",
+                va="center",
+                color="#666666",
+            )
         else:
             if sigma_deg is not None:
-                ax.fill_between(tt, dec[2], dec[3], color="#1f77b4", alpha=0.25, linewidth=0,
-                                label="±2σ" if i == 0 else None)
-            ax.plot(tt, dec[1], color="#1f77b4", linewidth=0.9, label=safe_label(filter_name) if i == 0 else None)
+                ax.fill_between(
+                    tt,
+                    dec[2],
+                    dec[3],
+                    color="#1f77b4",
+                    alpha=0.25,
+                    linewidth=0,
+                    label="±2σ" if i == 0 else None,
+                )
+            ax.plot(
+                tt, dec[1], color="#1f77b4", linewidth=0.9, label=safe_label(filter_name) if i == 0 else None
+            )
             if truth_deg is not None:
-                ax.plot(tt, dec[-1], color="black", linewidth=0.8, linestyle="--",
-                        label="truth" if i == 0 else None)
+                ax.plot(
+                    tt,
+                    dec[-1],
+                    color="black",
+                    linewidth=0.8,
+                    linestyle="--",
+                    label="truth" if i == 0 else None,
+                )
         _shade_flags(ax, np.asarray(t_s, float), flag_masks or {}, flag_spans, labelled)
         ax.set_ylabel(f"{name} (°)")
         ax.grid(True, alpha=0.3)
@@ -189,13 +239,17 @@ def orientation_figure(t_s: np.ndarray, euler_deg: np.ndarray, *, sigma_deg: np.
         handles += h
         labels += lab
     if handles:
-        fig.legend(handles, labels, loc="upper center", ncols=min(6, len(handles)), fontsize=8,
-                   frameon=False)
+        fig.legend(handles, labels, loc="upper center", ncols=min(6, len(handles)), fontsize=8, frameon=False)
     return fig
 
 
-def comparison_figure(t_s: np.ndarray, eulers: Mapping[str, np.ndarray], *,
-                      truth_deg: np.ndarray | None = None, heading_available: bool = True) -> Figure:
+def comparison_figure(
+    t_s: np.ndarray,
+    eulers: Mapping[str, np.ndarray],
+    *,
+    truth_deg: np.ndarray | None = None,
+    heading_available: bool = True,
+) -> Figure:
     """Several filters' roll, pitch, yaw on one time axis (ours beside the reference: the paper's Fig. 8).
 
     Parameters
@@ -206,21 +260,38 @@ def comparison_figure(t_s: np.ndarray, eulers: Mapping[str, np.ndarray], *,
     truth_deg : (N, 3) float, optional
     """
     fig = _new((10, 6.2))
-    axs = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.09, "right": 0.985, "top": 0.93,
-                                                        "bottom": 0.08, "hspace": 0.12})
+    axs = fig.subplots(
+        3,
+        1,
+        sharex=True,
+        gridspec_kw={"left": 0.09, "right": 0.985, "top": 0.93, "bottom": 0.08, "hspace": 0.12},
+    )
     names = list(eulers)
     for i, (ax, axis) in enumerate(zip(axs, AXES, strict=True)):
         for k, name in enumerate(names):
             e = np.asarray(eulers[name], dtype=float)
             tt, yy = envelope(t_s, e[:, i])
-            ax.plot(tt, yy, color=_FILTER_COLOURS[k % len(_FILTER_COLOURS)], linewidth=0.9,
-                    label=safe_label(name) if i == 0 else None, zorder=3 + len(names) - k)
+            ax.plot(
+                tt,
+                yy,
+                color=_FILTER_COLOURS[k % len(_FILTER_COLOURS)],
+                linewidth=0.9,
+                label=safe_label(name) if i == 0 else None,
+                zorder=3 + len(names) - k,
+            )
         if truth_deg is not None:
             tt, yy = envelope(t_s, np.asarray(truth_deg, dtype=float)[:, i])
             ax.plot(tt, yy, color="black", linestyle="--", linewidth=0.8, label="truth" if i == 0 else None)
         if axis == "yaw" and not heading_available:
-            ax.text(0.5, 0.5, "no heading (no magnetometer)", transform=ax.transAxes, ha="center",
-                    va="center", color="#666666")
+            ax.text(
+                0.5,
+                0.5,
+                "no heading (no magnetometer)",
+                transform=ax.transAxes,
+                ha="center",
+                va="center",
+                color="#666666",
+            )
         ax.set_ylabel(f"{axis} (°)")
         ax.grid(True, alpha=0.3)
     axs[-1].set_xlabel("time (s)")
@@ -241,9 +312,16 @@ def _ellipse_outline(center: np.ndarray, a_mat: np.ndarray, radius: float, dims:
     return center[dims[0]] + pts[:, 0], center[dims[1]] + pts[:, 1]
 
 
-def mag_cloud_figure(raw_ut: np.ndarray, calibrated_ut: np.ndarray | None = None, *,
-                     offset_ut: np.ndarray | None = None, fitting: np.ndarray | None = None,
-                     field_ut: float | None = None, seed: int = 0, calibrate: bool = False) -> Figure:
+def mag_cloud_figure(
+    raw_ut: np.ndarray,
+    calibrated_ut: np.ndarray | None = None,
+    *,
+    offset_ut: np.ndarray | None = None,
+    fitting: np.ndarray | None = None,
+    field_ut: float | None = None,
+    seed: int = 0,
+    calibrate: bool = False,
+) -> Figure:
     """Raw and calibrated magnetometer clouds in the three 2-D projections (the paper's Fig. 1, 2, 5).
 
     Parameters
@@ -271,15 +349,37 @@ def mag_cloud_figure(raw_ut: np.ndarray, calibrated_ut: np.ndarray | None = None
         calibrated_ut[idx] = (raw[idx] - np.asarray(offset_ut, float)) @ np.asarray(fitting, float).T
     rows = 2 if calibrated_ut is not None else 1
     fig = _new((10, 3.4 * rows))
-    axs = np.atleast_2d(fig.subplots(rows, 3, gridspec_kw={"left": 0.07, "right": 0.985, "top": 0.9,
-                                                           "bottom": 0.08, "wspace": 0.3, "hspace": 0.32}))
+    axs = np.atleast_2d(
+        fig.subplots(
+            rows,
+            3,
+            gridspec_kw={
+                "left": 0.07,
+                "right": 0.985,
+                "top": 0.9,
+                "bottom": 0.08,
+                "wspace": 0.3,
+                "hspace": 0.32,
+            },
+        )
+    )
     dims_list = ((0, 1), (0, 2), (1, 2))
     names = "xyz"
-    have_model = offset_ut is not None and fitting is not None and field_ut is not None and np.isfinite(field_ut)
+    have_model = (
+        offset_ut is not None and fitting is not None and field_ut is not None and np.isfinite(field_ut)
+    )
     for j, dims in enumerate(dims_list):
         ax = axs[0, j]
-        ax.scatter(raw[idx, dims[0]], raw[idx, dims[1]], s=2, color="#d62728", alpha=0.4, linewidths=0,
-                   label="raw" if j == 0 else None, rasterized=True)
+        ax.scatter(
+            raw[idx, dims[0]],
+            raw[idx, dims[1]],
+            s=2,
+            color="#d62728",
+            alpha=0.4,
+            linewidths=0,
+            label="raw" if j == 0 else None,
+            rasterized=True,
+        )
         if have_model:
             a_mat = np.linalg.inv(np.asarray(fitting, dtype=float))
             x, y = _ellipse_outline(np.asarray(offset_ut, float), a_mat, float(field_ut), dims)
@@ -292,12 +392,25 @@ def mag_cloud_figure(raw_ut: np.ndarray, calibrated_ut: np.ndarray | None = None
         if calibrated_ut is not None:
             cal = np.asarray(calibrated_ut, dtype=float)
             ax2 = axs[1, j]
-            ax2.scatter(cal[idx, dims[0]], cal[idx, dims[1]], s=2, color="#1f77b4", alpha=0.4, linewidths=0,
-                        label="calibrated" if j == 0 else None, rasterized=True)
+            ax2.scatter(
+                cal[idx, dims[0]],
+                cal[idx, dims[1]],
+                s=2,
+                color="#1f77b4",
+                alpha=0.4,
+                linewidths=0,
+                label="calibrated" if j == 0 else None,
+                rasterized=True,
+            )
             if field_ut is not None and np.isfinite(field_ut):
                 th = np.linspace(0, 2 * np.pi, 181)
-                ax2.plot(field_ut * np.cos(th), field_ut * np.sin(th), color="black", linewidth=1.0,
-                         label=f"sphere B = {field_ut:.1f} µT" if j == 0 else None)
+                ax2.plot(
+                    field_ut * np.cos(th),
+                    field_ut * np.sin(th),
+                    color="black",
+                    linewidth=1.0,
+                    label=f"sphere B = {field_ut:.1f} µT" if j == 0 else None,
+                )
             ax2.set_xlabel(f"M{names[dims[0]]} (µT)")
             ax2.set_ylabel(f"M{names[dims[1]]} (µT)")
             ax2.set_aspect("equal", adjustable="datalim")
@@ -313,8 +426,12 @@ def mag_cloud_figure(raw_ut: np.ndarray, calibrated_ut: np.ndarray | None = None
     return fig
 
 
-def rom_figure(t_s: np.ndarray, angle_deg: np.ndarray, rom: Sequence[AxisRange],
-               repetitions: RepetitionResult | None = None) -> Figure:
+def rom_figure(
+    t_s: np.ndarray,
+    angle_deg: np.ndarray,
+    rom: Sequence[AxisRange],
+    repetitions: RepetitionResult | None = None,
+) -> Figure:
     """Range of motion: per-axis min–max bars, and the main axis vs time with the repetitions marked.
 
     Parameters
@@ -326,9 +443,12 @@ def rom_figure(t_s: np.ndarray, angle_deg: np.ndarray, rom: Sequence[AxisRange],
     repetitions : RepetitionResult, optional
     """
     fig = _new((10, 3.4))
-    ax0, ax1 = fig.subplots(1, 2, width_ratios=[1, 3], gridspec_kw={"left": 0.07, "right": 0.985,
-                                                                    "top": 0.9, "bottom": 0.15,
-                                                                    "wspace": 0.2})
+    ax0, ax1 = fig.subplots(
+        1,
+        2,
+        width_ratios=[1, 3],
+        gridspec_kw={"left": 0.07, "right": 0.985, "top": 0.9, "bottom": 0.15, "wspace": 0.2},
+    )
     for k, r in enumerate(rom):
         ax0.bar(k, r.range_deg, bottom=r.min_deg, color=_FILTER_COLOURS[k], alpha=0.7, width=0.6)
         ax0.text(k, r.max_deg, f"{r.range_deg:.1f}°", ha="center", va="bottom", fontsize=8)
@@ -343,8 +463,14 @@ def rom_figure(t_s: np.ndarray, angle_deg: np.ndarray, rom: Sequence[AxisRange],
         a = np.asarray(angle_deg, dtype=float)
         pk = np.array([r.peak_s for r in repetitions.repetitions])
         ii = np.clip(np.searchsorted(t, pk), 0, len(t) - 1)
-        ax1.plot(pk, a[ii], "v" if repetitions.direction < 0 else "^", color="#d62728", markersize=5,
-                 label=f"{repetitions.count} repetitions")
+        ax1.plot(
+            pk,
+            a[ii],
+            "v" if repetitions.direction < 0 else "^",
+            color="#d62728",
+            markersize=5,
+            label=f"{repetitions.count} repetitions",
+        )
         ax1.legend(fontsize=8, loc="best")
     ax1.set_xlabel("time (s)")
     ax1.set_ylabel(f"{repetitions.axis if repetitions else 'angle'} (°)")
@@ -362,13 +488,22 @@ def error_figure(t_s: np.ndarray, errors: Mapping[str, Mapping[str, np.ndarray]]
     errors : mapping filter → mapping {"total", "heading", "inclination"} → (N,) degrees
     """
     fig = _new((10, 5.4))
-    axs = fig.subplots(3, 1, sharex=True, gridspec_kw={"left": 0.09, "right": 0.985, "top": 0.92,
-                                                        "bottom": 0.09, "hspace": 0.12})
+    axs = fig.subplots(
+        3,
+        1,
+        sharex=True,
+        gridspec_kw={"left": 0.09, "right": 0.985, "top": 0.92, "bottom": 0.09, "hspace": 0.12},
+    )
     for k, (name, errs) in enumerate(errors.items()):
         for ax, q in zip(axs, ("total", "heading", "inclination"), strict=True):
             tt, yy = envelope(t_s, np.asarray(errs[q], dtype=float))
-            ax.plot(tt, yy, color=_FILTER_COLOURS[k % len(_FILTER_COLOURS)], linewidth=0.8,
-                    label=safe_label(name) if q == "total" else None)
+            ax.plot(
+                tt,
+                yy,
+                color=_FILTER_COLOURS[k % len(_FILTER_COLOURS)],
+                linewidth=0.8,
+                label=safe_label(name) if q == "total" else None,
+            )
     for ax, q in zip(axs, ("total", "heading", "inclination"), strict=True):
         ax.set_ylabel(f"{q} (°)")
         ax.grid(True, alpha=0.3)
@@ -397,8 +532,9 @@ def trend_figure(series: Mapping[str, Sequence[tuple[str, float]]], *, ylabel: s
         x = [labels.index(lab) for lab, _ in pts]
         y = [v for _, v in pts]
         ax.plot(x, y, "o-", color=_FILTER_COLOURS[k % len(_FILTER_COLOURS)], label=safe_label(axis))
-    ax.set_xticks(range(len(labels)), [safe_label(s, 24) for s in labels], rotation=30, ha="right",
-                  fontsize=8)
+    ax.set_xticks(
+        range(len(labels)), [safe_label(s, 24) for s in labels], rotation=30, ha="right", fontsize=8
+    )
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
     if series:
@@ -416,7 +552,7 @@ def figure_svg(fig: Figure) -> str:
     with matplotlib.rc_context({"svg.fonttype": "path", "svg.hashsalt": "omotion"}):
         fig.savefig(buf, format="svg", dpi=120, metadata={"Date": None, "Creator": None})
     s = buf.getvalue()
-    s = s[s.find("<svg"):]
+    s = s[s.find("<svg") :]
     s = _COMMENT.sub("", s)
     s = re.sub(r"<metadata>.*?</metadata>", "", s, flags=re.S)
     return s

@@ -42,10 +42,12 @@ def scrub_paths(value: Any) -> Any:
     """Replace every file system path inside strings by its last component (recursively through
     dicts, lists and tuples). Relative names like ``fusion/omotion.toml`` are kept."""
     if isinstance(value, str):
+
         def base(m: re.Match) -> str:
             s = m.group(0).rstrip("/\\")
             parts = re.split(r"[\\/]", s)
             return parts[-1] if parts[-1] else "…"
+
         return _PATH_RE.sub(base, value)
     if isinstance(value, Mapping):
         return {scrub_paths(k): scrub_paths(v) for k, v in value.items()}
@@ -92,10 +94,18 @@ class Report:
     context: dict[str, Any] = field(default_factory=dict)
 
 
-def build_report(recording: Recording, orientations: Mapping[str, Orientation] | Sequence[Orientation],
-                 calibration: Calibration | None = None, *, provenance: Mapping[str, Any] | None = None,
-                 schedule: Sequence[tuple[float, float, float]] | None = None, calibration_error: str = "",
-                 params: AnalysisParams | None = None, generated: str | None = None) -> Report:
+def build_report(
+    recording: Recording,
+    orientations: Mapping[str, Orientation] | Sequence[Orientation],
+    calibration: Calibration | None = None,
+    *,
+    provenance: Mapping[str, Any] | None = None,
+    schedule: Sequence[tuple[float, float, float]] | None = None,
+    calibration_error: str = "",
+    params: AnalysisParams | None = None,
+    generated: str | None = None,
+    main_filter: str | None = None,
+) -> Report:
     """Analyse one session and make its figures.
 
     Parameters
@@ -113,40 +123,65 @@ def build_report(recording: Recording, orientations: Mapping[str, Orientation] |
         Why there is no calibration, shown with a FAIL badge.
     generated : str, optional
         Generation time to print (default: now, UTC).
+    main_filter : str, optional
+        The filter shown with its ±2σ band (default: ``omotion`` when present, else the first).
     """
     if not isinstance(orientations, Mapping):
         orientations = {o.filter: o for o in orientations}
-    a = analyze_session(recording, orientations, calibration, provenance=provenance, schedule=schedule,
-                        calibration_error=calibration_error, params=params)
+    a = analyze_session(
+        recording,
+        orientations,
+        calibration,
+        provenance=provenance,
+        schedule=schedule,
+        calibration_error=calibration_error,
+        params=params,
+        main_filter=main_filter,
+    )
     figs = _make_figures(recording, orientations, calibration, a)
     ctx = _context(recording, a, calibration, params or AnalysisParams(), generated)
     ctx["has_sigma"] = orientations[a.main_filter].sigma_deg is not None
     return Report(a, figs, ctx)
 
 
-def _make_figures(rec: Recording, oris: Mapping[str, Orientation], cal: Calibration | None,
-                  a: SessionAnalysis) -> dict[str, Any]:
+def _make_figures(
+    rec: Recording, oris: Mapping[str, Orientation], cal: Calibration | None, a: SessionAnalysis
+) -> dict[str, Any]:
     t = rec.t_s
     main = oris[a.main_filter]
     figs: dict[str, Any] = {}
     if rec.mag is not None and np.isfinite(rec.mag).all(axis=1).any():
         m = cal.mag if cal is not None else None
-        figs["mag"] = F.mag_cloud_figure(rec.mag, None, offset_ut=m.offset_ut if m else None,
-                                         fitting=m.fitting if m else None, field_ut=m.field_ut if m else None,
-                                         calibrate=m is not None)
+        figs["mag"] = F.mag_cloud_figure(
+            rec.mag,
+            None,
+            offset_ut=m.offset_ut if m else None,
+            fitting=m.fitting if m else None,
+            field_ut=m.field_ut if m else None,
+            calibrate=m is not None,
+        )
     truth_deg = None
     if rec.truth is not None and np.asarray(rec.truth.quat).shape == (len(rec), 4):
         truth_deg = np.rad2deg(quat_to_euler(np.asarray(rec.truth.quat, float)))
     masks = {k: np.asarray(v, bool) for k, v in main.flags.items() if k in ("mag_disturbed", "acc_rejected")}
     span_flags = [f for f in a.flags if f.source == "ingest" and f.spans_s]
-    figs["orientation"] = F.orientation_figure(t, main.euler_deg, sigma_deg=main.sigma_deg, truth_deg=truth_deg,
-                                               flag_masks=masks, flag_spans=span_flags,
-                                               filter_name=a.main_filter,
-                                               heading_available=main.heading_available)
+    figs["orientation"] = F.orientation_figure(
+        t,
+        main.euler_deg,
+        sigma_deg=main.sigma_deg,
+        truth_deg=truth_deg,
+        flag_masks=masks,
+        flag_spans=span_flags,
+        filter_name=a.main_filter,
+        heading_available=main.heading_available,
+    )
     if len(oris) > 1:
-        figs["comparison"] = F.comparison_figure(t, {k: o.euler_deg for k, o in oris.items()},
-                                                 truth_deg=truth_deg,
-                                                 heading_available=main.heading_available)
+        figs["comparison"] = F.comparison_figure(
+            t,
+            {k: o.euler_deg for k, o in oris.items()},
+            truth_deg=truth_deg,
+            heading_available=main.heading_available,
+        )
     if a.rom and a.repetitions is not None:
         i = AXES.index(a.repetitions.axis)
         from .analysis import _unwrap_deg
@@ -164,43 +199,90 @@ _MAX_REP_ROWS = 60
 _MAX_SPANS_SHOWN = 6
 
 
-def _context(rec: Recording, a: SessionAnalysis, cal: Calibration | None, p: AnalysisParams,
-             generated: str | None) -> dict[str, Any]:
+def _context(
+    rec: Recording, a: SessionAnalysis, cal: Calibration | None, p: AnalysisParams, generated: str | None
+) -> dict[str, Any]:
     info = a.info
     rate = f"{a.sample_rate_hz:.2f} Hz (measured)" if math.isfinite(a.sample_rate_hz) else "—"
     if getattr(info, "nominal_rate_hz", None):
         rate += f", nominal {float(info.nominal_rate_hz):g} Hz"
-    h = {"subject": info.subject, "session": info.session, "activity": info.activity,
-         "date": info.start_time, "device": info.device, "serial": info.serial, "firmware": info.firmware,
-         "duration": _duration(a.duration_s), "rate": rate, "samples": f"{a.n_samples:,}",
-         "source": _basename(info.source_name)}
+    h = {
+        "subject": info.subject,
+        "session": info.session,
+        "activity": info.activity,
+        "date": info.start_time,
+        "device": info.device,
+        "serial": info.serial,
+        "firmware": info.firmware,
+        "duration": _duration(a.duration_s),
+        "rate": rate,
+        "samples": f"{a.n_samples:,}",
+        "source": _basename(info.source_name),
+    }
     c = a.calibration
     if c is None:
-        calx = {"present": False, "badge": "none", "verdict_text": "NOT RUN", "reasons": ["no calibration given"]}
+        calx = {
+            "present": False,
+            "badge": "none",
+            "verdict_text": "NOT RUN",
+            "reasons": ["no calibration given"],
+        }
     else:
-        calx = {"present": c.method != "none" or not c.error, "badge": c.verdict if c.verdict in
-                ("pass", "warn", "fail") else "none", "verdict_text": c.verdict.upper(),
-                "method": c.method, "field": fmt(c.field_ut), "norm_std_ut": fmt(c.norm_std_ut, 2),
-                "norm_std_pct": fmt(c.norm_std_pct, 2), "residual": fmt(c.residual_ut, 2),
-                "coverage": fmt(c.coverage_pct, 0), "dip_std": fmt(c.dip_std_deg, 2),
-                "excluded": fmt(c.samples_excluded, 0),
-                "bias": ", ".join(fmt(b, 3) for b in c.gyro_bias_dps), "reasons": list(c.reasons)}
+        calx = {
+            "present": c.method != "none" or not c.error,
+            "badge": c.verdict if c.verdict in ("pass", "warn", "fail") else "none",
+            "verdict_text": c.verdict.upper(),
+            "method": c.method,
+            "field": fmt(c.field_ut),
+            "norm_std_ut": fmt(c.norm_std_ut, 2),
+            "norm_std_pct": fmt(c.norm_std_pct, 2),
+            "residual": fmt(c.residual_ut, 2),
+            "coverage": fmt(c.coverage_pct, 0),
+            "dip_std": fmt(c.dip_std_deg, 2),
+            "excluded": fmt(c.samples_excluded, 0),
+            "bias": ", ".join(fmt(b, 3) for b in c.gyro_bias_dps),
+            "reasons": list(c.reasons),
+        }
         if c.error:
             calx["present"] = False
     main_axis = a.repetitions.axis if a.repetitions else None
-    rom = [{"axis": r.axis, "min": fmt(r.min_deg), "max": fmt(r.max_deg), "range": fmt(r.range_deg),
-            "tmin": fmt(r.t_min_s), "tmax": fmt(r.t_max_s), "main": r.axis == main_axis} for r in a.rom]
+    rom = [
+        {
+            "axis": r.axis,
+            "min": fmt(r.min_deg),
+            "max": fmt(r.max_deg),
+            "range": fmt(r.range_deg),
+            "tmin": fmt(r.t_min_s),
+            "tmax": fmt(r.t_max_s),
+            "main": r.axis == main_axis,
+        }
+        for r in a.rom
+    ]
     reps = None
     if a.repetitions is not None:
         rr = a.repetitions
-        reps = {"axis": rr.axis, "count": rr.count, "mean_amp": fmt(rr.mean_amplitude_deg),
-                "max_rate": fmt(rr.max_peak_rate_dps), "prominence": fmt(rr.prominence_deg),
-                "rate_source": "gyroscope (norm, bias-corrected)" if rr.rate_source == "gyroscope"
-                else "angle's derivative",
-                "rows": [{"index": r.index, "start": fmt(r.start_s), "peak": fmt(r.peak_s), "end": fmt(r.end_s),
-                          "amp": fmt(r.amplitude_deg), "rate": fmt(r.peak_rate_dps)}
-                         for r in rr.repetitions[:_MAX_REP_ROWS]],
-                "more": max(0, rr.count - _MAX_REP_ROWS)}
+        reps = {
+            "axis": rr.axis,
+            "count": rr.count,
+            "mean_amp": fmt(rr.mean_amplitude_deg),
+            "max_rate": fmt(rr.max_peak_rate_dps),
+            "prominence": fmt(rr.prominence_deg),
+            "rate_source": "gyroscope (norm, bias-corrected)"
+            if rr.rate_source == "gyroscope"
+            else "angle's derivative",
+            "rows": [
+                {
+                    "index": r.index,
+                    "start": fmt(r.start_s),
+                    "peak": fmt(r.peak_s),
+                    "end": fmt(r.end_s),
+                    "amp": fmt(r.amplitude_deg),
+                    "rate": fmt(r.peak_rate_dps),
+                }
+                for r in rr.repetitions[:_MAX_REP_ROWS]
+            ],
+            "more": max(0, rr.count - _MAX_REP_ROWS),
+        }
 
     def vals(rows) -> list[str]:
         d = {r.quantity: r for r in rows}
@@ -217,12 +299,25 @@ def _context(rec: Recording, a: SessionAnalysis, cal: Calibration | None, p: Ana
         cells = []
         for e in r.entries:
             sources.add(e.two_sigma_source)
-            cells.append({"pitch": f"{fmt(e.pitch_deg, 2)} ± {fmt(e.pitch_2sigma_deg, 2)}",
-                          "yaw": f"{fmt(e.yaw_deg, 2)} ± {fmt(e.yaw_2sigma_deg, 2)}",
-                          "err": fmt(e.yaw_error_deg, 2)})
-        t1.append({"level": fmt(r.level_deg, 0), "true_pitch": fmt(r.true_pitch_deg, 2),
-                   "true_yaw": fmt(r.true_yaw_deg, 2), "cells": cells})
-    sigma_note = {"filter": "2σ from the filter's covariance", "spread": "2 × the spread of the estimate over the hold"}
+            cells.append(
+                {
+                    "pitch": f"{fmt(e.pitch_deg, 2)} ± {fmt(e.pitch_2sigma_deg, 2)}",
+                    "yaw": f"{fmt(e.yaw_deg, 2)} ± {fmt(e.yaw_2sigma_deg, 2)}",
+                    "err": fmt(e.yaw_error_deg, 2),
+                }
+            )
+        t1.append(
+            {
+                "level": fmt(r.level_deg, 0),
+                "true_pitch": fmt(r.true_pitch_deg, 2),
+                "true_yaw": fmt(r.true_yaw_deg, 2),
+                "cells": cells,
+            }
+        )
+    sigma_note = {
+        "filter": "2σ from the filter's covariance",
+        "spread": "2 × the spread of the estimate over the hold",
+    }
     flags = []
     for f in a.flags:
         spans = ", ".join(f"{s0:.1f}–{s1:.1f}" for s0, s1 in f.spans_s[:_MAX_SPANS_SHOWN])
@@ -230,15 +325,31 @@ def _context(rec: Recording, a: SessionAnalysis, cal: Calibration | None, p: Ana
             spans += f" … ({len(f.spans_s)} spans)"
         if f.detail:
             spans = f"{f.detail}; {spans}" if spans else f.detail
-        flags.append({"label": f.label, "source": f.source, "pct": fmt(f.percent_time, 2), "count": f.count,
-                      "spans": spans or "—", "flagged": f.percent_time > 0 or f.count > 0,
-                      "colour": F._FLAG_COLOURS.get(f.name, "#dddddd")})
+        flags.append(
+            {
+                "label": f.label,
+                "source": f.source,
+                "pct": fmt(f.percent_time, 2),
+                "count": f.count,
+                "spans": spans or "—",
+                "flagged": f.percent_time > 0 or f.count > 0,
+                "colour": F._FLAG_COLOURS.get(f.name, "#dddddd"),
+            }
+        )
     findings = []
     for f in a.qc.findings:
-        lines = ", ".join(str(x) for x in f.lines[:8]) + (" …" if len(f.lines) > 8 or f.count > len(f.lines) > 0
-                                                           else "")
-        findings.append({"kind": f.kind, "severity": f.severity, "count": f.count, "lines": lines or "—",
-                         "message": f.message})
+        lines = ", ".join(str(x) for x in f.lines[:8]) + (
+            " …" if len(f.lines) > 8 or f.count > len(f.lines) > 0 else ""
+        )
+        findings.append(
+            {
+                "kind": f.kind,
+                "severity": f.severity,
+                "count": f.count,
+                "lines": lines or "—",
+                "message": f.message,
+            }
+        )
     prov = dict(a.provenance)
     items: list[tuple[str, str]] = []
     for k, v in prov.items():
@@ -247,16 +358,22 @@ def _context(rec: Recording, a: SessionAnalysis, cal: Calibration | None, p: Ana
                 items.append((f"{k}: {k2}", str(v2)))
         elif isinstance(v, list | tuple):
             items.append((str(k), " ".join(str(x) for x in v)))
+        elif k == "command":
+            # a command line names files by relative paths too: keep only their names
+            items.append((str(k), " ".join(_basename(tok) for tok in str(v).split())))
         else:
             items.append((str(k), str(v)))
     items.append(("source file", _basename(info.source_name) or "—"))
-    items.append(("source sha256", info.source_sha256 or "—"))
+    if "source_sha256" not in prov:
+        items.append(("source sha256", info.source_sha256 or "—"))
     items.append(("report", f"omotion {__version__}"))
     summary = []
     if a.repetitions is not None and a.rom:
         r = next(x for x in a.rom if x.axis == a.repetitions.axis)
-        summary.append(f"Main movement on {r.axis}: range {fmt(r.range_deg)}° ({fmt(r.min_deg)}° to "
-                       f"{fmt(r.max_deg)}°), {a.repetitions.count} repetition(s).")
+        summary.append(
+            f"Main movement on {r.axis}: range {fmt(r.range_deg)}° ({fmt(r.min_deg)}° to "
+            f"{fmt(r.max_deg)}°), {a.repetitions.count} repetition(s)."
+        )
     for e in a.errors:
         if e.filter == a.main_filter:
             q = "total" if math.isfinite(e.row("total").rmse_deg) else "inclination"
@@ -265,23 +382,43 @@ def _context(rec: Recording, a: SessionAnalysis, cal: Calibration | None, p: Ana
     if flagged:
         summary.append("Flags: " + ", ".join(flagged) + ".")
     gen = generated or _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    ctx = {"version": __version__, "h": h, "cal": calx, "rom": rom, "reps": reps, "errors": errors,
-           "diffs": diffs, "table_one": t1, "t1_filters": t1_filters, "settle": fmt(p.plateau_settle_s, 1),
-           "sigma_note": "; ".join(sigma_note[s] for s in sorted(sources)), "flags": flags,
-           "findings": findings, "qc": {"rows_read": a.qc.rows_read, "rows_kept": a.qc.rows_kept,
-                                        "rows_skipped": a.qc.rows_skipped},
-           "provenance": items, "main_filter": a.main_filter,
-           "others": [x for x in a.filters if x != a.main_filter],
-           "truth_source": rec.truth.source if rec.truth is not None else "",
-           "error_samples": f"{a.errors[0].n_samples:,}" if a.errors else "0",
-           "has_sigma": False, "has_truth": rec.truth is not None,
-           "notes": list(a.notes), "summary": summary, "generated": gen}
+    ctx = {
+        "version": __version__,
+        "h": h,
+        "cal": calx,
+        "rom": rom,
+        "reps": reps,
+        "errors": errors,
+        "diffs": diffs,
+        "table_one": t1,
+        "t1_filters": t1_filters,
+        "settle": fmt(p.plateau_settle_s, 1),
+        "sigma_note": "; ".join(sigma_note[s] for s in sorted(sources)),
+        "flags": flags,
+        "findings": findings,
+        "qc": {"rows_read": a.qc.rows_read, "rows_kept": a.qc.rows_kept, "rows_skipped": a.qc.rows_skipped},
+        "provenance": items,
+        "main_filter": a.main_filter,
+        "others": [x for x in a.filters if x != a.main_filter],
+        "truth_source": rec.truth.source if rec.truth is not None else "",
+        "error_samples": f"{a.errors[0].n_samples:,}" if a.errors else "0",
+        "has_sigma": False,
+        "has_truth": rec.truth is not None,
+        "notes": list(a.notes),
+        "summary": summary,
+        "generated": gen,
+    }
     return scrub_paths(ctx)
 
 
 def _env() -> jinja2.Environment:
-    return jinja2.Environment(loader=jinja2.FileSystemLoader(str(_TEMPLATES)), autoescape=True,
-                              undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+    return jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(_TEMPLATES)),
+        autoescape=True,
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+    )
 
 
 def render_html(report: Report) -> str:
@@ -306,8 +443,9 @@ def write_text_atomic(path: str | Path, text: str, *, overwrite: bool = False) -
     ``overwrite``."""
     path = Path(path)
     if path.exists() and not overwrite:
-        raise OutputExistsError("output exists", where=path.name, expected="a new file or --overwrite",
-                                found="an existing file")
+        raise OutputExistsError(
+            "output exists", where=path.name, expected="a new file or --overwrite", found="an existing file"
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text, encoding="utf-8")

@@ -49,21 +49,41 @@ def find_chromium() -> str | None:
 
 def chromium_args(binary: str, user_data_dir: str) -> list[str]:
     """Command line of a headless Chromium that makes no background network requests."""
-    return [binary, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-            "--disable-background-networking", "--disable-component-update", "--disable-sync",
-            "--disable-extensions", "--disable-default-apps", "--mute-audio", "--hide-scrollbars",
-            f"--user-data-dir={user_data_dir}"]
+    return [
+        binary,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--disable-extensions",
+        "--disable-default-apps",
+        "--mute-audio",
+        "--hide-scrollbars",
+        f"--user-data-dir={user_data_dir}",
+    ]
 
 
 def _check_out(path: Path, overwrite: bool) -> None:
     if path.exists() and not overwrite:
-        raise OutputExistsError("output exists", where=path.name, expected="a new file or --overwrite",
-                                found="an existing file")
+        raise OutputExistsError(
+            "output exists", where=path.name, expected="a new file or --overwrite", found="an existing file"
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
 
 
-def write_pdf(report: Report, path: str | os.PathLike[str], *, engine: str = "auto", overwrite: bool = False,
-              html: str | None = None, timeout_s: float = 120.0) -> str:
+def write_pdf(
+    report: Report,
+    path: str | os.PathLike[str],
+    *,
+    engine: str = "auto",
+    overwrite: bool = False,
+    html: str | None = None,
+    timeout_s: float = 120.0,
+) -> str:
     """Write the report as PDF; returns the engine used (``"chromium"`` or ``"matplotlib"``).
 
     Parameters
@@ -87,8 +107,12 @@ def write_pdf(report: Report, path: str | os.PathLike[str], *, engine: str = "au
     tmp = path.with_name(f".{path.name}.tmp")
     binary = find_chromium() if engine in ("auto", "chromium") else None
     if engine == "chromium" and binary is None:
-        raise ReportError("Chromium not found for the PDF", expected="chromium on PATH or $OMOTION_CHROMIUM "
-                          "(Debian: apt-get install chromium), or engine='matplotlib'", found="none")
+        raise ReportError(
+            "Chromium not found for the PDF",
+            expected="chromium on PATH or $OMOTION_CHROMIUM "
+            "(Debian: apt-get install chromium), or engine='matplotlib'",
+            found="none",
+        )
     if binary is not None:
         _chromium_pdf(binary, html if html is not None else render_html(report), tmp, timeout_s)
         used = "chromium"
@@ -105,17 +129,27 @@ def _chromium_pdf(binary: str, html: str, out: Path, timeout_s: float) -> None:
         page.write_text(html, encoding="utf-8")
         pdf = Path(d) / "report.pdf"
         cmd = chromium_args(binary, str(Path(d) / "profile")) + [
-            "--no-pdf-header-footer", f"--print-to-pdf={pdf}", page.as_uri()]
+            "--no-pdf-header-footer",
+            f"--print-to-pdf={pdf}",
+            page.as_uri(),
+        ]
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, check=False)
         except subprocess.TimeoutExpired as exc:
-            raise ReportError("Chromium did not finish the PDF", where=Path(binary).name,
-                              expected=f"done within {timeout_s:.0f} s", found="a timeout") from exc
+            raise ReportError(
+                "Chromium did not finish the PDF",
+                where=Path(binary).name,
+                expected=f"done within {timeout_s:.0f} s",
+                found="a timeout",
+            ) from exc
         if proc.returncode != 0 or not pdf.is_file() or pdf.stat().st_size == 0:
             tail = (proc.stderr or "").strip().splitlines()[-3:]
-            raise ReportError("Chromium failed to print the PDF", where=Path(binary).name,
-                              expected="exit code 0 and a PDF", found=f"exit code {proc.returncode}: "
-                              + " | ".join(tail))
+            raise ReportError(
+                "Chromium failed to print the PDF",
+                where=Path(binary).name,
+                expected="exit code 0 and a PDF",
+                found=f"exit code {proc.returncode}: " + " | ".join(tail),
+            )
         shutil.move(str(pdf), out)
 
 
@@ -125,42 +159,59 @@ def report_text(report: Report) -> list[str]:
     h = c["h"]
     cal = c["cal"]
     out = ["SESSION REPORT (omotion " + c["version"] + ")", ""]
-    for a, b, x, y in (("Subject (pseudonym)", h["subject"], "Date", h["date"]),
-                       ("Session", h["session"], "Duration", h["duration"]),
-                       ("Activity", h["activity"], "Sample rate", h["rate"]),
-                       ("Device", h["device"], "Samples", h["samples"]),
-                       ("Serial", h["serial"], "Source file", h["source"])):
+    for a, b, x, y in (
+        ("Subject (pseudonym)", h["subject"], "Date", h["date"]),
+        ("Session", h["session"], "Duration", h["duration"]),
+        ("Activity", h["activity"], "Sample rate", h["rate"]),
+        ("Device", h["device"], "Samples", h["samples"]),
+        ("Serial", h["serial"], "Source file", h["source"]),
+    ):
         out.append(f"{a:<20} {b or '—':<36} {x:<12} {y or '—'}")
     out += [""] + [f"* {s}" for s in c["summary"]]
     out += ["", f"CALIBRATION QUALITY: {cal['verdict_text']}"]
     if cal.get("present"):
-        out.append(f"  method {cal['method']}, B {cal['field']} µT, norm std {cal['norm_std_ut']} µT "
-                   f"({cal['norm_std_pct']} %), residual {cal['residual']} µT, coverage {cal['coverage']} %, "
-                   f"dip std {cal['dip_std']}°, excluded {cal['excluded']}, gyro bias {cal['bias']} °/s")
+        out.append(
+            f"  method {cal['method']}, B {cal['field']} µT, norm std {cal['norm_std_ut']} µT "
+            f"({cal['norm_std_pct']} %), residual {cal['residual']} µT, coverage {cal['coverage']} %, "
+            f"dip std {cal['dip_std']}°, excluded {cal['excluded']}, gyro bias {cal['bias']} °/s"
+        )
     out += [f"  ! {r}" for r in cal.get("reasons", [])]
     out += ["", "RANGE OF MOTION", f"  {'axis':<14}{'min (°)':>10}{'max (°)':>10}{'range (°)':>11}"]
     for r in c["rom"]:
-        out.append(f"  {r['axis'] + (' (main)' if r['main'] else ''):<14}{r['min']:>10}{r['max']:>10}"
-                   f"{r['range']:>11}")
+        out.append(
+            f"  {r['axis'] + (' (main)' if r['main'] else ''):<14}{r['min']:>10}{r['max']:>10}"
+            f"{r['range']:>11}"
+        )
     reps = c["reps"]
     if reps:
-        out += ["", f"REPETITIONS on {reps['axis']}: {reps['count']} (mean amplitude {reps['mean_amp']}°, "
-                    f"highest peak rate {reps['max_rate']}°/s)"]
+        out += [
+            "",
+            f"REPETITIONS on {reps['axis']}: {reps['count']} (mean amplitude {reps['mean_amp']}°, "
+            f"highest peak rate {reps['max_rate']}°/s)",
+        ]
         if reps["rows"]:
-            out.append(f"  {'#':>3}{'start (s)':>11}{'peak (s)':>10}{'end (s)':>10}{'ampl. (°)':>11}"
-                       f"{'peak rate (°/s)':>17}")
+            out.append(
+                f"  {'#':>3}{'start (s)':>11}{'peak (s)':>10}{'end (s)':>10}{'ampl. (°)':>11}"
+                f"{'peak rate (°/s)':>17}"
+            )
             for r in reps["rows"]:
-                out.append(f"  {r['index']:>3}{r['start']:>11}{r['peak']:>10}{r['end']:>10}{r['amp']:>11}"
-                           f"{r['rate']:>17}")
-    head = (f"  {'filter':<14}{'roll':>7}{'pitch':>7}{'yaw':>7}{'total':>8}{'heading':>9}{'incl.':>7}"
-            f"{'max tot':>9}{'max head':>9}{'max incl':>9}")
+                out.append(
+                    f"  {r['index']:>3}{r['start']:>11}{r['peak']:>10}{r['end']:>10}{r['amp']:>11}"
+                    f"{r['rate']:>17}"
+                )
+    head = (
+        f"  {'filter':<14}{'roll':>7}{'pitch':>7}{'yaw':>7}{'total':>8}{'heading':>9}{'incl.':>7}"
+        f"{'max tot':>9}{'max head':>9}{'max incl':>9}"
+    )
 
     def table(rows: list[dict[str, Any]]) -> list[str]:
         o = [head]
         for e in rows:
             v = e["vals"]
-            o.append(f"  {e['filter']:<14}{v[0]:>7}{v[1]:>7}{v[2]:>7}{v[3]:>8}{v[4]:>9}{v[5]:>7}"
-                     f"{v[6]:>9}{v[7]:>9}{v[8]:>9}")
+            o.append(
+                f"  {e['filter']:<14}{v[0]:>7}{v[1]:>7}{v[2]:>7}{v[3]:>8}{v[4]:>9}{v[5]:>7}"
+                f"{v[6]:>9}{v[7]:>9}{v[8]:>9}"
+            )
         return o
 
     if c["errors"]:
@@ -168,11 +219,15 @@ def report_text(report: Report) -> list[str]:
         if c["table_one"]:
             out += ["", "TABLE I: estimate vs truth per pitch level (mean ± 2σ)"]
             f = c["t1_filters"]
-            out.append(f"  {'level':>6}{'true pitch':>11}{'true yaw':>9}  "
-                       + "  ".join(f"{n + ' pitch':>17}{n + ' yaw':>17}{'yaw err':>8}" for n in f))
+            out.append(
+                f"  {'level':>6}{'true pitch':>11}{'true yaw':>9}  "
+                + "  ".join(f"{n + ' pitch':>17}{n + ' yaw':>17}{'yaw err':>8}" for n in f)
+            )
             for r in c["table_one"]:
-                out.append(f"  {r['level'] + '°':>6}{r['true_pitch']:>11}{r['true_yaw']:>9}  "
-                           + "  ".join(f"{x['pitch']:>17}{x['yaw']:>17}{x['err']:>8}" for x in r["cells"]))
+                out.append(
+                    f"  {r['level'] + '°':>6}{r['true_pitch']:>11}{r['true_yaw']:>9}  "
+                    + "  ".join(f"{x['pitch']:>17}{x['yaw']:>17}{x['err']:>8}" for x in r["cells"])
+                )
     elif c["diffs"]:
         out += ["", f"DIFFERENCES BETWEEN FILTERS (vs {c['main_filter']}), RMS/max in degrees"]
         out += table(c["diffs"])
@@ -199,9 +254,17 @@ def _matplotlib_pdf(report: Report, out: Path) -> None:
     with PdfPages(out, metadata={"Creator": "omotion", "Title": "omotion session report"}) as pdf:
         for start in range(0, len(lines), _LINES_PER_PAGE):
             fig = Figure(figsize=_A4_IN)
-            chunk = lines[start:start + _LINES_PER_PAGE]
-            fig.text(0.05, 0.97, "\n".join(chunk), family="DejaVu Sans Mono", fontsize=6.6, va="top",
-                     ha="left", linespacing=1.25)
+            chunk = lines[start : start + _LINES_PER_PAGE]
+            fig.text(
+                0.05,
+                0.97,
+                "\n".join(chunk),
+                family="DejaVu Sans Mono",
+                fontsize=6.6,
+                va="top",
+                ha="left",
+                linespacing=1.25,
+            )
             pdf.savefig(fig)
         for fig in report.figures.values():
             pdf.savefig(fig)

@@ -1,0 +1,136 @@
+"""`omotion fuse` and `omotion bench` through click's CliRunner: outputs, exit codes and messages."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from omotion.cli.main import cli
+from omotion.ingest.mcap_io import read_fused, write_session
+from omotion.records import Calibration, GateResult, MagCalibration
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "fusion"))
+from conftest import rotation_about  # noqa: E402  (the fusion tests' tiny generator)
+
+
+@pytest.fixture
+def session(tmp_path):
+    rec = rotation_about(2, 1.0, acc_noise=0.01, gyr_noise=0.001, mag_noise=0.2, seed=1)
+    return write_session(rec, tmp_path / "session.mcap"), rec
+
+
+def _cal_file(tmp_path, serial="OM9-TEST"):
+    cal = Calibration(
+        mag=MagCalibration(method="test", offset_ut=np.zeros(3), fitting=np.eye(3), field_ut=48.0),
+        gyro_bias_rad_s=np.zeros(3),
+        gate=GateResult("pass"),
+        source={"session": "cal"},
+        device={"serial": serial},
+    )
+    p = tmp_path / f"cal-{serial}.json"
+    p.write_text(cal.to_json(), encoding="utf-8")
+    return p
+
+
+def test_fuse_writes_every_filter(session, tmp_path):
+    path, rec = session
+    out = tmp_path / "fused.mcap"
+    r = CliRunner().invoke(
+        cli,
+        [
+            "fuse",
+            str(path),
+            "--calibration",
+            str(_cal_file(tmp_path)),
+            "--filter",
+            "omotion,ecompass",
+            "--param",
+            "omotion.tilt_noise_deg=2.0",
+            "-o",
+            str(out),
+            "--json",
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.output)
+    assert summary["filters"] == ["omotion", "ecompass"] and summary["samples"] == len(rec)
+    fused = read_fused(out)
+    assert set(fused.orientations) == {"omotion", "ecompass"}
+    o = fused.orientations["omotion"]
+    assert len(o) == len(rec) and o.params["tilt_noise_deg"] == 2.0
+    assert fused.calibration is not None
+
+
+def test_fuse_refuses_to_overwrite_and_other_device(session, tmp_path):
+    path, _ = session
+    out = tmp_path / "fused.mcap"
+    out.write_bytes(b"x")
+    r = CliRunner().invoke(cli, ["fuse", str(path), "--filter", "ecompass", "-o", str(out)])
+    assert r.exit_code == 1 and "exists" in r.output
+    r = CliRunner().invoke(
+        cli,
+        [
+            "fuse",
+            str(path),
+            "--calibration",
+            str(_cal_file(tmp_path, "OM9-OTHER")),
+            "--filter",
+            "ecompass",
+            "-o",
+            str(tmp_path / "f2.mcap"),
+        ],
+    )
+    assert r.exit_code == 1 and "another device" in r.output and "OM9-OTHER" in r.output
+
+
+def test_fuse_bad_options(session, tmp_path):
+    path, _ = session
+    r = CliRunner().invoke(
+        cli, ["fuse", str(path), "--param", "tilt_noise_deg=2", "-o", str(tmp_path / "a.mcap")]
+    )
+    assert r.exit_code == 2 and "filter.key=value" in r.output
+    r = CliRunner().invoke(cli, ["fuse", str(path), "--filter", "nope", "-o", str(tmp_path / "b.mcap")])
+    assert r.exit_code == 1 and "unknown filter" in r.output
+    r = CliRunner().invoke(
+        cli,
+        [
+            "fuse",
+            str(path),
+            "--filter",
+            "omotion",
+            "--param",
+            "omotion.bogus=1",
+            "-o",
+            str(tmp_path / "c.mcap"),
+        ],
+    )
+    assert r.exit_code == 1 and "unknown parameter" in r.output and "bogus" in r.output
+
+
+def test_fuse_lists_filters(session, tmp_path):
+    path, _ = session
+    r = CliRunner().invoke(cli, ["fuse", str(path), "--list-filters", "-o", str(tmp_path / "x.mcap")])
+    assert r.exit_code == 0 and "omotion" in r.output and "madgwick" in r.output
+
+
+def test_bench_table1_prints_the_paper_rows():
+    r = CliRunner().invoke(cli, ["bench", "table1", "--filters", "omotion,ecompass"])
+    assert r.exit_code == 0, r.output
+    assert "10.25" in r.output and "13.09" in r.output and "omotion" in r.output and "ecompass" in r.output
+    r = CliRunner().invoke(cli, ["bench", "table1", "--filters", "omotion", "--json"])
+    rows = json.loads(r.output)["rows"]
+    assert {row["pitch_deg"] for row in rows} == {30.0, 60.0, 70.0, 80.0, 85.0, 89.0}
+
+
+def test_bench_speed_and_broad_errors(tmp_path):
+    r = CliRunner().invoke(cli, ["bench", "speed", "--filters", "ecompass", "--samples", "2000", "--json"])
+    assert r.exit_code == 0, r.output
+    names = [row["name"] for row in json.loads(r.output)]
+    assert "ecompass" in names and any("filterpy" in n for n in names)
+    r = CliRunner().invoke(cli, ["bench", "broad", str(tmp_path)])
+    assert r.exit_code == 1 and "no BROAD trials found" in r.output
