@@ -13,8 +13,8 @@ Usage: ``python benchmarks/bench_reports.py [--sessions 50] [--hours 1] [--skip-
 from __future__ import annotations
 
 import argparse
+import json
 import os
-import resource
 import shutil
 import subprocess
 import sys
@@ -131,19 +131,22 @@ def bench_run(hours: float) -> None:
         "-o",
         str(out),
     ]
-    t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    wall = time.perf_counter() - t0
-    rss_mib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0  # KiB on Linux
+    # a fresh wrapper process, so that the peak RSS is that of `omotion run` (and its children) alone,
+    # not of the batch benchmark's workers
+    wrapper = (
+        "import json, resource, subprocess, sys, time; t0 = time.perf_counter(); "
+        "p = subprocess.run(sys.argv[1:], capture_output=True, text=True); "
+        "print(json.dumps({'wall': time.perf_counter() - t0, 'rc': p.returncode, 'out': p.stdout, "
+        "'err': p.stderr, 'rss_kib': resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}))"
+    )
+    res = subprocess.run([sys.executable, "-c", wrapper, *cmd], capture_output=True, text=True, check=True)
+    d = json.loads(res.stdout)
     print(
         f"\n## omotion run end to end: {3600 * hours:.0f} s at 100 Hz ({raw.stat().st_size / 1e6:.1f} MB raw)"
     )
     print(f"{'wall (s)':>10}{'peak RSS (MiB)':>16}{'exit':>6}")
-    print(f"{wall:>10.1f}{rss_mib:>16.0f}{proc.returncode:>6}")
-    if proc.returncode:
-        print(proc.stderr.strip()[-800:])
-    else:
-        print(proc.stdout.strip())
+    print(f"{d['wall']:>10.1f}{d['rss_kib'] / 1024.0:>16.0f}{d['rc']:>6}")
+    print((d["err"].strip()[-800:]) if d["rc"] else d["out"].strip())
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -101,8 +101,18 @@ def test_dask_local_cluster_gives_the_same_study_csv(study, process_run, tmp_pat
     pytest.importorskip("dask.distributed", reason="dask.distributed not installed: dask executor skipped")
     _, res = process_run
     # one worker keeps the test fast; the code path is the same for any number of workers
-    res3 = run_study(study, tmp_path / "dask", jobs=1, executor="dask", options=FAST)
+    calls = []
+    res3 = run_study(
+        study,
+        tmp_path / "dask",
+        jobs=1,
+        executor="dask",
+        options=FAST,
+        progress=lambda done, total, r: calls.append((done, total, r.input_name)),
+    )
     assert res3.executor == "dask" and res3.n_ok == 2 and res3.n_skipped == 0
+    assert [c[:2] for c in calls] == [(1, 3), (2, 3), (3, 3)]
+    assert sorted(c[2] for c in calls) == ["S01/S01-0.txt", "S01/S01-1.txt", "S02/S02-broken.txt"]
     assert res3.study_csv.read_text(encoding="utf-8") == res.study_csv.read_text(encoding="utf-8")
 
 

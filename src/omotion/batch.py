@@ -586,9 +586,13 @@ def run_study(
             from concurrent.futures import ProcessPoolExecutor, as_completed
 
             # forkserver: workers fork from a clean server process (never from this one, which may hold
-            # threads) that has imported the pipeline once, so each worker does not pay the imports
-            ctx = multiprocessing.get_context("forkserver")
-            ctx.set_forkserver_preload(list(_PRELOAD))
+            # threads) that has imported the pipeline once, so each worker does not pay the imports;
+            # spawn where there is no forkserver (Windows)
+            if "forkserver" in multiprocessing.get_all_start_methods():
+                ctx = multiprocessing.get_context("forkserver")
+                ctx.set_forkserver_preload(list(_PRELOAD))
+            else:
+                ctx = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
                 futs = [pool.submit(_task, t) for t in tasks]
                 for fut in as_completed(futs):

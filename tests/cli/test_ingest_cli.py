@@ -156,3 +156,45 @@ def test_broad_format(tmp_path):
     assert res.exit_code == 0, res.output
     entry = json.loads(res.stdout)["outputs"][0]
     assert entry["session"] == "trial_01" and entry["samples"] == 30 and entry["truth"] is True
+
+
+def test_two_inputs_with_one_session_name(tmp_path):
+    a = _raw(tmp_path, "a.txt", "S1")
+    b = _raw(tmp_path, "b.txt", "S1")
+    out = tmp_path / "out"
+    res = _run("ingest", str(a), str(b), "-o", str(out), "--overwrite")
+    assert res.exit_code == 1
+    assert "b.txt: session 'S1' was already written from a.txt in this run" in res.stderr
+    assert [p.name for p in out.iterdir()] == ["S1.mcap"]
+
+
+def test_session_name_is_made_safe_for_a_file_name(tmp_path):
+    p = _raw(tmp_path, "a.txt", "../../etc/S1: knee")
+    out = tmp_path / "out"
+    res = _run("ingest", str(p), "-o", str(out))
+    assert res.exit_code == 0, res.output
+    assert [q.name for q in out.iterdir()] == ["_.._etc_S1_ knee.mcap"]
+
+
+def test_profile_path_option(tmp_path):
+    prof = tmp_path / "lab.toml"
+    prof.write_text(
+        'name = "lab"\n[units]\nacc = "m/s2"\ngyr = "rad/s"\n[columns]\nacc = ["AX", "AY", "AZ"]\n'
+        'gyr = ["GX", "GY", "GZ"]\n[time]\nt_ms = "ms"\n'
+    )
+    p = tmp_path / "lab.csv"
+    p.write_text("t_ms;AX;AY;AZ;GX;GY;GZ\n" + "".join(f"{i * 5};0;0;9,81;0;0;0,1\n" for i in range(40)))
+    res = _run(
+        "ingest",
+        str(p),
+        "-o",
+        str(tmp_path / "o"),
+        "--profile",
+        str(prof),
+        "--json",
+        "--start-time",
+        "2026-05-01T08:00:00+03:00",
+    )
+    assert res.exit_code == 0, res.output
+    entry = json.loads(res.stdout)["outputs"][0]
+    assert entry["samples"] == 40 and entry["rate_hz"] == pytest.approx(200.0)

@@ -68,7 +68,7 @@ def test_fast_path_equals_filterpy_reference_on_hard_input(with_mag, gate):
     inp = api.prepare_inputs(rec)
     p = api.filter_params("omotion")
     if gate is not None:
-        p = dataclasses.replace(p, gate_sigma=gate, gate_recovery_s=0.2)
+        p = dataclasses.replace(p, gate_sigma=gate, gate_recovery_s=0.2, tilt_noise_deg=1.0)
     fast = paper.run_paper(inp, p)
     ref = paper.run_reference(inp, p)
     _compare(fast, ref)

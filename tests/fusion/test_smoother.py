@@ -106,13 +106,14 @@ def short_session():
     return inp
 
 
-@pytest.mark.parametrize("coupling", [0.0, 1.0])
+@pytest.mark.parametrize("coupling", [-1.0, 0.0, 1.0])
 def test_forward_kernel_matches_reference_sample_by_sample(short_session, coupling):
     pr = S._with_coupling(S.prepare(short_session, S.SmootherParams()), coupling)
     fast = S._forward_arrays(pr)
     slow = reference_ekf.forward(pr)
     fl = fast["flags"]
-    assert (fl & 1).any() and (fl & 2).any() and (fl & 4).any() and pr.rest.any(), "every branch exercised"
+    assert (fl & 1).any() and pr.rest.any(), "every branch exercised"
+    assert ((fl & 2).any() and (fl & 4).any()) == (coupling >= 0)
     np.testing.assert_array_equal(fl, slow["flags"])
     np.testing.assert_allclose(fast["q"], slow["q"], rtol=0, atol=1e-10)
     np.testing.assert_allclose(fast["b"], slow["b"], rtol=0, atol=1e-12)
@@ -121,7 +122,7 @@ def test_forward_kernel_matches_reference_sample_by_sample(short_session, coupli
     np.testing.assert_allclose(P_fast / scale, slow["P"] / scale, rtol=0, atol=1e-9)
 
 
-@pytest.mark.parametrize("coupling", [0.0, 1.0])
+@pytest.mark.parametrize("coupling", [-1.0, 0.0, 1.0])
 def test_information_form_smoother_matches_classic_rts(short_session, coupling):
     pr = S._with_coupling(S.prepare(short_session, S.SmootherParams()), coupling)
     fw = S._forward_arrays(pr)
@@ -353,3 +354,13 @@ def test_fast_composition_matches_numpy_reference():
     inc = orientation_errors_deg(q, q_t)["inclination"]
     head = orientation_errors_deg(q, q_h)["heading"]
     assert inc.max() < 1e-5 and head.max() < 1e-5  # degrees (acos near 1 amplifies rounding)
+
+
+def test_fast_rest_detector_matches_numpy_reference():
+    inp, _, _, t = simulate(seed=14, duration_s=20.0, rest_s=4.0)
+    p = S.SmootherParams()
+    fast = S.detect_rest(inp.gyr, inp.acc, inp.sample_rate_hz, p)
+    slow = S.detect_rest_numpy(inp.gyr, inp.acc, inp.sample_rate_hz, p)
+    # identical but for samples whose statistic sits on a threshold to rounding
+    assert np.mean(fast != slow) < 1e-3
+    assert fast[t < 3.5].all() and not fast[(t > 6.0) & (t < 14.0)].any()

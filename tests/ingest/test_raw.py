@@ -379,3 +379,25 @@ def test_write_raw_without_mag(tmp_path):
     assert r.mag is None and r.qc.by_kind("no_magnetometer")
     with pytest.raises(IngestError, match="missing mag columns mag_x, mag_y, mag_z"):
         read_raw(p, mag_required=True)
+
+
+@pytest.mark.parametrize("vname", list(VARIANTS))
+def test_clean_variants_take_the_fast_path(tmp_path, monkeypatch, vname):
+    """Every normal variant (truncated last line included) is parsed without the line-by-line path."""
+    v = VARIANTS[vname]
+    rec = quantized_recording(40, seed=6, mag_nan_every=3)
+    p = write_raw(rec, tmp_path / "c.txt", RawVariant(**{**v.__dict__, "truncate_last_line": True}))
+
+    def boom(*args, **kwargs):
+        raise AssertionError("slow path taken for a clean file")
+
+    monkeypatch.setattr(rawmod, "_parse_slow", boom)
+    assert len(read_raw(p)) == 39
+
+
+def test_count_byte_matches_bytes_count():
+    rng = np.random.default_rng(3)
+    data = bytes(rng.choice(list(b"0123456789,;\n."), size=100_003))
+    for lo, hi in ((0, len(data)), (17, 99_000), (5, 5), (40_000, 40_001)):
+        for b in (b",", b"\n"):
+            assert rawmod._count_byte(data, b, lo, hi, chunk=4096) == data.count(b, lo, hi)

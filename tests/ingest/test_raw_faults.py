@@ -372,6 +372,7 @@ def test_rate_disagrees_badly_with_header(tmp_path):
     header = HEADER.replace("# sample_rate_hz: 100\n", "")
     r = read_raw(literal(tmp_path, rows(30, period_ms=20.0), header=header))
     assert "(profile)" in _one(r, "rate_mismatch").message
+    assert r.info.nominal_rate_hz is None and r.info.measured_rate_hz == pytest.approx(50.0)
 
 
 @pytest.mark.parametrize(
@@ -486,3 +487,10 @@ def test_tab_file_with_trailing_empty_column(tmp_path):
     body = [r.replace(",", "\t") + "\t" for r in rows(10)]
     r = read_raw(literal(tmp_path, body, columns=cols))
     assert len(r) == 10 and r.extra == {} and r.mag[0, 2] == -40.1
+
+
+def test_utf16_file(tmp_path):
+    p = tmp_path / "u.txt"
+    p.write_bytes((HEADER + COLUMNS + "\n" + "\n".join(rows(3))).encode("utf-16"))
+    with pytest.raises(IngestError, match="u.txt: UTF-16 text .*expected UTF-8 text: save the export again"):
+        read_raw(p)

@@ -257,3 +257,21 @@ def test_make_session_fixture_is_seeded():
     a = make_session(seed=1)[1]["omotion"].euler_deg
     b = make_session(seed=1)[1]["omotion"].euler_deg
     assert np.array_equal(a, b)
+
+
+def test_fitted_ellipsoid_outline_matches_the_projected_surface():
+    from omotion.reports.figures import _ellipse_outline
+
+    rng = np.random.default_rng(5)
+    fitting = np.array([[1.1, 0.05, 0.0], [0.05, 0.9, 0.02], [0.0, 0.02, 1.05]])
+    offset = np.array([12.0, -40.0, 7.0])
+    b = 48.0
+    # slow reference: many points of the raw-space ellipsoid {offset + F⁻¹ u : |u| = B}, projected
+    u = rng.standard_normal((200_000, 3))
+    u = b * u / np.linalg.norm(u, axis=1, keepdims=True)
+    pts = offset + u @ np.linalg.inv(fitting).T
+    for dims in ((0, 1), (0, 2), (1, 2)):
+        x, y = _ellipse_outline(offset, np.linalg.inv(fitting), b, dims)
+        assert x.max() == pytest.approx(pts[:, dims[0]].max(), abs=0.05)
+        assert x.min() == pytest.approx(pts[:, dims[0]].min(), abs=0.05)
+        assert y.max() == pytest.approx(pts[:, dims[1]].max(), abs=0.05)

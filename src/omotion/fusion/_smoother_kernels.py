@@ -30,7 +30,7 @@ P_MAG_DIP_REF = 6  # reference dip angle, rad
 P_MAG_NORM_TOL = 7  # norm deviation that counts as disturbed, µT
 P_MAG_DIP_TOL = 8  # dip deviation that counts as disturbed, rad
 P_MAG_MIN_H = 9  # minimum horizontal field to use, µT
-P_MAG_TILT_COUPLING = 10  # 1: heading update with the full Jacobian, 0: heading only
+P_MAG_TILT_COUPLING = 10  # 1: heading update with the full Jacobian, 0: heading only, -1: no magnetometer
 N_PARAMS = 11
 
 
@@ -248,7 +248,7 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
         mx, my, mz = mag[k, 0], mag[k, 1], mag[k, 2]
         diag_out[k, 2] = math.nan
         diag_out[k, 3] = math.nan
-        if not (math.isnan(mx) or math.isnan(my) or math.isnan(mz)):
+        if prm[P_MAG_TILT_COUPLING] >= 0.0 and not (math.isnan(mx) or math.isnan(my) or math.isnan(mz)):
             ex = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz
             ey = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz
             ez = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz
@@ -532,3 +532,52 @@ def finish_kernel(q_h, cov_h, q_t, cov_t, compose, q_out, cov_out, eul_out, sig_
         sig_out[k, 0] = math.sqrt(max(v0, 0.0))
         sig_out[k, 1] = math.sqrt(max(v1, 0.0))
         sig_out[k, 2] = math.sqrt(max(v2, 0.0))
+
+
+@njit(cache=True)
+def rest_kernel(gyr, acc, half, gyr_std_max, gyr_mean_max, acc_std_max, out):
+    """Rest flags (N,) from centred windows ``[k-half, k+half]`` (clipped at the ends): norm of the
+    per-axis gyro std < ``gyr_std_max``, norm of the mean gyro < ``gyr_mean_max``, norm of the
+    per-axis acc std < ``acc_std_max``. Running sums on values shifted by the first sample (for
+    precision); the numpy version is :func:`omotion.fusion.smoother.detect_rest_numpy`."""
+    n = gyr.shape[0]
+    s1 = np.zeros(6)
+    s2 = np.zeros(6)
+    x0 = np.empty(6)
+    for i in range(3):
+        x0[i] = gyr[0, i]
+        x0[3 + i] = acc[0, i]
+    lo = 0
+    hi = 0  # window is [lo, hi)
+    for k in range(n):
+        want_lo = max(0, k - half)
+        want_hi = min(n, k + half + 1)
+        while hi < want_hi:
+            for i in range(3):
+                g = gyr[hi, i] - x0[i]
+                a = acc[hi, i] - x0[3 + i]
+                s1[i] += g
+                s2[i] += g * g
+                s1[3 + i] += a
+                s2[3 + i] += a * a
+            hi += 1
+        while lo < want_lo:
+            for i in range(3):
+                g = gyr[lo, i] - x0[i]
+                a = acc[lo, i] - x0[3 + i]
+                s1[i] -= g
+                s2[i] -= g * g
+                s1[3 + i] -= a
+                s2[3 + i] -= a * a
+            lo += 1
+        cnt = hi - lo
+        gv = 0.0
+        av = 0.0
+        gm = 0.0
+        for i in range(3):
+            m = s1[i] / cnt
+            gv += max(s2[i] / cnt - m * m, 0.0)
+            gm += (m + x0[i]) ** 2
+            ma = s1[3 + i] / cnt
+            av += max(s2[3 + i] / cnt - ma * ma, 0.0)
+        out[k] = gv < gyr_std_max * gyr_std_max and gm < gyr_mean_max * gyr_mean_max and av < acc_std_max * acc_std_max

@@ -69,8 +69,9 @@ quaternion output stays well defined; Euler output there is flagged ``euler_sing
 Disturbances
 ------------
 Optionally (``gate_sigma`` finite; off by default) an angle measurement whose innovation exceeds
-``gate_sigma`` predicted standard deviations is rejected as an outlier (flag ``innovation_rejected``): linear acceleration that leaves ``|a| ≈ g``
-but turns its direction passes the norm gate and would otherwise drag the tilt. After
+``gate_sigma`` predicted standard deviations is rejected as an outlier (flag
+``innovation_rejected``): linear acceleration that leaves ``|a| ≈ g`` but turns its direction
+passes the norm gate and would otherwise drag the tilt. After
 ``gate_recovery_s`` of consecutive rejections the measurement is taken again (the filter, not the
 measurement, may be wrong). Where ``| |a| − g |`` exceeds ``acc_rejection_mps2`` the tilt angles
 are not used (``acc_rejected``); where the field norm departs from the reference (calibration's
@@ -82,6 +83,17 @@ Uncertainty
 -----------
 ``sigma_deg`` is ``sqrt(P₁₁)`` of each angle filter; ``cov_rad2`` is the earth-frame small-angle
 covariance ``J·diag(σ²)·Jᵀ`` of the (independent) Euler errors.
+
+Limitations (measured)
+----------------------
+The method is the paper's: three decoupled Euler-angle filters. It reproduces Table I (quasi-static
+tilts; ``omotion bench table1``) but is not robust on fast, large 3-D motion: on BROAD it averages
+about 28° total RMSE over the 14 local trials (3–5° on the slow-rotation trials, ~100° on the
+fast-translation and stationary-magnet trials; ``omotion bench broad``), and its σ is far too small
+there (2σ coverage a few %). With the tilt and heading measurements switched off (gyroscope only)
+it drifts from a quaternion strapdown integration of the same gyroscope by up to 21° on BROAD trial
+16: per-angle rate states do not compose the way 3-D rotations do, and the angle prediction uses
+the previous step's rate (the paper's ``A``). For 3-D motion use the ``smoother`` (or ``vqf``).
 
 Implementations
 ---------------
@@ -148,7 +160,7 @@ class PaperParams:
     acc_process_mps2_sqrt_s: float = 0.3
     gyr_noise_rad_s: float = 0.01
     gyr_process_rad_s_sqrt_s: float = 0.2
-    tilt_noise_deg: float = 1.0
+    tilt_noise_deg: float = 10.0
     yaw_noise_deg: float = 2.0
     rate_noise_rad_s: float = 0.005
     rate_walk_rad_s_sqrt_s: float = 10.0

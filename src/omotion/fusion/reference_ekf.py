@@ -74,7 +74,7 @@ def forward(pr) -> dict[str, np.ndarray]:
         else:
             fl |= 1
         m = pr.mag[k]
-        if np.isfinite(m).all():
+        if prm[K.P_MAG_TILT_COUPLING] >= 0 and np.isfinite(m).all():
             m_e = R @ m
             h = np.hypot(m_e[0], m_e[1])
             dip = np.arctan2(-m_e[2], h)

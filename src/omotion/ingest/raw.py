@@ -260,6 +260,13 @@ def _read_bytes(path: Path, name: str) -> bytes:
             expected="an O-Motion text export with a column header row",
             found=f"{len(data)} bytes{' of whitespace' if data else ''}",
         )
+    if data[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        raise IngestError(
+            "UTF-16 text (as Excel's 'Unicode text' saves it)",
+            where=name,
+            expected="UTF-8 text: save the export again as UTF-8 or CSV",
+            found="a UTF-16 byte order mark",
+        )
     nul = data.find(b"\x00")
     if nul >= 0:
         line = data.count(b"\n", 0, nul) + 1
@@ -818,7 +825,7 @@ def read_raw(
             "truncated_line",
             "warning",
             "last line cut short (recording stopped): dropped",
-            [first_line + data.count(b"\n", off, last_start)],
+            [first_line + _count_byte(data, b"\n", off, last_start)],
             example=f"expected {ncols} fields, found {last_fields}",
         )
         keep_end = _rstrip_ws(data, off, last_start)
@@ -852,7 +859,7 @@ def read_raw(
         elif (
             not _columns_finite(table, [ncols - 1])
             and np.isnan(table[:, ncols - 1]).any()
-            and data.count(dbyte, off, keep_end) != len(table) * (ncols - 1)
+            and _count_byte(data, dbyte, off, keep_end) != len(table) * (ncols - 1)
         ):
             # a row with too few fields has NaN in the last column; when that column has empty fields
             # anyway (a lower-rate mag last), only the delimiter total can tell them apart
@@ -888,6 +895,14 @@ def read_raw(
     hasher.join()
     info = dataclasses.replace(rec.info, source_sha256=digest["sha"])
     return dataclasses.replace(rec, info=info)
+
+
+def _count_byte(data: bytes, byte: bytes, lo: int, hi: int, chunk: int = 1 << 22) -> int:
+    """Occurrences of one ``byte`` in ``data[lo:hi]``: numpy over 4 MiB chunks (cache-sized, no
+    copy), several times faster than ``bytes.count`` on large files."""
+    view = np.frombuffer(data, dtype=np.uint8)
+    b = byte[0]
+    return sum(int(np.count_nonzero(view[i : min(i + chunk, hi)] == b)) for i in range(lo, hi, chunk))
 
 
 def _rstrip_ws(data: bytes, lo: int, hi: int, ws: bytes = b" \r\n") -> int:
@@ -1183,6 +1198,8 @@ def _assemble(
             )
         if rel > prof.rate_warn_fraction:
             findings.add("rate_mismatch", "warning", msg)
+        if rate_src == "profile" and rel > prof.rate_error_fraction:
+            nominal = None  # the profile's default rate is not this device's: record no nominal rate
 
     # saturation
     arrays: dict[str, np.ndarray] = {}

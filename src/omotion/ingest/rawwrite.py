@@ -106,8 +106,33 @@ def _utc_offset_of(text: str) -> int:
 class RawVariant:
     """How to lay out the raw export (every variant of DESIGN §4).
 
-    ``acc_lsb_per_g``, ``gyr_lsb_per_dps``, ``mag_lsb_per_ut`` are the scales written (and used)
-    when the matching unit is ``lsb``; values are then rounded to whole counts.
+    Attributes
+    ----------
+    delimiter
+        ``","``, ``";"`` or ``"\t"``.
+    decimal_comma
+        Write ``0,0123`` (only with ``";"``).
+    time_column
+        ``time_ms`` (ms from ``start_time``, written exactly to the ns with 6 decimals) or
+        ``timestamp_us`` (the device's unsigned 32-bit µs counter, which wraps at 2**32).
+    timestamp_us_start
+        The counter's value at the first sample (near 2**32 to force a wrap).
+    mag_every
+        Mag fields only on every k-th row (rows 0, k, 2k, ...), empty on the others.
+    bom, crlf, trailing_blank_lines
+        UTF-8 byte order mark; CRLF line ends; empty lines after the data.
+    truncate_last_line
+        Cut the last data row inside its second half of fields, without a line end (a recording
+        that stopped mid-line); blank lines, if any, follow it.
+    acc_unit, gyr_unit, mag_unit
+        Units written (``g``/``m/s2``/``lsb``, ``dps``/``rad/s``/``lsb``, ``uT``/``nT``/``mG``/``G``/``lsb``).
+    extra_columns
+        Add ``temp_c`` and ``status`` (from ``recording.extra``, else 25.0 and 0).
+    decimals
+        Digits after the decimal separator of the sensor values.
+    acc_lsb_per_g, gyr_lsb_per_dps, mag_lsb_per_ut
+        Scales written in the header (and used) when the unit is ``lsb``; values are then rounded to
+        whole counts and written as integers.
     """
 
     delimiter: str = ","  # ",", ";" or "\t"
