@@ -48,12 +48,19 @@ def _inputs(hours: float, log) -> tuple[Path, Path]:
     return raw, npz
 
 
-def _best(fn, repeat: int) -> tuple[float, object]:
-    best, out = float("inf"), None
+CPU: dict[str, float] = {}  # best process CPU time of each measurement (all threads), by label
+
+
+def _best(fn, repeat: int, label: str) -> tuple[float, object]:
+    """Best wall time of ``repeat`` runs; the best CPU time goes to ``CPU[label]`` (on a shared,
+    loaded machine CPU time is the steadier number)."""
+    best, best_cpu, out = float("inf"), float("inf"), None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         out = fn()
         best = min(best, time.perf_counter() - t0)
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    CPU[label] = best_cpu
     return best, out
 
 
@@ -62,7 +69,7 @@ def _plain_read(path: Path, max_samples: int) -> tuple[float, int]:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     t, acc, gyr, mag_t, mag = [], [], [], [], []
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
@@ -79,6 +86,7 @@ def _plain_read(path: Path, max_samples: int) -> tuple[float, int]:
                 mag_t.append(msg.log_time)
                 mag.append((b.x * 1e6, b.y * 1e6, b.z * 1e6))
     _ = np.array(t, dtype=np.int64), np.array(acc), np.array(gyr), np.array(mag_t), np.array(mag)
+    CPU["plain"] = time.process_time() - c0
     return time.perf_counter() - t0, len(t)
 
 
@@ -130,21 +138,23 @@ def run(hours_list: list[float], repeat: int, plain_samples: int, log) -> list[d
         raw, npz = _inputs(hours, log)
         out = CACHE / f"bench_{hours:g}h.mcap"
         log(f"{hours:g} h: pandas.read_csv")
-        t_pd, df = _best(lambda raw=raw: pd.read_csv(raw, comment="#"), repeat)
+        t_pd, df = _best(lambda raw=raw: pd.read_csv(raw, comment="#"), repeat, "csv")
         n = len(df)
         del df
         log(f"{hours:g} h: read_raw + write_session")
-        t_raw, rec = _best(lambda raw=raw: read_raw(raw), repeat)
-        t_w, _ = _best(lambda rec=rec, out=out: write_session(rec, out, overwrite=True), repeat)
+        t_raw, rec = _best(lambda raw=raw: read_raw(raw), repeat, "raw")
+        t_w, _ = _best(lambda rec=rec, out=out: write_session(rec, out, overwrite=True), repeat, "write")
         del rec
         log(f"{hours:g} h: read_session (fast)")
-        t_fast, got = _best(lambda out=out: read_session(out), repeat)
+        t_fast, got = _best(lambda out=out: read_session(out), repeat, "fast")
         assert len(got) == n, (len(got), n)
         del got
         log(f"{hours:g} h: plain mcap loop over {min(plain_samples, n)} samples")
         t_plain, n_plain = _plain_read(out, plain_samples)
         log(f"{hours:g} h: write in a fresh process (peak RSS)")
-        w = _write_in_subprocess(npz, CACHE / f"bench_{hours:g}h_child.mcap")
+        child_out = CACHE / f"bench_{hours:g}h_child.mcap"
+        w = _write_in_subprocess(npz, child_out)
+        child_out.unlink(missing_ok=True)
         fast_rate = n / t_fast
         plain_rate = n_plain / t_plain
         rows.append(
@@ -171,6 +181,10 @@ def run(hours_list: list[float], repeat: int, plain_samples: int, log) -> list[d
                 "base_rss_mb": w["base_mb"],
                 "rss_ratio": (w["peak_mb"] - w["base_mb"]) / w["arrays_mb"],
                 "rss_ratio_total": w["peak_mb"] / w["arrays_mb"],
+                "cpu_s": dict(CPU),
+                "ingest_ratio_cpu": (CPU["raw"] + CPU["write"]) / CPU["csv"],
+                "read_fast_samples_per_cpu_s": n / CPU["fast"],
+                "read_speedup_cpu": (n / CPU["fast"]) / (n_plain / CPU["plain"]),
             }
         )
     return rows
@@ -188,11 +202,17 @@ def print_table(rows: list[dict]) -> None:
     line("    write_session (s)", lambda r: f"{r['write_session_s']:.2f}")
     line("    ingest = read_raw + write_session (s)", lambda r: f"{r['ingest_s']:.2f}")
     line("    ingest / read_csv", lambda r: f"{r['ingest_ratio']:.2f}x", "target <= 2x")
+    line("    same, CPU time", lambda r: f"{r['ingest_ratio_cpu']:.2f}x")
     line("(b) read_session fast path (s)", lambda r: f"{r['read_fast_s']:.3f}")
     line("    fast path (M samples/s)", lambda r: f"{r['read_fast_samples_per_s'] / 1e6:.2f}", "target >= 5")
+    line(
+        "    fast path (M samples per CPU s, all threads)",
+        lambda r: f"{r['read_fast_samples_per_cpu_s'] / 1e6:.2f}",
+    )
     line("    plain mcap + mcap_ros2 loop (samples)", lambda r: f"{r['read_plain_samples']:,}")
     line("    plain loop (k samples/s)", lambda r: f"{r['read_plain_samples_per_s'] / 1e3:.1f}")
     line("    fast / plain", lambda r: f"{r['read_speedup']:.0f}x", "target >= 20x")
+    line("    same, CPU time", lambda r: f"{r['read_speedup_cpu']:.0f}x")
     line("(c) write_session, fresh process (M samples/s)", lambda r: f"{r['write_samples_per_s'] / 1e6:.2f}")
     line("    sample arrays (MB)", lambda r: f"{r['arrays_mb']:.0f}")
     line("    peak RSS, whole process (MB)", lambda r: f"{r['peak_rss_mb']:.0f}")
@@ -220,7 +240,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  .. {msg}", file=sys.stderr, flush=True)
 
     rows = run(args.hours, max(1, args.repeat), args.plain_samples, log)
-    print("ingest / MCAP benchmark (simulated knee-flexion sessions, 100 Hz)")
+    print(
+        "ingest / MCAP benchmark (simulated knee-flexion sessions, 100 Hz; wall times best of "
+        f"{max(1, args.repeat)}, CPU times of this process incl. worker threads)"
+    )
     print_table(rows)
     if args.json:
         print(json.dumps(rows, indent=2))

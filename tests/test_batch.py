@@ -44,6 +44,22 @@ def _study(root: Path) -> Path:
     return study
 
 
+@pytest.fixture(scope="module", autouse=True)
+def frozen_configs(tmp_path_factory):
+    """A private copy of configs/: the rerun key hashes the configs, and in a shared work tree someone may
+    edit one between two runs of a test (which then, rightly, reruns the sessions)."""
+    from omotion.config import config_dir
+
+    d = tmp_path_factory.mktemp("configs") / "configs"
+    if config_dir().is_dir():
+        shutil.copytree(config_dir(), d)
+    else:
+        d.mkdir()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("OMOTION_CONFIG_DIR", str(d))
+        yield d
+
+
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
     return _study(tmp_path_factory.mktemp("batch"))
@@ -116,7 +132,7 @@ def test_dask_local_cluster_gives_the_same_study_csv(study, process_run, tmp_pat
     assert res3.study_csv.read_text(encoding="utf-8") == res.study_csv.read_text(encoding="utf-8")
 
 
-def test_run_session_artifacts_rerun_and_changed_input(study, tmp_path):
+def test_run_session_artifacts_rerun_and_changed_input(study, tmp_path, frozen_configs):
     src = tmp_path / "one.txt"
     shutil.copy(study / "S01" / "S01-0.txt", src)
     shutil.copy(study / "S01" / "S01-0.truth.npz", tmp_path / "one.truth.npz")
@@ -129,6 +145,19 @@ def test_run_session_artifacts_rerun_and_changed_input(study, tmp_path):
     html = (out / "report.html").read_text()
     assert "Errors against truth" in html and str(tmp_path) not in html
     assert run_session(src, out, options=FAST).skipped
+    # a changed config is a changed run: not skipped (and not silently replaced)
+    cfg = frozen_configs / "reports.toml"
+    before = cfg.read_text(encoding="utf-8") if cfg.is_file() else None
+    cfg.write_text((before or "") + "\n# changed\n", encoding="utf-8")
+    try:
+        with pytest.raises(OutputExistsError, match="outputs exist from a different run"):
+            run_session(src, out, options=FAST)
+    finally:
+        if before is None:
+            cfg.unlink()
+        else:
+            cfg.write_text(before, encoding="utf-8")
+    assert run_session(src, out, options=FAST).skipped  # the same configs again: up to date
     # a changed input is not skipped, and without overwrite it refuses to replace the outputs
     with src.open("a") as fh:
         fh.write("\n")

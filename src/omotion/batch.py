@@ -307,7 +307,7 @@ def _session_metrics(analysis) -> list[tuple[str, Any, str]]:
             if math.isfinite(row.rmse_deg):
                 m.append((f"error_{e.filter}_{row.quantity}_rmse", round(row.rmse_deg, 4), "deg"))
     for f in analysis.flags:
-        m.append((f"flag_{f.name}" + ("" if f.source == "ingest" else ""), round(f.percent_time, 4), "%time"))
+        m.append((f"flag_{f.name}", round(f.percent_time, 4), "%time"))
     return m
 
 

@@ -114,8 +114,10 @@ def test_fuse_bad_options(session, tmp_path):
 
 def test_fuse_lists_filters(session, tmp_path):
     path, _ = session
-    r = CliRunner().invoke(cli, ["fuse", str(path), "--list-filters", "-o", str(tmp_path / "x.mcap")])
+    r = CliRunner().invoke(cli, ["fuse", str(path), "--list-filters"])
     assert r.exit_code == 0 and "omotion" in r.output and "madgwick" in r.output
+    r = CliRunner().invoke(cli, ["fuse", str(path)])
+    assert r.exit_code == 2 and "-o/--output" in r.output
 
 
 def test_bench_table1_prints_the_paper_rows():

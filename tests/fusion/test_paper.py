@@ -65,9 +65,17 @@ def _hard_case(seed=1, with_mag=True):
 @pytest.mark.parametrize("with_mag,gate", [(True, None), (False, None), (True, 3.0)])
 def test_fast_path_equals_filterpy_reference_on_hard_input(with_mag, gate):
     rec = _hard_case(with_mag=with_mag)
+    if gate is not None:  # a tilt outlier the norm gate cannot see: acc turned by 40°, |a| kept
+        from omotion.conventions import quat_from_rotvec, quat_rotate
+
+        acc = rec.acc.copy()
+        acc[100:110] = quat_rotate(quat_from_rotvec(np.array([np.deg2rad(40.0), 0, 0])), acc[100:110])
+        rec = dataclasses.replace(rec, acc=acc)
     inp = api.prepare_inputs(rec)
     p = api.filter_params("omotion")
-    if gate is not None:
+    if gate is None:
+        p = dataclasses.replace(p, gate_sigma=float("inf"))  # the gate off
+    else:
         p = dataclasses.replace(p, gate_sigma=gate, gate_recovery_s=0.2, tilt_noise_deg=1.0)
     fast = paper.run_paper(inp, p)
     ref = paper.run_reference(inp, p)

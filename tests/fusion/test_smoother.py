@@ -108,7 +108,8 @@ def short_session():
 
 @pytest.mark.parametrize("coupling", [-1.0, 0.0, 1.0])
 def test_forward_kernel_matches_reference_sample_by_sample(short_session, coupling):
-    pr = S._with_coupling(S.prepare(short_session, S.SmootherParams()), coupling)
+    # raw acc samples (no smoothing), so that the tap reaches the kernel's rejection branch
+    pr = S._with_coupling(S.prepare(short_session, S.SmootherParams(acc_smooth_window_s=0.0)), coupling)
     fast = S._forward_arrays(pr)
     slow = reference_ekf.forward(pr)
     fl = fast["flags"]
@@ -124,7 +125,7 @@ def test_forward_kernel_matches_reference_sample_by_sample(short_session, coupli
 
 @pytest.mark.parametrize("coupling", [-1.0, 0.0, 1.0])
 def test_information_form_smoother_matches_classic_rts(short_session, coupling):
-    pr = S._with_coupling(S.prepare(short_session, S.SmootherParams()), coupling)
+    pr = S._with_coupling(S.prepare(short_session, S.SmootherParams(acc_smooth_window_s=0.0)), coupling)
     fw = S._forward_arrays(pr)
     bw = S._backward_arrays(pr, fw)
     ref = reference_ekf.smooth(pr, reference_ekf.forward(pr))
@@ -354,6 +355,36 @@ def test_fast_composition_matches_numpy_reference():
     inc = orientation_errors_deg(q, q_t)["inclination"]
     head = orientation_errors_deg(q, q_h)["heading"]
     assert inc.max() < 1e-5 and head.max() < 1e-5  # degrees (acos near 1 amplifies rounding)
+
+
+def test_fast_acc_smoothing_matches_numpy_reference():
+    inp, _, _, _ = simulate(seed=15, duration_s=3.0, rest_s=0.5, rate_rad_s=2.0)
+    n = len(inp.acc)
+    rng = np.random.default_rng(15)
+    use = rng.random(n) > 0.2
+    bias = np.array([0.01, -0.005, 0.008])
+    half = 20
+    out = np.empty((n, 3))
+    weight = np.empty(n)
+    S.K.acc_smooth_kernel(inp.gyr, inp.acc, inp.dt_s, bias, use, half, out, weight)
+    ref = S.smooth_acc_numpy(inp.gyr, inp.acc, inp.dt_s, bias, use, half)
+    np.testing.assert_allclose(out, ref, atol=1e-9)
+    # gravity is kept and the linear acceleration averages out: the smoothed specific force is
+    # much closer to g in direction (known truth) than the raw one
+    inp, q, moving, _ = simulate(seed=16, duration_s=12.0, rest_s=2.0, lin_acc_ms2=2.0, acc_noise=0.0)
+    n = len(inp.acc)
+    sm = S.smooth_acc(inp.gyr, inp.acc, inp.dt_s, ~moving, np.ones(n, dtype=bool), inp.sample_rate_hz, 1.0)
+    up_s = quat_rotate(quat_conj(q), np.array([0.0, 0.0, 1.0]))
+
+    def angle_deg(a):
+        c = np.einsum("ij,ij->i", a, up_s) / np.linalg.norm(a, axis=1)
+        return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+    rms_raw = np.sqrt(np.mean(angle_deg(inp.acc)[moving] ** 2))
+    rms_smoothed = np.sqrt(np.mean(angle_deg(sm)[moving] ** 2))
+    # (this simulated linear acceleration is coloured noise, not velocity-bounded, so it averages
+    # out only partly; on real motion the gain is larger)
+    assert rms_smoothed < 0.6 * rms_raw
 
 
 def test_fast_rest_detector_matches_numpy_reference():

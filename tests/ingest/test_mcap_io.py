@@ -516,3 +516,23 @@ def test_fast_path_rejects_a_chunk_mixing_equal_sized_channels(tmp_path):
     got = read_session(p)
     assert np.array_equal(got.time_ns, t)
     assert np.array_equal(got.acc, acc) and np.array_equal(got.gyr, gyr)
+
+
+def test_fast_path_checks_chunk_counts_against_the_index(tmp_path, small_chunks):
+    """The fast path writes each chunk into the slice its chunk index announces; an index that
+    disagrees with the chunk sends the read to the plain reader instead of misplacing samples."""
+    import struct
+
+    rec = make_recording(1000, seed=18)
+    data = bytearray(write_session(rec, tmp_path / "s.mcap").read_bytes())
+    footer = len(data) - 8 - 29
+    pos = struct.unpack_from("<Q", data, footer + 9)[0]  # summary start
+    while data[pos] != 0x08:  # first ChunkIndex record
+        pos += 9 + struct.unpack_from("<Q", data, pos + 1)[0]
+    at = pos + 9 + 32 + 4 + 10  # message_index_length (one channel in its offsets map)
+    struct.pack_into("<Q", data, at, struct.unpack_from("<Q", data, at)[0] + 16)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(McapFormatError, match="chunk contents differ from its chunk index"):
+        read_session(bad, reader="fast")
+    assert_recordings_equal(read_session(bad), rec)

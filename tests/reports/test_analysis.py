@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import make_session
+from report_helpers import make_session, protocol_profile
 from scipy.spatial.transform import Rotation
 
 from omotion.conventions import NS_PER_S, quat_from_euler, quat_to_euler, wxyz_to_xyzw
@@ -135,34 +135,8 @@ def test_filter_differences(session):
         filter_differences(oris, "vqf")
 
 
-def _protocol(levels=(0, 30, 60, 70), hold_s=8.0, move_s=2.0, rate_hz=50.0, yaw_bias=(0.0, 0.25, 1.57, 2.64)):
-    """Truth pitch held at each level; the 'estimate' has a known yaw error per level."""
-    t_parts, p_parts, b_parts = [], [], []
-    t0 = 0.0
-    prev = levels[0]
-    for i, (lev, b) in enumerate(zip(levels, yaw_bias, strict=True)):
-        if i:
-            tt = np.arange(0, move_s, 1 / rate_hz)
-            s = tt / move_s
-            p_parts.append(prev + (lev - prev) * (3 * s**2 - 2 * s**3))
-            b_parts.append(np.full(len(tt), np.nan))
-            t_parts.append(t0 + tt)
-            t0 += move_s
-        tt = np.arange(0, hold_s, 1 / rate_hz)
-        p_parts.append(np.full(len(tt), float(lev)))
-        b_parts.append(np.full(len(tt), b))
-        t_parts.append(t0 + tt)
-        t0 += hold_s
-        prev = lev
-    t = np.concatenate(t_parts)
-    pitch = np.concatenate(p_parts)
-    bias = np.concatenate(b_parts)
-    bias = np.where(np.isnan(bias), 0.0, bias)
-    return t, pitch, bias, rate_hz
-
-
 def test_table_one_layout_from_truth_plateaus():
-    t, pitch, bias, rate = _protocol()
+    t, pitch, bias, rate = protocol_profile()
     n = len(t)
     truth_e = np.column_stack([np.zeros(n), pitch, np.full(n, 10.0)])
     q_true = quat_from_euler(*np.deg2rad(truth_e).T)
@@ -275,3 +249,16 @@ def test_fitted_ellipsoid_outline_matches_the_projected_surface():
         assert x.max() == pytest.approx(pts[:, dims[0]].max(), abs=0.05)
         assert x.min() == pytest.approx(pts[:, dims[0]].min(), abs=0.05)
         assert y.max() == pytest.approx(pts[:, dims[1]].max(), abs=0.05)
+
+
+def test_analysis_params_from_config(tmp_path):
+    from omotion.reports.analysis import load_analysis_params
+
+    # the shipped configs/reports.toml states the built-in defaults
+    assert load_analysis_params() == AnalysisParams()
+    p = tmp_path / "r.toml"
+    p.write_text("[analysis]\nmin_prominence_deg = 20.0\n", encoding="utf-8")
+    assert load_analysis_params(str(p)).min_prominence_deg == 20.0
+    p.write_text("[analysis]\nmin_prominence = 20.0\n", encoding="utf-8")
+    with pytest.raises(ReportError, match=r"unknown key\(s\) in \[analysis\]: min_prominence"):
+        load_analysis_params(str(p))

@@ -1,4 +1,4 @@
-"""`omotion report`, `omotion run`, `omotion batch` through click's CliRunner: outputs, exit codes, messages."""
+"""`omotion report`, `omotion run`, `omotion batch` via click's CliRunner: outputs, exit codes, messages."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import json
 
 import pytest
 from click.testing import CliRunner
-from conftest import make_session
+from report_helpers import make_session
 
 from omotion.cli.main import cli
 
@@ -16,14 +16,17 @@ mcap_io = pytest.importorskip("omotion.ingest.mcap_io", reason="MCAP layer not i
 @pytest.fixture
 def fused(tmp_path):
     rec, oris, cal = make_session(duration_s=10.0, subject="<b>S9</b>")
-    return mcap_io.write_session(rec, tmp_path / "fused.mcap", calibration=cal, orientations=list(oris.values()))
+    return mcap_io.write_session(
+        rec, tmp_path / "fused.mcap", calibration=cal, orientations=list(oris.values())
+    )
 
 
 def test_report_writes_html_and_pdf(tmp_path, fused):
     out = tmp_path / "r.html"
     pdf = tmp_path / "r.pdf"
-    res = CliRunner().invoke(cli, ["report", str(fused), "-o", str(out), "--pdf", str(pdf), "--pdf-engine",
-                                   "matplotlib", "--json"])
+    res = CliRunner().invoke(
+        cli, ["report", str(fused), "-o", str(out), "--pdf", str(pdf), "--pdf-engine", "matplotlib", "--json"]
+    )
     assert res.exit_code == 0, res.output
     info = json.loads(res.stdout)
     assert info["pdf_engine"] == "matplotlib"
@@ -35,7 +38,9 @@ def test_report_writes_html_and_pdf(tmp_path, fused):
     res2 = CliRunner().invoke(cli, ["report", str(fused), "-o", str(out)])
     assert res2.exit_code == 1
     assert "r.html: output exists; expected a new file or --overwrite" in res2.output
-    res3 = CliRunner().invoke(cli, ["report", str(fused), "-o", str(out), "--overwrite", "--main-filter", "x"])
+    res3 = CliRunner().invoke(
+        cli, ["report", str(fused), "-o", str(out), "--overwrite", "--main-filter", "x"]
+    )
     assert res3.exit_code == 2 and "'x' is not in the file" in res3.output
 
 
@@ -65,11 +70,14 @@ def test_run_and_batch_commands(tmp_path):
     assert res.stdout.strip() == f"report: {out / 'report.html'}"
     res = CliRunner().invoke(cli, ["run", str(study / "broken.txt"), "-o", str(tmp_path / "r2"), "--no-pdf"])
     assert res.exit_code == 1 and "broken.txt" in res.output
-    res = CliRunner().invoke(cli, ["batch", str(study), "-o", str(tmp_path / "b"), "--filter", "omotion",
-                                   "--no-pdf", "--json"])
+    res = CliRunner().invoke(
+        cli, ["batch", str(study), "-o", str(tmp_path / "b"), "--filter", "omotion", "--no-pdf", "--json"]
+    )
     assert res.exit_code == 1  # one session failed
     info = json.loads(res.stdout)
     assert info["ok"] == 1 and info["failed"] == 1
     assert (tmp_path / "b" / "study.csv").is_file() and (tmp_path / "b" / "study.html").is_file()
-    res = CliRunner().invoke(cli, ["batch", str(study), "-o", str(tmp_path / "b"), "--scheduler", "tcp://x:1"])
+    res = CliRunner().invoke(
+        cli, ["batch", str(study), "-o", str(tmp_path / "b"), "--scheduler", "tcp://x:1"]
+    )
     assert res.exit_code == 2 and "--scheduler needs --executor dask" in res.output

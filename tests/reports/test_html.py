@@ -10,7 +10,7 @@ from html.parser import HTMLParser
 
 import numpy as np
 import pytest
-from conftest import CHROMIUM, PDFTOPPM, PDFTOTEXT, make_session
+from report_helpers import CHROMIUM, PDFTOPPM, PDFTOTEXT, make_session, protocol_profile
 
 from omotion.errors import OutputExistsError, ReportError
 from omotion.records import QCFinding, QCReport
@@ -161,6 +161,36 @@ def test_no_calibration_and_no_magnetometer():
     assert "no heading (no magnetometer)" in html
 
 
+def test_table_one_section_for_the_paper_protocol():
+    from omotion.conventions import NS_PER_S, quat_from_euler, quat_to_euler
+    from omotion.records import Orientation, Truth
+
+    rec, _, cal = make_session(duration_s=10.0, activity="paper protocol", gap_at_s=None)
+    t, pitch, bias, rate = protocol_profile(levels=(0, 30, 60, 89), yaw_bias=(0.0, 0.3, 1.5, 9.0))
+    n = len(t)
+    time_ns = rec.time_ns[0] + (np.arange(n) * (NS_PER_S / rate)).astype(np.int64)
+    e = np.column_stack([np.zeros(n), pitch, np.full(n, 10.0)])
+    q_true = quat_from_euler(*np.deg2rad(e).T)
+    q = quat_from_euler(*np.deg2rad(e + np.column_stack([np.zeros(n), np.zeros(n), bias])).T)
+    rec = dataclasses.replace(
+        rec,
+        time_ns=time_ns,
+        acc=np.zeros((n, 3)),
+        gyr=np.zeros((n, 3)),
+        mag=None,
+        truth=Truth(q_true, np.ones(n, bool)),
+    )
+    o = Orientation("omotion", time_ns, q, np.rad2deg(quat_to_euler(q)), sigma_deg=np.full((n, 3), 0.5))
+    rep = build_report(rec, {"omotion": o}, cal)
+    assert [round(r.level_deg) for r in rep.analysis.table_one] == [0, 30, 60, 89]
+    html = render_html(rep)
+    assert "Table I: estimate vs truth per pitch level" in html
+    assert "<td>10.30 ± 1.00</td>" in html  # yaw at the 30° level: truth 10 + 0.3, 2σ = 2 × 0.5
+    assert "89° *" in html and "ill-conditioned" in html
+    assert "CALIBRATION QUALITY" not in html  # (that is the PDF text layout, not the page)
+    assert "TABLE I" in "\n".join(report_text(rep))
+
+
 def test_write_html_refuses_to_overwrite(tmp_path, hostile_report):
     rep, _ = hostile_report
     p = write_html(rep, tmp_path / "r.html")
@@ -245,7 +275,7 @@ def test_html_in_headless_chromium(tmp_path, hostile_report):
     if CHROMIUM is None:
         pytest.skip("chromium not installed (Debian: apt-get install chromium): browser tests skipped")
     pytest.importorskip("tornado", reason="tornado (with dask.distributed) needed for the DevTools client")
-    from cdp import BROWSER_FLAGS, load_page
+    from report_cdp import BROWSER_FLAGS, load_page
 
     _, html = hostile_report
     page = tmp_path / "report.html"
@@ -282,7 +312,7 @@ def test_devtools_client_sees_bad_pages(tmp_path):
     if CHROMIUM is None:
         pytest.skip("chromium not installed: browser tests skipped")
     pytest.importorskip("tornado", reason="tornado needed for the DevTools client")
-    from cdp import load_page
+    from report_cdp import load_page
 
     page = tmp_path / "bad.html"
     page.write_text(
@@ -293,3 +323,33 @@ def test_devtools_client_sees_bad_pages(tmp_path):
     assert "http://example.invalid/x.png" in res.requests
     assert ("error", "boom") in res.console
     assert res.exceptions
+
+
+def _data_dir():
+    import os
+    from pathlib import Path
+
+    env = os.environ.get("OMOTION_DATA")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
+
+
+@pytest.mark.dataset
+def test_report_of_a_broad_trial():
+    """A real recording with optical truth: the error table is filled from BROAD's movement phase."""
+    trial = _data_dir() / "broad" / "data_hdf5" / "02_undisturbed_slow_rotation_B.hdf5"
+    if not trial.is_file():
+        pytest.skip(f"BROAD data not found at {trial}: dataset tests skipped")
+    pytest.importorskip("omotion.fusion.api", reason="fusion stage not in the tree yet")
+    from omotion.fusion import fuse
+    from omotion.ingest.broad import read_broad
+
+    rec = read_broad(trial)
+    o = fuse(rec, None, filter="omotion")
+    rep = build_report(rec, {"omotion": o}, None)
+    (tab,) = rep.analysis.errors
+    assert tab.truth_source != "simulator"
+    assert 0 < tab.n_samples < len(rec)  # the movement phase, NaN truth left out
+    # a slow undisturbed rotation: an orientation filter is within a few degrees of the optical truth
+    assert np.isfinite(tab.row("inclination").rmse_deg) and tab.row("inclination").rmse_deg < 10.0
+    html = render_html(rep)
+    assert "Errors against truth" in html and trial.name in html and str(trial.parent) not in html

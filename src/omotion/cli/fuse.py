@@ -60,8 +60,8 @@ def parse_param_options(values: tuple[str, ...], filters: list[str]) -> dict[str
     "-o",
     "--output",
     type=click.Path(dir_okay=False, path_type=Path),
-    required=True,
-    help="Output fused.mcap.",
+    default=None,
+    help="Output fused.mcap (required unless --list-filters).",
 )
 @click.option("--list-filters", is_flag=True, help="List the registered filters and exit.")
 @overwrite_option
@@ -72,7 +72,7 @@ def fuse(
     calibration_path: Path | None,
     filter_names: str | None,
     param_items: tuple[str, ...],
-    output: Path,
+    output: Path | None,
     list_filters: bool,
     overwrite: bool,
     as_json: bool,
@@ -89,6 +89,8 @@ def fuse(
         for name, spec in sorted(registry().items()):
             click.echo(f"{name:14s} {spec.description}")
         return
+    if output is None:
+        raise click.UsageError("missing option -o/--output")
     names = [n.strip() for n in (filter_names or api.default_filter()).split(",") if n.strip()]
     if not names:
         raise click.BadParameter("no filter named", param_hint="--filter")

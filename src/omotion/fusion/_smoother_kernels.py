@@ -123,35 +123,52 @@ def _multi_update(P, x, i0, m, z0, z1, z2, r, PH, gain, k, innov, sinv):
     Exactly the sequential updates: the j-th uses the covariance column after the previous ones,
     ``P⁽ʲ⁾[:, i] = P[:, i] - Σ_{l<j} PH_l PH_l[i] / s_l``, and P ← P - Σ_j PH_j PH_jᵀ / s_j.
     The gain, innovation and 1/s of slot ``i`` are stored in ``gain[k, i]``, ``innov[k, i]``,
-    ``sinv[k, i]`` for the backward pass (stores last: before the P sweep they would stop LLVM
-    from keeping P in registers, which costs 4x).
+    ``sinv[k, i]`` for the backward pass. The 1/s are kept in scalars and all stores to the output
+    arrays come last: a store to an output array before or inside the P sweep stops LLVM from
+    keeping values in registers (it cannot rule out aliasing), which costs up to 4x.
     """
+    inv0 = inv1 = inv2 = 0.0
+    nu0 = nu1 = nu2 = 0.0
     for j in range(m):
         idx = i0 + j
         for i in range(6):
             PH[j, i] = P[i, idx]
-        for l in range(j):
-            f = PH[l, idx] * sinv[k, i0 + l]
+        if j >= 1:
+            f = PH[0, idx] * inv0
             for i in range(6):
-                PH[j, i] -= PH[l, i] * f
-        s = PH[j, idx] + r
-        inv = 1.0 / s
+                PH[j, i] -= PH[0, i] * f
+        if j >= 2:
+            f = PH[1, idx] * inv1
+            for i in range(6):
+                PH[j, i] -= PH[1, i] * f
+        inv = 1.0 / (PH[j, idx] + r)
         z = z0 if j == 0 else (z1 if j == 1 else z2)
         nu = z - x[idx]
         for i in range(6):
             x[i] += PH[j, i] * inv * nu
-        innov[k, idx] = nu
-        sinv[k, idx] = inv
+        if j == 0:
+            inv0, nu0 = inv, nu
+        elif j == 1:
+            inv1, nu1 = inv, nu
+        else:
+            inv2, nu2 = inv, nu
     for i in range(6):
+        a0 = PH[0, i] * inv0
+        a1 = PH[1, i] * inv1 if m > 1 else 0.0
+        a2 = PH[2, i] * inv2 if m > 2 else 0.0
         for jj in range(6):
-            acc = 0.0
-            for j in range(m):
-                acc += (PH[j, i] * PH[j, jj]) * sinv[k, i0 + j]
-            P[i, jj] -= acc
+            v = P[i, jj] - a0 * PH[0, jj]
+            if m > 1:
+                v -= a1 * PH[1, jj]
+            if m > 2:
+                v -= a2 * PH[2, jj]
+            P[i, jj] = v
     for j in range(m):
-        inv = sinv[k, i0 + j]
+        inv = inv0 if j == 0 else (inv1 if j == 1 else inv2)
         for i in range(6):
             gain[k, i0 + j, i] = PH[j, i] * inv
+        innov[k, i0 + j] = nu0 if j == 0 else (nu1 if j == 1 else nu2)
+        sinv[k, i0 + j] = inv
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
@@ -235,19 +252,17 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
             gx = (R[0, 0] * ax + R[0, 1] * ay + R[0, 2] * az) / an
             gy = (R[1, 0] * ax + R[1, 1] * ay + R[1, 2] * az) / an
             # R a/|a| ≈ e_z + e_z × δθ = (-δθy, δθx, 1)
-            nu0 = gy
-            nu1 = -gx
-            diag_out[k, 0] = nu0
-            diag_out[k, 1] = nu1
-            _multi_update(P, x, 0, 2, nu0, nu1, 0.0, ra, PH, gain, k, innov, sinv)
+            d0 = gy
+            d1 = -gx
+            _multi_update(P, x, 0, 2, d0, d1, 0.0, ra, PH, gain, k, innov, sinv)
         else:
             fl |= 1
-            diag_out[k, 0] = math.nan
-            diag_out[k, 1] = math.nan
+            d0 = math.nan
+            d1 = math.nan
         # magnetometer heading: horizontal earth-frame field should point north (+y)
         mx, my, mz = mag[k, 0], mag[k, 1], mag[k, 2]
-        diag_out[k, 2] = math.nan
-        diag_out[k, 3] = math.nan
+        d2 = math.nan
+        d3 = math.nan
         if prm[P_MAG_TILT_COUPLING] >= 0.0 and not (math.isnan(mx) or math.isnan(my) or math.isnan(mz)):
             ex = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz
             ey = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz
@@ -257,12 +272,12 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
             dip = math.atan2(-ez, hn)
             dn = (mn - prm[P_MAG_NORM_REF]) / prm[P_MAG_NORM_TOL]
             dd = (dip - prm[P_MAG_DIP_REF]) / prm[P_MAG_DIP_TOL]
-            diag_out[k, 3] = dip - prm[P_MAG_DIP_REF]
+            d3 = dip - prm[P_MAG_DIP_REF]
             if dn * dn > 1.0 or dd * dd > 1.0 or hn < prm[P_MAG_MIN_H]:
                 fl |= 2
             else:
                 nu = math.atan2(ex, ey)
-                diag_out[k, 2] = nu
+                d2 = nu
                 # soft down-weighting as the field approaches the tolerance
                 rm = prm[P_MAG_VAR] / (hn * hn) * (1.0 + 3.0 * (dn * dn + dd * dd))
                 # ∂ν/∂δθ = (-ez ex/h², -ez ey/h², 1): a tilt error leaks the vertical field into the
@@ -273,15 +288,13 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
                 c = -ez / (hn * hn)
                 h0 = c * ex
                 h1 = c * ey
-                if prm[P_MAG_TILT_COUPLING] > 0.0:
-                    hvec[k, 0] = h0
-                    hvec[k, 1] = h1
-                    _heading_update(P, x, h0, h1, nu, rm, ph, gain, k, innov, sinv)
-                else:
+                if prm[P_MAG_TILT_COUPLING] <= 0.0:
                     rm += h0 * h0 * P[0, 0] + 2.0 * h0 * h1 * P[0, 1] + h1 * h1 * P[1, 1]
-                    hvec[k, 0] = 0.0
-                    hvec[k, 1] = 0.0
-                    _heading_update(P, x, 0.0, 0.0, nu, rm, ph, gain, k, innov, sinv)
+                    h0 = 0.0
+                    h1 = 0.0
+                _heading_update(P, x, h0, h1, nu, rm, ph, gain, k, innov, sinv)
+                hvec[k, 0] = h0
+                hvec[k, 1] = h1
                 fl |= 4
         if rest[k]:
             _multi_update(P, x, 3, 3, gyr[k, 0] - b[0], gyr[k, 1] - b[1], gyr[k, 2] - b[2], prm[P_ZR_VAR], PH,
@@ -303,6 +316,10 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
             for j in range(6):
                 P_out[k, 6 * i + j] = P[i, j]
         flags_out[k] = fl
+        diag_out[k, 0] = d0
+        diag_out[k, 1] = d1
+        diag_out[k, 2] = d2
+        diag_out[k, 3] = d3
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
@@ -580,4 +597,63 @@ def rest_kernel(gyr, acc, half, gyr_std_max, gyr_mean_max, acc_std_max, out):
             gm += (m + x0[i]) ** 2
             ma = s1[3 + i] / cnt
             av += max(s2[3 + i] / cnt - ma * ma, 0.0)
-        out[k] = gv < gyr_std_max * gyr_std_max and gm < gyr_mean_max * gyr_mean_max and av < acc_std_max * acc_std_max
+        out[k] = (gv < gyr_std_max * gyr_std_max and gm < gyr_mean_max * gyr_mean_max
+                  and av < acc_std_max * acc_std_max)
+
+
+@njit(cache=True, fastmath=_FM)
+def acc_smooth_kernel(gyr, acc, dt, bias, use, half, out, weight):
+    """Gyro-compensated centred moving mean of the specific force.
+
+    The gyro (minus ``bias`` (3,)) is integrated to relative orientations ``q_k`` (from sample 0);
+    every acc sample is rotated into that common frame, averaged over ``[k-half, k+half]`` (only
+    samples with ``use[k]``), and rotated back to the sensor frame of sample k: linear
+    accelerations average out (velocity stays bounded) while gravity, fixed in the common frame,
+    stays. Writes ``out`` (N, 3) m/s² and ``weight`` (N,) the number of samples averaged.
+    The numpy version is ``omotion.fusion.smoother.smooth_acc_numpy``.
+    """
+    n = gyr.shape[0]
+    qs = np.empty((n, 4))
+    ag = np.empty((n, 3))
+    qw, qx, qy, qz = 1.0, 0.0, 0.0, 0.0
+    R = np.empty((3, 3))
+    for k in range(n):
+        if k > 0:
+            h = dt[k]
+            e0, e1, e2, e3 = _quat_exp((gyr[k, 0] - bias[0]) * h, (gyr[k, 1] - bias[1]) * h,
+                                       (gyr[k, 2] - bias[2]) * h)
+            qw, qx, qy, qz = _quat_mul(qw, qx, qy, qz, e0, e1, e2, e3)
+            nq = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            qw, qx, qy, qz = qw * nq, qx * nq, qy * nq, qz * nq
+        qs[k, 0], qs[k, 1], qs[k, 2], qs[k, 3] = qw, qx, qy, qz
+        _rotmat(qw, qx, qy, qz, R)
+        for i in range(3):
+            ag[k, i] = R[i, 0] * acc[k, 0] + R[i, 1] * acc[k, 1] + R[i, 2] * acc[k, 2]
+    s = np.zeros(3)
+    cnt = 0.0
+    lo = 0
+    hi = 0
+    for k in range(n):
+        want_lo = max(0, k - half)
+        want_hi = min(n, k + half + 1)
+        while hi < want_hi:
+            if use[hi]:
+                for i in range(3):
+                    s[i] += ag[hi, i]
+                cnt += 1.0
+            hi += 1
+        while lo < want_lo:
+            if use[lo]:
+                for i in range(3):
+                    s[i] -= ag[lo, i]
+                cnt -= 1.0
+            lo += 1
+        weight[k] = cnt
+        if cnt < 0.5:
+            for i in range(3):
+                out[k, i] = math.nan
+            continue
+        _rotmat(qs[k, 0], qs[k, 1], qs[k, 2], qs[k, 3], R)
+        m0, m1, m2 = s[0] / cnt, s[1] / cnt, s[2] / cnt
+        for i in range(3):  # Rᵀ m
+            out[k, i] = R[0, i] * m0 + R[1, i] * m1 + R[2, i] * m2

@@ -35,15 +35,14 @@ bias is the gyro reading minus that rate: at rest it converges to the gyro's rea
 tests show against a simulated bias). The gyro is used once, as a measurement, not also as a
 control input, so its noise is not counted twice.
 
-The gyroscope's Euler-angle rate measurement is the exact mean rate over the step: the previous
-estimate ``(φ̂, θ̂, ψ̂)`` as a quaternion, rotated by the body rate over ``dt``, back to Euler angles
-(:func:`euler_increment_rates`). Its limit for small steps is the kinematic matrix of z-y'-x''::
+The body rates map to Euler-angle rates with the kinematic matrix of z-y'-x''::
 
     roll' = ωx + sinφ tanθ ωy + cosφ tanθ ωz,   pitch' = cosφ ωy − sinφ ωz,
     yaw'  = (sinφ ωy + cosφ ωz) / cosθ
 
-but the increment is exact for a body rate constant over the step (the first-order mapping
-has an error of order (ω·dt)² per step, which matters at fast rotations).
+evaluated at the predicted roll and pitch (the linearisation point, as an EKF would). (The exact
+mean rate over each step, from composing the rotation as a quaternion, was tried: no measurable
+difference on BROAD, at a higher cost.)
 
 Heading wrap-around and the representation of Euler angles
 ----------------------------------------------------------
@@ -68,10 +67,11 @@ quaternion output stays well defined; Euler output there is flagged ``euler_sing
 
 Disturbances
 ------------
-Optionally (``gate_sigma`` finite; off by default) an angle measurement whose innovation exceeds
-``gate_sigma`` predicted standard deviations is rejected as an outlier (flag
-``innovation_rejected``): linear acceleration that leaves ``|a| ≈ g`` but turns its direction
-passes the norm gate and would otherwise drag the tilt. After
+An angle measurement whose innovation exceeds ``gate_sigma`` predicted standard deviations
+(``sqrt(P⁻₁₁ + R)``) is rejected as an outlier (flag ``innovation_rejected``; ``gate_sigma = inf``
+turns it off): linear acceleration that leaves ``|a| ≈ g`` but turns its direction — on BROAD's
+fast translations the specific force points *down* at times, a measured roll of 180° — passes the
+norm gate and would otherwise drag the tilt and the bias state. After
 ``gate_recovery_s`` of consecutive rejections the measurement is taken again (the filter, not the
 measurement, may be wrong). Where ``| |a| − g |`` exceeds ``acc_rejection_mps2`` the tilt angles
 are not used (``acc_rejected``); where the field norm departs from the reference (calibration's
@@ -87,13 +87,16 @@ covariance ``J·diag(σ²)·Jᵀ`` of the (independent) Euler errors.
 Limitations (measured)
 ----------------------
 The method is the paper's: three decoupled Euler-angle filters. It reproduces Table I (quasi-static
-tilts; ``omotion bench table1``) but is not robust on fast, large 3-D motion: on BROAD it averages
-about 28° total RMSE over the 14 local trials (3–5° on the slow-rotation trials, ~100° on the
-fast-translation and stationary-magnet trials; ``omotion bench broad``), and its σ is far too small
-there (2σ coverage a few %). With the tilt and heading measurements switched off (gyroscope only)
-it drifts from a quaternion strapdown integration of the same gyroscope by up to 21° on BROAD trial
-16: per-angle rate states do not compose the way 3-D rotations do, and the angle prediction uses
-the previous step's rate (the paper's ``A``). For 3-D motion use the ``smoother`` (or ``vqf``).
+tilts; ``omotion bench table1``: |yaw error| ≤ 0.15° at 30/60/70°) but is not robust on fast,
+large 3-D motion: on the 14 local BROAD trials it averages 25° total RMSE (2.6–4.4° on the
+slow-rotation trials, 92–102° on the fast-translation and stationary-magnet trials;
+``omotion bench broad``), and its σ is too small there (2σ coverage 16 % on average). With the tilt
+and heading measurements switched off (gyroscope only) it drifted from a quaternion strapdown
+integration of the same gyroscope by up to 21° on BROAD trial 16: per-angle rate states do not
+compose the way 3-D rotations do. For 3-D motion use the ``smoother`` (or ``vqf``).
+``tilt_noise_deg = 10`` and ``gate_sigma = 3`` were chosen looking at all 14 BROAD trials together
+(mean total RMSE 27.6° with 1° and no gate, 25.4° with 10°, 14.7° with the 3σ gate; Table I
+unchanged); no parameter was fitted per trial.
 
 Implementations
 ---------------
@@ -122,7 +125,6 @@ from ..errors import FusionError
 from ..records import Orientation
 from ._common import orientation_from_quat, split_dt
 from .base import FilterSpec, FusionInputs, register
-from .ecompass import tilt_angles
 
 NAME = "omotion"
 
@@ -151,8 +153,7 @@ class PaperParams:
     acc_rejection_mps2 : | |a| − g | above which the tilt angles are not used, m/s² (inf: never).
     mag_rejection_pct : field-norm deviation above which yaw is not used, % of the reference (inf: never).
     gate_sigma : angle measurements whose innovation exceeds this many predicted σ are rejected
-        (default inf: off — on BROAD and through pitch 90° the gate rejected good measurements after
-        the filter's own error had grown, and did more harm than good).
+        (inf: no gate).
     gate_recovery_s : after this long of consecutive rejections a measurement is accepted again, s.
     """
 
@@ -172,7 +173,7 @@ class PaperParams:
     singular_pitch_deg: float = 89.5
     acc_rejection_mps2: float = 2.0
     mag_rejection_pct: float = 20.0
-    gate_sigma: float = float("inf")
+    gate_sigma: float = 3.0
     gate_recovery_s: float = 2.0
 
     def __post_init__(self) -> None:
@@ -243,50 +244,6 @@ def choose_representation(roll_m, pitch_m, yaw_m, roll_p, pitch_p, yaw_p):
 
 
 @nb.njit(cache=True)
-def yaw_from_mag(mx, my, mz, roll, pitch):
-    """Tilt-compensated heading (eq. 5 in ENU) of one field sample de-rotated by (roll, pitch)."""
-    sr, cr = np.sin(roll), np.cos(roll)
-    sp, cp = np.sin(pitch), np.cos(pitch)
-    return np.arctan2(mx * cp + sp * (my * sr + mz * cr), my * cr - mz * sr)
-
-
-@nb.njit(cache=True)
-def euler_increment_rates(roll, pitch, yaw, wx, wy, wz, dt):
-    """Mean Euler-angle rates over one step of body rate ω from (roll, pitch, yaw): exact kinematics.
-
-    ``q' = q(roll, pitch, yaw) ⊗ exp(ω·dt/2)``; its Euler angles, put in the representation of the
-    start and unwrapped against it, minus the start, over ``dt``. (The kinematic matrix ``E·ω`` is
-    the limit of this for ``dt → 0``; at fast rotations the exact increment keeps the per-angle
-    integration from drifting.)
-    """
-    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
-    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
-    cy, sy = np.cos(0.5 * yaw), np.sin(0.5 * yaw)
-    qw = cy * cp * cr + sy * sp * sr
-    qx = cy * cp * sr - sy * sp * cr
-    qy = cy * sp * cr + sy * cp * sr
-    qz = sy * cp * cr - cy * sp * sr
-    ax, ay, az = wx * dt, wy * dt, wz * dt
-    ang = np.sqrt(ax * ax + ay * ay + az * az)
-    if ang > 1e-12:
-        k = np.sin(0.5 * ang) / ang
-        dw = np.cos(0.5 * ang)
-    else:
-        k = 0.5
-        dw = 1.0
-    dx, dy, dz = ax * k, ay * k, az * k
-    w = qw * dw - qx * dx - qy * dy - qz * dz
-    x = qw * dx + qx * dw + qy * dz - qz * dy
-    y = qw * dy - qx * dz + qy * dw + qz * dx
-    z = qw * dz + qx * dy - qy * dx + qz * dw
-    r1 = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    p1 = np.arcsin(min(1.0, max(-1.0, 2.0 * (w * y - z * x))))
-    y1 = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    r1, p1, y1 = choose_representation(r1, p1, y1, roll, pitch, yaw)
-    return ((r1 - roll) / dt, (p1 - pitch) / dt, (y1 - yaw) / dt)
-
-
-@nb.njit(cache=True)
 def euler_rates(roll, pitch, wx, wy, wz):
     """Euler-angle rates (roll', pitch', yaw') of body rates at (roll, pitch); z-y'-x''."""
     sr, cr = np.sin(roll), np.cos(roll)
@@ -308,7 +265,7 @@ def process_noise(dt, qa, qb, out):
 
 @nb.njit(cache=True)
 def _kf_full_step(x, P, dt, Q, za, zr, ma, mr, ra, rr, K, W):  # pragma: no cover - compiled
-    """Predict and update one angle filter as filterpy does (Joseph form), without allocations.
+    """Predict and update one angle filter (the recursion filterpy runs), without allocations.
 
     ``K`` (3, 2) receives the gain (column 0 angle, column 1 rate; zero where absent); ``W`` (4, 3, 3)
     is scratch space.
@@ -358,59 +315,35 @@ def _kf_full_step(x, P, dt, Q, za, zr, ma, mr, ra, rr, K, W):  # pragma: no cove
     for i in range(3):
         for c in range(m):
             PHT[i, c] = P[i, 0] * H[c, 0] + P[i, 1] * H[c, 1] + P[i, 2] * H[c, 2]
+    # S = H P H' + R, K = P H' S^-1, x += K y, P = P - K S K' (= (I - K H) P for the optimal gain;
+    # symmetric by construction; equal to filterpy's Joseph form to rounding)
     s00 = H[0, 0] * PHT[0, 0] + H[0, 1] * PHT[1, 0] + H[0, 2] * PHT[2, 0] + rv0
+    y0 = z0 - (H[0, 0] * x[0] + H[0, 1] * x[1] + H[0, 2] * x[2])
     if m == 1:
-        i00 = 1.0 / s00
         c = 0 if ma else 1
-        y0 = z0 - (H[0, 0] * x[0] + H[0, 1] * x[1] + H[0, 2] * x[2])
         for i in range(3):
-            K[i, c] = PHT[i, 0] * i00
+            K[i, c] = PHT[i, 0] / s00
             x[i] += K[i, c] * y0
-        # P = (I - K H) P (I - K H)' + K R K'
         for i in range(3):
-            for j in range(3):
-                AP[i, j] = (1.0 if i == j else 0.0) - K[i, c] * H[0, j]
-        Pn = W[3]
-        for i in range(3):
-            for j in range(3):
-                acc = 0.0
-                for a in range(3):
-                    t = 0.0
-                    for b in range(3):
-                        t += P[a, b] * AP[j, b]
-                    acc += AP[i, a] * t
-                Pn[i, j] = acc + K[i, c] * rv0 * K[j, c]
-        for i in range(3):
-            for j in range(3):
-                P[i, j] = Pn[i, j]
+            for j in range(i, 3):
+                v = P[i, j] - PHT[i, 0] * PHT[j, 0] / s00
+                P[i, j] = v
+                P[j, i] = v
         return
     s01 = H[0, 0] * PHT[0, 1] + H[0, 1] * PHT[1, 1] + H[0, 2] * PHT[2, 1]
-    s10 = H[1, 0] * PHT[0, 0] + H[1, 1] * PHT[1, 0] + H[1, 2] * PHT[2, 0]
     s11 = H[1, 0] * PHT[0, 1] + H[1, 1] * PHT[1, 1] + H[1, 2] * PHT[2, 1] + rv1
-    det = s00 * s11 - s01 * s10
-    i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
-    y0 = z0 - (H[0, 0] * x[0] + H[0, 1] * x[1] + H[0, 2] * x[2])
+    det = s00 * s11 - s01 * s01
+    i00, i01, i11 = s11 / det, -s01 / det, s00 / det
     y1 = z1 - (H[1, 0] * x[0] + H[1, 1] * x[1] + H[1, 2] * x[2])
     for i in range(3):
-        K[i, 0] = PHT[i, 0] * i00 + PHT[i, 1] * i10
+        K[i, 0] = PHT[i, 0] * i00 + PHT[i, 1] * i01
         K[i, 1] = PHT[i, 0] * i01 + PHT[i, 1] * i11
         x[i] += K[i, 0] * y0 + K[i, 1] * y1
     for i in range(3):
-        for j in range(3):
-            AP[i, j] = (1.0 if i == j else 0.0) - K[i, 0] * H[0, j] - K[i, 1] * H[1, j]
-    Pn = W[3]
-    for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for a in range(3):
-                t = 0.0
-                for b in range(3):
-                    t += P[a, b] * AP[j, b]
-                acc += AP[i, a] * t
-            Pn[i, j] = acc + K[i, 0] * rv0 * K[j, 0] + K[i, 1] * rv1 * K[j, 1]
-    for i in range(3):
-        for j in range(3):
-            P[i, j] = Pn[i, j]
+        for j in range(i, 3):
+            v = P[i, j] - (K[i, 0] * PHT[j, 0] + K[i, 1] * PHT[j, 1])
+            P[i, j] = v
+            P[j, i] = v
 
 
 @nb.njit(cache=True)
@@ -430,23 +363,23 @@ def innovation_gate(y, P, dt, qa, r, gate, meta_a, recovery):
 
 
 @nb.njit(cache=True)
-def measurement_masks(pitch_p, acc_ok, yaw_ok, cos_lim):
-    """(angle, rate) presence for roll, pitch, yaw given the predicted pitch and the data masks."""
-    sing = abs(np.cos(pitch_p)) < cos_lim
+def measurement_masks(cos_p, acc_ok, yaw_ok, cos_lim):
+    """(angle, rate) presence for roll, pitch, yaw given cos(predicted pitch) and the data masks."""
+    sing = abs(cos_p) < cos_lim
     return (acc_ok and not sing, not sing, acc_ok, True, yaw_ok and not sing, not sing, sing)
 
 
 @nb.njit(cache=True)
-def noise_scale(pitch_p, cos0):
+def noise_scale(cos_p, cos0):
     """Variance factor of the roll/yaw measurements at predicted pitch: max(1, (cos θ₀/cos θ)²)."""
-    c = abs(np.cos(pitch_p))
+    c = abs(cos_p)
     if c >= cos0:
         return 1.0
     return (cos0 / c) ** 2
 
 
 @nb.njit(cache=True)
-def _angle_kernel(roll_m, pitch_m, yaw_m, mag, acc_ok, mag_ok, gyr, dt, ra, rr, qa, qb, cos_lim,
+def _angle_kernel(roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr, dt, ra, rr, qa, qb, cos_lim,
                   init_sig, X, P, Kc, Pc, meta, cos0, gate, recovery):  # pragma: no cover - compiled
     """The three angle filters over all samples; X (3, 3), P (3, 3, 3), Kc (3, 3, 2), Pc (3, 3, 3),
     meta (3, 4) = [converged, last dt, last mask code, initialised] per angle, updated in place."""
@@ -490,15 +423,15 @@ def _angle_kernel(roll_m, pitch_m, yaw_m, mag, acc_ok, mag_ok, gyr, dt, ra, rr, 
             pp = X[1, 0] - dtk * X[1, 1]
             yp = X[2, 0] - dtk * X[2, 1]
             yaw_ok = mag_ok[k] and np.isfinite(yaw_m[k])
-            zr_, zp_, zy_ = choose_representation(roll_m[k], pitch_m[k], 0.0, rp, pp, yp)
-            if yaw_ok:
-                # eq. 5's heading with the measured tilt, in the predicted representation
-                zy_ = yp + _wrap(yaw_from_mag(mag[k, 0], mag[k, 1], mag[k, 2], zr_, zp_) - yp)
-            w = euler_increment_rates(X[0, 0], X[1, 0], X[2, 0], gyr[k, 0], gyr[k, 1], gyr[k, 2], dtk)
-            mk = measurement_masks(pp, acc_ok[k], yaw_ok, cos_lim)
+            # eq. 5's angles put in the predicted representation and unwrapped against the prediction
+            zr_, zp_, zy_ = choose_representation(roll_m[k], pitch_m[k], yaw_m[k] if yaw_ok else 0.0,
+                                                  rp, pp, yp)
+            w = euler_rates(rp, pp, gyr[k, 0], gyr[k, 1], gyr[k, 2])
+            cpp = np.cos(pp)
+            mk = measurement_masks(cpp, acc_ok[k], yaw_ok, cos_lim)
             sing_f[k] = mk[6]
             zs = (zr_, zp_, zy_)
-            sc = noise_scale(pp, cos0)
+            sc = noise_scale(cpp, cos0)
             for a in range(3):
                 ma = mk[2 * a]
                 mr = mk[2 * a + 1]
@@ -565,7 +498,9 @@ def _mag_reference_ut(inputs: FusionInputs) -> float | None:
         return None
     if inputs.mag_field_ut:
         return float(inputs.mag_field_ut)
-    norms = np.linalg.norm(inputs.mag, axis=1)
+    # the median field norm (over at most ~100 000 evenly spaced samples: a robust reference)
+    step = max(1, len(inputs.mag) // 100_000)
+    norms = np.linalg.norm(inputs.mag[::step], axis=1)
     norms = norms[np.isfinite(norms)]
     return float(np.median(norms)) if len(norms) else None
 
@@ -576,32 +511,48 @@ def _has_heading(inputs: FusionInputs, state: dict | None) -> bool:
     return inputs.mag is not None and bool(np.isfinite(inputs.mag).all(axis=1).any())
 
 
+@nb.njit(cache=True)
+def _measure_kernel(acc_f, acc, mag, use_mag, g, acc_rej, mag_ref, mag_rej_pct):  # pragma: no cover
+    """Eq. 5 on the filtered acc (and the field), the acc-norm and field-norm gates, in one pass."""
+    n = acc.shape[0]
+    roll = np.empty(n)
+    pitch = np.empty(n)
+    yaw = np.full(n, np.nan)
+    acc_ok = np.empty(n, dtype=np.bool_)
+    mag_ok = np.zeros(n, dtype=np.bool_)
+    disturbed = np.zeros(n, dtype=np.bool_)
+    for k in range(n):
+        gx, gy, gz = acc_f[k, 0], acc_f[k, 1], acc_f[k, 2]
+        r = np.arctan2(gy, gz)
+        sr, cr = np.sin(r), np.cos(r)
+        pt = np.arctan2(-gx, abs(gy * sr + gz * cr))
+        roll[k] = r
+        pitch[k] = pt
+        an = np.sqrt(acc[k, 0] ** 2 + acc[k, 1] ** 2 + acc[k, 2] ** 2)
+        acc_ok[k] = abs(an - g) <= acc_rej
+        if use_mag:
+            mx, my, mz = mag[k, 0], mag[k, 1], mag[k, 2]
+            if np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz):
+                sp, cp = np.sin(pt), np.cos(pt)
+                yaw[k] = np.arctan2(mx * cp + sp * (my * sr + mz * cr), my * cr - mz * sr)
+                ok = True
+                if mag_ref > 0:
+                    mn = np.sqrt(mx * mx + my * my + mz * mz)
+                    ok = abs(mn - mag_ref) / mag_ref * 100.0 <= mag_rej_pct
+                mag_ok[k] = ok
+                disturbed[k] = not ok
+    return roll, pitch, yaw, acc_ok, mag_ok, disturbed
+
+
 def _measured(inputs: FusionInputs, acc_f: np.ndarray, params: PaperParams, mag_ref: float | None,
               heading: bool):
-    """Measured angles (eq. 5 on the filtered acc) and the data masks."""
-    roll_m, pitch_m, _ = tilt_angles(acc_f, None)
-    n = len(acc_f)
-    acc_ok = np.abs(np.linalg.norm(inputs.acc, axis=1) - STANDARD_GRAVITY) <= params.acc_rejection_mps2
-    if heading and inputs.mag is not None:
-        _, _, yaw_m = tilt_angles(acc_f, inputs.mag)
-        finite = np.isfinite(inputs.mag).all(axis=1)
-        if mag_ref:
-            dev = np.abs(np.linalg.norm(inputs.mag, axis=1) - mag_ref) / mag_ref * 100.0
-            mag_ok = finite & (dev <= params.mag_rejection_pct)
-        else:
-            mag_ok = finite
-        disturbed = finite & ~mag_ok
-    else:
-        yaw_m = np.full(n, np.nan)
-        mag_ok = np.zeros(n, dtype=bool)
-        disturbed = np.zeros(n, dtype=bool)
-    return roll_m, pitch_m, yaw_m, acc_ok, mag_ok, disturbed
-
-
-def _mag_array(inputs: FusionInputs, heading: bool) -> np.ndarray:
-    if heading and inputs.mag is not None:
-        return np.ascontiguousarray(inputs.mag, dtype=float)
-    return np.full((len(inputs.time_ns), 3), np.nan)
+    """Measured angles (eq. 5 on the filtered acc: :func:`~omotion.fusion.ecompass.tilt_angles`) and
+    the data masks."""
+    use = bool(heading and inputs.mag is not None)
+    mag = np.ascontiguousarray(inputs.mag, dtype=float) if use else np.zeros((1, 3))
+    return _measure_kernel(np.ascontiguousarray(acc_f), np.ascontiguousarray(inputs.acc, dtype=float), mag,
+                           use, STANDARD_GRAVITY, float(params.acc_rejection_mps2),
+                           float(mag_ref) if mag_ref else 0.0, float(params.mag_rejection_pct))
 
 
 def _noise(params: PaperParams, heading: bool):
@@ -720,9 +671,8 @@ def run_paper_online(inputs: FusionInputs, params: PaperParams,
     roll_m, pitch_m, yaw_m, acc_ok, mag_ok, disturbed = _measured(inputs, acc_f, params, mag_ref, heading)
     ra, rr, init_sig = _noise(params, heading)
     cos_lim = float(np.cos(np.deg2rad(params.singular_pitch_deg)))
-    mag_arr = _mag_array(inputs, heading)
     out_x, out_var, innov, sing, rej = _angle_kernel(
-        roll_m, pitch_m, yaw_m, mag_arr, acc_ok, mag_ok, gyr_f, dt, ra, rr, params.rate_walk_rad_s_sqrt_s**2,
+        roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr_f, dt, ra, rr, params.rate_walk_rad_s_sqrt_s**2,
         params.bias_walk_rad_s_sqrt_s**2, cos_lim, init_sig, st["X"], st["P"], st["Kc"], st["Pc"],
         st["meta"], float(np.cos(np.deg2rad(params.noise_scaling_pitch_deg))), params.gate_sigma,
         params.gate_recovery_s)
@@ -809,20 +759,17 @@ def run_reference(inputs: FusionInputs, params: PaperParams) -> Orientation:
         F = np.array([[1.0, -dt[k], 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
         post_P = [kf.P.copy() for kf in kfs]
         pp_ = kfs[1].x[0, 0] - dt[k] * kfs[1].x[1, 0]  # predicted pitch (sets the noise scale)
-        sc_ = noise_scale(pp_, cos0)
+        sc_ = noise_scale(np.cos(pp_), cos0)
         for a, kf in enumerate(kfs):
             process_noise(dt[k], qa, qb * (sc_ if a != 1 else 1.0), Q)
             kf.predict(F=F, Q=Q)
         rp, pp, yp = (kf.x[0, 0] for kf in kfs)
         yaw_ok = bool(mag_ok[k] and np.isfinite(yaw_m[k]))
-        zs = list(choose_representation(roll_m[k], pitch_m[k], 0.0, rp, pp, yp))
-        if yaw_ok:
-            zs[2] = yp + _wrap(yaw_from_mag(*inputs.mag[k], zs[0], zs[1]) - yp)
-        prev = out_x[k - 1, :, 0]
-        w = euler_increment_rates(prev[0], prev[1], prev[2], *gyr_f[k], dt[k])
-        mk = measurement_masks(pp, bool(acc_ok[k]), yaw_ok, cos_lim)
+        zs = choose_representation(roll_m[k], pitch_m[k], yaw_m[k] if yaw_ok else 0.0, rp, pp, yp)
+        w = euler_rates(rp, pp, *gyr_f[k])
+        mk = measurement_masks(np.cos(pp), bool(acc_ok[k]), yaw_ok, cos_lim)
         sing[k] = mk[6]
-        sc = noise_scale(pp, cos0)
+        sc = noise_scale(np.cos(pp), cos0)
         for a, kf in enumerate(kfs):
             ma, mr = mk[2 * a], mk[2 * a + 1]
             s_a = sc if a != 1 else 1.0

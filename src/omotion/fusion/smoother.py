@@ -14,17 +14,26 @@ Model (all choices documented here, parameters in :class:`SmootherParams`)
   angle ``(n_g² + k_ω² |ω|²) dt`` on each axis (gyro noise density ``n_g``, plus a rate-proportional
   term ``k_ω`` for scale-factor and misalignment errors, which the white-noise model does not cover
   in fast rotation), bias random walk ``n_b² dt``.
-* Accelerometer: the earth-frame direction of the specific force, ``R a/|a| ≈ e_z + e_z × δθ``,
-  observes ``δθ_x, δθ_y`` only (two scalar updates). Its noise is the sensor noise at rest and, in
-  motion, sensor noise plus the linear acceleration, σ² = ``acc_motion_ms2``² +
-  (``acc_lever_arm_m``·|ω|²)² + local mean of ``(|a| - g)²`` over ``acc_level_window_s`` (the
-  centripetal acceleration of a sensor off the rotation axis, and the measured local level of
-  translation), treated as coloured noise of correlation time ``acc_motion_corr_s``: a
-  white-noise filter fed correlated errors at every sample would count them as independent, so
-  the per-sample variance is multiplied by ``2τ/dt`` (the number of samples per correlation time,
-  the equivalent-information rule). The variance also grows with ``(|a| - g)²`` of the sample and
-  the update is skipped (``acc_rejected``) beyond ``acc_reject_ms2`` (tapping, impacts). ``g`` is
-  the median ``|a|`` at rest in the recording itself.
+* Accelerometer measurement: the **gyro-compensated centred average** of the specific force over
+  ``acc_smooth_window_s`` (offline, so the window reaches into the future). The gyro (minus the
+  median rate at rest) is integrated to relative orientations, every acc sample is rotated into
+  that common frame, averaged, and rotated back to the sample's frame: gravity is fixed in that
+  frame and stays, the linear acceleration averages out because the velocity stays bounded (the
+  principle of VQF's inertial-frame low-pass, here non-causal). On BROAD this lowers the
+  inclination RMSE from 0.61° to 0.52° (all 14 trials, same other parameters). The earth-frame
+  direction of that vector, ``R a/|a| ≈ e_z + e_z × δθ``, observes ``δθ_x, δθ_y`` only (two
+  scalar updates). Its noise is the sensor noise at rest and, in motion, sensor noise plus the
+  residual linear acceleration, σ² = ``acc_motion_ms2``² + (``acc_lever_arm_m``·|ω|²)² + local
+  mean of ``(|a| - g)²`` over ``acc_level_window_s`` (the centripetal acceleration of a sensor off
+  the rotation axis, and the measured local level of translation), treated as coloured noise of
+  correlation time ``acc_motion_corr_s``: a white-noise filter fed correlated errors at every
+  sample would count them as independent, so the per-sample variance is multiplied by ``2τ/dt``
+  (the number of samples per correlation time, the equivalent-information rule). The variance
+  also grows with ``(|a| - g)²`` of the sample, and the update is skipped beyond
+  ``acc_reject_ms2``. ``acc_rejected`` flags the samples whose *raw* specific force departs from
+  g by more than ``acc_reject_ms2`` (tapping, impacts, fast translation); with smoothing they
+  still enter the window averages (leaving them out would bias the mean of the linear
+  acceleration). ``g`` is the median raw ``|a|`` at rest in the recording itself.
 * Magnetometer: the angle of the horizontal part of the field, rotated to the earth frame with
   the current estimate, against north: ``ν = atan2(m_E, m_N)``. Its exact Jacobian is
   ``∂ν/∂δθ = (-m_U m_E/h², -m_U m_N/h², 1)``: a tilt error leaks the vertical field into the
@@ -44,9 +53,9 @@ Model (all choices documented here, parameters in :class:`SmootherParams`)
   about up) of the coupled pass, ``q = Rz(φ) ⊗ q_tilt`` with φ the rotation about up of
   ``q_coupled ⊗ q_tilt⁻¹`` (:func:`compose_heading_tilt`); the covariance takes the tilt
   variances of the first, the heading variance and the correlations of the second. On the 14
-  shared BROAD trials this beats either pass alone (mean total RMSE 1.34° against 1.70° for the
-  coupled and 1.52° for the heading-only single pass with the same parameters; heading 1.12°
-  against 1.35° for heading-only, inclination 0.61° against 1.07° for coupled). It costs a second
+  shared BROAD trials this beats either pass alone (mean total RMSE 1.30° against 1.41° for the
+  coupled and 1.48° for the heading-only single pass with the same parameters; heading 1.12°
+  against 1.34° for heading-only, inclination 0.52° against 0.70° for coupled). It costs a second
   pass (time ×2). Flags and diagnostics of the magnetometer come from the coupled pass,
   ``acc_rejected`` from the tilt pass. The heading-only mode stays available in the kernels
   (``P_MAG_TILT_COUPLING`` = 0) and is tested against the reference.
@@ -127,6 +136,9 @@ class SmootherParams:
     acc_lever_arm_m
         Typical distance of the sensor from the centre of rotation, m: the centripetal
         acceleration ``r |ω|²`` is added to the linear-acceleration σ in motion.
+    acc_smooth_window_s
+        Window of the gyro-compensated centred average of the specific force used as the acc
+        measurement, s (0: the raw samples). See the module docstring.
     acc_level_window_s
         Centred window over which the local linear-acceleration level is measured as the mean of
         ``(|a| - g)²`` (the vertical part; the horizontal part is assumed as large), s.
@@ -166,6 +178,7 @@ class SmootherParams:
     acc_motion_ms2: float = 0.5
     acc_motion_corr_s: float = 0.5
     acc_lever_arm_m: float = 0.1
+    acc_smooth_window_s: float = 2.0
     acc_level_window_s: float = 1.0
     acc_reject_ms2: float = 3.0
     acc_dev_scale_ms2: float = 3.0
@@ -188,7 +201,7 @@ class SmootherParams:
                 raise FusionError("invalid parameter", where=f"SmootherParams.{f.name}",
                                   expected="a finite number", found=repr(v))
             zero_ok = f.name in ("gyr_rate_noise_sqrt_s", "acc_motion_ms2", "gyr_bias_walk_rad_s_sqrt_s",
-                                  "acc_lever_arm_m")
+                                  "acc_lever_arm_m", "acc_smooth_window_s")
             if v < 0 or (v == 0 and not zero_ok):
                 raise FusionError("invalid parameter", where=f"SmootherParams.{f.name}",
                                   expected=">= 0" if zero_ok else "> 0", found=repr(v))
@@ -203,7 +216,9 @@ class SmootherParams:
 class Prepared:
     """Everything the kernels need, derived once from the inputs and the parameters.
 
-    ``acc_var`` (N,) variance of the acc direction per sample, rad² (inf = rejected); ``rest`` (N,)
+    ``acc`` (N, 3) the acc measurement (gyro-compensated average when smoothing); ``acc_var`` (N,)
+    variance of the acc direction per sample, rad² (inf = not used); ``acc_rejected`` (N,) the
+    samples flagged (raw specific force away from g, or not used); ``rest`` (N,)
     bool; ``mag`` (N, 3) µT with NaN rows where absent; ``prm`` the packed kernel parameters;
     ``q0`` (4,), ``b0`` (3,), ``P0`` (6, 6) the initial state; ``gravity_ms2``, ``mag_norm_ut``,
     ``mag_dip_deg`` the references used.
@@ -223,6 +238,7 @@ class Prepared:
     gravity_ms2: float
     mag_norm_ut: float
     mag_dip_deg: float
+    acc_rejected: np.ndarray | None = None
 
 
 def _window_std(x: np.ndarray, w: int) -> tuple[np.ndarray, np.ndarray]:
@@ -269,6 +285,49 @@ def detect_rest_numpy(gyr: np.ndarray, acc: np.ndarray, sample_rate_hz: float,
     return ((np.linalg.norm(gs, axis=1) < params.rest_gyr_std_rad_s)
             & (np.linalg.norm(gm, axis=1) < params.rest_gyr_max_rad_s)
             & (np.linalg.norm(as_, axis=1) < params.rest_acc_std_ms2))
+
+
+def smooth_acc(gyr: np.ndarray, acc: np.ndarray, dt: np.ndarray, rest: np.ndarray, use: np.ndarray,
+               sample_rate_hz: float, window_s: float) -> np.ndarray:
+    """Gyro-compensated centred average of the specific force (numba kernel).
+
+    Parameters
+    ----------
+    gyr : (N, 3) rad/s; acc : (N, 3) m/s²; dt : (N,) s; rest : (N,) bool (its median gyro is the
+    bias removed before integrating); use : (N,) bool, the samples that enter the averages;
+    window_s : window length, s.
+
+    Returns
+    -------
+    (N, 3) m/s², sensor frame of each sample; NaN rows where the window holds no usable sample.
+    """
+    bias = np.median(gyr[rest], axis=0) if rest.sum() >= 10 else np.zeros(3)
+    half = max(0, int(round(0.5 * window_s * sample_rate_hz)))
+    out = np.empty_like(acc)
+    weight = np.empty(len(acc))
+    K.acc_smooth_kernel(np.ascontiguousarray(gyr), np.ascontiguousarray(acc), np.ascontiguousarray(dt),
+                        np.ascontiguousarray(bias, dtype=float), np.ascontiguousarray(use, dtype=np.bool_),
+                        half, out, weight)
+    return out
+
+
+def smooth_acc_numpy(gyr, acc, dt, bias, use, half):
+    """Slow reference of the acc smoothing (scipy Rotation, explicit windows), for the tests."""
+    from scipy.spatial.transform import Rotation
+
+    n = len(acc)
+    steps = Rotation.from_rotvec((gyr - bias) * dt[:, None])
+    rots = [Rotation.identity()]
+    for k in range(1, n):
+        rots.append(rots[-1] * steps[k])
+    ag = np.array([r.apply(a) for r, a in zip(rots, acc, strict=True)])
+    out = np.full((n, 3), np.nan)
+    for k in range(n):
+        sl = slice(max(0, k - half), min(n, k + half + 1))
+        u = use[sl]
+        if u.any():
+            out[k] = rots[k].inv().apply(ag[sl][u].mean(axis=0))
+    return out
 
 
 def _triad(acc: np.ndarray, mag: np.ndarray | None) -> np.ndarray:
@@ -345,6 +404,12 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     p = params
     med_dt = float(np.median(dt))
     colour_a = max(1.0, 2.0 * p.acc_motion_corr_s / med_dt)
+    raw_reject = np.abs(an - g) > p.acc_reject_ms2
+    if p.acc_smooth_window_s > 0:
+        # every sample enters the averages: leaving out the large ones would bias the mean of the
+        # linear acceleration, which is what averages to zero
+        acc = smooth_acc(gyr, acc, dt, rest, np.ones(n, dtype=bool), fs, p.acc_smooth_window_s)
+        an = np.linalg.norm(acc, axis=1)
     dev = an - g
     w2 = np.einsum("ij,ij->i", gyr, gyr)
     wl = max(1, int(round(p.acc_level_window_s * fs)))
@@ -352,7 +417,13 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     var_motion = (p.acc_noise_ms2**2 + lin2 * colour_a) * (1.0 + (dev / p.acc_dev_scale_ms2) ** 2)
     var_rest = np.full(n, p.acc_noise_ms2**2)
     acc_var = np.where(rest, var_rest, var_motion) / (g * g)
-    acc_var[np.abs(dev) > p.acc_reject_ms2] = np.inf
+    # without smoothing a rejected sample is not used; with smoothing it is flagged, and its
+    # window average is used unless that itself departs from g by more than acc_reject_ms2
+    skip = np.abs(dev) > p.acc_reject_ms2
+    if p.acc_smooth_window_s <= 0:
+        skip |= raw_reject
+    acc_var[skip | ~np.isfinite(acc_var)] = np.inf
+    acc = np.where(np.isfinite(acc), acc, 0.0)
     acc_var = np.ascontiguousarray(acc_var)
 
     colour_m = max(1.0, 2.0 * p.mag_corr_s / med_dt)
@@ -386,7 +457,7 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     return Prepared(gyr=gyr, acc=acc, mag=np.ascontiguousarray(mag), dt=dt, acc_var=acc_var,
                     rest=np.ascontiguousarray(rest), prm=prm, q0=np.asarray(q0, dtype=float),
                     b0=np.zeros(3), P0=P0, has_mag=has_mag, gravity_ms2=g, mag_norm_ut=mag_norm,
-                    mag_dip_deg=mag_dip)
+                    mag_dip_deg=mag_dip, acc_rejected=raw_reject | skip)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -476,13 +547,18 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q_t: np.ndarray,
         sig[:, 2] = np.nan
     fl = fw["flags"]
     fl_acc = fl if fw_acc is None else fw_acc["flags"]
-    flags = {"acc_rejected": (fl_acc & 1).astype(bool), "mag_disturbed": (fl & 2).astype(bool),
+    acc_rej = (fl_acc & 1).astype(bool)
+    if pr.acc_rejected is not None:
+        acc_rej |= pr.acc_rejected
+    flags = {"acc_rejected": acc_rej, "mag_disturbed": (fl & 2).astype(bool),
              "rest": pr.rest.copy()}
     diag = fw["diag"]
     diagnostics = {"acc_innovation_rad": diag[:, :2].copy(), "mag_innovation_rad": diag[:, 2].copy(),
                    "mag_dip_deviation_rad": diag[:, 3].copy(), "mag_used": (fl & 4).astype(bool)}
     info = dataclasses.asdict(params)
-    info.update(gravity_ms2=pr.gravity_ms2, mag_norm_ref_ut=pr.mag_norm_ut, mag_dip_ref_deg=pr.mag_dip_deg)
+    # references actually used (None without a magnetometer: strict JSON has no NaN)
+    info.update(gravity_ms2=pr.gravity_ms2, mag_norm_ref_ut=pr.mag_norm_ut if pr.has_mag else None,
+                mag_dip_ref_deg=pr.mag_dip_deg if pr.has_mag else None)
     return Orientation(filter=name, time_ns=np.asarray(inputs.time_ns), quat=q, euler_deg=eul, sigma_deg=sig,
                        cov_rad2=cov.reshape(n, 3, 3), gyro_bias_rad_s=b, flags=flags, diagnostics=diagnostics,
                        heading_available=pr.has_mag, params=info)
@@ -530,8 +606,14 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
         fw = _forward_arrays(prx)
         if smooth:
             bw = _backward_arrays(prx, fw)
-            return fw, bw["q"], bw["b"], bw["cov"]
-        return fw, fw["q"], fw["b"], np.ascontiguousarray(fw["P"].reshape(n, 6, 6)[:, :3, :3]).reshape(n, 9)
+            out = fw, bw["q"], bw["b"], bw["cov"]
+        else:
+            cov = np.ascontiguousarray(fw["P"].reshape(n, 6, 6)[:, :3, :3]).reshape(n, 9)
+            out = fw, fw["q"], fw["b"], cov
+        # free the per-sample covariances and gains (~0.6 kB per sample) before the next pass
+        for key in ("P", "gain", "innov", "sinv", "hvec"):
+            del fw[key]
+        return out
 
     # the tilt pass ignores the magnetometer entirely (-1), so no field error can reach the inclination
     fw_t, q_t, b_t, cov_t = one(_with_coupling(pr, -1.0))
@@ -542,7 +624,7 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
 
 
 def forward_filter(inputs: FusionInputs, params: SmootherParams | None = None) -> Orientation:
-    """The forward error-state Kalman filter alone (causal passes; filter name ``ekf``).
+    """The forward error-state Kalman filter passes alone, no backward smoothing (filter ``ekf``).
 
     Parameters
     ----------
@@ -552,8 +634,8 @@ def forward_filter(inputs: FusionInputs, params: SmootherParams | None = None) -
     Returns
     -------
     Orientation with the filtered quaternion, bias, covariance, σ and flags, composed from the
-    two forward passes as in :func:`run_smoother`. The rest detector and the references are still
-    computed from the whole recording.
+    two forward passes as in :func:`run_smoother`. Not causal: the acc average, the rest detector
+    and the references still use the whole recording.
     """
     return _two_pass(inputs, params or SmootherParams(), smooth=False)
 

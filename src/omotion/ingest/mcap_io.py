@@ -1180,6 +1180,21 @@ class _ChannelData:
                 out[name] = np.array(rec[name])
         return out
 
+    def prealloc(self, total: int) -> dict[str, np.ndarray]:
+        """Output arrays for ``total`` messages, filled in place by the fast reader's threads."""
+        dt = self.dtype_for(len(FRAME_ID) + 1)  # field shapes do not depend on the frame_id
+        out = {"log": np.empty(total, dtype=np.int64)}
+        for name in self.wanted():
+            if name in (dt.names or ()):
+                sub = dt.fields[name][0]
+                out[name] = np.empty((total, *sub.shape), dtype=sub.base.newbyteorder("="))
+        self.clear()
+        self.log_time.append(out["log"])
+        for name, a in out.items():
+            if name != "log":
+                self.fields[name] = [a]
+        return out
+
     def add_parts(self, parts: dict[str, np.ndarray]) -> None:
         self._times = None
         self.log_time.append(parts["log"])
@@ -1198,7 +1213,10 @@ class _ChannelData:
     def times(self) -> np.ndarray:
         t = getattr(self, "_times", None)
         if t is None:
-            t = np.concatenate(self.log_time) if self.log_time else np.zeros(0, dtype=np.int64)
+            if len(self.log_time) == 1:
+                t = self.log_time[0]
+            else:
+                t = np.concatenate(self.log_time) if self.log_time else np.zeros(0, dtype=np.int64)
             self._times = t
         return t
 
@@ -1282,6 +1300,22 @@ def _read_fast(f: BinaryIO, summary: Any, channels: dict[int, _ChannelData], whe
     ]
     threads = _threads() if hasattr(os, "pread") else 1
     fd = f.fileno()
+    # With one channel per chunk, each chunk's message count is in its chunk index (the length of
+    # its one message index record), so every chunk can be decoded straight into its slice of
+    # preallocated outputs, in parallel and without a final concatenation.
+    plan: dict[int, tuple[int, int, int]] | None = {}
+    totals: dict[int, int] = {}
+    for ci in cis:
+        ids = list(ci.message_index_offsets)
+        rest = ci.message_index_length - 15
+        if len(ids) != 1 or rest < 0 or rest % 16:
+            plan = None
+            break
+        cid, n = ids[0], rest // 16
+        if cid in channels:
+            plan[ci.chunk_start_offset] = (cid, totals.get(cid, 0), n)
+            totals[cid] = totals.get(cid, 0) + n
+    outputs = {cid: channels[cid].prealloc(k) for cid, k in totals.items()} if plan is not None else {}
 
     def job(ci: Any) -> tuple[int, dict[str, np.ndarray]] | None:
         if threads > 1:
@@ -1298,28 +1332,42 @@ def _read_fast(f: BinaryIO, summary: Any, channels: dict[int, _ChannelData], whe
         compression = raw[41 : 41 + clen].decode()
         dlen = struct.unpack_from("<Q", raw, 41 + clen)[0]
         data = memoryview(raw)[49 + clen : 49 + clen + dlen]
-        return _decode_uniform_chunk(_decompress(compression, data, usize, where), channels, summary.channels)
+        got = _uniform_records(_decompress(compression, data, usize, where), channels, summary.channels)
+        if got is None:
+            return None
+        ch, rec = got
+        if plan is None:
+            return ch, channels[ch].extract(rec)
+        want = plan.get(ci.chunk_start_offset)
+        if want is None or want[0] != ch or want[2] != len(rec):
+            raise _FileLayoutError("chunk contents differ from its chunk index")
+        _, start, n = want
+        for name, out in outputs[ch].items():
+            out[start : start + n] = rec[name]
+        return None
+
+    def take(r: tuple[int, dict[str, np.ndarray]] | None) -> None:
+        if r is not None:
+            channels[r[0]].add_parts(r[1])
 
     if threads > 1 and len(cis) > 1:
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(threads, thread_name_prefix="omotion-mcap") as ex:
-            results = ex.map(job, cis)
-            for r in results:
-                if r is not None:
-                    channels[r[0]].add_parts(r[1])
+            for r in ex.map(job, cis):
+                take(r)
     else:
         for ci in cis:
-            r = job(ci)
-            if r is not None:
-                channels[r[0]].add_parts(r[1])
+            take(job(ci))
+    for cd in channels.values():
+        cd._times = None
 
 
-def _decode_uniform_chunk(
+def _uniform_records(
     buf: bytes, channels: dict[int, _ChannelData], known: Any
-) -> tuple[int, dict[str, np.ndarray]] | None:
-    """Decode a chunk of equal-sized messages of one channel as a numpy view (None: a channel not
-    asked for); _FileLayoutError when the chunk is not laid out that way."""
+) -> tuple[int, np.ndarray] | None:
+    """(channel id, records view) of a chunk of equal-sized messages of one channel (None: a
+    channel not asked for); _FileLayoutError when the chunk is not laid out that way."""
     if not buf:
         return None
     if buf[0] != 0x05 or len(buf) < _REC_HEADER + 16:
@@ -1374,7 +1422,7 @@ def _decode_uniform_chunk(
         raise _FileLayoutError("chunk records are not uniform")
     if cd.kind == "state" and not (rec["diag_len"] == int(cd.metadata.get("diagnostics_width", "0"))).all():
         raise _FileLayoutError("diagnostics length differs")
-    return ch, cd.extract(rec)
+    return ch, rec
 
 
 def _read_plain(reader: Any, channels: dict[int, _ChannelData], where: str) -> None:
@@ -1391,6 +1439,8 @@ def _read_plain(reader: Any, channels: dict[int, _ChannelData], where: str) -> N
     for cid, items in payloads.items():
         cd = channels[cid]
         items.sort(key=lambda x: x[0])  # stable: messages of one time keep their order
+        if _decode_equal_sized(cd, items):
+            continue
         for log_time, data in items:
             if len(data) < 16 or data[1] != 1:
                 raise McapFormatError(
@@ -1410,6 +1460,28 @@ def _read_plain(reader: Any, channels: dict[int, _ChannelData], where: str) -> N
             r = np.frombuffer(bytes(_REC_HEADER) + data, dtype=dt).copy()
             r["log"] = log_time
             cd.add(r)
+
+
+def _decode_equal_sized(cd: _ChannelData, items: list[tuple[int, bytes]]) -> bool:
+    """Decode a channel's messages in one numpy call when they share one size and frame_id length
+    (the usual case); False when they do not (the caller decodes them one by one)."""
+    if not items:
+        return True
+    size = len(items[0][1])
+    if size < 16 or any(len(d) != size for _, d in items):
+        return False
+    frame_len = struct.unpack_from("<I", items[0][1], 12)[0]
+    dt = cd.dtype_for(frame_len)
+    if dt.itemsize - _REC_HEADER != size:
+        return False
+    pad = bytes(_REC_HEADER)
+    rec = np.frombuffer(b"".join(pad + d for _, d in items), dtype=dt)
+    if not ((rec["frame_len"] == frame_len).all() and (rec["encap"][:, 1] == 1).all()):
+        return False
+    rec = rec.copy()
+    rec["log"] = np.fromiter((t for t, _ in items), dtype=np.uint64, count=len(items))
+    cd.add(rec)
+    return True
 
 
 _SESSION_TOPICS = frozenset({TOPIC_IMU, TOPIC_MAG, TOPIC_TRUTH, TOPIC_EXTRA})

@@ -14,9 +14,13 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-_LAZY = {"analyze_session": "omotion.reports.analysis", "build_report": "omotion.reports.html",
-         "render_html": "omotion.reports.html", "write_html": "omotion.reports.html",
-         "write_pdf": "omotion.reports.pdf"}
+_LAZY = {
+    "analyze_session": "omotion.reports.analysis",
+    "build_report": "omotion.reports.html",
+    "render_html": "omotion.reports.html",
+    "write_html": "omotion.reports.html",
+    "write_pdf": "omotion.reports.pdf",
+}
 
 __all__ = sorted(_LAZY)
 

@@ -16,6 +16,7 @@ seconds since the first sample of the recording.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -89,6 +90,24 @@ class AnalysisParams:
                     expected="a positive value (rel_prominence in [0, 1))",
                     found=repr(getattr(self, name)),
                 )
+
+
+def load_analysis_params(path: str | None = None) -> AnalysisParams:
+    """:class:`AnalysisParams` from the ``[analysis]`` table of ``path`` (required to exist when given) or
+    of ``configs/reports.toml`` (built-in defaults when absent); unknown keys are an error."""
+    from ..config import load_toml
+
+    d = load_toml(path, required=True) if path is not None else load_toml("reports.toml")
+    values = dict(d.get("analysis", {}))
+    names = {f.name for f in dataclasses.fields(AnalysisParams)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ReportError(
+            "unknown key(s) in [analysis]: " + ", ".join(unknown),
+            where="reports.toml",
+            expected="some of " + ", ".join(sorted(names)),
+        )
+    return AnalysisParams(**values)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -375,6 +394,16 @@ def range_of_motion(orientation: Orientation, *, mask: np.ndarray | None = None)
             )
         )
     return tuple(out)
+
+
+def axis_angle_deg(orientation: Orientation, axis: str) -> np.ndarray:
+    """One Euler angle of an estimate, degrees (N,), unwrapped across ±180°; roll and yaw NaN where
+    |pitch| > 89° (singular). The signal that ROM and repetitions are taken from."""
+    i = AXES.index(axis)
+    a = np.asarray(orientation.euler_deg, dtype=float)[:, i].copy()
+    if axis != "pitch":
+        a[np.abs(np.asarray(orientation.euler_deg, dtype=float)[:, 1]) > 89.0] = np.nan
+    return _unwrap_deg(a)
 
 
 def main_axis(rom: Sequence[AxisRange]) -> str:
@@ -956,7 +985,7 @@ def analyze_session(
         Defaults to :func:`pick_filters`.
     params : AnalysisParams, optional
     """
-    p = params or AnalysisParams()
+    p = params if params is not None else load_analysis_params()
     orientations = dict(orientations)
     main, ref = pick_filters(list(orientations))
     if main_filter is not None:
@@ -981,12 +1010,12 @@ def analyze_session(
     reps = None
     if rom:
         ax = main_axis(rom)
-        i = AXES.index(ax)
-        a = o.euler_deg[:, i].astype(float).copy()
-        if ax != "pitch":
-            a[np.abs(o.euler_deg[:, 1]) > 89.0] = np.nan
         reps = find_repetitions(
-            recording.t_s, _unwrap_deg(a), axis=ax, rate_dps=gyro_rate_dps(recording, calibration), params=p
+            recording.t_s,
+            axis_angle_deg(o, ax),
+            axis=ax,
+            rate_dps=gyro_rate_dps(recording, calibration),
+            params=p,
         )
     if not o.heading_available:
         notes.append(f"{main}: no heading (no magnetometer), yaw not shown")

@@ -29,7 +29,14 @@ from ..conventions import quat_to_euler
 from ..errors import OutputExistsError, ReportError
 from ..records import Calibration, Orientation, Recording
 from . import figures as F
-from .analysis import AXES, AnalysisParams, SessionAnalysis, analyze_session, error_series
+from .analysis import (
+    AnalysisParams,
+    SessionAnalysis,
+    analyze_session,
+    axis_angle_deg,
+    error_series,
+    load_analysis_params,
+)
 
 _TEMPLATES = Path(__file__).resolve().parent / "templates"
 
@@ -128,6 +135,7 @@ def build_report(
     """
     if not isinstance(orientations, Mapping):
         orientations = {o.filter: o for o in orientations}
+    params = params if params is not None else load_analysis_params()
     a = analyze_session(
         recording,
         orientations,
@@ -139,7 +147,7 @@ def build_report(
         main_filter=main_filter,
     )
     figs = _make_figures(recording, orientations, calibration, a)
-    ctx = _context(recording, a, calibration, params or AnalysisParams(), generated)
+    ctx = _context(recording, a, calibration, params, generated)
     ctx["has_sigma"] = orientations[a.main_filter].sigma_deg is not None
     return Report(a, figs, ctx)
 
@@ -183,19 +191,15 @@ def _make_figures(
             heading_available=main.heading_available,
         )
     if a.rom and a.repetitions is not None:
-        i = AXES.index(a.repetitions.axis)
-        from .analysis import _unwrap_deg
-
-        ang = main.euler_deg[:, i].astype(float).copy()
-        if a.repetitions.axis != "pitch":
-            ang[np.abs(main.euler_deg[:, 1]) > 89.0] = np.nan
-        figs["rom"] = F.rom_figure(t, _unwrap_deg(ang), a.rom, a.repetitions)
+        figs["rom"] = F.rom_figure(t, axis_angle_deg(main, a.repetitions.axis), a.rom, a.repetitions)
     if a.errors and rec.truth is not None:
         figs["errors"] = F.error_figure(t, {k: error_series(o, rec.truth) for k, o in oris.items()})
     return figs
 
 
 _MAX_REP_ROWS = 60
+#: Table I levels from which the Euler yaw is ill-conditioned (near the ±90° pitch singularity).
+_T1_SINGULAR_DEG = 85.0
 _MAX_SPANS_SHOWN = 6
 
 
@@ -309,6 +313,7 @@ def _context(
         t1.append(
             {
                 "level": fmt(r.level_deg, 0),
+                "singular": abs(r.level_deg) >= _T1_SINGULAR_DEG,
                 "true_pitch": fmt(r.true_pitch_deg, 2),
                 "true_yaw": fmt(r.true_yaw_deg, 2),
                 "cells": cells,
@@ -393,6 +398,7 @@ def _context(
         "table_one": t1,
         "t1_filters": t1_filters,
         "settle": fmt(p.plateau_settle_s, 1),
+        "t1_singular": fmt(_T1_SINGULAR_DEG, 0),
         "sigma_note": "; ".join(sigma_note[s] for s in sorted(sources)),
         "flags": flags,
         "findings": findings,
