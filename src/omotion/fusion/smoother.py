@@ -83,6 +83,12 @@ Model (all choices documented here, parameters in :class:`SmootherParams`)
 
 The hot loops are numba kernels in :mod:`omotion.fusion._smoother_kernels` (``cache=True``); the
 same algorithm written sample by sample in numpy is :mod:`omotion.fusion.reference_ekf`.
+
+Known limits (measured on the 14 shared BROAD trials): the reported σ is conservative (median 2σ
+of the total error 4-9x the median error) except where the magnetometer is biased in a way no
+disturbance test sees (trial 27, a phone beside the sensor: a hard-iron offset for the whole
+trial, heading error 5.8° with 2σ about 2°): calibrate the magnetometer of such sessions. The two
+passes cost twice the time of one.
 """
 
 from __future__ import annotations
