@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +13,20 @@ from omotion.cli.main import cli
 from omotion.ingest.mcap_io import read_fused, write_session
 from omotion.records import Calibration, GateResult, MagCalibration
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "fusion"))
-from conftest import rotation_about  # noqa: E402  (the fusion tests' tiny generator)
+
+def _load_generator():
+    """The fusion tests' tiny generator, loaded by path under its own name (no conftest clash)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "fusion" / "conftest.py"
+    spec = importlib.util.spec_from_file_location("omotion_fusion_test_generator", path)
+    mod = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    spec.loader.exec_module(mod)
+    return mod
+
+
+rotation_about = _load_generator().rotation_about
 
 
 @pytest.fixture

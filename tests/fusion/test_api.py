@@ -148,3 +148,22 @@ def test_params_for_unregistered_spec_types_rejected():
     with pytest.raises(FusionError, match="params must be a mapping"):
         fuse(static([1.0, 0, 0, 0], n=20), None, "omotion", params=[1, 2])  # type: ignore[arg-type]
     assert isinstance(registry()["omotion"], FilterSpec)
+
+
+def test_missing_optional_library_gives_the_install_hint(monkeypatch):
+    import importlib
+
+    from omotion.fusion import adapters
+
+    real = importlib.import_module
+
+    def fake(name, *a, **k):
+        if name in ("vqf", "imufusion"):
+            raise ImportError(f"No module named {name!r}")
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(adapters.importlib, "import_module", fake)
+    rec = static([1.0, 0, 0, 0], n=50)
+    for name in ("vqf", "vqf-offline", "imufusion"):
+        with pytest.raises(FusionError, match=r"pip install omotion\[compare\]"):
+            fuse(rec, None, name)

@@ -118,7 +118,7 @@ def test_forward_kernel_matches_reference_sample_by_sample(short_session, coupli
     np.testing.assert_array_equal(fl, slow["flags"])
     np.testing.assert_allclose(fast["q"], slow["q"], rtol=0, atol=1e-10)
     np.testing.assert_allclose(fast["b"], slow["b"], rtol=0, atol=1e-12)
-    P_fast = fast["P"].reshape(-1, 6, 6)
+    P_fast = S.unpack_cov(fast["P"])
     scale = np.abs(slow["P"]).max(axis=(1, 2))[:, None, None]
     np.testing.assert_allclose(P_fast / scale, slow["P"] / scale, rtol=0, atol=1e-9)
 

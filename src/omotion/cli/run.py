@@ -27,7 +27,8 @@ log = logging.getLogger("omotion.run")
     "--filter",
     "filters",
     multiple=True,
-    help="Filter to run (repeatable; the first is the main one). Default: omotion, madgwick.",
+    help="Filter to run (repeatable; the first is the main one). Default: omotion and the first "
+    "registered of madgwick, vqf, imufusion, mahony.",
 )
 @click.option(
     "--sweep",

@@ -33,6 +33,9 @@ P_MAG_MIN_H = 9  # minimum horizontal field to use, µT
 P_MAG_TILT_COUPLING = 10  # 1: heading update with the full Jacobian, 0: heading only, -1: no magnetometer
 N_PARAMS = 11
 
+# order of the 21 stored covariance entries: the upper triangle of the 6×6 matrix, row by row
+TRIU = tuple((i, j) for i in range(6) for j in range(i, 6))
+
 
 @njit(cache=True, fastmath=_FM, inline="always")
 def _quat_mul(p0, p1, p2, p3, q0, q1, q2, q3):
@@ -57,7 +60,7 @@ def _quat_exp(vx, vy, vz):
     return c, vx * k, vy * k, vz * k
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, nogil=True, fastmath=_FM)
 def _quat_log(w, x, y, z):
     """Rotation vector (rad) of a unit quaternion (shorter rotation)."""
     if w < 0.0:
@@ -118,12 +121,14 @@ def _predict_cov(P, R, dt, w2, prm, out, G, GD):
 @njit(cache=True, fastmath=_FM, inline="always")
 def _multi_update(P, x, i0, m, z0, z1, z2, r, PH, gain, k, innov, sinv):
     """``m`` (≤ 3) sequential scalar updates of x[i0], x[i0+1], ... with measurements z0, z1, z2
-    (variance r each), in one sweep over P.
+    (variance r each), in one sweep over P. The records go to slots ``0 .. m-1`` of row ``k`` of
+    ``gain`` (·, 3, 6), ``innov`` (·, 3), ``sinv`` (·, 3) (the caller passes the acc/heading arrays
+    or the compact zero-rate arrays).
 
     Exactly the sequential updates: the j-th uses the covariance column after the previous ones,
     ``P⁽ʲ⁾[:, i] = P[:, i] - Σ_{l<j} PH_l PH_l[i] / s_l``, and P ← P - Σ_j PH_j PH_jᵀ / s_j.
-    The gain, innovation and 1/s of slot ``i`` are stored in ``gain[k, i]``, ``innov[k, i]``,
-    ``sinv[k, i]`` for the backward pass. The 1/s are kept in scalars and all stores to the output
+    The gain, innovation and 1/s of update ``j`` are stored in ``gain[k, j]``, ``innov[k, j]``,
+    ``sinv[k, j]`` for the backward pass. The 1/s are kept in scalars and all stores to the output
     arrays come last: a store to an output array before or inside the P sweep stops LLVM from
     keeping values in registers (it cannot rule out aliasing), which costs up to 4x.
     """
@@ -152,23 +157,24 @@ def _multi_update(P, x, i0, m, z0, z1, z2, r, PH, gain, k, innov, sinv):
             inv1, nu1 = inv, nu
         else:
             inv2, nu2 = inv, nu
-    for i in range(6):
+    for i in range(6):  # upper triangle, mirrored (P stays exactly symmetric)
         a0 = PH[0, i] * inv0
         a1 = PH[1, i] * inv1 if m > 1 else 0.0
         a2 = PH[2, i] * inv2 if m > 2 else 0.0
-        for jj in range(6):
+        for jj in range(i, 6):
             v = P[i, jj] - a0 * PH[0, jj]
             if m > 1:
                 v -= a1 * PH[1, jj]
             if m > 2:
                 v -= a2 * PH[2, jj]
             P[i, jj] = v
+            P[jj, i] = v
     for j in range(m):
         inv = inv0 if j == 0 else (inv1 if j == 1 else inv2)
         for i in range(6):
-            gain[k, i0 + j, i] = PH[j, i] * inv
-        innov[k, i0 + j] = nu0 if j == 0 else (nu1 if j == 1 else nu2)
-        sinv[k, i0 + j] = inv
+            gain[k, j, i] = PH[j, i] * inv
+        innov[k, j] = nu0 if j == 0 else (nu1 if j == 1 else nu2)
+        sinv[k, j] = inv
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
@@ -184,29 +190,37 @@ def _heading_update(P, x, h0, h1, nu, r, ph, gain, k, innov, sinv):
     for i in range(6):
         x[i] += ph[i] * inv * nu
     for i in range(6):
-        for j in range(6):
-            P[i, j] -= (ph[i] * ph[j]) * inv
+        a = ph[i] * inv
+        for j in range(i, 6):
+            v = P[i, j] - a * ph[j]
+            P[i, j] = v
+            P[j, i] = v
     for j in range(6):
         gain[k, 2, j] = ph[j] * inv
     innov[k, 2] = nu
     sinv[k, 2] = inv
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, nogil=True, fastmath=_FM)
 def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm,
-                   q_out, b_out, P_out, flags_out, diag_out, gain, innov, sinv, hvec):
+                   q_out, b_out, P_out, flags_out, diag_out, gain, innov, sinv, hvec,
+                   gain_zr, innov_zr, sinv_zr):
     """Forward error-state Kalman filter over all samples.
 
     Per sample k: predict from k-1 with the gyro sample k (sample 0 is the initial state updated
     with sample 0), then acc update (x/y of δθ), magnetometer heading update (z of δθ), zero-rate
     update of the bias at rest. Filtered state and covariance are written to ``q_out`` (N, 4),
-    ``b_out`` (N, 3), ``P_out`` (N, 36). ``flags_out`` (N,) int8: bit 0 acc rejected, bit 1 mag
-    disturbed, bit 2 mag used. ``diag_out`` (N, 4): acc innovation x, y (rad), mag innovation
-    (rad), mag dip deviation (rad). For the backward pass: ``gain`` (N, 6, 6), ``innov`` (N, 6),
-    ``sinv`` (N, 6) the gain column, innovation and inverse innovation variance of the scalar update
-    of state ``j`` at sample ``k`` (slot j observes x[j]: acc → 0, 1, mag → 2, zero rate → 3..5);
-    ``sinv`` is 0 where there was no update (it must be zeroed by the caller). The heading update
-    (slot 2) observes ``h·δθ`` with ``h = (hvec[k, 0], hvec[k, 1], 1)``.
+    ``b_out`` (N, 3), ``P_out`` (N, 21) (the upper triangle row by row, :data:`TRIU`).
+    ``flags_out`` (N,) int8: bit 0 acc rejected, bit 1 mag disturbed, bit 2 mag used.
+    ``diag_out`` (N, 4): acc innovation x, y (rad), mag innovation (rad), mag dip deviation (rad).
+    For the backward pass: ``gain`` (N, 3, 6), ``innov`` (N, 3), ``sinv`` (N, 3) the gain column,
+    innovation and inverse innovation variance of the scalar update of state ``j`` at sample ``k``
+    (slot j observes x[j]: acc → 0, 1, mag → 2); ``sinv`` is 0 where there was no update (it
+    must be zeroed by the caller). The heading update (slot 2) observes ``h·δθ`` with
+    ``h = (hvec[k, 0], hvec[k, 1], 1)``. The zero-rate updates (x[3..5]) exist at rest only and
+    go to the compact ``gain_zr`` (M, 3, 6), ``innov_zr`` (M, 3), ``sinv_zr`` (M, 3), row ``r``
+    for the r-th rest sample (M = number of rest samples): ~40 % less memory than one row of
+    every slot for every sample, which is what limits the speed on long recordings.
     """
     n = gyr.shape[0]
     qw, qx, qy, qz = q_init[0], q_init[1], q_init[2], q_init[3]
@@ -224,6 +238,7 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
     PH = np.empty((3, 6))
     G = np.empty((3, 3))
     GD = np.empty((3, 3))
+    ri = 0  # row of the next rest sample in the compact zero-rate arrays
     for k in range(n):
         if k > 0:
             wx = gyr[k, 0] - b[0]
@@ -236,9 +251,7 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
             qw, qx, qy, qz = qw * nq, qx * nq, qy * nq, qz * nq
             _rotmat(qw, qx, qy, qz, R)
             _predict_cov(P, R, h, wx * wx + wy * wy + wz * wz, prm, Pp, G, GD)
-            for i in range(6):
-                for j in range(6):
-                    P[i, j] = Pp[i, j]
+            P, Pp = Pp, P
         else:
             _rotmat(qw, qx, qy, qz, R)
         for i in range(6):
@@ -298,7 +311,8 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
                 fl |= 4
         if rest[k]:
             _multi_update(P, x, 3, 3, gyr[k, 0] - b[0], gyr[k, 1] - b[1], gyr[k, 2] - b[2], prm[P_ZR_VAR], PH,
-                          gain, k, innov, sinv)
+                          gain_zr, ri, innov_zr, sinv_zr)
+            ri += 1
         # inject the error state into the nominal state
         e0, e1, e2, e3 = _quat_exp(x[0], x[1], x[2])
         qw, qx, qy, qz = _quat_mul(e0, e1, e2, e3, qw, qx, qy, qz)
@@ -312,9 +326,11 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
         q_out[k, 3] = qz
         for i in range(3):
             b_out[k, i] = b[i]
+        t = 0
         for i in range(6):
-            for j in range(6):
-                P_out[k, 6 * i + j] = P[i, j]
+            for j in range(i, 6):
+                P_out[k, t] = P[i, j]
+                t += 1
         flags_out[k] = fl
         diag_out[k, 0] = d0
         diag_out[k, 1] = d1
@@ -364,8 +380,30 @@ def _adjoint_heading(lam, Lam, gain, k, y, si, h0, h1, v):
     Lam[2, 2] += c * hh2 * hh2
 
 
-@njit(cache=True, fastmath=_FM)
-def backward_kernel(gyr, dt, q_f, b_f, P_f, gain, innov, sinv, hvec, q_s, b_s, cov_s):
+@njit(cache=True, fastmath=_FM, inline="always")
+def _adjoint_scalar(lam, Lam, gain, k, j, idx, y, si, v):
+    """Adjoint step through the scalar update of ``x[idx]`` recorded in ``gain[k, j]`` (y the
+    innovation, si = 1/s): ``λ ← (I - K eᵀ)ᵀ λ - e y/s``, ``Λ ← (I - K eᵀ)ᵀ Λ (I - K eᵀ) + e eᵀ/s``."""
+    kl = 0.0
+    for m in range(6):
+        kl += gain[k, j, m] * lam[m]
+    lam[idx] -= kl + y * si
+    c = 0.0
+    for i in range(6):
+        s = 0.0
+        for m in range(6):
+            s += Lam[i, m] * gain[k, j, m]
+        v[i] = s
+        c += gain[k, j, i] * s
+    for i in range(6):
+        Lam[idx, i] -= v[i]
+        Lam[i, idx] -= v[i]
+    Lam[idx, idx] += c + si
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
+def backward_kernel(gyr, dt, rest, q_f, b_f, P_f, gain, innov, sinv, hvec, gain_zr, innov_zr, sinv_zr,
+                    q_s, b_s, cov_s):
     """Smoother pass from the last sample back to the first (modified Bryson–Frazier form of RTS).
 
     Runs the adjoint (information) recursion ``λ, Λ`` over the stored scalar updates instead of
@@ -373,9 +411,11 @@ def backward_kernel(gyr, dt, q_f, b_f, P_f, gain, innov, sinv, hvec, q_s, b_s, c
     ``x_{k|N} = x_{k|k} - P_{k|k} λ_k``, ``P_{k|N} = P_{k|k} - P_{k|k} Λ_k P_{k|k}``, where the
     filtered error state ``x_{k|k}`` is zero after injection. Writes the smoothed quaternion
     ``q_s`` (N, 4), bias ``b_s`` (N, 3) and the attitude block of the smoothed covariance
-    ``cov_s`` (N, 9), earth frame, rad².
+    ``cov_s`` (N, 9), earth frame, rad². The stored arrays are those of :func:`forward_kernel`
+    (``rest`` (N,) bool says which samples have a row in the zero-rate arrays).
     """
     n = gyr.shape[0]
+    ri = gain_zr.shape[0]  # one past the row of the last rest sample
     lam = np.zeros(6)
     Lam = np.zeros((6, 6))
     P = np.empty((6, 6))
@@ -385,9 +425,13 @@ def backward_kernel(gyr, dt, q_f, b_f, P_f, gain, innov, sinv, hvec, q_s, b_s, c
     PL = np.empty((3, 6))
     T = np.empty((3, 3))
     for k in range(n - 1, -1, -1):
+        t = 0
         for i in range(6):
-            for j in range(6):
-                P[i, j] = P_f[k, 6 * i + j]
+            for j in range(i, 6):
+                v0 = P_f[k, t]
+                P[i, j] = v0
+                P[j, i] = v0
+                t += 1
         # smoothed error relative to the filtered nominal state: d = -P λ
         for i in range(6):
             s = 0.0
@@ -422,29 +466,18 @@ def backward_kernel(gyr, dt, q_f, b_f, P_f, gain, innov, sinv, hvec, q_s, b_s, c
         for i in range(3):
             for j in range(3):
                 cov_s[k, 3 * i + j] = T[i, j]
-        # back through the scalar updates of sample k, last first
-        for jj in range(5, -1, -1):
+        # back through the scalar updates of sample k, last first (zero rate, heading, acc)
+        if rest[k]:
+            ri -= 1
+            for jj in range(2, -1, -1):
+                _adjoint_scalar(lam, Lam, gain_zr, ri, jj, 3 + jj, innov_zr[ri, jj], sinv_zr[ri, jj], v)
+        si = sinv[k, 2]
+        if si != 0.0:
+            _adjoint_heading(lam, Lam, gain, k, innov[k, 2], si, hvec[k, 0], hvec[k, 1], v)
+        for jj in range(1, -1, -1):
             si = sinv[k, jj]
-            if si == 0.0:
-                continue
-            if jj == 2:
-                _adjoint_heading(lam, Lam, gain, k, innov[k, 2], si, hvec[k, 0], hvec[k, 1], v)
-                continue
-            kl = 0.0
-            for m in range(6):
-                kl += gain[k, jj, m] * lam[m]
-            lam[jj] -= kl + innov[k, jj] * si
-            c = 0.0
-            for i in range(6):
-                s = 0.0
-                for m in range(6):
-                    s += Lam[i, m] * gain[k, jj, m]
-                v[i] = s
-                c += gain[k, jj, i] * s
-            for i in range(6):
-                Lam[jj, i] -= v[i]
-                Lam[i, jj] -= v[i]
-            Lam[jj, jj] += c + si
+            if si != 0.0:
+                _adjoint_scalar(lam, Lam, gain, k, jj, jj, innov[k, jj], si, v)
         if k == 0:
             break
         # back through the prediction k-1 → k: λ ← Fᵀ λ, Λ ← Fᵀ Λ F, F = [[I, -G], [0, I]]
@@ -485,7 +518,7 @@ def backward_kernel(gyr, dt, q_f, b_f, P_f, gain, innov, sinv, hvec, q_s, b_s, c
                 Lam[3 + j, i] = Lam[i, 3 + j]
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, nogil=True, fastmath=_FM)
 def finish_kernel(q_h, cov_h, q_t, cov_t, compose, q_out, cov_out, eul_out, sig_out):
     """Compose heading and tilt, then Euler angles and their 1σ (the numpy version is
     :func:`omotion.fusion.smoother.compose_heading_tilt` / ``euler_sigma_deg``, tested equal).
@@ -551,7 +584,7 @@ def finish_kernel(q_h, cov_h, q_t, cov_t, compose, q_out, cov_out, eul_out, sig_
         sig_out[k, 2] = math.sqrt(max(v2, 0.0))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def rest_kernel(gyr, acc, half, gyr_std_max, gyr_mean_max, acc_std_max, out):
     """Rest flags (N,) from centred windows ``[k-half, k+half]`` (clipped at the ends): norm of the
     per-axis gyro std < ``gyr_std_max``, norm of the mean gyro < ``gyr_mean_max``, norm of the
@@ -601,7 +634,7 @@ def rest_kernel(gyr, acc, half, gyr_std_max, gyr_mean_max, acc_std_max, out):
                   and av < acc_std_max * acc_std_max)
 
 
-@njit(cache=True, fastmath=_FM)
+@njit(cache=True, nogil=True, fastmath=_FM)
 def acc_smooth_kernel(gyr, acc, dt, bias, use, half, out, weight):
     """Gyro-compensated centred moving mean of the specific force.
 

@@ -88,12 +88,14 @@ Limitations (measured)
 ----------------------
 The method is the paper's: three decoupled Euler-angle filters. It reproduces Table I (quasi-static
 tilts; ``omotion bench table1``: |yaw error| ≤ 0.15° at 30/60/70°) but is not robust on fast,
-large 3-D motion: on the 14 local BROAD trials it averages 25° total RMSE (2.6–4.4° on the
-slow-rotation trials, 92–102° on the fast-translation and stationary-magnet trials;
-``omotion bench broad``), and its σ is too small there (2σ coverage 16 % on average). With the tilt
-and heading measurements switched off (gyroscope only) it drifted from a quaternion strapdown
-integration of the same gyroscope by up to 21° on BROAD trial 16: per-angle rate states do not
-compose the way 3-D rotations do. For 3-D motion use the ``smoother`` (or ``vqf``).
+large 3-D motion: on the 14 local BROAD trials it averages 14.7° total RMSE (2.1–3.4° on the
+slow-rotation trials, 42–48° on the fast-translation, stationary-magnet and 2 cm attached-magnet
+trials; ``omotion bench broad``), and its σ is too small there (2σ coverage 19 % on average). In
+gyroscope-only mode (tilt and heading measurements off) it follows a quaternion strapdown
+integration of the same gyroscope within 1.0° over BROAD trial 16, so the large errors come from
+the measurement side: tilt under strong linear acceleration and heading under magnetic
+disturbance, which fixed measurement noise, norm gates and the innovation gate reject only in
+part. For 3-D motion use the ``smoother`` (or ``vqf``).
 ``tilt_noise_deg = 10`` and ``gate_sigma = 3`` were chosen looking at all 14 BROAD trials together
 (mean total RMSE 27.6° with 1° and no gate, 25.4° with 10°, 14.7° with the 3σ gate; Table I
 unchanged); no parameter was fitted per trial.
@@ -102,7 +104,7 @@ Implementations
 ---------------
 :func:`run_reference` runs the stage-1 filters and the three angle filters with filterpy's
 ``KalmanFilter`` one sample at a time (the reference). :func:`run_paper` is the fast path: the same
-recursions in two numba kernels with no per-sample Python code. The covariance recursion of a
+recursions in numba kernels with no per-sample Python code. The covariance recursion of a
 linear Kalman filter does not depend on the data, only on ``dt`` and on which measurements are
 present, so once the covariance has converged for a repeating pattern the gain is reused (steady
 state) and only the state recursion runs; whenever ``dt`` or the pattern changes the full

@@ -95,6 +95,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -471,21 +473,38 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
 # --------------------------------------------------------------------------------------------------
 
 
+_TRIU_I = np.array([i for i, _ in K.TRIU])
+_TRIU_J = np.array([j for _, j in K.TRIU])
+
+
+def unpack_cov(packed: np.ndarray) -> np.ndarray:
+    """(N, 21) upper triangles as stored by the forward kernel → (N, 6, 6) symmetric matrices."""
+    full = np.empty((len(packed), 6, 6))
+    full[:, _TRIU_I, _TRIU_J] = packed
+    full[:, _TRIU_J, _TRIU_I] = packed
+    return full
+
+
 def _forward_arrays(pr: Prepared) -> dict[str, np.ndarray]:
+    """Run the forward kernel; ``P`` is returned packed (N, 21), see :func:`unpack_cov`."""
     n = len(pr.gyr)
+    m = int(np.count_nonzero(pr.rest))
     q = np.empty((n, 4))
     b = np.empty((n, 3))
-    P = np.empty((n, 36))
+    P = np.empty((n, 21))
     fl = np.zeros(n, dtype=np.int8)
     diag = np.empty((n, 4))
-    gain = np.empty((n, 6, 6))
-    innov = np.empty((n, 6))
-    sinv = np.zeros((n, 6))
+    gain = np.empty((n, 3, 6))
+    innov = np.empty((n, 3))
+    sinv = np.zeros((n, 3))
     hvec = np.zeros((n, 2))
+    gain_zr = np.empty((m, 3, 6))
+    innov_zr = np.empty((m, 3))
+    sinv_zr = np.zeros((m, 3))
     K.forward_kernel(pr.gyr, pr.acc, pr.mag, pr.dt, pr.acc_var, pr.rest, pr.q0, pr.b0, pr.P0, pr.prm,
-                     q, b, P, fl, diag, gain, innov, sinv, hvec)
+                     q, b, P, fl, diag, gain, innov, sinv, hvec, gain_zr, innov_zr, sinv_zr)
     return {"q": q, "b": b, "P": P, "flags": fl, "diag": diag, "gain": gain, "innov": innov, "sinv": sinv,
-            "hvec": hvec}
+            "hvec": hvec, "gain_zr": gain_zr, "innov_zr": innov_zr, "sinv_zr": sinv_zr}
 
 
 def _backward_arrays(pr: Prepared, fw: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -493,8 +512,8 @@ def _backward_arrays(pr: Prepared, fw: dict[str, np.ndarray]) -> dict[str, np.nd
     qs = np.empty((n, 4))
     bs = np.empty((n, 3))
     cs = np.empty((n, 9))
-    K.backward_kernel(pr.gyr, pr.dt, fw["q"], fw["b"], fw["P"], fw["gain"], fw["innov"], fw["sinv"],
-                      fw["hvec"], qs, bs, cs)
+    K.backward_kernel(pr.gyr, pr.dt, pr.rest, fw["q"], fw["b"], fw["P"], fw["gain"], fw["innov"], fw["sinv"],
+                      fw["hvec"], fw["gain_zr"], fw["innov_zr"], fw["sinv_zr"], qs, bs, cs)
     return {"q": qs, "b": bs, "cov": cs}
 
 
@@ -603,6 +622,15 @@ def compose_heading_tilt(q_heading: np.ndarray, cov_heading: np.ndarray, q_tilt:
     return q, corr * sd[:, :, None] * sd[:, None, :]
 
 
+# below this many samples a second thread costs more than it saves
+_PARALLEL_MIN_SAMPLES = 20_000
+
+
+def _parallel(n: int) -> bool:
+    """Run the two passes in two threads? (long recordings on a machine with ≥ 2 CPUs)."""
+    return n >= _PARALLEL_MIN_SAMPLES and (os.cpu_count() or 1) >= 2
+
+
 def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Orientation:
     pr = prepare(inputs, params)
     n = len(pr.gyr)
@@ -614,18 +642,28 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
             bw = _backward_arrays(prx, fw)
             out = fw, bw["q"], bw["b"], bw["cov"]
         else:
-            cov = np.ascontiguousarray(fw["P"].reshape(n, 6, 6)[:, :3, :3]).reshape(n, 9)
+            cov = np.ascontiguousarray(unpack_cov(fw["P"])[:, :3, :3]).reshape(n, 9)
             out = fw, fw["q"], fw["b"], cov
-        # free the per-sample covariances and gains (~0.6 kB per sample) before the next pass
-        for key in ("P", "gain", "innov", "sinv", "hvec"):
+        # free the per-sample covariances and gains (~0.35 kB per sample) as soon as possible
+        for key in ("P", "gain", "innov", "sinv", "hvec", "gain_zr", "innov_zr", "sinv_zr"):
             del fw[key]
         return out
 
     # the tilt pass ignores the magnetometer entirely (-1), so no field error can reach the inclination
-    fw_t, q_t, b_t, cov_t = one(_with_coupling(pr, -1.0))
+    pr_t = _with_coupling(pr, -1.0)
     if not pr.has_mag:
+        fw_t, q_t, b_t, cov_t = one(pr_t)
         return _orientation(name, inputs, pr, q_t, cov_t, b_t, fw_t, params)
-    fw_h, q_h, b_h, cov_h = one(_with_coupling(pr, 1.0))
+    # the two passes are independent: the kernels release the GIL, so they run on two cores
+    pr_h = _with_coupling(pr, 1.0)
+    if _parallel(n):
+        with ThreadPoolExecutor(max_workers=2) as ex:
+            fut_h = ex.submit(one, pr_h)
+            fw_t, q_t, b_t, cov_t = one(pr_t)
+            fw_h, q_h, b_h, cov_h = fut_h.result()
+    else:
+        fw_t, q_t, b_t, cov_t = one(pr_t)
+        fw_h, q_h, b_h, cov_h = one(pr_h)
     return _orientation(name, inputs, pr, q_t, cov_t, b_h, fw_h, params, q_h=q_h, cov_h=cov_h, fw_acc=fw_t)
 
 
