@@ -332,7 +332,9 @@ def test_broad_trial_within_stated_bound():
     assert r["inclination"] < 0.41, r
     ok = np.isfinite(e["total"]) & movement
     two_sigma = 2.0 * np.degrees(np.sqrt(np.trace(o.cov_rad2, axis1=1, axis2=2)))
-    assert 0.8 <= np.mean(e["total"][ok] <= two_sigma[ok]) <= 1.0
+    # calibrated σ (sigma_scale): inside the 90 % floor, and no longer everything inside 2σ
+    # (before the calibration 100 % of this trial was inside, 2σ 3.8x the median error)
+    assert 0.9 <= np.mean(e["total"][ok] <= two_sigma[ok]) <= 0.995
 
 
 def test_fast_composition_matches_numpy_reference():

@@ -114,7 +114,7 @@ async def _drive(ws_url: str, page_url: str, timeout_s: float, settle_s: float) 
 
 def load_page(chromium: str, page: Path, *, timeout_s: float = 60.0, settle_s: float = 1.0) -> PageLoad:
     """Open ``page`` (a local file) in headless Chromium and record what it does."""
-    with tempfile.TemporaryDirectory(prefix="omotion-cdp-") as profile:
+    with tempfile.TemporaryDirectory(prefix="omotion-cdp-", ignore_cleanup_errors=True) as profile:
         cmd = [
             chromium,
             *BROWSER_FLAGS,

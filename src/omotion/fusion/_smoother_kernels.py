@@ -535,8 +535,12 @@ def finish_kernel(q_h, cov_h, q_t, cov_t, compose, q_out, cov_out, eul_out, sig_
         if compose:
             # d = q_h ⊗ q_t⁻¹, its rotation about up φ = 2 atan2(d_z, d_w)
             dw, dx, dy, dz = _quat_mul(q_h[k, 0], q_h[k, 1], q_h[k, 2], q_h[k, 3], tw, -tx, -ty, -tz)
-            half = math.atan2(dz, dw)
-            cw, cz = math.cos(half), math.sin(half)
+            # (cos, sin) of the half angle atan2(dz, dw), without the trigonometric calls
+            rr = math.sqrt(dw * dw + dz * dz)
+            if rr > 0.0:
+                cw, cz = dw / rr, dz / rr
+            else:
+                cw, cz = 1.0, 0.0
             w, x, y, z = _quat_mul(cw, 0.0, 0.0, cz, tw, tx, ty, tz)
             for i in range(3):
                 sh[i] = math.sqrt(max(cov_h[k, 4 * i], 1e-300))
@@ -561,19 +565,26 @@ def finish_kernel(q_h, cov_h, q_t, cov_t, compose, q_out, cov_out, eul_out, sig_
         sp = 2.0 * (w * y - z * x)
         sp = min(1.0, max(-1.0, sp))
         pitch = math.asin(sp)
-        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        yy = 2.0 * (w * z + x * y)
+        yx = 1.0 - 2.0 * (y * y + z * z)
+        yaw = math.atan2(yy, yx)
         eul_out[k, 0] = roll
         eul_out[k, 1] = pitch
         eul_out[k, 2] = yaw
         c00, c01, c02 = cov_out[k, 0], cov_out[k, 1], cov_out[k, 2]
         c11, c12, c22 = cov_out[k, 4], cov_out[k, 5], cov_out[k, 8]
-        cps, sps = math.cos(yaw), math.sin(yaw)
-        ct = math.cos(pitch)
+        # cos/sin of yaw and cos of pitch from the same quaternion terms (no trigonometric calls)
+        ry = math.sqrt(yy * yy + yx * yx)
+        if ry > 0.0:
+            cps, sps = yx / ry, yy / ry
+        else:
+            cps, sps = math.cos(yaw), math.sin(yaw)
+        ct = math.sqrt(max(0.0, 1.0 - sp * sp))
         horiz = cps * cps * c00 + 2.0 * cps * sps * c01 + sps * sps * c11
         v1 = sps * sps * c00 - 2.0 * sps * cps * c01 + cps * cps * c11
         if abs(ct) > 1e-12:
             inv = 1.0 / ct
-            tt = math.sin(pitch) * inv
+            tt = sp * inv
             v0 = horiz * inv * inv
             v2 = tt * tt * horiz + 2.0 * tt * (cps * c02 + sps * c12) + c22
         else:

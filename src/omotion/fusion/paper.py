@@ -117,12 +117,12 @@ continues exactly (contract test).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 
 import numba as nb
 import numpy as np
 
-from ..conventions import STANDARD_GRAVITY
+from ..conventions import EULER_SINGULAR_PITCH_DEG, STANDARD_GRAVITY
 from ..errors import FusionError
 from ..records import Orientation
 from ._common import orientation_from_quat, split_dt
@@ -202,33 +202,6 @@ def _wrap(a):
 
 
 @nb.njit(cache=True)
-def _prefilter_kernel(z, dt, r, q2, x, p, init):  # pragma: no cover - compiled
-    """Scalar random-walk Kalman filters on the columns of z (N, m); x (m,), p (1,) updated in place."""
-    n, m = z.shape
-    xf = np.empty((n, m))
-    innov = np.empty((n, m))
-    pv = np.empty(n)
-    for k in range(n):
-        if k == 0 and init:
-            for j in range(m):
-                x[j] = z[0, j]
-                innov[0, j] = 0.0
-            p[0] = r
-        else:
-            pp = p[0] + q2 * dt[k]
-            kg = pp / (pp + r)
-            for j in range(m):
-                y = z[k, j] - x[j]
-                innov[k, j] = y
-                x[j] = x[j] + kg * y
-            p[0] = (1.0 - kg) * pp * (1.0 - kg) + kg * r * kg
-        for j in range(m):
-            xf[k, j] = x[j]
-        pv[k] = p[0]
-    return xf, innov, pv
-
-
-@nb.njit(cache=True)
 def choose_representation(roll_m, pitch_m, yaw_m, roll_p, pitch_p, yaw_p):
     """Measured angles in the representation of the prediction, unwrapped against it.
 
@@ -266,89 +239,6 @@ def process_noise(dt, qa, qb, out):
 
 
 @nb.njit(cache=True)
-def _kf_full_step(x, P, dt, Q, za, zr, ma, mr, ra, rr, K, W):  # pragma: no cover - compiled
-    """Predict and update one angle filter (the recursion filterpy runs), without allocations.
-
-    ``K`` (3, 2) receives the gain (column 0 angle, column 1 rate; zero where absent); ``W`` (4, 3, 3)
-    is scratch space.
-    """
-    AP = W[0]
-    # predict: x = A x ; P = A P A' + Q, A = [1 -dt 0; 0 1 0; 0 0 1]
-    x[0] = x[0] - dt * x[1]
-    for j in range(3):
-        AP[0, j] = P[0, j] - dt * P[1, j]
-        AP[1, j] = P[1, j]
-        AP[2, j] = P[2, j]
-    for i in range(3):
-        P[i, 0] = AP[i, 0] - dt * AP[i, 1] + Q[i, 0]
-        P[i, 1] = AP[i, 1] + Q[i, 1]
-        P[i, 2] = AP[i, 2] + Q[i, 2]
-    for i in range(3):
-        K[i, 0] = 0.0
-        K[i, 1] = 0.0
-    m = int(ma) + int(mr)
-    if m == 0:
-        return
-    # measurement rows: angle h = [1 0 0], rate h = [0 1 1]; compact index r over present rows
-    H = W[1]
-    for r in range(2):
-        for j in range(3):
-            H[r, j] = 0.0
-    rv0 = 0.0
-    rv1 = 0.0
-    z0 = 0.0
-    z1 = 0.0
-    r = 0
-    if ma:
-        H[0, 0] = 1.0
-        rv0 = ra
-        z0 = za
-        r = 1
-    if mr:
-        H[r, 1] = 1.0
-        H[r, 2] = 1.0
-        if r == 0:
-            rv0 = rr
-            z0 = zr
-        else:
-            rv1 = rr
-            z1 = zr
-    PHT = W[2]
-    for i in range(3):
-        for c in range(m):
-            PHT[i, c] = P[i, 0] * H[c, 0] + P[i, 1] * H[c, 1] + P[i, 2] * H[c, 2]
-    # S = H P H' + R, K = P H' S^-1, x += K y, P = P - K S K' (= (I - K H) P for the optimal gain;
-    # symmetric by construction; equal to filterpy's Joseph form to rounding)
-    s00 = H[0, 0] * PHT[0, 0] + H[0, 1] * PHT[1, 0] + H[0, 2] * PHT[2, 0] + rv0
-    y0 = z0 - (H[0, 0] * x[0] + H[0, 1] * x[1] + H[0, 2] * x[2])
-    if m == 1:
-        c = 0 if ma else 1
-        for i in range(3):
-            K[i, c] = PHT[i, 0] / s00
-            x[i] += K[i, c] * y0
-        for i in range(3):
-            for j in range(i, 3):
-                v = P[i, j] - PHT[i, 0] * PHT[j, 0] / s00
-                P[i, j] = v
-                P[j, i] = v
-        return
-    s01 = H[0, 0] * PHT[0, 1] + H[0, 1] * PHT[1, 1] + H[0, 2] * PHT[2, 1]
-    s11 = H[1, 0] * PHT[0, 1] + H[1, 1] * PHT[1, 1] + H[1, 2] * PHT[2, 1] + rv1
-    det = s00 * s11 - s01 * s01
-    i00, i01, i11 = s11 / det, -s01 / det, s00 / det
-    y1 = z1 - (H[1, 0] * x[0] + H[1, 1] * x[1] + H[1, 2] * x[2])
-    for i in range(3):
-        K[i, 0] = PHT[i, 0] * i00 + PHT[i, 1] * i01
-        K[i, 1] = PHT[i, 0] * i01 + PHT[i, 1] * i11
-        x[i] += K[i, 0] * y0 + K[i, 1] * y1
-    for i in range(3):
-        for j in range(i, 3):
-            v = P[i, j] - (K[i, 0] * PHT[j, 0] + K[i, 1] * PHT[j, 1])
-            P[i, j] = v
-            P[j, i] = v
-
-
-@nb.njit(cache=True)
 def innovation_gate(y, P, dt, qa, r, gate, meta_a, recovery):
     """True to use an angle measurement with innovation ``y``; False rejects it as an outlier.
 
@@ -380,114 +270,295 @@ def noise_scale(cos_p, cos0):
     return (cos0 / c) ** 2
 
 
-@nb.njit(cache=True)
-def _angle_kernel(roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr, dt, ra, rr, qa, qb, cos_lim,
-                  init_sig, X, P, Kc, Pc, meta, cos0, gate, recovery):  # pragma: no cover - compiled
-    """The three angle filters over all samples; X (3, 3), P (3, 3, 3), Kc (3, 3, 2), Pc (3, 3, 3),
-    meta (3, 4) = [converged, last dt, last mask code, initialised] per angle, updated in place."""
-    n = len(dt)
-    out_x = np.empty((n, 3, 3))
-    out_var = np.empty((n, 3))
-    innov = np.full((n, 3), np.nan)
-    sing_f = np.zeros(n, dtype=np.bool_)
-    rej_f = np.zeros(n, dtype=np.bool_)
-    Q = np.empty((3, 3))
-    Kt = np.empty((3, 2))
-    Wk = np.empty((4, 3, 3))
-    Pold = np.empty((3, 3))
+@nb.njit(cache=True, nogil=True)
+def _fused_kernel(acc, gyr, mag, use_mag, dt, init, g, acc_rej, mag_ref, mag_rej_pct,
+                  acc_r, acc_q2, gyr_r, gyr_q2, ra, rr, qa, qb, cos_lim, cos0, gate, recovery, init_sig,
+                  heading, sing_pitch_rad,
+                  acc_x, acc_p, gyr_x, gyr_p, X, P, Kc, meta,
+                  quat, eul_deg, sig_deg, cov, bias, acc_f, acc_in, acc_pv, gyr_f, gyr_in, gyr_pv,
+                  innov, rate_o, ebias_o, f_acc_rej, f_mag_dist, f_sing, f_rej,
+                  f_eul_sing):  # pragma: no cover - compiled
+    """The whole fast path in one pass over the samples, without per-sample allocation.
+
+    Per sample: the stage-1 filters (as :func:`run_reference`'s ``prefilter``), eq. 5 and the norm
+    gates (as :func:`_measure_kernel`), the three angle filters (predict, representation choice,
+    innovation gate, update or cached steady-state gain) and the outputs (as :func:`_output_kernel`
+    and :func:`_assemble`), all written into the preallocated output arrays. The angle filters'
+    covariances are kept as the six distinct entries of the symmetric 3×3 matrices.
+    State arrays (``acc_x`` … ``meta``) are updated in place.
+    """
+    n = dt.shape[0]
+    r2d = 180.0 / np.pi
+    # the angle filters' symmetric covariances as scalars p[a, 0..5] = 00 01 02 11 12 22
+    p = np.empty((3, 6))
+    for a in range(3):
+        p[a, 0], p[a, 1], p[a, 2] = P[a, 0, 0], P[a, 0, 1], P[a, 0, 2]
+        p[a, 3], p[a, 4], p[a, 5] = P[a, 1, 1], P[a, 1, 2], P[a, 2, 2]
+    ax0, ax1, ax2, ap = acc_x[0], acc_x[1], acc_x[2], acc_p[0]
+    gx0, gx1, gx2, gp = gyr_x[0], gyr_x[1], gyr_x[2], gyr_p[0]
+    zs = np.empty(3)
+    ws = np.empty(3)
     for k in range(n):
+        dtk = dt[k]
+        # ---- stage 1: scalar random-walk filters on acc and gyr ----
+        z0, z1, z2 = acc[k, 0], acc[k, 1], acc[k, 2]
+        if k == 0 and init:
+            ax0, ax1, ax2, ap = z0, z1, z2, acc_r
+            acc_in[k, 0] = 0.0
+            acc_in[k, 1] = 0.0
+            acc_in[k, 2] = 0.0
+        else:
+            pp_ = ap + acc_q2 * dtk
+            kg = pp_ / (pp_ + acc_r)
+            y0, y1, y2 = z0 - ax0, z1 - ax1, z2 - ax2
+            acc_in[k, 0], acc_in[k, 1], acc_in[k, 2] = y0, y1, y2
+            ax0, ax1, ax2 = ax0 + kg * y0, ax1 + kg * y1, ax2 + kg * y2
+            ap = (1.0 - kg) * pp_ * (1.0 - kg) + kg * acc_r * kg
+        acc_f[k, 0], acc_f[k, 1], acc_f[k, 2] = ax0, ax1, ax2
+        acc_pv[k] = ap
+        w0, w1, w2 = gyr[k, 0], gyr[k, 1], gyr[k, 2]
+        if k == 0 and init:
+            gx0, gx1, gx2, gp = w0, w1, w2, gyr_r
+            gyr_in[k, 0] = 0.0
+            gyr_in[k, 1] = 0.0
+            gyr_in[k, 2] = 0.0
+        else:
+            pp_ = gp + gyr_q2 * dtk
+            kg = pp_ / (pp_ + gyr_r)
+            y0, y1, y2 = w0 - gx0, w1 - gx1, w2 - gx2
+            gyr_in[k, 0], gyr_in[k, 1], gyr_in[k, 2] = y0, y1, y2
+            gx0, gx1, gx2 = gx0 + kg * y0, gx1 + kg * y1, gx2 + kg * y2
+            gp = (1.0 - kg) * pp_ * (1.0 - kg) + kg * gyr_r * kg
+        gyr_f[k, 0], gyr_f[k, 1], gyr_f[k, 2] = gx0, gx1, gx2
+        gyr_pv[k] = gp
+        # ---- eq. 5 and the norm gates ----
+        roll_m = np.arctan2(ax1, ax2)
+        sr, cr = np.sin(roll_m), np.cos(roll_m)
+        pitch_m = np.arctan2(-ax0, abs(ax1 * sr + ax2 * cr))
+        an = np.sqrt(z0 ** 2 + z1 ** 2 + z2 ** 2)
+        acc_ok = abs(an - g) <= acc_rej
+        f_acc_rej[k] = not acc_ok
+        yaw_m = np.nan
+        yaw_ok = False
+        disturbed = False
+        if use_mag:
+            mx, my, mz = mag[k, 0], mag[k, 1], mag[k, 2]
+            if np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz):
+                sp, cp = np.sin(pitch_m), np.cos(pitch_m)
+                yaw_m = np.arctan2(mx * cp + sp * (my * sr + mz * cr), my * cr - mz * sr)
+                ok = True
+                if mag_ref > 0:
+                    mn = np.sqrt(mx * mx + my * my + mz * mz)
+                    ok = abs(mn - mag_ref) / mag_ref * 100.0 <= mag_rej_pct
+                yaw_ok = ok and np.isfinite(yaw_m)
+                disturbed = not ok
+        f_mag_dist[k] = disturbed
+        # ---- stage 3: the three angle filters ----
+        rej = False
         if meta[0, 3] == 0.0:
             # initialise from the first sample: angles measured, rates from the gyro, bias 0
-            r0, p0, y0 = roll_m[k], pitch_m[k], yaw_m[k]
-            w = euler_rates(r0, p0, gyr[k, 0], gyr[k, 1], gyr[k, 2])
-            zs = (r0, p0, y0)
+            e0, e1, e2 = euler_rates(roll_m, pitch_m, gx0, gx1, gx2)
+            zs[0], zs[1], zs[2] = roll_m, pitch_m, yaw_m
+            ws[0], ws[1], ws[2] = e0, e1, e2
             for a in range(3):
                 X[a, 0] = zs[a]
-                X[a, 1] = -w[a]
+                X[a, 1] = -ws[a]
                 X[a, 2] = 0.0
-                P[a, :, :] = 0.0
-                P[a, 0, 0] = init_sig[0] ** 2
-                P[a, 1, 1] = init_sig[1] ** 2
-                P[a, 2, 2] = init_sig[2] ** 2
+                p[a, 0] = init_sig[0] ** 2
+                p[a, 1] = 0.0
+                p[a, 2] = 0.0
+                p[a, 3] = init_sig[1] ** 2
+                p[a, 4] = 0.0
+                p[a, 5] = init_sig[2] ** 2
                 meta[a, 0] = 0.0
                 meta[a, 1] = -1.0
                 meta[a, 2] = -1.0
                 meta[a, 3] = 1.0
                 meta[a, 4] = 0.0
-            if not np.isfinite(y0):
+            if not np.isfinite(yaw_m):
                 X[2, 0] = 0.0
-                P[2, 0, 0] = np.pi ** 2
-            sing_f[k] = abs(np.cos(p0)) < cos_lim
+                p[2, 0] = np.pi ** 2
+            f_sing[k] = abs(np.cos(pitch_m)) < cos_lim
+            for a in range(3):
+                innov[k, a] = np.nan
         else:
-            dtk = dt[k]
-            # predicted angles for the representation choice and the rate mapping
             rp = X[0, 0] - dtk * X[0, 1]
             pp = X[1, 0] - dtk * X[1, 1]
             yp = X[2, 0] - dtk * X[2, 1]
-            yaw_ok = mag_ok[k] and np.isfinite(yaw_m[k])
-            # eq. 5's angles put in the predicted representation and unwrapped against the prediction
-            zr_, zp_, zy_ = choose_representation(roll_m[k], pitch_m[k], yaw_m[k] if yaw_ok else 0.0,
-                                                  rp, pp, yp)
-            w = euler_rates(rp, pp, gyr[k, 0], gyr[k, 1], gyr[k, 2])
+            zr_, zp_, zy_ = choose_representation(roll_m, pitch_m, yaw_m if yaw_ok else 0.0, rp, pp, yp)
+            e0, e1, e2 = euler_rates(rp, pp, gx0, gx1, gx2)
+            zs[0], zs[1], zs[2] = zr_, zp_, zy_
+            ws[0], ws[1], ws[2] = e0, e1, e2
             cpp = np.cos(pp)
-            mk = measurement_masks(cpp, acc_ok[k], yaw_ok, cos_lim)
-            sing_f[k] = mk[6]
-            zs = (zr_, zp_, zy_)
+            sing = abs(cpp) < cos_lim
+            f_sing[k] = sing
             sc = noise_scale(cpp, cos0)
             for a in range(3):
-                ma = mk[2 * a]
-                mr = mk[2 * a + 1]
+                if a == 0:
+                    ma = acc_ok and not sing
+                    mr = not sing
+                elif a == 1:
+                    ma = acc_ok
+                    mr = True
+                else:
+                    ma = yaw_ok and not sing
+                    mr = not sing
                 s_a = sc if a != 1 else 1.0
                 za = zs[a]
-                zr = -w[a]
+                zr = -ws[a]
+                p00, p01, p02, p11, p12, p22 = p[a, 0], p[a, 1], p[a, 2], p[a, 3], p[a, 4], p[a, 5]
+                innov[k, a] = np.nan
+                ra_a = ra[a] * s_a
                 if ma:
                     y_a = za - (X[a, 0] - dtk * X[a, 1])
                     innov[k, a] = y_a
-                    ma = innovation_gate(y_a, P[a], dtk, qa, ra[a] * s_a, gate, meta[a], recovery)
-                    if not ma:
-                        rej_f[k] = True
-                # pattern code; a scaled R (near the singularity) never reuses a cached gain
+                    # the innovation gate (as innovation_gate), predicted P00 from the posterior
+                    pr00 = p00 - 2.0 * dtk * p01 + dtk * dtk * p11 + qa * dtk * dtk * dtk / 3.0
+                    if abs(y_a) > gate * np.sqrt(pr00 + ra_a) and meta[a, 4] < recovery:
+                        meta[a, 4] += dtk
+                        ma = False
+                        rej = True
+                    else:
+                        meta[a, 4] = 0.0
                 code = float(int(ma) + 2 * int(mr)) if s_a == 1.0 else -2.0
+                x0 = X[a, 0] - dtk * X[a, 1]
+                x1 = X[a, 1]
+                x2 = X[a, 2]
                 if meta[a, 0] == 1.0 and meta[a, 1] == dtk and meta[a, 2] == code:
                     # steady state for this dt and pattern: reuse the gain, P stays
-                    x0 = X[a, 0] - dtk * X[a, 1]
-                    x1 = X[a, 1]
-                    x2 = X[a, 2]
                     ya = za - x0 if ma else 0.0
                     yr = zr - (x1 + x2) if mr else 0.0
                     X[a, 0] = x0 + Kc[a, 0, 0] * ya + Kc[a, 0, 1] * yr
                     X[a, 1] = x1 + Kc[a, 1, 0] * ya + Kc[a, 1, 1] * yr
                     X[a, 2] = x2 + Kc[a, 2, 0] * ya + Kc[a, 2, 1] * yr
                 else:
-                    for i in range(3):
-                        for j in range(3):
-                            Pold[i, j] = P[a, i, j]
-                    # the Euler-rate bias E·b moves with E: its walk grows like the noise scale
-                    process_noise(dtk, qa, qb * s_a, Q)
-                    xa = X[a]
-                    Pa = P[a]
-                    _kf_full_step(xa, Pa, dtk, Q, za, zr, ma, mr, ra[a] * s_a, rr[a] * s_a, Kt, Wk)
-                    same = meta[a, 1] == dtk and meta[a, 2] == code and code != -2.0
+                    # predict P = A P A' + Q (Q as process_noise; the bias walk scaled like R)
+                    q00 = qa * dtk * dtk * dtk / 3.0
+                    q01 = -qa * dtk * dtk / 2.0
+                    q11 = qa * dtk
+                    q22 = qb * s_a * dtk
+                    a01 = p01 - dtk * p11
+                    a02 = p02 - dtk * p12
+                    n00 = (p00 - dtk * p01) - dtk * a01 + q00
+                    n01 = a01 + q01
+                    n02 = a02 + 0.0
+                    n11 = p11 + q11
+                    n12 = p12 + 0.0
+                    n22 = p22 + q22
+                    k00 = k10 = k20 = k01 = k11 = k21 = 0.0
+                    if ma and mr:
+                        # PHT columns: angle row h=[1 0 0], rate row h=[0 1 1]
+                        h00, h10, h20 = n00, n01, n02
+                        h01, h11, h21 = n01 + n02, n11 + n12, n12 + n22
+                        s00 = h00 + ra_a
+                        s01 = h01
+                        s11 = h11 + h21 + rr[a] * s_a
+                        det = s00 * s11 - s01 * s01
+                        i00, i01, i11 = s11 / det, -s01 / det, s00 / det
+                        y0 = za - x0
+                        y1 = zr - (x1 + x2)
+                        k00 = h00 * i00 + h01 * i01
+                        k10 = h10 * i00 + h11 * i01
+                        k20 = h20 * i00 + h21 * i01
+                        k01 = h00 * i01 + h01 * i11
+                        k11 = h10 * i01 + h11 * i11
+                        k21 = h20 * i01 + h21 * i11
+                        x0 += k00 * y0 + k01 * y1
+                        x1 += k10 * y0 + k11 * y1
+                        x2 += k20 * y0 + k21 * y1
+                        n00 = n00 - (k00 * h00 + k01 * h01)
+                        n01 = n01 - (k00 * h10 + k01 * h11)
+                        n02 = n02 - (k00 * h20 + k01 * h21)
+                        n11 = n11 - (k10 * h10 + k11 * h11)
+                        n12 = n12 - (k10 * h20 + k11 * h21)
+                        n22 = n22 - (k20 * h20 + k21 * h21)
+                    elif ma or mr:
+                        if ma:
+                            h0, h1, h2 = n00, n01, n02
+                            s = h0 + ra_a
+                            y = za - x0
+                        else:
+                            h0, h1, h2 = n01 + n02, n11 + n12, n12 + n22
+                            s = h1 + h2 + rr[a] * s_a
+                            y = zr - (x1 + x2)
+                        c0, c1, c2 = h0 / s, h1 / s, h2 / s
+                        x0 += c0 * y
+                        x1 += c1 * y
+                        x2 += c2 * y
+                        if ma:
+                            k00, k10, k20 = c0, c1, c2
+                        else:
+                            k01, k11, k21 = c0, c1, c2
+                        n00 = n00 - h0 * h0 / s
+                        n01 = n01 - h0 * h1 / s
+                        n02 = n02 - h0 * h2 / s
+                        n11 = n11 - h1 * h1 / s
+                        n12 = n12 - h1 * h2 / s
+                        n22 = n22 - h2 * h2 / s
+                    X[a, 0], X[a, 1], X[a, 2] = x0, x1, x2
                     conv = False
-                    if same:
-                        scale = 0.0
-                        diff = 0.0
-                        for i in range(3):
-                            for j in range(3):
-                                scale = max(scale, abs(Pa[i, j]))
-                                diff = max(diff, abs(Pa[i, j] - Pold[i, j]))
+                    if meta[a, 1] == dtk and meta[a, 2] == code and code != -2.0:
+                        scale = max(abs(n00), abs(n01), abs(n02), abs(n11), abs(n12), abs(n22))
+                        diff = max(abs(n00 - p00), abs(n01 - p01), abs(n02 - p02), abs(n11 - p11),
+                                   abs(n12 - p12), abs(n22 - p22))
                         conv = diff <= 1e-14 * scale
                     meta[a, 0] = 1.0 if conv else 0.0
                     meta[a, 1] = dtk
                     meta[a, 2] = code
-                    for i in range(3):
-                        Kc[a, i, 0] = Kt[i, 0]
-                        Kc[a, i, 1] = Kt[i, 1]
-        for a in range(3):
-            for i in range(3):
-                out_x[k, a, i] = X[a, i]
-            out_var[k, a] = P[a, 0, 0]
-    return out_x, out_var, innov, sing_f, rej_f
+                    Kc[a, 0, 0], Kc[a, 1, 0], Kc[a, 2, 0] = k00, k10, k20
+                    Kc[a, 0, 1], Kc[a, 1, 1], Kc[a, 2, 1] = k01, k11, k21
+                    p[a, 0], p[a, 1], p[a, 2], p[a, 3], p[a, 4], p[a, 5] = n00, n01, n02, n11, n12, n22
+        f_rej[k] = rej
+        # ---- outputs (as _output_kernel and _assemble) ----
+        r, pt, yw = X[0, 0], X[1, 0], X[2, 0]
+        rate_o[k, 0], rate_o[k, 1], rate_o[k, 2] = -X[0, 1], -X[1, 1], -X[2, 1]
+        br, bp, by = -X[0, 2], -X[1, 2], -X[2, 2]
+        ebias_o[k, 0], ebias_o[k, 1], ebias_o[k, 2] = br, bp, by
+        v0, v1, v2 = p[0, 0], p[1, 0], p[2, 0]
+        if not heading:
+            v2 = np.nan
+        sig_deg[k, 0] = r2d * np.sqrt(v0)
+        sig_deg[k, 1] = r2d * np.sqrt(v1)
+        sig_deg[k, 2] = r2d * np.sqrt(v2)
+        hcr, hsr = np.cos(0.5 * r), np.sin(0.5 * r)
+        hcp, hsp = np.cos(0.5 * pt), np.sin(0.5 * pt)
+        hcy, hsy = np.cos(0.5 * yw), np.sin(0.5 * yw)
+        w = hcy * hcp * hcr + hsy * hsp * hsr
+        qx = hcy * hcp * hsr - hsy * hsp * hcr
+        qy = hcy * hsp * hcr + hsy * hcp * hsr
+        qz = hsy * hcp * hcr - hcy * hsp * hsr
+        sgn = -1.0 if w < 0 else 1.0
+        quat[k, 0], quat[k, 1], quat[k, 2], quat[k, 3] = sgn * w, sgn * qx, sgn * qy, sgn * qz
+        sR, cR = 2 * hsr * hcr, hcr * hcr - hsr * hsr
+        sP, cP = 2 * hsp * hcp, hcp * hcp - hsp * hsp
+        sY, cY = 2 * hsy * hcy, hcy * hcy - hsy * hsy
+        if cP < 0:
+            e0, e1, e2 = _wrap(r + np.pi), _wrap(np.pi - pt), _wrap(yw + np.pi)
+        else:
+            e0, e1, e2 = _wrap(r), _wrap(pt), _wrap(yw)
+        f_eul_sing[k] = abs(e1) > sing_pitch_rad
+        eul_deg[k, 0] = e0 * r2d
+        eul_deg[k, 1] = e1 * r2d
+        eul_deg[k, 2] = e2 * r2d if heading else np.nan
+        j00, j10, j20 = cY * cP, sY * cP, -sP
+        j01, j11 = -sY, cY
+        c00 = j00 * j00 * v0 + j01 * j01 * v1
+        c01 = j00 * j10 * v0 + j01 * j11 * v1
+        c02 = j00 * j20 * v0
+        c11 = j10 * j10 * v0 + j11 * j11 * v1
+        c12 = j10 * j20 * v0
+        cov[k, 0, 0], cov[k, 0, 1], cov[k, 0, 2] = c00, c01, c02
+        cov[k, 1, 0], cov[k, 1, 1], cov[k, 1, 2] = c01, c11, c12
+        cov[k, 2, 0], cov[k, 2, 1], cov[k, 2, 2] = c02, c12, j20 * j20 * v0 + v2
+        bias[k, 0] = br - sP * by
+        bias[k, 1] = cR * bp + sR * cP * by
+        bias[k, 2] = -sR * bp + cR * cP * by
+    acc_x[0], acc_x[1], acc_x[2], acc_p[0] = ax0, ax1, ax2, ap
+    gyr_x[0], gyr_x[1], gyr_x[2], gyr_p[0] = gx0, gx1, gx2, gp
+    for a in range(3):
+        P[a, 0, 0], P[a, 0, 1], P[a, 0, 2] = p[a, 0], p[a, 1], p[a, 2]
+        P[a, 1, 0], P[a, 1, 1], P[a, 1, 2] = p[a, 1], p[a, 3], p[a, 4]
+        P[a, 2, 0], P[a, 2, 1], P[a, 2, 2] = p[a, 2], p[a, 4], p[a, 5]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -664,24 +735,42 @@ def run_paper_online(inputs: FusionInputs, params: PaperParams,
     st = _copy_state(state) if state is not None else _new_state(heading, mag_ref)
     init = state is None
     dt = split_dt(inputs, st["last_time_ns"])
-    acc_f, acc_in, acc_pv = _prefilter_kernel(np.ascontiguousarray(inputs.acc, dtype=float), dt,
-                                              params.acc_noise_mps2**2, params.acc_process_mps2_sqrt_s**2,
-                                              st["acc_x"], st["acc_p"], init)
-    gyr_f, gyr_in, gyr_pv = _prefilter_kernel(np.ascontiguousarray(inputs.gyr, dtype=float), dt,
-                                              params.gyr_noise_rad_s**2, params.gyr_process_rad_s_sqrt_s**2,
-                                              st["gyr_x"], st["gyr_p"], init)
-    roll_m, pitch_m, yaw_m, acc_ok, mag_ok, disturbed = _measured(inputs, acc_f, params, mag_ref, heading)
+    n = len(dt)
+    use = bool(heading and inputs.mag is not None)
+    mag = np.ascontiguousarray(inputs.mag, dtype=float) if use else np.zeros((1, 3))
     ra, rr, init_sig = _noise(params, heading)
-    cos_lim = float(np.cos(np.deg2rad(params.singular_pitch_deg)))
-    out_x, out_var, innov, sing, rej = _angle_kernel(
-        roll_m, pitch_m, yaw_m, acc_ok, mag_ok, gyr_f, dt, ra, rr, params.rate_walk_rad_s_sqrt_s**2,
-        params.bias_walk_rad_s_sqrt_s**2, cos_lim, init_sig, st["X"], st["P"], st["Kc"], st["Pc"],
-        st["meta"], float(np.cos(np.deg2rad(params.noise_scaling_pitch_deg))), params.gate_sigma,
-        params.gate_recovery_s)
-    if len(inputs.time_ns):
+    # outputs allocated by numpy (large arrays get transparent huge pages), filled by the kernel
+    e = np.empty
+    quat, eul, sig, bias = e((n, 4)), e((n, 3)), e((n, 3)), e((n, 3))
+    cov = e((n, 3, 3))
+    acc_f, acc_in, gyr_f, gyr_in = e((n, 3)), e((n, 3)), e((n, 3)), e((n, 3))
+    acc_pv, gyr_pv = e(n), e(n)
+    innov, rate, ebias = e((n, 3)), e((n, 3)), e((n, 3))
+    f_acc, f_mag, f_sing, f_rej, f_eul = (e(n, dtype=bool) for _ in range(5))
+    _fused_kernel(
+        np.ascontiguousarray(inputs.acc, dtype=float), np.ascontiguousarray(inputs.gyr, dtype=float), mag,
+        use, dt, init, STANDARD_GRAVITY, float(params.acc_rejection_mps2), float(mag_ref) if mag_ref else 0.0,
+        float(params.mag_rejection_pct), params.acc_noise_mps2**2, params.acc_process_mps2_sqrt_s**2,
+        params.gyr_noise_rad_s**2, params.gyr_process_rad_s_sqrt_s**2, ra, rr,
+        params.rate_walk_rad_s_sqrt_s**2, params.bias_walk_rad_s_sqrt_s**2,
+        float(np.cos(np.deg2rad(params.singular_pitch_deg))),
+        float(np.cos(np.deg2rad(params.noise_scaling_pitch_deg))), float(params.gate_sigma),
+        float(params.gate_recovery_s), init_sig, heading, float(np.deg2rad(EULER_SINGULAR_PITCH_DEG)),
+        st["acc_x"], st["acc_p"], st["gyr_x"], st["gyr_p"], st["X"], st["P"], st["Kc"], st["meta"],
+        quat, eul, sig, cov, bias, acc_f, acc_in, acc_pv, gyr_f, gyr_in, gyr_pv, innov, rate, ebias,
+        f_acc, f_mag, f_sing, f_rej, f_eul)
+    if n:
         st["last_time_ns"] = int(inputs.time_ns[-1])
-    o = _assemble(inputs, params, heading, out_x, out_var, innov, sing, acc_f, acc_in, acc_pv, gyr_f,
-                  gyr_in, gyr_pv, acc_ok, disturbed, rej)
+    diagnostics = {
+        "acc_filtered_mps2": acc_f, "acc_innovation_mps2": acc_in, "acc_error_var_mps2_2": acc_pv,
+        "gyr_filtered_rad_s": gyr_f, "gyr_innovation_rad_s": gyr_in, "gyr_error_var_rad2_s2": gyr_pv,
+        "angle_innovation_rad": innov, "euler_rate_rad_s": rate, "euler_bias_rad_s": ebias,
+    }
+    flags = {"acc_rejected": f_acc, "mag_disturbed": f_mag, "singular_zone": f_sing,
+             "innovation_rejected": f_rej, "euler_singular": f_eul}
+    o = Orientation(filter=NAME, time_ns=np.asarray(inputs.time_ns), quat=quat, euler_deg=eul, sigma_deg=sig,
+                    cov_rad2=cov, gyro_bias_rad_s=bias, flags=flags, diagnostics=diagnostics,
+                    heading_available=heading, params=asdict(params))
     return o, st
 
 

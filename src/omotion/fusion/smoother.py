@@ -84,11 +84,26 @@ Model (all choices documented here, parameters in :class:`SmootherParams`)
 The hot loops are numba kernels in :mod:`omotion.fusion._smoother_kernels` (``cache=True``); the
 same algorithm written sample by sample in numpy is :mod:`omotion.fusion.reference_ekf`.
 
-Known limits (measured on the 14 shared BROAD trials): the reported σ is conservative (median 2σ
-of the total error 4-9x the median error) except where the magnetometer is biased in a way no
-disturbance test sees (trial 27, a phone beside the sensor: a hard-iron offset for the whole
-trial, heading error 5.8° with 2σ about 2°): calibrate the magnetometer of such sessions. The two
-passes cost twice the time of one.
+Uncertainty calibration (``sigma_scale``)
+-----------------------------------------
+The filter's own covariance was 2-3x too wide on BROAD (2σ of the total error 3.6-8.2x the median
+error, 100 % of movement samples inside 2σ on 13 of 14 trials). The reported covariance is
+multiplied by ``sigma_scale``² (see :class:`SmootherParams`; estimates unchanged). Its value,
+0.57, is one global factor chosen on the 14 shared BROAD trials together by a stated rule: the
+smallest factor with at least 90 % of the movement samples inside 2σ_total (2·sqrt(trace
+cov)) on every trial but at most one (so one trial with an unmodelled error, here 27, cannot drag
+it up). Leave-one-trial-out (the factor chosen on 13 trials, scored on the 14th): 12 of 14
+trials ≥ 90 % (trial 10 86.7 %, trial 27 0 %), pooled 90.8 %. It is a calibration fitted to the
+truth of those trials, not a derived quantity; a single factor cannot make every trial 90-98 %
+because the error-to-σ ratio varies 2.3x between trials (most trials stay at 97-100 %). On a
+simulated session (tests) the calibrated 2σ still holds ≥ 80 % of the samples. The tilt part
+of the covariance is the more optimistic one (at rest it reflects the white acc noise only, not
+the accelerometer's calibration error); the total is dominated by the heading variance.
+
+Known limits (measured on the 14 shared BROAD trials): where the magnetometer is biased in a way
+no disturbance test sees (trial 27, a phone beside the sensor: a hard-iron offset for the whole
+trial, heading error 5.8°) the σ is far too small: calibrate the magnetometer of such sessions.
+The two passes cost twice the CPU time of one (they run in two threads on long recordings).
 """
 
 from __future__ import annotations
@@ -176,6 +191,16 @@ class SmootherParams:
         Averaging window of the initial acc/mag, s.
     init_angle_sigma_deg
         1σ of the initial attitude error on each axis, degrees.
+    sigma_scale
+        Dimensionless calibration factor of the reported uncertainty: ``cov_rad2`` is the filter's
+        covariance × ``sigma_scale``², ``sigma_deg`` × ``sigma_scale``. The estimates do not depend
+        on it. Why a factor: the Kalman gain depends only on the *ratios* of the noise terms, and
+        scaling every variance (Q, R, P0) by c² scales the covariance by c² and leaves the gain
+        and every estimate unchanged; the motion noise terms (rate-proportional gyro error,
+        coloured linear acceleration, magnetometer error) were chosen for accuracy, which fixes
+        their ratios but not their common level, and at that level the covariance is 2-3x too
+        wide (2σ 4-8x the median error on BROAD). The value is chosen, not derived: see the
+        module docstring (uncertainty calibration).
     """
 
     gyr_noise_density_rad_s_sqrt_hz: float = 1.0e-4
@@ -201,6 +226,7 @@ class SmootherParams:
     rest_acc_std_ms2: float = 0.2
     init_window_s: float = 0.1
     init_angle_sigma_deg: float = 10.0
+    sigma_scale: float = 0.57
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -355,6 +381,17 @@ def _triad(acc: np.ndarray, mag: np.ndarray | None) -> np.ndarray:
     return quat_from_euler(roll, pitch, 0.0)
 
 
+def _rows_finite(a: np.ndarray) -> np.ndarray:
+    """(N,) bool: rows of (N, 3) with three finite values (column-wise, much faster than
+    ``isfinite(a).all(axis=1)`` on long arrays)."""
+    return np.isfinite(a[:, 0]) & np.isfinite(a[:, 1]) & np.isfinite(a[:, 2])
+
+
+def _norm3(a: np.ndarray) -> np.ndarray:
+    """(N,) Euclidean norm of the rows of (N, 3)."""
+    return np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1] + a[:, 2] * a[:, 2])
+
+
 def _check_inputs(inputs: FusionInputs) -> int:
     n = len(inputs.time_ns)
     if n < 2:
@@ -366,7 +403,10 @@ def _check_inputs(inputs: FusionInputs) -> int:
             raise FusionError(f"wrong shape of {name}", where="FusionInputs", expected=f"({n}, 3)",
                               found=f"{a.shape}")
     for name in ("acc", "gyr"):
-        bad = ~np.isfinite(getattr(inputs, name)).all(axis=1)
+        a = getattr(inputs, name)
+        if np.isfinite(a).all():
+            continue
+        bad = ~_rows_finite(a)
         if bad.any():
             raise FusionError(f"non-finite {name} sample", where=f"sample {int(np.argmax(bad))}",
                               expected="finite values", found=f"{int(bad.sum())} bad rows")
@@ -385,26 +425,27 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     acc = np.ascontiguousarray(inputs.acc, dtype=float)
     dt = np.ascontiguousarray(inputs.dt_s, dtype=float)
     mag_in = inputs.mag
-    has_mag = mag_in is not None and bool(np.isfinite(mag_in).all(axis=1).any())
+    mag_ok = _rows_finite(np.asarray(mag_in, dtype=float)) if mag_in is not None else None
+    has_mag = mag_ok is not None and bool(mag_ok.any())
     if has_mag:
         mag = np.array(mag_in, dtype=float)
-        mag[~np.isfinite(mag).all(axis=1)] = np.nan
+        mag[~mag_ok] = np.nan
     else:
         mag = np.full((n, 3), np.nan)
 
     rest = detect_rest(gyr, acc, fs, params)
-    an = np.linalg.norm(acc, axis=1)
+    an = _norm3(acc)
     g = float(np.median(an[rest])) if rest.sum() >= 10 else STANDARD_GRAVITY
 
     # references of the field: calibration if given, else the recording's rest samples
     mag_norm = mag_dip = float("nan")
     if has_mag:
-        mn = np.linalg.norm(mag, axis=1)
+        mn = _norm3(mag)
         valid = np.isfinite(mn) & (mn > 0)
         valid &= np.isfinite(an) & (an > 0)
         use = valid & rest if (valid & rest).sum() >= 10 else valid
         with np.errstate(divide="ignore", invalid="ignore"):
-            dip = np.degrees(np.arcsin(np.clip(-(acc * mag).sum(axis=1) / (an * mn), -1.0, 1.0)))
+            dip = np.degrees(np.arcsin(np.clip(-(acc[:, 0] * mag[:, 0] + acc[:, 1] * mag[:, 1] + acc[:, 2] * mag[:, 2]) / (an * mn), -1.0, 1.0)))
         mag_norm = float(np.median(mn[use])) if inputs.mag_field_ut is None else float(inputs.mag_field_ut)
         mag_dip = float(np.median(dip[use])) if inputs.mag_dip_deg is None else float(inputs.mag_dip_deg)
 
@@ -417,7 +458,7 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
         # every sample enters the averages: leaving out the large ones would bias the mean of the
         # linear acceleration, which is what averages to zero
         acc = smooth_acc(gyr, acc, dt, rest, np.ones(n, dtype=bool), fs, p.acc_smooth_window_s)
-        an = np.linalg.norm(acc, axis=1)
+        an = _norm3(acc)
     dev = an - g
     w2 = np.einsum("ij,ij->i", gyr, gyr)
     wl = max(1, int(round(p.acc_level_window_s * fs)))
@@ -475,6 +516,8 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
 
 _TRIU_I = np.array([i for i, _ in K.TRIU])
 _TRIU_J = np.array([j for _, j in K.TRIU])
+# packed index of each entry of the 3×3 attitude block, row-major
+_ATT_FROM_PACKED = np.array([K.TRIU.index((min(i, j), max(i, j))) for i in range(3) for j in range(3)])
 
 
 def unpack_cov(packed: np.ndarray) -> np.ndarray:
@@ -483,6 +526,11 @@ def unpack_cov(packed: np.ndarray) -> np.ndarray:
     full[:, _TRIU_I, _TRIU_J] = packed
     full[:, _TRIU_J, _TRIU_I] = packed
     return full
+
+
+# the stored Kalman gains (only the backward pass reads them) in single precision: 72 B less per
+# sample and pass; the smoothed estimates change by < 1e-6 rad (tests compare with the float64 classic RTS)
+_GAIN_DTYPE = np.float32
 
 
 def _forward_arrays(pr: Prepared) -> dict[str, np.ndarray]:
@@ -494,11 +542,11 @@ def _forward_arrays(pr: Prepared) -> dict[str, np.ndarray]:
     P = np.empty((n, 21))
     fl = np.zeros(n, dtype=np.int8)
     diag = np.empty((n, 4))
-    gain = np.empty((n, 3, 6))
+    gain = np.empty((n, 3, 6), dtype=_GAIN_DTYPE)
     innov = np.empty((n, 3))
     sinv = np.zeros((n, 3))
     hvec = np.zeros((n, 2))
-    gain_zr = np.empty((m, 3, 6))
+    gain_zr = np.empty((m, 3, 6), dtype=_GAIN_DTYPE)
     innov_zr = np.empty((m, 3))
     sinv_zr = np.zeros((m, 3))
     K.forward_kernel(pr.gyr, pr.acc, pr.mag, pr.dt, pr.acc_var, pr.rest, pr.q0, pr.b0, pr.P0, pr.prm,
@@ -563,10 +611,19 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q_t: np.ndarray,
     cov = np.empty((n, 9))
     eul = np.empty((n, 3))
     sig = np.empty((n, 3))
-    K.finish_kernel(q_h if compose else q_t, (cov_h if compose else cov_t).reshape(n, 9), q_t,
-                    cov_t.reshape(n, 9), compose, q, cov, eul, sig)
+    args = (q_h if compose else q_t, (cov_h if compose else cov_t).reshape(n, 9), q_t, cov_t.reshape(n, 9))
+    outs = (q, cov, eul, sig)
+    if _parallel(n):  # independent per sample: two halves on two cores (the kernel releases the GIL)
+        h = n // 2
+        with ThreadPoolExecutor(max_workers=2) as ex:
+            fut = ex.submit(K.finish_kernel, *(a[h:] for a in args), compose, *(o[h:] for o in outs))
+            K.finish_kernel(*(a[:h] for a in args), compose, *(o[:h] for o in outs))
+            fut.result()
+    else:
+        K.finish_kernel(*args, compose, *outs)
     eul = np.degrees(eul)
-    sig = np.degrees(sig)
+    sig = np.degrees(sig) * params.sigma_scale
+    cov *= params.sigma_scale**2
     if not pr.has_mag:
         eul[:, 2] = np.nan
         sig[:, 2] = np.nan
@@ -642,7 +699,7 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
             bw = _backward_arrays(prx, fw)
             out = fw, bw["q"], bw["b"], bw["cov"]
         else:
-            cov = np.ascontiguousarray(unpack_cov(fw["P"])[:, :3, :3]).reshape(n, 9)
+            cov = np.ascontiguousarray(fw["P"][:, _ATT_FROM_PACKED])
             out = fw, fw["q"], fw["b"], cov
         # free the per-sample covariances and gains (~0.35 kB per sample) as soon as possible
         for key in ("P", "gain", "innov", "sinv", "hvec", "gain_zr", "innov_zr", "sinv_zr"):

@@ -124,7 +124,9 @@ def write_pdf(
 
 
 def _chromium_pdf(binary: str, html: str, out: Path, timeout_s: float) -> None:
-    with tempfile.TemporaryDirectory(prefix="omotion-pdf-") as d:
+    # Chromium's helper processes can still be writing to the profile for a moment after the browser
+    # exits: a cleanup error must not fail a PDF that has been written
+    with tempfile.TemporaryDirectory(prefix="omotion-pdf-", ignore_cleanup_errors=True) as d:
         page = Path(d) / "report.html"
         page.write_text(html, encoding="utf-8")
         pdf = Path(d) / "report.pdf"
