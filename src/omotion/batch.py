@@ -45,7 +45,8 @@ SESSION_SUFFIXES = RAW_SUFFIXES + (".mcap",)
 MANIFEST = "run.json"
 ARTIFACTS = ("session.mcap", "calibration.json", "fused.mcap", "report.html", "report.pdf")
 EXECUTORS = ("process", "dask")
-DEFAULT_FILTER = "omotion"
+#: The paper's method, always shown beside the main filter when that is another one.
+PAPER_FILTER = "omotion"
 #: The reference filter shown beside ours by default: the first of these that is registered.
 REFERENCE_FILTERS = ("madgwick", "vqf", "imufusion", "mahony", "complementary", "ecompass")
 
@@ -59,8 +60,8 @@ class RunOptions:
     filters : tuple of str
         Filters to run; the first is the main one (the report's ±2σ plots), the others are shown
         beside it. A reference filter that fails is noted in the report; the main one failing fails
-        the session. Empty (the default): ``omotion`` and the first registered reference filter of
-        :data:`REFERENCE_FILTERS`.
+        the session. Empty (the default): the default filter (``smoother``), the paper's method
+        (``omotion``) and the first registered reference filter of :data:`REFERENCE_FILTERS`.
     sweep : str, optional
         A magnetometer sweep recording (raw export or session MCAP) to fit the calibration from.
     method : str
@@ -102,11 +103,14 @@ class RunOptions:
         """The filters run: as given, or the default main filter and reference."""
         if self.filters:
             return tuple(self.filters)
+        from .fusion.api import default_filter
         from .fusion.base import registry
 
         reg = registry()
+        main = default_filter()
+        paper = (PAPER_FILTER,) if PAPER_FILTER in reg and PAPER_FILTER != main else ()
         ref = next((f for f in REFERENCE_FILTERS if f in reg), None)
-        return (DEFAULT_FILTER,) + ((ref,) if ref else ())
+        return (main,) + paper + ((ref,) if ref else ())
 
     def key_dict(self) -> dict[str, Any]:
         """What of the options changes the outputs (part of the rerun key)."""

@@ -126,7 +126,8 @@ def test_forward_kernel_matches_reference_sample_by_sample(short_session, coupli
 @pytest.mark.parametrize("coupling", [-1.0, 0.0, 1.0])
 def test_information_form_smoother_matches_classic_rts(short_session, coupling):
     pr = S._with_coupling(S.prepare(short_session, S.SmootherParams(acc_smooth_window_s=0.0)), coupling)
-    fw = S._forward_arrays(pr)
+    # the stored covariance as the smoother stores it (float32), the reference in float64
+    fw = S._forward_arrays(pr, S._STORE_COV_DTYPE)
     bw = S._backward_arrays(pr, fw)
     ref = reference_ekf.smooth(pr, reference_ekf.forward(pr))
     # the two differ only in second-order terms of the per-sample corrections (the classic form
@@ -397,3 +398,53 @@ def test_fast_rest_detector_matches_numpy_reference():
     # identical but for samples whose statistic sits on a threshold to rounding
     assert np.mean(fast != slow) < 1e-3
     assert fast[t < 3.5].all() and not fast[(t > 6.0) & (t < 14.0)].any()
+
+
+def test_two_threads_give_the_same_result_as_one(monkeypatch, short_session):
+    # the two passes and the two halves of the composition run in threads on long recordings;
+    # force that path on the short session and compare with the sequential one
+    p = S.SmootherParams()
+    monkeypatch.setattr(S, "_PARALLEL_MIN_SAMPLES", 10**12)
+    seq = S.run_smoother(short_session, p)
+    seq_f = S.forward_filter(short_session, p)
+    monkeypatch.setattr(S, "_PARALLEL_MIN_SAMPLES", 2)
+    assert S._parallel(len(short_session.time_ns)) == ((os.cpu_count() or 1) >= 2)
+    par = S.run_smoother(short_session, p)
+    par_f = S.forward_filter(short_session, p)
+    for a, b in ((seq, par), (seq_f, par_f)):
+        np.testing.assert_array_equal(a.quat, b.quat)
+        np.testing.assert_array_equal(a.cov_rad2, b.cov_rad2)
+        np.testing.assert_array_equal(a.sigma_deg, b.sigma_deg)
+        np.testing.assert_array_equal(a.gyro_bias_rad_s, b.gyro_bias_rad_s)
+        for k in a.flags:
+            np.testing.assert_array_equal(a.flags[k], b.flags[k])
+
+
+def test_packed_covariance_round_trip():
+    rng = np.random.default_rng(21)
+    a = rng.standard_normal((5, 6, 6))
+    full = a @ np.transpose(a, (0, 2, 1))
+    packed = np.stack([full[:, i, j] for i, j in S.K.TRIU], axis=1)
+    np.testing.assert_array_equal(S.unpack_cov(packed), full)
+    att = packed[:, S._ATT_FROM_PACKED].reshape(5, 3, 3)
+    np.testing.assert_array_equal(att, full[:, :3, :3])
+
+
+def test_sigma_scale_scales_the_uncertainty_only(short_session):
+    a = S.run_smoother(short_session, S.SmootherParams(sigma_scale=1.0))
+    b = S.run_smoother(short_session, S.SmootherParams(sigma_scale=0.5))
+    np.testing.assert_array_equal(a.quat, b.quat)
+    np.testing.assert_allclose(b.cov_rad2, 0.25 * a.cov_rad2, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(b.sigma_deg, 0.5 * a.sigma_deg, rtol=1e-12, atol=0)
+    with pytest.raises(FusionError, match=r"SmootherParams.sigma_scale: invalid parameter; expected > 0"):
+        S.SmootherParams(sigma_scale=0.0)
+
+
+def test_row_helpers_match_numpy():
+    rng = np.random.default_rng(22)
+    a = rng.standard_normal((50, 3))
+    a[[3, 17], [1, 2]] = np.nan
+    a[30, 0] = np.inf
+    np.testing.assert_array_equal(S._rows_finite(a), np.isfinite(a).all(axis=1))
+    ok = np.isfinite(a).all(axis=1)
+    np.testing.assert_allclose(S._norm3(a)[ok], np.linalg.norm(a, axis=1)[ok], rtol=1e-15)

@@ -27,8 +27,9 @@ log = logging.getLogger("omotion.run")
     "--filter",
     "filters",
     multiple=True,
-    help="Filter to run (repeatable; the first is the main one). Default: omotion and the first "
-    "registered of madgwick, vqf, imufusion, mahony.",
+    help="Filter to run (repeatable; the first is the main one). Default: smoother (the offline "
+    "quaternion smoother), with the paper's method (omotion) and the first registered of madgwick, vqf, "
+    "imufusion, mahony beside it.",
 )
 @click.option(
     "--sweep",

@@ -117,6 +117,7 @@ continues exactly (contract test).
 
 from __future__ import annotations
 
+import os
 from dataclasses import asdict, dataclass, fields
 
 import numba as nb
@@ -270,34 +271,58 @@ def noise_scale(cos_p, cos0):
     return (cos0 / c) ** 2
 
 
-@nb.njit(cache=True, nogil=True)
-def _fused_kernel(acc, gyr, mag, use_mag, dt, init, g, acc_rej, mag_ref, mag_rej_pct,
-                  acc_r, acc_q2, gyr_r, gyr_q2, ra, rr, qa, qb, cos_lim, cos0, gate, recovery, init_sig,
-                  heading, sing_pitch_rad,
-                  acc_x, acc_p, gyr_x, gyr_p, X, P, Kc, meta,
-                  quat, eul_deg, sig_deg, cov, bias, acc_f, acc_in, acc_pv, gyr_f, gyr_in, gyr_pv,
-                  innov, rate_o, ebias_o, f_acc_rej, f_mag_dist, f_sing, f_rej,
-                  f_eul_sing):  # pragma: no cover - compiled
-    """The whole fast path in one pass over the samples, without per-sample allocation.
+# atan2 for the kernels: fdlibm's atan polynomial on |t| ≤ tan(π/8) after the reductions
+# t = min/max and t → (t − 1)/(t + 1); within 1 ulp of np.arctan2 over the quadrants (tested), and
+# several times faster than libm's atan2, which was a third of the fast path's time.
+_AT = (3.33333333333329318027e-01, -1.99999999998764832476e-01, 1.42857142725034663711e-01,
+       -1.11111104054623557880e-01, 9.09088713343650656196e-02, -7.69187620504482999495e-02,
+       6.66107313738753120669e-02, -5.83357013379057348645e-02, 4.97687799461593236017e-02,
+       -3.65315727442169155270e-02, 1.62858201153657823623e-02)
+_TAN_PI_8 = 0.41421356237309503
 
-    Per sample: the stage-1 filters (as :func:`run_reference`'s ``prefilter``), eq. 5 and the norm
-    gates (as :func:`_measure_kernel`), the three angle filters (predict, representation choice,
-    innovation gate, update or cached steady-state gain) and the outputs (as :func:`_output_kernel`
-    and :func:`_assemble`), all written into the preallocated output arrays. The angle filters'
-    covariances are kept as the six distinct entries of the symmetric 3×3 matrices.
-    State arrays (``acc_x`` … ``meta``) are updated in place.
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def fast_atan2(y, x):
+    """``atan2(y, x)`` in (−π, π] for finite y, x (0 for y = x = 0; NaN in, NaN out)."""
+    ax, ay = abs(x), abs(y)
+    hi = max(ax, ay)
+    t = min(ax, ay) / hi if hi > 0.0 else 0.0
+    big = t > _TAN_PI_8
+    u = (t - 1.0) / (t + 1.0) if big else t
+    z = u * u
+    w = z * z
+    s1 = z * (_AT[0] + w * (_AT[2] + w * (_AT[4] + w * (_AT[6] + w * (_AT[8] + w * _AT[10])))))
+    s2 = w * (_AT[1] + w * (_AT[3] + w * (_AT[5] + w * (_AT[7] + w * _AT[9]))))
+    a = u - u * (s1 + s2)
+    if big:
+        a = 0.25 * np.pi + a
+    if ay > ax:
+        a = 0.5 * np.pi - a
+    if x < 0.0:
+        a = np.pi - a
+    if y < 0.0:
+        a = -a
+    if np.isnan(x) or np.isnan(y):
+        a = np.nan
+    return a
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
+def _stage1_kernel(acc, gyr, mag, use_mag, dt, init, g, acc_rej, mag_ref, mag_rej_pct, acc_r, acc_q2,
+                   gyr_r, gyr_q2, acc_x, acc_p, gyr_x, gyr_p, acc_f, acc_in, acc_pv, gyr_f, gyr_in, gyr_pv,
+                   meas, f_acc_rej, f_mag_dist):  # pragma: no cover - compiled
+    """Stage 1 and eq. 5 of the fast path, one pass over the samples, no per-sample allocation.
+
+    The stage-1 filters as :func:`run_reference`'s ``prefilter``; eq. 5 and the norm gates as
+    :func:`_measure_kernel`, with the sines and cosines of the measured roll and pitch taken from the
+    vector components instead of ``sin``/``cos`` and :func:`fast_atan2` (equal to rounding). Writes the filtered signals,
+    innovations and error variances, the measured (roll, pitch, yaw) ``meas`` (N, 3) rad (yaw NaN
+    without a field sample) and the flags ``acc_rejected``, ``mag_disturbed``. The state arrays
+    ``acc_x`` (3,), ``acc_p`` (1,), ``gyr_x``, ``gyr_p`` are updated in place.
     """
     n = dt.shape[0]
-    r2d = 180.0 / np.pi
-    # the angle filters' symmetric covariances as scalars p[a, 0..5] = 00 01 02 11 12 22
-    p = np.empty((3, 6))
-    for a in range(3):
-        p[a, 0], p[a, 1], p[a, 2] = P[a, 0, 0], P[a, 0, 1], P[a, 0, 2]
-        p[a, 3], p[a, 4], p[a, 5] = P[a, 1, 1], P[a, 1, 2], P[a, 2, 2]
     ax0, ax1, ax2, ap = acc_x[0], acc_x[1], acc_x[2], acc_p[0]
     gx0, gx1, gx2, gp = gyr_x[0], gyr_x[1], gyr_x[2], gyr_p[0]
-    zs = np.empty(3)
-    ws = np.empty(3)
     for k in range(n):
         dtk = dt[k]
         # ---- stage 1: scalar random-walk filters on acc and gyr ----
@@ -332,27 +357,68 @@ def _fused_kernel(acc, gyr, mag, use_mag, dt, init, g, acc_rej, mag_ref, mag_rej
         gyr_f[k, 0], gyr_f[k, 1], gyr_f[k, 2] = gx0, gx1, gx2
         gyr_pv[k] = gp
         # ---- eq. 5 and the norm gates ----
-        roll_m = np.arctan2(ax1, ax2)
-        sr, cr = np.sin(roll_m), np.cos(roll_m)
-        pitch_m = np.arctan2(-ax0, abs(ax1 * sr + ax2 * cr))
+        # roll = atan2(ay, az), sin/cos(roll) = (ay, az)/h; pitch = atan2(-ax, h), h = |(ay, az)|
+        hyz = np.sqrt(ax1 * ax1 + ax2 * ax2)
+        roll_m = fast_atan2(ax1, ax2)
+        if hyz > 0.0:
+            sr, cr = ax1 / hyz, ax2 / hyz
+        else:
+            sr, cr = 0.0, 1.0
+        pitch_m = fast_atan2(-ax0, hyz)
         an = np.sqrt(z0 ** 2 + z1 ** 2 + z2 ** 2)
-        acc_ok = abs(an - g) <= acc_rej
-        f_acc_rej[k] = not acc_ok
+        f_acc_rej[k] = not abs(an - g) <= acc_rej
         yaw_m = np.nan
-        yaw_ok = False
         disturbed = False
         if use_mag:
             mx, my, mz = mag[k, 0], mag[k, 1], mag[k, 2]
             if np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz):
-                sp, cp = np.sin(pitch_m), np.cos(pitch_m)
-                yaw_m = np.arctan2(mx * cp + sp * (my * sr + mz * cr), my * cr - mz * sr)
+                hn = np.sqrt(ax0 * ax0 + hyz * hyz)
+                if hn > 0.0:
+                    sp, cp = -ax0 / hn, hyz / hn
+                else:
+                    sp, cp = 0.0, 1.0
+                yaw_m = fast_atan2(mx * cp + sp * (my * sr + mz * cr), my * cr - mz * sr)
                 ok = True
                 if mag_ref > 0:
                     mn = np.sqrt(mx * mx + my * my + mz * mz)
                     ok = abs(mn - mag_ref) / mag_ref * 100.0 <= mag_rej_pct
-                yaw_ok = ok and np.isfinite(yaw_m)
                 disturbed = not ok
         f_mag_dist[k] = disturbed
+        meas[k, 0], meas[k, 1], meas[k, 2] = roll_m, pitch_m, yaw_m
+    acc_x[0], acc_x[1], acc_x[2], acc_p[0] = ax0, ax1, ax2, ap
+    gyr_x[0], gyr_x[1], gyr_x[2], gyr_p[0] = gx0, gx1, gx2, gp
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
+def _angle_kernel(f_acc_rej, f_mag_dist, gyr_f, dt, ra, rr, qa, qb, cos_lim, cos0, gate, recovery, init_sig,
+                  X, P, Kc, meta, innov, ang, var, rate_o, ebias_o, f_sing, f_rej):  # pragma: no cover
+    """Stage 3 of the fast path: the three angle filters, one pass, no per-sample allocation.
+
+    Per sample: predict, the representation choice and unwrapping (:func:`choose_representation`),
+    the Euler rates of the filtered gyro (:func:`euler_rates`), the measurement masks, the
+    innovation gate (:func:`innovation_gate`) and the update, or the cached steady-state gain.
+    On entry ``innov`` (N, 3) holds the measured angles of :func:`_stage1_kernel` (rad); each row is
+    read before it is overwritten with the angle innovations. Writes the angle states ``ang``
+    (N, 3) rad and their variances ``var`` (N, 3) rad² (made outputs by
+    :func:`_output_chunk_kernel`), the Euler rates and biases, the flags ``singular_zone`` and
+    ``innovation_rejected``. The covariances are kept as the six distinct entries of the symmetric
+    3×3 matrices; ``X`` (3, 3), ``P`` (3, 3, 3), ``Kc`` (3, 3, 2), ``meta`` (3, 5) = [converged, last
+    dt, last pattern code, initialised, rejected time] per angle are updated in place.
+    """
+    n = dt.shape[0]
+    # the angle filters' symmetric covariances as scalars p[a, 0..5] = 00 01 02 11 12 22
+    p = np.empty((3, 6))
+    for a in range(3):
+        p[a, 0], p[a, 1], p[a, 2] = P[a, 0, 0], P[a, 0, 1], P[a, 0, 2]
+        p[a, 3], p[a, 4], p[a, 5] = P[a, 1, 1], P[a, 1, 2], P[a, 2, 2]
+    zs = np.empty(3)
+    ws = np.empty(3)
+    for k in range(n):
+        dtk = dt[k]
+        roll_m, pitch_m, yaw_m = innov[k, 0], innov[k, 1], innov[k, 2]
+        acc_ok = not f_acc_rej[k]
+        yaw_ok = np.isfinite(yaw_m) and not f_mag_dist[k]
+        gx0, gx1, gx2 = gyr_f[k, 0], gyr_f[k, 1], gyr_f[k, 2]
         # ---- stage 3: the three angle filters ----
         rej = False
         if meta[0, 3] == 0.0:
@@ -386,10 +452,14 @@ def _fused_kernel(acc, gyr, mag, use_mag, dt, init, g, acc_rej, mag_ref, mag_rej
             pp = X[1, 0] - dtk * X[1, 1]
             yp = X[2, 0] - dtk * X[2, 1]
             zr_, zp_, zy_ = choose_representation(roll_m, pitch_m, yaw_m if yaw_ok else 0.0, rp, pp, yp)
-            e0, e1, e2 = euler_rates(rp, pp, gx0, gx1, gx2)
-            zs[0], zs[1], zs[2] = zr_, zp_, zy_
-            ws[0], ws[1], ws[2] = e0, e1, e2
+            # euler_rates at the predicted roll and pitch
+            srp, crp = np.sin(rp), np.cos(rp)
             cpp = np.cos(pp)
+            tpp = np.sin(pp) / cpp
+            zs[0], zs[1], zs[2] = zr_, zp_, zy_
+            ws[0] = gx0 + srp * tpp * gx1 + crp * tpp * gx2
+            ws[1] = crp * gx1 - srp * gx2
+            ws[2] = (srp * gx1 + crp * gx2) / cpp
             sing = abs(cpp) < cos_lim
             f_sing[k] = sing
             sc = noise_scale(cpp, cos0)
@@ -509,12 +579,32 @@ def _fused_kernel(acc, gyr, mag, use_mag, dt, init, g, acc_rej, mag_ref, mag_rej
                     Kc[a, 0, 1], Kc[a, 1, 1], Kc[a, 2, 1] = k01, k11, k21
                     p[a, 0], p[a, 1], p[a, 2], p[a, 3], p[a, 4], p[a, 5] = n00, n01, n02, n11, n12, n22
         f_rej[k] = rej
-        # ---- outputs (as _output_kernel and _assemble) ----
-        r, pt, yw = X[0, 0], X[1, 0], X[2, 0]
+        ang[k, 0], ang[k, 1], ang[k, 2] = X[0, 0], X[1, 0], X[2, 0]
         rate_o[k, 0], rate_o[k, 1], rate_o[k, 2] = -X[0, 1], -X[1, 1], -X[2, 1]
-        br, bp, by = -X[0, 2], -X[1, 2], -X[2, 2]
-        ebias_o[k, 0], ebias_o[k, 1], ebias_o[k, 2] = br, bp, by
-        v0, v1, v2 = p[0, 0], p[1, 0], p[2, 0]
+        ebias_o[k, 0], ebias_o[k, 1], ebias_o[k, 2] = -X[0, 2], -X[1, 2], -X[2, 2]
+        var[k, 0], var[k, 1], var[k, 2] = p[0, 0], p[1, 0], p[2, 0]
+    for a in range(3):
+        P[a, 0, 0], P[a, 0, 1], P[a, 0, 2] = p[a, 0], p[a, 1], p[a, 2]
+        P[a, 1, 0], P[a, 1, 1], P[a, 1, 2] = p[a, 1], p[a, 3], p[a, 4]
+        P[a, 2, 0], P[a, 2, 1], P[a, 2, 2] = p[a, 2], p[a, 4], p[a, 5]
+
+
+@nb.njit(cache=True, nogil=True, error_model="numpy")
+def _output_chunk_kernel(eul_deg, sig_deg, ebias, heading, sing_pitch_rad, quat, cov, bias,
+                         f_eul_sing):  # pragma: no cover - compiled
+    """Outputs of the angle states, in place, as :func:`_output_kernel` and :func:`_assemble` give them.
+
+    On entry ``eul_deg`` (N, 3) holds the angle states (rad) and ``sig_deg`` (N, 3) their variances
+    (rad²), as :func:`_filter_kernel` wrote them; on return the canonical Euler angles (deg, yaw NaN
+    without heading) and the σ (deg). Fills the quaternion (N, 4) wxyz with w ≥ 0, the earth-frame
+    covariance (N, 3, 3) rad², the body gyro bias (N, 3) rad/s from the Euler-rate bias ``ebias`` and
+    the flag ``euler_singular``. Independent per sample (run on chunks beside the filter kernel).
+    """
+    r2d = 180.0 / np.pi
+    for k in range(eul_deg.shape[0]):
+        r, pt, yw = eul_deg[k, 0], eul_deg[k, 1], eul_deg[k, 2]
+        br, bp, by = ebias[k, 0], ebias[k, 1], ebias[k, 2]
+        v0, v1, v2 = sig_deg[k, 0], sig_deg[k, 1], sig_deg[k, 2]
         if not heading:
             v2 = np.nan
         sig_deg[k, 0] = r2d * np.sqrt(v0)
@@ -553,12 +643,6 @@ def _fused_kernel(acc, gyr, mag, use_mag, dt, init, g, acc_rej, mag_ref, mag_rej
         bias[k, 0] = br - sP * by
         bias[k, 1] = cR * bp + sR * cP * by
         bias[k, 2] = -sR * bp + cR * cP * by
-    acc_x[0], acc_x[1], acc_x[2], acc_p[0] = ax0, ax1, ax2, ap
-    gyr_x[0], gyr_x[1], gyr_x[2], gyr_p[0] = gx0, gx1, gx2, gp
-    for a in range(3):
-        P[a, 0, 0], P[a, 0, 1], P[a, 0, 2] = p[a, 0], p[a, 1], p[a, 2]
-        P[a, 1, 0], P[a, 1, 1], P[a, 1, 2] = p[a, 1], p[a, 3], p[a, 4]
-        P[a, 2, 0], P[a, 2, 1], P[a, 2, 2] = p[a, 2], p[a, 4], p[a, 5]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -581,7 +665,12 @@ def _mag_reference_ut(inputs: FusionInputs) -> float | None:
 def _has_heading(inputs: FusionInputs, state: dict | None) -> bool:
     if state is not None:
         return bool(state["heading"])
-    return inputs.mag is not None and bool(np.isfinite(inputs.mag).all(axis=1).any())
+    if inputs.mag is None:
+        return False
+    for a in range(0, len(inputs.mag), 4096):  # usually decided by the first block
+        if np.isfinite(inputs.mag[a:a + 4096]).all(axis=1).any():
+            return True
+    return False
 
 
 @nb.njit(cache=True)
@@ -727,6 +816,55 @@ def _assemble(inputs, params, heading, out_x, out_var, innov, sing, acc_f, acc_i
                                  diagnostics=diagnostics, params=params, euler_rad=eul)
 
 
+#: Samples per chunk of the two-thread pipeline of :func:`run_paper_online`.
+PIPELINE_CHUNK = 32768
+_POOL: list = []
+
+
+def _worker():
+    from concurrent.futures import ThreadPoolExecutor
+
+    if not _POOL:
+        _POOL.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="omotion-output"))
+    return _POOL[0]
+
+
+def _pipeline(n: int, stage1, stage3, out, threads: bool | None = None) -> None:
+    """Run ``stage1(a, b)``, ``stage3(a, b)``, ``out(a, b)`` over consecutive chunks, in this order.
+
+    ``stage1`` and ``stage3`` are sequential recursions (each continues its own state from chunk
+    to chunk); ``stage3`` needs the chunk's ``stage1``; ``out`` needs only the chunk's ``stage3``.
+    With two or more CPUs the main thread runs ``stage3`` on chunk i while a worker thread runs
+    ``stage1`` on chunk i+1 and ``out`` on chunk i−1 (the kernels release the GIL). Every kernel
+    sees the same data in the same order either way, so the result does not depend on it.
+    """
+    if threads is None:
+        threads = (os.cpu_count() or 1) > 1
+    bounds = [(a, min(a + PIPELINE_CHUNK, n)) for a in range(0, n, PIPELINE_CHUNK)] or [(0, 0)]
+    if not threads or len(bounds) == 1:
+        for a, b in bounds:
+            stage1(a, b)
+            stage3(a, b)
+            out(a, b)
+        return
+
+    def side(i: int) -> None:
+        if i + 1 < len(bounds):
+            stage1(*bounds[i + 1])
+        if i > 0:
+            out(*bounds[i - 1])
+
+    pool = _worker()
+    stage1(*bounds[0])
+    for i, (a, b) in enumerate(bounds):
+        job = pool.submit(side, i)
+        try:
+            stage3(a, b)
+        finally:
+            job.result()
+    out(*bounds[-1])
+
+
 def run_paper_online(inputs: FusionInputs, params: PaperParams,
                      state: dict | None = None) -> tuple[Orientation, dict]:
     """Fast path (numba) of the paper's method; returns the result and the state to continue with."""
@@ -747,18 +885,32 @@ def run_paper_online(inputs: FusionInputs, params: PaperParams,
     acc_pv, gyr_pv = e(n), e(n)
     innov, rate, ebias = e((n, 3)), e((n, 3)), e((n, 3))
     f_acc, f_mag, f_sing, f_rej, f_eul = (e(n, dtype=bool) for _ in range(5))
-    _fused_kernel(
-        np.ascontiguousarray(inputs.acc, dtype=float), np.ascontiguousarray(inputs.gyr, dtype=float), mag,
-        use, dt, init, STANDARD_GRAVITY, float(params.acc_rejection_mps2), float(mag_ref) if mag_ref else 0.0,
-        float(params.mag_rejection_pct), params.acc_noise_mps2**2, params.acc_process_mps2_sqrt_s**2,
-        params.gyr_noise_rad_s**2, params.gyr_process_rad_s_sqrt_s**2, ra, rr,
-        params.rate_walk_rad_s_sqrt_s**2, params.bias_walk_rad_s_sqrt_s**2,
-        float(np.cos(np.deg2rad(params.singular_pitch_deg))),
-        float(np.cos(np.deg2rad(params.noise_scaling_pitch_deg))), float(params.gate_sigma),
-        float(params.gate_recovery_s), init_sig, heading, float(np.deg2rad(EULER_SINGULAR_PITCH_DEG)),
-        st["acc_x"], st["acc_p"], st["gyr_x"], st["gyr_p"], st["X"], st["P"], st["Kc"], st["meta"],
-        quat, eul, sig, cov, bias, acc_f, acc_in, acc_pv, gyr_f, gyr_in, gyr_pv, innov, rate, ebias,
-        f_acc, f_mag, f_sing, f_rej, f_eul)
+    acc = np.ascontiguousarray(inputs.acc, dtype=float)
+    gyr = np.ascontiguousarray(inputs.gyr, dtype=float)
+    c1 = (STANDARD_GRAVITY, float(params.acc_rejection_mps2), float(mag_ref) if mag_ref else 0.0,
+          float(params.mag_rejection_pct), params.acc_noise_mps2**2, params.acc_process_mps2_sqrt_s**2,
+          params.gyr_noise_rad_s**2, params.gyr_process_rad_s_sqrt_s**2,
+          st["acc_x"], st["acc_p"], st["gyr_x"], st["gyr_p"])
+    c3 = (ra, rr, params.rate_walk_rad_s_sqrt_s**2, params.bias_walk_rad_s_sqrt_s**2,
+          float(np.cos(np.deg2rad(params.singular_pitch_deg))),
+          float(np.cos(np.deg2rad(params.noise_scaling_pitch_deg))), float(params.gate_sigma),
+          float(params.gate_recovery_s), init_sig, st["X"], st["P"], st["Kc"], st["meta"])
+    sing_rad = float(np.deg2rad(EULER_SINGULAR_PITCH_DEG))
+
+    def stage1(a: int, b: int) -> None:  # the measured angles go to innov, overwritten by stage 3
+        _stage1_kernel(acc[a:b], gyr[a:b], mag[a:b] if use else mag, use, dt[a:b], init and a == 0, *c1,
+                       acc_f[a:b], acc_in[a:b], acc_pv[a:b], gyr_f[a:b], gyr_in[a:b], gyr_pv[a:b],
+                       innov[a:b], f_acc[a:b], f_mag[a:b])
+
+    def stage3(a: int, b: int) -> None:  # angle states to eul, variances to sig (made outputs below)
+        _angle_kernel(f_acc[a:b], f_mag[a:b], gyr_f[a:b], dt[a:b], *c3, innov[a:b], eul[a:b], sig[a:b],
+                      rate[a:b], ebias[a:b], f_sing[a:b], f_rej[a:b])
+
+    def out(a: int, b: int) -> None:
+        _output_chunk_kernel(eul[a:b], sig[a:b], ebias[a:b], heading, sing_rad, quat[a:b], cov[a:b],
+                             bias[a:b], f_eul[a:b])
+
+    _pipeline(n, stage1, stage3, out)
     if n:
         st["last_time_ns"] = int(inputs.time_ns[-1])
     diagnostics = {

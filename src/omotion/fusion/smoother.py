@@ -81,8 +81,14 @@ Model (all choices documented here, parameters in :class:`SmootherParams`)
 * Without a magnetometer the filter is 6-D: yaw is not observable, ``euler_deg[:, 2]`` is NaN and
   ``heading_available`` False (the quaternion still carries an arbitrary heading, 0 at the start).
 
-The hot loops are numba kernels in :mod:`omotion.fusion._smoother_kernels` (``cache=True``); the
-same algorithm written sample by sample in numpy is :mod:`omotion.fusion.reference_ekf`.
+The hot loops are numba kernels in :mod:`omotion.fusion._smoother_kernels` (``cache=True``,
+``nogil=True``); the same algorithm written sample by sample in numpy is
+:mod:`omotion.fusion.reference_ekf`. Speed: the forward pass stores only what the backward pass
+reads (the covariance as its upper triangle, the scalar-update gains in float32, the zero-rate
+records for the rest samples only: ~0.4 kB per sample and pass); on recordings of at least
+``_PARALLEL_MIN_SAMPLES`` samples and with ≥ 2 CPUs the two independent passes (forward +
+backward each) run in two threads, and so do the two halves of the composition; the result is
+identical to the sequential run (tested).
 
 Uncertainty calibration (``sigma_scale``)
 -----------------------------------------
@@ -445,7 +451,8 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
         valid &= np.isfinite(an) & (an > 0)
         use = valid & rest if (valid & rest).sum() >= 10 else valid
         with np.errstate(divide="ignore", invalid="ignore"):
-            dip = np.degrees(np.arcsin(np.clip(-(acc[:, 0] * mag[:, 0] + acc[:, 1] * mag[:, 1] + acc[:, 2] * mag[:, 2]) / (an * mn), -1.0, 1.0)))
+            am = acc[:, 0] * mag[:, 0] + acc[:, 1] * mag[:, 1] + acc[:, 2] * mag[:, 2]
+            dip = np.degrees(np.arcsin(np.clip(-am / (an * mn), -1.0, 1.0)))
         mag_norm = float(np.median(mn[use])) if inputs.mag_field_ut is None else float(inputs.mag_field_ut)
         mag_dip = float(np.median(dip[use])) if inputs.mag_dip_deg is None else float(inputs.mag_dip_deg)
 
@@ -531,15 +538,19 @@ def unpack_cov(packed: np.ndarray) -> np.ndarray:
 # the stored Kalman gains (only the backward pass reads them) in single precision: 72 B less per
 # sample and pass; the smoothed estimates change by < 1e-6 rad (tests compare with the float64 classic RTS)
 _GAIN_DTYPE = np.float32
+# the stored filtered covariances, same reasoning (the float64 path is what the sample-by-sample
+# test against the reference checks; the smoother test compares this one with the classic RTS)
+_STORE_COV_DTYPE = np.float32
 
 
-def _forward_arrays(pr: Prepared) -> dict[str, np.ndarray]:
-    """Run the forward kernel; ``P`` is returned packed (N, 21), see :func:`unpack_cov`."""
+def _forward_arrays(pr: Prepared, cov_dtype=np.float64) -> dict[str, np.ndarray]:
+    """Run the forward kernel; ``P`` is returned packed (N, 21), see :func:`unpack_cov`, stored
+    as ``cov_dtype`` (the kernel computes in float64 either way)."""
     n = len(pr.gyr)
     m = int(np.count_nonzero(pr.rest))
     q = np.empty((n, 4))
     b = np.empty((n, 3))
-    P = np.empty((n, 21))
+    P = np.empty((n, 21), dtype=cov_dtype)
     fl = np.zeros(n, dtype=np.int8)
     diag = np.empty((n, 4))
     gain = np.empty((n, 3, 6), dtype=_GAIN_DTYPE)
@@ -694,7 +705,7 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
     name = "smoother" if smooth else "ekf"
 
     def one(prx: Prepared):
-        fw = _forward_arrays(prx)
+        fw = _forward_arrays(prx, _STORE_COV_DTYPE)
         if smooth:
             bw = _backward_arrays(prx, fw)
             out = fw, bw["q"], bw["b"], bw["cov"]
