@@ -209,3 +209,74 @@ def test_smooth_step_helper_is_a_ramp():
     s, ds = smooth_step(np.array([0.0, 1.0, 1.5, 2.0, 3.0]), 1.0, 2.0)
     np.testing.assert_allclose(s, [0, 0, 0.5, 1, 1])
     assert ds[2] > 0 and ds[0] == 0
+
+
+def test_fast_atan2_matches_numpy_over_all_quadrants_and_scales():
+    rng = np.random.default_rng(21)
+    n = 200_000
+    y = rng.normal(size=n) * 10.0 ** rng.uniform(-12, 12, n)
+    x = rng.normal(size=n) * 10.0 ** rng.uniform(-12, 12, n)
+    special_y = np.array([0.0, 1.0, -1.0, 0.0, 2.0, -2.0, 1.0, 1.0, -3.0, np.nan, 1.0])
+    special_x = np.array([0.0, 0.0, 0.0, 1.0, -2.0, -2.0, 1.0 + 1e-15, np.tan(np.pi / 8), 3.0, 1.0, np.nan])
+    y, x = np.concatenate([y, special_y]), np.concatenate([x, special_x])
+    got = np.array([paper.fast_atan2(a, b) for a, b in zip(y[:2000], x[:2000], strict=True)])
+    got = np.concatenate([got, _atan2_batch(y[2000:], x[2000:])])
+    want = np.arctan2(y, x)
+    assert np.array_equal(np.isnan(got), np.isnan(want))
+    ok = ~np.isnan(want)
+    assert np.abs(got[ok] - want[ok]).max() <= 1e-15
+    assert got[ok].min() >= -np.pi and got[ok].max() <= np.pi
+
+
+def _atan2_batch(y, x):
+    import numba as nb
+
+    @nb.njit
+    def run(y, x):
+        out = np.empty(len(y))
+        for i in range(len(y)):
+            out[i] = paper.fast_atan2(y[i], x[i])
+        return out
+
+    return run(y, x)
+
+
+@pytest.mark.parametrize("threads", [False, True])
+def test_chunked_pipeline_equals_the_reference(monkeypatch, threads):
+    # chunks much shorter than the recording, not dividing it: state carried over chunk boundaries,
+    # stage 1 / outputs in the worker thread or not; bit-identical either way, equal to the reference
+    rec = _hard_case(seed=3)
+    inp = api.prepare_inputs(rec)
+    p = dataclasses.replace(api.filter_params("omotion"), gate_sigma=3.0, gate_recovery_s=0.2)
+    whole = paper.run_paper(inp, p)
+    monkeypatch.setattr(paper, "PIPELINE_CHUNK", 37)
+    monkeypatch.setattr(paper, "PIPELINE_THREADS", threads)
+    chunked = paper.run_paper(inp, p)
+    assert len(inp.time_ns) > 5 * 37
+    for a, b in ((chunked.quat, whole.quat), (chunked.cov_rad2, whole.cov_rad2),
+                 (chunked.euler_deg, whole.euler_deg), (chunked.sigma_deg, whole.sigma_deg)):
+        assert np.array_equal(a, b, equal_nan=True)
+    for k in whole.diagnostics:
+        assert np.array_equal(chunked.diagnostics[k], whole.diagnostics[k], equal_nan=True), k
+    for k in whole.flags:
+        assert np.array_equal(chunked.flags[k], whole.flags[k]), k
+    _compare(chunked, paper.run_reference(inp, p))
+
+
+def test_split_run_across_chunks_continues_exactly(monkeypatch):
+    rec = _hard_case(seed=4)
+    inp = api.prepare_inputs(rec)
+    p = api.filter_params("omotion")
+    monkeypatch.setattr(paper, "PIPELINE_CHUNK", 64)
+    monkeypatch.setattr(paper, "PIPELINE_THREADS", True)
+    whole = paper.run_paper(inp, p)
+    k = 333
+    first = dataclasses.replace(inp, time_ns=inp.time_ns[:k], acc=inp.acc[:k], gyr=inp.gyr[:k],
+                                mag=inp.mag[:k], dt_s=inp.dt_s[:k])
+    second = dataclasses.replace(inp, time_ns=inp.time_ns[k:], acc=inp.acc[k:], gyr=inp.gyr[k:],
+                                 mag=inp.mag[k:], dt_s=inp.dt_s[k:])
+    o1, st = paper.run_paper_online(first, p)
+    o2, _ = paper.run_paper_online(second, p, st)
+    np.testing.assert_allclose(np.concatenate([o1.quat, o2.quat]), whole.quat, atol=1e-12, rtol=0)
+    np.testing.assert_allclose(np.concatenate([o1.sigma_deg, o2.sigma_deg]), whole.sigma_deg, atol=1e-12,
+                               rtol=0)

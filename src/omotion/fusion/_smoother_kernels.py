@@ -241,6 +241,8 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
     G = np.empty((3, 3))
     GD = np.empty((3, 3))
     ri = 0  # row of the next rest sample in the compact zero-rate arrays
+    inv_norm_tol = 1.0 / prm[P_MAG_NORM_TOL]
+    inv_dip_tol = 1.0 / prm[P_MAG_DIP_TOL]
     for k in range(n):
         if k > 0:
             wx = gyr[k, 0] - b[0]
@@ -285,8 +287,8 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
             hn = math.sqrt(ex * ex + ey * ey)
             mn = math.sqrt(hn * hn + ez * ez)
             dip = math.atan2(-ez, hn)
-            dn = (mn - prm[P_MAG_NORM_REF]) / prm[P_MAG_NORM_TOL]
-            dd = (dip - prm[P_MAG_DIP_REF]) / prm[P_MAG_DIP_TOL]
+            dn = (mn - prm[P_MAG_NORM_REF]) * inv_norm_tol
+            dd = (dip - prm[P_MAG_DIP_REF]) * inv_dip_tol
             d3 = dip - prm[P_MAG_DIP_REF]
             if dn * dn > 1.0 or dd * dd > 1.0 or hn < prm[P_MAG_MIN_H]:
                 fl |= 2
@@ -294,13 +296,14 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
                 nu = math.atan2(ex, ey)
                 d2 = nu
                 # soft down-weighting as the field approaches the tolerance
-                rm = prm[P_MAG_VAR] / (hn * hn) * (1.0 + 3.0 * (dn * dn + dd * dd))
+                ih2 = 1.0 / (hn * hn)
+                rm = prm[P_MAG_VAR] * ih2 * (1.0 + 3.0 * (dn * dn + dd * dd))
                 # ∂ν/∂δθ = (-ez ex/h², -ez ey/h², 1): a tilt error leaks the vertical field into the
                 # horizontal one. With ``P_MAG_TILT_COUPLING`` = 1 the update uses this full Jacobian
                 # (the magnetometer then also corrects the tilt); with 0 it observes δθ_z alone and
                 # the tilt part enters as extra measurement variance hₜᵀ P_tt hₜ (heading only: a
                 # disturbed field cannot tilt the inclination).
-                c = -ez / (hn * hn)
+                c = -ez * ih2
                 h0 = c * ex
                 h1 = c * ey
                 if prm[P_MAG_TILT_COUPLING] <= 0.0:

@@ -307,18 +307,19 @@ def fast_atan2(y, x):
     return a
 
 
-@nb.njit(cache=True, nogil=True, error_model="numpy")
+@nb.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 def _stage1_kernel(acc, gyr, mag, use_mag, dt, init, g, acc_rej, mag_ref, mag_rej_pct, acc_r, acc_q2,
                    gyr_r, gyr_q2, acc_x, acc_p, gyr_x, gyr_p, acc_f, acc_in, acc_pv, gyr_f, gyr_in, gyr_pv,
                    meas, f_acc_rej, f_mag_dist):  # pragma: no cover - compiled
     """Stage 1 and eq. 5 of the fast path, one pass over the samples, no per-sample allocation.
 
     The stage-1 filters as :func:`run_reference`'s ``prefilter``; eq. 5 and the norm gates as
-    :func:`_measure_kernel`, with the sines and cosines of the measured roll and pitch taken from the
-    vector components instead of ``sin``/``cos`` and :func:`fast_atan2` (equal to rounding). Writes the filtered signals,
-    innovations and error variances, the measured (roll, pitch, yaw) ``meas`` (N, 3) rad (yaw NaN
-    without a field sample) and the flags ``acc_rejected``, ``mag_disturbed``. The state arrays
-    ``acc_x`` (3,), ``acc_p`` (1,), ``gyr_x``, ``gyr_p`` are updated in place.
+    :func:`_measure_kernel`, with the sines and cosines of the measured roll and pitch taken from
+    the vector components instead of ``sin``/``cos``, and :func:`fast_atan2` (equal to rounding).
+    Writes the filtered signals, innovations and error variances, the measured (roll, pitch, yaw)
+    ``meas`` (N, 3) rad (yaw NaN without a field sample) and the flags ``acc_rejected`` and
+    ``mag_disturbed``. The state arrays ``acc_x`` (3,), ``acc_p`` (1,), ``gyr_x``, ``gyr_p`` are
+    updated in place.
     """
     n = dt.shape[0]
     ax0, ax1, ax2, ap = acc_x[0], acc_x[1], acc_x[2], acc_p[0]
@@ -389,7 +390,7 @@ def _stage1_kernel(acc, gyr, mag, use_mag, dt, init, g, acc_rej, mag_ref, mag_re
     gyr_x[0], gyr_x[1], gyr_x[2], gyr_p[0] = gx0, gx1, gx2, gp
 
 
-@nb.njit(cache=True, nogil=True, error_model="numpy")
+@nb.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 def _angle_kernel(f_acc_rej, f_mag_dist, gyr_f, dt, ra, rr, qa, qb, cos_lim, cos0, gate, recovery, init_sig,
                   X, P, Kc, meta, innov, ang, var, rate_o, ebias_o, f_sing, f_rej):  # pragma: no cover
     """Stage 3 of the fast path: the three angle filters, one pass, no per-sample allocation.
@@ -524,7 +525,8 @@ def _angle_kernel(f_acc_rej, f_mag_dist, gyr_f, dt, ra, rr, qa, qb, cos_lim, cos
                         s01 = h01
                         s11 = h11 + h21 + rr[a] * s_a
                         det = s00 * s11 - s01 * s01
-                        i00, i01, i11 = s11 / det, -s01 / det, s00 / det
+                        inv_det = 1.0 / det
+                        i00, i01, i11 = s11 * inv_det, -s01 * inv_det, s00 * inv_det
                         y0 = za - x0
                         y1 = zr - (x1 + x2)
                         k00 = h00 * i00 + h01 * i01
@@ -551,7 +553,8 @@ def _angle_kernel(f_acc_rej, f_mag_dist, gyr_f, dt, ra, rr, qa, qb, cos_lim, cos
                             h0, h1, h2 = n01 + n02, n11 + n12, n12 + n22
                             s = h1 + h2 + rr[a] * s_a
                             y = zr - (x1 + x2)
-                        c0, c1, c2 = h0 / s, h1 / s, h2 / s
+                        inv_s = 1.0 / s
+                        c0, c1, c2 = h0 * inv_s, h1 * inv_s, h2 * inv_s
                         x0 += c0 * y
                         x1 += c1 * y
                         x2 += c2 * y
@@ -559,12 +562,12 @@ def _angle_kernel(f_acc_rej, f_mag_dist, gyr_f, dt, ra, rr, qa, qb, cos_lim, cos
                             k00, k10, k20 = c0, c1, c2
                         else:
                             k01, k11, k21 = c0, c1, c2
-                        n00 = n00 - h0 * h0 / s
-                        n01 = n01 - h0 * h1 / s
-                        n02 = n02 - h0 * h2 / s
-                        n11 = n11 - h1 * h1 / s
-                        n12 = n12 - h1 * h2 / s
-                        n22 = n22 - h2 * h2 / s
+                        n00 = n00 - c0 * h0
+                        n01 = n01 - c0 * h1
+                        n02 = n02 - c0 * h2
+                        n11 = n11 - c1 * h1
+                        n12 = n12 - c1 * h2
+                        n22 = n22 - c2 * h2
                     X[a, 0], X[a, 1], X[a, 2] = x0, x1, x2
                     conv = False
                     if meta[a, 1] == dtk and meta[a, 2] == code and code != -2.0:
@@ -589,7 +592,7 @@ def _angle_kernel(f_acc_rej, f_mag_dist, gyr_f, dt, ra, rr, qa, qb, cos_lim, cos
         P[a, 2, 0], P[a, 2, 1], P[a, 2, 2] = p[a, 2], p[a, 4], p[a, 5]
 
 
-@nb.njit(cache=True, nogil=True, error_model="numpy")
+@nb.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 def _output_chunk_kernel(eul_deg, sig_deg, ebias, heading, sing_pitch_rad, quat, cov, bias,
                          f_eul_sing):  # pragma: no cover - compiled
     """Outputs of the angle states, in place, as :func:`_output_kernel` and :func:`_assemble` give them.
@@ -657,9 +660,20 @@ def _mag_reference_ut(inputs: FusionInputs) -> float | None:
         return float(inputs.mag_field_ut)
     # the median field norm (over at most ~100 000 evenly spaced samples: a robust reference)
     step = max(1, len(inputs.mag) // 100_000)
-    norms = np.linalg.norm(inputs.mag[::step], axis=1)
+    norms = _row_norms(np.asarray(inputs.mag, dtype=float), step)
     norms = norms[np.isfinite(norms)]
     return float(np.median(norms)) if len(norms) else None
+
+
+@nb.njit(cache=True, nogil=True)
+def _row_norms(v, step):  # pragma: no cover - compiled
+    """Euclidean norms (M,) of the rows 0, step, 2·step, … of v (N, 3)."""
+    m = (v.shape[0] + step - 1) // step
+    out = np.empty(m)
+    for i in range(m):
+        x, y, z = v[i * step, 0], v[i * step, 1], v[i * step, 2]
+        out[i] = np.sqrt(x * x + y * y + z * z)
+    return out
 
 
 def _has_heading(inputs: FusionInputs, state: dict | None) -> bool:
@@ -817,7 +831,9 @@ def _assemble(inputs, params, heading, out_x, out_var, innov, sing, acc_f, acc_i
 
 
 #: Samples per chunk of the two-thread pipeline of :func:`run_paper_online`.
-PIPELINE_CHUNK = 32768
+PIPELINE_CHUNK = 65536
+#: Run the pipeline's side stages in a worker thread: None = when the machine has two or more CPUs.
+PIPELINE_THREADS: bool | None = None
 _POOL: list = []
 
 
@@ -839,7 +855,7 @@ def _pipeline(n: int, stage1, stage3, out, threads: bool | None = None) -> None:
     sees the same data in the same order either way, so the result does not depend on it.
     """
     if threads is None:
-        threads = (os.cpu_count() or 1) > 1
+        threads = PIPELINE_THREADS if PIPELINE_THREADS is not None else (os.cpu_count() or 1) > 1
     bounds = [(a, min(a + PIPELINE_CHUNK, n)) for a in range(0, n, PIPELINE_CHUNK)] or [(0, 0)]
     if not threads or len(bounds) == 1:
         for a, b in bounds:
