@@ -280,3 +280,55 @@ def test_split_run_across_chunks_continues_exactly(monkeypatch):
     np.testing.assert_allclose(np.concatenate([o1.quat, o2.quat]), whole.quat, atol=1e-12, rtol=0)
     np.testing.assert_allclose(np.concatenate([o1.sigma_deg, o2.sigma_deg]), whole.sigma_deg, atol=1e-12,
                                rtol=0)
+
+
+def _run_small_pipelined(queue):  # in a forked child: the parent's worker thread does not exist here
+    rec = _hard_case(seed=5)
+    o = paper.run_paper(api.prepare_inputs(rec), api.filter_params("omotion"))
+    queue.put(float(np.abs(o.quat).sum()))
+
+
+def test_pipeline_works_in_a_forked_child(monkeypatch):
+    import multiprocessing
+
+    monkeypatch.setattr(paper, "PIPELINE_CHUNK", 50)
+    monkeypatch.setattr(paper, "PIPELINE_THREADS", True)
+    paper.run_paper(api.prepare_inputs(_hard_case(seed=5)), api.filter_params("omotion"))  # parent pool
+    ctx = multiprocessing.get_context("fork")
+    q = ctx.Queue()
+    child = ctx.Process(target=_run_small_pipelined, args=(q,))
+    child.start()
+    child.join(60)
+    if child.is_alive():
+        child.kill()
+        pytest.fail("the pipelined fast path hung in a forked child")
+    assert child.exitcode == 0 and q.get(timeout=5) > 0
+
+
+@pytest.mark.dataset
+@pytest.mark.parametrize("trial", ["16_undisturbed_fast_translation_B", "33_disturbed_attached_magnet_2cm"])
+def test_fast_path_equals_reference_on_real_broad_data(trial, monkeypatch):
+    # real sensor data through the gates (fast translation: innovation and acc-norm rejections;
+    # an attached magnet: field-norm rejections), 4000 samples, chunked in the worker thread
+    import os
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    data = Path(os.environ.get("OMOTION_DATA") or root / ".." / "shared" / "data")
+    path = data / "broad" / "data_hdf5" / f"{trial}.hdf5"
+    if not path.is_file():
+        pytest.skip(f"BROAD trial not found at {path}: dataset tests skipped")
+    from omotion.fusion.bench import _head
+    from omotion.ingest.broad import read_broad
+
+    rec = _head(read_broad(path), 4000)
+    inp = api.prepare_inputs(rec, None)
+    p = api.filter_params("omotion")
+    ref = paper.run_reference(inp, p)
+    monkeypatch.setattr(paper, "PIPELINE_CHUNK", 512)
+    monkeypatch.setattr(paper, "PIPELINE_THREADS", True)
+    fast = paper.run_paper(inp, p)
+    _compare(fast, ref)
+    assert np.array_equal(fast.flags["innovation_rejected"], ref.flags["innovation_rejected"])
+    flagged = fast.flags["innovation_rejected"] | fast.flags["acc_rejected"] | fast.flags["mag_disturbed"]
+    assert flagged.any()

@@ -315,11 +315,16 @@ def speed_session(samples: int = 1_000_000, *, seed: int = 0, rate_hz: float = 1
     return simulate("slow-rotation", duration_s=samples / rate_hz, sample_rate_hz=rate_hz, seed=seed)
 
 
-def _time(fn, n_timed: int, n_total: int, name: str, note: str = "") -> SpeedRow:
-    t0 = time.perf_counter()
-    fn()
-    dt = time.perf_counter() - t0
+def _time(fn, n_timed: int, n_total: int, name: str, note: str = "", repeats: int = 1) -> SpeedRow:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    dt = float(np.median(times))
     rate = n_timed / dt if dt > 0 else float("inf")
+    if repeats > 1:
+        note = (note + "; " if note else "") + f"median of {repeats} runs"
     if n_timed < n_total:
         note = (note + "; " if note else "") + f"timed on {n_timed} samples, extrapolated"
     return SpeedRow(
@@ -339,8 +344,13 @@ def speed(
     slow_subset: int = 20_000,
     seed: int = 0,
     recording: Recording | None = None,
+    repeats: int = 3,
 ) -> list[SpeedRow]:
-    """Samples/s of each filter and of the peer implementations on one session (one run)."""
+    """Samples/s of each filter and of the peer implementations on one session (one run).
+
+    Whole-session implementations are timed ``repeats`` times (median); the per-sample Python
+    ones once on ``slow_subset`` samples.
+    """
     rec = recording if recording is not None else speed_session(samples, seed=seed)
     n = len(rec)
     inputs = prepare_inputs(rec, None)
@@ -363,7 +373,7 @@ def speed(
             )
             continue
         spec.run(sub, params)  # compile / warm up
-        rows.append(_time(lambda s=spec, p=params: s.run(inputs, p), n, n, name))
+        rows.append(_time(lambda s=spec, p=params: s.run(inputs, p), n, n, name, repeats=repeats))
     # peers, raw library calls on the same data
     try:
         import vqf
@@ -375,6 +385,7 @@ def speed(
                 n,
                 n,
                 "peer: vqf.VQF.updateBatch (C++)",
+                repeats=repeats,
             )
         )
     except ImportError:

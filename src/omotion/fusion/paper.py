@@ -104,11 +104,23 @@ Implementations
 ---------------
 :func:`run_reference` runs the stage-1 filters and the three angle filters with filterpy's
 ``KalmanFilter`` one sample at a time (the reference). :func:`run_paper` is the fast path: the same
-recursions in numba kernels with no per-sample Python code. The covariance recursion of a
-linear Kalman filter does not depend on the data, only on ``dt`` and on which measurements are
-present, so once the covariance has converged for a repeating pattern the gain is reused (steady
-state) and only the state recursion runs; whenever ``dt`` or the pattern changes the full
-recursion runs again. The two are tested equal (1e-9).
+recursions in three numba kernels with no per-sample Python code and no per-sample allocation —
+:func:`_stage1_kernel` (noise filtering, eq. 5, norm gates), :func:`_angle_kernel` (the three angle
+filters, covariances as the six scalars of each symmetric 3×3 matrix) and
+:func:`_output_chunk_kernel` (quaternion, canonical Euler, σ, earth covariance, body bias) — writing
+straight into the output arrays. The covariance recursion of a linear Kalman filter does not
+depend on the data, only on ``dt`` and on which measurements are present, so once the covariance
+has converged for a repeating pattern the gain is reused (steady state) and only the state
+recursion runs; whenever ``dt`` or the pattern changes the full recursion runs again. The kernels
+run over chunks of :data:`PIPELINE_CHUNK` samples; with two CPUs the angle filters of chunk i run
+beside stage 1 of chunk i+1 and the outputs of chunk i−1 (a worker thread; the kernels release
+the GIL), with bit-identical results. The kernels use their own :func:`fast_atan2` (within 1e-15
+rad of ``np.arctan2``) and allow fused multiply-adds, so the fast path equals the reference to
+rounding, not bit for bit; the two are tested equal (1e-9). Measured on the 1-M-sample session of
+``omotion bench speed`` (a 2-CPU machine shared with other jobs, so the numbers move by ±30 %), median
+of 7 runs: one thread 5.5–6.2 M samples/s, the pipeline 9.3–9.7 M/s, beside 2.9–3.0 M/s for
+``vqf.VQF.updateBatch`` in the same runs (the first fast path, three kernels and NumPy assembly:
+1.7 M/s).
 
 Online form: :func:`run_paper_online` returns the complete filter state (stage-1 and stage-3
 states and covariances, the cached gains, the last sample time); handing it to the next call
@@ -750,13 +762,6 @@ def _copy_state(state: dict) -> dict:
     return {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in state.items()}
 
 
-def _body_bias(roll, pitch, b_euler):
-    """Body-frame gyro bias (N, 3) from Euler-rate biases, ``b_body = E⁻¹·b_euler``."""
-    sr, cr, sp, cp = np.sin(roll), np.cos(roll), np.sin(pitch), np.cos(pitch)
-    br, bp, by = b_euler[:, 0], b_euler[:, 1], b_euler[:, 2]
-    return np.stack([br - sp * by, cr * bp + sr * cp * by, -sr * bp + cr * cp * by], axis=1)
-
-
 @nb.njit(cache=True)
 def _output_kernel(out_x, var):  # pragma: no cover - compiled
     """Quaternion (w ≥ 0), canonical Euler (rad), earth covariance and body bias of the states."""
@@ -834,15 +839,18 @@ def _assemble(inputs, params, heading, out_x, out_var, innov, sing, acc_f, acc_i
 PIPELINE_CHUNK = 65536
 #: Run the pipeline's side stages in a worker thread: None = when the machine has two or more CPUs.
 PIPELINE_THREADS: bool | None = None
-_POOL: list = []
+_POOL: dict = {}
 
 
 def _worker():
+    """The pipeline's worker thread (one per process: a forked child makes its own)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    if not _POOL:
-        _POOL.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="omotion-output"))
-    return _POOL[0]
+    pid = os.getpid()
+    if _POOL.get("pid") != pid:
+        _POOL["pid"] = pid
+        _POOL["pool"] = ThreadPoolExecutor(max_workers=1, thread_name_prefix="omotion-pipeline")
+    return _POOL["pool"]
 
 
 def _pipeline(n: int, stage1, stage3, out, threads: bool | None = None) -> None:
@@ -850,8 +858,9 @@ def _pipeline(n: int, stage1, stage3, out, threads: bool | None = None) -> None:
 
     ``stage1`` and ``stage3`` are sequential recursions (each continues its own state from chunk
     to chunk); ``stage3`` needs the chunk's ``stage1``; ``out`` needs only the chunk's ``stage3``.
-    With two or more CPUs the main thread runs ``stage3`` on chunk i while a worker thread runs
-    ``stage1`` on chunk i+1 and ``out`` on chunk i−1 (the kernels release the GIL). Every kernel
+    With two or more CPUs the main thread runs ``stage3`` on chunk i (then ``out`` on the first
+    quarter of chunk i−1, to balance the load) while a worker thread runs ``stage1`` on chunk i+1
+    and ``out`` on the rest of chunk i−1 (the kernels release the GIL). Every kernel
     sees the same data in the same order either way, so the result does not depend on it.
     """
     if threads is None:
@@ -868,7 +877,11 @@ def _pipeline(n: int, stage1, stage3, out, threads: bool | None = None) -> None:
         if i + 1 < len(bounds):
             stage1(*bounds[i + 1])
         if i > 0:
-            out(*bounds[i - 1])
+            out(split(i - 1), bounds[i - 1][1])
+
+    def split(i: int) -> int:  # the main thread takes the first quarter of a chunk's outputs
+        a, b = bounds[i]
+        return a + (b - a) // 4
 
     pool = _worker()
     stage1(*bounds[0])
@@ -876,6 +889,8 @@ def _pipeline(n: int, stage1, stage3, out, threads: bool | None = None) -> None:
         job = pool.submit(side, i)
         try:
             stage3(a, b)
+            if i > 0:
+                out(bounds[i - 1][0], split(i - 1))
         finally:
             job.result()
     out(*bounds[-1])
