@@ -225,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--hours", type=float, nargs="+", default=[1.0, 4.0], help="session lengths (default 1 4)"
     )
-    ap.add_argument("--repeat", type=int, default=1, help="best of N runs for (a) and (b) (default 1)")
+    ap.add_argument("--repeat", type=int, default=3, help="best of N runs for (a) and (b) (default 3)")
     ap.add_argument(
         "--plain-samples",
         type=int,

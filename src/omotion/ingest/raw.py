@@ -138,6 +138,11 @@ _SKIP_KINDS = {
     "backwards_time",
     "comment_line",
 }
+#: Every finding kind whose row is not in the recording (the skip kinds and a cut-short last line);
+#: reports use it to count and shade the removed rows.
+ROW_REMOVED_KINDS = frozenset(_SKIP_KINDS | {"truncated_line"})
+#: Finding kinds whose row was kept with a repair.
+ROW_REPAIRED_KINDS = frozenset({"partial_mag", "time_wrap"})
 
 
 # --------------------------------------------------------------------------------------------------

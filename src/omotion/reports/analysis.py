@@ -27,6 +27,7 @@ from scipy.signal import find_peaks
 
 from ..conventions import NS_PER_S, orientation_errors_deg, quat_to_euler
 from ..errors import ReportError
+from ..ingest.raw import ROW_REMOVED_KINDS, ROW_REPAIRED_KINDS
 from ..records import Calibration, Orientation, QCReport, Recording, Truth
 
 AXES = ("roll", "pitch", "yaw")
@@ -740,21 +741,10 @@ def filter_differences(
 # Quality flags
 # --------------------------------------------------------------------------------------------------
 
-#: ingest QC kinds whose rows were dropped (omotion.ingest.raw's table).
-_SKIP_KINDS = (
-    "skipped_row",
-    "wrong_field_count",
-    "non_numeric",
-    "nan_value",
-    "missing_value",
-    "duplicate_time",
-    "backwards_time",
-    "truncated_line",
-    "comment_line",
-    "blank_line",
-)
-#: ingest QC kinds whose rows were kept with a repair.
-_REPAIR_KINDS = ("partial_mag", "repaired_row", "time_wrap")
+#: ingest QC kinds whose rows were dropped / kept with a repair (the ingest reader's tables; "skipped_row"
+#: and "repaired_row" are the generic kinds other readers may use).
+_SKIP_KINDS = tuple(sorted(ROW_REMOVED_KINDS | {"skipped_row", "blank_line"}))
+_REPAIR_KINDS = tuple(sorted(ROW_REPAIRED_KINDS | {"repaired_row"}))
 
 _ORIENTATION_FLAGS = {
     "mag_disturbed": "magnetic disturbance",
