@@ -19,8 +19,10 @@ Layout written
   channel (mod 2³²). Nothing in the file comes from the wall clock: the same recording gives the
   same bytes.
 * Chunks of different channels overlap in time (valid MCAP: indexed readers merge them by their
-  chunk index; ``mcap doctor`` notes it as a warning). Chunks are compressed on worker threads
-  (``$OMOTION_MCAP_THREADS``, default min(4, CPUs)) and written in a fixed order.
+  chunk index; ``mcap doctor`` notes it as a warning). Chunks are filled, compressed and
+  checksummed on worker threads (``$OMOTION_MCAP_THREADS``, default min(4, CPUs)) and written in a
+  fixed order; chunk buffers are reused (writing and reading), so no fresh memory is touched per
+  chunk. The bytes written do not depend on the thread count.
 
 CDR with numpy
 --------------
@@ -256,21 +258,37 @@ def _kind_of_schema(name: str) -> str | None:
     }.get(name)
 
 
-def _new_records(n: int, dtype: np.dtype, channel_id: int, time_ns: np.ndarray, seq0: int) -> np.ndarray:
-    """Zeroed records with the MCAP message header and CDR header filled (frame_id ``imu``)."""
-    rec = np.zeros(n, dtype=dtype)
-    rec["op"] = 0x05
-    rec["len"] = dtype.itemsize - 9
-    rec["ch"] = channel_id
+def _record_template(dtype: np.dtype, channel_id: int) -> bytes:
+    """The bytes of one record of ``dtype`` with its constant parts set (MCAP opcode, length and
+    channel; CDR encapsulation and frame_id ``imu``) and every other byte zero."""
+    one = np.zeros(1, dtype=dtype)
+    one["op"] = 0x05
+    one["len"] = dtype.itemsize - 9
+    one["ch"] = channel_id
+    one["encap"] = _ENCAP_LE
+    one["frame_len"] = len(FRAME_ID) + 1
+    one["frame"] = FRAME_ID.encode()
+    return one.tobytes()
+
+
+def _set_times(rec: np.ndarray, time_ns: np.ndarray, seq0: int) -> None:
+    """Fill the per-message header fields (sequence, log/publish time, header stamp) of ``rec``."""
+    n = len(rec)
     rec["seq"] = (np.arange(seq0, seq0 + n, dtype=np.int64) & 0xFFFFFFFF).astype(np.uint32)
     t = np.asarray(time_ns, dtype=np.int64)
     rec["log"] = t
     rec["pub"] = t
-    rec["encap"] = _ENCAP_LE
-    rec["sec"] = t // NS_PER_S
-    rec["nsec"] = t % NS_PER_S
-    rec["frame_len"] = len(FRAME_ID) + 1
-    rec["frame"] = FRAME_ID.encode()
+    sec, nsec = np.divmod(t, NS_PER_S)
+    rec["sec"] = sec
+    rec["nsec"] = nsec
+
+
+def _new_records(n: int, dtype: np.dtype, channel_id: int, time_ns: np.ndarray, seq0: int) -> np.ndarray:
+    """Zeroed records with the MCAP message header and CDR header filled (frame_id ``imu``).
+
+    Built by repeating one template record (a memcpy), not field by field."""
+    rec = np.frombuffer(bytearray(_record_template(dtype, channel_id)) * n, dtype=dtype)
+    _set_times(rec, time_ns, seq0)
     return rec
 
 
@@ -429,21 +447,36 @@ class _McapWriter:
         )
         self._write(raw)
 
-    def add_chunk(self, records: bytes | memoryview, index: dict[int, tuple[np.ndarray, np.ndarray]]) -> None:
+    def add_chunk(
+        self,
+        records: bytes | memoryview,
+        index: dict[int, tuple[np.ndarray, np.ndarray]],
+        on_done: Any = None,
+        prepare: Any = None,
+    ) -> None:
         """Write one chunk of Message records and its message indexes.
 
         ``index``: channel id → (log_time (n,) uint64, offset (n,) uint64 of each message in ``records``).
         Compression and CRC run on worker threads (zstd and zlib release the GIL); chunks are
         written in the order given, so the output does not depend on the thread count.
+        ``on_done``: called with no argument once ``records`` has been compressed and written
+        (the caller may then reuse its buffer). ``prepare``: called with no argument on the worker
+        thread just before compression (it may fill ``records`` in place; the index must not depend
+        on it).
         """
         index = {cid: v for cid, v in index.items() if len(v[0])}
         if not index:
+            if on_done is not None:
+                on_done()
             return
         raw = memoryview(records).cast("B")
         if self._pool is None:
-            self._emit(self._pack(raw), index, len(raw))
+            self._emit(self._pack(raw, prepare), index, len(raw))
+            if on_done is not None:
+                on_done()
             return
-        self._pending.append((self._pool.submit(self._pack, raw), index, len(raw), records))
+        fut = self._pool.submit(self._pack, raw, prepare)
+        self._pending.append((fut, index, len(raw), records, on_done))
         while len(self._pending) > 2 * self._threads:
             self._drain_one()
 
@@ -454,8 +487,10 @@ class _McapWriter:
             self._pool = None
         self._pending.clear()
 
-    def _pack(self, raw: memoryview) -> tuple[bytes, int]:
-        """(compressed records, crc32 of the uncompressed records)."""
+    def _pack(self, raw: memoryview, prepare: Any = None) -> tuple[bytes, int]:
+        """(compressed records, crc32 of the uncompressed records), after ``prepare()``."""
+        if prepare is not None:
+            prepare()
         if self._compression == "zstd":
             import zstandard
 
@@ -472,8 +507,10 @@ class _McapWriter:
         return data, zlib.crc32(raw)
 
     def _drain_one(self) -> None:
-        fut, index, usize, _keep = self._pending.popleft()
+        fut, index, usize, _keep, on_done = self._pending.popleft()
         self._emit(fut.result(), index, usize)
+        if on_done is not None:
+            on_done()
 
     def _emit(
         self, packed: tuple[bytes, int], index: dict[int, tuple[np.ndarray, np.ndarray]], usize: int
@@ -631,7 +668,12 @@ class _Stream:
     dtype: np.dtype
     rows: np.ndarray  # (M,) sample indices of the messages of this channel, increasing
     time_ns: np.ndarray  # (M,)
-    fill: Any  # callable(records, row_indices) filling the payload fields
+    fill: Any  # callable(records, row_indices) filling the payload fields (thread-safe: reads only)
+
+    def __post_init__(self) -> None:
+        r = self.rows
+        #: rows are consecutive sample indices (then a block's rows are passed as a slice)
+        self.contiguous = bool(len(r) == 0 or (int(r[-1]) - int(r[0]) == len(r) - 1))
 
 
 def _check_recording(rec: Recording, where: str) -> np.ndarray:
@@ -1117,15 +1159,39 @@ def _write_blocks(w: _McapWriter, streams: list[_Stream], n: int) -> None:
     edges_t = np.append(ref[::block], np.iinfo(np.int64).max)
     cuts = [np.searchsorted(s.time_ns, edges_t) for s in streams]
     cuts = [np.concatenate([[0], c[1:]]) for c in cuts]  # messages before the first edge go in block 0
+    # Record buffers are recycled once written (per channel and length): their constant bytes are
+    # already in place and no fresh memory is touched, so only the times and payload are refilled.
+    free: dict[tuple[int, int], list[np.ndarray]] = {}
+    offsets_cache: dict[tuple[int, int], np.ndarray] = {}
     for b in range(len(edges_t) - 1):
         for s, c in zip(streams, cuts, strict=True):
             a, z = int(c[b]), int(c[b + 1])
             if z <= a:
                 continue
-            r = _new_records(z - a, s.dtype, s.channel_id, s.time_ns[a:z], a)
-            s.fill(r, s.rows[a:z])
-            offsets = np.arange(z - a, dtype=np.uint64) * np.uint64(s.dtype.itemsize)
-            w.add_chunk(r.data, {s.channel_id: (r["log"].copy(), offsets)})
+            key = (s.channel_id, z - a)
+            spare = free.get(key)
+            if spare:
+                r = spare.pop()
+            else:  # constant bytes from the template, times and payload filled by ``prepare``
+                r = np.frombuffer(bytearray(_record_template(s.dtype, s.channel_id)) * (z - a), s.dtype)
+            rows = slice(int(s.rows[a]), int(s.rows[a]) + (z - a)) if s.contiguous else s.rows[a:z]
+            offsets = offsets_cache.get((s.dtype.itemsize, z - a))
+            if offsets is None:
+                offsets = np.arange(z - a, dtype=np.uint64) * np.uint64(s.dtype.itemsize)
+                offsets_cache[(s.dtype.itemsize, z - a)] = offsets
+            w.add_chunk(
+                r.data,
+                {s.channel_id: (s.time_ns[a:z], offsets)},
+                on_done=lambda r=r, key=key: free.setdefault(key, []).append(r),
+                prepare=lambda r=r, s=s, a=a, z=z, rows=rows: _fill_block(r, s, a, z, rows),
+            )
+
+
+def _fill_block(r: np.ndarray, s: _Stream, a: int, z: int, rows: np.ndarray | slice) -> None:
+    """Fill the times and payload of messages ``a:z`` of stream ``s`` into records ``r`` (runs on a
+    compression worker thread; reads only)."""
+    _set_times(r, s.time_ns[a:z], a)
+    s.fill(r, rows)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -1285,6 +1351,34 @@ def _decompress(compression: str, data: bytes, size: int, where: str) -> bytes:
     )
 
 
+def _decompress_reused(compression: str, data: memoryview, size: int, local: Any) -> memoryview | None:
+    """A zstd chunk decompressed into this thread's reused buffer (no fresh pages per chunk); the
+    view is valid until the thread's next call. None when the frame does not hold exactly ``size``
+    bytes (the caller then uses :func:`_decompress`, which reports the problem as before)."""
+    import zstandard
+
+    dctx = getattr(local, "dctx", None)
+    if dctx is None:
+        dctx = local.dctx = zstandard.ZstdDecompressor()
+    buf = getattr(local, "buf", None)
+    if buf is None or len(buf) < size:
+        buf = local.buf = bytearray(size)
+    out = memoryview(buf)[:size]
+    try:
+        with dctx.stream_reader(data, read_across_frames=True) as r:
+            got = 0
+            while got < size:
+                k = r.readinto(out[got:])
+                if not k:
+                    break
+                got += k
+            if got != size or r.read(1):
+                return None
+    except zstandard.ZstdError:
+        return None
+    return out
+
+
 def _read_fast(f: BinaryIO, summary: Any, channels: dict[int, _ChannelData], where: str) -> None:
     """Decode every chunk as one uniform array of one channel's records; raise _FileLayoutError
     when a chunk is not laid out that way. Chunks are read, decompressed and decoded on worker
@@ -1317,8 +1411,20 @@ def _read_fast(f: BinaryIO, summary: Any, channels: dict[int, _ChannelData], whe
             totals[cid] = totals.get(cid, 0) + n
     outputs = {cid: channels[cid].prealloc(k) for cid, k in totals.items()} if plan is not None else {}
 
+    import threading
+
+    local = threading.local()  # per worker thread: a zstd decompressor and reused buffers
+    preadv = hasattr(os, "preadv")
+
     def job(ci: Any) -> tuple[int, dict[str, np.ndarray]] | None:
-        if threads > 1:
+        raw: bytes | memoryview
+        if preadv:  # into this thread's reused input buffer (valid until its next chunk)
+            inbuf = getattr(local, "inbuf", None)
+            if inbuf is None or len(inbuf) < ci.chunk_length:
+                inbuf = local.inbuf = bytearray(ci.chunk_length)
+            view = memoryview(inbuf)[: ci.chunk_length]
+            raw = view[: os.preadv(fd, [view], ci.chunk_start_offset)]
+        elif threads > 1:
             raw = os.pread(fd, ci.chunk_length, ci.chunk_start_offset)
         else:
             f.seek(ci.chunk_start_offset)
@@ -1329,10 +1435,13 @@ def _read_fast(f: BinaryIO, summary: Any, channels: dict[int, _ChannelData], whe
             )
         usize = struct.unpack_from("<Q", raw, 25)[0]
         clen = struct.unpack_from("<I", raw, 37)[0]
-        compression = raw[41 : 41 + clen].decode()
+        compression = bytes(raw[41 : 41 + clen]).decode()
         dlen = struct.unpack_from("<Q", raw, 41 + clen)[0]
         data = memoryview(raw)[49 + clen : 49 + clen + dlen]
-        got = _uniform_records(_decompress(compression, data, usize, where), channels, summary.channels)
+        buf = _decompress_reused(compression, data, usize, local) if compression == "zstd" else None
+        if buf is None:
+            buf = _decompress(compression, data, usize, where)
+        got = _uniform_records(buf, channels, summary.channels)
         if got is None:
             return None
         ch, rec = got
@@ -1399,26 +1508,21 @@ def _uniform_records(
     if dt.itemsize != size:
         raise _FileLayoutError("message size does not match the schema")
     rec = np.frombuffer(buf, dtype=dt)
-    # every record: the same opcode, length and channel (bytes 0..10) and the same CDR
-    # encapsulation and frame_id length (bytes 31..34, 43..46) as the first
+    # every record: the same opcode, length and channel (bytes 0..10, as two overlapping integers:
+    # integer compares are much faster than void ones) and the same CDR encapsulation and frame_id
+    # length (bytes 31..34, 43..46) as the first
     probe = np.frombuffer(
         buf,
         dtype=np.dtype(
             {
-                "names": ["a", "b", "c"],
-                "formats": ["V11", "V4", "V4"],
-                "offsets": [0, 31, 43],
+                "names": ["a", "b", "c", "d"],
+                "formats": ["<u8", "<u4", "<u4", "<u4"],
+                "offsets": [0, 7, 31, 43],
                 "itemsize": size,
             }
         ),
     )
-    first = probe[:1]
-    if not (
-        (probe["a"] == first["a"]).all()
-        and (probe["b"] == first["b"]).all()
-        and (probe["c"] == first["c"]).all()
-        and buf[31:33] == b"\x00\x01"
-    ):
+    if not (all((probe[k] == probe[k][0]).all() for k in ("a", "b", "c", "d")) and buf[31:33] == b"\x00\x01"):
         raise _FileLayoutError("chunk records are not uniform")
     if cd.kind == "state" and not (rec["diag_len"] == int(cd.metadata.get("diagnostics_width", "0"))).all():
         raise _FileLayoutError("diagnostics length differs")
@@ -1595,9 +1699,12 @@ def _build_recording(by_topic: dict[str, _ChannelData], meta: dict[str, dict], w
     mag = None
     if TOPIC_MAG in by_topic:
         cd = by_topic[TOPIC_MAG]
-        mag = np.full((n, 3), np.nan)
         rows, sel = _align_rows(t, cd.times(), TOPIC_MAG, orphans)
-        mag[rows] = cd.get("magnetic_field", 3)[sel] / UT_TO_T
+        if isinstance(rows, slice) and isinstance(sel, slice):  # a sample at every time: no NaN fill
+            mag = cd.get("magnetic_field", 3) / UT_TO_T
+        else:
+            mag = np.full((n, 3), np.nan)
+            mag[rows] = cd.get("magnetic_field", 3)[sel] / UT_TO_T
     info = (
         SessionInfo.from_dict(meta[META_SESSION])
         if META_SESSION in meta

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import find_peaks
 
-from ..conventions import NS_PER_S, orientation_errors_deg, quat_to_euler
+from ..conventions import NS_PER_S, quat_to_euler
 from ..errors import ReportError
 from ..ingest.raw import ROW_REMOVED_KINDS, ROW_REPAIRED_KINDS
 from ..records import Calibration, Orientation, QCReport, Recording, Truth
@@ -322,7 +322,11 @@ def _unwrap_deg(a_deg: np.ndarray) -> np.ndarray:
 
 
 def _wrap_deg(a: np.ndarray) -> np.ndarray:
-    return (np.asarray(a, dtype=float) + 180.0) % 360.0 - 180.0
+    """``a`` wrapped to [-180, 180) degrees (``(a + 180) mod 360 − 180``, with floor: faster than ``%``)."""
+    a = np.asarray(a, dtype=float)
+    w = a - 360.0 * np.floor((a + 180.0) / 360.0)
+    # the division can round up just below a wrap point (a = 180 − ε → −180 − ε): put it back
+    return np.where(w < -180.0, w + 360.0, w)
 
 
 def spans_from_mask(mask: np.ndarray, t_s: np.ndarray) -> tuple[tuple[float, float], ...]:
@@ -517,10 +521,44 @@ def _euler_error_rows(e_est: np.ndarray, e_ref: np.ndarray, heading: bool) -> li
     return rows
 
 
+_BROAD = ("total", "heading", "inclination")
+
+
+def broad_errors_deg(q_est: np.ndarray, q_true: np.ndarray) -> dict[str, np.ndarray]:
+    """Fast path of :func:`omotion.conventions.orientation_errors_deg` (same definition, same result
+    to rounding): only the w and z components of ``q_est ⊗ q_true⁻¹`` are formed, normalised by
+    ``|q_est|·|q_true|``.
+
+    Parameters
+    ----------
+    q_est, q_true : (N, 4) float
+        wxyz sensor → ENU; NaN rows give NaN errors.
+
+    Returns
+    -------
+    dict {"total", "heading", "inclination"} → (N,) float, degrees
+    """
+    a = np.asarray(q_est, dtype=float)
+    b = np.asarray(q_true, dtype=float)
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    norm = np.sqrt(np.einsum("...i,...i->...", a, a) * np.einsum("...i,...i->...", b, b))
+    w = np.abs(np.einsum("...i,...i->...", a, b)) / norm  # aw bw + ax bx + ay by + az bz
+    z = (az * bw - aw * bz + ay * bx - ax * by) / norm
+    with np.errstate(divide="ignore", invalid="ignore"):
+        total = 2.0 * np.arccos(np.clip(w, 0.0, 1.0))
+        heading = 2.0 * np.arctan(np.abs(z / w))
+        incl = 2.0 * np.arccos(np.clip(np.sqrt(w * w + z * z), 0.0, 1.0))
+    return {"total": np.rad2deg(total), "heading": np.rad2deg(heading), "inclination": np.rad2deg(incl)}
+
+
 def _broad_rows(q_est: np.ndarray, q_ref: np.ndarray, heading: bool) -> list[ErrorRow]:
-    errs = orientation_errors_deg(q_est, q_ref)
+    return _broad_rows_from(broad_errors_deg(q_est, q_ref), heading)
+
+
+def _broad_rows_from(errs: Mapping[str, np.ndarray], heading: bool) -> list[ErrorRow]:
     rows = []
-    for name in ("total", "heading", "inclination"):
+    for name in _BROAD:
         e = errs[name]
         if name != "inclination" and not heading:
             e = np.full_like(e, np.nan)
@@ -528,7 +566,13 @@ def _broad_rows(q_est: np.ndarray, q_ref: np.ndarray, heading: bool) -> list[Err
     return rows
 
 
-def error_table(orientation: Orientation, truth: Truth) -> ErrorTable:
+def error_table(
+    orientation: Orientation,
+    truth: Truth,
+    *,
+    series: Mapping[str, np.ndarray] | None = None,
+    truth_euler_deg: np.ndarray | None = None,
+) -> ErrorTable:
     """Errors of ``orientation`` against ``truth`` on the truth's movement samples.
 
     Parameters
@@ -537,6 +581,11 @@ def error_table(orientation: Orientation, truth: Truth) -> ErrorTable:
         The estimate, N samples (``quat`` (N, 4) wxyz sensor → ENU).
     truth : Truth
         ``quat`` (N, 4) aligned with the same samples, NaN where unknown; ``movement`` (N,) bool.
+    series : mapping {"total", "heading", "inclination"} → (N,) degrees, optional
+        This filter's :func:`error_series` against ``truth`` when already computed (reused, not
+        recomputed; the result is the same).
+    truth_euler_deg : (N, 3) float, optional
+        ``quat_to_euler(truth.quat)`` in degrees when already computed (reused).
 
     Returns
     -------
@@ -564,17 +613,23 @@ def error_table(orientation: Orientation, truth: Truth) -> ErrorTable:
                 ErrorRow(n, math.nan, math.nan, math.nan) for n in (*AXES, "total", "heading", "inclination")
             ),
         )
-    qe, qr = q[use], qt[use]
     e_est = np.asarray(orientation.euler_deg, dtype=float)[use]
-    e_ref = np.rad2deg(quat_to_euler(qr))
+    if truth_euler_deg is not None and np.shape(truth_euler_deg) == (len(q), 3):
+        e_ref = np.asarray(truth_euler_deg, dtype=float)[use]
+    else:
+        e_ref = np.rad2deg(quat_to_euler(qt[use]))
     heading = bool(orientation.heading_available)
-    rows = _euler_error_rows(e_est, e_ref, heading) + _broad_rows(qe, qr, heading)
+    if series is not None and all(np.shape(series.get(k, ())) == (len(q),) for k in _BROAD):
+        broad = _broad_rows_from({k: np.asarray(series[k], dtype=float)[use] for k in _BROAD}, heading)
+    else:
+        broad = _broad_rows(q[use], qt[use], heading)
+    rows = _euler_error_rows(e_est, e_ref, heading) + broad
     return ErrorTable(orientation.filter, truth.source, int(use.sum()), tuple(rows))
 
 
 def error_series(orientation: Orientation, truth: Truth) -> dict[str, np.ndarray]:
     """Per-sample BROAD errors (degrees, (N,) each: total, heading, inclination) against truth."""
-    errs = orientation_errors_deg(np.asarray(orientation.quat, float), np.asarray(truth.quat, float))
+    errs = broad_errors_deg(np.asarray(orientation.quat, float), np.asarray(truth.quat, float))
     if not orientation.heading_available:
         errs["total"] = np.full_like(errs["total"], np.nan)
         errs["heading"] = np.full_like(errs["heading"], np.nan)
@@ -730,9 +785,10 @@ def filter_differences(
             )
         ok = np.isfinite(q).all(axis=1) & np.isfinite(qr).all(axis=1)
         heading = bool(o.heading_available and ref.heading_available)
-        rows = _euler_error_rows(
-            np.asarray(o.euler_deg, float)[ok], np.asarray(ref.euler_deg, float)[ok], heading
-        ) + _broad_rows(q[ok], qr[ok], heading)
+        e, er = np.asarray(o.euler_deg, float), np.asarray(ref.euler_deg, float)
+        if not ok.all():  # (no copies in the usual all-finite case)
+            q, qr, e, er = q[ok], qr[ok], e[ok], er[ok]
+        rows = _euler_error_rows(e, er, heading) + _broad_rows(q, qr, heading)
         out.append(FilterDifference(reference, name, tuple(rows)))
     return tuple(out)
 
@@ -955,6 +1011,8 @@ def analyze_session(
     calibration_error: str = "",
     main_filter: str | None = None,
     params: AnalysisParams | None = None,
+    error_series_deg: Mapping[str, Mapping[str, np.ndarray]] | None = None,
+    truth_euler_deg: np.ndarray | None = None,
 ) -> SessionAnalysis:
     """Compute everything a session report shows.
 
@@ -974,6 +1032,11 @@ def analyze_session(
     main_filter : str, optional
         Defaults to :func:`pick_filters`.
     params : AnalysisParams, optional
+    error_series_deg : mapping filter → mapping {"total", "heading", "inclination"} → (N,) degrees
+        Each filter's :func:`error_series` against the truth when the caller already computed them
+        (e.g. for the error figure): reused instead of recomputed. Optional; same result.
+    truth_euler_deg : (N, 3) float, optional
+        ``quat_to_euler(truth.quat)`` in degrees when the caller already computed it (reused).
     """
     p = params if params is not None else load_analysis_params()
     orientations = dict(orientations)
@@ -1013,8 +1076,16 @@ def analyze_session(
     rows: tuple[TableIRow, ...] = ()
     truth = recording.truth
     if truth is not None and np.asarray(truth.quat).shape == (n, 4):
-        errors = [error_table(orientations[k], truth) for k in orientations]
-        if schedule is not None or _looks_like_protocol(recording, truth, p):
+        series = error_series_deg or {}
+        if truth_euler_deg is not None and np.shape(truth_euler_deg) == (n, 3):
+            truth_e = np.asarray(truth_euler_deg, dtype=float)
+        else:
+            truth_e = np.rad2deg(quat_to_euler(np.asarray(truth.quat, float)))
+        errors = [
+            error_table(orientations[k], truth, series=series.get(k), truth_euler_deg=truth_e)
+            for k in orientations
+        ]
+        if schedule is not None or _looks_like_protocol(recording, truth, p, truth_e):
             rows = table_one(orientations, truth, schedule=schedule, params=p)
     diffs = filter_differences(orientations, main) if len(orientations) > 1 else ()
     return SessionAnalysis(
@@ -1038,12 +1109,17 @@ def analyze_session(
     )
 
 
-def _looks_like_protocol(recording: Recording, truth: Truth, p: AnalysisParams) -> bool:
+def _looks_like_protocol(
+    recording: Recording, truth: Truth, p: AnalysisParams, truth_euler_deg: np.ndarray | None = None
+) -> bool:
     """True when the truth holds at least two distinct non-zero pitch levels (the paper's protocol)."""
     act = (recording.info.activity or "").lower() + " " + (recording.info.session or "").lower()
     if "protocol" in act or "table" in act:
         return True
-    e = np.rad2deg(quat_to_euler(np.asarray(truth.quat, float)))
+    if truth_euler_deg is not None:
+        e = np.asarray(truth_euler_deg, dtype=float)
+    else:
+        e = np.rad2deg(quat_to_euler(np.asarray(truth.quat, float)))
     holds = pitch_plateaus(recording.t_s, e[:, 1], p)
     levels = {round(h[2]) for h in holds if abs(h[2]) > 5.0}
     return len(levels) >= 3

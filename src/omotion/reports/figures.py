@@ -68,6 +68,38 @@ def envelope(t: np.ndarray, *ys: np.ndarray, max_buckets: int = MAX_BUCKETS):
     if n <= 2 * max_buckets:
         return (t, *[np.asarray(y, dtype=float) for y in ys])
     edges = np.linspace(0, n, max_buckets + 1).astype(int)
+    starts = edges[:-1]
+    sizes = np.diff(edges)
+    t_out = np.column_stack([t[starts], t[edges[1:] - 1]]).ravel()
+    pos = np.arange(n)
+    outs = []
+    for y in ys:
+        # non-finite samples (NaN, ±inf) are ignored, as in :func:`envelope_reference`
+        y = np.asarray(y, dtype=float)
+        lo = np.fmin.reduceat(y, starts)  # NaN only for a bucket with no finite sample
+        hi = np.fmax.reduceat(y, starts)
+        if np.isinf(lo).any() or np.isinf(hi).any():  # an infinite sample shows in its bucket's min/max
+            y = np.where(np.isfinite(y), y, np.nan)
+            lo = np.fmin.reduceat(y, starts)
+            hi = np.fmax.reduceat(y, starts)
+        # first occurrence of each bucket's min and max (NaN never compares equal: all-NaN → n)
+        imin = np.minimum.reduceat(np.where(y == np.repeat(lo, sizes), pos, n), starts)
+        imax = np.minimum.reduceat(np.where(y == np.repeat(hi, sizes), pos, n), starts)
+        first_is_min = imin <= imax
+        a = np.where(first_is_min, lo, hi)
+        b = np.where(first_is_min, hi, lo)
+        outs.append(np.column_stack([a, b]).ravel())
+    return (t_out, *outs)
+
+
+def envelope_reference(t: np.ndarray, *ys: np.ndarray, max_buckets: int = MAX_BUCKETS):
+    """Slow reference of :func:`envelope` (a padded (buckets, size) matrix and argmin/argmax); same
+    parameters and result."""
+    t = np.asarray(t, dtype=float)
+    n = len(t)
+    if n <= 2 * max_buckets:
+        return (t, *[np.asarray(y, dtype=float) for y in ys])
+    edges = np.linspace(0, n, max_buckets + 1).astype(int)
     size = int(np.max(np.diff(edges)))
     # pad into a (buckets, size) matrix; reduceat would not handle NaN
     idx = edges[:-1, None] + np.arange(size)[None, :]

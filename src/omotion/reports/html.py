@@ -136,6 +136,11 @@ def build_report(
     if not isinstance(orientations, Mapping):
         orientations = {o.filter: o for o in orientations}
     params = params if params is not None else load_analysis_params()
+    # per-sample errors against truth: computed once, used by the analysis and the error figure
+    series = truth_deg = None
+    if recording.truth is not None and np.asarray(recording.truth.quat).shape == (len(recording), 4):
+        series = {k: error_series(o, recording.truth) for k, o in orientations.items()}
+        truth_deg = np.rad2deg(quat_to_euler(np.asarray(recording.truth.quat, float)))
     a = analyze_session(
         recording,
         orientations,
@@ -145,15 +150,22 @@ def build_report(
         calibration_error=calibration_error,
         params=params,
         main_filter=main_filter,
+        error_series_deg=series,
+        truth_euler_deg=truth_deg,
     )
-    figs = _make_figures(recording, orientations, calibration, a)
+    figs = _make_figures(recording, orientations, calibration, a, series, truth_deg)
     ctx = _context(recording, a, calibration, params, generated)
     ctx["has_sigma"] = orientations[a.main_filter].sigma_deg is not None
     return Report(a, figs, ctx)
 
 
 def _make_figures(
-    rec: Recording, oris: Mapping[str, Orientation], cal: Calibration | None, a: SessionAnalysis
+    rec: Recording,
+    oris: Mapping[str, Orientation],
+    cal: Calibration | None,
+    a: SessionAnalysis,
+    series: Mapping[str, Mapping[str, np.ndarray]] | None = None,
+    truth_deg: np.ndarray | None = None,
 ) -> dict[str, Any]:
     t = rec.t_s
     main = oris[a.main_filter]
@@ -168,8 +180,7 @@ def _make_figures(
             field_ut=m.field_ut if m else None,
             calibrate=m is not None,
         )
-    truth_deg = None
-    if rec.truth is not None and np.asarray(rec.truth.quat).shape == (len(rec), 4):
+    if truth_deg is None and rec.truth is not None and np.asarray(rec.truth.quat).shape == (len(rec), 4):
         truth_deg = np.rad2deg(quat_to_euler(np.asarray(rec.truth.quat, float)))
     masks = {k: np.asarray(v, bool) for k, v in main.flags.items() if k in ("mag_disturbed", "acc_rejected")}
     span_flags = [f for f in a.flags if f.source == "ingest" and f.spans_s]
@@ -193,7 +204,9 @@ def _make_figures(
     if a.rom and a.repetitions is not None:
         figs["rom"] = F.rom_figure(t, axis_angle_deg(main, a.repetitions.axis), a.rom, a.repetitions)
     if a.errors and rec.truth is not None:
-        figs["errors"] = F.error_figure(t, {k: error_series(o, rec.truth) for k, o in oris.items()})
+        if series is None:
+            series = {k: error_series(o, rec.truth) for k, o in oris.items()}
+        figs["errors"] = F.error_figure(t, series)
     return figs
 
 
