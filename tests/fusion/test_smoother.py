@@ -448,3 +448,49 @@ def test_row_helpers_match_numpy():
     np.testing.assert_array_equal(S._rows_finite(a), np.isfinite(a).all(axis=1))
     ok = np.isfinite(a).all(axis=1)
     np.testing.assert_allclose(S._norm3(a)[ok], np.linalg.norm(a, axis=1)[ok], rtol=1e-15)
+
+
+@pytest.mark.parametrize("smooth_window_s", [0.0, 2.0])
+def test_preparation_kernels_match_numpy_references(short_session, smooth_window_s):
+    """The fused numba preparation kernels equal their vectorised numpy references."""
+    from omotion.fusion import _smoother_kernels as K
+
+    p = dataclasses.replace(S.SmootherParams(), acc_smooth_window_s=smooth_window_s)
+    acc = np.array(short_session.acc, dtype=float)
+    acc[5] = np.nan  # a NaN sample and a magnetometer gap exercise the invalid branches
+    mag = np.array(short_session.mag, dtype=float)
+    mag[10:14] = np.nan
+    gyr = np.asarray(short_session.gyr, dtype=float)
+    n = len(acc)
+    fs = short_session.sample_rate_hz
+    rng = np.random.default_rng(0)
+    rest = rng.random(n) < 0.3
+    an = np.linalg.norm(acc, axis=1)
+    g = float(np.nanmedian(an))
+    with np.errstate(invalid="ignore"):
+        raw_reject = np.abs(an - g) > p.acc_reject_ms2
+    colour_a = 3.0
+
+    ref_acc, ref_var, ref_rej = S._acc_var_numpy(acc, gyr, rest, raw_reject, p, g, fs, colour_a)
+    acc_out = np.empty_like(acc)
+    var = np.empty(n)
+    rej = np.empty(n, dtype=np.bool_)
+    K.acc_var_kernel(acc, gyr, rest, raw_reject, smooth_window_s <= 0, g,
+                     max(1, int(round(p.acc_level_window_s * fs))), p.acc_noise_ms2**2, p.acc_motion_ms2**2,
+                     p.acc_lever_arm_m, colour_a, p.acc_dev_scale_ms2, p.acc_reject_ms2, acc_out, var, rej,
+                     np.empty(n + 1))
+    np.testing.assert_array_equal(acc_out, ref_acc)
+    np.testing.assert_array_equal(rej, ref_rej)
+    np.testing.assert_array_equal(np.isinf(var), np.isinf(ref_var))
+    fin = np.isfinite(ref_var)
+    assert fin.sum() > n // 4  # both branches (used and rejected samples) are exercised
+    assert (~fin).sum() > 10
+    np.testing.assert_allclose(var[fin], ref_var[fin], rtol=1e-12)
+
+    mn_ref, dip_ref, valid_ref = S._mag_ref_numpy(acc, mag)
+    mn, dip, valid = np.empty(n), np.empty(n), np.empty(n, dtype=np.bool_)
+    K.mag_ref_kernel(acc, mag, mn, dip, valid)
+    np.testing.assert_array_equal(valid, valid_ref)
+    assert (~valid).sum() >= 5
+    np.testing.assert_allclose(mn[valid], mn_ref[valid], rtol=1e-14)
+    np.testing.assert_allclose(dip[valid], dip_ref[valid], atol=1e-10)

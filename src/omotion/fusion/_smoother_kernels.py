@@ -706,3 +706,74 @@ def acc_smooth_kernel(gyr, acc, dt, bias, use, half, out, weight):
         m0, m1, m2 = s[0] / cnt, s[1] / cnt, s[2] / cnt
         for i in range(3):  # Rᵀ m
             out[k, i] = R[0, i] * m0 + R[1, i] * m1 + R[2, i] * m2
+
+
+@njit(cache=True, nogil=True)
+def acc_var_kernel(acc, gyr, rest, raw_reject, use_raw_reject, g, wl, noise2, motion2, lever, colour,
+                   dev_scale, reject, acc_out, var_out, rejected_out, cs):
+    """Acc-direction variance per sample, one fused pass (no fast-math: inf/NaN are meaningful).
+
+    ``acc`` (N, 3) the acc measurement (NaN rows possible); ``gyr`` (N, 3) rad/s; ``rest``,
+    ``raw_reject`` (N,) bool; ``g`` gravity, m/s²; ``wl`` the level window, samples. Writes
+    ``acc_out`` (N, 3) (NaN → 0; may be ``acc`` itself), ``var_out`` (N,) rad² (inf = not used),
+    ``rejected_out`` (N,) the flag ``raw_reject | skip``; ``cs`` (N + 1,) scratch for the
+    running sum of ``(|a| - g)²``. Same arithmetic as the numpy version in
+    :func:`omotion.fusion.smoother._acc_var_numpy` (the centred moving mean from a cumulative sum).
+    """
+    n = acc.shape[0]
+    cs[0] = 0.0
+    for k in range(n):
+        an = math.sqrt(acc[k, 0] * acc[k, 0] + acc[k, 1] * acc[k, 1] + acc[k, 2] * acc[k, 2])
+        d = an - g
+        cs[k + 1] = cs[k] + d * d
+    half = wl // 2
+    g2 = g * g
+    for k in range(n):
+        a0, a1, a2 = acc[k, 0], acc[k, 1], acc[k, 2]
+        an = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        dev = an - g
+        lo = max(0, k - half)
+        hi = min(n, k + half + 1)
+        if rest[k]:
+            v = noise2
+        else:
+            w2 = gyr[k, 0] * gyr[k, 0] + gyr[k, 1] * gyr[k, 1] + gyr[k, 2] * gyr[k, 2]
+            lw = lever * w2
+            lin2 = motion2 + lw * lw + (cs[hi] - cs[lo]) / (hi - lo)
+            r = dev / dev_scale
+            v = (noise2 + lin2 * colour) * (1.0 + r * r)
+        v = v / g2
+        skip = abs(dev) > reject
+        if use_raw_reject and raw_reject[k]:
+            skip = True
+        if skip or not math.isfinite(v):
+            v = math.inf
+        var_out[k] = v
+        rejected_out[k] = raw_reject[k] or skip
+        acc_out[k, 0] = a0 if math.isfinite(a0) else 0.0
+        acc_out[k, 1] = a1 if math.isfinite(a1) else 0.0
+        acc_out[k, 2] = a2 if math.isfinite(a2) else 0.0
+
+
+@njit(cache=True, nogil=True)
+def mag_ref_kernel(acc, mag, norm_out, dip_out, valid_out):
+    """Field norm (µT), dip (degrees, from acc and mag) and validity per sample, one pass.
+
+    ``valid_out`` is True where both norms are finite and positive; ``dip_out`` is only meaningful
+    there. Same arithmetic as the numpy lines in :func:`omotion.fusion.smoother._mag_ref_numpy`.
+    """
+    n = acc.shape[0]
+    for k in range(n):
+        a0, a1, a2 = acc[k, 0], acc[k, 1], acc[k, 2]
+        m0, m1, m2 = mag[k, 0], mag[k, 1], mag[k, 2]
+        an = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        mn = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        norm_out[k] = mn
+        ok = math.isfinite(mn) and mn > 0.0 and math.isfinite(an) and an > 0.0
+        valid_out[k] = ok
+        if ok:
+            c = -(a0 * m0 + a1 * m1 + a2 * m2) / (an * mn)
+            c = min(1.0, max(-1.0, c))
+            dip_out[k] = math.degrees(math.asin(c))
+        else:
+            dip_out[k] = math.nan

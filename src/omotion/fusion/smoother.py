@@ -88,7 +88,10 @@ reads (the covariance as its upper triangle, the scalar-update gains in float32,
 records for the rest samples only: ~0.4 kB per sample and pass); on recordings of at least
 ``_PARALLEL_MIN_SAMPLES`` samples and with ≥ 2 CPUs the two independent passes (forward +
 backward each) run in two threads, and so do the two halves of the composition; the result is
-identical to the sequential run (tested).
+identical to the sequential run (tested). The preparation is fused into numba passes too (acc
+variance and flags: ``acc_var_kernel``, field norm and dip: ``mag_ref_kernel``; their numpy
+versions are ``_acc_var_numpy``, ``_mag_ref_numpy``), the acc smoothing runs in a second thread
+beside the field references, and the backward pass writes the smoothed q, b over the filtered ones.
 
 Uncertainty calibration (``sigma_scale``)
 -----------------------------------------
@@ -423,6 +426,54 @@ def _check_inputs(inputs: FusionInputs) -> int:
     return n
 
 
+def _acc_var_numpy(acc, gyr, rest, raw_reject, p: SmootherParams, g: float, fs: float, colour_a: float):
+    """Vectorised numpy version of ``K.acc_var_kernel`` (the reference): returns the acc with NaN
+    → 0 (N, 3), the direction variance (N,) rad² and the ``acc_rejected`` flags (N,)."""
+    n = len(acc)
+    dev = _norm3(acc) - g
+    w2 = np.einsum("ij,ij->i", gyr, gyr)
+    wl = max(1, int(round(p.acc_level_window_s * fs)))
+    lin2 = p.acc_motion_ms2**2 + (p.acc_lever_arm_m * w2) ** 2 + _moving_mean(dev * dev, wl)
+    var_motion = (p.acc_noise_ms2**2 + lin2 * colour_a) * (1.0 + (dev / p.acc_dev_scale_ms2) ** 2)
+    acc_var = np.where(rest, np.full(n, p.acc_noise_ms2**2), var_motion) / (g * g)
+    # without smoothing a rejected sample is not used; with smoothing it is flagged, and its
+    # window average is used unless that itself departs from g by more than acc_reject_ms2
+    skip = np.abs(dev) > p.acc_reject_ms2
+    if p.acc_smooth_window_s <= 0:
+        skip |= raw_reject
+    acc_var[skip | ~np.isfinite(acc_var)] = np.inf
+    return np.where(np.isfinite(acc), acc, 0.0), acc_var, raw_reject | skip
+
+
+def _mag_ref_numpy(acc, mag):
+    """Vectorised numpy version of ``K.mag_ref_kernel``: field norm (N,) µT, dip (N,) degrees
+    (meaningful where valid) and validity (N,)."""
+    an = _norm3(acc)
+    mn = _norm3(mag)
+    valid = np.isfinite(mn) & (mn > 0) & np.isfinite(an) & (an > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        am = acc[:, 0] * mag[:, 0] + acc[:, 1] * mag[:, 1] + acc[:, 2] * mag[:, 2]
+        dip = np.degrees(np.arcsin(np.clip(-am / (an * mn), -1.0, 1.0)))
+    return mn, dip, valid
+
+
+def _field_refs(inputs: FusionInputs, acc: np.ndarray, mag: np.ndarray, rest: np.ndarray,
+                has_mag: bool) -> tuple[float, float]:
+    """Reference field norm (µT) and dip (degrees): the calibration's if given, else the medians
+    over the rest samples (all valid samples if fewer than 10 at rest); NaN without a magnetometer."""
+    if not has_mag:
+        return float("nan"), float("nan")
+    n = len(acc)
+    mn = np.empty(n)
+    dip = np.empty(n)
+    valid = np.empty(n, dtype=np.bool_)
+    K.mag_ref_kernel(acc, mag, mn, dip, valid)  # one pass; numpy version: _mag_ref_numpy
+    use = valid & rest if (valid & rest).sum() >= 10 else valid
+    mag_norm = float(np.median(mn[use])) if inputs.mag_field_ut is None else float(inputs.mag_field_ut)
+    mag_dip = float(np.median(dip[use])) if inputs.mag_dip_deg is None else float(inputs.mag_dip_deg)
+    return mag_norm, mag_dip
+
+
 def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     """Derive the kernel inputs (rest flags, acc variances, references, initial state)."""
     n = _check_inputs(inputs)
@@ -443,44 +494,36 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     an = _norm3(acc)
     g = float(np.median(an[rest])) if rest.sum() >= 10 else STANDARD_GRAVITY
 
-    # references of the field: calibration if given, else the recording's rest samples
-    mag_norm = mag_dip = float("nan")
-    if has_mag:
-        mn = _norm3(mag)
-        valid = np.isfinite(mn) & (mn > 0)
-        valid &= np.isfinite(an) & (an > 0)
-        use = valid & rest if (valid & rest).sum() >= 10 else valid
-        with np.errstate(divide="ignore", invalid="ignore"):
-            am = acc[:, 0] * mag[:, 0] + acc[:, 1] * mag[:, 1] + acc[:, 2] * mag[:, 2]
-            dip = np.degrees(np.arcsin(np.clip(-am / (an * mn), -1.0, 1.0)))
-        mag_norm = float(np.median(mn[use])) if inputs.mag_field_ut is None else float(inputs.mag_field_ut)
-        mag_dip = float(np.median(dip[use])) if inputs.mag_dip_deg is None else float(inputs.mag_dip_deg)
+    p = params
+    use_all = np.ones(n, dtype=bool)
+    # every sample enters the acc averages: leaving out the large ones would bias the mean of the
+    # linear acceleration, which is what averages to zero
+    if p.acc_smooth_window_s > 0 and _parallel(n):
+        # long recording: the (GIL-free) smoothing kernel runs in a second thread meanwhile
+        with ThreadPoolExecutor(max_workers=1) as ex:
+            fut = ex.submit(smooth_acc, gyr, acc, dt, rest, use_all, fs, p.acc_smooth_window_s)
+            mag_norm, mag_dip = _field_refs(inputs, acc, mag, rest, has_mag)
+            acc_s = fut.result()
+    else:
+        mag_norm, mag_dip = _field_refs(inputs, acc, mag, rest, has_mag)
+        acc_s = acc
+        if p.acc_smooth_window_s > 0:
+            acc_s = smooth_acc(gyr, acc, dt, rest, use_all, fs, p.acc_smooth_window_s)
 
     # acc direction variance per sample (rad²)
-    p = params
     med_dt = float(np.median(dt))
     colour_a = max(1.0, 2.0 * p.acc_motion_corr_s / med_dt)
     raw_reject = np.abs(an - g) > p.acc_reject_ms2
-    if p.acc_smooth_window_s > 0:
-        # every sample enters the averages: leaving out the large ones would bias the mean of the
-        # linear acceleration, which is what averages to zero
-        acc = smooth_acc(gyr, acc, dt, rest, np.ones(n, dtype=bool), fs, p.acc_smooth_window_s)
-        an = _norm3(acc)
-    dev = an - g
-    w2 = np.einsum("ij,ij->i", gyr, gyr)
-    wl = max(1, int(round(p.acc_level_window_s * fs)))
-    lin2 = p.acc_motion_ms2**2 + (p.acc_lever_arm_m * w2) ** 2 + _moving_mean(dev * dev, wl)
-    var_motion = (p.acc_noise_ms2**2 + lin2 * colour_a) * (1.0 + (dev / p.acc_dev_scale_ms2) ** 2)
-    var_rest = np.full(n, p.acc_noise_ms2**2)
-    acc_var = np.where(rest, var_rest, var_motion) / (g * g)
-    # without smoothing a rejected sample is not used; with smoothing it is flagged, and its
-    # window average is used unless that itself departs from g by more than acc_reject_ms2
-    skip = np.abs(dev) > p.acc_reject_ms2
-    if p.acc_smooth_window_s <= 0:
-        skip |= raw_reject
-    acc_var[skip | ~np.isfinite(acc_var)] = np.inf
-    acc = np.where(np.isfinite(acc), acc, 0.0)
-    acc_var = np.ascontiguousarray(acc_var)
+    acc = acc_s
+    # one fused numba pass (the numpy version, same arithmetic, is _acc_var_numpy)
+    acc_out = acc if p.acc_smooth_window_s > 0 else np.empty_like(acc)  # never write the input
+    acc_var = np.empty(n)
+    acc_rejected = np.empty(n, dtype=np.bool_)
+    K.acc_var_kernel(acc, gyr, rest, raw_reject, p.acc_smooth_window_s <= 0, g,
+                     max(1, int(round(p.acc_level_window_s * fs))), p.acc_noise_ms2**2, p.acc_motion_ms2**2,
+                     p.acc_lever_arm_m, colour_a, p.acc_dev_scale_ms2, p.acc_reject_ms2, acc_out, acc_var,
+                     acc_rejected, np.empty(n + 1))
+    acc = acc_out
 
     colour_m = max(1.0, 2.0 * p.mag_corr_s / med_dt)
     prm = np.zeros(K.N_PARAMS)
@@ -513,7 +556,7 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     return Prepared(gyr=gyr, acc=acc, mag=np.ascontiguousarray(mag), dt=dt, acc_var=acc_var,
                     rest=np.ascontiguousarray(rest), prm=prm, q0=np.asarray(q0, dtype=float),
                     b0=np.zeros(3), P0=P0, has_mag=has_mag, gravity_ms2=g, mag_norm_ut=mag_norm,
-                    mag_dip_deg=mag_dip, acc_rejected=raw_reject | skip)
+                    mag_dip_deg=mag_dip, acc_rejected=acc_rejected)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -566,10 +609,14 @@ def _forward_arrays(pr: Prepared, cov_dtype=np.float64) -> dict[str, np.ndarray]
             "hvec": hvec, "gain_zr": gain_zr, "innov_zr": innov_zr, "sinv_zr": sinv_zr}
 
 
-def _backward_arrays(pr: Prepared, fw: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def _backward_arrays(pr: Prepared, fw: dict[str, np.ndarray],
+                     in_place: bool = False) -> dict[str, np.ndarray]:
+    """Run the backward kernel. With ``in_place`` the smoothed quaternion and bias overwrite the
+    filtered ``fw["q"]``, ``fw["b"]`` (the kernel reads sample k of them before it writes sample
+    k, and only k-1 afterwards): ~56 B per sample fewer fresh pages to touch."""
     n = len(pr.gyr)
-    qs = np.empty((n, 4))
-    bs = np.empty((n, 3))
+    qs = fw["q"] if in_place else np.empty((n, 4))
+    bs = fw["b"] if in_place else np.empty((n, 3))
     cs = np.empty((n, 9))
     K.backward_kernel(pr.gyr, pr.dt, pr.rest, fw["q"], fw["b"], fw["P"], fw["gain"], fw["innov"], fw["sinv"],
                       fw["hvec"], fw["gain_zr"], fw["innov_zr"], fw["sinv_zr"], qs, bs, cs)
@@ -632,8 +679,9 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q_t: np.ndarray,
             fut.result()
     else:
         K.finish_kernel(*args, compose, *outs)
-    eul = np.degrees(eul)
-    sig = np.degrees(sig) * params.sigma_scale
+    np.degrees(eul, out=eul)  # in place: no fresh pages to touch
+    np.degrees(sig, out=sig)
+    sig *= params.sigma_scale
     cov *= params.sigma_scale**2
     if not pr.has_mag:
         eul[:, 2] = np.nan
@@ -707,7 +755,7 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
     def one(prx: Prepared):
         fw = _forward_arrays(prx, _STORE_COV_DTYPE)
         if smooth:
-            bw = _backward_arrays(prx, fw)
+            bw = _backward_arrays(prx, fw, in_place=True)  # fw["q"], fw["b"] not used afterwards
             out = fw, bw["q"], bw["b"], bw["cov"]
         else:
             cov = np.ascontiguousarray(fw["P"][:, _ATT_FROM_PACKED])
