@@ -4,31 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from omotion.conventions import orientation_errors_deg, quat_mul, quat_to_euler
-from omotion.reports.analysis import broad_errors_deg, error_series, error_table
-
-
-def _random_quats(rng: np.random.Generator, n: int) -> np.ndarray:
-    q = rng.normal(size=(n, 4))
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
-
-
-def test_broad_errors_match_the_reference_definition():
-    rng = np.random.default_rng(7)
-    q_true = _random_quats(rng, 2000)
-    # small, medium and large errors (the arccos near 1 is the sensitive part)
-    small = _random_quats(rng, 2000) * np.array([1.0, 1e-3, 1e-3, 1e-3])
-    q_est = np.concatenate([q_true[:1000], _random_quats(rng, 1000)])
-    q_est[:500] = quat_mul(small[:500] / np.linalg.norm(small[:500], axis=1, keepdims=True), q_true[:500])
-    q_est[10] = np.nan
-    q_est[11] *= 3.0  # not unit: both normalise
-    fast = broad_errors_deg(q_est, q_true)
-    slow = orientation_errors_deg(q_est, q_true)
-    for k in ("total", "heading", "inclination"):
-        assert np.isnan(fast[k][10]) and np.isnan(slow[k][10])
-        ok = np.isfinite(slow[k])
-        np.testing.assert_array_equal(np.isfinite(fast[k]), ok)
-        np.testing.assert_allclose(fast[k][ok], slow[k][ok], rtol=0, atol=1e-5)
+from omotion.conventions import quat_to_euler
+from omotion.reports.analysis import error_series, error_table
 
 
 def test_error_table_with_precomputed_series_is_the_same(session):

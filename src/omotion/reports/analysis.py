@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import find_peaks
 
-from ..conventions import NS_PER_S, quat_to_euler
+from ..conventions import NS_PER_S, orientation_errors_deg, quat_to_euler
 from ..errors import ReportError
 from ..ingest.raw import ROW_REMOVED_KINDS, ROW_REPAIRED_KINDS
 from ..records import Calibration, Orientation, QCReport, Recording, Truth
@@ -524,36 +524,8 @@ def _euler_error_rows(e_est: np.ndarray, e_ref: np.ndarray, heading: bool) -> li
 _BROAD = ("total", "heading", "inclination")
 
 
-def broad_errors_deg(q_est: np.ndarray, q_true: np.ndarray) -> dict[str, np.ndarray]:
-    """Fast path of :func:`omotion.conventions.orientation_errors_deg` (same definition, same result
-    to rounding): only the w and z components of ``q_est ⊗ q_true⁻¹`` are formed, normalised by
-    ``|q_est|·|q_true|``.
-
-    Parameters
-    ----------
-    q_est, q_true : (N, 4) float
-        wxyz sensor → ENU; NaN rows give NaN errors.
-
-    Returns
-    -------
-    dict {"total", "heading", "inclination"} → (N,) float, degrees
-    """
-    a = np.asarray(q_est, dtype=float)
-    b = np.asarray(q_true, dtype=float)
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    norm = np.sqrt(np.einsum("...i,...i->...", a, a) * np.einsum("...i,...i->...", b, b))
-    w = np.abs(np.einsum("...i,...i->...", a, b)) / norm  # aw bw + ax bx + ay by + az bz
-    z = (az * bw - aw * bz + ay * bx - ax * by) / norm
-    with np.errstate(divide="ignore", invalid="ignore"):
-        total = 2.0 * np.arccos(np.clip(w, 0.0, 1.0))
-        heading = 2.0 * np.arctan(np.abs(z / w))
-        incl = 2.0 * np.arccos(np.clip(np.sqrt(w * w + z * z), 0.0, 1.0))
-    return {"total": np.rad2deg(total), "heading": np.rad2deg(heading), "inclination": np.rad2deg(incl)}
-
-
 def _broad_rows(q_est: np.ndarray, q_ref: np.ndarray, heading: bool) -> list[ErrorRow]:
-    return _broad_rows_from(broad_errors_deg(q_est, q_ref), heading)
+    return _broad_rows_from(orientation_errors_deg(q_est, q_ref), heading)
 
 
 def _broad_rows_from(errs: Mapping[str, np.ndarray], heading: bool) -> list[ErrorRow]:
@@ -629,7 +601,7 @@ def error_table(
 
 def error_series(orientation: Orientation, truth: Truth) -> dict[str, np.ndarray]:
     """Per-sample BROAD errors (degrees, (N,) each: total, heading, inclination) against truth."""
-    errs = broad_errors_deg(np.asarray(orientation.quat, float), np.asarray(truth.quat, float))
+    errs = orientation_errors_deg(np.asarray(orientation.quat, float), np.asarray(truth.quat, float))
     if not orientation.heading_available:
         errs["total"] = np.full_like(errs["total"], np.nan)
         errs["heading"] = np.full_like(errs["heading"], np.nan)
