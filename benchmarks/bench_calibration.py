@@ -17,6 +17,11 @@ import numpy as np
 METHODS = ("minmax", "sphere", "ellipsoid", "auto")
 
 
+def _print_header(hdr: str) -> None:
+    print(hdr)
+    print("-" * len(hdr))
+
+
 def _tyrex_table(root: Path) -> None:
     from omotion.calibration import fit_magnetometer
     from omotion.errors import OmotionError
@@ -30,8 +35,7 @@ def _tyrex_table(root: Path) -> None:
           "OS = the phone's own calibrated stream")
     hdr = (f"{'recording':<24}{'method':<11}{'chosen':<11}{'B µT':>8}{'std µT':>9}{'std %':>8}"
            f"{'resid µT':>10}{'cover %':>9}{'dip std°':>9}{'excl':>6}{'OS std µT':>11}{'OS std %':>10}")
-    print(hdr)
-    print("-" * len(hdr))
+    _print_header(hdr)
     for f in folders:
         try:
             rec, _, os_m = read_tyrex_magcal(f)
@@ -91,8 +95,7 @@ def _sim_table() -> None:
           "truth known; with two disturbance episodes (9 % of samples)")
     hdr = (f"{'case':<14}{'method':<11}{'chosen':<11}{'|dOFFSET| µT':>13}{'dFITTING %':>12}{'resid µT':>10}"
            f"{'excl':>7}")
-    print(hdr)
-    print("-" * len(hdr))
+    _print_header(hdr)
     for case, eps in (("clean", ()), ("disturbed", ((20, 24, 40.0), (40, 41, 80.0)))):
         rec, h, F, dist = _sweep(6000, 3, eps)
         for meth in METHODS:
@@ -116,8 +119,7 @@ def _timing_table(n: int, repeats: int) -> None:
     print(f"wall clock and this process's CPU time; {load} on {os.cpu_count()} CPUs")
     hdr = (f"{'method':<11}{'wall best s':>12}{'wall med s':>11}{'CPU best s':>11}{'|dOFFSET| µT':>14}"
            f"{'excl':>8}")
-    print(hdr)
-    print("-" * len(hdr))
+    _print_header(hdr)
     for meth in METHODS:
         wall, cpu = [], []
         for _ in range(repeats):

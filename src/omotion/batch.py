@@ -271,9 +271,9 @@ def _result_from_manifest(
 
 
 def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, ensure_ascii=False, default=str), encoding="utf-8")
-    tmp.replace(path)
+    from .reports.html import write_text_atomic
+
+    write_text_atomic(path, json.dumps(obj, indent=2, ensure_ascii=False, default=str), overwrite=True)
 
 
 def _session_metrics(analysis) -> list[tuple[str, Any, str]]:
@@ -467,7 +467,6 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
         "metrics": _session_metrics(a),
         "notes": notes + list(a.notes),
         "pdf_engine": engine,
-        "options": opts.key_dict(),
         "artifacts": [x for x in ARTIFACTS if (out / x).is_file()],
     }
 
@@ -719,18 +718,13 @@ def write_study_html(
     from markupsafe import Markup
 
     from .reports import figures as F
-    from .reports.html import render_template, scrub_paths, write_text_atomic
+    from .reports.html import fmt, render_template, scrub_paths, write_text_atomic
 
     rows = []
     for r in results:
-
-        def g(name: str, r=r) -> Any:
-            try:
-                return r.metric(name)
-            except KeyError:
-                return None
-
+        g = {m: v for m, v, _ in r.metrics}.get
         axis = g("main_axis")
+        reps = g("repetitions")
         rel = ""
         if out_dir is not None and r.ok:
             try:
@@ -750,9 +744,9 @@ def write_study_html(
                 "verdict": r.verdict or "—",
                 "badge": r.verdict if r.verdict in ("pass", "warn", "fail") else "none",
                 "axis": axis or "—",
-                "range": _fmt(g(f"rom_{axis}_range")) if axis else "—",
-                "reps": g("repetitions") if g("repetitions") is not None else "—",
-                "rate": _fmt(g("repetition_peak_rate_max")),
+                "range": fmt(g(f"rom_{axis}_range")) if axis else "—",
+                "reps": reps if reps is not None else "—",
+                "rate": fmt(g("repetition_peak_rate_max")),
                 "error": r.error,
                 "href": rel,
                 "skipped": r.skipped,
@@ -788,14 +782,6 @@ def write_study_html(
     )
     ctx["trends"] = trends
     return write_text_atomic(path, render_template("study.html.j2", **ctx), overwrite=True)
-
-
-def _fmt(v: Any) -> str:
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return "—"
-    return f"{f:.1f}" if math.isfinite(f) else "—"
 
 
 __all__ = [

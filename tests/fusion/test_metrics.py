@@ -50,5 +50,9 @@ def test_coverage_counts_errors_within_reported_2sigma():
     # total error 2°; 2σ total = 2·sqrt(trace) = 2·σ_total
     rec, o = _orientation_with_error(np.deg2rad(2.0), sigma_rad=np.deg2rad(1.5))  # 2σ = 3° ≥ 2°
     assert coverage_2sigma_pct(o, rec.truth.quat) == pytest.approx(100.0)
+    assert summarize_errors(o, rec.truth.quat).coverage_2sigma_pct == pytest.approx(100.0)
     rec, o = _orientation_with_error(np.deg2rad(2.0), sigma_rad=np.deg2rad(0.5))  # 2σ = 1° < 2°
     assert coverage_2sigma_pct(o, rec.truth.quat) == pytest.approx(0.0)
+    move = np.ones(len(rec.truth.quat), dtype=bool)
+    move[:50] = False
+    assert summarize_errors(o, rec.truth.quat, move).coverage_2sigma_pct == pytest.approx(0.0)

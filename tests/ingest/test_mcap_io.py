@@ -536,3 +536,41 @@ def test_fast_path_checks_chunk_counts_against_the_index(tmp_path, small_chunks)
     with pytest.raises(McapFormatError, match="chunk contents differ from its chunk index"):
         read_session(bad, reader="fast")
     assert_recordings_equal(read_session(bad), rec)
+
+
+def test_template_records_match_mcap_serialisation():
+    """Records built from the repeated template (``_new_records``) are byte for byte the Message
+    records the mcap library writes, with the CDR payload mcap_ros2 encodes field by field; the
+    sequence numbers wrap at 2**32."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import Message
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    encode = serialize_dynamic(mcap_io.MAG_SCHEMA[0], mcap_io.MAG_SCHEMA[1].decode())[mcap_io.MAG_SCHEMA[0]]
+    rng = np.random.default_rng(19)
+    n, cid, seq0 = 5, 7, 2**32 - 2
+    t = np.array([0, 1, 999_999_999, 10**9, 2**31 * 10**9 - 1], dtype=np.int64)
+    field = rng.normal(size=(n, 3))
+    cov = rng.normal(size=(n, 9))
+    dt = mcap_io._record_dtype(mcap_io._BODY["mag"], len(mcap_io.FRAME_ID) + 1)
+    r = mcap_io._new_records(n, dt, cid, t, seq0)
+    r["magnetic_field"] = field
+    r["magnetic_field_covariance"] = cov
+    for i in range(n):
+        sec, nsec = divmod(int(t[i]), 10**9)
+        payload = encode(
+            {
+                "header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": mcap_io.FRAME_ID},
+                "magnetic_field": dict(zip("xyz", field[i].tolist(), strict=True)),
+                "magnetic_field_covariance": cov[i].tolist(),
+            }
+        )
+        rb = RecordBuilder()
+        Message(
+            channel_id=cid,
+            log_time=int(t[i]),
+            publish_time=int(t[i]),
+            data=payload,
+            sequence=(seq0 + i) % 2**32,
+        ).write(rb)
+        assert r[i : i + 1].tobytes() == rb.end(), f"record {i}"

@@ -239,8 +239,11 @@ def test_recover_intact_file_is_identity(tmp_path, good):
     rec, p = good
     rep = recover(p, tmp_path / "copy.mcap")
     assert rep.status == "complete" and rep.ended_cleanly and rep.lost_exact
+    assert rep.messages_lost == 0 and rep.messages_recovered == _summary(p).statistics.message_count
     got = mcap_io.read_fused(tmp_path / "copy.mcap")
+    assert np.array_equal(got.recording.time_ns, rec.time_ns)
     assert np.array_equal(got.recording.gyr, rec.gyr)
+    assert np.array_equal(got.recording.acc, rec.acc)
     assert "paper" in got.orientations
     assert got.calibration is not None
 

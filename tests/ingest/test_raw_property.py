@@ -26,7 +26,6 @@ variants = st.builds(
     crlf=st.booleans(),
     trailing_blank_lines=st.integers(0, 3),
     extra_columns=st.booleans(),
-    decimals=st.integers(1, 8),
 ).flatmap(
     lambda v: (
         st.sampled_from([v, RawVariant(**{**v.__dict__, "decimal_comma": True})])

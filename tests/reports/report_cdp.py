@@ -16,16 +16,7 @@ import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
 
-BROWSER_FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
+from omotion.reports.pdf import chromium_args
 
 
 @dataclass
@@ -115,13 +106,8 @@ async def _drive(ws_url: str, page_url: str, timeout_s: float, settle_s: float) 
 def load_page(chromium: str, page: Path, *, timeout_s: float = 60.0, settle_s: float = 1.0) -> PageLoad:
     """Open ``page`` (a local file) in headless Chromium and record what it does."""
     with tempfile.TemporaryDirectory(prefix="omotion-cdp-", ignore_cleanup_errors=True) as profile:
-        cmd = [
-            chromium,
-            *BROWSER_FLAGS,
-            f"--user-data-dir={profile}",
-            "--remote-debugging-port=0",
-            "about:blank",
-        ]
+        # the same command line as the PDF engine's (omotion.reports.pdf), plus the DevTools port
+        cmd = [*chromium_args(chromium, profile), "--remote-debugging-port=0", "about:blank"]
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
             port = _devtools_port(proc, timeout_s)

@@ -21,8 +21,9 @@ from omotion.records import (
     SessionInfo,
     Truth,
 )
+from omotion.reports.pdf import find_chromium
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMIUM = find_chromium()  # the binary the chromium PDF engine would use
 PDFTOTEXT = shutil.which("pdftotext")
 PDFTOPPM = shutil.which("pdftoppm")
 

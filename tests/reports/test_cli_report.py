@@ -35,9 +35,16 @@ def test_report_writes_html_and_pdf(tmp_path, fused):
     assert "Calibration quality" in html and "madgwick" in html
     assert pdf.read_bytes()[:5] == b"%PDF-"
     # again without --overwrite: a clear error, exit code 1, nothing replaced
+    before = out.read_bytes(), pdf.read_bytes()
     res2 = CliRunner().invoke(cli, ["report", str(fused), "-o", str(out)])
     assert res2.exit_code == 1
     assert "r.html: output exists; expected a new file or --overwrite" in res2.output
+    # the PDF alone existing is refused too, before the HTML is written
+    out2 = tmp_path / "new.html"
+    res2b = CliRunner().invoke(cli, ["report", str(fused), "-o", str(out2), "--pdf", str(pdf)])
+    assert res2b.exit_code == 1 and "r.pdf: output exists" in res2b.output
+    assert not out2.exists()
+    assert (out.read_bytes(), pdf.read_bytes()) == before
     res3 = CliRunner().invoke(
         cli, ["report", str(fused), "-o", str(out), "--overwrite", "--main-filter", "x"]
     )

@@ -16,7 +16,7 @@ from omotion.errors import OutputExistsError, ReportError
 from omotion.records import QCFinding, QCReport
 from omotion.reports import figures as F
 from omotion.reports.html import build_report, render_html, scrub_paths, write_html
-from omotion.reports.pdf import report_text, write_pdf
+from omotion.reports.pdf import chromium_args, report_text, write_pdf
 
 HOSTILE_SUBJECT = "<script>alert(1)</script>"
 HOSTILE_SESSION = '"><img src=x onerror=alert(2)>'
@@ -275,7 +275,7 @@ def test_html_in_headless_chromium(tmp_path, hostile_report):
     if CHROMIUM is None:
         pytest.skip("chromium not installed (Debian: apt-get install chromium): browser tests skipped")
     pytest.importorskip("tornado", reason="tornado (with dask.distributed) needed for the DevTools client")
-    from report_cdp import BROWSER_FLAGS, load_page
+    from report_cdp import load_page
 
     _, html = hostile_report
     page = tmp_path / "report.html"
@@ -290,10 +290,7 @@ def test_html_in_headless_chromium(tmp_path, hostile_report):
     shot = tmp_path / "shot.png"
     subprocess.run(
         [
-            CHROMIUM,
-            *BROWSER_FLAGS,
-            f"--user-data-dir={tmp_path / 'profile'}",
-            "--hide-scrollbars",
+            *chromium_args(CHROMIUM, str(tmp_path / "profile")),
             "--window-size=1100,1600",
             f"--screenshot={shot}",
             page.as_uri(),

@@ -63,6 +63,7 @@ from scipy.optimize import least_squares
 from ..conventions import STANDARD_GRAVITY
 from ..errors import CalibrationError
 from ..records import MagCalibration, Recording
+from .gate import evaluate_gate
 from .metrics import dip_angles_deg, mask_spans_s, norm3, run_lengths, sphere_coverage_pct
 from .params import METHODS, GateThresholds, MagFitParams
 
@@ -98,6 +99,10 @@ class MagSamples:
     gyr: np.ndarray
 
 
+def _where(recording: Recording) -> str:
+    return f"session {recording.info.session!r}" if recording.info.session else "recording"
+
+
 def mag_samples(recording: Recording, params: MagFitParams | None = None) -> MagSamples:
     """Check a recording's magnetometer channel and return its finite rows.
 
@@ -108,7 +113,7 @@ def mag_samples(recording: Recording, params: MagFitParams | None = None) -> Mag
         constant field; samples in a plane (rotation about one axis only).
     """
     p = params or MagFitParams()
-    where = f"session {recording.info.session!r}" if recording.info.session else "recording"
+    where = _where(recording)
     if recording.mag is None:
         raise CalibrationError("no magnetometer channel", where=where,
                                expected="a recording with magnetometer samples (mag)", found="none")
@@ -395,9 +400,8 @@ class _Trim:
 
 def _trim(method: str, s: MagSamples, p: MagFitParams, sub: np.ndarray | None,
           init: np.ndarray | None) -> _Trim:
-    if sub is None:
-        return _Trim(*_robust_fit(method, s.mag, s.t_s, p, init))
-    return _Trim(*_robust_fit(method, s.mag[sub], s.t_s[sub], p, init))
+    m, t = (s.mag, s.t_s) if sub is None else (s.mag[sub], s.t_s[sub])
+    return _Trim(*_robust_fit(method, m, t, p, init))
 
 
 def _to_full(method: str, tr: _Trim, s: MagSamples, p: MagFitParams,
@@ -507,7 +511,7 @@ def fit_magnetometer(recording: Recording, method: str = "auto", *, params: MagF
     if method not in METHODS:
         raise CalibrationError(f"unknown calibration method {method!r}", expected=" | ".join(METHODS))
     p = params or MagFitParams()
-    where = f"session {recording.info.session!r}" if recording.info.session else "recording"
+    where = _where(recording)
     s = mag_samples(recording, p)
     n = len(s.mag)
     sub = _subsample(np.arange(n), p.robust_max_samples) if n > p.robust_max_samples else None
@@ -529,8 +533,6 @@ def fit_magnetometer(recording: Recording, method: str = "auto", *, params: MagF
         return finish(method, *_to_full(method, _trim(method, s, p, sub, sph.inl), s, p, sub))
     # auto: the candidates are judged on the samples the trimming iterated on (every sample, or the
     # evenly spaced subsample of a long session); only the chosen one is finished on every sample
-    from .gate import evaluate_gate
-
     s_it = s if sub is None else _take(s, sub)
     cand_s = finish("sphere", sph.fit, sph.inl, sph.it, s_it)
     extra: dict[str, float] = {"auto_sphere_residual_ut": cand_s.metrics["residual_ut"],
@@ -555,8 +557,3 @@ def fit_magnetometer(recording: Recording, method: str = "auto", *, params: MagF
     else:
         final = finish(chosen, *_to_full(chosen, tr, s, p, sub))
     return dataclasses.replace(final, metrics=dict(final.metrics, **extra))
-
-
-def apply_mag(cal: MagCalibration, mag_ut: np.ndarray) -> np.ndarray:
-    """Calibrated field ``FITTING · (m − OFFSET)``, (N, 3) µT, of raw (N, 3) µT (NaN rows stay NaN)."""
-    return cal.apply(mag_ut)

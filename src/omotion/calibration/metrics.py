@@ -83,12 +83,9 @@ def mask_spans_s(t_s: np.ndarray, mask: np.ndarray, merge_s: float = 0.0) -> tup
     m = np.asarray(mask, dtype=bool)
     if not m.any():
         return ()
-    idx = np.flatnonzero(m)
-    breaks = np.flatnonzero(np.diff(idx) > 1)
-    starts = np.concatenate([[idx[0]], idx[breaks + 1]])
-    ends = np.concatenate([idx[breaks], [idx[-1]]])
+    starts, stops = run_lengths(m)
     spans: list[list[float]] = []
-    for s, e in zip(starts, ends, strict=True):
+    for s, e in zip(starts, stops - 1, strict=True):
         if spans and t[s] - spans[-1][1] <= merge_s:
             spans[-1][1] = float(t[e])
         else:

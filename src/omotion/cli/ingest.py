@@ -11,6 +11,7 @@ from typing import Any
 import click
 
 from ..errors import OmotionError
+from ..ingest.profiles import known_units
 from .common import echo_json, handle_errors, json_option, overwrite_option, progress
 
 log = logging.getLogger("omotion.ingest")
@@ -62,15 +63,15 @@ def _read_one(path: Path, fmt: str, profile: str | None, strict: bool, options: 
 @click.option("--profile", help="Device profile name (configs/devices/<name>.toml) or TOML path.")
 @click.option(
     "--acc-unit",
-    type=click.Choice(["g", "m/s2", "lsb"], case_sensitive=False),
+    type=click.Choice(known_units("acc"), case_sensitive=False),
     help="Accelerometer unit (must agree with the file's header if it has one).",
 )
 @click.option(
-    "--gyr-unit", type=click.Choice(["dps", "rad/s", "lsb"], case_sensitive=False), help="Gyroscope unit."
+    "--gyr-unit", type=click.Choice(known_units("gyr"), case_sensitive=False), help="Gyroscope unit."
 )
 @click.option(
     "--mag-unit",
-    type=click.Choice(["uT", "nT", "mG", "G", "lsb"], case_sensitive=False),
+    type=click.Choice(known_units("mag"), case_sensitive=False),
     help="Magnetometer unit.",
 )
 @click.option("--acc-lsb-per-g", type=float, help="Accelerometer counts per g (with --acc-unit lsb).")

@@ -53,16 +53,13 @@ def report(
     ours, range of motion and repetitions, errors against truth (when the session has truth) or between
     filters, quality flags, and a provenance appendix.
     """
-    from ..errors import OutputExistsError
     from ..ingest.mcap_io import read_fused
-    from ..reports.html import build_report, render_html, write_text_atomic
+    from ..reports.html import build_report, check_output, render_html, write_text_atomic
     from ..reports.pdf import write_pdf
 
-    for p in (output, pdf_path):
-        if p is not None and p.exists() and not overwrite:
-            raise OutputExistsError(
-                "output exists", where=p.name, expected="a new file or --overwrite", found="an existing file"
-            )
+    for p in (output, pdf_path):  # both checked before any work
+        if p is not None:
+            check_output(p, overwrite)
     fs = read_fused(fused)
     oris = dict(fs.orientations)
     if main_filter:

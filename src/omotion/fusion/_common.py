@@ -1,7 +1,8 @@
 """Helpers shared by the fusion filters of this package (not public API).
 
 Building an :class:`~omotion.records.Orientation` from a quaternion series, the earth-frame
-covariance of independent Euler-angle errors, hold-last of magnetometer rows, split-run time steps.
+covariance of independent Euler-angle errors, hold-last of magnetometer rows, split-run time steps,
+whether a run has a heading.
 """
 
 from __future__ import annotations
@@ -97,6 +98,19 @@ def hold_last(mag: np.ndarray, last: np.ndarray | None = None) -> tuple[np.ndarr
         first = last if last is not None else mag[np.argmax(ok)]
         out[~have] = first
     return out, held
+
+
+def has_heading(inputs: FusionInputs, state: dict | None = None) -> bool:
+    """Does the run have a heading: ``state["heading"]`` when continuing a run, else whether
+    ``inputs.mag`` has at least one finite row (checked block by block: usually the first decides)."""
+    if state is not None:
+        return bool(state["heading"])
+    if inputs.mag is None:
+        return False
+    for a in range(0, len(inputs.mag), 4096):
+        if np.isfinite(inputs.mag[a:a + 4096]).all(axis=1).any():
+            return True
+    return False
 
 
 def split_dt(inputs: FusionInputs, last_time_ns: int | None) -> np.ndarray:

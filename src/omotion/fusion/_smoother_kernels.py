@@ -62,18 +62,6 @@ def _quat_exp(vx, vy, vz):
     return c, vx * k, vy * k, vz * k
 
 
-@njit(cache=True, nogil=True, fastmath=_FM)
-def _quat_log(w, x, y, z):
-    """Rotation vector (rad) of a unit quaternion (shorter rotation)."""
-    if w < 0.0:
-        w, x, y, z = -w, -x, -y, -z
-    s = math.sqrt(x * x + y * y + z * z)
-    if s < 1e-12:
-        return 2.0 * x, 2.0 * y, 2.0 * z
-    k = 2.0 * math.atan2(s, w) / s
-    return x * k, y * k, z * k
-
-
 @njit(cache=True, fastmath=_FM, inline="always")
 def _rotmat(w, x, y, z, R):
     R[0, 0] = 1.0 - 2.0 * (y * y + z * z)

@@ -27,7 +27,7 @@ import numpy as np
 from ..conventions import STANDARD_GRAVITY
 from ..errors import FusionError
 from ..records import Orientation
-from ._common import hold_last, orientation_from_quat
+from ._common import has_heading, hold_last, orientation_from_quat
 from .base import FilterSpec, FusionInputs, register
 
 
@@ -38,10 +38,6 @@ def _require(module: str, filter_name: str) -> Any:
         raise FusionError(f"the {filter_name!r} filter needs the Python package {module!r}",
                           where=filter_name, expected="pip install omotion[compare]",
                           found="not installed") from exc
-
-
-def _heading(inputs: FusionInputs) -> bool:
-    return inputs.mag is not None and bool(np.isfinite(inputs.mag).all(axis=1).any())
 
 
 @dataclass(frozen=True)
@@ -82,8 +78,8 @@ def _vqf_arrays(inputs: FusionInputs, heading: bool):
     acc = np.ascontiguousarray(inputs.acc, dtype=float)
     mag = None
     if heading:
-        mag = np.ascontiguousarray(np.where(np.isfinite(inputs.mag), inputs.mag, 0.0), dtype=float)
-        mag[~np.isfinite(inputs.mag).all(axis=1)] = 0.0
+        mag = np.array(inputs.mag, dtype=float, order="C")  # a copy: rows with a NaN become zero
+        mag[~np.isfinite(mag).all(axis=1)] = 0.0
     return gyr, acc, mag
 
 
@@ -103,7 +99,7 @@ def _vqf_orientation(name: str, inputs, out: dict, heading: bool, params) -> Ori
 def run_vqf_online(inputs: FusionInputs, params: VqfParams,
                    state: dict | None = None) -> tuple[Orientation, dict]:
     vqf = _require("vqf", "vqf")
-    heading = bool(state["heading"]) if state is not None else _heading(inputs)
+    heading = has_heading(inputs, state)
     ts = float(state["ts"]) if state is not None else 1.0 / inputs.sample_rate_hz
     f = vqf.VQF(ts, **params.vqf_kwargs())
     if state is not None:
@@ -120,7 +116,7 @@ def run_vqf(inputs: FusionInputs, params: VqfParams) -> Orientation:
 
 def run_vqf_offline(inputs: FusionInputs, params: VqfParams) -> Orientation:
     vqf = _require("vqf", "vqf-offline")
-    heading = _heading(inputs)
+    heading = has_heading(inputs)
     gyr, acc, _ = _vqf_arrays(inputs, False)
     mag = None
     if heading:
@@ -159,7 +155,7 @@ class ImufusionParams:
 
 def run_imufusion(inputs: FusionInputs, params: ImufusionParams) -> Orientation:
     imf = _require("imufusion", "imufusion")
-    heading = _heading(inputs)
+    heading = has_heading(inputs)
     rate = float(inputs.sample_rate_hz)
     ahrs = imf.Ahrs()
     s = imf.AhrsSettings()

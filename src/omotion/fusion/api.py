@@ -87,7 +87,7 @@ def prepare_inputs(recording: Recording, calibration: Calibration | None = None)
             raise FusionError(f"non-finite {name} sample", where=f"{where}, sample {i} "
                               f"(t = {(t[i] - t[0]) / NS_PER_S:.3f} s)",
                               expected=f"finite {name} values (ingest reports NaN/inf as faults)",
-                              found=f"{recording.acc[i] if name == 'acc' else recording.gyr[i]} "
+                              found=f"{a[i]} "
                                     f"in {int(bad.sum())} sample(s)")
     dt = np.empty(n)
     dt[1:] = d / NS_PER_S

@@ -33,10 +33,6 @@ from .metrics import summarize_errors
 PAPER_TABLE1 = {30.0: (10.25, 11.12), 60.0: (11.57, 12.38), 70.0: (12.64, 13.09)}
 PAPER_TRUE_YAW_DEG = 10.0
 
-#: Filters left out of ``table1`` and ``broad`` unless asked for (very slow per-sample Python loop).
-SLOW_FILTERS = ()
-
-
 @dataclass(frozen=True)
 class Table1Row:
     """One filter at one pitch level: yaw mean over the hold, error vs 10°, mean reported ±2σ (deg)."""
@@ -62,9 +58,9 @@ class Table1Setup:
     gyro_bias_error_rad_s: tuple[float, float, float]
 
 
-def default_filters(include_slow: bool = True) -> list[str]:
-    names = sorted(registry())
-    return [n for n in names if include_slow or n not in SLOW_FILTERS]
+def default_filters() -> list[str]:
+    """Every registered filter, sorted by name."""
+    return sorted(registry())
 
 
 def table1_calibration(
@@ -145,7 +141,8 @@ def table1(
         misalignment_rad=0.0,
         name="typical, accelerometer calibrated",
     )
-    rec = _simulate_protocol(simulate, sensor, duration, sample_rate_hz, seed, levels)
+    rec = simulate("paper-protocol", duration_s=duration, sample_rate_hz=sample_rate_hz, seed=seed,
+                   sensor=sensor, levels_deg=levels)
     cal = table1_calibration(
         rec,
         seed=seed,
@@ -201,22 +198,6 @@ def table1(
         ),
     )
     return setup, rows
-
-
-def _simulate_protocol(simulate, sensor, duration, rate, seed, levels):
-    try:
-        return simulate(
-            "paper-protocol",
-            duration_s=duration,
-            sample_rate_hz=rate,
-            seed=seed,
-            sensor=sensor,
-            levels_deg=levels,
-        )
-    except TypeError:
-        if tuple(levels) != (30.0, 60.0, 70.0, 80.0, 85.0, 89.0):
-            raise
-        return simulate("paper-protocol", duration_s=duration, sample_rate_hz=rate, seed=seed, sensor=sensor)
 
 
 # ------------------------------------------------------------------------------------------------

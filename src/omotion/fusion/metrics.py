@@ -59,15 +59,18 @@ def coverage_2sigma_pct(orientation: Orientation, q_true: np.ndarray,
     """Share (%) of movement samples whose total error ≤ 2·sqrt(trace(cov_rad2)) (deg); None without cov."""
     if orientation.cov_rad2 is None:
         return None
-    n = len(orientation)
-    m = _mask(q_true, movement, n)
-    tr = np.trace(orientation.cov_rad2, axis1=1, axis2=2)
+    m = _mask(q_true, movement, len(orientation))
+    return _coverage(orientation.cov_rad2, error_series_deg(orientation.quat, q_true)["total"], m)
+
+
+def _coverage(cov_rad2: np.ndarray, total_deg: np.ndarray, m: np.ndarray) -> float | None:
+    """Coverage (%) from the (N, 3, 3) covariance, the (N,) total error (deg) and the sample mask."""
+    tr = np.trace(cov_rad2, axis1=1, axis2=2)
     m = m & np.isfinite(tr)
     if not m.any():
         return None
-    total = error_series_deg(orientation.quat, q_true)["total"]
     bound = 2.0 * np.rad2deg(np.sqrt(np.maximum(tr, 0.0)))
-    return float(100.0 * np.mean(total[m] <= bound[m]))
+    return float(100.0 * np.mean(total_deg[m] <= bound[m]))
 
 
 def summarize_errors(orientation: Orientation, q_true: np.ndarray,
@@ -85,5 +88,6 @@ def summarize_errors(orientation: Orientation, q_true: np.ndarray,
 
     return ErrorSummary(total_rmse_deg=rmse(e["total"]), heading_rmse_deg=rmse(e["heading"]),
                         inclination_rmse_deg=rmse(e["inclination"]),
-                        coverage_2sigma_pct=coverage_2sigma_pct(orientation, q_true, movement),
+                        coverage_2sigma_pct=None if orientation.cov_rad2 is None
+                        else _coverage(orientation.cov_rad2, e["total"], m),
                         samples=int(m.sum()))

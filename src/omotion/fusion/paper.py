@@ -138,7 +138,7 @@ import numpy as np
 from ..conventions import EULER_SINGULAR_PITCH_DEG, STANDARD_GRAVITY
 from ..errors import FusionError
 from ..records import Orientation
-from ._common import orientation_from_quat, split_dt
+from ._common import has_heading, orientation_from_quat, split_dt
 from .base import FilterSpec, FusionInputs, register
 
 NAME = "omotion"
@@ -319,6 +319,15 @@ def fast_atan2(y, x):
     return a
 
 
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _rw3_step(z0, z1, z2, x0, x1, x2, p, q2, dt, r):
+    """One step of a stage-1 filter on a 3-vector (shared scalar gain): new x, p and the innovation."""
+    pp_ = p + q2 * dt
+    kg = pp_ / (pp_ + r)
+    y0, y1, y2 = z0 - x0, z1 - x1, z2 - x2
+    return x0 + kg * y0, x1 + kg * y1, x2 + kg * y2, (1.0 - kg) * pp_ * (1.0 - kg) + kg * r * kg, y0, y1, y2
+
+
 @nb.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 def _stage1_kernel(acc, gyr, mag, use_mag, dt, init, g, acc_rej, mag_ref, mag_rej_pct, acc_r, acc_q2,
                    gyr_r, gyr_q2, acc_x, acc_p, gyr_x, gyr_p, acc_f, acc_in, acc_pv, gyr_f, gyr_in, gyr_pv,
@@ -346,12 +355,8 @@ def _stage1_kernel(acc, gyr, mag, use_mag, dt, init, g, acc_rej, mag_ref, mag_re
             acc_in[k, 1] = 0.0
             acc_in[k, 2] = 0.0
         else:
-            pp_ = ap + acc_q2 * dtk
-            kg = pp_ / (pp_ + acc_r)
-            y0, y1, y2 = z0 - ax0, z1 - ax1, z2 - ax2
+            ax0, ax1, ax2, ap, y0, y1, y2 = _rw3_step(z0, z1, z2, ax0, ax1, ax2, ap, acc_q2, dtk, acc_r)
             acc_in[k, 0], acc_in[k, 1], acc_in[k, 2] = y0, y1, y2
-            ax0, ax1, ax2 = ax0 + kg * y0, ax1 + kg * y1, ax2 + kg * y2
-            ap = (1.0 - kg) * pp_ * (1.0 - kg) + kg * acc_r * kg
         acc_f[k, 0], acc_f[k, 1], acc_f[k, 2] = ax0, ax1, ax2
         acc_pv[k] = ap
         w0, w1, w2 = gyr[k, 0], gyr[k, 1], gyr[k, 2]
@@ -361,12 +366,8 @@ def _stage1_kernel(acc, gyr, mag, use_mag, dt, init, g, acc_rej, mag_ref, mag_re
             gyr_in[k, 1] = 0.0
             gyr_in[k, 2] = 0.0
         else:
-            pp_ = gp + gyr_q2 * dtk
-            kg = pp_ / (pp_ + gyr_r)
-            y0, y1, y2 = w0 - gx0, w1 - gx1, w2 - gx2
+            gx0, gx1, gx2, gp, y0, y1, y2 = _rw3_step(w0, w1, w2, gx0, gx1, gx2, gp, gyr_q2, dtk, gyr_r)
             gyr_in[k, 0], gyr_in[k, 1], gyr_in[k, 2] = y0, y1, y2
-            gx0, gx1, gx2 = gx0 + kg * y0, gx1 + kg * y1, gx2 + kg * y2
-            gp = (1.0 - kg) * pp_ * (1.0 - kg) + kg * gyr_r * kg
         gyr_f[k, 0], gyr_f[k, 1], gyr_f[k, 2] = gx0, gx1, gx2
         gyr_pv[k] = gp
         # ---- eq. 5 and the norm gates ----
@@ -688,17 +689,6 @@ def _row_norms(v, step):  # pragma: no cover - compiled
     return out
 
 
-def _has_heading(inputs: FusionInputs, state: dict | None) -> bool:
-    if state is not None:
-        return bool(state["heading"])
-    if inputs.mag is None:
-        return False
-    for a in range(0, len(inputs.mag), 4096):  # usually decided by the first block
-        if np.isfinite(inputs.mag[a:a + 4096]).all(axis=1).any():
-            return True
-    return False
-
-
 @nb.njit(cache=True)
 def _measure_kernel(acc_f, acc, mag, use_mag, g, acc_rej, mag_ref, mag_rej_pct):  # pragma: no cover
     """Eq. 5 on the filtered acc (and the field), the acc-norm and field-norm gates, in one pass."""
@@ -899,7 +889,7 @@ def _pipeline(n: int, stage1, stage3, out, threads: bool | None = None) -> None:
 def run_paper_online(inputs: FusionInputs, params: PaperParams,
                      state: dict | None = None) -> tuple[Orientation, dict]:
     """Fast path (numba) of the paper's method; returns the result and the state to continue with."""
-    heading = _has_heading(inputs, state)
+    heading = has_heading(inputs, state)
     mag_ref = state["mag_ref"] if state is not None else _mag_reference_ut(inputs)
     st = _copy_state(state) if state is not None else _new_state(heading, mag_ref)
     init = state is None
@@ -971,7 +961,7 @@ def run_reference(inputs: FusionInputs, params: PaperParams) -> Orientation:
     """The same method with filterpy's ``KalmanFilter`` per sample (slow; the fast path's reference)."""
     from filterpy.kalman import KalmanFilter
 
-    heading = _has_heading(inputs, None)
+    heading = has_heading(inputs)
     mag_ref = _mag_reference_ut(inputs)
     dt = np.asarray(inputs.dt_s, dtype=float)
     n = len(dt)

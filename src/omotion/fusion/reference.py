@@ -29,7 +29,7 @@ import numpy as np
 from ..conventions import enu_to_nwu, nwu_to_enu
 from ..errors import FusionError
 from ..records import Orientation
-from ._common import orientation_from_quat, split_dt
+from ._common import has_heading, orientation_from_quat, split_dt
 from .base import FilterSpec, FusionInputs, register
 from .ecompass import ecompass_quat
 
@@ -109,6 +109,16 @@ def _normalize4(q):
     return q / n
 
 
+@nb.njit(cache=True, inline="always")
+def _rotate(w, x, y, z, vx, vy, vz):
+    """R(q) v: the vector (vx, vy, vz) rotated by the unit quaternion (w, x, y, z)."""
+    return (
+        (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
+        2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
+        2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz,
+    )
+
+
 @nb.njit(cache=True)
 def _madgwick_kernel(gyr, acc, mag, dt, beta, q0, use_mag, first_is_init):  # pragma: no cover
     """Madgwick (2010) in NWU, as ahrs' updateMARG/updateIMU; q0 (4,) NWU; returns (N, 4)."""
@@ -142,21 +152,7 @@ def _madgwick_kernel(gyr, acc, mag, dt, beta, q0, use_mag, first_is_init):  # pr
                 if have_mag:
                     mx, my, mz = mag[k, 0] / mn, mag[k, 1] / mn, mag[k, 2] / mn
                     # h = q ⊗ m ⊗ q* (earth frame)
-                    hx = (
-                        (1 - 2 * (qy * qy + qz * qz)) * mx
-                        + 2 * (qx * qy - qw * qz) * my
-                        + 2 * (qx * qz + qw * qy) * mz
-                    )
-                    hy = (
-                        2 * (qx * qy + qw * qz) * mx
-                        + (1 - 2 * (qx * qx + qz * qz)) * my
-                        + 2 * (qy * qz - qw * qx) * mz
-                    )
-                    hz = (
-                        2 * (qx * qz - qw * qy) * mx
-                        + 2 * (qy * qz + qw * qx) * my
-                        + (1 - 2 * (qx * qx + qy * qy)) * mz
-                    )
+                    hx, hy, hz = _rotate(qw, qx, qy, qz, mx, my, mz)
                     bx = np.sqrt(hx * hx + hy * hy)
                     bz = hz
                     f3 = 2.0 * bx * (0.5 - qy * qy - qz * qz) + 2.0 * bz * (qx * qz - qw * qy) - mx
@@ -320,21 +316,7 @@ def _complementary_kernel(gyr, acc, q_am, dt, tau, q0, first_is_init):  # pragma
                 if an > 0:
                     ax, ay, az = acc[k, 0] / an, acc[k, 1] / an, acc[k, 2] / an
                     # v = R(p) a (measured up, earth frame)
-                    vx = (
-                        (1 - 2 * (p2 * p2 + p3 * p3)) * ax
-                        + 2 * (p1 * p2 - p0 * p3) * ay
-                        + 2 * (p1 * p3 + p0 * p2) * az
-                    )
-                    vy = (
-                        2 * (p1 * p2 + p0 * p3) * ax
-                        + (1 - 2 * (p1 * p1 + p3 * p3)) * ay
-                        + 2 * (p2 * p3 - p0 * p1) * az
-                    )
-                    vz = (
-                        2 * (p1 * p3 - p0 * p2) * ax
-                        + 2 * (p2 * p3 + p0 * p1) * ay
-                        + (1 - 2 * (p1 * p1 + p2 * p2)) * az
-                    )
+                    vx, vy, vz = _rotate(p0, p1, p2, p3, ax, ay, az)
                     # rotation v -> e_z: axis v × e_z = (vy, -vx, 0), angle acos(vz)
                     sn = np.sqrt(vx * vx + vy * vy)
                     if sn > 1e-12:
@@ -356,12 +338,6 @@ def _complementary_kernel(gyr, acc, q_am, dt, tau, q0, first_is_init):  # pragma
 # ------------------------------------------------------------------------------------------------
 
 
-def _heading(inputs: FusionInputs, state: dict | None) -> bool:
-    if state is not None:
-        return bool(state["heading"])
-    return inputs.mag is not None and bool(np.isfinite(inputs.mag).all(axis=1).any())
-
-
 def _mag_array(inputs: FusionInputs, heading: bool) -> np.ndarray:
     if heading and inputs.mag is not None:
         return np.ascontiguousarray(inputs.mag, dtype=float)
@@ -380,7 +356,7 @@ def initial_quat(inputs: FusionInputs, heading: bool) -> np.ndarray:
 def run_madgwick_online(
     inputs: FusionInputs, params: MadgwickParams, state: dict | None = None
 ) -> tuple[Orientation, dict]:
-    heading = _heading(inputs, state)
+    heading = has_heading(inputs, state)
     dt = split_dt(inputs, state["last_time_ns"] if state else None)
     if state is None:
         q0, first = enu_to_nwu(initial_quat(inputs, heading)), True
@@ -407,7 +383,7 @@ def run_madgwick(inputs: FusionInputs, params: MadgwickParams) -> Orientation:
 def run_mahony_online(
     inputs: FusionInputs, params: MahonyParams, state: dict | None = None
 ) -> tuple[Orientation, dict]:
-    heading = _heading(inputs, state)
+    heading = has_heading(inputs, state)
     dt = split_dt(inputs, state["last_time_ns"] if state else None)
     if state is None:
         q0, b0, first = initial_quat(inputs, heading), np.zeros(3), True
@@ -443,7 +419,7 @@ def run_mahony(inputs: FusionInputs, params: MahonyParams) -> Orientation:
 def run_complementary_online(
     inputs: FusionInputs, params: ComplementaryParams, state: dict | None = None
 ) -> tuple[Orientation, dict]:
-    heading = _heading(inputs, state)
+    heading = has_heading(inputs, state)
     dt = split_dt(inputs, state["last_time_ns"] if state else None)
     if heading:
         q_am = ecompass_quat(inputs.acc, inputs.mag)  # NaN rows where no magnetometer sample

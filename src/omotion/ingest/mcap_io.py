@@ -57,7 +57,7 @@ import numpy as np
 
 from .. import __version__
 from ..config import config_hashes
-from ..conventions import NS_PER_S, UT_TO_T
+from ..conventions import NS_PER_S, UT_TO_T, wxyz_to_xyzw, xyzw_to_wxyz
 from ..errors import McapFormatError, OutputExistsError
 from ..records import Calibration, Orientation, QCFinding, QCReport, Recording, SessionInfo, Truth
 
@@ -283,11 +283,15 @@ def _set_times(rec: np.ndarray, time_ns: np.ndarray, seq0: int) -> None:
     rec["nsec"] = nsec
 
 
-def _new_records(n: int, dtype: np.dtype, channel_id: int, time_ns: np.ndarray, seq0: int) -> np.ndarray:
-    """Zeroed records with the MCAP message header and CDR header filled (frame_id ``imu``).
+def _template_records(n: int, dtype: np.dtype, channel_id: int) -> np.ndarray:
+    """``n`` writable records of ``dtype`` holding the template's constant bytes (times and payload
+    zero), built by repeating one template record (a memcpy), not field by field."""
+    return np.frombuffer(bytearray(_record_template(dtype, channel_id)) * n, dtype=dtype)
 
-    Built by repeating one template record (a memcpy), not field by field."""
-    rec = np.frombuffer(bytearray(_record_template(dtype, channel_id)) * n, dtype=dtype)
+
+def _new_records(n: int, dtype: np.dtype, channel_id: int, time_ns: np.ndarray, seq0: int) -> np.ndarray:
+    """Zeroed records with the MCAP message header and CDR header filled (frame_id ``imu``)."""
+    rec = _template_records(n, dtype, channel_id)
     _set_times(rec, time_ns, seq0)
     return rec
 
@@ -934,7 +938,7 @@ def _write_body(
                 _record_dtype(_BODY["quat"], frame_len),
                 all_rows,
                 t,
-                _filler("quaternion", tq, _wxyz_to_xyzw),
+                _filler("quaternion", tq, wxyz_to_xyzw),
             )
         )
 
@@ -1000,10 +1004,6 @@ def _write_body(
     w.finish()
 
 
-def _wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
-    return q[:, [1, 2, 3, 0]]
-
-
 def _filler(field_name: str, values: np.ndarray, convert=None):
     """Fill ``field_name`` of a block of records from ``values[rows]`` (converted per block, so no
     whole-recording converted copy is ever held)."""
@@ -1067,7 +1067,7 @@ def _orientation_streams(
         gyr = gyr - np.asarray(calibration.gyro_bias_rad_s, dtype=np.float64)
     acc = np.asarray(rec.acc, dtype=np.float64)[pos]
     cov = None if o.cov_rad2 is None else np.asarray(o.cov_rad2, dtype=np.float64).reshape(m, 9)
-    q_xyzw = np.roll(q, -1, axis=1)
+    q_xyzw = wxyz_to_xyzw(q)
 
     def fill_imu(r: np.ndarray, idx: np.ndarray) -> None:
         r["orientation"] = q_xyzw[idx]
@@ -1173,7 +1173,7 @@ def _write_blocks(w: _McapWriter, streams: list[_Stream], n: int) -> None:
             if spare:
                 r = spare.pop()
             else:  # constant bytes from the template, times and payload filled by ``prepare``
-                r = np.frombuffer(bytearray(_record_template(s.dtype, s.channel_id)) * (z - a), s.dtype)
+                r = _template_records(z - a, s.dtype, s.channel_id)
             rows = slice(int(s.rows[a]), int(s.rows[a]) + (z - a)) if s.contiguous else s.rows[a:z]
             offsets = offsets_cache.get((s.dtype.itemsize, z - a))
             if offsets is None:
@@ -1468,8 +1468,6 @@ def _read_fast(f: BinaryIO, summary: Any, channels: dict[int, _ChannelData], whe
     else:
         for ci in cis:
             take(job(ci))
-    for cd in channels.values():
-        cd._times = None
 
 
 def _uniform_records(
@@ -1552,7 +1550,7 @@ def _read_plain(reader: Any, channels: dict[int, _ChannelData], where: str) -> N
                     where=f"{where} {cd.topic}",
                     found=f"encapsulation {data[:4]!r}",
                 )
-            frame_len = struct.unpack_from("<I", data, 12)[0] if len(data) >= 16 else 0
+            frame_len = struct.unpack_from("<I", data, 12)[0]
             dt = cd.dtype_for(frame_len)
             if len(data) != dt.itemsize - _REC_HEADER:
                 raise McapFormatError(
@@ -1716,7 +1714,7 @@ def _build_recording(by_topic: dict[str, _ChannelData], meta: dict[str, dict], w
         cd = by_topic[TOPIC_TRUTH]
         quat = np.full((n, 4), np.nan)
         rows, sel = _align_rows(t, cd.times(), TOPIC_TRUTH, orphans)
-        quat[rows] = np.roll(cd.get("quaternion", 4)[sel], 1, axis=1)
+        quat[rows] = xyzw_to_wxyz(cd.get("quaternion", 4)[sel])
         tm = meta.get(META_TRUTH, {})
         movement = (
             _intervals_to_mask(tm["movement_intervals"], n)
@@ -1832,7 +1830,7 @@ def read_fused(path: str | os.PathLike[str], *, reader: str = "auto") -> FusedSe
 def _build_orientation(name: str, imu: _ChannelData, state: _ChannelData | None, where: str) -> Orientation:
     t = imu.times()
     m = len(t)
-    quat = np.roll(imu.get("orientation", 4), 1, axis=1)
+    quat = xyzw_to_wxyz(imu.get("orientation", 4))
     cov_flat = imu.get("orientation_covariance", 9)
     cov = None if imu.metadata.get("covariance") == "none" else cov_flat.reshape(m, 3, 3)
     if state is None:

@@ -908,6 +908,14 @@ def recover(
         pieces.append((recs, content.channel, content.log_time, content.offset))
         loose.clear()
 
+    def take_definitions(content: _ChunkContent) -> None:
+        """Keep the first definition of each schema and channel found inside a chunk."""
+        for rop, _o, rec in content.others:
+            if rop == OP_SCHEMA:
+                schemas.setdefault(rec.id, rec)
+            elif rop == OP_CHANNEL:
+                channels.setdefault(rec.id, rec)
+
     for op, start, end in _records(buf, 8):
         if end > len(data) and in_summary:
             notes.append(f"the summary is cut short at offset {start}; the data section is intact (rebuilt)")
@@ -921,11 +929,7 @@ def recover(
                     raw = _decompress(ch)
                     content = _chunk_content(raw)
                     keep = len(content.log_time)
-                    for rop, _o, rec in content.others:
-                        if rop == OP_SCHEMA:
-                            schemas.setdefault(rec.id, rec)
-                        elif rop == OP_CHANNEL:
-                            channels.setdefault(rec.id, rec)
+                    take_definitions(content)
                     if keep:
                         flush_loose()
                         recs, off = _messages_only(raw, content)
@@ -983,11 +987,7 @@ def recover(
                     notes.append(f"chunk at offset {start} is damaged (CRC or decompression): dropped")
                     continue
                 content = _chunk_content(raw)
-                for rop, _o, rec in content.others:
-                    if rop == OP_SCHEMA:
-                        schemas.setdefault(rec.id, rec)
-                    elif rop == OP_CHANNEL:
-                        channels.setdefault(rec.id, rec)
+                take_definitions(content)
                 flush_loose()
                 if len(content.log_time):
                     if content.others:

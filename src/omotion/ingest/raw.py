@@ -77,7 +77,7 @@ from ..conventions import DEG, NS_PER_S, STANDARD_GRAVITY
 from ..errors import ConfigError, IngestError
 from ..records import QCFinding, QCReport, Recording, SessionInfo
 from .profiles import LSB_KEYS, DeviceProfile, load_profile, unit_factor, with_overrides
-from .rawwrite import OMOTION_FORMAT_VERSION, parse_iso8601_ns
+from .rawwrite import _COUNTER_MOD, OMOTION_FORMAT_VERSION, parse_iso8601_ns
 
 __all__ = ["read_raw", "HEADER_OPTIONS", "MAX_LINES_PER_FINDING"]
 
@@ -105,7 +105,6 @@ MAX_LINES_PER_FINDING = 100
 MIN_BAD_ROWS_ALLOWED = 10
 #: A time step longer than this many median periods is a gap.
 GAP_PERIODS = 1.5
-_COUNTER_MOD = 2**32
 _NUMBER_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _NAN_WORDS = {"nan", "+nan", "-nan", "inf", "+inf", "-inf", "infinity", "+infinity", "-infinity", "na", "n/a"}
 _META_RE = re.compile(r"^#\s*([A-Za-z_][\w\-]*)\s*:\s*(.*?)\s*$")
@@ -1096,10 +1095,7 @@ def _assemble(
                 example=f"expected a time before {_fmt_t(time_ns[i + 1] - start_ns)}, found "
                 f"{_fmt_t(time_ns[i] - start_ns)} at line {lines[i]}",
             )
-            keep = ~spike
-            time_ns, table, lines = time_ns[keep], table[keep], lines[keep]
-            if mag is not None:
-                mag = mag[keep]
+            time_ns, table, lines, mag = _take(~spike, time_ns, table, lines, mag)
         prev = np.maximum.accumulate(time_ns)[:-1]
         dup = np.concatenate([[False], time_ns[1:] == prev])
         back = np.concatenate([[False], time_ns[1:] < prev])
@@ -1127,9 +1123,7 @@ def _assemble(
             )
         keep = ~(dup | back)
         if not keep.all():
-            time_ns, table, lines = time_ns[keep], table[keep], lines[keep]
-            if mag is not None:
-                mag = mag[keep]
+            time_ns, table, lines, mag = _take(keep, time_ns, table, lines, mag)
 
     # limits and strictness
     skipped = sum(k.count for kind, k in findings.kinds.items() if kind in _SKIP_KINDS)
@@ -1265,7 +1259,7 @@ def _assemble(
         if cname in layout.unknown_extras:
             findings.add("extra_column", "info", f"column {cname!r} not in the profile: kept in extra")
 
-    info = _session_info(hdr, options, path, "", prof, start_text, start_ns, nominal, measured, mag_rate)
+    info = _session_info(hdr, options, path, prof, start_text, start_ns, nominal, measured, mag_rate)
     qc = QCReport(rows_read=rows_read, rows_kept=n, findings=_rename_saturation(findings.build()))
     return Recording(
         time_ns=time_ns,
@@ -1297,6 +1291,11 @@ def _time_spikes(t: np.ndarray, max_candidates: int = 10_000) -> np.ndarray:
     return mask
 
 
+def _take(keep: np.ndarray, *arrays: np.ndarray | None) -> tuple[np.ndarray | None, ...]:
+    """The rows ``keep`` (N,) bool of each array (``None`` stays ``None``)."""
+    return tuple(None if a is None else a[keep] for a in arrays)
+
+
 def _columns_finite(table: np.ndarray, cols) -> bool:
     """True when every value of ``table[:, cols]`` is finite (column sums: no temporary arrays)."""
     with np.errstate(invalid="ignore", over="ignore"):
@@ -1317,7 +1316,6 @@ def _session_info(
     hdr: _Header,
     options: dict[str, Any],
     path: Path,
-    sha: str,
     prof: DeviceProfile,
     start_text: str,
     start_ns: int,
@@ -1355,7 +1353,6 @@ def _session_info(
         start_time=str(start_text),
         start_time_ns=int(start_ns),
         source_name=path.name,
-        source_sha256=sha,
         source_format="omotion" if prof.name == "o-motion" else prof.name,
         nominal_rate_hz=nominal,
         measured_rate_hz=float(measured),

@@ -312,7 +312,7 @@ def write_raw(
         ("session", info.session),
         ("activity", info.activity),
     ]
-    reserved = {k for k, _ in header} | {"acc_lsb_per_g", "gyr_lsb_per_dps", "mag_lsb_per_ut"}
+    reserved = {k for k, _ in header} | set(LSB_KEYS.values())
     header += [(k, val) for k, val in info.extra.items() if k not in reserved and re.fullmatch(r"\w+", k)]
 
     term = "\r\n" if v.crlf else "\n"

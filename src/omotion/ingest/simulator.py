@@ -353,6 +353,7 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
     def mat(a):
         return [[float(x) for x in row] for row in np.asarray(a)]
 
+    mag_rate = float(sample_rate_hz) / mag_every
     params: dict[str, Any] = {
         "simulator": "omotion.ingest.simulator",
         "motion": motion,
@@ -360,7 +361,7 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
         "seed": int(seed),
         "device_seed": dseed,
         "sample_rate_hz": float(sample_rate_hz),
-        "mag_rate_hz": float(sample_rate_hz) / mag_every,
+        "mag_rate_hz": mag_rate,
         "duration_s": duration,
         "sensor_model": sensor.to_dict(),
         "field_ut": float(field_ut),
@@ -385,7 +386,6 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
         "saturated_samples": {"acc": sat_acc, "gyr": sat_gyr, "mag": sat_mag},
     }
     time_ns = t0_ns + rel_ns[keep]
-    mag_rate = float(sample_rate_hz) / mag_every
     info = SessionInfo(
         session=session or f"{subject}-{motion}", subject=subject, activity=spec.description,
         device=_DEVICE, serial=f"SIM-{dseed:05d}", firmware="simulator", start_time=start_time,

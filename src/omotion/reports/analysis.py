@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import find_peaks
 
-from ..conventions import NS_PER_S, orientation_errors_deg, quat_to_euler
+from ..conventions import EULER_SINGULAR_PITCH_DEG, NS_PER_S, orientation_errors_deg, quat_to_euler
 from ..errors import ReportError
 from ..ingest.raw import ROW_REMOVED_KINDS, ROW_REPAIRED_KINDS
 from ..records import Calibration, Orientation, QCReport, Recording, Truth
@@ -380,7 +380,7 @@ def range_of_motion(orientation: Orientation, *, mask: np.ndarray | None = None)
     e = np.asarray(orientation.euler_deg, dtype=float)
     t = _t_s(orientation.time_ns)
     use = np.ones(len(e), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
-    singular = np.abs(e[:, 1]) > 89.0
+    singular = np.abs(e[:, 1]) > EULER_SINGULAR_PITCH_DEG
     out = []
     for i, axis in enumerate(AXES):
         if axis == "yaw" and not orientation.heading_available:
@@ -407,7 +407,7 @@ def axis_angle_deg(orientation: Orientation, axis: str) -> np.ndarray:
     i = AXES.index(axis)
     a = np.asarray(orientation.euler_deg, dtype=float)[:, i].copy()
     if axis != "pitch":
-        a[np.abs(np.asarray(orientation.euler_deg, dtype=float)[:, 1]) > 89.0] = np.nan
+        a[np.abs(np.asarray(orientation.euler_deg, dtype=float)[:, 1]) > EULER_SINGULAR_PITCH_DEG] = np.nan
     return _unwrap_deg(a)
 
 
@@ -509,7 +509,8 @@ def find_repetitions(
 
 
 def _euler_error_rows(e_est: np.ndarray, e_ref: np.ndarray, heading: bool) -> list[ErrorRow]:
-    singular = (np.abs(e_ref[:, 1]) > 89.0) | (np.abs(e_est[:, 1]) > 89.0)
+    lim = EULER_SINGULAR_PITCH_DEG
+    singular = (np.abs(e_ref[:, 1]) > lim) | (np.abs(e_est[:, 1]) > lim)
     rows = []
     for i, axis in enumerate(AXES):
         d = _wrap_deg(e_est[:, i] - e_ref[:, i])
@@ -1057,7 +1058,7 @@ def analyze_session(
             error_table(orientations[k], truth, series=series.get(k), truth_euler_deg=truth_e)
             for k in orientations
         ]
-        if schedule is not None or _looks_like_protocol(recording, truth, p, truth_e):
+        if schedule is not None or _looks_like_protocol(recording, p, truth_e):
             rows = table_one(orientations, truth, schedule=schedule, params=p)
     diffs = filter_differences(orientations, main) if len(orientations) > 1 else ()
     return SessionAnalysis(
@@ -1081,17 +1082,12 @@ def analyze_session(
     )
 
 
-def _looks_like_protocol(
-    recording: Recording, truth: Truth, p: AnalysisParams, truth_euler_deg: np.ndarray | None = None
-) -> bool:
-    """True when the truth holds at least two distinct non-zero pitch levels (the paper's protocol)."""
+def _looks_like_protocol(recording: Recording, p: AnalysisParams, truth_euler_deg: np.ndarray) -> bool:
+    """True when the session is named a protocol/table one, or the truth (``truth_euler_deg`` (N, 3)
+    degrees) holds at least three distinct pitch levels beyond ±5° (the paper's protocol)."""
     act = (recording.info.activity or "").lower() + " " + (recording.info.session or "").lower()
     if "protocol" in act or "table" in act:
         return True
-    if truth_euler_deg is not None:
-        e = np.asarray(truth_euler_deg, dtype=float)
-    else:
-        e = np.rad2deg(quat_to_euler(np.asarray(truth.quat, float)))
-    holds = pitch_plateaus(recording.t_s, e[:, 1], p)
+    holds = pitch_plateaus(recording.t_s, np.asarray(truth_euler_deg, dtype=float)[:, 1], p)
     levels = {round(h[2]) for h in holds if abs(h[2]) > 5.0}
     return len(levels) >= 3

@@ -344,6 +344,28 @@ def _ellipse_outline(center: np.ndarray, a_mat: np.ndarray, radius: float, dims:
     return center[dims[0]] + pts[:, 0], center[dims[1]] + pts[:, 1]
 
 
+def _cloud_panel(
+    ax, pts: np.ndarray, dims: tuple[int, int], color: str, label: str | None, axis_prefix: str, title: str
+) -> None:
+    """One 2-D projection of a field cloud: ``pts`` (K, 3) µT drawn on the ``dims`` plane."""
+    names = "xyz"
+    ax.scatter(
+        pts[:, dims[0]],
+        pts[:, dims[1]],
+        s=2,
+        color=color,
+        alpha=0.4,
+        linewidths=0,
+        label=label,
+        rasterized=True,
+    )
+    ax.set_xlabel(f"{axis_prefix}{names[dims[0]]} (µT)")
+    ax.set_ylabel(f"{axis_prefix}{names[dims[1]]} (µT)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(f"{title} {names[dims[0]]}-{names[dims[1]]}", fontsize=9)
+
+
 def mag_cloud_figure(
     raw_ut: np.ndarray,
     calibrated_ut: np.ndarray | None = None,
@@ -396,44 +418,20 @@ def mag_cloud_figure(
         )
     )
     dims_list = ((0, 1), (0, 2), (1, 2))
-    names = "xyz"
     have_model = (
         offset_ut is not None and fitting is not None and field_ut is not None and np.isfinite(field_ut)
     )
+    a_mat = np.linalg.inv(np.asarray(fitting, dtype=float)) if have_model else None
+    cal = np.asarray(calibrated_ut, dtype=float) if calibrated_ut is not None else None
     for j, dims in enumerate(dims_list):
         ax = axs[0, j]
-        ax.scatter(
-            raw[idx, dims[0]],
-            raw[idx, dims[1]],
-            s=2,
-            color="#d62728",
-            alpha=0.4,
-            linewidths=0,
-            label="raw" if j == 0 else None,
-            rasterized=True,
-        )
+        _cloud_panel(ax, raw[idx], dims, "#d62728", "raw" if j == 0 else None, "m", "raw")
         if have_model:
-            a_mat = np.linalg.inv(np.asarray(fitting, dtype=float))
             x, y = _ellipse_outline(np.asarray(offset_ut, float), a_mat, float(field_ut), dims)
             ax.plot(x, y, color="black", linewidth=1.0, label="fitted ellipsoid" if j == 0 else None)
-        ax.set_xlabel(f"m{names[dims[0]]} (µT)")
-        ax.set_ylabel(f"m{names[dims[1]]} (µT)")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.grid(True, alpha=0.3)
-        ax.set_title(f"raw {names[dims[0]]}-{names[dims[1]]}", fontsize=9)
-        if calibrated_ut is not None:
-            cal = np.asarray(calibrated_ut, dtype=float)
+        if cal is not None:
             ax2 = axs[1, j]
-            ax2.scatter(
-                cal[idx, dims[0]],
-                cal[idx, dims[1]],
-                s=2,
-                color="#1f77b4",
-                alpha=0.4,
-                linewidths=0,
-                label="calibrated" if j == 0 else None,
-                rasterized=True,
-            )
+            _cloud_panel(ax2, cal[idx], dims, "#1f77b4", "calibrated" if j == 0 else None, "M", "calibrated")
             if field_ut is not None and np.isfinite(field_ut):
                 th = np.linspace(0, 2 * np.pi, 181)
                 ax2.plot(
@@ -443,11 +441,6 @@ def mag_cloud_figure(
                     linewidth=1.0,
                     label=f"sphere B = {field_ut:.1f} µT" if j == 0 else None,
                 )
-            ax2.set_xlabel(f"M{names[dims[0]]} (µT)")
-            ax2.set_ylabel(f"M{names[dims[1]]} (µT)")
-            ax2.set_aspect("equal", adjustable="datalim")
-            ax2.grid(True, alpha=0.3)
-            ax2.set_title(f"calibrated {names[dims[0]]}-{names[dims[1]]}", fontsize=9)
     handles, labels = [], []
     for ax in axs[:, 0]:
         h, lab = ax.get_legend_handles_labels()

@@ -167,6 +167,8 @@ def _make_figures(
     series: Mapping[str, Mapping[str, np.ndarray]] | None = None,
     truth_deg: np.ndarray | None = None,
 ) -> dict[str, Any]:
+    """The report's figures; ``series`` and ``truth_deg`` are :func:`build_report`'s (None without
+    truth)."""
     t = rec.t_s
     main = oris[a.main_filter]
     figs: dict[str, Any] = {}
@@ -180,8 +182,6 @@ def _make_figures(
             field_ut=m.field_ut if m else None,
             calibrate=m is not None,
         )
-    if truth_deg is None and rec.truth is not None and np.asarray(rec.truth.quat).shape == (len(rec), 4):
-        truth_deg = np.rad2deg(quat_to_euler(np.asarray(rec.truth.quat, float)))
     masks = {k: np.asarray(v, bool) for k, v in main.flags.items() if k in ("mag_disturbed", "acc_rejected")}
     span_flags = [f for f in a.flags if f.source == "ingest" and f.spans_s]
     figs["orientation"] = F.orientation_figure(
@@ -203,9 +203,7 @@ def _make_figures(
         )
     if a.rom and a.repetitions is not None:
         figs["rom"] = F.rom_figure(t, axis_angle_deg(main, a.repetitions.axis), a.rom, a.repetitions)
-    if a.errors and rec.truth is not None:
-        if series is None:
-            series = {k: error_series(o, rec.truth) for k, o in oris.items()}
+    if a.errors and series is not None:
         figs["errors"] = F.error_figure(t, series)
     return figs
 
@@ -246,7 +244,7 @@ def _context(
         }
     else:
         calx = {
-            "present": c.method != "none" or not c.error,
+            "present": not c.error,
             "badge": c.verdict if c.verdict in ("pass", "warn", "fail") else "none",
             "verdict_text": c.verdict.upper(),
             "method": c.method,
@@ -260,8 +258,6 @@ def _context(
             "bias": ", ".join(fmt(b, 3) for b in c.gyro_bias_dps),
             "reasons": list(c.reasons),
         }
-        if c.error:
-            calx["present"] = False
     main_axis = a.repetitions.axis if a.repetitions else None
     rom = [
         {
@@ -457,14 +453,20 @@ def render_template(name: str, **ctx: Any) -> str:
     return _env().get_template(name).render(**ctx)
 
 
-def write_text_atomic(path: str | Path, text: str, *, overwrite: bool = False) -> Path:
-    """Write ``text`` to ``path`` via a temporary name and a rename; refuse to replace without
-    ``overwrite``."""
+def check_output(path: str | Path, overwrite: bool) -> None:
+    """Raise :class:`OutputExistsError` when ``path`` exists and ``overwrite`` is False."""
     path = Path(path)
     if path.exists() and not overwrite:
         raise OutputExistsError(
             "output exists", where=path.name, expected="a new file or --overwrite", found="an existing file"
         )
+
+
+def write_text_atomic(path: str | Path, text: str, *, overwrite: bool = False) -> Path:
+    """Write ``text`` to ``path`` via a temporary name and a rename; refuse to replace without
+    ``overwrite``."""
+    path = Path(path)
+    check_output(path, overwrite)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text, encoding="utf-8")

@@ -26,8 +26,8 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
-from ..errors import OutputExistsError, ReportError
-from .html import Report, render_html
+from ..errors import ReportError
+from .html import Report, check_output, render_html
 
 ENGINES = ("auto", "chromium", "matplotlib")
 _A4_IN = (8.27, 11.69)
@@ -68,10 +68,7 @@ def chromium_args(binary: str, user_data_dir: str) -> list[str]:
 
 
 def _check_out(path: Path, overwrite: bool) -> None:
-    if path.exists() and not overwrite:
-        raise OutputExistsError(
-            "output exists", where=path.name, expected="a new file or --overwrite", found="an existing file"
-        )
+    check_output(path, overwrite)
     path.parent.mkdir(parents=True, exist_ok=True)
 
 
