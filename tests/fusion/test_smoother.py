@@ -106,32 +106,49 @@ def short_session():
     return inp
 
 
+@pytest.mark.parametrize("epoch", [1, 4])
 @pytest.mark.parametrize("coupling", [-1.0, 0.0, 1.0])
-def test_forward_kernel_matches_reference_sample_by_sample(short_session, coupling):
-    # raw acc samples (no smoothing), so that the tap reaches the kernel's rejection branch
+def test_forward_kernel_matches_reference_sample_by_sample(short_session, coupling, epoch):
+    # raw acc samples (no smoothing), so that the tap reaches the kernel's rejection branch;
+    # epoch 1: the per-sample filter, epoch 4: covariance and updates once per 4 samples
     pr = S._with_coupling(S.prepare(short_session, S.SmootherParams(acc_smooth_window_s=0.0)), coupling)
-    fast = S._forward_arrays(pr)
+    pr = dataclasses.replace(pr, epoch=epoch)
+    fast = S._forward_arrays(pr, np.float64)
     slow = reference_ekf.forward(pr)
     fl = fast["flags"]
     assert (fl & 1).any() and pr.rest.any(), "every branch exercised"
     assert ((fl & 2).any() and (fl & 4).any()) == (coupling >= 0)
+    n_ep = len(slow["k_ep"])
+    assert n_ep == (len(pr.gyr) - 1 + epoch - 1) // epoch + 1
+    assert fast["qe"].shape == (n_ep, 4) and fast["be"].shape == (n_ep, 3) and fast["P"].shape == (n_ep, 21)
     np.testing.assert_array_equal(fl, slow["flags"])
+    # per sample: nominal inside the blocks, filtered at the epoch samples (the same tolerances for
+    # both epoch lengths: the same arithmetic, only its order differs between the two codes)
     np.testing.assert_allclose(fast["q"], slow["q"], rtol=0, atol=1e-10)
     np.testing.assert_allclose(fast["b"], slow["b"], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(np.isnan(fast["diag"]), np.isnan(slow["diag"]))
+    np.testing.assert_allclose(fast["diag"], slow["diag"], rtol=0, atol=1e-10)
+    # per epoch: filtered state and covariance
+    np.testing.assert_allclose(fast["qe"], slow["q_ep"], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(fast["be"], slow["b_ep"], rtol=0, atol=1e-12)
     P_fast = S.unpack_cov(fast["P"])
-    scale = np.abs(slow["P"]).max(axis=(1, 2))[:, None, None]
-    np.testing.assert_allclose(P_fast / scale, slow["P"] / scale, rtol=0, atol=1e-9)
+    scale = np.abs(slow["P_ep"]).max(axis=(1, 2))[:, None, None]
+    np.testing.assert_allclose(P_fast / scale, slow["P_ep"] / scale, rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("epoch", [1, 4])
 @pytest.mark.parametrize("coupling", [-1.0, 0.0, 1.0])
-def test_information_form_smoother_matches_classic_rts(short_session, coupling):
+def test_information_form_smoother_matches_classic_rts(short_session, coupling, epoch):
     pr = S._with_coupling(S.prepare(short_session, S.SmootherParams(acc_smooth_window_s=0.0)), coupling)
+    pr = dataclasses.replace(pr, epoch=epoch)
     # the stored covariance as the smoother stores it (float32), the reference in float64
     fw = S._forward_arrays(pr, S._STORE_COV_DTYPE)
     bw = S._backward_arrays(pr, fw)
-    ref = reference_ekf.smooth(pr, reference_ekf.forward(pr))
-    # the two differ only in second-order terms of the per-sample corrections (the classic form
-    # composes them exactly with exp/log, the information form adds them linearly): ~1e-5 rad
+    fw_ref = reference_ekf.forward(pr)
+    ref = reference_ekf.smooth(pr, fw_ref)
+    # the two differ only in second-order terms of the per-epoch corrections (the classic form
+    # composes them exactly with exp/log, the information form adds them linearly): ~1e-5 rad.
+    # Per sample both interpolate the same epoch corrections, so the bounds hold for epoch 4 too.
     ang = orientation_errors_deg(bw["q"], ref["q"])["total"]
     assert ang.max() < 5e-3  # degrees
     assert np.median(ang) < 1e-3
@@ -139,6 +156,24 @@ def test_information_form_smoother_matches_classic_rts(short_session, coupling):
     cov = bw["cov"].reshape(-1, 3, 3)
     scale = np.abs(ref["cov"]).max(axis=(1, 2))[:, None, None]
     np.testing.assert_allclose(cov / scale, ref["cov"] / scale, rtol=0, atol=1e-5)
+    # a missing interpolation inside the blocks moves the attitude by only ~3e-3° here at epoch 4
+    # (inside the bound above; only the bias bound would notice): check the interpolation directly,
+    # to rounding, on the kernel's own epoch values (its output at the epoch samples) and the
+    # reference's nominal
+    from omotion.conventions import quat_normalize, quat_to_rotvec
+
+    k = fw_ref["k_ep"]
+    n = len(pr.gyr)
+    qs, bs, cs = bw["q"][k], bw["b"][k], bw["cov"][k]
+    c0 = quat_to_rotvec(quat_mul(qs[:-1], quat_conj(fw_ref["q_ep"][:-1])))  # at k_{e-1}
+    c1 = quat_to_rotvec(quat_mul(qs[1:], quat_conj(fw_ref["qm_ep"][1:])))  # at k_e, prior nominal
+    e = np.searchsorted(k, np.arange(1, n))  # block of samples 1 .. n-1
+    a = ((np.arange(1, n) - k[e - 1]) / (k[e] - k[e - 1]))[:, None]
+    q_i = quat_normalize(quat_mul(quat_from_rotvec((1 - a) * c0[e - 1] + a * c1[e - 1]), fw_ref["q_nom"][1:]))
+    np.testing.assert_allclose(bw["q"][1:], q_i, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(bw["b"][1:], (1 - a) * bs[e - 1] + a * bs[e], rtol=0, atol=1e-12)
+    cov_i = (1 - a) * cs[e - 1] + a * cs[e]
+    np.testing.assert_allclose(bw["cov"][1:] / np.abs(cs).max(), cov_i / np.abs(cs).max(), rtol=0, atol=1e-10)
 
 
 # --------------------------------------------------------------------------------------------------

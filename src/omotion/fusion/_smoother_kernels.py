@@ -76,49 +76,15 @@ def _rotmat(w, x, y, z, R):
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
-def _predict_cov(P, R, dt, w2, prm, out, G, GD):
-    """out = F P Fᵀ + Q with F = [[I, -R dt], [0, I]] (6×6); G, GD are 3×3 scratch arrays."""
-    # G = R dt;  A' = A - G Bᵀ - B Gᵀ + G D Gᵀ + Qa ; B' = B - G D ; D' = D + Qb
-    for i in range(3):
-        for j in range(3):
-            G[i, j] = R[i, j] * dt
-    for i in range(3):
-        for j in range(3):
-            s = 0.0
-            for m in range(3):
-                s += G[i, m] * P[3 + m, 3 + j]
-            GD[i, j] = s
-    for i in range(3):
-        for j in range(3):
-            out[i, 3 + j] = P[i, 3 + j] - GD[i, j]
-    for i in range(3):
-        for j in range(i, 3):
-            s = P[i, j]
-            for m in range(3):
-                s -= G[i, m] * P[j, 3 + m] + P[i, 3 + m] * G[j, m] - GD[i, m] * G[j, m]
-            out[i, j] = s
-            out[j, i] = s
-    qa = (prm[P_Q_ANGLE] + prm[P_Q_ANGLE_RATE] * w2) * dt
-    qb = prm[P_Q_BIAS] * dt
-    for i in range(3):
-        out[i, i] += qa
-        for j in range(3):
-            out[3 + i, 3 + j] = P[3 + i, 3 + j]
-            out[3 + j, i] = out[i, 3 + j]
-        out[3 + i, 3 + i] += qb
-
-
-@njit(cache=True, fastmath=_FM, inline="always")
-def _multi_update(P, x, i0, m, z0, z1, z2, r, PH, gain, k, innov, sinv):
+def _multi_update(P, x, i0, m, z0, z1, z2, r, PH, gain, k, s0, innov, sinv):
     """``m`` (≤ 3) sequential scalar updates of x[i0], x[i0+1], ... with measurements z0, z1, z2
-    (variance r each), in one sweep over P. The records go to slots ``0 .. m-1`` of row ``k`` of
-    ``gain`` (·, 3, 6), ``innov`` (·, 3), ``sinv`` (·, 3) (the caller passes the acc/heading arrays
-    or the compact zero-rate arrays).
+    (variance r each), in one sweep over P. The records go to slots ``s0 .. s0+m-1`` of row ``k`` of
+    ``gain`` (E, 6, 6), ``innov`` (E, 6), ``sinv`` (E, 6).
 
     Exactly the sequential updates: the j-th uses the covariance column after the previous ones,
     ``P⁽ʲ⁾[:, i] = P[:, i] - Σ_{l<j} PH_l PH_l[i] / s_l``, and P ← P - Σ_j PH_j PH_jᵀ / s_j.
-    The gain, innovation and 1/s of update ``j`` are stored in ``gain[k, j]``, ``innov[k, j]``,
-    ``sinv[k, j]`` for the backward pass. The 1/s are kept in scalars and all stores to the output
+    The gain, innovation and 1/s of update ``j`` are stored in ``gain[k, s0+j]``, ``innov[k, s0+j]``,
+    ``sinv[k, s0+j]`` for the backward pass. The 1/s are kept in scalars and all stores to the output
     arrays come last: a store to an output array before or inside the P sweep stops LLVM from
     keeping values in registers (it cannot rule out aliasing), which costs up to 4x.
     """
@@ -162,9 +128,9 @@ def _multi_update(P, x, i0, m, z0, z1, z2, r, PH, gain, k, innov, sinv):
     for j in range(m):
         inv = inv0 if j == 0 else (inv1 if j == 1 else inv2)
         for i in range(6):
-            gain[k, j, i] = PH[j, i] * inv
-        innov[k, j] = nu0 if j == 0 else (nu1 if j == 1 else nu2)
-        sinv[k, j] = inv
+            gain[k, s0 + j, i] = PH[j, i] * inv
+        innov[k, s0 + j] = nu0 if j == 0 else (nu1 if j == 1 else nu2)
+        sinv[k, s0 + j] = inv
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
@@ -191,26 +157,59 @@ def _heading_update(P, x, h0, h1, nu, r, ph, gain, k, innov, sinv):
     sinv[k, 2] = inv
 
 
-@njit(cache=True, nogil=True, fastmath=_FM)
-def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm,
-                   q_out, b_out, P_out, flags_out, diag_out, gain, innov, sinv, hvec,
-                   gain_zr, innov_zr, sinv_zr):
-    """Forward error-state Kalman filter over all samples.
+@njit(cache=True, fastmath=_FM, inline="always")
+def _wrap(a):
+    """Angle wrapped to (-π, π]."""
+    if a > math.pi:
+        a -= 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
+    elif a <= -math.pi:
+        a += 2.0 * math.pi * math.floor((math.pi - a) / (2.0 * math.pi))
+    return a
 
-    Per sample k: predict from k-1 with the gyro sample k (sample 0 is the initial state updated
-    with sample 0), then acc update (x/y of δθ), magnetometer heading update (z of δθ), zero-rate
-    update of the bias at rest. Filtered state and covariance are written to ``q_out`` (N, 4),
-    ``b_out`` (N, 3), ``P_out`` (N, 21) (the upper triangle row by row, :data:`TRIU`).
-    ``flags_out`` (N,) int8: bit 0 acc rejected, bit 1 mag disturbed, bit 2 mag used.
-    ``diag_out`` (N, 4): acc innovation x, y (rad), mag innovation (rad), mag dip deviation (rad).
-    For the backward pass: ``gain`` (N, 3, 6), ``innov`` (N, 3), ``sinv`` (N, 3) the gain column,
-    innovation and inverse innovation variance of the scalar update of state ``j`` at sample ``k``
-    (slot j observes x[j]: acc → 0, 1, mag → 2); ``sinv`` is 0 where there was no update (it
-    must be zeroed by the caller). The heading update (slot 2) observes ``h·δθ`` with
-    ``h = (hvec[k, 0], hvec[k, 1], 1)``. The zero-rate updates (x[3..5]) exist at rest only and
-    go to the compact ``gain_zr`` (M, 3, 6), ``innov_zr`` (M, 3), ``sinv_zr`` (M, 3), row ``r``
-    for the r-th rest sample (M = number of rest samples): ~40 % less memory than one row of
-    every slot for every sample, which is what limits the speed on long recordings.
+
+@njit(cache=True, fastmath=_FM, inline="always")
+def _quat_log(w, x, y, z):
+    """Rotation vector (rad) of the unit quaternion (w, x, y, z)."""
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        return 2.0 * x, 2.0 * y, 2.0 * z
+    f = 2.0 * math.atan2(s, w) / s
+    return f * x, f * y, f * z
+
+
+def n_epochs(n: int, m: int) -> int:
+    """Number of epochs of a recording of ``n`` samples with epochs of ``m`` samples: sample 0,
+    then every ``m``-th sample, and the last sample (``k_e = min(e·m, n-1)``)."""
+    return 1 if n <= 1 else (n - 2) // m + 2
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
+def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm, m_ep,
+                   q_out, b_out, flags_out, diag_out,
+                   qe_out, be_out, P_out, x_out, g_out, gain, innov, sinv, hvec):
+    """Forward error-state Kalman filter in epochs of ``m_ep`` samples.
+
+    The nominal quaternion is integrated at every sample (strapdown); the covariance prediction and
+    the measurement updates happen once per epoch (``k_e = min(e·m_ep, n-1)``: sample 0, every
+    ``m_ep``-th sample and the last one), with the information of every sample of the block summed:
+    the acc and magnetometer innovations of the samples are averaged with weights 1/variance (the
+    update variance is 1/Σ(1/variance)), the zero-rate measurements of the rest samples likewise; the
+    transition over the block is the product of the per-sample ``F = [[I, -R dt], [0, I]]``, i.e.
+    ``[[I, -ΣR dt], [0, I]]``, and the process noise the sum of the per-sample ones (the bias walk's
+    effect inside one block is neglected). With ``m_ep = 1`` this is the per-sample filter.
+
+    Per sample (N): ``q_out`` (N, 4) the nominal quaternion (the filtered one at epoch samples),
+    ``b_out`` (N, 3) the bias used, ``flags_out`` (N,) int8 (bit 0 acc not used, bit 1 mag disturbed,
+    bit 2 mag used), ``diag_out`` (N, 4) acc innovation x, y (rad), mag innovation, dip deviation (rad).
+    Per epoch (E): ``qe_out`` (E, 4), ``be_out`` (E, 3) filtered state, ``P_out`` (E, 21) filtered
+    covariance, upper triangle row by row (:data:`TRIU`), ``x_out`` (E, 6) the injected error state,
+    ``g_out`` (E, 9) the block's ``ΣR dt`` row-major; for the backward pass the scalar updates:
+    ``gain`` (E, 6, 6) gain column of slot j (acc → 0, 1 observing x[0], x[1]; mag → 2 observing
+    ``h·δθ`` with ``h = (hvec[e, 0], hvec[e, 1], 1)``; zero rate → 3, 4, 5 observing x[3..5]),
+    ``innov`` (E, 6), ``sinv`` (E, 6) the inverse innovation variance, 0 where there was no update
+    (the caller zeroes ``sinv`` and ``hvec``).
     """
     n = gyr.shape[0]
     qw, qx, qy, qz = q_init[0], q_init[1], q_init[2], q_init[3]
@@ -223,89 +222,153 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
         for j in range(6):
             P[i, j] = P_init[i, j]
     R = np.empty((3, 3))
-    x = np.zeros(6)
-    ph = np.empty(6)  # heading update scratch
-    PH = np.empty((3, 6))
     G = np.empty((3, 3))
     GD = np.empty((3, 3))
-    ri = 0  # row of the next rest sample in the compact zero-rate arrays
+    x = np.zeros(6)
+    ph = np.empty(6)
+    PH = np.empty((3, 6))
     inv_norm_tol = 1.0 / prm[P_MAG_NORM_TOL]
     inv_dip_tol = 1.0 / prm[P_MAG_DIP_TOL]
-    for k in range(n):
-        if k > 0:
-            wx = gyr[k, 0] - b[0]
-            wy = gyr[k, 1] - b[1]
-            wz = gyr[k, 2] - b[2]
-            h = dt[k]
-            e0, e1, e2, e3 = _quat_exp(wx * h, wy * h, wz * h)
-            qw, qx, qy, qz = _quat_mul(qw, qx, qy, qz, e0, e1, e2, e3)
-            nq = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            qw, qx, qy, qz = qw * nq, qx * nq, qy * nq, qz * nq
-            _rotmat(qw, qx, qy, qz, R)
-            _predict_cov(P, R, h, wx * wx + wy * wy + wz * wz, prm, Pp, G, GD)
+    coupling = prm[P_MAG_TILT_COUPLING]
+    q_angle = prm[P_Q_ANGLE]
+    q_rate = prm[P_Q_ANGLE_RATE]
+    q_bias = prm[P_Q_BIAS]
+    n_ep = qe_out.shape[0]
+    k = 0  # next sample
+    for e in range(n_ep):
+        k_end = min(e * m_ep, n - 1)
+        for i in range(3):
+            for j in range(3):
+                G[i, j] = 0.0
+        qa = 0.0
+        qb = 0.0
+        wa = 0.0
+        za0 = 0.0
+        za1 = 0.0
+        wm = 0.0
+        zm = 0.0
+        zh0 = 0.0
+        zh1 = 0.0
+        nu_ref = 0.0
+        nr = 0.0
+        zr0 = 0.0
+        zr1 = 0.0
+        zr2 = 0.0
+        while k <= k_end:
+            if k > 0:
+                wx = gyr[k, 0] - b[0]
+                wy = gyr[k, 1] - b[1]
+                wz = gyr[k, 2] - b[2]
+                h = dt[k]
+                e0, e1, e2, e3 = _quat_exp(wx * h, wy * h, wz * h)
+                qw, qx, qy, qz = _quat_mul(qw, qx, qy, qz, e0, e1, e2, e3)
+                nq = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+                qw, qx, qy, qz = qw * nq, qx * nq, qy * nq, qz * nq
+                _rotmat(qw, qx, qy, qz, R)
+                for i in range(3):
+                    for j in range(3):
+                        G[i, j] += R[i, j] * h
+                qa += (q_angle + q_rate * (wx * wx + wy * wy + wz * wz)) * h
+                qb += q_bias * h
+            else:
+                _rotmat(qw, qx, qy, qz, R)
+            fl = 0
+            # accelerometer: earth-frame direction of the specific force vs up
+            ra = acc_var[k]
+            ax, ay, az = acc[k, 0], acc[k, 1], acc[k, 2]
+            an = math.sqrt(ax * ax + ay * ay + az * az)
+            if ra < math.inf and an > 0.0:
+                gx = (R[0, 0] * ax + R[0, 1] * ay + R[0, 2] * az) / an
+                gy = (R[1, 0] * ax + R[1, 1] * ay + R[1, 2] * az) / an
+                # R a/|a| ≈ e_z + e_z × δθ = (-δθy, δθx, 1)
+                d0 = gy
+                d1 = -gx
+                ia = 1.0 / ra
+                wa += ia
+                za0 += d0 * ia
+                za1 += d1 * ia
+            else:
+                fl |= 1
+                d0 = math.nan
+                d1 = math.nan
+            # magnetometer heading: horizontal earth-frame field should point north (+y)
+            mx, my, mz = mag[k, 0], mag[k, 1], mag[k, 2]
+            d2 = math.nan
+            d3 = math.nan
+            if coupling >= 0.0 and not (math.isnan(mx) or math.isnan(my) or math.isnan(mz)):
+                ex = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz
+                ey = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz
+                ez = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz
+                hn = math.sqrt(ex * ex + ey * ey)
+                mn = math.sqrt(hn * hn + ez * ez)
+                dip = math.atan2(-ez, hn)
+                dn = (mn - prm[P_MAG_NORM_REF]) * inv_norm_tol
+                dd = (dip - prm[P_MAG_DIP_REF]) * inv_dip_tol
+                d3 = dip - prm[P_MAG_DIP_REF]
+                if dn * dn > 1.0 or dd * dd > 1.0 or hn < prm[P_MAG_MIN_H]:
+                    fl |= 2
+                else:
+                    nu = math.atan2(ex, ey)
+                    d2 = nu
+                    # soft down-weighting as the field approaches the tolerance
+                    ih2 = 1.0 / (hn * hn)
+                    im = 1.0 / (prm[P_MAG_VAR] * ih2 * (1.0 + 3.0 * (dn * dn + dd * dd)))
+                    # ∂ν/∂δθ = (-ez ex/h², -ez ey/h², 1): a tilt error leaks the vertical field
+                    # into the horizontal one (see the epoch update below)
+                    c = -ez * ih2
+                    if wm == 0.0:
+                        nu_ref = nu
+                    else:  # average the angles unwrapped around the block's first one
+                        nu = nu_ref + _wrap(nu - nu_ref)
+                    wm += im
+                    zm += nu * im
+                    zh0 += c * ex * im
+                    zh1 += c * ey * im
+                    fl |= 4
+            if rest[k]:
+                nr += 1.0
+                zr0 += gyr[k, 0] - b[0]
+                zr1 += gyr[k, 1] - b[1]
+                zr2 += gyr[k, 2] - b[2]
+            q_out[k, 0] = qw
+            q_out[k, 1] = qx
+            q_out[k, 2] = qy
+            q_out[k, 3] = qz
+            for i in range(3):
+                b_out[k, i] = b[i]
+            flags_out[k] = fl
+            diag_out[k, 0] = d0
+            diag_out[k, 1] = d1
+            diag_out[k, 2] = d2
+            diag_out[k, 3] = d3
+            k += 1
+        # ---- epoch e: prediction over the block, then the updates with the summed information
+        if e > 0:
+            _predict_block(P, G, qa, qb, Pp, GD)
             P, Pp = Pp, P
-        else:
-            _rotmat(qw, qx, qy, qz, R)
         for i in range(6):
             x[i] = 0.0
-        fl = 0
-        # accelerometer: earth-frame direction of the specific force vs up
-        ra = acc_var[k]
-        ax, ay, az = acc[k, 0], acc[k, 1], acc[k, 2]
-        an = math.sqrt(ax * ax + ay * ay + az * az)
-        if ra < math.inf and an > 0.0:
-            gx = (R[0, 0] * ax + R[0, 1] * ay + R[0, 2] * az) / an
-            gy = (R[1, 0] * ax + R[1, 1] * ay + R[1, 2] * az) / an
-            # R a/|a| ≈ e_z + e_z × δθ = (-δθy, δθx, 1)
-            d0 = gy
-            d1 = -gx
-            _multi_update(P, x, 0, 2, d0, d1, 0.0, ra, PH, gain, k, innov, sinv)
-        else:
-            fl |= 1
-            d0 = math.nan
-            d1 = math.nan
-        # magnetometer heading: horizontal earth-frame field should point north (+y)
-        mx, my, mz = mag[k, 0], mag[k, 1], mag[k, 2]
-        d2 = math.nan
-        d3 = math.nan
-        if prm[P_MAG_TILT_COUPLING] >= 0.0 and not (math.isnan(mx) or math.isnan(my) or math.isnan(mz)):
-            ex = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz
-            ey = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz
-            ez = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz
-            hn = math.sqrt(ex * ex + ey * ey)
-            mn = math.sqrt(hn * hn + ez * ez)
-            dip = math.atan2(-ez, hn)
-            dn = (mn - prm[P_MAG_NORM_REF]) * inv_norm_tol
-            dd = (dip - prm[P_MAG_DIP_REF]) * inv_dip_tol
-            d3 = dip - prm[P_MAG_DIP_REF]
-            if dn * dn > 1.0 or dd * dd > 1.0 or hn < prm[P_MAG_MIN_H]:
-                fl |= 2
-            else:
-                nu = math.atan2(ex, ey)
-                d2 = nu
-                # soft down-weighting as the field approaches the tolerance
-                ih2 = 1.0 / (hn * hn)
-                rm = prm[P_MAG_VAR] * ih2 * (1.0 + 3.0 * (dn * dn + dd * dd))
-                # ∂ν/∂δθ = (-ez ex/h², -ez ey/h², 1): a tilt error leaks the vertical field into the
-                # horizontal one. With ``P_MAG_TILT_COUPLING`` = 1 the update uses this full Jacobian
-                # (the magnetometer then also corrects the tilt); with 0 it observes δθ_z alone and
-                # the tilt part enters as extra measurement variance hₜᵀ P_tt hₜ (heading only: a
-                # disturbed field cannot tilt the inclination).
-                c = -ez * ih2
-                h0 = c * ex
-                h1 = c * ey
-                if prm[P_MAG_TILT_COUPLING] <= 0.0:
-                    rm += h0 * h0 * P[0, 0] + 2.0 * h0 * h1 * P[0, 1] + h1 * h1 * P[1, 1]
-                    h0 = 0.0
-                    h1 = 0.0
-                _heading_update(P, x, h0, h1, nu, rm, ph, gain, k, innov, sinv)
-                hvec[k, 0] = h0
-                hvec[k, 1] = h1
-                fl |= 4
-        if rest[k]:
-            _multi_update(P, x, 3, 3, gyr[k, 0] - b[0], gyr[k, 1] - b[1], gyr[k, 2] - b[2], prm[P_ZR_VAR], PH,
-                          gain_zr, ri, innov_zr, sinv_zr)
-            ri += 1
+        if wa > 0.0:
+            iw = 1.0 / wa
+            _multi_update(P, x, 0, 2, za0 * iw, za1 * iw, 0.0, iw, PH, gain, e, 0, innov, sinv)
+        if wm > 0.0:
+            iw = 1.0 / wm
+            h0 = zh0 * iw
+            h1 = zh1 * iw
+            rm = iw
+            if coupling <= 0.0:
+                # heading only: the tilt part of the Jacobian enters as measurement variance
+                # hₜᵀ P_tt hₜ (a disturbed field cannot tilt the inclination)
+                rm += h0 * h0 * P[0, 0] + 2.0 * h0 * h1 * P[0, 1] + h1 * h1 * P[1, 1]
+                h0 = 0.0
+                h1 = 0.0
+            _heading_update(P, x, h0, h1, zm * iw, rm, ph, gain, e, innov, sinv)
+            hvec[e, 0] = h0
+            hvec[e, 1] = h1
+        if nr > 0.0:
+            inr = 1.0 / nr
+            _multi_update(P, x, 3, 3, zr0 * inr, zr1 * inr, zr2 * inr, prm[P_ZR_VAR] * inr, PH, gain, e, 3,
+                          innov, sinv)
         # inject the error state into the nominal state
         e0, e1, e2, e3 = _quat_exp(x[0], x[1], x[2])
         qw, qx, qy, qz = _quat_mul(e0, e1, e2, e3, qw, qx, qy, qz)
@@ -313,22 +376,57 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
         qw, qx, qy, qz = qw * nq, qx * nq, qy * nq, qz * nq
         for i in range(3):
             b[i] += x[3 + i]
-        q_out[k, 0] = qw
-        q_out[k, 1] = qx
-        q_out[k, 2] = qy
-        q_out[k, 3] = qz
+        kk = k_end
+        q_out[kk, 0] = qw
+        q_out[kk, 1] = qx
+        q_out[kk, 2] = qy
+        q_out[kk, 3] = qz
         for i in range(3):
-            b_out[k, i] = b[i]
+            b_out[kk, i] = b[i]
+        qe_out[e, 0] = qw
+        qe_out[e, 1] = qx
+        qe_out[e, 2] = qy
+        qe_out[e, 3] = qz
+        for i in range(3):
+            be_out[e, i] = b[i]
+        for i in range(6):
+            x_out[e, i] = x[i]
+        for i in range(3):
+            for j in range(3):
+                g_out[e, 3 * i + j] = G[i, j]
         t = 0
         for i in range(6):
             for j in range(i, 6):
-                P_out[k, t] = P[i, j]
+                P_out[e, t] = P[i, j]
                 t += 1
-        flags_out[k] = fl
-        diag_out[k, 0] = d0
-        diag_out[k, 1] = d1
-        diag_out[k, 2] = d2
-        diag_out[k, 3] = d3
+
+
+@njit(cache=True, fastmath=_FM, inline="always")
+def _predict_block(P, G, qa, qb, out, GD):
+    """out = F P Fᵀ + Q with F = [[I, -G], [0, I]] (6×6), Q = diag(qa I, qb I); GD 3×3 scratch."""
+    # A' = A - G Bᵀ - B Gᵀ + G D Gᵀ + Qa ; B' = B - G D ; D' = D + Qb
+    for i in range(3):
+        for j in range(3):
+            s = 0.0
+            for m in range(3):
+                s += G[i, m] * P[3 + m, 3 + j]
+            GD[i, j] = s
+    for i in range(3):
+        for j in range(3):
+            out[i, 3 + j] = P[i, 3 + j] - GD[i, j]
+    for i in range(3):
+        for j in range(i, 3):
+            s = P[i, j]
+            for m in range(3):
+                s -= G[i, m] * P[j, 3 + m] + P[i, 3 + m] * G[j, m] - GD[i, m] * G[j, m]
+            out[i, j] = s
+            out[j, i] = s
+    for i in range(3):
+        out[i, i] += qa
+        for j in range(3):
+            out[3 + i, 3 + j] = P[3 + i, 3 + j]
+            out[3 + j, i] = out[i, 3 + j]
+        out[3 + i, 3 + i] += qb
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
@@ -394,34 +492,69 @@ def _adjoint_scalar(lam, Lam, gain, k, j, idx, y, si, v):
     Lam[idx, idx] += c + si
 
 
+@njit(cache=True, fastmath=_FM, inline="always")
+def _fill_block(k0, k1, q_nom, c_s0, c_s1, c_s2, bs_prev, cov_prev, c_e0, c_e1, c_e2, bs_next, cov_next,
+                q_s, b_s, cov_s):
+    """Per-sample smoothed output of the samples ``k0 + 1 .. k1 - 1`` between two epochs.
+
+    ``q_nom`` (N, 4) the forward pass's nominal quaternions (may be ``q_s`` itself: sample k is read
+    before it is written); the smoothed correction relative to them is interpolated linearly between
+    ``c_s`` (relative to the filtered state at k0) and ``c_e`` (relative to the nominal at k1); bias
+    and attitude covariance likewise between the smoothed epoch values.
+    """
+    span = 1.0 / (k1 - k0)
+    for k in range(k0 + 1, k1):
+        a = (k - k0) * span
+        a1 = 1.0 - a
+        c0, c1, c2, c3 = _quat_exp(a1 * c_s0 + a * c_e0, a1 * c_s1 + a * c_e1, a1 * c_s2 + a * c_e2)
+        rw, rx, ry, rz = _quat_mul(c0, c1, c2, c3, q_nom[k, 0], q_nom[k, 1], q_nom[k, 2], q_nom[k, 3])
+        nr = 1.0 / math.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
+        if rw < 0.0:
+            nr = -nr
+        q_s[k, 0] = rw * nr
+        q_s[k, 1] = rx * nr
+        q_s[k, 2] = ry * nr
+        q_s[k, 3] = rz * nr
+        for i in range(3):
+            b_s[k, i] = a1 * bs_prev[i] + a * bs_next[i]
+        for i in range(9):
+            cov_s[k, i] = a1 * cov_prev[i] + a * cov_next[i]
+
+
 @njit(cache=True, nogil=True, fastmath=_FM)
-def backward_kernel(gyr, dt, rest, q_f, b_f, P_f, gain, innov, sinv, hvec, gain_zr, innov_zr, sinv_zr,
-                    q_s, b_s, cov_s):
-    """Smoother pass from the last sample back to the first (modified Bryson–Frazier form of RTS).
+def backward_kernel(m_ep, q_nom, qe, be, P_f, x_inj, g_ep, gain, innov, sinv, hvec, q_s, b_s, cov_s):
+    """Smoother pass over the epochs from the last back to the first (modified Bryson–Frazier form
+    of RTS), then the per-sample output of every block.
 
     Runs the adjoint (information) recursion ``λ, Λ`` over the stored scalar updates instead of
-    inverting ``P_{k+1|k}``; for a linear(ised) model it gives the RTS estimates exactly:
-    ``x_{k|N} = x_{k|k} - P_{k|k} λ_k``, ``P_{k|N} = P_{k|k} - P_{k|k} Λ_k P_{k|k}``, where the
-    filtered error state ``x_{k|k}`` is zero after injection. Writes the smoothed quaternion
-    ``q_s`` (N, 4), bias ``b_s`` (N, 3) and the attitude block of the smoothed covariance
-    ``cov_s`` (N, 9), earth frame, rad². The stored arrays are those of :func:`forward_kernel`
-    (``rest`` (N,) bool says which samples have a row in the zero-rate arrays).
+    inverting ``P_{e+1|e}``; for a linear(ised) model it gives the RTS estimates exactly:
+    ``x_{e|N} = x_{e|e} - P_{e|e} λ_e``, ``P_{e|N} = P_{e|e} - P_{e|e} Λ_e P_{e|e}``, where the
+    filtered error state ``x_{e|e}`` is zero after injection. The stored arrays are those of
+    :func:`forward_kernel`. Writes per sample the smoothed quaternion ``q_s`` (N, 4), bias ``b_s``
+    (N, 3) and the attitude block of the smoothed covariance ``cov_s`` (N, 9), earth frame, rad²
+    (between epochs: see :func:`_fill_block`), from the forward pass's per-sample nominal
+    quaternions ``q_nom`` (N, 4) (``q_s`` may be that array: each sample is read before it is written).
     """
-    n = gyr.shape[0]
-    ri = gain_zr.shape[0]  # one past the row of the last rest sample
+    n_ep = qe.shape[0]
+    n = q_nom.shape[0]
     lam = np.zeros(6)
     Lam = np.zeros((6, 6))
     P = np.empty((6, 6))
-    R = np.empty((3, 3))
     v = np.empty(6)
     d = np.empty(6)
     PL = np.empty((3, 6))
     T = np.empty((3, 3))
-    for k in range(n - 1, -1, -1):
+    G = np.empty((3, 3))
+    bs_next = np.empty(3)
+    cov_next = np.empty(9)
+    bs_cur = np.empty(3)
+    cov_cur = np.empty(9)
+    ce0 = ce1 = ce2 = 0.0  # correction of the next epoch relative to its nominal (before injection)
+    for e in range(n_ep - 1, -1, -1):
         t = 0
         for i in range(6):
             for j in range(i, 6):
-                v0 = P_f[k, t]
+                v0 = P_f[e, t]
                 P[i, j] = v0
                 P[j, i] = v0
                 t += 1
@@ -432,16 +565,17 @@ def backward_kernel(gyr, dt, rest, q_f, b_f, P_f, gain, innov, sinv, hvec, gain_
                 s -= P[i, m] * lam[m]
             d[i] = s
         c0, c1, c2, c3 = _quat_exp(d[0], d[1], d[2])
-        rw, rx, ry, rz = _quat_mul(c0, c1, c2, c3, q_f[k, 0], q_f[k, 1], q_f[k, 2], q_f[k, 3])
+        rw, rx, ry, rz = _quat_mul(c0, c1, c2, c3, qe[e, 0], qe[e, 1], qe[e, 2], qe[e, 3])
         nq = 1.0 / math.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
         if rw < 0.0:
             nq = -nq
-        q_s[k, 0] = rw * nq
-        q_s[k, 1] = rx * nq
-        q_s[k, 2] = ry * nq
-        q_s[k, 3] = rz * nq
+        ke = min(e * m_ep, n - 1)
+        q_s[ke, 0] = rw * nq
+        q_s[ke, 1] = rx * nq
+        q_s[ke, 2] = ry * nq
+        q_s[ke, 3] = rz * nq
         for i in range(3):
-            b_s[k, i] = b_f[k, i] + d[3 + i]
+            bs_cur[i] = be[e, i] + d[3 + i]
         # attitude block of P - P Λ P
         for i in range(3):
             for j in range(6):
@@ -458,51 +592,58 @@ def backward_kernel(gyr, dt, rest, q_f, b_f, P_f, gain, innov, sinv, hvec, gain_
                 T[j, i] = s
         for i in range(3):
             for j in range(3):
-                cov_s[k, 3 * i + j] = T[i, j]
-        # back through the scalar updates of sample k, last first (zero rate, heading, acc)
-        if rest[k]:
-            ri -= 1
-            for jj in range(2, -1, -1):
-                _adjoint_scalar(lam, Lam, gain_zr, ri, jj, 3 + jj, innov_zr[ri, jj], sinv_zr[ri, jj], v)
-        si = sinv[k, 2]
-        if si != 0.0:
-            _adjoint_heading(lam, Lam, gain, k, innov[k, 2], si, hvec[k, 0], hvec[k, 1], v)
-        for jj in range(1, -1, -1):
-            si = sinv[k, jj]
+                cov_cur[3 * i + j] = T[i, j]
+        # the samples between this epoch and the next one
+        if e < n_ep - 1:
+            _fill_block(ke, min(ke + m_ep, n - 1), q_nom, d[0], d[1], d[2], bs_cur, cov_cur, ce0, ce1, ce2,
+                        bs_next, cov_next, q_s, b_s, cov_s)
+        for i in range(3):
+            b_s[ke, i] = bs_cur[i]
+            bs_next[i] = bs_cur[i]
+        for i in range(9):
+            cov_s[ke, i] = cov_cur[i]
+            cov_next[i] = cov_cur[i]
+        # this epoch's correction relative to its nominal before the update: exp(d) ⊗ exp(x_inj)
+        c0, c1, c2, c3 = _quat_exp(d[0], d[1], d[2])
+        f0, f1, f2, f3 = _quat_exp(x_inj[e, 0], x_inj[e, 1], x_inj[e, 2])
+        rw, rx, ry, rz = _quat_mul(c0, c1, c2, c3, f0, f1, f2, f3)
+        ce0, ce1, ce2 = _quat_log(rw, rx, ry, rz)
+        # back through the scalar updates of epoch e, last first (zero rate, heading, acc)
+        for jj in range(5, 2, -1):
+            si = sinv[e, jj]
             if si != 0.0:
-                _adjoint_scalar(lam, Lam, gain, k, jj, jj, innov[k, jj], si, v)
-        if k == 0:
+                _adjoint_scalar(lam, Lam, gain, e, jj, jj, innov[e, jj], si, v)
+        si = sinv[e, 2]
+        if si != 0.0:
+            _adjoint_heading(lam, Lam, gain, e, innov[e, 2], si, hvec[e, 0], hvec[e, 1], v)
+        for jj in range(1, -1, -1):
+            si = sinv[e, jj]
+            if si != 0.0:
+                _adjoint_scalar(lam, Lam, gain, e, jj, jj, innov[e, jj], si, v)
+        if e == 0:
             break
-        # back through the prediction k-1 → k: λ ← Fᵀ λ, Λ ← Fᵀ Λ F, F = [[I, -G], [0, I]]
-        h = dt[k]
-        wx = gyr[k, 0] - b_f[k - 1, 0]
-        wy = gyr[k, 1] - b_f[k - 1, 1]
-        wz = gyr[k, 2] - b_f[k - 1, 2]
-        e0, e1, e2, e3 = _quat_exp(wx * h, wy * h, wz * h)
-        pw, px, py, pz = _quat_mul(q_f[k - 1, 0], q_f[k - 1, 1], q_f[k - 1, 2], q_f[k - 1, 3], e0, e1, e2, e3)
-        nq = 1.0 / math.sqrt(pw * pw + px * px + py * py + pz * pz)
-        _rotmat(pw * nq, px * nq, py * nq, pz * nq, R)
+        # back through the block's transition: λ ← Fᵀ λ, Λ ← Fᵀ Λ F, F = [[I, -G], [0, I]]
         for i in range(3):
             for j in range(3):
-                R[i, j] *= h  # G
+                G[i, j] = g_ep[e, 3 * i + j]
         for i in range(3):
             s = 0.0
             for m in range(3):
-                s += R[m, i] * lam[m]
+                s += G[m, i] * lam[m]
             lam[3 + i] -= s
         # Λθb ← Λθb - Λθθ G ; Λbb ← Λbb - Gᵀ Λθb(old) - Λbθ(old) G + Gᵀ Λθθ G
         for i in range(3):  # PL[:, :3] = Λθθ G, PL[:, 3:] = Λθb_old
             for j in range(3):
                 s = 0.0
                 for m in range(3):
-                    s += Lam[i, m] * R[m, j]
+                    s += Lam[i, m] * G[m, j]
                 PL[i, j] = s
                 PL[i, 3 + j] = Lam[i, 3 + j]
         for i in range(3):
             for j in range(i, 3):
                 s = Lam[3 + i, 3 + j]
                 for m in range(3):
-                    s += -R[m, i] * PL[m, 3 + j] - PL[m, 3 + i] * R[m, j] + R[m, i] * PL[m, j]
+                    s += -G[m, i] * PL[m, 3 + j] - PL[m, 3 + i] * G[m, j] + G[m, i] * PL[m, j]
                 Lam[3 + i, 3 + j] = s
                 Lam[3 + j, 3 + i] = s
         for i in range(3):

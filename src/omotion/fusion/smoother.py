@@ -200,6 +200,10 @@ class SmootherParams:
         Averaging window of the initial acc/mag, s.
     init_angle_sigma_deg
         1σ of the initial attitude error on each axis, degrees.
+    update_period_s
+        Period of the covariance prediction and measurement updates, s: epochs of
+        ``max(1, round(update_period_s · fs))`` samples, each update with the information of every
+        sample of its epoch (the quaternion is still integrated at every sample). 0: every sample.
     sigma_scale
         Dimensionless calibration factor of the reported uncertainty: ``cov_rad2`` is the filter's
         covariance × ``sigma_scale``², ``sigma_deg`` × ``sigma_scale``. The estimates do not depend
@@ -235,6 +239,7 @@ class SmootherParams:
     rest_acc_std_ms2: float = 0.2
     init_window_s: float = 0.1
     init_angle_sigma_deg: float = 10.0
+    update_period_s: float = 0.05
     sigma_scale: float = 0.57
 
     def __post_init__(self) -> None:
@@ -244,7 +249,7 @@ class SmootherParams:
                 raise FusionError("invalid parameter", where=f"SmootherParams.{f.name}",
                                   expected="a finite number", found=repr(v))
             zero_ok = f.name in ("gyr_rate_noise_sqrt_s", "acc_motion_ms2", "gyr_bias_walk_rad_s_sqrt_s",
-                                  "acc_lever_arm_m", "acc_smooth_window_s")
+                                  "acc_lever_arm_m", "acc_smooth_window_s", "update_period_s")
             if v < 0 or (v == 0 and not zero_ok):
                 raise FusionError("invalid parameter", where=f"SmootherParams.{f.name}",
                                   expected=">= 0" if zero_ok else "> 0", found=repr(v))
@@ -282,6 +287,7 @@ class Prepared:
     mag_norm_ut: float
     mag_dip_deg: float
     acc_rejected: np.ndarray | None = None
+    epoch: int = 1
 
 
 def _window_std(x: np.ndarray, w: int) -> tuple[np.ndarray, np.ndarray]:
@@ -517,12 +523,13 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     acc = acc_s
     # one fused numba pass (the numpy version, same arithmetic, is _acc_var_numpy)
     acc_out = acc if p.acc_smooth_window_s > 0 else np.empty_like(acc)  # never write the input
+    wl = max(1, int(round(p.acc_level_window_s * fs)))
+    scratch = np.empty(n + 1)
     acc_var = np.empty(n)
     acc_rejected = np.empty(n, dtype=np.bool_)
-    K.acc_var_kernel(acc, gyr, rest, raw_reject, p.acc_smooth_window_s <= 0, g,
-                     max(1, int(round(p.acc_level_window_s * fs))), p.acc_noise_ms2**2, p.acc_motion_ms2**2,
-                     p.acc_lever_arm_m, colour_a, p.acc_dev_scale_ms2, p.acc_reject_ms2, acc_out, acc_var,
-                     acc_rejected, np.empty(n + 1))
+    K.acc_var_kernel(acc, gyr, rest, raw_reject, p.acc_smooth_window_s <= 0, g, wl, p.acc_noise_ms2**2,
+                     p.acc_motion_ms2**2, p.acc_lever_arm_m, colour_a, p.acc_dev_scale_ms2, p.acc_reject_ms2,
+                     acc_out, acc_var, acc_rejected, scratch)
     acc = acc_out
 
     colour_m = max(1.0, 2.0 * p.mag_corr_s / med_dt)
@@ -556,7 +563,8 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     return Prepared(gyr=gyr, acc=acc, mag=np.ascontiguousarray(mag), dt=dt, acc_var=acc_var,
                     rest=np.ascontiguousarray(rest), prm=prm, q0=np.asarray(q0, dtype=float),
                     b0=np.zeros(3), P0=P0, has_mag=has_mag, gravity_ms2=g, mag_norm_ut=mag_norm,
-                    mag_dip_deg=mag_dip, acc_rejected=acc_rejected)
+                    mag_dip_deg=mag_dip, acc_rejected=acc_rejected,
+                    epoch=max(1, int(round(p.update_period_s * fs))))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -587,40 +595,53 @@ _STORE_COV_DTYPE = np.float32
 
 
 def _forward_arrays(pr: Prepared, cov_dtype=np.float64) -> dict[str, np.ndarray]:
-    """Run the forward kernel; ``P`` is returned packed (N, 21), see :func:`unpack_cov`, stored
-    as ``cov_dtype`` (the kernel computes in float64 either way)."""
+    """Run the forward kernel (epochs of ``pr.epoch`` samples, see :func:`K.forward_kernel`).
+
+    Per sample: ``q`` (N, 4) nominal (filtered at epoch samples), ``b`` (N, 3), ``flags`` (N,),
+    ``diag`` (N, 4). Per epoch: ``qe`` (E, 4), ``be`` (E, 3), ``P`` (E, 21) packed (see
+    :func:`unpack_cov`) stored as ``cov_dtype`` (the kernel computes in float64 either way),
+    ``x``, ``G``, and the update records the backward pass reads."""
     n = len(pr.gyr)
-    m = int(np.count_nonzero(pr.rest))
+    e = K.n_epochs(n, pr.epoch)
     q = np.empty((n, 4))
     b = np.empty((n, 3))
-    P = np.empty((n, 21), dtype=cov_dtype)
-    fl = np.zeros(n, dtype=np.int8)
+    fl = np.empty(n, dtype=np.int8)
     diag = np.empty((n, 4))
-    gain = np.empty((n, 3, 6), dtype=_GAIN_DTYPE)
-    innov = np.empty((n, 3))
-    sinv = np.zeros((n, 3))
-    hvec = np.zeros((n, 2))
-    gain_zr = np.empty((m, 3, 6), dtype=_GAIN_DTYPE)
-    innov_zr = np.empty((m, 3))
-    sinv_zr = np.zeros((m, 3))
-    K.forward_kernel(pr.gyr, pr.acc, pr.mag, pr.dt, pr.acc_var, pr.rest, pr.q0, pr.b0, pr.P0, pr.prm,
-                     q, b, P, fl, diag, gain, innov, sinv, hvec, gain_zr, innov_zr, sinv_zr)
-    return {"q": q, "b": b, "P": P, "flags": fl, "diag": diag, "gain": gain, "innov": innov, "sinv": sinv,
-            "hvec": hvec, "gain_zr": gain_zr, "innov_zr": innov_zr, "sinv_zr": sinv_zr}
+    qe = np.empty((e, 4))
+    be = np.empty((e, 3))
+    P = np.empty((e, 21), dtype=cov_dtype)
+    x = np.empty((e, 6))
+    G = np.empty((e, 9))
+    gain = np.empty((e, 6, 6), dtype=_GAIN_DTYPE)
+    innov = np.empty((e, 6))
+    sinv = np.zeros((e, 6))
+    hvec = np.zeros((e, 2))
+    K.forward_kernel(pr.gyr, pr.acc, pr.mag, pr.dt, pr.acc_var, pr.rest, pr.q0, pr.b0, pr.P0, pr.prm, pr.epoch,
+                     q, b, fl, diag, qe, be, P, x, G, gain, innov, sinv, hvec)
+    return {"q": q, "b": b, "flags": fl, "diag": diag, "qe": qe, "be": be, "P": P, "x": x, "G": G,
+            "gain": gain, "innov": innov, "sinv": sinv, "hvec": hvec}
 
 
 def _backward_arrays(pr: Prepared, fw: dict[str, np.ndarray],
                      in_place: bool = False) -> dict[str, np.ndarray]:
-    """Run the backward kernel. With ``in_place`` the smoothed quaternion and bias overwrite the
-    filtered ``fw["q"]``, ``fw["b"]`` (the kernel reads sample k of them before it writes sample
-    k, and only k-1 afterwards): ~56 B per sample fewer fresh pages to touch."""
+    """Run the backward kernel: per-sample smoothed ``q`` (N, 4), ``b`` (N, 3), ``cov`` (N, 9).
+    With ``in_place`` they overwrite the forward pass's per-sample ``fw["q"]``, ``fw["b"]`` (the
+    kernel reads each nominal quaternion before it writes the smoothed one there; never the bias)."""
     n = len(pr.gyr)
     qs = fw["q"] if in_place else np.empty((n, 4))
     bs = fw["b"] if in_place else np.empty((n, 3))
     cs = np.empty((n, 9))
-    K.backward_kernel(pr.gyr, pr.dt, pr.rest, fw["q"], fw["b"], fw["P"], fw["gain"], fw["innov"], fw["sinv"],
-                      fw["hvec"], fw["gain_zr"], fw["innov_zr"], fw["sinv_zr"], qs, bs, cs)
+    K.backward_kernel(pr.epoch, fw["q"], fw["qe"], fw["be"], fw["P"], fw["x"], fw["G"], fw["gain"],
+                      fw["innov"], fw["sinv"], fw["hvec"], qs, bs, cs)
     return {"q": qs, "b": bs, "cov": cs}
+
+
+def _filtered_cov(pr: Prepared, fw: dict[str, np.ndarray]) -> np.ndarray:
+    """(N, 9) attitude block of the filtered covariance per sample: the samples of a block take
+    the covariance of the epoch that ends it (forward filter output)."""
+    n = len(pr.gyr)
+    ep = (np.arange(n) + pr.epoch - 1) // pr.epoch
+    return np.ascontiguousarray(fw["P"][:, _ATT_FROM_PACKED][ep], dtype=float)
 
 
 def euler_sigma_deg(quat: np.ndarray, cov_rad2: np.ndarray,
@@ -758,10 +779,9 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
             bw = _backward_arrays(prx, fw, in_place=True)  # fw["q"], fw["b"] not used afterwards
             out = fw, bw["q"], bw["b"], bw["cov"]
         else:
-            cov = np.ascontiguousarray(fw["P"][:, _ATT_FROM_PACKED])
-            out = fw, fw["q"], fw["b"], cov
+            out = fw, fw["q"], fw["b"], _filtered_cov(prx, fw)
         # free the per-sample covariances and gains (~0.35 kB per sample) as soon as possible
-        for key in ("P", "gain", "innov", "sinv", "hvec", "gain_zr", "innov_zr", "sinv_zr"):
+        for key in ("P", "gain", "innov", "sinv", "hvec", "qe", "be", "x", "G"):
             del fw[key]
         return out
 
