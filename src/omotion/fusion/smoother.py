@@ -616,8 +616,8 @@ def _forward_arrays(pr: Prepared, cov_dtype=np.float64) -> dict[str, np.ndarray]
     innov = np.empty((e, 6))
     sinv = np.zeros((e, 6))
     hvec = np.zeros((e, 2))
-    K.forward_kernel(pr.gyr, pr.acc, pr.mag, pr.dt, pr.acc_var, pr.rest, pr.q0, pr.b0, pr.P0, pr.prm, pr.epoch,
-                     q, b, fl, diag, qe, be, P, x, G, gain, innov, sinv, hvec)
+    K.forward_kernel(pr.gyr, pr.acc, pr.mag, pr.dt, pr.acc_var, pr.rest, pr.q0, pr.b0, pr.P0, pr.prm,
+                     pr.epoch, q, b, fl, diag, qe, be, P, x, G, gain, innov, sinv, hvec)
     return {"q": q, "b": b, "flags": fl, "diag": diag, "qe": qe, "be": be, "P": P, "x": x, "G": G,
             "gain": gain, "innov": innov, "sinv": sinv, "hvec": hvec}
 
