@@ -153,6 +153,7 @@ def test_information_form_smoother_matches_classic_rts(short_session, coupling, 
     assert ang.max() < 5e-3  # degrees
     assert np.median(ang) < 1e-3
     np.testing.assert_allclose(bw["b"], ref["b"], rtol=0, atol=1e-7)
+    bw["cov"] = S.sample_cov(len(pr.gyr), pr.epoch, bw["cov_ep"])
     cov = bw["cov"].reshape(-1, 3, 3)
     scale = np.abs(ref["cov"]).max(axis=(1, 2))[:, None, None]
     np.testing.assert_allclose(cov / scale, ref["cov"] / scale, rtol=0, atol=1e-5)
@@ -384,11 +385,32 @@ def test_fast_composition_matches_numpy_reference():
     cov_t = B @ np.transpose(B, (0, 2, 1)) + 1e-6 * np.eye(3)
     q_ref, cov_ref = S.compose_heading_tilt(q_h, cov_h, q_t, cov_t)
     q, cov, eul, sig = (np.empty((n, 4)), np.empty((n, 9)), np.empty((n, 3)), np.empty((n, 3)))
-    S.K.finish_kernel(q_h, cov_h.reshape(n, 9), q_t, cov_t.reshape(n, 9), True, q, cov, eul, sig)
+    S.K.finish_kernel(q_h, cov_h.reshape(n, 9), q_t, cov_t.reshape(n, 9), True, 1, 0, n, 1.0, 1.0,
+                      q, cov, eul, sig)
     np.testing.assert_allclose(q, q_ref, atol=1e-12)
     np.testing.assert_allclose(cov.reshape(n, 3, 3), cov_ref, rtol=1e-10, atol=1e-18)
     np.testing.assert_allclose(eul, quat_to_euler(q_ref), atol=1e-10)
     np.testing.assert_allclose(np.degrees(sig), S.euler_sigma_deg(q_ref, cov_ref), rtol=1e-8)
+    # epoch covariances (every 4th sample and the last) interpolated to the samples, also when the
+    # samples are split in two calls (the two threads of a long recording)
+    ep = 4
+    n_ep = S.K.n_epochs(n, ep)
+    cov_e = cov_t[np.minimum(np.arange(n_ep) * ep, n - 1)].reshape(n_ep, 9)
+    cov2 = np.empty((n, 9))
+    h = 101
+    S.K.finish_kernel(q_t[:h], cov_e, q_t[:h], cov_e, False, ep, 0, n, 1.0, 1.0,
+                      q[:h], cov2[:h], eul[:h], sig[:h])
+    S.K.finish_kernel(q_t[h:], cov_e, q_t[h:], cov_e, False, ep, h, n, 1.0, 1.0,
+                      q[h:], cov2[h:], eul[h:], sig[h:])
+    want = S.sample_cov(n, ep, cov_e)
+    np.testing.assert_allclose(cov2, want, rtol=1e-12, atol=1e-20)
+    np.testing.assert_allclose(cov2[::ep], cov_e[:-1], rtol=1e-12)  # exact at the epoch samples
+    np.testing.assert_allclose(cov2[-1], cov_e[-1], rtol=1e-12)
+    mid = cov2[1::ep][: n_ep - 2]  # one quarter of the way from epoch e to e + 1
+    np.testing.assert_allclose(mid, 0.75 * cov_e[:-2] + 0.25 * cov_e[1:-1], rtol=1e-12)
+    q, cov, eul, sig = (np.empty((n, 4)), np.empty((n, 9)), np.empty((n, 3)), np.empty((n, 3)))
+    S.K.finish_kernel(q_h, cov_h.reshape(n, 9), q_t, cov_t.reshape(n, 9), True, 1, 0, n, 1.0, 1.0,
+                      q, cov, eul, sig)
     # the composition keeps the tilt of q_t and takes the heading of q_h
     inc = orientation_errors_deg(q, q_t)["inclination"]
     head = orientation_errors_deg(q, q_h)["heading"]

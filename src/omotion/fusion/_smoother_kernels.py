@@ -493,15 +493,15 @@ def _adjoint_scalar(lam, Lam, gain, k, j, idx, y, si, v):
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
-def _fill_block(k0, k1, q_nom, c_s0, c_s1, c_s2, bs_prev, cov_prev, c_e0, c_e1, c_e2, bs_next, cov_next,
-                q_s, b_s, cov_s):
+def _fill_block(k0, k1, q_nom, c_s0, c_s1, c_s2, bs_prev, c_e0, c_e1, c_e2, bs_next, q_s, b_s):
     """Per-sample smoothed output of the samples ``k0 + 1 .. k1 - 1`` between two epochs.
 
     ``q_nom`` (N, 4) the forward pass's nominal quaternions (may be ``q_s`` itself: sample k is read
     before it is written); the smoothed correction relative to them is interpolated linearly between
-    ``c_s`` (relative to the filtered state at k0) and ``c_e`` (relative to the nominal at k1); bias
-    and attitude covariance likewise between the smoothed epoch values.
+    ``c_s`` (relative to the filtered state at k0) and ``c_e`` (relative to the nominal at k1); the
+    bias likewise between the smoothed epoch values (not written when ``b_s`` has no rows).
     """
+    write_b = b_s.shape[0] > 0
     span = 1.0 / (k1 - k0)
     for k in range(k0 + 1, k1):
         a = (k - k0) * span
@@ -515,14 +515,13 @@ def _fill_block(k0, k1, q_nom, c_s0, c_s1, c_s2, bs_prev, cov_prev, c_e0, c_e1, 
         q_s[k, 1] = rx * nr
         q_s[k, 2] = ry * nr
         q_s[k, 3] = rz * nr
-        for i in range(3):
-            b_s[k, i] = a1 * bs_prev[i] + a * bs_next[i]
-        for i in range(9):
-            cov_s[k, i] = a1 * cov_prev[i] + a * cov_next[i]
+        if write_b:
+            for i in range(3):
+                b_s[k, i] = a1 * bs_prev[i] + a * bs_next[i]
 
 
 @njit(cache=True, nogil=True, fastmath=_FM)
-def backward_kernel(m_ep, q_nom, qe, be, P_f, x_inj, g_ep, gain, innov, sinv, hvec, q_s, b_s, cov_s):
+def backward_kernel(m_ep, q_nom, qe, be, P_f, x_inj, g_ep, gain, innov, sinv, hvec, q_s, b_s, cov_ep):
     """Smoother pass over the epochs from the last back to the first (modified Bryson–Frazier form
     of RTS), then the per-sample output of every block.
 
@@ -530,9 +529,10 @@ def backward_kernel(m_ep, q_nom, qe, be, P_f, x_inj, g_ep, gain, innov, sinv, hv
     inverting ``P_{e+1|e}``; for a linear(ised) model it gives the RTS estimates exactly:
     ``x_{e|N} = x_{e|e} - P_{e|e} λ_e``, ``P_{e|N} = P_{e|e} - P_{e|e} Λ_e P_{e|e}``, where the
     filtered error state ``x_{e|e}`` is zero after injection. The stored arrays are those of
-    :func:`forward_kernel`. Writes per sample the smoothed quaternion ``q_s`` (N, 4), bias ``b_s``
-    (N, 3) and the attitude block of the smoothed covariance ``cov_s`` (N, 9), earth frame, rad²
-    (between epochs: see :func:`_fill_block`), from the forward pass's per-sample nominal
+    :func:`forward_kernel`. Writes per sample the smoothed quaternion ``q_s`` (N, 4) and bias ``b_s``
+    (N, 3; skipped when it has no rows), per epoch the attitude block of the smoothed covariance
+    ``cov_ep`` (E, 9), earth frame, rad² (between epochs: see :func:`_fill_block` and
+    :func:`finish_kernel`), from the forward pass's per-sample nominal
     quaternions ``q_nom`` (N, 4) (``q_s`` may be that array: each sample is read before it is written).
     """
     n_ep = qe.shape[0]
@@ -546,9 +546,8 @@ def backward_kernel(m_ep, q_nom, qe, be, P_f, x_inj, g_ep, gain, innov, sinv, hv
     T = np.empty((3, 3))
     G = np.empty((3, 3))
     bs_next = np.empty(3)
-    cov_next = np.empty(9)
     bs_cur = np.empty(3)
-    cov_cur = np.empty(9)
+    write_b = b_s.shape[0] > 0
     ce0 = ce1 = ce2 = 0.0  # correction of the next epoch relative to its nominal (before injection)
     for e in range(n_ep - 1, -1, -1):
         t = 0
@@ -592,17 +591,15 @@ def backward_kernel(m_ep, q_nom, qe, be, P_f, x_inj, g_ep, gain, innov, sinv, hv
                 T[j, i] = s
         for i in range(3):
             for j in range(3):
-                cov_cur[3 * i + j] = T[i, j]
+                cov_ep[e, 3 * i + j] = T[i, j]
         # the samples between this epoch and the next one
         if e < n_ep - 1:
-            _fill_block(ke, min(ke + m_ep, n - 1), q_nom, d[0], d[1], d[2], bs_cur, cov_cur, ce0, ce1, ce2,
-                        bs_next, cov_next, q_s, b_s, cov_s)
+            _fill_block(ke, min(ke + m_ep, n - 1), q_nom, d[0], d[1], d[2], bs_cur, ce0, ce1, ce2, bs_next,
+                        q_s, b_s)
         for i in range(3):
-            b_s[ke, i] = bs_cur[i]
+            if write_b:
+                b_s[ke, i] = bs_cur[i]
             bs_next[i] = bs_cur[i]
-        for i in range(9):
-            cov_s[ke, i] = cov_cur[i]
-            cov_next[i] = cov_cur[i]
         # this epoch's correction relative to its nominal before the update: exp(d) ⊗ exp(x_inj)
         c0, c1, c2, c3 = _quat_exp(d[0], d[1], d[2])
         f0, f1, f2, f3 = _quat_exp(x_inj[e, 0], x_inj[e, 1], x_inj[e, 2])
@@ -653,18 +650,40 @@ def backward_kernel(m_ep, q_nom, qe, be, P_f, x_inj, g_ep, gain, innov, sinv, hv
 
 
 @njit(cache=True, nogil=True, fastmath=_FM)
-def finish_kernel(q_h, cov_h, q_t, cov_t, compose, q_out, cov_out, eul_out, sig_out):
+def finish_kernel(q_h, cov_he, q_t, cov_te, compose, m_ep, k_first, n_all, unit, scale,
+                  q_out, cov_out, eul_out, sig_out):
     """Compose heading and tilt, then Euler angles and their 1σ (the numpy version is
     :func:`omotion.fusion.smoother.compose_heading_tilt` / ``euler_sigma_deg``, tested equal).
 
-    ``q_h``, ``q_t`` (N, 4); ``cov_h``, ``cov_t`` (N, 9) rad². With ``compose`` False only
-    ``q_t``/``cov_t`` are used. Writes ``q_out`` (N, 4) (w ≥ 0), ``cov_out`` (N, 9), ``eul_out``
-    (N, 3) rad, ``sig_out`` (N, 3) rad.
+    ``q_h``, ``q_t`` (N, 4) the samples ``k_first .. k_first + N - 1`` of a recording of ``n_all``
+    samples; ``cov_he``, ``cov_te`` (E, 9) rad² per epoch of ``m_ep`` samples (every epoch of the
+    recording), interpolated linearly to each sample. With ``compose`` False only ``q_t``/``cov_te``
+    are used. Writes ``q_out`` (N, 4) (w ≥ 0), ``cov_out`` (N, 9) rad² × ``scale``², ``eul_out``
+    (N, 3) rad × ``unit``, ``sig_out`` (N, 3) rad × ``unit`` × ``scale`` (``unit`` = 180/π gives
+    degrees; ``scale`` the uncertainty calibration factor).
     """
+    s2 = scale * scale
+    us = unit * scale
     n = q_t.shape[0]
     sd = np.empty(3)
     sh = np.empty(3)
+    ch = np.empty(9)
+    ct9 = np.empty(9)
     for k in range(n):
+        # epoch covariances → this sample: between the epochs e0 = k // m and e0 + 1
+        kg = k_first + k
+        e0 = kg // m_ep
+        k0 = e0 * m_ep
+        if k0 == kg or e0 + 1 >= cov_te.shape[0]:
+            a = 0.0
+            e1 = e0
+        else:
+            e1 = e0 + 1
+            a = (kg - k0) / (min(e1 * m_ep, n_all - 1) - k0)
+        a1 = 1.0 - a
+        for i in range(9):
+            ct9[i] = a1 * cov_te[e0, i] + a * cov_te[e1, i]
+            ch[i] = a1 * cov_he[e0, i] + a * cov_he[e1, i]
         tw, tx, ty, tz = q_t[k, 0], q_t[k, 1], q_t[k, 2], q_t[k, 3]
         if compose:
             # d = q_h ⊗ q_t⁻¹, its rotation about up φ = 2 atan2(d_z, d_w)
@@ -677,16 +696,16 @@ def finish_kernel(q_h, cov_h, q_t, cov_t, compose, q_out, cov_out, eul_out, sig_
                 cw, cz = 1.0, 0.0
             w, x, y, z = _quat_mul(cw, 0.0, 0.0, cz, tw, tx, ty, tz)
             for i in range(3):
-                sh[i] = math.sqrt(max(cov_h[k, 4 * i], 1e-300))
-                sd[i] = math.sqrt(max(cov_t[k, 4 * i], 1e-300))
+                sh[i] = math.sqrt(max(ch[4 * i], 1e-300))
+                sd[i] = math.sqrt(max(ct9[4 * i], 1e-300))
             sd[2] = sh[2]
             for i in range(3):
                 for j in range(3):
-                    cov_out[k, 3 * i + j] = cov_h[k, 3 * i + j] / (sh[i] * sh[j]) * sd[i] * sd[j]
+                    cov_out[k, 3 * i + j] = ch[3 * i + j] / (sh[i] * sh[j]) * sd[i] * sd[j]
         else:
             w, x, y, z = tw, tx, ty, tz
             for i in range(9):
-                cov_out[k, i] = cov_t[k, i]
+                cov_out[k, i] = ct9[i]
         nq = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
         if w < 0.0:
             nq = -nq
@@ -702,11 +721,13 @@ def finish_kernel(q_h, cov_h, q_t, cov_t, compose, q_out, cov_out, eul_out, sig_
         yy = 2.0 * (w * z + x * y)
         yx = 1.0 - 2.0 * (y * y + z * z)
         yaw = math.atan2(yy, yx)
-        eul_out[k, 0] = roll
-        eul_out[k, 1] = pitch
-        eul_out[k, 2] = yaw
+        eul_out[k, 0] = roll * unit
+        eul_out[k, 1] = pitch * unit
+        eul_out[k, 2] = yaw * unit
         c00, c01, c02 = cov_out[k, 0], cov_out[k, 1], cov_out[k, 2]
         c11, c12, c22 = cov_out[k, 4], cov_out[k, 5], cov_out[k, 8]
+        for i in range(9):
+            cov_out[k, i] *= s2
         # cos/sin of yaw and cos of pitch from the same quaternion terms (no trigonometric calls)
         ry = math.sqrt(yy * yy + yx * yx)
         if ry > 0.0:
@@ -724,9 +745,9 @@ def finish_kernel(q_h, cov_h, q_t, cov_t, compose, q_out, cov_out, eul_out, sig_
         else:
             v0 = math.inf
             v2 = math.inf
-        sig_out[k, 0] = math.sqrt(max(v0, 0.0))
-        sig_out[k, 1] = math.sqrt(max(v1, 0.0))
-        sig_out[k, 2] = math.sqrt(max(v2, 0.0))
+        sig_out[k, 0] = math.sqrt(max(v0, 0.0)) * us
+        sig_out[k, 1] = math.sqrt(max(v1, 0.0)) * us
+        sig_out[k, 2] = math.sqrt(max(v2, 0.0)) * us
 
 
 @njit(cache=True, nogil=True)

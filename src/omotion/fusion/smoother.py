@@ -622,26 +622,36 @@ def _forward_arrays(pr: Prepared, cov_dtype=np.float64) -> dict[str, np.ndarray]
             "gain": gain, "innov": innov, "sinv": sinv, "hvec": hvec}
 
 
-def _backward_arrays(pr: Prepared, fw: dict[str, np.ndarray],
-                     in_place: bool = False) -> dict[str, np.ndarray]:
-    """Run the backward kernel: per-sample smoothed ``q`` (N, 4), ``b`` (N, 3), ``cov`` (N, 9).
+def _backward_arrays(pr: Prepared, fw: dict[str, np.ndarray], in_place: bool = False,
+                     with_bias: bool = True) -> dict[str, np.ndarray]:
+    """Run the backward kernel: per-sample smoothed ``q`` (N, 4), ``b`` (N, 3) (None without
+    ``with_bias``), per-epoch ``cov_ep`` (E, 9) (per sample: :func:`sample_cov`).
     With ``in_place`` they overwrite the forward pass's per-sample ``fw["q"]``, ``fw["b"]`` (the
     kernel reads each nominal quaternion before it writes the smoothed one there; never the bias)."""
     n = len(pr.gyr)
     qs = fw["q"] if in_place else np.empty((n, 4))
-    bs = fw["b"] if in_place else np.empty((n, 3))
-    cs = np.empty((n, 9))
+    bs = (fw["b"] if in_place else np.empty((n, 3))) if with_bias else np.empty((0, 3))
+    ce = np.empty((len(fw["qe"]), 9))
     K.backward_kernel(pr.epoch, fw["q"], fw["qe"], fw["be"], fw["P"], fw["x"], fw["G"], fw["gain"],
-                      fw["innov"], fw["sinv"], fw["hvec"], qs, bs, cs)
-    return {"q": qs, "b": bs, "cov": cs}
+                      fw["innov"], fw["sinv"], fw["hvec"], qs, bs, ce)
+    return {"q": qs, "b": bs if with_bias else None, "cov_ep": ce}
 
 
-def _filtered_cov(pr: Prepared, fw: dict[str, np.ndarray]) -> np.ndarray:
-    """(N, 9) attitude block of the filtered covariance per sample: the samples of a block take
-    the covariance of the epoch that ends it (forward filter output)."""
-    n = len(pr.gyr)
-    ep = (np.arange(n) + pr.epoch - 1) // pr.epoch
-    return np.ascontiguousarray(fw["P"][:, _ATT_FROM_PACKED][ep], dtype=float)
+def sample_cov(n: int, epoch: int, cov_ep: np.ndarray) -> np.ndarray:
+    """(N, ...) per-sample values of the per-epoch ``cov_ep`` (E, ...): linear interpolation between
+    the epochs ``k_e = min(e·epoch, n-1)`` around each sample (what :func:`K.finish_kernel` does)."""
+    k_ep = np.minimum(np.arange(len(cov_ep)) * epoch, n - 1)
+    k = np.arange(n)
+    e1 = np.clip(np.searchsorted(k_ep, k), 0, len(k_ep) - 1)
+    e0 = np.maximum(e1 - 1, 0)
+    span = np.where(k_ep[e1] > k_ep[e0], k_ep[e1] - k_ep[e0], 1)
+    a = np.where(e1 > e0, (k - k_ep[e0]) / span, 0.0).reshape((n,) + (1,) * (cov_ep.ndim - 1))
+    return (1.0 - a) * cov_ep[e0] + a * cov_ep[e1]
+
+
+def _filtered_cov(fw: dict[str, np.ndarray]) -> np.ndarray:
+    """(E, 9) attitude block of the filtered covariance per epoch (forward filter output)."""
+    return np.ascontiguousarray(fw["P"][:, _ATT_FROM_PACKED], dtype=float)
 
 
 def euler_sigma_deg(quat: np.ndarray, cov_rad2: np.ndarray,
@@ -683,27 +693,27 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q_t: np.ndarray,
                  b: np.ndarray, fw: dict[str, np.ndarray], params: SmootherParams,
                  q_h: np.ndarray | None = None, cov_h: np.ndarray | None = None,
                  fw_acc: dict[str, np.ndarray] | None = None) -> Orientation:
-    """Build the record; with ``q_h``/``cov_h`` the heading of those is composed onto ``q_t``."""
+    """Build the record; with ``q_h``/``cov_h`` the heading of those is composed onto ``q_t``.
+    ``cov_t``, ``cov_h`` (E, 9): per epoch (interpolated to the samples by the finish kernel)."""
     n = len(q_t)
     compose = q_h is not None
     q = np.empty((n, 4))
     cov = np.empty((n, 9))
     eul = np.empty((n, 3))
     sig = np.empty((n, 3))
-    args = (q_h if compose else q_t, (cov_h if compose else cov_t).reshape(n, 9), q_t, cov_t.reshape(n, 9))
+    ch = cov_h if compose else cov_t
     outs = (q, cov, eul, sig)
     if _parallel(n):  # independent per sample: two halves on two cores (the kernel releases the GIL)
         h = n // 2
         with ThreadPoolExecutor(max_workers=2) as ex:
-            fut = ex.submit(K.finish_kernel, *(a[h:] for a in args), compose, *(o[h:] for o in outs))
-            K.finish_kernel(*(a[:h] for a in args), compose, *(o[:h] for o in outs))
+            fut = ex.submit(K.finish_kernel, (q_h if compose else q_t)[h:], ch, q_t[h:], cov_t, compose,
+                            pr.epoch, h, n, 1.0 / DEG, params.sigma_scale, *(o[h:] for o in outs))
+            K.finish_kernel((q_h if compose else q_t)[:h], ch, q_t[:h], cov_t, compose, pr.epoch, 0, n,
+                            1.0 / DEG, params.sigma_scale, *(o[:h] for o in outs))
             fut.result()
     else:
-        K.finish_kernel(*args, compose, *outs)
-    np.degrees(eul, out=eul)  # in place: no fresh pages to touch
-    np.degrees(sig, out=sig)
-    sig *= params.sigma_scale
-    cov *= params.sigma_scale**2
+        K.finish_kernel(q_h if compose else q_t, ch, q_t, cov_t, compose, pr.epoch, 0, n, 1.0 / DEG,
+                        params.sigma_scale, *outs)
     if not pr.has_mag:
         eul[:, 2] = np.nan
         sig[:, 2] = np.nan
@@ -715,8 +725,8 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q_t: np.ndarray,
     flags = {"acc_rejected": acc_rej, "mag_disturbed": (fl & 2).astype(bool),
              "rest": pr.rest.copy()}
     diag = fw["diag"]
-    diagnostics = {"acc_innovation_rad": diag[:, :2].copy(), "mag_innovation_rad": diag[:, 2].copy(),
-                   "mag_dip_deviation_rad": diag[:, 3].copy(), "mag_used": (fl & 4).astype(bool)}
+    diagnostics = {"acc_innovation_rad": diag[:, :2], "mag_innovation_rad": diag[:, 2],
+                   "mag_dip_deviation_rad": diag[:, 3], "mag_used": (fl & 4).astype(bool)}
     info = dataclasses.asdict(params)
     # references actually used (None without a magnetometer: strict JSON has no NaN)
     info.update(gravity_ms2=pr.gravity_ms2, mag_norm_ref_ut=pr.mag_norm_ut if pr.has_mag else None,
@@ -776,10 +786,11 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
     def one(prx: Prepared):
         fw = _forward_arrays(prx, _STORE_COV_DTYPE)
         if smooth:
-            bw = _backward_arrays(prx, fw, in_place=True)  # fw["q"], fw["b"] not used afterwards
-            out = fw, bw["q"], bw["b"], bw["cov"]
+            # in place: fw["q"], fw["b"] are not used afterwards; the tilt pass's bias is not used
+            bw = _backward_arrays(prx, fw, in_place=True, with_bias=prx is not pr_t or not pr.has_mag)
+            out = fw, bw["q"], bw["b"], bw["cov_ep"]
         else:
-            out = fw, fw["q"], fw["b"], _filtered_cov(prx, fw)
+            out = fw, fw["q"], fw["b"], _filtered_cov(fw)
         # free the per-sample covariances and gains (~0.35 kB per sample) as soon as possible
         for key in ("P", "gain", "innov", "sinv", "hvec", "qe", "be", "x", "G"):
             del fw[key]
