@@ -202,7 +202,8 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
 
     Per sample (N): ``q_out`` (N, 4) the nominal quaternion (the filtered one at epoch samples),
     ``b_out`` (N, 3) the bias used, ``flags_out`` (N,) int8 (bit 0 acc not used, bit 1 mag disturbed,
-    bit 2 mag used), ``diag_out`` (N, 4) acc innovation x, y (rad), mag innovation, dip deviation (rad).
+    bit 2 mag used), ``diag_out`` (N, 4) acc innovation x, y (rad), mag innovation, dip deviation (rad);
+    ``b_out`` and ``diag_out`` are not written when ``b_out`` has no rows.
     Per epoch (E): ``qe_out`` (E, 4), ``be_out`` (E, 3) filtered state, ``P_out`` (E, 21) filtered
     covariance, upper triangle row by row (:data:`TRIU`), ``x_out`` (E, 6) the injected error state,
     ``g_out`` (E, 9) the block's ``ΣR dt`` row-major; for the backward pass the scalar updates:
@@ -234,6 +235,7 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
     q_rate = prm[P_Q_ANGLE_RATE]
     q_bias = prm[P_Q_BIAS]
     n_ep = qe_out.shape[0]
+    write_bd = b_out.shape[0] > 0  # per-sample bias and diagnostics wanted
     k = 0  # next sample
     for e in range(n_ep):
         k_end = min(e * m_ep, n - 1)
@@ -334,13 +336,14 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
             q_out[k, 1] = qx
             q_out[k, 2] = qy
             q_out[k, 3] = qz
-            for i in range(3):
-                b_out[k, i] = b[i]
+            if write_bd:
+                for i in range(3):
+                    b_out[k, i] = b[i]
+                diag_out[k, 0] = d0
+                diag_out[k, 1] = d1
+                diag_out[k, 2] = d2
+                diag_out[k, 3] = d3
             flags_out[k] = fl
-            diag_out[k, 0] = d0
-            diag_out[k, 1] = d1
-            diag_out[k, 2] = d2
-            diag_out[k, 3] = d3
             k += 1
         # ---- epoch e: prediction over the block, then the updates with the summed information
         if e > 0:
@@ -381,8 +384,9 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
         q_out[kk, 1] = qx
         q_out[kk, 2] = qy
         q_out[kk, 3] = qz
-        for i in range(3):
-            b_out[kk, i] = b[i]
+        if write_bd:
+            for i in range(3):
+                b_out[kk, i] = b[i]
         qe_out[e, 0] = qw
         qe_out[e, 1] = qx
         qe_out[e, 2] = qy

@@ -329,8 +329,9 @@ def speed(
 ) -> list[SpeedRow]:
     """Samples/s of each filter and of the peer implementations on one session (one run).
 
-    Whole-session implementations are timed ``repeats`` times (median); the per-sample Python
-    ones once on ``slow_subset`` samples.
+    Whole-session implementations are timed ``repeats`` times (median) after one untimed run on the
+    same data (compilation, and the first touch of fresh memory, which is slow in some virtual
+    machines); the per-sample Python ones once on ``slow_subset`` samples.
     """
     rec = recording if recording is not None else speed_session(samples, seed=seed)
     n = len(rec)
@@ -353,13 +354,15 @@ def speed(
                 )
             )
             continue
-        spec.run(sub, params)  # compile / warm up
+        spec.run(sub, params)  # compile
+        spec.run(inputs, params)  # warm up: the first touch of fresh memory is slow on some machines
         rows.append(_time(lambda s=spec, p=params: s.run(inputs, p), n, n, name, repeats=repeats))
     # peers, raw library calls on the same data
     try:
         import vqf
 
         g, a, m = (np.ascontiguousarray(x) for x in (inputs.gyr, inputs.acc, np.nan_to_num(inputs.mag)))
+        vqf.VQF(1.0 / inputs.sample_rate_hz).updateBatch(g, a, m)  # warm up, as above
         rows.append(
             _time(
                 lambda: vqf.VQF(1.0 / inputs.sample_rate_hz).updateBatch(g, a, m),

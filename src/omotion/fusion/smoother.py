@@ -239,7 +239,7 @@ class SmootherParams:
     rest_acc_std_ms2: float = 0.2
     init_window_s: float = 0.1
     init_angle_sigma_deg: float = 10.0
-    update_period_s: float = 0.05
+    update_period_s: float = 0.1
     sigma_scale: float = 0.57
 
     def __post_init__(self) -> None:
@@ -491,8 +491,11 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     mag_ok = _rows_finite(np.asarray(mag_in, dtype=float)) if mag_in is not None else None
     has_mag = mag_ok is not None and bool(mag_ok.any())
     if has_mag:
-        mag = np.array(mag_in, dtype=float)
-        mag[~mag_ok] = np.nan
+        mag = np.asarray(mag_in, dtype=float)
+        bad = ~mag_ok
+        if bad.any() and not np.isnan(mag[bad]).all():  # a partly bad row: blank it, on a copy
+            mag = mag.copy()
+            mag[bad] = np.nan
     else:
         mag = np.full((n, 3), np.nan)
 
@@ -594,19 +597,20 @@ _GAIN_DTYPE = np.float32
 _STORE_COV_DTYPE = np.float32
 
 
-def _forward_arrays(pr: Prepared, cov_dtype=np.float64) -> dict[str, np.ndarray]:
+def _forward_arrays(pr: Prepared, cov_dtype=np.float64, per_sample: bool = True) -> dict[str, np.ndarray]:
     """Run the forward kernel (epochs of ``pr.epoch`` samples, see :func:`K.forward_kernel`).
 
     Per sample: ``q`` (N, 4) nominal (filtered at epoch samples), ``b`` (N, 3), ``flags`` (N,),
     ``diag`` (N, 4). Per epoch: ``qe`` (E, 4), ``be`` (E, 3), ``P`` (E, 21) packed (see
     :func:`unpack_cov`) stored as ``cov_dtype`` (the kernel computes in float64 either way),
-    ``x``, ``G``, and the update records the backward pass reads."""
+    ``x``, ``G``, and the update records the backward pass reads. Without ``per_sample`` the
+    per-sample ``b`` and ``diag`` are not computed (None)."""
     n = len(pr.gyr)
     e = K.n_epochs(n, pr.epoch)
     q = np.empty((n, 4))
-    b = np.empty((n, 3))
+    b = np.empty((n if per_sample else 0, 3))
     fl = np.empty(n, dtype=np.int8)
-    diag = np.empty((n, 4))
+    diag = np.empty((n if per_sample else 0, 4))
     qe = np.empty((e, 4))
     be = np.empty((e, 3))
     P = np.empty((e, 21), dtype=cov_dtype)
@@ -618,7 +622,8 @@ def _forward_arrays(pr: Prepared, cov_dtype=np.float64) -> dict[str, np.ndarray]
     hvec = np.zeros((e, 2))
     K.forward_kernel(pr.gyr, pr.acc, pr.mag, pr.dt, pr.acc_var, pr.rest, pr.q0, pr.b0, pr.P0, pr.prm,
                      pr.epoch, q, b, fl, diag, qe, be, P, x, G, gain, innov, sinv, hvec)
-    return {"q": q, "b": b, "flags": fl, "diag": diag, "qe": qe, "be": be, "P": P, "x": x, "G": G,
+    return {"q": q, "b": b if per_sample else None, "flags": fl, "diag": diag if per_sample else None,
+            "qe": qe, "be": be, "P": P, "x": x, "G": G,
             "gain": gain, "innov": innov, "sinv": sinv, "hvec": hvec}
 
 
@@ -784,10 +789,12 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
     name = "smoother" if smooth else "ekf"
 
     def one(prx: Prepared):
-        fw = _forward_arrays(prx, _STORE_COV_DTYPE)
+        # the tilt pass's bias and diagnostics are not used (with a magnetometer)
+        full = prx is not pr_t or not pr.has_mag
+        fw = _forward_arrays(prx, _STORE_COV_DTYPE, per_sample=full or not smooth)
         if smooth:
-            # in place: fw["q"], fw["b"] are not used afterwards; the tilt pass's bias is not used
-            bw = _backward_arrays(prx, fw, in_place=True, with_bias=prx is not pr_t or not pr.has_mag)
+            # in place: fw["q"], fw["b"] are not used afterwards
+            bw = _backward_arrays(prx, fw, in_place=True, with_bias=full)
             out = fw, bw["q"], bw["b"], bw["cov_ep"]
         else:
             out = fw, fw["q"], fw["b"], _filtered_cov(fw)
