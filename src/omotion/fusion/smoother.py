@@ -62,6 +62,20 @@ Model (all choices documented here, parameters in :class:`SmootherParams`)
 * Rest: a centred window (``rest_window_s``) with low gyro and acc spread and low rotation rate.
   At rest the acc noise is the sensor noise alone and a zero-rate update ``ω_meas = b + n``
   tightens the bias.
+* Epochs (multi-rate): the nominal quaternion is integrated at every sample, but the covariance
+  prediction and the measurement updates happen once per *epoch* of ``update_period_s`` (0.1 s:
+  10 samples at 100 Hz, 29 at BROAD's 286 Hz), each with the information of every sample of its
+  epoch: the acc and heading innovations of the samples (computed with each sample's own nominal
+  attitude) are averaged with weights 1/variance and the update uses the variance 1/Σ(1/variance);
+  the rest samples' zero-rate measurements likewise; the transition over the epoch is the exact
+  product of the per-sample ones, ``[[I, -Σ R dt], [0, I]]``, and the process noise their sum (the
+  bias walk's effect inside one epoch, ~10⁻¹⁶ rad², is neglected). The measurements are 2 s
+  averages or carry coloured noise of 2 s, so 10 updates per second lose nothing measurable: on the
+  14 shared BROAD trials the mean RMSEs are the same to 0.002° for 0.01-0.2 s epochs and per sample
+  (``update_period_s = 0``, which is exactly the per-sample filter). It makes the filter 3-4x
+  faster: the 6×6 covariance work, the backward pass's adjoint and the stored records shrink by
+  the epoch length. Between epochs the smoothed correction (relative to the forward pass's nominal
+  quaternion), the bias and the covariance are interpolated linearly.
 * Smoother: the error-state Rauch–Tung–Striebel smoother, computed in its modified
   Bryson–Frazier (information) form, which needs no matrix inverse: the forward pass stores the
   filtered state, covariance and every scalar update's gain, innovation and ``1/s``; the backward
@@ -83,9 +97,9 @@ Model (all choices documented here, parameters in :class:`SmootherParams`)
 
 The hot loops are numba kernels in :mod:`omotion.fusion._smoother_kernels` (``cache=True``,
 ``nogil=True``); the same algorithm written sample by sample in numpy is
-:mod:`omotion.fusion.reference_ekf`. Speed: the forward pass stores only what the backward pass
-reads (the covariance as its upper triangle, the scalar-update gains in float32, the zero-rate
-records for the rest samples only: ~0.4 kB per sample and pass); on recordings of at least
+:mod:`omotion.fusion.reference_ekf`. Speed: the forward pass stores per epoch only what the
+backward pass reads (the covariance as its upper triangle and the scalar-update gains in float32),
+per sample the nominal quaternion and the flags; on recordings of at least
 ``_PARALLEL_MIN_SAMPLES`` samples and with ≥ 2 CPUs the two independent passes (forward +
 backward each) run in two threads, and so do the two halves of the composition; the result is
 identical to the sequential run (tested). The preparation is fused into numba passes too (acc
