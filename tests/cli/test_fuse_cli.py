@@ -147,3 +147,21 @@ def test_bench_speed_and_broad_errors(tmp_path):
     assert "ecompass" in names and any("filterpy" in n for n in names)
     r = CliRunner().invoke(cli, ["bench", "broad", str(tmp_path)])
     assert r.exit_code == 1 and "no BROAD trials found" in r.output
+
+
+def test_broad_table_aligns_long_trial_names_and_compares_with_vqf():
+    from omotion.cli.bench import format_broad
+    from omotion.fusion.bench import BroadRow
+
+    rows = [BroadRow("02_undisturbed_slow_rotation_with_breaks_B", "smoother", 0.5, 0.4, 0.3, 99.0),
+            BroadRow("02_undisturbed_slow_rotation_with_breaks_B", "vqf", 1.0, 0.9, 0.4, None),
+            BroadRow("35_x", "smoother", 1.5, 1.3, 0.6, 96.0),
+            BroadRow("35_x", "vqf", 1.1, 0.9, 0.6, None),
+            BroadRow("mean", "smoother", 1.0, 0.85, 0.45, 97.5),
+            BroadRow("mean", "vqf", 1.05, 0.9, 0.5, None)]
+    lines = format_broad(rows).splitlines()
+    table = lines[1:7]
+    # every column starts at the same place however long the trial name
+    starts = {line.index("smoother" if "smoother" in line else "vqf") for line in table[1:]}
+    assert len(starts) == 1 and table[0].index("filter") == starts.pop()
+    assert lines[-1] == "smoother vs vqf, total: better on 1 of 2 trials, worst difference +0.40 (35_x)"

@@ -42,16 +42,29 @@ def format_table1(setup, rows) -> str:
 
 
 def format_broad(rows) -> str:
+    rows = list(rows)
+    w = max([len("trial")] + [len(r.trial) for r in rows])
     lines = [
         "BROAD: RMSE (deg) over movement samples, NaN truth skipped; cov2s = share of samples with "
         "total error <= reported 2 sigma",
-        f"{'trial':28s} {'filter':14s} {'total':>7s} {'heading':>8s} {'incl':>7s} {'cov2s%':>7s}",
+        f"{'trial':{w}s} {'filter':14s} {'total':>7s} {'heading':>8s} {'incl':>7s} {'cov2s%':>7s}",
     ]
     for r in rows:
         lines.append(
-            f"{r.trial:28s} {r.filter:14s} {r.total_rmse_deg:7.2f} {r.heading_rmse_deg:8.2f} "
+            f"{r.trial:{w}s} {r.filter:14s} {r.total_rmse_deg:7.2f} {r.heading_rmse_deg:8.2f} "
             f"{r.inclination_rmse_deg:7.2f} {_f(r.coverage_2sigma_pct, '{:.1f}'):>7s}"
         )
+    # each filter against VQF trial by trial (the "no trial worse than VQF by > 0.5°")
+    vqf = {r.trial: r.total_rmse_deg for r in rows if r.filter == "vqf" and r.trial != "mean"}
+    if vqf:
+        for name in dict.fromkeys(r.filter for r in rows if r.filter != "vqf"):
+            d = [(r.total_rmse_deg - vqf[r.trial], r.trial) for r in rows
+                 if r.filter == name and r.trial in vqf]
+            if d:
+                worst, trial = max(d)
+                better = sum(x < 0 for x, _ in d)
+                lines.append(f"{name} vs vqf, total: better on {better} of {len(d)} trials, "
+                             f"worst difference {worst:+.2f} ({trial})")
     return "\n".join(lines)
 
 
