@@ -551,3 +551,21 @@ def test_preparation_kernels_match_numpy_references(short_session, smooth_window
     assert (~valid).sum() >= 5
     np.testing.assert_allclose(mn[valid], mn_ref[valid], rtol=1e-14)
     np.testing.assert_allclose(dip[valid], dip_ref[valid], atol=1e-10)
+
+
+def test_update_epochs_match_the_per_sample_filter():
+    # 0.1 s epochs (10 samples at 100 Hz) against updates at every sample, on a session with a
+    # disturbance and a tap: the estimates agree to a small fraction of their error (measured:
+    # 0.0007° RMS, 0.002° max, against a 0.65° error), the flags are the same (per sample either way)
+    inp, q, moving, _ = simulate(seed=4, **DISTURBED)
+    per_sample = S.run_smoother(inp, S.SmootherParams(update_period_s=0.0))
+    epochs = S.run_smoother(inp, S.SmootherParams(update_period_s=0.1))
+    assert S.prepare(inp, S.SmootherParams(update_period_s=0.1)).epoch == 10
+    assert S.prepare(inp, S.SmootherParams(update_period_s=0.0)).epoch == 1
+    diff = orientation_errors_deg(epochs.quat, per_sample.quat)["total"]
+    err = rmse(per_sample, q, moving)["total"]
+    assert np.sqrt(np.mean(diff**2)) < 0.01 * err and diff.max() < 0.02, (np.sqrt(np.mean(diff**2)), err)
+    assert abs(rmse(epochs, q, moving)["total"] - err) < 0.01
+    for k in per_sample.flags:
+        assert (per_sample.flags[k] == epochs.flags[k]).mean() > 0.999, k
+    np.testing.assert_allclose(epochs.sigma_deg, per_sample.sigma_deg, rtol=0.1)
