@@ -179,6 +179,15 @@ def _quat_log(w, x, y, z):
     return f * x, f * y, f * z
 
 
+@njit(cache=True, fastmath=_FM, inline="always")
+def _put4(a, k, w, x, y, z):
+    """Row k of (·, 4) ← (w, x, y, z)."""
+    a[k, 0] = w
+    a[k, 1] = x
+    a[k, 2] = y
+    a[k, 3] = z
+
+
 def n_epochs(n: int, m: int) -> int:
     """Number of epochs of a recording of ``n`` samples with epochs of ``m`` samples: sample 0,
     then every ``m``-th sample, and the last sample (``k_e = min(e·m, n-1)``)."""
@@ -332,10 +341,7 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
                 zr0 += gyr[k, 0] - b[0]
                 zr1 += gyr[k, 1] - b[1]
                 zr2 += gyr[k, 2] - b[2]
-            q_out[k, 0] = qw
-            q_out[k, 1] = qx
-            q_out[k, 2] = qy
-            q_out[k, 3] = qz
+            _put4(q_out, k, qw, qx, qy, qz)
             if write_bd:
                 for i in range(3):
                     b_out[k, i] = b[i]
@@ -379,18 +385,11 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
         qw, qx, qy, qz = qw * nq, qx * nq, qy * nq, qz * nq
         for i in range(3):
             b[i] += x[3 + i]
-        kk = k_end
-        q_out[kk, 0] = qw
-        q_out[kk, 1] = qx
-        q_out[kk, 2] = qy
-        q_out[kk, 3] = qz
+        _put4(q_out, k_end, qw, qx, qy, qz)
+        _put4(qe_out, e, qw, qx, qy, qz)
         if write_bd:
             for i in range(3):
-                b_out[kk, i] = b[i]
-        qe_out[e, 0] = qw
-        qe_out[e, 1] = qx
-        qe_out[e, 2] = qy
-        qe_out[e, 3] = qz
+                b_out[k_end, i] = b[i]
         for i in range(3):
             be_out[e, i] = b[i]
         for i in range(6):
@@ -515,10 +514,7 @@ def _fill_block(k0, k1, q_nom, c_s0, c_s1, c_s2, bs_prev, c_e0, c_e1, c_e2, bs_n
         nr = 1.0 / math.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
         if rw < 0.0:
             nr = -nr
-        q_s[k, 0] = rw * nr
-        q_s[k, 1] = rx * nr
-        q_s[k, 2] = ry * nr
-        q_s[k, 3] = rz * nr
+        _put4(q_s, k, rw * nr, rx * nr, ry * nr, rz * nr)
         if write_b:
             for i in range(3):
                 b_s[k, i] = a1 * bs_prev[i] + a * bs_next[i]
@@ -573,10 +569,7 @@ def backward_kernel(m_ep, q_nom, qe, be, P_f, x_inj, g_ep, gain, innov, sinv, hv
         if rw < 0.0:
             nq = -nq
         ke = min(e * m_ep, n - 1)
-        q_s[ke, 0] = rw * nq
-        q_s[ke, 1] = rx * nq
-        q_s[ke, 2] = ry * nq
-        q_s[ke, 3] = rz * nq
+        _put4(q_s, ke, rw * nq, rx * nq, ry * nq, rz * nq)
         for i in range(3):
             bs_cur[i] = be[e, i] + d[3 + i]
         # attitude block of P - P Λ P
