@@ -9,9 +9,11 @@ from __future__ import annotations
 import hashlib
 import os
 import tomllib
+from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import Any
 
-from .errors import ConfigError
+from .errors import ConfigError, OmotionError
 
 _REPO_CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -59,3 +61,46 @@ def config_hashes() -> dict[str, str]:
     if not root.is_dir():
         return {}
     return {str(p.relative_to(root)): file_sha256(p) for p in sorted(root.rglob("*.toml"))}
+
+
+def reject_unknown_keys(
+    values: Mapping[str, Any],
+    allowed: Iterable[str],
+    *,
+    where: str | None,
+    error: type[OmotionError] = ConfigError,
+    section: str | None = None,
+    noun: str = "key",
+) -> None:
+    """Raise ``error`` when ``values`` has a key that is not in ``allowed`` (a typo in a parameter table
+    must never silently fall back to a default).
+
+    The message has one format everywhere: ``<where>: unknown <noun>(s)[ in <section>]: <bad keys>;
+    expected some of <allowed keys>`` (both lists sorted).
+
+    Parameters
+    ----------
+    values
+        The table read (e.g. a TOML table or keyword arguments).
+    allowed
+        The accepted key names (e.g. the fields of a Params dataclass).
+    where
+        The file or object the table came from (the error's ``where``), or None.
+    error
+        The :class:`~omotion.errors.OmotionError` subclass to raise (the caller's own error type).
+    section
+        The table the keys are in (e.g. ``"[gate]"``), named in the message.
+    noun
+        What a key is called in the message (``"key"``, ``"parameter"``, ``"field"``, ``"table"``).
+
+    Raises
+    ------
+    OmotionError
+        Of type ``error``, when a key is unknown.
+    """
+    names = set(allowed)
+    unknown = sorted(str(k) for k in values if k not in names)
+    if unknown:
+        inside = f" in {section}" if section else ""
+        raise error(f"unknown {noun}(s){inside}: {', '.join(unknown)}", where=where,
+                    expected="some of " + ", ".join(sorted(map(str, names))))

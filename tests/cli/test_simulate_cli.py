@@ -104,7 +104,7 @@ def test_usage_and_input_errors(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("acc_noise = 0.1\n", encoding="utf-8")
     res = CliRunner().invoke(cli, ["simulate", "--motion", "rest", "--sensor", str(bad), "-o", str(tmp_path)])
-    assert res.exit_code == 1 and "unknown sensor model key(s) acc_noise" in res.output
+    assert res.exit_code == 1 and "unknown key(s) in sensor model: acc_noise; expected some of " in res.output
     assert not list(tmp_path.glob("*.txt"))
 
 

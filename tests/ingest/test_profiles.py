@@ -53,12 +53,15 @@ def test_profile_from_path_and_unknown_name(tmp_path):
 @pytest.mark.parametrize(
     "text, msg",
     [
-        ('name = "x"\nnominal_rate = 100\n', "unknown keys in device profile.*found nominal_rate"),
+        (
+            'name = "x"\nnominal_rate = 100\n',
+            r"unknown key\(s\) in device profile: nominal_rate; expected some of ",
+        ),
         (
             'name = "x"\n[units]\nacc = "furlong"\n',
             "unknown acc_unit; expected one of g, m/s2, lsb, found 'furlong'",
         ),
-        ('name = "x"\n[units]\naccel = "g"\n', r"unknown keys in \[units\]"),
+        ('name = "x"\n[units]\naccel = "g"\n', r"unknown key\(s\) in \[units\]: accel; expected some of "),
         ('name = "x"\n[columns]\nacc = ["a", "b"]\n', "columns.acc must list three column names"),
         (
             'name = "x"\n[time]\nt = "hours"\n',
@@ -95,7 +98,7 @@ def test_unit_factors():
 def test_with_overrides_validates():
     p = with_overrides(O_MOTION, acc_range_g=8.0)
     assert p.acc_range_g == 8.0 and O_MOTION.acc_range_g == 16.0
-    with pytest.raises(ConfigError, match="unknown device profile fields.*found acc_rang"):
+    with pytest.raises(ConfigError, match=r"unknown field\(s\) in device profile: acc_rang; expected some"):
         with_overrides(O_MOTION, acc_rang=8.0)
     with pytest.raises(ConfigError, match="rate_warn_fraction <= rate_error_fraction"):
         DeviceProfile(name="x", rate_warn_fraction=0.5, rate_error_fraction=0.1)

@@ -313,7 +313,7 @@ def test_units_from_profile_and_options(tmp_path):
 
 def test_unknown_option_is_an_error(tmp_path):
     p = literal(tmp_path, rows(5))
-    with pytest.raises(ConfigError, match="unknown device profile fields.*found acc_units"):
+    with pytest.raises(ConfigError, match=r"unknown field\(s\) in device profile: acc_units; expected some"):
         read_raw(p, acc_units="g")
 
 

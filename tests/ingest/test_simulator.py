@@ -498,7 +498,7 @@ def test_errors_say_expected_and_found():
         SensorModel(soft_iron=((1, 0, 0), (0, 1, 0), (0, 0, 0)))
     with pytest.raises(ConfigError, match=r"drop_rate.*found 0.7"):
         SensorModel(drop_rate=0.7)
-    with pytest.raises(ConfigError, match=r"unknown sensor model key\(s\) acc_nois"):
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) in sensor model: acc_nois; expected some of "):
         SensorModel.from_dict({"acc_nois": 0.1})
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._io import atomic_write
 from ..errors import CalibrationError, OutputExistsError
 from ..records import Calibration
 
@@ -26,9 +27,8 @@ def save_calibration(cal: Calibration, path: str | os.PathLike[str], overwrite: 
     if path.exists() and not overwrite:
         raise OutputExistsError("output exists (pass --overwrite to replace it)", where=str(path))
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(cal.to_json() + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    with atomic_write(path, "w", encoding="utf-8") as fh:
+        fh.write(cal.to_json() + "\n")
     return path
 
 

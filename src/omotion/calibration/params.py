@@ -13,7 +13,7 @@ import os
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..config import load_toml
+from ..config import load_toml, reject_unknown_keys
 from ..errors import ConfigError
 
 METHODS = ("auto", "minmax", "sphere", "ellipsoid")
@@ -207,29 +207,25 @@ class CalibrationParams:
     gate: GateThresholds = field(default_factory=GateThresholds)
 
 
-def _from_table(cls: type, table: dict[str, Any], where: str) -> Any:
+def _from_table(cls: type, table: dict[str, Any], where: str, source: str | None = None) -> Any:
     if not isinstance(table, dict):
         raise ConfigError(f"[{where}] must be a table", found=type(table).__name__)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(table) - names)
-    if unknown:
-        raise ConfigError(f"unknown key(s) in [{where}]: {', '.join(unknown)}",
-                          expected=f"some of {', '.join(sorted(names))}")
+    reject_unknown_keys(table, (f.name for f in dataclasses.fields(cls)), where=source, error=ConfigError,
+                        section=f"[{where}]")
     try:
         return cls(**table)
     except TypeError as exc:
         raise ConfigError(f"[{where}]: {exc}") from exc
 
 
-def params_from_dict(d: dict[str, Any]) -> CalibrationParams:
-    """:class:`CalibrationParams` from a dict with optional ``magnetometer``, ``rest``, ``gate`` tables."""
-    unknown = sorted(set(d) - {"magnetometer", "rest", "gate"})
-    if unknown:
-        raise ConfigError(f"unknown table(s) in calibration config: {', '.join(unknown)}",
-                          expected="magnetometer, rest, gate")
-    return CalibrationParams(mag=_from_table(MagFitParams, d.get("magnetometer", {}), "magnetometer"),
-                             rest=_from_table(RestParams, d.get("rest", {}), "rest"),
-                             gate=_from_table(GateThresholds, d.get("gate", {}), "gate"))
+def params_from_dict(d: dict[str, Any], *, where: str | None = None) -> CalibrationParams:
+    """:class:`CalibrationParams` from a dict with optional ``magnetometer``, ``rest``, ``gate`` tables
+    (``where``: the file it came from, named in errors)."""
+    reject_unknown_keys(d, ("magnetometer", "rest", "gate"), where=where, error=ConfigError,
+                        section="calibration config", noun="table")
+    return CalibrationParams(mag=_from_table(MagFitParams, d.get("magnetometer", {}), "magnetometer", where),
+                             rest=_from_table(RestParams, d.get("rest", {}), "rest", where),
+                             gate=_from_table(GateThresholds, d.get("gate", {}), "gate", where))
 
 
 def load_params(path: str | os.PathLike[str] | None = None) -> CalibrationParams:
@@ -239,4 +235,4 @@ def load_params(path: str | os.PathLike[str] | None = None) -> CalibrationParams
         d = load_toml("calibration.toml")
     else:
         d = load_toml(path, required=True)
-    return params_from_dict(d)
+    return params_from_dict(d, where="calibration.toml" if path is None else str(path))

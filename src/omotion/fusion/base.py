@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from ..config import reject_unknown_keys
 from ..errors import FusionError
 from ..records import Orientation
 
@@ -91,9 +92,6 @@ def get_filter(name: str) -> FilterSpec:
 def params_from_dict(params_type: type, values: dict[str, Any] | None, *, where: str = "params") -> Any:
     """Build a frozen Params dataclass from a dict (TOML), rejecting unknown keys."""
     values = dict(values or {})
-    names = {f.name for f in dataclasses.fields(params_type)}
-    unknown = sorted(set(values) - names)
-    if unknown:
-        raise FusionError("unknown parameter(s) " + ", ".join(unknown), where=where,
-                          expected="one of " + ", ".join(sorted(names)))
+    reject_unknown_keys(values, (f.name for f in dataclasses.fields(params_type)), where=where,
+                        error=FusionError, noun="parameter")
     return params_type(**values)

@@ -56,6 +56,7 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from .. import __version__
+from .._io import atomic_write
 from ..config import config_hashes
 from ..conventions import NS_PER_S, UT_TO_T, wxyz_to_xyzw, xyzw_to_wxyz
 from ..errors import McapFormatError, OutputExistsError
@@ -816,22 +817,16 @@ def write_session(
     if path.exists() and not overwrite:
         raise OutputExistsError("output exists (use overwrite to replace it)", where=str(path))
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb", buffering=1 << 20) as fh:
-            _write_to(
-                fh,
-                recording,
-                calibration=calibration,
-                orientations=tuple(orientations),
-                provenance=provenance,
-                where=str(path),
-                compression=compression,
-            )
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_write(path, "wb", buffering=1 << 20) as fh:
+        _write_to(
+            fh,
+            recording,
+            calibration=calibration,
+            orientations=tuple(orientations),
+            provenance=provenance,
+            where=str(path),
+            compression=compression,
+        )
     return path
 
 

@@ -27,6 +27,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from .._io import atomic_write
 from ..errors import McapFormatError, OutputExistsError
 from . import mcap_io as _io
 
@@ -1070,38 +1071,32 @@ def recover(
             found=f"{len(data)} bytes, {damaged} damaged chunk(s)",
         )
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     per_topic: dict[str, int] = {}
-    try:
-        with open(tmp, "wb", buffering=1 << 20) as fh:
-            w = _io._McapWriter(fh)
-            try:
-                w.start(profile=header.profile, library=header.library or _io.LIBRARY)
-                for sid, s in sorted(schemas.items()):
-                    w.add_schema(s.name, s.encoding, s.data, schema_id=sid)
-                for cid, c in sorted(channels.items()):
-                    w.add_channel(c.topic, c.schema_id, dict(c.metadata), c.message_encoding, channel_id=cid)
-                for m in metadata:
-                    w.add_metadata(m.name, dict(m.metadata))
-                for a in attachments:
-                    w.add_attachment(a.name, a.media_type, a.data, a.log_time, a.create_time)
-                for recs, chn, lt, off in pieces:
-                    if not len(chn):
-                        continue
-                    if callable(recs):
-                        recs = recs()
-                    index = {int(c): (lt[chn == c], off[chn == c]) for c in np.unique(chn)}
-                    w.add_chunk(recs, index)
-                    for c in index:
-                        topic = channels[c].topic
-                        per_topic[topic] = per_topic.get(topic, 0) + len(index[c][0])
-                w.finish()
-            finally:
-                w.close()
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_write(out, "wb", buffering=1 << 20) as fh:
+        w = _io._McapWriter(fh)
+        try:
+            w.start(profile=header.profile, library=header.library or _io.LIBRARY)
+            for sid, s in sorted(schemas.items()):
+                w.add_schema(s.name, s.encoding, s.data, schema_id=sid)
+            for cid, c in sorted(channels.items()):
+                w.add_channel(c.topic, c.schema_id, dict(c.metadata), c.message_encoding, channel_id=cid)
+            for m in metadata:
+                w.add_metadata(m.name, dict(m.metadata))
+            for a in attachments:
+                w.add_attachment(a.name, a.media_type, a.data, a.log_time, a.create_time)
+            for recs, chn, lt, off in pieces:
+                if not len(chn):
+                    continue
+                if callable(recs):
+                    recs = recs()
+                index = {int(c): (lt[chn == c], off[chn == c]) for c in np.unique(chn)}
+                w.add_chunk(recs, index)
+                for c in index:
+                    topic = channels[c].topic
+                    per_topic[topic] = per_topic.get(topic, 0) + len(index[c][0])
+            w.finish()
+        finally:
+            w.close()
     if unreadable and not stats:
         lost_exact = False
     return RecoverReport(

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..config import config_dir, load_toml
+from ..config import config_dir, load_toml, reject_unknown_keys
 from ..conventions import ACC_UNITS, DEG, GYR_UNITS, MAG_UNITS, STANDARD_GRAVITY
 from ..errors import ConfigError
 
@@ -240,26 +240,12 @@ def profile_from_dict(d: dict[str, Any], *, where: str = "device profile") -> De
     ConfigError
         Unknown keys (a typo must not silently become the default), wrong types, invalid values.
     """
-    unknown = set(d) - _TOP_KEYS
-    if unknown:
-        raise ConfigError(
-            "unknown keys in device profile",
-            where=where,
-            expected="some of " + ", ".join(sorted(_TOP_KEYS)),
-            found=", ".join(sorted(unknown)),
-        )
+    reject_unknown_keys(d, _TOP_KEYS, where=where, error=ConfigError, section="device profile")
     for sec, keys in _SECTION_KEYS.items():
         sub = d.get(sec, {})
         if not isinstance(sub, dict):
             raise ConfigError(f"[{sec}] must be a table", where=where, found=type(sub).__name__)
-        bad = set(sub) - keys
-        if bad:
-            raise ConfigError(
-                f"unknown keys in [{sec}]",
-                where=where,
-                expected="some of " + ", ".join(sorted(keys)),
-                found=", ".join(sorted(bad)),
-            )
+        reject_unknown_keys(sub, keys, where=where, error=ConfigError, section=f"[{sec}]")
     if "name" not in d or not isinstance(d["name"], str):
         raise ConfigError("device profile has no name", where=where, expected='name = "<profile>"')
     kw: dict[str, Any] = {"name": d["name"]}
@@ -383,13 +369,6 @@ def load_profile(name_or_path: str | os.PathLike[str] | DeviceProfile | None = N
 
 def with_overrides(profile: DeviceProfile, **changes: Any) -> DeviceProfile:
     """A copy of ``profile`` with some fields changed (validated again)."""
-    names = {f.name for f in dataclasses.fields(DeviceProfile)}
-    bad = set(changes) - names
-    if bad:
-        raise ConfigError(
-            "unknown device profile fields",
-            where=profile.name,
-            expected="some of " + ", ".join(sorted(names)),
-            found=", ".join(sorted(bad)),
-        )
+    reject_unknown_keys(changes, (f.name for f in dataclasses.fields(DeviceProfile)), where=profile.name,
+                        error=ConfigError, section="device profile", noun="field")
     return dataclasses.replace(profile, **changes)

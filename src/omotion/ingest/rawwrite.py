@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._io import atomic_write
 from ..conventions import NS_PER_S
 from ..errors import OutputExistsError
 from ..records import Recording
@@ -342,12 +343,6 @@ def write_raw(
     data = ("\ufeff" if v.bom else "").encode("utf-8") + text.encode("utf-8")
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_write(path, "wb") as fh:
+        fh.write(data)
     return path

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from ..config import reject_unknown_keys
 from ..conventions import DEG, STANDARD_GRAVITY
 from ..errors import ConfigError
 
@@ -157,11 +158,8 @@ class SensorModel:
         if base_name not in presets:
             raise ConfigError("unknown sensor preset", where=where, expected="base = 'ideal' or 'typical'",
                               found=repr(base_name))
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ConfigError(f"unknown sensor model key(s) {', '.join(unknown)}", where=where,
-                              expected=f"keys among {', '.join(sorted(names))}")
+        reject_unknown_keys(d, (f.name for f in dataclasses.fields(cls)), where=where, error=ConfigError,
+                            section="sensor model")
         base = presets[base_name]()
         if "name" not in d:
             d["name"] = base_name if not d else f"{base_name}+custom"

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from .._io import atomic_path
 from ..conventions import DEG, NS_PER_S, STANDARD_GRAVITY, quat_conj, quat_rotate
 from ..errors import ConfigError, IngestError, OutputExistsError
 from ..records import Recording, SessionInfo, Truth
@@ -449,19 +450,13 @@ def save_truth(recording: Recording, path: str | os.PathLike[str], *, overwrite:
         "params": np.array(json.dumps(tr.params, sort_keys=True, ensure_ascii=False)),
         "source": np.array(tr.source),
     }
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-    try:
-        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
-            for name, arr in members.items():
-                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-                info.compress_type = zipfile.ZIP_STORED
-                buf = io.BytesIO()
-                np.lib.format.write_array(buf, arr, allow_pickle=False)
-                zf.writestr(info, buf.getvalue())
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_path(out) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
+        for name, arr in members.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_STORED
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, arr, allow_pickle=False)
+            zf.writestr(info, buf.getvalue())
     return out
 
 

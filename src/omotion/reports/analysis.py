@@ -96,18 +96,12 @@ class AnalysisParams:
 def load_analysis_params(path: str | None = None) -> AnalysisParams:
     """:class:`AnalysisParams` from the ``[analysis]`` table of ``path`` (required to exist when given) or
     of ``configs/reports.toml`` (built-in defaults when absent); unknown keys are an error."""
-    from ..config import load_toml
+    from ..config import load_toml, reject_unknown_keys
 
     d = load_toml(path, required=True) if path is not None else load_toml("reports.toml")
     values = dict(d.get("analysis", {}))
-    names = {f.name for f in dataclasses.fields(AnalysisParams)}
-    unknown = sorted(set(values) - names)
-    if unknown:
-        raise ReportError(
-            "unknown key(s) in [analysis]: " + ", ".join(unknown),
-            where="reports.toml",
-            expected="some of " + ", ".join(sorted(names)),
-        )
+    reject_unknown_keys(values, (f.name for f in dataclasses.fields(AnalysisParams)), where="reports.toml",
+                        error=ReportError, section="[analysis]")
     return AnalysisParams(**values)
 
 

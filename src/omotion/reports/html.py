@@ -25,6 +25,7 @@ import numpy as np
 from markupsafe import Markup
 
 from .. import __version__
+from .._io import atomic_write
 from ..conventions import quat_to_euler
 from ..errors import OutputExistsError, ReportError
 from ..records import Calibration, Orientation, Recording
@@ -468,9 +469,8 @@ def write_text_atomic(path: str | Path, text: str, *, overwrite: bool = False) -
     path = Path(path)
     check_output(path, overwrite)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
+    with atomic_write(path, "w", encoding="utf-8") as fh:
+        fh.write(text)
     return path
 
 

@@ -26,6 +26,7 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
+from .._io import atomic_path
 from ..errors import ReportError
 from .html import Report, check_output, render_html
 
@@ -101,7 +102,6 @@ def write_pdf(
         raise ReportError("unknown PDF engine", expected=" | ".join(ENGINES), found=repr(engine))
     path = Path(path)
     _check_out(path, overwrite)
-    tmp = path.with_name(f".{path.name}.tmp")
     binary = find_chromium() if engine in ("auto", "chromium") else None
     if engine == "chromium" and binary is None:
         raise ReportError(
@@ -110,13 +110,13 @@ def write_pdf(
             "(Debian: apt-get install chromium), or engine='matplotlib'",
             found="none",
         )
-    if binary is not None:
-        _chromium_pdf(binary, html if html is not None else render_html(report), tmp, timeout_s)
-        used = "chromium"
-    else:
-        _matplotlib_pdf(report, tmp)
-        used = "matplotlib"
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        if binary is not None:
+            _chromium_pdf(binary, html if html is not None else render_html(report), tmp, timeout_s)
+            used = "chromium"
+        else:
+            _matplotlib_pdf(report, tmp)
+            used = "matplotlib"
     return used
 
 
