@@ -228,8 +228,36 @@ class MagCalibration:
 
 
 @dataclass(frozen=True)
+class AccCalibration:
+    """Accelerometer model ``a_cal = matrix · (a − bias)`` (m/s²), ``matrix`` symmetric (scale
+    factors on the diagonal, cross-axis terms off it), with its fit metrics
+    (:mod:`omotion.calibration.accelerometer`)."""
+
+    bias_m_s2: np.ndarray  # (3,)
+    matrix: np.ndarray  # (3, 3)
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    def apply(self, acc_m_s2: np.ndarray) -> np.ndarray:
+        """Calibrated specific force (N, 3) m/s² of raw (N, 3) m/s²."""
+        return (np.asarray(acc_m_s2, dtype=float) - self.bias_m_s2) @ self.matrix.T
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"bias_m_s2": np.asarray(self.bias_m_s2, dtype=float).tolist(),
+                "matrix": np.asarray(self.matrix, dtype=float).tolist(), "metrics": dict(self.metrics)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> AccCalibration:
+        return cls(bias_m_s2=np.asarray(d["bias_m_s2"], dtype=float),
+                   matrix=np.asarray(d["matrix"], dtype=float), metrics=dict(d.get("metrics", {})))
+
+
+@dataclass(frozen=True)
 class Calibration:
-    """The per-session calibration record (``calibration.json`` / ``omotion.calibration``)."""
+    """The per-session calibration record (``calibration.json`` / ``omotion.calibration``).
+
+    ``acc``: the accelerometer calibration, or None when the recordings had too few static positions
+    to fit one (the reason is in ``acc_check["calibration"]``); absent in files of earlier versions.
+    """
 
     mag: MagCalibration | None
     gyro_bias_rad_s: np.ndarray  # (3,)
@@ -241,6 +269,7 @@ class Calibration:
     schema_version: int = 1
     gyro_check: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
+    acc: AccCalibration | None = None
 
     def to_dict(self) -> dict[str, Any]:
         def lst(a):
@@ -260,7 +289,8 @@ class Calibration:
                  provenance=dict(self.provenance),
                  gate={"verdict": self.gate.verdict, "reasons": list(self.gate.reasons),
                        "thresholds": dict(self.gate.thresholds)},
-                 source=dict(self.source), device=dict(self.device))
+                 source=dict(self.source), device=dict(self.device),
+                 acc=None if self.acc is None else self.acc.to_dict())
         return d
 
     def to_json(self) -> str:
@@ -283,7 +313,8 @@ class Calibration:
                    acc_check=dict(d.get("acc_check", {})), device=dict(d.get("device", {})),
                    schema_version=int(d.get("schema_version", 1)),
                    gyro_check=dict(d.get("gyro_check", {})),
-                   provenance=dict(d.get("provenance", {})))
+                   provenance=dict(d.get("provenance", {})),
+                   acc=AccCalibration.from_dict(d["acc"]) if d.get("acc") else None)
 
     @classmethod
     def from_json(cls, text: str) -> Calibration:

@@ -8,7 +8,8 @@ import numpy as np
 
 from .. import __version__
 from ..errors import CalibrationError
-from ..records import Calibration, Recording
+from ..records import AccCalibration, Calibration, Recording
+from .accelerometer import fit_accelerometer, static_positions
 from .gate import evaluate_gate
 from .gyro import check_accelerometer, detect_rest, estimate_gyro_bias
 from .magnetometer import fit_magnetometer
@@ -24,7 +25,9 @@ def calibrate(recording: Recording, *, sweep: Recording | None = None, method: s
     ----------
     recording
         The session. Its rest segments give the gyroscope bias and the accelerometer check; its
-        magnetometer is fitted when no ``sweep`` is given.
+        magnetometer is fitted when no ``sweep`` is given. The static positions (rest segments) of
+        the session and of the sweep give the accelerometer calibration
+        (:mod:`omotion.calibration.accelerometer`) when there are enough of them.
     sweep
         A dedicated magnetometer sweep of the same sensor (rotated through many orientations): the
         magnetometer is fitted from it, and the session's own field norm under that fit is reported
@@ -61,6 +64,11 @@ def calibrate(recording: Recording, *, sweep: Recording | None = None, method: s
     rest = detect_rest(recording, p.rest)
     bias, gyro_check = estimate_gyro_bias(recording, p.rest, rest=rest)
     acc_check = check_accelerometer(recording, rest[0], p.gate)
+    acc, acc_check["calibration"] = _fit_acc(recording, rest[0], sweep, p)
+    if acc is not None and acc_check.get("rest_samples"):
+        n = norm3(acc.apply(np.asarray(recording.acc, dtype=float)[rest[0]]))
+        acc_check["calibrated_norm_error_pct"] = float(100.0 * (n.mean() - acc.metrics["gravity_m_s2"])
+                                                       / acc.metrics["gravity_m_s2"])
     gate = evaluate_gate(mag, p.gate, acc_check=acc_check, gyro_check=gyro_check)
     info = recording.info
     source = {"session": info.session, "sha256": info.source_sha256}
@@ -70,8 +78,31 @@ def calibrate(recording: Recording, *, sweep: Recording | None = None, method: s
                                 ("firmware", info.firmware)) if v}
     provenance = {"omotion": __version__, "method_requested": method,
                   "magnetometer_params": dataclasses.asdict(p.mag), "rest_params": dataclasses.asdict(p.rest)}
+    provenance["accelerometer_params"] = dataclasses.asdict(p.acc)
     return Calibration(mag=mag, gyro_bias_rad_s=bias, gate=gate, source=source, rest_spans_s=rest[1],
-                       acc_check=acc_check, gyro_check=gyro_check, device=device, provenance=provenance)
+                       acc_check=acc_check, gyro_check=gyro_check, device=device, provenance=provenance,
+                       acc=acc)
+
+
+def _fit_acc(recording: Recording, rest_mask: np.ndarray, sweep: Recording | None,
+             p: CalibrationParams) -> tuple[AccCalibration | None, str]:
+    """The accelerometer fit from the static positions of the session and of the sweep (same sensor),
+    and a sentence saying what was done."""
+    pos, _, spans = static_positions(recording, rest_mask, p.acc.min_segment_s)
+    spans = [["session", *s] for s in spans]
+    if sweep is not None:
+        sp, _, ss = static_positions(sweep, detect_rest(sweep, p.rest)[0], p.acc.min_segment_s)
+        pos = np.vstack([pos, sp])
+        spans += [["sweep", *s] for s in ss]
+    if len(pos) < p.acc.min_positions:
+        return None, (f"not fitted: {len(pos)} static position(s), at least {p.acc.min_positions} needed "
+                      "(hold the sensor still in several orientations for a few seconds each)")
+    acc = fit_accelerometer(pos, p.acc, spans)
+    est = acc.metrics["estimated"]
+    if not est:
+        return None, (f"not fitted: the {len(pos)} static positions are too alike in orientation to "
+                      "determine any parameter")
+    return acc, f"fitted from {len(pos)} static positions; determined by the data: {', '.join(est)}"
 
 
 def apply(calibration: Calibration, recording: Recording) -> Recording:
@@ -80,7 +111,8 @@ def apply(calibration: Calibration, recording: Recording) -> Recording:
     * ``mag``: ``FITTING · (m − OFFSET)``, µT (NaN rows stay NaN); unchanged when the calibration has
       no magnetometer part; None stays None.
     * ``gyr``: ``ω − bias`` (rad/s).
-    * ``acc``: unchanged (the accelerometer is only checked, not corrected).
+    * ``acc``: ``matrix · (a − bias)`` (m/s²) when the calibration has an accelerometer part,
+      else unchanged.
 
     ``info``, ``qc``, ``truth`` and ``extra`` are kept.
 
@@ -103,4 +135,13 @@ def apply(calibration: Calibration, recording: Recording) -> Recording:
                                    found=f"shapes {np.shape(c.offset_ut)}, {np.shape(c.fitting)}")
         mag = c.apply(mag)
     gyr = np.asarray(recording.gyr, dtype=float) - bias
-    return dataclasses.replace(recording, gyr=gyr, mag=mag)
+    acc = recording.acc
+    if calibration.acc is not None:
+        c = calibration.acc
+        if np.shape(c.bias_m_s2) != (3,) or np.shape(c.matrix) != (3, 3) or not (
+                np.isfinite(c.bias_m_s2).all() and np.isfinite(c.matrix).all()):
+            raise CalibrationError("accelerometer calibration is unusable",
+                                   expected="bias_m_s2 (3,) and matrix (3, 3), finite",
+                                   found=f"shapes {np.shape(c.bias_m_s2)}, {np.shape(c.matrix)}")
+        acc = c.apply(acc)
+    return dataclasses.replace(recording, gyr=gyr, mag=mag, acc=acc)

@@ -1,6 +1,7 @@
 """Parameters of the calibration stage: one frozen dataclass per algorithm, validated once.
 
-``configs/calibration.toml`` has one table per dataclass (``[magnetometer]``, ``[rest]``, ``[gate]``);
+``configs/calibration.toml`` has one table per dataclass (``[magnetometer]``, ``[rest]``, ``[gate]``,
+``[accelerometer]``);
 :func:`load_params` reads it (built-in defaults when the file or a key is absent) and rejects unknown
 keys, so that a typo never silently becomes a default.
 """
@@ -199,12 +200,51 @@ class GateThresholds:
 
 
 @dataclass(frozen=True)
+class AccFitParams:
+    """Accelerometer multi-position fit (:mod:`omotion.calibration.accelerometer`).
+
+    Attributes
+    ----------
+    min_positions
+        Fewest static positions (rest segments) a fit is attempted with; fewer: no accelerometer
+        calibration (reported, not an error of the stage).
+    min_segment_s
+        Shortest rest segment that counts as a static position, s.
+    position_noise_m_s2
+        1σ of one position's ``|a| − g`` after calibration (averaging noise, residual motion), m/s².
+    bias_prior_m_s2, scale_prior, misalignment_prior_rad
+        1σ of the priors on the bias (m/s²), the scale factors (fraction) and the axis
+        non-orthogonality (rad): what a consumer MEMS accelerometer may have after its factory trim.
+    gravity_m_s2
+        Gravity the calibrated norm is fitted to (its exact local value does not change directions).
+    """
+
+    min_positions: int = 4
+    min_segment_s: float = 1.0
+    position_noise_m_s2: float = 0.01
+    bias_prior_m_s2: float = 0.2
+    scale_prior: float = 0.03
+    misalignment_prior_rad: float = 0.02
+    gravity_m_s2: float = 9.80665
+
+    def __post_init__(self) -> None:
+        c = "AccFitParams"
+        _check(isinstance(self.min_positions, int) and not isinstance(self.min_positions, bool)
+               and self.min_positions >= 2, c, "min_positions", "an integer >= 2", self.min_positions)
+        for name in ("min_segment_s", "position_noise_m_s2", "bias_prior_m_s2", "scale_prior",
+                     "misalignment_prior_rad", "gravity_m_s2"):
+            v = getattr(self, name)
+            _check(isinstance(v, int | float) and math.isfinite(v) and v > 0, c, name, "a number > 0", v)
+
+
+@dataclass(frozen=True)
 class CalibrationParams:
     """Everything :func:`omotion.calibration.calibrate` is tuned by."""
 
     mag: MagFitParams = field(default_factory=MagFitParams)
     rest: RestParams = field(default_factory=RestParams)
     gate: GateThresholds = field(default_factory=GateThresholds)
+    acc: AccFitParams = field(default_factory=AccFitParams)
 
 
 def _from_table(cls: type, table: dict[str, Any], where: str, source: str | None = None) -> Any:
@@ -219,13 +259,15 @@ def _from_table(cls: type, table: dict[str, Any], where: str, source: str | None
 
 
 def params_from_dict(d: dict[str, Any], *, where: str | None = None) -> CalibrationParams:
-    """:class:`CalibrationParams` from a dict with optional ``magnetometer``, ``rest``, ``gate`` tables
-    (``where``: the file it came from, named in errors)."""
-    reject_unknown_keys(d, ("magnetometer", "rest", "gate"), where=where, error=ConfigError,
+    """:class:`CalibrationParams` from a dict with optional ``magnetometer``, ``rest``, ``gate``,
+    ``accelerometer`` tables (``where``: the file it came from, named in errors)."""
+    reject_unknown_keys(d, ("magnetometer", "rest", "gate", "accelerometer"), where=where, error=ConfigError,
                         section="calibration config", noun="table")
     return CalibrationParams(mag=_from_table(MagFitParams, d.get("magnetometer", {}), "magnetometer", where),
                              rest=_from_table(RestParams, d.get("rest", {}), "rest", where),
-                             gate=_from_table(GateThresholds, d.get("gate", {}), "gate", where))
+                             gate=_from_table(GateThresholds, d.get("gate", {}), "gate", where),
+                             acc=_from_table(AccFitParams, d.get("accelerometer", {}), "accelerometer",
+                                             where))
 
 
 def load_params(path: str | os.PathLike[str] | None = None) -> CalibrationParams:

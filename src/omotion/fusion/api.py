@@ -4,7 +4,8 @@ Input handling, decided once here for every filter:
 
 * **Calibration.** ``calibration=None`` uses the magnetometer as recorded and the gyroscope as
   recorded. Otherwise the magnetometer is calibrated with ``calibration.mag.apply`` (when the
-  calibration has a magnetometer model) and the calibration's gyroscope bias is subtracted. The
+  calibration has a magnetometer model), the accelerometer with ``calibration.acc.apply`` (when it
+  has one) and the calibration's gyroscope bias is subtracted. The
   reference field strength comes from the calibration (``field_ut``) and the dip angle from its
   metrics (``dip_deg``) when known.
 * **Device check.** A calibration made on another device is refused: when both the calibration
@@ -93,6 +94,7 @@ def prepare_inputs(recording: Recording, calibration: Calibration | None = None)
     dt[1:] = d / NS_PER_S
     dt[0] = float(np.median(dt[1:]))
     gyr = np.asarray(recording.gyr, dtype=float)
+    acc = np.asarray(recording.acc, dtype=float)
     mag = None if recording.mag is None else np.asarray(recording.mag, dtype=float)
     if mag is not None and not np.isfinite(mag).all(axis=1).any():
         mag = None
@@ -101,13 +103,15 @@ def prepare_inputs(recording: Recording, calibration: Calibration | None = None)
         gb = np.asarray(calibration.gyro_bias_rad_s, dtype=float)
         if gb.shape == (3,) and np.isfinite(gb).all():
             gyr = gyr - gb
+        if calibration.acc is not None:
+            acc = calibration.acc.apply(acc)
         if calibration.mag is not None:
             if mag is not None:
                 mag = calibration.mag.apply(mag)
             field = float(calibration.mag.field_ut) if calibration.mag.field_ut else None
             dip_v = (calibration.mag.metrics or {}).get("dip_deg")
             dip = float(dip_v) if dip_v is not None else None
-    return FusionInputs(time_ns=t, acc=np.ascontiguousarray(recording.acc, dtype=float),
+    return FusionInputs(time_ns=t, acc=np.ascontiguousarray(acc),
                         gyr=np.ascontiguousarray(gyr), mag=mag, dt_s=dt,
                         sample_rate_hz=float(1.0 / dt[0]), mag_field_ut=field, mag_dip_deg=dip)
 
