@@ -215,3 +215,22 @@ def test_static_positions_split_a_slow_turn_inside_one_rest_segment():
     last = np.array([-np.sin(np.deg2rad(10)), 0, np.cos(np.deg2rad(10))])
     assert np.degrees(np.arccos(np.clip(u[-1] @ last, -1, 1))) < 0.6
     assert spans[0][0] == 0.0 and spans[-1][1] == 5.99
+
+
+def test_cli_summary_shows_the_accelerometer_fit(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from omotion.cli.main import cli
+    from omotion.ingest import mcap_io
+
+    rec, sweep = _protocol_and_sweep()
+    s = mcap_io.write_session(rec, tmp_path / "s.mcap")
+    w = mcap_io.write_session(sweep, tmp_path / "w.mcap")
+    out = tmp_path / "c.json"
+    r = CliRunner().invoke(cli, ["calibrate", str(s), "--sweep", str(w), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "acc calibration bias [" in r.output and "9 static positions" in r.output
+    assert "determined by the data: scale_x, scale_z" in r.output
+    assert json.loads(out.read_text(encoding="utf-8"))["acc"]["metrics"]["positions"] == 9

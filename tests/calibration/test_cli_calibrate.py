@@ -31,8 +31,10 @@ def test_writes_the_record_and_a_summary(sessions, tmp_path):
     r = _run(sessions[0], "-o", out)
     assert r.exit_code == 0, r.output
     assert "calibration of S-good: PASS" in r.output
-    assert "method        ellipsoid (chosen by auto)" in r.output
+    assert "method          ellipsoid (chosen by auto)" in r.output
     assert "gyro bias" in r.output and "rest segment" in r.output
+    # a sweep alone has too few static positions for the accelerometer: said, not hidden
+    assert "acc calibration not fitted:" in r.output
     d = json.loads(out.read_text(encoding="utf-8"))
     assert d["schema_version"] == 1 and d["gate"]["verdict"] == "pass" and d["source"]["session"] == "S-good"
     r = _run(sessions[0], "-o", out)  # no clobbering

@@ -2,7 +2,8 @@
 
 SESSION and SWEEP are session MCAP files (``omotion ingest``) or Tyrex ``calib_mag_*`` folders. The fit
 comes from the sweep when given, else from the session; gyroscope bias and the accelerometer check come
-from the session's rest segments. A one-screen summary goes to stdout (``--json`` for machines).
+from the session's rest segments, the accelerometer calibration from the static positions of both. A
+one-screen summary goes to stdout (``--json`` for machines).
 
 A failed gate writes nothing and exits 1 with the reasons (what to do); ``--force`` writes the record
 anyway (its verdict stays ``fail``, so later stages and the report can see it) and exits 0.
@@ -14,6 +15,7 @@ import logging
 from pathlib import Path
 
 import click
+import numpy as np
 
 from ..errors import CalibrationGateError
 from .common import echo_json, handle_errors, json_option, overwrite_option
@@ -49,7 +51,7 @@ def summary_lines(cal, method_requested: str) -> list[str]:
     lines = [f"{head}: {cal.gate.verdict.upper()}"]
 
     def row(name: str, text: str) -> None:
-        lines.append(f"  {name:<14}{text}")
+        lines.append(f"  {name:<16}{text}")
 
     row("method", m.method + (f" (chosen by {method_requested})" if method_requested == "auto" else ""))
     row("field B", f"{m.field_ut:.2f} µT")
@@ -82,6 +84,15 @@ def summary_lines(cal, method_requested: str) -> list[str]:
             f"({a['norm_error_pct']:+.2f} % from g)" + (" FLAGGED" if a.get("flagged") else ""))
     else:
         row("accelerometer", "not checked (no rest segment)")
+    if cal.acc is not None:
+        am = cal.acc.metrics
+        bias = ", ".join(f"{v:.3f}" for v in cal.acc.bias_m_s2)
+        scale = ", ".join(f"{v:.4f}" for v in np.diag(cal.acc.matrix))
+        row("acc calibration", f"bias [{bias}] m/s², scale [{scale}]; {am['positions']} static positions, "
+            f"|a| − g {am['norm_rms_before_m_s2']:.3f} → {am['norm_rms_after_m_s2']:.3f} m/s² RMS")
+        row("", "determined by the data: " + ", ".join(am["estimated"]))
+    elif a.get("calibration"):
+        row("acc calibration", a["calibration"])
     if cal.gate.reasons:
         lines.append("reasons:")
         lines.extend(f"  {r}" for r in cal.gate.reasons)
