@@ -234,3 +234,16 @@ def test_cli_summary_shows_the_accelerometer_fit(tmp_path):
     assert "acc calibration bias [" in r.output and "9 static positions" in r.output
     assert "determined by the data: scale_x, scale_z" in r.output
     assert json.loads(out.read_text(encoding="utf-8"))["acc"]["metrics"]["positions"] == 9
+
+
+def test_report_summary_states_the_accelerometer_calibration():
+    from omotion.calibration import calibrate
+    from omotion.ingest import simulator
+    from omotion.reports.analysis import summarize_calibration
+
+    rec, sweep = _protocol_and_sweep()
+    s = summarize_calibration(calibrate(rec, sweep=sweep))
+    assert s.accelerometer.startswith("bias [") and "from 9 static positions" in s.accelerometer
+    assert "determined by the data: scale_x" in s.accelerometer
+    s = summarize_calibration(calibrate(simulator.simulate("figure8", seed=3)))
+    assert s.accelerometer.startswith("not fitted: 2 static position(s)")

@@ -257,6 +257,7 @@ def _context(
             "dip_std": fmt(c.dip_std_deg, 2),
             "excluded": fmt(c.samples_excluded, 0),
             "bias": ", ".join(fmt(b, 3) for b in c.gyro_bias_dps),
+            "acc": c.accelerometer,
             "reasons": list(c.reasons),
         }
     main_axis = a.repetitions.axis if a.repetitions else None

@@ -174,6 +174,8 @@ def report_text(report: Report) -> list[str]:
             f"({cal['norm_std_pct']} %), residual {cal['residual']} µT, coverage {cal['coverage']} %, "
             f"dip std {cal['dip_std']}°, excluded {cal['excluded']}, gyro bias {cal['bias']} °/s"
         )
+        if cal.get("acc"):
+            out.append(f"  accelerometer calibration: {cal['acc']}")
     out += [f"  ! {r}" for r in cal.get("reasons", [])]
     out += ["", "RANGE OF MOTION", f"  {'axis':<14}{'min (°)':>10}{'max (°)':>10}{'range (°)':>11}"]
     for r in c["rom"]:
