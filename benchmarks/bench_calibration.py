@@ -1,5 +1,6 @@
 """Calibration benchmark: accuracy on the real Tyrex phone sweeps beside the phones' own calibrated stream,
-recovery on simulated sweeps with known truth, and fit time on a 1-M-sample session per method.
+recovery on simulated sweeps with known truth, what the accelerometer calibration changes in the
+orientation of simulated sessions, and fit time on a 1-M-sample session per method.
 
 Usage: ``python benchmarks/bench_calibration.py --data ../shared/data`` (``make bench`` runs it).
 Numbers are printed, never asserted: the machines are shared, read the timings as indications.
@@ -131,14 +132,56 @@ def _timing_table(n: int, repeats: int) -> None:
               f"{np.linalg.norm(c.offset_ut - h):>14.3f}{c.metrics['samples_excluded']:>8d}")
 
 
+def _acc_table(seeds: int) -> None:
+    """What the accelerometer calibration changes in the smoother's orientation (simulated sessions)."""
+    import dataclasses
+
+    from omotion.calibration import calibrate, detect_rest
+    from omotion.calibration.accelerometer import fit_accelerometer, static_positions
+    from omotion.conventions import orientation_errors_deg
+    from omotion.fusion.api import prepare_inputs, run_filter
+    from omotion.ingest.sim_sensor import SensorModel
+    from omotion.ingest.simulator import simulate
+
+    typical = SensorModel.typical()
+    sensors = (("typical", typical),
+               ("typical, acc bias 0.15 m/s², no misalignment",
+                dataclasses.replace(typical, acc_bias_mps2=0.15, misalignment_rad=0.0)))
+    print(f"\nAccelerometer calibration: smoother RMSE vs truth over a simulated paper-protocol session "
+          f"(calibrated from it and a figure-8 sweep), mean of {seeds} simulated devices")
+    hdr = f"{'sensor':<46}{'accelerometer':<40}{'inclination °':>14}{'heading °':>11}"
+    _print_header(hdr)
+    for label, sensor in sensors:
+        res: dict[str, list[tuple[float, float]]] = {}
+        for seed in range(seeds):
+            dev = seed + 100
+            rec = simulate("paper-protocol", seed=seed, device_seed=dev, sensor=sensor)
+            sweep = simulate("figure8", seed=seed + 1, device_seed=dev, sensor=sensor)
+            poses = simulate("static", seed=seed + 2, device_seed=dev, sensor=sensor)
+            cal = calibrate(rec, sweep=sweep)
+            six = fit_accelerometer(static_positions(poses, detect_rest(poses)[0])[0])
+            for name, c in (("not calibrated", dataclasses.replace(cal, acc=None)),
+                            ("from the session's and sweep's rests", cal),
+                            ("from six static poses (static motion)", dataclasses.replace(cal, acc=six))):
+                q = run_filter("smoother", prepare_inputs(rec, c)).quat
+                e = orientation_errors_deg(q, rec.truth.quat)
+                res.setdefault(name, []).append((float(np.sqrt(np.mean(e["inclination"] ** 2))),
+                                                 float(np.sqrt(np.mean(e["heading"] ** 2)))))
+        for name, v in res.items():
+            inc, head = np.mean(v, axis=0)
+            print(f"{label:<46}{name:<40}{inc:>14.3f}{head:>11.3f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--data", default=str(Path(__file__).resolve().parents[2] / "shared" / "data"))
     ap.add_argument("--samples", type=int, default=1_000_000, help="size of the timing session")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--acc-devices", type=int, default=5, help="simulated devices of the accelerometer table")
     args = ap.parse_args(argv)
     _tyrex_table(Path(args.data))
     _sim_table()
+    _acc_table(args.acc_devices)
     _timing_table(args.samples, args.repeats)
     return 0
 

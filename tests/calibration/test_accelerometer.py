@@ -247,3 +247,34 @@ def test_report_summary_states_the_accelerometer_calibration():
     assert "determined by the data: scale_x" in s.accelerometer
     s = summarize_calibration(calibrate(simulator.simulate("figure8", seed=3)))
     assert s.accelerometer.startswith("not fitted: 2 static position(s)")
+
+
+def test_six_static_poses_make_the_smoother_more_accurate_on_a_biased_sensor():
+    # known truth: a sensor with a 0.15 m/s² accelerometer bias (no cross-axis terms); the fit from the
+    # simulator's six static poses (each axis up and down) removes most of the orientation error the
+    # bias causes (measured, seed 0: inclination 1.2° -> 0.2°, heading 1.8° -> 0.05°)
+    import dataclasses
+
+    from omotion.calibration import calibrate
+    from omotion.calibration.gyro import detect_rest
+    from omotion.conventions import orientation_errors_deg
+    from omotion.fusion.api import prepare_inputs, run_filter
+    from omotion.ingest import simulator
+    from omotion.ingest.sim_sensor import SensorModel
+
+    sensor = dataclasses.replace(SensorModel.typical(), acc_bias_mps2=0.15, misalignment_rad=0.0)
+    rec = simulator.simulate("paper-protocol", seed=0, device_seed=100, sensor=sensor)
+    sweep = simulator.simulate("figure8", seed=1, device_seed=100, sensor=sensor)
+    poses = simulator.simulate("static", seed=2, device_seed=100, sensor=sensor)
+    six = fit_accelerometer(static_positions(poses, detect_rest(poses)[0])[0])
+    np.testing.assert_allclose(six.bias_m_s2, poses.truth.params["acc_bias_mps2"], atol=0.005)
+    cal = calibrate(rec, sweep=sweep)
+
+    def rmse(c):
+        e = orientation_errors_deg(run_filter("smoother", prepare_inputs(rec, c)).quat, rec.truth.quat)
+        return {k: float(np.sqrt(np.mean(e[k] ** 2))) for k in ("inclination", "heading")}
+
+    raw = rmse(dataclasses.replace(cal, acc=None))
+    fixed = rmse(dataclasses.replace(cal, acc=six))
+    assert fixed["inclination"] < 0.3 * raw["inclination"], (raw, fixed)
+    assert fixed["heading"] < 0.3 * raw["heading"], (raw, fixed)

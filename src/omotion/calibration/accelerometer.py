@@ -15,7 +15,9 @@ one plane (the paper's protocol pitches about one axis only), so the fit is a *r
 squares: each parameter has a prior (zero bias, unit scale, orthogonal axes, with the 1σ of
 :class:`~omotion.calibration.params.AccFitParams`), and the data move only what they determine. The
 posterior 1σ of every parameter is reported, and a parameter counts as *estimated* when the data
-shrink its prior σ at least by half; the others stay at (or near) their prior and are listed.
+shrink its prior σ at least by half; the fit is then repeated with only those free, the others held
+at their prior (zero): left free, a parameter the positions cannot see would absorb, through its
+correlations, part of the others' errors (a cross-axis term on an unseen axis tilts every roll).
 
 Why it matters: a 0.05 m/s² bias or a 1 % scale difference between axes tilts the measured gravity by
 ~0.3°, and a tilt error becomes a heading error of about ``tan(dip)`` times as much in the
@@ -161,15 +163,31 @@ def fit_accelerometer(positions: np.ndarray, params: AccFitParams | None = None,
     g = p.gravity_m_s2
     prior = np.array([p.bias_prior_m_s2] * 3 + [p.scale_prior] * 3 + [p.misalignment_prior_rad] * 3)
 
-    def residuals(theta: np.ndarray) -> np.ndarray:
-        c = (a - theta[:3]) @ correction_matrix(theta).T
-        return np.concatenate([(np.linalg.norm(c, axis=1) - g) / p.position_noise_m_s2, theta / prior])
+    def solve(free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """MAP estimate with the parameters outside ``free`` held at their prior (0); the posterior
+        1σ of the free ones (0 for the others)."""
+        def residuals(x: np.ndarray) -> np.ndarray:
+            theta = np.zeros(9)
+            theta[free] = x
+            c = (a - theta[:3]) @ correction_matrix(theta).T
+            return np.concatenate([(np.linalg.norm(c, axis=1) - g) / p.position_noise_m_s2, x / prior[free]])
 
-    sol = least_squares(residuals, np.zeros(9), method="lm", xtol=1e-12, ftol=1e-12)
-    theta = sol.x
-    J = sol.jac
-    cov = np.linalg.inv(J.T @ J)
-    sigma = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        sol = least_squares(residuals, np.zeros(int(free.sum())), method="lm", xtol=1e-12, ftol=1e-12)
+        theta = np.zeros(9)
+        theta[free] = sol.x
+        sigma = np.zeros(9)
+        sigma[free] = np.sqrt(np.clip(np.diag(np.linalg.inv(sol.jac.T @ sol.jac)), 0.0, None))
+        return theta, sigma
+
+    # every parameter free first, to see which ones the data determine; then only those: a parameter
+    # the positions cannot see is held at its prior instead of absorbing, through its correlations,
+    # part of the others' errors (a cross-axis term on the unseen axis would tilt every roll)
+    theta, sigma = solve(np.ones(9, dtype=bool))
+    determined = sigma < 0.5 * prior
+    if determined.any() and not determined.all():
+        theta, _ = solve(determined)
+    elif not determined.any():
+        theta = np.zeros(9)
     U = correction_matrix(theta)
     after = np.linalg.norm((a - theta[:3]) @ U.T, axis=1) - g
     metrics: dict[str, Any] = {
@@ -178,7 +196,7 @@ def fit_accelerometer(positions: np.ndarray, params: AccFitParams | None = None,
         "norm_rms_before_m_s2": float(np.sqrt(np.mean((norms - g) ** 2))),
         "norm_rms_after_m_s2": float(np.sqrt(np.mean(after**2))),
         "sigma": {k: float(v) for k, v in zip(_NAMES, sigma, strict=True)},
-        "estimated": [k for k, s, s0 in zip(_NAMES, sigma, prior, strict=True) if s < 0.5 * s0],
+        "estimated": [k for k, d in zip(_NAMES, determined, strict=True) if d],
         "gravity_m_s2": g,
         "spans_s": list(spans_s or []),
     }

@@ -151,6 +151,30 @@ def table1(
         gyro_bias_error_rad_s=gyro_bias_error_rad_s,
     )
     schedule = paper_protocol_schedule(duration, levels_deg=levels)
+    rows = _table1_rows(rec, cal, filters, schedule)
+    setup = Table1Setup(
+        seed=seed,
+        sample_rate_hz=sample_rate_hz,
+        sensor=sensor.name,
+        mag_offset_error_ut=tuple(
+            float(v) for v in np.round(cal.mag.offset_ut - np.asarray(rec.truth.params["mag_offset_ut"]), 4)
+        ),
+        mag_fitting_error_max=float(
+            np.abs(
+                cal.mag.fitting @ np.linalg.inv(np.asarray(rec.truth.params["mag_fitting"])) - np.eye(3)
+            ).max()
+        ),
+        gyro_bias_error_rad_s=tuple(
+            float(v)
+            for v in np.round(cal.gyro_bias_rad_s - np.asarray(rec.truth.params["gyr_bias_rad_s"]), 6)
+        ),
+    )
+    return setup, rows
+
+
+def _table1_rows(rec: Recording, cal: Calibration, filters: Sequence[str] | None,
+                 schedule) -> list[Table1Row]:
+    """Every filter's yaw over the last half of every hold of ``schedule`` (pitch 0 excluded)."""
     inputs = prepare_inputs(rec, cal)
     t = rec.t_s
     rows: list[Table1Row] = []
@@ -180,24 +204,7 @@ def table1(
                     paper_reference_deg=paper[1],
                 )
             )
-    setup = Table1Setup(
-        seed=seed,
-        sample_rate_hz=sample_rate_hz,
-        sensor=sensor.name,
-        mag_offset_error_ut=tuple(
-            float(v) for v in np.round(cal.mag.offset_ut - np.asarray(rec.truth.params["mag_offset_ut"]), 4)
-        ),
-        mag_fitting_error_max=float(
-            np.abs(
-                cal.mag.fitting @ np.linalg.inv(np.asarray(rec.truth.params["mag_fitting"])) - np.eye(3)
-            ).max()
-        ),
-        gyro_bias_error_rad_s=tuple(
-            float(v)
-            for v in np.round(cal.gyro_bias_rad_s - np.asarray(rec.truth.params["gyr_bias_rad_s"]), 6)
-        ),
-    )
-    return setup, rows
+    return rows
 
 
 # ------------------------------------------------------------------------------------------------
