@@ -278,3 +278,16 @@ def test_six_static_poses_make_the_smoother_more_accurate_on_a_biased_sensor():
     fixed = rmse(dataclasses.replace(cal, acc=six))
     assert fixed["inclination"] < 0.3 * raw["inclination"], (raw, fixed)
     assert fixed["heading"] < 0.3 * raw["heading"], (raw, fixed)
+
+
+def test_apply_refuses_an_unusable_accelerometer_calibration():
+    import dataclasses
+
+    from omotion.calibration import apply, calibrate
+
+    rec, sweep = _protocol_and_sweep()
+    cal = calibrate(rec, sweep=sweep)
+    bad = dataclasses.replace(cal, acc=dataclasses.replace(cal.acc, matrix=np.full((3, 3), np.nan)))
+    with pytest.raises(CalibrationError, match="accelerometer calibration is unusable") as e:
+        apply(bad, rec)
+    assert "bias_m_s2 (3,) and matrix (3, 3), finite" in str(e.value)

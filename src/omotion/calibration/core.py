@@ -128,20 +128,21 @@ def apply(calibration: Calibration, recording: Recording) -> Recording:
     mag = recording.mag
     if mag is not None and calibration.mag is not None:
         c = calibration.mag
-        if np.shape(c.offset_ut) != (3,) or np.shape(c.fitting) != (3, 3) or not (
-                np.isfinite(c.offset_ut).all() and np.isfinite(c.fitting).all()):
-            raise CalibrationError("magnetometer calibration is unusable",
-                                   expected="offset_ut (3,) and fitting (3, 3), finite",
-                                   found=f"shapes {np.shape(c.offset_ut)}, {np.shape(c.fitting)}")
+        _check_affine("magnetometer", "offset_ut", c.offset_ut, "fitting", c.fitting)
         mag = c.apply(mag)
     gyr = np.asarray(recording.gyr, dtype=float) - bias
     acc = recording.acc
     if calibration.acc is not None:
-        c = calibration.acc
-        if np.shape(c.bias_m_s2) != (3,) or np.shape(c.matrix) != (3, 3) or not (
-                np.isfinite(c.bias_m_s2).all() and np.isfinite(c.matrix).all()):
-            raise CalibrationError("accelerometer calibration is unusable",
-                                   expected="bias_m_s2 (3,) and matrix (3, 3), finite",
-                                   found=f"shapes {np.shape(c.bias_m_s2)}, {np.shape(c.matrix)}")
-        acc = c.apply(acc)
+        a = calibration.acc
+        _check_affine("accelerometer", "bias_m_s2", a.bias_m_s2, "matrix", a.matrix)
+        acc = a.apply(acc)
     return dataclasses.replace(recording, gyr=gyr, mag=mag, acc=acc)
+
+
+def _check_affine(sensor: str, vec_name: str, vec, mat_name: str, mat) -> None:
+    """A (3,) vector and a (3, 3) matrix, finite: else the calibration of ``sensor`` is unusable."""
+    if np.shape(vec) != (3,) or np.shape(mat) != (3, 3) or not (
+            np.isfinite(vec).all() and np.isfinite(mat).all()):
+        raise CalibrationError(f"{sensor} calibration is unusable",
+                               expected=f"{vec_name} (3,) and {mat_name} (3, 3), finite",
+                               found=f"shapes {np.shape(vec)}, {np.shape(mat)}")
