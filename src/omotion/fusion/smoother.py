@@ -49,8 +49,10 @@ Model (all choices documented here, parameters in :class:`SmootherParams`)
   norm and median dip (from acc and mag, which needs no orientation) over the detected rest
   samples (all samples if there are none).
 * Two passes, composed: the result takes the **inclination** of a pass that ignores the
-  magnetometer (acc and gyro only, so no field error can reach it) and the **heading** (rotation
-  about up) of the coupled pass, ``q = Rz(φ) ⊗ q_tilt`` with φ the rotation about up of
+  magnetometer (acc and gyro only, so no field error can reach it; with its own acc motion terms
+  ``tilt_acc_*``: no rate term, 0.15 m/s², which lowers the BROAD inclination from 0.52° to 0.49°
+  and the product simulator's from 0.97° to 0.76° over six motions, heading unchanged) and the
+  **heading** (rotation about up) of the coupled pass, ``q = Rz(φ) ⊗ q_tilt`` with φ the rotation about up of
   ``q_coupled ⊗ q_tilt⁻¹`` (:func:`compose_heading_tilt`); the covariance takes the tilt
   variances of the first, the heading variance and the correlations of the second. On the 14
   shared BROAD trials this beats either pass alone (mean total RMSE 1.30° against 1.41° for the
@@ -192,6 +194,13 @@ class SmootherParams:
         ``||a| - g|`` above which the acc sample is not used (flag ``acc_rejected``), m/s².
     acc_dev_scale_ms2
         Scale of the smooth variance inflation ``1 + ((|a| - g)/scale)²``, m/s².
+    tilt_acc_motion_ms2, tilt_acc_lever_arm_m
+        ``acc_motion_ms2`` and ``acc_lever_arm_m`` of the tilt pass (the pass whose inclination is
+        the result). Its measurement is the gyro-compensated average, in which the centripetal and
+        tangential acceleration of a sensor on a rigid segment average out (the velocity stays
+        bounded), so it has no rate term and a smaller motion level; the coupled pass keeps the
+        larger ones, which set how far its heading trusts its magnetometer-coupled tilt (module
+        docstring, two passes).
     mag_noise_ut
         1σ of the magnetometer error (noise and residual calibration error) per sample, µT.
     mag_corr_s
@@ -242,6 +251,8 @@ class SmootherParams:
     acc_level_window_s: float = 1.0
     acc_reject_ms2: float = 3.0
     acc_dev_scale_ms2: float = 3.0
+    tilt_acc_motion_ms2: float = 0.15
+    tilt_acc_lever_arm_m: float = 0.0
     mag_noise_ut: float = 1.0
     mag_corr_s: float = 2.0
     mag_norm_tol_ut: float = 4.0
@@ -263,7 +274,8 @@ class SmootherParams:
                 raise FusionError("invalid parameter", where=f"SmootherParams.{f.name}",
                                   expected="a finite number", found=repr(v))
             zero_ok = f.name in ("gyr_rate_noise_sqrt_s", "acc_motion_ms2", "gyr_bias_walk_rad_s_sqrt_s",
-                                  "acc_lever_arm_m", "acc_smooth_window_s", "update_period_s")
+                                  "acc_lever_arm_m", "acc_smooth_window_s", "update_period_s",
+                                  "tilt_acc_motion_ms2", "tilt_acc_lever_arm_m")
             if v < 0 or (v == 0 and not zero_ok):
                 raise FusionError("invalid parameter", where=f"SmootherParams.{f.name}",
                                   expected=">= 0" if zero_ok else "> 0", found=repr(v))
@@ -302,6 +314,7 @@ class Prepared:
     mag_dip_deg: float
     acc_rejected: np.ndarray | None = None
     epoch: int = 1
+    acc_var_tilt: np.ndarray | None = None
 
 
 def _window_std(x: np.ndarray, w: int) -> tuple[np.ndarray, np.ndarray]:
@@ -548,6 +561,13 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
                      p.acc_motion_ms2**2, p.acc_lever_arm_m, colour_a, p.acc_dev_scale_ms2, p.acc_reject_ms2,
                      acc_out, acc_var, acc_rejected, scratch)
     acc = acc_out
+    # the tilt pass's own motion terms (same flags: they depend on the deviation from g only)
+    acc_var_tilt = acc_var
+    if (p.tilt_acc_motion_ms2, p.tilt_acc_lever_arm_m) != (p.acc_motion_ms2, p.acc_lever_arm_m):
+        acc_var_tilt = np.empty(n)
+        K.acc_var_kernel(acc, gyr, rest, raw_reject, p.acc_smooth_window_s <= 0, g, wl, p.acc_noise_ms2**2,
+                         p.tilt_acc_motion_ms2**2, p.tilt_acc_lever_arm_m, colour_a, p.acc_dev_scale_ms2,
+                         p.acc_reject_ms2, acc, acc_var_tilt, np.empty(n, dtype=np.bool_), scratch)
 
     colour_m = max(1.0, 2.0 * p.mag_corr_s / med_dt)
     prm = np.zeros(K.N_PARAMS)
@@ -578,6 +598,7 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     P0[0, 0] = P0[1, 1] = P0[2, 2] = s0
     P0[3, 3] = P0[4, 4] = P0[5, 5] = p.gyr_bias_init_rad_s**2
     return Prepared(gyr=gyr, acc=acc, mag=np.ascontiguousarray(mag), dt=dt, acc_var=acc_var,
+                    acc_var_tilt=acc_var_tilt,
                     rest=np.ascontiguousarray(rest), prm=prm, q0=np.asarray(q0, dtype=float),
                     b0=np.zeros(3), P0=P0, has_mag=has_mag, gravity_ms2=g, mag_norm_ut=mag_norm,
                     mag_dip_deg=mag_dip, acc_rejected=acc_rejected,
@@ -819,6 +840,8 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
 
     # the tilt pass ignores the magnetometer entirely (-1), so no field error can reach the inclination
     pr_t = _with_coupling(pr, -1.0)
+    if pr.acc_var_tilt is not None:
+        pr_t = dataclasses.replace(pr_t, acc_var=pr.acc_var_tilt)
     if not pr.has_mag:
         fw_t, q_t, b_t, cov_t = one(pr_t)
         return _orientation(name, inputs, pr, q_t, cov_t, b_t, fw_t, params)
