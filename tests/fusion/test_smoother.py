@@ -49,7 +49,8 @@ def simulate(seed=0, duration_s=40.0, fs=100.0, rate_rad_s=1.0, rest_s=8.0, lin_
     """Seeded session with known truth.
 
     Rest ``rest_s`` at both ends, smooth random rotation (σ ``rate_rad_s``) and linear acceleration
-    (σ ``lin_acc_ms2``, the second derivative of a smooth random position: bounded velocity) in between; white sensor noise (per sample) and a slowly varying
+    (σ ``lin_acc_ms2``, the second derivative of a smooth random position: bounded velocity) in
+    between; white sensor noise (per sample) and a slowly varying
     magnetometer error (σ ``mag_error_ut``, ~1 s correlation: residual calibration error and
     environment); gyro noise 0.001 rad/s at 100 Hz is the filter's default density.
     ``mag_disturbances``: ``(t0, t1, vec_ut)`` earth-frame field
