@@ -833,7 +833,7 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
             out = fw, bw["q"], bw["b"], bw["cov_ep"]
         else:
             out = fw, fw["q"], fw["b"], _filtered_cov(fw)
-        # free the per-sample covariances and gains (~0.35 kB per sample) as soon as possible
+        # free the per-epoch covariances, gains and states (~0.5 kB per epoch) as soon as possible
         for key in ("P", "gain", "innov", "sinv", "hvec", "qe", "be", "x", "G"):
             del fw[key]
         return out
