@@ -720,6 +720,13 @@ def _rows_with_sample(a: np.ndarray) -> np.ndarray:
     return np.flatnonzero(~np.isnan(a).all(axis=1))
 
 
+def _require_shape(a: np.ndarray, shape: tuple[int, ...], message: str, where: str) -> None:
+    """Raise :class:`McapFormatError` (``message``, the expected and the found shape) unless
+    ``a.shape == shape``."""
+    if a.shape != shape:
+        raise McapFormatError(message, where=where, expected=str(shape), found=str(a.shape))
+
+
 def _encode_extra(
     extra: dict[str, np.ndarray], n: int, where: str
 ) -> tuple[list[str], list[dict], np.ndarray]:
@@ -732,13 +739,7 @@ def _encode_extra(
     used: set[str] = set()
     for name, values in extra.items():
         a = np.asarray(values)
-        if a.shape != (n,):
-            raise McapFormatError(
-                f"extra column {name!r} has the wrong shape",
-                where=where,
-                expected=f"({n},)",
-                found=str(a.shape),
-            )
+        _require_shape(a, (n,), f"extra column {name!r} has the wrong shape", where)
         base = re.sub(r"[^a-z0-9_]", "_", name.lower())
         if not base or not base[0].isalpha():
             base = "x_" + base
@@ -886,42 +887,32 @@ def _write_body(
     if rec.mag is not None:
         mag_ut = np.asarray(rec.mag, dtype=np.float64)
         rows = _rows_with_sample(mag_ut)
-        cid = w.add_channel(TOPIC_MAG, sid_mag, {"frame_id": FRAME_ID, "units": "T"})
-        streams.append(
-            _Stream(
-                cid,
-                _record_dtype(_BODY["mag"], frame_len),
-                rows,
-                t[rows],
-                _filler("magnetic_field", mag_ut, lambda v: v * UT_TO_T),
-            )
-        )
+        # the raw field and (with a magnetometer model) the calibrated one: same samples, µT → T
+        mag_topics = [(TOPIC_MAG, {"frame_id": FRAME_ID, "units": "T"}, lambda v: v * UT_TO_T)]
         if calibration is not None and calibration.mag is not None:
             apply = calibration.mag.apply
-            cid = w.add_channel(
-                TOPIC_MAG_CAL,
-                sid_mag,
-                {"frame_id": FRAME_ID, "units": "T", "model": "M = fitting · (m − offset)"},
+            mag_topics.append(
+                (
+                    TOPIC_MAG_CAL,
+                    {"frame_id": FRAME_ID, "units": "T", "model": "M = fitting · (m − offset)"},
+                    lambda v, apply=apply: apply(v) * UT_TO_T,
+                )
             )
+        for topic, channel_meta, convert in mag_topics:
+            cid = w.add_channel(topic, sid_mag, channel_meta)
             streams.append(
                 _Stream(
                     cid,
                     _record_dtype(_BODY["mag"], frame_len),
                     rows,
                     t[rows],
-                    _filler("magnetic_field", mag_ut, lambda v, apply=apply: apply(v) * UT_TO_T),
+                    _filler("magnetic_field", mag_ut, convert),
                 )
             )
 
     if rec.truth is not None:
         tq = np.asarray(rec.truth.quat, dtype=np.float64)
-        if tq.shape != (n, 4):
-            raise McapFormatError(
-                "truth quaternions must match the samples",
-                where=where,
-                expected=f"({n}, 4)",
-                found=str(tq.shape),
-            )
+        _require_shape(tq, (n, 4), "truth quaternions must match the samples", where)
         cid = w.add_channel(
             TOPIC_TRUTH,
             sid_quat,
@@ -960,13 +951,7 @@ def _write_body(
     w.add_metadata(META_QC, _encode_meta(rec.qc.to_dict()))
     if rec.truth is not None:
         mv = np.asarray(rec.truth.movement, dtype=bool)
-        if mv.shape != (n,):
-            raise McapFormatError(
-                "truth movement mask must match the samples",
-                where=where,
-                expected=f"({n},)",
-                found=str(mv.shape),
-            )
+        _require_shape(mv, (n,), "truth movement mask must match the samples", where)
         w.add_metadata(
             META_TRUTH,
             _encode_meta(
@@ -1035,13 +1020,7 @@ def _orientation_streams(
     q = np.asarray(o.quat, dtype=np.float64)
     eul = np.asarray(o.euler_deg, dtype=np.float64)
     for label, a, shape in (("quat", q, (m, 4)), ("euler_deg", eul, (m, 3))):
-        if a.shape != shape:
-            raise McapFormatError(
-                f"Orientation.{label} of filter {name!r} has the wrong shape",
-                where=where,
-                expected=str(shape),
-                found=str(a.shape),
-            )
+        _require_shape(a, shape, f"Orientation.{label} of filter {name!r} has the wrong shape", where)
     if m and (ot[0] < 0 or np.any(np.diff(ot) <= 0)):
         raise McapFormatError(
             f"Orientation.time_ns of filter {name!r} must be ≥ 0 and strictly increasing", where=where
@@ -1092,13 +1071,7 @@ def _orientation_streams(
     flags = np.zeros(m, dtype=np.uint32)
     for i, fname in enumerate(flag_names):
         f = np.asarray(o.flags[fname], dtype=bool)
-        if f.shape != (m,):
-            raise McapFormatError(
-                f"flag {fname!r} of filter {name!r} has the wrong shape",
-                where=where,
-                expected=f"({m},)",
-                found=str(f.shape),
-            )
+        _require_shape(f, (m,), f"flag {fname!r} of filter {name!r} has the wrong shape", where)
         flags |= f.astype(np.uint32) << np.uint32(i)
     diag_spec: list[dict[str, Any]] = []
     diag_cols: list[np.ndarray] = []

@@ -113,19 +113,6 @@ _RANGE_BASE = {
     "gyr": ("gyr_range_dps", DEG, "°/s"),
     "mag": ("mag_range_ut", 1.0, "µT"),
 }
-# kinds whose occurrence strict mode turns into an error (a row was repaired or skipped)
-_REPAIR_KINDS = {
-    "time_jump",
-    "wrong_field_count",
-    "non_numeric",
-    "nan_value",
-    "missing_value",
-    "partial_mag",
-    "duplicate_time",
-    "backwards_time",
-    "truncated_line",
-    "comment_line",
-}
 # kinds that remove a row (count towards the bad-row limit)
 _SKIP_KINDS = {
     "time_jump",
@@ -137,6 +124,8 @@ _SKIP_KINDS = {
     "backwards_time",
     "comment_line",
 }
+# kinds whose occurrence strict mode turns into an error (a row was repaired or skipped)
+_REPAIR_KINDS = _SKIP_KINDS | {"partial_mag", "truncated_line"}
 #: Every finding kind whose row is not in the recording (the skip kinds and a cut-short last line);
 #: reports use it to count and shade the removed rows.
 ROW_REMOVED_KINDS = frozenset(_SKIP_KINDS | {"truncated_line"})
@@ -1327,21 +1316,9 @@ def _session_info(
         v, _ = _merge(key, hdr, options, path.name)
         return "" if v is None else str(v)
 
-    consumed = {
-        "omotion_format",
-        "sample_rate_hz",
-        "start_time",
-        "session",
-        "subject",
-        "activity",
-        "device",
-        "serial",
-        "firmware",
-        "acc_unit",
-        "gyr_unit",
-        "mag_unit",
-        *LSB_KEYS.values(),
-    }
+    # header keys the reader reads itself (the rest go to ``extra``): the format version and every key
+    # an option can give
+    consumed = {"omotion_format", *HEADER_OPTIONS}
     extra = {k: v for k, v in hdr.meta.items() if k not in consumed}
     return SessionInfo(
         session=get("session") or path.stem,

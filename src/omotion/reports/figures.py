@@ -182,6 +182,42 @@ def _new(figsize: tuple[float, float]) -> Figure:
     return Figure(figsize=figsize, dpi=100)
 
 
+def _time_rows(fig: Figure, *, top: float, bottom: float):
+    """Three stacked panels on one shared time axis (roll/pitch/yaw or the error measures)."""
+    return fig.subplots(
+        3,
+        1,
+        sharex=True,
+        gridspec_kw={"left": 0.09, "right": 0.985, "top": top, "bottom": bottom, "hspace": 0.12},
+    )
+
+
+def _no_heading_note(ax) -> None:
+    """Say on the yaw panel that there is no heading (drawn instead of a yaw line)."""
+    ax.text(
+        0.5,
+        0.5,
+        "no heading (no magnetometer)",
+        transform=ax.transAxes,
+        ha="center",
+        va="center",
+        color="#666666",
+    )
+
+
+def _figure_legend(fig: Figure, axes, max_cols: int | None = 6) -> None:
+    """One legend above the panels with the labelled artists of every panel in ``axes`` (if any);
+    at most ``max_cols`` columns (None: all in one row)."""
+    handles, labels = [], []
+    for ax in axes:
+        h, lab = ax.get_legend_handles_labels()
+        handles += h
+        labels += lab
+    if handles:
+        ncols = len(handles) if max_cols is None else min(max_cols, len(handles))
+        fig.legend(handles, labels, loc="upper center", ncols=ncols, fontsize=8, frameon=False)
+
+
 def orientation_figure(
     t_s: np.ndarray,
     euler_deg: np.ndarray,
@@ -211,12 +247,7 @@ def orientation_figure(
         Flags known as spans only (gaps, saturation), shaded.
     """
     fig = _new((10, 6.6))
-    axs = fig.subplots(
-        3,
-        1,
-        sharex=True,
-        gridspec_kw={"left": 0.09, "right": 0.985, "top": 0.9, "bottom": 0.08, "hspace": 0.12},
-    )
+    axs = _time_rows(fig, top=0.9, bottom=0.08)
     labelled: set[str] = set()
     e = np.asarray(euler_deg, dtype=float)
     for i, (ax, name) in enumerate(zip(axs, AXES, strict=True)):
@@ -229,15 +260,7 @@ def orientation_figure(
         dec = envelope(t_s, *series)
         tt = dec[0]
         if name == "yaw" and not heading_available:
-            ax.text(
-                0.5,
-                0.5,
-                "no heading (no magnetometer)",
-                transform=ax.transAxes,
-                ha="center",
-                va="center",
-                color="#666666",
-            )
+            _no_heading_note(ax)
         else:
             if sigma_deg is not None:
                 ax.fill_between(
@@ -265,13 +288,7 @@ def orientation_figure(
         ax.set_ylabel(f"{name} (°)")
         ax.grid(True, alpha=0.3)
     axs[-1].set_xlabel("time (s)")
-    handles, labels = [], []
-    for ax in axs:
-        h, lab = ax.get_legend_handles_labels()
-        handles += h
-        labels += lab
-    if handles:
-        fig.legend(handles, labels, loc="upper center", ncols=min(6, len(handles)), fontsize=8, frameon=False)
+    _figure_legend(fig, axs)
     return fig
 
 
@@ -292,12 +309,7 @@ def comparison_figure(
     truth_deg : (N, 3) float, optional
     """
     fig = _new((10, 6.2))
-    axs = fig.subplots(
-        3,
-        1,
-        sharex=True,
-        gridspec_kw={"left": 0.09, "right": 0.985, "top": 0.93, "bottom": 0.08, "hspace": 0.12},
-    )
+    axs = _time_rows(fig, top=0.93, bottom=0.08)
     names = list(eulers)
     for i, (ax, axis) in enumerate(zip(axs, AXES, strict=True)):
         for k, name in enumerate(names):
@@ -315,21 +327,11 @@ def comparison_figure(
             tt, yy = envelope(t_s, np.asarray(truth_deg, dtype=float)[:, i])
             ax.plot(tt, yy, color="black", linestyle="--", linewidth=0.8, label="truth" if i == 0 else None)
         if axis == "yaw" and not heading_available:
-            ax.text(
-                0.5,
-                0.5,
-                "no heading (no magnetometer)",
-                transform=ax.transAxes,
-                ha="center",
-                va="center",
-                color="#666666",
-            )
+            _no_heading_note(ax)
         ax.set_ylabel(f"{axis} (°)")
         ax.grid(True, alpha=0.3)
     axs[-1].set_xlabel("time (s)")
-    h, lab = axs[0].get_legend_handles_labels()
-    if h:
-        fig.legend(h, lab, loc="upper center", ncols=min(6, len(h)), fontsize=8, frameon=False)
+    _figure_legend(fig, axs)
     return fig
 
 
@@ -441,13 +443,7 @@ def mag_cloud_figure(
                     linewidth=1.0,
                     label=f"sphere B = {field_ut:.1f} µT" if j == 0 else None,
                 )
-    handles, labels = [], []
-    for ax in axs[:, 0]:
-        h, lab = ax.get_legend_handles_labels()
-        handles += h
-        labels += lab
-    if handles:
-        fig.legend(handles, labels, loc="upper center", ncols=len(handles), fontsize=8, frameon=False)
+    _figure_legend(fig, axs[:, 0], max_cols=None)
     return fig
 
 
@@ -513,12 +509,7 @@ def error_figure(t_s: np.ndarray, errors: Mapping[str, Mapping[str, np.ndarray]]
     errors : mapping filter → mapping {"total", "heading", "inclination"} → (N,) degrees
     """
     fig = _new((10, 5.4))
-    axs = fig.subplots(
-        3,
-        1,
-        sharex=True,
-        gridspec_kw={"left": 0.09, "right": 0.985, "top": 0.92, "bottom": 0.09, "hspace": 0.12},
-    )
+    axs = _time_rows(fig, top=0.92, bottom=0.09)
     for k, (name, errs) in enumerate(errors.items()):
         for ax, q in zip(axs, ("total", "heading", "inclination"), strict=True):
             tt, yy = envelope(t_s, np.asarray(errs[q], dtype=float))
@@ -533,9 +524,7 @@ def error_figure(t_s: np.ndarray, errors: Mapping[str, Mapping[str, np.ndarray]]
         ax.set_ylabel(f"{q} (°)")
         ax.grid(True, alpha=0.3)
     axs[-1].set_xlabel("time (s)")
-    h, lab = axs[0].get_legend_handles_labels()
-    if h:
-        fig.legend(h, lab, loc="upper center", ncols=min(6, len(h)), fontsize=8, frameon=False)
+    _figure_legend(fig, axs)
     return fig
 
 
