@@ -114,11 +114,12 @@ Uncertainty calibration (``sigma_scale``)
 The filter's own covariance was 2-3x too wide on BROAD (2σ of the total error 3.6-8.2x the median
 error, 100 % of movement samples inside 2σ on 13 of 14 trials). The reported covariance is
 multiplied by ``sigma_scale``² (see :class:`SmootherParams`; estimates unchanged). Its value,
-0.57, is one global factor chosen on the 14 shared BROAD trials together by a stated rule: the
+0.58, is one global factor chosen on the 14 shared BROAD trials together by a stated rule: the
 smallest factor with at least 90 % of the movement samples inside 2σ_total (2·sqrt(trace
 cov)) on every trial but at most one (so one trial with an unmodelled error, here 27, cannot drag
-it up). Leave-one-trial-out (the factor chosen on 13 trials, scored on the 14th): 12 of 14
-trials ≥ 90 % (trial 10 86.7 %, trial 27 0 %), pooled 90.8 %. It is a calibration fitted to the
+it up); refitted by the same rule after the tilt pass got its own acc terms (0.57 before).
+Leave-one-trial-out (the factor chosen on 13 trials, scored on the 14th): 12 of 14 trials ≥ 90 %
+(trial 10 86.5 %, trial 27 0 %), pooled 90.6 %. It is a calibration fitted to the
 truth of those trials, not a derived quantity; a single factor cannot make every trial 90-98 %
 because the error-to-σ ratio varies 2.3x between trials (most trials stay at 97-100 %). On a
 simulated session (tests) the calibrated 2σ still holds ≥ 80 % of the samples. The tilt part
@@ -265,7 +266,7 @@ class SmootherParams:
     init_window_s: float = 0.1
     init_angle_sigma_deg: float = 10.0
     update_period_s: float = 0.1
-    sigma_scale: float = 0.57
+    sigma_scale: float = 0.58
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
