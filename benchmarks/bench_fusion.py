@@ -10,6 +10,24 @@ import sys
 from pathlib import Path
 
 
+def _table1_end_to_end(bench, filters, seeds: int) -> None:
+    """The Table I protocol through the whole pipeline (typical sensor, every error left in)."""
+    print("Table I end to end: typical simulated sensor with every error left in (accelerometer bias, "
+          "scale, cross-axis), calibrated by omotion from the protocol session and a figure-8 sweep of "
+          "the same device; yaw error (deg) at each held pitch, one row per filter and device")
+    rows_out = []
+    for seed in range(seeds):
+        cal, rows = bench.table1_end_to_end(filters, seed=seed)
+        levels = sorted({r.pitch_deg for r in rows})
+        for f in filters:
+            err = {r.pitch_deg: r.yaw_error_deg for r in rows if r.filter == f}
+            rows_out.append((seed, f, [err[v] for v in levels]))
+    print(f"{'device':>6} {'filter':<10}" + "".join(f"{v:>8.0f}°" for v in levels))
+    for seed, f, errs in rows_out:
+        print(f"{seed:>6} {f:<10}" + "".join(f"{e:>+9.2f}" for e in errs))
+    print()
+
+
 def main(argv: list[str] | None = None) -> int:
     from omotion.cli.bench import format_broad, format_speed, format_table1
     from omotion.fusion import bench
@@ -26,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     skip = set(a.skip.split(","))
     if "table1" not in skip:
         print(format_table1(*bench.table1(names)), end="\n\n")
+        _table1_end_to_end(bench, ("smoother", "omotion", "madgwick", "vqf"), seeds=3)
     if "broad" not in skip:
         folder = a.data / "broad"
         if folder.is_dir():

@@ -207,6 +207,31 @@ def _table1_rows(rec: Recording, cal: Calibration, filters: Sequence[str] | None
     return rows
 
 
+def table1_end_to_end(
+    filters: Sequence[str] | None = None,
+    *,
+    seed: int = 0,
+    sample_rate_hz: float = 100.0,
+    levels_deg: Sequence[float] = (30.0, 60.0, 70.0, 80.0, 85.0, 89.0),
+    hold_s: float = 20.0,
+) -> tuple[Calibration, list[Table1Row]]:
+    """Table I through the whole pipeline, nothing removed: the typical simulated sensor with every
+    error (accelerometer bias, scale and cross-axis terms included), calibrated by
+    :func:`omotion.calibration.calibrate` from the protocol session and a figure-8 sweep of the same
+    simulated device, then fused (what ``omotion run`` does)."""
+    from ..calibration import calibrate
+    from ..ingest import sim_motions
+    from ..ingest.simulator import paper_protocol_schedule, simulate
+
+    levels = tuple(float(v) for v in levels_deg)
+    duration = (len(levels) + 1) * hold_s + len(levels) * sim_motions.PAPER_TRANSITION_S
+    rec = simulate("paper-protocol", duration_s=duration, sample_rate_hz=sample_rate_hz, seed=seed,
+                   device_seed=seed + 100, levels_deg=levels)
+    sweep = simulate("figure8", sample_rate_hz=sample_rate_hz, seed=seed + 1, device_seed=seed + 100)
+    cal = calibrate(rec, sweep=sweep)
+    return cal, _table1_rows(rec, cal, filters, paper_protocol_schedule(duration, levels_deg=levels))
+
+
 # ------------------------------------------------------------------------------------------------
 # BROAD
 # ------------------------------------------------------------------------------------------------
