@@ -332,3 +332,17 @@ def test_fast_path_equals_reference_on_real_broad_data(trial, monkeypatch):
     assert np.array_equal(fast.flags["innovation_rejected"], ref.flags["innovation_rejected"])
     flagged = fast.flags["innovation_rejected"] | fast.flags["acc_rejected"] | fast.flags["mag_disturbed"]
     assert flagged.any()
+
+
+def test_table1_end_to_end_runs_the_whole_pipeline():
+    """The end-to-end Table I (every sensor error left in, calibrated by omotion): one row per
+    filter and level, the calibration really fitted (magnetometer and accelerometer), errors that
+    grow towards 90° pitch as the tilt-compensation equations predict."""
+    from omotion.fusion import bench
+
+    cal, rows = bench.table1_end_to_end(["smoother", "omotion"], seed=0, hold_s=8.0)
+    assert cal.mag is not None and cal.mag.method == "ellipsoid" and cal.acc is not None
+    assert len(rows) == 2 * 6 and {r.filter for r in rows} == {"smoother", "omotion"}
+    err = {(r.filter, r.pitch_deg): abs(r.yaw_error_deg) for r in rows}
+    for f in ("smoother", "omotion"):
+        assert err[(f, 30.0)] < 1.5 and err[(f, 89.0)] > err[(f, 60.0)]
