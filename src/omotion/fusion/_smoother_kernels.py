@@ -3,12 +3,14 @@
 Everything here works on plain float64 arrays; the meaning of each array and of the packed parameter
 vector is documented in :mod:`omotion.fusion.smoother`, which is the only caller. The error state is
 ``x = [δθ (3, earth frame, rad), δb (3, sensor frame, rad/s)]`` with ``q_true = exp(δθ) ⊗ q_est``.
-The filtered covariance is stored as its upper triangle (21 floats per sample, :data:`TRIU`), the
-gains in whatever float type the caller allocates (``smoother`` uses float32: only the backward
-pass reads them). Every kernel releases the GIL (``nogil``), so the two passes can run in threads.
+The filter works in epochs (covariance and updates once per epoch, the quaternion at every sample;
+:func:`forward_kernel`). The filtered covariance is stored per epoch as its upper triangle (21
+floats, :data:`TRIU`), the gains in whatever float type the caller allocates (``smoother`` uses
+float32: only the backward pass reads them). Every kernel releases the GIL (``nogil``), so the two
+passes can run in threads.
 
-The same sample-by-sample algorithm is written out in plain numpy in
-:mod:`omotion.fusion.reference_ekf`; the tests compare the two.
+The same algorithm is written out sample by sample in plain numpy in
+:mod:`omotion.fusion.reference_ekf`; the tests compare the two for epochs of 1 and 4 samples.
 """
 
 from __future__ import annotations

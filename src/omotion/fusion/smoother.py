@@ -618,7 +618,7 @@ _ATT_FROM_PACKED = np.array([K.TRIU.index((min(i, j), max(i, j))) for i in range
 
 
 def unpack_cov(packed: np.ndarray) -> np.ndarray:
-    """(N, 21) upper triangles as stored by the forward kernel → (N, 6, 6) symmetric matrices."""
+    """(E, 21) upper triangles as stored by the forward kernel → (E, 6, 6) symmetric matrices."""
     full = np.empty((len(packed), 6, 6))
     full[:, _TRIU_I, _TRIU_J] = packed
     full[:, _TRIU_J, _TRIU_I] = packed
