@@ -252,7 +252,7 @@ def test_report_summary_states_the_accelerometer_calibration():
 def test_six_static_poses_make_the_smoother_more_accurate_on_a_biased_sensor():
     # known truth: a sensor with a 0.15 m/s² accelerometer bias (no cross-axis terms); the fit from the
     # simulator's six static poses (each axis up and down) removes most of the orientation error the
-    # bias causes (measured, seed 0: inclination 1.2° -> 0.2°, heading 1.8° -> 0.05°)
+    # bias causes (measured, seed 0: inclination 1.95° -> 0.18°, heading 3.27° -> 0.07°)
     import dataclasses
 
     from omotion.calibration import calibrate

@@ -41,11 +41,11 @@ from scipy.optimize import least_squares
 
 from ..conventions import NS_PER_S
 from ..errors import CalibrationError
-from ..records import AccCalibration, Recording
+from ..records import AccCalibration, Calibration, Recording
 from .metrics import run_lengths
 from .params import AccFitParams
 
-__all__ = ["static_positions", "fit_accelerometer", "correction_matrix"]
+__all__ = ["static_positions", "fit_accelerometer", "correction_matrix", "describe"]
 
 _NAMES = ("bias_x", "bias_y", "bias_z", "scale_x", "scale_y", "scale_z", "misalign_xy", "misalign_xz",
           "misalign_yz")
@@ -202,3 +202,17 @@ def fit_accelerometer(positions: np.ndarray, params: AccFitParams | None = None,
     }
     return AccCalibration(bias_m_s2=theta[:3].copy(), matrix=U, metrics=metrics)
 
+
+def describe(calibration: Calibration) -> str:
+    """The accelerometer calibration of ``calibration`` in one sentence, or why there is none
+    (what ``omotion calibrate`` and the report show); "" when there is nothing to say."""
+    a = calibration.acc
+    if a is None:
+        return str((calibration.acc_check or {}).get("calibration", ""))
+    m = a.metrics
+    bias = ", ".join(f"{v:.3f}" for v in a.bias_m_s2)
+    scale = ", ".join(f"{v:.4f}" for v in np.diag(a.matrix))
+    est = ", ".join(m.get("estimated", [])) or "none"
+    before, after = m.get("norm_rms_before_m_s2", np.nan), m.get("norm_rms_after_m_s2", np.nan)
+    return (f"bias [{bias}] m/s², scale [{scale}] from {m.get('positions', 0)} static positions "
+            f"(|a| − g {before:.3f} → {after:.3f} m/s² RMS); determined by the data: {est}")

@@ -15,8 +15,8 @@ import logging
 from pathlib import Path
 
 import click
-import numpy as np
 
+from ..calibration.accelerometer import describe as describe_acc
 from ..errors import CalibrationGateError
 from .common import echo_json, handle_errors, json_option, overwrite_option
 
@@ -84,15 +84,9 @@ def summary_lines(cal, method_requested: str) -> list[str]:
             f"({a['norm_error_pct']:+.2f} % from g)" + (" FLAGGED" if a.get("flagged") else ""))
     else:
         row("accelerometer", "not checked (no rest segment)")
-    if cal.acc is not None:
-        am = cal.acc.metrics
-        bias = ", ".join(f"{v:.3f}" for v in cal.acc.bias_m_s2)
-        scale = ", ".join(f"{v:.4f}" for v in np.diag(cal.acc.matrix))
-        row("acc calibration", f"bias [{bias}] m/s², scale [{scale}]; {am['positions']} static positions, "
-            f"|a| − g {am['norm_rms_before_m_s2']:.3f} → {am['norm_rms_after_m_s2']:.3f} m/s² RMS")
-        row("", "determined by the data: " + ", ".join(am["estimated"]))
-    elif a.get("calibration"):
-        row("acc calibration", a["calibration"])
+    acc_text = describe_acc(cal)
+    if acc_text:
+        row("acc calibration", acc_text)
     if cal.gate.reasons:
         lines.append("reasons:")
         lines.extend(f"  {r}" for r in cal.gate.reasons)

@@ -196,6 +196,11 @@ def n_epochs(n: int, m: int) -> int:
     return 1 if n <= 1 else (n - 2) // m + 2
 
 
+def epoch_samples(n: int, m: int) -> np.ndarray:
+    """(E,) sample index ``k_e = min(e·m, n-1)`` of every epoch (see :func:`n_epochs`)."""
+    return np.minimum(np.arange(n_epochs(n, m)) * m, n - 1)
+
+
 @njit(cache=True, nogil=True, fastmath=_FM)
 def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm, m_ep,
                    q_out, b_out, flags_out, diag_out,

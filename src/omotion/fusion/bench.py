@@ -130,10 +130,7 @@ def table1(
     from ..ingest.sim_sensor import SensorModel
     from ..ingest.simulator import paper_protocol_schedule, simulate
 
-    levels = tuple(float(v) for v in levels_deg)
-    from ..ingest import sim_motions
-
-    duration = (len(levels) + 1) * hold_s + len(levels) * sim_motions.PAPER_TRANSITION_S
+    levels, duration = _protocol_levels(levels_deg, hold_s)
     sensor = dataclasses.replace(
         SensorModel.typical(),
         acc_bias_mps2=0.0,
@@ -170,6 +167,14 @@ def table1(
         ),
     )
     return setup, rows
+
+
+def _protocol_levels(levels_deg: Sequence[float], hold_s: float) -> tuple[tuple[float, ...], float]:
+    """The held pitch levels and the length (s) of a paper-protocol session with ``hold_s`` holds."""
+    from ..ingest import sim_motions
+
+    levels = tuple(float(v) for v in levels_deg)
+    return levels, (len(levels) + 1) * hold_s + len(levels) * sim_motions.PAPER_TRANSITION_S
 
 
 def _table1_rows(rec: Recording, cal: Calibration, filters: Sequence[str] | None,
@@ -220,11 +225,9 @@ def table1_end_to_end(
     :func:`omotion.calibration.calibrate` from the protocol session and a figure-8 sweep of the same
     simulated device, then fused (what ``omotion run`` does)."""
     from ..calibration import calibrate
-    from ..ingest import sim_motions
     from ..ingest.simulator import paper_protocol_schedule, simulate
 
-    levels = tuple(float(v) for v in levels_deg)
-    duration = (len(levels) + 1) * hold_s + len(levels) * sim_motions.PAPER_TRANSITION_S
+    levels, duration = _protocol_levels(levels_deg, hold_s)
     rec = simulate("paper-protocol", duration_s=duration, sample_rate_hz=sample_rate_hz, seed=seed,
                    device_seed=seed + 100, levels_deg=levels)
     sweep = simulate("figure8", sample_rate_hz=sample_rate_hz, seed=seed + 1, device_seed=seed + 100)

@@ -71,12 +71,14 @@ Model (all choices documented here, parameters in :class:`SmootherParams`)
   attitude) are averaged with weights 1/variance and the update uses the variance 1/Σ(1/variance);
   the rest samples' zero-rate measurements likewise; the transition over the epoch is the exact
   product of the per-sample ones, ``[[I, -Σ R dt], [0, I]]``, and the process noise their sum (the
-  bias walk's effect inside one epoch, ~10⁻¹⁶ rad², is neglected). The measurements are 2 s
+  bias walk's effect on the angle inside one 0.1 s epoch, q_b·T³/3 ≈ 3·10⁻¹³ rad², 0.03 % of the
+  gyro noise's, is neglected). The measurements are 2 s
   averages or carry coloured noise of 2 s, so 10 updates per second lose nothing measurable: on the
   14 shared BROAD trials the mean RMSEs are the same to 0.002° for 0.01-0.2 s epochs and per sample
-  (``update_period_s = 0``, which is exactly the per-sample filter). It makes the filter 3-4x
-  faster: the 6×6 covariance work, the backward pass's adjoint and the stored records shrink by
-  the epoch length. Between epochs the smoothed correction (relative to the forward pass's nominal
+  (``update_period_s = 0``, which is exactly the per-sample filter). It makes the two passes 3x
+  faster (1.13 → 0.38 s per 1 M samples at 100 Hz, 0.05 s epochs): the 6×6 covariance work, the
+  backward pass's adjoint and the stored records shrink by the epoch length. Between epochs the
+  smoothed correction (relative to the forward pass's nominal
   quaternion), the bias and the covariance are interpolated linearly.
 * Smoother: the error-state Rauch–Tung–Striebel smoother, computed in its modified
   Bryson–Frazier (information) form, which needs no matrix inverse: the forward pass stores the
@@ -556,19 +558,22 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     acc_out = acc if p.acc_smooth_window_s > 0 else np.empty_like(acc)  # never write the input
     wl = max(1, int(round(p.acc_level_window_s * fs)))
     scratch = np.empty(n + 1)
-    acc_var = np.empty(n)
+
+    def acc_variance(a_in, motion_ms2, lever_m, a_out, rejected):
+        var = np.empty(n)
+        K.acc_var_kernel(a_in, gyr, rest, raw_reject, p.acc_smooth_window_s <= 0, g, wl, p.acc_noise_ms2**2,
+                         motion_ms2**2, lever_m, colour_a, p.acc_dev_scale_ms2, p.acc_reject_ms2, a_out, var,
+                         rejected, scratch)
+        return var
+
     acc_rejected = np.empty(n, dtype=np.bool_)
-    K.acc_var_kernel(acc, gyr, rest, raw_reject, p.acc_smooth_window_s <= 0, g, wl, p.acc_noise_ms2**2,
-                     p.acc_motion_ms2**2, p.acc_lever_arm_m, colour_a, p.acc_dev_scale_ms2, p.acc_reject_ms2,
-                     acc_out, acc_var, acc_rejected, scratch)
+    acc_var = acc_variance(acc, p.acc_motion_ms2, p.acc_lever_arm_m, acc_out, acc_rejected)
     acc = acc_out
     # the tilt pass's own motion terms (same flags: they depend on the deviation from g only)
     acc_var_tilt = acc_var
     if (p.tilt_acc_motion_ms2, p.tilt_acc_lever_arm_m) != (p.acc_motion_ms2, p.acc_lever_arm_m):
-        acc_var_tilt = np.empty(n)
-        K.acc_var_kernel(acc, gyr, rest, raw_reject, p.acc_smooth_window_s <= 0, g, wl, p.acc_noise_ms2**2,
-                         p.tilt_acc_motion_ms2**2, p.tilt_acc_lever_arm_m, colour_a, p.acc_dev_scale_ms2,
-                         p.acc_reject_ms2, acc, acc_var_tilt, np.empty(n, dtype=np.bool_), scratch)
+        acc_var_tilt = acc_variance(acc, p.tilt_acc_motion_ms2, p.tilt_acc_lever_arm_m, acc,
+                                    np.empty(n, dtype=np.bool_))
 
     colour_m = max(1.0, 2.0 * p.mag_corr_s / med_dt)
     prm = np.zeros(K.N_PARAMS)
@@ -681,7 +686,7 @@ def _backward_arrays(pr: Prepared, fw: dict[str, np.ndarray], in_place: bool = F
 def sample_cov(n: int, epoch: int, cov_ep: np.ndarray) -> np.ndarray:
     """(N, ...) per-sample values of the per-epoch ``cov_ep`` (E, ...): linear interpolation between
     the epochs ``k_e = min(e·epoch, n-1)`` around each sample (what :func:`K.finish_kernel` does)."""
-    k_ep = np.minimum(np.arange(len(cov_ep)) * epoch, n - 1)
+    k_ep = K.epoch_samples(n, epoch)
     k = np.arange(n)
     e1 = np.clip(np.searchsorted(k_ep, k), 0, len(k_ep) - 1)
     e0 = np.maximum(e1 - 1, 0)
@@ -742,19 +747,21 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q_t: np.ndarray,
     cov = np.empty((n, 9))
     eul = np.empty((n, 3))
     sig = np.empty((n, 3))
-    ch = cov_h if compose else cov_t
+    qh, ch = (q_h, cov_h) if compose else (q_t, cov_t)
     outs = (q, cov, eul, sig)
+
+    def finish(lo: int, hi: int) -> None:
+        K.finish_kernel(qh[lo:hi], ch, q_t[lo:hi], cov_t, compose, pr.epoch, lo, n, 1.0 / DEG,
+                        params.sigma_scale, *(o[lo:hi] for o in outs))
+
     if _parallel(n):  # independent per sample: two halves on two cores (the kernel releases the GIL)
         h = n // 2
         with ThreadPoolExecutor(max_workers=2) as ex:
-            fut = ex.submit(K.finish_kernel, (q_h if compose else q_t)[h:], ch, q_t[h:], cov_t, compose,
-                            pr.epoch, h, n, 1.0 / DEG, params.sigma_scale, *(o[h:] for o in outs))
-            K.finish_kernel((q_h if compose else q_t)[:h], ch, q_t[:h], cov_t, compose, pr.epoch, 0, n,
-                            1.0 / DEG, params.sigma_scale, *(o[:h] for o in outs))
+            fut = ex.submit(finish, h, n)
+            finish(0, h)
             fut.result()
     else:
-        K.finish_kernel(q_h if compose else q_t, ch, q_t, cov_t, compose, pr.epoch, 0, n, 1.0 / DEG,
-                        params.sigma_scale, *outs)
+        finish(0, n)
     if not pr.has_mag:
         eul[:, 2] = np.nan
         sig[:, 2] = np.nan

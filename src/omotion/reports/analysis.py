@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import find_peaks
 
+from ..calibration.accelerometer import describe as describe_acc
 from ..conventions import EULER_SINGULAR_PITCH_DEG, NS_PER_S, orientation_errors_deg, quat_to_euler
 from ..errors import ReportError
 from ..ingest.raw import ROW_REMOVED_KINDS, ROW_REPAIRED_KINDS
@@ -943,22 +944,8 @@ def summarize_calibration(calibration: Calibration | None, error: str = "") -> C
         g("dip_std_deg"),
         g("samples_excluded"),
         bias3,
-        accelerometer=_acc_sentence(calibration),
+        accelerometer=describe_acc(calibration),
     )
-
-
-def _acc_sentence(calibration: Calibration) -> str:
-    """The accelerometer calibration in one sentence (or why there is none)."""
-    a = calibration.acc
-    if a is None:
-        return str((calibration.acc_check or {}).get("calibration", ""))
-    m = a.metrics
-    bias = ", ".join(f"{v:.3f}" for v in a.bias_m_s2)
-    scale = ", ".join(f"{v:.4f}" for v in np.diag(a.matrix))
-    est = ", ".join(m.get("estimated", [])) or "none"
-    before, after = m.get("norm_rms_before_m_s2", math.nan), m.get("norm_rms_after_m_s2", math.nan)
-    return (f"bias [{bias}] m/s², scale [{scale}] from {m.get('positions', 0)} static positions "
-            f"(|a| − g {before:.3f} → {after:.3f} m/s² RMS); determined by the data: {est}")
 
 
 def gyro_rate_dps(recording: Recording, calibration: Calibration | None = None) -> np.ndarray:
