@@ -20,7 +20,8 @@ Variants (the shortest knee flexion, 8 s at 50 Hz: 400 samples each, a few tens 
 * ``sim_truth``: the simulator's recording itself, with truth (``/truth/orientation`` and the
   ``omotion.truth`` metadata) and a 25 Hz magnetometer;
 * ``fused``: as ``sim_truth`` at 20 Hz (magnetometer 10 Hz), with a calibration (metadata,
-  attachment, ``/imu/mag_calibrated``) and two orientations (one with covariance, σ, bias, flags and diagnostics, one bare), 40 kB chunks.
+  attachment, ``/imu/mag_calibrated``) and two orientations (one with covariance, σ, bias, flags
+  and diagnostics, one bare), 40 kB chunks.
 
 Every file is written with a fixed provenance (``PROVENANCE``), so the bytes do not depend on the
 command line or on the config files of the machine.
@@ -34,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from omotion.ingest import read_raw, write_raw
 from omotion.conventions import quat_to_euler
+from omotion.ingest import read_raw, write_raw
 from omotion.records import Calibration, GateResult, MagCalibration, Orientation, Recording
 
 try:  # the simulator's home after issue 10 item 3; inside ingest before
@@ -53,7 +54,12 @@ GOLDEN = Path(__file__).with_name("golden")
 
 def _simulated(mag_rate_hz: float | None = None, rate_hz: float = 50.0) -> Recording:
     return simulate(
-        "knee-flexion", duration_s=8.0, sample_rate_hz=rate_hz, seed=7, mag_rate_hz=mag_rate_hz, session="GOLD-knee"
+        "knee-flexion",
+        duration_s=8.0,
+        sample_rate_hz=rate_hz,
+        seed=7,
+        mag_rate_hz=mag_rate_hz,
+        session="GOLD-knee",
     )
 
 
@@ -96,7 +102,10 @@ def orientations(rec: Recording) -> list[Orientation]:
         cov_rad2=np.round(rng.normal(0, 1e-4, (n, 3, 3)), 6),
         gyro_bias_rad_s=np.round(rng.normal(0, 1e-3, (n, 3)), 5),
         flags={"mag_disturbed": rng.random(n) < 0.1, "rest": rng.random(n) < 0.5},
-        diagnostics={"innovation": np.round(rng.normal(size=(n, 2)), 2), "count": np.arange(n, dtype=np.int32)},
+        diagnostics={
+            "innovation": np.round(rng.normal(size=(n, 2)), 2),
+            "count": np.arange(n, dtype=np.int32),
+        },
         heading_available=True,
         params={"tau_acc_s": 0.5, "name": "Kalman"},
     )
@@ -136,7 +145,9 @@ def main(out: Path) -> None:
         rec, kwargs = build(name)
         writer_module.CHUNK_TARGET_BYTES = CHUNK_TARGET.get(name, default_target)
         try:
-            p = write_session(rec, out / f"{name}.mcap", provenance=dict(PROVENANCE), overwrite=True, **kwargs)
+            p = write_session(
+                rec, out / f"{name}.mcap", provenance=dict(PROVENANCE), overwrite=True, **kwargs
+            )
         finally:
             writer_module.CHUNK_TARGET_BYTES = default_target
         print(f"{p} {p.stat().st_size} bytes")
