@@ -1,0 +1,390 @@
+"""MCAP record level, shared by the reader, the writer, ``doctor`` and ``recover``: one copy each of
+the opcodes (from the ``mcap`` dependency), the record walk, the chunk header parser, chunk
+decompression and the chunk CRC check.
+
+Nothing here knows topics or schemas (see :mod:`omotion.mcap.schemas`); everything works on bytes
+(``bytes`` / ``memoryview``) so that ``doctor`` and ``recover`` can use it on files the ``mcap``
+reader refuses.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import struct
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+from mcap.opcode import Opcode
+
+from ..errors import McapFormatError
+
+__all__ = [
+    "MAGIC",
+    "Opcode",
+    "OPCODE_NAMES",
+    "MESSAGE_HEADER_SIZE",
+    "ChunkHeader",
+    "ChunkContent",
+    "parse_chunk",
+    "parse_record",
+    "message_index",
+    "iter_records",
+    "chunk_content",
+    "messages_only",
+    "decompress",
+    "decompress_reused",
+    "chunk_crc",
+    "open_mcap",
+    "read_summary",
+    "worker_threads",
+]
+
+MAGIC = b"\x89MCAP0\r\n"
+
+#: opcode -> record name as the MCAP specification spells it (``MessageIndex``, ``DataEnd``, ...)
+OPCODE_NAMES: dict[int, str] = {
+    int(op): "".join(w.capitalize() for w in op.name.split("_")) for op in Opcode
+}
+
+#: MCAP Message record header: opcode u8, length u64, channel u16, sequence u32, log u64, publish u64
+MESSAGE_HEADER_SIZE = 31
+
+#: Chunk record: opcode, length, start, end, uncompressed size, crc, compression length (then the
+#: compression string, the records length and the records)
+_CHUNK_FIXED = 1 + 8 + 8 + 8 + 8 + 4 + 4
+
+
+def worker_threads() -> int:
+    """Worker threads for chunk (de)compression: ``$OMOTION_MCAP_THREADS`` or min(4, CPUs)."""
+    env = os.environ.get("OMOTION_MCAP_THREADS")
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise McapFormatError("OMOTION_MCAP_THREADS must be an integer", found=repr(env)) from None
+    return max(1, min(4, os.cpu_count() or 1))
+
+
+# ------------------------------------------------------------------------------------------------
+# Records
+# ------------------------------------------------------------------------------------------------
+
+
+def parse_record(op: int, body: bytes | memoryview) -> Any:
+    """The ``mcap.records`` object of one record body (None for an opcode without a record class)."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import (
+        Attachment,
+        AttachmentIndex,
+        Channel,
+        ChunkIndex,
+        DataEnd,
+        Footer,
+        Header,
+        Message,
+        MessageIndex,
+        Metadata,
+        MetadataIndex,
+        Schema,
+        Statistics,
+        SummaryOffset,
+    )
+
+    s = ReadDataStream(io.BytesIO(bytes(body)))
+    cls = {
+        Opcode.HEADER: Header,
+        Opcode.FOOTER: Footer,
+        Opcode.SCHEMA: Schema,
+        Opcode.CHANNEL: Channel,
+        Opcode.MESSAGE_INDEX: MessageIndex,
+        Opcode.CHUNK_INDEX: ChunkIndex,
+        Opcode.ATTACHMENT: Attachment,
+        Opcode.ATTACHMENT_INDEX: AttachmentIndex,
+        Opcode.STATISTICS: Statistics,
+        Opcode.METADATA: Metadata,
+        Opcode.METADATA_INDEX: MetadataIndex,
+        Opcode.SUMMARY_OFFSET: SummaryOffset,
+        Opcode.DATA_END: DataEnd,
+    }.get(op)
+    if op == Opcode.MESSAGE:
+        return Message.read(s, len(body))
+    if cls is None:
+        return None
+    return cls.read(s)
+
+
+def message_index(body: bytes | memoryview) -> tuple[int, np.ndarray]:
+    """(channel id, (n, 2) uint64 [log_time, offset]) of a MessageIndex record body (numpy)."""
+    channel, length = struct.unpack_from("<HI", body, 0)
+    if 6 + length > len(body) or length % 16:
+        raise ValueError(f"message index records length {length} does not fit the record")
+    return channel, np.frombuffer(body, dtype="<u8", count=length // 8, offset=6).reshape(-1, 2)
+
+
+def iter_records(buf: memoryview, pos: int) -> Iterator[tuple[int, int, int]]:
+    """(opcode, start, end) of each record from ``pos``; stops at the footer or at the first record
+    that runs past the end of the buffer (yielded with end > len(buf); opcode -1 when not even its
+    9-byte header fits)."""
+    n = len(buf)
+    while pos < n:
+        if pos + 9 > n:
+            yield -1, pos, n + 1
+            return
+        op = buf[pos]
+        length = struct.unpack_from("<Q", buf, pos + 1)[0]
+        end = pos + 9 + length
+        yield op, pos, end
+        if end > n or op == Opcode.FOOTER:
+            return
+        pos = end
+
+
+# ------------------------------------------------------------------------------------------------
+# Chunks
+# ------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ChunkHeader:
+    """The fields of a Chunk record. ``offset``: record start in the file; ``length``: record length
+    (opcode to end); ``start`` / ``end``: message log times (ns); ``usize``: uncompressed size;
+    ``crc``: crc32 of the uncompressed records (0: not stored); ``data``: the compressed records (may
+    be short when the file is cut); ``complete``: the record is whole."""
+
+    offset: int
+    length: int
+    start: int
+    end: int
+    usize: int
+    crc: int
+    compression: str
+    data: memoryview
+    complete: bool
+
+
+def parse_chunk(buf: memoryview, pos: int, end: int, *, offset: int | None = None) -> ChunkHeader:
+    """The Chunk record at ``pos`` of ``buf``; ``end`` = record end (may exceed the buffer when the
+    file is cut); ``offset``: the record's offset in the file when ``buf`` is not the whole file.
+
+    Raises ``struct.error`` / ``ValueError`` when the header itself does not fit or is not a chunk."""
+    if len(buf) < pos + _CHUNK_FIXED or buf[pos] != Opcode.CHUNK:
+        raise ValueError("not a Chunk record")
+    start, stop, usize, crc = struct.unpack_from("<QQQI", buf, pos + 9)
+    clen = struct.unpack_from("<I", buf, pos + 37)[0]
+    compression = bytes(buf[pos + 41 : pos + 41 + clen]).decode("utf-8", "replace")
+    dlen = struct.unpack_from("<Q", buf, pos + 41 + clen)[0]
+    d0 = pos + 49 + clen
+    data = buf[d0 : min(d0 + dlen, len(buf))]
+    return ChunkHeader(
+        pos if offset is None else offset,
+        end - pos,
+        start,
+        stop,
+        usize,
+        crc,
+        compression,
+        data,
+        complete=d0 + dlen <= len(buf) and d0 + dlen == end,
+    )
+
+
+def decompress(ch: ChunkHeader, where: str | None = None) -> bytes:
+    """The chunk's records; a prefix when the chunk was cut short (zstd/lz4 streaming).
+
+    Raises :class:`~omotion.errors.McapFormatError` for an unknown compression and the codec's own
+    error when a complete chunk does not decompress."""
+    if ch.compression == "":
+        return bytes(ch.data)
+    if ch.compression == "zstd":
+        import zstandard
+
+        if ch.complete:
+            return zstandard.ZstdDecompressor().decompress(bytes(ch.data), max_output_size=ch.usize)
+        out = io.BytesIO()
+        dobj = zstandard.ZstdDecompressor().decompressobj()
+        try:
+            out.write(dobj.decompress(bytes(ch.data)))
+        except zstandard.ZstdError:
+            pass
+        return out.getvalue()
+    if ch.compression == "lz4":
+        import lz4.frame
+
+        if ch.complete:
+            return lz4.frame.decompress(bytes(ch.data))
+        d = lz4.frame.LZ4FrameDecompressor()
+        try:
+            return d.decompress(bytes(ch.data))
+        except RuntimeError:
+            return b""
+    raise McapFormatError(
+        "unsupported chunk compression",
+        where=where,
+        expected="zstd, lz4 or none",
+        found=repr(ch.compression),
+    )
+
+
+def decompress_reused(ch: ChunkHeader, local: Any) -> memoryview | None:
+    """A complete zstd chunk decompressed into this thread's reused buffer (``local``: a
+    ``threading.local``), so no fresh pages are touched per chunk; the view is valid until the
+    thread's next call. None when the chunk is not zstd or the frame does not hold exactly
+    ``usize`` bytes (the caller then uses :func:`decompress`, which reports the problem)."""
+    if ch.compression != "zstd" or not ch.complete:
+        return None
+    import zstandard
+
+    dctx = getattr(local, "dctx", None)
+    if dctx is None:
+        dctx = local.dctx = zstandard.ZstdDecompressor()
+    buf = getattr(local, "buf", None)
+    if buf is None or len(buf) < ch.usize:
+        buf = local.buf = bytearray(ch.usize)
+    out = memoryview(buf)[: ch.usize]
+    try:
+        with dctx.stream_reader(ch.data, read_across_frames=True) as r:
+            got = 0
+            while got < ch.usize:
+                k = r.readinto(out[got:])
+                if not k:
+                    break
+                got += k
+            if got != ch.usize or r.read(1):
+                return None
+    except zstandard.ZstdError:
+        return None
+    return out
+
+
+def chunk_crc(records: bytes | memoryview) -> int:
+    """crc32 of a chunk's uncompressed records (what the Chunk record stores)."""
+    return zlib.crc32(records)
+
+
+@dataclass
+class ChunkContent:
+    """The records inside a decompressed chunk."""
+
+    channel: np.ndarray  # (n,) uint16
+    log_time: np.ndarray  # (n,) uint64
+    offset: np.ndarray  # (n,) uint64, record offsets in the decompressed chunk
+    size: np.ndarray  # (n,) record sizes
+    others: list[tuple[int, int, Any]]  # (opcode, offset, parsed) schema/channel records
+    tail: int  # bytes after the last complete record (0 for a sound chunk)
+    uniform_size: int | None  # record size when every record is a message of one size
+
+
+def chunk_content(buf: bytes) -> ChunkContent:
+    """The records inside a decompressed chunk (numpy when uniform, one by one otherwise)."""
+    if len(buf) >= 9 and buf[0] == Opcode.MESSAGE:
+        size = 9 + struct.unpack_from("<Q", buf, 1)[0]
+        if size >= MESSAGE_HEADER_SIZE:
+            n = len(buf) // size
+            dt = np.dtype(
+                {
+                    "names": ["op", "len", "ch", "log"],
+                    "formats": ["u1", "<u8", "<u2", "<u8"],
+                    "offsets": [0, 1, 9, 15],
+                    "itemsize": size,
+                }
+            )
+            rec = np.frombuffer(buf, dtype=dt, count=n)
+            if (rec["op"] == Opcode.MESSAGE).all() and (rec["len"] == size - 9).all():
+                tail = len(buf) - n * size
+                return ChunkContent(
+                    rec["ch"].copy(),
+                    rec["log"].copy(),
+                    np.arange(n, dtype=np.uint64) * np.uint64(size),
+                    np.full(n, size, dtype=np.uint64),
+                    [],
+                    tail,
+                    size if not tail else None,
+                )
+    chans: list[int] = []
+    times: list[int] = []
+    offs: list[int] = []
+    sizes: list[int] = []
+    others: list[tuple[int, int, Any]] = []
+    pos = 0
+    mv = memoryview(buf)
+    while pos + 9 <= len(buf):
+        op = buf[pos]
+        length = struct.unpack_from("<Q", buf, pos + 1)[0]
+        end = pos + 9 + length
+        if end > len(buf):
+            break
+        if op == Opcode.MESSAGE and length >= 22:
+            ch, _seq, lt = struct.unpack_from("<HIQ", buf, pos + 9)
+            chans.append(ch)
+            times.append(lt)
+            offs.append(pos)
+            sizes.append(end - pos)
+        else:
+            try:
+                others.append((op, pos, parse_record(op, mv[pos + 9 : end])))
+            except Exception:  # a damaged record inside a chunk: reported by the caller via tail
+                break
+        pos = end
+    return ChunkContent(
+        np.array(chans, dtype=np.uint16),
+        np.array(times, dtype=np.uint64),
+        np.array(offs, dtype=np.uint64),
+        np.array(sizes, dtype=np.uint64),
+        others,
+        len(buf) - pos,
+        None,
+    )
+
+
+def messages_only(raw: bytes, content: ChunkContent) -> tuple[bytes, np.ndarray]:
+    """The message records of a chunk, back to back (schema/channel records and any cut-off tail
+    left out), and their new offsets."""
+    if content.uniform_size is None and not content.others and len(content.offset):
+        stop = int(content.offset[-1] + content.size[-1])
+        if stop == int(content.size.sum()):  # already back to back from offset 0
+            return raw[:stop], content.offset
+    if not content.others and content.uniform_size is not None:
+        return raw, content.offset
+    recs = b"".join(raw[int(o) : int(o + z)] for o, z in zip(content.offset, content.size, strict=True))
+    return recs, np.concatenate([[0], np.cumsum(content.size)[:-1]]).astype(np.uint64)
+
+
+# ------------------------------------------------------------------------------------------------
+# Files
+# ------------------------------------------------------------------------------------------------
+
+
+def open_mcap(path: str | os.PathLike[str]) -> BinaryIO:
+    """The file opened for reading after checking the MCAP magic (McapFormatError otherwise)."""
+    p = Path(path)
+    if not p.is_file():
+        raise McapFormatError("file not found", where=str(p), expected="an MCAP file")
+    f = open(p, "rb")
+    head = f.read(8)
+    if head != MAGIC:
+        f.close()
+        raise McapFormatError(
+            "not an MCAP file", where=str(p), expected="the MCAP magic bytes", found=repr(head[:8])
+        )
+    f.seek(0)
+    return f
+
+
+def read_summary(f: BinaryIO, where: str, *, validate_crcs: bool = False) -> tuple[Any, Any, Any]:
+    """(mcap reader, Header, Summary or None) of an open file; McapFormatError when unreadable.
+    ``validate_crcs``: the reader checks the CRC of every chunk it reads."""
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    try:
+        reader = make_reader(f, validate_crcs=validate_crcs)
+        header = reader.get_header()
+        summary = reader.get_summary()
+    except (McapError, struct.error, ValueError, EOFError) as exc:
+        raise McapFormatError(f"unreadable MCAP summary ({exc}); try `omotion recover`", where=where) from exc
+    return reader, header, summary
