@@ -93,7 +93,7 @@ def _plain_read(path: Path, max_samples: int) -> tuple[float, int]:
 _WRITE_CHILD = r"""
 import json, resource, sys, time
 import numpy as np
-from omotion.ingest.mcap_io import write_session
+from omotion.mcap import write_session
 from omotion.records import Recording, SessionInfo
 def rss_mb():
     # VmHWM: peak RSS of this process image (ru_maxrss would carry the parent's peak over exec)
@@ -130,8 +130,8 @@ def _write_in_subprocess(npz: Path, out: Path) -> dict:
 def run(hours_list: list[float], repeat: int, plain_samples: int, log) -> list[dict]:
     import pandas as pd
 
-    from omotion.ingest.mcap_io import read_session, write_session
     from omotion.ingest.raw import read_raw
+    from omotion.mcap import read_session, write_session
 
     rows = []
     for hours in hours_list:

@@ -219,7 +219,7 @@ def _truth_sidecar(path: Path) -> Path | None:
 def _read_input(path: Path, profile: str | None):
     """A Recording from a raw export (with its truth sidecar when there is one) or a session MCAP."""
     if path.suffix.lower() == ".mcap":
-        from .ingest.mcap_io import read_session
+        from .mcap import read_session
 
         return read_session(path)
     from .ingest import read_raw
@@ -398,7 +398,8 @@ def run_session(
 def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> dict[str, Any]:
     from .calibration import calibrate
     from .fusion import fuse
-    from .ingest.mcap_io import write_session
+    from .mcap import provenance as mcap_provenance
+    from .mcap import write_session
     from .reports.html import build_report, render_html, write_text_atomic
     from .reports.pdf import write_pdf
 
@@ -412,7 +413,7 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
         "config_sha256": config_hashes(),
         "source_sha256": key["input_sha256"],
     }
-    write_session(rec, out / "session.mcap", provenance=prov, overwrite=True)
+    write_session(rec, out / "session.mcap", provenance=mcap_provenance(prov), overwrite=True)
     notes: list[str] = []
     cal = None
     cal_error = ""
@@ -441,7 +442,7 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
         out / "fused.mcap",
         calibration=cal,
         orientations=list(orientations.values()),
-        provenance=prov,
+        provenance=mcap_provenance(prov),
         overwrite=True,
     )
     report = build_report(
@@ -505,7 +506,7 @@ def discover_sessions(study_dir: str | os.PathLike[str], *, exclude: Sequence[Pa
 _PRELOAD = (
     "omotion.batch",
     "omotion.ingest",
-    "omotion.ingest.mcap_io",
+    "omotion.mcap",
     "omotion.calibration",
     "omotion.fusion.api",
     "omotion.reports.html",

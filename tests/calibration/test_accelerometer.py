@@ -222,12 +222,12 @@ def test_cli_summary_shows_the_accelerometer_fit(tmp_path):
 
     from click.testing import CliRunner
 
+    from omotion import mcap as omcap
     from omotion.cli.main import cli
-    from omotion.ingest import mcap_io
 
     rec, sweep = _protocol_and_sweep()
-    s = mcap_io.write_session(rec, tmp_path / "s.mcap")
-    w = mcap_io.write_session(sweep, tmp_path / "w.mcap")
+    s = omcap.write_session(rec, tmp_path / "s.mcap")
+    w = omcap.write_session(sweep, tmp_path / "w.mcap")
     out = tmp_path / "c.json"
     r = CliRunner().invoke(cli, ["calibrate", str(s), "--sweep", str(w), "-o", str(out)])
     assert r.exit_code == 0, r.output

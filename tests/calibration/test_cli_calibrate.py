@@ -10,15 +10,15 @@ from click.testing import CliRunner
 
 from omotion.cli.main import cli
 
-mcap_io = pytest.importorskip("omotion.ingest.mcap_io", reason="the MCAP layer (H3) is not available")
+omcap = pytest.importorskip("omotion.mcap", reason="the MCAP layer is not available")
 
 
 @pytest.fixture(scope="module")
 def sessions(tmp_path_factory):
     d = tmp_path_factory.mktemp("cal_cli")
-    good = mcap_io.write_session(make_sweep(seed=21, session="S-good").recording, d / "good.mcap")
+    good = omcap.write_session(make_sweep(seed=21, session="S-good").recording, d / "good.mcap")
     noisy = make_sweep(seed=22, noise_ut=3.0, session="S-noisy").recording
-    bad = mcap_io.write_session(noisy, d / "bad.mcap")
+    bad = omcap.write_session(noisy, d / "bad.mcap")
     return good, bad
 
 
@@ -77,7 +77,7 @@ def test_sweep_and_config_options(sessions, tmp_path):
 
 def test_bad_input_is_a_clean_error(tmp_path):
     rec = make_sweep(seed=23, planar=True, session="S-planar").recording
-    p = mcap_io.write_session(rec, tmp_path / "planar.mcap")
+    p = omcap.write_session(rec, tmp_path / "planar.mcap")
     r = _run(p, "-o", tmp_path / "c.json")
     assert r.exit_code == 1
     assert "lie in a plane" in r.output and "Traceback" not in r.output

@@ -174,13 +174,13 @@ def test_load_refuses_wrong_schema_and_malformed_files(tmp_path, clean_sweep):
 
 
 def test_mcap_metadata_round_trip(tmp_path, clean_sweep):
-    mcap_io = pytest.importorskip("omotion.ingest.mcap_io", reason="the MCAP layer (H3) is not available")
+    omcap = pytest.importorskip("omotion.mcap", reason="the MCAP layer is not available")
     cal = calibrate(clean_sweep.recording, params=PARAMS)
-    path = mcap_io.write_session(clean_sweep.recording, tmp_path / "fused.mcap", calibration=cal)
-    fused = mcap_io.read_fused(path)
+    path = omcap.write_session(clean_sweep.recording, tmp_path / "fused.mcap", calibration=cal)
+    fused = omcap.read_fused(path)
     assert fused.calibration is not None
     assert fused.calibration.to_dict() == cal.to_dict()
-    meta = mcap_io.read_metadata(path)
+    meta = omcap.read_metadata(path)
     assert "omotion.calibration" in meta
 
 

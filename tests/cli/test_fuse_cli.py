@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from omotion.cli.main import cli
-from omotion.ingest.mcap_io import read_fused, write_session
+from omotion.mcap import read_fused, write_session
 from omotion.records import Calibration, GateResult, MagCalibration
 
 

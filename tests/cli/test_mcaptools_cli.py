@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from omotion.cli.main import cli
-from omotion.ingest.mcap_io import write_session
+from omotion.mcap import write_session
 from omotion.records import QCFinding, QCReport, Recording, SessionInfo
 
 

@@ -10,13 +10,13 @@ from report_helpers import make_session
 
 from omotion.cli.main import cli
 
-mcap_io = pytest.importorskip("omotion.ingest.mcap_io", reason="MCAP layer not in the tree yet")
+omcap = pytest.importorskip("omotion.mcap", reason="MCAP layer not in the tree yet")
 
 
 @pytest.fixture
 def fused(tmp_path):
     rec, oris, cal = make_session(duration_s=10.0, subject="<b>S9</b>")
-    return mcap_io.write_session(
+    return omcap.write_session(
         rec, tmp_path / "fused.mcap", calibration=cal, orientations=list(oris.values())
     )
 

@@ -28,7 +28,7 @@ def _read(path: Path):
         from ..ingest.tyrex import read_tyrex_magcal
 
         return read_tyrex_magcal(path)[0]
-    from ..ingest.mcap_io import read_session
+    from ..mcap import read_session
 
     return read_session(path)
 

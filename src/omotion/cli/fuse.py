@@ -83,7 +83,8 @@ def fuse(
     from ..errors import OutputExistsError
     from ..fusion import api
     from ..fusion.base import registry
-    from ..ingest.mcap_io import read_session, write_session
+    from ..mcap import provenance as mcap_provenance
+    from ..mcap import read_session, write_session
 
     if list_filters:
         for name, spec in sorted(registry().items()):
@@ -113,7 +114,7 @@ def fuse(
         output,
         calibration=cal,
         orientations=list(results.values()),
-        provenance=provenance,
+        provenance=mcap_provenance(provenance),
         overwrite=overwrite,
     )
     summary = {

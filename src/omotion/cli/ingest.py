@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import re
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -126,7 +127,7 @@ def ingest(
         )
     if out_dir.exists() and not out_dir.is_dir():
         raise click.BadParameter(f"{out_dir} exists and is not a folder", param_hint="-o/--out-dir")
-    from ..ingest.mcap_io import write_session
+    from ..mcap import provenance, write_session
 
     out_dir.mkdir(parents=True, exist_ok=True)
     quiet = bool((ctx.obj or {}).get("quiet"))
@@ -145,7 +146,7 @@ def ingest(
                         where=path.name,
                         expected="a distinct session name per input",
                     )
-                write_session(rec, out, overwrite=overwrite)
+                write_session(rec, out, provenance=provenance(argv=sys.argv), overwrite=overwrite)
                 written[out] = path.name
                 entry.update(
                     session=rec.info.session,

@@ -61,7 +61,7 @@ def _print_summary(s: dict) -> None:
 @handle_errors
 def info(files: tuple[Path, ...], as_json: bool) -> None:
     """Device, subject, duration, rates, channels and QC findings of session MCAP files."""
-    from ..ingest.mcap_tools import session_summary
+    from ..mcap import session_summary
 
     summaries = [session_summary(f) for f in files]
     if as_json:
@@ -79,7 +79,7 @@ def info(files: tuple[Path, ...], as_json: bool) -> None:
 @handle_errors
 def doctor(file: Path, as_json: bool) -> None:
     """Check an MCAP file's structure (as `mcap doctor` does); exit 1 when a check fails."""
-    from ..ingest.mcap_tools import doctor as run_doctor
+    from ..mcap import doctor as run_doctor
 
     rep = run_doctor(file)
     if as_json:
@@ -117,7 +117,7 @@ def recover(broken: Path, fixed: Path, overwrite: bool, as_json: bool) -> None:
 
     Exit code 0 when nothing was lost, 3 when some messages were lost, 1 when nothing was readable.
     """
-    from ..ingest.mcap_tools import recover as run_recover
+    from ..mcap import recover as run_recover
 
     rep = run_recover(broken, fixed, overwrite=overwrite)
     if as_json:

@@ -53,7 +53,7 @@ def report(
     ours, range of motion and repetitions, errors against truth (when the session has truth) or between
     filters, quality flags, and a provenance appendix.
     """
-    from ..ingest.mcap_io import read_fused
+    from ..mcap import read_fused
     from ..reports.html import build_report, check_output, render_html, write_text_atomic
     from ..reports.pdf import write_pdf
 

@@ -1,5 +1,5 @@
 """ingest stage: raw readers (O-Motion export, generic CSV, BROAD HDF5), device profiles, the raw
-writer, and (lazily, from :mod:`omotion.ingest.mcap_io`) the MCAP session layer.
+writer, and (lazily, from :mod:`omotion.mcap`) the MCAP session functions.
 
 Public API::
 
@@ -7,8 +7,8 @@ Public API::
     write_raw(recording, path, variant=RawVariant(), *, overwrite=False) -> Path
     load_profile(name_or_path) -> DeviceProfile
     read_broad(path) -> Recording
-    write_session(recording, path, ...) -> Path      # omotion.ingest.mcap_io
-    read_session(path) -> Recording                  # omotion.ingest.mcap_io
+    write_session(recording, path, ...) -> Path      # omotion.mcap
+    read_session(path) -> Recording                  # omotion.mcap
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ __all__ = [
 # name -> module: imported on first use, so that this package works before (or without) them
 _LAZY = {
     "read_broad": "omotion.ingest.broad",
-    "write_session": "omotion.ingest.mcap_io",
-    "read_session": "omotion.ingest.mcap_io",
+    "write_session": "omotion.mcap",
+    "read_session": "omotion.mcap",
 }
 
 

@@ -15,8 +15,18 @@ from hypothesis import strategies as st
 from mcap_helpers import T0_NS, make_calibration, make_orientation, make_recording
 
 from omotion.errors import McapFormatError, OutputExistsError
-from omotion.ingest import mcap_io
-from omotion.ingest.mcap_io import read_fused, read_metadata, read_session, write_session
+from omotion.mcap import (
+    SessionWriter,
+    doctor,
+    provenance,
+    read_fused,
+    read_metadata,
+    read_session,
+    schemas,
+    write_session,
+)
+from omotion.mcap import session as mcap_session
+from omotion.mcap.writer import McapWriter
 from omotion.records import Calibration, QCReport, Recording, SessionInfo
 
 
@@ -60,7 +70,7 @@ def assert_recordings_equal(a: Recording, b: Recording) -> None:
 @pytest.fixture
 def small_chunks(monkeypatch):
     """Many chunks even for short recordings, so chunk boundaries are exercised."""
-    monkeypatch.setattr(mcap_io, "CHUNK_TARGET_BYTES", 20_000)
+    monkeypatch.setattr(mcap_session, "CHUNK_TARGET_BYTES", 20_000)
 
 
 def test_round_trip_exact(tmp_path, small_chunks):
@@ -200,8 +210,8 @@ def test_fallback_reader_on_mixed_chunks(tmp_path):
     p = tmp_path / "plain.mcap"
     with open(p, "wb") as fh:
         w = Writer(fh, chunk_size=4096)
-        imu_schema = w.register_msgdef(mcap_io.IMU_SCHEMA[0], mcap_io.IMU_SCHEMA[1].decode())
-        mag_schema = w.register_msgdef(mcap_io.MAG_SCHEMA[0], mcap_io.MAG_SCHEMA[1].decode())
+        imu_schema = w.register_msgdef(schemas.IMU_SCHEMA[0], schemas.IMU_SCHEMA[1].decode())
+        mag_schema = w.register_msgdef(schemas.MAG_SCHEMA[0], schemas.MAG_SCHEMA[1].decode())
         for i in range(n):
             hdr = {"stamp": {"sec": int(t[i] // 10**9), "nanosec": int(t[i] % 10**9)}, "frame_id": "base_imu"}
             w.write_message(
@@ -257,7 +267,7 @@ def test_fused_round_trip(tmp_path, small_chunks):
         tmp_path,
         calibration=cal,
         orientations=[full, bare],
-        provenance={"command": "omotion fuse x", "filters": ["paper", "ecompass"]},
+        provenance=provenance({"command": "omotion fuse x", "filters": ["paper", "ecompass"]}),
     )
     assert p == tmp_path / "fused.mcap"
     fs = read_fused(p)
@@ -294,6 +304,23 @@ def test_fused_round_trip(tmp_path, small_chunks):
     # plain reader agrees on the fused file
     fp = read_fused(p, reader="plain")
     assert np.array_equal(bits(fp.orientations["paper"].cov_rad2), bits(full.cov_rad2))
+
+
+def test_writer_never_reads_the_command_line(tmp_path, monkeypatch):
+    """Provenance comes from the caller: the writer adds only the version and library; the
+    command line is what the caller's ``provenance(argv=...)`` made of it."""
+    monkeypatch.setattr("sys.argv", ["/usr/bin/omotion", "secret", "--arg"])
+    rec = make_recording(50, seed=9, truth=False, extra=False)
+    p = write_session(rec, tmp_path / "s.mcap")
+    assert read_metadata(p)["omotion.provenance"] == {
+        "omotion_version": schemas.LIBRARY.split("/")[1],
+        "library": schemas.LIBRARY,
+    }
+    given = provenance({"x": 1}, argv=["/a/b/omotion", "ingest"])
+    q = write_session(rec, tmp_path / "t.mcap", provenance=given)
+    prov = read_metadata(q)["omotion.provenance"]
+    assert list(prov)[:4] == ["omotion_version", "library", "command", "config_hashes"]
+    assert prov["command"] == "omotion ingest" and prov["x"] == 1
 
 
 def test_metadata_records(tmp_path):
@@ -413,9 +440,9 @@ def test_cdr_encoding_property(values, t_ns):
     """Any float64 (NaN, inf, subnormal, -0.0) and any valid stamp: numpy CDR == mcap_ros2's decoding."""
     from mcap_ros2._dynamic import generate_dynamic
 
-    decode = generate_dynamic(mcap_io.IMU_SCHEMA[0], mcap_io.IMU_SCHEMA[1].decode())[mcap_io.IMU_SCHEMA[0]]
-    dt = mcap_io._record_dtype(mcap_io._BODY["imu"], 4)
-    r = mcap_io._new_records(1, dt, 1, np.array([t_ns]), 0)
+    decode = generate_dynamic(schemas.IMU_SCHEMA[0], schemas.IMU_SCHEMA[1].decode())[schemas.IMU_SCHEMA[0]]
+    dt = schemas.record_dtype(schemas.BODY["imu"], 4)
+    r = schemas.new_records(1, dt, 1, np.array([t_ns]), 0)
     r["linear_acceleration"] = values[:3]
     r["angular_velocity"] = values[3:]
     payload = r.tobytes()[31:]
@@ -452,16 +479,20 @@ def test_broad_trials_round_trip(tmp_path):
 
 
 @pytest.mark.parametrize("frame_id", ["", "base_link_imu", "sensor7"])
-def test_other_frame_ids_keep_cdr_alignment(tmp_path, monkeypatch, frame_id):
+def test_other_frame_ids_keep_cdr_alignment(tmp_path, frame_id):
     """A frame_id of another length shifts the payload and needs CDR padding: fast path and
     mcap_ros2 must still agree."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    monkeypatch.setattr(mcap_io, "FRAME_ID", frame_id)
     rec = make_recording(300, seed=15, extra=False)
     ori = make_orientation(rec)
-    p = write_session(rec, tmp_path / "f.mcap", orientations=[ori])
+    with SessionWriter(
+        tmp_path / "f.mcap", rec.info, orientations=[ori], with_truth=True, frame_id=frame_id
+    ) as w:
+        w.set_qc(rec.qc)
+        w.append(rec)
+    p = w.path
     fs = read_fused(p, reader="fast")
     assert_recordings_equal(fs.recording, rec)
     assert np.array_equal(bits(fs.orientations["paper"].sigma_deg), bits(ori.sigma_deg))
@@ -475,8 +506,6 @@ def test_other_frame_ids_keep_cdr_alignment(tmp_path, monkeypatch, frame_id):
 
 @pytest.mark.parametrize("compression", ["", "lz4"])
 def test_other_chunk_compressions(tmp_path, small_chunks, compression):
-    from omotion.ingest.mcap_tools import doctor
-
     rec = make_recording(700, seed=16)
     p = write_session(rec, tmp_path / "c.mcap", compression=compression)
     assert doctor(p).ok
@@ -493,15 +522,15 @@ def test_fast_path_rejects_a_chunk_mixing_equal_sized_channels(tmp_path):
     rng = np.random.default_rng(17)
     t = T0_NS + np.arange(n, dtype=np.int64) * 10_000_000
     acc, gyr = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
-    dt = mcap_io._record_dtype(mcap_io._BODY["imu"], 4)
+    dt = schemas.record_dtype(schemas.BODY["imu"], 4)
     p = tmp_path / "mixed.mcap"
     with open(p, "wb") as fh:
-        w = mcap_io._McapWriter(fh, threads=1)
+        w = McapWriter(fh, threads=1)
         w.start()
-        sid = w.add_schema(mcap_io.IMU_SCHEMA[0], "ros2msg", mcap_io.IMU_SCHEMA[1])
+        sid = w.add_schema(schemas.IMU_SCHEMA[0], "ros2msg", schemas.IMU_SCHEMA[1])
         imu = w.add_channel("/imu/data_raw", sid)
         other = w.add_channel("/orientation/x", sid)
-        r = mcap_io._new_records(2 * n, dt, imu, np.repeat(t, 2), 0)
+        r = schemas.new_records(2 * n, dt, imu, np.repeat(t, 2), 0)
         r["ch"][1::2] = other
         r["linear_acceleration"][::2] = acc
         r["angular_velocity"][::2] = gyr
@@ -546,21 +575,21 @@ def test_template_records_match_mcap_serialisation():
     from mcap.records import Message
     from mcap_ros2._dynamic import serialize_dynamic
 
-    encode = serialize_dynamic(mcap_io.MAG_SCHEMA[0], mcap_io.MAG_SCHEMA[1].decode())[mcap_io.MAG_SCHEMA[0]]
+    encode = serialize_dynamic(schemas.MAG_SCHEMA[0], schemas.MAG_SCHEMA[1].decode())[schemas.MAG_SCHEMA[0]]
     rng = np.random.default_rng(19)
     n, cid, seq0 = 5, 7, 2**32 - 2
     t = np.array([0, 1, 999_999_999, 10**9, 2**31 * 10**9 - 1], dtype=np.int64)
     field = rng.normal(size=(n, 3))
     cov = rng.normal(size=(n, 9))
-    dt = mcap_io._record_dtype(mcap_io._BODY["mag"], len(mcap_io.FRAME_ID) + 1)
-    r = mcap_io._new_records(n, dt, cid, t, seq0)
+    dt = schemas.record_dtype(schemas.BODY["mag"], len(schemas.FRAME_ID) + 1)
+    r = schemas.new_records(n, dt, cid, t, seq0)
     r["magnetic_field"] = field
     r["magnetic_field_covariance"] = cov
     for i in range(n):
         sec, nsec = divmod(int(t[i]), 10**9)
         payload = encode(
             {
-                "header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": mcap_io.FRAME_ID},
+                "header": {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": schemas.FRAME_ID},
                 "magnetic_field": dict(zip("xyz", field[i].tolist(), strict=True)),
                 "magnetic_field_covariance": cov[i].tolist(),
             }

@@ -11,14 +11,13 @@ from hypothesis import strategies as st
 from mcap_helpers import T0_NS, make_calibration, make_orientation, make_recording
 
 from omotion.errors import McapFormatError, OutputExistsError
-from omotion.ingest import mcap_io
-from omotion.ingest.mcap_io import read_session, write_session
-from omotion.ingest.mcap_tools import doctor, recover, session_summary
+from omotion.mcap import doctor, read_fused, read_session, recover, session_summary, write_session
+from omotion.mcap import session as mcap_session
 
 
 @pytest.fixture
 def small_chunks(monkeypatch):
-    monkeypatch.setattr(mcap_io, "CHUNK_TARGET_BYTES", 20_000)
+    monkeypatch.setattr(mcap_session, "CHUNK_TARGET_BYTES", 20_000)
 
 
 @pytest.fixture
@@ -240,7 +239,7 @@ def test_recover_intact_file_is_identity(tmp_path, good):
     rep = recover(p, tmp_path / "copy.mcap")
     assert rep.status == "complete" and rep.ended_cleanly and rep.lost_exact
     assert rep.messages_lost == 0 and rep.messages_recovered == _summary(p).statistics.message_count
-    got = mcap_io.read_fused(tmp_path / "copy.mcap")
+    got = read_fused(tmp_path / "copy.mcap")
     assert np.array_equal(got.recording.time_ns, rec.time_ns)
     assert np.array_equal(got.recording.gyr, rec.gyr)
     assert np.array_equal(got.recording.acc, rec.acc)
@@ -369,12 +368,12 @@ def test_recover_any_cut_property(tmp_path_factory, frac):
     holding a prefix of every channel's samples, never more than the original."""
     tmp = tmp_path_factory.mktemp("cut")
     rec = make_recording(800, seed=23, extra=False)
-    old = mcap_io.CHUNK_TARGET_BYTES
-    mcap_io.CHUNK_TARGET_BYTES = 20_000
+    old = mcap_session.CHUNK_TARGET_BYTES
+    mcap_session.CHUNK_TARGET_BYTES = 20_000
     try:
         p = write_session(rec, tmp / "s.mcap")
     finally:
-        mcap_io.CHUNK_TARGET_BYTES = old
+        mcap_session.CHUNK_TARGET_BYTES = old
     data = p.read_bytes()
     cut = tmp / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * frac)])
