@@ -206,7 +206,17 @@ def test_recover_cut_at_several_points(tmp_path, good, frac):
     assert 0 < k <= len(rec)
     assert np.array_equal(got.time_ns, rec.time_ns[:k])
     assert np.array_equal(got.acc.view(np.uint64), rec.acc[:k].view(np.uint64))
-    assert got.info == rec.info and got.qc == rec.qc  # metadata is written before the data
+    assert got.info == rec.info  # metadata is written before the data
+    # the QC says what was lost (issue 16: it used to repeat "2000 of 2000 rows kept")
+    assert got.qc.rows_read == rec.qc.rows_read and got.qc.rows_kept == k
+    assert got.qc.findings[: len(rec.qc.findings)] == rec.qc.findings
+    last = got.qc.findings[-1]
+    if k < len(rec):
+        assert last.kind == "recovered_partial" and last.severity == "error"
+        assert f"{k} of {len(rec)} samples kept, {len(rec) - k} lost" in last.message
+        assert last.count == len(rec) - k
+    else:  # cut inside the summary: every sample kept
+        assert rep.status == "complete" and last.kind == "recovered_complete" and last.severity == "info"
     assert rep.messages_recovered == _summary(fixed).statistics.message_count
     assert rep.messages_recovered <= total
     if frac < 0.99:

@@ -42,6 +42,7 @@ __all__ = [
     "open_mcap",
     "read_summary",
     "worker_threads",
+    "format_time_ns",
 ]
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -352,6 +353,18 @@ def messages_only(raw: bytes, content: ChunkContent) -> tuple[bytes, np.ndarray]
         return raw, content.offset
     recs = b"".join(raw[int(o) : int(o + z)] for o, z in zip(content.offset, content.size, strict=True))
     return recs, np.concatenate([[0], np.cumsum(content.size)[:-1]]).astype(np.uint64)
+
+
+def format_time_ns(ns: int) -> str:
+    """UTC epoch ns as ISO 8601 with milliseconds (``2026-03-14T07:22:05.120Z``), for messages."""
+    import datetime as dt
+
+    try:
+        t = dt.datetime.fromtimestamp(ns // 10**9, dt.UTC)
+        t += dt.timedelta(microseconds=ns % 10**9 // 1000)
+    except (OverflowError, OSError, ValueError):
+        return f"{ns} ns"
+    return t.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
 
 
 # ------------------------------------------------------------------------------------------------

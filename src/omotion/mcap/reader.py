@@ -32,6 +32,7 @@ from ._format import (
     chunk_crc,
     decompress,
     decompress_reused,
+    format_time_ns,
     iter_records,
     open_mcap,
     parse_chunk,
@@ -166,17 +167,6 @@ class _FileLayoutError(Exception):
 
 
 
-def _iso(ns: int) -> str:
-    import datetime as dt
-
-    try:
-        t = dt.datetime.fromtimestamp(ns // 10**9, dt.UTC)
-        t += dt.timedelta(microseconds=ns % 10**9 // 1000)
-    except (OverflowError, OSError, ValueError):
-        return f"{ns} ns"
-    return t.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
-
-
 def _chunk_error(
     what: str, ch: ChunkHeader, summary: Any, where: str, stored: int | None = None, found: int | None = None
 ) -> McapFormatError:
@@ -191,10 +181,10 @@ def _chunk_error(
             )
             topics = ", ".join(names) + "; "
     at = f"at offset {ch.offset}" if ch.offset >= 0 else "(offset unknown)"
-    duration = (ch.end - ch.start) / 1e9
+    span = f"{format_time_ns(ch.start)} to {format_time_ns(ch.end)}, {(ch.end - ch.start) / 1e9:.3f} s"
     return McapFormatError(
-        f"{what}: the chunk {at} ({topics}log time {_iso(ch.start)} to {_iso(ch.end)}, {duration:.3f} s) is "
-        "damaged; `omotion recover` copies every sound chunk into a new file",
+        f"{what}: the chunk {at} ({topics}log time {span}) is damaged; "
+        "`omotion recover` copies every sound chunk into a new file",
         where=where,
         expected=None if stored is None else f"crc32 {stored:#010x}",
         found=None if found is None else f"{found:#010x}",

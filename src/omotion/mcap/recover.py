@@ -19,6 +19,7 @@ import numpy as np
 
 from .._io import atomic_write
 from ..errors import McapFormatError, OutputExistsError
+from ..records import QCFinding, QCReport
 from ._format import (
     MAGIC,
     OPCODE_NAMES,
@@ -27,13 +28,14 @@ from ._format import (
     chunk_content,
     chunk_crc,
     decompress,
+    format_time_ns,
     iter_records,
     message_index,
     messages_only,
     parse_chunk,
     parse_record,
 )
-from .schemas import LIBRARY
+from .schemas import LIBRARY, META_QC, TOPIC_IMU, decode_meta, encode_meta
 from .writer import McapWriter
 
 __all__ = ["recover", "RecoverReport"]
@@ -136,6 +138,7 @@ def recover(
     in_summary = False
     data_cut = False
     pos_end = 8
+    lost_spans: list[tuple[int, int]] = []  # log-time spans of the chunks dropped (their headers)
 
     def flush_loose() -> None:
         if not loose:
@@ -172,6 +175,7 @@ def recover(
                         recs, off = messages_only(raw, content)
                         pieces.append((recs, content.channel, content.log_time, off))
                         notes.append(f"kept {keep} messages of the chunk cut short at offset {start}")
+                    lost_spans.append((int(content.log_time.max()) if keep else ch.start, ch.end))
                     if content.uniform_size or (keep and len(np.unique(content.size)) == 1):
                         size = int(content.size[0]) if keep else 0
                         total = ch.usize // size if size else 0
@@ -220,6 +224,7 @@ def recover(
                     good = False
                 if not good:
                     damaged += 1
+                    lost_spans.append((ch.start, ch.end))
                     pending_lost_chunk, pending_counted = True, False  # its message indexes may follow
                     notes.append(f"chunk at offset {start} is damaged (CRC or decompression): dropped")
                     continue
@@ -306,6 +311,12 @@ def recover(
             where=str(src),
             found=f"{len(data)} bytes, {damaged} damaged chunk(s)",
         )
+    if unreadable and not stats:
+        lost_exact = False
+    data_intact = not data_cut and not damaged and not dropped
+    qc = _recovered_qc(
+        channels, metadata, pieces, stats, lost_spans, intact=data_intact, ended=ended
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     per_topic: dict[str, int] = {}
     with atomic_write(out, "wb", buffering=1 << 20) as fh:
@@ -317,7 +328,14 @@ def recover(
             for cid, c in sorted(channels.items()):
                 w.add_channel(c.topic, c.schema_id, dict(c.metadata), c.message_encoding, channel_id=cid)
             for m in metadata:
+                if m.name == META_QC:  # the recovered file's QC says what was lost, in its place
+                    if qc is not None:
+                        w.add_metadata(META_QC, encode_meta(qc.to_dict()))
+                        qc = None
+                    continue
                 w.add_metadata(m.name, dict(m.metadata))
+            if qc is not None:
+                w.add_metadata(META_QC, encode_meta(qc.to_dict()))
             for a in attachments:
                 w.add_attachment(a.name, a.media_type, a.data, a.log_time, a.create_time)
             for recs, chn, lt, off in pieces:
@@ -333,8 +351,6 @@ def recover(
             w.finish()
         finally:
             w.close()
-    if unreadable and not stats:
-        lost_exact = False
     return RecoverReport(
         source=str(src),
         output=str(out),
@@ -344,8 +360,76 @@ def recover(
         chunks_recovered=recovered_chunks,
         chunks_damaged=damaged,
         bytes_unreadable=int(unreadable),
-        data_intact=not data_cut and not damaged and not dropped,
+        data_intact=data_intact,
         ended_cleanly=ended,
         per_topic=per_topic,
         notes=tuple(notes),
     )
+
+
+def _recovered_qc(
+    channels: dict[int, Any],
+    metadata: list[Any],
+    pieces: list[tuple[Any, np.ndarray, np.ndarray, np.ndarray]],
+    stats: Any,
+    lost_spans: list[tuple[int, int]],
+    *,
+    intact: bool,
+    ended: bool,
+) -> QCReport | None:
+    """The ``omotion.qc`` of a recovered omotion session (None for a file without ``/imu/data_raw``):
+    the original findings and rows read, ``rows_kept`` = the IMU samples recovered, and one
+    ``recovered_partial`` finding (``recovered_complete`` when nothing was lost) saying how many
+    samples were lost, the time span recovered and the spans of the chunks dropped."""
+    imu = [cid for cid, c in channels.items() if c.topic == TOPIC_IMU]
+    if not imu:
+        return None
+    original = None
+    for m in metadata:
+        if m.name == META_QC:
+            try:
+                original = QCReport.from_dict(decode_meta(dict(m.metadata)))
+            except (KeyError, TypeError, ValueError):
+                original = None
+    parts = [lt[np.isin(chn, imu)] for _recs, chn, lt, _off in pieces]
+    times = np.unique(np.concatenate(parts)) if parts else np.zeros(0, dtype=np.uint64)
+    kept = len(times)
+    expected: int | None = None
+    if stats is not None:
+        expected = sum(int(stats.channel_message_counts.get(c, 0)) for c in imu)
+    elif original is not None and original.rows_kept:  # ingest's count, written before the data
+        expected = original.rows_kept
+    lost = None if expected is None else max(expected - kept, 0)
+    parts_msg = []
+    if kept:
+        t0, t1 = int(times[0]), int(times[-1])
+        span = f"{format_time_ns(t0)} to {format_time_ns(t1)} ({(t1 - t0) / 1e9:.3f} s)"
+        parts_msg.append(f"samples kept from {span}")
+    if lost_spans:
+        spans = ", ".join(f"{format_time_ns(a)} to {format_time_ns(b)}" for a, b in lost_spans[:5])
+        more = f" and {len(lost_spans) - 5} more" if len(lost_spans) > 5 else ""
+        parts_msg.append(f"data lost in {len(lost_spans)} damaged chunk(s): {spans}{more}")
+    if not ended and expected is None:
+        parts_msg.append(
+            "the file was not finished: whatever came after its last complete chunk was never written"
+        )
+    if lost == 0 and intact and (ended or expected is not None):
+        finding = QCFinding(
+            "recovered_complete", "info", f"recovered by `omotion recover`, nothing lost; {parts_msg[0]}"
+        )
+    else:
+        head = (
+            f"recovered by `omotion recover`: {kept} of {expected} samples kept, {lost} lost"
+            if lost is not None
+            else f"recovered by `omotion recover`: {kept} samples kept, how many were lost is not known"
+        )
+        holes = bool(lost_spans) or not intact
+        finding = QCFinding(
+            "recovered_partial",
+            "error" if (lost or holes) else "warning",
+            "; ".join([head, *parts_msg]),
+            count=lost if lost else 1,
+        )
+    rows_read = original.rows_read if original is not None else (expected if expected is not None else kept)
+    findings = original.findings if original is not None else ()
+    return QCReport(rows_read=max(rows_read, kept), rows_kept=kept, findings=(*findings, finding))
