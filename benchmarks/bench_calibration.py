@@ -140,8 +140,7 @@ def _acc_table(seeds: int) -> None:
     from omotion.calibration.accelerometer import fit_accelerometer, static_positions
     from omotion.conventions import orientation_errors_deg
     from omotion.fusion.api import prepare_inputs, run_filter
-    from omotion.ingest.sim_sensor import SensorModel
-    from omotion.ingest.simulator import simulate
+    from omotion.simulation import SensorModel, simulate
 
     typical = SensorModel.typical()
     sensors = (("typical", typical),

@@ -29,8 +29,8 @@ def _table1_end_to_end(bench, filters, seeds: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from omotion import evaluation as bench
     from omotion.cli.bench import format_broad, format_speed, format_table1
-    from omotion.fusion import bench
 
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument(
@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     skip = set(a.skip.split(","))
     if "table1" not in skip:
         print(format_table1(*bench.table1(names)), end="\n\n")
-        _table1_end_to_end(bench, ("smoother", "omotion", "madgwick", "vqf"), seeds=3)
+        _table1_end_to_end(bench, ("smoother", "paper", "madgwick", "vqf"), seeds=3)
     if "broad" not in skip:
         folder = a.data / "broad"
         if folder.is_dir():

@@ -35,7 +35,7 @@ RATE_HZ = 100.0
 def _inputs(hours: float, log) -> tuple[Path, Path]:
     """The cached raw export and sample arrays (.npz) of a simulated session of ``hours``."""
     from omotion.ingest.rawwrite import write_raw
-    from omotion.ingest.simulator import simulate
+    from omotion.simulation import simulate
 
     CACHE.mkdir(exist_ok=True)
     tag = f"knee_{hours:g}h_seed7"

@@ -27,7 +27,7 @@ CACHE = ROOT / ".bench_cache" / "reports"
 
 def _raw(motion: str, duration_s: float, seed: int, path: Path, **kw) -> Path:
     from omotion.ingest.rawwrite import write_raw
-    from omotion.ingest.simulator import save_truth, simulate
+    from omotion.simulation import save_truth, simulate
 
     if path.is_file():
         return path
@@ -42,9 +42,9 @@ def bench_report(hours: float) -> None:
     from omotion.batch import RunOptions
     from omotion.calibration import calibrate
     from omotion.fusion import fuse
-    from omotion.ingest.simulator import simulate
     from omotion.reports.html import build_report, render_html
     from omotion.reports.pdf import find_chromium, write_pdf
+    from omotion.simulation import simulate
 
     dur = 3600.0 * hours
     rec = simulate("arm-raise", duration_s=dur, sample_rate_hz=100.0, seed=11)

@@ -15,10 +15,10 @@ pytest.importorskip("omotion.fusion.api", reason="fusion stage not in the tree y
 from omotion.batch import RunOptions, discover_sessions, run_session, run_study  # noqa: E402
 from omotion.errors import BatchError, OutputExistsError  # noqa: E402
 from omotion.ingest.rawwrite import write_raw  # noqa: E402
-from omotion.ingest.simulator import save_truth, simulate  # noqa: E402
+from omotion.simulation import save_truth, simulate  # noqa: E402
 
 # the cheapest options: one filter, no PDF (the PDF engines are tested in tests/reports)
-FAST = RunOptions(filters=("omotion",), pdf=False)
+FAST = RunOptions(filters=("paper",), pdf=False)
 
 
 def _study(root: Path) -> Path:
@@ -163,7 +163,7 @@ def test_run_session_artifacts_rerun_and_changed_input(study, tmp_path, frozen_c
         fh.write("\n")
     with pytest.raises(OutputExistsError, match="outputs exist from a different run"):
         run_session(src, out, options=FAST)
-    r3 = run_session(src, out, options=RunOptions(filters=("omotion",), pdf=False, overwrite=True))
+    r3 = run_session(src, out, options=RunOptions(filters=("paper",), pdf=False, overwrite=True))
     assert r3.ok and not r3.skipped
 
 

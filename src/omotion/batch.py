@@ -41,12 +41,13 @@ log = logging.getLogger(__name__)
 
 #: File suffixes taken as sessions in a study folder.
 RAW_SUFFIXES = (".txt", ".csv", ".tsv")
-SESSION_SUFFIXES = RAW_SUFFIXES + (".mcap",)
+#: (Tyrex ``calib_mag_*`` folders are sessions too: see :func:`discover_sessions`.)
+SESSION_SUFFIXES = RAW_SUFFIXES + (".mcap", ".hdf5", ".h5")
 MANIFEST = "run.json"
 ARTIFACTS = ("session.mcap", "calibration.json", "fused.mcap", "report.html", "report.pdf")
 EXECUTORS = ("process", "dask")
 #: The paper's method, always shown beside the main filter when that is another one.
-PAPER_FILTER = "omotion"
+PAPER_FILTER = "paper"
 #: The reference filter shown beside ours by default: the first of these that is registered.
 REFERENCE_FILTERS = ("madgwick", "vqf", "imufusion", "mahony", "complementary", "ecompass")
 
@@ -61,7 +62,8 @@ class RunOptions:
         Filters to run; the first is the main one (the report's ±2σ plots), the others are shown
         beside it. A reference filter that fails is noted in the report; the main one failing fails
         the session. Empty (the default): the default filter (``smoother``), the paper's method
-        (``omotion``) and the first registered reference filter of :data:`REFERENCE_FILTERS`.
+        (``paper``; its old name ``omotion`` is accepted with a warning) and the first registered
+        reference filter of :data:`REFERENCE_FILTERS`.
     sweep : str, optional
         A magnetometer sweep recording (raw export or session MCAP) to fit the calibration from.
     method : str
@@ -101,10 +103,11 @@ class RunOptions:
 
     def resolved_filters(self) -> tuple[str, ...]:
         """The filters run: as given, or the default main filter and reference."""
-        if self.filters:
-            return tuple(self.filters)
         from .fusion.api import default_filter
-        from .fusion.base import registry
+        from .fusion.base import canonical_names, registry
+
+        if self.filters:
+            return tuple(canonical_names(self.filters))
 
         reg = registry()
         main = default_filter()
@@ -197,7 +200,7 @@ def _sha_json(obj: Any) -> str:
 def run_key(input_path: Path, options: RunOptions) -> dict[str, Any]:
     """The inputs of a run that decide whether its outputs are up to date."""
     d = {
-        "input_sha256": file_sha256(input_path),
+        "input_sha256": _input_sha256(input_path),
         "omotion_version": __version__,
         "config_sha256": _sha_json(config_hashes()),
         "options": options.key_dict(),
@@ -206,9 +209,17 @@ def run_key(input_path: Path, options: RunOptions) -> dict[str, Any]:
     if sidecar is not None:
         d["truth_sha256"] = file_sha256(sidecar)
     if options.sweep:
-        d["sweep_sha256"] = file_sha256(options.sweep)
+        d["sweep_sha256"] = _input_sha256(Path(options.sweep))
     d["key"] = _sha_json(d)
     return d
+
+
+def _input_sha256(path: Path) -> str:
+    """sha256 of an input file, or of a folder input (a Tyrex sweep): over its files' names and hashes."""
+    if not path.is_dir():
+        return file_sha256(path)
+    files = sorted(p for p in path.rglob("*") if p.is_file())
+    return _sha_json([[p.relative_to(path).as_posix(), file_sha256(p)] for p in files])
 
 
 def _truth_sidecar(path: Path) -> Path | None:
@@ -217,20 +228,10 @@ def _truth_sidecar(path: Path) -> Path | None:
 
 
 def _read_input(path: Path, profile: str | None):
-    """A Recording from a raw export (with its truth sidecar when there is one) or a session MCAP."""
-    if path.suffix.lower() == ".mcap":
-        from .ingest.mcap_io import read_session
+    """A Recording from any format ``omotion ingest`` reads (a truth sidecar beside it attached)."""
+    from .ingest import open_recording
 
-        return read_session(path)
-    from .ingest import read_raw
-
-    rec = read_raw(path, profile)
-    side = _truth_sidecar(path)
-    if rec.truth is None and side is not None:
-        from .ingest.simulator import load_truth
-
-        rec = dataclasses.replace(rec, truth=load_truth(side, rec))
-    return rec
+    return open_recording(path, profile=profile)
 
 
 def _previous(out_dir: Path, key: str) -> dict[str, Any] | None:
@@ -348,11 +349,11 @@ def run_session(
     name = input_name or src.name
     t0 = time.perf_counter()
     try:
-        if not src.is_file():
+        if not src.exists():
             raise BatchError(
                 "input not found",
                 where=src.name,
-                expected="a raw export or session MCAP file",
+                expected="a recording omotion ingest reads (raw export, MCAP, BROAD HDF5, Tyrex folder)",
                 found="no such file",
             )
         key = run_key(src, opts)
@@ -477,8 +478,9 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
 
 
 def discover_sessions(study_dir: str | os.PathLike[str], *, exclude: Sequence[Path] = ()) -> list[Path]:
-    """Session files of a study folder (recursively; raw exports and MCAPs; hidden files, truth
-    sidecars and anything under ``exclude`` skipped), sorted by relative path."""
+    """Session files of a study folder (recursively; raw exports, MCAPs, BROAD HDF5 trials and Tyrex
+    ``calib_mag_*`` folders; hidden files, truth sidecars and anything under ``exclude`` skipped), sorted
+    by relative path."""
     root = Path(study_dir)
     if not root.is_dir():
         raise BatchError(
@@ -486,9 +488,17 @@ def discover_sessions(study_dir: str | os.PathLike[str], *, exclude: Sequence[Pa
         )
     ex = [Path(e).resolve() for e in exclude]
     found = []
+    folders: list[Path] = []  # Tyrex calib_mag_* folders: one session each, their files not listed
     for p in sorted(root.rglob("*")):
         rel = p.relative_to(root)
-        if not p.is_file() or any(part.startswith(".") for part in rel.parts):
+        if any(part.startswith(".") for part in rel.parts) or any(f in p.parents for f in folders):
+            continue
+        if p.is_dir() and (p / "magnetometer.txt").is_file() and not any(
+                e == p.resolve() or e in p.resolve().parents for e in ex):
+            folders.append(p)
+            found.append(p)
+            continue
+        if not p.is_file():
             continue
         if p.suffix.lower() not in SESSION_SUFFIXES or p.name.endswith(".truth.npz"):
             continue

@@ -1,12 +1,16 @@
-"""Locate and load the TOML configuration files (``configs/`` of the project, or a user folder).
+"""Locate and load the TOML configuration files (the defaults shipped in the package, or a user folder).
 
-Search order: an explicit path; ``$OMOTION_CONFIG_DIR``; the ``configs/`` folder of the source
-checkout. A missing file is not an error where the caller has built-in defaults.
+Search order: an explicit path; ``$OMOTION_CONFIG_DIR`` (a folder with the same layout, replacing the
+defaults as a whole); the default configs, package data of ``omotion`` (``omotion/configs/``: in the
+source tree at ``src/omotion/configs/``, in an installed wheel beside the modules), found with
+:mod:`importlib.resources` so that an installed package needs no source tree. A missing file is not an
+error where the caller has built-in defaults.
 """
 
 from __future__ import annotations
 
 import hashlib
+import importlib.resources
 import os
 import tomllib
 from collections.abc import Iterable, Mapping
@@ -15,12 +19,21 @@ from typing import Any
 
 from .errors import ConfigError, OmotionError
 
-_REPO_CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+def default_config_dir() -> Path:
+    """The folder of the default configs shipped with the package (``omotion/configs/``)."""
+    res = importlib.resources.files("omotion") / "configs"
+    if not isinstance(res, Path):  # a zipped install: the configs are not files on disk
+        raise ConfigError("the default configs are not on the file system", where=str(res),
+                          expected="omotion installed as files (pip install, not a zip), or "
+                                   "$OMOTION_CONFIG_DIR set")
+    return res
 
 
 def config_dir() -> Path:
+    """The config folder in use: ``$OMOTION_CONFIG_DIR`` when set, else :func:`default_config_dir`."""
     env = os.environ.get("OMOTION_CONFIG_DIR")
-    return Path(env) if env else _REPO_CONFIGS
+    return Path(env) if env else default_config_dir()
 
 
 def find_config(name: str) -> Path | None:

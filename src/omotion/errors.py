@@ -57,3 +57,7 @@ class ReportError(OmotionError):
 
 class BatchError(OmotionError):
     """A study could not be run."""
+
+
+class OmotionDeprecationWarning(DeprecationWarning):
+    """A deprecated name or option was used (it keeps working for one release); the CLI logs it."""

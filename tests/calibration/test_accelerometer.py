@@ -142,7 +142,7 @@ def test_static_positions_from_rest_segments():
 
 
 def _protocol_and_sweep():
-    from omotion.ingest import simulator
+    from omotion import simulation as simulator
 
     rec = simulator.simulate("paper-protocol", seed=2, device_seed=7)
     sweep = simulator.simulate("figure8", seed=3, device_seed=7)
@@ -190,8 +190,8 @@ def test_calibration_record_round_trip_and_older_files(tmp_path):
 
 
 def test_too_few_static_positions_is_reported_not_fitted():
+    from omotion import simulation as simulator
     from omotion.calibration import calibrate
-    from omotion.ingest import simulator
 
     rec = simulator.simulate("figure8", seed=3)  # rests only at both ends, in one orientation
     cal = calibrate(rec)
@@ -237,8 +237,8 @@ def test_cli_summary_shows_the_accelerometer_fit(tmp_path):
 
 
 def test_report_summary_states_the_accelerometer_calibration():
+    from omotion import simulation as simulator
     from omotion.calibration import calibrate
-    from omotion.ingest import simulator
     from omotion.reports.analysis import summarize_calibration
 
     rec, sweep = _protocol_and_sweep()
@@ -255,12 +255,12 @@ def test_six_static_poses_make_the_smoother_more_accurate_on_a_biased_sensor():
     # bias causes (measured, seed 0: inclination 1.95° -> 0.18°, heading 3.27° -> 0.07°)
     import dataclasses
 
+    from omotion import simulation as simulator
     from omotion.calibration import calibrate
     from omotion.calibration.gyro import detect_rest
     from omotion.conventions import orientation_errors_deg
     from omotion.fusion.api import prepare_inputs, run_filter
-    from omotion.ingest import simulator
-    from omotion.ingest.sim_sensor import SensorModel
+    from omotion.simulation import SensorModel
 
     sensor = dataclasses.replace(SensorModel.typical(), acc_bias_mps2=0.15, misalignment_rad=0.0)
     rec = simulator.simulate("paper-protocol", seed=0, device_seed=100, sensor=sensor)

@@ -1,4 +1,4 @@
-"""Cross-check on the product simulator (``omotion.ingest.simulator``, written independently of this
+"""Cross-check on the product simulator (``omotion.simulation``, written independently of this
 package): its figure-8 sweeps carry known hard/soft iron, gyroscope bias and disturbance episodes."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import pytest
 
 from omotion.calibration import CalibrationParams, calibrate
 
-simulator = pytest.importorskip("omotion.ingest.simulator", reason="the product simulator is not available")
+simulator = pytest.importorskip("omotion.simulation", reason="the product simulator is not available")
 
 
 @pytest.mark.parametrize("seed", [1, 4])

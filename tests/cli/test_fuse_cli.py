@@ -59,7 +59,7 @@ def test_fuse_writes_every_filter(session, tmp_path):
             "--calibration",
             str(_cal_file(tmp_path)),
             "--filter",
-            "omotion,ecompass",
+            "paper,ecompass",
             "--param",
             "omotion.tilt_noise_deg=2.0",
             "-o",
@@ -69,10 +69,10 @@ def test_fuse_writes_every_filter(session, tmp_path):
     )
     assert r.exit_code == 0, r.output
     summary = json.loads(r.output)
-    assert summary["filters"] == ["omotion", "ecompass"] and summary["samples"] == len(rec)
+    assert summary["filters"] == ["paper", "ecompass"] and summary["samples"] == len(rec)
     fused = read_fused(out)
-    assert set(fused.orientations) == {"omotion", "ecompass"}
-    o = fused.orientations["omotion"]
+    assert set(fused.orientations) == {"paper", "ecompass"}
+    o = fused.orientations["paper"]
     assert len(o) == len(rec) and o.params["tilt_noise_deg"] == 2.0
     assert fused.calibration is not None
 
@@ -113,7 +113,7 @@ def test_fuse_bad_options(session, tmp_path):
             "fuse",
             str(path),
             "--filter",
-            "omotion",
+            "paper",
             "--param",
             "omotion.bogus=1",
             "-o",
@@ -126,16 +126,16 @@ def test_fuse_bad_options(session, tmp_path):
 def test_fuse_lists_filters(session, tmp_path):
     path, _ = session
     r = CliRunner().invoke(cli, ["fuse", str(path), "--list-filters"])
-    assert r.exit_code == 0 and "omotion" in r.output and "madgwick" in r.output
+    assert r.exit_code == 0 and "paper" in r.output and "madgwick" in r.output
     r = CliRunner().invoke(cli, ["fuse", str(path)])
     assert r.exit_code == 2 and "-o/--output" in r.output
 
 
 def test_bench_table1_prints_the_paper_rows():
-    r = CliRunner().invoke(cli, ["bench", "table1", "--filters", "omotion,ecompass"])
+    r = CliRunner().invoke(cli, ["bench", "table1", "--filters", "paper,ecompass"])
     assert r.exit_code == 0, r.output
-    assert "10.25" in r.output and "13.09" in r.output and "omotion" in r.output and "ecompass" in r.output
-    r = CliRunner().invoke(cli, ["bench", "table1", "--filters", "omotion", "--json"])
+    assert "10.25" in r.output and "13.09" in r.output and "paper" in r.output and "ecompass" in r.output
+    r = CliRunner().invoke(cli, ["bench", "table1", "--filters", "paper", "--json"])
     rows = json.loads(r.output)["rows"]
     assert {row["pitch_deg"] for row in rows} == {30.0, 60.0, 70.0, 80.0, 85.0, 89.0}
 
@@ -151,7 +151,7 @@ def test_bench_speed_and_broad_errors(tmp_path):
 
 def test_broad_table_aligns_long_trial_names_and_compares_with_vqf():
     from omotion.cli.bench import format_broad
-    from omotion.fusion.bench import BroadRow
+    from omotion.evaluation import BroadRow
 
     rows = [BroadRow("02_undisturbed_slow_rotation_with_breaks_B", "smoother", 0.5, 0.4, 0.3, 99.0),
             BroadRow("02_undisturbed_slow_rotation_with_breaks_B", "vqf", 1.0, 0.9, 0.4, None),

@@ -94,7 +94,7 @@ def test_unit_option_contradicting_header(tmp_path):
 
 
 def test_truth_sidecar_attached(tmp_path):
-    from omotion.ingest import simulator
+    from omotion import simulation as simulator
 
     rec = quantized_recording(40, seed=4)
     q = np.tile([1.0, 0.0, 0.0, 0.0], (40, 1))

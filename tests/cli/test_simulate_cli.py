@@ -8,7 +8,7 @@ import numpy as np
 from click.testing import CliRunner
 
 from omotion.cli.main import cli
-from omotion.ingest.simulator import MOTIONS, VARIANT_SPECS, load_truth_arrays
+from omotion.simulation import MOTIONS, VARIANT_SPECS, load_truth_arrays
 
 
 def run(*args: str):

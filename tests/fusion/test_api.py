@@ -40,9 +40,9 @@ def test_calibration_is_applied_to_the_magnetometer():
     S = np.array([[1.05, 0.02, 0.0], [0.02, 0.97, 0.01], [0.0, 0.01, 1.02]])
     distorted = dataclasses.replace(rec, mag=rec.mag @ S.T + h)
     cal = _cal(offset=h, fitting=np.linalg.inv(S))
-    clean = fuse(rec, None, "omotion")
-    fixed = fuse(distorted, cal, "omotion")
-    raw = fuse(distorted, None, "omotion")
+    clean = fuse(rec, None, "paper")
+    fixed = fuse(distorted, cal, "paper")
+    raw = fuse(distorted, None, "paper")
     np.testing.assert_allclose(fixed.quat, clean.quat, atol=1e-9)
     assert orientation_errors_deg(raw.quat, rec.truth.quat)["heading"].mean() > 10.0  # uncalibrated: wrong
 
@@ -50,8 +50,8 @@ def test_calibration_is_applied_to_the_magnetometer():
 def test_calibration_from_another_device_is_refused():
     rec = static([1.0, 0, 0, 0], n=100)
     with pytest.raises(FusionError, match=r"another device.*cal-session.*serial OM9-TEST.*serial OM9-99999"):
-        fuse(rec, _cal(serial="OM9-99999"), "omotion")
-    fuse(rec, _cal(serial=""), "omotion")  # a calibration without a serial is accepted
+        fuse(rec, _cal(serial="OM9-99999"), "paper")
+    fuse(rec, _cal(serial=""), "paper")  # a calibration without a serial is accepted
 
 
 def test_non_finite_acc_or_gyr_sample_is_an_error_with_its_index():
@@ -61,7 +61,7 @@ def test_non_finite_acc_or_gyr_sample_is_an_error_with_its_index():
     with pytest.raises(
         FusionError, match=r"sample 37 \(t = 0.370 s\): non-finite acc sample.*found \[0\. +nan"
     ):
-        fuse(dataclasses.replace(rec, acc=acc), None, "omotion")
+        fuse(dataclasses.replace(rec, acc=acc), None, "paper")
     gyr = rec.gyr.copy()
     gyr[5] = np.inf
     with pytest.raises(FusionError, match=r"sample 5 .*non-finite gyr sample"):
@@ -73,7 +73,7 @@ def test_timestamps_must_increase():
     t = rec.time_ns.copy()
     t[20] = t[19]
     with pytest.raises(FusionError, match=r"sample 20: timestamps not strictly increasing"):
-        fuse(dataclasses.replace(rec, time_ns=t), None, "omotion")
+        fuse(dataclasses.replace(rec, time_ns=t), None, "paper")
 
 
 @pytest.mark.parametrize("name", FILTERS)
@@ -93,7 +93,7 @@ def test_magnetometer_nan_rows_are_no_sample_not_an_error(name):
 
 def test_all_nan_magnetometer_is_no_magnetometer():
     rec = static(quat_from_euler(0.1, 0.0, 1.0), n=200)
-    o = fuse(dataclasses.replace(rec, mag=np.full_like(rec.mag, np.nan)), None, "omotion")
+    o = fuse(dataclasses.replace(rec, mag=np.full_like(rec.mag, np.nan)), None, "paper")
     assert not o.heading_available and np.isnan(o.euler_deg[:, 2]).all() and np.isnan(o.sigma_deg[:, 2]).all()
     np.testing.assert_allclose(o.euler_deg[-1, :2], [np.rad2deg(0.1), 0.0], atol=0.05)
 
@@ -108,17 +108,17 @@ def test_filter_that_needs_a_magnetometer_says_so(monkeypatch):
 
 def test_several_filters_and_params():
     rec = rotation_about(0, 0.5, acc_noise=0.01, gyr_noise=0.001, mag_noise=0.2, seed=3)
-    out = fuse(rec, None, ["omotion", "madgwick"], params={"madgwick": {"gain": 0.1}})
-    assert set(out) == {"omotion", "madgwick"} and out["madgwick"].params["gain"] == 0.1
-    assert out["omotion"].params["tilt_noise_deg"] == api.filter_params("omotion").tilt_noise_deg
-    o = fuse(rec, None, "omotion", params={"tilt_noise_deg": 3.0})
+    out = fuse(rec, None, ["paper", "madgwick"], params={"madgwick": {"gain": 0.1}})
+    assert set(out) == {"paper", "madgwick"} and out["madgwick"].params["gain"] == 0.1
+    assert out["paper"].params["tilt_noise_deg"] == api.filter_params("paper").tilt_noise_deg
+    o = fuse(rec, None, "paper", params={"tilt_noise_deg": 3.0})
     assert o.params["tilt_noise_deg"] == 3.0
     with pytest.raises(FusionError, match="unknown parameter.*tilt_nois"):
-        fuse(rec, None, "omotion", params={"tilt_nois": 3.0})
+        fuse(rec, None, "paper", params={"tilt_nois": 3.0})
     with pytest.raises(FusionError, match="ambiguous"):
-        fuse(rec, None, ["omotion", "madgwick"], params={"gain": 0.1})
+        fuse(rec, None, ["paper", "madgwick"], params={"gain": 0.1})
     with pytest.raises(FusionError, match="not run: vqf"):
-        fuse(rec, None, ["omotion"], params={"vqf": {}})
+        fuse(rec, None, ["paper"], params={"vqf": {}})
     with pytest.raises(FusionError, match="unknown filter.*one of"):
         fuse(rec, None, "kalman9000")
 
@@ -126,7 +126,7 @@ def test_several_filters_and_params():
 def test_config_files_give_the_documented_defaults():
     # configs/fusion/<name>.toml exist for every filter of this stage and load into valid params
     for name in (
-        "omotion",
+        "paper",
         "ecompass",
         "madgwick",
         "mahony",
@@ -137,17 +137,17 @@ def test_config_files_give_the_documented_defaults():
     ):
         p = api.filter_params(name)
         assert dataclasses.is_dataclass(p)
-    assert api.filter_params("omotion") == type(api.filter_params("omotion"))()
+    assert api.filter_params("paper") == type(api.filter_params("paper"))()
 
 
 def test_default_filter_prefers_the_smoother():
-    assert api.default_filter() == ("smoother" if "smoother" in registry() else "omotion")
+    assert api.default_filter() == ("smoother" if "smoother" in registry() else "paper")
 
 
 def test_params_for_unregistered_spec_types_rejected():
     with pytest.raises(FusionError, match="params must be a mapping"):
-        fuse(static([1.0, 0, 0, 0], n=20), None, "omotion", params=[1, 2])  # type: ignore[arg-type]
-    assert isinstance(registry()["omotion"], FilterSpec)
+        fuse(static([1.0, 0, 0, 0], n=20), None, "paper", params=[1, 2])  # type: ignore[arg-type]
+    assert isinstance(registry()["paper"], FilterSpec)
 
 
 def test_missing_optional_library_gives_the_install_hint(monkeypatch):

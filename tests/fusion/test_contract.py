@@ -30,7 +30,7 @@ def _errors(o, q_true):
 
 
 def test_registry_has_the_filters_of_this_stage():
-    for name in ("ecompass", "omotion", "madgwick", "mahony", "complementary", "vqf", "vqf-offline",
+    for name in ("ecompass", "paper", "madgwick", "mahony", "complementary", "vqf", "vqf-offline",
                  "imufusion"):
         assert name in FILTERS
 

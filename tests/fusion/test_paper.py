@@ -72,7 +72,7 @@ def test_fast_path_equals_filterpy_reference_on_hard_input(with_mag, gate):
         acc[100:110] = quat_rotate(quat_from_rotvec(np.array([np.deg2rad(40.0), 0, 0])), acc[100:110])
         rec = dataclasses.replace(rec, acc=acc)
     inp = api.prepare_inputs(rec)
-    p = api.filter_params("omotion")
+    p = api.filter_params("paper")
     if gate is None:
         p = dataclasses.replace(p, gate_sigma=float("inf"))  # the gate off
     else:
@@ -94,7 +94,7 @@ def test_fast_path_equals_reference_in_steady_state():
         2, 2.0, hold_s=15.0, turn_s=2.0, acc_noise=0.02, gyr_noise=0.002, mag_noise=0.3, seed=2
     )
     inp = api.prepare_inputs(rec)
-    p = dataclasses.replace(api.filter_params("omotion"), bias_walk_rad_s_sqrt_s=0.03)
+    p = dataclasses.replace(api.filter_params("paper"), bias_walk_rad_s_sqrt_s=0.03)
     fast, state = paper.run_paper_online(inp, p)
     assert (state["meta"][:, 0] == 1.0).all(), "steady state never reached: the shortcut was not exercised"
     _compare(fast, paper.run_reference(inp, p))
@@ -102,8 +102,8 @@ def test_fast_path_equals_reference_in_steady_state():
 
 def test_stage1_error_variance_reaches_the_riccati_steady_state():
     rec = static([1.0, 0, 0, 0], n=800, acc_noise=0.05, gyr_noise=0.01, mag_noise=0.3, seed=5)
-    p = api.filter_params("omotion")
-    o = api.fuse(rec, None, "omotion")
+    p = api.filter_params("paper")
+    o = api.fuse(rec, None, "paper")
     dt = 0.01
     for key, r, q in (
         ("acc_error_var_mps2_2", p.acc_noise_mps2**2, p.acc_process_mps2_sqrt_s**2 * dt),
@@ -123,7 +123,7 @@ def test_bias_state_converges_to_the_simulated_gyro_bias():
     bias = np.array([0.012, -0.02, 0.008])
     q0 = quat_from_euler(0.05, -0.03, 0.7)
     rec = static(q0, n=6000, acc_noise=0.02, gyr_noise=0.002, mag_noise=0.3, gyr_bias=bias, seed=6)
-    o = api.fuse(rec, None, "omotion")
+    o = api.fuse(rec, None, "paper")
     est = o.gyro_bias_rad_s[-500:].mean(axis=0)
     np.testing.assert_allclose(est, bias, atol=1e-3)
     assert np.abs(o.gyro_bias_rad_s[0]).max() < 1e-9  # started at 0: it was learnt, not given
@@ -137,7 +137,7 @@ def test_calibration_gyro_bias_is_removed_before_the_filter():
         [1.0, 0, 0, 0], n=3000, acc_noise=0.02, gyr_noise=0.002, mag_noise=0.3, gyr_bias=bias, seed=7
     )
     cal = Calibration(mag=None, gyro_bias_rad_s=bias, gate=GateResult("pass"))
-    o = api.fuse(rec, cal, "omotion")
+    o = api.fuse(rec, cal, "paper")
     assert np.abs(o.gyro_bias_rad_s[-300:].mean(axis=0)).max() < 1e-3
 
 
@@ -146,7 +146,7 @@ def test_heading_wraps_across_plus_minus_180():
     rec = rotation_about(
         2, np.deg2rad(40.0), start=start, acc_noise=0.01, gyr_noise=0.001, mag_noise=0.2, seed=8
     )
-    o = api.fuse(rec, None, "omotion")
+    o = api.fuse(rec, None, "paper")
     e = orientation_errors_deg(o.quat, rec.truth.quat)["total"]
     assert e.max() < 2.0
     yaw = o.euler_deg[:, 2]
@@ -156,7 +156,7 @@ def test_heading_wraps_across_plus_minus_180():
 
 def test_pitch_through_90_is_flagged_and_tracked():
     rec = rotation_about(1, np.deg2rad(120.0), acc_noise=0.01, gyr_noise=0.001, mag_noise=0.2, seed=9)
-    o = api.fuse(rec, None, "omotion")
+    o = api.fuse(rec, None, "paper")
     sing = o.flags["singular_zone"]
     eul = o.flags["euler_singular"]
     assert sing.any() and eul.any() and not sing[:150].any() and not sing[-150:].any()
@@ -166,10 +166,10 @@ def test_pitch_through_90_is_flagged_and_tracked():
 
 def test_table1_protocol_yaw_within_target_at_30_60_70():
     """Small seeded Table I cases (6 s holds): |yaw error| ≤ 0.25° at 30/60/70°, no blow-up at 80/85°."""
-    from omotion.fusion import bench
+    from omotion import evaluation as bench
 
     for seed in (0, 1, 2):
-        _, rows = bench.table1(["omotion"], seed=seed, hold_s=6.0)
+        _, rows = bench.table1(["paper"], seed=seed, hold_s=6.0)
         by_pitch = {r.pitch_deg: r for r in rows}
         for pitch in (30.0, 60.0, 70.0):
             assert abs(by_pitch[pitch].yaw_error_deg) <= 0.25, (seed, pitch, by_pitch[pitch].yaw_error_deg)
@@ -188,7 +188,7 @@ def test_sigma_is_honest_on_a_simulated_motion():
     dq = quat_mul(np.concatenate([q[:1], q[:-1]]) * [1, -1, -1, -1], q)
     w = 2.0 * dq[:, 1:] * 100.0
     rec = make_recording(q, w, 100.0, acc_noise=0.02, gyr_noise=0.002, mag_noise=0.3, seed=11)
-    o = api.fuse(rec, None, "omotion")
+    o = api.fuse(rec, None, "paper")
     from omotion.fusion.metrics import summarize_errors
 
     s = summarize_errors(o, rec.truth.quat)
@@ -247,7 +247,7 @@ def test_chunked_pipeline_equals_the_reference(monkeypatch, threads):
     # stage 1 / outputs in the worker thread or not; bit-identical either way, equal to the reference
     rec = _hard_case(seed=3)
     inp = api.prepare_inputs(rec)
-    p = dataclasses.replace(api.filter_params("omotion"), gate_sigma=3.0, gate_recovery_s=0.2)
+    p = dataclasses.replace(api.filter_params("paper"), gate_sigma=3.0, gate_recovery_s=0.2)
     whole = paper.run_paper(inp, p)
     monkeypatch.setattr(paper, "PIPELINE_CHUNK", 37)
     monkeypatch.setattr(paper, "PIPELINE_THREADS", threads)
@@ -266,7 +266,7 @@ def test_chunked_pipeline_equals_the_reference(monkeypatch, threads):
 def test_split_run_across_chunks_continues_exactly(monkeypatch):
     rec = _hard_case(seed=4)
     inp = api.prepare_inputs(rec)
-    p = api.filter_params("omotion")
+    p = api.filter_params("paper")
     monkeypatch.setattr(paper, "PIPELINE_CHUNK", 64)
     monkeypatch.setattr(paper, "PIPELINE_THREADS", True)
     whole = paper.run_paper(inp, p)
@@ -284,7 +284,7 @@ def test_split_run_across_chunks_continues_exactly(monkeypatch):
 
 def _run_small_pipelined(queue):  # in a forked child: the parent's worker thread does not exist here
     rec = _hard_case(seed=5)
-    o = paper.run_paper(api.prepare_inputs(rec), api.filter_params("omotion"))
+    o = paper.run_paper(api.prepare_inputs(rec), api.filter_params("paper"))
     queue.put(float(np.abs(o.quat).sum()))
 
 
@@ -293,7 +293,7 @@ def test_pipeline_works_in_a_forked_child(monkeypatch):
 
     monkeypatch.setattr(paper, "PIPELINE_CHUNK", 50)
     monkeypatch.setattr(paper, "PIPELINE_THREADS", True)
-    paper.run_paper(api.prepare_inputs(_hard_case(seed=5)), api.filter_params("omotion"))  # parent pool
+    paper.run_paper(api.prepare_inputs(_hard_case(seed=5)), api.filter_params("paper"))  # parent pool
     ctx = multiprocessing.get_context("fork")
     q = ctx.Queue()
     child = ctx.Process(target=_run_small_pipelined, args=(q,))
@@ -318,12 +318,12 @@ def test_fast_path_equals_reference_on_real_broad_data(trial, monkeypatch):
     path = data / "broad" / "data_hdf5" / f"{trial}.hdf5"
     if not path.is_file():
         pytest.skip(f"BROAD trial not found at {path}: dataset tests skipped")
-    from omotion.fusion.bench import _head
+    from omotion.evaluation.speed import _head
     from omotion.ingest.broad import read_broad
 
     rec = _head(read_broad(path), 4000)
     inp = api.prepare_inputs(rec, None)
-    p = api.filter_params("omotion")
+    p = api.filter_params("paper")
     ref = paper.run_reference(inp, p)
     monkeypatch.setattr(paper, "PIPELINE_CHUNK", 512)
     monkeypatch.setattr(paper, "PIPELINE_THREADS", True)
@@ -338,11 +338,11 @@ def test_table1_end_to_end_runs_the_whole_pipeline():
     """The end-to-end Table I (every sensor error left in, calibrated by omotion): one row per
     filter and level, the calibration really fitted (magnetometer and accelerometer), errors that
     grow towards 90° pitch as the tilt-compensation equations predict."""
-    from omotion.fusion import bench
+    from omotion import evaluation as bench
 
-    cal, rows = bench.table1_end_to_end(["smoother", "omotion"], seed=0, hold_s=8.0)
+    cal, rows = bench.table1_end_to_end(["smoother", "paper"], seed=0, hold_s=8.0)
     assert cal.mag is not None and cal.mag.method == "ellipsoid" and cal.acc is not None
-    assert len(rows) == 2 * 6 and {r.filter for r in rows} == {"smoother", "omotion"}
+    assert len(rows) == 2 * 6 and {r.filter for r in rows} == {"smoother", "paper"}
     err = {(r.filter, r.pitch_deg): abs(r.yaw_error_deg) for r in rows}
-    for f in ("smoother", "omotion"):
+    for f in ("smoother", "paper"):
         assert err[(f, 30.0)] < 1.5 and err[(f, 89.0)] > err[(f, 60.0)]

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from omotion.config import default_config_dir
 from omotion.conventions import (
     DEG,
     NS_PER_S,
@@ -312,7 +313,7 @@ def test_calibration_reference_overrides_recording_estimate():
 
 
 def test_config_file_is_the_default_parameter_set():
-    with open(REPO / "configs" / "fusion" / "smoother.toml", "rb") as fh:
+    with open(default_config_dir() / "fusion" / "smoother.toml", "rb") as fh:
         values = tomllib.load(fh)
     p = params_from_dict(S.SmootherParams, values, where="smoother.toml")
     assert p == S.SmootherParams()

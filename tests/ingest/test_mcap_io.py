@@ -398,7 +398,7 @@ def test_read_errors(tmp_path):
 
 def test_simulated_session_round_trip(tmp_path):
     """Through the real simulator when it is importable (H2's module)."""
-    simulator = pytest.importorskip("omotion.ingest.simulator")
+    simulator = pytest.importorskip("omotion.simulation")
     rec = simulator.simulate("static", duration_s=12.0, seed=2)
     got = read_session(write_session(rec, tmp_path / "sim.mcap"))
     assert_recordings_equal(got, rec)

@@ -64,7 +64,7 @@ def test_report_on_a_missing_or_bad_file(tmp_path):
 def test_run_and_batch_commands(tmp_path):
     pytest.importorskip("omotion.fusion.api", reason="fusion stage not in the tree yet")
     from omotion.ingest.rawwrite import write_raw
-    from omotion.ingest.simulator import save_truth, simulate
+    from omotion.simulation import save_truth, simulate
 
     study = tmp_path / "study"
     rec = simulate("arm-raise", duration_s=10.0, sample_rate_hz=50.0, seed=4, subject="S01")
@@ -72,13 +72,13 @@ def test_run_and_batch_commands(tmp_path):
     save_truth(rec, raw)
     (study / "broken.txt").write_text("time_ms\n", encoding="utf-8")
     out = tmp_path / "run"
-    res = CliRunner().invoke(cli, ["run", str(raw), "-o", str(out), "--filter", "omotion", "--no-pdf"])
+    res = CliRunner().invoke(cli, ["run", str(raw), "-o", str(out), "--filter", "paper", "--no-pdf"])
     assert res.exit_code == 0, res.output
     assert res.stdout.strip() == f"report: {out / 'report.html'}"
     res = CliRunner().invoke(cli, ["run", str(study / "broken.txt"), "-o", str(tmp_path / "r2"), "--no-pdf"])
     assert res.exit_code == 1 and "broken.txt" in res.output
     res = CliRunner().invoke(
-        cli, ["batch", str(study), "-o", str(tmp_path / "b"), "--filter", "omotion", "--no-pdf", "--json"]
+        cli, ["batch", str(study), "-o", str(tmp_path / "b"), "--filter", "paper", "--no-pdf", "--json"]
     )
     assert res.exit_code == 1  # one session failed
     info = json.loads(res.stdout)

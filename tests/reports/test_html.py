@@ -341,8 +341,8 @@ def test_report_of_a_broad_trial():
     from omotion.ingest.broad import read_broad
 
     rec = read_broad(trial)
-    o = fuse(rec, None, filter="omotion")
-    rep = build_report(rec, {"omotion": o}, None)
+    o = fuse(rec, None, filter="paper")
+    rep = build_report(rec, {"paper": o}, None)
     (tab,) = rep.analysis.errors
     assert tab.truth_source != "simulator"
     assert 0 < tab.n_samples < len(rec)  # the movement phase, NaN truth left out

@@ -21,8 +21,7 @@ from omotion.conventions import (
     wxyz_to_xyzw,
 )
 from omotion.errors import ConfigError, IngestError, OutputExistsError
-from omotion.ingest import sim_motions
-from omotion.ingest.simulator import (
+from omotion.simulation import (
     MOTIONS,
     VARIANT_SPECS,
     MagDisturbance,
@@ -35,6 +34,7 @@ from omotion.ingest.simulator import (
     simulate,
     truth_path,
 )
+from omotion.simulation import motions as sim_motions
 
 IDEAL = SensorModel.ideal()
 
@@ -571,7 +571,7 @@ _TOL_SI = (0.5e-6, 0.5e-6, 0.5e-9)
 def test_round_trip_through_the_raw_export(tmp_path, variant):
     from omotion.ingest.raw import read_raw
     from omotion.ingest.rawwrite import write_raw
-    from omotion.ingest.simulator import VARIANTS
+    from omotion.simulation import VARIANTS
 
     rec = simulate("knee-flexion", seed=3, duration_s=12.0)
     path = write_raw(rec, tmp_path / f"S-{variant}.txt", VARIANTS[variant])

@@ -36,8 +36,8 @@ log = logging.getLogger("omotion.batch")
 @click.option("--filter", "filters", multiple=True, help="Filter to run (repeatable; first = main).")
 @click.option(
     "--sweep",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="A magnetometer sweep used for every session.",
+    type=click.Path(exists=True, path_type=Path),
+    help="A magnetometer sweep used for every session (any format ingest reads).",
 )
 @click.option("--no-pdf", is_flag=True, help="Skip the PDF reports.")
 @json_option
@@ -55,7 +55,7 @@ def batch(
     no_pdf: bool,
     as_json: bool,
 ) -> None:
-    """Run every session of STUDY_DIR (raw exports or session MCAPs) and write the study outputs.
+    """Run every session of STUDY_DIR (every format ingest reads) and write the study outputs.
 
     A failing session is reported in study.csv/study.html and does not stop the others (exit code 1
     when any failed). Sessions whose input, configs and options have not changed are skipped.

@@ -88,7 +88,7 @@ def bench() -> None:
 @handle_errors
 def table1_cmd(filters: str | None, seed: int, rate_hz: float, as_json: bool) -> None:
     """Simulate the Table I protocol and print yaw per filter and pitch beside the paper's rows."""
-    from ..fusion import bench as b
+    from .. import evaluation as b
 
     setup, rows = b.table1(_names(filters), seed=seed, sample_rate_hz=rate_hz)
     if as_json:
@@ -105,7 +105,7 @@ def table1_cmd(filters: str | None, seed: int, rate_hz: float, as_json: bool) ->
 @handle_errors
 def broad_cmd(folder: Path, filters: str | None, trials: str | None, as_json: bool) -> None:
     """Score every filter on every BROAD trial in FOLDER."""
-    from ..fusion import bench as b
+    from .. import evaluation as b
 
     rows = b.broad(folder, _names(filters), _names(trials))
     if as_json:
@@ -121,7 +121,7 @@ def broad_cmd(folder: Path, filters: str | None, trials: str | None, as_json: bo
 @handle_errors
 def speed_cmd(filters: str | None, samples: int, as_json: bool) -> None:
     """Samples/s per filter beside VQF, imufusion, ahrs Madgwick and a filterpy loop."""
-    from ..fusion import bench as b
+    from .. import evaluation as b
 
     rows = b.speed(_names(filters), samples=samples)
     if as_json:

@@ -1,6 +1,7 @@
 """``omotion calibrate SESSION [--sweep SWEEP] [--method ...] -o calibration.json``.
 
-SESSION and SWEEP are session MCAP files (``omotion ingest``) or Tyrex ``calib_mag_*`` folders. The fit
+SESSION and SWEEP are session MCAP files (``omotion ingest``), Tyrex ``calib_mag_*`` folders, or any
+other recording :func:`omotion.ingest.open_recording` reads. The fit
 comes from the sweep when given, else from the session; gyroscope bias and the accelerometer check come
 from the session's rest segments, the accelerometer calibration from the static positions of both. A
 one-screen summary goes to stdout (``--json`` for machines).
@@ -24,13 +25,9 @@ log = logging.getLogger("omotion.calibrate")
 
 
 def _read(path: Path):
-    if path.is_dir() and (path / "magnetometer.txt").is_file():
-        from ..ingest.tyrex import read_tyrex_magcal
+    from ..ingest import open_recording
 
-        return read_tyrex_magcal(path)[0]
-    from ..ingest.mcap_io import read_session
-
-    return read_session(path)
+    return open_recording(path)  # any format ingest reads (session MCAPs and Tyrex folders included)
 
 
 def _fmt_spans(spans, limit: int = 4) -> str:

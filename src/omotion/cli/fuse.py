@@ -82,7 +82,7 @@ def fuse(
     from ..config import config_hashes
     from ..errors import OutputExistsError
     from ..fusion import api
-    from ..fusion.base import registry
+    from ..fusion.base import canonical_names, registry
     from ..ingest.mcap_io import read_session, write_session
 
     if list_filters:
@@ -91,7 +91,7 @@ def fuse(
         return
     if output is None:
         raise click.UsageError("missing option -o/--output")
-    names = [n.strip() for n in (filter_names or api.default_filter()).split(",") if n.strip()]
+    names = canonical_names(n.strip() for n in (filter_names or api.default_filter()).split(",") if n.strip())
     if not names:
         raise click.BadParameter("no filter named", param_hint="--filter")
     params = parse_param_options(param_items, names)

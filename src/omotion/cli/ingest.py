@@ -1,8 +1,8 @@
-"""``omotion ingest RAW... -o OUT_DIR``: raw exports (or BROAD trials) to one ``<session>.mcap`` each."""
+"""``omotion ingest RAW... -o OUT_DIR``: recordings of any format :func:`omotion.ingest.open_recording`
+reads (raw exports, BROAD trials, Tyrex sweeps, MCAPs) to one ``<session>.mcap`` each."""
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import re
 from pathlib import Path
@@ -11,12 +11,14 @@ from typing import Any
 import click
 
 from ..errors import OmotionError
+from ..ingest.open import FORMATS as _FORMATS
 from ..ingest.profiles import known_units
 from .common import echo_json, handle_errors, json_option, overwrite_option, progress
 
 log = logging.getLogger("omotion.ingest")
 
-_FORMATS = {"omotion": "o-motion", "generic": "generic-csv", "broad": None}
+#: the --format values that read text with a device profile (the others take no reader options)
+_TEXT_FORMATS = ("auto", "omotion", "generic")
 
 
 def _safe_stem(session: str) -> str:
@@ -26,25 +28,14 @@ def _safe_stem(session: str) -> str:
 
 
 def _read_one(path: Path, fmt: str, profile: str | None, strict: bool, options: dict[str, Any]):
-    from ..ingest import read_raw
+    from ..ingest import open_recording
 
-    if fmt == "broad":
-        from ..ingest.broad import read_broad
-
-        rec = read_broad(path)
-    else:
-        rec = read_raw(path, profile or _FORMATS[fmt], strict=strict, **options)
-    # the simulator writes the known truth beside the raw export
-    from ..ingest import simulator
-
-    sidecar = simulator.truth_path(path)
-    if rec.truth is None and sidecar.is_file():
-        rec = dataclasses.replace(rec, truth=simulator.load_truth(sidecar, rec))
-    return rec
+    # a <stem>.truth.npz sidecar (from omotion simulate) is attached as the truth by open_recording
+    return open_recording(path, fmt, profile, strict=strict, **options)
 
 
 @click.command("ingest")
-@click.argument("raw", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("raw", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option(
     "-o",
     "--out-dir",
@@ -56,9 +47,11 @@ def _read_one(path: Path, fmt: str, profile: str | None, strict: bool, options: 
     "--format",
     "fmt",
     type=click.Choice(list(_FORMATS)),
-    default="omotion",
+    default="auto",
     show_default=True,
-    help="omotion: the O-Motion export; generic: other CSV via a profile; broad: BROAD HDF5 trials.",
+    help="auto: detected from the content (text: the O-Motion export, or --profile; MCAP; BROAD HDF5; "
+    "Tyrex folder); omotion: the O-Motion export; generic: other CSV via a profile; broad: BROAD HDF5 "
+    "trials; tyrex: Tyrex calib_mag_* folders; mcap: session or fused MCAP (its session part).",
 )
 @click.option("--profile", help="Device profile name (configs/devices/<name>.toml) or TOML path.")
 @click.option(
@@ -120,9 +113,9 @@ def ingest(
         "start_time": start_time,
     }
     options = {k: v for k, v in options.items() if v is not None}
-    if fmt == "broad" and (profile or options or strict):
+    if fmt not in _TEXT_FORMATS and (profile or options or strict):
         raise click.UsageError(
-            "--format broad takes no --profile, unit, rate, start-time or --strict options"
+            f"--format {fmt} takes no --profile, unit, rate, start-time or --strict options"
         )
     if out_dir.exists() and not out_dir.is_dir():
         raise click.BadParameter(f"{out_dir} exists and is not a folder", param_hint="-o/--out-dir")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import warnings
 
 import click
 
@@ -54,5 +55,26 @@ def cli(ctx: click.Context, verbose: int, quiet: bool) -> None:
     """
     level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    _log_deprecations()
     ctx.ensure_object(dict)
     ctx.obj["quiet"] = quiet
+
+
+def _log_deprecations() -> None:
+    """Show omotion's deprecation warnings (a renamed filter, an old option spelling) as logged warnings
+    on stderr; every other warning is shown as Python shows it."""
+    from ..errors import OmotionDeprecationWarning
+
+    warnings.simplefilter("default", OmotionDeprecationWarning)  # once per place it is raised
+    show = warnings.showwarning
+    if getattr(show, "_omotion", False):
+        return
+
+    def showwarning(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, OmotionDeprecationWarning):
+            logging.getLogger("omotion").warning("%s", message)
+        else:
+            show(message, category, filename, lineno, file, line)
+
+    showwarning._omotion = True  # type: ignore[attr-defined]
+    warnings.showwarning = showwarning

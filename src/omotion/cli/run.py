@@ -15,7 +15,7 @@ log = logging.getLogger("omotion.run")
 
 
 @click.command("run")
-@click.argument("raw", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("raw", type=click.Path(exists=True, path_type=Path))
 @click.option(
     "-o",
     "--out-dir",
@@ -28,13 +28,13 @@ log = logging.getLogger("omotion.run")
     "filters",
     multiple=True,
     help="Filter to run (repeatable; the first is the main one). Default: smoother (the offline "
-    "quaternion smoother), with the paper's method (omotion) and the first registered of madgwick, vqf, "
+    "quaternion smoother), with the paper's method (paper) and the first registered of madgwick, vqf, "
     "imufusion, mahony beside it.",
 )
 @click.option(
     "--sweep",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="A magnetometer calibration sweep (raw export or session MCAP) of the same sensor.",
+    type=click.Path(exists=True, path_type=Path),
+    help="A magnetometer calibration sweep (any format ingest reads) of the same sensor.",
 )
 @click.option("--method", default="auto", show_default=True, help="Calibration method.")
 @click.option("--profile", help="Device profile of the raw export.")
@@ -58,6 +58,8 @@ def run(
     as_json: bool,
 ) -> None:
     """Run ingest → calibrate → fuse → report on RAW with sensible defaults; print where the report is.
+
+    RAW is any recording `omotion ingest` reads (raw export, session MCAP, BROAD HDF5, Tyrex folder).
 
     A rerun with unchanged input and configs does nothing (the outputs are up to date). A <stem>.truth.npz
     beside RAW (from `omotion simulate`) adds error tables against the truth.

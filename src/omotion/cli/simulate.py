@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from ..errors import OutputExistsError
-from ..ingest.simulator import MOTIONS, VARIANT_SPECS
+from ..simulation import MOTIONS, VARIANT_SPECS
 from .common import echo_json, handle_errors, json_option, overwrite_option, progress
 
 log = logging.getLogger(__name__)
@@ -69,8 +69,8 @@ def simulate(motion, list_motions, duration_s, rate_hz, mag_rate_hz, seed, devic
         raise click.UsageError("--variant and --all-variants are exclusive")
 
     from ..ingest.rawwrite import write_raw
-    from ..ingest.simulator import VARIANTS, save_truth, sensor_from_option, truth_path
-    from ..ingest.simulator import simulate as simulate_session
+    from ..simulation import VARIANTS, save_truth, sensor_from_option, truth_path
+    from ..simulation import simulate as simulate_session
 
     names = list(VARIANT_SPECS) if all_variants else list(dict.fromkeys(variants or ("default",)))
     model = sensor_from_option(sensor)

@@ -37,10 +37,11 @@ from ..config import load_toml
 from ..conventions import NS_PER_S
 from ..errors import FusionError
 from ..records import Calibration, Orientation, Recording
-from .base import FusionInputs, get_filter, params_from_dict, registry
+from .base import FusionInputs, canonical_name, canonical_names, get_filter, params_from_dict, registry
 
-#: The filter ``omotion fuse`` runs when none is named: the smoother when registered, else the paper's.
-PREFERRED_DEFAULT_FILTERS = ("smoother", "omotion")
+#: The filter ``fuse()`` and every command run when none is named: the smoother when registered, else
+#: the paper's.
+PREFERRED_DEFAULT_FILTERS = ("smoother", "paper")
 
 
 def default_filter() -> str:
@@ -118,6 +119,7 @@ def prepare_inputs(recording: Recording, calibration: Calibration | None = None)
 
 def filter_params(name: str, params: Mapping[str, Any] | None = None) -> Any:
     """The frozen Params of filter ``name``: ``configs/fusion/<name>.toml`` merged with ``params``."""
+    name = canonical_name(name)
     spec = get_filter(name)
     values = dict(load_toml(f"fusion/{name}.toml"))
     values.update(dict(params or {}))
@@ -146,6 +148,7 @@ def _params_for(name: str, params: Any, names: Sequence[str]) -> Mapping[str, An
 
 def run_filter(name: str, inputs: FusionInputs, params: Mapping[str, Any] | None = None) -> Orientation:
     """Run one registered filter on prepared inputs (parameters resolved as in :func:`fuse`)."""
+    name = canonical_name(name)
     spec = get_filter(name)
     if spec.needs_mag and inputs.mag is None:
         raise FusionError("filter needs a magnetometer", where=name,
@@ -155,7 +158,7 @@ def run_filter(name: str, inputs: FusionInputs, params: Mapping[str, Any] | None
 
 
 def fuse(recording: Recording, calibration: Calibration | None = None,
-         filter: str | Sequence[str] = "omotion",
+         filter: str | Sequence[str] | None = None,
          params: Mapping[str, Any] | None = None) -> Orientation | dict[str, Orientation]:
     """Orientation of every sample of ``recording`` by one filter (or a dict of several).
 
@@ -163,17 +166,25 @@ def fuse(recording: Recording, calibration: Calibration | None = None,
     ----------
     recording : the session (SI, sensor frame).
     calibration : applied as described in the module docstring; None uses the data as recorded.
-    filter : a registered filter name (``omotion.fusion.base.registry()``), or a list of names.
+    filter : a registered filter name (``omotion.fusion.base.registry()``), or a list of names; None
+        (the default) runs :func:`default_filter`, as the commands do. A deprecated name (``omotion``
+        for ``paper``) is accepted with a DeprecationWarning.
     params : parameter overrides, ``{key: value}`` for one filter or ``{filter: {key: value}}``.
 
     Returns
     -------
-    Orientation (N samples in, N out), or ``dict[name, Orientation]`` when ``filter`` is a list.
+    Orientation (N samples in, N out), or ``dict[name, Orientation]`` when ``filter`` is a list (keyed by
+    the registered names).
     """
+    if filter is None:
+        filter = default_filter()
     inputs = prepare_inputs(recording, calibration)
     if isinstance(filter, str):
+        filter = canonical_name(filter)
         return run_filter(filter, inputs, _params_for(filter, params, [filter]))
-    names = list(filter)
+    names = canonical_names(filter)
+    if isinstance(params, Mapping):  # {old_name: {...}} keyed as the names run
+        params = {canonical_name(k) if isinstance(v, Mapping) else k: v for k, v in params.items()}
     if not names:
         raise FusionError("no filter named", expected="at least one filter name")
     return {n: run_filter(n, inputs, _params_for(n, params, names)) for n in names}

@@ -10,19 +10,24 @@ when the calibration has one, magnetometer calibrated when given), so filters ne
 :class:`~omotion.records.Calibration` themselves. A filter's ``Params`` is a frozen dataclass whose
 fields carry unit suffixes; ``params_from_dict`` rejects unknown keys (a typo never silently becomes a
 default).
+
+A filter renamed keeps its old name for one release as a deprecated alias (:func:`register_alias`):
+:func:`canonical_name` maps it to the new name with a :class:`~omotion.errors.OmotionDeprecationWarning`
+(a ``DeprecationWarning``; the CLI logs it as a warning), and :func:`registry` lists new names only.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ..config import reject_unknown_keys
-from ..errors import FusionError
+from ..errors import FusionError, OmotionDeprecationWarning
 from ..records import Orientation
 
 
@@ -67,11 +72,39 @@ class FilterSpec:
 
 
 _REGISTRY: dict[str, FilterSpec] = {}
+#: deprecated name -> registered name (kept for one release after a rename)
+_ALIASES: dict[str, str] = {}
 
 
 def register(spec: FilterSpec) -> FilterSpec:
     _REGISTRY[spec.name] = spec
     return spec
+
+
+def register_alias(alias: str, name: str) -> None:
+    """Accept ``alias`` (a filter's old name) for ``name``, with a deprecation warning on every use."""
+    if alias in _REGISTRY:
+        raise FusionError("alias is a registered filter name", where=alias, expected="an unused name")
+    _ALIASES[alias] = name
+
+
+def canonical_name(name: str) -> str:
+    """The registered name for ``name``: itself, or the new name of a deprecated alias (then an
+    :class:`~omotion.errors.OmotionDeprecationWarning` says which to use)."""
+    from . import _load_builtin_filters
+
+    _load_builtin_filters()
+    new = _ALIASES.get(name)
+    if new is None:
+        return name
+    warnings.warn(f"filter name {name!r} is deprecated and will be removed in the next release; "
+                  f"use {new!r}", OmotionDeprecationWarning, stacklevel=3)
+    return new
+
+
+def canonical_names(names: Iterable[str]) -> list[str]:
+    """:func:`canonical_name` of each name, in order."""
+    return [canonical_name(n) for n in names]
 
 
 def registry() -> dict[str, FilterSpec]:
@@ -82,6 +115,8 @@ def registry() -> dict[str, FilterSpec]:
 
 
 def get_filter(name: str) -> FilterSpec:
+    """The spec of filter ``name`` (a deprecated alias is accepted with a warning)."""
+    name = canonical_name(name)
     reg = registry()
     if name not in reg:
         raise FusionError("unknown filter", where=name, expected=f"one of {', '.join(sorted(reg))}",

@@ -139,14 +139,16 @@ from ..conventions import EULER_SINGULAR_PITCH_DEG, STANDARD_GRAVITY
 from ..errors import FusionError
 from ..records import Orientation
 from ._common import has_heading, orientation_from_quat, split_dt
-from .base import FilterSpec, FusionInputs, register
+from .base import FilterSpec, FusionInputs, register, register_alias
 
-NAME = "omotion"
+NAME = "paper"
+#: the name of this filter before it was renamed ``paper`` (accepted, with a warning, for one release)
+OLD_NAME = "omotion"
 
 
 @dataclass(frozen=True)
 class PaperParams:
-    """Parameters of the paper's method (defaults in ``configs/fusion/omotion.toml``).
+    """Parameters of the paper's method (defaults in ``configs/fusion/paper.toml``).
 
     Attributes
     ----------
@@ -1064,3 +1066,4 @@ SPEC = register(FilterSpec(name=NAME, run=run_paper, params_type=PaperParams,
                            description="the paper's method: noise filtering, tilt compensation (eq. 5), "
                                        "per-angle Kalman stage A=[1 -dt 0;0 1 0;0 0 1], C=[1 0 0;0 1 1]",
                            run_online=run_paper_online))
+register_alias(OLD_NAME, NAME)

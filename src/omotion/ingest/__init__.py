@@ -1,14 +1,20 @@
-"""ingest stage: raw readers (O-Motion export, generic CSV, BROAD HDF5), device profiles, the raw
-writer, and (lazily, from :mod:`omotion.ingest.mcap_io`) the MCAP session layer.
+"""ingest stage: raw readers (O-Motion export, generic CSV, BROAD HDF5, Tyrex sweeps), device profiles,
+the raw writer, the truth sidecar, and (lazily, from :mod:`omotion.ingest.mcap_io`) the MCAP session layer.
+
+:func:`open_recording` is the one way in: every command opens its inputs with it (formats and their
+detection in :mod:`omotion.ingest.open`).
 
 Public API::
 
+    open_recording(path, format="auto", profile=None, *, strict=False, truth=True, **options) -> Recording
+    detect_format(path) -> str                       # what format="auto" sees
     read_raw(path, profile=None, *, strict=False, **overrides) -> Recording
     write_raw(recording, path, variant=RawVariant(), *, overwrite=False) -> Path
     load_profile(name_or_path) -> DeviceProfile
     read_broad(path) -> Recording
     write_session(recording, path, ...) -> Path      # omotion.ingest.mcap_io
     read_session(path) -> Recording                  # omotion.ingest.mcap_io
+    save_truth / load_truth / truth_path             # omotion.ingest.truth (<stem>.truth.npz)
 """
 
 from __future__ import annotations
@@ -16,11 +22,16 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+from .open import FORMATS as RECORDING_FORMATS
+from .open import detect_format, open_recording
 from .profiles import DeviceProfile, load_profile
 from .raw import read_raw
 from .rawwrite import RawVariant, write_raw
 
 __all__ = [
+    "RECORDING_FORMATS",
+    "detect_format",
+    "open_recording",
     "read_raw",
     "write_raw",
     "RawVariant",
@@ -29,11 +40,17 @@ __all__ = [
     "read_broad",
     "write_session",
     "read_session",
+    "save_truth",
+    "load_truth",
+    "truth_path",
 ]
 
 # name -> module: imported on first use, so that this package works before (or without) them
 _LAZY = {
     "read_broad": "omotion.ingest.broad",
+    "save_truth": "omotion.ingest.truth",
+    "load_truth": "omotion.ingest.truth",
+    "truth_path": "omotion.ingest.truth",
     "write_session": "omotion.ingest.mcap_io",
     "read_session": "omotion.ingest.mcap_io",
 }

@@ -957,8 +957,8 @@ def gyro_rate_dps(recording: Recording, calibration: Calibration | None = None) 
 
 
 def pick_filters(names: Sequence[str]) -> tuple[str, str | None]:
-    """The main filter (ours: ``omotion``, else ``smoother``, else the first) and the reference shown
-    beside it (the first other one)."""
+    """The main filter (ours: ``paper``, or ``omotion`` in a file from before the rename, else
+    ``smoother``, else the first) and the reference shown beside it (the first other one)."""
     names = list(names)
     if not names:
         raise ReportError(
@@ -966,7 +966,7 @@ def pick_filters(names: Sequence[str]) -> tuple[str, str | None]:
             expected="at least one /orientation/<filter> topic",
             found="none",
         )
-    main = next((n for n in ("omotion", "smoother") if n in names), names[0])
+    main = next((n for n in ("paper", "omotion", "smoother") if n in names), names[0])
     ref = next((n for n in names if n != main), None)
     return main, ref
 

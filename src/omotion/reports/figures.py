@@ -226,7 +226,7 @@ def orientation_figure(
     truth_deg: np.ndarray | None = None,
     flag_masks: Mapping[str, np.ndarray] | None = None,
     flag_spans: Sequence[FlagSummary] = (),
-    filter_name: str = "omotion",
+    filter_name: str = "paper",
     heading_available: bool = True,
 ) -> Figure:
     """Roll, pitch, yaw vs time with ±2σ bands (the paper's Fig. 6, 7) and shaded quality flags.

@@ -1,8 +1,8 @@
 """Seeded, deterministic simulator of O-Motion sessions with known truth (``omotion simulate``).
 
 :func:`simulate` builds a smooth truth orientation ``q(t)`` (wxyz, sensor → ENU) for a named motion
-(:data:`MOTIONS`, trajectories in :mod:`omotion.ingest.sim_motions`), derives from it what an ideal
-sensor measures and then applies a :class:`SensorModel` (:mod:`omotion.ingest.sim_sensor`):
+(:data:`MOTIONS`, trajectories in :mod:`omotion.simulation.motions`), derives from it what an ideal
+sensor measures and then applies a :class:`SensorModel` (:mod:`omotion.simulation.sensor`):
 
 * gyroscope: the sensor-frame angular velocity ``ω = 2·vec(q* ⊗ q̇)``, the instantaneous rate at
   each sample time;
@@ -18,29 +18,26 @@ true errors (``Truth.params``, JSON-able; key list in :func:`simulate`). The sam
 give byte-identical arrays: every random component has its own generator spawned from the seed, so
 changing one option (say the drop rate) does not change the noise of the others.
 
-:func:`save_truth` / :func:`load_truth` write and read the ``<stem>.truth.npz`` sidecar beside a raw
-export (written byte-reproducibly: fixed zip timestamps); :data:`VARIANTS` names the raw-export
-variants of DESIGN §4 that ``omotion simulate --variant`` writes.
+:func:`save_truth` / :func:`load_truth` (from :mod:`omotion.ingest.truth`, which owns the format) write
+and read the ``<stem>.truth.npz`` sidecar beside a raw export (written byte-reproducibly: fixed zip
+timestamps); :data:`VARIANTS` names the raw-export variants of DESIGN §4 that ``omotion simulate
+--variant`` writes.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
-import io
-import json
-import os
-import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .._io import atomic_path
 from ..conventions import DEG, NS_PER_S, STANDARD_GRAVITY, quat_conj, quat_rotate
-from ..errors import ConfigError, IngestError, OutputExistsError
+from ..errors import ConfigError
+from ..ingest.truth import load_truth, load_truth_arrays, save_truth, truth_path
 from ..records import Recording, SessionInfo, Truth
-from .sim_motions import (
+from .motions import (
     MOTION_SPECS,
     PAPER_PITCH_LEVELS_DEG,
     PAPER_YAW_DEG,
@@ -49,7 +46,7 @@ from .sim_motions import (
     paper_protocol_schedule,
     smoothstep,
 )
-from .sim_sensor import MagDisturbance, SensorModel, auto_disturbances
+from .sensor import MagDisturbance, SensorModel, auto_disturbances
 
 __all__ = [
     "MOTIONS",
@@ -64,6 +61,7 @@ __all__ = [
     "load_truth_arrays",
     "paper_protocol_schedule",
     "save_truth",
+    "sensor_from_option",
     "simulate",
     "truth_path",
 ]
@@ -92,15 +90,13 @@ MOVING_RATE_RAD_S = 0.01
 MOVING_ACC_MPS2 = 0.05
 
 _DEVICE = "O-Motion 9DOF AHRS (simulated)"
-_TRUTH_SUFFIX = ".truth.npz"
-_TRUTH_FORMAT = 1
 
 
 def __getattr__(name: str) -> Any:
     # VARIANTS needs the raw writer's RawVariant; built on first use so that importing the simulator
     # never depends on the writer module.
     if name == "VARIANTS":
-        from .rawwrite import RawVariant
+        from ..ingest.rawwrite import RawVariant
 
         variants = {k: RawVariant(**v) for k, v in VARIANT_SPECS.items()}
         globals()["VARIANTS"] = variants
@@ -201,7 +197,7 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
         defaults are Ankara-like.
     disturbances : sequence of MagDisturbance, "auto" or None
         Magnetic disturbance episodes (earth-fixed added field); ``"auto"`` draws them
-        (:func:`~omotion.ingest.sim_sensor.auto_disturbances`); None: none.
+        (:func:`~omotion.simulation.sensor.auto_disturbances`); None: none.
     linear_acc : bool
         Include the motion's linear acceleration in the accelerometer (False: gravity only).
     levels_deg : sequence of float, optional
@@ -356,6 +352,8 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
 
     mag_rate = float(sample_rate_hz) / mag_every
     params: dict[str, Any] = {
+        # the simulator's identifier in every truth record: kept from before the move to
+        # omotion.simulation so that the same arguments still give the same bytes (truth.npz, MCAP)
         "simulator": "omotion.ingest.simulator",
         "motion": motion,
         "motion_params": motion_params,
@@ -408,126 +406,6 @@ def disturbance_mask(recording: Recording, *, margin_s: float = 0.0) -> np.ndarr
     for ep in recording.truth.params.get("disturbances", []):
         out |= (t >= ep["start_s"] - margin_s) & (t <= ep["stop_s"] + margin_s)
     return out
-
-
-# --------------------------------------------------------------------------------------------------
-# truth sidecar
-# --------------------------------------------------------------------------------------------------
-
-
-def truth_path(path: str | os.PathLike[str]) -> Path:
-    """The ``<stem>.truth.npz`` sidecar of a raw export (``S.txt`` → ``S.truth.npz``); a path that
-    already ends in ``.truth.npz`` is returned unchanged."""
-    p = Path(path)
-    if p.name.endswith(_TRUTH_SUFFIX):
-        return p
-    return p.with_name(p.stem + _TRUTH_SUFFIX)
-
-
-def save_truth(recording: Recording, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
-    """Write ``recording.truth`` beside a raw export as ``<stem>.truth.npz``.
-
-    Members: ``time_ns`` (N,) int64 UTC epoch ns, ``quat`` (N, 4) wxyz sensor → ENU, ``movement`` (N,)
-    bool, ``params`` (JSON string), ``source``, ``format_version``. The zip has fixed timestamps, so
-    the same recording gives the same bytes. Written to a temporary name and renamed.
-
-    Returns
-    -------
-    Path
-        The sidecar written.
-    """
-    if recording.truth is None:
-        raise ConfigError("recording has no truth to save", expected="Recording.truth", found="None")
-    out = truth_path(path)
-    if out.exists() and not overwrite:
-        raise OutputExistsError("output exists (use overwrite)", where=str(out))
-    tr = recording.truth
-    members = {
-        "format_version": np.array(_TRUTH_FORMAT, dtype=np.int64),
-        "time_ns": np.asarray(recording.time_ns, dtype=np.int64),
-        "quat": np.asarray(tr.quat, dtype=np.float64),
-        "movement": np.asarray(tr.movement, dtype=bool),
-        "params": np.array(json.dumps(tr.params, sort_keys=True, ensure_ascii=False)),
-        "source": np.array(tr.source),
-    }
-    with atomic_path(out) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
-        for name, arr in members.items():
-            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_STORED
-            buf = io.BytesIO()
-            np.lib.format.write_array(buf, arr, allow_pickle=False)
-            zf.writestr(info, buf.getvalue())
-    return out
-
-
-def load_truth_arrays(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """The sidecar's members as stored: ``time_ns``, ``quat``, ``movement``, ``params`` (dict), ``source``."""
-    p = truth_path(path)
-    if not p.is_file():
-        raise IngestError("truth sidecar not found", where=str(p), expected="a <stem>.truth.npz file")
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            d = {k: z[k] for k in z.files}
-        out = {"time_ns": d["time_ns"].astype(np.int64), "quat": d["quat"].astype(float),
-               "movement": d["movement"].astype(bool), "params": json.loads(str(d["params"])),
-               "source": str(d["source"]), "format_version": int(d["format_version"])}
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
-        raise IngestError(f"unreadable truth sidecar ({exc})", where=p.name,
-                          expected="an omotion .truth.npz (time_ns, quat, movement, params)") from exc
-    n = len(out["time_ns"])
-    if out["quat"].shape != (n, 4) or out["movement"].shape != (n,):
-        raise IngestError("inconsistent truth sidecar", where=p.name,
-                          expected=f"quat ({n}, 4) and movement ({n},)",
-                          found=f"{out['quat'].shape} and {out['movement'].shape}")
-    return out
-
-
-def load_truth(path: str | os.PathLike[str], recording: Recording | None = None) -> Truth:
-    """Read a ``.truth.npz`` sidecar (or the sidecar of a raw export path) as a :class:`Truth`.
-
-    With ``recording``, the truth is aligned to its samples by time: each recording sample takes the
-    truth sample within a quarter period of it (NaN quaternion and movement False where none is, e.g.
-    after a cut last line). Absolute UTC times are matched first; if they do not overlap (a reader that
-    could not place the recording in time), times relative to the first sample are used.
-
-    Raises
-    ------
-    IngestError
-        Missing or unreadable file, or fewer than 95 % of the recording's samples matched.
-    """
-    d = load_truth_arrays(path)
-    truth_t, quat, movement = d["time_ns"], d["quat"], d["movement"]
-    if recording is None:
-        return Truth(quat=quat, movement=movement, source=d["source"], params=d["params"])
-    rec_t = np.asarray(recording.time_ns, dtype=np.int64)
-    if len(truth_t) == 0 or len(rec_t) == 0:
-        raise IngestError("empty truth or recording", where=truth_path(path).name,
-                          expected="samples in both", found=f"{len(truth_t)} truth, {len(rec_t)} recording")
-    tol = 0.25 * float(np.median(np.diff(truth_t))) if len(truth_t) > 1 else 1.0
-
-    def match(tt: np.ndarray, rt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        j = np.searchsorted(tt, rt)
-        lo = np.clip(j - 1, 0, len(tt) - 1)
-        hi = np.clip(j, 0, len(tt) - 1)
-        pick = np.where(np.abs(tt[lo] - rt) <= np.abs(tt[hi] - rt), lo, hi)
-        return pick, np.abs(tt[pick] - rt) <= tol
-
-    idx, ok = match(truth_t, rec_t)
-    if ok.mean() < 0.95:
-        idx2, ok2 = match(truth_t - truth_t[0], rec_t - rec_t[0])
-        if ok2.mean() > ok.mean():
-            idx, ok = idx2, ok2
-    if ok.mean() < 0.95:
-        raise IngestError("truth sidecar does not match the recording's times", where=truth_path(path).name,
-                          expected="≥ 95 % of the samples within a quarter period",
-                          found=f"{100 * ok.mean():.1f} % ({int(ok.sum())} of {len(rec_t)})")
-    q = np.full((len(rec_t), 4), np.nan)
-    q[ok] = quat[idx[ok]]
-    mv = np.zeros(len(rec_t), dtype=bool)
-    mv[ok] = movement[idx[ok]]
-    params = dict(d["params"])
-    params["truth_unmatched_samples"] = int((~ok).sum())
-    return Truth(quat=q, movement=mv, source=d["source"], params=params)
 
 
 def sensor_from_option(value: str) -> SensorModel:

@@ -1,0 +1,167 @@
+"""One way in: :func:`open_recording` opens any recording omotion reads, by content, as a Recording.
+
+Every command that reads a recording (``ingest``, ``calibrate``, ``run``, ``batch``) goes through it,
+so they all accept the same inputs.
+
+Formats (``format=``) and how ``"auto"`` recognises them, in this order:
+
+============ ==================================================== ================================
+format       what                                                 auto-detected by
+============ ==================================================== ================================
+``tyrex``    an Inria Tyrex ``calib_mag_*`` sweep folder           a folder holding
+                                                                  ``magnetometer.txt``
+``mcap``     a session MCAP (``omotion ingest``) or a fused MCAP   the MCAP magic at the start
+             (``omotion fuse``: its session part)                  (``\\x89MCAP0\\r\\n``)
+``broad``    a BROAD HDF5 trial (optical truth)                    the HDF5 signature at the start
+``omotion``  the O-Motion raw text export (profile ``o-motion``)   any other file that is text (no
+                                                                  NUL byte in its first 4 KiB)
+``generic``  another CSV export described by a device profile     never (name it, or give a
+             (profile ``generic-csv`` unless given)                ``profile``)
+============ ==================================================== ================================
+
+A raw text file read with ``format="auto"`` uses ``profile`` when given, else ``o-motion`` (what
+``omotion ingest`` has always done). Anything else (a folder without ``magnetometer.txt``, a binary file
+of another kind) is a :class:`~omotion.errors.IngestError` naming what was expected and what was found.
+
+Raw-reader options (``profile``, ``strict`` and the keyword overrides of
+:func:`~omotion.ingest.read_raw`) apply to the text formats. With an explicit binary or folder format
+they are an error; with ``format="auto"`` a file detected as binary or a folder ignores them (a study
+folder mixing raw exports and MCAPs takes one ``--profile`` for its raw exports).
+
+Truth: a ``<stem>.truth.npz`` sidecar beside a file (written by ``omotion simulate``,
+:mod:`omotion.ingest.truth`) is attached as the recording's truth when the file carries none.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any
+
+from ..errors import ConfigError, IngestError
+from ..records import Recording
+
+__all__ = ["FORMATS", "detect_format", "open_recording"]
+
+#: Names accepted by ``format=``; ``auto`` detects one of the others (see the module docstring).
+FORMATS = ("auto", "omotion", "generic", "broad", "tyrex", "mcap")
+#: The device profile of each raw text format when none is given.
+_TEXT_PROFILES = {"omotion": "o-motion", "generic": "generic-csv"}
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
+_EXPECTED = ("an O-Motion raw export or CSV (text), a session or fused MCAP, a BROAD HDF5 trial, or a "
+             "Tyrex calib_mag_* folder")
+
+
+def detect_format(path: str | os.PathLike[str]) -> str:
+    """The format of ``path`` as ``format="auto"`` sees it (``tyrex``, ``mcap``, ``broad`` or ``omotion``).
+
+    Raises
+    ------
+    IngestError
+        ``path`` does not exist, or is neither a Tyrex folder nor a file of a known format.
+    """
+    p = Path(path)
+    if p.is_dir():
+        if (p / "magnetometer.txt").is_file():
+            return "tyrex"
+        raise IngestError("unknown recording format", where=str(p), expected=_EXPECTED,
+                          found="a folder without magnetometer.txt")
+    if not p.is_file():
+        raise IngestError("recording not found", where=str(p), expected=_EXPECTED, found="no such file")
+    try:
+        with p.open("rb") as fh:
+            head = fh.read(4096)
+    except OSError as exc:
+        raise IngestError(f"cannot read the file ({exc.strerror or exc})", where=str(p),
+                          expected="a readable file") from exc
+    if head.startswith(_MCAP_MAGIC):
+        return "mcap"
+    if head.startswith(_HDF5_MAGIC):
+        return "broad"
+    if b"\x00" not in head:
+        return "omotion"
+    raise IngestError("unknown recording format", where=p.name, expected=_EXPECTED,
+                      found=f"a binary file starting with {head[:8]!r}")
+
+
+def open_recording(
+    path: str | os.PathLike[str],
+    format: str = "auto",
+    profile: str | os.PathLike[str] | None = None,
+    *,
+    strict: bool = False,
+    truth: bool = True,
+    **options: Any,
+) -> Recording:
+    """Open one recording of any format omotion reads (see the module docstring).
+
+    Parameters
+    ----------
+    path
+        A file, or a Tyrex ``calib_mag_*`` folder. Opened read-only.
+    format
+        One of :data:`FORMATS`; ``"auto"`` (the default) detects it from the content.
+    profile
+        Device profile name or TOML path for the raw text formats (default: the format's own).
+    strict
+        Raw text formats: fail instead of repairing or skipping any row (:func:`~omotion.ingest.read_raw`).
+    truth
+        Attach a ``<stem>.truth.npz`` sidecar beside ``path`` as the truth when the recording has none.
+    **options
+        Raw text formats: the overrides of :func:`~omotion.ingest.read_raw` (units, scales, rate,
+        start time, profile fields); ``None`` values are ignored, unknown keys are an error.
+
+    Returns
+    -------
+    Recording
+        SI, sensor frame, as each reader documents (a fused MCAP gives its session part).
+
+    Raises
+    ------
+    IngestError
+        Unknown format (what was expected, what was found, where), or the reader's own errors.
+    ConfigError
+        An unknown ``format``, or raw-reader options given with an explicit non-text format.
+    """
+    if format not in FORMATS:
+        raise ConfigError("unknown recording format", where=str(path), expected=" | ".join(FORMATS),
+                          found=repr(format))
+    p = Path(path)
+    fmt = detect_format(p) if format == "auto" else format
+    reader_options = {k: v for k, v in options.items() if v is not None}
+    if fmt in _TEXT_PROFILES:
+        from .raw import read_raw
+
+        rec = read_raw(p, profile or _TEXT_PROFILES[fmt], strict=strict, **reader_options)
+    else:
+        given = ([f"profile={profile}"] if profile else []) + (["strict"] if strict else []) + sorted(
+            reader_options)
+        if given and format != "auto":
+            raise ConfigError(f"raw-reader options do not apply to format {fmt}", where=p.name,
+                              expected="no profile, strict or reader options", found=", ".join(given))
+        rec = _read_binary(p, fmt)
+    if truth and rec.truth is None and p.is_file():
+        from .truth import load_truth, truth_path
+
+        sidecar = truth_path(p)
+        if sidecar.is_file():
+            rec = dataclasses.replace(rec, truth=load_truth(sidecar, rec))
+    return rec
+
+
+def _read_binary(p: Path, fmt: str) -> Recording:
+    if fmt == "broad":
+        from .broad import read_broad
+
+        return read_broad(p)
+    if fmt == "tyrex":
+        from .tyrex import read_tyrex_magcal
+
+        return read_tyrex_magcal(p)[0]
+    # mcap: the MCAP layer is reached through the package's lazy attribute, so that moving it changes
+    # one line of omotion/ingest/__init__.py
+    from .. import ingest
+
+    return ingest.read_session(p)
