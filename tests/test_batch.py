@@ -141,7 +141,7 @@ def test_run_session_artifacts_rerun_and_changed_input(study, tmp_path, frozen_c
     assert r.ok and not r.skipped
     man = json.loads((out / "run.json").read_text())
     assert man["key"] and man["status"] == "ok" and man["input"] == "one.txt"
-    assert any(m[0] == "error_omotion_total_rmse" for m in man["metrics"])  # truth sidecar used
+    assert any(m[0] == "error_paper_total_rmse" for m in man["metrics"])  # truth sidecar used
     html = (out / "report.html").read_text()
     assert "Errors against truth" in html and str(tmp_path) not in html
     assert run_session(src, out, options=FAST).skipped

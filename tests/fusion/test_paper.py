@@ -197,7 +197,7 @@ def test_sigma_is_honest_on_a_simulated_motion():
 
 
 def test_bad_params_are_refused_with_their_name():
-    with pytest.raises(FusionError, match=r"omotion.tilt_noise_deg.*positive"):
+    with pytest.raises(FusionError, match=r"paper.tilt_noise_deg.*positive"):
         paper.PaperParams(tilt_noise_deg=-1.0)
     with pytest.raises(FusionError, match="singular_pitch_deg"):
         paper.PaperParams(noise_scaling_pitch_deg=80.0, singular_pitch_deg=70.0)

@@ -101,8 +101,12 @@ def test_unknown_format_says_expected_found_where(tmp_path):
     d.mkdir()
     with pytest.raises(IngestError, match="found a folder without magnetometer.txt"):
         open_recording(d)
-    with pytest.raises(IngestError, match="recording not found"):
+    with pytest.raises(IngestError, match="raw file not found"):  # the raw reader's message, as before
         open_recording(tmp_path / "missing.txt")
+    u = tmp_path / "excel.txt"
+    u.write_bytes("time_ms,acc_x\n".encode("utf-16"))
+    with pytest.raises(IngestError, match="UTF-16 text.*save the export again as UTF-8"):
+        open_recording(u)
     with pytest.raises(ConfigError, match="unknown recording format; expected auto | omotion"):
         open_recording(b, format="hdf4")
 

@@ -14,14 +14,18 @@ format       what                                                 auto-detected 
              (``omotion fuse``: its session part)                  (``\\x89MCAP0\\r\\n``)
 ``broad``    a BROAD HDF5 trial (optical truth)                    the HDF5 signature at the start
 ``omotion``  the O-Motion raw text export (profile ``o-motion``)   any other file that is text (no
-                                                                  NUL byte in its first 4 KiB)
+                                                                  NUL byte in its first 4 KiB, or
+                                                                  a UTF-16 byte order mark), or a
+                                                                  path that does not exist
 ``generic``  another CSV export described by a device profile     never (name it, or give a
              (profile ``generic-csv`` unless given)                ``profile``)
 ============ ==================================================== ================================
 
 A raw text file read with ``format="auto"`` uses ``profile`` when given, else ``o-motion`` (what
-``omotion ingest`` has always done). Anything else (a folder without ``magnetometer.txt``, a binary file
-of another kind) is a :class:`~omotion.errors.IngestError` naming what was expected and what was found.
+``omotion ingest`` has always done), and the raw reader's own errors stand (a missing file, an empty
+one, UTF-16 text). Anything else (a folder without ``magnetometer.txt``, a binary file of another kind)
+is a :class:`~omotion.errors.IngestError` "unknown recording format" naming every format expected and
+what was found.
 
 Raw-reader options (``profile``, ``strict`` and the keyword overrides of
 :func:`~omotion.ingest.read_raw`) apply to the text formats. With an explicit binary or folder format
@@ -60,7 +64,7 @@ def detect_format(path: str | os.PathLike[str]) -> str:
     Raises
     ------
     IngestError
-        ``path`` does not exist, or is neither a Tyrex folder nor a file of a known format.
+        ``path`` is a folder that is not a Tyrex sweep, or a binary file of no known format.
     """
     p = Path(path)
     if p.is_dir():
@@ -69,7 +73,7 @@ def detect_format(path: str | os.PathLike[str]) -> str:
         raise IngestError("unknown recording format", where=str(p), expected=_EXPECTED,
                           found="a folder without magnetometer.txt")
     if not p.is_file():
-        raise IngestError("recording not found", where=str(p), expected=_EXPECTED, found="no such file")
+        return "omotion"  # the raw reader says what is missing (as `omotion ingest` always did)
     try:
         with p.open("rb") as fh:
             head = fh.read(4096)
@@ -80,8 +84,8 @@ def detect_format(path: str | os.PathLike[str]) -> str:
         return "mcap"
     if head.startswith(_HDF5_MAGIC):
         return "broad"
-    if b"\x00" not in head:
-        return "omotion"
+    if b"\x00" not in head or head[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        return "omotion"  # text; UTF-16 too, so that the raw reader explains how to save it as UTF-8
     raise IngestError("unknown recording format", where=p.name, expected=_EXPECTED,
                       found=f"a binary file starting with {head[:8]!r}")
 
