@@ -53,14 +53,16 @@ def test_cli_logs_the_deprecation(rec, tmp_path, caplog):
     from omotion.ingest import write_session
 
     s = write_session(rec, tmp_path / "s.mcap")
-    res = CliRunner().invoke(cli, ["fuse", str(s), "--filter", "omotion", "-o", str(tmp_path / "f.mcap"),
-                                   "--json"])
+    res = CliRunner().invoke(cli, ["fuse", str(s), "--filter", "omotion", "--param",
+                                   "omotion.tilt_noise_deg=3", "-o", str(tmp_path / "f.mcap"), "--json"])
     assert res.exit_code == 0, res.output
     # a logged warning (pytest's log capture holds it; on a terminal: "WARNING omotion: filter name ...")
-    (r,) = [r for r in caplog.records if "deprecated" in r.getMessage()]
+    r = next(r for r in caplog.records if "deprecated" in r.getMessage())
     assert r.name == "omotion" and r.levelname == "WARNING"
     assert r.getMessage() == "filter name 'omotion' is deprecated and will be removed in the next release; " \
         "use 'paper'"
     from omotion.ingest.mcap_io import read_fused
 
-    assert set(read_fused(tmp_path / "f.mcap").orientations) == {"paper"}  # topic /orientation/paper
+    fused = read_fused(tmp_path / "f.mcap")
+    assert set(fused.orientations) == {"paper"}  # topic /orientation/paper
+    assert fused.orientations["paper"].params["tilt_noise_deg"] == 3  # the old name's --param reached it

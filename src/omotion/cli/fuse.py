@@ -16,12 +16,15 @@ log = logging.getLogger("omotion.fuse")
 
 def parse_param_options(values: tuple[str, ...], filters: list[str]) -> dict[str, dict[str, Any]]:
     """``filter.key=value`` strings → ``{filter: {key: value}}`` (values parsed as JSON, else str)."""
+    from ..fusion.base import canonical_name
+
     out: dict[str, dict[str, Any]] = {}
     for item in values:
         if "=" not in item or "." not in item.split("=", 1)[0]:
             raise click.BadParameter(f"expected filter.key=value, found {item!r}", param_hint="--param")
         lhs, raw = item.split("=", 1)
         name, key = lhs.split(".", 1)
+        name = canonical_name(name)  # a filter's old name (with a warning), as in --filter
         if name not in filters:
             raise click.BadParameter(
                 f"filter {name!r} is not among the filters run ({', '.join(filters)})", param_hint="--param"
