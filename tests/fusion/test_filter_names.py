@@ -66,3 +66,16 @@ def test_cli_logs_the_deprecation(rec, tmp_path, caplog):
     fused = read_fused(tmp_path / "f.mcap")
     assert set(fused.orientations) == {"paper"}  # topic /orientation/paper
     assert fused.orientations["paper"].params["tilt_noise_deg"] == 3  # the old name's --param reached it
+
+
+def test_a_config_folder_with_the_old_file_name_is_read_with_a_warning(tmp_path, monkeypatch):
+    # $OMOTION_CONFIG_DIR made before the rename: fusion/omotion.toml must not be silently ignored
+    (tmp_path / "fusion").mkdir()
+    (tmp_path / "fusion" / "omotion.toml").write_text("tilt_noise_deg = 4.5\n")
+    monkeypatch.setenv("OMOTION_CONFIG_DIR", str(tmp_path))
+    with pytest.warns(OmotionDeprecationWarning, match="old file name; rename it fusion/paper.toml"):
+        assert api.filter_params("paper").tilt_noise_deg == 4.5
+    (tmp_path / "fusion" / "paper.toml").write_text("tilt_noise_deg = 2.5\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the new name wins, without a warning
+        assert api.filter_params("paper").tilt_noise_deg == 2.5

@@ -28,16 +28,25 @@ Per-filter parameters come from ``configs/fusion/<filter>.toml`` (section-less k
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-from ..config import load_toml
+from ..config import find_config, load_toml
 from ..conventions import NS_PER_S
-from ..errors import FusionError
+from ..errors import FusionError, OmotionDeprecationWarning
 from ..records import Calibration, Orientation, Recording
-from .base import FusionInputs, canonical_name, canonical_names, get_filter, params_from_dict, registry
+from .base import (
+    FusionInputs,
+    canonical_name,
+    canonical_names,
+    get_filter,
+    old_names,
+    params_from_dict,
+    registry,
+)
 
 #: The filter ``fuse()`` and every command run when none is named: the smoother when registered, else
 #: the paper's.
@@ -121,9 +130,22 @@ def filter_params(name: str, params: Mapping[str, Any] | None = None) -> Any:
     """The frozen Params of filter ``name``: ``configs/fusion/<name>.toml`` merged with ``params``."""
     name = canonical_name(name)
     spec = get_filter(name)
-    values = dict(load_toml(f"fusion/{name}.toml"))
+    values = dict(_filter_config(name))
     values.update(dict(params or {}))
     return params_from_dict(spec.params_type, values, where=f"{name} parameters")
+
+
+def _filter_config(name: str) -> dict[str, Any]:
+    """``fusion/<name>.toml`` of the config folder; for one release after a rename, a config folder that
+    still has the file under the filter's old name is read with a deprecation warning (never ignored)."""
+    if find_config(f"fusion/{name}.toml") is None:
+        for old in old_names(name):
+            path = find_config(f"fusion/{old}.toml")
+            if path is not None:
+                warnings.warn(f"{path}: the {name!r} filter's parameters are read from its old file name; "
+                              f"rename it fusion/{name}.toml", OmotionDeprecationWarning, stacklevel=4)
+                return load_toml(path)
+    return load_toml(f"fusion/{name}.toml")
 
 
 def _params_for(name: str, params: Any, names: Sequence[str]) -> Mapping[str, Any] | None:

@@ -102,6 +102,11 @@ def canonical_name(name: str) -> str:
     return new
 
 
+def old_names(name: str) -> list[str]:
+    """The deprecated aliases of filter ``name`` (its names before a rename), sorted."""
+    return sorted(a for a, n in _ALIASES.items() if n == name)
+
+
 def canonical_names(names: Iterable[str]) -> list[str]:
     """:func:`canonical_name` of each name, in order."""
     return [canonical_name(n) for n in names]
