@@ -65,7 +65,7 @@ class RunOptions:
         (``paper``; its old name ``omotion`` is accepted with a warning) and the first registered
         reference filter of :data:`REFERENCE_FILTERS`.
     sweep : str, optional
-        A magnetometer sweep recording (raw export or session MCAP) to fit the calibration from.
+        A magnetometer sweep recording (any format ``omotion ingest`` reads) to fit the calibration from.
     method : str
         Calibration method (``auto`` | ``minmax`` | ``sphere`` | ``ellipsoid``).
     profile : str, optional
@@ -223,8 +223,11 @@ def _input_sha256(path: Path) -> str:
 
 
 def _truth_sidecar(path: Path) -> Path | None:
-    p = path.with_name(path.stem + ".truth.npz")
-    return p if p.is_file() else None
+    """The truth sidecar open_recording attaches to ``path``, when there is one."""
+    from .ingest.truth import truth_path
+
+    p = truth_path(path)
+    return p if path.is_file() and p.is_file() else None
 
 
 def _read_input(path: Path, profile: str | None):

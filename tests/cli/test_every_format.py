@@ -91,3 +91,19 @@ def test_ingest_rejects_an_unknown_format_with_exit_1(tmp_path):
     res = CliRunner().invoke(cli, ["ingest", str(blob), "-o", str(tmp_path / "o")])
     assert res.exit_code == 1
     assert "x.bin: unknown recording format" in res.output and "found a binary file" in res.output
+
+
+def test_batch_discovers_broad_trials_and_tyrex_folders_as_one_session_each(tmp_path):
+    from omotion.batch import discover_sessions
+
+    study = tmp_path / "study"
+    tyrex = study / "phone" / "calib_mag_X"
+    tyrex.mkdir(parents=True)
+    for name in ("magnetometer.txt", "accelerometer.txt", "gyroscope.txt"):
+        (tyrex / name).write_text("0 1 2 3\n")
+    (study / "trial.hdf5").write_bytes(b"\x89HDF\r\n\x1a\n")
+    (study / "a.txt").write_text("x")
+    (study / "a.truth.npz").write_bytes(b"PK")
+    found = [p.relative_to(study).as_posix() for p in discover_sessions(study)]
+    assert found == ["a.txt", "phone/calib_mag_X", "trial.hdf5"]
+    assert discover_sessions(study, exclude=[study / "phone"]) == [study / "a.txt", study / "trial.hdf5"]
