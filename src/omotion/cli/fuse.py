@@ -16,12 +16,15 @@ log = logging.getLogger("omotion.fuse")
 
 def parse_param_options(values: tuple[str, ...], filters: list[str]) -> dict[str, dict[str, Any]]:
     """``filter.key=value`` strings → ``{filter: {key: value}}`` (values parsed as JSON, else str)."""
+    from ..fusion.base import canonical_name
+
     out: dict[str, dict[str, Any]] = {}
     for item in values:
         if "=" not in item or "." not in item.split("=", 1)[0]:
             raise click.BadParameter(f"expected filter.key=value, found {item!r}", param_hint="--param")
         lhs, raw = item.split("=", 1)
         name, key = lhs.split(".", 1)
+        name = canonical_name(name)  # a filter's old name (with a warning), as in --filter
         if name not in filters:
             raise click.BadParameter(
                 f"filter {name!r} is not among the filters run ({', '.join(filters)})", param_hint="--param"
@@ -82,7 +85,7 @@ def fuse(
     from ..config import config_hashes
     from ..errors import OutputExistsError
     from ..fusion import api
-    from ..fusion.base import registry
+    from ..fusion.base import canonical_names, registry
     from ..mcap import provenance as mcap_provenance
     from ..mcap import read_session, write_session
 
@@ -92,7 +95,7 @@ def fuse(
         return
     if output is None:
         raise click.UsageError("missing option -o/--output")
-    names = [n.strip() for n in (filter_names or api.default_filter()).split(",") if n.strip()]
+    names = canonical_names(n.strip() for n in (filter_names or api.default_filter()).split(",") if n.strip())
     if not names:
         raise click.BadParameter("no filter named", param_hint="--filter")
     params = parse_param_options(param_items, names)
