@@ -10,27 +10,150 @@ The helpers do not check whether the target exists (callers raise
 :class:`~omotion.errors.OutputExistsError` before writing) and do not create the parent folder.
 The temporary file is opened with :func:`open`, so the output gets the usual permissions
 (``0o666`` less the umask), as a plain ``open(path, "w")`` would give it.
+
+Temporary names are recognisable: ``.<target>.omotion.<pid>.<n>.tmp``. A process killed with
+``kill -9`` (or a power cut) cannot remove its temporary file; the next atomic write of the same
+target removes it once its pid is no longer a live process (:func:`remove_stale_temps`), and
+``omotion run`` cleans its whole output folder the same way while it holds the folder's lock.
+
+Also here, because every command needs them:
+
+* :func:`refuse_input_overwrite`: an output that is one of the inputs (same path, a symlink or a hard
+  link to it) is refused, even with ``--overwrite``.
+* :func:`folder_lock`: one OS-level lock (``flock``) per output folder, held by one run at a time; a
+  lock file left by a dead process does not block (the kernel drops the lock with the process).
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import itertools
+import json
+import logging
 import os
-from collections.abc import Iterator
+import re
+import socket
+import time
+from collections.abc import Iterable, Iterator
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_path", "atomic_write"]
+from .errors import FolderLockedError, InputOverwriteError
+
+try:
+    import fcntl
+except ImportError:  # Windows
+    fcntl = None  # type: ignore[assignment]
+
+__all__ = [
+    "LOCK_NAME",
+    "atomic_path",
+    "atomic_write",
+    "folder_lock",
+    "read_lock_holder",
+    "refuse_input_overwrite",
+    "remove_stale_temps",
+]
+
+log = logging.getLogger(__name__)
 
 _WRITE_MODES = ("w", "wb", "wt")
 _counter = itertools.count()
+#: The mark in every temporary name (``.<target>.omotion.<pid>.<n>.tmp``).
+TEMP_MARK = "omotion"
+_TEMP_RE = re.compile(r"^\.(?P<target>.+)\." + TEMP_MARK + r"\.(?P<pid>\d+)\.(?P<n>\d+)\.tmp$")
+# the names written by omotion before the mark was added (matched only for targets named by the caller)
+_LEGACY_RE = re.compile(r"^\.(?P<target>.+)\.(?P<pid>\d+)\.(?P<n>\d+)\.tmp$")
+# a file name is at most 255 bytes on the common file systems; the suffix takes up to ~40
+_MAX_TARGET_BYTES = 200
+
+
+def _temp_target(name: str) -> str:
+    """The target part of a temporary name (a long name is shortened, made unique by its hash)."""
+    if len(name.encode("utf-8", "surrogateescape")) <= _MAX_TARGET_BYTES:
+        return name
+    digest = hashlib.sha256(name.encode("utf-8", "surrogateescape")).hexdigest()[:16]
+    return name[:64] + "~" + digest
 
 
 def _temp_name(path: Path) -> Path:
     # hidden, in the same folder, unique per process and per call (threads writing the same target
-    # do not share a temporary file)
-    return path.with_name(f".{path.name}.{os.getpid()}.{next(_counter)}.tmp")
+    # do not share a temporary file); the pid tells a later process whether the writer is still alive
+    return path.with_name(f".{_temp_target(path.name)}.{TEMP_MARK}.{os.getpid()}.{next(_counter)}.tmp")
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether ``pid`` is a live process on this machine (a zombie counts as dead).
+
+    Conservative: when it cannot tell (no permission to signal, Windows) it answers True, so a
+    caller never removes a file a live process may still be writing.
+    """
+    if pid <= 0:
+        return False
+    if pid == os.getpid():
+        return True
+    if os.name == "nt":  # os.kill(pid, 0) would terminate the process there
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # EPERM: alive, owned by someone else
+        return True
+    try:  # killed but not yet reaped by its parent: its writes are over
+        stat = Path(f"/proc/{pid}/stat").read_text(encoding="ascii", errors="replace")
+        return stat.rsplit(")", 1)[-1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
+
+
+def remove_stale_temps(folder: str | os.PathLike[str], targets: Iterable[str] | None = None) -> list[Path]:
+    """Remove the temporary files that killed omotion processes left in ``folder``.
+
+    Only names made by :func:`atomic_path` whose pid is no longer a live process are removed
+    (:func:`pid_alive`); a live writer's file is left alone, and so is any other file.
+
+    Parameters
+    ----------
+    folder
+        The folder to clean (not recursive).
+    targets
+        Only the leftovers of these target file names (default: of any target). The names of older
+        omotion versions (``.<target>.<pid>.<n>.tmp``, without the mark) are recognised only for
+        the targets given here.
+
+    Returns
+    -------
+    list of Path
+        The files removed.
+    """
+    want = None if targets is None else {_temp_target(t) for t in targets}
+    removed: list[Path] = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for e in entries:
+        if not e.name.startswith(".") or not e.name.endswith(".tmp"):
+            continue
+        m = _TEMP_RE.match(e.name)
+        if m is None and want is not None:
+            m = _LEGACY_RE.match(e.name)
+        if m is None or (want is not None and m["target"] not in want):
+            continue
+        if pid_alive(int(m["pid"])):
+            continue
+        try:
+            if not e.is_file(follow_symlinks=False):
+                continue
+            os.unlink(e.path)
+        except OSError:
+            continue
+        removed.append(Path(e.path))
+        log.info("removed %s, left by process %s that no longer runs", e.name, m["pid"])
+    return removed
 
 
 @contextlib.contextmanager
@@ -56,6 +179,8 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         The block did not create the temporary file (the target is left as it was).
     """
     target = Path(path)
+    # a writer of the same target killed earlier left its temporary file: remove it now
+    remove_stale_temps(target.parent, [target.name])
     tmp = _temp_name(target)
     try:
         yield tmp
@@ -104,3 +229,209 @@ def atomic_write(
     with atomic_path(path) as tmp, open(tmp, mode, buffering=buffering, encoding=encoding,
                                         newline=newline) as fh:
         yield fh
+
+
+# --------------------------------------------------------------------------------------------------
+# An output is never an input
+# --------------------------------------------------------------------------------------------------
+
+
+def refuse_input_overwrite(
+    inputs: Iterable[str | os.PathLike[str] | None], outputs: Iterable[str | os.PathLike[str] | None]
+) -> None:
+    """Raise :class:`~omotion.errors.InputOverwriteError` when an output is one of the inputs.
+
+    The same file is found whatever the spelling: the same path, a relative against an absolute one,
+    a symlink to the input (or the input a symlink to the output), a hard link (same device and
+    inode). Every command calls this before any work, whatever ``--overwrite`` says: replacing the
+    input destroys the only copy of the recording. ``None`` entries (an option not given) and paths
+    that do not exist are skipped (an absent output cannot be an existing input).
+
+    Raises
+    ------
+    InputOverwriteError
+        Naming the output and the input it would replace.
+    """
+    ins: list[tuple[Path, tuple[int, int]]] = []
+    for p in inputs:
+        if p is None:
+            continue
+        try:
+            st = os.stat(p)
+        except (OSError, ValueError):
+            continue
+        ins.append((Path(p), (st.st_dev, st.st_ino)))
+    for o in outputs:
+        if o is None:
+            continue
+        try:
+            st = os.stat(o)
+        except (OSError, ValueError):
+            continue
+        for p, ident in ins:
+            if (st.st_dev, st.st_ino) != ident:
+                continue
+            how = "the same path"
+            if os.path.islink(o) or os.path.islink(p):
+                how = "a symbolic link"
+            elif os.path.abspath(o) != os.path.abspath(p):
+                how = "a hard link" if st.st_nlink > 1 else "the same file"
+            raise InputOverwriteError(
+                "output would overwrite an input",
+                where=str(o),
+                expected="an output path that is not one of the inputs (refused even with --overwrite)",
+                found=f"output {o} is the input {p} ({how})",
+            )
+
+
+# --------------------------------------------------------------------------------------------------
+# One run per output folder
+# --------------------------------------------------------------------------------------------------
+
+#: The lock file of an output folder (hidden; holds the holder's pid and command).
+LOCK_NAME = ".omotion.lock"
+# how long a refused run waits for the holder to write its pid into a lock file it just took
+_HOLDER_WAIT_S = 2.0
+
+
+def _try_lock(fd: int, wait: bool) -> bool:
+    if fcntl is not None:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            return False
+        return True
+    import msvcrt  # Windows (untested): a lock on one byte far past the holder's text
+
+    os.lseek(fd, 1 << 20, os.SEEK_SET)
+    while True:
+        try:
+            msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
+            return True
+        except OSError:
+            if not wait:
+                return False
+            time.sleep(0.2)
+
+
+def _holder_text(fd: int) -> str:
+    if hasattr(os, "pread"):
+        return os.pread(fd, 4096, 0).decode("utf-8", "replace")
+    os.lseek(fd, 0, os.SEEK_SET)
+    return os.read(fd, 4096).decode("utf-8", "replace")
+
+
+def _describe_holder(text: str) -> dict[str, Any]:
+    try:
+        d = json.loads(text)
+        return d if isinstance(d, dict) else {}
+    except ValueError:
+        return {}
+
+
+def read_lock_holder(folder: str | os.PathLike[str]) -> dict[str, Any]:
+    """What the lock file of ``folder`` says about its (last) holder: ``pid``, ``command``, ``host``,
+    ``started``; empty when there is none. It does not tell whether the lock is held."""
+    try:
+        return _describe_holder((Path(folder) / LOCK_NAME).read_text(encoding="utf-8"))
+    except OSError:
+        return {}
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    try:
+        a, b = os.fstat(fd), os.stat(path)
+    except OSError:
+        return False
+    return (a.st_dev, a.st_ino) == (b.st_dev, b.st_ino)
+
+
+@contextlib.contextmanager
+def folder_lock(
+    folder: str | os.PathLike[str], *, command: str = "", wait: bool = False
+) -> Iterator[Path]:
+    """Hold the lock of an output folder for the block: one omotion run writes into it at a time.
+
+    The lock is ``flock(LOCK_EX)`` on ``<folder>/.omotion.lock``, which then holds the holder's pid,
+    host, start time and command (JSON). The kernel releases it when the process ends, however it
+    ends, so a lock file left by a killed run blocks nobody. On a normal exit the lock file is
+    removed while still locked; a process that opened it meanwhile sees that its file is no longer
+    the folder's lock file and starts again, so two processes never both believe they hold the lock.
+
+    Parameters
+    ----------
+    folder
+        The output folder (must exist).
+    command
+        The command line, written into the lock file for whoever is refused.
+    wait
+        False (the default): refuse at once when the lock is held. True: block until the holder
+        is done.
+
+    Yields
+    ------
+    Path
+        The lock file.
+
+    Raises
+    ------
+    FolderLockedError
+        ``wait`` is False and another process holds the lock (the message names its pid and command).
+    """
+    path = Path(folder) / LOCK_NAME
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+        try:
+            if not _try_lock(fd, False):
+                holder: dict[str, Any] = {}
+                deadline = time.monotonic() + _HOLDER_WAIT_S
+                # the holder writes its pid right after taking the lock: give it that moment
+                while not holder.get("pid") and time.monotonic() < deadline and _same_file(fd, path):
+                    holder = _describe_holder(_holder_text(fd))
+                    if not holder.get("pid"):
+                        time.sleep(0.01)
+                if not _same_file(fd, path):  # released and removed meanwhile: try again
+                    os.close(fd)
+                    continue
+                who = (
+                    f"pid {holder['pid']}"
+                    + (f" on {holder['host']}" if holder.get("host") else "")
+                    + (f" since {holder['started']}" if holder.get("started") else "")
+                    + (f" ({holder['command']})" if holder.get("command") else "")
+                    if holder.get("pid")
+                    else "a process that has not written its pid"
+                )
+                if not wait:
+                    raise FolderLockedError(
+                        "output folder is in use by another omotion run",
+                        where=str(folder),
+                        expected="no other run writing into it (wait for it to finish, or pass --wait)",
+                        found=f"{LOCK_NAME} held by {who}",
+                    )
+                log.warning("%s is in use by %s: waiting for it to finish", folder, who)
+                _try_lock(fd, True)
+            if not _same_file(fd, path):  # we locked a file its holder had just removed
+                os.close(fd)
+                continue
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+            raise
+        break
+    try:
+        info = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "started": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            "command": command,
+        }
+        os.ftruncate(fd, 0)
+        os.lseek(fd, 0, os.SEEK_SET)
+        os.write(fd, json.dumps(info).encode("utf-8"))
+        yield path
+    finally:
+        # removed while still held (see above), then released by closing
+        if os.name != "nt":
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+        os.close(fd)

@@ -6,8 +6,17 @@ every artifact in one folder::
     session.mcap  calibration.json  fused.mcap  report.html  report.pdf  run.json
 
 ``run.json`` is the run's manifest: the key (sha256 of the input file, the sweep, the configs' hashes,
-the options and the omotion version), the status, the metrics of the study table and the artifacts.
-A rerun with the same key skips the session.
+the options and the omotion version), the status, the metrics of the study table, and the sha256 of
+every output written. A rerun with the same key skips the session when every output is still the one
+recorded; a missing, truncated or edited output makes it run again (the log says which).
+
+Runs cannot mix: a run holds its folder's lock (:func:`omotion._io.folder_lock`) from the first look
+at the folder to the last write, and a second run into it is refused with the holder's pid (or waits,
+``wait``). Before writing, a run removes what the previous run of the folder wrote (as listed in its
+``run.json``, never anything else) and the temporary files of killed omotion processes, so the folder
+never holds the outputs of two runs. ``run.json`` says ``running`` until the run is done (``failed`` or
+``interrupted`` when it stopped on an error or Ctrl-C); a run of the same inputs after one that did not
+finish simply runs again, a run of other inputs needs ``overwrite`` as over any finished run.
 
 :func:`run_study` applies :func:`run_session` to every session of a study folder (raw exports or
 session MCAPs) on a local process pool (:class:`concurrent.futures.ProcessPoolExecutor`) or a
@@ -18,6 +27,7 @@ given), then writes ``study.csv`` (one row per session × metric, provenance as 
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import hashlib
@@ -34,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
+from ._io import folder_lock, refuse_input_overwrite, remove_stale_temps
 from .config import config_hashes, file_sha256
 from .errors import BatchError, CalibrationError, OmotionError, OutputExistsError
 
@@ -76,6 +87,8 @@ class RunOptions:
         Replace existing outputs of a changed session (unchanged ones are skipped regardless).
     command : str
         The command line, for provenance.
+    wait : bool
+        When another process holds the output folder's lock, wait for it (default: refuse at once).
     """
 
     filters: tuple[str, ...] = ()
@@ -86,6 +99,7 @@ class RunOptions:
     pdf_engine: str = "auto"
     overwrite: bool = False
     command: str = ""
+    wait: bool = False
 
     def __post_init__(self) -> None:
         if not all(isinstance(f, str) and f for f in self.filters):
@@ -233,20 +247,57 @@ def _read_input(path: Path, profile: str | None):
     return rec
 
 
-def _previous(out_dir: Path, key: str) -> dict[str, Any] | None:
-    man = out_dir / MANIFEST
-    if not man.is_file():
-        return None
+def _planned(opts: RunOptions) -> tuple[str, ...]:
+    """The outputs a run with these options writes (``run.json`` aside)."""
+    return tuple(a for a in ARTIFACTS if a != "report.pdf" or opts.pdf)
+
+
+def _read_manifest(out_dir: Path) -> dict[str, Any] | None:
+    """The folder's ``run.json``, or None (absent, unreadable or not a JSON object)."""
     try:
-        d = json.loads(man.read_text(encoding="utf-8"))
+        d = json.loads((out_dir / MANIFEST).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
-    if d.get("key") != key or d.get("status") != "ok":
-        return None
-    need = [a for a in ARTIFACTS if a != "report.pdf" or d.get("options", {}).get("pdf")]
-    if not all((out_dir / a).is_file() for a in need):
-        return None
-    return d
+    return d if isinstance(d, dict) else None
+
+
+def _owned(manifest: dict[str, Any] | None) -> list[str]:
+    """The outputs the run of ``manifest`` wrote or was writing: only names omotion run writes (so a
+    hand-edited run.json cannot make a run remove anything else)."""
+    if manifest is None:
+        return []
+    names: list[Any] = []
+    for field in ("outputs", "planned", "artifacts"):
+        v = manifest.get(field)
+        names += list(v) if isinstance(v, (dict, list)) else []
+    return [a for a in ARTIFACTS if a in names]
+
+
+def _changed_outputs(out_dir: Path, manifest: dict[str, Any]) -> list[str]:
+    """Why the outputs recorded in ``manifest`` are not those in the folder (empty: they are)."""
+    outputs = manifest.get("outputs")
+    if not isinstance(outputs, dict) or not outputs:
+        return ["run.json records no output hashes (written by an older omotion)"]
+    why = []
+    for a in _owned(manifest):
+        expected = outputs.get(a)
+        p = out_dir / a
+        if not p.is_file():
+            why.append(f"{a} is missing")
+        elif expected is None:
+            why.append(f"{a} has no recorded hash")
+        else:
+            got = file_sha256(p)
+            if got != expected:
+                why.append(
+                    f"{a} changed since the run wrote it ({p.stat().st_size} bytes, sha256 {got[:12]}…, "
+                    f"recorded {expected[:12]}…)"
+                )
+    return why
+
+
+def _output_hashes(out_dir: Path, names: Sequence[str]) -> dict[str, str]:
+    return {a: file_sha256(out_dir / a) for a in names if (out_dir / a).is_file()}
 
 
 def _result_from_manifest(
@@ -355,44 +406,119 @@ def run_session(
                 expected="a raw export or session MCAP file",
                 found="no such file",
             )
-        key = run_key(src, opts)
-        prev = _previous(out, key["key"])
-        if prev is not None:
+        refuse_input_overwrite(
+            [src, opts.sweep, _truth_sidecar(src)],
+            [out / a for a in (*ARTIFACTS, MANIFEST)],
+        )
+        created = not out.exists()
+        out.mkdir(parents=True, exist_ok=True)
+        try:
+            with folder_lock(out, command=opts.command or f"omotion run {src.name}", wait=opts.wait):
+                return _run_locked(src, out, opts, name, t0)
+        finally:
+            if created:  # a run refused or failed before writing anything leaves no empty folder
+                with contextlib.suppress(OSError):
+                    out.rmdir()
+    except Exception as exc:  # noqa: BLE001 - batch mode records every failure, a bug included
+        if raise_errors:
+            raise
+        return SessionResult(
+            input_name=name,
+            out_dir=str(out),
+            status="failed",
+            error=_error_text(exc, name),
+            elapsed_s=time.perf_counter() - t0,
+        )
+
+
+def _error_text(exc: BaseException, name: str) -> str:
+    """The message recorded for a failed session (no local paths)."""
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted (Ctrl-C)"
+    msg = str(exc) if isinstance(exc, OmotionError) else f"{type(exc).__name__}: {exc}"
+    if not isinstance(exc, OmotionError):
+        log.debug("session %s failed with an unexpected error:\n%s", name, traceback.format_exc())
+    from .reports.html import scrub_paths
+
+    return scrub_paths(msg)
+
+
+def _run_locked(src: Path, out: Path, opts: RunOptions, name: str, t0: float) -> SessionResult:
+    """:func:`run_session` once the folder's lock is held: decide, clean, run, record."""
+    key = run_key(src, opts)
+    prev = _read_manifest(out)
+    same = prev is not None and prev.get("key") == key["key"]
+    if same and prev.get("status") == "ok":
+        changed = _changed_outputs(out, prev)
+        if not changed:
             return _result_from_manifest(prev, name, out, skipped=True)
+        log.warning("%s: rerunning the same inputs: %s", out.name, "; ".join(changed))
+    elif same:
+        log.warning(
+            "%s: the previous run of the same inputs did not finish (run.json says %s): cleaning up and "
+            "rerunning",
+            out.name,
+            prev.get("status"),
+        )
+    elif not opts.overwrite:
         existing = [a for a in ARTIFACTS if (out / a).exists()]
-        if existing and not opts.overwrite:
+        if existing:
             raise OutputExistsError(
                 "outputs exist from a different run",
                 where=f"{out.name}/{existing[0]}",
                 expected="an empty output folder or --overwrite",
                 found=", ".join(existing),
             )
-        out.mkdir(parents=True, exist_ok=True)
+    # nothing of another run stays beside the new outputs: the previous run's outputs (as its run.json
+    # lists them, nothing else) and the temporary files of killed omotion processes go first
+    remove_stale_temps(out)
+    for a in _owned(prev):
+        if (out / a).is_file():
+            (out / a).unlink()
+            log.info("%s: removed %s of the previous run", out.name, a)
+    planned = _planned(opts)
+    for a in ARTIFACTS:
+        if a not in planned and (out / a).exists():
+            log.warning("%s: %s was not written by omotion run; left as it is", out.name, a)
+    _write_json(
+        out / MANIFEST,
+        {
+            **key,
+            "status": "running",
+            "input": src.name,
+            "pid": os.getpid(),
+            "command": opts.command,
+            "planned": list(planned),
+            "omotion_version": __version__,
+        },
+    )
+    try:
         manifest = _pipeline(src, out, opts, key)
+        if run_key(src, opts)["key"] != key["key"]:
+            raise BatchError(
+                "an input changed while the session ran",
+                where=src.name,
+                expected="the input, sweep and configs unchanged until the run ends",
+                found="another sha256 at the end of the run (run it again)",
+            )
+        manifest["outputs"] = _output_hashes(out, planned)
         manifest["elapsed_s"] = round(time.perf_counter() - t0, 3)
         _write_json(out / MANIFEST, manifest)
-        return _result_from_manifest(manifest, name, out, skipped=False)
-    except Exception as exc:  # noqa: BLE001 - batch mode records every failure, a bug included
-        if raise_errors:
-            raise
-        msg = str(exc) if isinstance(exc, OmotionError) else f"{type(exc).__name__}: {exc}"
-        if not isinstance(exc, OmotionError):
-            log.debug("session %s failed with an unexpected error:\n%s", name, traceback.format_exc())
-        from .reports.html import scrub_paths
-
-        msg = scrub_paths(msg)
-        res = SessionResult(
-            input_name=name, out_dir=str(out), status="failed", error=msg, elapsed_s=time.perf_counter() - t0
-        )
-        try:
-            out.mkdir(parents=True, exist_ok=True)
+    except BaseException as exc:
+        with contextlib.suppress(Exception):
             _write_json(
                 out / MANIFEST,
-                {"status": "failed", "error": msg, "input": name, "omotion_version": __version__},
+                {
+                    **key,
+                    "status": "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed",
+                    "error": _error_text(exc, name),
+                    "input": name,
+                    "omotion_version": __version__,
+                    "outputs": _output_hashes(out, planned),
+                },
             )
-        except OSError:
-            pass
-        return res
+        raise
+    return _result_from_manifest(manifest, name, out, skipped=False)
 
 
 def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> dict[str, Any]:
@@ -563,6 +689,24 @@ def run_study(
             found="none",
         )
     opts = dataclasses.replace(options or RunOptions(), overwrite=True)
+    refuse_input_overwrite([*files, opts.sweep], [out / "study.csv", out / "study.html"])
+    out.mkdir(parents=True, exist_ok=True)
+    # one study at a time in this folder (each session also locks its own subfolder)
+    with folder_lock(out, command=opts.command or f"omotion batch {root.name}", wait=opts.wait):
+        return _run_study_locked(root, out, files, opts, jobs, executor, scheduler, progress, t0)
+
+
+def _run_study_locked(
+    root: Path,
+    out: Path,
+    files: list[Path],
+    opts: RunOptions,
+    jobs: int,
+    executor: str,
+    scheduler: str | None,
+    progress: Callable[[int, int, SessionResult], None] | None,
+    t0: float,
+) -> StudyResult:
     tasks = []
     used: set[str] = set()
     for f in files:
@@ -572,7 +716,6 @@ def run_study(
             sub = rel.as_posix().replace(".", "_")
         used.add(sub)
         tasks.append((str(f), str(out / sub), opts, rel.as_posix()))
-    out.mkdir(parents=True, exist_ok=True)
     results: list[SessionResult] = []
 
     def done(r: SessionResult) -> None:

@@ -39,6 +39,15 @@ class OutputExistsError(OmotionError):
     """An output file exists and ``overwrite`` was not given."""
 
 
+class InputOverwriteError(OmotionError):
+    """An output path is one of the command's inputs (same file, link included); refused even with
+    ``overwrite``."""
+
+
+class FolderLockedError(OmotionError):
+    """An output folder is locked by another running omotion process."""
+
+
 class CalibrationError(OmotionError):
     """A calibration could not be fitted, or is unusable for this recording."""
 

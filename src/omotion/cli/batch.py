@@ -40,6 +40,12 @@ log = logging.getLogger("omotion.batch")
     help="A magnetometer sweep used for every session.",
 )
 @click.option("--no-pdf", is_flag=True, help="Skip the PDF reports.")
+@click.option(
+    "--wait",
+    is_flag=True,
+    help="If another omotion process is writing into OUT_DIR or a session folder, wait for it "
+    "(default: refuse, naming its pid).",
+)
 @json_option
 @click.pass_context
 @handle_errors
@@ -53,12 +59,15 @@ def batch(
     filters: tuple[str, ...],
     sweep: Path | None,
     no_pdf: bool,
+    wait: bool,
     as_json: bool,
 ) -> None:
     """Run every session of STUDY_DIR (raw exports or session MCAPs) and write the study outputs.
 
     A failing session is reported in study.csv/study.html and does not stop the others (exit code 1
-    when any failed). Sessions whose input, configs and options have not changed are skipped.
+    when any failed). Sessions whose input, configs and options have not changed, and whose outputs are
+    those recorded in their run.json, are skipped; the others are run again, replacing their previous
+    outputs. One study at a time writes into OUT_DIR, one run at a time into each session folder.
     """
     if scheduler and executor != "dask":
         raise click.UsageError("--scheduler needs --executor dask")
@@ -70,6 +79,7 @@ def batch(
         **kw,
         sweep=str(sweep) if sweep else None,
         pdf=not no_pdf,
+        wait=wait,
         command=" ".join(["omotion", *sys.argv[1:]]),
     )
     quiet = bool((ctx.obj or {}).get("quiet"))

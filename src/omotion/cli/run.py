@@ -42,6 +42,12 @@ log = logging.getLogger("omotion.run")
 @click.option(
     "--pdf-engine", type=click.Choice(["auto", "chromium", "matplotlib"]), default="auto", show_default=True
 )
+@click.option(
+    "--wait",
+    is_flag=True,
+    help="If another omotion run is writing into OUT_DIR, wait for it to finish (default: refuse at once, "
+    "naming its pid).",
+)
 @overwrite_option
 @json_option
 @handle_errors
@@ -54,13 +60,20 @@ def run(
     profile: str | None,
     no_pdf: bool,
     pdf_engine: str,
+    wait: bool,
     overwrite: bool,
     as_json: bool,
 ) -> None:
     """Run ingest → calibrate → fuse → report on RAW with sensible defaults; print where the report is.
 
-    A rerun with unchanged input and configs does nothing (the outputs are up to date). A <stem>.truth.npz
-    beside RAW (from `omotion simulate`) adds error tables against the truth.
+    A rerun with unchanged input and configs does nothing (the outputs are up to date: run.json holds the
+    sha256 of every output, and a missing or changed one is written again). A <stem>.truth.npz beside RAW
+    (from `omotion simulate`) adds error tables against the truth.
+
+    One run at a time writes into OUT_DIR (a second one is refused with the first one's pid, or waits
+    with --wait). A run of other inputs or options into a finished folder needs --overwrite, which first
+    removes every output of the previous run; a run that was killed or interrupted is simply run again.
+    No output may be the input (refused even with --overwrite).
     """
     from ..batch import RunOptions, run_session
 
@@ -73,6 +86,7 @@ def run(
         pdf=not no_pdf,
         pdf_engine=pdf_engine,
         overwrite=overwrite,
+        wait=wait,
         command=" ".join(["omotion", *map(shlex.quote, sys.argv[1:])]),
     )
     res = run_session(raw, out_dir, options=opts, raise_errors=True)
