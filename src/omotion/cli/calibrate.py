@@ -16,6 +16,7 @@ from pathlib import Path
 
 import click
 
+from .._io import refuse_input_overwrite
 from ..calibration.accelerometer import describe as describe_acc
 from ..errors import CalibrationGateError
 from .common import echo_json, handle_errors, json_option, overwrite_option
@@ -110,6 +111,7 @@ def summary_lines(cal, method_requested: str) -> list[str]:
 def calibrate(session: Path, sweep: Path | None, method: str, config_path: Path | None, output: Path,
               force: bool, overwrite: bool, as_json: bool) -> None:
     """Fit SESSION's calibration (magnetometer OFFSET/FITTING, gyroscope bias) and write it as JSON."""
+    refuse_input_overwrite([session, sweep, config_path], [output])
     from ..calibration import calibrate as calibrate_recording
     from ..calibration import load_params, save_calibration
     from ..errors import OutputExistsError

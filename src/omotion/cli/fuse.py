@@ -9,6 +9,7 @@ from typing import Any
 
 import click
 
+from .._io import refuse_input_overwrite
 from .common import echo_json, handle_errors, json_option, overwrite_option
 
 log = logging.getLogger("omotion.fuse")
@@ -78,6 +79,7 @@ def fuse(
     as_json: bool,
 ) -> None:
     """Estimate orientation for SESSION.mcap and write OUTPUT (raw, calibrated and /orientation/<filter>)."""
+    refuse_input_overwrite([session, calibration_path], [output])
     from ..calibration.io import load_calibration
     from ..config import config_hashes
     from ..errors import OutputExistsError

@@ -10,6 +10,7 @@ from typing import Any
 
 import click
 
+from .._io import refuse_input_overwrite
 from ..errors import OmotionError
 from ..ingest.profiles import known_units
 from .common import echo_json, handle_errors, json_option, overwrite_option, progress
@@ -145,6 +146,7 @@ def ingest(
                         where=path.name,
                         expected="a distinct session name per input",
                     )
+                refuse_input_overwrite(raw, [out])
                 write_session(rec, out, overwrite=overwrite)
                 written[out] = path.name
                 entry.update(

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from .._io import refuse_input_overwrite
 from .common import echo_json, handle_errors, json_option, overwrite_option
 
 log = logging.getLogger("omotion.mcap")
@@ -117,6 +118,7 @@ def recover(broken: Path, fixed: Path, overwrite: bool, as_json: bool) -> None:
 
     Exit code 0 when nothing was lost, 3 when some messages were lost, 1 when nothing was readable.
     """
+    refuse_input_overwrite([broken], [fixed])
     from ..ingest.mcap_tools import recover as run_recover
 
     rep = run_recover(broken, fixed, overwrite=overwrite)

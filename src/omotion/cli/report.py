@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from .._io import refuse_input_overwrite
 from .common import echo_json, handle_errors, json_option, overwrite_option
 
 log = logging.getLogger("omotion.report")
@@ -53,6 +54,7 @@ def report(
     ours, range of motion and repetitions, errors against truth (when the session has truth) or between
     filters, quality flags, and a provenance appendix.
     """
+    refuse_input_overwrite([fused], [output, pdf_path])
     from ..ingest.mcap_io import read_fused
     from ..reports.html import build_report, check_output, render_html, write_text_atomic
     from ..reports.pdf import write_pdf
