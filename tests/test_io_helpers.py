@@ -168,6 +168,137 @@ def test_calibration_save_uses_atomic_write(tmp_path, monkeypatch):
 
 
 # ------------------------------------------------------------------------------------------------
+# temporary names, leftovers of killed writers
+# ------------------------------------------------------------------------------------------------
+
+
+def _dead_pid() -> int:
+    """The pid of a process that has run and been reaped (not reused within a test, in practice)."""
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def test_temp_names_are_marked_and_parsed(tmp_path):
+    from omotion._io import _TEMP_RE
+
+    with atomic_path(tmp_path / "report.html") as tmp:
+        m = _TEMP_RE.match(tmp.name)
+        assert m and m["target"] == "report.html" and int(m["pid"]) == os.getpid()
+        assert tmp.name.startswith(".report.html.omotion.")
+        tmp.write_text("x")
+    # a name too long for the suffix is shortened (still one file name, still recognised)
+    long = "a" * 250 + ".mcap"
+    with atomic_path(tmp_path / long) as tmp:
+        assert len(tmp.name.encode()) < 255 and _TEMP_RE.match(tmp.name)
+        tmp.write_text("y")
+    assert (tmp_path / long).read_text() == "y"
+
+
+def test_stale_temps_of_dead_writers_removed_live_and_foreign_kept(tmp_path):
+    from omotion._io import remove_stale_temps
+
+    dead = _dead_pid()
+    names = {
+        "dead": f".fused.mcap.omotion.{dead}.0.tmp",  # a killed writer's
+        "legacy": f".fused.mcap.{dead}.3.tmp",  # a killed writer's, from before the mark
+        "live": f".fused.mcap.omotion.{os.getpid()}.7.tmp",  # this process is alive
+        "other": f".report.html.omotion.{dead}.1.tmp",  # another target's
+        "foreign": f".fused.mcap.{dead}.tmp",  # not omotion's pattern
+        "plain": "fused.tmp",
+    }
+    for n in names.values():
+        (tmp_path / n).write_bytes(b"half")
+    # the next atomic write of fused.mcap removes its dead writers' files only
+    with atomic_write(tmp_path / "fused.mcap") as fh:
+        fh.write(b"new")
+    left = set(_names(tmp_path))
+    assert names["dead"] not in left and names["legacy"] not in left
+    assert {names["live"], names["other"], names["foreign"], names["plain"], "fused.mcap"} <= left
+    # a whole-folder clean (what `omotion run` does under its lock): every dead writer's marked file
+    removed = remove_stale_temps(tmp_path)
+    assert [p.name for p in removed] == [names["other"]]
+    assert names["live"] in _names(tmp_path) and names["foreign"] in _names(tmp_path)
+
+
+def test_pid_alive():
+    from omotion._io import pid_alive
+
+    assert pid_alive(os.getpid()) and pid_alive(1)
+    assert not pid_alive(_dead_pid()) and not pid_alive(0)
+
+
+# ------------------------------------------------------------------------------------------------
+# refuse_input_overwrite
+# ------------------------------------------------------------------------------------------------
+
+
+def test_refuse_input_overwrite_same_file_however_spelled(tmp_path, monkeypatch):
+    from omotion._io import refuse_input_overwrite
+    from omotion.errors import InputOverwriteError
+
+    src = tmp_path / "s.mcap"
+    src.write_bytes(b"recording")
+    monkeypatch.chdir(tmp_path)
+    hard = tmp_path / "hard.mcap"
+    os.link(src, hard)
+    sym = tmp_path / "sym.mcap"
+    sym.symlink_to(src)
+    for out, how in (
+        (src, "the same path"),
+        ("s.mcap", "the same path"),  # relative against absolute
+        (tmp_path / "sub" / ".." / "s.mcap", "the same path"),
+        (hard, "a hard link"),
+        (sym, "a symbolic link"),
+    ):
+        (tmp_path / "sub").mkdir(exist_ok=True)
+        with pytest.raises(InputOverwriteError) as info:
+            refuse_input_overwrite([None, src], [tmp_path / "other.json", out])
+        msg = str(info.value)
+        assert "output would overwrite an input" in msg and "even with --overwrite" in msg
+        assert f"output {out} is the input {src} ({how})" in msg
+    # the input given as a link, the output as the file
+    with pytest.raises(InputOverwriteError, match="symbolic link"):
+        refuse_input_overwrite([sym], [src])
+    # distinct files, absent outputs and options not given pass
+    (tmp_path / "copy.mcap").write_bytes(src.read_bytes())
+    refuse_input_overwrite([src, None], [tmp_path / "copy.mcap", tmp_path / "new.mcap", None])
+    assert src.read_bytes() == b"recording"
+
+
+# ------------------------------------------------------------------------------------------------
+# folder_lock
+# ------------------------------------------------------------------------------------------------
+
+
+def test_folder_lock_refuses_a_second_holder_and_leaves_nothing(tmp_path):
+    import json
+
+    from omotion._io import LOCK_NAME, folder_lock, read_lock_holder
+    from omotion.errors import FolderLockedError
+
+    with folder_lock(tmp_path, command="omotion run a.txt -o x") as lock:
+        assert lock == tmp_path / LOCK_NAME
+        holder = read_lock_holder(tmp_path)
+        assert holder["pid"] == os.getpid() and holder["command"] == "omotion run a.txt -o x"
+        # flock is per open file: a second open, even in this process, is refused at once
+        with pytest.raises(FolderLockedError) as info, folder_lock(tmp_path):
+            pass
+        msg = str(info.value)
+        assert f"pid {os.getpid()}" in msg and "omotion run a.txt -o x" in msg and "--wait" in msg
+        assert "in use by another omotion run" in msg
+    assert _names(tmp_path) == []  # the lock file goes with the lock
+    # a lock file left by a process that died does not block: the kernel dropped its lock
+    (tmp_path / LOCK_NAME).write_text(json.dumps({"pid": _dead_pid(), "command": "omotion run"}))
+    with folder_lock(tmp_path):
+        assert read_lock_holder(tmp_path)["pid"] == os.getpid()
+    assert _names(tmp_path) == []
+
+
+# ------------------------------------------------------------------------------------------------
 # reject_unknown_keys
 # ------------------------------------------------------------------------------------------------
 
