@@ -4,7 +4,9 @@ on the process pool and on a Dask LocalCluster (same study.csv); rerun skip; fai
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -190,3 +192,37 @@ def test_study_errors(tmp_path):
 def test_discover_skips_outputs_and_sidecars(study, tmp_path):
     files = [p.relative_to(study).as_posix() for p in discover_sessions(study, exclude=[study / "out"])]
     assert files == ["S01/S01-0.txt", "S01/S01-1.txt", "S02/S02-broken.txt"]
+
+
+@pytest.mark.slow
+def test_locked_session_folder_and_changed_output_in_a_study(study, process_run, tmp_path):
+    """A study over finished session folders: one folder locked by another process is a failed row that
+    names its pid and is left untouched; a truncated output reruns that session only; a study folder
+    in use refuses the whole batch."""
+    from omotion._io import LOCK_NAME, folder_lock
+    from omotion.errors import FolderLockedError
+
+    src, _ = process_run
+    out = tmp_path / "copy"
+    shutil.copytree(src, out)  # run.json holds no paths: the copy is up to date as it is
+    locked = out / "S01" / "S01-0"
+    before = {p.name: p.read_bytes() for p in locked.iterdir()}
+    fused = out / "S01" / "S01-1" / "fused.mcap"
+    fused.write_bytes(fused.read_bytes()[:1000])
+    with folder_lock(locked, command="omotion run S01-0.txt"):
+        res = run_study(study, out, jobs=1, executor="process", options=FAST)
+    by = {s.input_name: s for s in res.sessions}
+    bad = by["S01/S01-0.txt"]
+    assert bad.status == "failed" and "in use by another omotion run" in bad.error
+    assert f"pid {os.getpid()}" in bad.error and "omotion run S01-0.txt" in bad.error
+    assert {p.name: p.read_bytes() for p in locked.iterdir() if p.name != LOCK_NAME} == before
+    assert by["S01/S01-1.txt"].ok and not by["S01/S01-1.txt"].skipped  # its truncated output: rerun
+    man = json.loads((out / "S01" / "S01-1" / "run.json").read_text())
+    assert hashlib.sha256(fused.read_bytes()).hexdigest() == man["outputs"]["fused.mcap"]
+    res2 = run_study(study, out, jobs=1, executor="process", options=FAST)
+    assert res2.n_skipped == 2 and res2.n_failed == 1  # both up to date now; the broken one fails again
+    # the study folder itself in use: the batch is refused as a whole
+    with folder_lock(out, command="omotion batch study"), pytest.raises(
+        FolderLockedError, match=rf"in use by another omotion run.*pid {os.getpid()}.*omotion batch study"
+    ):
+        run_study(study, out, jobs=1, executor="process", options=FAST)

@@ -44,7 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
-from ._io import folder_lock, refuse_input_overwrite, remove_stale_temps
+from ._io import LOCK_NAME, folder_lock, refuse_input_overwrite, remove_stale_temps
 from .config import config_hashes, file_sha256
 from .errors import BatchError, CalibrationError, OmotionError, OutputExistsError
 
@@ -408,7 +408,7 @@ def run_session(
             )
         refuse_input_overwrite(
             [src, opts.sweep, _truth_sidecar(src)],
-            [out / a for a in (*ARTIFACTS, MANIFEST)],
+            [out / a for a in (*ARTIFACTS, MANIFEST, LOCK_NAME)],
         )
         created = not out.exists()
         out.mkdir(parents=True, exist_ok=True)
@@ -445,6 +445,8 @@ def _error_text(exc: BaseException, name: str) -> str:
 
 def _run_locked(src: Path, out: Path, opts: RunOptions, name: str, t0: float) -> SessionResult:
     """:func:`run_session` once the folder's lock is held: decide, clean, run, record."""
+    # no live omotion writer can be in this folder now: what killed ones left is garbage
+    remove_stale_temps(out)
     key = run_key(src, opts)
     prev = _read_manifest(out)
     same = prev is not None and prev.get("key") == key["key"]
@@ -469,9 +471,8 @@ def _run_locked(src: Path, out: Path, opts: RunOptions, name: str, t0: float) ->
                 expected="an empty output folder or --overwrite",
                 found=", ".join(existing),
             )
-    # nothing of another run stays beside the new outputs: the previous run's outputs (as its run.json
-    # lists them, nothing else) and the temporary files of killed omotion processes go first
-    remove_stale_temps(out)
+    # nothing of another run stays beside the new outputs: the previous run's outputs go first (as its
+    # run.json lists them, nothing else)
     for a in _owned(prev):
         if (out / a).is_file():
             (out / a).unlink()
