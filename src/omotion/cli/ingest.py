@@ -11,6 +11,7 @@ from typing import Any
 
 import click
 
+from .._io import refuse_input_overwrite
 from ..errors import OmotionError
 from ..ingest.open import FORMATS as _FORMATS
 from ..ingest.profiles import known_units
@@ -139,6 +140,7 @@ def ingest(
                         where=path.name,
                         expected="a distinct session name per input",
                     )
+                refuse_input_overwrite(raw, [out])
                 write_session(rec, out, provenance=provenance(argv=sys.argv), overwrite=overwrite)
                 written[out] = path.name
                 entry.update(
