@@ -257,6 +257,13 @@ class Calibration:
 
     ``acc``: the accelerometer calibration, or None when the recordings had too few static positions
     to fit one (the reason is in ``acc_check["calibration"]``); absent in files of earlier versions.
+
+    ``mag_choice``: which magnetometer model ``mag`` is and why — ``chosen`` (``fitted`` | ``identity``
+    | ``stored``), ``reason`` (a sentence with the numbers), ``candidate`` (the fitted model that was
+    not adopted, or None) and the held-out scores (:mod:`omotion.calibration.consistency`).
+    ``stored``: the stored device calibration looked at for this session (``id``, ``session``,
+    ``start_time``, ``used``, and how well it fits this session), empty when none was.
+    Both are empty in files of earlier versions.
     """
 
     mag: MagCalibration | None
@@ -270,6 +277,8 @@ class Calibration:
     gyro_check: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
     acc: AccCalibration | None = None
+    mag_choice: dict[str, Any] = field(default_factory=dict)
+    stored: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         def lst(a):
@@ -290,7 +299,8 @@ class Calibration:
                  gate={"verdict": self.gate.verdict, "reasons": list(self.gate.reasons),
                        "thresholds": dict(self.gate.thresholds)},
                  source=dict(self.source), device=dict(self.device),
-                 acc=None if self.acc is None else self.acc.to_dict())
+                 acc=None if self.acc is None else self.acc.to_dict(),
+                 mag_choice=dict(self.mag_choice), stored=dict(self.stored))
         return d
 
     def to_json(self) -> str:
@@ -314,7 +324,8 @@ class Calibration:
                    schema_version=int(d.get("schema_version", 1)),
                    gyro_check=dict(d.get("gyro_check", {})),
                    provenance=dict(d.get("provenance", {})),
-                   acc=AccCalibration.from_dict(d["acc"]) if d.get("acc") else None)
+                   acc=AccCalibration.from_dict(d["acc"]) if d.get("acc") else None,
+                   mag_choice=dict(d.get("mag_choice") or {}), stored=dict(d.get("stored") or {}))
 
     @classmethod
     def from_json(cls, text: str) -> Calibration:

@@ -3,22 +3,26 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 
 from .. import __version__
 from ..errors import CalibrationError
-from ..records import AccCalibration, Calibration, Recording
+from ..records import AccCalibration, Calibration, MagCalibration, Recording
 from .accelerometer import fit_accelerometer, static_positions
+from .consistency import Decision, fit_consistent, held_out_decision
 from .gate import evaluate_gate
 from .gyro import check_accelerometer, detect_rest, estimate_gyro_bias
-from .magnetometer import fit_magnetometer
+from .magnetometer import model_on_session
 from .metrics import norm3
 from .params import CalibrationParams, load_params
+from .store import check_stored
 
 
 def calibrate(recording: Recording, *, sweep: Recording | None = None, method: str = "auto",
-              params: CalibrationParams | None = None) -> Calibration:
+              params: CalibrationParams | None = None, stored: Calibration | None = None,
+              stored_info: dict[str, Any] | None = None) -> Calibration:
     """The per-session calibration record (DESIGN §6).
 
     Parameters
@@ -36,23 +40,87 @@ def calibrate(recording: Recording, *, sweep: Recording | None = None, method: s
         ``auto`` | ``minmax`` | ``sphere`` | ``ellipsoid``.
     params
         :class:`CalibrationParams`; None loads ``configs/calibration.toml`` (defaults when absent).
+    stored
+        The device's latest stored calibration (:mod:`omotion.calibration.store`), or None. It is
+        checked against the session first (field norm and dip); when it fits, it is the incumbent a
+        fitted calibration must beat, and the model used when the session cannot be calibrated on its
+        own (planar, too short, disturbed). ``stored_info``: where it came from (``id``, path), recorded.
+
+    The magnetometer fit uses only the samples consistent with the gyroscope
+    (:func:`omotion.calibration.consistency.fit_consistent`) and is adopted only when it beats the
+    incumbent (the stored calibration when it fits, else the identity: the field as recorded) on
+    held-out blocks (:func:`omotion.calibration.consistency.held_out_decision`); otherwise ``mag`` is
+    the incumbent, with its metrics on this session. ``mag_choice`` says which and why.
 
     Returns
     -------
     Calibration
         mag fit and metrics, gyroscope bias (rad/s) with the rest spans used, accelerometer check,
         gate (verdict and reasons), source (session name and sha256; the sweep's too when given),
-        provenance (omotion version, the method asked for, the fit and rest parameters used).
+        provenance (omotion version, the method asked for, the fit and rest parameters used),
+        ``mag_choice`` and ``stored``.
 
     Raises
     ------
     CalibrationError
         Bad magnetometer input (none, NaN, constant, too few samples, planar, low coverage) or a
-        degenerate fit. A fit that is merely poor is not an error: it is a ``fail`` verdict.
+        degenerate fit, and no stored calibration that fits the session (its refusal is in the
+        message). A fit that is merely poor is not an error: it is a ``fail`` verdict.
     """
     p = params if params is not None else load_params()
+    rest = detect_rest(recording, p.rest)
+    bias, gyro_check = estimate_gyro_bias(recording, p.rest, rest=rest)
     mag_source = sweep if sweep is not None else recording
-    mag = fit_magnetometer(mag_source, method, params=p.mag, gate=p.gate)
+    if sweep is not None:
+        src_rest = detect_rest(sweep, p.rest)
+        src_bias = estimate_gyro_bias(sweep, p.rest, rest=src_rest)[0]
+    else:
+        src_rest, src_bias = rest, bias
+    stored_rec: dict[str, Any] = {}
+    incumbent = None
+    incumbent_name = "identity (the field as recorded)"
+    if stored is not None:
+        check = check_stored(recording, stored, p)
+        stored_rec = {**(stored_info or {}), **check.to_dict()}
+        if check.fits:
+            incumbent, incumbent_name = stored.mag, f"stored calibration {stored_rec.get('id', '')}".strip()
+    cand = exclude = None
+    cand_error = ""
+    try:
+        cand, exclude, _ = fit_consistent(mag_source, method, params=p.mag, gate=p.gate,
+                                          consistency_params=p.consistency, gyro_bias_rad_s=src_bias)
+    except CalibrationError as exc:
+        if incumbent is None:
+            if stored_rec:
+                raise CalibrationError(f"{exc.args[0] if exc.args else exc}; and the stored calibration "
+                                       f"{stored_rec.get('id', '')} was refused: {stored_rec['reason']}") from exc
+            raise
+        cand_error = str(exc)
+    if cand is None:
+        choice = {"chosen": "stored", "candidate": None,
+                  "reason": f"the session cannot be calibrated on its own ({cand_error}); the stored calibration "
+                            f"{stored_rec.get('id', '')} fits it and is used"}
+        mag = _on_session(mag_source, incumbent, "stored", p, exclude)
+    else:
+        inc_model = incumbent if incumbent is not None else _identity(mag_source, p, exclude)
+        if not p.consistency.enabled:
+            dec = Decision(True, "adopted: the consistency check is disabled ([consistency] enabled = false)", {})
+        else:
+            dec = held_out_decision(mag_source, cand, inc_model, incumbent_name, params=p.mag, gate=p.gate,
+                                    consistency_params=p.consistency, gyro_bias_rad_s=src_bias,
+                                    exclude=exclude, rest_mask=src_rest[0])
+        chosen = "fitted" if dec.adopt else ("stored" if incumbent is not None else "identity")
+        choice = {"chosen": chosen, "reason": dec.reason, **dec.numbers,
+                  "candidate": None if dec.adopt else _model_dict(cand)}
+        if dec.adopt:
+            mag = cand
+        else:
+            mag = _on_session(mag_source, inc_model, chosen, p, exclude)
+            mag = dataclasses.replace(mag, excluded_spans_s=cand.excluded_spans_s, metrics=dict(
+                mag.metrics, **{k: cand.metrics[k] for k in ("inconsistent_samples", "inconsistent_episodes",
+                                                              "optimizer_evaluations") if k in cand.metrics}))
+    if stored_rec:
+        stored_rec["used"] = choice["chosen"] == "stored"
     if sweep is not None and recording.has_mag:
         m = np.asarray(recording.mag, dtype=float)
         ok = np.isfinite(m).all(axis=1)
@@ -61,8 +129,6 @@ def calibrate(recording: Recording, *, sweep: Recording | None = None, method: s
             mag.metrics, session_norm_mean_ut=float(n.mean()),
             session_norm_std_pct=float(100.0 * n.std() / mag.field_ut),
             session_residual_ut=float(np.sqrt(np.mean((n - mag.field_ut) ** 2)))))
-    rest = detect_rest(recording, p.rest)
-    bias, gyro_check = estimate_gyro_bias(recording, p.rest, rest=rest)
     acc_check = check_accelerometer(recording, rest[0], p.gate)
     acc, acc_check["calibration"] = _fit_acc(recording, rest[0], sweep, p)
     if acc is not None and acc_check.get("rest_samples"):
@@ -74,14 +140,43 @@ def calibrate(recording: Recording, *, sweep: Recording | None = None, method: s
     source = {"session": info.session, "sha256": info.source_sha256}
     if sweep is not None:
         source.update(sweep=sweep.info.session, sweep_sha256=sweep.info.source_sha256)
+    if info.start_time:
+        source["start_time"] = info.start_time
     device = {k: v for k, v in (("device", info.device), ("serial", info.serial),
                                 ("firmware", info.firmware)) if v}
     provenance = {"omotion": __version__, "method_requested": method,
                   "magnetometer_params": dataclasses.asdict(p.mag), "rest_params": dataclasses.asdict(p.rest)}
     provenance["accelerometer_params"] = dataclasses.asdict(p.acc)
+    provenance["consistency_params"] = dataclasses.asdict(p.consistency)
     return Calibration(mag=mag, gyro_bias_rad_s=bias, gate=gate, source=source, rest_spans_s=rest[1],
                        acc_check=acc_check, gyro_check=gyro_check, device=device, provenance=provenance,
-                       acc=acc)
+                       acc=acc, mag_choice=choice, stored=stored_rec)
+
+
+def _identity(recording: Recording, p: CalibrationParams, exclude) -> MagCalibration:
+    """The field as recorded (offset 0, fitting I), B the median norm of the consistent samples."""
+    m = np.asarray(recording.mag, dtype=float)
+    ok = np.isfinite(m).all(axis=1)
+    if exclude is not None and (ok & ~exclude).sum() >= p.mag.min_samples:
+        ok &= ~exclude
+    b = float(np.median(norm3(m[ok])))
+    return MagCalibration(method="identity", offset_ut=np.zeros(3), fitting=np.eye(3), field_ut=b)
+
+
+def _on_session(recording: Recording, model: MagCalibration, method: str, p: CalibrationParams,
+                exclude) -> MagCalibration:
+    """``model`` with its metrics on ``recording`` (nothing fitted)."""
+    return model_on_session(recording, model.offset_ut, model.fitting, model.field_ut,
+                            "identity" if method == "identity" else model.method, params=p.mag,
+                            exclude=exclude)
+
+
+def _model_dict(m: MagCalibration) -> dict[str, Any]:
+    keep = ("norm_std_pct", "residual_ut", "coverage_pct", "dip_deg", "dip_std_deg", "samples_excluded",
+            "inconsistent_samples")
+    return {"method": m.method, "offset_ut": [float(v) for v in m.offset_ut],
+            "fitting": np.asarray(m.fitting, dtype=float).tolist(), "field_ut": float(m.field_ut),
+            "metrics": {k: float(m.metrics[k]) for k in keep if k in m.metrics}}
 
 
 def _fit_acc(recording: Recording, rest_mask: np.ndarray, sweep: Recording | None,

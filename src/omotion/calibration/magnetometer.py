@@ -191,6 +191,19 @@ def _fit_minmax(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return c, np.eye(3) / n.mean(), J
 
 
+#: Function evaluations of the nonlinear refinements of this fit (a counter the caller resets; the
+#: metrics report it as ``optimizer_evaluations``, which is how a test sees that the slow path was
+#: skipped without timing anything).
+_EVALS = [0]
+_MAX_NFEV = [200]
+
+
+def _lm(fun, p0, jac):
+    res = least_squares(fun, p0, jac=jac, method="lm", max_nfev=_MAX_NFEV[0])
+    _EVALS[0] += int(res.nfev)
+    return res
+
+
 def _fit_sphere(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     A = np.column_stack([2.0 * x, np.ones(len(x))])
     sol, *_ = np.linalg.lstsq(A, np.einsum("ij,ij->i", x, x), rcond=None)
@@ -203,7 +216,7 @@ def _fit_sphere(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     def jac(p):
         return _sphere_jac(x, p[:3])[1]
 
-    res = least_squares(fun, np.r_[c0, r0], jac=jac, method="lm")
+    res = _lm(fun, np.r_[c0, r0], jac)
     c, r = res.x[:3], abs(res.x[3])
     return c, np.eye(3) / r, _sphere_jac(x, c)[1]
 
@@ -287,7 +300,7 @@ def _fit_ellipsoid(x: np.ndarray, start: tuple[np.ndarray, np.ndarray] | None = 
     def jac(p):
         return _ellipsoid_jac(x, p[:3], _w_from(p[3:]))[1]
 
-    res = least_squares(fun, p0, jac=jac, method="lm")
+    res = _lm(fun, p0, jac)
     c, W = res.x[:3], _w_from(res.x[3:])
     W = _sqrtm_spd(W @ W)  # the symmetric positive-definite root (W and −W fit equally)
     return c, W, _ellipsoid_jac(x, c, W)[1]
@@ -357,12 +370,17 @@ def _exclusion(fit: _Fit, m: np.ndarray, t_s: np.ndarray, med: float, mad: float
 
 
 def _robust_fit(method: str, m: np.ndarray, t_s: np.ndarray, p: MagFitParams,
-                inliers: np.ndarray | None = None) -> tuple[_Fit, np.ndarray, int, float, float]:
+                inliers: np.ndarray | None = None, forced: np.ndarray | None = None
+                ) -> tuple[_Fit, np.ndarray, int, float, float]:
     """Fit → residual of all samples → trim beyond k·MAD (as time episodes) → refit, until stable.
+    ``forced`` (bool, True = excluded whatever the residual): the samples found inconsistent with the
+    gyroscope (:mod:`omotion.calibration.consistency`).
 
     Returns the fit, the inlier mask, the iterations, and the residual's median and MAD (relative).
     """
     inl = np.ones(len(m), dtype=bool) if inliers is None else inliers.copy()
+    if forced is not None:
+        inl &= ~forced
     fit = None
     it = 0
     med = mad = 0.0
@@ -378,6 +396,8 @@ def _robust_fit(method: str, m: np.ndarray, t_s: np.ndarray, p: MagFitParams,
         med = float(np.median(r))
         mad = 1.4826 * float(np.median(np.abs(r - med)))
         new = _exclusion(fit, m, t_s, med, mad, p)
+        if forced is not None:
+            new &= ~forced
         if np.array_equal(new, inl):
             break
         inl = new
@@ -399,20 +419,23 @@ class _Trim:
 
 
 def _trim(method: str, s: MagSamples, p: MagFitParams, sub: np.ndarray | None,
-          init: np.ndarray | None) -> _Trim:
+          init: np.ndarray | None, forced: np.ndarray | None = None) -> _Trim:
     m, t = (s.mag, s.t_s) if sub is None else (s.mag[sub], s.t_s[sub])
-    return _Trim(*_robust_fit(method, m, t, p, init))
+    f = forced if forced is None or sub is None else forced[sub]
+    return _Trim(*_robust_fit(method, m, t, p, init, f))
 
 
 def _to_full(method: str, tr: _Trim, s: MagSamples, p: MagFitParams,
-             sub: np.ndarray | None) -> tuple[_Fit, np.ndarray, int]:
+             sub: np.ndarray | None, forced: np.ndarray | None = None) -> tuple[_Fit, np.ndarray, int]:
     """Fit, inlier mask of every sample and iterations: a long session's trim (on ``sub``) is followed
     by one exclusion pass over every sample and a final refit on the samples kept."""
     if sub is None:
         return tr.fit, tr.inl, tr.it
     if not p.robust:
-        return tr.fit, np.ones(len(s.mag), dtype=bool), tr.it
+        return tr.fit, (np.ones(len(s.mag), dtype=bool) if forced is None else ~forced), tr.it
     inl = _exclusion(tr.fit, s.mag, s.t_s, tr.med, tr.mad, p)
+    if forced is not None:
+        inl &= ~forced
     fit = _fit_raw(method, s.mag[_subsample(np.flatnonzero(inl), p.fit_max_samples)], start=tr.fit)
     return fit, inl, tr.it
 
@@ -478,8 +501,36 @@ def _check_coverage(s: MagSamples, fit: _Fit, inl: np.ndarray, p: MagFitParams, 
                                where=where, expected=f">= {p.min_fit_coverage_pct:.0f} % of directions")
 
 
+
+def finite_samples(recording: Recording) -> MagSamples:
+    """The finite magnetometer rows of a recording, without the fit's input checks (planarity,
+    spread, count): for scoring a given model on a session.
+
+    Raises
+    ------
+    CalibrationError
+        No magnetometer channel, or no finite sample.
+    """
+    if recording.mag is None or not recording.has_mag:
+        raise CalibrationError("no magnetometer samples", where=_where(recording),
+                               expected="a recording with finite magnetometer samples", found="none")
+    m = np.asarray(recording.mag, dtype=float)
+    idx = np.flatnonzero(np.isfinite(m).all(axis=1))
+    t_s = (recording.time_ns[idx] - recording.time_ns[0]) / 1e9
+    return MagSamples(index=idx, t_s=t_s, mag=m[idx], acc=np.asarray(recording.acc, dtype=float)[idx],
+                      gyr=np.asarray(recording.gyr, dtype=float)[idx])
+
+
+def _forced(s: MagSamples, exclude: np.ndarray | None) -> np.ndarray | None:
+    """``exclude`` (bool over the recording's rows) at the magnetometer rows, or None."""
+    if exclude is None:
+        return None
+    f = np.asarray(exclude, dtype=bool)[s.index]
+    return f if f.any() else None
+
+
 def fit_magnetometer(recording: Recording, method: str = "auto", *, params: MagFitParams | None = None,
-                     gate: GateThresholds | None = None) -> MagCalibration:
+                     gate: GateThresholds | None = None, exclude: np.ndarray | None = None) -> MagCalibration:
     """Fit the hard- and soft-iron calibration of a recording's magnetometer.
 
     Parameters
@@ -493,14 +544,18 @@ def fit_magnetometer(recording: Recording, method: str = "auto", *, params: MagF
         :class:`MagFitParams` (defaults when None).
     gate
         Thresholds ``auto`` judges candidates by (defaults when None).
+    exclude
+        (N,) bool over the recording's rows: samples the fit must not use whatever their norm residual
+        (those found inconsistent with the gyroscope, :func:`omotion.calibration.consistency.fit_consistent`);
+        they count as excluded in the metrics and the spans.
 
     Returns
     -------
     MagCalibration
         ``offset_ut`` (3,) µT, ``fitting`` (3, 3), ``field_ut`` B (µT), ``metrics`` (norm_std_ut,
         norm_std_pct, residual_ut, coverage_pct, dip_deg/dip_std_deg when at least 10 low-motion
-        samples, condition_number, samples_used, samples_excluded, ...), ``excluded_spans_s`` (s since
-        the recording's first sample).
+        samples, condition_number, samples_used, samples_excluded, optimizer_evaluations, ...),
+        ``excluded_spans_s`` (s since the recording's first sample).
 
     Raises
     ------
@@ -511,12 +566,15 @@ def fit_magnetometer(recording: Recording, method: str = "auto", *, params: MagF
     if method not in METHODS:
         raise CalibrationError(f"unknown calibration method {method!r}", expected=" | ".join(METHODS))
     p = params or MagFitParams()
+    _EVALS[0] = 0
+    _MAX_NFEV[0] = p.max_optimizer_evaluations
     where = _where(recording)
     s = mag_samples(recording, p)
+    forced = _forced(s, exclude)
     n = len(s.mag)
     sub = _subsample(np.arange(n), p.robust_max_samples) if n > p.robust_max_samples else None
     # the sphere first: the coverage check, the start of the other methods' trimming, auto's candidate
-    sph = _trim("sphere", s, p, sub, None)
+    sph = _trim("sphere", s, p, sub, None, forced)
     _check_coverage(s, sph.fit, sph.inl, p, where, sub)
 
     def finish(meth: str, fit: _Fit, inl: np.ndarray, it: int, on: MagSamples = s) -> MagCalibration:
@@ -527,33 +585,61 @@ def fit_magnetometer(recording: Recording, method: str = "auto", *, params: MagF
                                    "away from metal and magnets")
         return _metrics(meth, fit, inl, it, on, p, min(int(inl.sum()), p.fit_max_samples))
 
+    def done(cal: MagCalibration, **extra: float) -> MagCalibration:
+        return dataclasses.replace(cal, metrics=dict(cal.metrics, **extra, optimizer_evaluations=_EVALS[0]))
+
     if method == "sphere":
-        return finish("sphere", *_to_full("sphere", sph, s, p, sub))
+        return done(finish("sphere", *_to_full("sphere", sph, s, p, sub, forced)))
     if method in ("minmax", "ellipsoid"):
-        return finish(method, *_to_full(method, _trim(method, s, p, sub, sph.inl), s, p, sub))
+        return done(finish(method, *_to_full(method, _trim(method, s, p, sub, sph.inl, forced), s, p, sub,
+                                             forced)))
     # auto: the candidates are judged on the samples the trimming iterated on (every sample, or the
     # evenly spaced subsample of a long session); only the chosen one is finished on every sample
     s_it = s if sub is None else _take(s, sub)
     cand_s = finish("sphere", sph.fit, sph.inl, sph.it, s_it)
     extra: dict[str, float] = {"auto_sphere_residual_ut": cand_s.metrics["residual_ut"],
                                "auto_samples_judged": len(s_it.mag)}
-    try:
-        ell = _trim("ellipsoid", s, p, sub, sph.inl)
-        cand_e = finish("ellipsoid", ell.fit, ell.inl, ell.it, s_it)
-    except CalibrationError:  # a degenerate ellipsoid: the sphere is the answer
+    if cand_s.metrics["coverage_pct"] < p.ellipsoid_min_coverage_pct:
+        # a cap of the sphere does not determine an ellipsoid: skip the slow, ill-posed fit
         chosen, tr = "sphere", sph
-        extra["auto_ellipsoid_failed"] = 1
+        extra["auto_ellipsoid_skipped"] = 1
     else:
-        g = gate or GateThresholds()
-        v_s = _VERDICT_RANK[evaluate_gate(cand_s, g).verdict]
-        v_e = _VERDICT_RANK[evaluate_gate(cand_e, g).verdict]
-        r_s, r_e = cand_s.metrics["residual_ut"], cand_e.metrics["residual_ut"]
-        extra["auto_ellipsoid_residual_ut"] = r_e
-        take_e = cand_e.metrics.get("condition_number", np.inf) <= p.max_condition_number and (
-            v_e < v_s or r_e <= (1.0 - p.auto_margin_pct / 100.0) * r_s)
-        chosen, tr = ("ellipsoid", ell) if take_e else ("sphere", sph)
+        try:
+            ell = _trim("ellipsoid", s, p, sub, sph.inl, forced)
+            cand_e = finish("ellipsoid", ell.fit, ell.inl, ell.it, s_it)
+        except CalibrationError:  # a degenerate ellipsoid: the sphere is the answer
+            chosen, tr = "sphere", sph
+            extra["auto_ellipsoid_failed"] = 1
+        else:
+            g = gate or GateThresholds()
+            v_s = _VERDICT_RANK[evaluate_gate(cand_s, g).verdict]
+            v_e = _VERDICT_RANK[evaluate_gate(cand_e, g).verdict]
+            r_s, r_e = cand_s.metrics["residual_ut"], cand_e.metrics["residual_ut"]
+            extra["auto_ellipsoid_residual_ut"] = r_e
+            take_e = cand_e.metrics.get("condition_number", np.inf) <= p.max_condition_number and (
+                v_e < v_s or r_e <= (1.0 - p.auto_margin_pct / 100.0) * r_s)
+            chosen, tr = ("ellipsoid", ell) if take_e else ("sphere", sph)
     if sub is None:
         final = cand_e if chosen == "ellipsoid" else cand_s
     else:
-        final = finish(chosen, *_to_full(chosen, tr, s, p, sub))
-    return dataclasses.replace(final, metrics=dict(final.metrics, **extra))
+        final = finish(chosen, *_to_full(chosen, tr, s, p, sub, forced))
+    return done(final, **extra)
+
+
+def model_on_session(recording: Recording, offset_ut: np.ndarray, fitting: np.ndarray, field_ut: float,
+                     method: str, *, params: MagFitParams | None = None,
+                     exclude: np.ndarray | None = None) -> MagCalibration:
+    """A given magnetometer model (the identity, a stored calibration) with its metrics on ``recording``.
+
+    The metrics are those of :func:`fit_magnetometer` (norm, residual, coverage, dip) on every finite
+    sample but ``exclude`` (bool over the recording's rows); nothing is fitted. ``fitting`` (3, 3) is
+    kept as given.
+    """
+    p = params or MagFitParams()
+    s = finite_samples(recording)
+    f = _forced(s, exclude)
+    inl = np.ones(len(s.mag), dtype=bool) if f is None else ~f
+    fitting = np.asarray(fitting, dtype=float)
+    fit = _Fit(c=np.asarray(offset_ut, dtype=float), W=fitting / float(field_ut), cond=1.0)
+    cal = _metrics("ellipsoid", fit, inl, 0, s, dataclasses.replace(p, field_strength_ut=float(field_ut)), 0)
+    return dataclasses.replace(cal, method=method, fitting=fitting.copy())

@@ -81,6 +81,14 @@ class MagFitParams:
         Sphere coverage uses ``coverage_bands × 2·coverage_bands`` equal-area bins of the unit sphere.
     dip_acc_tol_m_s2, dip_max_gyr_rad_s
         Samples used for the dip angle: ``| |a| − g |`` and ``|ω|`` below these (low motion).
+    max_optimizer_evaluations
+        Cap on the function evaluations of one nonlinear refinement (the sphere's or the ellipsoid's
+        Levenberg–Marquardt): a fit that has not converged by then keeps its last iterate (the trimming
+        loop warm-starts the next one), so a degenerate ellipsoid cannot take minutes.
+    ellipsoid_min_coverage_pct
+        ``auto`` does not try the ellipsoid when the sphere's coverage is below this (%): 9 shape
+        parameters are not determined by a cap of the sphere (the fit then explains noise: residual
+        below the noise, a condition number beyond ``max_condition_number``), and it is the slow path.
     """
 
     min_samples: int = 50
@@ -104,6 +112,8 @@ class MagFitParams:
     coverage_bands: int = 8
     dip_acc_tol_m_s2: float = 0.5
     dip_max_gyr_rad_s: float = 1.0
+    max_optimizer_evaluations: int = 200
+    ellipsoid_min_coverage_pct: float = 50.0
 
     def __post_init__(self) -> None:
         c = "MagFitParams"
@@ -131,6 +141,94 @@ class MagFitParams:
         _check(2 <= self.coverage_bands <= 64, c, "coverage_bands", "in [2, 64]", self.coverage_bands)
         _check(self.dip_acc_tol_m_s2 > 0, c, "dip_acc_tol_m_s2", "> 0", self.dip_acc_tol_m_s2)
         _check(self.dip_max_gyr_rad_s > 0, c, "dip_max_gyr_rad_s", "> 0", self.dip_max_gyr_rad_s)
+        _check(isinstance(self.max_optimizer_evaluations, int) and self.max_optimizer_evaluations >= 10, c,
+               "max_optimizer_evaluations", "an integer >= 10", self.max_optimizer_evaluations)
+        _check(0 <= self.ellipsoid_min_coverage_pct <= 100, c, "ellipsoid_min_coverage_pct", "in [0, 100]",
+               self.ellipsoid_min_coverage_pct)
+
+
+@dataclass(frozen=True)
+class ConsistencyParams:
+    """Field consistency with the gyroscope (:mod:`omotion.calibration.consistency`): which samples the
+    magnetometer fit may use, and whether a fitted calibration is adopted at all.
+
+    Attributes
+    ----------
+    enabled
+        Exclude inconsistent samples from the fit and judge the candidate on held-out blocks. False: the
+        fit as before (norm trimming only) and always adopted.
+    lag_s
+        The direction residual compares ``w(t + lag_s)`` with ``w(t)`` (s): long enough for the sensor to
+        turn (an offset error shows in proportion to the turn), short enough for the gyroscope's
+        integration error (bias residual × lag) to stay below the magnetometer noise.
+    smooth_s
+        The per-sample direction residual is averaged over this window (s) before the mask: the noise is
+        white, a disturbance lasts while the sensor is near the magnet.
+    mad_k, mad_k_low
+        A sample is inconsistent when its direction, norm or dip deviation exceeds ``mad_k`` robust
+        standard deviations (1.4826·MAD) of the session's own; the run of samples beyond ``mad_k_low``
+        around it goes with it (hysteresis, as the norm trimming), and the run is a time episode
+        (gap filling and margin of :class:`MagFitParams`).
+    max_iter
+        Rounds of fit → consistency under that fit → exclusion → refit (stops when the mask is stable).
+    block_s
+        Held-out validation: the session is cut into blocks of this length, alternately in fold A and B;
+        a candidate fitted on A is scored on B and vice versa.
+    adopt_min_z
+        A candidate is adopted only when its held-out direction consistency beats the incumbent's
+        (identity or the stored calibration) by at least this many standard errors of the per-block
+        paired difference.
+    adopt_min_gain_deg
+        ... and by at least this much RMS direction consistency (degrees, ``sqrt(mean |Δw|²) / B`` as an
+        angle): a smaller gain is within what the fit's own biases produce (see docs/decisions.md).
+    adopt_norm_tolerance_pct
+        ... and when its held-out field-norm std is not worse than the incumbent's by more than this (%
+        of the incumbent's).
+    """
+
+    enabled: bool = True
+    lag_s: float = 1.0
+    smooth_s: float = 0.5
+    mad_k: float = 5.0
+    mad_k_low: float = 3.0
+    max_iter: int = 3
+    block_s: float = 10.0
+    adopt_min_z: float = 2.0
+    adopt_min_gain_deg: float = 1.0
+    adopt_norm_tolerance_pct: float = 5.0
+
+    def __post_init__(self) -> None:
+        c = "ConsistencyParams"
+        for name in ("lag_s", "smooth_s", "block_s", "mad_k", "mad_k_low"):
+            v = getattr(self, name)
+            _check(isinstance(v, int | float) and math.isfinite(v) and v > 0, c, name, "a number > 0", v)
+        _check(self.mad_k_low <= self.mad_k, c, "mad_k_low", "<= mad_k", self.mad_k_low)
+        _check(isinstance(self.max_iter, int) and self.max_iter >= 1, c, "max_iter", "an integer >= 1",
+               self.max_iter)
+        for name in ("adopt_min_z", "adopt_min_gain_deg", "adopt_norm_tolerance_pct"):
+            v = getattr(self, name)
+            _check(isinstance(v, int | float) and math.isfinite(v) and v >= 0, c, name, "a number >= 0", v)
+
+
+@dataclass(frozen=True)
+class StoreParams:
+    """Checks of a stored calibration against a session (:mod:`omotion.calibration.store`).
+
+    A stored calibration is refused for a session when, applied to it, the session's mean field norm is
+    off the stored field strength by more than ``max_field_dev_pct`` (%), its field-norm std exceeds
+    ``max_norm_std_pct`` (% of B), or its mean dip differs from the stored dip by more than
+    ``max_dip_dev_deg`` (degrees): the device was dropped, a magnet glued on, or it is elsewhere.
+    """
+
+    max_field_dev_pct: float = 5.0
+    max_norm_std_pct: float = 5.0
+    max_dip_dev_deg: float = 3.0
+
+    def __post_init__(self) -> None:
+        c = "StoreParams"
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            _check(isinstance(v, int | float) and math.isfinite(v) and v > 0, c, f.name, "a number > 0", v)
 
 
 @dataclass(frozen=True)
@@ -245,6 +343,8 @@ class CalibrationParams:
     rest: RestParams = field(default_factory=RestParams)
     gate: GateThresholds = field(default_factory=GateThresholds)
     acc: AccFitParams = field(default_factory=AccFitParams)
+    consistency: ConsistencyParams = field(default_factory=ConsistencyParams)
+    store: StoreParams = field(default_factory=StoreParams)
 
 
 def _from_table(cls: type, table: dict[str, Any], where: str, source: str | None = None) -> Any:
@@ -260,14 +360,17 @@ def _from_table(cls: type, table: dict[str, Any], where: str, source: str | None
 
 def params_from_dict(d: dict[str, Any], *, where: str | None = None) -> CalibrationParams:
     """:class:`CalibrationParams` from a dict with optional ``magnetometer``, ``rest``, ``gate``,
-    ``accelerometer`` tables (``where``: the file it came from, named in errors)."""
-    reject_unknown_keys(d, ("magnetometer", "rest", "gate", "accelerometer"), where=where, error=ConfigError,
-                        section="calibration config", noun="table")
+    ``accelerometer``, ``consistency``, ``store`` tables (``where``: the file it came from, named in errors)."""
+    reject_unknown_keys(d, ("magnetometer", "rest", "gate", "accelerometer", "consistency", "store"),
+                        where=where, error=ConfigError, section="calibration config", noun="table")
     return CalibrationParams(mag=_from_table(MagFitParams, d.get("magnetometer", {}), "magnetometer", where),
                              rest=_from_table(RestParams, d.get("rest", {}), "rest", where),
                              gate=_from_table(GateThresholds, d.get("gate", {}), "gate", where),
                              acc=_from_table(AccFitParams, d.get("accelerometer", {}), "accelerometer",
-                                             where))
+                                             where),
+                             consistency=_from_table(ConsistencyParams, d.get("consistency", {}), "consistency",
+                                                     where),
+                             store=_from_table(StoreParams, d.get("store", {}), "store", where))
 
 
 def load_params(path: str | os.PathLike[str] | None = None) -> CalibrationParams:

@@ -1,0 +1,219 @@
+"""The device calibration store: passing calibrations filed under the device serial, reused for sessions
+that cannot be calibrated on their own.
+
+Layout: ``<root>/<serial>/<id>.json``, one ``calibration.json`` per calibration (readable by
+:func:`omotion.calibration.load_calibration` and ``omotion fuse --calibration``), never overwritten:
+``id`` is the session's start time (UTC, the recording's clock) and the first 12 hex digits of the
+sha256 of the record, so filing the same calibration twice finds it already there. Files are written
+atomically (:func:`omotion._io.atomic_write`).
+
+The root is ``--store DIR``, else ``$OMOTION_CALIBRATION_STORE``, else
+``~/.local/share/omotion/calibrations`` (:func:`store_root`).
+
+A stored calibration is used for a session only after :func:`check_stored`: applied to the session, the
+field norm must stay near the stored field strength and constant, and the dip near the stored dip
+(:class:`~omotion.calibration.params.StoreParams`); a device that was dropped or got a magnet glued on
+fails it, with the numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import re
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._io import atomic_write
+from ..conventions import STANDARD_GRAVITY
+from ..errors import CalibrationError
+from ..records import Calibration, Recording
+from .metrics import dip_angles_deg, norm3
+from .params import CalibrationParams
+
+ENV_VAR = "OMOTION_CALIBRATION_STORE"
+_SERIAL_OK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+
+
+def store_root(path: str | os.PathLike[str] | None = None) -> Path:
+    """The store folder: ``path``, else ``$OMOTION_CALIBRATION_STORE``, else
+    ``~/.local/share/omotion/calibrations``."""
+    if path is not None:
+        return Path(path)
+    env = os.environ.get(ENV_VAR, "").strip()
+    if env:
+        return Path(env)
+    return Path.home() / ".local" / "share" / "omotion" / "calibrations"
+
+
+def _serial_dir(root: Path, serial: str) -> Path:
+    s = str(serial or "").strip()
+    if not _SERIAL_OK.match(s):
+        raise CalibrationError("device serial unusable for the calibration store",
+                               expected="letters, digits, '.', '_' or '-' (1-64 characters)", found=repr(s))
+    return root / s
+
+
+@dataclass(frozen=True)
+class StoredCalibration:
+    """One entry of the store: its id, file, the record, and when its session started (UTC ISO)."""
+
+    id: str
+    path: Path
+    calibration: Calibration
+    start_time_utc: str
+
+    def summary(self) -> dict[str, Any]:
+        c = self.calibration
+        m = c.mag
+        return {"id": self.id, "path": str(self.path), "session": c.source.get("session", ""),
+                "start_time_utc": self.start_time_utc, "verdict": c.gate.verdict,
+                "method": m.method if m else "none", "field_ut": float(m.field_ut) if m else None,
+                "dip_deg": (m.metrics or {}).get("dip_deg") if m else None,
+                "chosen": (c.mag_choice or {}).get("chosen", "fitted")}
+
+
+def _start_utc(cal: Calibration) -> str:
+    st = (cal.source or {}).get("start_time", "")
+    if st:
+        try:
+            return datetime.fromisoformat(st).astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+        except ValueError:
+            pass
+    return ""
+
+
+def file_calibration(cal: Calibration, root: str | os.PathLike[str] | None = None) -> StoredCalibration:
+    """File a passing calibration under its device serial; return the entry (the existing one when the
+    same record is already filed).
+
+    Raises
+    ------
+    CalibrationError
+        The calibration did not pass its gate, has no magnetometer model, or names no device serial.
+    """
+    serial = (cal.device or {}).get("serial", "")
+    if cal.gate.verdict != "pass":
+        raise CalibrationError("only a passing calibration is filed in the store", expected="gate verdict pass",
+                               found=cal.gate.verdict)
+    if cal.mag is None:
+        raise CalibrationError("a calibration without a magnetometer model is not filed", found="mag: none")
+    if not serial:
+        raise CalibrationError("the session names no device serial: the calibration cannot be filed",
+                               where=(cal.source or {}).get("session", ""), expected="info.serial",
+                               found="empty")
+    d = _serial_dir(store_root(root), serial)
+    text = cal.to_json() + "\n"
+    start = _start_utc(cal)
+    stamp = start.replace("-", "").replace(":", "") if start else "undated"
+    ident = f"{stamp}-{hashlib.sha256(text.encode()).hexdigest()[:12]}"
+    path = d / f"{ident}.json"
+    if not path.exists():
+        d.mkdir(parents=True, exist_ok=True)
+        with atomic_write(path, "w", encoding="utf-8") as fh:
+            fh.write(text)
+    return StoredCalibration(id=ident, path=path, calibration=cal, start_time_utc=start)
+
+
+def list_calibrations(serial: str, root: str | os.PathLike[str] | None = None) -> list[StoredCalibration]:
+    """The filed calibrations of ``serial``, oldest first (by their session's start time, then id).
+
+    A file that does not parse as a calibration, or names another serial, is skipped (never mixed in).
+    """
+    from .io import load_calibration
+
+    d = _serial_dir(store_root(root), serial)
+    out = []
+    for p in sorted(d.glob("*.json")) if d.is_dir() else []:
+        try:
+            cal = load_calibration(p)
+        except CalibrationError:
+            continue
+        if str((cal.device or {}).get("serial", "")) != serial:
+            continue
+        out.append(StoredCalibration(id=p.stem, path=p, calibration=cal, start_time_utc=_start_utc(cal)))
+    return sorted(out, key=lambda e: (e.start_time_utc, e.id))
+
+
+def latest_passing(serial: str, root: str | os.PathLike[str] | None = None) -> StoredCalibration | None:
+    """The latest filed calibration of ``serial`` whose gate passed, or None."""
+    ok = [e for e in list_calibrations(serial, root) if e.calibration.gate.verdict == "pass"
+          and e.calibration.mag is not None]
+    return ok[-1] if ok else None
+
+
+def get_calibration(serial: str, ident: str, root: str | os.PathLike[str] | None = None) -> StoredCalibration:
+    """One entry by id (or ``latest``)."""
+    entries = list_calibrations(serial, root)
+    if ident == "latest":
+        e = latest_passing(serial, root)
+        if e is not None:
+            return e
+    for e in entries:
+        if e.id == ident:
+            return e
+    raise CalibrationError("no such stored calibration", where=str(store_root(root) / serial),
+                           expected="an id of `omotion calibrations list " + serial + "`", found=repr(ident))
+
+
+@dataclass(frozen=True)
+class StoredCheck:
+    """How well a stored calibration fits a session (its model applied to the session's field)."""
+
+    fits: bool
+    reason: str
+    field_dev_pct: float
+    norm_std_pct: float
+    dip_dev_deg: float | None
+    samples: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: v for k, v in dataclasses.asdict(self).items()}
+
+
+def check_stored(recording: Recording, stored: Calibration, params: CalibrationParams | None = None) -> StoredCheck:
+    """Check a stored calibration against ``recording``: field norm (mean vs the stored B, and its std)
+    and dip (mean at low-motion samples vs the stored dip), with :class:`StoreParams` limits."""
+    p = (params or CalibrationParams()).store
+    pm = (params or CalibrationParams()).mag
+    if stored.mag is None:
+        return StoredCheck(False, "the stored calibration has no magnetometer model", float("nan"),
+                           float("nan"), None, 0)
+    m = None if recording.mag is None else np.asarray(recording.mag, dtype=float)
+    ok = np.zeros(len(recording), dtype=bool) if m is None else np.isfinite(m).all(axis=1)
+    if ok.sum() < 10:
+        return StoredCheck(False, "the session has no magnetometer samples to check it on", float("nan"),
+                           float("nan"), None, int(ok.sum()))
+    b = float(stored.mag.field_ut)
+    M = stored.mag.apply(m[ok])
+    n = norm3(M)
+    dev = float(100.0 * (np.median(n) - b) / b)
+    std = float(100.0 * n.std() / b)
+    acc = np.asarray(recording.acc, dtype=float)[ok]
+    gyr = np.asarray(recording.gyr, dtype=float)[ok]
+    still = (np.abs(norm3(acc) - STANDARD_GRAVITY) < pm.dip_acc_tol_m_s2) & (norm3(gyr) < pm.dip_max_gyr_rad_s)
+    ref_dip = (stored.mag.metrics or {}).get("dip_deg")
+    dip_dev = None
+    if ref_dip is not None and still.sum() >= 10:
+        dip_dev = float(np.mean(dip_angles_deg(M[still], acc[still])) - float(ref_dip))
+    bad = []
+    if abs(dev) > p.max_field_dev_pct:
+        bad.append(f"field norm {np.median(n):.1f} µT is {dev:+.1f} % from the stored {b:.1f} µT (limit "
+                   f"{p.max_field_dev_pct:g} %)")
+    if std > p.max_norm_std_pct:
+        bad.append(f"field-norm std {std:.1f} % of B (limit {p.max_norm_std_pct:g} %)")
+    if dip_dev is not None and abs(dip_dev) > p.max_dip_dev_deg:
+        bad.append(f"dip {float(ref_dip) + dip_dev:.1f}° is {dip_dev:+.1f}° from the stored {float(ref_dip):.1f}° "
+                   f"(limit {p.max_dip_dev_deg:g}°)")
+    nums = f"norm {dev:+.1f} % from B, std {std:.1f} %" + (f", dip {dip_dev:+.1f}°" if dip_dev is not None
+                                                          else ", dip not checked (no low-motion samples)")
+    if bad:
+        return StoredCheck(False, "it no longer fits this session (dropped, a magnet near it, or another "
+                           "place?): " + "; ".join(bad), dev, std, dip_dev, int(ok.sum()))
+    return StoredCheck(True, f"it fits this session ({nums})", dev, std, dip_dev, int(ok.sum()))
