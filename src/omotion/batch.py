@@ -396,7 +396,7 @@ def run_session(
 
 
 def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> dict[str, Any]:
-    from .calibration import calibrate
+    from .calibration.store import calibrate_with_store
     from .fusion import fuse
     from .ingest.mcap_io import write_session
     from .reports.html import build_report, render_html, write_text_atomic
@@ -418,7 +418,7 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
     cal_error = ""
     sweep = _read_input(Path(opts.sweep), opts.profile) if opts.sweep else None
     try:
-        cal = calibrate(rec, sweep=sweep, method=opts.method)
+        cal = calibrate_with_store(rec, sweep=sweep, method=opts.method)[0]  # device store: reuse, file
     except CalibrationError as exc:
         cal_error = f"calibration failed: {exc}"
         notes.append(cal_error + " (orientation uses the magnetometer as recorded)")

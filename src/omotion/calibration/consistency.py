@@ -321,13 +321,15 @@ def held_out_decision(recording, candidate, incumbent, incumbent_name: str, *, p
     inc_norm: list[float] = []
     offsets = []
     method = candidate.method if candidate.method in ("sphere", "ellipsoid", "minmax") else "auto"
+    pm_fold = dataclasses.replace(pm, max_excluded_pct=max(pm.max_excluded_pct, 90.0))
     for f in (0, 1):
         m = np.asarray(recording.mag, dtype=float).copy()
         rows_f = np.zeros(len(m), dtype=bool)
         rows_f[s.index[fold != f]] = True
         m[rows_f] = np.nan
         try:
-            cf = fit_magnetometer(dataclasses.replace(recording, mag=m), method, params=pm, gate=gate,
+            # the full fit already enforced max_excluded_pct; a fold may hold more of the disturbed blocks
+            cf = fit_magnetometer(dataclasses.replace(recording, mag=m), method, params=pm_fold, gate=gate,
                                   exclude=exclude)
         except CalibrationError as exc:
             return Decision(False, f"the candidate could not be validated on held-out blocks (fold fit: "

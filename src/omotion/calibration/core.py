@@ -121,6 +121,15 @@ def calibrate(recording: Recording, *, sweep: Recording | None = None, method: s
                                                               "optimizer_evaluations") if k in cand.metrics}))
     if stored_rec:
         stored_rec["used"] = choice["chosen"] == "stored"
+    if choice["chosen"] == "stored" and stored is not None and stored.mag is not None:
+        # the stored model's coverage is its sweep's; the session's own (a planar knee swing) is reported
+        # beside it but does not fail a calibration that was not fitted on it
+        k = dict(mag.metrics)
+        if "coverage_pct" in k:
+            k["session_coverage_pct"] = k.pop("coverage_pct")
+        if "coverage_pct" in (stored.mag.metrics or {}):
+            k["coverage_pct"] = float(stored.mag.metrics["coverage_pct"])
+        mag = dataclasses.replace(mag, metrics=k)
     if sweep is not None and recording.has_mag:
         m = np.asarray(recording.mag, dtype=float)
         ok = np.isfinite(m).all(axis=1)

@@ -217,3 +217,29 @@ def check_stored(recording: Recording, stored: Calibration, params: CalibrationP
         return StoredCheck(False, "it no longer fits this session (dropped, a magnet near it, or another "
                            "place?): " + "; ".join(bad), dev, std, dip_dev, int(ok.sum()))
     return StoredCheck(True, f"it fits this session ({nums})", dev, std, dip_dev, int(ok.sum()))
+
+
+def calibrate_with_store(recording: Recording, *, root: str | os.PathLike[str] | None = None,
+                         file: bool = True, **kwargs: Any) -> tuple[Calibration, StoredCalibration | None]:
+    """:func:`omotion.calibration.calibrate` with the device's latest passing stored calibration as the
+    incumbent and fallback, then (``file``) the result filed when it passed and was made from this
+    session (a fitted or identity model, not the stored one reused).
+
+    Returns the calibration and the entry filed (None when nothing was filed). A session without a
+    serial is calibrated on its own and not filed.
+    """
+    from .core import calibrate
+
+    serial = str(recording.info.serial or "").strip()
+    entry = None
+    if serial and _SERIAL_OK.match(serial):
+        entry = latest_passing(serial, root)
+    info = None if entry is None else {"id": entry.id, "path": str(entry.path),
+                                       "session": entry.calibration.source.get("session", ""),
+                                       "start_time_utc": entry.start_time_utc}
+    cal = calibrate(recording, stored=None if entry is None else entry.calibration, stored_info=info, **kwargs)
+    filed = None
+    if (file and serial and _SERIAL_OK.match(serial) and cal.gate.verdict == "pass"
+            and cal.mag_choice.get("chosen") != "stored"):
+        filed = file_calibration(cal, root)
+    return cal, filed

@@ -7,6 +7,12 @@ one-screen summary goes to stdout (``--json`` for machines).
 
 A failed gate writes nothing and exits 1 with the reasons (what to do); ``--force`` writes the record
 anyway (its verdict stays ``fail``, so later stages and the report can see it) and exits 0.
+
+A fitted magnetometer calibration is adopted only when it is more consistent with the gyroscope than
+the field as recorded (or the stored calibration) on held-out blocks; otherwise the summary, the JSON
+and the record say it was not, and why (``mag_choice``). ``--store [DIR]`` uses the device calibration
+store (:mod:`omotion.calibration.store`): the serial's latest passing calibration is the one to beat,
+and the one used when the session cannot be calibrated on its own; a passing result is filed.
 """
 
 from __future__ import annotations
@@ -53,6 +59,15 @@ def summary_lines(cal, method_requested: str) -> list[str]:
     def row(name: str, text: str) -> None:
         lines.append(f"  {name:<16}{text}")
 
+    ch = cal.mag_choice or {}
+    if ch.get("chosen") in ("identity", "stored"):
+        row("magnetometer", f"{ch['chosen']} kept: {ch.get('reason', '')}")
+    elif ch.get("reason"):
+        row("magnetometer", ch["reason"])
+    st = cal.stored or {}
+    if st:
+        row("stored", f"{st.get('id', '')} (session {st.get('session', '?')}, {st.get('start_time_utc') or 'undated'}):"
+            f" {'used' if st.get('used') else 'not used'}; {st.get('reason', '')}")
     row("method", m.method + (f" (chosen by {method_requested})" if method_requested == "auto" else ""))
     row("field B", f"{m.field_ut:.2f} µT")
     row("norm std", f"{k['norm_std_ut']:.2f} µT ({k['norm_std_pct']:.2f} % of B)")
@@ -104,11 +119,15 @@ def summary_lines(cal, method_requested: str) -> list[str]:
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="calibration.json to write.")
 @click.option("--force", is_flag=True, help="Write the record even when the gate fails (verdict stays fail).")
+@click.option("--store", "store", is_flag=False, flag_value="", default=None, metavar="[DIR]",
+              help="Use the device calibration store (DIR, else $OMOTION_CALIBRATION_STORE, else "
+                   "~/.local/share/omotion/calibrations): reuse the serial's latest passing calibration "
+                   "when it fits, file a passing result.")
 @overwrite_option
 @json_option
 @handle_errors
 def calibrate(session: Path, sweep: Path | None, method: str, config_path: Path | None, output: Path,
-              force: bool, overwrite: bool, as_json: bool) -> None:
+              force: bool, store: str | None, overwrite: bool, as_json: bool) -> None:
     """Fit SESSION's calibration (magnetometer OFFSET/FITTING, gyroscope bias) and write it as JSON."""
     from ..calibration import calibrate as calibrate_recording
     from ..calibration import load_params, save_calibration
@@ -121,18 +140,31 @@ def calibrate(session: Path, sweep: Path | None, method: str, config_path: Path 
     sweep_rec = _read(sweep) if sweep is not None else None
     log.info("calibrating %s (%d samples)%s", rec.info.session, len(rec),
              f" from sweep {sweep_rec.info.session}" if sweep_rec is not None else "")
-    cal = calibrate_recording(rec, sweep=sweep_rec, method=method, params=params)
+    filed = None
+    if store is None:
+        cal = calibrate_recording(rec, sweep=sweep_rec, method=method, params=params)
+    else:
+        from ..calibration.store import calibrate_with_store
+
+        cal, filed = calibrate_with_store(rec, root=store or None, sweep=sweep_rec, method=method, params=params)
     failed = cal.gate.verdict == "fail"
     written = None
     if not failed or force:
         written = save_calibration(cal, output, overwrite=overwrite)
     if as_json:
         echo_json({"verdict": cal.gate.verdict, "output": str(written) if written else None,
-                   "calibration": cal.to_dict()})
+                   "magnetometer": (cal.mag_choice or {}).get("chosen", "fitted"),
+                   "stored": str(filed.path) if filed else None, "calibration": cal.to_dict()})
     else:
         for line in summary_lines(cal, method):
             click.echo(line)
         click.echo(f"written: {written}" if written else "not written (the gate failed)")
+        if filed is not None:
+            click.echo(f"filed in the calibration store: {filed.path}")
+    ch = cal.mag_choice or {}
+    if ch.get("chosen") in ("identity", "stored"):
+        log.warning("the fitted magnetometer calibration was not adopted; %s kept: %s", ch["chosen"],
+                    ch.get("reason", ""))
     if failed and not force:
         raise CalibrationGateError("calibration failed its quality gate: " + "; ".join(cal.gate.reasons)
                                    + " (nothing written; --force writes it anyway)", where=str(session))

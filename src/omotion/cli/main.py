@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "doctor": ("omotion.cli.mcaptools", "doctor"),
     "recover": ("omotion.cli.mcaptools", "recover"),
     "calibrate": ("omotion.cli.calibrate", "calibrate"),
+    "calibrations": ("omotion.cli.calibrations", "calibrations"),
     "fuse": ("omotion.cli.fuse", "fuse"),
     "bench": ("omotion.cli.bench", "bench"),
     "report": ("omotion.cli.report", "report"),
