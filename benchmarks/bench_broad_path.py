@@ -55,7 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     from omotion.fusion.api import default_filter
 
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[1] / ".." / "shared" / "data")
+    ap.add_argument(
+        "--data", type=Path, default=Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+    )
     ap.add_argument("--trials", default=None, help="comma-separated trial prefixes (default: all)")
     args = ap.parse_args(argv)
     folder = args.data / "broad"
@@ -65,11 +67,15 @@ def main(argv: list[str] | None = None) -> int:
     prefixes = [t.strip() for t in args.trials.split(",")] if args.trials else None
     main_filter = default_filter()
     names = [main_filter] + (["vqf"] if "vqf" in bench.registry() else [])
-    print(f"BROAD, the user's path (ingest -> calibrate -> fuse, filter {main_filter}) beside the same filter "
-          "without calibration (`omotion bench broad`) and VQF; RMSE (deg) over movement samples: "
-          "total / inclination / heading")
-    head = (f"{'trial':<34} {'calibrated':>17} {'uncalibrated':>17} {'vqf':>17} {'diff':>6}  "
-            f"{'calibrate':>9}  chosen calibration")
+    print(
+        f"BROAD, the user's path (ingest -> calibrate -> fuse, filter {main_filter}) beside the same filter "
+        "without calibration (`omotion bench broad`) and VQF; RMSE (deg) over movement samples: "
+        "total / inclination / heading"
+    )
+    head = (
+        f"{'trial':<34} {'calibrated':>17} {'uncalibrated':>17} {'vqf':>17} {'diff':>6}  "
+        f"{'calibrate':>9}  chosen calibration"
+    )
     print(head)
     cal_tot, unc_tot, cal_inc, unc_inc = [], [], [], []
     with tempfile.TemporaryDirectory(prefix="omotion-broad-path-") as tmp:
@@ -85,9 +91,12 @@ def main(argv: list[str] | None = None) -> int:
                 return f"{tot:5.2f}/{inc:5.2f}/{hd:5.2f}"
 
             vq = f3(v.total_rmse_deg, v.inclination_rmse_deg, v.heading_rmse_deg) if v else "-"
-            print(f"{trial.stem:<34} {f3(s.total_rmse_deg, s.inclination_rmse_deg, s.heading_rmse_deg):>17} "
-                  f"{f3(u.total_rmse_deg, u.inclination_rmse_deg, u.heading_rmse_deg):>17} {vq:>17} "
-                  f"{s.total_rmse_deg - u.total_rmse_deg:+6.2f}  {secs:8.1f}s  {chosen} ({verdict})", flush=True)
+            print(
+                f"{trial.stem:<34} {f3(s.total_rmse_deg, s.inclination_rmse_deg, s.heading_rmse_deg):>17} "
+                f"{f3(u.total_rmse_deg, u.inclination_rmse_deg, u.heading_rmse_deg):>17} {vq:>17} "
+                f"{s.total_rmse_deg - u.total_rmse_deg:+6.2f}  {secs:8.1f}s  {chosen} ({verdict})",
+                flush=True,
+            )
             cal_tot.append(s.total_rmse_deg)
             unc_tot.append(u.total_rmse_deg)
             cal_inc.append(s.inclination_rmse_deg)
@@ -96,8 +105,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     n = len(cal_tot)
     d = [a - b for a, b in zip(cal_tot, unc_tot, strict=True)]
-    print(f"mean of {n}: calibrated {sum(cal_tot) / n:.3f} total / {sum(cal_inc) / n:.3f} incl; uncalibrated "
-          f"{sum(unc_tot) / n:.3f} / {sum(unc_inc) / n:.3f}; worst calibrated - uncalibrated {max(d):+.3f}")
+    print(
+        f"mean of {n}: calibrated {sum(cal_tot) / n:.3f} total / {sum(cal_inc) / n:.3f} incl; uncalibrated "
+        f"{sum(unc_tot) / n:.3f} / {sum(unc_inc) / n:.3f}; worst calibrated - uncalibrated {max(d):+.3f}"
+    )
     return 0
 
 

@@ -21,8 +21,14 @@ def _sweep(serial="OM9-A", **kw):
 
 
 def _planar(serial="OM9-A", offset=(25.0, -40.0, 12.0)):
-    return make_sweep(seed=12, serial=serial, planar=True, offset_ut=offset, session="SIM-knee",
-                      start_time="2026-03-12T10:00:00+03:00")
+    return make_sweep(
+        seed=12,
+        serial=serial,
+        planar=True,
+        offset_ut=offset,
+        session="SIM-knee",
+        start_time="2026-03-12T10:00:00+03:00",
+    )
 
 
 def test_store_root_precedence(tmp_path, monkeypatch):
@@ -92,14 +98,18 @@ def test_cli_calibrate_store_list_show_check(tmp_path):
     knee = write_session(_planar().recording, tmp_path / "knee.mcap")
     glued = write_session(_planar(offset=(45.0, -40.0, 12.0)).recording, tmp_path / "glued.mcap")
     store = tmp_path / "store"
-    r = CliRunner().invoke(cli, ["calibrate", str(sweep), "-o", str(tmp_path / "c.json"), "--store", str(store)])
+    r = CliRunner().invoke(
+        cli, ["calibrate", str(sweep), "-o", str(tmp_path / "c.json"), "--store", str(store)]
+    )
     assert r.exit_code == 0, r.output
     assert "filed in the calibration store" in r.output
     r = CliRunner().invoke(cli, ["calibrations", "list", "OM9-A", "--store", str(store)])
     assert r.exit_code == 0 and "pass" in r.output and "SIM-sweep" in r.output
     r = CliRunner().invoke(cli, ["calibrations", "show", "OM9-A", "--store", str(store)])
     assert r.exit_code == 0 and "PASS" in r.output
-    r = CliRunner().invoke(cli, ["calibrate", str(knee), "-o", str(tmp_path / "k.json"), "--store", str(store)])
+    r = CliRunner().invoke(
+        cli, ["calibrate", str(knee), "-o", str(tmp_path / "k.json"), "--store", str(store)]
+    )
     assert r.exit_code == 0, r.output
     assert "stored kept" in r.output or "stored" in r.output
     r = CliRunner().invoke(cli, ["calibrations", "check", "OM9-A", str(knee), "--store", str(store)])

@@ -31,7 +31,9 @@ from scipy.ndimage import uniform_filter1d
 from ..conventions import quat_from_rotvec, quat_mul, quat_normalize, quat_rotate
 
 
-def gyro_orientation(time_ns: np.ndarray, gyr: np.ndarray, bias_rad_s: np.ndarray | None = None) -> np.ndarray:
+def gyro_orientation(
+    time_ns: np.ndarray, gyr: np.ndarray, bias_rad_s: np.ndarray | None = None
+) -> np.ndarray:
     """Orientation (N, 4) wxyz, sensor → an arbitrary fixed frame, integrated from the gyroscope.
 
     ``q[k] = q[k−1] ⊗ exp(ω[k−1]·dt[k−1])`` from ``q[0] = 1``; ``gyr`` (N, 3) rad/s, sensor frame, minus
@@ -126,9 +128,20 @@ class Consistency:
     score: np.ndarray
 
 
-def consistency(t_s: np.ndarray, q: np.ndarray, mag_cal: np.ndarray, acc: np.ndarray, field_ut: float, *,
-                lag_s: float, smooth_s: float, acc_tol_m_s2: float, ok: np.ndarray | None = None,
-                gyr: np.ndarray | None = None, max_gyr_rad_s: float = 1.0) -> Consistency:
+def consistency(
+    t_s: np.ndarray,
+    q: np.ndarray,
+    mag_cal: np.ndarray,
+    acc: np.ndarray,
+    field_ut: float,
+    *,
+    lag_s: float,
+    smooth_s: float,
+    acc_tol_m_s2: float,
+    ok: np.ndarray | None = None,
+    gyr: np.ndarray | None = None,
+    max_gyr_rad_s: float = 1.0,
+) -> Consistency:
     """Per-sample direction, norm and dip consistency of ``mag_cal`` (N, 3) µT with ``q`` (N, 4).
 
     ``t_s`` (N,) s; ``acc`` (N, 3) m/s²; ``gyr`` (N, 3) rad/s (the dip is taken at ``|ω|`` below
@@ -146,8 +159,12 @@ def consistency(t_s: np.ndarray, q: np.ndarray, mag_cal: np.ndarray, acc: np.nda
     r = direction_residual(world_field(q, mag_cal), t_s, lag_s, field_ut)
     fin = np.isfinite(r)
     w = max(1, int(round(smooth_s * rate)))
-    r_s = np.where(fin, uniform_filter1d(np.where(fin, r, 0.0), w, mode="nearest")
-                   / np.maximum(uniform_filter1d(fin.astype(float), w, mode="nearest"), 1e-9), np.nan)
+    r_s = np.where(
+        fin,
+        uniform_filter1d(np.where(fin, r, 0.0), w, mode="nearest")
+        / np.maximum(uniform_filter1d(fin.astype(float), w, mode="nearest"), 1e-9),
+        np.nan,
+    )
     nr = norm3(mag_cal) / field_ut - 1.0
     still = np.abs(norm3(acc) - STANDARD_GRAVITY) < acc_tol_m_s2
     rate_n = norm3(gyr) if gyr is not None else np.zeros(n)
@@ -181,9 +198,19 @@ class HeldOutScore:
     pairs: int
 
 
-def held_out_score(t_s: np.ndarray, q: np.ndarray, mag_cal: np.ndarray, acc: np.ndarray, field_ut: float,
-                   use: np.ndarray, block: np.ndarray, n_blocks: int, *, lag_s: float,
-                   acc_tol_m_s2: float) -> HeldOutScore:
+def held_out_score(
+    t_s: np.ndarray,
+    q: np.ndarray,
+    mag_cal: np.ndarray,
+    acc: np.ndarray,
+    field_ut: float,
+    use: np.ndarray,
+    block: np.ndarray,
+    n_blocks: int,
+    *,
+    lag_s: float,
+    acc_tol_m_s2: float,
+) -> HeldOutScore:
     """Score ``mag_cal`` on the samples ``use`` (N,) bool; ``block`` (N,) int block number of each
     sample. Direction pairs count when both ends are in ``use`` and in the same block."""
     from ..conventions import STANDARD_GRAVITY
@@ -201,9 +228,16 @@ def held_out_score(t_s: np.ndarray, q: np.ndarray, mag_cal: np.ndarray, acc: np.
     nr = norm3(mag_cal[use]) / field_ut
     a = acc[use]
     still = np.abs(norm3(a) - STANDARD_GRAVITY) < acc_tol_m_s2
-    dip_std = float(np.std(dip_angles_deg(mag_cal[use][still], a[still]))) if still.sum() >= 10 else float("nan")
-    return HeldOutScore(direction_ms=float(e2.mean()) if len(e2) else float("nan"), norm_std=float(nr.std()),
-                        dip_std_deg=dip_std, blocks=blocks, pairs=int(len(e2)))
+    dip_std = (
+        float(np.std(dip_angles_deg(mag_cal[use][still], a[still]))) if still.sum() >= 10 else float("nan")
+    )
+    return HeldOutScore(
+        direction_ms=float(e2.mean()) if len(e2) else float("nan"),
+        norm_std=float(nr.std()),
+        dip_std_deg=dip_std,
+        blocks=blocks,
+        pairs=int(len(e2)),
+    )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -216,7 +250,7 @@ def in_spans(t_s: np.ndarray, spans) -> np.ndarray:
     t = np.asarray(t_s, dtype=float)
     out = np.zeros(len(t), dtype=bool)
     for a, b in spans:
-        out[np.searchsorted(t, a, side="left"):np.searchsorted(t, b, side="right")] = True
+        out[np.searchsorted(t, a, side="left") : np.searchsorted(t, b, side="right")] = True
     return out
 
 
@@ -249,11 +283,25 @@ def fit_consistent(recording, method: str, *, params, gate, consistency_params, 
     for _ in range(pc.max_iter):
         rounds += 1
         ok = ~in_spans(s.t_s, cal.excluded_spans_s)
-        c = consistency(s.t_s, q, cal.apply(s.mag), s.acc, cal.field_ut, lag_s=pc.lag_s,
-                        smooth_s=pc.smooth_s, acc_tol_m_s2=pm.dip_acc_tol_m_s2, ok=ok, gyr=s.gyr,
-                        max_gyr_rad_s=pm.dip_max_gyr_rad_s)
-        new = _close_in_time(_hysteresis(c.score > pc.mad_k, c.score > pc.mad_k_low), s.t_s,
-                             pm.exclusion_gap_fill_s, pm.exclusion_margin_s)
+        c = consistency(
+            s.t_s,
+            q,
+            cal.apply(s.mag),
+            s.acc,
+            cal.field_ut,
+            lag_s=pc.lag_s,
+            smooth_s=pc.smooth_s,
+            acc_tol_m_s2=pm.dip_acc_tol_m_s2,
+            ok=ok,
+            gyr=s.gyr,
+            max_gyr_rad_s=pm.dip_max_gyr_rad_s,
+        )
+        new = _close_in_time(
+            _hysteresis(c.score > pc.mad_k, c.score > pc.mad_k_low),
+            s.t_s,
+            pm.exclusion_gap_fill_s,
+            pm.exclusion_margin_s,
+        )
         if np.array_equal(new, bad):
             break
         bad = new
@@ -264,8 +312,11 @@ def fit_consistent(recording, method: str, *, params, gate, consistency_params, 
     rows[s.index] = bad
     from .metrics import run_lengths
 
-    info = {"inconsistent_samples": int(bad.sum()), "inconsistent_episodes": int(len(run_lengths(bad)[0])),
-            "consistency_rounds": rounds}
+    info = {
+        "inconsistent_samples": int(bad.sum()),
+        "inconsistent_episodes": int(len(run_lengths(bad)[0])),
+        "consistency_rounds": rounds,
+    }
     cal = _with_metrics(cal, info)
     return cal, rows, info
 
@@ -290,8 +341,19 @@ class Decision:
     numbers: dict
 
 
-def held_out_decision(recording, candidate, incumbent, incumbent_name: str, *, params, gate,
-                      consistency_params, gyro_bias_rad_s, exclude=None, rest_mask=None) -> Decision:
+def held_out_decision(
+    recording,
+    candidate,
+    incumbent,
+    incumbent_name: str,
+    *,
+    params,
+    gate,
+    consistency_params,
+    gyro_bias_rad_s,
+    exclude=None,
+    rest_mask=None,
+) -> Decision:
     """Fit the candidate's method on alternate time blocks (folds A and B), score each fold's fit on the
     other fold's blocks, score the incumbent on the same samples, and decide (see
     :class:`~omotion.calibration.params.ConsistencyParams` for the rule)."""
@@ -329,25 +391,37 @@ def held_out_decision(recording, candidate, incumbent, incumbent_name: str, *, p
         m[rows_f] = np.nan
         try:
             # the full fit already enforced max_excluded_pct; a fold may hold more of the disturbed blocks
-            cf = fit_magnetometer(dataclasses.replace(recording, mag=m), method, params=pm_fold, gate=gate,
-                                  exclude=exclude)
+            cf = fit_magnetometer(
+                dataclasses.replace(recording, mag=m), method, params=pm_fold, gate=gate, exclude=exclude
+            )
         except CalibrationError as exc:
-            return Decision(False, f"the candidate could not be validated on held-out blocks (fold fit: "
-                            f"{exc}); the {incumbent_name} is kept", {"held_out_fold_error": str(exc)})
+            return Decision(
+                False,
+                f"the candidate could not be validated on held-out blocks (fold fit: "
+                f"{exc}); the {incumbent_name} is kept",
+                {"held_out_fold_error": str(exc)},
+            )
         offsets.append(cf.offset_ut)
         held = use & (fold != f)
         sc = held_out_score(t, q, cf.apply(s.mag), s.acc, cf.field_ut, held, blk, nb, **kw)
         sel = (np.arange(nb) % 2) != f
         cand_blocks[sel] = sc.blocks[sel]
         cand_norm.append(sc.norm_std)
-        inc_norm.append(held_out_score(t, q, incumbent.apply(s.mag), s.acc, incumbent.field_ut, held, blk, nb,
-                                       **kw).norm_std)
+        inc_norm.append(
+            held_out_score(
+                t, q, incumbent.apply(s.mag), s.acc, incumbent.field_ut, held, blk, nb, **kw
+            ).norm_std
+        )
     d = inc.blocks - cand_blocks
     ok = np.isfinite(d)
     nums: dict = {"held_out_blocks": int(ok.sum()), "held_out_block_s": float(block_s)}
     if ok.sum() < 4:
-        return Decision(False, f"too few held-out blocks with motion ({int(ok.sum())}, 4 needed) to judge the "
-                        f"candidate; the {incumbent_name} is kept", nums)
+        return Decision(
+            False,
+            f"too few held-out blocks with motion ({int(ok.sum())}, 4 needed) to judge the "
+            f"candidate; the {incumbent_name} is kept",
+            nums,
+        )
     d = d[ok]
     se = float(d.std(ddof=1) / np.sqrt(len(d)))
     z = float(d.mean() / se) if se > 0 else (np.inf if d.mean() > 0 else 0.0)
@@ -355,19 +429,40 @@ def held_out_decision(recording, candidate, incumbent, incumbent_name: str, *, p
     a_cand = float(np.degrees(np.sqrt(np.mean(cand_blocks[ok]))))
     gain = a_inc - a_cand
     n_inc, n_cand = float(np.mean(inc_norm)) * 100.0, float(np.mean(cand_norm)) * 100.0
-    nums.update(direction_rms_deg_incumbent=a_inc, direction_rms_deg_candidate=a_cand,
-                direction_gain_deg=gain, direction_gain_z=z if np.isfinite(z) else 1e9,
-                norm_std_pct_incumbent=n_inc, norm_std_pct_candidate=n_cand,
-                fold_offset_difference_ut=float(np.linalg.norm(offsets[0] - offsets[1])))
-    text = (f"held-out direction consistency {a_cand:.2f}° (candidate) vs {a_inc:.2f}° ({incumbent_name}), "
-            f"gain {gain:+.2f}° (z {z:+.1f}); held-out norm std {n_cand:.2f} % vs {n_inc:.2f} %")
+    nums.update(
+        direction_rms_deg_incumbent=a_inc,
+        direction_rms_deg_candidate=a_cand,
+        direction_gain_deg=gain,
+        direction_gain_z=z if np.isfinite(z) else 1e9,
+        norm_std_pct_incumbent=n_inc,
+        norm_std_pct_candidate=n_cand,
+        fold_offset_difference_ut=float(np.linalg.norm(offsets[0] - offsets[1])),
+    )
+    text = (
+        f"held-out direction consistency {a_cand:.2f}° (candidate) vs {a_inc:.2f}° ({incumbent_name}), "
+        f"gain {gain:+.2f}° (z {z:+.1f}); held-out norm std {n_cand:.2f} % vs {n_inc:.2f} %"
+    )
     if not z >= pc.adopt_min_z:
-        return Decision(False, f"not adopted: the fitted calibration is not significantly more consistent than "
-                        f"the {incumbent_name} ({text}; needs z >= {pc.adopt_min_z:g})", nums)
+        return Decision(
+            False,
+            f"not adopted: the fitted calibration is not significantly more consistent than "
+            f"the {incumbent_name} ({text}; needs z >= {pc.adopt_min_z:g})",
+            nums,
+        )
     if gain < pc.adopt_min_gain_deg:
-        return Decision(False, f"not adopted: the fitted calibration gains too little over the {incumbent_name} "
-                        f"({text}; needs a gain >= {pc.adopt_min_gain_deg:g}°)", nums)
+        return Decision(
+            False,
+            f"not adopted: the fitted calibration gains too little over the {incumbent_name} "
+            f"({text}; needs a gain >= {pc.adopt_min_gain_deg:g}°)",
+            nums,
+        )
     if n_cand > n_inc * (1.0 + pc.adopt_norm_tolerance_pct / 100.0):
-        return Decision(False, f"not adopted: the fitted calibration makes the field norm less constant than the "
-                        f"{incumbent_name} on held-out blocks ({text})", nums)
-    return Decision(True, f"adopted: more consistent than the {incumbent_name} on held-out blocks ({text})", nums)
+        return Decision(
+            False,
+            f"not adopted: the fitted calibration makes the field norm less constant than the "
+            f"{incumbent_name} on held-out blocks ({text})",
+            nums,
+        )
+    return Decision(
+        True, f"adopted: more consistent than the {incumbent_name} on held-out blocks ({text})", nums
+    )

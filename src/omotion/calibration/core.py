@@ -93,18 +93,21 @@ def calibrate(recording: Recording, *, sweep: Recording | None = None, method: s
         if incumbent is None:
             if stored_rec:
                 raise CalibrationError(f"{exc.args[0] if exc.args else exc}; and the stored calibration "
-                                       f"{stored_rec.get('id', '')} was refused: {stored_rec['reason']}") from exc
+                                       f"{stored_rec.get('id', '')} was refused: "
+                                       f"{stored_rec['reason']}") from exc
             raise
         cand_error = str(exc)
     if cand is None:
         choice = {"chosen": "stored", "candidate": None,
-                  "reason": f"the session cannot be calibrated on its own ({cand_error}); the stored calibration "
+                  "reason": f"the session cannot be calibrated on its own ({cand_error}); the stored "
+                            "calibration "
                             f"{stored_rec.get('id', '')} fits it and is used"}
         mag = _on_session(mag_source, incumbent, "stored", p, exclude)
     else:
         inc_model = incumbent if incumbent is not None else _identity(mag_source, p, exclude)
         if not p.consistency.enabled:
-            dec = Decision(True, "adopted: the consistency check is disabled ([consistency] enabled = false)", {})
+            dec = Decision(True, "adopted: the consistency check is disabled ([consistency] enabled = false)",
+                           {})
         else:
             dec = held_out_decision(mag_source, cand, inc_model, incumbent_name, params=p.mag, gate=p.gate,
                                     consistency_params=p.consistency, gyro_bias_rad_s=src_bias,

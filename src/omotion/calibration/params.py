@@ -360,7 +360,8 @@ def _from_table(cls: type, table: dict[str, Any], where: str, source: str | None
 
 def params_from_dict(d: dict[str, Any], *, where: str | None = None) -> CalibrationParams:
     """:class:`CalibrationParams` from a dict with optional ``magnetometer``, ``rest``, ``gate``,
-    ``accelerometer``, ``consistency``, ``store`` tables (``where``: the file it came from, named in errors)."""
+    ``accelerometer``, ``consistency``, ``store`` tables (``where``: the file it came from, named in
+    errors)."""
     reject_unknown_keys(d, ("magnetometer", "rest", "gate", "accelerometer", "consistency", "store"),
                         where=where, error=ConfigError, section="calibration config", noun="table")
     return CalibrationParams(mag=_from_table(MagFitParams, d.get("magnetometer", {}), "magnetometer", where),
@@ -368,8 +369,8 @@ def params_from_dict(d: dict[str, Any], *, where: str | None = None) -> Calibrat
                              gate=_from_table(GateThresholds, d.get("gate", {}), "gate", where),
                              acc=_from_table(AccFitParams, d.get("accelerometer", {}), "accelerometer",
                                              where),
-                             consistency=_from_table(ConsistencyParams, d.get("consistency", {}), "consistency",
-                                                     where),
+                             consistency=_from_table(ConsistencyParams, d.get("consistency", {}),
+                                                     "consistency", where),
                              store=_from_table(StoreParams, d.get("store", {}), "store", where))
 
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 import os
 import re
 from dataclasses import dataclass
@@ -55,8 +54,11 @@ def store_root(path: str | os.PathLike[str] | None = None) -> Path:
 def _serial_dir(root: Path, serial: str) -> Path:
     s = str(serial or "").strip()
     if not _SERIAL_OK.match(s):
-        raise CalibrationError("device serial unusable for the calibration store",
-                               expected="letters, digits, '.', '_' or '-' (1-64 characters)", found=repr(s))
+        raise CalibrationError(
+            "device serial unusable for the calibration store",
+            expected="letters, digits, '.', '_' or '-' (1-64 characters)",
+            found=repr(s),
+        )
     return root / s
 
 
@@ -72,11 +74,17 @@ class StoredCalibration:
     def summary(self) -> dict[str, Any]:
         c = self.calibration
         m = c.mag
-        return {"id": self.id, "path": str(self.path), "session": c.source.get("session", ""),
-                "start_time_utc": self.start_time_utc, "verdict": c.gate.verdict,
-                "method": m.method if m else "none", "field_ut": float(m.field_ut) if m else None,
-                "dip_deg": (m.metrics or {}).get("dip_deg") if m else None,
-                "chosen": (c.mag_choice or {}).get("chosen", "fitted")}
+        return {
+            "id": self.id,
+            "path": str(self.path),
+            "session": c.source.get("session", ""),
+            "start_time_utc": self.start_time_utc,
+            "verdict": c.gate.verdict,
+            "method": m.method if m else "none",
+            "field_ut": float(m.field_ut) if m else None,
+            "dip_deg": (m.metrics or {}).get("dip_deg") if m else None,
+            "chosen": (c.mag_choice or {}).get("chosen", "fitted"),
+        }
 
 
 def _start_utc(cal: Calibration) -> str:
@@ -100,14 +108,20 @@ def file_calibration(cal: Calibration, root: str | os.PathLike[str] | None = Non
     """
     serial = (cal.device or {}).get("serial", "")
     if cal.gate.verdict != "pass":
-        raise CalibrationError("only a passing calibration is filed in the store", expected="gate verdict pass",
-                               found=cal.gate.verdict)
+        raise CalibrationError(
+            "only a passing calibration is filed in the store",
+            expected="gate verdict pass",
+            found=cal.gate.verdict,
+        )
     if cal.mag is None:
         raise CalibrationError("a calibration without a magnetometer model is not filed", found="mag: none")
     if not serial:
-        raise CalibrationError("the session names no device serial: the calibration cannot be filed",
-                               where=(cal.source or {}).get("session", ""), expected="info.serial",
-                               found="empty")
+        raise CalibrationError(
+            "the session names no device serial: the calibration cannot be filed",
+            where=(cal.source or {}).get("session", ""),
+            expected="info.serial",
+            found="empty",
+        )
     d = _serial_dir(store_root(root), serial)
     text = cal.to_json() + "\n"
     start = _start_utc(cal)
@@ -143,8 +157,11 @@ def list_calibrations(serial: str, root: str | os.PathLike[str] | None = None) -
 
 def latest_passing(serial: str, root: str | os.PathLike[str] | None = None) -> StoredCalibration | None:
     """The latest filed calibration of ``serial`` whose gate passed, or None."""
-    ok = [e for e in list_calibrations(serial, root) if e.calibration.gate.verdict == "pass"
-          and e.calibration.mag is not None]
+    ok = [
+        e
+        for e in list_calibrations(serial, root)
+        if e.calibration.gate.verdict == "pass" and e.calibration.mag is not None
+    ]
     return ok[-1] if ok else None
 
 
@@ -158,8 +175,12 @@ def get_calibration(serial: str, ident: str, root: str | os.PathLike[str] | None
     for e in entries:
         if e.id == ident:
             return e
-    raise CalibrationError("no such stored calibration", where=str(store_root(root) / serial),
-                           expected="an id of `omotion calibrations list " + serial + "`", found=repr(ident))
+    raise CalibrationError(
+        "no such stored calibration",
+        where=str(store_root(root) / serial),
+        expected="an id of `omotion calibrations list " + serial + "`",
+        found=repr(ident),
+    )
 
 
 @dataclass(frozen=True)
@@ -177,19 +198,28 @@ class StoredCheck:
         return {k: v for k, v in dataclasses.asdict(self).items()}
 
 
-def check_stored(recording: Recording, stored: Calibration, params: CalibrationParams | None = None) -> StoredCheck:
+def check_stored(
+    recording: Recording, stored: Calibration, params: CalibrationParams | None = None
+) -> StoredCheck:
     """Check a stored calibration against ``recording``: field norm (mean vs the stored B, and its std)
     and dip (mean at low-motion samples vs the stored dip), with :class:`StoreParams` limits."""
     p = (params or CalibrationParams()).store
     pm = (params or CalibrationParams()).mag
     if stored.mag is None:
-        return StoredCheck(False, "the stored calibration has no magnetometer model", float("nan"),
-                           float("nan"), None, 0)
+        return StoredCheck(
+            False, "the stored calibration has no magnetometer model", float("nan"), float("nan"), None, 0
+        )
     m = None if recording.mag is None else np.asarray(recording.mag, dtype=float)
     ok = np.zeros(len(recording), dtype=bool) if m is None else np.isfinite(m).all(axis=1)
     if ok.sum() < 10:
-        return StoredCheck(False, "the session has no magnetometer samples to check it on", float("nan"),
-                           float("nan"), None, int(ok.sum()))
+        return StoredCheck(
+            False,
+            "the session has no magnetometer samples to check it on",
+            float("nan"),
+            float("nan"),
+            None,
+            int(ok.sum()),
+        )
     b = float(stored.mag.field_ut)
     M = stored.mag.apply(m[ok])
     n = norm3(M)
@@ -197,30 +227,45 @@ def check_stored(recording: Recording, stored: Calibration, params: CalibrationP
     std = float(100.0 * n.std() / b)
     acc = np.asarray(recording.acc, dtype=float)[ok]
     gyr = np.asarray(recording.gyr, dtype=float)[ok]
-    still = (np.abs(norm3(acc) - STANDARD_GRAVITY) < pm.dip_acc_tol_m_s2) & (norm3(gyr) < pm.dip_max_gyr_rad_s)
+    still = (np.abs(norm3(acc) - STANDARD_GRAVITY) < pm.dip_acc_tol_m_s2) & (
+        norm3(gyr) < pm.dip_max_gyr_rad_s
+    )
     ref_dip = (stored.mag.metrics or {}).get("dip_deg")
     dip_dev = None
     if ref_dip is not None and still.sum() >= 10:
         dip_dev = float(np.mean(dip_angles_deg(M[still], acc[still])) - float(ref_dip))
     bad = []
     if abs(dev) > p.max_field_dev_pct:
-        bad.append(f"field norm {np.median(n):.1f} µT is {dev:+.1f} % from the stored {b:.1f} µT (limit "
-                   f"{p.max_field_dev_pct:g} %)")
+        bad.append(
+            f"field norm {np.median(n):.1f} µT is {dev:+.1f} % from the stored {b:.1f} µT (limit "
+            f"{p.max_field_dev_pct:g} %)"
+        )
     if std > p.max_norm_std_pct:
         bad.append(f"field-norm std {std:.1f} % of B (limit {p.max_norm_std_pct:g} %)")
     if dip_dev is not None and abs(dip_dev) > p.max_dip_dev_deg:
-        bad.append(f"dip {float(ref_dip) + dip_dev:.1f}° is {dip_dev:+.1f}° from the stored {float(ref_dip):.1f}° "
-                   f"(limit {p.max_dip_dev_deg:g}°)")
-    nums = f"norm {dev:+.1f} % from B, std {std:.1f} %" + (f", dip {dip_dev:+.1f}°" if dip_dev is not None
-                                                          else ", dip not checked (no low-motion samples)")
+        bad.append(
+            f"dip {float(ref_dip) + dip_dev:.1f}° is {dip_dev:+.1f}° from the stored {float(ref_dip):.1f}° "
+            f"(limit {p.max_dip_dev_deg:g}°)"
+        )
+    nums = f"norm {dev:+.1f} % from B, std {std:.1f} %" + (
+        f", dip {dip_dev:+.1f}°" if dip_dev is not None else ", dip not checked (no low-motion samples)"
+    )
     if bad:
-        return StoredCheck(False, "it no longer fits this session (dropped, a magnet near it, or another "
-                           "place?): " + "; ".join(bad), dev, std, dip_dev, int(ok.sum()))
+        return StoredCheck(
+            False,
+            "it no longer fits this session (dropped, a magnet near it, or another "
+            "place?): " + "; ".join(bad),
+            dev,
+            std,
+            dip_dev,
+            int(ok.sum()),
+        )
     return StoredCheck(True, f"it fits this session ({nums})", dev, std, dip_dev, int(ok.sum()))
 
 
-def calibrate_with_store(recording: Recording, *, root: str | os.PathLike[str] | None = None,
-                         file: bool = True, **kwargs: Any) -> tuple[Calibration, StoredCalibration | None]:
+def calibrate_with_store(
+    recording: Recording, *, root: str | os.PathLike[str] | None = None, file: bool = True, **kwargs: Any
+) -> tuple[Calibration, StoredCalibration | None]:
     """:func:`omotion.calibration.calibrate` with the device's latest passing stored calibration as the
     incumbent and fallback, then (``file``) the result filed when it passed and was made from this
     session (a fitted or identity model, not the stored one reused).
@@ -234,12 +279,26 @@ def calibrate_with_store(recording: Recording, *, root: str | os.PathLike[str] |
     entry = None
     if serial and _SERIAL_OK.match(serial):
         entry = latest_passing(serial, root)
-    info = None if entry is None else {"id": entry.id, "path": str(entry.path),
-                                       "session": entry.calibration.source.get("session", ""),
-                                       "start_time_utc": entry.start_time_utc}
-    cal = calibrate(recording, stored=None if entry is None else entry.calibration, stored_info=info, **kwargs)
+    info = (
+        None
+        if entry is None
+        else {
+            "id": entry.id,
+            "path": str(entry.path),
+            "session": entry.calibration.source.get("session", ""),
+            "start_time_utc": entry.start_time_utc,
+        }
+    )
+    cal = calibrate(
+        recording, stored=None if entry is None else entry.calibration, stored_info=info, **kwargs
+    )
     filed = None
-    if (file and serial and _SERIAL_OK.match(serial) and cal.gate.verdict == "pass"
-            and cal.mag_choice.get("chosen") != "stored"):
+    if (
+        file
+        and serial
+        and _SERIAL_OK.match(serial)
+        and cal.gate.verdict == "pass"
+        and cal.mag_choice.get("chosen") != "stored"
+    ):
         filed = file_calibration(cal, root)
     return cal, filed

@@ -66,7 +66,8 @@ def summary_lines(cal, method_requested: str) -> list[str]:
         row("magnetometer", ch["reason"])
     st = cal.stored or {}
     if st:
-        row("stored", f"{st.get('id', '')} (session {st.get('session', '?')}, {st.get('start_time_utc') or 'undated'}):"
+        row("stored", f"{st.get('id', '')} (session {st.get('session', '?')}, "
+            f"{st.get('start_time_utc') or 'undated'}):"
             f" {'used' if st.get('used') else 'not used'}; {st.get('reason', '')}")
     row("method", m.method + (f" (chosen by {method_requested})" if method_requested == "auto" else ""))
     row("field B", f"{m.field_ut:.2f} µT")
@@ -146,7 +147,8 @@ def calibrate(session: Path, sweep: Path | None, method: str, config_path: Path 
     else:
         from ..calibration.store import calibrate_with_store
 
-        cal, filed = calibrate_with_store(rec, root=store or None, sweep=sweep_rec, method=method, params=params)
+        cal, filed = calibrate_with_store(rec, root=store or None, sweep=sweep_rec, method=method,
+                                          params=params)
     failed = cal.gate.verdict == "fail"
     written = None
     if not failed or force:

@@ -1,4 +1,5 @@
-"""``omotion calibrations list|show|check``: the device calibration store (:mod:`omotion.calibration.store`)."""
+"""``omotion calibrations list|show|check``: the device calibration store
+(:mod:`omotion.calibration.store`)."""
 
 from __future__ import annotations
 
@@ -8,9 +9,13 @@ import click
 
 from .common import echo_json, handle_errors, json_option
 
-_store_option = click.option("--store", "store", type=click.Path(file_okay=False, path_type=Path), default=None,
-                             help="Store folder (default: $OMOTION_CALIBRATION_STORE, else "
-                                  "~/.local/share/omotion/calibrations).")
+_store_option = click.option(
+    "--store",
+    "store",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Store folder (default: $OMOTION_CALIBRATION_STORE, else ~/.local/share/omotion/calibrations).",
+)
 
 
 @click.group("calibrations")
@@ -36,8 +41,10 @@ def list_cmd(serial: str, store: Path | None, as_json: bool) -> None:
         return
     for e in entries:
         s = e.summary()
-        click.echo(f"{s['id']}  {s['verdict']:4s}  {s['method']:9s} B {s['field_ut']:.2f} µT  "
-                   f"session {s['session']} ({s['start_time_utc'] or 'undated'})")
+        click.echo(
+            f"{s['id']}  {s['verdict']:4s}  {s['method']:9s} B {s['field_ut']:.2f} µT  "
+            f"session {s['session']} ({s['start_time_utc'] or 'undated'})"
+        )
 
 
 @calibrations.command("show")
@@ -78,12 +85,18 @@ def check_cmd(serial: str, session: Path, ident: str, store: Path | None, as_jso
     rec = read_session(session)
     rec_serial = str(rec.info.serial or "").strip()
     if rec_serial and rec_serial != serial:
-        raise CalibrationError("the session is of another device", where=str(session),
-                               expected=f"serial {serial}", found=f"serial {rec_serial}")
+        raise CalibrationError(
+            "the session is of another device",
+            where=str(session),
+            expected=f"serial {serial}",
+            found=f"serial {rec_serial}",
+        )
     c = check_stored(rec, e.calibration, load_params())
     if as_json:
         echo_json({"id": e.id, **c.to_dict()})
     else:
-        click.echo(f"{e.id} on {rec.info.session or session.name}: {'fits' if c.fits else 'REFUSED'}: {c.reason}")
+        click.echo(
+            f"{e.id} on {rec.info.session or session.name}: {'fits' if c.fits else 'REFUSED'}: {c.reason}"
+        )
     if not c.fits:
         raise CalibrationError(f"stored calibration {e.id} refused: {c.reason}", where=str(session))
