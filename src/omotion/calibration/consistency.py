@@ -302,7 +302,10 @@ def fit_consistent(recording, method: str, *, params, gate, consistency_params, 
             pm.exclusion_gap_fill_s,
             pm.exclusion_margin_s,
         )
-        if np.array_equal(new, bad):
+        # stable: no sample changed, or (after the first exclusion) fewer than 0.5 % did — a refit on
+        # 99.5 % of the same samples does not move the fit (on BROAD it saved 1-2 of 4 fits)
+        changed = int(np.count_nonzero(new != bad))
+        if changed == 0 or (rounds > 1 and changed < 0.005 * len(bad)):
             break
         bad = new
         rows = np.zeros(n_rows, dtype=bool)
