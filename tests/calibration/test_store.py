@@ -116,3 +116,26 @@ def test_cli_calibrate_store_list_show_check(tmp_path):
     assert r.exit_code == 0 and "fits" in r.output
     r = CliRunner().invoke(cli, ["calibrations", "check", "OM9-A", str(glued), "--store", str(store)])
     assert r.exit_code == 1 and "refused" in r.output and "limit" in r.output
+
+
+def test_omotion_run_files_and_reuses_by_default(tmp_path, monkeypatch):
+    """`omotion run` (run_session) files a passing calibration under the serial in the store of
+    $OMOTION_CALIBRATION_STORE, and a later planar session of the same device reuses it."""
+    import json
+
+    from omotion.batch import RunOptions, run_session
+    from omotion.ingest.mcap_io import write_session
+
+    store = tmp_path / "store"
+    monkeypatch.setenv("OMOTION_CALIBRATION_STORE", str(store))
+    sweep = write_session(_sweep().recording, tmp_path / "sweep.mcap")
+    knee = write_session(_planar().recording, tmp_path / "knee.mcap")
+    opts = RunOptions(filters=("omotion",), pdf=False)
+    run_session(sweep, tmp_path / "out_sweep", options=opts)
+    (entry,) = list_calibrations("OM9-A")
+    res = run_session(knee, tmp_path / "out_knee", options=opts)
+    assert res.ok
+    cal = json.loads((tmp_path / "out_knee" / "calibration.json").read_text(encoding="utf-8"))
+    assert cal["mag_choice"]["chosen"] == "stored" and cal["stored"]["id"] == entry.id
+    assert cal["gate"]["verdict"] == "pass"
+    assert len(list_calibrations("OM9-A")) == 1  # the reuse is not filed again
