@@ -214,7 +214,8 @@ def test_loaders_keep_their_error_class(tmp_path):
     with pytest.raises(ConfigError, match=r"unknown key\(s\) in \[rest\]: bogus; expected some of "):
         cal_params({"rest": {"bogus": 1}})
     with pytest.raises(ConfigError, match=r"unknown table\(s\) in calibration config: extra; "
-                                          r"expected some of accelerometer, gate, magnetometer, rest"):
+                                          r"expected some of accelerometer, consistency, gate, magnetometer, "
+                                          r"rest, store"):
         cal_params({"extra": {}})
     from omotion.calibration.params import load_params
 

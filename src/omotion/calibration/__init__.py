@@ -14,9 +14,11 @@ from .metrics import dip_angles_deg, sphere_coverage_pct
 from .params import (
     METHODS,
     CalibrationParams,
+    ConsistencyParams,
     GateThresholds,
     MagFitParams,
     RestParams,
+    StoreParams,
     load_params,
     params_from_dict,
 )
@@ -24,9 +26,11 @@ from .params import (
 __all__ = [
     "METHODS",
     "CalibrationParams",
+    "ConsistencyParams",
     "GateThresholds",
     "MagFitParams",
     "RestParams",
+    "StoreParams",
     "apply",
     "calibrate",
     "calibration_from_text",
