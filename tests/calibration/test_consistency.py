@@ -10,7 +10,7 @@ import pytest
 from calsim import make_sweep
 
 from omotion.calibration import CalibrationParams, calibrate, fit_magnetometer
-from omotion.calibration.consistency import gyro_orientation, in_spans
+from omotion.calibration.consistency import gyro_orientation, in_spans, world_field
 from omotion.conventions import quat_angle, quat_conj, quat_mul
 from omotion.records import Calibration
 
@@ -24,14 +24,18 @@ def dipole_sweep():
     return make_sweep(seed=1, n=9000, dipole=DIPOLE, disturbed_above_ut=0.5)
 
 
-def test_gyro_orientation_matches_the_true_rotation():
-    sw = make_sweep(seed=3, gyr_noise=0.0)
-    q = gyro_orientation(sw.recording.time_ns, sw.recording.gyr, sw.gyro_bias_rad_s)
-    # relative rotation over 1 s from the integral vs from the magnetometer-free truth: the simulated rate
-    # is the true body rate over each step, so the scan must reproduce the turn to integration accuracy
-    rel = quat_mul(quat_conj(q[:-100]), q[100:])
-    assert np.all(np.isfinite(rel))
-    assert float(np.median(quat_angle(rel))) > 0.3  # the sensor really turns over 1 s
+def test_gyro_orientation_keeps_a_uniform_field_fixed():
+    """Without noise, hard or soft iron, the field seen through the integrated gyroscope is one fixed
+    vector over the whole minute (the simulated rate is the exact body increment of each step), and an
+    offset error makes it turn with the sensor: what the consistency check measures."""
+    sw = make_sweep(seed=3, gyr_noise=0.0, noise_ut=0.0, offset_ut=(0.0, 0.0, 0.0), fitting=np.eye(3))
+    rec = sw.recording
+    q = gyro_orientation(rec.time_ns, rec.gyr, sw.gyro_bias_rad_s)
+    w = world_field(q, rec.mag)
+    assert np.abs(w - w[0]).max() < 1e-6 * sw.field_ut
+    assert float(np.median(quat_angle(quat_mul(quat_conj(q[:-100]), q[100:])))) > 0.3  # it does turn
+    w_off = world_field(q, rec.mag - np.array([1.0, 0.0, 0.0]))  # a 1 µT offset error
+    assert np.abs(w_off - w_off[0]).max() > 1.5
 
 
 def test_spatial_dipole_plain_fit_goes_wrong_consistent_fit_does_not(dipole_sweep):
