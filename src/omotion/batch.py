@@ -397,6 +397,7 @@ def run_session(
 
 def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> dict[str, Any]:
     from .calibration import calibrate
+    from .calibration.validate import check_sweep_device
     from .fusion import fuse
     from .ingest.mcap_io import write_session
     from .reports.html import build_report, render_html, write_text_atomic
@@ -418,6 +419,8 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
     cal_error = ""
     sweep = _read_input(Path(opts.sweep), opts.profile) if opts.sweep else None
     try:
+        if sweep is not None:  # a sweep of another device is refused (omotion calibrate --allow-other-device)
+            check_sweep_device(rec, sweep)
         cal = calibrate(rec, sweep=sweep, method=opts.method)
     except CalibrationError as exc:
         cal_error = f"calibration failed: {exc}"

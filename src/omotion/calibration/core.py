@@ -7,7 +7,6 @@ import dataclasses
 import numpy as np
 
 from .. import __version__
-from ..errors import CalibrationError
 from ..records import AccCalibration, Calibration, Recording
 from .accelerometer import fit_accelerometer, static_positions
 from .gate import evaluate_gate
@@ -15,6 +14,7 @@ from .gyro import check_accelerometer, detect_rest, estimate_gyro_bias
 from .magnetometer import fit_magnetometer
 from .metrics import norm3
 from .params import CalibrationParams, load_params
+from .validate import check_device, limits_for, validate_calibration
 
 
 def calibrate(recording: Recording, *, sweep: Recording | None = None, method: str = "auto",
@@ -119,30 +119,19 @@ def apply(calibration: Calibration, recording: Recording) -> Recording:
     Raises
     ------
     CalibrationError
-        When the calibration's arrays do not have the shapes (3,), (3, 3) or are not finite.
+        The calibration is unusable (:func:`omotion.calibration.validate.validate_calibration`, with
+        the bounds of ``recording``'s device profile) or of another device than ``recording``
+        (:func:`omotion.calibration.validate.check_device`).
     """
+    where = recording.info.session or "recording"
+    validate_calibration(calibration, where=f"{where}: calibration", limits=limits_for(recording))
+    check_device(calibration, recording, where=where)
     bias = np.asarray(calibration.gyro_bias_rad_s, dtype=float)
-    if bias.shape != (3,) or not np.isfinite(bias).all():
-        raise CalibrationError("gyroscope bias is unusable", expected="3 finite values (rad/s)",
-                               found=repr(calibration.gyro_bias_rad_s))
     mag = recording.mag
     if mag is not None and calibration.mag is not None:
-        c = calibration.mag
-        _check_affine("magnetometer", "offset_ut", c.offset_ut, "fitting", c.fitting)
-        mag = c.apply(mag)
+        mag = calibration.mag.apply(mag)
     gyr = np.asarray(recording.gyr, dtype=float) - bias
     acc = recording.acc
     if calibration.acc is not None:
-        a = calibration.acc
-        _check_affine("accelerometer", "bias_m_s2", a.bias_m_s2, "matrix", a.matrix)
-        acc = a.apply(acc)
+        acc = calibration.acc.apply(acc)
     return dataclasses.replace(recording, gyr=gyr, mag=mag, acc=acc)
-
-
-def _check_affine(sensor: str, vec_name: str, vec, mat_name: str, mat) -> None:
-    """A (3,) vector and a (3, 3) matrix, finite: else the calibration of ``sensor`` is unusable."""
-    if np.shape(vec) != (3,) or np.shape(mat) != (3, 3) or not (
-            np.isfinite(vec).all() and np.isfinite(mat).all()):
-        raise CalibrationError(f"{sensor} calibration is unusable",
-                               expected=f"{vec_name} (3,) and {mat_name} (3, 3), finite",
-                               found=f"shapes {np.shape(vec)}, {np.shape(mat)}")

@@ -104,11 +104,13 @@ def summary_lines(cal, method_requested: str) -> list[str]:
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="calibration.json to write.")
 @click.option("--force", is_flag=True, help="Write the record even when the gate fails (verdict stays fail).")
+@click.option("--allow-other-device", is_flag=True,
+              help="Accept a sweep of another device (another serial) than SESSION; recorded in the record.")
 @overwrite_option
 @json_option
 @handle_errors
 def calibrate(session: Path, sweep: Path | None, method: str, config_path: Path | None, output: Path,
-              force: bool, overwrite: bool, as_json: bool) -> None:
+              force: bool, allow_other_device: bool, overwrite: bool, as_json: bool) -> None:
     """Fit SESSION's calibration (magnetometer OFFSET/FITTING, gyroscope bias) and write it as JSON."""
     from ..calibration import calibrate as calibrate_recording
     from ..calibration import load_params, save_calibration
@@ -119,9 +121,17 @@ def calibrate(session: Path, sweep: Path | None, method: str, config_path: Path 
     params = load_params(config_path)
     rec = _read(session)
     sweep_rec = _read(sweep) if sweep is not None else None
+    if sweep_rec is not None:
+        from ..calibration.validate import check_sweep_device
+
+        check_sweep_device(rec, sweep_rec, allow_other_device=allow_other_device)
     log.info("calibrating %s (%d samples)%s", rec.info.session, len(rec),
              f" from sweep {sweep_rec.info.session}" if sweep_rec is not None else "")
     cal = calibrate_recording(rec, sweep=sweep_rec, method=method, params=params)
+    if sweep_rec is not None and allow_other_device:
+        from ..calibration.validate import record_sweep_override
+
+        cal = record_sweep_override(cal, rec, sweep_rec, "omotion calibrate --allow-other-device")
     failed = cal.gate.verdict == "fail"
     written = None
     if not failed or force:

@@ -64,6 +64,11 @@ def parse_param_options(values: tuple[str, ...], filters: list[str]) -> dict[str
     help="Output fused.mcap (required unless --list-filters).",
 )
 @click.option("--list-filters", is_flag=True, help="List the registered filters and exit.")
+@click.option(
+    "--allow-other-device",
+    is_flag=True,
+    help="Use a calibration of another device (another serial, or none) anyway; recorded in the output.",
+)
 @overwrite_option
 @json_option
 @handle_errors
@@ -74,6 +79,7 @@ def fuse(
     param_items: tuple[str, ...],
     output: Path | None,
     list_filters: bool,
+    allow_other_device: bool,
     overwrite: bool,
     as_json: bool,
 ) -> None:
@@ -98,7 +104,13 @@ def fuse(
     if output.exists() and not overwrite:
         raise OutputExistsError("output exists", where=str(output), expected="a new file or --overwrite")
     rec = read_session(session)
-    cal = load_calibration(calibration_path) if calibration_path else None
+    cal = None
+    if calibration_path:
+        cal = load_calibration(calibration_path, require_device=not allow_other_device)
+    if cal is not None and allow_other_device:
+        from ..calibration.validate import allow_other_device as record_override
+
+        cal = record_override(cal, rec, "omotion fuse --allow-other-device")
     log.info("fusing %s (%d samples) with %s", session.name, len(rec), ", ".join(names))
     results = api.fuse(rec, cal, filter=names, params=params)
     provenance = {
@@ -106,6 +118,7 @@ def fuse(
         "filters": names,
         "params": params,
         "calibration": calibration_path.name if calibration_path else None,
+        **({"allow_other_device": True} if allow_other_device else {}),
         "configs": config_hashes(),
     }
     path = write_session(

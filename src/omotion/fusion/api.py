@@ -3,14 +3,17 @@
 Input handling, decided once here for every filter:
 
 * **Calibration.** ``calibration=None`` uses the magnetometer as recorded and the gyroscope as
-  recorded. Otherwise the magnetometer is calibrated with ``calibration.mag.apply`` (when the
-  calibration has a magnetometer model), the accelerometer with ``calibration.acc.apply`` (when it
-  has one) and the calibration's gyroscope bias is subtracted. The
-  reference field strength comes from the calibration (``field_ut``) and the dip angle from its
-  metrics (``dip_deg``) when known.
-* **Device check.** A calibration made on another device is refused: when both the calibration
-  (``device["serial"]``) and the recording (``info.serial``) name a serial and they differ, a
-  :class:`~omotion.errors.FusionError` says which two.
+  recorded. Otherwise the recording goes through :func:`omotion.calibration.apply` (the one owner of
+  applying a calibration): the calibration is validated (finite, well-conditioned FITTING with
+  det > 0, offsets within the sensor's range, physical biases: a malformed or unusable calibration is
+  a :class:`~omotion.errors.CalibrationError`), then the magnetometer, accelerometer and gyroscope
+  are calibrated as ``apply`` documents. The reference field strength comes from the calibration
+  (``field_ut``) and the dip angle from its metrics (``dip_deg``) when known.
+* **Device check.** A calibration made on another device is refused (by ``apply``,
+  :func:`omotion.calibration.validate.check_device`): when the calibration's ``device["serial"]`` and
+  the recording's ``info.serial`` differ (one of them absent counts as different; both absent passes),
+  a :class:`~omotion.errors.CalibrationError` says which two, unless the calibration records an
+  explicit override (``omotion fuse --allow-other-device``).
 * **No magnetometer** (``recording.mag is None`` or no finite row): the result is 6-D — Euler yaw is
   NaN, ``heading_available=False`` and the quaternion's heading is relative to the start. Filters that
   need a magnetometer (``FilterSpec.needs_mag``) raise a FusionError saying so.
@@ -52,20 +55,6 @@ def default_filter() -> str:
     raise FusionError("no default filter registered", expected=" or ".join(PREFERRED_DEFAULT_FILTERS))
 
 
-def check_calibration_device(recording: Recording, calibration: Calibration | None) -> None:
-    """Raise FusionError when the calibration names a different device serial than the recording."""
-    if calibration is None:
-        return
-    cal_serial = str((calibration.device or {}).get("serial", "") or "").strip()
-    rec_serial = str(recording.info.serial or "").strip()
-    if cal_serial and rec_serial and cal_serial != rec_serial:
-        src = (calibration.source or {}).get("session", "")
-        raise FusionError(
-            "calibration was made on another device" + (f" (session {src})" if src else ""),
-            where=recording.info.session or "recording",
-            expected=f"a calibration of device serial {rec_serial}", found=f"serial {cal_serial}")
-
-
 def prepare_inputs(recording: Recording, calibration: Calibration | None = None) -> FusionInputs:
     """Apply the calibration and build :class:`FusionInputs` (see the module docstring)."""
     where = recording.info.session or "recording"
@@ -73,7 +62,6 @@ def prepare_inputs(recording: Recording, calibration: Calibration | None = None)
     if n < 2:
         raise FusionError("recording too short to fuse", where=where, expected="at least 2 samples",
                           found=f"{n}")
-    check_calibration_device(recording, calibration)
     t = np.asarray(recording.time_ns, dtype=np.int64)
     d = np.diff(t)
     if (d <= 0).any():
@@ -93,24 +81,20 @@ def prepare_inputs(recording: Recording, calibration: Calibration | None = None)
     dt = np.empty(n)
     dt[1:] = d / NS_PER_S
     dt[0] = float(np.median(dt[1:]))
+    field = dip = None
+    if calibration is not None:
+        from ..calibration import apply
+
+        recording = apply(calibration, recording)
+        if calibration.mag is not None:
+            field = float(calibration.mag.field_ut)
+            dip_v = (calibration.mag.metrics or {}).get("dip_deg")
+            dip = float(dip_v) if dip_v is not None else None
     gyr = np.asarray(recording.gyr, dtype=float)
     acc = np.asarray(recording.acc, dtype=float)
     mag = None if recording.mag is None else np.asarray(recording.mag, dtype=float)
     if mag is not None and not np.isfinite(mag).all(axis=1).any():
         mag = None
-    field = dip = None
-    if calibration is not None:
-        gb = np.asarray(calibration.gyro_bias_rad_s, dtype=float)
-        if gb.shape == (3,) and np.isfinite(gb).all():
-            gyr = gyr - gb
-        if calibration.acc is not None:
-            acc = calibration.acc.apply(acc)
-        if calibration.mag is not None:
-            if mag is not None:
-                mag = calibration.mag.apply(mag)
-            field = float(calibration.mag.field_ut) if calibration.mag.field_ut else None
-            dip_v = (calibration.mag.metrics or {}).get("dip_deg")
-            dip = float(dip_v) if dip_v is not None else None
     return FusionInputs(time_ns=t, acc=np.ascontiguousarray(acc),
                         gyr=np.ascontiguousarray(gyr), mag=mag, dt_s=dt,
                         sample_rate_hz=float(1.0 / dt[0]), mag_field_ut=field, mag_dip_deg=dip)

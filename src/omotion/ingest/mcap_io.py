@@ -1773,7 +1773,12 @@ def read_fused(path: str | os.PathLike[str], *, reader: str = "auto") -> FusedSe
     where = str(path)
     by_topic, meta, _ = _load(path, reader)
     rec = _build_recording(by_topic, meta, where)
-    cal = Calibration.from_dict(meta[META_CALIBRATION]) if META_CALIBRATION in meta else None
+    cal = None
+    if META_CALIBRATION in meta:  # validated as a calibration.json is (the device was checked by fuse)
+        from ..calibration.io import calibration_from_dict
+
+        cal = calibration_from_dict(meta[META_CALIBRATION], f"{where}: {META_CALIBRATION}",
+                                    require_device=False)
     mag_cal = None
     if TOPIC_MAG_CAL in by_topic:
         cd = by_topic[TOPIC_MAG_CAL]
