@@ -131,7 +131,7 @@ def test_calibrate_with_sweep_and_apply():
 def test_apply_refuses_a_broken_record(clean_sweep):
     cal = calibrate(clean_sweep.recording, params=PARAMS)
     bad = Calibration(mag=None, gyro_bias_rad_s=np.array([np.nan, 0, 0]), gate=cal.gate)
-    with pytest.raises(CalibrationError, match="gyroscope bias is unusable"):
+    with pytest.raises(CalibrationError, match="gyro_bias_rad_s is not finite"):
         apply(bad, clean_sweep.recording)
 
 
@@ -159,7 +159,7 @@ def test_load_refuses_wrong_schema_and_malformed_files(tmp_path, clean_sweep):
     with pytest.raises(CalibrationError, match=r"c.json:2:12: malformed calibration file: Expecting value"):
         load_calibration(p)
     p.write_text(json.dumps(dict(d, fitting=[[1, 0], [0, 1]])), encoding="utf-8")
-    with pytest.raises(CalibrationError, match="offset_ut/fitting malformed"):
+    with pytest.raises(CalibrationError, match="fitting is malformed"):
         load_calibration(p)
     d2 = dict(d)
     del d2["gate"]

@@ -7,11 +7,13 @@ import dataclasses
 import numpy as np
 import pytest
 
+from omotion.calibration import apply
+from omotion.calibration.validate import allow_other_device
 from omotion.conventions import orientation_errors_deg, quat_from_euler
-from omotion.errors import FusionError
+from omotion.errors import CalibrationError, FusionError
 from omotion.fusion import api, fuse
 from omotion.fusion.base import FilterSpec, registry
-from omotion.records import Calibration, GateResult, MagCalibration
+from omotion.records import AccCalibration, Calibration, GateResult, MagCalibration
 
 from .conftest import rotation_about, static
 
@@ -49,9 +51,57 @@ def test_calibration_is_applied_to_the_magnetometer():
 
 def test_calibration_from_another_device_is_refused():
     rec = static([1.0, 0, 0, 0], n=100)
-    with pytest.raises(FusionError, match=r"another device.*cal-session.*serial OM9-TEST.*serial OM9-99999"):
+    with pytest.raises(CalibrationError,
+                       match=r"another device.*cal-session.*serial OM9-TEST.*serial OM9-99999"):
         fuse(rec, _cal(serial="OM9-99999"), "omotion")
-    fuse(rec, _cal(serial=""), "omotion")  # a calibration without a serial is accepted
+    # a calibration without a serial cannot be checked against a recording with one: refused too
+    with pytest.raises(CalibrationError, match=r"another device.*found serial \(none"):
+        fuse(rec, _cal(serial=""), "omotion")
+    # an explicit override recorded in the calibration (omotion fuse --allow-other-device) passes
+    for serial in ("OM9-99999", ""):
+        fuse(rec, allow_other_device(_cal(serial=serial), rec, "test"), "omotion")
+    # ... but only for the recording it was made for
+    other = dataclasses.replace(rec, info=dataclasses.replace(rec.info, serial="OM9-OTHER"))
+    with pytest.raises(CalibrationError, match="another device"):
+        fuse(other, allow_other_device(_cal(serial="OM9-99999"), rec, "test"), "omotion")
+    # both without a serial (formats without one, e.g. BROAD) passes
+    nameless = dataclasses.replace(rec, info=dataclasses.replace(rec.info, serial=""))
+    fuse(nameless, _cal(serial=""), "omotion")
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        (dict(bias=(0.0, float("nan"), 0.0)), "gyro_bias_rad_s is not finite"),
+        (dict(bias=(1e308, 0.0, 0.0)), "gyro_bias_rad_s is out of the physical range"),
+        (dict(bias=(0.0, 0.0)), "gyro_bias_rad_s has the wrong shape"),
+        (dict(fitting=np.diag([1.0, 1.0, 0.0])), "fitting is singular"),
+        (dict(fitting=np.diag([1.0, 1.0, -1.0])), "fitting is a reflection"),
+        (dict(fitting=np.eye(3) * 1e-300), "fitting scale is out of the physical range"),
+        (dict(offset=(1e308, 0.0, 0.0)), "offset_ut is out of the physical range"),
+    ],
+)
+def test_prepare_inputs_refuses_a_malformed_calibration_as_apply_does(change, field):
+    """One owner: prepare_inputs goes through calibration.apply, so what apply refuses it refuses
+    (before, a malformed gyroscope bias was silently skipped here)."""
+    rec = static([1.0, 0, 0, 0], n=100)
+    cal = _cal(**change)
+    with pytest.raises(CalibrationError, match=field):
+        apply(cal, rec)
+    with pytest.raises(CalibrationError, match=field):
+        api.prepare_inputs(rec, cal)
+
+
+def test_prepare_inputs_equals_apply_for_a_valid_calibration():
+    rec = rotation_about(2, 1.0, acc_noise=0.01, gyr_noise=0.001, mag_noise=0.2, seed=3)
+    S = np.array([[1.05, 0.02, 0.0], [0.02, 0.97, 0.01], [0.0, 0.01, 1.02]])
+    cal = dataclasses.replace(_cal(offset=(25.0, -12.0, 40.0), fitting=S, bias=(0.01, -0.02, 0.003)),
+                              acc=AccCalibration(np.array([0.05, -0.02, 0.1]), np.diag([1.01, 0.99, 1.0])))
+    inp = api.prepare_inputs(rec, cal)
+    ref = apply(cal, rec)
+    assert np.array_equal(inp.gyr, ref.gyr) and np.array_equal(inp.acc, ref.acc)
+    assert np.array_equal(inp.mag, ref.mag)
+    assert inp.mag_field_ut == 48.0
 
 
 def test_non_finite_acc_or_gyr_sample_is_an_error_with_its_index():

@@ -123,8 +123,8 @@ def build_report(
     orientations : mapping name → Orientation, or a sequence of Orientation
         Each filter's estimate on the N samples.
     calibration : Calibration, optional
-        Validated as :func:`omotion.calibration.apply` does (a
-        :class:`~omotion.errors.CalibrationError` when unusable or of another device).
+        Validated by :func:`omotion.calibration.validate.validate_calibration` (a
+        :class:`~omotion.errors.CalibrationError` when unusable; the device was checked by ``fuse``).
     provenance : mapping, optional
         omotion version, command, config hashes, source sha256 (the ``omotion.provenance`` record).
     schedule : sequence of (start_s, stop_s, pitch_deg), optional
@@ -139,11 +139,10 @@ def build_report(
     if not isinstance(orientations, Mapping):
         orientations = {o.filter: o for o in orientations}
     if calibration is not None:  # an unusable calibration is refused, never drawn or reported as PASS
-        from ..calibration.validate import check_device, limits_for, validate_calibration
+        from ..calibration.validate import limits_for, validate_calibration
 
         where = recording.info.session or "recording"
         validate_calibration(calibration, where=f"{where}: calibration", limits=limits_for(recording))
-        check_device(calibration, recording, where=where)
     params = params if params is not None else load_analysis_params()
     # per-sample errors against truth: computed once, used by the analysis and the error figure
     series = truth_deg = None
