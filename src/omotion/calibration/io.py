@@ -47,15 +47,24 @@ def calibration_from_text(text: str, where: str = "calibration", *,
     tokens are refused by the field they are in, never with a traceback.
     """
     try:
-        d = json.loads(text)
+        d = json.loads(text, parse_int=_parse_int)
     except json.JSONDecodeError as exc:
         raise CalibrationError(f"malformed calibration file: {exc.msg}",
                                where=f"{where}:{exc.lineno}:{exc.colno}", expected="JSON") from exc
-    except (ValueError, RecursionError) as exc:  # an integer over Python's 4,300 digits; deep nesting
+    except (ValueError, RecursionError) as exc:  # nesting deeper than the parser's recursion limit
         raise CalibrationError("malformed calibration file: a value JSON cannot hold", where=where,
                                expected="JSON numbers of a float's range, nesting < 1000",
                                found=str(exc)[:200]) from exc
     return calibration_from_dict(d, where=where, require_device=require_device)
+
+
+def _parse_int(s: str) -> int | float:
+    """A JSON integer; one over Python's 4,300-digit conversion limit becomes ±inf, so that the check
+    of its field refuses it by name (a float beyond 1.8e308 already parses as inf)."""
+    try:
+        return int(s)
+    except ValueError:
+        return float(s)
 
 
 #: Keys every calibration record has (``device`` too unless ``require_device=False``).
