@@ -397,7 +397,7 @@ def run_session(
 
 def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> dict[str, Any]:
     from .calibration import calibrate
-    from .calibration.validate import check_sweep_device
+    from .calibration.validate import check_sweep_device, limits_for, validate_calibration
     from .fusion import fuse
     from .ingest.mcap_io import write_session
     from .reports.html import build_report, render_html, write_text_atomic
@@ -421,7 +421,7 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
     try:
         if sweep is not None:  # a sweep of another device is refused (omotion calibrate --allow-other-device)
             check_sweep_device(rec, sweep)
-        cal = calibrate(rec, sweep=sweep, method=opts.method)
+        cal = validate_calibration(calibrate(rec, sweep=sweep, method=opts.method), limits=limits_for(rec))
     except CalibrationError as exc:
         cal_error = f"calibration failed: {exc}"
         notes.append(cal_error + " (orientation uses the magnetometer as recorded)")
