@@ -426,3 +426,19 @@ def test_perturbed_records_load_valid_or_raise_a_clean_error(base, ops):
     assert np.isfinite(out.gyr).all() and np.isfinite(out.acc).all()
     summarize_calibration(cal)
 
+
+
+def test_run_with_a_sweep_of_another_device_records_the_refusal(base):
+    """``omotion run --sweep`` goes through the same check: the calibration fails (with both serials),
+    is recorded as failed, and the session is fused uncalibrated, never with the other device's fit."""
+    out = base["dir"] / "run-other"
+    r = _invoke("run", base["session"], "--sweep", base["other"], "--filter", "ecompass", "--no-pdf",
+                "-o", out)
+    assert r.exit_code == 0, r.output
+    record = json.loads((out / "calibration.json").read_text(encoding="utf-8"))
+    serial, other_serial = base["rec"].info.serial, read_session(base["other"]).info.serial
+    error = record["error"]
+    assert "another device" in error and serial in error and other_serial in error
+    assert read_fused(out / "fused.mcap").calibration is None
+    with pytest.raises(CalibrationError, match="not a calibration"):
+        load_calibration(out / "calibration.json")
