@@ -288,6 +288,6 @@ def test_apply_refuses_an_unusable_accelerometer_calibration():
     rec, sweep = _protocol_and_sweep()
     cal = calibrate(rec, sweep=sweep)
     bad = dataclasses.replace(cal, acc=dataclasses.replace(cal.acc, matrix=np.full((3, 3), np.nan)))
-    with pytest.raises(CalibrationError, match="accelerometer calibration is unusable") as e:
+    with pytest.raises(CalibrationError, match="acc.matrix is not finite") as e:
         apply(bad, rec)
-    assert "bias_m_s2 (3,) and matrix (3, 3), finite" in str(e.value)
+    assert "expected finite values" in str(e.value)

@@ -136,7 +136,8 @@ def test_calibration_gyro_bias_is_removed_before_the_filter():
     rec = static(
         [1.0, 0, 0, 0], n=3000, acc_noise=0.02, gyr_noise=0.002, mag_noise=0.3, gyr_bias=bias, seed=7
     )
-    cal = Calibration(mag=None, gyro_bias_rad_s=bias, gate=GateResult("pass"))
+    cal = Calibration(mag=None, gyro_bias_rad_s=bias, gate=GateResult("pass"),
+                      device={"serial": rec.info.serial})
     o = api.fuse(rec, cal, "omotion")
     assert np.abs(o.gyro_bias_rad_s[-300:].mean(axis=0)).max() < 1e-3
 
