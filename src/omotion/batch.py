@@ -528,6 +528,7 @@ def _run_locked(src: Path, out: Path, opts: RunOptions, name: str, t0: float) ->
 
 def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> dict[str, Any]:
     from .calibration.store import calibrate_with_store
+    from .calibration.validate import check_sweep_device, limits_for, validate_calibration
     from .fusion import fuse
     from .mcap import provenance as mcap_provenance
     from .mcap import write_session
@@ -550,7 +551,10 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
     cal_error = ""
     sweep = _read_input(Path(opts.sweep), opts.profile) if opts.sweep else None
     try:
+        if sweep is not None:  # a sweep of another device is refused (omotion calibrate --allow-other-device)
+            check_sweep_device(rec, sweep)
         cal = calibrate_with_store(rec, sweep=sweep, method=opts.method)[0]  # device store: reuse, file
+        cal = validate_calibration(cal, limits=limits_for(rec))
     except CalibrationError as exc:
         cal_error = f"calibration failed: {exc}"
         notes.append(cal_error + " (orientation uses the magnetometer as recorded)")
