@@ -183,7 +183,7 @@ def test_bad_rows_below_limit_pass_above_fail(tmp_path):
     body[500] = body[500].replace("0.12", "?")
     with pytest.raises(
         IngestError,
-        match=rf"rec.txt:{L0 + 100}: too many bad rows: 21 of 2000 rows would be skipped.*"
+        match=rf"rec.txt:{L0 + 100}: too many bad rows: at least 21 of 2000 rows would be skipped.*"
         r"expected at most 20",
     ):
         read_raw(literal(tmp_path, body))

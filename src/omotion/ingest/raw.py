@@ -31,6 +31,8 @@ saturation            |value| at the profile's range limit (kept, reported)     
 rate_mismatch         measured rate off the nominal rate by > warn fraction      finding only
 time_wrap             the µs counter wrapped at 2**32 (unwrapped)                finding only
 mag_lower_rate        magnetometer sampled at a lower rate than acc/gyro         finding only
+rate_change           the local rate (median of 50-sample blocks) departs from   finding only
+                      the file's median rate by > ``rate_error_fraction``
 no_magnetometer       no mag columns                                             finding only
 extra_column          a column the profile does not know, kept                   finding only
 extra_ignored         an extra column that is not numeric, ignored               finding only
@@ -43,8 +45,16 @@ Always errors: a missing, empty or binary file; no column header row; a missing 
 (time, acc, gyr; a partial set of mag columns); unknown units or ``lsb`` without its scale; a header
 that contradicts an explicit option; a header value that is not understood (sample_rate_hz,
 start_time, omotion_format); a ``timestamp_us`` value that is not a 32-bit counter; fewer than two
-valid samples; more skipped rows than ``max(10, profile.max_bad_row_fraction · rows)``; a measured
-rate off the header's (or option's) nominal rate by more than ``profile.rate_error_fraction``.
+valid samples; more skipped rows than ``max(10, profile.max_bad_row_fraction · rows)`` (when most of
+them have the wrong number of fields, the error says so: rows with one field inserted or missing are
+never re-aligned to the header); a measured rate off the header's (or option's) nominal rate by more
+than ``profile.rate_error_fraction``; a line longer than :data:`MAX_LINE_BYTES` (refused before any
+parsing, with its line number).
+
+Every data row is held to the column header row's field count, whatever the parser: pandas' C
+parser pads a short row with NaN (caught by the checks below) and, when the *first* row has more
+fields than the header, would keep the first ``ncols`` fields with only a ``ParserWarning``; such a
+warning sends the file to the slow path, where the row is a ``wrong_field_count``.
 
 Speed: a vectorised fast path handles every clean variant: pandas' C parser on the whole body (read
 through a memoryview, no copy), then validation on arrays; the only whole-text scans are the sha256
@@ -67,6 +77,8 @@ import hashlib
 import os
 import re
 import threading
+import warnings
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -79,7 +91,7 @@ from ..records import QCFinding, QCReport, Recording, SessionInfo
 from .profiles import LSB_KEYS, DeviceProfile, load_profile, unit_factor, with_overrides
 from .rawwrite import _COUNTER_MOD, OMOTION_FORMAT_VERSION, parse_iso8601_ns
 
-__all__ = ["read_raw", "HEADER_OPTIONS", "MAX_LINES_PER_FINDING"]
+__all__ = ["read_raw", "HEADER_OPTIONS", "MAX_LINES_PER_FINDING", "MAX_LINE_BYTES"]
 
 #: Options of :func:`read_raw` that correspond to header keys: given explicitly, they must agree with
 #: the file's header (else :class:`IngestError`).
@@ -101,10 +113,18 @@ HEADER_OPTIONS = (
 )
 #: Line numbers kept per finding (``count`` holds the full number).
 MAX_LINES_PER_FINDING = 100
+#: Longest line accepted, in bytes (1 MiB): a data row of the export is ~70-100 bytes and a header
+#: line a few hundred, so 1 MiB is >10,000 times either (a CSV of up to ~30,000 numeric columns still
+#: fits). A longer line is not an export (a binary file, a file without newlines); it is refused
+#: before any parsing, in a scan of ~size/1 MiB ``rfind`` calls (docs/decisions.md).
+MAX_LINE_BYTES = 1 << 20
+#: Blocks of this many time steps whose median step gives the local rate (``rate_change``).
+RATE_BLOCK = 50
 #: Always allow this many skipped rows, whatever the fraction.
 MIN_BAD_ROWS_ALLOWED = 10
 #: A time step longer than this many median periods is a gap.
 GAP_PERIODS = 1.5
+NEWLINE = b"\n"
 _NUMBER_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _NAN_WORDS = {"nan", "+nan", "-nan", "inf", "+inf", "-inf", "infinity", "+infinity", "-infinity", "na", "n/a"}
 _META_RE = re.compile(r"^#\s*([A-Za-z_][\w\-]*)\s*:\s*(.*?)\s*$")
@@ -269,7 +289,34 @@ def _read_bytes(path: Path, name: str) -> bytes:
             expected="a text export (UTF-8)",
             found=f"a NUL byte at byte offset {nul}",
         )
+    long_at = _long_line(data, MAX_LINE_BYTES)
+    if long_at >= 0:
+        nxt = data.find(b"\n", long_at)
+        length = (len(data) if nxt < 0 else nxt) - long_at
+        raise IngestError(
+            "line too long",
+            where=f"{name}:{_count_byte(data, NEWLINE, 0, long_at) + 1}",
+            expected=f"lines of at most {MAX_LINE_BYTES:,} bytes (an export row is ~100 bytes)",
+            found=f"{length:,} bytes" + (" without a newline" if nxt < 0 else ""),
+        )
     return data
+
+
+def _long_line(data: bytes, limit: int) -> int:
+    """Byte offset of the first line longer than ``limit`` bytes (excluding its newline), or -1.
+
+    From each newline it jumps to the last newline within the next ``limit + 1`` bytes: none there
+    means the line that starts after it is too long. About ``len(data) / limit`` ``rfind`` calls, no
+    copy.
+    """
+    n = len(data)
+    p = -1  # the newline before the current line (-1: start of file)
+    while n - (p + 1) > limit:
+        q = data.rfind(b"\n", p + 1, p + 2 + limit)
+        if q < 0:
+            return p + 1
+        p = q
+    return -1
 
 
 def _decode(raw: bytes, findings: _Findings, line: int) -> str:
@@ -531,21 +578,26 @@ def _parse_fast(body: bytes | memoryview, ncols: int, delim: str, decimal_comma:
     import pandas as pd
 
     try:
-        df = pd.read_csv(
-            _ViewReader(memoryview(body)),
-            sep=delim,
-            decimal="," if decimal_comma else ".",
-            header=None,
-            names=list(range(ncols)),
-            dtype=np.float64,
-            engine="c",
-            skip_blank_lines=False,
-            na_filter=True,
-            keep_default_na=False,
-            na_values=[""],
-            index_col=False,
-        )
+        with warnings.catch_warnings(record=True) as caught:
+            # a first row with more fields than names is cut to ``ncols`` with only a warning: refuse it
+            warnings.simplefilter("always", pd.errors.ParserWarning)
+            df = pd.read_csv(
+                _ViewReader(memoryview(body)),
+                sep=delim,
+                decimal="," if decimal_comma else ".",
+                header=None,
+                names=list(range(ncols)),
+                dtype=np.float64,
+                engine="c",
+                skip_blank_lines=False,
+                na_filter=True,
+                keep_default_na=False,
+                na_values=[""],
+                index_col=False,
+            )
     except (ValueError, pd.errors.ParserError):
+        return None
+    if any(issubclass(w.category, pd.errors.ParserWarning) for w in caught):
         return None
     if df.shape[1] != ncols:
         return None
@@ -587,6 +639,10 @@ class _LineClassifier:
         self.findings = findings
         self.bad_extra: set[int] = set()
         self.hint = "a number with a decimal comma" if decimal_comma else "a number"
+        #: field count -> (rows with it, first line) of the rows with the wrong number of fields
+        self.wrong_counts: Counter[int] = Counter()
+        self.wrong_first: dict[int, int] = {}
+        self.skipped = 0  # rows skipped so far
 
     def __call__(self, raw: bytes, ln: int) -> tuple[bool, list[float] | None]:
         """(whether the line is a row, its values or None when it is skipped)."""
@@ -605,9 +661,13 @@ class _LineClassifier:
                 [ln],
                 example=f"found {st[:40]!r}",
             )
+            self.skipped += 1
             return True, None
         fields = s.split(self.delim)
         if len(fields) != self.ncols:
+            self.wrong_counts[len(fields)] += 1
+            self.wrong_first.setdefault(len(fields), ln)
+            self.skipped += 1
             findings.add(
                 "wrong_field_count",
                 "warning",
@@ -650,6 +710,7 @@ class _LineClassifier:
                 else "rows with a NaN/inf value skipped"
             )
             findings.add(drop_kind, "warning", what, [ln], example=drop_example)
+            self.skipped += 1
             return True, None
         if mag_bad:
             what = (
@@ -674,6 +735,8 @@ def _parse_slow(
     findings: _Findings,
     *,
     reference: bool = False,
+    max_bad_fraction: float = 1.0,
+    header_line: int = 0,
 ) -> _Slow:
     """Locate and classify the bad lines of ``body``; the table of the kept ones and their line numbers.
 
@@ -681,6 +744,11 @@ def _parse_slow(
     together by pandas; every other line goes through :class:`_LineClassifier`, which records in
     ``findings`` why it was skipped or repaired. With ``reference=True`` every line goes through the
     classifier (pure Python, the slow reference of both paths; used by the tests).
+
+    Stops with an :class:`IngestError` as soon as more rows are skipped than
+    ``max(MIN_BAD_ROWS_ALLOWED, max_bad_fraction · lines)`` (``lines`` >= the rows, so the final limit
+    would refuse the file too): a misaligned file fails after its first bad rows, not after a pure
+    Python pass over every line.
     """
     classify = _LineClassifier(ncols, delim, decimal_comma, layout, colnames, findings)
     good = None if reference else _line_regex(ncols, delim, decimal_comma).fullmatch
@@ -692,6 +760,7 @@ def _parse_slow(
     bulk_src: list[bytes] = []
     single: dict[int, list[float]] = {}  # positions parsed by the classifier
     rows_read = 0
+    allowed = max(MIN_BAD_ROWS_ALLOWED, int(max_bad_fraction * len(text_lines)))
     for k, raw in enumerate(text_lines):
         ln = first_line + k
         if good is not None and good(raw):
@@ -702,6 +771,10 @@ def _parse_slow(
             continue
         counted, vals = classify(raw, ln)
         rows_read += counted
+        if classify.skipped > allowed:
+            _too_many_bad_rows(
+                classify, findings, len(text_lines), allowed, max_bad_fraction, ncols, header_line, ln
+            )
         if vals is not None:
             single[len(lines)] = vals
             lines.append(ln)
@@ -716,6 +789,41 @@ def _parse_slow(
     for pos, vals in single.items():
         table[pos] = vals
     return _Slow(table, np.array(lines, dtype=np.int64), classify.bad_extra, rows_read)
+
+
+def _too_many_bad_rows(
+    classify: _LineClassifier,
+    findings: _Findings,
+    n_lines: int,
+    allowed: int,
+    fraction: float,
+    ncols: int,
+    header_line: int,
+    stopped_at: int,
+) -> None:
+    """Raise the slow path's early "too many bad rows" error; when most skipped rows have the wrong
+    field count, say that the rows do not match the header (a field inserted or missing)."""
+    limit = f"at most {allowed} skipped rows (max({MIN_BAD_ROWS_ALLOWED}, {fraction:g} of the rows))"
+    wrong = sum(classify.wrong_counts.values())
+    if wrong * 2 > classify.skipped:
+        m, k = classify.wrong_counts.most_common(1)[0]
+        raise IngestError(
+            f"rows do not match the column header row (line {header_line}): a field inserted or "
+            "missing in most rows (rows are never re-aligned)",
+            where=f"{findings.name}:{classify.wrong_first[m]}",
+            expected=f"{ncols} fields per row, as in the column header row",
+            found=f"{m} fields in {k} of the first {classify.skipped} skipped rows ({limit})",
+        )
+    worst = min(
+        (x for x in findings.kinds if x in _SKIP_KINDS), key=lambda x: findings.kinds[x].first_line or 0
+    )
+    raise IngestError(
+        f"too many bad rows: at least {classify.skipped} of {n_lines} rows would be skipped "
+        f"(reading stopped at line {stopped_at}; first: {findings.message(worst)})",
+        where=findings.where(worst),
+        expected=f"at most {allowed} (max({MIN_BAD_ROWS_ALLOWED}, {fraction:g} of the rows))",
+        found=str(classify.skipped),
+    )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -863,7 +971,16 @@ def read_raw(
         rows_read = len(table) + truncated
     else:
         slow = _parse_slow(
-            data[off:keep_end], first_line, ncols, delim, decimal_comma, layout, colnames, findings
+            data[off:keep_end],
+            first_line,
+            ncols,
+            delim,
+            decimal_comma,
+            layout,
+            colnames,
+            findings,
+            max_bad_fraction=prof.max_bad_row_fraction,
+            header_line=hdr.header_line,
         )
         table, lines, bad_extra = slow.table, slow.lines, slow.bad_extra
         rows_read = slow.rows_read + truncated
@@ -1164,6 +1281,7 @@ def _assemble(
             example=f"longest {dt[g] / 1e6:.6g} ms before line {lines[g + 1]} "
             f"(t = {(time_ns[g + 1] - time_ns[0]) / NS_PER_S:.3f} s)",
         )
+    _rate_change(dt, period, lines, prof.rate_error_fraction, findings)
     rate_val, rate_src = _merge("sample_rate_hz", hdr, options, name)
     nominal = None
     if rate_val is not None:
@@ -1182,7 +1300,8 @@ def _assemble(
                 "sample rate disagrees with the timestamps",
                 where=where,
                 expected=f"{nominal:.6g} Hz ± {100 * prof.rate_error_fraction:g} % ({rate_src})",
-                found=f"{measured:.6g} Hz from the median time step",
+                found=f"{measured:.6g} Hz from the median time step"
+                + (f" ({findings.message('rate_change')})" if "rate_change" in findings.kinds else ""),
             )
         if rel > prof.rate_warn_fraction:
             findings.add("rate_mismatch", "warning", msg)
@@ -1258,6 +1377,54 @@ def _assemble(
         info=info,
         qc=qc,
         extra=extra,
+    )
+
+
+def _rate_change(
+    dt: np.ndarray, period: float, lines: np.ndarray, tolerance: float, findings: _Findings
+) -> None:
+    """Record a ``rate_change`` when the rate of a stretch of the file departs from its median rate.
+
+    The local rate is the median time step of blocks of :data:`RATE_BLOCK` steps (a lone gap or a
+    jittered step does not move a block's median); a block off the file's median step ``period`` by
+    more than ``tolerance`` (the profile's ``rate_error_fraction``) belongs to a stretch at another
+    rate. ``dt`` (N-1,) int64 ns, ``lines`` (N,) the rows' file lines.
+    """
+    nb = len(dt) // RATE_BLOCK
+    if nb < 2:
+        return
+    local = np.median(dt[: nb * RATE_BLOCK].reshape(nb, RATE_BLOCK), axis=1)
+    off = np.abs(local / period - 1.0) > tolerance
+    if not off.any():
+        return
+    blocks = np.flatnonzero(off)
+    first = int(blocks[0])
+    # the first stretch of consecutive off blocks
+    run_end = first
+    while run_end + 1 < nb and off[run_end + 1]:
+        run_end += 1
+    r0, r1 = NS_PER_S / period, NS_PER_S / float(np.median(local[first : run_end + 1]))
+    # the stretch's ends to the step: its first step off the median rate, its first step back on it
+    step_off = np.abs(dt / period - 1.0) > tolerance
+    lo = max(0, (first - 1) * RATE_BLOCK)
+    s0 = lo + int(np.argmax(step_off[lo : (first + 1) * RATE_BLOCK]))
+    if run_end == nb - 1:
+        s1 = len(dt)
+    else:
+        hi = (run_end + 1) * RATE_BLOCK - RATE_BLOCK // 2
+        back = ~step_off[hi:]
+        s1 = hi + (int(np.argmax(back)) if back.any() else len(back))
+        s1 = max(s1, s0 + 1)
+    runs = int(np.count_nonzero(np.diff(np.concatenate([[0], off.astype(np.int8)])) == 1))
+    findings.add(
+        "rate_change",
+        "warning",
+        f"the sample rate changes within the file: {r1:.6g} Hz from line {lines[s0 + 1]} to line "
+        f"{lines[s1]} ({s1 - s0} samples), {r0:.6g} Hz (the median rate) elsewhere"
+        + (f"; {runs} stretches at another rate" if runs > 1 else ""),
+        [lines[s0 + 1]],
+        count=runs,
+        sample_range=(s0 + 1, s1 + 1),
     )
 
 
