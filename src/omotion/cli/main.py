@@ -4,10 +4,26 @@ from __future__ import annotations
 
 import importlib
 import logging
+import os
+import sys
+import warnings
+from typing import Any
 
 import click
 
 from .. import __version__
+from ..errors import OmotionError
+from .common import InterruptedClickError, OmotionClickError, os_error_message
+
+#: Python warnings (from numpy, pandas, matplotlib...) go to this logger at INFO: shown with -v,
+#: never on stderr otherwise (a command's findings are in its outputs, not in warnings).
+warnings_log = logging.getLogger("omotion.warnings")
+log = logging.getLogger("omotion.cli")
+
+
+def _log_warning(message: Any, category: type[Warning], filename: str, lineno: int, file=None, line=None):
+    # the category and message only: a warning's source path says nothing to a user
+    warnings_log.info("%s: %s", category.__name__, message)
 
 # command name -> (module, attribute). Each module owns its command.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -40,6 +56,34 @@ class LazyGroup(click.Group):
         if importlib.util.find_spec(mod) is None:
             return None
         return getattr(importlib.import_module(mod), attr)
+
+    def invoke(self, ctx: click.Context) -> Any:
+        """Run the command with Python warnings routed to logging, and the errors of every command
+        (decorated with ``handle_errors`` or not) turned into messages: OS errors exit 1 with the path
+        and what to do, Ctrl-C exits 130."""
+        try:
+            with warnings.catch_warnings():  # restores the filters and showwarning on the way out
+                warnings.simplefilter("default")  # each warning once per place, to the log
+                warnings.showwarning = _log_warning
+                return super().invoke(ctx)
+        except (click.ClickException, click.exceptions.Exit, click.Abort):
+            raise  # click's own: a usage error, ctx.exit(code)
+        except OmotionError as exc:
+            raise OmotionClickError(str(exc)) from exc
+        except BrokenPipeError:
+            # stdout closed by its reader (`omotion info ... | head`): no message, no flush error at exit
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            raise click.exceptions.Exit(1) from None
+        except OSError as exc:
+            raise OmotionClickError(os_error_message(exc)) from exc
+        except KeyboardInterrupt as exc:
+            raise InterruptedClickError() from exc
+        except Exception as exc:  # noqa: BLE001 - a bug: a message here, the traceback with -vv
+            log.debug("internal error", exc_info=True)
+            raise OmotionClickError(
+                f"internal error (a bug in omotion {__version__}): {type(exc).__name__}: {exc}; "
+                "please report it with the command and its input (-vv shows the traceback)"
+            ) from exc
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})

@@ -58,19 +58,39 @@ def _print_summary(s: dict) -> None:
     "files", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path)
 )
 @json_option
+@click.pass_context
 @handle_errors
-def info(files: tuple[Path, ...], as_json: bool) -> None:
-    """Device, subject, duration, rates, channels and QC findings of session MCAP files."""
-    from ..ingest.mcap_tools import session_summary
+def info(ctx: click.Context, files: tuple[Path, ...], as_json: bool) -> None:
+    """Device, subject, duration, rates, channels and QC findings of session MCAP files.
 
-    summaries = [session_summary(f) for f in files]
+    A file that cannot be read is reported (with the reason) and the others are still shown; the
+    exit code is then 1.
+    """
+    from ..errors import OmotionError
+    from ..ingest.mcap_tools import session_summary
+    from .common import os_error_message
+
+    summaries: list[dict] = []
+    failed: list[str] = []
+    for f in files:
+        try:
+            s = session_summary(f)
+        except (OmotionError, OSError) as exc:
+            msg = os_error_message(exc) if isinstance(exc, OSError) else str(exc)
+            failed.append(str(f))
+            summaries.append({"file": str(f), "error": msg})
+            click.echo(f"Error: {msg}", err=True)
+            continue
+        summaries.append(s)
+        if not as_json:
+            if len(summaries) - len(failed) > 1:
+                click.echo("")
+            _print_summary(s)
     if as_json:
         echo_json(summaries)
-        return
-    for i, s in enumerate(summaries):
-        if i:
-            click.echo("")
-        _print_summary(s)
+    if failed:
+        log.error("%d of %d files could not be read: %s", len(failed), len(files), ", ".join(failed))
+        ctx.exit(1)
 
 
 @click.command("doctor")

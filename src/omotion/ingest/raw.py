@@ -48,8 +48,9 @@ start_time, omotion_format); a ``timestamp_us`` value that is not a 32-bit count
 valid samples; more skipped rows than ``max(10, profile.max_bad_row_fraction · rows)`` (when most of
 them have the wrong number of fields, the error says so: rows with one field inserted or missing are
 never re-aligned to the header); a measured rate off the header's (or option's) nominal rate by more
-than ``profile.rate_error_fraction``; a line longer than :data:`MAX_LINE_BYTES` (refused before any
-parsing, with its line number).
+than ``profile.rate_error_fraction``; an accelerometer at 0 in every sample (no gravity: the sensor
+did not record); a start time outside int64 nanoseconds (1677-2262); a line longer than
+:data:`MAX_LINE_BYTES` (refused before any parsing, with its line number).
 
 Every data row is held to the column header row's field count, whatever the parser: pandas' C
 parser pads a short row with NaN (caught by the checks below) and, when the *first* row has more
@@ -73,6 +74,7 @@ profile) than damaged, and a silent repair would hide it. Line numbers are kept 
 from __future__ import annotations
 
 import dataclasses
+import errno
 import hashlib
 import os
 import re
@@ -125,6 +127,7 @@ MIN_BAD_ROWS_ALLOWED = 10
 #: A time step longer than this many median periods is a gap.
 GAP_PERIODS = 1.5
 NEWLINE = b"\n"
+_INT64_MIN, _INT64_MAX = int(np.iinfo(np.int64).min), int(np.iinfo(np.int64).max)
 _NUMBER_RE = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _NAN_WORDS = {"nan", "+nan", "-nan", "inf", "+inf", "-inf", "infinity", "+infinity", "-infinity", "na", "n/a"}
 _META_RE = re.compile(r"^#\s*([A-Za-z_][\w\-]*)\s*:\s*(.*?)\s*$")
@@ -255,8 +258,22 @@ class _Header:
 
 
 def _read_bytes(path: Path, name: str) -> bytes:
-    if not path.exists():
-        raise IngestError("raw file not found", where=str(path), expected="an existing O-Motion export")
+    try:
+        path.stat()
+    except FileNotFoundError:
+        dangling = path.is_symlink()
+        raise IngestError(
+            "raw file not found" + (" (a symbolic link to a missing file)" if dangling else ""),
+            where=str(path),
+            expected="an existing O-Motion export",
+        ) from None
+    except OSError as exc:  # a symbolic link loop (ELOOP), a name too long, a permission on a folder
+        raise IngestError(
+            f"cannot open the raw file: {exc.strerror}",
+            where=str(path),
+            expected="a readable O-Motion export",
+            found=errno.errorcode.get(exc.errno or 0, str(exc.errno)),
+        ) from None
     if not path.is_file():
         raise IngestError(
             "not a regular file",
@@ -1176,6 +1193,15 @@ def _assemble(
                 expected="an ISO 8601 date-time like 2026-03-14T10:22:05.120+03:00",
                 found=repr(start_text),
             ) from None
+        span = (int(t_rel.min()), int(t_rel.max())) if len(t_rel) else (0, 0)
+        if not (_INT64_MIN < start_ns + span[0] and start_ns + span[1] < _INT64_MAX):
+            where = f"{name}:{hdr.meta_lines['start_time']}" if src == "header" else name
+            raise IngestError(
+                "start_time out of range",
+                where=where,
+                expected="a date-time between 1677-09-22 and 2262-04-11 (times are int64 ns since 1970)",
+                found=repr(start_text),
+            )
         if not has_tz:
             findings.add(
                 "start_time_no_offset",
@@ -1337,6 +1363,14 @@ def _assemble(
                 count=len(idx),
                 sample_range=(int(idx[0]), int(idx[-1]) + 1),
             )
+    if not arrays["acc"].any():
+        # no gravity in any sample: a sensor that did not record (fusion cannot level on it)
+        raise IngestError(
+            "the accelerometer reads 0 in every sample",
+            where=f"{name}:{int(lines[0])}",
+            expected="gravity (about 1 g) in the accelerometer: the recording of a working sensor",
+            found=f"acc_x = acc_y = acc_z = 0 in all {n} rows",
+        )
     mag_rate = None
     if mag is not None:
         fin_rows = np.flatnonzero(~np.isnan(arrays["mag"][:, 0]))  # rows are whole: all NaN or none
