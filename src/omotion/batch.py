@@ -36,6 +36,7 @@ from typing import Any
 from . import __version__
 from .config import config_hashes, file_sha256
 from .errors import BatchError, CalibrationError, OmotionError, OutputExistsError
+from .reports._text import display_safe
 
 log = logging.getLogger(__name__)
 
@@ -678,7 +679,7 @@ def study_csv_text(
     ok = sum(1 for r in results if r.ok)
     buf.write("# omotion study table: one row per session x metric\n")
     buf.write(f"# omotion_version: {__version__}\n")
-    buf.write(f"# study: {study_name}\n")
+    buf.write(f"# study: {display_safe(study_name)}\n")
     buf.write(f"# sessions: {len(results)} ({ok} ok, {len(results) - ok} failed)\n")
     buf.write(f"# config_sha256: {_sha_json(config_hashes())}\n")
     if options is not None:
@@ -686,14 +687,15 @@ def study_csv_text(
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(STUDY_COLUMNS)
     for r in results:
-        base = [r.input_name, r.subject, r.session, r.activity, r.start_time, r.status]
+        base = [display_safe(x) for x in (r.input_name, r.subject, r.session, r.activity, r.start_time)]
+        base.append(r.status)
         if not r.ok:
-            w.writerow(base + ["", "", "", r.error])
+            w.writerow(base + ["", "", "", display_safe(r.error)])
             continue
         for metric, value, unit in r.metrics:
             w.writerow(base + [metric, _csv_value(value), unit, ""])
         for n in r.notes:
-            w.writerow(base + ["note", "", "", n])
+            w.writerow(base + ["note", "", "", display_safe(n)])
     return buf.getvalue()
 
 

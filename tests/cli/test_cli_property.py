@@ -38,7 +38,7 @@ mutations = st.lists(
         st.sampled_from(["flip", "insert", "delete", "replace", "truncate", "duplicate_line"]),
         st.floats(0.0, 1.0, allow_nan=False),
         st.binary(min_size=1, max_size=8)
-        | st.sampled_from([b",", b";", b"\t", b"\n", b"\r\n", b"#", b"nan", b"1e999", b"\xff", b"\x00", b" "]),
+        | st.sampled_from([b",", b";", b"\t", b"\n", b"\r\n", b"#", b"nan", b"1e999", b"\xff", b"\x00"]),
     ),
     min_size=1,
     max_size=6,

@@ -20,6 +20,7 @@ import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
 
+from ._text import shorten
 from .analysis import AXES, AxisRange, FlagSummary, RepetitionResult
 
 #: Most buckets a time series is reduced to for plotting (each bucket → its min and max).
@@ -40,9 +41,10 @@ _FILTER_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#8c564b", "#e377
 
 
 def safe_label(text: object, max_len: int = 60) -> str:
-    """A label safe to draw: letters, digits, space and ``._-+()/:,#°σ±`` only, at most ``max_len``."""
+    """A label safe to draw: letters, digits, space and ``._-+()/:,#°σ±`` only, at most ``max_len``
+    characters, a longer one cut with "…" (the full text is in the page's tables)."""
     s = re.sub(r"[^\w .\-+()/:,#°σ±]", "_", str(text), flags=re.UNICODE)
-    return s[:max_len]
+    return shorten(s, max_len)
 
 
 def envelope(t: np.ndarray, *ys: np.ndarray, max_buckets: int = MAX_BUCKETS):

@@ -30,6 +30,7 @@ from ..conventions import quat_to_euler
 from ..errors import OutputExistsError, ReportError
 from ..records import Calibration, Orientation, Recording
 from . import figures as F
+from ._text import display_safe_all
 from .analysis import (
     AnalysisParams,
     SessionAnalysis,
@@ -46,21 +47,24 @@ _TEMPLATES = Path(__file__).resolve().parent / "templates"
 _PATH_RE = re.compile(r"(?<![\w.~\-<])(?:~|[A-Za-z]:|\.{1,2})?(?:[\\/][^\s\\/'\"<>|,;:()]+){2,}[\\/]?")
 
 
-def scrub_paths(value: Any) -> Any:
+def scrub_paths(value: Any, *, mark: bool = False) -> Any:
     """Replace every file system path inside strings by its last component (recursively through
-    dicts, lists and tuples). Relative names like ``fusion/omotion.toml`` are kept."""
+    dicts, lists and tuples). Relative names like ``fusion/omotion.toml`` are kept. With ``mark``, the
+    cut is shown (``…/name``): for user strings (header fields), which are never shortened silently."""
     if isinstance(value, str):
 
         def base(m: re.Match) -> str:
             s = m.group(0).rstrip("/\\")
             parts = re.split(r"[\\/]", s)
-            return parts[-1] if parts[-1] else "…"
+            if not parts[-1]:
+                return "…"
+            return f"…/{parts[-1]}" if mark else parts[-1]
 
         return _PATH_RE.sub(base, value)
     if isinstance(value, Mapping):
-        return {scrub_paths(k): scrub_paths(v) for k, v in value.items()}
+        return {scrub_paths(k, mark=mark): scrub_paths(v, mark=mark) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return type(value)(scrub_paths(v) for v in value)
+        return type(value)(scrub_paths(v, mark=mark) for v in value)
     return value
 
 
@@ -235,6 +239,7 @@ def _context(
         "samples": f"{a.n_samples:,}",
         "source": _basename(info.source_name),
     }
+    h = scrub_paths(h, mark=True)  # a path inside a header field: its cut shown, not silent
     c = a.calibration
     if c is None:
         calx = {
@@ -425,7 +430,9 @@ def _context(
         "summary": summary,
         "generated": gen,
     }
-    return scrub_paths(ctx)
+    # every string of the page through the one display helper (bidi and invisible characters shown
+    # as <U+XXXX>); HTML escaping stays the template engine's
+    return display_safe_all(scrub_paths(ctx))
 
 
 def _env() -> jinja2.Environment:
@@ -451,8 +458,9 @@ def render_html(report: Report) -> str:
 
 
 def render_template(name: str, **ctx: Any) -> str:
-    """Render another template of this package (e.g. ``study.html.j2``) with autoescape on."""
-    return _env().get_template(name).render(**ctx)
+    """Render another template of this package (e.g. ``study.html.j2``) with autoescape on; every
+    string of ``ctx`` goes through :func:`~omotion.reports._text.display_safe` first."""
+    return _env().get_template(name).render(**display_safe_all(ctx))
 
 
 def check_output(path: str | Path, overwrite: bool) -> None:

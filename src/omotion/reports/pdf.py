@@ -64,8 +64,25 @@ def chromium_args(binary: str, user_data_dir: str) -> list[str]:
         "--disable-default-apps",
         "--mute-audio",
         "--hide-scrollbars",
+        "--disable-breakpad",
         f"--user-data-dir={user_data_dir}",
     ]
+
+
+def chromium_env(home: str | os.PathLike[str]) -> dict[str, str]:
+    """Environment of the Chromium subprocess: its home and XDG folders inside ``home`` (a temporary
+    folder), so that nothing is written to the user's home: with only ``--user-data-dir``, Chromium
+    still creates ``~/.config/chromium/Crash Reports`` and ``~/.cache/dconf``."""
+    home = Path(home)
+    env = dict(os.environ)
+    env.update(
+        HOME=str(home),
+        XDG_CONFIG_HOME=str(home / ".config"),
+        XDG_CACHE_HOME=str(home / ".cache"),
+        XDG_DATA_HOME=str(home / ".local" / "share"),
+        XDG_STATE_HOME=str(home / ".local" / "state"),
+    )
+    return env
 
 
 def _check_out(path: Path, overwrite: bool) -> None:
@@ -133,7 +150,14 @@ def _chromium_pdf(binary: str, html: str, out: Path, timeout_s: float) -> None:
             page.as_uri(),
         ]
         try:
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, check=False)
+            proc = subprocess.run(
+                cmd,
+                capture_output=True,
+                text=True,
+                timeout=timeout_s,
+                check=False,
+                env=chromium_env(Path(d) / "home"),
+            )
         except subprocess.TimeoutExpired as exc:
             raise ReportError(
                 "Chromium did not finish the PDF",
