@@ -15,7 +15,7 @@ what was found and where (``file:line``), or are repaired/skipped and recorded a
 ====================  =========================================================  ============
 kind                  what happens                                               strict
 ====================  =========================================================  ============
-wrong_field_count     row skipped                                                error
+wrong_field_count     row skipped (most rows: an error, never re-aligned)        error
 non_numeric           row skipped (time/acc/gyr), or its mag set NaN             error
 nan_value             NaN/inf text or overflow: row skipped, or its mag set NaN  error
 missing_value         empty time/acc/gyr field: row skipped                      error
