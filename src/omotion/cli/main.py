@@ -61,6 +61,11 @@ class LazyGroup(click.Group):
         """Run the command with Python warnings routed to logging, and the errors of every command
         (decorated with ``handle_errors`` or not) turned into messages: OS errors exit 1 with the path
         and what to do, Ctrl-C exits 130."""
+        # worker processes (batch's process pool) start fresh interpreters: without -v they ignore
+        # warnings from the start (the variable is restored after the command)
+        env_before = os.environ.get("PYTHONWARNINGS")
+        if not ctx.params.get("verbose"):
+            os.environ["PYTHONWARNINGS"] = "ignore"
         try:
             with warnings.catch_warnings():  # restores the filters and showwarning on the way out
                 warnings.simplefilter("default")  # each warning once per place, to the log
@@ -84,6 +89,11 @@ class LazyGroup(click.Group):
                 f"internal error (a bug in omotion {__version__}): {type(exc).__name__}: {exc}; "
                 "please report it with the command and its input (-vv shows the traceback)"
             ) from exc
+        finally:
+            if env_before is None:
+                os.environ.pop("PYTHONWARNINGS", None)
+            else:
+                os.environ["PYTHONWARNINGS"] = env_before
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
