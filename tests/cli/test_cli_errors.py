@@ -183,11 +183,8 @@ def test_ctrl_c_during_ingest_exits_130(tmp_path):
     out = tmp_path / "out"
     p = _subprocess("-c", CLI, "ingest", str(raw), "-o", str(out), preexec_fn=_default_sigint)
 
-    def reading() -> bool:  # the input opened: the command is past its imports, parsing
-        try:
-            return any(os.readlink(f) == str(raw) for f in Path(f"/proc/{p.pid}/fd").iterdir())
-        except OSError:
-            return False
+    def reading() -> bool:  # ingest creates its output folder just before it reads the input
+        return out.exists()
 
     err = _interrupt_when(p, reading)
     assert p.returncode == 130, err
