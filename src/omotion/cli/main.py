@@ -4,11 +4,27 @@ from __future__ import annotations
 
 import importlib
 import logging
+import os
+import sys
 import warnings
+from typing import Any
 
 import click
 
 from .. import __version__
+from ..errors import OmotionError
+from .common import InterruptedClickError, OmotionClickError, os_error_message
+
+#: Python warnings (from numpy, pandas, matplotlib...) go to this logger at INFO: shown with -v,
+#: never on stderr otherwise (a command's findings are in its outputs, not in warnings).
+warnings_log = logging.getLogger("omotion.warnings")
+log = logging.getLogger("omotion.cli")
+
+
+def _log_warning(message: Any, category: type[Warning], filename: str, lineno: int, file=None, line=None):
+    # the category and message only: a warning's source path says nothing to a user
+    warnings_log.info("%s: %s", category.__name__, message)
+
 
 # command name -> (module, attribute). Each module owns its command.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -43,6 +59,44 @@ class LazyGroup(click.Group):
             return None
         return getattr(importlib.import_module(mod), attr)
 
+    def invoke(self, ctx: click.Context) -> Any:
+        """Run the command with Python warnings routed to logging, and the errors of every command
+        (decorated with ``handle_errors`` or not) turned into messages: OS errors exit 1 with the path
+        and what to do, Ctrl-C exits 130."""
+        # worker processes (batch's process pool) start fresh interpreters: without -v they ignore
+        # warnings from the start (the variable is restored after the command)
+        env_before = os.environ.get("PYTHONWARNINGS")
+        if not ctx.params.get("verbose"):
+            os.environ["PYTHONWARNINGS"] = "ignore"
+        try:
+            with warnings.catch_warnings():  # restores the filters and showwarning on the way out
+                warnings.simplefilter("default")  # each warning once per place, to the log
+                warnings.showwarning = _log_warning
+                return super().invoke(ctx)
+        except (click.ClickException, click.exceptions.Exit, click.Abort):
+            raise  # click's own: a usage error, ctx.exit(code)
+        except OmotionError as exc:
+            raise OmotionClickError(str(exc)) from exc
+        except BrokenPipeError:
+            # stdout closed by its reader (`omotion info ... | head`): no message, no flush error at exit
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            raise click.exceptions.Exit(1) from None
+        except OSError as exc:
+            raise OmotionClickError(os_error_message(exc)) from exc
+        except KeyboardInterrupt as exc:
+            raise InterruptedClickError() from exc
+        except Exception as exc:  # noqa: BLE001 - a bug: a message here, the traceback with -vv
+            log.debug("internal error", exc_info=True)
+            raise OmotionClickError(
+                f"internal error (a bug in omotion {__version__}): {type(exc).__name__}: {exc}; "
+                "please report it with the command and its input (-vv shows the traceback)"
+            ) from exc
+        finally:
+            if env_before is None:
+                os.environ.pop("PYTHONWARNINGS", None)
+            else:
+                os.environ["PYTHONWARNINGS"] = env_before
+
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="omotion")
@@ -63,7 +117,8 @@ def cli(ctx: click.Context, verbose: int, quiet: bool) -> None:
 
 def _log_deprecations() -> None:
     """Show omotion's deprecation warnings (a renamed filter, an old option spelling) as logged warnings
-    on stderr; every other warning is shown as Python shows it."""
+    on stderr; every other warning goes on to the handler in place (:func:`_log_warning`, set by
+    :meth:`LazyGroup.invoke`: logged at INFO, so shown only with -v)."""
     from ..errors import OmotionDeprecationWarning
 
     warnings.simplefilter("default", OmotionDeprecationWarning)  # once per place it is raised
