@@ -158,9 +158,10 @@ from ..errors import FusionError
 from ..records import Orientation
 from . import _smoother_kernels as K
 from .base import FilterSpec, FusionInputs, register
+from .uncertainty import SigmaModelParams, apply_sigma_model
 
 __all__ = ["SmootherParams", "run_smoother", "forward_filter", "prepare", "euler_sigma_deg",
-           "compose_heading_tilt"]
+           "compose_heading_tilt", "sigma_model"]
 
 
 @dataclass(frozen=True)
@@ -240,6 +241,13 @@ class SmootherParams:
         their ratios but not their common level, and at that level the covariance is 2-3x too
         wide (2σ 4-8x the median error on BROAD). The value is chosen, not derived: see the
         module docstring (uncertainty calibration).
+    sigma_heading_scale, sigma_tilt_scale, sigma_residual_gain, sigma_residual_lowpass_s, sigma_residual_window_s
+        The σ rule applied after ``sigma_scale`` (:mod:`omotion.fusion.uncertainty`, its
+        :class:`~omotion.fusion.uncertainty.SigmaModelParams` without the prefix): heading and tilt
+        σ rescaled apart (dimensionless), plus ``sigma_residual_gain`` (dimensionless) × the local
+        RMS of the magnetometer heading residual (low-passed over ``sigma_residual_lowpass_s``,
+        RMS over ``sigma_residual_window_s``, s) added to the heading σ. 1, 1, 0: the rule is off.
+        Estimates do not depend on them.
     """
 
     gyr_noise_density_rad_s_sqrt_hz: float = 1.0e-4
@@ -269,6 +277,11 @@ class SmootherParams:
     init_angle_sigma_deg: float = 10.0
     update_period_s: float = 0.1
     sigma_scale: float = 0.58
+    sigma_heading_scale: float = 1.0
+    sigma_tilt_scale: float = 1.0
+    sigma_residual_gain: float = 0.0
+    sigma_residual_lowpass_s: float = 5.0
+    sigma_residual_window_s: float = 10.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -278,7 +291,7 @@ class SmootherParams:
                                   expected="a finite number", found=repr(v))
             zero_ok = f.name in ("gyr_rate_noise_sqrt_s", "acc_motion_ms2", "gyr_bias_walk_rad_s_sqrt_s",
                                   "acc_lever_arm_m", "acc_smooth_window_s", "update_period_s",
-                                  "tilt_acc_motion_ms2", "tilt_acc_lever_arm_m")
+                                  "tilt_acc_motion_ms2", "tilt_acc_lever_arm_m", "sigma_residual_gain")
             if v < 0 or (v == 0 and not zero_ok):
                 raise FusionError("invalid parameter", where=f"SmootherParams.{f.name}",
                                   expected=">= 0" if zero_ok else "> 0", found=repr(v))
@@ -779,9 +792,19 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q_t: np.ndarray,
     # references actually used (None without a magnetometer: strict JSON has no NaN)
     info.update(gravity_ms2=pr.gravity_ms2, mag_norm_ref_ut=pr.mag_norm_ut if pr.has_mag else None,
                 mag_dip_ref_deg=pr.mag_dip_deg if pr.has_mag else None)
-    return Orientation(filter=name, time_ns=np.asarray(inputs.time_ns), quat=q, euler_deg=eul, sigma_deg=sig,
-                       cov_rad2=cov.reshape(n, 3, 3), gyro_bias_rad_s=b, flags=flags, diagnostics=diagnostics,
-                       heading_available=pr.has_mag, params=info)
+    o = Orientation(filter=name, time_ns=np.asarray(inputs.time_ns), quat=q, euler_deg=eul, sigma_deg=sig,
+                    cov_rad2=cov.reshape(n, 3, 3), gyro_bias_rad_s=b, flags=flags, diagnostics=diagnostics,
+                    heading_available=pr.has_mag, params=info)
+    # the σ rule (uncertainty calibration; the estimates above are final)
+    return apply_sigma_model(o, pr.mag if pr.has_mag else None, float(inputs.sample_rate_hz), sigma_model(params))
+
+
+def sigma_model(params: SmootherParams) -> SigmaModelParams:
+    """The σ rule's parameters held in ``params`` (its ``sigma_*`` keys after ``sigma_scale``)."""
+    return SigmaModelParams(heading_scale=params.sigma_heading_scale, tilt_scale=params.sigma_tilt_scale,
+                            residual_gain=params.sigma_residual_gain,
+                            residual_lowpass_s=params.sigma_residual_lowpass_s,
+                            residual_window_s=params.sigma_residual_window_s)
 
 
 def _with_coupling(pr: Prepared, coupling: float) -> Prepared:

@@ -1,0 +1,307 @@
+"""Calibration of the smoother's reported uncertainty (σ): the rule, its inputs and its fit.
+
+The estimates never depend on anything here: only the reported covariance (``cov_rad2``) and the
+σ of the angles derived from it (``sigma_deg``) do.
+
+The rule (:class:`SigmaModelParams`, the ``sigma_*`` keys of ``SmootherParams``)
+-------------------------------------------------------------------------------
+With ``C`` the filter's attitude covariance (earth frame, rad², already × ``sigma_scale``²; tilt =
+the x, y block, heading = the z entry)::
+
+    C' = D C D + (a ρ)² e_z e_zᵀ,       D = diag(c_t, c_t, c_h)
+
+* ``c_h`` (``heading_scale``) and ``c_t`` (``tilt_scale``) rescale the heading and the tilt part
+  apart: the two come from different passes with noise levels chosen for accuracy, not for
+  consistency, and on BROAD they are wrong in opposite directions (heading 2σ several times the
+  error, tilt σ at rest only the white acc noise).
+* ``ρ`` is measured in the session itself: the local RMS (centred window ``window_s``) of the
+  magnetometer heading residual, ``atan2(m_E, m_N)`` of the field rotated to the earth frame with
+  the final estimate, on the samples the filter used, low-passed over ``lowpass_s`` (the sensor
+  noise averages out; what remains is field error the filter did not model: inhomogeneity,
+  a nearby magnet inside the disturbance tolerances). ``a`` (``residual_gain``) turns it into
+  heading variance. Where the field was rejected or absent, ρ is what the window's used samples say
+  (0 without any).
+
+Both scales are positive, so ``C'`` stays positive definite; ``c_h = c_t = 1, a = 0`` is ``C``.
+
+Fit (:func:`fit_sigma_model`) and judgement (:func:`leave_one_trial_out`)
+--------------------------------------------------------------------------
+Per trial the coverage is the bench's (:mod:`omotion.fusion.metrics`: movement samples with
+finite truth whose total error is within ``2·sqrt(trace C')``). The fit chooses ``c_h, c_t`` on a
+grid to minimise ``Σ_trials 4·max(91 − cov, 0)² + max(cov − 97, 0)²`` minus its largest term
+(so one trial with an error no statistic of the session sees — a magnet fixed to the sensor — does
+not drag the others), under-coverage weighted 4× (a too-small σ misleads, a too-large one only
+costs resolution). ``a`` and the two windows are fixed (see ``docs/decisions.md``). Leave-one-trial-
+out: fit on all trials but one, score the one left out, for each.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from ..conventions import quat_rotate, wrap_angle
+from ..errors import FusionError
+from ..records import Orientation
+from .metrics import _coverage, error_series_deg
+
+__all__ = ["SigmaModelParams", "heading_residual_rad", "residual_level_rad2", "calibrated_cov",
+           "apply_sigma_model", "SigmaTrial", "sigma_trial", "coverage_pct", "SigmaFit",
+           "fit_sigma_model", "LotoRow", "LotoResult", "leave_one_trial_out"]
+
+
+@dataclass(frozen=True)
+class SigmaModelParams:
+    """Parameters of the σ rule (module docstring).
+
+    Attributes
+    ----------
+    heading_scale
+        ``c_h``, dimensionless factor on the heading σ of the filter.
+    tilt_scale
+        ``c_t``, dimensionless factor on the tilt σ of the filter.
+    residual_gain
+        ``a``, dimensionless: heading σ added per unit of the measured residual level ρ.
+    residual_lowpass_s
+        Centred moving-mean length applied to the heading residual before its level is taken, s.
+    residual_window_s
+        Centred window of the local RMS of the low-passed residual, s.
+    """
+
+    heading_scale: float = 1.0
+    tilt_scale: float = 1.0
+    residual_gain: float = 0.0
+    residual_lowpass_s: float = 5.0
+    residual_window_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
+                raise FusionError("invalid parameter", where=f"SigmaModelParams.{f.name}",
+                                  expected="a finite number", found=repr(v))
+            zero_ok = f.name == "residual_gain"
+            if v < 0 or (v == 0 and not zero_ok):
+                raise FusionError("invalid parameter", where=f"SigmaModelParams.{f.name}",
+                                  expected=">= 0" if zero_ok else "> 0", found=repr(v))
+
+    @property
+    def identity(self) -> bool:
+        """True when the rule leaves the covariance as the filter gave it."""
+        return self.heading_scale == 1.0 and self.tilt_scale == 1.0 and self.residual_gain == 0.0
+
+
+def heading_residual_rad(quat: np.ndarray, mag: np.ndarray | None, used: np.ndarray | None) -> np.ndarray:
+    """(N,) heading of the field rotated to the earth frame with ``quat`` (rad, 0 = north), NaN where
+    ``used`` is False or the field is absent.
+
+    Parameters
+    ----------
+    quat : (N, 4) wxyz sensor → ENU, the final estimate.
+    mag : (N, 3) µT sensor frame (NaN rows where absent), or None.
+    used : (N,) bool, the samples the filter's heading update used (``diagnostics["mag_used"]``).
+    """
+    n = len(quat)
+    if mag is None or used is None:
+        return np.full(n, np.nan)
+    e = quat_rotate(quat, np.asarray(mag, dtype=float))
+    r = wrap_angle(np.arctan2(e[:, 0], e[:, 1]))
+    return np.where(np.asarray(used, dtype=bool) & np.isfinite(r), r, np.nan)
+
+
+def _moving_nanmean(x: np.ndarray, w: int) -> np.ndarray:
+    """Centred moving mean of (N,) over ``w`` samples ignoring NaN (NaN where the window has none)."""
+    ok = np.isfinite(x)
+    c = np.concatenate([[0.0], np.cumsum(np.where(ok, x, 0.0))])
+    cn = np.concatenate([[0], np.cumsum(ok)])
+    n = len(x)
+    i = np.arange(n)
+    lo = np.clip(i - w // 2, 0, n)
+    hi = np.clip(i + w // 2 + 1, 0, n)
+    cnt = cn[hi] - cn[lo]
+    return np.where(cnt > 0, (c[hi] - c[lo]) / np.maximum(cnt, 1), np.nan)
+
+
+def residual_level_rad2(residual_rad: np.ndarray, sample_rate_hz: float, params: SigmaModelParams) -> np.ndarray:
+    """(N,) ρ², rad²: local mean square (``residual_window_s``) of the residual after a centred moving
+    mean of ``residual_lowpass_s``; 0 where no residual is available in the window."""
+    lp = _moving_nanmean(residual_rad, max(1, int(round(params.residual_lowpass_s * sample_rate_hz))))
+    ms = _moving_nanmean(lp * lp, max(1, int(round(params.residual_window_s * sample_rate_hz))))
+    return np.nan_to_num(ms, nan=0.0)
+
+
+def calibrated_cov(cov_rad2: np.ndarray, rho2_rad2: np.ndarray | None, params: SigmaModelParams) -> np.ndarray:
+    """(N, 3, 3) ``D C D + (a ρ)² e_z e_zᵀ`` (module docstring) from the filter's (N, 3, 3) ``C``."""
+    d = np.array([params.tilt_scale, params.tilt_scale, params.heading_scale])
+    out = np.asarray(cov_rad2, dtype=float) * (d[:, None] * d[None, :])
+    if rho2_rad2 is not None and params.residual_gain > 0.0:
+        out[:, 2, 2] += params.residual_gain ** 2 * rho2_rad2
+    return out
+
+
+def apply_sigma_model(orientation: Orientation, mag: np.ndarray | None, sample_rate_hz: float,
+                      params: SigmaModelParams) -> Orientation:
+    """``orientation`` with ``cov_rad2`` and ``sigma_deg`` replaced by the rule's (estimates untouched).
+
+    ``mag`` (N, 3) µT is the field the filter was given (NaN rows where absent, or None)."""
+    import dataclasses
+
+    from .smoother import euler_sigma_deg
+
+    if orientation.cov_rad2 is None or params.identity:
+        return orientation
+    rho2 = None
+    if params.residual_gain > 0.0 and orientation.heading_available:
+        r = heading_residual_rad(orientation.quat, mag, orientation.diagnostics.get("mag_used"))
+        rho2 = residual_level_rad2(r, sample_rate_hz, params)
+    cov = calibrated_cov(orientation.cov_rad2, rho2, params)
+    sig = euler_sigma_deg(orientation.quat, cov, np.deg2rad(orientation.euler_deg))
+    if not orientation.heading_available:
+        sig[:, 2] = np.nan
+    return dataclasses.replace(orientation, cov_rad2=cov, sigma_deg=sig)
+
+
+# ------------------------------------------------------------------------------------------------
+# fit and leave-one-trial-out
+# ------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SigmaTrial:
+    """What the fit needs of one trial, on its scored samples (movement, finite truth), M of them.
+
+    ``total_error_deg`` (M,) the bench's total error; ``tilt_var_rad2``, ``heading_var_rad2`` (M,)
+    the filter's tilt (x + y) and heading (z) variances, rule not applied; ``rho2_rad2`` (M,) the
+    residual level ρ²; ``rmse_deg`` the total RMSE. The coverage needs only the trace of the
+    covariance, which the rule changes as ``c_t² tilt + c_h² heading + a² ρ²``."""
+
+    name: str
+    total_error_deg: np.ndarray
+    tilt_var_rad2: np.ndarray
+    heading_var_rad2: np.ndarray
+    rho2_rad2: np.ndarray
+    rmse_deg: float
+
+
+def sigma_trial(name: str, orientation: Orientation, q_true: np.ndarray, movement: np.ndarray | None,
+                mag: np.ndarray | None, sample_rate_hz: float, params: SigmaModelParams) -> SigmaTrial:
+    """Collect a :class:`SigmaTrial` from a run with the rule not applied (``params`` gives the
+    residual windows)."""
+    if orientation.cov_rad2 is None:
+        raise FusionError("the filter reports no covariance", where=name, expected="cov_rad2",
+                          found="None")
+    tot = error_series_deg(orientation.quat, q_true)["total"]
+    m = np.isfinite(tot) & (np.ones(len(tot), bool) if movement is None else np.asarray(movement, bool))
+    if not m.any():
+        raise FusionError("no movement sample with finite truth to score", where=name,
+                          expected="at least one", found="0")
+    r = heading_residual_rad(orientation.quat, mag, orientation.diagnostics.get("mag_used"))
+    rho2 = residual_level_rad2(r, sample_rate_hz, params)
+    c = orientation.cov_rad2[m]
+    return SigmaTrial(name=name, total_error_deg=tot[m], tilt_var_rad2=c[:, 0, 0] + c[:, 1, 1],
+                      heading_var_rad2=c[:, 2, 2].copy(), rho2_rad2=rho2[m],
+                      rmse_deg=float(np.sqrt(np.mean(tot[m] ** 2))))
+
+
+def coverage_pct(trial: SigmaTrial, params: SigmaModelParams, _buf: np.ndarray | None = None) -> float:
+    """The bench's 2σ coverage (%) of ``trial`` under the rule ``params``.
+
+    Computed by the bench's own function (``metrics._coverage``: total error within
+    ``2·sqrt(trace cov)``) on a covariance with the rule's trace (diagonal: the coverage reads
+    only the trace)."""
+    n = len(trial.total_error_deg)
+    cov = np.zeros((n, 3, 3)) if _buf is None else _buf
+    cov[:, 0, 0] = params.tilt_scale ** 2 * trial.tilt_var_rad2
+    cov[:, 2, 2] = params.heading_scale ** 2 * trial.heading_var_rad2 + params.residual_gain ** 2 * trial.rho2_rad2
+    out = _coverage(cov, trial.total_error_deg, np.ones(n, dtype=bool))
+    return float("nan") if out is None else out
+
+
+#: the grids of the fit (relative to the filter's covariance × ``sigma_scale``²)
+HEADING_GRID = tuple(round(0.05 * i, 3) for i in range(2, 31))  # 0.10 … 1.50
+TILT_GRID = tuple(round(0.25 * i, 3) for i in range(4, 25))  # 1.00 … 6.00
+LOW_PCT, HIGH_PCT, UNDER_WEIGHT = 91.0, 97.0, 4.0
+
+
+@dataclass(frozen=True)
+class SigmaFit:
+    """The chosen parameters and the fit's coverage (%) per trial it was fitted on."""
+
+    params: SigmaModelParams
+    coverage_pct: dict[str, float]
+
+
+def _loss(cov: np.ndarray) -> np.ndarray:
+    """(T, G) coverages → (G,) trimmed asymmetric band loss (module docstring)."""
+    h = UNDER_WEIGHT * np.maximum(LOW_PCT - cov, 0.0) ** 2 + np.maximum(cov - HIGH_PCT, 0.0) ** 2
+    return h.sum(axis=0) - (h.max(axis=0) if len(cov) > 1 else 0.0)
+
+
+def _grid_coverage(trials: Sequence[SigmaTrial], base: SigmaModelParams,
+                   grid: Sequence[tuple[float, float]]) -> np.ndarray:
+    import dataclasses
+
+    out = np.empty((len(trials), len(grid)))
+    for i, t in enumerate(trials):
+        buf = np.zeros((len(t.total_error_deg), 3, 3))
+        for j, (h, c) in enumerate(grid):
+            out[i, j] = coverage_pct(t, dataclasses.replace(base, heading_scale=h, tilt_scale=c), buf)
+    return out
+
+
+def fit_sigma_model(trials: Sequence[SigmaTrial], base: SigmaModelParams,
+                    heading_grid: Sequence[float] = HEADING_GRID,
+                    tilt_grid: Sequence[float] = TILT_GRID, *, _cov: np.ndarray | None = None) -> SigmaFit:
+    """Choose ``heading_scale`` and ``tilt_scale`` on the grids (``base`` gives the rest)."""
+    import dataclasses
+
+    if not trials:
+        raise FusionError("nothing to fit the σ rule on", expected="at least one trial", found="0")
+    grid = list(itertools.product(heading_grid, tilt_grid))
+    cov = _grid_coverage(trials, base, grid) if _cov is None else _cov
+    j = int(np.argmin(_loss(cov)))
+    h, c = grid[j]
+    return SigmaFit(params=dataclasses.replace(base, heading_scale=h, tilt_scale=c),
+                    coverage_pct={t.name: float(cov[i, j]) for i, t in enumerate(trials)})
+
+
+@dataclass(frozen=True)
+class LotoRow:
+    """One trial left out: the parameters fitted on the others and its coverage (%) under them."""
+
+    trial: str
+    rmse_deg: float
+    params: SigmaModelParams
+    coverage_pct: float
+
+
+@dataclass(frozen=True)
+class LotoResult:
+    """Leave-one-trial-out rows (input order) and the fit on all trials (what the defaults come from)."""
+
+    rows: list[LotoRow]
+    all_trials: SigmaFit
+
+
+def leave_one_trial_out(trials: Sequence[SigmaTrial], base: SigmaModelParams,
+                        heading_grid: Sequence[float] = HEADING_GRID,
+                        tilt_grid: Sequence[float] = TILT_GRID) -> LotoResult:
+    """For each trial: fit on all the others (:func:`fit_sigma_model`), score it with that fit (the
+    coverage of every trial at every grid point is computed once)."""
+    if len(trials) < 2:
+        raise FusionError("leave-one-trial-out needs two trials or more", expected=">= 2",
+                          found=str(len(trials)))
+    grid = list(itertools.product(heading_grid, tilt_grid))
+    cov = _grid_coverage(trials, base, grid)
+    rows = []
+    for i, t in enumerate(trials):
+        keep = [k for k in range(len(trials)) if k != i]
+        fit = fit_sigma_model([trials[k] for k in keep], base, heading_grid, tilt_grid, _cov=cov[keep])
+        j = grid.index((fit.params.heading_scale, fit.params.tilt_scale))
+        rows.append(LotoRow(trial=t.name, rmse_deg=t.rmse_deg, params=fit.params,
+                            coverage_pct=float(cov[i, j])))
+    return LotoResult(rows=rows, all_trials=fit_sigma_model(trials, base, heading_grid, tilt_grid, _cov=cov))
