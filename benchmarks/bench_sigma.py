@@ -68,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
         from omotion.fusion.bench import broad_trials
 
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[1] / ".." / "shared" / "data")
+    ap.add_argument("--data", type=Path,
+                    default=Path(__file__).resolve().parents[1] / ".." / "shared" / "data")
     ap.add_argument("--cache", type=Path, default=None, help="folder for the per-trial runs (npz)")
     ap.add_argument("--trials", default="", help="comma-separated trial prefixes (default: all)")
     ap.add_argument("--residual-gain", default="", help="comma-separated residual gains to compare")
@@ -89,21 +90,28 @@ def main(argv: list[str] | None = None) -> int:
         old = SigmaModelParams()  # sigma_scale alone (already in the stored covariance)
         loto = leave_one_trial_out(trials, base)
         rows, full = loto.rows, loto.all_trials
-        print(f"σ rule: heading/tilt scales fitted LOTO, residual gain {gain:g}, residual low-pass "
-              f"{base.residual_lowpass_s:g} s, RMS window {base.residual_window_s:g} s; sigma_scale "
-              f"{params.sigma_scale:g}; fitted on all trials: heading {full.params.heading_scale:g}, tilt "
-              f"{full.params.tilt_scale:g} (defaults {rule.heading_scale:g}, {rule.tilt_scale:g})")
-        print(f"{'trial':<46}{'total RMSE °':>13}{'old 2σ cov %':>13}{'all-trial fit %':>16}"
-              f"{'LOTO %':>8}{'LOTO c_h':>9}{'LOTO c_t':>9}")
-        in_band = []
+        print("σ rule: heading scale fitted on the heading coverage, tilt scale on the inclination coverage, "
+              f"LOTO; residual gain {gain:g} (low-pass {base.residual_lowpass_s:g} s, RMS window "
+              f"{base.residual_window_s:g} s); after sigma_scale {params.sigma_scale:g}. "
+              "Fitted on all trials: "
+              f"heading {full.params.heading_scale:g}, tilt {full.params.tilt_scale:g} (defaults "
+              f"{rule.heading_scale:g}, {rule.tilt_scale:g})")
+        print("2σ coverage %: 'total' is the bench's (total error within 2·sqrt(trace cov)); heading and "
+              "inclination per component; 'old' = sigma_scale alone")
+        print(f"{'trial':<46}{'RMSE °':>7}{'old total':>10}{'all-fit total':>14}{'LOTO total':>11}"
+              f"{'LOTO head':>10}{'LOTO incl':>10}{'c_h':>6}{'c_t':>6}")
         for t, r in zip(trials, rows, strict=True):
-            cin = full.coverage_pct[t.name]
-            print(f"{t.name:<46}{t.rmse_deg:>13.2f}{coverage_pct(t, old):>13.1f}{cin:>16.1f}"
-                  f"{r.coverage_pct:>8.1f}{r.params.heading_scale:>9.2f}{r.params.tilt_scale:>9.2f}")
-            in_band.append(90.0 <= r.coverage_pct <= 98.0)
-        cov = np.array([r.coverage_pct for r in rows])
-        print(f"LOTO: {sum(in_band)} of {len(rows)} trials in 90-98 %, {int((cov >= 90).sum())} at >= 90 %, "
-              f"median {np.median(cov):.1f} %, min {cov.min():.1f} %\n")
+            print(f"{t.name:<46}{t.rmse_deg:>7.2f}{coverage_pct(t, old):>10.1f}"
+                  f"{full.coverage_pct[t.name][0]:>14.1f}"
+                  f"{r.coverage_pct:>11.1f}{r.heading_coverage_pct:>10.1f}{r.inclination_coverage_pct:>10.1f}"
+                  f"{r.params.heading_scale:>6.2f}{r.params.tilt_scale:>6.2f}")
+        for label, vals in (("total", [r.coverage_pct for r in rows]),
+                            ("heading", [r.heading_coverage_pct for r in rows]),
+                            ("inclination", [r.inclination_coverage_pct for r in rows])):
+            v = np.array(vals)
+            print(f"LOTO {label}: {int(((v >= 90) & (v <= 98)).sum())} of {len(v)} trials in 90-98 %, "
+                  f"{int((v >= 90).sum())} at >= 90 %, median {np.median(v):.1f} %, min {v.min():.1f} %")
+        print()
     return 0
 
 

@@ -241,13 +241,16 @@ class SmootherParams:
         their ratios but not their common level, and at that level the covariance is 2-3x too
         wide (2σ 4-8x the median error on BROAD). The value is chosen, not derived: see the
         module docstring (uncertainty calibration).
-    sigma_heading_scale, sigma_tilt_scale, sigma_residual_gain, sigma_residual_lowpass_s, sigma_residual_window_s
-        The σ rule applied after ``sigma_scale`` (:mod:`omotion.fusion.uncertainty`, its
-        :class:`~omotion.fusion.uncertainty.SigmaModelParams` without the prefix): heading and tilt
-        σ rescaled apart (dimensionless), plus ``sigma_residual_gain`` (dimensionless) × the local
-        RMS of the magnetometer heading residual (low-passed over ``sigma_residual_lowpass_s``,
-        RMS over ``sigma_residual_window_s``, s) added to the heading σ. 1, 1, 0: the rule is off.
-        Estimates do not depend on them.
+    sigma_heading_scale, sigma_tilt_scale
+        The σ rule applied after ``sigma_scale`` (:mod:`omotion.fusion.uncertainty`, whose
+        :class:`~omotion.fusion.uncertainty.SigmaModelParams` has these without the prefix):
+        dimensionless factors on the heading σ and on the tilt σ, chosen apart (the heading one on
+        the heading coverage, the tilt one on the inclination coverage). Estimates do not depend on
+        them; 1, 1 with ``sigma_residual_gain`` 0 is the filter's covariance × ``sigma_scale``².
+    sigma_residual_gain, sigma_residual_lowpass_s, sigma_residual_window_s
+        Heading σ added per unit of the session's magnetometer heading residual level
+        (dimensionless; 0: off), the residual's low-pass length and its RMS window (s). Off by
+        default: it did not help on the shared BROAD trials (module docstring).
     """
 
     gyr_noise_density_rad_s_sqrt_hz: float = 1.0e-4
@@ -277,8 +280,8 @@ class SmootherParams:
     init_angle_sigma_deg: float = 10.0
     update_period_s: float = 0.1
     sigma_scale: float = 0.58
-    sigma_heading_scale: float = 1.0
-    sigma_tilt_scale: float = 1.0
+    sigma_heading_scale: float = 1.05
+    sigma_tilt_scale: float = 3.25
     sigma_residual_gain: float = 0.0
     sigma_residual_lowpass_s: float = 5.0
     sigma_residual_window_s: float = 10.0
@@ -708,6 +711,29 @@ def sample_cov(n: int, epoch: int, cov_ep: np.ndarray) -> np.ndarray:
     return (1.0 - a) * cov_ep[e0] + a * cov_ep[e1]
 
 
+def epoch_nis(innov: np.ndarray, sinv: np.ndarray) -> np.ndarray:
+    """(E, 2) normalised innovation squared per epoch, per scalar update: column 0 the mean over the
+    acc updates (slots 0, 1), column 1 the heading update (slot 2); NaN where there was none.
+    ``innov``, ``sinv`` (E, 6) as stored by the forward kernel (``sinv`` = 0: no update)."""
+    used = sinv[:, :3] > 0.0
+    nu = np.where(used, innov[:, :3], 0.0)  # innov is not written where there was no update
+    nis = nu * nu * sinv[:, :3]
+    out = np.full((len(innov), 2), np.nan)
+    na = used[:, 0].astype(int) + used[:, 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        acc = np.where(used[:, 0], nis[:, 0], 0.0) + np.where(used[:, 1], nis[:, 1], 0.0)
+        out[:, 0] = np.where(na > 0, acc, np.nan) / na
+    out[:, 1] = np.where(used[:, 2], nis[:, 2], np.nan)
+    return out
+
+
+def sample_epoch(n: int, epoch: int) -> np.ndarray:
+    """(N,) index of the epoch whose update follows each sample (sample k belongs to the epoch
+    ``ceil(k / epoch)``, the block that ends at ``min(e·epoch, n-1)``)."""
+    k = np.arange(n)
+    return np.minimum((k + epoch - 1) // epoch, K.n_epochs(n, epoch) - 1)
+
+
 def _filtered_cov(fw: dict[str, np.ndarray]) -> np.ndarray:
     """(E, 9) attitude block of the filtered covariance per epoch (forward filter output)."""
     return np.ascontiguousarray(fw["P"][:, _ATT_FROM_PACKED], dtype=float)
@@ -788,6 +814,12 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q_t: np.ndarray,
     diag = fw["diag"]
     diagnostics = {"acc_innovation_rad": diag[:, :2], "mag_innovation_rad": diag[:, 2],
                    "mag_dip_deviation_rad": diag[:, 3], "mag_used": (fl & 4).astype(bool)}
+    if "nis" in fw:
+        # per sample, the value of its epoch: acc from the pass whose tilt is the result, heading
+        # from the coupled pass (NaN: no such update in that epoch)
+        ep = sample_epoch(n, pr.epoch)
+        diagnostics["acc_nis"] = (fw["nis"] if fw_acc is None else fw_acc["nis"])[ep, 0]
+        diagnostics["mag_nis"] = fw["nis"][ep, 1]
     info = dataclasses.asdict(params)
     # references actually used (None without a magnetometer: strict JSON has no NaN)
     info.update(gravity_ms2=pr.gravity_ms2, mag_norm_ref_ut=pr.mag_norm_ut if pr.has_mag else None,
@@ -796,7 +828,8 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q_t: np.ndarray,
                     cov_rad2=cov.reshape(n, 3, 3), gyro_bias_rad_s=b, flags=flags, diagnostics=diagnostics,
                     heading_available=pr.has_mag, params=info)
     # the σ rule (uncertainty calibration; the estimates above are final)
-    return apply_sigma_model(o, pr.mag if pr.has_mag else None, float(inputs.sample_rate_hz), sigma_model(params))
+    return apply_sigma_model(o, pr.mag if pr.has_mag else None, float(inputs.sample_rate_hz),
+                             sigma_model(params))
 
 
 def sigma_model(params: SmootherParams) -> SigmaModelParams:
@@ -864,6 +897,8 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
             out = fw, bw["q"], bw["b"], bw["cov_ep"]
         else:
             out = fw, fw["q"], fw["b"], _filtered_cov(fw)
+        # the normalised innovation squared per epoch (the σ rule's consistency statistic)
+        fw["nis"] = epoch_nis(fw["innov"], fw["sinv"])
         # free the per-epoch covariances, gains and states (~0.5 kB per epoch) as soon as possible
         for key in ("P", "gain", "innov", "sinv", "hvec", "qe", "be", "x", "G"):
             del fw[key]

@@ -37,7 +37,6 @@ out: fit on all trials but one, score the one left out, for each.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
@@ -50,7 +49,8 @@ from ..records import Orientation
 from .metrics import _coverage, error_series_deg
 
 __all__ = ["SigmaModelParams", "heading_residual_rad", "residual_level_rad2", "calibrated_cov",
-           "apply_sigma_model", "SigmaTrial", "sigma_trial", "coverage_pct", "SigmaFit",
+           "apply_sigma_model", "SigmaTrial", "sigma_trial", "coverage_pct", "component_coverage_pct",
+           "SigmaFit",
            "fit_sigma_model", "LotoRow", "LotoResult", "leave_one_trial_out"]
 
 
@@ -126,7 +126,8 @@ def _moving_nanmean(x: np.ndarray, w: int) -> np.ndarray:
     return np.where(cnt > 0, (c[hi] - c[lo]) / np.maximum(cnt, 1), np.nan)
 
 
-def residual_level_rad2(residual_rad: np.ndarray, sample_rate_hz: float, params: SigmaModelParams) -> np.ndarray:
+def residual_level_rad2(residual_rad: np.ndarray, sample_rate_hz: float,
+                        params: SigmaModelParams) -> np.ndarray:
     """(N,) ρ², rad²: local mean square (``residual_window_s``) of the residual after a centred moving
     mean of ``residual_lowpass_s``; 0 where no residual is available in the window."""
     lp = _moving_nanmean(residual_rad, max(1, int(round(params.residual_lowpass_s * sample_rate_hz))))
@@ -134,7 +135,8 @@ def residual_level_rad2(residual_rad: np.ndarray, sample_rate_hz: float, params:
     return np.nan_to_num(ms, nan=0.0)
 
 
-def calibrated_cov(cov_rad2: np.ndarray, rho2_rad2: np.ndarray | None, params: SigmaModelParams) -> np.ndarray:
+def calibrated_cov(cov_rad2: np.ndarray, rho2_rad2: np.ndarray | None,
+                   params: SigmaModelParams) -> np.ndarray:
     """(N, 3, 3) ``D C D + (a ρ)² e_z e_zᵀ`` (module docstring) from the filter's (N, 3, 3) ``C``."""
     d = np.array([params.tilt_scale, params.tilt_scale, params.heading_scale])
     out = np.asarray(cov_rad2, dtype=float) * (d[:, None] * d[None, :])
@@ -174,13 +176,16 @@ def apply_sigma_model(orientation: Orientation, mag: np.ndarray | None, sample_r
 class SigmaTrial:
     """What the fit needs of one trial, on its scored samples (movement, finite truth), M of them.
 
-    ``total_error_deg`` (M,) the bench's total error; ``tilt_var_rad2``, ``heading_var_rad2`` (M,)
+    ``total_error_deg``, ``heading_error_deg``, ``inclination_error_deg`` (M,) the bench's errors
+    (:func:`omotion.fusion.metrics.error_series_deg`); ``tilt_var_rad2``, ``heading_var_rad2`` (M,)
     the filter's tilt (x + y) and heading (z) variances, rule not applied; ``rho2_rad2`` (M,) the
-    residual level ρ²; ``rmse_deg`` the total RMSE. The coverage needs only the trace of the
-    covariance, which the rule changes as ``c_t² tilt + c_h² heading + a² ρ²``."""
+    residual level ρ²; ``rmse_deg`` the total RMSE. Every coverage needs only these: the rule
+    changes the tilt variance to ``c_t² tilt`` and the heading one to ``c_h² heading + a² ρ²``."""
 
     name: str
     total_error_deg: np.ndarray
+    heading_error_deg: np.ndarray
+    inclination_error_deg: np.ndarray
     tilt_var_rad2: np.ndarray
     heading_var_rad2: np.ndarray
     rho2_rad2: np.ndarray
@@ -194,7 +199,8 @@ def sigma_trial(name: str, orientation: Orientation, q_true: np.ndarray, movemen
     if orientation.cov_rad2 is None:
         raise FusionError("the filter reports no covariance", where=name, expected="cov_rad2",
                           found="None")
-    tot = error_series_deg(orientation.quat, q_true)["total"]
+    e = error_series_deg(orientation.quat, q_true)
+    tot = e["total"]
     m = np.isfinite(tot) & (np.ones(len(tot), bool) if movement is None else np.asarray(movement, bool))
     if not m.any():
         raise FusionError("no movement sample with finite truth to score", where=name,
@@ -202,37 +208,52 @@ def sigma_trial(name: str, orientation: Orientation, q_true: np.ndarray, movemen
     r = heading_residual_rad(orientation.quat, mag, orientation.diagnostics.get("mag_used"))
     rho2 = residual_level_rad2(r, sample_rate_hz, params)
     c = orientation.cov_rad2[m]
-    return SigmaTrial(name=name, total_error_deg=tot[m], tilt_var_rad2=c[:, 0, 0] + c[:, 1, 1],
+    return SigmaTrial(name=name, total_error_deg=tot[m], heading_error_deg=e["heading"][m],
+                      inclination_error_deg=e["inclination"][m], tilt_var_rad2=c[:, 0, 0] + c[:, 1, 1],
                       heading_var_rad2=c[:, 2, 2].copy(), rho2_rad2=rho2[m],
                       rmse_deg=float(np.sqrt(np.mean(tot[m] ** 2))))
 
 
-def coverage_pct(trial: SigmaTrial, params: SigmaModelParams, _buf: np.ndarray | None = None) -> float:
-    """The bench's 2σ coverage (%) of ``trial`` under the rule ``params``.
+def _variances(trial: SigmaTrial, params: SigmaModelParams) -> tuple[np.ndarray, np.ndarray]:
+    """(tilt, heading) variances (rad²) of ``trial`` under the rule."""
+    return (params.tilt_scale ** 2 * trial.tilt_var_rad2,
+            params.heading_scale ** 2 * trial.heading_var_rad2 + params.residual_gain ** 2 * trial.rho2_rad2)
 
-    Computed by the bench's own function (``metrics._coverage``: total error within
-    ``2·sqrt(trace cov)``) on a covariance with the rule's trace (diagonal: the coverage reads
-    only the trace)."""
+
+def coverage_pct(trial: SigmaTrial, params: SigmaModelParams) -> float:
+    """The bench's 2σ coverage (%) of ``trial`` under the rule ``params``: total error within
+    ``2·sqrt(trace cov)``, computed by the bench's own function (``metrics._coverage``) on a
+    covariance with the rule's trace (diagonal: that coverage reads only the trace)."""
     n = len(trial.total_error_deg)
-    cov = np.zeros((n, 3, 3)) if _buf is None else _buf
-    cov[:, 0, 0] = params.tilt_scale ** 2 * trial.tilt_var_rad2
-    cov[:, 2, 2] = params.heading_scale ** 2 * trial.heading_var_rad2 + params.residual_gain ** 2 * trial.rho2_rad2
+    tilt, head = _variances(trial, params)
+    cov = np.zeros((n, 3, 3))
+    cov[:, 0, 0] = tilt
+    cov[:, 2, 2] = head
     out = _coverage(cov, trial.total_error_deg, np.ones(n, dtype=bool))
     return float("nan") if out is None else out
 
 
+def component_coverage_pct(trial: SigmaTrial, params: SigmaModelParams) -> tuple[float, float]:
+    """Per component (%): heading error within 2σ of the heading (``2·sqrt(cov_zz)``) and inclination
+    error within 2σ of the tilt (``2·sqrt(cov_xx + cov_yy)``), on the same samples as the bench."""
+    tilt, head = _variances(trial, params)
+    return (float(100.0 * np.mean(trial.heading_error_deg <= 2.0 * np.rad2deg(np.sqrt(head)))),
+            float(100.0 * np.mean(trial.inclination_error_deg <= 2.0 * np.rad2deg(np.sqrt(tilt)))))
+
+
 #: the grids of the fit (relative to the filter's covariance × ``sigma_scale``²)
-HEADING_GRID = tuple(round(0.05 * i, 3) for i in range(2, 31))  # 0.10 … 1.50
-TILT_GRID = tuple(round(0.25 * i, 3) for i in range(4, 25))  # 1.00 … 6.00
+HEADING_GRID = tuple(round(0.05 * i, 3) for i in range(2, 41))  # 0.10 … 2.00
+TILT_GRID = tuple(round(0.25 * i, 3) for i in range(2, 33))  # 0.50 … 8.00
 LOW_PCT, HIGH_PCT, UNDER_WEIGHT = 91.0, 97.0, 4.0
 
 
 @dataclass(frozen=True)
 class SigmaFit:
-    """The chosen parameters and the fit's coverage (%) per trial it was fitted on."""
+    """The chosen parameters and, per trial fitted on, the coverages (%) under them: total (the
+    bench's), heading, inclination."""
 
     params: SigmaModelParams
-    coverage_pct: dict[str, float]
+    coverage_pct: dict[str, tuple[float, float, float]]
 
 
 def _loss(cov: np.ndarray) -> np.ndarray:
@@ -241,42 +262,44 @@ def _loss(cov: np.ndarray) -> np.ndarray:
     return h.sum(axis=0) - (h.max(axis=0) if len(cov) > 1 else 0.0)
 
 
-def _grid_coverage(trials: Sequence[SigmaTrial], base: SigmaModelParams,
-                   grid: Sequence[tuple[float, float]]) -> np.ndarray:
+def _component_grids(trials: Sequence[SigmaTrial], base: SigmaModelParams, heading_grid: Sequence[float],
+                     tilt_grid: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """(T, len(heading_grid)) heading coverages and (T, len(tilt_grid)) inclination coverages."""
     import dataclasses
 
-    out = np.empty((len(trials), len(grid)))
-    for i, t in enumerate(trials):
-        buf = np.zeros((len(t.total_error_deg), 3, 3))
-        for j, (h, c) in enumerate(grid):
-            out[i, j] = coverage_pct(t, dataclasses.replace(base, heading_scale=h, tilt_scale=c), buf)
-    return out
+    gh = np.array([[component_coverage_pct(t, dataclasses.replace(base, heading_scale=h))[0]
+                    for h in heading_grid] for t in trials])
+    gt = np.array([[component_coverage_pct(t, dataclasses.replace(base, tilt_scale=c))[1]
+                    for c in tilt_grid] for t in trials])
+    return gh, gt
 
 
 def fit_sigma_model(trials: Sequence[SigmaTrial], base: SigmaModelParams,
-                    heading_grid: Sequence[float] = HEADING_GRID,
-                    tilt_grid: Sequence[float] = TILT_GRID, *, _cov: np.ndarray | None = None) -> SigmaFit:
-    """Choose ``heading_scale`` and ``tilt_scale`` on the grids (``base`` gives the rest)."""
+                    heading_grid: Sequence[float] = HEADING_GRID, tilt_grid: Sequence[float] = TILT_GRID,
+                    *, _grids: tuple[np.ndarray, np.ndarray] | None = None) -> SigmaFit:
+    """Choose ``heading_scale`` on the heading coverage and ``tilt_scale`` on the inclination coverage
+    of ``trials``, each on its grid by the band loss (``base`` gives the rest)."""
     import dataclasses
 
     if not trials:
         raise FusionError("nothing to fit the σ rule on", expected="at least one trial", found="0")
-    grid = list(itertools.product(heading_grid, tilt_grid))
-    cov = _grid_coverage(trials, base, grid) if _cov is None else _cov
-    j = int(np.argmin(_loss(cov)))
-    h, c = grid[j]
-    return SigmaFit(params=dataclasses.replace(base, heading_scale=h, tilt_scale=c),
-                    coverage_pct={t.name: float(cov[i, j]) for i, t in enumerate(trials)})
+    gh, gt = _component_grids(trials, base, heading_grid, tilt_grid) if _grids is None else _grids
+    p = dataclasses.replace(base, heading_scale=heading_grid[int(np.argmin(_loss(gh)))],
+                            tilt_scale=tilt_grid[int(np.argmin(_loss(gt)))])
+    return SigmaFit(params=p, coverage_pct={t.name: (coverage_pct(t, p), *component_coverage_pct(t, p))
+                                            for t in trials})
 
 
 @dataclass(frozen=True)
 class LotoRow:
-    """One trial left out: the parameters fitted on the others and its coverage (%) under them."""
+    """One trial left out: the parameters fitted on the others and its coverages (%) under them."""
 
     trial: str
     rmse_deg: float
     params: SigmaModelParams
     coverage_pct: float
+    heading_coverage_pct: float
+    inclination_coverage_pct: float
 
 
 @dataclass(frozen=True)
@@ -291,17 +314,19 @@ def leave_one_trial_out(trials: Sequence[SigmaTrial], base: SigmaModelParams,
                         heading_grid: Sequence[float] = HEADING_GRID,
                         tilt_grid: Sequence[float] = TILT_GRID) -> LotoResult:
     """For each trial: fit on all the others (:func:`fit_sigma_model`), score it with that fit (the
-    coverage of every trial at every grid point is computed once)."""
+    component coverages of every trial at every grid point are computed once)."""
     if len(trials) < 2:
         raise FusionError("leave-one-trial-out needs two trials or more", expected=">= 2",
                           found=str(len(trials)))
-    grid = list(itertools.product(heading_grid, tilt_grid))
-    cov = _grid_coverage(trials, base, grid)
+    gh, gt = _component_grids(trials, base, heading_grid, tilt_grid)
     rows = []
     for i, t in enumerate(trials):
         keep = [k for k in range(len(trials)) if k != i]
-        fit = fit_sigma_model([trials[k] for k in keep], base, heading_grid, tilt_grid, _cov=cov[keep])
-        j = grid.index((fit.params.heading_scale, fit.params.tilt_scale))
+        fit = fit_sigma_model([trials[k] for k in keep], base, heading_grid, tilt_grid,
+                              _grids=(gh[keep], gt[keep]))
+        ch, ci = component_coverage_pct(t, fit.params)
         rows.append(LotoRow(trial=t.name, rmse_deg=t.rmse_deg, params=fit.params,
-                            coverage_pct=float(cov[i, j])))
-    return LotoResult(rows=rows, all_trials=fit_sigma_model(trials, base, heading_grid, tilt_grid, _cov=cov))
+                            coverage_pct=coverage_pct(t, fit.params), heading_coverage_pct=ch,
+                            inclination_coverage_pct=ci))
+    return LotoResult(rows=rows, all_trials=fit_sigma_model(trials, base, heading_grid, tilt_grid,
+                                                            _grids=(gh, gt)))
