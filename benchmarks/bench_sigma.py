@@ -9,7 +9,7 @@ the sensor.
 
 Run: ``python benchmarks/bench_sigma.py [--data ../shared/data] [--cache /tmp/omotion-sigma]``.
 The smoother runs once per trial (rule off); ``--cache DIR`` keeps those runs as ``.npz`` between
-calls (never inside the repository).
+calls (never inside the repository; keyed by trial name only, so empty it after changing the filter).
 """
 
 from __future__ import annotations

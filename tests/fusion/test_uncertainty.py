@@ -6,6 +6,8 @@ from a known covariance. Coverage is always the bench's (:mod:`omotion.fusion.me
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -93,6 +95,10 @@ def test_coverage_is_the_bench_coverage(session):
     on = U.apply_sigma_model(off, inp.mag, inp.sample_rate_hz, p)
     bench = coverage_2sigma_pct(on, rec.truth.quat, rec.truth.movement)
     assert U.coverage_pct(trial, p) == pytest.approx(bench, abs=1e-9)
+    comp = U.orientation_component_coverage_pct(on, rec.truth.quat, rec.truth.movement)
+    assert comp == pytest.approx(U.component_coverage_pct(trial, p), abs=1e-9)
+    no_cov = dataclasses.replace(on, cov_rad2=None)
+    assert U.orientation_component_coverage_pct(no_cov, rec.truth.quat) is None
     assert 0.0 < bench < 100.0  # a case where the definition matters
 
 

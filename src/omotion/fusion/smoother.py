@@ -111,22 +111,38 @@ variance and flags: ``acc_var_kernel``, field norm and dip: ``mag_ref_kernel``; 
 versions are ``_acc_var_numpy``, ``_mag_ref_numpy``), the acc smoothing runs in a second thread
 beside the field references, and the backward pass writes the smoothed q, b over the filtered ones.
 
-Uncertainty calibration (``sigma_scale``)
------------------------------------------
+Uncertainty calibration (``sigma_scale`` and the σ rule)
+--------------------------------------------------------
 The filter's own covariance was 2-3x too wide on BROAD (2σ of the total error 3.6-8.2x the median
 error, 100 % of movement samples inside 2σ on 13 of 14 trials). The reported covariance is
-multiplied by ``sigma_scale``² (see :class:`SmootherParams`; estimates unchanged). Its value,
-0.58, is one global factor chosen on the 14 shared BROAD trials together by a stated rule: the
-smallest factor with at least 90 % of the movement samples inside 2σ_total (2·sqrt(trace
-cov)) on every trial but at most one (so one trial with an unmodelled error, here 27, cannot drag
-it up); refitted by the same rule after the tilt pass got its own acc terms (0.57 before).
-Leave-one-trial-out (the factor chosen on 13 trials, scored on the 14th): 12 of 14 trials ≥ 90 %
-(trial 10 86.5 %, trial 27 0 %), pooled 90.6 %. It is a calibration fitted to the
-truth of those trials, not a derived quantity; a single factor cannot make every trial 90-98 %
-because the error-to-σ ratio varies 2.3x between trials (most trials stay at 97-100 %). On a
-simulated session (tests) the calibrated 2σ still holds ≥ 80 % of the samples. The tilt part
-of the covariance is the more optimistic one (at rest it reflects the white acc noise only, not
-the accelerometer's calibration error); the total is dominated by the heading variance.
+multiplied by ``sigma_scale``² (0.58, one global factor chosen on the 14 shared BROAD trials: the
+smallest with ≥ 90 % of the movement samples inside 2σ_total on every trial but one). That single
+factor fits the heading but not the tilt: the tilt σ of the tilt pass reflects at rest only the
+white acc noise (not the accelerometer's calibration error, nor a linear acceleration the 2 s
+average keeps), and on held-out BROAD trials the bench's total coverage fell to 84.5 % (19-65 %
+on four). So the σ rule of :mod:`omotion.fusion.uncertainty` follows, applied after
+``sigma_scale``: the heading σ × ``sigma_heading_scale`` (1.05) and the tilt σ ×
+``sigma_tilt_scale`` (3.25), each chosen on its own component's 2σ coverage (heading error within
+2σ_heading, inclination error within 2σ_tilt) of the 14 shared BROAD trials by a band rule
+(91-97 %, the worst trial ignored). Two tuned numbers; estimates unchanged (tested bit for bit).
+Leave-one-trial-out on the shared trials (both scales fitted on 13, the 14th scored; the
+fitted values move by ≤ 0.05 and 0.25 between folds): the bench's total coverage is ≥ 97 % on
+every trial but 27 (the phone fixed to the sensor: 0 %), against 90.0-100 % with
+``sigma_scale`` alone; per component, the heading coverage ≥ 93.5 % on 12 (trial 10 89.1 %) and the
+inclination coverage 90.9-98.5 % on 12 (trial 14 86.4 %; 27 90.2 %). The total coverage exceeds
+98 % on 11 of those 13 trials: a σ calibrated per angle puts the total above 95 % by construction
+(the bound ``2·sqrt(trace)`` of a two-component error, see the uncertainty module), so its
+90-98 % band cannot be met on every trial without under-stating one component. A residual term
+(heading σ grown by the local RMS of the magnetometer heading residual) and an adaptive scaling by
+the normalised innovation squared (``acc_nis``, ``mag_nis`` in the diagnostics: per-trial medians
+over 30 s windows 0.00-0.15, the coloured-noise inflation makes them small everywhere) were
+measured and did not help on these trials (residual term gain 0.2: heading coverage of trial 10
+89.1 → 87.8 %, totals 96.4-100 %; scaling by the windowed NIS: total coverage 5-90 %); the residual term is kept, off (``sigma_residual_gain = 0``).
+On the product simulator with a calibrated device the rule raises the total coverage from
+62-89 % to 92-100 % on fast-rotation and arm-raise sessions, but knee-flexion stays at 62-64 % and
+slow-rotation at 84-86 % (errors the filter does not model: a sustained centripetal acceleration, a
+1 % gyro scale error). Table and commands: ``docs/decisions.md`` ("issue 12 item 3"),
+``benchmarks/bench_sigma.py``.
 
 Known limits (measured on the 14 shared BROAD trials): where the magnetometer is biased in a way
 no disturbance test sees (trial 27, a phone beside the sensor: a hard-iron offset for the whole

@@ -26,13 +26,25 @@ Both scales are positive, so ``C'`` stays positive definite; ``c_h = c_t = 1, a 
 
 Fit (:func:`fit_sigma_model`) and judgement (:func:`leave_one_trial_out`)
 --------------------------------------------------------------------------
-Per trial the coverage is the bench's (:mod:`omotion.fusion.metrics`: movement samples with
-finite truth whose total error is within ``2·sqrt(trace C')``). The fit chooses ``c_h, c_t`` on a
-grid to minimise ``Σ_trials 4·max(91 − cov, 0)² + max(cov − 97, 0)²`` minus its largest term
-(so one trial with an error no statistic of the session sees — a magnet fixed to the sensor — does
-not drag the others), under-coverage weighted 4× (a too-small σ misleads, a too-large one only
-costs resolution). ``a`` and the two windows are fixed (see ``docs/decisions.md``). Leave-one-trial-
-out: fit on all trials but one, score the one left out, for each.
+Each scale is chosen on its own component: ``c_h`` on the heading coverage (heading error within
+``2·sqrt(C'_zz)``), ``c_t`` on the inclination coverage (inclination error within
+``2·sqrt(C'_xx + C'_yy)``), each on a grid minimising ``Σ_trials 4·max(91 − cov, 0)² +
+max(cov − 97, 0)²`` minus its largest term (one trial with an error no statistic of the session
+sees — a magnet fixed to the sensor — does not drag the others; under-coverage weighted 4×: a
+too-small σ misleads, a too-large one only costs resolution). Fitting both on the coverage of the
+total error instead does not identify them: the bound ``2·sqrt(trace)`` can trade heading for tilt
+(on synthetic trials with known factors 0.5 and 2 that fit returned 0.1 and ~4; on BROAD it ran to
+the grid's edge). ``a`` and the two windows are fixed (see ``docs/decisions.md``). The bench's
+coverage (:mod:`omotion.fusion.metrics`: total error within ``2·sqrt(trace C')``) is what the
+tables report; it is computed by the bench's own function. Leave-one-trial-out: fit on all trials
+but one, score the one left out, for each.
+
+Why the total coverage of a calibrated σ sits above 95 %: for a Gaussian error whose two
+components each have their true σ, ``P(|e| ≤ 2·sqrt(trace))`` is 95.4 % when one component
+dominates and up to 99.3 % when three contribute equally (χ²₃ ≤ 12), so a σ calibrated per
+angle — what a clinician reads, roll/pitch/yaw ± 2σ — puts the bench's total coverage at
+97-100 % on most trials. An upper limit of 98 % on the total can be met only by under-stating one
+component.
 """
 
 from __future__ import annotations
@@ -50,6 +62,7 @@ from .metrics import _coverage, error_series_deg
 
 __all__ = ["SigmaModelParams", "heading_residual_rad", "residual_level_rad2", "calibrated_cov",
            "apply_sigma_model", "SigmaTrial", "sigma_trial", "coverage_pct", "component_coverage_pct",
+           "orientation_component_coverage_pct",
            "SigmaFit",
            "fit_sigma_model", "LotoRow", "LotoResult", "leave_one_trial_out"]
 
@@ -239,6 +252,29 @@ def component_coverage_pct(trial: SigmaTrial, params: SigmaModelParams) -> tuple
     tilt, head = _variances(trial, params)
     return (float(100.0 * np.mean(trial.heading_error_deg <= 2.0 * np.rad2deg(np.sqrt(head)))),
             float(100.0 * np.mean(trial.inclination_error_deg <= 2.0 * np.rad2deg(np.sqrt(tilt)))))
+
+
+def orientation_component_coverage_pct(orientation: Orientation, q_true: np.ndarray,
+                                       movement: np.ndarray | None = None) -> tuple[float, float] | None:
+    """Heading and inclination 2σ coverage (%) of a filter's output, on the bench's samples (movement,
+    finite truth, finite covariance): heading error within ``2·sqrt(cov_zz)``, inclination error
+    within ``2·sqrt(cov_xx + cov_yy)``. None without a covariance or without a sample.
+
+    For the BROAD bench table beside the total coverage (``metrics.coverage_2sigma_pct``)."""
+    if orientation.cov_rad2 is None:
+        return None
+    e = error_series_deg(orientation.quat, q_true)
+    c = orientation.cov_rad2
+    head, tilt = c[:, 2, 2], c[:, 0, 0] + c[:, 1, 1]
+    m = np.isfinite(e["total"]) & np.isfinite(head) & np.isfinite(tilt)
+    if movement is not None:
+        m &= np.asarray(movement, dtype=bool)
+    if not m.any():
+        return None
+    two_h = 2.0 * np.rad2deg(np.sqrt(np.maximum(head[m], 0.0)))
+    two_t = 2.0 * np.rad2deg(np.sqrt(np.maximum(tilt[m], 0.0)))
+    return (float(100.0 * np.mean(e["heading"][m] <= two_h)),
+            float(100.0 * np.mean(e["inclination"][m] <= two_t)))
 
 
 #: the grids of the fit (relative to the filter's covariance × ``sigma_scale``²)
