@@ -203,3 +203,37 @@ def test_orientation_without_covariance_is_refused():
                     euler_deg=np.zeros((3, 3)))
     with pytest.raises(FusionError, match="reports no covariance"):
         U.sigma_trial("x", o, np.tile([1.0, 0, 0, 0], (3, 1)), None, None, 100.0, U.SigmaModelParams())
+
+
+@pytest.mark.dataset
+def test_broad_leave_one_trial_out():
+    # the 14 shared BROAD trials, each scored with the rule fitted on the other 13 (docs/decisions.md,
+    # "issue 12 item 3"); measured: total ≥ 97.0 % on every trial but 27, heading ≥ 89.1 %,
+    # inclination ≥ 86.4 %. Trial 27 (a phone's magnet fixed to the sensor) is the one excluded.
+    import os
+    from pathlib import Path
+
+    from omotion.ingest.broad import read_broad
+
+    root = Path(os.environ.get("OMOTION_DATA")
+                or Path(__file__).resolve().parents[2] / ".." / "shared" / "data")
+    files = sorted((root / "broad" / "data_hdf5").glob("*.hdf5"))
+    if len(files) < 2:
+        pytest.skip(f"BROAD trials not found under {root}: dataset tests skipped")
+    base = S.sigma_model(S.SmootherParams())
+    trials = []
+    for f in files:
+        rec = read_broad(f)
+        inp = prepare_inputs(rec, None)
+        o = run_filter("smoother", inp, RULE_OFF)
+        trials.append(U.sigma_trial(f.stem, o, rec.truth.quat, rec.truth.movement, inp.mag,
+                                    inp.sample_rate_hz, base))
+    res = U.leave_one_trial_out(trials, base)
+    for row in res.rows:
+        if row.trial.startswith("27_"):
+            continue
+        assert row.coverage_pct >= 90.0, row
+        assert row.heading_coverage_pct >= 85.0 and row.inclination_coverage_pct >= 85.0, row
+    # the defaults are what the rule fits on all trials
+    assert res.all_trials.params.heading_scale == pytest.approx(base.heading_scale)
+    assert res.all_trials.params.tilt_scale == pytest.approx(base.tilt_scale)
