@@ -137,7 +137,8 @@ inclination coverage 90.9-98.5 % on 12 (trial 14 86.4 %; 27 90.2 %). The total c
 the normalised innovation squared (``acc_nis``, ``mag_nis`` in the diagnostics: per-trial medians
 over 30 s windows 0.00-0.15, the coloured-noise inflation makes them small everywhere) were
 measured and did not help on these trials (residual term gain 0.2: heading coverage of trial 10
-89.1 → 87.8 %, totals 96.4-100 %; scaling by the windowed NIS: total coverage 5-90 %); the residual term is kept, off (``sigma_residual_gain = 0``).
+89.1 → 87.8 %, totals 96.4-100 %; scaling by the windowed NIS: total coverage 5-90 %); the
+residual term is kept, off (``sigma_residual_gain = 0``).
 On the product simulator with a calibrated device the rule raises the total coverage from
 62-89 % to 92-100 % on fast-rotation and arm-raise sessions, but knee-flexion stays at 62-64 % and
 slow-rotation at 84-86 % (errors the filter does not model: a sustained centripetal acceleration, a
