@@ -60,10 +60,11 @@ def coverage_2sigma_pct(orientation: Orientation, q_true: np.ndarray,
     if orientation.cov_rad2 is None:
         return None
     m = _mask(q_true, movement, len(orientation))
-    return _coverage(orientation.cov_rad2, error_series_deg(orientation.quat, q_true)["total"], m)
+    total = error_series_deg(orientation.quat, q_true)["total"]
+    return total_coverage_2sigma_pct(orientation.cov_rad2, total, m)
 
 
-def _coverage(cov_rad2: np.ndarray, total_deg: np.ndarray, m: np.ndarray) -> float | None:
+def total_coverage_2sigma_pct(cov_rad2: np.ndarray, total_deg: np.ndarray, m: np.ndarray) -> float | None:
     """Coverage (%) from the (N, 3, 3) covariance, the (N,) total error (deg) and the sample mask."""
     tr = np.trace(cov_rad2, axis1=1, axis2=2)
     m = m & np.isfinite(tr)
@@ -89,5 +90,5 @@ def summarize_errors(orientation: Orientation, q_true: np.ndarray,
     return ErrorSummary(total_rmse_deg=rmse(e["total"]), heading_rmse_deg=rmse(e["heading"]),
                         inclination_rmse_deg=rmse(e["inclination"]),
                         coverage_2sigma_pct=None if orientation.cov_rad2 is None
-                        else _coverage(orientation.cov_rad2, e["total"], m),
+                        else total_coverage_2sigma_pct(orientation.cov_rad2, e["total"], m),
                         samples=int(m.sum()))

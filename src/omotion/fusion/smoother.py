@@ -111,22 +111,39 @@ variance and flags: ``acc_var_kernel``, field norm and dip: ``mag_ref_kernel``; 
 versions are ``_acc_var_numpy``, ``_mag_ref_numpy``), the acc smoothing runs in a second thread
 beside the field references, and the backward pass writes the smoothed q, b over the filtered ones.
 
-Uncertainty calibration (``sigma_scale``)
------------------------------------------
+Uncertainty calibration (``sigma_scale`` and the σ rule)
+--------------------------------------------------------
 The filter's own covariance was 2-3x too wide on BROAD (2σ of the total error 3.6-8.2x the median
 error, 100 % of movement samples inside 2σ on 13 of 14 trials). The reported covariance is
-multiplied by ``sigma_scale``² (see :class:`SmootherParams`; estimates unchanged). Its value,
-0.58, is one global factor chosen on the 14 shared BROAD trials together by a stated rule: the
-smallest factor with at least 90 % of the movement samples inside 2σ_total (2·sqrt(trace
-cov)) on every trial but at most one (so one trial with an unmodelled error, here 27, cannot drag
-it up); refitted by the same rule after the tilt pass got its own acc terms (0.57 before).
-Leave-one-trial-out (the factor chosen on 13 trials, scored on the 14th): 12 of 14 trials ≥ 90 %
-(trial 10 86.5 %, trial 27 0 %), pooled 90.6 %. It is a calibration fitted to the
-truth of those trials, not a derived quantity; a single factor cannot make every trial 90-98 %
-because the error-to-σ ratio varies 2.3x between trials (most trials stay at 97-100 %). On a
-simulated session (tests) the calibrated 2σ still holds ≥ 80 % of the samples. The tilt part
-of the covariance is the more optimistic one (at rest it reflects the white acc noise only, not
-the accelerometer's calibration error); the total is dominated by the heading variance.
+multiplied by ``sigma_scale``² (0.58, one global factor chosen on the 14 shared BROAD trials: the
+smallest with ≥ 90 % of the movement samples inside 2σ_total on every trial but one). That single
+factor fits the heading but not the tilt: the tilt σ of the tilt pass reflects at rest only the
+white acc noise (not the accelerometer's calibration error, nor a linear acceleration the 2 s
+average keeps), and on held-out BROAD trials the bench's total coverage fell to 84.5 % (19-65 %
+on four). So the σ rule of :mod:`omotion.fusion.uncertainty` follows, applied after
+``sigma_scale``: the heading σ × ``sigma_heading_scale`` (1.05) and the tilt σ ×
+``sigma_tilt_scale`` (3.25), each chosen on its own component's 2σ coverage (heading error within
+2σ_heading, inclination error within 2σ_tilt) of the 14 shared BROAD trials by a band rule
+(91-97 %, the worst trial ignored). Two tuned numbers; estimates unchanged (tested bit for bit).
+Leave-one-trial-out on the shared trials (both scales fitted on 13, the 14th scored; the
+fitted values move by ≤ 0.05 and 0.25 between folds): the bench's total coverage is ≥ 97 % on
+every trial but 27 (the phone fixed to the sensor: 0 %), against 90.0-100 % with
+``sigma_scale`` alone; per component, the heading coverage ≥ 93.5 % on 12 (trial 10 89.1 %) and the
+inclination coverage 90.9-98.5 % on 12 (trial 14 86.4 %; 27 90.2 %). The total coverage exceeds
+98 % on 11 of those 13 trials: a σ calibrated per angle puts the total above 95 % by construction
+(the bound ``2·sqrt(trace)`` of a two-component error, see the uncertainty module), so its
+90-98 % band cannot be met on every trial without under-stating one component. A residual term
+(heading σ grown by the local RMS of the magnetometer heading residual) and an adaptive scaling by
+the normalised innovation squared (``acc_nis``, ``mag_nis`` in the diagnostics: per-trial medians
+over 30 s windows 0.00-0.15, the coloured-noise inflation makes them small everywhere) were
+measured and did not help on these trials (residual term gain 0.2: heading coverage of trial 10
+89.1 → 87.8 %, totals 96.4-100 %; scaling by the windowed NIS: total coverage 5-90 %); the
+residual term is kept, off (``sigma_residual_gain = 0``).
+On the product simulator with a calibrated device the rule raises the total coverage from
+62-89 % to 92-100 % on fast-rotation and arm-raise sessions, but knee-flexion stays at 62-64 % and
+slow-rotation at 84-86 % (errors the filter does not model: a sustained centripetal acceleration, a
+1 % gyro scale error). Table and commands: ``docs/decisions.md`` ("issue 12 item 3"),
+``benchmarks/bench_sigma.py``.
 
 Known limits (measured on the 14 shared BROAD trials): where the magnetometer is biased in a way
 no disturbance test sees (trial 27, a phone beside the sensor: a hard-iron offset for the whole
@@ -158,9 +175,10 @@ from ..errors import FusionError
 from ..records import Orientation
 from . import _smoother_kernels as K
 from .base import FilterSpec, FusionInputs, register
+from .uncertainty import SigmaModelParams, apply_sigma_model
 
 __all__ = ["SmootherParams", "run_smoother", "forward_filter", "prepare", "euler_sigma_deg",
-           "compose_heading_tilt"]
+           "compose_heading_tilt", "sigma_model"]
 
 
 @dataclass(frozen=True)
@@ -240,6 +258,16 @@ class SmootherParams:
         their ratios but not their common level, and at that level the covariance is 2-3x too
         wide (2σ 4-8x the median error on BROAD). The value is chosen, not derived: see the
         module docstring (uncertainty calibration).
+    sigma_heading_scale, sigma_tilt_scale
+        The σ rule applied after ``sigma_scale`` (:mod:`omotion.fusion.uncertainty`, whose
+        :class:`~omotion.fusion.uncertainty.SigmaModelParams` has these without the prefix):
+        dimensionless factors on the heading σ and on the tilt σ, chosen apart (the heading one on
+        the heading coverage, the tilt one on the inclination coverage). Estimates do not depend on
+        them; 1, 1 with ``sigma_residual_gain`` 0 is the filter's covariance × ``sigma_scale``².
+    sigma_residual_gain, sigma_residual_lowpass_s, sigma_residual_window_s
+        Heading σ added per unit of the session's magnetometer heading residual level
+        (dimensionless; 0: off), the residual's low-pass length and its RMS window (s). Off by
+        default: it did not help on the shared BROAD trials (module docstring).
     """
 
     gyr_noise_density_rad_s_sqrt_hz: float = 1.0e-4
@@ -269,6 +297,11 @@ class SmootherParams:
     init_angle_sigma_deg: float = 10.0
     update_period_s: float = 0.1
     sigma_scale: float = 0.58
+    sigma_heading_scale: float = 1.05
+    sigma_tilt_scale: float = 3.25
+    sigma_residual_gain: float = 0.0
+    sigma_residual_lowpass_s: float = 5.0
+    sigma_residual_window_s: float = 10.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -278,7 +311,7 @@ class SmootherParams:
                                   expected="a finite number", found=repr(v))
             zero_ok = f.name in ("gyr_rate_noise_sqrt_s", "acc_motion_ms2", "gyr_bias_walk_rad_s_sqrt_s",
                                   "acc_lever_arm_m", "acc_smooth_window_s", "update_period_s",
-                                  "tilt_acc_motion_ms2", "tilt_acc_lever_arm_m")
+                                  "tilt_acc_motion_ms2", "tilt_acc_lever_arm_m", "sigma_residual_gain")
             if v < 0 or (v == 0 and not zero_ok):
                 raise FusionError("invalid parameter", where=f"SmootherParams.{f.name}",
                                   expected=">= 0" if zero_ok else "> 0", found=repr(v))
@@ -695,6 +728,29 @@ def sample_cov(n: int, epoch: int, cov_ep: np.ndarray) -> np.ndarray:
     return (1.0 - a) * cov_ep[e0] + a * cov_ep[e1]
 
 
+def epoch_nis(innov: np.ndarray, sinv: np.ndarray) -> np.ndarray:
+    """(E, 2) normalised innovation squared per epoch, per scalar update: column 0 the mean over the
+    acc updates (slots 0, 1), column 1 the heading update (slot 2); NaN where there was none.
+    ``innov``, ``sinv`` (E, 6) as stored by the forward kernel (``sinv`` = 0: no update)."""
+    used = sinv[:, :3] > 0.0
+    nu = np.where(used, innov[:, :3], 0.0)  # innov is not written where there was no update
+    nis = nu * nu * sinv[:, :3]
+    out = np.full((len(innov), 2), np.nan)
+    na = used[:, 0].astype(int) + used[:, 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        acc = np.where(used[:, 0], nis[:, 0], 0.0) + np.where(used[:, 1], nis[:, 1], 0.0)
+        out[:, 0] = np.where(na > 0, acc, np.nan) / na
+    out[:, 1] = np.where(used[:, 2], nis[:, 2], np.nan)
+    return out
+
+
+def sample_epoch(n: int, epoch: int) -> np.ndarray:
+    """(N,) index of the epoch whose update follows each sample (sample k belongs to the epoch
+    ``ceil(k / epoch)``, the block that ends at ``min(e·epoch, n-1)``)."""
+    k = np.arange(n)
+    return np.minimum((k + epoch - 1) // epoch, K.n_epochs(n, epoch) - 1)
+
+
 def _filtered_cov(fw: dict[str, np.ndarray]) -> np.ndarray:
     """(E, 9) attitude block of the filtered covariance per epoch (forward filter output)."""
     return np.ascontiguousarray(fw["P"][:, _ATT_FROM_PACKED], dtype=float)
@@ -775,13 +831,30 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q_t: np.ndarray,
     diag = fw["diag"]
     diagnostics = {"acc_innovation_rad": diag[:, :2], "mag_innovation_rad": diag[:, 2],
                    "mag_dip_deviation_rad": diag[:, 3], "mag_used": (fl & 4).astype(bool)}
+    if "nis" in fw:
+        # per sample, the value of its epoch: acc from the pass whose tilt is the result, heading
+        # from the coupled pass (NaN: no such update in that epoch)
+        ep = sample_epoch(n, pr.epoch)
+        diagnostics["acc_nis"] = (fw["nis"] if fw_acc is None else fw_acc["nis"])[ep, 0]
+        diagnostics["mag_nis"] = fw["nis"][ep, 1]
     info = dataclasses.asdict(params)
     # references actually used (None without a magnetometer: strict JSON has no NaN)
     info.update(gravity_ms2=pr.gravity_ms2, mag_norm_ref_ut=pr.mag_norm_ut if pr.has_mag else None,
                 mag_dip_ref_deg=pr.mag_dip_deg if pr.has_mag else None)
-    return Orientation(filter=name, time_ns=np.asarray(inputs.time_ns), quat=q, euler_deg=eul, sigma_deg=sig,
-                       cov_rad2=cov.reshape(n, 3, 3), gyro_bias_rad_s=b, flags=flags, diagnostics=diagnostics,
-                       heading_available=pr.has_mag, params=info)
+    o = Orientation(filter=name, time_ns=np.asarray(inputs.time_ns), quat=q, euler_deg=eul, sigma_deg=sig,
+                    cov_rad2=cov.reshape(n, 3, 3), gyro_bias_rad_s=b, flags=flags, diagnostics=diagnostics,
+                    heading_available=pr.has_mag, params=info)
+    # the σ rule (uncertainty calibration; the estimates above are final)
+    return apply_sigma_model(o, pr.mag if pr.has_mag else None, float(inputs.sample_rate_hz),
+                             sigma_model(params))
+
+
+def sigma_model(params: SmootherParams) -> SigmaModelParams:
+    """The σ rule's parameters held in ``params`` (its ``sigma_*`` keys after ``sigma_scale``)."""
+    return SigmaModelParams(heading_scale=params.sigma_heading_scale, tilt_scale=params.sigma_tilt_scale,
+                            residual_gain=params.sigma_residual_gain,
+                            residual_lowpass_s=params.sigma_residual_lowpass_s,
+                            residual_window_s=params.sigma_residual_window_s)
 
 
 def _with_coupling(pr: Prepared, coupling: float) -> Prepared:
@@ -841,6 +914,8 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
             out = fw, bw["q"], bw["b"], bw["cov_ep"]
         else:
             out = fw, fw["q"], fw["b"], _filtered_cov(fw)
+        # the normalised innovation squared per epoch (the σ rule's consistency statistic)
+        fw["nis"] = epoch_nis(fw["innov"], fw["sinv"])
         # free the per-epoch covariances, gains and states (~0.5 kB per epoch) as soon as possible
         for key in ("P", "gain", "innov", "sinv", "hvec", "qe", "be", "x", "G"):
             del fw[key]
