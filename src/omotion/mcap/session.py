@@ -15,11 +15,12 @@ there (a writer that died) is never clobbered silently: the writer refuses to st
 
 Where metadata goes
 -------------------
-``omotion.session``, ``omotion.calibration`` (with the ``calibration.json`` attachment) and
-``omotion.provenance`` are written before the first chunk, so a cut file keeps them.
-``omotion.qc`` goes there too when :meth:`SessionWriter.set_qc` was called before the first chunk
-was written, and ``omotion.truth`` (it holds the movement intervals of the whole recording) when
-the first :meth:`~SessionWriter.append` was also the last (``last=True``): this is what
+The header, schemas, channels, ``omotion.session``, ``omotion.calibration`` (with the
+``calibration.json`` attachment, log time = the first sample's) and ``omotion.provenance`` are
+written at the first :meth:`~SessionWriter.append` (or :meth:`~SessionWriter.flush`), before any
+chunk, so a cut file keeps them. ``omotion.qc`` goes there too when :meth:`SessionWriter.set_qc`
+was called before that, and ``omotion.truth`` (it holds the movement intervals of the whole
+recording) when that first append was also the last (``last=True``): this is what
 :func:`write_session` does, which therefore writes the same bytes as the whole-recording writer
 before it. Otherwise they are written after the last chunk, at :meth:`SessionWriter.close`;
 readers take the last record of a name.
