@@ -298,10 +298,18 @@ class SessionWriter:
         return self
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
-        if exc_type is None:
-            self.close()
-        else:
+        if isinstance(exc, OSError) and exc.filename is None:
+            exc.filename = str(self.path)  # a failed write (ENOSPC, EIO) names no file: name the output
+        if exc_type is not None:
             self.abort()
+            return
+        try:
+            self.close()
+        except OSError as err:
+            if err.filename is None:
+                err.filename = str(self.path)
+            self.abort()
+            raise
 
     # public API -----------------------------------------------------------------------------------
     @property
