@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("omotion.cli.report", "report"),
     "run": ("omotion.cli.run", "run"),
     "batch": ("omotion.cli.batch", "batch"),
+    "record": ("omotion.cli.record", "record"),
 }
 
 

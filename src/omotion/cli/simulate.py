@@ -42,12 +42,16 @@ log = logging.getLogger(__name__)
 @click.option("--subject", default="SIM01", show_default=True, help="Subject pseudonym.")
 @click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder (created).")
+@click.option("--serve", default=None, help="Stream the session as the device would instead: tcp://HOST:PORT "
+              "or pty (prints the pseudo-terminal's path).")
+@click.option("--speed", type=float, default=1.0, show_default=True, help="--serve: session seconds per second.")
+@click.option("--faults", default=None, help="--serve: drop,garbage,disconnect,restart,wrap,noheader,drift=300ppm.")
 @overwrite_option
 @json_option
 @handle_errors
 def simulate(motion, list_motions, duration_s, rate_hz, mag_rate_hz, seed, device_seed, sensor, variants,
              all_variants, disturbances, no_linear_acc, field_ut, dip_deg, session, subject, out_dir,
-             overwrite, as_json) -> None:
+             serve, speed, faults, overwrite, as_json) -> None:
     """Simulate an O-Motion session with known truth and write it as raw export(s).
 
     Each raw file (``<session>.txt``, or ``<session>-<variant>.txt`` when variants are chosen) gets a
@@ -63,6 +67,11 @@ def simulate(motion, list_motions, duration_s, rate_hz, mag_rate_hz, seed, devic
         return
     if motion is None:
         raise click.UsageError("missing option --motion (or --list)")
+    if serve is not None:
+        from ..record.emulator import serve_cli
+
+        return serve_cli(serve, motion=motion, duration_s=duration_s, rate_hz=rate_hz, seed=seed, speed=speed,
+                         faults=faults, session=session, as_json=as_json)
     if out_dir is None:
         raise click.UsageError("missing option -o/--out OUT_DIR")
     if all_variants and variants:

@@ -1,0 +1,107 @@
+"""``omotion record``: live logging from the device into crash-safe MCAP plus a raw journal."""
+
+from __future__ import annotations
+
+import signal
+import sys
+from pathlib import Path
+
+import click
+
+from .common import OmotionClickError, echo_json, handle_errors, json_option, overwrite_option
+
+#: Exit codes: 0 a clean stop (Ctrl-C, SIGTERM, --duration); 1 an error (the message says; a full disk
+#: leaves recoverable files); 3 unfinished files of an earlier run were finished, something was lost
+#: (nothing recorded: run again); 4 the source stayed away longer than --reconnect-timeout (the files
+#: are complete).
+EXIT_RECOVERED_LOSS = 3
+EXIT_SOURCE_LOST = 4
+
+
+@click.command("record")
+@click.argument("source")
+@click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Output folder: <session>.mcap and the journal <session>.raw.txt (created).")
+@click.option("--baud", type=int, default=115200, show_default=True, help="Serial baud rate.")
+@click.option("--duration", "duration_s", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Stop after this many seconds of samples.")
+@click.option("--split", "split_s", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Start a new segment file every this many seconds of samples.")
+@click.option("--session", default=None, help="Session name (file stem) [default: the device's, else rec-<UTC>].")
+@click.option("--profile", default=None, help="Device profile (name or TOML) [default: o-motion].")
+@click.option("--sample-rate", "sample_rate_hz", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Nominal sample rate, Hz, for a device that does not say (must agree with its header).")
+@click.option("--columns", default=None,
+              help="Comma-separated column names of a stream without a column row [default: from the profile "
+                   "and the field count].")
+@click.option("--reconnect-timeout", "reconnect_timeout_s", type=click.FloatRange(min=0), default=60.0,
+              show_default=True, help="Seconds to keep retrying a lost source.")
+@overwrite_option
+@json_option
+@click.option("-q", "--quiet", "quiet", is_flag=True, help="No status line on stderr.")
+@handle_errors
+def record(source, out_dir, baud, duration_s, split_s, session, profile, sample_rate_hz, columns,
+           reconnect_timeout_s, overwrite, as_json, quiet) -> None:
+    """Record SOURCE (a serial port, tcp://HOST:PORT, udp://[HOST]:PORT or a pyserial URL) to OUT_DIR.
+
+    Writes <session>.mcap (the layout `omotion ingest` writes) and <session>.raw.txt, a journal of the
+    lines received that `omotion ingest` reads to the same samples. Crash-safe: the journal is fsynced
+    every 0.5 s, the MCAP flushed every 1 s; after a crash, run the same command again (or `omotion
+    recover`) to finish the unfinished file. Stops cleanly on Ctrl-C / SIGTERM and after --duration.
+    Exit codes: 0 clean stop, 1 error, 3 unfinished files finished with a loss, 4 source lost.
+    """
+    from ..record.recorder import RecordError, RecordOptions, Recorder
+    from ..record.recover import finish_unfinished
+
+    quiet = quiet or bool((click.get_current_context().find_root().obj or {}).get("quiet"))
+    if out_dir.exists():
+        finished = finish_unfinished(out_dir)
+        if finished:
+            lost = any(f["status"] != "complete" for f in finished)
+            if as_json:
+                echo_json({"recovered": finished})
+            for f in finished:
+                click.echo(f"finished {f['partial']} -> {f['mcap']}: {f['status']}; {f['samples']} samples "
+                           f"kept, {f['messages_lost']} messages lost"
+                           + (f"; {f['journal_samples_beyond']} samples of the journal are not in the MCAP "
+                              f"(`omotion ingest {f['journal']}` has them)" if f.get("journal_samples_beyond")
+                              else ""), err=True)
+            click.echo("unfinished files of an earlier run were finished; run again to record", err=True)
+            sys.exit(EXIT_RECOVERED_LOSS if lost else 0)
+    opts = RecordOptions(out_dir=out_dir, session=session, profile=profile, sample_rate_hz=sample_rate_hz,
+                         duration_s=duration_s, split_s=split_s, reconnect_timeout_s=reconnect_timeout_s,
+                         baud=baud, columns=tuple(c.strip() for c in columns.split(",")) if columns else None,
+                         overwrite=overwrite)
+    tty = sys.stderr.isatty()
+
+    def status(line: str) -> None:
+        click.echo(("\r" + line + "\x1b[K") if tty else line, err=True, nl=not tty)
+
+    rec = Recorder(source, opts, status=None if quiet else status)
+
+    def on_signal(signum, _frame) -> None:
+        rec.stop(f"signal {signal.Signals(signum).name}")
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        summary = rec.run()
+    except RecordError as exc:
+        if "reconnect timeout" in str(exc):
+            if not quiet:
+                click.echo("", err=True)
+            click.echo(f"Error: {exc}", err=True)
+            click.echo(f"recording stopped: {rec.total_samples} samples kept in complete files", err=True)
+            if as_json:
+                echo_json(rec.summary().to_dict())
+            sys.exit(EXIT_SOURCE_LOST)
+        raise OmotionClickError(str(exc)) from exc
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if tty and not quiet:
+        click.echo("", err=True)
+    if as_json:
+        echo_json(summary.to_dict())
+    else:
+        for s in summary.segments:
+            click.echo(f"wrote {s.mcap} and {Path(s.journal).name} ({s.samples} samples; end: {s.reason_end})")

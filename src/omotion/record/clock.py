@@ -1,0 +1,141 @@
+"""The device clock: unwrapping the 32-bit ``timestamp_us`` counter, and its mapping to UTC.
+
+Sample times are the device's: ``time_ns = start_ns + 1000 · (counter − counter₀)`` with the
+counter unwrapped exactly as ``omotion ingest`` unwraps it (a step back of less than 2**31 µs is a
+step back, not a wrap), so the sample spacing carries no host jitter and the journal ingests to the
+same times. ``start_ns`` is the device header's ``start_time`` or, without one, the host receive time
+of the segment's first sample.
+
+:class:`ClockFit` is an online least-squares line through (device time, host receive time) points:
+its offset and drift give UTC of any sample, ``utc_ns = fit(time_ns)``, without host jitter (a ±500
+ppm crystal drifts 1.8 s an hour, far more than the jitter; the fit follows it). Only the last line
+of each read is a point: the bytes before it waited in buffers, it did not.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["COUNTER_MOD", "CounterUnwrap", "ClockFit", "ClockModel"]
+
+#: The device counter wraps at 2**32 µs (71.6 minutes).
+COUNTER_MOD = 2**32
+
+
+class CounterUnwrap:
+    """Unwraps consecutive 32-bit µs counter values into µs since the segment's first value.
+
+    ``feed`` may be called with any number of values; the result equals the raw reader's unwrap of
+    the concatenation (``cumsum`` of the steps modulo 2**32, steps of 2**31 or more taken as steps
+    back).
+    """
+
+    def __init__(self) -> None:
+        self.last: int | None = None
+        self.total = 0  # unwrapped value of ``last``
+        self.wraps = 0
+
+    def feed(self, counter: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(unwrapped µs int64 (N,), valid (N,) bool, wrapped here (N,) bool) for ``counter`` (N,) float.
+
+        Values that are not an integer in 0 .. 2**32-1 are invalid (their unwrapped value is 0 and
+        they do not advance the counter).
+        """
+        t = np.asarray(counter, dtype=np.float64)
+        valid = (t == np.floor(t)) & (t >= 0) & (t < COUNTER_MOD)
+        out = np.zeros(len(t), dtype=np.int64)
+        wrapped = np.zeros(len(t), dtype=bool)
+        c = t[valid].astype(np.int64)
+        if len(c) == 0:
+            return out, valid, wrapped
+        prev = np.concatenate([[self.last if self.last is not None else c[0]], c[:-1]])
+        raw = c - prev
+        d = raw % COUNTER_MOD
+        d[d >= COUNTER_MOD // 2] -= COUNTER_MOD
+        w = (raw < 0) & (d > 0)
+        un = self.total + np.cumsum(d)
+        out[valid] = un
+        wrapped[np.flatnonzero(valid)[w]] = True
+        self.last = int(c[-1])
+        self.total = int(un[-1])
+        self.wraps += int(w.sum())
+        return out, valid, wrapped
+
+
+@dataclass(frozen=True)
+class ClockModel:
+    """UTC of a device time: ``utc_ns = host_ref_ns + slope · (time_ns − device_ref_ns)``.
+
+    ``slope``: host seconds per device second (1 − drift); ``device_clock_error_ppm``: how fast the
+    device clock runs (positive: it counts more than real time); ``rms_residual_ms``: scatter of the
+    receive times about the line (host latency jitter); ``points``: points fitted.
+    """
+
+    device_ref_ns: int
+    host_ref_ns: float
+    slope: float
+    rms_residual_ms: float
+    points: int
+
+    @property
+    def device_clock_error_ppm(self) -> float:
+        return (1.0 / self.slope - 1.0) * 1e6 if self.slope > 0 else float("nan")
+
+    def utc_ns(self, time_ns: np.ndarray | int) -> np.ndarray:
+        """UTC epoch ns (float64 → int64 rounded) of device times ``time_ns``."""
+        x = (np.asarray(time_ns, dtype=np.int64) - self.device_ref_ns).astype(np.float64)
+        return np.rint(self.host_ref_ns + self.slope * x).astype(np.int64)
+
+    def to_dict(self) -> dict[str, float | int]:
+        return {
+            "model": "utc_ns = host_ref_ns + slope * (time_ns - device_ref_ns)",
+            "device_ref_ns": self.device_ref_ns,
+            "host_ref_ns": int(round(self.host_ref_ns)),
+            "slope": self.slope,
+            "device_clock_error_ppm": self.device_clock_error_ppm,
+            "offset_ms_at_start": (self.host_ref_ns - self.device_ref_ns) / 1e6,
+            "rms_residual_ms": self.rms_residual_ms,
+            "points": self.points,
+        }
+
+
+class ClockFit:
+    """Online least-squares fit of host receive time against device time (Welford updates).
+
+    Coordinates are kept relative to the first point (float64 then holds ns exactly for days).
+    """
+
+    def __init__(self) -> None:
+        self.n = 0
+        self._x0 = 0
+        self._y0 = 0
+        self._mx = self._my = 0.0
+        self._sxx = self._sxy = self._syy = 0.0
+
+    def add(self, device_ns: int, host_ns: int) -> None:
+        if self.n == 0:
+            self._x0, self._y0 = int(device_ns), int(host_ns)
+        x = float(int(device_ns) - self._x0)
+        y = float(int(host_ns) - self._y0)
+        self.n += 1
+        dx = x - self._mx
+        dy = y - self._my
+        self._mx += dx / self.n
+        self._my += dy / self.n
+        self._sxx += dx * (x - self._mx)
+        self._sxy += dx * (y - self._my)
+        self._syy += dy * (y - self._my)
+
+    def model(self) -> ClockModel | None:
+        """The current line (slope 1 until two points span some time); None before any point."""
+        if self.n == 0:
+            return None
+        slope = self._sxy / self._sxx if self.n >= 2 and self._sxx > 0 else 1.0
+        res = max(0.0, self._syy - slope * self._sxy) if self.n >= 2 else 0.0
+        rms = math.sqrt(res / self.n) / 1e6
+        # reference at the mean point (best conditioned), expressed at the first device time
+        host_ref = self._y0 + self._my - slope * self._mx
+        return ClockModel(self._x0, float(host_ref), float(slope), rms, self.n)
