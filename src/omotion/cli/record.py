@@ -11,9 +11,9 @@ import click
 from .common import OmotionClickError, echo_json, handle_errors, json_option, overwrite_option
 
 #: Exit codes: 0 a clean stop (Ctrl-C, SIGTERM, --duration); 1 an error (the message says; a full disk
-#: leaves recoverable files); 3 unfinished files of an earlier run were finished, something was lost
-#: (nothing recorded: run again); 4 the source stayed away longer than --reconnect-timeout (the files
-#: are complete).
+#: leaves recoverable files); 3 unfinished files of an interrupted run were finished (what was lost is
+#: printed; nothing recorded: run again); 4 the source stayed away longer than --reconnect-timeout
+#: (the files are complete).
 EXIT_RECOVERED_LOSS = 3
 EXIT_SOURCE_LOST = 4
 
@@ -57,17 +57,17 @@ def record(source, out_dir, baud, duration_s, split_s, session, profile, sample_
     if out_dir.exists():
         finished = finish_unfinished(out_dir)
         if finished:
-            lost = any(f["status"] != "complete" for f in finished)
             if as_json:
                 echo_json({"recovered": finished})
             for f in finished:
-                click.echo(f"finished {f['partial']} -> {f['mcap']}: {f['status']}; {f['samples']} samples "
-                           f"kept, {f['messages_lost']} messages lost"
-                           + (f"; {f['journal_samples_beyond']} samples of the journal are not in the MCAP "
-                              f"(`omotion ingest {f['journal']}` has them)" if f.get("journal_samples_beyond")
-                              else ""), err=True)
+                src = {"journal": f"from its journal {Path(f['journal']).name}", "mcap": "from its flushed chunks",
+                       "nothing": "nothing recoverable"}[f["finished_from"]]
+                click.echo(f"finished {Path(f['partial']).name} -> {f['mcap']} {src}: {f['samples']} samples "
+                           f"(flushed MCAP chunks held {f['mcap_samples']}); lost: the recording's end (QC record, "
+                           "recorder metadata) and what arrived after the journal's last write (at most 0.1 s)"
+                           + (f"; journal unreadable: {f['journal_error']}" if f["journal_error"] else ""), err=True)
             click.echo("unfinished files of an earlier run were finished; run again to record", err=True)
-            sys.exit(EXIT_RECOVERED_LOSS if lost else 0)
+            sys.exit(EXIT_RECOVERED_LOSS)  # an interrupted recording: at least its end and QC record are lost
     opts = RecordOptions(out_dir=out_dir, session=session, profile=profile, sample_rate_hz=sample_rate_hz,
                          duration_s=duration_s, split_s=split_s, reconnect_timeout_s=reconnect_timeout_s,
                          baud=baud, columns=tuple(c.strip() for c in columns.split(",")) if columns else None,

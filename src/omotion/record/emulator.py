@@ -4,7 +4,8 @@ The session comes from the simulator (imported lazily from wherever it lives) an
 raw writer (:func:`omotion.ingest.write_raw`, ``timestamp_us`` variant): the header lines, the column
 row, one line per sample. Lines leave at real time, or ``speed`` times faster, over a TCP server
 (``tcp://127.0.0.1:PORT``: the session starts when the first client connects) or a pseudo-terminal
-(``pty``: its slave path is the serial port to record from).
+(``pty``: its slave path is the serial port to record from; the session starts when a reader
+configures the port, as pyserial does when it opens one).
 
 Faults (:func:`parse_faults`, ``drop,garbage,disconnect,restart,wrap,noheader,drift=300ppm``):
 
@@ -238,10 +239,13 @@ class Emulator:
         import pty
         import tty
 
+        import termios
+
         master, slave = pty.openpty()
         tty.setraw(slave)
         os.set_blocking(master, False)
         self._pty = (master, slave)
+        self._pty_attrs = termios.tcgetattr(slave)
         self.address = os.ttyname(slave)
         return self.address
 
@@ -267,6 +271,7 @@ class Emulator:
         elif self._pty is None:
             raise RuntimeError("Emulator.run: call bind_tcp() or open_pty() first")
         else:
+            self._wait_for_reader(accept_timeout_s)
             self.sent.append(bytearray())
         start_wall = time.time_ns()
         items = self._plan(start_wall)
@@ -318,6 +323,19 @@ class Emulator:
             if self._server is not None:  # the device is gone: connections are refused
                 self._server.close()
                 self._server = None
+
+    def _wait_for_reader(self, timeout_s: float) -> None:
+        """Wait until a reader configures the pseudo-terminal (pyserial does when it opens a port), then
+        a little longer: pyserial discards the input buffer just after (``reset_input_buffer``)."""
+        import termios
+
+        slave = self._pty[1]  # type: ignore[index]
+        end = time.monotonic() + timeout_s
+        while termios.tcgetattr(slave) == self._pty_attrs:
+            if time.monotonic() > end:
+                raise TimeoutError(f"{self.address}: no reader within {timeout_s} s")
+            time.sleep(0.005)
+        time.sleep(0.1)
 
     def _send(self, conn: socket.socket | None, data: bytes) -> None:
         if conn is not None:

@@ -212,7 +212,14 @@ class Recorder:
         self._last_status = 0.0
         self.host = socket.gethostname()
         self.done = False
-        import pandas  # noqa: F401 - the line parser's; imported now, not while the first lines wait
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Import and run once what the first block needs (pandas' parser, the MCAP writer: ~1 s on a
+        busy machine), so the first samples do not wait for imports."""
+        _session_writer()
+        lay = StreamLayout.from_header(b"time_ms,acc_x,acc_y,acc_z,gyr_x,gyr_y,gyr_z\n", "warm-up", self.profile, {})
+        lay.decode([b"0,0,0,1,0,0,0", b"10,0,0,1,0,0,0"], 2)
 
     # -- control ---------------------------------------------------------------------------------
     def stop(self, reason: str = "stopped") -> None:
@@ -305,7 +312,9 @@ class Recorder:
         if seg is not None:
             if seg.journal is not None:
                 seg.journal.maybe_sync(now)
-            if seg.writer is not None and now - seg.last_flush >= self.opt.flush_s * 0.9:
+            # flushed early enough that no sample waits longer than flush_s: a block waits up to block_s
+            # before it is appended, and a busy machine delays the loop (0.2 s of margin)
+            if seg.writer is not None and now - seg.last_flush >= self.opt.flush_s - self.opt.block_s - 0.2:
                 seg.writer.flush()
                 seg.last_flush = now
         if self.status is not None and now - self._last_status >= STATUS_S:

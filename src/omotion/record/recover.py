@@ -1,15 +1,19 @@
 """Finishing the files of a recording that died (``kill -9``, power cut, full disk).
 
 The MCAP writer writes ``<stem>.mcap.partial`` until it closes; every flushed chunk in it is
-complete. :func:`finish_unfinished` salvages each partial file of a folder into ``<stem>.mcap``
-(``omotion recover``'s code) and says what was lost, comparing with the journal ``<stem>.raw.txt``,
-which holds (almost) everything received: the samples it has beyond the MCAP are the loss, and
-``omotion ingest`` of the journal still gives them.
+complete (flushed at least every second). The journal ``<stem>.raw.txt`` holds every line the
+recorder had received up to its last block (0.1 s), and ingests to the same samples bit for bit.
+:func:`finish_unfinished` therefore finishes ``<stem>.mcap`` from whichever holds more samples:
+the journal (read by ``omotion ingest``'s reader and written by its MCAP writer) or, when the
+journal is missing or unreadable, the chunks salvaged from the partial file (``omotion recover``'s
+code). Either way the end of the recording (its QC record, the recorder's end metadata) is lost: the
+caller exits 3.
 """
 
 from __future__ import annotations
 
 import importlib
+import os
 from pathlib import Path
 from typing import Any
 
@@ -30,52 +34,47 @@ def _recover():
 
 
 def finish_unfinished(out_dir: str | Path) -> list[dict[str, Any]]:
-    """Salvage every ``*.mcap.partial`` of ``out_dir`` into its ``*.mcap``; one dict per file.
+    """Finish every ``*.mcap.partial`` of ``out_dir`` as its ``*.mcap``; one dict per file.
 
-    Each dict: ``partial``, ``mcap``, ``journal``, ``status`` (``complete``: nothing lost),
-    ``samples`` (IMU messages kept), ``messages_lost``, ``journal_samples`` and
-    ``journal_samples_beyond`` (samples in the journal after the MCAP's last one; None without a
-    readable journal), ``lost_s`` (their duration).
+    Each dict: ``partial``, ``mcap``, ``journal``, ``finished_from`` (``journal``, ``mcap`` or
+    ``nothing``), ``samples`` (in the finished file), ``mcap_samples`` (salvageable from the partial
+    file), ``journal_samples`` (None without a readable journal), ``journal_error``.
     """
-    from ..ingest import read_raw
-    from ..records import Recording
+    from ..errors import OmotionError
+    from ..ingest import read_raw, write_session
 
     out = []
     for partial in sorted(Path(out_dir).glob("*.mcap" + PARTIAL_SUFFIX)):
         final = partial.with_name(partial.name[: -len(PARTIAL_SUFFIX)])
         stem = final.name[: -len(".mcap")]
         journal = final.with_name(stem + ".raw.txt")
-        rep = _recover()(partial, final, overwrite=True)
-        imu = int(rep.per_topic.get("/imu/data_raw", 0))
-        d: dict[str, Any] = {
-            "partial": str(partial),
-            "mcap": str(final),
-            "journal": str(journal),
-            "status": rep.status,
-            "samples": imu,
-            "messages_lost": int(rep.messages_lost),
-            "journal_samples": None,
-            "journal_samples_beyond": None,
-            "lost_s": None,
-        }
+        salvage = final.with_name(stem + ".salvaged.mcap")
+        d: dict[str, Any] = {"partial": str(partial), "mcap": str(final), "journal": str(journal),
+                             "finished_from": "nothing", "samples": 0, "mcap_samples": 0, "journal_samples": None,
+                             "journal_error": ""}
+        salvaged = 0
+        try:
+            rep = _recover()(partial, salvage, overwrite=True)
+            salvaged = int(rep.per_topic.get("/imu/data_raw", 0))
+        except OmotionError:
+            salvage.unlink(missing_ok=True)
+        d["mcap_samples"] = salvaged
+        jrec = None
         if journal.exists():
             try:
-                jr: Recording = read_raw(journal)
-            except Exception:  # noqa: BLE001 - a journal that does not read is reported, not fatal here
-                jr = None
-            if jr is not None:
-                from ..ingest.mcap_io import read_session
-
-                have = read_session(final) if imu else None
-                last = int(have.time_ns[-1]) if have is not None and len(have) else None
-                beyond = jr.time_ns > last if last is not None else jr.time_ns == jr.time_ns
-                d["journal_samples"] = len(jr)
-                d["journal_samples_beyond"] = int(beyond.sum())
-                if beyond.any():
-                    tb = jr.time_ns[beyond]
-                    d["lost_s"] = float((tb[-1] - tb[0]) / 1e9 + 1 / jr.sample_rate_hz)
-                    if rep.status == "complete":
-                        d["status"] = "samples lost (the journal has them)"
+                jrec = read_raw(journal)
+                d["journal_samples"] = len(jrec)
+            except OmotionError as exc:
+                d["journal_error"] = str(exc)
+        if jrec is not None and len(jrec) >= salvaged:
+            write_session(jrec, final, overwrite=True,
+                          provenance={"finished_by": "omotion record (after an interrupted recording)",
+                                      "finished_from": journal.name})
+            d["finished_from"], d["samples"] = "journal", len(jrec)
+            salvage.unlink(missing_ok=True)
+        elif salvaged:
+            os.replace(salvage, final)
+            d["finished_from"], d["samples"] = "mcap", salvaged
         partial.unlink()
         out.append(d)
     return out
