@@ -1,0 +1,671 @@
+"""Records → topics: :class:`SessionWriter` (streaming, block by block) and :func:`write_session`
+(one whole recording, a thin call of the writer).
+
+How the file becomes visible
+----------------------------
+The writer writes ``<name>.mcap.partial`` beside the output and renames it to ``<name>.mcap``
+when :meth:`SessionWriter.close` has written the summary (fsync before and after the rename), so a
+file under the final name is always complete. Until then the partial file is a valid MCAP prefix:
+after :meth:`SessionWriter.flush` every sample appended so far is on disk in complete chunks, and
+``omotion recover <name>.mcap.partial -o <name>.mcap`` salvages them if the writer dies (SIGKILL,
+power loss). An exception inside the ``with`` block removes the partial file when nothing was
+flushed (nothing was promised); after a flush it is kept for ``recover``. A partial file already
+there (a writer that died) is never clobbered silently: the writer refuses to start unless
+``overwrite`` is given, and the message says how to recover it.
+
+Where metadata goes
+-------------------
+``omotion.session``, ``omotion.calibration`` (with the ``calibration.json`` attachment) and
+``omotion.provenance`` are written before the first chunk, so a cut file keeps them.
+``omotion.qc`` goes there too when :meth:`SessionWriter.set_qc` was called before the first chunk
+was written, and ``omotion.truth`` (it holds the movement intervals of the whole recording) when
+the first :meth:`~SessionWriter.append` was also the last (``last=True``): this is what
+:func:`write_session` does, which therefore writes the same bytes as the whole-recording writer
+before it. Otherwise they are written after the last chunk, at :meth:`SessionWriter.close`;
+readers take the last record of a name.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..config import config_hashes
+from ..conventions import NS_PER_S, UT_TO_T
+from ..errors import McapFormatError, OutputExistsError
+from ..records import Calibration, Orientation, QCReport, Recording, SessionInfo
+from ._topics import (
+    ExtraColumn,
+    ExtraTopic,
+    ImuRawTopic,
+    MagTopic,
+    OrientationTopic,
+    Samples,
+    Topic,
+    TruthTopic,
+    declared_columns,
+    extra_columns,
+    orientation_arrays,
+    require_shape,
+)
+from .schemas import (
+    BODY,
+    CALIBRATION_ATTACHMENT,
+    FRAME_ID,
+    IMU_SCHEMA,
+    LIBRARY,
+    MAG_SCHEMA,
+    META_CALIBRATION,
+    META_PROVENANCE,
+    META_QC,
+    META_SESSION,
+    META_TRUTH,
+    ORIENTATION_PREFIX,
+    QUAT_STAMPED_SCHEMA,
+    STATE_SCHEMA,
+    STATE_SUFFIX,
+    TOPIC_EXTRA,
+    TOPIC_IMU,
+    TOPIC_MAG,
+    TOPIC_MAG_CAL,
+    TOPIC_TRUTH,
+    dumps,
+    encode_meta,
+    extra_body,
+    extra_schema,
+    mask_to_intervals,
+    record_dtype,
+    set_times,
+    state_body,
+    template_records,
+)
+from .writer import McapWriter
+
+__all__ = [
+    "SessionWriter",
+    "ExtraColumn",
+    "write_session",
+    "provenance",
+    "command_line",
+    "output_path",
+    "PARTIAL_SUFFIX",
+    "CHUNK_TARGET_BYTES",
+]
+
+#: Uncompressed bytes aimed at per chunk (the largest channel of a block of samples).
+CHUNK_TARGET_BYTES = 1 << 20
+
+#: Suffix of the file a writer writes until it is closed.
+PARTIAL_SUFFIX = ".partial"
+
+
+# ------------------------------------------------------------------------------------------------
+# Provenance (built by the callers: the writer never reads the command line)
+# ------------------------------------------------------------------------------------------------
+
+
+def command_line(argv: Sequence[str]) -> str:
+    """The command as provenance records it: program name without its folder, then the arguments
+    (``omotion ingest raw/s.txt -o sessions``); ``""`` for an empty ``argv``."""
+    return " ".join([Path(argv[0]).name, *argv[1:]]) if argv else ""
+
+
+def provenance(fields: Mapping[str, Any] | None = None, *, argv: Sequence[str] = ()) -> dict[str, Any]:
+    """The provenance omotion's commands write: ``command`` (from ``argv``, e.g. ``sys.argv``, as
+    the caller gives it), ``config_hashes`` (sha256 of every config file in use), then ``fields``
+    (whose keys win). The writer puts ``omotion_version`` and ``library`` before it."""
+    out: dict[str, Any] = {"command": command_line(argv), "config_hashes": config_hashes()}
+    out.update(fields or {})
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# Checks and encodings
+# ------------------------------------------------------------------------------------------------
+
+
+def output_path(path: str | os.PathLike[str], *, fused: bool) -> Path:
+    """``path`` itself for a ``*.mcap`` name, else ``path / "session.mcap"`` (``fused.mcap``)."""
+    p = Path(path)
+    if p.is_dir() or p.suffix.lower() != ".mcap":
+        return p / ("fused.mcap" if fused else "session.mcap")
+    return p
+
+
+def _check_times(time_ns: Any, where: str) -> np.ndarray:
+    t = np.asarray(time_ns)
+    if t.ndim != 1 or not np.issubdtype(t.dtype, np.integer):
+        raise McapFormatError(
+            "time_ns must be a 1-D integer array",
+            where=where,
+            expected="(N,) int64 ns",
+            found=f"{t.dtype} shape {t.shape}",
+        )
+    t = t.astype(np.int64, copy=False)
+    if len(t):
+        if t[0] < 0:
+            raise McapFormatError(
+                "sample times must be UTC epoch ns ≥ 0 (MCAP log_time is unsigned)",
+                where=f"{where} sample 0",
+                found=str(int(t[0])),
+            )
+        if t[-1] >= (2**31) * NS_PER_S:
+            raise McapFormatError(
+                "sample time beyond the int32 seconds of a ROS 2 header stamp",
+                where=where,
+                found=str(int(t[-1])),
+            )
+        bad = np.flatnonzero(np.diff(t) <= 0)
+        if len(bad):
+            i = int(bad[0]) + 1
+            raise McapFormatError(
+                "sample times must be strictly increasing",
+                where=f"{where} sample {i}",
+                expected=f"> {int(t[i - 1])}",
+                found=str(int(t[i])),
+            )
+    return t
+
+
+# ------------------------------------------------------------------------------------------------
+# SessionWriter
+# ------------------------------------------------------------------------------------------------
+
+
+class SessionWriter:
+    """Write a session MCAP block by block (a live recording, or a whole one via :func:`write_session`).
+
+    ::
+
+        with SessionWriter("s.mcap", info, provenance=provenance(argv=sys.argv)) as w:
+            for block in blocks:        # Recording of any number of samples
+                w.append(block)
+                w.flush()               # every sample so far durable (recoverable after a kill)
+            w.set_qc(qc)
+        # closed: s.mcap complete (summary written), s.mcap.partial gone
+
+    Parameters
+    ----------
+    path
+        Output file (``*.mcap``) or a folder (then ``session.mcap``, or ``fused.mcap`` when a
+        calibration or orientations are given). Written as ``<path>.partial`` until closed (see the
+        module docstring).
+    info
+        The ``omotion.session`` metadata (``append`` ignores each block's ``info`` and ``qc``).
+    calibration
+        ``omotion.calibration`` metadata, the ``calibration.json`` attachment and, when it has a
+        magnetometer model, the ``/imu/mag_calibrated`` topic.
+    orientations
+        Whole-recording estimates, written to ``/orientation/<filter>`` and its ``/state`` with the
+        blocks that hold their times; every estimate time must be a sample time.
+    provenance
+        ``omotion.provenance``, after ``omotion_version`` and ``library`` (see :func:`provenance`).
+    overwrite
+        Replace an existing output (and a leftover ``.partial``); otherwise
+        :class:`~omotion.errors.OutputExistsError`.
+    compression
+        Chunk compression: ``"zstd"``, ``"lz4"`` or ``""``.
+    with_mag
+        Blocks carry ``mag`` (N, 3) µT (NaN rows without a sample) on ``/imu/mag``.
+    extra_fields
+        Extra per-sample columns on ``/imu/extra``: names (float64), a mapping name → numeric dtype,
+        or :class:`ExtraColumn` objects; every block must have exactly these ``extra`` keys.
+    with_truth
+        Blocks carry ``truth`` (``/truth/orientation`` and the ``omotion.truth`` metadata).
+    frame_id
+        The ROS ``header.frame_id`` of every message.
+
+    Blocks' ``time_ns`` must be strictly increasing within and across blocks
+    (:class:`~omotion.errors.McapFormatError` otherwise, nothing of that block written).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        info: SessionInfo,
+        *,
+        calibration: Calibration | None = None,
+        orientations: Sequence[Orientation] = (),
+        provenance: Mapping[str, Any] | None = None,
+        overwrite: bool = False,
+        compression: str = "zstd",
+        with_mag: bool = True,
+        extra_fields: Sequence[str] | Mapping[str, Any] | Sequence[ExtraColumn] = (),
+        with_truth: bool = False,
+        frame_id: str = FRAME_ID,
+    ) -> None:
+        self.path = output_path(path, fused=calibration is not None or bool(orientations))
+        self.partial_path = self.path.with_name(self.path.name + PARTIAL_SUFFIX)
+        where = str(self.path)
+        self._where = where
+        self._info = info
+        self._calibration = calibration
+        self._orientations = [orientation_arrays(o, calibration, where) for o in orientations]
+        prov: dict[str, Any] = {"omotion_version": __version__, "library": LIBRARY}
+        prov.update(provenance or {})
+        self._provenance = prov
+        self._with_mag = bool(with_mag)
+        self._columns = declared_columns(extra_fields)
+        self._with_truth = bool(with_truth)
+        self._frame_id = frame_id
+        self._qc: QCReport | None = None
+        self._qc_written = False
+        self._truth_written = False
+        self._truth_source = ""
+        self._truth_params: dict[str, Any] = {}
+        self._movement: list[np.ndarray] = []
+        self._started = False
+        self._closed = False
+        self._last_given = False
+        self._flushed = False
+        self._n = 0
+        self._blocks = 0
+        self._last_t: int | None = None
+        self._pending: list[Samples] = []
+        self._pending_n = 0
+        self._topics: list[Topic] = []
+        self._block = 0
+        self._free: dict[tuple[int, int], list[np.ndarray]] = {}
+        self._offsets: dict[tuple[int, int], np.ndarray] = {}
+
+        if self.path.exists() and not overwrite:
+            raise OutputExistsError("output exists (use overwrite to replace it)", where=where)
+        if self.partial_path.exists() and not overwrite:
+            raise OutputExistsError(
+                "an unfinished recording of this output exists (a writer that died?): salvage it with "
+                f"`omotion recover {self.partial_path.name} -o {self.path.name}`, or use overwrite",
+                where=str(self.partial_path),
+            )
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
+        fd = os.open(self.partial_path, flags | getattr(os, "O_BINARY", 0), 0o666)
+        self._fh = os.fdopen(fd, "wb", buffering=1 << 20)
+        try:
+            self._w = McapWriter(self._fh, compression=compression)
+        except BaseException:
+            self._fh.close()
+            self.partial_path.unlink(missing_ok=True)
+            raise
+
+    # context manager ------------------------------------------------------------------------------
+    def __enter__(self) -> SessionWriter:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    # public API -----------------------------------------------------------------------------------
+    @property
+    def samples_written(self) -> int:
+        """Samples appended so far."""
+        return self._n
+
+    def set_qc(self, qc: QCReport) -> None:
+        """The ``omotion.qc`` record (known at the end of a recording; the last call wins)."""
+        self._check_open()
+        self._qc = qc
+        self._qc_written = False
+
+    def append(self, block: Recording, *, last: bool = False) -> None:
+        """Append the samples of ``block`` (any number, after every sample appended before).
+
+        Full chunks are written as they fill; the rest waits for the next block, :meth:`flush` or
+        :meth:`close`. ``block``'s arrays may be reused by the caller once this returns.
+        ``last=True`` says no block follows (the whole-recording metadata then goes before the data,
+        see the module docstring); a later ``append`` is an error.
+        """
+        self._check_open()
+        if self._last_given:
+            raise McapFormatError("append after the last block", where=self._where)
+        where = f"{self._where} block {self._blocks}"
+        s = self._samples_of(block, where)
+        if len(s) and self._last_t is not None and int(s.t[0]) <= self._last_t:
+            raise McapFormatError(
+                "sample times must continue strictly increasing across blocks",
+                where=f"{where} sample 0",
+                expected=f"> {self._last_t}",
+                found=str(int(s.t[0])),
+            )
+        if block.truth is not None and self._with_truth:
+            if not self._blocks:
+                self._truth_source = block.truth.source
+                self._truth_params = dict(block.truth.params)
+            self._movement.append(np.array(block.truth.movement, dtype=bool))
+        self._blocks += 1
+        if last:
+            self._last_given = True
+        if not self._started:
+            self._start(s, complete=last)
+        n = len(s)
+        if n:
+            self._last_t = int(s.t[-1])
+            self._n += n
+            i = 0
+            if self._pending_n:
+                i = min(self._block - self._pending_n, n)
+                self._pending.append(s.part(0, i).copy())
+                self._pending_n += i
+                if self._pending_n == self._block or (last and i == n):
+                    self._emit_pending()
+            while n - i >= self._block:
+                self._emit(s.part(i, i + self._block))
+                i += self._block
+            if i < n:
+                if last:
+                    self._emit(s.part(i, n))
+                else:
+                    self._pending.append(s.part(i, n).copy())
+                    self._pending_n += n - i
+        self._w.drain()  # every chunk of this block written: its arrays are free again
+
+    def flush(self) -> None:
+        """Write every appended sample in complete chunks and make the file durable (fsync)."""
+        self._check_open()
+        if not self._started:
+            self._start(None, complete=False)
+        self._emit_pending()
+        self._w.drain()
+        self._sync(first=not self._flushed)
+        self._flushed = True
+
+    def close(self) -> None:
+        """Write the rest, the late metadata and the summary; fsync; rename to the final name."""
+        if self._closed:
+            return
+        try:
+            if not self._started:
+                self._start(None, complete=True)
+            self._emit_pending()
+            for topic in self._topics:
+                topic.finish()
+            if self._with_truth and not self._truth_written:
+                self._write_truth_meta()
+            if not self._qc_written:
+                qc = self._qc or QCReport(rows_read=self._n, rows_kept=self._n)
+                self._w.add_metadata(META_QC, encode_meta(qc.to_dict()))
+            self._w.finish()
+            self._sync(first=not self._flushed)
+            self._fh.close()
+            os.replace(self.partial_path, self.path)
+            _fsync_dir(self.path.parent)
+        except BaseException:
+            self.abort()
+            raise
+        self._closed = True
+
+    def abort(self) -> None:
+        """Stop without finishing: the partial file is removed unless :meth:`flush` made some of it
+        durable (then it is kept for ``omotion recover``)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._w.close()
+        try:
+            self._fh.close()
+        except OSError:
+            pass
+        if not self._flushed:
+            self.partial_path.unlink(missing_ok=True)
+
+    # internals ------------------------------------------------------------------------------------
+    def _check_open(self) -> None:
+        if self._closed:
+            raise McapFormatError("the session writer is closed", where=self._where)
+
+    def _sync(self, *, first: bool) -> None:
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+        if first:  # the partial file's name is durable too
+            _fsync_dir(self.path.parent)
+
+    def _samples_of(self, block: Recording, where: str) -> Samples:
+        t = _check_times(block.time_ns, where)
+        n = len(t)
+        acc = np.asarray(block.acc, dtype=np.float64)
+        gyr = np.asarray(block.gyr, dtype=np.float64)
+        mag = None
+        if self._with_mag:
+            if block.mag is None:
+                raise McapFormatError(
+                    "block has no magnetometer samples", where=where, expected="mag (N, 3) µT"
+                )
+            mag = np.asarray(block.mag, dtype=np.float64)
+        elif block.mag is not None:
+            raise McapFormatError(
+                "block has magnetometer samples but the writer was opened without",
+                where=where,
+                expected="with_mag=True",
+            )
+        quat = None
+        if self._with_truth:
+            if block.truth is None:
+                raise McapFormatError("block has no truth", where=where, expected="truth (with_truth=True)")
+            quat = np.asarray(block.truth.quat, dtype=np.float64)
+            require_shape(quat, (n, 4), "truth quaternions must match the samples", where)
+            mv = np.asarray(block.truth.movement, dtype=bool)
+            require_shape(mv, (n,), "truth movement mask must match the samples", where)
+        extra = None
+        if self._columns:
+            names = [c.name for c in self._columns]
+            if set(block.extra) != set(names):
+                raise McapFormatError(
+                    "block's extra columns differ from the writer's",
+                    where=where,
+                    expected=str(sorted(names)),
+                    found=str(sorted(block.extra)),
+                )
+            extra = (
+                np.stack([c.encode(block.extra[c.name], n, where) for c in self._columns], axis=1)
+                if n
+                else np.zeros((0, len(self._columns)))
+            )
+        return Samples(t, acc, gyr, mag, quat, extra)
+
+    def _start(self, first: Samples | None, *, complete: bool) -> None:
+        """Header, schemas, channels and the metadata known now (before any chunk)."""
+        w = self._w
+        cal = self._calibration
+        frame_len = len(self._frame_id) + 1
+        meta = {"frame_id": self._frame_id}
+        w.start()
+        sid_imu = w.add_schema(IMU_SCHEMA[0], "ros2msg", IMU_SCHEMA[1])
+        sid_mag = sid_quat = sid_state = 0
+        if self._with_mag or (cal is not None and cal.mag is not None):
+            sid_mag = w.add_schema(MAG_SCHEMA[0], "ros2msg", MAG_SCHEMA[1])
+        if self._with_truth:
+            sid_quat = w.add_schema(QUAT_STAMPED_SCHEMA[0], "ros2msg", QUAT_STAMPED_SCHEMA[1])
+        if self._orientations:
+            sid_state = w.add_schema(STATE_SCHEMA[0], "ros2msg", STATE_SCHEMA[1])
+
+        imu_dtype = record_dtype(BODY["imu"], frame_len)
+        mag_dtype = record_dtype(BODY["mag"], frame_len)
+        cid = w.add_channel(TOPIC_IMU, sid_imu, {**meta, "units": "m/s^2, rad/s"})
+        topics: list[Topic] = [ImuRawTopic(cid, imu_dtype)]
+        if self._with_mag:
+            # the raw field and (with a magnetometer model) the calibrated one: same samples, µT → T
+            cid = w.add_channel(TOPIC_MAG, sid_mag, {**meta, "units": "T"})
+            topics.append(MagTopic(cid, mag_dtype, lambda v: v * UT_TO_T))
+            if cal is not None and cal.mag is not None:
+                apply = cal.mag.apply
+                cid = w.add_channel(
+                    TOPIC_MAG_CAL, sid_mag, {**meta, "units": "T", "model": "M = fitting · (m − offset)"}
+                )
+                topics.append(MagTopic(cid, mag_dtype, lambda v, apply=apply: apply(v) * UT_TO_T))
+        if self._with_truth:
+            cid = w.add_channel(
+                TOPIC_TRUTH,
+                sid_quat,
+                {**meta, "source": self._truth_source, "order": "x, y, z, w; sensor -> ENU"},
+            )
+            topics.append(TruthTopic(cid, record_dtype(BODY["quat"], frame_len)))
+        if self._columns:
+            name, text = extra_schema([c.field for c in self._columns])
+            sid_extra = w.add_schema(name, "ros2msg", text)
+            columns = dumps([c.meta() for c in self._columns])
+            cid = w.add_channel(TOPIC_EXTRA, sid_extra, {**meta, "columns": columns})
+            topics.append(ExtraTopic(cid, record_dtype(extra_body(len(self._columns)), frame_len)))
+        for o in self._orientations:
+            topic = ORIENTATION_PREFIX + o.name
+            cid = w.add_channel(topic, sid_imu, {**meta, **o.imu_meta})
+            topics.append(OrientationTopic(cid, imu_dtype, o, state=False))
+            cid = w.add_channel(topic + STATE_SUFFIX, sid_state, {**meta, **o.state_meta})
+            topics.append(
+                OrientationTopic(cid, record_dtype(state_body(o.diag.shape[1]), frame_len), o, state=True)
+            )
+        self._topics = topics
+
+        # metadata and attachment before the data, so a cut file keeps them
+        w.add_metadata(META_SESSION, encode_meta(self._info.to_dict()))
+        if self._qc is not None:
+            w.add_metadata(META_QC, encode_meta(self._qc.to_dict()))
+            self._qc_written = True
+        if self._with_truth and complete:
+            self._write_truth_meta()
+        if cal is not None:
+            w.add_metadata(META_CALIBRATION, encode_meta(cal.to_dict()))
+            w.add_attachment(
+                CALIBRATION_ATTACHMENT,
+                "application/json",
+                cal.to_json().encode(),
+                log_time=int(first.t[0]) if first is not None and len(first) else 0,
+            )
+        w.add_metadata(META_PROVENANCE, encode_meta(self._provenance))
+        biggest = max(t.dtype.itemsize for t in topics)
+        self._block = int(np.clip(CHUNK_TARGET_BYTES // biggest, 64, 1 << 16))
+        self._started = True
+
+    def _write_truth_meta(self) -> None:
+        movement = np.concatenate(self._movement) if self._movement else np.zeros(0, dtype=bool)
+        self._w.add_metadata(
+            META_TRUTH,
+            encode_meta(
+                {
+                    "source": self._truth_source,
+                    "params": self._truth_params,
+                    "n_samples": len(movement),
+                    "movement_intervals": mask_to_intervals(movement),
+                }
+            ),
+        )
+        self._truth_written = True
+
+    def _emit_pending(self) -> None:
+        if self._pending:
+            s = self._pending[0] if len(self._pending) == 1 else Samples.concat(self._pending)
+            self._pending, self._pending_n = [], 0
+            self._emit(s)
+
+    def _emit(self, s: Samples) -> None:
+        """One chunk per channel for the samples ``s`` (at most one block), in channel order."""
+        for topic in self._topics:
+            times, fill = topic.messages(s)
+            k = len(times)
+            if not k:
+                continue
+            key = (topic.channel_id, k)
+            spare = self._free.get(key)
+            r = spare.pop() if spare else template_records(k, topic.dtype, topic.channel_id, self._frame_id)
+            offsets = self._offsets.get((topic.dtype.itemsize, k))
+            if offsets is None:
+                offsets = np.arange(k, dtype=np.uint64) * np.uint64(topic.dtype.itemsize)
+                self._offsets[(topic.dtype.itemsize, k)] = offsets
+            seq0, topic.seq = topic.seq, topic.seq + k
+
+            def prepare(r: np.ndarray = r, times: Any = times, seq0: int = seq0, fill: Any = fill) -> None:
+                set_times(r, times, seq0)
+                fill(r)
+
+            self._w.add_chunk(
+                r.data,
+                {topic.channel_id: (times, offsets)},
+                on_done=lambda r=r, key=key: self._free.setdefault(key, []).append(r),
+                prepare=prepare,
+            )
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename or a new name in ``folder`` durable (no-op where folders cannot be opened)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+# ------------------------------------------------------------------------------------------------
+# write_session
+# ------------------------------------------------------------------------------------------------
+
+
+def write_session(
+    recording: Recording,
+    path: str | os.PathLike[str],
+    *,
+    calibration: Calibration | None = None,
+    orientations: Sequence[Orientation] = (),
+    provenance: Mapping[str, Any] | None = None,
+    overwrite: bool = False,
+    compression: str = "zstd",
+) -> Path:
+    """Write a recording (and optionally its calibration and orientation estimates) as MCAP.
+
+    One :class:`SessionWriter` with one ``append(recording, last=True)``.
+
+    Parameters
+    ----------
+    recording
+        The session. ``time_ns`` (N,) int64 UTC epoch ns, strictly increasing; ``acc`` (N, 3) m/s²;
+        ``gyr`` (N, 3) rad/s; ``mag`` (N, 3) µT with NaN rows where the magnetometer had no sample.
+    path
+        Output file (``*.mcap``) or a folder, in which ``session.mcap`` is written (``fused.mcap``
+        when a calibration or orientations are given).
+    calibration
+        Written as ``omotion.calibration`` metadata, the ``calibration.json`` attachment and, when it
+        has a magnetometer model, the ``/imu/mag_calibrated`` topic.
+    orientations
+        Each written to ``/orientation/<filter>`` (sensor_msgs/Imu) and
+        ``/orientation/<filter>/state`` (omotion_msgs/OrientationState); N estimates each.
+    provenance
+        ``omotion.provenance`` after ``omotion_version`` and ``library``; commands pass
+        :func:`provenance` (command line, config hashes, their own fields).
+    overwrite
+        Replace an existing output; otherwise :class:`~omotion.errors.OutputExistsError`.
+
+    Returns
+    -------
+    Path
+        The file written. It is written as ``<name>.partial`` and renamed when complete, so a
+        reader never sees a half-written file under the final name.
+    """
+    fused = calibration is not None or bool(orientations)
+    where = str(output_path(path, fused=fused))
+    t = _check_times(recording.time_ns, where)
+    columns = extra_columns(recording.extra, len(t), where) if recording.extra else []
+    with SessionWriter(
+        path,
+        recording.info,
+        calibration=calibration,
+        orientations=orientations,
+        provenance=provenance,
+        overwrite=overwrite,
+        compression=compression,
+        with_mag=recording.mag is not None,
+        extra_fields=columns,
+        with_truth=recording.truth is not None,
+    ) as w:
+        w.set_qc(recording.qc)
+        w.append(recording, last=True)
+    return w.path
