@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from omotion.ingest import read_raw
-from omotion.ingest.mcap_io import read_session, write_session
+from omotion.mcap import read_session, write_session
 from omotion.record.emulator import Emulator, parse_faults
 from omotion.record.recorder import Recorder, RecordOptions
 

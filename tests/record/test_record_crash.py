@@ -20,7 +20,7 @@ from record_helpers import (
     sent_recording,
 )
 
-from omotion.ingest.mcap_io import read_session
+from omotion.mcap import read_session
 from omotion.record.recover import _recover
 
 mcap_recover = _recover()

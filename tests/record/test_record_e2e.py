@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from omotion.ingest import read_raw
-from omotion.ingest.mcap_io import read_metadata, read_session
+from omotion.mcap import read_metadata, read_session
 
 from record_helpers import assert_same_samples, journal_recording, record, running_emulator, sent_recording
 
@@ -39,6 +39,10 @@ def test_samples_bit_for_bit(tmp_path: Path, transport: str) -> None:
     meta = read_metadata(mcap)
     assert meta["omotion.session"]["start_time"] == read_raw(journal).info.start_time
     assert got.qc.rows_kept == 950
+    rec_meta = meta["omotion.record"]
+    assert rec_meta["source"] == addr and rec_meta["journal"] == "e2e.raw.txt"
+    assert [e["kind"] for e in rec_meta["connection_events"]] == ["connected"]
+    assert rec_meta["clock"]["points"] > 10
 
 
 def test_cli_record_json(tmp_path: Path) -> None:

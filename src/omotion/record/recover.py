@@ -12,25 +12,19 @@ caller exits 3.
 
 from __future__ import annotations
 
-import importlib
 import os
 from pathlib import Path
 from typing import Any
 
-__all__ = ["finish_unfinished", "PARTIAL_SUFFIX"]
+from ..mcap import PARTIAL_SUFFIX
 
-PARTIAL_SUFFIX = ".partial"
+__all__ = ["finish_unfinished"]
 
 
 def _recover():
-    for mod in ("omotion.mcap.tools", "omotion.mcap", "omotion.ingest.mcap_tools"):
-        try:
-            m = importlib.import_module(mod)
-        except ImportError:
-            continue
-        if hasattr(m, "recover"):
-            return m.recover
-    raise ImportError("omotion's MCAP recover is not importable")
+    from ..mcap import recover
+
+    return recover
 
 
 def finish_unfinished(out_dir: str | Path) -> list[dict[str, Any]]:
@@ -41,7 +35,8 @@ def finish_unfinished(out_dir: str | Path) -> list[dict[str, Any]]:
     file), ``journal_samples`` (None without a readable journal), ``journal_error``.
     """
     from ..errors import OmotionError
-    from ..ingest import read_raw, write_session
+    from ..ingest import read_raw
+    from ..mcap import write_session
 
     out = []
     for partial in sorted(Path(out_dir).glob("*.mcap" + PARTIAL_SUFFIX)):
