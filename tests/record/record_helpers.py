@@ -99,3 +99,18 @@ def cli_env(tmp: Path) -> dict[str, str]:
 
 def cli(*args: str) -> list[str]:
     return [sys.executable, "-c", "from omotion.cli.main import cli; cli()", *args]
+
+
+def emulator_samples(emu: Emulator, tmp: Path):
+    """Every sample of the emulator's session as rendered (no faults applied but drift/wrap/restart
+    counters), read by ``omotion ingest`` and round-tripped through MCAP; index = sample number."""
+    p = tmp / "emulator-all.txt"
+    p.write_bytes(b"\n".join(emu.headers_sent[0] + emu._lines[: emu._restart_at]) + b"\n")
+    return via_mcap(read_raw(p), tmp / "emulator-all.mcap")
+
+
+def rows(rec, idx):
+    """The samples ``idx`` of ``rec`` as a Recording."""
+    idx = np.asarray(idx)
+    return type(rec)(rec.time_ns[idx], rec.acc[idx], rec.gyr[idx], None if rec.mag is None else rec.mag[idx],
+                     rec.info)

@@ -9,11 +9,13 @@ of the segment's first sample.
 :class:`ClockFit` is an online least-squares line through (device time, host receive time) points:
 its offset and drift give UTC of any sample, ``utc_ns = fit(time_ns)``, without host jitter (a ±500
 ppm crystal drifts 1.8 s an hour, far more than the jitter; the fit follows it). Only the last line
-of each read is a point: the bytes before it waited in buffers, it did not.
+of each read is a point (the bytes before it waited in buffers, it did not), and of those only the
+soonest received per quarter second of device time (the lower envelope: latency only adds).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -102,24 +104,45 @@ class ClockModel:
         }
 
 
-class ClockFit:
-    """Online least-squares fit of host receive time against device time (Welford updates).
+#: Device-time window of the clock fit: one point per window, the one received soonest.
+CLOCK_WINDOW_S = 0.25
 
-    Coordinates are kept relative to the first point (float64 then holds ns exactly for days).
+
+class ClockFit:
+    """Online least-squares fit of host receive time against device time, on the lower envelope.
+
+    Host latency only ever adds (buffers, scheduling): in each :data:`CLOCK_WINDOW_S` of device time
+    only the point with the smallest receive-minus-device time is fitted. On a busy machine this cut
+    the slope's error from 70-190 ppm (every point, 4 s, 2.8 ms rms latency jitter) to a few tens of
+    ppm (docs/decisions.md). Welford updates; coordinates relative to the first point, so float64
+    holds nanoseconds exactly for days.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, window_ns: int = int(CLOCK_WINDOW_S * 1e9)) -> None:
+        self.window_ns = window_ns
         self.n = 0
-        self._x0 = 0
+        self.seen = 0
+        self._x0: int | None = None
         self._y0 = 0
         self._mx = self._my = 0.0
         self._sxx = self._sxy = self._syy = 0.0
+        self._win: tuple[int, float, float] | None = None  # (window index, x, y) of its best point
 
     def add(self, device_ns: int, host_ns: int) -> None:
-        if self.n == 0:
+        """One point: a sample's device time (``time_ns``) and the host time it was received."""
+        if self._x0 is None:
             self._x0, self._y0 = int(device_ns), int(host_ns)
+        self.seen += 1
         x = float(int(device_ns) - self._x0)
         y = float(int(host_ns) - self._y0)
+        w = int(x // self.window_ns)
+        if self._win is not None and w != self._win[0]:
+            self._fold(self._win[1], self._win[2])
+            self._win = None
+        if self._win is None or y - x < self._win[2] - self._win[1]:
+            self._win = (w, x, y)
+
+    def _fold(self, x: float, y: float) -> None:
         self.n += 1
         dx = x - self._mx
         dy = y - self._my
@@ -130,12 +153,14 @@ class ClockFit:
         self._syy += dy * (y - self._my)
 
     def model(self) -> ClockModel | None:
-        """The current line (slope 1 until two points span some time); None before any point."""
-        if self.n == 0:
+        """The current line (slope 1 until two windows span some time); None before any point."""
+        if self._x0 is None:
             return None
-        slope = self._sxy / self._sxx if self.n >= 2 and self._sxx > 0 else 1.0
-        res = max(0.0, self._syy - slope * self._sxy) if self.n >= 2 else 0.0
-        rms = math.sqrt(res / self.n) / 1e6
-        # reference at the mean point (best conditioned), expressed at the first device time
-        host_ref = self._y0 + self._my - slope * self._mx
-        return ClockModel(self._x0, float(host_ref), float(slope), rms, self.n)
+        fit = copy.copy(self)
+        if fit._win is not None:
+            fit._fold(fit._win[1], fit._win[2])
+        slope = fit._sxy / fit._sxx if fit.n >= 2 and fit._sxx > 0 else 1.0
+        res = max(0.0, fit._syy - slope * fit._sxy) if fit.n >= 2 else 0.0
+        rms = math.sqrt(res / fit.n) / 1e6
+        host_ref = fit._y0 + fit._my - slope * fit._mx
+        return ClockModel(fit._x0, float(host_ref), float(slope), rms, fit.n)

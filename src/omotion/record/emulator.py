@@ -11,8 +11,8 @@ Faults (:func:`parse_faults`, ``drop,garbage,disconnect,restart,wrap,noheader,dr
 
 =============  =====================================================================================
 drop           about 1 % of the sample lines are not sent (counter gaps)
-garbage        about every 200th line is preceded by line noise (random bytes, some NUL) and one in
-               four noise bursts lands mid-line (that line is malformed)
+garbage        about every 200th line is preceded by line noise (random non-numeric bytes, some NUL)
+               and one in four noise bursts lands mid-line (that line is malformed)
 disconnect     the connection is closed at 40 % of the session and 0.5 s of samples are lost while it
                is down (TCP only: a pseudo-terminal cannot come back under the same path)
 restart        at 60 % the device restarts: its header again, the counter from 0
@@ -196,8 +196,10 @@ class Emulator:
                     for h in hdr]
 
         header = stamped(self._header, start_ns)
+        header2: list[bytes] = []
         if f.restart:
             header2 = stamped(self._header2, start_ns + int(rec.time_ns[restart_at] - rec.time_ns[0]))
+        self.headers_sent = (header, header2)  # with the start_time of this run
         items: list[_Item] = []
         if not f.noheader:
             items += [_Item(0.0, h + b"\n") for h in header]
@@ -213,7 +215,8 @@ class Emulator:
                 continue
             data = lines[i] + b"\n"
             if f.garbage and i > 5 and self._rng.randrange(200) == 0:
-                noise = bytes(self._rng.choice(b"\x00\xff\xfe\x13\x7f!%&ABCxyz019 ,.") for _ in range(
+                # not numeric: noise that leaves a line numeric cannot be told from data by anyone
+                noise = bytes(self._rng.choice(b"\x00\xff\xfe\x13\x7f!%&ABCxyz~") for _ in range(
                     self._rng.randrange(3, 40)))
                 if self._rng.randrange(4) == 0:
                     cut = self._rng.randrange(1, len(data) - 1)

@@ -658,7 +658,7 @@ class Recorder:
         # clock: the last row of each read is a point (the rows before it waited in buffers)
         recv = np.array([items[int(x) - first_line].time_ns for x in lk], dtype=np.int64)
         for j in np.flatnonzero(np.diff(np.concatenate([recv, [-1]])) != 0):
-            seg.clock.add(int(tk[j]) - seg.start_ns, int(recv[j]))
+            seg.clock.add(int(tk[j]), int(recv[j]))
         block = Recording(time_ns=tk, acc=acc, gyr=gyr, mag=mag, info=seg.info, extra=extra)
         seg.writer.append(block)
         if self.on_block is not None:

@@ -28,7 +28,8 @@ def _recover():
 
 
 def finish_unfinished(out_dir: str | Path) -> list[dict[str, Any]]:
-    """Finish every ``*.mcap.partial`` of ``out_dir`` as its ``*.mcap``; one dict per file.
+    """Finish every ``*.mcap.partial`` of ``out_dir`` (and every journal without its MCAP) as its
+    ``*.mcap``; one dict per file.
 
     Each dict: ``partial``, ``mcap``, ``journal``, ``finished_from`` (``journal``, ``mcap`` or
     ``nothing``), ``samples`` (in the finished file), ``mcap_samples`` (salvageable from the partial
@@ -39,20 +40,27 @@ def finish_unfinished(out_dir: str | Path) -> list[dict[str, Any]]:
     from ..mcap import write_session
 
     out = []
-    for partial in sorted(Path(out_dir).glob("*.mcap" + PARTIAL_SUFFIX)):
-        final = partial.with_name(partial.name[: -len(PARTIAL_SUFFIX)])
-        stem = final.name[: -len(".mcap")]
+    folder = Path(out_dir)
+    stems = {p.name[: -len(".mcap" + PARTIAL_SUFFIX)] for p in folder.glob("*.mcap" + PARTIAL_SUFFIX)}
+    # a journal without its MCAP: the writer died before its first flush (nothing of the MCAP is durable)
+    stems |= {p.name[: -len(".raw.txt")] for p in folder.glob("*.raw.txt")
+              if not (folder / (p.name[: -len(".raw.txt")] + ".mcap")).exists()}
+    for stem in sorted(stems):
+        final = folder / f"{stem}.mcap"
+        partial = final.with_name(final.name + PARTIAL_SUFFIX)
         journal = final.with_name(stem + ".raw.txt")
         salvage = final.with_name(stem + ".salvaged.mcap")
         d: dict[str, Any] = {"partial": str(partial), "mcap": str(final), "journal": str(journal),
                              "finished_from": "nothing", "samples": 0, "mcap_samples": 0, "journal_samples": None,
                              "journal_error": ""}
         salvaged = 0
-        try:
-            rep = _recover()(partial, salvage, overwrite=True)
-            salvaged = int(rep.per_topic.get("/imu/data_raw", 0))
-        except OmotionError:
-            salvage.unlink(missing_ok=True)
+        if partial.exists():
+            try:
+                rep = _recover()(partial, salvage, overwrite=True)
+                salvaged = int(rep.per_topic.get("/imu/data_raw", 0))
+            except OmotionError:
+                salvage.unlink(missing_ok=True)
+            partial.unlink()  # salvaged (or unreadable); the MCAP writer below uses this name too
         d["mcap_samples"] = salvaged
         jrec = None
         if journal.exists():
@@ -70,6 +78,5 @@ def finish_unfinished(out_dir: str | Path) -> list[dict[str, Any]]:
         elif salvaged:
             os.replace(salvage, final)
             d["finished_from"], d["samples"] = "mcap", salvaged
-        partial.unlink()
         out.append(d)
     return out
