@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ["ingest", "calibration", "fusion", "reports"]
+ORDER = ["ingest", "calibration", "fusion", "reports", "record"]
 
 
 def _load(name: str):

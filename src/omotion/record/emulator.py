@@ -141,6 +141,8 @@ class Emulator:
     truth_ns: dict[int, int] = field(default_factory=dict)
     t0_ns: int = 0
     dropped_writes: int = 0
+    last_sent_wall_ns: int = 0
+    last_sent_sample: int = -1
     _server: socket.socket | None = None
     _pty: tuple[int, int] | None = None
     address: str = ""
@@ -279,7 +281,8 @@ class Emulator:
         start_wall = time.time_ns()
         items = self._plan(start_wall)
         self.t0_ns = start_wall
-        t0 = time.monotonic()
+        # the monotonic origin of the sending schedule is start_wall, not the end of the planning
+        t0 = time.monotonic() - (time.time_ns() - start_wall) / 1e9
         down_until = -1.0
         i = 0
         try:
@@ -307,6 +310,8 @@ class Emulator:
                             continue
                     if it.sample >= 0:
                         self.truth_ns[it.sample] = start_wall + round(it.t_s * 1e9)
+                        self.last_sent_wall_ns = time.time_ns()
+                        self.last_sent_sample = it.sample
                     batch += it.data
                 if batch:
                     if self._server is not None and conn is None:

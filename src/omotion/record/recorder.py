@@ -459,16 +459,17 @@ class Recorder:
         rel[valid] = _times_ns(col[valid], lay.time_kind, lines[valid], "journal", findings)
         return rel, valid, np.zeros(n, dtype=bool)
 
-    def _scratch(self, seg: _Segment, lay: StreamLayout, raw: list[bytes], first_line: int, unwrap_of: _Segment):
-        """Decode without recording findings or advancing the counter: (table, lines, rel ns) of valid rows."""
+    def _scratch(self, lay: StreamLayout, raw: list[bytes], first_line: int, unwrap_of: _Segment) -> _Decoded:
+        """Decode ``raw`` once, into a findings collection of its own and with a copy of the counter
+        state: a cut may still send some of these lines to the next segment."""
         saved = lay.findings
         lay.findings = Findings("journal")
         try:
             table, lns = lay.decode(raw, first_line)
-            rel, valid, _ = self._times(lay, table, lns, copy.deepcopy(unwrap_of.unwrap), lay.findings)
+            rel, valid, wrapped = self._times(lay, table, lns, copy.deepcopy(unwrap_of.unwrap), lay.findings)
+            return _Decoded(table, lns, rel, valid, wrapped, lay.findings)
         finally:
             lay.findings = saved
-        return table[valid], lns[valid], rel[valid]
 
     def _decide(self, seg: _Segment, *, final: bool) -> None:
         """Commit what can be decided of ``seg.data``; end the segment where a cut falls."""
@@ -479,7 +480,8 @@ class Recorder:
         raw = [x.data for x in seg.data]
         header_needed = seg.journal is None
         first_line = len(self._final_header(seg, 0)) + 1 if header_needed else seg.journal.lines + 1
-        _, lns, rel = self._scratch(seg, lay, raw, first_line, seg)
+        sc = self._scratch(lay, raw, first_line, seg)
+        lns, rel = sc.lns[sc.valid], sc.rel[sc.valid]
         if header_needed:
             if len(rel) == 0:
                 if len(seg.data) > MAX_PENDING_LINES:
@@ -517,7 +519,7 @@ class Recorder:
         else:
             commit = int(lns[n_dec - 1]) - first_line + 1 if n_dec else 0
         if commit or n_dec:
-            self._commit(seg, raw[:commit], t[:n_dec], lns[:n_dec], d)
+            self._commit(seg, raw[:commit], sc, t[:n_dec], lns[:n_dec], d)
         rest = seg.data[commit:]
         seg.data = rest
         if not end_reason:
@@ -561,7 +563,8 @@ class Recorder:
         elif cont is not None:
             # the counter continues: this segment's first row, in the previous segment's time base
             raw = [x.data for x in seg.data]
-            _, _, rel = self._scratch(seg, lay, raw, 1, cont)
+            sc = self._scratch(lay, raw, 1, cont)
+            rel = sc.rel[sc.valid]
             start_ns = int(cont.start_ns + rel[0]) if len(rel) else recv_ns
         else:
             start_ns = recv_ns - (rel_first if lay.time_kind != "counter_us32" else 0)
@@ -615,24 +618,29 @@ class Recorder:
                          "UTC of a sample = clock.host_ref_ns + clock.slope * (time_ns - clock.device_ref_ns)",
         }
 
-    def _commit(self, seg: _Segment, raw: list[bytes], t: np.ndarray, lns: np.ndarray, d: Decision) -> None:
-        """Decode ``raw`` for good (its findings), write it to the journal and its kept rows to the MCAP.
+    def _commit(self, seg: _Segment, raw: list[bytes], sc: _Decoded, t: np.ndarray, lns: np.ndarray,
+                d: Decision) -> None:
+        """Write ``raw`` (the first lines of ``seg.data``) to the journal and its kept rows to the MCAP.
 
-        ``t``, ``lns``, ``d``: the decided rows' times, journal lines and decision (from the scratch pass).
+        ``sc``: the decoded lines (their findings are kept for the lines committed); ``t``, ``lns``,
+        ``d``: the decided rows' times, journal lines and decision.
         """
         lay = seg.layout
         assert lay is not None and seg.journal is not None
         first_line = seg.journal.lines + 1
+        end_line = first_line + len(raw)
         items = seg.data[: len(raw)]
-        table, lns_c = lay.decode(raw, first_line)
-        rel, valid, wrapped = self._times(lay, table, lns_c, seg.unwrap, lay.findings)
+        k = int(np.searchsorted(sc.lns, end_line))  # decoded rows among the committed lines
+        _merge_findings(lay.findings, sc.findings, end_line)
+        seg.unwrap.feed(sc.table[:k, lay.layout.time_index]) if lay.time_kind == "counter_us32" else None
+        valid, wrapped, lns_c = sc.valid[:k], sc.wrapped[:k], sc.lns[:k]
         if (~valid).any():
             lay.findings.add("invalid_counter", "warning", "rows with a time that is not a valid counter skipped",
                              lns_c[~valid], count=int((~valid).sum()))
         if wrapped.any():
             lay.findings.add("time_wrap", "info", "the 32-bit microsecond counter wrapped at 2**32 (unwrapped)",
                              lns_c[wrapped], count=int(wrapped.sum()))
-        table = table[valid][: d.n]
+        table = sc.table[:k][valid][: d.n]
         seg.seq.commit(t, d)
         self._order_findings(seg, lns, d)
         off = seg.journal.write_lines(raw)
@@ -766,6 +774,31 @@ _KIND_WHAT = {
 }
 _ROW_SKIPS = {"time_jump", "wrong_field_count", "non_numeric", "nan_value", "missing_value", "duplicate_time",
               "backwards_time", "invalid_counter"}
+
+
+@dataclass
+class _Decoded:
+    """Decoded lines: table (N, ncols), journal lines (N,), device time ns, valid and wrapped (N,)
+    masks, and the findings of those lines."""
+
+    table: np.ndarray
+    lns: np.ndarray
+    rel: np.ndarray
+    valid: np.ndarray
+    wrapped: np.ndarray
+    findings: Any
+
+
+def _merge_findings(dst: Any, src: Any, below_line: int) -> None:
+    """Add to ``dst`` the findings of ``src`` on lines before ``below_line`` (journal line numbers)."""
+    for kind, k in src.kinds.items():
+        lines = [x for x in k.lines if x < below_line]
+        if len(k.lines) == k.count:
+            n = len(lines)
+        else:  # more occurrences than line numbers kept
+            n = k.count if len(lines) == len(k.lines) else len(lines)
+        if n:
+            dst.add(kind, k.severity, k.what, lines, count=n, example=k.example, sample_range=k.sample_range)
 
 
 #: Name of the recorder's metadata record (source, host, connection events, clock model).
