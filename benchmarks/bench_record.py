@@ -6,7 +6,9 @@ loopback from this process; the reader runs in a child process whose CPU time (u
 ``psutil``) is measured over the streaming window only (not its start-up imports):
 
 - ``omotion record`` (the recorder: journal, decoding, order, clock, MCAP with fsyncs);
-- the floor: a plain pyserial ``readline`` loop writing each line to a text file.
+- the floor: a plain pyserial read-lines loop writing each line to a text file (chunked reads split
+  at line ends: pyserial's own ``readline`` reads byte by byte and tops out near 1,000 lines/s here,
+  too slow to be a floor).
 
 At ``--speed 1`` (real time, 100 samples/s) the table gives CPU % of one core (target: recorder
 ≤ 5 %). At ``--speed X`` the emulator sends 100·X samples/s; a rate is *sustained* when the emulator
@@ -33,16 +35,19 @@ FLOOR = r"""
 import sys, serial
 port = serial.serial_for_url("socket://" + sys.argv[1][6:], timeout=5)
 n = 0
+buf = b""
 with open(sys.argv[2], "wb") as out:
     while True:
         try:
-            line = port.readline()
+            data = port.read(max(1, port.in_waiting))
         except serial.SerialException:
             break
-        if not line:
+        if not data:
             break
-        out.write(line)
-        n += 1
+        buf += data
+        *lines, buf = buf.split(b"\n")
+        out.write(b"".join(line + b"\n" for line in lines))
+        n += len(lines)
 print(n)
 """
 
@@ -115,9 +120,9 @@ def _case(reader: str, speed: float, session_s: float, tmp: Path) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--data", help="unused (run_all passes it)")
-    ap.add_argument("--speeds", type=float, nargs="+", default=[100.0, 200.0, 400.0])
+    ap.add_argument("--speeds", type=float, nargs="+", default=[100.0, 200.0])
     ap.add_argument("--realtime-s", type=float, default=12.0, help="length of the real-time (100 Hz) session")
-    ap.add_argument("--fast-wall-s", type=float, default=4.0, help="wall seconds of each fast session")
+    ap.add_argument("--fast-wall-s", type=float, default=3.0, help="wall seconds of each fast session")
     args = ap.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory() as d:
@@ -132,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(f"{'reader':<22} {'target /s':>10} {'achieved /s':>12} {'CPU % core':>11} {'kept/sent':>14} {'sustained':>10}")
     for r in rows:
-        name = "omotion record" if r["reader"] == "recorder" else "pyserial readline (floor)"
+        name = "omotion record" if r["reader"] == "recorder" else "pyserial lines (floor)"
         print(f"{name:<22} {r['target']:>10.0f} {r['achieved']:>12.0f} {r['cpu_pct']:>11.1f} "
               f"{r['kept']:>7}/{r['sent']:<6} {'yes' if r['sustained'] else 'NO':>10}")
     best = max((r["achieved"] for r in rows if r["reader"] == "recorder" and r["sustained"]), default=0.0)

@@ -7,11 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from record_helpers import assert_same_samples, journal_recording, record, running_emulator, sent_recording
 
 from omotion.ingest import read_raw
 from omotion.mcap import read_metadata, read_session
-
-from record_helpers import assert_same_samples, journal_recording, record, running_emulator, sent_recording
 
 
 @pytest.mark.parametrize("transport", ["tcp", "pty"])

@@ -74,9 +74,9 @@ def test_device_restart_starts_a_second_segment(tmp_path: Path) -> None:
 
 def emulator_acc(emu, tmp: Path) -> np.ndarray:
     """acc of every emulated sample (both sides of a restart), as the MCAP holds it."""
-    from omotion.ingest import read_raw
-
     from record_helpers import via_mcap
+
+    from omotion.ingest import read_raw
 
     parts = []
     h1, h2 = emu.headers_sent

@@ -36,12 +36,16 @@ EXIT_SOURCE_LOST = 4
                    "and the field count].")
 @click.option("--reconnect-timeout", "reconnect_timeout_s", type=click.FloatRange(min=0), default=60.0,
               show_default=True, help="Seconds to keep retrying a lost source.")
+@click.option("--live", default=None, metavar="[HOST:]PORT",
+              help="Serve a live Foxglove WebSocket view (foxglove-sdk) on this port.")
+@click.option("--filter", "filter_name", default="madgwick", show_default=True,
+              help="Online filter of the live view's /orientation/<filter>.")
 @overwrite_option
 @json_option
 @click.option("-q", "--quiet", "quiet", is_flag=True, help="No status line on stderr.")
 @handle_errors
 def record(source, out_dir, baud, duration_s, split_s, session, profile, sample_rate_hz, columns,
-           reconnect_timeout_s, overwrite, as_json, quiet) -> None:
+           reconnect_timeout_s, live, filter_name, overwrite, as_json, quiet) -> None:
     """Record SOURCE (a serial port, tcp://HOST:PORT, udp://[HOST]:PORT or a pyserial URL) to OUT_DIR.
 
     Writes <session>.mcap (the layout `omotion ingest` writes) and <session>.raw.txt, a journal of the
@@ -50,7 +54,7 @@ def record(source, out_dir, baud, duration_s, split_s, session, profile, sample_
     recover`) to finish the unfinished file. Stops cleanly on Ctrl-C / SIGTERM and after --duration.
     Exit codes: 0 clean stop, 1 error, 3 unfinished files finished with a loss, 4 source lost.
     """
-    from ..record.recorder import RecordError, RecordOptions, Recorder
+    from ..record.recorder import Recorder, RecordError, RecordOptions
     from ..record.recover import finish_unfinished
 
     quiet = quiet or bool((click.get_current_context().find_root().obj or {}).get("quiet"))
@@ -77,7 +81,15 @@ def record(source, out_dir, baud, duration_s, split_s, session, profile, sample_
     def status(line: str) -> None:
         click.echo(("\r" + line + "\x1b[K") if tty else line, err=True, nl=not tty)
 
-    rec = Recorder(source, opts, status=None if quiet else status)
+    view = None
+    if live is not None:
+        from ..record.live import LiveView, parse_live
+
+        host, port = parse_live(live)
+        view = LiveView(host, port, filter_name=filter_name)
+        click.echo(f"live view: ws://{host}:{view.port} (Foxglove: open a WebSocket connection); topics "
+                   + ", ".join(view.topics), err=True)
+    rec = Recorder(source, opts, status=None if quiet else status, on_block=view.submit if view else None)
 
     def on_signal(signum, _frame) -> None:
         rec.stop(f"signal {signal.Signals(signum).name}")
@@ -98,6 +110,8 @@ def record(source, out_dir, baud, duration_s, split_s, session, profile, sample_
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        if view is not None:
+            view.close()
     if tty and not quiet:
         click.echo("", err=True)
     if as_json:

@@ -242,9 +242,8 @@ class Emulator:
     def open_pty(self) -> str:
         """A pseudo-terminal in raw mode; returns its slave path (the serial port to record from)."""
         import pty
-        import tty
-
         import termios
+        import tty
 
         master, slave = pty.openpty()
         tty.setraw(slave)

@@ -25,7 +25,6 @@ import copy
 import dataclasses
 import logging
 import math
-import os
 import socket
 import time
 from collections.abc import Callable
@@ -45,7 +44,7 @@ from ..records import QCFinding, QCReport, Recording
 from .clock import ClockFit, CounterUnwrap
 from .journal import Journal, escaped_line
 from .order import Decision, Sequencer
-from .sources import Connection, ConnectionEvent, SourceError, open_source
+from .sources import Connection, SourceError, open_source
 from .stream import Findings, Line, LineSplitter, StreamLayout, line_kind, synth_columns
 
 log = logging.getLogger(__name__)
@@ -309,7 +308,7 @@ class Recorder:
     # -- housekeeping ------------------------------------------------------------------------------
     def _housekeeping(self, now: float) -> None:
         seg = self.segments[-1] if self.segments else None
-        if seg is not None:
+        if seg is not None and seg.summary is None:  # an ended segment's files are closed
             if seg.journal is not None:
                 seg.journal.maybe_sync(now)
             # flushed early enough that no sample waits longer than flush_s: a block waits up to block_s
