@@ -68,8 +68,22 @@ def _case(reader: str, speed: float, session_s: float, tmp: Path) -> dict:
     out = tmp / f"{reader}-{speed:g}"
     record_s = session_s - 1.0
     if reader == "recorder":
-        cmd = [sys.executable, "-c", "from omotion.cli.main import cli; cli()", "record", addr, "-o", str(out),
-               "--duration", f"{record_s:g}", "-q", "--session", "b", "--reconnect-timeout", "5"]
+        cmd = [
+            sys.executable,
+            "-c",
+            "from omotion.cli.main import cli; cli()",
+            "record",
+            addr,
+            "-o",
+            str(out),
+            "--duration",
+            f"{record_s:g}",
+            "-q",
+            "--session",
+            "b",
+            "--reconnect-timeout",
+            "5",
+        ]
     else:
         out.mkdir(parents=True)
         cmd = [sys.executable, "-c", FLOOR, addr, str(out / "lines.txt")]
@@ -113,8 +127,16 @@ def _case(reader: str, speed: float, session_s: float, tmp: Path) -> dict:
         kept = min(kept, sent)
     target = RATE_HZ * speed
     achieved = n_stream / send_s if send_s > 0 else float("nan")
-    return {"reader": reader, "speed": speed, "target": target, "achieved": achieved, "cpu_pct": 100 * cpu / window,
-            "sent": sent, "kept": kept, "sustained": achieved >= 0.95 * target and kept >= sent}
+    return {
+        "reader": reader,
+        "speed": speed,
+        "target": target,
+        "achieved": achieved,
+        "cpu_pct": 100 * cpu / window,
+        "sent": sent,
+        "kept": kept,
+        "sustained": achieved >= 0.95 * target and kept >= sent,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,18 +154,30 @@ def main(argv: list[str] | None = None) -> int:
             for reader in ("recorder", "floor"):
                 r = _case(reader, speed, session_s, tmp)
                 rows.append(r)
-                print(f"  {reader:<9} speed {speed:>5g}: {r['achieved']:9.0f} samples/s, CPU {r['cpu_pct']:5.1f} %, "
-                      f"kept {r['kept']}/{r['sent']}", flush=True)
+                print(
+                    f"  {reader:<9} speed {speed:>5g}: {r['achieved']:9.0f} samples/s, "
+                    f"CPU {r['cpu_pct']:5.1f} %, "
+                    f"kept {r['kept']}/{r['sent']}",
+                    flush=True,
+                )
     print()
-    print(f"{'reader':<22} {'target /s':>10} {'achieved /s':>12} {'CPU % core':>11} {'kept/sent':>14} {'sustained':>10}")
+    print(
+        f"{'reader':<22} {'target /s':>10} {'achieved /s':>12} {'CPU % core':>11} {'kept/sent':>14} "
+        f"{'sustained':>10}"
+    )
     for r in rows:
         name = "omotion record" if r["reader"] == "recorder" else "pyserial lines (floor)"
-        print(f"{name:<22} {r['target']:>10.0f} {r['achieved']:>12.0f} {r['cpu_pct']:>11.1f} "
-              f"{r['kept']:>7}/{r['sent']:<6} {'yes' if r['sustained'] else 'NO':>10}")
+        print(
+            f"{name:<22} {r['target']:>10.0f} {r['achieved']:>12.0f} {r['cpu_pct']:>11.1f} "
+            f"{r['kept']:>7}/{r['sent']:<6} {'yes' if r['sustained'] else 'NO':>10}"
+        )
     best = max((r["achieved"] for r in rows if r["reader"] == "recorder" and r["sustained"]), default=0.0)
     rt = next(r for r in rows if r["reader"] == "recorder" and r["speed"] == 1.0)
-    print(f"\nrecorder at 100 Hz: {rt['cpu_pct']:.1f} % of one core (target <= 5 %); highest sustained no-loss rate "
-          f"measured: {best:.0f} samples/s (target >= 10,000)")
+    print(
+        f"\nrecorder at 100 Hz: {rt['cpu_pct']:.1f} % of one core (target <= 5 %); "
+        "highest sustained no-loss rate "
+        f"measured: {best:.0f} samples/s (target >= 10,000)"
+    )
     return 0
 
 

@@ -112,5 +112,6 @@ def emulator_samples(emu: Emulator, tmp: Path):
 def rows(rec, idx):
     """The samples ``idx`` of ``rec`` as a Recording."""
     idx = np.asarray(idx)
-    return type(rec)(rec.time_ns[idx], rec.acc[idx], rec.gyr[idx], None if rec.mag is None else rec.mag[idx],
-                     rec.info)
+    return type(rec)(
+        rec.time_ns[idx], rec.acc[idx], rec.gyr[idx], None if rec.mag is None else rec.mag[idx], rec.info
+    )

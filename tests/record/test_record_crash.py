@@ -29,8 +29,12 @@ RATE_HZ = 100.0
 
 
 def _start_recorder(addr: str, out: Path, tmp: Path) -> subprocess.Popen:
-    return subprocess.Popen(cli("record", addr, "-o", str(out), "--session", "s", "-q", "--reconnect-timeout", "2"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=cli_env(tmp))
+    return subprocess.Popen(
+        cli("record", addr, "-o", str(out), "--session", "s", "-q", "--reconnect-timeout", "2"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=cli_env(tmp),
+    )
 
 
 def _wait_for_samples(journal: Path, proc: subprocess.Popen, timeout_s: float = 60.0) -> None:
@@ -80,8 +84,13 @@ def test_kill9_loses_at_most_one_second(tmp_path: Path, seed: int) -> None:
         salvaged = int(rep.per_topic.get("/imu/data_raw", 0))
     assert sent - salvaged <= RATE_HZ * 1.0, f"MCAP chunks lost {sent - salvaged} of {sent} samples"
     # running record again finishes the file: exit 3, and it says what was lost
-    p = subprocess.run(cli("record", "tcp://127.0.0.1:9", "-o", str(out), "-q"), capture_output=True, text=True,
-                       env=cli_env(tmp_path), timeout=120)
+    p = subprocess.run(
+        cli("record", "tcp://127.0.0.1:9", "-o", str(out), "-q"),
+        capture_output=True,
+        text=True,
+        env=cli_env(tmp_path),
+        timeout=120,
+    )
     assert p.returncode == 3, p.stderr
     assert "finished" in p.stderr and "s.mcap" in p.stderr and "lost" in p.stderr and "journal" in p.stderr
     assert not partial.exists()
@@ -91,8 +100,9 @@ def test_kill9_loses_at_most_one_second(tmp_path: Path, seed: int) -> None:
     # what is there is exactly what the emulator sent, and the journal holds at least as much
     first = sent_recording(emu, tmp_path)
     n = len(got)
-    assert_same_samples(got, type(first)(first.time_ns[:n], first.acc[:n], first.gyr[:n], first.mag[:n],
-                                         first.info))
+    assert_same_samples(
+        got, type(first)(first.time_ns[:n], first.acc[:n], first.gyr[:n], first.mag[:n], first.info)
+    )
     journal = journal_recording(out / "s.raw.txt", tmp_path)
     assert len(journal) >= len(got) and np.array_equal(journal.time_ns[:n], got.time_ns)
     assert sent - len(journal) <= RATE_HZ * 0.2  # the journal loses only the block not yet written
@@ -111,8 +121,13 @@ def test_recover_command_finishes_the_partial(tmp_path: Path) -> None:
             if proc.poll() is None:
                 proc.kill()
                 proc.wait(timeout=30)
-    p = subprocess.run(cli("recover", str(out / "s.mcap.partial"), "-o", str(out / "s.mcap")),
-                       capture_output=True, text=True, env=cli_env(tmp_path), timeout=120)
+    p = subprocess.run(
+        cli("recover", str(out / "s.mcap.partial"), "-o", str(out / "s.mcap")),
+        capture_output=True,
+        text=True,
+        env=cli_env(tmp_path),
+        timeout=120,
+    )
     assert p.returncode in (0, 3), p.stderr
     assert len(read_session(out / "s.mcap")) >= 50
 
@@ -140,7 +155,8 @@ def test_sigint_stops_cleanly_nothing_lost(tmp_path: Path) -> None:
     assert len(got) >= sent - 3
     first = sent_recording(emu, tmp_path)
     n = len(got)
-    assert_same_samples(got, type(first)(first.time_ns[:n], first.acc[:n], first.gyr[:n], first.mag[:n],
-                                         first.info))
+    assert_same_samples(
+        got, type(first)(first.time_ns[:n], first.acc[:n], first.gyr[:n], first.mag[:n], first.info)
+    )
     assert_same_samples(journal_recording(out / "s.raw.txt", tmp_path), got)
     assert got.qc.rows_kept == n  # the QC record was written at the end

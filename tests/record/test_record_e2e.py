@@ -52,9 +52,13 @@ def test_cli_record_json(tmp_path: Path) -> None:
 
     out = tmp_path / "out"
     with running_emulator("tcp", speed=25.0) as (emu, addr):
-        p = subprocess.run(cli("record", addr, "-o", str(out), "--duration", "5", "--json", "-q",
-                               "--session", "cli"), capture_output=True, text=True, env=cli_env(tmp_path),
-                           timeout=120)
+        p = subprocess.run(
+            cli("record", addr, "-o", str(out), "--duration", "5", "--json", "-q", "--session", "cli"),
+            capture_output=True,
+            text=True,
+            env=cli_env(tmp_path),
+            timeout=120,
+        )
     assert p.returncode == 0, p.stderr
     summary = json.loads(p.stdout)
     assert summary["samples"] == 500 and summary["stop_reason"].startswith("duration")

@@ -80,7 +80,7 @@ def emulator_acc(emu, tmp: Path) -> np.ndarray:
 
     parts = []
     h1, h2 = emu.headers_sent
-    for hdr, lines in ((h1, emu._lines[: emu._restart_at]), (h2, emu._lines[emu._restart_at:])):
+    for hdr, lines in ((h1, emu._lines[: emu._restart_at]), (h2, emu._lines[emu._restart_at :])):
         if not lines:
             continue
         p = tmp / f"part{len(parts)}.txt"
@@ -136,7 +136,9 @@ def test_drift_times_follow_the_counter_utc_follows_the_fit(tmp_path: Path, ppm:
     assert abs(np.median(np.diff(got.time_ns)) - step) <= 1000
     # UTC of each sample from the clock model, against the emulator's truth (the instant it was sent)
     c = s.segments[0].clock
-    model = ClockModel(c["device_ref_ns"], float(c["host_ref_ns"]), c["slope"], c["rms_residual_ms"], c["points"])
+    model = ClockModel(
+        c["device_ref_ns"], float(c["host_ref_ns"]), c["slope"], c["rms_residual_ms"], c["points"]
+    )
     truth = np.array([emu.truth_ns[i] for i in range(n)])
     err_ms = (model.utc_ns(got.time_ns) - truth) / 1e6
     assert np.max(np.abs(err_ms)) < 10.0, f"UTC mapping off by up to {np.max(np.abs(err_ms)):.2f} ms"
@@ -183,8 +185,13 @@ def test_split_makes_segments_that_join_to_the_session(tmp_path: Path) -> None:
     assert [seg.samples for seg in s.segments] == [300, 300, 300, 50]
     recs = [read_session(seg.mcap) for seg in s.segments]
     sent = sent_recording(emu, tmp_path)
-    joined = type(sent)(np.concatenate([r.time_ns for r in recs]), np.concatenate([r.acc for r in recs]),
-                        np.concatenate([r.gyr for r in recs]), np.concatenate([r.mag for r in recs]), sent.info)
+    joined = type(sent)(
+        np.concatenate([r.time_ns for r in recs]),
+        np.concatenate([r.acc for r in recs]),
+        np.concatenate([r.gyr for r in recs]),
+        np.concatenate([r.mag for r in recs]),
+        sent.info,
+    )
     assert_same_samples(joined, rows(sent, range(950)))
     for seg, rec in zip(s.segments, recs, strict=True):
         assert_same_samples(journal_recording(seg.journal, tmp_path), rec)
@@ -196,18 +203,23 @@ def small_disk(tmp_path: Path):
     d.mkdir()
     if shutil.which("mount") is None:
         pytest.skip("no mount command: cannot make a small tmpfs")
-    p = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(d)], capture_output=True, text=True,
-                       timeout=30)
+    p = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(d)], capture_output=True, text=True, timeout=30
+    )
     if p.returncode != 0:
-        pytest.skip(f"cannot mount a 2 MB tmpfs here ({p.stderr.strip() or p.returncode}): needs root and "
-                    "mount permission")
+        pytest.skip(
+            f"cannot mount a 2 MB tmpfs here ({p.stderr.strip() or p.returncode}): needs root and "
+            "mount permission"
+        )
     try:
         yield d
     finally:
         subprocess.run(["umount", "-l", str(d)], capture_output=True, timeout=30)
 
 
-def test_full_disk_stops_with_a_clear_message_and_a_recoverable_file(tmp_path: Path, small_disk: Path) -> None:
+def test_full_disk_stops_with_a_clear_message_and_a_recoverable_file(
+    tmp_path: Path, small_disk: Path
+) -> None:
     filler = small_disk / "filler"
     with open(filler, "wb") as fh:  # leave about 150 kB
         fh.write(b"\0" * (2 * 1024 * 1024 - 150 * 1024))
@@ -220,8 +232,13 @@ def test_full_disk_stops_with_a_clear_message_and_a_recoverable_file(tmp_path: P
     journal = out / "full.raw.txt"
     assert journal.exists() and journal.stat().st_size > 0
     filler.unlink()  # the user frees space; running record again finishes the file
-    p = subprocess.run(cli("record", "tcp://127.0.0.1:9", "-o", str(out), "-q"), capture_output=True, text=True,
-                       env=cli_env(tmp_path), timeout=120)
+    p = subprocess.run(
+        cli("record", "tcp://127.0.0.1:9", "-o", str(out), "-q"),
+        capture_output=True,
+        text=True,
+        env=cli_env(tmp_path),
+        timeout=120,
+    )
     assert p.returncode == 3, p.stderr
     got = read_session(out / "full.mcap")
     assert len(got) > 100

@@ -22,8 +22,11 @@ def test_foxglove_server_advertises_and_delivers(tmp_path: Path) -> None:
 
     view = LiveView("127.0.0.1", 0, filter_name="madgwick")
     try:
-        with websockets.connect(f"ws://127.0.0.1:{view.port}", subprotocols=["foxglove.websocket.v1", "foxglove.sdk.v1"],
-                                open_timeout=10) as ws:
+        with websockets.connect(
+            f"ws://127.0.0.1:{view.port}",
+            subprotocols=["foxglove.websocket.v1", "foxglove.sdk.v1"],
+            open_timeout=10,
+        ) as ws:
             assert ws.subprotocol in ("foxglove.websocket.v1", "foxglove.sdk.v1")
             channels: dict[str, int] = {}
             for _ in range(20):
@@ -33,12 +36,25 @@ def test_foxglove_server_advertises_and_delivers(tmp_path: Path) -> None:
                 if len(channels) >= 3:
                     break
             assert {"/imu/data_raw", "/imu/mag", "/orientation/madgwick"} <= set(channels)
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                {"id": i, "channelId": channels[t]} for i, t in enumerate(sorted(channels))]}))
+            ws.send(
+                json.dumps(
+                    {
+                        "op": "subscribe",
+                        "subscriptions": [
+                            {"id": i, "channelId": channels[t]} for i, t in enumerate(sorted(channels))
+                        ],
+                    }
+                )
+            )
             with running_emulator("tcp", speed=1.0, duration_s=30.0) as (emu, addr):
                 result = {}
-                rec = Recorder(addr, RecordOptions(out_dir=tmp_path / "out", duration_s=5.0, session="live",
-                                                   reconnect_timeout_s=2.0), on_block=view.submit)
+                rec = Recorder(
+                    addr,
+                    RecordOptions(
+                        out_dir=tmp_path / "out", duration_s=5.0, session="live", reconnect_timeout_s=2.0
+                    ),
+                    on_block=view.submit,
+                )
                 th = threading.Thread(target=lambda: result.update(s=rec.run()), daemon=True)
                 th.start()
                 got: dict[int, list[dict]] = {}
@@ -47,7 +63,9 @@ def test_foxglove_server_advertises_and_delivers(tmp_path: Path) -> None:
                 # raw topics flow at once; orientation once the filter is compiled (numba caches it)
                 while len(got.get(ori_id, [])) < 5 or sum(len(v) for v in got.values()) < 60:
                     data = ws.recv(timeout=120)
-                    if isinstance(data, bytes) and data[0] == 0x01:  # message data: op, sub id, log time, payload
+                    if (
+                        isinstance(data, bytes) and data[0] == 0x01
+                    ):  # message data: op, sub id, log time, payload
                         sub = int.from_bytes(data[1:5], "little")
                         got.setdefault(sub, []).append(json.loads(data[13:]))
                 th.join(60)

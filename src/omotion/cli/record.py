@@ -20,32 +20,88 @@ EXIT_SOURCE_LOST = 4
 
 @click.command("record")
 @click.argument("source")
-@click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
-              help="Output folder: <session>.mcap and the journal <session>.raw.txt (created).")
+@click.option(
+    "-o",
+    "--out",
+    "out_dir",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Output folder: <session>.mcap and the journal <session>.raw.txt (created).",
+)
 @click.option("--baud", type=int, default=115200, show_default=True, help="Serial baud rate.")
-@click.option("--duration", "duration_s", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Stop after this many seconds of samples.")
-@click.option("--split", "split_s", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Start a new segment file every this many seconds of samples.")
-@click.option("--session", default=None, help="Session name (file stem) [default: the device's, else rec-<UTC>].")
+@click.option(
+    "--duration",
+    "duration_s",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Stop after this many seconds of samples.",
+)
+@click.option(
+    "--split",
+    "split_s",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Start a new segment file every this many seconds of samples.",
+)
+@click.option(
+    "--session", default=None, help="Session name (file stem) [default: the device's, else rec-<UTC>]."
+)
 @click.option("--profile", default=None, help="Device profile (name or TOML) [default: o-motion].")
-@click.option("--sample-rate", "sample_rate_hz", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Nominal sample rate, Hz, for a device that does not say (must agree with its header).")
-@click.option("--columns", default=None,
-              help="Comma-separated column names of a stream without a column row [default: from the profile "
-                   "and the field count].")
-@click.option("--reconnect-timeout", "reconnect_timeout_s", type=click.FloatRange(min=0), default=60.0,
-              show_default=True, help="Seconds to keep retrying a lost source.")
-@click.option("--live", default=None, metavar="[HOST:]PORT",
-              help="Serve a live Foxglove WebSocket view (foxglove-sdk) on this port.")
-@click.option("--filter", "filter_name", default="madgwick", show_default=True,
-              help="Online filter of the live view's /orientation/<filter>.")
+@click.option(
+    "--sample-rate",
+    "sample_rate_hz",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Nominal sample rate, Hz, for a device that does not say (must agree with its header).",
+)
+@click.option(
+    "--columns",
+    default=None,
+    help="Comma-separated column names of a stream without a column row [default: from the profile "
+    "and the field count].",
+)
+@click.option(
+    "--reconnect-timeout",
+    "reconnect_timeout_s",
+    type=click.FloatRange(min=0),
+    default=60.0,
+    show_default=True,
+    help="Seconds to keep retrying a lost source.",
+)
+@click.option(
+    "--live",
+    default=None,
+    metavar="[HOST:]PORT",
+    help="Serve a live Foxglove WebSocket view (foxglove-sdk) on this port.",
+)
+@click.option(
+    "--filter",
+    "filter_name",
+    default="madgwick",
+    show_default=True,
+    help="Online filter of the live view's /orientation/<filter>.",
+)
 @overwrite_option
 @json_option
 @click.option("-q", "--quiet", "quiet", is_flag=True, help="No status line on stderr.")
 @handle_errors
-def record(source, out_dir, baud, duration_s, split_s, session, profile, sample_rate_hz, columns,
-           reconnect_timeout_s, live, filter_name, overwrite, as_json, quiet) -> None:
+def record(
+    source,
+    out_dir,
+    baud,
+    duration_s,
+    split_s,
+    session,
+    profile,
+    sample_rate_hz,
+    columns,
+    reconnect_timeout_s,
+    live,
+    filter_name,
+    overwrite,
+    as_json,
+    quiet,
+) -> None:
     """Record SOURCE (a serial port, tcp://HOST:PORT, udp://[HOST]:PORT or a pyserial URL) to OUT_DIR.
 
     Writes <session>.mcap (the layout `omotion ingest` writes) and <session>.raw.txt, a journal of the
@@ -64,18 +120,32 @@ def record(source, out_dir, baud, duration_s, split_s, session, profile, sample_
             if as_json:
                 echo_json({"recovered": finished})
             for f in finished:
-                src = {"journal": f"from its journal {Path(f['journal']).name}", "mcap": "from its flushed chunks",
-                       "nothing": "nothing recoverable"}[f["finished_from"]]
-                click.echo(f"finished {Path(f['partial']).name} -> {f['mcap']} {src}: {f['samples']} samples "
-                           f"(flushed MCAP chunks held {f['mcap_samples']}); lost: the recording's end (QC record, "
-                           "recorder metadata) and what arrived after the journal's last write (at most 0.1 s)"
-                           + (f"; journal unreadable: {f['journal_error']}" if f["journal_error"] else ""), err=True)
+                src = {
+                    "journal": f"from its journal {Path(f['journal']).name}",
+                    "mcap": "from its flushed chunks",
+                    "nothing": "nothing recoverable",
+                }[f["finished_from"]]
+                click.echo(
+                    f"finished {Path(f['partial']).name} -> {f['mcap']} {src}: {f['samples']} samples "
+                    f"(flushed MCAP chunks held {f['mcap_samples']}); lost: the recording's end (QC record, "
+                    "recorder metadata) and what arrived after the journal's last write (at most 0.1 s)"
+                    + (f"; journal unreadable: {f['journal_error']}" if f["journal_error"] else ""),
+                    err=True,
+                )
             click.echo("unfinished files of an earlier run were finished; run again to record", err=True)
             sys.exit(EXIT_RECOVERED_LOSS)  # an interrupted recording: at least its end and QC record are lost
-    opts = RecordOptions(out_dir=out_dir, session=session, profile=profile, sample_rate_hz=sample_rate_hz,
-                         duration_s=duration_s, split_s=split_s, reconnect_timeout_s=reconnect_timeout_s,
-                         baud=baud, columns=tuple(c.strip() for c in columns.split(",")) if columns else None,
-                         overwrite=overwrite)
+    opts = RecordOptions(
+        out_dir=out_dir,
+        session=session,
+        profile=profile,
+        sample_rate_hz=sample_rate_hz,
+        duration_s=duration_s,
+        split_s=split_s,
+        reconnect_timeout_s=reconnect_timeout_s,
+        baud=baud,
+        columns=tuple(c.strip() for c in columns.split(",")) if columns else None,
+        overwrite=overwrite,
+    )
     tty = sys.stderr.isatty()
 
     def status(line: str) -> None:
@@ -87,8 +157,11 @@ def record(source, out_dir, baud, duration_s, split_s, session, profile, sample_
 
         host, port = parse_live(live)
         view = LiveView(host, port, filter_name=filter_name)
-        click.echo(f"live view: ws://{host}:{view.port} (Foxglove: open a WebSocket connection); topics "
-                   + ", ".join(view.topics), err=True)
+        click.echo(
+            f"live view: ws://{host}:{view.port} (Foxglove: open a WebSocket connection); topics "
+            + ", ".join(view.topics),
+            err=True,
+        )
     rec = Recorder(source, opts, status=None if quiet else status, on_block=view.submit if view else None)
 
     def on_signal(signum, _frame) -> None:
@@ -118,4 +191,6 @@ def record(source, out_dir, baud, duration_s, split_s, session, profile, sample_
         echo_json(summary.to_dict())
     else:
         for s in summary.segments:
-            click.echo(f"wrote {s.mcap} and {Path(s.journal).name} ({s.samples} samples; end: {s.reason_end})")
+            click.echo(
+                f"wrote {s.mcap} and {Path(s.journal).name} ({s.samples} samples; end: {s.reason_end})"
+            )

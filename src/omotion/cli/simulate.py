@@ -44,8 +44,10 @@ log = logging.getLogger(__name__)
               help="Output folder (created).")
 @click.option("--serve", default=None, help="Stream the session as the device would instead: tcp://HOST:PORT "
               "or pty (prints the pseudo-terminal's path).")
-@click.option("--speed", type=float, default=1.0, show_default=True, help="--serve: session seconds per second.")
-@click.option("--faults", default=None, help="--serve: drop,garbage,disconnect,restart,wrap,noheader,drift=300ppm.")
+@click.option("--speed", type=float, default=1.0, show_default=True,
+              help="--serve: session seconds per second.")
+@click.option("--faults", default=None,
+              help="--serve: drop,garbage,disconnect,restart,wrap,noheader,drift=300ppm.")
 @overwrite_option
 @json_option
 @handle_errors

@@ -71,8 +71,12 @@ def parse_faults(text: str | None) -> Faults:
         if m:
             kw["drift_ppm"] = float(m.group(1))
             continue
-        raise ConfigError("unknown fault", where="--faults", expected=", ".join(_FAULT_NAMES) + ", drift=Xppm",
-                          found=repr(item))
+        raise ConfigError(
+            "unknown fault",
+            where="--faults",
+            expected=", ".join(_FAULT_NAMES) + ", drift=Xppm",
+            found=repr(item),
+        )
     return Faults(**kw)  # type: ignore[arg-type]
 
 
@@ -96,8 +100,11 @@ def render_session(recording, counter_start: int = 0) -> tuple[list[bytes], list
     from ..ingest import RawVariant, write_raw
 
     with tempfile.TemporaryDirectory() as d:
-        p = write_raw(recording, Path(d) / "s.txt", RawVariant(time_column="timestamp_us",
-                                                                 timestamp_us_start=counter_start))
+        p = write_raw(
+            recording,
+            Path(d) / "s.txt",
+            RawVariant(time_column="timestamp_us", timestamp_us_start=counter_start),
+        )
         data = p.read_bytes()
     lines = data.split(b"\n")
     if lines and lines[-1] == b"":
@@ -151,8 +158,13 @@ class Emulator:
         if not self.speed > 0:
             raise ConfigError("invalid --speed", expected="a positive number", found=repr(self.speed))
         sim = _simulate()
-        self.recording = sim(self.motion, duration_s=self.duration_s, sample_rate_hz=self.rate_hz, seed=self.seed,
-                             session=self.session)
+        self.recording = sim(
+            self.motion,
+            duration_s=self.duration_s,
+            sample_rate_hz=self.rate_hz,
+            seed=self.seed,
+            session=self.session,
+        )
         self._rng = random.Random(self.seed + 7919)
         self._render()
 
@@ -168,8 +180,13 @@ class Emulator:
         header2: list[bytes] = []
         if f.restart:
             # after the restart: the counter from 0, a new start_time (the instant of that sample)
-            tail = type(rec)(rec.time_ns[restart_at:], rec.acc[restart_at:], rec.gyr[restart_at:],
-                             None if rec.mag is None else rec.mag[restart_at:], rec.info)
+            tail = type(rec)(
+                rec.time_ns[restart_at:],
+                rec.acc[restart_at:],
+                rec.gyr[restart_at:],
+                None if rec.mag is None else rec.mag[restart_at:],
+                rec.info,
+            )
             header2, lines2, _ = render_session(tail, 0)
             lines = lines[:restart_at] + lines2
         if f.drift_ppm:
@@ -194,8 +211,10 @@ class Emulator:
         lines = self._lines
 
         def stamped(hdr: list[bytes], t_ns: int) -> list[bytes]:
-            return [re.sub(rb"^# start_time: .*$", b"# start_time: " + format_iso8601_ns(t_ns).encode(), h)
-                    for h in hdr]
+            return [
+                re.sub(rb"^# start_time: .*$", b"# start_time: " + format_iso8601_ns(t_ns).encode(), h)
+                for h in hdr
+            ]
 
         header = stamped(self._header, start_ns)
         header2: list[bytes] = []
@@ -209,8 +228,10 @@ class Emulator:
         disc_at = int(0.4 * n) if f.disconnect else -1
         for i in range(n):
             if i == restart_at and f.restart:
-                items += [_Item(float(t_s[i]), h + b"\n", event="restart" if j == 0 else "") for j, h in
-                          enumerate(header2)]
+                items += [
+                    _Item(float(t_s[i]), h + b"\n", event="restart" if j == 0 else "")
+                    for j, h in enumerate(header2)
+                ]
             if i == disc_at:
                 items.append(_Item(float(t_s[i]), b"", event="disconnect"))
             if f.drop and i > 5 and self._rng.randrange(drop_every) == 0:
@@ -218,8 +239,10 @@ class Emulator:
             data = lines[i] + b"\n"
             if f.garbage and i > 5 and self._rng.randrange(200) == 0:
                 # not numeric: noise that leaves a line numeric cannot be told from data by anyone
-                noise = bytes(self._rng.choice(b"\x00\xff\xfe\x13\x7f!%&ABCxyz~") for _ in range(
-                    self._rng.randrange(3, 40)))
+                noise = bytes(
+                    self._rng.choice(b"\x00\xff\xfe\x13\x7f!%&ABCxyz~")
+                    for _ in range(self._rng.randrange(3, 40))
+                )
                 if self._rng.randrange(4) == 0:
                     cut = self._rng.randrange(1, len(data) - 1)
                     data = data[:cut] + noise.replace(b"\n", b"") + data[cut:]
@@ -385,17 +408,34 @@ class Emulator:
         return idx, np.array([self.truth_ns[i] for i in idx], dtype=np.int64)
 
 
-def serve_cli(serve: str, *, motion: str, duration_s: float | None, rate_hz: float, seed: int, speed: float,
-              faults: str | None, session: str | None, as_json: bool) -> None:
-    """``omotion simulate --serve``: print the address to record from, stream the session, say what was sent."""
+def serve_cli(
+    serve: str,
+    *,
+    motion: str,
+    duration_s: float | None,
+    rate_hz: float,
+    seed: int,
+    speed: float,
+    faults: str | None,
+    session: str | None,
+    as_json: bool,
+) -> None:
+    """``omotion simulate --serve``: print the address, stream the session, say what was sent."""
     import json
     import signal
     import sys
 
     import click
 
-    emu = Emulator(motion=motion, duration_s=duration_s, rate_hz=rate_hz, seed=seed, speed=speed,
-                   faults=parse_faults(faults), session=session)
+    emu = Emulator(
+        motion=motion,
+        duration_s=duration_s,
+        rate_hz=rate_hz,
+        seed=seed,
+        speed=speed,
+        faults=parse_faults(faults),
+        session=session,
+    )
     if serve == "pty":
         addr = emu.open_pty()
     elif serve.startswith("tcp://"):
@@ -409,8 +449,11 @@ def serve_cli(serve: str, *, motion: str, duration_s: float | None, rate_hz: flo
     signal.signal(signal.SIGTERM, lambda *_: stopped.append(1))
     click.echo(addr)
     sys.stdout.flush()
-    click.echo(f"emulator: {len(emu.recording)} samples of {motion} at {rate_hz:g} Hz, speed {speed:g}; "
-               f"waiting for the recorder on {addr}", err=True)
+    click.echo(
+        f"emulator: {len(emu.recording)} samples of {motion} at {rate_hz:g} Hz, speed {speed:g}; "
+        f"waiting for the recorder on {addr}",
+        err=True,
+    )
     try:
         emu.run(accept_timeout_s=3600.0, stop=lambda: bool(stopped))
     except KeyboardInterrupt:
@@ -418,10 +461,18 @@ def serve_cli(serve: str, *, motion: str, duration_s: float | None, rate_hz: flo
     finally:
         emu.close()
     sent = sum(len(b) for b in emu.sent)
-    info = {"address": addr, "samples_sent": len(emu.truth_ns), "bytes_sent": sent, "t0_ns": emu.t0_ns,
-            "connections": len(emu.sent)}
+    info = {
+        "address": addr,
+        "samples_sent": len(emu.truth_ns),
+        "bytes_sent": sent,
+        "t0_ns": emu.t0_ns,
+        "connections": len(emu.sent),
+    }
     if as_json:
         click.echo(json.dumps(info))
     else:
-        click.echo(f"emulator: sent {info['samples_sent']} samples ({sent} bytes) over {info['connections']} "
-                   "connection(s)", err=True)
+        click.echo(
+            f"emulator: sent {info['samples_sent']} samples ({sent} bytes) over {info['connections']} "
+            "connection(s)",
+            err=True,
+        )

@@ -33,15 +33,33 @@ MAX_MESSAGE_RATE_HZ = 100.0
 
 _VEC3 = {"type": "object", "properties": {a: {"type": "number"} for a in "xyz"}}
 _STAMP = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
-_IMU_SCHEMA = {"type": "object", "title": "omotion.ImuRaw", "properties": {
-    "timestamp": _STAMP, "frame_id": {"type": "string"}, "linear_acceleration": _VEC3,
-    "angular_velocity": _VEC3}}
-_MAG_SCHEMA = {"type": "object", "title": "omotion.MagneticField", "properties": {
-    "timestamp": _STAMP, "frame_id": {"type": "string"}, "magnetic_field": _VEC3}}
-_ORI_SCHEMA = {"type": "object", "title": "omotion.Orientation", "properties": {
-    "timestamp": _STAMP, "frame_id": {"type": "string"},
-    "orientation": {"type": "object", "properties": {a: {"type": "number"} for a in "xyzw"}},
-    "roll_deg": {"type": "number"}, "pitch_deg": {"type": "number"}, "yaw_deg": {"type": ["number", "null"]}}}
+_IMU_SCHEMA = {
+    "type": "object",
+    "title": "omotion.ImuRaw",
+    "properties": {
+        "timestamp": _STAMP,
+        "frame_id": {"type": "string"},
+        "linear_acceleration": _VEC3,
+        "angular_velocity": _VEC3,
+    },
+}
+_MAG_SCHEMA = {
+    "type": "object",
+    "title": "omotion.MagneticField",
+    "properties": {"timestamp": _STAMP, "frame_id": {"type": "string"}, "magnetic_field": _VEC3},
+}
+_ORI_SCHEMA = {
+    "type": "object",
+    "title": "omotion.Orientation",
+    "properties": {
+        "timestamp": _STAMP,
+        "frame_id": {"type": "string"},
+        "orientation": {"type": "object", "properties": {a: {"type": "number"} for a in "xyzw"}},
+        "roll_deg": {"type": "number"},
+        "pitch_deg": {"type": "number"},
+        "yaw_deg": {"type": ["number", "null"]},
+    },
+}
 
 
 def parse_live(text: str) -> tuple[str, int]:
@@ -64,19 +82,32 @@ def _vec(v: np.ndarray) -> dict[str, float]:
 class LiveView:
     """A Foxglove WebSocket server on ``host:port`` (0: a free port, see :attr:`port`)."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8765, *, filter_name: str = "madgwick",
-                 queue_blocks: int = 32) -> None:
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 8765,
+        *,
+        filter_name: str = "madgwick",
+        queue_blocks: int = 32,
+    ) -> None:
         try:
             import foxglove
         except ImportError as exc:  # pragma: no cover - a dependency; the hint says what to install
-            raise ConfigError("the live view needs the foxglove-sdk package", expected="pip install foxglove-sdk",
-                              found=str(exc)) from exc
+            raise ConfigError(
+                "the live view needs the foxglove-sdk package",
+                expected="pip install foxglove-sdk",
+                found=str(exc),
+            ) from exc
         from ..fusion.base import get_filter
 
         self.spec = get_filter(filter_name)
         if self.spec.run_online is None:
-            raise ConfigError("filter has no online form", where="--filter", expected="madgwick, mahony, ...",
-                              found=filter_name)
+            raise ConfigError(
+                "filter has no online form",
+                where="--filter",
+                expected="madgwick, mahony, ...",
+                found=filter_name,
+            )
         from ..fusion.api import filter_params
 
         self.params = filter_params(filter_name)
@@ -107,8 +138,13 @@ class LiveView:
 
         n = 4
         t = np.arange(n, dtype=np.int64) * 10_000_000
-        b = Recording(t, np.tile([0.0, 0.0, 9.81], (n, 1)), np.zeros((n, 3)), np.tile([20.0, 0.0, -40.0], (n, 1)),
-                      SessionInfo("warm-up"))
+        b = Recording(
+            t,
+            np.tile([0.0, 0.0, 9.81], (n, 1)),
+            np.zeros((n, 3)),
+            np.tile([20.0, 0.0, -40.0], (n, 1)),
+            SessionInfo("warm-up"),
+        )
         try:
             self.spec.run_online(prepare_inputs(b), self.params, None)
         except Exception:  # noqa: BLE001 - then the first real block reports it
@@ -137,10 +173,13 @@ class LiveView:
 
         if self._pending is not None:  # a one-sample block waits for the next
             p = self._pending
-            block = Recording(np.concatenate([p.time_ns, block.time_ns]), np.concatenate([p.acc, block.acc]),
-                              np.concatenate([p.gyr, block.gyr]),
-                              None if block.mag is None or p.mag is None else np.concatenate([p.mag, block.mag]),
-                              block.info)
+            block = Recording(
+                np.concatenate([p.time_ns, block.time_ns]),
+                np.concatenate([p.acc, block.acc]),
+                np.concatenate([p.gyr, block.gyr]),
+                None if block.mag is None or p.mag is None else np.concatenate([p.mag, block.mag]),
+                block.info,
+            )
             self._pending = None
         if len(block) < 2 and self._state is None:
             self._pending = block
@@ -155,18 +194,36 @@ class LiveView:
                 continue
             self._last_sent = t
             stamp = _stamp(t)
-            self._imu.log({"timestamp": stamp, "frame_id": "imu", "linear_acceleration": _vec(block.acc[i]),
-                           "angular_velocity": _vec(block.gyr[i])}, log_time=t)
+            self._imu.log(
+                {
+                    "timestamp": stamp,
+                    "frame_id": "imu",
+                    "linear_acceleration": _vec(block.acc[i]),
+                    "angular_velocity": _vec(block.gyr[i]),
+                },
+                log_time=t,
+            )
             if block.mag is not None and np.isfinite(block.mag[i]).all():
-                self._mag.log({"timestamp": stamp, "frame_id": "imu",
-                               "magnetic_field": _vec(block.mag[i] * UT_TO_T)}, log_time=t)
+                self._mag.log(
+                    {"timestamp": stamp, "frame_id": "imu", "magnetic_field": _vec(block.mag[i] * UT_TO_T)},
+                    log_time=t,
+                )
             self.published += 1
             if ori is None:
                 continue
             w, x, y, z = (float(v) for v in ori.quat[i])
             r, p, yaw = (float(v) for v in ori.euler_deg[i])
-            self._ori.log({"timestamp": stamp, "frame_id": "imu", "orientation": {"x": x, "y": y, "z": z, "w": w},
-                           "roll_deg": r, "pitch_deg": p, "yaw_deg": None if np.isnan(yaw) else yaw}, log_time=t)
+            self._ori.log(
+                {
+                    "timestamp": stamp,
+                    "frame_id": "imu",
+                    "orientation": {"x": x, "y": y, "z": z, "w": w},
+                    "roll_deg": r,
+                    "pitch_deg": p,
+                    "yaw_deg": None if np.isnan(yaw) else yaw,
+                },
+                log_time=t,
+            )
 
     def close(self, timeout_s: float = 5.0) -> None:
         try:

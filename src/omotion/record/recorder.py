@@ -144,8 +144,15 @@ def _is_disk_error(exc: BaseException) -> bool:
 class _Segment:
     """One output pair (MCAP + journal): header, layout, time base, order state, findings."""
 
-    def __init__(self, rec: Recorder, index: int, header_lines: list[bytes], *, synth_from: _Segment | None = None,
-                 reason: str = "") -> None:
+    def __init__(
+        self,
+        rec: Recorder,
+        index: int,
+        header_lines: list[bytes],
+        *,
+        synth_from: _Segment | None = None,
+        reason: str = "",
+    ) -> None:
         self.rec = rec
         self.index = index
         self.header_lines = list(header_lines)  # device '#' lines (and its column row, once seen)
@@ -182,8 +189,9 @@ class _Segment:
 
     # -- findings of the recorder's own kinds --------------------------------------------------------
     def note(self, kind: str, severity: str, what: str, line: int | None = None, example: str = "") -> None:
-        f = self.extra_findings.setdefault(kind, {"severity": severity, "what": what, "count": 0, "lines": [],
-                                                  "example": example})
+        f = self.extra_findings.setdefault(
+            kind, {"severity": severity, "what": what, "count": 0, "lines": [], "example": example}
+        )
         f["count"] += 1
         if line is not None and len(f["lines"]) < MAX_LINES_PER_FINDING:
             f["lines"].append(line)
@@ -192,8 +200,14 @@ class _Segment:
 class Recorder:
     """Records ``source`` into ``options.out_dir``. Call :meth:`run`; :meth:`stop` ends it cleanly."""
 
-    def __init__(self, source: str, options: RecordOptions, *, status: Callable[[str], None] | None = None,
-                 on_block: Callable[[Recording], None] | None = None) -> None:
+    def __init__(
+        self,
+        source: str,
+        options: RecordOptions,
+        *,
+        status: Callable[[str], None] | None = None,
+        on_block: Callable[[Recording], None] | None = None,
+    ) -> None:
         self.source = source
         self.opt = options
         self.status = status
@@ -217,7 +231,9 @@ class Recorder:
         """Import and run once what the first block needs (pandas' parser, the MCAP writer: ~1 s on a
         busy machine), so the first samples do not wait for imports."""
         _session_writer()
-        lay = StreamLayout.from_header(b"time_ms,acc_x,acc_y,acc_z,gyr_x,gyr_y,gyr_z\n", "warm-up", self.profile, {})
+        lay = StreamLayout.from_header(
+            b"time_ms,acc_x,acc_y,acc_z,gyr_x,gyr_y,gyr_z\n", "warm-up", self.profile, {}
+        )
         lay.decode([b"0,0,0,1,0,0,0", b"10,0,0,1,0,0,0"], 2)
 
     # -- control ---------------------------------------------------------------------------------
@@ -257,7 +273,9 @@ class Recorder:
                     cut = self.splitter.cut()
                     if cut is not None:
                         what = f"unterminated line at the end of connection {connection}"
-                        pending.append(Line(escaped_line(what, cut[0], cut[1]), cut[0], chunk.time_ns, connection))
+                        pending.append(
+                            Line(escaped_line(what, cut[0], cut[1]), cut[0], chunk.time_ns, connection)
+                        )
                 was_open = conn.is_open
                 if chunk.data:
                     lines = self.splitter.feed(chunk.data, chunk.time_ns, chunk.connection)
@@ -329,7 +347,9 @@ class Recorder:
         angles = ""
         if seg is not None and seg.samples > 1 and seg.first_t is not None and seg.last_t is not None:
             rate = (seg.samples - 1) / max((seg.last_t - seg.first_t) / NS_PER_S, 1e-9)
-            drops = sum(max(0, round(dt / seg.period_ns) - 1) for _, _, dt in seg.gaps) if seg.period_ns else 0
+            drops = (
+                sum(max(0, round(dt / seg.period_ns) - 1) for _, _, dt in seg.gaps) if seg.period_ns else 0
+            )
             norm = seg.mag_norm
             if seg.last_acc is not None:
                 ax, ay, az = seg.last_acc
@@ -338,8 +358,10 @@ class Recorder:
                 angles = f"  roll {roll:6.1f}°  pitch {pitch:6.1f}°"
         conn = self.conn
         state = "connected" if conn is not None and conn.is_open else "waiting for the device"
-        return (f"[{el:7.1f} s] {state}  samples {self.total_samples}  rate {rate:7.2f} Hz  drops {drops}  "
-                f"|mag| {norm:5.1f} µT{angles}")
+        return (
+            f"[{el:7.1f} s] {state}  samples {self.total_samples}  rate {rate:7.2f} Hz  drops {drops}  "
+            f"|mag| {norm:5.1f} µT{angles}"
+        )
 
     # -- line handling -------------------------------------------------------------------------------
     def _current(self) -> _Segment:
@@ -359,7 +381,9 @@ class Recorder:
                 ln = dataclasses.replace(ln, data=escaped_line(_NUL_WHAT, ln.offset, ln.data))
                 kind = "comment"
             elif ln.first and kind not in ("meta", "comment", "blank", "columns"):
-                ln = dataclasses.replace(ln, data=escaped_line(_FIRST_WHAT.format(ln.connection), ln.offset, ln.data))
+                ln = dataclasses.replace(
+                    ln, data=escaped_line(_FIRST_WHAT.format(ln.connection), ln.offset, ln.data)
+                )
                 kind = "comment"
             if seg.layout is None:
                 if kind in ("meta", "comment", "blank"):
@@ -372,7 +396,9 @@ class Recorder:
                         if not ln.first:
                             raise
                         # the first bytes of a connection that only look like a column row
-                        seg.header_lines[-1] = escaped_line(_FIRST_WHAT.format(ln.connection), ln.offset, ln.data)
+                        seg.header_lines[-1] = escaped_line(
+                            _FIRST_WHAT.format(ln.connection), ln.offset, ln.data
+                        )
                 else:
                     self._synth_layout(seg, ln)
                     seg.data.append(ln)
@@ -394,23 +420,37 @@ class Recorder:
                 seg.candidates = []
             seg.data.append(ln)
         seg = self.segments[-1] if self.segments else None
-        if seg is not None and seg.summary is None and seg.layout is not None and not (
-            self._stop and self.stop_reason.startswith("duration")
+        if (
+            seg is not None
+            and seg.summary is None
+            and seg.layout is not None
+            and not (self._stop and self.stop_reason.startswith("duration"))
         ):
             self._decide(seg, final=final)
 
     def _set_layout(self, seg: _Segment) -> None:
-        seg.layout = StreamLayout.from_header(b"\n".join(seg.header_lines) + b"\n", "journal", self.profile,
-                                              self.options_for_header)
+        seg.layout = StreamLayout.from_header(
+            b"\n".join(seg.header_lines) + b"\n", "journal", self.profile, self.options_for_header
+        )
 
     def _synth_layout(self, seg: _Segment, first: Line) -> None:
         """A header for a stream that sent none: the previous segment's, or the profile's."""
         prev = seg.synth_from
-        what = b"the previous segment's header" if prev and prev.layout else b"the device profile and the options"
+        what = (
+            b"the previous segment's header"
+            if prev and prev.layout
+            else b"the device profile and the options"
+        )
         kept = list(seg.header_lines)  # what came before (device '#' lines, escapes) stays first
-        have = {m.group(1).lower() for m in (_META_RE.match(x.decode("utf-8", "replace").strip()) for x in kept) if m}
-        lines = kept + [b"#! omotion record: the device sent no header here; the header lines below, up to the "
-                        b"column row, come from " + what]
+        have = {
+            m.group(1).lower()
+            for m in (_META_RE.match(x.decode("utf-8", "replace").strip()) for x in kept)
+            if m
+        }
+        lines = kept + [
+            b"#! omotion record: the device sent no header here; the header lines below, up to the "
+            b"column row, come from " + what
+        ]
         if prev is not None and prev.layout is not None:
             meta = dict(prev.layout.header.meta)
             cols_raw = prev.layout.header.delimiter.join(prev.layout.header.raw_columns)
@@ -429,7 +469,7 @@ class Recorder:
                         "cannot tell the columns of a stream without a column row",
                         where=f"{self.source}: stream byte {first.offset}",
                         expected="a line of time, acc x/y/z, gyr x/y/z [, mag x/y/z [, extras]] fields "
-                                 "(or give --columns)",
+                        "(or give --columns)",
                         found=repr(first.data[:80]),
                     )
                 cols, delim = got
@@ -444,8 +484,14 @@ class Recorder:
         self._set_layout(seg)
 
     # -- decoding and deciding -----------------------------------------------------------------------
-    def _times(self, lay: StreamLayout, table: np.ndarray, lines: np.ndarray, unwrap: CounterUnwrap, findings,
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _times(
+        self,
+        lay: StreamLayout,
+        table: np.ndarray,
+        lines: np.ndarray,
+        unwrap: CounterUnwrap,
+        findings,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(device time ns since the time base (N,), valid (N,), wrapped here (N,)) of decoded rows."""
         col = table[:, lay.layout.time_index]
         n = len(col)
@@ -484,14 +530,19 @@ class Recorder:
         if header_needed:
             if len(rel) == 0:
                 if len(seg.data) > MAX_PENDING_LINES:
-                    raise RecordError("no valid sample in the stream", where=self.source,
-                                      expected="sample lines after the header",
-                                      found=f"{len(seg.data)} lines without one")
+                    raise RecordError(
+                        "no valid sample in the stream",
+                        where=self.source,
+                        expected="sample lines after the header",
+                        found=f"{len(seg.data)} lines without one",
+                    )
                 if not final:
                     return
                 self._start_segment(seg, rel_first=0, recv_ns=seg.data[0].time_ns)
             else:
-                self._start_segment(seg, rel_first=int(rel[0]), recv_ns=seg.data[int(lns[0]) - first_line].time_ns)
+                self._start_segment(
+                    seg, rel_first=int(rel[0]), recv_ns=seg.data[int(lns[0]) - first_line].time_ns
+                )
         t = seg.start_ns + rel
         d = seg.seq.decide(t, final=final)
         n_dec = d.n
@@ -540,10 +591,15 @@ class Recorder:
         lines = list(seg.header_lines)
         lay = seg.layout
         if lay is not None and "start_time" not in lay.header.meta:
-            why = (b"the time of this segment's first sample" if seg.continue_from is not None
-                   else b"the host receive time of the first sample")
-            add = [b"#! omotion record: start_time added: " + why,
-                   b"# start_time: " + format_iso8601_ns(start_ns).encode()]
+            why = (
+                b"the time of this segment's first sample"
+                if seg.continue_from is not None
+                else b"the host receive time of the first sample"
+            )
+            add = [
+                b"#! omotion record: start_time added: " + why,
+                b"# start_time: " + format_iso8601_ns(start_ns).encode(),
+            ]
             if self.session is not None and "session" not in lay.header.meta:
                 add.append(f"# session: {self.session}".encode())
             lines = lines[:-1] + add + lines[-1:]
@@ -568,13 +624,16 @@ class Recorder:
         else:
             start_ns = recv_ns - (rel_first if lay.time_kind != "counter_us32" else 0)
         if self.session is None:
-            self.session = lay.header.meta.get("session") or "rec-" + format_iso8601_ns(recv_ns)[:19].replace(":", "")
+            self.session = lay.header.meta.get("session") or "rec-" + format_iso8601_ns(recv_ns)[:19].replace(
+                ":", ""
+            )
         header = self._final_header(seg, start_ns)
         # parse the final header again, as ingest will: line numbers and keys are the journal's
         findings, dc = lay.findings, lay.decimal_comma
         seg.header_lines = header
-        seg.layout = lay = StreamLayout.from_header(b"\n".join(header) + b"\n", "journal", self.profile,
-                                                    self.options_for_header)
+        seg.layout = lay = StreamLayout.from_header(
+            b"\n".join(header) + b"\n", "journal", self.profile, self.options_for_header
+        )
         lay.findings, lay.decimal_comma = findings, dc
         seg.start_ns = start_ns
         stem = seg.stem(self.session)
@@ -589,13 +648,25 @@ class Recorder:
         nominal_hz = float(str(nominal).replace(",", ".")) if nominal is not None else None
         rate = nominal_hz or self.profile.nominal_rate_hz
         seg.period_ns = NS_PER_S / rate if rate else None
-        info = _session_info(lay.header, self.options_for_header, jpath, self.profile,
-                             start_text or format_iso8601_ns(start_ns), start_ns, nominal_hz,
-                             nominal_hz or float("nan"), None)
+        info = _session_info(
+            lay.header,
+            self.options_for_header,
+            jpath,
+            self.profile,
+            start_text or format_iso8601_ns(start_ns),
+            start_ns,
+            nominal_hz,
+            nominal_hz or float("nan"),
+            None,
+        )
         seg.info = dataclasses.replace(info, source_name=jpath.name)
-        seg.writer = _session_writer()(mpath, seg.info, provenance={"recorder": "omotion record",
-                                                                     "source": self.source, "host": self.host},
-                                       overwrite=self.opt.overwrite, compression=self.opt.compression)
+        seg.writer = _session_writer()(
+            mpath,
+            seg.info,
+            provenance={"recorder": "omotion record", "source": self.source, "host": self.host},
+            overwrite=self.opt.overwrite,
+            compression=self.opt.compression,
+        )
         seg.writer.__enter__()
         seg.last_flush = time.monotonic()
 
@@ -614,11 +685,12 @@ class Recorder:
             "stats": conn.stats.to_dict() if conn else {},
             "clock": model.to_dict() if model else None,
             "time_base": "time_ns = start_time_ns + device time (unwrapped counter or time_ms); "
-                         "UTC of a sample = clock.host_ref_ns + clock.slope * (time_ns - clock.device_ref_ns)",
+            "UTC of a sample = clock.host_ref_ns + clock.slope * (time_ns - clock.device_ref_ns)",
         }
 
-    def _commit(self, seg: _Segment, raw: list[bytes], sc: _Decoded, t: np.ndarray, lns: np.ndarray,
-                d: Decision) -> None:
+    def _commit(
+        self, seg: _Segment, raw: list[bytes], sc: _Decoded, t: np.ndarray, lns: np.ndarray, d: Decision
+    ) -> None:
         """Write ``raw`` (the first lines of ``seg.data``) to the journal and its kept rows to the MCAP.
 
         ``sc``: the decoded lines (their findings are kept for the lines committed); ``t``, ``lns``,
@@ -634,11 +706,21 @@ class Recorder:
         seg.unwrap.feed(sc.table[:k, lay.layout.time_index]) if lay.time_kind == "counter_us32" else None
         valid, wrapped, lns_c = sc.valid[:k], sc.wrapped[:k], sc.lns[:k]
         if (~valid).any():
-            lay.findings.add("invalid_counter", "warning", "rows with a time that is not a valid counter skipped",
-                             lns_c[~valid], count=int((~valid).sum()))
+            lay.findings.add(
+                "invalid_counter",
+                "warning",
+                "rows with a time that is not a valid counter skipped",
+                lns_c[~valid],
+                count=int((~valid).sum()),
+            )
         if wrapped.any():
-            lay.findings.add("time_wrap", "info", "the 32-bit microsecond counter wrapped at 2**32 (unwrapped)",
-                             lns_c[wrapped], count=int(wrapped.sum()))
+            lay.findings.add(
+                "time_wrap",
+                "info",
+                "the 32-bit microsecond counter wrapped at 2**32 (unwrapped)",
+                lns_c[wrapped],
+                count=int(wrapped.sum()),
+            )
         table = sc.table[:k][valid][: d.n]
         seg.seq.commit(t, d)
         self._order_findings(seg, lns, d)
@@ -646,8 +728,7 @@ class Recorder:
         for i, b in enumerate(raw):
             if b.startswith(b"#! ") and b" at stream byte " in b:
                 kind = "garbage_bytes" if b.startswith(b"#! " + _NUL_WHAT.encode()) else "partial_line"
-                seg.note(kind, "warning", _KIND_WHAT[kind], first_line + i,
-                         f"journal byte offset {off}")
+                seg.note(kind, "warning", _KIND_WHAT[kind], first_line + i, f"journal byte offset {off}")
             off += len(b) + 1
         seg.journal.maybe_sync()
         keep = np.flatnonzero(d.keep)
@@ -656,7 +737,11 @@ class Recorder:
         tk, lk = t[keep], lns[keep]
         acc, gyr, mag, extra = lay.arrays(table[keep])
         if seg.last_t is not None:
-            steps, after, after_lines = np.diff(np.concatenate([[seg.last_t], tk])), seg.samples + np.arange(len(tk)), lk
+            steps, after, after_lines = (
+                np.diff(np.concatenate([[seg.last_t], tk])),
+                seg.samples + np.arange(len(tk)),
+                lk,
+            )
         else:
             steps, after, after_lines = np.diff(tk), seg.samples + 1 + np.arange(len(tk) - 1), lk[1:]
         if seg.period_ns:
@@ -689,14 +774,29 @@ class Recorder:
     def _order_findings(self, seg: _Segment, lns: np.ndarray, d: Decision) -> None:
         f = seg.layout.findings
         if d.spike.any():
-            f.add("time_jump", "warning", "rows with a timestamp out of sequence (later than the rows after them) "
-                  "skipped", lns[d.spike], count=int(d.spike.sum()))
+            f.add(
+                "time_jump",
+                "warning",
+                "rows with a timestamp out of sequence (later than the rows after them) skipped",
+                lns[d.spike],
+                count=int(d.spike.sum()),
+            )
         if d.dup.any():
-            f.add("duplicate_time", "warning", "rows with a repeated timestamp skipped", lns[d.dup],
-                  count=int(d.dup.sum()))
+            f.add(
+                "duplicate_time",
+                "warning",
+                "rows with a repeated timestamp skipped",
+                lns[d.dup],
+                count=int(d.dup.sum()),
+            )
         if d.back.any():
-            f.add("backwards_time", "warning", "rows with a timestamp before an earlier row skipped", lns[d.back],
-                  count=int(d.back.sum()))
+            f.add(
+                "backwards_time",
+                "warning",
+                "rows with a timestamp before an earlier row skipped",
+                lns[d.back],
+                count=int(d.back.sum()),
+            )
 
     # -- the end of a segment ----------------------------------------------------------------------
     def _qc(self, seg: _Segment) -> QCReport:
@@ -705,15 +805,29 @@ class Recorder:
         if seg.gaps and seg.period_ns:
             longest = max(seg.gaps, key=lambda g: g[2])
             missing = int(sum(max(0, round(dt / seg.period_ns) - 1) for _, _, dt in seg.gaps))
-            found.append(QCFinding(
-                kind="gap", severity="warning",
-                message=f"gaps longer than {GAP_PERIODS} sample periods (> {GAP_PERIODS * seg.period_ns / 1e6:.3g} ms), "
-                        f"about {missing} samples missing; longest {longest[2] / 1e6:.6g} ms before line {longest[1]}",
-                count=len(seg.gaps), lines=tuple(g[1] for g in seg.gaps[:MAX_LINES_PER_FINDING]),
-                sample_range=(seg.gaps[0][0] - 1, seg.gaps[-1][0] + 1)))
+            found.append(
+                QCFinding(
+                    kind="gap",
+                    severity="warning",
+                    message=f"gaps longer than {GAP_PERIODS} sample periods "
+                    f"(> {GAP_PERIODS * seg.period_ns / 1e6:.3g} ms), "
+                    f"about {missing} samples missing; longest {longest[2] / 1e6:.6g} ms "
+                    f"before line {longest[1]}",
+                    count=len(seg.gaps),
+                    lines=tuple(g[1] for g in seg.gaps[:MAX_LINES_PER_FINDING]),
+                    sample_range=(seg.gaps[0][0] - 1, seg.gaps[-1][0] + 1),
+                )
+            )
         for kind, x in seg.extra_findings.items():
-            found.append(QCFinding(kind=kind, severity=x["severity"], message=x["what"], count=x["count"],
-                                   lines=tuple(x["lines"])))
+            found.append(
+                QCFinding(
+                    kind=kind,
+                    severity=x["severity"],
+                    message=x["what"],
+                    count=x["count"],
+                    lines=tuple(x["lines"]),
+                )
+            )
         rows_read = seg.samples + sum(q.count for q in found if q.kind in _ROW_SKIPS)
         return QCReport(rows_read=rows_read, rows_kept=seg.samples, findings=tuple(found))
 
@@ -721,8 +835,9 @@ class Recorder:
         if seg.summary is not None:
             return
         paths = seg.paths or ("", "")
-        seg.summary = SegmentSummary(seg.index, str(paths[0]), str(paths[1]), seg.samples, seg.first_t,
-                                     seg.last_t, reason)
+        seg.summary = SegmentSummary(
+            seg.index, str(paths[0]), str(paths[1]), seg.samples, seg.first_t, seg.last_t, reason
+        )
         if seg.writer is not None:
             qc = self._qc(seg)
             seg.summary.findings = {q.kind: q.count for q in qc.findings}
@@ -757,8 +872,9 @@ class Recorder:
             except BaseException as exc:  # noqa: BLE001 - close every segment
                 err = err or exc
                 if seg.summary is None:
-                    seg.summary = SegmentSummary(seg.index, "", "", seg.samples, seg.first_t, seg.last_t,
-                                                 f"not finished: {exc}")
+                    seg.summary = SegmentSummary(
+                        seg.index, "", "", seg.samples, seg.first_t, seg.last_t, f"not finished: {exc}"
+                    )
         self.done = True
         if err is not None:
             raise err
@@ -769,10 +885,18 @@ _FIRST_WHAT = "first bytes of connection {} (it may have started mid-line)"
 _KIND_WHAT = {
     "garbage_bytes": "lines with a NUL byte (line noise) skipped, kept escaped in the journal",
     "partial_line": "bytes that are not a whole line (a connection started or ended mid-line) skipped, kept "
-                    "escaped in the journal",
+    "escaped in the journal",
 }
-_ROW_SKIPS = {"time_jump", "wrong_field_count", "non_numeric", "nan_value", "missing_value", "duplicate_time",
-              "backwards_time", "invalid_counter"}
+_ROW_SKIPS = {
+    "time_jump",
+    "wrong_field_count",
+    "non_numeric",
+    "nan_value",
+    "missing_value",
+    "duplicate_time",
+    "backwards_time",
+    "invalid_counter",
+}
 
 
 @dataclass

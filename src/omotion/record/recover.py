@@ -43,16 +43,26 @@ def finish_unfinished(out_dir: str | Path) -> list[dict[str, Any]]:
     folder = Path(out_dir)
     stems = {p.name[: -len(".mcap" + PARTIAL_SUFFIX)] for p in folder.glob("*.mcap" + PARTIAL_SUFFIX)}
     # a journal without its MCAP: the writer died before its first flush (nothing of the MCAP is durable)
-    stems |= {p.name[: -len(".raw.txt")] for p in folder.glob("*.raw.txt")
-              if not (folder / (p.name[: -len(".raw.txt")] + ".mcap")).exists()}
+    stems |= {
+        p.name[: -len(".raw.txt")]
+        for p in folder.glob("*.raw.txt")
+        if not (folder / (p.name[: -len(".raw.txt")] + ".mcap")).exists()
+    }
     for stem in sorted(stems):
         final = folder / f"{stem}.mcap"
         partial = final.with_name(final.name + PARTIAL_SUFFIX)
         journal = final.with_name(stem + ".raw.txt")
         salvage = final.with_name(stem + ".salvaged.mcap")
-        d: dict[str, Any] = {"partial": str(partial), "mcap": str(final), "journal": str(journal),
-                             "finished_from": "nothing", "samples": 0, "mcap_samples": 0, "journal_samples": None,
-                             "journal_error": ""}
+        d: dict[str, Any] = {
+            "partial": str(partial),
+            "mcap": str(final),
+            "journal": str(journal),
+            "finished_from": "nothing",
+            "samples": 0,
+            "mcap_samples": 0,
+            "journal_samples": None,
+            "journal_error": "",
+        }
         salvaged = 0
         if partial.exists():
             try:
@@ -70,9 +80,15 @@ def finish_unfinished(out_dir: str | Path) -> list[dict[str, Any]]:
             except OmotionError as exc:
                 d["journal_error"] = str(exc)
         if jrec is not None and len(jrec) >= salvaged:
-            write_session(jrec, final, overwrite=True,
-                          provenance={"finished_by": "omotion record (after an interrupted recording)",
-                                      "finished_from": journal.name})
+            write_session(
+                jrec,
+                final,
+                overwrite=True,
+                provenance={
+                    "finished_by": "omotion record (after an interrupted recording)",
+                    "finished_from": journal.name,
+                },
+            )
             d["finished_from"], d["samples"] = "journal", len(jrec)
             salvage.unlink(missing_ok=True)
         elif salvaged:

@@ -180,8 +180,9 @@ def _host_port(rest: str, spec: str, *, default_host: str | None = None) -> tupl
     host, sep, port = rest.rpartition(":")
     host = host.strip("[]")
     if not sep or not port.isdigit() or not (0 < int(port) < 65536):
-        raise SourceError("invalid source address", where=spec, expected="HOST:PORT with a port 1..65535",
-                          found=repr(rest))
+        raise SourceError(
+            "invalid source address", where=spec, expected="HOST:PORT with a port 1..65535", found=repr(rest)
+        )
     if not host:
         if default_host is None:
             raise SourceError("no host", where=spec, expected="tcp://HOST:PORT", found=repr(rest))
@@ -202,7 +203,9 @@ def open_source(spec: str, *, baud: int = 115200) -> Source:
         host, port = _host_port(spec[6:], spec, default_host="0.0.0.0")
         return UdpSource(host, port)
     if not spec:
-        raise SourceError("no source", expected="a serial port, tcp://HOST:PORT, udp://:PORT or a pyserial URL")
+        raise SourceError(
+            "no source", expected="a serial port, tcp://HOST:PORT, udp://:PORT or a pyserial URL"
+        )
     return SerialSource(spec, baud)
 
 
@@ -217,8 +220,13 @@ class SourceStats:
     connects: int = 0
 
     def to_dict(self) -> dict[str, int]:
-        return {"bytes": self.bytes, "reads": self.reads, "lines": self.lines, "errors": self.errors,
-                "connects": self.connects}
+        return {
+            "bytes": self.bytes,
+            "reads": self.reads,
+            "lines": self.lines,
+            "errors": self.errors,
+            "connects": self.connects,
+        }
 
 
 @dataclass(frozen=True)
@@ -231,7 +239,12 @@ class ConnectionEvent:
     detail: str = ""
 
     def to_dict(self) -> dict[str, object]:
-        return {"kind": self.kind, "time_ns": self.time_ns, "connection": self.connection, "detail": self.detail}
+        return {
+            "kind": self.kind,
+            "time_ns": self.time_ns,
+            "connection": self.connection,
+            "detail": self.detail,
+        }
 
 
 @dataclass

@@ -112,7 +112,11 @@ def line_kind(data: bytes) -> str:
     if s.startswith("\ufeff"):
         s = s[1:].lstrip()
     first = re.split(r"[,;\t]", s, maxsplit=1)[0].strip().strip('"').strip("'")
-    if first and not _NUMBER_RE.fullmatch(first.replace(",", ".")) and re.fullmatch(r"[A-Za-z_][\w ]*", first):
+    if (
+        first
+        and not _NUMBER_RE.fullmatch(first.replace(",", "."))
+        and re.fullmatch(r"[A-Za-z_][\w ]*", first)
+    ):
         return "columns"
     return "text"
 
@@ -197,8 +201,16 @@ class StreamLayout:
             )
         sensors = ("acc", "gyr") + (("mag",) if layout.mag is not None else ())
         factors, units = _unit_factors(hdr, profile, options, name, sensors)
-        for key in ("session", "subject", "activity", "device", "serial", "firmware", "sample_rate_hz",
-                    "start_time"):
+        for key in (
+            "session",
+            "subject",
+            "activity",
+            "device",
+            "serial",
+            "firmware",
+            "sample_rate_hz",
+            "start_time",
+        ):
             _merge(key, hdr, options, name)  # a contradiction is an error
         return cls(name, hdr, layout, profile, options, factors, units, None, findings)
 
@@ -233,8 +245,16 @@ class StreamLayout:
             # as the raw reader decides it from its first 64 kB: commas outnumbering points with ";"/tab
             sample = body[:65536]
             self.decimal_comma = self.header.delimiter != "," and sample.count(b",") > sample.count(b".")
-        slow = _parse_slow(body + b"\n", first_line, self.ncols, self.header.delimiter, self.decimal_comma,
-                           self.layout, self.header.raw_columns, self.findings)
+        slow = _parse_slow(
+            body + b"\n",
+            first_line,
+            self.ncols,
+            self.header.delimiter,
+            self.decimal_comma,
+            self.layout,
+            self.header.raw_columns,
+            self.findings,
+        )
         table, ln = slow.table, slow.lines
         lay = self.layout
         core_idx = [lay.time_index, *lay.acc, *lay.gyr]
@@ -243,16 +263,26 @@ class StreamLayout:
         if not fin.all():
             inf_rows = np.isinf(core).any(axis=1)
             if inf_rows.any():
-                self.findings.add("nan_value", "warning", "rows with a NaN/inf value skipped", ln[inf_rows],
-                                  count=int(inf_rows.sum()),
-                                  example="expected a finite number, found inf or an overflow")
+                self.findings.add(
+                    "nan_value",
+                    "warning",
+                    "rows with a NaN/inf value skipped",
+                    ln[inf_rows],
+                    count=int(inf_rows.sum()),
+                    example="expected a finite number, found inf or an overflow",
+                )
             nan_rows = np.isnan(core).any(axis=1) & ~inf_rows
             if nan_rows.any():
                 j = int(np.flatnonzero(np.isnan(core[np.flatnonzero(nan_rows)[0]]))[0])
-                self.findings.add("missing_value", "warning", "rows with an empty time/acc/gyr field skipped",
-                                  ln[nan_rows], count=int(nan_rows.sum()),
-                                  example=f"expected a number in column {self.header.raw_columns[core_idx[j]]}, "
-                                  "found an empty field")
+                self.findings.add(
+                    "missing_value",
+                    "warning",
+                    "rows with an empty time/acc/gyr field skipped",
+                    ln[nan_rows],
+                    count=int(nan_rows.sum()),
+                    example=f"expected a number in column {self.header.raw_columns[core_idx[j]]}, "
+                    "found an empty field",
+                )
             keep = ~(inf_rows | nan_rows)
             table, ln = table[keep], ln[keep]
         if lay.mag is not None and len(table):
@@ -263,19 +293,30 @@ class StreamLayout:
                 bad = ~whole
                 inf_m = np.isinf(mag).any(axis=1) & bad
                 if inf_m.any():
-                    self.findings.add("nan_value", "warning", "NaN/inf magnetometer value: the row's mag set to NaN",
-                                      ln[inf_m], count=int(inf_m.sum()))
+                    self.findings.add(
+                        "nan_value",
+                        "warning",
+                        "NaN/inf magnetometer value: the row's mag set to NaN",
+                        ln[inf_m],
+                        count=int(inf_m.sum()),
+                    )
                 partial = bad & ~inf_m
                 if partial.any():
-                    self.findings.add("partial_mag", "warning",
-                                      "rows with one or two empty mag fields: the row's mag set to NaN",
-                                      ln[partial], count=int(partial.sum()))
+                    self.findings.add(
+                        "partial_mag",
+                        "warning",
+                        "rows with one or two empty mag fields: the row's mag set to NaN",
+                        ln[partial],
+                        count=int(partial.sum()),
+                    )
                 rows = np.flatnonzero(bad)
                 for j in lay.mag:
                     table[rows, j] = np.nan
         return table, ln
 
-    def arrays(self, table: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, dict[str, np.ndarray]]:
+    def arrays(
+        self, table: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, dict[str, np.ndarray]]:
         """acc (N, 3) m/s², gyr (N, 3) rad/s, mag (N, 3) µT or None, extra columns, from decoded rows
         (the same float64 products as the raw reader: values × the unit factor)."""
         lay = self.layout
