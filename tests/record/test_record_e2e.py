@@ -65,3 +65,27 @@ def test_cli_record_json(tmp_path: Path) -> None:
     assert (out / "cli.mcap").exists() and (out / "cli.raw.txt").exists()
     got = read_session(out / "cli.mcap")
     assert np.all(np.diff(got.time_ns) == 10_000_000)
+
+
+def test_simulate_serve_cli_streams_to_record(tmp_path: Path) -> None:
+    import subprocess
+
+    from record_helpers import cli, cli_env, record
+
+    emu = subprocess.Popen(cli("simulate", "--motion", "figure8", "--duration", "10", "--serve", "tcp://127.0.0.1:0",
+                               "--speed", "25", "--faults", "drop"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True, env=cli_env(tmp_path))
+    try:
+        addr = emu.stdout.readline().strip()
+        assert addr.startswith("tcp://127.0.0.1:"), emu.stderr.read()
+        s = record(addr, tmp_path / "out", duration_s=9.0, session="cli-emu", reconnect_timeout_s=5.0)
+        emu.wait(timeout=60)
+    finally:
+        if emu.poll() is None:
+            emu.kill()
+            emu.wait(timeout=30)
+    assert emu.returncode == 0
+    got = read_session(s.segments[0].mcap)
+    assert 850 <= len(got) < 900  # about 1 % of the lines dropped by the emulator
+    assert any(f.kind == "gap" for f in got.qc.findings)
+    assert_same_samples(journal_recording(s.segments[0].journal, tmp_path), got)

@@ -441,7 +441,7 @@ def serve_cli(
     elif serve.startswith("tcp://"):
         from .sources import _host_port
 
-        host, port = _host_port(serve[6:], serve)
+        host, port = _host_port(serve[6:], serve, allow_zero=True)  # 0: any free port (printed)
         addr = emu.bind_tcp(host, port)
     else:
         raise ConfigError("invalid --serve", expected="tcp://HOST:PORT or pty", found=repr(serve))

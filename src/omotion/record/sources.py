@@ -176,12 +176,15 @@ class UdpSource:
             self._sock = None
 
 
-def _host_port(rest: str, spec: str, *, default_host: str | None = None) -> tuple[str, int]:
+def _host_port(
+    rest: str, spec: str, *, default_host: str | None = None, allow_zero: bool = False
+) -> tuple[str, int]:
     host, sep, port = rest.rpartition(":")
     host = host.strip("[]")
-    if not sep or not port.isdigit() or not (0 < int(port) < 65536):
+    low = 0 if allow_zero else 1
+    if not sep or not port.isdigit() or not (low <= int(port) < 65536):
         raise SourceError(
-            "invalid source address", where=spec, expected="HOST:PORT with a port 1..65535", found=repr(rest)
+            "invalid source address", where=spec, expected=f"HOST:PORT with a port {low}..65535", found=repr(rest)
         )
     if not host:
         if default_host is None:
