@@ -72,9 +72,25 @@ def test_simulate_serve_cli_streams_to_record(tmp_path: Path) -> None:
 
     from record_helpers import cli, cli_env, record
 
-    emu = subprocess.Popen(cli("simulate", "--motion", "figure8", "--duration", "10", "--serve", "tcp://127.0.0.1:0",
-                               "--speed", "25", "--faults", "drop"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           text=True, env=cli_env(tmp_path))
+    emu = subprocess.Popen(
+        cli(
+            "simulate",
+            "--motion",
+            "figure8",
+            "--duration",
+            "10",
+            "--serve",
+            "tcp://127.0.0.1:0",
+            "--speed",
+            "25",
+            "--faults",
+            "drop",
+        ),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=cli_env(tmp_path),
+    )
     try:
         addr = emu.stdout.readline().strip()
         assert addr.startswith("tcp://127.0.0.1:"), emu.stderr.read()

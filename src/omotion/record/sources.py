@@ -184,7 +184,10 @@ def _host_port(
     low = 0 if allow_zero else 1
     if not sep or not port.isdigit() or not (low <= int(port) < 65536):
         raise SourceError(
-            "invalid source address", where=spec, expected=f"HOST:PORT with a port {low}..65535", found=repr(rest)
+            "invalid source address",
+            where=spec,
+            expected=f"HOST:PORT with a port {low}..65535",
+            found=repr(rest),
         )
     if not host:
         if default_host is None:
