@@ -40,10 +40,11 @@ from ..errors import IngestError, OmotionError, OutputExistsError
 from ..ingest.profiles import DeviceProfile, load_profile
 from ..ingest.raw import _META_RE, GAP_PERIODS, MAX_LINES_PER_FINDING, _session_info, _times_ns
 from ..ingest.rawwrite import format_iso8601_ns, parse_iso8601_ns
-from ..records import QCFinding, QCReport, Recording
+from ..records import Recording
 from .clock import ClockFit, CounterUnwrap
 from .journal import Journal, escaped_line
 from .order import Decision, Sequencer
+from .qc import FIRST_WHAT, KIND_WHAT, NUL_WHAT, merge_findings, order_findings, segment_qc
 from .sources import Connection, SourceError, open_source
 from .stream import Findings, Line, LineSplitter, StreamLayout, line_kind, synth_columns
 
@@ -170,10 +171,8 @@ class _Segment:
         self.samples = 0
         self.first_t: int | None = None
         self.last_t: int | None = None
-        self.rows_read = 0
         self.gaps: list[tuple[int, int, int]] = []  # (sample index after the gap, line, dt ns)
         self.period_ns: float | None = None
-        self._steps: list[int] = []
         self.extra_findings: dict[str, dict[str, Any]] = {}
         self.last_flush = time.monotonic()
         self.summary: SegmentSummary | None = None
@@ -378,11 +377,11 @@ class Recorder:
             seg = self._current()
             kind = line_kind(ln.data)
             if kind == "binary":
-                ln = dataclasses.replace(ln, data=escaped_line(_NUL_WHAT, ln.offset, ln.data))
+                ln = dataclasses.replace(ln, data=escaped_line(NUL_WHAT, ln.offset, ln.data))
                 kind = "comment"
             elif ln.first and kind not in ("meta", "comment", "blank", "columns"):
                 ln = dataclasses.replace(
-                    ln, data=escaped_line(_FIRST_WHAT.format(ln.connection), ln.offset, ln.data)
+                    ln, data=escaped_line(FIRST_WHAT.format(ln.connection), ln.offset, ln.data)
                 )
                 kind = "comment"
             if seg.layout is None:
@@ -397,7 +396,7 @@ class Recorder:
                             raise
                         # the first bytes of a connection that only look like a column row
                         seg.header_lines[-1] = escaped_line(
-                            _FIRST_WHAT.format(ln.connection), ln.offset, ln.data
+                            FIRST_WHAT.format(ln.connection), ln.offset, ln.data
                         )
                 else:
                     self._synth_layout(seg, ln)
@@ -702,7 +701,7 @@ class Recorder:
         end_line = first_line + len(raw)
         items = seg.data[: len(raw)]
         k = int(np.searchsorted(sc.lns, end_line))  # decoded rows among the committed lines
-        _merge_findings(lay.findings, sc.findings, end_line)
+        merge_findings(lay.findings, sc.findings, end_line)
         seg.unwrap.feed(sc.table[:k, lay.layout.time_index]) if lay.time_kind == "counter_us32" else None
         valid, wrapped, lns_c = sc.valid[:k], sc.wrapped[:k], sc.lns[:k]
         if (~valid).any():
@@ -723,12 +722,12 @@ class Recorder:
             )
         table = sc.table[:k][valid][: d.n]
         seg.seq.commit(t, d)
-        self._order_findings(seg, lns, d)
+        order_findings(lay.findings, lns, d)
         off = seg.journal.write_lines(raw)
         for i, b in enumerate(raw):
             if b.startswith(b"#! ") and b" at stream byte " in b:
-                kind = "garbage_bytes" if b.startswith(b"#! " + _NUL_WHAT.encode()) else "partial_line"
-                seg.note(kind, "warning", _KIND_WHAT[kind], first_line + i, f"journal byte offset {off}")
+                kind = "garbage_bytes" if b.startswith(b"#! " + NUL_WHAT.encode()) else "partial_line"
+                seg.note(kind, "warning", KIND_WHAT[kind], first_line + i, f"journal byte offset {off}")
             off += len(b) + 1
         seg.journal.maybe_sync()
         keep = np.flatnonzero(d.keep)
@@ -771,66 +770,6 @@ class Recorder:
                 seg.mag_norm = float(np.linalg.norm(mag[fin[-1]]))
         seg.last_acc = tuple(float(x) for x in acc[-1])
 
-    def _order_findings(self, seg: _Segment, lns: np.ndarray, d: Decision) -> None:
-        f = seg.layout.findings
-        if d.spike.any():
-            f.add(
-                "time_jump",
-                "warning",
-                "rows with a timestamp out of sequence (later than the rows after them) skipped",
-                lns[d.spike],
-                count=int(d.spike.sum()),
-            )
-        if d.dup.any():
-            f.add(
-                "duplicate_time",
-                "warning",
-                "rows with a repeated timestamp skipped",
-                lns[d.dup],
-                count=int(d.dup.sum()),
-            )
-        if d.back.any():
-            f.add(
-                "backwards_time",
-                "warning",
-                "rows with a timestamp before an earlier row skipped",
-                lns[d.back],
-                count=int(d.back.sum()),
-            )
-
-    # -- the end of a segment ----------------------------------------------------------------------
-    def _qc(self, seg: _Segment) -> QCReport:
-        f = seg.layout.findings if seg.layout is not None else None
-        found = list(f.build()) if f is not None else []
-        if seg.gaps and seg.period_ns:
-            longest = max(seg.gaps, key=lambda g: g[2])
-            missing = int(sum(max(0, round(dt / seg.period_ns) - 1) for _, _, dt in seg.gaps))
-            found.append(
-                QCFinding(
-                    kind="gap",
-                    severity="warning",
-                    message=f"gaps longer than {GAP_PERIODS} sample periods "
-                    f"(> {GAP_PERIODS * seg.period_ns / 1e6:.3g} ms), "
-                    f"about {missing} samples missing; longest {longest[2] / 1e6:.6g} ms "
-                    f"before line {longest[1]}",
-                    count=len(seg.gaps),
-                    lines=tuple(g[1] for g in seg.gaps[:MAX_LINES_PER_FINDING]),
-                    sample_range=(seg.gaps[0][0] - 1, seg.gaps[-1][0] + 1),
-                )
-            )
-        for kind, x in seg.extra_findings.items():
-            found.append(
-                QCFinding(
-                    kind=kind,
-                    severity=x["severity"],
-                    message=x["what"],
-                    count=x["count"],
-                    lines=tuple(x["lines"]),
-                )
-            )
-        rows_read = seg.samples + sum(q.count for q in found if q.kind in _ROW_SKIPS)
-        return QCReport(rows_read=rows_read, rows_kept=seg.samples, findings=tuple(found))
-
     def _end_segment(self, seg: _Segment, reason: str) -> None:
         if seg.summary is not None:
             return
@@ -839,7 +778,13 @@ class Recorder:
             seg.index, str(paths[0]), str(paths[1]), seg.samples, seg.first_t, seg.last_t, reason
         )
         if seg.writer is not None:
-            qc = self._qc(seg)
+            qc = segment_qc(
+                seg.layout.findings if seg.layout else None,
+                seg.gaps,
+                seg.period_ns,
+                seg.extra_findings,
+                seg.samples,
+            )
             seg.summary.findings = {q.kind: q.count for q in qc.findings}
             model = seg.clock.model()
             seg.summary.clock = model.to_dict() if model else None
@@ -880,25 +825,6 @@ class Recorder:
             raise err
 
 
-_NUL_WHAT = "line with a NUL byte (line noise)"
-_FIRST_WHAT = "first bytes of connection {} (it may have started mid-line)"
-_KIND_WHAT = {
-    "garbage_bytes": "lines with a NUL byte (line noise) skipped, kept escaped in the journal",
-    "partial_line": "bytes that are not a whole line (a connection started or ended mid-line) skipped, kept "
-    "escaped in the journal",
-}
-_ROW_SKIPS = {
-    "time_jump",
-    "wrong_field_count",
-    "non_numeric",
-    "nan_value",
-    "missing_value",
-    "duplicate_time",
-    "backwards_time",
-    "invalid_counter",
-}
-
-
 @dataclass
 class _Decoded:
     """Decoded lines: table (N, ncols), journal lines (N,), device time ns, valid and wrapped (N,)
@@ -910,18 +836,6 @@ class _Decoded:
     valid: np.ndarray
     wrapped: np.ndarray
     findings: Any
-
-
-def _merge_findings(dst: Any, src: Any, below_line: int) -> None:
-    """Add to ``dst`` the findings of ``src`` on lines before ``below_line`` (journal line numbers)."""
-    for kind, k in src.kinds.items():
-        lines = [x for x in k.lines if x < below_line]
-        if len(k.lines) == k.count:
-            n = len(lines)
-        else:  # more occurrences than line numbers kept
-            n = k.count if len(lines) == len(k.lines) else len(lines)
-        if n:
-            dst.add(kind, k.severity, k.what, lines, count=n, example=k.example, sample_range=k.sample_range)
 
 
 #: Name of the recorder's metadata record (source, host, connection events, clock model).
