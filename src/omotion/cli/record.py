@@ -108,7 +108,7 @@ def record(
     lines received that `omotion ingest` reads to the same samples. Crash-safe: the journal is fsynced
     every 0.5 s, the MCAP flushed every 1 s; after a crash, run the same command again (or `omotion
     recover`) to finish the unfinished file. Stops cleanly on Ctrl-C / SIGTERM and after --duration.
-    Exit codes: 0 clean stop, 1 error, 3 unfinished files finished with a loss, 4 source lost.
+    Exit codes: 0 clean stop, 1 error, 3 an interrupted recording's files finished, 4 source lost.
     """
     from ..record.recorder import Recorder, RecordError, RecordOptions
     from ..record.recover import finish_unfinished
