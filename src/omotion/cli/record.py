@@ -106,7 +106,7 @@ def record(
 
     Writes <session>.mcap (the layout `omotion ingest` writes) and <session>.raw.txt, a journal of the
     lines received that `omotion ingest` reads to the same samples. Crash-safe: the journal is fsynced
-    every 0.5 s, the MCAP flushed every 1 s; after a crash, run the same command again (or `omotion
+    every 0.5 s, the MCAP flushed every 0.7 s; after a crash, run the same command again (or `omotion
     recover`) to finish the unfinished file. Stops cleanly on Ctrl-C / SIGTERM and after --duration.
     Exit codes: 0 clean stop, 1 error, 3 an interrupted recording's files finished, 4 source lost.
     """
