@@ -21,11 +21,12 @@ from omotion.mcap import reader as mcap_reader
 from omotion.records import Recording, SessionInfo
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=12)
+    ap.add_argument("--rounds", type=int, default=6)
     ap.add_argument("--hours", type=float, default=1.0)
-    args = ap.parse_args()
+    ap.add_argument("--data", help="unused (run_all passes it to every benchmark)")
+    args = ap.parse_args(argv)
     n = int(args.hours * 3600 * 100)
     rng = np.random.default_rng(7)
     t = 1_773_480_125_000_000_000 + np.arange(n, dtype=np.int64) * 10_000_000
@@ -50,7 +51,8 @@ def main() -> None:
             f"{label:15s} cpu min {min(cpu):6.0f} median {statistics.median(cpu):6.0f} ms   "
             f"wall min {min(wall):6.0f} median {statistics.median(wall):6.0f} ms   ({n} samples)"
         )
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -62,10 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     from omotion.fusion.api import filter_params
     from omotion.fusion.uncertainty import SigmaModelParams, coverage_pct, leave_one_trial_out
 
-    try:
-        from omotion.evaluation.bench import broad_trials  # after the bench moved
-    except ImportError:
-        from omotion.fusion.bench import broad_trials
+    from omotion.evaluation import broad_trials
 
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--data", type=Path,
