@@ -58,11 +58,10 @@ def _trial(name: str, a: dict[str, np.ndarray], base):
 
 
 def main(argv: list[str] | None = None) -> int:
+    from omotion.evaluation import broad_trials
     from omotion.fusion import smoother as S
     from omotion.fusion.api import filter_params
     from omotion.fusion.uncertainty import SigmaModelParams, coverage_pct, leave_one_trial_out
-
-    from omotion.evaluation import broad_trials
 
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--data", type=Path,
