@@ -110,12 +110,12 @@ from .raw_header import (  # noqa: F401 - the reader's names, importable from he
     _resolve_columns,
     _rstrip_ws,
     _unit_factors,
+    read_header,
 )
 from .raw_parse import (  # noqa: F401 - the reader's names, importable from here as before
     _parse_fast,
     _parse_slow,
 )
-from .rawwrite import OMOTION_FORMAT_VERSION
 
 __all__ = ["read_raw", "HEADER_OPTIONS", "MAX_LINES_PER_FINDING", "MAX_LINE_BYTES"]
 
@@ -178,21 +178,7 @@ def read_raw(
     digest: dict[str, str] = {}
     hasher = threading.Thread(target=lambda: digest.update(sha=hashlib.sha256(data).hexdigest()), daemon=True)
     hasher.start()
-    start = 3 if data.startswith(b"\xef\xbb\xbf") else 0
-    hdr = _parse_header(data, start, name, findings)
-    layout = _resolve_columns(hdr, prof, name)
-    fmt = hdr.meta.get("omotion_format")
-    if fmt is not None and fmt.strip() != OMOTION_FORMAT_VERSION:
-        raise IngestError(
-            "unsupported export format version",
-            where=f"{name}:{hdr.meta_lines['omotion_format']}",
-            expected=f"omotion_format: {OMOTION_FORMAT_VERSION}",
-            found=f"omotion_format: {fmt}",
-        )
-    sensors = ("acc", "gyr") + (("mag",) if layout.mag is not None else ())
-    factors, units = _unit_factors(hdr, prof, options, name, sensors)
-    for key in ("session", "subject", "activity", "device", "serial", "firmware"):
-        _merge(key, hdr, options, name)  # a contradiction is an error
+    hdr, layout, factors, units = read_header(data, name, findings, prof, options)
 
     ncols = len(hdr.columns)
     delim = hdr.delimiter

@@ -21,7 +21,7 @@ from .raw_findings import (
     NEWLINE,
     _Findings,
 )
-from .rawwrite import parse_iso8601_ns
+from .rawwrite import OMOTION_FORMAT_VERSION, parse_iso8601_ns
 
 # --------------------------------------------------------------------------------------------------
 # file, header, columns
@@ -345,6 +345,43 @@ def _unit_factors(
         units[s] = str(unit)
     return factors, units
 
+
+
+#: header keys whose option value must agree with the file's header (checked by :func:`read_header`)
+IDENTITY_KEYS = ("session", "subject", "activity", "device", "serial", "firmware")
+
+
+def read_header(
+    data: bytes, name: str, findings: _Findings, profile: DeviceProfile, options: dict[str, Any]
+) -> tuple[_Header, _Layout, dict[str, float], dict[str, str]]:
+    """The one reading of an export's header, for ``omotion ingest`` and ``omotion record``.
+
+    Parses the ``#`` lines and the column row of ``data`` (a UTF-8 BOM skipped), resolves the columns
+    against ``profile``, checks the export format version, derives the unit factors of every sensor
+    present and checks that the identity keys (:data:`IDENTITY_KEYS`) of ``options`` agree with the
+    header. Returns the header, the column layout, the unit factors to SI and the unit names.
+
+    Raises
+    ------
+    IngestError
+        The header is not understood, has another format version, or contradicts an option.
+    """
+    start = 3 if data.startswith(b"\xef\xbb\xbf") else 0
+    hdr = _parse_header(data, start, name, findings)
+    layout = _resolve_columns(hdr, profile, name)
+    fmt = hdr.meta.get("omotion_format")
+    if fmt is not None and fmt.strip() != OMOTION_FORMAT_VERSION:
+        raise IngestError(
+            "unsupported export format version",
+            where=f"{name}:{hdr.meta_lines['omotion_format']}",
+            expected=f"omotion_format: {OMOTION_FORMAT_VERSION}",
+            found=f"omotion_format: {fmt}",
+        )
+    sensors = ("acc", "gyr") + (("mag",) if layout.mag is not None else ())
+    factors, units = _unit_factors(hdr, profile, options, name, sensors)
+    for key in IDENTITY_KEYS:
+        _merge(key, hdr, options, name)  # a contradiction is an error
+    return hdr, layout, factors, units
 
 
 def _count_byte(data: bytes, byte: bytes, lo: int, hi: int, chunk: int = 1 << 22) -> int:

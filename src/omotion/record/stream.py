@@ -3,8 +3,8 @@
 The stream is the raw export, line by line: ``# key: value`` header lines, the column-header row,
 one sample per line. This module turns received bytes into complete :class:`Line` s, tells header
 lines from sample lines, and decodes blocks of sample lines into arrays with the raw reader's own
-functions (``omotion.ingest.raw``: ``_parse_header``, ``_resolve_columns``, ``_unit_factors``,
-``_merge``, ``_parse_slow``, ``_Findings``), so that a block decodes to the same numbers, bit for bit,
+functions (``omotion.ingest.raw``: ``read_header`` — the one reading of a header, which ingest uses
+too — and ``_merge``, ``_parse_slow``, ``_Findings``), so that a block decodes to the same numbers, bit for bit,
 as ``omotion ingest`` gives for the same lines of the journal, and bad lines get the same finding
 kinds. Those names are private to ``raw.py``; they are imported here on purpose (one owner of the
 format) and listed in docs/decisions.md.
@@ -18,7 +18,6 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import IngestError
 from ..ingest.profiles import DeviceProfile
 from ..ingest.raw import (  # private helpers of the raw reader, reused on purpose (see the docstring)
     _META_RE,
@@ -27,12 +26,9 @@ from ..ingest.raw import (  # private helpers of the raw reader, reused on purpo
     _Header,
     _Layout,
     _merge,
-    _parse_header,
     _parse_slow,
-    _resolve_columns,
-    _unit_factors,
+    read_header,
 )
-from ..ingest.rawwrite import OMOTION_FORMAT_VERSION
 
 __all__ = ["Line", "LineSplitter", "line_kind", "StreamLayout", "synth_columns", "Findings"]
 
@@ -188,29 +184,8 @@ class StreamLayout:
             The header is not understood or contradicts an explicit option (as ``omotion ingest``).
         """
         findings = _Findings(name)
-        start = 3 if header_bytes.startswith(b"\xef\xbb\xbf") else 0
-        hdr = _parse_header(header_bytes, start, name, findings)
-        layout = _resolve_columns(hdr, profile, name)
-        fmt = hdr.meta.get("omotion_format")
-        if fmt is not None and fmt.strip() != OMOTION_FORMAT_VERSION:
-            raise IngestError(
-                "unsupported export format version",
-                where=f"{name}:{hdr.meta_lines['omotion_format']}",
-                expected=f"omotion_format: {OMOTION_FORMAT_VERSION}",
-                found=f"omotion_format: {fmt}",
-            )
-        sensors = ("acc", "gyr") + (("mag",) if layout.mag is not None else ())
-        factors, units = _unit_factors(hdr, profile, options, name, sensors)
-        for key in (
-            "session",
-            "subject",
-            "activity",
-            "device",
-            "serial",
-            "firmware",
-            "sample_rate_hz",
-            "start_time",
-        ):
+        hdr, layout, factors, units = read_header(header_bytes, name, findings, profile, options)
+        for key in ("sample_rate_hz", "start_time"):  # the identity keys: checked by read_header
             _merge(key, hdr, options, name)  # a contradiction is an error
         return cls(name, hdr, layout, profile, options, factors, units, None, findings)
 
