@@ -158,3 +158,32 @@ def test_recovered_unfinished_stream_says_the_count_is_unknown(tmp_path):
     assert f.severity == "warning"
     assert "1000 samples kept, how many were lost is not known" in f.message
     assert "not finished" in f.message
+
+
+@pytest.mark.parametrize("fused", [False, True])
+def test_a_bit_flip_anywhere_is_refused_never_read_as_good(tmp_path, monkeypatch, fused):
+    """Any single bit flipped at a seeded random offset of a session or fused file — chunk, message
+    index, metadata, attachment, summary or footer — makes every reader refuse the file: the chunk
+    CRCs cover the messages, the data-section and summary CRCs everything else (before, a flip in
+    the metadata could change the session's subject or calibration silently)."""
+    import random
+
+    from mcap_helpers import make_calibration, make_orientation
+
+    from omotion.errors import OmotionError
+    from omotion.mcap import read_metadata
+
+    monkeypatch.setattr(mcap_session, "CHUNK_TARGET_BYTES", 20_000)
+    rec = make_recording(800, seed=34)
+    kw = {"calibration": make_calibration(), "orientations": [make_orientation(rec)]} if fused else {}
+    good = write_session(rec, tmp_path / "g.mcap", **kw)
+    size = good.stat().st_size
+    rng = random.Random(16 + fused)
+    offsets = sorted(rng.sample(range(size), 40)) + [size - 20, size - 40, 4, 10]  # footer, header
+    read = read_fused if fused else read_session
+    for at in offsets:
+        bad = _flip(good, tmp_path / "bad.mcap", at, bit=rng.randrange(8))
+        with pytest.raises(OmotionError):
+            read(bad)
+        with pytest.raises(OmotionError):
+            read_metadata(bad)

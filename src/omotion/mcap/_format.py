@@ -401,3 +401,72 @@ def read_summary(f: BinaryIO, where: str, *, validate_crcs: bool = False) -> tup
     except (McapError, struct.error, ValueError, EOFError) as exc:
         raise McapFormatError(f"unreadable MCAP summary ({exc}); try `omotion recover`", where=where) from exc
     return reader, header, summary
+
+
+_FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, summary_crc
+_DATA_END_LEN = 1 + 8 + 4  # opcode, length, data_section_crc
+
+
+def _crc_of(f: BinaryIO, start: int, stop: int, block: int = 1 << 24) -> int:
+    crc = 0
+    f.seek(start)
+    left = stop - start
+    while left > 0:
+        data = f.read(min(block, left))
+        if not data:
+            break
+        crc = zlib.crc32(data, crc)
+        left -= len(data)
+    return crc
+
+
+def verify_file_crcs(f: BinaryIO, where: str) -> None:
+    """Check the data-section CRC (stored in DataEnd) and the summary CRC (in the Footer).
+
+    Chunk CRCs cover the messages; these two cover everything else a reader trusts: the metadata
+    (session, QC, calibration), the attachments, the message indexes and the summary's chunk index.
+    A CRC of 0 means "not computed" (allowed by the specification) and is skipped. The cost is one
+    CRC pass over the compressed file (about 50 ms for a 1-hour session here).
+
+    Raises
+    ------
+    McapFormatError
+        A CRC does not match: the file was damaged after it was written.
+    """
+    f.seek(0, os.SEEK_END)
+    size = f.tell()
+    if size < len(MAGIC) * 2 + _FOOTER_LEN + _DATA_END_LEN:
+        return  # the summary reader has already refused what is too short to have a footer
+    footer_at = size - len(MAGIC) - _FOOTER_LEN
+    f.seek(footer_at)
+    footer = f.read(_FOOTER_LEN)
+    if footer[0] != Opcode.FOOTER:
+        return
+    summary_start, _, summary_crc = struct.unpack_from("<QQI", footer, 9)
+    if summary_crc and summary_start:
+        crc = _crc_of(f, summary_start, footer_at + _FOOTER_LEN - 4)
+        if crc != summary_crc:
+            raise McapFormatError(
+                "summary CRC mismatch (the file's index was damaged after it was written); "
+                "`omotion doctor` shows where, `omotion recover` salvages the samples",
+                where=where,
+                expected=f"CRC {summary_crc:#010x}",
+                found=f"{crc:#010x}",
+            )
+    data_end_at = (summary_start or footer_at) - _DATA_END_LEN
+    f.seek(data_end_at)
+    data_end = f.read(_DATA_END_LEN)
+    if len(data_end) != _DATA_END_LEN or data_end[0] != Opcode.DATA_END:
+        return  # not where the specification's layout puts it: the record readers judge the file
+    (data_crc,) = struct.unpack_from("<I", data_end, 9)
+    if data_crc:
+        crc = _crc_of(f, 0, data_end_at)
+        if crc != data_crc:
+            raise McapFormatError(
+                "data section CRC mismatch (metadata, attachment or index records were damaged after "
+                "the file was written); `omotion doctor` shows where, `omotion recover` salvages the "
+                "samples",
+                where=where,
+                expected=f"CRC {data_crc:#010x}",
+                found=f"{crc:#010x}",
+            )

@@ -37,6 +37,7 @@ from ._format import (
     open_mcap,
     parse_chunk,
     read_summary,
+    verify_file_crcs,
     worker_threads,
 )
 from .schemas import (
@@ -509,6 +510,8 @@ def _load(
             if summary is not None and not summary.chunk_indexes:
                 _verify_unindexed_chunks(f, where)
             _read_plain(reader, summary, channels, where)
+        # the chunks are checked as they are decoded (naming the chunk); this covers the rest
+        verify_file_crcs(f, where)
         meta: dict[str, dict] = {}
         f.seek(0)
         for m in reader.iter_metadata():
@@ -532,6 +535,8 @@ def read_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
     where = str(path)
     with open_mcap(path) as f:
         reader, _, _ = read_summary(f, where)
+        verify_file_crcs(f, where)
+        f.seek(0)
         try:
             return {m.name: decode_meta(dict(m.metadata)) for m in reader.iter_metadata()}
         except (McapError, struct.error, ValueError, EOFError) as exc:
