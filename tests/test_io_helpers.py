@@ -146,24 +146,25 @@ def test_writers_leave_no_temp_on_failure(tmp_path, monkeypatch):
 
 def test_calibration_save_uses_atomic_write(tmp_path, monkeypatch):
     """``save_calibration`` used to leave ``<name>.part`` behind when the rename failed."""
+    import numpy as np
+
     from omotion.calibration import io as cal_io
+    from omotion.records import Calibration, GateResult
 
-    class _Cal:
-        def to_json(self):
-            return '{"x": 1}'
-
+    cal = Calibration(mag=None, gyro_bias_rad_s=np.zeros(3), gate=GateResult("pass"))  # save validates it
+    text = cal.to_json() + "\n"
     target = tmp_path / "calibration.json"
-    cal_io.save_calibration(_Cal(), target)
-    assert target.read_text(encoding="utf-8") == '{"x": 1}\n'
+    cal_io.save_calibration(cal, target)
+    assert target.read_text(encoding="utf-8") == text
 
     def boom(*_a, **_k):
         raise _Boom
 
     monkeypatch.setattr(os, "replace", boom)
     with pytest.raises(_Boom):
-        cal_io.save_calibration(_Cal(), target, overwrite=True)
+        cal_io.save_calibration(cal, target, overwrite=True)
     monkeypatch.undo()
-    assert target.read_text(encoding="utf-8") == '{"x": 1}\n'
+    assert target.read_text(encoding="utf-8") == text
     assert _names(tmp_path) == ["calibration.json"]
 
 

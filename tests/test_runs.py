@@ -31,7 +31,11 @@ from omotion.batch import RunOptions, run_session  # noqa: E402
 from omotion.cli.main import cli  # noqa: E402
 from omotion.errors import FolderLockedError, OutputExistsError  # noqa: E402
 from omotion.ingest.rawwrite import write_raw  # noqa: E402
-from omotion.mcap import read_fused, read_session  # noqa: E402
+from omotion.mcap import (  # noqa: E402
+    PARTIAL_SUFFIX,  # noqa: E402
+    read_fused,
+    read_session,
+)
 from omotion.simulation import save_truth, simulate  # noqa: E402
 
 FAST = RunOptions(filters=("paper",), pdf=False)
@@ -116,7 +120,7 @@ def _assert_one_clean_run(out: Path, session: str, *, extra: set[str] = frozense
     assert read_session(out / "session.mcap").info.session == session
     assert read_fused(out / "fused.mcap").recording.info.session == session
     assert session in (out / "report.html").read_text(encoding="utf-8")
-    assert not [n for n in names if _TEMP_RE.match(n) or n == LOCK_NAME]
+    assert not [n for n in names if _is_temp(n) or n == LOCK_NAME]
     return m
 
 
@@ -202,14 +206,19 @@ def test_a_run_into_a_locked_folder_refuses_or_waits(raws, tmp_path):
 # --------------------------------------------------------------------------------------------------
 
 
+def _is_temp(name: str) -> bool:
+    """A file of an unfinished write: _io's temporary name, or a SessionWriter's ``.partial``."""
+    return bool(_TEMP_RE.match(name)) or name.endswith(PARTIAL_SUFFIX)
+
+
 def _kill_when_temp_file(p: subprocess.Popen, out: Path) -> bool:
-    """Kill ``p`` the moment one of its temporary files is in ``out``; False if it ended first."""
+    """Kill ``p`` the moment one of its unfinished files is in ``out``; False if it ended first."""
     while p.poll() is None:
         try:
             names = os.listdir(out)
         except FileNotFoundError:
             continue
-        if any(_TEMP_RE.match(n) and f".{p.pid}." in n for n in names):
+        if any((_TEMP_RE.match(n) and f".{p.pid}." in n) or n.endswith(PARTIAL_SUFFIX) for n in names):
             os.kill(p.pid, signal.SIGKILL)
             p.wait()
             return True
@@ -232,9 +241,9 @@ def test_kill_9_at_random_points_then_rerun(raws, tmp_path):
             shutil.rmtree(out, ignore_errors=True)
             p = _spawn("run", raws["A"], "-o", out, *FAST_ARGS)
             if point == "temp file":
-                if _kill_when_temp_file(p, out):
-                    temp_hits += 1
-                    assert [n for n in os.listdir(out) if _TEMP_RE.match(n)]  # the leftover is there
+                # the kill can land just after the file was renamed (a race the retries absorb)
+                if _kill_when_temp_file(p, out) and [n for n in os.listdir(out) if _is_temp(n)]:
+                    temp_hits += 1  # the leftover is there
                     break
             else:
                 time.sleep(point)

@@ -23,6 +23,11 @@ Variants (the shortest knee flexion, 8 s at 50 Hz: 400 samples each, a few tens 
   attachment, ``/imu/mag_calibrated``) and two orientations (one with covariance, σ, bias, flags
   and diagnostics, one bare), 40 kB chunks.
 
+``fused.mcap`` was rewritten once on purpose (issue 12): the calibration record gained the fields
+``mag_choice`` and ``stored`` (which magnetometer model was adopted and why; the store's entry), so
+its ``omotion.calibration`` metadata and attachment grew by 72 bytes. Decoded side by side, those two
+fields are the only difference; the other four files are still the e917dd4 bytes.
+
 Every file is written with a fixed provenance (``PROVENANCE``), so the bytes do not depend on the
 command line or on the config files of the machine.
 """

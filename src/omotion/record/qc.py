@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ..ingest.raw import GAP_PERIODS, MAX_LINES_PER_FINDING, ROW_REMOVED_KINDS
+from ..ingest.raw_findings import GAP_PERIODS, MAX_LINES_PER_FINDING, ROW_REMOVED_KINDS
 from ..records import QCFinding, QCReport
 from .order import Decision
 

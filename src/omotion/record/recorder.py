@@ -38,7 +38,8 @@ from .. import __version__
 from ..conventions import NS_PER_S
 from ..errors import IngestError, OmotionError, OutputExistsError
 from ..ingest.profiles import DeviceProfile, load_profile
-from ..ingest.raw import _META_RE, GAP_PERIODS, MAX_LINES_PER_FINDING, _session_info, _times_ns
+from ..ingest.raw_assemble import _session_info, _times_ns
+from ..ingest.raw_findings import _META_RE, GAP_PERIODS, MAX_LINES_PER_FINDING
 from ..ingest.rawwrite import format_iso8601_ns, parse_iso8601_ns
 from ..records import Recording
 from .clock import ClockFit, CounterUnwrap

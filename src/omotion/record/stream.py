@@ -3,10 +3,10 @@
 The stream is the raw export, line by line: ``# key: value`` header lines, the column-header row,
 one sample per line. This module turns received bytes into complete :class:`Line` s, tells header
 lines from sample lines, and decodes blocks of sample lines into arrays with the raw reader's own
-functions (``omotion.ingest.raw``: ``read_header`` — the one reading of a header, which ingest uses
-too — and ``_merge``, ``_parse_slow``, ``_Findings``), so that a block decodes to the same numbers, bit for bit,
-as ``omotion ingest`` gives for the same lines of the journal, and bad lines get the same finding
-kinds. Those names are private to ``raw.py``; they are imported here on purpose (one owner of the
+functions (``omotion.ingest.raw_*``: ``read_header`` — the one reading of a header, which ingest uses
+too — and ``_merge``, ``_parse_slow``, ``_Findings``), so that a block decodes to the same numbers,
+bit for bit, as ``omotion ingest`` gives for the same lines of the journal, and bad lines get the same finding
+kinds. Those names are private to the raw reader; they are imported here on purpose (one owner of the
 format) and listed in docs/decisions.md.
 """
 
@@ -19,16 +19,11 @@ from typing import Any
 import numpy as np
 
 from ..ingest.profiles import DeviceProfile
-from ..ingest.raw import (  # private helpers of the raw reader, reused on purpose (see the docstring)
-    _META_RE,
-    _NUMBER_RE,
-    _Findings,
-    _Header,
-    _Layout,
-    _merge,
-    _parse_slow,
-    read_header,
-)
+
+# private helpers of the raw reader, reused on purpose (see the module docstring)
+from ..ingest.raw_findings import _META_RE, _NUMBER_RE, _Findings
+from ..ingest.raw_header import _Header, _Layout, _merge, read_header
+from ..ingest.raw_parse import _parse_slow
 
 __all__ = ["Line", "LineSplitter", "line_kind", "StreamLayout", "synth_columns", "Findings"]
 
