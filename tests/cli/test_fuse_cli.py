@@ -106,7 +106,7 @@ def test_fuse_bad_options(session, tmp_path):
     )
     assert r.exit_code == 2 and "filter.key=value" in r.output
     r = CliRunner().invoke(cli, ["fuse", str(path), "--filter", "nope", "-o", str(tmp_path / "b.mcap")])
-    assert r.exit_code == 1 and "unknown filter" in r.output
+    assert r.exit_code == 2 and "unknown filter 'nope'" in r.output and "known filters: " in r.output
     r = CliRunner().invoke(
         cli,
         [
@@ -128,20 +128,20 @@ def test_fuse_lists_filters(session, tmp_path):
     r = CliRunner().invoke(cli, ["fuse", str(path), "--list-filters"])
     assert r.exit_code == 0 and "paper" in r.output and "madgwick" in r.output
     r = CliRunner().invoke(cli, ["fuse", str(path)])
-    assert r.exit_code == 2 and "-o/--output" in r.output
+    assert r.exit_code == 2 and "Missing option '-o' / '--output'" in r.output
 
 
 def test_bench_table1_prints_the_paper_rows():
-    r = CliRunner().invoke(cli, ["bench", "table1", "--filters", "paper,ecompass"])
+    r = CliRunner().invoke(cli, ["bench", "table1", "--filter", "paper,ecompass"])
     assert r.exit_code == 0, r.output
     assert "10.25" in r.output and "13.09" in r.output and "paper" in r.output and "ecompass" in r.output
-    r = CliRunner().invoke(cli, ["bench", "table1", "--filters", "paper", "--json"])
+    r = CliRunner().invoke(cli, ["bench", "table1", "--filter", "paper", "--json"])
     rows = json.loads(r.output)["rows"]
     assert {row["pitch_deg"] for row in rows} == {30.0, 60.0, 70.0, 80.0, 85.0, 89.0}
 
 
 def test_bench_speed_and_broad_errors(tmp_path):
-    r = CliRunner().invoke(cli, ["bench", "speed", "--filters", "ecompass", "--samples", "2000", "--json"])
+    r = CliRunner().invoke(cli, ["bench", "speed", "--filter", "ecompass", "--samples", "2000", "--json"])
     assert r.exit_code == 0, r.output
     names = [row["name"] for row in json.loads(r.output)]
     assert "ecompass" in names and any("filterpy" in n for n in names)

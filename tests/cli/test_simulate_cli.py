@@ -92,7 +92,7 @@ def test_usage_and_input_errors(tmp_path):
     res = CliRunner().invoke(cli, ["simulate", "-o", str(tmp_path)])
     assert res.exit_code == 2 and "missing option --motion" in res.output
     res = CliRunner().invoke(cli, ["simulate", "--motion", "rest"])
-    assert res.exit_code == 2 and "-o/--out" in res.output
+    assert res.exit_code == 2 and "Missing option '-o' / '--output'" in res.output
     res = CliRunner().invoke(cli, ["simulate", "--motion", "walk", "-o", str(tmp_path)])
     assert res.exit_code == 2 and "'walk' is not one of" in res.output
     res = CliRunner().invoke(cli, ["simulate", "--motion", "rest", "--variant", "csv", "-o", str(tmp_path)])

@@ -1,4 +1,4 @@
-"""``omotion batch STUDY_DIR -o OUTDIR [--jobs N] [--executor process|dask] [--scheduler ADDRESS]``."""
+"""``omotion batch STUDY_DIR -o FOLDER [--jobs N] [--executor process|dask] [--scheduler ADDRESS]``."""
 
 from __future__ import annotations
 
@@ -8,19 +8,16 @@ from pathlib import Path
 
 import click
 
-from .common import echo_json, handle_errors, json_option
+from .common import echo_json, handle_errors
+from .options import filter_option, json_option, list_filters_option, output_option
 
 log = logging.getLogger("omotion.batch")
 
 
 @click.command("batch")
 @click.argument("study_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
-@click.option(
-    "-o",
-    "--out-dir",
-    required=True,
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Output folder: one subfolder per session, study.csv and study.html.",
+@output_option(
+    folder=True, old=("--out-dir",), help="Folder for one subfolder per session, study.csv and study.html."
 )
 @click.option(
     "-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True, help="Sessions run in parallel."
@@ -33,7 +30,8 @@ log = logging.getLogger("omotion.batch")
     help="process: a local process pool; dask: a dask.distributed cluster.",
 )
 @click.option("--scheduler", help="Dask scheduler address (tcp://host:8786); a LocalCluster if absent.")
-@click.option("--filter", "filters", multiple=True, help="Filter to run (repeatable; first = main).")
+@filter_option(help="Filter(s) to run on every session, the first is the main one [default: as omotion run].")
+@list_filters_option
 @click.option(
     "--sweep",
     type=click.Path(exists=True, path_type=Path),
@@ -43,7 +41,7 @@ log = logging.getLogger("omotion.batch")
 @click.option(
     "--wait",
     is_flag=True,
-    help="If another omotion process is writing into OUT_DIR or a session folder, wait for it "
+    help="If another omotion process is writing into the -o folder or a session folder, wait for it "
     "(default: refuse, naming its pid).",
 )
 @json_option
@@ -52,7 +50,7 @@ log = logging.getLogger("omotion.batch")
 def batch(
     ctx: click.Context,
     study_dir: Path,
-    out_dir: Path,
+    output: Path,
     jobs: int,
     executor: str,
     scheduler: str | None,
@@ -67,8 +65,9 @@ def batch(
     A failing session is reported in study.csv/study.html and does not stop the others (exit code 1
     when any failed). Sessions whose input, configs and options have not changed, and whose outputs are
     those recorded in their run.json, are skipped; the others are run again, replacing their previous
-    outputs. One study at a time writes into OUT_DIR, one run at a time into each session folder.
+    outputs. One study at a time writes into the -o folder, one run at a time into each session folder.
     """
+    out_dir = output
     if scheduler and executor != "dask":
         raise click.UsageError("--scheduler needs --executor dask")
     from ..batch import RunOptions, discover_sessions, run_study

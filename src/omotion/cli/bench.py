@@ -7,13 +7,15 @@ from pathlib import Path
 
 import click
 
-from .common import echo_json, handle_errors, json_option
+from .common import echo_json, handle_errors
+from .options import filter_option, json_option, list_filters_option
 
 
 def _filters_option(fn):
-    return click.option(
-        "--filters", default=None, help="Comma-separated filter names (default: every registered filter)."
-    )(fn)
+    """--filter (the shared spelling; --filters, its spelling before, kept for one release) and
+    --list-filters."""
+    fn = filter_option(help="Filter(s) to score [default: every registered filter].", old=("--filters",))(fn)
+    return list_filters_option(fn)
 
 
 def _names(filters: str | None) -> list[str] | None:
@@ -86,11 +88,11 @@ def bench() -> None:
 @click.option("--rate", "rate_hz", type=float, default=100.0, show_default=True)
 @json_option
 @handle_errors
-def table1_cmd(filters: str | None, seed: int, rate_hz: float, as_json: bool) -> None:
+def table1_cmd(filters: tuple[str, ...], seed: int, rate_hz: float, as_json: bool) -> None:
     """Simulate the Table I protocol and print yaw per filter and pitch beside the paper's rows."""
     from .. import evaluation as b
 
-    setup, rows = b.table1(_names(filters), seed=seed, sample_rate_hz=rate_hz)
+    setup, rows = b.table1(list(filters) or None, seed=seed, sample_rate_hz=rate_hz)
     if as_json:
         echo_json({"setup": dataclasses.asdict(setup), "rows": [dataclasses.asdict(r) for r in rows]})
     else:
@@ -103,11 +105,11 @@ def table1_cmd(filters: str | None, seed: int, rate_hz: float, as_json: bool) ->
 @click.option("--trials", default=None, help="Comma-separated trial name prefixes (default: all).")
 @json_option
 @handle_errors
-def broad_cmd(folder: Path, filters: str | None, trials: str | None, as_json: bool) -> None:
+def broad_cmd(folder: Path, filters: tuple[str, ...], trials: str | None, as_json: bool) -> None:
     """Score every filter on every BROAD trial in FOLDER."""
     from .. import evaluation as b
 
-    rows = b.broad(folder, _names(filters), _names(trials))
+    rows = b.broad(folder, list(filters) or None, _names(trials))
     if as_json:
         echo_json([dataclasses.asdict(r) for r in rows])
     else:
@@ -119,11 +121,11 @@ def broad_cmd(folder: Path, filters: str | None, trials: str | None, as_json: bo
 @click.option("--samples", type=click.IntRange(min=1000), default=1_000_000, show_default=True)
 @json_option
 @handle_errors
-def speed_cmd(filters: str | None, samples: int, as_json: bool) -> None:
+def speed_cmd(filters: tuple[str, ...], samples: int, as_json: bool) -> None:
     """Samples/s per filter beside VQF, imufusion, ahrs Madgwick and a filterpy loop."""
     from .. import evaluation as b
 
-    rows = b.speed(_names(filters), samples=samples)
+    rows = b.speed(list(filters) or None, samples=samples)
     if as_json:
         echo_json([dataclasses.asdict(r) for r in rows])
     else:

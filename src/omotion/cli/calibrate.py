@@ -24,9 +24,9 @@ from pathlib import Path
 import click
 
 from .._io import refuse_input_overwrite
-from ..calibration.accelerometer import describe as describe_acc
 from ..errors import CalibrationGateError
-from .common import echo_json, handle_errors, json_option, overwrite_option
+from .common import echo_json, handle_errors
+from .options import config_option, json_option, output_option, overwrite_option
 
 log = logging.getLogger("omotion.calibrate")
 
@@ -46,6 +46,8 @@ def _fmt_spans(spans, limit: int = 4) -> str:
 
 def summary_lines(cal, method_requested: str) -> list[str]:
     """The one-screen text summary of a calibration record."""
+    from ..calibration.accelerometer import describe as describe_acc  # numpy: not imported for --help
+
     m = cal.mag
     k = m.metrics
     src = cal.source
@@ -113,10 +115,8 @@ def summary_lines(cal, method_requested: str) -> list[str]:
               help="A dedicated magnetometer sweep of the same sensor (session MCAP): the fit comes from it.")
 @click.option("--method", type=click.Choice(["auto", "minmax", "sphere", "ellipsoid"]), default="auto",
               show_default=True, help="Magnetometer model.")
-@click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="Calibration settings and gate thresholds (default: configs/calibration.toml).")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="calibration.json to write.")
+@config_option("calibration settings and gate thresholds", "configs/calibration.toml")
+@output_option(folder=False, help="The calibration.json to write.")
 @click.option("--force", is_flag=True, help="Write the record even when the gate fails (verdict stays fail).")
 @click.option("--store", "store", is_flag=False, flag_value="", default=None, metavar="[DIR]",
               help="Use the device calibration store (DIR, else $OMOTION_CALIBRATION_STORE, else "

@@ -1,4 +1,5 @@
-"""Shared CLI helpers: options, error handling at the edge, JSON output, progress."""
+"""Shared CLI helpers: error handling at the edge, JSON output, progress (the shared options are in
+:mod:`omotion.cli.options`)."""
 
 from __future__ import annotations
 
@@ -93,8 +94,8 @@ def handle_errors(fn: Callable) -> Callable:
     return wrapper
 
 
-overwrite_option = click.option("--overwrite", is_flag=True, help="Replace existing outputs.")
-json_option = click.option("--json", "as_json", is_flag=True, help="Machine-readable JSON on stdout.")
+# the shared options live in .options (one place); kept importable from here
+from .options import json_option, overwrite_option  # noqa: E402, F401
 
 
 def echo_json(obj: Any) -> None:

@@ -10,7 +10,8 @@ from typing import Any
 import click
 
 from .._io import refuse_input_overwrite
-from .common import echo_json, handle_errors, json_option, overwrite_option
+from .common import echo_json, handle_errors
+from .options import filter_option, json_option, list_filters_option, output_option, overwrite_option
 
 log = logging.getLogger("omotion.fuse")
 
@@ -47,11 +48,8 @@ def parse_param_options(values: tuple[str, ...], filters: list[str]) -> dict[str
     default=None,
     help="calibration.json (without it the magnetometer is used as recorded).",
 )
-@click.option(
-    "--filter",
-    "filter_names",
-    default=None,
-    help="Filter name(s), comma separated (default: smoother if available, else omotion).",
+@filter_option(
+    help="Filter(s) to run, the first is the main one [default: smoother if available, else paper]."
 )
 @click.option(
     "--param",
@@ -60,14 +58,8 @@ def parse_param_options(values: tuple[str, ...], filters: list[str]) -> dict[str
     metavar="FILTER.KEY=VALUE",
     help="Override a filter parameter (repeatable).",
 )
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="Output fused.mcap (required unless --list-filters).",
-)
-@click.option("--list-filters", is_flag=True, help="List the registered filters and exit.")
+@output_option(folder=False, help="The fused.mcap to write.")
+@list_filters_option
 @click.option(
     "--allow-other-device",
     is_flag=True,
@@ -79,10 +71,9 @@ def parse_param_options(values: tuple[str, ...], filters: list[str]) -> dict[str
 def fuse(
     session: Path,
     calibration_path: Path | None,
-    filter_names: str | None,
+    filters: tuple[str, ...],
     param_items: tuple[str, ...],
-    output: Path | None,
-    list_filters: bool,
+    output: Path,
     allow_other_device: bool,
     overwrite: bool,
     as_json: bool,
@@ -93,19 +84,10 @@ def fuse(
     from ..config import config_hashes
     from ..errors import OutputExistsError
     from ..fusion import api
-    from ..fusion.base import canonical_names, registry
     from ..mcap import provenance as mcap_provenance
     from ..mcap import read_session, write_session
 
-    if list_filters:
-        for name, spec in sorted(registry().items()):
-            click.echo(f"{name:14s} {spec.description}")
-        return
-    if output is None:
-        raise click.UsageError("missing option -o/--output")
-    names = canonical_names(n.strip() for n in (filter_names or api.default_filter()).split(",") if n.strip())
-    if not names:
-        raise click.BadParameter("no filter named", param_hint="--filter")
+    names = list(filters) or [api.default_filter()]  # validated and deduplicated by --filter
     params = parse_param_options(param_items, names)
     if output.exists() and not overwrite:
         raise OutputExistsError("output exists", where=str(output), expected="a new file or --overwrite")
@@ -118,7 +100,8 @@ def fuse(
 
         cal = record_override(cal, rec, "omotion fuse --allow-other-device")
     log.info("fusing %s (%d samples) with %s", session.name, len(rec), ", ".join(names))
-    results = api.fuse(rec, cal, filter=names, params=params)
+    # no --param: None, not {} (the library reads an empty mapping as ambiguous flat params)
+    results = api.fuse(rec, cal, filter=names, params=params or None)
     provenance = {
         "command": "omotion fuse",
         "filters": names,

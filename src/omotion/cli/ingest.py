@@ -1,4 +1,4 @@
-"""``omotion ingest RAW... -o OUT_DIR``: recordings of any format :func:`omotion.ingest.open_recording`
+"""``omotion ingest RAW... -o FOLDER``: recordings of any format :func:`omotion.ingest.open_recording`
 reads (raw exports, BROAD trials, Tyrex sweeps, MCAPs) to one ``<session>.mcap`` each."""
 
 from __future__ import annotations
@@ -13,14 +13,50 @@ import click
 
 from .._io import refuse_input_overwrite
 from ..errors import OmotionError
-from ..ingest.open import FORMATS as _FORMATS
-from ..ingest.profiles import known_units
-from .common import echo_json, handle_errors, json_option, overwrite_option, progress
+from .common import echo_json, handle_errors, progress
+from .options import LazyChoice, json_option, output_option, overwrite_option
 
 log = logging.getLogger("omotion.ingest")
 
 #: the --format values that read text with a device profile (the others take no reader options)
 _TEXT_FORMATS = ("auto", "omotion", "generic")
+
+
+# the choices come from their owners (omotion.ingest imports numpy) when a value is checked, not for --help
+def _formats() -> tuple[str, ...]:
+    from ..ingest.open import FORMATS
+
+    return FORMATS
+
+
+def _units(sensor: str):
+    def load() -> list[str]:
+        from ..ingest.profiles import known_units
+
+        return known_units(sensor)
+
+    return LazyChoice(load, "UNIT", case_sensitive=False)
+
+
+def rates_text(rec) -> tuple[list[float], str]:
+    """The sample rates of ``rec`` and their text for the one-line summary: the median rate, and when a
+    ``rate_change`` finding says the rate changes within the file, the rate of the stretch it names
+    (its ``sample_range``) as well. Rates in Hz."""
+    import numpy as np
+
+    median = rec.info.measured_rate_hz
+    rates = [median]
+    for f in rec.qc.findings:
+        if f.kind != "rate_change" or not f.sample_range:
+            continue
+        a, b = f.sample_range
+        dt = np.diff(rec.time_ns[a:b])
+        if len(dt):
+            rates.append(1e9 / float(np.median(dt)))
+    if len(rates) == 1:
+        return rates, f"{median:.6g} Hz"
+    others = ", ".join(f"{r:.6g} Hz" for r in rates[1:])
+    return rates, f"rate changes: {others} in part, {median:.6g} Hz (median) elsewhere"
 
 
 def _safe_stem(session: str) -> str:
@@ -38,17 +74,13 @@ def _read_one(path: Path, fmt: str, profile: str | None, strict: bool, options: 
 
 @click.command("ingest")
 @click.argument("raw", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option(
-    "-o",
-    "--out-dir",
-    required=True,
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Folder for the <session>.mcap files (created if missing).",
+@output_option(
+    folder=True, old=("--out-dir",), help="Folder for the <session>.mcap files (created if missing)."
 )
 @click.option(
     "--format",
     "fmt",
-    type=click.Choice(list(_FORMATS)),
+    type=LazyChoice(_formats, "FORMAT"),
     default="auto",
     show_default=True,
     help="auto: detected from the content (text: the O-Motion export, or --profile; MCAP; BROAD HDF5; "
@@ -58,15 +90,15 @@ def _read_one(path: Path, fmt: str, profile: str | None, strict: bool, options: 
 @click.option("--profile", help="Device profile name (configs/devices/<name>.toml) or TOML path.")
 @click.option(
     "--acc-unit",
-    type=click.Choice(known_units("acc"), case_sensitive=False),
+    type=_units("acc"),
     help="Accelerometer unit (must agree with the file's header if it has one).",
 )
 @click.option(
-    "--gyr-unit", type=click.Choice(known_units("gyr"), case_sensitive=False), help="Gyroscope unit."
+    "--gyr-unit", type=_units("gyr"), help="Gyroscope unit."
 )
 @click.option(
     "--mag-unit",
-    type=click.Choice(known_units("mag"), case_sensitive=False),
+    type=_units("mag"),
     help="Magnetometer unit.",
 )
 @click.option("--acc-lsb-per-g", type=float, help="Accelerometer counts per g (with --acc-unit lsb).")
@@ -82,7 +114,7 @@ def _read_one(path: Path, fmt: str, profile: str | None, strict: bool, options: 
 def ingest(
     ctx: click.Context,
     raw: tuple[Path, ...],
-    out_dir: Path,
+    output: Path,
     fmt: str,
     profile: str | None,
     acc_unit: str | None,
@@ -97,7 +129,7 @@ def ingest(
     overwrite: bool,
     as_json: bool,
 ) -> None:
-    """Read raw recordings RAW... and write one <session>.mcap per input into OUT_DIR.
+    """Read raw recordings RAW... and write one <session>.mcap per input into the -o folder.
 
     The raw files are never modified. A sidecar <stem>.truth.npz beside a raw file (written by
     `omotion simulate`) is attached as the session's truth. Every repaired or skipped row is
@@ -119,8 +151,9 @@ def ingest(
         raise click.UsageError(
             f"--format {fmt} takes no --profile, unit, rate, start-time or --strict options"
         )
+    out_dir = output
     if out_dir.exists() and not out_dir.is_dir():
-        raise click.BadParameter(f"{out_dir} exists and is not a folder", param_hint="-o/--out-dir")
+        raise click.BadParameter(f"{out_dir} exists and is not a folder", param_hint="'-o' / '--output'")
     from ..mcap import provenance, write_session
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -143,11 +176,13 @@ def ingest(
                 refuse_input_overwrite(raw, [out])
                 write_session(rec, out, provenance=provenance(argv=sys.argv), overwrite=overwrite)
                 written[out] = path.name
+                rates, rate_text = rates_text(rec)
                 entry.update(
                     session=rec.info.session,
                     output=str(out),
                     samples=len(rec),
                     rate_hz=rec.info.measured_rate_hz,
+                    rates_hz=rates,
                     duration_s=rec.duration_s,
                     findings=len(rec.qc.findings),
                     rows_skipped=rec.qc.rows_skipped,
@@ -156,7 +191,7 @@ def ingest(
                 if not as_json:
                     nf, ns = len(rec.qc.findings), rec.qc.rows_skipped
                     click.echo(
-                        f"{rec.info.session}: {len(rec)} samples, {rec.info.measured_rate_hz:.6g} Hz, "
+                        f"{rec.info.session}: {len(rec)} samples, {rate_text}, "
                         f"{rec.duration_s:.1f} s, {nf} finding{'s' if nf != 1 else ''} "
                         f"({ns} row{'s' if ns != 1 else ''} skipped) -> {out}"
                     )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import logging
 import os
 import sys
@@ -11,9 +12,9 @@ from typing import Any
 
 import click
 
-from .. import __version__
 from ..errors import OmotionError
 from .common import InterruptedClickError, OmotionClickError, os_error_message
+from .options import quiet_option, verbose_option
 
 #: Python warnings (from numpy, pandas, matplotlib...) go to this logger at INFO: shown with -v,
 #: never on stderr otherwise (a command's findings are in its outputs, not in warnings).
@@ -87,6 +88,8 @@ class LazyGroup(click.Group):
             raise InterruptedClickError() from exc
         except Exception as exc:  # noqa: BLE001 - a bug: a message here, the traceback with -vv
             log.debug("internal error", exc_info=True)
+            from .. import __version__
+
             raise OmotionClickError(
                 f"internal error (a bug in omotion {__version__}): {type(exc).__name__}: {exc}; "
                 "please report it with the command and its input (-vv shows the traceback)"
@@ -98,10 +101,21 @@ class LazyGroup(click.Group):
                 os.environ["PYTHONWARNINGS"] = env_before
 
 
+def _show_version(ctx: click.Context, param: click.Parameter, value: bool) -> None:
+    # the version is read (importlib.metadata, ~0.1 s) only when asked for, not to print help
+    if not value or ctx.resilient_parsing:
+        return
+    from .. import __version__
+
+    click.echo(f"omotion, version {__version__}")
+    ctx.exit(0)
+
+
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
-@click.version_option(__version__, prog_name="omotion")
-@click.option("-v", "--verbose", count=True, help="More log output on stderr (-vv for debug).")
-@click.option("-q", "--quiet", is_flag=True, help="Only errors on stderr.")
+@click.option("--version", is_flag=True, is_eager=True, expose_value=False, callback=_show_version,
+              help="Show the version and exit.")
+@verbose_option
+@quiet_option
 @click.pass_context
 def cli(ctx: click.Context, verbose: int, quiet: bool) -> None:
     """omotion: O-Motion AHRS recordings to calibrated orientation and clinician-ready reports.

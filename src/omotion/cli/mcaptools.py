@@ -8,7 +8,8 @@ from pathlib import Path
 import click
 
 from .._io import refuse_input_overwrite
-from .common import echo_json, handle_errors, json_option, overwrite_option
+from .common import echo_json, handle_errors
+from .options import json_option, output_option, overwrite_option
 
 log = logging.getLogger("omotion.mcap")
 
@@ -122,14 +123,7 @@ def doctor(file: Path, as_json: bool) -> None:
 
 @click.command("recover")
 @click.argument("broken", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option(
-    "-o",
-    "--output",
-    "fixed",
-    required=True,
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="The new, valid MCAP file.",
-)
+@output_option(folder=False, dest="fixed", help="The new, valid MCAP file.")
 @overwrite_option
 @json_option
 @handle_errors

@@ -8,19 +8,16 @@ from pathlib import Path
 import click
 
 from .._io import refuse_input_overwrite
-from .common import echo_json, handle_errors, json_option, overwrite_option
+from .common import echo_json, handle_errors
+from .options import json_option, output_option, overwrite_option
 
 log = logging.getLogger("omotion.report")
 
 
 @click.command("report")
 @click.argument("fused", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option(
-    "-o",
-    "--output",
-    required=True,
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="The HTML report to write (self-contained: figures inline, no external requests).",
+@output_option(
+    folder=False, help="The HTML report to write (self-contained: figures inline, no external requests)."
 )
 @click.option(
     "--pdf",
@@ -35,7 +32,9 @@ log = logging.getLogger("omotion.report")
     show_default=True,
     help="chromium prints the HTML page; matplotlib needs no browser.",
 )
-@click.option("--main-filter", help="The filter shown with its ±2σ bands (default: omotion if present).")
+@click.option("--main-filter", metavar="NAME",
+              help="The filter shown with its ±2σ bands, one of the file's filters "
+                   "[default: paper, else smoother, else the file's first].")
 @overwrite_option
 @json_option
 @handle_errors
@@ -65,9 +64,15 @@ def report(
     fs = read_fused(fused)
     oris = dict(fs.orientations)
     if main_filter:
+        from ..fusion.base import canonical_name
+
+        main_filter = main_filter.strip()
+        if main_filter not in oris:  # an old filter name for a file written after the rename (warns)
+            main_filter = canonical_name(main_filter)
         if main_filter not in oris:
             raise click.BadParameter(
-                f"{main_filter!r} is not in the file (has: {', '.join(oris)})", param_hint="--main-filter"
+                f"filter {main_filter!r} is not in the file; its filters: {', '.join(oris)}",
+                param_hint="'--main-filter'",
             )
         oris = {main_filter: oris[main_filter], **{k: v for k, v in oris.items() if k != main_filter}}
     rep = build_report(

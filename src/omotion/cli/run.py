@@ -1,4 +1,4 @@
-"""``omotion run RAW -o OUTDIR``: every stage for one recording (ingest → calibrate → fuse → report)."""
+"""``omotion run RAW -o FOLDER``: every stage for one recording (ingest → calibrate → fuse → report)."""
 
 from __future__ import annotations
 
@@ -9,28 +9,25 @@ from pathlib import Path
 
 import click
 
-from .common import echo_json, handle_errors, json_option, overwrite_option
+from .common import echo_json, handle_errors
+from .options import filter_option, json_option, list_filters_option, output_option, overwrite_option
 
 log = logging.getLogger("omotion.run")
 
 
 @click.command("run")
 @click.argument("raw", type=click.Path(exists=True, path_type=Path))
-@click.option(
-    "-o",
-    "--out-dir",
-    required=True,
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Folder for session.mcap, calibration.json, fused.mcap, report.html, report.pdf.",
+@output_option(
+    folder=True,
+    old=("--out-dir",),
+    help="Folder for session.mcap, calibration.json, fused.mcap, report.html, report.pdf (created).",
 )
-@click.option(
-    "--filter",
-    "filters",
-    multiple=True,
-    help="Filter to run (repeatable; the first is the main one). Default: smoother (the offline "
-    "quaternion smoother), with the paper's method (paper) and the first registered of madgwick, vqf, "
-    "imufusion, mahony beside it.",
+@filter_option(
+    help="Filter(s) to run, the first is the main one [default: smoother (the offline quaternion "
+    "smoother), with the paper's method (paper) and the first registered of madgwick, vqf, imufusion, "
+    "mahony beside it]."
 )
+@list_filters_option
 @click.option(
     "--sweep",
     type=click.Path(exists=True, path_type=Path),
@@ -45,15 +42,15 @@ log = logging.getLogger("omotion.run")
 @click.option(
     "--wait",
     is_flag=True,
-    help="If another omotion run is writing into OUT_DIR, wait for it to finish (default: refuse at once, "
-    "naming its pid).",
+    help="If another omotion run is writing into the -o folder, wait for it to finish (default: refuse at "
+    "once, naming its pid).",
 )
 @overwrite_option
 @json_option
 @handle_errors
 def run(
     raw: Path,
-    out_dir: Path,
+    output: Path,
     filters: tuple[str, ...],
     sweep: Path | None,
     method: str,
@@ -72,7 +69,7 @@ def run(
     sha256 of every output, and a missing or changed one is written again). A <stem>.truth.npz beside RAW
     (from `omotion simulate`) adds error tables against the truth.
 
-    One run at a time writes into OUT_DIR (a second one is refused with the first one's pid, or waits
+    One run at a time writes into the -o folder (a second one is refused with the first one's pid, or waits
     with --wait). A run of other inputs or options into a finished folder needs --overwrite, which first
     removes every output of the previous run; a run that was killed or interrupted is simply run again.
     No output may be the input (refused even with --overwrite).
@@ -91,6 +88,7 @@ def run(
         wait=wait,
         command=" ".join(["omotion", *map(shlex.quote, sys.argv[1:])]),
     )
+    out_dir = output
     res = run_session(raw, out_dir, options=opts, raise_errors=True)
     if res.skipped:
         log.warning("outputs in %s are up to date (same input, configs and options): nothing to do", out_dir)

@@ -9,14 +9,26 @@ from pathlib import Path
 import click
 
 from ..errors import OutputExistsError
-from ..simulation import MOTIONS, VARIANT_SPECS
-from .common import echo_json, handle_errors, json_option, overwrite_option, progress
+from .common import echo_json, handle_errors, progress
+from .options import LazyChoice, json_option, output_option, overwrite_option
 
 log = logging.getLogger(__name__)
 
 
+def _motions() -> dict[str, str]:
+    from ..simulation import MOTIONS  # imports numpy: only when a value is checked, not for --help
+
+    return MOTIONS
+
+
+def _variants() -> list[str]:
+    from ..simulation import VARIANT_SPECS
+
+    return list(VARIANT_SPECS)
+
+
 @click.command("simulate")
-@click.option("--motion", type=click.Choice(list(MOTIONS)), help="Motion to simulate (see --list).")
+@click.option("--motion", type=LazyChoice(_motions, "MOTION"), help="Motion to simulate (see --list).")
 @click.option("--list", "list_motions", is_flag=True, help="List the motions with descriptions and exit.")
 @click.option("--duration", "duration_s", type=float, default=None,
               help="Length in seconds [default: the motion's own].")
@@ -30,8 +42,8 @@ log = logging.getLogger(__name__)
                    "device [default: --seed].")
 @click.option("--sensor", default="typical", show_default=True,
               help="Sensor error model: ideal, typical, or a TOML file of SensorModel keys.")
-@click.option("--variant", "variants", multiple=True, type=click.Choice(list(VARIANT_SPECS)),
-              help="Raw-export variant to write (repeatable) [default: default].")
+@click.option("--variant", "variants", multiple=True, type=LazyChoice(_variants, "VARIANT"),
+              help="Raw-export variant to write (repeatable; a wrong name lists them) [default: default].")
 @click.option("--all-variants", is_flag=True, help="Write one file per variant.")
 @click.option("--disturbances", type=click.Choice(["none", "auto"]), default="none", show_default=True,
               help="Magnetic disturbance episodes.")
@@ -40,13 +52,14 @@ log = logging.getLogger(__name__)
 @click.option("--dip-deg", type=float, default=60.0, show_default=True, help="Geomagnetic dip, degrees.")
 @click.option("--session", default=None, help="Session id [default: SUBJECT-MOTION].")
 @click.option("--subject", default="SIM01", show_default=True, help="Subject pseudonym.")
-@click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Output folder (created).")
+@output_option(folder=True, required=False, old=("--out",),
+               help="Folder for the raw exports and their truth sidecars (created if missing); "
+                    "required unless --list.")
 @overwrite_option
 @json_option
 @handle_errors
 def simulate(motion, list_motions, duration_s, rate_hz, mag_rate_hz, seed, device_seed, sensor, variants,
-             all_variants, disturbances, no_linear_acc, field_ut, dip_deg, session, subject, out_dir,
+             all_variants, disturbances, no_linear_acc, field_ut, dip_deg, session, subject, output,
              overwrite, as_json) -> None:
     """Simulate an O-Motion session with known truth and write it as raw export(s).
 
@@ -54,6 +67,8 @@ def simulate(motion, list_motions, duration_s, rate_hz, mag_rate_hz, seed, devic
     ``<stem>.truth.npz`` sidecar: the true orientation, movement mask and sensor errors.
     """
     if list_motions:
+        from ..simulation import MOTIONS
+
         if as_json:
             echo_json(MOTIONS)
         else:
@@ -63,13 +78,14 @@ def simulate(motion, list_motions, duration_s, rate_hz, mag_rate_hz, seed, devic
         return
     if motion is None:
         raise click.UsageError("missing option --motion (or --list)")
-    if out_dir is None:
-        raise click.UsageError("missing option -o/--out OUT_DIR")
+    if output is None:
+        raise click.UsageError("Missing option '-o' / '--output' (or --list).")
+    out_dir = output
     if all_variants and variants:
         raise click.UsageError("--variant and --all-variants are exclusive")
 
     from ..ingest.rawwrite import write_raw
-    from ..simulation import VARIANTS, save_truth, sensor_from_option, truth_path
+    from ..simulation import VARIANT_SPECS, VARIANTS, save_truth, sensor_from_option, truth_path
     from ..simulation import simulate as simulate_session
 
     names = list(VARIANT_SPECS) if all_variants else list(dict.fromkeys(variants or ("default",)))
