@@ -148,3 +148,7 @@ def _log_deprecations() -> None:
 
     showwarning._omotion = True  # type: ignore[attr-defined]
     warnings.showwarning = showwarning
+
+
+if __name__ == "__main__":  # python -m omotion.cli.main (as the `omotion` entry point)
+    cli(prog_name="omotion")
