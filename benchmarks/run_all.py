@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ["ingest", "calibration", "fusion", "broad_path", "sigma", "reports"]
+ORDER = ["cli", "ingest", "calibration", "fusion", "broad_path", "sigma", "reports"]
 
 
 def _load(name: str):

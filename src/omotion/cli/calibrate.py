@@ -23,7 +23,6 @@ from pathlib import Path
 
 import click
 
-from .._io import refuse_input_overwrite
 from ..errors import CalibrationGateError
 from .common import echo_json, handle_errors
 from .options import config_option, json_option, output_option, overwrite_option
@@ -131,6 +130,8 @@ def calibrate(session: Path, sweep: Path | None, method: str, config_path: Path 
               force: bool, store: str | None, allow_other_device: bool, overwrite: bool,
               as_json: bool) -> None:
     """Fit SESSION's calibration (magnetometer OFFSET/FITTING, gyroscope bias) and write it as JSON."""
+    from .._io import refuse_input_overwrite  # hashlib, socket: not for --help
+
     refuse_input_overwrite([session, sweep, config_path], [output])
     from ..calibration import calibrate as calibrate_recording
     from ..calibration import load_params, save_calibration

@@ -9,7 +9,6 @@ from typing import Any
 
 import click
 
-from .._io import refuse_input_overwrite
 from .common import echo_json, handle_errors
 from .options import filter_option, json_option, list_filters_option, output_option, overwrite_option
 
@@ -79,6 +78,8 @@ def fuse(
     as_json: bool,
 ) -> None:
     """Estimate orientation for SESSION.mcap and write OUTPUT (raw, calibrated and /orientation/<filter>)."""
+    from .._io import refuse_input_overwrite  # hashlib, socket: not for --help
+
     refuse_input_overwrite([session, calibration_path], [output])
     from ..calibration.io import load_calibration
     from ..config import config_hashes

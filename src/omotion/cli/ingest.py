@@ -11,7 +11,6 @@ from typing import Any
 
 import click
 
-from .._io import refuse_input_overwrite
 from ..errors import OmotionError
 from .common import echo_json, handle_errors, progress
 from .options import LazyChoice, json_option, output_option, overwrite_option
@@ -154,6 +153,7 @@ def ingest(
     out_dir = output
     if out_dir.exists() and not out_dir.is_dir():
         raise click.BadParameter(f"{out_dir} exists and is not a folder", param_hint="'-o' / '--output'")
+    from .._io import refuse_input_overwrite
     from ..mcap import provenance, write_session
 
     out_dir.mkdir(parents=True, exist_ok=True)

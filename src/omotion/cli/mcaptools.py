@@ -7,7 +7,6 @@ from pathlib import Path
 
 import click
 
-from .._io import refuse_input_overwrite
 from .common import echo_json, handle_errors
 from .options import json_option, output_option, overwrite_option
 
@@ -132,6 +131,8 @@ def recover(broken: Path, fixed: Path, overwrite: bool, as_json: bool) -> None:
 
     Exit code 0 when nothing was lost, 3 when some messages were lost, 1 when nothing was readable.
     """
+    from .._io import refuse_input_overwrite  # hashlib, socket: not for --help
+
     refuse_input_overwrite([broken], [fixed])
     from ..mcap import recover as run_recover
 

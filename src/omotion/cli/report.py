@@ -7,7 +7,6 @@ from pathlib import Path
 
 import click
 
-from .._io import refuse_input_overwrite
 from .common import echo_json, handle_errors
 from .options import json_option, output_option, overwrite_option
 
@@ -53,6 +52,8 @@ def report(
     ours, range of motion and repetitions, errors against truth (when the session has truth) or between
     filters, quality flags, and a provenance appendix.
     """
+    from .._io import refuse_input_overwrite  # hashlib, socket: not for --help
+
     refuse_input_overwrite([fused], [output, pdf_path])
     from ..mcap import read_fused
     from ..reports.html import build_report, check_output, render_html, write_text_atomic
