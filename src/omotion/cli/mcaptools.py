@@ -7,8 +7,8 @@ from pathlib import Path
 
 import click
 
-from .._io import refuse_input_overwrite
-from .common import echo_json, handle_errors, json_option, overwrite_option
+from .common import echo_json, handle_errors
+from .options import json_option, output_option, overwrite_option
 
 log = logging.getLogger("omotion.mcap")
 
@@ -122,14 +122,7 @@ def doctor(file: Path, as_json: bool) -> None:
 
 @click.command("recover")
 @click.argument("broken", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option(
-    "-o",
-    "--output",
-    "fixed",
-    required=True,
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="The new, valid MCAP file.",
-)
+@output_option(folder=False, dest="fixed", help="The new, valid MCAP file.")
 @overwrite_option
 @json_option
 @handle_errors
@@ -138,6 +131,8 @@ def recover(broken: Path, fixed: Path, overwrite: bool, as_json: bool) -> None:
 
     Exit code 0 when nothing was lost, 3 when some messages were lost, 1 when nothing was readable.
     """
+    from .._io import refuse_input_overwrite  # hashlib, socket: not for --help
+
     refuse_input_overwrite([broken], [fixed])
     from ..mcap import recover as run_recover
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from .common import OmotionClickError, echo_json, handle_errors, json_option, overwrite_option
+from .options import output_option
 
 #: Exit codes: 0 a clean stop (Ctrl-C, SIGTERM, --duration); 1 an error (the message says; a full disk
 #: leaves recoverable files); 3 unfinished files of an interrupted run were finished (what was lost is
@@ -20,12 +21,9 @@ EXIT_SOURCE_LOST = 4
 
 @click.command("record")
 @click.argument("source")
-@click.option(
-    "-o",
-    "--out",
-    "out_dir",
-    required=True,
-    type=click.Path(file_okay=False, path_type=Path),
+@output_option(
+    folder=True,
+    old=("--out",),
     help="Output folder: <session>.mcap and the journal <session>.raw.txt (created).",
 )
 @click.option("--baud", type=int, default=115200, show_default=True, help="Serial baud rate.")
@@ -87,7 +85,7 @@ EXIT_SOURCE_LOST = 4
 @handle_errors
 def record(
     source,
-    out_dir,
+    output,
     baud,
     duration_s,
     split_s,
@@ -102,7 +100,7 @@ def record(
     as_json,
     quiet,
 ) -> None:
-    """Record SOURCE (a serial port, tcp://HOST:PORT, udp://[HOST]:PORT or a pyserial URL) to OUT_DIR.
+    """Record SOURCE (a serial port, tcp://HOST:PORT, udp://[HOST]:PORT or a pyserial URL) to the folder -o.
 
     Writes <session>.mcap (the layout `omotion ingest` writes) and <session>.raw.txt, a journal of the
     lines received that `omotion ingest` reads to the same samples. Crash-safe: the journal is fsynced
@@ -113,6 +111,7 @@ def record(
     from ..record.recorder import Recorder, RecordError, RecordOptions
     from ..record.recover import finish_unfinished
 
+    out_dir = output
     quiet = quiet or bool((click.get_current_context().find_root().obj or {}).get("quiet"))
     if out_dir.exists():
         finished = finish_unfinished(out_dir)
