@@ -32,14 +32,16 @@ WRITES: dict[str, str | None] = {
     "recover": "file",
     "run": "folder",
     "batch": "folder",
-    "record": "file",  # being added on another branch
+    "record": "folder",
     "info": None,
     "doctor": None,
     "calibrations": None,
     "bench": None,
 }
 #: the old spellings of -o/--output, kept for one release
-OLD_OUTPUT = {"simulate": "--out", "ingest": "--out-dir", "run": "--out-dir", "batch": "--out-dir"}
+OLD_OUTPUT = {
+    "simulate": "--out", "ingest": "--out-dir", "run": "--out-dir", "batch": "--out-dir", "record": "--out",
+}
 #: the commands taking --filter (and --list-filters)
 FILTER_COMMANDS = [["fuse"], ["run"], ["batch"], ["bench", "table1"], ["bench", "broad"], ["bench", "speed"]]
 NUMERIC = ("numpy", "scipy", "pandas", "matplotlib", "h5py", "numba", "importlib.metadata")
