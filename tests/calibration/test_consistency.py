@@ -10,9 +10,10 @@ import pytest
 from calsim import make_sweep
 
 from omotion.calibration import CalibrationParams, calibrate, fit_magnetometer
-from omotion.calibration.consistency import gyro_orientation, in_spans, world_field
+from omotion.calibration.consistency import gyro_orientation, world_field
 from omotion.conventions import quat_angle, quat_conj, quat_mul
 from omotion.records import Calibration
+from omotion.spans import in_spans
 
 # a dipole 30 cm beyond the point of the sensor's circular path nearest to it (moment 1.4 A·m²): a few
 # µT over a third of the path, too little for the norm trimming to see, enough to pull the plain fit

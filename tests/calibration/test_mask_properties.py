@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from omotion.calibration import magnetometer as mm
-from omotion.calibration.metrics import mask_spans_s, run_lengths
+from omotion.spans import runs, spans_s
 
 masks = st.lists(st.booleans(), min_size=1, max_size=200).map(np.array)
 
@@ -34,7 +34,7 @@ def test_hysteresis_is_between_strong_and_weak(a, b):
     strong, weak = a[:n] & b[:n], b[:n]
     out = mm._hysteresis(strong, weak)
     assert np.all(out[strong]) and not np.any(out & ~(weak | strong))
-    starts, stops = run_lengths(out)
+    starts, stops = runs(out)
     for s, e in zip(starts, stops, strict=True):
         assert strong[s:e].any()
 
@@ -43,7 +43,7 @@ def test_hysteresis_is_between_strong_and_weak(a, b):
 @given(masks)
 def test_spans_cover_exactly_the_mask(mask):
     t = np.arange(len(mask)) * 0.25
-    spans = mask_spans_s(t, mask)
+    spans = spans_s(t, mask, end="last")
     inside = np.zeros(len(mask), dtype=bool)
     for a, b in spans:
         inside |= (t >= a - 1e-9) & (t <= b + 1e-9)

@@ -21,7 +21,6 @@ from omotion.reports.analysis import (
     pitch_plateaus,
     quality_flags,
     range_of_motion,
-    spans_from_mask,
     table_one,
 )
 from omotion.reports.figures import envelope
@@ -180,13 +179,6 @@ def test_quality_flags(session):
     bad = dataclasses.replace(oris["omotion"], flags={"mag_disturbed": np.zeros(3, bool)})
     with pytest.raises(ReportError, match=r"flag has the wrong length.*expected \(2000,\), found \(3,\)"):
         quality_flags(rec, bad)
-
-
-def test_spans_from_mask():
-    t = np.arange(10.0)
-    m = np.array([0, 1, 1, 0, 0, 1, 0, 0, 1, 1], bool)
-    assert spans_from_mask(m, t) == ((1.0, 3.0), (5.0, 6.0), (8.0, 9.0))
-    assert spans_from_mask(np.zeros(10, bool), t) == ()
 
 
 def test_params_validated():

@@ -42,7 +42,7 @@ from scipy.optimize import least_squares
 from ..conventions import NS_PER_S
 from ..errors import CalibrationError
 from ..records import AccCalibration, Calibration, Recording
-from .metrics import run_lengths
+from ..spans import runs
 from .params import AccFitParams
 
 __all__ = ["static_positions", "fit_accelerometer", "correction_matrix", "describe"]
@@ -93,7 +93,7 @@ def static_positions(recording: Recording, rest_mask: np.ndarray, min_duration_s
             cnt.append(len(seg))
             spans.append([round(float(t[s]), 4), round(float(t[e - 1]), 4)])
 
-    for s, e in zip(*run_lengths(rest_mask), strict=True):
+    for s, e in zip(*runs(rest_mask), strict=True):
         seg = acc[s:e]
         ok = np.isfinite(seg).all(axis=1)
         c = np.cumsum(np.vstack([np.zeros(3), np.where(ok[:, None], seg, 0.0)]), axis=0)

@@ -29,6 +29,7 @@ import numpy as np
 from scipy.ndimage import uniform_filter1d
 
 from ..conventions import quat_from_rotvec, quat_mul, quat_normalize, quat_rotate
+from ..spans import count_runs, in_spans
 
 
 def gyro_orientation(
@@ -245,15 +246,6 @@ def held_out_score(
 # --------------------------------------------------------------------------------------------------
 
 
-def in_spans(t_s: np.ndarray, spans) -> np.ndarray:
-    """(N,) bool: ``t_s`` inside any ``(start_s, end_s)`` span (ends included)."""
-    t = np.asarray(t_s, dtype=float)
-    out = np.zeros(len(t), dtype=bool)
-    for a, b in spans:
-        out[np.searchsorted(t, a, side="left") : np.searchsorted(t, b, side="right")] = True
-    return out
-
-
 def fit_consistent(recording, method: str, *, params, gate, consistency_params, gyro_bias_rad_s):
     """The magnetometer fit on the samples consistent with the gyroscope.
 
@@ -313,11 +305,9 @@ def fit_consistent(recording, method: str, *, params, gate, consistency_params, 
         cal = fit_magnetometer(recording, method, params=pm, gate=gate, exclude=rows)
     rows = np.zeros(n_rows, dtype=bool)
     rows[s.index] = bad
-    from .metrics import run_lengths
-
     info = {
         "inconsistent_samples": int(bad.sum()),
-        "inconsistent_episodes": int(len(run_lengths(bad)[0])),
+        "inconsistent_episodes": count_runs(bad),
         "consistency_rounds": rounds,
     }
     cal = _with_metrics(cal, info)

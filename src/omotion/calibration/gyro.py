@@ -9,7 +9,7 @@ from scipy.ndimage import uniform_filter1d
 
 from ..conventions import NS_PER_S, STANDARD_GRAVITY
 from ..records import Recording
-from .metrics import run_lengths
+from ..spans import runs
 from .params import GateThresholds, RestParams
 
 
@@ -60,7 +60,7 @@ def detect_rest(recording: Recording, params: RestParams | None = None) -> tuple
     # a window touching a non-finite sample is not quiet
     if not finite.all():
         quiet &= uniform_filter1d((~finite).astype(float), w, mode="nearest") == 0
-    starts, stops = run_lengths(quiet)
+    starts, stops = runs(quiet)
     t = (recording.time_ns - recording.time_ns[0]) / NS_PER_S
     mask = np.zeros(n, dtype=bool)
     spans = []
@@ -109,7 +109,7 @@ def estimate_gyro_bias(recording: Recording, params: RestParams | None = None,
     g = np.asarray(recording.gyr, dtype=float)
     bias = g[mask].mean(axis=0)
     check["noise_std_rad_s"] = g[mask].std(axis=0).tolist()
-    starts, stops = run_lengths(mask)
+    starts, stops = runs(mask)
     if len(starts) > 1:
         seg = np.array([g[s:e].mean(axis=0) for s, e in zip(starts, stops, strict=True)])
         check["bias_std_rad_s"] = seg.std(axis=0).tolist()

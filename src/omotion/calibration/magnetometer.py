@@ -63,8 +63,9 @@ from scipy.optimize import least_squares
 from ..conventions import STANDARD_GRAVITY
 from ..errors import CalibrationError
 from ..records import MagCalibration, Recording
+from ..spans import runs, spans_s
 from .gate import evaluate_gate
-from .metrics import dip_angles_deg, mask_spans_s, norm3, run_lengths, sphere_coverage_pct
+from .metrics import dip_angles_deg, norm3, sphere_coverage_pct
 from .params import METHODS, GateThresholds, MagFitParams
 
 _VERDICT_RANK = {"pass": 0, "warn": 1, "fail": 2}
@@ -329,7 +330,7 @@ def _subsample(idx: np.ndarray, n_max: int) -> np.ndarray:
 def _hysteresis(strong: np.ndarray, weak: np.ndarray) -> np.ndarray:
     """The runs of ``weak`` that contain at least one ``strong`` sample (``strong`` implies ``weak``)."""
     weak = weak | strong
-    starts, stops = run_lengths(weak)
+    starts, stops = runs(weak)
     if len(starts) == 0:
         return weak
     cs = np.r_[0, np.cumsum(strong)]
@@ -345,7 +346,7 @@ def _close_in_time(excl: np.ndarray, t_s: np.ndarray, gap_s: float, margin_s: fl
     every run by ``margin_s`` on both sides (a disturbance ramps in and out under the threshold)."""
     if not excl.any() or (gap_s <= 0 and margin_s <= 0):
         return excl
-    starts, stops = run_lengths(excl)
+    starts, stops = runs(excl)
     t_start, t_end = t_s[starts], t_s[stops - 1]
     keep = np.r_[True, t_start[1:] - t_end[:-1] > gap_s]  # a run that does not join the previous one
     g_start = t_start[keep] - margin_s
@@ -485,7 +486,8 @@ def _metrics(method: str, fit: _Fit, inl: np.ndarray, it: int, s: MagSamples, p:
     # strict JSON has no NaN/inf: a metric that is not finite is left out rather than written as a token
     metrics = {k: v for k, v in metrics.items() if np.isfinite(v)}
     return MagCalibration(method=method, offset_ut=fit.c.copy(), fitting=fitting, field_ut=field,
-                          metrics=metrics, excluded_spans_s=mask_spans_s(s.t_s, ~inl, p.span_merge_s))
+                          metrics=metrics, excluded_spans_s=spans_s(s.t_s, ~inl, end="last",
+                                                                   merge_s=p.span_merge_s, decimals=4))
 
 
 def _check_coverage(s: MagSamples, fit: _Fit, inl: np.ndarray, p: MagFitParams, where: str,

@@ -72,29 +72,3 @@ def dip_angles_deg(mag: np.ndarray, acc: np.ndarray) -> np.ndarray:
     a = np.asarray(acc, dtype=float)
     c = -np.einsum("ij,ij->i", m, a) / (norm3(m) * norm3(a))
     return np.rad2deg(np.arcsin(np.clip(c, -1.0, 1.0)))
-
-
-def mask_spans_s(t_s: np.ndarray, mask: np.ndarray, merge_s: float = 0.0) -> tuple[tuple[float, float], ...]:
-    """Time spans ``(start_s, end_s)`` where ``mask`` is True; runs closer than ``merge_s`` are joined.
-
-    ``t_s`` (N,) seconds, increasing; ``mask`` (N,) bool. A single sample gives ``(t, t)``.
-    """
-    t = np.asarray(t_s, dtype=float)
-    m = np.asarray(mask, dtype=bool)
-    if not m.any():
-        return ()
-    starts, stops = run_lengths(m)
-    spans: list[list[float]] = []
-    for s, e in zip(starts, stops - 1, strict=True):
-        if spans and t[s] - spans[-1][1] <= merge_s:
-            spans[-1][1] = float(t[e])
-        else:
-            spans.append([float(t[s]), float(t[e])])
-    return tuple((round(a, 4), round(b, 4)) for a, b in spans)
-
-
-def run_lengths(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Start and stop (exclusive) indices of the True runs of a bool (N,) array."""
-    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
-    d = np.diff(m.astype(np.int8))
-    return np.flatnonzero(d == 1), np.flatnonzero(d == -1)

@@ -13,6 +13,7 @@ import numpy as np
 from ..conventions import NS_PER_S
 from ..errors import IngestError
 from ..records import QCFinding, QCReport, Recording, SessionInfo
+from ..spans import count_runs
 from .profiles import DeviceProfile
 from .raw_findings import (
     _INT64_MAX,
@@ -442,7 +443,7 @@ def _rate_change(
         back = ~step_off[hi:]
         s1 = hi + (int(np.argmax(back)) if back.any() else len(back))
         s1 = max(s1, s0 + 1)
-    runs = int(np.count_nonzero(np.diff(np.concatenate([[0], off.astype(np.int8)])) == 1))
+    runs = count_runs(off)
     findings.add(
         "rate_change",
         "warning",

@@ -24,6 +24,7 @@ import numpy as np
 from ..conventions import UT_TO_T, xyzw_to_wxyz
 from ..errors import McapFormatError
 from ..records import Calibration, Orientation, QCFinding, QCReport, Recording, SessionInfo, Truth
+from ..spans import intervals_to_mask
 from ._format import (
     MAGIC,
     MESSAGE_HEADER_SIZE,
@@ -57,7 +58,6 @@ from .schemas import (
     body_of,
     decode_meta,
     decoded_fields,
-    intervals_to_mask,
     kind_of_schema,
     record_dtype,
 )

@@ -12,7 +12,7 @@ encapsulation header). The writer fills such arrays; the reader views decompress
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -285,17 +285,4 @@ def decode_meta(d: dict[str, str]) -> dict[str, Any]:
         except ValueError:
             out[k] = v
     return out
-
-
-def mask_to_intervals(mask: np.ndarray) -> list[list[int]]:
-    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
-    edges = np.flatnonzero(np.diff(m.astype(np.int8)))
-    return [[int(a), int(b)] for a, b in zip(edges[::2], edges[1::2], strict=True)]
-
-
-def intervals_to_mask(intervals: Iterable[Sequence[int]], n: int) -> np.ndarray:
-    mask = np.zeros(n, dtype=bool)
-    for a, b in intervals:
-        mask[int(a) : int(b)] = True
-    return mask
 

@@ -39,6 +39,7 @@ from ..config import config_hashes
 from ..conventions import NS_PER_S, UT_TO_T
 from ..errors import McapFormatError, OutputExistsError
 from ..records import Calibration, Orientation, QCReport, Recording, SessionInfo
+from ..spans import mask_to_intervals
 from ._topics import (
     ExtraColumn,
     ExtraTopic,
@@ -78,7 +79,6 @@ from .schemas import (
     encode_meta,
     extra_body,
     extra_schema,
-    mask_to_intervals,
     record_dtype,
     set_times,
     state_body,

@@ -30,6 +30,7 @@ from ..conventions import EULER_SINGULAR_PITCH_DEG, NS_PER_S, orientation_errors
 from ..errors import ReportError
 from ..ingest.raw import ROW_REMOVED_KINDS, ROW_REPAIRED_KINDS
 from ..records import Calibration, Orientation, QCReport, Recording, Truth
+from ..spans import spans_s
 
 AXES = ("roll", "pitch", "yaw")
 
@@ -325,19 +326,6 @@ def _wrap_deg(a: np.ndarray) -> np.ndarray:
     return np.where(w < -180.0, w + 360.0, w)
 
 
-def spans_from_mask(mask: np.ndarray, t_s: np.ndarray) -> tuple[tuple[float, float], ...]:
-    """Runs of True in ``mask`` (N,) as (start_s, stop_s); a run ends at the next sample's time (or the
-    last sample's time)."""
-    m = np.asarray(mask, dtype=bool)
-    if m.size == 0 or not m.any():
-        return ()
-    d = np.diff(np.concatenate([[0], m.astype(np.int8), [0]]))
-    starts = np.flatnonzero(d == 1)
-    stops = np.flatnonzero(d == -1)  # exclusive
-    last = len(t_s) - 1
-    return tuple((float(t_s[a]), float(t_s[min(b, last)])) for a, b in zip(starts, stops, strict=True))
-
-
 def _rms(x: np.ndarray) -> float:
     x = x[np.isfinite(x)]
     return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
@@ -622,7 +610,7 @@ def pitch_plateaus(
     rate = np.abs(np.gradient(np.where(np.isfinite(y), y, 0.0), t))
     still = (rate < p.plateau_rate_dps) & np.isfinite(y)
     out: list[tuple[float, float, float]] = []
-    for a, b in spans_from_mask(still, t):
+    for a, b in spans_s(t, still, end="next"):
         if b - a < p.plateau_min_s:
             continue
         sel = (t >= a) & (t <= b)
@@ -890,7 +878,7 @@ def quality_flags(
                     expected=f"({n},)",
                     found=str(m.shape),
                 )
-            spans = spans_from_mask(m, t)
+            spans = spans_s(t, m, end="next")
             out.append(
                 FlagSummary(
                     name, label, orientation.filter, 100.0 * float(m.mean()) if n else 0.0, len(spans), spans
