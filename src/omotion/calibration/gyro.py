@@ -41,6 +41,17 @@ def detect_rest(recording: Recording, params: RestParams | None = None) -> tuple
         window at both ends, where the window may reach into motion).
     spans_s : tuple
         ``(start_s, end_s)`` of those runs, seconds since the first sample.
+
+    Notes
+    -----
+    The smoother has its own detector (:func:`omotion.fusion.smoother.detect_rest`), on purpose: this
+    one must find *sure* rest to average a bias and ``|a|`` over (a motion sample let in biases the
+    mean), so it keeps only runs of at least ``min_duration_s`` and trims half a window at both ends;
+    the smoother needs a per-sample flag for its zero-rate updates and acc noise level, where a short
+    pause helps, with no minimum length and thresholds on the norms. Measured on simulated sessions
+    (seed 0): the two disagree on 0 % (rest), 0.1 % (figure8), 1.0 % (jog), 1.7 % (paper-protocol,
+    the trimmed edges) and 20.7 % (knee-flexion: pauses shorter than 1 s) of the samples
+    (docs/decisions.md, "Structure").
     """
     p = params or RestParams()
     n = len(recording)

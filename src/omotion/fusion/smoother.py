@@ -379,7 +379,13 @@ def _moving_mean(x: np.ndarray, w: int) -> np.ndarray:
 
 def detect_rest(gyr: np.ndarray, acc: np.ndarray, sample_rate_hz: float,
                 params: SmootherParams) -> np.ndarray:
-    """(N,) bool: samples at rest (centred window of ``params.rest_window_s``; numba kernel)."""
+    """(N,) bool: samples at rest (centred window of ``params.rest_window_s``; numba kernel).
+
+    Not :func:`omotion.calibration.gyro.detect_rest`, on purpose: that one keeps only sure rest runs
+    (at least 1 s, edges trimmed) to average a bias over; this one flags every sample for the
+    zero-rate update and the acc noise level, short pauses included (see that function's Notes for
+    the measured disagreement).
+    """
     w = max(3, int(round(params.rest_window_s * sample_rate_hz)))
     out = np.empty(len(gyr), dtype=np.bool_)
     K.rest_kernel(np.ascontiguousarray(gyr, dtype=float), np.ascontiguousarray(acc, dtype=float), w // 2,
