@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any, Literal
 
 import numpy as np
@@ -58,12 +60,91 @@ class SessionInfo:
         return cls(**{k: v for k, v in d.items() if k in names})
 
 
+class FindingKind:
+    """The QC finding kinds, one constant each (plain strings: they are written as they are into
+    ``omotion.qc`` and compared as strings); :data:`FINDING_KINDS` gives each one's meaning."""
+
+    BLANK_LINE = "blank_line"
+    COMMENT_LINE = "comment_line"
+    WRONG_FIELD_COUNT = "wrong_field_count"
+    NON_NUMERIC = "non_numeric"
+    NAN_VALUE = "nan_value"
+    MISSING_VALUE = "missing_value"
+    PARTIAL_MAG = "partial_mag"
+    TRUNCATED_LINE = "truncated_line"
+    TIME_JUMP = "time_jump"
+    DUPLICATE_TIME = "duplicate_time"
+    BACKWARDS_TIME = "backwards_time"
+    TIME_WRAP = "time_wrap"
+    GAP = "gap"
+    RATE_CHANGE = "rate_change"
+    RATE_MISMATCH = "rate_mismatch"
+    MAG_LOWER_RATE = "mag_lower_rate"
+    SATURATION = "saturation"
+    NO_MAGNETOMETER = "no_magnetometer"
+    NO_START_TIME = "no_start_time"
+    START_TIME_NO_OFFSET = "start_time_no_offset"
+    ENCODING = "encoding"
+    EXTRA_COLUMN = "extra_column"
+    EXTRA_IGNORED = "extra_ignored"
+    TRUTH_MISSING = "truth_missing"
+    REPEATED_VALUE = "repeated_value"
+    OUTSIDE_IMU_SPAN = "outside_imu_span"
+    ORPHAN_MESSAGES = "orphan_messages"
+    RECOVERED_COMPLETE = "recovered_complete"
+    RECOVERED_PARTIAL = "recovered_partial"
+    SKIPPED_ROW = "skipped_row"
+    REPAIRED_ROW = "repaired_row"
+
+
+#: Every QC finding kind emitted anywhere in omotion (ingest, the MCAP reader, recover), with its
+#: meaning: a kind not in this table is a bug (tests/test_finding_kinds.py checks the sources and the
+#: fault corpus). Row removed / repaired sets for reports are in :mod:`omotion.ingest.raw_findings`.
+FINDING_KINDS: Mapping[str, str] = MappingProxyType({
+    FindingKind.BLANK_LINE: "a blank line among the data rows, skipped",
+    FindingKind.COMMENT_LINE: "a comment line among the data rows, skipped (counts as a bad row)",
+    FindingKind.WRONG_FIELD_COUNT: "a row with the wrong number of fields, skipped",
+    FindingKind.NON_NUMERIC:
+        "a non-numeric field: the row skipped (core column) or its mag set to NaN (mag column)",
+    FindingKind.NAN_VALUE:
+        "a NaN/inf value: the row skipped (raw core column), its mag set to NaN, or kept as is (BROAD)",
+    FindingKind.MISSING_VALUE: "an empty core field: the row skipped",
+    FindingKind.PARTIAL_MAG: "a row with only some magnetometer axes: its mag set to NaN (row kept)",
+    FindingKind.TRUNCATED_LINE:
+        "the last line was cut short (no newline, too few fields): not in the recording",
+    FindingKind.TIME_JUMP: "a timestamp far off the expected step: the row skipped",
+    FindingKind.DUPLICATE_TIME: "a timestamp equal to the previous one: the row skipped",
+    FindingKind.BACKWARDS_TIME: "a timestamp before the previous one: the row skipped",
+    FindingKind.TIME_WRAP: "the device's timestamp counter wrapped around: unwrapped (rows kept)",
+    FindingKind.GAP: "time steps longer than 1.5 sample periods: samples missing there",
+    FindingKind.RATE_CHANGE: "the sample rate changes within the file",
+    FindingKind.RATE_MISMATCH: "the measured sample rate differs from the header's",
+    FindingKind.MAG_LOWER_RATE:
+        "the magnetometer runs at an integer fraction of the acc/gyro rate (NaN between)",
+    FindingKind.SATURATION: "samples of a sensor at its range limit (one finding per sensor)",
+    FindingKind.NO_MAGNETOMETER: "no magnetometer columns: heading cannot be estimated",
+    FindingKind.NO_START_TIME: "no start_time in the header: times count from the UNIX epoch",
+    FindingKind.START_TIME_NO_OFFSET: "the header's start_time has no UTC offset: taken as UTC",
+    FindingKind.ENCODING: "the header is not valid UTF-8: decoded with the fallback code page",
+    FindingKind.EXTRA_COLUMN: "a column the device profile does not name: kept in extra",
+    FindingKind.EXTRA_IGNORED: "an extra column that is not numeric: ignored",
+    FindingKind.TRUTH_MISSING: "optical truth lost in some samples (BROAD): truth is NaN there",
+    FindingKind.REPEATED_VALUE: "magnetometer samples repeating the previous value (Tyrex sweep)",
+    FindingKind.OUTSIDE_IMU_SPAN: "magnetometer samples outside the IMU's time span (Tyrex sweep), dropped",
+    FindingKind.ORPHAN_MESSAGES: "MCAP messages at times with no IMU sample, dropped (a salvaged file)",
+    FindingKind.RECOVERED_COMPLETE: "the file was salvaged by `omotion recover` with nothing lost",
+    FindingKind.RECOVERED_PARTIAL: "the file was salvaged by `omotion recover` with samples lost or unknown",
+    FindingKind.SKIPPED_ROW: "generic: a row skipped (for readers without a more precise kind)",
+    FindingKind.REPAIRED_ROW: "generic: a row kept with a repair (for readers without a more precise kind)",
+})
+
+
 @dataclass(frozen=True)
 class QCFinding:
     """One ingest finding: a repair, a skipped row, a gap, saturation...
 
-    ``kind`` is a short machine name (``gap``, ``saturation``, ``truncated_line``, ``skipped_row``,
-    ``duplicate_time``, ``mag_lower_rate``, ``extra_column``, ``time_wrap`` ...); ``lines`` the
+    ``kind`` is a short machine name, one of :data:`FINDING_KINDS` (:class:`FindingKind` constants:
+    ``gap``, ``saturation``, ``truncated_line``, ``duplicate_time``, ...); ``lines`` the
     1-based line numbers in the source file (capped, ``count`` is the full number); ``sample_range``
     the affected sample indices ``[start, stop)`` where it applies.
     """

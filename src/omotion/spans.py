@@ -52,7 +52,10 @@ def mask_to_intervals(mask: np.ndarray) -> list[list[int]]:
 
 
 def intervals_to_mask(intervals: Iterable[Sequence[int]], n: int) -> np.ndarray:
-    """(n,) bool mask, True in every half-open ``[start, stop)`` interval (inverse of :func:`mask_to_intervals`)."""
+    """(n,) bool mask, True in every half-open ``[start, stop)`` interval.
+
+    The inverse of :func:`mask_to_intervals`.
+    """
     mask = np.zeros(n, dtype=bool)
     for a, b in intervals:
         mask[int(a) : int(b)] = True
@@ -101,7 +104,10 @@ def spans_s(t_s: np.ndarray, mask: np.ndarray, *, end: Literal["last", "next"],
 
 
 def in_spans(t_s: np.ndarray, spans: Iterable[Sequence[float]]) -> np.ndarray:
-    """(N,) bool: ``t_s`` inside any ``(start_s, end_s)`` span, both ends included (inverse of ``end="last"``)."""
+    """(N,) bool: ``t_s`` inside any ``(start_s, end_s)`` span, both ends included.
+
+    The inverse of :func:`spans_s` with ``end="last"``.
+    """
     t = np.asarray(t_s, dtype=float)
     out = np.zeros(len(t), dtype=bool)
     for a, b in spans:

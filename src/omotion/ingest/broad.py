@@ -16,7 +16,7 @@ import numpy as np
 from ..config import file_sha256
 from ..conventions import NS_PER_S
 from ..errors import IngestError
-from ..records import QCFinding, QCReport, Recording, SessionInfo, Truth
+from ..records import FindingKind, QCFinding, QCReport, Recording, SessionInfo, Truth
 
 __all__ = ["read_broad"]
 
@@ -118,7 +118,7 @@ def read_broad(path: str | os.PathLike[str]) -> Recording:
         idx = np.flatnonzero(imu_bad)
         findings.append(
             QCFinding(
-                kind="nan_value",
+                kind=FindingKind.NAN_VALUE,
                 severity="warning",
                 message=f"{len(idx)} IMU samples hold NaN/inf (kept as they are)",
                 count=len(idx),
@@ -129,7 +129,7 @@ def read_broad(path: str | os.PathLike[str]) -> Recording:
     if lost.any():
         findings.append(
             QCFinding(
-                kind="truth_missing",
+                kind=FindingKind.TRUTH_MISSING,
                 severity="info",
                 message=f"optical tracking lost in {int(lost.sum())} samples "
                 f"({100 * lost.mean():.2f} %): truth is NaN there",

@@ -88,7 +88,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import IngestError
-from ..records import Recording
+from ..records import FindingKind, Recording
 from .profiles import DeviceProfile, load_profile, with_overrides
 from .raw_assemble import (  # noqa: F401 - the reader's names, importable from here as before
     _assemble,
@@ -216,7 +216,7 @@ def read_raw(
     if last_fields < ncols:
         truncated = 1
         findings.add(
-            "truncated_line",
+            FindingKind.TRUNCATED_LINE,
             "warning",
             "last line cut short (recording stopped): dropped",
             [first_line + _count_byte(data, b"\n", off, last_start)],

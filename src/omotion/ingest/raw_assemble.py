@@ -12,7 +12,7 @@ import numpy as np
 
 from ..conventions import NS_PER_S
 from ..errors import IngestError
-from ..records import QCFinding, QCReport, Recording, SessionInfo
+from ..records import FindingKind, QCFinding, QCReport, Recording, SessionInfo
 from ..spans import count_runs
 from .profiles import DeviceProfile
 from .raw_findings import (
@@ -53,7 +53,7 @@ def _times_ns(t: np.ndarray, kind: str, lines: np.ndarray, name: str, findings: 
         wraps = np.flatnonzero((np.diff(c) < 0) & (d > 0)) + 1
         if len(wraps):
             findings.add(
-                "time_wrap",
+                FindingKind.TIME_WRAP,
                 "info",
                 "the 32-bit microsecond counter wrapped at 2**32 (unwrapped)",
                 lines[wraps],
@@ -102,7 +102,7 @@ def _assemble(
         inf_rows = np.isinf(core).any(axis=1)
         if inf_rows.any():
             findings.add(
-                "nan_value",
+                FindingKind.NAN_VALUE,
                 "warning",
                 "rows with a NaN/inf value skipped",
                 lines[inf_rows],
@@ -113,7 +113,7 @@ def _assemble(
         if nan_rows.any():
             j = int(np.flatnonzero(np.isnan(core[np.flatnonzero(nan_rows)[0]]))[0])
             findings.add(
-                "missing_value",
+                FindingKind.MISSING_VALUE,
                 "warning",
                 "rows with an empty time/acc/gyr field skipped",
                 lines[nan_rows],
@@ -142,7 +142,7 @@ def _assemble(
                 inf_m = np.isinf(sub).any(axis=1)
                 if inf_m.any():
                     findings.add(
-                        "nan_value",
+                        FindingKind.NAN_VALUE,
                         "warning",
                         "NaN/inf magnetometer value: the row's mag set to NaN",
                         sub_lines[inf_m],
@@ -151,7 +151,7 @@ def _assemble(
                 partial = np.isfinite(sub).any(axis=1) & ~inf_m
                 if partial.any():
                     findings.add(
-                        "partial_mag",
+                        FindingKind.PARTIAL_MAG,
                         "warning",
                         "rows with one or two empty mag fields: the row's mag set to NaN",
                         sub_lines[partial],
@@ -174,7 +174,9 @@ def _assemble(
     if start_text is None:
         start_text = ""
         findings.add(
-            "no_start_time", "warning", "no start_time in the header: times count from the UNIX epoch"
+            FindingKind.NO_START_TIME,
+            "warning",
+            "no start_time in the header: times count from the UNIX epoch",
         )
     else:
         try:
@@ -198,7 +200,7 @@ def _assemble(
             )
         if not has_tz:
             findings.add(
-                "start_time_no_offset",
+                FindingKind.START_TIME_NO_OFFSET,
                 "warning",
                 f"start_time {start_text} has no UTC offset: taken as UTC",
                 [hdr.meta_lines.get("start_time", 0)] if src == "header" else [],
@@ -213,7 +215,7 @@ def _assemble(
         if spike.any():
             i = int(np.flatnonzero(spike)[0])
             findings.add(
-                "time_jump",
+                FindingKind.TIME_JUMP,
                 "warning",
                 "rows with a timestamp out of sequence (later than the rows after them) skipped",
                 lines[spike],
@@ -228,7 +230,7 @@ def _assemble(
         if dup.any():
             i = int(np.flatnonzero(dup)[0])
             findings.add(
-                "duplicate_time",
+                FindingKind.DUPLICATE_TIME,
                 "warning",
                 "rows with a repeated timestamp skipped",
                 lines[dup],
@@ -239,7 +241,7 @@ def _assemble(
         if back.any():
             i = int(np.flatnonzero(back)[0])
             findings.add(
-                "backwards_time",
+                FindingKind.BACKWARDS_TIME,
                 "warning",
                 "rows with a timestamp before an earlier row skipped",
                 lines[back],
@@ -291,7 +293,7 @@ def _assemble(
         missing = int(np.sum(np.rint(dt[gaps] / period) - 1))
         g = gaps[longest]
         findings.add(
-            "gap",
+            FindingKind.GAP,
             "warning",
             f"gaps longer than {GAP_PERIODS} sample periods (> {GAP_PERIODS * period / 1e6:.3g} ms), "
             f"about {missing} samples missing",
@@ -321,10 +323,14 @@ def _assemble(
                 where=where,
                 expected=f"{nominal:.6g} Hz ± {100 * prof.rate_error_fraction:g} % ({rate_src})",
                 found=f"{measured:.6g} Hz from the median time step"
-                + (f" ({findings.message('rate_change')})" if "rate_change" in findings.kinds else ""),
+                + (
+                    f" ({findings.message(FindingKind.RATE_CHANGE)})"
+                    if FindingKind.RATE_CHANGE in findings.kinds
+                    else ""
+                ),
             )
         if rel > prof.rate_warn_fraction:
-            findings.add("rate_mismatch", "warning", msg)
+            findings.add(FindingKind.RATE_MISMATCH, "warning", msg)
         if rate_src == "profile" and rel > prof.rate_error_fraction:
             nominal = None  # the profile's default rate is not this device's: record no nominal rate
 
@@ -350,7 +356,7 @@ def _assemble(
             idx = np.flatnonzero(sat)
             # one "saturation" finding per sensor (grouped under a per-sensor key until built)
             findings.add(
-                f"saturation_{s}",
+                f"{FindingKind.SATURATION}_{s}",
                 "warning",
                 f"{s} at its range limit (±{rng:g} {unit_label}) in {len(idx)} samples",
                 lines[idx],
@@ -372,20 +378,22 @@ def _assemble(
             mag_rate = NS_PER_S / float(np.median(np.diff(time_ns[fin_rows])))
             if mag_rate < 0.95 * measured:
                 findings.add(
-                    "mag_lower_rate",
+                    FindingKind.MAG_LOWER_RATE,
                     "info",
                     f"magnetometer at {mag_rate:.6g} Hz, acc/gyro at "
                     f"{measured:.6g} Hz: rows without a mag sample hold NaN",
                     count=n - len(fin_rows),
                 )
     else:
-        findings.add("no_magnetometer", "warning", "no magnetometer columns: heading cannot be estimated")
+        findings.add(
+            FindingKind.NO_MAGNETOMETER, "warning", "no magnetometer columns: heading cannot be estimated"
+        )
 
     # extra columns
     extra: dict[str, np.ndarray] = {}
     for cname, j in layout.extras.items():
         if j in bad_extra:
-            findings.add("extra_ignored", "info", f"extra column {cname!r} is not numeric: ignored")
+            findings.add(FindingKind.EXTRA_IGNORED, "info", f"extra column {cname!r} is not numeric: ignored")
             continue
         col = np.ascontiguousarray(table[:, j])  # its own memory, not a view that keeps the table alive
         fin = np.isfinite(col)
@@ -393,7 +401,9 @@ def _assemble(
             col = col.astype(np.int64)
         extra[cname] = col
         if cname in layout.unknown_extras:
-            findings.add("extra_column", "info", f"column {cname!r} not in the profile: kept in extra")
+            findings.add(
+                FindingKind.EXTRA_COLUMN, "info", f"column {cname!r} not in the profile: kept in extra"
+            )
 
     info = _session_info(hdr, options, path, prof, start_text, start_ns, nominal, measured, mag_rate)
     qc = QCReport(rows_read=rows_read, rows_kept=n, findings=_rename_saturation(findings.build()))
@@ -445,7 +455,7 @@ def _rate_change(
         s1 = max(s1, s0 + 1)
     runs = count_runs(off)
     findings.add(
-        "rate_change",
+        FindingKind.RATE_CHANGE,
         "warning",
         f"the sample rate changes within the file: {r1:.6g} Hz from line {lines[s0 + 1]} to line "
         f"{lines[s1]} ({s1 - s0} samples), {r0:.6g} Hz (the median rate) elsewhere"
@@ -487,8 +497,10 @@ def _columns_finite(table: np.ndarray, cols) -> bool:
 
 
 def _rename_saturation(findings: tuple[QCFinding, ...]) -> tuple[QCFinding, ...]:
+    # per-sensor keys (saturation_acc, ...) only group the collector's findings: one kind is written
+    sat = f"{FindingKind.SATURATION}_"
     return tuple(
-        dataclasses.replace(f, kind="saturation") if f.kind.startswith("saturation_") else f for f in findings
+        dataclasses.replace(f, kind=FindingKind.SATURATION) if f.kind.startswith(sat) else f for f in findings
     )
 
 

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from ..conventions import DEG, STANDARD_GRAVITY
-from ..records import QCFinding
+from ..records import FindingKind, QCFinding
 
 #: Options of :func:`read_raw` that correspond to header keys: given explicitly, they must agree with
 #: the file's header (else :class:`IngestError`).
@@ -55,22 +55,22 @@ _RANGE_BASE = {
 }
 # kinds that remove a row (count towards the bad-row limit)
 _SKIP_KINDS = {
-    "time_jump",
-    "wrong_field_count",
-    "non_numeric",
-    "nan_value",
-    "missing_value",
-    "duplicate_time",
-    "backwards_time",
-    "comment_line",
+    FindingKind.TIME_JUMP,
+    FindingKind.WRONG_FIELD_COUNT,
+    FindingKind.NON_NUMERIC,
+    FindingKind.NAN_VALUE,
+    FindingKind.MISSING_VALUE,
+    FindingKind.DUPLICATE_TIME,
+    FindingKind.BACKWARDS_TIME,
+    FindingKind.COMMENT_LINE,
 }
 # kinds whose occurrence strict mode turns into an error (a row was repaired or skipped)
-_REPAIR_KINDS = _SKIP_KINDS | {"partial_mag", "truncated_line"}
+_REPAIR_KINDS = _SKIP_KINDS | {FindingKind.PARTIAL_MAG, FindingKind.TRUNCATED_LINE}
 #: Every finding kind whose row is not in the recording (the skip kinds and a cut-short last line);
 #: reports use it to count and shade the removed rows.
-ROW_REMOVED_KINDS = frozenset(_SKIP_KINDS | {"truncated_line"})
+ROW_REMOVED_KINDS = frozenset(_SKIP_KINDS | {FindingKind.TRUNCATED_LINE})
 #: Finding kinds whose row was kept with a repair.
-ROW_REPAIRED_KINDS = frozenset({"partial_mag", "time_wrap"})
+ROW_REPAIRED_KINDS = frozenset({FindingKind.PARTIAL_MAG, FindingKind.TIME_WRAP})
 
 
 

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, IngestError
+from ..records import FindingKind
 from .profiles import LSB_KEYS, DeviceProfile, unit_factor
 from .raw_findings import (
     _META_RE,
@@ -122,9 +123,12 @@ def _decode(raw: bytes, findings: _Findings, line: int) -> str:
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError:
-        if "encoding" not in findings.kinds:
+        if FindingKind.ENCODING not in findings.kinds:
             findings.add(
-                "encoding", "warning", "header is not valid UTF-8: decoded as Windows-1254 (Turkish)", [line]
+                FindingKind.ENCODING,
+                "warning",
+                "header is not valid UTF-8: decoded as Windows-1254 (Turkish)",
+                [line],
             )
         return raw.decode("cp1254", errors="replace")
 

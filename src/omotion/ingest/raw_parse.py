@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import IngestError
+from ..records import FindingKind
 from .raw_findings import (
     _NAN_WORDS,
     _NUMBER_RE,
@@ -127,11 +128,11 @@ class _LineClassifier:
         s = raw.rstrip(b"\r").decode("utf-8", errors="replace")
         st = s.strip()
         if not st:
-            findings.add("blank_line", "info", "blank line among the data rows skipped", [ln])
+            findings.add(FindingKind.BLANK_LINE, "info", "blank line among the data rows skipped", [ln])
             return False, None
         if st.startswith("#"):
             findings.add(
-                "comment_line",
+                FindingKind.COMMENT_LINE,
                 "warning",
                 "'#' line among the data rows skipped",
                 [ln],
@@ -145,7 +146,7 @@ class _LineClassifier:
             self.wrong_first.setdefault(len(fields), ln)
             self.skipped += 1
             findings.add(
-                "wrong_field_count",
+                FindingKind.WRONG_FIELD_COUNT,
                 "warning",
                 "rows with the wrong number of fields skipped",
                 [ln],
@@ -162,11 +163,11 @@ class _LineClassifier:
                 continue
             tt = t.replace(",", ".") if dc else t
             if (dc and "." in t) or (not dc and "," in t) or not _NUMBER_RE.fullmatch(tt):
-                kind = "nan_value" if t.lower() in _NAN_WORDS else "non_numeric"
+                kind = FindingKind.NAN_VALUE if t.lower() in _NAN_WORDS else FindingKind.NON_NUMERIC
                 v = nan
             else:
                 v = float(tt)
-                kind = "" if np.isfinite(v) else "nan_value"
+                kind = "" if np.isfinite(v) else FindingKind.NAN_VALUE
             if kind:
                 ex = f"expected {self.hint} in column {self.colnames[j]}, found {t[:30]!r} at line {ln}"
                 if j in self.core:
@@ -175,14 +176,14 @@ class _LineClassifier:
                 elif j in self.mag:
                     if not mag_bad:
                         mag_bad, mag_example = kind, ex
-                elif kind == "non_numeric":
+                elif kind == FindingKind.NON_NUMERIC:
                     self.bad_extra.add(j)  # text in an extra column: the column is ignored
                 v = nan
             vals.append(v)
         if drop_kind:
             what = (
                 "rows with a non-numeric field skipped"
-                if drop_kind == "non_numeric"
+                if drop_kind == FindingKind.NON_NUMERIC
                 else "rows with a NaN/inf value skipped"
             )
             findings.add(drop_kind, "warning", what, [ln], example=drop_example)
@@ -191,7 +192,7 @@ class _LineClassifier:
         if mag_bad:
             what = (
                 "non-numeric magnetometer field: the row's mag set to NaN"
-                if mag_bad == "non_numeric"
+                if mag_bad == FindingKind.NON_NUMERIC
                 else "NaN/inf magnetometer value: the row's mag set to NaN"
             )
             findings.add(mag_bad, "warning", what, [ln], example=mag_example)

@@ -31,7 +31,7 @@ import numpy as np
 
 from ..conventions import NS_PER_S, STANDARD_GRAVITY
 from ..errors import IngestError
-from ..records import QCFinding, QCReport, Recording, SessionInfo
+from ..records import FindingKind, QCFinding, QCReport, Recording, SessionInfo
 
 
 def _load(path: Path, min_cols: int) -> np.ndarray:
@@ -122,7 +122,7 @@ def read_tyrex_magcal(folder: str | Path) -> tuple[Recording, np.ndarray, np.nda
     if ios:
         same = np.concatenate([[False], (np.diff(m, axis=0) == 0).all(axis=1)])
         if same.any():
-            findings.append(QCFinding(kind="repeated_value", severity="info", count=int(same.sum()),
+            findings.append(QCFinding(kind=FindingKind.REPEATED_VALUE, severity="info", count=int(same.sum()),
                                       message=f"{int(same.sum())} magnetometer rows repeat the previous "
                                               "values exactly (stale iOS reads): dropped"))
             t_mag, m = t_mag[~same], m[~same]
@@ -130,7 +130,8 @@ def read_tyrex_magcal(folder: str | Path) -> tuple[Recording, np.ndarray, np.nda
     t_gyr, g = _increasing(gyr[:, 0], gyr[:, 1:4])
     inside = (t_mag >= max(t_acc[0], t_gyr[0])) & (t_mag <= min(t_acc[-1], t_gyr[-1]))
     if (~inside).any():
-        findings.append(QCFinding(kind="outside_imu_span", severity="info", count=int((~inside).sum()),
+        findings.append(QCFinding(kind=FindingKind.OUTSIDE_IMU_SPAN, severity="info",
+                                  count=int((~inside).sum()),
                                   message=f"{int((~inside).sum())} magnetometer rows outside the "
                                           "accelerometer/gyroscope time span: dropped"))
     t_mag, m = t_mag[inside], m[inside]

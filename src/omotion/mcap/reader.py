@@ -23,7 +23,16 @@ import numpy as np
 
 from ..conventions import UT_TO_T, xyzw_to_wxyz
 from ..errors import McapFormatError
-from ..records import Calibration, Orientation, QCFinding, QCReport, Recording, SessionInfo, Truth
+from ..records import (
+    Calibration,
+    FindingKind,
+    Orientation,
+    QCFinding,
+    QCReport,
+    Recording,
+    SessionInfo,
+    Truth,
+)
 from ..spans import intervals_to_mask
 from ._format import (
     MAGIC,
@@ -630,7 +639,7 @@ def _build_recording(by_topic: dict[str, ChannelData], meta: dict[str, dict], wh
     if orphans:
         found = tuple(
             QCFinding(
-                kind="orphan_messages",
+                kind=FindingKind.ORPHAN_MESSAGES,
                 severity="warning",
                 message=f"{k} {topic} message(s) at times with no {TOPIC_IMU} sample were dropped "
                 "(an IMU chunk of a salvaged file is missing)",

@@ -19,7 +19,7 @@ import numpy as np
 
 from .._io import atomic_write
 from ..errors import McapFormatError, OutputExistsError
-from ..records import QCFinding, QCReport
+from ..records import FindingKind, QCFinding, QCReport
 from ._format import (
     MAGIC,
     OPCODE_NAMES,
@@ -415,7 +415,9 @@ def _recovered_qc(
         )
     if lost == 0 and intact and (ended or expected is not None):
         finding = QCFinding(
-            "recovered_complete", "info", f"recovered by `omotion recover`, nothing lost; {parts_msg[0]}"
+            FindingKind.RECOVERED_COMPLETE,
+            "info",
+            f"recovered by `omotion recover`, nothing lost; {parts_msg[0]}",
         )
     else:
         head = (
@@ -425,7 +427,7 @@ def _recovered_qc(
         )
         holes = bool(lost_spans) or not intact
         finding = QCFinding(
-            "recovered_partial",
+            FindingKind.RECOVERED_PARTIAL,
             "error" if (lost or holes) else "warning",
             "; ".join([head, *parts_msg]),
             count=lost if lost else 1,

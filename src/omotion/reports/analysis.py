@@ -29,7 +29,7 @@ from ..calibration.accelerometer import describe as describe_acc
 from ..conventions import EULER_SINGULAR_PITCH_DEG, NS_PER_S, orientation_errors_deg, quat_to_euler
 from ..errors import ReportError
 from ..ingest.raw import ROW_REMOVED_KINDS, ROW_REPAIRED_KINDS
-from ..records import Calibration, Orientation, QCReport, Recording, Truth
+from ..records import Calibration, FindingKind, Orientation, QCReport, Recording, Truth
 from ..spans import spans_s
 
 AXES = ("roll", "pitch", "yaw")
@@ -756,8 +756,8 @@ def filter_differences(
 
 #: ingest QC kinds whose rows were dropped / kept with a repair (the ingest reader's tables; "skipped_row"
 #: and "repaired_row" are the generic kinds other readers may use).
-_SKIP_KINDS = tuple(sorted(ROW_REMOVED_KINDS | {"skipped_row", "blank_line"}))
-_REPAIR_KINDS = tuple(sorted(ROW_REPAIRED_KINDS | {"repaired_row"}))
+_SKIP_KINDS = tuple(sorted(ROW_REMOVED_KINDS | {FindingKind.SKIPPED_ROW, FindingKind.BLANK_LINE}))
+_REPAIR_KINDS = tuple(sorted(ROW_REPAIRED_KINDS | {FindingKind.REPAIRED_ROW}))
 
 _ORIENTATION_FLAGS = {
     "mag_disturbed": "magnetic disturbance",
