@@ -88,6 +88,13 @@ def prepare_inputs(recording: Recording, calibration: Calibration | None = None)
                               expected=f"finite {name} values (ingest reports NaN/inf as faults)",
                               found=f"{a[i]} "
                                     f"in {int(bad.sum())} sample(s)")
+    if not np.asarray(recording.acc).any():
+        # no gravity in any sample (ingest refuses such a raw export; a library-written session can
+        # hold one): no filter can level on it, and the smoother would divide by |g| = 0
+        raise FusionError("the accelerometer reads 0 in every sample", where=where,
+                          expected="gravity (about 1 g = 9.81 m/s²) in the accelerometer: the recording "
+                                   "of a working sensor",
+                          found=f"acc_x = acc_y = acc_z = 0 in all {n} samples")
     dt = np.empty(n)
     dt[1:] = d / NS_PER_S
     dt[0] = float(np.median(dt[1:]))

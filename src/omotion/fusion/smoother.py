@@ -149,6 +149,12 @@ Known limits (measured on the 14 shared BROAD trials): where the magnetometer is
 no disturbance test sees (trial 27, a phone beside the sensor: a hard-iron offset for the whole
 trial, heading error 5.8°) the σ is far too small: calibrate the magnetometer of such sessions.
 The two passes cost twice the CPU time of one (they run in two threads on long recordings).
+
+Length (issue 10 item 9: ~990 lines, kept whole on purpose): ~150 lines are this model
+description and ~140 :class:`SmootherParams`' documented fields; the numba kernels are already apart
+(:mod:`omotion.fusion._smoother_kernels`). What remains is the kernels' one driver (input
+preparation, the packed arrays, the two passes, the σ output), which shares :class:`Prepared`'s layout
+with every function here.
 """
 
 from __future__ import annotations
@@ -570,6 +576,10 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
 
     rest = detect_rest(gyr, acc, fs, params)
     an = _norm3(acc)
+    if not (an > 0).any():
+        raise FusionError("the accelerometer reads 0 in every sample", where="FusionInputs",
+                          expected="gravity (about 1 g) in the accelerometer: the smoother levels on it",
+                          found=f"|acc| = 0 in all {n} samples")
     g = float(np.median(an[rest])) if rest.sum() >= 10 else STANDARD_GRAVITY
 
     p = params
