@@ -23,6 +23,11 @@ session MCAPs) on a local process pool (:class:`concurrent.futures.ProcessPoolEx
 ``dask.distributed`` cluster (a :class:`~dask.distributed.LocalCluster` when no scheduler address is
 given), then writes ``study.csv`` (one row per session × metric, provenance as ``#`` lines) and
 ``study.html``. A failing session is recorded, never raised, and does not stop the others.
+
+Length (issue 10 item 9: ~960 lines, kept whole for now): one session's driver (key, manifest,
+lock, stages) and the study runner (discovery, processes/dask, the study table) share the manifest
+and result records; the natural split (session / study / study table) is left for when ``omotion
+record`` adds its own driver.
 """
 
 from __future__ import annotations

@@ -42,7 +42,7 @@ def test_envelope_matches_the_reference():
 
 
 def test_wrap_deg_matches_modulo_including_wrap_points():
-    from omotion.reports.analysis import _wrap_deg
+    from omotion.reports.analysis_types import _wrap_deg
 
     rng = np.random.default_rng(5)
     x = rng.uniform(-2000, 2000, 20_000)

@@ -1,0 +1,291 @@
+"""Errors against truth, the paper's Table I and between-filter differences (part of
+:mod:`omotion.reports.analysis`)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from ..conventions import EULER_SINGULAR_PITCH_DEG, orientation_errors_deg, quat_to_euler
+from ..errors import ReportError
+from ..records import Orientation, Truth
+from ..spans import spans_s
+from .analysis_types import (
+    AXES,
+    AnalysisParams,
+    ErrorRow,
+    ErrorTable,
+    FilterDifference,
+    TableIEntry,
+    TableIRow,
+    _row,
+    _t_s,
+    _unwrap_deg,
+    _wrap_deg,
+)
+
+# --------------------------------------------------------------------------------------------------
+# Errors against truth, Table I, between filters
+# --------------------------------------------------------------------------------------------------
+
+
+def _euler_error_rows(e_est: np.ndarray, e_ref: np.ndarray, heading: bool) -> list[ErrorRow]:
+    lim = EULER_SINGULAR_PITCH_DEG
+    singular = (np.abs(e_ref[:, 1]) > lim) | (np.abs(e_est[:, 1]) > lim)
+    rows = []
+    for i, axis in enumerate(AXES):
+        d = _wrap_deg(e_est[:, i] - e_ref[:, i])
+        if axis != "pitch":
+            d = np.where(singular, np.nan, d)
+        if axis == "yaw" and not heading:
+            d = np.full_like(d, np.nan)
+        rows.append(_row(axis, d))
+    return rows
+
+
+_BROAD = ("total", "heading", "inclination")
+
+
+def _broad_rows(q_est: np.ndarray, q_ref: np.ndarray, heading: bool) -> list[ErrorRow]:
+    return _broad_rows_from(orientation_errors_deg(q_est, q_ref), heading)
+
+
+def _broad_rows_from(errs: Mapping[str, np.ndarray], heading: bool) -> list[ErrorRow]:
+    rows = []
+    for name in _BROAD:
+        e = errs[name]
+        if name != "inclination" and not heading:
+            e = np.full_like(e, np.nan)
+        rows.append(_row(name, e))
+    return rows
+
+
+def error_table(
+    orientation: Orientation,
+    truth: Truth,
+    *,
+    series: Mapping[str, np.ndarray] | None = None,
+    truth_euler_deg: np.ndarray | None = None,
+) -> ErrorTable:
+    """Errors of ``orientation`` against ``truth`` on the truth's movement samples.
+
+    Parameters
+    ----------
+    orientation : Orientation
+        The estimate, N samples (``quat`` (N, 4) wxyz sensor → ENU).
+    truth : Truth
+        ``quat`` (N, 4) aligned with the same samples, NaN where unknown; ``movement`` (N,) bool.
+    series : mapping {"total", "heading", "inclination"} → (N,) degrees, optional
+        This filter's :func:`error_series` against ``truth`` when already computed (reused, not
+        recomputed; the result is the same).
+    truth_euler_deg : (N, 3) float, optional
+        ``quat_to_euler(truth.quat)`` in degrees when already computed (reused).
+
+    Returns
+    -------
+    ErrorTable
+    """
+    q = np.asarray(orientation.quat, dtype=float)
+    qt = np.asarray(truth.quat, dtype=float)
+    if qt.shape != q.shape:
+        raise ReportError(
+            "truth and estimate differ in length",
+            where=f"filter {orientation.filter}",
+            expected=f"truth quat {q.shape}",
+            found=str(qt.shape),
+        )
+    use = np.asarray(truth.movement, dtype=bool) if truth.movement is not None else np.ones(len(q), bool)
+    if use.shape != (len(q),) or not use.any():
+        use = np.ones(len(q), dtype=bool)
+    use = use & np.isfinite(qt).all(axis=1) & np.isfinite(q).all(axis=1)
+    if not use.any():
+        return ErrorTable(
+            orientation.filter,
+            truth.source,
+            0,
+            tuple(
+                ErrorRow(n, math.nan, math.nan, math.nan) for n in (*AXES, "total", "heading", "inclination")
+            ),
+        )
+    e_est = np.asarray(orientation.euler_deg, dtype=float)[use]
+    if truth_euler_deg is not None and np.shape(truth_euler_deg) == (len(q), 3):
+        e_ref = np.asarray(truth_euler_deg, dtype=float)[use]
+    else:
+        e_ref = np.rad2deg(quat_to_euler(qt[use]))
+    heading = bool(orientation.heading_available)
+    if series is not None and all(np.shape(series.get(k, ())) == (len(q),) for k in _BROAD):
+        broad = _broad_rows_from({k: np.asarray(series[k], dtype=float)[use] for k in _BROAD}, heading)
+    else:
+        broad = _broad_rows(q[use], qt[use], heading)
+    rows = _euler_error_rows(e_est, e_ref, heading) + broad
+    return ErrorTable(orientation.filter, truth.source, int(use.sum()), tuple(rows))
+
+
+def error_series(orientation: Orientation, truth: Truth) -> dict[str, np.ndarray]:
+    """Per-sample BROAD errors (degrees, (N,) each: total, heading, inclination) against truth."""
+    errs = orientation_errors_deg(np.asarray(orientation.quat, float), np.asarray(truth.quat, float))
+    if not orientation.heading_available:
+        errs["total"] = np.full_like(errs["total"], np.nan)
+        errs["heading"] = np.full_like(errs["heading"], np.nan)
+    return errs
+
+
+def pitch_plateaus(
+    t_s: np.ndarray, truth_pitch_deg: np.ndarray, params: AnalysisParams | None = None
+) -> list[tuple[float, float, float]]:
+    """Held pitch levels of a truth trajectory: ``(start_s, stop_s, level_deg)`` in time order.
+
+    A sample belongs to a hold when the truth pitch rate is below ``plateau_rate_dps``; holds shorter
+    than ``plateau_min_s`` are dropped; consecutive holds at the same level (within
+    ``level_merge_deg``) are kept apart (each is a row of its own only if separated by movement).
+    """
+    p = params or AnalysisParams()
+    t = np.asarray(t_s, dtype=float)
+    y = np.asarray(truth_pitch_deg, dtype=float)
+    if len(t) < 3:
+        return []
+    rate = np.abs(np.gradient(np.where(np.isfinite(y), y, 0.0), t))
+    still = (rate < p.plateau_rate_dps) & np.isfinite(y)
+    out: list[tuple[float, float, float]] = []
+    for a, b in spans_s(t, still, end="next"):
+        if b - a < p.plateau_min_s:
+            continue
+        sel = (t >= a) & (t <= b)
+        level = float(np.median(y[sel]))
+        if out and abs(out[-1][2] - level) < p.level_merge_deg:
+            out[-1] = (out[-1][0], b, out[-1][2])  # a hold interrupted by a wobble
+        else:
+            out.append((a, b, level))
+    return out
+
+
+def table_one(
+    orientations: Mapping[str, Orientation],
+    truth: Truth,
+    *,
+    schedule: Sequence[tuple[float, float, float]] | None = None,
+    params: AnalysisParams | None = None,
+) -> tuple[TableIRow, ...]:
+    """The paper's Table I: per held pitch level, truth and each filter's mean estimate with ±2σ.
+
+    Parameters
+    ----------
+    orientations : mapping name → Orientation
+        Estimates on the same samples as ``truth``.
+    truth : Truth
+        ``quat`` (N, 4) wxyz sensor → ENU.
+    schedule : sequence of (start_s, stop_s, pitch_deg), optional
+        The protocol's holds (``paper_protocol_schedule``). When absent, holds are found from the truth
+        pitch (:func:`pitch_plateaus`).
+    params : AnalysisParams, optional
+
+    Returns
+    -------
+    tuple of TableIRow
+        One per hold, in time order; within each hold ``plateau_settle_s`` is dropped at the start and
+        ``plateau_trim_end_s`` at the end.
+    """
+    p = params or AnalysisParams()
+    if not orientations:
+        return ()
+    first = next(iter(orientations.values()))
+    t = _t_s(first.time_ns)
+    qt = np.asarray(truth.quat, dtype=float)
+    if len(qt) != len(t):
+        raise ReportError(
+            "truth and estimate differ in length",
+            where="table_one",
+            expected=f"{len(t)} truth samples",
+            found=str(len(qt)),
+        )
+    e_true = np.rad2deg(quat_to_euler(qt))
+    holds = list(schedule) if schedule is not None else pitch_plateaus(t, e_true[:, 1], p)
+    rows = []
+    for start, stop, level in holds:
+        a = float(start) + p.plateau_settle_s
+        sel = (t >= a) & (t <= float(stop) - p.plateau_trim_end_s) & np.isfinite(qt).all(axis=1)
+        if sel.sum() < 2:
+            continue
+        tr = e_true[sel]
+        true_yaw = float(np.rad2deg(np.angle(np.mean(np.exp(1j * np.deg2rad(tr[:, 2]))))))
+        entries = []
+        for name, o in orientations.items():
+            e = np.asarray(o.euler_deg, dtype=float)[sel]
+            yaw = _unwrap_deg(e[:, 2])
+            means = [
+                float(np.nanmean(e[:, 0])),
+                float(np.nanmean(e[:, 1])),
+                float(_wrap_deg(np.nanmean(yaw))) if np.isfinite(yaw).any() else math.nan,
+            ]
+            if o.sigma_deg is not None and np.isfinite(np.asarray(o.sigma_deg)[sel]).any():
+                two = [float(2.0 * np.nanmean(np.asarray(o.sigma_deg, float)[sel][:, i])) for i in range(3)]
+                src = "filter"
+            else:
+                two = [
+                    float(2.0 * np.nanstd(e[:, 0])),
+                    float(2.0 * np.nanstd(e[:, 1])),
+                    float(2.0 * np.nanstd(yaw)) if np.isfinite(yaw).any() else math.nan,
+                ]
+                src = "spread"
+            if not o.heading_available:
+                means[2], two[2] = math.nan, math.nan
+            entries.append(
+                TableIEntry(
+                    name,
+                    means[0],
+                    means[1],
+                    means[2],
+                    two[0],
+                    two[1],
+                    two[2],
+                    float(_wrap_deg(means[2] - true_yaw)),
+                    src,
+                )
+            )
+        rows.append(
+            TableIRow(
+                float(level),
+                float(start),
+                float(stop),
+                float(np.mean(tr[:, 0])),
+                float(np.mean(tr[:, 1])),
+                true_yaw,
+                tuple(entries),
+            )
+        )
+    return tuple(rows)
+
+
+def filter_differences(
+    orientations: Mapping[str, Orientation], reference: str
+) -> tuple[FilterDifference, ...]:
+    """Each filter against ``reference`` (no truth needed): Euler and BROAD-style differences."""
+    if reference not in orientations:
+        raise ReportError(
+            "reference filter not among the orientations",
+            where="filter_differences",
+            expected=", ".join(orientations),
+            found=repr(reference),
+        )
+    ref = orientations[reference]
+    out = []
+    for name, o in orientations.items():
+        if name == reference:
+            continue
+        q, qr = np.asarray(o.quat, float), np.asarray(ref.quat, float)
+        if q.shape != qr.shape:
+            raise ReportError(
+                "filters differ in length", where=name, expected=str(qr.shape), found=str(q.shape)
+            )
+        ok = np.isfinite(q).all(axis=1) & np.isfinite(qr).all(axis=1)
+        heading = bool(o.heading_available and ref.heading_available)
+        e, er = np.asarray(o.euler_deg, float), np.asarray(ref.euler_deg, float)
+        if not ok.all():  # (no copies in the usual all-finite case)
+            q, qr, e, er = q[ok], qr[ok], e[ok], er[ok]
+        rows = _euler_error_rows(e, er, heading) + _broad_rows(q, qr, heading)
+        out.append(FilterDifference(reference, name, tuple(rows)))
+    return tuple(out)
+
+

@@ -1,0 +1,155 @@
+"""Quality flags: gaps, saturation, repaired/skipped rows and the orientation flags as % of time and
+spans (part of :mod:`omotion.reports.analysis`)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..conventions import NS_PER_S
+from ..errors import ReportError
+from ..ingest.raw import ROW_REMOVED_KINDS, ROW_REPAIRED_KINDS
+from ..records import FindingKind, Orientation, QCReport, Recording
+from ..spans import spans_s
+from .analysis_types import (
+    FlagSummary,
+)
+
+# --------------------------------------------------------------------------------------------------
+# Quality flags
+# --------------------------------------------------------------------------------------------------
+
+#: ingest QC kinds whose rows were dropped / kept with a repair (the ingest reader's tables; "skipped_row"
+#: and "repaired_row" are the generic kinds other readers may use).
+_SKIP_KINDS = tuple(sorted(ROW_REMOVED_KINDS | {FindingKind.SKIPPED_ROW, FindingKind.BLANK_LINE}))
+_REPAIR_KINDS = tuple(sorted(ROW_REPAIRED_KINDS | {FindingKind.REPAIRED_ROW}))
+
+_ORIENTATION_FLAGS = {
+    "mag_disturbed": "magnetic disturbance",
+    "acc_rejected": "acceleration rejected",
+    "rest": "at rest",
+}
+
+
+def quality_flags(
+    recording: Recording, orientation: Orientation | None = None, qc: QCReport | None = None
+) -> tuple[FlagSummary, ...]:
+    """Quality flags of a session as % of time and as spans.
+
+    * ``gap``: from the timestamps (periods > 1.5 × the median period), % of the recording's duration.
+    * ``saturation``: from ingest QC findings of kind ``saturation`` with a sample range.
+    * ``skipped_rows`` / ``repaired_rows``: from the ingest QC (rows read − kept; findings that repaired
+      data), spans where a sample range is known; % of rows.
+    * the orientation flags ``mag_disturbed``, ``acc_rejected`` (and ``rest``), % of samples.
+
+    Parameters
+    ----------
+    recording : Recording
+        ``time_ns`` (N,) int64.
+    orientation : Orientation, optional
+        The filter whose flags are shown.
+    qc : QCReport, optional
+        Defaults to ``recording.qc``.
+    """
+    qc = qc if qc is not None else recording.qc
+    t = recording.t_s
+    n = len(t)
+    dur = recording.duration_s
+    out: list[FlagSummary] = []
+    # gaps from the timestamps themselves (independent of how ingest recorded them)
+    if n > 2:
+        dt = np.diff(recording.time_ns).astype(float)
+        med = float(np.median(dt))
+        big = np.flatnonzero(dt > 1.5 * med)
+        spans = tuple((float(t[i]), float(t[i + 1])) for i in big)
+        missing = float(sum(b - a for a, b in spans) - len(spans) * med / NS_PER_S)
+        out.append(
+            FlagSummary(
+                "gap",
+                "gaps in the recording",
+                "ingest",
+                100.0 * missing / dur if dur > 0 else 0.0,
+                len(spans),
+                spans,
+                f"{missing:.2f} s missing" if spans else "",
+            )
+        )
+
+    def finding_spans(kinds: Sequence[str]) -> tuple[tuple[tuple[float, float], ...], int, int]:
+        spans, count, samples = [], 0, 0
+        for f in qc.findings:
+            if f.kind not in kinds:
+                continue
+            count += int(f.count)
+            if f.sample_range is not None and n:
+                a = int(np.clip(f.sample_range[0], 0, n - 1))
+                b = int(np.clip(f.sample_range[1], a + 1, n))
+                spans.append((float(t[a]), float(t[b - 1])))
+                samples += b - a
+        return tuple(spans), count, samples
+
+    sat_spans, sat_count, sat_samples = finding_spans(("saturation",))
+    out.append(
+        FlagSummary(
+            "saturation",
+            "sensor saturation",
+            "ingest",
+            100.0 * (sat_samples or sat_count) / n if n else 0.0,
+            sat_count,
+            sat_spans,
+        )
+    )
+    skipped = max(0, qc.rows_skipped)
+    sk_spans, _, _ = finding_spans(_SKIP_KINDS)
+    out.append(
+        FlagSummary(
+            "skipped_rows",
+            "skipped rows",
+            "ingest",
+            100.0 * skipped / qc.rows_read if qc.rows_read else 0.0,
+            skipped,
+            sk_spans,
+        )
+    )
+    repaired = [f for f in qc.findings if f.kind in _REPAIR_KINDS or "repair" in f.kind]
+    rp_spans = tuple(
+        s
+        for f in repaired
+        if f.sample_range is not None and n
+        for s in [
+            (float(t[min(f.sample_range[0], n - 1)]), float(t[min(max(f.sample_range[1] - 1, 0), n - 1)]))
+        ]
+    )
+    rp_count = sum(int(f.count) for f in repaired)
+    out.append(
+        FlagSummary(
+            "repaired_rows",
+            "repaired rows",
+            "ingest",
+            100.0 * rp_count / qc.rows_read if qc.rows_read else 0.0,
+            rp_count,
+            rp_spans,
+        )
+    )
+    if orientation is not None:
+        for name, label in _ORIENTATION_FLAGS.items():
+            if name not in orientation.flags:
+                continue
+            m = np.asarray(orientation.flags[name], dtype=bool)
+            if m.shape != (n,):
+                raise ReportError(
+                    "flag has the wrong length",
+                    where=f"{orientation.filter}.flags[{name}]",
+                    expected=f"({n},)",
+                    found=str(m.shape),
+                )
+            spans = spans_s(t, m, end="next")
+            out.append(
+                FlagSummary(
+                    name, label, orientation.filter, 100.0 * float(m.mean()) if n else 0.0, len(spans), spans
+                )
+            )
+    return tuple(out)
+
+
