@@ -9,7 +9,7 @@ from scipy.ndimage import uniform_filter1d
 
 from ..conventions import NS_PER_S, STANDARD_GRAVITY
 from ..records import Recording
-from .metrics import run_lengths
+from ..spans import runs
 from .params import GateThresholds, RestParams
 
 
@@ -41,6 +41,17 @@ def detect_rest(recording: Recording, params: RestParams | None = None) -> tuple
         window at both ends, where the window may reach into motion).
     spans_s : tuple
         ``(start_s, end_s)`` of those runs, seconds since the first sample.
+
+    Notes
+    -----
+    The smoother has its own detector (:func:`omotion.fusion.smoother.detect_rest`), on purpose: this
+    one must find *sure* rest to average a bias and ``|a|`` over (a motion sample let in biases the
+    mean), so it keeps only runs of at least ``min_duration_s`` and trims half a window at both ends;
+    the smoother needs a per-sample flag for its zero-rate updates and acc noise level, where a short
+    pause helps, with no minimum length and thresholds on the norms. Measured on simulated sessions
+    (seed 0): the two disagree on 0 % (rest), 0.1 % (figure8), 1.0 % (jog), 1.7 % (paper-protocol,
+    the trimmed edges) and 20.7 % (knee-flexion: pauses shorter than 1 s) of the samples
+    (docs/decisions.md, "Structure").
     """
     p = params or RestParams()
     n = len(recording)
@@ -60,7 +71,7 @@ def detect_rest(recording: Recording, params: RestParams | None = None) -> tuple
     # a window touching a non-finite sample is not quiet
     if not finite.all():
         quiet &= uniform_filter1d((~finite).astype(float), w, mode="nearest") == 0
-    starts, stops = run_lengths(quiet)
+    starts, stops = runs(quiet)
     t = (recording.time_ns - recording.time_ns[0]) / NS_PER_S
     mask = np.zeros(n, dtype=bool)
     spans = []
@@ -109,7 +120,7 @@ def estimate_gyro_bias(recording: Recording, params: RestParams | None = None,
     g = np.asarray(recording.gyr, dtype=float)
     bias = g[mask].mean(axis=0)
     check["noise_std_rad_s"] = g[mask].std(axis=0).tolist()
-    starts, stops = run_lengths(mask)
+    starts, stops = runs(mask)
     if len(starts) > 1:
         seg = np.array([g[s:e].mean(axis=0) for s, e in zip(starts, stops, strict=True)])
         check["bias_std_rad_s"] = seg.std(axis=0).tolist()
