@@ -71,7 +71,7 @@ class MagFitParams:
         Disturbances are episodes in time: samples between two excluded runs less than
         ``exclusion_gap_fill_s`` apart are excluded too (within an episode the disturbed norm can cross
         B, where the residual alone cannot see it), and every excluded run is widened by
-        ``exclusion_margin_s`` on both sides (its ramps in and out).
+        ``exclusion_margin_s`` on both sides (its ramps in and out); both in s.
     auto_margin_pct
         ``auto`` takes the ellipsoid over the sphere only when its residual is at least this much (%)
         smaller, or when the sphere fails the gate and the ellipsoid does not.
@@ -80,7 +80,8 @@ class MagFitParams:
     coverage_bands
         Sphere coverage uses ``coverage_bands × 2·coverage_bands`` equal-area bins of the unit sphere.
     dip_acc_tol_m_s2, dip_max_gyr_rad_s
-        Samples used for the dip angle: ``| |a| − g |`` and ``|ω|`` below these (low motion).
+        Samples used for the dip angle: ``| |a| − g |`` below ``dip_acc_tol_m_s2`` (m/s²) and ``|ω|`` below
+        ``dip_max_gyr_rad_s`` (rad/s) (low motion).
     max_optimizer_evaluations
         Cap on the function evaluations of one nonlinear refinement (the sphere's or the ellipsoid's
         Levenberg–Marquardt): a fit that has not converged by then keeps its last iterate (the trimming
@@ -172,7 +173,7 @@ class ConsistencyParams:
     max_iter
         Rounds of fit → consistency under that fit → exclusion → refit (stops when the mask is stable).
     block_s
-        Held-out validation: the session is cut into blocks of this length, alternately in fold A and B;
+        Held-out validation: the session is cut into blocks of this length (s), alternately in fold A and B;
         a candidate fitted on A is scored on B and vice versa.
     adopt_min_z
         A candidate is adopted only when its held-out direction consistency beats the incumbent's
@@ -218,6 +219,16 @@ class StoreParams:
     off the stored field strength by more than ``max_field_dev_pct`` (%), its field-norm std exceeds
     ``max_norm_std_pct`` (% of B), or its mean dip differs from the stored dip by more than
     ``max_dip_dev_deg`` (degrees): the device was dropped, a magnet glued on, or it is elsewhere.
+
+    Attributes
+    ----------
+    max_field_dev_pct
+        Largest deviation of the session's mean field norm from the stored field strength, % of the
+        stored strength (default 5).
+    max_norm_std_pct
+        Largest std of the session's field norm under the stored calibration, % of B (default 5).
+    max_dip_dev_deg
+        Largest difference of the session's mean dip from the stored dip, degrees (default 3).
     """
 
     max_field_dev_pct: float = 5.0
@@ -240,6 +251,20 @@ class RestParams:
     ``acc_std_max_m_s2``, and the mean rate below ``gyr_mean_max_rad_s`` (a steady slow rotation
     about the vertical has low variance on both sensors; a rate above any plausible bias is not rest).
     Runs shorter than ``min_duration_s`` are not used.
+
+    Attributes
+    ----------
+    window_s
+        Length of the centred window the standard deviations and the mean rate are taken over, s
+        (default 0.5).
+    gyr_std_max_rad_s
+        Largest standard deviation of each gyroscope axis in the window, rad/s (default 0.03).
+    acc_std_max_m_s2
+        Largest standard deviation of each accelerometer axis in the window, m/s² (default 0.1).
+    gyr_mean_max_rad_s
+        Largest mean rotation rate in the window (bias included), rad/s (default 0.15).
+    min_duration_s
+        Shortest run of rest samples that is used, s (default 1).
     """
 
     window_s: float = 0.5
@@ -268,6 +293,31 @@ class GateThresholds:
     With a separate sweep, the session's own field under the sweep's fit warns when its mean is off B
     by more than ``session_field_dev_pct_warn`` % (the sweep was made elsewhere, or on another
     device) or its norm std exceeds ``session_norm_std_pct_warn`` % of B (a disturbed session).
+
+    Attributes
+    ----------
+    residual_ut
+        Residual RMS of ``|M| − B`` below which the fit passes, µT (default 1).
+    residual_ut_warn
+        Residual RMS below which it warns (above: fail), µT (default 2); at least ``residual_ut``.
+    norm_std_pct_pass
+        Field-norm std at or below which the fit passes, % of B (default 2).
+    norm_std_pct_warn
+        Field-norm std at or below which it warns (above: fail), % of B (default 3.5).
+    coverage_pct_pass
+        Sphere coverage at or above which the fit passes, % (default 50).
+    coverage_pct_warn
+        Sphere coverage at or above which it warns (below: fail), % (default 30).
+    dip_std_deg_warn
+        Dip-angle std above which the gate warns, degrees (default 5).
+    acc_norm_tol_pct
+        Deviation of the accelerometer norm at rest from g above which the gate warns, % of g
+        (default 3).
+    session_field_dev_pct_warn
+        With a separate sweep: deviation of the session's mean field from B above which the gate
+        warns, % of B (default 5).
+    session_norm_std_pct_warn
+        With a separate sweep: session field-norm std above which the gate warns, % of B (default 5).
     """
 
     residual_ut: float = 1.0
@@ -314,7 +364,7 @@ class AccFitParams:
         1σ of the priors on the bias (m/s²), the scale factors (fraction) and the axis
         non-orthogonality (rad): what a consumer MEMS accelerometer may have after its factory trim.
     gravity_m_s2
-        Gravity the calibrated norm is fitted to (its exact local value does not change directions).
+        Gravity the calibrated norm is fitted to, m/s² (its exact local value does not change directions).
     """
 
     min_positions: int = 4
@@ -337,7 +387,23 @@ class AccFitParams:
 
 @dataclass(frozen=True)
 class CalibrationParams:
-    """Everything :func:`omotion.calibration.calibrate` is tuned by."""
+    """Everything :func:`omotion.calibration.calibrate` is tuned by.
+
+    Attributes
+    ----------
+    mag
+        Magnetometer fit (:class:`MagFitParams`, table ``[magnetometer]``).
+    rest
+        Rest detection (:class:`RestParams`, table ``[rest]``).
+    gate
+        Quality gate thresholds (:class:`GateThresholds`, table ``[gate]``).
+    acc
+        Accelerometer fit (:class:`AccFitParams`, table ``[accelerometer]``).
+    consistency
+        Field consistency with the gyroscope (:class:`ConsistencyParams`, table ``[consistency]``).
+    store
+        Checks of a stored calibration (:class:`StoreParams`, table ``[store]``).
+    """
 
     mag: MagFitParams = field(default_factory=MagFitParams)
     rest: RestParams = field(default_factory=RestParams)

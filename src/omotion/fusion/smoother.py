@@ -216,7 +216,7 @@ class SmootherParams:
     acc_dev_scale_ms2
         Scale of the smooth variance inflation ``1 + ((|a| - g)/scale)²``, m/s².
     tilt_acc_motion_ms2, tilt_acc_lever_arm_m
-        ``acc_motion_ms2`` and ``acc_lever_arm_m`` of the tilt pass (the pass whose inclination is
+        ``acc_motion_ms2`` (m/s²) and ``acc_lever_arm_m`` (m) of the tilt pass (the pass whose inclination is
         the result). Its measurement is the gyro-compensated average, in which the centripetal and
         tangential acceleration of a sensor on a rigid segment average out (the velocity stays
         bounded), so it has no rate term and a smaller motion level; the coupled pass keeps the
