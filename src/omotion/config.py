@@ -61,6 +61,7 @@ def load_toml(path_or_name: str | os.PathLike[str], *, required: bool = False) -
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
+    """The sha256 of the file at ``path``, as 64 lowercase hex digits (read in 1 MiB blocks)."""
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):

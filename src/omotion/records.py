@@ -202,6 +202,8 @@ class Recording:
 
 @dataclass(frozen=True)
 class GateResult:
+    """A quality gate's verdict (pass / warn / fail), the reasons for it, and the thresholds it used."""
+
     verdict: Verdict
     reasons: tuple[str, ...] = ()
     thresholds: dict[str, float] = field(default_factory=dict)

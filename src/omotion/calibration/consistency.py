@@ -1,5 +1,5 @@
-"""Field consistency with the gyroscope: is the calibrated field a fixed earth vector seen by a rotating
-sensor?
+"""Field consistency with the gyroscope: whether the calibrated field is a fixed earth vector seen by a
+rotating sensor.
 
 A uniform field ``b`` seen by a sensor of orientation ``R(t)`` (sensor → earth) measures
 ``M(t) = R(t)ᵀ b``: the field direction in the sensor frame turns exactly as the gyroscope says, and its

@@ -98,6 +98,9 @@ def _vqf_orientation(name: str, inputs, out: dict, heading: bool, params) -> Ori
 
 def run_vqf_online(inputs: FusionInputs, params: VqfParams,
                    state: dict | None = None) -> tuple[Orientation, dict]:
+    """VQF over ``inputs`` from ``state`` (None: a fresh start); the orientation and the state to continue
+    with.
+    """
     vqf = _require("vqf", "vqf")
     heading = has_heading(inputs, state)
     ts = float(state["ts"]) if state is not None else 1.0 / inputs.sample_rate_hz
@@ -111,10 +114,12 @@ def run_vqf_online(inputs: FusionInputs, params: VqfParams,
 
 
 def run_vqf(inputs: FusionInputs, params: VqfParams) -> Orientation:
+    """VQF (online, with the ``vqf`` package) over the whole recording: its :class:`Orientation`."""
     return run_vqf_online(inputs, params, None)[0]
 
 
 def run_vqf_offline(inputs: FusionInputs, params: VqfParams) -> Orientation:
+    """VQF's offline form (``vqf.offlineVQF``, it filters forwards and backwards) over the whole recording."""
     vqf = _require("vqf", "vqf-offline")
     heading = has_heading(inputs)
     gyr, acc, _ = _vqf_arrays(inputs, False)
@@ -154,6 +159,7 @@ class ImufusionParams:
 
 
 def run_imufusion(inputs: FusionInputs, params: ImufusionParams) -> Orientation:
+    """x-io Fusion AHRS (``imufusion``) over the whole recording: its :class:`Orientation`."""
     imf = _require("imufusion", "imufusion")
     heading = has_heading(inputs)
     rate = float(inputs.sample_rate_hz)

@@ -77,6 +77,7 @@ _ALIASES: dict[str, str] = {}
 
 
 def register(spec: FilterSpec) -> FilterSpec:
+    """Add ``spec`` to the filter registry under ``spec.name`` (replacing one of the same name); ``spec``."""
     _REGISTRY[spec.name] = spec
     return spec
 
@@ -113,6 +114,7 @@ def canonical_names(names: Iterable[str]) -> list[str]:
 
 
 def registry() -> dict[str, FilterSpec]:
+    """Every registered filter, name → :class:`FilterSpec` (the built-in filters loaded first); a copy."""
     from . import _load_builtin_filters
 
     _load_builtin_filters()

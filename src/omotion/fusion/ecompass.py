@@ -101,6 +101,7 @@ def run_ecompass_online(inputs: FusionInputs, params: EcompassParams,
 
 
 def run_ecompass(inputs: FusionInputs, params: EcompassParams) -> Orientation:
+    """The per-sample tilt-compensated e-compass over the whole recording: its :class:`Orientation`."""
     return run_ecompass_online(inputs, params, None)[0]
 
 

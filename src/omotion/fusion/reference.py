@@ -356,6 +356,9 @@ def initial_quat(inputs: FusionInputs, heading: bool) -> np.ndarray:
 def run_madgwick_online(
     inputs: FusionInputs, params: MadgwickParams, state: dict | None = None
 ) -> tuple[Orientation, dict]:
+    """Madgwick over ``inputs`` from ``state`` (None: a fresh start); the orientation and the state to
+    continue with.
+    """
     heading = has_heading(inputs, state)
     dt = split_dt(inputs, state["last_time_ns"] if state else None)
     if state is None:
@@ -377,12 +380,16 @@ def run_madgwick_online(
 
 
 def run_madgwick(inputs: FusionInputs, params: MadgwickParams) -> Orientation:
+    """The Madgwick filter over the whole recording: its :class:`Orientation`."""
     return run_madgwick_online(inputs, params, None)[0]
 
 
 def run_mahony_online(
     inputs: FusionInputs, params: MahonyParams, state: dict | None = None
 ) -> tuple[Orientation, dict]:
+    """Mahony over ``inputs`` from ``state`` (None: a fresh start); the orientation and the state to continue
+    with.
+    """
     heading = has_heading(inputs, state)
     dt = split_dt(inputs, state["last_time_ns"] if state else None)
     if state is None:
@@ -413,12 +420,16 @@ def run_mahony_online(
 
 
 def run_mahony(inputs: FusionInputs, params: MahonyParams) -> Orientation:
+    """The Mahony filter over the whole recording: its :class:`Orientation`."""
     return run_mahony_online(inputs, params, None)[0]
 
 
 def run_complementary_online(
     inputs: FusionInputs, params: ComplementaryParams, state: dict | None = None
 ) -> tuple[Orientation, dict]:
+    """The complementary filter over ``inputs`` from ``state`` (None: a fresh start); the orientation and the
+    state to continue with.
+    """
     heading = has_heading(inputs, state)
     dt = split_dt(inputs, state["last_time_ns"] if state else None)
     if heading:
@@ -443,6 +454,7 @@ def run_complementary_online(
 
 
 def run_complementary(inputs: FusionInputs, params: ComplementaryParams) -> Orientation:
+    """The quaternion complementary filter over the whole recording: its :class:`Orientation`."""
     return run_complementary_online(inputs, params, None)[0]
 
 

@@ -1,4 +1,4 @@
-"""One way in: :func:`open_recording` opens any recording omotion reads, by content, as a Recording.
+r"""One way in: :func:`open_recording` opens any recording omotion reads, by content, as a Recording.
 
 Every command that reads a recording (``ingest``, ``calibrate``, ``run``, ``batch``) goes through it,
 so they all accept the same inputs.
@@ -11,7 +11,7 @@ format       what                                                 auto-detected 
 ``tyrex``    an Inria Tyrex ``calib_mag_*`` sweep folder           a folder holding
                                                                   ``magnetometer.txt``
 ``mcap``     a session MCAP (``omotion ingest``) or a fused MCAP   the MCAP magic at the start
-             (``omotion fuse``: its session part)                  (``\\x89MCAP0\\r\\n``)
+             (``omotion fuse``: its session part)                  (``\x89MCAP0\r\n``)
 ``broad``    a BROAD HDF5 trial (optical truth)                    the HDF5 signature at the start
 ``omotion``  the O-Motion raw text export (profile ``o-motion``)   any other file that is text (no
                                                                   NUL byte in its first 4 KiB, or

@@ -105,7 +105,7 @@ def _utc_offset_of(text: str) -> int:
 
 @dataclass(frozen=True)
 class RawVariant:
-    """How to lay out the raw export (every variant of DESIGN §4).
+    r"""How to lay out the raw export (every variant of DESIGN §4).
 
     Attributes
     ----------

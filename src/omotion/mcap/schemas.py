@@ -108,6 +108,9 @@ EXTRA_SCHEMA_NAME = "omotion_msgs/msg/ImuExtra"
 
 
 def extra_schema(fields: Sequence[str]) -> tuple[str, bytes]:
+    """Schema name and ROS 2 message text of the extra-columns message with one float64 per name in
+    ``fields``.
+    """
     body = "# Extra per-sample columns of the raw export; types and names in the channel metadata.\n"
     body += "std_msgs/Header header\n" + "".join(f"float64 {f}\n" for f in fields)
     return EXTRA_SCHEMA_NAME, _schema_text(body, [_DEP_HEADER, _DEP_TIME])
@@ -138,6 +141,9 @@ BODY = {
 
 
 def state_body(n_diag: int) -> tuple[dict[str, tuple[int, Any]], int]:
+    """CDR body layout of the fused-state message with ``n_diag`` diagnostics: field → (offset, format), and
+    size in bytes.
+    """
     f: dict[str, tuple[int, Any]] = {
         "euler_deg": (0, ("<f8", (3,))),
         "sigma_deg": (24, ("<f8", (3,))),
@@ -151,6 +157,7 @@ def state_body(n_diag: int) -> tuple[dict[str, tuple[int, Any]], int]:
 
 
 def extra_body(n_fields: int) -> tuple[dict[str, tuple[int, Any]], int]:
+    """CDR body layout of the extra-columns message of ``n_fields`` float64 values, and its byte size."""
     return ({"values": (0, ("<f8", (n_fields,)))} if n_fields else {}), 8 * n_fields
 
 
@@ -185,6 +192,9 @@ def record_dtype(body: tuple[dict[str, tuple[int, Any]], int], frame_len: int) -
 
 
 def body_of(kind: str, channel_meta: dict[str, str]) -> tuple[dict[str, tuple[int, Any]], int]:
+    """CDR body layout of a channel of ``kind`` (``imu``, ``mag``, ``quat``, ``state``, ``extra``), sized from
+    its metadata.
+    """
     if kind == "state":
         return state_body(int(channel_meta.get("diagnostics_width", "0")))
     if kind == "extra":
@@ -193,6 +203,9 @@ def body_of(kind: str, channel_meta: dict[str, str]) -> tuple[dict[str, tuple[in
 
 
 def kind_of_schema(name: str) -> str | None:
+    """The kind (``imu``, ``mag``, ``quat``, ``state``, ``extra``) of the schema called ``name``; None for a
+    foreign schema.
+    """
     return {
         IMU_SCHEMA[0]: "imu",
         MAG_SCHEMA[0]: "mag",
@@ -270,14 +283,17 @@ def _json_default(o: Any) -> Any:
 
 
 def dumps(v: Any) -> str:
+    """``v`` as compact JSON text (numpy arrays and scalars as lists and numbers, NaN allowed)."""
     return json.dumps(v, ensure_ascii=False, default=_json_default, allow_nan=True)
 
 
 def encode_meta(d: dict[str, Any]) -> dict[str, str]:
+    """MCAP metadata (string → string) from ``d``: every value JSON-encoded with :func:`dumps`."""
     return {str(k): dumps(v) for k, v in d.items()}
 
 
 def decode_meta(d: dict[str, str]) -> dict[str, Any]:
+    """The inverse of :func:`encode_meta`: every value JSON-decoded (kept as the string if not JSON)."""
     out: dict[str, Any] = {}
     for k, v in d.items():
         try:
@@ -288,12 +304,14 @@ def decode_meta(d: dict[str, str]) -> dict[str, Any]:
 
 
 def mask_to_intervals(mask: np.ndarray) -> list[list[int]]:
+    """The runs of True in ``mask`` as ``[start, stop)`` sample-index pairs (stop exclusive)."""
     m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
     edges = np.flatnonzero(np.diff(m.astype(np.int8)))
     return [[int(a), int(b)] for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
 def intervals_to_mask(intervals: Iterable[Sequence[int]], n: int) -> np.ndarray:
+    """A boolean mask of ``n`` samples, True inside every ``[start, stop)`` pair of ``intervals``."""
     mask = np.zeros(n, dtype=bool)
     for a, b in intervals:
         mask[int(a) : int(b)] = True

@@ -50,7 +50,7 @@ class Journal:
         self.syncs = 0
 
     def write_lines(self, lines: list[bytes]) -> int:
-        """Append ``lines`` (each without its ``\\n``); returns the byte offset of the first one."""
+        r"""Append ``lines`` (each without its ``\n``); returns the byte offset of the first one."""
         if not lines:
             return self.bytes
         data = b"\n".join(lines) + b"\n"

@@ -4,8 +4,8 @@ The stream is the raw export, line by line: ``# key: value`` header lines, the c
 one sample per line. This module turns received bytes into complete :class:`Line` s, tells header
 lines from sample lines, and decodes blocks of sample lines into arrays with the raw reader's own
 functions (``omotion.ingest.raw``: ``read_header`` — the one reading of a header, which ingest uses
-too — and ``_merge``, ``_parse_slow``, ``_Findings``), so that a block decodes to the same numbers, bit for bit,
-as ``omotion ingest`` gives for the same lines of the journal, and bad lines get the same finding
+too — and ``_merge``, ``_parse_slow``, ``_Findings``), so that a block decodes to the same numbers,
+bit for bit, as ``omotion ingest`` gives for the same lines of the journal, and bad lines get the same finding
 kinds. Those names are private to ``raw.py``; they are imported here on purpose (one owner of the
 format) and listed in docs/decisions.md.
 """
@@ -37,7 +37,7 @@ Findings = _Findings
 
 @dataclass(frozen=True)
 class Line:
-    """One complete line as received (without its ``\\n``; a ``\\r`` is kept).
+    r"""One complete line as received (without its ``\n``; a ``\r`` is kept).
 
     ``offset``: byte offset of its first byte in the received stream (all connections counted);
     ``time_ns``: host receive time (UTC epoch ns) of the read that completed it; ``connection``: the
@@ -52,7 +52,7 @@ class Line:
 
 
 class LineSplitter:
-    """Cuts received chunks into complete lines; keeps the unterminated tail until its ``\\n``."""
+    r"""Cuts received chunks into complete lines; keeps the unterminated tail until its ``\n``."""
 
     def __init__(self) -> None:
         self._tail = b""
@@ -176,7 +176,7 @@ class StreamLayout:
     def from_header(
         cls, header_bytes: bytes, name: str, profile: DeviceProfile, options: dict[str, Any]
     ) -> StreamLayout:
-        """Parse ``header_bytes`` (``#`` lines and the column row, each ending in ``\\n``).
+        r"""Parse ``header_bytes`` (``#`` lines and the column row, each ending in ``\n``).
 
         Raises
         ------

@@ -1,7 +1,7 @@
-"""Strings made safe for display: one helper for every output (HTML, PDF, CSV, figure labels).
+r"""Strings made safe for display: one helper for every output (HTML, PDF, CSV, figure labels).
 
 A header string (subject, session, device, ...) comes from the input file. A bidirectional control
-character in it reorders what a reader sees (``fw\\u202egnp.exe`` shows as "fwexe.png"), and an invisible
+character in it reorders what a reader sees (``fw\u202egnp.exe`` shows as "fwexe.png"), and an invisible
 one (a zero-width space, a soft hyphen, a control character) makes two different strings look alike.
 :func:`display_safe` shows each such character as ``<U+XXXX>``: the text is kept (nothing is removed,
 two different strings stay different on the page) and what was hidden becomes visible.
@@ -34,9 +34,9 @@ def _escape(ch: str) -> bool:
 
 
 def display_safe(text: Any) -> Any:
-    """``text`` with every bidi control, invisible and control character shown as ``<U+XXXX>``.
+    r"""``text`` with every bidi control, invisible and control character shown as ``<U+XXXX>``.
 
-    Non-strings are returned unchanged. ``display_safe("fw\\u202egnp.exe") == "fw<U+202E>gnp.exe"``.
+    Non-strings are returned unchanged. ``display_safe("fw\u202egnp.exe") == "fw<U+202E>gnp.exe"``.
     """
     if not isinstance(text, str) or _PLAIN.fullmatch(text):
         return text

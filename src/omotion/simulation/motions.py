@@ -376,6 +376,10 @@ def _level(yaw_rad: float) -> np.ndarray:
 
 
 def build_static(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
+    """The truth trajectory of six poses, each sensor axis up and down (10 s holds, 3 s moves), ``duration_s``
+    long (s), and its motion parameters for the truth file (heading, repetitions, ...: names with unit
+    suffixes).
+    """
     heading = rng.uniform(0.0, 2 * np.pi)
     poses_deg = [(0, 0), (180, 0), (90, 0), (-90, 0), (0, 90), (0, -90)]  # (roll, pitch): each axis up/down
     hold, move = 10.0, 3.0
@@ -398,6 +402,9 @@ def build_static(duration_s: float, rng: np.random.Generator) -> tuple[Trajector
 
 
 def build_rest(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
+    """The truth trajectory of one pose (roll, pitch ~ N(0, 3°)) held still, ``duration_s`` long (s), and its
+    motion parameters for the truth file (heading, repetitions, ...: names with unit suffixes).
+    """
     roll, pitch = rng.normal(0.0, 3.0 * DEG, 2)
     heading = rng.uniform(0.0, 2 * np.pi)
     b = KeyframeBuilder(quat_from_euler(roll, pitch, heading)).hold(duration_s)
@@ -408,6 +415,10 @@ def build_rest(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory,
 def build_paper_protocol(duration_s: float, rng: np.random.Generator, *,
                          levels_deg: tuple[float, ...] = PAPER_PITCH_LEVELS_DEG
                          ) -> tuple[Trajectory, dict[str, Any]]:
+    """The truth trajectory of the paper's protocol: yaw 10°, pitch held at 0 then stepped up to
+    ``levels_deg``, ``duration_s`` long (s), and its motion parameters for the truth file (heading,
+    repetitions, ...: names with unit suffixes).
+    """
     sched = paper_protocol_schedule(duration_s, levels_deg=levels_deg)
     yaw = PAPER_YAW_DEG * DEG
     b = KeyframeBuilder(quat_from_euler(0.0, sched[0].pitch_deg * DEG, yaw))
@@ -423,6 +434,10 @@ def build_paper_protocol(duration_s: float, rng: np.random.Generator, *,
 
 
 def build_slow_rotation(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
+    """The truth trajectory of ±90/180° about sensor x, y, z (~34°/s peak), then 360° about z, ``duration_s``
+    long (s), and its motion parameters for the truth file (heading, repetitions, ...: names with unit
+    suffixes).
+    """
     heading = rng.uniform(0.0, 2 * np.pi)
     pattern = 5.0 + 3 * (5 + 2 + 8 + 2 + 5 + 2) + 16.0 + 3.0
     n, k = _repeat_count(duration_s, pattern)
@@ -438,6 +453,10 @@ def build_slow_rotation(duration_s: float, rng: np.random.Generator) -> tuple[Tr
 
 
 def build_fast_rotation(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
+    """The truth trajectory of hand-held ±180° in 0.8 s about each axis (~420°/s) and a ±360° tumble,
+    ``duration_s`` long (s), and its motion parameters for the truth file (heading, repetitions, ...: names
+    with unit suffixes).
+    """
     heading = rng.uniform(0.0, 2 * np.pi)
     turn = 0.8
     diag = np.ones(3) / np.sqrt(3.0)
@@ -458,6 +477,10 @@ def build_fast_rotation(duration_s: float, rng: np.random.Generator) -> tuple[Tr
 
 
 def build_figure8(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
+    """The truth trajectory of a hand-held figure-8 sweep: full yaw and roll turns, pitch ±70°, rest at both
+    ends, ``duration_s`` long (s), and its motion parameters for the truth file (heading, repetitions, ...:
+    names with unit suffixes).
+    """
     heading = rng.uniform(0.0, 2 * np.pi)
     phase = rng.uniform(0.0, 2 * np.pi, 2)
     rest = min(3.0, duration_s / 10.0)
@@ -514,6 +537,10 @@ def _mount(x_axis: np.ndarray, y_axis: np.ndarray) -> np.ndarray:
 
 
 def build_knee_flexion(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
+    """The truth trajectory of seated knee flexion, ~90° per repetition, sensor on the front of the shin,
+    ``duration_s`` long (s), and its motion parameters for the truth file (heading, repetitions, ...: names
+    with unit suffixes).
+    """
     heading = rng.uniform(0.0, 2 * np.pi)
     left = np.array([-np.sin(heading), np.cos(heading), 0.0])
     # seated, shank hanging: sensor on the front of the shin, x along the knee axis (to the left),
@@ -533,6 +560,10 @@ def build_knee_flexion(duration_s: float, rng: np.random.Generator) -> tuple[Tra
 
 
 def build_arm_raise(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
+    """The truth trajectory of standing arm abduction to 140–155°, sensor on the lateral right upper arm,
+    ``duration_s`` long (s), and its motion parameters for the truth file (heading, repetitions, ...: names
+    with unit suffixes).
+    """
     heading = rng.uniform(0.0, 2 * np.pi)
     fwd = np.array([np.cos(heading), np.sin(heading), 0.0])
     # standing, right arm hanging: sensor on the lateral upper arm, x forward (the abduction axis), y up
@@ -550,6 +581,10 @@ def build_arm_raise(duration_s: float, rng: np.random.Generator) -> tuple[Trajec
 
 
 def build_jog(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
+    """The truth trajectory of jogging (~2.8 steps/s, 3 m/s), with its linear acceleration, ``duration_s``
+    long (s), and its motion parameters for the truth file (heading, repetitions, ...: names with unit
+    suffixes).
+    """
     heading0 = rng.uniform(0.0, 2 * np.pi)
     f = rng.uniform(2.7, 2.9)  # steps per second
     ph = rng.uniform(0.0, 2 * np.pi, 3)
