@@ -27,6 +27,7 @@ def _f(v, fmt="{:.2f}") -> str:
 
 
 def format_table1(setup, rows) -> str:
+    """The Table I rows as the text table `omotion bench table1` prints (degrees), the paper's beside."""
     lines = [
         f"Table I protocol: true yaw 10 deg; seed {setup.seed}, {setup.sample_rate_hz:g} Hz, sensor "
         f"{setup.sensor}; calibration error: offset {list(setup.mag_offset_error_ut)} uT, fitting "
@@ -44,6 +45,7 @@ def format_table1(setup, rows) -> str:
 
 
 def format_broad(rows) -> str:
+    """The BROAD rows as the text table `omotion bench broad` prints (RMSE in degrees, 2σ coverage in %)."""
     rows = list(rows)
     w = max([len("trial")] + [len(r.trial) for r in rows])
     lines = [
@@ -71,6 +73,7 @@ def format_broad(rows) -> str:
 
 
 def format_speed(rows) -> str:
+    """The speed rows as the text table `omotion bench speed` prints (samples per second)."""
     lines = [f"{'implementation':58s} {'samples/s':>12s}  note"]
     for r in rows:
         lines.append(f"{r.name:58s} {r.samples_per_s:12.3e}  {r.note}")

@@ -99,6 +99,7 @@ from .options import json_option, overwrite_option  # noqa: E402, F401
 
 
 def echo_json(obj: Any) -> None:
+    """Print ``obj`` as indented JSON on stdout (numpy arrays and scalars as lists and numbers)."""
     click.echo(json.dumps(obj, indent=2, ensure_ascii=False, default=_json_default))
 
 

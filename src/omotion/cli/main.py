@@ -46,6 +46,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 class LazyGroup(click.Group):
+    """The command group: commands imported on first use (:data:`COMMANDS`); errors become messages."""
+
     def list_commands(self, ctx: click.Context) -> list[str]:
         names = []
         for name, (mod, _) in COMMANDS.items():

@@ -32,7 +32,7 @@ Findings = _Findings
 
 @dataclass(frozen=True)
 class Line:
-    """One complete line as received (without its ``\\n``; a ``\\r`` is kept).
+    r"""One complete line as received (without its ``\n``; a ``\r`` is kept).
 
     ``offset``: byte offset of its first byte in the received stream (all connections counted);
     ``time_ns``: host receive time (UTC epoch ns) of the read that completed it; ``connection``: the
@@ -47,7 +47,7 @@ class Line:
 
 
 class LineSplitter:
-    """Cuts received chunks into complete lines; keeps the unterminated tail until its ``\\n``."""
+    r"""Cuts received chunks into complete lines; keeps the unterminated tail until its ``\n``."""
 
     def __init__(self) -> None:
         self._tail = b""
@@ -171,7 +171,7 @@ class StreamLayout:
     def from_header(
         cls, header_bytes: bytes, name: str, profile: DeviceProfile, options: dict[str, Any]
     ) -> StreamLayout:
-        """Parse ``header_bytes`` (``#`` lines and the column row, each ending in ``\\n``).
+        r"""Parse ``header_bytes`` (``#`` lines and the column row, each ending in ``\n``).
 
         Raises
         ------
