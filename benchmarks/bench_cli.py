@@ -22,7 +22,8 @@ SRC = str(Path(__file__).resolve().parents[1] / "src")
 
 def _median_s(argv: list[str], runs: int) -> tuple[float, float]:
     """Median wall time and median CPU time (user + system) of ``runs`` fresh processes, s. On a shared,
-    loaded machine the CPU time is the steadier number."""
+    loaded machine the CPU time is the steadier number.
+    """
     env = {**os.environ, "PYTHONPATH": SRC}
     wall, cpu = [], []
     for _ in range(runs):
@@ -36,11 +37,18 @@ def _median_s(argv: list[str], runs: int) -> tuple[float, float]:
 
 
 def _modules(args: list[str]) -> int:
-    code = ("import sys; from omotion.cli.main import cli\n"
-            "try:\n cli(sys.argv[1:], prog_name='omotion', standalone_mode=False)\n"
-            "except SystemExit: pass\nprint(len(sys.modules), file=sys.stderr)")
-    p = subprocess.run([sys.executable, "-c", code, *args], env={**os.environ, "PYTHONPATH": SRC},
-                       capture_output=True, text=True, check=True)
+    code = (
+        "import sys; from omotion.cli.main import cli\n"
+        "try:\n cli(sys.argv[1:], prog_name='omotion', standalone_mode=False)\n"
+        "except SystemExit: pass\nprint(len(sys.modules), file=sys.stderr)"
+    )
+    p = subprocess.run(
+        [sys.executable, "-c", code, *args],
+        env={**os.environ, "PYTHONPATH": SRC},
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return int(p.stderr.strip().splitlines()[-1])
 
 
@@ -58,8 +66,10 @@ def main(argv: list[str] | None = None) -> int:
         ("omotion ingest --help", [py, "-m", "omotion.cli.main", "ingest", "--help"], ["ingest", "--help"]),
         ("omotion --version", [py, "-m", "omotion.cli.main", "--version"], None),
     ]
-    print(f"{'command':28s} {'wall s':>7s} {'cpu s':>7s} {'modules':>8s}   (medians of {args.runs} fresh "
-          "interpreters; target < 0.3 s for --help)")
+    print(
+        f"{'command':28s} {'wall s':>7s} {'cpu s':>7s} {'modules':>8s}   (medians of {args.runs} fresh "
+        "interpreters; target < 0.3 s for --help)"
+    )
     for label, cmd, help_args in rows:
         wall, cpu = _median_s(cmd, args.runs)
         n = _modules(help_args) if help_args else None

@@ -12,9 +12,11 @@ from pathlib import Path
 
 def _table1_end_to_end(bench, filters, seeds: int) -> None:
     """The Table I protocol through the whole pipeline (typical sensor, every error left in)."""
-    print("Table I end to end: typical simulated sensor with every error left in (accelerometer bias, "
-          "scale, cross-axis), calibrated by omotion from the protocol session and a figure-8 sweep of "
-          "the same device; yaw error (deg) at each held pitch, one row per filter and device")
+    print(
+        "Table I end to end: typical simulated sensor with every error left in (accelerometer bias, "
+        "scale, cross-axis), calibrated by omotion from the protocol session and a figure-8 sweep of "
+        "the same device; yaw error (deg) at each held pitch, one row per filter and device"
+    )
     rows_out = []
     for seed in range(seeds):
         cal, rows = bench.table1_end_to_end(filters, seed=seed)

@@ -53,7 +53,8 @@ CPU: dict[str, float] = {}  # best process CPU time of each measurement (all thr
 
 def _best(fn, repeat: int, label: str) -> tuple[float, object]:
     """Best wall time of ``repeat`` runs; the best CPU time goes to ``CPU[label]`` (on a shared,
-    loaded machine CPU time is the steadier number)."""
+    loaded machine CPU time is the steadier number).
+    """
     best, best_cpu, out = float("inf"), float("inf"), None
     for _ in range(repeat):
         c0, t0 = time.process_time(), time.perf_counter()

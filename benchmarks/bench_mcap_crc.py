@@ -31,7 +31,10 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(7)
     t = 1_773_480_125_000_000_000 + np.arange(n, dtype=np.int64) * 10_000_000
     rec = Recording(
-        time_ns=t, acc=rng.normal(size=(n, 3)), gyr=rng.normal(size=(n, 3)), mag=rng.normal(size=(n, 3)),
+        time_ns=t,
+        acc=rng.normal(size=(n, 3)),
+        gyr=rng.normal(size=(n, 3)),
+        mag=rng.normal(size=(n, 3)),
         info=SessionInfo(session="bench"),
     )
     check = mcap_reader.verify_chunk

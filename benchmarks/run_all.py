@@ -27,8 +27,11 @@ def _load(name: str):
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--data", default=str(HERE.parent.parent / "shared" / "data"),
-                    help="folder holding broad/ and tyrex_magcal/ (default ../shared/data)")
+    ap.add_argument(
+        "--data",
+        default=str(HERE.parent.parent / "shared" / "data"),
+        help="folder holding broad/ and tyrex_magcal/ (default ../shared/data)",
+    )
     ap.add_argument("--only", action="append", help="run only these benchmarks (repeatable)")
     args = ap.parse_args(argv)
     names = [n for n in ORDER if (HERE / f"bench_{n}.py").is_file()]

@@ -1,5 +1,6 @@
 """The per-session pipeline and the study runner: a few small simulated sessions with one corrupt one,
-on the process pool and on a Dask LocalCluster (same study.csv); rerun skip; failures recorded."""
+on the process pool and on a Dask LocalCluster (same study.csv); rerun skip; failures recorded.
+"""
 
 from __future__ import annotations
 
@@ -49,7 +50,8 @@ def _study(root: Path) -> Path:
 @pytest.fixture(scope="module", autouse=True)
 def frozen_configs(tmp_path_factory):
     """A private copy of configs/: the rerun key hashes the configs, and in a shared work tree someone may
-    edit one between two runs of a test (which then, rightly, reruns the sessions)."""
+    edit one between two runs of a test (which then, rightly, reruns the sessions).
+    """
     from omotion.config import config_dir
 
     d = tmp_path_factory.mktemp("configs") / "configs"
@@ -198,7 +200,8 @@ def test_discover_skips_outputs_and_sidecars(study, tmp_path):
 def test_locked_session_folder_and_changed_output_in_a_study(study, process_run, tmp_path):
     """A study over finished session folders: one folder locked by another process is a failed row that
     names its pid and is left untouched; a truncated output reruns that session only; a study folder
-    in use refuses the whole batch."""
+    in use refuses the whole batch.
+    """
     from omotion._io import LOCK_NAME, folder_lock
     from omotion.errors import FolderLockedError
 
@@ -222,7 +225,10 @@ def test_locked_session_folder_and_changed_output_in_a_study(study, process_run,
     res2 = run_study(study, out, jobs=1, executor="process", options=FAST)
     assert res2.n_skipped == 2 and res2.n_failed == 1  # both up to date now; the broken one fails again
     # the study folder itself in use: the batch is refused as a whole
-    with folder_lock(out, command="omotion batch study"), pytest.raises(
-        FolderLockedError, match=rf"in use by another omotion run.*pid {os.getpid()}.*omotion batch study"
+    with (
+        folder_lock(out, command="omotion batch study"),
+        pytest.raises(
+            FolderLockedError, match=rf"in use by another omotion run.*pid {os.getpid()}.*omotion batch study"
+        ),
     ):
         run_study(study, out, jobs=1, executor="process", options=FAST)

@@ -70,8 +70,13 @@ def _params_classes() -> dict[str, type]:
             IMPORT_ERRORS[modname] = f"{type(exc).__name__}: {exc}"
             continue
         for name, obj in vars(mod).items():
-            if (inspect.isclass(obj) and dataclasses.is_dataclass(obj) and obj.__module__ == modname
-                    and name.endswith("Params") and not name.startswith("_")):
+            if (
+                inspect.isclass(obj)
+                and dataclasses.is_dataclass(obj)
+                and obj.__module__ == modname
+                and name.endswith("Params")
+                and not name.startswith("_")
+            ):
                 found[f"{modname}.{name}"] = obj
     from omotion.fusion.base import registry
 
@@ -105,8 +110,11 @@ def parse_documented_fields(doc: str | None) -> dict[str, str]:
     out: dict[str, str] = {}
     i = 0
     while i < len(lines):
-        is_header = (i + 1 < len(lines) and lines[i].strip() in _FIELD_SECTIONS
-                     and re.fullmatch(r"\s*-{3,}\s*", lines[i + 1]) is not None)
+        is_header = (
+            i + 1 < len(lines)
+            and lines[i].strip() in _FIELD_SECTIONS
+            and re.fullmatch(r"\s*-{3,}\s*", lines[i + 1]) is not None
+        )
         if not is_header:
             i += 1
             continue
@@ -148,10 +156,25 @@ def test_every_module_of_the_package_imports() -> None:
 def test_the_walk_finds_the_parameter_classes() -> None:
     # A floor, not a list: the walk must at least see the classes this test was written against.
     short = {k.rsplit(".", 1)[1] for k in PARAMS}
-    for name in ("MadgwickParams", "MahonyParams", "ComplementaryParams", "SmootherParams", "EcompassParams",
-                 "VqfParams", "ImufusionParams", "SigmaModelParams", "PaperParams", "MagFitParams",
-                 "ConsistencyParams", "StoreParams", "RestParams", "AccFitParams", "CalibrationParams",
-                 "GateThresholds", "AnalysisParams"):
+    for name in (
+        "MadgwickParams",
+        "MahonyParams",
+        "ComplementaryParams",
+        "SmootherParams",
+        "EcompassParams",
+        "VqfParams",
+        "ImufusionParams",
+        "SigmaModelParams",
+        "PaperParams",
+        "MagFitParams",
+        "ConsistencyParams",
+        "StoreParams",
+        "RestParams",
+        "AccFitParams",
+        "CalibrationParams",
+        "GateThresholds",
+        "AnalysisParams",
+    ):
         assert name in short, f"{name} not found by the module walk (found {sorted(short)})"
 
 

@@ -15,8 +15,11 @@ from omotion.records import FINDING_KINDS, FindingKind
 SRC = Path(omotion.__file__).parent
 # kind arguments that are variables, by (module, name): each holds a FindingKind value
 # (raw_parse: the first bad field's kind; raw_findings: the collector's own key)
-VARIABLE_KINDS = {("ingest/raw_parse.py", "drop_kind"), ("ingest/raw_parse.py", "mag_bad"),
-                  ("ingest/raw_findings.py", "kind")}
+VARIABLE_KINDS = {
+    ("ingest/raw_parse.py", "drop_kind"),
+    ("ingest/raw_parse.py", "mag_bad"),
+    ("ingest/raw_findings.py", "kind"),
+}
 GENERIC = {FindingKind.SKIPPED_ROW, FindingKind.REPAIRED_ROW}  # for readers without a precise kind
 
 
@@ -29,8 +32,9 @@ def _kind_args():
                 continue
             f = node.func
             name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")
-            is_add = (name == "add" and isinstance(f, ast.Attribute)
-                      and "finding" in ast.unparse(f.value).lower())
+            is_add = (
+                name == "add" and isinstance(f, ast.Attribute) and "finding" in ast.unparse(f.value).lower()
+            )
             if (is_add or name == "QCFinding") and node.args:
                 yield rel, node.args[0]
             if name == "QCFinding":

@@ -36,8 +36,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _run(cmd, cwd: Path, env: dict[str, str], timeout: float = 600) -> subprocess.CompletedProcess:
-    res = subprocess.run([str(c) for c in cmd], cwd=cwd, env=env, capture_output=True, text=True,
-                         timeout=timeout)
+    res = subprocess.run(
+        [str(c) for c in cmd], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+    )
     assert res.returncode == 0, f"{cmd}\nstdout:\n{res.stdout}\nstderr:\n{res.stderr}"
     return res
 
@@ -56,8 +57,9 @@ def installed(tmp_path_factory):
     _run([sys.executable, "-m", "venv", "--without-pip", venv], tmp, env)
     py = venv / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
     _run([sys.executable, "-m", "pip", "--python", py, "install", "--no-deps", "-q", wheel], tmp, env)
-    site = Path(_run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], tmp,
-                     env).stdout.strip())
+    site = Path(
+        _run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], tmp, env).stdout.strip()
+    )
     deps = {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]}
     (site / "zz_omotion_test_deps.pth").write_text("".join(f"{d}\n" for d in sorted(deps)))
     work = tmp / "work"  # no source tree here
@@ -68,8 +70,16 @@ def installed(tmp_path_factory):
 @pytest.mark.slow
 def test_wheel_imports_from_the_venv_and_finds_the_shipped_configs(installed):
     py, venv, work, env = installed
-    out = _run([py, "-c", "import json, omotion; from omotion.config import config_dir, config_hashes; "
-                "print(json.dumps([omotion.__file__, str(config_dir()), config_hashes()]))"], work, env)
+    out = _run(
+        [
+            py,
+            "-c",
+            "import json, omotion; from omotion.config import config_dir, config_hashes; "
+            "print(json.dumps([omotion.__file__, str(config_dir()), config_hashes()]))",
+        ],
+        work,
+        env,
+    )
     file, cdir, hashes = json.loads(out.stdout)
     assert Path(file).resolve().is_relative_to(venv.resolve())
     assert Path(cdir).resolve().is_relative_to(venv.resolve())
@@ -81,9 +91,16 @@ def test_wheel_imports_from_the_venv_and_finds_the_shipped_configs(installed):
 def test_config_dir_env_still_overrides_the_installed_defaults(installed, tmp_path):
     py, _, work, env = installed
     (tmp_path / "calibration.toml").write_text("[gate]\n")
-    out = _run([py, "-c", "from omotion.config import config_dir, config_hashes; "
-                "print(config_dir()); print(sorted(config_hashes()))"], work,
-               {**env, "OMOTION_CONFIG_DIR": str(tmp_path)})
+    out = _run(
+        [
+            py,
+            "-c",
+            "from omotion.config import config_dir, config_hashes; "
+            "print(config_dir()); print(sorted(config_hashes()))",
+        ],
+        work,
+        {**env, "OMOTION_CONFIG_DIR": str(tmp_path)},
+    )
     assert out.stdout.splitlines() == [str(tmp_path), "['calibration.toml']"]
 
 
@@ -95,13 +112,36 @@ def test_demo_runs_from_the_installed_wheel(installed):
         ["simulate", "--motion", "knee-flexion", "--duration", "20", "--seed", "1", "-o", "raw"],
         ["simulate", "--motion", "figure8", "--seed", "1", "-o", "sweep"],
         ["ingest", "raw/SIM01-knee-flexion.txt", "sweep/SIM01-figure8.txt", "-o", "sessions"],
-        ["calibrate", "sessions/SIM01-knee-flexion.mcap", "--sweep", "sessions/SIM01-figure8.mcap",
-         "-o", "calibration.json"],
-        ["fuse", "sessions/SIM01-knee-flexion.mcap", "--calibration", "calibration.json",
-         "--filter", "ecompass", "-o", "fused.mcap"],
+        [
+            "calibrate",
+            "sessions/SIM01-knee-flexion.mcap",
+            "--sweep",
+            "sessions/SIM01-figure8.mcap",
+            "-o",
+            "calibration.json",
+        ],
+        [
+            "fuse",
+            "sessions/SIM01-knee-flexion.mcap",
+            "--calibration",
+            "calibration.json",
+            "--filter",
+            "ecompass",
+            "-o",
+            "fused.mcap",
+        ],
         ["report", "fused.mcap", "-o", "report.html"],
-        ["run", "raw/SIM01-knee-flexion.txt", "--sweep", "sweep/SIM01-figure8.txt", "--filter", "ecompass",
-         "--no-pdf", "-o", "run"],
+        [
+            "run",
+            "raw/SIM01-knee-flexion.txt",
+            "--sweep",
+            "sweep/SIM01-figure8.txt",
+            "--filter",
+            "ecompass",
+            "--no-pdf",
+            "-o",
+            "run",
+        ],
     ]
     for s in steps:
         _run([exe, *s], work, env)

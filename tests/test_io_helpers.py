@@ -1,5 +1,6 @@
 """The shared atomic-write helpers (``omotion._io``) and the unknown-key check
-(``omotion.config.reject_unknown_keys``), and that the writers and parameter loaders use them."""
+(``omotion.config.reject_unknown_keys``), and that the writers and parameter loaders use them.
+"""
 
 from __future__ import annotations
 
@@ -312,8 +313,13 @@ def test_reject_unknown_keys_accepts_known_and_empty():
 @pytest.mark.parametrize("error", [ConfigError, FusionError, CalibrationError, ReportError])
 def test_reject_unknown_keys_message_and_class(error):
     with pytest.raises(OmotionError) as info:
-        reject_unknown_keys({"zeta": 1, "alpha_typo": 2, "b": 3}, ("c", "b", "a"), where="cfg.toml",
-                            error=error, section="[gate]")
+        reject_unknown_keys(
+            {"zeta": 1, "alpha_typo": 2, "b": 3},
+            ("c", "b", "a"),
+            where="cfg.toml",
+            error=error,
+            section="[gate]",
+        )
     exc = info.value
     assert type(exc) is error
     assert str(exc) == "cfg.toml: unknown key(s) in [gate]: alpha_typo, zeta; expected some of a, b, c"
@@ -345,9 +351,12 @@ def test_loaders_keep_their_error_class(tmp_path):
 
     with pytest.raises(ConfigError, match=r"unknown key\(s\) in \[rest\]: bogus; expected some of "):
         cal_params({"rest": {"bogus": 1}})
-    with pytest.raises(ConfigError, match=r"unknown table\(s\) in calibration config: extra; "
-                                          r"expected some of accelerometer, consistency, gate, magnetometer, "
-                                          r"rest, store"):
+    with pytest.raises(
+        ConfigError,
+        match=r"unknown table\(s\) in calibration config: extra; "
+        r"expected some of accelerometer, consistency, gate, magnetometer, "
+        r"rest, store",
+    ):
         cal_params({"extra": {}})
     from omotion.calibration.params import load_params
 

@@ -21,8 +21,13 @@ from omotion.records import (
 def _rec(n=5, mag=True):
     t = np.arange(n, dtype=np.int64) * 10_000_000 + 1_700_000_000_000_000_000
     rng = np.random.default_rng(0)
-    return Recording(time_ns=t, acc=rng.normal(size=(n, 3)), gyr=rng.normal(size=(n, 3)),
-                     mag=rng.normal(size=(n, 3)) if mag else None, info=SessionInfo(session="S1"))
+    return Recording(
+        time_ns=t,
+        acc=rng.normal(size=(n, 3)),
+        gyr=rng.normal(size=(n, 3)),
+        mag=rng.normal(size=(n, 3)) if mag else None,
+        info=SessionInfo(session="S1"),
+    )
 
 
 def test_recording_rejects_wrong_shape():
@@ -43,13 +48,20 @@ def test_recording_rate_from_timestamps_and_dataframe():
 
 
 def test_calibration_json_round_trip():
-    mag = MagCalibration(method="ellipsoid", offset_ut=np.array([12.1, -40.3, 7.7]),
-                         fitting=np.array([[1.01, 0.02, 0.0], [0.02, 0.98, 0.01], [0.0, 0.01, 1.0]]),
-                         field_ut=46.8, metrics={"residual_ut": 0.7, "samples_used": 41230},
-                         excluded_spans_s=((1.0, 2.5),))
-    cal = Calibration(mag=mag, gyro_bias_rad_s=np.array([0.001, -0.002, 0.0004]),
-                      gate=GateResult("warn", ("norm std 2.4 %",), {"residual_ut": 1.0}),
-                      source={"session": "S012-knee-01", "sha256": "ab" * 32})
+    mag = MagCalibration(
+        method="ellipsoid",
+        offset_ut=np.array([12.1, -40.3, 7.7]),
+        fitting=np.array([[1.01, 0.02, 0.0], [0.02, 0.98, 0.01], [0.0, 0.01, 1.0]]),
+        field_ut=46.8,
+        metrics={"residual_ut": 0.7, "samples_used": 41230},
+        excluded_spans_s=((1.0, 2.5),),
+    )
+    cal = Calibration(
+        mag=mag,
+        gyro_bias_rad_s=np.array([0.001, -0.002, 0.0004]),
+        gate=GateResult("warn", ("norm std 2.4 %",), {"residual_ut": 1.0}),
+        source={"session": "S012-knee-01", "sha256": "ab" * 32},
+    )
     text = cal.to_json()
     d = json.loads(text)
     assert d["schema_version"] == 1 and d["method"] == "ellipsoid"
@@ -64,10 +76,14 @@ def test_calibration_json_round_trip():
 
 
 def test_qc_round_trip():
-    qc = QCReport(rows_read=10, rows_kept=8, findings=(
-        QCFinding("skipped_row", "warning", "non-numeric field", count=2, lines=(14, 15)),
-        QCFinding("gap", "info", "gap of 0.05 s", sample_range=(3, 4)),
-    ))
+    qc = QCReport(
+        rows_read=10,
+        rows_kept=8,
+        findings=(
+            QCFinding("skipped_row", "warning", "non-numeric field", count=2, lines=(14, 15)),
+            QCFinding("gap", "info", "gap of 0.05 s", sample_range=(3, 4)),
+        ),
+    )
     back = QCReport.from_dict(json.loads(json.dumps(qc.to_dict())))
     assert back == qc
     assert back.rows_skipped == 2

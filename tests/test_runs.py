@@ -110,7 +110,8 @@ def _finished(out: Path) -> bool:
 
 def _assert_one_clean_run(out: Path, session: str, *, extra: set[str] = frozenset()) -> dict:
     """The folder holds exactly one run's outputs: those run.json lists, with their hashes, all of
-    ``session``; no temporary file, no lock file."""
+    ``session``; no temporary file, no lock file.
+    """
     m = _manifest(out)
     assert m is not None and m["status"] == "ok", m
     names = set(os.listdir(out))
@@ -157,7 +158,8 @@ def test_concurrent_runs_into_one_folder_one_wins(raws, tmp_path):
 
 def test_a_run_into_a_locked_folder_refuses_or_waits(raws, tmp_path):
     """A holder in another process: the run is refused at once with its pid, touching nothing; with
-    wait it starts when the holder is gone; a holder killed with -9 blocks nobody."""
+    wait it starts when the holder is gone; a holder killed with -9 blocks nobody.
+    """
     out = tmp_path / "locked"
     out.mkdir()
     code = (
@@ -266,7 +268,8 @@ def test_kill_9_at_random_points_then_rerun(raws, tmp_path):
 
 def test_interrupted_or_failed_run_marks_run_json_and_reruns(raws, tmp_path, monkeypatch):
     """A run stopped by Ctrl-C (or failing) says so in run.json; the same run then runs again
-    without --overwrite and a different one is still refused."""
+    without --overwrite and a different one is still refused.
+    """
     from omotion import batch
 
     out = tmp_path / "intr"

@@ -228,8 +228,10 @@ def atomic_write(
     """
     if mode not in _WRITE_MODES:
         raise ValueError(f"atomic_write: mode must be one of {', '.join(_WRITE_MODES)}, got {mode!r}")
-    with atomic_path(path) as tmp, open(tmp, mode, buffering=buffering, encoding=encoding,
-                                        newline=newline) as fh:
+    with (
+        atomic_path(path) as tmp,
+        open(tmp, mode, buffering=buffering, encoding=encoding, newline=newline) as fh,
+    ):
         yield fh
 
 
@@ -333,7 +335,8 @@ def _describe_holder(text: str) -> dict[str, Any]:
 
 def read_lock_holder(folder: str | os.PathLike[str]) -> dict[str, Any]:
     """What the lock file of ``folder`` says about its (last) holder: ``pid``, ``command``, ``host``,
-    ``started``; empty when there is none. It does not tell whether the lock is held."""
+    ``started``; empty when there is none. It does not tell whether the lock is held.
+    """
     try:
         return _describe_holder((Path(folder) / LOCK_NAME).read_text(encoding="utf-8"))
     except OSError:
@@ -349,9 +352,7 @@ def _same_file(fd: int, path: Path) -> bool:
 
 
 @contextlib.contextmanager
-def folder_lock(
-    folder: str | os.PathLike[str], *, command: str = "", wait: bool = False
-) -> Iterator[Path]:
+def folder_lock(folder: str | os.PathLike[str], *, command: str = "", wait: bool = False) -> Iterator[Path]:
     """Hold the lock of an output folder for the block: one omotion run writes into it at a time.
 
     The lock is ``flock(LOCK_EX)`` on ``<folder>/.omotion.lock``, which then holds the holder's pid,

@@ -273,7 +273,8 @@ def _read_manifest(out_dir: Path) -> dict[str, Any] | None:
 
 def _owned(manifest: dict[str, Any] | None) -> list[str]:
     """The outputs the run of ``manifest`` wrote or was writing: only names omotion run writes (so a
-    hand-edited run.json cannot make a run remove anything else)."""
+    hand-edited run.json cannot make a run remove anything else).
+    """
     if manifest is None:
         return []
     names: list[Any] = []
@@ -621,7 +622,8 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
 def discover_sessions(study_dir: str | os.PathLike[str], *, exclude: Sequence[Path] = ()) -> list[Path]:
     """Session files of a study folder (recursively; raw exports, MCAPs, BROAD HDF5 trials and Tyrex
     ``calib_mag_*`` folders; hidden files, truth sidecars and anything under ``exclude`` skipped), sorted
-    by relative path."""
+    by relative path.
+    """
     root = Path(study_dir)
     if not root.is_dir():
         raise BatchError(
@@ -634,8 +636,11 @@ def discover_sessions(study_dir: str | os.PathLike[str], *, exclude: Sequence[Pa
         rel = p.relative_to(root)
         if any(part.startswith(".") for part in rel.parts) or any(f in p.parents for f in folders):
             continue
-        if p.is_dir() and (p / "magnetometer.txt").is_file() and not any(
-                e == p.resolve() or e in p.resolve().parents for e in ex):
+        if (
+            p.is_dir()
+            and (p / "magnetometer.txt").is_file()
+            and not any(e == p.resolve() or e in p.resolve().parents for e in ex)
+        ):
             folders.append(p)
             found.append(p)
             continue
@@ -881,7 +886,8 @@ def write_study_html(
     results: Sequence[SessionResult], path: Path, *, study_name: str = "", out_dir: Path | None = None
 ) -> Path:
     """Write ``study.html``: the sessions table with verdicts, per subject the range of motion across
-    sessions as a trend plot, and the failures."""
+    sessions as a trend plot, and the failures.
+    """
     from datetime import UTC, datetime
 
     from markupsafe import Markup

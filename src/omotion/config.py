@@ -24,9 +24,11 @@ def default_config_dir() -> Path:
     """The folder of the default configs shipped with the package (``omotion/configs/``)."""
     res = importlib.resources.files("omotion") / "configs"
     if not isinstance(res, Path):  # a zipped install: the configs are not files on disk
-        raise ConfigError("the default configs are not on the file system", where=str(res),
-                          expected="omotion installed as files (pip install, not a zip), or "
-                                   "$OMOTION_CONFIG_DIR set")
+        raise ConfigError(
+            "the default configs are not on the file system",
+            where=str(res),
+            expected="omotion installed as files (pip install, not a zip), or $OMOTION_CONFIG_DIR set",
+        )
     return res
 
 
@@ -49,8 +51,11 @@ def load_toml(path_or_name: str | os.PathLike[str], *, required: bool = False) -
         found = find_config(str(path_or_name))
         if found is None:
             if required:
-                raise ConfigError("configuration file not found", where=str(path_or_name),
-                                  expected=f"a TOML file under {config_dir()}")
+                raise ConfigError(
+                    "configuration file not found",
+                    where=str(path_or_name),
+                    expected=f"a TOML file under {config_dir()}",
+                )
             return {}
         p = found
     try:
@@ -116,5 +121,8 @@ def reject_unknown_keys(
     unknown = sorted(str(k) for k in values if k not in names)
     if unknown:
         inside = f" in {section}" if section else ""
-        raise error(f"unknown {noun}(s){inside}: {', '.join(unknown)}", where=where,
-                    expected="some of " + ", ".join(sorted(map(str, names))))
+        raise error(
+            f"unknown {noun}(s){inside}: {', '.join(unknown)}",
+            where=where,
+            expected="some of " + ", ".join(sorted(map(str, names))),
+        )

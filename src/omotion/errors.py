@@ -10,8 +10,9 @@ from __future__ import annotations
 class OmotionError(Exception):
     """Base class of every error omotion raises on purpose."""
 
-    def __init__(self, message: str, *, where: str | None = None, expected: str | None = None,
-                 found: str | None = None) -> None:
+    def __init__(
+        self, message: str, *, where: str | None = None, expected: str | None = None, found: str | None = None
+    ) -> None:
         self.where = where
         self.expected = expected
         self.found = found
@@ -41,7 +42,8 @@ class OutputExistsError(OmotionError):
 
 class InputOverwriteError(OmotionError):
     """An output path is one of the command's inputs (same file, link included); refused even with
-    ``overwrite``."""
+    ``overwrite``.
+    """
 
 
 class FolderLockedError(OmotionError):

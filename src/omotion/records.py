@@ -62,7 +62,8 @@ class SessionInfo:
 
 class FindingKind:
     """The QC finding kinds, one constant each (plain strings: they are written as they are into
-    ``omotion.qc`` and compared as strings); :data:`FINDING_KINDS` gives each one's meaning."""
+    ``omotion.qc`` and compared as strings); :data:`FINDING_KINDS` gives each one's meaning.
+    """
 
     BLANK_LINE = "blank_line"
     COMMENT_LINE = "comment_line"
@@ -100,43 +101,55 @@ class FindingKind:
 #: Every QC finding kind emitted anywhere in omotion (ingest, the MCAP reader, recover), with its
 #: meaning: a kind not in this table is a bug (tests/test_finding_kinds.py checks the sources and the
 #: fault corpus). Row removed / repaired sets for reports are in :mod:`omotion.ingest.raw_findings`.
-FINDING_KINDS: Mapping[str, str] = MappingProxyType({
-    FindingKind.BLANK_LINE: "a blank line among the data rows, skipped",
-    FindingKind.COMMENT_LINE: "a comment line among the data rows, skipped (counts as a bad row)",
-    FindingKind.WRONG_FIELD_COUNT: "a row with the wrong number of fields, skipped",
-    FindingKind.NON_NUMERIC:
-        "a non-numeric field: the row skipped (core column) or its mag set to NaN (mag column)",
-    FindingKind.NAN_VALUE:
-        "a NaN/inf value: the row skipped (raw core column), its mag set to NaN, or kept as is (BROAD)",
-    FindingKind.MISSING_VALUE: "an empty core field: the row skipped",
-    FindingKind.PARTIAL_MAG: "a row with only some magnetometer axes: its mag set to NaN (row kept)",
-    FindingKind.TRUNCATED_LINE:
-        "the last line was cut short (no newline, too few fields): not in the recording",
-    FindingKind.TIME_JUMP: "a timestamp far off the expected step: the row skipped",
-    FindingKind.DUPLICATE_TIME: "a timestamp equal to the previous one: the row skipped",
-    FindingKind.BACKWARDS_TIME: "a timestamp before the previous one: the row skipped",
-    FindingKind.TIME_WRAP: "the device's timestamp counter wrapped around: unwrapped (rows kept)",
-    FindingKind.GAP: "time steps longer than 1.5 sample periods: samples missing there",
-    FindingKind.RATE_CHANGE: "the sample rate changes within the file",
-    FindingKind.RATE_MISMATCH: "the measured sample rate differs from the header's",
-    FindingKind.MAG_LOWER_RATE:
-        "the magnetometer runs at an integer fraction of the acc/gyro rate (NaN between)",
-    FindingKind.SATURATION: "samples of a sensor at its range limit (one finding per sensor)",
-    FindingKind.NO_MAGNETOMETER: "no magnetometer columns: heading cannot be estimated",
-    FindingKind.NO_START_TIME: "no start_time in the header: times count from the UNIX epoch",
-    FindingKind.START_TIME_NO_OFFSET: "the header's start_time has no UTC offset: taken as UTC",
-    FindingKind.ENCODING: "the header is not valid UTF-8: decoded with the fallback code page",
-    FindingKind.EXTRA_COLUMN: "a column the device profile does not name: kept in extra",
-    FindingKind.EXTRA_IGNORED: "an extra column that is not numeric: ignored",
-    FindingKind.TRUTH_MISSING: "optical truth lost in some samples (BROAD): truth is NaN there",
-    FindingKind.REPEATED_VALUE: "magnetometer samples repeating the previous value (Tyrex sweep)",
-    FindingKind.OUTSIDE_IMU_SPAN: "magnetometer samples outside the IMU's time span (Tyrex sweep), dropped",
-    FindingKind.ORPHAN_MESSAGES: "MCAP messages at times with no IMU sample, dropped (a salvaged file)",
-    FindingKind.RECOVERED_COMPLETE: "the file was salvaged by `omotion recover` with nothing lost",
-    FindingKind.RECOVERED_PARTIAL: "the file was salvaged by `omotion recover` with samples lost or unknown",
-    FindingKind.SKIPPED_ROW: "generic: a row skipped (for readers without a more precise kind)",
-    FindingKind.REPAIRED_ROW: "generic: a row kept with a repair (for readers without a more precise kind)",
-})
+FINDING_KINDS: Mapping[str, str] = MappingProxyType(
+    {
+        FindingKind.BLANK_LINE: "a blank line among the data rows, skipped",
+        FindingKind.COMMENT_LINE: "a comment line among the data rows, skipped (counts as a bad row)",
+        FindingKind.WRONG_FIELD_COUNT: "a row with the wrong number of fields, skipped",
+        FindingKind.NON_NUMERIC: (
+            "a non-numeric field: the row skipped (core column) or its mag set to NaN (mag column)"
+        ),
+        FindingKind.NAN_VALUE: (
+            "a NaN/inf value: the row skipped (raw core column), its mag set to NaN, or kept as is (BROAD)"
+        ),
+        FindingKind.MISSING_VALUE: "an empty core field: the row skipped",
+        FindingKind.PARTIAL_MAG: "a row with only some magnetometer axes: its mag set to NaN (row kept)",
+        FindingKind.TRUNCATED_LINE: (
+            "the last line was cut short (no newline, too few fields): not in the recording"
+        ),
+        FindingKind.TIME_JUMP: "a timestamp far off the expected step: the row skipped",
+        FindingKind.DUPLICATE_TIME: "a timestamp equal to the previous one: the row skipped",
+        FindingKind.BACKWARDS_TIME: "a timestamp before the previous one: the row skipped",
+        FindingKind.TIME_WRAP: "the device's timestamp counter wrapped around: unwrapped (rows kept)",
+        FindingKind.GAP: "time steps longer than 1.5 sample periods: samples missing there",
+        FindingKind.RATE_CHANGE: "the sample rate changes within the file",
+        FindingKind.RATE_MISMATCH: "the measured sample rate differs from the header's",
+        FindingKind.MAG_LOWER_RATE: (
+            "the magnetometer runs at an integer fraction of the acc/gyro rate (NaN between)"
+        ),
+        FindingKind.SATURATION: "samples of a sensor at its range limit (one finding per sensor)",
+        FindingKind.NO_MAGNETOMETER: "no magnetometer columns: heading cannot be estimated",
+        FindingKind.NO_START_TIME: "no start_time in the header: times count from the UNIX epoch",
+        FindingKind.START_TIME_NO_OFFSET: "the header's start_time has no UTC offset: taken as UTC",
+        FindingKind.ENCODING: "the header is not valid UTF-8: decoded with the fallback code page",
+        FindingKind.EXTRA_COLUMN: "a column the device profile does not name: kept in extra",
+        FindingKind.EXTRA_IGNORED: "an extra column that is not numeric: ignored",
+        FindingKind.TRUTH_MISSING: "optical truth lost in some samples (BROAD): truth is NaN there",
+        FindingKind.REPEATED_VALUE: "magnetometer samples repeating the previous value (Tyrex sweep)",
+        FindingKind.OUTSIDE_IMU_SPAN: (
+            "magnetometer samples outside the IMU's time span (Tyrex sweep), dropped"
+        ),
+        FindingKind.ORPHAN_MESSAGES: "MCAP messages at times with no IMU sample, dropped (a salvaged file)",
+        FindingKind.RECOVERED_COMPLETE: "the file was salvaged by `omotion recover` with nothing lost",
+        FindingKind.RECOVERED_PARTIAL: (
+            "the file was salvaged by `omotion recover` with samples lost or unknown"
+        ),
+        FindingKind.SKIPPED_ROW: "generic: a row skipped (for readers without a more precise kind)",
+        FindingKind.REPAIRED_ROW: (
+            "generic: a row kept with a repair (for readers without a more precise kind)"
+        ),
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -164,9 +177,14 @@ class QCFinding:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> QCFinding:
-        return cls(kind=d["kind"], severity=d["severity"], message=d["message"], count=int(d.get("count", 1)),
-                   lines=tuple(d.get("lines") or ()),
-                   sample_range=tuple(d["sample_range"]) if d.get("sample_range") else None)
+        return cls(
+            kind=d["kind"],
+            severity=d["severity"],
+            message=d["message"],
+            count=int(d.get("count", 1)),
+            lines=tuple(d.get("lines") or ()),
+            sample_range=tuple(d["sample_range"]) if d.get("sample_range") else None,
+        )
 
 
 @dataclass(frozen=True)
@@ -185,13 +203,19 @@ class QCReport:
         return [f for f in self.findings if f.kind == kind]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"rows_read": self.rows_read, "rows_kept": self.rows_kept,
-                "findings": [f.to_dict() for f in self.findings]}
+        return {
+            "rows_read": self.rows_read,
+            "rows_kept": self.rows_kept,
+            "findings": [f.to_dict() for f in self.findings],
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> QCReport:
-        return cls(rows_read=int(d.get("rows_read", 0)), rows_kept=int(d.get("rows_kept", 0)),
-                   findings=tuple(QCFinding.from_dict(f) for f in d.get("findings", [])))
+        return cls(
+            rows_read=int(d.get("rows_read", 0)),
+            rows_kept=int(d.get("rows_kept", 0)),
+            findings=tuple(QCFinding.from_dict(f) for f in d.get("findings", [])),
+        )
 
 
 @dataclass(frozen=True)
@@ -314,7 +338,8 @@ class MagCalibration:
 class AccCalibration:
     """Accelerometer model ``a_cal = matrix · (a − bias)`` (m/s²), ``matrix`` symmetric (scale
     factors on the diagonal, cross-axis terms off it), with its fit metrics
-    (:mod:`omotion.calibration.accelerometer`)."""
+    (:mod:`omotion.calibration.accelerometer`).
+    """
 
     bias_m_s2: np.ndarray  # (3,)
     matrix: np.ndarray  # (3, 3)
@@ -325,13 +350,19 @@ class AccCalibration:
         return (np.asarray(acc_m_s2, dtype=float) - self.bias_m_s2) @ self.matrix.T
 
     def to_dict(self) -> dict[str, Any]:
-        return {"bias_m_s2": np.asarray(self.bias_m_s2, dtype=float).tolist(),
-                "matrix": np.asarray(self.matrix, dtype=float).tolist(), "metrics": dict(self.metrics)}
+        return {
+            "bias_m_s2": np.asarray(self.bias_m_s2, dtype=float).tolist(),
+            "matrix": np.asarray(self.matrix, dtype=float).tolist(),
+            "metrics": dict(self.metrics),
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> AccCalibration:
-        return cls(bias_m_s2=np.asarray(d["bias_m_s2"], dtype=float),
-                   matrix=np.asarray(d["matrix"], dtype=float), metrics=dict(d.get("metrics", {})))
+        return cls(
+            bias_m_s2=np.asarray(d["bias_m_s2"], dtype=float),
+            matrix=np.asarray(d["matrix"], dtype=float),
+            metrics=dict(d.get("metrics", {})),
+        )
 
 
 @dataclass(frozen=True)
@@ -369,21 +400,35 @@ class Calibration:
 
         d: dict[str, Any] = {"schema_version": self.schema_version}
         if self.mag is not None:
-            d.update(method=self.mag.method, offset_ut=lst(self.mag.offset_ut), fitting=lst(self.mag.fitting),
-                     field_ut=float(self.mag.field_ut), metrics=dict(self.mag.metrics),
-                     excluded_spans_s=[list(s) for s in self.mag.excluded_spans_s])
+            d.update(
+                method=self.mag.method,
+                offset_ut=lst(self.mag.offset_ut),
+                fitting=lst(self.mag.fitting),
+                field_ut=float(self.mag.field_ut),
+                metrics=dict(self.mag.metrics),
+                excluded_spans_s=[list(s) for s in self.mag.excluded_spans_s],
+            )
         else:
-            d.update(method="none", offset_ut=None, fitting=None, field_ut=None, metrics={},
-                     excluded_spans_s=[])
-        d.update(gyro_bias_rad_s=lst(self.gyro_bias_rad_s),
-                 rest_spans_s=[list(s) for s in self.rest_spans_s],
-                 acc_check=dict(self.acc_check), gyro_check=dict(self.gyro_check),
-                 provenance=dict(self.provenance),
-                 gate={"verdict": self.gate.verdict, "reasons": list(self.gate.reasons),
-                       "thresholds": dict(self.gate.thresholds)},
-                 source=dict(self.source), device=dict(self.device),
-                 acc=None if self.acc is None else self.acc.to_dict(),
-                 mag_choice=dict(self.mag_choice), stored=dict(self.stored))
+            d.update(
+                method="none", offset_ut=None, fitting=None, field_ut=None, metrics={}, excluded_spans_s=[]
+            )
+        d.update(
+            gyro_bias_rad_s=lst(self.gyro_bias_rad_s),
+            rest_spans_s=[list(s) for s in self.rest_spans_s],
+            acc_check=dict(self.acc_check),
+            gyro_check=dict(self.gyro_check),
+            provenance=dict(self.provenance),
+            gate={
+                "verdict": self.gate.verdict,
+                "reasons": list(self.gate.reasons),
+                "thresholds": dict(self.gate.thresholds),
+            },
+            source=dict(self.source),
+            device=dict(self.device),
+            acc=None if self.acc is None else self.acc.to_dict(),
+            mag_choice=dict(self.mag_choice),
+            stored=dict(self.stored),
+        )
         return d
 
     def to_json(self) -> str:
@@ -393,22 +438,34 @@ class Calibration:
     def from_dict(cls, d: dict[str, Any]) -> Calibration:
         mag = None
         if d.get("offset_ut") is not None:
-            mag = MagCalibration(method=d["method"], offset_ut=np.asarray(d["offset_ut"], dtype=float),
-                                 fitting=np.asarray(d["fitting"], dtype=float), field_ut=float(d["field_ut"]),
-                                 metrics=dict(d.get("metrics", {})),
-                                 excluded_spans_s=tuple(tuple(s) for s in d.get("excluded_spans_s", [])))
+            mag = MagCalibration(
+                method=d["method"],
+                offset_ut=np.asarray(d["offset_ut"], dtype=float),
+                fitting=np.asarray(d["fitting"], dtype=float),
+                field_ut=float(d["field_ut"]),
+                metrics=dict(d.get("metrics", {})),
+                excluded_spans_s=tuple(tuple(s) for s in d.get("excluded_spans_s", [])),
+            )
         g = d.get("gate", {})
-        return cls(mag=mag, gyro_bias_rad_s=np.asarray(d.get("gyro_bias_rad_s", [0, 0, 0]), dtype=float),
-                   gate=GateResult(verdict=g.get("verdict", "pass"), reasons=tuple(g.get("reasons", [])),
-                                   thresholds=dict(g.get("thresholds", {}))),
-                   source=dict(d.get("source", {})),
-                   rest_spans_s=tuple(tuple(s) for s in d.get("rest_spans_s", [])),
-                   acc_check=dict(d.get("acc_check", {})), device=dict(d.get("device", {})),
-                   schema_version=int(d.get("schema_version", 1)),
-                   gyro_check=dict(d.get("gyro_check", {})),
-                   provenance=dict(d.get("provenance", {})),
-                   acc=AccCalibration.from_dict(d["acc"]) if d.get("acc") else None,
-                   mag_choice=dict(d.get("mag_choice") or {}), stored=dict(d.get("stored") or {}))
+        return cls(
+            mag=mag,
+            gyro_bias_rad_s=np.asarray(d.get("gyro_bias_rad_s", [0, 0, 0]), dtype=float),
+            gate=GateResult(
+                verdict=g.get("verdict", "pass"),
+                reasons=tuple(g.get("reasons", [])),
+                thresholds=dict(g.get("thresholds", {})),
+            ),
+            source=dict(d.get("source", {})),
+            rest_spans_s=tuple(tuple(s) for s in d.get("rest_spans_s", [])),
+            acc_check=dict(d.get("acc_check", {})),
+            device=dict(d.get("device", {})),
+            schema_version=int(d.get("schema_version", 1)),
+            gyro_check=dict(d.get("gyro_check", {})),
+            provenance=dict(d.get("provenance", {})),
+            acc=AccCalibration.from_dict(d["acc"]) if d.get("acc") else None,
+            mag_choice=dict(d.get("mag_choice") or {}),
+            stored=dict(d.get("stored") or {}),
+        )
 
     @classmethod
     def from_json(cls, text: str) -> Calibration:

@@ -62,8 +62,14 @@ def intervals_to_mask(intervals: Iterable[Sequence[int]], n: int) -> np.ndarray:
     return mask
 
 
-def spans_s(t_s: np.ndarray, mask: np.ndarray, *, end: Literal["last", "next"],
-            merge_s: float = 0.0, decimals: int | None = None) -> Spans:
+def spans_s(
+    t_s: np.ndarray,
+    mask: np.ndarray,
+    *,
+    end: Literal["last", "next"],
+    merge_s: float = 0.0,
+    decimals: int | None = None,
+) -> Spans:
     """Time spans ``(start_s, end_s)`` of the True runs of ``mask``.
 
     Parameters

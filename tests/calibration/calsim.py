@@ -31,7 +31,8 @@ MU0_4PI = 1e-7  # µ0 / 4π, T·m/A
 
 def dipole_field_ut(position_m: np.ndarray, dipole_m: np.ndarray, moment_am2: np.ndarray) -> np.ndarray:
     """Field (N, 3) µT at ``position_m`` (N, 3) of a point dipole at ``dipole_m`` (3,) with moment
-    ``moment_am2`` (3,) A·m², earth frame: ``µ0/4π · (3 (m·r̂) r̂ − m) / |r|³``."""
+    ``moment_am2`` (3,) A·m², earth frame: ``µ0/4π · (3 (m·r̂) r̂ − m) / |r|³``.
+    """
     r = np.asarray(position_m, dtype=float) - np.asarray(dipole_m, dtype=float)
     d = np.linalg.norm(r, axis=1, keepdims=True)
     u = r / d
@@ -60,17 +61,36 @@ def soft_iron(scales=(1.08, 0.94, 1.0), off=(0.03, -0.02, 0.04)) -> np.ndarray:
     return F / np.linalg.det(F) ** (1.0 / 3.0)
 
 
-def make_sweep(n: int = 6000, rate_hz: float = 100.0, *, seed: int = 0, field_ut: float = 48.0,
-               dip_deg: float = 60.0, offset_ut=(25.0, -40.0, 12.0), fitting: np.ndarray | None = None,
-               noise_ut: float = 0.3, rest_s: float = 3.0, episodes=(), planar: bool = False,
-               gyro_bias_rad_s=(0.01, -0.02, 0.005), gyr_noise: float = 0.003, acc_noise: float = 0.02,
-               acc_scale: float = 1.0, mag_every: int = 1, session: str = "SIM-sweep",
-               serial: str = "OM9-TEST", dipole: tuple[tuple[float, float, float], tuple[float, float, float]]
-               | None = None, path_radius_m: float = 0.3, path_period_s: float = 7.0,
-               disturbed_above_ut: float = 1.0, start_time: str = "") -> Sweep:
+def make_sweep(
+    n: int = 6000,
+    rate_hz: float = 100.0,
+    *,
+    seed: int = 0,
+    field_ut: float = 48.0,
+    dip_deg: float = 60.0,
+    offset_ut=(25.0, -40.0, 12.0),
+    fitting: np.ndarray | None = None,
+    noise_ut: float = 0.3,
+    rest_s: float = 3.0,
+    episodes=(),
+    planar: bool = False,
+    gyro_bias_rad_s=(0.01, -0.02, 0.005),
+    gyr_noise: float = 0.003,
+    acc_noise: float = 0.02,
+    acc_scale: float = 1.0,
+    mag_every: int = 1,
+    session: str = "SIM-sweep",
+    serial: str = "OM9-TEST",
+    dipole: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None,
+    path_radius_m: float = 0.3,
+    path_period_s: float = 7.0,
+    disturbed_above_ut: float = 1.0,
+    start_time: str = "",
+) -> Sweep:
     """``episodes``: ((start_s, end_s, amplitude_ut), ...). ``planar``: rotation about z only.
     ``dipole``: (position m, moment A·m²), earth frame; the samples where its field exceeds
-    ``disturbed_above_ut`` are marked ``disturbed``."""
+    ``disturbed_above_ut`` are marked ``disturbed``.
+    """
     rng = np.random.default_rng(seed)
     t = np.arange(n) / rate_hz
     tm = np.maximum(t - rest_s, 0.0)
@@ -112,9 +132,17 @@ def make_sweep(n: int = 6000, rate_hz: float = 100.0, *, seed: int = 0, field_ut
     bias = np.asarray(gyro_bias_rad_s, dtype=float)
     gyr = w + bias + rng.normal(scale=gyr_noise, size=(n, 3))
     time_ns = T0_NS + np.round(t * NS_PER_S).astype(np.int64)
-    rec = Recording(time_ns=time_ns, acc=acc, gyr=gyr, mag=raw,
-                    info=SessionInfo(session=session, source_sha256="ab" * 32, device="O-Motion 9DOF AHRS",
-                                     serial=serial, start_time=start_time))
+    rec = Recording(
+        time_ns=time_ns,
+        acc=acc,
+        gyr=gyr,
+        mag=raw,
+        info=SessionInfo(
+            session=session,
+            source_sha256="ab" * 32,
+            device="O-Motion 9DOF AHRS",
+            serial=serial,
+            start_time=start_time,
+        ),
+    )
     return Sweep(rec, h, F, field_ut, dip_deg, bias, disturbed, pos)
-
-

@@ -21,8 +21,11 @@ def clean_sweep() -> Sweep:
 
 @pytest.fixture(scope="session")
 def tyrex_dir() -> Path:
-    root = Path(os.environ["OMOTION_DATA"]) if os.environ.get("OMOTION_DATA") else (
-        Path(__file__).resolve().parents[2] / ".." / "shared" / "data")
+    root = (
+        Path(os.environ["OMOTION_DATA"])
+        if os.environ.get("OMOTION_DATA")
+        else (Path(__file__).resolve().parents[2] / ".." / "shared" / "data")
+    )
     d = (root / "tyrex_magcal").resolve()
     if not d.is_dir():
         pytest.skip(f"tyrex_magcal not found at {d}: dataset tests skipped")

@@ -93,8 +93,9 @@ def test_matches_a_generic_minimiser_of_the_same_objective():
         return float(r @ r)
 
     ref = minimize(cost, np.r_[np.ones(3), np.zeros(3)], method="BFGS", options={"gtol": 1e-12}).x
-    p = AccFitParams(misalignment_prior_rad=1e-9, bias_prior_m_s2=100.0, scale_prior=10.0,
-                     position_noise_m_s2=1e-3)
+    p = AccFitParams(
+        misalignment_prior_rad=1e-9, bias_prior_m_s2=100.0, scale_prior=10.0, position_noise_m_s2=1e-3
+    )
     cal = fit_accelerometer(a, p)
     np.testing.assert_allclose(cal.bias_m_s2, ref[3:], atol=1e-5)
     np.testing.assert_allclose(np.diag(cal.matrix), ref[:3], atol=1e-6)

@@ -49,18 +49,28 @@ def base(tmp_path_factory):
     """A simulated session and a sweep of the same device, their calibration by the CLI, a fused file."""
     d = tmp_path_factory.mktemp("calvalid")
     session = write_session(simulate("figure8", duration_s=30.0, seed=SESSION_SEED), d / "session.mcap")
-    sweep = write_session(simulate("figure8", duration_s=30.0, seed=6, device_seed=SESSION_SEED),
-                          d / "sweep.mcap")
-    other = write_session(simulate("figure8", duration_s=30.0, seed=7, device_seed=OTHER_DEVICE_SEED),
-                          d / "other-sweep.mcap")
+    sweep = write_session(
+        simulate("figure8", duration_s=30.0, seed=6, device_seed=SESSION_SEED), d / "sweep.mcap"
+    )
+    other = write_session(
+        simulate("figure8", duration_s=30.0, seed=7, device_seed=OTHER_DEVICE_SEED), d / "other-sweep.mcap"
+    )
     cal = d / "calibration.json"
     r = _invoke("calibrate", session, "-o", cal, "--force")
     assert r.exit_code == 0, r.output
     fused = d / "fused.mcap"
     r = _invoke("fuse", session, "--calibration", cal, "--filter", "ecompass", "-o", fused)
     assert r.exit_code == 0, r.output
-    return {"dir": d, "session": session, "sweep": sweep, "other": other, "cal": cal, "fused": fused,
-            "dict": json.loads(cal.read_text(encoding="utf-8")), "rec": read_session(session)}
+    return {
+        "dir": d,
+        "session": session,
+        "sweep": sweep,
+        "other": other,
+        "cal": cal,
+        "fused": fused,
+        "dict": json.loads(cal.read_text(encoding="utf-8")),
+        "rec": read_session(session),
+    }
 
 
 # --------------------------------------------------------------------------------------------------
@@ -118,14 +128,23 @@ CASES = [
     ("fitting-swapped-axes", _set("fitting", [[0, 1, 0], [1, 0, 0], [0, 0, 1]]), "fitting is a reflection"),
     ("fitting-1e-300", _set("fitting", (np.eye(3) * 1e-300).tolist()), "fitting scale is out"),
     ("fitting-x10", _set("fitting", (np.eye(3) * 10).tolist()), "fitting scale is out"),
-    ("fitting-ill-conditioned", _set("fitting", np.diag([2.0, 1.0, 0.1]).tolist()),
-     "fitting is ill-conditioned"),
+    (
+        "fitting-ill-conditioned",
+        _set("fitting", np.diag([2.0, 1.0, 0.1]).tolist()),
+        "fitting is ill-conditioned",
+    ),
     ("fitting-nan", _set("fitting", [[math.nan, 0, 0], [0, 1, 0], [0, 0, 1]]), "fitting is not finite"),
-    ("fitting-infinity", _token("fitting", "[[Infinity, 0, 0], [0, 1, 0], [0, 0, 1]]"),
-     "fitting is not finite"),
+    (
+        "fitting-infinity",
+        _token("fitting", "[[Infinity, 0, 0], [0, 1, 0], [0, 0, 1]]"),
+        "fitting is not finite",
+    ),
     ("fitting-2x2", _set("fitting", [[1, 0], [0, 1]]), "fitting is malformed"),
-    ("fitting-strings", _set("fitting", [["1", "0", "0"], ["0", "1", "0"], ["0", "0", "1"]]),
-     "fitting is malformed"),
+    (
+        "fitting-strings",
+        _set("fitting", [["1", "0", "0"], ["0", "1", "0"], ["0", "0", "1"]]),
+        "fitting is malformed",
+    ),
     # magnetometer OFFSET and field
     ("offset-1e308", _set("offset_ut", [1e308, 0.0, 0.0]), "offset_ut is out of the physical range"),
     ("offset-beyond-range", _set("offset_ut", [0.0, -4901.0, 0.0]), "offset_ut is out of the physical range"),
@@ -146,39 +165,67 @@ CASES = [
     ("dip-string", _set("metrics.dip_deg", "sixty"), "metrics.dip_deg is not a dip angle"),
     ("dip-200", _set("metrics.dip_deg", 200.0), "metrics.dip_deg is not a dip angle"),
     # gyroscope bias
-    ("gyro-bias-1e308", _set("gyro_bias_rad_s", [1e308, 0.0, 0.0]),
-     "gyro_bias_rad_s is out of the physical range"),
-    ("gyro-bias-1rad", _set("gyro_bias_rad_s", [0.0, 0.0, -1.0]),
-     "gyro_bias_rad_s is out of the physical range"),
+    (
+        "gyro-bias-1e308",
+        _set("gyro_bias_rad_s", [1e308, 0.0, 0.0]),
+        "gyro_bias_rad_s is out of the physical range",
+    ),
+    (
+        "gyro-bias-1rad",
+        _set("gyro_bias_rad_s", [0.0, 0.0, -1.0]),
+        "gyro_bias_rad_s is out of the physical range",
+    ),
     ("gyro-bias-nan", _set("gyro_bias_rad_s", [math.nan, 0.0, 0.0]), "gyro_bias_rad_s is not finite"),
-    ("gyro-bias-neg-infinity", _token("gyro_bias_rad_s", "[0, -Infinity, 0]"),
-     "gyro_bias_rad_s is not finite"),
-    ("gyro-bias-5000-digit", _token("gyro_bias_rad_s", f"[0, 0, -{HUGE_INT}]"),
-     "gyro_bias_rad_s is not finite"),
+    (
+        "gyro-bias-neg-infinity",
+        _token("gyro_bias_rad_s", "[0, -Infinity, 0]"),
+        "gyro_bias_rad_s is not finite",
+    ),
+    (
+        "gyro-bias-5000-digit",
+        _token("gyro_bias_rad_s", f"[0, 0, -{HUGE_INT}]"),
+        "gyro_bias_rad_s is not finite",
+    ),
     ("gyro-bias-shape", _set("gyro_bias_rad_s", [0.0, 0.0]), "gyro_bias_rad_s is malformed"),
     ("gyro-bias-null", _set("gyro_bias_rad_s", None), "gyro_bias_rad_s is malformed"),
     ("gyro-bias-nested", _set("gyro_bias_rad_s", [[0.0], [0.0], [0.0]]), "gyro_bias_rad_s is malformed"),
     # accelerometer calibration
-    ("acc-bias-1e308", _set("acc", {"bias_m_s2": [1e308, 0, 0], "matrix": EYE}),
-     "acc.bias_m_s2 is out of the physical range"),
-    ("acc-bias-nan", _set("acc", {"bias_m_s2": [0, math.nan, 0], "matrix": EYE}),
-     "acc.bias_m_s2 is not finite"),
-    ("acc-matrix-singular", _set("acc", {"bias_m_s2": [0, 0, 0], "matrix": RANK2}),
-     "acc.matrix is singular"),
-    ("acc-matrix-det-negative", _set("acc", {"bias_m_s2": [0, 0, 0], "matrix": MIRROR}),
-     "acc.matrix is a reflection"),
-    ("acc-matrix-x2", _set("acc", {"bias_m_s2": [0, 0, 0], "matrix": (np.eye(3) * 2).tolist()}),
-     "acc.matrix scale is out"),
+    (
+        "acc-bias-1e308",
+        _set("acc", {"bias_m_s2": [1e308, 0, 0], "matrix": EYE}),
+        "acc.bias_m_s2 is out of the physical range",
+    ),
+    (
+        "acc-bias-nan",
+        _set("acc", {"bias_m_s2": [0, math.nan, 0], "matrix": EYE}),
+        "acc.bias_m_s2 is not finite",
+    ),
+    ("acc-matrix-singular", _set("acc", {"bias_m_s2": [0, 0, 0], "matrix": RANK2}), "acc.matrix is singular"),
+    (
+        "acc-matrix-det-negative",
+        _set("acc", {"bias_m_s2": [0, 0, 0], "matrix": MIRROR}),
+        "acc.matrix is a reflection",
+    ),
+    (
+        "acc-matrix-x2",
+        _set("acc", {"bias_m_s2": [0, 0, 0], "matrix": (np.eye(3) * 2).tolist()}),
+        "acc.matrix scale is out",
+    ),
     ("acc-matrix-missing", _set("acc", {"bias_m_s2": [0, 0, 0]}), "acc is malformed"),
-    ("acc-metrics-bad", _set("acc", {"bias_m_s2": [0, 0, 0], "matrix": EYE, "metrics": {"positions": "six"}}),
-     "acc.metrics is malformed"),
+    (
+        "acc-metrics-bad",
+        _set("acc", {"bias_m_s2": [0, 0, 0], "matrix": EYE, "metrics": {"positions": "six"}}),
+        "acc.metrics is malformed",
+    ),
     # the device
     ("device-missing", _delete("device"), "lacks device"),
     ("device-not-object", _set("device", "SIM-00005"), "device is malformed"),
     ("device-serial-number", _set("device.serial", 5), "device is malformed"),
     # structure
-    *[(f"missing-{k}", _delete(k), f"lacks {k}")
-      for k in ("method", "offset_ut", "fitting", "field_ut", "gyro_bias_rad_s", "gate")],
+    *[
+        (f"missing-{k}", _delete(k), f"lacks {k}")
+        for k in ("method", "offset_ut", "fitting", "field_ut", "gyro_bias_rad_s", "gate")
+    ],
     ("missing-schema", _delete("schema_version"), "no schema_version"),
     ("schema-2", _set("schema_version", 2), "unsupported calibration schema_version"),
     ("schema-string", _set("schema_version", "1"), "unsupported calibration schema_version"),
@@ -191,8 +238,11 @@ CASES = [
     ("source-number", _set("source", 5), "source is malformed"),
     ("rest-spans", _set("rest_spans_s", [[0.0, "1"]]), "rest_spans_s is malformed"),
     ("excluded-spans", _set("excluded_spans_s", "all"), "excluded_spans_s is malformed"),
-    ("run-failure-record", lambda d: json.dumps({"schema_version": 1, "error": "calibration failed"}),
-     "not a calibration"),
+    (
+        "run-failure-record",
+        lambda d: json.dumps({"schema_version": 1, "error": "calibration failed"}),
+        "not a calibration",
+    ),
     ("top-level-list", lambda d: "[1, 2, 3]", "expected a JSON object"),
     ("truncated", lambda d: json.dumps(d)[:200], "malformed calibration file"),
     ("deep-nesting", _token("offset_ut", "[" * 100_000 + "]" * 100_000), "malformed calibration file"),
@@ -224,7 +274,8 @@ def test_fuse_refuses_a_hostile_calibration(base, case_id, make, words):
 @dataclasses.dataclass(frozen=True)
 class _Carrying(Calibration):
     """A calibration whose record, as written into a fused file, is ``raw`` (what a buggy or older
-    writer would leave there); its arrays, used for the calibrated-field topic, are the valid ones."""
+    writer would leave there); its arrays, used for the calibrated-field topic, are the valid ones.
+    """
 
     raw: dict = dataclasses.field(default_factory=dict)
 
@@ -235,15 +286,23 @@ class _Carrying(Calibration):
         return json.dumps(self.raw, allow_nan=True)
 
 
-@pytest.mark.parametrize(("case_id", "make", "words"), [c for c in CASES if c[0] not in NOT_IN_FUSED],
-                         ids=[i for i in IDS if i not in NOT_IN_FUSED])
+@pytest.mark.parametrize(
+    ("case_id", "make", "words"),
+    [c for c in CASES if c[0] not in NOT_IN_FUSED],
+    ids=[i for i in IDS if i not in NOT_IN_FUSED],
+)
 def test_report_refuses_a_fused_file_carrying_it(base, case_id, make, words):
     raw = json.loads(make(base["dict"]), parse_int=_parse_int)
     valid = load_calibration(base["cal"])
     carrier = _Carrying(**{f.name: getattr(valid, f.name) for f in dataclasses.fields(Calibration)}, raw=raw)
     fs = read_fused(base["fused"])
-    bad = write_session(fs.recording, base["dir"] / "cases" / f"{case_id}.carrying.mcap", calibration=carrier,
-                        orientations=list(fs.orientations.values()), overwrite=True)
+    bad = write_session(
+        fs.recording,
+        base["dir"] / "cases" / f"{case_id}.carrying.mcap",
+        calibration=carrier,
+        orientations=list(fs.orientations.values()),
+        overwrite=True,
+    )
     html = base["dir"] / "cases" / f"{case_id}.html"
     r = _invoke("report", bad, "-o", html)
     assert r.exit_code == 1, r.output
@@ -253,7 +312,8 @@ def test_report_refuses_a_fused_file_carrying_it(base, case_id, make, words):
 
 def test_the_valid_calibration_passes_every_command(base):
     """The corpus's base case: the same commands accept the unbroken record (so the refusals above are
-    about the broken field, not the setup)."""
+    about the broken field, not the setup).
+    """
     html = base["dir"] / "report.html"
     r = _invoke("report", base["fused"], "-o", html)
     assert r.exit_code == 0, r.output
@@ -268,8 +328,9 @@ def test_a_calibration_without_device_needs_the_explicit_override(base):
     out = base["dir"] / "override.fused.mcap"
     r = _invoke("fuse", base["session"], "--calibration", p, "--filter", "ecompass", "-o", out)
     assert r.exit_code == 1 and "lacks device" in r.output and "--allow-other-device" in r.output
-    r = _invoke("fuse", base["session"], "--calibration", p, "--filter", "ecompass", "-o", out,
-                "--allow-other-device")
+    r = _invoke(
+        "fuse", base["session"], "--calibration", p, "--filter", "ecompass", "-o", out, "--allow-other-device"
+    )
     assert r.exit_code == 0, r.output
     fs = read_fused(out)
     serial = read_session(base["session"]).info.serial
@@ -286,8 +347,9 @@ def test_fuse_refuses_a_calibration_of_another_serial_unless_allowed(base):
     r = _invoke("fuse", base["session"], "--calibration", p, "--filter", "ecompass", "-o", out)
     assert r.exit_code == 1 and not out.exists()
     assert "another device" in r.output and serial in r.output and "OM9-OTHER" in r.output
-    r = _invoke("fuse", base["session"], "--calibration", p, "--filter", "ecompass", "-o", out,
-                "--allow-other-device")
+    r = _invoke(
+        "fuse", base["session"], "--calibration", p, "--filter", "ecompass", "-o", out, "--allow-other-device"
+    )
     assert r.exit_code == 0, r.output
     assert read_fused(out).calibration.provenance["other_device_allowed"]["calibration_serial"] == "OM9-OTHER"
     # the override is recorded in the record, so the report of that file accepts it
@@ -309,14 +371,17 @@ def test_calibrate_refuses_a_sweep_of_another_device(base):
     assert r.exit_code == 0, r.output
     assert "sweep_serial" not in json.loads(same.read_text(encoding="utf-8"))["source"]
     # the explicit override is recorded in the record, with both serials
-    r = _invoke("calibrate", base["session"], "--sweep", base["other"], "-o", out, "--force",
-                "--allow-other-device")
+    r = _invoke(
+        "calibrate", base["session"], "--sweep", base["other"], "-o", out, "--force", "--allow-other-device"
+    )
     assert r.exit_code == 0, r.output
     d = json.loads(out.read_text(encoding="utf-8"))
     assert d["source"]["sweep_serial"] == other_serial
     assert d["provenance"]["sweep_of_other_device"] == {
-        "session_serial": serial, "sweep_serial": other_serial,
-        "by": "omotion calibrate --allow-other-device"}
+        "session_serial": serial,
+        "sweep_serial": other_serial,
+        "by": "omotion calibrate --allow-other-device",
+    }
     assert d["device"]["serial"] == serial
 
 
@@ -351,13 +416,17 @@ def test_offset_bound_is_the_device_profiles_range(base):
 # --------------------------------------------------------------------------------------------------
 
 _json_leaf = st.one_of(
-    st.none(), st.booleans(), st.integers(min_value=-(10**400), max_value=10**400),
-    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
+    st.none(),
+    st.booleans(),
+    st.integers(min_value=-(10**400), max_value=10**400),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=8),
 )
 _json = st.recursive(
     _json_leaf,
-    lambda inner: st.one_of(st.lists(inner, max_size=4),
-                            st.dictionaries(st.text(max_size=6), inner, max_size=3)),
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4), st.dictionaries(st.text(max_size=6), inner, max_size=3)
+    ),
     max_leaves=12,
 )
 _numbers = st.floats(allow_nan=True, allow_infinity=True) | st.integers(min_value=-(10**30), max_value=10**30)
@@ -374,8 +443,9 @@ def _paths(d, prefix=()):
             yield from _paths(v, prefix + (i,))
 
 
-_perturbation = st.tuples(st.sampled_from(["replace", "number", "delete", "scale"]), st.integers(0, 10**6),
-                          _json, _numbers)
+_perturbation = st.tuples(
+    st.sampled_from(["replace", "number", "delete", "scale"]), st.integers(0, 10**6), _json, _numbers
+)
 
 
 def _perturb(d, ops):
@@ -427,13 +497,14 @@ def test_perturbed_records_load_valid_or_raise_a_clean_error(base, ops):
     summarize_calibration(cal)
 
 
-
 def test_run_with_a_sweep_of_another_device_records_the_refusal(base):
     """``omotion run --sweep`` goes through the same check: the calibration fails (with both serials),
-    is recorded as failed, and the session is fused uncalibrated, never with the other device's fit."""
+    is recorded as failed, and the session is fused uncalibrated, never with the other device's fit.
+    """
     out = base["dir"] / "run-other"
-    r = _invoke("run", base["session"], "--sweep", base["other"], "--filter", "ecompass", "--no-pdf",
-                "-o", out)
+    r = _invoke(
+        "run", base["session"], "--sweep", base["other"], "--filter", "ecompass", "--no-pdf", "-o", out
+    )
     assert r.exit_code == 0, r.output
     record = json.loads((out / "calibration.json").read_text(encoding="utf-8"))
     serial, other_serial = base["rec"].info.serial, read_session(base["other"]).info.serial

@@ -28,7 +28,8 @@ def dipole_sweep():
 def test_gyro_orientation_keeps_a_uniform_field_fixed():
     """Without noise, hard or soft iron, the field seen through the integrated gyroscope is one fixed
     vector over the whole minute (the simulated rate is the exact body increment of each step), and an
-    offset error makes it turn with the sensor: what the consistency check measures."""
+    offset error makes it turn with the sensor: what the consistency check measures.
+    """
     sw = make_sweep(seed=3, gyr_noise=0.0, noise_ut=0.0, offset_ut=(0.0, 0.0, 0.0), fitting=np.eye(3))
     rec = sw.recording
     q = gyro_orientation(rec.time_ns, rec.gyr, sw.gyro_bias_rad_s)
@@ -87,7 +88,8 @@ def test_real_hard_iron_is_adopted_with_its_numbers():
 
 def test_failed_gate_skips_the_slow_path():
     """A cap of the sphere (coverage below the ellipsoid's minimum): auto does not run the ellipsoid's
-    trimming loop, and the optimizer evaluations stay few (it used to be thousands: 80-110 s)."""
+    trimming loop, and the optimizer evaluations stay few (it used to be thousands: 80-110 s).
+    """
     sw = make_sweep(seed=7, n=9000, fitting=np.eye(3))
     rec = sw.recording
     true_dir = (rec.mag - sw.offset_ut) / sw.field_ut

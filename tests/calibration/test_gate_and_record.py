@@ -1,5 +1,6 @@
 """The gate's three verdicts, rest detection and gyroscope bias, the accelerometer check, calibrate/apply,
-and the record's round trip through JSON and MCAP metadata."""
+and the record's round trip through JSON and MCAP metadata.
+"""
 
 from __future__ import annotations
 
@@ -30,8 +31,9 @@ PARAMS = CalibrationParams()  # built-in defaults: the tests do not depend on co
 def _mag(**metrics):
     base = dict(residual_ut=0.5, norm_std_pct=1.0, coverage_pct=80.0, dip_std_deg=1.0)
     base.update(metrics)
-    return MagCalibration(method="ellipsoid", offset_ut=np.zeros(3), fitting=np.eye(3), field_ut=48.0,
-                          metrics=base)
+    return MagCalibration(
+        method="ellipsoid", offset_ut=np.zeros(3), fitting=np.eye(3), field_ut=48.0, metrics=base
+    )
 
 
 def test_gate_verdicts_from_metrics():
@@ -43,8 +45,9 @@ def test_gate_verdicts_from_metrics():
     assert any("field-norm std 2.9 % of B" in r for r in g.reasons)
     g = evaluate_gate(_mag(coverage_pct=21.0))
     assert g.verdict == "fail"
-    assert g.reasons == ("fail: coverage 21 % (pass >= 50 %): rotate the sensor through more orientations, "
-                         "or pass --sweep",)
+    assert g.reasons == (
+        "fail: coverage 21 % (pass >= 50 %): rotate the sensor through more orientations, or pass --sweep",
+    )
     assert evaluate_gate(_mag(coverage_pct=40.0)).verdict == "warn"
     assert evaluate_gate(_mag(norm_std_pct=3.6)).verdict == "fail"
     assert evaluate_gate(_mag(residual_ut=2.5)).verdict == "fail"

@@ -141,14 +141,16 @@ def test_dip_angle_and_lower_mag_rate():
 def test_subsampled_fast_path_matches_the_full_fit():
     sw = make_sweep(seed=6, episodes=EPISODES)
     full = fit_magnetometer(sw.recording, "ellipsoid")
-    fast = fit_magnetometer(sw.recording, "ellipsoid",
-                            params=MagFitParams(robust_max_samples=1500, fit_max_samples=800))
+    fast = fit_magnetometer(
+        sw.recording, "ellipsoid", params=MagFitParams(robust_max_samples=1500, fit_max_samples=800)
+    )
     assert fast.metrics["fit_samples"] == 800
     assert np.linalg.norm(fast.offset_ut - full.offset_ut) < 0.1
     assert np.abs(fast.fitting - full.fitting).max() < 0.003
     assert abs(fast.metrics["samples_excluded"] - full.metrics["samples_excluded"]) < 0.01 * len(sw.recording)
-    auto = fit_magnetometer(sw.recording, "auto",
-                            params=MagFitParams(robust_max_samples=1500, fit_max_samples=800))
+    auto = fit_magnetometer(
+        sw.recording, "auto", params=MagFitParams(robust_max_samples=1500, fit_max_samples=800)
+    )
     assert auto.method == "ellipsoid" and auto.metrics["auto_samples_judged"] == 1500
     assert np.linalg.norm(auto.offset_ut - full.offset_ut) < 0.1
     assert auto.metrics["samples_used"] + auto.metrics["samples_excluded"] == len(sw.recording)
@@ -156,7 +158,8 @@ def test_subsampled_fast_path_matches_the_full_fit():
 
 def test_ellipsoid_matches_a_slow_reference_fit(clean_sweep):
     """Reference: a different parametrisation (lower-triangular L, centre, B) minimised by scipy on
-    every sample from a naive start; the quadratic forms must agree."""
+    every sample from a naive start; the quadratic forms must agree.
+    """
     m = clean_sweep.recording.mag
     cal = fit_magnetometer(clean_sweep.recording, "ellipsoid", params=MagFitParams(robust=False))
     tri = np.tril_indices(3)
@@ -199,8 +202,9 @@ def test_sphere_coverage_metric():
     assert sphere_coverage_pct(u) == 100.0
     upper = u[u[:, 2] > 0]
     assert sphere_coverage_pct(upper) == pytest.approx(50.0, abs=1.0)
-    circle = np.column_stack([np.cos(np.linspace(0, 6.28, 500)), np.sin(np.linspace(0, 6.28, 500)),
-                              np.full(500, 0.3)])
+    circle = np.column_stack(
+        [np.cos(np.linspace(0, 6.28, 500)), np.sin(np.linspace(0, 6.28, 500)), np.full(500, 0.3)]
+    )
     assert sphere_coverage_pct(circle) < 15.0
     assert sphere_coverage_pct(np.zeros((4, 3))) == 0.0
 

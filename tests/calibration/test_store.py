@@ -1,5 +1,6 @@
 """The device calibration store (issue 12, item 2): file, list, reuse for a planar session, refusal of
-a calibration that no longer fits (with its numbers), two devices never mixed. Store in tmp_path."""
+a calibration that no longer fits (with its numbers), two devices never mixed. Store in tmp_path.
+"""
 
 from __future__ import annotations
 
@@ -120,7 +121,8 @@ def test_cli_calibrate_store_list_show_check(tmp_path):
 
 def test_omotion_run_files_and_reuses_by_default(tmp_path, monkeypatch):
     """`omotion run` (run_session) files a passing calibration under the serial in the store of
-    $OMOTION_CALIBRATION_STORE, and a later planar session of the same device reuses it."""
+    $OMOTION_CALIBRATION_STORE, and a later planar session of the same device reuses it.
+    """
     import json
 
     from omotion.batch import RunOptions, run_session

@@ -11,8 +11,12 @@ from omotion.ingest.tyrex import read_tyrex_magcal
 
 pytestmark = pytest.mark.dataset
 
-FOLDERS = ["android/calib_mag_Nexus5_d1", "android/calib_mag_Nexus5_d2", "ios/calib_mag_iPhone4S_d2",
-           "ios/calib_mag_iPhone5_d3"]
+FOLDERS = [
+    "android/calib_mag_Nexus5_d1",
+    "android/calib_mag_Nexus5_d2",
+    "ios/calib_mag_iPhone4S_d2",
+    "ios/calib_mag_iPhone5_d3",
+]
 
 
 def _norm_std_pct(m):
@@ -65,9 +69,12 @@ def test_iphone5_ellipsoid_within_2_pct(loaded):
     assert cal.metrics["norm_std_pct"] < 0.7 * fit_magnetometer(rec, "sphere").metrics["norm_std_pct"]
 
 
-@pytest.mark.xfail(strict=True, reason="the iOS calibrated stream's norm varies by only 0.1 µT (0.2 %), "
-                   "below the raw sensor's own sample-to-sample noise (about 0.76 µT): iOS filters it; "
-                   "no per-sample calibration of the raw samples can reach it")
+@pytest.mark.xfail(
+    strict=True,
+    reason="the iOS calibrated stream's norm varies by only 0.1 µT (0.2 %), "
+    "below the raw sensor's own sample-to-sample noise (about 0.76 µT): iOS filters it; "
+    "no per-sample calibration of the raw samples can reach it",
+)
 def test_iphone5_ellipsoid_below_the_os_stream(loaded):
     rec, _, os_m = loaded["ios/calib_mag_iPhone5_d3"]
     assert fit_magnetometer(rec, "ellipsoid").metrics["norm_std_pct"] < _norm_std_pct(os_m)

@@ -1,5 +1,6 @@
 """Cross-check on the product simulator (``omotion.simulation``, written independently of this
-package): its figure-8 sweeps carry known hard/soft iron, gyroscope bias and disturbance episodes."""
+package): its figure-8 sweeps carry known hard/soft iron, gyroscope bias and disturbance episodes.
+"""
 
 from __future__ import annotations
 

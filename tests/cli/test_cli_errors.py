@@ -1,5 +1,6 @@
 """Every failure a message (issue 16): OS errors, Ctrl-C, warnings, out-of-range and dead inputs, through
-the real CLI (a subprocess where the process itself matters: signals, stderr, the exit code)."""
+the real CLI (a subprocess where the process itself matters: signals, stderr, the exit code).
+"""
 
 from __future__ import annotations
 

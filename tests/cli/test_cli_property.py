@@ -1,5 +1,6 @@
 """Property (issue 16): for random byte mutations of a small simulated raw export, ``omotion ingest``
-exits 0, 1 or 2 with a message and never a traceback; what it accepts it reads back whole."""
+exits 0, 1 or 2 with a message and never a traceback; what it accepts it reads back whole.
+"""
 
 from __future__ import annotations
 

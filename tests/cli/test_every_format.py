@@ -1,5 +1,6 @@
 """Every command opens its inputs with open_recording: ``run``, ``batch`` and ``calibrate`` accept every
-format ``ingest`` accepts (a BROAD trial, which ``run`` used to reject, and a simulated raw export)."""
+format ``ingest`` accepts (a BROAD trial, which ``run`` used to reject, and a simulated raw export).
+"""
 
 from __future__ import annotations
 
@@ -48,8 +49,9 @@ def test_run_on_a_simulated_raw_export(raw, tmp_path):
 def test_run_on_a_broad_trial(tmp_path):
     trial = _broad()
     out = tmp_path / "run"
-    res = CliRunner().invoke(cli, ["run", str(trial), "-o", str(out), "--filter", "ecompass", "--no-pdf",
-                                   "--json"])
+    res = CliRunner().invoke(
+        cli, ["run", str(trial), "-o", str(out), "--filter", "ecompass", "--no-pdf", "--json"]
+    )
     assert res.exit_code == 0, res.output
     info = json.loads(res.stdout)
     assert Path(info["report"]).is_file()
@@ -65,8 +67,9 @@ def test_batch_on_a_study_of_raw_export_and_broad_trial(raw, tmp_path):
     trial = _broad()
     study = raw.parent
     (study / trial.name).symlink_to(trial)  # the dataset is read where it is, never copied
-    res = CliRunner().invoke(cli, ["batch", str(study), "-o", str(tmp_path / "b"), "--filter", "ecompass",
-                                   "--no-pdf", "--json"])
+    res = CliRunner().invoke(
+        cli, ["batch", str(study), "-o", str(tmp_path / "b"), "--filter", "ecompass", "--no-pdf", "--json"]
+    )
     assert res.exit_code == 0, res.output
     info = json.loads(res.stdout)
     assert info["ok"] == 2 and info["failed"] == 0

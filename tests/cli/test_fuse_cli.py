@@ -153,12 +153,14 @@ def test_broad_table_aligns_long_trial_names_and_compares_with_vqf():
     from omotion.cli.bench import format_broad
     from omotion.evaluation import BroadRow
 
-    rows = [BroadRow("02_undisturbed_slow_rotation_with_breaks_B", "smoother", 0.5, 0.4, 0.3, 99.0),
-            BroadRow("02_undisturbed_slow_rotation_with_breaks_B", "vqf", 1.0, 0.9, 0.4, None),
-            BroadRow("35_x", "smoother", 1.5, 1.3, 0.6, 96.0),
-            BroadRow("35_x", "vqf", 1.1, 0.9, 0.6, None),
-            BroadRow("mean", "smoother", 1.0, 0.85, 0.45, 97.5),
-            BroadRow("mean", "vqf", 1.05, 0.9, 0.5, None)]
+    rows = [
+        BroadRow("02_undisturbed_slow_rotation_with_breaks_B", "smoother", 0.5, 0.4, 0.3, 99.0),
+        BroadRow("02_undisturbed_slow_rotation_with_breaks_B", "vqf", 1.0, 0.9, 0.4, None),
+        BroadRow("35_x", "smoother", 1.5, 1.3, 0.6, 96.0),
+        BroadRow("35_x", "vqf", 1.1, 0.9, 0.6, None),
+        BroadRow("mean", "smoother", 1.0, 0.85, 0.45, 97.5),
+        BroadRow("mean", "vqf", 1.05, 0.9, 0.5, None),
+    ]
     lines = format_broad(rows).splitlines()
     table = lines[1:7]
     # every column starts at the same place however long the trial name

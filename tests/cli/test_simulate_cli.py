@@ -58,8 +58,21 @@ def test_no_clobber_without_overwrite(tmp_path):
 
 
 def test_all_variants_one_file_each_with_json(tmp_path):
-    res = run("simulate", "--motion", "figure8", "--duration", "10", "--all-variants", "--session", "S7",
-              "--subject", "P3", "-o", str(tmp_path), "--json")
+    res = run(
+        "simulate",
+        "--motion",
+        "figure8",
+        "--duration",
+        "10",
+        "--all-variants",
+        "--session",
+        "S7",
+        "--subject",
+        "P3",
+        "-o",
+        str(tmp_path),
+        "--json",
+    )
     assert res.exit_code == 0, res.output
     rows = json.loads(res.output)
     assert [r["variant"] for r in rows] == list(VARIANT_SPECS)
@@ -76,9 +89,31 @@ def test_all_variants_one_file_each_with_json(tmp_path):
 def test_options_reach_the_simulation(tmp_path):
     toml = tmp_path / "sensor.toml"
     toml.write_text('[sensor]\nbase = "ideal"\nhard_iron_ut = [5.0, -6.0, 7.0]\n', encoding="utf-8")
-    res = run("simulate", "--motion", "rest", "--duration", "4", "--rate", "200", "--mag-rate", "50",
-              "--sensor", str(toml), "--field-ut", "50", "--dip-deg", "55", "--disturbances", "none",
-              "--variant", "tab", "--variant", "timestamp-wrap", "-o", str(tmp_path / "o"))
+    res = run(
+        "simulate",
+        "--motion",
+        "rest",
+        "--duration",
+        "4",
+        "--rate",
+        "200",
+        "--mag-rate",
+        "50",
+        "--sensor",
+        str(toml),
+        "--field-ut",
+        "50",
+        "--dip-deg",
+        "55",
+        "--disturbances",
+        "none",
+        "--variant",
+        "tab",
+        "--variant",
+        "timestamp-wrap",
+        "-o",
+        str(tmp_path / "o"),
+    )
     assert res.exit_code == 0, res.output
     t = load_truth_arrays(tmp_path / "o" / "SIM01-rest-tab.truth.npz")
     p = t["params"]
@@ -110,13 +145,25 @@ def test_usage_and_input_errors(tmp_path):
 
 def test_device_seed_and_exclusive_variant_options(tmp_path):
     for motion, seed in (("figure8", "1"), ("knee-flexion", "2")):
-        res = run("simulate", "--motion", motion, "--duration", "10", "--seed", seed, "--device-seed", "77",
-                  "-o", str(tmp_path))
+        res = run(
+            "simulate",
+            "--motion",
+            motion,
+            "--duration",
+            "10",
+            "--seed",
+            seed,
+            "--device-seed",
+            "77",
+            "-o",
+            str(tmp_path),
+        )
         assert res.exit_code == 0, res.output
     a = load_truth_arrays(tmp_path / "SIM01-figure8.truth.npz")["params"]
     b = load_truth_arrays(tmp_path / "SIM01-knee-flexion.truth.npz")["params"]
     assert a["hard_iron_ut"] == b["hard_iron_ut"] and a["seed"] != b["seed"] and a["device_seed"] == 77
     assert "# serial: SIM-00077" in (tmp_path / "SIM01-knee-flexion.txt").read_text(encoding="utf-8")
-    res = CliRunner().invoke(cli, ["simulate", "--motion", "rest", "--variant", "tab", "--all-variants",
-                                   "-o", str(tmp_path / "x")])
+    res = CliRunner().invoke(
+        cli, ["simulate", "--motion", "rest", "--variant", "tab", "--all-variants", "-o", str(tmp_path / "x")]
+    )
     assert res.exit_code == 2 and "exclusive" in res.output

@@ -2,7 +2,8 @@
 writes, ``--filter`` repeatable and comma separated, the old spellings working with a warning, an unknown
 filter named with the known ones, ``--list-filters`` without a SESSION, ``--help`` without numpy.
 
-Real commands on simulator files; a subprocess where stderr or the imported modules matter."""
+Real commands on simulator files; a subprocess where stderr or the imported modules matter.
+"""
 
 from __future__ import annotations
 
@@ -40,7 +41,11 @@ WRITES: dict[str, str | None] = {
 }
 #: the old spellings of -o/--output, kept for one release
 OLD_OUTPUT = {
-    "simulate": "--out", "ingest": "--out-dir", "run": "--out-dir", "batch": "--out-dir", "record": "--out",
+    "simulate": "--out",
+    "ingest": "--out-dir",
+    "run": "--out-dir",
+    "batch": "--out-dir",
+    "record": "--out",
 }
 #: the commands taking --filter (and --list-filters)
 FILTER_COMMANDS = [["fuse"], ["run"], ["batch"], ["bench", "table1"], ["bench", "broad"], ["bench", "speed"]]
@@ -49,8 +54,9 @@ NUMERIC = ("numpy", "scipy", "pandas", "matplotlib", "h5py", "numba", "importlib
 
 def _omotion(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": SRC, "MPLCONFIGDIR": str(cwd or Path.cwd())}
-    return subprocess.run([sys.executable, "-c", CLI, *args], capture_output=True, text=True, env=env,
-                          cwd=cwd, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-c", CLI, *args], capture_output=True, text=True, env=env, cwd=cwd, timeout=600
+    )
 
 
 def _invoke(*args: str):
@@ -103,8 +109,15 @@ def test_every_writer_writes_through_o(files, tmp_path):
     """A real run of each cheap writer with -o (simulate, ingest, fuse: by the fixture)."""
     d = files["dir"]
     assert files["raw"].is_file() and files["session"].is_file() and files["fused"].is_file()
-    r = _invoke("calibrate", str(files["session"]), "--sweep", str(files["sweep"]), "-o",
-                str(tmp_path / "cal.json"), "--force")
+    r = _invoke(
+        "calibrate",
+        str(files["session"]),
+        "--sweep",
+        str(files["sweep"]),
+        "-o",
+        str(tmp_path / "cal.json"),
+        "--force",
+    )
     assert r.exit_code == 0, r.output
     assert len(json.loads((tmp_path / "cal.json").read_text())["offset_ut"]) == 3
     r = _invoke("recover", str(files["fused"]), "-o", str(tmp_path / "rec.mcap"))
@@ -118,9 +131,15 @@ def test_every_writer_writes_through_o(files, tmp_path):
 
 @pytest.mark.parametrize("name", ["calibrate", "fuse", "report", "recover", "ingest", "run", "batch"])
 def test_missing_output_is_a_usage_error(files, name):
-    arg = {"calibrate": files["session"], "fuse": files["session"], "report": files["fused"],
-           "recover": files["fused"], "ingest": files["raw"], "run": files["raw"],
-           "batch": files["dir"] / "raw"}[name]
+    arg = {
+        "calibrate": files["session"],
+        "fuse": files["session"],
+        "report": files["fused"],
+        "recover": files["fused"],
+        "ingest": files["raw"],
+        "run": files["raw"],
+        "batch": files["dir"] / "raw",
+    }[name]
     r = _invoke(name, str(arg))
     assert r.exit_code == 2 and "Missing option '-o' / '--output'" in r.output
 
@@ -160,8 +179,11 @@ def test_old_spelling_warning_hidden_with_quiet(tmp_path):
 
 # -------------------------------------------------------------------------------------------- --filter
 def test_filter_names_parse():
-    assert parse_filter_names(["paper,ecompass"]) == parse_filter_names(["paper", "ecompass"]) == (
-        "paper", "ecompass")
+    assert (
+        parse_filter_names(["paper,ecompass"])
+        == parse_filter_names(["paper", "ecompass"])
+        == ("paper", "ecompass")
+    )
     assert parse_filter_names([" paper , ecompass", "paper"]) == ("paper", "ecompass")  # order, no duplicate
     assert parse_filter_names([]) == ()
 
@@ -183,31 +205,53 @@ def test_fuse_filter_comma_equals_repeated(files, tmp_path):
 def test_run_filter_comma_equals_repeated(files, tmp_path):
     """The second spelling finds the first's outputs up to date: run.json's options are the same."""
     out = tmp_path / "run"
-    p = _omotion("run", str(files["raw"]), "-o", str(out), "--no-pdf", "--filter", "paper,ecompass",
-                 cwd=tmp_path)
+    p = _omotion(
+        "run", str(files["raw"]), "-o", str(out), "--no-pdf", "--filter", "paper,ecompass", cwd=tmp_path
+    )
     assert p.returncode == 0, p.stderr
     run_json = json.loads((out / "run.json").read_text())
     assert "paper" in json.dumps(run_json) and "ecompass" in json.dumps(run_json)
-    p = _omotion("run", str(files["raw"]), "-o", str(out), "--no-pdf", "--filter", "paper", "--filter",
-                 "ecompass", cwd=tmp_path)
+    p = _omotion(
+        "run",
+        str(files["raw"]),
+        "-o",
+        str(out),
+        "--no-pdf",
+        "--filter",
+        "paper",
+        "--filter",
+        "ecompass",
+        cwd=tmp_path,
+    )
     assert p.returncode == 0 and "up to date" in p.stderr, p.stderr
     # the old -o spelling reaches the same folder
-    p = _omotion("run", str(files["raw"]), "--out-dir", str(out), "--no-pdf", "--filter", "paper,ecompass",
-                 cwd=tmp_path)
+    p = _omotion(
+        "run",
+        str(files["raw"]),
+        "--out-dir",
+        str(out),
+        "--no-pdf",
+        "--filter",
+        "paper,ecompass",
+        cwd=tmp_path,
+    )
     assert p.returncode == 0 and "up to date" in p.stderr and "option --out-dir is deprecated" in p.stderr
     # the check can fail: another main filter is another run
-    p = _omotion("run", str(files["raw"]), "-o", str(out), "--no-pdf", "--filter", "ecompass,paper",
-                 cwd=tmp_path)
+    p = _omotion(
+        "run", str(files["raw"]), "-o", str(out), "--no-pdf", "--filter", "ecompass,paper", cwd=tmp_path
+    )
     assert p.returncode == 1 and "outputs exist from a different run" in p.stderr
 
 
 @pytest.mark.parametrize("cmd", FILTER_COMMANDS, ids=" ".join)
 @pytest.mark.parametrize("value", ["nope", "paper,nope", "paper,,ecompass"])
 def test_unknown_filter_names_it_and_the_known_ones(files, tmp_path, cmd, value):
-    args = {"fuse": [str(files["session"]), "-o", str(tmp_path / "f.mcap")],
-            "run": [str(files["raw"]), "-o", str(tmp_path / "r")],
-            "batch": [str(files["dir"] / "raw"), "-o", str(tmp_path / "b")],
-            "broad": [str(tmp_path)]}.get(cmd[-1], [])
+    args = {
+        "fuse": [str(files["session"]), "-o", str(tmp_path / "f.mcap")],
+        "run": [str(files["raw"]), "-o", str(tmp_path / "r")],
+        "batch": [str(files["dir"] / "raw"), "-o", str(tmp_path / "b")],
+        "broad": [str(tmp_path)],
+    }.get(cmd[-1], [])
     r = _invoke(*cmd, *args, "--filter", value)
     assert r.exit_code == 2, r.output
     assert "Invalid value for '--filter'" in r.output
@@ -249,7 +293,8 @@ def test_shared_options_have_one_help_text(option):
 # -------------------------------------------------------------------------------- help without numpy
 def test_help_imports_no_numeric_library():
     """--help of the group and of every command (and subcommand) in one fresh interpreter: after each,
-    no numeric library (nor importlib.metadata, for the version) is in sys.modules."""
+    no numeric library (nor importlib.metadata, for the version) is in sys.modules.
+    """
     script = f"""
 import sys
 from omotion.cli.main import cli, COMMANDS
@@ -271,8 +316,13 @@ for name in COMMANDS:
         check([name, sub, "--help"])
 print("OK", len(COMMANDS))
 """
-    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                       env={**os.environ, "PYTHONPATH": SRC}, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": SRC},
+        timeout=120,
+    )
     assert p.returncode == 0 and "OK" in p.stdout, p.stdout + p.stderr
 
 
@@ -299,8 +349,10 @@ time_ms,acc_x,acc_y,acc_z,gyr_x,gyr_y,gyr_z,mag_x,mag_y,mag_z
 
 
 def _rows(n: int, period_ms: float, start_ms: float) -> list[str]:
-    return [f"{start_ms + i * period_ms:.2f},0.0123,-0.0044,1.0012,0.12,-0.05,0.33,21.3,-3.2,-40.1"
-            for i in range(n)]
+    return [
+        f"{start_ms + i * period_ms:.2f},0.0123,-0.0044,1.0012,0.12,-0.05,0.33,21.3,-3.2,-40.1"
+        for i in range(n)
+    ]
 
 
 def test_ingest_says_the_rates_when_the_rate_changes(tmp_path):

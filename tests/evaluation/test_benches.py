@@ -1,5 +1,6 @@
 """The benches as library functions: typed rows, filters under their registered names, BROAD from
-../shared/data (skipped with a message when absent). Benchmarks are tables; these check the tables."""
+../shared/data (skipped with a message when absent). Benchmarks are tables; these check the tables.
+"""
 
 from __future__ import annotations
 
@@ -46,8 +47,10 @@ def test_broad_one_trial_and_the_mean_row():
     if not (folder / "data_hdf5").is_dir():
         pytest.skip(f"BROAD data not found under {folder}")
     rows = evaluation.broad(folder, ["ecompass"], trials=["02_"])
-    assert [(r.trial, r.filter) for r in rows] == [("02_undisturbed_slow_rotation_B", "ecompass"),
-                                                   ("mean", "ecompass")]
+    assert [(r.trial, r.filter) for r in rows] == [
+        ("02_undisturbed_slow_rotation_B", "ecompass"),
+        ("mean", "ecompass"),
+    ]
     assert rows[0].total_rmse_deg == rows[1].total_rmse_deg > 0
 
 

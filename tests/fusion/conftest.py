@@ -21,10 +21,20 @@ def smooth_step(t: np.ndarray, t0: float, t1: float) -> tuple[np.ndarray, np.nda
     return s, ds
 
 
-def make_recording(q_true: np.ndarray, gyr_true: np.ndarray, rate_hz: float, *, seed: int = 0,
-                   acc_noise: float = 0.0, gyr_noise: float = 0.0, mag_noise: float = 0.0,
-                   gyr_bias=(0.0, 0.0, 0.0), with_mag: bool = True, serial: str = "OM9-TEST",
-                   m_enu: np.ndarray = M_ENU) -> Recording:
+def make_recording(
+    q_true: np.ndarray,
+    gyr_true: np.ndarray,
+    rate_hz: float,
+    *,
+    seed: int = 0,
+    acc_noise: float = 0.0,
+    gyr_noise: float = 0.0,
+    mag_noise: float = 0.0,
+    gyr_bias=(0.0, 0.0, 0.0),
+    with_mag: bool = True,
+    serial: str = "OM9-TEST",
+    m_enu: np.ndarray = M_ENU,
+) -> Recording:
     """Recording (SI) of the sensor moving as ``q_true`` (N, 4) with body rates ``gyr_true`` (N, 3)."""
     rng = np.random.default_rng(seed)
     n = len(q_true)
@@ -34,12 +44,26 @@ def make_recording(q_true: np.ndarray, gyr_true: np.ndarray, rate_hz: float, *, 
     mag = quat_rotate(qc, m_enu) + mag_noise * rng.standard_normal((n, 3)) if with_mag else None
     t = (np.arange(n) * (1e9 / rate_hz)).astype(np.int64) + 1_700_000_000_000_000_000
     info = SessionInfo(session="gen", serial=serial, nominal_rate_hz=rate_hz)
-    return Recording(time_ns=t, acc=acc, gyr=gyr, mag=mag, info=info,
-                     truth=Truth(quat=q_true, movement=np.ones(n, dtype=bool)))
+    return Recording(
+        time_ns=t,
+        acc=acc,
+        gyr=gyr,
+        mag=mag,
+        info=info,
+        truth=Truth(quat=q_true, movement=np.ones(n, dtype=bool)),
+    )
 
 
-def rotation_about(axis: int, angle_rad: float, *, rate_hz: float = 100.0, hold_s: float = 2.0,
-                   turn_s: float = 2.0, start=(1.0, 0.0, 0.0, 0.0), **kw) -> Recording:
+def rotation_about(
+    axis: int,
+    angle_rad: float,
+    *,
+    rate_hz: float = 100.0,
+    hold_s: float = 2.0,
+    turn_s: float = 2.0,
+    start=(1.0, 0.0, 0.0, 0.0),
+    **kw,
+) -> Recording:
     """Hold, turn ``angle_rad`` about body axis ``axis`` (smoothly), hold again."""
     dur = 2 * hold_s + turn_s
     t = np.arange(int(dur * rate_hz)) / rate_hz
@@ -61,5 +85,10 @@ def gen():
     """The generator module's functions, for tests."""
     import types
 
-    return types.SimpleNamespace(rotation_about=rotation_about, static=static, make_recording=make_recording,
-                                 smooth_step=smooth_step, M_ENU=M_ENU)
+    return types.SimpleNamespace(
+        rotation_about=rotation_about,
+        static=static,
+        make_recording=make_recording,
+        smooth_step=smooth_step,
+        M_ENU=M_ENU,
+    )

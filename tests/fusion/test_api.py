@@ -51,8 +51,9 @@ def test_calibration_is_applied_to_the_magnetometer():
 
 def test_calibration_from_another_device_is_refused():
     rec = static([1.0, 0, 0, 0], n=100)
-    with pytest.raises(CalibrationError,
-                       match=r"another device.*cal-session.*serial OM9-TEST.*serial OM9-99999"):
+    with pytest.raises(
+        CalibrationError, match=r"another device.*cal-session.*serial OM9-TEST.*serial OM9-99999"
+    ):
         fuse(rec, _cal(serial="OM9-99999"), "paper")
     # a calibration without a serial cannot be checked against a recording with one: refused too
     with pytest.raises(CalibrationError, match=r"another device.*found serial \(none"):
@@ -83,7 +84,8 @@ def test_calibration_from_another_device_is_refused():
 )
 def test_prepare_inputs_refuses_a_malformed_calibration_as_apply_does(change, field):
     """One owner: prepare_inputs goes through calibration.apply, so what apply refuses it refuses
-    (before, a malformed gyroscope bias was silently skipped here)."""
+    (before, a malformed gyroscope bias was silently skipped here).
+    """
     rec = static([1.0, 0, 0, 0], n=100)
     cal = _cal(**change)
     with pytest.raises(CalibrationError, match=field):
@@ -95,8 +97,10 @@ def test_prepare_inputs_refuses_a_malformed_calibration_as_apply_does(change, fi
 def test_prepare_inputs_equals_apply_for_a_valid_calibration():
     rec = rotation_about(2, 1.0, acc_noise=0.01, gyr_noise=0.001, mag_noise=0.2, seed=3)
     S = np.array([[1.05, 0.02, 0.0], [0.02, 0.97, 0.01], [0.0, 0.01, 1.02]])
-    cal = dataclasses.replace(_cal(offset=(25.0, -12.0, 40.0), fitting=S, bias=(0.01, -0.02, 0.003)),
-                              acc=AccCalibration(np.array([0.05, -0.02, 0.1]), np.diag([1.01, 0.99, 1.0])))
+    cal = dataclasses.replace(
+        _cal(offset=(25.0, -12.0, 40.0), fitting=S, bias=(0.01, -0.02, 0.003)),
+        acc=AccCalibration(np.array([0.05, -0.02, 0.1]), np.diag([1.01, 0.99, 1.0])),
+    )
     inp = api.prepare_inputs(rec, cal)
     ref = apply(cal, rec)
     assert np.array_equal(inp.gyr, ref.gyr) and np.array_equal(inp.acc, ref.acc)

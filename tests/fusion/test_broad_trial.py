@@ -22,8 +22,10 @@ def test_broad_undisturbed_slow_rotation_within_bound():
 
     rec = read_broad(TRIAL)
     inputs = api.prepare_inputs(rec, None)
-    res = {n: summarize_errors(api.run_filter(n, inputs), rec.truth.quat, rec.truth.movement)
-           for n in ("paper", "ecompass", "vqf")}
+    res = {
+        n: summarize_errors(api.run_filter(n, inputs), rec.truth.quat, rec.truth.movement)
+        for n in ("paper", "ecompass", "vqf")
+    }
     # bounds: the e-compass alone is far off (linear acceleration, no gyro); the paper's method must
     # improve on it by a wide margin; VQF as published is about 1.4° on this trial
     assert res["paper"].total_rmse_deg < 4.0, res["paper"]

@@ -30,8 +30,16 @@ def _errors(o, q_true):
 
 
 def test_registry_has_the_filters_of_this_stage():
-    for name in ("ecompass", "paper", "madgwick", "mahony", "complementary", "vqf", "vqf-offline",
-                 "imufusion"):
+    for name in (
+        "ecompass",
+        "paper",
+        "madgwick",
+        "mahony",
+        "complementary",
+        "vqf",
+        "vqf-offline",
+        "imufusion",
+    ):
         assert name in FILTERS
 
 
@@ -101,8 +109,14 @@ def _slice_inputs(inp: FusionInputs, lo: int, hi: int) -> FusionInputs:
     dt = inp.dt_s[lo:hi].copy()
     if lo > 0:
         dt[0] = float(np.median(inp.dt_s[lo:hi]))  # what a fresh FusionInputs would hold
-    return dataclasses.replace(inp, time_ns=inp.time_ns[lo:hi], acc=inp.acc[lo:hi], gyr=inp.gyr[lo:hi],
-                               mag=None if inp.mag is None else inp.mag[lo:hi], dt_s=dt)
+    return dataclasses.replace(
+        inp,
+        time_ns=inp.time_ns[lo:hi],
+        acc=inp.acc[lo:hi],
+        gyr=inp.gyr[lo:hi],
+        mag=None if inp.mag is None else inp.mag[lo:hi],
+        dt_s=dt,
+    )
 
 
 @pytest.mark.parametrize("name", FILTERS)

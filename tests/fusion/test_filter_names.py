@@ -1,5 +1,6 @@
 """The paper's filter is ``paper``; ``omotion`` stays an alias for one release, with a deprecation warning
-(a DeprecationWarning in the library, a logged warning on the CLI); fuse()'s default is the CLI's."""
+(a DeprecationWarning in the library, a logged warning on the CLI); fuse()'s default is the CLI's.
+"""
 
 from __future__ import annotations
 
@@ -53,14 +54,28 @@ def test_cli_logs_the_deprecation(rec, tmp_path, caplog):
     from omotion.ingest import write_session
 
     s = write_session(rec, tmp_path / "s.mcap")
-    res = CliRunner().invoke(cli, ["fuse", str(s), "--filter", "omotion", "--param",
-                                   "omotion.tilt_noise_deg=3", "-o", str(tmp_path / "f.mcap"), "--json"])
+    res = CliRunner().invoke(
+        cli,
+        [
+            "fuse",
+            str(s),
+            "--filter",
+            "omotion",
+            "--param",
+            "omotion.tilt_noise_deg=3",
+            "-o",
+            str(tmp_path / "f.mcap"),
+            "--json",
+        ],
+    )
     assert res.exit_code == 0, res.output
     # a logged warning (pytest's log capture holds it; on a terminal: "WARNING omotion: filter name ...")
     r = next(r for r in caplog.records if "deprecated" in r.getMessage())
     assert r.name == "omotion" and r.levelname == "WARNING"
-    assert r.getMessage() == "filter name 'omotion' is deprecated and will be removed in the next release; " \
+    assert (
+        r.getMessage() == "filter name 'omotion' is deprecated and will be removed in the next release; "
         "use 'paper'"
+    )
     from omotion.mcap import read_fused
 
     fused = read_fused(tmp_path / "f.mcap")

@@ -136,8 +136,9 @@ def test_calibration_gyro_bias_is_removed_before_the_filter():
     rec = static(
         [1.0, 0, 0, 0], n=3000, acc_noise=0.02, gyr_noise=0.002, mag_noise=0.3, gyr_bias=bias, seed=7
     )
-    cal = Calibration(mag=None, gyro_bias_rad_s=bias, gate=GateResult("pass"),
-                      device={"serial": rec.info.serial})
+    cal = Calibration(
+        mag=None, gyro_bias_rad_s=bias, gate=GateResult("pass"), device={"serial": rec.info.serial}
+    )
     o = api.fuse(rec, cal, "paper")
     assert np.abs(o.gyro_bias_rad_s[-300:].mean(axis=0)).max() < 1e-3
 
@@ -254,8 +255,12 @@ def test_chunked_pipeline_equals_the_reference(monkeypatch, threads):
     monkeypatch.setattr(paper, "PIPELINE_THREADS", threads)
     chunked = paper.run_paper(inp, p)
     assert len(inp.time_ns) > 5 * 37
-    for a, b in ((chunked.quat, whole.quat), (chunked.cov_rad2, whole.cov_rad2),
-                 (chunked.euler_deg, whole.euler_deg), (chunked.sigma_deg, whole.sigma_deg)):
+    for a, b in (
+        (chunked.quat, whole.quat),
+        (chunked.cov_rad2, whole.cov_rad2),
+        (chunked.euler_deg, whole.euler_deg),
+        (chunked.sigma_deg, whole.sigma_deg),
+    ):
         assert np.array_equal(a, b, equal_nan=True)
     for k in whole.diagnostics:
         assert np.array_equal(chunked.diagnostics[k], whole.diagnostics[k], equal_nan=True), k
@@ -272,15 +277,18 @@ def test_split_run_across_chunks_continues_exactly(monkeypatch):
     monkeypatch.setattr(paper, "PIPELINE_THREADS", True)
     whole = paper.run_paper(inp, p)
     k = 333
-    first = dataclasses.replace(inp, time_ns=inp.time_ns[:k], acc=inp.acc[:k], gyr=inp.gyr[:k],
-                                mag=inp.mag[:k], dt_s=inp.dt_s[:k])
-    second = dataclasses.replace(inp, time_ns=inp.time_ns[k:], acc=inp.acc[k:], gyr=inp.gyr[k:],
-                                 mag=inp.mag[k:], dt_s=inp.dt_s[k:])
+    first = dataclasses.replace(
+        inp, time_ns=inp.time_ns[:k], acc=inp.acc[:k], gyr=inp.gyr[:k], mag=inp.mag[:k], dt_s=inp.dt_s[:k]
+    )
+    second = dataclasses.replace(
+        inp, time_ns=inp.time_ns[k:], acc=inp.acc[k:], gyr=inp.gyr[k:], mag=inp.mag[k:], dt_s=inp.dt_s[k:]
+    )
     o1, st = paper.run_paper_online(first, p)
     o2, _ = paper.run_paper_online(second, p, st)
     np.testing.assert_allclose(np.concatenate([o1.quat, o2.quat]), whole.quat, atol=1e-12, rtol=0)
-    np.testing.assert_allclose(np.concatenate([o1.sigma_deg, o2.sigma_deg]), whole.sigma_deg, atol=1e-12,
-                               rtol=0)
+    np.testing.assert_allclose(
+        np.concatenate([o1.sigma_deg, o2.sigma_deg]), whole.sigma_deg, atol=1e-12, rtol=0
+    )
 
 
 def _run_small_pipelined(queue):  # in a forked child: the parent's worker thread does not exist here
@@ -338,7 +346,8 @@ def test_fast_path_equals_reference_on_real_broad_data(trial, monkeypatch):
 def test_table1_end_to_end_runs_the_whole_pipeline():
     """The end-to-end Table I (every sensor error left in, calibrated by omotion): one row per
     filter and level, the calibration really fitted (magnetometer and accelerometer), errors that
-    grow towards 90° pitch as the tilt-compensation equations predict."""
+    grow towards 90° pitch as the tilt-compensation equations predict.
+    """
     from omotion import evaluation as bench
 
     cal, rows = bench.table1_end_to_end(["smoother", "paper"], seed=0, hold_s=8.0)

@@ -77,8 +77,9 @@ def test_complementary_agrees_with_ahrs_for_small_angles():
     ours = reference.run_complementary(inp, p)
     dt = 1.0 / inp.sample_rate_hz
     gain = p.tau_s / (p.tau_s + dt)
-    f = ahrs_filters.Complementary(gyr=inp.gyr, acc=inp.acc, mag=inp.mag, frequency=inp.sample_rate_hz,
-                                   gain=gain)
+    f = ahrs_filters.Complementary(
+        gyr=inp.gyr, acc=inp.acc, mag=inp.mag, frequency=inp.sample_rate_hz, gain=gain
+    )
     w = np.rad2deg(f.W)
     np.testing.assert_allclose(ours.euler_deg[:, :2], w[:, :2], atol=0.3)
     np.testing.assert_allclose(ours.euler_deg[:, 2], w[:, 2] + 90.0, atol=0.3)  # NWU yaw → ENU yaw

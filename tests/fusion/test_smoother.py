@@ -44,9 +44,22 @@ def _smooth_noise(rng, n, fs, width_s):
     return np.stack([np.convolve(x[:, i], ker, mode="same") for i in range(3)], axis=1)
 
 
-def simulate(seed=0, duration_s=40.0, fs=100.0, rate_rad_s=1.0, rest_s=8.0, lin_acc_ms2=0.5,
-             bias=(0.01, -0.005, 0.008), gyr_noise=0.001, acc_noise=0.05, mag_noise=0.3,
-             mag_error_ut=1.0, mag_disturbances=(), taps=(), with_mag=True):
+def simulate(
+    seed=0,
+    duration_s=40.0,
+    fs=100.0,
+    rate_rad_s=1.0,
+    rest_s=8.0,
+    lin_acc_ms2=0.5,
+    bias=(0.01, -0.005, 0.008),
+    gyr_noise=0.001,
+    acc_noise=0.05,
+    mag_noise=0.3,
+    mag_error_ut=1.0,
+    mag_disturbances=(),
+    taps=(),
+    with_mag=True,
+):
     """Seeded session with known truth.
 
     Rest ``rest_s`` at both ends, smooth random rotation (σ ``rate_rad_s``) and linear acceleration
@@ -88,8 +101,14 @@ def simulate(seed=0, duration_s=40.0, fs=100.0, rate_rad_s=1.0, rest_s=8.0, lin_
     m_err *= mag_error_ut / m_err.std()
     mag = quat_rotate(qc, m_e) + m_err + mag_noise * rng.standard_normal((n, 3)) if with_mag else None
     gyr = w + np.asarray(bias) + gyr_noise * rng.standard_normal((n, 3))
-    inputs = FusionInputs(time_ns=(t * NS_PER_S).astype(np.int64), acc=acc, gyr=gyr, mag=mag,
-                          dt_s=np.full(n, dt), sample_rate_hz=fs)
+    inputs = FusionInputs(
+        time_ns=(t * NS_PER_S).astype(np.int64),
+        acc=acc,
+        gyr=gyr,
+        mag=mag,
+        dt_s=np.full(n, dt),
+        sample_rate_hz=fs,
+    )
     return inputs, q, ramp > 0, t
 
 
@@ -106,8 +125,15 @@ def rmse(o, q, mask):
 @pytest.fixture(scope="module")
 def short_session():
     # 6 s: rest (zero-rate updates), motion, a magnetic disturbance and a tap -> every branch
-    inp, q, _, _ = simulate(seed=3, duration_s=6.0, fs=100.0, rest_s=1.5, rate_rad_s=1.5,
-                            mag_disturbances=[(2.5, 3.0, (0.0, 25.0, 10.0))], taps=[(3.5, 3.6, 20.0)])
+    inp, q, _, _ = simulate(
+        seed=3,
+        duration_s=6.0,
+        fs=100.0,
+        rest_s=1.5,
+        rate_rad_s=1.5,
+        mag_disturbances=[(2.5, 3.0, (0.0, 25.0, 10.0))],
+        taps=[(3.5, 3.6, 20.0)],
+    )
     return inp
 
 
@@ -188,8 +214,10 @@ def test_information_form_smoother_matches_classic_rts(short_session, coupling, 
 
 DISTURBED = dict(mag_disturbances=[(14.0, 18.0, (15.0, -10.0, 20.0))], taps=[(24.0, 24.5, 25.0)])
 # also a disturbance during the initial rest: the forward filter starts from a wrong heading
-DISTURBED_START = dict(mag_disturbances=[(0.0, 4.0, (15.0, -10.0, 20.0)), (14.0, 18.0, (15.0, -10.0, 20.0))],
-                       taps=[(24.0, 24.5, 25.0)])
+DISTURBED_START = dict(
+    mag_disturbances=[(0.0, 4.0, (15.0, -10.0, 20.0)), (14.0, 18.0, (15.0, -10.0, 20.0))],
+    taps=[(24.0, 24.5, 25.0)],
+)
 
 
 def test_smoother_never_worse_than_forward_filter():
@@ -287,8 +315,9 @@ def test_euler_sigma_jacobian_matches_finite_differences():
         for j in range(3):
             d = np.zeros(3)
             d[j] = h
-            dp = (quat_to_euler(quat_mul(quat_from_rotvec(d), qi))
-                  - quat_to_euler(quat_mul(quat_from_rotvec(-d), qi)))
+            dp = quat_to_euler(quat_mul(quat_from_rotvec(d), qi)) - quat_to_euler(
+                quat_mul(quat_from_rotvec(-d), qi)
+            )
             J[:, j] = (dp + np.pi) % (2 * np.pi) - np.pi
         J /= 2 * h
         cov = np.diag([1e-4, 4e-4, 9e-4])
@@ -337,8 +366,16 @@ def test_bad_inputs_are_rejected_with_a_message():
     with pytest.raises(FusionError, match=r"sample 7: non-finite acc sample"):
         S.run_smoother(dataclasses.replace(inp, acc=acc))
     with pytest.raises(FusionError, match="at least 2 samples"):
-        S.run_smoother(dataclasses.replace(inp, time_ns=inp.time_ns[:1], acc=inp.acc[:1], gyr=inp.gyr[:1],
-                                           mag=inp.mag[:1], dt_s=inp.dt_s[:1]))
+        S.run_smoother(
+            dataclasses.replace(
+                inp,
+                time_ns=inp.time_ns[:1],
+                acc=inp.acc[:1],
+                gyr=inp.gyr[:1],
+                mag=inp.mag[:1],
+                dt_s=inp.dt_s[:1],
+            )
+        )
     with pytest.raises(FusionError, match=r"wrong shape of gyr"):
         S.run_smoother(dataclasses.replace(inp, gyr=inp.gyr[:, :2]))
 
@@ -366,8 +403,14 @@ def test_broad_trial_within_stated_bound():
         q_true, movement = h["opt_quat"][()], h["movement"][()].astype(bool)
         fs = float(h.attrs["sampling_rate"])
     n = len(acc)
-    inp = FusionInputs(time_ns=(np.arange(n) / fs * NS_PER_S).astype(np.int64), acc=acc, gyr=gyr, mag=mag,
-                       dt_s=np.full(n, 1.0 / fs), sample_rate_hz=fs)
+    inp = FusionInputs(
+        time_ns=(np.arange(n) / fs * NS_PER_S).astype(np.int64),
+        acc=acc,
+        gyr=gyr,
+        mag=mag,
+        dt_s=np.full(n, 1.0 / fs),
+        sample_rate_hz=fs,
+    )
     o = S.run_smoother(inp, S.SmootherParams())
     e = orientation_errors_deg(o.quat, q_true)
     r = {k: float(np.sqrt(np.nanmean(v[movement] ** 2))) for k, v in e.items()}
@@ -392,8 +435,9 @@ def test_fast_composition_matches_numpy_reference():
     cov_t = B @ np.transpose(B, (0, 2, 1)) + 1e-6 * np.eye(3)
     q_ref, cov_ref = S.compose_heading_tilt(q_h, cov_h, q_t, cov_t)
     q, cov, eul, sig = (np.empty((n, 4)), np.empty((n, 9)), np.empty((n, 3)), np.empty((n, 3)))
-    S.K.finish_kernel(q_h, cov_h.reshape(n, 9), q_t, cov_t.reshape(n, 9), True, 1, 0, n, 1.0, 1.0,
-                      q, cov, eul, sig)
+    S.K.finish_kernel(
+        q_h, cov_h.reshape(n, 9), q_t, cov_t.reshape(n, 9), True, 1, 0, n, 1.0, 1.0, q, cov, eul, sig
+    )
     np.testing.assert_allclose(q, q_ref, atol=1e-12)
     np.testing.assert_allclose(cov.reshape(n, 3, 3), cov_ref, rtol=1e-10, atol=1e-18)
     np.testing.assert_allclose(eul, quat_to_euler(q_ref), atol=1e-10)
@@ -405,10 +449,12 @@ def test_fast_composition_matches_numpy_reference():
     cov_e = cov_t[np.minimum(np.arange(n_ep) * ep, n - 1)].reshape(n_ep, 9)
     cov2 = np.empty((n, 9))
     h = 101
-    S.K.finish_kernel(q_t[:h], cov_e, q_t[:h], cov_e, False, ep, 0, n, 1.0, 1.0,
-                      q[:h], cov2[:h], eul[:h], sig[:h])
-    S.K.finish_kernel(q_t[h:], cov_e, q_t[h:], cov_e, False, ep, h, n, 1.0, 1.0,
-                      q[h:], cov2[h:], eul[h:], sig[h:])
+    S.K.finish_kernel(
+        q_t[:h], cov_e, q_t[:h], cov_e, False, ep, 0, n, 1.0, 1.0, q[:h], cov2[:h], eul[:h], sig[:h]
+    )
+    S.K.finish_kernel(
+        q_t[h:], cov_e, q_t[h:], cov_e, False, ep, h, n, 1.0, 1.0, q[h:], cov2[h:], eul[h:], sig[h:]
+    )
     want = S.sample_cov(n, ep, cov_e)
     np.testing.assert_allclose(cov2, want, rtol=1e-12, atol=1e-20)
     np.testing.assert_allclose(cov2[::ep], cov_e[:-1], rtol=1e-12)  # exact at the epoch samples
@@ -416,8 +462,9 @@ def test_fast_composition_matches_numpy_reference():
     mid = cov2[1::ep][: n_ep - 2]  # one quarter of the way from epoch e to e + 1
     np.testing.assert_allclose(mid, 0.75 * cov_e[:-2] + 0.25 * cov_e[1:-1], rtol=1e-12)
     q, cov, eul, sig = (np.empty((n, 4)), np.empty((n, 9)), np.empty((n, 3)), np.empty((n, 3)))
-    S.K.finish_kernel(q_h, cov_h.reshape(n, 9), q_t, cov_t.reshape(n, 9), True, 1, 0, n, 1.0, 1.0,
-                      q, cov, eul, sig)
+    S.K.finish_kernel(
+        q_h, cov_h.reshape(n, 9), q_t, cov_t.reshape(n, 9), True, 1, 0, n, 1.0, 1.0, q, cov, eul, sig
+    )
     # the composition keeps the tilt of q_t and takes the heading of q_h
     inc = orientation_errors_deg(q, q_t)["inclination"]
     head = orientation_errors_deg(q, q_h)["heading"]
@@ -539,10 +586,25 @@ def test_preparation_kernels_match_numpy_references(short_session, smooth_window
     acc_out = np.empty_like(acc)
     var = np.empty(n)
     rej = np.empty(n, dtype=np.bool_)
-    K.acc_var_kernel(acc, gyr, rest, raw_reject, smooth_window_s <= 0, g,
-                     max(1, int(round(p.acc_level_window_s * fs))), p.acc_noise_ms2**2, p.acc_motion_ms2**2,
-                     p.acc_lever_arm_m, colour_a, p.acc_dev_scale_ms2, p.acc_reject_ms2, acc_out, var, rej,
-                     np.empty(n + 1))
+    K.acc_var_kernel(
+        acc,
+        gyr,
+        rest,
+        raw_reject,
+        smooth_window_s <= 0,
+        g,
+        max(1, int(round(p.acc_level_window_s * fs))),
+        p.acc_noise_ms2**2,
+        p.acc_motion_ms2**2,
+        p.acc_lever_arm_m,
+        colour_a,
+        p.acc_dev_scale_ms2,
+        p.acc_reject_ms2,
+        acc_out,
+        var,
+        rej,
+        np.empty(n + 1),
+    )
     np.testing.assert_array_equal(acc_out, ref_acc)
     np.testing.assert_array_equal(rej, ref_rej)
     np.testing.assert_array_equal(np.isinf(var), np.isinf(ref_var))

@@ -32,16 +32,23 @@ def _noise_and_bias_sensor():
     from omotion.conventions import DEG
     from omotion.simulation import SensorModel
 
-    return SensorModel(acc_noise_mps2=0.02, gyr_noise_rad_s=0.0012, mag_noise_ut=0.4,
-                       gyr_bias_rad_s=0.5 * DEG, gyr_bias_walk_rad_s2=2e-5, name="noise and bias")
+    return SensorModel(
+        acc_noise_mps2=0.02,
+        gyr_noise_rad_s=0.0012,
+        mag_noise_ut=0.4,
+        gyr_bias_rad_s=0.5 * DEG,
+        gyr_bias_walk_rad_s2=2e-5,
+        name="noise and bias",
+    )
 
 
 @pytest.fixture(scope="module")
 def session():
     # a calibrated device (noise and gyro bias left, no hard/soft iron or scale error), with the
     # simulator's magnetic disturbance episodes
-    rec = _simulate("arm-raise", duration_s=40.0, seed=21, sensor=_noise_and_bias_sensor(),
-                    disturbances="auto")
+    rec = _simulate(
+        "arm-raise", duration_s=40.0, seed=21, sensor=_noise_and_bias_sensor(), disturbances="auto"
+    )
     return rec, prepare_inputs(rec, None)
 
 
@@ -103,8 +110,9 @@ def test_coverage_is_the_bench_coverage(session):
 def test_invalid_rule_parameters_say_what_was_expected():
     with pytest.raises(FusionError, match=r"SigmaModelParams.tilt_scale: invalid parameter; expected > 0"):
         U.SigmaModelParams(tilt_scale=0.0)
-    with pytest.raises(FusionError,
-                       match=r"SigmaModelParams.residual_gain: invalid parameter; expected >= 0"):
+    with pytest.raises(
+        FusionError, match=r"SigmaModelParams.residual_gain: invalid parameter; expected >= 0"
+    ):
         U.SigmaModelParams(residual_gain=-1.0)
     with pytest.raises(FusionError, match=r"SmootherParams.sigma_heading_scale: invalid parameter"):
         S.SmootherParams(sigma_heading_scale=float("nan"))
@@ -114,14 +122,25 @@ def _synthetic_trial(name: str, rng, n: int, k_tilt: float, k_heading: float) ->
     """Errors drawn from N(0, diag(k_t² tilt, k_t² tilt, k_h² heading)) with varying variances."""
     tilt = (np.deg2rad(rng.uniform(0.2, 1.0, n))) ** 2
     head = (np.deg2rad(rng.uniform(0.5, 3.0, n))) ** 2
-    e = np.stack([k_tilt * np.sqrt(tilt / 2) * rng.standard_normal(n),
-                  k_tilt * np.sqrt(tilt / 2) * rng.standard_normal(n),
-                  k_heading * np.sqrt(head) * rng.standard_normal(n)], axis=1)
+    e = np.stack(
+        [
+            k_tilt * np.sqrt(tilt / 2) * rng.standard_normal(n),
+            k_tilt * np.sqrt(tilt / 2) * rng.standard_normal(n),
+            k_heading * np.sqrt(head) * rng.standard_normal(n),
+        ],
+        axis=1,
+    )
     tot = np.rad2deg(np.linalg.norm(e, axis=1))  # small angles: the error components add as a vector
-    return U.SigmaTrial(name=name, total_error_deg=tot, heading_error_deg=np.rad2deg(np.abs(e[:, 2])),
-                        inclination_error_deg=np.rad2deg(np.linalg.norm(e[:, :2], axis=1)),
-                        tilt_var_rad2=tilt, heading_var_rad2=head, rho2_rad2=np.zeros(n),
-                        rmse_deg=float(np.sqrt(np.mean(tot ** 2))))
+    return U.SigmaTrial(
+        name=name,
+        total_error_deg=tot,
+        heading_error_deg=np.rad2deg(np.abs(e[:, 2])),
+        inclination_error_deg=np.rad2deg(np.linalg.norm(e[:, :2], axis=1)),
+        tilt_var_rad2=tilt,
+        heading_var_rad2=head,
+        rho2_rad2=np.zeros(n),
+        rmse_deg=float(np.sqrt(np.mean(tot**2))),
+    )
 
 
 def test_fit_and_leave_one_trial_out_on_known_truth():
@@ -197,8 +216,9 @@ def test_sample_epoch_maps_each_sample_to_its_update():
 
 
 def test_orientation_without_covariance_is_refused():
-    o = Orientation(filter="x", time_ns=np.arange(3), quat=np.tile([1.0, 0, 0, 0], (3, 1)),
-                    euler_deg=np.zeros((3, 3)))
+    o = Orientation(
+        filter="x", time_ns=np.arange(3), quat=np.tile([1.0, 0, 0, 0], (3, 1)), euler_deg=np.zeros((3, 3))
+    )
     with pytest.raises(FusionError, match="reports no covariance"):
         U.sigma_trial("x", o, np.tile([1.0, 0, 0, 0], (3, 1)), None, None, 100.0, U.SigmaModelParams())
 
@@ -213,8 +233,9 @@ def test_broad_leave_one_trial_out():
 
     from omotion.ingest.broad import read_broad
 
-    root = Path(os.environ.get("OMOTION_DATA")
-                or Path(__file__).resolve().parents[2] / ".." / "shared" / "data")
+    root = Path(
+        os.environ.get("OMOTION_DATA") or Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
+    )
     files = sorted((root / "broad" / "data_hdf5").glob("*.hdf5"))
     if len(files) < 2:
         pytest.skip(f"BROAD trials not found under {root}: dataset tests skipped")
@@ -224,8 +245,9 @@ def test_broad_leave_one_trial_out():
         rec = read_broad(f)
         inp = prepare_inputs(rec, None)
         o = run_filter("smoother", inp, RULE_OFF)
-        trials.append(U.sigma_trial(f.stem, o, rec.truth.quat, rec.truth.movement, inp.mag,
-                                    inp.sample_rate_hz, base))
+        trials.append(
+            U.sigma_trial(f.stem, o, rec.truth.quat, rec.truth.movement, inp.mag, inp.sample_rate_hz, base)
+        )
     res = U.leave_one_trial_out(trials, base)
     for row in res.rows:
         if row.trial.startswith("27_"):

@@ -27,8 +27,11 @@ def zero():
 
 @pytest.mark.parametrize("name", ["smoother", "madgwick", "paper"])
 def test_fuse_refuses_all_zero_acc(zero, name):
-    with pytest.raises(FusionError, match=r"accelerometer reads 0 in every sample.*expected gravity.*"
-                                          r"found acc_x = acc_y = acc_z = 0 in all 300 samples"):
+    with pytest.raises(
+        FusionError,
+        match=r"accelerometer reads 0 in every sample.*expected gravity.*"
+        r"found acc_x = acc_y = acc_z = 0 in all 300 samples",
+    ):
         fuse(zero, filter=name)
 
 
@@ -43,8 +46,13 @@ def test_cli_fuse_all_zero_session_exits_1_with_the_reason(zero, tmp_path):
     session = write_session(zero, tmp_path / "zero.mcap")
     env = {**os.environ, "OMOTION_CALIBRATION_STORE": str(tmp_path / "store")}
     exe = Path(sys.executable).with_name("omotion")
-    p = subprocess.run([str(exe), "fuse", str(session), "-o", str(tmp_path / "f.mcap")],
-                       capture_output=True, text=True, env=env, timeout=300)
+    p = subprocess.run(
+        [str(exe), "fuse", str(session), "-o", str(tmp_path / "f.mcap")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert p.returncode == 1, p.stderr
     assert "accelerometer reads 0 in every sample" in p.stderr and "expected gravity" in p.stderr
     assert "internal error" not in p.stderr and "ZeroDivisionError" not in p.stderr

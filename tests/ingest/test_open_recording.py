@@ -45,8 +45,10 @@ def test_raw_export_is_detected_and_gets_its_truth(raw_file, sim):
 
 
 def test_raw_variants_open_like_read_raw(tmp_path, sim):
-    for name, variant in (("semicolon", RawVariant(delimiter=";", decimal_comma=True)),
-                          ("bom", RawVariant(bom=True, crlf=True))):
+    for name, variant in (
+        ("semicolon", RawVariant(delimiter=";", decimal_comma=True)),
+        ("bom", RawVariant(bom=True, crlf=True)),
+    ):
         p = write_raw(sim, tmp_path / f"{name}.txt", variant)
         assert detect_format(p) == "omotion"
         np.testing.assert_array_equal(open_recording(p).gyr, read_raw(p).gyr)
@@ -63,8 +65,10 @@ def test_raw_reader_options_and_strict_reach_read_raw(tmp_path, sim):
 
 def test_generic_csv_by_format_or_profile(tmp_path):
     p = tmp_path / "phone.csv"
-    p.write_text("t_s,ax,ay,az,gx,gy,gz,mx,my,mz\n"
-                 + "".join(f"{i * 0.02:.3f},0.1,0.2,9.8,0.01,0.02,0.03,20,-5,-40\n" for i in range(10)))
+    p.write_text(
+        "t_s,ax,ay,az,gx,gy,gz,mx,my,mz\n"
+        + "".join(f"{i * 0.02:.3f},0.1,0.2,9.8,0.01,0.02,0.03,20,-5,-40\n" for i in range(10))
+    )
     a = open_recording(p, "generic", start_time="2026-01-02T03:04:05Z")
     b = open_recording(p, profile="generic-csv", start_time="2026-01-02T03:04:05Z")
     assert a.info.source_format == b.info.source_format == "generic-csv"

@@ -1,5 +1,6 @@
 """Row integrity (issue 16): every row is held to the header's field count, the rate is checked along
-the file, and lines are bounded. One test per fault of the reader's table; files generated here."""
+the file, and lines are bounded. One test per fault of the reader's table; files generated here.
+"""
 
 from __future__ import annotations
 

@@ -93,7 +93,8 @@ def calibration() -> Calibration:
 
 def orientations(rec: Recording) -> list[Orientation]:
     """Two orientations at the sample times, from the true attitude and seeded noise rounded to a few
-    digits (so the file stays small; the writer does not care where the numbers come from)."""
+    digits (so the file stays small; the writer does not care where the numbers come from).
+    """
     rng = np.random.default_rng(11)
     n = len(rec)
     q = rec.truth.quat

@@ -353,7 +353,8 @@ def test_doctor_chunk_header_times(tmp_path, good):
 
 def test_read_after_losing_an_imu_chunk(tmp_path, good):
     """A salvaged file whose middle IMU chunk was lost still reads; the magnetometer messages of
-    that block are dropped and reported in the QC record."""
+    that block are dropped and reported in the QC record.
+    """
     rec, p = good
     s = _summary(p)
     imu_id = next(c for c, ch in s.channels.items() if ch.topic == "/imu/data_raw")
@@ -375,7 +376,8 @@ def test_read_after_losing_an_imu_chunk(tmp_path, good):
 @given(frac=st.floats(min_value=0.0, max_value=1.0))
 def test_recover_any_cut_property(tmp_path_factory, frac):
     """Wherever a file is cut, recover either says nothing is recoverable or writes a valid file
-    holding a prefix of every channel's samples, never more than the original."""
+    holding a prefix of every channel's samples, never more than the original.
+    """
     tmp = tmp_path_factory.mktemp("cut")
     rec = make_recording(800, seed=23, extra=False)
     old = mcap_session.CHUNK_TARGET_BYTES

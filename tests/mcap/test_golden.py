@@ -1,6 +1,7 @@
 """Golden files: the writer reproduces, byte for byte, the files the whole-recording writer of
 e917dd4 wrote for the same recordings (``make_golden.py`` says how they were made), and the reader
-decodes them back to those recordings."""
+decodes them back to those recordings.
+"""
 
 from __future__ import annotations
 

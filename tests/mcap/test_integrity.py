@@ -1,6 +1,7 @@
 """Issue 16, MCAP part: the reader verifies chunk CRCs on every read (fast and plain path) and names
 the damaged chunk, its topic and time span with `omotion recover` as the way out; a recovered file's
-QC says what was lost."""
+QC says what was lost.
+"""
 
 from __future__ import annotations
 
@@ -69,7 +70,10 @@ def test_every_chunk_kind_is_checked_by_read_fused(tmp_path, monkeypatch):
     monkeypatch.setattr(mcap_session, "CHUNK_TARGET_BYTES", 20_000)
     rec = make_recording(600, seed=32)
     p = write_session(
-        rec, tmp_path / "f.mcap", calibration=make_calibration(), orientations=[make_orientation(rec)],
+        rec,
+        tmp_path / "f.mcap",
+        calibration=make_calibration(),
+        orientations=[make_orientation(rec)],
         compression="",
     )
     s, cis = _chunk_indexes(p)
@@ -89,7 +93,8 @@ def test_every_chunk_kind_is_checked_by_read_fused(tmp_path, monkeypatch):
 
 def test_bit_flip_in_a_zstd_chunk_is_refused(tmp_path, monkeypatch):
     """In a compressed chunk the flip breaks decompression or the CRC: either way an error naming
-    the chunk, never fewer samples."""
+    the chunk, never fewer samples.
+    """
     monkeypatch.setattr(mcap_session, "CHUNK_TARGET_BYTES", 20_000)
     rec = make_recording(2000, seed=33)
     p = write_session(rec, tmp_path / "z.mcap")
@@ -165,7 +170,8 @@ def test_a_bit_flip_anywhere_is_refused_never_read_as_good(tmp_path, monkeypatch
     """Any single bit flipped at a seeded random offset of a session or fused file — chunk, message
     index, metadata, attachment, summary or footer — makes every reader refuse the file: the chunk
     CRCs cover the messages, the data-section and summary CRCs everything else (before, a flip in
-    the metadata could change the session's subject or calibration silently)."""
+    the metadata could change the session's subject or calibration silently).
+    """
     import random
 
     from mcap_helpers import make_calibration, make_orientation

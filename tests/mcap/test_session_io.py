@@ -1,5 +1,6 @@
 """The MCAP layer: exact round trips, the fast reader against the plain one, the CDR against
-mcap_ros2's decoder, fused files, atomic writes."""
+mcap_ros2's decoder, fused files, atomic writes.
+"""
 
 from __future__ import annotations
 
@@ -308,7 +309,8 @@ def test_fused_round_trip(tmp_path, small_chunks):
 
 def test_writer_never_reads_the_command_line(tmp_path, monkeypatch):
     """Provenance comes from the caller: the writer adds only the version and library; the
-    command line is what the caller's ``provenance(argv=...)`` made of it."""
+    command line is what the caller's ``provenance(argv=...)`` made of it.
+    """
     monkeypatch.setattr("sys.argv", ["/usr/bin/omotion", "secret", "--arg"])
     rec = make_recording(50, seed=9, truth=False, extra=False)
     p = write_session(rec, tmp_path / "s.mcap")
@@ -360,7 +362,8 @@ def test_no_magnetometer_and_empty(tmp_path):
 
 def test_deterministic_bytes(tmp_path, monkeypatch, small_chunks):
     """No wall clock anywhere, and no dependence on the compression threads: the same recording
-    gives the same file."""
+    gives the same file.
+    """
     rec = make_recording(1500, seed=11)
     monkeypatch.setenv("OMOTION_MCAP_THREADS", "3")
     a = write_session(rec, tmp_path / "a.mcap").read_bytes()
@@ -481,7 +484,8 @@ def test_broad_trials_round_trip(tmp_path):
 @pytest.mark.parametrize("frame_id", ["", "base_link_imu", "sensor7"])
 def test_other_frame_ids_keep_cdr_alignment(tmp_path, frame_id):
     """A frame_id of another length shifts the payload and needs CDR padding: fast path and
-    mcap_ros2 must still agree."""
+    mcap_ros2 must still agree.
+    """
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -517,7 +521,8 @@ def test_other_chunk_compressions(tmp_path, small_chunks, compression):
 
 def test_fast_path_rejects_a_chunk_mixing_equal_sized_channels(tmp_path):
     """Two channels of the same message size in one chunk: the numpy view would misread it, so the
-    fast path must refuse and the fallback must read it right."""
+    fast path must refuse and the fallback must read it right.
+    """
     n = 200
     rng = np.random.default_rng(17)
     t = T0_NS + np.arange(n, dtype=np.int64) * 10_000_000
@@ -549,7 +554,8 @@ def test_fast_path_rejects_a_chunk_mixing_equal_sized_channels(tmp_path):
 
 def test_fast_path_checks_chunk_counts_against_the_index(tmp_path, small_chunks):
     """The fast path writes each chunk into the slice its chunk index announces; an index that
-    disagrees with the chunk sends the read to the plain reader instead of misplacing samples."""
+    disagrees with the chunk sends the read to the plain reader instead of misplacing samples.
+    """
     import struct
 
     rec = make_recording(1000, seed=18)
@@ -570,7 +576,8 @@ def test_fast_path_checks_chunk_counts_against_the_index(tmp_path, small_chunks)
 def test_template_records_match_mcap_serialisation():
     """Records built from the repeated template (``_new_records``) are byte for byte the Message
     records the mcap library writes, with the CDR payload mcap_ros2 encodes field by field; the
-    sequence numbers wrap at 2**32."""
+    sequence numbers wrap at 2**32.
+    """
     from mcap.data_stream import RecordBuilder
     from mcap.records import Message
     from mcap_ros2._dynamic import serialize_dynamic

@@ -1,6 +1,7 @@
 """SessionWriter: streaming in blocks of any size gives the samples of one write_session; a writer
 killed (SIGKILL, in a real subprocess) after flush() leaves a file `omotion recover` salvages every
-flushed sample from; the file only appears under its final name when complete."""
+flushed sample from; the file only appears under its final name when complete.
+"""
 
 from __future__ import annotations
 

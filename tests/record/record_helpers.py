@@ -62,7 +62,8 @@ def record(addr: str, out: Path, **opts):
 
 def sent_recording(emu: Emulator, tmp: Path, connection: int = 0):
     """What the emulator sent on one connection, read by ``omotion ingest`` and round-tripped through
-    MCAP (the MCAP stores mag in tesla: compare MCAP with MCAP)."""
+    MCAP (the MCAP stores mag in tesla: compare MCAP with MCAP).
+    """
     p = tmp / f"sent-{connection}.txt"
     p.write_bytes(bytes(emu.sent[connection]))
     return via_mcap(read_raw(p), tmp / f"sent-{connection}.mcap")
@@ -103,7 +104,8 @@ def cli(*args: str) -> list[str]:
 
 def emulator_samples(emu: Emulator, tmp: Path):
     """Every sample of the emulator's session as rendered (no faults applied but drift/wrap/restart
-    counters), read by ``omotion ingest`` and round-tripped through MCAP; index = sample number."""
+    counters), read by ``omotion ingest`` and round-tripped through MCAP; index = sample number.
+    """
     p = tmp / "emulator-all.txt"
     p.write_bytes(b"\n".join(emu.headers_sent[0] + emu._lines[: emu._restart_at]) + b"\n")
     return via_mcap(read_raw(p), tmp / "emulator-all.mcap")

@@ -1,5 +1,6 @@
 """Crash safety, measured: ``kill -9`` at seeded random moments loses at most the last second, and
-re-running ``omotion record`` finishes the file (exit 3); Ctrl-C (SIGINT) stops cleanly, nothing lost."""
+re-running ``omotion record`` finishes the file (exit 3); Ctrl-C (SIGINT) stops cleanly, nothing lost.
+"""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
 """End to end against the emulator, over TCP and a pseudo-terminal: the MCAP holds the emulator's
-samples bit for bit, and the journal ingests to the same samples."""
+samples bit for bit, and the journal ingests to the same samples.
+"""
 
 from __future__ import annotations
 

@@ -1,6 +1,7 @@
 """One test per fault the recorder must survive (the emulator injects them): disconnect and
 reconnect, device restart, garbage bytes, counter wrap, clock drift, a stream without header, a full
-output disk."""
+output disk.
+"""
 
 from __future__ import annotations
 

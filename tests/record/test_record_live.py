@@ -1,5 +1,6 @@
 """The live view: a WebSocket client (``foxglove.websocket.v1``) sees the channels advertised and
-receives messages while the recording goes on; the file path does not wait for the viewer."""
+receives messages while the recording goes on; the file path does not wait for the viewer.
+"""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
 """The source layer on its own: pyserial URLs (loop://), UDP listening, bad addresses, reconnect
-back-off and the running statistics."""
+back-off and the running statistics.
+"""
 
 from __future__ import annotations
 

@@ -30,7 +30,8 @@ def _module_name(path: Path, root: Path) -> str:
 
 def imported_modules(path: Path, root: Path = PKG) -> list[tuple[int, str]]:
     """(line, absolute module name) of every import statement and ``import_module("...")`` call of the
-    module at ``path`` inside the package folder ``root``."""
+    module at ``path`` inside the package folder ``root``.
+    """
     tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
     me = _module_name(path, root)
     package = me if path.name == "__init__.py" else me.rpartition(".")[0]
@@ -46,8 +47,12 @@ def imported_modules(path: Path, root: Path = PKG) -> list[tuple[int, str]]:
                 mod = node.module or ""
             out.append((node.lineno, mod))
             out += [(node.lineno, f"{mod}.{a.name}") for a in node.names]  # from omotion import simulation
-        elif (isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", "")) ==
-              "import_module" and node.args and isinstance(node.args[0], ast.Constant)):
+        elif (
+            isinstance(node, ast.Call)
+            and getattr(node.func, "attr", getattr(node.func, "id", "")) == "import_module"
+            and node.args
+            and isinstance(node.args[0], ast.Constant)
+        ):
             out.append((node.lineno, str(node.args[0].value)))
     return out
 
@@ -62,14 +67,20 @@ def stage_modules() -> list[Path]:
 
 def test_the_resolver_sees_every_import_form(tmp_path):
     # the check must be able to fail: a fake stage module (in tmp) with each form of forbidden import
-    src = ("from ..simulation import simulate\nfrom .. import evaluation\nimport omotion.simulation.motions\n"
-           "def f():\n    import importlib\n    importlib.import_module('omotion.evaluation.speed')\n")
+    src = (
+        "from ..simulation import simulate\nfrom .. import evaluation\nimport omotion.simulation.motions\n"
+        "def f():\n    import importlib\n    importlib.import_module('omotion.evaluation.speed')\n"
+    )
     tree_path = tmp_path / "omotion" / "ingest" / "_layout_probe.py"
     tree_path.parent.mkdir(parents=True)
     tree_path.write_text(src)
     found = [m for _, m in imported_modules(tree_path, tmp_path / "omotion") if _forbidden(m)]
-    assert {"omotion.simulation", "omotion.evaluation", "omotion.simulation.motions",
-            "omotion.evaluation.speed"} <= set(found)
+    assert {
+        "omotion.simulation",
+        "omotion.evaluation",
+        "omotion.simulation.motions",
+        "omotion.evaluation.speed",
+    } <= set(found)
 
 
 @pytest.mark.parametrize("stage", STAGES)
@@ -77,8 +88,12 @@ def test_stages_do_not_import_simulation_or_evaluation(stage):
     mods = [p for p in stage_modules() if p.relative_to(PKG).parts[0] == stage]
     if not mods:
         pytest.skip(f"no omotion.{stage} package in this tree")
-    bad = [f"{p.relative_to(PKG.parent)}:{line} imports {m}"
-           for p in mods for line, m in imported_modules(p) if _forbidden(m)]
+    bad = [
+        f"{p.relative_to(PKG.parent)}:{line} imports {m}"
+        for p in mods
+        for line, m in imported_modules(p)
+        if _forbidden(m)
+    ]
     assert not bad, "\n".join(bad)
 
 

@@ -78,8 +78,9 @@ def test_same_seed_gives_identical_output(motion):
 
 def test_random_streams_are_independent_per_component():
     base = simulate("figure8", seed=3, duration_s=20.0)
-    lossy = simulate("figure8", seed=3, duration_s=20.0,
-                     sensor=dataclasses.replace(SensorModel.typical(), drop_rate=0.05))
+    lossy = simulate(
+        "figure8", seed=3, duration_s=20.0, sensor=dataclasses.replace(SensorModel.typical(), drop_rate=0.05)
+    )
     assert len(lossy) < len(base)
     keep = np.isin(base.time_ns, lossy.time_ns)
     # dropping samples does not change the noise, biases or iron of the samples that remain
@@ -125,8 +126,19 @@ def test_truth_sidecar_is_byte_reproducible(tmp_path):
 # --------------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("motion", ["slow-rotation", "fast-rotation", "figure8", "knee-flexion", "arm-raise",
-                                    "jog", "static", "paper-protocol"])
+@pytest.mark.parametrize(
+    "motion",
+    [
+        "slow-rotation",
+        "fast-rotation",
+        "figure8",
+        "knee-flexion",
+        "arm-raise",
+        "jog",
+        "static",
+        "paper-protocol",
+    ],
+)
 def test_integrated_ideal_gyro_reproduces_truth(motion):
     rec = simulate(motion, seed=1, sensor=IDEAL, duration_s=60.0 if motion == "paper-protocol" else 30.0)
     q_int = integrate_gyro(rec.truth.quat[0], rec.gyr, 1.0 / 100.0)
@@ -180,8 +192,10 @@ def test_static_poses_read_gravity_on_the_up_axis():
         np.testing.assert_allclose(rec.gyr[m], 0.0, atol=1e-12)
         assert not rec.truth.movement[m].any()
     # the six poses put each axis up once and down once
-    ups = {tuple(np.round(rec.acc[(t > h["start_s"] + 1) & (t < h["stop_s"] - 1)].mean(0) / STANDARD_GRAVITY))
-           for h in mp["holds"]}
+    ups = {
+        tuple(np.round(rec.acc[(t > h["start_s"] + 1) & (t < h["stop_s"] - 1)].mean(0) / STANDARD_GRAVITY))
+        for h in mp["holds"]
+    }
     assert ups == {(0, 0, 1), (0, 0, -1), (0, 1, 0), (0, -1, 0), (1, 0, 0), (-1, 0, 0)}
 
 
@@ -243,8 +257,13 @@ def test_hard_and_soft_iron_are_applied_as_documented():
 
 def test_measurement_model_against_a_per_sample_scipy_reference():
     """Every noiseless error term, recomputed sample by sample with scipy's Rotation (slow reference)."""
-    sensor = dataclasses.replace(SensorModel.typical(), acc_noise_mps2=0.0, gyr_noise_rad_s=0.0,
-                                 mag_noise_ut=0.0, gyr_bias_walk_rad_s2=0.0)
+    sensor = dataclasses.replace(
+        SensorModel.typical(),
+        acc_noise_mps2=0.0,
+        gyr_noise_rad_s=0.0,
+        mag_noise_ut=0.0,
+        gyr_bias_walk_rad_s2=0.0,
+    )
     rec = simulate("fast-rotation", seed=12, sensor=sensor, field_ut=47.0, dip_deg=58.0, duration_s=12.0)
     ideal = simulate("fast-rotation", seed=12, sensor=IDEAL, field_ut=47.0, dip_deg=58.0, duration_s=12.0)
     p = rec.truth.params
@@ -257,8 +276,11 @@ def test_measurement_model_against_a_per_sample_scipy_reference():
         rot = scipy_rotation(rec.truth.quat[i])
         # the ideal accelerometer minus gravity is the lever arm's linear acceleration
         a_lin = rot.apply(ideal.acc[i]) - [0.0, 0.0, STANDARD_GRAVITY]
-        np.testing.assert_allclose(rec.acc[i], acc_m @ rot.inv().apply(a_lin + [0, 0, STANDARD_GRAVITY])
-                                   + p["acc_bias_mps2"], atol=1e-9)
+        np.testing.assert_allclose(
+            rec.acc[i],
+            acc_m @ rot.inv().apply(a_lin + [0, 0, STANDARD_GRAVITY]) + p["acc_bias_mps2"],
+            atol=1e-9,
+        )
         np.testing.assert_allclose(rec.gyr[i], gyr_m @ ideal.gyr[i] + p["gyr_bias_rad_s"], atol=1e-12)
         np.testing.assert_allclose(rec.mag[i], soft @ rot.inv().apply(m_e) + hard, atol=1e-9)
     # the linear acceleration is the hand's: a few m/s² at these rates, zero at rest
@@ -411,7 +433,7 @@ def test_paper_protocol_custom_levels():
     sched = paper_protocol_schedule(40.0, levels_deg=levels)
     assert rec.truth.params["motion_params"]["schedule"] == [list(s) for s in sched]
     euler = np.rad2deg(quat_to_euler(rec.truth.quat))
-    last = (rec.t_s >= sched[-1].start_s)
+    last = rec.t_s >= sched[-1].start_s
     np.testing.assert_allclose(euler[last, 1], 88.0, atol=1e-9)
     with pytest.raises(ConfigError, match=r"levels_deg does not apply to motion 'jog'"):
         simulate("jog", levels_deg=levels)
@@ -534,8 +556,9 @@ def test_truth_round_trip_and_alignment(tmp_path):
     keep[500:510] = False
     t_read = rec.time_ns[keep] + 1
     t_read[3] += 4_000_000  # 0.4 period off: no truth sample within tolerance → NaN
-    sub = dataclasses.replace(rec, time_ns=t_read, acc=rec.acc[keep], gyr=rec.gyr[keep], mag=rec.mag[keep],
-                              truth=None)
+    sub = dataclasses.replace(
+        rec, time_ns=t_read, acc=rec.acc[keep], gyr=rec.gyr[keep], mag=rec.mag[keep], truth=None
+    )
     al = load_truth(p, sub)
     good = np.ones(len(sub), dtype=bool)
     good[3] = False
@@ -619,9 +642,11 @@ _segment = st.tuples(st.floats(0.3, 3.0), st.lists(st.floats(-7.0, 7.0), min_siz
 
 
 @settings(max_examples=25, deadline=None)
-@given(segments=st.lists(_segment, min_size=1, max_size=5),
-       q0=st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(lambda v: np.linalg.norm(v) > 0.1),
-       lever=st.lists(st.floats(-0.3, 0.3), min_size=3, max_size=3))
+@given(
+    segments=st.lists(_segment, min_size=1, max_size=5),
+    q0=st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(lambda v: np.linalg.norm(v) > 0.1),
+    lever=st.lists(st.floats(-0.3, 0.3), min_size=3, max_size=3),
+)
 def test_keyframe_paths_rate_and_acceleration_match_finite_differences(segments, q0, lever):
     durations = [d for d, _ in segments]
     rotvecs = [rv for _, rv in segments]

@@ -47,8 +47,17 @@ from .params import AccFitParams
 
 __all__ = ["static_positions", "fit_accelerometer", "correction_matrix", "describe"]
 
-_NAMES = ("bias_x", "bias_y", "bias_z", "scale_x", "scale_y", "scale_z", "misalign_xy", "misalign_xz",
-          "misalign_yz")
+_NAMES = (
+    "bias_x",
+    "bias_y",
+    "bias_z",
+    "scale_x",
+    "scale_y",
+    "scale_z",
+    "misalign_xy",
+    "misalign_xz",
+    "misalign_yz",
+)
 
 
 def correction_matrix(theta: np.ndarray) -> np.ndarray:
@@ -58,8 +67,9 @@ def correction_matrix(theta: np.ndarray) -> np.ndarray:
     return np.array([[1.0 + s[0], m[0], m[1]], [m[0], 1.0 + s[1], m[2]], [m[1], m[2], 1.0 + s[2]]])
 
 
-def static_positions(recording: Recording, rest_mask: np.ndarray, min_duration_s: float = 1.0,
-                     max_change_deg: float = 1.0) -> tuple[np.ndarray, np.ndarray, list[list[float]]]:
+def static_positions(
+    recording: Recording, rest_mask: np.ndarray, min_duration_s: float = 1.0, max_change_deg: float = 1.0
+) -> tuple[np.ndarray, np.ndarray, list[list[float]]]:
     """The mean specific force of every static position: each rest segment, split where the
     direction of the specific force moves (a slow turn between two holds can pass the rest detector).
 
@@ -116,13 +126,15 @@ def static_positions(recording: Recording, rest_mask: np.ndarray, min_duration_s
 
 def _spread(positions: np.ndarray) -> float:
     """Smallest eigenvalue of the mean outer product of the unit directions, × 3: 1 for directions
-    spread evenly over the sphere, 0 when they all lie in one plane."""
+    spread evenly over the sphere, 0 when they all lie in one plane.
+    """
     u = positions / np.linalg.norm(positions, axis=1, keepdims=True)
     return float(3.0 * np.linalg.eigvalsh(u.T @ u / len(u))[0])
 
 
-def fit_accelerometer(positions: np.ndarray, params: AccFitParams | None = None,
-                      spans_s: list[list[float]] | None = None) -> AccCalibration:
+def fit_accelerometer(
+    positions: np.ndarray, params: AccFitParams | None = None, spans_s: list[list[float]] | None = None
+) -> AccCalibration:
     """Regularised multi-position fit of ``b`` and ``U`` (module docstring).
 
     Parameters
@@ -152,20 +164,26 @@ def fit_accelerometer(positions: np.ndarray, params: AccFitParams | None = None,
     if a.ndim != 2 or a.shape[1] != 3:
         raise CalibrationError("static positions must be (M, 3)", expected="(M, 3) m/s²", found=str(a.shape))
     if len(a) < p.min_positions:
-        raise CalibrationError("too few static positions for the accelerometer fit",
-                               expected=f"at least {p.min_positions} rest segments in distinct orientations",
-                               found=f"{len(a)}")
+        raise CalibrationError(
+            "too few static positions for the accelerometer fit",
+            expected=f"at least {p.min_positions} rest segments in distinct orientations",
+            found=f"{len(a)}",
+        )
     norms = np.linalg.norm(a, axis=1)
     if not (np.isfinite(a).all() and (norms > 0.5 * p.gravity_m_s2).all()):
-        raise CalibrationError("unusable static positions",
-                               expected=f"finite, |a| near {p.gravity_m_s2} m/s²",
-                               found=f"norms {np.round(norms, 3).tolist()}")
+        raise CalibrationError(
+            "unusable static positions",
+            expected=f"finite, |a| near {p.gravity_m_s2} m/s²",
+            found=f"norms {np.round(norms, 3).tolist()}",
+        )
     g = p.gravity_m_s2
     prior = np.array([p.bias_prior_m_s2] * 3 + [p.scale_prior] * 3 + [p.misalignment_prior_rad] * 3)
 
     def solve(free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """MAP estimate with the parameters outside ``free`` held at their prior (0); the posterior
-        1σ of the free ones (0 for the others)."""
+        1σ of the free ones (0 for the others).
+        """
+
         def residuals(x: np.ndarray) -> np.ndarray:
             theta = np.zeros(9)
             theta[free] = x
@@ -205,7 +223,8 @@ def fit_accelerometer(positions: np.ndarray, params: AccFitParams | None = None,
 
 def describe(calibration: Calibration) -> str:
     """The accelerometer calibration of ``calibration`` in one sentence, or why there is none
-    (what ``omotion calibrate`` and the report show); "" when there is nothing to say."""
+    (what ``omotion calibrate`` and the report show); "" when there is nothing to say.
+    """
     a = calibration.acc
     if a is None:
         return str((calibration.acc_check or {}).get("calibration", ""))
@@ -214,5 +233,7 @@ def describe(calibration: Calibration) -> str:
     scale = ", ".join(f"{v:.4f}" for v in np.diag(a.matrix))
     est = ", ".join(m.get("estimated", [])) or "none"
     before, after = m.get("norm_rms_before_m_s2", np.nan), m.get("norm_rms_after_m_s2", np.nan)
-    return (f"bias [{bias}] m/s², scale [{scale}] from {m.get('positions', 0)} static positions "
-            f"(|a| − g {before:.3f} → {after:.3f} m/s² RMS); determined by the data: {est}")
+    return (
+        f"bias [{bias}] m/s², scale [{scale}] from {m.get('positions', 0)} static positions "
+        f"(|a| − g {before:.3f} → {after:.3f} m/s² RMS); determined by the data: {est}"
+    )

@@ -101,7 +101,8 @@ def _robust_z(x: np.ndarray, ok: np.ndarray) -> np.ndarray:
 def _binned_z(x: np.ndarray, key: np.ndarray, ok: np.ndarray, bins: int = 8) -> np.ndarray:
     """Robust z of ``x`` within quantile bins of ``key`` (statistics over the ``ok`` samples of each
     bin): a residual whose size grows with the motion (gyroscope scale error, timing, a small remaining
-    calibration error all scale with the turn) is compared with samples of the same motion."""
+    calibration error all scale with the turn) is compared with samples of the same motion.
+    """
     good = ok & np.isfinite(x) & np.isfinite(key)
     z = np.zeros_like(x)
     if good.sum() < 10 * bins:
@@ -213,7 +214,8 @@ def held_out_score(
     acc_tol_m_s2: float,
 ) -> HeldOutScore:
     """Score ``mag_cal`` on the samples ``use`` (N,) bool; ``block`` (N,) int block number of each
-    sample. Direction pairs count when both ends are in ``use`` and in the same block."""
+    sample. Direction pairs count when both ends are in ``use`` and in the same block.
+    """
     from ..conventions import STANDARD_GRAVITY
     from .metrics import dip_angles_deg, norm3
 
@@ -349,7 +351,8 @@ def held_out_decision(
 ) -> Decision:
     """Fit the candidate's method on alternate time blocks (folds A and B), score each fold's fit on the
     other fold's blocks, score the incumbent on the same samples, and decide (see
-    :class:`~omotion.calibration.params.ConsistencyParams` for the rule)."""
+    :class:`~omotion.calibration.params.ConsistencyParams` for the rule).
+    """
     import dataclasses
 
     from ..errors import CalibrationError

@@ -21,9 +21,15 @@ from .store import check_stored
 from .validate import check_device, limits_for, validate_calibration
 
 
-def calibrate(recording: Recording, *, sweep: Recording | None = None, method: str = "auto",
-              params: CalibrationParams | None = None, stored: Calibration | None = None,
-              stored_info: dict[str, Any] | None = None) -> Calibration:
+def calibrate(
+    recording: Recording,
+    *,
+    sweep: Recording | None = None,
+    method: str = "auto",
+    params: CalibrationParams | None = None,
+    stored: Calibration | None = None,
+    stored_info: dict[str, Any] | None = None,
+) -> Calibration:
     """The per-session calibration record (DESIGN §6).
 
     Parameters
@@ -88,41 +94,75 @@ def calibrate(recording: Recording, *, sweep: Recording | None = None, method: s
     cand = exclude = None
     cand_error = ""
     try:
-        cand, exclude, _ = fit_consistent(mag_source, method, params=p.mag, gate=p.gate,
-                                          consistency_params=p.consistency, gyro_bias_rad_s=src_bias)
+        cand, exclude, _ = fit_consistent(
+            mag_source,
+            method,
+            params=p.mag,
+            gate=p.gate,
+            consistency_params=p.consistency,
+            gyro_bias_rad_s=src_bias,
+        )
     except CalibrationError as exc:
         if incumbent is None:
             if stored_rec:
-                raise CalibrationError(f"{exc.args[0] if exc.args else exc}; and the stored calibration "
-                                       f"{stored_rec.get('id', '')} was refused: "
-                                       f"{stored_rec['reason']}") from exc
+                raise CalibrationError(
+                    f"{exc.args[0] if exc.args else exc}; and the stored calibration "
+                    f"{stored_rec.get('id', '')} was refused: "
+                    f"{stored_rec['reason']}"
+                ) from exc
             raise
         cand_error = str(exc)
     if cand is None:
-        choice = {"chosen": "stored", "candidate": None,
-                  "reason": f"the session cannot be calibrated on its own ({cand_error}); the stored "
-                            "calibration "
-                            f"{stored_rec.get('id', '')} fits it and is used"}
+        choice = {
+            "chosen": "stored",
+            "candidate": None,
+            "reason": f"the session cannot be calibrated on its own ({cand_error}); the stored "
+            "calibration "
+            f"{stored_rec.get('id', '')} fits it and is used",
+        }
         mag = _on_session(mag_source, incumbent, "stored", p, exclude)
     else:
         inc_model = incumbent if incumbent is not None else _identity(mag_source, p, exclude)
         if not p.consistency.enabled:
-            dec = Decision(True, "adopted: the consistency check is disabled ([consistency] enabled = false)",
-                           {})
+            dec = Decision(
+                True, "adopted: the consistency check is disabled ([consistency] enabled = false)", {}
+            )
         else:
-            dec = held_out_decision(mag_source, cand, inc_model, incumbent_name, params=p.mag, gate=p.gate,
-                                    consistency_params=p.consistency, gyro_bias_rad_s=src_bias,
-                                    exclude=exclude, rest_mask=src_rest[0])
+            dec = held_out_decision(
+                mag_source,
+                cand,
+                inc_model,
+                incumbent_name,
+                params=p.mag,
+                gate=p.gate,
+                consistency_params=p.consistency,
+                gyro_bias_rad_s=src_bias,
+                exclude=exclude,
+                rest_mask=src_rest[0],
+            )
         chosen = "fitted" if dec.adopt else ("stored" if incumbent is not None else "identity")
-        choice = {"chosen": chosen, "reason": dec.reason, **dec.numbers,
-                  "candidate": None if dec.adopt else _model_dict(cand)}
+        choice = {
+            "chosen": chosen,
+            "reason": dec.reason,
+            **dec.numbers,
+            "candidate": None if dec.adopt else _model_dict(cand),
+        }
         if dec.adopt:
             mag = cand
         else:
             mag = _on_session(mag_source, inc_model, chosen, p, exclude)
-            mag = dataclasses.replace(mag, excluded_spans_s=cand.excluded_spans_s, metrics=dict(
-                mag.metrics, **{k: cand.metrics[k] for k in ("inconsistent_samples", "inconsistent_episodes",
-                                                              "optimizer_evaluations") if k in cand.metrics}))
+            mag = dataclasses.replace(
+                mag,
+                excluded_spans_s=cand.excluded_spans_s,
+                metrics=dict(
+                    mag.metrics,
+                    **{
+                        k: cand.metrics[k]
+                        for k in ("inconsistent_samples", "inconsistent_episodes", "optimizer_evaluations")
+                        if k in cand.metrics
+                    },
+                ),
+            )
     if stored_rec:
         stored_rec["used"] = choice["chosen"] == "stored"
     if choice["chosen"] == "stored" and stored is not None and stored.mag is not None:
@@ -138,16 +178,22 @@ def calibrate(recording: Recording, *, sweep: Recording | None = None, method: s
         m = np.asarray(recording.mag, dtype=float)
         ok = np.isfinite(m).all(axis=1)
         n = norm3(mag.apply(m[ok]))
-        mag = dataclasses.replace(mag, metrics=dict(
-            mag.metrics, session_norm_mean_ut=float(n.mean()),
-            session_norm_std_pct=float(100.0 * n.std() / mag.field_ut),
-            session_residual_ut=float(np.sqrt(np.mean((n - mag.field_ut) ** 2)))))
+        mag = dataclasses.replace(
+            mag,
+            metrics=dict(
+                mag.metrics,
+                session_norm_mean_ut=float(n.mean()),
+                session_norm_std_pct=float(100.0 * n.std() / mag.field_ut),
+                session_residual_ut=float(np.sqrt(np.mean((n - mag.field_ut) ** 2))),
+            ),
+        )
     acc_check = check_accelerometer(recording, rest[0], p.gate)
     acc, acc_check["calibration"] = _fit_acc(recording, rest[0], sweep, p)
     if acc is not None and acc_check.get("rest_samples"):
         n = norm3(acc.apply(np.asarray(recording.acc, dtype=float)[rest[0]]))
-        acc_check["calibrated_norm_error_pct"] = float(100.0 * (n.mean() - acc.metrics["gravity_m_s2"])
-                                                       / acc.metrics["gravity_m_s2"])
+        acc_check["calibrated_norm_error_pct"] = float(
+            100.0 * (n.mean() - acc.metrics["gravity_m_s2"]) / acc.metrics["gravity_m_s2"]
+        )
     gate = evaluate_gate(mag, p.gate, acc_check=acc_check, gyro_check=gyro_check)
     info = recording.info
     source = {"session": info.session, "sha256": info.source_sha256}
@@ -155,15 +201,31 @@ def calibrate(recording: Recording, *, sweep: Recording | None = None, method: s
         source.update(sweep=sweep.info.session, sweep_sha256=sweep.info.source_sha256)
     if info.start_time:
         source["start_time"] = info.start_time
-    device = {k: v for k, v in (("device", info.device), ("serial", info.serial),
-                                ("firmware", info.firmware)) if v}
-    provenance = {"omotion": __version__, "method_requested": method,
-                  "magnetometer_params": dataclasses.asdict(p.mag), "rest_params": dataclasses.asdict(p.rest)}
+    device = {
+        k: v for k, v in (("device", info.device), ("serial", info.serial), ("firmware", info.firmware)) if v
+    }
+    provenance = {
+        "omotion": __version__,
+        "method_requested": method,
+        "magnetometer_params": dataclasses.asdict(p.mag),
+        "rest_params": dataclasses.asdict(p.rest),
+    }
     provenance["accelerometer_params"] = dataclasses.asdict(p.acc)
     provenance["consistency_params"] = dataclasses.asdict(p.consistency)
-    return Calibration(mag=mag, gyro_bias_rad_s=bias, gate=gate, source=source, rest_spans_s=rest[1],
-                       acc_check=acc_check, gyro_check=gyro_check, device=device, provenance=provenance,
-                       acc=acc, mag_choice=choice, stored=stored_rec)
+    return Calibration(
+        mag=mag,
+        gyro_bias_rad_s=bias,
+        gate=gate,
+        source=source,
+        rest_spans_s=rest[1],
+        acc_check=acc_check,
+        gyro_check=gyro_check,
+        device=device,
+        provenance=provenance,
+        acc=acc,
+        mag_choice=choice,
+        stored=stored_rec,
+    )
 
 
 def _identity(recording: Recording, p: CalibrationParams, exclude) -> MagCalibration:
@@ -176,26 +238,46 @@ def _identity(recording: Recording, p: CalibrationParams, exclude) -> MagCalibra
     return MagCalibration(method="identity", offset_ut=np.zeros(3), fitting=np.eye(3), field_ut=b)
 
 
-def _on_session(recording: Recording, model: MagCalibration, method: str, p: CalibrationParams,
-                exclude) -> MagCalibration:
+def _on_session(
+    recording: Recording, model: MagCalibration, method: str, p: CalibrationParams, exclude
+) -> MagCalibration:
     """``model`` with its metrics on ``recording`` (nothing fitted)."""
-    return model_on_session(recording, model.offset_ut, model.fitting, model.field_ut,
-                            "identity" if method == "identity" else model.method, params=p.mag,
-                            exclude=exclude)
+    return model_on_session(
+        recording,
+        model.offset_ut,
+        model.fitting,
+        model.field_ut,
+        "identity" if method == "identity" else model.method,
+        params=p.mag,
+        exclude=exclude,
+    )
 
 
 def _model_dict(m: MagCalibration) -> dict[str, Any]:
-    keep = ("norm_std_pct", "residual_ut", "coverage_pct", "dip_deg", "dip_std_deg", "samples_excluded",
-            "inconsistent_samples")
-    return {"method": m.method, "offset_ut": [float(v) for v in m.offset_ut],
-            "fitting": np.asarray(m.fitting, dtype=float).tolist(), "field_ut": float(m.field_ut),
-            "metrics": {k: float(m.metrics[k]) for k in keep if k in m.metrics}}
+    keep = (
+        "norm_std_pct",
+        "residual_ut",
+        "coverage_pct",
+        "dip_deg",
+        "dip_std_deg",
+        "samples_excluded",
+        "inconsistent_samples",
+    )
+    return {
+        "method": m.method,
+        "offset_ut": [float(v) for v in m.offset_ut],
+        "fitting": np.asarray(m.fitting, dtype=float).tolist(),
+        "field_ut": float(m.field_ut),
+        "metrics": {k: float(m.metrics[k]) for k in keep if k in m.metrics},
+    }
 
 
-def _fit_acc(recording: Recording, rest_mask: np.ndarray, sweep: Recording | None,
-             p: CalibrationParams) -> tuple[AccCalibration | None, str]:
+def _fit_acc(
+    recording: Recording, rest_mask: np.ndarray, sweep: Recording | None, p: CalibrationParams
+) -> tuple[AccCalibration | None, str]:
     """The accelerometer fit from the static positions of the session and of the sweep (same sensor),
-    and a sentence saying what was done."""
+    and a sentence saying what was done.
+    """
     pos, _, spans = static_positions(recording, rest_mask, p.acc.min_segment_s)
     spans = [["session", *s] for s in spans]
     if sweep is not None:
@@ -203,13 +285,17 @@ def _fit_acc(recording: Recording, rest_mask: np.ndarray, sweep: Recording | Non
         pos = np.vstack([pos, sp])
         spans += [["sweep", *s] for s in ss]
     if len(pos) < p.acc.min_positions:
-        return None, (f"not fitted: {len(pos)} static position(s), at least {p.acc.min_positions} needed "
-                      "(hold the sensor still in several orientations for a few seconds each)")
+        return None, (
+            f"not fitted: {len(pos)} static position(s), at least {p.acc.min_positions} needed "
+            "(hold the sensor still in several orientations for a few seconds each)"
+        )
     acc = fit_accelerometer(pos, p.acc, spans)
     est = acc.metrics["estimated"]
     if not est:
-        return None, (f"not fitted: the {len(pos)} static positions are too alike in orientation to "
-                      "determine any parameter")
+        return None, (
+            f"not fitted: the {len(pos)} static positions are too alike in orientation to "
+            "determine any parameter"
+        )
     return acc, f"fitted from {len(pos)} static positions; determined by the data: {', '.join(est)}"
 
 

@@ -65,9 +65,12 @@ def detect_rest(recording: Recording, params: RestParams | None = None) -> tuple
     g = np.where(finite[:, None], gyr, 0.0)
     a = np.where(finite[:, None], acc, 0.0)
     rate_mean = np.linalg.norm(uniform_filter1d(g, w, axis=0, mode="nearest"), axis=1)
-    quiet = ((_moving_std(g, w) < p.gyr_std_max_rad_s).all(axis=1)
-             & (_moving_std(a, w) < p.acc_std_max_m_s2).all(axis=1)
-             & (rate_mean < p.gyr_mean_max_rad_s) & finite)
+    quiet = (
+        (_moving_std(g, w) < p.gyr_std_max_rad_s).all(axis=1)
+        & (_moving_std(a, w) < p.acc_std_max_m_s2).all(axis=1)
+        & (rate_mean < p.gyr_mean_max_rad_s)
+        & finite
+    )
     # a window touching a non-finite sample is not quiet
     if not finite.all():
         quiet &= uniform_filter1d((~finite).astype(float), w, mode="nearest") == 0
@@ -87,9 +90,9 @@ def detect_rest(recording: Recording, params: RestParams | None = None) -> tuple
     return mask, tuple(spans)
 
 
-def estimate_gyro_bias(recording: Recording, params: RestParams | None = None,
-                       rest: tuple[np.ndarray, Spans] | None = None
-                       ) -> tuple[np.ndarray, dict[str, Any]]:
+def estimate_gyro_bias(
+    recording: Recording, params: RestParams | None = None, rest: tuple[np.ndarray, Spans] | None = None
+) -> tuple[np.ndarray, dict[str, Any]]:
     """Gyroscope bias: the mean rate over the rest segments.
 
     Parameters
@@ -112,9 +115,13 @@ def estimate_gyro_bias(recording: Recording, params: RestParams | None = None,
     """
     p = params or RestParams()
     mask, spans = rest if rest is not None else detect_rest(recording, p)
-    check: dict[str, Any] = {"estimated": bool(mask.any()), "rest_samples": int(mask.sum()),
-                             "segments": len(spans), "rest_spans_s": [list(s) for s in spans],
-                             "min_duration_s": p.min_duration_s}
+    check: dict[str, Any] = {
+        "estimated": bool(mask.any()),
+        "rest_samples": int(mask.sum()),
+        "segments": len(spans),
+        "rest_spans_s": [list(s) for s in spans],
+        "min_duration_s": p.min_duration_s,
+    }
     if not mask.any():
         return np.zeros(3), check
     g = np.asarray(recording.gyr, dtype=float)
@@ -127,8 +134,9 @@ def estimate_gyro_bias(recording: Recording, params: RestParams | None = None,
     return bias, check
 
 
-def check_accelerometer(recording: Recording, rest_mask: np.ndarray,
-                        thresholds: GateThresholds | None = None) -> dict[str, Any]:
+def check_accelerometer(
+    recording: Recording, rest_mask: np.ndarray, thresholds: GateThresholds | None = None
+) -> dict[str, Any]:
     """|a| at rest against standard gravity.
 
     Parameters
@@ -147,12 +155,19 @@ def check_accelerometer(recording: Recording, rest_mask: np.ndarray,
         (signed, % of g) and ``flagged`` (|error| above the tolerance); ``tolerance_pct``.
     """
     th = thresholds or GateThresholds()
-    out: dict[str, Any] = {"rest_samples": int(np.count_nonzero(rest_mask)),
-                           "tolerance_pct": th.acc_norm_tol_pct, "flagged": False}
+    out: dict[str, Any] = {
+        "rest_samples": int(np.count_nonzero(rest_mask)),
+        "tolerance_pct": th.acc_norm_tol_pct,
+        "flagged": False,
+    }
     if not out["rest_samples"]:
         return out
     n = np.linalg.norm(np.asarray(recording.acc, dtype=float)[rest_mask], axis=1)
     err = 100.0 * (float(n.mean()) - STANDARD_GRAVITY) / STANDARD_GRAVITY
-    out.update(norm_mean_m_s2=float(n.mean()), norm_std_m_s2=float(n.std()), norm_error_pct=err,
-               flagged=bool(abs(err) > th.acc_norm_tol_pct))
+    out.update(
+        norm_mean_m_s2=float(n.mean()),
+        norm_std_m_s2=float(n.std()),
+        norm_error_pct=err,
+        flagged=bool(abs(err) > th.acc_norm_tol_pct),
+    )
     return out

@@ -39,8 +39,9 @@ def save_calibration(cal: Calibration, path: str | os.PathLike[str], overwrite: 
     return path
 
 
-def calibration_from_text(text: str, where: str = "calibration", *,
-                          require_device: bool = True) -> Calibration:
+def calibration_from_text(
+    text: str, where: str = "calibration", *, require_device: bool = True
+) -> Calibration:
     """Parse and validate calibration JSON text (see :func:`calibration_from_dict`).
 
     Numbers that do not fit a float (a 5,000-digit integer, ``1e999``) and ``NaN`` / ``Infinity``
@@ -49,18 +50,25 @@ def calibration_from_text(text: str, where: str = "calibration", *,
     try:
         d = json.loads(text, parse_int=_parse_int)
     except json.JSONDecodeError as exc:
-        raise CalibrationError(f"malformed calibration file: {exc.msg}",
-                               where=f"{where}:{exc.lineno}:{exc.colno}", expected="JSON") from exc
+        raise CalibrationError(
+            f"malformed calibration file: {exc.msg}",
+            where=f"{where}:{exc.lineno}:{exc.colno}",
+            expected="JSON",
+        ) from exc
     except (ValueError, RecursionError) as exc:  # nesting deeper than the parser's recursion limit
-        raise CalibrationError("malformed calibration file: a value JSON cannot hold", where=where,
-                               expected="JSON numbers of a float's range, nesting < 1000",
-                               found=str(exc)[:200]) from exc
+        raise CalibrationError(
+            "malformed calibration file: a value JSON cannot hold",
+            where=where,
+            expected="JSON numbers of a float's range, nesting < 1000",
+            found=str(exc)[:200],
+        ) from exc
     return calibration_from_dict(d, where=where, require_device=require_device)
 
 
 def _parse_int(s: str) -> int | float:
     """A JSON integer; one over Python's 4,300-digit conversion limit becomes ±inf, so that the check
-    of its field refuses it by name (a float beyond 1.8e308 already parses as inf)."""
+    of its field refuses it by name (a float beyond 1.8e308 already parses as inf).
+    """
     try:
         return int(s)
     except ValueError:
@@ -86,14 +94,21 @@ def _numbers(d: dict[str, Any], key: str, shape: tuple[int, ...], where: str, un
         return isinstance(x, list) and len(x) == shape[depth] and all(ok(y, depth + 1) for y in x)
 
     if not ok(v, 0):
-        raise CalibrationError(f"{key} is malformed", where=where,
-                               expected=f"{' × '.join(map(str, shape)) or 'one'} number(s) ({unit})",
-                               found=_short(v))
+        raise CalibrationError(
+            f"{key} is malformed",
+            where=where,
+            expected=f"{' × '.join(map(str, shape)) or 'one'} number(s) ({unit})",
+            found=_short(v),
+        )
     try:
         return np.asarray(v, dtype=float)
     except OverflowError as exc:  # an integer beyond a float's range
-        raise CalibrationError(f"{key} is not finite", where=where, expected=f"finite values ({unit})",
-                               found="a number beyond a float's range") from exc
+        raise CalibrationError(
+            f"{key} is not finite",
+            where=where,
+            expected=f"finite values ({unit})",
+            found="a number beyond a float's range",
+        ) from exc
 
 
 def _short(v: Any) -> str:
@@ -103,10 +118,12 @@ def _short(v: Any) -> str:
 
 def _spans(d: dict[str, Any], key: str, where: str) -> None:
     v = d.get(key, [])
-    if not isinstance(v, list) or not all(isinstance(s, list) and len(s) == 2 and all(_number(x) for x in s)
-                                          for s in v):
-        raise CalibrationError(f"{key} is malformed", where=where,
-                               expected="a list of [start, end] numbers (s)", found=_short(v))
+    if not isinstance(v, list) or not all(
+        isinstance(s, list) and len(s) == 2 and all(_number(x) for x in s) for s in v
+    ):
+        raise CalibrationError(
+            f"{key} is malformed", where=where, expected="a list of [start, end] numbers (s)", found=_short(v)
+        )
 
 
 def calibration_from_dict(d: Any, where: str = "calibration", *, require_device: bool = True) -> Calibration:
@@ -124,39 +141,63 @@ def calibration_from_dict(d: Any, where: str = "calibration", *, require_device:
     from .validate import validate_calibration
 
     if not isinstance(d, dict):
-        raise CalibrationError("malformed calibration file", where=where, expected="a JSON object",
-                               found=type(d).__name__)
+        raise CalibrationError(
+            "malformed calibration file", where=where, expected="a JSON object", found=type(d).__name__
+        )
     if "error" in d and "schema_version" in d and "gate" not in d:  # what `omotion run` writes on failure
-        raise CalibrationError(f"not a calibration: the run that wrote it failed ({_short(d['error'])})",
-                               where=where)
+        raise CalibrationError(
+            f"not a calibration: the run that wrote it failed ({_short(d['error'])})", where=where
+        )
     if "schema_version" not in d:
-        raise CalibrationError("not a calibration record (no schema_version)", where=where,
-                               expected=f"schema_version {SCHEMA_VERSION}")
+        raise CalibrationError(
+            "not a calibration record (no schema_version)",
+            where=where,
+            expected=f"schema_version {SCHEMA_VERSION}",
+        )
     if d["schema_version"] != SCHEMA_VERSION or isinstance(d["schema_version"], bool):
-        raise CalibrationError("unsupported calibration schema_version", where=where,
-                               expected=str(SCHEMA_VERSION), found=_short(d["schema_version"]))
+        raise CalibrationError(
+            "unsupported calibration schema_version",
+            where=where,
+            expected=str(SCHEMA_VERSION),
+            found=_short(d["schema_version"]),
+        )
     missing = [k for k in REQUIRED_KEYS if k not in d]
     if require_device and "device" not in d:
         missing.append("device")
     if missing:
-        hint = (" (device: the device it was made on is unknown, so it cannot be checked against the "
-                "session; --allow-other-device uses it anyway)") if "device" in missing else ""
+        hint = (
+            (
+                " (device: the device it was made on is unknown, so it cannot be checked against the "
+                "session; --allow-other-device uses it anyway)"
+            )
+            if "device" in missing
+            else ""
+        )
         raise CalibrationError(f"calibration record lacks {', '.join(missing)}{hint}", where=where)
     if not isinstance(d["method"], str):
-        raise CalibrationError("method is malformed", where=where, expected="a string",
-                               found=_short(d["method"]))
+        raise CalibrationError(
+            "method is malformed", where=where, expected="a string", found=_short(d["method"])
+        )
     for key in _OBJECT_KEYS + ("device",):
         if key in d and not isinstance(d[key], dict):
-            raise CalibrationError(f"{key} is malformed", where=where, expected="a JSON object",
-                                   found=_short(d[key]))
+            raise CalibrationError(
+                f"{key} is malformed", where=where, expected="a JSON object", found=_short(d[key])
+            )
     dev = d.get("device", {})
     if not all(isinstance(v, str) for v in dev.values()):
-        raise CalibrationError("device is malformed", where=where,
-                               expected="strings (device, serial, firmware)", found=_short(dev))
+        raise CalibrationError(
+            "device is malformed",
+            where=where,
+            expected="strings (device, serial, firmware)",
+            found=_short(dev),
+        )
     if d["offset_ut"] is None:
         if d["fitting"] is not None or d["field_ut"] is not None:
-            raise CalibrationError("offset_ut is null but fitting or field_ut is not", where=where,
-                                   expected="all three null (no magnetometer model) or all three given")
+            raise CalibrationError(
+                "offset_ut is null but fitting or field_ut is not",
+                where=where,
+                expected="all three null (no magnetometer model) or all three given",
+            )
     else:
         _numbers(d, "offset_ut", (3,), where, "µT")
         _numbers(d, "fitting", (3, 3), where, "dimensionless")
@@ -166,25 +207,46 @@ def calibration_from_dict(d: Any, where: str = "calibration", *, require_device:
     _spans(d, "rest_spans_s", where)
     gate = d["gate"]
     if not isinstance(gate, dict) or gate.get("verdict") not in ("pass", "warn", "fail"):
-        raise CalibrationError("gate verdict malformed", where=where, expected="pass | warn | fail",
-                               found=_short(gate.get("verdict") if isinstance(gate, dict) else gate))
+        raise CalibrationError(
+            "gate verdict malformed",
+            where=where,
+            expected="pass | warn | fail",
+            found=_short(gate.get("verdict") if isinstance(gate, dict) else gate),
+        )
     if not isinstance(gate.get("reasons", []), list) or not isinstance(gate.get("thresholds", {}), dict):
-        raise CalibrationError("gate is malformed", where=where,
-                               expected="reasons: a list, thresholds: an object", found=_short(gate))
+        raise CalibrationError(
+            "gate is malformed",
+            where=where,
+            expected="reasons: a list, thresholds: an object",
+            found=_short(gate),
+        )
     acc = d.get("acc")
     if acc is not None:
         if not isinstance(acc, dict) or "bias_m_s2" not in acc or "matrix" not in acc:
-            raise CalibrationError("acc is malformed", where=where,
-                                   expected="null or an object with bias_m_s2 and matrix", found=_short(acc))
+            raise CalibrationError(
+                "acc is malformed",
+                where=where,
+                expected="null or an object with bias_m_s2 and matrix",
+                found=_short(acc),
+            )
         _numbers(acc, "bias_m_s2", (3,), f"{where}: acc", "m/s²")
         _numbers(acc, "matrix", (3, 3), f"{where}: acc", "dimensionless")
         met = acc.get("metrics", {})
-        if not isinstance(met, dict) or not isinstance(met.get("estimated", []), list) or not all(
-                _number(met[k]) for k in ("positions", "norm_rms_before_m_s2", "norm_rms_after_m_s2")
-                if k in met):
-            raise CalibrationError("acc.metrics is malformed", where=where,
-                                   expected="estimated: a list, positions and norm_rms_*: numbers",
-                                   found=_short(met))
+        if (
+            not isinstance(met, dict)
+            or not isinstance(met.get("estimated", []), list)
+            or not all(
+                _number(met[k])
+                for k in ("positions", "norm_rms_before_m_s2", "norm_rms_after_m_s2")
+                if k in met
+            )
+        ):
+            raise CalibrationError(
+                "acc.metrics is malformed",
+                where=where,
+                expected="estimated: a list, positions and norm_rms_*: numbers",
+                found=_short(met),
+            )
     try:
         cal = Calibration.from_dict(d)
     except (TypeError, ValueError, KeyError, AttributeError, OverflowError) as exc:

@@ -116,47 +116,67 @@ def mag_samples(recording: Recording, params: MagFitParams | None = None) -> Mag
     p = params or MagFitParams()
     where = _where(recording)
     if recording.mag is None:
-        raise CalibrationError("no magnetometer channel", where=where,
-                               expected="a recording with magnetometer samples (mag)", found="none")
+        raise CalibrationError(
+            "no magnetometer channel",
+            where=where,
+            expected="a recording with magnetometer samples (mag)",
+            found="none",
+        )
     m = np.asarray(recording.mag, dtype=float)
     fin = np.isfinite(m)
     partial = fin.any(axis=1) & ~fin.all(axis=1)
     if partial.any():
         i = int(np.flatnonzero(partial)[0])
-        raise CalibrationError(f"magnetometer has NaN/inf on some axes in {int(partial.sum())} rows "
-                               f"(first at sample {i})", where=where,
-                               expected="each row either all finite or all NaN (no sample)")
+        raise CalibrationError(
+            f"magnetometer has NaN/inf on some axes in {int(partial.sum())} rows (first at sample {i})",
+            where=where,
+            expected="each row either all finite or all NaN (no sample)",
+        )
     if np.isinf(m).any():
         i = int(np.flatnonzero(np.isinf(m).any(axis=1))[0])
         raise CalibrationError("magnetometer value is infinite", where=f"{where}, sample {i}")
     ok = fin.all(axis=1)
     k = int(ok.sum())
     if k == 0:
-        raise CalibrationError("magnetometer channel has no finite sample (all NaN)", where=where,
-                               expected=f">= {p.min_samples} finite samples", found="0")
+        raise CalibrationError(
+            "magnetometer channel has no finite sample (all NaN)",
+            where=where,
+            expected=f">= {p.min_samples} finite samples",
+            found="0",
+        )
     if k < p.min_samples:
-        raise CalibrationError("too few magnetometer samples to fit a calibration", where=where,
-                               expected=f">= {p.min_samples} finite samples", found=str(k))
+        raise CalibrationError(
+            "too few magnetometer samples to fit a calibration",
+            where=where,
+            expected=f">= {p.min_samples} finite samples",
+            found=str(k),
+        )
     mk = m if k == len(m) else m[ok]
     spread = mk.max(axis=0) - mk.min(axis=0)
     if float(spread.max()) < p.min_spread_ut:
-        raise CalibrationError("magnetometer field is constant: the sensor did not rotate or the "
-                               "magnetometer is stuck", where=where,
-                               expected=f"a peak-to-peak range >= {p.min_spread_ut} µT on some axis",
-                               found=f"ranges {np.array2string(spread, precision=3)} µT")
+        raise CalibrationError(
+            "magnetometer field is constant: the sensor did not rotate or the magnetometer is stuck",
+            where=where,
+            expected=f"a peak-to-peak range >= {p.min_spread_ut} µT on some axis",
+            found=f"ranges {np.array2string(spread, precision=3)} µT",
+        )
     ev = np.linalg.eigvalsh(np.cov(mk[_subsample(np.arange(k), p.robust_max_samples)].T))
     planarity = float(np.sqrt(max(ev[0], 0.0) / ev[-1]))
     if planarity < p.min_planarity:
         raise CalibrationError(
             "magnetometer samples lie in a plane (a rotation about one axis only): the offset is not "
-            "determined; rotate the sensor through more orientations, or pass --sweep", where=where,
-            expected=f"thickness ratio sqrt(λmin/λmax) >= {p.min_planarity}", found=f"{planarity:.3f}")
+            "determined; rotate the sensor through more orientations, or pass --sweep",
+            where=where,
+            expected=f"thickness ratio sqrt(λmin/λmax) >= {p.min_planarity}",
+            found=f"{planarity:.3f}",
+        )
     acc = np.asarray(recording.acc, dtype=float)
     gyr = np.asarray(recording.gyr, dtype=float)
     if k == len(m):  # every row has a sample: views, no copies
         idx = np.arange(k)
-        return MagSamples(index=idx, t_s=(recording.time_ns - recording.time_ns[0]) / 1e9, mag=m, acc=acc,
-                          gyr=gyr)
+        return MagSamples(
+            index=idx, t_s=(recording.time_ns - recording.time_ns[0]) / 1e9, mag=m, acc=acc, gyr=gyr
+        )
     idx = np.flatnonzero(ok)
     t_s = (recording.time_ns[idx] - recording.time_ns[0]) / 1e9
     return MagSamples(index=idx, t_s=t_s, mag=mk, acc=acc[idx], gyr=gyr[idx])
@@ -244,8 +264,9 @@ def _ellipsoid_jac(x: np.ndarray, c: np.ndarray, W: np.ndarray) -> tuple[np.ndar
 def _li_griffiths(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Ellipsoid-specific algebraic fit (Li & Griffiths 2004, k = 4): centre and ``A/k`` of the quadric."""
     X, Y, Z = x.T
-    D = np.column_stack([X * X, Y * Y, Z * Z, 2 * Y * Z, 2 * X * Z, 2 * X * Y, 2 * X, 2 * Y, 2 * Z,
-                         np.ones(len(x))])
+    D = np.column_stack(
+        [X * X, Y * Y, Z * Z, 2 * Y * Z, 2 * X * Z, 2 * X * Y, 2 * X, 2 * Y, 2 * Z, np.ones(len(x))]
+    )
     S = D.T @ D
     S11, S12, S22 = S[:6, :6], S[:6, 6:], S[6:, 6:]
     k = 4.0
@@ -257,8 +278,9 @@ def _li_griffiths(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         S22_inv_S21 = np.linalg.solve(S22, S12.T)
         M = np.linalg.solve(C, S11 - S12 @ S22_inv_S21)
     except np.linalg.LinAlgError as exc:
-        raise CalibrationError("the ellipsoid fit is singular: the samples do not determine an "
-                               "ellipsoid") from exc
+        raise CalibrationError(
+            "the ellipsoid fit is singular: the samples do not determine an ellipsoid"
+        ) from exc
     w, V = np.linalg.eig(M)
     w, V = np.real(w), np.real(V)
     i = int(np.argmax(w))
@@ -278,16 +300,20 @@ def _li_griffiths(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _sqrtm_spd(Q: np.ndarray) -> np.ndarray:
     e, U = np.linalg.eigh(0.5 * (Q + Q.T))
     if not np.all(e > 0):
-        raise CalibrationError("the ellipsoid fit is not positive definite (the samples do not "
-                               "determine an ellipsoid); rotate the sensor through more orientations",
-                               found=f"eigenvalues {np.array2string(e, precision=4)}")
+        raise CalibrationError(
+            "the ellipsoid fit is not positive definite (the samples do not "
+            "determine an ellipsoid); rotate the sensor through more orientations",
+            found=f"eigenvalues {np.array2string(e, precision=4)}",
+        )
     return (U * np.sqrt(e)) @ U.T
 
 
-def _fit_ellipsoid(x: np.ndarray, start: tuple[np.ndarray, np.ndarray] | None = None
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _fit_ellipsoid(
+    x: np.ndarray, start: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Li–Griffiths, then the geometric refinement; ``start`` (centre, W) replaces the algebraic step
-    (warm start inside the trimming loop, where the previous iteration's fit is close)."""
+    (warm start inside the trimming loop, where the previous iteration's fit is close).
+    """
     if start is None:
         c0, Q = _li_griffiths(x)
         W0 = _sqrtm_spd(Q)
@@ -343,7 +369,8 @@ def _hysteresis(strong: np.ndarray, weak: np.ndarray) -> np.ndarray:
 
 def _close_in_time(excl: np.ndarray, t_s: np.ndarray, gap_s: float, margin_s: float) -> np.ndarray:
     """Treat excluded samples as time episodes: fill gaps up to ``gap_s`` between excluded runs, then widen
-    every run by ``margin_s`` on both sides (a disturbance ramps in and out under the threshold)."""
+    every run by ``margin_s`` on both sides (a disturbance ramps in and out under the threshold).
+    """
     if not excl.any() or (gap_s <= 0 and margin_s <= 0):
         return excl
     starts, stops = runs(excl)
@@ -359,8 +386,9 @@ def _close_in_time(excl: np.ndarray, t_s: np.ndarray, gap_s: float, margin_s: fl
     return np.cumsum(d[:-1]) > 0
 
 
-def _exclusion(fit: _Fit, m: np.ndarray, t_s: np.ndarray, med: float, mad: float,
-               p: MagFitParams) -> np.ndarray:
+def _exclusion(
+    fit: _Fit, m: np.ndarray, t_s: np.ndarray, med: float, mad: float, p: MagFitParams
+) -> np.ndarray:
     """Inlier mask (True = kept) of every sample under ``fit``, given the residual's median and MAD."""
     r = norm3(_affine(m, fit.c, fit.W)) - 1.0  # relative to B
     b = float(np.linalg.det(fit.W)) ** (-1.0 / 3.0)
@@ -370,9 +398,14 @@ def _exclusion(fit: _Fit, m: np.ndarray, t_s: np.ndarray, med: float, mad: float
     return ~_close_in_time(_hysteresis(strong, weak), t_s, p.exclusion_gap_fill_s, p.exclusion_margin_s)
 
 
-def _robust_fit(method: str, m: np.ndarray, t_s: np.ndarray, p: MagFitParams,
-                inliers: np.ndarray | None = None, forced: np.ndarray | None = None
-                ) -> tuple[_Fit, np.ndarray, int, float, float]:
+def _robust_fit(
+    method: str,
+    m: np.ndarray,
+    t_s: np.ndarray,
+    p: MagFitParams,
+    inliers: np.ndarray | None = None,
+    forced: np.ndarray | None = None,
+) -> tuple[_Fit, np.ndarray, int, float, float]:
     """Fit → residual of all samples → trim beyond k·MAD (as time episodes) → refit, until stable.
     ``forced`` (bool, True = excluded whatever the residual): the samples found inconsistent with the
     gyroscope (:mod:`omotion.calibration.consistency`).
@@ -403,8 +436,11 @@ def _robust_fit(method: str, m: np.ndarray, t_s: np.ndarray, p: MagFitParams,
             break
         inl = new
     if fit is None:
-        raise CalibrationError("too few samples left after excluding magnetic disturbances",
-                               expected=f">= {p.min_samples}", found=str(int(inl.sum())))
+        raise CalibrationError(
+            "too few samples left after excluding magnetic disturbances",
+            expected=f">= {p.min_samples}",
+            found=str(int(inl.sum())),
+        )
     return fit, inl, it, med, mad
 
 
@@ -419,17 +455,30 @@ class _Trim:
     mad: float
 
 
-def _trim(method: str, s: MagSamples, p: MagFitParams, sub: np.ndarray | None,
-          init: np.ndarray | None, forced: np.ndarray | None = None) -> _Trim:
+def _trim(
+    method: str,
+    s: MagSamples,
+    p: MagFitParams,
+    sub: np.ndarray | None,
+    init: np.ndarray | None,
+    forced: np.ndarray | None = None,
+) -> _Trim:
     m, t = (s.mag, s.t_s) if sub is None else (s.mag[sub], s.t_s[sub])
     f = forced if forced is None or sub is None else forced[sub]
     return _Trim(*_robust_fit(method, m, t, p, init, f))
 
 
-def _to_full(method: str, tr: _Trim, s: MagSamples, p: MagFitParams,
-             sub: np.ndarray | None, forced: np.ndarray | None = None) -> tuple[_Fit, np.ndarray, int]:
+def _to_full(
+    method: str,
+    tr: _Trim,
+    s: MagSamples,
+    p: MagFitParams,
+    sub: np.ndarray | None,
+    forced: np.ndarray | None = None,
+) -> tuple[_Fit, np.ndarray, int]:
     """Fit, inlier mask of every sample and iterations: a long session's trim (on ``sub``) is followed
-    by one exclusion pass over every sample and a final refit on the samples kept."""
+    by one exclusion pass over every sample and a final refit on the samples kept.
+    """
     if sub is None:
         return tr.fit, tr.inl, tr.it
     if not p.robust:
@@ -450,8 +499,9 @@ def _take(s: MagSamples, sub: np.ndarray) -> MagSamples:
 # --------------------------------------------------------------------------------------------------
 
 
-def _metrics(method: str, fit: _Fit, inl: np.ndarray, it: int, s: MagSamples, p: MagFitParams,
-             n_fit: int) -> MagCalibration:
+def _metrics(
+    method: str, fit: _Fit, inl: np.ndarray, it: int, s: MagSamples, p: MagFitParams, n_fit: int
+) -> MagCalibration:
     b_geo = float(np.linalg.det(fit.W)) ** (-1.0 / 3.0)
     field = float(p.field_strength_ut) if p.field_strength_ut is not None else b_geo
     fitting = field * fit.W
@@ -476,8 +526,12 @@ def _metrics(method: str, fit: _Fit, inl: np.ndarray, it: int, s: MagSamples, p:
         "robust_iterations": int(it),
     }
     acc_n = norm3(s.acc)
-    still = (inl & np.isfinite(acc_n) & (np.abs(acc_n - STANDARD_GRAVITY) < p.dip_acc_tol_m_s2)
-             & (norm3(s.gyr) < p.dip_max_gyr_rad_s))
+    still = (
+        inl
+        & np.isfinite(acc_n)
+        & (np.abs(acc_n - STANDARD_GRAVITY) < p.dip_acc_tol_m_s2)
+        & (norm3(s.gyr) < p.dip_max_gyr_rad_s)
+    )
     metrics["dip_samples"] = int(still.sum())
     if still.sum() >= 10:
         dip = dip_angles_deg(M[still], s.acc[still])
@@ -485,23 +539,32 @@ def _metrics(method: str, fit: _Fit, inl: np.ndarray, it: int, s: MagSamples, p:
         metrics["dip_std_deg"] = float(dip.std())
     # strict JSON has no NaN/inf: a metric that is not finite is left out rather than written as a token
     metrics = {k: v for k, v in metrics.items() if np.isfinite(v)}
-    return MagCalibration(method=method, offset_ut=fit.c.copy(), fitting=fitting, field_ut=field,
-                          metrics=metrics, excluded_spans_s=spans_s(s.t_s, ~inl, end="last",
-                                                                   merge_s=p.span_merge_s, decimals=4))
+    return MagCalibration(
+        method=method,
+        offset_ut=fit.c.copy(),
+        fitting=fitting,
+        field_ut=field,
+        metrics=metrics,
+        excluded_spans_s=spans_s(s.t_s, ~inl, end="last", merge_s=p.span_merge_s, decimals=4),
+    )
 
 
-def _check_coverage(s: MagSamples, fit: _Fit, inl: np.ndarray, p: MagFitParams, where: str,
-                    sub: np.ndarray | None) -> None:
+def _check_coverage(
+    s: MagSamples, fit: _Fit, inl: np.ndarray, p: MagFitParams, where: str, sub: np.ndarray | None
+) -> None:
     """The pre-fit coverage check (on the evenly spaced subsample of a long session: it only has to see
     whether enough directions were visited; the reported coverage uses every sample). ``inl`` is the
-    inlier mask of the samples the trimming iterated on (all, or ``sub``)."""
+    inlier mask of the samples the trimming iterated on (all, or ``sub``).
+    """
     use = inl if sub is None else sub[inl]
     cov = sphere_coverage_pct(_affine(s.mag[use], fit.c, fit.W), bands=p.coverage_bands)
     if cov < p.min_fit_coverage_pct:
-        raise CalibrationError(f"coverage {cov:.0f} %: the samples cover too few field directions to fit "
-                               "a calibration; rotate the sensor through more orientations, or pass --sweep",
-                               where=where, expected=f">= {p.min_fit_coverage_pct:.0f} % of directions")
-
+        raise CalibrationError(
+            f"coverage {cov:.0f} %: the samples cover too few field directions to fit "
+            "a calibration; rotate the sensor through more orientations, or pass --sweep",
+            where=where,
+            expected=f">= {p.min_fit_coverage_pct:.0f} % of directions",
+        )
 
 
 def finite_samples(recording: Recording) -> MagSamples:
@@ -514,13 +577,22 @@ def finite_samples(recording: Recording) -> MagSamples:
         No magnetometer channel, or no finite sample.
     """
     if recording.mag is None or not recording.has_mag:
-        raise CalibrationError("no magnetometer samples", where=_where(recording),
-                               expected="a recording with finite magnetometer samples", found="none")
+        raise CalibrationError(
+            "no magnetometer samples",
+            where=_where(recording),
+            expected="a recording with finite magnetometer samples",
+            found="none",
+        )
     m = np.asarray(recording.mag, dtype=float)
     idx = np.flatnonzero(np.isfinite(m).all(axis=1))
     t_s = (recording.time_ns[idx] - recording.time_ns[0]) / 1e9
-    return MagSamples(index=idx, t_s=t_s, mag=m[idx], acc=np.asarray(recording.acc, dtype=float)[idx],
-                      gyr=np.asarray(recording.gyr, dtype=float)[idx])
+    return MagSamples(
+        index=idx,
+        t_s=t_s,
+        mag=m[idx],
+        acc=np.asarray(recording.acc, dtype=float)[idx],
+        gyr=np.asarray(recording.gyr, dtype=float)[idx],
+    )
 
 
 def _forced(s: MagSamples, exclude: np.ndarray | None) -> np.ndarray | None:
@@ -531,8 +603,14 @@ def _forced(s: MagSamples, exclude: np.ndarray | None) -> np.ndarray | None:
     return f if f.any() else None
 
 
-def fit_magnetometer(recording: Recording, method: str = "auto", *, params: MagFitParams | None = None,
-                     gate: GateThresholds | None = None, exclude: np.ndarray | None = None) -> MagCalibration:
+def fit_magnetometer(
+    recording: Recording,
+    method: str = "auto",
+    *,
+    params: MagFitParams | None = None,
+    gate: GateThresholds | None = None,
+    exclude: np.ndarray | None = None,
+) -> MagCalibration:
     """Fit the hard- and soft-iron calibration of a recording's magnetometer.
 
     Parameters
@@ -582,9 +660,11 @@ def fit_magnetometer(recording: Recording, method: str = "auto", *, params: MagF
     def finish(meth: str, fit: _Fit, inl: np.ndarray, it: int, on: MagSamples = s) -> MagCalibration:
         excl = 100.0 * (~inl).sum() / len(inl)
         if excl > p.max_excluded_pct:
-            raise CalibrationError(f"{excl:.0f} % of the magnetometer samples look magnetically disturbed",
-                                   where=where, expected=f"<= {p.max_excluded_pct:.0f} %; repeat the sweep "
-                                   "away from metal and magnets")
+            raise CalibrationError(
+                f"{excl:.0f} % of the magnetometer samples look magnetically disturbed",
+                where=where,
+                expected=f"<= {p.max_excluded_pct:.0f} %; repeat the sweep away from metal and magnets",
+            )
         return _metrics(meth, fit, inl, it, on, p, min(int(inl.sum()), p.fit_max_samples))
 
     def done(cal: MagCalibration, **extra: float) -> MagCalibration:
@@ -593,14 +673,17 @@ def fit_magnetometer(recording: Recording, method: str = "auto", *, params: MagF
     if method == "sphere":
         return done(finish("sphere", *_to_full("sphere", sph, s, p, sub, forced)))
     if method in ("minmax", "ellipsoid"):
-        return done(finish(method, *_to_full(method, _trim(method, s, p, sub, sph.inl, forced), s, p, sub,
-                                             forced)))
+        return done(
+            finish(method, *_to_full(method, _trim(method, s, p, sub, sph.inl, forced), s, p, sub, forced))
+        )
     # auto: the candidates are judged on the samples the trimming iterated on (every sample, or the
     # evenly spaced subsample of a long session); only the chosen one is finished on every sample
     s_it = s if sub is None else _take(s, sub)
     cand_s = finish("sphere", sph.fit, sph.inl, sph.it, s_it)
-    extra: dict[str, float] = {"auto_sphere_residual_ut": cand_s.metrics["residual_ut"],
-                               "auto_samples_judged": len(s_it.mag)}
+    extra: dict[str, float] = {
+        "auto_sphere_residual_ut": cand_s.metrics["residual_ut"],
+        "auto_samples_judged": len(s_it.mag),
+    }
     if cand_s.metrics["coverage_pct"] < p.ellipsoid_min_coverage_pct:
         # a cap of the sphere does not determine an ellipsoid: skip the slow, ill-posed fit
         chosen, tr = "sphere", sph
@@ -619,7 +702,8 @@ def fit_magnetometer(recording: Recording, method: str = "auto", *, params: MagF
             r_s, r_e = cand_s.metrics["residual_ut"], cand_e.metrics["residual_ut"]
             extra["auto_ellipsoid_residual_ut"] = r_e
             take_e = cand_e.metrics.get("condition_number", np.inf) <= p.max_condition_number and (
-                v_e < v_s or r_e <= (1.0 - p.auto_margin_pct / 100.0) * r_s)
+                v_e < v_s or r_e <= (1.0 - p.auto_margin_pct / 100.0) * r_s
+            )
             chosen, tr = ("ellipsoid", ell) if take_e else ("sphere", sph)
     if sub is None:
         final = cand_e if chosen == "ellipsoid" else cand_s
@@ -628,9 +712,16 @@ def fit_magnetometer(recording: Recording, method: str = "auto", *, params: MagF
     return done(final, **extra)
 
 
-def model_on_session(recording: Recording, offset_ut: np.ndarray, fitting: np.ndarray, field_ut: float,
-                     method: str, *, params: MagFitParams | None = None,
-                     exclude: np.ndarray | None = None) -> MagCalibration:
+def model_on_session(
+    recording: Recording,
+    offset_ut: np.ndarray,
+    fitting: np.ndarray,
+    field_ut: float,
+    method: str,
+    *,
+    params: MagFitParams | None = None,
+    exclude: np.ndarray | None = None,
+) -> MagCalibration:
     """A given magnetometer model (the identity, a stored calibration) with its metrics on ``recording``.
 
     The metrics are those of :func:`fit_magnetometer` (norm, residual, coverage, dip) on every finite

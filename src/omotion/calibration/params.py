@@ -121,14 +121,29 @@ class MagFitParams:
         _check(self.min_samples >= 10, c, "min_samples", ">= 10", self.min_samples)
         _check(self.min_spread_ut > 0, c, "min_spread_ut", "> 0", self.min_spread_ut)
         _check(0 <= self.min_planarity < 1, c, "min_planarity", "in [0, 1)", self.min_planarity)
-        _check(0 <= self.min_fit_coverage_pct < 100, c, "min_fit_coverage_pct", "in [0, 100)",
-               self.min_fit_coverage_pct)
-        _check(self.field_strength_ut is None or (math.isfinite(self.field_strength_ut)
-                                                  and self.field_strength_ut > 0),
-               c, "field_strength_ut", "None or > 0", self.field_strength_ut)
+        _check(
+            0 <= self.min_fit_coverage_pct < 100,
+            c,
+            "min_fit_coverage_pct",
+            "in [0, 100)",
+            self.min_fit_coverage_pct,
+        )
+        _check(
+            self.field_strength_ut is None
+            or (math.isfinite(self.field_strength_ut) and self.field_strength_ut > 0),
+            c,
+            "field_strength_ut",
+            "None or > 0",
+            self.field_strength_ut,
+        )
         _check(self.outlier_mad_k > 1, c, "outlier_mad_k", "> 1", self.outlier_mad_k)
-        _check(1 <= self.outlier_mad_k_low <= self.outlier_mad_k, c, "outlier_mad_k_low",
-               "in [1, outlier_mad_k]", self.outlier_mad_k_low)
+        _check(
+            1 <= self.outlier_mad_k_low <= self.outlier_mad_k,
+            c,
+            "outlier_mad_k_low",
+            "in [1, outlier_mad_k]",
+            self.outlier_mad_k_low,
+        )
         _check(self.outlier_floor_ut >= 0, c, "outlier_floor_ut", ">= 0", self.outlier_floor_ut)
         _check(self.max_robust_iter >= 1, c, "max_robust_iter", ">= 1", self.max_robust_iter)
         _check(0 < self.max_excluded_pct < 100, c, "max_excluded_pct", "in (0, 100)", self.max_excluded_pct)
@@ -142,10 +157,20 @@ class MagFitParams:
         _check(2 <= self.coverage_bands <= 64, c, "coverage_bands", "in [2, 64]", self.coverage_bands)
         _check(self.dip_acc_tol_m_s2 > 0, c, "dip_acc_tol_m_s2", "> 0", self.dip_acc_tol_m_s2)
         _check(self.dip_max_gyr_rad_s > 0, c, "dip_max_gyr_rad_s", "> 0", self.dip_max_gyr_rad_s)
-        _check(isinstance(self.max_optimizer_evaluations, int) and self.max_optimizer_evaluations >= 10, c,
-               "max_optimizer_evaluations", "an integer >= 10", self.max_optimizer_evaluations)
-        _check(0 <= self.ellipsoid_min_coverage_pct <= 100, c, "ellipsoid_min_coverage_pct", "in [0, 100]",
-               self.ellipsoid_min_coverage_pct)
+        _check(
+            isinstance(self.max_optimizer_evaluations, int) and self.max_optimizer_evaluations >= 10,
+            c,
+            "max_optimizer_evaluations",
+            "an integer >= 10",
+            self.max_optimizer_evaluations,
+        )
+        _check(
+            0 <= self.ellipsoid_min_coverage_pct <= 100,
+            c,
+            "ellipsoid_min_coverage_pct",
+            "in [0, 100]",
+            self.ellipsoid_min_coverage_pct,
+        )
 
 
 @dataclass(frozen=True)
@@ -204,8 +229,13 @@ class ConsistencyParams:
             v = getattr(self, name)
             _check(isinstance(v, int | float) and math.isfinite(v) and v > 0, c, name, "a number > 0", v)
         _check(self.mad_k_low <= self.mad_k, c, "mad_k_low", "<= mad_k", self.mad_k_low)
-        _check(isinstance(self.max_iter, int) and self.max_iter >= 1, c, "max_iter", "an integer >= 1",
-               self.max_iter)
+        _check(
+            isinstance(self.max_iter, int) and self.max_iter >= 1,
+            c,
+            "max_iter",
+            "an integer >= 1",
+            self.max_iter,
+        )
         for name in ("adopt_min_z", "adopt_min_gain_deg", "adopt_norm_tolerance_pct"):
             v = getattr(self, name)
             _check(isinstance(v, int | float) and math.isfinite(v) and v >= 0, c, name, "a number >= 0", v)
@@ -275,8 +305,13 @@ class RestParams:
 
     def __post_init__(self) -> None:
         c = "RestParams"
-        for name in ("window_s", "gyr_std_max_rad_s", "acc_std_max_m_s2", "gyr_mean_max_rad_s",
-                     "min_duration_s"):
+        for name in (
+            "window_s",
+            "gyr_std_max_rad_s",
+            "acc_std_max_m_s2",
+            "gyr_mean_max_rad_s",
+            "min_duration_s",
+        ):
             v = getattr(self, name)
             _check(math.isfinite(v) and v > 0, c, name, "a finite number > 0", v)
 
@@ -336,12 +371,27 @@ class GateThresholds:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             _check(isinstance(v, int | float) and math.isfinite(v) and v > 0, c, f.name, "a number > 0", v)
-        _check(self.residual_ut <= self.residual_ut_warn, c, "residual_ut", "<= residual_ut_warn",
-               self.residual_ut)
-        _check(self.norm_std_pct_pass <= self.norm_std_pct_warn, c, "norm_std_pct_pass",
-               "<= norm_std_pct_warn", self.norm_std_pct_pass)
-        _check(self.coverage_pct_warn <= self.coverage_pct_pass <= 100, c, "coverage_pct_pass",
-               "coverage_pct_warn <= coverage_pct_pass <= 100", self.coverage_pct_pass)
+        _check(
+            self.residual_ut <= self.residual_ut_warn,
+            c,
+            "residual_ut",
+            "<= residual_ut_warn",
+            self.residual_ut,
+        )
+        _check(
+            self.norm_std_pct_pass <= self.norm_std_pct_warn,
+            c,
+            "norm_std_pct_pass",
+            "<= norm_std_pct_warn",
+            self.norm_std_pct_pass,
+        )
+        _check(
+            self.coverage_pct_warn <= self.coverage_pct_pass <= 100,
+            c,
+            "coverage_pct_pass",
+            "coverage_pct_warn <= coverage_pct_pass <= 100",
+            self.coverage_pct_pass,
+        )
 
     def to_dict(self) -> dict[str, float]:
         return {k: float(v) for k, v in dataclasses.asdict(self).items()}
@@ -377,10 +427,23 @@ class AccFitParams:
 
     def __post_init__(self) -> None:
         c = "AccFitParams"
-        _check(isinstance(self.min_positions, int) and not isinstance(self.min_positions, bool)
-               and self.min_positions >= 2, c, "min_positions", "an integer >= 2", self.min_positions)
-        for name in ("min_segment_s", "position_noise_m_s2", "bias_prior_m_s2", "scale_prior",
-                     "misalignment_prior_rad", "gravity_m_s2"):
+        _check(
+            isinstance(self.min_positions, int)
+            and not isinstance(self.min_positions, bool)
+            and self.min_positions >= 2,
+            c,
+            "min_positions",
+            "an integer >= 2",
+            self.min_positions,
+        )
+        for name in (
+            "min_segment_s",
+            "position_noise_m_s2",
+            "bias_prior_m_s2",
+            "scale_prior",
+            "misalignment_prior_rad",
+            "gravity_m_s2",
+        ):
             v = getattr(self, name)
             _check(isinstance(v, int | float) and math.isfinite(v) and v > 0, c, name, "a number > 0", v)
 
@@ -416,8 +479,13 @@ class CalibrationParams:
 def _from_table(cls: type, table: dict[str, Any], where: str, source: str | None = None) -> Any:
     if not isinstance(table, dict):
         raise ConfigError(f"[{where}] must be a table", found=type(table).__name__)
-    reject_unknown_keys(table, (f.name for f in dataclasses.fields(cls)), where=source, error=ConfigError,
-                        section=f"[{where}]")
+    reject_unknown_keys(
+        table,
+        (f.name for f in dataclasses.fields(cls)),
+        where=source,
+        error=ConfigError,
+        section=f"[{where}]",
+    )
     try:
         return cls(**table)
     except TypeError as exc:
@@ -427,22 +495,30 @@ def _from_table(cls: type, table: dict[str, Any], where: str, source: str | None
 def params_from_dict(d: dict[str, Any], *, where: str | None = None) -> CalibrationParams:
     """:class:`CalibrationParams` from a dict with optional ``magnetometer``, ``rest``, ``gate``,
     ``accelerometer``, ``consistency``, ``store`` tables (``where``: the file it came from, named in
-    errors)."""
-    reject_unknown_keys(d, ("magnetometer", "rest", "gate", "accelerometer", "consistency", "store"),
-                        where=where, error=ConfigError, section="calibration config", noun="table")
-    return CalibrationParams(mag=_from_table(MagFitParams, d.get("magnetometer", {}), "magnetometer", where),
-                             rest=_from_table(RestParams, d.get("rest", {}), "rest", where),
-                             gate=_from_table(GateThresholds, d.get("gate", {}), "gate", where),
-                             acc=_from_table(AccFitParams, d.get("accelerometer", {}), "accelerometer",
-                                             where),
-                             consistency=_from_table(ConsistencyParams, d.get("consistency", {}),
-                                                     "consistency", where),
-                             store=_from_table(StoreParams, d.get("store", {}), "store", where))
+    errors).
+    """
+    reject_unknown_keys(
+        d,
+        ("magnetometer", "rest", "gate", "accelerometer", "consistency", "store"),
+        where=where,
+        error=ConfigError,
+        section="calibration config",
+        noun="table",
+    )
+    return CalibrationParams(
+        mag=_from_table(MagFitParams, d.get("magnetometer", {}), "magnetometer", where),
+        rest=_from_table(RestParams, d.get("rest", {}), "rest", where),
+        gate=_from_table(GateThresholds, d.get("gate", {}), "gate", where),
+        acc=_from_table(AccFitParams, d.get("accelerometer", {}), "accelerometer", where),
+        consistency=_from_table(ConsistencyParams, d.get("consistency", {}), "consistency", where),
+        store=_from_table(StoreParams, d.get("store", {}), "store", where),
+    )
 
 
 def load_params(path: str | os.PathLike[str] | None = None) -> CalibrationParams:
     """Parameters from ``path`` (required to exist when given) or ``configs/calibration.toml``
-    (built-in defaults when absent)."""
+    (built-in defaults when absent).
+    """
     if path is None:
         d = load_toml("calibration.toml")
     else:

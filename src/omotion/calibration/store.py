@@ -42,7 +42,8 @@ _SERIAL_OK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 
 def store_root(path: str | os.PathLike[str] | None = None) -> Path:
     """The store folder: ``path``, else ``$OMOTION_CALIBRATION_STORE``, else
-    ``~/.local/share/omotion/calibrations``."""
+    ``~/.local/share/omotion/calibrations``.
+    """
     if path is not None:
         return Path(path)
     env = os.environ.get(ENV_VAR, "").strip()
@@ -202,7 +203,8 @@ def check_stored(
     recording: Recording, stored: Calibration, params: CalibrationParams | None = None
 ) -> StoredCheck:
     """Check a stored calibration against ``recording``: field norm (mean vs the stored B, and its std)
-    and dip (mean at low-motion samples vs the stored dip), with :class:`StoreParams` limits."""
+    and dip (mean at low-motion samples vs the stored dip), with :class:`StoreParams` limits.
+    """
     p = (params or CalibrationParams()).store
     pm = (params or CalibrationParams()).mag
     if stored.mag is None:

@@ -90,7 +90,8 @@ class CalibrationLimits:
 def limits_for(recording: Recording | None = None) -> CalibrationLimits:
     """The limits for a calibration of ``recording``: the magnetometer range of its device profile
     (the profile named by ``info.source_format``; the default profile when ``recording`` is None or its
-    format names no profile), else :data:`FALLBACK_MAG_RANGE_UT`."""
+    format names no profile), else :data:`FALLBACK_MAG_RANGE_UT`.
+    """
     from ..ingest.profiles import DEFAULT_PROFILE, available_profiles, load_profile
 
     name = DEFAULT_PROFILE
@@ -111,48 +112,72 @@ def _finite(where: str, field: str, a: Any, shape: tuple[int, ...], unit: str) -
     try:
         arr = np.asarray(a, dtype=float)
     except (TypeError, ValueError, OverflowError) as exc:
-        raise CalibrationError(f"{field} is not numeric", where=where, expected=f"{shape} numbers ({unit})",
-                               found=str(exc)) from exc
+        raise CalibrationError(
+            f"{field} is not numeric", where=where, expected=f"{shape} numbers ({unit})", found=str(exc)
+        ) from exc
     if arr.shape != shape:
-        raise CalibrationError(f"{field} has the wrong shape", where=where, expected=f"shape {shape}",
-                               found=f"shape {arr.shape}")
+        raise CalibrationError(
+            f"{field} has the wrong shape", where=where, expected=f"shape {shape}", found=f"shape {arr.shape}"
+        )
     if not np.isfinite(arr).all():
-        raise CalibrationError(f"{field} is not finite", where=where, expected=f"finite values ({unit})",
-                               found=_fmt(arr))
+        raise CalibrationError(
+            f"{field} is not finite", where=where, expected=f"finite values ({unit})", found=_fmt(arr)
+        )
     return arr
 
 
 def _bounded(where: str, field: str, v: np.ndarray, limit: float, unit: str, why: str) -> None:
     worst = float(np.abs(v).max())
     if worst > limit:
-        raise CalibrationError(f"{field} is out of the physical range ({why})", where=where,
-                               expected=f"|{field}| <= {limit:g} {unit} on every axis",
-                               found=f"{_fmt(v)} {unit}")
+        raise CalibrationError(
+            f"{field} is out of the physical range ({why})",
+            where=where,
+            expected=f"|{field}| <= {limit:g} {unit} on every axis",
+            found=f"{_fmt(v)} {unit}",
+        )
 
 
-def _matrix(where: str, field: str, a: Any, sv_min: float, sv_max: float, max_cond: float | None,
-            what: str) -> None:
+def _matrix(
+    where: str, field: str, a: Any, sv_min: float, sv_max: float, max_cond: float | None, what: str
+) -> None:
     m = _finite(where, field, a, (3, 3), "dimensionless gain")
     sv = np.linalg.svd(m, compute_uv=False)
     sign, _ = np.linalg.slogdet(m)
     found = f"singular values {_fmt(sv)}, det {float(np.linalg.det(m)):.6g}"
     if not sv[-1] > sv[0] * 1e-12:
-        raise CalibrationError(f"{field} is singular (rank < 3): it cannot map {what}", where=where,
-                               expected="a 3×3 matrix of rank 3 with det > 0", found=found)
+        raise CalibrationError(
+            f"{field} is singular (rank < 3): it cannot map {what}",
+            where=where,
+            expected="a 3×3 matrix of rank 3 with det > 0",
+            found=found,
+        )
     if sign < 0:
-        raise CalibrationError(f"{field} is a reflection (det < 0): it would mirror every direction",
-                               where=where, expected="det > 0", found=found)
+        raise CalibrationError(
+            f"{field} is a reflection (det < 0): it would mirror every direction",
+            where=where,
+            expected="det > 0",
+            found=found,
+        )
     cond = float(sv[0] / sv[-1])
     if max_cond is not None and cond > max_cond:
-        raise CalibrationError(f"{field} is ill-conditioned (condition number {cond:.4g})", where=where,
-                               expected=f"condition number <= {max_cond:g}", found=found)
+        raise CalibrationError(
+            f"{field} is ill-conditioned (condition number {cond:.4g})",
+            where=where,
+            expected=f"condition number <= {max_cond:g}",
+            found=found,
+        )
     if sv[-1] < sv_min or sv[0] > sv_max:
-        raise CalibrationError(f"{field} scale is out of the physical range", where=where,
-                               expected=f"singular values in [{sv_min:g}, {sv_max:g}]", found=found)
+        raise CalibrationError(
+            f"{field} scale is out of the physical range",
+            where=where,
+            expected=f"singular values in [{sv_min:g}, {sv_max:g}]",
+            found=found,
+        )
 
 
-def validate_calibration(calibration: Calibration, *, where: str = "calibration",
-                         limits: CalibrationLimits | None = None) -> Calibration:
+def validate_calibration(
+    calibration: Calibration, *, where: str = "calibration", limits: CalibrationLimits | None = None
+) -> Calibration:
     """Check that ``calibration``'s numbers are usable (module docstring); return it unchanged.
 
     Raises
@@ -162,31 +187,64 @@ def validate_calibration(calibration: Calibration, *, where: str = "calibration"
     """
     lim = limits if limits is not None else limits_for(None)
     bias = _finite(where, "gyro_bias_rad_s", calibration.gyro_bias_rad_s, (3,), "rad/s")
-    _bounded(where, "gyro_bias_rad_s", bias, lim.gyro_bias_max_rad_s, "rad/s",
-             "a gyroscope zero-rate offset is a few °/s")
+    _bounded(
+        where,
+        "gyro_bias_rad_s",
+        bias,
+        lim.gyro_bias_max_rad_s,
+        "rad/s",
+        "a gyroscope zero-rate offset is a few °/s",
+    )
     m = calibration.mag
     if m is not None:
         off = _finite(where, "offset_ut", m.offset_ut, (3,), "µT")
         _bounded(where, "offset_ut", off, lim.mag_range_ut, "µT", "the magnetometer's full-scale range")
-        _matrix(where, "fitting", m.fitting, lim.fitting_sv_min, lim.fitting_sv_max,
-                lim.fitting_max_condition, "the raw field to a calibrated one")
+        _matrix(
+            where,
+            "fitting",
+            m.fitting,
+            lim.fitting_sv_min,
+            lim.fitting_sv_max,
+            lim.fitting_max_condition,
+            "the raw field to a calibrated one",
+        )
         f = _finite(where, "field_ut", m.field_ut, (), "µT")
         if not lim.field_min_ut <= float(f) <= lim.field_max_ut:
-            raise CalibrationError("field_ut is not a geomagnetic field strength", where=where,
-                                   expected=f"{lim.field_min_ut:g}–{lim.field_max_ut:g} µT",
-                                   found=f"{float(f):.6g} µT")
+            raise CalibrationError(
+                "field_ut is not a geomagnetic field strength",
+                where=where,
+                expected=f"{lim.field_min_ut:g}–{lim.field_max_ut:g} µT",
+                found=f"{float(f):.6g} µT",
+            )
         dip = (m.metrics or {}).get("dip_deg")
         if dip is not None:
             if isinstance(dip, bool) or not isinstance(dip, int | float) or not -90.0 <= dip <= 90.0:
-                raise CalibrationError("metrics.dip_deg is not a dip angle", where=where,
-                                       expected="null or a number in [-90, 90] (degrees)", found=repr(dip))
+                raise CalibrationError(
+                    "metrics.dip_deg is not a dip angle",
+                    where=where,
+                    expected="null or a number in [-90, 90] (degrees)",
+                    found=repr(dip),
+                )
     a = calibration.acc
     if a is not None:
         ab = _finite(where, "acc.bias_m_s2", a.bias_m_s2, (3,), "m/s²")
-        _bounded(where, "acc.bias_m_s2", ab, lim.acc_bias_max_m_s2, "m/s²",
-                 "an accelerometer zero-g offset is at most about 0.15 g")
-        _matrix(where, "acc.matrix", a.matrix, lim.acc_sv_min, lim.acc_sv_max, None,
-                "the raw specific force to a calibrated one")
+        _bounded(
+            where,
+            "acc.bias_m_s2",
+            ab,
+            lim.acc_bias_max_m_s2,
+            "m/s²",
+            "an accelerometer zero-g offset is at most about 0.15 g",
+        )
+        _matrix(
+            where,
+            "acc.matrix",
+            a.matrix,
+            lim.acc_sv_min,
+            lim.acc_sv_max,
+            None,
+            "the raw specific force to a calibrated one",
+        )
     return calibration
 
 
@@ -207,34 +265,46 @@ def check_device(calibration: Calibration, recording: Recording, *, where: str |
     if cal_serial == rec_serial:
         return
     ok = (calibration.provenance or {}).get(OTHER_DEVICE_KEY)
-    if isinstance(ok, dict) and _serial(ok.get("session_serial")) == rec_serial \
-            and _serial(ok.get("calibration_serial")) == cal_serial:
+    if (
+        isinstance(ok, dict)
+        and _serial(ok.get("session_serial")) == rec_serial
+        and _serial(ok.get("calibration_serial")) == cal_serial
+    ):
         return
     src = _serial((calibration.source or {}).get("session"))
     raise CalibrationError(
-        "calibration was made on another device" + (f" (session {src})" if src else "")
+        "calibration was made on another device"
+        + (f" (session {src})" if src else "")
         + "; --allow-other-device uses it anyway (recorded in the output)",
         where=where or recording.info.session or "recording",
         expected=f"a calibration of device serial {rec_serial or '(none)'}",
-        found=f"serial {cal_serial or '(none: the calibration names no device serial)'}")
+        found=f"serial {cal_serial or '(none: the calibration names no device serial)'}",
+    )
 
 
 def allow_other_device(calibration: Calibration, recording: Recording, command: str) -> Calibration:
     """``calibration`` with an explicit override of :func:`check_device` for ``recording`` recorded in
-    its provenance (unchanged when the serials already match)."""
+    its provenance (unchanged when the serials already match).
+    """
     cal_serial = _serial((calibration.device or {}).get("serial"))
     rec_serial = _serial(recording.info.serial)
     if cal_serial == rec_serial:
         return calibration
-    note = {"session": recording.info.session, "session_serial": rec_serial,
-            "calibration_serial": cal_serial, "by": command}
-    return dataclasses.replace(calibration,
-                               provenance={**(calibration.provenance or {}), OTHER_DEVICE_KEY: note})
+    note = {
+        "session": recording.info.session,
+        "session_serial": rec_serial,
+        "calibration_serial": cal_serial,
+        "by": command,
+    }
+    return dataclasses.replace(
+        calibration, provenance={**(calibration.provenance or {}), OTHER_DEVICE_KEY: note}
+    )
 
 
 def check_sweep_device(recording: Recording, sweep: Recording, *, allow_other_device: bool = False) -> None:
     """Raise CalibrationError, with both serials, when ``sweep`` is of another device than ``recording``
-    (serials differ; both absent passes), unless ``allow_other_device``."""
+    (serials differ; both absent passes), unless ``allow_other_device``.
+    """
     a, b = _serial(recording.info.serial), _serial(sweep.info.serial)
     if a == b or allow_other_device:
         return
@@ -242,20 +312,26 @@ def check_sweep_device(recording: Recording, sweep: Recording, *, allow_other_de
         f"the sweep {sweep.info.session or ''} is of another device than the session; "
         "--allow-other-device uses it anyway (recorded in the calibration)",
         where=recording.info.session or "session",
-        expected=f"a sweep of device serial {a or '(none)'}", found=f"serial {b or '(none)'}")
+        expected=f"a sweep of device serial {a or '(none)'}",
+        found=f"serial {b or '(none)'}",
+    )
 
 
-def record_sweep_override(calibration: Calibration, recording: Recording, sweep: Recording,
-                          command: str) -> Calibration:
+def record_sweep_override(
+    calibration: Calibration, recording: Recording, sweep: Recording, command: str
+) -> Calibration:
     """``calibration`` with the use of another device's sweep recorded in its provenance and the sweep's
-    serial in its source (unchanged when the serials match)."""
+    serial in its source (unchanged when the serials match).
+    """
     a, b = _serial(recording.info.serial), _serial(sweep.info.serial)
     if a == b:
         return calibration
     note = {"session_serial": a, "sweep_serial": b, "by": command}
     return dataclasses.replace(
-        calibration, source={**(calibration.source or {}), "sweep_serial": b},
-        provenance={**(calibration.provenance or {}), "sweep_of_other_device": note})
+        calibration,
+        source={**(calibration.source or {}), "sweep_serial": b},
+        provenance={**(calibration.provenance or {}), "sweep_of_other_device": note},
+    )
 
 
 def is_finite_number(v: Any) -> bool:

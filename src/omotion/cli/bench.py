@@ -13,7 +13,8 @@ from .options import filter_option, json_option, list_filters_option
 
 def _filters_option(fn):
     """--filter (the shared spelling; --filters, its spelling before, kept for one release) and
-    --list-filters."""
+    --list-filters.
+    """
     fn = filter_option(help="Filter(s) to score [default: every registered filter].", old=("--filters",))(fn)
     return list_filters_option(fn)
 
@@ -62,13 +63,18 @@ def format_broad(rows) -> str:
     vqf = {r.trial: r.total_rmse_deg for r in rows if r.filter == "vqf" and r.trial != "mean"}
     if vqf:
         for name in dict.fromkeys(r.filter for r in rows if r.filter != "vqf"):
-            d = [(r.total_rmse_deg - vqf[r.trial], r.trial) for r in rows
-                 if r.filter == name and r.trial in vqf]
+            d = [
+                (r.total_rmse_deg - vqf[r.trial], r.trial)
+                for r in rows
+                if r.filter == name and r.trial in vqf
+            ]
             if d:
                 worst, trial = max(d)
                 better = sum(x < 0 for x, _ in d)
-                lines.append(f"{name} vs vqf, total: better on {better} of {len(d)} trials, "
-                             f"worst difference {worst:+.2f} ({trial})")
+                lines.append(
+                    f"{name} vs vqf, total: better on {better} of {len(d)} trials, "
+                    f"worst difference {worst:+.2f} ({trial})"
+                )
     return "\n".join(lines)
 
 

@@ -65,9 +65,12 @@ def summary_lines(cal, method_requested: str) -> list[str]:
         row("magnetometer", ch["reason"])
     st = cal.stored or {}
     if st:
-        row("stored", f"{st.get('id', '')} (session {st.get('session', '?')}, "
+        row(
+            "stored",
+            f"{st.get('id', '')} (session {st.get('session', '?')}, "
             f"{st.get('start_time_utc') or 'undated'}):"
-            f" {'used' if st.get('used') else 'not used'}; {st.get('reason', '')}")
+            f" {'used' if st.get('used') else 'not used'}; {st.get('reason', '')}",
+        )
     row("method", m.method + (f" (chosen by {method_requested})" if method_requested == "auto" else ""))
     row("field B", f"{m.field_ut:.2f} µT")
     row("norm std", f"{k['norm_std_ut']:.2f} µT ({k['norm_std_pct']:.2f} % of B)")
@@ -79,24 +82,36 @@ def summary_lines(cal, method_requested: str) -> list[str]:
         row("dip", f"not available ({k.get('dip_samples', 0)} low-motion samples)")
     row("condition", f"{k['condition_number']:.1f}")
     n_ex = k["samples_excluded"]
-    row("excluded", f"{n_ex} of {n_ex + k['samples_used']} samples"
-        + (f" in {len(m.excluded_spans_s)} span(s): {_fmt_spans(m.excluded_spans_s)}" if n_ex else ""))
+    row(
+        "excluded",
+        f"{n_ex} of {n_ex + k['samples_used']} samples"
+        + (f" in {len(m.excluded_spans_s)} span(s): {_fmt_spans(m.excluded_spans_s)}" if n_ex else ""),
+    )
     if "session_norm_std_pct" in k:
-        row("session field", f"norm std {k['session_norm_std_pct']:.2f} % of B, residual "
-            f"{k['session_residual_ut']:.2f} µT under the sweep's fit")
+        row(
+            "session field",
+            f"norm std {k['session_norm_std_pct']:.2f} % of B, residual "
+            f"{k['session_residual_ut']:.2f} µT under the sweep's fit",
+        )
     row("offset", "[" + ", ".join(f"{v:.2f}" for v in m.offset_ut) + "] µT")
     b = cal.gyro_bias_rad_s
     g = cal.gyro_check
     if g.get("estimated"):
         dur = sum(e - s for s, e in cal.rest_spans_s)
-        row("gyro bias", "[" + ", ".join(f"{v:.4f}" for v in b) + f"] rad/s from {g['segments']} rest "
-            f"segment(s), {dur:.1f} s")
+        row(
+            "gyro bias",
+            "[" + ", ".join(f"{v:.4f}" for v in b) + f"] rad/s from {g['segments']} rest "
+            f"segment(s), {dur:.1f} s",
+        )
     else:
         row("gyro bias", "not estimated (no rest segment), 0 used")
     a = cal.acc_check
     if a.get("rest_samples"):
-        row("accelerometer", f"|a| at rest {a['norm_mean_m_s2']:.3f} m/s² "
-            f"({a['norm_error_pct']:+.2f} % from g)" + (" FLAGGED" if a.get("flagged") else ""))
+        row(
+            "accelerometer",
+            f"|a| at rest {a['norm_mean_m_s2']:.3f} m/s² "
+            f"({a['norm_error_pct']:+.2f} % from g)" + (" FLAGGED" if a.get("flagged") else ""),
+        )
     else:
         row("accelerometer", "not checked (no rest segment)")
     acc_text = describe_acc(cal)
@@ -110,25 +125,52 @@ def summary_lines(cal, method_requested: str) -> list[str]:
 
 @click.command("calibrate")
 @click.argument("session", type=click.Path(exists=True, path_type=Path))
-@click.option("--sweep", type=click.Path(exists=True, path_type=Path),
-              help="A dedicated magnetometer sweep of the same sensor (session MCAP): the fit comes from it.")
-@click.option("--method", type=click.Choice(["auto", "minmax", "sphere", "ellipsoid"]), default="auto",
-              show_default=True, help="Magnetometer model.")
+@click.option(
+    "--sweep",
+    type=click.Path(exists=True, path_type=Path),
+    help="A dedicated magnetometer sweep of the same sensor (session MCAP): the fit comes from it.",
+)
+@click.option(
+    "--method",
+    type=click.Choice(["auto", "minmax", "sphere", "ellipsoid"]),
+    default="auto",
+    show_default=True,
+    help="Magnetometer model.",
+)
 @config_option("calibration settings and gate thresholds", "configs/calibration.toml")
 @output_option(folder=False, help="The calibration.json to write.")
 @click.option("--force", is_flag=True, help="Write the record even when the gate fails (verdict stays fail).")
-@click.option("--store", "store", is_flag=False, flag_value="", default=None, metavar="[DIR]",
-              help="Use the device calibration store (DIR, else $OMOTION_CALIBRATION_STORE, else "
-                   "~/.local/share/omotion/calibrations): reuse the serial's latest passing calibration "
-                   "when it fits, file a passing result.")
-@click.option("--allow-other-device", is_flag=True,
-              help="Accept a sweep of another device (another serial) than SESSION; recorded in the record.")
+@click.option(
+    "--store",
+    "store",
+    is_flag=False,
+    flag_value="",
+    default=None,
+    metavar="[DIR]",
+    help="Use the device calibration store (DIR, else $OMOTION_CALIBRATION_STORE, else "
+    "~/.local/share/omotion/calibrations): reuse the serial's latest passing calibration "
+    "when it fits, file a passing result.",
+)
+@click.option(
+    "--allow-other-device",
+    is_flag=True,
+    help="Accept a sweep of another device (another serial) than SESSION; recorded in the record.",
+)
 @overwrite_option
 @json_option
 @handle_errors
-def calibrate(session: Path, sweep: Path | None, method: str, config_path: Path | None, output: Path,
-              force: bool, store: str | None, allow_other_device: bool, overwrite: bool,
-              as_json: bool) -> None:
+def calibrate(
+    session: Path,
+    sweep: Path | None,
+    method: str,
+    config_path: Path | None,
+    output: Path,
+    force: bool,
+    store: str | None,
+    allow_other_device: bool,
+    overwrite: bool,
+    as_json: bool,
+) -> None:
     """Fit SESSION's calibration (magnetometer OFFSET/FITTING, gyroscope bias) and write it as JSON."""
     from .._io import refuse_input_overwrite  # hashlib, socket: not for --help
 
@@ -146,16 +188,21 @@ def calibrate(session: Path, sweep: Path | None, method: str, config_path: Path 
         from ..calibration.validate import check_sweep_device
 
         check_sweep_device(rec, sweep_rec, allow_other_device=allow_other_device)
-    log.info("calibrating %s (%d samples)%s", rec.info.session, len(rec),
-             f" from sweep {sweep_rec.info.session}" if sweep_rec is not None else "")
+    log.info(
+        "calibrating %s (%d samples)%s",
+        rec.info.session,
+        len(rec),
+        f" from sweep {sweep_rec.info.session}" if sweep_rec is not None else "",
+    )
     filed = None
     if store is None:
         cal = calibrate_recording(rec, sweep=sweep_rec, method=method, params=params)
     else:
         from ..calibration.store import calibrate_with_store
 
-        cal, filed = calibrate_with_store(rec, root=store or None, sweep=sweep_rec, method=method,
-                                          params=params)
+        cal, filed = calibrate_with_store(
+            rec, root=store or None, sweep=sweep_rec, method=method, params=params
+        )
     if sweep_rec is not None and allow_other_device:
         from ..calibration.validate import record_sweep_override
 
@@ -165,9 +212,15 @@ def calibrate(session: Path, sweep: Path | None, method: str, config_path: Path 
     if not failed or force:
         written = save_calibration(cal, output, overwrite=overwrite)
     if as_json:
-        echo_json({"verdict": cal.gate.verdict, "output": str(written) if written else None,
-                   "magnetometer": (cal.mag_choice or {}).get("chosen", "fitted"),
-                   "stored": str(filed.path) if filed else None, "calibration": cal.to_dict()})
+        echo_json(
+            {
+                "verdict": cal.gate.verdict,
+                "output": str(written) if written else None,
+                "magnetometer": (cal.mag_choice or {}).get("chosen", "fitted"),
+                "stored": str(filed.path) if filed else None,
+                "calibration": cal.to_dict(),
+            }
+        )
     else:
         for line in summary_lines(cal, method):
             click.echo(line)
@@ -176,10 +229,17 @@ def calibrate(session: Path, sweep: Path | None, method: str, config_path: Path 
             click.echo(f"filed in the calibration store: {filed.path}")
     ch = cal.mag_choice or {}
     if ch.get("chosen") in ("identity", "stored"):
-        log.warning("the fitted magnetometer calibration was not adopted; %s kept: %s", ch["chosen"],
-                    ch.get("reason", ""))
+        log.warning(
+            "the fitted magnetometer calibration was not adopted; %s kept: %s",
+            ch["chosen"],
+            ch.get("reason", ""),
+        )
     if failed and not force:
-        raise CalibrationGateError("calibration failed its quality gate: " + "; ".join(cal.gate.reasons)
-                                   + " (nothing written; --force writes it anyway)", where=str(session))
+        raise CalibrationGateError(
+            "calibration failed its quality gate: "
+            + "; ".join(cal.gate.reasons)
+            + " (nothing written; --force writes it anyway)",
+            where=str(session),
+        )
     if failed:
         log.warning("gate failed; written anyway because of --force: %s", output)

@@ -1,5 +1,6 @@
 """``omotion calibrations list|show|check``: the device calibration store
-(:mod:`omotion.calibration.store`)."""
+(:mod:`omotion.calibration.store`).
+"""
 
 from __future__ import annotations
 

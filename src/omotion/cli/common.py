@@ -1,5 +1,6 @@
 """Shared CLI helpers: error handling at the edge, JSON output, progress (the shared options are in
-:mod:`omotion.cli.options`)."""
+:mod:`omotion.cli.options`).
+"""
 
 from __future__ import annotations
 
@@ -76,7 +77,8 @@ def os_error_message(exc: OSError) -> str:
 
 def handle_errors(fn: Callable) -> Callable:
     """Turn :class:`OmotionError` and :class:`OSError` into a clean ``Error: ...`` message and exit
-    code 1, and Ctrl-C into exit code 130."""
+    code 1, and Ctrl-C into exit code 130.
+    """
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -116,5 +118,4 @@ def _json_default(o: Any) -> Any:
 def progress(iterable, *, label: str, length: int | None = None, quiet: bool = False):
     """A click progress bar on stderr (hidden when quiet or not a terminal)."""
     show = not quiet and sys.stderr.isatty()
-    return click.progressbar(iterable, label=label, length=length, file=sys.stderr,
-                             hidden=not show)
+    return click.progressbar(iterable, label=label, length=length, file=sys.stderr, hidden=not show)

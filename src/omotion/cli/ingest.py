@@ -1,5 +1,6 @@
 """``omotion ingest RAW... -o FOLDER``: recordings of any format :func:`omotion.ingest.open_recording`
-reads (raw exports, BROAD trials, Tyrex sweeps, MCAPs) to one ``<session>.mcap`` each."""
+reads (raw exports, BROAD trials, Tyrex sweeps, MCAPs) to one ``<session>.mcap`` each.
+"""
 
 from __future__ import annotations
 
@@ -40,7 +41,8 @@ def _units(sensor: str):
 def rates_text(rec) -> tuple[list[float], str]:
     """The sample rates of ``rec`` and their text for the one-line summary: the median rate, and when a
     ``rate_change`` finding says the rate changes within the file, the rate of the stretch it names
-    (its ``sample_range``) as well. Rates in Hz."""
+    (its ``sample_range``) as well. Rates in Hz.
+    """
     import numpy as np
 
     median = rec.info.measured_rate_hz
@@ -92,9 +94,7 @@ def _read_one(path: Path, fmt: str, profile: str | None, strict: bool, options: 
     type=_units("acc"),
     help="Accelerometer unit (must agree with the file's header if it has one).",
 )
-@click.option(
-    "--gyr-unit", type=_units("gyr"), help="Gyroscope unit."
-)
+@click.option("--gyr-unit", type=_units("gyr"), help="Gyroscope unit.")
 @click.option(
     "--mag-unit",
     type=_units("mag"),

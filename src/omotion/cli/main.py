@@ -66,7 +66,8 @@ class LazyGroup(click.Group):
     def invoke(self, ctx: click.Context) -> Any:
         """Run the command with Python warnings routed to logging, and the errors of every command
         (decorated with ``handle_errors`` or not) turned into messages: OS errors exit 1 with the path
-        and what to do, Ctrl-C exits 130."""
+        and what to do, Ctrl-C exits 130.
+        """
         # worker processes (batch's process pool) start fresh interpreters: without -v they ignore
         # warnings from the start (the variable is restored after the command)
         env_before = os.environ.get("PYTHONWARNINGS")
@@ -115,8 +116,14 @@ def _show_version(ctx: click.Context, param: click.Parameter, value: bool) -> No
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
-@click.option("--version", is_flag=True, is_eager=True, expose_value=False, callback=_show_version,
-              help="Show the version and exit.")
+@click.option(
+    "--version",
+    is_flag=True,
+    is_eager=True,
+    expose_value=False,
+    callback=_show_version,
+    help="Show the version and exit.",
+)
 @verbose_option
 @quiet_option
 @click.pass_context
@@ -135,7 +142,8 @@ def cli(ctx: click.Context, verbose: int, quiet: bool) -> None:
 def _log_deprecations() -> None:
     """Show omotion's deprecation warnings (a renamed filter, an old option spelling) as logged warnings
     on stderr; every other warning goes on to the handler in place (:func:`_log_warning`, set by
-    :meth:`LazyGroup.invoke`: logged at INFO, so shown only with -v)."""
+    :meth:`LazyGroup.invoke`: logged at INFO, so shown only with -v).
+    """
     from ..errors import OmotionDeprecationWarning
 
     warnings.simplefilter("default", OmotionDeprecationWarning)  # once per place it is raised

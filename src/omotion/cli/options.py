@@ -70,7 +70,8 @@ quiet_option = click.option("-q", "--quiet", is_flag=True, help="Only errors on 
 
 def config_option(what: str, default: str) -> Callable:
     """``--config FILE``: a TOML file of ``what`` (``default`` when absent, e.g.
-    ``configs/calibration.toml``; ``$OMOTION_CONFIG_DIR`` overrides the folder of the defaults)."""
+    ``configs/calibration.toml``; ``$OMOTION_CONFIG_DIR`` overrides the folder of the defaults).
+    """
     return click.option(
         "--config",
         "config_path",
@@ -98,7 +99,8 @@ def _old_dest(old: str) -> str:
 def old_spelling(old: str, *, dest: str, new: str, multiple: bool = False, **option_kw: Any) -> Callable:
     """A hidden option spelled ``old`` whose value goes to parameter ``dest`` (the option now spelled
     ``new``), with a deprecation warning. Both given: their values are joined when ``multiple``, else a
-    usage error unless they are equal."""
+    usage error unless they are equal.
+    """
     old_dest = _old_dest(old)
 
     def decorator(f: Callable) -> Callable:
@@ -164,7 +166,8 @@ def output_option(
 def parse_filter_names(values: Iterable[str]) -> tuple[str, ...]:
     """``("a,b", "c")`` → ``("a", "b", "c")``: split on commas, map deprecated names to the registered
     ones (with a warning), drop duplicates (order kept). An empty or unknown name is a
-    :class:`click.BadParameter` naming it and listing the registered filters."""
+    :class:`click.BadParameter` naming it and listing the registered filters.
+    """
     parts = [p.strip() for v in values for p in v.split(",")]
     if not parts:
         return ()
@@ -175,8 +178,7 @@ def parse_filter_names(values: Iterable[str]) -> tuple[str, ...]:
     for p in parts:
         if not p:
             raise click.BadParameter(
-                f"an empty filter name in {', '.join(map(repr, values))}; "
-                f"known filters: {', '.join(known)}",
+                f"an empty filter name in {', '.join(map(repr, values))}; known filters: {', '.join(known)}",
                 param_hint="'--filter'",
             )
         name = canonical_name(p)
@@ -194,14 +196,15 @@ def _filter_callback(ctx: click.Context, param: click.Parameter, value: tuple[st
 
 def filter_option(*, help: str, old: Sequence[str] = ()) -> Callable:
     """``--filter NAME[,NAME...]`` (repeatable, comma separated; see the module docstring). The
-    command's parameter is ``filters: tuple[str, ...]``."""
+    command's parameter is ``filters: tuple[str, ...]``.
+    """
 
     def decorator(f: Callable) -> Callable:
         g = f
         for name in old:
-            g = old_spelling(
-                name, dest="filters", new="--filter", multiple=True, callback=_filter_callback
-            )(g)
+            g = old_spelling(name, dest="filters", new="--filter", multiple=True, callback=_filter_callback)(
+                g
+            )
         return click.option(
             "--filter",
             "filters",
@@ -237,7 +240,8 @@ list_filters_option = click.option(
 
 class LazyChoice(click.Choice):
     """A :class:`click.Choice` whose choices are loaded (``load()``) when a value is checked or
-    completed, not when the command is defined or its help printed. ``--help`` shows ``metavar``."""
+    completed, not when the command is defined or its help printed. ``--help`` shows ``metavar``.
+    """
 
     def __init__(self, load: Callable[[], Iterable[str]], metavar: str, case_sensitive: bool = True) -> None:
         self._load = load

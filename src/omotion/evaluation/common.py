@@ -14,5 +14,6 @@ def default_filters() -> list[str]:
 
 def filter_names(filters: Sequence[str] | None) -> list[str]:
     """The filters a bench runs: ``filters`` under their registered names (a deprecated name warns),
-    or every registered filter when None or empty."""
+    or every registered filter when None or empty.
+    """
     return canonical_names(filters) if filters else default_filters()

@@ -29,6 +29,7 @@ from .common import filter_names
 PAPER_TABLE1 = {30.0: (10.25, 11.12), 60.0: (11.57, 12.38), 70.0: (12.64, 13.09)}
 PAPER_TRUE_YAW_DEG = 10.0
 
+
 @dataclass(frozen=True)
 class Table1Row:
     """One filter at one pitch level: yaw mean over the hold, error vs 10°, mean reported ±2σ (deg)."""
@@ -126,8 +127,14 @@ def table1(
         misalignment_rad=0.0,
         name="typical, accelerometer calibrated",
     )
-    rec = simulate("paper-protocol", duration_s=duration, sample_rate_hz=sample_rate_hz, seed=seed,
-                   sensor=sensor, levels_deg=levels)
+    rec = simulate(
+        "paper-protocol",
+        duration_s=duration,
+        sample_rate_hz=sample_rate_hz,
+        seed=seed,
+        sensor=sensor,
+        levels_deg=levels,
+    )
     cal = table1_calibration(
         rec,
         seed=seed,
@@ -163,8 +170,9 @@ def _protocol_levels(levels_deg: Sequence[float], hold_s: float) -> tuple[tuple[
     return levels, (len(levels) + 1) * hold_s + len(levels) * sim_motions.PAPER_TRANSITION_S
 
 
-def _table1_rows(rec: Recording, cal: Calibration, filters: Sequence[str] | None,
-                 schedule) -> list[Table1Row]:
+def _table1_rows(
+    rec: Recording, cal: Calibration, filters: Sequence[str] | None, schedule
+) -> list[Table1Row]:
     """Every filter's yaw over the last half of every hold of ``schedule`` (pitch 0 excluded)."""
     inputs = prepare_inputs(rec, cal)
     t = rec.t_s
@@ -209,12 +217,19 @@ def table1_end_to_end(
     """Table I through the whole pipeline, nothing removed: the typical simulated sensor with every
     error (accelerometer bias, scale and cross-axis terms included), calibrated by
     :func:`omotion.calibration.calibrate` from the protocol session and a figure-8 sweep of the same
-    simulated device, then fused (what ``omotion run`` does)."""
+    simulated device, then fused (what ``omotion run`` does).
+    """
     from ..calibration import calibrate
 
     levels, duration = _protocol_levels(levels_deg, hold_s)
-    rec = simulate("paper-protocol", duration_s=duration, sample_rate_hz=sample_rate_hz, seed=seed,
-                   device_seed=seed + 100, levels_deg=levels)
+    rec = simulate(
+        "paper-protocol",
+        duration_s=duration,
+        sample_rate_hz=sample_rate_hz,
+        seed=seed,
+        device_seed=seed + 100,
+        levels_deg=levels,
+    )
     sweep = simulate("figure8", sample_rate_hz=sample_rate_hz, seed=seed + 1, device_seed=seed + 100)
     cal = calibrate(rec, sweep=sweep)
     return cal, _table1_rows(rec, cal, filters, paper_protocol_schedule(duration, levels_deg=levels))

@@ -16,12 +16,20 @@ from ..records import Orientation
 from .base import FusionInputs
 
 
-def orientation_from_quat(name: str, inputs: FusionInputs, quat: np.ndarray, *,
-                          heading_available: bool, sigma_deg: np.ndarray | None = None,
-                          cov_rad2: np.ndarray | None = None, gyro_bias_rad_s: np.ndarray | None = None,
-                          flags: dict[str, np.ndarray] | None = None,
-                          diagnostics: dict[str, np.ndarray] | None = None,
-                          params: Any = None, euler_rad: np.ndarray | None = None) -> Orientation:
+def orientation_from_quat(
+    name: str,
+    inputs: FusionInputs,
+    quat: np.ndarray,
+    *,
+    heading_available: bool,
+    sigma_deg: np.ndarray | None = None,
+    cov_rad2: np.ndarray | None = None,
+    gyro_bias_rad_s: np.ndarray | None = None,
+    flags: dict[str, np.ndarray] | None = None,
+    diagnostics: dict[str, np.ndarray] | None = None,
+    params: Any = None,
+    euler_rad: np.ndarray | None = None,
+) -> Orientation:
     """Assemble the Orientation record of a filter run.
 
     Parameters
@@ -50,10 +58,19 @@ def orientation_from_quat(name: str, inputs: FusionInputs, quat: np.ndarray, *,
             sigma_deg = sigma_deg.copy()
             sigma_deg[:, 2] = np.nan
     pdict = dataclasses.asdict(params) if dataclasses.is_dataclass(params) else dict(params or {})
-    return Orientation(filter=name, time_ns=np.asarray(inputs.time_ns), quat=quat, euler_deg=euler_deg,
-                       sigma_deg=sigma_deg, cov_rad2=cov_rad2, gyro_bias_rad_s=gyro_bias_rad_s,
-                       flags=flags, diagnostics=dict(diagnostics or {}),
-                       heading_available=heading_available, params=pdict)
+    return Orientation(
+        filter=name,
+        time_ns=np.asarray(inputs.time_ns),
+        quat=quat,
+        euler_deg=euler_deg,
+        sigma_deg=sigma_deg,
+        cov_rad2=cov_rad2,
+        gyro_bias_rad_s=gyro_bias_rad_s,
+        flags=flags,
+        diagnostics=dict(diagnostics or {}),
+        heading_available=heading_available,
+        params=pdict,
+    )
 
 
 def euler_jacobian_earth(euler_rad: np.ndarray) -> np.ndarray:
@@ -102,13 +119,14 @@ def hold_last(mag: np.ndarray, last: np.ndarray | None = None) -> tuple[np.ndarr
 
 def has_heading(inputs: FusionInputs, state: dict | None = None) -> bool:
     """Does the run have a heading: ``state["heading"]`` when continuing a run, else whether
-    ``inputs.mag`` has at least one finite row (checked block by block: usually the first decides)."""
+    ``inputs.mag`` has at least one finite row (checked block by block: usually the first decides).
+    """
     if state is not None:
         return bool(state["heading"])
     if inputs.mag is None:
         return False
     for a in range(0, len(inputs.mag), 4096):
-        if np.isfinite(inputs.mag[a:a + 4096]).all(axis=1).any():
+        if np.isfinite(inputs.mag[a : a + 4096]).all(axis=1).any():
             return True
     return False
 

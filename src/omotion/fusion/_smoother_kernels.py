@@ -48,10 +48,12 @@ TRIU = tuple((i, j) for i in range(6) for j in range(i, 6))
 
 @njit(cache=True, fastmath=_FM, inline="always")
 def _quat_mul(p0, p1, p2, p3, q0, q1, q2, q3):
-    return (p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3,
-            p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2,
-            p0 * q2 - p1 * q3 + p2 * q0 + p3 * q1,
-            p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0)
+    return (
+        p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3,
+        p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2,
+        p0 * q2 - p1 * q3 + p2 * q0 + p3 * q1,
+        p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0,
+    )
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
@@ -197,7 +199,8 @@ def _put4(a, k, w, x, y, z):
 
 def n_epochs(n: int, m: int) -> int:
     """Number of epochs of a recording of ``n`` samples with epochs of ``m`` samples: sample 0,
-    then every ``m``-th sample, and the last sample (``k_e = min(e·m, n-1)``)."""
+    then every ``m``-th sample, and the last sample (``k_e = min(e·m, n-1)``).
+    """
     return 1 if n <= 1 else (n - 2) // m + 2
 
 
@@ -207,9 +210,32 @@ def epoch_samples(n: int, m: int) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True, fastmath=_FM)
-def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm, m_ep,
-                   q_out, b_out, flags_out, diag_out,
-                   qe_out, be_out, P_out, x_out, g_out, gain, innov, sinv, hvec):
+def forward_kernel(
+    gyr,
+    acc,
+    mag,
+    dt,
+    acc_var,
+    rest,
+    q_init,
+    b_init,
+    P_init,
+    prm,
+    m_ep,
+    q_out,
+    b_out,
+    flags_out,
+    diag_out,
+    qe_out,
+    be_out,
+    P_out,
+    x_out,
+    g_out,
+    gain,
+    innov,
+    sinv,
+    hvec,
+):
     """Forward error-state Kalman filter in epochs of ``m_ep`` samples.
 
     The nominal quaternion is integrated at every sample (strapdown); the covariance prediction and
@@ -388,8 +414,9 @@ def forward_kernel(gyr, acc, mag, dt, acc_var, rest, q_init, b_init, P_init, prm
             hvec[e, 1] = h1
         if nr > 0.0:
             inr = 1.0 / nr
-            _multi_update(P, x, 3, 3, zr0 * inr, zr1 * inr, zr2 * inr, prm[P_ZR_VAR] * inr, PH, gain, e, 3,
-                          innov, sinv)
+            _multi_update(
+                P, x, 3, 3, zr0 * inr, zr1 * inr, zr2 * inr, prm[P_ZR_VAR] * inr, PH, gain, e, 3, innov, sinv
+            )
         # inject the error state into the nominal state
         e0, e1, e2, e3 = _quat_exp(x[0], x[1], x[2])
         qw, qx, qy, qz = _quat_mul(e0, e1, e2, e3, qw, qx, qy, qz)
@@ -489,7 +516,8 @@ def _adjoint_heading(lam, Lam, gain, k, y, si, h0, h1, v):
 @njit(cache=True, fastmath=_FM, inline="always")
 def _adjoint_scalar(lam, Lam, gain, k, j, idx, y, si, v):
     """Adjoint step through the scalar update of ``x[idx]`` recorded in ``gain[k, j]`` (y the
-    innovation, si = 1/s): ``λ ← (I - K eᵀ)ᵀ λ - e y/s``, ``Λ ← (I - K eᵀ)ᵀ Λ (I - K eᵀ) + e eᵀ/s``."""
+    innovation, si = 1/s): ``λ ← (I - K eᵀ)ᵀ λ - e y/s``, ``Λ ← (I - K eᵀ)ᵀ Λ (I - K eᵀ) + e eᵀ/s``.
+    """
     kl = 0.0
     for m in range(6):
         kl += gain[k, j, m] * lam[m]
@@ -603,8 +631,9 @@ def backward_kernel(m_ep, q_nom, qe, be, P_f, x_inj, g_ep, gain, innov, sinv, hv
                 cov_ep[e, 3 * i + j] = T[i, j]
         # the samples between this epoch and the next one
         if e < n_ep - 1:
-            _fill_block(ke, min(ke + m_ep, n - 1), q_nom, d[0], d[1], d[2], bs_cur, ce0, ce1, ce2, bs_next,
-                        q_s, b_s)
+            _fill_block(
+                ke, min(ke + m_ep, n - 1), q_nom, d[0], d[1], d[2], bs_cur, ce0, ce1, ce2, bs_next, q_s, b_s
+            )
         for i in range(3):
             if write_b:
                 b_s[ke, i] = bs_cur[i]
@@ -659,8 +688,9 @@ def backward_kernel(m_ep, q_nom, qe, be, P_f, x_inj, g_ep, gain, innov, sinv, hv
 
 
 @njit(cache=True, nogil=True, fastmath=_FM)
-def finish_kernel(q_h, cov_he, q_t, cov_te, compose, m_ep, k_first, n_all, unit, scale,
-                  q_out, cov_out, eul_out, sig_out):
+def finish_kernel(
+    q_h, cov_he, q_t, cov_te, compose, m_ep, k_first, n_all, unit, scale, q_out, cov_out, eul_out, sig_out
+):
     """Compose heading and tilt, then Euler angles and their 1σ (the numpy version is
     :func:`omotion.fusion.smoother.compose_heading_tilt` / ``euler_sigma_deg``, tested equal).
 
@@ -764,7 +794,8 @@ def rest_kernel(gyr, acc, half, gyr_std_max, gyr_mean_max, acc_std_max, out):
     """Rest flags (N,) from centred windows ``[k-half, k+half]`` (clipped at the ends): norm of the
     per-axis gyro std < ``gyr_std_max``, norm of the mean gyro < ``gyr_mean_max``, norm of the
     per-axis acc std < ``acc_std_max``. Running sums on values shifted by the first sample (for
-    precision); the numpy version is :func:`omotion.fusion.smoother.detect_rest_numpy`."""
+    precision); the numpy version is :func:`omotion.fusion.smoother.detect_rest_numpy`.
+    """
     n = gyr.shape[0]
     s1 = np.zeros(6)
     s2 = np.zeros(6)
@@ -805,8 +836,11 @@ def rest_kernel(gyr, acc, half, gyr_std_max, gyr_mean_max, acc_std_max, out):
             gm += (m + x0[i]) ** 2
             ma = s1[3 + i] / cnt
             av += max(s2[3 + i] / cnt - ma * ma, 0.0)
-        out[k] = (gv < gyr_std_max * gyr_std_max and gm < gyr_mean_max * gyr_mean_max
-                  and av < acc_std_max * acc_std_max)
+        out[k] = (
+            gv < gyr_std_max * gyr_std_max
+            and gm < gyr_mean_max * gyr_mean_max
+            and av < acc_std_max * acc_std_max
+        )
 
 
 @njit(cache=True, nogil=True, fastmath=_FM)
@@ -828,8 +862,9 @@ def acc_smooth_kernel(gyr, acc, dt, bias, use, half, out, weight):
     for k in range(n):
         if k > 0:
             h = dt[k]
-            e0, e1, e2, e3 = _quat_exp((gyr[k, 0] - bias[0]) * h, (gyr[k, 1] - bias[1]) * h,
-                                       (gyr[k, 2] - bias[2]) * h)
+            e0, e1, e2, e3 = _quat_exp(
+                (gyr[k, 0] - bias[0]) * h, (gyr[k, 1] - bias[1]) * h, (gyr[k, 2] - bias[2]) * h
+            )
             qw, qx, qy, qz = _quat_mul(qw, qx, qy, qz, e0, e1, e2, e3)
             nq = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
             qw, qx, qy, qz = qw * nq, qx * nq, qy * nq, qz * nq
@@ -868,8 +903,25 @@ def acc_smooth_kernel(gyr, acc, dt, bias, use, half, out, weight):
 
 
 @njit(cache=True, nogil=True)
-def acc_var_kernel(acc, gyr, rest, raw_reject, use_raw_reject, g, wl, noise2, motion2, lever, colour,
-                   dev_scale, reject, acc_out, var_out, rejected_out, cs):
+def acc_var_kernel(
+    acc,
+    gyr,
+    rest,
+    raw_reject,
+    use_raw_reject,
+    g,
+    wl,
+    noise2,
+    motion2,
+    lever,
+    colour,
+    dev_scale,
+    reject,
+    acc_out,
+    var_out,
+    rejected_out,
+    cs,
+):
     """Acc-direction variance per sample, one fused pass (no fast-math: inf/NaN are meaningful).
 
     ``acc`` (N, 3) the acc measurement (NaN rows possible); ``gyr`` (N, 3) rad/s; ``rest``,

@@ -35,9 +35,12 @@ def _require(module: str, filter_name: str) -> Any:
     try:
         return importlib.import_module(module)
     except ImportError as exc:
-        raise FusionError(f"the {filter_name!r} filter needs the Python package {module!r}",
-                          where=filter_name, expected="pip install omotion[compare]",
-                          found="not installed") from exc
+        raise FusionError(
+            f"the {filter_name!r} filter needs the Python package {module!r}",
+            where=filter_name,
+            expected="pip install omotion[compare]",
+            found="not installed",
+        ) from exc
 
 
 @dataclass(frozen=True)
@@ -63,14 +66,18 @@ class VqfParams:
         for name in ("tau_acc_s", "tau_mag_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
-                raise FusionError("parameter must be a positive number", where=f"vqf.{name}",
-                                  expected="> 0", found=repr(v))
+                raise FusionError(
+                    "parameter must be a positive number", where=f"vqf.{name}", expected="> 0", found=repr(v)
+                )
 
     def vqf_kwargs(self) -> dict[str, Any]:
-        return {"tauAcc": float(self.tau_acc_s), "tauMag": float(self.tau_mag_s),
-                "motionBiasEstEnabled": bool(self.motion_bias_estimation),
-                "restBiasEstEnabled": bool(self.rest_bias_estimation),
-                "magDistRejectionEnabled": bool(self.mag_dist_rejection)}
+        return {
+            "tauAcc": float(self.tau_acc_s),
+            "tauMag": float(self.tau_mag_s),
+            "motionBiasEstEnabled": bool(self.motion_bias_estimation),
+            "restBiasEstEnabled": bool(self.rest_bias_estimation),
+            "magDistRejectionEnabled": bool(self.mag_dist_rejection),
+        }
 
 
 def _vqf_arrays(inputs: FusionInputs, heading: bool):
@@ -91,13 +98,21 @@ def _vqf_orientation(name: str, inputs, out: dict, heading: bool, params) -> Ori
     diag = {}
     if "biasSigma" in out:
         diag["bias_sigma_rad_s"] = np.asarray(out["biasSigma"], dtype=float)
-    return orientation_from_quat(name, inputs, np.asarray(q, dtype=float), heading_available=heading,
-                                 gyro_bias_rad_s=np.asarray(out["bias"], dtype=float), flags=flags,
-                                 diagnostics=diag, params=params)
+    return orientation_from_quat(
+        name,
+        inputs,
+        np.asarray(q, dtype=float),
+        heading_available=heading,
+        gyro_bias_rad_s=np.asarray(out["bias"], dtype=float),
+        flags=flags,
+        diagnostics=diag,
+        params=params,
+    )
 
 
-def run_vqf_online(inputs: FusionInputs, params: VqfParams,
-                   state: dict | None = None) -> tuple[Orientation, dict]:
+def run_vqf_online(
+    inputs: FusionInputs, params: VqfParams, state: dict | None = None
+) -> tuple[Orientation, dict]:
     """VQF over ``inputs`` from ``state`` (None: a fresh start); the orientation and the state to continue
     with.
     """
@@ -154,8 +169,12 @@ class ImufusionParams:
         for name in ("gain", "gyroscope_range_dps", "recovery_trigger_period_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
-                raise FusionError("parameter must be a positive number", where=f"imufusion.{name}",
-                                  expected="> 0", found=repr(v))
+                raise FusionError(
+                    "parameter must be a positive number",
+                    where=f"imufusion.{name}",
+                    expected="> 0",
+                    found=repr(v),
+                )
 
 
 def run_imufusion(inputs: FusionInputs, params: ImufusionParams) -> Orientation:
@@ -191,10 +210,28 @@ def run_imufusion(inputs: FusionInputs, params: ImufusionParams) -> Orientation:
     return orientation_from_quat("imufusion", inputs, q, heading_available=heading, params=params)
 
 
-register(FilterSpec(name="vqf", run=run_vqf, params_type=VqfParams,
-                    description="VQF (Laidig & Seel 2023), C++ updateBatch [extra: compare]",
-                    run_online=run_vqf_online))
-register(FilterSpec(name="vqf-offline", run=run_vqf_offline, params_type=VqfParams,
-                    description="offline (acausal) VQF [extra: compare]"))
-register(FilterSpec(name="imufusion", run=run_imufusion, params_type=ImufusionParams,
-                    description="x-io Fusion AHRS (imufusion), ENU [extra: compare]"))
+register(
+    FilterSpec(
+        name="vqf",
+        run=run_vqf,
+        params_type=VqfParams,
+        description="VQF (Laidig & Seel 2023), C++ updateBatch [extra: compare]",
+        run_online=run_vqf_online,
+    )
+)
+register(
+    FilterSpec(
+        name="vqf-offline",
+        run=run_vqf_offline,
+        params_type=VqfParams,
+        description="offline (acausal) VQF [extra: compare]",
+    )
+)
+register(
+    FilterSpec(
+        name="imufusion",
+        run=run_imufusion,
+        params_type=ImufusionParams,
+        description="x-io Fusion AHRS (imufusion), ENU [extra: compare]",
+    )
+)

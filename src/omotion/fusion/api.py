@@ -70,31 +70,40 @@ def prepare_inputs(recording: Recording, calibration: Calibration | None = None)
     where = recording.info.session or "recording"
     n = len(recording)
     if n < 2:
-        raise FusionError("recording too short to fuse", where=where, expected="at least 2 samples",
-                          found=f"{n}")
+        raise FusionError(
+            "recording too short to fuse", where=where, expected="at least 2 samples", found=f"{n}"
+        )
     t = np.asarray(recording.time_ns, dtype=np.int64)
     d = np.diff(t)
     if (d <= 0).any():
         i = int(np.argmax(d <= 0)) + 1
-        raise FusionError("timestamps not strictly increasing", where=f"{where}, sample {i}",
-                          expected="time_ns[i] > time_ns[i-1]", found=f"{t[i - 1]} then {t[i]}")
+        raise FusionError(
+            "timestamps not strictly increasing",
+            where=f"{where}, sample {i}",
+            expected="time_ns[i] > time_ns[i-1]",
+            found=f"{t[i - 1]} then {t[i]}",
+        )
     for name in ("acc", "gyr"):
         a = getattr(recording, name)
         bad = ~np.isfinite(a).all(axis=1)
         if bad.any():
             i = int(np.argmax(bad))
-            raise FusionError(f"non-finite {name} sample", where=f"{where}, sample {i} "
-                              f"(t = {(t[i] - t[0]) / NS_PER_S:.3f} s)",
-                              expected=f"finite {name} values (ingest reports NaN/inf as faults)",
-                              found=f"{a[i]} "
-                                    f"in {int(bad.sum())} sample(s)")
+            raise FusionError(
+                f"non-finite {name} sample",
+                where=f"{where}, sample {i} (t = {(t[i] - t[0]) / NS_PER_S:.3f} s)",
+                expected=f"finite {name} values (ingest reports NaN/inf as faults)",
+                found=f"{a[i]} in {int(bad.sum())} sample(s)",
+            )
     if not np.asarray(recording.acc).any():
         # no gravity in any sample (ingest refuses such a raw export; a library-written session can
         # hold one): no filter can level on it, and the smoother would divide by |g| = 0
-        raise FusionError("the accelerometer reads 0 in every sample", where=where,
-                          expected="gravity (about 1 g = 9.81 m/s²) in the accelerometer: the recording "
-                                   "of a working sensor",
-                          found=f"acc_x = acc_y = acc_z = 0 in all {n} samples")
+        raise FusionError(
+            "the accelerometer reads 0 in every sample",
+            where=where,
+            expected="gravity (about 1 g = 9.81 m/s²) in the accelerometer: the recording "
+            "of a working sensor",
+            found=f"acc_x = acc_y = acc_z = 0 in all {n} samples",
+        )
     dt = np.empty(n)
     dt[1:] = d / NS_PER_S
     dt[0] = float(np.median(dt[1:]))
@@ -112,9 +121,16 @@ def prepare_inputs(recording: Recording, calibration: Calibration | None = None)
     mag = None if recording.mag is None else np.asarray(recording.mag, dtype=float)
     if mag is not None and not np.isfinite(mag).all(axis=1).any():
         mag = None
-    return FusionInputs(time_ns=t, acc=np.ascontiguousarray(acc),
-                        gyr=np.ascontiguousarray(gyr), mag=mag, dt_s=dt,
-                        sample_rate_hz=float(1.0 / dt[0]), mag_field_ut=field, mag_dip_deg=dip)
+    return FusionInputs(
+        time_ns=t,
+        acc=np.ascontiguousarray(acc),
+        gyr=np.ascontiguousarray(gyr),
+        mag=mag,
+        dt_s=dt,
+        sample_rate_hz=float(1.0 / dt[0]),
+        mag_field_ut=field,
+        mag_dip_deg=dip,
+    )
 
 
 def filter_params(name: str, params: Mapping[str, Any] | None = None) -> Any:
@@ -128,13 +144,18 @@ def filter_params(name: str, params: Mapping[str, Any] | None = None) -> Any:
 
 def _filter_config(name: str) -> dict[str, Any]:
     """``fusion/<name>.toml`` of the config folder; for one release after a rename, a config folder that
-    still has the file under the filter's old name is read with a deprecation warning (never ignored)."""
+    still has the file under the filter's old name is read with a deprecation warning (never ignored).
+    """
     if find_config(f"fusion/{name}.toml") is None:
         for old in old_names(name):
             path = find_config(f"fusion/{old}.toml")
             if path is not None:
-                warnings.warn(f"{path}: the {name!r} filter's parameters are read from its old file name; "
-                              f"rename it fusion/{name}.toml", OmotionDeprecationWarning, stacklevel=4)
+                warnings.warn(
+                    f"{path}: the {name!r} filter's parameters are read from its old file name; "
+                    f"rename it fusion/{name}.toml",
+                    OmotionDeprecationWarning,
+                    stacklevel=4,
+                )
                 return load_toml(path)
     return load_toml(f"fusion/{name}.toml")
 
@@ -145,17 +166,25 @@ def _params_for(name: str, params: Any, names: Sequence[str]) -> Mapping[str, An
     if dataclasses.is_dataclass(params):
         return dataclasses.asdict(params)
     if not isinstance(params, Mapping):
-        raise FusionError("params must be a mapping", expected="{filter: {key: value}} or {key: value}",
-                          found=type(params).__name__)
+        raise FusionError(
+            "params must be a mapping",
+            expected="{filter: {key: value}} or {key: value}",
+            found=type(params).__name__,
+        )
     if any(isinstance(v, Mapping) for v in params.values()) or any(k in names for k in params):
         unknown = sorted(set(params) - set(names))
         if unknown:
-            raise FusionError("params given for filters not run: " + ", ".join(unknown),
-                              expected="one of " + ", ".join(names))
+            raise FusionError(
+                "params given for filters not run: " + ", ".join(unknown),
+                expected="one of " + ", ".join(names),
+            )
         return params.get(name)
     if len(names) != 1:
-        raise FusionError("flat params are ambiguous with several filters",
-                          expected="{filter: {key: value}}", found=", ".join(sorted(params)))
+        raise FusionError(
+            "flat params are ambiguous with several filters",
+            expected="{filter: {key: value}}",
+            found=", ".join(sorted(params)),
+        )
     return params
 
 
@@ -164,15 +193,22 @@ def run_filter(name: str, inputs: FusionInputs, params: Mapping[str, Any] | None
     name = canonical_name(name)
     spec = get_filter(name)
     if spec.needs_mag and inputs.mag is None:
-        raise FusionError("filter needs a magnetometer", where=name,
-                          expected="a recording with magnetometer samples", found="none")
+        raise FusionError(
+            "filter needs a magnetometer",
+            where=name,
+            expected="a recording with magnetometer samples",
+            found="none",
+        )
     p = filter_params(name, params)
     return spec.run(inputs, p)
 
 
-def fuse(recording: Recording, calibration: Calibration | None = None,
-         filter: str | Sequence[str] | None = None,
-         params: Mapping[str, Any] | None = None) -> Orientation | dict[str, Orientation]:
+def fuse(
+    recording: Recording,
+    calibration: Calibration | None = None,
+    filter: str | Sequence[str] | None = None,
+    params: Mapping[str, Any] | None = None,
+) -> Orientation | dict[str, Orientation]:
     """Orientation of every sample of ``recording`` by one filter (or a dict of several).
 
     Parameters

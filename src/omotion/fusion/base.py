@@ -91,15 +91,19 @@ def register_alias(alias: str, name: str) -> None:
 
 def canonical_name(name: str) -> str:
     """The registered name for ``name``: itself, or the new name of a deprecated alias (then an
-    :class:`~omotion.errors.OmotionDeprecationWarning` says which to use)."""
+    :class:`~omotion.errors.OmotionDeprecationWarning` says which to use).
+    """
     from . import _load_builtin_filters
 
     _load_builtin_filters()
     new = _ALIASES.get(name)
     if new is None:
         return name
-    warnings.warn(f"filter name {name!r} is deprecated and will be removed in the next release; "
-                  f"use {new!r}", OmotionDeprecationWarning, stacklevel=3)
+    warnings.warn(
+        f"filter name {name!r} is deprecated and will be removed in the next release; use {new!r}",
+        OmotionDeprecationWarning,
+        stacklevel=3,
+    )
     return new
 
 
@@ -126,14 +130,20 @@ def get_filter(name: str) -> FilterSpec:
     name = canonical_name(name)
     reg = registry()
     if name not in reg:
-        raise FusionError("unknown filter", where=name, expected=f"one of {', '.join(sorted(reg))}",
-                          found=repr(name))
+        raise FusionError(
+            "unknown filter", where=name, expected=f"one of {', '.join(sorted(reg))}", found=repr(name)
+        )
     return reg[name]
 
 
 def params_from_dict(params_type: type, values: dict[str, Any] | None, *, where: str = "params") -> Any:
     """Build a frozen Params dataclass from a dict (TOML), rejecting unknown keys."""
     values = dict(values or {})
-    reject_unknown_keys(values, (f.name for f in dataclasses.fields(params_type)), where=where,
-                        error=FusionError, noun="parameter")
+    reject_unknown_keys(
+        values,
+        (f.name for f in dataclasses.fields(params_type)),
+        where=where,
+        error=FusionError,
+        noun="parameter",
+    )
     return params_type(**values)

@@ -83,11 +83,13 @@ def ecompass_quat(acc: np.ndarray, mag: np.ndarray | None) -> np.ndarray:
     return quat_from_euler(r, p, y)
 
 
-def run_ecompass_online(inputs: FusionInputs, params: EcompassParams,
-                        state: dict | None = None) -> tuple[Orientation, dict]:
+def run_ecompass_online(
+    inputs: FusionInputs, params: EcompassParams, state: dict | None = None
+) -> tuple[Orientation, dict]:
     """Per-sample e-compass; ``state`` holds the last magnetometer sample (for NaN rows)."""
-    heading = inputs.mag is not None and bool(np.isfinite(inputs.mag).all(axis=1).any()
-                                               or (state or {}).get("last_mag") is not None)
+    heading = inputs.mag is not None and bool(
+        np.isfinite(inputs.mag).all(axis=1).any() or (state or {}).get("last_mag") is not None
+    )
     flags: dict[str, np.ndarray] = {}
     mag = None
     last = (state or {}).get("last_mag")
@@ -105,6 +107,12 @@ def run_ecompass(inputs: FusionInputs, params: EcompassParams) -> Orientation:
     return run_ecompass_online(inputs, params, None)[0]
 
 
-SPEC = register(FilterSpec(name="ecompass", run=run_ecompass, params_type=EcompassParams,
-                           description="per-sample tilt-compensated e-compass (paper eq. 5, AN4248)",
-                           run_online=run_ecompass_online))
+SPEC = register(
+    FilterSpec(
+        name="ecompass",
+        run=run_ecompass,
+        params_type=EcompassParams,
+        description="per-sample tilt-compensated e-compass (paper eq. 5, AN4248)",
+        run_online=run_ecompass_online,
+    )
+)

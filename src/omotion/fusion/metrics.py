@@ -35,12 +35,14 @@ class ErrorSummary:
 
 def _mask(q_true: np.ndarray, movement: np.ndarray | None, n: int) -> np.ndarray:
     if q_true.shape != (n, 4):
-        raise FusionError("truth does not match the estimate", expected=f"truth shape ({n}, 4)",
-                          found=f"{q_true.shape}")
+        raise FusionError(
+            "truth does not match the estimate", expected=f"truth shape ({n}, 4)", found=f"{q_true.shape}"
+        )
     m = np.ones(n, dtype=bool) if movement is None else np.asarray(movement, dtype=bool)
     if m.shape != (n,):
-        raise FusionError("movement mask does not match the estimate", expected=f"shape ({n},)",
-                          found=f"{m.shape}")
+        raise FusionError(
+            "movement mask does not match the estimate", expected=f"shape ({n},)", found=f"{m.shape}"
+        )
     return m & np.isfinite(q_true).all(axis=1)
 
 
@@ -54,8 +56,9 @@ def error_series_deg(q_est: np.ndarray, q_true: np.ndarray) -> dict[str, np.ndar
     return e
 
 
-def coverage_2sigma_pct(orientation: Orientation, q_true: np.ndarray,
-                        movement: np.ndarray | None = None) -> float | None:
+def coverage_2sigma_pct(
+    orientation: Orientation, q_true: np.ndarray, movement: np.ndarray | None = None
+) -> float | None:
     """Share (%) of movement samples whose total error ≤ 2·sqrt(trace(cov_rad2)) (deg); None without cov."""
     if orientation.cov_rad2 is None:
         return None
@@ -74,21 +77,25 @@ def total_coverage_2sigma_pct(cov_rad2: np.ndarray, total_deg: np.ndarray, m: np
     return float(100.0 * np.mean(total_deg[m] <= bound[m]))
 
 
-def summarize_errors(orientation: Orientation, q_true: np.ndarray,
-                     movement: np.ndarray | None = None) -> ErrorSummary:
+def summarize_errors(
+    orientation: Orientation, q_true: np.ndarray, movement: np.ndarray | None = None
+) -> ErrorSummary:
     """BROAD RMSEs (degrees) and the 2σ coverage of one filter's estimate against the truth."""
     n = len(orientation)
     m = _mask(q_true, movement, n)
     if not m.any():
-        raise FusionError("no movement sample with finite truth to score",
-                          expected="at least one", found="0")
+        raise FusionError("no movement sample with finite truth to score", expected="at least one", found="0")
     e = error_series_deg(orientation.quat, q_true)
 
     def rmse(v):
         return float(np.sqrt(np.mean(v[m] ** 2)))
 
-    return ErrorSummary(total_rmse_deg=rmse(e["total"]), heading_rmse_deg=rmse(e["heading"]),
-                        inclination_rmse_deg=rmse(e["inclination"]),
-                        coverage_2sigma_pct=None if orientation.cov_rad2 is None
-                        else total_coverage_2sigma_pct(orientation.cov_rad2, e["total"], m),
-                        samples=int(m.sum()))
+    return ErrorSummary(
+        total_rmse_deg=rmse(e["total"]),
+        heading_rmse_deg=rmse(e["heading"]),
+        inclination_rmse_deg=rmse(e["inclination"]),
+        coverage_2sigma_pct=None
+        if orientation.cov_rad2 is None
+        else total_coverage_2sigma_pct(orientation.cov_rad2, e["total"], m),
+        samples=int(m.sum()),
+    )

@@ -203,12 +203,19 @@ class PaperParams:
         for f in fields(self):
             v = getattr(self, f.name)
             if not isinstance(v, int | float) or isinstance(v, bool) or not v > 0:
-                raise FusionError("parameter must be a positive number", where=f"{NAME}.{f.name}",
-                                  expected="> 0", found=repr(v))
+                raise FusionError(
+                    "parameter must be a positive number",
+                    where=f"{NAME}.{f.name}",
+                    expected="> 0",
+                    found=repr(v),
+                )
         if not 0 < self.noise_scaling_pitch_deg <= self.singular_pitch_deg < 90:
-            raise FusionError("parameters out of range", where=f"{NAME}.singular_pitch_deg",
-                              expected="0 < noise_scaling_pitch_deg <= singular_pitch_deg < 90",
-                              found=f"{self.noise_scaling_pitch_deg}, {self.singular_pitch_deg}")
+            raise FusionError(
+                "parameters out of range",
+                where=f"{NAME}.singular_pitch_deg",
+                expected="0 < noise_scaling_pitch_deg <= singular_pitch_deg < 90",
+                found=f"{self.noise_scaling_pitch_deg}, {self.singular_pitch_deg}",
+            )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -235,8 +242,7 @@ def choose_representation(roll_m, pitch_m, yaw_m, roll_p, pitch_p, yaw_p):
         roll_m = roll_m + np.pi
         pitch_m = np.pi - pitch_m
         yaw_m = yaw_m + np.pi
-    return (roll_p + _wrap(roll_m - roll_p), pitch_p + _wrap(pitch_m - pitch_p),
-            yaw_p + _wrap(yaw_m - yaw_p))
+    return (roll_p + _wrap(roll_m - roll_p), pitch_p + _wrap(pitch_m - pitch_p), yaw_p + _wrap(yaw_m - yaw_p))
 
 
 @nb.njit(cache=True)
@@ -294,10 +300,19 @@ def noise_scale(cos_p, cos0):
 # atan2 for the kernels: fdlibm's atan polynomial on |t| ≤ tan(π/8) after the reductions
 # t = min/max and t → (t − 1)/(t + 1); within 1 ulp of np.arctan2 over the quadrants (tested), and
 # several times faster than libm's atan2, which was a third of the fast path's time.
-_AT = (3.33333333333329318027e-01, -1.99999999998764832476e-01, 1.42857142725034663711e-01,
-       -1.11111104054623557880e-01, 9.09088713343650656196e-02, -7.69187620504482999495e-02,
-       6.66107313738753120669e-02, -5.83357013379057348645e-02, 4.97687799461593236017e-02,
-       -3.65315727442169155270e-02, 1.62858201153657823623e-02)
+_AT = (
+    3.33333333333329318027e-01,
+    -1.99999999998764832476e-01,
+    1.42857142725034663711e-01,
+    -1.11111104054623557880e-01,
+    9.09088713343650656196e-02,
+    -7.69187620504482999495e-02,
+    6.66107313738753120669e-02,
+    -5.83357013379057348645e-02,
+    4.97687799461593236017e-02,
+    -3.65315727442169155270e-02,
+    1.62858201153657823623e-02,
+)
 _TAN_PI_8 = 0.41421356237309503
 
 
@@ -337,9 +352,35 @@ def _rw3_step(z0, z1, z2, x0, x1, x2, p, q2, dt, r):
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
-def _stage1_kernel(acc, gyr, mag, use_mag, dt, init, g, acc_rej, mag_ref, mag_rej_pct, acc_r, acc_q2,
-                   gyr_r, gyr_q2, acc_x, acc_p, gyr_x, gyr_p, acc_f, acc_in, acc_pv, gyr_f, gyr_in, gyr_pv,
-                   meas, f_acc_rej, f_mag_dist):  # pragma: no cover - compiled
+def _stage1_kernel(
+    acc,
+    gyr,
+    mag,
+    use_mag,
+    dt,
+    init,
+    g,
+    acc_rej,
+    mag_ref,
+    mag_rej_pct,
+    acc_r,
+    acc_q2,
+    gyr_r,
+    gyr_q2,
+    acc_x,
+    acc_p,
+    gyr_x,
+    gyr_p,
+    acc_f,
+    acc_in,
+    acc_pv,
+    gyr_f,
+    gyr_in,
+    gyr_pv,
+    meas,
+    f_acc_rej,
+    f_mag_dist,
+):  # pragma: no cover - compiled
     """Stage 1 and eq. 5 of the fast path, one pass over the samples, no per-sample allocation.
 
     The stage-1 filters as :func:`run_reference`'s ``prefilter``; eq. 5 and the norm gates as
@@ -387,7 +428,7 @@ def _stage1_kernel(acc, gyr, mag, use_mag, dt, init, g, acc_rej, mag_ref, mag_re
         else:
             sr, cr = 0.0, 1.0
         pitch_m = fast_atan2(-ax0, hyz)
-        an = np.sqrt(z0 ** 2 + z1 ** 2 + z2 ** 2)
+        an = np.sqrt(z0**2 + z1**2 + z2**2)
         f_acc_rej[k] = not abs(an - g) <= acc_rej
         yaw_m = np.nan
         disturbed = False
@@ -412,8 +453,32 @@ def _stage1_kernel(acc, gyr, mag, use_mag, dt, init, g, acc_rej, mag_ref, mag_re
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
-def _angle_kernel(f_acc_rej, f_mag_dist, gyr_f, dt, ra, rr, qa, qb, cos_lim, cos0, gate, recovery, init_sig,
-                  X, P, Kc, meta, innov, ang, var, rate_o, ebias_o, f_sing, f_rej):  # pragma: no cover
+def _angle_kernel(
+    f_acc_rej,
+    f_mag_dist,
+    gyr_f,
+    dt,
+    ra,
+    rr,
+    qa,
+    qb,
+    cos_lim,
+    cos0,
+    gate,
+    recovery,
+    init_sig,
+    X,
+    P,
+    Kc,
+    meta,
+    innov,
+    ang,
+    var,
+    rate_o,
+    ebias_o,
+    f_sing,
+    f_rej,
+):  # pragma: no cover
     """Stage 3 of the fast path: the three angle filters, one pass, no per-sample allocation.
 
     Per sample: predict, the representation choice and unwrapping (:func:`choose_representation`),
@@ -465,7 +530,7 @@ def _angle_kernel(f_acc_rej, f_mag_dist, gyr_f, dt, ra, rr, qa, qb, cos_lim, cos
                 meta[a, 4] = 0.0
             if not np.isfinite(yaw_m):
                 X[2, 0] = 0.0
-                p[2, 0] = np.pi ** 2
+                p[2, 0] = np.pi**2
             f_sing[k] = abs(np.cos(pitch_m)) < cos_lim
             for a in range(3):
                 innov[k, a] = np.nan
@@ -593,8 +658,14 @@ def _angle_kernel(f_acc_rej, f_mag_dist, gyr_f, dt, ra, rr, qa, qb, cos_lim, cos
                     conv = False
                     if meta[a, 1] == dtk and meta[a, 2] == code and code != -2.0:
                         scale = max(abs(n00), abs(n01), abs(n02), abs(n11), abs(n12), abs(n22))
-                        diff = max(abs(n00 - p00), abs(n01 - p01), abs(n02 - p02), abs(n11 - p11),
-                                   abs(n12 - p12), abs(n22 - p22))
+                        diff = max(
+                            abs(n00 - p00),
+                            abs(n01 - p01),
+                            abs(n02 - p02),
+                            abs(n11 - p11),
+                            abs(n12 - p12),
+                            abs(n22 - p22),
+                        )
                         conv = diff <= 1e-14 * scale
                     meta[a, 0] = 1.0 if conv else 0.0
                     meta[a, 1] = dtk
@@ -614,8 +685,9 @@ def _angle_kernel(f_acc_rej, f_mag_dist, gyr_f, dt, ra, rr, qa, qb, cos_lim, cos
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
-def _output_chunk_kernel(eul_deg, sig_deg, ebias, heading, sing_pitch_rad, quat, cov, bias,
-                         f_eul_sing):  # pragma: no cover - compiled
+def _output_chunk_kernel(
+    eul_deg, sig_deg, ebias, heading, sing_pitch_rad, quat, cov, bias, f_eul_sing
+):  # pragma: no cover - compiled
     """Outputs of the angle states, in place, as :func:`_output_kernel` and :func:`_assemble` give them.
 
     On entry ``eul_deg`` (N, 3) holds the angle states (rad) and ``sig_deg`` (N, 3) their variances
@@ -730,30 +802,54 @@ def _measure_kernel(acc_f, acc, mag, use_mag, g, acc_rej, mag_ref, mag_rej_pct):
     return roll, pitch, yaw, acc_ok, mag_ok, disturbed
 
 
-def _measured(inputs: FusionInputs, acc_f: np.ndarray, params: PaperParams, mag_ref: float | None,
-              heading: bool):
+def _measured(
+    inputs: FusionInputs, acc_f: np.ndarray, params: PaperParams, mag_ref: float | None, heading: bool
+):
     """Measured angles (eq. 5 on the filtered acc: :func:`~omotion.fusion.ecompass.tilt_angles`) and
-    the data masks."""
+    the data masks.
+    """
     use = bool(heading and inputs.mag is not None)
     mag = np.ascontiguousarray(inputs.mag, dtype=float) if use else np.zeros((1, 3))
-    return _measure_kernel(np.ascontiguousarray(acc_f), np.ascontiguousarray(inputs.acc, dtype=float), mag,
-                           use, STANDARD_GRAVITY, float(params.acc_rejection_mps2),
-                           float(mag_ref) if mag_ref else 0.0, float(params.mag_rejection_pct))
+    return _measure_kernel(
+        np.ascontiguousarray(acc_f),
+        np.ascontiguousarray(inputs.acc, dtype=float),
+        mag,
+        use,
+        STANDARD_GRAVITY,
+        float(params.acc_rejection_mps2),
+        float(mag_ref) if mag_ref else 0.0,
+        float(params.mag_rejection_pct),
+    )
 
 
 def _noise(params: PaperParams, heading: bool):
     ra = np.deg2rad([params.tilt_noise_deg, params.tilt_noise_deg, params.yaw_noise_deg]) ** 2
     rr = np.full(3, params.rate_noise_rad_s**2)
-    init_sig = np.array([np.deg2rad(params.initial_angle_sigma_deg), params.initial_rate_sigma_rad_s,
-                         params.initial_bias_sigma_rad_s])
+    init_sig = np.array(
+        [
+            np.deg2rad(params.initial_angle_sigma_deg),
+            params.initial_rate_sigma_rad_s,
+            params.initial_bias_sigma_rad_s,
+        ]
+    )
     return ra, rr, init_sig
 
 
 def _new_state(heading: bool, mag_ref: float | None) -> dict:
-    return {"acc_x": np.zeros(3), "acc_p": np.zeros(1), "gyr_x": np.zeros(3), "gyr_p": np.zeros(1),
-            "X": np.zeros((3, 3)), "P": np.zeros((3, 3, 3)), "Kc": np.zeros((3, 3, 2)),
-            "Pc": np.zeros((3, 3, 3)), "meta": np.zeros((3, 5)), "last_time_ns": None,
-            "heading": heading, "mag_ref": mag_ref}
+    return {
+        "acc_x": np.zeros(3),
+        "acc_p": np.zeros(1),
+        "gyr_x": np.zeros(3),
+        "gyr_p": np.zeros(1),
+        "X": np.zeros((3, 3)),
+        "P": np.zeros((3, 3, 3)),
+        "Kc": np.zeros((3, 3, 2)),
+        "Pc": np.zeros((3, 3, 3)),
+        "meta": np.zeros((3, 5)),
+        "last_time_ns": None,
+        "heading": heading,
+        "mag_ref": mag_ref,
+    }
 
 
 def _copy_state(state: dict) -> dict:
@@ -813,8 +909,24 @@ def _output_kernel(out_x, var):  # pragma: no cover - compiled
     return q, eul, cov, bias
 
 
-def _assemble(inputs, params, heading, out_x, out_var, innov, sing, acc_f, acc_in, acc_pv, gyr_f,
-              gyr_in, gyr_pv, acc_ok, disturbed, rej) -> Orientation:
+def _assemble(
+    inputs,
+    params,
+    heading,
+    out_x,
+    out_var,
+    innov,
+    sing,
+    acc_f,
+    acc_in,
+    acc_pv,
+    gyr_f,
+    gyr_in,
+    gyr_pv,
+    acc_ok,
+    disturbed,
+    rej,
+) -> Orientation:
     var = out_var.copy()
     if not heading:
         var[:, 2] = np.nan
@@ -822,15 +934,35 @@ def _assemble(inputs, params, heading, out_x, out_var, innov, sing, acc_f, acc_i
     q, eul, cov, bias = _output_kernel(out_x, var)
     b_euler = -out_x[:, :, 2]
     diagnostics = {
-        "acc_filtered_mps2": acc_f, "acc_innovation_mps2": acc_in, "acc_error_var_mps2_2": acc_pv,
-        "gyr_filtered_rad_s": gyr_f, "gyr_innovation_rad_s": gyr_in, "gyr_error_var_rad2_s2": gyr_pv,
-        "angle_innovation_rad": innov, "euler_rate_rad_s": -out_x[:, :, 1], "euler_bias_rad_s": b_euler,
+        "acc_filtered_mps2": acc_f,
+        "acc_innovation_mps2": acc_in,
+        "acc_error_var_mps2_2": acc_pv,
+        "gyr_filtered_rad_s": gyr_f,
+        "gyr_innovation_rad_s": gyr_in,
+        "gyr_error_var_rad2_s2": gyr_pv,
+        "angle_innovation_rad": innov,
+        "euler_rate_rad_s": -out_x[:, :, 1],
+        "euler_bias_rad_s": b_euler,
     }
-    flags = {"acc_rejected": ~acc_ok, "mag_disturbed": disturbed, "singular_zone": sing,
-             "innovation_rejected": rej}
-    return orientation_from_quat(NAME, inputs, q, heading_available=heading, sigma_deg=sigma_deg,
-                                 cov_rad2=cov, gyro_bias_rad_s=bias, flags=flags,
-                                 diagnostics=diagnostics, params=params, euler_rad=eul)
+    flags = {
+        "acc_rejected": ~acc_ok,
+        "mag_disturbed": disturbed,
+        "singular_zone": sing,
+        "innovation_rejected": rej,
+    }
+    return orientation_from_quat(
+        NAME,
+        inputs,
+        q,
+        heading_available=heading,
+        sigma_deg=sigma_deg,
+        cov_rad2=cov,
+        gyro_bias_rad_s=bias,
+        flags=flags,
+        diagnostics=diagnostics,
+        params=params,
+        euler_rad=eul,
+    )
 
 
 #: Samples per chunk of the two-thread pipeline of :func:`run_paper_online`.
@@ -894,8 +1026,9 @@ def _pipeline(n: int, stage1, stage3, out, threads: bool | None = None) -> None:
     out(*bounds[-1])
 
 
-def run_paper_online(inputs: FusionInputs, params: PaperParams,
-                     state: dict | None = None) -> tuple[Orientation, dict]:
+def run_paper_online(
+    inputs: FusionInputs, params: PaperParams, state: dict | None = None
+) -> tuple[Orientation, dict]:
     """Fast path (numba) of the paper's method; returns the result and the state to continue with."""
     heading = has_heading(inputs, state)
     mag_ref = state["mag_ref"] if state is not None else _mag_reference_ut(inputs)
@@ -916,42 +1049,112 @@ def run_paper_online(inputs: FusionInputs, params: PaperParams,
     f_acc, f_mag, f_sing, f_rej, f_eul = (e(n, dtype=bool) for _ in range(5))
     acc = np.ascontiguousarray(inputs.acc, dtype=float)
     gyr = np.ascontiguousarray(inputs.gyr, dtype=float)
-    c1 = (STANDARD_GRAVITY, float(params.acc_rejection_mps2), float(mag_ref) if mag_ref else 0.0,
-          float(params.mag_rejection_pct), params.acc_noise_mps2**2, params.acc_process_mps2_sqrt_s**2,
-          params.gyr_noise_rad_s**2, params.gyr_process_rad_s_sqrt_s**2,
-          st["acc_x"], st["acc_p"], st["gyr_x"], st["gyr_p"])
-    c3 = (ra, rr, params.rate_walk_rad_s_sqrt_s**2, params.bias_walk_rad_s_sqrt_s**2,
-          float(np.cos(np.deg2rad(params.singular_pitch_deg))),
-          float(np.cos(np.deg2rad(params.noise_scaling_pitch_deg))), float(params.gate_sigma),
-          float(params.gate_recovery_s), init_sig, st["X"], st["P"], st["Kc"], st["meta"])
+    c1 = (
+        STANDARD_GRAVITY,
+        float(params.acc_rejection_mps2),
+        float(mag_ref) if mag_ref else 0.0,
+        float(params.mag_rejection_pct),
+        params.acc_noise_mps2**2,
+        params.acc_process_mps2_sqrt_s**2,
+        params.gyr_noise_rad_s**2,
+        params.gyr_process_rad_s_sqrt_s**2,
+        st["acc_x"],
+        st["acc_p"],
+        st["gyr_x"],
+        st["gyr_p"],
+    )
+    c3 = (
+        ra,
+        rr,
+        params.rate_walk_rad_s_sqrt_s**2,
+        params.bias_walk_rad_s_sqrt_s**2,
+        float(np.cos(np.deg2rad(params.singular_pitch_deg))),
+        float(np.cos(np.deg2rad(params.noise_scaling_pitch_deg))),
+        float(params.gate_sigma),
+        float(params.gate_recovery_s),
+        init_sig,
+        st["X"],
+        st["P"],
+        st["Kc"],
+        st["meta"],
+    )
     sing_rad = float(np.deg2rad(EULER_SINGULAR_PITCH_DEG))
 
     def stage1(a: int, b: int) -> None:  # the measured angles go to innov, overwritten by stage 3
-        _stage1_kernel(acc[a:b], gyr[a:b], mag[a:b] if use else mag, use, dt[a:b], init and a == 0, *c1,
-                       acc_f[a:b], acc_in[a:b], acc_pv[a:b], gyr_f[a:b], gyr_in[a:b], gyr_pv[a:b],
-                       innov[a:b], f_acc[a:b], f_mag[a:b])
+        _stage1_kernel(
+            acc[a:b],
+            gyr[a:b],
+            mag[a:b] if use else mag,
+            use,
+            dt[a:b],
+            init and a == 0,
+            *c1,
+            acc_f[a:b],
+            acc_in[a:b],
+            acc_pv[a:b],
+            gyr_f[a:b],
+            gyr_in[a:b],
+            gyr_pv[a:b],
+            innov[a:b],
+            f_acc[a:b],
+            f_mag[a:b],
+        )
 
     def stage3(a: int, b: int) -> None:  # angle states to eul, variances to sig (made outputs below)
-        _angle_kernel(f_acc[a:b], f_mag[a:b], gyr_f[a:b], dt[a:b], *c3, innov[a:b], eul[a:b], sig[a:b],
-                      rate[a:b], ebias[a:b], f_sing[a:b], f_rej[a:b])
+        _angle_kernel(
+            f_acc[a:b],
+            f_mag[a:b],
+            gyr_f[a:b],
+            dt[a:b],
+            *c3,
+            innov[a:b],
+            eul[a:b],
+            sig[a:b],
+            rate[a:b],
+            ebias[a:b],
+            f_sing[a:b],
+            f_rej[a:b],
+        )
 
     def out(a: int, b: int) -> None:
-        _output_chunk_kernel(eul[a:b], sig[a:b], ebias[a:b], heading, sing_rad, quat[a:b], cov[a:b],
-                             bias[a:b], f_eul[a:b])
+        _output_chunk_kernel(
+            eul[a:b], sig[a:b], ebias[a:b], heading, sing_rad, quat[a:b], cov[a:b], bias[a:b], f_eul[a:b]
+        )
 
     _pipeline(n, stage1, stage3, out)
     if n:
         st["last_time_ns"] = int(inputs.time_ns[-1])
     diagnostics = {
-        "acc_filtered_mps2": acc_f, "acc_innovation_mps2": acc_in, "acc_error_var_mps2_2": acc_pv,
-        "gyr_filtered_rad_s": gyr_f, "gyr_innovation_rad_s": gyr_in, "gyr_error_var_rad2_s2": gyr_pv,
-        "angle_innovation_rad": innov, "euler_rate_rad_s": rate, "euler_bias_rad_s": ebias,
+        "acc_filtered_mps2": acc_f,
+        "acc_innovation_mps2": acc_in,
+        "acc_error_var_mps2_2": acc_pv,
+        "gyr_filtered_rad_s": gyr_f,
+        "gyr_innovation_rad_s": gyr_in,
+        "gyr_error_var_rad2_s2": gyr_pv,
+        "angle_innovation_rad": innov,
+        "euler_rate_rad_s": rate,
+        "euler_bias_rad_s": ebias,
     }
-    flags = {"acc_rejected": f_acc, "mag_disturbed": f_mag, "singular_zone": f_sing,
-             "innovation_rejected": f_rej, "euler_singular": f_eul}
-    o = Orientation(filter=NAME, time_ns=np.asarray(inputs.time_ns), quat=quat, euler_deg=eul, sigma_deg=sig,
-                    cov_rad2=cov, gyro_bias_rad_s=bias, flags=flags, diagnostics=diagnostics,
-                    heading_available=heading, params=asdict(params))
+    flags = {
+        "acc_rejected": f_acc,
+        "mag_disturbed": f_mag,
+        "singular_zone": f_sing,
+        "innovation_rejected": f_rej,
+        "euler_singular": f_eul,
+    }
+    o = Orientation(
+        filter=NAME,
+        time_ns=np.asarray(inputs.time_ns),
+        quat=quat,
+        euler_deg=eul,
+        sigma_deg=sig,
+        cov_rad2=cov,
+        gyro_bias_rad_s=bias,
+        flags=flags,
+        diagnostics=diagnostics,
+        heading_available=heading,
+        params=asdict(params),
+    )
     return o, st
 
 
@@ -999,8 +1202,9 @@ def run_reference(inputs: FusionInputs, params: PaperParams) -> Orientation:
         return xf, inn, pv
 
     acc_f, acc_in, acc_pv = prefilter(inputs.acc, params.acc_noise_mps2**2, params.acc_process_mps2_sqrt_s**2)
-    gyr_f, gyr_in, gyr_pv = prefilter(inputs.gyr, params.gyr_noise_rad_s**2,
-                                      params.gyr_process_rad_s_sqrt_s**2)
+    gyr_f, gyr_in, gyr_pv = prefilter(
+        inputs.gyr, params.gyr_noise_rad_s**2, params.gyr_process_rad_s_sqrt_s**2
+    )
     roll_m, pitch_m, yaw_m, acc_ok, mag_ok, disturbed = _measured(inputs, acc_f, params, mag_ref, heading)
     ra, rr, init_sig = _noise(params, heading)
     cos_lim = float(np.cos(np.deg2rad(params.singular_pitch_deg)))
@@ -1048,8 +1252,16 @@ def run_reference(inputs: FusionInputs, params: PaperParams) -> Orientation:
             rows, zz, rd = [], [], []
             if ma:
                 innov[k, a] = zs[a] - kf.x[0, 0]
-                ma = innovation_gate(innov[k, a], post_P[a], dt[k], qa, ra[a] * s_a, params.gate_sigma,
-                                     meta[a], params.gate_recovery_s)
+                ma = innovation_gate(
+                    innov[k, a],
+                    post_P[a],
+                    dt[k],
+                    qa,
+                    ra[a] * s_a,
+                    params.gate_sigma,
+                    meta[a],
+                    params.gate_recovery_s,
+                )
                 rej[k] |= not ma
             if ma:
                 rows.append([1.0, 0.0, 0.0])
@@ -1064,12 +1276,34 @@ def run_reference(inputs: FusionInputs, params: PaperParams) -> Orientation:
                 kf.update(np.array(zz)[:, None], R=np.diag(rd), H=np.array(rows))
             out_x[k, a] = kf.x[:, 0]
             out_var[k, a] = kf.P[0, 0]
-    return _assemble(inputs, params, heading, out_x, out_var, innov, sing, acc_f, acc_in, acc_pv, gyr_f,
-                     gyr_in, gyr_pv, acc_ok, disturbed, rej)
+    return _assemble(
+        inputs,
+        params,
+        heading,
+        out_x,
+        out_var,
+        innov,
+        sing,
+        acc_f,
+        acc_in,
+        acc_pv,
+        gyr_f,
+        gyr_in,
+        gyr_pv,
+        acc_ok,
+        disturbed,
+        rej,
+    )
 
 
-SPEC = register(FilterSpec(name=NAME, run=run_paper, params_type=PaperParams,
-                           description="the paper's method: noise filtering, tilt compensation (eq. 5), "
-                                       "per-angle Kalman stage A=[1 -dt 0;0 1 0;0 0 1], C=[1 0 0;0 1 1]",
-                           run_online=run_paper_online))
+SPEC = register(
+    FilterSpec(
+        name=NAME,
+        run=run_paper,
+        params_type=PaperParams,
+        description="the paper's method: noise filtering, tilt compensation (eq. 5), "
+        "per-angle Kalman stage A=[1 -dt 0;0 1 0;0 0 1], C=[1 0 0;0 1 1]",
+        run_online=run_paper_online,
+    )
+)
 register_alias(OLD_NAME, NAME)

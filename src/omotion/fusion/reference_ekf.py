@@ -38,8 +38,9 @@ def _wrap(a: float) -> float:
 def epoch_indices(n: int, m: int) -> np.ndarray:
     """(E,) int: the sample index ``k_e = min(e·m, n-1)`` of each epoch, ``E = ceil((n-1)/m) + 1``."""
     if m < 1 or int(m) != m:
-        raise FusionError("invalid epoch length", where="reference_ekf", expected="an int >= 1",
-                          found=repr(m))
+        raise FusionError(
+            "invalid epoch length", where="reference_ekf", expected="an int >= 1", found=repr(m)
+        )
     if n <= 1:
         return np.zeros(1, dtype=np.int64)
     n_ep = -(-(n - 1) // m) + 1
@@ -53,8 +54,9 @@ def _F(G: np.ndarray) -> np.ndarray:
     return F
 
 
-def _scalar(P: np.ndarray, x: np.ndarray, idx: int | np.ndarray, z: float,
-            r: float) -> tuple[np.ndarray, np.ndarray]:
+def _scalar(
+    P: np.ndarray, x: np.ndarray, idx: int | np.ndarray, z: float, r: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Kalman update with one measurement ``z = H x + v``; ``idx`` a state index or the row H (6,)."""
     H = np.zeros((1, 6))
     if isinstance(idx, np.ndarray):
@@ -217,9 +219,22 @@ def forward(pr) -> dict[str, np.ndarray]:
         k = k_ep[e]
         q_out[k], b_out[k] = q, b
         q_ep[e], b_ep[e], P_ep[e], x_ep[e] = q, b, 0.5 * (P + P.T), x
-    return {"q": q_out, "q_nom": q_nom, "b": b_out, "flags": flags, "diag": diag, "k_ep": k_ep,
-            "q_ep": q_ep, "qm_ep": qm_ep, "b_ep": b_ep, "P_ep": P_ep, "Pp_ep": Pp_ep, "x_ep": x_ep,
-            "G_ep": G_ep, "Qd_ep": Qd_ep}
+    return {
+        "q": q_out,
+        "q_nom": q_nom,
+        "b": b_out,
+        "flags": flags,
+        "diag": diag,
+        "k_ep": k_ep,
+        "q_ep": q_ep,
+        "qm_ep": qm_ep,
+        "b_ep": b_ep,
+        "P_ep": P_ep,
+        "Pp_ep": Pp_ep,
+        "x_ep": x_ep,
+        "G_ep": G_ep,
+        "Qd_ep": Qd_ep,
+    }
 
 
 def smooth(pr, fw: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

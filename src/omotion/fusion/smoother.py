@@ -183,8 +183,15 @@ from . import _smoother_kernels as K
 from .base import FilterSpec, FusionInputs, register
 from .uncertainty import SigmaModelParams, apply_sigma_model
 
-__all__ = ["SmootherParams", "run_smoother", "forward_filter", "prepare", "euler_sigma_deg",
-           "compose_heading_tilt", "sigma_model"]
+__all__ = [
+    "SmootherParams",
+    "run_smoother",
+    "forward_filter",
+    "prepare",
+    "euler_sigma_deg",
+    "compose_heading_tilt",
+    "sigma_model",
+]
 
 
 @dataclass(frozen=True)
@@ -313,14 +320,30 @@ class SmootherParams:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
-                raise FusionError("invalid parameter", where=f"SmootherParams.{f.name}",
-                                  expected="a finite number", found=repr(v))
-            zero_ok = f.name in ("gyr_rate_noise_sqrt_s", "acc_motion_ms2", "gyr_bias_walk_rad_s_sqrt_s",
-                                  "acc_lever_arm_m", "acc_smooth_window_s", "update_period_s",
-                                  "tilt_acc_motion_ms2", "tilt_acc_lever_arm_m", "sigma_residual_gain")
+                raise FusionError(
+                    "invalid parameter",
+                    where=f"SmootherParams.{f.name}",
+                    expected="a finite number",
+                    found=repr(v),
+                )
+            zero_ok = f.name in (
+                "gyr_rate_noise_sqrt_s",
+                "acc_motion_ms2",
+                "gyr_bias_walk_rad_s_sqrt_s",
+                "acc_lever_arm_m",
+                "acc_smooth_window_s",
+                "update_period_s",
+                "tilt_acc_motion_ms2",
+                "tilt_acc_lever_arm_m",
+                "sigma_residual_gain",
+            )
             if v < 0 or (v == 0 and not zero_ok):
-                raise FusionError("invalid parameter", where=f"SmootherParams.{f.name}",
-                                  expected=">= 0" if zero_ok else "> 0", found=repr(v))
+                raise FusionError(
+                    "invalid parameter",
+                    where=f"SmootherParams.{f.name}",
+                    expected=">= 0" if zero_ok else "> 0",
+                    found=repr(v),
+                )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -383,8 +406,9 @@ def _moving_mean(x: np.ndarray, w: int) -> np.ndarray:
     return (c1[hi] - c1[lo]) / (hi - lo)
 
 
-def detect_rest(gyr: np.ndarray, acc: np.ndarray, sample_rate_hz: float,
-                params: SmootherParams) -> np.ndarray:
+def detect_rest(
+    gyr: np.ndarray, acc: np.ndarray, sample_rate_hz: float, params: SmootherParams
+) -> np.ndarray:
     """(N,) bool: samples at rest (centred window of ``params.rest_window_s``; numba kernel).
 
     Not :func:`omotion.calibration.gyro.detect_rest`, on purpose: that one keeps only sure rest runs
@@ -394,25 +418,42 @@ def detect_rest(gyr: np.ndarray, acc: np.ndarray, sample_rate_hz: float,
     """
     w = max(3, int(round(params.rest_window_s * sample_rate_hz)))
     out = np.empty(len(gyr), dtype=np.bool_)
-    K.rest_kernel(np.ascontiguousarray(gyr, dtype=float), np.ascontiguousarray(acc, dtype=float), w // 2,
-                  params.rest_gyr_std_rad_s, params.rest_gyr_max_rad_s, params.rest_acc_std_ms2, out)
+    K.rest_kernel(
+        np.ascontiguousarray(gyr, dtype=float),
+        np.ascontiguousarray(acc, dtype=float),
+        w // 2,
+        params.rest_gyr_std_rad_s,
+        params.rest_gyr_max_rad_s,
+        params.rest_acc_std_ms2,
+        out,
+    )
     return out
 
 
-def detect_rest_numpy(gyr: np.ndarray, acc: np.ndarray, sample_rate_hz: float,
-                      params: SmootherParams) -> np.ndarray:
+def detect_rest_numpy(
+    gyr: np.ndarray, acc: np.ndarray, sample_rate_hz: float, params: SmootherParams
+) -> np.ndarray:
     """Vectorised numpy version of :func:`detect_rest` (the reference the tests compare with)."""
     w = max(3, int(round(params.rest_window_s * sample_rate_hz)))
     gm, gs = _window_std(gyr - np.median(gyr, axis=0), w)
     _, as_ = _window_std(acc - np.median(acc, axis=0), w)
     gm = gm + np.median(gyr, axis=0)
-    return ((np.linalg.norm(gs, axis=1) < params.rest_gyr_std_rad_s)
-            & (np.linalg.norm(gm, axis=1) < params.rest_gyr_max_rad_s)
-            & (np.linalg.norm(as_, axis=1) < params.rest_acc_std_ms2))
+    return (
+        (np.linalg.norm(gs, axis=1) < params.rest_gyr_std_rad_s)
+        & (np.linalg.norm(gm, axis=1) < params.rest_gyr_max_rad_s)
+        & (np.linalg.norm(as_, axis=1) < params.rest_acc_std_ms2)
+    )
 
 
-def smooth_acc(gyr: np.ndarray, acc: np.ndarray, dt: np.ndarray, rest: np.ndarray, use: np.ndarray,
-               sample_rate_hz: float, window_s: float) -> np.ndarray:
+def smooth_acc(
+    gyr: np.ndarray,
+    acc: np.ndarray,
+    dt: np.ndarray,
+    rest: np.ndarray,
+    use: np.ndarray,
+    sample_rate_hz: float,
+    window_s: float,
+) -> np.ndarray:
     """Gyro-compensated centred average of the specific force (numba kernel).
 
     Parameters
@@ -429,9 +470,16 @@ def smooth_acc(gyr: np.ndarray, acc: np.ndarray, dt: np.ndarray, rest: np.ndarra
     half = max(0, int(round(0.5 * window_s * sample_rate_hz)))
     out = np.empty_like(acc)
     weight = np.empty(len(acc))
-    K.acc_smooth_kernel(np.ascontiguousarray(gyr), np.ascontiguousarray(acc), np.ascontiguousarray(dt),
-                        np.ascontiguousarray(bias, dtype=float), np.ascontiguousarray(use, dtype=np.bool_),
-                        half, out, weight)
+    K.acc_smooth_kernel(
+        np.ascontiguousarray(gyr),
+        np.ascontiguousarray(acc),
+        np.ascontiguousarray(dt),
+        np.ascontiguousarray(bias, dtype=float),
+        np.ascontiguousarray(use, dtype=np.bool_),
+        half,
+        out,
+        weight,
+    )
     return out
 
 
@@ -473,7 +521,8 @@ def _triad(acc: np.ndarray, mag: np.ndarray | None) -> np.ndarray:
 
 def _rows_finite(a: np.ndarray) -> np.ndarray:
     """(N,) bool: rows of (N, 3) with three finite values (column-wise, much faster than
-    ``isfinite(a).all(axis=1)`` on long arrays)."""
+    ``isfinite(a).all(axis=1)`` on long arrays).
+    """
     return np.isfinite(a[:, 0]) & np.isfinite(a[:, 1]) & np.isfinite(a[:, 2])
 
 
@@ -485,31 +534,45 @@ def _norm3(a: np.ndarray) -> np.ndarray:
 def _check_inputs(inputs: FusionInputs) -> int:
     n = len(inputs.time_ns)
     if n < 2:
-        raise FusionError("recording too short for the smoother", where="FusionInputs",
-                          expected="at least 2 samples", found=f"{n}")
+        raise FusionError(
+            "recording too short for the smoother",
+            where="FusionInputs",
+            expected="at least 2 samples",
+            found=f"{n}",
+        )
     for name in ("acc", "gyr") + (("mag",) if inputs.mag is not None else ()):
         a = getattr(inputs, name)
         if a.shape != (n, 3):
-            raise FusionError(f"wrong shape of {name}", where="FusionInputs", expected=f"({n}, 3)",
-                              found=f"{a.shape}")
+            raise FusionError(
+                f"wrong shape of {name}", where="FusionInputs", expected=f"({n}, 3)", found=f"{a.shape}"
+            )
     for name in ("acc", "gyr"):
         a = getattr(inputs, name)
         if np.isfinite(a).all():
             continue
         bad = ~_rows_finite(a)
         if bad.any():
-            raise FusionError(f"non-finite {name} sample", where=f"sample {int(np.argmax(bad))}",
-                              expected="finite values", found=f"{int(bad.sum())} bad rows")
+            raise FusionError(
+                f"non-finite {name} sample",
+                where=f"sample {int(np.argmax(bad))}",
+                expected="finite values",
+                found=f"{int(bad.sum())} bad rows",
+            )
     dt = np.asarray(inputs.dt_s, dtype=float)
     if dt.shape != (n,) or not (np.isfinite(dt).all() and (dt > 0).all()):
-        raise FusionError("invalid sample periods dt_s", where="FusionInputs",
-                          expected=f"({n},) positive finite seconds", found=f"shape {dt.shape}")
+        raise FusionError(
+            "invalid sample periods dt_s",
+            where="FusionInputs",
+            expected=f"({n},) positive finite seconds",
+            found=f"shape {dt.shape}",
+        )
     return n
 
 
 def _acc_var_numpy(acc, gyr, rest, raw_reject, p: SmootherParams, g: float, fs: float, colour_a: float):
     """Vectorised numpy version of ``K.acc_var_kernel`` (the reference): returns the acc with NaN
-    → 0 (N, 3), the direction variance (N,) rad² and the ``acc_rejected`` flags (N,)."""
+    → 0 (N, 3), the direction variance (N,) rad² and the ``acc_rejected`` flags (N,).
+    """
     n = len(acc)
     dev = _norm3(acc) - g
     w2 = np.einsum("ij,ij->i", gyr, gyr)
@@ -528,7 +591,8 @@ def _acc_var_numpy(acc, gyr, rest, raw_reject, p: SmootherParams, g: float, fs: 
 
 def _mag_ref_numpy(acc, mag):
     """Vectorised numpy version of ``K.mag_ref_kernel``: field norm (N,) µT, dip (N,) degrees
-    (meaningful where valid) and validity (N,)."""
+    (meaningful where valid) and validity (N,).
+    """
     an = _norm3(acc)
     mn = _norm3(mag)
     valid = np.isfinite(mn) & (mn > 0) & np.isfinite(an) & (an > 0)
@@ -538,10 +602,12 @@ def _mag_ref_numpy(acc, mag):
     return mn, dip, valid
 
 
-def _field_refs(inputs: FusionInputs, acc: np.ndarray, mag: np.ndarray, rest: np.ndarray,
-                has_mag: bool) -> tuple[float, float]:
+def _field_refs(
+    inputs: FusionInputs, acc: np.ndarray, mag: np.ndarray, rest: np.ndarray, has_mag: bool
+) -> tuple[float, float]:
     """Reference field norm (µT) and dip (degrees): the calibration's if given, else the medians
-    over the rest samples (all valid samples if fewer than 10 at rest); NaN without a magnetometer."""
+    over the rest samples (all valid samples if fewer than 10 at rest); NaN without a magnetometer.
+    """
     if not has_mag:
         return float("nan"), float("nan")
     n = len(acc)
@@ -577,9 +643,12 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     rest = detect_rest(gyr, acc, fs, params)
     an = _norm3(acc)
     if not (an > 0).any():
-        raise FusionError("the accelerometer reads 0 in every sample", where="FusionInputs",
-                          expected="gravity (about 1 g) in the accelerometer: the smoother levels on it",
-                          found=f"|acc| = 0 in all {n} samples")
+        raise FusionError(
+            "the accelerometer reads 0 in every sample",
+            where="FusionInputs",
+            expected="gravity (about 1 g) in the accelerometer: the smoother levels on it",
+            found=f"|acc| = 0 in all {n} samples",
+        )
     g = float(np.median(an[rest])) if rest.sum() >= 10 else STANDARD_GRAVITY
 
     p = params
@@ -610,9 +679,25 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
 
     def acc_variance(a_in, motion_ms2, lever_m, a_out, rejected):
         var = np.empty(n)
-        K.acc_var_kernel(a_in, gyr, rest, raw_reject, p.acc_smooth_window_s <= 0, g, wl, p.acc_noise_ms2**2,
-                         motion_ms2**2, lever_m, colour_a, p.acc_dev_scale_ms2, p.acc_reject_ms2, a_out, var,
-                         rejected, scratch)
+        K.acc_var_kernel(
+            a_in,
+            gyr,
+            rest,
+            raw_reject,
+            p.acc_smooth_window_s <= 0,
+            g,
+            wl,
+            p.acc_noise_ms2**2,
+            motion_ms2**2,
+            lever_m,
+            colour_a,
+            p.acc_dev_scale_ms2,
+            p.acc_reject_ms2,
+            a_out,
+            var,
+            rejected,
+            scratch,
+        )
         return var
 
     acc_rejected = np.empty(n, dtype=np.bool_)
@@ -621,8 +706,9 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     # the tilt pass's own motion terms (same flags: they depend on the deviation from g only)
     acc_var_tilt = acc_var
     if (p.tilt_acc_motion_ms2, p.tilt_acc_lever_arm_m) != (p.acc_motion_ms2, p.acc_lever_arm_m):
-        acc_var_tilt = acc_variance(acc, p.tilt_acc_motion_ms2, p.tilt_acc_lever_arm_m, acc,
-                                    np.empty(n, dtype=np.bool_))
+        acc_var_tilt = acc_variance(
+            acc, p.tilt_acc_motion_ms2, p.tilt_acc_lever_arm_m, acc, np.empty(n, dtype=np.bool_)
+        )
 
     colour_m = max(1.0, 2.0 * p.mag_corr_s / med_dt)
     prm = np.zeros(K.N_PARAMS)
@@ -645,19 +731,32 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
         mrows = mag[:m0][np.isfinite(mag[:m0]).all(axis=1)]
         if len(mrows) == 0:
             first = int(np.argmax(np.isfinite(mag).all(axis=1)))
-            mrows = mag[first:first + 1]
+            mrows = mag[first : first + 1]
         mag0 = mrows.mean(axis=0)
     q0 = _triad(a0, mag0)
     P0 = np.zeros((6, 6))
     s0 = (p.init_angle_sigma_deg * DEG) ** 2
     P0[0, 0] = P0[1, 1] = P0[2, 2] = s0
     P0[3, 3] = P0[4, 4] = P0[5, 5] = p.gyr_bias_init_rad_s**2
-    return Prepared(gyr=gyr, acc=acc, mag=np.ascontiguousarray(mag), dt=dt, acc_var=acc_var,
-                    acc_var_tilt=acc_var_tilt,
-                    rest=np.ascontiguousarray(rest), prm=prm, q0=np.asarray(q0, dtype=float),
-                    b0=np.zeros(3), P0=P0, has_mag=has_mag, gravity_ms2=g, mag_norm_ut=mag_norm,
-                    mag_dip_deg=mag_dip, acc_rejected=acc_rejected,
-                    epoch=max(1, int(round(p.update_period_s * fs))))
+    return Prepared(
+        gyr=gyr,
+        acc=acc,
+        mag=np.ascontiguousarray(mag),
+        dt=dt,
+        acc_var=acc_var,
+        acc_var_tilt=acc_var_tilt,
+        rest=np.ascontiguousarray(rest),
+        prm=prm,
+        q0=np.asarray(q0, dtype=float),
+        b0=np.zeros(3),
+        P0=P0,
+        has_mag=has_mag,
+        gravity_ms2=g,
+        mag_norm_ut=mag_norm,
+        mag_dip_deg=mag_dip,
+        acc_rejected=acc_rejected,
+        epoch=max(1, int(round(p.update_period_s * fs))),
+    )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -694,7 +793,8 @@ def _forward_arrays(pr: Prepared, cov_dtype=np.float64, per_sample: bool = True)
     ``diag`` (N, 4). Per epoch: ``qe`` (E, 4), ``be`` (E, 3), ``P`` (E, 21) packed (see
     :func:`unpack_cov`) stored as ``cov_dtype`` (the kernel computes in float64 either way),
     ``x``, ``G``, and the update records the backward pass reads. Without ``per_sample`` the
-    per-sample ``b`` and ``diag`` are not computed (None)."""
+    per-sample ``b`` and ``diag`` are not computed (None).
+    """
     n = len(pr.gyr)
     e = K.n_epochs(n, pr.epoch)
     q = np.empty((n, 4))
@@ -710,31 +810,84 @@ def _forward_arrays(pr: Prepared, cov_dtype=np.float64, per_sample: bool = True)
     innov = np.empty((e, 6))
     sinv = np.zeros((e, 6))
     hvec = np.zeros((e, 2))
-    K.forward_kernel(pr.gyr, pr.acc, pr.mag, pr.dt, pr.acc_var, pr.rest, pr.q0, pr.b0, pr.P0, pr.prm,
-                     pr.epoch, q, b, fl, diag, qe, be, P, x, G, gain, innov, sinv, hvec)
-    return {"q": q, "b": b if per_sample else None, "flags": fl, "diag": diag if per_sample else None,
-            "qe": qe, "be": be, "P": P, "x": x, "G": G,
-            "gain": gain, "innov": innov, "sinv": sinv, "hvec": hvec}
+    K.forward_kernel(
+        pr.gyr,
+        pr.acc,
+        pr.mag,
+        pr.dt,
+        pr.acc_var,
+        pr.rest,
+        pr.q0,
+        pr.b0,
+        pr.P0,
+        pr.prm,
+        pr.epoch,
+        q,
+        b,
+        fl,
+        diag,
+        qe,
+        be,
+        P,
+        x,
+        G,
+        gain,
+        innov,
+        sinv,
+        hvec,
+    )
+    return {
+        "q": q,
+        "b": b if per_sample else None,
+        "flags": fl,
+        "diag": diag if per_sample else None,
+        "qe": qe,
+        "be": be,
+        "P": P,
+        "x": x,
+        "G": G,
+        "gain": gain,
+        "innov": innov,
+        "sinv": sinv,
+        "hvec": hvec,
+    }
 
 
-def _backward_arrays(pr: Prepared, fw: dict[str, np.ndarray], in_place: bool = False,
-                     with_bias: bool = True) -> dict[str, np.ndarray]:
+def _backward_arrays(
+    pr: Prepared, fw: dict[str, np.ndarray], in_place: bool = False, with_bias: bool = True
+) -> dict[str, np.ndarray]:
     """Run the backward kernel: per-sample smoothed ``q`` (N, 4), ``b`` (N, 3) (None without
     ``with_bias``), per-epoch ``cov_ep`` (E, 9) (per sample: :func:`sample_cov`).
     With ``in_place`` they overwrite the forward pass's per-sample ``fw["q"]``, ``fw["b"]`` (the
-    kernel reads each nominal quaternion before it writes the smoothed one there; never the bias)."""
+    kernel reads each nominal quaternion before it writes the smoothed one there; never the bias).
+    """
     n = len(pr.gyr)
     qs = fw["q"] if in_place else np.empty((n, 4))
     bs = (fw["b"] if in_place else np.empty((n, 3))) if with_bias else np.empty((0, 3))
     ce = np.empty((len(fw["qe"]), 9))
-    K.backward_kernel(pr.epoch, fw["q"], fw["qe"], fw["be"], fw["P"], fw["x"], fw["G"], fw["gain"],
-                      fw["innov"], fw["sinv"], fw["hvec"], qs, bs, ce)
+    K.backward_kernel(
+        pr.epoch,
+        fw["q"],
+        fw["qe"],
+        fw["be"],
+        fw["P"],
+        fw["x"],
+        fw["G"],
+        fw["gain"],
+        fw["innov"],
+        fw["sinv"],
+        fw["hvec"],
+        qs,
+        bs,
+        ce,
+    )
     return {"q": qs, "b": bs if with_bias else None, "cov_ep": ce}
 
 
 def sample_cov(n: int, epoch: int, cov_ep: np.ndarray) -> np.ndarray:
     """(N, ...) per-sample values of the per-epoch ``cov_ep`` (E, ...): linear interpolation between
-    the epochs ``k_e = min(e·epoch, n-1)`` around each sample (what :func:`K.finish_kernel` does)."""
+    the epochs ``k_e = min(e·epoch, n-1)`` around each sample (what :func:`K.finish_kernel` does).
+    """
     k_ep = K.epoch_samples(n, epoch)
     k = np.arange(n)
     e1 = np.clip(np.searchsorted(k_ep, k), 0, len(k_ep) - 1)
@@ -747,7 +900,8 @@ def sample_cov(n: int, epoch: int, cov_ep: np.ndarray) -> np.ndarray:
 def epoch_nis(innov: np.ndarray, sinv: np.ndarray) -> np.ndarray:
     """(E, 2) normalised innovation squared per epoch, per scalar update: column 0 the mean over the
     acc updates (slots 0, 1), column 1 the heading update (slot 2); NaN where there was none.
-    ``innov``, ``sinv`` (E, 6) as stored by the forward kernel (``sinv`` = 0: no update)."""
+    ``innov``, ``sinv`` (E, 6) as stored by the forward kernel (``sinv`` = 0: no update).
+    """
     used = sinv[:, :3] > 0.0
     nu = np.where(used, innov[:, :3], 0.0)  # innov is not written where there was no update
     nis = nu * nu * sinv[:, :3]
@@ -762,7 +916,8 @@ def epoch_nis(innov: np.ndarray, sinv: np.ndarray) -> np.ndarray:
 
 def sample_epoch(n: int, epoch: int) -> np.ndarray:
     """(N,) index of the epoch whose update follows each sample (sample k belongs to the epoch
-    ``ceil(k / epoch)``, the block that ends at ``min(e·epoch, n-1)``)."""
+    ``ceil(k / epoch)``, the block that ends at ``min(e·epoch, n-1)``).
+    """
     k = np.arange(n)
     return np.minimum((k + epoch - 1) // epoch, K.n_epochs(n, epoch) - 1)
 
@@ -772,8 +927,9 @@ def _filtered_cov(fw: dict[str, np.ndarray]) -> np.ndarray:
     return np.ascontiguousarray(fw["P"][:, _ATT_FROM_PACKED], dtype=float)
 
 
-def euler_sigma_deg(quat: np.ndarray, cov_rad2: np.ndarray,
-                    euler_rad: np.ndarray | None = None) -> np.ndarray:
+def euler_sigma_deg(
+    quat: np.ndarray, cov_rad2: np.ndarray, euler_rad: np.ndarray | None = None
+) -> np.ndarray:
     """1σ of roll, pitch, yaw (degrees) from an earth-frame attitude covariance.
 
     Parameters
@@ -807,12 +963,22 @@ def euler_sigma_deg(quat: np.ndarray, cov_rad2: np.ndarray,
     return np.degrees(np.sqrt(var))
 
 
-def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q_t: np.ndarray, cov_t: np.ndarray,
-                 b: np.ndarray, fw: dict[str, np.ndarray], params: SmootherParams,
-                 q_h: np.ndarray | None = None, cov_h: np.ndarray | None = None,
-                 fw_acc: dict[str, np.ndarray] | None = None) -> Orientation:
+def _orientation(
+    name: str,
+    inputs: FusionInputs,
+    pr: Prepared,
+    q_t: np.ndarray,
+    cov_t: np.ndarray,
+    b: np.ndarray,
+    fw: dict[str, np.ndarray],
+    params: SmootherParams,
+    q_h: np.ndarray | None = None,
+    cov_h: np.ndarray | None = None,
+    fw_acc: dict[str, np.ndarray] | None = None,
+) -> Orientation:
     """Build the record; with ``q_h``/``cov_h`` the heading of those is composed onto ``q_t``.
-    ``cov_t``, ``cov_h`` (E, 9): per epoch (interpolated to the samples by the finish kernel)."""
+    ``cov_t``, ``cov_h`` (E, 9): per epoch (interpolated to the samples by the finish kernel).
+    """
     n = len(q_t)
     compose = q_h is not None
     q = np.empty((n, 4))
@@ -823,8 +989,19 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q_t: np.ndarray,
     outs = (q, cov, eul, sig)
 
     def finish(lo: int, hi: int) -> None:
-        K.finish_kernel(qh[lo:hi], ch, q_t[lo:hi], cov_t, compose, pr.epoch, lo, n, 1.0 / DEG,
-                        params.sigma_scale, *(o[lo:hi] for o in outs))
+        K.finish_kernel(
+            qh[lo:hi],
+            ch,
+            q_t[lo:hi],
+            cov_t,
+            compose,
+            pr.epoch,
+            lo,
+            n,
+            1.0 / DEG,
+            params.sigma_scale,
+            *(o[lo:hi] for o in outs),
+        )
 
     if _parallel(n):  # independent per sample: two halves on two cores (the kernel releases the GIL)
         h = n // 2
@@ -842,11 +1019,14 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q_t: np.ndarray,
     acc_rej = (fl_acc & 1).astype(bool)
     if pr.acc_rejected is not None:
         acc_rej |= pr.acc_rejected
-    flags = {"acc_rejected": acc_rej, "mag_disturbed": (fl & 2).astype(bool),
-             "rest": pr.rest.copy()}
+    flags = {"acc_rejected": acc_rej, "mag_disturbed": (fl & 2).astype(bool), "rest": pr.rest.copy()}
     diag = fw["diag"]
-    diagnostics = {"acc_innovation_rad": diag[:, :2], "mag_innovation_rad": diag[:, 2],
-                   "mag_dip_deviation_rad": diag[:, 3], "mag_used": (fl & 4).astype(bool)}
+    diagnostics = {
+        "acc_innovation_rad": diag[:, :2],
+        "mag_innovation_rad": diag[:, 2],
+        "mag_dip_deviation_rad": diag[:, 3],
+        "mag_used": (fl & 4).astype(bool),
+    }
     if "nis" in fw:
         # per sample, the value of its epoch: acc from the pass whose tilt is the result, heading
         # from the coupled pass (NaN: no such update in that epoch)
@@ -855,22 +1035,39 @@ def _orientation(name: str, inputs: FusionInputs, pr: Prepared, q_t: np.ndarray,
         diagnostics["mag_nis"] = fw["nis"][ep, 1]
     info = dataclasses.asdict(params)
     # references actually used (None without a magnetometer: strict JSON has no NaN)
-    info.update(gravity_ms2=pr.gravity_ms2, mag_norm_ref_ut=pr.mag_norm_ut if pr.has_mag else None,
-                mag_dip_ref_deg=pr.mag_dip_deg if pr.has_mag else None)
-    o = Orientation(filter=name, time_ns=np.asarray(inputs.time_ns), quat=q, euler_deg=eul, sigma_deg=sig,
-                    cov_rad2=cov.reshape(n, 3, 3), gyro_bias_rad_s=b, flags=flags, diagnostics=diagnostics,
-                    heading_available=pr.has_mag, params=info)
+    info.update(
+        gravity_ms2=pr.gravity_ms2,
+        mag_norm_ref_ut=pr.mag_norm_ut if pr.has_mag else None,
+        mag_dip_ref_deg=pr.mag_dip_deg if pr.has_mag else None,
+    )
+    o = Orientation(
+        filter=name,
+        time_ns=np.asarray(inputs.time_ns),
+        quat=q,
+        euler_deg=eul,
+        sigma_deg=sig,
+        cov_rad2=cov.reshape(n, 3, 3),
+        gyro_bias_rad_s=b,
+        flags=flags,
+        diagnostics=diagnostics,
+        heading_available=pr.has_mag,
+        params=info,
+    )
     # the σ rule (uncertainty calibration; the estimates above are final)
-    return apply_sigma_model(o, pr.mag if pr.has_mag else None, float(inputs.sample_rate_hz),
-                             sigma_model(params))
+    return apply_sigma_model(
+        o, pr.mag if pr.has_mag else None, float(inputs.sample_rate_hz), sigma_model(params)
+    )
 
 
 def sigma_model(params: SmootherParams) -> SigmaModelParams:
     """The σ rule's parameters held in ``params`` (its ``sigma_*`` keys after ``sigma_scale``)."""
-    return SigmaModelParams(heading_scale=params.sigma_heading_scale, tilt_scale=params.sigma_tilt_scale,
-                            residual_gain=params.sigma_residual_gain,
-                            residual_lowpass_s=params.sigma_residual_lowpass_s,
-                            residual_window_s=params.sigma_residual_window_s)
+    return SigmaModelParams(
+        heading_scale=params.sigma_heading_scale,
+        tilt_scale=params.sigma_tilt_scale,
+        residual_gain=params.sigma_residual_gain,
+        residual_lowpass_s=params.sigma_residual_lowpass_s,
+        residual_window_s=params.sigma_residual_window_s,
+    )
 
 
 def _with_coupling(pr: Prepared, coupling: float) -> Prepared:
@@ -879,8 +1076,9 @@ def _with_coupling(pr: Prepared, coupling: float) -> Prepared:
     return dataclasses.replace(pr, prm=prm)
 
 
-def compose_heading_tilt(q_heading: np.ndarray, cov_heading: np.ndarray, q_tilt: np.ndarray,
-                         cov_tilt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def compose_heading_tilt(
+    q_heading: np.ndarray, cov_heading: np.ndarray, q_tilt: np.ndarray, cov_tilt: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Orientation with the heading of ``q_heading`` and the inclination of ``q_tilt``.
 
     Parameters
@@ -993,12 +1191,23 @@ def run_smoother(inputs: FusionInputs, params: SmootherParams | None = None) -> 
     return _two_pass(inputs, params or SmootherParams(), smooth=True)
 
 
-register(FilterSpec(name="smoother", run=run_smoother, params_type=SmootherParams,
-                    description="error-state quaternion Kalman filter + RTS smoother (offline): "
-                                "gyro bias, rest detection, magnetic/acc disturbance rejection, "
-                                "heading and inclination from two passes",
-                    needs_mag=False))
-register(FilterSpec(name="ekf", run=forward_filter, params_type=SmootherParams,
-                    description="forward passes of the smoother's error-state Kalman filter (no "
-                                "backward smoothing)",
-                    needs_mag=False))
+register(
+    FilterSpec(
+        name="smoother",
+        run=run_smoother,
+        params_type=SmootherParams,
+        description="error-state quaternion Kalman filter + RTS smoother (offline): "
+        "gyro bias, rest detection, magnetic/acc disturbance rejection, "
+        "heading and inclination from two passes",
+        needs_mag=False,
+    )
+)
+register(
+    FilterSpec(
+        name="ekf",
+        run=forward_filter,
+        params_type=SmootherParams,
+        description="forward passes of the smoother's error-state Kalman filter (no backward smoothing)",
+        needs_mag=False,
+    )
+)

@@ -60,11 +60,23 @@ from ..errors import FusionError
 from ..records import Orientation
 from .metrics import error_series_deg, total_coverage_2sigma_pct
 
-__all__ = ["SigmaModelParams", "heading_residual_rad", "residual_level_rad2", "calibrated_cov",
-           "apply_sigma_model", "SigmaTrial", "sigma_trial", "coverage_pct", "component_coverage_pct",
-           "orientation_component_coverage_pct",
-           "SigmaFit",
-           "fit_sigma_model", "LotoRow", "LotoResult", "leave_one_trial_out"]
+__all__ = [
+    "SigmaModelParams",
+    "heading_residual_rad",
+    "residual_level_rad2",
+    "calibrated_cov",
+    "apply_sigma_model",
+    "SigmaTrial",
+    "sigma_trial",
+    "coverage_pct",
+    "component_coverage_pct",
+    "orientation_component_coverage_pct",
+    "SigmaFit",
+    "fit_sigma_model",
+    "LotoRow",
+    "LotoResult",
+    "leave_one_trial_out",
+]
 
 
 @dataclass(frozen=True)
@@ -95,12 +107,20 @@ class SigmaModelParams:
         for f in fields(self):
             v = getattr(self, f.name)
             if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
-                raise FusionError("invalid parameter", where=f"SigmaModelParams.{f.name}",
-                                  expected="a finite number", found=repr(v))
+                raise FusionError(
+                    "invalid parameter",
+                    where=f"SigmaModelParams.{f.name}",
+                    expected="a finite number",
+                    found=repr(v),
+                )
             zero_ok = f.name == "residual_gain"
             if v < 0 or (v == 0 and not zero_ok):
-                raise FusionError("invalid parameter", where=f"SigmaModelParams.{f.name}",
-                                  expected=">= 0" if zero_ok else "> 0", found=repr(v))
+                raise FusionError(
+                    "invalid parameter",
+                    where=f"SigmaModelParams.{f.name}",
+                    expected=">= 0" if zero_ok else "> 0",
+                    found=repr(v),
+                )
 
     @property
     def identity(self) -> bool:
@@ -139,30 +159,35 @@ def _moving_nanmean(x: np.ndarray, w: int) -> np.ndarray:
     return np.where(cnt > 0, (c[hi] - c[lo]) / np.maximum(cnt, 1), np.nan)
 
 
-def residual_level_rad2(residual_rad: np.ndarray, sample_rate_hz: float,
-                        params: SigmaModelParams) -> np.ndarray:
+def residual_level_rad2(
+    residual_rad: np.ndarray, sample_rate_hz: float, params: SigmaModelParams
+) -> np.ndarray:
     """(N,) ρ², rad²: local mean square (``residual_window_s``) of the residual after a centred moving
-    mean of ``residual_lowpass_s``; 0 where no residual is available in the window."""
+    mean of ``residual_lowpass_s``; 0 where no residual is available in the window.
+    """
     lp = _moving_nanmean(residual_rad, max(1, int(round(params.residual_lowpass_s * sample_rate_hz))))
     ms = _moving_nanmean(lp * lp, max(1, int(round(params.residual_window_s * sample_rate_hz))))
     return np.nan_to_num(ms, nan=0.0)
 
 
-def calibrated_cov(cov_rad2: np.ndarray, rho2_rad2: np.ndarray | None,
-                   params: SigmaModelParams) -> np.ndarray:
+def calibrated_cov(
+    cov_rad2: np.ndarray, rho2_rad2: np.ndarray | None, params: SigmaModelParams
+) -> np.ndarray:
     """(N, 3, 3) ``D C D + (a ρ)² e_z e_zᵀ`` (module docstring) from the filter's (N, 3, 3) ``C``."""
     d = np.array([params.tilt_scale, params.tilt_scale, params.heading_scale])
     out = np.asarray(cov_rad2, dtype=float) * (d[:, None] * d[None, :])
     if rho2_rad2 is not None and params.residual_gain > 0.0:
-        out[:, 2, 2] += params.residual_gain ** 2 * rho2_rad2
+        out[:, 2, 2] += params.residual_gain**2 * rho2_rad2
     return out
 
 
-def apply_sigma_model(orientation: Orientation, mag: np.ndarray | None, sample_rate_hz: float,
-                      params: SigmaModelParams) -> Orientation:
+def apply_sigma_model(
+    orientation: Orientation, mag: np.ndarray | None, sample_rate_hz: float, params: SigmaModelParams
+) -> Orientation:
     """``orientation`` with ``cov_rad2`` and ``sigma_deg`` replaced by the rule's (estimates untouched).
 
-    ``mag`` (N, 3) µT is the field the filter was given (NaN rows where absent, or None)."""
+    ``mag`` (N, 3) µT is the field the filter was given (NaN rows where absent, or None).
+    """
     import dataclasses
 
     from .smoother import euler_sigma_deg
@@ -193,7 +218,8 @@ class SigmaTrial:
     (:func:`omotion.fusion.metrics.error_series_deg`); ``tilt_var_rad2``, ``heading_var_rad2`` (M,)
     the filter's tilt (x + y) and heading (z) variances, rule not applied; ``rho2_rad2`` (M,) the
     residual level ρ²; ``rmse_deg`` the total RMSE. Every coverage needs only these: the rule
-    changes the tilt variance to ``c_t² tilt`` and the heading one to ``c_h² heading + a² ρ²``."""
+    changes the tilt variance to ``c_t² tilt`` and the heading one to ``c_h² heading + a² ρ²``.
+    """
 
     name: str
     total_error_deg: np.ndarray
@@ -205,39 +231,56 @@ class SigmaTrial:
     rmse_deg: float
 
 
-def sigma_trial(name: str, orientation: Orientation, q_true: np.ndarray, movement: np.ndarray | None,
-                mag: np.ndarray | None, sample_rate_hz: float, params: SigmaModelParams) -> SigmaTrial:
+def sigma_trial(
+    name: str,
+    orientation: Orientation,
+    q_true: np.ndarray,
+    movement: np.ndarray | None,
+    mag: np.ndarray | None,
+    sample_rate_hz: float,
+    params: SigmaModelParams,
+) -> SigmaTrial:
     """Collect a :class:`SigmaTrial` from a run with the rule not applied (``params`` gives the
-    residual windows)."""
+    residual windows).
+    """
     if orientation.cov_rad2 is None:
-        raise FusionError("the filter reports no covariance", where=name, expected="cov_rad2",
-                          found="None")
+        raise FusionError("the filter reports no covariance", where=name, expected="cov_rad2", found="None")
     e = error_series_deg(orientation.quat, q_true)
     tot = e["total"]
     m = np.isfinite(tot) & (np.ones(len(tot), bool) if movement is None else np.asarray(movement, bool))
     if not m.any():
-        raise FusionError("no movement sample with finite truth to score", where=name,
-                          expected="at least one", found="0")
+        raise FusionError(
+            "no movement sample with finite truth to score", where=name, expected="at least one", found="0"
+        )
     r = heading_residual_rad(orientation.quat, mag, orientation.diagnostics.get("mag_used"))
     rho2 = residual_level_rad2(r, sample_rate_hz, params)
     c = orientation.cov_rad2[m]
-    return SigmaTrial(name=name, total_error_deg=tot[m], heading_error_deg=e["heading"][m],
-                      inclination_error_deg=e["inclination"][m], tilt_var_rad2=c[:, 0, 0] + c[:, 1, 1],
-                      heading_var_rad2=c[:, 2, 2].copy(), rho2_rad2=rho2[m],
-                      rmse_deg=float(np.sqrt(np.mean(tot[m] ** 2))))
+    return SigmaTrial(
+        name=name,
+        total_error_deg=tot[m],
+        heading_error_deg=e["heading"][m],
+        inclination_error_deg=e["inclination"][m],
+        tilt_var_rad2=c[:, 0, 0] + c[:, 1, 1],
+        heading_var_rad2=c[:, 2, 2].copy(),
+        rho2_rad2=rho2[m],
+        rmse_deg=float(np.sqrt(np.mean(tot[m] ** 2))),
+    )
 
 
 def _variances(trial: SigmaTrial, params: SigmaModelParams) -> tuple[np.ndarray, np.ndarray]:
     """(tilt, heading) variances (rad²) of ``trial`` under the rule."""
-    return (params.tilt_scale ** 2 * trial.tilt_var_rad2,
-            params.heading_scale ** 2 * trial.heading_var_rad2 + params.residual_gain ** 2 * trial.rho2_rad2)
+    return (
+        params.tilt_scale**2 * trial.tilt_var_rad2,
+        params.heading_scale**2 * trial.heading_var_rad2 + params.residual_gain**2 * trial.rho2_rad2,
+    )
 
 
 def coverage_pct(trial: SigmaTrial, params: SigmaModelParams) -> float:
     """The bench's 2σ coverage (%) of ``trial`` under the rule ``params``: total error within
     ``2·sqrt(trace cov)``, computed by the bench's own function
     (``metrics.total_coverage_2sigma_pct``) on a
-    covariance with the rule's trace (diagonal: that coverage reads only the trace)."""
+    covariance with the rule's trace (diagonal: that coverage reads only the trace).
+    """
     n = len(trial.total_error_deg)
     tilt, head = _variances(trial, params)
     cov = np.zeros((n, 3, 3))
@@ -249,19 +292,24 @@ def coverage_pct(trial: SigmaTrial, params: SigmaModelParams) -> float:
 
 def component_coverage_pct(trial: SigmaTrial, params: SigmaModelParams) -> tuple[float, float]:
     """Per component (%): heading error within 2σ of the heading (``2·sqrt(cov_zz)``) and inclination
-    error within 2σ of the tilt (``2·sqrt(cov_xx + cov_yy)``), on the same samples as the bench."""
+    error within 2σ of the tilt (``2·sqrt(cov_xx + cov_yy)``), on the same samples as the bench.
+    """
     tilt, head = _variances(trial, params)
-    return (float(100.0 * np.mean(trial.heading_error_deg <= 2.0 * np.rad2deg(np.sqrt(head)))),
-            float(100.0 * np.mean(trial.inclination_error_deg <= 2.0 * np.rad2deg(np.sqrt(tilt)))))
+    return (
+        float(100.0 * np.mean(trial.heading_error_deg <= 2.0 * np.rad2deg(np.sqrt(head)))),
+        float(100.0 * np.mean(trial.inclination_error_deg <= 2.0 * np.rad2deg(np.sqrt(tilt)))),
+    )
 
 
-def orientation_component_coverage_pct(orientation: Orientation, q_true: np.ndarray,
-                                       movement: np.ndarray | None = None) -> tuple[float, float] | None:
+def orientation_component_coverage_pct(
+    orientation: Orientation, q_true: np.ndarray, movement: np.ndarray | None = None
+) -> tuple[float, float] | None:
     """Heading and inclination 2σ coverage (%) of a filter's output, on the bench's samples (movement,
     finite truth, finite covariance): heading error within ``2·sqrt(cov_zz)``, inclination error
     within ``2·sqrt(cov_xx + cov_yy)``. None without a covariance or without a sample.
 
-    For the BROAD bench table beside the total coverage (``metrics.coverage_2sigma_pct``)."""
+    For the BROAD bench table beside the total coverage (``metrics.coverage_2sigma_pct``).
+    """
     if orientation.cov_rad2 is None:
         return None
     e = error_series_deg(orientation.quat, q_true)
@@ -274,8 +322,10 @@ def orientation_component_coverage_pct(orientation: Orientation, q_true: np.ndar
         return None
     two_h = 2.0 * np.rad2deg(np.sqrt(np.maximum(head[m], 0.0)))
     two_t = 2.0 * np.rad2deg(np.sqrt(np.maximum(tilt[m], 0.0)))
-    return (float(100.0 * np.mean(e["heading"][m] <= two_h)),
-            float(100.0 * np.mean(e["inclination"][m] <= two_t)))
+    return (
+        float(100.0 * np.mean(e["heading"][m] <= two_h)),
+        float(100.0 * np.mean(e["inclination"][m] <= two_t)),
+    )
 
 
 #: the grids of the fit (relative to the filter's covariance × ``sigma_scale``²)
@@ -287,7 +337,8 @@ LOW_PCT, HIGH_PCT, UNDER_WEIGHT = 91.0, 97.0, 4.0
 @dataclass(frozen=True)
 class SigmaFit:
     """The chosen parameters and, per trial fitted on, the coverages (%) under them: total (the
-    bench's), heading, inclination."""
+    bench's), heading, inclination.
+    """
 
     params: SigmaModelParams
     coverage_pct: dict[str, tuple[float, float, float]]
@@ -299,32 +350,54 @@ def _loss(cov: np.ndarray) -> np.ndarray:
     return h.sum(axis=0) - (h.max(axis=0) if len(cov) > 1 else 0.0)
 
 
-def _component_grids(trials: Sequence[SigmaTrial], base: SigmaModelParams, heading_grid: Sequence[float],
-                     tilt_grid: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+def _component_grids(
+    trials: Sequence[SigmaTrial],
+    base: SigmaModelParams,
+    heading_grid: Sequence[float],
+    tilt_grid: Sequence[float],
+) -> tuple[np.ndarray, np.ndarray]:
     """(T, len(heading_grid)) heading coverages and (T, len(tilt_grid)) inclination coverages."""
     import dataclasses
 
-    gh = np.array([[component_coverage_pct(t, dataclasses.replace(base, heading_scale=h))[0]
-                    for h in heading_grid] for t in trials])
-    gt = np.array([[component_coverage_pct(t, dataclasses.replace(base, tilt_scale=c))[1]
-                    for c in tilt_grid] for t in trials])
+    gh = np.array(
+        [
+            [component_coverage_pct(t, dataclasses.replace(base, heading_scale=h))[0] for h in heading_grid]
+            for t in trials
+        ]
+    )
+    gt = np.array(
+        [
+            [component_coverage_pct(t, dataclasses.replace(base, tilt_scale=c))[1] for c in tilt_grid]
+            for t in trials
+        ]
+    )
     return gh, gt
 
 
-def fit_sigma_model(trials: Sequence[SigmaTrial], base: SigmaModelParams,
-                    heading_grid: Sequence[float] = HEADING_GRID, tilt_grid: Sequence[float] = TILT_GRID,
-                    *, _grids: tuple[np.ndarray, np.ndarray] | None = None) -> SigmaFit:
+def fit_sigma_model(
+    trials: Sequence[SigmaTrial],
+    base: SigmaModelParams,
+    heading_grid: Sequence[float] = HEADING_GRID,
+    tilt_grid: Sequence[float] = TILT_GRID,
+    *,
+    _grids: tuple[np.ndarray, np.ndarray] | None = None,
+) -> SigmaFit:
     """Choose ``heading_scale`` on the heading coverage and ``tilt_scale`` on the inclination coverage
-    of ``trials``, each on its grid by the band loss (``base`` gives the rest)."""
+    of ``trials``, each on its grid by the band loss (``base`` gives the rest).
+    """
     import dataclasses
 
     if not trials:
         raise FusionError("nothing to fit the σ rule on", expected="at least one trial", found="0")
     gh, gt = _component_grids(trials, base, heading_grid, tilt_grid) if _grids is None else _grids
-    p = dataclasses.replace(base, heading_scale=heading_grid[int(np.argmin(_loss(gh)))],
-                            tilt_scale=tilt_grid[int(np.argmin(_loss(gt)))])
-    return SigmaFit(params=p, coverage_pct={t.name: (coverage_pct(t, p), *component_coverage_pct(t, p))
-                                            for t in trials})
+    p = dataclasses.replace(
+        base,
+        heading_scale=heading_grid[int(np.argmin(_loss(gh)))],
+        tilt_scale=tilt_grid[int(np.argmin(_loss(gt)))],
+    )
+    return SigmaFit(
+        params=p, coverage_pct={t.name: (coverage_pct(t, p), *component_coverage_pct(t, p)) for t in trials}
+    )
 
 
 @dataclass(frozen=True)
@@ -347,23 +420,37 @@ class LotoResult:
     all_trials: SigmaFit
 
 
-def leave_one_trial_out(trials: Sequence[SigmaTrial], base: SigmaModelParams,
-                        heading_grid: Sequence[float] = HEADING_GRID,
-                        tilt_grid: Sequence[float] = TILT_GRID) -> LotoResult:
+def leave_one_trial_out(
+    trials: Sequence[SigmaTrial],
+    base: SigmaModelParams,
+    heading_grid: Sequence[float] = HEADING_GRID,
+    tilt_grid: Sequence[float] = TILT_GRID,
+) -> LotoResult:
     """For each trial: fit on all the others (:func:`fit_sigma_model`), score it with that fit (the
-    component coverages of every trial at every grid point are computed once)."""
+    component coverages of every trial at every grid point are computed once).
+    """
     if len(trials) < 2:
-        raise FusionError("leave-one-trial-out needs two trials or more", expected=">= 2",
-                          found=str(len(trials)))
+        raise FusionError(
+            "leave-one-trial-out needs two trials or more", expected=">= 2", found=str(len(trials))
+        )
     gh, gt = _component_grids(trials, base, heading_grid, tilt_grid)
     rows = []
     for i, t in enumerate(trials):
         keep = [k for k in range(len(trials)) if k != i]
-        fit = fit_sigma_model([trials[k] for k in keep], base, heading_grid, tilt_grid,
-                              _grids=(gh[keep], gt[keep]))
+        fit = fit_sigma_model(
+            [trials[k] for k in keep], base, heading_grid, tilt_grid, _grids=(gh[keep], gt[keep])
+        )
         ch, ci = component_coverage_pct(t, fit.params)
-        rows.append(LotoRow(trial=t.name, rmse_deg=t.rmse_deg, params=fit.params,
-                            coverage_pct=coverage_pct(t, fit.params), heading_coverage_pct=ch,
-                            inclination_coverage_pct=ci))
-    return LotoResult(rows=rows, all_trials=fit_sigma_model(trials, base, heading_grid, tilt_grid,
-                                                            _grids=(gh, gt)))
+        rows.append(
+            LotoRow(
+                trial=t.name,
+                rmse_deg=t.rmse_deg,
+                params=fit.params,
+                coverage_pct=coverage_pct(t, fit.params),
+                heading_coverage_pct=ch,
+                inclination_coverage_pct=ci,
+            )
+        )
+    return LotoResult(
+        rows=rows, all_trials=fit_sigma_model(trials, base, heading_grid, tilt_grid, _grids=(gh, gt))
+    )

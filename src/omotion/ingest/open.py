@@ -54,8 +54,10 @@ FORMATS = ("auto", "omotion", "generic", "broad", "tyrex", "mcap")
 _TEXT_PROFILES = {"omotion": "o-motion", "generic": "generic-csv"}
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
-_EXPECTED = ("an O-Motion raw export or CSV (text), a session or fused MCAP, a BROAD HDF5 trial, or a "
-             "Tyrex calib_mag_* folder")
+_EXPECTED = (
+    "an O-Motion raw export or CSV (text), a session or fused MCAP, a BROAD HDF5 trial, or a "
+    "Tyrex calib_mag_* folder"
+)
 
 
 def detect_format(path: str | os.PathLike[str]) -> str:
@@ -70,24 +72,33 @@ def detect_format(path: str | os.PathLike[str]) -> str:
     if p.is_dir():
         if (p / "magnetometer.txt").is_file():
             return "tyrex"
-        raise IngestError("unknown recording format", where=str(p), expected=_EXPECTED,
-                          found="a folder without magnetometer.txt")
+        raise IngestError(
+            "unknown recording format",
+            where=str(p),
+            expected=_EXPECTED,
+            found="a folder without magnetometer.txt",
+        )
     if not p.is_file():
         return "omotion"  # the raw reader says what is missing (as `omotion ingest` always did)
     try:
         with p.open("rb") as fh:
             head = fh.read(4096)
     except OSError as exc:
-        raise IngestError(f"cannot read the file ({exc.strerror or exc})", where=str(p),
-                          expected="a readable file") from exc
+        raise IngestError(
+            f"cannot read the file ({exc.strerror or exc})", where=str(p), expected="a readable file"
+        ) from exc
     if head.startswith(_MCAP_MAGIC):
         return "mcap"
     if head.startswith(_HDF5_MAGIC):
         return "broad"
     if b"\x00" not in head or head[:2] in (b"\xff\xfe", b"\xfe\xff"):
         return "omotion"  # text; UTF-16 too, so that the raw reader explains how to save it as UTF-8
-    raise IngestError("unknown recording format", where=p.name, expected=_EXPECTED,
-                      found=f"a binary file starting with {head[:8]!r}")
+    raise IngestError(
+        "unknown recording format",
+        where=p.name,
+        expected=_EXPECTED,
+        found=f"a binary file starting with {head[:8]!r}",
+    )
 
 
 def open_recording(
@@ -130,8 +141,9 @@ def open_recording(
         An unknown ``format``, or raw-reader options given with an explicit non-text format.
     """
     if format not in FORMATS:
-        raise ConfigError("unknown recording format", where=str(path), expected=" | ".join(FORMATS),
-                          found=repr(format))
+        raise ConfigError(
+            "unknown recording format", where=str(path), expected=" | ".join(FORMATS), found=repr(format)
+        )
     p = Path(path)
     fmt = detect_format(p) if format == "auto" else format
     reader_options = {k: v for k, v in options.items() if v is not None}
@@ -140,11 +152,18 @@ def open_recording(
 
         rec = read_raw(p, profile or _TEXT_PROFILES[fmt], strict=strict, **reader_options)
     else:
-        given = ([f"profile={profile}"] if profile else []) + (["strict"] if strict else []) + sorted(
-            reader_options)
+        given = (
+            ([f"profile={profile}"] if profile else [])
+            + (["strict"] if strict else [])
+            + sorted(reader_options)
+        )
         if given and format != "auto":
-            raise ConfigError(f"raw-reader options do not apply to format {fmt}", where=p.name,
-                              expected="no profile, strict or reader options", found=", ".join(given))
+            raise ConfigError(
+                f"raw-reader options do not apply to format {fmt}",
+                where=p.name,
+                expected="no profile, strict or reader options",
+                found=", ".join(given),
+            )
         rec = _read_binary(p, fmt)
     if truth and rec.truth is None and p.is_file():
         from .truth import load_truth, truth_path

@@ -369,6 +369,12 @@ def load_profile(name_or_path: str | os.PathLike[str] | DeviceProfile | None = N
 
 def with_overrides(profile: DeviceProfile, **changes: Any) -> DeviceProfile:
     """A copy of ``profile`` with some fields changed (validated again)."""
-    reject_unknown_keys(changes, (f.name for f in dataclasses.fields(DeviceProfile)), where=profile.name,
-                        error=ConfigError, section="device profile", noun="field")
+    reject_unknown_keys(
+        changes,
+        (f.name for f in dataclasses.fields(DeviceProfile)),
+        where=profile.name,
+        error=ConfigError,
+        section="device profile",
+        noun="field",
+    )
     return dataclasses.replace(profile, **changes)

@@ -1,6 +1,7 @@
 """The raw reader's assembly of the parsed table into a Recording: times, start time, bad and
 out-of-order rows, limits and strict mode, rate, gaps and rate changes, saturation, extra columns,
-session info. The fault table is in :mod:`omotion.ingest.raw`."""
+session info. The fault table is in :mod:`omotion.ingest.raw`.
+"""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
 """The raw reader's shared pieces: its limits and constants, the finding kinds and the findings
-collector (:class:`_Findings`). The fault table is in :mod:`omotion.ingest.raw`."""
+collector (:class:`_Findings`). The fault table is in :mod:`omotion.ingest.raw`.
+"""
 
 from __future__ import annotations
 
@@ -71,7 +72,6 @@ _REPAIR_KINDS = _SKIP_KINDS | {FindingKind.PARTIAL_MAG, FindingKind.TRUNCATED_LI
 ROW_REMOVED_KINDS = frozenset(_SKIP_KINDS | {FindingKind.TRUNCATED_LINE})
 #: Finding kinds whose row was kept with a repair.
 ROW_REPAIRED_KINDS = frozenset({FindingKind.PARTIAL_MAG, FindingKind.TIME_WRAP})
-
 
 
 # --------------------------------------------------------------------------------------------------

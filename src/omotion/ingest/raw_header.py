@@ -1,6 +1,7 @@
 """The raw reader's file, header and columns: reading the bytes (size, encoding, NUL, line length
 checks), the ``#`` header and the column header row, the column layout, options against the header,
-and unit factors. The fault table is in :mod:`omotion.ingest.raw`."""
+and unit factors. The fault table is in :mod:`omotion.ingest.raw`.
+"""
 
 from __future__ import annotations
 
@@ -350,7 +351,6 @@ def _unit_factors(
     return factors, units
 
 
-
 #: header keys whose option value must agree with the file's header (checked by :func:`read_header`)
 IDENTITY_KEYS = ("session", "subject", "activity", "device", "serial", "firmware")
 
@@ -390,7 +390,8 @@ def read_header(
 
 def _count_byte(data: bytes, byte: bytes, lo: int, hi: int, chunk: int = 1 << 22) -> int:
     """Occurrences of one ``byte`` in ``data[lo:hi]``: numpy over 4 MiB chunks (cache-sized, no
-    copy), several times faster than ``bytes.count`` on large files."""
+    copy), several times faster than ``bytes.count`` on large files.
+    """
     view = np.frombuffer(data, dtype=np.uint8)
     b = byte[0]
     return sum(int(np.count_nonzero(view[i : min(i + chunk, hi)] == b)) for i in range(lo, hi, chunk))

@@ -1,6 +1,7 @@
 """The raw reader's parsing of the data rows: the fast path (pandas' C parser on the whole body) and
 the slow path (a strict line regex plus :class:`_LineClassifier` for the other lines). The fault table
-is in :mod:`omotion.ingest.raw`."""
+is in :mod:`omotion.ingest.raw`.
+"""
 
 from __future__ import annotations
 
@@ -279,7 +280,8 @@ def _too_many_bad_rows(
     stopped_at: int,
 ) -> None:
     """Raise the slow path's early "too many bad rows" error; when most skipped rows have the wrong
-    field count, say that the rows do not match the header (a field inserted or missing)."""
+    field count, say that the rows do not match the header (a field inserted or missing).
+    """
     limit = f"at most {allowed} skipped rows (max({MIN_BAD_ROWS_ALLOWED}, {fraction:g} of the rows))"
     wrong = sum(classify.wrong_counts.values())
     if wrong * 2 > classify.skipped:

@@ -33,7 +33,8 @@ _TRUTH_FORMAT = 1
 
 def truth_path(path: str | os.PathLike[str]) -> Path:
     """The ``<stem>.truth.npz`` sidecar of a raw export (``S.txt`` → ``S.truth.npz``); a path that
-    already ends in ``.truth.npz`` is returned unchanged."""
+    already ends in ``.truth.npz`` is returned unchanged.
+    """
     p = Path(path)
     if p.name.endswith(TRUTH_SUFFIX):
         return p
@@ -84,17 +85,28 @@ def load_truth_arrays(path: str | os.PathLike[str]) -> dict[str, Any]:
     try:
         with np.load(p, allow_pickle=False) as z:
             d = {k: z[k] for k in z.files}
-        out = {"time_ns": d["time_ns"].astype(np.int64), "quat": d["quat"].astype(float),
-               "movement": d["movement"].astype(bool), "params": json.loads(str(d["params"])),
-               "source": str(d["source"]), "format_version": int(d["format_version"])}
+        out = {
+            "time_ns": d["time_ns"].astype(np.int64),
+            "quat": d["quat"].astype(float),
+            "movement": d["movement"].astype(bool),
+            "params": json.loads(str(d["params"])),
+            "source": str(d["source"]),
+            "format_version": int(d["format_version"]),
+        }
     except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
-        raise IngestError(f"unreadable truth sidecar ({exc})", where=p.name,
-                          expected="an omotion .truth.npz (time_ns, quat, movement, params)") from exc
+        raise IngestError(
+            f"unreadable truth sidecar ({exc})",
+            where=p.name,
+            expected="an omotion .truth.npz (time_ns, quat, movement, params)",
+        ) from exc
     n = len(out["time_ns"])
     if out["quat"].shape != (n, 4) or out["movement"].shape != (n,):
-        raise IngestError("inconsistent truth sidecar", where=p.name,
-                          expected=f"quat ({n}, 4) and movement ({n},)",
-                          found=f"{out['quat'].shape} and {out['movement'].shape}")
+        raise IngestError(
+            "inconsistent truth sidecar",
+            where=p.name,
+            expected=f"quat ({n}, 4) and movement ({n},)",
+            found=f"{out['quat'].shape} and {out['movement'].shape}",
+        )
     return out
 
 
@@ -117,8 +129,12 @@ def load_truth(path: str | os.PathLike[str], recording: Recording | None = None)
         return Truth(quat=quat, movement=movement, source=d["source"], params=d["params"])
     rec_t = np.asarray(recording.time_ns, dtype=np.int64)
     if len(truth_t) == 0 or len(rec_t) == 0:
-        raise IngestError("empty truth or recording", where=truth_path(path).name,
-                          expected="samples in both", found=f"{len(truth_t)} truth, {len(rec_t)} recording")
+        raise IngestError(
+            "empty truth or recording",
+            where=truth_path(path).name,
+            expected="samples in both",
+            found=f"{len(truth_t)} truth, {len(rec_t)} recording",
+        )
     tol = 0.25 * float(np.median(np.diff(truth_t))) if len(truth_t) > 1 else 1.0
 
     def match(tt: np.ndarray, rt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -134,9 +150,12 @@ def load_truth(path: str | os.PathLike[str], recording: Recording | None = None)
         if ok2.mean() > ok.mean():
             idx, ok = idx2, ok2
     if ok.mean() < 0.95:
-        raise IngestError("truth sidecar does not match the recording's times", where=truth_path(path).name,
-                          expected="≥ 95 % of the samples within a quarter period",
-                          found=f"{100 * ok.mean():.1f} % ({int(ok.sum())} of {len(rec_t)})")
+        raise IngestError(
+            "truth sidecar does not match the recording's times",
+            where=truth_path(path).name,
+            expected="≥ 95 % of the samples within a quarter period",
+            found=f"{100 * ok.mean():.1f} % ({int(ok.sum())} of {len(rec_t)})",
+        )
     q = np.full((len(rec_t), 4), np.nan)
     q[ok] = quat[idx[ok]]
     mv = np.zeros(len(rec_t), dtype=bool)

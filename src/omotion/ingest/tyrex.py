@@ -42,8 +42,12 @@ def _load(path: Path, min_cols: int) -> np.ndarray:
     except ValueError as exc:
         raise IngestError(f"not a numeric whitespace table: {exc}", where=str(path)) from exc
     if a.shape[0] < 2 or a.shape[1] < min_cols:
-        raise IngestError("too few rows or columns", where=str(path),
-                          expected=f">= 2 rows of >= {min_cols} columns", found=f"shape {a.shape}")
+        raise IngestError(
+            "too few rows or columns",
+            where=str(path),
+            expected=f">= 2 rows of >= {min_cols} columns",
+            found=f"shape {a.shape}",
+        )
     if not np.isfinite(a[:, :min_cols]).all():
         bad = int(np.flatnonzero(~np.isfinite(a[:, :min_cols]).all(axis=1))[0]) + 1
         raise IngestError("NaN or inf value", where=f"{path}:{bad}")
@@ -92,17 +96,26 @@ def read_tyrex_magcal(folder: str | Path) -> tuple[Recording, np.ndarray, np.nda
     android = (folder / "record.properties").is_file()
     ios = (folder / "description.txt").is_file()
     if not (android or ios):
-        raise IngestError("not a Tyrex calib_mag folder", where=str(folder),
-                          expected="record.properties (Android) or description.txt (iOS)",
-                          found=", ".join(sorted(p.name for p in folder.iterdir())) or "an empty folder")
+        raise IngestError(
+            "not a Tyrex calib_mag folder",
+            where=str(folder),
+            expected="record.properties (Android) or description.txt (iOS)",
+            found=", ".join(sorted(p.name for p in folder.iterdir())) or "an empty folder",
+        )
     findings: list[QCFinding] = []
     parser = configparser.ConfigParser()
     info_extra: dict[str, str] = {}
     if android:
         parser.read(folder / "record.properties", encoding="utf-8")
         t0_s = float(parser.get("Time", "StartTime", fallback="0"))
-        device = " ".join(x for x in (parser.get("Device", "Manufacturer", fallback=""),
-                                      parser.get("Device", "Model", fallback="")) if x)
+        device = " ".join(
+            x
+            for x in (
+                parser.get("Device", "Manufacturer", fallback=""),
+                parser.get("Device", "Model", fallback=""),
+            )
+            if x
+        )
         info_extra["os_version"] = parser.get("Device", "OSVersion", fallback="")
         acc_scale = 1.0
     else:
@@ -122,22 +135,34 @@ def read_tyrex_magcal(folder: str | Path) -> tuple[Recording, np.ndarray, np.nda
     if ios:
         same = np.concatenate([[False], (np.diff(m, axis=0) == 0).all(axis=1)])
         if same.any():
-            findings.append(QCFinding(kind=FindingKind.REPEATED_VALUE, severity="info", count=int(same.sum()),
-                                      message=f"{int(same.sum())} magnetometer rows repeat the previous "
-                                              "values exactly (stale iOS reads): dropped"))
+            findings.append(
+                QCFinding(
+                    kind=FindingKind.REPEATED_VALUE,
+                    severity="info",
+                    count=int(same.sum()),
+                    message=f"{int(same.sum())} magnetometer rows repeat the previous "
+                    "values exactly (stale iOS reads): dropped",
+                )
+            )
             t_mag, m = t_mag[~same], m[~same]
     t_acc, a = _increasing(acc[:, 0], acc[:, 1:4] * acc_scale)
     t_gyr, g = _increasing(gyr[:, 0], gyr[:, 1:4])
     inside = (t_mag >= max(t_acc[0], t_gyr[0])) & (t_mag <= min(t_acc[-1], t_gyr[-1]))
     if (~inside).any():
-        findings.append(QCFinding(kind=FindingKind.OUTSIDE_IMU_SPAN, severity="info",
-                                  count=int((~inside).sum()),
-                                  message=f"{int((~inside).sum())} magnetometer rows outside the "
-                                          "accelerometer/gyroscope time span: dropped"))
+        findings.append(
+            QCFinding(
+                kind=FindingKind.OUTSIDE_IMU_SPAN,
+                severity="info",
+                count=int((~inside).sum()),
+                message=f"{int((~inside).sum())} magnetometer rows outside the "
+                "accelerometer/gyroscope time span: dropped",
+            )
+        )
     t_mag, m = t_mag[inside], m[inside]
     if len(t_mag) < 2:
-        raise IngestError("fewer than 2 magnetometer rows overlap the accelerometer and gyroscope",
-                          where=str(folder))
+        raise IngestError(
+            "fewer than 2 magnetometer rows overlap the accelerometer and gyroscope", where=str(folder)
+        )
     a_i = _interp(t_mag, t_acc, a)
     g_i = _interp(t_mag, t_gyr, g)
     t_cal, mc = _increasing(cal[:, 0], cal[:, 1:4])
@@ -147,9 +172,22 @@ def read_tyrex_magcal(folder: str | Path) -> tuple[Recording, np.ndarray, np.nda
 
     time_ns = to_ns(t_mag)
     rate = float(NS_PER_S / np.median(np.diff(time_ns)))
-    info = SessionInfo(session=folder.name, device=device, source_name=folder.name,
-                       source_format="tyrex", start_time_ns=int(time_ns[0]) if android else 0,
-                       measured_rate_hz=rate, mag_rate_hz=rate, extra=info_extra)
-    rec = Recording(time_ns=time_ns, acc=a_i, gyr=g_i, mag=m, info=info,
-                    qc=QCReport(rows_read=len(mag), rows_kept=len(t_mag), findings=tuple(findings)))
+    info = SessionInfo(
+        session=folder.name,
+        device=device,
+        source_name=folder.name,
+        source_format="tyrex",
+        start_time_ns=int(time_ns[0]) if android else 0,
+        measured_rate_hz=rate,
+        mag_rate_hz=rate,
+        extra=info_extra,
+    )
+    rec = Recording(
+        time_ns=time_ns,
+        acc=a_i,
+        gyr=g_i,
+        mag=m,
+        info=info,
+        qc=QCReport(rows_read=len(mag), rows_kept=len(t_mag), findings=tuple(findings)),
+    )
     return rec, to_ns(t_cal), mc

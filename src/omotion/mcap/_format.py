@@ -48,9 +48,7 @@ __all__ = [
 MAGIC = b"\x89MCAP0\r\n"
 
 #: opcode -> record name as the MCAP specification spells it (``MessageIndex``, ``DataEnd``, ...)
-OPCODE_NAMES: dict[int, str] = {
-    int(op): "".join(w.capitalize() for w in op.name.split("_")) for op in Opcode
-}
+OPCODE_NAMES: dict[int, str] = {int(op): "".join(w.capitalize() for w in op.name.split("_")) for op in Opcode}
 
 #: MCAP Message record header: opcode u8, length u64, channel u16, sequence u32, log u64, publish u64
 MESSAGE_HEADER_SIZE = 31
@@ -130,7 +128,8 @@ def message_index(body: bytes | memoryview) -> tuple[int, np.ndarray]:
 def iter_records(buf: memoryview, pos: int) -> Iterator[tuple[int, int, int]]:
     """(opcode, start, end) of each record from ``pos``; stops at the footer or at the first record
     that runs past the end of the buffer (yielded with end > len(buf); opcode -1 when not even its
-    9-byte header fits)."""
+    9-byte header fits).
+    """
     n = len(buf)
     while pos < n:
         if pos + 9 > n:
@@ -155,7 +154,8 @@ class ChunkHeader:
     """The fields of a Chunk record. ``offset``: record start in the file; ``length``: record length
     (opcode to end); ``start`` / ``end``: message log times (ns); ``usize``: uncompressed size;
     ``crc``: crc32 of the uncompressed records (0: not stored); ``data``: the compressed records (may
-    be short when the file is cut); ``complete``: the record is whole."""
+    be short when the file is cut); ``complete``: the record is whole.
+    """
 
     offset: int
     length: int
@@ -172,7 +172,8 @@ def parse_chunk(buf: memoryview, pos: int, end: int, *, offset: int | None = Non
     """The Chunk record at ``pos`` of ``buf``; ``end`` = record end (may exceed the buffer when the
     file is cut); ``offset``: the record's offset in the file when ``buf`` is not the whole file.
 
-    Raises ``struct.error`` / ``ValueError`` when the header itself does not fit or is not a chunk."""
+    Raises ``struct.error`` / ``ValueError`` when the header itself does not fit or is not a chunk.
+    """
     if len(buf) < pos + _CHUNK_FIXED or buf[pos] != Opcode.CHUNK:
         raise ValueError("not a Chunk record")
     start, stop, usize, crc = struct.unpack_from("<QQQI", buf, pos + 9)
@@ -198,7 +199,8 @@ def decompress(ch: ChunkHeader, where: str | None = None) -> bytes:
     """The chunk's records; a prefix when the chunk was cut short (zstd/lz4 streaming).
 
     Raises :class:`~omotion.errors.McapFormatError` for an unknown compression and the codec's own
-    error when a complete chunk does not decompress."""
+    error when a complete chunk does not decompress.
+    """
     if ch.compression == "":
         return bytes(ch.data)
     if ch.compression == "zstd":
@@ -235,7 +237,8 @@ def decompress_reused(ch: ChunkHeader, local: Any) -> memoryview | None:
     """A complete zstd chunk decompressed into this thread's reused buffer (``local``: a
     ``threading.local``), so no fresh pages are touched per chunk; the view is valid until the
     thread's next call. None when the chunk is not zstd or the frame does not hold exactly
-    ``usize`` bytes (the caller then uses :func:`decompress`, which reports the problem)."""
+    ``usize`` bytes (the caller then uses :func:`decompress`, which reports the problem).
+    """
     if ch.compression != "zstd" or not ch.complete:
         return None
     import zstandard
@@ -344,7 +347,8 @@ def chunk_content(buf: bytes) -> ChunkContent:
 
 def messages_only(raw: bytes, content: ChunkContent) -> tuple[bytes, np.ndarray]:
     """The message records of a chunk, back to back (schema/channel records and any cut-off tail
-    left out), and their new offsets."""
+    left out), and their new offsets.
+    """
     if content.uniform_size is None and not content.others and len(content.offset):
         stop = int(content.offset[-1] + content.size[-1])
         if stop == int(content.size.sum()):  # already back to back from offset 0
@@ -390,7 +394,8 @@ def open_mcap(path: str | os.PathLike[str]) -> BinaryIO:
 
 def read_summary(f: BinaryIO, where: str, *, validate_crcs: bool = False) -> tuple[Any, Any, Any]:
     """(mcap reader, Header, Summary or None) of an open file; McapFormatError when unreadable.
-    ``validate_crcs``: the reader checks the CRC of every chunk it reads."""
+    ``validate_crcs``: the reader checks the CRC of every chunk it reads.
+    """
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 

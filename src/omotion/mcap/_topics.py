@@ -1,5 +1,6 @@
 """Which messages each topic writes from a block of samples, and the checks and encodings of what
-goes on them (extra columns, orientations). Used by :class:`omotion.mcap.session.SessionWriter`."""
+goes on them (extra columns, orientations). Used by :class:`omotion.mcap.session.SessionWriter`.
+"""
 
 from __future__ import annotations
 
@@ -34,7 +35,8 @@ __all__ = [
 
 def require_shape(a: np.ndarray, shape: tuple[int, ...], message: str, where: str) -> None:
     """Raise :class:`McapFormatError` (``message``, the expected and the found shape) unless
-    ``a.shape == shape``."""
+    ``a.shape == shape``.
+    """
     if a.shape != shape:
         raise McapFormatError(message, where=where, expected=str(shape), found=str(a.shape))
 
@@ -43,7 +45,8 @@ def require_shape(a: np.ndarray, shape: tuple[int, ...], message: str, where: st
 class ExtraColumn:
     """One extra per-sample column on ``/imu/extra``: ``name`` as in the recording, ``field`` the
     message field (a ROS identifier), ``dtype`` the numpy dtype string it is read back as (or
-    ``"str"``, then ``categories`` holds the values, the topic their codes)."""
+    ``"str"``, then ``categories`` holds the values, the topic their codes).
+    """
 
     name: str
     field: str
@@ -102,7 +105,8 @@ def _field_names(names: Sequence[str]) -> list[str]:
 
 def extra_columns(extra: Mapping[str, Any], n: int, where: str) -> list[ExtraColumn]:
     """The columns of a whole recording's ``extra`` (string columns get the table of their
-    distinct values)."""
+    distinct values).
+    """
     out: list[ExtraColumn] = []
     for (name, values), fname in zip(extra.items(), _field_names(list(extra)), strict=True):
         a = np.asarray(values)
@@ -229,7 +233,8 @@ class ExtraTopic(Topic):
 
 class OrientationTopic(Topic):
     """``/orientation/<filter>`` (``state=False``) or its ``/state``: a whole-recording estimate whose
-    messages are written with the blocks holding their times (which must be sample times)."""
+    messages are written with the blocks holding their times (which must be sample times).
+    """
 
     def __init__(self, channel_id: int, dtype: np.dtype, o: OrientationArrays, state: bool) -> None:
         super().__init__(channel_id, dtype)

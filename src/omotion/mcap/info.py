@@ -28,9 +28,7 @@ def session_summary(path: str | os.PathLike[str]) -> dict[str, Any]:
             reader = make_reader(f)
             header = reader.get_header()
             summary = reader.get_summary()
-            meta = (
-                {m.name: decode_meta(dict(m.metadata)) for m in reader.iter_metadata()} if summary else {}
-            )
+            meta = {m.name: decode_meta(dict(m.metadata)) for m in reader.iter_metadata()} if summary else {}
         except (McapError, struct.error, ValueError, EOFError) as exc:
             raise McapFormatError(
                 f"unreadable MCAP file ({exc}); try `omotion doctor` / `omotion recover`", where=str(p)

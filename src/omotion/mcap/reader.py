@@ -75,8 +75,6 @@ from .schemas import (
 __all__ = ["FusedSession", "read_session", "read_fused", "read_metadata"]
 
 
-
-
 @dataclass(frozen=True)
 class FusedSession:
     """What ``fused.mcap`` holds.
@@ -171,10 +169,8 @@ class ChannelData:
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
-
 class _FileLayoutError(Exception):
     """The file is not laid out for the fast path (internal: triggers the fallback)."""
-
 
 
 def _chunk_error(
@@ -227,7 +223,8 @@ def verify_chunk(ch: ChunkHeader, records: bytes | memoryview, summary: Any, whe
 
 def _verify_unindexed_chunks(f: BinaryIO, where: str) -> None:
     """Check every chunk of a file without chunk indexes (the plain ``mcap`` reader then reads it
-    linearly without checking CRCs)."""
+    linearly without checking CRCs).
+    """
     f.seek(0)
     buf = memoryview(f.read())
     for op, start, end in iter_records(buf, len(MAGIC)):
@@ -245,7 +242,8 @@ def _verify_unindexed_chunks(f: BinaryIO, where: str) -> None:
 def _read_fast(f: BinaryIO, summary: Any, channels: dict[int, ChannelData], where: str) -> None:
     """Decode every chunk as one uniform array of one channel's records; raise _FileLayoutError
     when a chunk is not laid out that way. Chunks are read, decompressed and decoded on worker
-    threads (zstd and numpy copies release the GIL) and appended in file order."""
+    threads (zstd and numpy copies release the GIL) and appended in file order.
+    """
     if summary is None or not summary.chunk_indexes:
         if summary is not None and summary.statistics is not None and summary.statistics.message_count == 0:
             return
@@ -339,7 +337,8 @@ def _uniform_records(
     buf: bytes, channels: dict[int, ChannelData], known: Any
 ) -> tuple[int, np.ndarray] | None:
     """(channel id, records view) of a chunk of equal-sized messages of one channel (None: a
-    channel not asked for); _FileLayoutError when the chunk is not laid out that way."""
+    channel not asked for); _FileLayoutError when the chunk is not laid out that way.
+    """
     if not buf:
         return None
     if buf[0] != 0x05 or len(buf) < MESSAGE_HEADER_SIZE + 16:
@@ -455,7 +454,8 @@ def _read_plain(reader: Any, summary: Any, channels: dict[int, ChannelData], whe
 
 def _decode_equal_sized(cd: ChannelData, items: list[tuple[int, bytes]]) -> bool:
     """Decode a channel's messages in one numpy call when they share one size and frame_id length
-    (the usual case); False when they do not (the caller decodes them one by one)."""
+    (the usual case); False when they do not (the caller decodes them one by one).
+    """
     if not items:
         return True
     size = len(items[0][1])
@@ -704,8 +704,9 @@ def read_fused(path: str | os.PathLike[str], *, reader: str = "auto") -> FusedSe
     if META_CALIBRATION in meta:  # validated as a calibration.json is (the device was checked by fuse)
         from ..calibration.io import calibration_from_dict
 
-        cal = calibration_from_dict(meta[META_CALIBRATION], f"{where}: {META_CALIBRATION}",
-                                    require_device=False)
+        cal = calibration_from_dict(
+            meta[META_CALIBRATION], f"{where}: {META_CALIBRATION}", require_device=False
+        )
     mag_cal = None
     if TOPIC_MAG_CAL in by_topic:
         cd = by_topic[TOPIC_MAG_CAL]

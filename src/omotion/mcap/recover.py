@@ -314,9 +314,7 @@ def recover(
     if unreadable and not stats:
         lost_exact = False
     data_intact = not data_cut and not damaged and not dropped
-    qc = _recovered_qc(
-        channels, metadata, pieces, stats, lost_spans, intact=data_intact, ended=ended
-    )
+    qc = _recovered_qc(channels, metadata, pieces, stats, lost_spans, intact=data_intact, ended=ended)
     out.parent.mkdir(parents=True, exist_ok=True)
     per_topic: dict[str, int] = {}
     with atomic_write(out, "wb", buffering=1 << 20) as fh:
@@ -380,7 +378,8 @@ def _recovered_qc(
     """The ``omotion.qc`` of a recovered omotion session (None for a file without ``/imu/data_raw``):
     the original findings and rows read, ``rows_kept`` = the IMU samples recovered, and one
     ``recovered_partial`` finding (``recovered_complete`` when nothing was lost) saying how many
-    samples were lost, the time span recovered and the spans of the chunks dropped."""
+    samples were lost, the time span recovered and the spans of the chunks dropped.
+    """
     imu = [cid for cid, c in channels.items() if c.topic == TOPIC_IMU]
     if not imu:
         return None

@@ -167,7 +167,8 @@ def _align8(n: int) -> int:
 
 def record_dtype(body: tuple[dict[str, tuple[int, Any]], int], frame_len: int) -> np.dtype:
     """dtype of one MCAP Message record with a CDR payload of ``body`` and a frame_id of ``frame_len``
-    bytes (including its NUL)."""
+    bytes (including its NUL).
+    """
     fields, body_size = body
     body_start = 4 + _align8(12 + frame_len)  # encapsulation + (stamp, frame_id length, frame_id, pad)
     names = ["op", "len", "ch", "seq", "log", "pub", "encap", "sec", "nsec", "frame_len"]
@@ -217,7 +218,8 @@ def kind_of_schema(name: str) -> str | None:
 
 def record_template(dtype: np.dtype, channel_id: int, frame_id: str = FRAME_ID) -> bytes:
     """The bytes of one record of ``dtype`` with its constant parts set (MCAP opcode, length and
-    channel; CDR encapsulation and ``frame_id``) and every other byte zero."""
+    channel; CDR encapsulation and ``frame_id``) and every other byte zero.
+    """
     one = np.zeros(1, dtype=dtype)
     one["op"] = Opcode.MESSAGE
     one["len"] = dtype.itemsize - 9
@@ -243,7 +245,8 @@ def set_times(rec: np.ndarray, time_ns: np.ndarray, seq0: int) -> None:
 
 def template_records(n: int, dtype: np.dtype, channel_id: int, frame_id: str = FRAME_ID) -> np.ndarray:
     """``n`` writable records of ``dtype`` holding the template's constant bytes (times and payload
-    zero), built by repeating one template record (a memcpy), not field by field."""
+    zero), built by repeating one template record (a memcpy), not field by field.
+    """
     return np.frombuffer(bytearray(record_template(dtype, channel_id, frame_id)) * n, dtype=dtype)
 
 
@@ -301,4 +304,3 @@ def decode_meta(d: dict[str, str]) -> dict[str, Any]:
         except ValueError:
             out[k] = v
     return out
-

@@ -112,14 +112,16 @@ PARTIAL_SUFFIX = ".partial"
 
 def command_line(argv: Sequence[str]) -> str:
     """The command as provenance records it: program name without its folder, then the arguments
-    (``omotion ingest raw/s.txt -o sessions``); ``""`` for an empty ``argv``."""
+    (``omotion ingest raw/s.txt -o sessions``); ``""`` for an empty ``argv``.
+    """
     return " ".join([Path(argv[0]).name, *argv[1:]]) if argv else ""
 
 
 def provenance(fields: Mapping[str, Any] | None = None, *, argv: Sequence[str] = ()) -> dict[str, Any]:
     """The provenance omotion's commands write: ``command`` (from ``argv``, e.g. ``sys.argv``, as
     the caller gives it), ``config_hashes`` (sha256 of every config file in use), then ``fields``
-    (whose keys win). The writer puts ``omotion_version`` and ``library`` before it."""
+    (whose keys win). The writer puts ``omotion_version`` and ``library`` before it.
+    """
     out: dict[str, Any] = {"command": command_line(argv), "config_hashes": config_hashes()}
     out.update(fields or {})
     return out
@@ -412,7 +414,8 @@ class SessionWriter:
 
     def abort(self) -> None:
         """Stop without finishing: the partial file is removed unless :meth:`flush` made some of it
-        durable (then it is kept for ``omotion recover``)."""
+        durable (then it is kept for ``omotion recover``).
+        """
         if self._closed:
             return
         self._closed = True

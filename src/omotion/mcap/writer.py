@@ -22,7 +22,6 @@ from .schemas import LIBRARY, PROFILE
 __all__ = ["McapWriter", "ZSTD_LEVEL"]
 
 
-
 #: zstd level of the chunks. A fast (negative) level: on these records (mostly constant covariance
 #: and header bytes) -3 compresses ~1.7x and decompresses ~1.3x faster than the default 3 for files
 #: within 1 % of the size (benchmarks/bench_ingest.py). Any zstd decoder reads every level.
@@ -328,4 +327,3 @@ class McapWriter:
             Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc)
         )
         self._write(MAGIC)
-

@@ -89,7 +89,8 @@ def _simulate():
 
 def render_session(recording, counter_start: int = 0) -> tuple[list[bytes], list[bytes], str]:
     """The header lines (``#`` lines, column row) and sample lines of ``recording`` as the raw writer
-    renders it with a ``timestamp_us`` counter from ``counter_start``, and the start_time written."""
+    renders it with a ``timestamp_us`` counter from ``counter_start``, and the start_time written.
+    """
     from ..ingest import RawVariant, write_raw
 
     with tempfile.TemporaryDirectory() as d:
@@ -349,7 +350,8 @@ class Emulator:
 
     def _wait_for_reader(self, timeout_s: float) -> None:
         """Wait until a reader configures the pseudo-terminal (pyserial does when it opens a port), then
-        a little longer: pyserial discards the input buffer just after (``reset_input_buffer``)."""
+        a little longer: pyserial discards the input buffer just after (``reset_input_buffer``).
+        """
         import termios
 
         slave = self._pty[1]  # type: ignore[index]

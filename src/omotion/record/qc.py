@@ -63,7 +63,8 @@ def segment_qc(
     samples: int,
 ) -> QCReport:
     """The QC record of a segment: ``findings`` built, one ``gap`` finding from ``gaps`` ((sample index
-    after the gap, journal line, step ns)), the recorder's own ``extra`` kinds; ``samples`` kept."""
+    after the gap, journal line, step ns)), the recorder's own ``extra`` kinds; ``samples`` kept.
+    """
     found = list(findings.build()) if findings is not None else []
     if gaps and period_ns:
         longest = max(gaps, key=lambda g: g[2])

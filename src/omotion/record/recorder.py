@@ -229,7 +229,8 @@ class Recorder:
 
     def _warm_up(self) -> None:
         """Import and run once what the first block needs (pandas' parser, the MCAP writer: ~1 s on a
-        busy machine), so the first samples do not wait for imports."""
+        busy machine), so the first samples do not wait for imports.
+        """
         _session_writer()
         lay = StreamLayout.from_header(
             b"time_ms,acc_x,acc_y,acc_z,gyr_x,gyr_y,gyr_z\n", "warm-up", self.profile, {}
@@ -506,7 +507,8 @@ class Recorder:
 
     def _scratch(self, lay: StreamLayout, raw: list[bytes], first_line: int, unwrap_of: _Segment) -> _Decoded:
         """Decode ``raw`` once, into a findings collection of its own and with a copy of the counter
-        state: a cut may still send some of these lines to the next segment."""
+        state: a cut may still send some of these lines to the next segment.
+        """
         saved = lay.findings
         lay.findings = Findings("journal")
         try:
@@ -829,7 +831,8 @@ class Recorder:
 @dataclass
 class _Decoded:
     """Decoded lines: table (N, ncols), journal lines (N,), device time ns, valid and wrapped (N,)
-    masks, and the findings of those lines."""
+    masks, and the findings of those lines.
+    """
 
     table: np.ndarray
     lns: np.ndarray
@@ -846,7 +849,8 @@ META_RECORD = "omotion.record"
 def _add_metadata(writer: Any, name: str, data: dict[str, Any]) -> None:
     """Add a metadata record to an open SessionWriter. SessionWriter has no public call for a metadata
     record of its caller's: flush (the file is started), then its low-level writer's ``add_metadata``
-    (metadata may sit anywhere in an MCAP data section; readers take the last record of a name)."""
+    (metadata may sit anywhere in an MCAP data section; readers take the last record of a name).
+    """
     from ..mcap.schemas import encode_meta
 
     if hasattr(writer, "add_metadata"):

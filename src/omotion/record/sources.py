@@ -106,7 +106,8 @@ class SerialSource:
 
 class TcpSource:
     """A TCP client (``tcp://host:port``). Not pyserial's ``socket://``: that one discards the bytes
-    already received when it opens (``reset_input_buffer``), which loses a device's header."""
+    already received when it opens (``reset_input_buffer``), which loses a device's header.
+    """
 
     def __init__(self, host: str, port: int) -> None:
         self.host, self.port = host, port
@@ -256,7 +257,8 @@ class ConnectionEvent:
 @dataclass
 class Chunk:
     """Bytes read from connection number ``connection`` (1, 2, ... one per (re)connection) at host
-    time ``time_ns``."""
+    time ``time_ns``.
+    """
 
     data: bytes
     connection: int

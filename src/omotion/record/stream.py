@@ -92,7 +92,8 @@ class LineSplitter:
 
 def line_kind(data: bytes) -> str:
     """``binary`` (a NUL byte), ``blank``, ``meta`` (``# key: value``), ``comment`` (other ``#``),
-    ``columns`` (a row of names that is not a number first), or ``text`` (a sample line or garbage)."""
+    ``columns`` (a row of names that is not a number first), or ``text`` (a sample line or garbage).
+    """
     if b"\x00" in data:
         return "binary"
     s = data.decode("utf-8", errors="replace").strip()
@@ -288,7 +289,8 @@ class StreamLayout:
         self, table: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, dict[str, np.ndarray]]:
         """acc (N, 3) m/s², gyr (N, 3) rad/s, mag (N, 3) µT or None, extra columns, from decoded rows
-        (the same float64 products as the raw reader: values × the unit factor)."""
+        (the same float64 products as the raw reader: values × the unit factor).
+        """
         lay = self.layout
         acc = table[:, lay.acc]
         acc *= self.factors["acc"]

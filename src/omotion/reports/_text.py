@@ -45,7 +45,8 @@ def display_safe(text: Any) -> Any:
 
 def display_safe_all(value: Any) -> Any:
     """:func:`display_safe` on every string inside dicts, lists and tuples (keys included); other
-    values (numbers, markup objects that are not ``str``) unchanged."""
+    values (numbers, markup objects that are not ``str``) unchanged.
+    """
     if isinstance(value, str):
         # markupsafe.Markup is a str: figures are rendered markup, not user text
         return value if hasattr(value, "__html__") else display_safe(value)

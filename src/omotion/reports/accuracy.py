@@ -1,5 +1,6 @@
 """Errors against truth, the paper's Table I and between-filter differences (part of
-:mod:`omotion.reports.analysis`)."""
+:mod:`omotion.reports.analysis`).
+"""
 
 from __future__ import annotations
 
@@ -287,5 +288,3 @@ def filter_differences(
         rows = _euler_error_rows(e, er, heading) + _broad_rows(q, qr, heading)
         out.append(FilterDifference(reference, name, tuple(rows)))
     return tuple(out)
-
-

@@ -155,7 +155,8 @@ def gyro_rate_dps(recording: Recording, calibration: Calibration | None = None) 
 
 def pick_filters(names: Sequence[str]) -> tuple[str, str | None]:
     """The main filter (ours: ``paper``, or ``omotion`` in a file from before the rename, else
-    ``smoother``, else the first) and the reference shown beside it (the first other one)."""
+    ``smoother``, else the first) and the reference shown beside it (the first other one).
+    """
     names = list(names)
     if not names:
         raise ReportError(
@@ -278,7 +279,8 @@ def analyze_session(
 
 def _looks_like_protocol(recording: Recording, p: AnalysisParams, truth_euler_deg: np.ndarray) -> bool:
     """True when the session is named a protocol/table one, or the truth (``truth_euler_deg`` (N, 3)
-    degrees) holds at least three distinct pitch levels beyond ±5° (the paper's protocol)."""
+    degrees) holds at least three distinct pitch levels beyond ±5° (the paper's protocol).
+    """
     act = (recording.info.activity or "").lower() + " " + (recording.info.session or "").lower()
     if "protocol" in act or "table" in act:
         return True

@@ -82,13 +82,19 @@ class AnalysisParams:
 
 def load_analysis_params(path: str | None = None) -> AnalysisParams:
     """:class:`AnalysisParams` from the ``[analysis]`` table of ``path`` (required to exist when given) or
-    of ``configs/reports.toml`` (built-in defaults when absent); unknown keys are an error."""
+    of ``configs/reports.toml`` (built-in defaults when absent); unknown keys are an error.
+    """
     from ..config import load_toml, reject_unknown_keys
 
     d = load_toml(path, required=True) if path is not None else load_toml("reports.toml")
     values = dict(d.get("analysis", {}))
-    reject_unknown_keys(values, (f.name for f in dataclasses.fields(AnalysisParams)), where="reports.toml",
-                        error=ReportError, section="[analysis]")
+    reject_unknown_keys(
+        values,
+        (f.name for f in dataclasses.fields(AnalysisParams)),
+        where="reports.toml",
+        error=ReportError,
+        section="[analysis]",
+    )
     return AnalysisParams(**values)
 
 
@@ -112,7 +118,8 @@ class AxisRange:
 @dataclass(frozen=True)
 class Repetition:
     """One repetition: start (trough), peak, end (trough) in s; amplitude (prominence) in degrees;
-    peak angular rate in deg/s over ``[start_s, end_s]``."""
+    peak angular rate in deg/s over ``[start_s, end_s]``.
+    """
 
     index: int
     start_s: float
@@ -125,7 +132,8 @@ class Repetition:
 @dataclass(frozen=True)
 class RepetitionResult:
     """Repetitions found on ``axis``; ``rate_source`` says where the angular rate came from
-    (``"gyroscope"``: norm of the bias-corrected gyroscope, or ``"angle"``: derivative of the angle)."""
+    (``"gyroscope"``: norm of the bias-corrected gyroscope, or ``"angle"``: derivative of the angle).
+    """
 
     axis: str
     direction: int
@@ -212,7 +220,8 @@ class TableIRow:
 @dataclass(frozen=True)
 class FilterDifference:
     """Difference of ``other`` against ``reference`` (no truth): RMS and max per Euler angle, and BROAD's
-    total/heading/inclination of ``q_other ⊗ q_reference⁻¹``, degrees."""
+    total/heading/inclination of ``q_other ⊗ q_reference⁻¹``, degrees.
+    """
 
     reference: str
     other: str
@@ -290,7 +299,8 @@ def _t_s(time_ns: np.ndarray) -> np.ndarray:
 
 def _unwrap_deg(a_deg: np.ndarray) -> np.ndarray:
     """Unwrap an angle in degrees across ±180° (NaN kept), then shift by 360° so its median is in
-    [-180, 180)."""
+    [-180, 180).
+    """
     a = np.asarray(a_deg, dtype=float)
     out = np.full_like(a, np.nan)
     ok = np.isfinite(a)
@@ -322,5 +332,3 @@ def _row(quantity: str, err: np.ndarray) -> ErrorRow:
     if not e.size:
         return ErrorRow(quantity, math.nan, math.nan, math.nan)
     return ErrorRow(quantity, float(np.sqrt(np.mean(e**2))), float(np.mean(e)), float(np.max(e)))
-
-

@@ -42,7 +42,8 @@ _FILTER_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#8c564b", "#e377
 
 def safe_label(text: object, max_len: int = 60) -> str:
     """A label safe to draw: letters, digits, space and ``._-+()/:,#°σ±`` only, at most ``max_len``
-    characters, a longer one cut with "…" (the full text is in the page's tables)."""
+    characters, a longer one cut with "…" (the full text is in the page's tables).
+    """
     s = re.sub(r"[^\w .\-+()/:,#°σ±]", "_", str(text), flags=re.UNICODE)
     return shorten(s, max_len)
 
@@ -96,7 +97,8 @@ def envelope(t: np.ndarray, *ys: np.ndarray, max_buckets: int = MAX_BUCKETS):
 
 def envelope_reference(t: np.ndarray, *ys: np.ndarray, max_buckets: int = MAX_BUCKETS):
     """Slow reference of :func:`envelope` (a padded (buckets, size) matrix and argmin/argmax); same
-    parameters and result."""
+    parameters and result.
+    """
     t = np.asarray(t, dtype=float)
     n = len(t)
     if n <= 2 * max_buckets:
@@ -209,7 +211,8 @@ def _no_heading_note(ax) -> None:
 
 def _figure_legend(fig: Figure, axes, max_cols: int | None = 6) -> None:
     """One legend above the panels with the labelled artists of every panel in ``axes`` (if any);
-    at most ``max_cols`` columns (None: all in one row)."""
+    at most ``max_cols`` columns (None: all in one row).
+    """
     handles, labels = [], []
     for ax in axes:
         h, lab = ax.get_legend_handles_labels()
@@ -563,7 +566,8 @@ _COMMENT = re.compile(r"<!--.*?-->", re.S)
 
 def figure_svg(fig: Figure) -> str:
     """The figure as an SVG fragment to inline in HTML: no XML prolog/doctype, no comments, no date,
-    no creator URL, text as paths."""
+    no creator URL, text as paths.
+    """
     buf = io.StringIO()
     with matplotlib.rc_context({"svg.fonttype": "path", "svg.hashsalt": "omotion"}):
         fig.savefig(buf, format="svg", dpi=120, metadata={"Date": None, "Creator": None})

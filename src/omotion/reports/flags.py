@@ -1,5 +1,6 @@
 """Quality flags: gaps, saturation, repaired/skipped rows and the orientation flags as % of time and
-spans (part of :mod:`omotion.reports.analysis`)."""
+spans (part of :mod:`omotion.reports.analysis`).
+"""
 
 from __future__ import annotations
 
@@ -151,5 +152,3 @@ def quality_flags(
                 )
             )
     return tuple(out)
-
-

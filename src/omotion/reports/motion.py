@@ -69,7 +69,8 @@ def range_of_motion(orientation: Orientation, *, mask: np.ndarray | None = None)
 
 def axis_angle_deg(orientation: Orientation, axis: str) -> np.ndarray:
     """One Euler angle of an estimate, degrees (N,), unwrapped across ±180°; roll and yaw NaN where
-    |pitch| > 89° (singular). The signal that ROM and repetitions are taken from."""
+    |pitch| > 89° (singular). The signal that ROM and repetitions are taken from.
+    """
     i = AXES.index(axis)
     a = np.asarray(orientation.euler_deg, dtype=float)[:, i].copy()
     if axis != "pitch":
@@ -167,5 +168,3 @@ def find_repetitions(
             )
         )
     return RepetitionResult(axis, direction, float(prominence), tuple(reps), rate_source)
-
-

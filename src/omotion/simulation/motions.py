@@ -174,8 +174,13 @@ class KeyframeTrajectory(Trajectory):
     exactly ``p̈ = R·(α × r + ω × (ω × r))`` with the sensor-frame ``α = S̈(s)/T_i² · rv_i``.
     """
 
-    def __init__(self, q0: np.ndarray, durations: list[float], rotvecs: list[np.ndarray],
-                 lever_m: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        q0: np.ndarray,
+        durations: list[float],
+        rotvecs: list[np.ndarray],
+        lever_m: np.ndarray | None = None,
+    ) -> None:
         self.q0 = np.asarray(q0, dtype=float) / np.linalg.norm(q0)
         self.durations = np.asarray(durations, dtype=float)
         self.rotvecs = np.asarray(rotvecs, dtype=float).reshape(-1, 3)
@@ -262,10 +267,14 @@ class EulerTrajectory(Trajectory):
     position (a run along a curving path). The parametrisation must stay away from |pitch| = 90°.
     """
 
-    def __init__(self, duration_s: float, euler_fn: Callable[[np.ndarray], tuple[np.ndarray, ...]],
-                 position_fn: Callable[[np.ndarray], np.ndarray] | None = None,
-                 extra_acc_fn: Callable[[np.ndarray], np.ndarray] | None = None,
-                 lever_m: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        duration_s: float,
+        euler_fn: Callable[[np.ndarray], tuple[np.ndarray, ...]],
+        position_fn: Callable[[np.ndarray], np.ndarray] | None = None,
+        extra_acc_fn: Callable[[np.ndarray], np.ndarray] | None = None,
+        lever_m: np.ndarray | None = None,
+    ) -> None:
         super().__init__(duration_s)
         self._euler = euler_fn
         if lever_m is not None:
@@ -315,9 +324,12 @@ PAPER_HOLD_S = 20.0
 PAPER_TRANSITION_S = 4.0
 
 
-def paper_protocol_schedule(duration_s: float | None = None, *,
-                            levels_deg: tuple[float, ...] = PAPER_PITCH_LEVELS_DEG,
-                            transition_s: float = PAPER_TRANSITION_S) -> tuple[ScheduleSegment, ...]:
+def paper_protocol_schedule(
+    duration_s: float | None = None,
+    *,
+    levels_deg: tuple[float, ...] = PAPER_PITCH_LEVELS_DEG,
+    transition_s: float = PAPER_TRANSITION_S,
+) -> tuple[ScheduleSegment, ...]:
     """The holds of the paper protocol: pitch 0° first, then each level of ``levels_deg``.
 
     Yaw is held at :data:`PAPER_YAW_DEG` and roll at 0 throughout; between holds the pitch moves in
@@ -340,8 +352,10 @@ def paper_protocol_schedule(duration_s: float | None = None, *,
         duration_s = n_hold * PAPER_HOLD_S + len(levels) * transition_s
     hold_s = (float(duration_s) - len(levels) * transition_s) / n_hold
     if hold_s < 1.0:
-        raise ValueError(f"paper_protocol_schedule: duration {duration_s} s is too short; expected at "
-                         f"least {n_hold + len(levels) * transition_s:.1f} s for holds of 1 s")
+        raise ValueError(
+            f"paper_protocol_schedule: duration {duration_s} s is too short; expected at "
+            f"least {n_hold + len(levels) * transition_s:.1f} s for holds of 1 s"
+        )
     segs = []
     t = 0.0
     for i, pitch in enumerate((0.0,) + levels):
@@ -395,9 +409,14 @@ def build_static(duration_s: float, rng: np.random.Generator) -> tuple[Trajector
             holds.append((b.t_s, b.t_s + hold * k, *poses_deg[i]))
             b.hold(hold * k)
         b.to(quats[0], move * k)
-    params = {"heading_deg": float(np.rad2deg(heading)),
-              "holds": [{"start_s": a, "stop_s": min(z, duration_s), "roll_deg": r, "pitch_deg": p}
-                        for a, z, r, p in holds if a < duration_s]}
+    params = {
+        "heading_deg": float(np.rad2deg(heading)),
+        "holds": [
+            {"start_s": a, "stop_s": min(z, duration_s), "roll_deg": r, "pitch_deg": p}
+            for a, z, r, p in holds
+            if a < duration_s
+        ],
+    }
     return b.build(), params
 
 
@@ -408,13 +427,16 @@ def build_rest(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory,
     roll, pitch = rng.normal(0.0, 3.0 * DEG, 2)
     heading = rng.uniform(0.0, 2 * np.pi)
     b = KeyframeBuilder(quat_from_euler(roll, pitch, heading)).hold(duration_s)
-    return b.build(), {"roll_deg": float(np.rad2deg(roll)), "pitch_deg": float(np.rad2deg(pitch)),
-                       "heading_deg": float(np.rad2deg(heading))}
+    return b.build(), {
+        "roll_deg": float(np.rad2deg(roll)),
+        "pitch_deg": float(np.rad2deg(pitch)),
+        "heading_deg": float(np.rad2deg(heading)),
+    }
 
 
-def build_paper_protocol(duration_s: float, rng: np.random.Generator, *,
-                         levels_deg: tuple[float, ...] = PAPER_PITCH_LEVELS_DEG
-                         ) -> tuple[Trajectory, dict[str, Any]]:
+def build_paper_protocol(
+    duration_s: float, rng: np.random.Generator, *, levels_deg: tuple[float, ...] = PAPER_PITCH_LEVELS_DEG
+) -> tuple[Trajectory, dict[str, Any]]:
     """The truth trajectory of the paper's protocol: yaw 10°, pitch held at 0 then stepped up to
     ``levels_deg``, ``duration_s`` long (s), and its motion parameters for the truth file (heading,
     repetitions, ...: names with unit suffixes).
@@ -429,8 +451,7 @@ def build_paper_protocol(duration_s: float, rng: np.random.Generator, *,
         b.rotate((seg.pitch_deg - prev.pitch_deg) * DEG * _Y, seg.start_s - prev.stop_s)
         b.hold(seg.stop_s - seg.start_s)
         prev = seg
-    return b.build(), {"yaw_deg": PAPER_YAW_DEG, "roll_deg": 0.0,
-                       "schedule": [list(s) for s in sched]}
+    return b.build(), {"yaw_deg": PAPER_YAW_DEG, "roll_deg": 0.0, "schedule": [list(s) for s in sched]}
 
 
 def build_slow_rotation(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
@@ -448,8 +469,11 @@ def build_slow_rotation(duration_s: float, rng: np.random.Generator) -> tuple[Tr
             b.rotate(np.pi / 2 * axis, 5 * k).hold(2 * k).rotate(-np.pi * axis, 8 * k).hold(2 * k)
             b.rotate(np.pi / 2 * axis, 5 * k).hold(2 * k)
         b.rotate(2 * np.pi * _Z, 16.0 * k).hold(3.0 * k)
-    return b.build(), {"heading_deg": float(np.rad2deg(heading)), "repetitions": n,
-                       "axes": "sensor x, y, z: +90°, −180°, +90°; then 360° about z"}
+    return b.build(), {
+        "heading_deg": float(np.rad2deg(heading)),
+        "repetitions": n,
+        "axes": "sensor x, y, z: +90°, −180°, +90°; then 360° about z",
+    }
 
 
 def build_fast_rotation(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
@@ -471,9 +495,12 @@ def build_fast_rotation(duration_s: float, rng: np.random.Generator) -> tuple[Tr
             b.hold(1.0 * k)
         b.rotate(2 * np.pi * diag, 1.5 * k).rotate(-2 * np.pi * diag, 1.5 * k).hold(3.0 * k)
     lever = np.array([0.08, 0.02, 0.0])  # held in the hand, 8 cm from the wrist's centre of rotation
-    return b.build(lever), {"heading_deg": float(np.rad2deg(heading)), "repetitions": n,
-                            "lever_m": lever.tolist(),
-                            "axes": "sensor x, y, z: ±180° ×3 each; then ±360° about (1,1,1)"}
+    return b.build(lever), {
+        "heading_deg": float(np.rad2deg(heading)),
+        "repetitions": n,
+        "lever_m": lever.tolist(),
+        "axes": "sensor x, y, z: ±180° ×3 each; then ±360° about (1,1,1)",
+    }
 
 
 def build_figure8(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
@@ -498,13 +525,29 @@ def build_figure8(duration_s: float, rng: np.random.Generator) -> tuple[Trajecto
 
     lever = np.array([0.05, 0.0, 0.0])  # hand-held, 5 cm from the wrist
     traj = EulerTrajectory(duration_s, euler, lever_m=lever)
-    return traj, {"heading_deg": float(np.rad2deg(heading)), "rest_s": rest, "lever_m": lever.tolist(),
-                  "cycle_s": {"yaw": t_yaw, "pitch": t_pitch, "roll": t_roll}}
+    return traj, {
+        "heading_deg": float(np.rad2deg(heading)),
+        "rest_s": rest,
+        "lever_m": lever.tolist(),
+        "cycle_s": {"yaw": t_yaw, "pitch": t_pitch, "roll": t_roll},
+    }
 
 
-def _rep_motion(duration_s: float, rng: np.random.Generator, *, q_rest: np.ndarray, axis: np.ndarray,
-                amp_deg: tuple[float, float], up_s: float, top_s: float, down_s: float, rest_s: float,
-                lead_s: float, tail_s: float, lever: np.ndarray) -> tuple[Trajectory, list[dict[str, float]]]:
+def _rep_motion(
+    duration_s: float,
+    rng: np.random.Generator,
+    *,
+    q_rest: np.ndarray,
+    axis: np.ndarray,
+    amp_deg: tuple[float, float],
+    up_s: float,
+    top_s: float,
+    down_s: float,
+    rest_s: float,
+    lead_s: float,
+    tail_s: float,
+    lever: np.ndarray,
+) -> tuple[Trajectory, list[dict[str, float]]]:
     rep_s = up_s + top_s + down_s + rest_s
     n = max(1, int((duration_s - lead_s - tail_s + rest_s) // rep_s))
     jit = rng.uniform(0.85, 1.15, (n, 4))
@@ -549,14 +592,31 @@ def build_knee_flexion(duration_s: float, rng: np.random.Generator) -> tuple[Tra
     # foot forward and up: a rotation about the sensor's −x axis.
     q_rest = _mount(left, _Z)
     lever = np.array([0.0, -0.25, 0.04])  # 25 cm below the knee, 4 cm in front of its axis
-    traj, reps = _rep_motion(duration_s, rng, q_rest=q_rest, axis=-_X, amp_deg=(84.0, 96.0), up_s=1.5,
-                             top_s=0.5, down_s=1.5, rest_s=1.5, lead_s=min(5.0, duration_s / 8),
-                             tail_s=min(3.0, duration_s / 10), lever=lever)
-    return traj, {"heading_deg": float(np.rad2deg(heading)), "joint": "knee", "segment": "shank",
-                  "rest_knee_flexion_deg": 90.0, "axis_sensor": [-1.0, 0.0, 0.0], "lever_m": lever.tolist(),
-                  "repetitions": reps,
-                  "note": "amplitude = knee extension from 90° flexion (shank hanging); "
-                          "knee flexion = 90° − swing = roll"}
+    traj, reps = _rep_motion(
+        duration_s,
+        rng,
+        q_rest=q_rest,
+        axis=-_X,
+        amp_deg=(84.0, 96.0),
+        up_s=1.5,
+        top_s=0.5,
+        down_s=1.5,
+        rest_s=1.5,
+        lead_s=min(5.0, duration_s / 8),
+        tail_s=min(3.0, duration_s / 10),
+        lever=lever,
+    )
+    return traj, {
+        "heading_deg": float(np.rad2deg(heading)),
+        "joint": "knee",
+        "segment": "shank",
+        "rest_knee_flexion_deg": 90.0,
+        "axis_sensor": [-1.0, 0.0, 0.0],
+        "lever_m": lever.tolist(),
+        "repetitions": reps,
+        "note": "amplitude = knee extension from 90° flexion (shank hanging); "
+        "knee flexion = 90° − swing = roll",
+    }
 
 
 def build_arm_raise(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
@@ -571,13 +631,30 @@ def build_arm_raise(duration_s: float, rng: np.random.Generator) -> tuple[Trajec
     # Abduction lifts the arm sideways: a rotation about the sensor's −x axis.
     q_rest = _mount(fwd, _Z)
     lever = np.array([0.0, -0.15, 0.05])  # 15 cm below the shoulder's centre, 5 cm lateral
-    traj, reps = _rep_motion(duration_s, rng, q_rest=q_rest, axis=-_X, amp_deg=(140.0, 155.0), up_s=2.5,
-                             top_s=1.0, down_s=2.5, rest_s=2.0, lead_s=min(4.0, duration_s / 8),
-                             tail_s=min(2.0, duration_s / 10), lever=lever)
-    return traj, {"heading_deg": float(np.rad2deg(heading)), "joint": "shoulder", "segment": "upper arm",
-                  "side": "right", "axis_sensor": [-1.0, 0.0, 0.0], "lever_m": lever.tolist(),
-                  "repetitions": reps,
-                  "note": "amplitude = shoulder abduction from the arm hanging; abduction = 90° − roll"}
+    traj, reps = _rep_motion(
+        duration_s,
+        rng,
+        q_rest=q_rest,
+        axis=-_X,
+        amp_deg=(140.0, 155.0),
+        up_s=2.5,
+        top_s=1.0,
+        down_s=2.5,
+        rest_s=2.0,
+        lead_s=min(4.0, duration_s / 8),
+        tail_s=min(2.0, duration_s / 10),
+        lever=lever,
+    )
+    return traj, {
+        "heading_deg": float(np.rad2deg(heading)),
+        "joint": "shoulder",
+        "segment": "upper arm",
+        "side": "right",
+        "axis_sensor": [-1.0, 0.0, 0.0],
+        "lever_m": lever.tolist(),
+        "repetitions": reps,
+        "note": "amplitude = shoulder abduction from the arm hanging; abduction = 90° − roll",
+    }
 
 
 def build_jog(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
@@ -635,8 +712,15 @@ def build_jog(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, 
         return speed * (de[:, None] * fwd + (e * heading_rate(t))[:, None] * lat)
 
     traj = EulerTrajectory(duration_s, euler, position, path_acc)
-    return traj, {"heading_deg": float(np.rad2deg(heading0)), "step_rate_hz": float(f), "speed_mps": speed,
-                  "segment": "sacrum", "jog_start_s": t0, "jog_stop_s": t1, "ramp_s": ramp}
+    return traj, {
+        "heading_deg": float(np.rad2deg(heading0)),
+        "step_rate_hz": float(f),
+        "speed_mps": speed,
+        "segment": "sacrum",
+        "jog_start_s": t0,
+        "jog_stop_s": t1,
+        "ramp_s": ramp,
+    }
 
 
 @dataclass(frozen=True)
@@ -655,22 +739,64 @@ class MotionSpec:
 MOTION_SPECS: dict[str, MotionSpec] = {
     s.name: s
     for s in (
-        MotionSpec("static", "static poses: each sensor axis up and down, 10 s holds, 3 s moves", 78.0,
-                   build_static, 10.0),
+        MotionSpec(
+            "static",
+            "static poses: each sensor axis up and down, 10 s holds, 3 s moves",
+            78.0,
+            build_static,
+            10.0,
+        ),
         MotionSpec("rest", "one pose held still (gyro bias, noise floor)", 60.0, build_rest),
-        MotionSpec("paper-protocol", "the paper's protocol: yaw 10°, pitch held at 0 then stepped to "
-                   "30/60/70/80/85/89°", 164.0, build_paper_protocol, 13.0, ("levels_deg",)),
-        MotionSpec("slow-rotation", "slow rotations about each sensor axis (±90/180°, ~34°/s peak), "
-                   "then a full turn about up", 96.0, build_slow_rotation, 10.0),
-        MotionSpec("fast-rotation", "fast hand-held rotations about each axis (±180° in 0.8 s, ~420°/s "
-                   "peak) and a tumble", 30.0, build_fast_rotation, 10.0),
-        MotionSpec("figure8", "figure-8 magnetometer calibration sweep covering most of the sphere of "
-                   "directions", 60.0, build_figure8, 10.0),
-        MotionSpec("knee-flexion", "seated knee extension/flexion repetitions, sensor on the shank "
-                   "(~90° swing about one axis)", 60.0, build_knee_flexion, 8.0),
-        MotionSpec("arm-raise", "shoulder abduction repetitions 0→~150°, sensor on the upper arm", 90.0,
-                   build_arm_raise, 10.0),
-        MotionSpec("jog", "jogging on a gently curving path, sensor on the sacrum, ~2.8 steps/s, strong "
-                   "linear acceleration", 60.0, build_jog, 10.0),
+        MotionSpec(
+            "paper-protocol",
+            "the paper's protocol: yaw 10°, pitch held at 0 then stepped to 30/60/70/80/85/89°",
+            164.0,
+            build_paper_protocol,
+            13.0,
+            ("levels_deg",),
+        ),
+        MotionSpec(
+            "slow-rotation",
+            "slow rotations about each sensor axis (±90/180°, ~34°/s peak), then a full turn about up",
+            96.0,
+            build_slow_rotation,
+            10.0,
+        ),
+        MotionSpec(
+            "fast-rotation",
+            "fast hand-held rotations about each axis (±180° in 0.8 s, ~420°/s peak) and a tumble",
+            30.0,
+            build_fast_rotation,
+            10.0,
+        ),
+        MotionSpec(
+            "figure8",
+            "figure-8 magnetometer calibration sweep covering most of the sphere of directions",
+            60.0,
+            build_figure8,
+            10.0,
+        ),
+        MotionSpec(
+            "knee-flexion",
+            "seated knee extension/flexion repetitions, sensor on the shank (~90° swing about one axis)",
+            60.0,
+            build_knee_flexion,
+            8.0,
+        ),
+        MotionSpec(
+            "arm-raise",
+            "shoulder abduction repetitions 0→~150°, sensor on the upper arm",
+            90.0,
+            build_arm_raise,
+            10.0,
+        ),
+        MotionSpec(
+            "jog",
+            "jogging on a gently curving path, sensor on the sacrum, ~2.8 steps/s, strong "
+            "linear acceleration",
+            60.0,
+            build_jog,
+            10.0,
+        ),
     )
 }

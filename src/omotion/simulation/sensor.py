@@ -32,8 +32,9 @@ def _vec3(value: Any, name: str) -> tuple[float, float, float] | None:
         return None
     a = np.asarray(value, dtype=float)
     if a.shape != (3,) or not np.isfinite(a).all():
-        raise ConfigError(f"SensorModel.{name}: invalid value", expected="3 finite numbers (µT)",
-                          found=repr(value))
+        raise ConfigError(
+            f"SensorModel.{name}: invalid value", expected="3 finite numbers (µT)", found=repr(value)
+        )
     return (float(a[0]), float(a[1]), float(a[2]))
 
 
@@ -42,8 +43,9 @@ def _mat3(value: Any, name: str) -> tuple[tuple[float, ...], ...] | None:
         return None
     a = np.asarray(value, dtype=float)
     if a.shape != (3, 3) or not np.isfinite(a).all():
-        raise ConfigError(f"SensorModel.{name}: invalid value", expected="a finite 3×3 matrix",
-                          found=repr(value))
+        raise ConfigError(
+            f"SensorModel.{name}: invalid value", expected="a finite 3×3 matrix", found=repr(value)
+        )
     return tuple(tuple(float(x) for x in row) for row in a)
 
 
@@ -105,27 +107,44 @@ class SensorModel:
     def __post_init__(self) -> None:
         object.__setattr__(self, "hard_iron_ut", _vec3(self.hard_iron_ut, "hard_iron_ut"))
         object.__setattr__(self, "soft_iron", _mat3(self.soft_iron, "soft_iron"))
-        for f in ("acc_noise_mps2", "gyr_noise_rad_s", "mag_noise_ut", "acc_bias_mps2", "gyr_bias_rad_s",
-                  "gyr_bias_walk_rad_s2", "acc_scale", "gyr_scale", "misalignment_rad", "hard_iron_std_ut",
-                  "soft_iron_std"):
+        for f in (
+            "acc_noise_mps2",
+            "gyr_noise_rad_s",
+            "mag_noise_ut",
+            "acc_bias_mps2",
+            "gyr_bias_rad_s",
+            "gyr_bias_walk_rad_s2",
+            "acc_scale",
+            "gyr_scale",
+            "misalignment_rad",
+            "hard_iron_std_ut",
+            "soft_iron_std",
+        ):
             v = getattr(self, f)
             if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
-                raise ConfigError(f"SensorModel.{f}: invalid value", expected="a finite number ≥ 0",
-                                  found=repr(v))
+                raise ConfigError(
+                    f"SensorModel.{f}: invalid value", expected="a finite number ≥ 0", found=repr(v)
+                )
         for f in ("acc_range_mps2", "gyr_range_rad_s", "mag_range_ut"):
             v = getattr(self, f)
             if v is not None and (not isinstance(v, int | float) or not v > 0 or not math.isfinite(v)):
-                raise ConfigError(f"SensorModel.{f}: invalid value", expected="a finite number > 0 or None",
-                                  found=repr(v))
+                raise ConfigError(
+                    f"SensorModel.{f}: invalid value", expected="a finite number > 0 or None", found=repr(v)
+                )
         if not isinstance(self.drop_rate, int | float) or not 0.0 <= self.drop_rate < 0.5:
-            raise ConfigError("SensorModel.drop_rate: invalid value", expected="a fraction in [0, 0.5)",
-                              found=repr(self.drop_rate))
+            raise ConfigError(
+                "SensorModel.drop_rate: invalid value",
+                expected="a fraction in [0, 0.5)",
+                found=repr(self.drop_rate),
+            )
         if self.soft_iron is not None:
             s = np.asarray(self.soft_iron)
             if np.linalg.det(s) <= 0 or np.linalg.cond(s) > 10.0:
-                raise ConfigError("SensorModel.soft_iron: not a plausible soft-iron matrix",
-                                  expected="an invertible matrix near identity (det > 0, condition ≤ 10)",
-                                  found=f"det {np.linalg.det(s):.3g}, condition {np.linalg.cond(s):.3g}")
+                raise ConfigError(
+                    "SensorModel.soft_iron: not a plausible soft-iron matrix",
+                    expected="an invertible matrix near identity (det > 0, condition ≤ 10)",
+                    found=f"det {np.linalg.det(s):.3g}, condition {np.linalg.cond(s):.3g}",
+                )
 
     @classmethod
     def ideal(cls) -> SensorModel:
@@ -141,25 +160,49 @@ class SensorModel:
         and 0.3° misalignment; magnetometer noise 0.4 µT, hard iron ~20 µT per axis, soft iron ~3 %,
         ±4900 µT. No dropped samples (set ``drop_rate`` for a lossy link).
         """
-        return cls(acc_noise_mps2=0.02, gyr_noise_rad_s=0.0012, mag_noise_ut=0.4,
-                   acc_bias_mps2=0.05, gyr_bias_rad_s=0.5 * DEG, gyr_bias_walk_rad_s2=2e-5,
-                   acc_scale=0.01, gyr_scale=0.01, misalignment_rad=0.3 * DEG,
-                   hard_iron_ut=None, hard_iron_std_ut=20.0, soft_iron=None, soft_iron_std=0.03,
-                   acc_range_mps2=16 * STANDARD_GRAVITY, gyr_range_rad_s=2000 * DEG, mag_range_ut=4900.0,
-                   drop_rate=0.0, name="typical")
+        return cls(
+            acc_noise_mps2=0.02,
+            gyr_noise_rad_s=0.0012,
+            mag_noise_ut=0.4,
+            acc_bias_mps2=0.05,
+            gyr_bias_rad_s=0.5 * DEG,
+            gyr_bias_walk_rad_s2=2e-5,
+            acc_scale=0.01,
+            gyr_scale=0.01,
+            misalignment_rad=0.3 * DEG,
+            hard_iron_ut=None,
+            hard_iron_std_ut=20.0,
+            soft_iron=None,
+            soft_iron_std=0.03,
+            acc_range_mps2=16 * STANDARD_GRAVITY,
+            gyr_range_rad_s=2000 * DEG,
+            mag_range_ut=4900.0,
+            drop_rate=0.0,
+            name="typical",
+        )
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], *, where: str = "sensor") -> SensorModel:
         """Build from a mapping (e.g. a TOML table). ``base = "ideal" | "typical"`` starts from a preset
-        (default ``ideal``); every other key must be a field name (unknown keys are an error)."""
+        (default ``ideal``); every other key must be a field name (unknown keys are an error).
+        """
         d = dict(d)
         base_name = d.pop("base", "ideal")
         presets = {"ideal": cls.ideal, "typical": cls.typical}
         if base_name not in presets:
-            raise ConfigError("unknown sensor preset", where=where, expected="base = 'ideal' or 'typical'",
-                              found=repr(base_name))
-        reject_unknown_keys(d, (f.name for f in dataclasses.fields(cls)), where=where, error=ConfigError,
-                            section="sensor model")
+            raise ConfigError(
+                "unknown sensor preset",
+                where=where,
+                expected="base = 'ideal' or 'typical'",
+                found=repr(base_name),
+            )
+        reject_unknown_keys(
+            d,
+            (f.name for f in dataclasses.fields(cls)),
+            where=where,
+            error=ConfigError,
+            section="sensor model",
+        )
         base = presets[base_name]()
         if "name" not in d:
             d["name"] = base_name if not d else f"{base_name}+custom"
@@ -179,7 +222,8 @@ class SensorModel:
 class MagDisturbance:
     """A magnetic disturbance episode: an extra field ``field_ut`` (ENU, µT, fixed in the room: a magnet
     or steel object near the sensor) present from ``start_s`` for ``duration_s`` seconds, faded in and
-    out over ``ramp_s`` (smoothstep)."""
+    out over ``ramp_s`` (smoothstep).
+    """
 
     start_s: float
     duration_s: float
@@ -189,24 +233,32 @@ class MagDisturbance:
     def __post_init__(self) -> None:
         object.__setattr__(self, "field_ut", _vec3(self.field_ut, "MagDisturbance.field_ut"))
         if not (self.duration_s > 0 and self.ramp_s > 0 and 2 * self.ramp_s <= self.duration_s):
-            raise ConfigError("invalid magnetic disturbance episode",
-                              expected="duration_s > 0 and 0 < ramp_s ≤ duration_s/2",
-                              found=f"duration_s={self.duration_s}, ramp_s={self.ramp_s}")
+            raise ConfigError(
+                "invalid magnetic disturbance episode",
+                expected="duration_s > 0 and 0 < ramp_s ≤ duration_s/2",
+                found=f"duration_s={self.duration_s}, ramp_s={self.ramp_s}",
+            )
 
     @property
     def stop_s(self) -> float:
         return self.start_s + self.duration_s
 
     def to_dict(self) -> dict[str, Any]:
-        return {"start_s": float(self.start_s), "stop_s": float(self.stop_s),
-                "duration_s": float(self.duration_s), "field_enu_ut": list(self.field_ut),
-                "ramp_s": float(self.ramp_s), "frame": "ENU"}
+        return {
+            "start_s": float(self.start_s),
+            "stop_s": float(self.stop_s),
+            "duration_s": float(self.duration_s),
+            "field_enu_ut": list(self.field_ut),
+            "ramp_s": float(self.ramp_s),
+            "frame": "ENU",
+        }
 
 
 def auto_disturbances(duration_s: float, rng: np.random.Generator) -> tuple[MagDisturbance, ...]:
     """Random episodes for ``disturbances="auto"``: one per ~45 s (none under 20 s), 3–8 s long, 15–40 µT
     in a random direction, each placed at random within its own slot of the middle 15–85 % of the
-    session (so they never overlap and leave rest at both ends)."""
+    session (so they never overlap and leave rest at both ends).
+    """
     if duration_s < 20.0:
         return ()
     n = max(1, int(round(duration_s / 45.0)))
@@ -218,6 +270,9 @@ def auto_disturbances(duration_s: float, rng: np.random.Generator) -> tuple[MagD
         start = lo + i * slot + rng.uniform(0.0, slot - dur)
         direction = rng.normal(size=3)
         direction /= np.linalg.norm(direction)
-        out.append(MagDisturbance(float(start), float(dur), tuple(rng.uniform(15.0, 40.0) * direction),
-                                  ramp_s=min(0.5, dur / 4)))
+        out.append(
+            MagDisturbance(
+                float(start), float(dur), tuple(rng.uniform(15.0, 40.0) * direction), ramp_s=min(0.5, dur / 4)
+            )
+        )
     return tuple(out)

@@ -113,11 +113,17 @@ def _start_time_ns(start_time: str) -> int:
     try:
         t = _dt.datetime.fromisoformat(start_time)
     except (TypeError, ValueError) as exc:
-        raise ConfigError("invalid start_time", expected="ISO 8601 with a UTC offset, e.g. "
-                          "2026-03-14T10:22:05+03:00", found=repr(start_time)) from exc
+        raise ConfigError(
+            "invalid start_time",
+            expected="ISO 8601 with a UTC offset, e.g. 2026-03-14T10:22:05+03:00",
+            found=repr(start_time),
+        ) from exc
     if t.tzinfo is None:
-        raise ConfigError("start_time has no UTC offset", expected="ISO 8601 with a UTC offset, e.g. "
-                          "2026-03-14T10:22:05+03:00", found=repr(start_time))
+        raise ConfigError(
+            "start_time has no UTC offset",
+            expected="ISO 8601 with a UTC offset, e.g. 2026-03-14T10:22:05+03:00",
+            found=repr(start_time),
+        )
     d = t - _dt.datetime(1970, 1, 1, tzinfo=_dt.UTC)
     return (d.days * 86_400 + d.seconds) * NS_PER_S + d.microseconds * 1000
 
@@ -126,13 +132,18 @@ def _mag_every(sample_rate_hz: float, mag_rate_hz: float | None) -> int:
     if mag_rate_hz is None:
         return 1
     if not (mag_rate_hz > 0 and mag_rate_hz <= sample_rate_hz):
-        raise ConfigError("invalid magnetometer rate", expected=f"0 < mag_rate_hz ≤ {sample_rate_hz:g}",
-                          found=repr(mag_rate_hz))
+        raise ConfigError(
+            "invalid magnetometer rate",
+            expected=f"0 < mag_rate_hz ≤ {sample_rate_hz:g}",
+            found=repr(mag_rate_hz),
+        )
     k = sample_rate_hz / mag_rate_hz
     if abs(k - round(k)) > 1e-6:
-        raise ConfigError("magnetometer rate must divide the sample rate",
-                          expected=f"sample_rate_hz / mag_rate_hz an integer ({sample_rate_hz:g} Hz / k)",
-                          found=f"{sample_rate_hz:g} / {mag_rate_hz:g} = {k:.4g}")
+        raise ConfigError(
+            "magnetometer rate must divide the sample rate",
+            expected=f"sample_rate_hz / mag_rate_hz an integer ({sample_rate_hz:g} Hz / k)",
+            found=f"{sample_rate_hz:g} / {mag_rate_hz:g} = {k:.4g}",
+        )
     return int(round(k))
 
 
@@ -153,18 +164,31 @@ def _clip(a: np.ndarray, limit: float | None) -> tuple[np.ndarray, int]:
 def _disturbance_field(t_s: np.ndarray, episodes: Sequence[MagDisturbance]) -> np.ndarray:
     d = np.zeros((len(t_s), 3))
     for ep in episodes:
-        w = (smoothstep((t_s - ep.start_s) / ep.ramp_s)
-             * (1.0 - smoothstep((t_s - (ep.stop_s - ep.ramp_s)) / ep.ramp_s)))
+        w = smoothstep((t_s - ep.start_s) / ep.ramp_s) * (
+            1.0 - smoothstep((t_s - (ep.stop_s - ep.ramp_s)) / ep.ramp_s)
+        )
         d += w[:, None] * np.asarray(ep.field_ut)
     return d
 
 
-def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: float = 100.0, seed: int = 0,
-             sensor: SensorModel | None = None, mag_rate_hz: float | None = None, field_ut: float = 48.0,
-             dip_deg: float = 60.0, disturbances: Sequence[MagDisturbance] | str | None = None,
-             linear_acc: bool = True, session: str | None = None, subject: str = "SIM01",
-             start_time: str = "2026-03-14T10:22:05+03:00", device_seed: int | None = None,
-             levels_deg: Sequence[float] | None = None) -> Recording:
+def simulate(
+    motion: str,
+    *,
+    duration_s: float | None = None,
+    sample_rate_hz: float = 100.0,
+    seed: int = 0,
+    sensor: SensorModel | None = None,
+    mag_rate_hz: float | None = None,
+    field_ut: float = 48.0,
+    dip_deg: float = 60.0,
+    disturbances: Sequence[MagDisturbance] | str | None = None,
+    linear_acc: bool = True,
+    session: str | None = None,
+    subject: str = "SIM01",
+    start_time: str = "2026-03-14T10:22:05+03:00",
+    device_seed: int | None = None,
+    levels_deg: Sequence[float] | None = None,
+) -> Recording:
     """Simulate one O-Motion session with known truth.
 
     Parameters
@@ -228,20 +252,30 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
         Unknown motion, invalid rate, duration, field or start time.
     """
     if motion not in MOTION_SPECS:
-        raise ConfigError("unknown motion", where="simulate", expected=f"one of {', '.join(MOTION_SPECS)}",
-                          found=repr(motion))
+        raise ConfigError(
+            "unknown motion",
+            where="simulate",
+            expected=f"one of {', '.join(MOTION_SPECS)}",
+            found=repr(motion),
+        )
     spec: MotionSpec = MOTION_SPECS[motion]
     if not (isinstance(sample_rate_hz, int | float) and 0 < sample_rate_hz <= 10_000):
-        raise ConfigError("invalid sample rate", expected="0 < sample_rate_hz ≤ 10000",
-                          found=repr(sample_rate_hz))
+        raise ConfigError(
+            "invalid sample rate", expected="0 < sample_rate_hz ≤ 10000", found=repr(sample_rate_hz)
+        )
     duration = spec.default_duration_s if duration_s is None else float(duration_s)
     if not (np.isfinite(duration) and spec.min_duration_s <= duration <= 7 * 86_400):
-        raise ConfigError(f"invalid duration for motion {motion!r}",
-                          expected=f"{spec.min_duration_s:g} s ≤ duration ≤ 7 days",
-                          found=f"{duration_s!r} s")
+        raise ConfigError(
+            f"invalid duration for motion {motion!r}",
+            expected=f"{spec.min_duration_s:g} s ≤ duration ≤ 7 days",
+            found=f"{duration_s!r} s",
+        )
     if not (field_ut > 0 and np.isfinite(field_ut)) or not -90.0 <= dip_deg <= 90.0:
-        raise ConfigError("invalid geomagnetic field", expected="field_ut > 0 and −90 ≤ dip_deg ≤ 90",
-                          found=f"field_ut={field_ut!r}, dip_deg={dip_deg!r}")
+        raise ConfigError(
+            "invalid geomagnetic field",
+            expected="field_ut > 0 and −90 ≤ dip_deg ≤ 90",
+            found=f"field_ut={field_ut!r}, dip_deg={dip_deg!r}",
+        )
     sensor = SensorModel.typical() if sensor is None else sensor
     if not isinstance(sensor, SensorModel):
         raise ConfigError("invalid sensor model", expected="a SensorModel", found=type(sensor).__name__)
@@ -254,9 +288,11 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
     options: dict[str, Any] = {}
     if levels_deg is not None:
         if "levels_deg" not in spec.options:
-            raise ConfigError(f"levels_deg does not apply to motion {motion!r}",
-                              expected="levels_deg only with motion 'paper-protocol'",
-                              found=f"levels_deg={list(levels_deg)!r}")
+            raise ConfigError(
+                f"levels_deg does not apply to motion {motion!r}",
+                expected="levels_deg only with motion 'paper-protocol'",
+                found=f"levels_deg={list(levels_deg)!r}",
+            )
         options["levels_deg"] = tuple(float(v) for v in levels_deg)
         try:
             paper_protocol_schedule(duration, levels_deg=options["levels_deg"])
@@ -268,21 +304,30 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
     session_names = ("motion", "acc_noise", "gyr_noise", "mag_noise", "gyr_walk", "drop", "disturb")
     device_names = ("acc", "gyr", "mag")
     dseed = int(seed) if device_seed is None else int(device_seed)
-    children = (np.random.SeedSequence([int(seed), 0]).spawn(len(session_names))
-                + np.random.SeedSequence([dseed, 1]).spawn(len(device_names)))
-    rngs = {name: np.random.default_rng(child)
-            for name, child in zip(session_names + device_names, children, strict=True)}
+    children = np.random.SeedSequence([int(seed), 0]).spawn(len(session_names)) + np.random.SeedSequence(
+        [dseed, 1]
+    ).spawn(len(device_names))
+    rngs = {
+        name: np.random.default_rng(child)
+        for name, child in zip(session_names + device_names, children, strict=True)
+    }
 
     if isinstance(disturbances, str):
         if disturbances != "auto":
-            raise ConfigError("invalid disturbances", expected="'auto', None or a sequence of MagDisturbance",
-                              found=repr(disturbances))
+            raise ConfigError(
+                "invalid disturbances",
+                expected="'auto', None or a sequence of MagDisturbance",
+                found=repr(disturbances),
+            )
         episodes = auto_disturbances(duration, rngs["disturb"])
     else:
         episodes = tuple(disturbances or ())
         if not all(isinstance(e, MagDisturbance) for e in episodes):
-            raise ConfigError("invalid disturbances", expected="MagDisturbance episodes",
-                              found=", ".join(type(e).__name__ for e in episodes))
+            raise ConfigError(
+                "invalid disturbances",
+                expected="MagDisturbance episodes",
+                found=", ".join(type(e).__name__ for e in episodes),
+            )
 
     # truth ----------------------------------------------------------------------------------------
     n = int(round(duration * sample_rate_hz))
@@ -295,8 +340,9 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
     omega = traj.omega_body(t)
     a_lin = traj.linear_acc(t) if linear_acc else np.zeros((n, 3))
-    moving = ((np.linalg.norm(omega, axis=1) > MOVING_RATE_RAD_S)
-              | (np.linalg.norm(a_lin, axis=1) > MOVING_ACC_MPS2))
+    moving = (np.linalg.norm(omega, axis=1) > MOVING_RATE_RAD_S) | (
+        np.linalg.norm(a_lin, axis=1) > MOVING_ACC_MPS2
+    )
     q_inv = quat_conj(q)
 
     # accelerometer ---------------------------------------------------------------------------------
@@ -311,8 +357,9 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
     rg = rngs["gyr"]
     gyr_m = _axis_matrix(rg, sensor.gyr_scale, sensor.misalignment_rad)
     b0 = rg.normal(0.0, 1.0, 3) * sensor.gyr_bias_rad_s
-    steps = rngs["gyr_walk"].normal(0.0, 1.0, (n, 3)) * (sensor.gyr_bias_walk_rad_s2
-                                                          * np.sqrt(1.0 / sample_rate_hz))
+    steps = rngs["gyr_walk"].normal(0.0, 1.0, (n, 3)) * (
+        sensor.gyr_bias_walk_rad_s2 * np.sqrt(1.0 / sample_rate_hz)
+    )
     steps[0] = 0.0
     gyr_bias = b0 + np.cumsum(steps, axis=0)
     gyr = omega @ gyr_m.T + gyr_bias + rngs["gyr_noise"].normal(0.0, 1.0, (n, 3)) * sensor.gyr_noise_rad_s
@@ -322,8 +369,11 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
     m_e = field_ut * np.array([0.0, np.cos(dip), -np.sin(dip)])
     m_true = quat_rotate(q_inv, m_e + _disturbance_field(t, episodes))
     rm = rngs["mag"]
-    hard = (np.asarray(sensor.hard_iron_ut) if sensor.hard_iron_ut is not None
-            else rm.normal(0.0, 1.0, 3) * sensor.hard_iron_std_ut)
+    hard = (
+        np.asarray(sensor.hard_iron_ut)
+        if sensor.hard_iron_ut is not None
+        else rm.normal(0.0, 1.0, 3) * sensor.hard_iron_std_ut
+    )
     if sensor.soft_iron is not None:
         soft = np.asarray(sensor.soft_iron)
     else:
@@ -386,12 +436,24 @@ def simulate(motion: str, *, duration_s: float | None = None, sample_rate_hz: fl
     }
     time_ns = t0_ns + rel_ns[keep]
     info = SessionInfo(
-        session=session or f"{subject}-{motion}", subject=subject, activity=spec.description,
-        device=_DEVICE, serial=f"SIM-{dseed:05d}", firmware="simulator", start_time=start_time,
-        start_time_ns=t0_ns, source_format="simulator", nominal_rate_hz=float(sample_rate_hz),
+        session=session or f"{subject}-{motion}",
+        subject=subject,
+        activity=spec.description,
+        device=_DEVICE,
+        serial=f"SIM-{dseed:05d}",
+        firmware="simulator",
+        start_time=start_time,
+        start_time_ns=t0_ns,
+        source_format="simulator",
+        nominal_rate_hz=float(sample_rate_hz),
         measured_rate_hz=float(NS_PER_S / np.median(np.diff(time_ns))) if len(time_ns) > 1 else None,
-        mag_rate_hz=mag_rate, extra={"motion": motion, "seed": str(int(seed)), "device_seed": str(dseed),
-               "sensor_model": sensor.name},
+        mag_rate_hz=mag_rate,
+        extra={
+            "motion": motion,
+            "seed": str(int(seed)),
+            "device_seed": str(dseed),
+            "sensor_model": sensor.name,
+        },
     )
     truth = Truth(quat=q[keep], movement=moving[keep], source="simulator", params=params)
     return Recording(time_ns=time_ns, acc=acc[keep], gyr=gyr[keep], mag=mag[keep], info=info, truth=truth)
@@ -410,7 +472,8 @@ def disturbance_mask(recording: Recording, *, margin_s: float = 0.0) -> np.ndarr
 
 def sensor_from_option(value: str) -> SensorModel:
     """``ideal``, ``typical`` or a TOML file path (keys of :class:`SensorModel`, top level or a
-    ``[sensor]`` table, ``base = "typical"`` to start from a preset)."""
+    ``[sensor]`` table, ``base = "typical"`` to start from a preset).
+    """
     if value == "ideal":
         return SensorModel.ideal()
     if value == "typical":
@@ -419,12 +482,13 @@ def sensor_from_option(value: str) -> SensorModel:
 
     p = Path(value)
     if not p.is_file():
-        raise ConfigError("sensor model not found", where=value,
-                          expected="'ideal', 'typical' or a TOML file path")
+        raise ConfigError(
+            "sensor model not found", where=value, expected="'ideal', 'typical' or a TOML file path"
+        )
     data = load_toml(p, required=True)
     table = data.get("sensor", data)
     if not isinstance(table, dict):
-        raise ConfigError("invalid sensor table", where=p.name, expected="a [sensor] table",
-                          found=type(table).__name__)
+        raise ConfigError(
+            "invalid sensor table", where=p.name, expected="a [sensor] table", found=type(table).__name__
+        )
     return SensorModel.from_dict(table, where=p.name)
-
