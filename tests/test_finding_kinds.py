@@ -19,6 +19,7 @@ VARIABLE_KINDS = {
     ("ingest/raw_parse.py", "drop_kind"),
     ("ingest/raw_parse.py", "mag_bad"),
     ("ingest/raw_findings.py", "kind"),
+    ("record/qc.py", "kind"),  # the recorder's own kinds, keys of KIND_WHAT (FindingKind constants)
 }
 GENERIC = {FindingKind.SKIPPED_ROW, FindingKind.REPAIRED_ROW}  # for readers without a precise kind
 

@@ -96,6 +96,9 @@ class FindingKind:
     RECOVERED_PARTIAL = "recovered_partial"
     SKIPPED_ROW = "skipped_row"
     REPAIRED_ROW = "repaired_row"
+    GARBAGE_BYTES = "garbage_bytes"
+    PARTIAL_LINE = "partial_line"
+    INVALID_COUNTER = "invalid_counter"
 
 
 #: Every QC finding kind emitted anywhere in omotion (ingest, the MCAP reader, recover), with its
@@ -148,6 +151,9 @@ FINDING_KINDS: Mapping[str, str] = MappingProxyType(
         FindingKind.REPAIRED_ROW: (
             "generic: a row kept with a repair (for readers without a more precise kind)"
         ),
+        FindingKind.GARBAGE_BYTES: "received lines with a NUL byte (line noise), skipped (omotion record)",
+        FindingKind.PARTIAL_LINE: "bytes that are not a whole line (a connection's edge), skipped (record)",
+        FindingKind.INVALID_COUNTER: "a timestamp_us that is not a 32-bit counter, row skipped (record)",
     }
 )
 

@@ -568,6 +568,12 @@ def test_fast_path_checks_chunk_counts_against_the_index(tmp_path, small_chunks)
     struct.pack_into("<Q", data, at, struct.unpack_from("<Q", data, at)[0] + 16)
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
+    # with omotion's summary CRC the damaged index is refused outright ...
+    with pytest.raises(McapFormatError, match="summary CRC mismatch"):
+        read_session(bad)
+    # ... and from a writer that stores no summary CRC (0: allowed) the fast path still checks it
+    struct.pack_into("<I", data, footer + 25, 0)
+    bad.write_bytes(bytes(data))
     with pytest.raises(McapFormatError, match="chunk contents differ from its chunk index"):
         read_session(bad, reader="fast")
     assert_recordings_equal(read_session(bad), rec)

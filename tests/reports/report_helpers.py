@@ -1,7 +1,8 @@
 """Hand-built sessions with known truth for the report tests (no dependency on the other stages).
 
 A module of its own (not conftest.py): test folders share the name ``conftest``, so importing from it
-would pick another folder's conftest when the whole suite runs."""
+would pick another folder's conftest when the whole suite runs.
+"""
 
 from __future__ import annotations
 
@@ -44,7 +45,8 @@ def make_session(
 ):
     """A recording whose truth pitch is ``pitch_fn(t)`` (default 45 + 40 sin(2π·0.25 t)), yaw 10°, roll 0,
     and two filters' estimates: ``omotion`` (truth + seeded noise, with σ) and ``madgwick`` (truth + 2° on
-    roll, no σ). Returns (recording, orientations, calibration)."""
+    roll, no σ). Returns (recording, orientations, calibration).
+    """
     rng = np.random.default_rng(seed)
     n = int(duration_s * rate_hz)
     t = np.arange(n) / rate_hz

@@ -1,6 +1,7 @@
 """Strings made safe for display (issue 16): bidi and invisible characters shown as <U+XXXX> in the
 HTML, PDF text and CSV outputs through one helper; no silent cut of a user string; Chromium keeps out of
-the user's home."""
+the user's home.
+"""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
 """The HTML page: content, escaping of hostile input, no paths, no external requests (static and in
-headless Chromium), and the PDF read back with poppler."""
+headless Chromium), and the PDF read back with poppler.
+"""
 
 from __future__ import annotations
 

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ..ingest.raw_findings import GAP_PERIODS, MAX_LINES_PER_FINDING, ROW_REMOVED_KINDS
-from ..records import QCFinding, QCReport
+from ..records import FindingKind, QCFinding, QCReport
 from .order import Decision
 
 __all__ = ["order_findings", "segment_qc", "merge_findings", "NUL_WHAT", "FIRST_WHAT", "KIND_WHAT"]
@@ -19,19 +19,20 @@ __all__ = ["order_findings", "segment_qc", "merge_findings", "NUL_WHAT", "FIRST_
 NUL_WHAT = "line with a NUL byte (line noise)"
 FIRST_WHAT = "first bytes of connection {} (it may have started mid-line)"
 KIND_WHAT = {
-    "garbage_bytes": "lines with a NUL byte (line noise) skipped, kept escaped in the journal",
-    "partial_line": "bytes that are not a whole line (a connection started or ended mid-line) skipped, kept "
+    FindingKind.GARBAGE_BYTES: "lines with a NUL byte (line noise) skipped, kept escaped in the journal",
+    FindingKind.PARTIAL_LINE: "bytes that are not a whole line (a connection started or ended mid-line) "
+    "skipped, kept "
     "escaped in the journal",
 }
 #: Kinds whose rows are not in the recording (the raw reader's, and the recorder's invalid counter).
-ROW_SKIPS = ROW_REMOVED_KINDS | {"invalid_counter"}
+ROW_SKIPS = ROW_REMOVED_KINDS | {FindingKind.INVALID_COUNTER}
 
 
 def order_findings(f: Any, lns: np.ndarray, d: Decision) -> None:
     """Record in ``f`` (raw reader findings) the rows ``d`` skipped, at journal lines ``lns``."""
     if d.spike.any():
         f.add(
-            "time_jump",
+            FindingKind.TIME_JUMP,
             "warning",
             "rows with a timestamp out of sequence (later than the rows after them) skipped",
             lns[d.spike],
@@ -39,7 +40,7 @@ def order_findings(f: Any, lns: np.ndarray, d: Decision) -> None:
         )
     if d.dup.any():
         f.add(
-            "duplicate_time",
+            FindingKind.DUPLICATE_TIME,
             "warning",
             "rows with a repeated timestamp skipped",
             lns[d.dup],
@@ -47,7 +48,7 @@ def order_findings(f: Any, lns: np.ndarray, d: Decision) -> None:
         )
     if d.back.any():
         f.add(
-            "backwards_time",
+            FindingKind.BACKWARDS_TIME,
             "warning",
             "rows with a timestamp before an earlier row skipped",
             lns[d.back],
@@ -71,7 +72,7 @@ def segment_qc(
         missing = int(sum(max(0, round(dt / period_ns) - 1) for _, _, dt in gaps))
         found.append(
             QCFinding(
-                kind="gap",
+                kind=FindingKind.GAP,
                 severity="warning",
                 message=f"gaps longer than {GAP_PERIODS} sample periods "
                 f"(> {GAP_PERIODS * period_ns / 1e6:.3g} ms), about {missing} samples missing; "

@@ -41,7 +41,7 @@ from ..ingest.profiles import DeviceProfile, load_profile
 from ..ingest.raw_assemble import _session_info, _times_ns
 from ..ingest.raw_findings import _META_RE, GAP_PERIODS, MAX_LINES_PER_FINDING
 from ..ingest.rawwrite import format_iso8601_ns, parse_iso8601_ns
-from ..records import Recording
+from ..records import FindingKind, Recording
 from .clock import ClockFit, CounterUnwrap
 from .journal import Journal, escaped_line
 from .order import Decision, Sequencer
@@ -709,7 +709,7 @@ class Recorder:
         valid, wrapped, lns_c = sc.valid[:k], sc.wrapped[:k], sc.lns[:k]
         if (~valid).any():
             lay.findings.add(
-                "invalid_counter",
+                FindingKind.INVALID_COUNTER,
                 "warning",
                 "rows with a time that is not a valid counter skipped",
                 lns_c[~valid],
@@ -717,7 +717,7 @@ class Recorder:
             )
         if wrapped.any():
             lay.findings.add(
-                "time_wrap",
+                FindingKind.TIME_WRAP,
                 "info",
                 "the 32-bit microsecond counter wrapped at 2**32 (unwrapped)",
                 lns_c[wrapped],
@@ -729,7 +729,8 @@ class Recorder:
         off = seg.journal.write_lines(raw)
         for i, b in enumerate(raw):
             if b.startswith(b"#! ") and b" at stream byte " in b:
-                kind = "garbage_bytes" if b.startswith(b"#! " + NUL_WHAT.encode()) else "partial_line"
+                garbage = b.startswith(b"#! " + NUL_WHAT.encode())
+                kind = FindingKind.GARBAGE_BYTES if garbage else FindingKind.PARTIAL_LINE
                 seg.note(kind, "warning", KIND_WHAT[kind], first_line + i, f"journal byte offset {off}")
             off += len(b) + 1
         seg.journal.maybe_sync()

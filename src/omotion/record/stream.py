@@ -24,6 +24,7 @@ from ..ingest.profiles import DeviceProfile
 from ..ingest.raw_findings import _META_RE, _NUMBER_RE, _Findings
 from ..ingest.raw_header import _Header, _Layout, _merge, read_header
 from ..ingest.raw_parse import _parse_slow
+from ..records import FindingKind
 
 __all__ = ["Line", "LineSplitter", "line_kind", "StreamLayout", "synth_columns", "Findings"]
 
@@ -235,7 +236,7 @@ class StreamLayout:
             inf_rows = np.isinf(core).any(axis=1)
             if inf_rows.any():
                 self.findings.add(
-                    "nan_value",
+                    FindingKind.NAN_VALUE,
                     "warning",
                     "rows with a NaN/inf value skipped",
                     ln[inf_rows],
@@ -246,7 +247,7 @@ class StreamLayout:
             if nan_rows.any():
                 j = int(np.flatnonzero(np.isnan(core[np.flatnonzero(nan_rows)[0]]))[0])
                 self.findings.add(
-                    "missing_value",
+                    FindingKind.MISSING_VALUE,
                     "warning",
                     "rows with an empty time/acc/gyr field skipped",
                     ln[nan_rows],
@@ -265,7 +266,7 @@ class StreamLayout:
                 inf_m = np.isinf(mag).any(axis=1) & bad
                 if inf_m.any():
                     self.findings.add(
-                        "nan_value",
+                        FindingKind.NAN_VALUE,
                         "warning",
                         "NaN/inf magnetometer value: the row's mag set to NaN",
                         ln[inf_m],
@@ -274,7 +275,7 @@ class StreamLayout:
                 partial = bad & ~inf_m
                 if partial.any():
                     self.findings.add(
-                        "partial_mag",
+                        FindingKind.PARTIAL_MAG,
                         "warning",
                         "rows with one or two empty mag fields: the row's mag set to NaN",
                         ln[partial],

@@ -50,7 +50,8 @@ _PATH_RE = re.compile(r"(?<![\w.~\-<])(?:~|[A-Za-z]:|\.{1,2})?(?:[\\/][^\s\\/'\"
 def scrub_paths(value: Any, *, mark: bool = False) -> Any:
     """Replace every file system path inside strings by its last component (recursively through
     dicts, lists and tuples). Relative names like ``fusion/omotion.toml`` are kept. With ``mark``, the
-    cut is shown (``…/name``): for user strings (header fields), which are never shortened silently."""
+    cut is shown (``…/name``): for user strings (header fields), which are never shortened silently.
+    """
     if isinstance(value, str):
 
         def base(m: re.Match) -> str:
@@ -180,7 +181,8 @@ def _make_figures(
     truth_deg: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """The report's figures; ``series`` and ``truth_deg`` are :func:`build_report`'s (None without
-    truth)."""
+    truth).
+    """
     t = rec.t_s
     main = oris[a.main_filter]
     figs: dict[str, Any] = {}
@@ -466,7 +468,8 @@ def render_html(report: Report) -> str:
 
 def render_template(name: str, **ctx: Any) -> str:
     """Render another template of this package (e.g. ``study.html.j2``) with autoescape on; every
-    string of ``ctx`` goes through :func:`~omotion.reports._text.display_safe` first."""
+    string of ``ctx`` goes through :func:`~omotion.reports._text.display_safe` first.
+    """
     return _env().get_template(name).render(**display_safe_all(ctx))
 
 
@@ -481,7 +484,8 @@ def check_output(path: str | Path, overwrite: bool) -> None:
 
 def write_text_atomic(path: str | Path, text: str, *, overwrite: bool = False) -> Path:
     """Write ``text`` to ``path`` via a temporary name and a rename; refuse to replace without
-    ``overwrite``."""
+    ``overwrite``.
+    """
     path = Path(path)
     check_output(path, overwrite)
     path.parent.mkdir(parents=True, exist_ok=True)

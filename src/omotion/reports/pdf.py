@@ -72,7 +72,8 @@ def chromium_args(binary: str, user_data_dir: str) -> list[str]:
 def chromium_env(home: str | os.PathLike[str]) -> dict[str, str]:
     """Environment of the Chromium subprocess: its home and XDG folders inside ``home`` (a temporary
     folder), so that nothing is written to the user's home: with only ``--user-data-dir``, Chromium
-    still creates ``~/.config/chromium/Crash Reports`` and ``~/.cache/dconf``."""
+    still creates ``~/.config/chromium/Crash Reports`` and ``~/.cache/dconf``.
+    """
     home = Path(home)
     env = dict(os.environ)
     env.update(
