@@ -25,11 +25,11 @@ def test_report_writes_html_and_pdf(tmp_path, fused):
     out = tmp_path / "r.html"
     pdf = tmp_path / "r.pdf"
     res = CliRunner().invoke(
-        cli, ["report", str(fused), "-o", str(out), "--pdf", str(pdf), "--pdf-engine", "matplotlib", "--json"]
+        cli, ["report", str(fused), "-o", str(out), "--pdf", str(pdf), "--lang", "en", "--json"]
     )
     assert res.exit_code == 0, res.output
     info = json.loads(res.stdout)
-    assert info["pdf_engine"] == "matplotlib"
+    assert info["pdf_engine"] == "typst"
     html = out.read_text(encoding="utf-8")
     assert "&lt;b&gt;S9&lt;/b&gt;" in html and "<b>S9</b>" not in html
     assert "Calibration quality" in html and "madgwick" in html

@@ -7,18 +7,17 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
-import os
 from html.parser import HTMLParser
 
 import pytest
 from markupsafe import Markup
-from report_helpers import CHROMIUM, make_session
+from report_helpers import make_session
 
 from omotion.batch import SessionResult, study_csv_text
 from omotion.reports._text import display_safe, display_safe_all, shorten
 from omotion.reports.figures import safe_label
 from omotion.reports.html import build_report, render_html, render_template
-from omotion.reports.pdf import report_text, write_pdf
+from omotion.reports.pdf import typst_inputs
 
 BIDI = ["\u202a", "\u202b", "\u202c", "\u202d", "\u202e", "\u2066", "\u2067", "\u2068", "\u2069",
         "\u200e", "\u200f", "\u061c"]
@@ -81,9 +80,11 @@ def test_bidi_strings_through_the_html_report(bidi_report):
 
 
 def test_bidi_strings_in_the_pdf_text(bidi_report):
+    import json
+
     rep, _ = bidi_report
-    text = "\n".join(report_text(rep))
-    assert "\u202e" not in text and "fw<U+202E>gnp.exe" in text
+    text = json.loads(typst_inputs(rep)["data"])["h"]["subject"]  # what the Typst template shows
+    assert "\u202e" not in text and text == "fw<U+202E>gnp.exe"
 
 
 def test_bidi_strings_in_the_study_csv_and_html():
@@ -130,18 +131,3 @@ def test_a_path_inside_a_header_field_is_cut_visibly():
     rec, oris, cal = make_session(subject="/home/alice/S012", duration_s=8.0)
     html = render_html(build_report(rec, oris, cal))
     assert "/home/alice" not in html and "…/S012" in html
-
-
-@pytest.mark.skipif(CHROMIUM is None, reason="Chromium not installed (Debian: apt-get install chromium)")
-def test_chromium_writes_nothing_to_the_users_home(tmp_path, monkeypatch, bidi_report):
-    home = tmp_path / "home"
-    home.mkdir()
-    monkeypatch.setenv("HOME", str(home))
-    for k in ("XDG_CONFIG_HOME", "XDG_CACHE_HOME", "XDG_DATA_HOME"):
-        monkeypatch.delenv(k, raising=False)
-    rep, html = bidi_report
-    before = set(os.listdir("/tmp"))
-    assert write_pdf(rep, tmp_path / "r.pdf", engine="chromium", html=html) == "chromium"
-    assert (tmp_path / "r.pdf").stat().st_size > 1000
-    assert list(home.rglob("*")) == []  # no ~/.config/chromium, no ~/.cache/dconf
-    assert not [d for d in set(os.listdir("/tmp")) - before if d.startswith("omotion-pdf-")]

@@ -16,7 +16,7 @@ from omotion.errors import OutputExistsError, ReportError
 from omotion.records import QCFinding, QCReport
 from omotion.reports import figures as F
 from omotion.reports.html import build_report, render_html, scrub_paths, write_html
-from omotion.reports.pdf import chromium_args, report_text, write_pdf
+from omotion.reports.pdf import chromium_args, write_pdf
 
 HOSTILE_SUBJECT = "<script>alert(1)</script>"
 HOSTILE_SESSION = '"><img src=x onerror=alert(2)>'
@@ -61,14 +61,17 @@ def test_sections_and_numbers_present(hostile_report):
     rep, html = hostile_report
     for text in (
         "Session report",
+        "Summary",
+        "Data quality",
         "Calibration quality",
         "PASS",
-        "Orientation",
+        "Movement",
         "Range of motion",
         "Repetitions on pitch",
         "Errors against truth",
         "Quality flags",
-        "Appendix: provenance",
+        "Technical appendix",
+        "Provenance",
         "OM9-00421",
         "O-Motion 9DOF AHRS",
         "100.00 Hz",
@@ -187,8 +190,6 @@ def test_table_one_section_for_the_paper_protocol():
     assert "Table I: estimate vs truth per pitch level" in html
     assert "<td>10.30 ± 1.00</td>" in html  # yaw at the 30° level: truth 10 + 0.3, 2σ = 2 × 0.5
     assert "89° *" in html and "ill-conditioned" in html
-    assert "CALIBRATION QUALITY" not in html  # (that is the PDF text layout, not the page)
-    assert "TABLE I" in "\n".join(report_text(rep))
 
 
 def test_write_html_refuses_to_overwrite(tmp_path, hostile_report):
@@ -209,19 +210,17 @@ def test_long_session_is_decimated():
     assert len(line.get_xdata()) == 2 * F.MAX_BUCKETS
 
 
-def test_matplotlib_pdf_text(tmp_path, hostile_report):
+def test_pdf_engine_and_paper_errors(tmp_path, hostile_report):
     rep, _ = hostile_report
-    lines = report_text(rep)
-    joined = "\n".join(lines)
-    assert "CALIBRATION QUALITY: PASS" in joined and "RANGE OF MOTION" in joined
-    assert SECRET_DIR not in joined
     p = tmp_path / "r.pdf"
-    assert write_pdf(rep, p, engine="matplotlib") == "matplotlib"
+    assert write_pdf(rep, p) == "typst"
     assert p.read_bytes()[:5] == b"%PDF-"
     with pytest.raises(ReportError, match="unknown PDF engine"):
         write_pdf(rep, tmp_path / "x.pdf", engine="latex")
+    with pytest.raises(ReportError, match="unknown paper size; expected a4 | letter"):
+        write_pdf(rep, tmp_path / "x.pdf", paper="a3")
     with pytest.raises(OutputExistsError):
-        write_pdf(rep, p, engine="matplotlib")
+        write_pdf(rep, p)
 
 
 def _pdftotext(p) -> str:
@@ -230,20 +229,16 @@ def _pdftotext(p) -> str:
     ).stdout
 
 
-@pytest.mark.browser
-@pytest.mark.parametrize("engine", ["matplotlib", "chromium"])
-def test_pdf_read_back_with_poppler(tmp_path, hostile_report, engine):
+def test_pdf_read_back_with_poppler(tmp_path, hostile_report):
     if PDFTOTEXT is None or PDFTOPPM is None:
         pytest.skip("poppler-utils (pdftotext, pdftoppm) not installed: PDF read-back skipped")
-    if engine == "chromium" and CHROMIUM is None:
-        pytest.skip("chromium not installed: Chromium PDF skipped")
     rep, html = hostile_report
     p = tmp_path / "r.pdf"
-    assert write_pdf(rep, p, engine=engine, html=html) == engine
+    assert write_pdf(rep, p) == "typst"
     text = _pdftotext(p)
     for needle in (
         "PASS",
-        "Range of motion" if engine == "chromium" else "RANGE OF MOTION",
+        "Range of motion",
         "madgwick",
         "OM9-00421",
         "gaps in the recording",

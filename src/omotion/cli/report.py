@@ -30,10 +30,19 @@ log = logging.getLogger("omotion.report")
 )
 @click.option(
     "--pdf-engine",
-    type=click.Choice(["auto", "chromium", "matplotlib"]),
+    type=click.Choice(["auto", "typst", "chromium", "matplotlib"]),
     default="auto",
     show_default=True,
-    help="chromium prints the HTML page; matplotlib needs no browser.",
+    help="Kept for old scripts: every value typesets the PDF with Typst (no browser).",
+)
+@click.option(
+    "--paper", type=click.Choice(["a4", "letter"]), default="a4", show_default=True, help="PDF paper size."
+)
+@click.option(
+    "--lang",
+    type=click.Choice(["en", "tr"]),
+    default=None,
+    help="Report language (labels, numbers, dates); default: the locale's (LANG=tr_TR… → tr), else en.",
 )
 @click.option("--main-filter", help="The filter shown with its ±2σ bands (default: omotion if present).")
 @overwrite_option
@@ -44,6 +53,8 @@ def report(
     output: Path,
     pdf_path: Path | None,
     pdf_engine: str,
+    paper: str,
+    lang: str | None,
     main_filter: str | None,
     overwrite: bool,
     as_json: bool,
@@ -57,6 +68,7 @@ def report(
     refuse_input_overwrite([fused], [output, pdf_path])
     from ..mcap import read_fused
     from ..reports.html import build_report, check_output, render_html, write_text_atomic
+    from ..reports.i18n import default_lang
     from ..reports.pdf import write_pdf
 
     for p in (output, pdf_path):  # both checked before any work
@@ -71,14 +83,15 @@ def report(
             )
         oris = {main_filter: oris[main_filter], **{k: v for k, v in oris.items() if k != main_filter}}
     rep = build_report(
-        fs.recording, oris, fs.calibration, provenance=dict(fs.provenance or {}), main_filter=main_filter
+        fs.recording, oris, fs.calibration, provenance=dict(fs.provenance or {}), main_filter=main_filter,
+        lang=lang or default_lang(),
     )
     html = render_html(rep)
     write_text_atomic(output, html, overwrite=overwrite)
     log.info("wrote %s", output)
     engine = None
     if pdf_path is not None:
-        engine = write_pdf(rep, pdf_path, engine=pdf_engine, overwrite=overwrite, html=html)
+        engine = write_pdf(rep, pdf_path, engine=pdf_engine, overwrite=overwrite, paper=paper)
         log.info("wrote %s (%s)", pdf_path, engine)
     if as_json:
         echo_json({"html": str(output), "pdf": str(pdf_path) if pdf_path else None, "pdf_engine": engine})

@@ -30,6 +30,7 @@ from ..conventions import quat_to_euler
 from ..errors import OutputExistsError, ReportError
 from ..records import Calibration, Orientation, Recording
 from . import figures as F
+from . import i18n as I
 from ._text import display_safe_all
 from .analysis import (
     AnalysisParams,
@@ -85,18 +86,6 @@ def fmt(x: Any, digits: int = 1) -> str:
     return f"{v:.{digits}f}"
 
 
-def _duration(s: float) -> str:
-    if not math.isfinite(s):
-        return "—"
-    m, sec = divmod(s, 60.0)
-    h, m = divmod(int(m), 60)
-    if h:
-        return f"{h} h {m:02d} min {sec:04.1f} s"
-    if m:
-        return f"{m} min {sec:04.1f} s"
-    return f"{sec:.1f} s"
-
-
 @dataclass(frozen=True)
 class Report:
     """A computed report: the analysis, its figures (matplotlib) and the display context."""
@@ -104,6 +93,14 @@ class Report:
     analysis: SessionAnalysis
     figures: dict[str, Any]
     context: dict[str, Any] = field(default_factory=dict)
+    _svg: dict[str, str] = field(default_factory=dict, repr=False, compare=False)
+
+    def svgs(self) -> dict[str, str]:
+        """Each figure as SVG (drawn once, then shared by the HTML page and the PDF)."""
+        for k, v in self.figures.items():
+            if k not in self._svg:
+                self._svg[k] = F.figure_svg(v)
+        return dict(self._svg)
 
 
 def build_report(
@@ -117,6 +114,7 @@ def build_report(
     params: AnalysisParams | None = None,
     generated: str | None = None,
     main_filter: str | None = None,
+    lang: str = "en",
 ) -> Report:
     """Analyse one session and make its figures.
 
@@ -139,7 +137,10 @@ def build_report(
         Generation time to print (default: now, UTC).
     main_filter : str, optional
         The filter shown with its ±2σ band (default: ``omotion`` when present, else the first).
+    lang : {"en", "tr"}
+        The language of every label and the locale of the numbers and dates (:mod:`.i18n`).
     """
+    I.check_lang(lang)
     if not isinstance(orientations, Mapping):
         orientations = {o.filter: o for o in orientations}
     if calibration is not None:  # an unusable calibration is refused, never drawn or reported as PASS
@@ -166,8 +167,8 @@ def build_report(
         truth_euler_deg=truth_deg,
     )
     figs = _make_figures(recording, orientations, calibration, a, series, truth_deg)
-    ctx = _context(recording, a, calibration, params, generated)
-    ctx["has_sigma"] = orientations[a.main_filter].sigma_deg is not None
+    has_sigma = orientations[a.main_filter].sigma_deg is not None
+    ctx = _context(recording, a, calibration, params, generated, lang, has_sigma)
     return Report(a, figs, ctx)
 
 
@@ -226,40 +227,86 @@ _T1_SINGULAR_DEG = 85.0
 _MAX_SPANS_SHOWN = 6
 
 
+#: Share of the time with a disturbed magnetometer from which the verdict says "use with care" (%).
+CARE_MAG_DISTURBED_PCT = 5.0
+
+
+def _verdict(a: SessionAnalysis, L: Mapping[str, str], num) -> dict[str, str]:
+    """The one data-quality verdict of page 1: a traffic light and a sentence."""
+    c = a.calibration
+    dist = next((f.percent_time for f in a.flags if f.name == "mag_disturbed"), 0.0)
+    reasons = L["list_sep"].join(c.reasons) if c is not None and c.reasons else ""
+    if c is None:
+        light, text = "care", L["verdict_care_nocal"]
+    elif c.error or c.verdict == "fail":
+        light, text = "poor", L["verdict_poor"].format(reasons=reasons or c.error or L["v_fail"])
+    elif c.verdict == "warn":
+        light, text = "care", L["verdict_care_cal"].format(reasons=reasons or L["v_warn"])
+    elif dist >= CARE_MAG_DISTURBED_PCT:
+        light, text = "care", L["verdict_care_mag"].format(pct=num(dist, 1))
+    else:
+        light, text = "good", L["verdict_good"].format(pct=num(dist, 1))
+    return {"light": light, "colour": L[f"light_{light}"], "text": text}
+
+
 def _context(
-    rec: Recording, a: SessionAnalysis, cal: Calibration | None, p: AnalysisParams, generated: str | None
+    rec: Recording,
+    a: SessionAnalysis,
+    cal: Calibration | None,
+    p: AnalysisParams,
+    generated: str | None,
+    lang: str = "en",
+    has_sigma: bool = False,
 ) -> dict[str, Any]:
+    L = I.messages(lang)
+
+    def fmt(x: Any, digits: int = 1) -> str:  # noqa: F811 - the locale's numbers inside the model
+        return I.number(x, digits, lang)
+
+    def dur(s: float) -> str:
+        if not math.isfinite(s):
+            return "—"
+        m, sec = divmod(s, 60.0)
+        h, m = divmod(int(m), 60)
+        if h:
+            return L["dur_h"].format(h=h, m=f"{m:02d}", s=I.number(sec, 1, lang).zfill(4))
+        if m:
+            return L["dur_m"].format(m=m, s=I.number(sec, 1, lang).zfill(4))
+        return L["dur_s"].format(s=fmt(sec))
+
     info = a.info
-    rate = f"{a.sample_rate_hz:.2f} Hz (measured)" if math.isfinite(a.sample_rate_hz) else "—"
+    rate = L["rate_measured"].format(hz=fmt(a.sample_rate_hz, 2)) if math.isfinite(a.sample_rate_hz) else "—"
     if getattr(info, "nominal_rate_hz", None):
-        rate += f", nominal {float(info.nominal_rate_hz):g} Hz"
+        rate += L["rate_nominal"].format(hz=I.number(float(info.nominal_rate_hz), 0, lang))
     h = {
         "subject": info.subject,
         "session": info.session,
         "activity": info.activity,
-        "date": info.start_time,
+        "date": I.date(info.start_time, lang),
         "device": info.device,
         "serial": info.serial,
         "firmware": info.firmware,
-        "duration": _duration(a.duration_s),
+        "duration": dur(a.duration_s),
         "rate": rate,
-        "samples": f"{a.n_samples:,}",
+        "samples": I.number(a.n_samples, 0, lang, group=True),
         "source": _basename(info.source_name),
     }
     h = scrub_paths(h, mark=True)  # a path inside a header field: its cut shown, not silent
     c = a.calibration
+    sep = L["list_sep"]
     if c is None:
         calx = {
             "present": False,
             "badge": "none",
-            "verdict_text": "NOT RUN",
-            "reasons": ["no calibration given"],
+            "verdict_text": L["v_none"],
+            "reasons": [L["no_cal"]],
         }
     else:
+        badge = c.verdict if c.verdict in ("pass", "warn", "fail") else "none"
         calx = {
             "present": not c.error,
-            "badge": c.verdict if c.verdict in ("pass", "warn", "fail") else "none",
-            "verdict_text": c.verdict.upper(),
+            "badge": badge,
+            "verdict_text": L[f"v_{badge}"],
             "method": c.method,
             "field": fmt(c.field_ut),
             "norm_std_ut": fmt(c.norm_std_ut, 2),
@@ -268,7 +315,7 @@ def _context(
             "coverage": fmt(c.coverage_pct, 0),
             "dip_std": fmt(c.dip_std_deg, 2),
             "excluded": fmt(c.samples_excluded, 0),
-            "bias": ", ".join(fmt(b, 3) for b in c.gyro_bias_dps),
+            "bias": sep.join(fmt(b, 3) for b in c.gyro_bias_dps),
             "acc": c.accelerometer,
             "reasons": list(c.reasons),
         }
@@ -294,9 +341,7 @@ def _context(
             "mean_amp": fmt(rr.mean_amplitude_deg),
             "max_rate": fmt(rr.max_peak_rate_dps),
             "prominence": fmt(rr.prominence_deg),
-            "rate_source": "gyroscope (norm, bias-corrected)"
-            if rr.rate_source == "gyroscope"
-            else "angle's derivative",
+            "rate_source": L["rate_gyro"] if rr.rate_source == "gyroscope" else L["rate_deriv"],
             "rows": [
                 {
                     "index": r.index,
@@ -310,6 +355,11 @@ def _context(
             ],
             "more": max(0, rr.count - _MAX_REP_ROWS),
         }
+        reps["title"] = L["reps_title"].format(axis=rr.axis, count=rr.count)
+        reps["note"] = L["reps_note"].format(
+            amp=reps["mean_amp"], rate=reps["max_rate"], source=reps["rate_source"], prom=reps["prominence"]
+        )
+        reps["more_text"] = L["reps_more"].format(n=reps["more"])
 
     def vals(rows) -> list[str]:
         d = {r.quantity: r for r in rows}
@@ -342,15 +392,12 @@ def _context(
                 "cells": cells,
             }
         )
-    sigma_note = {
-        "filter": "2σ from the filter's covariance",
-        "spread": "2 × the spread of the estimate over the hold",
-    }
+    sigma_note = "; ".join(L[f"sigma_{s}"] for s in sorted(sources) if f"sigma_{s}" in L)
     flags = []
     for f in a.flags:
-        spans = ", ".join(f"{s0:.1f}–{s1:.1f}" for s0, s1 in f.spans_s[:_MAX_SPANS_SHOWN])
+        spans = sep.join(f"{fmt(s0)}–{fmt(s1)}" for s0, s1 in f.spans_s[:_MAX_SPANS_SHOWN])
         if len(f.spans_s) > _MAX_SPANS_SHOWN:
-            spans += f" … ({len(f.spans_s)} spans)"
+            spans += " " + L["spans_more"].format(n=len(f.spans_s))
         if f.detail:
             spans = f"{f.detail}; {spans}" if spans else f.detail
         flags.append(
@@ -396,24 +443,88 @@ def _context(
         items.append(("source sha256", info.source_sha256 or "—"))
     items.append(("report", f"omotion {__version__}"))
     summary = []
+    main_rom = None
     if a.repetitions is not None and a.rom:
         r = next(x for x in a.rom if x.axis == a.repetitions.axis)
+        main_rom = r
         summary.append(
-            f"Main movement on {r.axis}: range {fmt(r.range_deg)}° ({fmt(r.min_deg)}° to "
-            f"{fmt(r.max_deg)}°), {a.repetitions.count} repetition(s)."
+            L["main_movement"].format(
+                axis=r.axis,
+                range=fmt(r.range_deg),
+                min=fmt(r.min_deg),
+                max=fmt(r.max_deg),
+                count=a.repetitions.count,
+                rate=fmt(a.repetitions.max_peak_rate_dps),
+            )
         )
+    else:
+        summary.append(L["no_reps"])
+    main_err = ""
     for e in a.errors:
         if e.filter == a.main_filter:
             q = "total" if math.isfinite(e.row("total").rmse_deg) else "inclination"
-            summary.append(f"{e.filter} vs truth: {q} RMSE {fmt(e.row(q).rmse_deg, 2)}°.")
-    flagged = [f"{f.label} {fmt(f.percent_time, 1)}%" for f in a.flags if f.percent_time >= 0.05]
+            main_err = fmt(e.row(q).rmse_deg, 2)
+            summary.append(L["err_summary"].format(filter=e.filter, q=L[q], v=main_err))
+    flagged = [f"{f.label} {fmt(f.percent_time, 1)} %" for f in a.flags if f.percent_time >= 0.05]
     if flagged:
-        summary.append("Flags: " + ", ".join(flagged) + ".")
-    gen = generated or _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+        summary.append(L["flags_summary"].format(items=sep.join(flagged)))
+    gen = generated or _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M+00:00")
+    gen = I.date(gen, lang)
+    others = [x for x in a.filters if x != a.main_filter]
+    has_truth = rec.truth is not None
+    cap = {
+        "orientation": L["cap_orientation"].format(
+            filter=a.main_filter,
+            sigma=L["cap_sigma"] if has_sigma else "",
+            truth=L["cap_truth"] if has_truth else "",
+        ),
+        "rom": L["cap_rom"],
+        "comparison": L["cap_comparison"].format(filter=a.main_filter, others=sep.join(others)),
+        "mag": L["cap_mag"],
+        "errors": L["cap_errors"],
+    }
+    finite = [x for x in a.rom if math.isfinite(x.range_deg)]
+    ax_rom = main_rom or (max(finite, key=lambda x: x.range_deg) if finite else None)
+    alt = {
+        "orientation": L["alt_orientation"].format(
+            dur=h["duration"],
+            filter=a.main_filter,
+            sigma=L["alt_sigma"] if has_sigma else "",
+            axis=ax_rom.axis if ax_rom else "—",
+            range=fmt(ax_rom.range_deg) if ax_rom else "—",
+        ),
+        "rom": L["alt_rom"].format(
+            axis=a.repetitions.axis if a.repetitions else "—",
+            count=a.repetitions.count if a.repetitions else 0,
+        ),
+        "comparison": L["alt_comparison"].format(names=sep.join(a.filters)),
+        "mag": L["alt_mag"].format(field=calx.get("field", "—"), verdict=calx["verdict_text"]),
+        "errors": L["alt_errors"].format(filter=a.main_filter, v=main_err or "—"),
+    }
+    truth_source = rec.truth.source if has_truth else ""
+    error_samples = I.number(a.errors[0].n_samples, 0, lang, group=True) if a.errors else "0"
+    # the sentences with fields, formatted once for both templates
+    text = {
+        "cal_badge": L["cal_badge"].format(v=calx["verdict_text"]),
+        "cal_acc": L["cal_acc"].format(acc=calx.get("acc") or ""),
+        "err_title": L["err_title"].format(src=truth_source),
+        "err_note": L["err_note"].format(n=error_samples),
+        "t1_note": L["t1_note"].format(
+            settle=fmt(p.plateau_settle_s, 1), src=f" ({sigma_note})" if sigma_note else ""
+        ),
+        "t1_singular": L["t1_singular"].format(deg=fmt(_T1_SINGULAR_DEG, 0)),
+        "diff_note": L["diff_note"].format(main=a.main_filter),
+        "diff_vs": L["diff_vs"].format(main=a.main_filter),
+        "generated": L["generated"].format(when=gen),
+    }
     ctx = {
         "version": __version__,
+        "lang": lang,
+        "text": text,
+        "L": L,
         "h": h,
         "cal": calx,
+        "verdict": _verdict(a, L, fmt),
         "rom": rom,
         "reps": reps,
         "errors": errors,
@@ -422,23 +533,28 @@ def _context(
         "t1_filters": t1_filters,
         "settle": fmt(p.plateau_settle_s, 1),
         "t1_singular": fmt(_T1_SINGULAR_DEG, 0),
-        "sigma_note": "; ".join(sigma_note[s] for s in sorted(sources)),
+        "sigma_note": sigma_note,
         "flags": flags,
         "findings": findings,
         "qc": {"rows_read": a.qc.rows_read, "rows_kept": a.qc.rows_kept, "rows_skipped": a.qc.rows_skipped},
+        "rows_note": L["rows_note"].format(
+            read=a.qc.rows_read, kept=a.qc.rows_kept, skipped=a.qc.rows_skipped
+        ),
         "provenance": items,
         "main_filter": a.main_filter,
-        "others": [x for x in a.filters if x != a.main_filter],
-        "truth_source": rec.truth.source if rec.truth is not None else "",
-        "error_samples": f"{a.errors[0].n_samples:,}" if a.errors else "0",
-        "has_sigma": False,
-        "has_truth": rec.truth is not None,
+        "others": others,
+        "truth_source": truth_source,
+        "error_samples": error_samples,
+        "has_sigma": has_sigma,
+        "has_truth": has_truth,
         "notes": list(a.notes),
         "summary": summary,
         "generated": gen,
+        "captions": cap,
+        "alt": alt,
     }
     # every string of the page through the one display helper (bidi and invisible characters shown
-    # as <U+XXXX>); HTML escaping stays the template engine's
+    # as <U+XXXX>); HTML escaping stays the template engine's, Typst gets the strings as data
     return display_safe_all(scrub_paths(ctx))
 
 
@@ -454,7 +570,7 @@ def _env() -> jinja2.Environment:
 
 def render_html(report: Report) -> str:
     """The self-contained HTML page of a report (str)."""
-    figs = {k: Markup(F.figure_svg(v)) for k, v in report.figures.items()}
+    figs = {k: Markup(v) for k, v in report.svgs().items()}
     for k in ("mag", "orientation", "comparison", "rom", "errors"):
         figs.setdefault(k, "")
     ctx = dict(report.context)

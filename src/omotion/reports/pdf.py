@@ -1,43 +1,39 @@
-"""The session report as PDF: the same content as the HTML page.
+"""The session report as PDF, typeset by Typst from the same model as the HTML page.
 
-Two engines, chosen by ``engine``:
+:func:`write_pdf` renders ``templates/session.typ`` with the Typst compiler the ``typst`` PyPI package
+bundles (no browser, no system library): the report model (:attr:`Report.context`, the strings and
+numbers the HTML template shows) goes in as JSON data and the figures as the same SVGs the HTML inlines,
+so no number is computed twice and no input string is ever read as Typst markup. The PDF is tagged
+(PDF/UA-1: every figure has its alternative text, the document has a title and a language), its fonts
+are embedded, its tables repeat their header rows across pages and its footer names the session and the
+page. Paper: A4 or US Letter.
 
-* ``"chromium"``: the HTML page printed by headless Chromium (``--print-to-pdf``), so the PDF *is* the
-  HTML page with its print CSS (A4, page breaks kept out of figures and tables). Chromium is a
-  well-kept, widely packaged renderer (Debian's ``chromium``) and needs no Python dependency; the page
-  has no scripts and no external requests, and the browser runs with networking features off and a
-  throw-away profile.
-* ``"matplotlib"``: a pure-Python fallback that works where only PyPI packages are installed:
-  :class:`matplotlib.backends.backend_pdf.PdfPages` with the same tables as text pages (the same
-  strings as the HTML) followed by the same figures, one per page.
-
-``"auto"`` (the default) uses Chromium when it is found (``$OMOTION_CHROMIUM``, ``chromium``,
-``chromium-browser``, ``google-chrome``) and matplotlib otherwise; :func:`write_pdf` returns the engine
-used so callers can record it.
+Chromium stays a test tool for the HTML page (:func:`find_chromium`, :func:`chromium_args`,
+:func:`chromium_env`, used by the browser tests); it no longer makes PDFs.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
-import subprocess
-import tempfile
-import textwrap
 from pathlib import Path
-from typing import Any
 
-from .._io import atomic_path
+from .._io import atomic_write
 from ..errors import ReportError
-from .html import Report, check_output, render_html
+from .html import Report, check_output
 
-ENGINES = ("auto", "chromium", "matplotlib")
-_A4_IN = (8.27, 11.69)
-_LINES_PER_PAGE = 78
-_CHARS_PER_LINE = 118
+#: The engine names accepted. ``typst`` is the only engine; ``auto`` means it, and the former names
+#: ``chromium`` and ``matplotlib`` (still spelled by older option values) are accepted and mean it too.
+ENGINES = ("auto", "typst", "chromium", "matplotlib")
+PAPERS = {"a4": "a4", "letter": "us-letter"}
+_TEMPLATE = Path(__file__).resolve().parent / "templates" / "session.typ"
+#: PDF standard the output claims (Typst checks it: a figure without alt text is an error).
+PDF_STANDARD = "ua-1"
 
 
 def find_chromium() -> str | None:
-    """Path of a headless-capable Chromium/Chrome binary, or None."""
+    """Path of a headless-capable Chromium/Chrome binary, or None (the HTML page's browser tests)."""
     env = os.environ.get("OMOTION_CHROMIUM")
     if env:
         return env if Path(env).is_file() else shutil.which(env)
@@ -70,7 +66,7 @@ def chromium_args(binary: str, user_data_dir: str) -> list[str]:
 
 
 def chromium_env(home: str | os.PathLike[str]) -> dict[str, str]:
-    """Environment of the Chromium subprocess: its home and XDG folders inside ``home`` (a temporary
+    """Environment of a Chromium subprocess: its home and XDG folders inside ``home`` (a temporary
     folder), so that nothing is written to the user's home: with only ``--user-data-dir``, Chromium
     still creates ``~/.config/chromium/Crash Reports`` and ``~/.cache/dconf``."""
     home = Path(home)
@@ -90,6 +86,40 @@ def _check_out(path: Path, overwrite: bool) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
 
 
+def typst_inputs(report: Report, paper: str = "a4") -> dict[str, str]:
+    """The Typst template's ``sys.inputs``: ``data`` (the report model as JSON, with the paper) and one
+    ``fig-<name>`` SVG per figure."""
+    if paper not in PAPERS:
+        raise ReportError("unknown paper size", expected=" | ".join(PAPERS), found=repr(paper))
+    data = dict(report.context)
+    data["paper"] = PAPERS[paper]
+    inputs = {"data": json.dumps(data, ensure_ascii=False)}
+    for k, svg in report.svgs().items():
+        inputs[f"fig-{k}"] = svg
+    return inputs
+
+
+def render_pdf(report: Report, *, paper: str = "a4") -> bytes:
+    """The report typeset as PDF (bytes)."""
+    import typst
+
+    inputs = typst_inputs(report, paper)
+    try:
+        out = typst.compile(
+            _TEMPLATE.read_bytes(),
+            root=str(_TEMPLATE.parent),
+            format="pdf",
+            sys_inputs=inputs,
+            pdf_standards=[PDF_STANDARD],
+        )
+    except typst.TypstError as exc:  # a bug in the template, said clearly
+        where = [ln.strip() for ln in (exc.diagnostic or "").splitlines() if ln.strip().startswith("┌─")]
+        detail = " | ".join(x for x in (exc.message, *where[:1], *(exc.hints or ())) if x)
+        raise ReportError(f"report template failed: {detail}", where=_TEMPLATE.name) from exc
+    assert isinstance(out, bytes)
+    return out
+
+
 def write_pdf(
     report: Report,
     path: str | os.PathLike[str],
@@ -97,199 +127,32 @@ def write_pdf(
     engine: str = "auto",
     overwrite: bool = False,
     html: str | None = None,
-    timeout_s: float = 120.0,
+    paper: str = "a4",
 ) -> str:
-    """Write the report as PDF; returns the engine used (``"chromium"`` or ``"matplotlib"``).
+    """Write the report as PDF; returns the engine used (``"typst"``).
 
     Parameters
     ----------
     report : Report
-        From :func:`omotion.reports.html.build_report`.
+        From :func:`omotion.reports.html.build_report` (its language is the report's).
     path : path
         The PDF to write (via a temporary name and a rename).
-    engine : {"auto", "chromium", "matplotlib"}
+    engine : str
+        One of :data:`ENGINES` (all typeset with Typst).
     overwrite : bool
         Replace an existing file.
     html : str, optional
-        The already rendered HTML page (saves rendering it twice).
-    timeout_s : float
-        Longest time Chromium may take.
+        Unused (kept for callers that pass the rendered page).
+    paper : {"a4", "letter"}
     """
+    del html
     if engine not in ENGINES:
         raise ReportError("unknown PDF engine", expected=" | ".join(ENGINES), found=repr(engine))
+    if paper not in PAPERS:
+        raise ReportError("unknown paper size", expected=" | ".join(PAPERS), found=repr(paper))
     path = Path(path)
     _check_out(path, overwrite)
-    binary = find_chromium() if engine in ("auto", "chromium") else None
-    if engine == "chromium" and binary is None:
-        raise ReportError(
-            "Chromium not found for the PDF",
-            expected="chromium on PATH or $OMOTION_CHROMIUM "
-            "(Debian: apt-get install chromium), or engine='matplotlib'",
-            found="none",
-        )
-    with atomic_path(path) as tmp:
-        if binary is not None:
-            _chromium_pdf(binary, html if html is not None else render_html(report), tmp, timeout_s)
-            used = "chromium"
-        else:
-            _matplotlib_pdf(report, tmp)
-            used = "matplotlib"
-    return used
-
-
-def _chromium_pdf(binary: str, html: str, out: Path, timeout_s: float) -> None:
-    # Chromium's helper processes can still be writing to the profile for a moment after the browser
-    # exits: a cleanup error must not fail a PDF that has been written
-    with tempfile.TemporaryDirectory(prefix="omotion-pdf-", ignore_cleanup_errors=True) as d:
-        page = Path(d) / "report.html"
-        page.write_text(html, encoding="utf-8")
-        pdf = Path(d) / "report.pdf"
-        cmd = chromium_args(binary, str(Path(d) / "profile")) + [
-            "--no-pdf-header-footer",
-            f"--print-to-pdf={pdf}",
-            page.as_uri(),
-        ]
-        try:
-            proc = subprocess.run(
-                cmd,
-                capture_output=True,
-                text=True,
-                timeout=timeout_s,
-                check=False,
-                env=chromium_env(Path(d) / "home"),
-            )
-        except subprocess.TimeoutExpired as exc:
-            raise ReportError(
-                "Chromium did not finish the PDF",
-                where=Path(binary).name,
-                expected=f"done within {timeout_s:.0f} s",
-                found="a timeout",
-            ) from exc
-        if proc.returncode != 0 or not pdf.is_file() or pdf.stat().st_size == 0:
-            tail = (proc.stderr or "").strip().splitlines()[-3:]
-            raise ReportError(
-                "Chromium failed to print the PDF",
-                where=Path(binary).name,
-                expected="exit code 0 and a PDF",
-                found=f"exit code {proc.returncode}: " + " | ".join(tail),
-            )
-        shutil.move(str(pdf), out)
-
-
-def report_text(report: Report) -> list[str]:
-    """The report's tables as plain text lines (the matplotlib engine's pages; same strings as the HTML)."""
-    c: dict[str, Any] = report.context
-    h = c["h"]
-    cal = c["cal"]
-    out = ["SESSION REPORT (omotion " + c["version"] + ")", ""]
-    for a, b, x, y in (
-        ("Subject (pseudonym)", h["subject"], "Date", h["date"]),
-        ("Session", h["session"], "Duration", h["duration"]),
-        ("Activity", h["activity"], "Sample rate", h["rate"]),
-        ("Device", h["device"], "Samples", h["samples"]),
-        ("Serial", h["serial"], "Source file", h["source"]),
-    ):
-        out.append(f"{a:<20} {b or '—':<36} {x:<12} {y or '—'}")
-    out += [""] + [f"* {s}" for s in c["summary"]]
-    out += ["", f"CALIBRATION QUALITY: {cal['verdict_text']}"]
-    if cal.get("present"):
-        out.append(
-            f"  method {cal['method']}, B {cal['field']} µT, norm std {cal['norm_std_ut']} µT "
-            f"({cal['norm_std_pct']} %), residual {cal['residual']} µT, coverage {cal['coverage']} %, "
-            f"dip std {cal['dip_std']}°, excluded {cal['excluded']}, gyro bias {cal['bias']} °/s"
-        )
-        if cal.get("acc"):
-            out.append(f"  accelerometer calibration: {cal['acc']}")
-    out += [f"  ! {r}" for r in cal.get("reasons", [])]
-    out += ["", "RANGE OF MOTION", f"  {'axis':<14}{'min (°)':>10}{'max (°)':>10}{'range (°)':>11}"]
-    for r in c["rom"]:
-        out.append(
-            f"  {r['axis'] + (' (main)' if r['main'] else ''):<14}{r['min']:>10}{r['max']:>10}"
-            f"{r['range']:>11}"
-        )
-    reps = c["reps"]
-    if reps:
-        out += [
-            "",
-            f"REPETITIONS on {reps['axis']}: {reps['count']} (mean amplitude {reps['mean_amp']}°, "
-            f"highest peak rate {reps['max_rate']}°/s)",
-        ]
-        if reps["rows"]:
-            out.append(
-                f"  {'#':>3}{'start (s)':>11}{'peak (s)':>10}{'end (s)':>10}{'ampl. (°)':>11}"
-                f"{'peak rate (°/s)':>17}"
-            )
-            for r in reps["rows"]:
-                out.append(
-                    f"  {r['index']:>3}{r['start']:>11}{r['peak']:>10}{r['end']:>10}{r['amp']:>11}"
-                    f"{r['rate']:>17}"
-                )
-    head = (
-        f"  {'filter':<14}{'roll':>7}{'pitch':>7}{'yaw':>7}{'total':>8}{'heading':>9}{'incl.':>7}"
-        f"{'max tot':>9}{'max head':>9}{'max incl':>9}"
-    )
-
-    def table(rows: list[dict[str, Any]]) -> list[str]:
-        o = [head]
-        for e in rows:
-            v = e["vals"]
-            o.append(
-                f"  {e['filter']:<14}{v[0]:>7}{v[1]:>7}{v[2]:>7}{v[3]:>8}{v[4]:>9}{v[5]:>7}"
-                f"{v[6]:>9}{v[7]:>9}{v[8]:>9}"
-            )
-        return o
-
-    if c["errors"]:
-        out += ["", f"ERRORS AGAINST TRUTH ({c['truth_source']}), RMSE/max in degrees"] + table(c["errors"])
-        if c["table_one"]:
-            out += ["", "TABLE I: estimate vs truth per pitch level (mean ± 2σ)"]
-            f = c["t1_filters"]
-            out.append(
-                f"  {'level':>6}{'true pitch':>11}{'true yaw':>9}  "
-                + "  ".join(f"{n + ' pitch':>17}{n + ' yaw':>17}{'yaw err':>8}" for n in f)
-            )
-            for r in c["table_one"]:
-                out.append(
-                    f"  {r['level'] + '°':>6}{r['true_pitch']:>11}{r['true_yaw']:>9}  "
-                    + "  ".join(f"{x['pitch']:>17}{x['yaw']:>17}{x['err']:>8}" for x in r["cells"])
-                )
-    elif c["diffs"]:
-        out += ["", f"DIFFERENCES BETWEEN FILTERS (vs {c['main_filter']}), RMS/max in degrees"]
-        out += table(c["diffs"])
-    out += ["", "QUALITY FLAGS", f"  {'flag':<26}{'from':<12}{'% time':>8}{'count':>7}  where (s)"]
-    for f in c["flags"]:
-        out.append(f"  {f['label']:<26}{f['source']:<12}{f['pct']:>8}{f['count']:>7}  {f['spans']}")
-    q = c["qc"]
-    out.append(f"  rows read {q['rows_read']}, kept {q['rows_kept']}, skipped {q['rows_skipped']}")
-    for f in c["findings"]:
-        out.append(f"  [{f['severity']}] {f['kind']} ×{f['count']} (lines {f['lines']}): {f['message']}")
-    out += [f"  note: {n}" for n in c["notes"]]
-    out += ["", "APPENDIX: PROVENANCE"] + [f"  {k}: {v}" for k, v in c["provenance"]]
-    wrapped: list[str] = []
-    for line in out:
-        wrapped += textwrap.wrap(line, _CHARS_PER_LINE, subsequent_indent="      ") or [""]
-    return wrapped
-
-
-def _matplotlib_pdf(report: Report, out: Path) -> None:
-    from matplotlib.backends.backend_pdf import PdfPages
-    from matplotlib.figure import Figure
-
-    lines = report_text(report)
-    with PdfPages(out, metadata={"Creator": "omotion", "Title": "omotion session report"}) as pdf:
-        for start in range(0, len(lines), _LINES_PER_PAGE):
-            fig = Figure(figsize=_A4_IN)
-            chunk = lines[start : start + _LINES_PER_PAGE]
-            fig.text(
-                0.05,
-                0.97,
-                "\n".join(chunk),
-                family="DejaVu Sans Mono",
-                fontsize=6.6,
-                va="top",
-                ha="left",
-                linespacing=1.25,
-            )
-            pdf.savefig(fig)
-        for fig in report.figures.values():
-            pdf.savefig(fig)
+    pdf = render_pdf(report, paper=paper)
+    with atomic_write(path, "wb") as fh:
+        fh.write(pdf)
+    return "typst"

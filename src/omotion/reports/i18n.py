@@ -1,0 +1,400 @@
+"""The report's words in English and Turkish: one message catalog, and numbers and dates per language.
+
+Every label, heading, caption, verdict sentence and unit text of the session report comes from
+:data:`CATALOG` (one dict per language, the same keys in each: a test fails on a missing key), so the
+HTML and the PDF templates say the same thing and no sentence is written twice. Messages with fields use
+:meth:`str.format` names (``{pct}``); the numbers put into them are already formatted by :func:`number`
+(decimal comma and dot-grouped thousands in Turkish: ``1.234,5``; ``1,234.5`` in English).
+
+Strings that come from other stages (ingest findings, calibration reasons, analysis notes, provenance)
+are shown as they are (English): they are data, not labels.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import os
+from typing import Any
+
+from ..errors import ReportError
+
+LANGS = ("en", "tr")
+
+CATALOG: dict[str, dict[str, str]] = {
+    "en": {
+        "doc_title": "Session report",
+        "list_sep": ", ",
+        "dash": "—",
+        # section headings (the same order in HTML and PDF)
+        "sec_summary": "Summary",
+        "sec_results": "Movement",
+        "sec_appendix": "Technical appendix",
+        "sec_calibration": "Calibration quality",
+        "sec_filters": "Filters compared",
+        "sec_quality": "Quality flags",
+        "sec_provenance": "Provenance",
+        # header
+        "subject": "Subject (pseudonym)",
+        "date": "Date",
+        "session": "Session",
+        "duration": "Duration",
+        "activity": "Activity",
+        "rate": "Sample rate",
+        "device": "Device",
+        "samples": "Samples",
+        "serial": "Serial",
+        "source": "Source file",
+        "firmware": "firmware",
+        "rate_measured": "{hz} Hz (measured)",
+        "rate_nominal": ", nominal {hz} Hz",
+        "dur_h": "{h} h {m} min {s} s",
+        "dur_m": "{m} min {s} s",
+        "dur_s": "{s} s",
+        # the verdict
+        "quality": "Data quality",
+        "verdict_good": "good: calibration passed, {pct} % of the time the magnetometer was disturbed",
+        "verdict_care_mag": "use with care: {pct} % of the time the magnetometer was disturbed — heading "
+        "less reliable",
+        "verdict_care_cal": "use with care: the calibration has warnings ({reasons}) — heading less reliable",
+        "verdict_care_nocal": "use with care: no magnetometer calibration — heading not referenced to north",
+        "verdict_poor": "not for heading: the calibration failed ({reasons}); inclination (roll, pitch) only",
+        "light_good": "green",
+        "light_care": "amber",
+        "light_poor": "red",
+        # results in words
+        "results_words": "Results",
+        "main_movement": "Main movement on {axis}: range {range}° (from {min}° to {max}°), {count} "
+        "repetition(s), highest peak angular rate {rate} °/s.",
+        "no_reps": "No repeated movement found.",
+        "rom_title": "Range of motion",
+        "axis": "axis",
+        "min": "min (°)",
+        "max": "max (°)",
+        "range": "range (°)",
+        "at_min": "at min (s)",
+        "at_max": "at max (s)",
+        "main_mark": "(main)",
+        "no_rom": "No range of motion: no finite angle.",
+        "reps_title": "Repetitions on {axis}: {count}",
+        "reps_note": "Mean amplitude {amp}°, highest peak angular rate {rate} °/s (from the {source}); a "
+        "repetition counts when its excursion exceeds {prom}°.",
+        "rate_gyro": "gyroscope (norm, bias-corrected)",
+        "rate_deriv": "angle's derivative",
+        "rep_idx": "#",
+        "rep_start": "start (s)",
+        "rep_peak": "peak (s)",
+        "rep_end": "end (s)",
+        "rep_amp": "amplitude (°)",
+        "rep_rate": "peak rate (°/s)",
+        "reps_more": "… and {n} more repetitions (see study.csv).",
+        "err_summary": "{filter} against the truth: {q} RMSE {v}°.",
+        "flags_summary": "Flags: {items}.",
+        # angle plots
+        "angles_note": "Roll, pitch, yaw in degrees: intrinsic z-y'-x'' rotation sensor → earth "
+        "(east-north-up); yaw 0° = sensor x axis to the east, counter-clockwise positive. Near pitch ±90° "
+        "roll and yaw are not separable (gimbal lock).",
+        "cap_orientation": "{filter} estimate{sigma}{truth}; shaded: quality flags (see the appendix).",
+        "cap_sigma": " with its ±2σ band",
+        "cap_truth": " and the truth (dashed)",
+        "cap_rom": "Range per axis and the main movement axis over time with the repetitions' peaks.",
+        "cap_comparison": "{filter} beside the reference filter(s) {others} (cf. the paper's Fig. 8).",
+        "cap_mag": "Magnetometer samples before (top) and after (bottom) calibration, in the three planes "
+        "of the sensor frame, with the fitted ellipsoid and the sphere of radius B (cf. the paper's Fig. 1, "
+        "2, 5). A good calibration puts the calibrated samples on the circle.",
+        "cap_errors": "Error against truth over time.",
+        "alt_orientation": "Line plot of roll, pitch and yaw in degrees over {dur} of {filter}{sigma}; the "
+        "main axis {axis} spans {range}°.",
+        "alt_sigma": " with a ±2σ band",
+        "alt_rom": "Bar chart of the range of motion per axis and a line plot of {axis} over time with "
+        "{count} repetition peaks marked.",
+        "alt_comparison": "Line plots of roll, pitch and yaw of the filters {names} over time.",
+        "alt_mag": "Scatter plots of the magnetometer samples in the xy, xz and yz planes before and after "
+        "calibration; field strength B = {field} µT, calibration {verdict}.",
+        "alt_errors": "Line plot of each filter's total, heading and inclination error against truth over "
+        "time; {filter} total RMSE {v}°.",
+        # calibration
+        "cal_badge": "calibration: {v}",
+        "v_pass": "PASS",
+        "v_warn": "WARN",
+        "v_fail": "FAIL",
+        "v_none": "NOT RUN",
+        "no_cal": "no calibration given",
+        "cal_method": "method",
+        "cal_field": "B (µT)",
+        "cal_norm_std": "norm std (µT)",
+        "cal_norm_pct": "norm std (%)",
+        "cal_residual": "residual (µT)",
+        "cal_coverage": "coverage (%)",
+        "cal_dip": "dip std (°)",
+        "cal_excluded": "samples excluded",
+        "cal_bias": "gyro bias x, y, z (°/s)",
+        "cal_acc": "Accelerometer calibration: {acc}.",
+        # filters / errors
+        "err_title": "Errors against truth ({src})",
+        "err_note": "RMSE / max in degrees on {n} samples (the movement phase where marked). Total, heading "
+        "and inclination as BROAD defines them (earth-frame error quaternion).",
+        "filter": "filter",
+        "rmse": "RMSE (°)",
+        "broad_rmse": "BROAD RMSE (°)",
+        "broad_max": "BROAD max (°)",
+        "roll": "roll",
+        "pitch": "pitch",
+        "yaw": "yaw",
+        "total": "total",
+        "heading": "heading",
+        "inclination": "inclination",
+        "t1_title": "Table I: estimate vs truth per pitch level",
+        "t1_note": "Mean over each hold (first {settle} s dropped), ± 2σ{src}.",
+        "t1_level": "pitch level",
+        "t1_truth": "truth",
+        "t1_pitch": "pitch (°)",
+        "t1_yaw": "yaw (°)",
+        "t1_err": "yaw error (°)",
+        "t1_singular": "* pitch ≥ {deg}°: near the ±90° singularity the Euler yaw is ill-conditioned (yaw "
+        "and roll are not separable), so its error there says little; the heading error in the table above "
+        "(from the quaternion) does not have this problem.",
+        "sigma_filter": "2σ from the filter's covariance",
+        "sigma_spread": "2 × the spread of the estimate over the hold",
+        "diff_title": "Differences between filters",
+        "diff_note": "No truth for this session: each filter against {main}, RMS / max in degrees.",
+        "diff_vs": "filter vs {main}",
+        "rms": "RMS (°)",
+        "broad_rms": "BROAD-style RMS (°)",
+        "max_deg": "max (°)",
+        "no_errors": "No truth and a single filter: no error table.",
+        # quality
+        "flag": "flag",
+        "flag_from": "from",
+        "flag_pct": "% of time (rows: % of rows)",
+        "flag_count": "count",
+        "flag_where": "where (s)",
+        "rows_note": "Rows read {read}, kept {kept}, skipped {skipped}.",
+        "findings": "Ingest findings",
+        "f_kind": "kind",
+        "f_sev": "severity",
+        "f_count": "count",
+        "f_lines": "lines",
+        "f_msg": "message",
+        "spans_more": "… ({n} spans)",
+        # provenance / footer
+        "prov_key": "item",
+        "prov_value": "value",
+        "generated": "generated {when}",
+        "page": "page",
+    },
+    "tr": {
+        "doc_title": "Seans raporu",
+        "list_sep": "; ",
+        "dash": "—",
+        "sec_summary": "Özet",
+        "sec_results": "Hareket",
+        "sec_appendix": "Teknik ek",
+        "sec_calibration": "Kalibrasyon kalitesi",
+        "sec_filters": "Filtrelerin karşılaştırması",
+        "sec_quality": "Kalite işaretleri",
+        "sec_provenance": "Köken bilgisi",
+        "subject": "Kişi (takma ad)",
+        "date": "Tarih",
+        "session": "Seans",
+        "duration": "Süre",
+        "activity": "Etkinlik",
+        "rate": "Örnekleme hızı",
+        "device": "Cihaz",
+        "samples": "Örnek sayısı",
+        "serial": "Seri no",
+        "source": "Kaynak dosya",
+        "firmware": "yazılım sürümü",
+        "rate_measured": "{hz} Hz (ölçülen)",
+        "rate_nominal": ", nominal {hz} Hz",
+        "dur_h": "{h} sa {m} dk {s} sn",
+        "dur_m": "{m} dk {s} sn",
+        "dur_s": "{s} sn",
+        "quality": "Veri kalitesi",
+        "verdict_good": "iyi: kalibrasyon geçti, manyetometre sürenin % {pct} kadarında bozuldu",
+        "verdict_care_mag": "dikkatle kullanın: manyetometre sürenin % {pct} kadarında bozuldu — yön "
+        "(heading) daha az güvenilir",
+        "verdict_care_cal": "dikkatle kullanın: kalibrasyonda uyarılar var ({reasons}) — yön daha az "
+        "güvenilir",
+        "verdict_care_nocal": "dikkatle kullanın: manyetometre kalibrasyonu yok — yön kuzeye göre değil",
+        "verdict_poor": "yön için kullanmayın: kalibrasyon başarısız ({reasons}); yalnızca eğim "
+        "(roll, pitch)",
+        "light_good": "yeşil",
+        "light_care": "sarı",
+        "light_poor": "kırmızı",
+        "results_words": "Sonuçlar",
+        "main_movement": "Ana hareket {axis} ekseninde: açıklık {range}° ({min}° ile {max}° arası), {count} "
+        "tekrar, en yüksek tepe açısal hız {rate} °/s.",
+        "no_reps": "Tekrarlanan hareket bulunamadı.",
+        "rom_title": "Hareket açıklığı",
+        "axis": "eksen",
+        "min": "en küçük (°)",
+        "max": "en büyük (°)",
+        "range": "açıklık (°)",
+        "at_min": "en küçükte (s)",
+        "at_max": "en büyükte (s)",
+        "main_mark": "(ana)",
+        "no_rom": "Hareket açıklığı yok: sonlu açı bulunamadı.",
+        "reps_title": "{axis} ekseninde tekrarlar: {count}",
+        "reps_note": "Ortalama genlik {amp}°, en yüksek tepe açısal hız {rate} °/s ({source} ile); sapması "
+        "{prom}° üzerindeki hareket tekrar sayılır.",
+        "rate_gyro": "jiroskop (norm, sapması düzeltilmiş)",
+        "rate_deriv": "açının türevi",
+        "rep_idx": "#",
+        "rep_start": "başlangıç (s)",
+        "rep_peak": "tepe (s)",
+        "rep_end": "bitiş (s)",
+        "rep_amp": "genlik (°)",
+        "rep_rate": "tepe hızı (°/s)",
+        "reps_more": "… ve {n} tekrar daha (bkz. study.csv).",
+        "err_summary": "{filter} gerçek değere göre: {q} RMSE {v}°.",
+        "flags_summary": "İşaretler: {items}.",
+        "angles_note": "Roll, pitch, yaw derece olarak: sensörden yere içsel z-y'-x'' dönüşü (doğu-kuzey-"
+        "yukarı); yaw 0° = sensörün x ekseni doğuya, saat yönünün tersi pozitif. Pitch ±90° yakınında roll "
+        "ve yaw ayrılamaz (gimbal kilidi).",
+        "cap_orientation": "{filter} kestirimi{sigma}{truth}; gölgeli alanlar: kalite işaretleri (bkz. ek).",
+        "cap_sigma": " ve ±2σ bandı",
+        "cap_truth": " ve gerçek değer (kesikli)",
+        "cap_rom": "Eksen başına açıklık ve ana hareket ekseninin zamanla değişimi, tekrar tepeleriyle.",
+        "cap_comparison": "{filter} ve referans filtre(ler) {others} (bkz. makalenin Şekil 8'i).",
+        "cap_mag": "Kalibrasyondan önce (üstte) ve sonra (altta) manyetometre örnekleri, sensör "
+        "çerçevesinin üç düzleminde, uydurulan elipsoit ve B yarıçaplı küre ile (bkz. makalenin Şekil 1, 2, "
+        "5'i). İyi bir kalibrasyon örnekleri çemberin üzerine getirir.",
+        "cap_errors": "Gerçek değere göre hatanın zamanla değişimi.",
+        "alt_orientation": "{filter} kestiriminin {dur} boyunca derece olarak roll, pitch ve yaw çizgi "
+        "grafiği{sigma}; ana eksen {axis} {range}° açıklıkta.",
+        "alt_sigma": ", ±2σ bandıyla",
+        "alt_rom": "Eksen başına hareket açıklığının çubuk grafiği ve {axis} ekseninin zamanla çizgi "
+        "grafiği, {count} tekrar tepesi işaretli.",
+        "alt_comparison": "{names} filtrelerinin roll, pitch ve yaw çizgi grafikleri.",
+        "alt_mag": "Kalibrasyondan önce ve sonra manyetometre örneklerinin xy, xz ve yz düzlemlerinde "
+        "saçılım grafikleri; alan şiddeti B = {field} µT, kalibrasyon {verdict}.",
+        "alt_errors": "Her filtrenin gerçek değere göre toplam, yön ve eğim hatasının zamanla çizgi "
+        "grafiği; {filter} toplam RMSE {v}°.",
+        "cal_badge": "kalibrasyon: {v}",
+        "v_pass": "GEÇTİ",
+        "v_warn": "UYARI",
+        "v_fail": "BAŞARISIZ",
+        "v_none": "YAPILMADI",
+        "no_cal": "kalibrasyon verilmedi",
+        "cal_method": "yöntem",
+        "cal_field": "B (µT)",
+        "cal_norm_std": "norm std (µT)",
+        "cal_norm_pct": "norm std (%)",
+        "cal_residual": "artık (µT)",
+        "cal_coverage": "kapsama (%)",
+        "cal_dip": "eğim açısı std (°)",
+        "cal_excluded": "dışlanan örnek",
+        "cal_bias": "jiroskop sapması x; y; z (°/s)",
+        "cal_acc": "İvmeölçer kalibrasyonu: {acc}.",
+        "err_title": "Gerçek değere göre hatalar ({src})",
+        "err_note": "{n} örnek üzerinde derece olarak RMSE / en büyük (işaretliyse hareket evresi). Toplam, "
+        "yön ve eğim BROAD tanımıyla (yer çerçevesinde hata kuaterniyonu).",
+        "filter": "filtre",
+        "rmse": "RMSE (°)",
+        "broad_rmse": "BROAD RMSE (°)",
+        "broad_max": "BROAD en büyük (°)",
+        "roll": "roll",
+        "pitch": "pitch",
+        "yaw": "yaw",
+        "total": "toplam",
+        "heading": "yön",
+        "inclination": "eğim",
+        "t1_title": "Tablo I: pitch düzeyine göre kestirim ve gerçek değer",
+        "t1_note": "Her duruşun ortalaması (ilk {settle} s atıldı), ± 2σ{src}.",
+        "t1_level": "pitch düzeyi",
+        "t1_truth": "gerçek",
+        "t1_pitch": "pitch (°)",
+        "t1_yaw": "yaw (°)",
+        "t1_err": "yaw hatası (°)",
+        "t1_singular": "* pitch ≥ {deg}°: ±90° tekilliğine yakın Euler yaw kötü koşulludur (yaw ve roll "
+        "ayrılamaz), orada hatası pek bir şey söylemez; yukarıdaki tablodaki yön hatası (kuaterniyondan) "
+        "bu sorundan etkilenmez.",
+        "sigma_filter": "2σ filtrenin kovaryansından",
+        "sigma_spread": "duruş boyunca kestirimin yayılımının 2 katı",
+        "diff_title": "Filtreler arası farklar",
+        "diff_note": "Bu seansta gerçek değer yok: her filtre {main} filtresine göre, derece olarak RMS / en "
+        "büyük.",
+        "diff_vs": "filtre / {main}",
+        "rms": "RMS (°)",
+        "broad_rms": "BROAD tarzı RMS (°)",
+        "max_deg": "en büyük (°)",
+        "no_errors": "Gerçek değer yok ve tek filtre: hata tablosu yok.",
+        "flag": "işaret",
+        "flag_from": "kaynak",
+        "flag_pct": "sürenin %'si (satırlar: satırların %'si)",
+        "flag_count": "sayı",
+        "flag_where": "nerede (s)",
+        "rows_note": "Okunan satır {read}, tutulan {kept}, atlanan {skipped}.",
+        "findings": "Okuma bulguları",
+        "f_kind": "tür",
+        "f_sev": "önem",
+        "f_count": "sayı",
+        "f_lines": "satırlar",
+        "f_msg": "ileti",
+        "spans_more": "… ({n} aralık)",
+        "prov_key": "öğe",
+        "prov_value": "değer",
+        "generated": "oluşturuldu {when}",
+        "page": "sayfa",
+    },
+}
+
+
+def check_lang(lang: str) -> str:
+    """``lang`` if the catalog has it, else a :class:`~omotion.errors.ReportError`."""
+    if lang not in CATALOG:
+        raise ReportError("unknown report language", expected=" | ".join(LANGS), found=repr(lang))
+    return lang
+
+
+def default_lang(environ: Any = None) -> str:
+    """The language of the locale (``LC_ALL``, ``LC_MESSAGES``, ``LANG``: ``tr_TR.UTF-8`` → ``tr``), else
+    ``en``."""
+    env = os.environ if environ is None else environ
+    for var in ("LC_ALL", "LC_MESSAGES", "LANG"):
+        v = env.get(var, "")
+        if v:
+            code = v.split("_")[0].split(".")[0].lower()
+            return code if code in CATALOG else "en"
+    return "en"
+
+
+def messages(lang: str) -> dict[str, str]:
+    """The catalog of ``lang`` (a copy)."""
+    return dict(CATALOG[check_lang(lang)])
+
+
+def number(x: Any, digits: int = 1, lang: str = "en", *, group: bool = False) -> str:
+    """A number for display in ``lang``: fixed decimals (decimal comma in Turkish), '—' for NaN/None;
+    with ``group``, thousands grouped (``1,234`` / ``1.234``)."""
+    if x is None:
+        return "—"
+    if isinstance(x, str):
+        return x
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return str(x)
+    if not math.isfinite(v):
+        return "—"
+    s = f"{v:,.{digits}f}" if group else f"{v:.{digits}f}"
+    if lang == "tr":
+        s = s.translate(str.maketrans({".": ",", ",": "."}))
+    return s
+
+
+def date(value: str, lang: str = "en") -> str:
+    """An ISO 8601 time stamp for display: ``2026-03-14 10:22:05 +03:00`` (en), ``14.03.2026 10:22:05
+    +03:00`` (tr); a string that is not ISO 8601 is returned as it is."""
+    if not value:
+        return value
+    try:
+        d = _dt.datetime.fromisoformat(value)
+    except ValueError:
+        return value
+    s = d.strftime("%d.%m.%Y %H:%M:%S" if lang == "tr" else "%Y-%m-%d %H:%M:%S")
+    if d.utcoffset() is not None:
+        off = d.strftime("%z")
+        s += " UTC" if off == "+0000" else f" {off[:3]}:{off[3:]}"
+    return s
