@@ -169,7 +169,7 @@ def test_pdf_without_a_browser_has_the_html_tables(made):
             if not short:
                 continue
             numeric = all(re.fullmatch(r"[-−\d.,±* °]+|—", t) for t in short[1:])
-            if "num" in cls.split() and numeric and len(short) > 1:  # a number row: its cells in order on one line of the page
+            if "num" in cls.split() and numeric and len(short) > 1:  # cells in order on one line
                 # (a cell may wrap inside its column: its words then continue on the next line)
                 pat = r"\s+".join(r"\s+".join(map(re.escape, t.split())) for t in short)
                 assert re.search(pat, layout), f"row {short} not found in the PDF"
