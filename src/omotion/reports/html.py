@@ -394,6 +394,7 @@ def _context(
         )
     sigma_note = "; ".join(L[f"sigma_{s}"] for s in sorted(sources) if f"sigma_{s}" in L)
     flags = []
+    label = {f.name: L.get(f"flag_{f.name}", f.label) for f in a.flags}  # a new flag: its own label
     for f in a.flags:
         spans = sep.join(f"{fmt(s0)}–{fmt(s1)}" for s0, s1 in f.spans_s[:_MAX_SPANS_SHOWN])
         if len(f.spans_s) > _MAX_SPANS_SHOWN:
@@ -402,7 +403,7 @@ def _context(
             spans = f"{f.detail}; {spans}" if spans else f.detail
         flags.append(
             {
-                "label": f.label,
+                "label": label[f.name],
                 "source": f.source,
                 "pct": fmt(f.percent_time, 2),
                 "count": f.count,
@@ -465,7 +466,7 @@ def _context(
             q = "total" if math.isfinite(e.row("total").rmse_deg) else "inclination"
             main_err = fmt(e.row(q).rmse_deg, 2)
             summary.append(L["err_summary"].format(filter=e.filter, q=L[q], v=main_err))
-    flagged = [f"{f.label} {fmt(f.percent_time, 1)} %" for f in a.flags if f.percent_time >= 0.05]
+    flagged = [f"{label[f.name]} {fmt(f.percent_time, 1)} %" for f in a.flags if f.percent_time >= 0.05]
     if flagged:
         summary.append(L["flags_summary"].format(items=sep.join(flagged)))
     gen = generated or _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M+00:00")
