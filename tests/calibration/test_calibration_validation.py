@@ -473,7 +473,7 @@ def _perturb(d, ops):
     return d
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, derandomize=True, database=None)  # the same 300 on every run
 @given(ops=st.lists(_perturbation, min_size=1, max_size=3))
 def test_perturbed_records_load_valid_or_raise_a_clean_error(base, ops):
     d = _perturb(base["dict"], ops)
@@ -513,3 +513,13 @@ def test_run_with_a_sweep_of_another_device_records_the_refusal(base):
     assert read_fused(out / "fused.mcap").calibration is None
     with pytest.raises(CalibrationError, match="not a calibration"):
         load_calibration(out / "calibration.json")
+
+
+def test_a_metric_too_large_for_a_float_is_refused_by_name(base):
+    """Found by the property test: a 400-digit integer in a metric passed validation and crashed the
+    report (float() overflow); it is now refused on load, naming the metric.
+    """
+    d = json.loads(base["cal"].read_text(encoding="utf-8"))
+    d["metrics"]["residual_ut"] = 10**400
+    with pytest.raises(CalibrationError, match=r"metrics\.residual_ut is not a number a report can show"):
+        calibration_from_text(json.dumps(d), where="big.json")

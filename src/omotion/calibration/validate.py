@@ -216,6 +216,17 @@ def validate_calibration(
                 expected=f"{lim.field_min_ut:g}–{lim.field_max_ut:g} µT",
                 found=f"{float(f):.6g} µT",
             )
+        for key, value in (m.metrics or {}).items():  # shown in reports: every number must be a float
+            if isinstance(value, int) and not isinstance(value, bool):
+                try:
+                    float(value)
+                except OverflowError:
+                    raise CalibrationError(
+                        f"metrics.{key} is not a number a report can show",
+                        where=where,
+                        expected="a number within the float range",
+                        found=f"an integer of {len(str(abs(value)))} digits",
+                    ) from None
         dip = (m.metrics or {}).get("dip_deg")
         if dip is not None:
             if isinstance(dip, bool) or not isinstance(dip, int | float) or not -90.0 <= dip <= 90.0:
