@@ -126,7 +126,8 @@ Online form: :func:`run_paper_online` returns the complete filter state (stage-1
 states and covariances, the cached gains, the last sample time); handing it to the next call
 continues exactly (contract test).
 
-Length (issue 10 item 9: ~1,070 lines, kept whole on purpose): ~150 lines are this docstring and
+Length (issue 10 item 9: 1,309 lines, kept whole on purpose; 1,066 before ``ruff format`` put the
+numba kernels' long argument lists one per line): ~150 lines are this docstring and
 :class:`PaperParams`' documented fields; the rest is one algorithm in numba stages (stage 1 filters,
 the angle Kalman stage, the output stage, the two-thread pipeline between them) and its plain
 reference (:func:`run_reference`). Split across modules, the equations above would sit apart from
