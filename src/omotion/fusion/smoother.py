@@ -153,9 +153,9 @@ The two passes cost twice the CPU time of one (they run in two threads on long r
 Length (issue 10 item 9: 1,213 lines, kept whole on purpose; about 990 before the σ rule of
 :mod:`omotion.fusion.uncertainty` was wired in and ``ruff format`` put long argument lists one per
 line): ~150 lines are this model description and ~140 :class:`SmootherParams`' documented fields;
-the numba kernels are already apart (:mod:`omotion.fusion._smoother_kernels`). What remains is the kernels' one driver (input
-preparation, the packed arrays, the two passes, the σ output), which shares :class:`Prepared`'s layout
-with every function here.
+the numba kernels are already apart (:mod:`omotion.fusion._smoother_kernels`). What remains is the
+kernels' one driver (input preparation, the packed arrays, the two passes, the σ output), which
+shares :class:`Prepared`'s layout with every function here.
 """
 
 from __future__ import annotations
