@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from make_golden import build
 
 from omotion.errors import McapFormatError, OutputExistsError
-from omotion.mcap import PARTIAL_SUFFIX, SessionWriter, read_fused, read_session, write_session
+from omotion.mcap import PARTIAL_SUFFIX, SessionWriter, read_fused, read_metadata, read_session, write_session
 from omotion.mcap import session as mcap_session
 from omotion.mcap.session import extra_columns
 from omotion.records import Recording, Truth
@@ -154,6 +154,20 @@ def test_declared_channels_are_checked(tmp_path):
         with SessionWriter(tmp_path / "u.mcap", rec.info) as w:
             w.append(part(rec, 0, 10), last=True)
             w.append(part(rec, 10, 20))
+
+
+def test_caller_metadata_is_stored_and_the_writers_own_names_are_refused(tmp_path):
+    rec, _ = build("export_default")
+    with SessionWriter(tmp_path / "m.mcap", rec.info) as w:
+        w.add_metadata("omotion.record", {"source": "emulator", "events": 2})  # before any sample
+        w.append(rec)
+        with pytest.raises(McapFormatError, match="owned by the session writer") as e:
+            w.add_metadata("omotion.qc", {"rows_read": 0})
+        assert "omotion.qc" in str(e.value)
+        w.set_qc(rec.qc)
+    meta = read_metadata(w.path)
+    assert meta["omotion.record"] == {"source": "emulator", "events": 2}
+    assert_same_samples(read_session(w.path), read_session(write_session(rec, tmp_path / "n.mcap")))
 
 
 def test_partial_file_is_visible_until_close_and_never_clobbered(tmp_path):

@@ -87,6 +87,9 @@ from .schemas import (
 )
 from .writer import McapWriter
 
+#: Metadata names the session writer writes itself (refused in :meth:`SessionWriter.add_metadata`).
+_OWN_METADATA = frozenset({META_SESSION, META_QC, META_CALIBRATION, META_PROVENANCE, META_TRUTH})
+
 __all__ = [
     "SessionWriter",
     "ExtraColumn",
@@ -386,6 +389,23 @@ class SessionWriter:
         self._w.drain()
         self._sync(first=not self._flushed)
         self._flushed = True
+
+    def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """Add a metadata record of the caller's (``omotion.record`` from the recorder, say) to the open
+        file. The names this writer owns (``omotion.session``, ``.qc``, ``.calibration``, ``.provenance``,
+        ``.truth``) are refused: their content comes from the constructor and :meth:`set_qc`. Metadata
+        may sit anywhere in an MCAP data section; readers take the last record of a name.
+        """
+        self._check_open()
+        if name in _OWN_METADATA:
+            raise McapFormatError(
+                "metadata name owned by the session writer",
+                where=name,
+                expected="a name other than " + ", ".join(sorted(_OWN_METADATA)),
+            )
+        if not self._started:
+            self._start(None, complete=False)
+        self._w.add_metadata(name, encode_meta(dict(data)))
 
     def close(self) -> None:
         """Write the rest, the late metadata and the summary; fsync; rename to the final name."""

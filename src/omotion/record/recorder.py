@@ -794,7 +794,7 @@ class Recorder:
             seg.summary.clock = model.to_dict() if model else None
             try:
                 seg.writer.set_qc(qc)
-                _add_metadata(seg.writer, META_RECORD, self._record_meta(seg))
+                seg.writer.add_metadata(META_RECORD, self._record_meta(seg))
                 seg.writer.close()
             finally:
                 if seg.journal is not None:
@@ -845,20 +845,6 @@ class _Decoded:
 
 #: Name of the recorder's metadata record (source, host, connection events, clock model).
 META_RECORD = "omotion.record"
-
-
-def _add_metadata(writer: Any, name: str, data: dict[str, Any]) -> None:
-    """Add a metadata record to an open SessionWriter. SessionWriter has no public call for a metadata
-    record of its caller's: flush (the file is started), then its low-level writer's ``add_metadata``
-    (metadata may sit anywhere in an MCAP data section; readers take the last record of a name).
-    """
-    from ..mcap.schemas import encode_meta
-
-    if hasattr(writer, "add_metadata"):
-        writer.add_metadata(name, data)
-        return
-    writer.flush()
-    writer._w.add_metadata(name, encode_meta(data))
 
 
 def record(source: str, options: RecordOptions, **kw: Any) -> RecordSummary:
