@@ -374,3 +374,14 @@ def test_loaders_keep_their_error_class(tmp_path):
     assert "unknown key(s) in [analysis]: bogus_key" in msg
     first = sorted(f for f in AnalysisParams.__dataclass_fields__)[0]
     assert f"expected some of {first}" in msg
+
+
+def test_tests_run_in_a_throwaway_home():
+    """tests/conftest.py points HOME, the XDG folders and matplotlib's folder into a temp folder."""
+    import tempfile
+    from pathlib import Path
+
+    home = Path.home()
+    assert str(home).startswith(tempfile.gettempdir()) and home.name.startswith("omotion-test-home-")
+    for var in ("XDG_CACHE_HOME", "XDG_CONFIG_HOME", "XDG_DATA_HOME", "MPLCONFIGDIR"):
+        assert Path(os.environ[var]).is_relative_to(home), var
