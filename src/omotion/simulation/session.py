@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import datetime as _dt
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -343,6 +344,113 @@ def simulate(
     moving = (np.linalg.norm(omega, axis=1) > MOVING_RATE_RAD_S) | (
         np.linalg.norm(a_lin, axis=1) > MOVING_ACC_MPS2
     )
+    meas = measure(
+        t,
+        q,
+        omega,
+        a_lin,
+        sample_rate_hz=float(sample_rate_hz),
+        sensor=sensor,
+        rngs=rngs,
+        mag_every=mag_every,
+        field_ut=field_ut,
+        dip_deg=dip_deg,
+        episodes=episodes,
+    )
+    acc, gyr, mag, keep = meas.acc, meas.gyr, meas.mag, meas.keep
+
+    # truth record ----------------------------------------------------------------------------------
+    mag_rate = float(sample_rate_hz) / mag_every
+    params: dict[str, Any] = {
+        # the simulator's identifier in every truth record: kept from before the move to
+        # omotion.simulation so that the same arguments still give the same bytes (truth.npz, MCAP)
+        "simulator": "omotion.ingest.simulator",
+        "motion": motion,
+        "motion_params": motion_params,
+        "seed": int(seed),
+        "device_seed": dseed,
+        "sample_rate_hz": float(sample_rate_hz),
+        "mag_rate_hz": mag_rate,
+        "duration_s": duration,
+        "sensor_model": sensor.to_dict(),
+        "field_ut": float(field_ut),
+        "dip_deg": float(dip_deg),
+        **meas.device_params,
+        "disturbances": [e.to_dict() for e in episodes],
+        "linear_acc": bool(linear_acc),
+        **meas.sample_params,
+    }
+    time_ns = t0_ns + rel_ns[keep]
+    info = SessionInfo(
+        session=session or f"{subject}-{motion}",
+        subject=subject,
+        activity=spec.description,
+        device=_DEVICE,
+        serial=f"SIM-{dseed:05d}",
+        firmware="simulator",
+        start_time=start_time,
+        start_time_ns=t0_ns,
+        source_format="simulator",
+        nominal_rate_hz=float(sample_rate_hz),
+        measured_rate_hz=float(NS_PER_S / np.median(np.diff(time_ns))) if len(time_ns) > 1 else None,
+        mag_rate_hz=mag_rate,
+        extra={
+            "motion": motion,
+            "seed": str(int(seed)),
+            "device_seed": str(dseed),
+            "sensor_model": sensor.name,
+        },
+    )
+    truth = Truth(quat=q[keep], movement=moving[keep], source="simulator", params=params)
+    return Recording(time_ns=time_ns, acc=acc[keep], gyr=gyr[keep], mag=mag[keep], info=info, truth=truth)
+
+
+@dataclass(frozen=True)
+class Measured:
+    """What the simulated sensor reports for a truth trajectory (:func:`measure`).
+
+    ``acc`` (N, 3) m/s², ``gyr`` (N, 3) rad/s, ``mag`` (N, 3) µT, sensor frame, before dropping samples;
+    ``keep`` (N,) bool, False for the samples the transport drops; ``device_params`` / ``sample_params``
+    the truth-params entries (JSON-able) of the device's errors and of the per-sample events, in the
+    order :func:`simulate` writes them.
+    """
+
+    acc: np.ndarray
+    gyr: np.ndarray
+    mag: np.ndarray
+    keep: np.ndarray
+    device_params: dict[str, Any]
+    sample_params: dict[str, Any]
+
+
+#: The generators :func:`measure` draws from, by name (each its own stream, see :func:`simulate`).
+MEASURE_RNG_NAMES = ("acc_noise", "gyr_noise", "mag_noise", "gyr_walk", "drop", "acc", "gyr", "mag")
+
+
+def measure(
+    t: np.ndarray,
+    q: np.ndarray,
+    omega: np.ndarray,
+    a_lin: np.ndarray,
+    *,
+    sample_rate_hz: float,
+    sensor: SensorModel,
+    rngs: dict[str, np.random.Generator],
+    mag_every: int = 1,
+    field_ut: float = 48.0,
+    dip_deg: float = 60.0,
+    episodes: Sequence[MagDisturbance] = (),
+) -> Measured:
+    """The measurement model of :mod:`omotion.simulation.sensor` applied to a truth trajectory.
+
+    ``t`` (N,) s from the first sample; ``q`` (N, 4) wxyz sensor → ENU (unit); ``omega`` (N, 3) rad/s
+    sensor frame; ``a_lin`` (N, 3) m/s² ENU; ``sample_rate_hz`` the rate the bias walk is stepped at.
+    ``rngs`` holds one generator per name of :data:`MEASURE_RNG_NAMES`. The one owner of "truth →
+    what the sensor measures": :func:`simulate` and the body-chain simulator
+    (:mod:`omotion.simulation.chain`) both call it.
+    """
+    n = len(t)
+    k = np.arange(n, dtype=np.int64)
     q_inv = quat_conj(q)
 
     # accelerometer ---------------------------------------------------------------------------------
@@ -393,28 +501,13 @@ def simulate(
         keep[0] = keep[-1] = True
     dropped = np.flatnonzero(~keep)
 
-    # truth record ----------------------------------------------------------------------------------
     def vec(a):
         return [float(x) for x in np.ravel(a)]
 
     def mat(a):
         return [[float(x) for x in row] for row in np.asarray(a)]
 
-    mag_rate = float(sample_rate_hz) / mag_every
-    params: dict[str, Any] = {
-        # the simulator's identifier in every truth record: kept from before the move to
-        # omotion.simulation so that the same arguments still give the same bytes (truth.npz, MCAP)
-        "simulator": "omotion.ingest.simulator",
-        "motion": motion,
-        "motion_params": motion_params,
-        "seed": int(seed),
-        "device_seed": dseed,
-        "sample_rate_hz": float(sample_rate_hz),
-        "mag_rate_hz": mag_rate,
-        "duration_s": duration,
-        "sensor_model": sensor.to_dict(),
-        "field_ut": float(field_ut),
-        "dip_deg": float(dip_deg),
+    device_params = {
         "field_enu_ut": vec(m_e),
         "hard_iron_ut": vec(hard),
         "soft_iron": mat(soft),
@@ -428,35 +521,13 @@ def simulate(
         "gyr_bias_final_rad_s": vec(gyr_bias[-1]),
         "gyr_bias_min_rad_s": vec(gyr_bias.min(axis=0)),
         "gyr_bias_max_rad_s": vec(gyr_bias.max(axis=0)),
-        "disturbances": [e.to_dict() for e in episodes],
-        "linear_acc": bool(linear_acc),
+    }
+    sample_params = {
         "dropped_count": int(len(dropped)),
         "dropped_times_s": [float(x) for x in t[dropped[:1000]]],
         "saturated_samples": {"acc": sat_acc, "gyr": sat_gyr, "mag": sat_mag},
     }
-    time_ns = t0_ns + rel_ns[keep]
-    info = SessionInfo(
-        session=session or f"{subject}-{motion}",
-        subject=subject,
-        activity=spec.description,
-        device=_DEVICE,
-        serial=f"SIM-{dseed:05d}",
-        firmware="simulator",
-        start_time=start_time,
-        start_time_ns=t0_ns,
-        source_format="simulator",
-        nominal_rate_hz=float(sample_rate_hz),
-        measured_rate_hz=float(NS_PER_S / np.median(np.diff(time_ns))) if len(time_ns) > 1 else None,
-        mag_rate_hz=mag_rate,
-        extra={
-            "motion": motion,
-            "seed": str(int(seed)),
-            "device_seed": str(dseed),
-            "sensor_model": sensor.name,
-        },
-    )
-    truth = Truth(quat=q[keep], movement=moving[keep], source="simulator", params=params)
-    return Recording(time_ns=time_ns, acc=acc[keep], gyr=gyr[keep], mag=mag[keep], info=info, truth=truth)
+    return Measured(acc, gyr, mag, keep, device_params, sample_params)
 
 
 def disturbance_mask(recording: Recording, *, margin_s: float = 0.0) -> np.ndarray:
