@@ -23,8 +23,11 @@ varus motion. Each sensor::
 
 ``m`` is drawn per seed: every Euler angle uniform in ±``mount_max_deg`` (30° by default) off the
 segment axes; the position on the segment (lateral thigh, anterior shank) is drawn too and gives the
-lever-arm accelerations. ``soft_tissue(t)``: a rotation vector of three 2–6 Hz sinusoids per axis,
-rms ``soft_tissue_deg``, present only while the leg moves (not in the still poses).
+lever-arm accelerations. ``soft_tissue(t)``, the sensor's rotation against the bone: the skin
+sliding as the muscles work, ``soft_tissue_deg`` about a random axis per 90° of the segment's drive
+(hip flexion for the thigh, knee flexion for the shank; Dumas et al. and Cereatti et al. report such
+angle-coupled artifacts of a few degrees), plus a wobble of three 8–15 Hz sinusoids per axis, rms
+``WOBBLE_FRACTION · soft_tissue_deg``, only while the leg moves (not in the still poses).
 
 Protocol (times drawn per seed): a calibration pose standing still (``still_s``, ≥ 3 s), then
 ``n_swings`` (≥ 5) knee lifts (hip flexion 25–45°, knee flexion 70–95°, small hip ab/adduction and
@@ -56,6 +59,8 @@ __all__ = ["SEGMENTS", "ChainPhase", "ChainSession", "simulate_chain"]
 #: The chain's segments, proximal first.
 SEGMENTS = ("thigh", "shank")
 _X, _Y, _Z = np.eye(3)
+#: Rms of the soft-tissue wobble as a fraction of ``soft_tissue_deg``.
+WOBBLE_FRACTION = 0.2
 #: Thigh length (hip to knee), m.
 THIGH_LENGTH_M = 0.42
 #: Body frame of a segment standing upright facing east: y up, x east, z south (right).
@@ -376,9 +381,13 @@ class _SensorTrajectory(Trajectory):
 
     def soft_tissue(self, t: np.ndarray) -> np.ndarray:
         f, ph, amp = self.tissue["freq_hz"], self.tissue["phase_rad"], self.tissue["amplitude_rad"]
-        # (N, 3, K) sinusoids summed over K
+        # (N, 3, K) sinusoids summed over K: the wobble of the soft tissue while moving
         rv = (amp * np.sin(2 * np.pi * f * t[:, None, None] + ph)).sum(axis=2)
-        return rv * self.chain.p.activity(t)[:, None]
+        rv = rv * self.chain.p.activity(t)[:, None]
+        # the skin sliding over the bone as the muscles work: proportional to the segment's angle
+        a = self.chain.p.angles(t)
+        drive = a["hf"] if self.segment == "thigh" else a["kf"]
+        return rv + (drive / (np.pi / 2))[:, None] * self.tissue["coupled_rad"]
 
     def quat(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, dtype=float)
@@ -446,7 +455,7 @@ def simulate_chain(
     mount_max_deg : float
         Each Euler angle (ZYX) of the mounting drawn uniform in ±this, degrees.
     soft_tissue_deg : float
-        Rms per axis of the soft-tissue rotation while moving, degrees.
+        Soft-tissue rotation per 90° of the segment's drive, degrees (module docstring).
     knee_coupling : float
         0: pure hinge. 1: adduction 0.05·flexion and external rotation 0.1·flexion (screw-home).
     device_seeds : mapping, optional
@@ -532,10 +541,12 @@ def simulate_chain(
             pos = np.array([0.05, -rng.uniform(0.10, 0.25), rng.uniform(-0.02, 0.02)])
         if side == "left" and name == "thigh":
             pos[2] = -pos[2]  # lateral is −z on a left leg
+        axis = rng.normal(size=3)
         tissue = {
-            "freq_hz": rng.uniform(2.0, 6.0, (1, 3, n_sines)),
+            "freq_hz": rng.uniform(8.0, 15.0, (1, 3, n_sines)),
             "phase_rad": rng.uniform(0.0, 2 * np.pi, (1, 3, n_sines)),
-            "amplitude_rad": np.full((1, 3, n_sines), amp),
+            "amplitude_rad": np.full((1, 3, n_sines), WOBBLE_FRACTION * amp),
+            "coupled_rad": soft_tissue_deg * DEG * axis / np.linalg.norm(axis),
         }
         traj = _SensorTrajectory(chain, name, mount, pos, tissue, float(duration_s))
         q = traj.quat(t)
