@@ -482,7 +482,8 @@ def estimate_joint_axis(gyr1: np.ndarray, gyr2: np.ndarray, *, iterations: int =
 
 def segment_frame(long_axis: np.ndarray, joint_axis: np.ndarray) -> np.ndarray:
     """Segment → sensor rotation (wxyz) of a segment with ``z`` = ``joint_axis`` and ``y`` the long
-    axis made perpendicular to it (both (3,) in the sensor frame)."""
+    axis made perpendicular to it (both (3,) in the sensor frame).
+    """
     from scipy.spatial.transform import Rotation
 
     z = np.asarray(joint_axis, dtype=float)
@@ -679,7 +680,8 @@ def calibrate_joint(
         add(
             2,
             f"too little motion of the {spec.proximal}: {excursion1:.1f}° about the joint axis (need ≥ "
-            f"{p.motion_min_deg:g}° to tell its front from its back): lift the {spec.proximal} with each swing",
+            f"{p.motion_min_deg:g}° to tell its front from its back): lift the {spec.proximal} "
+            "with each swing",
         )
     worst_sigma = float(np.max(fit.sigma_deg))
     if not np.isfinite(worst_sigma) or worst_sigma > p.axis_sigma_deg_warn:
@@ -693,8 +695,9 @@ def calibrate_joint(
         lv = 1 if fit.residual_ratio <= p.residual_ratio_fail else 2
         add(
             lv,
-            f"inconsistent between the two sensors: the hinge model leaves {100 * fit.residual_ratio:.0f} % of "
-            f"the motion unexplained (pass ≤ {100 * p.residual_ratio_warn:.0f} %, warn ≤ "
+            "inconsistent between the two sensors: the hinge model leaves "
+            f"{100 * fit.residual_ratio:.0f} % of the motion unexplained "
+            f"(pass ≤ {100 * p.residual_ratio_warn:.0f} %, warn ≤ "
             f"{100 * p.residual_ratio_fail:.0f} %): are both sensors on the same limb, strapped firmly?",
         )
     worst_perp = max(perp1, perp2)
@@ -702,16 +705,17 @@ def calibrate_joint(
         lv = 1 if worst_perp <= p.perpendicular_deg_fail else 2
         add(
             lv,
-            f"axis ill-determined: the joint axis is {90 - worst_perp:.0f}° from the long axis, not across it "
-            f"(tolerance {p.perpendicular_deg_warn:g}°/{p.perpendicular_deg_fail:g}°): stand straight in the "
-            "pose and swing in the sagittal plane",
+            f"axis ill-determined: the joint axis is {90 - worst_perp:.0f}° from the long axis, "
+            f"not across it (tolerance {p.perpendicular_deg_warn:g}°/{p.perpendicular_deg_fail:g}°): "
+            "stand straight in the pose and swing in the sagittal plane",
         )
     if tilt_mismatch > p.axis_tilt_mismatch_deg_warn:
         lv = 1 if tilt_mismatch <= p.axis_tilt_mismatch_deg_fail else 2
         add(
             lv,
-            f"inconsistent between the two sensors: they see the joint axis tilted {tilt_mismatch:.1f}° apart "
-            f"in the pose (pass ≤ {p.axis_tilt_mismatch_deg_warn:g}°, warn ≤ {p.axis_tilt_mismatch_deg_fail:g}°)",
+            "inconsistent between the two sensors: they see the joint axis tilted "
+            f"{tilt_mismatch:.1f}° apart in the pose (pass ≤ {p.axis_tilt_mismatch_deg_warn:g}°, "
+            f"warn ≤ {p.axis_tilt_mismatch_deg_fail:g}°)",
         )
     gate = GateResult(
         _LEVELS[level],
