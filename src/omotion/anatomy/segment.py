@@ -124,6 +124,10 @@ class SegmentCalibrationParams:
         degrees (6, 15) (a hinge's axis is one line; in the pose both see it at the same tilt).
     posture_sigma_deg : float
         Prior 1σ of the pose's segments from vertical, degrees (2).
+    axis_sigma_floor_deg : float
+        Systematic 1σ added (in quadrature) to the fitted axis' 1σ in the mounting's uncertainty,
+        degrees (2: the simulator's typical 1 % gyroscope scale and 0.3° misalignment bias the axis
+        by 1–3° while the fit's own 1σ says 0.3–0.5°; not used by the gate).
     gyr_lowpass_hz : float
         The gyroscopes are low-passed (zero phase) before the fit, Hz (5: flexion–extension lives
         below; the soft tissue's wobble above; 0 turns it off).
@@ -148,6 +152,7 @@ class SegmentCalibrationParams:
     axis_tilt_mismatch_deg_warn: float = 6.0
     axis_tilt_mismatch_deg_fail: float = 15.0
     posture_sigma_deg: float = 2.0
+    axis_sigma_floor_deg: float = 2.0
     gyr_lowpass_hz: float = 5.0
     gn_iterations: int = 30
 
@@ -741,7 +746,7 @@ def calibrate_joint(
         return SegmentCalibration(
             segment=name,
             segment_to_sensor=segment_frame(u, j),
-            sigma_deg=np.array([sig_axis, sig_axis, long_sigma(r)]),
+            sigma_deg=np.array([np.hypot(sig_axis, p.axis_sigma_floor_deg)] * 2 + [long_sigma(r)]),
             long_axis=u,
             joint_axis=j,
             gyr_bias_rad_s=np.asarray(bias, dtype=float),

@@ -1,0 +1,20 @@
+"""Shared simulated two-segment sessions (module-scoped: the chain simulator takes seconds)."""
+
+from __future__ import annotations
+
+import pytest
+
+from omotion.simulation.chain import simulate_chain
+
+
+@pytest.fixture(scope="session")
+def leg():
+    """A 60 s right leg, typical sensors, default mountings (±30°) and soft tissue."""
+    return simulate_chain(duration_s=60.0, seed=1)
+
+
+@pytest.fixture(scope="session")
+def leg_cal(leg):
+    from omotion.anatomy import calibrate_joint
+
+    return calibrate_joint(leg.recordings["thigh"], leg.recordings["shank"])
