@@ -45,7 +45,9 @@ def test_hand_cases_adduction_and_rotation_by_side(side, sign):
     thigh = random_quats(1, 3)
     # varus of a right knee: the shank's y tilts towards +z (its foot medial, towards −z)
     add = quat_mul(thigh, rot(0, 8.0))
-    np.testing.assert_allclose(np.rad2deg(grood_suntay(thigh, add, side=side)), [[0.0, sign * 8.0, 0.0]], atol=1e-9)
+    np.testing.assert_allclose(
+        np.rad2deg(grood_suntay(thigh, add, side=side)), [[0.0, sign * 8.0, 0.0]], atol=1e-9
+    )
     # +rotation about the shank's y turns its front (x) towards −z: internal on a right leg
     intr = quat_mul(thigh, rot(1, 12.0))
     np.testing.assert_allclose(

@@ -106,7 +106,9 @@ def test_refuses_when_nothing_moves(leg):
     stop = leg.phase("still").stop_s
     keep = leg.t_s <= stop
     cut = [
-        dataclasses.replace(r, time_ns=r.time_ns[keep], acc=r.acc[keep], gyr=r.gyr[keep], mag=r.mag[keep], truth=None)
+        dataclasses.replace(
+            r, time_ns=r.time_ns[keep], acc=r.acc[keep], gyr=r.gyr[keep], mag=r.mag[keep], truth=None
+        )
         for r in (leg.recordings["thigh"], leg.recordings["shank"])
     ]
     with pytest.raises(CalibrationGateError, match="too little motion"):
@@ -126,7 +128,10 @@ def test_refuses_an_ill_determined_axis(leg):
     p = SegmentCalibrationParams(swings_min=1, axis_sigma_deg_fail=0.3, axis_sigma_deg_warn=0.1)
     with pytest.raises(CalibrationGateError, match="axis ill-determined"):
         calibrate_joint(
-            leg.recordings["thigh"], leg.recordings["shank"], swings_s=(sw.start_s, sw.start_s + 2.0), params=p
+            leg.recordings["thigh"],
+            leg.recordings["shank"],
+            swings_s=(sw.start_s, sw.start_s + 2.0),
+            params=p,
         )
 
 

@@ -50,7 +50,7 @@ import numpy as np
 from ..conventions import DEG, NS_PER_S, quat_conj, quat_from_rotvec, quat_mul, quat_rotate
 from ..errors import ConfigError
 from ..records import Recording, SessionInfo, Truth
-from .motions import Trajectory, envelope, envelope_rate, smoothstep, smoothstep_rate
+from .motions import Trajectory, envelope_rate, smoothstep, smoothstep_rate
 from .sensor import MagDisturbance, SensorModel
 from .session import _DEVICE, MEASURE_RNG_NAMES, _start_time_ns, measure
 
@@ -149,13 +149,34 @@ class ChainSession:
 
 
 def _bump(t: np.ndarray, t0: float, dur: float) -> np.ndarray:
-    """64 s³(1−s)³ on s ∈ [0, 1] (peak 1 at the middle, zero 1st and 2nd derivative at both ends)."""
-    s = np.clip((t - t0) / dur, 0.0, 1.0)
-    return 64.0 * s**3 * (1.0 - s) ** 3
+    """64 s³(1−s)³ on s = (t − t0)/dur ∈ [0, 1] (peak 1 at the middle, zero 1st and 2nd derivative
+    at both ends), 0 outside; ``t`` sorted (computed on the window only).
+    """
+    out = np.zeros_like(t, dtype=float)
+    lo, hi = np.searchsorted(t, [t0, t0 + dur])
+    s = (t[lo:hi] - t0) / dur
+    out[lo:hi] = 64.0 * s**3 * (1.0 - s) ** 3
+    return out
+
+
+def _step(t: np.ndarray, t0: float, dur: float) -> np.ndarray:
+    """``smoothstep((t − t0)/dur)`` for sorted ``t``, computed on the window only."""
+    lo, hi = np.searchsorted(t, [t0, t0 + dur])
+    out = np.zeros_like(t, dtype=float)
+    out[hi:] = 1.0
+    out[lo:hi] = smoothstep((t[lo:hi] - t0) / dur)
+    return out
+
+
+def _envelope(t: np.ndarray, start_s: float, stop_s: float, ramp_s: float) -> np.ndarray:
+    """:func:`~omotion.simulation.motions.envelope` for sorted ``t``."""
+    return _step(t, start_s, ramp_s) * (1.0 - _step(t, stop_s - ramp_s, ramp_s))
 
 
 def _phase_bump(phi: np.ndarray, start: float, width: float) -> np.ndarray:
-    return _bump(phi, start, width)
+    """The bump of :func:`_bump` over a gait phase (any order)."""
+    s = np.clip((phi - start) / width, 0.0, 1.0)
+    return 64.0 * s**3 * (1.0 - s) ** 3
 
 
 def _axis_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
@@ -165,6 +186,19 @@ def _axis_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------------
 # the protocol
 # --------------------------------------------------------------------------------------------------
+
+
+def _cached(owner: Any, name: str, t: np.ndarray, fn: Any) -> Any:
+    """``fn(t)``, remembered for the last few time grids (both sensors evaluate the same grids:
+    ``t`` and the finite-difference offsets ``t ± h``).
+    """
+    cache = owner.__dict__.setdefault(name, {})
+    key = (len(t), t.tobytes()[:64], t.tobytes()[-64:], float(np.sum(t)))
+    if key not in cache:
+        if len(cache) >= 8:
+            cache.pop(next(iter(cache)))
+        cache[key] = fn(t)
+    return cache[key]
 
 
 class _Protocol:
@@ -241,17 +275,23 @@ class _Protocol:
 
     def activity(self, t: np.ndarray) -> np.ndarray:
         """0 in the still poses, 1 while moving (smooth): scales the soft-tissue motion."""
+        return _cached(self, "_activity_cache", t, self._activity)
+
+    def _activity(self, t: np.ndarray) -> np.ndarray:
         a = np.zeros_like(t)
         sw = self.phases[1]
-        a = np.maximum(a, envelope(t, sw.start_s - 0.3, sw.stop_s + 0.3, 0.3))
+        a = np.maximum(a, _envelope(t, sw.start_s - 0.3, sw.stop_s + 0.3, 0.3))
         for w in self.walks:
-            a = np.maximum(a, envelope(t, w["start_s"], w["stop_s"], 1.0))
+            a = np.maximum(a, _envelope(t, w["start_s"], w["stop_s"], 1.0))
         for s in self.sits:
-            a = np.maximum(a, envelope(t, s["down_s"], s["up_s"] + 3.0, 0.5))
+            a = np.maximum(a, _envelope(t, s["down_s"], s["up_s"] + 3.0, 0.5))
         return a
 
     def heading(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Body heading ψ (rad, about up) and its rate (rad/s)."""
+        return _cached(self, "_heading_cache", t, self._heading)
+
+    def _heading(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         psi = np.full_like(t, self.heading0)
         rate = np.zeros_like(t)
         for s in self.swings:
@@ -260,9 +300,8 @@ class _Protocol:
         for w in self.walks:
             for k, tt in enumerate(w["turns_s"]):
                 sign = w["turn_sign"] * (1.0 if k % 2 == 0 else -1.0)
-                u = (t - tt) / 2.5
-                psi += sign * np.pi * smoothstep(u)
-                rate += sign * np.pi * smoothstep_rate(u) / 2.5
+                psi += sign * np.pi * _step(t, tt, 2.5)
+                rate += sign * np.pi * smoothstep_rate((t - tt) / 2.5) / 2.5
         # the swing turns' rate: derivative of the bump, by the same formula's difference quotient
         h = 1e-5
         for s in self.swings:
@@ -276,6 +315,9 @@ class _Protocol:
 
     def angles(self, t: np.ndarray) -> dict[str, np.ndarray]:
         """Hip flexion/adduction/rotation, knee flexion (rad) and the seated fraction."""
+        return _cached(self, "_angles_cache", t, self._angles)
+
+    def _angles(self, t: np.ndarray) -> dict[str, np.ndarray]:
         hf = np.zeros_like(t)
         ha = np.zeros_like(t)
         hr = np.zeros_like(t)
@@ -287,16 +329,18 @@ class _Protocol:
             ha += s["hip_adduction_deg"] * DEG * b
             hr += s["hip_rotation_deg"] * DEG * b
         for w in self.walks:
-            env = envelope(t, w["start_s"], w["stop_s"], 1.5)
-            phi = np.mod(w["stride_hz"] * (t - w["start_s"]), 1.0)
+            lo, hi = np.searchsorted(t, [w["start_s"], w["stop_s"]])
+            tw = t[lo:hi]
+            env = _envelope(tw, w["start_s"], w["stop_s"], 1.5)
+            phi = np.mod(w["stride_hz"] * (tw - w["start_s"]), 1.0)
             knee = 15.0 * _phase_bump(phi, 0.0, 0.3) + 60.0 * _phase_bump(phi, 0.5, 0.5)
-            kf += env * knee * DEG
-            hf += env * (10.0 + 20.0 * np.cos(2 * np.pi * phi)) * DEG
-            ha += env * 5.0 * np.sin(2 * np.pi * phi) * DEG
-            hr += env * 4.0 * np.sin(2 * np.pi * phi + 1.0) * DEG
+            kf[lo:hi] += env * knee * DEG
+            hf[lo:hi] += env * (10.0 + 20.0 * np.cos(2 * np.pi * phi)) * DEG
+            ha[lo:hi] += env * 5.0 * np.sin(2 * np.pi * phi) * DEG
+            hr[lo:hi] += env * 4.0 * np.sin(2 * np.pi * phi + 1.0) * DEG
         seated = np.zeros_like(t)
         for s in self.sits:
-            seated += smoothstep((t - s["down_s"]) / 3.0) - smoothstep((t - s["up_s"]) / 3.0)
+            seated += _step(t, s["down_s"], 3.0) - _step(t, s["up_s"], 3.0)
             for e in s["extensions"]:
                 kf -= (90.0 - e["knee_min_deg"]) * DEG * _bump(t, e["start_s"], e["duration_s"])
         hf += 90.0 * DEG * seated
@@ -307,10 +351,10 @@ class _Protocol:
         """Pelvis vertical motion (m, ENU): gait bounce and the drop when sitting."""
         z = np.zeros_like(t)
         for w in self.walks:
-            env = envelope(t, w["start_s"], w["stop_s"], 1.5)
+            env = _envelope(t, w["start_s"], w["stop_s"], 1.5)
             z += 0.02 * env * np.cos(4 * np.pi * w["stride_hz"] * (t - w["start_s"]))
         for s in self.sits:
-            z -= 0.45 * (smoothstep((t - s["down_s"]) / 3.0) - smoothstep((t - s["up_s"]) / 3.0))
+            z -= 0.45 * (_step(t, s["down_s"], 3.0) - _step(t, s["up_s"], 3.0))
         out = np.zeros((len(t), 3))
         out[:, 2] = z
         return out
@@ -322,7 +366,7 @@ class _Protocol:
         d = np.stack([np.cos(psi), np.sin(psi), np.zeros_like(psi)], axis=1)
         dperp = np.stack([-np.sin(psi), np.cos(psi), np.zeros_like(psi)], axis=1)
         for w in self.walks:
-            env = envelope(t, w["start_s"], w["stop_s"], 1.5)
+            env = _envelope(t, w["start_s"], w["stop_s"], 1.5)
             env_rate = envelope_rate(t, w["start_s"], w["stop_s"], 1.5)
             v = w["speed_mps"]
             acc += v * (env_rate[:, None] * d + (env * rate)[:, None] * dperp)
@@ -345,6 +389,10 @@ class _Chain:
         return np.stack([kf, ka, kr], axis=1)
 
     def segments(self, t: np.ndarray) -> dict[str, np.ndarray]:
+        """Segment → ENU (N, 4) of the thigh and the shank at ``t``."""
+        return _cached(self, "_segments_cache", t, self._segments)
+
+    def _segments(self, t: np.ndarray) -> dict[str, np.ndarray]:
         a = self.p.angles(t)
         psi, _ = self.p.heading(t)
         body = quat_mul(_axis_quat(_Z, psi), _UPRIGHT)
