@@ -9,8 +9,10 @@ from omotion.simulation.chain import simulate_chain
 
 @pytest.fixture(scope="session")
 def leg():
-    """A 60 s right leg, typical sensors, default mountings (±30°) and soft tissue."""
-    return simulate_chain(duration_s=60.0, seed=1)
+    """A 110 s right leg (calibration, walking, sitting), typical sensors, default mountings (±30°)
+    and soft tissue.
+    """
+    return simulate_chain(duration_s=110.0, seed=1)
 
 
 @pytest.fixture(scope="session")

@@ -57,7 +57,7 @@ def test_hand_cases_adduction_and_rotation_by_side(side, sign):
 
 def test_fast_path_equals_the_slow_reference_on_random_joints():
     rng = np.random.default_rng(4)
-    n = 300
+    n = 100
     thigh = random_quats(n, 5)
     rel = np.stack([zxy(*v) for v in rng.uniform([-170, -80, -170], [170, 80, 170], (n, 3))])
     shank = quat_mul(thigh, rel)

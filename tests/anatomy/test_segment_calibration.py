@@ -116,7 +116,9 @@ def test_refuses_when_nothing_moves(leg):
 
 
 def test_refuses_sensors_that_are_not_on_one_hinge(leg):
-    other = simulate_chain(duration_s=60.0, seed=11)  # another leg's shank, another session's motion
+    other = simulate_chain(
+        duration_s=leg.params["duration_s"], seed=11
+    )  # another leg's shank, another session's motion
     sh = dataclasses.replace(other.recordings["shank"], time_ns=leg.recordings["thigh"].time_ns)
     with pytest.raises(CalibrationGateError, match="inconsistent between the two sensors"):
         calibrate_joint(leg.recordings["thigh"], sh)
