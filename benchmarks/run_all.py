@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ["cli", "ingest", "calibration", "fusion", "broad_path", "sigma", "reports", "record", "mcap_crc"]
+ORDER = ["cli", "ingest", "calibration", "fusion", "broad_path", "sigma", "reports", "record", "mcap_crc", "anatomy"]
 
 
 def _load(name: str):

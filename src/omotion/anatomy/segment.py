@@ -541,6 +541,7 @@ def calibrate_joint(
     swings_s: tuple[float, float] | None = None,
     params: SegmentCalibrationParams | None = None,
     strict: bool = True,
+    joint_axes: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> JointCalibration:
     """Sensor-to-segment calibration of a hinge joint's two sensors (see the module docstring).
 
@@ -557,6 +558,10 @@ def calibrate_joint(
     strict : bool
         Raise :class:`~omotion.errors.CalibrationGateError` when the verdict is ``fail`` (default);
         False returns the record with the failed verdict (for a report).
+    joint_axes : ((3,), (3,)), optional
+        Joint axes estimated elsewhere (e.g. ``qmt.jointAxisEstHingeOlsson``), sensor frames, in
+        place of the fit; their signs are fixed as ours, the residual and gate computed on them
+        (their 1σ is unknown: reported as 0). For comparing estimators.
 
     Raises
     ------
@@ -634,6 +639,15 @@ def calibrate_joint(
             f"in {swings_s[0]:.1f}–{swings_s[1]:.1f} s",
         )
     fit = estimate_joint_axis(w1, w2, iterations=int(p.gn_iterations))
+    if joint_axes is not None:
+        a1, a2 = (np.asarray(a, dtype=float).reshape(3) for a in joint_axes)
+        a1, a2 = a1 / np.linalg.norm(a1), a2 / np.linalg.norm(a2)
+        e = np.linalg.norm(np.cross(w1, a1), axis=1) - np.linalg.norm(np.cross(w2, a2), axis=1)
+        rms2 = float(np.sqrt(np.mean(np.linalg.norm(np.cross(w2, a2), axis=1) ** 2)))
+        rms = float(np.sqrt(np.mean(e**2)))
+        fit = AxisFit(
+            a1, a2, np.zeros(2), rms, rms / rms2 if rms2 > 0 else float("inf"), len(e), float(len(e))
+        )
     dt = np.diff(proximal.time_ns[sw], prepend=proximal.time_ns[sw][0]) / NS_PER_S
     phi1 = np.rad2deg(_integrate(w1 @ fit.j1, dt))
     phi2 = np.rad2deg(_integrate(w2 @ fit.j2, dt))
