@@ -13,7 +13,8 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ["cli", "ingest", "calibration", "fusion", "broad_path", "sigma", "reports", "record", "mcap_crc", "anatomy"]
+ORDER = ["cli", "ingest", "calibration", "fusion", "broad_path", "sigma", "reports", "record", "mcap_crc"]
+ORDER += ["anatomy"]
 
 
 def _load(name: str):
