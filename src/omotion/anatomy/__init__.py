@@ -52,13 +52,16 @@ Public API::
     calibrate_segment(recording, segment, ...) -> SegmentCalibration             # one sensor
     segment_angles(orientation, segment_calibration) -> SegmentAngles            # sagittal, frontal
 
-Typical use::
+Typical use (two recordings on one clock, each with its own sensor calibration)::
 
     from omotion.anatomy import calibrate_joint, joint_angles
     from omotion.fusion import fuse
-    cal = calibrate_joint(thigh, shank, joint="knee", side="left")      # refuses with reasons
-    knee = joint_angles(fuse(thigh, cal_t), fuse(shank, cal_s), cal)    # same time_ns
-    knee.angles_deg[:, 0]                                               # flexion, degrees
+    cal = calibrate_joint(thigh, shank, joint="knee", side="left")    # refuses with reasons
+    knee = joint_angles(fuse(thigh, thigh_calibration), fuse(shank, shank_calibration), cal)
+    knee.angles_deg[:, 0], knee.sigma_deg[:, 0]                       # flexion and its 1σ, degrees
+    cal.to_dict()                                                     # for calibration.json
+
+    no_mag = joint_angles(fuse(thigh_6d), fuse(shank_6d), cal, no_mag=True)   # mag=None recordings
 """
 
 from .inclination import (
