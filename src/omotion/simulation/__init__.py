@@ -13,7 +13,10 @@ Modules, one concern each:
 * :mod:`~omotion.simulation.sensor` — the sensor error model (:class:`SensorModel`) and magnetic
   disturbance episodes;
 * :mod:`~omotion.simulation.session` — :func:`simulate` (truth → what the sensor measures → a
-  :class:`~omotion.records.Recording`), the raw-export variants and the command-line sensor option.
+  :class:`~omotion.records.Recording`), the raw-export variants and the command-line sensor option;
+* :mod:`~omotion.simulation.chain` — a thigh and a shank sensor on a hinge-knee leg with known
+  mountings and knee angles (:func:`~omotion.simulation.chain.simulate_chain`, for
+  :mod:`omotion.anatomy`).
 
 Public API::
 
