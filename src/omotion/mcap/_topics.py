@@ -30,7 +30,56 @@ __all__ = [
     "OrientationTopic",
     "OrientationArrays",
     "orientation_arrays",
+    "META_SENSORS",
+    "SENSOR_NAME_PATTERN",
+    "check_sensor_name",
+    "sensor_topic",
+    "sensor_meta_name",
+    "sensor_attachment_name",
 ]
+
+
+# ------------------------------------------------------------------------------------------------
+# Sensor namespaces of a multi-sensor session (topic names only: the encodings are the same)
+# ------------------------------------------------------------------------------------------------
+
+#: The metadata record of a multi-sensor session: its name, its sensors in order, the clock
+#: alignment. A file without it is a one-sensor session (today's topics, no namespace).
+META_SENSORS = "omotion.sensors"
+#: A sensor name: a plain identifier (it becomes a topic level and a file-name part).
+SENSOR_NAME_PATTERN = r"[A-Za-z][A-Za-z0-9_]{0,31}"
+#: Names that would make a sensor's topics collide with the one-sensor topics.
+_RESERVED = frozenset({"imu", "truth", "orientation", "joint"})
+
+
+def check_sensor_name(name: str, where: str | None = None) -> str:
+    """``name`` when it is usable as a sensor namespace, else :class:`McapFormatError`."""
+    if not isinstance(name, str) or not re.fullmatch(SENSOR_NAME_PATTERN, name) or name.lower() in _RESERVED:
+        raise McapFormatError(
+            "sensor name is not usable as a topic namespace",
+            where=where,
+            expected=f"a plain identifier ({SENSOR_NAME_PATTERN}), not one of {sorted(_RESERVED)}",
+            found=repr(name),
+        )
+    return name
+
+
+def sensor_topic(sensor: str, topic: str) -> str:
+    """``/thigh/imu/data_raw`` for sensor ``thigh`` and ``/imu/data_raw``; ``topic`` itself for ``""``."""
+    return f"/{sensor}{topic}" if sensor else topic
+
+
+def sensor_meta_name(sensor: str, name: str) -> str:
+    """``omotion.session/thigh`` for sensor ``thigh``; ``name`` itself for ``""``."""
+    return f"{name}/{sensor}" if sensor else name
+
+
+def sensor_attachment_name(sensor: str, name: str) -> str:
+    """``calibration.thigh.json`` for sensor ``thigh`` and ``calibration.json``; ``name`` for ``""``."""
+    if not sensor:
+        return name
+    stem, dot, ext = name.rpartition(".")
+    return f"{stem}.{sensor}.{ext}" if dot else f"{name}.{sensor}"
 
 
 def require_shape(a: np.ndarray, shape: tuple[int, ...], message: str, where: str) -> None:

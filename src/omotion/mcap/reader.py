@@ -71,6 +71,7 @@ from .schemas import (
     kind_of_schema,
     record_dtype,
 )
+from ._topics import META_SENSORS
 
 __all__ = ["FusedSession", "read_session", "read_fused", "read_metadata"]
 
@@ -676,7 +677,21 @@ def read_session(path: str | os.PathLike[str], *, reader: str = "auto") -> Recor
         ``/imu/mag``; ``info`` / ``qc`` from the metadata; ``truth`` and ``extra`` when present.
     """
     by_topic, meta, _ = _load(path, reader, _SESSION_TOPICS)
+    refuse_multi_sensor(meta, str(path))
     return _build_recording(by_topic, meta, str(path))
+
+
+def refuse_multi_sensor(meta: dict[str, dict], where: str) -> None:
+    """A :class:`McapFormatError` when the file is a multi-sensor session (never take one sensor)."""
+    if META_SENSORS in meta:
+        names = ", ".join(str(n) for n in meta[META_SENSORS].get("sensors", []))
+        raise McapFormatError(
+            f"this MCAP is a multi-sensor session (sensors {names}): read it with "
+            "omotion.mcap.read_multi_session (the omotion commands handle every sensor)",
+            where=where,
+            expected="a one-sensor session",
+            found=f"{len(meta[META_SENSORS].get('sensors', []))} sensors",
+        )
 
 
 def read_fused(path: str | os.PathLike[str], *, reader: str = "auto") -> FusedSession:
@@ -699,6 +714,12 @@ def read_fused(path: str | os.PathLike[str], *, reader: str = "auto") -> FusedSe
     """
     where = str(path)
     by_topic, meta, _ = _load(path, reader)
+    refuse_multi_sensor(meta, where)
+    return build_fused(by_topic, meta, where)
+
+
+def build_fused(by_topic: dict[str, ChannelData], meta: dict[str, dict], where: str) -> FusedSession:
+    """The :class:`FusedSession` of decoded channels (one sensor's topics, without namespace)."""
     rec = _build_recording(by_topic, meta, where)
     cal = None
     if META_CALIBRATION in meta:  # validated as a calibration.json is (the device was checked by fuse)

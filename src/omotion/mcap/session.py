@@ -54,6 +54,9 @@ from ._topics import (
     extra_columns,
     orientation_arrays,
     require_shape,
+    sensor_attachment_name,
+    sensor_meta_name,
+    sensor_topic,
 )
 from .schemas import (
     BODY,
@@ -246,35 +249,12 @@ class SessionWriter:
         self.partial_path = self.path.with_name(self.path.name + PARTIAL_SUFFIX)
         where = str(self.path)
         self._where = where
-        self._info = info
-        self._calibration = calibration
-        self._orientations = [orientation_arrays(o, calibration, where) for o in orientations]
+        self._ns = ""  # sensor namespace (a part of a multi-sensor file, omotion.mcap.multi)
+        self._init_sensor(info, calibration, orientations, with_mag, extra_fields, with_truth, frame_id)
         prov: dict[str, Any] = {"omotion_version": __version__, "library": LIBRARY}
         prov.update(provenance or {})
         self._provenance = prov
-        self._with_mag = bool(with_mag)
-        self._columns = declared_columns(extra_fields)
-        self._with_truth = bool(with_truth)
-        self._frame_id = frame_id
-        self._qc: QCReport | None = None
-        self._qc_written = False
-        self._truth_written = False
-        self._truth_source = ""
-        self._truth_params: dict[str, Any] = {}
-        self._movement: list[np.ndarray] = []
-        self._started = False
-        self._closed = False
-        self._last_given = False
         self._flushed = False
-        self._n = 0
-        self._blocks = 0
-        self._last_t: int | None = None
-        self._pending: list[Samples] = []
-        self._pending_n = 0
-        self._topics: list[Topic] = []
-        self._block = 0
-        self._free: dict[tuple[int, int], list[np.ndarray]] = {}
-        self._offsets: dict[tuple[int, int], np.ndarray] = {}
 
         if self.path.exists() and not overwrite:
             raise OutputExistsError("output exists (use overwrite to replace it)", where=where)
@@ -345,11 +325,7 @@ class SessionWriter:
                 expected=f"> {self._last_t}",
                 found=str(int(s.t[0])),
             )
-        if block.truth is not None and self._with_truth:
-            if not self._blocks:
-                self._truth_source = block.truth.source
-                self._truth_params = dict(block.truth.params)
-            self._movement.append(np.array(block.truth.movement, dtype=bool))
+        self._note_truth(block)
         self._blocks += 1
         if last:
             self._last_given = True
@@ -394,14 +370,7 @@ class SessionWriter:
         try:
             if not self._started:
                 self._start(None, complete=True)
-            self._emit_pending()
-            for topic in self._topics:
-                topic.finish()
-            if self._with_truth and not self._truth_written:
-                self._write_truth_meta()
-            if not self._qc_written:
-                qc = self._qc or QCReport(rows_read=self._n, rows_kept=self._n)
-                self._w.add_metadata(META_QC, encode_meta(qc.to_dict()))
+            self._finish_sensor()
             self._w.finish()
             self._sync(first=not self._flushed)
             self._fh.close()
@@ -428,6 +397,63 @@ class SessionWriter:
             self.partial_path.unlink(missing_ok=True)
 
     # internals ------------------------------------------------------------------------------------
+    def _init_sensor(
+        self,
+        info: SessionInfo,
+        calibration: Calibration | None,
+        orientations: Sequence[Orientation],
+        with_mag: bool,
+        extra_fields: Sequence[str] | Mapping[str, Any] | Sequence[ExtraColumn],
+        with_truth: bool,
+        frame_id: str,
+    ) -> None:
+        """The state of one sensor's topics (``self._where`` and ``self._ns`` set before)."""
+        self._info = info
+        self._calibration = calibration
+        self._orientations = [orientation_arrays(o, calibration, self._where) for o in orientations]
+        self._with_mag = bool(with_mag)
+        self._columns = declared_columns(extra_fields)
+        self._with_truth = bool(with_truth)
+        self._frame_id = frame_id
+        self._qc: QCReport | None = None
+        self._qc_written = False
+        self._truth_written = False
+        self._truth_source = ""
+        self._truth_params: dict[str, Any] = {}
+        self._movement: list[np.ndarray] = []
+        self._started = False
+        self._closed = False
+        self._last_given = False
+        self._n = 0
+        self._blocks = 0
+        self._last_t: int | None = None
+        self._pending: list[Samples] = []
+        self._pending_n = 0
+        self._topics: list[Topic] = []
+        self._block = 0
+        self._free: dict[tuple[int, int], list[np.ndarray]] = {}
+        self._offsets: dict[tuple[int, int], np.ndarray] = {}
+
+    def _schemas_needed(self) -> set[str]:
+        """The shared schemas this sensor's channels use (``imu``, ``mag``, ``quat``, ``state``)."""
+        cal = self._calibration
+        need = {"imu"}
+        if self._with_mag or (cal is not None and cal.mag is not None):
+            need.add("mag")
+        if self._with_truth:
+            need.add("quat")
+        if self._orientations:
+            need.add("state")
+        return need
+
+    def _note_truth(self, block: Recording) -> None:
+        """Keep what the ``omotion.truth`` record needs of ``block`` (until it is written)."""
+        if block.truth is not None and self._with_truth and not self._truth_written:
+            if not self._blocks:
+                self._truth_source = block.truth.source
+                self._truth_params = dict(block.truth.params)
+            self._movement.append(np.array(block.truth.movement, dtype=bool))
+
     def _check_open(self) -> None:
         if self._closed:
             raise McapFormatError("the session writer is closed", where=self._where)
@@ -481,39 +507,59 @@ class SessionWriter:
             )
         return Samples(t, acc, gyr, mag, quat, extra)
 
+    def _finish_sensor(self) -> None:
+        """Write this sensor's pending samples and its late metadata (truth, QC)."""
+        self._emit_pending()
+        for topic in self._topics:
+            topic.finish()
+        if self._with_truth and not self._truth_written:
+            self._write_truth_meta()
+        if not self._qc_written:
+            qc = self._qc or QCReport(rows_read=self._n, rows_kept=self._n)
+            self._w.add_metadata(sensor_meta_name(self._ns, META_QC), encode_meta(qc.to_dict()))
+
     def _start(self, first: Samples | None, *, complete: bool) -> None:
         """Header, schemas, channels and the metadata known now (before any chunk)."""
+        self._w.start()
+        sids = add_schemas(self._w, self._schemas_needed())
+        self._start_sensor(sids, first, complete=complete)
+        self._w.add_metadata(META_PROVENANCE, encode_meta(self._provenance))
+        self._set_block()
+
+    def _set_block(self) -> None:
+        biggest = max(t.dtype.itemsize for t in self._topics)
+        self._block = int(np.clip(CHUNK_TARGET_BYTES // biggest, 64, 1 << 16))
+        self._started = True
+
+    def _start_sensor(self, sids: Mapping[str, int], first: Samples | None, *, complete: bool) -> None:
+        """This sensor's channels and the metadata known now, under its namespace."""
         w = self._w
         cal = self._calibration
+        ns = self._ns
         frame_len = len(self._frame_id) + 1
         meta = {"frame_id": self._frame_id}
-        w.start()
-        sid_imu = w.add_schema(IMU_SCHEMA[0], "ros2msg", IMU_SCHEMA[1])
-        sid_mag = sid_quat = sid_state = 0
-        if self._with_mag or (cal is not None and cal.mag is not None):
-            sid_mag = w.add_schema(MAG_SCHEMA[0], "ros2msg", MAG_SCHEMA[1])
-        if self._with_truth:
-            sid_quat = w.add_schema(QUAT_STAMPED_SCHEMA[0], "ros2msg", QUAT_STAMPED_SCHEMA[1])
-        if self._orientations:
-            sid_state = w.add_schema(STATE_SCHEMA[0], "ros2msg", STATE_SCHEMA[1])
+        sid_imu = sids["imu"]
+        sid_mag, sid_quat, sid_state = (sids.get(k, 0) for k in ("mag", "quat", "state"))
 
         imu_dtype = record_dtype(BODY["imu"], frame_len)
         mag_dtype = record_dtype(BODY["mag"], frame_len)
-        cid = w.add_channel(TOPIC_IMU, sid_imu, {**meta, "units": "m/s^2, rad/s"})
+        cid = w.add_channel(sensor_topic(ns, TOPIC_IMU), sid_imu, {**meta, "units": "m/s^2, rad/s"})
         topics: list[Topic] = [ImuRawTopic(cid, imu_dtype)]
         if self._with_mag:
             # the raw field and (with a magnetometer model) the calibrated one: same samples, µT → T
-            cid = w.add_channel(TOPIC_MAG, sid_mag, {**meta, "units": "T"})
+            cid = w.add_channel(sensor_topic(ns, TOPIC_MAG), sid_mag, {**meta, "units": "T"})
             topics.append(MagTopic(cid, mag_dtype, lambda v: v * UT_TO_T))
             if cal is not None and cal.mag is not None:
                 apply = cal.mag.apply
                 cid = w.add_channel(
-                    TOPIC_MAG_CAL, sid_mag, {**meta, "units": "T", "model": "M = fitting · (m − offset)"}
+                    sensor_topic(ns, TOPIC_MAG_CAL),
+                    sid_mag,
+                    {**meta, "units": "T", "model": "M = fitting · (m − offset)"},
                 )
                 topics.append(MagTopic(cid, mag_dtype, lambda v, apply=apply: apply(v) * UT_TO_T))
         if self._with_truth:
             cid = w.add_channel(
-                TOPIC_TRUTH,
+                sensor_topic(ns, TOPIC_TRUTH),
                 sid_quat,
                 {**meta, "source": self._truth_source, "order": "x, y, z, w; sensor -> ENU"},
             )
@@ -522,10 +568,10 @@ class SessionWriter:
             name, text = extra_schema([c.field for c in self._columns])
             sid_extra = w.add_schema(name, "ros2msg", text)
             columns = dumps([c.meta() for c in self._columns])
-            cid = w.add_channel(TOPIC_EXTRA, sid_extra, {**meta, "columns": columns})
+            cid = w.add_channel(sensor_topic(ns, TOPIC_EXTRA), sid_extra, {**meta, "columns": columns})
             topics.append(ExtraTopic(cid, record_dtype(extra_body(len(self._columns)), frame_len)))
         for o in self._orientations:
-            topic = ORIENTATION_PREFIX + o.name
+            topic = sensor_topic(ns, ORIENTATION_PREFIX + o.name)
             cid = w.add_channel(topic, sid_imu, {**meta, **o.imu_meta})
             topics.append(OrientationTopic(cid, imu_dtype, o, state=False))
             cid = w.add_channel(topic + STATE_SUFFIX, sid_state, {**meta, **o.state_meta})
@@ -535,29 +581,25 @@ class SessionWriter:
         self._topics = topics
 
         # metadata and attachment before the data, so a cut file keeps them
-        w.add_metadata(META_SESSION, encode_meta(self._info.to_dict()))
+        w.add_metadata(sensor_meta_name(ns, META_SESSION), encode_meta(self._info.to_dict()))
         if self._qc is not None:
-            w.add_metadata(META_QC, encode_meta(self._qc.to_dict()))
+            w.add_metadata(sensor_meta_name(ns, META_QC), encode_meta(self._qc.to_dict()))
             self._qc_written = True
         if self._with_truth and complete:
             self._write_truth_meta()
         if cal is not None:
-            w.add_metadata(META_CALIBRATION, encode_meta(cal.to_dict()))
+            w.add_metadata(sensor_meta_name(ns, META_CALIBRATION), encode_meta(cal.to_dict()))
             w.add_attachment(
-                CALIBRATION_ATTACHMENT,
+                sensor_attachment_name(ns, CALIBRATION_ATTACHMENT),
                 "application/json",
                 cal.to_json().encode(),
                 log_time=int(first.t[0]) if first is not None and len(first) else 0,
             )
-        w.add_metadata(META_PROVENANCE, encode_meta(self._provenance))
-        biggest = max(t.dtype.itemsize for t in topics)
-        self._block = int(np.clip(CHUNK_TARGET_BYTES // biggest, 64, 1 << 16))
-        self._started = True
 
     def _write_truth_meta(self) -> None:
         movement = np.concatenate(self._movement) if self._movement else np.zeros(0, dtype=bool)
         self._w.add_metadata(
-            META_TRUTH,
+            sensor_meta_name(self._ns, META_TRUTH),
             encode_meta(
                 {
                     "source": self._truth_source,
@@ -601,6 +643,22 @@ class SessionWriter:
                 on_done=lambda r=r, key=key: self._free.setdefault(key, []).append(r),
                 prepare=prepare,
             )
+
+
+def add_schemas(w: McapWriter, needed: set[str]) -> dict[str, int]:
+    """Add the shared schemas ``needed`` (of ``imu``, ``mag``, ``quat``, ``state``) in this fixed
+    order; their ids by kind.
+    """
+    sids: dict[str, int] = {}
+    for kind, (name, text) in (
+        ("imu", IMU_SCHEMA),
+        ("mag", MAG_SCHEMA),
+        ("quat", QUAT_STAMPED_SCHEMA),
+        ("state", STATE_SCHEMA),
+    ):
+        if kind in needed:
+            sids[kind] = w.add_schema(name, "ros2msg", text)
+    return sids
 
 
 def _fsync_dir(folder: Path) -> None:

@@ -1,0 +1,441 @@
+"""Clock alignment of the sensors of a multi-sensor session.
+
+Each device stamps its samples with its own clock, started from the time in its header. Those start
+times put the recordings on one time axis to within the devices' clock errors (often a second or
+more); :func:`align_sensors` refines that by cross-correlating the norms of the gyroscopes, which see
+the same movements at the same instants whatever the sensors' orientations on the body:
+
+1. Every sensor's ``|ω|`` is resampled (linear interpolation) to one grid at ``rate_hz`` (default: the
+   highest measured rate of the session), on the axis of the header times.
+2. For every lag within ``±max_offset_s`` the Pearson correlation of the two norms over their overlap
+   is computed (masked cross-correlation by FFT: the sums of x, y, x², y², xy and of the overlap
+   count per lag), and the lag of the highest one is refined by a parabola through its neighbours.
+3. A peak below ``min_peak``, or one not clearly above the next local maximum (``min_margin``: a
+   periodic movement whose period is shorter than the clock error), is refused: no alignment is
+   better than a wrong one.
+4. Each sensor's times are shifted by its lag (integer ns) onto the first (reference) sensor's clock,
+   and every sensor is cut to the span all of them cover. Samples keep their own timestamps (no
+   resampling: see docs/decisions.md, "Multi-sensor sessions").
+
+The result is a :class:`ClockAlignment` (written to the session MCAP's ``omotion.sensors`` metadata).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..conventions import NS_PER_S
+from ..errors import ConfigError, IngestError
+from ..records import QCReport, Recording, Truth
+
+__all__ = [
+    "AlignParams",
+    "SensorClock",
+    "ClockAlignment",
+    "ALIGN_METHODS",
+    "gyro_norm_lag",
+    "align_sensors",
+    "cut_recording",
+]
+
+#: ``gyro``: header times refined by the gyro-norm cross-correlation; ``header``: header times only.
+ALIGN_METHODS = ("gyro", "header")
+
+
+@dataclass(frozen=True)
+class AlignParams:
+    """Parameters of the clock alignment.
+
+    Attributes
+    ----------
+    max_offset_s : float
+        Largest clock error searched, s (either sign).
+    min_peak : float
+        Smallest accepted correlation of the gyro norms at the chosen lag (Pearson r, 0–1).
+    min_margin : float
+        Smallest accepted difference between that peak and the highest correlation outside its lobe.
+    min_overlap_s : float
+        Shortest common time span of the sensors, s (for the correlation and after the cut).
+    rate_hz : float or None
+        Rate of the common grid, Hz; None: the highest measured rate of the sensors (capped at 1 kHz).
+    """
+
+    max_offset_s: float = 5.0
+    min_peak: float = 0.5
+    min_margin: float = 0.05
+    min_overlap_s: float = 10.0
+    rate_hz: float | None = None
+
+    def __post_init__(self) -> None:
+        checks = (
+            ("max_offset_s", self.max_offset_s, 0.0 < self.max_offset_s <= 3600.0, "0 < s ≤ 3600"),
+            ("min_peak", self.min_peak, 0.0 <= self.min_peak <= 1.0, "0 ≤ r ≤ 1"),
+            ("min_margin", self.min_margin, 0.0 <= self.min_margin <= 1.0, "0 ≤ margin ≤ 1"),
+            ("min_overlap_s", self.min_overlap_s, self.min_overlap_s > 0.0, "> 0 s"),
+        )
+        for name, value, ok, expected in checks:
+            if not (np.isfinite(value) and ok):
+                raise ConfigError(f"invalid clock alignment parameter {name}", expected=expected, found=repr(value))
+        if self.rate_hz is not None and not (np.isfinite(self.rate_hz) and 0.0 < self.rate_hz <= 1000.0):
+            raise ConfigError("invalid clock alignment rate", expected="0 < Hz ≤ 1000", found=repr(self.rate_hz))
+
+
+@dataclass(frozen=True)
+class SensorClock:
+    """How one sensor's clock was aligned to the reference's.
+
+    Attributes
+    ----------
+    sensor : str
+    header_offset_s : float
+        Its first sample minus the reference's first sample, by the headers' clocks, s.
+    residual_offset_s : float
+        What the gyro-norm cross-correlation found on top of the header times: this clock shows a
+        movement ``residual_offset_s`` later than the reference's does (subtracted from its times); 0 for
+        the reference and with ``method="header"``.
+    shift_ns : int
+        Subtracted from every sample time (``round(residual_offset_s · 1e9)``).
+    peak : float
+        Correlation (Pearson r) of the gyro norms at that lag (1 for the reference; NaN with ``header``).
+    second_peak : float
+        The highest correlation outside the peak's lobe (where r > peak / 2): another lag that fits
+        (NaN where not computed).
+    cut_start, cut_end : int
+        Samples removed at the start and at the end (outside the common span).
+    samples : int
+        Samples kept.
+    """
+
+    sensor: str
+    header_offset_s: float
+    residual_offset_s: float
+    shift_ns: int
+    peak: float
+    second_peak: float
+    cut_start: int
+    cut_end: int
+    samples: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> SensorClock:
+        def f(k: str) -> float:
+            v = d.get(k)
+            return float("nan") if v is None else float(v)
+
+        return cls(
+            sensor=str(d["sensor"]),
+            header_offset_s=f("header_offset_s"),
+            residual_offset_s=f("residual_offset_s"),
+            shift_ns=int(d.get("shift_ns", 0)),
+            peak=f("peak"),
+            second_peak=f("second_peak"),
+            cut_start=int(d.get("cut_start", 0)),
+            cut_end=int(d.get("cut_end", 0)),
+            samples=int(d.get("samples", 0)),
+        )
+
+
+@dataclass(frozen=True)
+class ClockAlignment:
+    """The clock alignment of a session: reference sensor, method, parameters, per-sensor results and
+    the common span (``start_ns``–``end_ns``, the reference's clock, UTC epoch ns).
+    """
+
+    reference: str
+    method: str
+    rate_hz: float
+    params: AlignParams
+    start_ns: int
+    end_ns: int
+    sensors: tuple[SensorClock, ...]
+
+    def sensor(self, name: str) -> SensorClock:
+        for s in self.sensors:
+            if s.sensor == name:
+                return s
+        raise KeyError(name)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "reference": self.reference,
+            "method": self.method,
+            "rate_hz": self.rate_hz,
+            "params": dataclasses.asdict(self.params),
+            "start_ns": self.start_ns,
+            "end_ns": self.end_ns,
+            "sensors": [s.to_dict() for s in self.sensors],
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ClockAlignment:
+        return cls(
+            reference=str(d["reference"]),
+            method=str(d.get("method", "gyro")),
+            rate_hz=float(d.get("rate_hz", 0.0)),
+            params=AlignParams(**dict(d.get("params") or {})),
+            start_ns=int(d.get("start_ns", 0)),
+            end_ns=int(d.get("end_ns", 0)),
+            sensors=tuple(SensorClock.from_dict(s) for s in d.get("sensors", [])),
+        )
+
+    def lines(self) -> list[str]:
+        """One line per sensor, as ``omotion ingest`` prints them on stderr."""
+        out = []
+        for s in self.sensors:
+            if s.sensor == self.reference:
+                out.append(f"clock {s.sensor}: reference ({s.samples} samples kept)")
+                continue
+            corr = "" if not np.isfinite(s.peak) else (
+                f", residual {s.residual_offset_s * 1e3:+.1f} ms (gyro-norm correlation peak r={s.peak:.3f}, "
+                f"next {s.second_peak:.3f})"
+            )
+            out.append(
+                f"clock {s.sensor}: header offset {s.header_offset_s:+.3f} s{corr}; "
+                f"cut {s.cut_start} + {s.cut_end} samples, {s.samples} kept"
+            )
+        return out
+
+
+# ------------------------------------------------------------------------------------------------
+# The lag of two gyro norms
+# ------------------------------------------------------------------------------------------------
+
+
+def _on_grid(t_s: np.ndarray, v: np.ndarray, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(values, mask) of ``v`` sampled at ``t_s`` on ``grid`` (0 and False outside its span)."""
+    ok = np.isfinite(v)
+    t_s, v = t_s[ok], v[ok]
+    inside = (grid >= t_s[0]) & (grid <= t_s[-1]) if len(t_s) else np.zeros(len(grid), dtype=bool)
+    out = np.zeros(len(grid))
+    out[inside] = np.interp(grid[inside], t_s, v)
+    return out, inside.astype(np.float64)
+
+
+def gyro_norm_lag(
+    ref_t_s: np.ndarray,
+    ref_gyr: np.ndarray,
+    t_s: np.ndarray,
+    gyr: np.ndarray,
+    *,
+    rate_hz: float,
+    max_offset_s: float,
+    min_overlap_s: float,
+) -> tuple[float, float, float]:
+    """The lag (s) at which the norm of ``gyr`` best matches the norm of ``ref_gyr``.
+
+    Parameters
+    ----------
+    ref_t_s, t_s : (N,), (M,) float
+        Sample times, s, on one axis (the header times).
+    ref_gyr, gyr : (N, 3), (M, 3) float
+        Angular rates, rad/s (any frame: only the norms are used).
+    rate_hz, max_offset_s, min_overlap_s : float
+        Grid rate, largest lag searched, shortest overlap counted (see :class:`AlignParams`).
+
+    Returns
+    -------
+    lag_s, peak, second_peak : float
+        The second recording shows the same movement ``lag_s`` later (s); the Pearson correlation at
+        that lag; the highest correlation outside the peak's lobe (where r > peak / 2), -1 when none.
+    """
+    step = 1.0 / rate_hz
+    lo = min(ref_t_s[0], t_s[0]) - max_offset_s
+    hi = max(ref_t_s[-1], t_s[-1]) + max_offset_s
+    grid = lo + step * np.arange(int(np.floor((hi - lo) / step)) + 1)
+    a, ma = _on_grid(ref_t_s, np.linalg.norm(ref_gyr, axis=1), grid)
+    b, mb = _on_grid(t_s, np.linalg.norm(gyr, axis=1), grid)
+    n = len(grid)
+    k_max = min(int(np.ceil(max_offset_s * rate_hz)), n - 1)
+    size = 1 << int(np.ceil(np.log2(2 * n)))
+
+    def xcorr(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Σ_i x[i] · y[i + k] for k = -k_max .. k_max."""
+        c = np.fft.irfft(np.conj(np.fft.rfft(x, size)) * np.fft.rfft(y, size), size)
+        return np.concatenate([c[size - k_max :], c[: k_max + 1]])
+
+    # centred once for numerical headroom (Pearson does not depend on it)
+    a = (a - a[ma > 0].mean()) * ma
+    b = (b - b[mb > 0].mean()) * mb
+    cnt = np.rint(xcorr(ma, mb))
+    sa, sb = xcorr(a, mb), xcorr(ma, b)
+    saa, sbb, sab = xcorr(a * a, mb), xcorr(ma, b * b), xcorr(a, b)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        var = (cnt * saa - sa * sa) * (cnt * sbb - sb * sb)
+        r = (cnt * sab - sa * sb) / np.sqrt(var)
+    r[(cnt < min_overlap_s * rate_hz) | ~(var > 0) | ~np.isfinite(r)] = -1.0
+    lags = np.arange(-k_max, k_max + 1)
+    i = int(np.argmax(r))
+    peak = float(r[i])
+    frac = 0.0
+    if 0 < i < len(r) - 1 and r[i - 1] > -1.0 and r[i + 1] > -1.0:
+        den = r[i - 1] - 2.0 * r[i] + r[i + 1]
+        if den < 0:
+            frac = float(np.clip(0.5 * (r[i - 1] - r[i + 1]) / den, -0.5, 0.5))
+    # the next peak: the highest correlation outside the peak's own lobe (where r stays above half the
+    # peak; noise makes small local maxima within it)
+    left = i
+    while left > 0 and r[left - 1] > 0.5 * peak:
+        left -= 1
+    right = i
+    while right < len(r) - 1 and r[right + 1] > 0.5 * peak:
+        right += 1
+    outside = np.concatenate([r[:left], r[right + 1 :]])
+    second = float(outside.max()) if len(outside) else -1.0
+    return (lags[i] + frac) * step, peak, second
+
+
+# ------------------------------------------------------------------------------------------------
+# A session's sensors
+# ------------------------------------------------------------------------------------------------
+
+
+def cut_recording(rec: Recording, a: int, z: int, shift_ns: int = 0) -> Recording:
+    """Samples ``a:z`` of ``rec``, their times minus ``shift_ns``; QC sample ranges moved with them
+    (a finding outside the kept samples keeps its message, without a range).
+    """
+    findings = []
+    for f in rec.qc.findings:
+        rng = f.sample_range
+        if rng is not None:
+            lo, hi = max(rng[0], a) - a, min(rng[1], z) - a
+            rng = (lo, hi) if hi > lo else None
+        findings.append(dataclasses.replace(f, sample_range=rng))
+    truth = None
+    if rec.truth is not None:
+        truth = Truth(
+            quat=np.asarray(rec.truth.quat)[a:z],
+            movement=np.asarray(rec.truth.movement)[a:z],
+            source=rec.truth.source,
+            params=dict(rec.truth.params),
+        )
+    return dataclasses.replace(
+        rec,
+        time_ns=np.asarray(rec.time_ns, dtype=np.int64)[a:z] - np.int64(shift_ns),
+        acc=np.asarray(rec.acc)[a:z],
+        gyr=np.asarray(rec.gyr)[a:z],
+        mag=None if rec.mag is None else np.asarray(rec.mag)[a:z],
+        qc=QCReport(rows_read=rec.qc.rows_read, rows_kept=rec.qc.rows_kept, findings=tuple(findings)),
+        truth=truth,
+        extra={k: np.asarray(v)[a:z] for k, v in rec.extra.items()},
+    )
+
+
+def align_sensors(
+    recordings: Mapping[str, Recording],
+    *,
+    method: str = "gyro",
+    params: AlignParams | None = None,
+) -> tuple[dict[str, Recording], ClockAlignment]:
+    """Put the sensors of one session on the first sensor's clock and cut them to their common span.
+
+    Parameters
+    ----------
+    recordings
+        Sensor name → Recording (its header times), in session order; the first is the reference.
+    method
+        ``"gyro"`` (header times refined by the gyro-norm cross-correlation) or ``"header"``.
+    params
+        :class:`AlignParams` (default thresholds).
+
+    Returns
+    -------
+    recordings, alignment
+        The aligned, cut recordings (same names and order) and the :class:`ClockAlignment`.
+
+    Raises
+    ------
+    IngestError
+        A weak or ambiguous correlation peak, or too short a common span (what was found, the sensor).
+    ConfigError
+        An unknown method.
+    """
+    p = params or AlignParams()
+    if method not in ALIGN_METHODS:
+        raise ConfigError("unknown clock alignment method", expected=" | ".join(ALIGN_METHODS), found=repr(method))
+    names = list(recordings)
+    if not names:
+        raise IngestError("a session needs at least one sensor", expected="one or more sensors", found="none")
+    for name, rec in recordings.items():
+        if len(rec) < 2:
+            raise IngestError("sensor has too few samples to align", where=name, expected="≥ 2 samples", found=str(len(rec)))
+    ref_name = names[0]
+    ref = recordings[ref_name]
+    t0 = int(ref.time_ns[0])
+
+    def secs(rec: Recording) -> np.ndarray:
+        return (np.asarray(rec.time_ns, dtype=np.int64) - t0) / NS_PER_S
+
+    rates = [r.info.measured_rate_hz or r.sample_rate_hz for r in recordings.values()]
+    rate = p.rate_hz or float(min(1000.0, max(rates)))
+    shifts: dict[str, tuple[float, int, float, float]] = {}
+    for name in names:
+        rec = recordings[name]
+        if name == ref_name or method == "header":
+            shifts[name] = (0.0, 0, 1.0 if name == ref_name else float("nan"), float("nan"))
+            continue
+        lag, peak, second = gyro_norm_lag(
+            secs(ref), np.asarray(ref.gyr, dtype=np.float64), secs(rec), np.asarray(rec.gyr, dtype=np.float64),
+            rate_hz=rate, max_offset_s=p.max_offset_s, min_overlap_s=p.min_overlap_s,
+        )
+        hint = "(movement both sensors see is needed; --clock-align header keeps the headers' clocks)"
+        if peak < p.min_peak:
+            raise IngestError(
+                f"clock alignment failed: the gyroscope norms of {name!r} and {ref_name!r} correlate weakly "
+                + hint,
+                where=name,
+                expected=f"a correlation peak r ≥ {p.min_peak:g} within ±{p.max_offset_s:g} s",
+                found=f"r = {peak:.3f} at {lag:+.3f} s",
+            )
+        if peak - second < p.min_margin:
+            raise IngestError(
+                f"clock alignment is ambiguous: two lags fit the gyroscope norms of {name!r} and {ref_name!r} "
+                "about equally (a periodic movement?) " + hint,
+                where=name,
+                expected=f"a peak at least {p.min_margin:g} above the next one",
+                found=f"r = {peak:.3f} at {lag:+.3f} s, next {second:.3f}",
+            )
+        shifts[name] = (lag, int(round(lag * NS_PER_S)), peak, second)
+    # the common span on the reference's clock
+    start = max(int(recordings[n].time_ns[0]) - shifts[n][1] for n in names)
+    end = min(int(recordings[n].time_ns[-1]) - shifts[n][1] for n in names)
+    if (end - start) / NS_PER_S < p.min_overlap_s:
+        raise IngestError(
+            "the sensors' recordings hardly overlap in time",
+            where=", ".join(names),
+            expected=f"a common span ≥ {p.min_overlap_s:g} s",
+            found=f"{max(0, end - start) / NS_PER_S:.3f} s",
+        )
+    out: dict[str, Recording] = {}
+    clocks = []
+    for name in names:
+        rec = recordings[name]
+        lag, shift, peak, second = shifts[name]
+        t = np.asarray(rec.time_ns, dtype=np.int64) - shift
+        a = int(np.searchsorted(t, start, side="left"))
+        z = int(np.searchsorted(t, end, side="right"))
+        out[name] = cut_recording(rec, a, z, shift)
+        clocks.append(
+            SensorClock(
+                sensor=name,
+                header_offset_s=(int(rec.time_ns[0]) - t0) / NS_PER_S,
+                residual_offset_s=lag,
+                shift_ns=shift,
+                peak=peak,
+                second_peak=second,
+                cut_start=a,
+                cut_end=len(rec) - z,
+                samples=z - a,
+            )
+        )
+    alignment = ClockAlignment(
+        reference=ref_name, method=method, rate_hz=rate, params=p, start_ns=start, end_ns=end, sensors=tuple(clocks)
+    )
+    return out, alignment
