@@ -11,6 +11,10 @@ Public API::
     read_session(path, *, reader="auto") -> Recording
     read_fused(path, *, reader="auto") -> FusedSession
     read_metadata(path) -> {name: {key: value}}
+    write_multi_session(recordings, path, *, session, alignment=None, calibrations=None,
+                        orientations=None, provenance=None, overwrite=False) -> Path
+    read_multi_session(path, *, reader="auto") -> MultiSession   # several sensors (omotion.mcap.multi)
+    sensor_names(path) -> tuple[str, ...]             # () for a one-sensor session
     session_summary(path) -> dict                     # omotion info
     doctor(path) -> DoctorReport                      # omotion doctor
     recover(broken, fixed, *, overwrite=False) -> RecoverReport   # omotion recover
@@ -19,7 +23,7 @@ Modules: ``_format`` (opcodes from ``mcap.opcode``, the record walk, chunk heade
 CRCs), ``schemas`` (topics, ROS 2 message definitions, numpy CDR dtypes, record templates,
 metadata encoding), ``writer`` (record-level writer), ``_topics`` (which messages each topic
 writes from a block of samples), ``session`` (:class:`SessionWriter`, :func:`write_session`),
-``reader``, ``info`` (:func:`session_summary`), ``doctor``, ``recover``.
+``reader``, ``multi`` (multi-sensor sessions: one namespace per sensor), ``info`` (:func:`session_summary`), ``doctor``, ``recover``.
 
 File layout
 -----------
@@ -80,6 +84,8 @@ from __future__ import annotations
 from .doctor import DoctorFinding, DoctorReport, doctor
 from .info import session_summary
 from .reader import FusedSession, read_fused, read_metadata, read_session
+from ._topics import META_SENSORS
+from .multi import MultiSession, read_multi_session, sensor_names, write_multi_session
 from .recover import RecoverReport, recover
 from .schemas import (
     META_CALIBRATION,
@@ -107,6 +113,11 @@ __all__ = [
     "read_session",
     "read_fused",
     "read_metadata",
+    "MultiSession",
+    "write_multi_session",
+    "read_multi_session",
+    "sensor_names",
+    "META_SENSORS",
     "session_summary",
     "doctor",
     "DoctorReport",
