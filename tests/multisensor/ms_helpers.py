@@ -42,12 +42,18 @@ def second_sensor(
     rng = np.random.default_rng(seed)
     r = rotation((1.0, 2.0, 0.5), 40.0)
     n = len(rec)
-    gyr = np.asarray(rec.gyr) @ r.T + rng.normal(0, gyro_noise_rad_s, (n, 3)) + rng.normal(0, gyro_bias_rad_s, 3)
+    gyr = (
+        np.asarray(rec.gyr) @ r.T
+        + rng.normal(0, gyro_noise_rad_s, (n, 3))
+        + rng.normal(0, gyro_bias_rad_s, 3)
+    )
     acc = np.asarray(rec.acc) @ r.T + rng.normal(0, 0.02, (n, 3))
     mag = None if rec.mag is None else np.asarray(rec.mag) @ r.T + rng.normal(0, 0.3, (n, 3))
     shift = int(round(clock_offset_s * 1e9))
     info = dataclasses.replace(rec.info, serial=serial, start_time_ns=rec.info.start_time_ns + shift)
-    b = dataclasses.replace(rec, time_ns=np.asarray(rec.time_ns) + shift, gyr=gyr, acc=acc, mag=mag, info=info, truth=None)
+    b = dataclasses.replace(
+        rec, time_ns=np.asarray(rec.time_ns) + shift, gyr=gyr, acc=acc, mag=mag, info=info, truth=None
+    )
     rate = rec.sample_rate_hz
     return cut_recording(b, int(round(start_cut_s * rate)), n - int(round(end_cut_s * rate)))
 

@@ -1,5 +1,9 @@
 """``omotion ingest RAW... -o FOLDER``: recordings of any format :func:`omotion.ingest.open_recording`
 reads (raw exports, BROAD trials, Tyrex sweeps, MCAPs) to one ``<session>.mcap`` each.
+
+``omotion ingest --sensor thigh=THIGH.txt --sensor shank=SHANK.txt -o FOLDER``: the sensors of one
+session, their clocks aligned (:mod:`omotion.ingest.align`), to one multi-sensor ``<session>.mcap``
+(:mod:`omotion.mcap.multi`).
 """
 
 from __future__ import annotations
@@ -66,6 +70,73 @@ def _safe_stem(session: str) -> str:
     return s or "session"
 
 
+def parse_sensor_options(values: tuple[str, ...], param_hint: str = "--sensor") -> dict[str, Path]:
+    """``NAME=FILE`` strings → {name: path} in the order given (names checked by
+    :func:`omotion.ingest.open_sensors`; a value without ``=`` is a usage error).
+    """
+    out: dict[str, Path] = {}
+    for item in values:
+        name, eq, path = item.partition("=")
+        if not eq or not name or not path:
+            raise click.BadParameter(
+                f"expected NAME=FILE (e.g. thigh=THIGH.txt), found {item!r}", param_hint=param_hint
+            )
+        if name in out:
+            raise click.BadParameter(f"sensor {name!r} is given twice", param_hint=param_hint)
+        out[name] = Path(path)
+    return out
+
+
+def alignment_options(f):
+    """The clock-alignment options of a multi-sensor session (``ingest`` and ``run``)."""
+    for opt in reversed(
+        (
+            click.option(
+                "--sensor",
+                "sensors",
+                multiple=True,
+                metavar="NAME=FILE",
+                help="One sensor of a multi-sensor session (repeatable, two or more; the first is the "
+                "clock reference). NAME is a plain identifier (thigh, shank); its topics are /NAME/imu/...",
+            ),
+            click.option(
+                "--session", "session_name", help="Session name [default: the one the headers agree on]."
+            ),
+            click.option(
+                "--clock-align",
+                type=click.Choice(["gyro", "header"]),
+                default="gyro",
+                show_default=True,
+                help="gyro: the headers' start times refined by cross-correlating the gyroscope norms; "
+                "header: the headers' start times only.",
+            ),
+            click.option(
+                "--max-clock-offset",
+                type=float,
+                default=5.0,
+                show_default=True,
+                help="Largest clock error between the sensors searched, s.",
+            ),
+            click.option(
+                "--min-clock-correlation",
+                type=float,
+                default=0.5,
+                show_default=True,
+                help="Smallest gyroscope-norm correlation accepted for the clock alignment.",
+            ),
+        )
+    ):
+        f = opt(f)
+    return f
+
+
+def align_params(max_clock_offset: float, min_clock_correlation: float):
+    """The :class:`~omotion.ingest.align.AlignParams` of the alignment options."""
+    from ..ingest.align import AlignParams
+
+    return AlignParams(max_offset_s=max_clock_offset, min_peak=min_clock_correlation)
+
+
 def _read_one(path: Path, fmt: str, profile: str | None, strict: bool, options: dict[str, Any]):
     from ..ingest import open_recording
 
@@ -74,7 +145,7 @@ def _read_one(path: Path, fmt: str, profile: str | None, strict: bool, options: 
 
 
 @click.command("ingest")
-@click.argument("raw", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.argument("raw", nargs=-1, type=click.Path(path_type=Path))
 @output_option(
     folder=True, old=("--out-dir",), help="Folder for the <session>.mcap files (created if missing)."
 )
@@ -106,6 +177,7 @@ def _read_one(path: Path, fmt: str, profile: str | None, strict: bool, options: 
 @click.option("--sample-rate-hz", type=float, help="Nominal rate, checked against the timestamps.")
 @click.option("--start-time", help="ISO 8601 start time, for files without one in the header.")
 @click.option("--strict", is_flag=True, help="Fail instead of repairing or skipping any row.")
+@alignment_options
 @overwrite_option
 @json_option
 @click.pass_context
@@ -125,6 +197,11 @@ def ingest(
     sample_rate_hz: float | None,
     start_time: str | None,
     strict: bool,
+    sensors: tuple[str, ...],
+    session_name: str | None,
+    clock_align: str,
+    max_clock_offset: float,
+    min_clock_correlation: float,
     overwrite: bool,
     as_json: bool,
 ) -> None:
@@ -134,6 +211,11 @@ def ingest(
     `omotion simulate`) is attached as the session's truth. Every repaired or skipped row is
     recorded in the session's QC metadata (see `omotion info`). A failed input is reported and the
     other inputs are still ingested; the exit code is then 1.
+
+    With --sensor NAME=FILE (two or more, no RAW): the sensors of one session go into one
+    <session>.mcap, each under its namespace (/thigh/imu/data_raw, ...), their clocks aligned (the
+    residual offsets and correlation peaks are printed on stderr and kept in the file); a weak
+    correlation is refused (exit 1, nothing written).
     """
     options = {
         "acc_unit": acc_unit,
@@ -153,6 +235,28 @@ def ingest(
     out_dir = output
     if out_dir.exists() and not out_dir.is_dir():
         raise click.BadParameter(f"{out_dir} exists and is not a folder", param_hint="'-o' / '--output'")
+    if sensors and raw:
+        raise click.UsageError("give either RAW files or --sensor NAME=FILE options, not both")
+    if not sensors and not raw:
+        raise click.UsageError("missing RAW files (or --sensor NAME=FILE options)")
+    if session_name is not None and not sensors:
+        raise click.UsageError("--session names a multi-sensor session: it needs --sensor")
+    if sensors:
+        _ingest_sensors(
+            ctx,
+            parse_sensor_options(sensors),
+            out_dir,
+            fmt,
+            profile,
+            strict,
+            options,
+            session_name,
+            clock_align,
+            align_params(max_clock_offset, min_clock_correlation),
+            overwrite,
+            as_json,
+        )
+        return
     from .._io import refuse_input_overwrite
     from ..mcap import provenance, write_session
 
@@ -205,3 +309,74 @@ def ingest(
     if failed:
         log.error("%d of %d inputs failed", failed, len(raw))
         ctx.exit(1)
+
+
+def _ingest_sensors(
+    ctx: click.Context,
+    paths: dict[str, Path],
+    out_dir: Path,
+    fmt: str,
+    profile: str | None,
+    strict: bool,
+    options: dict[str, Any],
+    session: str | None,
+    clock_align: str,
+    params: Any,
+    overwrite: bool,
+    as_json: bool,
+) -> None:
+    """One multi-sensor session from ``--sensor`` files (any error: exit 1, nothing written)."""
+    from .._io import refuse_input_overwrite
+    from ..ingest import open_sensors, session_name
+    from ..mcap import provenance, write_multi_session
+
+    recs, alignment = open_sensors(
+        paths, fmt, profile, strict=strict, align=clock_align, align_params=params, **options
+    )
+    name = session_name(recs, session)
+    out = out_dir / f"{_safe_stem(name)}.mcap"
+    refuse_input_overwrite(list(paths.values()), [out])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = write_multi_session(
+        recs,
+        out,
+        session=name,
+        alignment=alignment.to_dict(),
+        provenance=provenance({"sensors": {n: p.name for n, p in paths.items()}}, argv=sys.argv),
+        overwrite=overwrite,
+    )
+    quiet = bool((ctx.obj or {}).get("quiet"))
+    if not quiet:
+        for line in alignment.lines():
+            click.echo(line, err=True)
+    per_sensor = {
+        n: {
+            "input": paths[n].name,
+            "samples": len(r),
+            "rate_hz": r.info.measured_rate_hz,
+            "duration_s": r.duration_s,
+            "serial": r.info.serial,
+            "findings": len(r.qc.findings),
+            "truth": r.truth is not None,
+        }
+        for n, r in recs.items()
+    }
+    if as_json:
+        echo_json(
+            {
+                "outputs": [
+                    {
+                        "session": name,
+                        "output": str(path),
+                        "sensors": per_sensor,
+                        "alignment": alignment.to_dict(),
+                    }
+                ],
+                "failed": 0,
+            }
+        )
+        return
+    for n, r in recs.items():
+        _, rate_text = rates_text(r)
+        click.echo(f"{name}/{n}: {len(r)} samples, {rate_text}, {r.duration_s:.1f} s ({paths[n].name})")
+    click.echo(f"{name}: {len(recs)} sensors ({', '.join(recs)}) -> {path}")

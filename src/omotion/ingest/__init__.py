@@ -7,6 +7,7 @@ detection in :mod:`omotion.ingest.open`).
 Public API::
 
     open_recording(path, format="auto", profile=None, *, strict=False, truth=True, **options) -> Recording
+    open_sensors({name: path}, ..., align="gyro") -> ({name: Recording}, ClockAlignment)  # one session
     detect_format(path) -> str                       # what format="auto" sees
     read_raw(path, profile=None, *, strict=False, **overrides) -> Recording
     write_raw(recording, path, variant=RawVariant(), *, overwrite=False) -> Path
@@ -23,7 +24,7 @@ import importlib
 from typing import Any
 
 from .open import FORMATS as RECORDING_FORMATS
-from .open import detect_format, open_recording
+from .open import detect_format, open_recording, open_sensors, session_name
 from .profiles import DeviceProfile, load_profile
 from .raw import read_raw
 from .rawwrite import RawVariant, write_raw
@@ -32,6 +33,8 @@ __all__ = [
     "RECORDING_FORMATS",
     "detect_format",
     "open_recording",
+    "open_sensors",
+    "session_name",
     "read_raw",
     "write_raw",
     "RawVariant",

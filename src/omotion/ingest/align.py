@@ -80,9 +80,13 @@ class AlignParams:
         )
         for name, value, ok, expected in checks:
             if not (np.isfinite(value) and ok):
-                raise ConfigError(f"invalid clock alignment parameter {name}", expected=expected, found=repr(value))
+                raise ConfigError(
+                    f"invalid clock alignment parameter {name}", expected=expected, found=repr(value)
+                )
         if self.rate_hz is not None and not (np.isfinite(self.rate_hz) and 0.0 < self.rate_hz <= 1000.0):
-            raise ConfigError("invalid clock alignment rate", expected="0 < Hz ≤ 1000", found=repr(self.rate_hz))
+            raise ConfigError(
+                "invalid clock alignment rate", expected="0 < Hz ≤ 1000", found=repr(self.rate_hz)
+            )
 
 
 @dataclass(frozen=True)
@@ -122,7 +126,10 @@ class SensorClock:
     samples: int
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in dataclasses.asdict(self).items()}
+        return {
+            k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+            for k, v in dataclasses.asdict(self).items()
+        }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> SensorClock:
@@ -193,9 +200,13 @@ class ClockAlignment:
             if s.sensor == self.reference:
                 out.append(f"clock {s.sensor}: reference ({s.samples} samples kept)")
                 continue
-            corr = "" if not np.isfinite(s.peak) else (
-                f", residual {s.residual_offset_s * 1e3:+.1f} ms (gyro-norm correlation peak r={s.peak:.3f}, "
-                f"next {s.second_peak:.3f})"
+            corr = (
+                ""
+                if not np.isfinite(s.peak)
+                else (
+                    f", residual {s.residual_offset_s * 1e3:+.1f} ms (gyro-norm correlation peak "
+                    f"r={s.peak:.3f}, next {s.second_peak:.3f})"
+                )
             )
             out.append(
                 f"clock {s.sensor}: header offset {s.header_offset_s:+.3f} s{corr}; "
@@ -359,13 +370,17 @@ def align_sensors(
     """
     p = params or AlignParams()
     if method not in ALIGN_METHODS:
-        raise ConfigError("unknown clock alignment method", expected=" | ".join(ALIGN_METHODS), found=repr(method))
+        raise ConfigError(
+            "unknown clock alignment method", expected=" | ".join(ALIGN_METHODS), found=repr(method)
+        )
     names = list(recordings)
     if not names:
         raise IngestError("a session needs at least one sensor", expected="one or more sensors", found="none")
     for name, rec in recordings.items():
         if len(rec) < 2:
-            raise IngestError("sensor has too few samples to align", where=name, expected="≥ 2 samples", found=str(len(rec)))
+            raise IngestError(
+                "sensor has too few samples to align", where=name, expected="≥ 2 samples", found=str(len(rec))
+            )
     ref_name = names[0]
     ref = recordings[ref_name]
     t0 = int(ref.time_ns[0])
@@ -382,8 +397,13 @@ def align_sensors(
             shifts[name] = (0.0, 0, 1.0 if name == ref_name else float("nan"), float("nan"))
             continue
         lag, peak, second = gyro_norm_lag(
-            secs(ref), np.asarray(ref.gyr, dtype=np.float64), secs(rec), np.asarray(rec.gyr, dtype=np.float64),
-            rate_hz=rate, max_offset_s=p.max_offset_s, min_overlap_s=p.min_overlap_s,
+            secs(ref),
+            np.asarray(ref.gyr, dtype=np.float64),
+            secs(rec),
+            np.asarray(rec.gyr, dtype=np.float64),
+            rate_hz=rate,
+            max_offset_s=p.max_offset_s,
+            min_overlap_s=p.min_overlap_s,
         )
         hint = "(movement both sensors see is needed; --clock-align header keeps the headers' clocks)"
         if peak < p.min_peak:
@@ -396,8 +416,8 @@ def align_sensors(
             )
         if peak - second < p.min_margin:
             raise IngestError(
-                f"clock alignment is ambiguous: two lags fit the gyroscope norms of {name!r} and {ref_name!r} "
-                "about equally (a periodic movement?) " + hint,
+                "clock alignment is ambiguous: two lags fit the gyroscope norms of "
+                f"{name!r} and {ref_name!r} about equally (a periodic movement?) " + hint,
                 where=name,
                 expected=f"a peak at least {p.min_margin:g} above the next one",
                 found=f"r = {peak:.3f} at {lag:+.3f} s, next {second:.3f}",
@@ -436,6 +456,12 @@ def align_sensors(
             )
         )
     alignment = ClockAlignment(
-        reference=ref_name, method=method, rate_hz=rate, params=p, start_ns=start, end_ns=end, sensors=tuple(clocks)
+        reference=ref_name,
+        method=method,
+        rate_hz=rate,
+        params=p,
+        start_ns=start,
+        end_ns=end,
+        sensors=tuple(clocks),
     )
     return out, alignment

@@ -32,6 +32,11 @@ Raw-reader options (``profile``, ``strict`` and the keyword overrides of
 they are an error; with ``format="auto"`` a file detected as binary or a folder ignores them (a study
 folder mixing raw exports and MCAPs takes one ``--profile`` for its raw exports).
 
+Several sensors of one session: :func:`open_sensors` opens each sensor's file with
+:func:`open_recording` and puts them on one clock (:mod:`omotion.ingest.align`). A multi-sensor session
+MCAP is not a Recording: :func:`open_recording` refuses it, naming
+:func:`omotion.mcap.read_multi_session`.
+
 Truth: a ``<stem>.truth.npz`` sidecar beside a file (written by ``omotion simulate``,
 :mod:`omotion.ingest.truth`) is attached as the recording's truth when the file carries none.
 """
@@ -40,13 +45,14 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from ..errors import ConfigError, IngestError
+from ..errors import ConfigError, IngestError, OmotionError
 from ..records import Recording
 
-__all__ = ["FORMATS", "detect_format", "open_recording"]
+__all__ = ["FORMATS", "detect_format", "open_recording", "open_sensors", "session_name"]
 
 #: Names accepted by ``format=``; ``auto`` detects one of the others (see the module docstring).
 FORMATS = ("auto", "omotion", "generic", "broad", "tyrex", "mcap")
@@ -188,3 +194,109 @@ def _read_binary(p: Path, fmt: str) -> Recording:
     from .. import ingest
 
     return ingest.read_session(p)
+
+
+def open_sensors(
+    paths: Mapping[str, str | os.PathLike[str]],
+    format: str = "auto",
+    profile: str | os.PathLike[str] | None = None,
+    *,
+    strict: bool = False,
+    align: str = "gyro",
+    align_params: Any = None,
+    **options: Any,
+) -> tuple[dict[str, Recording], Any]:
+    """Open the sensors of one session and align their clocks.
+
+    Parameters
+    ----------
+    paths
+        Sensor name (a plain identifier: ``thigh``, ``shank``) → its recording, in session order (the
+        first is the clock reference).
+    format, profile, strict, **options
+        As for :func:`open_recording`, for every sensor.
+    align, align_params
+        :func:`omotion.ingest.align.align_sensors`'s ``method`` (``gyro`` or ``header``) and
+        :class:`~omotion.ingest.align.AlignParams`.
+
+    Returns
+    -------
+    recordings, alignment
+        Name → Recording on the reference's clock, cut to the common span; the
+        :class:`~omotion.ingest.align.ClockAlignment`.
+
+    Raises
+    ------
+    IngestError
+        A name that is not a plain identifier, two names differing only in case, a path that does not
+        exist, two sensors reading the same file, or the alignment's refusals.
+    """
+    from ..mcap._topics import check_sensor_name
+    from .align import align_sensors
+
+    seen: dict[str, str] = {}
+    files: dict[Path, str] = {}
+    for name, path in paths.items():
+        try:
+            check_sensor_name(name, where=f"sensor {name}")
+        except OmotionError as exc:
+            raise IngestError(
+                "invalid sensor name", where=f"--sensor {name}={path}", expected=exc.expected, found=exc.found
+            ) from None
+        if name.lower() in seen:
+            raise IngestError(
+                "duplicate sensor name",
+                where=f"--sensor {name}={path}",
+                expected="one file per sensor name",
+                found=f"{seen[name.lower()]!r} given twice",
+            )
+        seen[name.lower()] = name
+        p = Path(path)
+        if not p.exists():
+            raise IngestError(
+                "sensor file not found",
+                where=f"--sensor {name}={path}",
+                expected="an existing recording",
+                found="no such file or folder",
+            )
+        key = p.resolve()
+        if key in files:
+            raise IngestError(
+                "two sensors read the same file",
+                where=f"--sensor {name}={path}",
+                expected="one recording per sensor",
+                found=f"the file of sensor {files[key]!r}",
+            )
+        files[key] = name
+    if len(paths) < 2:
+        raise IngestError(
+            "a multi-sensor session needs two or more sensors",
+            where=", ".join(f"{n}={p}" for n, p in paths.items()) or "--sensor",
+            expected="two or more --sensor NAME=FILE (one recording: give it without --sensor)",
+            found=str(len(paths)),
+        )
+    recs = {n: open_recording(p, format, profile, strict=strict, **options) for n, p in paths.items()}
+    return align_sensors(recs, method=align, params=align_params)
+
+
+def session_name(recordings: Mapping[str, Recording], given: str | None = None) -> str:
+    """The session's name: ``given`` when not None, else the name the recordings' headers agree on.
+
+    Raises
+    ------
+    IngestError
+        The headers name different sessions (and none was given).
+    """
+    if given is not None:
+        if not given.strip():
+            raise IngestError("empty session name", where="--session", expected="a name", found=repr(given))
+        return given
+    names = {r.info.session for r in recordings.values()}
+    if len(names) != 1:
+        raise IngestError(
+            "the sensors' headers name different sessions",
+            where=", ".join(recordings),
+            expected="one session name (give it with --session NAME)",
+            found=", ".join(f"{n}: {r.info.session!r}" for n, r in recordings.items()),
+        )
+    return names.pop()

@@ -23,7 +23,8 @@ Modules: ``_format`` (opcodes from ``mcap.opcode``, the record walk, chunk heade
 CRCs), ``schemas`` (topics, ROS 2 message definitions, numpy CDR dtypes, record templates,
 metadata encoding), ``writer`` (record-level writer), ``_topics`` (which messages each topic
 writes from a block of samples), ``session`` (:class:`SessionWriter`, :func:`write_session`),
-``reader``, ``multi`` (multi-sensor sessions: one namespace per sensor), ``info`` (:func:`session_summary`), ``doctor``, ``recover``.
+``reader``, ``multi`` (multi-sensor sessions: one namespace per sensor), ``info``
+(:func:`session_summary`), ``doctor``, ``recover``.
 
 File layout
 -----------
@@ -81,11 +82,11 @@ deserializer.
 
 from __future__ import annotations
 
+from ._topics import META_SENSORS
 from .doctor import DoctorFinding, DoctorReport, doctor
 from .info import session_summary
-from .reader import FusedSession, read_fused, read_metadata, read_session
-from ._topics import META_SENSORS
 from .multi import MultiSession, read_multi_session, sensor_names, write_multi_session
+from .reader import FusedSession, read_fused, read_metadata, read_session
 from .recover import RecoverReport, recover
 from .schemas import (
     META_CALIBRATION,

@@ -29,7 +29,15 @@ from ..errors import McapFormatError
 from ..records import Calibration, Orientation, Recording, SessionInfo
 from ._topics import META_SENSORS, check_sensor_name, extra_columns, sensor_meta_name
 from .reader import FusedSession, _load, build_fused
-from .schemas import FRAME_ID, META_CALIBRATION, META_PROVENANCE, META_QC, META_SESSION, META_TRUTH, encode_meta
+from .schemas import (
+    FRAME_ID,
+    META_CALIBRATION,
+    META_PROVENANCE,
+    META_QC,
+    META_SESSION,
+    META_TRUTH,
+    encode_meta,
+)
 from .session import SessionWriter, _check_times, add_schemas
 from .writer import McapWriter
 
@@ -69,7 +77,10 @@ class MultiSession:
             return self.sensors[name]
         except KeyError:
             raise McapFormatError(
-                "no such sensor in the session", where=self.session, expected=" | ".join(self.names), found=repr(name)
+                "no such sensor in the session",
+                where=self.session,
+                expected=" | ".join(self.names),
+                found=repr(name),
             ) from None
 
     def recording(self, name: str) -> Recording:
@@ -146,7 +157,9 @@ class _SensorPart(SessionWriter):
 class _MultiWriter(SessionWriter):
     """The file (SessionWriter's partial file, fsync and rename) holding one part per sensor."""
 
-    def __init__(self, path: Any, parts: Mapping[str, tuple], sensors_meta: dict[str, Any], **kw: Any) -> None:
+    def __init__(
+        self, path: Any, parts: Mapping[str, tuple], sensors_meta: dict[str, Any], **kw: Any
+    ) -> None:
         super().__init__(path, SessionInfo(session=str(sensors_meta["session"])), with_mag=False, **kw)
         self._sensors_meta = sensors_meta
         self._parts = [_SensorPart(self._w, name, str(self.path), *spec) for name, spec in parts.items()]
@@ -232,7 +245,10 @@ def write_multi_session(
         unknown = sorted(set(d) - set(recordings))
         if unknown:
             raise McapFormatError(
-                f"{label} of sensors not in the session", where=where, expected=" | ".join(recordings), found=str(unknown)
+                f"{label} of sensors not in the session",
+                where=where,
+                expected=" | ".join(recordings),
+                found=str(unknown),
             )
     parts = {n: (rec, calibrations.get(n), list(orientations.get(n, ()))) for n, rec in recordings.items()}
     meta = {"session": session, "sensors": list(recordings), "alignment": dict(alignment or {})}

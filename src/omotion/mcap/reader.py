@@ -50,6 +50,7 @@ from ._format import (
     verify_file_crcs,
     worker_threads,
 )
+from ._topics import META_SENSORS
 from .schemas import (
     FRAME_ID,
     META_CALIBRATION,
@@ -71,7 +72,6 @@ from .schemas import (
     kind_of_schema,
     record_dtype,
 )
-from ._topics import META_SENSORS
 
 __all__ = ["FusedSession", "read_session", "read_fused", "read_metadata"]
 

@@ -532,7 +532,7 @@ class SessionWriter:
         self._started = True
 
     def _start_sensor(self, sids: Mapping[str, int], first: Samples | None, *, complete: bool) -> None:
-        """This sensor's channels and the metadata known now, under its namespace."""
+        """Channels and the metadata known now of this sensor, under its namespace."""
         w = self._w
         cal = self._calibration
         ns = self._ns
