@@ -30,7 +30,23 @@ def _print_summary(s: dict) -> None:
     device = " ".join(
         x for x in (s["device"], s["serial"], f"fw {s['firmware']}" if s["firmware"] else "") if x
     )
-    click.echo(f"  device    {device or '-'}")
+    if "sensors" in s:  # a multi-sensor session
+        for x in s["sensors"]:
+            clock = (
+                "clock reference"
+                if x["name"] == s.get("clock_reference")
+                else (
+                    f"clock {x['residual_offset_s'] * 1e3:+.1f} ms (r={x['correlation_peak']:.3f})"
+                    if x.get("residual_offset_s") is not None and x.get("correlation_peak") is not None
+                    else "clock from its header"
+                )
+            )
+            click.echo(
+                f"  sensor    {x['name']:<10} {x['device'] or '-'} {x['serial'] or '-'}   "
+                f"{x['samples']} samples   {clock}   ({x['source_name'] or '-'})"
+            )
+    else:
+        click.echo(f"  device    {device or '-'}")
     click.echo(f"  start     {s['start_time'] or '-'}")
     r = s["rates_hz"]
     click.echo(

@@ -9,6 +9,7 @@ from typing import Any
 
 from ..errors import McapFormatError
 from ._format import open_mcap
+from ._topics import META_SENSORS, sensor_meta_name, sensor_topic
 from .schemas import META_QC, META_SESSION, TOPIC_IMU, TOPIC_MAG, decode_meta
 
 __all__ = ["session_summary"]
@@ -61,7 +62,32 @@ def session_summary(path: str | os.PathLike[str]) -> dict[str, Any]:
         return round((n - 1) / duration, 3) if n > 1 and duration > 0 else None
 
     findings = qc.get("findings", []) or []
-    return {
+    multi = meta.get(META_SENSORS)
+    if multi is not None:  # a multi-sensor session: its name, and each sensor's device and samples
+        session = {"session": multi.get("session", "")}
+        sensors = []
+        clocks = {c.get("sensor"): c for c in (multi.get("alignment") or {}).get("sensors", [])}
+        for name in multi.get("sensors", []):
+            sm = meta.get(sensor_meta_name(name, META_SESSION), {})
+            for k in ("subject", "activity", "start_time"):
+                session.setdefault(k, sm.get(k, ""))
+            c = clocks.get(name, {})
+            sensors.append(
+                {
+                    "name": name,
+                    "device": sm.get("device", ""),
+                    "serial": sm.get("serial", ""),
+                    "source_name": sm.get("source_name", ""),
+                    "samples": next(
+                        (x["messages"] for x in chans if x["topic"] == sensor_topic(name, TOPIC_IMU)), 0
+                    ),
+                    "measured_rate_hz": sm.get("measured_rate_hz"),
+                    "residual_offset_s": c.get("residual_offset_s"),
+                    "correlation_peak": c.get("peak"),
+                }
+            )
+        qc = {}
+    out = {
         "file": p.name,
         "profile": header.profile,
         "library": header.library,
@@ -102,3 +128,8 @@ def session_summary(path: str | os.PathLike[str]) -> dict[str, Any]:
         },
         "bytes": p.stat().st_size,
     }
+    if multi is not None:
+        out["sensors"] = sensors
+        out["clock_reference"] = (multi.get("alignment") or {}).get("reference")
+        out["samples"] = sum(s["samples"] for s in sensors)
+    return out
