@@ -14,6 +14,11 @@ the field as recorded (or the stored calibration) on held-out blocks; otherwise 
 and the record say it was not, and why (``mag_choice``). ``--store [DIR]`` uses the device calibration
 store (:mod:`omotion.calibration.store`): the serial's latest passing calibration is the one to beat,
 and the one used when the session cannot be calibrated on its own; a passing result is filed.
+
+A multi-sensor session (``omotion ingest --sensor ...``) is calibrated sensor by sensor, each from its
+own samples (and, with ``--store``, its own device's stored calibration): ``-o calibration.json``
+writes ``calibration.<sensor>.json`` for every sensor whose gate passes; any failed gate exits 1
+naming the sensors (``--force`` writes them anyway).
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from pathlib import Path
 
 import click
 
-from ..errors import CalibrationGateError
+from ..errors import CalibrationError, CalibrationGateError
 from .common import echo_json, handle_errors
 from .options import config_option, json_option, output_option, overwrite_option
 
@@ -34,6 +39,24 @@ def _read(path: Path):
     from ..ingest import open_recording
 
     return open_recording(path)  # any format ingest reads (session MCAPs and Tyrex folders included)
+
+
+def multi_sensor_names(path: Path) -> tuple[str, ...]:
+    """The sensors of ``path`` when it is a multi-sensor session MCAP, else ``()``."""
+    from ..ingest import detect_format
+
+    if path.is_file() and detect_format(path) == "mcap":
+        from ..mcap import sensor_names
+
+        return sensor_names(path)
+    return ()
+
+
+def per_sensor_path(path: Path, sensor: str) -> Path:
+    """``calibration.thigh.json`` beside ``calibration.json`` (the per-sensor output names)."""
+    from ..mcap._topics import sensor_attachment_name
+
+    return path.with_name(sensor_attachment_name(sensor, path.name))
 
 
 def _fmt_spans(spans, limit: int = 4) -> str:
@@ -174,14 +197,27 @@ def calibrate(
     """Fit SESSION's calibration (magnetometer OFFSET/FITTING, gyroscope bias) and write it as JSON."""
     from .._io import refuse_input_overwrite  # hashlib, socket: not for --help
 
-    refuse_input_overwrite([session, sweep, config_path], [output])
-    from ..calibration import calibrate as calibrate_recording
-    from ..calibration import load_params, save_calibration
+    sensors = multi_sensor_names(session)
+    outputs = [per_sensor_path(output, n) for n in sensors] if sensors else [output]
+    refuse_input_overwrite([session, sweep, config_path], outputs)
+    from ..calibration import load_params
     from ..errors import OutputExistsError
 
-    if output.exists() and not overwrite:
-        raise OutputExistsError("output exists (pass --overwrite to replace it)", where=str(output))
+    for out in outputs:
+        if out.exists() and not overwrite:
+            raise OutputExistsError("output exists (pass --overwrite to replace it)", where=str(out))
     params = load_params(config_path)
+    if sensors:
+        if sweep is not None or allow_other_device:
+            raise click.UsageError(
+                "--sweep and --allow-other-device name one sensor's device: with a multi-sensor session, "
+                "calibrate from the session itself or use --store (each sensor's device calibration)"
+            )
+        _calibrate_sensors(session, sensors, method, params, output, force, store, overwrite, as_json)
+        return
+    from ..calibration import calibrate as calibrate_recording
+    from ..calibration import save_calibration
+
     rec = _read(session)
     sweep_rec = _read(sweep) if sweep is not None else None
     if sweep_rec is not None:
@@ -243,3 +279,79 @@ def calibrate(
         )
     if failed:
         log.warning("gate failed; written anyway because of --force: %s", output)
+
+
+def _calibrate_sensors(
+    session: Path,
+    sensors: tuple[str, ...],
+    method: str,
+    params,
+    output: Path,
+    force: bool,
+    store: str | None,
+    overwrite: bool,
+    as_json: bool,
+) -> None:
+    """Every sensor of a multi-sensor session, each with its own calibration file."""
+    from ..calibration import calibrate as calibrate_recording
+    from ..calibration import save_calibration
+    from ..mcap import read_multi_session
+
+    ms = read_multi_session(session)
+    results: dict[str, dict] = {}
+    failed: list[str] = []
+    errors: dict[str, str] = {}
+    for name in sensors:
+        rec = ms.recording(name)
+        log.info("calibrating sensor %s of %s (%d samples)", name, ms.session, len(rec))
+        filed = None
+        try:
+            if store is None:
+                cal = calibrate_recording(rec, method=method, params=params)
+            else:
+                from ..calibration.store import calibrate_with_store
+
+                cal, filed = calibrate_with_store(rec, root=store or None, method=method, params=params)
+        except CalibrationError as exc:  # this sensor cannot be calibrated: say so, go on with the others
+            errors[name] = str(exc)
+            results[name] = {"verdict": "error", "output": None, "error": str(exc)}
+            if not as_json:
+                click.echo(f"sensor {name}: not calibrated: {exc}")
+            continue
+        bad = cal.gate.verdict == "fail"
+        if bad:
+            failed.append(name)
+        written = None
+        if not bad or force:
+            written = save_calibration(cal, per_sensor_path(output, name), overwrite=overwrite)
+        results[name] = {
+            "verdict": cal.gate.verdict,
+            "output": str(written) if written else None,
+            "magnetometer": (cal.mag_choice or {}).get("chosen", "fitted"),
+            "stored": str(filed.path) if filed else None,
+            "calibration": cal.to_dict(),
+        }
+        if not as_json:
+            click.echo(f"sensor {name}:")
+            for line in summary_lines(cal, method):
+                click.echo("  " + line)
+            click.echo(f"  written: {written}" if written else "  not written (the gate failed)")
+            if filed is not None:
+                click.echo(f"  filed in the calibration store: {filed.path}")
+    if as_json:
+        echo_json({"session": ms.session, "sensors": results})
+    if errors:
+        raise CalibrationError(
+            f"sensor(s) {', '.join(errors)} could not be calibrated (no file written for them): "
+            + "; ".join(f"{n}: {e}" for n, e in errors.items()),
+            where=str(session),
+        )
+    if failed and not force:
+        raise CalibrationGateError(
+            f"calibration of sensor(s) {', '.join(failed)} failed the quality gate (their files not written; "
+            "--force writes them anyway): "
+            + "; ".join(f"{n}: {', '.join(results[n]['calibration']['gate']['reasons'])}" for n in failed),
+            where=str(session),
+        )
+    if failed:
+        log.warning("gate failed for %s; written anyway because of --force", ", ".join(failed))
