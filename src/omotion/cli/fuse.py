@@ -1,4 +1,10 @@
-"""``omotion fuse``: run orientation filters on a session and write ``fused.mcap``."""
+"""``omotion fuse``: run orientation filters on a session and write ``fused.mcap``.
+
+A multi-sensor session is fused sensor by sensor, each with its own calibration
+(``--calibration thigh=calibration.thigh.json``, or ``--calibration calibration.json`` for the
+``calibration.<sensor>.json`` files beside it that ``omotion calibrate`` writes), into one multi-sensor
+``fused.mcap`` (``/thigh/orientation/<filter>``, ...).
+"""
 
 from __future__ import annotations
 
@@ -42,10 +48,11 @@ def parse_param_options(values: tuple[str, ...], filters: list[str]) -> dict[str
 @click.argument("session", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option(
     "--calibration",
-    "calibration_path",
-    type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    default=None,
-    help="calibration.json (without it the magnetometer is used as recorded).",
+    "calibration_items",
+    multiple=True,
+    metavar="[SENSOR=]FILE",
+    help="calibration.json (without it the magnetometer is used as recorded). A multi-sensor session: "
+    "SENSOR=FILE per sensor (repeatable), or FILE for the calibration.<sensor>.json files beside it.",
 )
 @filter_option(
     help="Filter(s) to run, the first is the main one [default: smoother if available, else paper]."
@@ -66,10 +73,12 @@ def parse_param_options(values: tuple[str, ...], filters: list[str]) -> dict[str
 )
 @overwrite_option
 @json_option
+@click.pass_context
 @handle_errors
 def fuse(
+    ctx: click.Context,
     session: Path,
-    calibration_path: Path | None,
+    calibration_items: tuple[str, ...],
     filters: tuple[str, ...],
     param_items: tuple[str, ...],
     output: Path,
@@ -79,7 +88,33 @@ def fuse(
 ) -> None:
     """Estimate orientation for SESSION.mcap and write OUTPUT (raw, calibrated and /orientation/<filter>)."""
     from .._io import refuse_input_overwrite  # hashlib, socket: not for --help
+    from .calibrate import multi_sensor_names
 
+    sensors = multi_sensor_names(session)
+    if sensors:
+        _fuse_sensors(
+            ctx,
+            session,
+            sensors,
+            calibration_items,
+            filters,
+            param_items,
+            output,
+            allow_other_device,
+            overwrite,
+            as_json,
+        )
+        return
+    if len(calibration_items) > 1 or any("=" in c for c in calibration_items):
+        raise click.BadParameter(
+            "a one-sensor session takes one calibration file (SENSOR=FILE is for multi-sensor sessions)",
+            param_hint="--calibration",
+        )
+    calibration_path = (
+        click.Path(exists=True, dir_okay=False, path_type=Path).convert(calibration_items[0], None, ctx)
+        if calibration_items
+        else None
+    )
     refuse_input_overwrite([session, calibration_path], [output])
     from ..calibration.io import load_calibration
     from ..config import config_hashes
@@ -132,3 +167,119 @@ def fuse(
         for n, o in results.items():
             if not o.heading_available:
                 click.echo(f"  {n}: no magnetometer, heading unavailable (6-D result)")
+
+
+def _sensor_calibrations(
+    ctx: click.Context, items: tuple[str, ...], sensors: tuple[str, ...]
+) -> dict[str, Path | None]:
+    """Sensor → calibration file of ``--calibration`` values for a multi-sensor session."""
+    from .calibrate import per_sensor_path
+
+    out: dict[str, Path | None] = dict.fromkeys(sensors)
+    path_type = click.Path(exists=True, dir_okay=False, path_type=Path)
+    plain = [c for c in items if "=" not in c]
+    if plain and (len(plain) > 1 or len(items) > 1):
+        raise click.BadParameter(
+            "give one FILE (its calibration.<sensor>.json siblings are used) or SENSOR=FILE options",
+            param_hint="--calibration",
+        )
+    if plain:
+        base = Path(plain[0])
+        for name in sensors:
+            out[name] = path_type.convert(str(per_sensor_path(base, name)), None, ctx)
+        return out
+    for item in items:
+        name, _, path = item.partition("=")
+        if name not in out:
+            raise click.BadParameter(
+                f"sensor {name!r} is not in the session ({', '.join(sensors)})", param_hint="--calibration"
+            )
+        if out[name] is not None:
+            raise click.BadParameter(f"sensor {name!r} is given twice", param_hint="--calibration")
+        out[name] = path_type.convert(path, None, ctx)
+    return out
+
+
+def _fuse_sensors(
+    ctx: click.Context,
+    session: Path,
+    sensors: tuple[str, ...],
+    calibration_items: tuple[str, ...],
+    filters: tuple[str, ...],
+    param_items: tuple[str, ...],
+    output: Path,
+    allow_other_device: bool,
+    overwrite: bool,
+    as_json: bool,
+) -> None:
+    """Every sensor of a multi-sensor session, each with its own calibration, into one fused MCAP."""
+    from .._io import refuse_input_overwrite
+    from ..calibration.io import load_calibration
+    from ..config import config_hashes
+    from ..errors import OutputExistsError
+    from ..fusion import api
+    from ..mcap import provenance as mcap_provenance
+    from ..mcap import read_multi_session, write_multi_session
+
+    cal_paths = _sensor_calibrations(ctx, calibration_items, sensors)
+    refuse_input_overwrite([session, *cal_paths.values()], [output])
+    names = list(filters) or [api.default_filter()]
+    params = parse_param_options(param_items, names)
+    if output.exists() and not overwrite:
+        raise OutputExistsError("output exists", where=str(output), expected="a new file or --overwrite")
+    ms = read_multi_session(session)
+    cals = {}
+    results = {}
+    for sensor in sensors:
+        rec = ms.recording(sensor)
+        cal = None
+        if cal_paths[sensor] is not None:
+            cal = load_calibration(cal_paths[sensor], require_device=not allow_other_device)
+        else:
+            log.warning("sensor %s: no calibration given, the magnetometer is used as recorded", sensor)
+        if cal is not None and allow_other_device:
+            from ..calibration.validate import allow_other_device as record_override
+
+            cal = record_override(cal, rec, "omotion fuse --allow-other-device")
+        log.info("fusing sensor %s (%d samples) with %s", sensor, len(rec), ", ".join(names))
+        cals[sensor] = cal
+        results[sensor] = api.fuse(rec, cal, filter=names, params=params or None)
+    provenance = {
+        "command": "omotion fuse",
+        "filters": names,
+        "params": params,
+        "calibration": {n: (p.name if p else None) for n, p in cal_paths.items()},
+        **({"allow_other_device": True} if allow_other_device else {}),
+        "configs": config_hashes(),
+    }
+    path = write_multi_session(
+        {n: ms.recording(n) for n in sensors},
+        output,
+        session=ms.session,
+        alignment=ms.alignment,
+        calibrations=cals,
+        orientations={n: list(r.values()) for n, r in results.items()},
+        provenance=mcap_provenance(provenance),
+        overwrite=overwrite,
+    )
+    summary = {
+        "output": str(path),
+        "session": ms.session,
+        "sensors": {
+            n: {
+                "samples": len(ms.recording(n)),
+                "calibration": cal_paths[n].name if cal_paths[n] else None,
+                "heading_available": {f: o.heading_available for f, o in results[n].items()},
+            }
+            for n in sensors
+        },
+        "filters": names,
+    }
+    if as_json:
+        echo_json(summary)
+        return
+    click.echo(f"wrote {path} ({len(sensors)} sensors: {', '.join(sensors)}; filters: {', '.join(names)})")
+    for n in sensors:
+        for f, o in results[n].items():
+            if not o.heading_available:
+                click.echo(f"  {n}/{f}: no magnetometer, heading unavailable (6-D result)")
