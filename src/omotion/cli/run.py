@@ -1,4 +1,8 @@
-"""``omotion run RAW -o FOLDER``: every stage for one recording (ingest → calibrate → fuse → report)."""
+"""``omotion run RAW -o FOLDER``: every stage for one recording (ingest → calibrate → fuse → report).
+
+``omotion run --sensor thigh=A.txt --sensor shank=B.txt -o FOLDER``: the same for the sensors of one
+session, each with its own calibration (:mod:`omotion.multirun`).
+"""
 
 from __future__ import annotations
 
@@ -10,13 +14,14 @@ from pathlib import Path
 import click
 
 from .common import echo_json, handle_errors
+from .ingest import align_params, alignment_options, parse_sensor_options
 from .options import filter_option, json_option, list_filters_option, output_option, overwrite_option
 
 log = logging.getLogger("omotion.run")
 
 
 @click.command("run")
-@click.argument("raw", type=click.Path(exists=True, path_type=Path))
+@click.argument("raw", required=False, type=click.Path(exists=True, path_type=Path))
 @output_option(
     folder=True,
     old=("--out-dir",),
@@ -45,11 +50,12 @@ log = logging.getLogger("omotion.run")
     help="If another omotion run is writing into the -o folder, wait for it to finish (default: refuse at "
     "once, naming its pid).",
 )
+@alignment_options
 @overwrite_option
 @json_option
 @handle_errors
 def run(
-    raw: Path,
+    raw: Path | None,
     output: Path,
     filters: tuple[str, ...],
     sweep: Path | None,
@@ -58,6 +64,11 @@ def run(
     no_pdf: bool,
     pdf_engine: str,
     wait: bool,
+    sensors: tuple[str, ...],
+    session_name: str | None,
+    clock_align: str,
+    max_clock_offset: float,
+    min_clock_correlation: float,
     overwrite: bool,
     as_json: bool,
 ) -> None:
@@ -73,6 +84,10 @@ def run(
     with --wait). A run of other inputs or options into a finished folder needs --overwrite, which first
     removes every output of the previous run; a run that was killed or interrupted is simply run again.
     No output may be the input (refused even with --overwrite).
+
+    With --sensor NAME=FILE (two or more, no RAW): the sensors of one session, their clocks aligned, each
+    calibrated and fused on its own: session.mcap and fused.mcap hold every sensor, calibration.NAME.json
+    per sensor, report.html one section per sensor (report.NAME.pdf each); no --sweep.
     """
     from ..batch import RunOptions, run_session
 
@@ -89,6 +104,43 @@ def run(
         command=" ".join(["omotion", *map(shlex.quote, sys.argv[1:])]),
     )
     out_dir = output
+    if sensors and raw is not None:
+        raise click.UsageError("give either RAW or --sensor NAME=FILE options, not both")
+    if raw is None and not sensors:
+        raise click.UsageError("missing RAW (or --sensor NAME=FILE options)")
+    if session_name is not None and not sensors:
+        raise click.UsageError("--session names a multi-sensor session: it needs --sensor")
+    if sensors:
+        from ..multirun import run_multi_session
+
+        mres = run_multi_session(
+            parse_sensor_options(sensors),
+            out_dir,
+            options=opts,
+            session=session_name,
+            align=clock_align,
+            align_params=align_params(max_clock_offset, min_clock_correlation),
+        )
+        from ..ingest.align import ClockAlignment
+
+        for line in ClockAlignment.from_dict(mres.alignment).lines():
+            click.echo(line, err=True)
+        for n in mres.notes:
+            log.warning("%s", n)
+        if as_json:
+            echo_json(
+                {
+                    "report": mres.report_html,
+                    "out_dir": mres.out_dir,
+                    "session": mres.session,
+                    "sensors": list(mres.sensors),
+                    "verdicts": mres.verdicts,
+                    "alignment": mres.alignment,
+                }
+            )
+        else:
+            click.echo(f"report: {mres.report_html}")
+        return
     res = run_session(raw, out_dir, options=opts, raise_errors=True)
     if res.skipped:
         log.warning("outputs in %s are up to date (same input, configs and options): nothing to do", out_dir)

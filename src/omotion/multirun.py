@@ -1,0 +1,281 @@
+"""``omotion run --sensor thigh=A.txt --sensor shank=B.txt -o OUT``: every stage for a multi-sensor session.
+
+The per-recording functions of the one-sensor pipeline (:mod:`omotion.batch`), looped over the
+sensors: the sensors are opened and their clocks aligned (:func:`omotion.ingest.open_sensors`), then
+
+* ``session.mcap``: the multi-sensor session (:func:`omotion.mcap.write_multi_session`);
+* ``calibration.<sensor>.json``: each sensor's calibration (device store, validated), or the reason
+  it has none (its orientation then uses the magnetometer as recorded, as ``omotion run`` does);
+* ``fused.mcap``: every sensor's orientations (``/<sensor>/orientation/<filter>``);
+* ``report.html``: one section per sensor (each the one-sensor report of that sensor) after the
+  session's clock alignment; ``report.<sensor>.pdf`` per sensor unless ``pdf=False``;
+* ``run.json``: the inputs' sha256, the alignment, the outputs' sha256 and the status.
+
+Outputs of an earlier run are replaced only with ``overwrite``; one run at a time writes into the
+folder (:func:`omotion._io.folder_lock`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import html as _html
+import json
+import os
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+from .errors import CalibrationError, OmotionError, OutputExistsError
+
+__all__ = ["MultiRunResult", "run_multi_session", "combine_sensor_pages"]
+
+MANIFEST = "run.json"
+
+
+@dataclass(frozen=True)
+class MultiRunResult:
+    """What :func:`run_multi_session` wrote: the folder, the session, its sensors, the report, the
+    calibration verdict per sensor (``none`` when it could not be calibrated) and the notes.
+    """
+
+    out_dir: str
+    session: str
+    sensors: tuple[str, ...]
+    report_html: str
+    verdicts: dict[str, str] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+    alignment: dict[str, Any] = field(default_factory=dict)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def planned_outputs(sensors: tuple[str, ...], pdf: bool) -> list[str]:
+    """The files a run of these sensors writes (``run.json`` aside)."""
+    out = ["session.mcap", *(f"calibration.{n}.json" for n in sensors), "fused.mcap", "report.html"]
+    if pdf:
+        out += [f"report.{n}.pdf" for n in sensors]
+    return out
+
+
+def combine_sensor_pages(session: str, pages: Mapping[str, str], alignment_lines: list[str]) -> str:
+    """One HTML page of the one-sensor report pages ``pages`` (sensor → HTML): the first page's head,
+    the session's name and clock alignment, then one ``<section class="sensor" id="sensor-<name>">``
+    per sensor holding that page's body.
+    """
+    first = next(iter(pages.values()))
+    head = re.search(r"(?s)^(.*?<body[^>]*>)", first)
+    if head is None:
+        raise OmotionError("report page has no <body>", where="report.html")
+    top = re.sub(r"(?s)<title>.*?</title>", f"<title>omotion: {_html.escape(session)}</title>", head.group(1))
+    parts = [
+        top,
+        '<header class="top"><div class="title">',
+        f"<h1>{_html.escape(session)}</h1>",
+        f'<div class="sub">{len(pages)} sensors: '
+        + ", ".join(f'<a href="#sensor-{n}">{_html.escape(n)}</a>' for n in pages)
+        + "</div></div></header>",
+        '<section id="clock-alignment"><h2>Clock alignment</h2><ul>',
+        *(f"<li>{_html.escape(line)}</li>" for line in alignment_lines),
+        "</ul></section>",
+    ]
+    for name, page in pages.items():
+        body = re.search(r"(?s)<body[^>]*>(.*)</body>", page)
+        if body is None:
+            raise OmotionError("report page has no <body>", where=f"report of sensor {name}")
+        parts += [
+            f'<section class="sensor" id="sensor-{name}">',
+            f'<h1 class="sensor-name">Sensor {_html.escape(name)}</h1>',
+            body.group(1),
+            "</section>",
+        ]
+    parts.append("</body>\n</html>\n")
+    return "\n".join(parts)
+
+
+def run_multi_session(
+    paths: Mapping[str, str | os.PathLike[str]],
+    out_dir: str | os.PathLike[str],
+    *,
+    options: Any = None,
+    session: str | None = None,
+    align: str = "gyro",
+    align_params: Any = None,
+) -> MultiRunResult:
+    """Run ingest → calibrate → fuse → report on the sensors of one session (see the module docstring).
+
+    Parameters
+    ----------
+    paths
+        Sensor name → its recording (any format ``omotion ingest`` reads), in session order.
+    out_dir
+        Output folder (created).
+    options
+        :class:`omotion.batch.RunOptions` (filters, method, profile, pdf, overwrite, wait, command);
+        ``sweep`` is refused (a sweep belongs to one device).
+    session, align, align_params
+        As for :func:`omotion.ingest.open_sensors` / :func:`omotion.ingest.session_name`.
+
+    Raises
+    ------
+    OmotionError
+        Any stage's error (the alignment's refusals included); an existing output without ``overwrite``.
+    """
+    from ._io import folder_lock, refuse_input_overwrite
+    from .batch import RunOptions
+
+    opts = options or RunOptions()
+    if opts.sweep:
+        raise OmotionError(
+            "a magnetometer sweep belongs to one device: a multi-sensor run calibrates each sensor from "
+            "its own session (or its device's stored calibration)",
+            where="--sweep",
+            expected="no --sweep with --sensor",
+            found=str(opts.sweep),
+        )
+    out = Path(out_dir)
+    names = tuple(paths)
+    planned = planned_outputs(names, opts.pdf)
+    refuse_input_overwrite([Path(p) for p in paths.values()], [out / a for a in (*planned, MANIFEST)])
+    if not opts.overwrite:
+        existing = [a for a in (*planned, MANIFEST) if (out / a).exists()]
+        if existing:
+            raise OutputExistsError(
+                "outputs exist",
+                where=f"{out.name}/{existing[0]}",
+                expected="an empty output folder or --overwrite",
+                found=", ".join(existing),
+            )
+    out.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out, command=opts.command or "omotion run --sensor ...", wait=opts.wait):
+        return _pipeline(paths, out, opts, session, align, align_params, planned)
+
+
+def _pipeline(
+    paths: Mapping[str, str | os.PathLike[str]],
+    out: Path,
+    opts: Any,
+    session: str | None,
+    align: str,
+    align_params: Any,
+    planned: list[str],
+) -> MultiRunResult:
+    from .calibration.store import calibrate_with_store
+    from .calibration.validate import limits_for, validate_calibration
+    from .config import config_hashes
+    from .fusion import fuse
+    from .ingest import open_sensors, session_name
+    from .mcap import provenance as mcap_provenance
+    from .mcap import write_multi_session
+    from .reports.html import build_report, render_html, write_text_atomic
+    from .reports.pdf import write_pdf
+
+    inputs = {n: Path(p) for n, p in paths.items()}
+    recs, alignment = open_sensors(inputs, profile=opts.profile, align=align, align_params=align_params)
+    name = session_name(recs, session)
+    filters = opts.resolved_filters()
+    prov = {
+        "omotion_version": __version__,
+        "command": opts.command or "omotion run --sensor ...",
+        "pipeline": "ingest > align clocks > calibrate > fuse > report (per sensor)",
+        "filters": ",".join(filters),
+        "config_sha256": config_hashes(),
+        "source_sha256": {n: _sha256(p) for n, p in inputs.items() if p.is_file()},
+    }
+    ow = opts.overwrite
+    write_multi_session(
+        recs,
+        out / "session.mcap",
+        session=name,
+        alignment=alignment.to_dict(),
+        provenance=mcap_provenance(prov),
+        overwrite=ow,
+    )
+    notes: list[str] = []
+    cals: dict[str, Any] = {}
+    cal_errors: dict[str, str] = {}
+    for n, rec in recs.items():
+        cal = None
+        try:
+            cal = calibrate_with_store(rec, method=opts.method)[0]
+            cal = validate_calibration(cal, limits=limits_for(rec))
+        except CalibrationError as exc:
+            cal_errors[n] = f"calibration failed: {exc}"
+            notes.append(f"sensor {n}: {cal_errors[n]} (orientation uses the magnetometer as recorded)")
+        cals[n] = cal
+        text = (
+            cal.to_json()
+            if cal is not None
+            else json.dumps({"schema_version": 1, "sensor": n, "error": cal_errors[n]})
+        )
+        write_text_atomic(out / f"calibration.{n}.json", text, overwrite=ow)
+    orientations: dict[str, dict[str, Any]] = {}
+    for n, rec in recs.items():
+        orientations[n] = {}
+        for i, f in enumerate(filters):
+            try:
+                orientations[n][f] = fuse(rec, cals[n], filter=f)
+            except OmotionError as exc:
+                if i == 0:
+                    raise
+                notes.append(f"sensor {n}: reference filter {f} not run: {exc}")
+    write_multi_session(
+        recs,
+        out / "fused.mcap",
+        session=name,
+        alignment=alignment.to_dict(),
+        calibrations=cals,
+        orientations={n: list(o.values()) for n, o in orientations.items()},
+        provenance=mcap_provenance(prov),
+        overwrite=ow,
+    )
+    pages: dict[str, str] = {}
+    verdicts: dict[str, str] = {}
+    for n, rec in recs.items():
+        report = build_report(
+            rec,
+            orientations[n],
+            cals[n],
+            provenance={**prov, "sensor": n},
+            calibration_error=cal_errors.get(n, ""),
+            main_filter=filters[0],
+        )
+        pages[n] = render_html(report)
+        a = report.analysis
+        verdicts[n] = a.calibration.verdict if a.calibration is not None else "none"
+        notes += [f"sensor {n}: {x}" for x in a.notes]
+        if opts.pdf:
+            write_pdf(report, out / f"report.{n}.pdf", engine=opts.pdf_engine, overwrite=True, html=pages[n])
+    report_path = write_text_atomic(
+        out / "report.html", combine_sensor_pages(name, pages, alignment.lines()), overwrite=ow
+    )
+    manifest = {
+        "status": "ok",
+        "session": name,
+        "sensors": {n: p.name for n, p in inputs.items()},
+        "input_sha256": prov["source_sha256"],
+        "alignment": alignment.to_dict(),
+        "verdicts": verdicts,
+        "notes": notes,
+        "omotion_version": __version__,
+        "command": prov["command"],
+        "outputs": {a: _sha256(out / a) for a in planned if (out / a).is_file()},
+    }
+    write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=2, sort_keys=True), overwrite=True)
+    return MultiRunResult(
+        out_dir=str(out),
+        session=name,
+        sensors=tuple(recs),
+        report_html=str(report_path),
+        verdicts=verdicts,
+        notes=tuple(notes),
+        alignment=alignment.to_dict(),
+    )
