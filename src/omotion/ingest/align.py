@@ -63,6 +63,8 @@ class AlignParams:
         Shortest common time span of the sensors, s (for the correlation and after the cut).
     rate_hz : float or None
         Rate of the common grid, Hz; None: the highest measured rate of the sensors (capped at 1 kHz).
+    highpass_s : float
+        Window of the moving average removed from each gyro norm before the correlation, s (0: none).
     """
 
     max_offset_s: float = 5.0
@@ -70,6 +72,7 @@ class AlignParams:
     min_margin: float = 0.05
     min_overlap_s: float = 10.0
     rate_hz: float | None = None
+    highpass_s: float = 0.0
 
     def __post_init__(self) -> None:
         checks = (
@@ -77,6 +80,7 @@ class AlignParams:
             ("min_peak", self.min_peak, 0.0 <= self.min_peak <= 1.0, "0 ≤ r ≤ 1"),
             ("min_margin", self.min_margin, 0.0 <= self.min_margin <= 1.0, "0 ≤ margin ≤ 1"),
             ("min_overlap_s", self.min_overlap_s, self.min_overlap_s > 0.0, "> 0 s"),
+            ("highpass_s", self.highpass_s, 0.0 <= self.highpass_s <= 60.0, "0 ≤ s ≤ 60"),
         )
         for name, value, ok, expected in checks:
             if not (np.isfinite(value) and ok):
@@ -230,6 +234,25 @@ def _on_grid(t_s: np.ndarray, v: np.ndarray, grid: np.ndarray) -> tuple[np.ndarr
     return out, inside.astype(np.float64)
 
 
+def _detrended_norm(t_s: np.ndarray, gyr: np.ndarray, window_s: float) -> np.ndarray:
+    """``|ω|`` minus its moving average over ``window_s`` (0: none): slow trends (a bias walk, the
+    envelope of a long exercise) correlate at any lag; what times a movement is its onsets and peaks.
+    """
+    v = np.linalg.norm(gyr, axis=1)
+    if window_s <= 0 or len(v) < 3:
+        return v
+    dt = float(np.median(np.diff(t_s)))
+    k = max(1, int(round(window_s / dt)) | 1)
+    if k >= len(v):
+        return v - v.mean()
+    c = np.concatenate([[0.0], np.cumsum(v)])
+    half = k // 2
+    idx = np.arange(len(v))
+    lo = np.clip(idx - half, 0, len(v))
+    hi = np.clip(idx + half + 1, 0, len(v))
+    return v - (c[hi] - c[lo]) / (hi - lo)
+
+
 def gyro_norm_lag(
     ref_t_s: np.ndarray,
     ref_gyr: np.ndarray,
@@ -239,6 +262,7 @@ def gyro_norm_lag(
     rate_hz: float,
     max_offset_s: float,
     min_overlap_s: float,
+    highpass_s: float = 0.0,
 ) -> tuple[float, float, float]:
     """The lag (s) at which the norm of ``gyr`` best matches the norm of ``ref_gyr``.
 
@@ -248,8 +272,9 @@ def gyro_norm_lag(
         Sample times, s, on one axis (the header times).
     ref_gyr, gyr : (N, 3), (M, 3) float
         Angular rates, rad/s (any frame: only the norms are used).
-    rate_hz, max_offset_s, min_overlap_s : float
-        Grid rate, largest lag searched, shortest overlap counted (see :class:`AlignParams`).
+    rate_hz, max_offset_s, min_overlap_s, highpass_s : float
+        Grid rate, largest lag searched, shortest overlap counted, moving-average window removed from
+        the norms (see :class:`AlignParams`).
 
     Returns
     -------
@@ -261,8 +286,8 @@ def gyro_norm_lag(
     lo = min(ref_t_s[0], t_s[0]) - max_offset_s
     hi = max(ref_t_s[-1], t_s[-1]) + max_offset_s
     grid = lo + step * np.arange(int(np.floor((hi - lo) / step)) + 1)
-    a, ma = _on_grid(ref_t_s, np.linalg.norm(ref_gyr, axis=1), grid)
-    b, mb = _on_grid(t_s, np.linalg.norm(gyr, axis=1), grid)
+    a, ma = _on_grid(ref_t_s, _detrended_norm(ref_t_s, ref_gyr, highpass_s), grid)
+    b, mb = _on_grid(t_s, _detrended_norm(t_s, gyr, highpass_s), grid)
     n = len(grid)
     k_max = min(int(np.ceil(max_offset_s * rate_hz)), n - 1)
     size = 1 << int(np.ceil(np.log2(2 * n)))
@@ -404,6 +429,7 @@ def align_sensors(
             rate_hz=rate,
             max_offset_s=p.max_offset_s,
             min_overlap_s=p.min_overlap_s,
+            highpass_s=p.highpass_s,
         )
         hint = "(movement both sensors see is needed; --clock-align header keeps the headers' clocks)"
         if peak < p.min_peak:
