@@ -207,7 +207,7 @@ def test_refusals_exit_1_with_the_reason_and_write_nothing(pair_files, tmp_path,
         (["--sensor", "thigh"], ["expected NAME=FILE"]),
         (["{thigh}", "--sensor", "thigh={thigh}", "--sensor", "shank={shank}"], ["not both"]),
         (["--session", "X", "{thigh}"], ["--session", "needs --sensor"]),
-        ([], ["missing RAW"]),
+        ([], ["Missing argument 'RAW...'", "--sensor"]),
     ],
 )
 def test_usage_errors_exit_2(pair_files, tmp_path, args, words):

@@ -176,7 +176,7 @@ def test_run_refusals(pair_files, tmp_path):
     r = invoke("run", thigh, "--sensor", f"thigh={thigh}", "--sensor", f"shank={shank}", "-o", tmp_path / "o")
     assert r.exit_code == 2 and "not both" in r.output
     r = invoke("run", "-o", tmp_path / "o")
-    assert r.exit_code == 2 and "missing RAW" in r.output
+    assert r.exit_code == 2 and "Missing argument 'RAW'" in r.output
     r = invoke(
         "run",
         "--sensor",

@@ -238,7 +238,7 @@ def ingest(
     if sensors and raw:
         raise click.UsageError("give either RAW files or --sensor NAME=FILE options, not both")
     if not sensors and not raw:
-        raise click.UsageError("missing RAW files (or --sensor NAME=FILE options)")
+        raise click.UsageError("Missing argument 'RAW...' (or --sensor NAME=FILE options).")
     if session_name is not None and not sensors:
         raise click.UsageError("--session names a multi-sensor session: it needs --sensor")
     if sensors:

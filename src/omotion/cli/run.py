@@ -107,7 +107,7 @@ def run(
     if sensors and raw is not None:
         raise click.UsageError("give either RAW or --sensor NAME=FILE options, not both")
     if raw is None and not sensors:
-        raise click.UsageError("missing RAW (or --sensor NAME=FILE options)")
+        raise click.UsageError("Missing argument 'RAW' (or --sensor NAME=FILE options).")
     if session_name is not None and not sensors:
         raise click.UsageError("--session names a multi-sensor session: it needs --sensor")
     if sensors:

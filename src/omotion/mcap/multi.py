@@ -265,11 +265,29 @@ def write_multi_session(
 
 
 def sensor_names(path: str | os.PathLike[str]) -> tuple[str, ...]:
-    """The sensors of a multi-sensor MCAP in session order; ``()`` for a one-sensor session."""
-    from .reader import read_metadata
+    """The sensors of a multi-sensor MCAP in session order; ``()`` for a one-sensor session, and for a
+    file whose metadata cannot be read (the readers then say what is wrong with it).
 
-    meta = read_metadata(path).get(META_SENSORS)
-    return tuple(str(n) for n in meta.get("sensors", [])) if meta else ()
+    Reads the metadata records only (through the summary's index, no CRC check: cheap on long files).
+    """
+    import struct
+
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    from ._format import open_mcap
+    from .schemas import decode_meta
+
+    try:
+        with open_mcap(path) as f:
+            reader = make_reader(f)
+            for m in reader.iter_metadata():
+                if m.name == META_SENSORS:
+                    meta = decode_meta(dict(m.metadata))
+                    return tuple(str(n) for n in meta.get("sensors", []))
+    except (McapError, McapFormatError, struct.error, ValueError, EOFError, OSError):
+        return ()
+    return ()
 
 
 def read_multi_session(path: str | os.PathLike[str], *, reader: str = "auto") -> MultiSession:
