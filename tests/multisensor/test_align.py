@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -54,7 +55,11 @@ def test_samples_keep_their_own_values_and_timestamps():
     recs, al = align_sensors({"thigh": a, "shank": b})
     c = al.sensor("shank")
     s = recs["shank"]
-    np.testing.assert_array_equal(s.time_ns, b.time_ns[c.cut_start : len(b) - c.cut_end] - c.shift_ns)
+    # the offset, and the drift measured (both clocks are the simulator's: 2.5 ppm measured, the noise of
+    # two 13 s thirds; it moves a sample by 50 µs at most)
+    assert abs(c.drift_ppm) < 5.0
+    moved = b.time_ns[c.cut_start : len(b) - c.cut_end] - s.time_ns
+    assert np.abs(moved - c.shift_ns).max() <= abs(c.drift_ppm) * 1e-6 * 40e9 + 1
     np.testing.assert_array_equal(s.gyr, b.gyr[c.cut_start : len(b) - c.cut_end])
     r = al.sensor("thigh")
     # the shank was switched on 1.5 s (of real time) after the thigh: the thigh loses those samples
@@ -73,7 +78,8 @@ def test_alignment_round_trips_as_a_dict():
     a, b = rigid_pair("knee-flexion", duration_s=30.0)
     _, al = align_sensors({"thigh": a, "shank": b})
     back = ClockAlignment.from_dict(al.to_dict())
-    assert back.to_dict() == al.to_dict() and back.sensor("shank") == al.sensor("shank")  # NaN: via dicts
+    assert back.to_dict() == al.to_dict()  # NaN fields (drift not measured on 30 s): compared as dicts
+    assert np.isnan(al.sensor("shank").drift_ppm) and "drift not measured" in al.lines()[1]
     assert json.loads(json.dumps(al.to_dict())) == al.to_dict()  # plain JSON (NaN written as null)
     assert "residual +3" in al.lines()[1] and " ms " in al.lines()[1] and "r=" in al.lines()[1]
 
@@ -152,3 +158,29 @@ def test_lag_and_peak_against_a_slow_reference():
     assert abs(lag * rate - true_k) < 0.5
     assert peak == pytest.approx(slow[k_best], abs=1e-9)
     assert second < peak
+
+
+@pytest.mark.parametrize("ppm", [200.0, -80.0])
+def test_a_drifting_clock_is_measured_and_corrected(ppm):
+    """A 10-minute session whose second device's clock runs ``ppm`` fast: 120 ms apart at the end for
+    200 ppm (twelve samples) without the correction.
+    """
+    a, b = rigid_pair("knee-flexion", duration_s=600.0, clock_offset_s=0.37)
+    t = np.asarray(b.time_ns, dtype=np.int64)
+    b = dataclasses.replace(b, time_ns=t + np.rint((t - t[0]) * ppm * 1e-6).astype(np.int64))
+    recs, al = align_sensors({"thigh": a, "shank": b})
+    c = al.sensor("shank")
+    assert c.drift_ppm == pytest.approx(ppm, abs=0.02 * abs(ppm))
+    assert f"drift {ppm:+.0f}" in al.lines()[1] or "drift +1" in al.lines()[1] or "drift -7" in al.lines()[1]
+    ta, tb = recs["thigh"].time_ns, recs["shank"].time_ns
+    for i in (5, len(tb) // 2, len(tb) - 5):  # start, middle, end: the same instants on both clocks
+        j = int(np.argmin(np.abs(ta - tb[i])))
+        assert abs(int(tb[i]) - int(ta[j])) < 0.2e9 / 100.0
+
+
+def test_too_fast_a_drift_is_refused():
+    a, b = rigid_pair("knee-flexion", duration_s=300.0, clock_offset_s=0.0)
+    t = np.asarray(b.time_ns, dtype=np.int64)
+    b = dataclasses.replace(b, time_ns=t + np.rint((t - t[0]) * 3e-3).astype(np.int64))  # 3000 ppm
+    with pytest.raises(IngestError, match="drift apart faster than a clock does"):
+        align_sensors({"thigh": a, "shank": b})

@@ -33,6 +33,9 @@ from ..conventions import NS_PER_S
 from ..errors import ConfigError, IngestError
 from ..records import QCReport, Recording, Truth
 
+#: Largest clock drift between two devices accepted, s/s (quartz clocks: tens of ppm).
+MAX_DRIFT = 1e-3
+
 __all__ = [
     "AlignParams",
     "SensorClock",
@@ -104,10 +107,17 @@ class SensorClock:
         Its first sample minus the reference's first sample, by the headers' clocks, s.
     residual_offset_s : float
         What the gyro-norm cross-correlation found on top of the header times: this clock shows a
-        movement ``residual_offset_s`` later than the reference's does (subtracted from its times); 0 for
-        the reference and with ``method="header"``.
+        movement ``residual_offset_s`` later than the reference's does (subtracted from its times), at
+        ``pivot_ns``; 0 for the reference and with ``method="header"``.
     shift_ns : int
-        Subtracted from every sample time (``round(residual_offset_s · 1e9)``).
+        ``round(residual_offset_s · 1e9)``: subtracted from the sample times at ``pivot_ns``.
+    drift_ppm : float
+        How much faster this clock runs than the reference's, ppm, from the residual offsets of the first
+        and last thirds of the overlap; a sample at ``t`` (reference clock) is moved by
+        ``residual_offset_s + drift_ppm · 1e-6 · (t − pivot_ns)``. NaN: not measured (overlap shorter
+        than 3 × ``min_overlap_s``, or a third without a clear peak), no drift applied.
+    pivot_ns : int
+        Where ``residual_offset_s`` holds: the middle of the overlap, UTC epoch ns (reference clock).
     peak : float
         Correlation (Pearson r) of the gyro norms at that lag (1 for the reference; NaN with ``header``).
     second_peak : float
@@ -123,6 +133,8 @@ class SensorClock:
     header_offset_s: float
     residual_offset_s: float
     shift_ns: int
+    drift_ppm: float
+    pivot_ns: int
     peak: float
     second_peak: float
     cut_start: int
@@ -146,6 +158,8 @@ class SensorClock:
             header_offset_s=f("header_offset_s"),
             residual_offset_s=f("residual_offset_s"),
             shift_ns=int(d.get("shift_ns", 0)),
+            drift_ppm=f("drift_ppm"),
+            pivot_ns=int(d.get("pivot_ns", 0)),
             peak=f("peak"),
             second_peak=f("second_peak"),
             cut_start=int(d.get("cut_start", 0)),
@@ -209,7 +223,8 @@ class ClockAlignment:
                 if not np.isfinite(s.peak)
                 else (
                     f", residual {s.residual_offset_s * 1e3:+.1f} ms (gyro-norm correlation peak "
-                    f"r={s.peak:.3f}, next {s.second_peak:.3f})"
+                    f"r={s.peak:.3f}, next {s.second_peak:.3f}), drift "
+                    + (f"{s.drift_ppm:+.1f} ppm" if np.isfinite(s.drift_ppm) else "not measured")
                 )
             )
             out.append(
@@ -333,6 +348,68 @@ def gyro_norm_lag(
 # ------------------------------------------------------------------------------------------------
 
 
+def _drift(
+    ref_s: np.ndarray,
+    ref_gyr: np.ndarray,
+    tau: np.ndarray,
+    gyr: np.ndarray,
+    rate: float,
+    p: AlignParams,
+    name: str,
+) -> tuple[float, float, float]:
+    """(drift in s/s, pivot in s, residual lag at the pivot in s) of a sensor's clock against the
+    reference's, from the residual lags of the first and last thirds of their overlap (``tau``: its
+    times with the whole-overlap lag removed); NaN drift and 0 lag (not measured, none applied) when the
+    overlap is shorter than 3 × ``min_overlap_s`` or a third has no clear peak. The pivot is the middle
+    of the overlap.
+    """
+    o0, o1 = max(ref_s[0], tau[0]), min(ref_s[-1], tau[-1])
+    mid = 0.5 * (o0 + o1)
+    third = (o1 - o0) / 3.0
+    if third < p.min_overlap_s:
+        return float("nan"), mid, 0.0
+    local = min(p.max_offset_s, 0.5)
+    lags, centres = [], []
+    for w0 in (o0, o1 - third):
+        w1 = w0 + third
+        i = (ref_s >= w0) & (ref_s <= w1)
+        j = (tau >= w0 - local) & (tau <= w1 + local)
+        lag, peak, second = gyro_norm_lag(
+            ref_s[i],
+            np.asarray(ref_gyr)[i],
+            tau[j],
+            np.asarray(gyr)[j],
+            rate_hz=rate,
+            max_offset_s=local,
+            min_overlap_s=0.8 * third,
+            highpass_s=p.highpass_s,
+        )
+        if peak < p.min_peak or peak - second < p.min_margin:
+            return float("nan"), mid, 0.0
+        lags.append(lag)
+        centres.append(0.5 * (w0 + w1))
+    drift = (lags[1] - lags[0]) / (centres[1] - centres[0])
+    if abs(drift) > MAX_DRIFT:
+        raise IngestError(
+            "clock alignment is inconsistent: the sensors' clocks would drift apart faster than a clock does",
+            where=name,
+            expected=f"|drift| ≤ {MAX_DRIFT * 1e6:g} ppm (the first and last thirds of the recording agree)",
+            found=f"{drift * 1e6:+.0f} ppm (lags {lags[0] * 1e3:+.1f} ms and {lags[1] * 1e3:+.1f} ms)",
+        )
+    return drift, mid, lags[0] + drift * (mid - centres[0])
+
+
+def _corrected_times(rec: Recording, t0: int, offset_s: float, drift: float, pivot_s: float) -> np.ndarray:
+    """Sample times of ``rec`` on the reference's clock (int64 ns): minus ``offset_s`` and, when the drift
+    was measured, minus ``drift · (t − pivot)``.
+    """
+    t = np.asarray(rec.time_ns, dtype=np.int64)
+    if np.isnan(drift) or drift == 0.0:
+        return t - np.int64(int(round(offset_s * NS_PER_S)))
+    tau = (t - t0) / NS_PER_S - offset_s
+    return t - np.rint((offset_s + drift * (tau - pivot_s)) * NS_PER_S).astype(np.int64)
+
+
 def cut_recording(rec: Recording, a: int, z: int, shift_ns: int = 0) -> Recording:
     """Samples ``a:z`` of ``rec``, their times minus ``shift_ns``; QC sample ranges moved with them
     (a finding outside the kept samples keeps its message, without a range).
@@ -416,10 +493,12 @@ def align_sensors(
     rates = [r.info.measured_rate_hz or r.sample_rate_hz for r in recordings.values()]
     rate = p.rate_hz or float(min(1000.0, max(rates)))
     shifts: dict[str, tuple[float, int, float, float]] = {}
+    drifts: dict[str, tuple[float, float]] = {}
     for name in names:
         rec = recordings[name]
         if name == ref_name or method == "header":
             shifts[name] = (0.0, 0, 1.0 if name == ref_name else float("nan"), float("nan"))
+            drifts[name] = (float("nan"), 0.0)
             continue
         lag, peak, second = gyro_norm_lag(
             secs(ref),
@@ -448,10 +527,14 @@ def align_sensors(
                 expected=f"a peak at least {p.min_margin:g} above the next one",
                 found=f"r = {peak:.3f} at {lag:+.3f} s, next {second:.3f}",
             )
-        shifts[name] = (lag, int(round(lag * NS_PER_S)), peak, second)
+        drift, mid, at_mid = _drift(secs(ref), ref.gyr, secs(rec) - lag, rec.gyr, rate, p, name)
+        offset = lag + at_mid  # the offset at the middle of the overlap, the drift's pivot
+        shifts[name] = (offset, int(round(offset * NS_PER_S)), peak, second)
+        drifts[name] = (drift, mid)
+    corrected = {n: _corrected_times(recordings[n], t0, shifts[n][0], *drifts[n]) for n in names}
     # the common span on the reference's clock
-    start = max(int(recordings[n].time_ns[0]) - shifts[n][1] for n in names)
-    end = min(int(recordings[n].time_ns[-1]) - shifts[n][1] for n in names)
+    start = max(int(corrected[n][0]) for n in names)
+    end = min(int(corrected[n][-1]) for n in names)
     if (end - start) / NS_PER_S < p.min_overlap_s:
         raise IngestError(
             "the sensors' recordings hardly overlap in time",
@@ -464,16 +547,19 @@ def align_sensors(
     for name in names:
         rec = recordings[name]
         lag, shift, peak, second = shifts[name]
-        t = np.asarray(rec.time_ns, dtype=np.int64) - shift
+        drift, mid = drifts[name]
+        t = corrected[name]
         a = int(np.searchsorted(t, start, side="left"))
         z = int(np.searchsorted(t, end, side="right"))
-        out[name] = cut_recording(rec, a, z, shift)
+        out[name] = dataclasses.replace(cut_recording(rec, a, z), time_ns=t[a:z])
         clocks.append(
             SensorClock(
                 sensor=name,
                 header_offset_s=(int(rec.time_ns[0]) - t0) / NS_PER_S,
                 residual_offset_s=lag,
                 shift_ns=shift,
+                drift_ppm=drift * 1e6,
+                pivot_ns=t0 + int(round(mid * NS_PER_S)),
                 peak=peak,
                 second_peak=second,
                 cut_start=a,
