@@ -249,3 +249,22 @@ def test_a_weak_clock_correlation_fails_the_ingest(tmp_path):
     assert r.exit_code == 0, r.output
     ms = read_multi_session(tmp_path / "out" / "SIM01-rest.mcap")
     assert ms.clock.method == "header" and ms.clock.sensor("shank").shift_ns == 0
+
+
+def test_a_cut_multi_sensor_file_is_recovered_with_its_sensors(session_file, tmp_path):
+    path, _ = session_file
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap.partial"
+    cut.write_bytes(data[: len(data) * 2 // 3])  # a writer killed two thirds of the way
+    r = CliRunner().invoke(cli, ["recover", str(cut), "-o", str(tmp_path / "rec.mcap")])
+    assert r.exit_code == 3, r.output  # some data lost, said so
+    ms = read_multi_session(tmp_path / "rec.mcap")
+    full = read_multi_session(path)
+    assert ms.names == ("thigh", "shank") and ms.clock.to_dict() == full.clock.to_dict()
+    for n in ms.names:  # what survived is the start of each sensor's samples, unchanged
+        k = len(ms.recording(n))
+        assert 0 < k <= len(full.recording(n))
+        np.testing.assert_array_equal(ms.recording(n).gyr, full.recording(n).gyr[:k])
+        assert ms.recording(n).info.serial == full.recording(n).info.serial
+    with pytest.raises(McapFormatError, match="multi-sensor"):
+        read_session(tmp_path / "rec.mcap")

@@ -687,7 +687,7 @@ def refuse_multi_sensor(meta: dict[str, dict], where: str) -> None:
         names = ", ".join(str(n) for n in meta[META_SENSORS].get("sensors", []))
         raise McapFormatError(
             f"this MCAP is a multi-sensor session (sensors {names}): read it with "
-            "omotion.mcap.read_multi_session (the omotion commands handle every sensor)",
+            "omotion.mcap.read_multi_session (omotion calibrate, fuse and run handle every sensor)",
             where=where,
             expected="a one-sensor session",
             found=f"{len(meta[META_SENSORS].get('sensors', []))} sensors",
