@@ -268,3 +268,26 @@ def test_a_cut_multi_sensor_file_is_recovered_with_its_sensors(session_file, tmp
         assert ms.recording(n).info.serial == full.recording(n).info.serial
     with pytest.raises(McapFormatError, match="multi-sensor"):
         read_session(tmp_path / "rec.mcap")
+
+
+def test_a_sensor_with_bad_times_writes_nothing(tmp_path):
+    import dataclasses
+
+    from omotion.mcap import write_multi_session
+    from omotion.simulation import simulate
+
+    a = simulate("knee-flexion", duration_s=20.0, seed=1)
+    t = a.time_ns.copy()
+    t[100] = t[99]  # not strictly increasing
+    b = dataclasses.replace(a, time_ns=t)
+    with pytest.raises(McapFormatError, match="strictly increasing") as e:
+        write_multi_session({"thigh": a, "shank": b}, tmp_path / "s.mcap", session="S")
+    assert "sensor shank" in str(e.value) and "sample 100" in str(e.value)
+    assert list(tmp_path.iterdir()) == []  # neither the file nor its .partial
+    with pytest.raises(McapFormatError, match="two or more sensors"):
+        write_multi_session({"thigh": a}, tmp_path / "s.mcap", session="S")
+    with pytest.raises(McapFormatError, match="not usable as a topic namespace"):
+        write_multi_session({"thigh": a, "shank/x": a}, tmp_path / "s.mcap", session="S")
+    with pytest.raises(McapFormatError, match="letter case"):
+        write_multi_session({"thigh": a, "THIGH": a}, tmp_path / "s.mcap", session="S")
+    assert list(tmp_path.iterdir()) == []

@@ -162,7 +162,11 @@ class _MultiWriter(SessionWriter):
     ) -> None:
         super().__init__(path, SessionInfo(session=str(sensors_meta["session"])), with_mag=False, **kw)
         self._sensors_meta = sensors_meta
-        self._parts = [_SensorPart(self._w, name, str(self.path), *spec) for name, spec in parts.items()]
+        try:
+            self._parts = [_SensorPart(self._w, name, str(self.path), *spec) for name, spec in parts.items()]
+        except BaseException:
+            self.abort()  # nothing written yet: the partial file goes
+            raise
 
     def write_all(self) -> None:
         self._start(None, complete=True)
