@@ -17,6 +17,7 @@ from omotion.conventions import orientation_errors_deg, quat_from_euler
 from omotion.errors import FusionError
 from omotion.fusion import api
 from omotion.fusion.base import FusionInputs, registry
+from omotion.fusion.flags import ALL_FLAGS
 
 from .conftest import rotation_about, static
 
@@ -86,6 +87,7 @@ def test_output_shape_frame_and_n_in_n_out(name):
         assert (np.linalg.eigvalsh(o.cov_rad2[-1]) >= -1e-15).all()
     for k, v in o.flags.items():
         assert v.shape == (n,) and v.dtype == bool, k
+        assert k in ALL_FLAGS, f"{name}: flag {k!r} is not one of omotion.fusion.flags"
 
 
 @pytest.mark.parametrize("name", FILTERS)

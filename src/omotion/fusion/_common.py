@@ -14,6 +14,7 @@ import numpy as np
 from ..conventions import NS_PER_S, euler_singular, quat_normalize, quat_to_euler
 from ..records import Orientation
 from .base import FusionInputs
+from .flags import FLAG_EULER_SINGULAR
 
 
 def orientation_from_quat(
@@ -51,7 +52,7 @@ def orientation_from_quat(
         eul = euler_rad
     euler_deg = np.rad2deg(eul)
     flags = dict(flags or {})
-    flags["euler_singular"] = euler_singular(eul)
+    flags[FLAG_EULER_SINGULAR] = euler_singular(eul)
     if not heading_available:
         euler_deg[:, 2] = np.nan
         if sigma_deg is not None:

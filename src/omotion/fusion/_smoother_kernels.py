@@ -42,6 +42,12 @@ P_MAG_MIN_H = 9  # minimum horizontal field to use, µT
 P_MAG_TILT_COUPLING = 10  # 1: heading update with the full Jacobian, 0: heading only, -1: no magnetometer
 N_PARAMS = 11
 
+# bits of the per-sample int8 flags written by forward_kernel (smoother.py turns them into the named
+# flags of omotion.fusion.flags; the numpy reference sets the same bits)
+BIT_ACC_UNUSED = 1  # the acc sample was not used (-> FLAG_ACC_REJECTED)
+BIT_MAG_DISTURBED = 2  # the field sample is disturbed (-> FLAG_MAG_DISTURBED)
+BIT_MAG_USED = 4  # the field sample entered the heading update (-> diagnostic mag_used)
+
 # order of the 21 stored covariance entries: the upper triangle of the 6×6 matrix, row by row
 TRIU = tuple((i, j) for i in range(6) for j in range(i, 6))
 
@@ -248,8 +254,9 @@ def forward_kernel(
     effect inside one block is neglected). With ``m_ep = 1`` this is the per-sample filter.
 
     Per sample (N): ``q_out`` (N, 4) the nominal quaternion (the filtered one at epoch samples),
-    ``b_out`` (N, 3) the bias used, ``flags_out`` (N,) int8 (bit 0 acc not used, bit 1 mag disturbed,
-    bit 2 mag used), ``diag_out`` (N, 4) acc innovation x, y (rad), mag innovation, dip deviation (rad);
+    ``b_out`` (N, 3) the bias used, ``flags_out`` (N,) int8 (bits :data:`BIT_ACC_UNUSED`,
+    :data:`BIT_MAG_DISTURBED`, :data:`BIT_MAG_USED`), ``diag_out`` (N, 4) acc innovation x, y (rad),
+    mag innovation, dip deviation (rad);
     ``b_out`` and ``diag_out`` are not written when ``b_out`` has no rows.
     Per epoch (E): ``qe_out`` (E, 4), ``be_out`` (E, 3) filtered state, ``P_out`` (E, 21) filtered
     covariance, upper triangle row by row (:data:`TRIU`), ``x_out`` (E, 6) the injected error state,
@@ -337,7 +344,7 @@ def forward_kernel(
                 za0 += d0 * ia
                 za1 += d1 * ia
             else:
-                fl |= 1
+                fl |= BIT_ACC_UNUSED
                 d0 = math.nan
                 d1 = math.nan
             # magnetometer heading: horizontal earth-frame field should point north (+y)
@@ -355,7 +362,7 @@ def forward_kernel(
                 dd = (dip - prm[P_MAG_DIP_REF]) * inv_dip_tol
                 d3 = dip - prm[P_MAG_DIP_REF]
                 if dn * dn > 1.0 or dd * dd > 1.0 or hn < prm[P_MAG_MIN_H]:
-                    fl |= 2
+                    fl |= BIT_MAG_DISTURBED
                 else:
                     nu = math.atan2(ex, ey)
                     d2 = nu
@@ -373,7 +380,7 @@ def forward_kernel(
                     zm += nu * im
                     zh0 += c * ex * im
                     zh1 += c * ey * im
-                    fl |= 4
+                    fl |= BIT_MAG_USED
             if rest[k]:
                 nr += 1.0
                 zr0 += gyr[k, 0] - b[0]

@@ -29,6 +29,7 @@ from ..errors import FusionError
 from ..records import Orientation
 from ._common import has_heading, hold_last, orientation_from_quat
 from .base import FilterSpec, FusionInputs, register
+from .flags import FLAG_MAG_DISTURBED, FLAG_REST
 
 
 def _require(module: str, filter_name: str) -> Any:
@@ -92,9 +93,9 @@ def _vqf_arrays(inputs: FusionInputs, heading: bool):
 
 def _vqf_orientation(name: str, inputs, out: dict, heading: bool, params) -> Orientation:
     q = out["quat9D"] if heading else out["quat6D"]
-    flags = {"rest": np.asarray(out["restDetected"], dtype=bool)}
+    flags = {FLAG_REST: np.asarray(out["restDetected"], dtype=bool)}
     if heading and "magDistDetected" in out:
-        flags["mag_disturbed"] = np.asarray(out["magDistDetected"], dtype=bool)
+        flags[FLAG_MAG_DISTURBED] = np.asarray(out["magDistDetected"], dtype=bool)
     diag = {}
     if "biasSigma" in out:
         diag["bias_sigma_rad_s"] = np.asarray(out["biasSigma"], dtype=float)

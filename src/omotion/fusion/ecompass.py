@@ -41,6 +41,7 @@ from ..conventions import quat_from_euler
 from ..records import Orientation
 from ._common import hold_last, orientation_from_quat
 from .base import FilterSpec, FusionInputs, register
+from .flags import FLAG_MAG_HELD
 
 
 @dataclass(frozen=True)
@@ -95,7 +96,7 @@ def run_ecompass_online(
     last = (state or {}).get("last_mag")
     if heading:
         mag, held = hold_last(inputs.mag, last)
-        flags["mag_held"] = held
+        flags[FLAG_MAG_HELD] = held
         last = mag[-1].copy() if len(mag) else last
     q = ecompass_quat(inputs.acc, mag)
     o = orientation_from_quat("ecompass", inputs, q, heading_available=heading, flags=flags, params=params)

@@ -147,6 +147,13 @@ from ..errors import FusionError
 from ..records import Orientation
 from ._common import has_heading, orientation_from_quat, split_dt
 from .base import FilterSpec, FusionInputs, register, register_alias
+from .flags import (
+    FLAG_ACC_REJECTED,
+    FLAG_EULER_SINGULAR,
+    FLAG_INNOVATION_REJECTED,
+    FLAG_MAG_DISTURBED,
+    FLAG_SINGULAR_ZONE,
+)
 
 NAME = "paper"
 #: the name of this filter before it was renamed ``paper`` (accepted, with a warning, for one release)
@@ -946,10 +953,10 @@ def _assemble(
         "euler_bias_rad_s": b_euler,
     }
     flags = {
-        "acc_rejected": ~acc_ok,
-        "mag_disturbed": disturbed,
-        "singular_zone": sing,
-        "innovation_rejected": rej,
+        FLAG_ACC_REJECTED: ~acc_ok,
+        FLAG_MAG_DISTURBED: disturbed,
+        FLAG_SINGULAR_ZONE: sing,
+        FLAG_INNOVATION_REJECTED: rej,
     }
     return orientation_from_quat(
         NAME,
@@ -1137,11 +1144,11 @@ def run_paper_online(
         "euler_bias_rad_s": ebias,
     }
     flags = {
-        "acc_rejected": f_acc,
-        "mag_disturbed": f_mag,
-        "singular_zone": f_sing,
-        "innovation_rejected": f_rej,
-        "euler_singular": f_eul,
+        FLAG_ACC_REJECTED: f_acc,
+        FLAG_MAG_DISTURBED: f_mag,
+        FLAG_SINGULAR_ZONE: f_sing,
+        FLAG_INNOVATION_REJECTED: f_rej,
+        FLAG_EULER_SINGULAR: f_eul,
     }
     o = Orientation(
         filter=NAME,

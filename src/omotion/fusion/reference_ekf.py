@@ -99,7 +99,7 @@ def _measure(pr, j: int, q: np.ndarray, b: np.ndarray, sums: _Sums) -> tuple[int
         sums.za += np.array([g_e[1], -g_e[0]]) * inv
         diag[:2] = g_e[1], -g_e[0]
     else:
-        fl |= 1
+        fl |= K.BIT_ACC_UNUSED
     m = pr.mag[j]
     if prm[K.P_MAG_TILT_COUPLING] >= 0 and np.isfinite(m).all():
         m_e = R @ m
@@ -109,7 +109,7 @@ def _measure(pr, j: int, q: np.ndarray, b: np.ndarray, sums: _Sums) -> tuple[int
         dd = (dip - prm[K.P_MAG_DIP_REF]) / prm[K.P_MAG_DIP_TOL]
         diag[3] = dip - prm[K.P_MAG_DIP_REF]
         if dn**2 > 1 or dd**2 > 1 or h < prm[K.P_MAG_MIN_H]:
-            fl |= 2
+            fl |= K.BIT_MAG_DISTURBED
         else:
             nu = float(np.arctan2(m_e[0], m_e[1]))
             r = prm[K.P_MAG_VAR] / h**2 * (1.0 + 3.0 * (dn**2 + dd**2))
@@ -122,7 +122,7 @@ def _measure(pr, j: int, q: np.ndarray, b: np.ndarray, sums: _Sums) -> tuple[int
             sums.zm += nu_unwrapped / r
             sums.zh += h01 / r
             diag[2] = nu
-            fl |= 4
+            fl |= K.BIT_MAG_USED
     if pr.rest[j]:
         sums.nr += 1
         sums.zr += pr.gyr[j] - b

@@ -182,6 +182,7 @@ from ..errors import FusionError
 from ..records import Orientation
 from . import _smoother_kernels as K
 from .base import FilterSpec, FusionInputs, register
+from .flags import FLAG_ACC_REJECTED, FLAG_MAG_DISTURBED, FLAG_REST
 from .uncertainty import SigmaModelParams, apply_sigma_model
 
 __all__ = [
@@ -1017,16 +1018,20 @@ def _orientation(
         sig[:, 2] = np.nan
     fl = fw["flags"]
     fl_acc = fl if fw_acc is None else fw_acc["flags"]
-    acc_rej = (fl_acc & 1).astype(bool)
+    acc_rej = (fl_acc & K.BIT_ACC_UNUSED).astype(bool)
     if pr.acc_rejected is not None:
         acc_rej |= pr.acc_rejected
-    flags = {"acc_rejected": acc_rej, "mag_disturbed": (fl & 2).astype(bool), "rest": pr.rest.copy()}
+    flags = {
+        FLAG_ACC_REJECTED: acc_rej,
+        FLAG_MAG_DISTURBED: (fl & K.BIT_MAG_DISTURBED).astype(bool),
+        FLAG_REST: pr.rest.copy(),
+    }
     diag = fw["diag"]
     diagnostics = {
         "acc_innovation_rad": diag[:, :2],
         "mag_innovation_rad": diag[:, 2],
         "mag_dip_deviation_rad": diag[:, 3],
-        "mag_used": (fl & 4).astype(bool),
+        "mag_used": (fl & K.BIT_MAG_USED).astype(bool),
     }
     if "nis" in fw:
         # per sample, the value of its epoch: acc from the pass whose tilt is the result, heading

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..conventions import NS_PER_S
 from ..errors import ReportError
+from ..fusion.flags import FLAG_ACC_REJECTED, FLAG_MAG_DISTURBED, FLAG_REST
 from ..ingest.raw import ROW_REMOVED_KINDS, ROW_REPAIRED_KINDS
 from ..records import FindingKind, Orientation, QCReport, Recording
 from ..spans import spans_s
@@ -27,9 +28,9 @@ _SKIP_KINDS = tuple(sorted(ROW_REMOVED_KINDS | {FindingKind.SKIPPED_ROW, Finding
 _REPAIR_KINDS = tuple(sorted(ROW_REPAIRED_KINDS | {FindingKind.REPAIRED_ROW}))
 
 _ORIENTATION_FLAGS = {
-    "mag_disturbed": "magnetic disturbance",
-    "acc_rejected": "acceleration rejected",
-    "rest": "at rest",
+    FLAG_MAG_DISTURBED: "magnetic disturbance",
+    FLAG_ACC_REJECTED: "acceleration rejected",
+    FLAG_REST: "at rest",
 }
 
 

@@ -1,0 +1,94 @@
+"""Peak memory of the smoother on long simulated 100 Hz sessions (issue 15 item 1), printed as a table.
+
+Run: ``python benchmarks/bench_smoother_memory.py [--hours 1 4] [--work DIR]``.
+
+Each session (knee flexion, 100 Hz, magnetometer at the same rate) is simulated once and its prepared
+:class:`~omotion.fusion.base.FusionInputs` saved as ``.npy`` files in ``--work`` (a temp dir by
+default); then a fresh subprocess loads them (memory-mapped, so the inputs cost page cache, not heap),
+runs :func:`~omotion.fusion.smoother.run_smoother` and reports its peak RSS (``ru_maxrss``), the RSS
+after loading (the interpreter, numpy, numba and the compiled kernels) and the wall time. Only a
+table, never an assertion: the numbers depend on the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+_CHILD = r"""
+import json, resource, sys, time
+from pathlib import Path
+import numpy as np
+from omotion.fusion.base import FusionInputs
+from omotion.fusion import smoother
+
+d = Path(sys.argv[1])
+meta = json.loads((d / "meta.json").read_text())
+arr = {k: np.load(d / f"{k}.npy", mmap_mode="r") for k in ("time_ns", "acc", "gyr", "mag", "dt_s")}
+inp = FusionInputs(sample_rate_hz=meta["sample_rate_hz"], **arr)
+# warm the numba cache on a short slice so that compilation is not in the measured part
+smoother.run_smoother(FusionInputs(sample_rate_hz=meta["sample_rate_hz"],
+                      **{k: np.array(v[:3000]) for k, v in arr.items()}))
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+t0 = time.perf_counter()
+o = smoother.run_smoother(inp)
+wall = time.perf_counter() - t0
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+out_mb = sum(v.nbytes for v in (o.quat, o.euler_deg, o.sigma_deg, o.cov_rad2, o.gyro_bias_rad_s)) / 2**20
+out_mb += sum(v.nbytes for v in [*o.flags.values(), *o.diagnostics.values()]) / 2**20
+print(json.dumps({"n": len(o), "peak_mb": peak / 1024, "base_mb": base / 1024, "wall_s": wall,
+                  "output_mb": out_mb}))
+"""
+
+
+def _make(hours: float, work: Path) -> Path:
+    import numpy as np
+
+    from omotion.fusion.api import prepare_inputs
+    from omotion.simulation import simulate
+
+    d = work / f"knee_{hours:g}h"
+    if (d / "meta.json").exists():
+        return d
+    d.mkdir(parents=True, exist_ok=True)
+    rec = simulate("knee-flexion", duration_s=hours * 3600.0, sample_rate_hz=100.0, seed=1)
+    inp = prepare_inputs(rec)
+    for k in ("time_ns", "acc", "gyr", "mag", "dt_s"):
+        np.save(d / f"{k}.npy", np.asarray(getattr(inp, k)))
+    (d / "meta.json").write_text(json.dumps({"sample_rate_hz": inp.sample_rate_hz}))
+    return d
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--hours", type=float, nargs="+", default=[1.0, 4.0])
+    ap.add_argument("--work", type=Path, default=None, help="where the simulated inputs are kept")
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="omotion-smoother-mem-") as tmp:
+        work = args.work or Path(tmp)
+        print(
+            f"{'hours':>5} {'samples':>9} {'peak RSS MB':>12} {'after load MB':>14} {'output MB':>10}"
+            f" {'wall s':>7}"
+        )
+        for h in args.hours:
+            d = _make(h, work)
+            r = subprocess.run(
+                [sys.executable, "-c", _CHILD, str(d)], capture_output=True, text=True, check=False
+            )
+            if r.returncode != 0:
+                print(r.stderr, file=sys.stderr)
+                return 1
+            m = json.loads(r.stdout.strip().splitlines()[-1])
+            print(
+                f"{h:>5g} {m['n']:>9} {m['peak_mb']:>12.0f} {m['base_mb']:>14.0f} {m['output_mb']:>10.0f}"
+                f" {m['wall_s']:>7.1f}"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
