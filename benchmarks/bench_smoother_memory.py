@@ -4,9 +4,10 @@ Run: ``python benchmarks/bench_smoother_memory.py [--hours 1 4] [--work DIR]``.
 
 Each session (knee flexion, 100 Hz, magnetometer at the same rate) is simulated once and its prepared
 :class:`~omotion.fusion.base.FusionInputs` saved as ``.npy`` files in ``--work`` (a temp dir by
-default); then a fresh subprocess loads them (memory-mapped, so the inputs cost page cache, not heap),
-runs :func:`~omotion.fusion.smoother.run_smoother` and reports its peak RSS (``ru_maxrss``), the RSS
-after loading (the interpreter, numpy, numba and the compiled kernels) and the wall time. Only a
+default); then a fresh subprocess loads them, runs :func:`~omotion.fusion.smoother.run_smoother` and
+reports its peak RSS (``VmHWM`` of ``/proc/self/status``; ``ru_maxrss`` would include the parent's
+peak, it survives ``exec``), the peak before the run (inputs, interpreter, numpy, numba and the
+kernels compiled on a short warm-up slice), the size of the returned arrays and the wall time. Only a
 table, never an assertion: the numbers depend on the machine.
 """
 
@@ -20,7 +21,7 @@ import tempfile
 from pathlib import Path
 
 _CHILD = r"""
-import json, resource, sys, time
+import json, sys, time
 from pathlib import Path
 import numpy as np
 from omotion.fusion.base import FusionInputs
@@ -28,19 +29,26 @@ from omotion.fusion import smoother
 
 d = Path(sys.argv[1])
 meta = json.loads((d / "meta.json").read_text())
-arr = {k: np.load(d / f"{k}.npy", mmap_mode="r") for k in ("time_ns", "acc", "gyr", "mag", "dt_s")}
+arr = {k: np.load(d / f"{k}.npy") for k in ("time_ns", "acc", "gyr", "mag", "dt_s")}
 inp = FusionInputs(sample_rate_hz=meta["sample_rate_hz"], **arr)
 # warm the numba cache on a short slice so that compilation is not in the measured part
 smoother.run_smoother(FusionInputs(sample_rate_hz=meta["sample_rate_hz"],
                       **{k: np.array(v[:3000]) for k, v in arr.items()}))
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+def hwm_mb():  # this process's peak RSS (VmHWM: unlike ru_maxrss, not inherited from the parent)
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    raise RuntimeError("no VmHWM in /proc/self/status")
+
+
+base = hwm_mb()
 t0 = time.perf_counter()
 o = smoother.run_smoother(inp)
 wall = time.perf_counter() - t0
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+peak = hwm_mb()
 out_mb = sum(v.nbytes for v in (o.quat, o.euler_deg, o.sigma_deg, o.cov_rad2, o.gyro_bias_rad_s)) / 2**20
 out_mb += sum(v.nbytes for v in [*o.flags.values(), *o.diagnostics.values()]) / 2**20
-print(json.dumps({"n": len(o), "peak_mb": peak / 1024, "base_mb": base / 1024, "wall_s": wall,
+print(json.dumps({"n": len(o), "peak_mb": peak, "base_mb": base, "wall_s": wall,
                   "output_mb": out_mb}))
 """
 

@@ -3,7 +3,8 @@
 Checks: 180° turns about each body axis are tracked; zero motion keeps the start orientation;
 output shapes and the ENU frame; N samples in, N out; without a magnetometer a 6-D result with
 heading unavailable; and, for filters with an online form (``FilterSpec.run_online``), a run split
-in two with the state handed over equals one run.
+into blocks anywhere with the state handed over equals one run bit for bit, the state a typed,
+frozen record that a call leaves unchanged.
 """
 
 from __future__ import annotations
@@ -121,18 +122,115 @@ def _slice_inputs(inp: FusionInputs, lo: int, hi: int) -> FusionInputs:
     )
 
 
-@pytest.mark.parametrize("name", FILTERS)
-def test_split_run_with_state_handed_over_equals_one_run(name):
+ONLINE = [n for n in FILTERS if registry()[n].run_online is not None]
+#: filters that are offline by nature (no state to hand over), with the reason
+OFFLINE_REASON = {
+    "smoother": "the backward pass needs the whole recording",
+    "ekf": "the smoother's forward pass: its acc average and rest windows are centred (use the future)",
+    "vqf-offline": "vqf.offlineVQF filters forwards and backwards over the whole recording",
+    "imufusion": "one Python call per sample, kept for comparison only (benchmark)",
+}
+
+
+def test_every_filter_is_online_or_says_why_not():
+    assert set(FILTERS) - set(ONLINE) == set(OFFLINE_REASON)
+
+
+def _cut_sets(n: int) -> list[list[int]]:
+    """Block boundaries (sorted cut indices) to try: one-sample blocks at the start, at the end and
+    in the middle, and seeded random cuts (2 to 6 blocks), always including some of length 1.
+    """
+    rng = np.random.default_rng(20261216)
+    sets = [[1], [n - 1], [1, 2, 3], [n // 2, n // 2 + 1], [n - 2, n - 1], [1, n - 1]]
+    for _ in range(6):
+        k = int(rng.integers(1, 6))
+        cuts = set(int(c) for c in rng.integers(1, n, size=k))
+        c = int(rng.integers(1, n - 1))
+        cuts |= {c, c + 1}  # a block of one sample somewhere
+        sets.append(sorted(cuts))
+    return sets
+
+
+def _arrays(o):
+    out = {"quat": o.quat, "euler_deg": o.euler_deg, "time_ns": o.time_ns}
+    for k in ("sigma_deg", "cov_rad2", "gyro_bias_rad_s"):
+        if getattr(o, k) is not None:
+            out[k] = getattr(o, k)
+    out.update({f"flags.{k}": v for k, v in o.flags.items()})
+    out.update({f"diagnostics.{k}": v for k, v in o.diagnostics.items()})
+    return out
+
+
+def _joined(parts):
+    keys = _arrays(parts[0]).keys()
+    for p in parts[1:]:
+        assert _arrays(p).keys() == keys
+    return {k: np.concatenate([_arrays(p)[k] for p in parts]) for k in keys}
+
+
+def _run_in_blocks(spec, inp, params, cuts):
+    bounds = [0, *cuts, len(inp.time_ns)]
+    parts, state = [], None
+    for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+        o, state = spec.run_online(_slice_inputs(inp, lo, hi), params, state)
+        assert isinstance(state, spec.state_type)
+        parts.append(o)
+    return parts, state
+
+
+@pytest.mark.parametrize("mag_every", [1, 3])
+@pytest.mark.parametrize("name", ONLINE)
+def test_split_run_with_state_handed_over_equals_one_run(name, mag_every):
+    """Blocks anywhere (one-sample blocks first, last and in the middle, random cuts), the state handed
+    over: every output array equal, bit for bit, to one run. With ``mag_every`` 3 the magnetometer has
+    a sample every third row (NaN rows between), so blocks start and end on rows without one.
+    """
     spec = registry()[name]
-    if spec.run_online is None:
-        pytest.skip(f"{name} has no online form (FilterSpec.run_online is None): no state to hand over")
     rec = rotation_about(2, np.pi, acc_noise=0.02, gyr_noise=0.002, mag_noise=0.3, seed=4)
     inp = api.prepare_inputs(rec)
+    if mag_every > 1:
+        mag = inp.mag.copy()
+        mag[np.arange(len(mag)) % mag_every != 0] = np.nan
+        inp = dataclasses.replace(inp, mag=mag)
     params = api.filter_params(name)
     whole, _ = spec.run_online(inp, params, None)
-    cut = 317
-    first, state = spec.run_online(_slice_inputs(inp, 0, cut), params, None)
-    second, _ = spec.run_online(_slice_inputs(inp, cut, len(rec)), params, state)
-    joined = np.vstack([first.quat, second.quat])
-    np.testing.assert_allclose(joined, whole.quat, atol=1e-10, rtol=0)
-    assert len(first) + len(second) == len(whole)
+    want = _arrays(whole)
+    n = len(rec)
+    for cuts in _cut_sets(n):
+        parts, _ = _run_in_blocks(spec, inp, params, cuts)
+        got = _joined(parts)
+        assert got.keys() == want.keys()
+        for k in want:
+            np.testing.assert_array_equal(got[k], want[k], err_msg=f"{name}: {k} differs with cuts {cuts}")
+        assert all(p.heading_available == whole.heading_available for p in parts)
+
+
+@pytest.mark.parametrize("name", ONLINE)
+def test_online_state_is_a_typed_frozen_record_left_unchanged(name):
+    """The state is the filter's ``State`` dataclass (frozen, typed fields, no dict or tuple; VQF's own
+    state record is the one mapping, defined by the library), survives pickling, and a call does not
+    change the state it is given: the same block rerun from it gives the same result.
+    """
+    import pickle
+    import typing
+
+    spec = registry()[name]
+    assert dataclasses.is_dataclass(spec.state_type) and spec.state_type.__dataclass_params__.frozen
+    hints = typing.get_type_hints(spec.state_type)
+    for f in dataclasses.fields(spec.state_type):
+        if f.name == "library_state":
+            continue
+        origin = typing.get_origin(hints[f.name]) or hints[f.name]
+        assert origin not in (dict, tuple, list), f"{name}.{f.name}: {hints[f.name]}"
+    rec = rotation_about(0, np.pi / 2, acc_noise=0.02, gyr_noise=0.002, mag_noise=0.3, seed=5)
+    inp = api.prepare_inputs(rec)
+    params = api.filter_params(name)
+    _, state = spec.run_online(_slice_inputs(inp, 0, 250), params, None)
+    again = pickle.loads(pickle.dumps(state))
+    second = _slice_inputs(inp, 250, len(rec))
+    a, _ = spec.run_online(second, params, state)
+    b, _ = spec.run_online(second, params, state)
+    c, _ = spec.run_online(second, params, again)
+    for k, v in _arrays(a).items():
+        np.testing.assert_array_equal(_arrays(b)[k], v, err_msg=f"{name}: {k} (state changed by a call)")
+        np.testing.assert_array_equal(_arrays(c)[k], v, err_msg=f"{name}: {k} (pickled state)")

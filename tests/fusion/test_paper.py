@@ -96,7 +96,7 @@ def test_fast_path_equals_reference_in_steady_state():
     inp = api.prepare_inputs(rec)
     p = dataclasses.replace(api.filter_params("paper"), bias_walk_rad_s_sqrt_s=0.03)
     fast, state = paper.run_paper_online(inp, p)
-    assert (state["meta"][:, 0] == 1.0).all(), "steady state never reached: the shortcut was not exercised"
+    assert (state.meta[:, 0] == 1.0).all(), "steady state never reached: the shortcut was not exercised"
     _compare(fast, paper.run_reference(inp, p))
 
 

@@ -118,12 +118,13 @@ def hold_last(mag: np.ndarray, last: np.ndarray | None = None) -> tuple[np.ndarr
     return out, held
 
 
-def has_heading(inputs: FusionInputs, state: dict | None = None) -> bool:
-    """Does the run have a heading: ``state["heading"]`` when continuing a run, else whether
-    ``inputs.mag`` has at least one finite row (checked block by block: usually the first decides).
+def has_heading(inputs: FusionInputs, state: Any = None) -> bool:
+    """Does the run have a heading: ``state.heading`` when continuing a run (every online filter's
+    State has that field: the first block decides for the whole run), else whether ``inputs.mag``
+    has at least one finite row (checked block by block: usually the first decides).
     """
     if state is not None:
-        return bool(state["heading"])
+        return bool(state.heading)
     if inputs.mag is None:
         return False
     for a in range(0, len(inputs.mag), 4096):

@@ -2,7 +2,7 @@
 
 * ``vqf`` — VQF (Laidig & Seel 2023), ``vqf.VQF(Ts).updateBatch`` (C++), 9-D when a magnetometer is
   present, else 6-D. VQF's quaternion is already sensor → ENU, scalar-first (the convention omotion
-  follows). Online form: VQF's complete ``state`` dict is handed over between calls.
+  follows). Online form: VQF's complete state is handed over between calls (:class:`VqfState`).
 * ``vqf-offline`` — ``vqf.offlineVQF`` (acausal; no online form).
 * ``imufusion`` — x-io's Fusion AHRS (``imufusion.Ahrs``), set to ``CONVENTION_ENU`` so no frame
   conversion is needed; inputs converted to its units (gyroscope °/s, accelerometer g). Fusion has
@@ -18,7 +18,9 @@ missing, a FusionError says ``pip install omotion[compare]``.
 
 from __future__ import annotations
 
+import copy
 import importlib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -111,22 +113,40 @@ def _vqf_orientation(name: str, inputs, out: dict, heading: bool, params) -> Ori
     )
 
 
+@dataclass(frozen=True)
+class VqfState:
+    """What VQF carries from one block to the next.
+
+    Attributes
+    ----------
+    library_state : VQF's own complete state, as ``vqf.VQF.state`` gives it and takes it back (the
+        fields of ``PyVQFState``: a name → array mapping defined by the library, not by omotion; it is
+        handed back unchanged).
+    ts : the sample period VQF was built with, s (that of the first block).
+    heading : whether the run has a heading (decided by the first block).
+    """
+
+    library_state: Mapping[str, Any]
+    ts: float
+    heading: bool
+
+
 def run_vqf_online(
-    inputs: FusionInputs, params: VqfParams, state: dict | None = None
-) -> tuple[Orientation, dict]:
+    inputs: FusionInputs, params: VqfParams, state: VqfState | None = None
+) -> tuple[Orientation, VqfState]:
     """VQF over ``inputs`` from ``state`` (None: a fresh start); the orientation and the state to continue
     with.
     """
     vqf = _require("vqf", "vqf")
     heading = has_heading(inputs, state)
-    ts = float(state["ts"]) if state is not None else 1.0 / inputs.sample_rate_hz
+    ts = float(state.ts) if state is not None else 1.0 / inputs.sample_rate_hz
     f = vqf.VQF(ts, **params.vqf_kwargs())
     if state is not None:
-        f.state = state["vqf_state"]
+        f.state = copy.deepcopy(dict(state.library_state))
     gyr, acc, mag = _vqf_arrays(inputs, heading)
     out = f.updateBatch(gyr, acc, mag) if heading else f.updateBatch(gyr, acc)
     o = _vqf_orientation("vqf", inputs, out, heading, params)
-    return o, {"vqf_state": f.state, "ts": ts, "heading": heading}
+    return o, VqfState(library_state=f.state, ts=ts, heading=heading)
 
 
 def run_vqf(inputs: FusionInputs, params: VqfParams) -> Orientation:
@@ -218,6 +238,7 @@ register(
         params_type=VqfParams,
         description="VQF (Laidig & Seel 2023), C++ updateBatch [extra: compare]",
         run_online=run_vqf_online,
+        state_type=VqfState,
     )
 )
 register(

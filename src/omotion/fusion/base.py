@@ -56,11 +56,15 @@ class FilterSpec:
     """A registered filter.
 
     ``run(inputs, params) -> Orientation`` processes a whole recording. Filters with an online form
-    also give ``run_online(inputs, params, state) -> (Orientation, state)``: ``state=None`` starts
-    from the filter's own initialisation; the returned state (an opaque, picklable object) handed to
-    the next call continues the run exactly, so splitting a recording in two and handing the state
-    over gives the same result as one run (checked by ``tests/fusion/test_contract.py``). Offline
-    filters (smoothers, batch-only libraries) leave it None.
+    also give ``run_online(inputs, params, state) -> (Orientation, state)`` and ``state_type``, their
+    ``State``: a frozen dataclass with typed fields (arrays, numbers, never a dict or tuple of
+    unnamed parts, as VQF's ``PyVQFState``), picklable, with a ``heading`` field (the first block
+    decides whether the run has a heading). ``state=None`` starts from the filter's own
+    initialisation; the returned state handed to the next call continues the run exactly, so a
+    recording split into blocks anywhere, the state handed over, gives the same result as one run
+    (checked by ``tests/fusion/test_contract.py``). The call never changes the state it is given (a
+    block can be rerun from the same state). Offline filters (smoothers, batch-only libraries)
+    leave both None.
     """
 
     name: str
@@ -69,6 +73,7 @@ class FilterSpec:
     description: str = ""
     needs_mag: bool = False
     run_online: Callable[[FusionInputs, Any, Any], tuple[Orientation, Any]] | None = None
+    state_type: type | None = None
 
 
 _REGISTRY: dict[str, FilterSpec] = {}

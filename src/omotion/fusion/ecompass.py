@@ -39,7 +39,7 @@ import numpy as np
 
 from ..conventions import quat_from_euler
 from ..records import Orientation
-from ._common import hold_last, orientation_from_quat
+from ._common import has_heading, hold_last, orientation_from_quat
 from .base import FilterSpec, FusionInputs, register
 from .flags import FLAG_MAG_HELD
 
@@ -84,23 +84,39 @@ def ecompass_quat(acc: np.ndarray, mag: np.ndarray | None) -> np.ndarray:
     return quat_from_euler(r, p, y)
 
 
+@dataclass(frozen=True)
+class EcompassState:
+    """What the e-compass carries from one block to the next.
+
+    Attributes
+    ----------
+    heading : whether the run has a heading (decided by the first block).
+    last_mag : (3,) the last magnetometer sample, µT, calibrated, sensor frame (held over NaN rows of
+        the next block), or None before the first one.
+    """
+
+    heading: bool
+    last_mag: np.ndarray | None = None
+
+
 def run_ecompass_online(
-    inputs: FusionInputs, params: EcompassParams, state: dict | None = None
-) -> tuple[Orientation, dict]:
+    inputs: FusionInputs, params: EcompassParams, state: EcompassState | None = None
+) -> tuple[Orientation, EcompassState]:
     """Per-sample e-compass; ``state`` holds the last magnetometer sample (for NaN rows)."""
-    heading = inputs.mag is not None and bool(
-        np.isfinite(inputs.mag).all(axis=1).any() or (state or {}).get("last_mag") is not None
-    )
+    heading = has_heading(inputs, state)
     flags: dict[str, np.ndarray] = {}
     mag = None
-    last = (state or {}).get("last_mag")
-    if heading:
+    last = state.last_mag if state is not None else None
+    if heading and inputs.mag is not None:
         mag, held = hold_last(inputs.mag, last)
         flags[FLAG_MAG_HELD] = held
         last = mag[-1].copy() if len(mag) else last
+    elif heading:  # a block without a magnetometer array in a run with a heading: hold the last sample
+        mag = np.broadcast_to(last, (len(inputs.acc), 3))
+        flags[FLAG_MAG_HELD] = np.ones(len(inputs.acc), dtype=bool)
     q = ecompass_quat(inputs.acc, mag)
     o = orientation_from_quat("ecompass", inputs, q, heading_available=heading, flags=flags, params=params)
-    return o, {"last_mag": last}
+    return o, EcompassState(heading=heading, last_mag=last)
 
 
 def run_ecompass(inputs: FusionInputs, params: EcompassParams) -> Orientation:
@@ -115,5 +131,6 @@ SPEC = register(
         params_type=EcompassParams,
         description="per-sample tilt-compensated e-compass (paper eq. 5, AN4248)",
         run_online=run_ecompass_online,
+        state_type=EcompassState,
     )
 )

@@ -137,7 +137,7 @@ the code that implements them.
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 
 import numba as nb
 import numpy as np
@@ -843,25 +843,56 @@ def _noise(params: PaperParams, heading: bool):
     return ra, rr, init_sig
 
 
-def _new_state(heading: bool, mag_ref: float | None) -> dict:
-    return {
-        "acc_x": np.zeros(3),
-        "acc_p": np.zeros(1),
-        "gyr_x": np.zeros(3),
-        "gyr_p": np.zeros(1),
-        "X": np.zeros((3, 3)),
-        "P": np.zeros((3, 3, 3)),
-        "Kc": np.zeros((3, 3, 2)),
-        "Pc": np.zeros((3, 3, 3)),
-        "meta": np.zeros((3, 5)),
-        "last_time_ns": None,
-        "heading": heading,
-        "mag_ref": mag_ref,
-    }
+@dataclass(frozen=True)
+class PaperState:
+    """The complete state of the paper's filter between two blocks (as VQF's ``PyVQFState``).
 
+    The arrays are those the numba kernels update in place (:func:`_stage1_kernel`,
+    :func:`_angle_kernel`); :func:`run_paper_online` works on a copy (:meth:`copy`), so a state
+    handed in is never changed.
 
-def _copy_state(state: dict) -> dict:
-    return {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in state.items()}
+    Attributes
+    ----------
+    acc_x : (3,) stage-1 filtered specific force, m/s², sensor frame.
+    acc_p : (1,) its error variance (shared by the three axes), (m/s²)².
+    gyr_x : (3,) stage-1 filtered angular rate, rad/s, sensor frame.
+    gyr_p : (1,) its error variance, (rad/s)².
+    X : (3, 3) the three angle filters' states, one row per angle (roll, pitch, yaw), each
+        ``[α rad, −ω rad/s, −b rad/s]`` (the paper's sign convention, module docstring).
+    P : (3, 3, 3) their posterior covariances.
+    Kc : (3, 3, 2) the cached steady-state gains (angle and rate columns) per angle.
+    meta : (3, 5) per angle: converged (1/0), the ``dt`` and the measurement-pattern code of the
+        cached gain, initialised (1/0), time of consecutive innovation-gate rejections (s).
+    last_time_ns : time of the last sample, ns; None before the first block.
+    heading : whether the run has a heading (decided by the first block).
+    mag_ref : the reference field norm of the field-norm gate, µT (the calibration's, else the
+        median norm of the first block); None without a magnetometer.
+    """
+
+    acc_x: np.ndarray
+    acc_p: np.ndarray
+    gyr_x: np.ndarray
+    gyr_p: np.ndarray
+    X: np.ndarray
+    P: np.ndarray
+    Kc: np.ndarray
+    meta: np.ndarray
+    last_time_ns: int | None
+    heading: bool
+    mag_ref: float | None
+
+    @classmethod
+    def new(cls, heading: bool, mag_ref: float | None) -> PaperState:
+        """The state before the first sample (the kernels initialise from the first sample)."""
+        z = np.zeros
+        return cls(
+            z(3), z(1), z(3), z(1), z((3, 3)), z((3, 3, 3)), z((3, 3, 2)), z((3, 5)), None, heading, mag_ref
+        )
+
+    def copy(self) -> PaperState:
+        """A deep copy (fresh arrays for the kernels to update)."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return replace(self, **{k: v.copy() for k, v in values.items() if isinstance(v, np.ndarray)})
 
 
 @nb.njit(cache=True)
@@ -1035,14 +1066,14 @@ def _pipeline(n: int, stage1, stage3, out, threads: bool | None = None) -> None:
 
 
 def run_paper_online(
-    inputs: FusionInputs, params: PaperParams, state: dict | None = None
-) -> tuple[Orientation, dict]:
+    inputs: FusionInputs, params: PaperParams, state: PaperState | None = None
+) -> tuple[Orientation, PaperState]:
     """Fast path (numba) of the paper's method; returns the result and the state to continue with."""
     heading = has_heading(inputs, state)
-    mag_ref = state["mag_ref"] if state is not None else _mag_reference_ut(inputs)
-    st = _copy_state(state) if state is not None else _new_state(heading, mag_ref)
+    mag_ref = state.mag_ref if state is not None else _mag_reference_ut(inputs)
+    st = state.copy() if state is not None else PaperState.new(heading, mag_ref)
     init = state is None
-    dt = split_dt(inputs, st["last_time_ns"])
+    dt = split_dt(inputs, st.last_time_ns)
     n = len(dt)
     use = bool(heading and inputs.mag is not None)
     mag = np.ascontiguousarray(inputs.mag, dtype=float) if use else np.zeros((1, 3))
@@ -1066,10 +1097,10 @@ def run_paper_online(
         params.acc_process_mps2_sqrt_s**2,
         params.gyr_noise_rad_s**2,
         params.gyr_process_rad_s_sqrt_s**2,
-        st["acc_x"],
-        st["acc_p"],
-        st["gyr_x"],
-        st["gyr_p"],
+        st.acc_x,
+        st.acc_p,
+        st.gyr_x,
+        st.gyr_p,
     )
     c3 = (
         ra,
@@ -1081,10 +1112,10 @@ def run_paper_online(
         float(params.gate_sigma),
         float(params.gate_recovery_s),
         init_sig,
-        st["X"],
-        st["P"],
-        st["Kc"],
-        st["meta"],
+        st.X,
+        st.P,
+        st.Kc,
+        st.meta,
     )
     sing_rad = float(np.deg2rad(EULER_SINGULAR_PITCH_DEG))
 
@@ -1131,7 +1162,7 @@ def run_paper_online(
 
     _pipeline(n, stage1, stage3, out)
     if n:
-        st["last_time_ns"] = int(inputs.time_ns[-1])
+        st = replace(st, last_time_ns=int(inputs.time_ns[-1]))
     diagnostics = {
         "acc_filtered_mps2": acc_f,
         "acc_innovation_mps2": acc_in,
@@ -1312,6 +1343,7 @@ SPEC = register(
         description="the paper's method: noise filtering, tilt compensation (eq. 5), "
         "per-angle Kalman stage A=[1 -dt 0;0 1 0;0 0 1], C=[1 0 0;0 1 1]",
         run_online=run_paper_online,
+        state_type=PaperState,
     )
 )
 register_alias(OLD_NAME, NAME)

@@ -353,18 +353,68 @@ def initial_quat(inputs: FusionInputs, heading: bool) -> np.ndarray:
     return ecompass_quat(inputs.acc[:1], None)[0]
 
 
+@dataclass(frozen=True)
+class MadgwickState:
+    """What Madgwick carries from one block to the next.
+
+    Attributes
+    ----------
+    q_nwu : (4,) wxyz the last orientation, sensor → NWU (the frame of Madgwick's equations).
+    last_time_ns : time of the last sample, ns (the next block's first period is measured from it).
+    heading : whether the run has a heading (decided by the first block).
+    """
+
+    q_nwu: np.ndarray
+    last_time_ns: int
+    heading: bool
+
+
+@dataclass(frozen=True)
+class MahonyState:
+    """What Mahony carries from one block to the next.
+
+    Attributes
+    ----------
+    q : (4,) wxyz the last orientation, sensor → ENU.
+    bias : (3,) the integral term (gyro bias estimate), rad/s, sensor frame.
+    last_time_ns : time of the last sample, ns.
+    heading : whether the run has a heading (decided by the first block).
+    """
+
+    q: np.ndarray
+    bias: np.ndarray
+    last_time_ns: int
+    heading: bool
+
+
+@dataclass(frozen=True)
+class ComplementaryState:
+    """What the complementary filter carries from one block to the next.
+
+    Attributes
+    ----------
+    q : (4,) wxyz the last orientation, sensor → ENU.
+    last_time_ns : time of the last sample, ns.
+    heading : whether the run has a heading (decided by the first block).
+    """
+
+    q: np.ndarray
+    last_time_ns: int
+    heading: bool
+
+
 def run_madgwick_online(
-    inputs: FusionInputs, params: MadgwickParams, state: dict | None = None
-) -> tuple[Orientation, dict]:
+    inputs: FusionInputs, params: MadgwickParams, state: MadgwickState | None = None
+) -> tuple[Orientation, MadgwickState]:
     """Madgwick over ``inputs`` from ``state`` (None: a fresh start); the orientation and the state to
     continue with.
     """
     heading = has_heading(inputs, state)
-    dt = split_dt(inputs, state["last_time_ns"] if state else None)
+    dt = split_dt(inputs, state.last_time_ns if state else None)
     if state is None:
         q0, first = enu_to_nwu(initial_quat(inputs, heading)), True
     else:
-        q0, first = np.asarray(state["q_nwu"], dtype=float), False
+        q0, first = np.array(state.q_nwu, dtype=float), False
     q = _madgwick_kernel(
         np.ascontiguousarray(inputs.gyr),
         np.ascontiguousarray(inputs.acc),
@@ -376,7 +426,7 @@ def run_madgwick_online(
         first,
     )
     o = orientation_from_quat("madgwick", inputs, nwu_to_enu(q), heading_available=heading, params=params)
-    return o, {"q_nwu": q[-1].copy(), "last_time_ns": int(inputs.time_ns[-1]), "heading": heading}
+    return o, MadgwickState(q_nwu=q[-1].copy(), last_time_ns=int(inputs.time_ns[-1]), heading=heading)
 
 
 def run_madgwick(inputs: FusionInputs, params: MadgwickParams) -> Orientation:
@@ -385,17 +435,17 @@ def run_madgwick(inputs: FusionInputs, params: MadgwickParams) -> Orientation:
 
 
 def run_mahony_online(
-    inputs: FusionInputs, params: MahonyParams, state: dict | None = None
-) -> tuple[Orientation, dict]:
+    inputs: FusionInputs, params: MahonyParams, state: MahonyState | None = None
+) -> tuple[Orientation, MahonyState]:
     """Mahony over ``inputs`` from ``state`` (None: a fresh start); the orientation and the state to continue
     with.
     """
     heading = has_heading(inputs, state)
-    dt = split_dt(inputs, state["last_time_ns"] if state else None)
+    dt = split_dt(inputs, state.last_time_ns if state else None)
     if state is None:
         q0, b0, first = initial_quat(inputs, heading), np.zeros(3), True
     else:
-        q0, b0, first = np.asarray(state["q"], dtype=float), np.asarray(state["bias"], dtype=float), False
+        q0, b0, first = np.array(state.q, dtype=float), np.array(state.bias, dtype=float), False
     q, b = _mahony_kernel(
         np.ascontiguousarray(inputs.gyr),
         np.ascontiguousarray(inputs.acc),
@@ -411,12 +461,9 @@ def run_mahony_online(
     o = orientation_from_quat(
         "mahony", inputs, q, heading_available=heading, gyro_bias_rad_s=b, params=params
     )
-    return o, {
-        "q": q[-1].copy(),
-        "bias": b[-1].copy(),
-        "last_time_ns": int(inputs.time_ns[-1]),
-        "heading": heading,
-    }
+    return o, MahonyState(
+        q=q[-1].copy(), bias=b[-1].copy(), last_time_ns=int(inputs.time_ns[-1]), heading=heading
+    )
 
 
 def run_mahony(inputs: FusionInputs, params: MahonyParams) -> Orientation:
@@ -425,13 +472,13 @@ def run_mahony(inputs: FusionInputs, params: MahonyParams) -> Orientation:
 
 
 def run_complementary_online(
-    inputs: FusionInputs, params: ComplementaryParams, state: dict | None = None
-) -> tuple[Orientation, dict]:
+    inputs: FusionInputs, params: ComplementaryParams, state: ComplementaryState | None = None
+) -> tuple[Orientation, ComplementaryState]:
     """The complementary filter over ``inputs`` from ``state`` (None: a fresh start); the orientation and the
     state to continue with.
     """
     heading = has_heading(inputs, state)
-    dt = split_dt(inputs, state["last_time_ns"] if state else None)
+    dt = split_dt(inputs, state.last_time_ns if state else None)
     if heading:
         q_am = ecompass_quat(inputs.acc, inputs.mag)  # NaN rows where no magnetometer sample
     else:
@@ -439,7 +486,7 @@ def run_complementary_online(
     if state is None:
         q0, first = initial_quat(inputs, heading), True
     else:
-        q0, first = np.asarray(state["q"], dtype=float), False
+        q0, first = np.array(state.q, dtype=float), False
     q = _complementary_kernel(
         np.ascontiguousarray(inputs.gyr),
         np.ascontiguousarray(inputs.acc),
@@ -450,7 +497,7 @@ def run_complementary_online(
         first,
     )
     o = orientation_from_quat("complementary", inputs, q, heading_available=heading, params=params)
-    return o, {"q": q[-1].copy(), "last_time_ns": int(inputs.time_ns[-1]), "heading": heading}
+    return o, ComplementaryState(q=q[-1].copy(), last_time_ns=int(inputs.time_ns[-1]), heading=heading)
 
 
 def run_complementary(inputs: FusionInputs, params: ComplementaryParams) -> Orientation:
@@ -465,6 +512,7 @@ register(
         params_type=MadgwickParams,
         description="Madgwick gradient-descent AHRS (MARG; IMU without magnetometer)",
         run_online=run_madgwick_online,
+        state_type=MadgwickState,
     )
 )
 register(
@@ -474,6 +522,7 @@ register(
         params_type=MahonyParams,
         description="Mahony explicit complementary filter with bias (MARG; IMU without mag)",
         run_online=run_mahony_online,
+        state_type=MahonyState,
     )
 )
 register(
@@ -483,5 +532,6 @@ register(
         params_type=ComplementaryParams,
         description="quaternion complementary filter: gyro integration slerped to eq. 5",
         run_online=run_complementary_online,
+        state_type=ComplementaryState,
     )
 )
