@@ -11,6 +11,7 @@ from omotion.conventions import orientation_errors_deg, quat_from_euler, quat_mu
 from omotion.errors import FusionError
 from omotion.fusion import api, paper
 from omotion.fusion.base import params_from_dict
+from omotion.fusion.paper import pipeline as paper_pipeline
 
 from .conftest import make_recording, rotation_about, smooth_step, static
 
@@ -251,8 +252,8 @@ def test_chunked_pipeline_equals_the_reference(monkeypatch, threads):
     inp = api.prepare_inputs(rec)
     p = dataclasses.replace(api.filter_params("paper"), gate_sigma=3.0, gate_recovery_s=0.2)
     whole = paper.run_paper(inp, p)
-    monkeypatch.setattr(paper, "PIPELINE_CHUNK", 37)
-    monkeypatch.setattr(paper, "PIPELINE_THREADS", threads)
+    monkeypatch.setattr(paper_pipeline, "PIPELINE_CHUNK", 37)
+    monkeypatch.setattr(paper_pipeline, "PIPELINE_THREADS", threads)
     chunked = paper.run_paper(inp, p)
     assert len(inp.time_ns) > 5 * 37
     for a, b in (
@@ -273,8 +274,8 @@ def test_split_run_across_chunks_continues_exactly(monkeypatch):
     rec = _hard_case(seed=4)
     inp = api.prepare_inputs(rec)
     p = api.filter_params("paper")
-    monkeypatch.setattr(paper, "PIPELINE_CHUNK", 64)
-    monkeypatch.setattr(paper, "PIPELINE_THREADS", True)
+    monkeypatch.setattr(paper_pipeline, "PIPELINE_CHUNK", 64)
+    monkeypatch.setattr(paper_pipeline, "PIPELINE_THREADS", True)
     whole = paper.run_paper(inp, p)
     k = 333
     first = dataclasses.replace(
@@ -300,8 +301,8 @@ def _run_small_pipelined(queue):  # in a forked child: the parent's worker threa
 def test_pipeline_works_in_a_forked_child(monkeypatch):
     import multiprocessing
 
-    monkeypatch.setattr(paper, "PIPELINE_CHUNK", 50)
-    monkeypatch.setattr(paper, "PIPELINE_THREADS", True)
+    monkeypatch.setattr(paper_pipeline, "PIPELINE_CHUNK", 50)
+    monkeypatch.setattr(paper_pipeline, "PIPELINE_THREADS", True)
     paper.run_paper(api.prepare_inputs(_hard_case(seed=5)), api.filter_params("paper"))  # parent pool
     ctx = multiprocessing.get_context("fork")
     q = ctx.Queue()
@@ -334,8 +335,8 @@ def test_fast_path_equals_reference_on_real_broad_data(trial, monkeypatch):
     inp = api.prepare_inputs(rec, None)
     p = api.filter_params("paper")
     ref = paper.run_reference(inp, p)
-    monkeypatch.setattr(paper, "PIPELINE_CHUNK", 512)
-    monkeypatch.setattr(paper, "PIPELINE_THREADS", True)
+    monkeypatch.setattr(paper_pipeline, "PIPELINE_CHUNK", 512)
+    monkeypatch.setattr(paper_pipeline, "PIPELINE_THREADS", True)
     fast = paper.run_paper(inp, p)
     _compare(fast, ref)
     assert np.array_equal(fast.flags["innovation_rejected"], ref.flags["innovation_rejected"])
