@@ -6,8 +6,9 @@ Each session (knee flexion, 100 Hz, magnetometer at the same rate) is simulated 
 :class:`~omotion.fusion.base.FusionInputs` saved as ``.npy`` files in ``--work`` (a temp dir by
 default); then a fresh subprocess loads them, runs :func:`~omotion.fusion.smoother.run_smoother` and
 reports its peak RSS (``VmHWM`` of ``/proc/self/status``; ``ru_maxrss`` would include the parent's
-peak, it survives ``exec``), the peak before the run (inputs, interpreter, numpy, numba and the
-kernels compiled on a short warm-up slice), the size of the returned arrays and the wall time. Only a
+peak, it survives ``exec``), the RSS just before the run (inputs, interpreter, numpy, numba and the
+kernels loaded on a short warm-up slice), what the run adds to it, the size of the returned arrays
+and the wall time. Run it twice after a source change: the first run also compiles the kernels. Only a
 table, never an assertion: the numbers depend on the machine.
 """
 
@@ -34,21 +35,22 @@ inp = FusionInputs(sample_rate_hz=meta["sample_rate_hz"], **arr)
 # warm the numba cache on a short slice so that compilation is not in the measured part
 smoother.run_smoother(FusionInputs(sample_rate_hz=meta["sample_rate_hz"],
                       **{k: np.array(v[:3000]) for k, v in arr.items()}))
-def hwm_mb():  # this process's peak RSS (VmHWM: unlike ru_maxrss, not inherited from the parent)
+def status_mb(key):  # VmHWM: this process's peak RSS (unlike ru_maxrss, not inherited from the parent)
     for line in open("/proc/self/status"):
-        if line.startswith("VmHWM:"):
+        if line.startswith(key + ":"):
             return int(line.split()[1]) / 1024
-    raise RuntimeError("no VmHWM in /proc/self/status")
+    raise RuntimeError(f"no {key} in /proc/self/status")
 
 
-base = hwm_mb()
+base = status_mb("VmHWM")
+rss0 = status_mb("VmRSS")
 t0 = time.perf_counter()
 o = smoother.run_smoother(inp)
 wall = time.perf_counter() - t0
-peak = hwm_mb()
+peak = status_mb("VmHWM")
 out_mb = sum(v.nbytes for v in (o.quat, o.euler_deg, o.sigma_deg, o.cov_rad2, o.gyro_bias_rad_s)) / 2**20
 out_mb += sum(v.nbytes for v in [*o.flags.values(), *o.diagnostics.values()]) / 2**20
-print(json.dumps({"n": len(o), "peak_mb": peak, "base_mb": base, "wall_s": wall,
+print(json.dumps({"n": len(o), "peak_mb": peak, "base_mb": base, "rss0_mb": rss0, "wall_s": wall,
                   "output_mb": out_mb}))
 """
 
@@ -79,8 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="omotion-smoother-mem-") as tmp:
         work = args.work or Path(tmp)
         print(
-            f"{'hours':>5} {'samples':>9} {'peak RSS MB':>12} {'after load MB':>14} {'output MB':>10}"
-            f" {'wall s':>7}"
+            f"{'hours':>5} {'samples':>9} {'peak RSS MB':>12} {'RSS before MB':>14} {'run adds MB':>12}"
+            f" {'output MB':>10} {'wall s':>7}"
         )
         for h in args.hours:
             d = _make(h, work)
@@ -92,8 +94,8 @@ def main(argv: list[str] | None = None) -> int:
                 return 1
             m = json.loads(r.stdout.strip().splitlines()[-1])
             print(
-                f"{h:>5g} {m['n']:>9} {m['peak_mb']:>12.0f} {m['base_mb']:>14.0f} {m['output_mb']:>10.0f}"
-                f" {m['wall_s']:>7.1f}"
+                f"{h:>5g} {m['n']:>9} {m['peak_mb']:>12.0f} {m['rss0_mb']:>14.0f}"
+                f" {m['peak_mb'] - m['rss0_mb']:>12.0f} {m['output_mb']:>10.0f} {m['wall_s']:>7.1f}"
             )
     return 0
 

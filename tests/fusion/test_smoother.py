@@ -8,6 +8,7 @@ checked sample by sample against the numpy reference :mod:`omotion.fusion.refere
 from __future__ import annotations
 
 import dataclasses
+import mmap
 import os
 import tomllib
 from pathlib import Path
@@ -30,6 +31,9 @@ from omotion.errors import FusionError
 from omotion.fusion import reference_ekf
 from omotion.fusion import smoother as S
 from omotion.fusion.base import FusionInputs, get_filter, params_from_dict
+from omotion.fusion.smoother import passes as SPa
+from omotion.fusion.smoother import preparation as SP
+from omotion.fusion.smoother import threads as ST
 
 REPO = Path(__file__).resolve().parents[2]
 DIP_DEG = 65.0
@@ -515,11 +519,11 @@ def test_two_threads_give_the_same_result_as_one(monkeypatch, short_session):
     # the two passes and the two halves of the composition run in threads on long recordings;
     # force that path on the short session and compare with the sequential one
     p = S.SmootherParams()
-    monkeypatch.setattr(S, "_PARALLEL_MIN_SAMPLES", 10**12)
+    monkeypatch.setattr(ST, "_PARALLEL_MIN_SAMPLES", 10**12)
     seq = S.run_smoother(short_session, p)
     seq_f = S.forward_filter(short_session, p)
-    monkeypatch.setattr(S, "_PARALLEL_MIN_SAMPLES", 2)
-    assert S._parallel(len(short_session.time_ns)) == ((os.cpu_count() or 1) >= 2)
+    monkeypatch.setattr(ST, "_PARALLEL_MIN_SAMPLES", 2)
+    assert ST._parallel(len(short_session.time_ns)) == ((os.cpu_count() or 1) >= 2)
     par = S.run_smoother(short_session, p)
     par_f = S.forward_filter(short_session, p)
     for a, b in ((seq, par), (seq_f, par_f)):
@@ -537,7 +541,7 @@ def test_packed_covariance_round_trip():
     full = a @ np.transpose(a, (0, 2, 1))
     packed = np.stack([full[:, i, j] for i, j in S.K.TRIU], axis=1)
     np.testing.assert_array_equal(S.unpack_cov(packed), full)
-    att = packed[:, S._ATT_FROM_PACKED].reshape(5, 3, 3)
+    att = packed[:, SPa._ATT_FROM_PACKED].reshape(5, 3, 3)
     np.testing.assert_array_equal(att, full[:, :3, :3])
 
 
@@ -556,9 +560,9 @@ def test_row_helpers_match_numpy():
     a = rng.standard_normal((50, 3))
     a[[3, 17], [1, 2]] = np.nan
     a[30, 0] = np.inf
-    np.testing.assert_array_equal(S._rows_finite(a), np.isfinite(a).all(axis=1))
+    np.testing.assert_array_equal(SP._rows_finite(a), np.isfinite(a).all(axis=1))
     ok = np.isfinite(a).all(axis=1)
-    np.testing.assert_allclose(S._norm3(a)[ok], np.linalg.norm(a, axis=1)[ok], rtol=1e-15)
+    np.testing.assert_allclose(SP._norm3(a)[ok], np.linalg.norm(a, axis=1)[ok], rtol=1e-15)
 
 
 @pytest.mark.parametrize("smooth_window_s", [0.0, 2.0])
@@ -582,7 +586,7 @@ def test_preparation_kernels_match_numpy_references(short_session, smooth_window
         raw_reject = np.abs(an - g) > p.acc_reject_ms2
     colour_a = 3.0
 
-    ref_acc, ref_var, ref_rej = S._acc_var_numpy(acc, gyr, rest, raw_reject, p, g, fs, colour_a)
+    ref_acc, ref_var, ref_rej = SP._acc_var_numpy(acc, gyr, rest, raw_reject, p, g, fs, colour_a)
     acc_out = np.empty_like(acc)
     var = np.empty(n)
     rej = np.empty(n, dtype=np.bool_)
@@ -613,7 +617,7 @@ def test_preparation_kernels_match_numpy_references(short_session, smooth_window
     assert (~fin).sum() > 10
     np.testing.assert_allclose(var[fin], ref_var[fin], rtol=1e-12)
 
-    mn_ref, dip_ref, valid_ref = S._mag_ref_numpy(acc, mag)
+    mn_ref, dip_ref, valid_ref = SP._mag_ref_numpy(acc, mag)
     mn, dip, valid = np.empty(n), np.empty(n), np.empty(n, dtype=np.bool_)
     K.mag_ref_kernel(acc, mag, mn, dip, valid)
     np.testing.assert_array_equal(valid, valid_ref)
@@ -638,3 +642,36 @@ def test_update_epochs_match_the_per_sample_filter():
     for k in per_sample.flags:
         assert (per_sample.flags[k] == epochs.flags[k]).mean() > 0.999, k
     np.testing.assert_allclose(epochs.sigma_deg, per_sample.sigma_deg, rtol=0.1)
+
+
+def _all_arrays(o):
+    out = {"quat": o.quat, "euler_deg": o.euler_deg, "sigma_deg": o.sigma_deg, "cov_rad2": o.cov_rad2}
+    out["gyro_bias_rad_s"] = o.gyro_bias_rad_s
+    out.update({f"flags.{k}": v for k, v in o.flags.items()})
+    out.update({f"diagnostics.{k}": v for k, v in o.diagnostics.items()})
+    return out
+
+
+@pytest.mark.parametrize("chunk_epochs", [1, 7])
+def test_chunked_and_spilled_passes_equal_the_in_memory_run(
+    monkeypatch, tmp_path, short_session, chunk_epochs
+):
+    # bounded memory (issue 15 item 1): the forward and backward kernels run over chunks of epochs
+    # with the state handed over, and the per-epoch records go to a memory-mapped temp file whose
+    # pages are released after each chunk; the result is the same bit for bit, the file is gone
+    p = S.SmootherParams()
+    want = {"smoother": S.run_smoother(short_session, p), "ekf": S.forward_filter(short_session, p)}
+    monkeypatch.setattr(SPa, "CHUNK_EPOCHS", chunk_epochs)
+    monkeypatch.setattr(SPa, "SPILL_BYTES", 0)
+    monkeypatch.setattr(SPa, "SPILL_DIR", str(tmp_path))
+    fw = S._forward_arrays(S.prepare(short_session, p), S._STORE_COV_DTYPE)
+    assert fw["records"].spilled and isinstance(fw["gain"].base, mmap.mmap)
+    assert len(fw["qe"]) > 5 * chunk_epochs
+    del fw
+    got = {"smoother": S.run_smoother(short_session, p), "ekf": S.forward_filter(short_session, p)}
+    for name in want:
+        a, b = _all_arrays(want[name]), _all_arrays(got[name])
+        assert a.keys() == b.keys()
+        for k in a:
+            np.testing.assert_array_equal(b[k], a[k], err_msg=f"{name}: {k}")
+    assert list(tmp_path.iterdir()) == []  # unlinked at creation: nothing left behind

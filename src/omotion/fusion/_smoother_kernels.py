@@ -28,7 +28,7 @@ from numba import njit
 # fast-math flags without nnan/ninf: the kernels test for NaN (missing magnetometer samples)
 _FM = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
-# indices into the packed parameter vector (smoother.py builds it)
+# indices into the packed parameter vector (smoother/preparation.py builds it)
 P_Q_ANGLE = 0  # angle random walk variance rate, rad²/s (gyro noise density²)
 P_Q_ANGLE_RATE = 1  # extra angle variance rate per (rad/s)² of rotation rate, rad²/s / (rad/s)²
 P_Q_BIAS = 2  # bias random walk variance rate, (rad/s)²/s
@@ -42,7 +42,7 @@ P_MAG_MIN_H = 9  # minimum horizontal field to use, µT
 P_MAG_TILT_COUPLING = 10  # 1: heading update with the full Jacobian, 0: heading only, -1: no magnetometer
 N_PARAMS = 11
 
-# bits of the per-sample int8 flags written by forward_kernel (smoother.py turns them into the named
+# bits of the per-sample int8 flags written by forward_kernel (smoother/output.py turns them into the named
 # flags of omotion.fusion.flags; the numpy reference sets the same bits)
 BIT_ACC_UNUSED = 1  # the acc sample was not used (-> FLAG_ACC_REJECTED)
 BIT_MAG_DISTURBED = 2  # the field sample is disturbed (-> FLAG_MAG_DISTURBED)
@@ -228,6 +228,8 @@ def forward_kernel(
     P_init,
     prm,
     m_ep,
+    e_lo,
+    e_hi,
     q_out,
     b_out,
     flags_out,
@@ -252,6 +254,12 @@ def forward_kernel(
     transition over the block is the product of the per-sample ``F = [[I, -R dt], [0, I]]``, i.e.
     ``[[I, -ΣR dt], [0, I]]``, and the process noise the sum of the per-sample ones (the bias walk's
     effect inside one block is neglected). With ``m_ep = 1`` this is the per-sample filter.
+
+    Runs the epochs ``e_lo .. e_hi - 1`` (of all E epochs; the output arrays are those of the whole
+    recording, indexed by epoch and by sample): ``q_init`` (4,), ``b_init`` (3,), ``P_init`` (6, 6)
+    are the state after epoch ``e_lo - 1`` (the initial state when ``e_lo`` = 0) and are overwritten
+    with the state after epoch ``e_hi - 1``, so consecutive calls continue the run exactly (the
+    caller hands copies). Calls over ``0 .. E`` in pieces write the same values as one call.
 
     Per sample (N): ``q_out`` (N, 4) the nominal quaternion (the filtered one at epoch samples),
     ``b_out`` (N, 3) the bias used, ``flags_out`` (N,) int8 (bits :data:`BIT_ACC_UNUSED`,
@@ -288,10 +296,9 @@ def forward_kernel(
     q_angle = prm[P_Q_ANGLE]
     q_rate = prm[P_Q_ANGLE_RATE]
     q_bias = prm[P_Q_BIAS]
-    n_ep = qe_out.shape[0]
     write_bd = b_out.shape[0] > 0  # per-sample bias and diagnostics wanted
-    k = 0  # next sample
-    for e in range(n_ep):
+    k = 0 if e_lo == 0 else min((e_lo - 1) * m_ep, n - 1) + 1  # next sample
+    for e in range(e_lo, e_hi):
         k_end = min(e * m_ep, n - 1)
         for i in range(3):
             for j in range(3):
@@ -448,6 +455,13 @@ def forward_kernel(
             for j in range(i, 6):
                 P_out[e, t] = P[i, j]
                 t += 1
+    # the state after the last epoch of this call, for the next one
+    q_init[0], q_init[1], q_init[2], q_init[3] = qw, qx, qy, qz
+    for i in range(3):
+        b_init[i] = b[i]
+    for i in range(6):
+        for j in range(6):
+            P_init[i, j] = P[i, j]
 
 
 @njit(cache=True, fastmath=_FM, inline="always")
@@ -568,7 +582,27 @@ def _fill_block(k0, k1, q_nom, c_s0, c_s1, c_s2, bs_prev, c_e0, c_e1, c_e2, bs_n
 
 
 @njit(cache=True, nogil=True, fastmath=_FM)
-def backward_kernel(m_ep, q_nom, qe, be, P_f, x_inj, g_ep, gain, innov, sinv, hvec, q_s, b_s, cov_ep):
+def backward_kernel(
+    m_ep,
+    e_lo,
+    e_hi,
+    q_nom,
+    qe,
+    be,
+    P_f,
+    x_inj,
+    g_ep,
+    gain,
+    innov,
+    sinv,
+    hvec,
+    q_s,
+    b_s,
+    cov_ep,
+    lam,
+    Lam,
+    carry,
+):
     """Smoother pass over the epochs from the last back to the first (modified Bryson–Frazier form
     of RTS), then the per-sample output of every block.
 
@@ -581,11 +615,15 @@ def backward_kernel(m_ep, q_nom, qe, be, P_f, x_inj, g_ep, gain, innov, sinv, hv
     ``cov_ep`` (E, 9), earth frame, rad² (between epochs: see :func:`_fill_block` and
     :func:`finish_kernel`), from the forward pass's per-sample nominal
     quaternions ``q_nom`` (N, 4) (``q_s`` may be that array: each sample is read before it is written).
+
+    Runs the epochs ``e_hi - 1`` down to ``e_lo`` (the arrays are those of the whole recording): the
+    adjoint ``lam`` (6,), ``Lam`` (6, 6) and ``carry`` (6,) (the next epoch's correction relative to
+    its nominal and its smoothed bias) hold on entry what epoch ``e_hi`` left (zeros when ``e_hi`` =
+    E) and on return what epoch ``e_lo`` leaves, so calls over the epochs in pieces from the last
+    to the first write the same values as one call.
     """
     n_ep = qe.shape[0]
     n = q_nom.shape[0]
-    lam = np.zeros(6)
-    Lam = np.zeros((6, 6))
     P = np.empty((6, 6))
     v = np.empty(6)
     d = np.empty(6)
@@ -593,10 +631,13 @@ def backward_kernel(m_ep, q_nom, qe, be, P_f, x_inj, g_ep, gain, innov, sinv, hv
     T = np.empty((3, 3))
     G = np.empty((3, 3))
     bs_next = np.empty(3)
+    for i in range(3):
+        bs_next[i] = carry[3 + i]
     bs_cur = np.empty(3)
     write_b = b_s.shape[0] > 0
-    ce0 = ce1 = ce2 = 0.0  # correction of the next epoch relative to its nominal (before injection)
-    for e in range(n_ep - 1, -1, -1):
+    # correction of the next epoch relative to its nominal (before injection)
+    ce0, ce1, ce2 = carry[0], carry[1], carry[2]
+    for e in range(e_hi - 1, e_lo - 1, -1):
         t = 0
         for i in range(6):
             for j in range(i, 6):
@@ -692,6 +733,9 @@ def backward_kernel(m_ep, q_nom, qe, be, P_f, x_inj, g_ep, gain, innov, sinv, hv
             for j in range(3):
                 Lam[i, 3 + j] = PL[i, 3 + j] - PL[i, j]
                 Lam[3 + j, i] = Lam[i, 3 + j]
+    carry[0], carry[1], carry[2] = ce0, ce1, ce2
+    for i in range(3):
+        carry[3 + i] = bs_next[i]
 
 
 @njit(cache=True, nogil=True, fastmath=_FM)
@@ -936,7 +980,8 @@ def acc_var_kernel(
     ``acc_out`` (N, 3) (NaN → 0; may be ``acc`` itself), ``var_out`` (N,) rad² (inf = not used),
     ``rejected_out`` (N,) the flag ``raw_reject | skip``; ``cs`` (N + 1,) scratch for the
     running sum of ``(|a| - g)²``. Same arithmetic as the numpy version in
-    :func:`omotion.fusion.smoother._acc_var_numpy` (the centred moving mean from a cumulative sum).
+    :func:`omotion.fusion.smoother.preparation._acc_var_numpy` (the centred moving mean from a
+    cumulative sum).
     """
     n = acc.shape[0]
     cs[0] = 0.0
@@ -978,7 +1023,7 @@ def mag_ref_kernel(acc, mag, norm_out, dip_out, valid_out):
     """Field norm (µT), dip (degrees, from acc and mag) and validity per sample, one pass.
 
     ``valid_out`` is True where both norms are finite and positive; ``dip_out`` is only meaningful
-    there. Same arithmetic as the numpy lines in :func:`omotion.fusion.smoother._mag_ref_numpy`.
+    there. Same arithmetic as the numpy lines in :func:`omotion.fusion.smoother.preparation._mag_ref_numpy`.
     """
     n = acc.shape[0]
     for k in range(n):

@@ -181,12 +181,25 @@ def calibrated_cov(
     return out
 
 
+#: samples per block of :func:`apply_sigma_model` (bounds its temporaries to a few MB)
+SIGMA_BLOCK = 65536
+
+
 def apply_sigma_model(
-    orientation: Orientation, mag: np.ndarray | None, sample_rate_hz: float, params: SigmaModelParams
+    orientation: Orientation,
+    mag: np.ndarray | None,
+    sample_rate_hz: float,
+    params: SigmaModelParams,
+    *,
+    in_place: bool = False,
 ) -> Orientation:
     """``orientation`` with ``cov_rad2`` and ``sigma_deg`` replaced by the rule's (estimates untouched).
 
-    ``mag`` (N, 3) µT is the field the filter was given (NaN rows where absent, or None).
+    ``mag`` (N, 3) µT is the field the filter was given (NaN rows where absent, or None). The rule is
+    applied in blocks of :data:`SIGMA_BLOCK` samples (every step is per sample, so the result does not
+    depend on it); with ``in_place`` the record's own ``cov_rad2`` and ``sigma_deg`` arrays (float64,
+    C-contiguous) are overwritten instead of new ones allocated: for a caller that owns them (the
+    smoother's fresh record), it saves the (N, 3, 3) and (N, 3) copies at the peak of a long session.
     """
     import dataclasses
 
@@ -198,8 +211,16 @@ def apply_sigma_model(
     if params.residual_gain > 0.0 and orientation.heading_available:
         r = heading_residual_rad(orientation.quat, mag, orientation.diagnostics.get("mag_used"))
         rho2 = residual_level_rad2(r, sample_rate_hz, params)
-    cov = calibrated_cov(orientation.cov_rad2, rho2, params)
-    sig = euler_sigma_deg(orientation.quat, cov, np.deg2rad(orientation.euler_deg))
+    n = len(orientation.quat)
+    c_in = orientation.cov_rad2
+    if in_place and orientation.sigma_deg is not None:
+        cov, sig = c_in, orientation.sigma_deg
+    else:
+        cov, sig = np.empty((n, 3, 3)), np.empty((n, 3))
+    for a in range(0, n, SIGMA_BLOCK):
+        b = min(n, a + SIGMA_BLOCK)
+        cov[a:b] = calibrated_cov(c_in[a:b], None if rho2 is None else rho2[a:b], params)
+        sig[a:b] = euler_sigma_deg(orientation.quat[a:b], cov[a:b], np.deg2rad(orientation.euler_deg[a:b]))
     if not orientation.heading_available:
         sig[:, 2] = np.nan
     return dataclasses.replace(orientation, cov_rad2=cov, sigma_deg=sig)
