@@ -29,6 +29,10 @@ from omotion.fusion.base import FusionInputs
 from omotion.fusion import smoother
 
 d = Path(sys.argv[1])
+if len(sys.argv) > 2:  # --spill-bytes: the smoother's per-epoch spill threshold for this run
+    from omotion.fusion.smoother import passes
+
+    passes.SPILL_BYTES = float(sys.argv[2])
 meta = json.loads((d / "meta.json").read_text())
 arr = {k: np.load(d / f"{k}.npy") for k in ("time_ns", "acc", "gyr", "mag", "dt_s")}
 inp = FusionInputs(sample_rate_hz=meta["sample_rate_hz"], **arr)
@@ -77,6 +81,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--hours", type=float, nargs="+", default=[1.0, 4.0])
     ap.add_argument("--work", type=Path, default=None, help="where the simulated inputs are kept")
+    ap.add_argument(
+        "--spill-bytes",
+        type=float,
+        default=None,
+        help="smoother.passes.SPILL_BYTES for the run (inf: never spill)",
+    )
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="omotion-smoother-mem-") as tmp:
         work = args.work or Path(tmp)
@@ -86,8 +96,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         for h in args.hours:
             d = _make(h, work)
+            extra = [] if args.spill_bytes is None else [str(args.spill_bytes)]
             r = subprocess.run(
-                [sys.executable, "-c", _CHILD, str(d)], capture_output=True, text=True, check=False
+                [sys.executable, "-c", _CHILD, str(d), *extra], capture_output=True, text=True, check=False
             )
             if r.returncode != 0:
                 print(r.stderr, file=sys.stderr)
