@@ -56,11 +56,11 @@ def _tyrex_table(root: Path) -> None:
                 print(f"{f.name:<24}{meth:<11}error: {exc}")
                 continue
             k = c.metrics
-            dip = f"{k['dip_std_deg']:.2f}" if "dip_std_deg" in k else "-"
+            dip = f"{k.dip_std_deg:.2f}" if k.dip_std_deg is not None else "-"
             print(
-                f"{f.name:<24}{meth:<11}{c.method:<11}{c.field_ut:>8.2f}{k['norm_std_ut']:>9.3f}"
-                f"{k['norm_std_pct']:>8.2f}{k['residual_ut']:>10.3f}{k['coverage_pct']:>9.0f}{dip:>9}"
-                f"{k['samples_excluded']:>6d}{os_std:>11.3f}{os_pct:>10.2f}"
+                f"{f.name:<24}{meth:<11}{c.method:<11}{c.field_ut:>8.2f}{k.norm_std_ut:>9.3f}"
+                f"{k.norm_std_pct:>8.2f}{k.residual_ut:>10.3f}{k.coverage_pct:>9.0f}{dip:>9}"
+                f"{k.samples_excluded:>6d}{os_std:>11.3f}{os_pct:>10.2f}"
             )
 
 
@@ -124,7 +124,7 @@ def _sim_table() -> None:
             dF = 100 * np.linalg.norm(c.fitting - F) / np.linalg.norm(F)
             print(
                 f"{case:<14}{meth:<11}{c.method:<11}{np.linalg.norm(c.offset_ut - h):>13.3f}{dF:>12.3f}"
-                f"{c.metrics['residual_ut']:>10.3f}{c.metrics['samples_excluded']:>7d}"
+                f"{c.metrics.residual_ut:>10.3f}{c.metrics.samples_excluded:>7d}"
                 + (f"  (disturbed: {int(dist.sum())})" if eps and meth == "minmax" else "")
             )
 
@@ -156,7 +156,7 @@ def _timing_table(n: int, repeats: int) -> None:
             cpu.append(time.process_time() - c0)
         print(
             f"{meth:<11}{min(wall):>12.3f}{float(np.median(wall)):>11.3f}{min(cpu):>11.3f}"
-            f"{np.linalg.norm(c.offset_ut - h):>14.3f}{c.metrics['samples_excluded']:>8d}"
+            f"{np.linalg.norm(c.offset_ut - h):>14.3f}{c.metrics.samples_excluded:>8d}"
         )
 
 

@@ -12,14 +12,19 @@ import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
 from .conventions import NS_PER_S
 
+if TYPE_CHECKING:  # the calibration's typed records live beside the code that makes them
+    from .calibration.metrics import AccCheck, GyroCheck, MagMetrics
+
 Severity = Literal["info", "warning", "error"]
 Verdict = Literal["pass", "warn", "fail"]
+#: The quality gate's verdicts, best first (a record without one is refused, never taken as a pass).
+VERDICTS: tuple[Verdict, ...] = ("pass", "warn", "fail")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -320,20 +325,36 @@ class GateResult:
     thresholds: dict[str, float] = field(default_factory=dict)
 
 
+def _metrics_record():
+    from .calibration.metrics import AccCheck, GyroCheck, MagMetrics
+
+    return MagMetrics, AccCheck, GyroCheck
+
+
+def _empty_metrics() -> MagMetrics:
+    return _metrics_record()[0]()
+
+
 @dataclass(frozen=True)
 class MagCalibration:
     """Magnetometer model ``M = fitting · (m − offset)`` (µT), with its quality metrics.
 
-    ``metrics`` keys (DESIGN §6): norm_std_ut, norm_std_pct, residual_ut, coverage_pct, dip_std_deg,
-    samples_used, samples_excluded, condition_number, ...
+    ``metrics``: a :class:`~omotion.calibration.metrics.MagMetrics` (norm_std_ut, norm_std_pct,
+    residual_ut, coverage_pct, dip_std_deg, samples_used, samples_excluded, condition_number, ...);
+    a mapping given is converted, and checked, by ``MagMetrics.from_dict``.
     """
 
     method: str
     offset_ut: np.ndarray  # (3,)
     fitting: np.ndarray  # (3, 3)
     field_ut: float
-    metrics: dict[str, float] = field(default_factory=dict)
+    metrics: MagMetrics = field(default_factory=_empty_metrics)
     excluded_spans_s: tuple[tuple[float, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        mag_metrics = _metrics_record()[0]
+        if not isinstance(self.metrics, mag_metrics):
+            object.__setattr__(self, "metrics", mag_metrics.from_dict(self.metrics or {}))
 
     def apply(self, mag_ut: np.ndarray) -> np.ndarray:
         """Calibrated field (N, 3) µT of raw field (N, 3) µT."""
@@ -376,7 +397,14 @@ class Calibration:
     """The per-session calibration record (``calibration.json`` / ``omotion.calibration``).
 
     ``acc``: the accelerometer calibration, or None when the recordings had too few static positions
-    to fit one (the reason is in ``acc_check["calibration"]``); absent in files of earlier versions.
+    to fit one (the reason is in ``acc_check.calibration``); absent in files of earlier versions.
+
+    ``gate``: the verdict is required: a record without one is refused when loaded
+    (:meth:`from_dict`) and when used or saved (:func:`omotion.calibration.validate.validate_calibration`),
+    never taken as a pass. ``acc_check`` / ``gyro_check``: an
+    :class:`~omotion.calibration.metrics.AccCheck` / :class:`~omotion.calibration.metrics.GyroCheck`,
+    or None when the check was not made (a record made by hand: ``{}`` in the file); a mapping given
+    is converted, and checked, by their ``from_dict``.
 
     ``mag_choice``: which magnetometer model ``mag`` is and why — ``chosen`` (``fitted`` | ``identity``
     | ``stored``), ``reason`` (a sentence with the numbers), ``candidate`` (the fitted model that was
@@ -391,14 +419,21 @@ class Calibration:
     gate: GateResult
     source: dict[str, str] = field(default_factory=dict)
     rest_spans_s: tuple[tuple[float, float], ...] = ()
-    acc_check: dict[str, Any] = field(default_factory=dict)
+    acc_check: AccCheck | None = None
     device: dict[str, str] = field(default_factory=dict)
     schema_version: int = 1
-    gyro_check: dict[str, Any] = field(default_factory=dict)
+    gyro_check: GyroCheck | None = None
     provenance: dict[str, Any] = field(default_factory=dict)
     acc: AccCalibration | None = None
     mag_choice: dict[str, Any] = field(default_factory=dict)
     stored: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        _, acc_check, gyro_check = _metrics_record()
+        for name, cls in (("acc_check", acc_check), ("gyro_check", gyro_check)):
+            v = getattr(self, name)
+            if v is not None and not isinstance(v, cls):
+                object.__setattr__(self, name, cls.from_dict(v) if v else None)
 
     def to_dict(self) -> dict[str, Any]:
         def lst(a):
@@ -411,7 +446,7 @@ class Calibration:
                 offset_ut=lst(self.mag.offset_ut),
                 fitting=lst(self.mag.fitting),
                 field_ut=float(self.mag.field_ut),
-                metrics=dict(self.mag.metrics),
+                metrics=self.mag.metrics.to_dict(),
                 excluded_spans_s=[list(s) for s in self.mag.excluded_spans_s],
             )
         else:
@@ -421,8 +456,8 @@ class Calibration:
         d.update(
             gyro_bias_rad_s=lst(self.gyro_bias_rad_s),
             rest_spans_s=[list(s) for s in self.rest_spans_s],
-            acc_check=dict(self.acc_check),
-            gyro_check=dict(self.gyro_check),
+            acc_check={} if self.acc_check is None else self.acc_check.to_dict(),
+            gyro_check={} if self.gyro_check is None else self.gyro_check.to_dict(),
             provenance=dict(self.provenance),
             gate={
                 "verdict": self.gate.verdict,
@@ -441,7 +476,27 @@ class Calibration:
         return json.dumps(self.to_dict(), indent=2, ensure_ascii=False)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Calibration:
+    def from_dict(cls, d: dict[str, Any], *, where: str | None = None) -> Calibration:
+        """The record of a parsed calibration object (no physical checks: see
+        :func:`omotion.calibration.io.calibration_from_dict`, the reader of files).
+
+        Raises
+        ------
+        CalibrationError
+            No gate verdict (a record without one is never a pass), or ``metrics``, ``acc_check``,
+            ``gyro_check`` with an unknown key, a missing one or a value of the wrong kind.
+        """
+        from .errors import CalibrationError
+
+        mag_metrics, acc_check, gyro_check = _metrics_record()
+        g = d.get("gate")
+        if not isinstance(g, Mapping) or g.get("verdict") not in VERDICTS:
+            raise CalibrationError(
+                "calibration record has no gate verdict" if g is None else "gate verdict malformed",
+                where=where,
+                expected="gate.verdict: pass | warn | fail (a record without a verdict is never a pass)",
+                found=repr(g.get("verdict") if isinstance(g, Mapping) else g)[:80],
+            )
         mag = None
         if d.get("offset_ut") is not None:
             mag = MagCalibration(
@@ -449,24 +504,24 @@ class Calibration:
                 offset_ut=np.asarray(d["offset_ut"], dtype=float),
                 fitting=np.asarray(d["fitting"], dtype=float),
                 field_ut=float(d["field_ut"]),
-                metrics=dict(d.get("metrics", {})),
+                metrics=mag_metrics.from_dict(d.get("metrics") or {}, where=where),
                 excluded_spans_s=tuple(tuple(s) for s in d.get("excluded_spans_s", [])),
             )
-        g = d.get("gate", {})
+        ac, gc = d.get("acc_check") or {}, d.get("gyro_check") or {}
         return cls(
             mag=mag,
             gyro_bias_rad_s=np.asarray(d.get("gyro_bias_rad_s", [0, 0, 0]), dtype=float),
             gate=GateResult(
-                verdict=g.get("verdict", "pass"),
+                verdict=g["verdict"],
                 reasons=tuple(g.get("reasons", [])),
                 thresholds=dict(g.get("thresholds", {})),
             ),
             source=dict(d.get("source", {})),
             rest_spans_s=tuple(tuple(s) for s in d.get("rest_spans_s", [])),
-            acc_check=dict(d.get("acc_check", {})),
+            acc_check=acc_check.from_dict(ac, where=where) if ac else None,
             device=dict(d.get("device", {})),
             schema_version=int(d.get("schema_version", 1)),
-            gyro_check=dict(d.get("gyro_check", {})),
+            gyro_check=gyro_check.from_dict(gc, where=where) if gc else None,
             provenance=dict(d.get("provenance", {})),
             acc=AccCalibration.from_dict(d["acc"]) if d.get("acc") else None,
             mag_choice=dict(d.get("mag_choice") or {}),

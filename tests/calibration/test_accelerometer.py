@@ -163,8 +163,8 @@ def test_calibrate_fits_the_accelerometer_and_apply_and_fusion_use_it():
     # and the sweep's two rests
     assert m["positions"] == 9
     assert {"scale_x", "scale_z"} <= set(m["estimated"]) and "scale_y" not in m["estimated"]
-    assert cal.acc_check["calibration"].startswith("fitted from 9 static positions")
-    assert abs(cal.acc_check["calibrated_norm_error_pct"]) < 0.2 < abs(cal.acc_check["norm_error_pct"])
+    assert cal.acc_check.calibration.startswith("fitted from 9 static positions")
+    assert abs(cal.acc_check.calibrated_norm_error_pct) < 0.2 < abs(cal.acc_check.norm_error_pct)
     # apply() and the fusion inputs correct the accelerometer the same way
     a = apply(cal, rec).acc
     np.testing.assert_allclose(a, cal.acc.apply(rec.acc))
@@ -197,7 +197,7 @@ def test_too_few_static_positions_is_reported_not_fitted():
     rec = simulator.simulate("figure8", seed=3)  # rests only at both ends, in one orientation
     cal = calibrate(rec)
     assert cal.acc is None
-    assert cal.acc_check["calibration"].startswith("not fitted: 2 static position(s), at least 4 needed")
+    assert cal.acc_check.calibration.startswith("not fitted: 2 static position(s), at least 4 needed")
 
 
 def test_static_positions_split_a_slow_turn_inside_one_rest_segment():

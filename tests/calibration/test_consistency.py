@@ -43,7 +43,7 @@ def test_gyro_orientation_keeps_a_uniform_field_fixed():
 def test_spatial_dipole_plain_fit_goes_wrong_consistent_fit_does_not(dipole_sweep):
     sw = dipole_sweep
     plain = fit_magnetometer(sw.recording, "auto")
-    assert plain.metrics["samples_excluded"] == 0  # the norm trimming does not see the magnet
+    assert plain.metrics.samples_excluded == 0  # the norm trimming does not see the magnet
     cal = calibrate(sw.recording, params=CalibrationParams())
     m = cal.mag
     err_plain = float(np.linalg.norm(plain.offset_ut - sw.offset_ut))
@@ -53,7 +53,7 @@ def test_spatial_dipole_plain_fit_goes_wrong_consistent_fit_does_not(dipole_swee
     assert np.linalg.norm(plain.fitting - sw.fitting) > 4 * np.linalg.norm(m.fitting - sw.fitting)
     assert cal.mag_choice["chosen"] == "fitted"
     # excluded as episodes, reported as spans, and they are where the magnet is
-    assert m.metrics["inconsistent_episodes"] >= 1 and m.excluded_spans_s
+    assert m.metrics.inconsistent_episodes >= 1 and m.excluded_spans_s
     ex = in_spans(sw.recording.t_s, m.excluded_spans_s)
     assert ex[sw.disturbed].mean() > 2 * ex[~sw.disturbed].mean()
 
@@ -97,8 +97,8 @@ def test_failed_gate_skips_the_slow_path():
     mag[true_dir[:, 2] < 0.35] = np.nan  # only the directions of one cap
     capped = dataclasses.replace(rec, mag=mag)
     cal = fit_magnetometer(capped, "auto")
-    assert cal.metrics["coverage_pct"] < 50.0
-    assert cal.metrics["auto_ellipsoid_skipped"] == 1
-    assert cal.metrics["optimizer_evaluations"] <= 50
+    assert cal.metrics.coverage_pct < 50.0
+    assert cal.metrics.auto_ellipsoid_skipped == 1
+    assert cal.metrics.optimizer_evaluations <= 50
     full = calibrate(capped, params=CalibrationParams())
-    assert full.mag.metrics["optimizer_evaluations"] <= 100
+    assert full.mag.metrics.optimizer_evaluations <= 100

@@ -89,9 +89,9 @@ def test_gyro_bias_from_rest_and_acc_check(clean_sweep):
     assert len(cal.rest_spans_s) == 1
     s0, s1 = cal.rest_spans_s[0]
     assert s0 == 0.0 and 2.0 < s1 <= 3.0  # the 3 s rest at the start, nothing in the motion
-    assert cal.gyro_check["estimated"] and cal.gyro_check["segments"] == 1
-    assert cal.acc_check["flagged"] is False
-    assert abs(cal.acc_check["norm_error_pct"]) < 0.5
+    assert cal.gyro_check.estimated and cal.gyro_check.segments == 1
+    assert cal.acc_check.flagged is False
+    assert abs(cal.acc_check.norm_error_pct) < 0.5
     assert cal.gate.verdict == "pass"
     assert cal.source == {"session": "SIM-sweep", "sha256": "ab" * 32}
     assert cal.provenance["method_requested"] == "auto"
@@ -101,13 +101,13 @@ def test_gyro_bias_from_rest_and_acc_check(clean_sweep):
 def test_no_rest_and_bad_accelerometer_warn():
     sw = make_sweep(seed=12, rest_s=0.0)
     cal = calibrate(sw.recording, params=PARAMS)
-    assert not cal.gyro_check["estimated"]
+    assert not cal.gyro_check.estimated
     assert np.array_equal(cal.gyro_bias_rad_s, np.zeros(3))
     assert cal.gate.verdict == "warn"
     assert any("no rest segment of at least 1 s" in r for r in cal.gate.reasons)
     sw = make_sweep(seed=12, acc_scale=1.05)
     cal = calibrate(sw.recording, params=PARAMS)
-    assert cal.acc_check["flagged"] and cal.acc_check["norm_error_pct"] == pytest.approx(5.0, abs=0.3)
+    assert cal.acc_check.flagged and cal.acc_check.norm_error_pct == pytest.approx(5.0, abs=0.3)
     assert cal.gate.verdict == "warn"
     assert any(r.startswith("warn: accelerometer |a| at rest") for r in cal.gate.reasons)
 
@@ -117,10 +117,10 @@ def test_calibrate_with_sweep_and_apply():
     session = make_sweep(seed=14, session="SIM-session", episodes=((30.0, 35.0, 40.0),), mag_every=2)
     cal = calibrate(session.recording, sweep=sweep.recording, params=PARAMS)
     assert cal.source["sweep"] == "SIM-sweep-only" and cal.source["session"] == "SIM-session"
-    assert cal.mag.metrics["samples_used"] + cal.mag.metrics["samples_excluded"] == len(sweep.recording)
+    assert cal.mag.metrics.samples_used + cal.mag.metrics.samples_excluded == len(sweep.recording)
     # the session's own field under the sweep's fit shows its disturbance
-    assert cal.mag.metrics["session_residual_ut"] > 2.0
-    assert cal.mag.metrics["session_norm_mean_ut"] == pytest.approx(48.0, rel=0.05)
+    assert cal.mag.metrics.session_residual_ut > 2.0
+    assert cal.mag.metrics.session_norm_mean_ut == pytest.approx(48.0, rel=0.05)
     out = apply(cal, session.recording)
     ok = np.isfinite(session.recording.mag).all(axis=1)
     assert np.array_equal(np.isfinite(out.mag).all(axis=1), ok)  # NaN rows stay NaN

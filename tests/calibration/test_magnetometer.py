@@ -27,9 +27,9 @@ def test_ellipsoid_recovers_known_hard_and_soft_iron(clean_sweep):
     assert np.allclose(cal.fitting, cal.fitting.T)
     assert np.linalg.det(cal.fitting) == pytest.approx(1.0, abs=1e-9)
     # the calibrated field keeps the physical strength, and the noise sets the residual (σ = 0.3 µT)
-    assert cal.metrics["residual_ut"] == pytest.approx(0.3, abs=0.05)
-    assert cal.metrics["norm_std_pct"] < 1.0
-    assert cal.metrics["samples_excluded"] == 0  # no false alarm on a clean sweep
+    assert cal.metrics.residual_ut == pytest.approx(0.3, abs=0.05)
+    assert cal.metrics.norm_std_pct < 1.0
+    assert cal.metrics.samples_excluded == 0  # no false alarm on a clean sweep
 
 
 @pytest.mark.parametrize("seed", [31, 32, 33])
@@ -65,7 +65,7 @@ def test_minmax_recovers_offset_on_a_full_sweep():
     # eq. 1 needs every axis' extremes: a longer sweep covering the whole sphere; tolerance 1 µT
     sw = make_sweep(n=20000, seed=3, fitting=np.eye(3))
     cal = fit_magnetometer(sw.recording, "minmax")
-    assert cal.metrics["coverage_pct"] > 90
+    assert cal.metrics.coverage_pct > 90
     assert np.linalg.norm(cal.offset_ut - sw.offset_ut) < 1.0
     assert cal.field_ut == pytest.approx(48.0, abs=0.5)
 
@@ -81,13 +81,13 @@ def test_minmax_uses_the_centre_of_the_range_not_the_misprinted_eq1():
 def test_auto_takes_the_ellipsoid_for_soft_iron(clean_sweep):
     cal = fit_magnetometer(clean_sweep.recording, "auto")
     assert cal.method == "ellipsoid"
-    assert cal.metrics["auto_ellipsoid_residual_ut"] < 0.8 * cal.metrics["auto_sphere_residual_ut"]
+    assert cal.metrics.auto_ellipsoid_residual_ut < 0.8 * cal.metrics.auto_sphere_residual_ut
 
 
 def test_sphere_cannot_model_soft_iron(clean_sweep):
     # the looser models are wrong on data they cannot model: the test of the ellipsoid is not trivial
     cal = fit_magnetometer(clean_sweep.recording, "sphere")
-    assert cal.metrics["residual_ut"] > 1.0
+    assert cal.metrics.residual_ut > 1.0
 
 
 EPISODES = ((20.0, 24.0, 40.0), (40.0, 41.0, 80.0))
@@ -100,19 +100,19 @@ def test_disturbance_episodes_are_excluded_and_do_not_bend_the_fit(method):
     off, fit = _errors(cal, sw)
     assert off < 0.2 and fit < 0.005
     n_dist = int(sw.disturbed.sum())
-    assert cal.metrics["samples_excluded"] >= 0.95 * n_dist
-    assert cal.metrics["samples_excluded"] <= n_dist + 0.02 * len(sw.recording)
+    assert cal.metrics.samples_excluded >= 0.95 * n_dist
+    assert cal.metrics.samples_excluded <= n_dist + 0.02 * len(sw.recording)
     spans = cal.excluded_spans_s
     for s0, s1, _ in EPISODES:  # each episode is inside one reported span (s since the start)
         assert any(a <= s0 + 0.05 and b >= s1 - 0.05 for a, b in spans), spans
-    assert cal.metrics["residual_ut"] < 0.4
+    assert cal.metrics.residual_ut < 0.4
 
 
 def test_without_trimming_the_disturbance_bends_the_fit():
     sw = make_sweep(seed=3, episodes=EPISODES)
     cal = fit_magnetometer(sw.recording, "ellipsoid", params=MagFitParams(robust=False))
     off, _ = _errors(cal, sw)
-    assert cal.metrics["samples_excluded"] == 0
+    assert cal.metrics.samples_excluded == 0
     assert off > 0.5
 
 
@@ -126,16 +126,16 @@ def test_reference_field_strength_scales_fitting(clean_sweep):
     cal = fit_magnetometer(clean_sweep.recording, "ellipsoid", params=MagFitParams(field_strength_ut=50.0))
     assert cal.field_ut == 50.0
     assert np.allclose(cal.fitting, clean_sweep.fitting * 50.0 / 48.0, rtol=0.005, atol=0.005)
-    assert cal.metrics["norm_mean_ut"] == pytest.approx(50.0, abs=0.05)
+    assert cal.metrics.norm_mean_ut == pytest.approx(50.0, abs=0.05)
 
 
 def test_dip_angle_and_lower_mag_rate():
     sw = make_sweep(n=8000, seed=5, mag_every=2)  # NaN rows where the magnetometer has no sample
     cal = fit_magnetometer(sw.recording, "ellipsoid")
-    assert cal.metrics["samples_used"] + cal.metrics["samples_excluded"] == 4000
-    assert cal.metrics["dip_deg"] == pytest.approx(sw.dip_deg, abs=0.3)
-    assert cal.metrics["dip_std_deg"] < 1.0
-    assert cal.metrics["condition_number"] < 100
+    assert cal.metrics.samples_used + cal.metrics.samples_excluded == 4000
+    assert cal.metrics.dip_deg == pytest.approx(sw.dip_deg, abs=0.3)
+    assert cal.metrics.dip_std_deg < 1.0
+    assert cal.metrics.condition_number < 100
 
 
 def test_subsampled_fast_path_matches_the_full_fit():
@@ -144,16 +144,16 @@ def test_subsampled_fast_path_matches_the_full_fit():
     fast = fit_magnetometer(
         sw.recording, "ellipsoid", params=MagFitParams(robust_max_samples=1500, fit_max_samples=800)
     )
-    assert fast.metrics["fit_samples"] == 800
+    assert fast.metrics.fit_samples == 800
     assert np.linalg.norm(fast.offset_ut - full.offset_ut) < 0.1
     assert np.abs(fast.fitting - full.fitting).max() < 0.003
-    assert abs(fast.metrics["samples_excluded"] - full.metrics["samples_excluded"]) < 0.01 * len(sw.recording)
+    assert abs(fast.metrics.samples_excluded - full.metrics.samples_excluded) < 0.01 * len(sw.recording)
     auto = fit_magnetometer(
         sw.recording, "auto", params=MagFitParams(robust_max_samples=1500, fit_max_samples=800)
     )
-    assert auto.method == "ellipsoid" and auto.metrics["auto_samples_judged"] == 1500
+    assert auto.method == "ellipsoid" and auto.metrics.auto_samples_judged == 1500
     assert np.linalg.norm(auto.offset_ut - full.offset_ut) < 0.1
-    assert auto.metrics["samples_used"] + auto.metrics["samples_excluded"] == len(sw.recording)
+    assert auto.metrics.samples_used + auto.metrics.samples_excluded == len(sw.recording)
 
 
 def test_ellipsoid_matches_a_slow_reference_fit(clean_sweep):

@@ -46,7 +46,7 @@ def test_reader_units_and_alignment(loaded, folder):
     assert raw > 250  # the raw, uncalibrated field (large hard iron)
     assert np.linalg.norm(os_m, axis=1).mean() == pytest.approx(46, abs=4)
     cal = fit_magnetometer(rec, "ellipsoid")
-    assert cal.metrics["dip_deg"] == pytest.approx(60.5, abs=3.0)
+    assert cal.metrics.dip_deg == pytest.approx(60.5, abs=3.0)
     if "ios" in folder:  # identical consecutive values were dropped
         assert not (np.diff(rec.mag, axis=0) == 0).all(axis=1).any()
 
@@ -55,18 +55,18 @@ def test_reader_units_and_alignment(loaded, folder):
 def test_nexus5_ellipsoid_beats_the_os_stream(loaded, folder):
     rec, _, os_m = loaded[folder]
     cal = fit_magnetometer(rec, "ellipsoid")
-    assert cal.metrics["norm_std_pct"] <= 2.0
-    assert cal.metrics["norm_std_pct"] < _norm_std_pct(os_m)
-    assert cal.metrics["residual_ut"] < 1.0
-    assert cal.metrics["coverage_pct"] > 80
+    assert cal.metrics.norm_std_pct <= 2.0
+    assert cal.metrics.norm_std_pct < _norm_std_pct(os_m)
+    assert cal.metrics.residual_ut < 1.0
+    assert cal.metrics.coverage_pct > 80
 
 
 def test_iphone5_ellipsoid_within_2_pct(loaded):
     rec, _, _ = loaded["ios/calib_mag_iPhone5_d3"]
     cal = fit_magnetometer(rec, "ellipsoid")
-    assert cal.metrics["norm_std_pct"] <= 2.0
+    assert cal.metrics.norm_std_pct <= 2.0
     # the ellipsoid is worth it here: the sphere cannot model this phone's soft iron
-    assert cal.metrics["norm_std_pct"] < 0.7 * fit_magnetometer(rec, "sphere").metrics["norm_std_pct"]
+    assert cal.metrics.norm_std_pct < 0.7 * fit_magnetometer(rec, "sphere").metrics.norm_std_pct
 
 
 @pytest.mark.xfail(
@@ -77,12 +77,12 @@ def test_iphone5_ellipsoid_within_2_pct(loaded):
 )
 def test_iphone5_ellipsoid_below_the_os_stream(loaded):
     rec, _, os_m = loaded["ios/calib_mag_iPhone5_d3"]
-    assert fit_magnetometer(rec, "ellipsoid").metrics["norm_std_pct"] < _norm_std_pct(os_m)
+    assert fit_magnetometer(rec, "ellipsoid").metrics.norm_std_pct < _norm_std_pct(os_m)
 
 
 def test_iphone4s_ellipsoid_below_the_os_stream(loaded):
     rec, _, os_m = loaded["ios/calib_mag_iPhone4S_d2"]
-    assert fit_magnetometer(rec, "ellipsoid").metrics["norm_std_pct"] < _norm_std_pct(os_m)
+    assert fit_magnetometer(rec, "ellipsoid").metrics.norm_std_pct < _norm_std_pct(os_m)
 
 
 def test_reader_errors(tmp_path, tyrex_dir):

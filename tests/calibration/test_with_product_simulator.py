@@ -37,5 +37,5 @@ def test_figure8_with_disturbance(seed):
 def test_clean_figure8_has_no_false_disturbance(seed):
     rec = simulator.simulate("figure8", seed=seed)
     cal = calibrate(rec, params=CalibrationParams())
-    assert cal.mag.metrics["samples_excluded"] == 0
+    assert cal.mag.metrics.samples_excluded == 0
     assert cal.mag.excluded_spans_s == ()

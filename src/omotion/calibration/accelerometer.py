@@ -227,7 +227,8 @@ def describe(calibration: Calibration) -> str:
     """
     a = calibration.acc
     if a is None:
-        return str((calibration.acc_check or {}).get("calibration", ""))
+        check = calibration.acc_check
+        return "" if check is None or check.calibration is None else check.calibration
     m = a.metrics
     bias = ", ".join(f"{v:.3f}" for v in a.bias_m_s2)
     scale = ", ".join(f"{v:.4f}" for v in np.diag(a.matrix))

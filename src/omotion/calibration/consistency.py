@@ -319,7 +319,7 @@ def fit_consistent(recording, method: str, *, params, gate, consistency_params, 
 def _with_metrics(cal, extra):
     import dataclasses
 
-    return dataclasses.replace(cal, metrics=dict(cal.metrics, **extra))
+    return dataclasses.replace(cal, metrics=dataclasses.replace(cal.metrics, **extra))
 
 
 @dataclass(frozen=True)

@@ -154,13 +154,11 @@ def calibrate(
             mag = dataclasses.replace(
                 mag,
                 excluded_spans_s=cand.excluded_spans_s,
-                metrics=dict(
+                metrics=dataclasses.replace(
                     mag.metrics,
-                    **{
-                        k: cand.metrics[k]
-                        for k in ("inconsistent_samples", "inconsistent_episodes", "optimizer_evaluations")
-                        if k in cand.metrics
-                    },
+                    inconsistent_samples=cand.metrics.inconsistent_samples,
+                    inconsistent_episodes=cand.metrics.inconsistent_episodes,
+                    optimizer_evaluations=cand.metrics.optimizer_evaluations,
                 ),
             )
     if stored_rec:
@@ -168,11 +166,12 @@ def calibrate(
     if choice["chosen"] == "stored" and stored is not None and stored.mag is not None:
         # the stored model's coverage is its sweep's; the session's own (a planar knee swing) is reported
         # beside it but does not fail a calibration that was not fitted on it
-        k = dict(mag.metrics)
-        if "coverage_pct" in k:
-            k["session_coverage_pct"] = k.pop("coverage_pct")
-        if "coverage_pct" in (stored.mag.metrics or {}):
-            k["coverage_pct"] = float(stored.mag.metrics["coverage_pct"])
+        cov = stored.mag.metrics.coverage_pct
+        k = dataclasses.replace(
+            mag.metrics,
+            session_coverage_pct=mag.metrics.coverage_pct,
+            coverage_pct=None if cov is None else float(cov),
+        )
         mag = dataclasses.replace(mag, metrics=k)
     if sweep is not None and recording.has_mag:
         m = np.asarray(recording.mag, dtype=float)
@@ -180,7 +179,7 @@ def calibrate(
         n = norm3(mag.apply(m[ok]))
         mag = dataclasses.replace(
             mag,
-            metrics=dict(
+            metrics=dataclasses.replace(
                 mag.metrics,
                 session_norm_mean_ut=float(n.mean()),
                 session_norm_std_pct=float(100.0 * n.std() / mag.field_ut),
@@ -188,11 +187,15 @@ def calibrate(
             ),
         )
     acc_check = check_accelerometer(recording, rest[0], p.gate)
-    acc, acc_check["calibration"] = _fit_acc(recording, rest[0], sweep, p)
-    if acc is not None and acc_check.get("rest_samples"):
+    acc, acc_text = _fit_acc(recording, rest[0], sweep, p)
+    acc_check = dataclasses.replace(acc_check, calibration=acc_text)
+    if acc is not None and acc_check.rest_samples:
         n = norm3(acc.apply(np.asarray(recording.acc, dtype=float)[rest[0]]))
-        acc_check["calibrated_norm_error_pct"] = float(
-            100.0 * (n.mean() - acc.metrics["gravity_m_s2"]) / acc.metrics["gravity_m_s2"]
+        acc_check = dataclasses.replace(
+            acc_check,
+            calibrated_norm_error_pct=float(
+                100.0 * (n.mean() - acc.metrics["gravity_m_s2"]) / acc.metrics["gravity_m_s2"]
+            ),
         )
     gate = evaluate_gate(mag, p.gate, acc_check=acc_check, gyro_check=gyro_check)
     info = recording.info
@@ -268,7 +271,7 @@ def _model_dict(m: MagCalibration) -> dict[str, Any]:
         "offset_ut": [float(v) for v in m.offset_ut],
         "fitting": np.asarray(m.fitting, dtype=float).tolist(),
         "field_ut": float(m.field_ut),
-        "metrics": {k: float(m.metrics[k]) for k in keep if k in m.metrics},
+        "metrics": {k: float(v) for k in keep if (v := getattr(m.metrics, k)) is not None},
     }
 
 

@@ -2,20 +2,19 @@
 
 from __future__ import annotations
 
-from typing import Any
-
-from ..records import GateResult, MagCalibration
+from ..records import VERDICTS, GateResult, MagCalibration
+from .metrics import AccCheck, GyroCheck
 from .params import GateThresholds
 
-_LEVELS = ("pass", "warn", "fail")
+_LEVELS = VERDICTS
 
 
 def evaluate_gate(
     mag: MagCalibration,
     thresholds: GateThresholds | None = None,
     *,
-    acc_check: dict[str, Any] | None = None,
-    gyro_check: dict[str, Any] | None = None,
+    acc_check: AccCheck | None = None,
+    gyro_check: GyroCheck | None = None,
 ) -> GateResult:
     """Judge a calibration against its thresholds.
 
@@ -33,7 +32,7 @@ def evaluate_gate(
     thresholds
         Defaults when None.
     acc_check, gyro_check
-        The dictionaries :func:`omotion.calibration.calibrate` builds (optional).
+        The checks :func:`omotion.calibration.calibrate` makes (optional).
     """
     th = thresholds or GateThresholds()
     level = 0
@@ -47,7 +46,7 @@ def evaluate_gate(
     m = mag.metrics
     redo = "repeat the sweep away from metal (steel furniture, magnets, electronics)"
     richer = "" if mag.method == "ellipsoid" else ", or try --method ellipsoid"
-    r = m.get("residual_ut")
+    r = m.residual_ut
     if r is not None and r >= th.residual_ut:
         lv = 1 if r < th.residual_ut_warn else 2
         add(
@@ -55,7 +54,7 @@ def evaluate_gate(
             f"residual {r:.2f} µT (pass < {th.residual_ut:g} µT, warn < {th.residual_ut_warn:g} µT): "
             f"{redo}{richer}",
         )
-    ns = m.get("norm_std_pct")
+    ns = m.norm_std_pct
     if ns is not None and ns > th.norm_std_pct_pass:
         lv = 1 if ns <= th.norm_std_pct_warn else 2
         add(
@@ -63,7 +62,7 @@ def evaluate_gate(
             f"field-norm std {ns:.1f} % of B (pass <= {th.norm_std_pct_pass:g} %, warn <= "
             f"{th.norm_std_pct_warn:g} %): {redo}{richer}",
         )
-    cov = m.get("coverage_pct")
+    cov = m.coverage_pct
     if cov is not None and cov < th.coverage_pct_pass:
         lv = 1 if cov >= th.coverage_pct_warn else 2
         add(
@@ -71,14 +70,14 @@ def evaluate_gate(
             f"coverage {cov:.0f} % (pass >= {th.coverage_pct_pass:g} %): rotate the sensor through more "
             "orientations, or pass --sweep",
         )
-    dip = m.get("dip_std_deg")
+    dip = m.dip_std_deg
     if dip is not None and dip > th.dip_std_deg_warn:
         add(
             1,
             f"dip-angle std {dip:.1f}° (warn above {th.dip_std_deg_warn:g}°): the field direction moves "
             f"relative to gravity (a disturbance or a soft-iron error); {redo}",
         )
-    s_mean = m.get("session_norm_mean_ut")
+    s_mean = m.session_norm_mean_ut
     if s_mean is not None:
         dev = 100.0 * (s_mean - mag.field_ut) / mag.field_ut
         if abs(dev) > th.session_field_dev_pct_warn:
@@ -88,7 +87,7 @@ def evaluate_gate(
                 f"sweep's B (warn beyond {th.session_field_dev_pct_warn:g} %): make the sweep in the same "
                 "place and with the same sensor and mounting as the session",
             )
-    s_std = m.get("session_norm_std_pct")
+    s_std = m.session_norm_std_pct
     if s_std is not None and s_std > th.session_norm_std_pct_warn:
         add(
             1,
@@ -96,17 +95,17 @@ def evaluate_gate(
             f"above {th.session_norm_std_pct_warn:g} %): the session has magnetic disturbances; keep "
             "metal and magnets away from the sensor, and treat heading with care",
         )
-    if acc_check and acc_check.get("flagged"):
+    if acc_check is not None and acc_check.flagged:
         add(
             1,
-            f"accelerometer |a| at rest {acc_check['norm_mean_m_s2']:.3f} m/s², "
-            f"{acc_check['norm_error_pct']:+.1f} % from g (tolerance {th.acc_norm_tol_pct:g} %): "
+            f"accelerometer |a| at rest {acc_check.norm_mean_m_s2:.3f} m/s², "
+            f"{acc_check.norm_error_pct:+.1f} % from g (tolerance {th.acc_norm_tol_pct:g} %): "
             "check the accelerometer unit in the device profile, or have the accelerometer recalibrated",
         )
-    if gyro_check is not None and not gyro_check.get("estimated", False):
+    if gyro_check is not None and not gyro_check.estimated:
         add(
             1,
-            f"no rest segment of at least {gyro_check.get('min_duration_s', 1.0):g} s: gyroscope bias not "
+            f"no rest segment of at least {gyro_check.min_duration_s:g} s: gyroscope bias not "
             "estimated (0 used); keep the sensor still for a few seconds at the start of the session",
         )
     return GateResult(verdict=_LEVELS[level], reasons=tuple(reasons), thresholds=th.to_dict())  # type: ignore[arg-type]

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
 from ..conventions import NS_PER_S, STANDARD_GRAVITY
 from ..records import Recording
 from ..spans import runs
+from .metrics import AccCheck, GyroCheck
 from .params import GateThresholds, RestParams
 
 
@@ -92,7 +91,7 @@ def detect_rest(recording: Recording, params: RestParams | None = None) -> tuple
 
 def estimate_gyro_bias(
     recording: Recording, params: RestParams | None = None, rest: tuple[np.ndarray, Spans] | None = None
-) -> tuple[np.ndarray, dict[str, Any]]:
+) -> tuple[np.ndarray, GyroCheck]:
     """Gyroscope bias: the mean rate over the rest segments.
 
     Parameters
@@ -108,35 +107,36 @@ def estimate_gyro_bias(
     -------
     bias_rad_s : numpy.ndarray
         (3,) rad/s, zeros when no rest segment was found.
-    check : dict
+    check : GyroCheck
         ``estimated`` (bool), ``rest_samples``, ``segments``, ``rest_spans_s``, ``min_duration_s``,
         ``bias_std_rad_s`` (3 values, spread of the segments' means when there are several) and
         ``noise_std_rad_s`` (3 values, the rate's std at rest).
     """
     p = params or RestParams()
     mask, spans = rest if rest is not None else detect_rest(recording, p)
-    check: dict[str, Any] = {
-        "estimated": bool(mask.any()),
-        "rest_samples": int(mask.sum()),
-        "segments": len(spans),
-        "rest_spans_s": [list(s) for s in spans],
-        "min_duration_s": p.min_duration_s,
-    }
+    check = dict(
+        estimated=bool(mask.any()),
+        rest_samples=int(mask.sum()),
+        segments=len(spans),
+        rest_spans_s=spans,
+        min_duration_s=p.min_duration_s,
+    )
     if not mask.any():
-        return np.zeros(3), check
+        return np.zeros(3), GyroCheck(**check)
     g = np.asarray(recording.gyr, dtype=float)
     bias = g[mask].mean(axis=0)
-    check["noise_std_rad_s"] = g[mask].std(axis=0).tolist()
+    noise = g[mask].std(axis=0).tolist()
+    spread = None
     starts, stops = runs(mask)
     if len(starts) > 1:
         seg = np.array([g[s:e].mean(axis=0) for s, e in zip(starts, stops, strict=True)])
-        check["bias_std_rad_s"] = seg.std(axis=0).tolist()
-    return bias, check
+        spread = seg.std(axis=0).tolist()
+    return bias, GyroCheck(**check, noise_std_rad_s=noise, bias_std_rad_s=spread)
 
 
 def check_accelerometer(
     recording: Recording, rest_mask: np.ndarray, thresholds: GateThresholds | None = None
-) -> dict[str, Any]:
+) -> AccCheck:
     """|a| at rest against standard gravity.
 
     Parameters
@@ -150,24 +150,21 @@ def check_accelerometer(
 
     Returns
     -------
-    dict
+    AccCheck
         ``rest_samples``; when > 0 also ``norm_mean_m_s2``, ``norm_std_m_s2``, ``norm_error_pct``
         (signed, % of g) and ``flagged`` (|error| above the tolerance); ``tolerance_pct``.
     """
     th = thresholds or GateThresholds()
-    out: dict[str, Any] = {
-        "rest_samples": int(np.count_nonzero(rest_mask)),
-        "tolerance_pct": th.acc_norm_tol_pct,
-        "flagged": False,
-    }
-    if not out["rest_samples"]:
-        return out
+    rest = int(np.count_nonzero(rest_mask))
+    if not rest:
+        return AccCheck(rest_samples=0, tolerance_pct=th.acc_norm_tol_pct, flagged=False)
     n = np.linalg.norm(np.asarray(recording.acc, dtype=float)[rest_mask], axis=1)
     err = 100.0 * (float(n.mean()) - STANDARD_GRAVITY) / STANDARD_GRAVITY
-    out.update(
+    return AccCheck(
+        rest_samples=rest,
+        tolerance_pct=th.acc_norm_tol_pct,
+        flagged=bool(abs(err) > th.acc_norm_tol_pct),
         norm_mean_m_s2=float(n.mean()),
         norm_std_m_s2=float(n.std()),
         norm_error_pct=err,
-        flagged=bool(abs(err) > th.acc_norm_tol_pct),
     )
-    return out

@@ -11,7 +11,7 @@ import numpy as np
 
 from .._io import atomic_write
 from ..errors import CalibrationError, OutputExistsError
-from ..records import Calibration
+from ..records import VERDICTS, Calibration
 
 SCHEMA_VERSION = 1
 
@@ -206,7 +206,7 @@ def calibration_from_dict(d: Any, where: str = "calibration", *, require_device:
     _numbers(d, "gyro_bias_rad_s", (3,), where, "rad/s")
     _spans(d, "rest_spans_s", where)
     gate = d["gate"]
-    if not isinstance(gate, dict) or gate.get("verdict") not in ("pass", "warn", "fail"):
+    if not isinstance(gate, dict) or gate.get("verdict") not in VERDICTS:
         raise CalibrationError(
             "gate verdict malformed",
             where=where,
@@ -248,7 +248,7 @@ def calibration_from_dict(d: Any, where: str = "calibration", *, require_device:
                 found=_short(met),
             )
     try:
-        cal = Calibration.from_dict(d)
+        cal = Calibration.from_dict(d, where=where)
     except (TypeError, ValueError, KeyError, AttributeError, OverflowError) as exc:
         raise CalibrationError(f"malformed calibration record: {exc}", where=where) from exc
     return validate_calibration(cal, where=where)

@@ -65,7 +65,7 @@ from ..errors import CalibrationError
 from ..records import MagCalibration, Recording
 from ..spans import runs, spans_s
 from .gate import evaluate_gate
-from .metrics import dip_angles_deg, norm3, sphere_coverage_pct
+from .metrics import MagMetrics, dip_angles_deg, norm3, sphere_coverage_pct
 from .params import METHODS, GateThresholds, MagFitParams
 
 _VERDICT_RANK = {"pass": 0, "warn": 1, "fail": 2}
@@ -511,7 +511,7 @@ def _metrics(
     norm = norm3(M)
     n_in = norm[inl]
     n_used, n_excl = int(inl.sum()), int((~inl).sum())
-    metrics: dict[str, float] = {
+    metrics: dict[str, float | int] = {
         "norm_mean_ut": float(n_in.mean()),
         "norm_std_ut": float(n_in.std()),
         "norm_std_pct": float(100.0 * n_in.std() / field),
@@ -538,13 +538,12 @@ def _metrics(
         metrics["dip_deg"] = float(dip.mean())
         metrics["dip_std_deg"] = float(dip.std())
     # strict JSON has no NaN/inf: a metric that is not finite is left out rather than written as a token
-    metrics = {k: v for k, v in metrics.items() if np.isfinite(v)}
     return MagCalibration(
         method=method,
         offset_ut=fit.c.copy(),
         fitting=fitting,
         field_ut=field,
-        metrics=metrics,
+        metrics=MagMetrics(**{k: v for k, v in metrics.items() if np.isfinite(v)}),
         excluded_spans_s=spans_s(s.t_s, ~inl, end="last", merge_s=p.span_merge_s, decimals=4),
     )
 
@@ -668,7 +667,9 @@ def fit_magnetometer(
         return _metrics(meth, fit, inl, it, on, p, min(int(inl.sum()), p.fit_max_samples))
 
     def done(cal: MagCalibration, **extra: float) -> MagCalibration:
-        return dataclasses.replace(cal, metrics=dict(cal.metrics, **extra, optimizer_evaluations=_EVALS[0]))
+        return dataclasses.replace(
+            cal, metrics=dataclasses.replace(cal.metrics, **extra, optimizer_evaluations=_EVALS[0])
+        )
 
     if method == "sphere":
         return done(finish("sphere", *_to_full("sphere", sph, s, p, sub, forced)))
@@ -681,10 +682,10 @@ def fit_magnetometer(
     s_it = s if sub is None else _take(s, sub)
     cand_s = finish("sphere", sph.fit, sph.inl, sph.it, s_it)
     extra: dict[str, float] = {
-        "auto_sphere_residual_ut": cand_s.metrics["residual_ut"],
+        "auto_sphere_residual_ut": cand_s.metrics.residual_ut,
         "auto_samples_judged": len(s_it.mag),
     }
-    if cand_s.metrics["coverage_pct"] < p.ellipsoid_min_coverage_pct:
+    if cand_s.metrics.coverage_pct < p.ellipsoid_min_coverage_pct:
         # a cap of the sphere does not determine an ellipsoid: skip the slow, ill-posed fit
         chosen, tr = "sphere", sph
         extra["auto_ellipsoid_skipped"] = 1
@@ -699,9 +700,10 @@ def fit_magnetometer(
             g = gate or GateThresholds()
             v_s = _VERDICT_RANK[evaluate_gate(cand_s, g).verdict]
             v_e = _VERDICT_RANK[evaluate_gate(cand_e, g).verdict]
-            r_s, r_e = cand_s.metrics["residual_ut"], cand_e.metrics["residual_ut"]
+            r_s, r_e = cand_s.metrics.residual_ut, cand_e.metrics.residual_ut
             extra["auto_ellipsoid_residual_ut"] = r_e
-            take_e = cand_e.metrics.get("condition_number", np.inf) <= p.max_condition_number and (
+            cond_e = cand_e.metrics.condition_number
+            take_e = (np.inf if cond_e is None else cond_e) <= p.max_condition_number and (
                 v_e < v_s or r_e <= (1.0 - p.auto_margin_pct / 100.0) * r_s
             )
             chosen, tr = ("ellipsoid", ell) if take_e else ("sphere", sph)

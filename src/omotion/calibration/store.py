@@ -83,7 +83,7 @@ class StoredCalibration:
             "verdict": c.gate.verdict,
             "method": m.method if m else "none",
             "field_ut": float(m.field_ut) if m else None,
-            "dip_deg": (m.metrics or {}).get("dip_deg") if m else None,
+            "dip_deg": m.metrics.dip_deg if m else None,
             "chosen": (c.mag_choice or {}).get("chosen", "fitted"),
         }
 
@@ -232,7 +232,7 @@ def check_stored(
     still = (np.abs(norm3(acc) - STANDARD_GRAVITY) < pm.dip_acc_tol_m_s2) & (
         norm3(gyr) < pm.dip_max_gyr_rad_s
     )
-    ref_dip = (stored.mag.metrics or {}).get("dip_deg")
+    ref_dip = stored.mag.metrics.dip_deg
     dip_dev = None
     if ref_dip is not None and still.sum() >= 10:
         dip_dev = float(np.mean(dip_angles_deg(M[still], acc[still])) - float(ref_dip))

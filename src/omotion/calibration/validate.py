@@ -30,7 +30,10 @@ Bounds (docs/decisions.md, "Calibration validation", gives the measured values t
 * accelerometer ``bias_m_s2``: finite, ``|b_i| ≤ 3`` m/s² (0.31 g; consumer MEMS zero-g offsets are
   ±40–150 mg); ``matrix``: finite, ``det > 0``, singular values in ``[0.8, 1.25]`` (so condition number
   ≤ 1.56): datasheet sensitivity tolerances are ±3 %.
-* ``metrics.dip_deg`` (used by the filters): absent, null, or finite in ``[−90, 90]``.
+* ``metrics.dip_deg`` (used by the filters): absent, null, or finite in ``[−90, 90]`` (checked with the
+  other metrics' kinds by :class:`~omotion.calibration.metrics.MagMetrics` when it is made).
+* ``gate``: a verdict ``pass`` | ``warn`` | ``fail`` is required: a calibration without one is refused
+  when used or saved, never taken as a pass.
 """
 
 from __future__ import annotations
@@ -43,7 +46,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import CalibrationError
-from ..records import Calibration, Recording
+from ..records import VERDICTS, Calibration, GateResult, Recording
+from .metrics import MagMetrics
 
 #: Magnetometer full-scale range (µT) used when the device profile gives none: above the ±4912 µT of
 #: the AK8963 class, the widest of common MEMS magnetometers (LIS3MDL ±1600, BMM150 ±1300/±2500 µT).
@@ -183,9 +187,18 @@ def validate_calibration(
     Raises
     ------
     CalibrationError
-        Naming the first field that is non-finite, of the wrong shape, or out of its bound.
+        No gate verdict, or naming the first field that is non-finite, of the wrong shape, or out of
+        its bound.
     """
     lim = limits if limits is not None else limits_for(None)
+    gate = calibration.gate
+    if not isinstance(gate, GateResult) or gate.verdict not in VERDICTS:
+        raise CalibrationError(
+            "calibration has no gate verdict" if gate is None else "gate verdict malformed",
+            where=where,
+            expected="a gate verdict pass | warn | fail (a calibration without one is never a pass)",
+            found=repr(getattr(gate, "verdict", gate))[:80],
+        )
     bias = _finite(where, "gyro_bias_rad_s", calibration.gyro_bias_rad_s, (3,), "rad/s")
     _bounded(
         where,
@@ -216,26 +229,12 @@ def validate_calibration(
                 expected=f"{lim.field_min_ut:g}–{lim.field_max_ut:g} µT",
                 found=f"{float(f):.6g} µT",
             )
-        for key, value in (m.metrics or {}).items():  # shown in reports: every number must be a float
-            if isinstance(value, int) and not isinstance(value, bool):
-                try:
-                    float(value)
-                except OverflowError:
-                    raise CalibrationError(
-                        f"metrics.{key} is not a number a report can show",
-                        where=where,
-                        expected="a number within the float range",
-                        found=f"an integer of {len(str(abs(value)))} digits",
-                    ) from None
-        dip = (m.metrics or {}).get("dip_deg")
-        if dip is not None:
-            if isinstance(dip, bool) or not isinstance(dip, int | float) or not -90.0 <= dip <= 90.0:
-                raise CalibrationError(
-                    "metrics.dip_deg is not a dip angle",
-                    where=where,
-                    expected="null or a number in [-90, 90] (degrees)",
-                    found=repr(dip),
-                )
+        # the metrics' kinds and bounds (every number a float a report can show, ``dip_deg`` in
+        # [-90, 90]) are checked when a MagMetrics is made (omotion.calibration.metrics)
+        if not isinstance(m.metrics, MagMetrics):
+            raise CalibrationError(
+                "metrics is malformed", where=where, expected="MagMetrics", found=type(m.metrics).__name__
+            )
     a = calibration.acc
     if a is not None:
         ab = _finite(where, "acc.bias_m_s2", a.bias_m_s2, (3,), "m/s²")

@@ -73,44 +73,44 @@ def summary_lines(cal, method_requested: str) -> list[str]:
         )
     row("method", m.method + (f" (chosen by {method_requested})" if method_requested == "auto" else ""))
     row("field B", f"{m.field_ut:.2f} µT")
-    row("norm std", f"{k['norm_std_ut']:.2f} µT ({k['norm_std_pct']:.2f} % of B)")
-    row("residual", f"{k['residual_ut']:.2f} µT (RMS of |M| − B)")
-    row("coverage", f"{k['coverage_pct']:.0f} % of directions")
-    if "dip_std_deg" in k:
-        row("dip", f"{k['dip_deg']:.1f}° ± {k['dip_std_deg']:.1f}° ({k['dip_samples']} low-motion samples)")
+    row("norm std", f"{k.norm_std_ut:.2f} µT ({k.norm_std_pct:.2f} % of B)")
+    row("residual", f"{k.residual_ut:.2f} µT (RMS of |M| − B)")
+    row("coverage", f"{k.coverage_pct:.0f} % of directions")
+    if k.dip_std_deg is not None:
+        row("dip", f"{k.dip_deg:.1f}° ± {k.dip_std_deg:.1f}° ({k.dip_samples} low-motion samples)")
     else:
-        row("dip", f"not available ({k.get('dip_samples', 0)} low-motion samples)")
-    row("condition", f"{k['condition_number']:.1f}")
-    n_ex = k["samples_excluded"]
+        row("dip", f"not available ({k.dip_samples or 0} low-motion samples)")
+    row("condition", f"{k.condition_number:.1f}")
+    n_ex = k.samples_excluded
     row(
         "excluded",
-        f"{n_ex} of {n_ex + k['samples_used']} samples"
+        f"{n_ex} of {n_ex + k.samples_used} samples"
         + (f" in {len(m.excluded_spans_s)} span(s): {_fmt_spans(m.excluded_spans_s)}" if n_ex else ""),
     )
-    if "session_norm_std_pct" in k:
+    if k.session_norm_std_pct is not None:
         row(
             "session field",
-            f"norm std {k['session_norm_std_pct']:.2f} % of B, residual "
-            f"{k['session_residual_ut']:.2f} µT under the sweep's fit",
+            f"norm std {k.session_norm_std_pct:.2f} % of B, residual "
+            f"{k.session_residual_ut:.2f} µT under the sweep's fit",
         )
     row("offset", "[" + ", ".join(f"{v:.2f}" for v in m.offset_ut) + "] µT")
     b = cal.gyro_bias_rad_s
     g = cal.gyro_check
-    if g.get("estimated"):
+    if g is not None and g.estimated:
         dur = sum(e - s for s, e in cal.rest_spans_s)
         row(
             "gyro bias",
-            "[" + ", ".join(f"{v:.4f}" for v in b) + f"] rad/s from {g['segments']} rest "
+            "[" + ", ".join(f"{v:.4f}" for v in b) + f"] rad/s from {g.segments} rest "
             f"segment(s), {dur:.1f} s",
         )
     else:
         row("gyro bias", "not estimated (no rest segment), 0 used")
     a = cal.acc_check
-    if a.get("rest_samples"):
+    if a is not None and a.rest_samples:
         row(
             "accelerometer",
-            f"|a| at rest {a['norm_mean_m_s2']:.3f} m/s² "
-            f"({a['norm_error_pct']:+.2f} % from g)" + (" FLAGGED" if a.get("flagged") else ""),
+            f"|a| at rest {a.norm_mean_m_s2:.3f} m/s² "
+            f"({a.norm_error_pct:+.2f} % from g)" + (" FLAGGED" if a.flagged else ""),
         )
     else:
         row("accelerometer", "not checked (no rest segment)")

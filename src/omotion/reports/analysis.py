@@ -121,11 +121,10 @@ def summarize_calibration(calibration: Calibration | None, error: str = "") -> C
             error=error,
         )
     m = calibration.mag
-    met = dict(m.metrics) if m is not None else {}
 
-    def g(k: str) -> float:
-        v = met.get(k)
-        return float(v) if isinstance(v, int | float) else math.nan
+    def g(k: str) -> float:  # a metric the record does not have is NaN (shown as a dash)
+        v = getattr(m.metrics, k) if m is not None else None
+        return math.nan if v is None else float(v)
 
     bias = np.rad2deg(np.asarray(calibration.gyro_bias_rad_s, dtype=float).reshape(-1))
     bias3 = tuple(float(b) for b in (list(bias) + [math.nan] * 3)[:3])
