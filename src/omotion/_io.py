@@ -22,6 +22,10 @@ Also here, because every command needs them:
   link to it) is refused, even with ``--overwrite``.
 * :func:`folder_lock`: one OS-level lock (``flock``) per output folder, held by one run at a time; a
   lock file left by a dead process does not block (the kernel drops the lock with the process).
+* :func:`read_json` / :func:`loads_json`: the one way omotion reads a JSON file it is given
+  (``calibration.json``, a stored calibration, ``run.json``): a file larger than
+  :data:`MAX_JSON_BYTES` or nested deeper than :data:`MAX_JSON_DEPTH` is refused before
+  :func:`json.loads` builds anything, so no input can make a command use memory out of proportion.
 """
 
 from __future__ import annotations
@@ -35,12 +39,13 @@ import os
 import re
 import socket
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from datetime import UTC, datetime
+from itertools import accumulate, repeat
 from pathlib import Path
 from typing import IO, Any
 
-from .errors import FolderLockedError, InputOverwriteError
+from .errors import FolderLockedError, InputOverwriteError, OmotionError
 
 try:
     import fcntl
@@ -52,6 +57,8 @@ __all__ = [
     "atomic_path",
     "atomic_write",
     "folder_lock",
+    "loads_json",
+    "read_json",
     "read_lock_holder",
     "refuse_input_overwrite",
     "remove_stale_temps",
@@ -327,10 +334,10 @@ def _holder_text(fd: int) -> str:
 
 def _describe_holder(text: str) -> dict[str, Any]:
     try:
-        d = json.loads(text)
-        return d if isinstance(d, dict) else {}
-    except ValueError:
+        d = loads_json(text, where=LOCK_NAME, what="lock file")
+    except OmotionError:
         return {}
+    return d if isinstance(d, dict) else {}
 
 
 def read_lock_holder(folder: str | os.PathLike[str]) -> dict[str, Any]:
@@ -438,3 +445,143 @@ def folder_lock(folder: str | os.PathLike[str], *, command: str = "", wait: bool
             with contextlib.suppress(OSError):
                 os.unlink(path)
         os.close(fd)
+
+
+# --------------------------------------------------------------------------------------------------
+# Reading JSON safely
+# --------------------------------------------------------------------------------------------------
+
+#: Largest JSON file omotion reads, bytes (10 MiB). The largest it writes are a calibration.json
+#: (5.6 kB for the 60 s demo; its size grows only with the rest and excluded spans, about 40 bytes
+#: each, so 250,000 spans would be needed to reach the cap) and run.json (a few kB). At the cap, the
+#: worst case for memory, a file of nothing but small numbers, builds ~100 MB of Python objects
+#: (docs/decisions.md, "Typed calibration seams").
+MAX_JSON_BYTES = 10 * 1024 * 1024
+#: Deepest nesting of arrays and objects accepted (the files omotion writes nest at most 5 levels:
+#: ``mag_choice.candidate.fitting`` rows); far below the recursion limit of the parser (~1000).
+MAX_JSON_DEPTH = 64
+
+_JSON_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"')
+_NOT_BRACKET = bytes(sorted(set(range(256)) - set(b"[]{}")))
+#: ``[`` and ``{`` to 2, ``]`` and ``}`` to 0: minus 1, the depth change of each bracket
+_BRACKET_STEP = bytes.maketrans(b"[]{}", b"\x02\x00\x02\x00")
+
+
+def json_depth(data: bytes) -> int:
+    """The deepest nesting of arrays and objects in the JSON text ``data`` (brackets inside strings
+    do not count), without parsing it: linear time, and memory of one copy of ``data``.
+    """
+    brackets = _JSON_STRING.sub(b"", data).translate(None, _NOT_BRACKET).translate(_BRACKET_STEP)
+    return max(accumulate(map(int.__sub__, brackets, repeat(1))), default=0)
+
+
+def loads_json(
+    data: str | bytes,
+    *,
+    where: str,
+    what: str = "JSON file",
+    error: type[OmotionError] = OmotionError,
+    max_bytes: int = MAX_JSON_BYTES,
+    max_depth: int = MAX_JSON_DEPTH,
+    parse_int: Callable[[str], Any] | None = None,
+) -> Any:
+    """Parse JSON text, refusing before parsing a text larger than ``max_bytes`` or nested deeper
+    than ``max_depth``.
+
+    Parameters
+    ----------
+    data
+        The text (str, or bytes in UTF-8).
+    where
+        The file it came from (the error's ``where``).
+    what
+        What the file is, in the messages (``"calibration file"``).
+    error
+        The :class:`~omotion.errors.OmotionError` subclass to raise (the caller's own).
+    max_bytes, max_depth
+        The caps (:data:`MAX_JSON_BYTES`, :data:`MAX_JSON_DEPTH`).
+    parse_int
+        As :func:`json.loads`'s.
+
+    Raises
+    ------
+    OmotionError
+        Of type ``error``: too large, too deep, not UTF-8, not JSON (with line and column), or a
+        value the parser cannot hold (an integer over Python's 4,300-digit limit).
+    """
+    raw = data.encode("utf-8", "surrogatepass") if isinstance(data, str) else bytes(data)
+    if len(raw) > max_bytes:
+        raise error(
+            f"{what} is too large to read",
+            where=where,
+            expected=f"at most {max_bytes:,} bytes ({max_bytes / 2**20:g} MiB)",
+            found=f"{len(raw):,} bytes",
+        )
+    depth = json_depth(raw)
+    if depth > max_depth:
+        raise error(
+            f"malformed {what}: nested deeper than {max_depth} levels",
+            where=where,
+            expected=f"JSON with at most {max_depth} levels of nested arrays and objects",
+            found=f"{depth:,} levels",
+        )
+    try:
+        return json.loads(raw if isinstance(data, bytes) else data, parse_int=parse_int)
+    except json.JSONDecodeError as exc:
+        raise error(
+            f"malformed {what}: {exc.msg}", where=f"{where}:{exc.lineno}:{exc.colno}", expected="JSON"
+        ) from exc
+    except UnicodeDecodeError as exc:
+        raise error(
+            f"malformed {what}: not UTF-8 text", where=where, expected="JSON in UTF-8", found=str(exc)[:200]
+        ) from exc
+    except (ValueError, RecursionError) as exc:
+        raise error(
+            f"malformed {what}: a value JSON cannot hold",
+            where=where,
+            expected="JSON numbers of a float's range",
+            found=str(exc)[:200],
+        ) from exc
+
+
+def read_json(
+    path: str | os.PathLike[str],
+    *,
+    what: str = "JSON file",
+    error: type[OmotionError] = OmotionError,
+    max_bytes: int = MAX_JSON_BYTES,
+    max_depth: int = MAX_JSON_DEPTH,
+    parse_int: Callable[[str], Any] | None = None,
+) -> Any:
+    """Read and parse the JSON file at ``path`` (:func:`loads_json`); a file larger than ``max_bytes``
+    is refused from its size, before it is read (and a pipe or device by reading at most
+    ``max_bytes + 1`` bytes of it).
+
+    Raises
+    ------
+    OmotionError
+        Of type ``error``: the file cannot be read, or :func:`loads_json` refuses it.
+    """
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            if size > max_bytes:
+                raise error(
+                    f"{what} is too large to read",
+                    where=str(p),
+                    expected=f"at most {max_bytes:,} bytes ({max_bytes / 2**20:g} MiB)",
+                    found=f"{size:,} bytes",
+                )
+            raw = fh.read(max_bytes + 1)
+    except OSError as exc:
+        raise error(f"cannot read {what}: {exc.strerror or exc}", where=str(p)) from exc
+    return loads_json(
+        raw,
+        where=str(p),
+        what=what,
+        error=error,
+        max_bytes=max_bytes,
+        max_depth=max_depth,
+        parse_int=parse_int,
+    )

@@ -49,7 +49,7 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
-from ._io import LOCK_NAME, folder_lock, refuse_input_overwrite, remove_stale_temps
+from ._io import LOCK_NAME, folder_lock, read_json, refuse_input_overwrite, remove_stale_temps
 from .config import config_hashes, file_sha256
 from .errors import BatchError, CalibrationError, OmotionError, OutputExistsError
 from .reports._text import display_safe
@@ -264,9 +264,9 @@ def _planned(opts: RunOptions) -> tuple[str, ...]:
 
 def _read_manifest(out_dir: Path) -> dict[str, Any] | None:
     """The folder's ``run.json``, or None (absent, unreadable or not a JSON object)."""
-    try:
-        d = json.loads((out_dir / MANIFEST).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+    try:  # too large or too deep: refused unread (omotion._io.read_json), so taken as unreadable
+        d = read_json(out_dir / MANIFEST, what="run manifest")
+    except OmotionError:
         return None
     return d if isinstance(d, dict) else None
 

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .._io import atomic_write
+from .._io import atomic_write, loads_json, read_json
 from ..errors import CalibrationError, OutputExistsError
 from ..records import VERDICTS, Calibration
 
@@ -45,23 +44,11 @@ def calibration_from_text(
     """Parse and validate calibration JSON text (see :func:`calibration_from_dict`).
 
     Numbers that do not fit a float (a 5,000-digit integer, ``1e999``) and ``NaN`` / ``Infinity``
-    tokens are refused by the field they are in, never with a traceback.
+    tokens are refused by the field they are in, never with a traceback; a text larger than
+    :data:`omotion._io.MAX_JSON_BYTES` or nested deeper than :data:`omotion._io.MAX_JSON_DEPTH` is
+    refused before it is parsed (:func:`omotion._io.loads_json`).
     """
-    try:
-        d = json.loads(text, parse_int=_parse_int)
-    except json.JSONDecodeError as exc:
-        raise CalibrationError(
-            f"malformed calibration file: {exc.msg}",
-            where=f"{where}:{exc.lineno}:{exc.colno}",
-            expected="JSON",
-        ) from exc
-    except (ValueError, RecursionError) as exc:  # nesting deeper than the parser's recursion limit
-        raise CalibrationError(
-            "malformed calibration file: a value JSON cannot hold",
-            where=where,
-            expected="JSON numbers of a float's range, nesting < 1000",
-            found=str(exc)[:200],
-        ) from exc
+    d = loads_json(text, where=where, what="calibration file", error=CalibrationError, parse_int=_parse_int)
     return calibration_from_dict(d, where=where, require_device=require_device)
 
 
@@ -260,12 +247,10 @@ def load_calibration(path: str | os.PathLike[str], *, require_device: bool = Tru
     Raises
     ------
     CalibrationError
-        The file is missing, not JSON, of another ``schema_version``, lacks or malforms a field, has
-        a value out of its physical bound, or (``require_device``) has no ``device``.
+        The file is missing, larger than :data:`omotion._io.MAX_JSON_BYTES` (refused from its size,
+        unread), nested deeper than :data:`omotion._io.MAX_JSON_DEPTH`, not JSON, of another
+        ``schema_version``, lacks or malforms a field, has a value out of its physical bound, or
+        (``require_device``) has no ``device``.
     """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise CalibrationError(f"cannot read calibration file: {exc.strerror}", where=str(path)) from exc
-    return calibration_from_text(text, where=str(path), require_device=require_device)
+    d = read_json(path, what="calibration file", error=CalibrationError, parse_int=_parse_int)
+    return calibration_from_dict(d, where=str(path), require_device=require_device)

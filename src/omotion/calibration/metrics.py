@@ -216,6 +216,9 @@ class _Record:
             if v is not None:
                 _check_value(cls._SECTION, k, cls._KINDS[k], v, where)
 
+    def __repr__(self) -> str:  # the fields that are set (a record has up to 28, most often ~20)
+        return f"{type(self).__name__}({', '.join(f'{k}={v!r}' for k, v in self.to_dict().items())})"
+
     def to_dict(self) -> dict[str, Any]:
         """The JSON object: the fields that are set, in field order, spans and vectors as lists."""
         return {
@@ -249,7 +252,7 @@ class _Record:
         return cls(**values)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class MagMetrics(_Record):
     """What a magnetometer model reports on the samples it was fitted (or scored) on.
 
@@ -354,7 +357,7 @@ MagMetrics._KINDS = {
 }
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class AccCheck(_Record):
     """The accelerometer check: ``|a|`` at rest against standard gravity
     (:func:`omotion.calibration.gyro.check_accelerometer`), and what was done about calibrating it.
@@ -408,7 +411,7 @@ class AccCheck(_Record):
         return cls._REQUIRED
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class GyroCheck(_Record):
     """How the gyroscope bias was estimated (:func:`omotion.calibration.gyro.estimate_gyro_bias`).
 
