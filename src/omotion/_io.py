@@ -472,7 +472,11 @@ def json_depth(data: bytes) -> int:
     do not count), without parsing it: linear time, and memory of one copy of ``data``.
     """
     brackets = _JSON_STRING.sub(b"", data).translate(None, _NOT_BRACKET).translate(_BRACKET_STEP)
-    return max(accumulate(map(int.__sub__, brackets, repeat(1))), default=0)
+    if len(brackets) <= 1 << 16:  # a file omotion wrote (~100 brackets): no numpy import needed
+        return max(accumulate(map(int.__sub__, brackets, repeat(1))), default=0)
+    import numpy as np  # 4x faster on millions of brackets (3.1 s vs 12.3 s for 10 MiB, loaded machine)
+
+    return int(np.cumsum(np.frombuffer(brackets, dtype=np.uint8).astype(np.int32) - 1).max())
 
 
 def loads_json(

@@ -329,3 +329,46 @@ def test_cli_refuses_a_bomb_with_exit_1(session, tmp_path):
     assert r.returncode == 1, r.stderr
     assert "calibration file is too large to read" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "f.mcap").exists()
+
+
+def _with_metadata(src: Path, dst: Path, name: str, value: str) -> None:
+    """A copy of the MCAP file ``src`` (every message and metadata record) with one metadata record
+    more, written with the mcap library (a file a tool other than omotion could have written).
+    """
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with src.open("rb") as f, dst.open("wb") as g:
+        r = make_reader(f)
+        w = Writer(g)
+        h = r.get_header()
+        w.start(profile=h.profile, library=h.library)
+        schemas: dict[int, int] = {}
+        chans: dict[int, int] = {}
+        for schema, channel, msg in r.iter_messages():
+            if schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in chans:
+                chans[channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding, schemas[schema.id], channel.metadata
+                )
+            w.add_message(chans[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+        for m in r.iter_metadata():
+            w.add_metadata(m.name, dict(m.metadata))
+        w.add_metadata(name, {"value": value})
+        w.finish()
+
+
+def test_deeply_nested_mcap_metadata_is_refused_not_a_crash(tmp_path):
+    """Before: ``omotion info`` ended in "internal error ... RecursionError" on such a file."""
+    from omotion.errors import McapFormatError
+    from omotion.mcap import read_fused
+
+    golden = Path(__file__).resolve().parents[1] / "mcap" / "golden" / "fused.mcap"
+    bomb = tmp_path / "bomb.mcap"
+    _with_metadata(golden, bomb, "omotion.extra", "[" * 100_000 + "]" * 100_000)
+    with pytest.raises(McapFormatError, match="nested too deep") as exc:
+        read_fused(bomb)
+    assert "100,000 levels" in str(exc.value)
+    r = CliRunner().invoke(cli, ["info", str(bomb)])
+    assert r.exit_code == 1 and "nested too deep" in r.output and "internal error" not in r.output

@@ -296,9 +296,22 @@ def encode_meta(d: dict[str, Any]) -> dict[str, str]:
 
 
 def decode_meta(d: dict[str, str]) -> dict[str, Any]:
-    """The inverse of :func:`encode_meta`: every value JSON-decoded (kept as the string if not JSON)."""
+    """The inverse of :func:`encode_meta`: every value JSON-decoded (kept as the string if not JSON);
+    a value nested deeper than :data:`omotion._io.MAX_JSON_DEPTH` is refused (McapFormatError)
+    before it is parsed, where the parser would end in a RecursionError.
+    """
+    from .._io import MAX_JSON_DEPTH, json_depth
+    from ..errors import McapFormatError
+
     out: dict[str, Any] = {}
     for k, v in d.items():
+        depth = json_depth(v.encode("utf-8", "surrogatepass"))
+        if depth > MAX_JSON_DEPTH:
+            raise McapFormatError(
+                f"metadata {k!r} is nested too deep",
+                expected=f"JSON with at most {MAX_JSON_DEPTH} levels of nested arrays and objects",
+                found=f"{depth:,} levels",
+            )
         try:
             out[k] = json.loads(v)
         except ValueError:
