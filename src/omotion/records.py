@@ -530,7 +530,12 @@ class Calibration:
 
     @classmethod
     def from_json(cls, text: str) -> Calibration:
-        return cls.from_dict(json.loads(text))
+        """:meth:`from_dict` of JSON text, read by :func:`omotion._io.loads_json` (size and depth caps)."""
+        from ._io import loads_json
+        from .errors import CalibrationError
+
+        d = loads_json(text, where="calibration", what="calibration", error=CalibrationError)
+        return cls.from_dict(d)
 
 
 # --------------------------------------------------------------------------------------------------
