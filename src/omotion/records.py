@@ -326,6 +326,9 @@ class GateResult:
 
 
 def _metrics_record():
+    """The typed records of ``omotion.calibration.metrics``, imported here when first needed
+    (``omotion.calibration`` imports this module, so this module cannot import it at the top).
+    """
     from .calibration.metrics import AccCheck, GyroCheck, MagMetrics
 
     return MagMetrics, AccCheck, GyroCheck

@@ -10,7 +10,7 @@ from .gate import evaluate_gate
 from .gyro import check_accelerometer, detect_rest, estimate_gyro_bias
 from .io import calibration_from_text, load_calibration, save_calibration
 from .magnetometer import fit_magnetometer, mag_samples
-from .metrics import dip_angles_deg, sphere_coverage_pct
+from .metrics import AccCheck, GyroCheck, MagMetrics, dip_angles_deg, sphere_coverage_pct
 from .params import (
     METHODS,
     CalibrationParams,
@@ -25,10 +25,13 @@ from .params import (
 
 __all__ = [
     "METHODS",
+    "AccCheck",
     "CalibrationParams",
     "ConsistencyParams",
     "GateThresholds",
+    "GyroCheck",
     "MagFitParams",
+    "MagMetrics",
     "RestParams",
     "StoreParams",
     "apply",
