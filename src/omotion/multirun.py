@@ -11,6 +11,12 @@ sensors: the sensors are opened and their clocks aligned (:func:`omotion.ingest.
   session's clock alignment; ``report.<sensor>.pdf`` per sensor unless ``pdf=False``;
 * ``run.json``: the inputs' sha256, the alignment, the outputs' sha256 and the status.
 
+With ``joint`` (``knee``, ``elbow:left``; :mod:`omotion.jointrun`): the joint calibration from the
+session's first seconds (refused before any output is written when it fails), ``joint.<name>.json``,
+``joint_<name>.csv``, the ``/joint/<name>/angles`` topics in ``fused.mcap`` and the joint first in
+``report.html``. ``no_mag``: every sensor fused without its magnetometer, the hinge keeping the
+segments' headings together.
+
 Outputs of an earlier run are replaced only with ``overwrite``; one run at a time writes into the
 folder (:func:`omotion._io.folder_lock`).
 """
@@ -48,6 +54,7 @@ class MultiRunResult:
     verdicts: dict[str, str] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
     alignment: dict[str, Any] = field(default_factory=dict)
+    joint: dict[str, Any] = field(default_factory=dict)
 
 
 def _sha256(path: Path) -> str:
@@ -58,18 +65,22 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def planned_outputs(sensors: tuple[str, ...], pdf: bool) -> list[str]:
-    """The files a run of these sensors writes (``run.json`` aside)."""
+def planned_outputs(sensors: tuple[str, ...], pdf: bool, joint: Any = None) -> list[str]:
+    """The files a run of these sensors writes (``run.json`` aside); ``joint`` a JointRequest."""
     out = ["session.mcap", *(f"calibration.{n}.json" for n in sensors), "fused.mcap", "report.html"]
+    if joint is not None:
+        out += [joint.json_name, joint.csv_name]
     if pdf:
         out += [f"report.{n}.pdf" for n in sensors]
     return out
 
 
-def combine_sensor_pages(session: str, pages: Mapping[str, str], alignment_lines: list[str]) -> str:
+def combine_sensor_pages(
+    session: str, pages: Mapping[str, str], alignment_lines: list[str], lead: str = ""
+) -> str:
     """One HTML page of the one-sensor report pages ``pages`` (sensor → HTML): the first page's head,
     the session's name and clock alignment, then one ``<section class="sensor" id="sensor-<name>">``
-    per sensor holding that page's body.
+    per sensor holding that page's body. ``lead``: HTML placed first after the header (the joint).
     """
     first = next(iter(pages.values()))
     head = re.search(r"(?s)^(.*?<body[^>]*>)", first)
@@ -109,6 +120,8 @@ def run_multi_session(
     session: str | None = None,
     align: str = "gyro",
     align_params: Any = None,
+    joint: str | None = None,
+    no_mag: bool = False,
 ) -> MultiRunResult:
     """Run ingest → calibrate → fuse → report on the sensors of one session (see the module docstring).
 
@@ -123,6 +136,9 @@ def run_multi_session(
         ``sweep`` is refused (a sweep belongs to one device).
     session, align, align_params
         As for :func:`omotion.ingest.open_sensors` / :func:`omotion.ingest.session_name`.
+    joint, no_mag
+        ``knee[:left|right]`` / ``elbow[...]``: the joint's angles (module docstring); fuse without
+        the magnetometers.
 
     Raises
     ------
@@ -143,7 +159,13 @@ def run_multi_session(
         )
     out = Path(out_dir)
     names = tuple(paths)
-    planned = planned_outputs(names, opts.pdf)
+    req = None
+    if joint is not None:
+        from .jointrun import parse_joint, require_sensors
+
+        req = parse_joint(joint)
+        require_sensors(req, names)
+    planned = planned_outputs(names, opts.pdf, req)
     refuse_input_overwrite([Path(p) for p in paths.values()], [out / a for a in (*planned, MANIFEST)])
     if not opts.overwrite:
         existing = [a for a in (*planned, MANIFEST) if (out / a).exists()]
@@ -156,7 +178,7 @@ def run_multi_session(
             )
     out.mkdir(parents=True, exist_ok=True)
     with folder_lock(out, command=opts.command or "omotion run --sensor ...", wait=opts.wait):
-        return _pipeline(paths, out, opts, session, align, align_params, planned)
+        return _pipeline(paths, out, opts, session, align, align_params, planned, req, no_mag)
 
 
 def _pipeline(
@@ -167,6 +189,8 @@ def _pipeline(
     align: str,
     align_params: Any,
     planned: list[str],
+    req: Any = None,
+    no_mag: bool = False,
 ) -> MultiRunResult:
     from .calibration.store import calibrate_with_store
     from .calibration.validate import limits_for, validate_calibration
@@ -181,11 +205,18 @@ def _pipeline(
     inputs = {n: Path(p) for n, p in paths.items()}
     recs, alignment = open_sensors(inputs, profile=opts.profile, align=align, align_params=align_params)
     name = session_name(recs, session)
+    joint_cal = None
+    if req is not None:  # refused here, before any output is written
+        from .jointrun import calibrate_session_joint
+
+        joint_cal = calibrate_session_joint(req, recs)
     filters = opts.resolved_filters()
     prov = {
         "omotion_version": __version__,
         "command": opts.command or "omotion run --sensor ...",
-        "pipeline": "ingest > align clocks > calibrate > fuse > report (per sensor)",
+        "pipeline": "ingest > align clocks > calibrate > fuse > report (per sensor)"
+        + (f" > {req.joint} angles" if req is not None else ""),
+        **({"joint": f"{req.joint}:{req.side}", "no_mag": no_mag} if req is not None else {}),
         "filters": ",".join(filters),
         "config_sha256": config_hashes(),
         "source_sha256": {n: _sha256(p) for n, p in inputs.items() if p.is_file()},
@@ -217,18 +248,28 @@ def _pipeline(
             else json.dumps({"schema_version": 1, "sensor": n, "error": cal_errors[n]})
         )
         write_text_atomic(out / f"calibration.{n}.json", text, overwrite=ow)
+    from .jointrun import strip_mag
+
     orientations: dict[str, dict[str, Any]] = {}
     for n, rec in recs.items():
         orientations[n] = {}
         for i, f in enumerate(filters):
             try:
-                orientations[n][f] = fuse(rec, cals[n], filter=f)
+                orientations[n][f] = fuse(strip_mag(rec) if no_mag else rec, cals[n], filter=f)
             except OmotionError as exc:
                 if i == 0:
                     raise
                 notes.append(f"sensor {n}: reference filter {f} not run: {exc}")
+    jres = None
+    tracks = []
+    if req is not None:
+        from .jointrun import compute_joint, joint_track, write_joint_files
+
+        jres = compute_joint(req, joint_cal, {n: o[filters[0]] for n, o in orientations.items()}, no_mag=no_mag)
+        write_joint_files(jres, out, overwrite=ow)
+        tracks = [joint_track(jres)]
     write_multi_session(
-        recs,
+        {n: strip_mag(r) for n, r in recs.items()} if no_mag else recs,
         out / "fused.mcap",
         session=name,
         alignment=alignment.to_dict(),
@@ -236,6 +277,7 @@ def _pipeline(
         orientations={n: list(o.values()) for n, o in orientations.items()},
         provenance=mcap_provenance(prov),
         overwrite=ow,
+        joints=tracks,
     )
     pages: dict[str, str] = {}
     verdicts: dict[str, str] = {}
@@ -254,8 +296,13 @@ def _pipeline(
         notes += [f"sensor {n}: {x}" for x in a.notes]
         if opts.pdf:
             write_pdf(report, out / f"report.{n}.pdf", engine=opts.pdf_engine, overwrite=True, html=pages[n])
+    lead = ""
+    if jres is not None:
+        from .reports.joint import joint_section_html
+
+        lead = joint_section_html(jres, verdicts)
     report_path = write_text_atomic(
-        out / "report.html", combine_sensor_pages(name, pages, alignment.lines()), overwrite=ow
+        out / "report.html", combine_sensor_pages(name, pages, alignment.lines(), lead), overwrite=ow
     )
     manifest = {
         "status": "ok",
@@ -265,6 +312,7 @@ def _pipeline(
         "alignment": alignment.to_dict(),
         "verdicts": verdicts,
         "notes": notes,
+        **({"joint": _joint_summary(jres)} if jres is not None else {}),
         "omotion_version": __version__,
         "command": prov["command"],
         "outputs": {a: _sha256(out / a) for a in planned if (out / a).is_file()},
@@ -278,4 +326,24 @@ def _pipeline(
         verdicts=verdicts,
         notes=tuple(notes),
         alignment=alignment.to_dict(),
+        joint=_joint_summary(jres) if jres is not None else {},
     )
+
+
+def _joint_summary(jres: Any) -> dict[str, Any]:
+    """The joint's verdict, reasons and flexion range for run.json and the CLI."""
+    import numpy as np
+
+    fl = jres.angles.angles_deg[:, 0]
+    cal = jres.calibration
+    return {
+        "joint": jres.request.joint,
+        "side": jres.request.side,
+        "no_mag": bool(jres.angles.no_mag),
+        "verdict": cal.gate.verdict,
+        "reasons": list(cal.gate.reasons),
+        "flexion_min_deg": float(np.nanmin(fl)),
+        "flexion_max_deg": float(np.nanmax(fl)),
+        "csv": jres.request.csv_name,
+        "calibration": jres.request.json_name,
+    }

@@ -51,6 +51,19 @@ log = logging.getLogger("omotion.run")
     "once, naming its pid).",
 )
 @alignment_options
+@click.option(
+    "--joint",
+    metavar="JOINT[:SIDE]",
+    help="With --sensor: the joint's angles (knee: sensors thigh and shank; elbow: upper_arm and forearm; "
+    "side right (default) or left): joint.JOINT.json, joint_JOINT.csv, /joint/JOINT/angles in fused.mcap, "
+    "the joint first in report.html. The joint calibration (the session's first seconds: standing still, "
+    "then flexion-extension swings) must pass: a refusal exits 1 with its reasons.",
+)
+@click.option(
+    "--no-mag",
+    is_flag=True,
+    help="With --joint: fuse without the magnetometers (the hinge keeps the two headings together).",
+)
 @overwrite_option
 @json_option
 @handle_errors
@@ -69,6 +82,8 @@ def run(
     clock_align: str,
     max_clock_offset: float,
     min_clock_correlation: float,
+    joint: str | None,
+    no_mag: bool,
     overwrite: bool,
     as_json: bool,
 ) -> None:
@@ -110,6 +125,10 @@ def run(
         raise click.UsageError("Missing argument 'RAW' (or --sensor NAME=FILE options).")
     if session_name is not None and not sensors:
         raise click.UsageError("--session names a multi-sensor session: it needs --sensor")
+    if joint is not None and not sensors:
+        raise click.UsageError("--joint needs the joint's two sensors: --sensor NAME=FILE options")
+    if no_mag and joint is None:
+        raise click.UsageError("--no-mag goes with --joint (the hinge gives the headings)")
     if sensors:
         from ..multirun import run_multi_session
 
@@ -120,6 +139,8 @@ def run(
             session=session_name,
             align=clock_align,
             align_params=align_params(max_clock_offset, min_clock_correlation),
+            joint=joint,
+            no_mag=no_mag,
         )
         from ..ingest.align import ClockAlignment
 
@@ -127,6 +148,14 @@ def run(
             click.echo(line, err=True)
         for n in mres.notes:
             log.warning("%s", n)
+        if mres.joint:
+            j = mres.joint
+            click.echo(
+                f"{j['joint']} ({j['side']}): calibration {j['verdict']}"
+                + (f" ({'; '.join(j['reasons'])})" if j["reasons"] else "")
+                + f"; flexion {j['flexion_min_deg']:.1f} to {j['flexion_max_deg']:.1f} deg; {j['csv']}",
+                err=True,
+            )
         if as_json:
             echo_json(
                 {
@@ -136,6 +165,7 @@ def run(
                     "sensors": list(mres.sensors),
                     "verdicts": mres.verdicts,
                     "alignment": mres.alignment,
+                    **({"joint": mres.joint} if mres.joint else {}),
                 }
             )
         else:

@@ -85,7 +85,7 @@ from __future__ import annotations
 from ._topics import META_SENSORS
 from .doctor import DoctorFinding, DoctorReport, doctor
 from .info import session_summary
-from .multi import MultiSession, read_multi_session, sensor_names, write_multi_session
+from .multi import JointTrack, MultiSession, read_multi_session, sensor_names, write_multi_session
 from .reader import FusedSession, read_fused, read_metadata, read_session
 from .recover import RecoverReport, recover
 from .schemas import (
@@ -114,6 +114,7 @@ __all__ = [
     "read_session",
     "read_fused",
     "read_metadata",
+    "JointTrack",
     "MultiSession",
     "write_multi_session",
     "read_multi_session",

@@ -25,23 +25,65 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from ..errors import McapFormatError
 from ..records import Calibration, Orientation, Recording, SessionInfo
 from ._topics import META_SENSORS, check_sensor_name, extra_columns, sensor_meta_name
 from .reader import FusedSession, _load, build_fused
 from .schemas import (
     FRAME_ID,
+    JOINT_PREFIX,
     META_CALIBRATION,
+    META_JOINT,
     META_PROVENANCE,
     META_QC,
     META_SESSION,
     META_TRUTH,
+    VECTOR3_STAMPED_SCHEMA,
+    body_of,
     encode_meta,
+    new_records,
+    record_dtype,
 )
 from .session import SessionWriter, _check_times, add_schemas
 from .writer import McapWriter
 
-__all__ = ["MultiSession", "write_multi_session", "read_multi_session", "sensor_names"]
+__all__ = ["JointTrack", "MultiSession", "write_multi_session", "read_multi_session", "sensor_names"]
+
+#: Messages per chunk of a joint topic.
+_JOINT_CHUNK = 1 << 15
+
+
+@dataclass(frozen=True)
+class JointTrack:
+    """A joint's angles as a fused file holds them: ``/joint/<name>/angles`` and
+    ``/joint/<name>/angles_sigma`` (``geometry_msgs/msg/Vector3Stamped``: x flexion(+), y adduction(+),
+    z internal rotation(+), radians as ROS mandates; the sigma topic holds each angle's 1σ, NaN when
+    unknown), and the metadata record ``omotion.joint/<name>`` (``calibration``: the
+    :meth:`omotion.anatomy.JointCalibration.to_dict`; ``side``, ``no_mag``).
+
+    ``time_ns`` (N,) int64 on the session's clock; ``angles_rad``, ``sigma_rad`` (N, 3).
+    """
+
+    name: str
+    time_ns: np.ndarray
+    angles_rad: np.ndarray
+    sigma_rad: np.ndarray
+    side: str = "right"
+    no_mag: bool = False
+    calibration: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def angles_deg(self) -> np.ndarray:
+        return np.rad2deg(self.angles_rad)
+
+    @property
+    def sigma_deg(self) -> np.ndarray:
+        return np.rad2deg(self.sigma_rad)
+
+    def meta(self) -> dict[str, Any]:
+        return {"joint": self.name, "side": self.side, "no_mag": self.no_mag, "calibration": self.calibration}
 
 
 @dataclass(frozen=True)
@@ -66,6 +108,7 @@ class MultiSession:
     sensors: dict[str, FusedSession]
     alignment: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
+    joints: dict[str, JointTrack] = field(default_factory=dict)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -158,10 +201,17 @@ class _MultiWriter(SessionWriter):
     """The file (SessionWriter's partial file, fsync and rename) holding one part per sensor."""
 
     def __init__(
-        self, path: Any, parts: Mapping[str, tuple], sensors_meta: dict[str, Any], **kw: Any
+        self,
+        path: Any,
+        parts: Mapping[str, tuple],
+        sensors_meta: dict[str, Any],
+        joints: Sequence[JointTrack] = (),
+        **kw: Any,
     ) -> None:
         super().__init__(path, SessionInfo(session=str(sensors_meta["session"])), with_mag=False, **kw)
         self._sensors_meta = sensors_meta
+        self._joints = list(joints)
+        self._joint_channels: list[tuple[int, np.ndarray, np.ndarray]] = []
         try:
             self._parts = [_SensorPart(self._w, name, str(self.path), *spec) for name, spec in parts.items()]
         except BaseException:
@@ -172,6 +222,18 @@ class _MultiWriter(SessionWriter):
         self._start(None, complete=True)
         for part in self._parts:
             part.append(part._rec, last=True)
+        self._write_joints()
+
+    def _write_joints(self) -> None:
+        """Each joint topic's messages, in chunks of :data:`_JOINT_CHUNK`."""
+        dtype = record_dtype(body_of("vec3", {}), len(FRAME_ID) + 1)
+        for cid, t, values in self._joint_channels:
+            for i in range(0, len(t), _JOINT_CHUNK):
+                tt = t[i : i + _JOINT_CHUNK]
+                r = new_records(len(tt), dtype, cid, tt, i)
+                r["vector"] = values[i : i + _JOINT_CHUNK]
+                offsets = np.arange(len(tt), dtype=np.uint64) * np.uint64(dtype.itemsize)
+                self._w.add_chunk(r.data, {cid: (tt.astype(np.uint64), offsets)})
 
     def _start(self, first: Any, *, complete: bool) -> None:
         w = self._w
@@ -180,6 +242,19 @@ class _MultiWriter(SessionWriter):
         for p in self._parts:
             p._start_sensor(sids, p._samples_of(p._rec, p._where), complete=True)
             p._set_block()
+        if self._joints:
+            sid = w.add_schema(VECTOR3_STAMPED_SCHEMA[0], "ros2msg", VECTOR3_STAMPED_SCHEMA[1])
+            for j in self._joints:
+                meta = {"joint": j.name, "side": j.side, "units": "rad", "frame_id": FRAME_ID}
+                axes = "x flexion(+), y adduction(+), z internal rotation(+)"
+                t = np.asarray(j.time_ns, dtype=np.int64)
+                for suffix, values, what in (
+                    ("angles", j.angles_rad, "angles"),
+                    ("angles_sigma", j.sigma_rad, "1-sigma of the angles"),
+                ):
+                    cid = w.add_channel(f"{JOINT_PREFIX}{j.name}/{suffix}", sid, {**meta, "axes": f"{what}: {axes}"})
+                    self._joint_channels.append((cid, t, np.asarray(values, dtype=float)))
+                w.add_metadata(sensor_meta_name(j.name, META_JOINT), encode_meta(j.meta()))
         w.add_metadata(META_SENSORS, encode_meta(self._sensors_meta))
         w.add_metadata(META_PROVENANCE, encode_meta(self._provenance))
         self._started = True
@@ -200,6 +275,7 @@ def write_multi_session(
     provenance: Mapping[str, Any] | None = None,
     overwrite: bool = False,
     compression: str = "zstd",
+    joints: Sequence[JointTrack] = (),
 ) -> os.PathLike[str]:
     """Write the sensors of one session into one MCAP (the layout of this module).
 
@@ -219,6 +295,9 @@ def write_multi_session(
         Per sensor, as :func:`~omotion.mcap.write_session` takes them (a fused file).
     provenance, overwrite, compression
         As for :func:`~omotion.mcap.write_session`.
+    joints
+        Joint angles (:class:`JointTrack`) written as ``/joint/<name>/angles`` and
+        ``/joint/<name>/angles_sigma`` with the metadata ``omotion.joint/<name>``.
 
     Returns
     -------
@@ -256,11 +335,55 @@ def write_multi_session(
             )
     parts = {n: (rec, calibrations.get(n), list(orientations.get(n, ()))) for n, rec in recordings.items()}
     meta = {"session": session, "sensors": list(recordings), "alignment": dict(alignment or {})}
+    for j in joints:
+        _check_joint(j, where)
     with _MultiWriter(
-        path, parts, meta, provenance=provenance, overwrite=overwrite, compression=compression
+        path, parts, meta, joints, provenance=provenance, overwrite=overwrite, compression=compression
     ) as w:
         w.write_all()
     return w.path
+
+
+def _check_joint(j: JointTrack, where: str) -> None:
+    check_sensor_name(j.name, where)
+    n = len(j.time_ns)
+    for label, a in (("angles_rad", j.angles_rad), ("sigma_rad", j.sigma_rad)):
+        if np.shape(a) != (n, 3):
+            raise McapFormatError(
+                f"joint {label} do not match its times",
+                where=f"{where} joint {j.name}",
+                expected=f"({n}, 3)",
+                found=str(np.shape(a)),
+            )
+    _check_times(np.asarray(j.time_ns, dtype=np.int64), f"{where} joint {j.name}")
+
+
+def _read_joints(by_topic: Mapping[str, Any], meta: Mapping[str, dict], where: str) -> dict[str, JointTrack]:
+    """The ``/joint/<name>/angles`` (+ ``_sigma``) topics of a fused file and their metadata."""
+    out: dict[str, JointTrack] = {}
+    for topic, cd in by_topic.items():
+        if not (topic.startswith(JOINT_PREFIX) and topic.endswith("/angles")):
+            continue
+        name = topic[len(JOINT_PREFIX) : -len("/angles")]
+        t = cd.times()
+        angles = cd.get("vector", 3)
+        sig = by_topic.get(f"{topic}_sigma")
+        sigma = sig.get("vector", 3) if sig is not None else np.full_like(angles, np.nan)
+        if sig is not None and not np.array_equal(sig.times(), t):
+            raise McapFormatError(
+                "a joint's angles and their sigma are not on the same times", where=f"{where} {topic}_sigma"
+            )
+        jm = meta.get(sensor_meta_name(name, META_JOINT), {})
+        out[name] = JointTrack(
+            name=name,
+            time_ns=np.asarray(t, dtype=np.int64),
+            angles_rad=np.asarray(angles, dtype=float),
+            sigma_rad=np.asarray(sigma, dtype=float),
+            side=str(jm.get("side", cd.metadata.get("side", "right"))),
+            no_mag=bool(jm.get("no_mag", False)),
+            calibration=dict(jm.get("calibration") or {}),
+        )
+    return out
 
 
 # ------------------------------------------------------------------------------------------------
@@ -334,4 +457,5 @@ def read_multi_session(path: str | os.PathLike[str], *, reader: str = "auto") ->
         sensors=sensors,
         alignment=dict(info.get("alignment") or {}),
         provenance=meta.get(META_PROVENANCE, {}),
+        joints=_read_joints(by_topic, meta, where),
     )

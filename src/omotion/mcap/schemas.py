@@ -105,6 +105,13 @@ STATE_SCHEMA = (
     ),
 )
 EXTRA_SCHEMA_NAME = "omotion_msgs/msg/ImuExtra"
+#: A joint's angles (x flexion, y adduction, z internal rotation, rad) and their 1σ (a second topic).
+VECTOR3_STAMPED_SCHEMA = (
+    "geometry_msgs/msg/Vector3Stamped",
+    _schema_text("std_msgs/Header header\ngeometry_msgs/Vector3 vector\n", [_DEP_HEADER, _DEP_TIME, _DEP_VEC3]),
+)
+JOINT_PREFIX = "/joint/"
+META_JOINT = "omotion.joint"
 
 
 def extra_schema(fields: Sequence[str]) -> tuple[str, bytes]:
@@ -137,6 +144,7 @@ BODY = {
     ),
     "mag": ({"magnetic_field": (0, ("<f8", (3,))), "magnetic_field_covariance": (24, ("<f8", (9,)))}, 96),
     "quat": ({"quaternion": (0, ("<f8", (4,)))}, 32),
+    "vec3": ({"vector": (0, ("<f8", (3,)))}, 24),
 }
 
 
@@ -213,6 +221,7 @@ def kind_of_schema(name: str) -> str | None:
         QUAT_STAMPED_SCHEMA[0]: "quat",
         STATE_SCHEMA[0]: "state",
         EXTRA_SCHEMA_NAME: "extra",
+        VECTOR3_STAMPED_SCHEMA[0]: "vec3",
     }.get(name)
 
 
@@ -267,6 +276,7 @@ def decoded_fields(kind: str) -> tuple[str, ...]:
         "quat": ("quaternion",),
         "state": ("euler_deg", "sigma_deg", "gyro_bias", "flags", "diagnostics"),
         "extra": ("values",),
+        "vec3": ("vector",),
     }[kind]
 
 

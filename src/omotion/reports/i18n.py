@@ -354,6 +354,62 @@ CATALOG: dict[str, dict[str, str]] = {
     },
 }
 
+# joint section of a multi-sensor report (omotion.reports.joint)
+CATALOG["en"].update(
+    {
+        "joint_title": "{side} {joint}",
+        "joint_knee": "knee",
+        "joint_elbow": "elbow",
+        "side_right": "Right",
+        "side_left": "Left",
+        "joint_flexion_axis": "flexion (°)",
+        "joint_time_axis": "time (s)",
+        "joint_band": "±2σ",
+        "joint_caption": "Flexion over the session with its ±2σ band; triangles mark each repetition's peak.",
+        "joint_rom": "Range of motion (flexion)",
+        "joint_range": "Flexion range",
+        "joint_reps": "Repetitions",
+        "joint_sigma": "Median 1σ of flexion",
+        "joint_heading": "Heading",
+        "joint_no_mag": "without magnetometer (from the hinge)",
+        "joint_with_mag": "with magnetometers",
+        "joint_reps_title": "Repetitions",
+        "joint_rep_time": "peak time (s)",
+        "joint_rep_peak": "peak flexion",
+        "joint_cal_title": "Calibration quality",
+        "joint_cal_verdict": "Joint calibration verdict",
+        "joint_cal_reasons": "Reasons",
+        "joint_sensor_cal": "Sensor {sensor}: calibration verdict",
+    }
+)
+CATALOG["tr"].update(
+    {
+        "joint_title": "{side} {joint}",
+        "joint_knee": "diz",
+        "joint_elbow": "dirsek",
+        "side_right": "Sağ",
+        "side_left": "Sol",
+        "joint_flexion_axis": "fleksiyon (°)",
+        "joint_time_axis": "zaman (s)",
+        "joint_band": "±2σ",
+        "joint_caption": "Oturum boyunca fleksiyon ve ±2σ bandı; üçgenler her tekrarın tepe noktasını gösterir.",
+        "joint_rom": "Hareket açıklığı (fleksiyon)",
+        "joint_range": "Fleksiyon aralığı",
+        "joint_reps": "Tekrarlar",
+        "joint_sigma": "Fleksiyonun ortanca 1σ değeri",
+        "joint_heading": "Yön",
+        "joint_no_mag": "manyetometresiz (eklemden)",
+        "joint_with_mag": "manyetometrelerle",
+        "joint_reps_title": "Tekrarlar",
+        "joint_rep_time": "tepe zamanı (s)",
+        "joint_rep_peak": "tepe fleksiyon",
+        "joint_cal_title": "Kalibrasyon kalitesi",
+        "joint_cal_verdict": "Eklem kalibrasyonu kararı",
+        "joint_cal_reasons": "Nedenler",
+        "joint_sensor_cal": "Sensör {sensor}: kalibrasyon kararı",
+    }
+)
+
 
 def check_lang(lang: str) -> str:
     """``lang`` if the catalog has it, else a :class:`~omotion.errors.ReportError`."""
