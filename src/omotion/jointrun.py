@@ -35,6 +35,8 @@ __all__ = [
     "joint_csv_text",
     "CSV_COLUMNS",
     "strip_mag",
+    "require_mag_calibrations",
+    "write_joint_files",
 ]
 
 #: Columns of ``joint_<name>.csv`` (degrees; time from the session's first sample).
@@ -104,6 +106,24 @@ def require_sensors(req: JointRequest, sensors: Sequence[str]) -> None:
             where="--joint",
             expected=f"--sensor {req.proximal}=FILE --sensor {req.distal}=FILE",
             found=", ".join(sensors) or "no sensors",
+        )
+
+
+def require_mag_calibrations(req: JointRequest, cal_errors: Mapping[str, str]) -> None:
+    """CalibrationError when one of the joint's sensors could not be calibrated (``cal_errors``:
+    sensor → why): its magnetometer as recorded turns its heading by the uncorrected hard iron, and
+    the joint's rotation and flexion with it (measured: flexion RMSE 12° on the simulated leg, against
+    1° with ``--no-mag``), so the joint is refused rather than computed wrong.
+    """
+    bad = [s for s in (req.proximal, req.distal) if s in cal_errors]
+    if bad:
+        raise CalibrationError(
+            f"the {req.joint} angles need both sensors' magnetometers calibrated: "
+            + "; ".join(f"sensor {s}: {cal_errors[s]}" for s in bad),
+            where="--joint",
+            expected="a passing calibration of each sensor (a sweep filed with omotion calibrate "
+            "--sweep, or the device's stored one), or --no-mag (heading from the hinge)",
+            found="no calibration of " + " and ".join(bad),
         )
 
 

@@ -94,6 +94,7 @@ def combine_sensor_pages(
         f'<div class="sub">{len(pages)} sensors: '
         + ", ".join(f'<a href="#sensor-{n}">{_html.escape(n)}</a>' for n in pages)
         + "</div></div></header>",
+        lead,
         '<section id="clock-alignment"><h2>Clock alignment</h2><ul>',
         *(f"<li>{_html.escape(line)}</li>" for line in alignment_lines),
         "</ul></section>",
@@ -248,8 +249,10 @@ def _pipeline(
             else json.dumps({"schema_version": 1, "sensor": n, "error": cal_errors[n]})
         )
         write_text_atomic(out / f"calibration.{n}.json", text, overwrite=ow)
-    from .jointrun import strip_mag
+    from .jointrun import require_mag_calibrations, strip_mag
 
+    if req is not None and not no_mag:
+        require_mag_calibrations(req, cal_errors)
     orientations: dict[str, dict[str, Any]] = {}
     for n, rec in recs.items():
         orientations[n] = {}
