@@ -35,6 +35,8 @@ __all__ = [
     "joint_csv_text",
     "CSV_COLUMNS",
     "strip_mag",
+    "check_anatomical_range",
+    "ANATOMICAL_FLEXION_DEG",
     "require_mag_calibrations",
     "write_joint_files",
 ]
@@ -49,6 +51,15 @@ CSV_COLUMNS = (
     "adduction_sigma_deg",
     "rotation_sigma_deg",
 )
+
+
+#: Flexion a joint can reach, degrees (a knee hyperextends ~5-10° at most and flexes to ~140-160°;
+#: an elbow hyperextends ~10°, flexes to ~150°), with a margin for the angles' noise. Angles outside
+#: on more than :data:`OUT_OF_RANGE_MAX_FRACTION` of the samples mean a wrong calibration (measured:
+#: a session with walking instead of swings calibrates "pass" and reads -44.6° flexion), and the
+#: joint is refused rather than reported.
+ANATOMICAL_FLEXION_DEG = {"knee": (-20.0, 170.0), "elbow": (-25.0, 170.0)}
+OUT_OF_RANGE_MAX_FRACTION = 0.01
 
 
 @dataclass(frozen=True)
@@ -167,7 +178,26 @@ def compute_joint(
     require_sensors(req, tuple(orientations))
     o1, o2 = orientations[req.proximal], orientations[req.distal]
     ja = joint_angles(o1, o2, calibration, no_mag=no_mag)
+    check_anatomical_range(req, ja.angles_deg[:, 0])
     return JointResult(req, calibration, ja, int(min(o1.time_ns[0], o2.time_ns[0])))
+
+
+def check_anatomical_range(req: JointRequest, flexion_deg: np.ndarray) -> None:
+    """CalibrationError when the flexion leaves the joint's range (:data:`ANATOMICAL_FLEXION_DEG`) on
+    more than :data:`OUT_OF_RANGE_MAX_FRACTION` of the samples.
+    """
+    lo, hi = ANATOMICAL_FLEXION_DEG[req.joint]
+    fl = np.asarray(flexion_deg, dtype=float)
+    out = ~((fl >= lo) & (fl <= hi))
+    frac = float(np.mean(out)) if len(fl) else 0.0
+    if frac > OUT_OF_RANGE_MAX_FRACTION:
+        raise CalibrationError(
+            f"{req.joint} angles outside the anatomical range: the joint calibration is wrong (were the "
+            "swings done as the protocol asks, standing, after the still pose?)",
+            where=f"sensors {req.proximal} and {req.distal}",
+            expected=f"flexion within {lo:g}..{hi:g}° on ≥ {100 * (1 - OUT_OF_RANGE_MAX_FRACTION):g} % of the samples",
+            found=f"{100 * frac:.1f} % outside (flexion {np.nanmin(fl):.1f} to {np.nanmax(fl):.1f}°)",
+        )
 
 
 def _sigma_deg(res: JointResult) -> np.ndarray:

@@ -1,0 +1,227 @@
+"""``omotion run --sensor thigh=A --sensor shank=B --joint knee`` as a process, on the chain simulator's
+two sensors written as raw O-Motion exports: the CSV against the true knee angles, the fused file's
+``/joint/knee/angles`` topics decoded (by omotion's reader and by hand from the CDR bytes), the report's
+joint section, and the refusals (no thigh sensor, no swings, uncalibrated magnetometers).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from omotion.anatomy import JointCalibration
+from omotion.calibration.store import calibrate_with_store
+from omotion.ingest import write_raw
+from omotion.jointrun import CSV_COLUMNS
+from omotion.mcap import read_multi_session
+from omotion.simulation import simulate
+from omotion.simulation.chain import simulate_chain
+
+DURATION_S = 80.0
+#: The chain's two sensors are on one clock; the gyro-norm cross-correlation of two different
+#: segments is not a clock measurement (it reads -7100 ppm drift here), so the headers' times are used.
+CLOCK = ("--clock-align", "header", "--session", "SIM01")
+
+
+def omotion(*args, store: Path, timeout: float = 900.0) -> subprocess.CompletedProcess:
+    env = {**os.environ, "OMOTION_CALIBRATION_STORE": str(store)}
+    return subprocess.run(
+        [sys.executable, "-m", "omotion.cli.main", *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="module")
+def leg():
+    return simulate_chain(duration_s=DURATION_S, seed=1)
+
+
+@pytest.fixture(scope="module")
+def leg_files(leg, tmp_path_factory):
+    """THIGH.txt, SHANK.txt and a device store holding each device's figure-8 sweep calibration."""
+    d = tmp_path_factory.mktemp("joint_raw")
+    store = d / "store"
+    for name in ("thigh", "shank"):
+        sweep = simulate("figure8", seed=77, device_seed=leg.params["sensors"][name]["device_seed"])
+        calibrate_with_store(sweep, root=store)
+    return write_raw(leg.recordings["thigh"], d / "THIGH.txt"), write_raw(leg.recordings["shank"], d / "SHANK.txt"), store
+
+
+def _run(leg_files, out: Path, *extra: str) -> subprocess.CompletedProcess:
+    thigh, shank, store = leg_files
+    return omotion(
+        "run", "--sensor", f"thigh={thigh}", "--sensor", f"shank={shank}", "--joint", "knee",
+        "--filter", "ekf", "--no-pdf", *CLOCK, *extra, "-o", out, store=store,
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def run_mag(leg_files, tmp_path_factory):
+    out = tmp_path_factory.mktemp("joint_run")
+    return _run(leg_files, out), out
+
+
+@pytest.fixture(scope="module")
+def run_nomag(leg_files, tmp_path_factory):
+    out = tmp_path_factory.mktemp("joint_run_nomag")
+    return _run(leg_files, out, "--no-mag"), out
+
+
+def _csv(path: Path) -> np.ndarray:
+    head = path.read_text().splitlines()[0]
+    assert tuple(head.split(",")) == CSV_COLUMNS
+    return np.loadtxt(path, delimiter=",", skiprows=1)
+
+
+def _flexion_rmse(leg, d: np.ndarray) -> float:
+    true = np.interp(d[:, 0], leg.t_s, leg.joint_angles_deg[:, 0])
+    return float(np.sqrt(np.mean((d[:, 1] - true) ** 2)))
+
+
+def _decode_vector3_stamped(path: Path, topic: str) -> tuple[np.ndarray, np.ndarray, str]:
+    """(time_ns, (N, 3) vector, schema name) of a topic, parsed from the CDR bytes by hand."""
+    t, v = [], []
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        schema_name = ""
+        for schema, _ch, msg in r.iter_messages(topics=[topic]):
+            schema_name = schema.name
+            data = msg.data
+            assert data[:4] == b"\x00\x01\x00\x00"  # CDR little endian
+            sec, nsec, n = struct.unpack_from("<iII", data, 4)
+            assert data[16 : 16 + n] == b"imu\x00"
+            off = 4 + ((12 + n + 7) & ~7)
+            v.append(struct.unpack_from("<3d", data, off))
+            t.append(sec * 1_000_000_000 + nsec)
+            assert msg.log_time == t[-1]
+    return np.array(t, dtype=np.int64), np.array(v), schema_name
+
+
+def test_knee_run_writes_csv_topic_calibration_and_report(leg, run_mag):
+    proc, out = run_mag
+    assert proc.returncode == 0, proc.stderr
+    assert "knee (right): calibration pass" in proc.stderr
+    d = _csv(out / "joint_knee.csv")
+    assert len(d) == len(leg.t_s)
+    rmse = _flexion_rmse(leg, d)
+    assert rmse <= 2.0, rmse  # the issue's target, with unknown mountings (±30°) and soft tissue
+    assert np.all(d[:, 4:] > 0) and np.all(np.isfinite(d[:, 4:]))
+
+    # the fused file: read back by omotion's reader, and decoded from its CDR bytes
+    ms = read_multi_session(out / "fused.mcap")
+    j = ms.joints["knee"]
+    assert (j.side, j.no_mag) == ("right", False)
+    assert np.max(np.abs(j.angles_deg - d[:, 1:4])) < 1e-4 and np.max(np.abs(j.sigma_deg - d[:, 4:])) < 1e-4
+    t0 = min(ms.recording("thigh").time_ns[0], ms.recording("shank").time_ns[0])
+    assert np.allclose((j.time_ns - t0) / 1e9, d[:, 0], atol=1e-6)
+    tt, vec, schema = _decode_vector3_stamped(out / "fused.mcap", "/joint/knee/angles")
+    assert schema == "geometry_msgs/msg/Vector3Stamped"
+    assert np.array_equal(tt, j.time_ns)
+    assert np.allclose(np.rad2deg(vec), d[:, 1:4], atol=1e-4)  # radians on the wire
+    _, sig, _ = _decode_vector3_stamped(out / "fused.mcap", "/joint/knee/angles_sigma")
+    assert np.allclose(np.rad2deg(sig), d[:, 4:], atol=1e-4)
+
+    # the joint calibration: its own file and the fused file's metadata, the same record
+    cal = JointCalibration.from_dict(json.loads((out / "joint.knee.json").read_text()))
+    assert cal.gate.verdict == "pass" and cal.swings >= 5
+    assert j.calibration == cal.to_dict()
+
+    manifest = json.loads((out / "run.json").read_text())
+    assert {"joint.knee.json", "joint_knee.csv"} <= set(manifest["outputs"])
+    assert manifest["joint"]["verdict"] == "pass"
+
+    html = (out / "report.html").read_text()
+    start = html.index('id="joint-knee"')
+    assert start < html.index('id="clock-alignment"') < html.index('id="sensor-thigh"')
+    section = html[start : html.index("</section>", start)]
+    for words in ("Right knee", "Range of motion", "Repetitions", "peak flexion", "Calibration quality", "<svg"):
+        assert words in section, words
+    assert "Sensor thigh: calibration verdict" in section and "Sensor shank: calibration verdict" in section
+
+
+def test_knee_run_without_magnetometers(leg, run_nomag):
+    proc, out = run_nomag
+    assert proc.returncode == 0, proc.stderr
+    d = _csv(out / "joint_knee.csv")
+    rmse = _flexion_rmse(leg, d)
+    assert rmse <= 3.0, rmse
+    ms = read_multi_session(out / "fused.mcap")
+    assert ms.joints["knee"].no_mag
+    assert ms.recording("thigh").mag is None  # fused 6-D
+    assert "without magnetometer" in (out / "report.html").read_text()
+
+
+def test_a_session_without_a_thigh_sensor_is_refused(leg_files, tmp_path):
+    thigh, shank, store = leg_files
+    proc = omotion(
+        "run", "--sensor", f"femur={thigh}", "--sensor", f"shank={shank}", "--joint", "knee",
+        "-o", tmp_path / "out", store=store,
+    )  # fmt: skip
+    assert proc.returncode == 1, proc.stderr
+    assert "no sensor thigh" in proc.stderr and "--sensor thigh=FILE" in proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_unknown_joint_is_refused(leg_files, tmp_path):
+    thigh, shank, store = leg_files
+    proc = omotion(
+        "run", "--sensor", f"thigh={thigh}", "--sensor", f"shank={shank}", "--joint", "knee:middle",
+        "-o", tmp_path / "out", store=store,
+    )  # fmt: skip
+    assert proc.returncode == 1 and "unknown joint" in proc.stderr and "knee[:left|right]" in proc.stderr
+
+
+def _chain_run(tmp_path: Path, sim, *extra: str) -> tuple[subprocess.CompletedProcess, Path]:
+    a = write_raw(sim.recordings["thigh"], tmp_path / "THIGH.txt")
+    b = write_raw(sim.recordings["shank"], tmp_path / "SHANK.txt")
+    out = tmp_path / "out"
+    proc = omotion(
+        "run", "--sensor", f"thigh={a}", "--sensor", f"shank={b}", "--joint", "knee", "--no-mag",
+        "--filter", "ekf", "--no-pdf", *CLOCK, *extra, "-o", out, store=tmp_path / "store",
+    )  # fmt: skip
+    return proc, out
+
+
+def _no_result(out: Path) -> bool:
+    return not any((out / n).exists() for n in ("fused.mcap", "joint_knee.csv", "report.html", "run.json"))
+
+
+def test_a_session_without_swings_is_refused_with_reasons(tmp_path):
+    # a 9 s still pose, no swings, 1 s of walking onset: too little motion for the joint axis
+    proc, out = _chain_run(tmp_path, simulate_chain(duration_s=12.0, seed=3, n_swings=0, still_s=9.0))
+    assert proc.returncode == 1, proc.stderr
+    assert "knee calibration refused" in proc.stderr and "too little motion" in proc.stderr
+    assert "repeat the swings" in proc.stderr
+    assert _no_result(out)  # refused before any output
+
+
+def test_walking_taken_for_swings_is_refused_by_the_anatomical_range(tmp_path):
+    # no swings, walking straight after the pose: the calibration counts strides as swings and passes,
+    # but the knee then reads -44.6° of hyperextension: refused, not reported
+    proc, out = _chain_run(tmp_path, simulate_chain(duration_s=40.0, seed=3, n_swings=0))
+    assert proc.returncode == 1, proc.stderr
+    assert "outside the anatomical range" in proc.stderr and "-20..170°" in proc.stderr
+    assert _no_result(out)
+
+
+def test_uncalibrated_magnetometers_are_refused_not_used(leg_files, tmp_path):
+    thigh, shank, _ = leg_files
+    out = tmp_path / "out"
+    proc = omotion(
+        "run", "--sensor", f"thigh={thigh}", "--sensor", f"shank={shank}", "--joint", "knee",
+        "--filter", "ekf", "--no-pdf", *CLOCK, "-o", out, store=tmp_path / "empty-store",
+    )  # fmt: skip
+    assert proc.returncode == 1, proc.stderr
+    assert "need both sensors' magnetometers calibrated" in proc.stderr and "--no-mag" in proc.stderr
+    assert not (out / "joint_knee.csv").exists() and not (out / "run.json").exists()
