@@ -195,7 +195,8 @@ def check_anatomical_range(req: JointRequest, flexion_deg: np.ndarray) -> None:
             f"{req.joint} angles outside the anatomical range: the joint calibration is wrong (were the "
             "swings done as the protocol asks, standing, after the still pose?)",
             where=f"sensors {req.proximal} and {req.distal}",
-            expected=f"flexion within {lo:g}..{hi:g}° on ≥ {100 * (1 - OUT_OF_RANGE_MAX_FRACTION):g} % of the samples",
+            expected=f"flexion within {lo:g}..{hi:g}° on ≥ {100 * (1 - OUT_OF_RANGE_MAX_FRACTION):g} % "
+            "of the samples",
             found=f"{100 * frac:.1f} % outside (flexion {np.nanmin(fl):.1f} to {np.nanmax(fl):.1f}°)",
         )
 
@@ -245,6 +246,8 @@ def write_joint_files(res: JointResult, out_dir: str | os.PathLike[str], *, over
         overwrite=overwrite,
     )
     write_text_atomic(
-        out / req.json_name, json.dumps(res.calibration.to_dict(), indent=2, sort_keys=True), overwrite=overwrite
+        out / req.json_name,
+        json.dumps(res.calibration.to_dict(), indent=2, sort_keys=True),
+        overwrite=overwrite,
     )
     return [req.csv_name, req.json_name]

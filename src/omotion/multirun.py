@@ -268,7 +268,8 @@ def _pipeline(
     if req is not None:
         from .jointrun import compute_joint, joint_track, write_joint_files
 
-        jres = compute_joint(req, joint_cal, {n: o[filters[0]] for n, o in orientations.items()}, no_mag=no_mag)
+        main = {n: o[filters[0]] for n, o in orientations.items()}
+        jres = compute_joint(req, joint_cal, main, no_mag=no_mag)
         write_joint_files(jres, out, overwrite=ow)
         tracks = [joint_track(jres)]
     write_multi_session(

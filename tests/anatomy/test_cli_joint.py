@@ -55,7 +55,11 @@ def leg_files(leg, tmp_path_factory):
     for name in ("thigh", "shank"):
         sweep = simulate("figure8", seed=77, device_seed=leg.params["sensors"][name]["device_seed"])
         calibrate_with_store(sweep, root=store)
-    return write_raw(leg.recordings["thigh"], d / "THIGH.txt"), write_raw(leg.recordings["shank"], d / "SHANK.txt"), store
+    return (
+        write_raw(leg.recordings["thigh"], d / "THIGH.txt"),
+        write_raw(leg.recordings["shank"], d / "SHANK.txt"),
+        store,
+    )
 
 
 def _run(leg_files, out: Path, *extra: str) -> subprocess.CompletedProcess:
@@ -145,7 +149,14 @@ def test_knee_run_writes_csv_topic_calibration_and_report(leg, run_mag):
     start = html.index('id="joint-knee"')
     assert start < html.index('id="clock-alignment"') < html.index('id="sensor-thigh"')
     section = html[start : html.index("</section>", start)]
-    for words in ("Right knee", "Range of motion", "Repetitions", "peak flexion", "Calibration quality", "<svg"):
+    for words in (
+        "Right knee",
+        "Range of motion",
+        "Repetitions",
+        "peak flexion",
+        "Calibration quality",
+        "<svg",
+    ):
         assert words in section, words
     assert "Sensor thigh: calibration verdict" in section and "Sensor shank: calibration verdict" in section
 

@@ -252,7 +252,8 @@ class _MultiWriter(SessionWriter):
                     ("angles", j.angles_rad, "angles"),
                     ("angles_sigma", j.sigma_rad, "1-sigma of the angles"),
                 ):
-                    cid = w.add_channel(f"{JOINT_PREFIX}{j.name}/{suffix}", sid, {**meta, "axes": f"{what}: {axes}"})
+                    topic = f"{JOINT_PREFIX}{j.name}/{suffix}"
+                    cid = w.add_channel(topic, sid, {**meta, "axes": f"{what}: {axes}"})
                     self._joint_channels.append((cid, t, np.asarray(values, dtype=float)))
                 w.add_metadata(sensor_meta_name(j.name, META_JOINT), encode_meta(j.meta()))
         w.add_metadata(META_SENSORS, encode_meta(self._sensors_meta))

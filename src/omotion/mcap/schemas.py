@@ -108,7 +108,9 @@ EXTRA_SCHEMA_NAME = "omotion_msgs/msg/ImuExtra"
 #: A joint's angles (x flexion, y adduction, z internal rotation, rad) and their 1σ (a second topic).
 VECTOR3_STAMPED_SCHEMA = (
     "geometry_msgs/msg/Vector3Stamped",
-    _schema_text("std_msgs/Header header\ngeometry_msgs/Vector3 vector\n", [_DEP_HEADER, _DEP_TIME, _DEP_VEC3]),
+    _schema_text(
+        "std_msgs/Header header\ngeometry_msgs/Vector3 vector\n", [_DEP_HEADER, _DEP_TIME, _DEP_VEC3]
+    ),
 )
 JOINT_PREFIX = "/joint/"
 META_JOINT = "omotion.joint"

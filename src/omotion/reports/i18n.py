@@ -392,7 +392,9 @@ CATALOG["tr"].update(
         "joint_flexion_axis": "fleksiyon (°)",
         "joint_time_axis": "zaman (s)",
         "joint_band": "±2σ",
-        "joint_caption": "Oturum boyunca fleksiyon ve ±2σ bandı; üçgenler her tekrarın tepe noktasını gösterir.",
+        "joint_caption": (
+            "Oturum boyunca fleksiyon ve ±2σ bandı; üçgenler her tekrarın tepe noktasını gösterir."
+        ),
         "joint_rom": "Hareket açıklığı (fleksiyon)",
         "joint_range": "Fleksiyon aralığı",
         "joint_reps": "Tekrarlar",

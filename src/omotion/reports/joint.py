@@ -115,10 +115,16 @@ def joint_figure(
 
 
 def _table(rows: list[tuple[str, str]]) -> str:
-    return "<table>" + "".join(f"<tr><th>{_html.escape(k)}</th><td>{_html.escape(v)}</td></tr>" for k, v in rows) + "</table>"
+    return (
+        "<table>"
+        + "".join(f"<tr><th>{_html.escape(k)}</th><td>{_html.escape(v)}</td></tr>" for k, v in rows)
+        + "</table>"
+    )
 
 
-def joint_section_html(jres: Any, sensor_verdicts: Mapping[str, str] | None = None, *, lang: str = "en") -> str:
+def joint_section_html(
+    jres: Any, sensor_verdicts: Mapping[str, str] | None = None, *, lang: str = "en"
+) -> str:
     """``<section id="joint-<name>">``: the joint first in the multi-sensor report."""
     from .figures import figure_svg
     from .i18n import messages, number
@@ -137,7 +143,9 @@ def joint_section_html(jres: Any, sensor_verdicts: Mapping[str, str] | None = No
         xlabel=L["joint_time_axis"],
         band_label=L["joint_band"],
     )
-    title = L["joint_title"].format(joint=L.get(f"joint_{s.joint}", s.joint), side=L.get(f"side_{s.side}", s.side))
+    title = L["joint_title"].format(
+        joint=L.get(f"joint_{s.joint}", s.joint), side=L.get(f"side_{s.side}", s.side)
+    )
 
     def num(x: float, d: int = 1) -> str:
         return number(x, d, lang)
@@ -162,7 +170,8 @@ def joint_section_html(jres: Any, sensor_verdicts: Mapping[str, str] | None = No
         [
             f'<section class="joint" id="joint-{_html.escape(s.joint)}">',
             f"<h2>{_html.escape(title)}</h2>",
-            f'<figure class="joint-figure">{figure_svg(fig)}<figcaption>{_html.escape(L["joint_caption"])}</figcaption></figure>',
+            f'<figure class="joint-figure">{figure_svg(fig)}'
+            f"<figcaption>{_html.escape(L['joint_caption'])}</figcaption></figure>",
             _table(rom),
             f"<h3>{_html.escape(L['joint_reps_title'])}</h3>",
             f"<table><tr><th>#</th><th>{_html.escape(L['joint_rep_time'])}</th>"
