@@ -71,6 +71,16 @@ def parse_param_options(values: tuple[str, ...], filters: list[str]) -> dict[str
     is_flag=True,
     help="Use a calibration of another device (another serial, or none) anyway; recorded in the output.",
 )
+@click.option(
+    "--joint",
+    metavar="JOINT[:SIDE]",
+    help="A multi-sensor session: also the joint's angles as /joint/JOINT/angles (knee: sensors thigh and "
+    "shank; elbow: upper_arm and forearm; side right (default) or left), the joint calibration from the "
+    "session's first seconds (a refusal exits 1 with its reasons) kept in the file's metadata.",
+)
+@click.option(
+    "--no-mag", is_flag=True, help="With --joint: fuse without the magnetometers (heading from the hinge)."
+)
 @overwrite_option
 @json_option
 @click.pass_context
@@ -83,6 +93,8 @@ def fuse(
     param_items: tuple[str, ...],
     output: Path,
     allow_other_device: bool,
+    joint: str | None,
+    no_mag: bool,
     overwrite: bool,
     as_json: bool,
 ) -> None:
@@ -91,6 +103,12 @@ def fuse(
     from .calibrate import multi_sensor_names
 
     sensors = multi_sensor_names(session)
+    if (joint is not None or no_mag) and not sensors:
+        raise click.UsageError(
+            "--joint and --no-mag need a multi-sensor session (omotion ingest --sensor ...)"
+        )
+    if no_mag and joint is None:
+        raise click.UsageError("--no-mag goes with --joint (the hinge gives the headings)")
     if sensors:
         _fuse_sensors(
             ctx,
@@ -103,6 +121,8 @@ def fuse(
             allow_other_device,
             overwrite,
             as_json,
+            joint,
+            no_mag,
         )
         return
     if len(calibration_items) > 1 or any("=" in c for c in calibration_items):
@@ -211,8 +231,12 @@ def _fuse_sensors(
     allow_other_device: bool,
     overwrite: bool,
     as_json: bool,
+    joint: str | None = None,
+    no_mag: bool = False,
 ) -> None:
-    """Every sensor of a multi-sensor session, each with its own calibration, into one fused MCAP."""
+    """Every sensor of a multi-sensor session, each with its own calibration, into one fused MCAP;
+    with ``joint`` its angles too (:mod:`omotion.jointrun`).
+    """
     from .._io import refuse_input_overwrite
     from ..calibration.io import load_calibration
     from ..config import config_hashes
@@ -227,15 +251,33 @@ def _fuse_sensors(
     params = parse_param_options(param_items, names)
     if output.exists() and not overwrite:
         raise OutputExistsError("output exists", where=str(output), expected="a new file or --overwrite")
+    req = None
+    if joint is not None:
+        from ..jointrun import parse_joint, require_mag_calibrations, require_sensors
+
+        req = parse_joint(joint)
+        require_sensors(req, sensors)
+        if not no_mag:
+            require_mag_calibrations(
+                req, {s: "no --calibration given" for s in (req.proximal, req.distal) if cal_paths[s] is None}
+            )
     ms = read_multi_session(session)
+    recs = {n: ms.recording(n) for n in sensors}
+    joint_cal = None
+    if req is not None:
+        from ..jointrun import calibrate_session_joint, strip_mag
+
+        joint_cal = calibrate_session_joint(req, recs)
+        if no_mag:
+            recs = {n: strip_mag(r) for n, r in recs.items()}
     cals = {}
     results = {}
     for sensor in sensors:
-        rec = ms.recording(sensor)
+        rec = recs[sensor]
         cal = None
         if cal_paths[sensor] is not None:
             cal = load_calibration(cal_paths[sensor], require_device=not allow_other_device)
-        else:
+        elif not no_mag:
             log.warning("sensor %s: no calibration given, the magnetometer is used as recorded", sensor)
         if cal is not None and allow_other_device:
             from ..calibration.validate import allow_other_device as record_override
@@ -244,16 +286,24 @@ def _fuse_sensors(
         log.info("fusing sensor %s (%d samples) with %s", sensor, len(rec), ", ".join(names))
         cals[sensor] = cal
         results[sensor] = api.fuse(rec, cal, filter=names, params=params or None)
+    tracks = []
+    jres = None
+    if req is not None:
+        from ..jointrun import compute_joint, joint_track
+
+        jres = compute_joint(req, joint_cal, {n: r[names[0]] for n, r in results.items()}, no_mag=no_mag)
+        tracks.append(joint_track(jres))
     provenance = {
         "command": "omotion fuse",
         "filters": names,
         "params": params,
+        **({"joint": f"{req.joint}:{req.side}", "no_mag": no_mag} if req is not None else {}),
         "calibration": {n: (p.name if p else None) for n, p in cal_paths.items()},
         **({"allow_other_device": True} if allow_other_device else {}),
         "configs": config_hashes(),
     }
     path = write_multi_session(
-        {n: ms.recording(n) for n in sensors},
+        recs,
         output,
         session=ms.session,
         alignment=ms.alignment,
@@ -261,6 +311,7 @@ def _fuse_sensors(
         orientations={n: list(r.values()) for n, r in results.items()},
         provenance=mcap_provenance(provenance),
         overwrite=overwrite,
+        joints=tracks,
     )
     summary = {
         "output": str(path),
@@ -275,10 +326,30 @@ def _fuse_sensors(
         },
         "filters": names,
     }
+    if jres is not None:
+        g = jres.calibration.gate
+        fl = jres.angles.angles_deg[:, 0]
+        summary["joint"] = {
+            "joint": req.joint,
+            "side": req.side,
+            "no_mag": no_mag,
+            "verdict": g.verdict,
+            "reasons": list(g.reasons),
+            "topic": f"/joint/{req.joint}/angles",
+            "flexion_min_deg": float(fl.min()),
+            "flexion_max_deg": float(fl.max()),
+        }
     if as_json:
         echo_json(summary)
         return
     click.echo(f"wrote {path} ({len(sensors)} sensors: {', '.join(sensors)}; filters: {', '.join(names)})")
+    if "joint" in summary:
+        j = summary["joint"]
+        click.echo(
+            f"  {j['joint']} ({j['side']}): calibration {j['verdict']}"
+            + (f" ({'; '.join(j['reasons'])})" if j["reasons"] else "")
+            + f"; flexion {j['flexion_min_deg']:.1f} to {j['flexion_max_deg']:.1f} deg; {j['topic']}"
+        )
     for n in sensors:
         for f, o in results[n].items():
             if not o.heading_available:
