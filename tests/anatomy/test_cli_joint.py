@@ -236,3 +236,46 @@ def test_uncalibrated_magnetometers_are_refused_not_used(leg_files, tmp_path):
     assert proc.returncode == 1, proc.stderr
     assert "need both sensors' magnetometers calibrated" in proc.stderr and "--no-mag" in proc.stderr
     assert not (out / "joint_knee.csv").exists() and not (out / "run.json").exists()
+
+
+def test_fuse_joint_on_the_session_equals_the_run(run_mag, tmp_path):
+    from click.testing import CliRunner
+
+    from omotion.cli.main import cli
+
+    _, out = run_mag
+    fused = tmp_path / "fused.mcap"
+    args = ["fuse", out / "session.mcap", "--calibration", out / "calibration.json", "--filter", "ekf"]
+    r = CliRunner().invoke(cli, [*map(str, args), "--joint", "knee", "-o", str(fused)])
+    assert r.exit_code == 0, r.output
+    assert "knee (right): calibration pass" in r.output and "/joint/knee/angles" in r.output
+    j = read_multi_session(fused).joints["knee"]
+    d = _csv(out / "joint_knee.csv")
+    assert np.max(np.abs(j.angles_deg - d[:, 1:4])) < 1e-3
+    # the elbow needs upper_arm and forearm: named, exit 1, nothing written
+    r = CliRunner().invoke(cli, [*map(str, args), "--joint", "elbow", "-o", str(tmp_path / "e.mcap")])
+    assert r.exit_code == 1 and "no sensor upper_arm or forearm" in r.output, r.output
+    assert not (tmp_path / "e.mcap").exists()
+    # with the magnetometers, but no calibration for them: refused, not computed with hard iron in
+    r = CliRunner().invoke(
+        cli, ["fuse", str(out / "session.mcap"), "--joint", "knee", "-o", str(tmp_path / "m.mcap")]
+    )
+    assert r.exit_code == 1 and "magnetometers calibrated" in r.output, r.output
+
+
+def test_one_sensor_run_is_unchanged(leg_files, tmp_path):
+    thigh, _, store = leg_files
+    out = tmp_path / "one"
+    proc = omotion("run", thigh, "--filter", "ekf", "--no-pdf", "-o", out, store=store)
+    assert proc.returncode == 0, proc.stderr
+    files = {p.name for p in out.iterdir() if not p.name.startswith(".")}
+    assert files == {"session.mcap", "calibration.json", "fused.mcap", "report.html", "run.json"}, files
+    assert set(json.loads((out / "run.json").read_text())["outputs"]) == files - {"run.json"}
+    html = (out / "report.html").read_text()
+    assert 'id="joint-' not in html
+    with open(out / "fused.mcap", "rb") as f:
+        topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
+    assert not any(t.startswith("/joint/") for t in topics)
+    # --joint without --sensor is a usage error
+    proc = omotion("run", thigh, "--joint", "knee", "-o", tmp_path / "x", store=store)
+    assert proc.returncode == 2 and "--joint needs the joint's two sensors" in proc.stderr
