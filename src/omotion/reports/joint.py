@@ -95,7 +95,7 @@ def joint_figure(
     from .figures import _new, envelope, safe_label
 
     fig = _new((9.0, 3.0))
-    ax = fig.add_axes((0.08, 0.17, 0.9, 0.75))
+    ax = fig.add_axes((0.08, 0.17, 0.9, 0.7))
     t = np.asarray(t_s, dtype=float)
     fl = np.asarray(flexion_deg, dtype=float)
     sig = np.asarray(sigma_deg, dtype=float)
@@ -110,7 +110,7 @@ def joint_figure(
     ax.set_xlabel(safe_label(xlabel))
     ax.set_ylabel(safe_label(ylabel))
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8, frameon=False)
+    ax.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), ncols=2, fontsize=8, frameon=False)
     return fig
 
 
