@@ -341,15 +341,6 @@ class MagMetrics(_Record):
     _SECTION: ClassVar[str] = "metrics"
     _KINDS: ClassVar[dict[str, str]] = {}  # filled below from the annotations
 
-    def get(self, key: str, default: Any = None) -> Any:
-        """``metrics[key]`` as the dictionary gave it (None, or ``default``, when not set): for callers
-        not yet on attributes (``fusion.api`` reads ``dip_deg`` so); new code uses the attribute.
-        """
-        if key not in self._KINDS:
-            return default
-        v = getattr(self, key)
-        return default if v is None else v
-
 
 MagMetrics._KINDS = {
     f.name: ("dip" if f.name == "dip_deg" else "int" if str(f.type).startswith("int") else "float")

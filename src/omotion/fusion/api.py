@@ -114,7 +114,8 @@ def prepare_inputs(recording: Recording, calibration: Calibration | None = None)
         recording = apply(calibration, recording)
         if calibration.mag is not None:
             field = float(calibration.mag.field_ut)
-            dip_v = (calibration.mag.metrics or {}).get("dip_deg")
+            metrics = calibration.mag.metrics
+            dip_v = None if metrics is None else metrics.dip_deg
             dip = float(dip_v) if dip_v is not None else None
     gyr = np.asarray(recording.gyr, dtype=float)
     acc = np.asarray(recording.acc, dtype=float)
