@@ -61,3 +61,65 @@ def test_wrap_deg_matches_modulo_including_wrap_points():
     np.testing.assert_allclose(np.abs(got[ok]), np.abs(ref[ok]), rtol=0, atol=1e-9)
     interior = ok & (np.abs(ref) < 179.9)
     np.testing.assert_allclose(got[interior], ref[interior], rtol=0, atol=1e-9)
+
+
+def test_find_peaks_is_scipys():
+    """The numpy peak finder (no scipy.signal import in a report) returns scipy's peaks and prominences
+    exactly: random walks, quantised walks (ties and plateaus), few-valued noise, noisy sines.
+    """
+    from scipy.signal import find_peaks as scipy_find_peaks
+
+    from omotion.reports.motion import find_peaks
+
+    rng = np.random.default_rng(0)
+    for trial in range(300):
+        n = int(rng.integers(3, 3000))
+        kind = trial % 4
+        if kind == 0:
+            x = np.cumsum(rng.normal(size=n))
+        elif kind == 1:
+            x = np.round(np.cumsum(rng.normal(size=n)))
+        elif kind == 2:
+            x = rng.integers(0, 4, n).astype(float)
+        else:
+            x = 50 * np.sin(np.arange(n) / rng.uniform(3, 50)) + rng.normal(size=n)
+        prom, dist = float(rng.uniform(0, 5)), int(rng.integers(1, 30))
+        want, props = scipy_find_peaks(x, prominence=prom, distance=dist)
+        got, prominences = find_peaks(x, prominence=prom, distance=dist)
+        np.testing.assert_array_equal(got, want, err_msg=f"trial {trial}")
+        np.testing.assert_array_equal(prominences, props["prominences"], err_msg=f"trial {trial}")
+    # a plateau at either end is no peak; a flat signal has none
+    assert len(find_peaks(np.array([3.0, 3.0, 1.0, 2.0, 5.0, 5.0]), prominence=0.0)[0]) == 0
+    assert len(find_peaks(np.zeros(50), prominence=0.0)[0]) == 0
+
+
+
+def test_read_fused_with_the_report_topics(tmp_path):
+    """read_fused(topics=...) reads only those topics, and what it reads equals the full read."""
+    import pytest
+    from report_helpers import make_session
+
+    from omotion.errors import McapFormatError
+    from omotion.mcap import read_fused, write_session
+    from omotion.reports.html import REPORT_TOPICS
+
+    rec, oris, cal = make_session(duration_s=5.0)
+    path = write_session(rec, tmp_path / "fused.mcap", calibration=cal, orientations=list(oris.values()))
+    full = read_fused(path)
+    part = read_fused(path, topics=REPORT_TOPICS)
+    assert full.mag_calibrated_ut is not None and part.mag_calibrated_ut is None
+    assert list(part.orientations) == list(full.orientations) == list(oris)
+    np.testing.assert_array_equal(part.recording.time_ns, full.recording.time_ns)
+    np.testing.assert_array_equal(part.recording.mag, full.recording.mag)
+    np.testing.assert_array_equal(part.recording.truth.quat, full.recording.truth.quat)
+    for k, o in full.orientations.items():
+        np.testing.assert_array_equal(part.orientations[k].quat, o.quat)
+        np.testing.assert_array_equal(part.orientations[k].euler_deg, o.euler_deg)
+        np.testing.assert_array_equal(part.orientations[k].sigma_deg, o.sigma_deg)
+        assert part.orientations[k].flags.keys() == o.flags.keys()
+    # the IMU is always read; a topic left out is absent
+    only_imu = read_fused(path, topics=["/imu/mag"])
+    assert not only_imu.orientations and only_imu.recording.truth is None
+    np.testing.assert_array_equal(only_imu.recording.gyr, full.recording.gyr)
+    with pytest.raises(McapFormatError, match="topics must be a collection of names"):
+        read_fused(path, topics="/imu/mag")

@@ -346,3 +346,16 @@ def test_report_of_a_broad_trial():
     assert np.isfinite(tab.row("inclination").rmse_deg) and tab.row("inclination").rmse_deg < 10.0
     html = render_html(rep)
     assert "Errors against truth" in html and trial.name in html and str(trial.parent) not in html
+
+
+def test_report_topics_are_the_schema_topics():
+    """The report's topic list names the schema's topics (a renamed topic would otherwise be skipped)."""
+    from omotion.mcap import schemas
+    from omotion.reports.html import REPORT_TOPICS
+
+    assert set(REPORT_TOPICS) == {
+        schemas.TOPIC_IMU,
+        schemas.TOPIC_MAG,
+        schemas.TOPIC_TRUTH,
+        schemas.ORIENTATION_PREFIX,
+    }

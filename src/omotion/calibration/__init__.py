@@ -5,23 +5,48 @@ from rest segments, accelerometer check.
 relation to the paper's eq. 1 and 4, and the methods.
 """
 
-from .core import apply, calibrate
-from .gate import evaluate_gate
-from .gyro import check_accelerometer, detect_rest, estimate_gyro_bias
-from .io import calibration_from_text, load_calibration, save_calibration
-from .magnetometer import fit_magnetometer, mag_samples
-from .metrics import dip_angles_deg, sphere_coverage_pct
-from .params import (
-    METHODS,
-    CalibrationParams,
-    ConsistencyParams,
-    GateThresholds,
-    MagFitParams,
-    RestParams,
-    StoreParams,
-    load_params,
-    params_from_dict,
-)
+import importlib
+from typing import Any
+
+# Loaded on first use (PEP 562), so that reading a calibration (``calibration.io``) or checking one
+# (``calibration.validate``) does not import the fitting code and scipy.optimize (~1 s of CPU): a
+# report needs the former only. ``from omotion.calibration import calibrate`` works as before.
+_LAZY = {
+    "apply": "core",
+    "calibrate": "core",
+    "evaluate_gate": "gate",
+    "check_accelerometer": "gyro",
+    "detect_rest": "gyro",
+    "estimate_gyro_bias": "gyro",
+    "calibration_from_text": "io",
+    "load_calibration": "io",
+    "save_calibration": "io",
+    "fit_magnetometer": "magnetometer",
+    "mag_samples": "magnetometer",
+    "dip_angles_deg": "metrics",
+    "sphere_coverage_pct": "metrics",
+    "METHODS": "params",
+    "CalibrationParams": "params",
+    "ConsistencyParams": "params",
+    "GateThresholds": "params",
+    "MagFitParams": "params",
+    "RestParams": "params",
+    "StoreParams": "params",
+    "load_params": "params",
+    "params_from_dict": "params",
+}
+
+
+def __getattr__(name: str) -> Any:
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{mod}"), name)
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "METHODS",

@@ -37,7 +37,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from ..conventions import NS_PER_S
 from ..errors import CalibrationError
@@ -189,6 +188,8 @@ def fit_accelerometer(
             theta[free] = x
             c = (a - theta[:3]) @ correction_matrix(theta).T
             return np.concatenate([(np.linalg.norm(c, axis=1) - g) / p.position_noise_m_s2, x / prior[free]])
+
+        from scipy.optimize import least_squares  # here: ~1 s of CPU to import, a report needs none
 
         sol = least_squares(residuals, np.zeros(int(free.sum())), method="lm", xtol=1e-12, ftol=1e-12)
         theta = np.zeros(9)

@@ -70,14 +70,14 @@ def report(
 
     refuse_input_overwrite([fused], [output, pdf_path])
     from ..mcap import read_fused
-    from ..reports.html import build_report, check_output, render_html, write_text_atomic
+    from ..reports.html import REPORT_TOPICS, build_report, check_output, render_html, write_text_atomic
     from ..reports.i18n import default_lang
     from ..reports.pdf import write_pdf
 
     for p in (output, pdf_path):  # both checked before any work
         if p is not None:
             check_output(p, overwrite)
-    fs = read_fused(fused)
+    fs = read_fused(fused, topics=REPORT_TOPICS)
     oris = dict(fs.orientations)
     if main_filter:
         from ..fusion.base import canonical_name

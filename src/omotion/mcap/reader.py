@@ -15,6 +15,7 @@ import dataclasses
 import json
 import os
 import struct
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -478,8 +479,19 @@ def _decode_equal_sized(cd: ChannelData, items: list[tuple[int, bytes]]) -> bool
 _SESSION_TOPICS = frozenset({TOPIC_IMU, TOPIC_MAG, TOPIC_TRUTH, TOPIC_EXTRA})
 
 
+class _TopicSet:
+    """Topic names to read: exact names, and prefixes (the entries ending in ``/``)."""
+
+    def __init__(self, names: Collection[str]) -> None:
+        self.exact = frozenset(n for n in names if not n.endswith("/"))
+        self.prefixes = tuple(n for n in names if n.endswith("/"))
+
+    def __contains__(self, topic: object) -> bool:
+        return isinstance(topic, str) and (topic in self.exact or topic.startswith(self.prefixes))
+
+
 def _load(
-    path: str | os.PathLike[str], reader_kind: str, topics: frozenset[str] | None = None
+    path: str | os.PathLike[str], reader_kind: str, topics: frozenset[str] | _TopicSet | None = None
 ) -> tuple[dict[str, ChannelData], dict[str, dict], Any]:
     """Decode the ROS 2 channels (only ``topics`` when given) and the metadata of a file."""
     if reader_kind not in ("auto", "fast", "plain"):
@@ -679,7 +691,9 @@ def read_session(path: str | os.PathLike[str], *, reader: str = "auto") -> Recor
     return _build_recording(by_topic, meta, str(path))
 
 
-def read_fused(path: str | os.PathLike[str], *, reader: str = "auto") -> FusedSession:
+def read_fused(
+    path: str | os.PathLike[str], *, reader: str = "auto", topics: Collection[str] | None = None
+) -> FusedSession:
     """Read a ``fused.mcap``: the recording, calibration, calibrated field and every orientation.
 
     Parameters
@@ -688,6 +702,11 @@ def read_fused(path: str | os.PathLike[str], *, reader: str = "auto") -> FusedSe
         The MCAP file (a ``session.mcap`` works too: no calibration, no orientations).
     reader
         As for :func:`read_session`.
+    topics
+        Read only these topics (default: all): exact names, or prefixes ending in ``/`` (e.g.
+        ``"/orientation/"`` for every filter and its state). Chunks of the other topics are not even
+        read (nor their CRCs checked). ``/imu/data_raw`` is always read (the recording's time base);
+        a topic left out reads as absent (no ``mag_calibrated_ut``, no orientation, no truth ...).
 
     Returns
     -------
@@ -698,7 +717,11 @@ def read_fused(path: str | os.PathLike[str], *, reader: str = "auto") -> FusedSe
         shapes, ``params``); ``mag_calibrated_ut`` (N, 3) µT or None.
     """
     where = str(path)
-    by_topic, meta, _ = _load(path, reader)
+    if isinstance(topics, str):  # a single name would otherwise be read as its characters
+        raise McapFormatError(
+            "topics must be a collection of names", where=where, expected="a list", found=repr(topics)
+        )
+    by_topic, meta, _ = _load(path, reader, None if topics is None else _TopicSet([TOPIC_IMU, *topics]))
     rec = _build_recording(by_topic, meta, where)
     cal = None
     if META_CALIBRATION in meta:  # validated as a calibration.json is (the device was checked by fuse)

@@ -43,6 +43,12 @@ from .analysis import (
 
 _TEMPLATES = Path(__file__).resolve().parent / "templates"
 
+#: The topics of a fused.mcap a session report reads (``read_fused(..., topics=REPORT_TOPICS)``): the
+#: raw IMU (time base, gyroscope rate), the raw field (its cloud; the calibrated cloud is drawn from it
+#: with the fit), the truth and every filter with its state. Not the calibrated field nor the extra
+#: columns (in a 1-hour session, ~10 % of the file).
+REPORT_TOPICS = ("/imu/data_raw", "/imu/mag", "/truth/orientation", "/orientation/")
+
 #: An absolute, home- or dot-relative path (POSIX or Windows) of at least two components inside a string
 #: (one component alone, like ``/s`` in ``°/s`` or ``/script`` in ``</script>``, is not a path).
 _PATH_RE = re.compile(r"(?<![\w.~\-<])(?:~|[A-Za-z]:|\.{1,2})?(?:[\\/][^\s\\/'\"<>|,;:()]+){2,}[\\/]?")

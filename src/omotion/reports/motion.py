@@ -6,7 +6,6 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.signal import find_peaks
 
 from ..conventions import EULER_SINGULAR_PITCH_DEG
 from ..errors import ReportError
@@ -20,6 +19,151 @@ from .analysis_types import (
     _t_s,
     _unwrap_deg,
 )
+
+# --------------------------------------------------------------------------------------------------
+# Peaks (scipy.signal.find_peaks without importing scipy.signal: ~2 s of CPU at import, see
+# docs/decisions.md "Report speed")
+# --------------------------------------------------------------------------------------------------
+
+
+def _local_maxima(x: np.ndarray) -> np.ndarray:
+    """Indices of the local maxima of ``x`` (a plateau: its middle, rounded down), as
+    ``scipy.signal.find_peaks`` finds them: strictly higher than the samples either side of the
+    plateau; a plateau touching either end of ``x`` is not a peak.
+    """
+    n = len(x)
+    if n < 3:
+        return np.zeros(0, dtype=np.intp)
+    start = np.flatnonzero(np.concatenate(([True], x[1:] != x[:-1])))  # runs of equal values
+    end = np.concatenate((start[1:], [n])) - 1
+    v = x[start]
+    peak = np.zeros(len(start), dtype=bool)
+    peak[1:-1] = (v[1:-1] > v[:-2]) & (v[1:-1] > v[2:])
+    return ((start[peak] + end[peak]) // 2).astype(np.intp)
+
+
+def _select_by_distance(peaks: np.ndarray, heights: np.ndarray, distance: int) -> np.ndarray:
+    """Keep-mask of ``peaks``: the highest first, each removing the lower ones closer than
+    ``distance`` samples (scipy's ``_select_by_peak_distance``, the same order of ties).
+    """
+    n = len(peaks)
+    keep = [True] * n
+    if distance <= 1 or n < 2:
+        return np.ones(n, dtype=bool)
+    pos = peaks.tolist()
+    for j in np.argsort(heights)[::-1].tolist():
+        if not keep[j]:
+            continue
+        p = pos[j]
+        k = j - 1
+        while k >= 0 and p - pos[k] < distance:
+            keep[k] = False
+            k -= 1
+        k = j + 1
+        while k < n and pos[k] - p < distance:
+            keep[k] = False
+            k += 1
+    return np.asarray(keep, dtype=bool)
+
+
+def _nearest_higher(heights: list[float], reverse: bool) -> list[int]:
+    """For each entry, the index of the nearest entry before it (after it with ``reverse``) that is
+    strictly higher, or -1 (a monotonic stack, O(n)).
+    """
+    n = len(heights)
+    out = [-1] * n
+    stack: list[int] = []
+    order = range(n - 1, -1, -1) if reverse else range(n)
+    for i in order:
+        h = heights[i]
+        while stack and heights[stack[-1]] <= h:
+            stack.pop()
+        if stack:
+            out[i] = stack[-1]
+        stack.append(i)
+    return out
+
+
+class _RangeMin:
+    """Minimum of ``x`` over index ranges [a, b] (a sparse table over the weak local minima only:
+    the minimum of a range is at one of them or at an end).
+    """
+
+    def __init__(self, x: np.ndarray) -> None:
+        n = len(x)
+        inner = np.zeros(n, dtype=bool)
+        if n > 2:
+            inner[1:-1] = (x[1:-1] <= x[:-2]) & (x[1:-1] <= x[2:])
+        self.x = x
+        self.pos = np.flatnonzero(inner)
+        levels = [x[self.pos]]
+        while 2 ** len(levels) <= len(self.pos):
+            prev, w = levels[-1], 2 ** (len(levels) - 1)
+            levels.append(np.minimum(prev[:-w], prev[w:]))
+        self.levels = levels
+
+    def __call__(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        out = np.minimum(self.x[a], self.x[b])
+        lo = np.searchsorted(self.pos, a, side="right")  # local minima strictly inside (a, b)
+        hi = np.searchsorted(self.pos, b, side="left")
+        has = hi > lo
+        if not has.any() or not len(self.pos):
+            return out
+        lo, hi = lo[has], hi[has]
+        k = np.floor(np.log2(hi - lo)).astype(int)
+        inside = np.empty(len(lo))
+        for lev in np.unique(k):
+            m = k == lev
+            tab = self.levels[lev]
+            inside[m] = np.minimum(tab[lo[m]], tab[hi[m] - 2**lev])
+        out[has] = np.minimum(out[has], inside)
+        return out
+
+
+def find_peaks(x: np.ndarray, *, prominence: float, distance: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Peaks of ``x`` with at least ``prominence`` and ``distance`` samples apart: the peaks and
+    prominences ``scipy.signal.find_peaks(x, prominence=prominence, distance=distance)`` returns
+    (the test checks it on random, quantised and plateau signals), vectorised with numpy.
+
+    Parameters
+    ----------
+    x : (N,) float
+        Finite samples.
+    prominence : float
+        Smallest prominence kept (same unit as ``x``).
+    distance : int
+        Smallest distance between peaks, samples (the higher peak wins).
+
+    Returns
+    -------
+    peaks : (K,) intp
+        Indices, increasing.
+    prominences : (K,) float
+    """
+    x = np.asarray(x, dtype=float)
+    if distance < 1:
+        raise ReportError("peak distance must be at least one sample", expected=">= 1", found=str(distance))
+    cand = _local_maxima(x)  # every local maximum: the walls that bound a peak's prominence
+    peaks = cand[_select_by_distance(cand, x[cand], int(math.ceil(distance)))]
+    if not len(peaks):
+        return peaks, np.zeros(0)
+    # the prominence of a peak of height h: h minus the higher of the lowest points between it and
+    # the nearest higher sample on either side (or the end of x). The nearest higher sample lies on
+    # the slope of the nearest higher local maximum, and the samples between that maximum and the
+    # sample are all higher than h, so the lowest point up to that maximum is the same.
+    hc = x[cand].tolist()
+    left_of = _nearest_higher(hc, reverse=False)
+    right_of = _nearest_higher(hc, reverse=True)
+    idx = np.searchsorted(cand, peaks)
+    left = np.array([left_of[i] for i in idx.tolist()], dtype=np.intp)
+    right = np.array([right_of[i] for i in idx.tolist()], dtype=np.intp)
+    a = np.where(left >= 0, cand[np.maximum(left, 0)], 0)
+    b = np.where(right >= 0, cand[np.maximum(right, 0)], len(x) - 1)
+    rmin = _RangeMin(x)
+    prom = x[peaks] - np.maximum(rmin(a, peaks), rmin(peaks, b))
+    ok = prom >= prominence
+    return peaks[ok], prom[ok]
+
 
 # --------------------------------------------------------------------------------------------------
 # Range of motion and repetitions
@@ -98,8 +242,9 @@ def find_repetitions(
     """Repetitions of a movement on one axis and the peak angular rate in each.
 
     Peaks are excursions away from the rest position (the side of the median with the larger
-    excursion), found with :func:`scipy.signal.find_peaks`, prominence ≥ max(``min_prominence_deg``,
-    ``rel_prominence`` × range) and peaks at least ``min_rep_period_s`` apart. A repetition spans from
+    excursion), found with :func:`find_peaks` (the result of :func:`scipy.signal.find_peaks`),
+    prominence ≥ max(``min_prominence_deg``, ``rel_prominence`` × range) and peaks at least
+    ``min_rep_period_s`` apart. A repetition spans from
     the lowest point before its peak to the lowest point after it (bounded by the neighbouring peaks).
 
     Parameters
@@ -154,7 +299,7 @@ def find_repetitions(
     prominence = max(p.min_prominence_deg, p.rel_prominence * rng)
     period = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
     distance = max(1, int(round(p.min_rep_period_s / period)))
-    peaks, props = find_peaks(y, prominence=prominence, distance=distance)
+    peaks, prominences = find_peaks(y, prominence=prominence, distance=distance)
     reps = []
     for k, pk in enumerate(peaks):
         lo = peaks[k - 1] if k > 0 else 0
@@ -164,7 +309,7 @@ def find_repetitions(
         peak_rate = float(np.nanmax(rate[start : end + 1])) if end >= start else math.nan
         reps.append(
             Repetition(
-                k + 1, float(t[start]), float(t[pk]), float(t[end]), float(props["prominences"][k]), peak_rate
+                k + 1, float(t[start]), float(t[pk]), float(t[end]), float(prominences[k]), peak_rate
             )
         )
     return RepetitionResult(axis, direction, float(prominence), tuple(reps), rate_source)
