@@ -279,6 +279,10 @@ def test_catalogs_are_complete_and_agree_on_fields():
     for name in ("session.html.j2", "session.typ"):
         used |= set(re.findall(r"\bL\.([a-z_0-9]+)", (tdir / name).read_text(encoding="utf-8")))
     assert used and used <= set(en), used - set(en)
+    # every word the figures draw is in the catalog too (figures.py reads them as L["key"])
+    figures_py = Path(i18n.__file__).with_name("figures.py").read_text(encoding="utf-8")
+    fig_keys = set(re.findall(r"\bL\[\"([a-z_0-9]+)\"\]", figures_py))
+    assert {"fig_time_s", "fig_truth", "fig_rom_title"} <= fig_keys <= set(en), fig_keys - set(en)
 
 
 def test_a_missing_catalog_key_fails(monkeypatch):

@@ -2,10 +2,18 @@
 state: figures are created with ``Figure()`` and rendered by the Agg/SVG/PDF canvases directly).
 
 Angles in degrees, time in seconds since the first sample, magnetic field in µT. Long sessions are
-decimated for plotting with a min/max envelope per time bucket (:func:`envelope`), so a 1-hour session
-plots as fast as a 1-minute one and spikes are not lost (a naive stride would drop them).
+drawn from a min/max envelope with one bucket per pixel column of the drawn axes (:func:`envelope`,
+:func:`columns_of`), so a 1-hour session plots as fast as a 1-minute one and no spike is lost (a
+naive stride would drop them).
 
-Text drawn in figures is never taken from an input file unchecked: labels pass through
+Accessible (issue 14 item 6): every colour comes from :data:`PALETTE` (Okabe–Ito, readable with the
+common colour-vision deficiencies; the test checks the pairwise CIELAB distances under simulated
+protanopia, deuteranopia and tritanopia), series also differ by line style (:data:`SERIES_STYLES`),
+and every text is at least :data:`MIN_FONT_PT` at the size the figure is printed (figures are
+:data:`FIGURE_WIDTH_IN` wide and placed at that width in the PDF).
+
+Every word drawn comes from the message catalog (:mod:`.i18n`) in the figure's ``lang``, and axis
+numbers follow the language (decimal comma in Turkish). Text taken from an input file passes through
 :func:`safe_label`. SVG output (:func:`figure_svg`) has its XML comments removed, text as paths (no
 fonts needed), no date and no creator URL, so it can be inlined into a self-contained page.
 """
@@ -15,29 +23,142 @@ from __future__ import annotations
 import io
 import re
 from collections.abc import Mapping, Sequence
+from contextlib import contextmanager
 
 import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator, ScalarFormatter
 
+from ..errors import ReportError
+from . import i18n as I
 from ._text import shorten
-from .analysis import AXES, AxisRange, FlagSummary, RepetitionResult
+from .analysis_types import AXES, AxisRange, FlagSummary, RepetitionResult
 
-#: Most buckets a time series is reduced to for plotting (each bucket → its min and max).
+#: Okabe & Ito (2008), "Color universal design": the one palette of every figure and of the flag
+#: swatches of the page.
+PALETTE = {
+    "black": "#000000",
+    "orange": "#E69F00",
+    "sky_blue": "#56B4E9",
+    "bluish_green": "#009E73",
+    "yellow": "#F0E442",
+    "blue": "#0072B2",
+    "vermillion": "#D55E00",
+    "reddish_purple": "#CC79A7",
+}
+#: Lines of series drawn together (filters, axes), in order: the four Okabe–Ito colours with at least
+#: 3:1 contrast against white (WCAG 2.1 non-text contrast); the truth is black.
+SERIES_COLOURS = tuple(PALETTE[k] for k in ("blue", "vermillion", "bluish_green", "reddish_purple"))
+#: Line styles of the same series (a fifth filter gets the first colour with the fifth style): a
+#: series is told apart by its dashes too, in grey print and for any colour vision.
+SERIES_STYLES = (
+    "solid",
+    (0, (7, 1.5, 1.5, 1.5)),
+    (0, (1.5, 1.2)),
+    (0, (9, 2, 1.5, 2, 1.5, 2)),
+    (0, (12, 3)),
+)
+#: The truth: black and dashed (the captions say "dashed"), drawn under the estimates.
+TRUTH_COLOUR = PALETTE["black"]
+TRUTH_STYLE = (0, (4, 1.5))
+#: Shading of the quality flags (translucent areas, also named in the legend).
+FLAG_COLOURS = {
+    "gap": "#999999",
+    "saturation": PALETTE["vermillion"],
+    "skipped_rows": PALETTE["reddish_purple"],
+    "repaired_rows": PALETTE["yellow"],
+    "mag_disturbed": PALETTE["orange"],
+    "acc_rejected": PALETTE["sky_blue"],
+}
+_FLAG_COLOURS = FLAG_COLOURS  # the former name (html.py's flag swatches)
+
+#: Width of every session figure, inches; the PDF places figures at this width (scale 1), the HTML
+#: page scales them to its column.
+FIGURE_WIDTH_IN = 7.0
+#: Smallest text of a figure at print size, points.
+MIN_FONT_PT = 8.0
+#: Text sizes (points at print size): ticks, labels, legends, titles.
+FONT_PT = 8.5
+TITLE_PT = 9.0
+#: Resolution the SVG is written at (raster parts) and the envelope's pixel columns are counted at.
+SVG_DPI = 120
+#: Buckets of :func:`envelope` when no axes is given (≈ the pixel columns of a full-width axes).
 MAX_BUCKETS = 700
 #: Most points of a magnetometer cloud drawn (rasterised inside the SVG: thousands of vector dots would
 #: make the page heavy without showing more).
 MAX_CLOUD_POINTS = 4000
 
-_FLAG_COLOURS = {
-    "gap": "#7f7f7f",
-    "saturation": "#d62728",
-    "skipped_rows": "#9467bd",
-    "repaired_rows": "#8c564b",
-    "mag_disturbed": "#ff7f0e",
-    "acc_rejected": "#17becf",
+_RC = {
+    "font.size": FONT_PT,
+    "axes.labelsize": FONT_PT,
+    "axes.titlesize": TITLE_PT,
+    "xtick.labelsize": FONT_PT,
+    "ytick.labelsize": FONT_PT,
+    "legend.fontsize": FONT_PT,
+    "figure.titlesize": TITLE_PT,
+    "axes.formatter.use_mathtext": False,
 }
-_FILTER_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22")
+
+
+class _Words(dict):
+    """A language's catalog in which a missing key is a :class:`~omotion.errors.ReportError` naming it
+    (not a bare KeyError from deep inside a figure).
+    """
+
+    def __init__(self, lang: str) -> None:
+        super().__init__(I.messages(lang))
+        self.lang = lang
+
+    def __missing__(self, key: str) -> str:
+        raise ReportError("message catalog has no key for a figure", where=f"lang {self.lang}", found=key)
+
+
+def series_style(k: int) -> dict:
+    """Colour and line style of the ``k``-th series (0-based) of a figure."""
+    return {
+        "color": SERIES_COLOURS[k % len(SERIES_COLOURS)],
+        "linestyle": SERIES_STYLES[k % len(SERIES_STYLES)],
+    }
+
+
+class LocaleFormatter(ScalarFormatter):
+    """Matplotlib's tick numbers with the language's decimal separator (``2,5`` in Turkish)."""
+
+    def __init__(self, lang: str = "en") -> None:
+        super().__init__(useOffset=False)
+        self.lang = I.check_lang(lang)
+
+    def _sep(self, s: str) -> str:
+        return s.replace(".", ",") if self.lang == "tr" else s
+
+    def __call__(self, x, pos=None) -> str:
+        return self._sep(super().__call__(x, pos))
+
+    def get_offset(self) -> str:
+        return self._sep(super().get_offset())
+
+
+@contextmanager
+def _style():
+    """Text sizes of :data:`_RC` for the artists created inside (rcParams are read at creation)."""
+    with matplotlib.rc_context(_RC):
+        yield
+
+
+def _finish(fig: Figure, lang: str) -> Figure:
+    """Locale numbers and few ticks on every axes of ``fig`` (fewer ticks: faster and calmer)."""
+    for ax in fig.axes:
+        for axis, nbins in ((ax.xaxis, 6), (ax.yaxis, 4)):
+            if isinstance(axis.get_major_formatter(), ScalarFormatter):
+                axis.set_major_formatter(LocaleFormatter(lang))
+                axis.set_major_locator(MaxNLocator(nbins=nbins, steps=[1, 2, 2.5, 5, 10]))
+    return fig
+
+
+def columns_of(ax) -> int:
+    """Pixel columns of ``ax`` in the SVG (its width at :data:`SVG_DPI`): the envelope's buckets."""
+    return max(1, int(round(ax.figure.get_figwidth() * ax.get_position().width * SVG_DPI)))
 
 
 def safe_label(text: object, max_len: int = 60) -> str:
@@ -48,8 +169,15 @@ def safe_label(text: object, max_len: int = 60) -> str:
     return shorten(s, max_len)
 
 
+def _bucket_edges(t: np.ndarray, buckets: int) -> np.ndarray:
+    """Sample index where each of ``buckets`` equal time columns over [t[0], t[-1]] starts (+ the end)."""
+    bounds = np.linspace(t[0], t[-1], buckets + 1)
+    edges = np.searchsorted(t, bounds[:-1], side="left")
+    return np.append(edges, len(t))
+
+
 def envelope(t: np.ndarray, *ys: np.ndarray, max_buckets: int = MAX_BUCKETS):
-    """Min/max envelope decimation for plotting.
+    """Min/max envelope decimation for plotting: one bucket per pixel column.
 
     Parameters
     ----------
@@ -58,22 +186,26 @@ def envelope(t: np.ndarray, *ys: np.ndarray, max_buckets: int = MAX_BUCKETS):
     *ys : (N,) float
         Series on the same time base (NaN allowed).
     max_buckets : int
-        Series shorter than ``2 * max_buckets`` are returned unchanged.
+        Columns: the time span [t[0], t[-1]] is cut into this many equal columns (the pixel columns
+        of the axes, :func:`columns_of`). Series of at most ``2 * max_buckets`` samples are returned
+        unchanged.
 
     Returns
     -------
     t_out, *ys_out : (M,) float
-        For each bucket two points (its first and last time) holding the bucket's min and max in the
-        order they occur, so the drawn line covers every extreme of the original.
+        For each column that has samples, two points (its first and last sample time) holding the
+        column's min and max in the order they occur, so the drawn line reaches every extreme of
+        every pixel column. A column with no samples (a gap) gives no point.
     """
     t = np.asarray(t, dtype=float)
     n = len(t)
     if n <= 2 * max_buckets:
         return (t, *[np.asarray(y, dtype=float) for y in ys])
-    edges = np.linspace(0, n, max_buckets + 1).astype(int)
-    starts = edges[:-1]
-    sizes = np.diff(edges)
-    t_out = np.column_stack([t[starts], t[edges[1:] - 1]]).ravel()
+    edges = _bucket_edges(t, max_buckets)
+    starts = np.unique(edges[:-1])  # empty columns (gaps) dropped
+    ends = np.append(starts[1:], n)
+    sizes = ends - starts
+    t_out = np.column_stack([t[starts], t[ends - 1]]).ravel()
     pos = np.arange(n)
     outs = []
     for y in ys:
@@ -96,38 +228,35 @@ def envelope(t: np.ndarray, *ys: np.ndarray, max_buckets: int = MAX_BUCKETS):
 
 
 def envelope_reference(t: np.ndarray, *ys: np.ndarray, max_buckets: int = MAX_BUCKETS):
-    """Slow reference of :func:`envelope` (a padded (buckets, size) matrix and argmin/argmax); same
-    parameters and result.
+    """Slow reference of :func:`envelope` (one Python step per column, each column's samples found
+    by comparing times with the column's bounds); same parameters and result.
     """
     t = np.asarray(t, dtype=float)
     n = len(t)
     if n <= 2 * max_buckets:
         return (t, *[np.asarray(y, dtype=float) for y in ys])
-    edges = np.linspace(0, n, max_buckets + 1).astype(int)
-    size = int(np.max(np.diff(edges)))
-    # pad into a (buckets, size) matrix; reduceat would not handle NaN
-    idx = edges[:-1, None] + np.arange(size)[None, :]
-    valid = idx < edges[1:, None]
-    idx = np.minimum(idx, n - 1)
-    t0 = t[edges[:-1]]
-    t1 = t[np.maximum(edges[1:] - 1, edges[:-1])]
-    t_out = np.column_stack([t0, t1]).ravel()
+    bounds = np.linspace(t[0], t[-1], max_buckets + 1)
+    cols = []
+    for c in range(max_buckets):
+        upper = t <= bounds[c + 1] if c == max_buckets - 1 else t < bounds[c + 1]
+        idx = np.flatnonzero((t >= bounds[c]) & upper)
+        if len(idx):
+            cols.append(idx)
+    t_out = np.array([[t[i[0]], t[i[-1]]] for i in cols]).ravel()
     outs = []
     for y in ys:
         y = np.asarray(y, dtype=float)
-        m = np.where(valid, y[idx], np.nan)
-        allnan = ~np.isfinite(m).any(axis=1)
-        mf = np.where(np.isfinite(m), m, np.inf)
-        imin = np.argmin(mf, axis=1)
-        imax = np.argmax(np.where(np.isfinite(m), m, -np.inf), axis=1)
-        lo = m[np.arange(len(m)), imin]
-        hi = m[np.arange(len(m)), imax]
-        first_is_min = imin <= imax
-        a = np.where(first_is_min, lo, hi)
-        b = np.where(first_is_min, hi, lo)
-        a[allnan] = np.nan
-        b[allnan] = np.nan
-        outs.append(np.column_stack([a, b]).ravel())
+        pts = []
+        for idx in cols:
+            v = y[idx]
+            fin = np.isfinite(v)
+            if not fin.any():
+                pts += [np.nan, np.nan]
+                continue
+            imin = int(np.argmin(np.where(fin, v, np.inf)))
+            imax = int(np.argmax(np.where(fin, v, -np.inf)))
+            pts += [v[imin], v[imax]] if imin <= imax else [v[imax], v[imin]]
+        outs.append(np.array(pts))
     return (t_out, *outs)
 
 
@@ -144,14 +273,19 @@ def _mask_envelope(t: np.ndarray, mask: np.ndarray, max_buckets: int = MAX_BUCKE
 
 
 def _shade_flags(
-    ax, t: np.ndarray, flag_masks: Mapping[str, np.ndarray], spans: Sequence[FlagSummary], labelled: set[str]
+    ax,
+    t: np.ndarray,
+    flag_masks: Mapping[str, np.ndarray],
+    spans: Sequence[FlagSummary],
+    labelled: set[str],
+    L: Mapping[str, str],
 ) -> None:
     trans = ax.get_xaxis_transform()
     for name, mask in flag_masks.items():
         if not np.any(mask):
             continue
-        tt, mm = _mask_envelope(t, mask)
-        lab = None if name in labelled else safe_label(name.replace("_", " "))
+        tt, mm = _mask_envelope(t, mask, columns_of(ax))
+        lab = None if name in labelled else safe_label(L.get(f"flag_{name}", name.replace("_", " ")))
         labelled.add(name)
         ax.fill_between(
             tt,
@@ -159,8 +293,8 @@ def _shade_flags(
             1,
             where=mm,
             transform=trans,
-            color=_FLAG_COLOURS.get(name, "#bbbbbb"),
-            alpha=0.18,
+            color=FLAG_COLOURS.get(name, "#bbbbbb"),
+            alpha=0.25,
             linewidth=0,
             label=lab,
             step="post",
@@ -168,22 +302,22 @@ def _shade_flags(
     for f in spans:
         if not f.spans_s or f.name in flag_masks:
             continue
-        lab = None if f.name in labelled else safe_label(f.label)
+        lab = None if f.name in labelled else safe_label(L.get(f"flag_{f.name}", f.label))
         labelled.add(f.name)
         for k, (a, b) in enumerate(f.spans_s[:500]):
             ax.axvspan(
                 a,
                 max(b, a + 1e-3),
-                color=_FLAG_COLOURS.get(f.name, "#bbbbbb"),
+                color=FLAG_COLOURS.get(f.name, "#bbbbbb"),
                 alpha=0.3,
                 linewidth=0,
                 label=lab if k == 0 else None,
             )
 
 
-def _new(figsize: tuple[float, float]) -> Figure:
+def _new(height_in: float) -> Figure:
     # fixed margins: a constrained layout would double the rendering time of every figure
-    return Figure(figsize=figsize, dpi=100)
+    return Figure(figsize=(FIGURE_WIDTH_IN, height_in), dpi=100)
 
 
 def _time_rows(fig: Figure, *, top: float, bottom: float):
@@ -192,24 +326,24 @@ def _time_rows(fig: Figure, *, top: float, bottom: float):
         3,
         1,
         sharex=True,
-        gridspec_kw={"left": 0.09, "right": 0.985, "top": top, "bottom": bottom, "hspace": 0.12},
+        gridspec_kw={"left": 0.105, "right": 0.985, "top": top, "bottom": bottom, "hspace": 0.14},
     )
 
 
-def _no_heading_note(ax) -> None:
+def _no_heading_note(ax, L: Mapping[str, str]) -> None:
     """Say on the yaw panel that there is no heading (drawn instead of a yaw line)."""
     ax.text(
         0.5,
         0.5,
-        "no heading (no magnetometer)",
+        L["fig_no_heading"],
         transform=ax.transAxes,
         ha="center",
         va="center",
-        color="#666666",
+        color="#555555",
     )
 
 
-def _figure_legend(fig: Figure, axes, max_cols: int | None = 6) -> None:
+def _figure_legend(fig: Figure, axes, max_cols: int | None = 4) -> None:
     """One legend above the panels with the labelled artists of every panel in ``axes`` (if any);
     at most ``max_cols`` columns (None: all in one row).
     """
@@ -220,7 +354,20 @@ def _figure_legend(fig: Figure, axes, max_cols: int | None = 6) -> None:
         labels += lab
     if handles:
         ncols = len(handles) if max_cols is None else min(max_cols, len(handles))
-        fig.legend(handles, labels, loc="upper center", ncols=ncols, fontsize=8, frameon=False)
+        fig.legend(
+            handles,
+            labels,
+            loc="upper center",
+            ncols=ncols,
+            frameon=False,
+            handlelength=3.0,
+            borderaxespad=0.2,
+            markerscale=4.0 if any(getattr(h, "get_sizes", None) for h in handles) else 1.0,
+        )
+
+
+def _deg(L: Mapping[str, str], key: str) -> str:
+    return f"{L.get(key, key)} (°)"
 
 
 def orientation_figure(
@@ -233,6 +380,7 @@ def orientation_figure(
     flag_spans: Sequence[FlagSummary] = (),
     filter_name: str = "paper",
     heading_available: bool = True,
+    lang: str = "en",
 ) -> Figure:
     """Roll, pitch, yaw vs time with ±2σ bands (the paper's Fig. 6, 7) and shaded quality flags.
 
@@ -245,56 +393,60 @@ def orientation_figure(
     sigma_deg : (N, 3) float, optional
         1σ of each angle, degrees; the band drawn is ±2σ.
     truth_deg : (N, 3) float, optional
-        Truth angles, degrees (dashed).
+        Truth angles, degrees (black, dash-dotted).
     flag_masks : mapping name → (N,) bool, optional
         Per-sample flags, shaded.
     flag_spans : sequence of FlagSummary
         Flags known as spans only (gaps, saturation), shaded.
+    lang : {"en", "tr"}
+        Language of the labels and the axis numbers.
     """
-    fig = _new((10, 6.6))
-    axs = _time_rows(fig, top=0.9, bottom=0.08)
-    labelled: set[str] = set()
-    e = np.asarray(euler_deg, dtype=float)
-    for i, (ax, name) in enumerate(zip(axs, AXES, strict=True)):
-        series = [e[:, i]]
-        if sigma_deg is not None:
-            s = np.asarray(sigma_deg, dtype=float)[:, i]
-            series += [e[:, i] - 2 * s, e[:, i] + 2 * s]
-        if truth_deg is not None:
-            series.append(np.asarray(truth_deg, dtype=float)[:, i])
-        dec = envelope(t_s, *series)
-        tt = dec[0]
-        if name == "yaw" and not heading_available:
-            _no_heading_note(ax)
-        else:
+    L = _Words(lang)
+    with _style():
+        fig = _new(5.2)
+        axs = _time_rows(fig, top=1 - 0.42 / 5.2, bottom=0.45 / 5.2)
+        labelled: set[str] = set()
+        e = np.asarray(euler_deg, dtype=float)
+        main = series_style(0)
+        for i, (ax, name) in enumerate(zip(axs, AXES, strict=True)):
+            series = [e[:, i]]
             if sigma_deg is not None:
-                ax.fill_between(
-                    tt,
-                    dec[2],
-                    dec[3],
-                    color="#1f77b4",
-                    alpha=0.25,
-                    linewidth=0,
-                    label="±2σ" if i == 0 else None,
-                )
-            ax.plot(
-                tt, dec[1], color="#1f77b4", linewidth=0.9, label=safe_label(filter_name) if i == 0 else None
-            )
+                s = np.asarray(sigma_deg, dtype=float)[:, i]
+                series += [e[:, i] - 2 * s, e[:, i] + 2 * s]
             if truth_deg is not None:
-                ax.plot(
-                    tt,
-                    dec[-1],
-                    color="black",
-                    linewidth=0.8,
-                    linestyle="--",
-                    label="truth" if i == 0 else None,
-                )
-        _shade_flags(ax, np.asarray(t_s, float), flag_masks or {}, flag_spans, labelled)
-        ax.set_ylabel(f"{name} (°)")
-        ax.grid(True, alpha=0.3)
-    axs[-1].set_xlabel("time (s)")
-    _figure_legend(fig, axs)
-    return fig
+                series.append(np.asarray(truth_deg, dtype=float)[:, i])
+            dec = envelope(t_s, *series, max_buckets=columns_of(ax))
+            tt = dec[0]
+            if name == "yaw" and not heading_available:
+                _no_heading_note(ax, L)
+            else:
+                if sigma_deg is not None:
+                    ax.fill_between(
+                        tt,
+                        dec[2],
+                        dec[3],
+                        color=main["color"],
+                        alpha=0.25,
+                        linewidth=0,
+                        label=L["fig_band"] if i == 0 else None,
+                    )
+                ax.plot(tt, dec[1], linewidth=1.0, label=safe_label(filter_name) if i == 0 else None, **main)
+                if truth_deg is not None:
+                    ax.plot(
+                        tt,
+                        dec[-1],
+                        color=TRUTH_COLOUR,
+                        linestyle=TRUTH_STYLE,
+                        linewidth=0.8,
+                        label=L["fig_truth"] if i == 0 else None,
+                        zorder=1.9,
+                    )
+            _shade_flags(ax, np.asarray(t_s, float), flag_masks or {}, flag_spans, labelled, L)
+            ax.set_ylabel(_deg(L, name))
+            ax.grid(True, alpha=0.3)
+        axs[-1].set_xlabel(L["fig_time_s"])
+        _figure_legend(fig, axs)
+    return _finish(fig, lang)
 
 
 def comparison_figure(
@@ -303,6 +455,7 @@ def comparison_figure(
     *,
     truth_deg: np.ndarray | None = None,
     heading_available: bool = True,
+    lang: str = "en",
 ) -> Figure:
     """Several filters' roll, pitch, yaw on one time axis (ours beside the reference: the paper's Fig. 8).
 
@@ -310,34 +463,46 @@ def comparison_figure(
     ----------
     t_s : (N,) float
     eulers : mapping filter name → (N, 3) float degrees
-        The first one is drawn on top.
+        The first one is drawn on top; each filter its own colour and line style.
     truth_deg : (N, 3) float, optional
+    lang : {"en", "tr"}
     """
-    fig = _new((10, 6.2))
-    axs = _time_rows(fig, top=0.93, bottom=0.08)
-    names = list(eulers)
-    for i, (ax, axis) in enumerate(zip(axs, AXES, strict=True)):
-        for k, name in enumerate(names):
-            e = np.asarray(eulers[name], dtype=float)
-            tt, yy = envelope(t_s, e[:, i])
-            ax.plot(
-                tt,
-                yy,
-                color=_FILTER_COLOURS[k % len(_FILTER_COLOURS)],
-                linewidth=0.9,
-                label=safe_label(name) if i == 0 else None,
-                zorder=3 + len(names) - k,
-            )
-        if truth_deg is not None:
-            tt, yy = envelope(t_s, np.asarray(truth_deg, dtype=float)[:, i])
-            ax.plot(tt, yy, color="black", linestyle="--", linewidth=0.8, label="truth" if i == 0 else None)
-        if axis == "yaw" and not heading_available:
-            _no_heading_note(ax)
-        ax.set_ylabel(f"{axis} (°)")
-        ax.grid(True, alpha=0.3)
-    axs[-1].set_xlabel("time (s)")
-    _figure_legend(fig, axs)
-    return fig
+    L = _Words(lang)
+    with _style():
+        fig = _new(5.0)
+        axs = _time_rows(fig, top=1 - 0.32 / 5.0, bottom=0.45 / 5.0)
+        names = list(eulers)
+        arrays = [np.asarray(eulers[name], dtype=float) for name in names]
+        truth = np.asarray(truth_deg, dtype=float) if truth_deg is not None else None
+        for i, (ax, axis) in enumerate(zip(axs, AXES, strict=True)):
+            series = [e[:, i] for e in arrays] + ([truth[:, i]] if truth is not None else [])
+            dec = envelope(t_s, *series, max_buckets=columns_of(ax))
+            for k, name in enumerate(names):
+                ax.plot(
+                    dec[0],
+                    dec[1 + k],
+                    linewidth=1.0,
+                    label=safe_label(name) if i == 0 else None,
+                    zorder=3 + len(names) - k,
+                    **series_style(k),
+                )
+            if truth is not None:
+                ax.plot(
+                    dec[0],
+                    dec[-1],
+                    color=TRUTH_COLOUR,
+                    linestyle=TRUTH_STYLE,
+                    linewidth=0.8,
+                    label=L["fig_truth"] if i == 0 else None,
+                    zorder=1.9,
+                )
+            if axis == "yaw" and not heading_available:
+                _no_heading_note(ax, L)
+            ax.set_ylabel(_deg(L, axis))
+            ax.grid(True, alpha=0.3)
+        axs[-1].set_xlabel(L["fig_time_s"])
+        _figure_legend(fig, axs)
+    return _finish(fig, lang)
 
 
 def _ellipse_outline(center: np.ndarray, a_mat: np.ndarray, radius: float, dims: tuple[int, int]):
@@ -370,7 +535,7 @@ def _cloud_panel(
     ax.set_ylabel(f"{axis_prefix}{names[dims[1]]} (µT)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
-    ax.set_title(f"{title} {names[dims[0]]}-{names[dims[1]]}", fontsize=9)
+    ax.set_title(f"{title} {names[dims[0]]}-{names[dims[1]]}")
 
 
 def mag_cloud_figure(
@@ -382,6 +547,7 @@ def mag_cloud_figure(
     field_ut: float | None = None,
     seed: int = 0,
     calibrate: bool = False,
+    lang: str = "en",
 ) -> Figure:
     """Raw and calibrated magnetometer clouds in the three 2-D projections (the paper's Fig. 1, 2, 5).
 
@@ -399,7 +565,9 @@ def mag_cloud_figure(
     calibrate : bool
         Compute the calibrated cloud as ``fitting · (raw − offset)`` on the drawn points only (instead
         of passing ``calibrated_ut`` for every sample).
+    lang : {"en", "tr"}
     """
+    L = _Words(lang)
     raw = np.asarray(raw_ut, dtype=float)
     ok = np.isfinite(raw).all(axis=1)
     idx = np.flatnonzero(ok)
@@ -409,47 +577,51 @@ def mag_cloud_figure(
         calibrated_ut = np.full_like(raw, np.nan)
         calibrated_ut[idx] = (raw[idx] - np.asarray(offset_ut, float)) @ np.asarray(fitting, float).T
     rows = 2 if calibrated_ut is not None else 1
-    fig = _new((10, 3.4 * rows))
-    axs = np.atleast_2d(
-        fig.subplots(
-            rows,
-            3,
-            gridspec_kw={
-                "left": 0.07,
-                "right": 0.985,
-                "top": 0.9,
-                "bottom": 0.08,
-                "wspace": 0.3,
-                "hspace": 0.32,
-            },
+    with _style():
+        fig = _new(2.75 * rows + 0.45)
+        axs = np.atleast_2d(
+            fig.subplots(
+                rows,
+                3,
+                gridspec_kw={
+                    "left": 0.09,
+                    "right": 0.985,
+                    "top": 1 - 0.45 / fig.get_figheight(),
+                    "bottom": 0.4 / fig.get_figheight(),
+                    "wspace": 0.42,
+                    "hspace": 0.5,
+                },
+            )
         )
-    )
-    dims_list = ((0, 1), (0, 2), (1, 2))
-    have_model = (
-        offset_ut is not None and fitting is not None and field_ut is not None and np.isfinite(field_ut)
-    )
-    a_mat = np.linalg.inv(np.asarray(fitting, dtype=float)) if have_model else None
-    cal = np.asarray(calibrated_ut, dtype=float) if calibrated_ut is not None else None
-    for j, dims in enumerate(dims_list):
-        ax = axs[0, j]
-        _cloud_panel(ax, raw[idx], dims, "#d62728", "raw" if j == 0 else None, "m", "raw")
-        if have_model:
-            x, y = _ellipse_outline(np.asarray(offset_ut, float), a_mat, float(field_ut), dims)
-            ax.plot(x, y, color="black", linewidth=1.0, label="fitted ellipsoid" if j == 0 else None)
-        if cal is not None:
-            ax2 = axs[1, j]
-            _cloud_panel(ax2, cal[idx], dims, "#1f77b4", "calibrated" if j == 0 else None, "M", "calibrated")
-            if field_ut is not None and np.isfinite(field_ut):
-                th = np.linspace(0, 2 * np.pi, 181)
-                ax2.plot(
-                    field_ut * np.cos(th),
-                    field_ut * np.sin(th),
-                    color="black",
-                    linewidth=1.0,
-                    label=f"sphere B = {field_ut:.1f} µT" if j == 0 else None,
-                )
-    _figure_legend(fig, axs[:, 0], max_cols=None)
-    return fig
+        dims_list = ((0, 1), (0, 2), (1, 2))
+        have_model = (
+            offset_ut is not None and fitting is not None and field_ut is not None and np.isfinite(field_ut)
+        )
+        a_mat = np.linalg.inv(np.asarray(fitting, dtype=float)) if have_model else None
+        cal = np.asarray(calibrated_ut, dtype=float) if calibrated_ut is not None else None
+        raw_c, cal_c = PALETTE["vermillion"], PALETTE["blue"]
+        for j, dims in enumerate(dims_list):
+            ax = axs[0, j]
+            _cloud_panel(ax, raw[idx], dims, raw_c, L["fig_raw"] if j == 0 else None, "m", L["fig_raw"])
+            if have_model:
+                x, y = _ellipse_outline(np.asarray(offset_ut, float), a_mat, float(field_ut), dims)
+                ax.plot(x, y, color=TRUTH_COLOUR, linewidth=1.0, label=L["fig_ellipsoid"] if j == 0 else None)
+            if cal is not None:
+                ax2 = axs[1, j]
+                lab = L["fig_calibrated"] if j == 0 else None
+                _cloud_panel(ax2, cal[idx], dims, cal_c, lab, "M", L["fig_calibrated"])
+                if field_ut is not None and np.isfinite(field_ut):
+                    th = np.linspace(0, 2 * np.pi, 181)
+                    ax2.plot(
+                        field_ut * np.cos(th),
+                        field_ut * np.sin(th),
+                        color=TRUTH_COLOUR,
+                        linestyle=TRUTH_STYLE,
+                        linewidth=1.0,
+                        label=L["fig_sphere"].format(b=I.number(field_ut, 1, lang)) if j == 0 else None,
+                    )
+        _figure_legend(fig, axs[:, 0], max_cols=None)
+    return _finish(fig, lang)
 
 
 def rom_figure(
@@ -457,6 +629,8 @@ def rom_figure(
     angle_deg: np.ndarray,
     rom: Sequence[AxisRange],
     repetitions: RepetitionResult | None = None,
+    *,
+    lang: str = "en",
 ) -> Figure:
     """Range of motion: per-axis min–max bars, and the main axis vs time with the repetitions marked.
 
@@ -467,98 +641,129 @@ def rom_figure(
         The main movement axis, degrees (unwrapped).
     rom : sequence of AxisRange
     repetitions : RepetitionResult, optional
+    lang : {"en", "tr"}
     """
-    fig = _new((10, 3.4))
-    ax0, ax1 = fig.subplots(
-        1,
-        2,
-        width_ratios=[1, 3],
-        gridspec_kw={"left": 0.07, "right": 0.985, "top": 0.9, "bottom": 0.15, "wspace": 0.2},
-    )
-    for k, r in enumerate(rom):
-        ax0.bar(k, r.range_deg, bottom=r.min_deg, color=_FILTER_COLOURS[k], alpha=0.7, width=0.6)
-        ax0.text(k, r.max_deg, f"{r.range_deg:.1f}°", ha="center", va="bottom", fontsize=8)
-    ax0.set_xticks(range(len(rom)), [r.axis for r in rom])
-    ax0.set_ylabel("angle (°): min to max")
-    ax0.set_title("range of motion", fontsize=9)
-    ax0.grid(True, axis="y", alpha=0.3)
-    tt, yy = envelope(t_s, angle_deg)
-    ax1.plot(tt, yy, color="#1f77b4", linewidth=0.9)
-    if repetitions is not None and repetitions.count:
-        t = np.asarray(t_s, dtype=float)
-        a = np.asarray(angle_deg, dtype=float)
-        pk = np.array([r.peak_s for r in repetitions.repetitions])
-        ii = np.clip(np.searchsorted(t, pk), 0, len(t) - 1)
-        ax1.plot(
-            pk,
-            a[ii],
-            "v" if repetitions.direction < 0 else "^",
-            color="#d62728",
-            markersize=5,
-            label=f"{repetitions.count} repetitions",
+    L = _Words(lang)
+    with _style():
+        fig = _new(2.8)
+        ax0, ax1 = fig.subplots(
+            1,
+            2,
+            width_ratios=[1, 3],
+            gridspec_kw={"left": 0.095, "right": 0.985, "top": 0.88, "bottom": 0.16, "wspace": 0.25},
         )
-        ax1.legend(fontsize=8, loc="best")
-    ax1.set_xlabel("time (s)")
-    ax1.set_ylabel(f"{repetitions.axis if repetitions else 'angle'} (°)")
-    ax1.set_title("main movement axis", fontsize=9)
-    ax1.grid(True, alpha=0.3)
-    return fig
+        hatches = ("", "//", "..")
+        for k, r in enumerate(rom):
+            ax0.bar(
+                k,
+                r.range_deg,
+                bottom=r.min_deg,
+                color=SERIES_COLOURS[k % len(SERIES_COLOURS)],
+                alpha=0.75,
+                width=0.6,
+                hatch=hatches[k % len(hatches)],
+                edgecolor="white",
+            )
+            ax0.text(k, r.max_deg, f"{I.number(r.range_deg, 1, lang)}°", ha="center", va="bottom")
+        ax0.set_xticks(range(len(rom)), [L.get(r.axis, r.axis) for r in rom])
+        ax0.set_ylabel(L["fig_rom_y"])
+        ax0.set_title(L["fig_rom_title"])
+        ax0.grid(True, axis="y", alpha=0.3)
+        ax0.margins(y=0.12)
+        tt, yy = envelope(t_s, angle_deg, max_buckets=columns_of(ax1))
+        ax1.plot(tt, yy, linewidth=1.0, **series_style(0))
+        if repetitions is not None and repetitions.count:
+            t = np.asarray(t_s, dtype=float)
+            a = np.asarray(angle_deg, dtype=float)
+            pk = np.array([r.peak_s for r in repetitions.repetitions])
+            ii = np.clip(np.searchsorted(t, pk), 0, len(t) - 1)
+            ax1.plot(
+                pk,
+                a[ii],
+                "v" if repetitions.direction < 0 else "^",
+                color=PALETTE["vermillion"],
+                markersize=5,
+                linestyle="none",
+                label=L["fig_reps"].format(n=repetitions.count),
+            )
+            ax1.legend(loc="best")
+        ax1.set_xlabel(L["fig_time_s"])
+        axis = L.get(repetitions.axis, repetitions.axis) if repetitions else L["fig_angle"]
+        ax1.set_ylabel(f"{axis} (°)")
+        ax1.set_title(L["fig_main_axis"])
+        ax1.grid(True, alpha=0.3)
+    return _finish(fig, lang)
 
 
-def error_figure(t_s: np.ndarray, errors: Mapping[str, Mapping[str, np.ndarray]]) -> Figure:
+def error_figure(
+    t_s: np.ndarray, errors: Mapping[str, Mapping[str, np.ndarray]], *, lang: str = "en"
+) -> Figure:
     """Error against truth vs time: total, heading and inclination (degrees) per filter.
 
     Parameters
     ----------
     t_s : (N,) float
     errors : mapping filter → mapping {"total", "heading", "inclination"} → (N,) degrees
+    lang : {"en", "tr"}
     """
-    fig = _new((10, 5.4))
-    axs = _time_rows(fig, top=0.92, bottom=0.09)
-    for k, (name, errs) in enumerate(errors.items()):
-        for ax, q in zip(axs, ("total", "heading", "inclination"), strict=True):
-            tt, yy = envelope(t_s, np.asarray(errs[q], dtype=float))
-            ax.plot(
-                tt,
-                yy,
-                color=_FILTER_COLOURS[k % len(_FILTER_COLOURS)],
-                linewidth=0.8,
-                label=safe_label(name) if q == "total" else None,
+    L = _Words(lang)
+    quantities = ("total", "heading", "inclination")
+    with _style():
+        fig = _new(4.4)
+        axs = _time_rows(fig, top=1 - 0.32 / 4.4, bottom=0.45 / 4.4)
+        names = list(errors)
+        for ax, q in zip(axs, quantities, strict=True):
+            dec = envelope(
+                t_s, *[np.asarray(errors[n][q], dtype=float) for n in names], max_buckets=columns_of(ax)
             )
-    for ax, q in zip(axs, ("total", "heading", "inclination"), strict=True):
-        ax.set_ylabel(f"{q} (°)")
-        ax.grid(True, alpha=0.3)
-    axs[-1].set_xlabel("time (s)")
-    _figure_legend(fig, axs)
-    return fig
+            for k, name in enumerate(names):
+                ax.plot(
+                    dec[0],
+                    dec[1 + k],
+                    linewidth=0.9,
+                    label=safe_label(name) if q == "total" else None,
+                    **series_style(k),
+                )
+            ax.set_ylabel(_deg(L, q))
+            ax.grid(True, alpha=0.3)
+        axs[-1].set_xlabel(L["fig_time_s"])
+        _figure_legend(fig, axs)
+    return _finish(fig, lang)
 
 
-def trend_figure(series: Mapping[str, Sequence[tuple[str, float]]], *, ylabel: str = "range (°)") -> Figure:
+def trend_figure(
+    series: Mapping[str, Sequence[tuple[str, float]]], *, ylabel: str | None = None, lang: str = "en"
+) -> Figure:
     """Range of motion across sessions (a study's per-subject trend).
 
     Parameters
     ----------
     series : mapping axis → sequence of (session label, value in degrees), in session order
+    ylabel : str, optional
+        Default: the catalog's "range (°)" in ``lang``.
+    lang : {"en", "tr"}
     """
-    fig = _new((7, 3.0))
-    ax = fig.subplots(gridspec_kw={"left": 0.1, "right": 0.98, "top": 0.95, "bottom": 0.3})
-    labels: list[str] = []
-    for pts in series.values():
-        for lab, _ in pts:
-            if lab not in labels:
-                labels.append(lab)
-    for k, (axis, pts) in enumerate(series.items()):
-        x = [labels.index(lab) for lab, _ in pts]
-        y = [v for _, v in pts]
-        ax.plot(x, y, "o-", color=_FILTER_COLOURS[k % len(_FILTER_COLOURS)], label=safe_label(axis))
-    ax.set_xticks(
-        range(len(labels)), [safe_label(s, 24) for s in labels], rotation=30, ha="right", fontsize=8
-    )
-    ax.set_ylabel(ylabel)
-    ax.grid(True, alpha=0.3)
-    if series:
-        ax.legend(fontsize=8)
-    return fig
+    L = _Words(lang)
+    with _style():
+        fig = _new(3.0)
+        ax = fig.subplots(gridspec_kw={"left": 0.1, "right": 0.98, "top": 0.95, "bottom": 0.3})
+        labels: list[str] = []
+        for pts in series.values():
+            for lab, _ in pts:
+                if lab not in labels:
+                    labels.append(lab)
+        markers = ("o", "s", "^", "D", "v")
+        for k, (axis, pts) in enumerate(series.items()):
+            x = [labels.index(lab) for lab, _ in pts]
+            y = [v for _, v in pts]
+            lab = safe_label(L.get(axis, axis))
+            ax.plot(x, y, marker=markers[k % len(markers)], label=lab, **series_style(k))
+        ax.set_xticks(range(len(labels)), [safe_label(s, 24) for s in labels], rotation=30, ha="right")
+        ax.set_ylabel(ylabel if ylabel is not None else L["fig_range"])
+        ax.grid(True, alpha=0.3)
+        if series:
+            ax.legend()
+    return _finish(fig, lang)
 
 
 _COMMENT = re.compile(r"<!--.*?-->", re.S)
@@ -570,7 +775,7 @@ def figure_svg(fig: Figure) -> str:
     """
     buf = io.StringIO()
     with matplotlib.rc_context({"svg.fonttype": "path", "svg.hashsalt": "omotion"}):
-        fig.savefig(buf, format="svg", dpi=120, metadata={"Date": None, "Creator": None})
+        fig.savefig(buf, format="svg", dpi=SVG_DPI, metadata={"Date": None, "Creator": None})
     s = buf.getvalue()
     s = s[s.find("<svg") :]
     s = _COMMENT.sub("", s)

@@ -173,7 +173,7 @@ def build_report(
         error_series_deg=series,
         truth_euler_deg=truth_deg,
     )
-    figs = _make_figures(recording, orientations, calibration, a, series, truth_deg)
+    figs = _make_figures(recording, orientations, calibration, a, series, truth_deg, lang)
     has_sigma = orientations[a.main_filter].sigma_deg is not None
     ctx = _context(recording, a, calibration, params, generated, lang, has_sigma)
     return Report(a, figs, ctx)
@@ -186,9 +186,10 @@ def _make_figures(
     a: SessionAnalysis,
     series: Mapping[str, Mapping[str, np.ndarray]] | None = None,
     truth_deg: np.ndarray | None = None,
+    lang: str = "en",
 ) -> dict[str, Any]:
     """The report's figures; ``series`` and ``truth_deg`` are :func:`build_report`'s (None without
-    truth).
+    truth); every word in ``lang``.
     """
     t = rec.t_s
     main = oris[a.main_filter]
@@ -202,6 +203,7 @@ def _make_figures(
             fitting=m.fitting if m else None,
             field_ut=m.field_ut if m else None,
             calibrate=m is not None,
+            lang=lang,
         )
     masks = {k: np.asarray(v, bool) for k, v in main.flags.items() if k in ("mag_disturbed", "acc_rejected")}
     span_flags = [f for f in a.flags if f.source == "ingest" and f.spans_s]
@@ -214,6 +216,7 @@ def _make_figures(
         flag_spans=span_flags,
         filter_name=a.main_filter,
         heading_available=main.heading_available,
+        lang=lang,
     )
     if len(oris) > 1:
         figs["comparison"] = F.comparison_figure(
@@ -221,11 +224,14 @@ def _make_figures(
             {k: o.euler_deg for k, o in oris.items()},
             truth_deg=truth_deg,
             heading_available=main.heading_available,
+            lang=lang,
         )
     if a.rom and a.repetitions is not None:
-        figs["rom"] = F.rom_figure(t, axis_angle_deg(main, a.repetitions.axis), a.rom, a.repetitions)
+        figs["rom"] = F.rom_figure(
+            t, axis_angle_deg(main, a.repetitions.axis), a.rom, a.repetitions, lang=lang
+        )
     if a.errors and series is not None:
-        figs["errors"] = F.error_figure(t, series)
+        figs["errors"] = F.error_figure(t, series, lang=lang)
     return figs
 
 
@@ -417,7 +423,7 @@ def _context(
                 "count": f.count,
                 "spans": spans or "—",
                 "flagged": f.percent_time > 0 or f.count > 0,
-                "colour": F._FLAG_COLOURS.get(f.name, "#dddddd"),
+                "colour": F.FLAG_COLOURS.get(f.name, "#dddddd"),
             }
         )
     findings = []

@@ -30,7 +30,7 @@
 #show heading.where(level: 3): it => block(above: 0.9em, below: 0.5em, text(size: 9.5pt, it.body))
 #set table(stroke: 0.5pt + line-c, inset: (x: 4pt, y: 2.5pt))
 #show table.cell.where(y: 0): set text(weight: "bold")
-#show figure.caption: set text(size: 7.5pt, fill: muted)
+#show figure.caption: set text(size: 8pt, fill: muted)
 
 #let note(s) = block(above: 0.4em, below: 0.6em, text(fill: muted, s))
 #let badge(kind, s) = box(fill: badge-c.at(kind), inset: (x: 5pt, y: 2pt), radius: 6pt, baseline: 20%, text(fill: white, weight: "bold", size: 7.5pt, s))
