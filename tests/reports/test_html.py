@@ -207,8 +207,9 @@ def test_long_session_is_decimated():
     svg = F.figure_svg(rep.figures["orientation"])
     # 60 000 samples per line would be megabytes; the envelope keeps it small
     assert len(svg) < 1_500_000
-    line = rep.figures["orientation"].axes[1].lines[0]
-    assert len(line.get_xdata()) == 2 * F.MAX_BUCKETS
+    ax = rep.figures["orientation"].axes[1]
+    line = ax.lines[0]
+    assert len(line.get_xdata()) == 2 * F.columns_of(ax)  # one min/max pair per pixel column
 
 
 def test_pdf_engine_and_paper_errors(tmp_path, hostile_report):
