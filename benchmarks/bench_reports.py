@@ -1,13 +1,20 @@
-"""Report and batch benchmarks (issue 6): prints tables, never asserts.
+"""Report benchmarks (issue 14 item 4): `omotion report` as a process beside ``pandas.read_csv``; prints
+tables, never asserts.
 
-1. Report generation for a 1-hour 100 Hz session: analysis + figures + HTML, and the PDF by each
-   engine (target: HTML and PDF together under 2 s).
-2. Batch throughput: N short simulated sessions (default 50) at --jobs 1 and --jobs 2 (the ratio).
-3. ``omotion run`` end to end on a 1-hour 100 Hz raw export: wall time and peak RSS of the process.
+1. ``omotion report`` of simulated 10-minute, 1-hour and 4-hour 100 Hz sessions (knee flexion, fused with
+   the default filters of ``omotion run``, a calibration from a figure-8 sweep), as processes including
+   their imports: wall time, CPU time (user + system: on a shared machine the steadier number) and peak
+   RSS, HTML alone and HTML + PDF; beside a process running ``pandas.read_csv`` of the same session's raw
+   export, in the same run. The figure is the ratio report(1 h) / read_csv(1 h) (target ≤ 6×; the
+   absolute target is HTML + PDF < 2 s).
+2. ``--batch``: batch throughput, N short sessions at --jobs 1 and --jobs 2 (``bench_batch.py`` has the
+   full one). ``--run``: ``omotion run`` end to end on a 1-hour raw export.
 
-Inputs are simulated once and cached under ``.bench_cache/reports`` (delete it to regenerate).
+Sessions are generated in a temporary folder (removed at the end; ``--keep DIR`` keeps them there).
+``--quick`` (or ``OMOTION_BENCH_QUICK=1`` in the environment, e.g. for ``run_all``):
+10 minutes and 1 hour only, one repeat.
 
-Usage: ``python benchmarks/bench_reports.py [--sessions 50] [--hours 1] [--skip-batch] [--skip-run]``
+Usage: ``python benchmarks/bench_reports.py [--quick] [--minutes 10,60,240] [--repeat 3] [--batch] [--run]``
 """
 
 from __future__ import annotations
@@ -18,11 +25,21 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 CACHE = ROOT / ".bench_cache" / "reports"
+#: A process's wall time, CPU time and peak RSS: a fresh wrapper per command, so that the peak RSS is the
+#: command's alone (RUSAGE_CHILDREN of a wrapper that ran nothing else).
+_WRAPPER = (
+    "import json, resource, subprocess, sys, time; t0 = time.perf_counter(); "
+    "p = subprocess.run(sys.argv[1:], capture_output=True, text=True); "
+    "w = time.perf_counter() - t0; r = resource.getrusage(resource.RUSAGE_CHILDREN); "
+    "print(json.dumps({'wall': w, 'cpu': r.ru_utime + r.ru_stime, 'rss_kib': r.ru_maxrss, "
+    "'rc': p.returncode, 'err': p.stderr[-2000:]}))"
+)
 
 
 def _raw(motion: str, duration_s: float, seed: int, path: Path, **kw) -> Path:
@@ -38,51 +55,94 @@ def _raw(motion: str, duration_s: float, seed: int, path: Path, **kw) -> Path:
     return p
 
 
-def bench_report(hours: float) -> None:
+def _measure(cmd: list[str], env: dict[str, str] | None = None) -> dict:
+    res = subprocess.run(
+        [sys.executable, "-c", _WRAPPER, *cmd], capture_output=True, text=True, check=True, env=env
+    )
+    d = json.loads(res.stdout)
+    if d["rc"]:
+        raise RuntimeError(f"{' '.join(cmd[:3])} … failed (exit {d['rc']}): {d['err'].strip()[-600:]}")
+    return d
+
+
+def _best(cmd: list[str], repeat: int, env: dict[str, str] | None = None) -> dict:
+    """The run with the least wall time of ``repeat`` (CPU and RSS of that run)."""
+    runs = [_measure(cmd, env) for _ in range(repeat)]
+    return min(runs, key=lambda d: d["wall"])
+
+
+def make_fused(minutes: float, folder: Path, seed: int = 11) -> tuple[Path, Path]:
+    """A simulated knee-flexion session of ``minutes`` (raw export + fused.mcap with the default filters
+    of ``omotion run`` and a calibration from a figure-8 sweep of the same device); returns both paths.
+    """
     from omotion.batch import RunOptions
     from omotion.calibration import calibrate
     from omotion.fusion import fuse
-    from omotion.reports.html import build_report, render_html
-    from omotion.reports.pdf import find_chromium, write_pdf
+    from omotion.ingest.rawwrite import write_raw
+    from omotion.mcap import write_session
     from omotion.simulation import simulate
 
-    dur = 3600.0 * hours
-    rec = simulate("arm-raise", duration_s=dur, sample_rate_hz=100.0, seed=11)
-    sweep = simulate("figure8", seed=11)
+    folder.mkdir(parents=True, exist_ok=True)
+    raw = folder / f"knee_{minutes:g}min.txt"
+    fused = folder / f"knee_{minutes:g}min.fused.mcap"
+    if raw.is_file() and fused.is_file():
+        return raw, fused
+    rec = simulate("knee-flexion", duration_s=60.0 * minutes, sample_rate_hz=100.0, seed=seed)
+    write_raw(rec, raw, overwrite=True)
+    sweep = simulate("figure8", duration_s=60.0, sample_rate_hz=100.0, seed=seed)
     cal = calibrate(rec, sweep=sweep)
-    filters = RunOptions().resolved_filters()
-    oris = {f: fuse(rec, cal, filter=f) for f in filters}
-    out = CACHE / "report_bench"
-    out.mkdir(parents=True, exist_ok=True)
-    print(
-        f"\n## Report generation: {len(rec):,} samples ({dur / 60:.0f} min at 100 Hz), "
-        f"filters {', '.join(filters)}"
-    )
-    print(f"{'step':<34}{'time (s)':>10}")
-    rows = []
-    t0 = time.perf_counter()
-    rep = build_report(rec, oris, cal)
-    t1 = time.perf_counter()
-    html = render_html(rep)
-    t2 = time.perf_counter()
-    (out / "report.html").write_text(html, encoding="utf-8")
-    rows += [("analysis + figures", t1 - t0), ("HTML (SVG figures inline)", t2 - t1)]
-    engines = ["matplotlib"] + (["chromium"] if find_chromium() else [])
-    pdf_t = {}
-    for eng in engines:
-        ta = time.perf_counter()
-        write_pdf(rep, out / f"report_{eng}.pdf", engine=eng, overwrite=True, html=html)
-        pdf_t[eng] = time.perf_counter() - ta
-        rows.append((f"PDF ({eng})", pdf_t[eng]))
-    for name, t in rows:
-        print(f"{name:<34}{t:>10.2f}")
-    for eng in engines:
-        total = (t2 - t0) + pdf_t[eng]
+    oris = [fuse(rec, cal, filter=f) for f in RunOptions().resolved_filters()]
+    write_session(rec, fused, calibration=cal, orientations=oris, overwrite=True)
+    return raw, fused
+
+
+def bench_report(minutes: list[float], repeat: int, keep: Path | None) -> None:
+    exe = Path(sys.executable).with_name("omotion")
+    omotion = str(exe) if exe.is_file() else "omotion"
+    tmp = Path(tempfile.mkdtemp(prefix="omotion-bench-reports-")) if keep is None else keep
+    env = dict(os.environ, LANG="en_US.UTF-8")
+    try:
         print(
-            f"{'HTML + PDF (' + eng + ')':<34}{total:>10.2f}   "
-            f"target < 2 s: {'met' if total < 2 else 'NOT met'}"
+            f"\n## omotion report as a process (best of {repeat}; load average now "
+            f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)"
         )
-    print(f"HTML size {len(html) / 1e6:.2f} MB; pages in {out.relative_to(ROOT)}")
+        print(
+            f"{'session':<9}{'fused MB':>9}{'':>3}{'HTML wall':>10}{'cpu':>7}{'RSS MB':>8}"
+            f"{'':>3}{'+PDF wall':>10}{'cpu':>7}{'RSS MB':>8}{'':>3}{'read_csv wall':>14}{'cpu':>7}"
+            f"{'':>3}{'ratio':>6}{'< 2 s':>7}"
+        )
+        for m in minutes:
+            t0 = time.perf_counter()
+            raw, fused = make_fused(m, tmp)
+            gen = time.perf_counter() - t0
+            html = tmp / f"r{m:g}.html"
+            pdf = tmp / f"r{m:g}.pdf"
+            rep = [omotion, "-q", "report", str(fused), "-o", str(html), "--overwrite"]
+            h = _best(rep, repeat, env)
+            hp = _best([*rep, "--pdf", str(pdf)], repeat, env)
+            code = f"import pandas; pandas.read_csv({str(raw)!r}, comment='#')"
+            csv = _best([sys.executable, "-c", code], repeat, env)
+            ratio = hp["wall"] / csv["wall"]
+            print(
+                f"{m:>5g} min{fused.stat().st_size / 1e6:>9.0f}{'':>3}"
+                f"{h['wall']:>9.2f}s{h['cpu']:>6.2f}s{h['rss_kib'] / 1024:>8.0f}{'':>3}"
+                f"{hp['wall']:>9.2f}s{hp['cpu']:>6.2f}s{hp['rss_kib'] / 1024:>8.0f}{'':>3}"
+                f"{csv['wall']:>13.2f}s{csv['cpu']:>6.2f}s{'':>3}{ratio:>5.1f}x"
+                f"{'met' if hp['wall'] < 2 else 'no':>7}",
+                flush=True,
+            )
+            print(
+                f"  (session generated in {gen:.0f} s; HTML {html.stat().st_size / 1e6:.2f} MB, "
+                f"PDF {pdf.stat().st_size / 1e6:.2f} MB)",
+                flush=True,
+            )
+        print(
+            "ratio = (HTML + PDF wall) / read_csv wall, both processes with their imports "
+            "(target report(1 h) <= 6x read_csv(1 h))"
+        )
+    finally:
+        if keep is None:
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def bench_batch(n: int) -> None:
@@ -151,21 +211,28 @@ def bench_run(hours: float) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="10 min and 1 h only, one repeat.")
+    ap.add_argument("--minutes", help="Session lengths, comma separated [default: 10,60,240].")
+    ap.add_argument("--repeat", type=int, help="Runs per command, best kept [default: 3, quick 1].")
+    ap.add_argument("--keep", help="Keep the generated sessions in this folder (reused when present).")
+    ap.add_argument("--batch", action="store_true", help="Also the batch throughput benchmark.")
     ap.add_argument("--sessions", type=int, default=50, help="Sessions in the batch benchmark.")
-    ap.add_argument("--hours", type=float, default=1.0, help="Length of the long session, hours.")
-    ap.add_argument("--skip-report", action="store_true")
-    ap.add_argument("--skip-batch", action="store_true")
-    ap.add_argument("--skip-run", action="store_true")
+    ap.add_argument("--run", action="store_true", help="Also `omotion run` end to end (1 hour).")
     ap.add_argument("--data", help="(ignored: these benchmarks use simulated sessions)")
     a = ap.parse_args(argv)
-    CACHE.mkdir(parents=True, exist_ok=True)
-    print("# omotion reports and batch benchmarks")
-    if not a.skip_report:
-        bench_report(a.hours)
-    if not a.skip_batch:
+    quick = a.quick or os.environ.get("OMOTION_BENCH_QUICK", "") not in ("", "0")
+    minutes = (
+        [float(x) for x in a.minutes.split(",")] if a.minutes else ([10, 60] if quick else [10, 60, 240])
+    )
+    repeat = a.repeat or (1 if quick else 3)
+    print("# omotion report benchmarks")
+    bench_report(minutes, repeat, Path(a.keep) if a.keep else None)
+    if a.batch:
+        CACHE.mkdir(parents=True, exist_ok=True)
         bench_batch(a.sessions)
-    if not a.skip_run:
-        bench_run(a.hours)
+    if a.run:
+        CACHE.mkdir(parents=True, exist_ok=True)
+        bench_run(1.0)
     return 0
 
 
