@@ -88,3 +88,30 @@ def test_run_and_batch_commands(tmp_path):
         cli, ["batch", str(study), "-o", str(tmp_path / "b"), "--scheduler", "tcp://x:1"]
     )
     assert res.exit_code == 2 and "--scheduler needs --executor dask" in res.output
+
+
+def test_a_report_process_imports_no_scipy(tmp_path, fused):
+    """`omotion report` (a real process, HTML + PDF) runs without importing scipy.signal or
+    scipy.optimize (~2 s and ~1 s of CPU at import: issue 14 item 4), and pandas is never imported.
+    """
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import json, sys\n"
+        "from omotion.cli.main import cli\n"
+        "try:\n"
+        "    cli(sys.argv[1:], standalone_mode=False)\n"
+        "finally:\n"
+        "    mods = [m for m in ('scipy.signal', 'scipy.optimize', 'scipy', 'pandas') if m in sys.modules]\n"
+        "    print(json.dumps(mods), file=sys.stderr)\n"
+    )
+    out = tmp_path / "r.html"
+    args = ["report", str(fused), "-o", str(out), "--pdf", str(tmp_path / "r.pdf"), "--lang", "tr"]
+    res = subprocess.run(
+        [sys.executable, "-c", code, *args], capture_output=True, text=True, env=dict(os.environ), timeout=600
+    )
+    assert res.returncode == 0, res.stderr
+    assert out.is_file() and (tmp_path / "r.pdf").is_file()
+    assert json.loads(res.stderr.strip().splitlines()[-1]) == []
