@@ -207,8 +207,9 @@ def test_long_session_is_decimated():
     svg = F.figure_svg(rep.figures["orientation"])
     # 60 000 samples per line would be megabytes; the envelope keeps it small
     assert len(svg) < 1_500_000
-    line = rep.figures["orientation"].axes[1].lines[0]
-    assert len(line.get_xdata()) == 2 * F.MAX_BUCKETS
+    ax = rep.figures["orientation"].axes[1]
+    line = ax.lines[0]
+    assert len(line.get_xdata()) == 2 * F.columns_of(ax)  # one min/max pair per pixel column
 
 
 def test_pdf_engine_and_paper_errors(tmp_path, hostile_report):
@@ -346,3 +347,16 @@ def test_report_of_a_broad_trial():
     assert np.isfinite(tab.row("inclination").rmse_deg) and tab.row("inclination").rmse_deg < 10.0
     html = render_html(rep)
     assert "Errors against truth" in html and trial.name in html and str(trial.parent) not in html
+
+
+def test_report_topics_are_the_schema_topics():
+    """The report's topic list names the schema's topics (a renamed topic would otherwise be skipped)."""
+    from omotion.mcap import schemas
+    from omotion.reports.html import REPORT_TOPICS
+
+    assert set(REPORT_TOPICS) == {
+        schemas.TOPIC_IMU,
+        schemas.TOPIC_MAG,
+        schemas.TOPIC_TRUTH,
+        schemas.ORIENTATION_PREFIX,
+    }
