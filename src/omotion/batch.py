@@ -668,11 +668,121 @@ _PRELOAD = (
     "omotion.reports.pdf",
 )
 
+#: How many times a session is started again after the worker process running it died (``kill -9``,
+#: the OOM killer, a crash in native code) before it is recorded as failed. The process pool runs
+#: such a session again alone (one worker), so a second death is its own and not a neighbour's.
+WORKER_DEATH_RETRIES = 2
 
-def _task(args: tuple[str, str, RunOptions, str]) -> SessionResult:
+
+@dataclass(frozen=True)
+class _Task:
+    """One session of a study, as sent to a worker (picklable). ``expect`` is the client's omotion
+    version and configs hash: a worker with others would compute another study, and refuses.
+    """
+
+    src: str
+    out: str
+    options: RunOptions
+    name: str
+    expect: tuple[str, str] = ("", "")
+
+
+def _identity() -> tuple[str, str]:
+    """(omotion version, sha256 of the configs) of this process: what a study's rows depend on."""
+    return __version__, _sha_json(config_hashes())
+
+
+def _task(t: _Task) -> SessionResult:
     """The per-session function every executor runs (module level: picklable)."""
-    src, out, opts, name = args
-    return run_session(src, out, options=opts, raise_errors=False, input_name=name)
+    if t.expect != ("", ""):
+        mine = _identity()
+        if mine != t.expect:
+            return SessionResult(
+                input_name=t.name,
+                out_dir=t.out,
+                status="failed",
+                error=str(
+                    BatchError(
+                        "the worker runs another omotion or other configs than the batch",
+                        where=f"{t.name} on {_hostname()}",
+                        expected=f"omotion {t.expect[0]}, configs sha256 {t.expect[1][:12]}…",
+                        found=f"omotion {mine[0]}, configs sha256 {mine[1][:12]}…",
+                    )
+                ),
+            )
+    return run_session(t.src, t.out, options=t.options, raise_errors=False, input_name=t.name)
+
+
+def _hostname() -> str:
+    import socket
+
+    return socket.gethostname()
+
+
+def _died(t: _Task, deaths: int, how: str) -> SessionResult:
+    """The failed row of a session whose worker died ``deaths`` times while running it."""
+    return SessionResult(
+        input_name=t.name,
+        out_dir=t.out,
+        status="failed",
+        error=str(
+            BatchError(
+                "the worker process running this session died every time",
+                where=t.name,
+                expected="the session to finish (it is retried after a worker dies)",
+                found=f"{deaths} deaths ({how}); the session may crash the interpreter or exhaust memory",
+            )
+        ),
+    )
+
+
+@dataclass
+class StudyProgress:
+    """Progress across a study: sessions done, failed, up to date, and an ETA.
+
+    Feed it every :class:`SessionResult` as it arrives (:meth:`add`); :meth:`line` says where the
+    study is. The ETA is the wall time per session that ran (up-to-date ones take no time) times the
+    sessions left, so it is the study's own pace, parallel workers included.
+    """
+
+    total: int
+    started: float = dataclasses.field(default_factory=time.monotonic)
+    done: int = 0
+    failed: int = 0
+    skipped: int = 0
+
+    def add(self, result: SessionResult) -> None:
+        self.done += 1
+        self.failed += not result.ok
+        self.skipped += result.skipped
+
+    @property
+    def elapsed_s(self) -> float:
+        return time.monotonic() - self.started
+
+    @property
+    def eta_s(self) -> float | None:
+        """Seconds left at the pace so far (None before a session has run; 0 when all are done)."""
+        left = self.total - self.done
+        ran = self.done - self.skipped
+        if left <= 0:
+            return 0.0
+        return None if ran <= 0 else self.elapsed_s / ran * left
+
+    def line(self) -> str:
+        eta = self.eta_s
+        return (
+            f"sessions {self.done}/{self.total} done ({self.done - self.failed} ok, {self.failed} failed, "
+            f"{self.skipped} up to date), {_duration(self.elapsed_s)} elapsed, "
+            + ("ETA unknown" if eta is None else f"ETA {_duration(eta)}")
+        )
+
+
+def _duration(s: float) -> str:
+    s = max(0, round(s))
+    h, rem = divmod(s, 3600)
+    m, sec = divmod(rem, 60)
+    return f"{h} h {m:02d} min" if h else (f"{m} min {sec:02d} s" if m else f"{sec} s")
 
 
 def run_study(
@@ -687,14 +797,21 @@ def run_study(
 ) -> StudyResult:
     """Run every session of a study and write ``study.csv`` and ``study.html`` in ``out_dir``.
 
+    A session whose worker process dies while running it (``kill -9``, the OOM killer, a lost Dask
+    worker) is run again elsewhere, up to :data:`WORKER_DEATH_RETRIES` times, then recorded as failed.
+    A study stopped half-way (the batch killed) finishes on a rerun: the sessions already done are
+    up to date (their ``run.json``) and skipped.
+
     Parameters
     ----------
     study_dir : path
         A folder of raw exports and/or session MCAPs (subfolders allowed, mirrored in ``out_dir``).
     out_dir : path
-        Output folder: one subfolder per session, plus the study files.
+        Output folder: one subfolder per session, plus the study files. With a Dask scheduler, a folder
+        every worker sees at the same path (as ``study_dir``).
     jobs : int
-        Parallel workers (process pool size, or Dask workers of a LocalCluster).
+        Parallel workers (process pool size, or Dask workers of a LocalCluster; an external
+        scheduler's cluster has the workers it has).
     executor : {"process", "dask"}
     scheduler : str, optional
         Address of a running Dask scheduler (``tcp://host:8786``); a LocalCluster when absent.
@@ -737,15 +854,16 @@ def _run_study_locked(
     progress: Callable[[int, int, SessionResult], None] | None,
     t0: float,
 ) -> StudyResult:
-    tasks = []
+    tasks: list[_Task] = []
     used: set[str] = set()
+    expect = _identity()
     for f in files:
         rel = f.relative_to(root)
         sub = rel.with_suffix("").as_posix()
         if sub in used:
             sub = rel.as_posix().replace(".", "_")
         used.add(sub)
-        tasks.append((str(f), str(out / sub), opts, rel.as_posix()))
+        tasks.append(_Task(str(f), str(out / sub), opts, rel.as_posix(), expect))
     results: list[SessionResult] = []
 
     def done(r: SessionResult) -> None:
@@ -758,33 +876,108 @@ def _run_study_locked(
             for t in tasks:
                 done(_task(t))
         else:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor, as_completed
-
-            # forkserver: workers fork from a clean server process (never from this one, which may hold
-            # threads) that has imported the pipeline once, so each worker does not pay the imports;
-            # spawn where there is no forkserver (Windows)
-            if "forkserver" in multiprocessing.get_all_start_methods():
-                ctx = multiprocessing.get_context("forkserver")
-                ctx.set_forkserver_preload(list(_PRELOAD))
-            else:
-                ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-                futs = [pool.submit(_task, t) for t in tasks]
-                for fut in as_completed(futs):
-                    done(fut.result())
+            _run_process_pool(tasks, jobs, done)
     else:
         _run_dask(tasks, jobs, scheduler, done)
-    order = {t[3]: i for i, t in enumerate(tasks)}
+    order = {t.name: i for i, t in enumerate(tasks)}
     results.sort(key=lambda r: order.get(r.input_name, 0))
     csv_path = write_study_csv(results, out / "study.csv", study_name=root.name, options=opts)
     html_path = write_study_html(results, out / "study.html", study_name=root.name, out_dir=out)
     return StudyResult(tuple(results), csv_path, html_path, executor, jobs, time.perf_counter() - t0)
 
 
-def _run_dask(tasks: list, jobs: int, scheduler: str | None, done: Callable[[SessionResult], None]) -> None:
+def _worker_init() -> None:
+    """A pool worker dies with its parent (Linux: ``PR_SET_PDEATHSIG``): a batch killed with ``kill -9``
+    leaves no orphan worker still writing into (and locking) a session folder its rerun needs. The
+    parent is the forkserver, which exits when the batch process is gone.
+    """
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):  # pragma: no cover - no prctl: orphans finish their session
+        return
+    if os.getppid() == 1:  # the parent died before the prctl call took effect
+        os._exit(1)
+
+
+def _pool_context():
+    import multiprocessing
+
+    # forkserver: workers fork from a clean server process (never from this one, which may hold
+    # threads) that has imported the pipeline once, so each worker does not pay the imports;
+    # spawn where there is no forkserver (Windows)
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(list(_PRELOAD))
+        return ctx
+    return multiprocessing.get_context("spawn")
+
+
+def _run_process_pool(tasks: list[_Task], jobs: int, done: Callable[[SessionResult], None]) -> None:
+    """Run ``tasks`` on a local process pool; sessions lost with a dead worker are run again.
+
+    A worker that dies breaks the whole :class:`~concurrent.futures.ProcessPoolExecutor` (every
+    unfinished future fails with ``BrokenProcessPool``). Which session it was running is not said, but
+    the pool hands work out in submission order to at most ``jobs + 1`` slots, so it is one of the
+    first ``jobs + 1`` unfinished sessions: those are suspects, run again one at a time in a pool of one
+    (where a death is unambiguous); the others go back to the parallel pool. A suspect that has been
+    running in :data:`WORKER_DEATH_RETRIES` + 1 dead workers is recorded as failed.
+    """
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    ctx = _pool_context()
+    deaths = [0] * len(tasks)
+    pending = list(range(len(tasks)))
+    suspects: list[int] = []
+    while pending or suspects:
+        if pending:
+            batch, width, pending = pending, jobs, []
+        else:
+            batch, width = [suspects.pop(0)], 1
+        lost: list[int] = []
+        with ProcessPoolExecutor(max_workers=width, mp_context=ctx, initializer=_worker_init) as pool:
+            futs = {pool.submit(_task, tasks[i]): i for i in batch}
+            for fut in as_completed(futs):
+                try:
+                    done(fut.result())
+                except BrokenProcessPool:
+                    lost.append(futs[fut])
+        if not lost:
+            continue
+        lost.sort()  # submission order
+        n_suspect = 1 if width == 1 else jobs + 1
+        log.warning(
+            "a worker process died (killed, or crashed): %d session(s) lost with the pool are run again",
+            len(lost),
+        )
+        for i in lost[:n_suspect]:
+            deaths[i] += 1
+            if deaths[i] > WORKER_DEATH_RETRIES:
+                done(_died(tasks[i], deaths[i], "killed or crashed worker processes"))
+            elif i not in suspects:
+                suspects.append(i)
+        pending = lost[n_suspect:]
+
+
+def _run_dask(
+    tasks: list[_Task], jobs: int, scheduler: str | None, done: Callable[[SessionResult], None]
+) -> None:
+    """Run ``tasks`` on a Dask cluster. A worker lost mid-session (killed, its machine gone) makes the
+    scheduler run its sessions on another worker (``distributed.scheduler.allowed-failures`` times,
+    3 by default); past that, ``KilledWorker`` is recorded as the session's failure. Losing the
+    scheduler itself stops the study (a rerun finishes what is missing).
+    """
     try:
         from dask.distributed import Client, LocalCluster, as_completed
+        from distributed.scheduler import KilledWorker
     except ImportError as exc:
         raise BatchError(
             "the dask executor needs dask.distributed", expected="pip install 'omotion[dask]'", found=str(exc)
@@ -804,8 +997,13 @@ def _run_dask(tasks: list, jobs: int, scheduler: str | None, done: Callable[[Ses
             client = Client(cluster)
         with client:
             futs = client.map(_task, tasks, pure=False)
+            by_key = {f.key: t for f, t in zip(futs, tasks, strict=True)}
             for fut in as_completed(futs):
-                done(fut.result())
+                t = by_key[fut.key]
+                try:
+                    done(fut.result())
+                except KilledWorker as exc:
+                    done(_died(t, WORKER_DEATH_RETRIES + 1, f"Dask: {exc}"))
     except OSError as exc:
         raise BatchError(
             f"cannot reach the Dask scheduler: {exc}", where=scheduler or "LocalCluster"

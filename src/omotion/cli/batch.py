@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import logging
+import math
 import sys
+import time
 from pathlib import Path
 
 import click
@@ -12,6 +14,9 @@ from .common import echo_json, handle_errors
 from .options import filter_option, json_option, list_filters_option, output_option
 
 log = logging.getLogger("omotion.batch")
+
+#: Seconds between two progress lines on stderr.
+PROGRESS_INTERVAL_S = 1.0
 
 
 @click.command("batch")
@@ -70,8 +75,7 @@ def batch(
     out_dir = output
     if scheduler and executor != "dask":
         raise click.UsageError("--scheduler needs --executor dask")
-    from ..batch import RunOptions, discover_sessions, run_study
-    from .common import progress
+    from ..batch import RunOptions, StudyProgress, discover_sessions, run_study
 
     kw = {"filters": tuple(filters)} if filters else {}
     opts = RunOptions(
@@ -82,23 +86,29 @@ def batch(
         command=" ".join(["omotion", *sys.argv[1:]]),
     )
     quiet = bool((ctx.obj or {}).get("quiet"))
-    total = len(discover_sessions(study_dir, exclude=[out_dir]))
-    with progress(None, label="sessions", length=max(total, 1), quiet=quiet) as bar:
+    state = StudyProgress(total=len(discover_sessions(study_dir, exclude=[out_dir])))
+    last = [-math.inf]
 
-        def on_done(done: int, n: int, res) -> None:
-            bar.update(1)
-            if not res.ok:
-                log.error("%s failed: %s", res.input_name, res.error)
+    def on_done(done: int, n: int, res) -> None:
+        state.total = n
+        state.add(res)
+        if not res.ok:
+            log.error("%s failed: %s", res.input_name, res.error)
+        now = time.monotonic()
+        # at most a line a second (a study of up-to-date sessions would print thousands), and the last
+        if not quiet and (now - last[0] >= PROGRESS_INTERVAL_S or done == n):
+            last[0] = now
+            click.echo(state.line(), err=True)
 
-        result = run_study(
-            study_dir,
-            out_dir,
-            jobs=jobs,
-            executor=executor,
-            scheduler=scheduler,
-            options=opts,
-            progress=on_done,
-        )
+    result = run_study(
+        study_dir,
+        out_dir,
+        jobs=jobs,
+        executor=executor,
+        scheduler=scheduler,
+        options=opts,
+        progress=on_done,
+    )
     if as_json:
         echo_json(
             {
