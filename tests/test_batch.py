@@ -50,7 +50,10 @@ def _study(root: Path) -> Path:
 @pytest.fixture(scope="module", autouse=True)
 def frozen_configs(tmp_path_factory):
     """A private copy of configs/: the rerun key hashes the configs, and in a shared work tree someone may
-    edit one between two runs of a test (which then, rightly, reruns the sessions).
+    edit one between two runs of a test (which then, rightly, reruns the sessions). And a private device
+    calibration store for the module-scoped runs (the conftest's per-test store is set after them:
+    without this they would read and fill the user's store, whose calibration of a simulated serial
+    changes the verdicts).
     """
     from omotion.config import config_dir
 
@@ -61,6 +64,7 @@ def frozen_configs(tmp_path_factory):
         d.mkdir()
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("OMOTION_CONFIG_DIR", str(d))
+        mp.setenv("OMOTION_CALIBRATION_STORE", str(d.parent / "calibration-store"))
         yield d
 
 
