@@ -275,12 +275,12 @@ def test_pool_worker_killed_mid_session_is_retried(study, reference, procs, tmp_
 
 @pytest.fixture(scope="module")
 def study5(tmp_path_factory):
-    """Five short sessions and a broken one: enough that a kill lands between two of them."""
+    """Five 10-s sessions and a broken one: enough that a kill lands between two of them."""
     root = tmp_path_factory.mktemp("five") / "five"
     for i in range(5):
         rec = simulate(
             "arm-raise",
-            duration_s=5.0,
+            duration_s=10.0,
             sample_rate_hz=50.0,
             seed=20 + i,
             subject=f"P{i % 2}",

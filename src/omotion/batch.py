@@ -886,25 +886,37 @@ def _run_study_locked(
     return StudyResult(tuple(results), csv_path, html_path, executor, jobs, time.perf_counter() - t0)
 
 
-def _worker_init() -> None:
-    """A pool worker dies with its parent (Linux: ``PR_SET_PDEATHSIG``): a batch killed with ``kill -9``
-    leaves no orphan worker still writing into (and locking) a session folder its rerun needs. The
-    parent is the forkserver, which exits when the batch process is gone.
+def _worker_init(batch_pid: int) -> None:
+    """A pool worker dies with the batch process: a batch killed with ``kill -9`` leaves no orphan worker
+    still writing into (and locking) a session folder its rerun needs.
+
+    Nothing else does it: a forkserver worker's parent is the forkserver, which stays up as long as a
+    worker holds the batch's "alive" pipe (each one does), and a pool worker blocks on its queue (or
+    finishes its session) when the batch is gone. So a daemon thread waits on a pidfd of the batch
+    (Linux ≥ 5.3; elsewhere it polls the pid once a second) and ends the worker when it exits.
     """
-    import signal
-    import sys
+    import threading
 
-    if not sys.platform.startswith("linux"):
-        return
-    import ctypes
+    def watch() -> None:
+        try:
+            fd = os.pidfd_open(batch_pid)
+        except ProcessLookupError:  # already gone
+            os._exit(1)
+        except (AttributeError, OSError):  # no pidfd: poll
+            while True:
+                time.sleep(1.0)
+                try:
+                    os.kill(batch_pid, 0)
+                except ProcessLookupError:
+                    os._exit(1)
+                except PermissionError:  # alive, another user's pid (reused): keep going
+                    pass
+        import select
 
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
-    except (OSError, AttributeError):  # pragma: no cover - no prctl: orphans finish their session
-        return
-    if os.getppid() == 1:  # the parent died before the prctl call took effect
+        select.select([fd], [], [])
         os._exit(1)
+
+    threading.Thread(target=watch, name="omotion-batch-watch", daemon=True).start()
 
 
 def _pool_context():
@@ -943,7 +955,9 @@ def _run_process_pool(tasks: list[_Task], jobs: int, done: Callable[[SessionResu
         else:
             batch, width = [suspects.pop(0)], 1
         lost: list[int] = []
-        with ProcessPoolExecutor(max_workers=width, mp_context=ctx, initializer=_worker_init) as pool:
+        with ProcessPoolExecutor(
+            max_workers=width, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
+        ) as pool:
             futs = {pool.submit(_task, tasks[i]): i for i in batch}
             for fut in as_completed(futs):
                 try:

@@ -1,0 +1,115 @@
+"""Study scaling: ``omotion batch`` of N short simulated sessions at ``--jobs 1``, ``--jobs 2`` and on a
+local Dask cluster of 2 workers (issue 15: ``--jobs 2`` on two cores ≥ 1.8× ``--jobs 1``).
+
+Run as ``python benchmarks/bench_batch.py [--sessions 20] [--runs 3]``. Each mode runs ``--runs`` times
+as a fresh ``omotion batch`` process (what a user runs) into a fresh output folder, the modes
+interleaved so that a change of the machine's load hits them alike; the table gives the median wall
+time, sessions per second and the ratio to ``--jobs 1`` (of the medians, and the median of the
+per-round ratios, the steadier one on a shared machine). The load average is printed before and after.
+The sessions are 10 s at 50 Hz with one filter and no PDF (``--filter paper --no-pdf``): the
+per-session fixed costs (imports, numba kernels, report figures) weigh most there, so it is the hard
+case for scaling. Numbers are printed, never asserted: machines are shared and noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+SRC = str(Path(__file__).resolve().parents[1] / "src")
+
+MODES = {
+    "jobs 1": ["--jobs", "1"],
+    "jobs 2": ["--jobs", "2"],
+    "dask local 2": ["--executor", "dask", "--jobs", "2"],
+}
+
+
+def _load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _make_study(root: Path, n: int) -> None:
+    from omotion.ingest.rawwrite import write_raw
+    from omotion.simulation import save_truth, simulate
+
+    for i in range(n):
+        subj = f"S{i % 5:02d}"
+        rec = simulate(
+            "arm-raise",
+            duration_s=10.0,
+            sample_rate_hz=50.0,
+            seed=100 + i,  # one device per session: the calibration store links no two sessions
+            subject=subj,
+            session=f"{subj}-{i:03d}",
+            start_time=f"2026-03-{1 + i % 28:02d}T10:00:00+03:00",
+        )
+        save_truth(rec, write_raw(rec, root / subj / f"{subj}-{i:03d}.txt"))
+
+
+def _batch(study: Path, out: Path, args: list[str], env: dict[str, str]) -> float:
+    argv = [sys.executable, "-c", "from omotion.cli.main import cli; cli()", "-q", "batch", str(study)]
+    argv += ["-o", str(out), "--filter", "paper", "--no-pdf", *args]
+    t0 = time.perf_counter()
+    p = subprocess.run(argv, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise RuntimeError(f"omotion batch {' '.join(args)} exited {p.returncode}: {p.stderr[-2000:]}")
+    return wall
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--sessions", type=int, default=20)
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--modes", default=",".join(MODES), help="comma-separated, of: " + ", ".join(MODES))
+    ap.add_argument("--data", help="unused (run_all passes it to every benchmark)")
+    args = ap.parse_args(argv)
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        modes = [m for m in modes if not m.startswith("dask")]
+        print("dask.distributed not installed: the dask mode is skipped")
+    with tempfile.TemporaryDirectory(prefix="omotion-bench-batch-") as tmp:
+        root = Path(tmp)
+        study = root / "study"
+        _make_study(study, args.sessions)
+        path = os.environ.get("PYTHONPATH")
+        env = {
+            **os.environ,
+            "PYTHONPATH": SRC + (os.pathsep + path if path else ""),
+            "OMOTION_CALIBRATION_STORE": str(root / "store"),  # never the user's store
+        }
+        load0 = _load()
+        print(
+            f"omotion batch of {args.sessions} sessions (10 s at 50 Hz, --filter paper --no-pdf), "
+            f"{args.runs} rounds, {os.cpu_count()} cores; load average before: {load0}",
+            flush=True,
+        )
+        walls: dict[str, list[float]] = {m: [] for m in modes}
+        for r in range(args.runs):
+            for m in modes:
+                out = root / f"out-{m.replace(' ', '-')}-{r}"
+                walls[m].append(_batch(study, out, MODES[m], env))
+                print(f"  round {r + 1} {m:14s} {walls[m][-1]:7.1f} s  (load {_load()})", flush=True)
+        base = walls.get("jobs 1")
+        head = f"{'mode':14s} {'wall s':>8s} {'sessions/s':>11s} {'ratio':>7s} {'ratio/round':>12s}"
+        print(head + "   (medians)")
+        for m in modes:
+            w = statistics.median(walls[m])
+            ratio = statistics.median(base) / w if base else float("nan")
+            per_round = statistics.median(b / x for b, x in zip(base, walls[m], strict=True)) if base else 0
+            print(f"{m:14s} {w:8.1f} {args.sessions / w:11.3f} {ratio:7.2f} {per_round:12.2f}", flush=True)
+        print(f"load average after: {_load()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
