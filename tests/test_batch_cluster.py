@@ -152,7 +152,7 @@ def reference(study, tmp_path_factory):
 def dask_cluster(procs, tmp_path):
     """A ``dask scheduler`` and two ``dask worker`` processes (nanny + one single-threaded worker each),
     on 127.0.0.1 with ports the kernel picked (read back from the scheduler file). Yields (address,
-    worker Popen list); every process group is killed at teardown.
+    worker Popen list, scheduler Popen); every process group is killed at teardown.
     """
     pytest.importorskip(
         "distributed", reason="dask.distributed not installed: external-scheduler tests skipped"
@@ -161,7 +161,7 @@ def dask_cluster(procs, tmp_path):
 
     sched_file = tmp_path / "scheduler.json"
     dask = [sys.executable, "-m", "dask"]
-    procs.start(
+    scheduler = procs.start(
         [
             *dask,
             "scheduler",
@@ -202,12 +202,12 @@ def dask_cluster(procs, tmp_path):
     ]
     with Client(address, timeout="60s") as c:
         c.wait_for_workers(2, timeout=TIMEOUT_S)
-    return address, workers
+    return address, workers, scheduler
 
 
 @pytest.mark.slow
 def test_external_scheduler_two_workers_same_study_csv(study, reference, dask_cluster, procs, tmp_path):
-    address, _ = dask_cluster
+    address, _, _ = dask_cluster
     out = tmp_path / "dask"
     log = tmp_path / "batch.log"
     p = procs.cli("batch", study, "-o", out, "--executor", "dask", "--scheduler", address, *CLI_FAST, log=log)
@@ -221,7 +221,7 @@ def test_external_scheduler_two_workers_same_study_csv(study, reference, dask_cl
 
 @pytest.mark.slow
 def test_worker_killed_mid_study_its_session_runs_elsewhere(study, reference, dask_cluster, procs, tmp_path):
-    address, workers = dask_cluster
+    address, workers, _ = dask_cluster
     out = tmp_path / "dask-kill"
     log = tmp_path / "batch.log"
     p = procs.cli("batch", study, "-o", out, "--executor", "dask", "--scheduler", address, *CLI_FAST, log=log)
@@ -235,6 +235,22 @@ def test_worker_killed_mid_study_its_session_runs_elsewhere(study, reference, da
     assert "3 sessions: 2 ok (0 up to date), 1 failed" in text, text
     assert (out / "study.csv").read_text(encoding="utf-8") == reference
     _assert_clean(session)  # the killed session was run again (elsewhere), its folder holds that run
+
+
+@pytest.mark.slow
+def test_scheduler_killed_mid_study_stops_the_batch_with_a_message(study, dask_cluster, procs, tmp_path):
+    """Losing the scheduler is not a study with missing rows: exit 1, no study.csv, the way out said."""
+    address, workers, scheduler = dask_cluster
+    out = tmp_path / "dask-nosched"
+    log = tmp_path / "batch.log"
+    p = procs.cli("batch", study, "-o", out, "--executor", "dask", "--scheduler", address, *CLI_FAST, log=log)
+    _wait_for("a worker running a session", lambda: _running_pid(out, {w.pid for w in workers}), p, log)
+    os.killpg(scheduler.pid, signal.SIGKILL)
+    assert p.wait(timeout=TIMEOUT_S) == 1, log.read_text()
+    text = log.read_text()
+    assert "Traceback" not in text, text
+    assert "Dask scheduler" in text and "run the batch again" in text, text
+    assert not (out / "study.csv").exists()
 
 
 def test_identity_mismatch_is_a_failed_row(tmp_path):

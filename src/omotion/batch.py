@@ -989,6 +989,8 @@ def _run_dask(
     3 by default); past that, ``KilledWorker`` is recorded as the session's failure. Losing the
     scheduler itself stops the study (a rerun finishes what is missing).
     """
+    from concurrent.futures import CancelledError
+
     try:
         from dask.distributed import Client, LocalCluster, as_completed
         from distributed.scheduler import KilledWorker
@@ -1018,6 +1020,14 @@ def _run_dask(
                     done(fut.result())
                 except KilledWorker as exc:
                     done(_died(t, WORKER_DEATH_RETRIES + 1, f"Dask: {exc}"))
+                except CancelledError as exc:  # the scheduler went away (or was restarted)
+                    raise BatchError(
+                        "the Dask scheduler lost the study's sessions",
+                        where=scheduler or "LocalCluster",
+                        expected="the scheduler up until the study ends",
+                        found=f"{t.name} cancelled ({type(exc).__name__}); run the batch again: the "
+                        "sessions that finished are up to date and skipped",
+                    ) from exc
     except OSError as exc:
         raise BatchError(
             f"cannot reach the Dask scheduler: {exc}", where=scheduler or "LocalCluster"
