@@ -999,6 +999,17 @@ def _run_dask(
             "the dask executor needs dask.distributed", expected="pip install 'omotion[dask]'", found=str(exc)
         ) from exc
     cluster = None
+    # distributed logs its own tracebacks when it loses the scheduler; the error raised here says it
+    # (what was lost, what to do): its log is for -vv
+    quiet = {
+        name: logging.getLogger(name)
+        for name in ["distributed", "distributed.client", *logging.root.manager.loggerDict]
+        if name.startswith("distributed")
+    }
+    levels = {name: lg.level for name, lg in quiet.items()}
+    if not log.isEnabledFor(logging.DEBUG):
+        for lg in quiet.values():
+            lg.setLevel(logging.CRITICAL)
     try:
         if scheduler:
             client = Client(scheduler, timeout="30s")
@@ -1035,6 +1046,8 @@ def _run_dask(
     finally:
         if cluster is not None:
             cluster.close()
+        for name, lg in quiet.items():
+            lg.setLevel(levels[name])
 
 
 # --------------------------------------------------------------------------------------------------
