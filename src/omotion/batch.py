@@ -657,15 +657,28 @@ def discover_sessions(study_dir: str | os.PathLike[str], *, exclude: Sequence[Pa
     return found
 
 
-#: Modules a worker needs for every session (imported once by the forkserver).
+#: Modules a worker needs for every session, imported once by the forkserver (a name that does not
+#: import is skipped by it). Beyond the stages' packages, what the first session of a worker imported
+#: lazily (measured: 607 modules, ~2 CPU-s, numba/llvmlite, pandas and the filters among them), which
+#: every worker paid again before.
 _PRELOAD = (
     "omotion.batch",
     "omotion.ingest",
+    "omotion.ingest.truth",
     "omotion.mcap",
     "omotion.calibration",
     "omotion.fusion.api",
+    "omotion.fusion.adapters",
+    "omotion.fusion.paper",
+    "omotion.fusion.smoother",
+    "omotion.fusion.reference",
+    "omotion.fusion.ecompass",
+    "omotion.fusion.uncertainty",
+    "omotion.fusion.metrics",
     "omotion.reports.html",
     "omotion.reports.pdf",
+    "pandas",
+    "matplotlib.backends.backend_svg",
 )
 
 #: How many times a session is started again after the worker process running it died (``kill -9``,
