@@ -5,7 +5,10 @@ Run as ``python benchmarks/bench_batch.py [--sessions 20] [--runs 3]``. Each mod
 as a fresh ``omotion batch`` process (what a user runs) into a fresh output folder, the modes
 interleaved so that a change of the machine's load hits them alike; the table gives the median wall
 time, sessions per second and the ratio to ``--jobs 1`` (of the medians, and the median of the
-per-round ratios, the steadier one on a shared machine). The load average is printed before and after.
+per-round ratios, the steadier one on a shared machine) and the CPU time of the whole process tree
+(the batch, its forkserver and pool workers, reaped here as a subreaper on Linux): on a loaded machine
+the wall ratio follows the CPU shares, while the CPU time says what parallel mode costs over serial.
+The load average is printed before and after.
 The sessions are 10 s at 50 Hz with one filter and no PDF (``--filter paper --no-pdf``): the
 per-session fixed costs (imports, numba kernels, report figures) weigh most there, so it is the hard
 case for scaling. Numbers are printed, never asserted: machines are shared and noisy.
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -53,15 +57,45 @@ def _make_study(root: Path, n: int) -> None:
         save_truth(rec, write_raw(rec, root / subj / f"{subj}-{i:03d}.txt"))
 
 
-def _batch(study: Path, out: Path, args: list[str], env: dict[str, str]) -> float:
+def _subreaper() -> bool:
+    """Become the reaper of our orphaned descendants (Linux ``PR_SET_CHILD_SUBREAPER``), so that the CPU
+    time of the forkserver (and, through it, of the pool workers it reaped) reaches our
+    ``RUSAGE_CHILDREN``: the batch process exits without waiting for its forkserver.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        return ctypes.CDLL(None).prctl(36, 1, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _reap_orphans(timeout_s: float = 60.0) -> None:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        try:
+            pid, _ = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if pid == 0:
+            time.sleep(0.05)
+
+
+def _batch(study: Path, out: Path, args: list[str], env: dict[str, str]) -> tuple[float, float]:
+    """Wall time and CPU time (user + system of the whole process tree) of one ``omotion batch``, s."""
     argv = [sys.executable, "-c", "from omotion.cli.main import cli; cli()", "-q", "batch", str(study)]
     argv += ["-o", str(out), "--filter", "paper", "--no-pdf", *args]
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(argv, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    _reap_orphans()
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if p.returncode != 0:
         raise RuntimeError(f"omotion batch {' '.join(args)} exited {p.returncode}: {p.stderr[-2000:]}")
-    return wall
+    return wall, r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,20 +127,28 @@ def main(argv: list[str] | None = None) -> int:
             f"{args.runs} rounds, {os.cpu_count()} cores; load average before: {load0}",
             flush=True,
         )
+        reaper = _subreaper()
         walls: dict[str, list[float]] = {m: [] for m in modes}
+        cpus: dict[str, list[float]] = {m: [] for m in modes}
         for r in range(args.runs):
             for m in modes:
                 out = root / f"out-{m.replace(' ', '-')}-{r}"
-                walls[m].append(_batch(study, out, MODES[m], env))
-                print(f"  round {r + 1} {m:14s} {walls[m][-1]:7.1f} s  (load {_load()})", flush=True)
+                wall, cpu = _batch(study, out, MODES[m], env)
+                walls[m].append(wall)
+                cpus[m].append(cpu)
+                row = f"  round {r + 1} {m:14s} {wall:7.1f} s wall {cpu:7.1f} s CPU  (load {_load()})"
+                print(row, flush=True)
         base = walls.get("jobs 1")
         head = f"{'mode':14s} {'wall s':>8s} {'sessions/s':>11s} {'ratio':>7s} {'ratio/round':>12s}"
-        print(head + "   (medians)")
+        tree = "the whole process tree" if reaper else "pool workers missing (no subreaper)"
+        print(f"{head} {'CPU s':>8s}   (medians; CPU: {tree})")
         for m in modes:
             w = statistics.median(walls[m])
             ratio = statistics.median(base) / w if base else float("nan")
             per_round = statistics.median(b / x for b, x in zip(base, walls[m], strict=True)) if base else 0
-            print(f"{m:14s} {w:8.1f} {args.sessions / w:11.3f} {ratio:7.2f} {per_round:12.2f}", flush=True)
+            cpu = statistics.median(cpus[m])
+            line = f"{m:14s} {w:8.1f} {args.sessions / w:11.3f} {ratio:7.2f} {per_round:12.2f} {cpu:8.1f}"
+            print(line, flush=True)
         print(f"load average after: {_load()}")
     return 0
 
