@@ -732,8 +732,8 @@ def _hostname() -> str:
     return socket.gethostname()
 
 
-def _died(t: _Task, deaths: int, how: str) -> SessionResult:
-    """The failed row of a session whose worker died ``deaths`` times while running it."""
+def _died(t: _Task, found: str) -> SessionResult:
+    """The failed row of a session whose worker died every time it ran it (``found``: how often)."""
     return SessionResult(
         input_name=t.name,
         out_dir=t.out,
@@ -743,7 +743,7 @@ def _died(t: _Task, deaths: int, how: str) -> SessionResult:
                 "the worker process running this session died every time",
                 where=t.name,
                 expected="the session to finish (it is retried after a worker dies)",
-                found=f"{deaths} deaths ({how}); the session may crash the interpreter or exhaust memory",
+                found=f"{found}; the session may crash the interpreter or exhaust the memory",
             )
         ),
     )
@@ -988,7 +988,7 @@ def _run_process_pool(tasks: list[_Task], jobs: int, done: Callable[[SessionResu
         for i in lost[:n_suspect]:
             deaths[i] += 1
             if deaths[i] > WORKER_DEATH_RETRIES:
-                done(_died(tasks[i], deaths[i], "killed or crashed worker processes"))
+                done(_died(tasks[i], f"{deaths[i]} worker processes killed or crashed running it"))
             elif i not in suspects:
                 suspects.append(i)
         pending = lost[n_suspect:]
@@ -1043,7 +1043,7 @@ def _run_dask(
                 try:
                     done(fut.result())
                 except KilledWorker as exc:
-                    done(_died(t, WORKER_DEATH_RETRIES + 1, f"Dask: {exc}"))
+                    done(_died(t, f"Dask's KilledWorker ({exc})"))
                 except CancelledError as exc:  # the scheduler went away (or was restarted)
                     raise BatchError(
                         "the Dask scheduler lost the study's sessions",
