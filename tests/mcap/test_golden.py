@@ -1,6 +1,7 @@
 """Golden files: the writer reproduces, byte for byte, the files the whole-recording writer of
-e917dd4 wrote for the same recordings (``make_golden.py`` says how they were made), and the reader
-decodes them back to those recordings.
+e917dd4 wrote for the same recordings (``make_golden.py`` says how they were made; ``fused.mcap`` was
+rewritten for the compact orientation encoding of issue 15), and the reader decodes them back to those
+recordings, the old ``fused_v1.mcap`` too.
 """
 
 from __future__ import annotations
@@ -34,10 +35,21 @@ def test_writer_reproduces_the_golden_file(tmp_path, monkeypatch, name):
         pytest.fail(f"{name}: bytes differ from the golden file from offset {first} of {len(golden)}")
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_golden_file_decodes_to_its_recording(name):
+def f32(a: np.ndarray) -> np.ndarray:
+    """``a`` at float32 precision, as float64 (what the compact state message stores)."""
+    return np.asarray(a, dtype=np.float64).astype(np.float32).astype(np.float64)
+
+
+#: (file, name of the recording it holds, whether its state messages are float64): ``fused_v1`` is the
+#: fused golden file before issue 15 (float64 state, rates copied onto every orientation topic), kept
+#: so that the reader is held to the files already written
+DECODED = [(n, n, False) for n in NAMES] + [("fused_v1", "fused", True)]
+
+
+@pytest.mark.parametrize(("file", "name", "state64"), DECODED)
+def test_golden_file_decodes_to_its_recording(file, name, state64):
     rec, kwargs = build(name)
-    fs = read_fused(GOLDEN / f"{name}.mcap")
+    fs = read_fused(GOLDEN / f"{file}.mcap")
     got = fs.recording
     assert np.array_equal(got.time_ns, rec.time_ns)
     assert np.array_equal(bits(got.acc), bits(rec.acc))
@@ -54,7 +66,19 @@ def test_golden_file_decodes_to_its_recording(name):
         assert np.array_equal(got.truth.movement, rec.truth.movement)
     for o in kwargs.get("orientations", []):
         g = fs.orientations[o.filter]
-        assert np.array_equal(bits(g.quat), bits(o.quat))
-        assert np.array_equal(bits(g.euler_deg), bits(o.euler_deg))
+        assert np.array_equal(bits(g.quat), bits(o.quat))  # exact in both encodings
+        exact = (lambda a: a) if state64 else f32
+        for label in ("euler_deg", "sigma_deg", "gyro_bias_rad_s", "cov_rad2"):
+            want, got_ = getattr(o, label), getattr(g, label)
+            assert (want is None) == (got_ is None), label
+            if want is not None:
+                assert got_.dtype == np.float64, label
+                assert np.array_equal(bits(got_), bits(exact(want))), label
+        assert list(g.flags) == list(o.flags)
+        for k, v in o.flags.items():
+            assert np.array_equal(g.flags[k], v), k
+        for k, v in o.diagnostics.items():
+            assert g.diagnostics[k].dtype == v.dtype, k
+            assert np.array_equal(g.diagnostics[k], v if v.dtype.kind != "f" else exact(v)), k
     if "calibration" in kwargs:
         assert fs.calibration.to_dict() == kwargs["calibration"].to_dict()

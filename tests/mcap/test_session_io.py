@@ -36,6 +36,11 @@ def bits(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64).view(np.uint64)
 
 
+def f32(a: np.ndarray) -> np.ndarray:
+    """``a`` at float32 precision, as float64 (what the compact orientation encoding stores)."""
+    return np.asarray(a, dtype=np.float64).astype(np.float32).astype(np.float64)
+
+
 def assert_mag_equal(got: np.ndarray, want: np.ndarray) -> None:
     """µT → T → µT: NaN rows identical, values within one unit in the last place."""
     assert got.shape == want.shape
@@ -176,22 +181,25 @@ def test_decoded_by_mcap_ros2_equals_arrays(tmp_path, small_chunks):
     q = np.array([[m.orientation.w, m.orientation.x, m.orientation.y, m.orientation.z] for _, m in o])
     assert np.array_equal(bits(q), bits(ori.quat))
     cov = np.array([list(m.orientation_covariance) for _, m in o]).reshape(-1, 3, 3)
-    assert np.array_equal(bits(cov), bits(ori.cov_rad2))
-    w = np.array([[m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z] for _, m in o])
-    np.testing.assert_array_equal(w, rec.gyr - ori.gyro_bias_rad_s)  # bias-corrected rate
-    a = np.array([[m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z] for _, m in o])
-    assert np.array_equal(bits(a), bits(rec.acc))
+    assert np.array_equal(bits(cov), bits(f32(ori.cov_rad2)))  # float32 precision in float64 fields
+    # the rates and accelerations are /imu/data_raw's: not repeated, marked "not provided" (ROS)
+    for m in (m for _, m in o):
+        assert (m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z) == (0.0, 0.0, 0.0)
+        assert (m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z) == (0.0, 0.0, 0.0)
+        assert m.angular_velocity_covariance[0] == -1.0 and m.linear_acceleration_covariance[0] == -1.0
 
-    s = out["/orientation/paper/state"]
+    s = out["/orientation/paper/state"]  # the compact float32 message
     eul = np.array([[m.roll_deg, m.pitch_deg, m.yaw_deg] for _, m in s])
-    assert np.array_equal(bits(eul), bits(ori.euler_deg))
+    assert np.array_equal(bits(eul), bits(f32(ori.euler_deg)))
     sig = np.array([[m.roll_sigma_deg, m.pitch_sigma_deg, m.yaw_sigma_deg] for _, m in s])
-    assert np.array_equal(bits(sig), bits(ori.sigma_deg))
+    assert np.array_equal(bits(sig), bits(f32(ori.sigma_deg)))
+    bias = np.array([[m.gyro_bias_x, m.gyro_bias_y, m.gyro_bias_z] for _, m in s])
+    assert np.array_equal(bits(bias), bits(f32(ori.gyro_bias_rad_s)))
     flags = np.array([m.flags for _, m in s])
     assert np.array_equal((flags >> 1) & 1, ori.flags["acc_rejected"].astype(int))
     diag = np.array([list(m.diagnostics) for _, m in s])
     assert diag.shape == (600, 4 + 1 + 1 + 1)
-    np.testing.assert_array_equal(diag[:, :4], ori.diagnostics["innovation"].reshape(600, 4))
+    np.testing.assert_array_equal(diag[:, :4], f32(ori.diagnostics["innovation"].reshape(600, 4)))
 
     extra = out["/imu/extra"]
     assert np.array_equal([m.temp_c for _, m in extra], rec.extra["temp_c"])
@@ -283,18 +291,22 @@ def test_fused_round_trip(tmp_path, small_chunks):
     assert set(fs.orientations) == {"paper", "ecompass"}
     o = fs.orientations["paper"]
     assert np.array_equal(o.time_ns, full.time_ns)
-    for name in ("quat", "euler_deg", "sigma_deg", "cov_rad2", "gyro_bias_rad_s"):
-        assert np.array_equal(bits(getattr(o, name)), bits(getattr(full, name))), name
+    assert np.array_equal(bits(o.quat), bits(full.quat))  # the quaternion exact
+    # the rest at float32 precision (the compact encoding), returned as float64
+    for name in ("euler_deg", "sigma_deg", "cov_rad2", "gyro_bias_rad_s"):
+        assert getattr(o, name).dtype == np.float64, name
+        assert np.array_equal(bits(getattr(o, name)), bits(f32(getattr(full, name)))), name
     assert set(o.flags) == set(full.flags)
     for k, v in full.flags.items():
         assert o.flags[k].dtype == bool and np.array_equal(o.flags[k], v), k
     for k, v in full.diagnostics.items():
-        assert o.diagnostics[k].dtype == v.dtype and np.array_equal(o.diagnostics[k], v), k
+        want = f32(v) if v.dtype.kind == "f" else v
+        assert o.diagnostics[k].dtype == v.dtype and np.array_equal(o.diagnostics[k], want), k
     assert o.params == full.params and o.heading_available
     b = fs.orientations["ecompass"]
     assert b.sigma_deg is None and b.cov_rad2 is None and b.gyro_bias_rad_s is None
     assert b.flags == {} and b.diagnostics == {} and b.heading_available is False
-    assert np.array_equal(bits(b.euler_deg), bits(bare.euler_deg))
+    assert np.array_equal(bits(b.euler_deg), bits(f32(bare.euler_deg)))
     # the calibration also as an attachment
     from mcap.reader import make_reader
 
@@ -304,7 +316,7 @@ def test_fused_round_trip(tmp_path, small_chunks):
     assert Calibration.from_json(atts[0].data.decode()).to_dict() == cal.to_dict()
     # plain reader agrees on the fused file
     fp = read_fused(p, reader="plain")
-    assert np.array_equal(bits(fp.orientations["paper"].cov_rad2), bits(full.cov_rad2))
+    assert np.array_equal(bits(fp.orientations["paper"].cov_rad2), bits(f32(full.cov_rad2)))
 
 
 def test_writer_never_reads_the_command_line(tmp_path, monkeypatch):
@@ -499,13 +511,13 @@ def test_other_frame_ids_keep_cdr_alignment(tmp_path, frame_id):
     p = w.path
     fs = read_fused(p, reader="fast")
     assert_recordings_equal(fs.recording, rec)
-    assert np.array_equal(bits(fs.orientations["paper"].sigma_deg), bits(ori.sigma_deg))
+    assert np.array_equal(bits(fs.orientations["paper"].sigma_deg), bits(f32(ori.sigma_deg)))
     with open(p, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         msgs = {ch.topic: m for _s, ch, _msg, m in reader.iter_decoded_messages(log_time_order=False)}
     assert msgs["/imu/data_raw"].header.frame_id == frame_id
     assert msgs["/imu/data_raw"].linear_acceleration.x == rec.acc[-1, 0]
-    assert msgs["/orientation/paper/state"].yaw_sigma_deg == ori.sigma_deg[-1, 2]
+    assert msgs["/orientation/paper/state"].yaw_sigma_deg == np.float32(ori.sigma_deg[-1, 2])
 
 
 @pytest.mark.parametrize("compression", ["", "lz4"])
@@ -616,3 +628,27 @@ def test_template_records_match_mcap_serialisation():
             sequence=(seq0 + i) % 2**32,
         ).write(rb)
         assert r[i : i + 1].tobytes() == rb.end(), f"record {i}"
+
+
+def test_large_integer_diagnostic_keeps_the_float64_state(tmp_path):
+    """A diagnostic integer beyond 2**24 would round in float32: that filter's state message stays
+    the float64 one (and reads back exactly), while another filter's is float32 in the same file.
+    """
+    rec = make_recording(200, seed=17, extra=False)
+    big = make_orientation(rec, "paper")
+    big = dataclasses.replace(
+        big, diagnostics={**big.diagnostics, "counter": np.arange(200, dtype=np.int64) + 2**40}
+    )
+    small = make_orientation(rec, "other")
+    p = write_session(rec, tmp_path / "f.mcap", orientations=[big, small])
+    fs = read_fused(p)
+    o = fs.orientations["paper"]
+    assert np.array_equal(o.diagnostics["counter"], big.diagnostics["counter"])
+    assert np.array_equal(bits(o.euler_deg), bits(big.euler_deg))  # float64: exact
+    assert np.array_equal(bits(fs.orientations["other"].euler_deg), bits(f32(small.euler_deg)))
+    from mcap.reader import make_reader
+
+    with open(p, "rb") as f:
+        summary = make_reader(f).get_summary()
+    enc = {c.topic: c.metadata.get("state_encoding") for c in summary.channels.values()}
+    assert enc["/orientation/paper/state"] is None and enc["/orientation/other/state"] == "float32"

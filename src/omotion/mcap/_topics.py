@@ -14,7 +14,7 @@ import numpy as np
 from ..conventions import wxyz_to_xyzw
 from ..errors import McapFormatError
 from ..records import Calibration, Orientation
-from .schemas import dumps
+from .schemas import STATE_ENCODING_KEY, STATE_FLOAT32, dumps
 
 __all__ = [
     "ExtraColumn",
@@ -267,19 +267,19 @@ class OrientationTopic(Topic):
                     r["diagnostics"] = o.diag[idx]
 
             return o.t[idx], fill
-        gyr = s.gyr[pos]
-        if o.rate_bias is not None:
-            gyr = gyr - (o.rate_bias if o.rate_bias.ndim == 1 else o.rate_bias[idx])
-        acc = s.acc[pos]
 
+        # The rates and accelerations are not repeated here (they are /imu/data_raw's samples, and a
+        # copy per filter was half of a fused file): zero, with covariance[0] = -1, ROS's "not
+        # provided". The covariance goes in at float32 precision (a statistic known to far fewer
+        # digits; its low mantissa bytes then compress away); the quaternion stays exact.
         def fill_imu(r: np.ndarray) -> None:
             r["orientation"] = o.q_xyzw[idx]
             if o.cov is None:
                 r["orientation_covariance"][:, 0] = -1.0
             else:
-                r["orientation_covariance"] = o.cov[idx]
-            r["angular_velocity"] = gyr
-            r["linear_acceleration"] = acc
+                r["orientation_covariance"] = o.cov[idx].astype(np.float32)
+            r["angular_velocity_covariance"][:, 0] = -1.0
+            r["linear_acceleration_covariance"][:, 0] = -1.0
 
         return o.t[idx], fill_imu
 
@@ -303,11 +303,15 @@ class OrientationArrays:
     cov: np.ndarray | None
     sigma: np.ndarray | None
     bias: np.ndarray | None
-    rate_bias: np.ndarray | None  # (3,) or (m, 3) subtracted from the rates on /orientation/<filter>
     flags: np.ndarray  # (m,) uint32
     diag: np.ndarray  # (m, K)
+    state_float32: bool  # the state message in float32 (False: a diagnostic needs float64)
     imu_meta: dict[str, str]
     state_meta: dict[str, str]
+
+
+#: Integers up to this magnitude are exact in float32 (2**24).
+_FLOAT32_EXACT_INT = 1 << 24
 
 
 def orientation_arrays(o: Orientation, calibration: Calibration | None, where: str) -> OrientationArrays:
@@ -329,13 +333,6 @@ def orientation_arrays(o: Orientation, calibration: Calibration | None, where: s
         raise McapFormatError(
             f"Orientation.time_ns of filter {name!r} must be ≥ 0 and strictly increasing", where=where
         )
-    # rates at the estimate times: the recording's, bias-corrected
-    if o.gyro_bias_rad_s is not None:
-        rate_bias = np.asarray(o.gyro_bias_rad_s, dtype=np.float64)
-    elif calibration is not None:
-        rate_bias = np.asarray(calibration.gyro_bias_rad_s, dtype=np.float64)
-    else:
-        rate_bias = None
     cov = None if o.cov_rad2 is None else np.asarray(o.cov_rad2, dtype=np.float64).reshape(m, 9)
     flag_names = list(o.flags)
     if len(flag_names) > 32:
@@ -349,6 +346,7 @@ def orientation_arrays(o: Orientation, calibration: Calibration | None, where: s
         flags |= f.astype(np.uint32) << np.uint32(i)
     diag_spec: list[dict[str, Any]] = []
     diag_cols: list[np.ndarray] = []
+    float32 = True
     for dname, a in o.diagnostics.items():
         a = np.asarray(a)
         if a.ndim < 1 or a.shape[0] != m or a.dtype.kind not in "fiub":
@@ -360,6 +358,8 @@ def orientation_arrays(o: Orientation, calibration: Calibration | None, where: s
             )
         diag_spec.append({"name": dname, "shape": list(a.shape[1:]), "dtype": a.dtype.str})
         diag_cols.append(a.reshape(m, -1).astype(np.float64))
+        if a.dtype.kind in "iu" and a.size and np.abs(a.astype(np.float64)).max() > _FLOAT32_EXACT_INT:
+            float32 = False  # an integer float32 would round: this filter's state stays float64
     diag = np.concatenate(diag_cols, axis=1) if diag_cols else np.zeros((m, 0))
     sigma = None if o.sigma_deg is None else np.asarray(o.sigma_deg, dtype=np.float64)
     bias = None if o.gyro_bias_rad_s is None else np.asarray(o.gyro_bias_rad_s, dtype=np.float64)
@@ -372,13 +372,14 @@ def orientation_arrays(o: Orientation, calibration: Calibration | None, where: s
         cov=cov,
         sigma=sigma,
         bias=bias,
-        rate_bias=rate_bias,
         flags=flags,
         diag=diag,
+        state_float32=float32,
         imu_meta={
             "filter": name,
             "earth_frame": "ENU",
-            "covariance": "rad^2" if cov is not None else "none",
+            "covariance": "rad^2, float32 precision" if cov is not None else "none",
+            "rates": "none: the samples are on /imu/data_raw",
         },
         state_meta={
             "filter": name,
@@ -389,5 +390,6 @@ def orientation_arrays(o: Orientation, calibration: Calibration | None, where: s
             "has_gyro_bias": dumps(bias is not None),
             "heading_available": dumps(bool(o.heading_available)),
             "params": dumps(o.params),
+            **({STATE_ENCODING_KEY: STATE_FLOAT32} if float32 else {}),
         },
     )

@@ -749,9 +749,10 @@ def _build_orientation(name: str, imu: ChannelData, state: ChannelData | None, w
             found=f"{len(st)} messages",
         )
     md = decode_meta(state.metadata)
-    eul = state.get("euler_deg", 3)
-    sigma = state.get("sigma_deg", 3) if md.get("has_sigma") else None
-    bias = state.get("gyro_bias", 3) if md.get("has_gyro_bias") else None
+    # float64 whatever the message's encoding (float32 since issue 15, float64 before)
+    eul = state.get("euler_deg", 3).astype(np.float64, copy=False)
+    sigma = state.get("sigma_deg", 3).astype(np.float64, copy=False) if md.get("has_sigma") else None
+    bias = state.get("gyro_bias", 3).astype(np.float64, copy=False) if md.get("has_gyro_bias") else None
     bits = state.get("flags", 1).astype(np.uint32).reshape(m)
     flags = {
         f: ((bits >> np.uint32(i)) & np.uint32(1)).astype(bool)

@@ -104,6 +104,33 @@ STATE_SCHEMA = (
         [_DEP_HEADER, _DEP_TIME, _DEP_VEC3],
     ),
 )
+#: The compact state message (``state_encoding: float32`` in the channel metadata), what the writer
+#: writes since issue 15: the same name and fields as :data:`STATE_SCHEMA` (the float64 message of
+#: earlier files, which the reader still reads), in float32, the bias as three fields. Every value in
+#: it is derived from the 16-bit sensor samples (≥ 6e-5 relative resolution at full range) or is an
+#: angle/σ reported to 0.01°, so float32 (6e-8 relative; 1.5e-5° at 180°) loses nothing measured.
+STATE32_SCHEMA = (
+    STATE_SCHEMA[0],
+    _schema_text(
+        "# The rest of an omotion Orientation record (DESIGN §7) beside /orientation/<filter>, float32.\n"
+        "# Angles intrinsic z-y'-x'' (yaw about up, pitch, roll), degrees; NaN where not available.\n"
+        "std_msgs/Header header\n"
+        "float32 roll_deg\n"
+        "float32 pitch_deg\n"
+        "float32 yaw_deg\n"
+        "float32 roll_sigma_deg\n"
+        "float32 pitch_sigma_deg\n"
+        "float32 yaw_sigma_deg\n"
+        "float32 gyro_bias_x  # rad/s, sensor frame\n"
+        "float32 gyro_bias_y\n"
+        "float32 gyro_bias_z\n"
+        "uint32 flags  # bit i set: flag i of the channel metadata 'flag_names' is true\n"
+        "float32[] diagnostics  # per-sample filter diagnostics, layout in channel metadata 'diagnostics'\n",
+        [_DEP_HEADER, _DEP_TIME],
+    ),
+)
+#: Channel metadata key (and value) of a state channel in :data:`STATE32_SCHEMA`.
+STATE_ENCODING_KEY, STATE_FLOAT32 = "state_encoding", "float32"
 EXTRA_SCHEMA_NAME = "omotion_msgs/msg/ImuExtra"
 
 
@@ -140,10 +167,21 @@ BODY = {
 }
 
 
-def state_body(n_diag: int) -> tuple[dict[str, tuple[int, Any]], int]:
+def state_body(n_diag: int, *, float32: bool = False) -> tuple[dict[str, tuple[int, Any]], int]:
     """CDR body layout of the fused-state message with ``n_diag`` diagnostics: field → (offset, format), and
-    size in bytes.
+    size in bytes; ``float32``: the compact message (:data:`STATE32_SCHEMA`), else the float64 one.
     """
+    if float32:
+        g: dict[str, tuple[int, Any]] = {
+            "euler_deg": (0, ("<f4", (3,))),
+            "sigma_deg": (12, ("<f4", (3,))),
+            "gyro_bias": (24, ("<f4", (3,))),
+            "flags": (36, "<u4"),
+            "diag_len": (40, "<u4"),
+        }
+        if n_diag:
+            g["diagnostics"] = (44, ("<f4", (n_diag,)))
+        return g, 44 + 4 * n_diag
     f: dict[str, tuple[int, Any]] = {
         "euler_deg": (0, ("<f8", (3,))),
         "sigma_deg": (24, ("<f8", (3,))),
@@ -170,7 +208,11 @@ def record_dtype(body: tuple[dict[str, tuple[int, Any]], int], frame_len: int) -
     bytes (including its NUL).
     """
     fields, body_size = body
-    body_start = 4 + _align8(12 + frame_len)  # encapsulation + (stamp, frame_id length, frame_id, pad)
+    # CDR pads the frame_id string to the alignment of the body's first field: 8 for the float64
+    # messages, 4 for the float32 state message (whose fields are all 4-byte)
+    align = max((np.dtype(fmt).base.itemsize for _, fmt in fields.values()), default=8)
+    # encapsulation + (stamp, frame_id length, frame_id, pad)
+    body_start = 4 + (_align8(12 + frame_len) if align >= 8 else (12 + frame_len + 3) & ~3)
     names = ["op", "len", "ch", "seq", "log", "pub", "encap", "sec", "nsec", "frame_len"]
     formats: list[Any] = ["u1", "<u8", "<u2", "<u4", "<u8", "<u8", ("u1", (4,)), "<i4", "<u4", "<u4"]
     offsets = [0, 1, 9, 11, 15, 23, 31, 35, 39, 43]
@@ -197,7 +239,10 @@ def body_of(kind: str, channel_meta: dict[str, str]) -> tuple[dict[str, tuple[in
     its metadata.
     """
     if kind == "state":
-        return state_body(int(channel_meta.get("diagnostics_width", "0")))
+        return state_body(
+            int(channel_meta.get("diagnostics_width", "0")),
+            float32=channel_meta.get(STATE_ENCODING_KEY) == STATE_FLOAT32,
+        )
     if kind == "extra":
         return extra_body(len(json.loads(channel_meta.get("columns", "[]"))))
     return BODY[kind]

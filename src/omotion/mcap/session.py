@@ -69,6 +69,7 @@ from .schemas import (
     META_TRUTH,
     ORIENTATION_PREFIX,
     QUAT_STAMPED_SCHEMA,
+    STATE32_SCHEMA,
     STATE_SCHEMA,
     STATE_SUFFIX,
     TOPIC_EXTRA,
@@ -494,8 +495,11 @@ class SessionWriter:
             sid_mag = w.add_schema(MAG_SCHEMA[0], "ros2msg", MAG_SCHEMA[1])
         if self._with_truth:
             sid_quat = w.add_schema(QUAT_STAMPED_SCHEMA[0], "ros2msg", QUAT_STAMPED_SCHEMA[1])
-        if self._orientations:
-            sid_state = w.add_schema(STATE_SCHEMA[0], "ros2msg", STATE_SCHEMA[1])
+        sid_state64 = 0
+        if any(o.state_float32 for o in self._orientations):
+            sid_state = w.add_schema(STATE32_SCHEMA[0], "ros2msg", STATE32_SCHEMA[1])
+        if not all(o.state_float32 for o in self._orientations):
+            sid_state64 = w.add_schema(STATE_SCHEMA[0], "ros2msg", STATE_SCHEMA[1])
 
         imu_dtype = record_dtype(BODY["imu"], frame_len)
         mag_dtype = record_dtype(BODY["mag"], frame_len)
@@ -528,10 +532,10 @@ class SessionWriter:
             topic = ORIENTATION_PREFIX + o.name
             cid = w.add_channel(topic, sid_imu, {**meta, **o.imu_meta})
             topics.append(OrientationTopic(cid, imu_dtype, o, state=False))
-            cid = w.add_channel(topic + STATE_SUFFIX, sid_state, {**meta, **o.state_meta})
-            topics.append(
-                OrientationTopic(cid, record_dtype(state_body(o.diag.shape[1]), frame_len), o, state=True)
-            )
+            sid = sid_state if o.state_float32 else sid_state64
+            cid = w.add_channel(topic + STATE_SUFFIX, sid, {**meta, **o.state_meta})
+            body = state_body(o.diag.shape[1], float32=o.state_float32)
+            topics.append(OrientationTopic(cid, record_dtype(body, frame_len), o, state=True))
         self._topics = topics
 
         # metadata and attachment before the data, so a cut file keeps them
