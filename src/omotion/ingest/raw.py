@@ -79,9 +79,7 @@ the checks that turn the parsed table into a :class:`~omotion.records.Recording`
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import os
-import threading
 from pathlib import Path
 from typing import Any
 
@@ -106,16 +104,17 @@ from .raw_header import (  # noqa: F401 - the reader's names, importable from he
     _count_byte,
     _merge,
     _parse_header,
-    _read_bytes,
     _resolve_columns,
     _rstrip_ws,
     _unit_factors,
     read_header,
 )
 from .raw_parse import (  # noqa: F401 - the reader's names, importable from here as before
+    _LineClassifier,
     _parse_fast,
     _parse_slow,
 )
+from .raw_stream import RawFile
 
 __all__ = ["read_raw", "HEADER_OPTIONS", "MAX_LINES_PER_FINDING", "MAX_LINE_BYTES"]
 
@@ -173,97 +172,18 @@ def read_raw(
         prof = with_overrides(prof, **profile_fields)  # raises ConfigError on unknown keys
     findings = _Findings(name)
 
-    data = _read_bytes(path, name)
-    # sha256 of the source in a thread (hashlib releases the GIL) while the text is parsed
-    digest: dict[str, str] = {}
-    hasher = threading.Thread(target=lambda: digest.update(sha=hashlib.sha256(data).hexdigest()), daemon=True)
-    hasher.start()
-    hdr, layout, factors, units = read_header(data, name, findings, prof, options)
-
-    ncols = len(hdr.columns)
-    delim = hdr.delimiter
-    dbyte = delim.encode()
-    off = hdr.body_offset
-    first_line = hdr.header_line + 1
-    # the tail: trailing blank lines are normal; a last line with too few fields was cut short
-    end = _rstrip_ws(data, off, len(data))
-    if end <= off:
-        raise IngestError(
-            "no data rows",
-            where=f"{name}:{hdr.header_line}",
-            expected="sample rows after the column header row",
-            found="none",
-        )
-    nl = data.rfind(b"\n", off, end)
-    last_start = off if nl < 0 else nl + 1
-    last_fields = data.count(dbyte, last_start, end) + 1
-    truncated = 0
-    keep_end = end
-    if last_fields < ncols:
-        truncated = 1
-        findings.add(
-            FindingKind.TRUNCATED_LINE,
-            "warning",
-            "last line cut short (recording stopped): dropped",
-            [first_line + _count_byte(data, b"\n", off, last_start)],
-            example=f"expected {ncols} fields, found {last_fields}",
-        )
-        keep_end = _rstrip_ws(data, off, last_start)
-        if keep_end <= off:
-            raise IngestError(
-                "no complete data rows",
-                where=f"{name}:{first_line}",
-                expected="at least two complete sample rows",
-                found="only a truncated line",
-            )
-    # decimal comma: with ";" or tab, when commas outnumber points in the first 64 kB of data (a stray
-    # comma in a point-decimal file is then one bad field, not a reason to misread every number)
-    sample = data[off : min(keep_end, off + 65536)]
-    decimal_comma = delim != "," and sample.count(b",") > sample.count(b".")
+    with RawFile(path, name) as raw:
+        head = raw.head()
+        hdr, layout, factors, units = read_header(head, name, findings, prof, options)
+        header_kinds = list(findings.kinds)
+        table, lines, bad_extra, rows_read = _parse_body(raw, head, hdr, layout, prof, findings, name)
+        sha = raw.hexdigest()
+    if FindingKind.TRUNCATED_LINE in findings.kinds:
+        # where the whole-file reader put it: after the header's findings, before the rows'
+        kinds = findings.kinds
+        order = [*header_kinds, FindingKind.TRUNCATED_LINE]
+        findings.kinds = {k: kinds[k] for k in order} | {k: v for k, v in kinds.items() if k not in order}
     colnames = hdr.raw_columns
-
-    # fast path: pandas' C parser on the whole body; it raises on a field that is not a number and on a
-    # row with too many fields. Blank lines and rows with too few fields give NaN: NaN in time/acc/gyr
-    # sends the file to the slow path, and NaN in the last column needs the delimiter total to be
-    # exactly rows × (ncols - 1).
-    body = memoryview(data)[off:keep_end]  # no copy
-    table = None
-    # with ";" or tab, the other decimal separator anywhere means some field is misformatted
-    mixed = delim != "," and data.find(b"." if decimal_comma else b",", off, keep_end) >= 0
-    if not mixed:
-        table = _parse_fast(body, ncols, delim, decimal_comma)
-    if table is not None:
-        core_idx = [layout.time_index, *layout.acc, *layout.gyr]
-        if not _columns_finite(table, core_idx) and np.isnan(table[:, core_idx]).any():
-            table = None  # a blank line, an empty field or too few fields: classify line by line
-        elif (
-            not _columns_finite(table, [ncols - 1])
-            and np.isnan(table[:, ncols - 1]).any()
-            and _count_byte(data, dbyte, off, keep_end) != len(table) * (ncols - 1)
-        ):
-            # a row with too few fields has NaN in the last column; when that column has empty fields
-            # anyway (a lower-rate mag last), only the delimiter total can tell them apart
-            table = None
-    bad_extra: set[int] = set()
-    if table is not None:
-        lines = first_line + np.arange(len(table), dtype=np.int64)
-        rows_read = len(table) + truncated
-    else:
-        slow = _parse_slow(
-            data[off:keep_end],
-            first_line,
-            ncols,
-            delim,
-            decimal_comma,
-            layout,
-            colnames,
-            findings,
-            max_bad_fraction=prof.max_bad_row_fraction,
-            header_line=hdr.header_line,
-        )
-        table, lines, bad_extra = slow.table, slow.lines, slow.bad_extra
-        rows_read = slow.rows_read + truncated
-
     rec = _assemble(
         table,
         lines,
@@ -281,6 +201,122 @@ def read_raw(
         bad_extra=bad_extra,
         colnames=colnames,
     )
-    hasher.join()
-    info = dataclasses.replace(rec.info, source_sha256=digest["sha"])
+    info = dataclasses.replace(rec.info, source_sha256=sha)
     return dataclasses.replace(rec, info=info)
+
+
+def _parse_body(
+    raw: RawFile,
+    head: bytes,
+    hdr: Any,
+    layout: Any,
+    prof: DeviceProfile,
+    findings: _Findings,
+    name: str,
+) -> tuple[np.ndarray, np.ndarray, set[int], int]:
+    """Parse the data rows block by block: (table (N, ncols) float64, file lines (N,), the extra columns
+    found not numeric, rows read). Each block takes the fast path when pandas' C parser and the checks
+    below accept it, else the slow path; both give a block the rows the whole-file parse gives it, so
+    the result does not depend on where the blocks end (tests/ingest/test_raw_blocks.py).
+    """
+    ncols = len(hdr.columns)
+    delim = hdr.delimiter
+    dbyte = delim.encode()
+    off = hdr.body_offset
+    first_line = hdr.header_line + 1
+    # the tail, read before the pass: trailing blank lines are normal; a last line with too few fields
+    # was cut short (recording stopped) and is dropped
+    end = raw.rstrip(off, raw.size)
+    if end <= off:
+        raise IngestError(
+            "no data rows",
+            where=f"{name}:{hdr.header_line}",
+            expected="sample rows after the column header row",
+            found="none",
+        )
+    keep_end, truncated = end, 0
+    last_start = raw.line_start(off, end)
+    if last_start is not None:
+        last = raw.pread(last_start, end)
+        last_fields = last.count(dbyte) + 1
+        if last_fields < ncols:
+            truncated = 1
+            keep_end = raw.rstrip(off, last_start)
+            if keep_end <= off:
+                raise IngestError(
+                    "no complete data rows",
+                    where=f"{name}:{first_line}",
+                    expected="at least two complete sample rows",
+                    found="only a truncated line",
+                )
+    # decimal comma: with ";" or tab, when commas outnumber points in the first 64 kB of data (a stray
+    # comma in a point-decimal file is then one bad field, not a reason to misread every number)
+    sample = raw.pread(off, min(keep_end, off + 65536))
+    decimal_comma = delim != "," and sample.count(b",") > sample.count(b".")
+    other_sep = b"." if decimal_comma else b","
+    core_idx = [layout.time_index, *layout.acc, *layout.gyr]
+    classifier = None
+    n_lines = None
+    tables: list[np.ndarray] = []
+    line_parts: list[np.ndarray] = []
+    rows_read = truncated
+    block, line = b"", first_line
+    for block, line, at in raw.blocks(head[off:], off, first_line, keep_end):
+        # fast path: pandas' C parser on the block; it raises on a field that is not a number and on a
+        # row with too many fields. Blank lines and rows with too few fields give NaN: NaN in
+        # time/acc/gyr sends the block to the slow path, and NaN in the last column needs the
+        # delimiter total to be exactly rows × (ncols - 1). With ";" or tab, the other decimal
+        # separator anywhere means some field is misformatted.
+        table = None
+        if delim == "," or block.find(other_sep) < 0:
+            table = _parse_fast(block, ncols, delim, decimal_comma)
+        if table is not None:
+            if not _columns_finite(table, core_idx) and np.isnan(table[:, core_idx]).any():
+                table = None  # a blank line, an empty field or too few fields: classify line by line
+            elif (
+                not _columns_finite(table, [ncols - 1])
+                and np.isnan(table[:, ncols - 1]).any()
+                and _count_byte(block, dbyte, 0, len(block)) != len(table) * (ncols - 1)
+            ):
+                # a row with too few fields has NaN in the last column; when that column has empty
+                # fields anyway (a lower-rate mag last), only the delimiter total can tell them apart
+                table = None
+        if table is not None:
+            tables.append(table)
+            line_parts.append(line + np.arange(len(table), dtype=np.int64))
+            rows_read += len(table)
+            continue
+        if n_lines is None:  # the whole body's line count, for the bad-row limit (bad files only)
+            n_lines = (line - first_line) + raw.count_lines(at, keep_end) + 1
+        if classifier is None:
+            classifier = _LineClassifier(ncols, delim, decimal_comma, layout, hdr.raw_columns, findings)
+        slow = _parse_slow(
+            block,
+            line,
+            ncols,
+            delim,
+            decimal_comma,
+            layout,
+            hdr.raw_columns,
+            findings,
+            max_bad_fraction=prof.max_bad_row_fraction,
+            header_line=hdr.header_line,
+            classifier=classifier,
+            n_lines=n_lines,
+        )
+        tables.append(slow.table)
+        line_parts.append(slow.lines)
+        rows_read += slow.rows_read
+    if truncated:
+        findings.add(
+            FindingKind.TRUNCATED_LINE,
+            "warning",
+            "last line cut short (recording stopped): dropped",
+            # newlines before it: the body's (up to its last block's end) and the blank lines after that
+            [line + _count_byte(block, b"\n", 0, len(block)) + raw.count_lines(keep_end, last_start)],
+            example=f"expected {ncols} fields, found {last_fields}",
+        )
+    table = tables[0] if len(tables) == 1 else np.concatenate(tables) if tables else np.empty((0, ncols))
+    del tables
+    lines = line_parts[0] if len(line_parts) == 1 else np.concatenate(line_parts)
+    return table, lines, (classifier.bad_extra if classifier else set()), rows_read

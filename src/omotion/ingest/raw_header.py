@@ -5,10 +5,7 @@ and unit factors. The fault table is in :mod:`omotion.ingest.raw`.
 
 from __future__ import annotations
 
-import errno
-import re
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -19,8 +16,6 @@ from .profiles import LSB_KEYS, DeviceProfile, unit_factor
 from .raw_findings import (
     _META_RE,
     _NUMBER_RE,
-    MAX_LINE_BYTES,
-    NEWLINE,
     _Findings,
 )
 from .rawwrite import OMOTION_FORMAT_VERSION, parse_iso8601_ns
@@ -39,68 +34,6 @@ class _Header:
     header_line: int  # 1-based line number of the column header row
     delimiter: str
     body_offset: int  # byte offset of the first data line
-
-
-def _read_bytes(path: Path, name: str) -> bytes:
-    try:
-        path.stat()
-    except FileNotFoundError:
-        dangling = path.is_symlink()
-        raise IngestError(
-            "raw file not found" + (" (a symbolic link to a missing file)" if dangling else ""),
-            where=str(path),
-            expected="an existing O-Motion export",
-        ) from None
-    except OSError as exc:  # a symbolic link loop (ELOOP), a name too long, a permission on a folder
-        raise IngestError(
-            f"cannot open the raw file: {exc.strerror}",
-            where=str(path),
-            expected="a readable O-Motion export",
-            found=errno.errorcode.get(exc.errno or 0, str(exc.errno)),
-        ) from None
-    if not path.is_file():
-        raise IngestError(
-            "not a regular file",
-            where=str(path),
-            expected="an O-Motion text export",
-            found="a directory or special file",
-        )
-    with open(path, "rb") as fh:  # read-only: the raw file is never modified
-        data = fh.read()
-    if re.fullmatch(rb"\s*", data[:65536]) and re.fullmatch(rb"\s*", data):
-        raise IngestError(
-            "empty file",
-            where=name,
-            expected="an O-Motion text export with a column header row",
-            found=f"{len(data)} bytes{' of whitespace' if data else ''}",
-        )
-    if data[:2] in (b"\xff\xfe", b"\xfe\xff"):
-        raise IngestError(
-            "UTF-16 text (as Excel's 'Unicode text' saves it)",
-            where=name,
-            expected="UTF-8 text: save the export again as UTF-8 or CSV",
-            found="a UTF-16 byte order mark",
-        )
-    nul = data.find(b"\x00")
-    if nul >= 0:
-        line = data.count(b"\n", 0, nul) + 1
-        raise IngestError(
-            "binary file",
-            where=f"{name}:{line}",
-            expected="a text export (UTF-8)",
-            found=f"a NUL byte at byte offset {nul}",
-        )
-    long_at = _long_line(data, MAX_LINE_BYTES)
-    if long_at >= 0:
-        nxt = data.find(b"\n", long_at)
-        length = (len(data) if nxt < 0 else nxt) - long_at
-        raise IngestError(
-            "line too long",
-            where=f"{name}:{_count_byte(data, NEWLINE, 0, long_at) + 1}",
-            expected=f"lines of at most {MAX_LINE_BYTES:,} bytes (an export row is ~100 bytes)",
-            found=f"{length:,} bytes" + (" without a newline" if nxt < 0 else ""),
-        )
-    return data
 
 
 def _long_line(data: bytes, limit: int) -> int:

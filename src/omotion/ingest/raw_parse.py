@@ -215,6 +215,8 @@ def _parse_slow(
     reference: bool = False,
     max_bad_fraction: float = 1.0,
     header_line: int = 0,
+    classifier: _LineClassifier | None = None,
+    n_lines: int | None = None,
 ) -> _Slow:
     """Locate and classify the bad lines of ``body``; the table of the kept ones and their line numbers.
 
@@ -227,8 +229,12 @@ def _parse_slow(
     ``max(MIN_BAD_ROWS_ALLOWED, max_bad_fraction · lines)`` (``lines`` >= the rows, so the final limit
     would refuse the file too): a misaligned file fails after its first bad rows, not after a pure
     Python pass over every line.
+
+    A file read in blocks passes one ``classifier`` for all its blocks (its counts of skipped rows and
+    bad extra columns are the file's) and ``n_lines``, the number of lines of the whole body, so that
+    the limit and its message are those of the whole file.
     """
-    classify = _LineClassifier(ncols, delim, decimal_comma, layout, colnames, findings)
+    classify = classifier or _LineClassifier(ncols, delim, decimal_comma, layout, colnames, findings)
     good = None if reference else _line_regex(ncols, delim, decimal_comma).fullmatch
     text_lines = body.split(b"\n")
     if text_lines and text_lines[-1] == b"":
@@ -238,7 +244,8 @@ def _parse_slow(
     bulk_src: list[bytes] = []
     single: dict[int, list[float]] = {}  # positions parsed by the classifier
     rows_read = 0
-    allowed = max(MIN_BAD_ROWS_ALLOWED, int(max_bad_fraction * len(text_lines)))
+    total = len(text_lines) if n_lines is None else n_lines
+    allowed = max(MIN_BAD_ROWS_ALLOWED, int(max_bad_fraction * total))
     for k, raw in enumerate(text_lines):
         ln = first_line + k
         if good is not None and good(raw):
@@ -250,9 +257,7 @@ def _parse_slow(
         counted, vals = classify(raw, ln)
         rows_read += counted
         if classify.skipped > allowed:
-            _too_many_bad_rows(
-                classify, findings, len(text_lines), allowed, max_bad_fraction, ncols, header_line, ln
-            )
+            _too_many_bad_rows(classify, findings, total, allowed, max_bad_fraction, ncols, header_line, ln)
         if vals is not None:
             single[len(lines)] = vals
             lines.append(ln)
