@@ -257,8 +257,7 @@ def _parse_body(
     core_idx = [layout.time_index, *layout.acc, *layout.gyr]
     classifier = None
     n_lines = None
-    tables: list[np.ndarray] = []
-    line_parts: list[np.ndarray] = []
+    out = _Rows(ncols, keep_end - off)
     rows_read = truncated
     block, line = b"", first_line
     for block, line, at in raw.blocks(head[off:], off, first_line, keep_end):
@@ -282,8 +281,7 @@ def _parse_body(
                 # fields anyway (a lower-rate mag last), only the delimiter total can tell them apart
                 table = None
         if table is not None:
-            tables.append(table)
-            line_parts.append(line + np.arange(len(table), dtype=np.int64))
+            out.put(table, line + np.arange(len(table), dtype=np.int64), len(block))
             rows_read += len(table)
             continue
         if n_lines is None:  # the whole body's line count, for the bad-row limit (bad files only)
@@ -304,8 +302,7 @@ def _parse_body(
             classifier=classifier,
             n_lines=n_lines,
         )
-        tables.append(slow.table)
-        line_parts.append(slow.lines)
+        out.put(slow.table, slow.lines, len(block))
         rows_read += slow.rows_read
     if truncated:
         findings.add(
@@ -316,7 +313,37 @@ def _parse_body(
             [line + _count_byte(block, b"\n", 0, len(block)) + raw.count_lines(keep_end, last_start)],
             example=f"expected {ncols} fields, found {last_fields}",
         )
-    table = tables[0] if len(tables) == 1 else np.concatenate(tables) if tables else np.empty((0, ncols))
-    del tables
-    lines = line_parts[0] if len(line_parts) == 1 else np.concatenate(line_parts)
+    table, lines = out.result()
     return table, lines, (classifier.bad_extra if classifier else set()), rows_read
+
+
+class _Rows:
+    """The table of the whole body, filled block by block in place (no list of block tables and final
+    concatenation, which held the table twice). Sized from the first block's bytes per row with 10 %
+    to spare; rows never written are never touched, so they cost address space, not memory. A later
+    block of shorter rows that overflows it grows it by half (a copy, rare).
+    """
+
+    def __init__(self, ncols: int, body_bytes: int) -> None:
+        self.ncols, self.body_bytes = ncols, body_bytes
+        self.table = np.empty((0, ncols))
+        self.lines = np.empty(0, dtype=np.int64)
+        self.n = 0
+
+    def put(self, table: np.ndarray, lines: np.ndarray, block_bytes: int) -> None:
+        k = len(table)
+        if self.n + k > len(self.table):
+            per_row = block_bytes / max(k, 1)
+            want = int(self.body_bytes / max(per_row, 1.0) * 1.1) + 1024
+            cap = max(want, self.n + k, int(1.5 * len(self.table)))
+            grown = np.empty((cap, self.ncols))
+            grown[: self.n] = self.table[: self.n]
+            grown_lines = np.empty(cap, dtype=np.int64)
+            grown_lines[: self.n] = self.lines[: self.n]
+            self.table, self.lines = grown, grown_lines
+        self.table[self.n : self.n + k] = table
+        self.lines[self.n : self.n + k] = lines
+        self.n += k
+
+    def result(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.table[: self.n], self.lines[: self.n]
