@@ -14,6 +14,8 @@ from __future__ import annotations
 import errno
 import hashlib
 import os
+import queue
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -72,10 +74,24 @@ class RawFile:
         self.fd, self.size = open_raw(path, name)
         self.block = max(1, int(block_bytes or BLOCK_BYTES))
         self._sha = hashlib.sha256()
+        # the hash runs on a thread beside the parse (hashlib releases the GIL on large buffers); the
+        # queue holds at most a few blocks, so memory stays bounded when the parse is faster
+        self._todo: queue.Queue[bytes | None] = queue.Queue(maxsize=4)
+        self._hasher = threading.Thread(target=self._hash, daemon=True, name="omotion-sha256")
+        self._hasher.start()
         self.pos = 0  # bytes read (and hashed) so far
-        self.lines = 0  # newlines in them
+
+    def _hash(self) -> None:
+        while (b := self._todo.get()) is not None:
+            self._sha.update(b)
+
+    def _stop_hashing(self) -> None:
+        if self._hasher.is_alive():
+            self._todo.put(None)
+            self._hasher.join()
 
     def close(self) -> None:
+        self._stop_hashing()
         os.close(self.fd)
 
     def __enter__(self) -> RawFile:
@@ -94,13 +110,12 @@ class RawFile:
             if nul >= 0:
                 raise IngestError(
                     "binary file",
-                    where=f"{self.name}:{self.lines + b.count(NEWLINE, 0, nul) + 1}",
+                    where=f"{self.name}:{self.count_lines(0, self.pos) + b.count(NEWLINE, 0, nul) + 1}",
                     expected="a text export (UTF-8)",
                     found=f"a NUL byte at byte offset {self.pos + nul}",
                 )
-            self._sha.update(b)
+            self._todo.put(b)
             self.pos += len(b)
-            self.lines += _count_byte(b, NEWLINE, 0, len(b))
         return b
 
     def hexdigest(self) -> str:
@@ -108,6 +123,7 @@ class RawFile:
         while self.pos < self.size:
             if not self.read():
                 break
+        self._stop_hashing()
         return self._sha.hexdigest()
 
     def pread(self, lo: int, hi: int) -> bytes:
@@ -260,7 +276,8 @@ class RawFile:
         while True:
             long_at = _long_line(buf, MAX_LINE_BYTES)
             if long_at >= 0:
-                raise self.too_long(buf, long_at, self.lines - buf.count(NEWLINE, long_at) + 1)
+                at_file = self.pos - len(buf) + long_at  # the line's offset in the file
+                raise self.too_long(buf, long_at, self.count_lines(0, at_file) + 1)
             more = self.read()
             if not more:
                 return
