@@ -14,6 +14,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ORDER = ["cli", "ingest", "calibration", "fusion", "broad_path", "sigma", "reports", "record", "mcap_crc"]
+ORDER += ["scale"]
 
 
 def _load(name: str):

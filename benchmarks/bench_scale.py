@@ -1,0 +1,192 @@
+"""Scale: ``omotion run`` on long sessions, and ingest beside ``pandas.read_csv`` (issue 15).
+
+Run as ``python benchmarks/bench_scale.py [--hours 1 4] [--long] [--ingest-only]``. For each length it
+prints, in one table:
+
+(a) ``omotion run RAW -o OUT --no-pdf`` in a subprocess: wall time and peak RSS (``wait4``'s
+    ``ru_maxrss`` of the child), and the file sizes: the raw export, ``session.mcap`` and
+    ``fused.mcap`` with their ratios to the raw text (targets: session ≤ 1.5×, fused ≤ 3×);
+(b) ingest in this process: ``read_raw`` and ``read_raw`` + ``write_session`` beside
+    ``pandas.read_csv`` of the same file (target: ingest ≤ 3× read_csv), best wall and CPU time.
+
+The 1 h and 4 h sessions are simulated knee-flexion repetitions at 100 Hz (``omotion simulate``, with
+its truth sidecar), cached under ``.bench_cache/`` (git-ignored). ``--long`` adds a 24 h export
+generated on the fly with numpy (not the simulator, which would take most of an hour) and measures its
+ingest alone (``omotion ingest`` in a subprocess: wall, peak RSS) unless ``--run-long`` asks for the
+whole ``run``. Numbers are printed, never asserted: machines are shared and noisy (CPU time is the
+steadier number).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = ROOT / ".bench_cache"
+MB = 1 << 20
+
+
+def _omotion(*args: str) -> list[str]:
+    return [sys.executable, "-m", "omotion.cli.main", *args]
+
+
+def _timed(cmd: list[str]) -> tuple[float, float, int, str]:
+    """Run ``cmd``: (wall s, peak RSS MB of the child, exit code, its stderr tail)."""
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=_env())
+    _, status, usage = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t0
+    err = p.stderr.read().decode(errors="replace")[-800:] if p.stderr else ""
+    return wall, usage.ru_maxrss / 1024.0, os.waitstatus_to_exitcode(status), err
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT / "src") + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def simulated(hours: float, log) -> Path:
+    """The cached simulated export of ``hours`` (100 Hz knee flexion, seed 7) with its truth sidecar."""
+    folder = CACHE / f"scale_knee_{hours:g}h"
+    raw = folder / "SIM01-knee-flexion.txt"
+    if not raw.is_file():
+        log(f"simulating {hours:g} h (once; cached in {folder.relative_to(ROOT)}/)")
+        shutil.rmtree(folder, ignore_errors=True)
+        cmd = _omotion(
+            "simulate", "--motion", "knee-flexion", "--duration", str(hours * 3600), "--seed", "7",
+            "-o", str(folder),
+        )  # fmt: skip
+        subprocess.run(cmd, check=True, env=_env(), stdout=subprocess.DEVNULL)
+    return raw
+
+
+def numpy_export(hours: float, path: Path, rate_hz: float = 100.0) -> int:
+    """An O-Motion export of ``hours`` written by numpy (a slow swing, 6-decimal fields). Returns rows."""
+    import numpy as np
+
+    n = int(hours * 3600 * rate_hz)
+    k = 4000
+    ph = np.linspace(0, 2 * np.pi, k, endpoint=False)
+    vals = np.column_stack(
+        [
+            0.1 * np.sin(ph), 0.98 + 0.01 * np.cos(ph), 0.05 * np.sin(2 * ph),
+            20 * np.sin(ph), -5 * np.cos(ph), 3 * np.sin(3 * ph),
+            28 + 2 * np.sin(ph), -40 + np.cos(ph), -42 + 0.5 * np.sin(ph),
+        ]
+    )  # fmt: skip
+    tails = [",".join(f"{v:.6f}" for v in r) for r in vals]
+    header = (
+        "# omotion_format: 1\n# sample_rate_hz: 100\n# acc_unit: g\n# gyr_unit: dps\n# mag_unit: uT\n"
+        "# start_time: 2026-03-14T10:22:05+03:00\n# session: LONG\n"
+        "time_ms,acc_x,acc_y,acc_z,gyr_x,gyr_y,gyr_z,mag_x,mag_y,mag_z\n"
+    )
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(header)
+        period = 1000.0 / rate_hz
+        for a in range(0, n, k):
+            fh.write("".join(f"{(a + i) * period:.3f},{tails[i]}\n" for i in range(min(k, n - a))))
+    return n
+
+
+def ingest_beside_read_csv(raw: Path, repeat: int) -> dict[str, float]:
+    """Best wall and CPU seconds of read_csv, read_raw, read_raw + write_session on ``raw``."""
+    import tempfile
+
+    import pandas as pd
+
+    from omotion.ingest.raw import read_raw
+    from omotion.mcap import write_session
+
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as d:
+        jobs = {
+            "read_csv": lambda: pd.read_csv(raw, comment="#"),
+            "read_raw": lambda: read_raw(raw),
+            "ingest": lambda: write_session(read_raw(raw), Path(d) / "s.mcap", overwrite=True),
+        }
+        for label, fn in jobs.items():
+            best = best_cpu = float("inf")
+            for _ in range(repeat):
+                c0, t0 = time.process_time(), time.perf_counter()
+                fn()
+                best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
+            out[f"{label}_s"], out[f"{label}_cpu"] = best, best_cpu
+    return out
+
+
+def _size(p: Path, raw_mb: float) -> str:
+    mb = p.stat().st_size / MB
+    return f"{mb:.1f} ({mb / raw_mb:.2f}×)"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--hours", type=float, nargs="+", default=[1.0, 4.0])
+    ap.add_argument("--long", action="store_true", help="add a 24 h export (ingest alone unless --run-long)")
+    ap.add_argument("--run-long", action="store_true", help="with --long: the whole omotion run on it")
+    ap.add_argument("--ingest-only", action="store_true", help="skip omotion run (ingest columns only)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--data", help="ignored (run_all.py passes it to every benchmark)")
+    args = ap.parse_args(argv)
+    sys.path.insert(0, str(ROOT / "src"))
+    CACHE.mkdir(exist_ok=True)
+
+    def log(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    cases = [(f"{h:g} h", simulated(h, log), not args.ingest_only) for h in args.hours]
+    if args.long:
+        raw = CACHE / "scale_numpy_24h.txt"
+        if not raw.is_file():
+            log("writing a 24 h export with numpy (once; cached)")
+            numpy_export(24.0, raw)
+        cases.append(("24 h", raw, args.run_long and not args.ingest_only))
+
+    head = (
+        f"{'session':>8s} {'raw MB':>7s} {'what':>7s} {'wall s':>7s} {'peak MB':>8s} {'session.mcap':>13s} "
+        f"{'fused.mcap':>12s} | {'read_csv s':>10s} {'read_raw s':>10s} {'ingest s':>9s} {'ingest/csv':>10s}"
+    )
+    print(head)
+    print("-" * len(head))
+    for label, raw, whole_run in cases:
+        raw_mb = raw.stat().st_size / MB
+        out = CACHE / f"scale_out_{label.replace(' ', '')}"
+        shutil.rmtree(out, ignore_errors=True)
+        if whole_run:
+            wall, peak, rc, err = _timed(_omotion("run", str(raw), "-o", str(out), "--no-pdf"))
+            what = "run"
+        else:
+            wall, peak, rc, err = _timed(_omotion("ingest", str(raw), "-o", str(out)))
+            what = "ingest"
+        if rc:
+            print(f"{label}: omotion {what} failed ({rc}): {err}")
+            continue
+        sess = next(iter(out.glob("*.mcap")), None) if what == "ingest" else out / "session.mcap"
+        fused = out / "fused.mcap"
+        s_txt = _size(sess, raw_mb) if sess is not None and sess.is_file() else "-"
+        f_txt = _size(fused, raw_mb) if fused.is_file() else "-"
+        t = ingest_beside_read_csv(raw, args.repeat)
+        print(
+            f"{label:>8s} {raw_mb:7.1f} {what:>7s} {wall:7.1f} {peak:8.0f} {s_txt:>13s} {f_txt:>12s} | "
+            f"{t['read_csv_s']:10.2f} {t['read_raw_s']:10.2f} {t['ingest_s']:9.2f} "
+            f"{t['ingest_s'] / t['read_csv_s']:9.2f}×",
+            flush=True,
+        )
+        print(
+            f"{'':>8s} CPU s: read_csv {t['read_csv_cpu']:.2f}, read_raw {t['read_raw_cpu']:.2f} "
+            f"({t['read_raw_cpu'] / t['read_csv_cpu']:.2f}×), ingest {t['ingest_cpu']:.2f} "
+            f"({t['ingest_cpu'] / t['read_csv_cpu']:.2f}×)",
+            flush=True,
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
