@@ -16,6 +16,7 @@ HERE = Path(__file__).resolve().parent
 ORDER = ["cli", "ingest", "calibration", "fusion", "broad_path", "sigma", "reports", "record", "mcap_crc"]
 ORDER += ["anatomy"]
 ORDER += ["batch"]  # a line of its own: merges beside other benchmarks added to ORDER
+ORDER += ["scale"]
 
 
 def _load(name: str):

@@ -72,6 +72,7 @@ from .schemas import (
     META_TRUTH,
     ORIENTATION_PREFIX,
     QUAT_STAMPED_SCHEMA,
+    STATE32_SCHEMA,
     STATE_SCHEMA,
     STATE_SUFFIX,
     TOPIC_EXTRA,
@@ -455,14 +456,18 @@ class SessionWriter:
         self._offsets: dict[tuple[int, int], np.ndarray] = {}
 
     def _schemas_needed(self) -> set[str]:
-        """The shared schemas this sensor's channels use (``imu``, ``mag``, ``quat``, ``state``)."""
+        """The shared schemas this sensor's channels use (``imu``, ``mag``, ``quat``, ``state32``,
+        ``state``: the float32 and float64 orientation-state messages).
+        """
         cal = self._calibration
         need = {"imu"}
         if self._with_mag or (cal is not None and cal.mag is not None):
             need.add("mag")
         if self._with_truth:
             need.add("quat")
-        if self._orientations:
+        if any(o.state_float32 for o in self._orientations):
+            need.add("state32")
+        if not all(o.state_float32 for o in self._orientations):
             need.add("state")
         return need
 
@@ -559,7 +564,8 @@ class SessionWriter:
         frame_len = len(self._frame_id) + 1
         meta = {"frame_id": self._frame_id}
         sid_imu = sids["imu"]
-        sid_mag, sid_quat, sid_state = (sids.get(k, 0) for k in ("mag", "quat", "state"))
+        sid_mag, sid_quat = (sids.get(k, 0) for k in ("mag", "quat"))
+        sid_state, sid_state64 = sids.get("state32", 0), sids.get("state", 0)
 
         imu_dtype = record_dtype(BODY["imu"], frame_len)
         mag_dtype = record_dtype(BODY["mag"], frame_len)
@@ -594,10 +600,10 @@ class SessionWriter:
             topic = sensor_topic(ns, ORIENTATION_PREFIX + o.name)
             cid = w.add_channel(topic, sid_imu, {**meta, **o.imu_meta})
             topics.append(OrientationTopic(cid, imu_dtype, o, state=False))
-            cid = w.add_channel(topic + STATE_SUFFIX, sid_state, {**meta, **o.state_meta})
-            topics.append(
-                OrientationTopic(cid, record_dtype(state_body(o.diag.shape[1]), frame_len), o, state=True)
-            )
+            sid = sid_state if o.state_float32 else sid_state64
+            cid = w.add_channel(topic + STATE_SUFFIX, sid, {**meta, **o.state_meta})
+            body = state_body(o.diag.shape[1], float32=o.state_float32)
+            topics.append(OrientationTopic(cid, record_dtype(body, frame_len), o, state=True))
         self._topics = topics
 
         # metadata and attachment before the data, so a cut file keeps them
@@ -666,14 +672,15 @@ class SessionWriter:
 
 
 def add_schemas(w: McapWriter, needed: set[str]) -> dict[str, int]:
-    """Add the shared schemas ``needed`` (of ``imu``, ``mag``, ``quat``, ``state``) in this fixed
-    order; their ids by kind.
+    """Add the shared schemas ``needed`` (of ``imu``, ``mag``, ``quat``, ``state32``, ``state``) in
+    this fixed order; their ids by kind.
     """
     sids: dict[str, int] = {}
     for kind, (name, text) in (
         ("imu", IMU_SCHEMA),
         ("mag", MAG_SCHEMA),
         ("quat", QUAT_STAMPED_SCHEMA),
+        ("state32", STATE32_SCHEMA),
         ("state", STATE_SCHEMA),
     ):
         if kind in needed:
