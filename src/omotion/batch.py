@@ -22,7 +22,8 @@ finish simply runs again, a run of other inputs needs ``overwrite`` as over any 
 session MCAPs) on a local process pool (:class:`concurrent.futures.ProcessPoolExecutor`) or a
 ``dask.distributed`` cluster (a :class:`~dask.distributed.LocalCluster` when no scheduler address is
 given), then writes ``study.csv`` (one row per session × metric, provenance as ``#`` lines) and
-``study.html``. A failing session is recorded, never raised, and does not stop the others.
+``study.html`` and ``study.pdf`` (:mod:`omotion.reports.study`). A failing session is recorded, never
+raised, and does not stop the others.
 
 Length (issue 10 item 9: ~960 lines, kept whole for now): one session's driver (key, manifest,
 lock, stages) and the study runner (discovery, processes/dask, the study table) share the manifest
@@ -97,6 +98,10 @@ class RunOptions:
         The command line, for provenance.
     wait : bool
         When another process holds the output folder's lock, wait for it (default: refuse at once).
+    lang : {"en", "tr"}
+        Language of the session reports and of ``study.html`` / ``study.pdf`` (:mod:`omotion.reports.i18n`).
+    paper : {"a4", "letter"}
+        Paper of the PDFs (session reports and ``study.pdf``).
     """
 
     filters: tuple[str, ...] = ()
@@ -108,8 +113,17 @@ class RunOptions:
     overwrite: bool = False
     command: str = ""
     wait: bool = False
+    lang: str = "en"
+    paper: str = "a4"
 
     def __post_init__(self) -> None:
+        from .reports.i18n import LANGS
+        from .reports.pdf import PAPERS
+
+        if self.lang not in LANGS:
+            raise BatchError("invalid lang option", expected=" | ".join(LANGS), found=repr(self.lang))
+        if self.paper not in PAPERS:
+            raise BatchError("invalid paper option", expected=" | ".join(PAPERS), found=repr(self.paper))
         if not all(isinstance(f, str) and f for f in self.filters):
             raise BatchError(
                 "invalid filters option", expected="one or more filter names", found=repr(self.filters)
@@ -143,6 +157,8 @@ class RunOptions:
             "profile": self.profile,
             "pdf": self.pdf,
             "pdf_engine": self.pdf_engine,
+            "lang": self.lang,
+            "paper": self.paper,
         }
 
 
@@ -194,6 +210,7 @@ class StudyResult:
     executor: str
     jobs: int
     elapsed_s: float = 0.0
+    study_pdf: Path | None = None
 
     @property
     def n_ok(self) -> int:
@@ -588,13 +605,21 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
         overwrite=True,
     )
     report = build_report(
-        rec, orientations, cal, provenance=prov, calibration_error=cal_error, main_filter=filters[0]
+        rec,
+        orientations,
+        cal,
+        provenance=prov,
+        calibration_error=cal_error,
+        main_filter=filters[0],
+        lang=opts.lang,
     )
     html = render_html(report)
     write_text_atomic(out / "report.html", html, overwrite=True)
     engine = ""
     if opts.pdf:
-        engine = write_pdf(report, out / "report.pdf", engine=opts.pdf_engine, overwrite=True, html=html)
+        engine = write_pdf(
+            report, out / "report.pdf", engine=opts.pdf_engine, overwrite=True, html=html, paper=opts.paper
+        )
     a = report.analysis
     info = rec.info
     verdict = a.calibration.verdict if a.calibration is not None else "none"
@@ -685,7 +710,8 @@ def run_study(
     options: RunOptions | None = None,
     progress: Callable[[int, int, SessionResult], None] | None = None,
 ) -> StudyResult:
-    """Run every session of a study and write ``study.csv`` and ``study.html`` in ``out_dir``.
+    """Run every session of a study and write ``study.csv``, ``study.html`` and ``study.pdf`` (unless
+    ``options.pdf`` is False) in ``out_dir``.
 
     Parameters
     ----------
@@ -719,7 +745,7 @@ def run_study(
             found="none",
         )
     opts = dataclasses.replace(options or RunOptions(), overwrite=True)
-    refuse_input_overwrite([*files, opts.sweep], [out / "study.csv", out / "study.html"])
+    refuse_input_overwrite([*files, opts.sweep], [out / n for n in ("study.csv", "study.html", "study.pdf")])
     out.mkdir(parents=True, exist_ok=True)
     # one study at a time in this folder (each session also locks its own subfolder)
     with folder_lock(out, command=opts.command or f"omotion batch {root.name}", wait=opts.wait):
@@ -778,8 +804,14 @@ def _run_study_locked(
     order = {t[3]: i for i, t in enumerate(tasks)}
     results.sort(key=lambda r: order.get(r.input_name, 0))
     csv_path = write_study_csv(results, out / "study.csv", study_name=root.name, options=opts)
-    html_path = write_study_html(results, out / "study.html", study_name=root.name, out_dir=out)
-    return StudyResult(tuple(results), csv_path, html_path, executor, jobs, time.perf_counter() - t0)
+    from .reports import study as S
+
+    rep = S.build_study_report(results, study_name=root.name, out_dir=out, lang=opts.lang)
+    html_path = S.write_study_html(rep, out / "study.html")
+    pdf_path = S.write_study_pdf(rep, out / "study.pdf", paper=opts.paper) if opts.pdf else None
+    return StudyResult(
+        tuple(results), csv_path, html_path, executor, jobs, time.perf_counter() - t0, study_pdf=pdf_path
+    )
 
 
 def _run_dask(tasks: list, jobs: int, scheduler: str | None, done: Callable[[SessionResult], None]) -> None:
@@ -883,80 +915,18 @@ def write_study_csv(
 
 
 def write_study_html(
-    results: Sequence[SessionResult], path: Path, *, study_name: str = "", out_dir: Path | None = None
+    results: Sequence[SessionResult],
+    path: Path,
+    *,
+    study_name: str = "",
+    out_dir: Path | None = None,
+    lang: str = "en",
 ) -> Path:
-    """Write ``study.html``: the sessions table with verdicts, per subject the range of motion across
-    sessions as a trend plot, and the failures.
-    """
-    from datetime import UTC, datetime
+    """Write ``study.html`` (the model and the page: :mod:`omotion.reports.study`)."""
+    from .reports import study as S
 
-    from markupsafe import Markup
-
-    from .reports import figures as F
-    from .reports.html import fmt, render_template, scrub_paths, write_text_atomic
-
-    rows = []
-    for r in results:
-        g = {m: v for m, v, _ in r.metrics}.get
-        axis = g("main_axis")
-        reps = g("repetitions")
-        rel = ""
-        if out_dir is not None and r.ok:
-            try:
-                rel = (
-                    Path(r.out_dir).resolve().relative_to(Path(out_dir).resolve()).as_posix() + "/report.html"
-                )
-            except ValueError:
-                rel = ""
-        rows.append(
-            {
-                "input": r.input_name,
-                "subject": r.subject,
-                "session": r.session,
-                "activity": r.activity,
-                "date": r.start_time,
-                "status": r.status,
-                "verdict": r.verdict or "—",
-                "badge": r.verdict if r.verdict in ("pass", "warn", "fail") else "none",
-                "axis": axis or "—",
-                "range": fmt(g(f"rom_{axis}_range")) if axis else "—",
-                "reps": reps if reps is not None else "—",
-                "rate": fmt(g("repetition_peak_rate_max")),
-                "error": r.error,
-                "href": rel,
-                "skipped": r.skipped,
-            }
-        )
-    subjects: dict[str, list[SessionResult]] = {}
-    for r in results:
-        if r.ok:
-            subjects.setdefault(r.subject or "(no subject)", []).append(r)
-    trends = []
-    for subj, rs in sorted(subjects.items()):
-        rs = sorted(rs, key=lambda r: (r.start_time, r.session))
-        series: dict[str, list[tuple[str, float]]] = {}
-        for r in rs:
-            for axis in ("roll", "pitch", "yaw"):
-                try:
-                    v = r.metric(f"rom_{axis}_range")
-                except KeyError:
-                    continue
-                series.setdefault(axis, []).append((r.session or r.input_name, float(v)))
-        fig = F.trend_figure(series, ylabel="range of motion (°)")
-        trends.append({"subject": subj, "n": len(rs), "svg": Markup(F.figure_svg(fig))})
-    ctx = scrub_paths(
-        {
-            "study": study_name,
-            "rows": rows,
-            "n": len(results),
-            "n_ok": sum(1 for r in results if r.ok),
-            "n_failed": sum(1 for r in results if not r.ok),
-            "generated": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
-            "version": __version__,
-        }
-    )
-    ctx["trends"] = trends
-    return write_text_atomic(path, render_template("study.html.j2", **ctx), overwrite=True)
+    rep = S.build_study_report(results, study_name=study_name, out_dir=out_dir, lang=lang)
+    return S.write_study_html(rep, path)
 
 
 __all__ = [
