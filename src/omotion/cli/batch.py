@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from .common import echo_json, handle_errors
-from .options import filter_option, json_option, list_filters_option, output_option
+from .options import filter_option, json_option, lang_option, list_filters_option, output_option, paper_option
 
 log = logging.getLogger("omotion.batch")
 
@@ -17,7 +17,9 @@ log = logging.getLogger("omotion.batch")
 @click.command("batch")
 @click.argument("study_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @output_option(
-    folder=True, old=("--out-dir",), help="Folder for one subfolder per session, study.csv and study.html."
+    folder=True,
+    old=("--out-dir",),
+    help="Folder for one subfolder per session, study.csv, study.html and study.pdf.",
 )
 @click.option(
     "-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True, help="Sessions run in parallel."
@@ -37,7 +39,9 @@ log = logging.getLogger("omotion.batch")
     type=click.Path(exists=True, path_type=Path),
     help="A magnetometer sweep used for every session (any format ingest reads).",
 )
-@click.option("--no-pdf", is_flag=True, help="Skip the PDF reports.")
+@click.option("--no-pdf", is_flag=True, help="Skip the PDF reports (the sessions' and study.pdf).")
+@paper_option
+@lang_option
 @click.option(
     "--wait",
     is_flag=True,
@@ -57,6 +61,8 @@ def batch(
     filters: tuple[str, ...],
     sweep: Path | None,
     no_pdf: bool,
+    paper: str,
+    lang: str | None,
     wait: bool,
     as_json: bool,
 ) -> None:
@@ -71,6 +77,7 @@ def batch(
     if scheduler and executor != "dask":
         raise click.UsageError("--scheduler needs --executor dask")
     from ..batch import RunOptions, discover_sessions, run_study
+    from ..reports.i18n import default_lang
     from .common import progress
 
     kw = {"filters": tuple(filters)} if filters else {}
@@ -78,6 +85,8 @@ def batch(
         **kw,
         sweep=str(sweep) if sweep else None,
         pdf=not no_pdf,
+        paper=paper,
+        lang=lang or default_lang(),
         wait=wait,
         command=" ".join(["omotion", *sys.argv[1:]]),
     )
@@ -104,6 +113,7 @@ def batch(
             {
                 "study_csv": str(result.study_csv),
                 "study_html": str(result.study_html),
+                "study_pdf": str(result.study_pdf) if result.study_pdf else None,
                 "ok": result.n_ok,
                 "failed": result.n_failed,
                 "skipped": result.n_skipped,
@@ -130,5 +140,7 @@ def batch(
                 click.echo(f"  FAILED {s.input_name}: {s.error}")
         click.echo(f"study table: {result.study_csv}")
         click.echo(f"study report: {result.study_html}")
+        if result.study_pdf:
+            click.echo(f"study report (PDF): {result.study_pdf}")
     if result.n_failed:
         ctx.exit(1)

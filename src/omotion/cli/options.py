@@ -19,6 +19,10 @@ help are the same everywhere:
 ``list_filters_option``
     ``--list-filters``: print the registered filters and exit, before any argument is checked (it needs
     no SESSION or RAW).
+``lang_option``, ``paper_option``
+    ``--lang en|tr`` (the language of the reports: labels, numbers, dates; ``None`` when not given: the
+    command takes the locale's, :func:`omotion.reports.i18n.default_lang`) and ``--paper a4|letter``
+    (the PDFs' paper), the same for ``report`` and ``batch``.
 ``overwrite_option``, ``json_option``, ``config_option(what, default)``, ``verbose_option``,
 ``quiet_option``
     ``--overwrite``, ``--json``, ``--config FILE``, ``-v/--verbose``, ``-q/--quiet`` with one help text each.
@@ -48,10 +52,12 @@ __all__ = [
     "config_option",
     "filter_option",
     "json_option",
+    "lang_option",
     "list_filters_option",
     "old_spelling",
     "output_option",
     "overwrite_option",
+    "paper_option",
     "parse_filter_names",
     "quiet_option",
     "verbose_option",
@@ -66,6 +72,18 @@ verbose_option = click.option(
     "-v", "--verbose", count=True, help="More log output on stderr (-vv for debug)."
 )
 quiet_option = click.option("-q", "--quiet", is_flag=True, help="Only errors on stderr.")
+#: The report languages (:data:`omotion.reports.i18n.LANGS`, spelled here so that --help imports no report
+#: module; tests/reports/test_study_cli.py checks that they are the same).
+LANGS = ("en", "tr")
+lang_option = click.option(
+    "--lang",
+    type=click.Choice(LANGS),
+    default=None,
+    help="Report language (labels, numbers, dates); default: the locale's (LANG=tr_TR… → tr), else en.",
+)
+paper_option = click.option(
+    "--paper", type=click.Choice(["a4", "letter"]), default="a4", show_default=True, help="PDF paper size."
+)
 
 
 def config_option(what: str, default: str) -> Callable:

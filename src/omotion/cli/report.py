@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from .common import echo_json, handle_errors
-from .options import json_option, output_option, overwrite_option
+from .options import json_option, lang_option, output_option, overwrite_option, paper_option
 
 log = logging.getLogger("omotion.report")
 
@@ -31,15 +31,8 @@ log = logging.getLogger("omotion.report")
     show_default=True,
     help="Kept for old scripts: every value typesets the PDF with Typst (no browser).",
 )
-@click.option(
-    "--paper", type=click.Choice(["a4", "letter"]), default="a4", show_default=True, help="PDF paper size."
-)
-@click.option(
-    "--lang",
-    type=click.Choice(["en", "tr"]),
-    default=None,
-    help="Report language (labels, numbers, dates); default: the locale's (LANG=tr_TR… → tr), else en.",
-)
+@paper_option
+@lang_option
 @click.option(
     "--main-filter",
     metavar="NAME",

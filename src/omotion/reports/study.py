@@ -398,7 +398,15 @@ def build_study_report(
         if isinstance(results, StudyModel)
         else build_study(results, study_name=study_name, out_dir=out_dir, generated=generated)
     )
-    return StudyReport(model, lang, study_context(model, lang), study_figures(model, lang))
+    try:
+        return StudyReport(model, lang, study_context(model, lang), study_figures(model, lang))
+    except KeyError as exc:  # a catalog without one of the study's keys: said, not a bare KeyError
+        raise ReportError(
+            "message catalog incomplete",
+            where=f"i18n {lang}",
+            expected=f"the key {exc.args[0]}",
+            found="none",
+        ) from exc
 
 
 # --------------------------------------------------------------------------------------------------
