@@ -92,7 +92,9 @@ def make_study(root: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def frozen_configs(tmp_path_factory):
-    """A private copy of configs/ (the rerun key hashes them; see tests/test_batch.py)."""
+    """A private copy of configs/ (the rerun key hashes them; see tests/test_batch.py) and a private
+    calibration store.
+    """
     from omotion.config import config_dir
 
     d = tmp_path_factory.mktemp("configs") / "configs"
@@ -102,6 +104,8 @@ def frozen_configs(tmp_path_factory):
         d.mkdir()
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("OMOTION_CONFIG_DIR", str(d))
+        # the device calibration store in tmp too: no store of another run is reused, none is left behind
+        mp.setenv("OMOTION_CALIBRATION_STORE", str(d.parent / "store"))
         yield d
 
 
