@@ -42,11 +42,14 @@
 #heading(level: 1, L.study_sec_sessions)
 #{
   set text(size: 7pt)
+  // narrow columns: long header words ("repetitions") hyphenate instead of overflowing; data cells never
+  // (an identifier like "S01-knee-flexion-0" must not get a hyphen of its own)
+  show table.cell.where(y: 0): set text(hyphenate: true)
   let head = (L.study_col_input, L.study_col_subject, L.study_col_session, L.study_col_date, L.study_col_activity,
     L.study_col_status, L.study_col_calibration, L.study_col_axis, L.study_col_range, L.study_col_reps, L.study_col_rate)
   table(
     // proportional widths (headers wrap): `auto` columns would take their bold header's full width
-    columns: (1.2fr, 0.95fr, 1.3fr, 1.15fr, 1.6fr, 0.95fr, 1.25fr, 0.75fr, 0.8fr, 0.8fr, 0.85fr),
+    columns: (1.2fr, 0.95fr, 1.25fr, 1.15fr, 1.5fr, 0.9fr, 1.25fr, 0.75fr, 0.85fr, 0.9fr, 0.85fr),
     align: (x, y) => if x >= 8 { right } else { left },
     fill: (x, y) => if y == 0 { head-bg },
     table.header(repeat: true, ..head),
