@@ -202,7 +202,9 @@ class SessionResult:
 
 @dataclass(frozen=True)
 class StudyResult:
-    """Outcome of a study run: every session's result, and the study files written."""
+    """Outcome of a study run: every session's result, and the study files written (``study_pdf``:
+    None when the run wrote no PDFs).
+    """
 
     sessions: tuple[SessionResult, ...]
     study_csv: Path

@@ -17,8 +17,9 @@ from report_helpers import make_session
 from omotion.batch import SessionResult, study_csv_text
 from omotion.reports._text import display_safe, display_safe_all, shorten
 from omotion.reports.figures import safe_label
-from omotion.reports.html import build_report, render_html, render_template
+from omotion.reports.html import build_report, render_html
 from omotion.reports.pdf import typst_inputs
+from omotion.reports.study import build_study_report, render_study_html, study_typst_inputs
 
 BIDI = [
     "\u202a",
@@ -115,36 +116,12 @@ def test_bidi_strings_in_the_study_csv_and_html():
     assert "\u202e" not in text and "\u2067" not in text and "\u200b" not in text
     assert "# study: st<U+202E>" in text
     assert row[:3] == ["a<U+202E>txt.exe", "S<U+200B>1", "s<U+202D>"] and row[-1] == "bad <U+2067>thing"
-    html = render_template(
-        "study.html.j2",
-        version="0",
-        study="st\u202e",
-        n=1,
-        n_ok=0,
-        n_failed=1,
-        rows=[
-            {
-                "input": "a\u202e",
-                "subject": "",
-                "session": "",
-                "date": "",
-                "activity": "",
-                "status": "failed",
-                "skipped": False,
-                "error": "e\u2066",
-                "href": "",
-                "badge": "",
-                "verdict": "",
-                "axis": "",
-                "range": "",
-                "reps": "",
-                "rate": "",
-            }
-        ],
-        trends=[],
-        generated="now",
-    )
-    assert "\u202e" not in html and "\u2066" not in html and "st&lt;U+202E&gt;" in html
+    rep = build_study_report([r], study_name="st\u202e", generated="2026-03-14T10:00+00:00")
+    html = render_study_html(rep)
+    data = study_typst_inputs(rep)["data"]  # what the study PDF shows
+    assert "\u202e" not in data and "\u2067" not in data and "st<U+202E>" in data
+    assert "\u202e" not in html and "\u2067" not in html and "st&lt;U+202E&gt;" in html
+    assert "a&lt;U+202E&gt;txt.exe" in html and "bad &lt;U+2067&gt;thing" in html
 
 
 def test_figure_labels_cut_with_an_ellipsis():
