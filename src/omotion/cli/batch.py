@@ -3,21 +3,28 @@
 from __future__ import annotations
 
 import logging
+import math
 import sys
+import time
 from pathlib import Path
 
 import click
 
 from .common import echo_json, handle_errors
-from .options import filter_option, json_option, list_filters_option, output_option
+from .options import filter_option, json_option, lang_option, list_filters_option, output_option, paper_option
 
 log = logging.getLogger("omotion.batch")
+
+#: Seconds between two progress lines on stderr.
+PROGRESS_INTERVAL_S = 1.0
 
 
 @click.command("batch")
 @click.argument("study_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @output_option(
-    folder=True, old=("--out-dir",), help="Folder for one subfolder per session, study.csv and study.html."
+    folder=True,
+    old=("--out-dir",),
+    help="Folder for one subfolder per session, study.csv, study.html and study.pdf.",
 )
 @click.option(
     "-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True, help="Sessions run in parallel."
@@ -37,7 +44,9 @@ log = logging.getLogger("omotion.batch")
     type=click.Path(exists=True, path_type=Path),
     help="A magnetometer sweep used for every session (any format ingest reads).",
 )
-@click.option("--no-pdf", is_flag=True, help="Skip the PDF reports.")
+@click.option("--no-pdf", is_flag=True, help="Skip the PDF reports (the sessions' and study.pdf).")
+@paper_option
+@lang_option
 @click.option(
     "--wait",
     is_flag=True,
@@ -57,6 +66,8 @@ def batch(
     filters: tuple[str, ...],
     sweep: Path | None,
     no_pdf: bool,
+    paper: str,
+    lang: str | None,
     wait: bool,
     as_json: bool,
 ) -> None:
@@ -70,40 +81,49 @@ def batch(
     out_dir = output
     if scheduler and executor != "dask":
         raise click.UsageError("--scheduler needs --executor dask")
-    from ..batch import RunOptions, discover_sessions, run_study
-    from .common import progress
+    from ..batch import RunOptions, StudyProgress, discover_sessions, run_study
+    from ..reports.i18n import default_lang
 
     kw = {"filters": tuple(filters)} if filters else {}
     opts = RunOptions(
         **kw,
         sweep=str(sweep) if sweep else None,
         pdf=not no_pdf,
+        paper=paper,
+        lang=lang or default_lang(),
         wait=wait,
         command=" ".join(["omotion", *sys.argv[1:]]),
     )
     quiet = bool((ctx.obj or {}).get("quiet"))
-    total = len(discover_sessions(study_dir, exclude=[out_dir]))
-    with progress(None, label="sessions", length=max(total, 1), quiet=quiet) as bar:
+    state = StudyProgress(total=len(discover_sessions(study_dir, exclude=[out_dir])))
+    last = [-math.inf]
 
-        def on_done(done: int, n: int, res) -> None:
-            bar.update(1)
-            if not res.ok:
-                log.error("%s failed: %s", res.input_name, res.error)
+    def on_done(done: int, n: int, res) -> None:
+        state.total = n
+        state.add(res)
+        if not res.ok:
+            log.error("%s failed: %s", res.input_name, res.error)
+        now = time.monotonic()
+        # at most a line a second (a study of up-to-date sessions would print thousands), and the last
+        if not quiet and (now - last[0] >= PROGRESS_INTERVAL_S or done == n):
+            last[0] = now
+            click.echo(state.line(), err=True)
 
-        result = run_study(
-            study_dir,
-            out_dir,
-            jobs=jobs,
-            executor=executor,
-            scheduler=scheduler,
-            options=opts,
-            progress=on_done,
-        )
+    result = run_study(
+        study_dir,
+        out_dir,
+        jobs=jobs,
+        executor=executor,
+        scheduler=scheduler,
+        options=opts,
+        progress=on_done,
+    )
     if as_json:
         echo_json(
             {
                 "study_csv": str(result.study_csv),
                 "study_html": str(result.study_html),
+                "study_pdf": str(result.study_pdf) if result.study_pdf else None,
                 "ok": result.n_ok,
                 "failed": result.n_failed,
                 "skipped": result.n_skipped,
@@ -130,5 +150,7 @@ def batch(
                 click.echo(f"  FAILED {s.input_name}: {s.error}")
         click.echo(f"study table: {result.study_csv}")
         click.echo(f"study report: {result.study_html}")
+        if result.study_pdf:
+            click.echo(f"study report (PDF): {result.study_pdf}")
     if result.n_failed:
         ctx.exit(1)
