@@ -21,9 +21,6 @@ from .analysis_types import RepetitionResult
 
 __all__ = ["JointSummary", "joint_summary", "joint_figure", "joint_section_html"]
 
-#: Okabe–Ito blue (the angle) and its band; sky blue for repetition peaks.
-_LINE = "#0072B2"
-_PEAK = "#D55E00"
 
 
 @dataclass(frozen=True)
@@ -92,9 +89,10 @@ def joint_figure(
     band_label: str = "±2σ",
 ) -> Figure:
     """Flexion over time with its ±2σ band and the repetitions' peaks (min/max envelope decimated)."""
-    from .figures import _new, envelope, safe_label
+    from .figures import PALETTE, _new, envelope, safe_label
 
-    fig = _new((9.0, 3.0))
+    line, peak = PALETTE["blue"], PALETTE["vermillion"]  # Okabe–Ito, as every report figure
+    fig = _new(3.0)
     ax = fig.add_axes((0.08, 0.17, 0.9, 0.7))
     t = np.asarray(t_s, dtype=float)
     fl = np.asarray(flexion_deg, dtype=float)
@@ -102,11 +100,11 @@ def joint_figure(
     if np.isfinite(sig).any():
         s = np.nan_to_num(sig, nan=0.0)
         tb, lo, hi = envelope(t, fl - 2 * s, fl + 2 * s)
-        ax.fill_between(tb, lo, hi, color=_LINE, alpha=0.25, linewidth=0, label=safe_label(band_label))
+        ax.fill_between(tb, lo, hi, color=line, alpha=0.25, linewidth=0, label=safe_label(band_label))
     te, e = envelope(t, fl)
-    ax.plot(te, e, color=_LINE, linewidth=0.8, label=safe_label(ylabel))
+    ax.plot(te, e, color=line, linewidth=0.8, label=safe_label(ylabel))
     if peaks_s:
-        ax.plot(peaks_s, peaks_deg, "v", color=_PEAK, markersize=4, linestyle="none")
+        ax.plot(peaks_s, peaks_deg, "v", color=peak, markersize=4, linestyle="none")
     ax.set_xlabel(safe_label(xlabel))
     ax.set_ylabel(safe_label(ylabel))
     ax.grid(True, alpha=0.3)
