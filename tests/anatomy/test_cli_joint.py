@@ -279,3 +279,55 @@ def test_one_sensor_run_is_unchanged(leg_files, tmp_path):
     # --joint without --sensor is a usage error
     proc = omotion("run", thigh, "--joint", "knee", "-o", tmp_path / "x", store=store)
     assert proc.returncode == 2 and "--joint needs the joint's two sensors" in proc.stderr
+
+
+def _two_sensor_recs():
+    from omotion.simulation import simulate as sim
+
+    a = sim("figure8", duration_s=12.0, seed=5)
+    return {"thigh": a, "shank": sim("figure8", duration_s=12.0, seed=6)}
+
+
+def test_joint_track_round_trip_and_refusals(tmp_path):
+    from omotion.errors import McapFormatError
+    from omotion.mcap import JointTrack, write_multi_session
+
+    recs = _two_sensor_recs()
+    t = recs["thigh"].time_ns[::10]
+    rng = np.random.default_rng(0)
+    ang, sig = rng.normal(size=(len(t), 3)), np.abs(rng.normal(size=(len(t), 3)))
+    sig[5] = np.nan  # unknown 1σ survives as NaN
+    track = JointTrack(
+        "knee", t, ang, sig, side="left", no_mag=True, calibration={"joint": "knee", "x": [1.5]}
+    )
+    p = write_multi_session(recs, tmp_path / "s.mcap", session="S", joints=[track])
+    for reader in ("fast", "plain"):
+        j = read_multi_session(p, reader=reader).joints["knee"]
+        assert np.array_equal(j.time_ns, t) and np.array_equal(j.angles_rad, ang)
+        assert np.array_equal(j.sigma_rad, sig, equal_nan=True)
+        assert (j.side, j.no_mag, j.calibration) == ("left", True, {"joint": "knee", "x": [1.5]})
+    assert read_multi_session(write_multi_session(recs, tmp_path / "n.mcap", session="S")).joints == {}
+    bad = JointTrack("knee", t, ang[:-1], sig)
+    with pytest.raises(McapFormatError, match=r"joint angles_rad do not match its times.*\(\d+, 3\)"):
+        write_multi_session(recs, tmp_path / "b.mcap", session="S", joints=[bad])
+    assert not (tmp_path / "b.mcap").exists()
+
+
+def test_parse_joint_and_the_anatomical_range():
+    from omotion.errors import CalibrationError, ConfigError
+    from omotion.jointrun import check_anatomical_range, parse_joint
+
+    assert parse_joint("knee") == parse_joint("knee:right")
+    e = parse_joint("elbow:left")
+    assert (e.joint, e.side, e.proximal, e.distal) == ("elbow", "left", "upper_arm", "forearm")
+    with pytest.raises(ConfigError, match="unknown joint"):
+        parse_joint("hip")
+    k = parse_joint("knee")
+    fl = np.linspace(-5.0, 120.0, 1000)
+    check_anatomical_range(k, fl)  # a normal knee
+    fl[:11] = -30.0  # 1.1 % hyperextended past -20°
+    with pytest.raises(CalibrationError, match=r"outside the anatomical range.*1\.1 % outside"):
+        check_anatomical_range(k, fl)
+    fl[:11] = np.nan  # NaN counts as outside: an angle that is not a number is not a result
+    with pytest.raises(CalibrationError, match="1.1 % outside"):
+        check_anatomical_range(k, fl)
