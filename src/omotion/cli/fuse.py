@@ -327,6 +327,8 @@ def _fuse_sensors(
         "filters": names,
     }
     if jres is not None:
+        import numpy as np
+
         g = jres.calibration.gate
         fl = jres.angles.angles_deg[:, 0]
         summary["joint"] = {
@@ -336,8 +338,8 @@ def _fuse_sensors(
             "verdict": g.verdict,
             "reasons": list(g.reasons),
             "topic": f"/joint/{req.joint}/angles",
-            "flexion_min_deg": float(fl.min()),
-            "flexion_max_deg": float(fl.max()),
+            "flexion_min_deg": float(np.nanmin(fl)),
+            "flexion_max_deg": float(np.nanmax(fl)),
         }
     if as_json:
         echo_json(summary)

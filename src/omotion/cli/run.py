@@ -103,6 +103,12 @@ def run(
     With --sensor NAME=FILE (two or more, no RAW): the sensors of one session, their clocks aligned, each
     calibrated and fused on its own: session.mcap and fused.mcap hold every sensor, calibration.NAME.json
     per sensor, report.html one section per sensor (report.NAME.pdf each); no --sweep.
+
+    With --joint knee[:left|right] (sensors thigh and shank) or elbow (upper_arm and forearm): the
+    joint calibration from the session's first seconds (>= 3 s standing still, >= 5 swings), its
+    angles in joint_JOINT.csv (degrees, with 1-sigma) and /joint/JOINT/angles in fused.mcap, the joint
+    first in report.html. A failed joint calibration, an uncalibrated magnetometer (without --no-mag)
+    or angles outside the joint's anatomical range exit 1 with the reasons.
     """
     from ..batch import RunOptions, run_session
 
