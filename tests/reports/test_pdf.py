@@ -200,9 +200,10 @@ def test_pdf_is_tagged_with_embedded_fonts_and_inked_pages(made, tmp_path):
 
     pngs = sorted(tmp_path.glob("p*.png"))
     assert len(pngs) == pages
-    for png in pngs:
+    for png in pngs:  # ink above the footer: a page holding only the footer is blank
         im = np.asarray(Image.open(png).convert("L"), dtype=float)
-        assert (im < 128).mean() > 0.002, f"{png.name} is blank"
+        body = im[: int(im.shape[0] * 0.92)]
+        assert (body < 128).mean() > 0.0002, f"{png.name} is blank"
 
 
 @needs_poppler
