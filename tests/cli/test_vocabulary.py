@@ -53,7 +53,7 @@ NUMERIC = ("numpy", "scipy", "pandas", "matplotlib", "h5py", "numba", "importlib
 
 
 def _omotion(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": SRC, "MPLCONFIGDIR": str(cwd or Path.cwd())}
+    env = {**os.environ, "PYTHONPATH": SRC}  # MPLCONFIGDIR: conftest's throwaway home
     return subprocess.run(
         [sys.executable, "-c", CLI, *args], capture_output=True, text=True, env=env, cwd=cwd, timeout=600
     )
