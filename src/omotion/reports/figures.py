@@ -403,8 +403,8 @@ def orientation_figure(
     """
     L = _Words(lang)
     with _style():
-        fig = _new(5.2)
-        axs = _time_rows(fig, top=1 - 0.42 / 5.2, bottom=0.45 / 5.2)
+        fig = _new(4.7)
+        axs = _time_rows(fig, top=1 - 0.4 / 4.7, bottom=0.42 / 4.7)
         labelled: set[str] = set()
         e = np.asarray(euler_deg, dtype=float)
         main = series_style(0)
@@ -469,8 +469,8 @@ def comparison_figure(
     """
     L = _Words(lang)
     with _style():
-        fig = _new(5.0)
-        axs = _time_rows(fig, top=1 - 0.32 / 5.0, bottom=0.45 / 5.0)
+        fig = _new(4.45)
+        axs = _time_rows(fig, top=1 - 0.3 / 4.45, bottom=0.42 / 4.45)
         names = list(eulers)
         arrays = [np.asarray(eulers[name], dtype=float) for name in names]
         truth = np.asarray(truth_deg, dtype=float) if truth_deg is not None else None
@@ -578,7 +578,7 @@ def mag_cloud_figure(
         calibrated_ut[idx] = (raw[idx] - np.asarray(offset_ut, float)) @ np.asarray(fitting, float).T
     rows = 2 if calibrated_ut is not None else 1
     with _style():
-        fig = _new(2.75 * rows + 0.45)
+        fig = _new(2.4 * rows + 0.45)
         axs = np.atleast_2d(
             fig.subplots(
                 rows,
@@ -645,12 +645,12 @@ def rom_figure(
     """
     L = _Words(lang)
     with _style():
-        fig = _new(2.8)
+        fig = _new(2.45)
         ax0, ax1 = fig.subplots(
             1,
             2,
             width_ratios=[1, 3],
-            gridspec_kw={"left": 0.095, "right": 0.985, "top": 0.88, "bottom": 0.16, "wspace": 0.25},
+            gridspec_kw={"left": 0.095, "right": 0.985, "top": 0.87, "bottom": 0.18, "wspace": 0.25},
         )
         hatches = ("", "//", "..")
         for k, r in enumerate(rom):
@@ -709,8 +709,8 @@ def error_figure(
     L = _Words(lang)
     quantities = ("total", "heading", "inclination")
     with _style():
-        fig = _new(4.4)
-        axs = _time_rows(fig, top=1 - 0.32 / 4.4, bottom=0.45 / 4.4)
+        fig = _new(3.9)
+        axs = _time_rows(fig, top=1 - 0.3 / 3.9, bottom=0.42 / 3.9)
         names = list(errors)
         for ax, q in zip(axs, quantities, strict=True):
             dec = envelope(
