@@ -93,7 +93,6 @@ def test_find_peaks_is_scipys():
     assert len(find_peaks(np.zeros(50), prominence=0.0)[0]) == 0
 
 
-
 def test_read_fused_with_the_report_topics(tmp_path):
     """read_fused(topics=...) reads only those topics, and what it reads equals the full read."""
     import pytest

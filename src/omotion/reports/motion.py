@@ -308,8 +308,6 @@ def find_repetitions(
         end = pk + int(np.argmin(y[pk : hi + 1]))
         peak_rate = float(np.nanmax(rate[start : end + 1])) if end >= start else math.nan
         reps.append(
-            Repetition(
-                k + 1, float(t[start]), float(t[pk]), float(t[end]), float(prominences[k]), peak_rate
-            )
+            Repetition(k + 1, float(t[start]), float(t[pk]), float(t[end]), float(prominences[k]), peak_rate)
         )
     return RepetitionResult(axis, direction, float(prominence), tuple(reps), rate_source)
