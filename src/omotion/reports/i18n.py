@@ -204,7 +204,6 @@ CATALOG: dict[str, dict[str, str]] = {
         "fig_reps": "{n} repetitions",
         "fig_angle": "angle",
         "fig_range": "range (°)",
-
         # ---- the study report (study.html, study.pdf: omotion.reports.study) ----
         "study_title": "Study report",
         "study_sub": "{study} · {sessions}: {ok} ok, {failed} failed",
@@ -423,7 +422,6 @@ CATALOG: dict[str, dict[str, str]] = {
         "fig_reps": "{n} tekrar",
         "fig_angle": "açı",
         "fig_range": "açıklık (°)",
-
         # ---- the study report (study.html, study.pdf: omotion.reports.study) ----
         "study_title": "Çalışma raporu",
         "study_sub": "{study} · {sessions}: {ok} başarılı, {failed} başarısız",
