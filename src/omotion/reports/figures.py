@@ -731,41 +731,6 @@ def error_figure(
     return _finish(fig, lang)
 
 
-def trend_figure(
-    series: Mapping[str, Sequence[tuple[str, float]]], *, ylabel: str | None = None, lang: str = "en"
-) -> Figure:
-    """Range of motion across sessions (a study's per-subject trend).
-
-    Parameters
-    ----------
-    series : mapping axis → sequence of (session label, value in degrees), in session order
-    ylabel : str, optional
-        Default: the catalog's "range (°)" in ``lang``.
-    lang : {"en", "tr"}
-    """
-    L = _Words(lang)
-    with _style():
-        fig = _new(3.0)
-        ax = fig.subplots(gridspec_kw={"left": 0.1, "right": 0.98, "top": 0.95, "bottom": 0.3})
-        labels: list[str] = []
-        for pts in series.values():
-            for lab, _ in pts:
-                if lab not in labels:
-                    labels.append(lab)
-        markers = ("o", "s", "^", "D", "v")
-        for k, (axis, pts) in enumerate(series.items()):
-            x = [labels.index(lab) for lab, _ in pts]
-            y = [v for _, v in pts]
-            lab = safe_label(L.get(axis, axis))
-            ax.plot(x, y, marker=markers[k % len(markers)], label=lab, **series_style(k))
-        ax.set_xticks(range(len(labels)), [safe_label(s, 24) for s in labels], rotation=30, ha="right")
-        ax.set_ylabel(ylabel if ylabel is not None else L["fig_range"])
-        ax.grid(True, alpha=0.3)
-        if series:
-            ax.legend()
-    return _finish(fig, lang)
-
-
 _COMMENT = re.compile(r"<!--.*?-->", re.S)
 
 

@@ -17,15 +17,14 @@ from collections.abc import Mapping, Sequence
 
 from matplotlib.figure import Figure
 
-from .figures import safe_label
+from .figures import MIN_FONT_PT, PALETTE, SERIES_COLOURS, SERIES_STYLES, safe_label
 
-# TODO(issue 14 item 6): use the report palette constant once reports/figures.py has one (helper
-# "reportspeed" adds it); until then the Okabe–Ito colours, yellow left out (too light on white).
-TREND_COLOURS = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#000000")
-TREND_STYLES = ("-", "--", ":", "-.")
+#: The report's palette (:data:`omotion.reports.figures.PALETTE`, Okabe–Ito): its four series colours
+#: first, then orange, sky blue and black (yellow left out: too light on white).
+TREND_COLOURS = (*SERIES_COLOURS, PALETTE["orange"], PALETTE["sky_blue"], PALETTE["black"])
+#: The report's series line styles.
+TREND_STYLES = SERIES_STYLES
 TREND_MARKERS = ("o", "s", "^", "D", "v", "P", "X")
-#: Smallest text at print size (pt): the figure is drawn at its print width, so this is what is printed.
-MIN_FONT_PT = 8.0
 
 
 def _utc_naive(d: _dt.datetime) -> _dt.datetime:
