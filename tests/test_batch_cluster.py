@@ -210,7 +210,8 @@ def test_external_scheduler_two_workers_same_study_csv(study, reference, dask_cl
     address, _, _ = dask_cluster
     out = tmp_path / "dask"
     log = tmp_path / "batch.log"
-    p = procs.cli("batch", study, "-o", out, "--executor", "dask", "--scheduler", address, *CLI_FAST, log=log)
+    # the command: --scheduler alone runs on Dask (no --executor needed)
+    p = procs.cli("batch", study, "-o", out, "--scheduler", address, *CLI_FAST, log=log)
     assert p.wait(timeout=TIMEOUT_S) == 1, log.read_text()  # 1: the broken session failed (and only it)
     text = log.read_text()
     assert "3 sessions: 2 ok (0 up to date), 1 failed" in text, text

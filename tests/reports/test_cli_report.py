@@ -85,9 +85,10 @@ def test_run_and_batch_commands(tmp_path):
     assert info["ok"] == 1 and info["failed"] == 1
     assert (tmp_path / "b" / "study.csv").is_file() and (tmp_path / "b" / "study.html").is_file()
     res = CliRunner().invoke(
-        cli, ["batch", str(study), "-o", str(tmp_path / "b"), "--scheduler", "tcp://x:1"]
+        cli,
+        ["batch", str(study), "-o", str(tmp_path / "b"), "--executor", "process", "--scheduler", "tcp://x:1"],
     )
-    assert res.exit_code == 2 and "--scheduler needs --executor dask" in res.output
+    assert res.exit_code == 2 and "--scheduler runs the study on a Dask cluster" in res.output
 
 
 def test_a_report_process_imports_no_scipy(tmp_path, fused):

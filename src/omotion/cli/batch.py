@@ -32,11 +32,15 @@ PROGRESS_INTERVAL_S = 1.0
 @click.option(
     "--executor",
     type=click.Choice(["process", "dask"]),
-    default="process",
-    show_default=True,
-    help="process: a local process pool; dask: a dask.distributed cluster.",
+    default=None,
+    help="process: a local process pool [default]; dask: a dask.distributed cluster (the default with "
+    "--scheduler).",
 )
-@click.option("--scheduler", help="Dask scheduler address (tcp://host:8786); a LocalCluster if absent.")
+@click.option(
+    "--scheduler",
+    help="Dask scheduler address (tcp://host:8786): the study runs on that cluster. Without it, "
+    "--executor dask starts a LocalCluster.",
+)
 @filter_option(help="Filter(s) to run on every session, the first is the main one [default: as omotion run].")
 @list_filters_option
 @click.option(
@@ -61,7 +65,7 @@ def batch(
     study_dir: Path,
     output: Path,
     jobs: int,
-    executor: str,
+    executor: str | None,
     scheduler: str | None,
     filters: tuple[str, ...],
     sweep: Path | None,
@@ -79,8 +83,9 @@ def batch(
     outputs. One study at a time writes into the -o folder, one run at a time into each session folder.
     """
     out_dir = output
-    if scheduler and executor != "dask":
-        raise click.UsageError("--scheduler needs --executor dask")
+    if scheduler and executor == "process":
+        raise click.UsageError("--scheduler runs the study on a Dask cluster: drop --executor process")
+    executor = executor or ("dask" if scheduler else "process")
     from ..batch import RunOptions, StudyProgress, discover_sessions, run_study
     from ..reports.i18n import default_lang
 
