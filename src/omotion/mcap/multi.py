@@ -28,7 +28,7 @@ from typing import Any
 from ..errors import McapFormatError
 from ..records import Calibration, Orientation, Recording, SessionInfo
 from ._topics import META_SENSORS, check_sensor_name, extra_columns, sensor_meta_name
-from .reader import FusedSession, _load, build_fused
+from .reader import FusedSession, build_fused, load_channels
 from .schemas import (
     FRAME_ID,
     META_CALIBRATION,
@@ -38,7 +38,7 @@ from .schemas import (
     META_TRUTH,
     encode_meta,
 )
-from .session import SessionWriter, _check_times, add_schemas
+from .session import SessionWriter, add_schemas, check_times
 from .writer import McapWriter
 
 __all__ = ["MultiSession", "write_multi_session", "read_multi_session", "sensor_names"]
@@ -141,7 +141,7 @@ class _SensorPart(SessionWriter):
         self._w = w
         self._ns = name
         self._where = f"{where} sensor {name}"
-        t = _check_times(rec.time_ns, self._where)
+        t = check_times(rec.time_ns, self._where)
         columns = extra_columns(rec.extra, len(t), self._where) if rec.extra else []
         self._init_sensor(
             rec.info, calibration, orientations, rec.mag is not None, columns, rec.truth is not None, FRAME_ID
@@ -305,7 +305,7 @@ def read_multi_session(path: str | os.PathLike[str], *, reader: str = "auto") ->
         listed without its IMU topic, or the reader's own errors.
     """
     where = str(path)
-    by_topic, meta, _ = _load(path, reader)
+    by_topic, meta, _ = load_channels(path, reader)
     info = meta.get(META_SENSORS)
     if info is None:
         raise McapFormatError(

@@ -491,7 +491,7 @@ class _TopicSet:
         return isinstance(topic, str) and (topic in self.exact or topic.startswith(self.prefixes))
 
 
-def _load(
+def load_channels(
     path: str | os.PathLike[str], reader_kind: str, topics: frozenset[str] | _TopicSet | None = None
 ) -> tuple[dict[str, ChannelData], dict[str, dict], Any]:
     """Decode the ROS 2 channels (only ``topics`` when given) and the metadata of a file."""
@@ -688,7 +688,7 @@ def read_session(path: str | os.PathLike[str], *, reader: str = "auto") -> Recor
         rad/s; ``mag`` (N, 3) µT (NaN rows where no sample) or None when the file has no
         ``/imu/mag``; ``info`` / ``qc`` from the metadata; ``truth`` and ``extra`` when present.
     """
-    by_topic, meta, _ = _load(path, reader, _SESSION_TOPICS)
+    by_topic, meta, _ = load_channels(path, reader, _SESSION_TOPICS)
     refuse_multi_sensor(meta, str(path))
     return _build_recording(by_topic, meta, str(path))
 
@@ -736,7 +736,8 @@ def read_fused(
         raise McapFormatError(
             "topics must be a collection of names", where=where, expected="a list", found=repr(topics)
         )
-    by_topic, meta, _ = _load(path, reader, None if topics is None else _TopicSet([TOPIC_IMU, *topics]))
+    wanted = None if topics is None else _TopicSet([TOPIC_IMU, *topics])
+    by_topic, meta, _ = load_channels(path, reader, wanted)
     refuse_multi_sensor(meta, where)
     return build_fused(by_topic, meta, where)
 

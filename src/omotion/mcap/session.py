@@ -147,7 +147,7 @@ def output_path(path: str | os.PathLike[str], *, fused: bool) -> Path:
     return p
 
 
-def _check_times(time_ns: Any, where: str) -> np.ndarray:
+def check_times(time_ns: Any, where: str) -> np.ndarray:
     t = np.asarray(time_ns)
     if t.ndim != 1 or not np.issubdtype(t.dtype, np.integer):
         raise McapFormatError(
@@ -490,7 +490,7 @@ class SessionWriter:
             _fsync_dir(self.path.parent)
 
     def _samples_of(self, block: Recording, where: str) -> Samples:
-        t = _check_times(block.time_ns, where)
+        t = check_times(block.time_ns, where)
         n = len(t)
         acc = np.asarray(block.acc, dtype=np.float64)
         gyr = np.asarray(block.gyr, dtype=np.float64)
@@ -749,7 +749,7 @@ def write_session(
     """
     fused = calibration is not None or bool(orientations)
     where = str(output_path(path, fused=fused))
-    t = _check_times(recording.time_ns, where)
+    t = check_times(recording.time_ns, where)
     columns = extra_columns(recording.extra, len(t), where) if recording.extra else []
     with SessionWriter(
         path,

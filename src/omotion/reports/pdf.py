@@ -18,6 +18,7 @@ import json
 import os
 import shutil
 from pathlib import Path
+from typing import Any
 
 from .._io import atomic_write
 from ..errors import ReportError
@@ -87,9 +88,10 @@ def _check_out(path: Path, overwrite: bool) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
 
 
-def typst_inputs(report: Report, paper: str = "a4") -> dict[str, str]:
+def typst_inputs(report: Report | Any, paper: str = "a4") -> dict[str, str]:
     """The Typst template's ``sys.inputs``: ``data`` (the report model as JSON, with the paper) and one
-    ``fig-<name>`` SVG per figure.
+    ``fig-<name>`` SVG per figure. ``report`` is a :class:`Report` or any model with its ``context``
+    and ``svgs()`` (the study report's).
     """
     if paper not in PAPERS:
         raise ReportError("unknown paper size", expected=" | ".join(PAPERS), found=repr(paper))
@@ -101,15 +103,16 @@ def typst_inputs(report: Report, paper: str = "a4") -> dict[str, str]:
     return inputs
 
 
-def render_pdf(report: Report, *, paper: str = "a4") -> bytes:
-    """The report typeset as PDF (bytes)."""
+def compile_typst(template: Path, inputs: dict[str, str], what: str) -> bytes:
+    """Typeset ``template`` with ``inputs`` as tagged PDF/UA-1 (bytes); a template error is a
+    :class:`ReportError` naming ``what`` failed and where in the template.
+    """
     import typst
 
-    inputs = typst_inputs(report, paper)
     try:
         out = typst.compile(
-            _TEMPLATE.read_bytes(),
-            root=str(_TEMPLATE.parent),
+            template.read_bytes(),
+            root=str(template.parent),
             format="pdf",
             sys_inputs=inputs,
             pdf_standards=[PDF_STANDARD],
@@ -117,9 +120,15 @@ def render_pdf(report: Report, *, paper: str = "a4") -> bytes:
     except typst.TypstError as exc:  # a bug in the template, said clearly
         where = [ln.strip() for ln in (exc.diagnostic or "").splitlines() if ln.strip().startswith("┌─")]
         detail = " | ".join(x for x in (exc.message, *where[:1], *(exc.hints or ())) if x)
-        raise ReportError(f"report template failed: {detail}", where=_TEMPLATE.name) from exc
-    assert isinstance(out, bytes)
+        raise ReportError(f"{what} template failed: {detail}", where=template.name) from exc
+    if not isinstance(out, bytes):
+        raise ReportError("Typst returned no PDF", expected="bytes", found=type(out).__name__)
     return out
+
+
+def render_pdf(report: Report, *, paper: str = "a4") -> bytes:
+    """The report typeset as PDF (bytes)."""
+    return compile_typst(_TEMPLATE, typst_inputs(report, paper), "report")
 
 
 def write_pdf(

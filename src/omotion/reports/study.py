@@ -22,7 +22,6 @@ Typical use (what :func:`omotion.batch.run_study` does)::
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import math
 import os
 import re
@@ -430,42 +429,18 @@ def render_study_html(report: StudyReport) -> str:
 
 def study_typst_inputs(report: StudyReport, paper: str = "a4") -> dict[str, str]:
     """The Typst template's ``sys.inputs``: ``data`` (the context as JSON, with the paper) and one
-    ``fig-trend-<i>`` SVG per subject.
+    ``fig-trend-<i>`` SVG per subject (:func:`omotion.reports.pdf.typst_inputs`).
     """
-    from .pdf import PAPERS
+    from .pdf import typst_inputs
 
-    if paper not in PAPERS:
-        raise ReportError("unknown paper size", expected=" | ".join(PAPERS), found=repr(paper))
-    data = dict(report.context)
-    data["paper"] = PAPERS[paper]
-    inputs = {"data": json.dumps(data, ensure_ascii=False)}
-    for k, svg in report.svgs().items():
-        inputs[f"fig-{k}"] = svg
-    return inputs
+    return typst_inputs(report, paper)
 
 
 def render_study_pdf(report: StudyReport, *, paper: str = "a4") -> bytes:
     """``study.pdf`` (bytes): Typst, tagged PDF/UA-1, fonts embedded, A4 or US Letter."""
-    import typst
+    from .pdf import compile_typst
 
-    from .pdf import PDF_STANDARD
-
-    inputs = study_typst_inputs(report, paper)
-    try:
-        out = typst.compile(
-            _TEMPLATE_TYP.read_bytes(),
-            root=str(_TEMPLATE_TYP.parent),
-            format="pdf",
-            sys_inputs=inputs,
-            pdf_standards=[PDF_STANDARD],
-        )
-    except typst.TypstError as exc:  # a bug in the template, said clearly
-        where = [ln.strip() for ln in (exc.diagnostic or "").splitlines() if ln.strip().startswith("┌─")]
-        detail = " | ".join(x for x in (exc.message, *where[:1], *(exc.hints or ())) if x)
-        raise ReportError(f"study template failed: {detail}", where=_TEMPLATE_TYP.name) from exc
-    if not isinstance(out, bytes):
-        raise ReportError("Typst returned no PDF", expected="bytes", found=type(out).__name__)
-    return out
+    return compile_typst(_TEMPLATE_TYP, study_typst_inputs(report, paper), "study")
 
 
 def write_study_html(report: StudyReport, path: str | os.PathLike[str], *, overwrite: bool = True) -> Path:

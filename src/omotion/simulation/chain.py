@@ -52,7 +52,7 @@ from ..errors import ConfigError
 from ..records import Recording, SessionInfo, Truth
 from .motions import Trajectory, envelope_rate, smoothstep, smoothstep_rate
 from .sensor import MagDisturbance, SensorModel
-from .session import _DEVICE, MEASURE_RNG_NAMES, _start_time_ns, measure
+from .session import _DEVICE, MEASURE_RNG_NAMES, MOVING_ACC_MPS2, MOVING_RATE_RAD_S, _start_time_ns, measure
 
 __all__ = ["SEGMENTS", "ChainPhase", "ChainSession", "simulate_chain"]
 
@@ -621,7 +621,9 @@ def simulate_chain(
             episodes=tuple(disturbances or ()),
         )
         keep = meas.keep
-        moving = (np.linalg.norm(omega, axis=1) > 0.01) | (np.linalg.norm(a_lin, axis=1) > 0.05)
+        moving = (np.linalg.norm(omega, axis=1) > MOVING_RATE_RAD_S) | (
+            np.linalg.norm(a_lin, axis=1) > MOVING_ACC_MPS2
+        )
         params = {
             "simulator": "omotion.simulation.chain",
             "segment": name,
