@@ -30,7 +30,7 @@ import numpy as np
 from ..errors import McapFormatError
 from ..records import Calibration, Orientation, Recording, SessionInfo
 from ._topics import META_SENSORS, check_sensor_name, extra_columns, sensor_meta_name
-from .reader import FusedSession, _load, build_fused
+from .reader import FusedSession, build_fused, load_channels
 from .schemas import (
     FRAME_ID,
     JOINT_PREFIX,
@@ -46,7 +46,7 @@ from .schemas import (
     new_records,
     record_dtype,
 )
-from .session import SessionWriter, _check_times, add_schemas
+from .session import SessionWriter, add_schemas, check_times
 from .writer import McapWriter
 
 __all__ = ["JointTrack", "MultiSession", "write_multi_session", "read_multi_session", "sensor_names"]
@@ -184,7 +184,7 @@ class _SensorPart(SessionWriter):
         self._w = w
         self._ns = name
         self._where = f"{where} sensor {name}"
-        t = _check_times(rec.time_ns, self._where)
+        t = check_times(rec.time_ns, self._where)
         columns = extra_columns(rec.extra, len(t), self._where) if rec.extra else []
         self._init_sensor(
             rec.info, calibration, orientations, rec.mag is not None, columns, rec.truth is not None, FRAME_ID
@@ -429,7 +429,7 @@ def read_multi_session(path: str | os.PathLike[str], *, reader: str = "auto") ->
         listed without its IMU topic, or the reader's own errors.
     """
     where = str(path)
-    by_topic, meta, _ = _load(path, reader)
+    by_topic, meta, _ = load_channels(path, reader)
     info = meta.get(META_SENSORS)
     if info is None:
         raise McapFormatError(
