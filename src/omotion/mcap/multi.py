@@ -356,7 +356,7 @@ def _check_joint(j: JointTrack, where: str) -> None:
                 expected=f"({n}, 3)",
                 found=str(np.shape(a)),
             )
-    _check_times(np.asarray(j.time_ns, dtype=np.int64), f"{where} joint {j.name}")
+    check_times(np.asarray(j.time_ns, dtype=np.int64), f"{where} joint {j.name}")
 
 
 def _read_joints(by_topic: Mapping[str, Any], meta: Mapping[str, dict], where: str) -> dict[str, JointTrack]:
