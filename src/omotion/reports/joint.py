@@ -22,7 +22,6 @@ from .analysis_types import RepetitionResult
 __all__ = ["JointSummary", "joint_summary", "joint_figure", "joint_section_html"]
 
 
-
 @dataclass(frozen=True)
 class JointSummary:
     """What the report says about a joint (angles in degrees, times in s from the first sample)."""
