@@ -53,7 +53,7 @@ from . import __version__
 from ._io import LOCK_NAME, folder_lock, read_json, refuse_input_overwrite, remove_stale_temps
 from .config import config_hashes, file_sha256
 from .errors import BatchError, CalibrationError, OmotionError, OutputExistsError
-from .reports._text import display_safe
+from .reports._text import display_safe, spreadsheet_safe
 
 log = logging.getLogger(__name__)
 
@@ -1141,15 +1141,16 @@ def study_csv_text(
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(STUDY_COLUMNS)
     for r in results:
-        base = [display_safe(x) for x in (r.input_name, r.subject, r.session, r.activity, r.start_time)]
+        cells = (r.input_name, r.subject, r.session, r.activity, r.start_time)
+        base = [spreadsheet_safe(x) for x in cells]
         base.append(r.status)
         if not r.ok:
-            w.writerow(base + ["", "", "", display_safe(r.error)])
+            w.writerow(base + ["", "", "", spreadsheet_safe(r.error)])
             continue
         for metric, value, unit in r.metrics:
             w.writerow(base + [metric, _csv_value(value), unit, ""])
         for n in r.notes:
-            w.writerow(base + ["note", "", "", display_safe(n)])
+            w.writerow(base + ["note", "", "", spreadsheet_safe(n)])
     return buf.getvalue()
 
 

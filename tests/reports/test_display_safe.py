@@ -15,7 +15,7 @@ from markupsafe import Markup
 from report_helpers import make_session
 
 from omotion.batch import SessionResult, study_csv_text
-from omotion.reports._text import display_safe, display_safe_all, shorten
+from omotion.reports._text import display_safe, display_safe_all, shorten, spreadsheet_safe
 from omotion.reports.figures import safe_label
 from omotion.reports.html import build_report, render_html
 from omotion.reports.pdf import typst_inputs
@@ -122,6 +122,28 @@ def test_bidi_strings_in_the_study_csv_and_html():
     assert "\u202e" not in data and "\u2067" not in data and "st<U+202E>" in data
     assert "\u202e" not in html and "\u2067" not in html and "st&lt;U+202E&gt;" in html
     assert "a&lt;U+202E&gt;txt.exe" in html and "bad &lt;U+2067&gt;thing" in html
+
+
+@pytest.mark.parametrize("start", ["=", "+", "-", "@", "\t", "\r"])
+def test_study_csv_cells_never_start_a_formula(start):
+    """A subject, session, activity, input name, error or note that a spreadsheet would run as a
+    formula (OWASP CSV injection) is written with a leading quote; numbers as text stay numbers.
+    """
+    evil = start + 'HYPERLINK("http://x.invalid","open")'
+    ok = SessionResult(evil, "", "ok", subject=evil, session=evil, activity=evil, notes=(evil,))
+    ok = dataclasses.replace(ok, metrics=(("rom_roll_range", 42.5, "deg"), ("label", "-1.5", "")))
+    bad = SessionResult("b.txt", "", "failed", error=evil, subject="-2")
+    rows = [r for r in csv.reader(io.StringIO(study_csv_text([ok, bad]))) if r and not r[0].startswith("#")]
+    header, cells = rows[0], [c for row in rows[1:] for c in row]
+    assert header[0] == "input"
+    for c in cells:
+        assert not c.startswith(("=", "+", "@", "\t", "\r")), c
+        assert not c.startswith("-") or c in ("-1.5", "-2"), c
+    # a tab or CR is already shown as <U+0009>/<U+000D> (display_safe): nothing left to quote
+    want = "'" + evil if start in "=+-@" else f"<U+{ord(start):04X}>" + evil[1:]
+    # ok: 3 rows (2 metrics, 1 note) x 4 text cells, + the note; bad: its error
+    assert cells.count(want) == 14 and "-1.5" in cells and "-2" in cells
+    assert spreadsheet_safe(evil) == want and spreadsheet_safe(3.0) == 3.0
 
 
 def test_figure_labels_cut_with_an_ellipsis():

@@ -43,6 +43,26 @@ def display_safe(text: Any) -> Any:
     return "".join(f"<U+{ord(c):04X}>" if _escape(c) else c for c in text)
 
 
+#: First characters that make a spreadsheet (Excel, LibreOffice, Google Sheets) read a CSV cell as a
+#: formula (OWASP "CSV injection"): ``=HYPERLINK(...)`` in a subject name would run on opening.
+_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+
+
+def spreadsheet_safe(text: Any) -> Any:
+    """:func:`display_safe` of a CSV text cell, with a leading ``'`` where the cell would otherwise
+    start a formula (``=``, ``+``, ``-``, ``@``, tab, CR); a number written as text ("-1.5") is left
+    alone. Non-strings are returned unchanged. ``spreadsheet_safe("=1+1") == "'=1+1"``.
+    """
+    text = display_safe(text)
+    if not isinstance(text, str) or not text.startswith(_FORMULA_START):
+        return text
+    try:
+        float(text)
+    except ValueError:
+        return "'" + text
+    return text
+
+
 def display_safe_all(value: Any) -> Any:
     """:func:`display_safe` on every string inside dicts, lists and tuples (keys included); other
     values (numbers, markup objects that are not ``str``) unchanged.
