@@ -256,9 +256,11 @@ def test_scheduler_killed_mid_study_stops_the_batch_with_a_message(study, dask_c
 
 def test_identity_mismatch_is_a_failed_row(tmp_path):
     """A worker with another omotion or other configs does not compute a row of this study."""
-    from omotion.batch import _Task, _task
+    from omotion.executors import Task, run_task
 
-    r = _task(_Task(str(tmp_path / "x.txt"), str(tmp_path / "o"), FAST, "x.txt", ("0.0.0-other", "ab" * 32)))
+    r = run_task(
+        Task(str(tmp_path / "x.txt"), str(tmp_path / "o"), FAST, "x.txt", ("0.0.0-other", "ab" * 32))
+    )
     assert isinstance(r, SessionResult) and r.status == "failed"
     assert "another omotion or other configs" in r.error and "0.0.0-other" in r.error
     assert not (tmp_path / "o").exists()
