@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from .conventions import NS_PER_S
 from .errors import CalibrationError, ConfigError
 
 __all__ = [
@@ -224,7 +225,7 @@ def joint_track(res: JointResult) -> Any:
 
 def joint_csv_text(time_ns: np.ndarray, angles_deg: np.ndarray, sigma_deg: np.ndarray, t0_ns: int) -> str:
     """``joint_<name>.csv``: :data:`CSV_COLUMNS`, time in s from ``t0_ns``, angles to 1e-4°."""
-    t = (np.asarray(time_ns, dtype=np.int64) - int(t0_ns)) / 1e9
+    t = (np.asarray(time_ns, dtype=np.int64) - int(t0_ns)) / NS_PER_S
     data = np.column_stack([t, angles_deg, sigma_deg])
     buf = io.StringIO()
     buf.write(",".join(CSV_COLUMNS) + "\n")

@@ -23,7 +23,6 @@ folder (:func:`omotion._io.folder_lock`).
 
 from __future__ import annotations
 
-import hashlib
 import html as _html
 import json
 import os
@@ -34,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
+from .config import file_sha256
 from .errors import CalibrationError, OmotionError, OutputExistsError
 
 __all__ = ["MultiRunResult", "run_multi_session", "combine_sensor_pages"]
@@ -55,14 +55,6 @@ class MultiRunResult:
     notes: tuple[str, ...] = ()
     alignment: dict[str, Any] = field(default_factory=dict)
     joint: dict[str, Any] = field(default_factory=dict)
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def planned_outputs(sensors: tuple[str, ...], pdf: bool, joint: Any = None) -> list[str]:
@@ -220,7 +212,7 @@ def _pipeline(
         **({"joint": f"{req.joint}:{req.side}", "no_mag": no_mag} if req is not None else {}),
         "filters": ",".join(filters),
         "config_sha256": config_hashes(),
-        "source_sha256": {n: _sha256(p) for n, p in inputs.items() if p.is_file()},
+        "source_sha256": {n: file_sha256(p) for n, p in inputs.items() if p.is_file()},
     }
     ow = opts.overwrite
     write_multi_session(
@@ -319,7 +311,7 @@ def _pipeline(
         **({"joint": _joint_summary(jres)} if jres is not None else {}),
         "omotion_version": __version__,
         "command": prov["command"],
-        "outputs": {a: _sha256(out / a) for a in planned if (out / a).is_file()},
+        "outputs": {a: file_sha256(out / a) for a in planned if (out / a).is_file()},
     }
     write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=2, sort_keys=True), overwrite=True)
     return MultiRunResult(

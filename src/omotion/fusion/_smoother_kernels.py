@@ -12,10 +12,11 @@ passes can run in threads.
 The same algorithm is written out sample by sample in plain numpy in
 :mod:`omotion.fusion.reference_ekf`; the tests compare the two for epochs of 1 and 4 samples.
 
-Length (issue 10 item 9: ~930 lines, kept whole on purpose): the kernels share private numba
-helpers (quaternion algebra, the scalar and block updates) and the packed layouts (:data:`TRIU`, the
-parameter vector) of :mod:`omotion.fusion.smoother`; kept in one module, the helpers stay private to
-the kernels.
+Length (1,042 lines, kept whole on purpose): the forward, backward and chunked-pass kernels share
+private numba helpers (quaternion algebra, the scalar and block updates) and the packed layouts
+(:data:`TRIU`, the parameter vector) of :mod:`omotion.fusion.smoother`; split across modules, those
+helpers would become cross-module API of compiled code that nothing outside the kernels should call.
+Kept in one module, the helpers stay private to the kernels.
 """
 
 from __future__ import annotations

@@ -6,6 +6,7 @@ session info. The fault table is in :mod:`omotion.ingest.raw`.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -76,6 +77,45 @@ def _times_ns(t: np.ndarray, kind: str, lines: np.ndarray, name: str, findings: 
     return np.rint(v).astype(np.int64)
 
 
+def drop_nonfinite_core(
+    table: np.ndarray, lines: np.ndarray, layout: Any, colnames: Sequence[str], findings: _Findings
+) -> tuple[np.ndarray, np.ndarray]:
+    """``table`` and ``lines`` without the rows whose time, acc or gyr is not a finite number, each
+    kind recorded in ``findings`` (``nan_value``: "inf" text or an overflow such as "1e999";
+    ``missing_value``: an empty field, naming its column). The one rule for the whole-file reader and
+    the recorder's blocks.
+    """
+    core_idx = [layout.time_index, *layout.acc, *layout.gyr]
+    # a column sum is finite only if every value is (one pass, no temporary): the clean case costs a
+    # few reductions
+    if _columns_finite(table, core_idx):
+        return table, lines
+    core = table[:, core_idx]
+    inf_rows = np.isinf(core).any(axis=1)
+    if inf_rows.any():
+        findings.add(
+            FindingKind.NAN_VALUE,
+            "warning",
+            "rows with a NaN/inf value skipped",
+            lines[inf_rows],
+            count=int(inf_rows.sum()),
+            example="expected a finite number, found inf or an overflow",
+        )
+    nan_rows = np.isnan(core).any(axis=1) & ~inf_rows
+    if nan_rows.any():
+        j = int(np.flatnonzero(np.isnan(core[np.flatnonzero(nan_rows)[0]]))[0])
+        findings.add(
+            FindingKind.MISSING_VALUE,
+            "warning",
+            "rows with an empty time/acc/gyr field skipped",
+            lines[nan_rows],
+            count=int(nan_rows.sum()),
+            example=f"expected a number in column {colnames[core_idx[j]]}, found an empty field",
+        )
+    ok = ~(inf_rows | nan_rows)
+    return table[ok], lines[ok]
+
+
 def _assemble(
     table: np.ndarray,
     lines: np.ndarray,
@@ -94,35 +134,7 @@ def _assemble(
     bad_extra: set[int],
     colnames: list[str],
 ) -> Recording:
-    core_idx = [layout.time_index, *layout.acc, *layout.gyr]
-    # "inf" text or an overflow ("1e999") give inf, empty fields NaN; a column sum is finite only if
-    # every value is (one pass, no temporary), so the clean case costs a few reductions
-    all_finite = _columns_finite(table, core_idx)
-    if not all_finite:
-        core = table[:, core_idx]
-        inf_rows = np.isinf(core).any(axis=1)
-        if inf_rows.any():
-            findings.add(
-                FindingKind.NAN_VALUE,
-                "warning",
-                "rows with a NaN/inf value skipped",
-                lines[inf_rows],
-                count=int(inf_rows.sum()),
-                example="expected a finite number, found inf or an overflow",
-            )
-        nan_rows = np.isnan(core).any(axis=1) & ~inf_rows
-        if nan_rows.any():
-            j = int(np.flatnonzero(np.isnan(core[np.flatnonzero(nan_rows)[0]]))[0])
-            findings.add(
-                FindingKind.MISSING_VALUE,
-                "warning",
-                "rows with an empty time/acc/gyr field skipped",
-                lines[nan_rows],
-                count=int(nan_rows.sum()),
-                example=f"expected a number in column {colnames[core_idx[j]]}, found an empty field",
-            )
-        ok = ~(inf_rows | nan_rows)
-        table, lines = table[ok], lines[ok]
+    table, lines = drop_nonfinite_core(table, lines, layout, colnames, findings)
 
     mag = None
     if layout.mag is not None:

@@ -21,6 +21,7 @@ import numpy as np
 from ..ingest.profiles import DeviceProfile
 
 # private helpers of the raw reader, reused on purpose (see the module docstring)
+from ..ingest.raw_assemble import drop_nonfinite_core
 from ..ingest.raw_findings import _META_RE, _NUMBER_RE, _Findings
 from ..ingest.raw_header import _Header, _Layout, _merge, read_header
 from ..ingest.raw_parse import _parse_slow
@@ -229,34 +230,7 @@ class StreamLayout:
         )
         table, ln = slow.table, slow.lines
         lay = self.layout
-        core_idx = [lay.time_index, *lay.acc, *lay.gyr]
-        core = table[:, core_idx]
-        fin = np.isfinite(core)
-        if not fin.all():
-            inf_rows = np.isinf(core).any(axis=1)
-            if inf_rows.any():
-                self.findings.add(
-                    FindingKind.NAN_VALUE,
-                    "warning",
-                    "rows with a NaN/inf value skipped",
-                    ln[inf_rows],
-                    count=int(inf_rows.sum()),
-                    example="expected a finite number, found inf or an overflow",
-                )
-            nan_rows = np.isnan(core).any(axis=1) & ~inf_rows
-            if nan_rows.any():
-                j = int(np.flatnonzero(np.isnan(core[np.flatnonzero(nan_rows)[0]]))[0])
-                self.findings.add(
-                    FindingKind.MISSING_VALUE,
-                    "warning",
-                    "rows with an empty time/acc/gyr field skipped",
-                    ln[nan_rows],
-                    count=int(nan_rows.sum()),
-                    example=f"expected a number in column {self.header.raw_columns[core_idx[j]]}, "
-                    "found an empty field",
-                )
-            keep = ~(inf_rows | nan_rows)
-            table, ln = table[keep], ln[keep]
+        table, ln = drop_nonfinite_core(table, ln, lay, self.header.raw_columns, self.findings)
         if lay.mag is not None and len(table):
             mag = table[:, lay.mag]
             fin_m = np.isfinite(mag)
