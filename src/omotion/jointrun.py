@@ -46,6 +46,8 @@ __all__ = [
     "result_from_track",
     "auto_no_mag_reason",
     "MAG_DISTURBED_MAX_FRACTION",
+    "JointFusion",
+    "fuse_for_joint",
 ]
 
 #: A joint sensor whose main filter flags the magnetic field disturbed on more than this fraction of
@@ -183,6 +185,55 @@ def auto_no_mag_reason(
                     f"(more than {100 * MAG_DISTURBED_MAX_FRACTION:.0f} %)"
                 )
     return "; ".join(reasons)
+
+
+@dataclass(frozen=True)
+class JointFusion:
+    """Every sensor of a session fused, with the joint's magnetometer decision applied.
+
+    ``recordings``: what was fused (without the magnetometer where the heading comes from the hinge;
+    the fused file stores these); ``orientations``: sensor → filter name → Orientation, the main
+    filter first; ``no_mag_reason``: why the joint's sensors were fused without their magnetometers
+    although ``--no-mag`` was not asked for ("" otherwise).
+    """
+
+    recordings: dict[str, Any]
+    orientations: dict[str, dict[str, Any]]
+    no_mag_reason: str = ""
+
+
+def fuse_for_joint(
+    req: JointRequest | None,
+    recordings: Mapping[str, Any],
+    fuse_one: Any,
+    *,
+    no_mag: bool = False,
+    cal_errors: Mapping[str, str] | None = None,
+) -> JointFusion:
+    """Fuse every sensor (``fuse_one(sensor, recording) -> {filter: Orientation}``, main filter first)
+    and decide the joint's heading source: the one rule for ``omotion run`` and ``omotion fuse``.
+
+    ``no_mag`` (asked for): every sensor without its magnetometer. Otherwise, for a joint, the
+    automatic ``--no-mag`` of :func:`auto_no_mag_reason`: first on the calibrations (``cal_errors``,
+    known before fusing), then on the main filter's disturbance flags (known after): the joint's two
+    sensors are fused again without their magnetometers; the other sensors keep theirs.
+    """
+    joint_sensors = () if req is None else (req.proximal, req.distal)
+    auto = auto_no_mag_reason(req, cal_errors) if req is not None and not no_mag else ""
+
+    def six_d(n: str) -> bool:
+        return no_mag or (bool(auto) and n in joint_sensors)
+
+    used = {n: strip_mag(r) if six_d(n) else r for n, r in recordings.items()}
+    out = {n: fuse_one(n, r) for n, r in used.items()}
+    if req is not None and not no_mag and not auto:
+        main = {n: next(iter(out[n].values())) for n in joint_sensors}
+        auto = auto_no_mag_reason(req, None, main)
+        if auto:
+            for n in joint_sensors:
+                used[n] = strip_mag(recordings[n])
+                out[n] = fuse_one(n, used[n])
+    return JointFusion(used, out, auto)
 
 
 def strip_mag(rec: Any) -> Any:

@@ -442,32 +442,23 @@ def _pipeline(
             else json.dumps({"schema_version": 1, "sensor": n, "error": cal_errors[n]})
         )
         write_text_atomic(out / f"calibration.{n}.json", text, overwrite=ow)
-    from .jointrun import auto_no_mag_reason, strip_mag
-
-    # automatic --no-mag: a joint sensor's magnetometer not calibrated (known now) or disturbed (known
-    # from its fusion): the joint's sensors are fused 6-D and the hinge gives the relative heading
-    auto = auto_no_mag_reason(req, cal_errors) if req is not None and not no_mag else ""
-    joint_sensors = () if req is None else (req.proximal, req.distal)
-
-    def six_d(n: str) -> bool:
-        return no_mag or (bool(auto) and n in joint_sensors)
+    from .jointrun import fuse_for_joint
 
     def fuse_sensor(n: str, rec: Any) -> dict[str, Any]:
         res: dict[str, Any] = {}
         for i, f in enumerate(filters):
             try:
-                res[f] = fuse(strip_mag(rec) if six_d(n) else rec, cals[n], filter=f)
+                res[f] = fuse(rec, cals[n], filter=f)
             except OmotionError as exc:
                 if i == 0:
                     raise
                 notes.append(f"sensor {n}: reference filter {f} not run: {exc}")
         return res
 
-    orientations = {n: fuse_sensor(n, rec) for n, rec in recs.items()}
-    if req is not None and not no_mag and not auto:
-        auto = auto_no_mag_reason(req, None, {n: orientations[n][filters[0]] for n in joint_sensors})
-        if auto:
-            orientations.update({n: fuse_sensor(n, recs[n]) for n in joint_sensors})
+    # automatic --no-mag: a joint sensor's magnetometer not calibrated (known now) or disturbed (known
+    # from its fusion): the joint's sensors are fused 6-D and the hinge gives the relative heading
+    jf = fuse_for_joint(req, recs, fuse_sensor, no_mag=no_mag, cal_errors=cal_errors)
+    orientations, auto = jf.orientations, jf.no_mag_reason
     if auto:
         notes.append(f"{req.joint}: heading from the hinge (automatic --no-mag): {auto}")
     jres = None
@@ -480,7 +471,7 @@ def _pipeline(
         write_joint_files(jres, out, overwrite=ow)
         tracks = [joint_track(jres)]
     write_multi_session(
-        {n: strip_mag(r) if six_d(n) else r for n, r in recs.items()},
+        jf.recordings,
         out / "fused.mcap",
         session=name,
         alignment=alignment.to_dict(),

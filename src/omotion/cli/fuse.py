@@ -304,43 +304,42 @@ def _fuse_sensors(
     if output.exists() and not overwrite:
         raise OutputExistsError("output exists", where=str(output), expected="a new file or --overwrite")
     req = None
-    auto_reason = ""
+    cal_errors: dict[str, str] = {}
     if joint is not None:
-        from ..jointrun import auto_no_mag_reason, parse_joint, require_sensors
+        from ..jointrun import parse_joint, require_sensors
 
         req = parse_joint(joint)
         require_sensors(req, sensors)
-        if not no_mag:  # a joint sensor without calibration: heading from the hinge (automatic --no-mag)
-            missing = {
-                s: "no --calibration given" for s in (req.proximal, req.distal) if cal_paths[s] is None
-            }
-            auto_reason = auto_no_mag_reason(req, missing)
-            no_mag = bool(auto_reason)
+        cal_errors = {s: "no --calibration given" for s in (req.proximal, req.distal) if cal_paths[s] is None}
     ms = read_multi_session(session)
     recs = {n: ms.recording(n) for n in sensors}
     joint_cal = None
     if req is not None:
-        from ..jointrun import calibrate_session_joint, strip_mag
+        from ..jointrun import calibrate_session_joint
 
         joint_cal = calibrate_session_joint(req, recs)
-        if no_mag:
-            recs = {n: strip_mag(r) for n, r in recs.items()}
     cals = {}
-    results = {}
     for sensor in sensors:
-        rec = recs[sensor]
         cal = None
         if cal_paths[sensor] is not None:
             cal = load_calibration(cal_paths[sensor], require_device=not allow_other_device)
-        elif not no_mag:
-            log.warning("sensor %s: no calibration given, the magnetometer is used as recorded", sensor)
         if cal is not None and allow_other_device:
             from ..calibration.validate import allow_other_device as record_override
 
-            cal = record_override(cal, rec, "omotion fuse --allow-other-device")
-        log.info("fusing sensor %s (%d samples) with %s", sensor, len(rec), ", ".join(names))
+            cal = record_override(cal, recs[sensor], "omotion fuse --allow-other-device")
         cals[sensor] = cal
-        results[sensor] = api.fuse(rec, cal, filter=names, params=params or None)
+
+    def fuse_one(sensor: str, rec: Any) -> dict[str, Any]:
+        if cals[sensor] is None and rec.mag is not None:
+            log.warning("sensor %s: no calibration given, the magnetometer is used as recorded", sensor)
+        log.info("fusing sensor %s (%d samples) with %s", sensor, len(rec), ", ".join(names))
+        return api.fuse(rec, cals[sensor], filter=names, params=params or None)
+
+    from ..jointrun import fuse_for_joint
+
+    jf = fuse_for_joint(req, recs, fuse_one, no_mag=no_mag, cal_errors=cal_errors)
+    recs, results, auto_reason = jf.recordings, jf.orientations, jf.no_mag_reason
+    no_mag = no_mag or bool(auto_reason)
     tracks = []
     jres = None
     if req is not None:
