@@ -83,3 +83,61 @@ def test_the_delay_comes_with_the_device():
     assert np.array_equal(b.quat, run_filter("smoother", plain, {"sample_delay_s": 0.0026}).quat)
     # an explicit value wins over the device's
     assert run_filter("smoother", broad_like, {"sample_delay_s": 0.0}).params["sample_delay_used_s"] == 0.0
+
+
+def _site_configs(tmp_path, monkeypatch, *profiles: str):
+    """A config folder of the shipped device profiles plus ``profiles`` (TOML texts), in use."""
+    import shutil
+
+    from omotion.config import default_config_dir
+
+    shutil.copytree(default_config_dir() / "devices", tmp_path / "devices")
+    for i, text in enumerate(profiles):
+        (tmp_path / "devices" / f"site{i}.toml").write_text(text)
+    monkeypatch.setenv("OMOTION_CONFIG_DIR", str(tmp_path))
+
+
+def test_the_delays_live_in_the_device_profiles(tmp_path, monkeypatch):
+    """The shipped profiles: BROAD's IMU 2.6 ms (its own profile), the O-Motion's not measured (its
+    table empty: None, so 0 applied); a site adds a device with a profile of its own.
+    """
+    from omotion.ingest.profiles import load_profile
+
+    p = load_profile("myon-aktos-t")
+    assert p.sample_delay_devices == ("myon aktos-t",) and p.sample_delay_s == 0.0026
+    o = load_profile("o-motion")
+    assert o.sample_delay_devices == () and o.sample_delay_s is None
+    assert latency.device_sample_delay_s("O-Motion 9DOF AHRS (simulated)") is None
+    assert latency.device_sample_delay_s("") is None and latency.device_sample_delay_s(None) is None
+    _site_configs(
+        tmp_path,
+        monkeypatch,
+        'name = "lab-imu"\n[sample_delay]\ndevices = ["Lab IMU v2"]\ndelay_s = 0.004\n',
+    )
+    assert latency.device_sample_delay_s("lab imu V2 #17") == 0.004
+    assert latency.device_sample_delay_s("myon aktos-t") == 0.0026
+    assert latency.device_sample_delay_s("another sensor") is None
+
+
+def test_delay_tables_are_checked(tmp_path, monkeypatch):
+    """A typo in the table, a delay without a device, a delay out of range, and two profiles that
+    disagree on one device are refused with what was expected and what was found.
+    """
+    import pytest
+
+    from omotion.errors import ConfigError
+    from omotion.ingest.profiles import profile_from_dict
+
+    with pytest.raises(ConfigError, match="delay_ms"):
+        profile_from_dict({"name": "x", "sample_delay": {"devices": ["x"], "delay_ms": 2.6}})
+    with pytest.raises(ConfigError, match="without devices"):
+        profile_from_dict({"name": "x", "sample_delay": {"delay_s": 0.002}})
+    for bad in (-0.001, 1.5, float("nan")):
+        with pytest.raises(ConfigError, match="out of range"):
+            profile_from_dict({"name": "x", "sample_delay": {"devices": ["x"], "delay_s": bad}})
+    with pytest.raises(ConfigError, match="must be a list"):
+        profile_from_dict({"name": "x", "sample_delay": {"devices": "x", "delay_s": 0.002}})
+    _site_configs(tmp_path, monkeypatch, 'name = "other"\n[sample_delay]\ndevices = ["aktos"]\ndelay_s = 0.001\n')
+    with pytest.raises(ConfigError, match="disagree") as e:
+        latency.device_sample_delay_s("myon aktos-t (myon AG)")
+    assert "0.0026" in str(e.value) and "0.001" in str(e.value) and "myon-aktos-t" in str(e.value)

@@ -23,6 +23,7 @@ TOML layout (every key optional except ``name``; see ``configs/devices/o-motion.
                  extra = ["temp_c", "status"]
     [time]       time_ms = "ms", timestamp_us = "counter_us32"   # candidate columns → kind
     [rate]       warn_fraction = 0.005, error_fraction = 0.10
+    [sample_delay]  devices = ["o-motion"], delay_s = 0.0026   # see DeviceProfile.sample_delay_s
 """
 
 from __future__ import annotations
@@ -121,6 +122,12 @@ class DeviceProfile:
         Ingest fails when more rows than ``max(10, fraction · rows)`` had to be skipped.
     rate_warn_fraction, rate_error_fraction
         Relative disagreement between measured and nominal rate that gives a warning / an error.
+    sample_delay_devices, sample_delay_s
+        ``[sample_delay]``: the delay of the IMU's samples behind their timestamps (its internal
+        low-pass filters), s, measured against a reference, for the recordings whose device name
+        (``SessionInfo.device``) contains one of ``sample_delay_devices`` (case-insensitive). The
+        smoother advances its estimate by it (:mod:`omotion.fusion.smoother.latency`, which owns the
+        look-up). ``None``: not measured (0 applied).
     """
 
     name: str
@@ -144,9 +151,32 @@ class DeviceProfile:
     max_bad_row_fraction: float = 0.01
     rate_warn_fraction: float = 0.005
     rate_error_fraction: float = 0.10
+    sample_delay_devices: tuple[str, ...] = ()
+    sample_delay_s: float | None = None
 
     def __post_init__(self) -> None:
         where = f"device profile {self.name!r}"
+        if not all(isinstance(d, str) and d.strip() for d in self.sample_delay_devices):
+            raise ConfigError(
+                "sample_delay.devices must be non-empty device names",
+                where=where,
+                found=repr(self.sample_delay_devices),
+            )
+        if self.sample_delay_s is not None:
+            if not 0.0 <= self.sample_delay_s < 1.0:
+                raise ConfigError(
+                    "sample_delay.delay_s out of range",
+                    where=where,
+                    expected="a delay in seconds, 0 <= delay_s < 1",
+                    found=repr(self.sample_delay_s),
+                )
+            if not self.sample_delay_devices:
+                raise ConfigError(
+                    "sample_delay.delay_s without devices",
+                    where=where,
+                    expected='devices = ["<part of the device name>", ...] beside delay_s',
+                    found="no devices",
+                )
         for s in SENSORS:
             unit = getattr(self, f"{s}_unit")
             if unit is not None and unit.strip().lower() != "lsb":
@@ -223,12 +253,14 @@ _TOP_KEYS = {
     "columns",
     "time",
     "rate",
+    "sample_delay",
 }
 _SECTION_KEYS = {
     "units": {"acc", "gyr", "mag", "acc_lsb_per_g", "gyr_lsb_per_dps", "mag_lsb_per_ut"},
     "ranges": {"acc_range_g", "gyr_range_dps", "mag_range_ut"},
     "columns": {"acc", "gyr", "mag", "extra"},
     "rate": {"warn_fraction", "error_fraction"},
+    "sample_delay": {"devices", "delay_s"},
 }
 
 
@@ -313,6 +345,14 @@ def profile_from_dict(d: dict[str, Any], *, where: str = "device profile") -> De
         kw["rate_warn_fraction"] = num(rate["warn_fraction"], "rate.warn_fraction")
     if "error_fraction" in rate:
         kw["rate_error_fraction"] = num(rate["error_fraction"], "rate.error_fraction")
+    delay = d.get("sample_delay", {})
+    if "devices" in delay:
+        v = delay["devices"]
+        if not isinstance(v, list) or not all(isinstance(c, str) for c in v):
+            raise ConfigError("sample_delay.devices must be a list of names", where=where, found=repr(v))
+        kw["sample_delay_devices"] = tuple(v)
+    if "delay_s" in delay:
+        kw["sample_delay_s"] = num(delay["delay_s"], "sample_delay.delay_s")
     try:
         return DeviceProfile(**kw)
     except ConfigError as exc:

@@ -59,7 +59,7 @@ Model (all choices documented here, parameters in :class:`SmootherParams`)
 * Sample delay (``sample_delay_s``, :mod:`~omotion.fusion.smoother.latency`): the estimate is advanced
   by the delay of the device's samples behind their timestamps, ``q ⊗ exp((ω_{k+1} − b) τ)``, so it is
   the orientation at the timestamp. The delay is the device's (``SessionInfo.device`` looked up in
-  ``latency.SAMPLE_DELAY_S_BY_DEVICE``: BROAD's IMU 2.6 ms, measured; 0 for devices not listed, the
+  the ``[sample_delay]`` of its device profile: BROAD's IMU 2.6 ms, measured; 0 for devices not listed, the
   O-Motion among them) unless the parameter sets one. On BROAD it lowers the mean RMSE from 1.282° to
   1.131° (inclination 0.492° → 0.311°): every trial's best shift is 0.5-1.0 sample of 3.5 ms.
 * Two passes, composed: the result takes the **inclination** of a pass that ignores the

@@ -15,23 +15,44 @@ from __future__ import annotations
 import numpy as np
 
 from ...conventions import quat_from_rotvec, quat_mul, quat_normalize
-
-# measured sample delays, s, by a lower-case part of ``SessionInfo.device``: BROAD's IMU (every one of
-# the 14 shared trials best at 0.5-1.0 sample of 3.5 ms, leave-one-trial-out 0.75 sample on all 14)
-SAMPLE_DELAY_S_BY_DEVICE: dict[str, float] = {"myon aktos-t": 0.0026}
+from ...errors import ConfigError
 
 BLOCK = 1 << 18  # samples per block: bounded temporaries on day-long recordings
 
 
 def device_sample_delay_s(device: str | None) -> float | None:
-    """The measured sample delay (s) of a device named in :data:`SAMPLE_DELAY_S_BY_DEVICE`, None for
-    any other (the O-Motion's own delay has not been measured against a reference).
+    """The measured sample delay (s) of the recording's device, from the device profiles.
+
+    Every profile of the config folder (``configs/devices/*.toml``, :mod:`omotion.ingest.profiles`)
+    may carry a ``[sample_delay]`` table: ``devices`` (parts of a device name, case-insensitive) and
+    ``delay_s``. ``device`` (``SessionInfo.device``) gets the delay of the profiles whose ``devices``
+    it contains: BROAD's IMU ("myon aktos-t", ``myon-aktos-t.toml``) 2.6 ms. None when no profile
+    names it or its profile has no ``delay_s`` (the O-Motion's has not been measured against a
+    reference); a site adds its own device with a profile of its own.
+
+    Raises
+    ------
+    ConfigError
+        Two profiles name the device with different delays (which to apply is not for the code to
+        guess).
     """
+    from ...ingest.profiles import available_profiles, load_profile
+
     name = (device or "").lower()
-    for key, delay in SAMPLE_DELAY_S_BY_DEVICE.items():
-        if key in name:
-            return delay
-    return None
+    if not name:
+        return None
+    found: list[tuple[str, str, float | None]] = []
+    for prof in available_profiles():
+        p = load_profile(prof)
+        found += [(p.name, k, p.sample_delay_s) for k in p.sample_delay_devices if k.lower() in name]
+    if len({f[2] for f in found}) > 1:
+        raise ConfigError(
+            "device profiles disagree on the sample delay",
+            where=f"device {device!r}",
+            expected="one [sample_delay] delay_s for a device",
+            found=", ".join(f"{p} ({k!r}): {d if d is not None else 'not measured'}" for p, k, d in found),
+        )
+    return found[0][2] if found else None
 
 
 def delay_for(params_delay_s: float, inputs_delay_s: float | None) -> float:

@@ -101,7 +101,8 @@ class SmootherParams:
         estimate is advanced by it (:mod:`~omotion.fusion.smoother.latency`), so it is the orientation at
         the timestamp. 0: the samples' own instants (bit for bit the estimate without it). Negative
         (the default, -1): the recording's device's measured delay
-        (``latency.SAMPLE_DELAY_S_BY_DEVICE``; 0 for a device not listed, the O-Motion among them).
+        (``[sample_delay]`` of its device profile, ``latency.device_sample_delay_s``; 0 for a device
+        not listed or not measured, the O-Motion among them).
     mag_reject_z, mag_reject_z_low
         Magnetic disturbance rejection (:mod:`~omotion.fusion.smoother.rejection`): a sample whose field
         is inconsistent with the gyroscope beyond ``mag_reject_z`` robust standard deviations of the
