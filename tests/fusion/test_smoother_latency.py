@@ -137,7 +137,8 @@ def test_delay_tables_are_checked(tmp_path, monkeypatch):
             profile_from_dict({"name": "x", "sample_delay": {"devices": ["x"], "delay_s": bad}})
     with pytest.raises(ConfigError, match="must be a list"):
         profile_from_dict({"name": "x", "sample_delay": {"devices": "x", "delay_s": 0.002}})
-    _site_configs(tmp_path, monkeypatch, 'name = "other"\n[sample_delay]\ndevices = ["aktos"]\ndelay_s = 0.001\n')
+    other = 'name = "other"\n[sample_delay]\ndevices = ["aktos"]\ndelay_s = 0.001\n'
+    _site_configs(tmp_path, monkeypatch, other)
     with pytest.raises(ConfigError, match="disagree") as e:
         latency.device_sample_delay_s("myon aktos-t (myon AG)")
     assert "0.0026" in str(e.value) and "0.001" in str(e.value) and "myon-aktos-t" in str(e.value)

@@ -44,7 +44,9 @@ def test_profile_from_path_and_unknown_name(tmp_path):
     assert prof.acc_columns == ("AX", "AY", "AZ") and prof.time_columns == (("stamp", "us"),)
     assert prof.acc_range_g == 8.0 and prof.nominal_rate_hz == 200.0
     assert prof.gyr_unit == "dps"  # untouched fields keep the defaults
-    with pytest.raises(ConfigError, match="unknown device profile; expected one of generic-csv, myon-aktos-t, o-motion"):
+    with pytest.raises(
+        ConfigError, match="unknown device profile; expected one of generic-csv, myon-aktos-t, o-motion"
+    ):
         load_profile("no-such-device")
     with pytest.raises(ConfigError, match="device profile file not found"):
         load_profile(tmp_path / "missing.toml")
