@@ -21,7 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-RULE_OFF = {"sigma_heading_scale": 1.0, "sigma_tilt_scale": 1.0, "sigma_residual_gain": 0.0}
+RULE_OFF = {
+    "sigma_heading_scale": 1.0,
+    "sigma_tilt_scale": 1.0,
+    "sigma_residual_gain": 0.0,
+    "sigma_floor_deg": 0.0,
+    "sigma_correction_gain": 0.0,
+    "sigma_tilt_rate_s": 0.0,
+}
 
 
 def _run(path: Path, cache: Path | None) -> dict[str, np.ndarray]:
@@ -44,6 +51,9 @@ def _run(path: Path, cache: Path | None) -> dict[str, np.ndarray]:
         "movement": rec.truth.movement,
         "mag": mag,
         "mag_used": o.diagnostics["mag_used"],
+        "heading_correction": o.diagnostics.get("heading_correction_rad", np.zeros(len(o))),
+        "gyr": np.asarray(inputs.gyr, dtype=float),
+        "bias": o.gyro_bias_rad_s,
         "fs": np.float64(inputs.sample_rate_hz),
     }
     if f is not None:
@@ -65,16 +75,30 @@ def _trial(name: str, a: dict[str, np.ndarray], base):
         quat=a["quat"],
         euler_deg=np.zeros((n, 3)),
         cov_rad2=a["cov"],
-        diagnostics={"mag_used": a["mag_used"]},
+        gyro_bias_rad_s=a["bias"],
+        diagnostics={"mag_used": a["mag_used"], "heading_correction_rad": a["heading_correction"]},
     )
-    return sigma_trial(name, o, a["q_true"], a["movement"], a["mag"], float(a["fs"]), base)
+    return sigma_trial(name, o, a["q_true"], a["movement"], a["mag"], float(a["fs"]), base, a["gyr"])
+
+
+def _variants(uncertainty):
+    """The rules compared, name → grids: today's two scales and the per-session terms."""
+    G = uncertainty.SigmaGrids
+    full = G()
+    return {
+        "scales (c_h, c_t)": uncertainty.SCALES_ONLY,
+        "scales + floor": G(correction=(0.0,), rate=(0.0,)),
+        "scales + heading correction": G(rate=(0.0,), floor=(0.0,)),
+        "scales + tilt rate": G(correction=(0.0,), floor=(0.0,)),
+        "per-session (all terms)": full,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     from omotion.evaluation import broad_trials
     from omotion.fusion import smoother as S
+    from omotion.fusion import uncertainty as U
     from omotion.fusion.api import filter_params
-    from omotion.fusion.uncertainty import SigmaModelParams, coverage_pct, leave_one_trial_out
 
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument(
@@ -82,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--cache", type=Path, default=None, help="folder for the per-trial runs (npz)")
     ap.add_argument("--trials", default="", help="comma-separated trial prefixes (default: all)")
-    ap.add_argument("--residual-gain", default="", help="comma-separated residual gains to compare")
+    ap.add_argument("--rules", default="", help="comma-separated rule names (default: all); see the table")
     a = ap.parse_args(argv)
     folder = a.data / "broad"
     if not folder.is_dir():
@@ -90,51 +114,61 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     params = filter_params("smoother")
     rule = S.sigma_model(params)
-    gains = [rule.residual_gain] + [float(g) for g in a.residual_gain.split(",") if g]
     wanted = [t for t in a.trials.split(",") if t]
     runs = {
         p.stem: _run(p, a.cache)
         for p in broad_trials(folder)
         if not wanted or any(p.stem.startswith(t) for t in wanted)
     }
-    for gain in gains:
-        base = dataclasses.replace(rule, residual_gain=gain)
-        trials = [_trial(k, v, base) for k, v in runs.items()]
-        old = SigmaModelParams()  # sigma_scale alone (already in the stored covariance)
-        loto = leave_one_trial_out(trials, base)
+    base = dataclasses.replace(
+        rule, heading_scale=1.0, tilt_scale=1.0, floor_deg=0.0, correction_gain=0.0, tilt_rate_s=0.0
+    )
+    trials = [_trial(k, v, base) for k, v in runs.items()]
+    old = U.SigmaModelParams()  # sigma_scale alone (already in the stored covariance)
+    print(
+        f"after sigma_scale {params.sigma_scale:g}; defaults: heading {rule.heading_scale:g}, tilt "
+        f"{rule.tilt_scale:g}, floor {rule.floor_deg:g}°, correction gain {rule.correction_gain:g} "
+        f"(window {rule.correction_window_s:g} s), tilt rate {rule.tilt_rate_s * 1e3:g} ms (window "
+        f"{rule.rate_window_s:g} s)"
+    )
+    print(
+        "2σ coverage %: 'total' is the bench's (total error within 2·sqrt(trace cov)); heading and "
+        "inclination per component; 'old' = sigma_scale alone; 'default' = the rule as configured"
+    )
+    chosen = [r for r in a.rules.split(",") if r]
+    for label, grids in _variants(U).items():
+        if chosen and label not in chosen:
+            continue
+        loto = U.leave_one_trial_out(trials, base, grids)
         rows, full = loto.rows, loto.all_trials
+        fp = full.params
         print(
-            "σ rule: heading scale fitted on the heading coverage, tilt scale on the inclination coverage, "
-            f"LOTO; residual gain {gain:g} (low-pass {base.residual_lowpass_s:g} s, RMS window "
-            f"{base.residual_window_s:g} s); after sigma_scale {params.sigma_scale:g}. "
-            "Fitted on all trials: "
-            f"heading {full.params.heading_scale:g}, tilt {full.params.tilt_scale:g} (defaults "
-            f"{rule.heading_scale:g}, {rule.tilt_scale:g})"
+            f"== {label}: fitted on all trials: heading {fp.heading_scale:g}, tilt {fp.tilt_scale:g}, "
+            f"floor {fp.floor_deg:g}°, correction {fp.correction_gain:g}, tilt rate "
+            f"{fp.tilt_rate_s * 1e3:g} ms"
         )
         print(
-            "2σ coverage %: 'total' is the bench's (total error within 2·sqrt(trace cov)); heading and "
-            "inclination per component; 'old' = sigma_scale alone"
-        )
-        print(
-            f"{'trial':<46}{'RMSE °':>7}{'old total':>10}{'all-fit total':>14}{'LOTO total':>11}"
-            f"{'LOTO head':>10}{'LOTO incl':>10}{'c_h':>6}{'c_t':>6}"
+            f"{'trial':<46}{'RMSE °':>7}{'old':>6}{'default':>8}{'LOTO total':>11}{'head':>6}{'incl':>6}"
+            f"{'c_h':>6}{'c_t':>6}{'b°':>6}{'g_h':>5}{'g_t ms':>7}"
         )
         for t, r in zip(trials, rows, strict=True):
+            q = r.params
             print(
-                f"{t.name:<46}{t.rmse_deg:>7.2f}{coverage_pct(t, old):>10.1f}"
-                f"{full.coverage_pct[t.name][0]:>14.1f}"
-                f"{r.coverage_pct:>11.1f}{r.heading_coverage_pct:>10.1f}{r.inclination_coverage_pct:>10.1f}"
-                f"{r.params.heading_scale:>6.2f}{r.params.tilt_scale:>6.2f}"
+                f"{t.name:<46}{t.rmse_deg:>7.2f}{U.coverage_pct(t, old):>6.1f}{U.coverage_pct(t, rule):>8.1f}"
+                f"{r.coverage_pct:>11.1f}{r.heading_coverage_pct:>6.1f}{r.inclination_coverage_pct:>6.1f}"
+                f"{q.heading_scale:>6.2f}{q.tilt_scale:>6.2f}{q.floor_deg:>6.2f}{q.correction_gain:>5.1f}"
+                f"{q.tilt_rate_s * 1e3:>7.1f}"
             )
-        for label, vals in (
+        for what, vals in (
             ("total", [r.coverage_pct for r in rows]),
             ("heading", [r.heading_coverage_pct for r in rows]),
             ("inclination", [r.inclination_coverage_pct for r in rows]),
         ):
-            v = np.array(vals)
+            v = np.array([x for x, t in zip(vals, trials, strict=True) if not t.name.startswith("27_")])
             print(
-                f"LOTO {label}: {int(((v >= 90) & (v <= 98)).sum())} of {len(v)} trials in 90-98 %, "
-                f"{int((v >= 90).sum())} at >= 90 %, median {np.median(v):.1f} %, min {v.min():.1f} %"
+                f"LOTO {what} (without 27): {int(((v >= 90) & (v <= 98)).sum())} of {len(v)} trials in "
+                f"90-98 %, {int((v >= 90).sum())} at >= 90 %, median {np.median(v):.1f} %, "
+                f"min {v.min():.1f} %"
             )
         print()
     return 0

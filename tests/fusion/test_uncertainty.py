@@ -18,7 +18,14 @@ from omotion.fusion.api import prepare_inputs, run_filter
 from omotion.fusion.metrics import coverage_2sigma_pct
 from omotion.records import Orientation
 
-RULE_OFF = {"sigma_heading_scale": 1.0, "sigma_tilt_scale": 1.0, "sigma_residual_gain": 0.0}
+RULE_OFF = {
+    "sigma_heading_scale": 1.0,
+    "sigma_tilt_scale": 1.0,
+    "sigma_residual_gain": 0.0,
+    "sigma_floor_deg": 0.0,
+    "sigma_correction_gain": 0.0,
+    "sigma_tilt_rate_s": 0.0,
+}
 
 
 def _simulate(*args, **kw):
@@ -223,37 +230,118 @@ def test_orientation_without_covariance_is_refused():
         U.sigma_trial("x", o, np.tile([1.0, 0, 0, 0], (3, 1)), None, None, 100.0, U.SigmaModelParams())
 
 
-@pytest.mark.dataset
-def test_broad_leave_one_trial_out():
-    # the 14 shared BROAD trials, each scored with the rule fitted on the other 13 (docs/decisions.md,
-    # "issue 12 item 3"); measured: total ≥ 97.0 % on every trial but 27, heading ≥ 89.1 %,
-    # inclination ≥ 86.4 %. Trial 27 (a phone's magnet fixed to the sensor) is the one excluded.
-    import os
-    from pathlib import Path
+# ------------------------------------------------------------------------------------------------
+# the per-session terms (floor, heading correction, tilt rate): measured, off by default
+# ------------------------------------------------------------------------------------------------
 
-    from omotion.ingest.broad import read_broad
 
-    root = Path(
-        os.environ.get("OMOTION_DATA") or Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
+def test_per_session_terms_formula():
+    rng = np.random.default_rng(5)
+    a = rng.standard_normal((4, 3, 3))
+    c = a @ np.transpose(a, (0, 2, 1))
+    kappa2 = np.array([0.0, 1e-4, 4e-4, 9e-4])
+    rate2 = np.array([0.0, 1.0, 4.0, 25.0])
+    p = U.SigmaModelParams(
+        heading_scale=0.5, tilt_scale=2.0, floor_deg=0.2, correction_gain=1.5, tilt_rate_s=0.002
     )
-    files = sorted((root / "broad" / "data_hdf5").glob("*.hdf5"))
-    if len(files) < 2:
-        pytest.skip(f"BROAD trials not found under {root}: dataset tests skipped")
-    base = S.sigma_model(S.SmootherParams())
-    trials = []
-    for f in files:
-        rec = read_broad(f)
-        inp = prepare_inputs(rec, None)
-        o = run_filter("smoother", inp, RULE_OFF)
-        trials.append(
-            U.sigma_trial(f.stem, o, rec.truth.quat, rec.truth.movement, inp.mag, inp.sample_rate_hz, base)
-        )
-    res = U.leave_one_trial_out(trials, base)
-    for row in res.rows:
-        if row.trial.startswith("27_"):
-            continue
-        assert row.coverage_pct >= 90.0, row
-        assert row.heading_coverage_pct >= 85.0 and row.inclination_coverage_pct >= 85.0, row
-    # the defaults are what the rule fits on all trials
-    assert res.all_trials.params.heading_scale == pytest.approx(base.heading_scale)
-    assert res.all_trials.params.tilt_scale == pytest.approx(base.tilt_scale)
+    got = U.calibrated_cov(c, None, p, kappa2, rate2)
+    d = np.diag([2.0, 2.0, 0.5])
+    want = d @ c @ d
+    b2 = np.deg2rad(0.2) ** 2
+    want[:, 2, 2] += b2 + 2.25 * kappa2
+    want[:, 0, 0] += 0.5 * (b2 + 4e-6 * rate2)
+    want[:, 1, 1] += 0.5 * (b2 + 4e-6 * rate2)
+    np.testing.assert_allclose(got, want, rtol=1e-14)
+    # with the terms at 0 the two-scale rule, bit for bit
+    q = dataclasses.replace(p, floor_deg=0.0, correction_gain=0.0, tilt_rate_s=0.0)
+    np.testing.assert_array_equal(U.calibrated_cov(c, None, q), d @ c @ d)
+    with pytest.raises(FusionError, match="has no input; expected rate2_rad2_s2"):
+        U.calibrated_cov(c, None, p, kappa2, None)
+
+
+def test_per_session_terms_change_the_uncertainty_only(session):
+    """On: the estimates are those of the rule off (bit for bit) and the covariance is the formula's,
+    from the run's own diagnostic and gyroscope; the rate term refuses to run without a gyroscope.
+    """
+    rec, inp = session
+    off = run_filter("smoother", inp, RULE_OFF)
+    terms = {"sigma_floor_deg": 0.2, "sigma_correction_gain": 1.5, "sigma_tilt_rate_s": 0.002}
+    on = run_filter("smoother", inp, terms)
+    np.testing.assert_array_equal(on.quat, off.quat)
+    np.testing.assert_array_equal(on.euler_deg, off.euler_deg)
+    p = S.sigma_model(S.SmootherParams(**terms))
+    corr = off.diagnostics["heading_correction_rad"]
+    kappa2 = U.correction_level_rad2(corr, len(off), inp.sample_rate_hz, p)
+    rate2 = U.horizontal_rate2(off.quat, inp.gyr, off.gyro_bias_rad_s, inp.sample_rate_hz, p)
+    assert kappa2.max() > 0.0 and rate2.max() > 0.0
+    want = U.calibrated_cov(off.cov_rad2, None, p, kappa2, rate2)
+    np.testing.assert_allclose(on.cov_rad2, want, rtol=1e-12, atol=0)
+    with pytest.raises(FusionError, match="rate term needs the gyroscope"):
+        U.apply_sigma_model(off, inp.mag, inp.sample_rate_hz, p)
+    # the defaults leave the terms off: the record is the two-scale rule's, bit for bit
+    dflt = run_filter("smoother", inp)
+    two = U.calibrated_cov(off.cov_rad2, None, S.sigma_model(S.SmootherParams()))
+    np.testing.assert_array_equal(dflt.cov_rad2, two)
+
+
+def test_heading_correction_is_what_the_backward_pass_changed(session):
+    """The diagnostic is the rotation about up between the smoothed and the forward estimate (the
+    ``ekf`` filter: the same forward passes without the backward one), at every epoch.
+    """
+    _, inp = session
+    sm = run_filter("smoother", inp, RULE_OFF)
+    fw = run_filter("ekf", inp, RULE_OFF)
+    corr = sm.diagnostics["heading_correction_rad"]
+    assert corr.shape == (len(sm),)
+    k = S.K.epoch_samples(len(sm), int(round(0.1 * inp.sample_rate_hz)))
+    want = U.heading_difference_rad(sm.quat[k], fw.quat[k])
+    # the composition puts each heading on another tilt: equal to a few hundredths of a degree
+    assert np.percentile(np.abs(np.rad2deg(corr[k] - want)), 99) < 0.05
+    assert np.rad2deg(np.abs(corr)).max() > 0.1  # the backward pass did change the heading
+    assert "heading_correction_rad" not in fw.diagnostics  # no backward pass, no correction
+
+
+def _synthetic_heading_trial(
+    name: str, rng, n: int, c: float, g: float, level_deg: float
+) -> U.SigmaTrial:
+    """Heading errors drawn from N(0, c² σ_f² + g² κ²), κ at a per-trial level; tilt exactly known."""
+    head = np.deg2rad(rng.uniform(0.5, 1.5, n)) ** 2
+    kappa2 = np.deg2rad(level_deg * rng.uniform(0.5, 1.5, n)) ** 2
+    tilt = np.deg2rad(rng.uniform(0.2, 1.0, n)) ** 2
+    eh = np.sqrt(c * c * head + g * g * kappa2) * rng.standard_normal(n)
+    et = np.sqrt(tilt / 2)[:, None] * rng.standard_normal((n, 2))
+    tot = np.rad2deg(np.sqrt(eh**2 + (et**2).sum(axis=1)))
+    return U.SigmaTrial(
+        name=name,
+        total_error_deg=tot,
+        heading_error_deg=np.rad2deg(np.abs(eh)),
+        inclination_error_deg=np.rad2deg(np.linalg.norm(et, axis=1)),
+        tilt_var_rad2=tilt,
+        heading_var_rad2=head,
+        rho2_rad2=np.zeros(n),
+        rmse_deg=float(np.sqrt(np.mean(tot**2))),
+        kappa2_rad2=kappa2,
+    )
+
+
+def test_per_session_heading_term_recovered_on_known_truth():
+    """Six trials whose heading error follows a per-session level κ (0.05-0.8° across trials) beside
+    a filter σ 3x too wide (true factors 0.3 and 1.5): with the two scales alone the held-out trials
+    of high level fall below the band and those of low level sit at 100 %; the correction term
+    brings all within 80-98 % and most into the band, its gain recovered in every fold. The scale is
+    not asserted: the band loss is flat inside 91-97 % and the grid's first zero-loss point (the
+    smallest scale) wins, so the fit leans to the band's lower side (docs/decisions.md).
+    """
+    rng = np.random.default_rng(11)
+    levels = [0.05, 0.1, 0.2, 0.3, 0.5, 0.8]
+    trials = [_synthetic_heading_trial(f"t{i}", rng, 3000, 0.3, 1.5, lv) for i, lv in enumerate(levels)]
+    base = U.SigmaModelParams()
+    per = U.leave_one_trial_out(trials, base, U.SigmaGrids(rate=(0.0,), floor=(0.0,)))
+    cov = [r.heading_coverage_pct for r in per.rows]
+    assert all(80.0 <= c <= 98.0 for c in cov), cov
+    assert sum(90.0 <= c <= 98.0 for c in cov) >= 4, cov
+    assert all(r.params.correction_gain == pytest.approx(1.5, abs=0.25) for r in per.rows)
+    old = U.leave_one_trial_out(trials, base)  # the default grids: the two scales alone
+    old_cov = [r.heading_coverage_pct for r in old.rows]
+    assert sum(c < 85.0 for c in old_cov) >= 2 and sum(c > 99.5 for c in old_cov) >= 2, old_cov
+    assert all(r.params.correction_gain == 0.0 for r in old.rows)

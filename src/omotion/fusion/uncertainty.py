@@ -55,7 +55,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from ..conventions import quat_rotate, wrap_angle
+from ..conventions import quat_conj, quat_mul, quat_rotate, wrap_angle
 from ..errors import FusionError
 from ..records import Orientation
 from .metrics import error_series_deg, total_coverage_2sigma_pct
@@ -64,6 +64,9 @@ __all__ = [
     "SigmaModelParams",
     "heading_residual_rad",
     "residual_level_rad2",
+    "heading_difference_rad",
+    "correction_level_rad2",
+    "horizontal_rate2",
     "calibrated_cov",
     "apply_sigma_model",
     "SigmaTrial",
@@ -71,6 +74,8 @@ __all__ = [
     "coverage_pct",
     "component_coverage_pct",
     "orientation_component_coverage_pct",
+    "SigmaGrids",
+    "SCALES_ONLY",
     "SigmaFit",
     "fit_sigma_model",
     "LotoRow",
@@ -95,6 +100,18 @@ class SigmaModelParams:
         Centred moving-mean length applied to the heading residual before its level is taken, s.
     residual_window_s
         Centred window of the local RMS of the low-passed residual, s.
+    floor_deg
+        ``b``, deg: σ added (in quadrature) to the heading and to the tilt alike, the error level no
+        term of the filter models (accelerometer and magnetometer calibration residuals, the
+        reference's own alignment).
+    correction_gain
+        ``g_h``, dimensionless: heading σ added per unit of ``κ``, the local RMS (centred window
+        ``correction_window_s``, s) of the backward pass's correction of the forward pass's
+        heading (``diagnostics["heading_correction_rad"]``; 0 without a backward pass).
+    tilt_rate_s
+        ``g_t``, s: tilt σ added per unit of the horizontal earth-frame rotation rate (rad/s, RMS
+        over the centred ``rate_window_s``, s): a timing error (sample delay, clock of the
+        reference) of ``g_t`` seconds turns the rotation into that much attitude error.
     """
 
     heading_scale: float = 1.0
@@ -102,6 +119,11 @@ class SigmaModelParams:
     residual_gain: float = 0.0
     residual_lowpass_s: float = 5.0
     residual_window_s: float = 10.0
+    floor_deg: float = 0.0
+    correction_gain: float = 0.0
+    correction_window_s: float = 10.0
+    tilt_rate_s: float = 0.0
+    rate_window_s: float = 0.5
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -113,7 +135,7 @@ class SigmaModelParams:
                     expected="a finite number",
                     found=repr(v),
                 )
-            zero_ok = f.name == "residual_gain"
+            zero_ok = f.name in _ZERO_OK
             if v < 0 or (v == 0 and not zero_ok):
                 raise FusionError(
                     "invalid parameter",
@@ -125,7 +147,18 @@ class SigmaModelParams:
     @property
     def identity(self) -> bool:
         """True when the rule leaves the covariance as the filter gave it."""
-        return self.heading_scale == 1.0 and self.tilt_scale == 1.0 and self.residual_gain == 0.0
+        return (
+            self.heading_scale == 1.0
+            and self.tilt_scale == 1.0
+            and self.residual_gain == 0.0
+            and self.floor_deg == 0.0
+            and self.correction_gain == 0.0
+            and self.tilt_rate_s == 0.0
+        )
+
+
+#: parameters of :class:`SigmaModelParams` that may be 0 (their term off)
+_ZERO_OK = ("residual_gain", "floor_deg", "correction_gain", "tilt_rate_s")
 
 
 def heading_residual_rad(quat: np.ndarray, mag: np.ndarray | None, used: np.ndarray | None) -> np.ndarray:
@@ -170,14 +203,85 @@ def residual_level_rad2(
     return np.nan_to_num(ms, nan=0.0)
 
 
-def calibrated_cov(
-    cov_rad2: np.ndarray, rho2_rad2: np.ndarray | None, params: SigmaModelParams
+def heading_difference_rad(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
+    """(N,) rad in (-π, π]: the rotation about up of ``q_a ⊗ q_b⁻¹`` ((N, 4) wxyz sensor → ENU each),
+    the heading by which ``q_a`` differs from ``q_b`` (as :func:`omotion.fusion.smoother.
+    compose_heading_tilt` takes it).
+    """
+    d = quat_mul(np.asarray(q_a, dtype=float), quat_conj(np.asarray(q_b, dtype=float)))
+    return wrap_angle(2.0 * np.arctan2(d[:, 3], d[:, 0]))
+
+
+def correction_level_rad2(
+    correction_rad: np.ndarray | None, n: int, sample_rate_hz: float, params: SigmaModelParams
 ) -> np.ndarray:
-    """(N, 3, 3) ``D C D + (a ρ)² e_z e_zᵀ`` (module docstring) from the filter's (N, 3, 3) ``C``."""
+    """(N,) κ², rad²: local mean square (centred ``correction_window_s``) of the backward pass's
+    heading correction (N,) rad; zeros when there is none (a forward-only run).
+    """
+    if correction_rad is None:
+        return np.zeros(n)
+    c = np.asarray(correction_rad, dtype=float)
+    w = max(1, int(round(params.correction_window_s * sample_rate_hz)))
+    return np.nan_to_num(_moving_nanmean(c * c, w), nan=0.0)
+
+
+def horizontal_rate2(
+    quat: np.ndarray,
+    gyr: np.ndarray,
+    bias: np.ndarray | None,
+    sample_rate_hz: float,
+    params: SigmaModelParams,
+) -> np.ndarray:
+    """(N,) (rad/s)²: local mean square (centred ``rate_window_s``) of the horizontal part of the
+    earth-frame rotation rate ``R(q)(ω − b)`` (``gyr`` (N, 3) rad/s sensor frame, ``bias`` (N, 3) or
+    (3,) rad/s or None), the rate that turns a timing error into a tilt error.
+    """
+    w = np.asarray(gyr, dtype=float)
+    if bias is not None:
+        w = w - np.asarray(bias, dtype=float)
+    e = quat_rotate(np.asarray(quat, dtype=float), w)
+    h2 = e[:, 0] ** 2 + e[:, 1] ** 2
+    return np.nan_to_num(
+        _moving_nanmean(h2, max(1, int(round(params.rate_window_s * sample_rate_hz)))), nan=0.0
+    )
+
+
+def calibrated_cov(
+    cov_rad2: np.ndarray,
+    rho2_rad2: np.ndarray | None,
+    params: SigmaModelParams,
+    kappa2_rad2: np.ndarray | None = None,
+    rate2_rad2_s2: np.ndarray | None = None,
+) -> np.ndarray:
+    """(N, 3, 3) the rule's covariance (module docstring) from the filter's (N, 3, 3) ``C``: ``D C D``,
+    heading variance + ``(a ρ)² + b² + (g_h κ)²``, tilt variance (x + y, added half to each) +
+    ``b² + (g_t ω_h)²``. ``kappa2_rad2`` and ``rate2_rad2_s2`` (N,) are needed when their gains are
+    not 0.
+    """
     d = np.array([params.tilt_scale, params.tilt_scale, params.heading_scale])
     out = np.asarray(cov_rad2, dtype=float) * (d[:, None] * d[None, :])
     if rho2_rad2 is not None and params.residual_gain > 0.0:
         out[:, 2, 2] += params.residual_gain**2 * rho2_rad2
+    if params.floor_deg == 0.0 and params.correction_gain == 0.0 and params.tilt_rate_s == 0.0:
+        return out
+    b2 = math.radians(params.floor_deg) ** 2
+    head = np.full(len(out), b2)
+    tilt = np.full(len(out), b2)
+    for gain, level, name in (
+        (params.correction_gain, kappa2_rad2, "kappa2_rad2"),
+        (params.tilt_rate_s, rate2_rad2_s2, "rate2_rad2_s2"),
+    ):
+        if gain > 0.0 and level is None:
+            raise FusionError(
+                "the σ rule's term has no input", where="calibrated_cov", expected=name, found="None"
+            )
+    if params.correction_gain > 0.0:
+        head += params.correction_gain**2 * kappa2_rad2
+    if params.tilt_rate_s > 0.0:
+        tilt += params.tilt_rate_s**2 * rate2_rad2_s2
+    out[:, 2, 2] += head
+    out[:, 0, 0] += 0.5 * tilt
+    out[:, 1, 1] += 0.5 * tilt
     return out
 
 
@@ -191,11 +295,13 @@ def apply_sigma_model(
     sample_rate_hz: float,
     params: SigmaModelParams,
     *,
+    gyr: np.ndarray | None = None,
     in_place: bool = False,
 ) -> Orientation:
     """``orientation`` with ``cov_rad2`` and ``sigma_deg`` replaced by the rule's (estimates untouched).
 
-    ``mag`` (N, 3) µT is the field the filter was given (NaN rows where absent, or None). The rule is
+    ``mag`` (N, 3) µT is the field the filter was given (NaN rows where absent, or None); ``gyr``
+    (N, 3) rad/s its rates (needed when ``tilt_rate_s`` > 0; the bias is the record's). The rule is
     applied in blocks of :data:`SIGMA_BLOCK` samples (every step is per sample, so the result does not
     depend on it); with ``in_place`` the record's own ``cov_rad2`` and ``sigma_deg`` arrays (float64,
     C-contiguous) are overwritten instead of new ones allocated: for a caller that owns them (the
@@ -212,6 +318,19 @@ def apply_sigma_model(
         r = heading_residual_rad(orientation.quat, mag, orientation.diagnostics.get("mag_used"))
         rho2 = residual_level_rad2(r, sample_rate_hz, params)
     n = len(orientation.quat)
+    fs = float(sample_rate_hz)
+    kappa2 = rate2 = None
+    if params.correction_gain > 0.0:
+        kappa2 = correction_level_rad2(orientation.diagnostics.get("heading_correction_rad"), n, fs, params)
+    if params.tilt_rate_s > 0.0:
+        if gyr is None:
+            raise FusionError(
+                "the σ rule's rate term needs the gyroscope",
+                where="apply_sigma_model",
+                expected="gyr (N, 3) rad/s",
+                found="None",
+            )
+        rate2 = horizontal_rate2(orientation.quat, gyr, orientation.gyro_bias_rad_s, fs, params)
     c_in = orientation.cov_rad2
     if in_place and orientation.sigma_deg is not None:
         cov, sig = c_in, orientation.sigma_deg
@@ -219,7 +338,13 @@ def apply_sigma_model(
         cov, sig = np.empty((n, 3, 3)), np.empty((n, 3))
     for a in range(0, n, SIGMA_BLOCK):
         b = min(n, a + SIGMA_BLOCK)
-        cov[a:b] = calibrated_cov(c_in[a:b], None if rho2 is None else rho2[a:b], params)
+        cov[a:b] = calibrated_cov(
+            c_in[a:b],
+            None if rho2 is None else rho2[a:b],
+            params,
+            None if kappa2 is None else kappa2[a:b],
+            None if rate2 is None else rate2[a:b],
+        )
         sig[a:b] = euler_sigma_deg(orientation.quat[a:b], cov[a:b], np.deg2rad(orientation.euler_deg[a:b]))
     if not orientation.heading_available:
         sig[:, 2] = np.nan
@@ -238,8 +363,10 @@ class SigmaTrial:
     ``total_error_deg``, ``heading_error_deg``, ``inclination_error_deg`` (M,) the bench's errors
     (:func:`omotion.fusion.metrics.error_series_deg`); ``tilt_var_rad2``, ``heading_var_rad2`` (M,)
     the filter's tilt (x + y) and heading (z) variances, rule not applied; ``rho2_rad2`` (M,) the
-    residual level ρ²; ``rmse_deg`` the total RMSE. Every coverage needs only these: the rule
-    changes the tilt variance to ``c_t² tilt`` and the heading one to ``c_h² heading + a² ρ²``.
+    residual level ρ²; ``rmse_deg`` the total RMSE; ``kappa2_rad2`` (M,) the correction level κ²
+    and ``rate2_rad2_s2`` (M,) the horizontal rate ω_h² (None: zeros). Every coverage needs only
+    these: the rule changes the tilt variance to ``c_t² tilt + b² + g_t² ω_h²`` and the heading one
+    to ``c_h² heading + a² ρ² + b² + g_h² κ²``.
     """
 
     name: str
@@ -250,6 +377,8 @@ class SigmaTrial:
     heading_var_rad2: np.ndarray
     rho2_rad2: np.ndarray
     rmse_deg: float
+    kappa2_rad2: np.ndarray | None = None
+    rate2_rad2_s2: np.ndarray | None = None
 
 
 def sigma_trial(
@@ -260,9 +389,10 @@ def sigma_trial(
     mag: np.ndarray | None,
     sample_rate_hz: float,
     params: SigmaModelParams,
+    gyr: np.ndarray | None = None,
 ) -> SigmaTrial:
     """Collect a :class:`SigmaTrial` from a run with the rule not applied (``params`` gives the
-    residual windows).
+    windows; ``gyr`` (N, 3) rad/s the rates, for the rate term: without them ω_h = 0).
     """
     if orientation.cov_rad2 is None:
         raise FusionError("the filter reports no covariance", where=name, expected="cov_rad2", found="None")
@@ -273,8 +403,17 @@ def sigma_trial(
         raise FusionError(
             "no movement sample with finite truth to score", where=name, expected="at least one", found="0"
         )
+    n = len(tot)
     r = heading_residual_rad(orientation.quat, mag, orientation.diagnostics.get("mag_used"))
     rho2 = residual_level_rad2(r, sample_rate_hz, params)
+    kappa2 = correction_level_rad2(
+        orientation.diagnostics.get("heading_correction_rad"), n, sample_rate_hz, params
+    )
+    rate2 = (
+        np.zeros(n)
+        if gyr is None
+        else horizontal_rate2(orientation.quat, gyr, orientation.gyro_bias_rad_s, sample_rate_hz, params)
+    )
     c = orientation.cov_rad2[m]
     return SigmaTrial(
         name=name,
@@ -285,15 +424,21 @@ def sigma_trial(
         heading_var_rad2=c[:, 2, 2].copy(),
         rho2_rad2=rho2[m],
         rmse_deg=float(np.sqrt(np.mean(tot[m] ** 2))),
+        kappa2_rad2=kappa2[m],
+        rate2_rad2_s2=rate2[m],
     )
 
 
 def _variances(trial: SigmaTrial, params: SigmaModelParams) -> tuple[np.ndarray, np.ndarray]:
     """(tilt, heading) variances (rad²) of ``trial`` under the rule."""
-    return (
-        params.tilt_scale**2 * trial.tilt_var_rad2,
-        params.heading_scale**2 * trial.heading_var_rad2 + params.residual_gain**2 * trial.rho2_rad2,
-    )
+    b2 = math.radians(params.floor_deg) ** 2
+    tilt = params.tilt_scale**2 * trial.tilt_var_rad2 + b2
+    head = params.heading_scale**2 * trial.heading_var_rad2 + params.residual_gain**2 * trial.rho2_rad2 + b2
+    if params.tilt_rate_s > 0.0 and trial.rate2_rad2_s2 is not None:
+        tilt = tilt + params.tilt_rate_s**2 * trial.rate2_rad2_s2
+    if params.correction_gain > 0.0 and trial.kappa2_rad2 is not None:
+        head = head + params.correction_gain**2 * trial.kappa2_rad2
+    return tilt, head
 
 
 def coverage_pct(trial: SigmaTrial, params: SigmaModelParams) -> float:
@@ -351,8 +496,37 @@ def orientation_component_coverage_pct(
 
 #: the grids of the fit (relative to the filter's covariance × ``sigma_scale``²)
 HEADING_GRID = tuple(round(0.05 * i, 3) for i in range(2, 41))  # 0.10 … 2.00
-TILT_GRID = tuple(round(0.25 * i, 3) for i in range(2, 33))  # 0.50 … 8.00
+TILT_GRID = (0.05, 0.1) + tuple(round(0.25 * i, 3) for i in range(1, 33))  # 0.05, 0.1, 0.25 … 8.00
+CORRECTION_GRID = tuple(round(0.2 * i, 3) for i in range(0, 16))  # 0 … 3.0
+RATE_GRID = tuple(round(0.0005 * i, 4) for i in range(0, 7))  # 0 … 3 ms
+FLOOR_GRID = tuple(round(0.05 * i, 3) for i in range(0, 9))  # 0 … 0.4°
 LOW_PCT, HIGH_PCT, UNDER_WEIGHT = 91.0, 97.0, 4.0
+
+
+@dataclass(frozen=True)
+class SigmaGrids:
+    """The values the fit tries: the heading part on ``heading × correction`` and the tilt part on
+    ``tilt × rate``, for each ``floor`` (shared). ``(grid,)`` of one value fixes that parameter.
+    """
+
+    heading: tuple[float, ...] = HEADING_GRID
+    tilt: tuple[float, ...] = TILT_GRID
+    correction: tuple[float, ...] = CORRECTION_GRID
+    rate: tuple[float, ...] = RATE_GRID
+    floor: tuple[float, ...] = FLOOR_GRID
+
+    def heading_points(self) -> list[tuple[float, float, float]]:
+        """(floor, heading_scale, correction_gain) in the fit's order."""
+        return [(b, c, g) for b in self.floor for c in self.heading for g in self.correction]
+
+    def tilt_points(self) -> list[tuple[float, float, float]]:
+        """(floor, tilt_scale, tilt_rate_s) in the fit's order."""
+        return [(b, c, g) for b in self.floor for c in self.tilt for g in self.rate]
+
+
+#: the grids of the default rule: the two scales alone (no floor, no correction, no rate term); the
+#: per-session terms are measured with ``SigmaGrids()`` and left off (``docs/decisions.md``)
+SCALES_ONLY = SigmaGrids(correction=(0.0,), rate=(0.0,), floor=(0.0,))
 
 
 @dataclass(frozen=True)
@@ -372,49 +546,58 @@ def _loss(cov: np.ndarray) -> np.ndarray:
 
 
 def _component_grids(
-    trials: Sequence[SigmaTrial],
-    base: SigmaModelParams,
-    heading_grid: Sequence[float],
-    tilt_grid: Sequence[float],
+    trials: Sequence[SigmaTrial], base: SigmaModelParams, grids: SigmaGrids
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(T, len(heading_grid)) heading coverages and (T, len(tilt_grid)) inclination coverages."""
-    import dataclasses
-
-    gh = np.array(
-        [
-            [component_coverage_pct(t, dataclasses.replace(base, heading_scale=h))[0] for h in heading_grid]
-            for t in trials
-        ]
-    )
-    gt = np.array(
-        [
-            [component_coverage_pct(t, dataclasses.replace(base, tilt_scale=c))[1] for c in tilt_grid]
-            for t in trials
-        ]
-    )
+    """(T, heading points) heading coverages and (T, tilt points) inclination coverages (%)."""
+    gh = np.empty((len(trials), len(grids.heading_points())))
+    gt = np.empty((len(trials), len(grids.tilt_points())))
+    for i, t in enumerate(trials):
+        z = np.zeros(len(t.heading_error_deg))
+        kappa2 = z if t.kappa2_rad2 is None else t.kappa2_rad2
+        rate2 = z if t.rate2_rad2_s2 is None else t.rate2_rad2_s2
+        # 2σ ≥ e  ⇔  var ≥ (e/2)²: compare variances, no square root per grid point
+        eh2 = np.deg2rad(t.heading_error_deg / 2.0) ** 2
+        ei2 = np.deg2rad(t.inclination_error_deg / 2.0) ** 2
+        head0 = base.residual_gain**2 * t.rho2_rad2
+        for j, (b, c, g) in enumerate(grids.heading_points()):
+            v = c * c * t.heading_var_rad2 + head0 + math.radians(b) ** 2 + g * g * kappa2
+            gh[i, j] = 100.0 * np.mean(eh2 <= v)
+        for j, (b, c, g) in enumerate(grids.tilt_points()):
+            v = c * c * t.tilt_var_rad2 + math.radians(b) ** 2 + g * g * rate2
+            gt[i, j] = 100.0 * np.mean(ei2 <= v)
     return gh, gt
 
 
 def fit_sigma_model(
     trials: Sequence[SigmaTrial],
     base: SigmaModelParams,
-    heading_grid: Sequence[float] = HEADING_GRID,
-    tilt_grid: Sequence[float] = TILT_GRID,
+    grids: SigmaGrids = SCALES_ONLY,
     *,
     _grids: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> SigmaFit:
-    """Choose ``heading_scale`` on the heading coverage and ``tilt_scale`` on the inclination coverage
-    of ``trials``, each on its grid by the band loss (``base`` gives the rest).
+    """Choose the rule on ``trials`` (``base`` gives the rest): for each floor ``b`` of the grid, the
+    heading part (``heading_scale``, ``correction_gain``) on the heading coverage and the tilt part
+    (``tilt_scale``, ``tilt_rate_s``) on the inclination coverage, each by the band loss; the floor
+    whose two losses sum lowest (the first on a tie: the smallest).
     """
     import dataclasses
 
     if not trials:
         raise FusionError("nothing to fit the σ rule on", expected="at least one trial", found="0")
-    gh, gt = _component_grids(trials, base, heading_grid, tilt_grid) if _grids is None else _grids
+    gh, gt = _component_grids(trials, base, grids) if _grids is None else _grids
+    nf = len(grids.floor)
+    lh = _loss(gh).reshape(nf, -1)
+    lt = _loss(gt).reshape(nf, -1)
+    f = int(np.argmin(lh.min(axis=1) + lt.min(axis=1)))
+    _, ch, gc = grids.heading_points()[f * lh.shape[1] + int(np.argmin(lh[f]))]
+    _, ct, gr = grids.tilt_points()[f * lt.shape[1] + int(np.argmin(lt[f]))]
     p = dataclasses.replace(
         base,
-        heading_scale=heading_grid[int(np.argmin(_loss(gh)))],
-        tilt_scale=tilt_grid[int(np.argmin(_loss(gt)))],
+        heading_scale=ch,
+        tilt_scale=ct,
+        correction_gain=gc,
+        tilt_rate_s=gr,
+        floor_deg=grids.floor[f],
     )
     return SigmaFit(
         params=p, coverage_pct={t.name: (coverage_pct(t, p), *component_coverage_pct(t, p)) for t in trials}
@@ -442,10 +625,7 @@ class LotoResult:
 
 
 def leave_one_trial_out(
-    trials: Sequence[SigmaTrial],
-    base: SigmaModelParams,
-    heading_grid: Sequence[float] = HEADING_GRID,
-    tilt_grid: Sequence[float] = TILT_GRID,
+    trials: Sequence[SigmaTrial], base: SigmaModelParams, grids: SigmaGrids = SCALES_ONLY
 ) -> LotoResult:
     """For each trial: fit on all the others (:func:`fit_sigma_model`), score it with that fit (the
     component coverages of every trial at every grid point are computed once).
@@ -454,13 +634,11 @@ def leave_one_trial_out(
         raise FusionError(
             "leave-one-trial-out needs two trials or more", expected=">= 2", found=str(len(trials))
         )
-    gh, gt = _component_grids(trials, base, heading_grid, tilt_grid)
+    gh, gt = _component_grids(trials, base, grids)
     rows = []
     for i, t in enumerate(trials):
         keep = [k for k in range(len(trials)) if k != i]
-        fit = fit_sigma_model(
-            [trials[k] for k in keep], base, heading_grid, tilt_grid, _grids=(gh[keep], gt[keep])
-        )
+        fit = fit_sigma_model([trials[k] for k in keep], base, grids, _grids=(gh[keep], gt[keep]))
         ch, ci = component_coverage_pct(t, fit.params)
         rows.append(
             LotoRow(
@@ -472,6 +650,4 @@ def leave_one_trial_out(
                 inclination_coverage_pct=ci,
             )
         )
-    return LotoResult(
-        rows=rows, all_trials=fit_sigma_model(trials, base, heading_grid, tilt_grid, _grids=(gh, gt))
-    )
+    return LotoResult(rows=rows, all_trials=fit_sigma_model(trials, base, grids, _grids=(gh, gt)))

@@ -197,6 +197,7 @@ import numpy as np
 from ...records import Orientation
 from .. import _smoother_kernels as K
 from ..base import FilterSpec, FusionInputs, register
+from ..uncertainty import heading_difference_rad
 from .latency import advance
 from .output import (
     _orientation,
@@ -258,10 +259,15 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
         # the tilt pass's bias and diagnostics are not used (with a magnetometer)
         full = not tilt or not pr.has_mag
         fw = _forward_arrays(prx, _STORE_COV_DTYPE, per_sample=full or not smooth)
+        corr = None
         if smooth:
+            # the filtered attitude at the epochs, kept for the σ rule (the backward pass overwrites it)
+            k_ep = K.epoch_samples(n, prx.epoch)
+            q_fw_ep = fw["q"][k_ep].copy()
             # in place: fw["q"], fw["b"] are not used afterwards
             bw = _backward_arrays(prx, fw, in_place=True, with_bias=full)
             q, b, cov_ep = bw["q"], bw["b"], bw["cov_ep"]
+            corr = heading_difference_rad(q[k_ep], q_fw_ep)
         else:
             q, b, cov_ep = fw["q"], fw["b"], _filtered_cov(fw)
         # the normalised innovation squared per epoch (the σ rule's consistency statistic); the
@@ -269,7 +275,9 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
         nis = epoch_nis(fw["innov"], fw["sinv"])
         # the orientation at the timestamps, not at the samples' delayed motion (latency module)
         advance(q, pr.gyr, rest_bias, pr.sample_delay_s)
-        return PassResult(q=q, b=b, cov_ep=cov_ep, flags=fw["flags"], diag=fw["diag"], nis=nis)
+        return PassResult(
+            q=q, b=b, cov_ep=cov_ep, flags=fw["flags"], diag=fw["diag"], nis=nis, heading_correction_ep=corr
+        )
 
     # the tilt pass ignores the magnetometer entirely (-1), so no field error can reach the inclination
     pr_t = _with_coupling(pr, -1.0)

@@ -143,6 +143,12 @@ def _orientation(
     ep = sample_epoch(n, pr.epoch)
     diagnostics["acc_nis"] = tilt.nis[ep, 0]
     diagnostics["mag_nis"] = main.nis[ep, 1]
+    if main.heading_correction_ep is not None and pr.has_mag:
+        # the backward pass's correction of the forward heading, interpolated between its epochs as
+        # the covariance is (the σ rule's heading term; float32: a diagnostic, half the memory)
+        diagnostics["heading_correction_rad"] = sample_cov(n, pr.epoch, main.heading_correction_ep).astype(
+            np.float32
+        )
     info = dataclasses.asdict(params)
     # references actually used (None without a magnetometer: strict JSON has no NaN)
     info.update(
@@ -166,7 +172,12 @@ def _orientation(
     )
     # the σ rule (uncertainty calibration; the estimates above are final)
     return apply_sigma_model(
-        o, pr.mag if pr.has_mag else None, float(inputs.sample_rate_hz), sigma_model(params), in_place=True
+        o,
+        pr.mag if pr.has_mag else None,
+        float(inputs.sample_rate_hz),
+        sigma_model(params),
+        gyr=pr.gyr,
+        in_place=True,
     )
 
 
@@ -178,6 +189,11 @@ def sigma_model(params: SmootherParams) -> SigmaModelParams:
         residual_gain=params.sigma_residual_gain,
         residual_lowpass_s=params.sigma_residual_lowpass_s,
         residual_window_s=params.sigma_residual_window_s,
+        floor_deg=params.sigma_floor_deg,
+        correction_gain=params.sigma_correction_gain,
+        correction_window_s=params.sigma_correction_window_s,
+        tilt_rate_s=params.sigma_tilt_rate_s,
+        rate_window_s=params.sigma_rate_window_s,
     )
 
 

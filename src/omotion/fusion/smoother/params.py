@@ -96,6 +96,11 @@ class SmootherParams:
         Heading σ added per unit of the session's magnetometer heading residual level
         (dimensionless; 0: off), the residual's low-pass length and its RMS window (s). Off by
         default: it did not help on the shared BROAD trials (module docstring).
+    sigma_floor_deg, sigma_correction_gain, sigma_correction_window_s, sigma_tilt_rate_s, sigma_rate_window_s
+        The σ rule's per-session terms (:class:`~omotion.fusion.uncertainty.SigmaModelParams` without
+        the prefix): a σ floor added to heading and tilt (deg); heading σ per unit of the local RMS
+        (window s) of the backward pass's correction of the forward heading (dimensionless); tilt σ
+        per unit of the local RMS (window s) of the horizontal rotation rate (s: a timing error).
     sample_delay_s
         Delay of the IMU's samples behind their timestamps (its internal low-pass filters), s: the
         estimate is advanced by it (:mod:`~omotion.fusion.smoother.latency`), so it is the orientation at
@@ -150,6 +155,11 @@ class SmootherParams:
     sigma_residual_gain: float = 0.0
     sigma_residual_lowpass_s: float = 5.0
     sigma_residual_window_s: float = 10.0
+    sigma_floor_deg: float = 0.0
+    sigma_correction_gain: float = 0.0
+    sigma_correction_window_s: float = 10.0
+    sigma_tilt_rate_s: float = 0.0
+    sigma_rate_window_s: float = 0.5
     sample_delay_s: float = -1.0
     mag_reject_z: float = 0.0
     mag_reject_z_low: float = 3.0
@@ -180,6 +190,9 @@ class SmootherParams:
                 "tilt_acc_motion_ms2",
                 "tilt_acc_lever_arm_m",
                 "sigma_residual_gain",
+                "sigma_floor_deg",
+                "sigma_correction_gain",
+                "sigma_tilt_rate_s",
                 "mag_reject_z",
                 "sample_delay_s",
                 "mag_reject_gap_s",

@@ -34,6 +34,9 @@ class PassResult:
     flags : (N,) int8, the forward kernel's bits (``_smoother_kernels.BIT_*``).
     diag : (N, 4) acc innovation x, y, heading innovation, dip deviation (rad), or None.
     nis : (E, 2) normalised innovation squared per epoch (acc, heading; :func:`epoch_nis`).
+    heading_correction_ep : (E,) rad, the backward pass's correction of the forward pass's heading at
+        each epoch (rotation about up of smoothed ⊗ filtered⁻¹), None without a backward pass: the
+        σ rule's observable of the heading error (:mod:`omotion.fusion.uncertainty`).
     """
 
     q: np.ndarray | None
@@ -42,6 +45,7 @@ class PassResult:
     flags: np.ndarray
     diag: np.ndarray | None
     nis: np.ndarray
+    heading_correction_ep: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------------------------------
