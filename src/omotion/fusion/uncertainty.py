@@ -22,10 +22,39 @@ the x, y block, heading = the z entry)::
   heading variance. Where the field was rejected or absent, ρ is what the window's used samples say
   (0 without any).
 
-Both scales are positive, so ``C'`` stays positive definite; ``c_h = c_t = 1, a = 0`` is ``C``.
+Per-session terms (measured on BROAD, **off by default**: ``b = g_h = g_t = 0``; see below)::
+
+    C'_zz += b² + (g_h κ)²,      C'_xx, C'_yy += ½ (b² + (g_t ω_h)²)
+
+* ``b`` (``floor_deg``) a σ floor on heading and tilt alike (calibration residuals the filter does
+  not model).
+* ``κ`` the local RMS (``correction_window_s``) of the backward pass's correction of the forward
+  pass's heading (``diagnostics["heading_correction_rad"]``, rad): an observable of the heading
+  error that needs no truth (where the field disagrees with what the forward pass predicted, the
+  backward pass changes the heading); ``g_h`` (``correction_gain``) turns it into heading σ.
+* ``ω_h`` the local RMS (``rate_window_s``) of the horizontal earth-frame rotation rate, rad/s;
+  ``g_t`` (``tilt_rate_s``, s) a timing error (the sample delay's uncertainty) turned into tilt σ.
+
+Both scales are positive and every added term is ≥ 0, so ``C'`` stays positive definite;
+``c_h = c_t = 1, a = b = g_h = g_t = 0`` is ``C``.
+
+Why the per-session terms are off: under leave-one-trial-out on the 14 shared BROAD trials the
+heading term puts the heading coverage in 90-98 % on 10 of the 13 trials but 27 (the scales
+alone: 1), with ``c_h`` ≈ 0.15 and ``g_h`` ≈ 1.6: the heading σ then rests on ``κ``. On the
+product simulator's arm-raise session that collapses the heading coverage (100 % → 9-39 %: errors
+the forward and backward passes share leave ``κ`` small) and the total (99 % → 37-46 %), where
+today's wide heading σ hides a tilt under-covered at 44 %; the floor and the rate term do not move
+the BROAD table by more than a trial and cost the simulated fast rotations their tilt coverage.
+Numbers: ``docs/decisions.md``, "±2σ per session (issue 12 item 3)".
 
 Fit (:func:`fit_sigma_model`) and judgement (:func:`leave_one_trial_out`)
 --------------------------------------------------------------------------
+The grids (:class:`SigmaGrids`) say which parameters are fitted; the default, :data:`SCALES_ONLY`,
+fits the two scales (the default rule); ``SigmaGrids()`` fits the per-session terms too (the heading
+part ``c_h, g_h`` and the tilt part ``c_t, g_t`` each on its own component for every floor ``b`` of
+the grid, the floor whose two losses sum lowest). The band loss is flat inside the band, and the
+first zero-loss grid point (the smallest scale) wins: the fit leans to the band's lower side.
+
 Each scale is chosen on its own component: ``c_h`` on the heading coverage (heading error within
 ``2·sqrt(C'_zz)``), ``c_t`` on the inclination coverage (inclination error within
 ``2·sqrt(C'_xx + C'_yy)``), each on a grid minimising ``Σ_trials 4·max(91 − cov, 0)² +
