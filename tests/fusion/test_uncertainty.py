@@ -345,3 +345,48 @@ def test_per_session_heading_term_recovered_on_known_truth():
     old_cov = [r.heading_coverage_pct for r in old.rows]
     assert sum(c < 85.0 for c in old_cov) >= 2 and sum(c > 99.5 for c in old_cov) >= 2, old_cov
     assert all(r.params.correction_gain == 0.0 for r in old.rows)
+
+
+@pytest.mark.dataset
+def test_broad_leave_one_trial_out():
+    # the 14 shared BROAD trials, each scored with the rule fitted on the other 13 (docs/decisions.md,
+    # "issue 12 item 3"); measured: total ≥ 97.0 % on every trial but 27, heading ≥ 89.1 %,
+    # inclination ≥ 86.4 %. Trial 27 (a phone's magnet fixed to the sensor) is the one excluded.
+    import os
+    from pathlib import Path
+
+    from omotion.ingest.broad import read_broad
+
+    root = Path(
+        os.environ.get("OMOTION_DATA") or Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
+    )
+    files = sorted((root / "broad" / "data_hdf5").glob("*.hdf5"))
+    if len(files) < 2:
+        pytest.skip(f"BROAD trials not found under {root}: dataset tests skipped")
+    base = S.sigma_model(S.SmootherParams())
+    trials = []
+    for f in files:
+        rec = read_broad(f)
+        inp = prepare_inputs(rec, None)
+        o = run_filter("smoother", inp, RULE_OFF)
+        trials.append(
+            U.sigma_trial(f.stem, o, rec.truth.quat, rec.truth.movement, inp.mag, inp.sample_rate_hz, base)
+        )
+    res = U.leave_one_trial_out(trials, base)
+    for row in res.rows:
+        if row.trial.startswith("27_"):
+            continue
+        assert row.coverage_pct >= 90.0, row
+        assert row.heading_coverage_pct >= 85.0 and row.inclination_coverage_pct >= 85.0, row
+    # the defaults are what the rule fits on all trials
+    assert res.all_trials.params.heading_scale == pytest.approx(base.heading_scale)
+    assert res.all_trials.params.tilt_scale == pytest.approx(base.tilt_scale)
+    # the per-session heading term (measured, not adopted: on the simulator's arm-raise sessions it
+    # takes the heading coverage from 100 % to 9-39 %, docs/decisions.md): LOTO puts the heading
+    # coverage in 90-98 % on 10 of the 13 trials but 27 (the two scales alone: 1), the total >= 97 %
+    per = U.leave_one_trial_out(trials, base, U.SigmaGrids(rate=(0.0,), floor=(0.0,)))
+    rows = [r for r in per.rows if not r.trial.startswith("27_")]
+    assert sum(90.0 <= r.heading_coverage_pct <= 98.0 for r in rows) >= 8
+    two = [r for r in res.rows if not r.trial.startswith("27_")]
+    assert sum(90.0 <= r.heading_coverage_pct <= 98.0 for r in two) <= 2
+    assert min(r.coverage_pct for r in rows) >= 95.0
