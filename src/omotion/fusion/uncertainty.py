@@ -134,13 +134,17 @@ class SigmaModelParams:
         term of the filter models (accelerometer and magnetometer calibration residuals, the
         reference's own alignment).
     correction_gain
-        ``g_h``, dimensionless: heading σ added per unit of ``κ``, the local RMS (centred window
-        ``correction_window_s``, s) of the backward pass's correction of the forward pass's
-        heading (``diagnostics["heading_correction_rad"]``; 0 without a backward pass).
+        ``g_h``, dimensionless: heading σ added per unit of ``κ``, the local RMS of the backward
+        pass's correction of the forward pass's heading (``diagnostics["heading_correction_rad"]``;
+        0 without a backward pass).
+    correction_window_s
+        Centred window of that local RMS, s.
     tilt_rate_s
-        ``g_t``, s: tilt σ added per unit of the horizontal earth-frame rotation rate (rad/s, RMS
-        over the centred ``rate_window_s``, s): a timing error (sample delay, clock of the
-        reference) of ``g_t`` seconds turns the rotation into that much attitude error.
+        ``g_t``, s: tilt σ added per unit of the horizontal earth-frame rotation rate (rad/s, local
+        RMS): a timing error (sample delay, clock of the reference) of ``g_t`` seconds turns the
+        rotation into that much attitude error.
+    rate_window_s
+        Centred window of the rate's local RMS, s.
     """
 
     heading_scale: float = 1.0
