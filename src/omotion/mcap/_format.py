@@ -40,6 +40,7 @@ __all__ = [
     "decompress",
     "decompress_reused",
     "chunk_crc",
+    "crc32",
     "open_mcap",
     "read_summary",
     "worker_threads",
@@ -57,6 +58,22 @@ MESSAGE_HEADER_SIZE = 31
 #: Chunk record: opcode, length, start, end, uncompressed size, crc, compression length (then the
 #: compression string, the records length and the records)
 _CHUNK_FIXED = 1 + 8 + 8 + 8 + 8 + 4 + 4
+
+
+try:  # ISA-L's CRC-32 (carry-less multiply): the same values as zlib's, ~6x faster here
+    from isal.isal_zlib import crc32 as _fast_crc32
+except ImportError:  # pragma: no cover - isal is a dependency; zlib gives the same values
+    _fast_crc32 = zlib.crc32
+
+
+def crc32(data: bytes | memoryview, value: int = 0) -> int:
+    """CRC-32 (zlib's polynomial, what MCAP stores) of ``data``, continuing from ``value``.
+
+    ISA-L's (``isal``) when installed, else zlib's: same values. The writer checksums ~230 MB an hour of
+    a 100 Hz session (the uncompressed chunk records and the data section): zlib 1.2.13 runs at
+    ~1.3 GB/s here, ISA-L at ~8 GB/s (docs/decisions.md, "Ingest at read_csv speed").
+    """
+    return _fast_crc32(data, value)
 
 
 def worker_threads() -> int:
@@ -268,7 +285,7 @@ def decompress_reused(ch: ChunkHeader, local: Any) -> memoryview | None:
 
 def chunk_crc(records: bytes | memoryview) -> int:
     """crc32 of a chunk's uncompressed records (what the Chunk record stores)."""
-    return zlib.crc32(records)
+    return _fast_crc32(records)
 
 
 @dataclass
@@ -445,7 +462,7 @@ def _crc_of(f: BinaryIO, start: int, stop: int, block: int = 1 << 24) -> int:
         data = f.read(min(block, left))
         if not data:
             break
-        crc = zlib.crc32(data, crc)
+        crc = _fast_crc32(data, crc)
         left -= len(data)
     return crc
 

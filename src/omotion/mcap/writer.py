@@ -17,14 +17,13 @@ ingest, whose session info and QC come from the whole file).
 from __future__ import annotations
 
 import struct
-import zlib
 from collections.abc import Iterable
 from typing import Any, BinaryIO
 
 import numpy as np
 
 from ..errors import McapFormatError
-from ._format import MAGIC, Opcode, chunk_crc, worker_threads
+from ._format import MAGIC, Opcode, chunk_crc, crc32, worker_threads
 from .schemas import LIBRARY, PROFILE
 
 __all__ = ["McapWriter", "ZSTD_LEVEL", "crc32_combine"]
@@ -98,7 +97,7 @@ class McapWriter:
     # raw output -----------------------------------------------------------------------------------
     def _write(self, data: bytes | memoryview) -> None:
         self._f.write(data)
-        self._crc = zlib.crc32(data, self._crc)
+        self._crc = crc32(data, self._crc)
         self._pos += len(data)
 
     def _write_record(self, record: Any) -> int:
@@ -115,7 +114,7 @@ class McapWriter:
             self._write(data)
             return
         self._spool.write(data)
-        self._spool_crc = zlib.crc32(data, self._spool_crc)
+        self._spool_crc = crc32(data, self._spool_crc)
         self._spool_pos += len(data)
 
     @property
@@ -425,8 +424,8 @@ class McapWriter:
         for op, start, length in groups:
             SummaryOffset(group_opcode=op, group_start=start, group_length=length).write(rb)
         summary = rb.end()
-        crc = zlib.crc32(summary)
-        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
+        crc = crc32(summary)
+        crc = crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
         self._write(summary)
         self._write_record(
             Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc)
