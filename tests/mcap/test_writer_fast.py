@@ -28,3 +28,47 @@ def test_fast_crc32_is_isal_when_installed() -> None:
     """The dependency is declared in pyproject.toml; the fallback (zlib) gives the same values."""
     isal_zlib = pytest.importorskip("isal.isal_zlib")
     assert _fast_crc32 is isal_zlib.crc32
+
+
+def _blocks_written(path, rec, cuts, *, wait: bool, threads: int, monkeypatch) -> bytes:
+    from omotion.mcap import SessionWriter
+    from omotion.mcap._topics import extra_columns
+
+    monkeypatch.setenv("OMOTION_MCAP_THREADS", str(threads))
+    edges = [0, *cuts, len(rec)]
+    with SessionWriter(
+        path,
+        rec.info,
+        with_mag=rec.mag is not None,
+        extra_fields=extra_columns(rec.extra, len(rec), str(path)),
+        defer_metadata=True,
+    ) as w:
+        for a, z in zip(edges[:-1], edges[1:], strict=True):
+            block = rec.__class__(
+                time_ns=rec.time_ns[a:z].copy(),
+                acc=rec.acc[a:z].copy(),
+                gyr=rec.gyr[a:z].copy(),
+                mag=rec.mag[a:z].copy(),
+                info=rec.info,
+                extra={k: v[a:z].copy() for k, v in rec.extra.items()},
+            )
+            w.append(block, wait=wait)
+        w.set_qc(rec.qc)
+    return path.read_bytes()
+
+
+def test_append_without_waiting_writes_the_same_bytes(tmp_path, monkeypatch) -> None:
+    """``wait=False`` (the streamed ingest: chunks compressed on the writer's threads while the next
+    block is read) writes the bytes of ``wait=True``, with 1 and 3 threads, blocks of many chunks.
+    """
+    from mcap_helpers import make_recording
+
+    rec = make_recording(30_000, seed=3, truth=False)
+    cuts = [1, 7_000, 7_001, 19_999, 25_000]
+    want = _blocks_written(tmp_path / "a.mcap", rec, cuts, wait=True, threads=1, monkeypatch=monkeypatch)
+    for threads in (1, 3):
+        got = _blocks_written(
+            tmp_path / f"b{threads}.mcap", rec, cuts, wait=False, threads=threads, monkeypatch=monkeypatch
+        )
+        assert got == want
+    assert len(want) > 1 << 20  # several chunks per block, not one

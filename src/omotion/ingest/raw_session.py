@@ -203,9 +203,12 @@ def _stream(
                     defer_metadata=True,
                 )
                 writer.set_qc(QCReport())  # its place in front of the data; the real one at the end
-            writer.append(
-                Recording(time_ns=t, acc=blk.acc, gyr=blk.gyr, mag=blk.mag, info=placeholder, extra=blk.extra)
+            # the block's arrays are the assembler's new arrays, never changed after ``feed``: the writer's
+            # threads compress its chunks while the next block is parsed (wait=False)
+            rec = Recording(
+                time_ns=t, acc=blk.acc, gyr=blk.gyr, mag=blk.mag, info=placeholder, extra=blk.extra
             )
+            writer.append(rec, wait=False)
 
         try:
             body = _Body()

@@ -394,13 +394,18 @@ class SessionWriter:
             meta["columns"] = dumps([c.meta() for c in cols])
             self._w.set_channel_metadata(self._extra_cid, meta)
 
-    def append(self, block: Recording, *, last: bool = False) -> None:
+    def append(self, block: Recording, *, last: bool = False, wait: bool = True) -> None:
         """Append the samples of ``block`` (any number, after every sample appended before).
 
         Full chunks are written as they fill; the rest waits for the next block, :meth:`flush` or
-        :meth:`close`. ``block``'s arrays may be reused by the caller once this returns.
-        ``last=True`` says no block follows (the whole-recording metadata then goes before the data,
-        see the module docstring); a later ``append`` is an error.
+        :meth:`close`. ``last=True`` says no block follows (the whole-recording metadata then goes
+        before the data, see the module docstring); a later ``append`` is an error.
+
+        ``wait=True`` (default): returns once the block's full chunks are compressed and written, so the
+        caller may reuse ``block``'s arrays. ``wait=False``: returns as soon as they are queued; the
+        writer's threads fill and compress them while the caller reads the next block (at most
+        2 × threads chunks in flight, the oldest waited for first), so the caller must not change
+        ``block``'s arrays afterwards. The bytes written are the same either way.
         """
         self._check_open()
         if self._last_given:
@@ -442,7 +447,8 @@ class SessionWriter:
                 else:
                     self._pending.append(s.part(i, n).copy())
                     self._pending_n += n - i
-        self._w.drain()  # every chunk of this block written: its arrays are free again
+        if wait:
+            self._w.drain()  # every chunk of this block written: its arrays are free again
 
     def flush(self) -> None:
         """Write every appended sample in complete chunks and make the file durable (fsync)."""
