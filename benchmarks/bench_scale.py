@@ -11,7 +11,9 @@ prints, in one table:
 (b) ingest in this process: ``read_raw``, ``read_raw`` + ``write_session`` (the whole-recording path)
     and ``ingest_raw`` (what ``omotion ingest`` does: streamed block by block into the writer) beside
     ``pandas.read_csv`` of the same file (target: ingest ≤ 3× read_csv), best wall and CPU time
-    (CPU of every thread of this process: the sha256 and the chunk compression run on threads);
+    (CPU of every thread of this process: the sha256 and the chunk compression run on threads), and
+    the CPU of the calling thread alone (the critical path: the wall time when the other threads find
+    idle cores);
 (c) with ``--ingest-only``: peak RSS of ``omotion ingest`` in a fresh process (its ``VmHWM``, which
     unlike ``ru_maxrss`` does not carry the parent's peak over ``exec``) and the small-file baseline.
 
@@ -146,11 +148,15 @@ def ingest_beside_read_csv(raw: Path, repeat: int) -> dict[str, float]:
         }
         for _ in range(repeat):
             for label, fn in jobs.items():
-                c0, t0 = time.process_time(), time.perf_counter()
+                c0, m0, t0 = time.process_time(), time.thread_time(), time.perf_counter()
                 fn()
                 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 out[f"{label}_s"] = min(out.get(f"{label}_s", float("inf")), wall)
                 out[f"{label}_cpu"] = min(out.get(f"{label}_cpu", float("inf")), cpu)
+                # the calling thread alone: the critical path when the other threads (sha256, chunk
+                # compression) find an idle core, i.e. the wall time of an idle 2-core machine
+                main = time.thread_time() - m0
+                out[f"{label}_main_cpu"] = min(out.get(f"{label}_main_cpu", float("inf")), main)
     return out
 
 
@@ -263,8 +269,9 @@ def main(argv: list[str] | None = None) -> int:
             f"{'':>8s} CPU s: read_csv {t['read_csv_cpu']:.2f}, read_raw {t['read_raw_cpu']:.2f} "
             f"({t['read_raw_cpu'] / t['read_csv_cpu']:.2f}×), ingest {t['ingest_cpu']:.2f} "
             f"({t['ingest_cpu'] / t['read_csv_cpu']:.2f}×), streamed {t['stream_cpu']:.2f} "
-            f"({t['stream_cpu'] / t['read_csv_cpu']:.2f}×); wall streamed {t['stream_s']:.2f} s "
-            f"({t['stream_s'] / t['read_csv_s']:.2f}× read_csv)",
+            f"({t['stream_cpu'] / t['read_csv_cpu']:.2f}×), streamed main thread "
+            f"{t['stream_main_cpu']:.2f} ({t['stream_main_cpu'] / t['read_csv_cpu']:.2f}×); "
+            f"wall streamed {t['stream_s']:.2f} s ({t['stream_s'] / t['read_csv_s']:.2f}× read_csv)",
             flush=True,
         )
     return 0
