@@ -231,7 +231,7 @@ class McapWriter:
         """Write one chunk of Message records and its message indexes.
 
         ``index``: channel id → (log_time (n,) uint64, offset (n,) uint64 of each message in ``records``).
-        Compression and CRC run on worker threads (zstd and zlib release the GIL); chunks are
+        Compression and CRC run on worker threads (zstd and the CRC release the GIL); chunks are
         written in the order given, so the output does not depend on the thread count.
         ``on_done``: called with no argument once ``records`` has been compressed and written
         (the caller may then reuse its buffer). ``prepare``: called with no argument on the worker
