@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import struct
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -27,6 +26,7 @@ from ._format import (
     Opcode,
     chunk_content,
     chunk_crc,
+    crc32,
     decompress,
     iter_records,
     message_index,
@@ -337,7 +337,7 @@ def doctor(path: str | os.PathLike[str]) -> DoctorReport:
                 a = parse_record(op, body)
                 attachments_at[start] = (a, end - start)
                 stored = struct.unpack_from("<I", body, len(body) - 4)[0]
-                if stored != 0 and zlib.crc32(body[:-4]) != stored:
+                if stored != 0 and crc32(body[:-4]) != stored:
                     d.err("metadata_attachments", f"attachment {a.name!r} CRC mismatch", start)
             elif op == Opcode.METADATA:
                 counts["metadata"] += 1
@@ -346,11 +346,11 @@ def doctor(path: str | os.PathLike[str]) -> DoctorReport:
             elif op == Opcode.DATA_END:
                 data_end_at = start
                 de = parse_record(op, body)
-                if de.data_section_crc != 0 and zlib.crc32(buf[:start]) != de.data_section_crc:
+                if de.data_section_crc != 0 and crc32(buf[:start]) != de.data_section_crc:
                     d.err(
                         "data_crc",
                         f"data section CRC mismatch: stored {de.data_section_crc:#010x}, "
-                        f"computed {zlib.crc32(buf[:start]):#010x}",
+                        f"computed {crc32(buf[:start]):#010x}",
                         start,
                     )
                 in_summary = True
@@ -429,7 +429,7 @@ def _check_summary(
             fpos,
         )
     if f.summary_crc != 0 and f.summary_start:
-        crc = zlib.crc32(buf[f.summary_start : fpos + 9 + 16])
+        crc = crc32(buf[f.summary_start : fpos + 9 + 16])
         if crc != f.summary_crc:
             d.err(
                 "summary", f"summary CRC mismatch: stored {f.summary_crc:#010x}, computed {crc:#010x}", fpos

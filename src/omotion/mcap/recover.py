@@ -10,7 +10,6 @@ import dataclasses
 import functools
 import os
 import struct
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ from ._format import (
     Opcode,
     chunk_content,
     chunk_crc,
+    crc32,
     decompress,
     format_time_ns,
     iter_records,
@@ -251,7 +251,7 @@ def recover(
             elif op == Opcode.ATTACHMENT:
                 a = parse_record(op, body)
                 stored = struct.unpack_from("<I", body, len(body) - 4)[0]
-                if stored == 0 or zlib.crc32(body[:-4]) == stored:
+                if stored == 0 or crc32(body[:-4]) == stored:
                     attachments.append(a)
                 else:
                     notes.append(f"attachment {a.name!r} fails its CRC: dropped")
