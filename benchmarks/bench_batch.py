@@ -1,17 +1,22 @@
 """Study scaling: ``omotion batch`` of N short simulated sessions at ``--jobs 1``, ``--jobs 2`` and on a
 local Dask cluster of 2 workers (issue 15: ``--jobs 2`` on two cores ≥ 1.8× ``--jobs 1``).
 
-Run as ``python benchmarks/bench_batch.py [--sessions 20] [--runs 3]``. Each mode runs ``--runs`` times
-as a fresh ``omotion batch`` process (what a user runs) into a fresh output folder, the modes
+Run as ``python benchmarks/bench_batch.py [--sessions 20] [--runs 3] [--duration 10] [--rate 50]
+[--filter paper]`` (``--filter default``: the default filters of ``omotion run``). Each mode runs
+``--runs`` times as a fresh ``omotion batch`` process (what a user runs) into a fresh output folder, the modes
 interleaved so that a change of the machine's load hits them alike; the table gives the median wall
 time, sessions per second and the ratio to ``--jobs 1`` (of the medians, and the median of the
 per-round ratios, the steadier one on a shared machine) and the CPU time of the whole process tree
 (the batch, its forkserver and pool workers, reaped here as a subreaper on Linux): on a loaded machine
 the wall ratio follows the CPU shares, while the CPU time says what parallel mode costs over serial.
 The load average is printed before and after.
-The sessions are 10 s at 50 Hz with one filter and no PDF (``--filter paper --no-pdf``): the
+The default sessions are 10 s at 50 Hz with one filter and no PDF (``--filter paper --no-pdf``): the
 per-session fixed costs (imports, numba kernels, report figures) weigh most there, so it is the hard
-case for scaling. Numbers are printed, never asserted: machines are shared and noisy.
+case for scaling; ``--duration 60 --rate 100 --filter default`` is a realistic one.
+Where the wall goes, from each session's start and end in its worker (``batch --json``): ``lead`` from
+the batch process's start to the first session's (Python, the CLI, the sessions' headers, the
+forkserver's preload), ``tail`` from the last session's end to the exit (the study files), ``idle`` the
+workers' idle share between the two. Numbers are printed, never asserted: machines are shared and noisy.
 """
 
 from __future__ import annotations
@@ -40,7 +45,7 @@ def _load() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def _make_study(root: Path, n: int) -> None:
+def _make_study(root: Path, n: int, duration_s: float = 10.0, rate_hz: float = 50.0) -> None:
     from omotion.ingest.rawwrite import write_raw
     from omotion.simulation import save_truth, simulate
 
@@ -48,8 +53,8 @@ def _make_study(root: Path, n: int) -> None:
         subj = f"S{i % 5:02d}"
         rec = simulate(
             "arm-raise",
-            duration_s=10.0,
-            sample_rate_hz=50.0,
+            duration_s=duration_s,
+            sample_rate_hz=rate_hz,
             seed=100 + i,  # one device per session: the calibration store links no two sessions
             subject=subj,
             session=f"{subj}-{i:03d}",
@@ -84,23 +89,43 @@ def _reap_orphans(timeout_s: float = 60.0) -> None:
             time.sleep(0.05)
 
 
-def _batch(study: Path, out: Path, args: list[str], env: dict[str, str]) -> dict[str, float]:
+def _idle_share(spans: list[tuple[float, float]], jobs: int) -> float:
+    """The share of ``jobs`` workers' time between the first start and the last end of ``spans`` (the
+    sessions' (start, end), s) in which they ran no session.
+    """
+    if not spans:
+        return float("nan")
+    t0, t1 = min(a for a, _ in spans), max(b for _, b in spans)
+    busy = sum(b - a for a, b in spans)
+    return 1.0 - busy / (jobs * (t1 - t0)) if t1 > t0 else 0.0
+
+
+def _batch(
+    study: Path, out: Path, args: list[str], env: dict[str, str], filters: list[str], jobs: int
+) -> dict[str, float]:
     """One ``omotion batch`` as a process: its wall time, the CPU time of the whole process tree
-    (user + system), the sessions' own CPU time (the sum of each session's, from ``--json``), and the
-    study's serial parts (before the first session, after the last), s.
+    (user + system), the sessions' own CPU time (the sum of each session's, from ``--json``), the
+    study's serial parts (before the first session, after the last), and where the wall went (the
+    lead-in, the tail and the workers' idle share: :func:`_idle_share`), s.
     """
     argv = [sys.executable, "-c", "from omotion.cli.main import cli; cli()", "-q", "batch", str(study)]
-    argv += ["-o", str(out), "--filter", "paper", "--no-pdf", "--json", *args]
+    argv += ["-o", str(out), *filters, "--no-pdf", "--json", *args]
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
+    m0 = time.monotonic()  # the clock of the sessions' started_s / ended_s
     p = subprocess.run(argv, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    m1 = time.monotonic()
     _reap_orphans()
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if p.returncode != 0:
         raise RuntimeError(f"omotion batch {' '.join(args)} exited {p.returncode}: {p.stderr[-2000:]}")
     d = json.loads(p.stdout)
+    spans = [(float(x["started_s"]), float(x["ended_s"])) for x in d["sessions"] if x.get("started_s")]
     return {
+        "lead": min(a for a, _ in spans) - m0 if spans else float("nan"),
+        "tail": m1 - max(b for _, b in spans) if spans else float("nan"),
+        "idle": _idle_share(spans, jobs),
         "wall": wall,
         "cpu": r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime,
         "tasks_cpu": float(d["sessions_cpu_s"]),
@@ -109,13 +134,21 @@ def _batch(study: Path, out: Path, args: list[str], env: dict[str, str]) -> dict
     }
 
 
+def _jobs(mode: str) -> int:
+    return int(MODES[mode][MODES[mode].index("--jobs") + 1])
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--sessions", type=int, default=20)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--modes", default=",".join(MODES), help="comma-separated, of: " + ", ".join(MODES))
+    ap.add_argument("--duration", type=float, default=10.0, help="seconds per session")
+    ap.add_argument("--rate", type=float, default=50.0, help="sample rate, Hz")
+    ap.add_argument("--filter", default="paper", help="filter(s), comma-separated; 'default': as omotion run")
     ap.add_argument("--data", help="unused (run_all passes it to every benchmark)")
     args = ap.parse_args(argv)
+    filters = [] if args.filter == "default" else [f"--filter={f}" for f in args.filter.split(",") if f]
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     try:
         import distributed  # noqa: F401
@@ -125,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="omotion-bench-batch-") as tmp:
         root = Path(tmp)
         study = root / "study"
-        _make_study(study, args.sessions)
+        _make_study(study, args.sessions, args.duration, args.rate)
         path = os.environ.get("PYTHONPATH")
         env = {
             **os.environ,
@@ -134,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
         }
         load0 = _load()
         print(
-            f"omotion batch of {args.sessions} sessions (10 s at 50 Hz, --filter paper --no-pdf), "
+            f"omotion batch of {args.sessions} sessions ({args.duration:g} s at {args.rate:g} Hz, "
+            f"--filter {args.filter} --no-pdf), "
             f"{args.runs} rounds, {os.cpu_count()} cores; load average before: {load0}",
             flush=True,
         )
@@ -144,18 +178,20 @@ def main(argv: list[str] | None = None) -> int:
             # the modes in another order each round (rotated), so that no mode always runs first
             for m in modes[r % len(modes) :] + modes[: r % len(modes)]:
                 out = root / f"out-{m.replace(' ', '-')}-{r}"
-                x = _batch(study, out, MODES[m], env)
+                x = _batch(study, out, MODES[m], env, filters, _jobs(m))
                 runs[m].append(x)
                 row = (
                     f"  round {r + 1} {m:14s} {x['wall']:7.1f} s wall {x['cpu']:7.1f} s CPU "
-                    f"{x['tasks_cpu']:7.1f} s in sessions {x['serial']:5.1f} s serial  (load {_load()})"
+                    f"{x['tasks_cpu']:7.1f} s in sessions {x['serial']:5.1f} s serial, "
+                    f"lead {x['lead']:.1f} s, tail {x['tail']:.1f} s, idle {x['idle']:.0%}  (load {_load()})"
                 )
                 print(row, flush=True)
         base = [x["wall"] for x in runs["jobs 1"]] if "jobs 1" in runs else None
         head = f"{'mode':14s} {'wall s':>7s} {'best':>6s} {'ratio':>6s} {'best':>6s} {'/round':>7s}"
         tree = "the whole process tree" if reaper else "pool workers missing (no subreaper)"
         print(
-            f"{head} {'CPU s':>6s} {'sess.CPU':>8s} {'CPU/wall':>8s} {'occup.':>6s} {'serial':>6s}   "
+            f"{head} {'CPU s':>6s} {'sess.CPU':>8s} {'CPU/wall':>8s} {'occup.':>6s} {'serial':>6s} "
+            f"{'lead':>5s} {'tail':>5s} {'idle':>5s}   "
             f"(medians; CPU: {tree})"
         )
         for m in modes:
@@ -169,19 +205,23 @@ def main(argv: list[str] | None = None) -> int:
             # how many cores the sessions got on average (their CPU over the study's wall), and how
             # much of the time the workers were busy (the sessions' wall over jobs × the study's wall)
             par = statistics.median(x["tasks_cpu"] / x["wall"] for x in runs[m])
-            jobs = int(MODES[m][MODES[m].index("--jobs") + 1])
+            jobs = _jobs(m)
             occ = statistics.median(x["tasks_wall"] / (jobs * x["wall"]) for x in runs[m])
             ser = statistics.median(x["serial"] for x in runs[m])
+            lead, tail, idle = (statistics.median(x[k] for x in runs[m]) for k in ("lead", "tail", "idle"))
             print(
                 f"{m:14s} {w:7.1f} {best:6.1f} {ratio:6.2f} {best_ratio:6.2f} {per_round:7.2f} "
-                f"{cpu:6.1f} {tcpu:8.1f} {par:8.2f} {occ:6.2f} {ser:6.1f}",
+                f"{cpu:6.1f} {tcpu:8.1f} {par:8.2f} {occ:6.2f} {ser:6.1f} "
+                f"{lead:5.1f} {tail:5.1f} {idle:5.0%}",
                 flush=True,
             )
         print(
             "ratio: jobs 1's median wall over the mode's (best: of the best walls; /round: the median of "
             "the rounds' ratios); sess.CPU: the sessions' own CPU; CPU/wall: sess.CPU over the study's "
             "wall (cores the sessions got); occup.: the sessions' wall over jobs x the study's wall; "
-            "serial: the study's wall before the first session and after the last"
+            "serial: the study's wall before the first session and after the last; lead: from the batch "
+            "process's start to the first session's; tail: from the last session's end to its exit; idle: "
+            "the workers' idle share between the first session's start and the last one's end"
         )
         print(f"load average after: {_load()}")
     return 0

@@ -211,6 +211,11 @@ class SessionResult:
     pdf_engine: str = ""
     elapsed_s: float = 0.0
     cpu_s: float = 0.0
+    #: when the worker started and ended the task (``time.monotonic()``, one clock for every process
+    #: of the machine on Linux and macOS) and its pid: where a parallel study's wall went (0 when not run)
+    started_s: float = 0.0
+    ended_s: float = 0.0
+    worker_pid: int = 0
 
     @property
     def ok(self) -> bool:
@@ -245,6 +250,8 @@ class StudyResult:
     #: serial parts, which no number of workers shortens
     setup_s: float = 0.0
     report_s: float = 0.0
+    #: when the study started (``time.monotonic()``, the clock of :attr:`SessionResult.started_s`)
+    started_s: float = 0.0
 
     @property
     def cpu_s(self) -> float:
@@ -786,6 +793,38 @@ def _duration(s: float) -> str:
     return f"{h} h {m:02d} min" if h else (f"{m} min {sec:02d} s" if m else f"{sec} s")
 
 
+#: What writing the study files imports in the batch process (study.html's trend figures are
+#: matplotlib's), beyond the filter registry of study.csv's options line.
+STUDY_FILES_PRELOAD = (
+    "omotion.reports.study",
+    "omotion.reports.study_figures",
+    "matplotlib.figure",
+    "matplotlib.backends.backend_svg",
+    "matplotlib.dates",
+    "matplotlib.ticker",
+)
+
+
+def prepare_study_files(opts: RunOptions) -> None:
+    """Import what the study files need (:data:`STUDY_FILES_PRELOAD`, the filter registry; the PDF
+    writer with ``opts.pdf``) now rather than after the last session.
+
+    A parallel study's batch process runs no session, so it has imported none of it when the last
+    session ends, and the study files then waited for ~1.8 CPU-s of imports (measured: study.csv 0.72
+    CPU-s the first time, 0.04 after; the study report's modules and matplotlib 1.1) with every worker
+    idle. Called while the forkserver imports the pipeline (:func:`omotion.executors.pool_context`),
+    it runs on the core that the workers do not use yet. Changes nothing in what the files contain.
+    """
+    import importlib
+
+    opts.key_dict()  # resolves the filters: imports every registered one
+    for name in STUDY_FILES_PRELOAD + (("omotion.reports.pdf",) if opts.pdf else ()):
+        try:
+            importlib.import_module(name)
+        except ImportError:  # an optional dependency absent: the study files say so when written
+            log.debug("%s not imported ahead of the study files", name)
+
+
 def run_study(
     study_dir: str | os.PathLike[str],
     out_dir: str | os.PathLike[str],
@@ -830,6 +869,7 @@ def run_study(
     root = Path(study_dir)
     out = Path(out_dir)
     t0 = time.perf_counter()
+    t0_mono = time.monotonic()
     files = discover_sessions(root, exclude=[out])
     if not files:
         raise BatchError(
@@ -843,7 +883,8 @@ def run_study(
     out.mkdir(parents=True, exist_ok=True)
     # one study at a time in this folder (each session also locks its own subfolder)
     with folder_lock(out, command=opts.command or f"omotion batch {root.name}", wait=opts.wait):
-        return _run_study_locked(root, out, files, opts, jobs, executor, scheduler, progress, t0)
+        result = _run_study_locked(root, out, files, opts, jobs, executor, scheduler, progress, t0)
+    return dataclasses.replace(result, started_s=t0_mono)
 
 
 def _run_study_locked(
@@ -858,10 +899,22 @@ def _run_study_locked(
     t0: float,
 ) -> StudyResult:
     from .calibration.store import store_root
-    from .executors import Schedule, Task, identity, pool_context, run_dask, run_process_pool, run_serial
+    from .executors import (
+        DASK_PRELOAD,
+        Schedule,
+        Task,
+        identity,
+        pool_context,
+        run_dask,
+        run_process_pool,
+        run_serial,
+    )
 
-    if executor == "process" and jobs > 1:
-        pool_context()  # the forkserver imports the pipeline meanwhile (seconds, before any worker)
+    # the sessions run in other processes: a forkserver for the local ones, started first so that it
+    # imports the pipeline (seconds, before any worker can start) while this process prepares the study
+    parallel = jobs > 1 or executor == "dask"
+    if parallel and (executor == "process" or not scheduler):
+        pool_context(DASK_PRELOAD if executor == "dask" else ())
 
     # one store for the whole study, whichever process or machine runs a session
     opts = dataclasses.replace(opts, store=str(store_root(opts.store).absolute()))
@@ -884,6 +937,8 @@ def _run_study_locked(
         [t.name for t in tasks],
     )
     schedule = Schedule(len(tasks), order.after, order.priority)
+    if parallel:  # while the forkserver or the cluster starts: nothing of it is left for the end
+        prepare_study_files(opts)
     results: list[SessionResult] = []
     t_first: list[float] = []
 
@@ -934,6 +989,7 @@ __all__ = [
     "discover_sessions",
     "order_sessions",
     "session_identity",
+    "prepare_study_files",
     "SessionOrder",
     "RAW_SUFFIXES",
     "SESSION_SUFFIXES",

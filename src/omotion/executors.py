@@ -12,6 +12,7 @@ and the study table stay there).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import time
@@ -25,6 +26,7 @@ from .config import config_hashes, json_sha256
 from .errors import BatchError
 
 __all__ = [
+    "DASK_PRELOAD",
     "ONE_THREAD_ENV",
     "PRELOAD",
     "WORKER_DEATH_RETRIES",
@@ -51,6 +53,9 @@ log = logging.getLogger("omotion.batch")
 #: ``omotion.calibration``'s lazy package: a worker's first session still imported 464 modules
 #: (scipy.optimize/sparse/linalg/spatial/special/ndimage/fft, the calibration modules, numba's CPU
 #: target) and took 3.5 CPU-s against 1.5 for its second; with them here, 2 modules and 1.4 vs 1.2.
+#: Not matplotlib: a session's report draws its own SVG (:mod:`omotion.reports.svgplot`) and its PDF
+#: is Typst's; measured, a session imports no matplotlib module (only a joint session's figures do,
+#: lazily), and its import was 0.37 CPU-s of the serial preload that every worker waits for.
 PRELOAD = (
     "omotion.batch",
     "omotion.executors",
@@ -74,7 +79,6 @@ PRELOAD = (
     "omotion.reports.html",
     "omotion.reports.pdf",
     "pandas",
-    "matplotlib.backends.backend_svg",
     "scipy.fft",
     "scipy.linalg",
     "scipy.ndimage",
@@ -87,6 +91,10 @@ PRELOAD = (
     "mcap.data_stream",
     "omotion._worker_preload",  # numba's CPU target, loaded once
 )
+
+#: Added to the forkserver's preload when it also starts a LocalCluster's workers
+#: (:func:`run_dask`): their worker code, which each one imported in its own process before.
+DASK_PRELOAD = ("distributed", "distributed.worker", "distributed.nanny")
 
 #: How many times a session is started again after the worker process running it died (``kill -9``,
 #: the OOM killer, a crash in native code) before it is recorded as failed. The process pool runs
@@ -143,6 +151,12 @@ def limit_threads() -> None:
 
 def run_task(t: Task) -> SessionResult:
     """The per-session function every executor runs (module level: picklable)."""
+    t0 = time.monotonic()
+    r = _run_task(t)
+    return dataclasses.replace(r, started_s=t0, ended_s=time.monotonic(), worker_pid=os.getpid())
+
+
+def _run_task(t: Task) -> SessionResult:
     if t.one_thread:
         limit_threads()
     if t.expect != ("", ""):
@@ -220,9 +234,10 @@ def _worker_init(batch_pid: int) -> None:
     threading.Thread(target=watch, name="omotion-batch-watch", daemon=True).start()
 
 
-def pool_context():
+def pool_context(extra: Sequence[str] = ()):
     """The process pool's multiprocessing context, its forkserver started (once per process: the
-    server imports :data:`PRELOAD` in the background; a pool's first worker waits for it).
+    server imports :data:`PRELOAD` and ``extra`` in the background; a pool's first worker waits for
+    it; a server already running keeps its preload).
     """
     import multiprocessing
 
@@ -233,7 +248,7 @@ def pool_context():
         from multiprocessing import forkserver
 
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(list(PRELOAD))
+        ctx.set_forkserver_preload([*PRELOAD, *extra])
         # the server imports numpy (its BLAS pool sized from the environment then): started here with
         # the one-thread environment, this process's own left as it was
         saved = {k: os.environ.get(k) for k in ONE_THREAD_ENV}
@@ -432,13 +447,21 @@ def run_dask(
         if scheduler:
             client = Client(scheduler, timeout="30s")
         else:
-            cluster = LocalCluster(
-                n_workers=jobs,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=None,
-                silence_logs=logging.ERROR,
-            )
+            import multiprocessing
+
+            import dask
+
+            # the workers forked from the batch's forkserver (started by run_study with the pipeline
+            # and distributed preloaded), not spawned: each spawned worker imported both itself
+            method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+            with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+                cluster = LocalCluster(
+                    n_workers=jobs,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=logging.ERROR,
+                )
             client = Client(cluster)
         sched = schedule or Schedule(len(tasks))
         pending = set(range(len(tasks)))

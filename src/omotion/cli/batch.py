@@ -135,6 +135,7 @@ def batch(
                 "elapsed_s": round(result.elapsed_s, 2),
                 "setup_s": round(result.setup_s, 2),
                 "report_s": round(result.report_s, 2),
+                "started_s": result.started_s,
                 "sessions_cpu_s": round(result.cpu_s, 2),
                 "sessions": [
                     {
@@ -145,6 +146,9 @@ def batch(
                         "error": s.error,
                         "elapsed_s": s.elapsed_s,
                         "cpu_s": s.cpu_s,
+                        "started_s": s.started_s,
+                        "ended_s": s.ended_s,
+                        "worker_pid": s.worker_pid,
                     }
                     for s in result.sessions
                 ],
