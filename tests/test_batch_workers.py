@@ -80,3 +80,111 @@ def test_pool_workers_start_preloaded_on_one_thread_and_the_batch_keeps_its_envi
     assert "omotion._worker_preload" in view["preloaded"] and "omotion.calibration.core" in view["preloaded"]
     assert len(view["preloaded"]) >= len(PRELOAD) - 2
     assert view["threads"] == 1
+
+
+def _sessions(root, n: int):
+    from omotion.ingest.rawwrite import write_raw
+    from omotion.simulation import simulate
+
+    study = root / "study"
+    for i in range(n):
+        rec = simulate("arm-raise", duration_s=10.0, sample_rate_hz=50.0, seed=40 + i, subject="S01")
+        write_raw(rec, study / f"s{i}.txt")
+    return study
+
+
+def _batch_cli(study, out, *args: str):
+    import json
+    import subprocess
+
+    argv = [sys.executable, "-c", "from omotion.cli.main import cli; cli()", "-q", "batch", str(study)]
+    argv += ["-o", str(out), "--filter", "paper", "--no-pdf", "--json", *args]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return json.loads(p.stdout)
+
+
+@pytest.mark.skipif("forkserver" not in multiprocessing.get_all_start_methods(), reason="no forkserver")
+def test_batch_json_says_when_and_where_each_session_ran(tmp_path):
+    study = _sessions(tmp_path, 4)
+    two = _batch_cli(study, tmp_path / "two", "--jobs", "2")
+    one = _batch_cli(study, tmp_path / "one", "--jobs", "1")
+    for d in (one, two):
+        assert [s["status"] for s in d["sessions"]] == ["ok"] * 4
+        for s in d["sessions"]:
+            # the task's span holds the session's own run (its elapsed_s) and lies within the study
+            assert d["started_s"] < s["started_s"] < s["ended_s"]
+            assert s["ended_s"] - s["started_s"] >= s["elapsed_s"] > 0
+            assert s["ended_s"] - d["started_s"] <= d["elapsed_s"]
+    # one worker (the batch itself) against two pool workers, which ran sessions at the same time
+    assert len({s["worker_pid"] for s in one["sessions"]}) == 1
+    pids = {s["worker_pid"] for s in two["sessions"]}
+    assert len(pids) == 2 and not pids & {s["worker_pid"] for s in one["sessions"]}
+    spans = sorted((s["started_s"], s["ended_s"]) for s in two["sessions"])
+    assert any(b[0] < a[1] for a, b in zip(spans, spans[1:], strict=False)), spans
+    # and the study table does not depend on it
+    assert (tmp_path / "one" / "study.csv").read_text() == (tmp_path / "two" / "study.csv").read_text()
+
+
+_FORKSERVER_PROBE = """
+import json, sys
+from multiprocessing import forkserver
+from omotion.executors import start_forkserver
+start_forkserver(int(sys.argv[1]), sys.argv[2], sys.argv[3] or None)
+print(json.dumps(forkserver._forkserver._forkserver_pid is not None))
+"""
+
+
+@pytest.mark.skipif("forkserver" not in multiprocessing.get_all_start_methods(), reason="no forkserver")
+@pytest.mark.parametrize(
+    ("jobs", "executor", "scheduler", "started"),
+    [
+        (2, "process", "", True),
+        (1, "process", "", False),  # the sessions run in the batch process
+        (1, "dask", "", True),  # a LocalCluster's workers fork from it
+        (2, "dask", "tcp://127.0.0.1:1", False),  # an external cluster's workers are elsewhere
+    ],
+)
+def test_the_forkserver_starts_only_for_workers_that_fork_from_it(jobs, executor, scheduler, started):
+    import json
+    import subprocess
+
+    argv = [sys.executable, "-c", _FORKSERVER_PROBE, str(jobs), executor, scheduler]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert json.loads(p.stdout) is started
+
+
+_SESSION_IMPORTS = """
+import json, sys
+from omotion.batch import RunOptions, run_session, prepare_study_files
+from omotion.executors import PRELOAD, limit_threads
+limit_threads()
+opts = RunOptions(filters=("paper",), pdf=False)
+r = run_session(sys.argv[1], sys.argv[2], options=opts, raise_errors=False)
+session = {"status": r.status, "matplotlib": sorted(m for m in sys.modules if m.startswith("matplotlib"))[:3],
+           "preload": [m for m in PRELOAD if m not in sys.modules]}
+prepare_study_files(opts)
+print(json.dumps({**session, "after": "matplotlib.backends.backend_svg" in sys.modules}))
+"""
+
+
+def test_a_session_imports_no_matplotlib_and_the_study_files_are_prepared_ahead(tmp_path):
+    """The forkserver does not preload matplotlib because a session does not import it (its report
+    draws its own SVG); the batch process imports it ahead for study.html's figures.
+    """
+    import json
+    import subprocess
+
+    study = _sessions(tmp_path, 1)
+    argv = [sys.executable, "-c", _SESSION_IMPORTS, str(study / "s0.txt"), str(tmp_path / "out")]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    d = json.loads(p.stdout)
+    assert d["status"] == "ok"
+    assert d["matplotlib"] == [], "a session imported matplotlib: add it to executors.PRELOAD"
+    assert "matplotlib.backends.backend_svg" not in PRELOAD
+    # every preloaded module is one a session imports (numba's target, loaded by its kernels, aside):
+    # a name listed here would be preloaded for nothing, on the path before every worker's start
+    assert d["preload"] == ["omotion._worker_preload"], d["preload"]
+    assert d["after"] is True

@@ -866,10 +866,13 @@ def run_study(
         raise BatchError("unknown executor", expected=" | ".join(EXECUTORS), found=repr(executor))
     if jobs < 1:
         raise BatchError("invalid jobs", expected="an integer ≥ 1", found=str(jobs))
-    root = Path(study_dir)
-    out = Path(out_dir)
     t0 = time.perf_counter()
     t0_mono = time.monotonic()
+    from .executors import start_forkserver
+
+    start_forkserver(jobs, executor, scheduler)  # first: its preload runs beside all that follows
+    root = Path(study_dir)
+    out = Path(out_dir)
     files = discover_sessions(root, exclude=[out])
     if not files:
         raise BatchError(
@@ -899,22 +902,11 @@ def _run_study_locked(
     t0: float,
 ) -> StudyResult:
     from .calibration.store import store_root
-    from .executors import (
-        DASK_PRELOAD,
-        Schedule,
-        Task,
-        identity,
-        pool_context,
-        run_dask,
-        run_process_pool,
-        run_serial,
-    )
+    from .executors import Schedule, Task, identity, run_dask, run_process_pool, run_serial
 
-    # the sessions run in other processes: a forkserver for the local ones, started first so that it
-    # imports the pipeline (seconds, before any worker can start) while this process prepares the study
+    # the sessions run in other processes (the forkserver started by run_study imports the pipeline
+    # meanwhile): this one prepares the study and its files
     parallel = jobs > 1 or executor == "dask"
-    if parallel and (executor == "process" or not scheduler):
-        pool_context(DASK_PRELOAD if executor == "dask" else ())
 
     # one store for the whole study, whichever process or machine runs a session
     opts = dataclasses.replace(opts, store=str(store_root(opts.store).absolute()))

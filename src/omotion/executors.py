@@ -18,12 +18,14 @@ import os
 import time
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from . import __version__
-from .batch import RunOptions, SessionResult, run_session
 from .config import config_hashes, json_sha256
 from .errors import BatchError
+
+if TYPE_CHECKING:  # imported where used: the batch starts the forkserver (pool_context) before them
+    from .batch import RunOptions, SessionResult
 
 __all__ = [
     "DASK_PRELOAD",
@@ -40,6 +42,7 @@ __all__ = [
     "run_process_pool",
     "run_serial",
     "run_task",
+    "start_forkserver",
 ]
 
 #: The batch's logger (the messages of a study are the batch's, whichever module runs it).
@@ -157,6 +160,8 @@ def run_task(t: Task) -> SessionResult:
 
 
 def _run_task(t: Task) -> SessionResult:
+    from .batch import SessionResult, run_session
+
     if t.one_thread:
         limit_threads()
     if t.expect != ("", ""):
@@ -186,6 +191,8 @@ def _hostname() -> str:
 
 def died_result(t: Task, found: str) -> SessionResult:
     """The failed row of a session whose worker died every time it ran it (``found``: how often)."""
+    from .batch import SessionResult
+
     return SessionResult(
         input_name=t.name,
         out_dir=t.out,
@@ -263,6 +270,16 @@ def pool_context(extra: Sequence[str] = ()):
                     os.environ[k] = v
         return ctx
     return multiprocessing.get_context("spawn")
+
+
+def start_forkserver(jobs: int, executor: str, scheduler: str | None) -> None:
+    """Start the forkserver now when a study with these settings forks its workers from it (a process
+    pool of two or more, a LocalCluster), so that its preload (the pipeline's imports: seconds, which
+    no worker can start before) runs beside whatever the batch process does next (its own imports,
+    the sessions' headers, :func:`omotion.batch.prepare_study_files`). Nothing otherwise.
+    """
+    if (executor == "process" and jobs > 1) or (executor == "dask" and not scheduler):
+        pool_context(DASK_PRELOAD if executor == "dask" else ())
 
 
 class Schedule:

@@ -19,6 +19,23 @@ log = logging.getLogger("omotion.batch")
 PROGRESS_INTERVAL_S = 1.0
 
 
+def _start_workers(ctx: click.Context, param: click.Parameter, value):
+    """Callback of --jobs, --executor and --scheduler (eager: handled before the other options, whose
+    --filter loads the filter registry): once the three are known, the forkserver the workers fork
+    from is started, so that its preload of the pipeline (seconds) runs beside this process's own
+    imports and reading of the sessions (:func:`omotion.executors.start_forkserver`).
+    """
+    seen = {**ctx.params, param.name: value}
+    if not ctx.resilient_parsing and {"jobs", "executor", "scheduler"} <= seen.keys():
+        scheduler = seen["scheduler"]
+        executor = seen["executor"] or ("dask" if scheduler else "process")
+        if not (scheduler and executor == "process"):  # a usage error, said by the command
+            from ..executors import start_forkserver
+
+            start_forkserver(seen["jobs"], executor, scheduler)
+    return value
+
+
 @click.command("batch")
 @click.argument("study_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @output_option(
@@ -27,17 +44,28 @@ PROGRESS_INTERVAL_S = 1.0
     help="Folder for one subfolder per session, study.csv, study.html and study.pdf.",
 )
 @click.option(
-    "-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True, help="Sessions run in parallel."
+    "-j",
+    "--jobs",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    is_eager=True,
+    callback=_start_workers,
+    help="Sessions run in parallel.",
 )
 @click.option(
     "--executor",
     type=click.Choice(["process", "dask"]),
     default=None,
+    is_eager=True,
+    callback=_start_workers,
     help="process: a local process pool [default]; dask: a dask.distributed cluster (the default with "
     "--scheduler).",
 )
 @click.option(
     "--scheduler",
+    is_eager=True,
+    callback=_start_workers,
     help="Dask scheduler address (tcp://host:8786): the study runs on that cluster. Without it, "
     "--executor dask starts a LocalCluster.",
 )
