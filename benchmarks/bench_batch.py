@@ -7,9 +7,13 @@ Run as ``python benchmarks/bench_batch.py [--sessions 20] [--runs 3] [--duration
 interleaved so that a change of the machine's load hits them alike; the table gives the median wall
 time, sessions per second and the ratio to ``--jobs 1`` (of the medians, and the median of the
 per-round ratios, the steadier one on a shared machine) and the CPU time of the whole process tree
-(the batch, its forkserver and pool workers, reaped here as a subreaper on Linux): on a loaded machine
-the wall ratio follows the CPU shares, while the CPU time says what parallel mode costs over serial.
-The load average is printed before and after.
+(the batch, its forkserver and pool workers, reaped here as a subreaper on Linux). On a loaded machine
+the wall ratio says little: with the kernel's autogroup scheduling (``/proc/sys/kernel/sched_autogroup_
+enabled``) every process of this terminal session shares one group's CPU share, so two workers get no
+more than one (measured at load 7: the sessions got 0.46 cores at ``--jobs 2``, 0.48 at ``--jobs 1``);
+the CPU times say what parallel mode costs over serial. The load average is printed before and after.
+omotion's bytecode is compiled first (``python -m compileall``), as an installed package has it, unless
+``--source-only``.
 The default sessions are 10 s at 50 Hz with one filter and no PDF (``--filter paper --no-pdf``): the
 per-session fixed costs (imports, numba kernels, report figures) weigh most there, so it is the hard
 case for scaling; ``--duration 60 --rate 100 --filter default`` is a realistic one.
@@ -146,6 +150,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per session")
     ap.add_argument("--rate", type=float, default=50.0, help="sample rate, Hz")
     ap.add_argument("--filter", default="paper", help="filter(s), comma-separated; 'default': as omotion run")
+    ap.add_argument(
+        "--source-only",
+        action="store_true",
+        help="run omotion from source only, as under PYTHONDONTWRITEBYTECODE=1 (default: its bytecode "
+        "compiled first, as an installed package has it)",
+    )
     ap.add_argument("--data", help="unused (run_all passes it to every benchmark)")
     args = ap.parse_args(argv)
     filters = [] if args.filter == "default" else [f"--filter={f}" for f in args.filter.split(",") if f]
@@ -165,10 +175,16 @@ def main(argv: list[str] | None = None) -> int:
             "PYTHONPATH": SRC + (os.pathsep + path if path else ""),
             "OMOTION_CALIBRATION_STORE": str(root / "store"),  # never the user's store
         }
+        if not args.source_only:
+            # an installed omotion has its bytecode; a shell with PYTHONDONTWRITEBYTECODE=1 made every
+            # batch process compile omotion's sources again (~0.4 CPU-s of the forkserver's preload
+            # alone, on the path before any worker starts)
+            env.pop("PYTHONDONTWRITEBYTECODE", None)
+            subprocess.run([sys.executable, "-m", "compileall", "-q", SRC], env=env, check=True)
         load0 = _load()
         print(
             f"omotion batch of {args.sessions} sessions ({args.duration:g} s at {args.rate:g} Hz, "
-            f"--filter {args.filter} --no-pdf), "
+            f"--filter {args.filter} --no-pdf, {'source only' if args.source_only else 'bytecode'}), "
             f"{args.runs} rounds, {os.cpu_count()} cores; load average before: {load0}",
             flush=True,
         )
