@@ -189,6 +189,14 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
         reaper = _subreaper()
+        # untimed: one session first, so that no timed mode compiles the numba kernels (a checkout whose
+        # kernel sources changed compiles them into numba's cache: ~1 min) or reads the files cold
+        warm = root / "warm"
+        first = sorted(study.rglob("*.txt"))[0]
+        (warm / "study").mkdir(parents=True)
+        for f in first.parent.glob(first.stem + ".*"):  # its truth sidecar too
+            os.link(f, warm / "study" / f.name)
+        _batch(warm / "study", warm / "out", MODES["jobs 1"], env, filters, 1)
         runs: dict[str, list[dict[str, float]]] = {m: [] for m in modes}
         for r in range(args.runs):
             # the modes in another order each round (rotated), so that no mode always runs first
