@@ -929,7 +929,10 @@ def _run_study_locked(
         [t.name for t in tasks],
     )
     schedule = Schedule(len(tasks), order.after, order.priority)
-    if parallel:  # while the forkserver or the cluster starts: nothing of it is left for the end
+    # the study files' imports, ahead (nothing of them is left for the end): while the local workers'
+    # forkserver preloads; on an external cluster (warm, waiting) once the sessions are handed out
+    prepare_late = executor == "dask" and bool(scheduler)
+    if parallel and not prepare_late:
         prepare_study_files(opts)
     results: list[SessionResult] = []
     t_first: list[float] = []
@@ -941,6 +944,8 @@ def _run_study_locked(
         results.append(r)
         if progress is not None:
             progress(len(results), len(tasks), r)
+        if prepare_late and len(results) == 1:
+            prepare_study_files(opts)
 
     if executor == "process":
         if jobs == 1:
