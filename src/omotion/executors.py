@@ -468,9 +468,12 @@ def run_dask(
 
             import dask
 
-            # the workers forked from the batch's forkserver (started by run_study with the pipeline
-            # and distributed preloaded), not spawned: each spawned worker imported both itself
+            # the workers forked from the batch's forkserver (the pipeline and distributed preloaded,
+            # numpy's pools sized for one thread: started by run_study already, else here), not
+            # spawned: each spawned worker imported both itself
             method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+            if method == "forkserver":
+                pool_context(DASK_PRELOAD)
             with dask.config.set({"distributed.worker.multiprocessing-method": method}):
                 cluster = LocalCluster(
                     n_workers=jobs,
