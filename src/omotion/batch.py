@@ -817,7 +817,10 @@ def prepare_study_files(opts: RunOptions) -> None:
     """
     import importlib
 
-    opts.key_dict()  # resolves the filters: imports every registered one
+    try:
+        opts.key_dict()  # resolves the filters: imports every registered one
+    except OmotionError as exc:  # said where it always was (each session's key, study.csv), not here
+        log.debug("the filters not resolved ahead of the study files: %s", exc)
     for name in STUDY_FILES_PRELOAD + (("omotion.reports.pdf",) if opts.pdf else ()):
         try:
             importlib.import_module(name)
