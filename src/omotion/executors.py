@@ -12,19 +12,23 @@ and the study table stay there).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import time
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from . import __version__
-from .batch import RunOptions, SessionResult, run_session
 from .config import config_hashes, json_sha256
 from .errors import BatchError
 
+if TYPE_CHECKING:  # imported where used: the batch starts the forkserver (pool_context) before them
+    from .batch import RunOptions, SessionResult
+
 __all__ = [
+    "DASK_PRELOAD",
     "ONE_THREAD_ENV",
     "PRELOAD",
     "WORKER_DEATH_RETRIES",
@@ -38,6 +42,7 @@ __all__ = [
     "run_process_pool",
     "run_serial",
     "run_task",
+    "start_forkserver",
 ]
 
 #: The batch's logger (the messages of a study are the batch's, whichever module runs it).
@@ -51,6 +56,9 @@ log = logging.getLogger("omotion.batch")
 #: ``omotion.calibration``'s lazy package: a worker's first session still imported 464 modules
 #: (scipy.optimize/sparse/linalg/spatial/special/ndimage/fft, the calibration modules, numba's CPU
 #: target) and took 3.5 CPU-s against 1.5 for its second; with them here, 2 modules and 1.4 vs 1.2.
+#: Not matplotlib: a session's report draws its own SVG (:mod:`omotion.reports.svgplot`) and its PDF
+#: is Typst's; measured, a session imports no matplotlib module (only a joint session's figures do,
+#: lazily), and its import was 0.37 CPU-s of the serial preload that every worker waits for.
 PRELOAD = (
     "omotion.batch",
     "omotion.executors",
@@ -74,7 +82,6 @@ PRELOAD = (
     "omotion.reports.html",
     "omotion.reports.pdf",
     "pandas",
-    "matplotlib.backends.backend_svg",
     "scipy.fft",
     "scipy.linalg",
     "scipy.ndimage",
@@ -87,6 +94,10 @@ PRELOAD = (
     "mcap.data_stream",
     "omotion._worker_preload",  # numba's CPU target, loaded once
 )
+
+#: Added to the forkserver's preload when it also starts a LocalCluster's workers
+#: (:func:`run_dask`): their worker code, which each one imported in its own process before.
+DASK_PRELOAD = ("distributed", "distributed.worker", "distributed.nanny")
 
 #: How many times a session is started again after the worker process running it died (``kill -9``,
 #: the OOM killer, a crash in native code) before it is recorded as failed. The process pool runs
@@ -143,6 +154,14 @@ def limit_threads() -> None:
 
 def run_task(t: Task) -> SessionResult:
     """The per-session function every executor runs (module level: picklable)."""
+    t0 = time.monotonic()
+    r = _run_task(t)
+    return dataclasses.replace(r, started_s=t0, ended_s=time.monotonic(), worker_pid=os.getpid())
+
+
+def _run_task(t: Task) -> SessionResult:
+    from .batch import SessionResult, run_session
+
     if t.one_thread:
         limit_threads()
     if t.expect != ("", ""):
@@ -172,6 +191,8 @@ def _hostname() -> str:
 
 def died_result(t: Task, found: str) -> SessionResult:
     """The failed row of a session whose worker died every time it ran it (``found``: how often)."""
+    from .batch import SessionResult
+
     return SessionResult(
         input_name=t.name,
         out_dir=t.out,
@@ -220,9 +241,10 @@ def _worker_init(batch_pid: int) -> None:
     threading.Thread(target=watch, name="omotion-batch-watch", daemon=True).start()
 
 
-def pool_context():
+def pool_context(extra: Sequence[str] = ()):
     """The process pool's multiprocessing context, its forkserver started (once per process: the
-    server imports :data:`PRELOAD` in the background; a pool's first worker waits for it).
+    server imports :data:`PRELOAD` and ``extra`` in the background; a pool's first worker waits for
+    it; a server already running keeps its preload).
     """
     import multiprocessing
 
@@ -233,7 +255,7 @@ def pool_context():
         from multiprocessing import forkserver
 
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(list(PRELOAD))
+        ctx.set_forkserver_preload([*PRELOAD, *extra])
         # the server imports numpy (its BLAS pool sized from the environment then): started here with
         # the one-thread environment, this process's own left as it was
         saved = {k: os.environ.get(k) for k in ONE_THREAD_ENV}
@@ -248,6 +270,16 @@ def pool_context():
                     os.environ[k] = v
         return ctx
     return multiprocessing.get_context("spawn")
+
+
+def start_forkserver(jobs: int, executor: str, scheduler: str | None) -> None:
+    """Start the forkserver now when a study with these settings forks its workers from it (a process
+    pool of two or more, a LocalCluster), so that its preload (the pipeline's imports: seconds, which
+    no worker can start before) runs beside whatever the batch process does next (its own imports,
+    the sessions' headers, :func:`omotion.batch.prepare_study_files`). Nothing otherwise.
+    """
+    if (executor == "process" and jobs > 1) or (executor == "dask" and not scheduler):
+        pool_context(DASK_PRELOAD if executor == "dask" else ())
 
 
 class Schedule:
@@ -432,13 +464,24 @@ def run_dask(
         if scheduler:
             client = Client(scheduler, timeout="30s")
         else:
-            cluster = LocalCluster(
-                n_workers=jobs,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=None,
-                silence_logs=logging.ERROR,
-            )
+            import multiprocessing
+
+            import dask
+
+            # the workers forked from the batch's forkserver (the pipeline and distributed preloaded,
+            # numpy's pools sized for one thread: started by run_study already, else here), not
+            # spawned: each spawned worker imported both itself
+            method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+            if method == "forkserver":
+                pool_context(DASK_PRELOAD)
+            with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+                cluster = LocalCluster(
+                    n_workers=jobs,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=logging.ERROR,
+                )
             client = Client(cluster)
         sched = schedule or Schedule(len(tasks))
         pending = set(range(len(tasks)))
