@@ -927,3 +927,56 @@ def _build_orientation(name: str, imu: ChannelData, state: ChannelData | None, w
         heading_available=bool(md.get("heading_available", True)),
         params=md.get("params", {}) or {},
     )
+
+
+#: Messages encoded and decoded at a time by :func:`orientation_as_read` (bounds its transient memory).
+_AS_READ_BLOCK = 65536
+
+
+def orientation_as_read(
+    orientation: Orientation, calibration: Calibration | None, *, state: bool, where: str = "orientation"
+) -> Orientation:
+    """``orientation`` as :func:`read_fused` will return it once written with (``state=True``) or
+    without its ``/state`` topic: its messages encoded by the writer's own fill
+    (:class:`~omotion.mcap._topics.OrientationTopic`: float32 quaternion and covariance, the state's
+    precision) and decoded by this reader's (:func:`_build_orientation`), block by block, in memory.
+
+    What a fuse-time reduction computed from it (:mod:`omotion.mcap.report_cache`) is then bit for bit
+    what a report of the written file computes.
+    """
+    from ._topics import OrientationTopic, Samples, orientation_arrays
+    from .schemas import BODY, set_times, state_body, template_records
+
+    o = orientation_arrays(orientation, calibration, where, with_state=state)
+    frame_len = len(FRAME_ID) + 1
+    topic = ORIENTATION_PREFIX + o.name
+    meta = {"frame_id": FRAME_ID}
+    imu = ChannelData(topic, "imu", {**meta, **o.imu_meta})
+    # the writer's record layouts (SessionWriter._orientation_topics), decoded with the reader's
+    writers = [(imu, OrientationTopic(0, record_dtype(BODY["imu"], frame_len), o, state=False))]
+    st = None
+    if o.with_state:
+        st = ChannelData(topic + STATE_SUFFIX, "state", {**meta, **o.state_meta})
+        body = state_body(o.diag.shape[1], float32=o.state_float32)
+        writers.append((st, OrientationTopic(1, record_dtype(body, frame_len), o, state=True)))
+    t = o.t
+
+    for a in range(0, len(t), _AS_READ_BLOCK):
+        ts = t[a : a + _AS_READ_BLOCK]
+        block = Samples(ts, ts, ts, None, None, None)
+        for cd, w in writers:
+            times, fill = w.messages(block)
+            r = template_records(len(times), w.dtype, w.channel_id, FRAME_ID)
+            set_times(r, times, a)
+            fill(r)
+            cd.add(np.frombuffer(r.data, dtype=cd.dtype_for(frame_len)))
+    return _build_orientation(o.name, imu, st, where)
+
+
+def mag_as_read(mag_ut: np.ndarray | None) -> np.ndarray | None:
+    """The raw field (N, 3) µT as :func:`read_session` returns it once written: through tesla and
+    back, as ``/imu/mag`` stores it (NaN rows stay NaN).
+    """
+    if mag_ut is None:
+        return None
+    return (np.asarray(mag_ut, dtype=np.float64) * UT_TO_T) / UT_TO_T
