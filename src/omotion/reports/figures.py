@@ -302,6 +302,43 @@ def _time_rows(fig: Figure, *, top: float, bottom: float) -> list[Axes]:
     return [r[0] for r in rows]
 
 
+def _orientation_layout(lang: str) -> tuple[Figure, list[Axes]]:
+    fig = _figure(4.7, "orientation", lang)
+    return fig, _time_rows(fig, top=1 - 0.4 / 4.7, bottom=0.42 / 4.7)
+
+
+def _comparison_layout(lang: str) -> tuple[Figure, list[Axes]]:
+    fig = _figure(4.45, "comparison", lang)
+    return fig, _time_rows(fig, top=1 - 0.3 / 4.45, bottom=0.42 / 4.45)
+
+
+def _errors_layout(lang: str) -> tuple[Figure, list[Axes]]:
+    fig = _figure(3.9, "errors", lang)
+    return fig, _time_rows(fig, top=1 - 0.3 / 3.9, bottom=0.42 / 3.9)
+
+
+def _rom_layout(lang: str) -> tuple[Figure, tuple[Axes, Axes]]:
+    fig = _figure(2.45, "rom", lang)
+    ((ax0, ax1),) = fig.grid(
+        1, 2, width_ratios=[1, 3], left=0.095, right=0.985, top=0.87, bottom=0.18, wspace=0.25
+    )
+    return fig, (ax0, ax1)
+
+
+def time_columns() -> dict[str, int]:
+    """The envelope's pixel columns (:func:`columns_of`) of each time panel: ``orientation``,
+    ``comparison``, ``errors`` (their three panels share a width) and ``rom`` (its time panel). A
+    series reduced with :func:`envelope` at these columns draws as the series itself does (fuse-time
+    envelopes, :mod:`omotion.reports.reduced`).
+    """
+    return {
+        "orientation": columns_of(_orientation_layout("en")[1][0]),
+        "comparison": columns_of(_comparison_layout("en")[1][0]),
+        "errors": columns_of(_errors_layout("en")[1][0]),
+        "rom": columns_of(_rom_layout("en")[1][1]),
+    }
+
+
 def _no_heading_note(ax: Axes, L: Mapping[str, str]) -> None:
     """Say on the yaw panel that there is no heading (drawn instead of a yaw line)."""
     ax.text(0.5, 0.5, L["fig_no_heading"], ha="center", va="center", color="#555555", coords="axes")
@@ -327,6 +364,7 @@ def orientation_figure(
     euler_deg: np.ndarray,
     *,
     sigma_deg: np.ndarray | None = None,
+    band_deg: tuple[np.ndarray, np.ndarray] | None = None,
     truth_deg: np.ndarray | None = None,
     flag_masks: Mapping[str, np.ndarray] | None = None,
     flag_spans: Sequence[FlagSummary] = (),
@@ -344,6 +382,9 @@ def orientation_figure(
         Roll, pitch, yaw (intrinsic z-y'-x''), degrees.
     sigma_deg : (N, 3) float, optional
         1σ of each angle, degrees; the band drawn is ±2σ.
+    band_deg : ((N, 3), (N, 3)) float, optional
+        The band's lower and upper edges (``euler_deg ∓ 2 sigma_deg``) instead of ``sigma_deg``
+        (reduced series: the envelope of the edges is not the edges of the envelopes).
     truth_deg : (N, 3) float, optional
         Truth angles, degrees (black, dashed).
     flag_masks : mapping name → (N,) bool, optional
@@ -354,17 +395,19 @@ def orientation_figure(
         Language of the labels and the axis numbers.
     """
     L = _Words(lang)
-    fig = _figure(4.7, "orientation", lang)
-    axs = _time_rows(fig, top=1 - 0.4 / 4.7, bottom=0.42 / 4.7)
+    fig, axs = _orientation_layout(lang)
     labelled: set[str] = set()
     e = np.asarray(euler_deg, dtype=float)
     t = np.asarray(t_s, dtype=float)
     main = series_style(0)
+    has_band = sigma_deg is not None or band_deg is not None
     for i, (ax, name) in enumerate(zip(axs, AXES, strict=True)):
         series = [e[:, i]]
         if sigma_deg is not None:
             s = np.asarray(sigma_deg, dtype=float)[:, i]
             series += [e[:, i] - 2 * s, e[:, i] + 2 * s]
+        elif band_deg is not None:
+            series += [np.asarray(band_deg[0], dtype=float)[:, i], np.asarray(band_deg[1], dtype=float)[:, i]]
         if truth_deg is not None:
             series.append(np.asarray(truth_deg, dtype=float)[:, i])
         dec = envelope(t, *series, max_buckets=columns_of(ax))
@@ -372,7 +415,7 @@ def orientation_figure(
         if name == "yaw" and not heading_available:
             _no_heading_note(ax, L)
         else:
-            if sigma_deg is not None:
+            if has_band:
                 ax.fill_between(
                     tt,
                     dec[2],
@@ -419,8 +462,7 @@ def comparison_figure(
     lang : {"en", "tr"}
     """
     L = _Words(lang)
-    fig = _figure(4.45, "comparison", lang)
-    axs = _time_rows(fig, top=1 - 0.3 / 4.45, bottom=0.42 / 4.45)
+    fig, axs = _comparison_layout(lang)
     names = list(eulers)
     arrays = [np.asarray(eulers[name], dtype=float) for name in names]
     truth = np.asarray(truth_deg, dtype=float) if truth_deg is not None else None
@@ -485,6 +527,16 @@ def _cloud_panel(
     ax.title = f"{title} {names[dims[0]]}-{names[dims[1]]}"
 
 
+def cloud_indices(raw_ut: np.ndarray, seed: int = 0) -> np.ndarray:
+    """Rows of a field cloud (N, 3) drawn: the finite ones, at most :data:`MAX_CLOUD_POINTS` of them
+    (a seeded subsample, in row order).
+    """
+    idx = np.flatnonzero(np.isfinite(np.asarray(raw_ut, dtype=float)).all(axis=1))
+    if len(idx) > MAX_CLOUD_POINTS:
+        idx = np.sort(np.random.default_rng(seed).choice(idx, MAX_CLOUD_POINTS, replace=False))
+    return idx
+
+
 def mag_cloud_figure(
     raw_ut: np.ndarray,
     calibrated_ut: np.ndarray | None = None,
@@ -516,10 +568,7 @@ def mag_cloud_figure(
     """
     L = _Words(lang)
     raw = np.asarray(raw_ut, dtype=float)
-    ok = np.isfinite(raw).all(axis=1)
-    idx = np.flatnonzero(ok)
-    if len(idx) > MAX_CLOUD_POINTS:
-        idx = np.sort(np.random.default_rng(seed).choice(idx, MAX_CLOUD_POINTS, replace=False))
+    idx = cloud_indices(raw, seed)
     if calibrate and calibrated_ut is None and offset_ut is not None and fitting is not None:
         calibrated_ut = np.full_like(raw, np.nan)
         calibrated_ut[idx] = (raw[idx] - np.asarray(offset_ut, float)) @ np.asarray(fitting, float).T
@@ -564,6 +613,7 @@ def rom_figure(
     rom: Sequence[AxisRange],
     repetitions: RepetitionResult | None = None,
     *,
+    peak_deg: np.ndarray | None = None,
     lang: str = "en",
 ) -> Figure:
     """Range of motion: per-axis min–max bars, and the main axis vs time with the repetitions marked.
@@ -575,13 +625,13 @@ def rom_figure(
         The main movement axis, degrees (unwrapped).
     rom : sequence of AxisRange
     repetitions : RepetitionResult, optional
+    peak_deg : (K,) float, optional
+        The angle at each repetition's peak (:func:`peak_angles`) when ``t_s`` and ``angle_deg`` are a
+        reduced series (default: taken from them).
     lang : {"en", "tr"}
     """
     L = _Words(lang)
-    fig = _figure(2.45, "rom", lang)
-    ((ax0, ax1),) = fig.grid(
-        1, 2, width_ratios=[1, 3], left=0.095, right=0.985, top=0.87, bottom=0.18, wspace=0.25
-    )
+    fig, (ax0, ax1) = _rom_layout(lang)
     hatches = ("", "//", "..")
     for k, r in enumerate(rom):
         ax0.bar(
@@ -602,13 +652,10 @@ def rom_figure(
     tt, yy = envelope(t_s, angle_deg, max_buckets=columns_of(ax1))
     ax1.plot(tt, yy, linewidth=1.0, **series_style(0))
     if repetitions is not None and repetitions.count:
-        t = np.asarray(t_s, dtype=float)
-        a = np.asarray(angle_deg, dtype=float)
         pk = np.array([r.peak_s for r in repetitions.repetitions])
-        ii = np.clip(np.searchsorted(t, pk), 0, len(t) - 1)
         ax1.plot(
             pk,
-            a[ii],
+            peak_angles(t_s, angle_deg, repetitions) if peak_deg is None else np.asarray(peak_deg, float),
             color=PALETTE["vermillion"],
             marker="v" if repetitions.direction < 0 else "^",
             markersize=5,
@@ -624,6 +671,15 @@ def rom_figure(
     return fig
 
 
+def peak_angles(t_s: np.ndarray, angle_deg: np.ndarray, repetitions: RepetitionResult) -> np.ndarray:
+    """The angle (degrees) at the first sample at or after each repetition's peak time (K,)."""
+    t = np.asarray(t_s, dtype=float)
+    a = np.asarray(angle_deg, dtype=float)
+    pk = np.array([r.peak_s for r in repetitions.repetitions])
+    ii = np.clip(np.searchsorted(t, pk), 0, len(t) - 1)
+    return a[ii]
+
+
 def error_figure(
     t_s: np.ndarray, errors: Mapping[str, Mapping[str, np.ndarray]], *, lang: str = "en"
 ) -> Figure:
@@ -637,8 +693,7 @@ def error_figure(
     """
     L = _Words(lang)
     quantities = ("total", "heading", "inclination")
-    fig = _figure(3.9, "errors", lang)
-    axs = _time_rows(fig, top=1 - 0.3 / 3.9, bottom=0.42 / 3.9)
+    fig, axs = _errors_layout(lang)
     names = list(errors)
     for ax, q in zip(axs, quantities, strict=True):
         dec = envelope(

@@ -36,7 +36,6 @@ from .analysis import (
     AnalysisParams,
     SessionAnalysis,
     analyze_session,
-    axis_angle_deg,
     error_series,
     load_analysis_params,
 )
@@ -198,50 +197,11 @@ def _make_figures(
     lang: str = "en",
 ) -> dict[str, Any]:
     """The report's figures; ``series`` and ``truth_deg`` are :func:`build_report`'s (None without
-    truth); every word in ``lang``.
+    truth); every word in ``lang`` (:mod:`.reduced`: the same figures from fuse-time envelopes).
     """
-    t = rec.t_s
-    main = oris[a.main_filter]
-    figs: dict[str, Any] = {}
-    if rec.mag is not None and np.isfinite(rec.mag).all(axis=1).any():
-        m = cal.mag if cal is not None else None
-        figs["mag"] = F.mag_cloud_figure(
-            rec.mag,
-            None,
-            offset_ut=m.offset_ut if m else None,
-            fitting=m.fitting if m else None,
-            field_ut=m.field_ut if m else None,
-            calibrate=m is not None,
-            lang=lang,
-        )
-    masks = {k: np.asarray(v, bool) for k, v in main.flags.items() if k in ("mag_disturbed", "acc_rejected")}
-    span_flags = [f for f in a.flags if f.source == "ingest" and f.spans_s]
-    figs["orientation"] = F.orientation_figure(
-        t,
-        main.euler_deg,
-        sigma_deg=main.sigma_deg,
-        truth_deg=truth_deg,
-        flag_masks=masks,
-        flag_spans=span_flags,
-        filter_name=a.main_filter,
-        heading_available=main.heading_available,
-        lang=lang,
-    )
-    if len(oris) > 1:
-        figs["comparison"] = F.comparison_figure(
-            t,
-            {k: o.euler_deg for k, o in oris.items()},
-            truth_deg=truth_deg,
-            heading_available=main.heading_available,
-            lang=lang,
-        )
-    if a.rom and a.repetitions is not None:
-        figs["rom"] = F.rom_figure(
-            t, axis_angle_deg(main, a.repetitions.axis), a.rom, a.repetitions, lang=lang
-        )
-    if a.errors and series is not None:
-        figs["errors"] = F.error_figure(t, series, lang=lang)
-    return figs
+    from .reduced import draw, figure_data
+
+    return draw(figure_data(rec, oris, a, series, truth_deg), cal, a, lang)
 
 
 _MAX_REP_ROWS = 60

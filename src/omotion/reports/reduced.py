@@ -1,0 +1,200 @@
+"""What the session figures draw, as data: at full resolution, or reduced to what is drawn.
+
+:func:`figure_data` collects the series each figure of a session report draws (the main filter's
+angles and its ±2σ band edges, the truth, the flag masks, every filter's angles, the main axis with
+its repetitions' peaks, the errors against truth, the raw field). :func:`reduce` keeps of them only
+what the figures use: each time series as its min/max envelope at the pixel columns of its panel
+(:func:`~omotion.reports.figures.envelope` at :func:`~omotion.reports.figures.time_columns`), the
+magnetometer cloud as its drawn subsample (:func:`~omotion.reports.figures.cloud_indices`). An
+envelope has at most two points per column, which :func:`~omotion.reports.figures.envelope` passes
+through unchanged, so :func:`draw` of the reduced data draws the same figures as of the full data (the
+same SVG bytes: tested). The reduced data of a 1-hour session is ~0.5 MB whatever its length; it is
+written into fused.mcap at fuse time (:mod:`omotion.mcap.report_cache`).
+
+No file is read or written here, nothing is computed that the analysis owns.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..records import Calibration, Orientation, Recording
+from . import figures as F
+from .analysis_types import SessionAnalysis
+
+__all__ = ["FigureData", "figure_data", "reduce", "draw"]
+
+_FLAG_MASKS = ("mag_disturbed", "acc_rejected")
+_QUANTITIES = ("total", "heading", "inclination")
+
+
+@dataclass(frozen=True)
+class FigureData:
+    """The series of a session report's figures (seconds, degrees, µT).
+
+    ``t_*``: each figure's time base, (N,) at full resolution or (M ≤ 2 × columns,) reduced; ``euler``
+    (N, 3) the main filter's angles, ``band`` its ±2σ edges ((N, 3), (N, 3)) or None, ``truth``
+    (N, 3) or None, ``masks`` per-sample flags of the main filter (bool); ``eulers`` every filter's
+    angles in the file's order (the comparison, None with one filter) and ``truth_comparison``;
+    ``rom_angle`` the main axis (unwrapped) with ``peak_deg`` the angle at each repetition's peak (None
+    without repetitions); ``errors`` filter → {total, heading, inclination} (None without truth);
+    ``mag_raw`` the raw field drawn (None without one); ``heading_available`` of the main filter.
+    """
+
+    heading_available: bool
+    t_orientation: np.ndarray
+    euler: np.ndarray
+    band: tuple[np.ndarray, np.ndarray] | None = None
+    truth: np.ndarray | None = None
+    masks: dict[str, np.ndarray] = field(default_factory=dict)
+    t_comparison: np.ndarray | None = None
+    eulers: dict[str, np.ndarray] | None = None
+    truth_comparison: np.ndarray | None = None
+    t_rom: np.ndarray | None = None
+    rom_angle: np.ndarray | None = None
+    peak_deg: np.ndarray | None = None
+    t_errors: np.ndarray | None = None
+    errors: dict[str, dict[str, np.ndarray]] | None = None
+    mag_raw: np.ndarray | None = None
+
+
+def figure_data(
+    rec: Recording,
+    oris: Mapping[str, Orientation],
+    a: SessionAnalysis,
+    series: Mapping[str, Mapping[str, np.ndarray]] | None = None,
+    truth_deg: np.ndarray | None = None,
+) -> FigureData:
+    """The full-resolution series of the figures of :func:`~omotion.reports.html.build_report`
+    (``series`` and ``truth_deg`` as it computed them: None without truth).
+    """
+    from .motion import axis_angle_deg
+
+    t = rec.t_s
+    main = oris[a.main_filter]
+    e = np.asarray(main.euler_deg, dtype=float)
+    band = None
+    if main.sigma_deg is not None:
+        s = np.asarray(main.sigma_deg, dtype=float)
+        band = (e - 2 * s, e + 2 * s)
+    masks = {k: np.asarray(v, bool) for k, v in main.flags.items() if k in _FLAG_MASKS}
+    kw: dict[str, Any] = {}
+    if len(oris) > 1:
+        eulers = {k: o.euler_deg for k, o in oris.items()}
+        kw.update(t_comparison=t, eulers=eulers, truth_comparison=truth_deg)
+    if a.rom and a.repetitions is not None:
+        angle = axis_angle_deg(main, a.repetitions.axis)
+        peaks = F.peak_angles(t, angle, a.repetitions) if a.repetitions.count else None
+        kw.update(t_rom=t, rom_angle=angle, peak_deg=peaks)
+    if a.errors and series is not None:
+        kw.update(t_errors=t, errors={k: {q: v[q] for q in _QUANTITIES} for k, v in series.items()})
+    mag = None
+    if rec.mag is not None and np.isfinite(rec.mag).all(axis=1).any():
+        mag = rec.mag
+    return FigureData(
+        heading_available=bool(main.heading_available),
+        t_orientation=t,
+        euler=e,
+        band=band,
+        truth=truth_deg,
+        masks=masks,
+        mag_raw=mag,
+        **kw,
+    )
+
+
+def _envelope(t: np.ndarray, columns: int, *ys: np.ndarray) -> tuple[np.ndarray, ...]:
+    return F.envelope(np.asarray(t, dtype=float), *ys, max_buckets=columns)
+
+
+def _columns3(t: np.ndarray, columns: int, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(t_out, (M, 3)) of the three columns of ``a`` (N, 3) enveloped apart."""
+    a = np.asarray(a, dtype=float)
+    out = _envelope(t, columns, a[:, 0], a[:, 1], a[:, 2])
+    return out[0], np.column_stack(out[1:])
+
+
+def reduce(fd: FigureData) -> FigureData:
+    """``fd`` reduced to what its figures draw (see the module docstring); :func:`draw` of the result
+    draws the same figures.
+    """
+    cols = F.time_columns()
+    c = cols["orientation"]
+    t_o, euler = _columns3(fd.t_orientation, c, fd.euler)
+    band = None
+    if fd.band is not None:
+        band = (_columns3(fd.t_orientation, c, fd.band[0])[1], _columns3(fd.t_orientation, c, fd.band[1])[1])
+    truth = None if fd.truth is None else _columns3(fd.t_orientation, c, fd.truth)[1]
+    masks = {k: F._mask_envelope(fd.t_orientation, m, c)[1] for k, m in fd.masks.items()}
+    kw: dict[str, Any] = {}
+    if fd.eulers is not None and fd.t_comparison is not None:
+        c = cols["comparison"]
+        eulers = {}
+        for k, v in fd.eulers.items():
+            t_c, eulers[k] = _columns3(fd.t_comparison, c, v)
+        tc = None if fd.truth_comparison is None else _columns3(fd.t_comparison, c, fd.truth_comparison)[1]
+        kw.update(t_comparison=t_c, eulers=eulers, truth_comparison=tc)
+    if fd.rom_angle is not None and fd.t_rom is not None:
+        t_r, angle = _envelope(fd.t_rom, cols["rom"], fd.rom_angle)
+        kw.update(t_rom=t_r, rom_angle=angle, peak_deg=fd.peak_deg)
+    if fd.errors is not None and fd.t_errors is not None:
+        errors: dict[str, dict[str, np.ndarray]] = {k: {} for k in fd.errors}
+        t_e = None
+        for q in _QUANTITIES:
+            out = _envelope(fd.t_errors, cols["errors"], *[fd.errors[k][q] for k in fd.errors])
+            t_e = out[0]
+            for k, v in zip(fd.errors, out[1:], strict=True):
+                errors[k][q] = v
+        kw.update(t_errors=t_e, errors=errors)
+    mag = None if fd.mag_raw is None else np.asarray(fd.mag_raw, float)[F.cloud_indices(fd.mag_raw)]
+    return dataclasses.replace(
+        fd, t_orientation=t_o, euler=euler, band=band, truth=truth, masks=masks, mag_raw=mag, **kw
+    )
+
+
+def draw(fd: FigureData, cal: Calibration | None, a: SessionAnalysis, lang: str = "en") -> dict[str, Any]:
+    """The report's figures (name → :class:`~omotion.reports.svgplot.Figure`), every word in ``lang``."""
+    figs: dict[str, Any] = {}
+    if fd.mag_raw is not None:
+        m = cal.mag if cal is not None else None
+        figs["mag"] = F.mag_cloud_figure(
+            fd.mag_raw,
+            None,
+            offset_ut=m.offset_ut if m else None,
+            fitting=m.fitting if m else None,
+            field_ut=m.field_ut if m else None,
+            calibrate=m is not None,
+            lang=lang,
+        )
+    span_flags = [f for f in a.flags if f.source == "ingest" and f.spans_s]
+    figs["orientation"] = F.orientation_figure(
+        fd.t_orientation,
+        fd.euler,
+        band_deg=fd.band,
+        truth_deg=fd.truth,
+        flag_masks=fd.masks,
+        flag_spans=span_flags,
+        filter_name=a.main_filter,
+        heading_available=fd.heading_available,
+        lang=lang,
+    )
+    if fd.eulers is not None and fd.t_comparison is not None:
+        figs["comparison"] = F.comparison_figure(
+            fd.t_comparison,
+            fd.eulers,
+            truth_deg=fd.truth_comparison,
+            heading_available=fd.heading_available,
+            lang=lang,
+        )
+    if fd.rom_angle is not None and fd.t_rom is not None and a.rom and a.repetitions is not None:
+        figs["rom"] = F.rom_figure(
+            fd.t_rom, fd.rom_angle, a.rom, a.repetitions, peak_deg=fd.peak_deg, lang=lang
+        )
+    if fd.errors is not None and fd.t_errors is not None:
+        figs["errors"] = F.error_figure(fd.t_errors, fd.errors, lang=lang)
+    return figs
