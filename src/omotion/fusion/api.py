@@ -300,6 +300,8 @@ def fuse_to_file(
         (more topics derived from the main estimate, e.g. ``--location``'s segment angles).
     """
     from ..mcap import SessionWriter, write_session
+    from ..mcap.reader import orientation_as_read
+    from ..mcap.report_cache import add_report_cache
 
     names = canonical_names(filters) if filters else [default_filter()]
     if not names:
@@ -357,8 +359,11 @@ def fuse_to_file(
                 w.add_orientation(o, state=full_state or i == 0)
                 if i == 0:
                     main_done(o)
-                kept[name] = _slim(o)
+                # kept as the file holds it (float32 quaternion, the state's precision): the report
+                # data below and the caller's report then have the numbers a report of the file has
+                kept[name] = orientation_as_read(o, calibration, state=full_state or i == 0, where=str(path))
                 del o  # written: only the slim record stays
+        add_report_cache(w, recording, kept, calibration, source_session, path)  # omotion.mcap.report_cache
         for step in after:
             step(w)
     return FusedFile(w.path, kept, failed)

@@ -801,13 +801,7 @@ def build_fused(
     ``derive_mag_calibrated`` computes ``mag_calibrated_ut`` from its field with the calibration.
     """
     rec = _build_recording(by_topic, meta, where) if recording is None else recording
-    cal = None
-    if META_CALIBRATION in meta:  # validated as a calibration.json is (the device was checked by fuse)
-        from ..calibration.io import calibration_from_dict
-
-        cal = calibration_from_dict(
-            meta[META_CALIBRATION], f"{where}: {META_CALIBRATION}", require_device=False
-        )
+    cal = _calibration_of(meta, where)
     mag_cal = None
     if TOPIC_MAG_CAL in by_topic:
         cd = by_topic[TOPIC_MAG_CAL]
@@ -828,6 +822,50 @@ def build_fused(
         orientations=orientations,
         mag_calibrated_ut=mag_cal,
         provenance=meta.get(META_PROVENANCE, {}),
+    )
+
+
+def _calibration_of(meta: dict[str, dict], where: str) -> Calibration | None:
+    """The calibration record of a file's metadata, validated as a calibration.json is (the device was
+    checked by fuse), or None.
+    """
+    if META_CALIBRATION not in meta:
+        return None
+    from ..calibration.io import calibration_from_dict
+
+    return calibration_from_dict(meta[META_CALIBRATION], f"{where}: {META_CALIBRATION}", require_device=False)
+
+
+@dataclass(frozen=True)
+class FusedHeader:
+    """What a fused file says about itself without its messages: ``meta`` (every metadata record,
+    decoded), ``summary`` (the MCAP summary: channels, message counts, chunk indexes), the session's
+    ``info`` and ``qc``, the ``calibration`` (or None) and ``provenance`` as copied into the file.
+    """
+
+    meta: dict[str, dict]
+    summary: Any
+    info: SessionInfo
+    qc: QCReport
+    calibration: Calibration | None
+    provenance: dict[str, Any]
+
+
+def read_fused_header(path: str | os.PathLike[str]) -> FusedHeader:
+    """The :class:`FusedHeader` of a fused file: its summary and metadata, no chunk read (its
+    data-section and summary CRCs checked, as on every read: they cover the metadata).
+    """
+    where = str(path)
+    _, meta, summary = load_channels(path, "auto", _TopicSet(()))
+    refuse_multi_sensor(meta, where)
+    info = (
+        SessionInfo.from_dict(meta[META_SESSION])
+        if META_SESSION in meta
+        else SessionInfo(session=Path(where).stem)
+    )
+    qc = QCReport.from_dict(meta[META_QC]) if META_QC in meta else QCReport()
+    return FusedHeader(
+        meta, summary, info, qc, _calibration_of(meta, where), dict(meta.get(META_PROVENANCE, {}))
     )
 
 
@@ -937,12 +975,16 @@ def orientation_as_read(
     orientation: Orientation, calibration: Calibration | None, *, state: bool, where: str = "orientation"
 ) -> Orientation:
     """``orientation`` as :func:`read_fused` will return it once written with (``state=True``) or
-    without its ``/state`` topic: its messages encoded by the writer's own fill
+    without its ``/state`` topic, without what a report does not read (covariance, gyro bias,
+    diagnostics: None / empty): its messages encoded by the writer's own fill
     (:class:`~omotion.mcap._topics.OrientationTopic`: float32 quaternion and covariance, the state's
-    precision) and decoded by this reader's (:func:`_build_orientation`), block by block, in memory.
+    precision) and decoded by this reader's (:func:`_build_orientation`), in blocks of
+    :data:`_AS_READ_BLOCK` messages (the transient memory is one block's; the result is the size of
+    the quaternion, angles, σ and flags).
 
-    What a fuse-time reduction computed from it (:mod:`omotion.mcap.report_cache`) is then bit for bit
-    what a report of the written file computes.
+    What a fuse-time reduction computes from it (:mod:`omotion.mcap.report_cache`) is then bit for bit
+    what a report of the written file computes (the decoding is element-wise, so block by block is the
+    whole file's).
     """
     from ._topics import OrientationTopic, Samples, orientation_arrays
     from .schemas import BODY, set_times, state_body, template_records
@@ -951,26 +993,59 @@ def orientation_as_read(
     frame_len = len(FRAME_ID) + 1
     topic = ORIENTATION_PREFIX + o.name
     meta = {"frame_id": FRAME_ID}
-    imu = ChannelData(topic, "imu", {**meta, **o.imu_meta})
     # the writer's record layouts (SessionWriter._orientation_topics), decoded with the reader's
-    writers = [(imu, OrientationTopic(0, record_dtype(BODY["imu"], frame_len), o, state=False))]
-    st = None
+    imu_dt = record_dtype(BODY["imu"], frame_len)
+    imu_w = OrientationTopic(0, imu_dt, o, state=False)
+    st_w = None
     if o.with_state:
-        st = ChannelData(topic + STATE_SUFFIX, "state", {**meta, **o.state_meta})
         body = state_body(o.diag.shape[1], float32=o.state_float32)
-        writers.append((st, OrientationTopic(1, record_dtype(body, frame_len), o, state=True)))
+        st_w = OrientationTopic(1, record_dtype(body, frame_len), o, state=True)
     t = o.t
+    out: dict[str, np.ndarray | None] = {}
+    flags: dict[str, np.ndarray] = {}
+    first: Orientation | None = None
+
+    def decoded(cd: ChannelData, w: OrientationTopic, block: Samples, a: int) -> ChannelData:
+        times, fill = w.messages(block)
+        r = template_records(len(times), w.dtype, w.channel_id, FRAME_ID)
+        set_times(r, times, a)
+        fill(r)
+        cd.add(np.frombuffer(r.data, dtype=cd.dtype_for(frame_len)))
+        return cd
 
     for a in range(0, len(t), _AS_READ_BLOCK):
         ts = t[a : a + _AS_READ_BLOCK]
         block = Samples(ts, ts, ts, None, None, None)
-        for cd, w in writers:
-            times, fill = w.messages(block)
-            r = template_records(len(times), w.dtype, w.channel_id, FRAME_ID)
-            set_times(r, times, a)
-            fill(r)
-            cd.add(np.frombuffer(r.data, dtype=cd.dtype_for(frame_len)))
-    return _build_orientation(o.name, imu, st, where)
+        imu = decoded(ChannelData(topic, "imu", {**meta, **o.imu_meta}), imu_w, block, a)
+        st = None
+        if st_w is not None:
+            st = decoded(ChannelData(topic + STATE_SUFFIX, "state", {**meta, **o.state_meta}), st_w, block, a)
+        part = _build_orientation(o.name, imu, st, where)
+        if first is None:
+            first = part
+            for k in ("time_ns", "quat", "euler_deg", "sigma_deg"):
+                v = getattr(part, k)
+                out[k] = None if v is None else np.empty((len(t), *v.shape[1:]), dtype=v.dtype)
+            flags = {k: np.empty(len(t), dtype=bool) for k in part.flags}
+        z = a + len(ts)
+        for k, arr in out.items():
+            if arr is not None:
+                arr[a:z] = getattr(part, k)
+        for k, arr in flags.items():
+            arr[a:z] = part.flags[k]
+    if first is None:  # no sample: nothing is rounded
+        return dataclasses.replace(orientation, cov_rad2=None, gyro_bias_rad_s=None, diagnostics={})
+    return dataclasses.replace(
+        first,
+        time_ns=out["time_ns"],
+        quat=out["quat"],
+        euler_deg=out["euler_deg"],
+        sigma_deg=out["sigma_deg"],
+        cov_rad2=None,
+        gyro_bias_rad_s=None,
+        flags=flags,
+        diagnostics={},
+    )
 
 
 def mag_as_read(mag_ut: np.ndarray | None) -> np.ndarray | None:

@@ -51,7 +51,9 @@ class SourceSession:
     ``relative_path``: POSIX path of the session from the fused file's folder (None when there is
     none, e.g. another drive); ``file_name``; ``sha256`` (64 hex digits) and ``bytes`` of the session
     file; ``samples``: its ``/imu/data_raw`` messages; ``first_time_ns`` / ``last_time_ns``: UTC epoch
-    ns of its first and last sample.
+    ns of its first and last sample; ``data_crc`` / ``summary_crc``: the session's own data-section and
+    summary CRCs as its DataEnd and Footer records hold them (None in files written before they were
+    recorded), for :func:`resolve_source` ``identity_only``.
     """
 
     relative_path: str | None
@@ -61,8 +63,11 @@ class SourceSession:
     samples: int
     first_time_ns: int
     last_time_ns: int
+    data_crc: int | None = None
+    summary_crc: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
+        crcs = {} if self.data_crc is None else {"data_crc": self.data_crc, "summary_crc": self.summary_crc}
         return {
             "relative_path": self.relative_path,
             "file_name": self.file_name,
@@ -71,6 +76,7 @@ class SourceSession:
             "samples": self.samples,
             "first_time_ns": self.first_time_ns,
             "last_time_ns": self.last_time_ns,
+            **crcs,
         }
 
     @classmethod
@@ -84,6 +90,8 @@ class SourceSession:
                 samples=int(d["samples"]),
                 first_time_ns=int(d["first_time_ns"]),
                 last_time_ns=int(d["last_time_ns"]),
+                data_crc=None if d.get("data_crc") is None else int(d["data_crc"]),
+                summary_crc=None if d.get("summary_crc") is None else int(d["summary_crc"]),
             )
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise McapFormatError(
@@ -126,6 +134,7 @@ def source_session(session: str | os.PathLike[str], fused: str | os.PathLike[str
         rel: str | None = Path(os.path.relpath(s.resolve(), f.resolve().parent)).as_posix()
     except ValueError:  # no relative path (another drive)
         rel = None
+    crcs = recorded_crcs(s)
     return SourceSession(
         relative_path=rel,
         file_name=s.name,
@@ -134,17 +143,58 @@ def source_session(session: str | os.PathLike[str], fused: str | os.PathLike[str
         samples=int(st.channel_message_counts.get(ids[0], 0)),
         first_time_ns=int(st.message_start_time),
         last_time_ns=int(st.message_end_time),
+        data_crc=None if crcs is None else crcs[0],
+        summary_crc=None if crcs is None else crcs[1],
     )
 
 
+def recorded_crcs(path: str | os.PathLike[str]) -> tuple[int, int] | None:
+    """The data-section CRC (DataEnd) and summary CRC (Footer) an MCAP file records about itself, read
+    from its last bytes (not computed); None when they are not where the specification puts them or
+    not recorded (0).
+    """
+    import struct
+
+    from ._format import _DATA_END_LEN, _FOOTER_LEN, MAGIC, Opcode
+
+    with open(path, "rb") as f:
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        if size < len(MAGIC) * 2 + _FOOTER_LEN + _DATA_END_LEN:
+            return None
+        footer_at = size - len(MAGIC) - _FOOTER_LEN
+        f.seek(footer_at)
+        footer = f.read(_FOOTER_LEN)
+        if footer[0] != Opcode.FOOTER:
+            return None
+        summary_start, _, summary_crc = struct.unpack_from("<QQI", footer, 9)
+        f.seek((summary_start or footer_at) - _DATA_END_LEN)
+        data_end = f.read(_DATA_END_LEN)
+    if len(data_end) != _DATA_END_LEN or data_end[0] != Opcode.DATA_END:
+        return None
+    (data_crc,) = struct.unpack_from("<I", data_end, 9)
+    if not data_crc or not summary_crc:
+        return None
+    return int(data_crc), int(summary_crc)
+
+
 def resolve_source(
-    record: SourceSession, fused: str | os.PathLike[str], session: str | os.PathLike[str] | None = None
+    record: SourceSession,
+    fused: str | os.PathLike[str],
+    session: str | os.PathLike[str] | None = None,
+    *,
+    identity_only: bool = False,
 ) -> Path:
     """The session file a fused file by reference was fused from, verified.
 
     ``session`` (given by the caller: ``read_fused(..., session=...)``, ``--session``) wins; else the
     recorded relative path from the fused file's folder. A missing file, or one whose sha256 is not the
     recorded one, is a :class:`~omotion.errors.McapFormatError` naming both files.
+
+    ``identity_only``: for a caller that reads none of the session's data (a report from fuse-time
+    report data, :mod:`omotion.mcap.report_cache`): the file's size and the data-section and summary
+    CRCs it records about itself must be the recorded ones (two reads of a few bytes), instead of its
+    sha256 (a pass over the whole file). A record without those CRCs (older files) is checked by sha256.
     """
     f = Path(fused)
     short = record.sha256[:12]
@@ -175,6 +225,19 @@ def resolve_source(
             expected=f"{record.file_name} of {record.bytes} bytes (sha256 {short}…)",
             found=f"{p.name} of {size} bytes",
         )
+    if identity_only and record.data_crc is not None:
+        crcs = recorded_crcs(p)
+        if crcs != (record.data_crc, record.summary_crc):
+            got_crcs = "none" if crcs is None else f"{crcs[0]:#010x}/{crcs[1]:#010x}"
+            raise McapFormatError(
+                f"{p} is not the session {f.name} was fused from (its recorded CRCs differ: another or a "
+                "changed file); give the right one with --session PATH, or fuse this session again",
+                where=str(f),
+                expected=f"{record.file_name} with data/summary CRCs "
+                f"{record.data_crc:#010x}/{record.summary_crc or 0:#010x}",
+                found=f"{p.name} with {got_crcs}",
+            )
+        return p
     got = verified_sha256(p)
     if got != record.sha256:
         raise McapFormatError(

@@ -287,6 +287,83 @@ class SessionAnalysis:
     notes: tuple[str, ...] = ()
 
 
+#: The parts of a :class:`SessionAnalysis` computed from the samples (what :func:`computed_to_dict`
+#: keeps); the others come from the file's metadata (session, QC, calibration, provenance).
+COMPUTED_FIELDS = (
+    "duration_s",
+    "sample_rate_hz",
+    "n_samples",
+    "main_filter",
+    "reference_filter",
+    "filters",
+    "rom",
+    "repetitions",
+    "errors",
+    "table_one",
+    "differences",
+    "flags",
+    "notes",
+)
+
+
+def computed_to_dict(a: SessionAnalysis) -> dict[str, Any]:
+    """The computed parts of ``a`` (:data:`COMPUTED_FIELDS`) as plain JSON values (floats exactly: a
+    JSON number written by Python reads back as the same float; NaN as NaN).
+    """
+    import dataclasses
+
+    def plain(v: Any) -> Any:
+        if dataclasses.is_dataclass(v):
+            return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, tuple | list):
+            return [plain(x) for x in v]
+        if isinstance(v, bool | np.bool_):
+            return bool(v)
+        if isinstance(v, int | np.integer):
+            return int(v)
+        if isinstance(v, float | np.floating):
+            return float(v)
+        return v
+
+    return {k: plain(getattr(a, k)) for k in COMPUTED_FIELDS}
+
+
+def computed_from_dict(d: dict[str, Any]) -> dict[str, Any]:
+    """The inverse of :func:`computed_to_dict`: keyword arguments of :class:`SessionAnalysis` (the
+    records rebuilt; a missing or malformed part raises KeyError, TypeError or ValueError).
+    """
+
+    def rows(x: Any) -> tuple[ErrorRow, ...]:
+        return tuple(ErrorRow(**r) for r in x)
+
+    reps = d["repetitions"]
+    return {
+        "duration_s": float(d["duration_s"]),
+        "sample_rate_hz": float(d["sample_rate_hz"]),
+        "n_samples": int(d["n_samples"]),
+        "main_filter": str(d["main_filter"]),
+        "reference_filter": None if d["reference_filter"] is None else str(d["reference_filter"]),
+        "filters": tuple(str(x) for x in d["filters"]),
+        "rom": tuple(AxisRange(**r) for r in d["rom"]),
+        "repetitions": None
+        if reps is None
+        else RepetitionResult(
+            **{**reps, "repetitions": tuple(Repetition(**r) for r in reps["repetitions"])}
+        ),
+        "errors": tuple(ErrorTable(**{**e, "rows": rows(e["rows"])}) for e in d["errors"]),
+        "table_one": tuple(
+            TableIRow(**{**r, "entries": tuple(TableIEntry(**x) for x in r["entries"])})
+            for r in d["table_one"]
+        ),
+        "differences": tuple(FilterDifference(**{**x, "rows": rows(x["rows"])}) for x in d["differences"]),
+        "flags": tuple(
+            FlagSummary(**{**f, "spans_s": tuple((float(a), float(b)) for a, b in f["spans_s"])})
+            for f in d["flags"]
+        ),
+        "notes": tuple(str(x) for x in d["notes"]),
+    }
+
+
 # --------------------------------------------------------------------------------------------------
 # Helpers
 # --------------------------------------------------------------------------------------------------

@@ -179,8 +179,57 @@ def build_report(
     )
     figs = _make_figures(recording, orientations, calibration, a, series, truth_deg, lang)
     has_sigma = orientations[a.main_filter].sigma_deg is not None
-    ctx = _context(recording, a, calibration, params, generated, lang, has_sigma)
+    truth_source = recording.truth.source if recording.truth is not None else None
+    ctx = _context(truth_source, a, calibration, params, generated, lang, has_sigma)
     if segment is not None:  # the segment section first (omotion.reports.segment)
+        from .segment import add_segment_section
+
+        return add_segment_section(Report(a, figs, ctx), segment, lang=lang)
+    return Report(a, figs, ctx)
+
+
+def build_report_from_cache(
+    cache: Any,
+    info: Any,
+    qc: Any,
+    calibration: Calibration | None = None,
+    *,
+    provenance: Mapping[str, Any] | None = None,
+    generated: str | None = None,
+    lang: str = "en",
+    segment: Any = None,
+) -> Report:
+    """:func:`build_report` of a fused file from its fuse-time report data
+    (:class:`~omotion.mcap.report_cache.ReportCache`, checked valid by
+    :func:`~omotion.mcap.report_cache.load`) and its metadata (``info``: SessionInfo, ``qc``:
+    QCReport, ``calibration``, ``provenance``): the same numbers and figures, no sample read.
+    """
+    from types import SimpleNamespace
+
+    from ..mcap.report_cache import figure_data_of
+    from .analysis import summarize_calibration
+    from .analysis_types import computed_from_dict
+    from .reduced import draw
+
+    I.check_lang(lang)
+    if calibration is not None:  # as build_report: an unusable calibration is refused
+        from ..calibration.validate import limits_for, validate_calibration
+
+        where = info.session or "recording"
+        limits = limits_for(SimpleNamespace(info=info))  # the device profile named by the session
+        validate_calibration(calibration, where=f"{where}: calibration", limits=limits)
+    params = load_analysis_params()
+    a = SessionAnalysis(
+        info=info,
+        calibration=summarize_calibration(calibration, ""),
+        qc=qc,
+        provenance=dict(provenance or {}),
+        **computed_from_dict(cache.header["computed"]),
+    )
+    figs = draw(figure_data_of(cache), calibration, a, lang)
+    truth_source = cache.header.get("truth_source")
+    ctx = _context(truth_source, a, calibration, params, generated, lang, bool(cache.header["has_sigma"]))
+    if segment is not None:
         from .segment import add_segment_section
 
         return add_segment_section(Report(a, figs, ctx), segment, lang=lang)
@@ -233,7 +282,7 @@ def _verdict(a: SessionAnalysis, L: Mapping[str, str], num) -> dict[str, str]:
 
 
 def _context(
-    rec: Recording,
+    truth_source: str | None,
     a: SessionAnalysis,
     cal: Calibration | None,
     p: AnalysisParams,
@@ -455,7 +504,7 @@ def _context(
     gen = generated or _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M+00:00")
     gen = I.date(gen, lang)
     others = [x for x in a.filters if x != a.main_filter]
-    has_truth = rec.truth is not None
+    has_truth = truth_source is not None
     cap = {
         "orientation": L["cap_orientation"].format(
             filter=a.main_filter,
@@ -485,7 +534,7 @@ def _context(
         "mag": L["alt_mag"].format(field=calx.get("field", "—"), verdict=calx["verdict_text"]),
         "errors": L["alt_errors"].format(filter=a.main_filter, v=main_err or "—"),
     }
-    truth_source = rec.truth.source if has_truth else ""
+    truth_source = truth_source or ""
     error_samples = I.number(a.errors[0].n_samples, 0, lang, group=True) if a.errors else "0"
     # the sentences with fields, formatted once for both templates
     text = {

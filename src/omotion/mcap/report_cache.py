@@ -1,0 +1,327 @@
+"""Report data written at fuse time: a fused file's session report without reading its samples.
+
+A fused file by reference (``omotion fuse`` / ``run`` without ``--standalone``) gets one metadata
+record :data:`REPORT_CACHE` holding what ``omotion report`` of it computes from the samples, computed
+once at fuse time from the estimates *as the file holds them*
+(:func:`~omotion.mcap.reader.orientation_as_read`, :func:`~omotion.mcap.reader.mag_as_read`), with the
+report's own code:
+
+* the computed parts of the analysis (:func:`omotion.reports.analysis_types.computed_to_dict`: range
+  of motion, repetitions, errors against truth, Table I, between-filter differences, quality flags),
+* the figures' series reduced to what is drawn (:func:`omotion.reports.reduced.reduce`: pixel-column
+  envelopes, the drawn cloud subsample; ~0.5 MB whatever the session's length).
+
+So a report from it has the numbers and figures of a report from the samples, bit for bit (tested).
+It is used only when valid (:func:`load`): its format version and the omotion version that wrote it
+are this one's, the analysis parameters are the ones in force, and the file is the one it was made
+for (the referenced session's sha256, sample count and times; every filter with its message count, in
+order; the QC and calibration records). Otherwise, and for files without it (older files,
+``--standalone``, multi-sensor), the report reads the samples as before. The record is covered by the
+file's data-section CRC, which every read checks.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import io
+import logging
+import os
+import zlib
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..records import Calibration, Orientation, Recording
+
+__all__ = ["REPORT_CACHE", "CACHE_VERSION", "ReportCache", "build", "encode", "load"]
+
+log = logging.getLogger("omotion.mcap")
+
+#: The metadata record's name.
+REPORT_CACHE = "omotion.report_cache"
+#: Its format; a record of another version is not used (the report reads the samples).
+CACHE_VERSION = 1
+_ENCODING = "npz+zlib+base64"
+
+
+@dataclass(frozen=True)
+class ReportCache:
+    """A decoded :data:`REPORT_CACHE` record.
+
+    ``header``: version, omotion version, analysis parameters, ``made_from`` (the fingerprint
+    :func:`load` checks), ``computed`` (the analysis parts), ``has_sigma``, ``truth_source``, the
+    figure layout (which series are present); ``arrays``: the reduced figure series by name.
+    """
+
+    header: dict[str, Any]
+    arrays: dict[str, np.ndarray]
+
+    @property
+    def main_filter(self) -> str:
+        return str(self.header["computed"]["main_filter"])
+
+    @property
+    def filters(self) -> list[str]:
+        return [str(n) for n, _ in self.header["made_from"]["filters"]]
+
+
+def _digest(d: Mapping[str, Any] | None) -> str:
+    """sha256 of a metadata record as a reader decodes it (the same for the record before writing and
+    the record read back).
+    """
+    from .schemas import decode_meta, dumps, encode_meta
+
+    norm = decode_meta(encode_meta(dict(d or {})))
+    return hashlib.sha256(dumps(norm).encode("utf-8")).hexdigest()
+
+
+def fingerprint(
+    *,
+    source: Mapping[str, Any] | None,
+    filters: list[tuple[str, int]],
+    qc: Mapping[str, Any] | None,
+    calibration: Mapping[str, Any] | None,
+) -> dict[str, Any]:
+    """What a cache was made from: the referenced session (sha256, samples, first/last time), the
+    filters in file order with their message counts, digests of the QC and calibration records.
+    """
+    src = None
+    if source is not None:
+        src = {k: source.get(k) for k in ("sha256", "samples", "first_time_ns", "last_time_ns")}
+    return {
+        "source": src,
+        "filters": [[str(n), int(k)] for n, k in filters],
+        "qc_sha256": _digest(qc),
+        "calibration_sha256": _digest(calibration),
+    }
+
+
+def build(
+    recording: Recording,
+    orientations: Mapping[str, Orientation],
+    calibration: Calibration | None,
+    *,
+    source: Mapping[str, Any] | None,
+) -> dict[str, str]:
+    """The :data:`REPORT_CACHE` metadata of a fused file (for ``SessionWriter.add_metadata``).
+
+    ``recording``: the session's samples as read from it (its ``mag`` through
+    :func:`~omotion.mcap.reader.mag_as_read`); ``orientations``: every filter as the file holds it
+    (:func:`~omotion.mcap.reader.orientation_as_read`), in the order written; ``source``: the
+    ``omotion.source_session`` record.
+    """
+    from ..conventions import quat_to_euler
+    from ..reports.accuracy import error_series
+    from ..reports.analysis import analyze_session
+    from ..reports.analysis_types import computed_to_dict, load_analysis_params
+    from ..reports.reduced import figure_data, reduce
+
+    params = load_analysis_params()
+    series = truth_deg = None
+    n = len(recording)
+    if recording.truth is not None and np.asarray(recording.truth.quat).shape == (n, 4):
+        series = {k: error_series(o, recording.truth) for k, o in orientations.items()}
+        truth_deg = np.rad2deg(quat_to_euler(np.asarray(recording.truth.quat, float)))
+    a = analyze_session(
+        recording,
+        orientations,
+        calibration,
+        params=params,
+        error_series_deg=series,
+        truth_euler_deg=truth_deg,
+    )
+    fd = reduce(figure_data(recording, orientations, a, series, truth_deg))
+    del series
+    arrays, layout = _figure_arrays(fd)
+    header = {
+        "version": CACHE_VERSION,
+        "omotion_version": __version__,
+        "params": asdict(params),
+        "made_from": fingerprint(
+            source=source,
+            filters=[(k, len(o)) for k, o in orientations.items()],
+            qc=recording.qc.to_dict(),
+            calibration=calibration.to_dict() if calibration is not None else None,
+        ),
+        "computed": computed_to_dict(a),
+        "has_sigma": orientations[a.main_filter].sigma_deg is not None,
+        "truth_source": recording.truth.source if recording.truth is not None else None,
+        "layout": layout,
+    }
+    return encode(header, arrays)
+
+
+def add_report_cache(
+    writer: Any,
+    recording: Recording,
+    orientations: Mapping[str, Orientation],
+    calibration: Calibration | None,
+    session: str | os.PathLike[str] | None,
+    fused: str | os.PathLike[str],
+) -> None:
+    """Add the :data:`REPORT_CACHE` record to an open fused file by reference (``writer``: its
+    :class:`~omotion.mcap.SessionWriter`; ``recording``: the session's samples as fused;
+    ``orientations``: every filter as the file holds it, in the order written; ``session``: the
+    referenced session.mcap). Nothing is added without a session (a self-contained file is read
+    whole by its report) or for a multi-sensor writer. A report that cannot be computed here (an
+    analysis error) leaves the record out: the report of the file then says why, as before.
+    """
+    import dataclasses
+
+    from ..errors import OmotionError
+    from .reader import mag_as_read
+    from .source import source_session
+
+    if session is None or not orientations:
+        return
+    try:
+        rec = dataclasses.replace(recording, mag=mag_as_read(recording.mag))
+        record = build(rec, orientations, calibration, source=source_session(session, fused).to_dict())
+    except OmotionError as exc:
+        log.info("%s: no report data written at fuse time (%s)", fused, exc)
+        return
+    writer.add_metadata(REPORT_CACHE, record)
+
+
+def _figure_arrays(fd: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The arrays of a reduced :class:`~omotion.reports.reduced.FigureData` by name, and what is
+    present (names of the masks, filters and error series in order).
+    """
+    arr: dict[str, np.ndarray] = {"t_orientation": fd.t_orientation, "euler": fd.euler}
+    if fd.band is not None:
+        arr["band_lo"], arr["band_hi"] = fd.band
+    if fd.truth is not None:
+        arr["truth"] = fd.truth
+    for k, m in fd.masks.items():
+        arr[f"mask/{k}"] = np.asarray(m, dtype=bool)
+    if fd.eulers is not None:
+        arr["t_comparison"] = fd.t_comparison
+        for k, v in fd.eulers.items():
+            arr[f"euler/{k}"] = v
+        if fd.truth_comparison is not None:
+            arr["truth_comparison"] = fd.truth_comparison
+    if fd.rom_angle is not None:
+        arr["t_rom"], arr["rom_angle"] = fd.t_rom, fd.rom_angle
+        if fd.peak_deg is not None:
+            arr["peak_deg"] = fd.peak_deg
+    if fd.errors is not None:
+        arr["t_errors"] = fd.t_errors
+        for k, v in fd.errors.items():
+            for q, x in v.items():
+                arr[f"error/{k}/{q}"] = x
+    if fd.mag_raw is not None:
+        arr["mag_raw"] = fd.mag_raw
+    layout = {
+        "heading_available": bool(fd.heading_available),
+        "masks": list(fd.masks),
+        "eulers": list(fd.eulers) if fd.eulers is not None else None,
+        "errors": {k: list(v) for k, v in fd.errors.items()} if fd.errors is not None else None,
+    }
+    return {k: np.ascontiguousarray(v) for k, v in arr.items()}, layout
+
+
+def figure_data_of(cache: ReportCache) -> Any:
+    """The reduced :class:`~omotion.reports.reduced.FigureData` a cache holds."""
+    from ..reports.reduced import FigureData
+
+    a, lay = cache.arrays, cache.header["layout"]
+    eulers = None if lay["eulers"] is None else {k: a[f"euler/{k}"] for k in lay["eulers"]}
+    errors = None
+    if lay["errors"] is not None:
+        errors = {k: {q: a[f"error/{k}/{q}"] for q in qs} for k, qs in lay["errors"].items()}
+    return FigureData(
+        heading_available=bool(lay["heading_available"]),
+        t_orientation=a["t_orientation"],
+        euler=a["euler"],
+        band=(a["band_lo"], a["band_hi"]) if "band_lo" in a else None,
+        truth=a.get("truth"),
+        masks={k: a[f"mask/{k}"] for k in lay["masks"]},
+        t_comparison=a.get("t_comparison"),
+        eulers=eulers,
+        truth_comparison=a.get("truth_comparison"),
+        t_rom=a.get("t_rom"),
+        rom_angle=a.get("rom_angle"),
+        peak_deg=a.get("peak_deg"),
+        t_errors=a.get("t_errors"),
+        errors=errors,
+        mag_raw=a.get("mag_raw"),
+    )
+
+
+def encode(header: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> dict[str, str]:
+    """The metadata map of a cache: an uncompressed ``.npz`` (the arrays and the header as JSON
+    bytes), zlib-compressed, base64 text (never valid JSON, so readers keep it as a string).
+    """
+    from .schemas import dumps
+
+    buf = io.BytesIO()
+    head = np.frombuffer(dumps(dict(header)).encode("utf-8"), dtype=np.uint8)
+    np.savez(buf, **{"__header__": head}, **{f"a:{k}": v for k, v in arrays.items()})
+    data = base64.b64encode(zlib.compress(buf.getvalue(), 6)).decode("ascii")
+    return {"encoding": _ENCODING, "data": data}
+
+
+def decode(record: Mapping[str, Any]) -> ReportCache:
+    """The inverse of :func:`encode` (ValueError, KeyError, OSError ... on a malformed record)."""
+    import json
+
+    if record.get("encoding") != _ENCODING:
+        raise ValueError(f"encoding {record.get('encoding')!r}")
+    raw = zlib.decompress(base64.b64decode(str(record["data"]), validate=True))
+    with np.load(io.BytesIO(raw), allow_pickle=False) as z:
+        header = json.loads(bytes(z["__header__"]).decode("utf-8"))
+        arrays = {k[2:]: z[k] for k in z.files if k.startswith("a:")}
+    if not isinstance(header, dict):
+        raise ValueError("header is not an object")
+    return ReportCache(header, arrays)
+
+
+def load(
+    meta: Mapping[str, Mapping[str, Any]],
+    summary: Any,
+    where: str,
+) -> tuple[ReportCache | None, str]:
+    """The file's cache when present and valid for this file and this omotion, else None, with the
+    reason it is not used (for the log).
+
+    ``meta``: the file's decoded metadata records; ``summary``: its MCAP summary (the channels and
+    their message counts).
+    """
+    from ..reports.analysis_types import load_analysis_params
+    from .schemas import META_CALIBRATION, META_QC, META_SOURCE, ORIENTATION_PREFIX
+
+    record = meta.get(REPORT_CACHE)
+    if record is None:
+        return None, "no report data written at fuse time"
+    try:
+        cache = decode(record)
+        h = cache.header
+        if h.get("version") != CACHE_VERSION:
+            return None, f"report data version {h.get('version')!r}, this omotion reads {CACHE_VERSION}"
+        if h.get("omotion_version") != __version__:
+            return None, f"report data written by omotion {h.get('omotion_version')}, this is {__version__}"
+        if h.get("params") != asdict(load_analysis_params()):
+            return None, "report data made with other analysis parameters"
+        counts = summary.statistics.channel_message_counts if summary.statistics is not None else {}
+        filters = [
+            (ch.topic[len(ORIENTATION_PREFIX) :], int(counts.get(cid, 0)))
+            for cid, ch in sorted(summary.channels.items())
+            if ch.topic.startswith(ORIENTATION_PREFIX) and "/" not in ch.topic[len(ORIENTATION_PREFIX) :]
+        ]
+        now = fingerprint(
+            source=meta.get(META_SOURCE),
+            filters=filters,
+            qc=meta.get(META_QC),
+            calibration=meta.get(META_CALIBRATION),
+        )
+        if now != h.get("made_from"):
+            differ = [k for k in now if now[k] != h.get("made_from", {}).get(k)]
+            return None, f"report data made from another file ({', '.join(differ)} differ)"
+        return cache, ""
+    except Exception as exc:  # a malformed record is not used; the samples are read instead
+        log.warning("%s: %s record not usable (%s): reading the samples", where, REPORT_CACHE, exc)
+        return None, f"report data not readable ({exc})"
