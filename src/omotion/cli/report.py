@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -78,9 +79,11 @@ def report(
     for p in (output, pdf_path):  # both checked before any work
         if p is not None:
             check_output(p, overwrite)
-    from ..mcap.multi import sensor_names
+    from ..mcap._topics import META_SENSORS
+    from ..mcap.reader import read_fused_header
 
-    if sensor_names(fused):  # a multi-sensor file: the joints first, then each sensor (omotion.multirun)
+    head = read_fused_header(fused)  # summary and metadata: which kind of file, its report data
+    if head.meta.get(META_SENSORS, {}).get("sensors"):  # multi-sensor: the joints first, then each sensor
         from ..multirun import write_multi_report
 
         paths = write_multi_report(
@@ -92,10 +95,14 @@ def report(
         else:
             click.echo("\n".join(str(p) for p in paths))
         return
-    from ..mcap.segment import read_segment_tracks  # --location's angles: their section first
+    segment = None
+    from ..mcap.segment import SEGMENT_PREFIX
 
-    segment = next(iter(read_segment_tracks(fused).values()), None)
-    rep = _report_from_cache(fused, main_filter, source_session, lang or default_lang(), segment)
+    if any(ch.topic.startswith(SEGMENT_PREFIX) for ch in head.summary.channels.values()):
+        from ..mcap.segment import read_segment_tracks  # --location's angles: their section first
+
+        segment = next(iter(read_segment_tracks(fused).values()), None)
+    rep = _report_from_cache(head, fused, main_filter, source_session, lang or default_lang(), segment)
     if rep is None:
         rep = _report_from_samples(fused, main_filter, source_session, lang or default_lang(), segment)
     html = render_html(rep)
@@ -114,18 +121,21 @@ def report(
 
 
 def _report_from_cache(
-    fused: Path, main_filter: str | None, source_session: Path | None, lang: str, segment: object
+    head: Any,
+    fused: Path,
+    main_filter: str | None,
+    source_session: Path | None,
+    lang: str,
+    segment: object,
 ) -> object | None:
     """The report from the file's fuse-time report data (:mod:`omotion.mcap.report_cache`) when it has
     valid data for this report (the default main filter, or the one it was made for), else None.
     """
     from ..mcap import report_cache
-    from ..mcap.reader import read_fused_header
     from ..mcap.schemas import META_SOURCE
     from ..mcap.source import SourceSession, resolve_source
     from ..reports.html import build_report_from_cache
 
-    head = read_fused_header(fused)
     cache, why = report_cache.load(head.meta, head.summary, str(fused))
     if cache is not None and META_SOURCE not in head.meta:
         cache, why = None, "no referenced session"

@@ -853,11 +853,11 @@ class FusedHeader:
 
 def read_fused_header(path: str | os.PathLike[str]) -> FusedHeader:
     """The :class:`FusedHeader` of a fused file: its summary and metadata, no chunk read (its
-    data-section and summary CRCs checked, as on every read: they cover the metadata).
+    data-section and summary CRCs checked, as on every read: they cover the metadata). A multi-sensor
+    file is read too (its ``omotion.sensors`` record says so; ``info`` etc. are then its defaults).
     """
     where = str(path)
     _, meta, summary = load_channels(path, "auto", _TopicSet(()))
-    refuse_multi_sensor(meta, where)
     info = (
         SessionInfo.from_dict(meta[META_SESSION])
         if META_SESSION in meta

@@ -11,7 +11,6 @@ import numpy as np
 from ..conventions import NS_PER_S
 from ..errors import ReportError
 from ..fusion.flags import FLAG_ACC_REJECTED, FLAG_MAG_DISTURBED, FLAG_REST
-from ..ingest.raw import ROW_REMOVED_KINDS, ROW_REPAIRED_KINDS
 from ..records import FindingKind, Orientation, QCReport, Recording
 from ..spans import spans_s
 from .analysis_types import (
@@ -22,10 +21,17 @@ from .analysis_types import (
 # Quality flags
 # --------------------------------------------------------------------------------------------------
 
-#: ingest QC kinds whose rows were dropped / kept with a repair (the ingest reader's tables; "skipped_row"
-#: and "repaired_row" are the generic kinds other readers may use).
-_SKIP_KINDS = tuple(sorted(ROW_REMOVED_KINDS | {FindingKind.SKIPPED_ROW, FindingKind.BLANK_LINE}))
-_REPAIR_KINDS = tuple(sorted(ROW_REPAIRED_KINDS | {FindingKind.REPAIRED_ROW}))
+
+def _row_kinds() -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """ingest QC kinds whose rows were dropped / kept with a repair (the ingest reader's tables;
+    "skipped_row" and "repaired_row" are the generic kinds other readers may use). Imported when flags
+    are computed: ``omotion.ingest``'s package import is ~0.1 s of CPU, which a report from fuse-time
+    report data does not need.
+    """
+    from ..ingest.raw import ROW_REMOVED_KINDS, ROW_REPAIRED_KINDS
+
+    skip = tuple(sorted(ROW_REMOVED_KINDS | {FindingKind.SKIPPED_ROW, FindingKind.BLANK_LINE}))
+    return skip, tuple(sorted(ROW_REPAIRED_KINDS | {FindingKind.REPAIRED_ROW}))
 
 _ORIENTATION_FLAGS = {
     FLAG_MAG_DISTURBED: "magnetic disturbance",
@@ -103,7 +109,8 @@ def quality_flags(
         )
     )
     skipped = max(0, qc.rows_skipped)
-    sk_spans, _, _ = finding_spans(_SKIP_KINDS)
+    skip_kinds, repair_kinds = _row_kinds()
+    sk_spans, _, _ = finding_spans(skip_kinds)
     out.append(
         FlagSummary(
             "skipped_rows",
@@ -114,7 +121,7 @@ def quality_flags(
             sk_spans,
         )
     )
-    repaired = [f for f in qc.findings if f.kind in _REPAIR_KINDS or "repair" in f.kind]
+    repaired = [f for f in qc.findings if f.kind in repair_kinds or "repair" in f.kind]
     rp_spans = tuple(
         s
         for f in repaired
