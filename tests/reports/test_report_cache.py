@@ -270,3 +270,37 @@ def test_standalone_and_older_files_have_no_report_data(run_folder, tmp_path):
     assert REPORT_CACHE not in read_fused_header(out / "fused.mcap").meta
     res = CliRunner().invoke(cli, ["report", str(out / "fused.mcap"), "-o", str(tmp_path / "r.html")])
     assert res.exit_code == 0, res.output
+
+
+def test_damaged_metadata_is_never_shown_from_the_cache(run_folder, tmp_path):
+    """The cached path skips the data-section CRC pass, so every record it shows is checked by the
+    cache's digests: a session record altered in place (same length) makes the report read the
+    samples, whose data-section CRC check then refuses the file (exit 1); a damaged cache record is
+    refused by its own sha256 the same way.
+    """
+    import shutil
+
+    folder = tmp_path / "copy"
+    shutil.copytree(run_folder, folder)
+    fused = folder / "fused.mcap"
+    data = bytearray(fused.read_bytes())
+    at = data.find(b"SIM01")
+    assert at > 0
+    data[at + 4] = ord("9")  # SIM01 -> SIM09 in the omotion.session record
+    fused.write_bytes(bytes(data))
+    res = CliRunner().invoke(cli, ["report", str(fused), "-o", str(tmp_path / "r.html")])
+    assert res.exit_code == 1 and "data section CRC mismatch" in res.output
+    assert not (tmp_path / "r.html").exists()
+    from omotion.mcap import report_cache as RC
+
+    data = bytearray((run_folder / "fused.mcap").read_bytes())
+    at = data.find(b'"eJ') + 100  # inside the report data's base64 text
+    data[at] = ord("A") if data[at] != ord("A") else ord("B")
+    fused.write_bytes(bytes(data))
+    from omotion.mcap.reader import read_fused_header
+
+    head = read_fused_header(fused, data_section_crc=False)
+    cache, why = RC.load(head.meta, head.summary, str(fused))
+    assert cache is None and "sha256 does not match" in why
+    res = CliRunner().invoke(cli, ["report", str(fused), "-o", str(tmp_path / "r.html")])
+    assert res.exit_code == 1 and "data section CRC mismatch" in res.output

@@ -82,7 +82,9 @@ def report(
     from ..mcap._topics import META_SENSORS
     from ..mcap.reader import read_fused_header
 
-    head = read_fused_header(fused)  # summary and metadata: which kind of file, its report data
+    # summary and metadata: which kind of file, its report data (which checks every record it uses:
+    # no data-section CRC pass here; any path that reads samples checks every CRC)
+    head = read_fused_header(fused, data_section_crc=False)
     if head.meta.get(META_SENSORS, {}).get("sensors"):  # multi-sensor: the joints first, then each sensor
         from ..multirun import write_multi_report
 

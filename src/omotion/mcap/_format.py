@@ -450,8 +450,10 @@ def _crc_of(f: BinaryIO, start: int, stop: int, block: int = 1 << 24) -> int:
     return crc
 
 
-def verify_file_crcs(f: BinaryIO, where: str) -> None:
-    """Check the data-section CRC (stored in DataEnd) and the summary CRC (in the Footer).
+def verify_file_crcs(f: BinaryIO, where: str, *, data_section: bool = True) -> None:
+    """Check the data-section CRC (stored in DataEnd) and the summary CRC (in the Footer);
+    ``data_section=False``: the summary CRC only (a caller that checks what it uses of the data
+    section otherwise: :mod:`omotion.mcap.report_cache`).
 
     Chunk CRCs cover the messages; these two cover everything else a reader trusts: the metadata
     (session, QC, calibration), the attachments, the message indexes and the summary's chunk index.
@@ -483,6 +485,8 @@ def verify_file_crcs(f: BinaryIO, where: str) -> None:
                 expected=f"CRC {summary_crc:#010x}",
                 found=f"{crc:#010x}",
             )
+    if not data_section:
+        return
     data_end_at = (summary_start or footer_at) - _DATA_END_LEN
     f.seek(data_end_at)
     data_end = f.read(_DATA_END_LEN)

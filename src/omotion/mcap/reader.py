@@ -493,9 +493,16 @@ class _TopicSet:
 
 
 def load_channels(
-    path: str | os.PathLike[str], reader_kind: str, topics: frozenset[str] | _TopicSet | None = None
+    path: str | os.PathLike[str],
+    reader_kind: str,
+    topics: frozenset[str] | _TopicSet | None = None,
+    *,
+    data_section_crc: bool = True,
 ) -> tuple[dict[str, ChannelData], dict[str, dict], Any]:
-    """Decode the ROS 2 channels (only ``topics`` when given) and the metadata of a file."""
+    """Decode the ROS 2 channels (only ``topics`` when given) and the metadata of a file
+    (``data_section_crc=False``: its summary CRC checked, not its data section's: see
+    :func:`read_fused_header`).
+    """
     if reader_kind not in ("auto", "fast", "plain"):
         raise McapFormatError("unknown reader", expected="'auto', 'fast' or 'plain'", found=repr(reader_kind))
     where = str(path)
@@ -534,7 +541,7 @@ def load_channels(
                 _verify_unindexed_chunks(f, where)
             _read_plain(reader, summary, channels, where)
         # the chunks are checked as they are decoded (naming the chunk); this covers the rest
-        verify_file_crcs(f, where)
+        verify_file_crcs(f, where, data_section=data_section_crc)
         meta: dict[str, dict] = {}
         f.seek(0)
         for m in reader.iter_metadata():
@@ -851,22 +858,33 @@ class FusedHeader:
     provenance: dict[str, Any]
 
 
-def read_fused_header(path: str | os.PathLike[str]) -> FusedHeader:
+def read_fused_header(path: str | os.PathLike[str], *, data_section_crc: bool = True) -> FusedHeader:
     """The :class:`FusedHeader` of a fused file: its summary and metadata, no chunk read (its
     data-section and summary CRCs checked, as on every read: they cover the metadata). A multi-sensor
     file is read too (its ``omotion.sensors`` record says so; ``info`` etc. are then its defaults).
+
+    ``data_section_crc=False``: the summary CRC only, not the pass over the whole data section (0.12 s
+    CPU for a 1-hour file), for a caller that checks the metadata it uses otherwise: a report from
+    fuse-time report data (:func:`omotion.mcap.report_cache.load` checks its own sha256 and the digests
+    of every other record it uses; when it is not used, the samples are read with every CRC).
     """
     where = str(path)
-    _, meta, summary = load_channels(path, "auto", _TopicSet(()))
-    info = (
-        SessionInfo.from_dict(meta[META_SESSION])
-        if META_SESSION in meta
-        else SessionInfo(session=Path(where).stem)
-    )
-    qc = QCReport.from_dict(meta[META_QC]) if META_QC in meta else QCReport()
-    return FusedHeader(
-        meta, summary, info, qc, _calibration_of(meta, where), dict(meta.get(META_PROVENANCE, {}))
-    )
+    _, meta, summary = load_channels(path, "auto", _TopicSet(()), data_section_crc=data_section_crc)
+    try:
+        info = (
+            SessionInfo.from_dict(meta[META_SESSION])
+            if META_SESSION in meta
+            else SessionInfo(session=Path(where).stem)
+        )
+        qc = QCReport.from_dict(meta[META_QC]) if META_QC in meta else QCReport()
+        return FusedHeader(
+            meta, summary, info, qc, _calibration_of(meta, where), dict(meta.get(META_PROVENANCE, {}))
+        )
+    except Exception:
+        if not data_section_crc:  # an unreadable record: a damaged data section says so first
+            with open_mcap(path) as f:
+                verify_file_crcs(f, where)
+        raise
 
 
 def _derived_orientation(

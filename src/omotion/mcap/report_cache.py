@@ -85,9 +85,14 @@ def fingerprint(
     filters: list[tuple[str, int]],
     qc: Mapping[str, Any] | None,
     calibration: Mapping[str, Any] | None,
+    session: Mapping[str, Any] | None,
+    provenance: Mapping[str, Any] | None,
 ) -> dict[str, Any]:
-    """What a cache was made from: the referenced session (sha256, samples, first/last time), the
-    filters in file order with their message counts, digests of the QC and calibration records.
+    """What a cache was made from and the records a report from it shows: the referenced session
+    (sha256, samples, first/last time), the filters in file order with their message counts, digests
+    of the QC, calibration, session and provenance records as a reader decodes them (so a report from
+    the cache needs no data-section CRC pass: every record it uses is checked here or by the cache's
+    own sha256).
     """
     src = None
     if source is not None:
@@ -97,6 +102,8 @@ def fingerprint(
         "filters": [[str(n), int(k)] for n, k in filters],
         "qc_sha256": _digest(qc),
         "calibration_sha256": _digest(calibration),
+        "session_sha256": _digest(session),
+        "provenance_sha256": _digest(provenance),
     }
 
 
@@ -106,13 +113,16 @@ def build(
     calibration: Calibration | None,
     *,
     source: Mapping[str, Any] | None,
+    session: Mapping[str, Any] | None = None,
+    provenance: Mapping[str, Any] | None = None,
 ) -> dict[str, str]:
     """The :data:`REPORT_CACHE` metadata of a fused file (for ``SessionWriter.add_metadata``).
 
     ``recording``: the session's samples as read from it (its ``mag`` through
     :func:`~omotion.mcap.reader.mag_as_read`); ``orientations``: every filter as the file holds it
-    (:func:`~omotion.mcap.reader.orientation_as_read`), in the order written; ``source``: the
-    ``omotion.source_session`` record.
+    (:func:`~omotion.mcap.reader.orientation_as_read`), in the order written; ``source``, ``session``,
+    ``provenance``: the ``omotion.source_session``, ``omotion.session`` and ``omotion.provenance``
+    records the file holds (their digests go into the fingerprint).
     """
     from ..conventions import quat_to_euler
     from ..reports.accuracy import error_series
@@ -146,6 +156,8 @@ def build(
             filters=[(k, len(o)) for k, o in orientations.items()],
             qc=recording.qc.to_dict(),
             calibration=calibration.to_dict() if calibration is not None else None,
+            session=session,
+            provenance=provenance,
         ),
         "computed": computed_to_dict(a),
         "has_sigma": orientations[a.main_filter].sigma_deg is not None,
@@ -174,13 +186,21 @@ def add_report_cache(
 
     from ..errors import OmotionError
     from .reader import mag_as_read
-    from .source import source_session
 
-    if session is None or not orientations:
+    # the records this writer writes (package-internal state: exactly what the file will hold)
+    src, info, prov = (getattr(writer, k, None) for k in ("_source", "_info", "_provenance"))
+    if session is None or not orientations or src is None or info is None or getattr(writer, "_ns", ""):
         return
     try:
         rec = dataclasses.replace(recording, mag=mag_as_read(recording.mag))
-        record = build(rec, orientations, calibration, source=source_session(session, fused).to_dict())
+        record = build(
+            rec,
+            orientations,
+            calibration,
+            source=src.to_dict(),
+            session=info.to_dict(),
+            provenance=prov,
+        )
     except OmotionError as exc:
         log.info("%s: no report data written at fuse time (%s)", fused, exc)
         return
@@ -262,7 +282,7 @@ def encode(header: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> dict[
     head = np.frombuffer(dumps(dict(header)).encode("utf-8"), dtype=np.uint8)
     np.savez(buf, **{"__header__": head}, **{f"a:{k}": v for k, v in arrays.items()})
     data = base64.b64encode(zlib.compress(buf.getvalue(), 6)).decode("ascii")
-    return {"encoding": _ENCODING, "data": data}
+    return {"encoding": _ENCODING, "sha256": hashlib.sha256(data.encode("ascii")).hexdigest(), "data": data}
 
 
 def decode(record: Mapping[str, Any]) -> ReportCache:
@@ -271,6 +291,9 @@ def decode(record: Mapping[str, Any]) -> ReportCache:
 
     if record.get("encoding") != _ENCODING:
         raise ValueError(f"encoding {record.get('encoding')!r}")
+    text = str(record["data"])
+    if hashlib.sha256(text.encode("ascii")).hexdigest() != record.get("sha256"):
+        raise ValueError("its sha256 does not match its data (damaged)")
     raw = zlib.decompress(base64.b64decode(str(record["data"]), validate=True))
     with np.load(io.BytesIO(raw), allow_pickle=False) as z:
         header = json.loads(bytes(z["__header__"]).decode("utf-8"))
@@ -292,7 +315,14 @@ def load(
     their message counts).
     """
     from ..reports.analysis_types import load_analysis_params
-    from .schemas import META_CALIBRATION, META_QC, META_SOURCE, ORIENTATION_PREFIX
+    from .schemas import (
+        META_CALIBRATION,
+        META_PROVENANCE,
+        META_QC,
+        META_SESSION,
+        META_SOURCE,
+        ORIENTATION_PREFIX,
+    )
 
     record = meta.get(REPORT_CACHE)
     if record is None:
@@ -317,6 +347,8 @@ def load(
             filters=filters,
             qc=meta.get(META_QC),
             calibration=meta.get(META_CALIBRATION),
+            session=meta.get(META_SESSION),
+            provenance=meta.get(META_PROVENANCE),
         )
         if now != h.get("made_from"):
             differ = [k for k in now if now[k] != h.get("made_from", {}).get(k)]
