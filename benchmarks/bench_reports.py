@@ -77,28 +77,38 @@ def _best(cmd: list[str], repeat: int, env: dict[str, str] | None = None) -> dic
 
 
 def make_fused(minutes: float, folder: Path, seed: int = 11) -> tuple[Path, Path]:
-    """A simulated knee-flexion session of ``minutes`` (raw export + fused.mcap with the default filters
-    of ``omotion run`` and a calibration from a figure-8 sweep of the same device); returns both paths.
+    """A simulated knee-flexion session of ``minutes`` (raw export with its truth, a figure-8 sweep of
+    the same device) run through ``omotion run --no-pdf`` as a user would: session.mcap, fused.mcap
+    by reference with the default filters and its fuse-time report data; returns the raw export and
+    the fused file.
     """
-    from omotion.batch import RunOptions
-    from omotion.calibration import calibrate
-    from omotion.fusion import fuse
     from omotion.ingest.rawwrite import write_raw
-    from omotion.mcap import write_session
-    from omotion.simulation import simulate
+    from omotion.simulation import save_truth, simulate
 
     folder.mkdir(parents=True, exist_ok=True)
     raw = folder / f"knee_{minutes:g}min.txt"
-    fused = folder / f"knee_{minutes:g}min.fused.mcap"
+    run = folder / f"run_{minutes:g}min"
+    fused = run / "fused.mcap"
     if raw.is_file() and fused.is_file():
         return raw, fused
     rec = simulate("knee-flexion", duration_s=60.0 * minutes, sample_rate_hz=100.0, seed=seed)
     write_raw(rec, raw, overwrite=True)
+    save_truth(rec, raw, overwrite=True)
     sweep = simulate("figure8", duration_s=60.0, sample_rate_hz=100.0, seed=seed)
-    cal = calibrate(rec, sweep=sweep)
-    oris = [fuse(rec, cal, filter=f) for f in RunOptions().resolved_filters()]
-    write_session(rec, fused, calibration=cal, orientations=oris, overwrite=True)
+    sweep = write_raw(sweep, folder / "sweep.txt", overwrite=True)
+    exe = Path(sys.executable).with_name("omotion")
+    cmd = [str(exe) if exe.is_file() else "omotion", "-q", "run", str(raw), "--sweep", str(sweep)]
+    subprocess.run([*cmd, "-o", str(run), "--no-pdf", "--overwrite"], check=True, capture_output=True)
     return raw, fused
+
+
+def has_report_data(fused: Path) -> bool:
+    """Whether ``fused`` holds fuse-time report data that ``omotion report`` will use."""
+    from omotion.mcap import report_cache
+    from omotion.mcap.reader import read_fused_header
+
+    head = read_fused_header(fused, data_section_crc=False)
+    return report_cache.load(head.meta, head.summary, str(fused))[0] is not None
 
 
 def bench_report(minutes: list[float], repeat: int, keep: Path | None) -> None:
@@ -139,7 +149,8 @@ def bench_report(minutes: list[float], repeat: int, keep: Path | None) -> None:
             )
             print(
                 f"  (session generated in {gen:.0f} s; HTML {html.stat().st_size / 1e6:.2f} MB, "
-                f"PDF {pdf.stat().st_size / 1e6:.2f} MB)",
+                f"PDF {pdf.stat().st_size / 1e6:.2f} MB; fuse-time report data used: "
+                f"{'yes' if has_report_data(fused) else 'no'})",
                 flush=True,
             )
         print(
