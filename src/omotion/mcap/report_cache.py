@@ -23,6 +23,7 @@ file's data-section CRC, which every read checks.
 from __future__ import annotations
 
 import base64
+import dataclasses
 import hashlib
 import io
 import logging
@@ -118,24 +119,28 @@ def build(
 ) -> dict[str, str]:
     """The :data:`REPORT_CACHE` metadata of a fused file (for ``SessionWriter.add_metadata``).
 
-    ``recording``: the session's samples as read from it (its ``mag`` through
-    :func:`~omotion.mcap.reader.mag_as_read`); ``orientations``: every filter as the file holds it
-    (:func:`~omotion.mcap.reader.orientation_as_read`), in the order written; ``source``, ``session``,
-    ``provenance``: the ``omotion.source_session``, ``omotion.session`` and ``omotion.provenance``
-    records the file holds (their digests go into the fingerprint).
+    ``recording``: the session's samples (its raw field is drawn as read back,
+    :func:`~omotion.mcap.reader.mag_as_read`, on the drawn rows); ``orientations``: every filter as
+    the file holds it (:func:`~omotion.mcap.reader.orientation_as_read`), in the order written;
+    ``source``, ``session``, ``provenance``: the ``omotion.source_session``, ``omotion.session`` and
+    ``omotion.provenance`` records the file holds (their digests go into the fingerprint).
     """
     from ..conventions import quat_to_euler
     from ..reports.accuracy import error_series
     from ..reports.analysis import analyze_session
     from ..reports.analysis_types import computed_to_dict, load_analysis_params
-    from ..reports.reduced import figure_data, reduce
+    from ..reports.reduced import figure_data, reduce, reduce_errors
+    from .reader import mag_as_read
 
     params = load_analysis_params()
     series = truth_deg = None
     n = len(recording)
-    if recording.truth is not None and np.asarray(recording.truth.quat).shape == (n, 4):
-        series = {k: error_series(o, recording.truth) for k, o in orientations.items()}
-        truth_deg = np.rad2deg(quat_to_euler(np.asarray(recording.truth.quat, float)))
+    truth = recording.truth
+    if truth is not None and np.asarray(truth.quat).shape == (n, 4):
+        # one filter's error series at a time (computed for its table, again for its envelope): the
+        # peak holds one filter's, not every filter's (3 × 3 × 8 B a sample)
+        series = _Lazy({k: (lambda o=o: error_series(o, truth)) for k, o in orientations.items()})
+        truth_deg = np.rad2deg(quat_to_euler(np.asarray(truth.quat, float)))
     a = analyze_session(
         recording,
         orientations,
@@ -144,8 +149,12 @@ def build(
         error_series_deg=series,
         truth_euler_deg=truth_deg,
     )
-    fd = reduce(figure_data(recording, orientations, a, series, truth_deg))
-    del series
+    fd = reduce(figure_data(recording, orientations, a, None, truth_deg))
+    if a.errors and series is not None:  # the error figure's series, reduced one filter at a time
+        t_e, errs = reduce_errors(recording.t_s, ((k, series[k]) for k in series))
+        fd = dataclasses.replace(fd, t_errors=t_e, errors=errs)
+    if fd.mag_raw is not None:  # the drawn rows as read back (the same rows: finiteness is kept)
+        fd = dataclasses.replace(fd, mag_raw=mag_as_read(fd.mag_raw))
     arrays, layout = _figure_arrays(fd)
     header = {
         "version": CACHE_VERSION,
@@ -182,19 +191,15 @@ def add_report_cache(
     whole by its report) or for a multi-sensor writer. A report that cannot be computed here (an
     analysis error) leaves the record out: the report of the file then says why, as before.
     """
-    import dataclasses
-
     from ..errors import OmotionError
-    from .reader import mag_as_read
 
     # the records this writer writes (package-internal state: exactly what the file will hold)
     src, info, prov = (getattr(writer, k, None) for k in ("_source", "_info", "_provenance"))
     if session is None or not orientations or src is None or info is None or getattr(writer, "_ns", ""):
         return
     try:
-        rec = dataclasses.replace(recording, mag=mag_as_read(recording.mag))
         record = build(
-            rec,
+            recording,
             orientations,
             calibration,
             source=src.to_dict(),
@@ -205,6 +210,22 @@ def add_report_cache(
         log.info("%s: no report data written at fuse time (%s)", fused, exc)
         return
     writer.add_metadata(REPORT_CACHE, record)
+
+
+class _Lazy(Mapping):
+    """A mapping whose values are computed when looked up (never kept)."""
+
+    def __init__(self, makers: Mapping[str, Any]) -> None:
+        self._makers = dict(makers)
+
+    def __getitem__(self, key: str) -> Any:
+        return self._makers[key]()
+
+    def __iter__(self):
+        return iter(self._makers)
+
+    def __len__(self) -> int:
+        return len(self._makers)
 
 
 def _figure_arrays(fd: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:

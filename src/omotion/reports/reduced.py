@@ -17,7 +17,7 @@ No file is read or written here, nothing is computed that the analysis owns.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -38,7 +38,8 @@ class FigureData:
     """The series of a session report's figures (seconds, degrees, µT).
 
     ``t_*``: each figure's time base, (N,) at full resolution or (M ≤ 2 × columns,) reduced; ``euler``
-    (N, 3) the main filter's angles, ``band`` its ±2σ edges ((N, 3), (N, 3)) or None, ``truth``
+    (N, 3) the main filter's angles, ``sigma`` its 1σ (N, 3) at full resolution, ``band`` its ±2σ
+    edges ((M, 3), (M, 3)) reduced (the envelope of the edges is not the edges of the envelopes), ``truth``
     (N, 3) or None, ``masks`` per-sample flags of the main filter (bool); ``eulers`` every filter's
     angles in the file's order (the comparison, None with one filter) and ``truth_comparison``;
     ``rom_angle`` the main axis (unwrapped) with ``peak_deg`` the angle at each repetition's peak (None
@@ -49,6 +50,7 @@ class FigureData:
     heading_available: bool
     t_orientation: np.ndarray
     euler: np.ndarray
+    sigma: np.ndarray | None = None
     band: tuple[np.ndarray, np.ndarray] | None = None
     truth: np.ndarray | None = None
     masks: dict[str, np.ndarray] = field(default_factory=dict)
@@ -78,10 +80,6 @@ def figure_data(
     t = rec.t_s
     main = oris[a.main_filter]
     e = np.asarray(main.euler_deg, dtype=float)
-    band = None
-    if main.sigma_deg is not None:
-        s = np.asarray(main.sigma_deg, dtype=float)
-        band = (e - 2 * s, e + 2 * s)
     masks = {k: np.asarray(v, bool) for k, v in main.flags.items() if k in _FLAG_MASKS}
     kw: dict[str, Any] = {}
     if len(oris) > 1:
@@ -100,7 +98,7 @@ def figure_data(
         heading_available=bool(main.heading_available),
         t_orientation=t,
         euler=e,
-        band=band,
+        sigma=main.sigma_deg,
         truth=truth_deg,
         masks=masks,
         mag_raw=mag,
@@ -126,9 +124,13 @@ def reduce(fd: FigureData) -> FigureData:
     cols = F.time_columns()
     c = cols["orientation"]
     t_o, euler = _columns3(fd.t_orientation, c, fd.euler)
-    band = None
-    if fd.band is not None:
-        band = (_columns3(fd.t_orientation, c, fd.band[0])[1], _columns3(fd.t_orientation, c, fd.band[1])[1])
+    band = fd.band
+    if fd.sigma is not None:  # each edge as orientation_figure computes it, one angle at a time
+        e, s = np.asarray(fd.euler, dtype=float), np.asarray(fd.sigma, dtype=float)
+        edges = [
+            _envelope(fd.t_orientation, c, e[:, i] - 2 * s[:, i], e[:, i] + 2 * s[:, i]) for i in range(3)
+        ]
+        band = (np.column_stack([x[1] for x in edges]), np.column_stack([x[2] for x in edges]))
     truth = None if fd.truth is None else _columns3(fd.t_orientation, c, fd.truth)[1]
     masks = {k: F._mask_envelope(fd.t_orientation, m, c)[1] for k, m in fd.masks.items()}
     kw: dict[str, Any] = {}
@@ -143,18 +145,28 @@ def reduce(fd: FigureData) -> FigureData:
         t_r, angle = _envelope(fd.t_rom, cols["rom"], fd.rom_angle)
         kw.update(t_rom=t_r, rom_angle=angle, peak_deg=fd.peak_deg)
     if fd.errors is not None and fd.t_errors is not None:
-        errors: dict[str, dict[str, np.ndarray]] = {k: {} for k in fd.errors}
-        t_e = None
-        for q in _QUANTITIES:
-            out = _envelope(fd.t_errors, cols["errors"], *[fd.errors[k][q] for k in fd.errors])
-            t_e = out[0]
-            for k, v in zip(fd.errors, out[1:], strict=True):
-                errors[k][q] = v
+        t_e, errors = reduce_errors(fd.t_errors, fd.errors.items())
         kw.update(t_errors=t_e, errors=errors)
     mag = None if fd.mag_raw is None else np.asarray(fd.mag_raw, float)[F.cloud_indices(fd.mag_raw)]
     return dataclasses.replace(
-        fd, t_orientation=t_o, euler=euler, band=band, truth=truth, masks=masks, mag_raw=mag, **kw
+        fd, t_orientation=t_o, euler=euler, sigma=None, band=band, truth=truth, masks=masks, mag_raw=mag, **kw
     )
+
+
+def reduce_errors(
+    t_s: np.ndarray, series: Iterable[tuple[str, Mapping[str, np.ndarray]]]
+) -> tuple[np.ndarray, dict[str, dict[str, np.ndarray]]]:
+    """(t_out, filter → {total, heading, inclination} reduced) of the error figure's series, one filter
+    at a time (``series`` may be a generator: one filter's full series held at a time; each series'
+    envelope depends on it alone, so this is :func:`reduce`'s result).
+    """
+    cols = F.time_columns()["errors"]
+    t_out = np.asarray(t_s, dtype=float)[:0]
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for name, s in series:
+        red = _envelope(t_s, cols, *[s[q] for q in _QUANTITIES])
+        t_out, out[name] = red[0], dict(zip(_QUANTITIES, red[1:], strict=True))
+    return t_out, out
 
 
 def draw(fd: FigureData, cal: Calibration | None, a: SessionAnalysis, lang: str = "en") -> dict[str, Any]:
@@ -175,6 +187,7 @@ def draw(fd: FigureData, cal: Calibration | None, a: SessionAnalysis, lang: str 
     figs["orientation"] = F.orientation_figure(
         fd.t_orientation,
         fd.euler,
+        sigma_deg=fd.sigma,
         band_deg=fd.band,
         truth_deg=fd.truth,
         flag_masks=fd.masks,
