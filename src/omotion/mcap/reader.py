@@ -986,7 +986,7 @@ def _build_orientation(name: str, imu: ChannelData, state: ChannelData | None, w
 
 
 #: Messages encoded and decoded at a time by :func:`orientation_as_read` (bounds its transient memory).
-_AS_READ_BLOCK = 65536
+_AS_READ_BLOCK = 8192
 
 
 def orientation_as_read(
