@@ -304,3 +304,28 @@ def test_damaged_metadata_is_never_shown_from_the_cache(run_folder, tmp_path):
     assert cache is None and "sha256 does not match" in why
     res = CliRunner().invoke(cli, ["report", str(fused), "-o", str(tmp_path / "r.html")])
     assert res.exit_code == 1 and "data section CRC mismatch" in res.output
+
+
+def test_identity_check_of_the_session(run_folder):
+    """resolve_source(identity_only=True): the recorded CRCs decide when the record has them (a wrong
+    one is refused naming both files); a record without them (written before they were recorded) is
+    checked by sha256 as before.
+    """
+    from omotion.errors import McapFormatError
+    from omotion.mcap.reader import read_fused_header
+    from omotion.mcap.schemas import META_SOURCE
+    from omotion.mcap.source import SourceSession, recorded_crcs, resolve_source
+
+    fused = run_folder / "fused.mcap"
+    rec = SourceSession.from_dict(read_fused_header(fused).meta[META_SOURCE], "f")
+    assert (rec.data_crc, rec.summary_crc) == recorded_crcs(run_folder / "session.mcap")
+    assert resolve_source(rec, fused, identity_only=True) == run_folder / "session.mcap"
+    wrong = dataclasses.replace(rec, data_crc=rec.data_crc ^ 1)
+    with pytest.raises(McapFormatError, match="recorded CRCs differ") as e:
+        resolve_source(wrong, fused, identity_only=True)
+    assert "fused.mcap" in str(e.value) and "session.mcap" in str(e.value)
+    old = dataclasses.replace(rec, data_crc=None, summary_crc=None)
+    assert "data_crc" not in old.to_dict()
+    assert resolve_source(old, fused, identity_only=True) == run_folder / "session.mcap"
+    with pytest.raises(McapFormatError, match="sha256 differs"):
+        resolve_source(dataclasses.replace(old, sha256="0" * 64), fused, identity_only=True)
