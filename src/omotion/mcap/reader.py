@@ -1023,12 +1023,20 @@ def orientation_as_read(
     flags: dict[str, np.ndarray] = {}
     first: Orientation | None = None
 
+    # one records buffer per topic, reused block after block (the fill writes every field the writer
+    # writes; the others keep the template's constant bytes): few large allocations, so the freed
+    # memory goes back to the system instead of fragmenting the heap
+    buffers: dict[int, np.ndarray] = {}
+
     def decoded(cd: ChannelData, w: OrientationTopic, block: Samples, a: int) -> ChannelData:
         times, fill = w.messages(block)
-        r = template_records(len(times), w.dtype, w.channel_id, FRAME_ID)
+        buf = buffers.get(w.channel_id)
+        if buf is None:
+            buf = buffers[w.channel_id] = template_records(_AS_READ_BLOCK, w.dtype, w.channel_id, FRAME_ID)
+        r = buf[: len(times)]
         set_times(r, times, a)
         fill(r)
-        cd.add(np.frombuffer(r.data, dtype=cd.dtype_for(frame_len)))
+        cd.add(r.view(cd.dtype_for(frame_len)))
         return cd
 
     for a in range(0, len(t), _AS_READ_BLOCK):
