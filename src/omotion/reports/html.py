@@ -36,7 +36,6 @@ from .analysis import (
     AnalysisParams,
     SessionAnalysis,
     analyze_session,
-    axis_angle_deg,
     error_series,
     load_analysis_params,
 )
@@ -180,8 +179,57 @@ def build_report(
     )
     figs = _make_figures(recording, orientations, calibration, a, series, truth_deg, lang)
     has_sigma = orientations[a.main_filter].sigma_deg is not None
-    ctx = _context(recording, a, calibration, params, generated, lang, has_sigma)
+    truth_source = recording.truth.source if recording.truth is not None else None
+    ctx = _context(truth_source, a, calibration, params, generated, lang, has_sigma)
     if segment is not None:  # the segment section first (omotion.reports.segment)
+        from .segment import add_segment_section
+
+        return add_segment_section(Report(a, figs, ctx), segment, lang=lang)
+    return Report(a, figs, ctx)
+
+
+def build_report_from_cache(
+    cache: Any,
+    info: Any,
+    qc: Any,
+    calibration: Calibration | None = None,
+    *,
+    provenance: Mapping[str, Any] | None = None,
+    generated: str | None = None,
+    lang: str = "en",
+    segment: Any = None,
+) -> Report:
+    """:func:`build_report` of a fused file from its fuse-time report data
+    (:class:`~omotion.mcap.report_cache.ReportCache`, checked valid by
+    :func:`~omotion.mcap.report_cache.load`) and its metadata (``info``: SessionInfo, ``qc``:
+    QCReport, ``calibration``, ``provenance``): the same numbers and figures, no sample read.
+    """
+    from types import SimpleNamespace
+
+    from ..mcap.report_cache import figure_data_of
+    from .analysis import summarize_calibration
+    from .analysis_types import computed_from_dict
+    from .reduced import draw
+
+    I.check_lang(lang)
+    if calibration is not None:  # as build_report: an unusable calibration is refused
+        from ..calibration.validate import limits_for, validate_calibration
+
+        where = info.session or "recording"
+        limits = limits_for(SimpleNamespace(info=info))  # the device profile named by the session
+        validate_calibration(calibration, where=f"{where}: calibration", limits=limits)
+    params = load_analysis_params()
+    a = SessionAnalysis(
+        info=info,
+        calibration=summarize_calibration(calibration, ""),
+        qc=qc,
+        provenance=dict(provenance or {}),
+        **computed_from_dict(cache.header["computed"]),
+    )
+    figs = draw(figure_data_of(cache), calibration, a, lang)
+    truth_source = cache.header.get("truth_source")
+    ctx = _context(truth_source, a, calibration, params, generated, lang, bool(cache.header["has_sigma"]))
+    if segment is not None:
         from .segment import add_segment_section
 
         return add_segment_section(Report(a, figs, ctx), segment, lang=lang)
@@ -198,50 +246,11 @@ def _make_figures(
     lang: str = "en",
 ) -> dict[str, Any]:
     """The report's figures; ``series`` and ``truth_deg`` are :func:`build_report`'s (None without
-    truth); every word in ``lang``.
+    truth); every word in ``lang`` (:mod:`.reduced`: the same figures from fuse-time envelopes).
     """
-    t = rec.t_s
-    main = oris[a.main_filter]
-    figs: dict[str, Any] = {}
-    if rec.mag is not None and np.isfinite(rec.mag).all(axis=1).any():
-        m = cal.mag if cal is not None else None
-        figs["mag"] = F.mag_cloud_figure(
-            rec.mag,
-            None,
-            offset_ut=m.offset_ut if m else None,
-            fitting=m.fitting if m else None,
-            field_ut=m.field_ut if m else None,
-            calibrate=m is not None,
-            lang=lang,
-        )
-    masks = {k: np.asarray(v, bool) for k, v in main.flags.items() if k in ("mag_disturbed", "acc_rejected")}
-    span_flags = [f for f in a.flags if f.source == "ingest" and f.spans_s]
-    figs["orientation"] = F.orientation_figure(
-        t,
-        main.euler_deg,
-        sigma_deg=main.sigma_deg,
-        truth_deg=truth_deg,
-        flag_masks=masks,
-        flag_spans=span_flags,
-        filter_name=a.main_filter,
-        heading_available=main.heading_available,
-        lang=lang,
-    )
-    if len(oris) > 1:
-        figs["comparison"] = F.comparison_figure(
-            t,
-            {k: o.euler_deg for k, o in oris.items()},
-            truth_deg=truth_deg,
-            heading_available=main.heading_available,
-            lang=lang,
-        )
-    if a.rom and a.repetitions is not None:
-        figs["rom"] = F.rom_figure(
-            t, axis_angle_deg(main, a.repetitions.axis), a.rom, a.repetitions, lang=lang
-        )
-    if a.errors and series is not None:
-        figs["errors"] = F.error_figure(t, series, lang=lang)
-    return figs
+    from .reduced import draw, figure_data
+
+    return draw(figure_data(rec, oris, a, series, truth_deg), cal, a, lang)
 
 
 _MAX_REP_ROWS = 60
@@ -273,7 +282,7 @@ def _verdict(a: SessionAnalysis, L: Mapping[str, str], num) -> dict[str, str]:
 
 
 def _context(
-    rec: Recording,
+    truth_source: str | None,
     a: SessionAnalysis,
     cal: Calibration | None,
     p: AnalysisParams,
@@ -495,7 +504,7 @@ def _context(
     gen = generated or _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M+00:00")
     gen = I.date(gen, lang)
     others = [x for x in a.filters if x != a.main_filter]
-    has_truth = rec.truth is not None
+    has_truth = truth_source is not None
     cap = {
         "orientation": L["cap_orientation"].format(
             filter=a.main_filter,
@@ -525,7 +534,7 @@ def _context(
         "mag": L["alt_mag"].format(field=calx.get("field", "—"), verdict=calx["verdict_text"]),
         "errors": L["alt_errors"].format(filter=a.main_filter, v=main_err or "—"),
     }
-    truth_source = rec.truth.source if has_truth else ""
+    truth_source = truth_source or ""
     error_samples = I.number(a.errors[0].n_samples, 0, lang, group=True) if a.errors else "0"
     # the sentences with fields, formatted once for both templates
     text = {
