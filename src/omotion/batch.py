@@ -637,23 +637,34 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
     from .calibration.validate import check_sweep_device, limits_for, validate_calibration
     from .fusion.api import fuse_to_file
     from .mcap import provenance as mcap_provenance
-    from .mcap import write_session
     from .reports.html import build_report, render_html, write_text_atomic
     from .reports.pdf import write_pdf
+    from .runinput import open_for_run
 
-    rec = _read_input(src, opts.profile)
-    segment, segment_note = plan_segment(rec, opts.location)  # refused here, before any output
     filters = opts.resolved_filters()
-    prov = {
-        "omotion_version": __version__,
-        "command": opts.command or f"omotion run {src.name}",
-        "pipeline": "ingest > calibrate > fuse > report",
-        "filters": ",".join(filters),
-        "config_sha256": config_hashes(),
-        "source_sha256": key["input_sha256"],
-        **({"location": segment.segment} if segment else {}),
-    }
-    write_session(rec, out / "session.mcap", provenance=mcap_provenance(prov), overwrite=True)
+
+    def provenance(planned: Any) -> dict[str, Any]:
+        segment = planned[0] if planned else None
+        return {
+            "omotion_version": __version__,
+            "command": opts.command or f"omotion run {src.name}",
+            "pipeline": "ingest > calibrate > fuse > report",
+            "filters": ",".join(filters),
+            "config_sha256": config_hashes(),
+            "source_sha256": key["input_sha256"],
+            **({"location": segment.segment} if segment else {}),
+        }
+
+    # a raw export streamed into session.mcap and read back (bounded memory: omotion.runinput); the
+    # segment refused before any output is left
+    rec, (segment, segment_note) = open_for_run(
+        src,
+        out / "session.mcap",
+        profile=opts.profile,
+        plan=lambda r: plan_segment(r, opts.location),
+        provenance=lambda planned: mcap_provenance(provenance(planned)),
+    )
+    prov = provenance((segment, segment_note))
     notes: list[str] = [segment_note] if segment_note else []
     cal = None
     cal_error = ""

@@ -1,0 +1,110 @@
+"""``omotion run``'s first stage streams a raw export into session.mcap and reads the recording back
+(:mod:`omotion.runinput`, issue 15 item 1): the same recording and the same session file bytes as the
+whole-file path (``open_recording`` then ``write_session``), a plan refused leaves no session file,
+and a provenance decided by the plan rewrites the file as the whole-file path writes it.
+
+Fixtures: the simulator's sessions written as raw exports (without a truth sidecar: with one the run
+reads whole, also tested).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from omotion.errors import CalibrationError
+from omotion.ingest import open_recording
+from omotion.ingest.rawwrite import RawVariant, write_raw
+from omotion.mcap import provenance as mcap_provenance
+from omotion.mcap import read_session, write_session
+from omotion.runinput import open_for_run, streams
+from omotion.simulation import save_truth, simulate
+
+
+def _sha(p: Path) -> str:
+    return hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+@pytest.fixture(scope="module")
+def raw(tmp_path_factory) -> Path:
+    """A 60 s simulated export at 100 Hz with a lower-rate magnetometer (empty mag fields)."""
+    d = tmp_path_factory.mktemp("raw")
+    rec = simulate("knee-flexion", duration_s=60.0, sample_rate_hz=100.0, seed=3, session="RI-1")
+    return write_raw(rec, d / "RI-1.txt", RawVariant(mag_every=4))
+
+
+def _prov(planned) -> dict:
+    return mcap_provenance({"command": "test", **({"location": planned} if planned else {})})
+
+
+def test_stream_gives_the_whole_file_path_recording_and_bytes(raw: Path, tmp_path: Path) -> None:
+    assert streams(raw, None)
+    seen = []
+    rec, planned = open_for_run(
+        raw, tmp_path / "s.mcap", profile=None, plan=lambda r: seen.append(len(r)) or None, provenance=_prov
+    )
+    assert planned is None and seen == [len(rec)]
+    ref = open_recording(raw)
+    for name in ("time_ns", "acc", "gyr"):
+        a, b = getattr(rec, name), getattr(ref, name)
+        assert a.dtype == b.dtype and np.array_equal(a, b), name
+    # the magnetometer goes through tesla in the file (sensor_msgs/MagneticField): µT -> T -> µT
+    # moves some values by one unit in the last place (1.2e-16 relative), never more
+    assert np.array_equal(np.isnan(rec.mag), np.isnan(ref.mag))
+    ok = np.isfinite(ref.mag)
+    d = np.abs(rec.mag[ok] - ref.mag[ok])
+    assert (d <= np.spacing(np.abs(ref.mag[ok]))).all() and d.any()  # d.any(): the case is exercised
+    assert rec.info == ref.info and rec.qc == ref.qc
+    whole = write_session(ref, tmp_path / "w.mcap", provenance=_prov(None))
+    assert _sha(tmp_path / "s.mcap") == _sha(whole)
+
+
+def test_plan_refused_leaves_no_session_file(raw: Path, tmp_path: Path) -> None:
+    def refuse(rec):
+        raise CalibrationError("segment calibration refused", where=rec.info.session)
+
+    with pytest.raises(CalibrationError, match="segment calibration refused"):
+        open_for_run(raw, tmp_path / "s.mcap", profile=None, plan=refuse, provenance=_prov)
+    assert not (tmp_path / "s.mcap").exists()
+    assert list(tmp_path.iterdir()) == []  # no partial file or spool either
+
+
+def test_plan_changing_the_provenance_rewrites_the_file(raw: Path, tmp_path: Path) -> None:
+    s = tmp_path / "s.mcap"
+    rec, planned = open_for_run(raw, s, profile=None, plan=lambda r: "thigh", provenance=_prov)
+    assert planned == "thigh"
+    whole = write_session(open_recording(raw), tmp_path / "w.mcap", provenance=_prov("thigh"))
+    assert _sha(tmp_path / "s.mcap") == _sha(whole)
+    assert read_session(tmp_path / "s.mcap").info == rec.info
+
+
+def test_truth_sidecar_and_mcap_input_read_whole(raw: Path, tmp_path: Path) -> None:
+    rec = simulate("arm-raise", duration_s=10.0, sample_rate_hz=50.0, seed=4, session="RI-2")
+    p = write_raw(rec, tmp_path / "RI-2.txt")
+    save_truth(rec, p)
+    assert not streams(p, None)  # the truth is matched on the whole time column
+    got, _ = open_for_run(p, tmp_path / "s.mcap", profile=None, plan=lambda r: None, provenance=_prov)
+    assert got.truth is not None
+    assert not streams(tmp_path / "s.mcap", None)  # a session MCAP: read whole, written again
+    again, _ = open_for_run(tmp_path / "s.mcap", tmp_path / "t.mcap", profile=None, plan=lambda r: None,
+                            provenance=_prov)  # fmt: skip
+    assert np.array_equal(again.acc, got.acc)
+
+
+def test_fused_angles_of_the_stream_equal_the_whole_path_to_1e_9_degree(raw: Path, tmp_path: Path) -> None:
+    """What the one-ulp magnetometer difference does to the estimates: below 1e-9° on every angle."""
+    from omotion.fusion import fuse
+
+    rec, _ = open_for_run(raw, tmp_path / "s.mcap", profile=None, plan=lambda r: None, provenance=_prov)
+    ref = open_recording(raw)
+    got = fuse(rec, filter=["smoother", "paper", "madgwick"])
+    want = fuse(ref, filter=["smoother", "paper", "madgwick"])
+    for name in want:
+        d = np.abs(got[name].euler_deg - want[name].euler_deg)
+        d = np.minimum(d, 360.0 - d)
+        assert np.nanmax(d) < 1e-9, (name, float(np.nanmax(d)))
+        for f in want[name].flags:
+            assert np.array_equal(got[name].flags[f], want[name].flags[f]), (name, f)
