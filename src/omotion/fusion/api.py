@@ -31,9 +31,10 @@ Per-filter parameters come from ``configs/fusion/<filter>.toml`` (section-less k
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import os
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -214,6 +215,71 @@ def run_filter(name: str, inputs: FusionInputs, params: Mapping[str, Any] | None
     return spec.run(inputs, p)
 
 
+#: Samples per block of an online filter in :func:`fuse_to_file` (rounded to the writer's chunk): the
+#: paper filter's whole result is ~420 B a sample (3.6 GB at 24 h, 100 Hz); a block of 2^18 samples
+#: (44 min at 100 Hz) holds ~110 MB of it.
+BLOCK_SAMPLES = 1 << 18
+
+
+def _slice_inputs(inputs: FusionInputs, lo: int, hi: int) -> FusionInputs:
+    """Samples ``lo:hi`` of ``inputs`` as their own inputs (``dt_s[0]`` the block's median period, as
+    :func:`prepare_inputs` of those samples would give; an online filter measures the first period
+    from the previous block's last time instead).
+    """
+    dt = inputs.dt_s[lo:hi].copy()
+    if lo > 0 and hi > lo:
+        dt[0] = float(np.median(inputs.dt_s[lo:hi]))
+    return dataclasses.replace(
+        inputs,
+        time_ns=inputs.time_ns[lo:hi],
+        acc=inputs.acc[lo:hi],
+        gyr=inputs.gyr[lo:hi],
+        mag=None if inputs.mag is None else inputs.mag[lo:hi],
+        dt_s=dt,
+    )
+
+
+def runs_in_blocks(name: str) -> bool:
+    """Whether :func:`run_filter_blocks` runs filter ``name`` block by block (it has an online form)."""
+    return get_filter(canonical_name(name)).run_online is not None
+
+
+def run_filter_blocks(
+    name: str, inputs: FusionInputs, params: Mapping[str, Any] | None = None, *, block: int = BLOCK_SAMPLES
+) -> Iterator[Orientation]:
+    """:func:`run_filter` delivered in consecutive blocks of ``block`` samples (the last shorter).
+
+    An online filter (``FilterSpec.run_online``) runs block by block with its state handed over,
+    from the whole recording's references (``FilterSpec.block_inputs``) and its heading decision: the
+    blocks joined are the whole run's result bit for bit (tests/fusion/test_blocks.py), and only one
+    block's arrays are held at a time. When the first block would decide the heading otherwise than
+    the whole recording (no magnetometer sample in it, some later), and for an offline filter, the
+    filter runs whole and its result comes as one block.
+    """
+    from ._common import has_heading
+
+    name = canonical_name(name)
+    spec = get_filter(name)
+    n = len(inputs.time_ns)
+    if spec.run_online is None or n <= block:
+        yield run_filter(name, inputs, params)
+        return
+    if block < 1:
+        raise FusionError("block size must be positive", where=name, expected="block >= 1", found=str(block))
+    first = _slice_inputs(inputs, 0, block)
+    if has_heading(first) != has_heading(inputs):
+        yield run_filter(name, inputs, params)
+        return
+    if spec.needs_mag and inputs.mag is None:
+        run_filter(name, inputs, params)  # its error
+    p = filter_params(name, params)
+    ref = spec.block_inputs(inputs) if spec.block_inputs is not None else inputs
+    state = None
+    for lo in range(0, n, block):
+        o, state = spec.run_online(_slice_inputs(ref, lo, min(lo + block, n)), p, state)
+        yield o
+
+
 def fuse(
     recording: Recording,
     calibration: Calibration | None = None,
@@ -318,6 +384,31 @@ def fuse_to_file(
             failed[name] = exc
             return None
 
+    def _blocks_into(w: Any, i: int, name: str, state: bool) -> Orientation | None:
+        """Filter ``name`` run in blocks into ``w``; its slim record (or None: failed, keep_going).
+        Whatever fails before the first block is written follows ``keep_going``; a failure after it
+        (part of the filter in the file) is raised.
+        """
+        block = max(w.orientation_block, BLOCK_SAMPLES // w.orientation_block * w.orientation_block)
+        gathered = _Gather(len(recording.time_ns))
+        try:
+            inputs = prepare_inputs(recording, calibration)
+            blocks = run_filter_blocks(name, inputs, _params_for(name, params, names), block=block)
+            first = next(blocks)
+        except OmotionError as exc:
+            if i == 0 or not keep_going:
+                raise
+            failed[name] = exc
+            return None
+
+        def each() -> Iterator[Orientation]:
+            for o in itertools.chain([first], blocks):
+                gathered.add(o)
+                yield o
+
+        w.add_orientation_blocks(each(), state=state)
+        return gathered.result()
+
     after: list[Callable[[Any], None]] = []
 
     def main_done(o: Orientation) -> None:
@@ -352,9 +443,16 @@ def fuse_to_file(
         w.set_qc(recording.qc)
         w.append(times, last=True)
         for i, name in enumerate(names):
+            state = full_state or i == 0
+            if runs_in_blocks(name) and not (i == 0 and on_main is not None):
+                # an online filter block by block into the writer: one block's full result held at a time
+                slim = _blocks_into(w, i, name, state)
+                if slim is not None:
+                    kept[name] = slim
+                continue
             o = run(i, name)
             if o is not None:
-                w.add_orientation(o, state=full_state or i == 0)
+                w.add_orientation(o, state=state)
                 if i == 0:
                     main_done(o)
                 kept[name] = _slim(o)
@@ -362,6 +460,40 @@ def fuse_to_file(
         for step in after:
             step(w)
     return FusedFile(w.path, kept, failed)
+
+
+class _Gather:
+    """The slim record (:func:`_slim`) of an estimate given in blocks, filled in place (no copy of the
+    parts joined at the end).
+    """
+
+    def __init__(self, n: int) -> None:
+        self.n, self.pos = n, 0
+        self.first: Orientation | None = None
+        self.arrays: dict[str, np.ndarray | None] = {}
+        self.flags: dict[str, np.ndarray] = {}
+
+    def add(self, o: Orientation) -> None:
+        m = len(o.time_ns)
+        if self.first is None:
+            self.first = o
+            for k in ("time_ns", "quat", "euler_deg", "sigma_deg"):
+                a = getattr(o, k)
+                a = None if a is None else np.asarray(a)
+                self.arrays[k] = None if a is None else np.empty((self.n, *a.shape[1:]), a.dtype)
+            self.flags = {k: np.empty(self.n, np.asarray(v).dtype) for k, v in o.flags.items()}
+        for k, dst in self.arrays.items():
+            if dst is not None:
+                dst[self.pos : self.pos + m] = getattr(o, k)
+        for k, dst in self.flags.items():
+            dst[self.pos : self.pos + m] = o.flags[k]
+        self.pos += m
+
+    def result(self) -> Orientation:
+        assert self.first is not None and self.pos == self.n
+        return dataclasses.replace(
+            _slim(self.first), **{k: v for k, v in self.arrays.items()}, flags=dict(self.flags)
+        )
 
 
 def _slim(o: Orientation) -> Orientation:

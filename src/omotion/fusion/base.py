@@ -76,6 +76,10 @@ class FilterSpec:
     needs_mag: bool = False
     run_online: Callable[[FusionInputs, Any, Any], tuple[Orientation, Any]] | None = None
     state_type: type | None = None
+    #: the whole recording's references an online filter otherwise takes from its first block (the
+    #: paper's field-norm reference): ``block_inputs(inputs)`` gives the inputs with them set, so that
+    #: a run in blocks from them equals ``run(inputs)`` (``omotion.fusion.api.run_filter_blocks``)
+    block_inputs: Callable[[FusionInputs], FusionInputs] | None = None
 
 
 _REGISTRY: dict[str, FilterSpec] = {}

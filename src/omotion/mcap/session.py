@@ -36,7 +36,7 @@ a writer cannot :meth:`~SessionWriter.flush` (nothing is recoverable before it i
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -782,6 +782,74 @@ class SessionWriter:
         for topic in topics:
             topic.finish()
         self._w.drain()  # every chunk written: nothing of ``orientation`` is held any more
+
+    @property
+    def orientation_block(self) -> int:
+        """Samples per chunk of an orientation topic: :meth:`add_orientation_blocks` takes blocks of a
+        multiple of it (the last one excepted), so that its chunks are those of :meth:`add_orientation`.
+        """
+        self._check_open()
+        return self._block
+
+    def add_orientation_blocks(self, blocks: Iterable[Orientation], *, state: bool = True) -> None:
+        """:meth:`add_orientation` of an estimate given in consecutive blocks (each an Orientation of
+        consecutive samples, of a multiple of :attr:`orientation_block` samples but the last): the
+        same messages, chunks and channel metadata as the whole estimate, holding one block at a time.
+
+        The channels are added with the first block's metadata; a later block whose metadata differs
+        (flag names, diagnostics, their encoding, heading, parameters) is an error, as are blocks that
+        do not cover every sample time once, in order.
+        """
+        self._check_open()
+        if getattr(self, "_source", None) is None or not self._last_given:
+            raise McapFormatError(
+                "add_orientation writes into a fused file by reference after its last block",
+                where=self._where,
+                expected="SessionWriter(..., source_session=...) and append(..., last=True) first",
+            )
+        t = np.concatenate(self._times) if len(self._times) != 1 else self._times[0]
+        topics: list[Topic] = []
+        first = None
+        pos = 0
+        for block in blocks:
+            o = orientation_arrays(block, self._calibration, self._where, with_state=state)
+            if first is None:
+                if o.name in self._names:
+                    raise McapFormatError(f"filter {o.name!r} written twice", where=self._where)
+                self._names.add(o.name)
+                first = o
+                topics = self._orientation_topics(o)
+            elif (o.name, o.imu_meta, o.state_meta) != (first.name, first.imu_meta, first.state_meta):
+                raise McapFormatError(
+                    f"a block of filter {first.name!r} differs from the first in its metadata",
+                    where=self._where,
+                    expected="the same filter, flags, diagnostics, encoding, heading and parameters",
+                    found=f"samples from {pos} on",
+                )
+            m = len(o.t)
+            if m and pos % self._block:
+                raise McapFormatError(
+                    f"blocks of filter {o.name!r} are not cut on chunk boundaries",
+                    where=self._where,
+                    expected=f"blocks of a multiple of {self._block} samples but the last",
+                    found=f"a block starting at sample {pos}",
+                )
+            for topic in topics:  # each topic now reads this block (its own times, from index 0)
+                topic.o, topic.next = o, 0
+            for a in range(pos, min(pos + m, len(t)), self._block):
+                ts = t[a : min(a + self._block, pos + m)]
+                self._emit(Samples(ts, ts, ts, None, None, None), topics)
+            for topic in topics:
+                topic.finish()
+            pos += m
+        if first is None or pos != len(t):
+            raise McapFormatError(
+                "Orientation blocks do not cover the samples",
+                where=self._where,
+                expected=f"{len(t)} samples",
+                found=f"{pos}",
+            )
+        self._w.drain()
 
     def _check_source(self) -> None:
         """The samples appended are those of the referenced session (count, first and last time)."""

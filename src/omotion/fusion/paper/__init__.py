@@ -150,7 +150,7 @@ from .kernels import (
     noise_scale,
     process_noise,
 )
-from .online import run_paper, run_paper_online
+from .online import run_paper, run_paper_online, with_mag_reference
 from .params import NAME, OLD_NAME, PaperParams
 from .reference import run_reference
 from .state import PaperState
@@ -181,6 +181,7 @@ SPEC = register(
         "per-angle Kalman stage A=[1 -dt 0;0 1 0;0 0 1], C=[1 0 0;0 1 1]",
         run_online=run_paper_online,
         state_type=PaperState,
+        block_inputs=with_mag_reference,
     )
 )
 register_alias(OLD_NAME, NAME)

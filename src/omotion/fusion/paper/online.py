@@ -35,6 +35,13 @@ def _mag_reference_ut(inputs: FusionInputs) -> float | None:
     return float(np.median(norms)) if len(norms) else None
 
 
+def with_mag_reference(inputs: FusionInputs) -> FusionInputs:
+    """``inputs`` with the field-norm reference of the whole recording set (``mag_field_ut``): a run
+    in blocks then gates every block as :func:`run_paper` gates the whole (``FilterSpec.block_inputs``).
+    """
+    return replace(inputs, mag_field_ut=_mag_reference_ut(inputs))
+
+
 def _noise(params: PaperParams, heading: bool):
     ra = np.deg2rad([params.tilt_noise_deg, params.tilt_noise_deg, params.yaw_noise_deg]) ** 2
     rr = np.full(3, params.rate_noise_rad_s**2)
