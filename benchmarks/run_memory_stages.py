@@ -55,12 +55,18 @@ def main() -> None:
     import omotion.calibration.store as store
     import omotion.fusion as fusion
     import omotion.fusion.api as api
+    import omotion.ingest.raw_session as raw_session
     import omotion.mcap as mcap
     import omotion.mcap.session as session
     import omotion.reports.html as html
+    import omotion.runinput as runinput
     from omotion.cli.main import cli
 
     wrap(batch, "_read_input")
+    wrap(runinput, "open_for_run")  # the streamed read (ingest_raw, then read_session)
+    wrap(raw_session, "ingest_raw")
+    wrap(mcap, "read_session")
+    wrap(session.SessionWriter, "add_orientation_blocks")
     wrap(mcap, "write_session")
     wrap(store, "calibrate_with_store")
     wrap(fusion, "fuse")  # the code before fuse_to_file

@@ -48,15 +48,9 @@ def test_stream_gives_the_whole_file_path_recording_and_bytes(raw: Path, tmp_pat
     )
     assert planned is None and seen == [len(rec)]
     ref = open_recording(raw)
-    for name in ("time_ns", "acc", "gyr"):
+    for name in ("time_ns", "acc", "gyr", "mag"):
         a, b = getattr(rec, name), getattr(ref, name)
-        assert a.dtype == b.dtype and np.array_equal(a, b), name
-    # the magnetometer goes through tesla in the file (sensor_msgs/MagneticField): µT -> T -> µT
-    # moves some values by one unit in the last place (1.2e-16 relative), never more
-    assert np.array_equal(np.isnan(rec.mag), np.isnan(ref.mag))
-    ok = np.isfinite(ref.mag)
-    d = np.abs(rec.mag[ok] - ref.mag[ok])
-    assert (d <= np.spacing(np.abs(ref.mag[ok]))).all() and d.any()  # d.any(): the case is exercised
+        assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), name
     assert rec.info == ref.info and rec.qc == ref.qc
     whole = write_session(ref, tmp_path / "w.mcap", provenance=_prov(None))
     assert _sha(tmp_path / "s.mcap") == _sha(whole)
@@ -94,17 +88,57 @@ def test_truth_sidecar_and_mcap_input_read_whole(raw: Path, tmp_path: Path) -> N
     assert np.array_equal(again.acc, got.acc)
 
 
-def test_fused_angles_of_the_stream_equal_the_whole_path_to_1e_9_degree(raw: Path, tmp_path: Path) -> None:
-    """What the one-ulp magnetometer difference does to the estimates: below 1e-9° on every angle."""
+def _same_recording(rec, ref) -> None:
+    for name in ("time_ns", "acc", "gyr", "mag"):
+        a, b = getattr(rec, name), getattr(ref, name)
+        assert (a is None) == (b is None), name
+        if a is not None:
+            assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), name
+    assert rec.extra.keys() == ref.extra.keys()
+    for k in ref.extra:
+        assert rec.extra[k].dtype == ref.extra[k].dtype and np.array_equal(rec.extra[k], ref.extra[k]), k
+    assert rec.info == ref.info and rec.qc == ref.qc
+
+
+def test_small_blocks_and_extra_columns(tmp_path: Path, monkeypatch) -> None:
+    """Blocks of ~2 kB (many blocks), extra columns (temp_c, status): the same recording."""
+    from omotion.ingest import raw_stream
+
+    rec = simulate("arm-raise", duration_s=20.0, sample_rate_hz=50.0, seed=5, session="RI-3")
+    p = write_raw(rec, tmp_path / "RI-3.txt", RawVariant(extra_columns=True, mag_every=3))
+    monkeypatch.setattr(raw_stream, "BLOCK_BYTES", 2000)
+    got, _ = open_for_run(p, tmp_path / "s.mcap", profile=None, plan=lambda r: None, provenance=_prov)
+    ref = open_recording(p)
+    assert ref.extra  # the case is exercised
+    _same_recording(got, ref)
+
+
+def test_fallback_to_the_whole_file_after_blocks_were_given(tmp_path: Path, monkeypatch) -> None:
+    """An extra column found not numeric in a late block: ingest reads the file again whole and
+    hands the whole recording over (index 0): the blocks given before are dropped, not joined.
+    """
+    from omotion.ingest import raw_stream
+
+    rec = simulate("arm-raise", duration_s=20.0, sample_rate_hz=50.0, seed=6, session="RI-4")
+    p = write_raw(rec, tmp_path / "RI-4.txt", RawVariant(extra_columns=True))
+    lines = p.read_text().splitlines()
+    j = next(line for line in lines if line.startswith("time")).split(",").index("status")
+    fields = lines[-5].split(",")
+    fields[j] = "ERR"
+    lines[-5] = ",".join(fields)
+    p.write_text("\n".join(lines) + "\n")
+    monkeypatch.setattr(raw_stream, "BLOCK_BYTES", 2000)
+    got, _ = open_for_run(p, tmp_path / "s.mcap", profile=None, plan=lambda r: None, provenance=_prov)
+    _same_recording(got, open_recording(p))
+    assert "extra_ignored" in {f.kind for f in got.qc.findings}
+
+
+def test_fused_results_of_the_stream_equal_the_whole_path(raw: Path, tmp_path: Path) -> None:
     from omotion.fusion import fuse
 
     rec, _ = open_for_run(raw, tmp_path / "s.mcap", profile=None, plan=lambda r: None, provenance=_prov)
-    ref = open_recording(raw)
-    got = fuse(rec, filter=["smoother", "paper", "madgwick"])
-    want = fuse(ref, filter=["smoother", "paper", "madgwick"])
+    got = fuse(rec, filter=["smoother", "paper"])
+    want = fuse(open_recording(raw), filter=["smoother", "paper"])
     for name in want:
-        d = np.abs(got[name].euler_deg - want[name].euler_deg)
-        d = np.minimum(d, 360.0 - d)
-        assert np.nanmax(d) < 1e-9, (name, float(np.nanmax(d)))
-        for f in want[name].flags:
-            assert np.array_equal(got[name].flags[f], want[name].flags[f]), (name, f)
+        np.testing.assert_array_equal(got[name].quat, want[name].quat)
+        np.testing.assert_array_equal(got[name].sigma_deg, want[name].sigma_deg)

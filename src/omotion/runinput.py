@@ -3,12 +3,13 @@
 :func:`open_for_run` is the run's first stage (:func:`omotion.batch.run_session`): it returns the
 :class:`~omotion.records.Recording` the later stages use, with ``session.mcap`` written beside it.
 A raw text export (the format of day-long home recordings) is streamed into the session file block
-by block (:func:`omotion.ingest.raw_session.ingest_raw`, ``omotion ingest``'s path) and the recording
-read back from that file (:func:`omotion.mcap.read_session`): the peak holds the recording's arrays
-(80 B a sample) and the stream's per-sample columns, never the parsed text table beside the
-Recording (the whole-file reader's 160 B a sample, 2.5 GB at 24 h at 100 Hz). The recording read back
-is the one :func:`omotion.ingest.open_recording` returns, array for array and info/QC alike, and
-the session file the same bytes as ``write_session(open_recording(...))`` (tests/test_runinput.py).
+by block (:func:`omotion.ingest.raw_session.ingest_raw`, ``omotion ingest``'s path) and the blocks
+as written are kept and joined into the Recording (``ingest_raw(on_block=...)``), one field at a
+time: the peak holds the recording's arrays (80 B a sample) and the stream's per-sample columns,
+not the whole-file reader's parsed table beside the Recording (2.5 GB at 24 h at 100 Hz), nor what
+reading the file back costs (``read_session``: 2.4 GB at 24 h). The Recording is the one
+:func:`omotion.ingest.open_recording` returns, bit for bit, info and QC alike, and the session file
+the same bytes as ``write_session(open_recording(...))`` (tests/test_runinput.py).
 
 The whole-file path stays for what the stream does not cover: binary formats (MCAP, BROAD HDF5, Tyrex
 folders) and a raw export with a simulator's ``.truth.npz`` sidecar (ingest matches it on the whole
@@ -22,6 +23,9 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
+
+from .errors import IngestError
 from .records import Recording
 
 P = TypeVar("P")
@@ -53,7 +57,7 @@ def open_for_run(
     session's metadata), the file is written again from the recording (the same bytes as the
     whole-file path).
     """
-    from .mcap import read_session, write_session
+    from .mcap import write_session
 
     if not streams(src, profile):
         from .studyplan import _read_input
@@ -66,10 +70,11 @@ def open_for_run(
     from .ingest.raw_session import ingest_raw
 
     before = provenance(None)
+    kept = _Blocks()
     prof = text_profile(src, profile=profile)
-    ingest_raw(src, session_path, prof, provenance=before, overwrite=True, truth=False)
+    ing = ingest_raw(src, session_path, prof, provenance=before, overwrite=True, truth=False, on_block=kept)
     try:
-        rec = read_session(session_path)
+        rec = kept.recording(ing)
         planned = plan(rec)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -79,3 +84,70 @@ def open_for_run(
     if dict(prov) != dict(before):
         write_session(rec, session_path, provenance=prov, overwrite=True)
     return rec, planned
+
+
+class _Blocks:
+    """The blocks ``ingest_raw`` wrote (its ``on_block``), joined into the session's Recording."""
+
+    def __init__(self) -> None:
+        self.parts: list[dict[str, Any]] = []
+
+    def __call__(self, block: Recording, start: int) -> None:
+        if start == 0:  # the first block, or the whole-file path after a fallback: start over
+            self.parts = []
+        if start != sum(len(p["time_ns"]) for p in self.parts):
+            raise IngestError("blocks of the stream out of order", where=block.info.session,
+                              expected=f"a block from sample {sum(len(p['time_ns']) for p in self.parts)}",
+                              found=f"one from sample {start}")  # fmt: skip
+        self.parts.append({"time_ns": block.time_ns, "acc": block.acc, "gyr": block.gyr, "mag": block.mag,
+                           **{f"extra.{k}": v for k, v in (block.extra or {}).items()}})  # fmt: skip
+
+    def recording(self, ingested: Any) -> Recording:
+        """The Recording of ``ingested`` (an ``IngestedSession``): its info, QC and time column, the
+        blocks' samples joined one field at a time, each block's field released once copied (the peak
+        holds one joined field beside the blocks, not the blocks twice).
+        """
+        n = len(ingested.time_ns)
+        given = sum(len(p["time_ns"]) for p in self.parts)
+        where = ingested.info.session
+        if given != n:
+            raise IngestError(
+                "the stream's blocks do not cover the session",
+                where=where,
+                expected=f"{n} samples",
+                found=str(given),
+            )
+        for p in self.parts:
+            del p["time_ns"]  # the session's own column is used
+        joined: dict[str, Any] = {}
+        for key in list(self.parts[0]) if self.parts else []:
+            missing = sum(p[key] is None for p in self.parts)
+            if missing == len(self.parts):
+                joined[key] = None
+                continue
+            if missing:
+                raise IngestError(f"{key} present in some blocks of the stream only", where=where)
+            first = np.asarray(self.parts[0][key])
+            out = np.empty((n, *first.shape[1:]), dtype=first.dtype)
+            pos = 0
+            for p in self.parts:
+                a = p.pop(key)
+                out[pos : pos + len(a)] = a
+                pos += len(a)
+            joined[key] = out
+        self.parts = []
+        extra = {k[len("extra.") :]: v for k, v in joined.items() if k.startswith("extra.")}
+        if ingested.streamed:  # the columns kept and their dtypes, decided at the end (as read_raw does)
+            extra = {
+                c: extra[c].astype(dt) if dt != extra[c].dtype else extra[c]
+                for c, dt in ingested.extra_dtypes.items()
+            }
+        return Recording(
+            time_ns=np.asarray(ingested.time_ns),
+            acc=joined.get("acc", np.empty((0, 3))),
+            gyr=joined.get("gyr", np.empty((0, 3))),
+            mag=joined.get("mag"),
+            info=ingested.info,
+            qc=ingested.qc,
+            extra=extra,
+        )

@@ -389,7 +389,7 @@ def fuse_to_file(
         Whatever fails before the first block is written follows ``keep_going``; a failure after it
         (part of the filter in the file) is raised.
         """
-        block = max(w.orientation_block, BLOCK_SAMPLES // w.orientation_block * w.orientation_block)
+        block = _block_for(w)
         gathered = _Gather(len(recording.time_ns))
         try:
             inputs = prepare_inputs(recording, calibration)
@@ -452,14 +452,39 @@ def fuse_to_file(
                 continue
             o = run(i, name)
             if o is not None:
-                w.add_orientation(o, state=state)
                 if i == 0:
                     main_done(o)
+                # written in views of blocks: the writer's layout (float32 state, xyzw quaternions,
+                # packed flags) is made one block at a time, not for the whole estimate at once
+                w.add_orientation_blocks(_block_views(o, _block_for(w)), state=state)
                 kept[name] = _slim(o)
                 del o  # written: only the slim record stays
         for step in after:
             step(w)
     return FusedFile(w.path, kept, failed)
+
+
+def _block_for(w: Any) -> int:
+    """:data:`BLOCK_SAMPLES` rounded down to a multiple of the writer's orientation chunk (at least one)."""
+    return max(w.orientation_block, BLOCK_SAMPLES // w.orientation_block * w.orientation_block)
+
+
+def _block_views(o: Orientation, block: int) -> Iterator[Orientation]:
+    """``o`` as consecutive blocks of ``block`` samples (views of its arrays, no copy)."""
+    n = len(o.time_ns)
+
+    def part(a: Any, lo: int, hi: int) -> Any:
+        return None if a is None else a[lo:hi]
+
+    for lo in range(0, max(n, 1), block):
+        hi = min(n, lo + block)
+        yield dataclasses.replace(
+            o,
+            **{k: part(getattr(o, k), lo, hi) for k in ("time_ns", "quat", "euler_deg", "sigma_deg",
+                                                         "cov_rad2", "gyro_bias_rad_s")},
+            flags={k: v[lo:hi] for k, v in o.flags.items()},
+            diagnostics={k: v[lo:hi] for k, v in o.diagnostics.items()},
+        )  # fmt: skip
 
 
 class _Gather:

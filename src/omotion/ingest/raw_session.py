@@ -56,6 +56,8 @@ class IngestedSession:
     time_ns: np.ndarray
     has_truth: bool
     streamed: bool
+    #: the extra columns kept and their dtypes (streamed: the blocks hold float64 until the end decides)
+    extra_dtypes: dict[str, np.dtype] = dataclasses.field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.time_ns)
@@ -75,6 +77,7 @@ def ingest_raw(
     overwrite: bool = False,
     truth: bool = True,
     edit_info: Callable[[SessionInfo], SessionInfo] | None = None,
+    on_block: Callable[[Recording, int], None] | None = None,
     **overrides: Any,
 ) -> IngestedSession:
     """Read a raw export and write its session MCAP, block by block.
@@ -94,6 +97,11 @@ def ingest_raw(
     edit_info
         The session info as written, from the one read (``omotion ingest --location`` stores the
         sensor's segment in it).
+    on_block
+        Called with each block of samples as written (a Recording of its time, acc, gyr, mag and
+        extra columns; its info a placeholder) and the index of its first sample; ``omotion run``
+        keeps them instead of reading the file back. A whole-file read calls it once with index 0
+        (also after blocks were given, when the stream falls back to it: start over at index 0).
 
     Raises
     ------
@@ -105,11 +113,11 @@ def ingest_raw(
         from .truth import truth_path
 
         if truth_path(p).is_file():
-            return _whole(p, output, prof, strict, provenance, overwrite, truth, options, edit_info)
+            return _whole(p, output, prof, strict, provenance, overwrite, truth, options, edit_info, on_block)
     try:
-        return _stream(p, name, output, prof, strict, provenance, overwrite, options, edit_info)
+        return _stream(p, name, output, prof, strict, provenance, overwrite, options, edit_info, on_block)
     except NeedsWholeFile:
-        return _whole(p, output, prof, strict, provenance, overwrite, truth, options, edit_info)
+        return _whole(p, output, prof, strict, provenance, overwrite, truth, options, edit_info, on_block)
 
 
 def _resolve(output: Output, session: str) -> Path:
@@ -129,6 +137,7 @@ def _whole(
     truth: bool,
     options: dict[str, Any],
     edit_info: Callable[[SessionInfo], SessionInfo] | None = None,
+    on_block: Callable[[Recording, int], None] | None = None,
 ) -> IngestedSession:
     """``write_session(read_raw(p))`` (with the truth sidecar), the reference the stream equals."""
     from ..mcap import write_session
@@ -143,6 +152,8 @@ def _whole(
     if edit_info is not None:
         rec = dataclasses.replace(rec, info=edit_info(rec.info))
     out = write_session(rec, _resolve(output, rec.info.session), provenance=provenance, overwrite=overwrite)
+    if on_block is not None:
+        on_block(rec, 0)
     return IngestedSession(out, rec.info, rec.qc, rec.time_ns, rec.truth is not None, streamed=False)
 
 
@@ -156,6 +167,7 @@ def _stream(
     overwrite: bool,
     options: dict[str, Any],
     edit_info: Callable[[SessionInfo], SessionInfo] | None = None,
+    on_block: Callable[[Recording, int], None] | None = None,
 ) -> IngestedSession:
     from ..mcap._topics import extra_columns
     from ..mcap.session import PARTIAL_SUFFIX, SessionWriter, check_times
@@ -177,6 +189,7 @@ def _stream(
             strict=strict, name=name, path=p, colnames=hdr.raw_columns, stream=True,
         )  # fmt: skip
         placeholder = SessionInfo(session=str(session or p.stem))
+        given = 0  # samples handed to on_block so far
 
         def put(blk: AssembledBlock) -> None:
             nonlocal writer, blocked
@@ -203,9 +216,14 @@ def _stream(
                     defer_metadata=True,
                 )
                 writer.set_qc(QCReport())  # its place in front of the data; the real one at the end
-            writer.append(
-                Recording(time_ns=t, acc=blk.acc, gyr=blk.gyr, mag=blk.mag, info=placeholder, extra=blk.extra)
+            block = Recording(
+                time_ns=t, acc=blk.acc, gyr=blk.gyr, mag=blk.mag, info=placeholder, extra=blk.extra
             )
+            writer.append(block)
+            if on_block is not None:
+                nonlocal given
+                on_block(block, given)
+                given += len(t)
 
         try:
             body = _Body()
@@ -240,4 +258,6 @@ def _stream(
             if writer is not None:
                 writer.abort()
             raise
-    return IngestedSession(writer.path, info, res.qc, res.time_ns, has_truth=False, streamed=True)
+    return IngestedSession(
+        writer.path, info, res.qc, res.time_ns, False, True, extra_dtypes=dict(res.extra_dtypes)
+    )
