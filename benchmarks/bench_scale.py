@@ -15,6 +15,11 @@ prints, in one table:
 (c) with ``--ingest-only``: peak RSS of ``omotion ingest`` in a fresh process (its ``VmHWM``, which
     unlike ``ru_maxrss`` does not carry the parent's peak over ``exec``) and the small-file baseline.
 
+(d) with ``--run-table 1 4 24``: ``omotion run`` alone on numpy exports of those lengths (the same
+    generator for every length, so that the lengths compare like for like): wall, CPU, peak RSS,
+    sizes, and each against the first: the targets of issue 15 item 1 (24 h peak <= 2 GB and
+    <= 1.5x the 1 h run's; CPU per hour within 1.1x).
+
 The 1 h and 4 h sessions are simulated knee-flexion repetitions at 100 Hz (``omotion simulate``, with
 its truth sidecar), cached under ``.bench_cache/`` (git-ignored). ``--long`` adds a 24 h export
 generated on the fly with numpy (not the simulator, which would take most of an hour) and measures its
@@ -187,6 +192,47 @@ def _size(p: Path, raw_mb: float) -> str:
     return f"{mb:.1f} ({mb / raw_mb:.2f}×)"
 
 
+def run_table(hours: list[float], cache: Path) -> None:
+    """``omotion run RAW -o OUT --no-pdf`` on numpy exports of ``hours`` (cached in ``cache``), one
+    subprocess each: wall, CPU (user + system of the child, every thread), peak RSS (the child's
+    VmHWM), file sizes, and the long runs against the first (shortest) one: peak ratio (target
+    <= 1.5x the 1 h run's at 24 h, and <= 2 GB) and CPU per hour ratio (target <= 1.1).
+    """
+    cache.mkdir(parents=True, exist_ok=True)
+    head = (
+        f"{'session':>8s} {'samples':>10s} {'raw MB':>7s} {'wall s':>7s} {'CPU s':>7s} {'CPU s/h':>8s} "
+        f"{'peak MB':>8s} {'peak/1st':>8s} {'CPU/h/1st':>9s} {'session.mcap':>15s} {'fused.mcap':>15s}"
+    )
+    print(head)
+    print("-" * len(head))
+    first: tuple[float, float] | None = None
+    for h in hours:
+        raw = cache / f"scale_numpy_{h:g}h.txt"
+        if not raw.is_file():
+            print(f"writing a {h:g} h export with numpy (once; in {cache})", file=sys.stderr, flush=True)
+            tmp = raw.with_suffix(".part")
+            numpy_export(h, tmp)
+            tmp.rename(raw)
+        out = cache / f"scale_run_{h:g}h"
+        shutil.rmtree(out, ignore_errors=True)
+        wall, peak, rc, err, cpu = _timed(_omotion("run", str(raw), "-o", str(out), "--no-pdf"))
+        raw_mb = raw.stat().st_size / MB
+        if rc:
+            print(f"{h:g} h: omotion run failed ({rc}): {err}", flush=True)
+            continue
+        per_h = cpu / h
+        if first is None:
+            first = (peak, per_h)
+        samples = int(round(h * 3600 * 100))
+        print(
+            f"{f'{h:g} h':>8s} {samples:10d} {raw_mb:7.1f} {wall:7.1f} {cpu:7.1f} {per_h:8.1f} {peak:8.0f} "
+            f"{peak / first[0]:7.2f}x {per_h / first[1]:8.2f}x {_size(out / 'session.mcap', raw_mb):>15s} "
+            f"{_size(out / 'fused.mcap', raw_mb):>15s}",
+            flush=True,
+        )
+        shutil.rmtree(out, ignore_errors=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--hours", type=float, nargs="+", default=[1.0, 4.0])
@@ -195,8 +241,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ingest-only", action="store_true", help="skip omotion run (ingest columns only)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--data", help="ignored (run_all.py passes it to every benchmark)")
+    ap.add_argument(
+        "--run-table",
+        type=float,
+        nargs="+",
+        metavar="HOURS",
+        help="only omotion run on numpy exports of these lengths (e.g. 1 4 24): wall, CPU, peak RSS, "
+        "sizes, and each against the first",
+    )
+    ap.add_argument("--cache", type=Path, default=CACHE, help="folder of the generated exports")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT / "src"))
+    if args.run_table:
+        run_table(args.run_table, args.cache)
+        return 0
     CACHE.mkdir(exist_ok=True)
 
     def log(msg: str) -> None:

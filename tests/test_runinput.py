@@ -111,6 +111,12 @@ def test_small_blocks_and_extra_columns(tmp_path: Path, monkeypatch) -> None:
     ref = open_recording(p)
     assert ref.extra  # the case is exercised
     _same_recording(got, ref)
+    # the arrays sized too small for the session (a hint of 10 rows): they grow, same recording
+    import omotion.runinput as runinput
+
+    monkeypatch.setattr(runinput, "_rows_hint", lambda src: 10)
+    grown, _ = open_for_run(p, tmp_path / "t.mcap", profile=None, plan=lambda r: None, provenance=_prov)
+    _same_recording(grown, ref)
 
 
 def test_fallback_to_the_whole_file_after_blocks_were_given(tmp_path: Path, monkeypatch) -> None:

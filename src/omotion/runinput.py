@@ -4,8 +4,8 @@
 :class:`~omotion.records.Recording` the later stages use, with ``session.mcap`` written beside it.
 A raw text export (the format of day-long home recordings) is streamed into the session file block
 by block (:func:`omotion.ingest.raw_session.ingest_raw`, ``omotion ingest``'s path) and the blocks
-as written are kept and joined into the Recording (``ingest_raw(on_block=...)``), one field at a
-time: the peak holds the recording's arrays (80 B a sample) and the stream's per-sample columns,
+as written are copied into the Recording's arrays as they come (``ingest_raw(on_block=...)``): the
+peak holds the recording's arrays (80 B a sample) and the stream's per-sample columns,
 not the whole-file reader's parsed table beside the Recording (2.5 GB at 24 h at 100 Hz), nor what
 reading the file back costs (``read_session``: 2.4 GB at 24 h). The Recording is the one
 :func:`omotion.ingest.open_recording` returns, bit for bit, info and QC alike, and the session file
@@ -70,7 +70,7 @@ def open_for_run(
     from .ingest.raw_session import ingest_raw
 
     before = provenance(None)
-    kept = _Blocks()
+    kept = _Blocks(_rows_hint(src))
     prof = text_profile(src, profile=profile)
     ing = ingest_raw(src, session_path, prof, provenance=before, overwrite=True, truth=False, on_block=kept)
     try:
@@ -86,56 +86,70 @@ def open_for_run(
     return rec, planned
 
 
-class _Blocks:
-    """The blocks ``ingest_raw`` wrote (its ``on_block``), joined into the session's Recording."""
+def _rows_hint(src: Path) -> int:
+    """The rows to expect in ``src``: its size over the bytes per line of its first MiB, + 25 %."""
+    size = src.stat().st_size
+    with src.open("rb") as fh:
+        head = fh.read(1 << 20)
+    lines = max(head.count(b"\n"), 1)
+    return int(size / (len(head) / lines) * 1.25) + 4096
 
-    def __init__(self) -> None:
-        self.parts: list[dict[str, Any]] = []
+
+class _Blocks:
+    """The blocks ``ingest_raw`` writes (its ``on_block``), copied as they come into arrays sized
+    for the whole session (:func:`_rows_hint`; pages never written are never resident, and a longer
+    session grows them), so that each block's own arrays are freed at once.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = max(int(capacity), 1)
+        self.arrays: dict[str, np.ndarray | None] = {}
+        self.pos = 0
 
     def __call__(self, block: Recording, start: int) -> None:
+        fields = {"acc": block.acc, "gyr": block.gyr, "mag": block.mag,
+                  **{f"extra.{k}": v for k, v in (block.extra or {}).items()}}  # fmt: skip
         if start == 0:  # the first block, or the whole-file path after a fallback: start over
-            self.parts = []
-        if start != sum(len(p["time_ns"]) for p in self.parts):
-            raise IngestError("blocks of the stream out of order", where=block.info.session,
-                              expected=f"a block from sample {sum(len(p['time_ns']) for p in self.parts)}",
-                              found=f"one from sample {start}")  # fmt: skip
-        self.parts.append({"time_ns": block.time_ns, "acc": block.acc, "gyr": block.gyr, "mag": block.mag,
-                           **{f"extra.{k}": v for k, v in (block.extra or {}).items()}})  # fmt: skip
+            self.pos = 0
+            cap = max(self.capacity, len(block.time_ns))
+            self.arrays = {
+                k: None if a is None else np.empty((cap, *np.shape(a)[1:]), np.asarray(a).dtype)
+                for k, a in fields.items()
+            }
+        if start != self.pos or fields.keys() != self.arrays.keys():
+            raise IngestError(
+                "blocks of the stream out of order or of another layout",
+                where=block.info.session,
+                expected=f"a block from sample {self.pos} with {', '.join(self.arrays)}",
+                found=f"one from sample {start} with {', '.join(fields)}",
+            )
+        m = len(block.time_ns)
+        for k, a in fields.items():
+            dst = self.arrays[k]
+            if (dst is None) != (a is None):
+                raise IngestError(f"{k} present in some blocks of the stream only", where=block.info.session)
+            if dst is None:
+                continue
+            if self.pos + m > len(dst):  # more rows than the hint: grow (a copy, rare)
+                grown = np.empty((max(2 * len(dst), self.pos + m), *dst.shape[1:]), dst.dtype)
+                grown[: self.pos] = dst[: self.pos]
+                self.arrays[k] = dst = grown
+            dst[self.pos : self.pos + m] = a
+        self.pos += m
 
     def recording(self, ingested: Any) -> Recording:
-        """The Recording of ``ingested`` (an ``IngestedSession``): its info, QC and time column, the
-        blocks' samples joined one field at a time, each block's field released once copied (the peak
-        holds one joined field beside the blocks, not the blocks twice).
+        """The Recording of ``ingested`` (an ``IngestedSession``): its info, QC and time column and the
+        samples of the blocks.
         """
         n = len(ingested.time_ns)
-        given = sum(len(p["time_ns"]) for p in self.parts)
         where = ingested.info.session
-        if given != n:
+        if self.pos != n:
             raise IngestError(
-                "the stream's blocks do not cover the session",
-                where=where,
-                expected=f"{n} samples",
-                found=str(given),
-            )
-        for p in self.parts:
-            del p["time_ns"]  # the session's own column is used
-        joined: dict[str, Any] = {}
-        for key in list(self.parts[0]) if self.parts else []:
-            missing = sum(p[key] is None for p in self.parts)
-            if missing == len(self.parts):
-                joined[key] = None
-                continue
-            if missing:
-                raise IngestError(f"{key} present in some blocks of the stream only", where=where)
-            first = np.asarray(self.parts[0][key])
-            out = np.empty((n, *first.shape[1:]), dtype=first.dtype)
-            pos = 0
-            for p in self.parts:
-                a = p.pop(key)
-                out[pos : pos + len(a)] = a
-                pos += len(a)
-            joined[key] = out
-        self.parts = []
+                "the stream's blocks do not cover the session", where=where, expected=f"{n} samples",
+                found=str(self.pos),
+            )  # fmt: skip
+        joined = {k: None if a is None else a[:n] for k, a in self.arrays.items()}
+        self.arrays = {}
         extra = {k[len("extra.") :]: v for k, v in joined.items() if k.startswith("extra.")}
         if ingested.streamed:  # the columns kept and their dtypes, decided at the end (as read_raw does)
             extra = {
