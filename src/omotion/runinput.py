@@ -25,6 +25,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from ._memory import trim
 from .errors import IngestError
 from .records import Recording
 
@@ -80,6 +81,7 @@ def open_for_run(
         with contextlib.suppress(OSError):
             session_path.unlink()
         raise
+    trim()  # the stream's freed blocks back to the OS (omotion._memory)
     prov = provenance(planned)
     if dict(prov) != dict(before):
         write_session(rec, session_path, provenance=prov, overwrite=True)

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from .._memory import trim
 from ..config import find_config, load_toml
 from ..conventions import NS_PER_S
 from ..errors import FusionError, OmotionDeprecationWarning, OmotionError
@@ -215,10 +216,10 @@ def run_filter(name: str, inputs: FusionInputs, params: Mapping[str, Any] | None
     return spec.run(inputs, p)
 
 
-#: Samples per block of an online filter in :func:`fuse_to_file` (rounded to the writer's chunk): the
-#: paper filter's whole result is ~420 B a sample (3.6 GB at 24 h, 100 Hz); a block of 2^18 samples
-#: (44 min at 100 Hz) holds ~110 MB of it.
-BLOCK_SAMPLES = 1 << 18
+#: Samples per block of an online filter in :func:`fuse_to_file` (rounded down to the writer's chunk):
+#: the paper filter's whole result is ~420 B a sample (3.6 GB at 24 h, 100 Hz); a block of 2^16
+#: samples (11 min at 100 Hz) holds ~27 MB of it (2^18: ~110 MB, the peak of a 1 h run, 537 MB).
+BLOCK_SAMPLES = 1 << 16
 
 
 def _slice_inputs(inputs: FusionInputs, lo: int, hi: int) -> FusionInputs:
@@ -443,6 +444,7 @@ def fuse_to_file(
         w.set_qc(recording.qc)
         w.append(times, last=True)
         for i, name in enumerate(names):
+            trim()  # what the previous stage freed back to the OS before this filter's arrays
             state = full_state or i == 0
             if runs_in_blocks(name) and not (i == 0 and on_main is not None):
                 # an online filter block by block into the writer: one block's full result held at a time
