@@ -110,6 +110,17 @@ def test_fuse_to_file_in_blocks_is_byte_identical(rec, tmp_path, monkeypatch):
         for k in a:
             np.testing.assert_array_equal(a[k], b[k], err_msg=f"{name}: {k}")
         assert blocks.orientations[name].cov_rad2 is None and not blocks.orientations[name].diagnostics
+    # what the report uses: the main filter's flags and σ; the others' σ only with truth (this one has)
+    assert whole.orientations["smoother"].flags and whole.orientations["smoother"].sigma_deg is not None
+    assert rec.truth is not None
+    for f in (whole, blocks):
+        assert not f.orientations["paper"].flags and not f.orientations["madgwick"].flags
+        assert f.orientations["paper"].sigma_deg is not None
+    no_truth = dataclasses.replace(rec, truth=None)
+    nt = tmp_path / "nt.mcap"
+    f = api.fuse_to_file(no_truth, nt, filters=["madgwick", "paper"], source_session=session)
+    assert f.orientations["madgwick"].flags and f.orientations["paper"].sigma_deg is None
+    np.testing.assert_array_equal(f.orientations["paper"].quat, whole.orientations["paper"].quat)
 
 
 def test_add_orientation_blocks_refuses_blocks_off_the_chunks(rec, tmp_path):

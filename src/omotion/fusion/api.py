@@ -323,8 +323,11 @@ class FusedFile:
 
     ``path``: the fused MCAP; ``orientations``: filter → its :class:`~omotion.records.Orientation`
     without ``cov_rad2``, ``gyro_bias_rad_s`` and ``diagnostics`` (written to the file, not kept:
-    what a report uses is quaternion, Euler angles, σ and flags); ``failed``: filter → the error of a
-    filter after the first that could not run (only with ``keep_going``).
+    what a report uses is quaternion, Euler angles, σ and flags), and for a filter after the first
+    without its flags (the report's flags are the main filter's) and, when the recording has no
+    truth, without its σ (used only by Table I against truth): 29 B a sample less each;
+    ``failed``: filter → the error of a filter after the first that could not run (only with
+    ``keep_going``).
     """
 
     path: Path
@@ -391,7 +394,7 @@ def fuse_to_file(
         (part of the filter in the file) is raised.
         """
         block = _block_for(w)
-        gathered = _Gather(len(recording.time_ns))
+        gathered = _Gather(len(recording.time_ns), *_kept_parts(i))
         try:
             inputs = prepare_inputs(recording, calibration)
             blocks = run_filter_blocks(name, inputs, _params_for(name, params, names), block=block)
@@ -409,6 +412,12 @@ def fuse_to_file(
 
         w.add_orientation_blocks(each(), state=state)
         return gathered.result()
+
+    def _kept_parts(i: int) -> tuple[bool, bool]:
+        """(flags, σ) kept of filter ``i`` for the report: the main filter's both; another's flags
+        never (the report's flags are the main filter's), its σ only with truth (Table I's ±2σ).
+        """
+        return (True, True) if i == 0 else (False, recording.truth is not None)
 
     after: list[Callable[[Any], None]] = []
 
@@ -430,7 +439,8 @@ def fuse_to_file(
             full_state=full_state,
             before_close=lambda w: [step(w) for step in after],
         )
-        return FusedFile(out, {n: _slim(o) for n, o in results.items()}, failed)
+        slim = {n: _slim(o, *_kept_parts(i)) for i, (n, o) in enumerate(results.items())}
+        return FusedFile(out, slim, failed)
     times = dataclasses.replace(recording, mag=None, truth=None, extra={})  # the time base is enough
     with SessionWriter(
         path,
@@ -459,7 +469,7 @@ def fuse_to_file(
                 # written in views of blocks: the writer's layout (float32 state, xyzw quaternions,
                 # packed flags) is made one block at a time, not for the whole estimate at once
                 w.add_orientation_blocks(_block_views(o, _block_for(w)), state=state)
-                kept[name] = _slim(o)
+                kept[name] = _slim(o, *_kept_parts(i))
                 del o  # written: only the slim record stays
         for step in after:
             step(w)
@@ -494,8 +504,9 @@ class _Gather:
     parts joined at the end).
     """
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, flags: bool = True, sigma: bool = True) -> None:
         self.n, self.pos = n, 0
+        self.keep = (flags, sigma)
         self.first: Orientation | None = None
         self.arrays: dict[str, np.ndarray | None] = {}
         self.flags: dict[str, np.ndarray] = {}
@@ -504,11 +515,12 @@ class _Gather:
         m = len(o.time_ns)
         if self.first is None:
             self.first = o
-            for k in ("time_ns", "quat", "euler_deg", "sigma_deg"):
+            for k in ("time_ns", "quat", "euler_deg", "sigma_deg")[: 4 if self.keep[1] else 3]:
                 a = getattr(o, k)
                 a = None if a is None else np.asarray(a)
                 self.arrays[k] = None if a is None else np.empty((self.n, *a.shape[1:]), a.dtype)
-            self.flags = {k: np.empty(self.n, np.asarray(v).dtype) for k, v in o.flags.items()}
+            if self.keep[0]:
+                self.flags = {k: np.empty(self.n, np.asarray(v).dtype) for k, v in o.flags.items()}
         for k, dst in self.arrays.items():
             if dst is not None:
                 dst[self.pos : self.pos + m] = getattr(o, k)
@@ -519,10 +531,19 @@ class _Gather:
     def result(self) -> Orientation:
         assert self.first is not None and self.pos == self.n
         return dataclasses.replace(
-            _slim(self.first), **{k: v for k, v in self.arrays.items()}, flags=dict(self.flags)
+            _slim(self.first, *self.keep), **{k: v for k, v in self.arrays.items()}, flags=dict(self.flags)
         )
 
 
-def _slim(o: Orientation) -> Orientation:
-    """``o`` without the arrays a report does not use (covariance, gyro bias, diagnostics)."""
-    return dataclasses.replace(o, cov_rad2=None, gyro_bias_rad_s=None, diagnostics={})
+def _slim(o: Orientation, flags: bool = True, sigma: bool = True) -> Orientation:
+    """``o`` without the arrays a report does not use (covariance, gyro bias, diagnostics; the flags
+    and the σ unless asked for).
+    """
+    return dataclasses.replace(
+        o,
+        cov_rad2=None,
+        gyro_bias_rad_s=None,
+        diagnostics={},
+        flags=o.flags if flags else {},
+        sigma_deg=o.sigma_deg if sigma else None,
+    )
