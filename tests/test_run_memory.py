@@ -6,7 +6,8 @@ by ``write_raw``), a short one (2 min) and a longer one (20 min), each run by ``
 longer session adds per sample is the number that grows with a day-long recording: it must stay
 under :data:`BOUND_B_PER_SAMPLE` (generous: the growth is printed; measured 562 B a sample between 2
 and 40 min on this branch, where fixed costs still weigh: between 1 h and 24 h it is ~330 B on this
-branch and ~550 B before it; holding the paper filter's whole result again, ~420 B a sample, fails it).
+branch and ~550 B before it; holding the paper filter's whole result again, ~420 B a sample, would
+exceed it: estimated, not run).
 Not a timing test.
 """
 
