@@ -301,9 +301,7 @@ def test_heading_correction_is_what_the_backward_pass_changed(session):
     assert "heading_correction_rad" not in fw.diagnostics  # no backward pass, no correction
 
 
-def _synthetic_heading_trial(
-    name: str, rng, n: int, c: float, g: float, level_deg: float
-) -> U.SigmaTrial:
+def _synthetic_heading_trial(name: str, rng, n: int, c: float, g: float, level_deg: float) -> U.SigmaTrial:
     """Heading errors drawn from N(0, c² σ_f² + g² κ²), κ at a per-trial level; tilt exactly known."""
     head = np.deg2rad(rng.uniform(0.5, 1.5, n)) ** 2
     kappa2 = np.deg2rad(level_deg * rng.uniform(0.5, 1.5, n)) ** 2

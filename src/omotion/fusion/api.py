@@ -31,15 +31,17 @@ Per-filter parameters come from ``configs/fusion/<filter>.toml`` (section-less k
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import os
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .._memory import trim
 from ..config import find_config, load_toml
 from ..conventions import NS_PER_S
 from ..errors import FusionError, OmotionDeprecationWarning, OmotionError
@@ -214,6 +216,71 @@ def run_filter(name: str, inputs: FusionInputs, params: Mapping[str, Any] | None
     return spec.run(inputs, p)
 
 
+#: Samples per block of an online filter in :func:`fuse_to_file` (rounded down to the writer's chunk):
+#: the paper filter's whole result is ~420 B a sample (3.6 GB at 24 h, 100 Hz); a block of 2^16
+#: samples (11 min at 100 Hz) holds ~27 MB of it (2^18: ~110 MB, the peak of a 1 h run, 537 MB).
+BLOCK_SAMPLES = 1 << 16
+
+
+def _slice_inputs(inputs: FusionInputs, lo: int, hi: int) -> FusionInputs:
+    """Samples ``lo:hi`` of ``inputs`` as their own inputs (``dt_s[0]`` the block's median period, as
+    :func:`prepare_inputs` of those samples would give; an online filter measures the first period
+    from the previous block's last time instead).
+    """
+    dt = inputs.dt_s[lo:hi].copy()
+    if lo > 0 and hi > lo:
+        dt[0] = float(np.median(inputs.dt_s[lo:hi]))
+    return dataclasses.replace(
+        inputs,
+        time_ns=inputs.time_ns[lo:hi],
+        acc=inputs.acc[lo:hi],
+        gyr=inputs.gyr[lo:hi],
+        mag=None if inputs.mag is None else inputs.mag[lo:hi],
+        dt_s=dt,
+    )
+
+
+def runs_in_blocks(name: str) -> bool:
+    """Whether :func:`run_filter_blocks` runs filter ``name`` block by block (it has an online form)."""
+    return get_filter(canonical_name(name)).run_online is not None
+
+
+def run_filter_blocks(
+    name: str, inputs: FusionInputs, params: Mapping[str, Any] | None = None, *, block: int = BLOCK_SAMPLES
+) -> Iterator[Orientation]:
+    """:func:`run_filter` delivered in consecutive blocks of ``block`` samples (the last shorter).
+
+    An online filter (``FilterSpec.run_online``) runs block by block with its state handed over,
+    from the whole recording's references (``FilterSpec.block_inputs``) and its heading decision: the
+    blocks joined are the whole run's result bit for bit (tests/fusion/test_blocks.py), and only one
+    block's arrays are held at a time. When the first block would decide the heading otherwise than
+    the whole recording (no magnetometer sample in it, some later), and for an offline filter, the
+    filter runs whole and its result comes as one block.
+    """
+    from ._common import has_heading
+
+    name = canonical_name(name)
+    spec = get_filter(name)
+    n = len(inputs.time_ns)
+    if spec.run_online is None or n <= block:
+        yield run_filter(name, inputs, params)
+        return
+    if block < 1:
+        raise FusionError("block size must be positive", where=name, expected="block >= 1", found=str(block))
+    first = _slice_inputs(inputs, 0, block)
+    if has_heading(first) != has_heading(inputs):
+        yield run_filter(name, inputs, params)
+        return
+    if spec.needs_mag and inputs.mag is None:
+        run_filter(name, inputs, params)  # its error
+    p = filter_params(name, params)
+    ref = spec.block_inputs(inputs) if spec.block_inputs is not None else inputs
+    state = None
+    for lo in range(0, n, block):
+        o, state = spec.run_online(_slice_inputs(ref, lo, min(lo + block, n)), p, state)
+        yield o
+
+
 def fuse(
     recording: Recording,
     calibration: Calibration | None = None,
@@ -256,8 +323,11 @@ class FusedFile:
 
     ``path``: the fused MCAP; ``orientations``: filter → its :class:`~omotion.records.Orientation`
     without ``cov_rad2``, ``gyro_bias_rad_s`` and ``diagnostics`` (written to the file, not kept:
-    what a report uses is quaternion, Euler angles, σ and flags); ``failed``: filter → the error of a
-    filter after the first that could not run (only with ``keep_going``).
+    what a report uses is quaternion, Euler angles, σ and flags), and for a filter after the first
+    without its flags (the report's flags are the main filter's) and, when the recording has no
+    truth, without its σ (used only by Table I against truth): 29 B a sample less each;
+    ``failed``: filter → the error of a filter after the first that could not run (only with
+    ``keep_going``).
     """
 
     path: Path
@@ -320,6 +390,40 @@ def fuse_to_file(
             failed[name] = exc
             return None
 
+    def _blocks_into(w: Any, i: int, name: str, state: bool) -> Orientation | None:
+        """Filter ``name`` run in blocks into ``w``; its slim record (or None: failed, keep_going).
+        Whatever fails before the first block is written follows ``keep_going``; a failure after it
+        (part of the filter in the file) is raised.
+        """
+        block = _block_for(w)
+        gathered = _Gather(len(recording.time_ns), *_kept_parts(i))
+        try:
+            inputs = prepare_inputs(recording, calibration)
+            blocks = run_filter_blocks(name, inputs, _params_for(name, params, names), block=block)
+            first = next(blocks)
+        except OmotionError as exc:
+            if i == 0 or not keep_going:
+                raise
+            failed[name] = exc
+            return None
+
+        def each() -> Iterator[Orientation]:
+            for o in itertools.chain([first], blocks):
+                gathered.add(as_read(o, state))  # element-wise: the blocks' as read = the whole's
+                yield o
+
+        w.add_orientation_blocks(each(), state=state)
+        return gathered.result()
+
+    def as_read(o: Orientation, state: bool) -> Orientation:
+        return orientation_as_read(o, calibration, state=state, where=str(path))
+
+    def _kept_parts(i: int) -> tuple[bool, bool]:
+        """(flags, σ) kept of filter ``i`` for the report: the main filter's both; another's flags
+        never (the report's flags are the main filter's), its σ only with truth (Table I's ±2σ).
+        """
+        return (True, True) if i == 0 else (False, recording.truth is not None)
+
     after: list[Callable[[Any], None]] = []
 
     def main_done(o: Orientation) -> None:
@@ -340,7 +444,8 @@ def fuse_to_file(
             full_state=full_state,
             before_close=lambda w: [step(w) for step in after],
         )
-        return FusedFile(out, {n: _slim(o) for n, o in results.items()}, failed)
+        slim = {n: _slim(o, *_kept_parts(i)) for i, (n, o) in enumerate(results.items())}
+        return FusedFile(out, slim, failed)
     times = dataclasses.replace(recording, mag=None, truth=None, extra={})  # the time base is enough
     with SessionWriter(
         path,
@@ -354,14 +459,24 @@ def fuse_to_file(
         w.set_qc(recording.qc)
         w.append(times, last=True)
         for i, name in enumerate(names):
+            trim()  # what the previous stage freed back to the OS before this filter's arrays
+            state = full_state or i == 0
+            if runs_in_blocks(name) and not (i == 0 and on_main is not None):
+                # an online filter block by block into the writer: one block's full result held at a time
+                slim = _blocks_into(w, i, name, state)
+                if slim is not None:
+                    kept[name] = slim
+                continue
             o = run(i, name)
             if o is not None:
-                w.add_orientation(o, state=full_state or i == 0)
                 if i == 0:
                     main_done(o)
-                # kept as the file holds it (float32 quaternion, the state's precision): the report
-                # data below and the caller's report then have the numbers a report of the file has
-                kept[name] = orientation_as_read(o, calibration, state=full_state or i == 0, where=str(path))
+                # written in views of blocks: the writer's layout (float32 state, xyzw quaternions,
+                # packed flags) is made one block at a time, not for the whole estimate at once; kept
+                # as the file holds it (float32 quaternion, the state's precision): the report data
+                # below and the caller's report then have the numbers a report of the file has
+                w.add_orientation_blocks(_block_views(o, _block_for(w)), state=state)
+                kept[name] = _slim(as_read(o, state), *_kept_parts(i))
                 del o  # written: only the slim record stays
         add_report_cache(w, recording, kept, calibration, source_session, path)  # omotion.mcap.report_cache
         for step in after:
@@ -369,6 +484,74 @@ def fuse_to_file(
     return FusedFile(w.path, kept, failed)
 
 
-def _slim(o: Orientation) -> Orientation:
-    """``o`` without the arrays a report does not use (covariance, gyro bias, diagnostics)."""
-    return dataclasses.replace(o, cov_rad2=None, gyro_bias_rad_s=None, diagnostics={})
+def _block_for(w: Any) -> int:
+    """:data:`BLOCK_SAMPLES` rounded down to a multiple of the writer's orientation chunk (at least one)."""
+    return max(w.orientation_block, BLOCK_SAMPLES // w.orientation_block * w.orientation_block)
+
+
+def _block_views(o: Orientation, block: int) -> Iterator[Orientation]:
+    """``o`` as consecutive blocks of ``block`` samples (views of its arrays, no copy)."""
+    n = len(o.time_ns)
+
+    def part(a: Any, lo: int, hi: int) -> Any:
+        return None if a is None else a[lo:hi]
+
+    for lo in range(0, max(n, 1), block):
+        hi = min(n, lo + block)
+        yield dataclasses.replace(
+            o,
+            **{k: part(getattr(o, k), lo, hi) for k in ("time_ns", "quat", "euler_deg", "sigma_deg",
+                                                         "cov_rad2", "gyro_bias_rad_s")},
+            flags={k: v[lo:hi] for k, v in o.flags.items()},
+            diagnostics={k: v[lo:hi] for k, v in o.diagnostics.items()},
+        )  # fmt: skip
+
+
+class _Gather:
+    """The slim record (:func:`_slim`) of an estimate given in blocks, filled in place (no copy of the
+    parts joined at the end).
+    """
+
+    def __init__(self, n: int, flags: bool = True, sigma: bool = True) -> None:
+        self.n, self.pos = n, 0
+        self.keep = (flags, sigma)
+        self.first: Orientation | None = None
+        self.arrays: dict[str, np.ndarray | None] = {}
+        self.flags: dict[str, np.ndarray] = {}
+
+    def add(self, o: Orientation) -> None:
+        m = len(o.time_ns)
+        if self.first is None:
+            self.first = o
+            for k in ("time_ns", "quat", "euler_deg", "sigma_deg")[: 4 if self.keep[1] else 3]:
+                a = getattr(o, k)
+                a = None if a is None else np.asarray(a)
+                self.arrays[k] = None if a is None else np.empty((self.n, *a.shape[1:]), a.dtype)
+            if self.keep[0]:
+                self.flags = {k: np.empty(self.n, np.asarray(v).dtype) for k, v in o.flags.items()}
+        for k, dst in self.arrays.items():
+            if dst is not None:
+                dst[self.pos : self.pos + m] = getattr(o, k)
+        for k, dst in self.flags.items():
+            dst[self.pos : self.pos + m] = o.flags[k]
+        self.pos += m
+
+    def result(self) -> Orientation:
+        assert self.first is not None and self.pos == self.n
+        return dataclasses.replace(
+            _slim(self.first, *self.keep), **{k: v for k, v in self.arrays.items()}, flags=dict(self.flags)
+        )
+
+
+def _slim(o: Orientation, flags: bool = True, sigma: bool = True) -> Orientation:
+    """``o`` without the arrays a report does not use (covariance, gyro bias, diagnostics; the flags
+    and the σ unless asked for).
+    """
+    return dataclasses.replace(
+        o,
+        cov_rad2=None,
+        gyro_bias_rad_s=None,
+        diagnostics={},
+        flags=o.flags if flags else {},
+        sigma_deg=o.sigma_deg if sigma else None,
+    )

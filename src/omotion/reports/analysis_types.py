@@ -347,9 +347,7 @@ def computed_from_dict(d: dict[str, Any]) -> dict[str, Any]:
         "rom": tuple(AxisRange(**r) for r in d["rom"]),
         "repetitions": None
         if reps is None
-        else RepetitionResult(
-            **{**reps, "repetitions": tuple(Repetition(**r) for r in reps["repetitions"])}
-        ),
+        else RepetitionResult(**{**reps, "repetitions": tuple(Repetition(**r) for r in reps["repetitions"])}),
         "errors": tuple(ErrorTable(**{**e, "rows": rows(e["rows"])}) for e in d["errors"]),
         "table_one": tuple(
             TableIRow(**{**r, "entries": tuple(TableIEntry(**x) for x in r["entries"])})

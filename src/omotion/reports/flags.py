@@ -33,6 +33,7 @@ def _row_kinds() -> tuple[tuple[str, ...], tuple[str, ...]]:
     skip = tuple(sorted(ROW_REMOVED_KINDS | {FindingKind.SKIPPED_ROW, FindingKind.BLANK_LINE}))
     return skip, tuple(sorted(ROW_REPAIRED_KINDS | {FindingKind.REPAIRED_ROW}))
 
+
 _ORIENTATION_FLAGS = {
     FLAG_MAG_DISTURBED: "magnetic disturbance",
     FLAG_ACC_REJECTED: "acceleration rejected",
