@@ -186,10 +186,15 @@ def test_params_validated():
         AnalysisParams(rel_prominence=1.5)
 
 
-def test_analyze_session_picks_ours_and_finds_everything(session):
+def test_analyze_session_picks_the_files_main_filter_and_finds_everything(session):
     rec, oris, cal = session
-    a = analyze_session(rec, {"madgwick": oris["madgwick"], "omotion": oris["omotion"]}, cal)
+    # the main filter is the first one (the fused file's main: written first, its /state kept), as
+    # omotion run's report takes it: not a preferred name (the paper's filter was preferred before, so
+    # `omotion report` of a run's file put `paper` first where the run's own report put `smoother`)
+    a = analyze_session(rec, {"omotion": oris["omotion"], "madgwick": oris["madgwick"]}, cal)
     assert a.main_filter == "omotion" and a.reference_filter == "madgwick"
+    m = analyze_session(rec, {"madgwick": oris["madgwick"], "omotion": oris["omotion"]}, cal)
+    assert m.main_filter == "madgwick" and m.reference_filter == "omotion"
     assert a.repetitions.axis == "pitch" and a.repetitions.count == 5
     assert a.calibration.verdict == "pass" and a.calibration.residual_ut == 0.5
     assert {e.filter for e in a.errors} == {"omotion", "madgwick"}

@@ -111,11 +111,11 @@ def test_the_cli_uses_the_cache_and_reads_no_sample(run_folder, tmp_path, caplog
                 "-o",
                 str(tmp_path / "s.html"),
                 "--main-filter",
-                "smoother",
+                "paper",
             ],
         )
     assert res.exit_code == 0, res.output
-    assert "reading the samples (report data made for main filter paper)" in caplog.text
+    assert "reading the samples (report data made for main filter smoother)" in caplog.text
 
 
 def test_a_report_data_record_that_does_not_fit_is_not_used(run_folder, caplog):
@@ -197,7 +197,7 @@ def test_the_session_is_still_checked_when_the_cache_is_used(run_folder, tmp_pat
     data[len(data) // 2] ^= 0x01  # inside a chunk of the data section
     session.write_bytes(bytes(data))
     assert CliRunner().invoke(cli, args).exit_code == 0
-    res = CliRunner().invoke(cli, [*args, "--main-filter", "smoother"])  # reads the samples
+    res = CliRunner().invoke(cli, [*args, "--main-filter", "paper"])  # reads the samples
     assert res.exit_code == 1 and "sha256 differs" in res.output
 
 
@@ -329,3 +329,24 @@ def test_identity_check_of_the_session(run_folder):
     assert resolve_source(old, fused, identity_only=True) == run_folder / "session.mcap"
     with pytest.raises(McapFormatError, match="sha256 differs"):
         resolve_source(dataclasses.replace(old, sha256="0" * 64), fused, identity_only=True)
+
+
+def test_omotion_report_of_a_run_says_what_the_runs_report_says(run_folder, tmp_path):
+    """The main filter is the file's first (the run's first --filter, the smoother by default), in the
+    run's own report and in `omotion report` of its file alike: the summary, the ROM table and the
+    flags line equal (before, `omotion report` preferred `paper` by name, showed its numbers as the
+    main ones and, from the fuse-time data, no flags: a non-main filter's flags are not kept).
+    """
+    import re
+
+    res = CliRunner().invoke(cli, ["report", str(run_folder / "fused.mcap"), "-o", str(tmp_path / "r.html")])
+    assert res.exit_code == 0, res.output
+    ran, again = ((p).read_text() for p in (run_folder / "report.html", tmp_path / "r.html"))
+
+    def summary(html: str) -> str:
+        return re.search(r'<ul class="summary">.*?</ul>', html, re.S).group(0)
+
+    assert "smoother against the truth" in summary(ran) and "Flags:" in summary(ran)
+    assert summary(again) == summary(ran)
+    rom = re.compile(r'<tr class="main"><td>.*?</tr>', re.S)
+    assert rom.findall(again) == rom.findall(ran) != []

@@ -153,8 +153,9 @@ def gyro_rate_dps(recording: Recording, calibration: Calibration | None = None) 
 
 
 def pick_filters(names: Sequence[str]) -> tuple[str, str | None]:
-    """The main filter (ours: ``paper``, or ``omotion`` in a file from before the rename, else
-    ``smoother``, else the first) and the reference shown beside it (the first other one).
+    """The main filter and the reference shown beside it: the first filter (the fused file's main one,
+    written first: ``omotion run``/``fuse``'s first ``--filter``, the one whose ``/state`` is kept)
+    and the first other one.
     """
     names = list(names)
     if not names:
@@ -163,7 +164,7 @@ def pick_filters(names: Sequence[str]) -> tuple[str, str | None]:
             expected="at least one /orientation/<filter> topic",
             found="none",
         )
-    main = next((n for n in ("paper", "omotion", "smoother") if n in names), names[0])
+    main = names[0]
     ref = next((n for n in names if n != main), None)
     return main, ref
 
