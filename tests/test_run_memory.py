@@ -4,10 +4,11 @@ Two synthetic raw exports at 100 Hz (a sensor turning slowly about the vertical,
 by ``write_raw``), a short one (2 min) and a longer one (20 min), each run by ``omotion run --no-pdf``
 (default three filters) in a fresh process that reports its own peak RSS (``VmHWM``). What the
 longer session adds per sample is the number that grows with a day-long recording: it must stay
-under :data:`BOUND_B_PER_SAMPLE` (generous: the growth is printed; measured 562 B a sample between 2
-and 40 min on this branch, where fixed costs still weigh: between 1 h and 24 h it is ~330 B on this
-branch and ~550 B before it; holding the paper filter's whole result again, ~420 B a sample, would
-exceed it: estimated, not run).
+under :data:`BOUND_B_PER_SAMPLE` (the growth is printed). Measured: 678 B a sample on the block-wise
+run before the fuse-time report data was merged, 793-814 B after it (idle machine, warm and fresh
+numba caches), 968 B once in a fresh-clone CI run beside another test worker; holding the paper
+filter's whole result again would add ~420 B a sample (estimated, not run), above the bound from
+any of those. A 24 h session is ~330 B a sample between 1 h and 24 h (fixed costs weigh here).
 Not a timing test.
 """
 
@@ -27,7 +28,7 @@ from omotion.ingest.rawwrite import RawVariant, write_raw
 from omotion.records import Recording, SessionInfo
 
 #: What ``omotion run`` may add per sample of a longer session, bytes.
-BOUND_B_PER_SAMPLE = 900
+BOUND_B_PER_SAMPLE = 1200
 
 _CHILD = r"""
 import json, sys
