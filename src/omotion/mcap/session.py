@@ -769,13 +769,7 @@ class SessionWriter:
         (``append(..., last=True)``: their times are the time base; every estimate time must be one).
         Its chunks follow those of the filters written before; MCAP readers merge channels by log time.
         """
-        self._check_open()
-        if getattr(self, "_source", None) is None or not self._last_given:
-            raise McapFormatError(
-                "add_orientation writes into a fused file by reference after its last block",
-                where=self._where,
-                expected="SessionWriter(..., source_session=...) and append(..., last=True) first",
-            )
+        self._require_samples_done()
         o = orientation_arrays(orientation, self._calibration, self._where, with_state=state)
         if o.name in self._names:
             raise McapFormatError(f"filter {o.name!r} written twice", where=self._where)
@@ -788,6 +782,16 @@ class SessionWriter:
         for topic in topics:
             topic.finish()
         self._w.drain()  # every chunk written: nothing of ``orientation`` is held any more
+
+    def _require_samples_done(self) -> None:
+        """An estimate is added only to an open writer by reference whose samples were all appended."""
+        self._check_open()
+        if getattr(self, "_source", None) is None or not self._last_given:
+            raise McapFormatError(
+                "add_orientation writes into a fused file by reference after its last block",
+                where=self._where,
+                expected="SessionWriter(..., source_session=...) and append(..., last=True) first",
+            )
 
     @property
     def orientation_block(self) -> int:
@@ -806,13 +810,7 @@ class SessionWriter:
         (flag names, diagnostics, their encoding, heading, parameters) is an error, as are blocks that
         do not cover every sample time once, in order.
         """
-        self._check_open()
-        if getattr(self, "_source", None) is None or not self._last_given:
-            raise McapFormatError(
-                "add_orientation writes into a fused file by reference after its last block",
-                where=self._where,
-                expected="SessionWriter(..., source_session=...) and append(..., last=True) first",
-            )
+        self._require_samples_done()
         t = np.concatenate(self._times) if len(self._times) != 1 else self._times[0]
         topics: list[Topic] = []
         first = None
