@@ -208,7 +208,7 @@ def test_orientations_are_kept_as_the_file_holds_them(run_folder):
     from omotion.calibration.io import load_calibration
     from omotion.fusion import fuse
     from omotion.mcap import read_fused, read_session
-    from omotion.mcap.reader import orientation_as_read
+    from omotion.mcap.as_read import orientation_as_read
 
     fs = read_fused(run_folder / "fused.mcap")
     rec = read_session(run_folder / "session.mcap")

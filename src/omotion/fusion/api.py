@@ -370,7 +370,7 @@ def fuse_to_file(
         (more topics derived from the main estimate, e.g. ``--location``'s segment angles).
     """
     from ..mcap import SessionWriter, write_session
-    from ..mcap.reader import orientation_as_read
+    from ..mcap.as_read import orientation_as_read
     from ..mcap.report_cache import add_report_cache
 
     names = canonical_names(filters) if filters else [default_filter()]

@@ -3,7 +3,7 @@
 A fused file by reference (``omotion fuse`` / ``run`` without ``--standalone``) gets one metadata
 record :data:`REPORT_CACHE` holding what ``omotion report`` of it computes from the samples, computed
 once at fuse time from the estimates *as the file holds them*
-(:func:`~omotion.mcap.reader.orientation_as_read`, :func:`~omotion.mcap.reader.mag_as_read`), with the
+(:func:`~omotion.mcap.as_read.orientation_as_read`, :func:`~omotion.mcap.as_read.mag_as_read`), with the
 report's own code:
 
 * the computed parts of the analysis (:func:`omotion.reports.analysis_types.computed_to_dict`: range
@@ -120,8 +120,8 @@ def build(
     """The :data:`REPORT_CACHE` metadata of a fused file (for ``SessionWriter.add_metadata``).
 
     ``recording``: the session's samples (its raw field is drawn as read back,
-    :func:`~omotion.mcap.reader.mag_as_read`, on the drawn rows); ``orientations``: every filter as
-    the file holds it (:func:`~omotion.mcap.reader.orientation_as_read`), in the order written;
+    :func:`~omotion.mcap.as_read.mag_as_read`, on the drawn rows); ``orientations``: every filter as
+    the file holds it (:func:`~omotion.mcap.as_read.orientation_as_read`), in the order written;
     ``source``, ``session``, ``provenance``: the ``omotion.source_session``, ``omotion.session`` and
     ``omotion.provenance`` records the file holds (their digests go into the fingerprint).
     """
@@ -130,7 +130,7 @@ def build(
     from ..reports.analysis import analyze_session
     from ..reports.analysis_types import computed_to_dict, load_analysis_params
     from ..reports.reduced import figure_data, reduce, reduce_errors
-    from .reader import mag_as_read
+    from .as_read import mag_as_read
 
     params = load_analysis_params()
     series = truth_deg = None
