@@ -30,6 +30,10 @@ died) is :mod:`omotion.executors`; which files are sessions and in what order th
 sessions in start order) is :mod:`omotion.studyplan`; the study table is :mod:`omotion.studytable`.
 This module keeps one session's driver (key, manifest, lock, stages) and the study runner, which share
 the manifest and result records.
+
+Length (~1,010 lines, kept whole for now): the driver and the runner share the private manifest,
+lock and result records; the next split is the session driver (``run_session`` and its stages) into
+its own module, with the records it shares public — not done in the session that grew it past 1,000.
 """
 
 from __future__ import annotations

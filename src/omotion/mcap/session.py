@@ -31,6 +31,11 @@ is written at :meth:`~SessionWriter.close`, with the last :meth:`~SessionWriter.
 :meth:`~SessionWriter.set_qc` and :meth:`~SessionWriter.set_extra_columns` in the places
 :func:`write_session` gives them: the same bytes as :func:`write_session` of the whole recording. Such
 a writer cannot :meth:`~SessionWriter.flush` (nothing is recoverable before it is closed).
+
+Length (~1,040 lines, kept whole for now): most of it is the one :class:`SessionWriter`, whose raw
+append, orientation topics, deferred metadata and summary share its open state (chunk writer, channel
+ids, time base, spool); the candidates to move out are the orientation-topic methods
+(``add_orientation``, ``add_orientation_blocks``) over a small writer protocol — not done yet.
 """
 
 from __future__ import annotations
