@@ -21,15 +21,6 @@ from pathlib import Path
 
 import numpy as np
 
-RULE_OFF = {
-    "sigma_heading_scale": 1.0,
-    "sigma_tilt_scale": 1.0,
-    "sigma_residual_gain": 0.0,
-    "sigma_floor_deg": 0.0,
-    "sigma_correction_gain": 0.0,
-    "sigma_tilt_rate_s": 0.0,
-}
-
 
 def _run(path: Path, cache: Path | None) -> dict[str, np.ndarray]:
     """Smoother (σ rule off) on one trial: the arrays the σ fit needs, cached as npz."""
@@ -38,6 +29,7 @@ def _run(path: Path, cache: Path | None) -> dict[str, np.ndarray]:
         with np.load(f) as z:
             return dict(z)
     from omotion.fusion.api import prepare_inputs, run_filter
+    from omotion.fusion.uncertainty import RULE_OFF
     from omotion.ingest.broad import read_broad
 
     rec = read_broad(path)

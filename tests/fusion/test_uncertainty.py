@@ -16,16 +16,8 @@ from omotion.fusion import smoother as S
 from omotion.fusion import uncertainty as U
 from omotion.fusion.api import prepare_inputs, run_filter
 from omotion.fusion.metrics import coverage_2sigma_pct
+from omotion.fusion.uncertainty import RULE_OFF
 from omotion.records import Orientation
-
-RULE_OFF = {
-    "sigma_heading_scale": 1.0,
-    "sigma_tilt_scale": 1.0,
-    "sigma_residual_gain": 0.0,
-    "sigma_floor_deg": 0.0,
-    "sigma_correction_gain": 0.0,
-    "sigma_tilt_rate_s": 0.0,
-}
 
 
 def _simulate(*args, **kw):

@@ -90,6 +90,7 @@ from ..records import Orientation
 from .metrics import error_series_deg, total_coverage_2sigma_pct
 
 __all__ = [
+    "RULE_OFF",
     "SigmaModelParams",
     "heading_residual_rad",
     "residual_level_rad2",
@@ -111,6 +112,17 @@ __all__ = [
     "LotoResult",
     "leave_one_trial_out",
 ]
+
+#: Smoother parameters that switch the σ rule off (the filter's own covariance): what the σ
+#: benchmark caches and the rule's tests compare against.
+RULE_OFF = {
+    "sigma_heading_scale": 1.0,
+    "sigma_tilt_scale": 1.0,
+    "sigma_residual_gain": 0.0,
+    "sigma_floor_deg": 0.0,
+    "sigma_correction_gain": 0.0,
+    "sigma_tilt_rate_s": 0.0,
+}
 
 
 @dataclass(frozen=True)
