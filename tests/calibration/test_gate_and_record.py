@@ -12,7 +12,11 @@ from calsim import make_sweep
 
 from omotion.calibration import (
     CalibrationParams,
+    ConsistencyParams,
     GateThresholds,
+    MagFitParams,
+    RestParams,
+    StoreParams,
     apply,
     calibrate,
     evaluate_gate,
@@ -22,6 +26,7 @@ from omotion.calibration import (
     params_from_dict,
     save_calibration,
 )
+from omotion.calibration.params import AccFitParams
 from omotion.errors import CalibrationError, ConfigError, OutputExistsError
 from omotion.records import Calibration, MagCalibration
 
@@ -68,6 +73,34 @@ def test_gate_thresholds_come_from_the_config(tmp_path):
         params_from_dict({"gate": {"norm_std_pct_pass": 5.0}})
     with pytest.raises(ConfigError, match="configuration file not found"):
         load_params(tmp_path / "missing.toml")
+
+
+@pytest.mark.parametrize(
+    ("cls", "name", "value", "expected"),
+    [
+        (MagFitParams, "min_samples", 5, ">= 10"),
+        (MagFitParams, "min_spread_ut", 0, "> 0"),
+        (MagFitParams, "min_planarity", 1.0, "in [0, 1)"),
+        (MagFitParams, "max_excluded_pct", 100, "in (0, 100)"),
+        (MagFitParams, "coverage_bands", 65, "in [2, 64]"),
+        (MagFitParams, "field_strength_ut", float("nan"), "None or > 0"),
+        (MagFitParams, "outlier_mad_k_low", 6.0, "in [1, outlier_mad_k]"),
+        (MagFitParams, "max_optimizer_evaluations", 10.0, "an integer >= 10"),
+        # a field with two rules: the first that fails speaks
+        (ConsistencyParams, "mad_k_low", 0, "a number > 0"),
+        (ConsistencyParams, "mad_k_low", 6, "<= mad_k"),
+        (ConsistencyParams, "adopt_min_z", -1, "a number >= 0"),
+        (StoreParams, "max_dip_dev_deg", float("inf"), "a number > 0"),
+        (RestParams, "window_s", 0, "a finite number > 0"),
+        (GateThresholds, "coverage_pct_pass", 101, "coverage_pct_warn <= coverage_pct_pass <= 100"),
+        (AccFitParams, "min_positions", True, "an integer >= 2"),
+    ],
+)
+def test_invalid_parameter_messages(cls, name, value, expected):
+    """Each kind of rule of the calibration parameters says its rule and the value, naming the field."""
+    with pytest.raises(ConfigError) as info:
+        cls(**{name: value})
+    assert str(info.value) == f"{cls.__name__}.{name} is invalid; expected {expected}, found {value!r}"
 
 
 def test_shipped_config_matches_the_defaults():

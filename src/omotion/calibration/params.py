@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -20,9 +21,60 @@ from ..errors import ConfigError
 METHODS = ("auto", "minmax", "sphere", "ellipsoid")
 
 
-def _check(cond: bool, cls: str, name: str, expected: str, value: Any) -> None:
-    if not cond:
-        raise ConfigError(f"{cls}.{name} is invalid", expected=expected, found=repr(value))
+@dataclass(frozen=True)
+class _Rule:
+    """What a field must be: ``ok(value)`` and the words that say it in the error (``expected``)."""
+
+    ok: Callable[[Any], bool]
+    expected: str
+
+
+def _above(low: float) -> _Rule:
+    return _Rule(lambda v: v > low, f"> {low}")
+
+
+def _at_least(low: float) -> _Rule:
+    return _Rule(lambda v: v >= low, f">= {low}")
+
+
+def _within(low: float, high: float, bounds: str = "[]") -> _Rule:
+    """``low <= v <= high``, ``<`` on a side whose bracket in ``bounds`` is open (``(`` or ``)``)."""
+    lo_open, hi_open = bounds[0] == "(", bounds[1] == ")"
+    return _Rule(
+        lambda v: (low < v if lo_open else low <= v) and (v < high if hi_open else v <= high),
+        f"in {bounds[0]}{low}, {high}{bounds[1]}",
+    )
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and math.isfinite(v)
+
+
+def _integer_at_least(low: int, *, bool_ok: bool = True) -> _Rule:
+    return _Rule(
+        lambda v: isinstance(v, int) and (bool_ok or not isinstance(v, bool)) and v >= low,
+        f"an integer >= {low}",
+    )
+
+
+_POSITIVE_NUMBER = _Rule(lambda v: _is_number(v) and v > 0, "a number > 0")
+_NONNEGATIVE_NUMBER = _Rule(lambda v: _is_number(v) and v >= 0, "a number >= 0")
+
+
+def _validate(obj: Any, rules: Iterable[tuple[str, _Rule]]) -> None:
+    """Check the fields of ``obj`` by their rules, in order (a field may have more than one): the first
+    that fails raises ConfigError "<Class>.<field> is invalid; expected <rule>, found <repr(value)>".
+    """
+    for name, rule in rules:
+        value = getattr(obj, name)
+        if not rule.ok(value):
+            raise ConfigError(
+                f"{type(obj).__name__}.{name} is invalid", expected=rule.expected, found=repr(value)
+            )
+
+
+def _each(names: Iterable[str], rule: _Rule) -> list[tuple[str, _Rule]]:
+    return [(name, rule) for name in names]
 
 
 @dataclass(frozen=True)
@@ -117,59 +169,35 @@ class MagFitParams:
     ellipsoid_min_coverage_pct: float = 50.0
 
     def __post_init__(self) -> None:
-        c = "MagFitParams"
-        _check(self.min_samples >= 10, c, "min_samples", ">= 10", self.min_samples)
-        _check(self.min_spread_ut > 0, c, "min_spread_ut", "> 0", self.min_spread_ut)
-        _check(0 <= self.min_planarity < 1, c, "min_planarity", "in [0, 1)", self.min_planarity)
-        _check(
-            0 <= self.min_fit_coverage_pct < 100,
-            c,
-            "min_fit_coverage_pct",
-            "in [0, 100)",
-            self.min_fit_coverage_pct,
-        )
-        _check(
-            self.field_strength_ut is None
-            or (math.isfinite(self.field_strength_ut) and self.field_strength_ut > 0),
-            c,
-            "field_strength_ut",
-            "None or > 0",
-            self.field_strength_ut,
-        )
-        _check(self.outlier_mad_k > 1, c, "outlier_mad_k", "> 1", self.outlier_mad_k)
-        _check(
-            1 <= self.outlier_mad_k_low <= self.outlier_mad_k,
-            c,
-            "outlier_mad_k_low",
-            "in [1, outlier_mad_k]",
-            self.outlier_mad_k_low,
-        )
-        _check(self.outlier_floor_ut >= 0, c, "outlier_floor_ut", ">= 0", self.outlier_floor_ut)
-        _check(self.max_robust_iter >= 1, c, "max_robust_iter", ">= 1", self.max_robust_iter)
-        _check(0 < self.max_excluded_pct < 100, c, "max_excluded_pct", "in (0, 100)", self.max_excluded_pct)
-        _check(self.fit_max_samples >= 100, c, "fit_max_samples", ">= 100", self.fit_max_samples)
-        _check(self.robust_max_samples >= 1000, c, "robust_max_samples", ">= 1000", self.robust_max_samples)
-        _check(self.span_merge_s >= 0, c, "span_merge_s", ">= 0", self.span_merge_s)
-        _check(self.exclusion_gap_fill_s >= 0, c, "exclusion_gap_fill_s", ">= 0", self.exclusion_gap_fill_s)
-        _check(self.exclusion_margin_s >= 0, c, "exclusion_margin_s", ">= 0", self.exclusion_margin_s)
-        _check(self.auto_margin_pct >= 0, c, "auto_margin_pct", ">= 0", self.auto_margin_pct)
-        _check(self.max_condition_number > 1, c, "max_condition_number", "> 1", self.max_condition_number)
-        _check(2 <= self.coverage_bands <= 64, c, "coverage_bands", "in [2, 64]", self.coverage_bands)
-        _check(self.dip_acc_tol_m_s2 > 0, c, "dip_acc_tol_m_s2", "> 0", self.dip_acc_tol_m_s2)
-        _check(self.dip_max_gyr_rad_s > 0, c, "dip_max_gyr_rad_s", "> 0", self.dip_max_gyr_rad_s)
-        _check(
-            isinstance(self.max_optimizer_evaluations, int) and self.max_optimizer_evaluations >= 10,
-            c,
-            "max_optimizer_evaluations",
-            "an integer >= 10",
-            self.max_optimizer_evaluations,
-        )
-        _check(
-            0 <= self.ellipsoid_min_coverage_pct <= 100,
-            c,
-            "ellipsoid_min_coverage_pct",
-            "in [0, 100]",
-            self.ellipsoid_min_coverage_pct,
+        _validate(
+            self,
+            [
+                ("min_samples", _at_least(10)),
+                ("min_spread_ut", _above(0)),
+                ("min_planarity", _within(0, 1, "[)")),
+                ("min_fit_coverage_pct", _within(0, 100, "[)")),
+                (
+                    "field_strength_ut",
+                    _Rule(lambda v: v is None or (math.isfinite(v) and v > 0), "None or > 0"),
+                ),
+                ("outlier_mad_k", _above(1)),
+                ("outlier_mad_k_low", _Rule(lambda v: 1 <= v <= self.outlier_mad_k, "in [1, outlier_mad_k]")),
+                ("outlier_floor_ut", _at_least(0)),
+                ("max_robust_iter", _at_least(1)),
+                ("max_excluded_pct", _within(0, 100, "()")),
+                ("fit_max_samples", _at_least(100)),
+                ("robust_max_samples", _at_least(1000)),
+                ("span_merge_s", _at_least(0)),
+                ("exclusion_gap_fill_s", _at_least(0)),
+                ("exclusion_margin_s", _at_least(0)),
+                ("auto_margin_pct", _at_least(0)),
+                ("max_condition_number", _above(1)),
+                ("coverage_bands", _within(2, 64)),
+                ("dip_acc_tol_m_s2", _above(0)),
+                ("dip_max_gyr_rad_s", _above(0)),
+                ("max_optimizer_evaluations", _integer_at_least(10)),
+                ("ellipsoid_min_coverage_pct", _within(0, 100)),
+            ],
         )
 
 
@@ -224,21 +252,17 @@ class ConsistencyParams:
     adopt_norm_tolerance_pct: float = 5.0
 
     def __post_init__(self) -> None:
-        c = "ConsistencyParams"
-        for name in ("lag_s", "smooth_s", "block_s", "mad_k", "mad_k_low"):
-            v = getattr(self, name)
-            _check(isinstance(v, int | float) and math.isfinite(v) and v > 0, c, name, "a number > 0", v)
-        _check(self.mad_k_low <= self.mad_k, c, "mad_k_low", "<= mad_k", self.mad_k_low)
-        _check(
-            isinstance(self.max_iter, int) and self.max_iter >= 1,
-            c,
-            "max_iter",
-            "an integer >= 1",
-            self.max_iter,
+        _validate(
+            self,
+            [
+                *_each(("lag_s", "smooth_s", "block_s", "mad_k", "mad_k_low"), _POSITIVE_NUMBER),
+                ("mad_k_low", _Rule(lambda v: v <= self.mad_k, "<= mad_k")),
+                ("max_iter", _integer_at_least(1)),
+                *_each(
+                    ("adopt_min_z", "adopt_min_gain_deg", "adopt_norm_tolerance_pct"), _NONNEGATIVE_NUMBER
+                ),
+            ],
         )
-        for name in ("adopt_min_z", "adopt_min_gain_deg", "adopt_norm_tolerance_pct"):
-            v = getattr(self, name)
-            _check(isinstance(v, int | float) and math.isfinite(v) and v >= 0, c, name, "a number >= 0", v)
 
 
 @dataclass(frozen=True)
@@ -266,10 +290,7 @@ class StoreParams:
     max_dip_dev_deg: float = 3.0
 
     def __post_init__(self) -> None:
-        c = "StoreParams"
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            _check(isinstance(v, int | float) and math.isfinite(v) and v > 0, c, f.name, "a number > 0", v)
+        _validate(self, _each((f.name for f in dataclasses.fields(self)), _POSITIVE_NUMBER))
 
 
 @dataclass(frozen=True)
@@ -304,16 +325,14 @@ class RestParams:
     min_duration_s: float = 1.0
 
     def __post_init__(self) -> None:
-        c = "RestParams"
-        for name in (
-            "window_s",
-            "gyr_std_max_rad_s",
-            "acc_std_max_m_s2",
-            "gyr_mean_max_rad_s",
-            "min_duration_s",
-        ):
-            v = getattr(self, name)
-            _check(math.isfinite(v) and v > 0, c, name, "a finite number > 0", v)
+        finite_positive = _Rule(lambda v: math.isfinite(v) and v > 0, "a finite number > 0")
+        _validate(
+            self,
+            _each(
+                ("window_s", "gyr_std_max_rad_s", "acc_std_max_m_s2", "gyr_mean_max_rad_s", "min_duration_s"),
+                finite_positive,
+            ),
+        )
 
 
 @dataclass(frozen=True)
@@ -367,30 +386,20 @@ class GateThresholds:
     session_norm_std_pct_warn: float = 5.0
 
     def __post_init__(self) -> None:
-        c = "GateThresholds"
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            _check(isinstance(v, int | float) and math.isfinite(v) and v > 0, c, f.name, "a number > 0", v)
-        _check(
-            self.residual_ut <= self.residual_ut_warn,
-            c,
-            "residual_ut",
-            "<= residual_ut_warn",
-            self.residual_ut,
-        )
-        _check(
-            self.norm_std_pct_pass <= self.norm_std_pct_warn,
-            c,
-            "norm_std_pct_pass",
-            "<= norm_std_pct_warn",
-            self.norm_std_pct_pass,
-        )
-        _check(
-            self.coverage_pct_warn <= self.coverage_pct_pass <= 100,
-            c,
-            "coverage_pct_pass",
-            "coverage_pct_warn <= coverage_pct_pass <= 100",
-            self.coverage_pct_pass,
+        _validate(
+            self,
+            [
+                *_each((f.name for f in dataclasses.fields(self)), _POSITIVE_NUMBER),
+                ("residual_ut", _Rule(lambda v: v <= self.residual_ut_warn, "<= residual_ut_warn")),
+                ("norm_std_pct_pass", _Rule(lambda v: v <= self.norm_std_pct_warn, "<= norm_std_pct_warn")),
+                (
+                    "coverage_pct_pass",
+                    _Rule(
+                        lambda v: self.coverage_pct_warn <= v <= 100,
+                        "coverage_pct_warn <= coverage_pct_pass <= 100",
+                    ),
+                ),
+            ],
         )
 
     def to_dict(self) -> dict[str, float]:
@@ -426,26 +435,23 @@ class AccFitParams:
     gravity_m_s2: float = 9.80665
 
     def __post_init__(self) -> None:
-        c = "AccFitParams"
-        _check(
-            isinstance(self.min_positions, int)
-            and not isinstance(self.min_positions, bool)
-            and self.min_positions >= 2,
-            c,
-            "min_positions",
-            "an integer >= 2",
-            self.min_positions,
+        _validate(
+            self,
+            [
+                ("min_positions", _integer_at_least(2, bool_ok=False)),
+                *_each(
+                    (
+                        "min_segment_s",
+                        "position_noise_m_s2",
+                        "bias_prior_m_s2",
+                        "scale_prior",
+                        "misalignment_prior_rad",
+                        "gravity_m_s2",
+                    ),
+                    _POSITIVE_NUMBER,
+                ),
+            ],
         )
-        for name in (
-            "min_segment_s",
-            "position_noise_m_s2",
-            "bias_prior_m_s2",
-            "scale_prior",
-            "misalignment_prior_rad",
-            "gravity_m_s2",
-        ):
-            v = getattr(self, name)
-            _check(isinstance(v, int | float) and math.isfinite(v) and v > 0, c, name, "a number > 0", v)
 
 
 @dataclass(frozen=True)
