@@ -34,38 +34,10 @@ from __future__ import annotations
 from typing import Any
 
 from . import session as _session
-from .motions import PAPER_PITCH_LEVELS_DEG, PAPER_YAW_DEG, ScheduleSegment, paper_protocol_schedule
-from .sensor import MagDisturbance, SensorModel
-from .session import (
-    MOTIONS,
-    VARIANT_SPECS,
-    disturbance_mask,
-    load_truth,
-    load_truth_arrays,
-    save_truth,
-    sensor_from_option,
-    simulate,
-    truth_path,
-)
+from .session import *  # noqa: F403  (the names of session.__all__: one list, kept there)
 
-__all__ = [
-    "MOTIONS",
-    "PAPER_PITCH_LEVELS_DEG",
-    "PAPER_YAW_DEG",
-    "VARIANTS",
-    "VARIANT_SPECS",
-    "MagDisturbance",
-    "ScheduleSegment",
-    "SensorModel",
-    "disturbance_mask",
-    "load_truth",
-    "load_truth_arrays",
-    "paper_protocol_schedule",
-    "save_truth",
-    "sensor_from_option",
-    "simulate",
-    "truth_path",
-]
+# and VARIANTS, which the session module builds on first use
+__all__ = ["VARIANTS", *_session.__all__]  # noqa: F405  (VARIANTS: the __getattr__ below)
 
 
 def __getattr__(name: str) -> Any:

@@ -53,7 +53,7 @@ from ..errors import ConfigError
 from ..records import Recording, SessionInfo, Truth
 from .motions import Trajectory, envelope_rate, smoothstep, smoothstep_rate
 from .sensor import MagDisturbance, SensorModel
-from .session import _DEVICE, MEASURE_RNG_NAMES, MOVING_ACC_MPS2, MOVING_RATE_RAD_S, _start_time_ns, measure
+from .session import _DEVICE, MEASURE_RNG_NAMES, _start_time_ns, device_clock_ns, measure_trajectory
 
 __all__ = ["SEGMENTS", "ChainPhase", "ChainSession", "simulate_chain"]
 
@@ -600,9 +600,7 @@ def simulate_chain(
     protocol = _Protocol(float(duration_s), float(still_s), n_swings, rng, end_swings)
     chain = _Chain(protocol, 1.0 if side == "right" else -1.0, float(knee_coupling))
 
-    n = int(round(duration_s * sample_rate_hz))
-    k = np.arange(n, dtype=np.int64)
-    rel_ns = np.round(k * (1e6 / float(sample_rate_hz))).astype(np.int64) * 1000
+    rel_ns = device_clock_ns(int(round(duration_s * sample_rate_hz)), sample_rate_hz)
     t = rel_ns / NS_PER_S
     t0_ns = _start_time_ns(start_time)
     segs = chain.segments(t)
@@ -638,10 +636,6 @@ def simulate_chain(
             "coupled_rad": soft_tissue_deg * DEG * axis / np.linalg.norm(axis),
         }
         traj = _SensorTrajectory(chain, name, mount, pos, tissue, float(duration_s))
-        q = traj.quat(t)
-        q = q / np.linalg.norm(q, axis=1, keepdims=True)
-        omega = traj.omega_body(t)
-        a_lin = traj.linear_acc(t)
         dseed = int(seeds[name])
         session_children = np.random.SeedSequence([int(seed), 10 + i]).spawn(5)
         device_children = np.random.SeedSequence([dseed, 1]).spawn(3)
@@ -649,22 +643,11 @@ def simulate_chain(
             nm: np.random.default_rng(ch)
             for nm, ch in zip(MEASURE_RNG_NAMES, session_children + device_children, strict=True)
         }
-        meas = measure(
-            t,
-            q,
-            omega,
-            a_lin,
-            sample_rate_hz=float(sample_rate_hz),
-            sensor=sensor,
-            rngs=rngs,
-            field_ut=field_ut,
-            dip_deg=dip_deg,
-            episodes=tuple(disturbances or ()),
+        episodes = tuple(disturbances or ())
+        q, moving, meas = measure_trajectory(
+            traj, t, sample_rate_hz, sensor, rngs, field_ut=field_ut, dip_deg=dip_deg, episodes=episodes
         )
         keep = meas.keep
-        moving = (np.linalg.norm(omega, axis=1) > MOVING_RATE_RAD_S) | (
-            np.linalg.norm(a_lin, axis=1) > MOVING_ACC_MPS2
-        )
         params = {
             "simulator": "omotion.simulation.chain",
             "segment": name,

@@ -579,44 +579,68 @@ def _mount(x_axis: np.ndarray, y_axis: np.ndarray) -> np.ndarray:
     return np.roll(Rotation.from_matrix(m).as_quat(), 1)
 
 
+def _repetition_exercise(
+    duration_s: float,
+    rng: np.random.Generator,
+    x_axis: Callable[[float], np.ndarray],
+    timing: tuple[tuple[float, float], tuple[float, float, float, float], float, float],
+    lever: np.ndarray,
+    anatomy: dict[str, Any],
+    note: str,
+) -> tuple[Trajectory, dict[str, Any]]:
+    """Repetitions of one rotation about the sensor's −x axis from a rest pose whose sensor x axis is
+    ``x_axis(heading)`` (ENU, horizontal) and y axis up, at a heading drawn uniform in [0, 2π).
+
+    ``timing``: the amplitude range (degrees), the (up, top, down, rest) phase lengths of one
+    repetition (s, each jittered ±15 %), and the longest lead and tail holds (s; at most an eighth and
+    a tenth of ``duration_s``). ``lever`` (3,) m, sensor frame, from the centre of rotation.
+    ``anatomy``: the truth file's joint and segment entries; ``note``: how the angle reads.
+    """
+    amp_deg, (up_s, top_s, down_s, rest_s), lead_max_s, tail_max_s = timing
+    heading = rng.uniform(0.0, 2 * np.pi)
+    traj, reps = _rep_motion(
+        duration_s,
+        rng,
+        q_rest=_mount(x_axis(heading), _Z),
+        axis=-_X,
+        amp_deg=amp_deg,
+        up_s=up_s,
+        top_s=top_s,
+        down_s=down_s,
+        rest_s=rest_s,
+        lead_s=min(lead_max_s, duration_s / 8),
+        tail_s=min(tail_max_s, duration_s / 10),
+        lever=lever,
+    )
+    return traj, {
+        "heading_deg": float(np.rad2deg(heading)),
+        **anatomy,
+        "axis_sensor": [-1.0, 0.0, 0.0],
+        "lever_m": lever.tolist(),
+        "repetitions": reps,
+        "note": note,
+    }
+
+
 def build_knee_flexion(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
     """The truth trajectory of seated knee flexion, ~90° per repetition, sensor on the front of the shin,
     ``duration_s`` long (s), and its motion parameters for the truth file (heading, repetitions, ...: names
     with unit suffixes).
     """
-    heading = rng.uniform(0.0, 2 * np.pi)
-    left = np.array([-np.sin(heading), np.cos(heading), 0.0])
     # seated, shank hanging: sensor on the front of the shin, x along the knee axis (to the left),
     # y up the shank, z forward (out of the skin). Roll is then the knee flexion angle: 90° hanging,
     # 0° with the leg straight; pitch stays 0, far from the Euler singularity. Extension swings the
-    # foot forward and up: a rotation about the sensor's −x axis.
-    q_rest = _mount(left, _Z)
-    lever = np.array([0.0, -0.25, 0.04])  # 25 cm below the knee, 4 cm in front of its axis
-    traj, reps = _rep_motion(
+    # foot forward and up: a rotation about the sensor's −x axis. Lever: 25 cm below the knee, 4 cm in
+    # front of its axis.
+    return _repetition_exercise(
         duration_s,
         rng,
-        q_rest=q_rest,
-        axis=-_X,
-        amp_deg=(84.0, 96.0),
-        up_s=1.5,
-        top_s=0.5,
-        down_s=1.5,
-        rest_s=1.5,
-        lead_s=min(5.0, duration_s / 8),
-        tail_s=min(3.0, duration_s / 10),
-        lever=lever,
+        lambda heading: np.array([-np.sin(heading), np.cos(heading), 0.0]),  # left
+        ((84.0, 96.0), (1.5, 0.5, 1.5, 1.5), 5.0, 3.0),
+        np.array([0.0, -0.25, 0.04]),
+        {"joint": "knee", "segment": "shank", "rest_knee_flexion_deg": 90.0},
+        "amplitude = knee extension from 90° flexion (shank hanging); knee flexion = 90° − swing = roll",
     )
-    return traj, {
-        "heading_deg": float(np.rad2deg(heading)),
-        "joint": "knee",
-        "segment": "shank",
-        "rest_knee_flexion_deg": 90.0,
-        "axis_sensor": [-1.0, 0.0, 0.0],
-        "lever_m": lever.tolist(),
-        "repetitions": reps,
-        "note": "amplitude = knee extension from 90° flexion (shank hanging); "
-        "knee flexion = 90° − swing = roll",
-    }
 
 
 def build_arm_raise(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:
@@ -624,37 +648,19 @@ def build_arm_raise(duration_s: float, rng: np.random.Generator) -> tuple[Trajec
     ``duration_s`` long (s), and its motion parameters for the truth file (heading, repetitions, ...: names
     with unit suffixes).
     """
-    heading = rng.uniform(0.0, 2 * np.pi)
-    fwd = np.array([np.cos(heading), np.sin(heading), 0.0])
     # standing, right arm hanging: sensor on the lateral upper arm, x forward (the abduction axis), y up
     # the humerus, z lateral (out of the skin). Roll = 90° − abduction (90° → −60° for 150°), pitch 0.
-    # Abduction lifts the arm sideways: a rotation about the sensor's −x axis.
-    q_rest = _mount(fwd, _Z)
-    lever = np.array([0.0, -0.15, 0.05])  # 15 cm below the shoulder's centre, 5 cm lateral
-    traj, reps = _rep_motion(
+    # Abduction lifts the arm sideways: a rotation about the sensor's −x axis. Lever: 15 cm below the
+    # shoulder's centre, 5 cm lateral.
+    return _repetition_exercise(
         duration_s,
         rng,
-        q_rest=q_rest,
-        axis=-_X,
-        amp_deg=(140.0, 155.0),
-        up_s=2.5,
-        top_s=1.0,
-        down_s=2.5,
-        rest_s=2.0,
-        lead_s=min(4.0, duration_s / 8),
-        tail_s=min(2.0, duration_s / 10),
-        lever=lever,
+        lambda heading: np.array([np.cos(heading), np.sin(heading), 0.0]),  # forward
+        ((140.0, 155.0), (2.5, 1.0, 2.5, 2.0), 4.0, 2.0),
+        np.array([0.0, -0.15, 0.05]),
+        {"joint": "shoulder", "segment": "upper arm", "side": "right"},
+        "amplitude = shoulder abduction from the arm hanging; abduction = 90° − roll",
     )
-    return traj, {
-        "heading_deg": float(np.rad2deg(heading)),
-        "joint": "shoulder",
-        "segment": "upper arm",
-        "side": "right",
-        "axis_sensor": [-1.0, 0.0, 0.0],
-        "lever_m": lever.tolist(),
-        "repetitions": reps,
-        "note": "amplitude = shoulder abduction from the arm hanging; abduction = 90° − roll",
-    }
 
 
 def build_jog(duration_s: float, rng: np.random.Generator) -> tuple[Trajectory, dict[str, Any]]:

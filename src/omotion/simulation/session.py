@@ -44,6 +44,7 @@ from .motions import (
     PAPER_YAW_DEG,
     MotionSpec,
     ScheduleSegment,
+    Trajectory,
     paper_protocol_schedule,
     smoothstep,
 )
@@ -331,31 +332,11 @@ def simulate(
             )
 
     # truth ----------------------------------------------------------------------------------------
-    n = int(round(duration * sample_rate_hz))
-    k = np.arange(n, dtype=np.int64)
-    # sample times on the device's 1 µs clock (exact for 100 Hz; within 0.5 µs of k/rate otherwise)
-    rel_ns = np.round(k * (1e6 / float(sample_rate_hz))).astype(np.int64) * 1000
+    rel_ns = device_clock_ns(int(round(duration * sample_rate_hz)), sample_rate_hz)
     t = rel_ns / NS_PER_S
     traj, motion_params = spec.build(duration, rngs["motion"], **options)
-    q = traj.quat(t)
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    omega = traj.omega_body(t)
-    a_lin = traj.linear_acc(t) if linear_acc else np.zeros((n, 3))
-    moving = (np.linalg.norm(omega, axis=1) > MOVING_RATE_RAD_S) | (
-        np.linalg.norm(a_lin, axis=1) > MOVING_ACC_MPS2
-    )
-    meas = measure(
-        t,
-        q,
-        omega,
-        a_lin,
-        sample_rate_hz=float(sample_rate_hz),
-        sensor=sensor,
-        rngs=rngs,
-        mag_every=mag_every,
-        field_ut=field_ut,
-        dip_deg=dip_deg,
-        episodes=episodes,
+    q, moving, meas = measure_trajectory(
+        traj, t, sample_rate_hz, sensor, rngs, linear_acc, mag_every, field_ut, dip_deg, episodes
     )
     acc, gyr, mag, keep = meas.acc, meas.gyr, meas.mag, meas.keep
 
@@ -528,6 +509,56 @@ def measure(
         "saturated_samples": {"acc": sat_acc, "gyr": sat_gyr, "mag": sat_mag},
     }
     return Measured(acc, gyr, mag, keep, device_params, sample_params)
+
+
+def device_clock_ns(n: int, sample_rate_hz: float) -> np.ndarray:
+    """(n,) int64 times of ``n`` samples from the first, ns, on the device's 1 µs clock (exact for 100 Hz;
+    within 0.5 µs of k/rate otherwise).
+    """
+    k = np.arange(n, dtype=np.int64)
+    return np.round(k * (1e6 / float(sample_rate_hz))).astype(np.int64) * 1000
+
+
+def measure_trajectory(
+    traj: Trajectory,
+    t: np.ndarray,
+    sample_rate_hz: float,
+    sensor: SensorModel,
+    rngs: dict[str, np.random.Generator],
+    linear_acc: bool = True,
+    mag_every: int = 1,
+    field_ut: float = 48.0,
+    dip_deg: float = 60.0,
+    episodes: Sequence[MagDisturbance] = (),
+) -> tuple[np.ndarray, np.ndarray, Measured]:
+    """A truth trajectory sampled at ``t`` (s) and what the sensor measures of it (:func:`measure`).
+
+    Returns ``q`` (N, 4) wxyz sensor → ENU (unit), ``moving`` (N,) bool (rate above
+    :data:`MOVING_RATE_RAD_S` or linear acceleration above :data:`MOVING_ACC_MPS2`; the truth's
+    movement mask) and the :class:`Measured` record. ``linear_acc`` False: gravity only. The one owner of
+    "trajectory → truth samples → measurement" for :func:`simulate` and the body-chain simulator.
+    """
+    q = traj.quat(t)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    omega = traj.omega_body(t)
+    a_lin = traj.linear_acc(t) if linear_acc else np.zeros((len(t), 3))
+    moving = (np.linalg.norm(omega, axis=1) > MOVING_RATE_RAD_S) | (
+        np.linalg.norm(a_lin, axis=1) > MOVING_ACC_MPS2
+    )
+    meas = measure(
+        t,
+        q,
+        omega,
+        a_lin,
+        sample_rate_hz=float(sample_rate_hz),
+        sensor=sensor,
+        rngs=rngs,
+        mag_every=mag_every,
+        field_ut=field_ut,
+        dip_deg=dip_deg,
+        episodes=episodes,
+    )
+    return q, moving, meas
 
 
 def disturbance_mask(recording: Recording, *, margin_s: float = 0.0) -> np.ndarray:
