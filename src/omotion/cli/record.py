@@ -19,6 +19,11 @@ EXIT_RECOVERED_LOSS = 3
 EXIT_SOURCE_LOST = 4
 
 
+def _positive_option(name: str, dest: str, help: str):  # noqa: A002 - click's own word
+    """An optional number > 0 (default: not given)."""
+    return click.option(name, dest, type=click.FloatRange(min=0, min_open=True), default=None, help=help)
+
+
 @click.command("record")
 @click.argument("source")
 @output_option(
@@ -27,30 +32,16 @@ EXIT_SOURCE_LOST = 4
     help="Output folder: <session>.mcap and the journal <session>.raw.txt (created).",
 )
 @click.option("--baud", type=int, default=115200, show_default=True, help="Serial baud rate.")
-@click.option(
-    "--duration",
-    "duration_s",
-    type=click.FloatRange(min=0, min_open=True),
-    default=None,
-    help="Stop after this many seconds of samples.",
-)
-@click.option(
-    "--split",
-    "split_s",
-    type=click.FloatRange(min=0, min_open=True),
-    default=None,
-    help="Start a new segment file every this many seconds of samples.",
-)
+@_positive_option("--duration", "duration_s", "Stop after this many seconds of samples.")
+@_positive_option("--split", "split_s", "Start a new segment file every this many seconds of samples.")
 @click.option(
     "--session", default=None, help="Session name (file stem) [default: the device's, else rec-<UTC>]."
 )
 @click.option("--profile", default=None, help="Device profile (name or TOML) [default: o-motion].")
-@click.option(
+@_positive_option(
     "--sample-rate",
     "sample_rate_hz",
-    type=click.FloatRange(min=0, min_open=True),
-    default=None,
-    help="Nominal sample rate, Hz, for a device that does not say (must agree with its header).",
+    "Nominal sample rate, Hz, for a device that does not say (must agree with its header).",
 )
 @click.option(
     "--columns",
