@@ -5,50 +5,40 @@ from rest segments, accelerometer check.
 relation to the paper's eq. 1 and 4, and the methods.
 """
 
-import importlib
-from typing import Any
+from .._lazy import lazy_attributes
 
 # Loaded on first use (PEP 562), so that reading a calibration (``calibration.io``) or checking one
 # (``calibration.validate``) does not import the fitting code and scipy.optimize (~1 s of CPU): a
 # report needs the former only. ``from omotion.calibration import calibrate`` works as before.
 _LAZY = {
-    "apply": "core",
-    "calibrate": "core",
-    "evaluate_gate": "gate",
-    "check_accelerometer": "gyro",
-    "detect_rest": "gyro",
-    "estimate_gyro_bias": "gyro",
-    "calibration_from_text": "io",
-    "load_calibration": "io",
-    "save_calibration": "io",
-    "fit_magnetometer": "magnetometer",
-    "mag_samples": "magnetometer",
-    "AccCheck": "metrics",
-    "GyroCheck": "metrics",
-    "MagMetrics": "metrics",
-    "dip_angles_deg": "metrics",
-    "sphere_coverage_pct": "metrics",
-    "METHODS": "params",
-    "CalibrationParams": "params",
-    "ConsistencyParams": "params",
-    "GateThresholds": "params",
-    "MagFitParams": "params",
-    "RestParams": "params",
-    "StoreParams": "params",
-    "load_params": "params",
-    "params_from_dict": "params",
+    "apply": ".core",
+    "calibrate": ".core",
+    "evaluate_gate": ".gate",
+    "check_accelerometer": ".gyro",
+    "detect_rest": ".gyro",
+    "estimate_gyro_bias": ".gyro",
+    "calibration_from_text": ".io",
+    "load_calibration": ".io",
+    "save_calibration": ".io",
+    "fit_magnetometer": ".magnetometer",
+    "mag_samples": ".magnetometer",
+    "AccCheck": ".metrics",
+    "GyroCheck": ".metrics",
+    "MagMetrics": ".metrics",
+    "dip_angles_deg": ".metrics",
+    "sphere_coverage_pct": ".metrics",
+    "METHODS": ".params",
+    "CalibrationParams": ".params",
+    "ConsistencyParams": ".params",
+    "GateThresholds": ".params",
+    "MagFitParams": ".params",
+    "RestParams": ".params",
+    "StoreParams": ".params",
+    "load_params": ".params",
+    "params_from_dict": ".params",
 }
 
-
-def __getattr__(name: str) -> Any:
-    mod = _LAZY.get(name)
-    if mod is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(f"{__name__}.{mod}"), name)
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY, globals)
 
 
 __all__ = [
