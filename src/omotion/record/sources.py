@@ -104,15 +104,44 @@ class SerialSource:
             self._port = None
 
 
-class TcpSource:
+class _SocketSource:
+    """What :class:`TcpSource` and :class:`UdpSource` share: the address, the socket, a read with a
+    timeout (``b""`` when nothing arrived, :class:`ConnectionLost` on a socket error) and ``close``.
+    """
+
+    scheme = ""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.host, self.port = host, port
+        self.description = f"{self.scheme}://{host}:{port}"
+        self._sock: socket.socket | None = None
+
+    def _receive(self, sock: socket.socket) -> bytes:
+        raise NotImplementedError
+
+    def read(self, timeout_s: float) -> bytes:
+        if self._sock is None:
+            raise ConnectionLost("not open")
+        self._sock.settimeout(timeout_s)
+        try:
+            return self._receive(self._sock)
+        except TimeoutError:
+            return b""
+        except OSError as exc:
+            raise ConnectionLost(str(exc)) from exc
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+
+class TcpSource(_SocketSource):
     """A TCP client (``tcp://host:port``). Not pyserial's ``socket://``: that one discards the bytes
     already received when it opens (``reset_input_buffer``), which loses a device's header.
     """
 
-    def __init__(self, host: str, port: int) -> None:
-        self.host, self.port = host, port
-        self.description = f"tcp://{host}:{port}"
-        self._sock: socket.socket | None = None
+    scheme = "tcp"
 
     def open(self) -> None:
         try:
@@ -122,33 +151,17 @@ class TcpSource:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_KEEPALIVE, 1)
         self._sock = s
 
-    def read(self, timeout_s: float) -> bytes:
-        if self._sock is None:
-            raise ConnectionLost("not open")
-        self._sock.settimeout(timeout_s)
-        try:
-            data = self._sock.recv(READ_SIZE)
-        except TimeoutError:
-            return b""
-        except OSError as exc:
-            raise ConnectionLost(str(exc)) from exc
+    def _receive(self, sock: socket.socket) -> bytes:
+        data = sock.recv(READ_SIZE)
         if not data:
             raise ConnectionLost("connection closed by the peer")
         return data
 
-    def close(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
 
-
-class UdpSource:
+class UdpSource(_SocketSource):
     """Datagrams received on ``host:port`` (a listener: the device sends to us)."""
 
-    def __init__(self, host: str, port: int) -> None:
-        self.host, self.port = host, port
-        self.description = f"udp://{host}:{port}"
-        self._sock: socket.socket | None = None
+    scheme = "udp"
 
     def open(self) -> None:
         try:
@@ -159,22 +172,9 @@ class UdpSource:
             raise ConnectionLost(str(exc)) from exc
         self._sock = s
 
-    def read(self, timeout_s: float) -> bytes:
-        if self._sock is None:
-            raise ConnectionLost("not open")
-        self._sock.settimeout(timeout_s)
-        try:
-            data, _ = self._sock.recvfrom(READ_SIZE)
-        except TimeoutError:
-            return b""
-        except OSError as exc:
-            raise ConnectionLost(str(exc)) from exc
+    def _receive(self, sock: socket.socket) -> bytes:
+        data, _ = sock.recvfrom(READ_SIZE)
         return data
-
-    def close(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
 
 
 def _host_port(
