@@ -174,6 +174,28 @@ def _plain(kind: str, v: Any) -> Any:
     return v
 
 
+#: The kind of a field by its annotation (``| None`` aside): what ``_check_value`` accepts and
+#: ``_frozen`` / ``_plain`` convert.
+_KIND_OF_TYPE = {
+    "int": "int",
+    "float": "float",
+    "bool": "bool",
+    "str": "str",
+    "tuple[tuple[float, float], ...]": "spans",
+    "tuple[float, float, float]": "vec3",
+}
+
+
+def _kinds(cls: type, **special: str) -> dict[str, str]:
+    """Field → kind of a record class, from its annotations, in field order; ``special`` names the
+    fields whose kind is not their type's (``dip_deg="dip"``).
+    """
+    return {
+        f.name: special.get(f.name) or _KIND_OF_TYPE[str(f.type).removesuffix(" | None")]
+        for f in dataclasses.fields(cls)
+    }
+
+
 class _Record:
     """What the three records share: a kind per field, required keys, checked construction,
     ``to_dict`` / ``from_dict``. A subclass is a frozen dataclass with every field defaulting to None
@@ -339,13 +361,10 @@ class MagMetrics(_Record):
     session_residual_ut: float | None = None
 
     _SECTION: ClassVar[str] = "metrics"
-    _KINDS: ClassVar[dict[str, str]] = {}  # filled below from the annotations
+    _KINDS: ClassVar[dict[str, str]] = {}  # filled below from the annotations (_kinds)
 
 
-MagMetrics._KINDS = {
-    f.name: ("dip" if f.name == "dip_deg" else "int" if str(f.type).startswith("int") else "float")
-    for f in dataclasses.fields(MagMetrics)
-}
+MagMetrics._KINDS = _kinds(MagMetrics, dip_deg="dip")
 
 
 @dataclass(frozen=True, repr=False)
@@ -382,16 +401,7 @@ class AccCheck(_Record):
     calibrated_norm_error_pct: float | None = None
 
     _SECTION: ClassVar[str] = "acc_check"
-    _KINDS: ClassVar[dict[str, str]] = {
-        "rest_samples": "int",
-        "tolerance_pct": "float",
-        "flagged": "bool",
-        "norm_mean_m_s2": "float",
-        "norm_std_m_s2": "float",
-        "norm_error_pct": "float",
-        "calibration": "str",
-        "calibrated_norm_error_pct": "float",
-    }
+    _KINDS: ClassVar[dict[str, str]] = {}  # filled below from the annotations (_kinds)
     _REQUIRED: ClassVar[tuple[str, ...]] = ("rest_samples", "tolerance_pct", "flagged")
 
     @classmethod
@@ -400,6 +410,9 @@ class AccCheck(_Record):
         if _is_number(n) and n > 0:
             return cls._REQUIRED + ("norm_mean_m_s2", "norm_std_m_s2", "norm_error_pct")
         return cls._REQUIRED
+
+
+AccCheck._KINDS = _kinds(AccCheck)
 
 
 @dataclass(frozen=True, repr=False)
@@ -431,15 +444,7 @@ class GyroCheck(_Record):
     bias_std_rad_s: tuple[float, float, float] | None = None
 
     _SECTION: ClassVar[str] = "gyro_check"
-    _KINDS: ClassVar[dict[str, str]] = {
-        "estimated": "bool",
-        "rest_samples": "int",
-        "segments": "int",
-        "rest_spans_s": "spans",
-        "min_duration_s": "float",
-        "noise_std_rad_s": "vec3",
-        "bias_std_rad_s": "vec3",
-    }
+    _KINDS: ClassVar[dict[str, str]] = {}  # filled below from the annotations (_kinds)
     _REQUIRED: ClassVar[tuple[str, ...]] = (
         "estimated",
         "rest_samples",
@@ -451,3 +456,6 @@ class GyroCheck(_Record):
     @classmethod
     def _required(cls, values: Mapping[str, Any]) -> tuple[str, ...]:
         return cls._REQUIRED + (("noise_std_rad_s",) if values.get("estimated") is True else ())
+
+
+GyroCheck._KINDS = _kinds(GyroCheck)
