@@ -247,6 +247,22 @@ def atomic_write(
 # --------------------------------------------------------------------------------------------------
 
 
+def _existing(
+    paths: Iterable[str | os.PathLike[str] | None],
+) -> Iterator[tuple[str | os.PathLike[str], os.stat_result]]:
+    """``(path, os.stat(path))`` of each path given (not None) that exists (a path that cannot be
+    stat'ed, or is not a valid path, is skipped).
+    """
+    for p in paths:
+        if p is None:
+            continue
+        try:
+            st = os.stat(p)
+        except (OSError, ValueError):
+            continue
+        yield p, st
+
+
 def refuse_input_overwrite(
     inputs: Iterable[str | os.PathLike[str] | None], outputs: Iterable[str | os.PathLike[str] | None]
 ) -> None:
@@ -263,22 +279,8 @@ def refuse_input_overwrite(
     InputOverwriteError
         Naming the output and the input it would replace.
     """
-    ins: list[tuple[Path, tuple[int, int]]] = []
-    for p in inputs:
-        if p is None:
-            continue
-        try:
-            st = os.stat(p)
-        except (OSError, ValueError):
-            continue
-        ins.append((Path(p), (st.st_dev, st.st_ino)))
-    for o in outputs:
-        if o is None:
-            continue
-        try:
-            st = os.stat(o)
-        except (OSError, ValueError):
-            continue
+    ins = [(Path(p), (st.st_dev, st.st_ino)) for p, st in _existing(inputs)]
+    for o, st in _existing(outputs):
         for p, ident in ins:
             if (st.st_dev, st.st_ino) != ident:
                 continue
