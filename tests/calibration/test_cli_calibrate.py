@@ -83,3 +83,14 @@ def test_bad_input_is_a_clean_error(tmp_path):
     assert "lie in a plane" in r.output and "Traceback" not in r.output
     r = _run(p, "-o", tmp_path / "c.json", "--method", "bogus")
     assert r.exit_code == 2
+
+
+def test_method_choices_are_the_calibration_methods():
+    """``--method`` lists its choices literally (importing calibration.params would slow ``--help``):
+    they must stay the library's ``METHODS``, in order.
+    """
+    from omotion.calibration.params import METHODS
+    from omotion.cli.calibrate import calibrate as command
+
+    option = next(p for p in command.params if p.name == "method")
+    assert tuple(option.type.choices) == METHODS and option.default == METHODS[0]
