@@ -6,10 +6,10 @@ the aligned sensors keep their own sample times.
 from __future__ import annotations
 
 import dataclasses
-import re
 import shutil
 import subprocess
-import zlib
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,6 +29,9 @@ from omotion.jointrun import (
 )
 from omotion.mcap import write_multi_session
 from omotion.simulation.chain import simulate_chain
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "reports"))
+from report_helpers import pdf_alts  # noqa: E402
 
 PDFTOTEXT = shutil.which("pdftotext")
 
@@ -57,26 +60,6 @@ def fused_knee(tmp_path_factory):
         joints=[joint_track(jres)],
     )
     return leg, jres, path
-
-
-def _alts(pdf: bytes) -> set[str]:
-    """The /Alt strings of a PDF (streams inflated; literal or UTF-16 hex strings)."""
-    chunks = [pdf]
-    for m in re.finditer(rb"stream\r?\n(.*?)\r?\nendstream", pdf, re.S):
-        try:
-            chunks.append(zlib.decompress(m.group(1)))
-        except zlib.error:
-            pass
-    out = set()
-    for c in chunks:
-        for m in re.finditer(rb"/Alt\s*(\((?:\\.|[^\\)])*\)|<[0-9A-Fa-f]*>)", c):
-            s = m.group(1)
-            if s[:1] == b"<":
-                raw = bytes.fromhex(s[1:-1].decode())
-                out.add(raw[2:].decode("utf-16-be") if raw[:2] == b"\xfe\xff" else raw.decode("latin-1"))
-            else:
-                out.add(re.sub(rb"\\([()\\])", rb"\1", s[1:-1]).decode("latin-1"))
-    return out
 
 
 def test_joint_time_base_when_the_clocks_were_shifted(fused_knee):
@@ -135,7 +118,7 @@ def test_report_of_a_multi_sensor_fused_file(fused_knee, tmp_path, lang):
     # the joint's PDF: tagged, its figure with the alternative text, the words of the language
     data = pdf.read_bytes()
     assert data[:5] == b"%PDF-"
-    alts = _alts(data)
+    alts = pdf_alts(data)
     word = {"en": "Line chart of knee flexion", "tr": "diz fleksiyonunun"}[lang]
     assert any(word in a for a in alts), alts
     for n in ("thigh", "shank"):

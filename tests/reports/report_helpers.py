@@ -6,7 +6,9 @@ would pick another folder's conftest when the whole suite runs.
 
 from __future__ import annotations
 
+import re
 import shutil
+import zlib
 
 import numpy as np
 
@@ -153,3 +155,23 @@ def protocol_profile(
     bias = np.concatenate(b_parts)
     bias = np.where(np.isnan(bias), 0.0, bias)
     return t, pitch, bias, rate_hz
+
+
+def pdf_alts(pdf: bytes) -> set[str]:
+    """The /Alt strings of a PDF (its streams inflated; literal or UTF-16 hex strings)."""
+    chunks = [pdf]
+    for m in re.finditer(rb"stream\r?\n(.*?)\r?\nendstream", pdf, re.S):
+        try:
+            chunks.append(zlib.decompress(m.group(1)))
+        except zlib.error:
+            pass
+    out = set()
+    for c in chunks:
+        for m in re.finditer(rb"/Alt\s*(\((?:\\.|[^\\)])*\)|<[0-9A-Fa-f]*>)", c):
+            s = m.group(1)
+            if s[:1] == b"<":
+                raw = bytes.fromhex(s[1:-1].decode())
+                out.add(raw[2:].decode("utf-16-be") if raw[:2] == b"\xfe\xff" else raw.decode("latin-1"))
+            else:
+                out.add(re.sub(rb"\\([()\\])", rb"\1", s[1:-1]).decode("latin-1"))
+    return out

@@ -12,13 +12,12 @@ import shutil
 import string
 import subprocess
 import sys
-import zlib
 from html.parser import HTMLParser
 from pathlib import Path
 
 import numpy as np
 import pytest
-from report_helpers import PDFTOPPM, PDFTOTEXT, make_session
+from report_helpers import PDFTOPPM, PDFTOTEXT, make_session, pdf_alts
 
 from omotion.errors import ReportError
 from omotion.reports import i18n
@@ -136,27 +135,6 @@ def _flat(text: str) -> str:
     return " ".join(text.split())
 
 
-def _pdf_alts(pdf: bytes) -> set[str]:
-    """The /Alt strings of the PDF (its streams inflated; literal or UTF-16 hex strings)."""
-    chunks = [pdf]
-    for m in re.finditer(rb"stream\r?\n(.*?)\r?\nendstream", pdf, re.S):
-        try:
-            chunks.append(zlib.decompress(m.group(1)))
-        except zlib.error:
-            pass
-    out = set()
-    for c in chunks:
-        for m in re.finditer(rb"/Alt\s*(\((?:\\.|[^\\)])*\)|<[0-9A-Fa-f]*>)", c):
-            s = m.group(1)
-            if s[:1] == b"<":
-                raw = bytes.fromhex(s[1:-1].decode())
-                out.add(raw[2:].decode("utf-16-be") if raw[:2] == b"\xfe\xff" else raw.decode("latin-1"))
-            else:
-                lit = re.sub(rb"\\([()\\])", rb"\1", s[1:-1])
-                out.add(lit.decode("latin-1"))
-    return out
-
-
 @needs_poppler
 def test_pdf_without_a_browser_has_the_html_tables(made):
     html_path, pdf_path = made
@@ -212,7 +190,7 @@ def test_every_figure_has_alt_text_in_both_outputs(made):
     p = _parse(html_path.read_text(encoding="utf-8"))
     assert p.figures == 5 and len(p.alts) == 5  # orientation, ROM, mag clouds, comparison, errors
     assert all(len(a) > 30 for a in p.alts), p.alts
-    assert set(p.alts) <= _pdf_alts(pdf_path.read_bytes())
+    assert set(p.alts) <= pdf_alts(pdf_path.read_bytes())
 
 
 @needs_poppler

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from report_helpers import pdf_alts as _pdf_alts
 
 pytest.importorskip("omotion.fusion.api", reason="fusion stage not in the tree yet")
 
@@ -182,28 +183,6 @@ class _Page(HTMLParser):
 
     def handle_data(self, data):
         self.text.append(data)
-
-
-def _pdf_alts(pdf: bytes) -> set[str]:
-    """The /Alt strings of the PDF (its streams inflated; literal or UTF-16 hex strings)."""
-    import zlib
-
-    chunks = [pdf]
-    for m in re.finditer(rb"stream\r?\n(.*?)\r?\nendstream", pdf, re.S):
-        try:
-            chunks.append(zlib.decompress(m.group(1)))
-        except zlib.error:
-            pass
-    out = set()
-    for c in chunks:
-        for m in re.finditer(rb"/Alt\s*(\((?:\\.|[^\\)])*\)|<[0-9A-Fa-f]*>)", c):
-            s = m.group(1)
-            if s[:1] == b"<":
-                raw = bytes.fromhex(s[1:-1].decode())
-                out.add(raw[2:].decode("utf-16-be") if raw[:2] == b"\xfe\xff" else raw.decode("latin-1"))
-            else:
-                out.add(re.sub(rb"\\([()\\])", rb"\1", s[1:-1]).decode("latin-1"))
-    return out
 
 
 # ---------------------------------------------------------------------------------------------- the PDF
