@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import subprocess
 import sys
 import threading
 from pathlib import Path
@@ -100,6 +101,11 @@ def cli_env(tmp: Path) -> dict[str, str]:
 
 def cli(*args: str) -> list[str]:
     return [sys.executable, "-c", "from omotion.cli.main import cli; cli()", *args]
+
+
+def run_cli(tmp: Path, *args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
+    """``omotion ARGS`` as a process in the environment of :func:`cli_env` (text output captured)."""
+    return subprocess.run(cli(*args), capture_output=True, text=True, env=cli_env(tmp), timeout=timeout_s)
 
 
 def emulator_samples(emu: Emulator, tmp: Path):

@@ -17,6 +17,7 @@ from record_helpers import (
     cli,
     cli_env,
     journal_recording,
+    run_cli,
     running_emulator,
     sent_recording,
 )
@@ -49,6 +50,26 @@ def _wait_for_samples(journal: Path, proc: subprocess.Popen, timeout_s: float = 
     raise AssertionError("recorder wrote no journal in time")
 
 
+def _record_then_signal(
+    addr: str, out: Path, tmp: Path, delay_s: float, signum: int, *, wait_s: float = 30.0
+) -> tuple[subprocess.Popen, int]:
+    """Start ``omotion record``, wait for its first samples, ``delay_s`` later send ``signum`` and wait
+    ``wait_s`` for it to end (killed if it has not); the process and the signal's wall time, ns.
+    """
+    proc = _start_recorder(addr, out, tmp)
+    try:
+        _wait_for_samples(out / "s.raw.txt", proc)
+        time.sleep(delay_s)
+        signal_ns = time.time_ns()
+        proc.send_signal(signum)
+        proc.wait(timeout=wait_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
+    return proc, signal_ns
+
+
 def _sent_before(emu, t_ns: int) -> int:
     return sum(1 for v in emu.truth_ns.values() if v < t_ns)
 
@@ -58,17 +79,7 @@ def test_kill9_loses_at_most_one_second(tmp_path: Path, seed: int) -> None:
     out = tmp_path / "out"
     delay = random.Random(seed).uniform(0.3, 2.5)
     with running_emulator("tcp", speed=1.0, duration_s=30.0) as (emu, addr):
-        proc = _start_recorder(addr, out, tmp_path)
-        try:
-            _wait_for_samples(out / "s.raw.txt", proc)
-            time.sleep(delay)
-            kill_ns = time.time_ns()
-            proc.send_signal(signal.SIGKILL)
-            proc.wait(timeout=30)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(timeout=30)
+        proc, kill_ns = _record_then_signal(addr, out, tmp_path, delay, signal.SIGKILL)
         emu.stop_event.set()
         sent = _sent_before(emu, kill_ns)
     assert proc.returncode == -signal.SIGKILL
@@ -85,13 +96,7 @@ def test_kill9_loses_at_most_one_second(tmp_path: Path, seed: int) -> None:
         salvaged = int(rep.per_topic.get("/imu/data_raw", 0))
     assert sent - salvaged <= RATE_HZ * 1.0, f"MCAP chunks lost {sent - salvaged} of {sent} samples"
     # running record again finishes the file: exit 3, and it says what was lost
-    p = subprocess.run(
-        cli("record", "tcp://127.0.0.1:9", "-o", str(out), "-q"),
-        capture_output=True,
-        text=True,
-        env=cli_env(tmp_path),
-        timeout=120,
-    )
+    p = run_cli(tmp_path, "record", "tcp://127.0.0.1:9", "-o", str(out), "-q")
     assert p.returncode == 3, p.stderr
     assert "finished" in p.stderr and "s.mcap" in p.stderr and "lost" in p.stderr and "journal" in p.stderr
     assert not partial.exists()
@@ -112,23 +117,8 @@ def test_kill9_loses_at_most_one_second(tmp_path: Path, seed: int) -> None:
 def test_recover_command_finishes_the_partial(tmp_path: Path) -> None:
     out = tmp_path / "out"
     with running_emulator("tcp", speed=1.0, duration_s=30.0) as (emu, addr):
-        proc = _start_recorder(addr, out, tmp_path)
-        try:
-            _wait_for_samples(out / "s.raw.txt", proc)
-            time.sleep(1.5)
-            proc.send_signal(signal.SIGKILL)
-            proc.wait(timeout=30)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(timeout=30)
-    p = subprocess.run(
-        cli("recover", str(out / "s.mcap.partial"), "-o", str(out / "s.mcap")),
-        capture_output=True,
-        text=True,
-        env=cli_env(tmp_path),
-        timeout=120,
-    )
+        _record_then_signal(addr, out, tmp_path, 1.5, signal.SIGKILL)
+    p = run_cli(tmp_path, "recover", str(out / "s.mcap.partial"), "-o", str(out / "s.mcap"))
     assert p.returncode in (0, 3), p.stderr
     assert len(read_session(out / "s.mcap")) >= 50
 
@@ -136,17 +126,7 @@ def test_recover_command_finishes_the_partial(tmp_path: Path) -> None:
 def test_sigint_stops_cleanly_nothing_lost(tmp_path: Path) -> None:
     out = tmp_path / "out"
     with running_emulator("tcp", speed=1.0, duration_s=30.0) as (emu, addr):
-        proc = _start_recorder(addr, out, tmp_path)
-        try:
-            _wait_for_samples(out / "s.raw.txt", proc)
-            time.sleep(1.2)
-            t_int = time.time_ns()
-            proc.send_signal(signal.SIGINT)
-            proc.wait(timeout=60)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(timeout=30)
+        proc, t_int = _record_then_signal(addr, out, tmp_path, 1.2, signal.SIGINT, wait_s=60.0)
         emu.stop_event.set()
         sent = _sent_before(emu, t_int)
     assert proc.returncode == 0, proc.stderr.read().decode()

@@ -47,18 +47,13 @@ def test_samples_bit_for_bit(tmp_path: Path, transport: str) -> None:
 
 def test_cli_record_json(tmp_path: Path) -> None:
     import json
-    import subprocess
 
-    from record_helpers import cli, cli_env
+    from record_helpers import run_cli
 
     out = tmp_path / "out"
     with running_emulator("tcp", speed=25.0) as (emu, addr):
-        p = subprocess.run(
-            cli("record", addr, "-o", str(out), "--duration", "5", "--json", "-q", "--session", "cli"),
-            capture_output=True,
-            text=True,
-            env=cli_env(tmp_path),
-            timeout=120,
+        p = run_cli(
+            tmp_path, "record", addr, "-o", str(out), "--duration", "5", "--json", "-q", "--session", "cli"
         )
     assert p.returncode == 0, p.stderr
     summary = json.loads(p.stdout)

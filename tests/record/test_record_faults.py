@@ -13,12 +13,11 @@ import numpy as np
 import pytest
 from record_helpers import (
     assert_same_samples,
-    cli,
-    cli_env,
     emulator_samples,
     journal_recording,
     record,
     rows,
+    run_cli,
     running_emulator,
     sent_recording,
 )
@@ -233,13 +232,7 @@ def test_full_disk_stops_with_a_clear_message_and_a_recoverable_file(
     journal = out / "full.raw.txt"
     assert journal.exists() and journal.stat().st_size > 0
     filler.unlink()  # the user frees space; running record again finishes the file
-    p = subprocess.run(
-        cli("record", "tcp://127.0.0.1:9", "-o", str(out), "-q"),
-        capture_output=True,
-        text=True,
-        env=cli_env(tmp_path),
-        timeout=120,
-    )
+    p = run_cli(tmp_path, "record", "tcp://127.0.0.1:9", "-o", str(out), "-q")
     assert p.returncode == 3, p.stderr
     got = read_session(out / "full.mcap")
     assert len(got) > 100
