@@ -21,11 +21,16 @@ def invoke(*args):
     return CliRunner().invoke(cli, [*map(str, args)])
 
 
+def _sensors(thigh, shank) -> tuple[str, ...]:
+    """The ``--sensor`` options of the pair."""
+    return ("--sensor", f"thigh={thigh}", "--sensor", f"shank={shank}")
+
+
 @pytest.fixture(scope="module")
 def session_mcap(pair_files, tmp_path_factory):
     out = tmp_path_factory.mktemp("ms_pipe")
     thigh, shank = pair_files
-    r = invoke("-q", "ingest", "--sensor", f"thigh={thigh}", "--sensor", f"shank={shank}", "-o", out)
+    r = invoke("-q", "ingest", *_sensors(thigh, shank), "-o", out)
     assert r.exit_code == 0, r.output
     return out / "SIM01-figure8.mcap"
 
@@ -115,19 +120,8 @@ def test_calibrate_refuses_a_sweep_for_a_multi_sensor_session(session_mcap, tmp_
 def test_run_end_to_end_on_two_sensors(pair_files, tmp_path):
     thigh, shank = pair_files
     out = tmp_path / "OUT"
-    r = invoke(
-        "run",
-        "--sensor",
-        f"thigh={thigh}",
-        "--sensor",
-        f"shank={shank}",
-        "-o",
-        out,
-        "--no-pdf",
-        "--filter",
-        "paper",
-        "--json",
-    )
+    run = ("run", *_sensors(thigh, shank), "-o", out, "--no-pdf", "--filter", "paper")
+    r = invoke(*run, "--json")
     assert r.exit_code == 0, r.output
     d = json.loads(r.stdout)
     assert d["sensors"] == ["thigh", "shank"] and d["verdicts"] == {"thigh": "pass", "shank": "pass"}
@@ -156,38 +150,17 @@ def test_run_end_to_end_on_two_sensors(pair_files, tmp_path):
         "report.html",
     }
     # a second run into the same folder needs --overwrite
-    r = invoke(
-        "run",
-        "--sensor",
-        f"thigh={thigh}",
-        "--sensor",
-        f"shank={shank}",
-        "-o",
-        out,
-        "--no-pdf",
-        "--filter",
-        "paper",
-    )
+    r = invoke(*run)
     assert r.exit_code == 1 and "outputs exist" in r.output and "--overwrite" in r.output
 
 
 def test_run_refusals(pair_files, tmp_path):
     thigh, shank = pair_files
-    r = invoke("run", thigh, "--sensor", f"thigh={thigh}", "--sensor", f"shank={shank}", "-o", tmp_path / "o")
+    r = invoke("run", thigh, *_sensors(thigh, shank), "-o", tmp_path / "o")
     assert r.exit_code == 2 and "not both" in r.output
     r = invoke("run", "-o", tmp_path / "o")
     assert r.exit_code == 2 and "Missing argument 'RAW'" in r.output
-    r = invoke(
-        "run",
-        "--sensor",
-        f"thigh={thigh}",
-        "--sensor",
-        f"shank={shank}",
-        "--sweep",
-        thigh,
-        "-o",
-        tmp_path / "o",
-    )
+    r = invoke("run", *_sensors(thigh, shank), "--sweep", thigh, "-o", tmp_path / "o")
     assert r.exit_code == 1 and "sweep belongs to one device" in r.output
     assert not (tmp_path / "o").exists()
 
