@@ -7,10 +7,7 @@ joint section, and the refusals (no thigh sensor, no swings, uncalibrated magnet
 from __future__ import annotations
 
 import json
-import os
-import struct
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -25,26 +22,16 @@ from omotion.mcap import read_multi_session
 from omotion.simulation import simulate
 from omotion.simulation.chain import simulate_chain
 
-DURATION_S = 80.0
+from .conftest import decode_vector3_stamped, omotion
+
 #: The default clock alignment (``--clock-align gyro``: on the calibration movement); the two files'
 #: headers name different sessions (SIM01-chain-thigh, ...-shank), hence ``--session``.
 CLOCK = ("--session", "SIM01")
 
 
-def omotion(*args, store: Path, timeout: float = 900.0) -> subprocess.CompletedProcess:
-    env = {**os.environ, "OMOTION_CALIBRATION_STORE": str(store)}
-    return subprocess.run(
-        [sys.executable, "-m", "omotion.cli.main", *map(str, args)],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=timeout,
-    )
-
-
 @pytest.fixture(scope="module")
-def leg():
-    return simulate_chain(duration_s=DURATION_S, seed=1)
+def leg(cli_leg):
+    return cli_leg
 
 
 @pytest.fixture(scope="module")
@@ -93,25 +80,6 @@ def _flexion_rmse(leg, d: np.ndarray) -> float:
     return float(np.sqrt(np.mean((d[:, 1] - true) ** 2)))
 
 
-def _decode_vector3_stamped(path: Path, topic: str) -> tuple[np.ndarray, np.ndarray, str]:
-    """(time_ns, (N, 3) vector, schema name) of a topic, parsed from the CDR bytes by hand."""
-    t, v = [], []
-    with open(path, "rb") as f:
-        r = make_reader(f)
-        schema_name = ""
-        for schema, _ch, msg in r.iter_messages(topics=[topic]):
-            schema_name = schema.name
-            data = msg.data
-            assert data[:4] == b"\x00\x01\x00\x00"  # CDR little endian
-            sec, nsec, n = struct.unpack_from("<iII", data, 4)
-            assert data[16 : 16 + n] == b"imu\x00"
-            off = 4 + ((12 + n + 7) & ~7)
-            v.append(struct.unpack_from("<3d", data, off))
-            t.append(sec * 1_000_000_000 + nsec)
-            assert msg.log_time == t[-1]
-    return np.array(t, dtype=np.int64), np.array(v), schema_name
-
-
 def test_knee_run_writes_csv_topic_calibration_and_report(leg, run_mag):
     proc, out = run_mag
     assert proc.returncode == 0, proc.stderr
@@ -135,11 +103,11 @@ def test_knee_run_writes_csv_topic_calibration_and_report(leg, run_mag):
     assert np.max(np.abs(j.angles_deg - d[:, 1:4])) < 1e-4 and np.max(np.abs(j.sigma_deg - d[:, 4:])) < 1e-4
     t0 = min(ms.recording("thigh").time_ns[0], ms.recording("shank").time_ns[0])
     assert np.allclose((j.time_ns - t0) / 1e9, d[:, 0], atol=1e-6)
-    tt, vec, schema = _decode_vector3_stamped(out / "fused.mcap", "/joint/knee/angles")
+    tt, vec, schema = decode_vector3_stamped(out / "fused.mcap", "/joint/knee/angles")
     assert schema == "geometry_msgs/msg/Vector3Stamped"
     assert np.array_equal(tt, j.time_ns)
     assert np.allclose(np.rad2deg(vec), d[:, 1:4], atol=1e-4)  # radians on the wire
-    _, sig, _ = _decode_vector3_stamped(out / "fused.mcap", "/joint/knee/angles_sigma")
+    _, sig, _ = decode_vector3_stamped(out / "fused.mcap", "/joint/knee/angles_sigma")
     assert np.allclose(np.rad2deg(sig), d[:, 4:], atol=1e-4)
 
     # the joint calibration: its own file and the fused file's metadata, the same record

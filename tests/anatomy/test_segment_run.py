@@ -8,11 +8,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import shutil
-import struct
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -28,21 +25,10 @@ from omotion.mcap import read_fused, read_session
 from omotion.mcap.segment import read_segment_tracks
 from omotion.segmentrun import LOCATION_KEY, SEGMENTS, csv_columns
 from omotion.simulation import simulate
-from omotion.simulation.chain import simulate_chain
 
-DURATION_S = 80.0
+from .conftest import decode_vector3_stamped, omotion
+
 RUN = ("--filter", "ekf")
-
-
-def omotion(*args, store: Path, timeout: float = 900.0) -> subprocess.CompletedProcess:
-    env = {**os.environ, "OMOTION_CALIBRATION_STORE": str(store)}
-    return subprocess.run(
-        [sys.executable, "-m", "omotion.cli.main", *map(str, args)],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=timeout,
-    )
 
 
 def _without_location(rec):
@@ -51,8 +37,8 @@ def _without_location(rec):
 
 
 @pytest.fixture(scope="module")
-def leg():
-    return simulate_chain(duration_s=DURATION_S, seed=1)
+def leg(cli_leg):
+    return cli_leg
 
 
 @pytest.fixture(scope="module")
@@ -87,24 +73,6 @@ def _csv(path: Path, segment: str) -> np.ndarray:
 def _truth_deg(leg, segment: str, t_s: np.ndarray) -> np.ndarray:
     truth = np.rad2deg(_angles(leg.segment_quat[segment], SEGMENT_CONVENTIONS[segment].sign))
     return np.stack([np.interp(t_s, leg.t_s, truth[:, k]) for k in range(2)], axis=1)
-
-
-def _decode_vector3_stamped(path: Path, topic: str) -> tuple[np.ndarray, np.ndarray, str]:
-    """(time_ns, (N, 3) vector, schema name) of a topic, parsed from the CDR bytes by hand."""
-    t, v = [], []
-    schema_name = ""
-    with open(path, "rb") as f:
-        for schema, _ch, msg in make_reader(f).iter_messages(topics=[topic]):
-            schema_name = schema.name
-            data = msg.data
-            assert data[:4] == b"\x00\x01\x00\x00"  # CDR little endian
-            sec, nsec, n = struct.unpack_from("<iII", data, 4)
-            assert data[16 : 16 + n] == b"imu\x00"
-            off = 4 + ((12 + n + 7) & ~7)
-            v.append(struct.unpack_from("<3d", data, off))
-            t.append(sec * 1_000_000_000 + nsec)
-            assert msg.log_time == t[-1]
-    return np.array(t, dtype=np.int64), np.array(v), schema_name
 
 
 def _topics(path: Path) -> dict[str, list[bytes]]:
@@ -150,12 +118,12 @@ def test_run_with_a_location_writes_csv_topic_calibration_and_report(leg, run_sh
     fs = read_fused(out / "fused.mcap")
     assert np.array_equal(tr.time_ns, fs.recording.time_ns)
     assert np.allclose((tr.time_ns - tr.time_ns[0]) / 1e9, d[:, 0], atol=1e-6)
-    tt, vec, schema = _decode_vector3_stamped(out / "fused.mcap", "/segment/shank/angles")
+    tt, vec, schema = decode_vector3_stamped(out / "fused.mcap", "/segment/shank/angles")
     assert schema == "geometry_msgs/msg/Vector3Stamped"
     assert np.array_equal(tt, tr.time_ns)
     assert np.allclose(np.rad2deg(vec[:, :2]), d[:, 1:3], atol=1e-4)  # radians on the wire
     assert np.isnan(vec[:, 2]).all()  # no heading from one sensor and gravity
-    _, sig, _ = _decode_vector3_stamped(out / "fused.mcap", "/segment/shank/angles_sigma")
+    _, sig, _ = decode_vector3_stamped(out / "fused.mcap", "/segment/shank/angles_sigma")
     assert np.allclose(np.rad2deg(sig[:, :2]), d[:, 3:], atol=1e-4)
     # the segment calibration in the metadata record, a valid SegmentCalibration
     assert "omotion.segment/shank" in _metadata_names(out / "fused.mcap")
