@@ -165,13 +165,15 @@ r = run_session(sys.argv[1], sys.argv[2], options=opts, raise_errors=False)
 session = {"status": r.status, "matplotlib": sorted(m for m in sys.modules if m.startswith("matplotlib"))[:3],
            "preload": [m for m in PRELOAD if m not in sys.modules]}
 prepare_study_files(opts)
-print(json.dumps({**session, "after": "matplotlib.backends.backend_svg" in sys.modules}))
+print(json.dumps({**session, "after": "omotion.reports.study_figures" in sys.modules,
+                  "after_matplotlib": sorted(m for m in sys.modules if m.startswith("matplotlib"))[:3]}))
 """
 
 
 def test_a_session_imports_no_matplotlib_and_the_study_files_are_prepared_ahead(tmp_path):
     """The forkserver does not preload matplotlib because a session does not import it (its report
-    draws its own SVG); the batch process imports it ahead for study.html's figures.
+    draws its own SVG); the batch process imports the study files' modules ahead, and no matplotlib
+    either (study.html's trend figures are svgplot's too).
     """
     import json
     import subprocess
@@ -188,3 +190,6 @@ def test_a_session_imports_no_matplotlib_and_the_study_files_are_prepared_ahead(
     # a name listed here would be preloaded for nothing, on the path before every worker's start
     assert d["preload"] == ["omotion._worker_preload"], d["preload"]
     assert d["after"] is True
+    assert d["after_matplotlib"] == [], (
+        "the study files imported matplotlib (its trend figures are svgplot's)"
+    )

@@ -808,27 +808,26 @@ def _duration(s: float) -> str:
     return f"{h} h {m:02d} min" if h else (f"{m} min {sec:02d} s" if m else f"{sec} s")
 
 
-#: What writing the study files imports in the batch process (study.html's trend figures are
-#: matplotlib's), beyond the filter registry of study.csv's options line.
+#: What writing the study files imports in the batch process, beyond the filter registry of study.csv's
+#: options line (study.html's trend figures are :mod:`omotion.reports.svgplot`'s: no matplotlib).
 STUDY_FILES_PRELOAD = (
     "omotion.reports.study",
     "omotion.reports.study_figures",
-    "matplotlib.figure",
-    "matplotlib.backends.backend_svg",
-    "matplotlib.dates",
-    "matplotlib.ticker",
+    "omotion.reports.html",
 )
 
 
 def prepare_study_files(opts: RunOptions) -> None:
     """Import what the study files need (:data:`STUDY_FILES_PRELOAD`, the filter registry; the PDF
-    writer with ``opts.pdf``) now rather than after the last session.
+    writer with ``opts.pdf``), read the figures' font and compile study.html's template now rather
+    than after the last session.
 
     A parallel study's batch process runs no session, so it has imported none of it when the last
     session ends, and the study files then waited for ~1.8 CPU-s of imports (measured: study.csv 0.72
-    CPU-s the first time, 0.04 after; the study report's modules and matplotlib 1.1) with every worker
-    idle. Called while the forkserver imports the pipeline (:func:`omotion.executors.pool_context`),
-    it runs on the core that the workers do not use yet. Changes nothing in what the files contain.
+    CPU-s the first time, 0.04 after; the study report's modules and matplotlib 1.1, before its
+    figures were svgplot's) with every worker idle. Called while the forkserver imports the pipeline
+    (:func:`omotion.executors.pool_context`), it runs on the core that the workers do not use yet.
+    Changes nothing in what the files contain (each of these is a per-process cache).
     """
     import importlib
 
@@ -841,6 +840,14 @@ def prepare_study_files(opts: RunOptions) -> None:
             importlib.import_module(name)
         except ImportError:  # an optional dependency absent: the study files say so when written
             log.debug("%s not imported ahead of the study files", name)
+    try:
+        from .reports._font import load_font
+        from .reports.html import _env
+
+        load_font()
+        _env().get_template("study.html.j2")
+    except (ImportError, OmotionError) as exc:  # said when the files are written
+        log.debug("the study page's font and template not prepared ahead: %s", exc)
 
 
 def run_study(

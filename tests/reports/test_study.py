@@ -457,3 +457,72 @@ def test_unknown_language_and_paper_are_refused():
     rep = S.build_study_report([], lang="en")
     with pytest.raises(ReportError, match="unknown paper size.*found 'a5'"):
         S.render_study_pdf(rep, paper="a5")
+
+
+def test_trend_figure_is_the_report_canvas_with_a_line_and_markers_per_angle():
+    """The trend figure is drawn by the session report's own SVG canvas (no matplotlib): one line per
+    angle with its marker on every measured session (a NaN session left out of that line), one tick
+    per session at its day on a true time axis (same-day sessions labelled once), the labels turned
+    30°, the legend beside the axes, decimal commas in Turkish; and it is well-formed SVG.
+    """
+    import datetime as dt
+    import xml.etree.ElementTree as ET
+
+    from omotion.reports.study_figures import TREND_COLOURS, TREND_MARKERS, rom_trend_figure
+    from omotion.reports.svgplot import Figure
+
+    tz = dt.timezone(dt.timedelta(hours=3))
+    dates = [dt.datetime(2026, 3, d, 10, tzinfo=tz) for d in (3, 10, 10, 31)]
+    ticks = ["2026-03-03", "2026-03-10", "2026-03-10", "2026-03-31"]
+    series = {"roll": [4.1, 4.35, float("nan"), 4.6], "pitch": [4.0, 4.25, 4.3, 4.8]}
+    for comma in (False, True):
+        fig = rom_trend_figure(
+            ticks, series, dates=dates, xlabel="date", ylabel="range", decimal_comma=comma, name="trend-3"
+        )
+        assert isinstance(fig, Figure)
+        (ax,) = fig.axes
+        assert [len(ln.x) for ln in ax.lines] == [3, 4]  # roll's NaN session not drawn
+        assert all(ln.with_line and ln.marker for ln in ax.lines)
+        assert [ln.marker for ln in ax.lines] == list(TREND_MARKERS[:2])
+        # days from the epoch (07:00 UTC): the gaps to scale, 3-03 → 3-10 seven days
+        xs = ax.xticks_fixed[0]
+        assert xs[1] - xs[0] == pytest.approx(7.0) and xs[1] == xs[2] and xs[3] - xs[0] == pytest.approx(28.0)
+        assert ax.xticks_fixed[1] == ["2026-03-03", "2026-03-10", "", "2026-03-31"]
+        svg = fig.svg()
+        root = ET.fromstring(svg)
+        assert root.tag.endswith("svg") and 'id="trend-3-ax0-clip"' in svg
+        for colour in TREND_COLOURS[:2]:
+            assert f'stroke="{colour}"' in svg and f'fill="{colour}"' in svg  # line and markers
+        texts = [t.text for t in fig.texts()]
+        assert {"roll", "pitch", "date", "range", "2026-03-31"} <= set(texts)
+        rotated = [t for t in fig.texts() if t.text.startswith("2026")]
+        assert rotated and all(t.rotation == -30.0 and t.ha == "right" for t in rotated)
+        yticks = [t.text for t in fig.texts() if re.fullmatch(r"\d[\d.,]*", t.text)]
+        assert len(yticks) >= 3 and all(("," if comma else ".") in y for y in yticks), yticks
+        assert not any(("." if comma else ",") in y for y in yticks), yticks
+
+
+def test_study_files_import_no_matplotlib(tmp_path):
+    """study.html with its trend figures, written in a fresh process, imports no matplotlib (its import
+    and SVG writer were ~2 CPU-s of a parallel study's tail, with both workers idle).
+    """
+    import json
+    import sys
+
+    code = (
+        "import json, sys\n"
+        "from omotion.batch import SessionResult\n"
+        "from omotion.reports import study as S\n"
+        "m = [('rom_roll_range', 90.0, 'deg'), ('main_axis', 'roll', ''), ('repetitions', 3, 'count')]\n"
+        "rs = [SessionResult(input_name=f's{i}', out_dir='/o', status='ok', subject='P', session=f's{i}',\n"
+        "      start_time=f'2026-03-0{i + 1}T10:00:00+03:00', verdict='pass', metrics=tuple(m))\n"
+        "      for i in range(3)]\n"
+        "rep = S.build_study_report(rs, study_name='x', lang='tr')\n"
+        "p = S.write_study_html(rep, sys.argv[1])\n"
+        "print(json.dumps(sorted(k for k in sys.modules if k.startswith('matplotlib'))[:3]))\n"
+    )
+    out = tmp_path / "study.html"
+    p = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert json.loads(p.stdout) == []
+    assert out.read_text(encoding="utf-8").count("<svg") == 1

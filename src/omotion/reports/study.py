@@ -37,9 +37,8 @@ from . import i18n as I
 from ._text import display_safe_all
 
 if TYPE_CHECKING:
-    from matplotlib.figure import Figure
-
     from ..batch import SessionResult
+    from .svgplot import Figure
 
 _TEMPLATE_TYP = Path(__file__).resolve().parent / "templates" / "study.typ"
 _ROM_METRIC = re.compile(r"^rom_(.+)_range$")
@@ -225,7 +224,7 @@ def build_study(
 @dataclass(frozen=True)
 class StudyReport:
     """A study model formatted for ``lang`` (:attr:`context`: every string and number both templates
-    show) and its figures (``trend-<i>`` per subject, matplotlib; :meth:`svgs` draws each once).
+    show) and its figures (``trend-<i>`` per subject, :mod:`.svgplot` figures; :meth:`svgs` draws each once).
     """
 
     model: StudyModel
@@ -378,6 +377,7 @@ def study_figures(model: StudyModel, lang: str = "en") -> dict[str, Figure]:
             xlabel=xlabel,
             ylabel=L["study_trend_ylabel"],
             decimal_comma=lang == "tr",
+            name=f"trend-{i}",
         )
     return figs
 

@@ -1,9 +1,11 @@
 """The study report's figure: one subject's range of motion across sessions (a pure figure builder).
 
 :func:`rom_trend_figure` takes numbers and labels already chosen by :mod:`omotion.reports.study` (which
-owns the model) and returns a matplotlib :class:`~matplotlib.figure.Figure`; it computes nothing and
-reads no file. The figure is turned into SVG by :func:`omotion.reports.figures.figure_svg`, once, and the
-same SVG goes into ``study.html`` and ``study.pdf``.
+owns the model) and returns a :class:`~omotion.reports.svgplot.Figure` (the session report's own SVG
+canvas: no matplotlib, whose import and SVG writer were ~2 CPU-s of a study's tail, docs/decisions.md
+"Two jobs at 1.8× (issue 15 item 4, session 7)"); it computes nothing and reads no file. The figure is
+turned into SVG by :func:`omotion.reports.figures.figure_svg`, once, and the same SVG goes into
+``study.html`` and ``study.pdf``.
 
 Colours are the Okabe–Ito colour-blind-safe set, each line also with its own line style and marker, so
 the angles stay apart in grey print and for colour-blind readers.
@@ -15,9 +17,8 @@ import datetime as _dt
 import math
 from collections.abc import Mapping, Sequence
 
-from matplotlib.figure import Figure
-
-from .figures import MIN_FONT_PT, PALETTE, SERIES_COLOURS, SERIES_STYLES, safe_label
+from .figures import FONT_PT, PALETTE, SERIES_COLOURS, SERIES_STYLES, SVG_DPI, TITLE_PT, safe_label
+from .svgplot import Figure
 
 #: The report's palette (:data:`omotion.reports.figures.PALETTE`, Okabe–Ito): its four series colours
 #: first, then orange, sky blue and black (yellow left out: too light on white).
@@ -25,6 +26,9 @@ TREND_COLOURS = (*SERIES_COLOURS, PALETTE["orange"], PALETTE["sky_blue"], PALETT
 #: The report's series line styles.
 TREND_STYLES = SERIES_STYLES
 TREND_MARKERS = ("o", "s", "^", "D", "v", "P", "X")
+#: The time axis's origin: sessions are placed at their day number from it (matplotlib's date axis
+#: origin, so the positions are the ones its ``date2num`` gave).
+_EPOCH = _dt.datetime(1970, 1, 1)
 
 
 def _utc_naive(d: _dt.datetime) -> _dt.datetime:
@@ -44,6 +48,7 @@ def rom_trend_figure(
     xlabel: str,
     ylabel: str,
     decimal_comma: bool = False,
+    name: str = "trend",
 ) -> Figure:
     """Range of motion per angle across one subject's sessions.
 
@@ -60,16 +65,24 @@ def rom_trend_figure(
         Axis titles (already in the report's language).
     decimal_comma : bool
         The y axis's numbers with a decimal comma (Turkish).
+    name : str
+        Prefix of the figure's SVG ids (unique in the page: one per subject).
     """
     n = len(tick_labels)
     if any(len(v) != n for v in series.values()) or (dates is not None and len(dates) != n):
         raise ValueError("rom_trend_figure: every series and the dates need one value per session")
-    fig = Figure(figsize=(7.0, 2.9), dpi=100)
-    ax = fig.subplots(gridspec_kw={"left": 0.09, "right": 0.8, "top": 0.95, "bottom": 0.3})
+    fig = Figure(
+        7.0,
+        2.9,
+        name=name,
+        lang="tr" if decimal_comma else "en",
+        font_pt=FONT_PT,
+        title_pt=TITLE_PT,
+        dpi=SVG_DPI,
+    )
+    ax = fig.add_axes((0.09, 0.3, 0.71, 0.65))
     if dates is not None:
-        from matplotlib.dates import date2num
-
-        x = [float(date2num(_utc_naive(d))) for d in dates]
+        x = [(_utc_naive(d) - _EPOCH).total_seconds() / 86400.0 for d in dates]
     else:
         x = [float(i) for i in range(n)]
     for k, (angle, values) in enumerate(series.items()):
@@ -83,22 +96,19 @@ def rom_trend_figure(
             markersize=5,
             linewidth=1.6,
             label=safe_label(angle, 24),
+            with_line=True,
         )
     # one tick per session; sessions of the same day share their label (drawn once)
     shown = [lab if i == 0 or lab != tick_labels[i - 1] else "" for i, lab in enumerate(tick_labels)]
-    ax.set_xticks(x, [safe_label(s, 24) for s in shown], rotation=30, ha="right", fontsize=MIN_FONT_PT)
+    ax.xticks_fixed = (x, [safe_label(s, 24) for s in shown])
+    ax.xtick_rotation = 30.0
     if n:
         lo, hi = min(x), max(x)
         pad = max((hi - lo) * 0.06, 0.5)
-        ax.set_xlim(lo - pad, hi + pad)
-    ax.set_xlabel(xlabel, fontsize=9)
-    ax.set_ylabel(ylabel, fontsize=9)
-    ax.tick_params(axis="y", labelsize=MIN_FONT_PT)
-    if decimal_comma:
-        from matplotlib.ticker import FuncFormatter
-
-        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}".replace(".", ",")))
-    ax.grid(True, alpha=0.3)
+        ax.xlim = (lo - pad, hi + pad)
+    ax.xlabel, ax.ylabel = xlabel, ylabel
+    ax.nbins = (6, 5)
+    ax.grid_axes = "xy"
     if series:
-        ax.legend(fontsize=MIN_FONT_PT, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+        ax.legend_loc = "outside right"
     return fig

@@ -55,6 +55,8 @@ class Line:
     zorder: float = 2.0
     marker: str | None = None
     markersize: float = 6.0
+    #: with a ``marker``: the line is drawn too, the markers on it (else the markers alone)
+    with_line: bool = False
 
     def get_xdata(self) -> np.ndarray:
         return self.x
@@ -96,6 +98,51 @@ def _dash_array(style: object, lw: float) -> str | None:
     else:
         seq = style[1]
     return " ".join(f"{v * lw:.2f}" for v in seq)
+
+
+def _marker_path(marker: str, r: float) -> str:
+    """SVG path (relative, from the marker's centre) of a matplotlib marker of size ``2 r`` points:
+    ``o`` circle, ``s`` square, ``D`` diamond, ``^``/``v`` triangles, ``P`` filled plus, ``X`` filled x
+    (matplotlib's shapes and sizes: a circle's diameter, a square's side, a triangle's height and
+    width are the marker size; a diamond is that square turned 45°).
+    """
+    if marker == "o":
+        return f"m{-r:.2f} 0a{r:.2f} {r:.2f} 0 1 0 {2 * r:.2f} 0a{r:.2f} {r:.2f} 0 1 0 {-2 * r:.2f} 0z"
+    if marker == "s":
+        return f"m{-r:.2f} {-r:.2f}h{2 * r:.2f}v{2 * r:.2f}h{-2 * r:.2f}z"
+    if marker == "D":
+        d = r * math.sqrt(2.0)
+        return f"m0 {-d:.2f}l{d:.2f} {d:.2f}l{-d:.2f} {d:.2f}l{-d:.2f} {-d:.2f}z"
+    if marker in ("P", "X"):
+        a = r / 3.0  # half the arm's width: the arms are a third of the size wide
+        pts = [
+            (a, r),
+            (a, a),
+            (r, a),
+            (r, -a),
+            (a, -a),
+            (a, -r),
+            (-a, -r),
+            (-a, -a),
+            (-r, -a),
+            (-r, a),
+            (-a, a),
+            (-a, r),
+        ]
+        if marker == "X":
+            c = math.sqrt(0.5)
+            pts = [(c * (x - y), c * (x + y)) for x, y in pts]
+        return (
+            "m"
+            + "l".join(
+                f"{x1 - x0:.2f} {y1 - y0:.2f}"
+                for (x0, y0), (x1, y1) in zip([(0.0, 0.0), *pts[:-1]], pts, strict=True)
+            )
+            + "z"
+        )
+    if marker == "v":
+        return f"m{-r:.2f} {-r:.2f}h{2 * r:.2f}l{-r:.2f} {2 * r:.2f}z"
+    return f"m0 {-r:.2f}l{r:.2f} {2 * r:.2f}h{-2 * r:.2f}z"  # ^ (and any other: a triangle up)
 
 
 def nice_ticks(
@@ -197,8 +244,10 @@ class Axes:
         self.xticks_fixed: tuple[list[float], list[str]] | None = None
         self.sharex: Axes | None = None
         self.hide_xticklabels = False
-        self.legend_loc: str | None = None
+        self.legend_loc: str | None = None  # "best", or "outside right" (beside the axes, no frame)
         self.nbins = (6, 4)
+        #: x tick labels turned this many degrees counter-clockwise, their ends at the ticks
+        self.xtick_rotation = 0.0
 
     # -- what is drawn
     def get_position(self):
@@ -216,6 +265,7 @@ class Axes:
         zorder=2.0,
         marker=None,
         markersize=6.0,
+        with_line=False,
     ) -> Line:
         ln = Line(
             np.asarray(x, float),
@@ -227,10 +277,11 @@ class Axes:
             zorder,
             marker,
             markersize,
+            with_line,
         )
         self.lines.append(ln)
         if label:
-            kind = "marker" if marker else "line"
+            kind = "marker" if marker and not with_line else "line"
             self._legend_items.append((kind, label, ln))
         return ln
 
@@ -431,7 +482,20 @@ class Axes:
         tk += [f"M{bx:.2f} {v:.2f}h{-TICK_LENGTH}" for v in Y(yt)]
         out.append(f'<path d="{"".join(tk)}" stroke="#000000" stroke-width="{SPINE_WIDTH}"/>')
         fs = self.figure.font_pt
-        if not self.hide_xticklabels:
+        below = (CAP + DESCENT) * fs  # the x tick labels' height under the tick labels' top
+        if not self.hide_xticklabels and self.xtick_rotation:
+            # matplotlib's default rotation mode: the rotated label's bounding box right-aligned at the
+            # tick, its top at the pad; the baseline's end is then cap·cos θ lower, descent·sin θ left
+            th = math.radians(self.xtick_rotation)
+            top = by + bh + TICK_LENGTH + TICK_PAD
+            for v, s in zip(X(xt), xl, strict=True):
+                x = float(v) - DESCENT * fs * math.sin(th)
+                texts.append(
+                    Text(s, x, top + CAP * fs * math.cos(th), fs, "right", rotation=-self.xtick_rotation)
+                )
+                w = font.text_width(s) * fs / font.units_per_em
+                below = max(below, w * math.sin(th) + (CAP + DESCENT) * fs * math.cos(th))
+        elif not self.hide_xticklabels:
             for v, s in zip(X(xt), xl, strict=True):
                 texts.append(Text(s, float(v), by + bh + TICK_LENGTH + TICK_PAD + CAP * fs, fs, "center"))
         widest = 0.0
@@ -439,7 +503,7 @@ class Axes:
             texts.append(Text(s, bx - TICK_LENGTH - TICK_PAD, float(v) + CAP * fs / 2, fs, "right"))
             widest = max(widest, font.text_width(s) * fs / font.units_per_em)
         if self.xlabel:
-            y = by + bh + TICK_LENGTH + TICK_PAD + (CAP + DESCENT) * fs + LABEL_PAD + CAP * fs
+            y = by + bh + TICK_LENGTH + TICK_PAD + below + LABEL_PAD + CAP * fs
             texts.append(Text(self.xlabel, bx + bw / 2, y, fs, "center"))
         if self.ylabel:
             x = bx - TICK_LENGTH - TICK_PAD - widest - LABEL_PAD - DESCENT * fs
@@ -455,23 +519,28 @@ class Axes:
             elif va == "bottom":
                 py -= DESCENT * fs
             texts.append(Text(s, px, py, fs, ha, color=colour))
-        if self.legend_loc and self._legend_items:
+        if self.legend_loc == "outside right" and self._legend_items:
+            self.figure._legend_svg(
+                out, texts, self._legend_items, 1, axes=self, X=X, Y=Y, handlelength=2.0, outside=True
+            )
+        elif self.legend_loc and self._legend_items:
             self.figure._legend_svg(out, texts, self._legend_items, None, axes=self, X=X, Y=Y)
 
     def _line_svg(self, ln: Line, X, Y) -> str:
         x, y = X(ln.x), Y(ln.y)
         ok = np.isfinite(x) & np.isfinite(y)
+        markers = ""
         if ln.marker:
-            r = ln.markersize / 2
-            if ln.marker == "v":
-                tri = f"m{-r:.2f} {-r:.2f}h{2 * r:.2f}l{-r:.2f} {2 * r:.2f}z"
-            else:
-                tri = f"m0 {-r:.2f}l{r:.2f} {2 * r:.2f}h{-2 * r:.2f}z"
-            d = "".join(f"M{a:.2f} {b:.2f}{tri}" for a, b in zip(x[ok].tolist(), y[ok].tolist(), strict=True))
-            return (
+            shape = _marker_path(ln.marker, ln.markersize / 2)
+            d = "".join(
+                f"M{a:.2f} {b:.2f}{shape}" for a, b in zip(x[ok].tolist(), y[ok].tolist(), strict=True)
+            )
+            markers = (
                 f'<path d="{d}" fill="{ln.color}" stroke="{ln.color}" stroke-width="1" '
                 'stroke-linejoin="miter"/>'
             )
+            if not ln.with_line:
+                return markers
         parts = []
         for a, b in _runs(ok):
             if b - a >= 2:
@@ -480,7 +549,7 @@ class Axes:
         extra = f' stroke-dasharray="{dash}"' if dash else ""
         return (
             f'<path d="{"".join(parts)}" fill="none" stroke="{ln.color}" stroke-width="{ln.linewidth}" '
-            f'stroke-linecap="{"butt" if dash else "square"}" stroke-linejoin="round"{extra}/>'
+            f'stroke-linecap="{"butt" if dash else "square"}" stroke-linejoin="round"{extra}/>' + markers
         )
 
     def _raster(self, px, py, colour, alpha, s2, box) -> str:
@@ -614,6 +683,7 @@ class Figure:
         Y=None,
         handlelength: float = 3.0,
         markerscale: float = 1.0,
+        outside: bool = False,
     ) -> None:
         font = load_font()
         fs = self.font_pt
@@ -640,6 +710,11 @@ class Figure:
         if axes is None:
             x0 = (fw - total_w) / 2
             y0 = 0.2 * fs + 0.4 * fs
+        elif outside:
+            # matplotlib's loc="upper left", bbox_to_anchor=(1.01, 1) of the axes, frameon=False: the
+            # box's corner past the border pad (0.5 em) and the box's own pad (0.4 em)
+            bx, by, bw, _ = axes._box()
+            x0, y0 = bx + 1.01 * bw + 0.9 * fs, by + 0.9 * fs
         else:
             bx, by, bw, bh = axes._box()
             bp = 0.4 * fs
@@ -706,6 +781,9 @@ class Figure:
                     f'<path d="M{hx:.2f} {cy:.2f}h{hl:.2f}" stroke="{style.color}" '
                     f'stroke-width="{style.linewidth}"{extra}/>'
                 )
+                if style.marker and style.with_line:
+                    shape = _marker_path(style.marker, style.markersize / 2)
+                    out.append(f'<path d="M{hx + hl / 2:.2f} {cy:.2f}{shape}" fill="{style.color}"/>')
             elif kind == "marker":
                 rr = style.markersize / 2
                 mx = hx + hl / 2
