@@ -20,8 +20,6 @@ from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from . import __version__
-from .config import config_hashes, json_sha256
 from .errors import BatchError
 
 if TYPE_CHECKING:  # imported where used: the batch starts the forkserver (pool_context) before them
@@ -123,6 +121,11 @@ class Task:
 
 def identity() -> tuple[str, str]:
     """(omotion version, sha256 of the configs) of this process: what a study's rows depend on."""
+    # imported here: the version's importlib.metadata and the configs' modules (~0.06 CPU-s) are not
+    # needed to start the forkserver, which the CLI does first (its preload is the batch's lead)
+    from . import __version__
+    from .config import config_hashes, json_sha256
+
     return __version__, json_sha256(config_hashes())
 
 
