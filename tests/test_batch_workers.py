@@ -162,7 +162,15 @@ from omotion.executors import PRELOAD, limit_threads
 limit_threads()
 opts = RunOptions(filters=("paper",), pdf=False)
 r = run_session(sys.argv[1], sys.argv[2], options=opts, raise_errors=False)
+# what a one-sensor session never needs (a plotting library, the cluster client, the study's own report,
+# the CLI, the simulator, the multi-sensor stages): imported by a session, it would be preloaded or paid
+# in every worker's first session
+NOT_A_SESSIONS = ("matplotlib", "PIL", "dask", "distributed", "omotion.reports.study", "omotion.cli",
+                  "omotion.simulation", "omotion.anatomy", "omotion.jointrun", "omotion.multirun")
 session = {"status": r.status, "matplotlib": sorted(m for m in sys.modules if m.startswith("matplotlib"))[:3],
+           "unneeded": sorted(m for m in sys.modules if m.split(".")[0] in NOT_A_SESSIONS
+                              or any(m == p or m.startswith(p + "_") or m.startswith(p + ".")
+                                     for p in NOT_A_SESSIONS if "." in p))[:5],
            "preload": [m for m in PRELOAD if m not in sys.modules]}
 prepare_study_files(opts)
 print(json.dumps({**session, "after": "omotion.reports.study_figures" in sys.modules,
@@ -185,6 +193,7 @@ def test_a_session_imports_no_matplotlib_and_the_study_files_are_prepared_ahead(
     d = json.loads(p.stdout)
     assert d["status"] == "ok"
     assert d["matplotlib"] == [], "a session imported matplotlib: add it to executors.PRELOAD"
+    assert d["unneeded"] == [], f"a one-sensor session imported {d['unneeded']}: import them where used"
     assert "matplotlib.backends.backend_svg" not in PRELOAD
     # every preloaded module is one a session imports (numba's target, loaded by its kernels, aside):
     # a name listed here would be preloaded for nothing, on the path before every worker's start
