@@ -43,6 +43,23 @@ MODES = {
     "jobs 2": ["--jobs", "2"],
     "dask local 2": ["--executor", "dask", "--jobs", "2"],
 }
+#: Modes run only when named in ``--modes``: ``jobs 2 threads`` is ``--jobs 2`` with each session's own
+#: threads left on (the MCAP zstd threads, the paper pipeline's worker thread, the smoother's parallel
+#: passes; BLAS still one thread), the A/B of ``executors.limit_threads`` on an idle machine: whether a
+#: worker's threads fill the other core while that worker waits (fsync) or runs alone (the last session)
+EXTRA_MODES = {"jobs 2 threads": ["--jobs", "2"]}
+_CLI = "from omotion.cli.main import cli; cli()"
+#: the same CLI with the study's tasks built with ``one_thread=False`` and the forkserver's environment
+#: limited to BLAS and OpenMP (the bench's patch of the batch process; the product has no such switch)
+_CLI_THREADS = (
+    "import omotion.executors as E\n"
+    "E.ONE_THREAD_ENV = {k: v for k, v in E.ONE_THREAD_ENV.items() if k != 'OMOTION_MCAP_THREADS'}\n"
+    "_init = E.Task.__init__\n"
+    "def _threads(self, *a, **k):\n"
+    "    _init(self, *a, **k)\n"
+    "    object.__setattr__(self, 'one_thread', False)\n"
+    "E.Task.__init__ = _threads\n" + _CLI
+)
 
 
 def _load() -> str:
@@ -105,14 +122,21 @@ def _idle_share(spans: list[tuple[float, float]], jobs: int) -> float:
 
 
 def _batch(
-    study: Path, out: Path, args: list[str], env: dict[str, str], filters: list[str], jobs: int
+    study: Path,
+    out: Path,
+    args: list[str],
+    env: dict[str, str],
+    filters: list[str],
+    jobs: int,
+    threads: bool = False,
 ) -> dict[str, float]:
     """One ``omotion batch`` as a process: its wall time, the CPU time of the whole process tree
     (user + system), the sessions' own CPU time (the sum of each session's, from ``--json``), the
     study's serial parts (before the first session, after the last), and where the wall went (the
     lead-in, the tail and the workers' idle share: :func:`_idle_share`), s.
     """
-    argv = [sys.executable, "-c", "from omotion.cli.main import cli; cli()", "-q", "batch", str(study)]
+    code = _CLI_THREADS if threads else _CLI
+    argv = [sys.executable, "-c", code, "-q", "batch", str(study)]
     argv += ["-o", str(out), *filters, "--no-pdf", "--json", *args]
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
@@ -139,14 +163,17 @@ def _batch(
 
 
 def _jobs(mode: str) -> int:
-    return int(MODES[mode][MODES[mode].index("--jobs") + 1])
+    args = {**MODES, **EXTRA_MODES}[mode]
+    return int(args[args.index("--jobs") + 1])
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--sessions", type=int, default=20)
     ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("--modes", default=",".join(MODES), help="comma-separated, of: " + ", ".join(MODES))
+    ap.add_argument(
+        "--modes", default=",".join(MODES), help="comma-separated, of: " + ", ".join([*MODES, *EXTRA_MODES])
+    )
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per session")
     ap.add_argument("--rate", type=float, default=50.0, help="sample rate, Hz")
     ap.add_argument("--filter", default="paper", help="filter(s), comma-separated; 'default': as omotion run")
@@ -202,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
             # the modes in another order each round (rotated), so that no mode always runs first
             for m in modes[r % len(modes) :] + modes[: r % len(modes)]:
                 out = root / f"out-{m.replace(' ', '-')}-{r}"
-                x = _batch(study, out, MODES[m], env, filters, _jobs(m))
+                x = _batch(study, out, {**MODES, **EXTRA_MODES}[m], env, filters, _jobs(m), m in EXTRA_MODES)
                 runs[m].append(x)
                 row = (
                     f"  round {r + 1} {m:14s} {x['wall']:7.1f} s wall {x['cpu']:7.1f} s CPU "
