@@ -20,7 +20,7 @@ numbers follow the language (decimal comma in Turkish). Text taken from an input
 needed), no date and no creator URL, so it can be inlined into a self-contained page.
 
 :func:`_new` and :func:`figure_svg` still take matplotlib figures for the figure builders of other
-modules (joint angles, the study trend); matplotlib is imported only then.
+modules (joint angles, segments); matplotlib is imported only then.
 """
 
 from __future__ import annotations
@@ -715,7 +715,7 @@ def error_figure(
 
 
 # --------------------------------------------------------------------------------------------------
-# matplotlib figures of other modules (joint angles, the study trend): imported only when used
+# matplotlib figures of other modules (joint angles, segments): imported only when used
 # --------------------------------------------------------------------------------------------------
 
 
