@@ -21,6 +21,10 @@ Input handling, decided once here for every filter:
   each filter treats them as "no magnetometer sample" (documented per filter). A NaN or infinite
   accelerometer or gyroscope sample is a fault ingest should have reported: ``fuse`` raises a
   FusionError naming the first bad sample index and time rather than guessing.
+* **Sensor check.** After the calibration, :func:`omotion.fusion.sensor_check.require_sensors`:
+  gravity's norm at the still poses, and the gyroscope's turn between still poses against the
+  accelerometer's; a unit or axis mistake (°/s read as rad/s, an axis of the wrong sign, g read as
+  m/s²) is a FusionError naming what the data fit, a session it cannot judge passes.
 * **Time.** ``dt_s`` comes from the timestamps (``dt_s[0]`` is the median period); timestamps must be
   strictly increasing.
 
@@ -128,6 +132,10 @@ def prepare_inputs(recording: Recording, calibration: Calibration | None = None)
             metrics = calibration.mag.metrics
             dip_v = None if metrics is None else metrics.dip_deg
             dip = float(dip_v) if dip_v is not None else None
+    # the sensors measure what their units say (gravity at rest; the gyroscope turns as gravity does)
+    from .sensor_check import require_sensors
+
+    require_sensors(recording)
     gyr = np.asarray(recording.gyr, dtype=float)
     acc = np.asarray(recording.acc, dtype=float)
     mag = None if recording.mag is None else np.asarray(recording.mag, dtype=float)
