@@ -36,7 +36,8 @@ def test_fuse_refuses_all_zero_acc(zero, name):
 
 
 def test_smoother_refuses_all_zero_acc_given_directly(zero):
-    inputs = prepare_inputs(dataclasses.replace(zero, acc=np.full_like(zero.acc, 1e-3)))  # not all zero
+    # inputs of a working sensor (prepare_inputs refuses a zero or tiny acc itself), then zeroed
+    inputs = prepare_inputs(simulate("rest", duration_s=3.0, seed=2))
     inputs = dataclasses.replace(inputs, acc=np.zeros_like(inputs.acc))
     with pytest.raises(FusionError, match=r"reads 0 in every sample.*found \|acc\| = 0 in all 300"):
         run_smoother(inputs)
