@@ -175,6 +175,15 @@ def test_a_typo_in_the_config_is_refused(tmp_path, monkeypatch):
         load_params()
 
 
+def test_a_threshold_out_of_range_is_refused(tmp_path, monkeypatch):
+    site = tmp_path / "configs"
+    (site / "fusion").mkdir(parents=True)
+    (site / "fusion" / "sensor_check.toml").write_text("max_residual_deg = -1\n")
+    monkeypatch.setenv("OMOTION_CONFIG_DIR", str(site))
+    with pytest.raises(ConfigError, match="out of range.*found max_residual_deg = -1"):
+        load_params()
+
+
 def test_omotion_run_of_a_mislabelled_export_exits_1_with_the_unit(tmp_path):
     """As a user meets it: an export whose header says rad/s over °/s values."""
     env = {**os.environ, "OMOTION_CALIBRATION_STORE": str(tmp_path / "store")}

@@ -67,35 +67,70 @@ CONFIG_NAME = "fusion/sensor_check.toml"
 
 @dataclass(frozen=True)
 class SensorCheckParams:
-    """Thresholds of the sensor check (``configs/fusion/sensor_check.toml``; module docstring)."""
+    """Thresholds of the sensor check (``configs/fusion/sensor_check.toml``; module docstring).
 
-    #: False: no check (a sensor that moves as this model does not describe).
+    Attributes
+    ----------
+    enabled
+        False: no check, for a sensor that moves as this model does not describe (default True).
+    bin_s
+        Length of the bins of the still-pose search (the accelerometer's mean and spread per bin), s
+        (default 0.1).
+    still_std_g
+        A still bin: every accelerometer axis's standard deviation below this, g (default 0.02) ...
+    still_norm_tol
+        ... its norm within this fraction of the recording's gravity, 1 (default 0.03) ...
+    still_turn_deg
+        ... and its direction within this angle of both neighbours' (5°/s at 0.1 s bins), deg
+        (default 0.5).
+    still_min_bins
+        Bins in a still pose, at least, count (default 3).
+    acc_min_g
+        Gravity's norm at the still poses must be at least this, g (default 0.5).
+    acc_max_g
+        ... and at most this, g (default 2).
+    max_gap_s
+        Two still poses further apart than this are not paired (the bias drift), s (default 300).
+    min_turn_deg
+        A pair is informative when gravity turned (measured or predicted) by more than this, deg
+        (default 10).
+    min_pairs
+        Informative pairs needed for a verdict on the gyroscope, count (default 3).
+    max_residual_deg
+        Median residual of the informative pairs above which the gyroscope is refused, deg (default 20).
+    max_pairs
+        Pairs used at the most, spread over the recording (a day-long one has thousands), count
+        (default 60).
+    explain_deg
+        A transformation of the gyroscope "explains" the data when its median residual is below this,
+        deg (default 5).
+    """
+
     enabled: bool = True
-    #: Bins of the still-pose search, s (the accelerometer's mean and spread per bin).
     bin_s: float = 0.1
-    #: A still bin: every axis's standard deviation below this fraction of g ...
     still_std_g: float = 0.02
-    #: ... its norm within this fraction of the recording's gravity ...
     still_norm_tol: float = 0.03
-    #: ... and its direction within this angle of both neighbours' (5°/s at 0.1 s bins), deg.
     still_turn_deg: float = 0.5
-    #: Bins in a still pose, at least.
     still_min_bins: int = 3
-    #: Gravity's norm at the still poses must lie in this range, g.
     acc_min_g: float = 0.5
     acc_max_g: float = 2.0
-    #: Two still poses further apart than this are not paired (the bias drift), s.
     max_gap_s: float = 300.0
-    #: A pair is informative when gravity turned (measured or predicted) by more than this, deg.
     min_turn_deg: float = 10.0
-    #: Informative pairs needed for a verdict.
     min_pairs: int = 3
-    #: Median residual of the informative pairs above which the gyroscope is refused, deg.
     max_residual_deg: float = 20.0
-    #: Pairs used at the most (spread over the recording; a day-long one has thousands).
     max_pairs: int = 60
-    #: A transformation of the gyroscope "explains" the data when its median residual is below this, deg.
     explain_deg: float = 5.0
+
+    def __post_init__(self) -> None:
+        positive = [f.name for f in fields(self) if f.name != "enabled" and not getattr(self, f.name) > 0]
+        if positive or not self.acc_min_g < self.acc_max_g:
+            raise ConfigError(
+                "sensor check parameters out of range",
+                where=CONFIG_NAME,
+                expected="every threshold > 0 and acc_min_g < acc_max_g",
+                found=", ".join(f"{n} = {getattr(self, n)!r}" for n in positive)
+                or f"acc_min_g = {self.acc_min_g}, acc_max_g = {self.acc_max_g}",
+            )
 
 
 def load_params(overrides: Mapping[str, Any] | None = None) -> SensorCheckParams:
