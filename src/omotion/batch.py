@@ -64,6 +64,7 @@ from .studyplan import (  # the study's inputs and their order (public from here
     _read_input,
     discover_sessions,
     order_sessions,
+    same_recordings,
     session_identity,
 )
 from .studytable import study_csv_text, write_study_csv
@@ -948,11 +949,17 @@ def _run_study_locked(
         tasks.append(Task(str(f), str(out / sub), opts, rel.as_posix(), expect, one_thread))
     # the sessions of one device in start order (each may reuse an earlier one's calibration), the
     # longest work first
-    order = order_sessions(
-        [session_identity(f, opts.profile) for f in files],
-        [_input_bytes(f) for f in files],
-        [t.name for t in tasks],
-    )
+    identities = [session_identity(f, opts.profile) for f in files]
+    twice = same_recordings(identities, [t.name for t in tasks])
+    if twice:
+        raise BatchError(
+            "the same recording is in the study more than once (same device serial and start time): "
+            "every study statistic would count it twice; keep one file of each",
+            where=str(root),
+            expected="one file per recording",
+            found="; ".join(" = ".join(g) for g in twice),
+        )
+    order = order_sessions(identities, [_input_bytes(f) for f in files], [t.name for t in tasks])
     schedule = Schedule(len(tasks), order.after, order.priority)
     # the study files' imports, ahead (nothing of them is left for the end): while the local workers'
     # forkserver preloads; on an external cluster (warm, waiting) once the sessions are handed out

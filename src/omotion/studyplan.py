@@ -114,6 +114,19 @@ def session_identity(path: Path, profile: str | None = None) -> tuple[str, str]:
         return "", ""
 
 
+def same_recordings(identities: Sequence[tuple[str, str]], names: Sequence[str]) -> list[list[str]]:
+    """Groups (of two or more names) of the sessions that are one recording: the same device serial
+    and the same start time (a device starts one session at a time). A copy of an export under
+    another name, or an export beside its own session.mcap, would be counted twice in every study
+    statistic. Sessions without a serial or a start time are never grouped.
+    """
+    groups: dict[tuple[str, str], list[str]] = {}
+    for (serial, start), name in zip(identities, names, strict=True):
+        if serial and start:
+            groups.setdefault((serial, start), []).append(name)
+    return [sorted(g) for g in groups.values() if len(g) > 1]
+
+
 @dataclass(frozen=True)
 class SessionOrder:
     """How a study's sessions are scheduled (indices into the study's session list).
