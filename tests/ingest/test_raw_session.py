@@ -155,17 +155,58 @@ def test_failure_at_the_end_leaves_no_file_and_the_same_message(tmp_path, monkey
     assert list(out.parent.iterdir()) == []  # no session, no .partial, no spool
 
 
-def test_failure_mid_file_leaves_no_file_and_the_same_message(tmp_path, monkeypatch):
-    """A NUL byte deep in the file: refused when its block is read, after earlier blocks were written."""
-    p = literal(tmp_path, rows(3000), name="nul.txt")
+@pytest.mark.parametrize("n, block", [(3000, 8 * LINE), (30_000, 1 << 16)])
+def test_failure_mid_file_leaves_no_file_and_the_same_message(tmp_path, monkeypatch, n, block):
+    """A NUL byte deep in the file: refused when its block is read, after earlier blocks were written
+    (30,000 rows: with chunks on the writer's threads, dropped when the writer aborts).
+    """
+    p = literal(tmp_path, rows(n), name="nul.txt")
     data = bytearray(p.read_bytes())
     data[len(data) - 500] = 0
     p.write_bytes(bytes(data))
     out = tmp_path / "out" / "s.mcap"
     out.parent.mkdir()
-    msg = _streamed(p, out, 8 * LINE, monkeypatch)
-    assert msg.startswith("IngestError: nul.txt:3006: binary file") and "NUL byte at byte offset" in msg
+    msg = _streamed(p, out, block, monkeypatch)
+    line = data[: len(data) - 500].count(b"\n") + 1  # 3006 for 3000 rows
+    assert msg.startswith(f"IngestError: nul.txt:{line}: binary file") and "NUL byte at byte offset" in msg
     assert msg == _whole(p, tmp_path / "ref.mcap", monkeypatch)
+    assert list(out.parent.iterdir()) == []
+
+
+_WRITE_FAILS = r"""
+import errno, resource, signal, sys, traceback
+from pathlib import Path
+from omotion.ingest import raw_stream
+from omotion.ingest.raw_session import ingest_raw
+raw_stream.BLOCK_BYTES = 1 << 16
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG instead
+resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 19, resource.RLIM_INFINITY))
+try:
+    ingest_raw(sys.argv[1], sys.argv[2], truth=False)
+except OSError as exc:
+    tb = "".join(traceback.format_tb(exc.__traceback__))
+    print(errno.errorcode[exc.errno], exc.filename, "emitter" if "in _run" in tb else "caller")
+    sys.exit(3)
+"""
+
+
+def test_a_write_failing_on_the_writers_thread_is_raised_and_leaves_nothing(tmp_path):
+    """A real failed write (the file size limit, EFBIG) of a chunk written by the writer's thread
+    while the caller parses the next block: raised to the caller with the output named, the
+    writer aborted, nothing left (no session, no .partial, no spool). 60,000 rows in 64 kB blocks;
+    the data section passes 512 kB after ~20,000 samples.
+    """
+    import subprocess
+    import sys
+
+    p = literal(tmp_path, rows(60_000), name="big.txt")
+    out = tmp_path / "out" / "s.mcap"
+    out.parent.mkdir()
+    res = subprocess.run(
+        [sys.executable, "-c", _WRITE_FAILS, str(p), str(out)], capture_output=True, text=True, timeout=300
+    )
+    assert res.returncode == 3, res.stdout + res.stderr
+    assert res.stdout.split() == ["EFBIG", str(out), "emitter"]
     assert list(out.parent.iterdir()) == []
 
 

@@ -204,6 +204,73 @@ def check_times(time_ns: Any, where: str) -> np.ndarray:
     return t
 
 
+#: Blocks of ``append(wait=False)`` handed to the emitter thread and not yet written, at most: the one
+#: it writes and one waiting. A block's samples are ~80 B each (its records, 347 + 100 B, are made a
+#: chunk at a time on the compression threads), so two 4 MiB blocks of text hold ~6 MB.
+_EMIT_BLOCKS = 2
+
+
+class _Emitter:
+    """The thread that cuts the blocks of ``append(wait=False)`` into chunks and hands them to the chunk
+    writer (whose threads fill and compress them; this one writes them in order): the caller parses
+    the next block meanwhile instead of waiting for the compression (the chunk writer keeps at most
+    2 × threads chunks in flight, so without this thread the caller waited for all but the last few
+    chunks of every block, and the parse and the compression did not overlap).
+
+    ``emit`` is called with each piece, in order, on this thread only. The first error it raises is
+    kept (every later piece is dropped) and raised by every later :meth:`put`, :meth:`wait` and
+    :meth:`stop`: a writer whose chunk failed never closes into a file missing it.
+    """
+
+    def __init__(self, emit: Callable[[Samples], None]) -> None:
+        import queue
+        import threading
+
+        self._emit = emit
+        self._todo: queue.Queue[list[Samples] | None] = queue.Queue(maxsize=_EMIT_BLOCKS - 1)
+        self._error: BaseException | None = None
+        self._cancel = False
+        self._thread = threading.Thread(target=self._run, name="omotion-mcap-emit", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            pieces = self._todo.get()
+            try:
+                if pieces is None:
+                    return
+                for s in pieces:
+                    if self._error is not None or self._cancel:
+                        break
+                    self._emit(s)
+            except BaseException as exc:  # kept for the caller's thread (a failed write, ENOSPC)
+                self._error = exc
+            finally:
+                self._todo.task_done()
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            raise self._error
+
+    def put(self, pieces: list[Samples]) -> None:
+        """Hand one block's pieces over (waits while :data:`_EMIT_BLOCKS` blocks are not written)."""
+        self._raise()
+        self._todo.put(pieces)
+
+    def wait(self) -> None:
+        """Return once every piece handed over is written; raise the thread's error."""
+        self._todo.join()
+        self._raise()
+
+    def stop(self, *, cancel: bool = False) -> None:
+        """End the thread (``cancel``: drop what is not written yet, and any error)."""
+        self._cancel = self._cancel or cancel
+        self._todo.put(None)
+        self._thread.join()
+        if not cancel:
+            self._raise()
+
+
 # ------------------------------------------------------------------------------------------------
 # SessionWriter
 # ------------------------------------------------------------------------------------------------
@@ -272,6 +339,7 @@ class SessionWriter:
     """
 
     _deferred = False  # defer_metadata (a class default for the parts of omotion.mcap.multi)
+    _emitter: _Emitter | None = None  # the thread of append(wait=False), started by the first one
 
     def __init__(
         self,
@@ -395,6 +463,7 @@ class SessionWriter:
             )
         self._columns = cols
         if self._started:
+            self._settle()
             meta = dict(self._w.channels[self._extra_cid].metadata)
             meta["columns"] = dumps([c.meta() for c in cols])
             self._w.set_channel_metadata(self._extra_cid, meta)
@@ -407,12 +476,16 @@ class SessionWriter:
         before the data, see the module docstring); a later ``append`` is an error.
 
         ``wait=True`` (default): returns once the block's full chunks are compressed and written, so the
-        caller may reuse ``block``'s arrays. ``wait=False``: returns as soon as they are queued; the
-        writer's threads fill and compress them while the caller reads the next block (at most
-        2 × threads chunks in flight, the oldest waited for first), so the caller must not change
-        ``block``'s arrays afterwards. The bytes written are the same either way.
+        caller may reuse ``block``'s arrays. ``wait=False``: returns once the block is checked and cut
+        into chunks; a thread of the writer's (:class:`_Emitter`) fills, compresses and writes them
+        while the caller reads the next block (at most :data:`_EMIT_BLOCKS` blocks waiting: the caller
+        waits when it is that far ahead), so the caller must not change ``block``'s arrays afterwards.
+        An error of that thread (a failed write) is raised by the next call. The bytes written are
+        the same either way.
         """
         self._check_open()
+        if wait:
+            self._settle()
         if self._last_given:
             raise McapFormatError("append after the last block", where=self._where)
         where = f"{self._where} block {self._blocks}"
@@ -430,6 +503,9 @@ class SessionWriter:
             self._last_given = True
         if not self._started:
             self._start(s, complete=last)
+        # the chunks of this block: written here (wait) or handed to the emitter thread in one piece
+        pieces: list[Samples] = []
+        emit = self._emit if wait else pieces.append
         n = len(s)
         if n:
             self._last_t = int(s.t[-1])
@@ -442,18 +518,29 @@ class SessionWriter:
                 self._pending.append(s.part(0, i).copy())
                 self._pending_n += i
                 if self._pending_n == self._block or (last and i == n):
-                    self._emit_pending()
+                    self._emit_pending(emit)
             while n - i >= self._block:
-                self._emit(s.part(i, i + self._block))
+                emit(s.part(i, i + self._block))
                 i += self._block
             if i < n:
                 if last:
-                    self._emit(s.part(i, n))
+                    emit(s.part(i, n))
                 else:
                     self._pending.append(s.part(i, n).copy())
                     self._pending_n += n - i
         if wait:
             self._w.drain()  # every chunk of this block written: its arrays are free again
+        elif pieces:
+            if self._emitter is None:
+                self._emitter = _Emitter(self._emit)
+            self._emitter.put(pieces)
+
+    def _settle(self) -> None:
+        """Wait until the emitter thread has written every block handed to it (and raise its error):
+        before anything else touches the chunk writer.
+        """
+        if self._emitter is not None:
+            self._emitter.wait()
 
     def flush(self) -> None:
         """Write every appended sample in complete chunks and make the file durable (fsync)."""
@@ -465,6 +552,7 @@ class SessionWriter:
             )
         if not self._started:
             self._start(None, complete=False)
+        self._settle()
         self._emit_pending()
         self._w.drain()
         self._sync(first=not self._flushed)
@@ -485,6 +573,7 @@ class SessionWriter:
             )
         if not self._started:
             self._start(None, complete=False)
+        self._settle()
         self._w.add_metadata(name, encode_meta(dict(data)))
 
     def close(self) -> None:
@@ -494,6 +583,8 @@ class SessionWriter:
         try:
             if not self._started:
                 self._start(None, complete=True)
+            self._settle()
+            self._stop_emitter()
             self._finish_sensor()
             self._check_source()
             self._w.finish()
@@ -513,6 +604,7 @@ class SessionWriter:
         if self._closed:
             return
         self._closed = True
+        self._stop_emitter(cancel=True)
         self._w.close()
         try:
             self._fh.close()
@@ -522,6 +614,12 @@ class SessionWriter:
             self.partial_path.unlink(missing_ok=True)
 
     # internals ------------------------------------------------------------------------------------
+    def _stop_emitter(self, *, cancel: bool = False) -> None:
+        """End the emitter thread (``cancel``: the blocks not yet written are dropped; any error too)."""
+        if self._emitter is not None:
+            emitter, self._emitter = self._emitter, None
+            emitter.stop(cancel=cancel)
+
     def _init_sensor(
         self,
         info: SessionInfo,
@@ -791,6 +889,7 @@ class SessionWriter:
     def _require_samples_done(self) -> None:
         """An estimate is added only to an open writer by reference whose samples were all appended."""
         self._check_open()
+        self._settle()
         if getattr(self, "_source", None) is None or not self._last_given:
             raise McapFormatError(
                 "add_orientation writes into a fused file by reference after its last block",
@@ -891,11 +990,11 @@ class SessionWriter:
         )
         self._truth_written = True
 
-    def _emit_pending(self) -> None:
+    def _emit_pending(self, emit: Callable[[Samples], None] | None = None) -> None:
         if self._pending:
             s = self._pending[0] if len(self._pending) == 1 else Samples.concat(self._pending)
             self._pending, self._pending_n = [], 0
-            self._emit(s)
+            (emit or self._emit)(s)
 
     def _emit(self, s: Samples, topics: Sequence[Topic] | None = None) -> None:
         """One chunk per channel (of ``topics``, default all) for the samples ``s`` (at most one
