@@ -332,7 +332,21 @@ def main(argv: list[str] | None = None) -> int:
             f"wall streamed {t['stream_s']:.2f} s ({t['stream_s'] / t['read_csv_s']:.2f}× read_csv)",
             flush=True,
         )
+        print(ingest_verdict(t), flush=True)
     return 0
+
+
+def ingest_verdict(t: dict[str, float]) -> str:
+    """The line that decides issue 15 item 3: the wall time of what ``omotion ingest`` does with a text
+    export (the streamed ``ingest_raw``) against ``pandas.read_csv`` of the same file, best of each in
+    the same run.
+    """
+    ratio = t["stream_s"] / t["read_csv_s"]
+    verdict = "met" if ratio <= 3.0 else "NOT met"
+    return (
+        f"{'':>8s} => omotion ingest (streamed) wall {t['stream_s']:.2f} s = {ratio:.2f}× read_csv wall "
+        f"{t['read_csv_s']:.2f} s (same run, best of each): target ≤ 3× {verdict}"
+    )
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """The raw reader in blocks: the result does not depend on where the blocks end.
 
-``read_raw`` reads the file in blocks of :data:`omotion.ingest.raw_stream.BLOCK_BYTES` (4 MiB); with a
+``read_raw`` reads the file in blocks of :data:`omotion.ingest.raw_stream.BLOCK_BYTES` (1 MiB); with a
 block larger than the file it is the whole-file reader it replaced (one fast-path parse of the whole
 body, else one slow-path pass). Every file here — clean variants and one of each fault of the fault
 table — is read with that one block and with blocks of 1 byte, of about one line, of a few lines and of

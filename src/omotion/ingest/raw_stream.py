@@ -23,9 +23,13 @@ from ..errors import IngestError
 from .raw_findings import MAX_LINE_BYTES, NEWLINE
 from .raw_header import _count_byte, _long_line
 
-#: Bytes read per block (4 MiB, ~40,000 rows of the export): pandas' per-call cost is then < 1 % and
-#: a block's text, its parse and its table stay a few tens of MB whatever the file's length.
-BLOCK_BYTES = 1 << 22
+#: Bytes read per block (1 MiB, ~10,000 rows of the export): a block's text, its parse and its table
+#: stay a few MB whatever the file's length. Not larger: from ~2 MiB on, pandas' tokenizer grows its
+#: buffers into fresh pages for every block (1 h export, ``omotion ingest``: 8,900 page faults at 1 MiB,
+#: 26,600 at 2 MiB, 29,700 at 4 MiB; peak RSS 106 / 123 / 144 MB); not smaller: pandas' per-call
+#: cost (~0.5 ms) then shows (512 kB blocks: +25 % calling-thread CPU). docs/decisions.md, "Ingest
+#: overlap".
+BLOCK_BYTES = 1 << 20
 #: Most lines before the column header row (an export has ~20 ``#`` lines): a longer header is not an
 #: export (a log, a file of comments) and is refused before anything else is read.
 MAX_HEADER_LINES = 10_000

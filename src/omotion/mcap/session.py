@@ -205,9 +205,10 @@ def check_times(time_ns: Any, where: str) -> np.ndarray:
 
 
 #: Blocks of ``append(wait=False)`` handed to the emitter thread and not yet written, at most: the one
-#: it writes and one waiting. A block's samples are ~80 B each (its records, 347 + 100 B, are made a
-#: chunk at a time on the compression threads), so two 4 MiB blocks of text hold ~6 MB.
-_EMIT_BLOCKS = 2
+#: it writes and three waiting. A block's samples are ~80 B each (its records, 347 + 100 B, are made
+#: a chunk at a time on the compression threads), so four blocks of the streamed ingest (1 MiB of
+#: text, ~10,000 samples each) hold ~3 MB.
+_EMIT_BLOCKS = 4
 
 
 class _Emitter:
