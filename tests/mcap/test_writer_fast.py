@@ -72,3 +72,51 @@ def test_append_without_waiting_writes_the_same_bytes(tmp_path, monkeypatch) -> 
         )
         assert got == want
     assert len(want) > 1 << 20  # several chunks per block, not one
+
+
+def test_the_emitter_keeps_its_first_error_and_writes_nothing_after_it() -> None:
+    """An error of the emitter thread (a failed write) is raised by every later call, and no piece after
+    the failed one is emitted: a writer never closes into a file with a chunk missing.
+    """
+    import time
+
+    from omotion.mcap._emit import Emitter
+
+    done: list[int] = []
+
+    def emit(k: int) -> None:
+        if k == 3:
+            raise OSError(28, "No space left on device")
+        done.append(k)
+
+    e = Emitter(emit)  # type: ignore[arg-type]  (any piece type: the emitter only passes them on)
+    e.put([0, 1])  # type: ignore[list-item]
+    e.put([2, 3, 4])  # type: ignore[list-item]
+    with pytest.raises(OSError, match="No space"):
+        e.wait()
+    for call in (lambda: e.put([5]), e.wait, e.stop):  # type: ignore[list-item]
+        with pytest.raises(OSError, match="No space"):
+            call()
+    time.sleep(0.05)
+    assert done == [0, 1, 2]
+
+
+def test_the_emitter_stops_with_blocks_waiting_when_cancelled() -> None:
+    """``stop(cancel=True)`` (the writer's abort) returns without emitting what is still waiting."""
+    import threading
+
+    from omotion.mcap._emit import Emitter
+
+    gate = threading.Event()
+    done: list[int] = []
+
+    def emit(k: int) -> None:
+        gate.wait(5)
+        done.append(k)
+
+    e = Emitter(emit)  # type: ignore[arg-type]
+    e.put([0])  # type: ignore[list-item]
+    e.put([1, 2])  # type: ignore[list-item]
+    threading.Timer(0.05, gate.set).start()
+    e.stop(cancel=True)
+    assert done in ([0], [])  # the piece being emitted ends; nothing after it

@@ -32,10 +32,11 @@ is written at :meth:`~SessionWriter.close`, with the last :meth:`~SessionWriter.
 :func:`write_session` gives them: the same bytes as :func:`write_session` of the whole recording. Such
 a writer cannot :meth:`~SessionWriter.flush` (nothing is recoverable before it is closed).
 
-Length (~1,040 lines, kept whole for now): most of it is the one :class:`SessionWriter`, whose raw
-append, orientation topics, deferred metadata and summary share its open state (chunk writer, channel
-ids, time base, spool); the candidates to move out are the orientation-topic methods
-(``add_orientation``, ``add_orientation_blocks``) over a small writer protocol — not done yet.
+Length (~1,080 lines, kept whole for now; the thread of ``append(wait=False)`` is in :mod:`._emit`):
+most of it is the one :class:`SessionWriter`, whose raw append, orientation topics, deferred metadata
+and summary share its open state (chunk writer, channel ids, time base, spool); the candidates to move
+out are the orientation-topic methods (``add_orientation``, ``add_orientation_blocks``) over a small
+writer protocol — not done yet.
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ from ..conventions import NS_PER_S, UT_TO_T
 from ..errors import McapFormatError, OutputExistsError
 from ..records import Calibration, Orientation, QCReport, Recording, SessionInfo
 from ..spans import mask_to_intervals
+from ._emit import Emitter
 from ._topics import (
     ExtraColumn,
     ExtraTopic,
@@ -204,74 +206,6 @@ def check_times(time_ns: Any, where: str) -> np.ndarray:
     return t
 
 
-#: Blocks of ``append(wait=False)`` handed to the emitter thread and not yet written, at most: the one
-#: it writes and three waiting. A block's samples are ~80 B each (its records, 347 + 100 B, are made
-#: a chunk at a time on the compression threads), so four blocks of the streamed ingest (1 MiB of
-#: text, ~10,000 samples each) hold ~3 MB.
-_EMIT_BLOCKS = 4
-
-
-class _Emitter:
-    """The thread that cuts the blocks of ``append(wait=False)`` into chunks and hands them to the chunk
-    writer (whose threads fill and compress them; this one writes them in order): the caller parses
-    the next block meanwhile instead of waiting for the compression (the chunk writer keeps at most
-    2 × threads chunks in flight, so without this thread the caller waited for all but the last few
-    chunks of every block, and the parse and the compression did not overlap).
-
-    ``emit`` is called with each piece, in order, on this thread only. The first error it raises is
-    kept (every later piece is dropped) and raised by every later :meth:`put`, :meth:`wait` and
-    :meth:`stop`: a writer whose chunk failed never closes into a file missing it.
-    """
-
-    def __init__(self, emit: Callable[[Samples], None]) -> None:
-        import queue
-        import threading
-
-        self._emit = emit
-        self._todo: queue.Queue[list[Samples] | None] = queue.Queue(maxsize=_EMIT_BLOCKS - 1)
-        self._error: BaseException | None = None
-        self._cancel = False
-        self._thread = threading.Thread(target=self._run, name="omotion-mcap-emit", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while True:
-            pieces = self._todo.get()
-            try:
-                if pieces is None:
-                    return
-                for s in pieces:
-                    if self._error is not None or self._cancel:
-                        break
-                    self._emit(s)
-            except BaseException as exc:  # kept for the caller's thread (a failed write, ENOSPC)
-                self._error = exc
-            finally:
-                self._todo.task_done()
-
-    def _raise(self) -> None:
-        if self._error is not None:
-            raise self._error
-
-    def put(self, pieces: list[Samples]) -> None:
-        """Hand one block's pieces over (waits while :data:`_EMIT_BLOCKS` blocks are not written)."""
-        self._raise()
-        self._todo.put(pieces)
-
-    def wait(self) -> None:
-        """Return once every piece handed over is written; raise the thread's error."""
-        self._todo.join()
-        self._raise()
-
-    def stop(self, *, cancel: bool = False) -> None:
-        """End the thread (``cancel``: drop what is not written yet, and any error)."""
-        self._cancel = self._cancel or cancel
-        self._todo.put(None)
-        self._thread.join()
-        if not cancel:
-            self._raise()
-
-
 # ------------------------------------------------------------------------------------------------
 # SessionWriter
 # ------------------------------------------------------------------------------------------------
@@ -340,7 +274,7 @@ class SessionWriter:
     """
 
     _deferred = False  # defer_metadata (a class default for the parts of omotion.mcap.multi)
-    _emitter: _Emitter | None = None  # the thread of append(wait=False), started by the first one
+    _emitter: Emitter | None = None  # the thread of append(wait=False), started by the first one
 
     def __init__(
         self,
@@ -478,9 +412,10 @@ class SessionWriter:
 
         ``wait=True`` (default): returns once the block's full chunks are compressed and written, so the
         caller may reuse ``block``'s arrays. ``wait=False``: returns once the block is checked and cut
-        into chunks; a thread of the writer's (:class:`_Emitter`) fills, compresses and writes them
-        while the caller reads the next block (at most :data:`_EMIT_BLOCKS` blocks waiting: the caller
-        waits when it is that far ahead), so the caller must not change ``block``'s arrays afterwards.
+        into chunks; a thread of the writer's (:class:`~omotion.mcap._emit.Emitter`) fills, compresses
+        and writes them while the caller reads the next block (at most
+        :data:`~omotion.mcap._emit.EMIT_BLOCKS` blocks waiting: the caller waits when it is that far
+        ahead), so the caller must not change ``block``'s arrays afterwards.
         An error of that thread (a failed write) is raised by the next call. The bytes written are
         the same either way.
         """
@@ -533,7 +468,7 @@ class SessionWriter:
             self._w.drain()  # every chunk of this block written: its arrays are free again
         elif pieces:
             if self._emitter is None:
-                self._emitter = _Emitter(self._emit)
+                self._emitter = Emitter(self._emit)
             self._emitter.put(pieces)
 
     def _settle(self) -> None:
