@@ -13,11 +13,46 @@ from .params import GateThresholds, RestParams
 
 
 def _moving_std(x: np.ndarray, w: int) -> np.ndarray:
-    """Centred moving standard deviation over ``w`` samples, per column, (N, 3)."""
+    """Centred moving standard deviation over ``w`` samples, per column, (N, 3) (the whole-array form;
+    :func:`detect_rest` computes the same numbers one column at a time, :func:`_quiet_columns`).
+    """
     x = x - np.nanmean(x, axis=0)
     m = uniform_filter1d(x, w, axis=0, mode="nearest")
     m2 = uniform_filter1d(x * x, w, axis=0, mode="nearest")
     return np.sqrt(np.maximum(m2 - m * m, 0.0))
+
+
+def _quiet_columns(
+    x: np.ndarray, finite: np.ndarray, w: int, std_max: float, rate: np.ndarray | None = None
+) -> np.ndarray:
+    """``(_moving_std(g, w) < std_max).all(axis=1)`` for ``g = where(finite, x, 0)``, one column at a
+    time: the same arithmetic (the column means as ``nanmean(g, axis=0)`` sums them, row after row;
+    ``uniform_filter1d`` filters each column as its own line either way), so the same booleans, with
+    (N,) float64 temporaries instead of (N, 3) ones (~48 B a sample at the peak instead of ~170:
+    1.45 GB at 24 h, 100 Hz). With ``rate`` ((N,) float64, zeros), adds the square of each column's
+    moving mean of ``g`` to it (``norm(uniform_filter1d(g), axis=1)**2`` before the root).
+    """
+    n = len(x)
+    # nanmean(g, axis=0) of g without NaN: the rows summed in order (numpy's reduction along axis 0),
+    # the non-finite rows as zeros (skipped: x + 0.0 is x)
+    mean = np.add.reduce(x, axis=0, where=finite[:, None], initial=0.0) / n
+    quiet = np.ones(n, dtype=bool)
+    for j in range(x.shape[1]):
+        g = np.where(finite, x[:, j], 0.0)
+        if rate is not None:
+            f = uniform_filter1d(g, w, mode="nearest")
+            rate += f * f
+            del f
+        g -= mean[j]
+        m = uniform_filter1d(g, w, mode="nearest")
+        np.multiply(g, g, out=g)
+        m2 = uniform_filter1d(g, w, mode="nearest")
+        del g
+        m2 -= m * m
+        np.maximum(m2, 0.0, out=m2)
+        np.sqrt(m2, out=m2)
+        quiet &= m2 < std_max
+    return quiet
 
 
 Spans = tuple[tuple[float, float], ...]
@@ -61,15 +96,13 @@ def detect_rest(recording: Recording, params: RestParams | None = None) -> tuple
     gyr = np.asarray(recording.gyr, dtype=float)
     acc = np.asarray(recording.acc, dtype=float)
     finite = np.isfinite(gyr).all(axis=1) & np.isfinite(acc).all(axis=1)
-    g = np.where(finite[:, None], gyr, 0.0)
-    a = np.where(finite[:, None], acc, 0.0)
-    rate_mean = np.linalg.norm(uniform_filter1d(g, w, axis=0, mode="nearest"), axis=1)
-    quiet = (
-        (_moving_std(g, w) < p.gyr_std_max_rad_s).all(axis=1)
-        & (_moving_std(a, w) < p.acc_std_max_m_s2).all(axis=1)
-        & (rate_mean < p.gyr_mean_max_rad_s)
-        & finite
-    )
+    # column by column (_quiet_columns): the whole-array form's numbers with a third of its memory
+    rate_sq = np.zeros(n)
+    quiet = _quiet_columns(gyr, finite, w, p.gyr_std_max_rad_s, rate=rate_sq)
+    quiet &= _quiet_columns(acc, finite, w, p.acc_std_max_m_s2)
+    quiet &= np.sqrt(rate_sq, out=rate_sq) < p.gyr_mean_max_rad_s
+    del rate_sq
+    quiet &= finite
     # a window touching a non-finite sample is not quiet
     if not finite.all():
         quiet &= uniform_filter1d((~finite).astype(float), w, mode="nearest") == 0
