@@ -648,6 +648,7 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
     from .calibration.validate import check_sweep_device, limits_for, validate_calibration
     from .fusion.api import fuse_to_file
     from .mcap import provenance as mcap_provenance
+    from .mcap.report_cache import session_report
     from .reports.html import build_report, render_html, write_text_atomic
     from .reports.pdf import write_pdf
     from .runinput import open_for_run
@@ -715,18 +716,23 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
         on_main=segment_step,
     )
     notes.extend(f"reference filter {n} not run: {exc}" for n, exc in fused.failed.items())
-    orientations = fused.orientations
     seg = segment_step.result  # None without a location
-    report = build_report(
-        rec,
-        orientations,
-        cal,
-        provenance=prov,
-        calibration_error=cal_error,
-        main_filter=filters[0],
-        lang=opts.lang,
-        segment=seg,
-    )
+    # the report as `omotion report` makes it (report_cache.session_report): from the report data
+    # written at fuse time, so no filter's per-sample estimate is kept for it; a self-contained file
+    # (--standalone) has none: from the estimates fuse_to_file returned
+    kept = fused.orientations if opts.standalone else {}
+    del fused
+
+    def from_samples() -> Any:
+        return build_report(
+            rec, kept, cal, provenance=prov, calibration_error=cal_error, main_filter=filters[0],
+            lang=opts.lang, segment=seg,
+        )  # fmt: skip
+
+    report = session_report(
+        out / "fused.mcap", main_filter=filters[0], lang=opts.lang, segment=seg, provenance=prov,
+        calibration_error=cal_error, from_samples=from_samples if opts.standalone else None,
+    )  # fmt: skip
     html = render_html(report)
     write_text_atomic(out / "report.html", html, overwrite=True)
     engine = ""

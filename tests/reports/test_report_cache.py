@@ -350,3 +350,56 @@ def test_omotion_report_of_a_run_says_what_the_runs_report_says(run_folder, tmp_
     assert summary(again) == summary(ran)
     rom = re.compile(r'<tr class="main"><td>.*?</tr>', re.S)
     assert rom.findall(again) == rom.findall(ran) != []
+
+
+def _without_provenance(html: str) -> str:
+    """The page without its provenance appendix and generation time (the run shows its own
+    provenance, the file holds it with the writer's additions).
+    """
+    import re
+
+    html = re.sub(r'<section id="provenance">.*?</section>', "", html, flags=re.S)
+    return re.sub(r"generated [0-9-]+ [0-9:]+ UTC", "generated …", html)
+
+
+def test_the_runs_report_is_omotion_reports_page_of_its_file(run_folder, tmp_path):
+    """`omotion run` makes its report as `omotion report` does (report_cache.session_report, one
+    owner of the cached-or-samples choice): the two pages are the same bytes but the provenance
+    appendix and the generation minute; every figure, table and sentence equal.
+    """
+    res = CliRunner().invoke(cli, ["report", str(run_folder / "fused.mcap"), "-o", str(tmp_path / "r.html")])
+    assert res.exit_code == 0, res.output
+    ran, again = ((p).read_text() for p in (run_folder / "report.html", tmp_path / "r.html"))
+    assert ran.count("<svg") == again.count("<svg") == 5
+    assert _without_provenance(ran) == _without_provenance(again)
+    assert ran != again  # the provenance differs (the masking above is not hiding everything)
+
+
+def test_the_run_reports_from_the_fuse_time_data_and_keeps_no_estimate(tmp_path, monkeypatch):
+    """By reference, the run's report comes from the report data written at fuse time: the report is
+    never computed from samples (build_report not called) and fuse_to_file's estimates are not kept
+    for it; a self-contained file (--standalone) has no report data: its report is computed from the
+    estimates the run holds, as before.
+    """
+    import omotion.reports.html as H
+    from omotion.ingest.rawwrite import write_raw
+    from omotion.simulation import simulate
+
+    raw = write_raw(
+        simulate("knee-flexion", duration_s=40.0, sample_rate_hz=100.0, seed=2), tmp_path / "k.txt"
+    )
+    calls = []
+    real = H.build_report
+    monkeypatch.setattr(H, "build_report", lambda *a, **k: calls.append(a) or real(*a, **k))
+    res = CliRunner().invoke(cli, ["run", str(raw), "-o", str(tmp_path / "ref"), "--no-pdf"])
+    assert res.exit_code == 0, res.output
+    assert calls == [] and (tmp_path / "ref" / "report.html").is_file()
+    res = CliRunner().invoke(
+        cli, ["run", str(raw), "-o", str(tmp_path / "alone"), "--no-pdf", "--standalone"]
+    )
+    assert res.exit_code == 0, res.output
+    assert len(calls) == 1 and len(calls[0][1]) == 3  # the run's three estimates, held in memory
+    # (the two pages may differ in the last digit of a drawn magnetometer point: the self-contained
+    # report draws the field as parsed, the cached one as session.mcap holds it, mag_as_read)
+    for d in ("ref", "alone"):
+        assert "Range of motion" in (tmp_path / d / "report.html").read_text()

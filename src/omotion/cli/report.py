@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
 
 import click
 
@@ -104,9 +103,15 @@ def report(
         from ..mcap.segment import read_segment_tracks  # --location's angles: their section first
 
         segment = next(iter(read_segment_tracks(fused).values()), None)
-    rep = _report_from_cache(head, fused, main_filter, source_session, lang or default_lang(), segment)
-    if rep is None:
-        rep = _report_from_samples(fused, main_filter, source_session, lang or default_lang(), segment)
+    from ..mcap.report_cache import MainFilterNotInFile, session_report
+
+    try:  # from the fuse-time report data when valid, else from the samples (one owner of the choice)
+        rep = session_report(
+            fused, main_filter=main_filter, source_session=source_session, lang=lang or default_lang(),
+            segment=segment, head=head,
+        )  # fmt: skip
+    except MainFilterNotInFile as exc:
+        raise click.BadParameter(str(exc), param_hint="'--main-filter'") from exc
     html = render_html(rep)
     write_text_atomic(output, html, overwrite=overwrite)
     log.info("wrote %s", output)
@@ -120,68 +125,3 @@ def report(
         click.echo(str(output))
         if pdf_path is not None:
             click.echo(str(pdf_path))
-
-
-def _report_from_cache(
-    head: Any,
-    fused: Path,
-    main_filter: str | None,
-    source_session: Path | None,
-    lang: str,
-    segment: object,
-) -> object | None:
-    """The report from the file's fuse-time report data (:mod:`omotion.mcap.report_cache`) when it has
-    valid data for this report (the default main filter, or the one it was made for), else None.
-    """
-    from ..mcap import report_cache
-    from ..mcap.schemas import META_SOURCE
-    from ..mcap.source import SourceSession, resolve_source
-    from ..reports.html import build_report_from_cache
-
-    cache, why = report_cache.load(head.meta, head.summary, str(fused))
-    if cache is not None and META_SOURCE not in head.meta:
-        cache, why = None, "no referenced session"
-    if cache is not None and main_filter and not main_filter.strip() == cache.main_filter == cache.filters[0]:
-        cache, why = None, f"report data made for main filter {cache.main_filter}"
-    if cache is None:
-        log.info("%s: reading the samples (%s)", fused.name, why)
-        return None
-    # no sample of the session is read: it is checked to be the file fused (size and its own CRCs)
-    record = SourceSession.from_dict(head.meta[META_SOURCE], f"{fused}: {META_SOURCE}")
-    resolve_source(record, fused, source_session, identity_only=True)
-    log.info("%s: report from the report data written at fuse time", fused.name)
-    return build_report_from_cache(
-        cache, head.info, head.qc, head.calibration, provenance=head.provenance, lang=lang, segment=segment
-    )
-
-
-def _report_from_samples(
-    fused: Path, main_filter: str | None, source_session: Path | None, lang: str, segment: object
-) -> object:
-    """The report computed from the file's samples (and its session's, by reference)."""
-    from ..mcap import read_fused
-    from ..reports.html import REPORT_TOPICS, build_report
-
-    fs = read_fused(fused, topics=REPORT_TOPICS, session=source_session)
-    oris = dict(fs.orientations)
-    if main_filter:
-        from ..fusion.base import canonical_name
-
-        main_filter = main_filter.strip()
-        if main_filter not in oris:  # an old filter name for a file written after the rename (warns)
-            main_filter = canonical_name(main_filter)
-        if main_filter not in oris:
-            raise click.BadParameter(
-                f"filter {main_filter!r} is not in the file; its filters: {', '.join(oris)}",
-                param_hint="'--main-filter'",
-            )
-        oris = {main_filter: oris[main_filter], **{k: v for k, v in oris.items() if k != main_filter}}
-    return build_report(
-        fs.recording,
-        oris,
-        fs.calibration,
-        provenance=dict(fs.provenance or {}),
-        main_filter=main_filter,
-        lang=lang,
-        segment=segment,
-    )

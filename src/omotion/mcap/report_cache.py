@@ -29,18 +29,30 @@ import io
 import logging
 import os
 import zlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
 from .. import __version__
+from ..errors import ReportError
 from ..records import Calibration, Orientation, Recording
 
-__all__ = ["REPORT_CACHE", "CACHE_VERSION", "ReportCache", "build", "encode", "load"]
+__all__ = [
+    "REPORT_CACHE",
+    "CACHE_VERSION",
+    "MainFilterNotInFile",
+    "ReportCache",
+    "build",
+    "encode",
+    "load",
+    "session_report",
+]
 
 log = logging.getLogger("omotion.mcap")
+#: The report's log (`omotion report -v` says which path it took and why).
+report_log = logging.getLogger("omotion.report")
 
 #: The metadata record's name.
 REPORT_CACHE = "omotion.report_cache"
@@ -378,3 +390,145 @@ def load(
     except Exception as exc:  # a malformed record is not used; the samples are read instead
         log.warning("%s: %s record not usable (%s): reading the samples", where, REPORT_CACHE, exc)
         return None, f"report data not readable ({exc})"
+
+
+# --------------------------------------------------------------------------------------------------
+# The report of a fused file: from its report data when valid, else from its samples (one owner of
+# that choice: `omotion report` and `omotion run`)
+# --------------------------------------------------------------------------------------------------
+
+
+class MainFilterNotInFile(ReportError):
+    """``main_filter`` names no filter of the fused file (``omotion report --main-filter``)."""
+
+
+def session_report(
+    fused: str | os.PathLike[str],
+    *,
+    main_filter: str | None = None,
+    source_session: str | os.PathLike[str] | None = None,
+    lang: str = "en",
+    segment: Any = None,
+    head: Any = None,
+    provenance: Mapping[str, Any] | None = None,
+    calibration_error: str = "",
+    from_samples: Callable[[], Any] | None = None,
+) -> Any:
+    """The session :class:`~omotion.reports.html.Report` of a single-sensor fused file.
+
+    From the file's fuse-time report data (:func:`load`) when it is valid for this report (the
+    default main filter, or the one it was made for; a file by reference, its session checked to be
+    the one fused: size and its own CRCs), else from the samples (every CRC checked): the same page
+    either way (tests/reports/test_report_cache.py). ``omotion report`` and ``omotion run`` both come
+    here, so the two cannot choose differently.
+
+    Parameters
+    ----------
+    fused : the fused.mcap.
+    main_filter : the filter shown with its ±2σ band (default: the file's first).
+    source_session : the referenced session.mcap, when not where the file says.
+    lang, segment : as for :func:`omotion.reports.html.build_report`.
+    head : the file's :class:`~omotion.mcap.reader.FusedHeader` when the caller has read it.
+    provenance, calibration_error : what the report shows instead of the file's provenance record
+        and beside its calibration (``omotion run``: its own provenance and why the calibration
+        failed, which the file does not hold).
+    from_samples : called instead of reading the file's samples when its report data is not used
+        (``omotion run``: the estimates it still holds).
+
+    Raises
+    ------
+    MainFilterNotInFile
+        ``main_filter`` is none of the file's filters (the samples path).
+    """
+    from pathlib import Path
+
+    from .reader import read_fused_header
+
+    fused = Path(fused)
+    if head is None:
+        head = read_fused_header(fused, data_section_crc=False)
+    rep = _from_cache(head, fused, main_filter, source_session, lang, segment, provenance, calibration_error)
+    if rep is not None:
+        return rep
+    if from_samples is not None:
+        return from_samples()
+    return _from_samples(fused, main_filter, source_session, lang, segment, provenance, calibration_error)
+
+
+def _from_cache(
+    head: Any,
+    fused: Any,
+    main_filter: str | None,
+    source_session: Any,
+    lang: str,
+    segment: Any,
+    provenance: Mapping[str, Any] | None,
+    calibration_error: str,
+) -> Any:
+    """The report from the file's report data when it has valid data for this report, else None
+    (the reason in the log).
+    """
+    from ..reports.html import build_report_from_cache
+    from .schemas import META_SOURCE
+    from .source import SourceSession, resolve_source
+
+    cache, why = load(head.meta, head.summary, str(fused))
+    if cache is not None and META_SOURCE not in head.meta:
+        cache, why = None, "no referenced session"
+    if cache is not None and main_filter and not main_filter.strip() == cache.main_filter == cache.filters[0]:
+        cache, why = None, f"report data made for main filter {cache.main_filter}"
+    if cache is None:
+        report_log.info("%s: reading the samples (%s)", fused.name, why)
+        return None
+    # no sample of the session is read: it is checked to be the file fused (size and its own CRCs)
+    record = SourceSession.from_dict(head.meta[META_SOURCE], f"{fused}: {META_SOURCE}")
+    resolve_source(record, fused, source_session, identity_only=True)
+    report_log.info("%s: report from the report data written at fuse time", fused.name)
+    return build_report_from_cache(
+        cache,
+        head.info,
+        head.qc,
+        head.calibration,
+        provenance=head.provenance if provenance is None else provenance,
+        calibration_error=calibration_error,
+        lang=lang,
+        segment=segment,
+    )
+
+
+def _from_samples(
+    fused: Any,
+    main_filter: str | None,
+    source_session: Any,
+    lang: str,
+    segment: Any,
+    provenance: Mapping[str, Any] | None,
+    calibration_error: str,
+) -> Any:
+    """The report computed from the file's samples (and its session's, by reference)."""
+    from ..reports.html import REPORT_TOPICS, build_report
+    from .reader import read_fused
+
+    fs = read_fused(fused, topics=REPORT_TOPICS, session=source_session)
+    oris = dict(fs.orientations)
+    if main_filter:
+        from ..fusion.base import canonical_name
+
+        main_filter = main_filter.strip()
+        if main_filter not in oris:  # an old filter name for a file written after the rename (warns)
+            main_filter = canonical_name(main_filter)
+        if main_filter not in oris:
+            raise MainFilterNotInFile(
+                f"filter {main_filter!r} is not in the file; its filters: {', '.join(oris)}"
+            )
+        oris = {main_filter: oris[main_filter], **{k: v for k, v in oris.items() if k != main_filter}}
+    return build_report(
+        fs.recording,
+        oris,
+        fs.calibration,
+        provenance=dict(fs.provenance or {}) if provenance is None else provenance,
+        calibration_error=calibration_error,
+        main_filter=main_filter,
+        lang=lang,
+        segment=segment,
+    )

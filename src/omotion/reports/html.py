@@ -199,11 +199,13 @@ def build_report_from_cache(
     generated: str | None = None,
     lang: str = "en",
     segment: Any = None,
+    calibration_error: str = "",
 ) -> Report:
     """:func:`build_report` of a fused file from its fuse-time report data
     (:class:`~omotion.mcap.report_cache.ReportCache`, checked valid by
     :func:`~omotion.mcap.report_cache.load`) and its metadata (``info``: SessionInfo, ``qc``:
     QCReport, ``calibration``, ``provenance``): the same numbers and figures, no sample read.
+    ``calibration_error``: as for :func:`build_report` (why there is no calibration).
     """
     from types import SimpleNamespace
 
@@ -222,7 +224,7 @@ def build_report_from_cache(
     params = load_analysis_params()
     a = SessionAnalysis(
         info=info,
-        calibration=summarize_calibration(calibration, ""),
+        calibration=summarize_calibration(calibration, calibration_error),
         qc=qc,
         provenance=dict(provenance or {}),
         **computed_from_dict(cache.header["computed"]),
