@@ -407,13 +407,16 @@ def fuse_to_file(
             failed[name] = exc
             return None
 
-        def each() -> Iterator[Orientation]:
-            for o in itertools.chain([first], blocks):
-                gathered.add(as_read(o, state))  # element-wise: the blocks' as read = the whole's
-                yield o
-
-        w.add_orientation_blocks(each(), state=state)
+        w.add_orientation_blocks(gathering(itertools.chain([first], blocks), gathered, state), state=state)
         return gathered.result()
+
+    def gathering(blocks: Iterator[Orientation], g: _Gather, state: bool) -> Iterator[Orientation]:
+        """``blocks`` passed on to the writer, each added to ``g`` as the file will hold it
+        (element-wise: the blocks' as read = the whole's).
+        """
+        for o in blocks:
+            g.add(as_read(o, state))
+            yield o
 
     def as_read(o: Orientation, state: bool) -> Orientation:
         return orientation_as_read(o, calibration, state=state, where=str(path))
@@ -475,9 +478,13 @@ def fuse_to_file(
                 # packed flags) is made one block at a time, not for the whole estimate at once; kept
                 # as the file holds it (float32 quaternion, the state's precision): the report data
                 # below and the caller's report then have the numbers a report of the file has
-                w.add_orientation_blocks(_block_views(o, _block_for(w)), state=state)
-                kept[name] = _slim(as_read(o, state), *_kept_parts(i))
-                del o  # written: only the slim record stays
+                # the slim record gathered block by block as written (a whole as_read held its
+                # ~150 B a sample beside the estimate: +1.3 GB at 24 h)
+                gathered = _Gather(len(o.time_ns), *_kept_parts(i))
+                views = _block_views(o, _block_for(w))
+                w.add_orientation_blocks(gathering(views, gathered, state), state=state)
+                kept[name] = gathered.result()
+                del o, views  # written: only the slim record stays
         add_report_cache(w, recording, kept, calibration, source_session, path)  # omotion.mcap.report_cache
         for step in after:
             step(w)
