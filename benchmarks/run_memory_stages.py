@@ -1,5 +1,9 @@
 """Where ``omotion run``'s memory goes: the run in this process, VmRSS and VmHWM (MB) printed on stderr
-around each stage (read, session write, calibration, each filter, each fused write, the report).
+around each stage (read, session write, calibration, each filter, each fused write, the report data,
+the report): RSS before and after, the stage's own peak (VmHWM reset at its start through
+``/proc/self/clear_refs``, where the kernel allows it; a stage inside another resets its peak, so
+the outer one's own peak is then the larger of what it prints and its inner stages') and the peak
+of the run so far.
 
 ``PYTHONPATH=src python benchmarks/run_memory_stages.py RAW -o OUT --no-pdf`` (the arguments of
 ``omotion run``). A measurement aid (it wraps library functions to print around them), not a test;
@@ -27,22 +31,40 @@ def rss_mb() -> dict[str, int]:
     return out
 
 
+#: The run's peak so far (VmHWM is reset at each stage's start to measure the stage's own).
+PEAK = [0]
+
+
+def reset_peak() -> bool:
+    """Reset this process's VmHWM to its VmRSS (``clear_refs`` 5); False where not allowed."""
+    PEAK[0] = max(PEAK[0], rss_mb()["VmHWM"])
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+        return True
+    except OSError:
+        return False
+
+
 def wrap(owner: Any, name: str) -> None:
-    """Print RSS before/after every call of ``owner.name`` (when it exists)."""
+    """Print RSS before/after every call of ``owner.name`` (when it exists) and its own peak."""
     f = getattr(owner, name, None)
     if f is None:
         return
 
     @functools.wraps(f)
     def logged(*args: Any, **kwargs: Any) -> Any:
+        own = reset_peak()
         before = rss_mb()
         try:
             return f(*args, **kwargs)
         finally:
             after = rss_mb()
+            PEAK[0] = max(PEAK[0], after["VmHWM"])
             print(
                 f"{time.perf_counter() - T0:7.1f} s {name:24s} RSS {before['VmRSS']:6d} -> "
-                f"{after['VmRSS']:6d} MB, peak so far {after['VmHWM']:6d} MB",
+                f"{after['VmRSS']:6d} MB, own peak {after['VmHWM'] if own else -1:6d} MB, "
+                f"peak so far {PEAK[0]:6d} MB",
                 file=sys.stderr,
                 flush=True,
             )
@@ -52,11 +74,13 @@ def wrap(owner: Any, name: str) -> None:
 
 def main() -> None:
     import omotion.batch as batch
+    import omotion.calibration.core as cal_core
     import omotion.calibration.store as store
     import omotion.fusion as fusion
     import omotion.fusion.api as api
     import omotion.ingest.raw_session as raw_session
     import omotion.mcap as mcap
+    import omotion.mcap.report_cache as report_cache
     import omotion.mcap.session as session
     import omotion.reports.html as html
     import omotion.runinput as runinput
@@ -69,16 +93,20 @@ def main() -> None:
     wrap(session.SessionWriter, "add_orientation_blocks")
     wrap(mcap, "write_session")
     wrap(store, "calibrate_with_store")
+    wrap(cal_core, "detect_rest")  # the calibration's rest detector
     wrap(fusion, "fuse")  # the code before fuse_to_file
     wrap(api, "run_filter")
     wrap(api, "fuse_to_file")
     wrap(session.SessionWriter, "add_orientation")
+    wrap(report_cache, "build")  # the report data at fuse time
+    wrap(report_cache, "session_report")  # the run's report (from that data)
     wrap(html, "build_report")
     wrap(html, "render_html")
     try:
         cli(["run", *sys.argv[1:]], prog_name="omotion", standalone_mode=False)
     finally:
-        print(f"end: {rss_mb()}", file=sys.stderr)
+        PEAK[0] = max(PEAK[0], rss_mb()["VmHWM"])
+        print(f"end: {rss_mb()}, peak of the run {PEAK[0]} MB", file=sys.stderr)
 
 
 if __name__ == "__main__":
