@@ -713,7 +713,7 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
         provenance=mcap_provenance(prov),
         overwrite=True,
         keep_going=True,
-        on_main=segment_step,
+        on_main=segment_step if segment is not None else None,  # else the main filter in blocks too
     )
     notes.extend(f"reference filter {n} not run: {exc}" for n, exc in fused.failed.items())
     seg = segment_step.result  # None without a location

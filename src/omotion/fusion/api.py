@@ -241,8 +241,11 @@ def _slice_inputs(inputs: FusionInputs, lo: int, hi: int) -> FusionInputs:
 
 
 def runs_in_blocks(name: str) -> bool:
-    """Whether :func:`run_filter_blocks` runs filter ``name`` block by block (it has an online form)."""
-    return get_filter(canonical_name(name)).run_online is not None
+    """Whether :func:`run_filter_blocks` gives filter ``name`` block by block (it has an online form,
+    or an output stage in blocks: ``FilterSpec.run_blocks``).
+    """
+    spec = get_filter(canonical_name(name))
+    return spec.run_online is not None or spec.run_blocks is not None
 
 
 def run_filter_blocks(
@@ -253,15 +256,24 @@ def run_filter_blocks(
     An online filter (``FilterSpec.run_online``) runs block by block with its state handed over,
     from the whole recording's references (``FilterSpec.block_inputs``) and its heading decision: the
     blocks joined are the whole run's result bit for bit (tests/fusion/test_blocks.py), and only one
-    block's arrays are held at a time. When the first block would decide the heading otherwise than
-    the whole recording (no magnetometer sample in it, some later), and for an offline filter, the
-    filter runs whole and its result comes as one block.
+    block's arrays are held at a time. An offline filter with ``FilterSpec.run_blocks`` (the
+    smoother) runs its passes whole and gives its per-sample outputs block by block (the same
+    record joined, tests/fusion/test_smoother_blocks.py). When the first block would decide the
+    heading otherwise than the whole recording (no magnetometer sample in it, some later), and for
+    another offline filter, the filter runs whole and its result comes as one block.
     """
     from ._common import has_heading
 
     name = canonical_name(name)
     spec = get_filter(name)
     n = len(inputs.time_ns)
+    if spec.run_online is None and spec.run_blocks is not None and n > block >= 1:
+        # an offline filter whose output stage runs in blocks (the smoother): the whole run's passes,
+        # its per-sample outputs made one block at a time
+        if spec.needs_mag and inputs.mag is None:
+            run_filter(name, inputs, params)  # its error
+        yield from spec.run_blocks(inputs, filter_params(name, params), block)
+        return
     if spec.run_online is None or n <= block:
         yield run_filter(name, inputs, params)
         return

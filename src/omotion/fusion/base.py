@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -80,6 +80,10 @@ class FilterSpec:
     #: paper's field-norm reference): ``block_inputs(inputs)`` gives the inputs with them set, so that
     #: a run in blocks from them equals ``run(inputs)`` (``omotion.fusion.api.run_filter_blocks``)
     block_inputs: Callable[[FusionInputs], FusionInputs] | None = None
+    #: an offline filter whose output stage can run in blocks: ``run_blocks(inputs, params, block)``
+    #: yields consecutive blocks of ``block`` samples of ``run(inputs, params)``'s record (joined: the
+    #: same bit for bit), so that its per-sample outputs are never held whole (the smoother's)
+    run_blocks: Callable[[FusionInputs, Any, int], Iterator[Orientation]] | None = None
 
 
 _REGISTRY: dict[str, FilterSpec] = {}

@@ -79,7 +79,7 @@ component.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -354,19 +354,63 @@ def apply_sigma_model(
     """
     import dataclasses
 
-    from .smoother import euler_sigma_deg
-
     if orientation.cov_rad2 is None or params.identity:
         return orientation
+    o = orientation
+    terms = sigma_terms(
+        o.quat, o.diagnostics, o.gyro_bias_rad_s, mag, sample_rate_hz, params, gyr=gyr,
+        heading_available=o.heading_available,
+    )  # fmt: skip
+    n = len(o.quat)
+    c_in = o.cov_rad2
+    if in_place and o.sigma_deg is not None:
+        cov, sig = c_in, o.sigma_deg
+    else:
+        cov, sig = np.empty((n, 3, 3)), np.empty((n, 3))
+    for a in range(0, n, SIGMA_BLOCK):
+        b = min(n, a + SIGMA_BLOCK)
+        cov[a:b], sig[a:b] = sigma_block(terms, a, c_in[a:b], o.quat[a:b], o.euler_deg[a:b], params)
+    if not o.heading_available:
+        sig[:, 2] = np.nan
+    return dataclasses.replace(orientation, cov_rad2=cov, sigma_deg=sig)
+
+
+@dataclass(frozen=True)
+class SigmaTerms:
+    """The σ rule's per-sample levels of a whole estimate (:func:`sigma_terms`), each (N,) or None
+    (term off): ``rho2`` the heading residual level, rad²; ``kappa2`` the correction level, rad²;
+    ``rate2`` the horizontal rate ω_h², rad²/s². They need the whole estimate (windows, low-pass);
+    the rule itself is then per sample (:func:`sigma_block`), so it can run block by block.
+    """
+
+    rho2: np.ndarray | None
+    kappa2: np.ndarray | None
+    rate2: np.ndarray | None
+
+
+def sigma_terms(
+    quat: np.ndarray,
+    diagnostics: Mapping[str, np.ndarray],
+    gyro_bias_rad_s: np.ndarray | None,
+    mag: np.ndarray | None,
+    sample_rate_hz: float,
+    params: SigmaModelParams,
+    *,
+    gyr: np.ndarray | None = None,
+    heading_available: bool = True,
+) -> SigmaTerms:
+    """The :class:`SigmaTerms` of an estimate (``quat`` (N, 4), its ``diagnostics``
+    ``mag_used`` / ``heading_correction_rad`` and gyro bias) for :func:`apply_sigma_model`.
+    """
     rho2 = None
-    if params.residual_gain > 0.0 and orientation.heading_available:
-        r = heading_residual_rad(orientation.quat, mag, orientation.diagnostics.get("mag_used"))
+    if params.residual_gain > 0.0 and heading_available:
+        r = heading_residual_rad(quat, mag, diagnostics.get("mag_used"))
         rho2 = residual_level_rad2(r, sample_rate_hz, params)
-    n = len(orientation.quat)
+    n = len(quat)
     fs = float(sample_rate_hz)
     kappa2 = rate2 = None
     if params.correction_gain > 0.0:
-        kappa2 = correction_level_rad2(orientation.diagnostics.get("heading_correction_rad"), n, fs, params)
+        kappa2 = correction_level_rad2(diagnostics.get("heading_correction_rad"), n, fs, params)
     if params.tilt_rate_s > 0.0:
         if gyr is None:
             raise FusionError(
@@ -375,25 +419,32 @@ def apply_sigma_model(
                 expected="gyr (N, 3) rad/s",
                 found="None",
             )
-        rate2 = horizontal_rate2(orientation.quat, gyr, orientation.gyro_bias_rad_s, fs, params)
-    c_in = orientation.cov_rad2
-    if in_place and orientation.sigma_deg is not None:
-        cov, sig = c_in, orientation.sigma_deg
-    else:
-        cov, sig = np.empty((n, 3, 3)), np.empty((n, 3))
-    for a in range(0, n, SIGMA_BLOCK):
-        b = min(n, a + SIGMA_BLOCK)
-        cov[a:b] = calibrated_cov(
-            c_in[a:b],
-            None if rho2 is None else rho2[a:b],
-            params,
-            None if kappa2 is None else kappa2[a:b],
-            None if rate2 is None else rate2[a:b],
-        )
-        sig[a:b] = euler_sigma_deg(orientation.quat[a:b], cov[a:b], np.deg2rad(orientation.euler_deg[a:b]))
-    if not orientation.heading_available:
-        sig[:, 2] = np.nan
-    return dataclasses.replace(orientation, cov_rad2=cov, sigma_deg=sig)
+        rate2 = horizontal_rate2(quat, gyr, gyro_bias_rad_s, fs, params)
+    return SigmaTerms(rho2, kappa2, rate2)
+
+
+def sigma_block(
+    terms: SigmaTerms,
+    lo: int,
+    cov_rad2: np.ndarray,
+    quat: np.ndarray,
+    euler_deg: np.ndarray,
+    params: SigmaModelParams,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The rule on the samples ``lo .. lo + M - 1``: their covariance (M, 3, 3) rad² and Euler σ
+    (M, 3) degrees from the filter's ``cov_rad2`` (M, 3, 3), ``quat`` (M, 4) and ``euler_deg``
+    (M, 3) (per sample: any cut gives the same numbers; the yaw σ of a run without heading is the
+    caller's to blank).
+    """
+    from .smoother import euler_sigma_deg
+
+    hi = lo + len(cov_rad2)
+
+    def part(x: np.ndarray | None) -> np.ndarray | None:
+        return None if x is None else x[lo:hi]
+
+    cov = calibrated_cov(cov_rad2, part(terms.rho2), params, part(terms.kappa2), part(terms.rate2))
+    return cov, euler_sigma_deg(quat, cov, np.deg2rad(euler_deg))
 
 
 # ------------------------------------------------------------------------------------------------

@@ -190,6 +190,7 @@ the two-pass driver and the registration; the public names import from here as b
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -201,6 +202,7 @@ from ..uncertainty import heading_difference_rad
 from .latency import advance
 from .output import (
     _orientation,
+    _orientation_blocks,
     compose_heading_tilt,
     epoch_nis,
     euler_sigma_deg,
@@ -250,6 +252,26 @@ __all__ = [
 
 
 def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Orientation:
+    name, pr, res_t, res_h = _passes(inputs, params, smooth)
+    return _orientation(name, inputs, pr, res_t, params, heading=res_h)
+
+
+def _two_pass_blocks(
+    inputs: FusionInputs, params: SmootherParams, smooth: bool, block: int
+) -> Iterator[Orientation]:
+    """:func:`_two_pass` in consecutive blocks of ``block`` samples (its output stage per block:
+    :func:`~omotion.fusion.smoother.output._orientation_blocks`; joined, the same record bit for bit).
+    """
+    name, pr, res_t, res_h = _passes(inputs, params, smooth)
+    yield from _orientation_blocks(name, inputs, pr, res_t, params, heading=res_h, block=block)
+
+
+def _passes(
+    inputs: FusionInputs, params: SmootherParams, smooth: bool
+) -> tuple[str, Prepared, PassResult, PassResult | None]:
+    """The preparation and the two passes: (name, the prepared inputs for the output stage, the
+    tilt pass, the heading pass or None without a magnetometer).
+    """
     pr = prepare(inputs, params)
     n = len(pr.gyr)
     name = "smoother" if smooth else "ekf"
@@ -299,7 +321,7 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
     # (a frozen record: the same one with empty arrays in their place)
     del pr_t
     pr = dataclasses.replace(pr, acc=np.empty((0, 3)), acc_var=np.empty(0), acc_var_tilt=None)
-    return _orientation(name, inputs, pr, res_t, params, heading=res_h)
+    return name, pr, res_t, res_h
 
 
 def forward_filter(inputs: FusionInputs, params: SmootherParams | None = None) -> Orientation:
@@ -338,10 +360,29 @@ def run_smoother(inputs: FusionInputs, params: SmootherParams | None = None) -> 
     return _two_pass(inputs, params or SmootherParams(), smooth=True)
 
 
+def run_smoother_blocks(
+    inputs: FusionInputs, params: SmootherParams | None, block: int
+) -> Iterator[Orientation]:
+    """:func:`run_smoother`'s record in consecutive blocks of ``block`` samples (the last shorter),
+    its output stage (covariance, σ, flags, diagnostics) made block by block: joined, the whole
+    record bit for bit (``FilterSpec.run_blocks``; ``omotion.fusion.api.fuse_to_file`` writes them
+    as they come).
+    """
+    return _two_pass_blocks(inputs, params or SmootherParams(), True, block)
+
+
+def forward_filter_blocks(
+    inputs: FusionInputs, params: SmootherParams | None, block: int
+) -> Iterator[Orientation]:
+    """:func:`forward_filter` in blocks, as :func:`run_smoother_blocks`."""
+    return _two_pass_blocks(inputs, params or SmootherParams(), False, block)
+
+
 register(
     FilterSpec(
         name="smoother",
         run=run_smoother,
+        run_blocks=run_smoother_blocks,
         params_type=SmootherParams,
         description="error-state quaternion Kalman filter + RTS smoother (offline): "
         "gyro bias, rest detection, magnetic/acc disturbance rejection, "
@@ -353,6 +394,7 @@ register(
     FilterSpec(
         name="ekf",
         run=forward_filter,
+        run_blocks=forward_filter_blocks,
         params_type=SmootherParams,
         description="forward passes of the smoother's error-state Kalman filter (no backward smoothing)",
         needs_mag=False,

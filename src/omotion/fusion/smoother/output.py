@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -19,23 +20,25 @@ from ...records import Orientation
 from .. import _smoother_kernels as K
 from ..base import FusionInputs
 from ..flags import FLAG_ACC_REJECTED, FLAG_MAG_DISTURBED, FLAG_REST
-from ..uncertainty import SigmaModelParams, apply_sigma_model
+from ..uncertainty import SigmaModelParams, apply_sigma_model, sigma_block, sigma_terms
 from .params import SmootherParams
 from .passes import PassResult
 from .preparation import Prepared
 from .threads import _parallel
 
 
-def sample_cov(n: int, epoch: int, cov_ep: np.ndarray) -> np.ndarray:
+def sample_cov(n: int, epoch: int, cov_ep: np.ndarray, lo: int = 0, hi: int | None = None) -> np.ndarray:
     """(N, ...) per-sample values of the per-epoch ``cov_ep`` (E, ...): linear interpolation between
-    the epochs ``k_e = min(e·epoch, n-1)`` around each sample (what :func:`K.finish_kernel` does).
+    the epochs ``k_e = min(e·epoch, n-1)`` around each sample (what :func:`K.finish_kernel` does);
+    with ``lo``, ``hi`` the samples ``lo .. hi - 1`` of the N only (element-wise: the same values).
     """
+    hi = n if hi is None else hi
     k_ep = K.epoch_samples(n, epoch)
-    k = np.arange(n)
+    k = np.arange(lo, hi)
     e1 = np.clip(np.searchsorted(k_ep, k), 0, len(k_ep) - 1)
     e0 = np.maximum(e1 - 1, 0)
     span = np.where(k_ep[e1] > k_ep[e0], k_ep[e1] - k_ep[e0], 1)
-    a = np.where(e1 > e0, (k - k_ep[e0]) / span, 0.0).reshape((n,) + (1,) * (cov_ep.ndim - 1))
+    a = np.where(e1 > e0, (k - k_ep[e0]) / span, 0.0).reshape((hi - lo,) + (1,) * (cov_ep.ndim - 1))
     return (1.0 - a) * cov_ep[e0] + a * cov_ep[e1]
 
 
@@ -56,11 +59,12 @@ def epoch_nis(innov: np.ndarray, sinv: np.ndarray) -> np.ndarray:
     return out
 
 
-def sample_epoch(n: int, epoch: int) -> np.ndarray:
+def sample_epoch(n: int, epoch: int, lo: int = 0, hi: int | None = None) -> np.ndarray:
     """(N,) index of the epoch whose update follows each sample (sample k belongs to the epoch
-    ``ceil(k / epoch)``, the block that ends at ``min(e·epoch, n-1)``).
+    ``ceil(k / epoch)``, the block that ends at ``min(e·epoch, n-1)``); with ``lo``, ``hi`` of the
+    samples ``lo .. hi - 1`` only.
     """
-    k = np.arange(n)
+    k = np.arange(lo, n if hi is None else hi)
     return np.minimum((k + epoch - 1) // epoch, K.n_epochs(n, epoch) - 1)
 
 
@@ -121,42 +125,8 @@ def _orientation(
         eul[:, 2] = np.nan
         sig[:, 2] = np.nan
     main = heading if compose else tilt  # the magnetometer's flags and diagnostics
-    acc_rej = (tilt.flags & K.BIT_ACC_UNUSED).astype(bool)
-    if pr.acc_rejected is not None:
-        acc_rej |= pr.acc_rejected
-    flags = {
-        FLAG_ACC_REJECTED: acc_rej,
-        FLAG_MAG_DISTURBED: (main.flags & K.BIT_MAG_DISTURBED).astype(bool)
-        if pr.mag_rejected is None
-        else (main.flags & K.BIT_MAG_DISTURBED).astype(bool) | pr.mag_rejected,
-        FLAG_REST: pr.rest.copy(),
-    }
-    diag = main.diag
-    diagnostics = {
-        "acc_innovation_rad": diag[:, :2],
-        "mag_innovation_rad": diag[:, 2],
-        "mag_dip_deviation_rad": diag[:, 3],
-        "mag_used": (main.flags & K.BIT_MAG_USED).astype(bool),
-    }
-    # per sample, the value of its epoch: acc from the pass whose tilt is the result, heading
-    # from the coupled pass (NaN: no such update in that epoch)
-    ep = sample_epoch(n, pr.epoch)
-    diagnostics["acc_nis"] = tilt.nis[ep, 0]
-    diagnostics["mag_nis"] = main.nis[ep, 1]
-    if main.heading_correction_ep is not None and pr.has_mag:
-        # the backward pass's correction of the forward heading, interpolated between its epochs as
-        # the covariance is (the σ rule's heading term; float32: a diagnostic, half the memory)
-        diagnostics["heading_correction_rad"] = sample_cov(n, pr.epoch, main.heading_correction_ep).astype(
-            np.float32
-        )
-    info = dataclasses.asdict(params)
-    # references actually used (None without a magnetometer: strict JSON has no NaN)
-    info.update(
-        gravity_ms2=pr.gravity_ms2,
-        mag_norm_ref_ut=pr.mag_norm_ut if pr.has_mag else None,
-        mag_dip_ref_deg=pr.mag_dip_deg if pr.has_mag else None,
-        sample_delay_used_s=pr.sample_delay_s,
-    )
+    flags, diagnostics = _flags_diagnostics(pr, tilt, main, n, 0, n)
+    info = _info(params, pr)
     o = Orientation(
         filter=name,
         time_ns=np.asarray(inputs.time_ns),
@@ -179,6 +149,189 @@ def _orientation(
         gyr=pr.gyr,
         in_place=True,
     )
+
+
+def _info(params: SmootherParams, pr: Prepared) -> dict:
+    """The record's ``params``: the parameters and the references actually used."""
+    info = dataclasses.asdict(params)
+    # references actually used (None without a magnetometer: strict JSON has no NaN)
+    info.update(
+        gravity_ms2=pr.gravity_ms2,
+        mag_norm_ref_ut=pr.mag_norm_ut if pr.has_mag else None,
+        mag_dip_ref_deg=pr.mag_dip_deg if pr.has_mag else None,
+        sample_delay_used_s=pr.sample_delay_s,
+    )
+    return info
+
+
+def _flags_diagnostics(
+    pr: Prepared,
+    tilt: PassResult,
+    main: PassResult,
+    n: int,
+    lo: int,
+    hi: int,
+    heading_correction: np.ndarray | None = None,
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The record's flags and diagnostics of the samples ``lo .. hi - 1`` of the N (views of the
+    passes' arrays where they are theirs; ``heading_correction`` (N,) float32 when already computed).
+    """
+    tf, mf = tilt.flags[lo:hi], main.flags[lo:hi]
+    acc_rej = (tf & K.BIT_ACC_UNUSED).astype(bool)
+    if pr.acc_rejected is not None:
+        acc_rej |= pr.acc_rejected[lo:hi]
+    flags = {
+        FLAG_ACC_REJECTED: acc_rej,
+        FLAG_MAG_DISTURBED: (mf & K.BIT_MAG_DISTURBED).astype(bool)
+        if pr.mag_rejected is None
+        else (mf & K.BIT_MAG_DISTURBED).astype(bool) | pr.mag_rejected[lo:hi],
+        FLAG_REST: pr.rest[lo:hi].copy(),
+    }
+    diag = main.diag[lo:hi]
+    diagnostics = {
+        "acc_innovation_rad": diag[:, :2],
+        "mag_innovation_rad": diag[:, 2],
+        "mag_dip_deviation_rad": diag[:, 3],
+        "mag_used": (mf & K.BIT_MAG_USED).astype(bool),
+    }
+    # per sample, the value of its epoch: acc from the pass whose tilt is the result, heading
+    # from the coupled pass (NaN: no such update in that epoch)
+    ep = sample_epoch(n, pr.epoch, lo, hi)
+    diagnostics["acc_nis"] = tilt.nis[ep, 0]
+    diagnostics["mag_nis"] = main.nis[ep, 1]
+    if main.heading_correction_ep is not None and pr.has_mag:
+        # the backward pass's correction of the forward heading, interpolated between its epochs as
+        # the covariance is (the σ rule's heading term; float32: a diagnostic, half the memory)
+        if heading_correction is not None:
+            diagnostics["heading_correction_rad"] = heading_correction[lo:hi]
+        else:
+            diagnostics["heading_correction_rad"] = sample_cov(
+                n, pr.epoch, main.heading_correction_ep, lo, hi
+            ).astype(np.float32)
+    return flags, diagnostics
+
+
+def _orientation_blocks(
+    name: str,
+    inputs: FusionInputs,
+    pr: Prepared,
+    tilt: PassResult,
+    params: SmootherParams,
+    heading: PassResult | None = None,
+    block: int = 1 << 16,
+) -> Iterator[Orientation]:
+    """:func:`_orientation` in consecutive blocks of ``block`` samples (the last shorter): the same
+    record joined, bit for bit (tests/fusion/test_smoother_blocks.py), without its (N, 3, 3)
+    covariance, (N, 3) σ and per-sample diagnostics held whole (~120 B a sample).
+
+    Two sweeps of the finish kernel: the first writes the composed quaternion (over the tilt
+    pass's, as :func:`_orientation`) and the Euler angles of every sample, which the σ rule's
+    windowed terms need whole (:func:`~omotion.fusion.uncertainty.sigma_terms`); the second gives
+    each block's covariance again (the kernel's covariance depends on the epochs and the sample's
+    index only, not on the quaternions it is given), then the rule per block
+    (:func:`~omotion.fusion.uncertainty.sigma_block`). A σ rule that is off (its identity) keeps the
+    kernel's σ: the record is then made whole and given in views.
+    """
+    sm = sigma_model(params)
+    if sm.identity:
+        o = _orientation(name, inputs, pr, tilt, params, heading=heading)
+        yield from _views(o, block)
+        return
+    q_t = tilt.q
+    n = len(q_t)
+    block = max(1, int(block))
+    compose = heading is not None
+    q = q_t
+    eul = np.empty((n, 3))
+    qh, ch = (heading.q, heading.cov_ep) if compose else (q_t, tilt.cov_ep)
+    cov_t = tilt.cov_ep
+    tilt.q = None
+    if compose:
+        heading.q = None
+
+    def finish(lo: int, hi: int) -> None:  # sweep 1: q and the angles; the covariance and σ scratch
+        m = max(1, min(block, hi - lo))
+        cov_s, sig_s = np.empty((m, 9)), np.empty((m, 3))
+        for a in range(lo, hi, m):
+            b = min(hi, a + m)
+            K.finish_kernel(
+                qh[a:b], ch, q_t[a:b], cov_t, compose, pr.epoch, a, n, 1.0 / DEG, params.sigma_scale,
+                q[a:b], cov_s[: b - a], eul[a:b], sig_s[: b - a],
+            )  # fmt: skip
+
+    if _parallel(n):  # as _orientation: two halves on two cores
+        h = n // 2
+        with ThreadPoolExecutor(max_workers=2) as ex:
+            fut = ex.submit(finish, h, n)
+            finish(0, h)
+            fut.result()
+    else:
+        finish(0, n)
+    qh = q_t = None
+    if not pr.has_mag:
+        eul[:, 2] = np.nan
+    main = heading if compose else tilt
+    hc = None
+    if main.heading_correction_ep is not None and pr.has_mag:
+        hc = np.empty(n, np.float32)
+        for a in range(0, n, block):
+            hc[a : a + block] = sample_cov(n, pr.epoch, main.heading_correction_ep, a, min(n, a + block))
+    used = None
+    if sm.residual_gain > 0.0 and pr.has_mag:
+        used = (main.flags & K.BIT_MAG_USED).astype(bool)
+    terms = sigma_terms(
+        q, {"mag_used": used, "heading_correction_rad": hc}, main.b, pr.mag if pr.has_mag else None,
+        float(inputs.sample_rate_hz), sm, gyr=pr.gyr, heading_available=pr.has_mag,
+    )  # fmt: skip
+    del used
+    info = _info(params, pr)
+    t = np.asarray(inputs.time_ns)
+    m = min(block, n)
+    qs, es, ss = np.empty((m, 4)), np.empty((m, 3)), np.empty((m, 3))
+    for lo in range(0, n, block):
+        hi = min(n, lo + block)
+        c = np.empty((hi - lo, 9))
+        # sweep 2: the block's covariance (the quaternions given and the angles written are unused)
+        K.finish_kernel(
+            q[lo:hi], ch, q[lo:hi], cov_t, compose, pr.epoch, lo, n, 1.0 / DEG, params.sigma_scale,
+            qs[: hi - lo], c, es[: hi - lo], ss[: hi - lo],
+        )  # fmt: skip
+        cov, sig = sigma_block(terms, lo, c.reshape(hi - lo, 3, 3), q[lo:hi], eul[lo:hi], sm)
+        del c
+        if not pr.has_mag:
+            sig[:, 2] = np.nan
+        flags, diagnostics = _flags_diagnostics(pr, tilt, main, n, lo, hi, hc)
+        yield Orientation(
+            filter=name,
+            time_ns=t[lo:hi],
+            quat=q[lo:hi],
+            euler_deg=eul[lo:hi],
+            sigma_deg=sig,
+            cov_rad2=cov,
+            gyro_bias_rad_s=None if main.b is None else main.b[lo:hi],
+            flags=flags,
+            diagnostics=diagnostics,
+            heading_available=pr.has_mag,
+            params=info,
+        )
+
+
+def _views(o: Orientation, block: int) -> Iterator[Orientation]:
+    """``o`` as consecutive blocks of ``block`` samples (views of its arrays)."""
+    n = len(o.time_ns)
+    for lo in range(0, max(n, 1), block):
+        hi = min(n, lo + block)
+        yield dataclasses.replace(
+            o,
+            time_ns=o.time_ns[lo:hi],
+            quat=o.quat[lo:hi],
+            euler_deg=o.euler_deg[lo:hi],
+            sigma_deg=None if o.sigma_deg is None else o.sigma_deg[lo:hi],
+            cov_rad2=None if o.cov_rad2 is None else o.cov_rad2[lo:hi],
+            gyro_bias_rad_s=None if o.gyro_bias_rad_s is None else o.gyro_bias_rad_s[lo:hi],
+            flags={k: v[lo:hi] for k, v in o.flags.items()},
+            diagnostics={k: v[lo:hi] for k, v in o.diagnostics.items()},
+        )
 
 
 def sigma_model(params: SmootherParams) -> SigmaModelParams:
