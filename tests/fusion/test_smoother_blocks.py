@@ -111,3 +111,21 @@ def test_sigma_rule_terms_and_blocks_give_the_rule(rec):
     )
     assert cov.tobytes() == ruled.cov_rad2.tobytes()
     assert not np.array_equal(ruled.cov_rad2, o.cov_rad2)  # the rule changed something
+
+
+def test_fuse_to_file_keeps_one_time_array_for_every_filter(rec, tmp_path, monkeypatch):
+    """The slim records fuse_to_file returns share the recording's times (equal to the file's log
+    times) instead of a copy each; the smoother written in blocks of one writer chunk.
+    """
+    from omotion.mcap import read_fused, write_session
+
+    session = write_session(rec, tmp_path / "session.mcap")
+    monkeypatch.setattr(api, "BLOCK_SAMPLES", 1)
+    f = api.fuse_to_file(rec, tmp_path / "f.mcap", filters=["smoother", "paper"], source_session=session)
+    for o in f.orientations.values():
+        assert o.time_ns is rec.time_ns
+    back = read_fused(f.path)
+    for name, o in f.orientations.items():
+        assert np.array_equal(back.orientations[name].time_ns, o.time_ns)
+        assert back.orientations[name].quat.tobytes() == o.quat.tobytes()
+        assert back.orientations[name].sigma_deg.tobytes() == o.sigma_deg.tobytes()

@@ -408,7 +408,7 @@ def fuse_to_file(
         (part of the filter in the file) is raised.
         """
         block = _block_for(w)
-        gathered = _Gather(len(recording.time_ns), *_kept_parts(i))
+        gathered = _Gather(len(recording.time_ns), *_kept_parts(i), time_ns=recording.time_ns)
         try:
             inputs = prepare_inputs(recording, calibration)
             blocks = run_filter_blocks(name, inputs, _params_for(name, params, names), block=block)
@@ -492,7 +492,7 @@ def fuse_to_file(
                 # below and the caller's report then have the numbers a report of the file has
                 # the slim record gathered block by block as written (a whole as_read held its
                 # ~150 B a sample beside the estimate: +1.3 GB at 24 h)
-                gathered = _Gather(len(o.time_ns), *_kept_parts(i))
+                gathered = _Gather(len(o.time_ns), *_kept_parts(i), time_ns=recording.time_ns)
                 views = _block_views(o, _block_for(w))
                 w.add_orientation_blocks(gathering(views, gathered, state), state=state)
                 kept[name] = gathered.result()
@@ -528,15 +528,20 @@ def _block_views(o: Orientation, block: int) -> Iterator[Orientation]:
 
 class _Gather:
     """The slim record (:func:`_slim`) of an estimate given in blocks, filled in place (no copy of the
-    parts joined at the end).
+    parts joined at the end). With ``time_ns`` (the recording's, (N,) int64), the record's times
+    are that array itself while every block's times equal it (as they do: the file's log times are
+    the samples'), not a copy per filter (8 B a sample each).
     """
 
-    def __init__(self, n: int, flags: bool = True, sigma: bool = True) -> None:
+    def __init__(
+        self, n: int, flags: bool = True, sigma: bool = True, time_ns: np.ndarray | None = None
+    ) -> None:
         self.n, self.pos = n, 0
         self.keep = (flags, sigma)
         self.first: Orientation | None = None
         self.arrays: dict[str, np.ndarray | None] = {}
         self.flags: dict[str, np.ndarray] = {}
+        self.time_ns = time_ns if time_ns is not None and len(time_ns) == n else None
 
     def add(self, o: Orientation) -> None:
         m = len(o.time_ns)
@@ -545,9 +550,23 @@ class _Gather:
             for k in ("time_ns", "quat", "euler_deg", "sigma_deg")[: 4 if self.keep[1] else 3]:
                 a = getattr(o, k)
                 a = None if a is None else np.asarray(a)
+                if (
+                    k == "time_ns"
+                    and self.time_ns is not None
+                    and a is not None
+                    and a.dtype == self.time_ns.dtype
+                ):
+                    continue  # shared while equal (below)
                 self.arrays[k] = None if a is None else np.empty((self.n, *a.shape[1:]), a.dtype)
             if self.keep[0]:
                 self.flags = {k: np.empty(self.n, np.asarray(v).dtype) for k, v in o.flags.items()}
+        if "time_ns" not in self.arrays and not np.array_equal(
+            o.time_ns, self.time_ns[self.pos : self.pos + m]
+        ):
+            # times other than the recording's: a copy of its own from here on
+            own = np.empty(self.n, self.time_ns.dtype)
+            own[: self.pos] = self.time_ns[: self.pos]
+            self.arrays["time_ns"] = own
         for k, dst in self.arrays.items():
             if dst is not None:
                 dst[self.pos : self.pos + m] = getattr(o, k)
@@ -557,9 +576,10 @@ class _Gather:
 
     def result(self) -> Orientation:
         assert self.first is not None and self.pos == self.n
-        return dataclasses.replace(
-            _slim(self.first, *self.keep), **{k: v for k, v in self.arrays.items()}, flags=dict(self.flags)
-        )
+        arrays = dict(self.arrays)
+        if "time_ns" not in arrays:
+            arrays["time_ns"] = self.time_ns
+        return dataclasses.replace(_slim(self.first, *self.keep), **arrays, flags=dict(self.flags))
 
 
 def _slim(o: Orientation, flags: bool = True, sigma: bool = True) -> Orientation:
