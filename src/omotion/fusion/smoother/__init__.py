@@ -132,8 +132,12 @@ Both kernels run over chunks of ``passes.CHUNK_EPOCHS`` epochs with their state 
 bit the same result, tested); above ``passes.SPILL_BYTES`` per pass the per-epoch records live in a
 memory-mapped temporary file (unlinked at creation) whose pages are released after each chunk, so
 they are page cache the OS can write out, not anonymous memory. The output stage takes over the
-passes' quaternion buffers and applies the σ rule in place, in blocks. What remains is per sample:
-the inputs, the prepared acc, the passes' per-sample flags, bias and diagnostics, and the result.
+passes' quaternion buffers and applies the σ rule in place, in blocks; ``fuse_to_file`` takes the
+record block by block (``FilterSpec.run_blocks``: :func:`run_smoother_blocks`), so the covariance,
+σ, flags and per-sample diagnostics exist one block at a time (~120 B a sample less at the peak;
+the quaternion and Euler angles are made whole first: the σ rule's windowed terms need them).
+What remains is per sample: the inputs, the prepared acc, the passes' per-sample flags, bias and
+diagnostics, and the quaternion and angles.
 Not a block-by-block (online) filter: the backward pass needs every later epoch and the preparation
 uses centred windows and whole-recording medians (gravity, field reference, gyro bias of the acc
 average), so a recording cut in blocks would give other numbers; ``run_online`` stays None.
