@@ -50,7 +50,29 @@ _BROAD = ("total", "heading", "inclination")
 
 
 def _broad_rows(q_est: np.ndarray, q_ref: np.ndarray, heading: bool) -> list[ErrorRow]:
-    return _broad_rows_from(orientation_errors_deg(q_est, q_ref), heading)
+    return _broad_rows_from(errors_deg_in_blocks(q_est, q_ref), heading)
+
+
+#: Samples per block of :func:`errors_deg_in_blocks`.
+ERRORS_BLOCK = 1 << 16
+
+
+def errors_deg_in_blocks(
+    q_est: np.ndarray, q_ref: np.ndarray, block: int | None = None
+) -> dict[str, np.ndarray]:
+    """:func:`~omotion.conventions.orientation_errors_deg` computed ``block`` samples at a time into
+    its three (N,) results: element-wise, so the same numbers bit for bit
+    (tests/reports/test_errors_in_blocks.py), with one block's temporaries (~130 B a sample whole:
+    1.1 GB at 24 h, 100 Hz, the peak of a day's report data).
+    """
+    n = len(q_est)
+    block = ERRORS_BLOCK if block is None else block
+    out = {k: np.empty(n) for k in _BROAD}
+    for a in range(0, n, block):
+        part = orientation_errors_deg(q_est[a : a + block], q_ref[a : a + block])
+        for k in _BROAD:
+            out[k][a : a + block] = part[k]
+    return out
 
 
 def _broad_rows_from(errs: Mapping[str, np.ndarray], heading: bool) -> list[ErrorRow]:
@@ -126,7 +148,7 @@ def error_table(
 
 def error_series(orientation: Orientation, truth: Truth) -> dict[str, np.ndarray]:
     """Per-sample BROAD errors (degrees, (N,) each: total, heading, inclination) against truth."""
-    errs = orientation_errors_deg(np.asarray(orientation.quat, float), np.asarray(truth.quat, float))
+    errs = errors_deg_in_blocks(np.asarray(orientation.quat, float), np.asarray(truth.quat, float))
     if not orientation.heading_available:
         errs["total"] = np.full_like(errs["total"], np.nan)
         errs["heading"] = np.full_like(errs["heading"], np.nan)
