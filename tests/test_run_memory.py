@@ -1,14 +1,16 @@
 """Peak memory of ``omotion run`` on a long session, measured in subprocesses (issue 15 item 1).
 
 Two synthetic raw exports at 100 Hz (a sensor turning slowly about the vertical, with noise, written
-by ``write_raw``), a short one (2 min) and a longer one (20 min), each run by ``omotion run --no-pdf``
+by ``write_raw``), a short one (2 min) and a longer one (60 min), each run by ``omotion run --no-pdf``
 (default three filters) in a fresh process that reports its own peak RSS (``VmHWM``). What the
 longer session adds per sample is the number that grows with a day-long recording: it must stay
-under :data:`BOUND_B_PER_SAMPLE` (the growth is printed). Measured: 678 B a sample on the block-wise
-run before the fuse-time report data was merged, 793-814 B after it (idle machine, warm and fresh
-numba caches), 968 B once in a fresh-clone CI run beside another test worker; holding the paper
-filter's whole result again would add ~420 B a sample (estimated, not run), above the bound from
-any of those. A 24 h session is ~330 B a sample between 1 h and 24 h (fixed costs weigh here).
+under :data:`BOUND_B_PER_SAMPLE` (the growth is printed). Measured (load 8-11, 2 cores): 2 → 60 min
+628 B a sample before the smoother's output stage in blocks and the run's report from the fuse-time
+data (session 7), 558 B after. The longer session is 60 min, not 20 as before: between 2 and 20 min
+the fixed costs (imports, numba kernels, ~250 MB) dominate and both codes gave ~790-800 B a sample
+(968 B once in a fresh-clone CI run beside another worker, where a bound of 900 failed), so no
+per-sample change of this size showed. The bound leaves ≥ 25 % over 558 B × the CI run's 1.21
+inflation; holding the paper filter's whole result again (~420 B a sample, estimated) exceeds it.
 Not a timing test.
 """
 
@@ -28,7 +30,7 @@ from omotion.ingest.rawwrite import RawVariant, write_raw
 from omotion.records import Recording, SessionInfo
 
 #: What ``omotion run`` may add per sample of a longer session, bytes.
-BOUND_B_PER_SAMPLE = 1200
+BOUND_B_PER_SAMPLE = 850
 
 _CHILD = r"""
 import json, sys
@@ -81,14 +83,14 @@ def _peak(raw: Path, out: Path) -> float:
 @pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="needs /proc (VmHWM)")
 def test_long_session_run_peak_memory(tmp_path: Path) -> None:
     n_short = _export(tmp_path / "SHORT.txt", 2.0)
-    n_long = _export(tmp_path / "LONG.txt", 20.0)
+    n_long = _export(tmp_path / "LONG.txt", 60.0)
     short = _peak(tmp_path / "SHORT.txt", tmp_path / "out_short")
     long = _peak(tmp_path / "LONG.txt", tmp_path / "out_long")
     per_sample = (long - short) * 2**20 / (n_long - n_short)
-    print(f"omotion run peak RSS: 2 min {short:.0f} MB, 20 min {long:.0f} MB: {per_sample:.0f} B a sample")
+    print(f"omotion run peak RSS: 2 min {short:.0f} MB, 60 min {long:.0f} MB: {per_sample:.0f} B a sample")
     assert per_sample <= BOUND_B_PER_SAMPLE, (
         f"omotion run adds {per_sample:.0f} B of peak RSS per sample of a longer session "
-        f"(2 min: {short:.0f} MB, 20 min: {long:.0f} MB); expected at most {BOUND_B_PER_SAMPLE} B: "
+        f"(2 min: {short:.0f} MB, 60 min: {long:.0f} MB); expected at most {BOUND_B_PER_SAMPLE} B: "
         "something holds per-sample arrays it did not before "
         "(python benchmarks/run_memory_stages.py RAW -o OUT --no-pdf shows where)"
     )
