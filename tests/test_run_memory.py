@@ -6,7 +6,7 @@ by ``write_raw``), a short one (2 min) and a longer one (60 min), each run by ``
 longer session adds per sample is the number that grows with a day-long recording: it must stay
 under :data:`BOUND_B_PER_SAMPLE` (the growth is printed). Measured (load 8-11, 2 cores): 2 → 60 min
 628 B a sample before the smoother's output stage in blocks and the run's report from the fuse-time
-data (session 7), 558 B after. The longer session is 60 min, not 20 as before: between 2 and 20 min
+data (session 7), 555-558 B after. The longer session is 60 min, not 20 as before: between 2 and 20 min
 the fixed costs (imports, numba kernels, ~250 MB) dominate and both codes gave ~790-800 B a sample
 (968 B once in a fresh-clone CI run beside another worker, where a bound of 900 failed), so no
 per-sample change of this size showed. The bound leaves ≥ 25 % over 558 B × the CI run's 1.21
