@@ -249,8 +249,11 @@ def _slice_inputs(inputs: FusionInputs, lo: int, hi: int) -> FusionInputs:
 
 
 def runs_in_blocks(name: str) -> bool:
-    """Whether :func:`run_filter_blocks` runs filter ``name`` block by block (it has an online form)."""
-    return get_filter(canonical_name(name)).run_online is not None
+    """Whether :func:`run_filter_blocks` gives filter ``name`` block by block (it has an online form,
+    or an output stage in blocks: ``FilterSpec.run_blocks``).
+    """
+    spec = get_filter(canonical_name(name))
+    return spec.run_online is not None or spec.run_blocks is not None
 
 
 def run_filter_blocks(
@@ -261,15 +264,24 @@ def run_filter_blocks(
     An online filter (``FilterSpec.run_online``) runs block by block with its state handed over,
     from the whole recording's references (``FilterSpec.block_inputs``) and its heading decision: the
     blocks joined are the whole run's result bit for bit (tests/fusion/test_blocks.py), and only one
-    block's arrays are held at a time. When the first block would decide the heading otherwise than
-    the whole recording (no magnetometer sample in it, some later), and for an offline filter, the
-    filter runs whole and its result comes as one block.
+    block's arrays are held at a time. An offline filter with ``FilterSpec.run_blocks`` (the
+    smoother) runs its passes whole and gives its per-sample outputs block by block (the same
+    record joined, tests/fusion/test_smoother_blocks.py). When the first block would decide the
+    heading otherwise than the whole recording (no magnetometer sample in it, some later), and for
+    another offline filter, the filter runs whole and its result comes as one block.
     """
     from ._common import has_heading
 
     name = canonical_name(name)
     spec = get_filter(name)
     n = len(inputs.time_ns)
+    if spec.run_online is None and spec.run_blocks is not None and n > block >= 1:
+        # an offline filter whose output stage runs in blocks (the smoother): the whole run's passes,
+        # its per-sample outputs made one block at a time
+        if spec.needs_mag and inputs.mag is None:
+            run_filter(name, inputs, params)  # its error
+        yield from spec.run_blocks(inputs, filter_params(name, params), block)
+        return
     if spec.run_online is None or n <= block:
         yield run_filter(name, inputs, params)
         return
@@ -404,7 +416,7 @@ def fuse_to_file(
         (part of the filter in the file) is raised.
         """
         block = _block_for(w)
-        gathered = _Gather(len(recording.time_ns), *_kept_parts(i))
+        gathered = _Gather(len(recording.time_ns), *_kept_parts(i), time_ns=recording.time_ns)
         try:
             inputs = prepare_inputs(recording, calibration)
             blocks = run_filter_blocks(name, inputs, _params_for(name, params, names), block=block)
@@ -415,13 +427,16 @@ def fuse_to_file(
             failed[name] = exc
             return None
 
-        def each() -> Iterator[Orientation]:
-            for o in itertools.chain([first], blocks):
-                gathered.add(as_read(o, state))  # element-wise: the blocks' as read = the whole's
-                yield o
-
-        w.add_orientation_blocks(each(), state=state)
+        w.add_orientation_blocks(gathering(itertools.chain([first], blocks), gathered, state), state=state)
         return gathered.result()
+
+    def gathering(blocks: Iterator[Orientation], g: _Gather, state: bool) -> Iterator[Orientation]:
+        """``blocks`` passed on to the writer, each added to ``g`` as the file will hold it
+        (element-wise: the blocks' as read = the whole's).
+        """
+        for o in blocks:
+            g.add(as_read(o, state))
+            yield o
 
     def as_read(o: Orientation, state: bool) -> Orientation:
         return orientation_as_read(o, calibration, state=state, where=str(path))
@@ -483,9 +498,13 @@ def fuse_to_file(
                 # packed flags) is made one block at a time, not for the whole estimate at once; kept
                 # as the file holds it (float32 quaternion, the state's precision): the report data
                 # below and the caller's report then have the numbers a report of the file has
-                w.add_orientation_blocks(_block_views(o, _block_for(w)), state=state)
-                kept[name] = _slim(as_read(o, state), *_kept_parts(i))
-                del o  # written: only the slim record stays
+                # the slim record gathered block by block as written (a whole as_read held its
+                # ~150 B a sample beside the estimate: +1.3 GB at 24 h)
+                gathered = _Gather(len(o.time_ns), *_kept_parts(i), time_ns=recording.time_ns)
+                views = _block_views(o, _block_for(w))
+                w.add_orientation_blocks(gathering(views, gathered, state), state=state)
+                kept[name] = gathered.result()
+                del o, views  # written: only the slim record stays
         add_report_cache(w, recording, kept, calibration, source_session, path)  # omotion.mcap.report_cache
         for step in after:
             step(w)
@@ -517,15 +536,20 @@ def _block_views(o: Orientation, block: int) -> Iterator[Orientation]:
 
 class _Gather:
     """The slim record (:func:`_slim`) of an estimate given in blocks, filled in place (no copy of the
-    parts joined at the end).
+    parts joined at the end). With ``time_ns`` (the recording's, (N,) int64), the record's times
+    are that array itself while every block's times equal it (as they do: the file's log times are
+    the samples'), not a copy per filter (8 B a sample each).
     """
 
-    def __init__(self, n: int, flags: bool = True, sigma: bool = True) -> None:
+    def __init__(
+        self, n: int, flags: bool = True, sigma: bool = True, time_ns: np.ndarray | None = None
+    ) -> None:
         self.n, self.pos = n, 0
         self.keep = (flags, sigma)
         self.first: Orientation | None = None
         self.arrays: dict[str, np.ndarray | None] = {}
         self.flags: dict[str, np.ndarray] = {}
+        self.time_ns = time_ns if time_ns is not None and len(time_ns) == n else None
 
     def add(self, o: Orientation) -> None:
         m = len(o.time_ns)
@@ -534,9 +558,23 @@ class _Gather:
             for k in ("time_ns", "quat", "euler_deg", "sigma_deg")[: 4 if self.keep[1] else 3]:
                 a = getattr(o, k)
                 a = None if a is None else np.asarray(a)
+                if (
+                    k == "time_ns"
+                    and self.time_ns is not None
+                    and a is not None
+                    and a.dtype == self.time_ns.dtype
+                ):
+                    continue  # shared while equal (below)
                 self.arrays[k] = None if a is None else np.empty((self.n, *a.shape[1:]), a.dtype)
             if self.keep[0]:
                 self.flags = {k: np.empty(self.n, np.asarray(v).dtype) for k, v in o.flags.items()}
+        if "time_ns" not in self.arrays and not np.array_equal(
+            o.time_ns, self.time_ns[self.pos : self.pos + m]
+        ):
+            # times other than the recording's: a copy of its own from here on
+            own = np.empty(self.n, self.time_ns.dtype)
+            own[: self.pos] = self.time_ns[: self.pos]
+            self.arrays["time_ns"] = own
         for k, dst in self.arrays.items():
             if dst is not None:
                 dst[self.pos : self.pos + m] = getattr(o, k)
@@ -546,9 +584,10 @@ class _Gather:
 
     def result(self) -> Orientation:
         assert self.first is not None and self.pos == self.n
-        return dataclasses.replace(
-            _slim(self.first, *self.keep), **{k: v for k, v in self.arrays.items()}, flags=dict(self.flags)
-        )
+        arrays = dict(self.arrays)
+        if "time_ns" not in arrays:
+            arrays["time_ns"] = self.time_ns
+        return dataclasses.replace(_slim(self.first, *self.keep), **arrays, flags=dict(self.flags))
 
 
 def _slim(o: Orientation, flags: bool = True, sigma: bool = True) -> Orientation:

@@ -132,8 +132,12 @@ Both kernels run over chunks of ``passes.CHUNK_EPOCHS`` epochs with their state 
 bit the same result, tested); above ``passes.SPILL_BYTES`` per pass the per-epoch records live in a
 memory-mapped temporary file (unlinked at creation) whose pages are released after each chunk, so
 they are page cache the OS can write out, not anonymous memory. The output stage takes over the
-passes' quaternion buffers and applies the σ rule in place, in blocks. What remains is per sample:
-the inputs, the prepared acc, the passes' per-sample flags, bias and diagnostics, and the result.
+passes' quaternion buffers and applies the σ rule in place, in blocks; ``fuse_to_file`` takes the
+record block by block (``FilterSpec.run_blocks``: :func:`run_smoother_blocks`), so the covariance,
+σ, flags and per-sample diagnostics exist one block at a time (~120 B a sample less at the peak;
+the quaternion and Euler angles are made whole first: the σ rule's windowed terms need them).
+What remains is per sample: the inputs, the prepared acc, the passes' per-sample flags, bias and
+diagnostics, and the quaternion and angles.
 Not a block-by-block (online) filter: the backward pass needs every later epoch and the preparation
 uses centred windows and whole-recording medians (gravity, field reference, gyro bias of the acc
 average), so a recording cut in blocks would give other numbers; ``run_online`` stays None.
@@ -190,6 +194,7 @@ the two-pass driver and the registration; the public names import from here as b
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -201,6 +206,7 @@ from ..uncertainty import heading_difference_rad
 from .latency import advance
 from .output import (
     _orientation,
+    _orientation_blocks,
     compose_heading_tilt,
     epoch_nis,
     euler_sigma_deg,
@@ -250,6 +256,26 @@ __all__ = [
 
 
 def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Orientation:
+    name, pr, res_t, res_h = _passes(inputs, params, smooth)
+    return _orientation(name, inputs, pr, res_t, params, heading=res_h)
+
+
+def _two_pass_blocks(
+    inputs: FusionInputs, params: SmootherParams, smooth: bool, block: int
+) -> Iterator[Orientation]:
+    """:func:`_two_pass` in consecutive blocks of ``block`` samples (its output stage per block:
+    :func:`~omotion.fusion.smoother.output._orientation_blocks`; joined, the same record bit for bit).
+    """
+    name, pr, res_t, res_h = _passes(inputs, params, smooth)
+    yield from _orientation_blocks(name, inputs, pr, res_t, params, heading=res_h, block=block)
+
+
+def _passes(
+    inputs: FusionInputs, params: SmootherParams, smooth: bool
+) -> tuple[str, Prepared, PassResult, PassResult | None]:
+    """The preparation and the two passes: (name, the prepared inputs for the output stage, the
+    tilt pass, the heading pass or None without a magnetometer).
+    """
     pr = prepare(inputs, params)
     n = len(pr.gyr)
     name = "smoother" if smooth else "ekf"
@@ -299,7 +325,7 @@ def _two_pass(inputs: FusionInputs, params: SmootherParams, smooth: bool) -> Ori
     # (a frozen record: the same one with empty arrays in their place)
     del pr_t
     pr = dataclasses.replace(pr, acc=np.empty((0, 3)), acc_var=np.empty(0), acc_var_tilt=None)
-    return _orientation(name, inputs, pr, res_t, params, heading=res_h)
+    return name, pr, res_t, res_h
 
 
 def forward_filter(inputs: FusionInputs, params: SmootherParams | None = None) -> Orientation:
@@ -338,10 +364,29 @@ def run_smoother(inputs: FusionInputs, params: SmootherParams | None = None) -> 
     return _two_pass(inputs, params or SmootherParams(), smooth=True)
 
 
+def run_smoother_blocks(
+    inputs: FusionInputs, params: SmootherParams | None, block: int
+) -> Iterator[Orientation]:
+    """:func:`run_smoother`'s record in consecutive blocks of ``block`` samples (the last shorter),
+    its output stage (covariance, σ, flags, diagnostics) made block by block: joined, the whole
+    record bit for bit (``FilterSpec.run_blocks``; ``omotion.fusion.api.fuse_to_file`` writes them
+    as they come).
+    """
+    return _two_pass_blocks(inputs, params or SmootherParams(), True, block)
+
+
+def forward_filter_blocks(
+    inputs: FusionInputs, params: SmootherParams | None, block: int
+) -> Iterator[Orientation]:
+    """:func:`forward_filter` in blocks, as :func:`run_smoother_blocks`."""
+    return _two_pass_blocks(inputs, params or SmootherParams(), False, block)
+
+
 register(
     FilterSpec(
         name="smoother",
         run=run_smoother,
+        run_blocks=run_smoother_blocks,
         params_type=SmootherParams,
         description="error-state quaternion Kalman filter + RTS smoother (offline): "
         "gyro bias, rest detection, magnetic/acc disturbance rejection, "
@@ -353,6 +398,7 @@ register(
     FilterSpec(
         name="ekf",
         run=forward_filter,
+        run_blocks=forward_filter_blocks,
         params_type=SmootherParams,
         description="forward passes of the smoother's error-state Kalman filter (no backward smoothing)",
         needs_mag=False,
