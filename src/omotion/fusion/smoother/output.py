@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -24,7 +23,7 @@ from ..uncertainty import SigmaModelParams, apply_sigma_model, sigma_block, sigm
 from .params import SmootherParams
 from .passes import PassResult
 from .preparation import Prepared
-from .threads import _parallel
+from .threads import in_halves
 
 
 def sample_cov(n: int, epoch: int, cov_ep: np.ndarray, lo: int = 0, hi: int | None = None) -> np.ndarray:
@@ -112,14 +111,7 @@ def _orientation(
             *(o[lo:hi] for o in outs),
         )
 
-    if _parallel(n):  # independent per sample: two halves on two cores (the kernel releases the GIL)
-        h = n // 2
-        with ThreadPoolExecutor(max_workers=2) as ex:
-            fut = ex.submit(finish, h, n)
-            finish(0, h)
-            fut.result()
-    else:
-        finish(0, n)
+    in_halves(finish, n)  # independent per sample: two halves on two cores (the kernel releases the GIL)
     qh = q_t = None  # the heading pass's quaternions are free from here on
     if not pr.has_mag:
         eul[:, 2] = np.nan
@@ -259,14 +251,7 @@ def _orientation_blocks(
                 q[a:b], cov_s[: b - a], eul[a:b], sig_s[: b - a],
             )  # fmt: skip
 
-    if _parallel(n):  # as _orientation: two halves on two cores
-        h = n // 2
-        with ThreadPoolExecutor(max_workers=2) as ex:
-            fut = ex.submit(finish, h, n)
-            finish(0, h)
-            fut.result()
-    else:
-        finish(0, n)
+    in_halves(finish, n)  # as _orientation
     qh = q_t = None
     if not pr.has_mag:
         eul[:, 2] = np.nan
