@@ -756,6 +756,12 @@ class Recorder:
             seg.clock.add(int(tk[j]), int(recv[j]))
         block = Recording(time_ns=tk, acc=acc, gyr=gyr, mag=mag, info=seg.info, extra=extra)
         seg.writer.append(block)
+        if seg.first_t is None:
+            # the segment's first samples durable at once: they waited for its header and the file's
+            # opening, so the cadence below (counted from the opening) would keep them past flush_s
+            # on a busy machine (kill -9 then lost 1.13 s: measured under load)
+            seg.writer.flush()
+            seg.last_flush = time.monotonic()
         if self.on_block is not None:
             try:
                 self.on_block(block)
