@@ -131,7 +131,7 @@ def test_fuse_refuses_before_any_filter_runs(knee):
     assert np.isfinite(fuse(knee, None, filter="madgwick").quat).all()
 
 
-def test_a_wrong_gyroscope_in_continuous_motion_is_not_caught(knee):
+def test_a_wrong_gyroscope_in_continuous_motion_is_not_caught():
     """The limit, stated: without two still poses apart by a turn of gravity nothing is judged."""
     jog = simulate("jog", seed=5)
     chk = check_sensors(_with(jog, gyr=np.asarray(jog.gyr) / DEG))
@@ -141,6 +141,14 @@ def test_a_wrong_gyroscope_in_continuous_motion_is_not_caught(knee):
 # --------------------------------------------------------------------------------------------------
 # the fast product against the reference integral; the config
 # --------------------------------------------------------------------------------------------------
+
+
+def _site_config(tmp_path, monkeypatch, text):
+    """A site's config folder with only ``fusion/sensor_check.toml`` (``text``), in use."""
+    site = tmp_path / "configs"
+    (site / "fusion").mkdir(parents=True)
+    (site / "fusion" / "sensor_check.toml").write_text(text)
+    monkeypatch.setenv("OMOTION_CONFIG_DIR", str(site))
 
 
 @pytest.mark.parametrize("n", [2, 3, 17, 1000, 4097])
@@ -156,10 +164,7 @@ def test_pairwise_turn_equals_the_prefix_scan(n):
 def test_disabled_by_a_site_config(tmp_path, monkeypatch, knee):
     from omotion.config import default_config_dir
 
-    site = tmp_path / "configs"
-    (site / "fusion").mkdir(parents=True)
-    (site / "fusion" / "sensor_check.toml").write_text("enabled = false\n")
-    monkeypatch.setenv("OMOTION_CONFIG_DIR", str(site))
+    _site_config(tmp_path, monkeypatch, "enabled = false\n")
     assert not load_params().enabled
     assert check_sensors(_with(knee, gyr=np.asarray(knee.gyr) / DEG)).verdict == "off"
     monkeypatch.setenv("OMOTION_CONFIG_DIR", str(default_config_dir()))
@@ -167,19 +172,13 @@ def test_disabled_by_a_site_config(tmp_path, monkeypatch, knee):
 
 
 def test_a_typo_in_the_config_is_refused(tmp_path, monkeypatch):
-    site = tmp_path / "configs"
-    (site / "fusion").mkdir(parents=True)
-    (site / "fusion" / "sensor_check.toml").write_text("enabeld = false\n")
-    monkeypatch.setenv("OMOTION_CONFIG_DIR", str(site))
+    _site_config(tmp_path, monkeypatch, "enabeld = false\n")
     with pytest.raises(ConfigError, match="unknown key.*enabeld"):
         load_params()
 
 
 def test_a_threshold_out_of_range_is_refused(tmp_path, monkeypatch):
-    site = tmp_path / "configs"
-    (site / "fusion").mkdir(parents=True)
-    (site / "fusion" / "sensor_check.toml").write_text("max_residual_deg = -1\n")
-    monkeypatch.setenv("OMOTION_CONFIG_DIR", str(site))
+    _site_config(tmp_path, monkeypatch, "max_residual_deg = -1\n")
     with pytest.raises(ConfigError, match="out of range.*found max_residual_deg = -1"):
         load_params()
 

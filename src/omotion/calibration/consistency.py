@@ -42,22 +42,29 @@ def gyro_orientation(
     vectorised quaternion products, no Python loop over samples); only relative orientations over short
     spans are used, so the drift of the integral does not matter.
     """
-    t = np.asarray(time_ns, dtype=np.int64)
     w = np.asarray(gyr, dtype=float)
     if bias_rad_s is not None:
         w = w - np.asarray(bias_rad_s, dtype=float)
-    n = len(t)
+    n = len(time_ns)
     q = np.zeros((n, 4))
     q[:, 0] = 1.0
     if n < 2:
         return q
-    dt = np.diff(t) / 1e9
-    q[1:] = quat_from_rotvec(np.where(np.isfinite(w[:-1]), w[:-1], 0.0) * dt[:, None])
+    q[1:] = gyro_increments(time_ns, w)
     s = 1
     while s < n:
         q[s:] = quat_mul(q[:-s], q[s:])
         s *= 2
     return quat_normalize(q)
+
+
+def gyro_increments(time_ns: np.ndarray, gyr: np.ndarray) -> np.ndarray:
+    """The (N−1, 4) rotations ``exp(ω[k]·dt[k])`` between consecutive samples (a non-finite rate
+    counts as 0): the factors :func:`gyro_orientation` multiplies.
+    """
+    dt = np.diff(np.asarray(time_ns, dtype=np.int64)) / 1e9
+    w = np.asarray(gyr, dtype=float)[:-1]
+    return quat_from_rotvec(np.where(np.isfinite(w), w, 0.0) * dt[:, None])
 
 
 def quat_angle_between(p: np.ndarray, q: np.ndarray) -> np.ndarray:

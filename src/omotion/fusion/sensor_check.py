@@ -54,7 +54,6 @@ from ..conventions import (
     NS_PER_S,
     STANDARD_GRAVITY,
     quat_conj,
-    quat_from_rotvec,
     quat_mul,
     quat_normalize,
     quat_rotate,
@@ -212,8 +211,9 @@ def _turn(t_ns: np.ndarray, w: np.ndarray) -> np.ndarray:
     multiplied two by two, ⌈log₂ n⌉ vectorised products over halving arrays (O(n) work, not the
     prefix scan's O(n log n)).
     """
-    dt = np.diff(np.asarray(t_ns, dtype=np.int64)) / NS_PER_S
-    q = quat_from_rotvec(np.where(np.isfinite(w[:-1]), w[:-1], 0.0) * dt[:, None])
+    from ..calibration.consistency import gyro_increments
+
+    q = gyro_increments(t_ns, w)
     if len(q) == 0:
         return np.array([1.0, 0.0, 0.0, 0.0])
     while len(q) > 1:

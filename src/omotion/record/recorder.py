@@ -175,7 +175,8 @@ class _Segment:
         self.gaps: list[tuple[int, int, int]] = []  # (sample index after the gap, line, dt ns)
         self.period_ns: float | None = None
         self.extra_findings: dict[str, dict[str, Any]] = {}
-        self.last_flush = time.monotonic()
+        # monotonic time its oldest sample not yet flushed was received (None: all flushed)
+        self.unflushed_since: float | None = None
         self.summary: SegmentSummary | None = None
         self.info = None
         self.paths: tuple[Path, Path] | None = None
@@ -330,11 +331,17 @@ class Recorder:
         if seg is not None and seg.summary is None:  # an ended segment's files are closed
             if seg.journal is not None:
                 seg.journal.maybe_sync(now)
-            # flushed early enough that no sample waits longer than flush_s: a block waits up to block_s
-            # before it is appended, and a busy machine delays the loop (0.2 s of margin)
-            if seg.writer is not None and now - seg.last_flush >= self.opt.flush_s - self.opt.block_s - 0.2:
+            # flushed early enough that no sample waits longer than flush_s, counted from when its oldest
+            # unflushed sample was received (so also the ones that waited for the segment's header and
+            # the file's opening); a busy machine delays the loop (block_s + 0.2 s of margin)
+            since = seg.unflushed_since
+            if (
+                seg.writer is not None
+                and since is not None
+                and now - since >= self.opt.flush_s - self.opt.block_s - 0.2
+            ):
                 seg.writer.flush()
-                seg.last_flush = now
+                seg.unflushed_since = None
         if self.status is not None and now - self._last_status >= STATUS_S:
             self._last_status = now
             self.status(self.status_line())
@@ -670,7 +677,6 @@ class Recorder:
             compression=self.opt.compression,
         )
         seg.writer.__enter__()
-        seg.last_flush = time.monotonic()
 
     def _record_meta(self, seg: _Segment) -> dict[str, Any]:
         conn = self.conn
@@ -756,12 +762,8 @@ class Recorder:
             seg.clock.add(int(tk[j]), int(recv[j]))
         block = Recording(time_ns=tk, acc=acc, gyr=gyr, mag=mag, info=seg.info, extra=extra)
         seg.writer.append(block)
-        if seg.first_t is None:
-            # the segment's first samples durable at once: they waited for its header and the file's
-            # opening, so the cadence below (counted from the opening) would keep them past flush_s
-            # on a busy machine (kill -9 then lost 1.13 s: measured under load)
-            seg.writer.flush()
-            seg.last_flush = time.monotonic()
+        if seg.unflushed_since is None:  # the age of the block's oldest line, on the monotonic clock
+            seg.unflushed_since = time.monotonic() - max(time.time_ns() - int(recv.min()), 0) / 1e9
         if self.on_block is not None:
             try:
                 self.on_block(block)
