@@ -762,8 +762,15 @@ class Recorder:
             seg.clock.add(int(tk[j]), int(recv[j]))
         block = Recording(time_ns=tk, acc=acc, gyr=gyr, mag=mag, info=seg.info, extra=extra)
         seg.writer.append(block)
-        if seg.unflushed_since is None:  # the age of the block's oldest line, on the monotonic clock
-            seg.unflushed_since = time.monotonic() - max(time.time_ns() - int(recv.min()), 0) / 1e9
+        if seg.unflushed_since is None:
+            # the age of the block's oldest line, on the monotonic clock; a segment's first samples
+            # waited an unknown time before they could be read (the connection's buffer, the header):
+            # due at once (CI: a recorder slow to start lost all 1.15 s sent before a kill -9)
+            seg.unflushed_since = (
+                -float("inf")
+                if seg.first_t is None
+                else time.monotonic() - max(time.time_ns() - int(recv.min()), 0) / 1e9
+            )
         if self.on_block is not None:
             try:
                 self.on_block(block)
