@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import random
 import signal
+import socket
 import subprocess
 import time
 from pathlib import Path
@@ -141,3 +142,30 @@ def test_sigint_stops_cleanly_nothing_lost(tmp_path: Path) -> None:
     )
     assert_same_samples(journal_recording(out / "s.raw.txt", tmp_path), got)
     assert got.qc.rows_kept == n  # the QC record was written at the end
+
+
+def test_a_signal_stop_reads_the_lines_already_received(tmp_path: Path) -> None:
+    """What the system had received when Ctrl-C came is kept: a starved recorder (a busy machine) has
+    not read it yet, and it was sent before the user asked to stop. A real loopback TCP connection.
+    """
+    from omotion.record.recorder import Recorder, RecordOptions
+    from omotion.record.sources import Connection, open_source
+
+    server = socket.create_server(("127.0.0.1", 0))
+    addr = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    rec = Recorder(addr, RecordOptions(out_dir=tmp_path / "out"))
+    conn = Connection(open_source(addr), reconnect_timeout_s=5.0)
+    conn.read(0.01)  # opens
+    peer, _ = server.accept()
+    lines = [b"time_ms,acc_x,acc_y,acc_z,gyr_x,gyr_y,gyr_z"]
+    lines += [b"%d,0.01,0.02,0.98,0.1,0.2,0.3" % (10 * i) for i in range(300)]
+    peer.sendall(b"\n".join(lines) + b"\n")
+    time.sleep(0.3)  # all of it in the recorder's socket buffer, none read
+    try:
+        got = rec._drain(conn)
+        assert [ln.data for ln in got] == lines
+        assert rec._drain(conn) == []  # nothing waiting: it returns at once with nothing
+    finally:
+        peer.close()
+        conn.close()
+        server.close()

@@ -224,9 +224,11 @@ def test_full_disk_stops_with_a_clear_message_and_a_recoverable_file(
     with open(filler, "wb") as fh:  # leave about 150 kB
         fh.write(b"\0" * (2 * 1024 * 1024 - 150 * 1024))
     out = small_disk / "out"
-    with running_emulator("tcp", speed=50.0, duration_s=60.0) as (emu, addr):
+    # the emulator streams long enough to fill the disk and the recorder waits out a starved emulator
+    # (a busy machine: the emulator's thread silent 1.8 s was once taken for a lost source)
+    with running_emulator("tcp", speed=50.0, duration_s=600.0) as (emu, addr):
         with pytest.raises(DiskFullError, match="output not writable") as ei:
-            record(addr, out, session="full")
+            record(addr, out, session="full", reconnect_timeout_s=10.0)
         emu.stop_event.set()
     assert "No space left" in str(ei.value) and "omotion recover" in str(ei.value)
     journal = out / "full.raw.txt"

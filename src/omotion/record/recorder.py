@@ -61,6 +61,11 @@ FLUSH_S = 1.0
 STATUS_S = 1.0
 #: Lines waiting for a column row (or for a first valid sample) before the recorder gives up on them.
 MAX_PENDING_LINES = 100_000
+#: on a signal (Ctrl-C) the lines already received are read before the files close: a read that
+#: waits this long and gets nothing ends it (short: the device streams on, and what it sends after the
+#: stop is not waited for), and it never takes longer than DRAIN_MAX_S
+DRAIN_WAIT_S = 0.002
+DRAIN_MAX_S = 0.5
 
 
 class RecordError(OmotionError):
@@ -289,6 +294,8 @@ class Recorder:
                     pending = []
                     last_block = now
                 self._housekeeping(now)
+            if self.stop_reason.startswith("signal"):
+                pending += self._drain(conn)
             if pending:
                 self._process(pending, final=False)
         except BaseException as exc:  # noqa: BLE001 - finish the files whatever stopped the loop
@@ -312,6 +319,26 @@ class Recorder:
                 raise RecordError(str(error)) from error
             raise error
         return self.summary()
+
+    def _drain(self, conn: Connection) -> list[Line]:
+        """The lines already received by the system when a signal stopped the loop (Ctrl-C): they
+        were sent before the user asked to stop, so they are kept. Reads until the connection has
+        nothing waiting (a read that waits ``DRAIN_WAIT_S`` returns nothing), for at most
+        ``DRAIN_MAX_S`` (a device streams on: what arrives after the stop is not waited for).
+        """
+        lines: list[Line] = []
+        end = time.monotonic() + DRAIN_MAX_S
+        while conn.is_open and time.monotonic() < end:
+            try:
+                chunk = conn.read(DRAIN_WAIT_S)
+            except SourceError:
+                break
+            if not chunk.data:
+                break
+            got = self.splitter.feed(chunk.data, chunk.time_ns, chunk.connection)
+            conn.stats.lines += len(got)
+            lines += got
+        return lines
 
     def summary(self) -> RecordSummary:
         conn = self.conn
