@@ -213,7 +213,7 @@ def fuse(
         full_state=full_state,
         provenance=mcap_provenance(provenance),
         overwrite=overwrite,
-        on_main=segment_step,
+        on_main=segment_step if segment is not None else None,  # else the main filter in blocks too
     )
     path, results = done.path, done.orientations
     seg = segment_step.result  # None without a location
