@@ -149,6 +149,39 @@ def test_truncated_last_line(tmp_path):
     assert f.lines == (L0 + 10,) and "expected 10 fields, found 3" in f.message and len(r) == 10
 
 
+@pytest.mark.parametrize("cut", ["-40", "-40.", "-4", "-"])
+def test_last_line_cut_inside_its_last_field(tmp_path, cut):
+    """Every field there, but no line end and the last number's decimals cut (-40.1 → -40): read as a
+    number it would be a wrong value; dropped like a line with too few fields. Also the streamed ingest.
+    """
+    from omotion.ingest.raw_session import ingest_raw
+    from omotion.mcap import read_session
+
+    body = rows(10) + ["100.00,0.0123,-0.0044,1.0012,0.12,-0.05,0.33,21.3,-3.2," + cut]
+    p = literal(tmp_path, body, end="")
+    r = read_raw(p)
+    f = _one(r, "truncated_line")
+    assert f.lines == (L0 + 10,) and "fewer decimals than the row before" in f.message, f.message
+    assert len(r) == 10
+    done = ingest_raw(p, tmp_path / "s.mcap")
+    assert done.streamed and len(read_session(done.path)) == 10 and done.qc.by_kind("truncated_line")
+    with pytest.raises(IngestError, match="strict mode: last line cut short"):
+        read_raw(p, strict=True)
+
+
+@pytest.mark.parametrize(
+    "last, end",
+    [
+        ("100.00,0.0123,-0.0044,1.0012,0.12,-0.05,0.33,21.3,-3.2,-40.1", ""),  # whole, no line end
+        ("100.00,0.0123,-0.0044,1.0012,0.12,-0.05,0.33,21.3,-3.2,-40.125", ""),  # more decimals
+        ("100.00,0.0123,-0.0044,1.0012,0.12,-0.05,0.33,21.3,-3.2,-40", "\n"),  # a line end: written whole
+    ],
+)
+def test_a_whole_last_line_without_a_line_end_is_kept(tmp_path, last, end):
+    r = read_raw(literal(tmp_path, rows(10) + [last], end=end))
+    assert len(r) == 11 and not r.qc.by_kind("truncated_line")
+
+
 def test_blank_and_comment_lines_among_rows(tmp_path):
     body = rows(10)
     body.insert(4, "")

@@ -23,7 +23,8 @@ partial_mag           one or two mag fields empty: the row's mag set NaN        
 duplicate_time        row with a time equal to an earlier one skipped            error
 backwards_time        row with a time before an earlier one skipped              error
 time_jump             lone row with a time later than the rows after it skipped  error
-truncated_line        last line with too few fields dropped                      error
+truncated_line        last line with too few fields, or without a line end and   error
+                      its last field's decimals cut, dropped
 comment_line          ``#`` line among the data rows skipped                     error
 blank_line            blank line among the data rows skipped                     finding only
 gap                   time step > 1.5 sample periods (kept, reported)            finding only
@@ -116,7 +117,7 @@ from .raw_parse import (  # noqa: F401 - the reader's names, importable from her
     _parse_fast,
     _parse_slow,
 )
-from .raw_stream import RawFile
+from .raw_stream import NEWLINE, RawFile
 
 __all__ = ["read_raw", "HEADER_OPTIONS", "MAX_LINES_PER_FINDING", "MAX_LINE_BYTES"]
 
@@ -292,7 +293,9 @@ def _parse_blocks(
     if last_start is not None:
         last = raw.pread(last_start, end)
         last_fields = last.count(dbyte) + 1
-        if last_fields < ncols:
+        if last_fields < ncols or (
+            last_fields == ncols and _cut_in_last_field(raw, off, last_start, end, last, dbyte)
+        ):
             truncated = 1
             keep_end = raw.rstrip(off, last_start)
             if keep_end <= off:
@@ -364,8 +367,42 @@ def _parse_blocks(
             "last line cut short (recording stopped): dropped",
             # newlines before it: the body's (up to its last block's end) and the blank lines after that
             [line + _count_byte(block, b"\n", 0, len(block)) + raw.count_lines(keep_end, last_start)],
-            example=f"expected {ncols} fields, found {last_fields}",
+            example=(
+                f"expected {ncols} fields, found {last_fields}"
+                if last_fields < ncols
+                else "no line end, and its last field has fewer decimals than the row before's: "
+                f"{last.rsplit(dbyte, 1)[-1].strip().decode('ascii', 'replace')[:40]!r}"
+            ),
         )
+
+
+def _fraction_digits(field: bytes) -> int:
+    """Characters after the decimal point or comma of a number's text (0 without one)."""
+    sep = max(field.rfind(b"."), field.rfind(b","))
+    return len(field) - sep - 1 if sep >= 0 else 0
+
+
+def _cut_in_last_field(raw: Any, off: int, last_start: int, end: int, last: bytes, dbyte: bytes) -> bool:
+    """Whether a last line with every field was cut inside its last field: no line end after it
+    (the file stops there: a recording or a copy stopped while the line was written) and that field has
+    fewer digits after its decimal point than the row before has in the same column. Exports write
+    a fixed number of decimals (``%.6f``), so ``-31.198765`` cut to ``-31`` or ``-31.19`` keeps every
+    field but not its digits — read as a number it would be a wrong value, not a missing one. Only the
+    last field can be cut while the field count stays whole. A file without a final line end whose
+    numbers have free decimals may lose its last row to this (one sample, said in the finding).
+    """
+    if NEWLINE in raw.pread(end, raw.size):
+        return False
+    prev_end = raw.rstrip(off, last_start)
+    prev_start = raw.line_start(off, prev_end) if prev_end > off else None
+    if prev_start is None:
+        return False
+    prev = raw.pread(prev_start, prev_end)
+    if prev.count(dbyte) != last.count(dbyte):
+        return False
+    mine = last.rsplit(dbyte, 1)[-1].strip()
+    theirs = prev.rsplit(dbyte, 1)[-1].strip()
+    return _fraction_digits(mine) < _fraction_digits(theirs) or (not mine and bool(theirs))
 
 
 class _Rows:
