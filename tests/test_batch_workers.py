@@ -163,10 +163,12 @@ limit_threads()
 opts = RunOptions(filters=("paper",), pdf=False)
 r = run_session(sys.argv[1], sys.argv[2], options=opts, raise_errors=False)
 # what a one-sensor session never needs (a plotting library, the cluster client, the study's own report,
-# the CLI, the simulator, the multi-sensor stages): imported by a session, it would be preloaded or paid
-# in every worker's first session
+# the CLI, the simulator, the multi-sensor stages, scipy.ndimage: the calibration's moving averages are
+# omotion.moving_average's): imported by a session, it would be preloaded or paid in every worker's
+# first session
 NOT_A_SESSIONS = ("matplotlib", "PIL", "dask", "distributed", "omotion.reports.study", "omotion.cli",
-                  "omotion.simulation", "omotion.anatomy", "omotion.jointrun", "omotion.multirun")
+                  "omotion.simulation", "omotion.anatomy", "omotion.jointrun", "omotion.multirun",
+                  "scipy.ndimage")
 session = {"status": r.status, "matplotlib": sorted(m for m in sys.modules if m.startswith("matplotlib"))[:3],
            "unneeded": sorted(m for m in sys.modules if m.split(".")[0] in NOT_A_SESSIONS
                               or any(m == p or m.startswith(p + "_") or m.startswith(p + ".")

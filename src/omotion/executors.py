@@ -56,7 +56,9 @@ log = logging.getLogger("omotion.batch")
 #: target) and took 3.5 CPU-s against 1.5 for its second; with them here, 2 modules and 1.4 vs 1.2.
 #: Not matplotlib: a session's report draws its own SVG (:mod:`omotion.reports.svgplot`) and its PDF
 #: is Typst's; measured, a session imports no matplotlib module (only a joint session's figures do,
-#: lazily), and its import was 0.37 CPU-s of the serial preload that every worker waits for.
+#: lazily), and its import was 0.37 CPU-s of the serial preload that every worker waits for. Not
+#: scipy.ndimage either: the calibration's moving averages are :mod:`omotion.moving_average`'s (bit for
+#: bit scipy's ``uniform_filter1d``), ~0.17 CPU-s less preload.
 PRELOAD = (
     "omotion.batch",
     "omotion.executors",
@@ -82,7 +84,6 @@ PRELOAD = (
     "pandas",
     "scipy.fft",
     "scipy.linalg",
-    "scipy.ndimage",
     "scipy.optimize",
     "scipy.sparse",
     "scipy.spatial.transform",

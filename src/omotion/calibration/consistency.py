@@ -26,9 +26,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import uniform_filter1d
 
 from ..conventions import quat_from_rotvec, quat_mul, quat_normalize, quat_rotate
+from ..moving_average import uniform_filter1d
 from ..spans import count_runs, in_spans
 
 

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import uniform_filter1d
 
 from ..conventions import NS_PER_S, STANDARD_GRAVITY
+from ..moving_average import uniform_filter1d
 from ..records import Recording
 from ..spans import runs
 from .metrics import AccCheck, GyroCheck
