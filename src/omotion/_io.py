@@ -26,6 +26,10 @@ Also here, because every command needs them:
   (``calibration.json``, a stored calibration, ``run.json``): a file larger than
   :data:`MAX_JSON_BYTES` or nested deeper than :data:`MAX_JSON_DEPTH` is refused before
   :func:`json.loads` builds anything, so no input can make a command use memory out of proportion.
+* :func:`fsync_folder`, :func:`deferred_sync` and :class:`DeferredSync`: the one place omotion calls
+  ``fsync`` for a finished file (the session writer's ``session.mcap`` and ``fused.mcap``), either at
+  once or, inside :func:`deferred_sync` (a session of ``omotion run`` / ``batch``), on a background
+  thread while the session goes on; the session's ``run.json`` is written only once they are done.
 """
 
 from __future__ import annotations
@@ -38,8 +42,10 @@ import logging
 import os
 import re
 import socket
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
+from contextvars import ContextVar
 from datetime import UTC, datetime
 from itertools import accumulate, repeat
 from pathlib import Path
@@ -54,9 +60,13 @@ except ImportError:  # Windows
 
 __all__ = [
     "LOCK_NAME",
+    "DeferredSync",
     "atomic_path",
     "atomic_write",
+    "current_deferred_sync",
+    "deferred_sync",
     "folder_lock",
+    "fsync_folder",
     "loads_json",
     "read_json",
     "read_lock_holder",
@@ -240,6 +250,146 @@ def atomic_write(
         open(tmp, mode, buffering=buffering, encoding=encoding, newline=newline) as fh,
     ):
         yield fh
+
+
+# --------------------------------------------------------------------------------------------------
+# Durable on disk: fsync now, or off the session's path
+# --------------------------------------------------------------------------------------------------
+
+
+def fsync_folder(folder: str | os.PathLike[str]) -> None:
+    """Make a rename or a new name in ``folder`` durable (a no-op where folders cannot be opened or
+    synced: Windows, some network file systems).
+    """
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+class DeferredSync:
+    """The fsyncs of one session's finished files, run on one background thread of this process while
+    the session goes on; :meth:`wait` returns once every one handed to it is done (and raises the
+    first that failed). Made by :func:`deferred_sync`; a writer finds it with
+    :func:`current_deferred_sync`.
+
+    A file handed over is already complete and renamed to its final name (every byte is in the page
+    cache: a process killed now loses nothing of it); what the thread adds is that it survives a
+    power cut or a kernel crash: ``fsync`` of the file (through a duplicate of its descriptor, which
+    the thread closes), then of its folder (the new name). Until :meth:`wait` has returned, nothing
+    may say the file is durable: the session's ``run.json`` (what a rerun trusts) is written after.
+    """
+
+    def __init__(self) -> None:
+        import queue
+
+        self._todo: queue.SimpleQueue[tuple[int, Path] | None] = queue.SimpleQueue()
+        self._cond = threading.Condition()
+        self._pending = 0
+        self._error: OSError | None = None
+        self._raised = False  # the error was raised by a wait (every later wait raises it again)
+        self._thread: threading.Thread | None = None
+        #: files synced so far, and the seconds the thread spent in their fsyncs (file and folder)
+        self.synced = 0
+        self.sync_s = 0.0
+
+    def submit(self, fd: int, path: Path) -> None:
+        """Sync the file open at ``fd`` (this object owns it from now on: it is closed) and ``path``'s
+        folder, on the thread.
+        """
+        with self._cond:
+            self._pending += 1
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="omotion-fsync", daemon=True)
+                self._thread.start()
+        self._todo.put((fd, path))
+
+    def _run(self) -> None:
+        while True:
+            job = self._todo.get()
+            if job is None:
+                return
+            fd, path = job
+            t0 = time.perf_counter()
+            error = None
+            try:
+                os.fsync(fd)
+            except OSError as exc:
+                error = exc
+                if exc.filename is None:
+                    exc.filename = str(path)  # EIO names no file: name the output
+            finally:
+                os.close(fd)
+            if error is None:
+                fsync_folder(path.parent)
+            with self._cond:
+                self.sync_s += time.perf_counter() - t0
+                self.synced += error is None
+                self._pending -= 1
+                if error is not None and self._error is None:
+                    self._error = error
+                self._cond.notify_all()
+
+    def wait(self) -> None:
+        """Return once every file handed over is durable; raise the first fsync error (``OSError``
+        naming the file: the file is not known to be on disk).
+        """
+        with self._cond:
+            while self._pending:
+                self._cond.wait()
+            if self._error is not None:
+                self._raised = True
+                raise self._error
+
+    def close(self) -> None:
+        """Wait for the files handed over (errors are left to :meth:`wait`) and end the thread."""
+        with self._cond:
+            while self._pending:
+                self._cond.wait()
+            thread, self._thread = self._thread, None
+        if thread is not None:
+            self._todo.put(None)
+            thread.join()
+
+
+#: The :class:`DeferredSync` of the session running in this thread (:func:`deferred_sync`), or None.
+_DEFERRED: ContextVar[DeferredSync | None] = ContextVar("omotion_deferred_sync", default=None)
+
+
+@contextlib.contextmanager
+def deferred_sync() -> Iterator[DeferredSync]:
+    """Within the block, the files a writer finishes in this thread are synced on a background thread
+    (:meth:`DeferredSync.submit`, after their rename) instead of at once (before it); the block calls
+    :meth:`DeferredSync.wait` before it records them as done. On leaving the block every sync handed
+    over is finished (an error that no :meth:`~DeferredSync.wait` inside the block raised is raised
+    here, unless the block is raising already).
+    """
+    d = DeferredSync()
+    token = _DEFERRED.set(d)
+    try:
+        yield d
+    except BaseException:
+        d.close()
+        raise
+    else:
+        d.close()
+        if not d._raised:
+            d.wait()
+    finally:
+        _DEFERRED.reset(token)
+
+
+def current_deferred_sync() -> DeferredSync | None:
+    """The :class:`DeferredSync` of the :func:`deferred_sync` block this thread is in, or None (then a
+    writer syncs its file itself, before the rename).
+    """
+    return _DEFERRED.get()
 
 
 # --------------------------------------------------------------------------------------------------

@@ -53,7 +53,7 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
-from ._io import LOCK_NAME, folder_lock, read_json, refuse_input_overwrite, remove_stale_temps
+from ._io import LOCK_NAME, deferred_sync, folder_lock, read_json, refuse_input_overwrite, remove_stale_temps
 from .config import config_hashes, file_sha256, json_sha256
 from .errors import BatchError, CalibrationError, OmotionError, OutputExistsError
 from .segmentrun import SEGMENT_OUTPUTS, SegmentStep, plan_segment, segment_manifest
@@ -565,15 +565,19 @@ def _run_locked(src: Path, out: Path, opts: RunOptions, name: str, t0: float) ->
         },
     )
     try:
-        manifest = _pipeline(src, out, opts, key)
-        if run_key(src, opts)["key"] != key["key"]:
-            raise BatchError(
-                "an input changed while the session ran",
-                where=src.name,
-                expected="the input, sweep and configs unchanged until the run ends",
-                found="another sha256 at the end of the run (run it again)",
-            )
-        manifest["outputs"] = _output_hashes(out, planned)
+        # session.mcap and fused.mcap are fsynced on a thread of this process while the session goes
+        # on (the next stage, the hashes below); run.json says ok only once they are on disk
+        with deferred_sync() as durable:
+            manifest = _pipeline(src, out, opts, key)
+            if run_key(src, opts)["key"] != key["key"]:
+                raise BatchError(
+                    "an input changed while the session ran",
+                    where=src.name,
+                    expected="the input, sweep and configs unchanged until the run ends",
+                    found="another sha256 at the end of the run (run it again)",
+                )
+            manifest["outputs"] = _output_hashes(out, planned)
+            durable.wait()
         manifest["elapsed_s"] = round(time.perf_counter() - t0, 3)
         # CPU time of the session (every thread of the process), for a study's parallel efficiency
         manifest["cpu_s"] = round(time.process_time() - cpu0, 3)

@@ -5,7 +5,12 @@ How the file becomes visible
 ----------------------------
 The writer writes ``<name>.mcap.partial`` beside the output and renames it to ``<name>.mcap``
 when :meth:`SessionWriter.close` has written the summary (fsync before and after the rename), so a
-file under the final name is always complete. Until then the partial file is a valid MCAP prefix:
+file under the final name is always complete. Inside :func:`omotion._io.deferred_sync` (each
+session of ``omotion run`` and ``omotion batch``) the fsyncs come after the rename, on a background
+thread, while the session goes on: the file under its final name is complete for every reader and
+after any process kill (its bytes are all in the page cache before the rename), and durable against
+a power cut once the session's ``run.json`` says so (written after the syncs; a rerun trusts nothing
+else, and checks every output's sha256 besides). Until then the partial file is a valid MCAP prefix:
 after :meth:`SessionWriter.flush` every sample appended so far is on disk in complete chunks, and
 ``omotion recover <name>.mcap.partial -o <name>.mcap`` salvages them if the writer dies (SIGKILL,
 power loss). An exception inside the ``with`` block removes the partial file when nothing was
@@ -49,6 +54,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from .._io import current_deferred_sync, fsync_folder
 from ..config import config_hashes
 from ..conventions import NS_PER_S, UT_TO_T
 from ..errors import McapFormatError, OutputExistsError
@@ -513,7 +519,12 @@ class SessionWriter:
         self._w.add_metadata(name, encode_meta(dict(data)))
 
     def close(self) -> None:
-        """Write the rest, the late metadata and the summary; fsync; rename to the final name."""
+        """Write the rest, the late metadata and the summary; fsync; rename to the final name.
+
+        Inside :func:`omotion._io.deferred_sync` (a session of ``omotion run`` / ``batch``) the file is
+        renamed first and synced by that block's thread while the session goes on (see the module
+        docstring).
+        """
         if self._closed:
             return
         try:
@@ -524,10 +535,22 @@ class SessionWriter:
             self._finish_sensor()
             self._check_source()
             self._w.finish()
-            self._sync(first=not self._flushed)
-            self._fh.close()
-            os.replace(self.partial_path, self.path)
-            _fsync_dir(self.path.parent)
+            later = current_deferred_sync()
+            if later is None:  # durable before it has its final name
+                self._sync(first=not self._flushed)
+                self._fh.close()
+                os.replace(self.partial_path, self.path)
+                fsync_folder(self.path.parent)
+            else:  # renamed complete; durable once the session's sync thread is done (run.json waits)
+                self._fh.flush()
+                fd = os.dup(self._fh.fileno())
+                try:
+                    self._fh.close()
+                    os.replace(self.partial_path, self.path)
+                except BaseException:
+                    os.close(fd)
+                    raise
+                later.submit(fd, self.path)
         except BaseException:
             self.abort()
             raise
@@ -636,7 +659,7 @@ class SessionWriter:
         self._fh.flush()
         os.fsync(self._fh.fileno())
         if first:  # the partial file's name is durable too
-            _fsync_dir(self.path.parent)
+            fsync_folder(self.path.parent)
 
     def _samples_of(self, block: Recording, where: str) -> Samples:
         t = check_times(block.time_ns, where)
@@ -986,20 +1009,6 @@ def add_schemas(w: McapWriter, needed: set[str]) -> dict[str, int]:
         if kind in needed:
             sids[kind] = w.add_schema(name, "ros2msg", text)
     return sids
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Make a rename or a new name in ``folder`` durable (no-op where folders cannot be opened)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 # ------------------------------------------------------------------------------------------------
