@@ -160,7 +160,7 @@ import json, sys
 from omotion.batch import RunOptions, run_session, prepare_study_files
 from omotion.executors import PRELOAD, limit_threads
 limit_threads()
-opts = RunOptions(filters=("paper",), pdf=False)
+opts = RunOptions(pdf=False)  # the default filters, as `omotion batch` without --filter
 r = run_session(sys.argv[1], sys.argv[2], options=opts, raise_errors=False)
 # what a one-sensor session never needs (a plotting library, the cluster client, the study's own report,
 # the CLI, the simulator, the multi-sensor stages, scipy.ndimage: the calibration's moving averages are
@@ -173,7 +173,8 @@ session = {"status": r.status, "matplotlib": sorted(m for m in sys.modules if m.
            "unneeded": sorted(m for m in sys.modules if m.split(".")[0] in NOT_A_SESSIONS
                               or any(m == p or m.startswith(p + "_") or m.startswith(p + ".")
                                      for p in NOT_A_SESSIONS if "." in p))[:5],
-           "preload": [m for m in PRELOAD if m not in sys.modules]}
+           "preload": [m for m in PRELOAD if m not in sys.modules],
+           "optimize": "scipy.optimize" in sys.modules, "notes": list(r.notes)}
 prepare_study_files(opts)
 print(json.dumps({**session, "after": "omotion.reports.study_figures" in sys.modules,
                   "after_matplotlib": sorted(m for m in sys.modules if m.startswith("matplotlib"))[:3]}))
@@ -197,9 +198,14 @@ def test_a_session_imports_no_matplotlib_and_the_study_files_are_prepared_ahead(
     assert d["matplotlib"] == [], "a session imported matplotlib: add it to executors.PRELOAD"
     assert d["unneeded"] == [], f"a one-sensor session imported {d['unneeded']}: import them where used"
     assert "matplotlib.backends.backend_svg" not in PRELOAD
-    # every preloaded module is one a session imports (numba's target, loaded by its kernels, aside):
-    # a name listed here would be preloaded for nothing, on the path before every worker's start
+    # every preloaded module is one a session of the default filters imports (numba's target, loaded by
+    # its kernels, aside): a name listed here would be preloaded for nothing, on the path before every
+    # worker's start (a paper-only session needs no scipy.spatial: the smoother's preparation does)
     assert d["preload"] == ["omotion._worker_preload"], d["preload"]
+    # a planar session's magnetometer fit is refused before its refinement: no scipy.optimize imported
+    # (0.3 CPU-s; magnetometer._lm imports it where a fit calls it)
+    assert any("magnetometer samples lie in a plane" in n for n in d["notes"]), d["notes"]
+    assert d["optimize"] is False
     assert d["after"] is True
     assert d["after_matplotlib"] == [], (
         "the study files imported matplotlib (its trend figures are svgplot's)"

@@ -58,7 +58,10 @@ log = logging.getLogger("omotion.batch")
 #: is Typst's; measured, a session imports no matplotlib module (only a joint session's figures do,
 #: lazily), and its import was 0.37 CPU-s of the serial preload that every worker waits for. Not
 #: scipy.ndimage either: the calibration's moving averages are :mod:`omotion.moving_average`'s (bit for
-#: bit scipy's ``uniform_filter1d``), ~0.17 CPU-s less preload.
+#: bit scipy's ``uniform_filter1d``), ~0.17 CPU-s less preload. Nor scipy.optimize (and the scipy.fft
+#: it imports: 0.32-0.34 CPU-s, 147 modules, beside the rest): only a magnetometer fit's refinement
+#: calls it (``least_squares``, imported there), and a planar session's fit is refused before it; a
+#: worker whose session fits imports it then, beside the other worker rather than before both.
 PRELOAD = (
     "omotion.batch",
     "omotion.executors",
@@ -82,9 +85,7 @@ PRELOAD = (
     "omotion.reports.html",
     "omotion.reports.pdf",
     "pandas",
-    "scipy.fft",
     "scipy.linalg",
-    "scipy.optimize",
     "scipy.sparse",
     "scipy.spatial.transform",
     "scipy.special",

@@ -58,7 +58,6 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from ..conventions import STANDARD_GRAVITY
 from ..errors import CalibrationError
@@ -220,6 +219,11 @@ _MAX_NFEV = [200]
 
 
 def _lm(fun, p0, jac):
+    # imported here: scipy.optimize is ~0.2 CPU-s to import beside what a session imports anyway, and
+    # a session whose magnetometer is not fitted (refused before the refinement: a planar movement)
+    # never calls it (docs/decisions.md, "Two jobs, f and S")
+    from scipy.optimize import least_squares
+
     res = least_squares(fun, p0, jac=jac, method="lm", max_nfev=_MAX_NFEV[0])
     _EVALS[0] += int(res.nfev)
     return res
