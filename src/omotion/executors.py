@@ -61,7 +61,12 @@ log = logging.getLogger("omotion.batch")
 #: bit scipy's ``uniform_filter1d``), ~0.17 CPU-s less preload. Nor scipy.optimize (and the scipy.fft
 #: it imports: 0.32-0.34 CPU-s, 147 modules, beside the rest): only a magnetometer fit's refinement
 #: calls it (``least_squares``, imported there), and a planar session's fit is refused before it; a
-#: worker whose session fits imports it then, beside the other worker rather than before both.
+#: worker whose session fits imports it then, beside the other worker rather than before both. Nor
+#: scipy.spatial.transform (with the scipy.special and scipy.sparse it imports: 0.27-0.29 CPU-s, 91
+#: modules): only the smoother's preparation uses it, so a paper-only study preloaded it for nothing;
+#: a smoother session imports it in each worker's first session, the workers side by side, which
+#: costs the wall that the serial preload did (the forkserver is the lead's critical path: ready
+#: after 2.8-2.9 CPU-s, the batch's first submission after 1.4-1.5) and one import more of CPU.
 PRELOAD = (
     "omotion.batch",
     "omotion.executors",
@@ -86,9 +91,6 @@ PRELOAD = (
     "omotion.reports.pdf",
     "pandas",
     "scipy.linalg",
-    "scipy.sparse",
-    "scipy.spatial.transform",
-    "scipy.special",
     "zstandard",
     "mcap.records",
     "mcap.data_stream",
