@@ -56,7 +56,17 @@ log = logging.getLogger("omotion.batch")
 #: target) and took 3.5 CPU-s against 1.5 for its second; with them here, 2 modules and 1.4 vs 1.2.
 #: Not matplotlib: a session's report draws its own SVG (:mod:`omotion.reports.svgplot`) and its PDF
 #: is Typst's; measured, a session imports no matplotlib module (only a joint session's figures do,
-#: lazily), and its import was 0.37 CPU-s of the serial preload that every worker waits for.
+#: lazily), and its import was 0.37 CPU-s of the serial preload that every worker waits for. Not
+#: scipy.ndimage either: the calibration's moving averages are :mod:`omotion.moving_average`'s (bit for
+#: bit scipy's ``uniform_filter1d``), ~0.17 CPU-s less preload. Nor scipy.optimize (and the scipy.fft
+#: it imports: 0.32-0.34 CPU-s, 147 modules, beside the rest): only a magnetometer fit's refinement
+#: calls it (``least_squares``, imported there), and a planar session's fit is refused before it; a
+#: worker whose session fits imports it then, beside the other worker rather than before both. Nor
+#: scipy.spatial.transform (with the scipy.special and scipy.sparse it imports: 0.27-0.29 CPU-s, 91
+#: modules): only the smoother's preparation uses it, so a paper-only study preloaded it for nothing;
+#: a smoother session imports it in each worker's first session, the workers side by side, which
+#: costs the wall that the serial preload did (the forkserver is the lead's critical path: ready
+#: after 2.8-2.9 CPU-s, the batch's first submission after 1.4-1.5) and one import more of CPU.
 PRELOAD = (
     "omotion.batch",
     "omotion.executors",
@@ -80,13 +90,7 @@ PRELOAD = (
     "omotion.reports.html",
     "omotion.reports.pdf",
     "pandas",
-    "scipy.fft",
     "scipy.linalg",
-    "scipy.ndimage",
-    "scipy.optimize",
-    "scipy.sparse",
-    "scipy.spatial.transform",
-    "scipy.special",
     "zstandard",
     "mcap.records",
     "mcap.data_stream",
