@@ -1,6 +1,6 @@
-"""The raw reader's parsing of the data rows: the fast path (pandas' C parser on the whole body) and
-the slow path (a strict line regex plus :class:`_LineClassifier` for the other lines). The fault table
-is in :mod:`omotion.ingest.raw`.
+"""The raw reader's parsing of the data rows: the fast path (the reader's own parser of a block,
+:mod:`.raw_numbers`, with pandas' C parser where it declines) and the slow path (a strict line regex
+plus :class:`_LineClassifier` for the other lines). The fault table is in :mod:`omotion.ingest.raw`.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from .raw_findings import (
 from .raw_header import (
     _Layout,
 )
+from .raw_numbers import parse_numbers
 
 # --------------------------------------------------------------------------------------------------
 # parsing: line scan, fast path, slow reference path
@@ -50,8 +51,20 @@ class _ViewReader:
 def _parse_fast(body: bytes | memoryview, ncols: int, delim: str, decimal_comma: bool) -> np.ndarray | None:
     """The body as an (N, ncols) float64 table, one row per line (NaN for empty fields).
 
-    None when pandas' C parser refuses the text (a field that is not a number, a row with too many
-    fields): the slow path then locates and classifies the bad lines.
+    The reader's own parser (:func:`~omotion.ingest.raw_numbers.parse_numbers`) first; where it
+    declines the text, pandas' C parser (:func:`_parse_pandas`), whose result it equals bit for bit
+    where it accepts. None when pandas refuses the text (a field that is not a number, a row with too
+    many fields): the slow path then locates and classifies the bad lines.
+    """
+    table = parse_numbers(body, ncols, delim, decimal_comma)
+    if table is not None:
+        return table
+    return _parse_pandas(body, ncols, delim, decimal_comma)
+
+
+def _parse_pandas(body: bytes | memoryview, ncols: int, delim: str, decimal_comma: bool) -> np.ndarray | None:
+    """:func:`_parse_fast` by pandas' C parser alone (the reference the reader's own parser equals; its
+    import only here, so that a file the own parser reads whole never imports pandas).
     """
     import pandas as pd
 
@@ -91,10 +104,14 @@ class _Slow:
 
 
 def _line_regex(ncols: int, delim: str, decimal_comma: bool) -> re.Pattern[bytes]:
-    """A line of ``ncols`` fields that are numbers or empty (what pandas parses without surprise)."""
+    """A line of ``ncols`` fields that are numbers or empty (what pandas parses without surprise).
+
+    A number may have spaces around it; a field of spaces only is not accepted (pandas refuses it: the
+    classifier takes it for an empty field).
+    """
     sep = rb"," if decimal_comma else rb"\."
     num = rb"[+-]?(?:\d+(?:" + sep + rb"\d*)?|" + sep + rb"\d+)(?:[eE][+-]?\d+)?"
-    field = rb" *(?:" + num + rb")? *"
+    field = rb"(?: *" + num + rb" *)?"
     return re.compile(field + (re.escape(delim.encode()) + field) * (ncols - 1) + rb"\r?")
 
 
