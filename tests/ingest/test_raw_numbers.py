@@ -325,3 +325,34 @@ def test_a_whole_session_does_not_import_pandas(tmp_path):
     )  # fmt: skip
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.strip().splitlines()[-1] == "[]", f"a session imported pandas: {r.stdout}"
+
+
+def test_an_error_in_the_block_read_ahead_comes_after_the_blocks_before_it(tmp_path, monkeypatch):
+    """The parse runs one block ahead on a thread, so block k+1 is read while block k is checked: a NUL
+    byte in block k+1 must not hide block k's own error (too many bad rows), nor come before the rows
+    of block k are handed over when block k is good. Blocks of ~one row here.
+    """
+    from omotion.errors import IngestError
+    from omotion.ingest import raw_stream
+    from omotion.ingest.raw_session import ingest_raw
+
+    monkeypatch.setattr(raw_stream, "BLOCK_BYTES", 60)
+    body = rows(60)
+    for i in range(3, 34, 3):  # the 11th row with the wrong field count (row 33) stops the reading
+        body[i] = "x" * 50 + ",y"
+    body[34] = "340.00,0.0123,-0.0044,1.0012,0.12,-0.05,0.33,21.3,-3.2,\x00"
+    with pytest.raises(IngestError, match="rows do not match the column header row"):
+        read_raw(literal(tmp_path, body, name="bad_then_nul.txt"))
+    good = rows(60)
+    good[50] = good[50][:-1] + "\x00"
+    seen: list[int] = []
+    with pytest.raises(IngestError, match="binary file"):
+        ingest_raw(
+            literal(tmp_path, good, name="good_then_nul.txt"),
+            tmp_path / "s.mcap",
+            truth=False,
+            on_block=lambda blk, i: seen.append(len(blk)),
+        )
+    # rows 0-49 were read before the NUL's block; the last two wait for the next block (time spikes)
+    assert sum(seen) == 48, seen
+    assert not list(tmp_path.glob("s.mcap*"))

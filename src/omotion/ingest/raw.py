@@ -111,9 +111,11 @@ from .raw_header import (  # noqa: F401 - the reader's names, importable from he
     _unit_factors,
     read_header,
 )
+from .raw_numbers import parse_numbers
 from .raw_parse import (  # noqa: F401 - the reader's names, importable from here as before
     _LineClassifier,
     _parse_fast,
+    _parse_pandas,
     _parse_slow,
 )
 from .raw_stream import RawFile
@@ -312,15 +314,17 @@ def _parse_blocks(
     n_lines = None
     body.rows_read = truncated
     block, line = b"", first_line
-    for block, line, at in raw.blocks(head[off:], off, first_line, keep_end):
-        # fast path: pandas' C parser on the block; it raises on a field that is not a number and on a
-        # row with too many fields. Blank lines and rows with too few fields give NaN: NaN in
-        # time/acc/gyr sends the block to the slow path, and NaN in the last column needs the
-        # delimiter total to be exactly rows × (ncols - 1). With ";" or tab, the other decimal
-        # separator anywhere means some field is misformatted.
-        table = None
-        if delim == "," or block.find(other_sep) < 0:
-            table = _parse_fast(block, ncols, delim, decimal_comma)
+    for block, line, at, own in _parsed_ahead(raw.blocks(head[off:], off, first_line, keep_end), ncols, delim,
+                                              decimal_comma, other_sep):  # fmt: skip
+        # fast path: the own parser's table (parsed on a thread, one block ahead), else pandas' C
+        # parser on the block; it raises on a field that is not a number and on a row with too many
+        # fields. Blank lines and rows with too few fields give NaN: NaN in time/acc/gyr sends the
+        # block to the slow path, and NaN in the last column needs the delimiter total to be exactly
+        # rows × (ncols - 1). With ";" or tab, the other decimal separator anywhere means some field
+        # is misformatted.
+        table = own
+        if table is None and (delim == "," or block.find(other_sep) < 0):
+            table = _parse_pandas(block, ncols, delim, decimal_comma)
         if table is not None:
             if not _columns_finite(table, core_idx) and np.isnan(table[:, core_idx]).any():
                 table = None  # a blank line, an empty field or too few fields: classify line by line
@@ -366,6 +370,46 @@ def _parse_blocks(
             [line + _count_byte(block, b"\n", 0, len(block)) + raw.count_lines(keep_end, last_start)],
             example=f"expected {ncols} fields, found {last_fields}",
         )
+
+
+def _parsed_ahead(
+    blocks: Iterator[tuple[bytes, int, int]], ncols: int, delim: str, decimal_comma: bool, other_sep: bytes
+) -> Iterator[tuple[bytes, int, int, np.ndarray | None]]:
+    """``blocks`` with each block's table by the own parser (None where it declines, or where the
+    other decimal separator is in the block), parsed on a thread one block ahead: while the caller
+    checks block k, the thread parses block k+1 (the kernel releases the GIL).
+
+    Reading block k+1 ahead can fail (a NUL byte, a line too long): that error is raised where the
+    caller would have read it, after block k is handed over, so errors come in the file's order.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    def parse(block: bytes) -> np.ndarray | None:
+        if delim != "," and block.find(other_sep) >= 0:
+            return None
+        return parse_numbers(block, ncols, delim, decimal_comma)
+
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="omotion-parse")
+    try:
+        pending = None
+        while True:
+            try:
+                nxt = next(blocks, None)
+            except Exception as exc:  # noqa: BLE001 - raised below, after the block before it
+                nxt, error = None, exc
+            else:
+                error = None
+            ahead = None if nxt is None else (nxt, pool.submit(parse, nxt[0]))
+            if pending is not None:
+                (block, line, at), fut = pending
+                yield block, line, at, fut.result()
+            if error is not None:
+                raise error
+            if ahead is None:
+                return
+            pending = ahead
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 class _Rows:
