@@ -58,13 +58,15 @@ parser pads a short row with NaN (caught by the checks below) and, when the *fir
 fields than the header, would keep the first ``ncols`` fields with only a ``ParserWarning``; such a
 warning sends the file to the slow path, where the row is a ``wrong_field_count``.
 
-Speed: a vectorised fast path handles every clean variant: pandas' C parser on the whole body (read
-through a memoryview, no copy), then validation on arrays; the only whole-text scans are the sha256
-(in a thread) and, when mag/extra fields are empty, one delimiter count. When pandas refuses the text
-or the arrays show a problem (NaN in time/acc/gyr, a delimiter count off), the slow path runs: a strict
-regular expression accepts the good lines, which pandas then parses together, and only the other
-lines are classified field by field (:class:`_LineClassifier`). ``_parse_slow(..., reference=True)``
-classifies every line in pure Python: the reference the tests hold both paths to.
+Speed: a vectorised fast path handles every clean variant: the reader's own parser
+(:mod:`.raw_numbers`, numba, bit-equal to pandas' C parser where it accepts the text) on each block,
+one block ahead on a thread, and pandas' C parser only where it declines; then validation on arrays;
+the only whole-text scans are the sha256 (in a thread) and, when mag/extra fields are empty, one
+delimiter count. When pandas refuses the text or the arrays show a problem (NaN in time/acc/gyr, a
+delimiter count off), the slow path runs: a strict regular expression accepts the good lines, which
+are then parsed together the fast path's way, and only the other lines are classified field by field
+(:class:`_LineClassifier`). ``_parse_slow(..., reference=True)`` classifies every line in pure
+Python: the reference the tests hold both paths to.
 
 Limits: ingest fails when more than ``max(10, profile.max_bad_row_fraction · rows)`` rows (1 % by
 default) would be skipped: beyond that the file is more likely misread (wrong delimiter, units,

@@ -238,9 +238,9 @@ def _parse_slow(
     """Locate and classify the bad lines of ``body``; the table of the kept ones and their line numbers.
 
     Lines that a strict regular expression accepts as ``ncols`` numeric-or-empty fields are parsed
-    together by pandas; every other line goes through :class:`_LineClassifier`, which records in
-    ``findings`` why it was skipped or repaired. With ``reference=True`` every line goes through the
-    classifier (pure Python, the slow reference of both paths; used by the tests).
+    together by :func:`_parse_fast`; every other line goes through :class:`_LineClassifier`, which
+    records in ``findings`` why it was skipped or repaired. With ``reference=True`` every line goes
+    through the classifier (pure Python, the slow reference of both paths; used by the tests).
 
     Stops with an :class:`IngestError` as soon as more rows are skipped than
     ``max(MIN_BAD_ROWS_ALLOWED, max_bad_fraction · lines)`` (``lines`` >= the rows, so the final limit
