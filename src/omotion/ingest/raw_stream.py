@@ -28,7 +28,8 @@ from .raw_header import _count_byte, _long_line
 #: buffers into fresh pages for every block (1 h export, ``omotion ingest``: 8,900 page faults at 1 MiB,
 #: 26,600 at 2 MiB, 29,700 at 4 MiB; peak RSS 106 / 123 / 144 MB); not smaller: pandas' per-call
 #: cost (~0.5 ms) then shows (512 kB blocks: +25 % calling-thread CPU). docs/decisions.md, "Ingest
-#: overlap".
+#: overlap". With the reader's own parser (pandas only where it declines) 512 kB-2 MiB cost the same
+#: CPU within this machine's noise, 256 kB more ("A parser of our own").
 BLOCK_BYTES = 1 << 20
 #: Most lines before the column header row (an export has ~20 ``#`` lines): a longer header is not an
 #: export (a log, a file of comments) and is refused before anything else is read.
