@@ -79,7 +79,6 @@ PRELOAD = (
     "omotion.fusion.metrics",
     "omotion.reports.html",
     "omotion.reports.pdf",
-    "pandas",
     "scipy.fft",
     "scipy.linalg",
     "scipy.ndimage",

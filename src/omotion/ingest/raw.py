@@ -114,7 +114,6 @@ from .raw_header import (  # noqa: F401 - the reader's names, importable from he
     _unit_factors,
     read_header,
 )
-from .raw_numbers import parse_numbers
 from .raw_parse import (  # noqa: F401 - the reader's names, importable from here as before
     _LineClassifier,
     _parse_fast,
@@ -393,6 +392,8 @@ def _parsed_ahead(
     caller would have read it, after block k is handed over, so errors come in the file's order.
     """
     from concurrent.futures import ThreadPoolExecutor
+
+    from .raw_numbers import parse_numbers  # numba: imported when a body is parsed, not with the package
 
     def parse(block: bytes) -> np.ndarray | None:
         if delim != "," and block.find(other_sep) >= 0:

@@ -24,7 +24,6 @@ from .raw_findings import (
 from .raw_header import (
     _Layout,
 )
-from .raw_numbers import parse_numbers
 
 # --------------------------------------------------------------------------------------------------
 # parsing: line scan, fast path, slow reference path
@@ -56,6 +55,8 @@ def _parse_fast(body: bytes | memoryview, ncols: int, delim: str, decimal_comma:
     where it accepts. None when pandas refuses the text (a field that is not a number, a row with too
     many fields): the slow path then locates and classifies the bad lines.
     """
+    from .raw_numbers import parse_numbers  # numba: imported when a body is parsed, not with the package
+
     table = parse_numbers(body, ncols, delim, decimal_comma)
     if table is not None:
         return table
