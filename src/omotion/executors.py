@@ -89,7 +89,6 @@ PRELOAD = (
     "omotion.fusion.metrics",
     "omotion.reports.html",
     "omotion.reports.pdf",
-    "pandas",
     "scipy.linalg",
     "zstandard",
     "mcap.records",

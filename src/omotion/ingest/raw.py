@@ -58,13 +58,15 @@ parser pads a short row with NaN (caught by the checks below) and, when the *fir
 fields than the header, would keep the first ``ncols`` fields with only a ``ParserWarning``; such a
 warning sends the file to the slow path, where the row is a ``wrong_field_count``.
 
-Speed: a vectorised fast path handles every clean variant: pandas' C parser on the whole body (read
-through a memoryview, no copy), then validation on arrays; the only whole-text scans are the sha256
-(in a thread) and, when mag/extra fields are empty, one delimiter count. When pandas refuses the text
-or the arrays show a problem (NaN in time/acc/gyr, a delimiter count off), the slow path runs: a strict
-regular expression accepts the good lines, which pandas then parses together, and only the other
-lines are classified field by field (:class:`_LineClassifier`). ``_parse_slow(..., reference=True)``
-classifies every line in pure Python: the reference the tests hold both paths to.
+Speed: a vectorised fast path handles every clean variant: the reader's own parser
+(:mod:`.raw_numbers`, numba, bit-equal to pandas' C parser where it accepts the text) on each block,
+one block ahead on a thread, and pandas' C parser only where it declines; then validation on arrays;
+the only whole-text scans are the sha256 (in a thread) and, when mag/extra fields are empty, one
+delimiter count. When pandas refuses the text or the arrays show a problem (NaN in time/acc/gyr, a
+delimiter count off), the slow path runs: a strict regular expression accepts the good lines, which
+are then parsed together the fast path's way, and only the other lines are classified field by field
+(:class:`_LineClassifier`). ``_parse_slow(..., reference=True)`` classifies every line in pure
+Python: the reference the tests hold both paths to.
 
 Limits: ingest fails when more than ``max(10, profile.max_bad_row_fraction · rows)`` rows (1 % by
 default) would be skipped: beyond that the file is more likely misread (wrong delimiter, units,
@@ -115,6 +117,7 @@ from .raw_header import (  # noqa: F401 - the reader's names, importable from he
 from .raw_parse import (  # noqa: F401 - the reader's names, importable from here as before
     _LineClassifier,
     _parse_fast,
+    _parse_pandas,
     _parse_slow,
 )
 from .raw_stream import NEWLINE, RawFile
@@ -315,15 +318,17 @@ def _parse_blocks(
     n_lines = None
     body.rows_read = truncated
     block, line = b"", first_line
-    for block, line, at in raw.blocks(head[off:], off, first_line, keep_end):
-        # fast path: pandas' C parser on the block; it raises on a field that is not a number and on a
-        # row with too many fields. Blank lines and rows with too few fields give NaN: NaN in
-        # time/acc/gyr sends the block to the slow path, and NaN in the last column needs the
-        # delimiter total to be exactly rows × (ncols - 1). With ";" or tab, the other decimal
-        # separator anywhere means some field is misformatted.
-        table = None
-        if delim == "," or block.find(other_sep) < 0:
-            table = _parse_fast(block, ncols, delim, decimal_comma)
+    for block, line, at, own in _parsed_ahead(raw.blocks(head[off:], off, first_line, keep_end), ncols, delim,
+                                              decimal_comma, other_sep):  # fmt: skip
+        # fast path: the own parser's table (parsed on a thread, one block ahead), else pandas' C
+        # parser on the block; it raises on a field that is not a number and on a row with too many
+        # fields. Blank lines and rows with too few fields give NaN: NaN in time/acc/gyr sends the
+        # block to the slow path, and NaN in the last column needs the delimiter total to be exactly
+        # rows × (ncols - 1). With ";" or tab, the other decimal separator anywhere means some field
+        # is misformatted.
+        table = own
+        if table is None and (delim == "," or block.find(other_sep) < 0):
+            table = _parse_pandas(block, ncols, delim, decimal_comma)
         if table is not None:
             if not _columns_finite(table, core_idx) and np.isnan(table[:, core_idx]).any():
                 table = None  # a blank line, an empty field or too few fields: classify line by line
@@ -374,6 +379,48 @@ def _parse_blocks(
                 f"{last.rsplit(dbyte, 1)[-1].strip().decode('ascii', 'replace')[:40]!r}"
             ),
         )
+
+
+def _parsed_ahead(
+    blocks: Iterator[tuple[bytes, int, int]], ncols: int, delim: str, decimal_comma: bool, other_sep: bytes
+) -> Iterator[tuple[bytes, int, int, np.ndarray | None]]:
+    """``blocks`` with each block's table by the own parser (None where it declines, or where the
+    other decimal separator is in the block), parsed on a thread one block ahead: while the caller
+    checks block k, the thread parses block k+1 (the kernel releases the GIL).
+
+    Reading block k+1 ahead can fail (a NUL byte, a line too long): that error is raised where the
+    caller would have read it, after block k is handed over, so errors come in the file's order.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .raw_numbers import parse_numbers  # numba: imported when a body is parsed, not with the package
+
+    def parse(block: bytes) -> np.ndarray | None:
+        if delim != "," and block.find(other_sep) >= 0:
+            return None
+        return parse_numbers(block, ncols, delim, decimal_comma)
+
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="omotion-parse")
+    try:
+        pending = None
+        while True:
+            try:
+                nxt = next(blocks, None)
+            except Exception as exc:  # noqa: BLE001 - raised below, after the block before it
+                nxt, error = None, exc
+            else:
+                error = None
+            ahead = None if nxt is None else (nxt, pool.submit(parse, nxt[0]))
+            if pending is not None:
+                (block, line, at), fut = pending
+                yield block, line, at, fut.result()
+            if error is not None:
+                raise error
+            if ahead is None:
+                return
+            pending = ahead
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _fraction_digits(field: bytes) -> int:
