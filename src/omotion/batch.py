@@ -716,13 +716,15 @@ def _pipeline(src: Path, out: Path, opts: RunOptions, key: dict[str, Any]) -> di
         overwrite=True,
         keep_going=True,
         on_main=segment_step if segment is not None else None,  # else the main filter in blocks too
+        keep_estimates=opts.standalone,  # by reference the report comes from the file's report data
     )
     notes.extend(f"reference filter {n} not run: {exc}" for n, exc in fused.failed.items())
     seg = segment_step.result  # None without a location
     # the report as `omotion report` makes it (report_cache.session_report): from the report data
-    # written at fuse time, so no filter's per-sample estimate is kept for it; a self-contained file
-    # (--standalone) has none: from the estimates fuse_to_file returned
-    kept = fused.orientations if opts.standalone else {}
+    # written at fuse time, so no filter's per-sample estimate is kept for it (fuse_to_file keeps none
+    # past that data's use of it); a self-contained file (--standalone) has none: from the estimates
+    # fuse_to_file returned
+    kept = fused.orientations
     del fused
 
     def from_samples() -> Any:

@@ -345,9 +345,9 @@ class FusedFile:
     without ``cov_rad2``, ``gyro_bias_rad_s`` and ``diagnostics`` (written to the file, not kept:
     what a report uses is quaternion, Euler angles, σ and flags), and for a filter after the first
     without its flags (the report's flags are the main filter's) and, when the recording has no
-    truth, without its σ (used only by Table I against truth): 29 B a sample less each;
-    ``failed``: filter → the error of a filter after the first that could not run (only with
-    ``keep_going``).
+    truth, without its σ (used only by Table I against truth): 29 B a sample less each; empty when
+    asked not to keep them (``keep_estimates=False``); ``failed``: filter → the error of a filter
+    after the first that could not run (only with ``keep_going``).
     """
 
     path: Path
@@ -368,6 +368,7 @@ def fuse_to_file(
     overwrite: bool = False,
     keep_going: bool = False,
     on_main: Callable[[Orientation], Callable[[Any], None] | None] | None = None,
+    keep_estimates: bool = True,
 ) -> FusedFile:
     """Run ``filters`` on ``recording`` and write the fused MCAP, one filter at a time.
 
@@ -388,10 +389,17 @@ def fuse_to_file(
         slimmed); what it returns, if not None, is called with the open
         :class:`~omotion.mcap.SessionWriter` once every filter is written, before the file closes
         (more topics derived from the main estimate, e.g. ``--location``'s segment angles).
+    keep_estimates : return every filter's slim record in ``FusedFile.orientations`` (the default).
+        False (``omotion run``, whose report comes from the file's report data): by reference, no
+        filter's record is kept past the report data's use of it — the fuse-time report data
+        (:class:`omotion.mcap.report_cache.ReportData`) takes each filter right after its write and
+        keeps of the main one its quaternion and angles only, held in float32 where the file's
+        values are float32 (the same numbers): at most the main filter's and one other's records
+        are held, not every filter's (~1.7 GB at 24 h, 100 Hz, the default three filters).
     """
     from ..mcap import SessionWriter, write_session
     from ..mcap.as_read import orientation_as_read
-    from ..mcap.report_cache import add_report_cache
+    from ..mcap.report_cache import ReportData, add_report_cache
 
     names = canonical_names(filters) if filters else [default_filter()]
     if not names:
@@ -416,7 +424,7 @@ def fuse_to_file(
         (part of the filter in the file) is raised.
         """
         block = _block_for(w)
-        gathered = _Gather(len(recording.time_ns), *_kept_parts(i), time_ns=recording.time_ns)
+        gathered = _gather(i)
         try:
             inputs = prepare_inputs(recording, calibration)
             blocks = run_filter_blocks(name, inputs, _params_for(name, params, names), block=block)
@@ -440,6 +448,13 @@ def fuse_to_file(
 
     def as_read(o: Orientation, state: bool) -> Orientation:
         return orientation_as_read(o, calibration, state=state, where=str(path))
+
+    def _gather(i: int) -> _Gather:
+        """The slim record of filter ``i`` gathered as written (in float32 where the file's values are
+        float32, unless the records are returned).
+        """
+        n = len(recording.time_ns)
+        return _Gather(n, *_kept_parts(i), time_ns=recording.time_ns, float32=not keep_estimates)
 
     def _kept_parts(i: int) -> tuple[bool, bool]:
         """(flags, σ) kept of filter ``i`` for the report: the main filter's both; another's flags
@@ -481,6 +496,14 @@ def fuse_to_file(
     ) as w:
         w.set_qc(recording.qc)
         w.append(times, last=True)
+        # the report data (omotion.mcap.report_cache) takes each filter as soon as it is written
+        report = ReportData(recording, calibration)
+
+        def done(name: str, slim: Orientation) -> None:
+            report.add(name, slim)
+            if keep_estimates:
+                kept[name] = slim
+
         for i, name in enumerate(names):
             trim()  # what the previous stage freed back to the OS before this filter's arrays
             state = full_state or i == 0
@@ -488,7 +511,8 @@ def fuse_to_file(
                 # an online filter block by block into the writer: one block's full result held at a time
                 slim = _blocks_into(w, i, name, state)
                 if slim is not None:
-                    kept[name] = slim
+                    done(name, slim)
+                del slim
                 continue
             o = run(i, name)
             if o is not None:
@@ -500,12 +524,13 @@ def fuse_to_file(
                 # below and the caller's report then have the numbers a report of the file has
                 # the slim record gathered block by block as written (a whole as_read held its
                 # ~150 B a sample beside the estimate: +1.3 GB at 24 h)
-                gathered = _Gather(len(o.time_ns), *_kept_parts(i), time_ns=recording.time_ns)
+                gathered = _gather(i)
                 views = _block_views(o, _block_for(w))
                 w.add_orientation_blocks(gathering(views, gathered, state), state=state)
-                kept[name] = gathered.result()
                 del o, views  # written: only the slim record stays
-        add_report_cache(w, recording, kept, calibration, source_session, path)  # omotion.mcap.report_cache
+                done(name, gathered.result())
+                del gathered
+        add_report_cache(w, report, source_session, path)  # omotion.mcap.report_cache
         for step in after:
             step(w)
     return FusedFile(w.path, kept, failed)
@@ -538,14 +563,23 @@ class _Gather:
     """The slim record (:func:`_slim`) of an estimate given in blocks, filled in place (no copy of the
     parts joined at the end). With ``time_ns`` (the recording's, (N,) int64), the record's times
     are that array itself while every block's times equal it (as they do: the file's log times are
-    the samples'), not a copy per filter (8 B a sample each).
+    the samples'), not a copy per filter (8 B a sample each). With ``float32``, a float64 part whose
+    values are float32 values bit for bit (what the file holds: a quaternion as read, the main
+    filter's angles and σ) is kept in float32 (half the bytes, the same numbers once converted back);
+    a block that is not (angles derived in float64) turns that part into float64 from there on.
     """
 
     def __init__(
-        self, n: int, flags: bool = True, sigma: bool = True, time_ns: np.ndarray | None = None
+        self,
+        n: int,
+        flags: bool = True,
+        sigma: bool = True,
+        time_ns: np.ndarray | None = None,
+        float32: bool = False,
     ) -> None:
         self.n, self.pos = n, 0
         self.keep = (flags, sigma)
+        self.float32 = float32
         self.first: Orientation | None = None
         self.arrays: dict[str, np.ndarray | None] = {}
         self.flags: dict[str, np.ndarray] = {}
@@ -565,7 +599,10 @@ class _Gather:
                     and a.dtype == self.time_ns.dtype
                 ):
                     continue  # shared while equal (below)
-                self.arrays[k] = None if a is None else np.empty((self.n, *a.shape[1:]), a.dtype)
+                dtype = None if a is None else a.dtype
+                if dtype == np.float64 and self.float32 and _float32_exact(a):
+                    dtype = np.dtype(np.float32)
+                self.arrays[k] = None if a is None else np.empty((self.n, *a.shape[1:]), dtype)
             if self.keep[0]:
                 self.flags = {k: np.empty(self.n, np.asarray(v).dtype) for k, v in o.flags.items()}
         if "time_ns" not in self.arrays and not np.array_equal(
@@ -576,8 +613,14 @@ class _Gather:
             own[: self.pos] = self.time_ns[: self.pos]
             self.arrays["time_ns"] = own
         for k, dst in self.arrays.items():
-            if dst is not None:
-                dst[self.pos : self.pos + m] = getattr(o, k)
+            if dst is None:
+                continue
+            part = getattr(o, k)
+            if dst.dtype == np.float32 and not _float32_exact(part):
+                wide = np.empty(dst.shape, np.float64)  # not float32 values: float64 from here on
+                wide[: self.pos] = dst[: self.pos]
+                self.arrays[k] = dst = wide
+            dst[self.pos : self.pos + m] = part
         for k, dst in self.flags.items():
             dst[self.pos : self.pos + m] = o.flags[k]
         self.pos += m
@@ -588,6 +631,12 @@ class _Gather:
         if "time_ns" not in arrays:
             arrays["time_ns"] = self.time_ns
         return dataclasses.replace(_slim(self.first, *self.keep), **arrays, flags=dict(self.flags))
+
+
+def _float32_exact(a: np.ndarray) -> bool:
+    """Whether float64 ``a`` holds float32 values only, bit for bit (NaNs included)."""
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    return bool(np.array_equal(a.astype(np.float32).astype(np.float64).view(np.uint64), a.view(np.uint64)))
 
 
 def _slim(o: Orientation, flags: bool = True, sigma: bool = True) -> Orientation:

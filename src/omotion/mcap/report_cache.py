@@ -44,6 +44,7 @@ __all__ = [
     "CACHE_VERSION",
     "MainFilterNotInFile",
     "ReportCache",
+    "ReportData",
     "build",
     "encode",
     "load",
@@ -136,108 +137,197 @@ def build(
     the file holds it (:func:`~omotion.mcap.as_read.orientation_as_read`), in the order written;
     ``source``, ``session``, ``provenance``: the ``omotion.source_session``, ``omotion.session`` and
     ``omotion.provenance`` records the file holds (their digests go into the fingerprint).
+    :class:`ReportData` given the filters one at a time (what ``fuse_to_file`` does as it writes
+    them, holding only the main filter's record and the one just written).
     """
-    from ..conventions import quat_to_euler
-    from ..reports.accuracy import error_series
-    from ..reports.analysis import analyze_session
-    from ..reports.analysis_types import computed_to_dict, load_analysis_params
-    from ..reports.reduced import figure_data, reduce, reduce_errors
-    from .as_read import mag_as_read
+    data = ReportData(recording, calibration)
+    for name, o in orientations.items():
+        data.add(name, o)
+    return data.record(source=source, session=session, provenance=provenance)
 
-    params = load_analysis_params()
-    series = truth_deg = None
-    n = len(recording)
-    truth = recording.truth
-    if truth is not None and np.asarray(truth.quat).shape == (n, 4):
-        # one filter's error series at a time (computed for its table, again for its envelope): the
-        # peak holds one filter's, not every filter's (3 × 3 × 8 B a sample)
-        series = _Lazy({k: (lambda o=o: error_series(o, truth)) for k, o in orientations.items()})
-        truth_deg = np.rad2deg(quat_to_euler(np.asarray(truth.quat, float)))
-    a = analyze_session(
-        recording,
-        orientations,
-        calibration,
-        params=params,
-        error_series_deg=series,
-        truth_euler_deg=truth_deg,
-    )
-    fd = reduce(figure_data(recording, orientations, a, None, truth_deg))
-    if a.errors and series is not None:  # the error figure's series, reduced one filter at a time
-        t_e, errs = reduce_errors(recording.t_s, ((k, series[k]) for k in series))
-        fd = dataclasses.replace(fd, t_errors=t_e, errors=errs)
-    if fd.mag_raw is not None:  # the drawn rows as read back (the same rows: finiteness is kept)
-        fd = dataclasses.replace(fd, mag_raw=mag_as_read(fd.mag_raw))
-    arrays, layout = _figure_arrays(fd)
-    header = {
-        "version": CACHE_VERSION,
-        "omotion_version": __version__,
-        "params": asdict(params),
-        "made_from": fingerprint(
-            source=source,
-            filters=[(k, len(o)) for k, o in orientations.items()],
-            qc=recording.qc.to_dict(),
-            calibration=calibration.to_dict() if calibration is not None else None,
-            session=session,
-            provenance=provenance,
-        ),
-        "computed": computed_to_dict(a),
-        "has_sigma": orientations[a.main_filter].sigma_deg is not None,
-        "truth_source": recording.truth.source if recording.truth is not None else None,
-        "layout": layout,
-    }
-    return encode(header, arrays)
+
+class ReportData:
+    """The :data:`REPORT_CACHE` record of a fused file, built one filter at a time as the filters are
+    written (main filter first): :meth:`add` computes at once what that filter's estimate gives
+    (its part of the analysis, :func:`~omotion.reports.analysis.filter_result`; the main filter's
+    own, :func:`~omotion.reports.analysis.main_result`; its reduced figure series), after which the
+    caller may drop the estimate; of the main filter only the quaternion and angles are kept, and
+    only without truth (the other filters' differences to it). :meth:`record` puts the parts
+    together (:func:`~omotion.reports.analysis.assemble_analysis`): the bytes :func:`build` of every
+    filter at once gives (by construction: one code; tested against the report from the samples).
+
+    ``recording``: the session's samples as fused; ``calibration``: the one applied.
+    """
+
+    def __init__(self, recording: Recording, calibration: Calibration | None) -> None:
+        from ..reports.analysis_types import load_analysis_params
+
+        self.recording, self.calibration = recording, calibration
+        self.params = load_analysis_params()
+        self.truth: Any = None
+        self.main: tuple[str, Orientation] | None = None
+        self.mine: Any = None
+        self.results: list[Any] = []
+        self.filters: list[tuple[str, int]] = []
+        self.figures: dict[str, Any] = {}
+        self.comparison: dict[str, np.ndarray] = {}
+        self.errors: dict[str, dict[str, np.ndarray]] = {}
+        self.t_comparison = self.t_errors = None
+        self.heading_available = self.has_sigma = False
+        self.failed: Exception | None = None
+
+    def add(self, name: str, o: Orientation) -> None:
+        """Filter ``name``'s estimate as the file holds it (the first call: the main filter). An
+        analysis error (an :class:`~omotion.errors.OmotionError`) is kept: :meth:`record` then
+        gives None and the file has no report data, as before.
+        """
+        from ..errors import OmotionError
+
+        if self.failed is not None:
+            return
+        try:
+            self._add(name, o)
+        except OmotionError as exc:
+            self.failed = exc
+
+    def _add(self, name: str, o: Orientation) -> None:
+        from ..reports import figures as F
+        from ..reports.accuracy import error_series
+        from ..reports.analysis import check_length, filter_result, main_result, truth_context
+        from ..reports.motion import axis_angle_deg
+        from ..reports.reduced import (
+            flag_masks,
+            reduce_comparison,
+            reduce_errors,
+            reduce_orientation,
+            reduce_rom,
+        )
+
+        rec = self.recording
+        check_length(name, o, len(rec))
+        first = self.mine is None
+        if first:
+            self.truth = truth_context(rec, o.time_ns, params=self.params)
+        truth = self.truth
+        # this filter's error series against the truth: for its table and its envelope, then dropped
+        series = error_series(o, truth.truth) if truth is not None else None
+        t = rec.t_s
+        if first:
+            angles: dict[str, np.ndarray] = {}
+
+            def angle(
+                axis: str,
+            ) -> np.ndarray:  # the movement axis' angle, for the repetitions and the figure
+                if axis not in angles:
+                    angles[axis] = axis_angle_deg(o, axis)
+                return angles[axis]
+
+            self.mine = mine = main_result(rec, name, o, self.calibration, self.params, angle_deg=angle)
+            euler_truth = truth.euler_deg if truth is not None else None
+            self.figures = reduce_orientation(t, o.euler_deg, o.sigma_deg, euler_truth, flag_masks(o))
+            if mine.rom and mine.repetitions is not None:
+                a = angle(mine.repetitions.axis)
+                peaks = F.peak_angles(t, a, mine.repetitions) if mine.repetitions.count else None
+                self.figures.update(reduce_rom(t, a, peaks))
+            del angles
+            self.heading_available = bool(o.heading_available)
+            self.has_sigma = o.sigma_deg is not None
+            if truth is None:  # the others' differences to it: its quaternion and angles only
+                self.main = (name, dataclasses.replace(o, sigma_deg=None, flags={}))
+        self.results.append(filter_result(name, o, truth, series=series, main=self.main))
+        self.filters.append((name, len(o)))
+        self.t_comparison, self.comparison[name] = reduce_comparison(t, o.euler_deg)
+        if series is not None:
+            self.t_errors, red = reduce_errors(t, [(name, series)])
+            self.errors.update(red)
+
+    def record(
+        self,
+        *,
+        source: Mapping[str, Any] | None,
+        session: Mapping[str, Any] | None = None,
+        provenance: Mapping[str, Any] | None = None,
+    ) -> dict[str, str]:
+        """The :data:`REPORT_CACHE` metadata (as :func:`build`); the analysis error of an :meth:`add`
+        is raised here.
+        """
+        from ..reports.analysis import assemble_analysis
+        from ..reports.analysis_types import computed_to_dict
+        from ..reports.reduced import FigureData, drawn_field, reduce_cloud, reduce_comparison
+        from .as_read import mag_as_read
+
+        if self.failed is not None:
+            raise self.failed
+        if self.mine is None:
+            raise ReportError(
+                "no filter given for the report data", expected="at least one filter", found="none"
+            )
+        rec, truth = self.recording, self.truth
+        main = self.filters[0][0]
+        a = assemble_analysis(rec, main, self.mine, self.results, truth, self.calibration)
+        kw: dict[str, Any] = {}
+        if len(self.filters) > 1:
+            tc = None if truth is None else reduce_comparison(rec.t_s, truth.euler_deg)[1]
+            kw.update(t_comparison=self.t_comparison, eulers=dict(self.comparison), truth_comparison=tc)
+        if a.errors and self.errors:
+            kw.update(t_errors=self.t_errors, errors=dict(self.errors))
+        field = drawn_field(rec)
+        fd = FigureData(
+            heading_available=self.heading_available,
+            mag_raw=None
+            if field is None
+            else mag_as_read(reduce_cloud(field)),  # the drawn rows as read back
+            **self.figures,
+            **kw,
+        )
+        arrays, layout = _figure_arrays(fd)
+        header = {
+            "version": CACHE_VERSION,
+            "omotion_version": __version__,
+            "params": asdict(self.params),
+            "made_from": fingerprint(
+                source=source,
+                filters=list(self.filters),
+                qc=rec.qc.to_dict(),
+                calibration=self.calibration.to_dict() if self.calibration is not None else None,
+                session=session,
+                provenance=provenance,
+            ),
+            "computed": computed_to_dict(a),
+            "has_sigma": self.has_sigma,
+            "truth_source": rec.truth.source if rec.truth is not None else None,
+            "layout": layout,
+        }
+        return encode(header, arrays)
 
 
 def add_report_cache(
     writer: Any,
-    recording: Recording,
-    orientations: Mapping[str, Orientation],
-    calibration: Calibration | None,
+    data: ReportData | None,
     session: str | os.PathLike[str] | None,
     fused: str | os.PathLike[str],
 ) -> None:
     """Add the :data:`REPORT_CACHE` record to an open fused file by reference (``writer``: its
-    :class:`~omotion.mcap.SessionWriter`; ``recording``: the session's samples as fused;
-    ``orientations``: every filter as the file holds it, in the order written; ``session``: the
-    referenced session.mcap). Nothing is added without a session (a self-contained file is read
-    whole by its report) or for a multi-sensor writer. A report that cannot be computed here (an
-    analysis error) leaves the record out: the report of the file then says why, as before.
+    :class:`~omotion.mcap.SessionWriter`; ``data``: the :class:`ReportData` given every filter as the
+    file holds it, in the order written; ``session``: the referenced session.mcap). Nothing is added
+    without a session (a self-contained file is read whole by its report) or for a multi-sensor
+    writer. A report that cannot be computed here (an analysis error) leaves the record out: the
+    report of the file then says why, as before.
     """
     from ..errors import OmotionError
 
     # the records this writer writes (package-internal state: exactly what the file will hold)
     src, info, prov = (getattr(writer, k, None) for k in ("_source", "_info", "_provenance"))
-    if session is None or not orientations or src is None or info is None or getattr(writer, "_ns", ""):
+    if session is None or data is None or not data.filters and data.failed is None:
+        return
+    if src is None or info is None or getattr(writer, "_ns", ""):
         return
     try:
-        record = build(
-            recording,
-            orientations,
-            calibration,
-            source=src.to_dict(),
-            session=info.to_dict(),
-            provenance=prov,
-        )
+        record = data.record(source=src.to_dict(), session=info.to_dict(), provenance=prov)
     except OmotionError as exc:
         log.info("%s: no report data written at fuse time (%s)", fused, exc)
         return
     writer.add_metadata(REPORT_CACHE, record)
-
-
-class _Lazy(Mapping):
-    """A mapping whose values are computed when looked up (never kept)."""
-
-    def __init__(self, makers: Mapping[str, Any]) -> None:
-        self._makers = dict(makers)
-
-    def __getitem__(self, key: str) -> Any:
-        return self._makers[key]()
-
-    def __iter__(self):
-        return iter(self._makers)
-
-    def __len__(self) -> int:
-        return len(self._makers)
 
 
 def _figure_arrays(fd: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:

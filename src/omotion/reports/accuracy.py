@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -148,7 +149,9 @@ def error_table(
 
 def error_series(orientation: Orientation, truth: Truth) -> dict[str, np.ndarray]:
     """Per-sample BROAD errors (degrees, (N,) each: total, heading, inclination) against truth."""
-    errs = errors_deg_in_blocks(np.asarray(orientation.quat, float), np.asarray(truth.quat, float))
+    # converted to float64 one block at a time (errors_deg_in_blocks): a record held in float32 (its
+    # values the file's float32 ones) gives the same numbers without a whole float64 copy
+    errs = errors_deg_in_blocks(np.asarray(orientation.quat), np.asarray(truth.quat))
     if not orientation.heading_available:
         errs["total"] = np.full_like(errs["total"], np.nan)
         errs["heading"] = np.full_like(errs["heading"], np.nan)
@@ -184,6 +187,127 @@ def pitch_plateaus(
     return out
 
 
+@dataclass(frozen=True)
+class TableOneHold:
+    """One held pitch level of :func:`table_one`: the hold (``level_deg``, ``start_s``, ``stop_s``),
+    the samples averaged (``index``: (K,) sample indices, increasing: the hold less its settling and
+    end trim, where the truth is finite) and the truth's mean roll and pitch and circular mean yaw over
+    them, degrees.
+    """
+
+    level_deg: float
+    start_s: float
+    stop_s: float
+    index: np.ndarray
+    true_roll_deg: float
+    true_pitch_deg: float
+    true_yaw_deg: float
+
+
+def table_one_holds(
+    time_ns: np.ndarray,
+    truth: Truth,
+    *,
+    schedule: Sequence[tuple[float, float, float]] | None = None,
+    params: AnalysisParams | None = None,
+) -> tuple[TableOneHold, ...]:
+    """The holds of :func:`table_one` (what the truth alone decides; each filter's entries then come
+    from :func:`table_one_entry`, one filter at a time). ``time_ns``: the estimates' (N,) times;
+    ``schedule``, ``params``: as for :func:`table_one`. A hold with fewer than 2 samples is left out.
+    """
+    p = params or AnalysisParams()
+    t = _t_s(time_ns)
+    qt = np.asarray(truth.quat, dtype=float)
+    if len(qt) != len(t):
+        raise ReportError(
+            "truth and estimate differ in length",
+            where="table_one",
+            expected=f"{len(t)} truth samples",
+            found=str(len(qt)),
+        )
+    e_true = np.rad2deg(quat_to_euler(qt))
+    holds = list(schedule) if schedule is not None else pitch_plateaus(t, e_true[:, 1], p)
+    out = []
+    finite = np.isfinite(qt).all(axis=1)
+    for start, stop, level in holds:
+        a = float(start) + p.plateau_settle_s
+        sel = (t >= a) & (t <= float(stop) - p.plateau_trim_end_s) & finite
+        if sel.sum() < 2:
+            continue
+        tr = e_true[sel]
+        true_yaw = float(np.rad2deg(np.angle(np.mean(np.exp(1j * np.deg2rad(tr[:, 2]))))))
+        out.append(
+            TableOneHold(
+                float(level),
+                float(start),
+                float(stop),
+                np.flatnonzero(sel),
+                float(np.mean(tr[:, 0])),
+                float(np.mean(tr[:, 1])),
+                true_yaw,
+            )
+        )
+    return tuple(out)
+
+
+def table_one_entry(name: str, o: Orientation, hold: TableOneHold) -> TableIEntry:
+    """Filter ``name``'s entry (``o``: its estimate) at one hold of :func:`table_one_holds`: its mean
+    angles and ±2σ over the hold's samples (the filter's own σ, else 2 × the spread), degrees.
+    """
+    sel = hold.index
+    e = np.asarray(np.asarray(o.euler_deg)[sel], dtype=float)
+    yaw = _unwrap_deg(e[:, 2])
+    means = [
+        float(np.nanmean(e[:, 0])),
+        float(np.nanmean(e[:, 1])),
+        float(_wrap_deg(np.nanmean(yaw))) if np.isfinite(yaw).any() else math.nan,
+    ]
+    sigma = None if o.sigma_deg is None else np.asarray(np.asarray(o.sigma_deg)[sel], dtype=float)
+    if sigma is not None and np.isfinite(sigma).any():
+        two = [float(2.0 * np.nanmean(sigma[:, i])) for i in range(3)]
+        src = "filter"
+    else:
+        two = [
+            float(2.0 * np.nanstd(e[:, 0])),
+            float(2.0 * np.nanstd(e[:, 1])),
+            float(2.0 * np.nanstd(yaw)) if np.isfinite(yaw).any() else math.nan,
+        ]
+        src = "spread"
+    if not o.heading_available:
+        means[2], two[2] = math.nan, math.nan
+    return TableIEntry(
+        name,
+        means[0],
+        means[1],
+        means[2],
+        two[0],
+        two[1],
+        two[2],
+        float(_wrap_deg(means[2] - hold.true_yaw_deg)),
+        src,
+    )
+
+
+def table_one_rows(
+    holds: Sequence[TableOneHold], entries: Sequence[Sequence[TableIEntry]]
+) -> tuple[TableIRow, ...]:
+    """The rows of :func:`table_one` from its holds and each filter's entries at them (``entries``:
+    one sequence per filter, in the filters' order, one entry per hold).
+    """
+    return tuple(
+        TableIRow(
+            h.level_deg,
+            h.start_s,
+            h.stop_s,
+            h.true_roll_deg,
+            h.true_pitch_deg,
+            h.true_yaw_deg,
+            tuple(f[k] for f in entries),
+        )
+        for k, h in enumerate(holds)
+    )
+
+
 def table_one(
     orientations: Mapping[str, Orientation],
     truth: Truth,
@@ -208,83 +332,22 @@ def table_one(
     -------
     tuple of TableIRow
         One per hold, in time order; within each hold ``plateau_settle_s`` is dropped at the start and
-        ``plateau_trim_end_s`` at the end.
+        ``plateau_trim_end_s`` at the end. (:func:`table_one_holds`, then :func:`table_one_entry`
+        per filter: the fuse-time report data computes each filter's entries right after its write.)
     """
-    p = params or AnalysisParams()
     if not orientations:
         return ()
     first = next(iter(orientations.values()))
-    t = _t_s(first.time_ns)
-    qt = np.asarray(truth.quat, dtype=float)
-    if len(qt) != len(t):
-        raise ReportError(
-            "truth and estimate differ in length",
-            where="table_one",
-            expected=f"{len(t)} truth samples",
-            found=str(len(qt)),
-        )
-    e_true = np.rad2deg(quat_to_euler(qt))
-    holds = list(schedule) if schedule is not None else pitch_plateaus(t, e_true[:, 1], p)
-    rows = []
-    for start, stop, level in holds:
-        a = float(start) + p.plateau_settle_s
-        sel = (t >= a) & (t <= float(stop) - p.plateau_trim_end_s) & np.isfinite(qt).all(axis=1)
-        if sel.sum() < 2:
-            continue
-        tr = e_true[sel]
-        true_yaw = float(np.rad2deg(np.angle(np.mean(np.exp(1j * np.deg2rad(tr[:, 2]))))))
-        entries = []
-        for name, o in orientations.items():
-            e = np.asarray(o.euler_deg, dtype=float)[sel]
-            yaw = _unwrap_deg(e[:, 2])
-            means = [
-                float(np.nanmean(e[:, 0])),
-                float(np.nanmean(e[:, 1])),
-                float(_wrap_deg(np.nanmean(yaw))) if np.isfinite(yaw).any() else math.nan,
-            ]
-            if o.sigma_deg is not None and np.isfinite(np.asarray(o.sigma_deg)[sel]).any():
-                two = [float(2.0 * np.nanmean(np.asarray(o.sigma_deg, float)[sel][:, i])) for i in range(3)]
-                src = "filter"
-            else:
-                two = [
-                    float(2.0 * np.nanstd(e[:, 0])),
-                    float(2.0 * np.nanstd(e[:, 1])),
-                    float(2.0 * np.nanstd(yaw)) if np.isfinite(yaw).any() else math.nan,
-                ]
-                src = "spread"
-            if not o.heading_available:
-                means[2], two[2] = math.nan, math.nan
-            entries.append(
-                TableIEntry(
-                    name,
-                    means[0],
-                    means[1],
-                    means[2],
-                    two[0],
-                    two[1],
-                    two[2],
-                    float(_wrap_deg(means[2] - true_yaw)),
-                    src,
-                )
-            )
-        rows.append(
-            TableIRow(
-                float(level),
-                float(start),
-                float(stop),
-                float(np.mean(tr[:, 0])),
-                float(np.mean(tr[:, 1])),
-                true_yaw,
-                tuple(entries),
-            )
-        )
-    return tuple(rows)
+    holds = table_one_holds(first.time_ns, truth, schedule=schedule, params=params)
+    return table_one_rows(holds, [[table_one_entry(k, o, h) for h in holds] for k, o in orientations.items()])
 
 
 def filter_differences(
     orientations: Mapping[str, Orientation], reference: str
 ) -> tuple[FilterDifference, ...]:
-    """Each filter against ``reference`` (no truth needed): Euler and BROAD-style differences."""
+    """Each filter against ``reference`` (no truth needed): Euler and BROAD-style differences
+    (:func:`filter_difference` of each other filter, in order).
+    """
     if reference not in orientations:
         raise ReportError(
             "reference filter not among the orientations",
@@ -293,20 +356,77 @@ def filter_differences(
             found=repr(reference),
         )
     ref = orientations[reference]
-    out = []
-    for name, o in orientations.items():
-        if name == reference:
-            continue
-        q, qr = np.asarray(o.quat, float), np.asarray(ref.quat, float)
-        if q.shape != qr.shape:
-            raise ReportError(
-                "filters differ in length", where=name, expected=str(qr.shape), found=str(q.shape)
+    return tuple(
+        filter_difference(name, o, reference, ref) for name, o in orientations.items() if name != reference
+    )
+
+
+def filter_difference(
+    name: str, o: Orientation, reference: str, ref: Orientation, *, block: int | None = None
+) -> FilterDifference:
+    """Filter ``name`` (estimate ``o``) against ``reference`` (``ref``): RMS, mean and max of the
+    wrapped Euler differences (roll and yaw left out where either |pitch| > 89°, yaw without a
+    heading in both) and of BROAD's total/heading/inclination of ``q_o ⊗ q_ref⁻¹``, over the samples
+    where both quaternions are finite, degrees.
+
+    Computed ``block`` samples at a time (default :data:`ERRORS_BLOCK`; element-wise, so the same
+    numbers with any block: tests/reports/test_report_data_per_filter.py) into one (K,) series of a
+    quantity at a time (the Euler ones) or the three BROAD ones: the arrays may be float32 (converted
+    block by block) and no (N, 3) or (N, 4) float64 temporary is made.
+    """
+    n = len(o.quat)
+    if np.shape(o.quat) != np.shape(ref.quat):
+        raise ReportError(
+            "filters differ in length",
+            where=name,
+            expected=str(np.shape(ref.quat)),
+            found=str(np.shape(o.quat)),
+        )
+    block = ERRORS_BLOCK if block is None else max(1, int(block))
+    heading = bool(o.heading_available and ref.heading_available)
+    q, qr = np.asarray(o.quat), np.asarray(ref.quat)
+    e, er = np.asarray(o.euler_deg), np.asarray(ref.euler_deg)
+    ok = np.empty(n, dtype=bool)
+    for a in range(0, n, block):
+        ok[a : a + block] = np.isfinite(q[a : a + block]).all(axis=1) & np.isfinite(qr[a : a + block]).all(
+            axis=1
+        )
+    m = int(ok.sum())
+    every = m == n
+
+    def parts(*arrays: np.ndarray):
+        """(block's rows where both are finite, as float64) of each of ``arrays``, block by block."""
+        for a in range(0, n, block):
+            keep = ok[a : a + block]
+            yield (
+                a,
+                [
+                    np.asarray(x[a : a + block] if every else x[a : a + block][keep], dtype=float)
+                    for x in arrays
+                ],
             )
-        ok = np.isfinite(q).all(axis=1) & np.isfinite(qr).all(axis=1)
-        heading = bool(o.heading_available and ref.heading_available)
-        e, er = np.asarray(o.euler_deg, float), np.asarray(ref.euler_deg, float)
-        if not ok.all():  # (no copies in the usual all-finite case)
-            q, qr, e, er = q[ok], qr[ok], e[ok], er[ok]
-        rows = _euler_error_rows(e, er, heading) + _broad_rows(q, qr, heading)
-        out.append(FilterDifference(reference, name, tuple(rows)))
-    return tuple(out)
+
+    lim = EULER_SINGULAR_PITCH_DEG
+    rows = []
+    for i, axis in enumerate(AXES):
+        d = np.empty(m)
+        pos = 0
+        for _, (eb, erb) in parts(e, er):
+            x = _wrap_deg(eb[:, i] - erb[:, i])
+            if axis != "pitch":
+                x = np.where((np.abs(erb[:, 1]) > lim) | (np.abs(eb[:, 1]) > lim), np.nan, x)
+            d[pos : pos + len(x)] = x
+            pos += len(x)
+        if axis == "yaw" and not heading:
+            d = np.full_like(d, np.nan)
+        rows.append(_row(axis, d))
+        del d
+    errs = {k: np.empty(m) for k in _BROAD}
+    pos = 0
+    for _, (qb, qrb) in parts(q, qr):
+        part = orientation_errors_deg(qb, qrb)
+        for k in _BROAD:
+            errs[k][pos : pos + len(qb)] = part[k]
+        pos += len(qb)
+    rows += _broad_rows_from(errs, heading)
+    return FilterDifference(reference, name, tuple(rows))

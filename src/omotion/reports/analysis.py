@@ -22,7 +22,8 @@ repetitions), :mod:`.accuracy` (errors against truth, Table I, between filters),
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -32,11 +33,16 @@ from ..conventions import quat_to_euler
 from ..errors import ReportError
 from ..records import Calibration, Orientation, Recording
 from .accuracy import (
+    TableOneHold,
     error_series,
     error_table,
+    filter_difference,
     filter_differences,
     pitch_plateaus,
     table_one,
+    table_one_entry,
+    table_one_holds,
+    table_one_rows,
 )
 from .analysis_types import (
     AXES,
@@ -169,6 +175,177 @@ def pick_filters(names: Sequence[str]) -> tuple[str, str | None]:
     return main, ref
 
 
+@dataclass(frozen=True)
+class TruthContext:
+    """What the truth alone decides for a session's analysis (computed once, before any filter):
+    ``truth`` (the recording's), ``euler_deg`` its angles (N, 3) degrees, ``holds`` Table I's
+    (:func:`~omotion.reports.accuracy.table_one_holds`; None when the session is no protocol).
+    """
+
+    truth: Any
+    euler_deg: np.ndarray
+    holds: tuple[TableOneHold, ...] | None
+
+
+@dataclass(frozen=True)
+class MainResult:
+    """What the main filter's estimate gives on its own: range of motion, repetitions, quality flags,
+    notes (:func:`main_result`).
+    """
+
+    rom: tuple[AxisRange, ...]
+    repetitions: RepetitionResult | None
+    flags: tuple[FlagSummary, ...]
+    notes: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """What one filter's estimate gives (:func:`filter_result`): its error table against the truth
+    and its Table I entries (with truth), its difference to the main filter (without truth, a filter
+    other than the main one).
+    """
+
+    name: str
+    n_samples: int
+    error: ErrorTable | None
+    table_one: tuple[TableIEntry, ...]
+    difference: FilterDifference | None
+
+
+def truth_context(
+    recording: Recording,
+    time_ns: np.ndarray,
+    *,
+    params: AnalysisParams,
+    schedule: Sequence[tuple[float, float, float]] | None = None,
+    truth_euler_deg: np.ndarray | None = None,
+) -> TruthContext | None:
+    """The session's :class:`TruthContext` (None without a truth of one quaternion per sample);
+    ``time_ns``: the estimates' times (the first filter's); ``schedule``, ``truth_euler_deg``: as for
+    :func:`analyze_session`.
+    """
+    n = len(recording)
+    truth = recording.truth
+    if truth is None or np.asarray(truth.quat).shape != (n, 4):
+        return None
+    if truth_euler_deg is not None and np.shape(truth_euler_deg) == (n, 3):
+        truth_e = np.asarray(truth_euler_deg, dtype=float)
+    else:
+        truth_e = np.rad2deg(quat_to_euler(np.asarray(truth.quat, float)))
+    holds = None
+    if schedule is not None or _looks_like_protocol(recording, params, truth_e):
+        holds = table_one_holds(time_ns, truth, schedule=schedule, params=params)
+    return TruthContext(truth, truth_e, holds)
+
+
+def check_length(name: str, o: Orientation, n: int) -> None:
+    """A ReportError unless filter ``name``'s estimate ``o`` has the recording's ``n`` samples."""
+    if len(o) != n:
+        raise ReportError(
+            "orientation length differs from the recording",
+            where=f"filter {name}",
+            expected=f"{n} samples",
+            found=f"{len(o)}",
+        )
+
+
+def main_result(
+    recording: Recording,
+    name: str,
+    o: Orientation,
+    calibration: Calibration | None,
+    params: AnalysisParams,
+    *,
+    angle_deg: Callable[[str], np.ndarray] | None = None,
+) -> MainResult:
+    """The main filter's own part of the analysis (``name``, its estimate ``o``). ``angle_deg``:
+    the movement axis' angle (:func:`axis_angle_deg` of ``o``) when the caller keeps it (for the
+    range-of-motion figure).
+    """
+    rom = range_of_motion(o)
+    reps = None
+    if rom:
+        ax = main_axis(rom)
+        reps = find_repetitions(
+            recording.t_s,
+            angle_deg(ax) if angle_deg is not None else axis_angle_deg(o, ax),
+            axis=ax,
+            rate_dps=gyro_rate_dps(recording, calibration),
+            params=params,
+        )
+    notes = () if o.heading_available else (f"{name}: no heading (no magnetometer), yaw not shown",)
+    return MainResult(rom, reps, quality_flags(recording, o), notes)
+
+
+def filter_result(
+    name: str,
+    o: Orientation,
+    truth: TruthContext | None,
+    *,
+    series: Mapping[str, np.ndarray] | None = None,
+    main: tuple[str, Orientation] | None = None,
+) -> FilterResult:
+    """One filter's part of the analysis (``name``, its estimate ``o``): with ``truth``, its error
+    table (``series``: its :func:`error_series` when already computed) and Table I entries; without,
+    its difference to ``main`` ((name, estimate) of the main filter; None for the main filter
+    itself). The records of the other filters are not needed: the fuse-time report data calls this
+    right after each filter's write, with the main filter's record and this one's held.
+    """
+    error = difference = None
+    entries: tuple[TableIEntry, ...] = ()
+    if truth is not None:
+        error = error_table(o, truth.truth, series=series, truth_euler_deg=truth.euler_deg)
+        if truth.holds is not None:
+            entries = tuple(table_one_entry(name, o, h) for h in truth.holds)
+    elif main is not None and main[0] != name:
+        difference = filter_difference(name, o, main[0], main[1])
+    return FilterResult(name, len(o), error, entries, difference)
+
+
+def assemble_analysis(
+    recording: Recording,
+    main: str,
+    mine: MainResult,
+    results: Sequence[FilterResult],
+    truth: TruthContext | None,
+    calibration: Calibration | None = None,
+    *,
+    provenance: Mapping[str, Any] | None = None,
+    calibration_error: str = "",
+) -> SessionAnalysis:
+    """The :class:`SessionAnalysis` of the main filter's part and every filter's (``results``, in the
+    filters' order, the main one among them).
+    """
+    names = [r.name for r in results]
+    ref = next((k for k in names if k != main), None)
+    rows: tuple[TableIRow, ...] = ()
+    if truth is not None and truth.holds is not None:
+        rows = table_one_rows(truth.holds, [r.table_one for r in results])
+    errors = tuple(r.error for r in results if r.error is not None)
+    # between filters only when there is no truth to compare with (the report shows them only then)
+    diffs = tuple(r.difference for r in results if r.difference is not None) if not errors else ()
+    return SessionAnalysis(
+        info=recording.info,
+        duration_s=recording.duration_s,
+        sample_rate_hz=recording.sample_rate_hz,
+        n_samples=len(recording),
+        main_filter=main,
+        reference_filter=ref,
+        filters=tuple(names),
+        calibration=summarize_calibration(calibration, calibration_error),
+        rom=mine.rom,
+        repetitions=mine.repetitions,
+        errors=errors,
+        table_one=rows,
+        differences=diffs,
+        flags=mine.flags,
+        qc=recording.qc,
+        provenance=dict(provenance or {}),
+        notes=mine.notes,
+    )
+
+
 def analyze_session(
     recording: Recording,
     orientations: Mapping[str, Orientation],
@@ -205,76 +382,44 @@ def analyze_session(
         (e.g. for the error figure): reused instead of recomputed. Optional; same result.
     truth_euler_deg : (N, 3) float, optional
         ``quat_to_euler(truth.quat)`` in degrees when the caller already computed it (reused).
+
+    The parts computed are :func:`main_result` (the main filter alone) and :func:`filter_result` of
+    every filter (it alone, or it and the main one), put together by :func:`assemble_analysis`: the
+    fuse-time report data (:mod:`omotion.mcap.report_cache`) calls the same functions one filter at
+    a time as the filters are written.
     """
     p = params if params is not None else load_analysis_params()
     orientations = dict(orientations)
-    main, ref = pick_filters(list(orientations))
+    main, _ = pick_filters(list(orientations))
     if main_filter is not None:
         if main_filter not in orientations:
             raise ReportError(
                 "main filter not in the session", expected=", ".join(orientations), found=repr(main_filter)
             )
         main = main_filter
-        ref = next((n for n in orientations if n != main), None)
     n = len(recording)
     for name, o in orientations.items():
-        if len(o) != n:
-            raise ReportError(
-                "orientation length differs from the recording",
-                where=f"filter {name}",
-                expected=f"{n} samples",
-                found=f"{len(o)}",
-            )
+        check_length(name, o, n)
     o = orientations[main]
-    notes = []
-    rom = range_of_motion(o)
-    reps = None
-    if rom:
-        ax = main_axis(rom)
-        reps = find_repetitions(
-            recording.t_s,
-            axis_angle_deg(o, ax),
-            axis=ax,
-            rate_dps=gyro_rate_dps(recording, calibration),
-            params=p,
-        )
-    if not o.heading_available:
-        notes.append(f"{main}: no heading (no magnetometer), yaw not shown")
-    errors: list[ErrorTable] = []
-    rows: tuple[TableIRow, ...] = ()
-    truth = recording.truth
-    if truth is not None and np.asarray(truth.quat).shape == (n, 4):
-        series = error_series_deg or {}
-        if truth_euler_deg is not None and np.shape(truth_euler_deg) == (n, 3):
-            truth_e = np.asarray(truth_euler_deg, dtype=float)
-        else:
-            truth_e = np.rad2deg(quat_to_euler(np.asarray(truth.quat, float)))
-        errors = [
-            error_table(orientations[k], truth, series=series.get(k), truth_euler_deg=truth_e)
-            for k in orientations
-        ]
-        if schedule is not None or _looks_like_protocol(recording, p, truth_e):
-            rows = table_one(orientations, truth, schedule=schedule, params=p)
-    # between filters only when there is no truth to compare with (the report shows them only then)
-    diffs = filter_differences(orientations, main) if len(orientations) > 1 and not errors else ()
-    return SessionAnalysis(
-        info=recording.info,
-        duration_s=recording.duration_s,
-        sample_rate_hz=recording.sample_rate_hz,
-        n_samples=n,
-        main_filter=main,
-        reference_filter=ref,
-        filters=tuple(orientations),
-        calibration=summarize_calibration(calibration, calibration_error),
-        rom=rom,
-        repetitions=reps,
-        errors=tuple(errors),
-        table_one=rows,
-        differences=diffs,
-        flags=quality_flags(recording, o),
-        qc=recording.qc,
-        provenance=dict(provenance or {}),
-        notes=tuple(notes),
+    mine = main_result(recording, main, o, calibration, p)
+    first = next(iter(orientations.values()))
+    truth = truth_context(
+        recording, first.time_ns, params=p, schedule=schedule, truth_euler_deg=truth_euler_deg
+    )
+    series = error_series_deg or {}
+    results = [
+        filter_result(k, v, truth, series=series.get(k), main=(main, o) if len(orientations) > 1 else None)
+        for k, v in orientations.items()
+    ]
+    return assemble_analysis(
+        recording,
+        main,
+        mine,
+        results,
+        truth,
+        calibration,
+        provenance=provenance,
+        calibration_error=calibration_error,
     )
 
 

@@ -80,7 +80,7 @@ def figure_data(
     t = rec.t_s
     main = oris[a.main_filter]
     e = np.asarray(main.euler_deg, dtype=float)
-    masks = {k: np.asarray(v, bool) for k, v in main.flags.items() if k in _FLAG_MASKS}
+    masks = flag_masks(main)
     kw: dict[str, Any] = {}
     if len(oris) > 1:
         eulers = {k: o.euler_deg for k, o in oris.items()}
@@ -91,9 +91,7 @@ def figure_data(
         kw.update(t_rom=t, rom_angle=angle, peak_deg=peaks)
     if a.errors and series is not None:
         kw.update(t_errors=t, errors={k: {q: v[q] for q in _QUANTITIES} for k, v in series.items()})
-    mag = None
-    if rec.mag is not None and np.isfinite(rec.mag).all(axis=1).any():
-        mag = rec.mag
+    mag = drawn_field(rec)
     return FigureData(
         heading_available=bool(main.heading_available),
         t_orientation=t,
@@ -106,51 +104,99 @@ def figure_data(
     )
 
 
+def flag_masks(main: Orientation) -> dict[str, np.ndarray]:
+    """The main filter's per-sample flags drawn on the orientation figure (name → (N,) bool)."""
+    return {k: np.asarray(v, bool) for k, v in main.flags.items() if k in _FLAG_MASKS}
+
+
+def drawn_field(rec: Recording) -> np.ndarray | None:
+    """The raw field (N, 3) µT the report draws (None without a finite magnetometer sample)."""
+    if rec.mag is not None and np.isfinite(rec.mag).all(axis=1).any():
+        return rec.mag
+    return None
+
+
 def _envelope(t: np.ndarray, columns: int, *ys: np.ndarray) -> tuple[np.ndarray, ...]:
     return F.envelope(np.asarray(t, dtype=float), *ys, max_buckets=columns)
 
 
 def _columns3(t: np.ndarray, columns: int, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(t_out, (M, 3)) of the three columns of ``a`` (N, 3) enveloped apart."""
-    a = np.asarray(a, dtype=float)
-    out = _envelope(t, columns, a[:, 0], a[:, 1], a[:, 2])
-    return out[0], np.column_stack(out[1:])
+    """(t_out, (M, 3)) of the three columns of ``a`` (N, 3) enveloped apart (one column at a time as
+    float64: an (N, 3) float32 record gives the same values without a whole float64 copy).
+    """
+    t = np.asarray(t, dtype=float)
+    outs = [_envelope(t, columns, np.asarray(a[:, i], dtype=float)) for i in range(3)]
+    return outs[0][0], np.column_stack([x[1] for x in outs])
 
 
 def reduce(fd: FigureData) -> FigureData:
     """``fd`` reduced to what its figures draw (see the module docstring); :func:`draw` of the result
-    draws the same figures.
+    draws the same figures. The parts one at a time: :func:`reduce_orientation`,
+    :func:`reduce_comparison`, :func:`reduce_rom`, :func:`reduce_errors` (the fuse-time report data
+    calls them per filter, as each is written).
     """
-    cols = F.time_columns()
-    c = cols["orientation"]
-    t_o, euler = _columns3(fd.t_orientation, c, fd.euler)
-    band = fd.band
-    if fd.sigma is not None:  # each edge as orientation_figure computes it, one angle at a time
-        e, s = np.asarray(fd.euler, dtype=float), np.asarray(fd.sigma, dtype=float)
-        edges = [
-            _envelope(fd.t_orientation, c, e[:, i] - 2 * s[:, i], e[:, i] + 2 * s[:, i]) for i in range(3)
-        ]
-        band = (np.column_stack([x[1] for x in edges]), np.column_stack([x[2] for x in edges]))
-    truth = None if fd.truth is None else _columns3(fd.t_orientation, c, fd.truth)[1]
-    masks = {k: F._mask_envelope(fd.t_orientation, m, c)[1] for k, m in fd.masks.items()}
-    kw: dict[str, Any] = {}
+    kw: dict[str, Any] = reduce_orientation(fd.t_orientation, fd.euler, fd.sigma, fd.truth, fd.masks)
+    if fd.band is not None and fd.sigma is None:
+        kw["band"] = fd.band
     if fd.eulers is not None and fd.t_comparison is not None:
-        c = cols["comparison"]
         eulers = {}
         for k, v in fd.eulers.items():
-            t_c, eulers[k] = _columns3(fd.t_comparison, c, v)
-        tc = None if fd.truth_comparison is None else _columns3(fd.t_comparison, c, fd.truth_comparison)[1]
+            t_c, eulers[k] = reduce_comparison(fd.t_comparison, v)
+        tc = (
+            None
+            if fd.truth_comparison is None
+            else reduce_comparison(fd.t_comparison, fd.truth_comparison)[1]
+        )
         kw.update(t_comparison=t_c, eulers=eulers, truth_comparison=tc)
     if fd.rom_angle is not None and fd.t_rom is not None:
-        t_r, angle = _envelope(fd.t_rom, cols["rom"], fd.rom_angle)
-        kw.update(t_rom=t_r, rom_angle=angle, peak_deg=fd.peak_deg)
+        kw.update(reduce_rom(fd.t_rom, fd.rom_angle, fd.peak_deg))
     if fd.errors is not None and fd.t_errors is not None:
         t_e, errors = reduce_errors(fd.t_errors, fd.errors.items())
         kw.update(t_errors=t_e, errors=errors)
-    mag = None if fd.mag_raw is None else np.asarray(fd.mag_raw, float)[F.cloud_indices(fd.mag_raw)]
-    return dataclasses.replace(
-        fd, t_orientation=t_o, euler=euler, sigma=None, band=band, truth=truth, masks=masks, mag_raw=mag, **kw
-    )
+    mag = None if fd.mag_raw is None else reduce_cloud(fd.mag_raw)
+    return dataclasses.replace(fd, sigma=None, mag_raw=mag, **kw)
+
+
+def reduce_orientation(
+    t: np.ndarray,
+    euler: np.ndarray,
+    sigma: np.ndarray | None,
+    truth: np.ndarray | None,
+    masks: Mapping[str, np.ndarray],
+) -> dict[str, Any]:
+    """The orientation figure's series reduced (the :class:`FigureData` fields ``t_orientation``,
+    ``euler``, ``band`` (when ``sigma`` is given), ``truth``, ``masks``): ``euler``, ``sigma`` and
+    ``truth`` (N, 3) degrees (float32 or float64: one angle at a time as float64), ``masks`` name →
+    (N,) bool.
+    """
+    c = F.time_columns()["orientation"]
+    t_o, e_red = _columns3(t, c, euler)
+    out: dict[str, Any] = {"t_orientation": t_o, "euler": e_red}
+    if sigma is not None:  # each edge as orientation_figure computes it, one angle at a time
+        edges = []
+        for i in range(3):
+            e, s = np.asarray(euler[:, i], dtype=float), np.asarray(sigma[:, i], dtype=float)
+            edges.append(_envelope(t, c, e - 2 * s, e + 2 * s))
+        out["band"] = (np.column_stack([x[1] for x in edges]), np.column_stack([x[2] for x in edges]))
+    out["truth"] = None if truth is None else _columns3(t, c, truth)[1]
+    out["masks"] = {k: F._mask_envelope(t, m, c)[1] for k, m in masks.items()}
+    return out
+
+
+def reduce_comparison(t: np.ndarray, euler: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(t_out, (M, 3)) of one filter's angles (or the truth's) on the comparison figure."""
+    return _columns3(t, F.time_columns()["comparison"], euler)
+
+
+def reduce_rom(t: np.ndarray, angle: np.ndarray, peak_deg: np.ndarray | None) -> dict[str, Any]:
+    """The range-of-motion figure's series reduced (``t_rom``, ``rom_angle``, ``peak_deg``)."""
+    t_r, a = _envelope(t, F.time_columns()["rom"], angle)
+    return {"t_rom": t_r, "rom_angle": a, "peak_deg": peak_deg}
+
+
+def reduce_cloud(mag_raw: np.ndarray) -> np.ndarray:
+    """The drawn rows of the raw field (:func:`~omotion.reports.figures.cloud_indices`)."""
+    return np.asarray(mag_raw, float)[F.cloud_indices(mag_raw)]
 
 
 def reduce_errors(
