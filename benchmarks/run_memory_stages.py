@@ -1,9 +1,9 @@
 """Where ``omotion run``'s memory goes: the run in this process, VmRSS and VmHWM (MB) printed on stderr
-around each stage (read, session write, calibration, each filter, each fused write, the report data,
-the report): RSS before and after, the stage's own peak (VmHWM reset at its start through
-``/proc/self/clear_refs``, where the kernel allows it; a stage inside another resets its peak, so
-the outer one's own peak is then the larger of what it prints and its inner stages') and the peak
-of the run so far.
+around each stage (read, session write, calibration, each filter, each fused write, the report data:
+each filter's part and its record, the report): RSS before and after, the stage's own peak (VmHWM
+reset at its start through ``/proc/self/clear_refs``, where the kernel allows it; a stage inside
+another resets its peak, so the outer one's own peak is then the larger of what it prints and its
+inner stages') and the peak of the run so far.
 
 ``PYTHONPATH=src python benchmarks/run_memory_stages.py RAW -o OUT --no-pdf`` (the arguments of
 ``omotion run``). A measurement aid (it wraps library functions to print around them), not a test;
@@ -98,7 +98,11 @@ def main() -> None:
     wrap(api, "run_filter")
     wrap(api, "fuse_to_file")
     wrap(session.SessionWriter, "add_orientation")
-    wrap(report_cache, "build")  # the report data at fuse time
+    wrap(report_cache, "build")  # the report data at fuse time (all filters at once: older code)
+    data = getattr(report_cache, "ReportData", None)  # the report data one filter at a time
+    if data is not None:
+        wrap(data, "add")  # each filter's part, right after its write
+        wrap(data, "record")  # the parts put together and encoded
     wrap(report_cache, "session_report")  # the run's report (from that data)
     wrap(html, "build_report")
     wrap(html, "render_html")

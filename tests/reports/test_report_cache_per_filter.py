@@ -334,3 +334,40 @@ def test_gather_holds_float32_only_where_the_values_are(rec):
         a, b = getattr(got[False], k), np.asarray(getattr(got[True], k), dtype=np.float64)
         assert np.array_equal(a.view(np.uint64), b.view(np.uint64)), k
     assert got[True].time_ns is o.time_ns
+
+
+def _reference_unwrap_deg(a_deg):
+    a = np.asarray(a_deg, dtype=float)
+    out = np.full_like(a, np.nan)
+    ok = np.isfinite(a)
+    if not ok.any():
+        return out
+    u = np.rad2deg(np.unwrap(np.deg2rad(a[ok])))
+    med = float(np.median(u))
+    u = u - 360.0 * np.round(med / 360.0)
+    out[ok] = u
+    return out
+
+
+@pytest.mark.parametrize("block", [1, 2, 7, 1000, 1 << 16])
+def test_unwrap_in_place_in_blocks_is_numpys_unwrap(block):
+    """``_unwrap_in_place`` (blocks cut anywhere, the cumulative sum carried) is ``np.unwrap`` bit for
+    bit, and ``_unwrap_deg`` the whole-array form it replaces: random walks wrapped to ±180°, with
+    NaN, samples at exactly ±180° (the ±π boundary rule) and -0.0.
+    """
+    from omotion.reports.analysis_types import _unwrap_deg, _unwrap_in_place
+
+    rng = np.random.default_rng(block)
+    for trial in range(40):
+        n = int(rng.integers(1, 5000))
+        a = _wrap_deg(np.cumsum(rng.normal(0, 70, n)))
+        a[rng.random(n) < 0.05 * (trial % 3)] = np.nan
+        a[rng.random(n) < 0.1 * (trial % 2)] = 180.0
+        a[rng.random(n) < 0.1 * (trial % 4 == 1)] = -180.0
+        a[rng.random(n) < 0.1 * (trial % 5 == 2)] = -0.0
+        r = np.deg2rad(a[np.isfinite(a)])
+        want = np.unwrap(r)
+        _unwrap_in_place(r, block)
+        assert np.array_equal(r.view(np.uint64), want.view(np.uint64)), f"trial {trial}"
+        got, ref = _unwrap_deg(a), _reference_unwrap_deg(a)
+        assert np.array_equal(got.view(np.uint64), ref.view(np.uint64)), f"trial {trial}"

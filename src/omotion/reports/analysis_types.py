@@ -375,17 +375,60 @@ def _t_s(time_ns: np.ndarray) -> np.ndarray:
 def _unwrap_deg(a_deg: np.ndarray) -> np.ndarray:
     """Unwrap an angle in degrees across ±180° (NaN kept), then shift by 360° so its median is in
     [-180, 180).
+
+    ``np.unwrap``'s arithmetic on the finite samples, done in place on their one compacted copy
+    (:func:`_unwrap_in_place`): the same numbers bit for bit with ~3 float64 arrays of the angle
+    instead of ~7 (tests/reports/test_report_cache_per_filter.py).
     """
     a = np.asarray(a_deg, dtype=float)
     out = np.full_like(a, np.nan)
     ok = np.isfinite(a)
     if not ok.any():
         return out
-    u = np.rad2deg(np.unwrap(np.deg2rad(a[ok])))
+    u = a[ok]  # a copy: converted and unwrapped in place
+    np.deg2rad(u, out=u)
+    _unwrap_in_place(u)
+    np.rad2deg(u, out=u)
     med = float(np.median(u))
-    u = u - 360.0 * np.round(med / 360.0)
+    u -= 360.0 * np.round(med / 360.0)
     out[ok] = u
     return out
+
+
+#: Samples per block of :func:`_unwrap_in_place`.
+UNWRAP_BLOCK = 1 << 16
+
+
+def _unwrap_in_place(p: np.ndarray, block: int = UNWRAP_BLOCK) -> None:
+    """``p[:] = np.unwrap(p)`` (radians, period 2π), ``block`` samples at a time: ``np.unwrap``'s own
+    steps (difference, ``mod``, the ±π boundary rule, the correction's cumulative sum, carried from
+    block to block as the sequential sum it is), so the same numbers bit for bit, with one block's
+    temporaries instead of five arrays of ``p``'s length. ``p``: (N,) float64, C-contiguous.
+    """
+    period = 2 * np.pi
+    interval_high = period / 2
+    interval_low = -interval_high
+    discont = period / 2
+    n = len(p)
+    if n < 2:
+        return
+    prev = p[0].copy()  # the original value before each block (the block before it is unwrapped)
+    carry = None
+    for lo in range(1, n, max(1, int(block))):
+        cur = p[lo : lo + block]
+        dd = np.empty(len(cur))
+        dd[0] = cur[0] - prev
+        np.subtract(cur[1:], cur[:-1], out=dd[1:])
+        prev = cur[-1].copy()
+        ddmod = np.mod(dd - interval_low, period) + interval_low
+        np.copyto(ddmod, interval_high, where=(ddmod == interval_low) & (dd > 0))
+        ph_correct = ddmod - dd
+        np.copyto(ph_correct, 0, where=abs(dd) < discont)
+        if carry is not None:
+            ph_correct[0] = carry + ph_correct[0]  # the sum so far, then this block's terms in order
+        np.cumsum(ph_correct, out=ph_correct)
+        carry = ph_correct[-1].copy()
+        cur += ph_correct
 
 
 def _wrap_deg(a: np.ndarray) -> np.ndarray:

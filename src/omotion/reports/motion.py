@@ -187,15 +187,17 @@ def range_of_motion(orientation: Orientation, *, mask: np.ndarray | None = None)
     tuple of AxisRange
         One per available axis, in the order roll, pitch, yaw.
     """
-    e = np.asarray(orientation.euler_deg, dtype=float)
+    e = np.asarray(
+        orientation.euler_deg
+    )  # one angle at a time as float64 (a float32 record is not copied whole)
     t = _t_s(orientation.time_ns)
     use = np.ones(len(e), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
-    singular = np.abs(e[:, 1]) > EULER_SINGULAR_PITCH_DEG
+    singular = np.abs(np.asarray(e[:, 1], dtype=float)) > EULER_SINGULAR_PITCH_DEG
     out = []
     for i, axis in enumerate(AXES):
         if axis == "yaw" and not orientation.heading_available:
             continue
-        a = e[:, i].copy()
+        a = np.array(e[:, i], dtype=float)
         if axis != "pitch":
             a[singular] = np.nan
         a[~use] = np.nan
@@ -216,9 +218,10 @@ def axis_angle_deg(orientation: Orientation, axis: str) -> np.ndarray:
     |pitch| > 89° (singular). The signal that ROM and repetitions are taken from.
     """
     i = AXES.index(axis)
-    a = np.asarray(orientation.euler_deg, dtype=float)[:, i].copy()
+    e = np.asarray(orientation.euler_deg)  # one angle at a time as float64
+    a = np.array(e[:, i], dtype=float)
     if axis != "pitch":
-        a[np.abs(np.asarray(orientation.euler_deg, dtype=float)[:, 1]) > EULER_SINGULAR_PITCH_DEG] = np.nan
+        a[np.abs(np.asarray(e[:, 1], dtype=float)) > EULER_SINGULAR_PITCH_DEG] = np.nan
     return _unwrap_deg(a)
 
 

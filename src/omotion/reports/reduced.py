@@ -173,11 +173,12 @@ def reduce_orientation(
     t_o, e_red = _columns3(t, c, euler)
     out: dict[str, Any] = {"t_orientation": t_o, "euler": e_red}
     if sigma is not None:  # each edge as orientation_figure computes it, one angle at a time
-        edges = []
-        for i in range(3):
+        lows, highs = [], []
+        for i in range(3):  # one edge at a time (each edge's envelope depends on it alone)
             e, s = np.asarray(euler[:, i], dtype=float), np.asarray(sigma[:, i], dtype=float)
-            edges.append(_envelope(t, c, e - 2 * s, e + 2 * s))
-        out["band"] = (np.column_stack([x[1] for x in edges]), np.column_stack([x[2] for x in edges]))
+            lows.append(_envelope(t, c, e - 2 * s)[1])
+            highs.append(_envelope(t, c, e + 2 * s)[1])
+        out["band"] = (np.column_stack(lows), np.column_stack(highs))
     out["truth"] = None if truth is None else _columns3(t, c, truth)[1]
     out["masks"] = {k: F._mask_envelope(t, m, c)[1] for k, m in masks.items()}
     return out
