@@ -371,3 +371,26 @@ def test_unwrap_in_place_in_blocks_is_numpys_unwrap(block):
         assert np.array_equal(r.view(np.uint64), want.view(np.uint64)), f"trial {trial}"
         got, ref = _unwrap_deg(a), _reference_unwrap_deg(a)
         assert np.array_equal(got.view(np.uint64), ref.view(np.uint64)), f"trial {trial}"
+
+
+def test_error_row_is_the_whole_array_formula():
+    """``_row`` (one copy, squared in place) gives the numbers of the formula it replaces, bit for
+    bit, with NaN, ±inf and all-finite series.
+    """
+    from omotion.reports.analysis_types import ErrorRow, _row
+
+    def reference(quantity, err):
+        e = np.abs(np.asarray(err, dtype=float))
+        e = e[np.isfinite(e)]
+        if not e.size:
+            return ErrorRow(quantity, math.nan, math.nan, math.nan)
+        return ErrorRow(quantity, float(np.sqrt(np.mean(e**2))), float(np.mean(e)), float(np.max(e)))
+
+    rng = np.random.default_rng(4)
+    for n in (0, 1, 7, 128, 129, 1000, 100_003):
+        x = rng.standard_normal(n) * 30
+        y = x.copy()
+        y[rng.random(n) < 0.1] = np.nan
+        y[rng.random(n) < 0.01] = np.inf
+        for err in (x, y, np.full(n, np.nan), x.astype(np.float32)):
+            assert _same(_row("q", err), reference("q", err)), n

@@ -445,8 +445,16 @@ def _rms(x: np.ndarray) -> float:
 
 
 def _row(quantity: str, err: np.ndarray) -> ErrorRow:
+    """RMS, mean and max of ``|err|`` over its finite values (one copy of ``err``, squared in place
+    last: ``e**2`` is ``np.square(e)``, the same numbers).
+    """
     e = np.abs(np.asarray(err, dtype=float))
-    e = e[np.isfinite(e)]
+    finite = np.isfinite(e)
+    if not finite.all():
+        e = e[finite]
+    del finite
     if not e.size:
         return ErrorRow(quantity, math.nan, math.nan, math.nan)
-    return ErrorRow(quantity, float(np.sqrt(np.mean(e**2))), float(np.mean(e)), float(np.max(e)))
+    mean_abs, largest = float(np.mean(e)), float(np.max(e))
+    np.square(e, out=e)
+    return ErrorRow(quantity, float(np.sqrt(np.mean(e))), mean_abs, largest)
