@@ -394,3 +394,74 @@ def test_error_row_is_the_whole_array_formula():
         y[rng.random(n) < 0.01] = np.inf
         for err in (x, y, np.full(n, np.nan), x.astype(np.float32)):
             assert _same(_row("q", err), reference("q", err)), n
+
+
+class _ReferenceRangeMin:
+    """The sparse table over every local minimum that ``_RangeMin`` replaces (verbatim)."""
+
+    def __init__(self, x):
+        n = len(x)
+        inner = np.zeros(n, dtype=bool)
+        if n > 2:
+            inner[1:-1] = (x[1:-1] <= x[:-2]) & (x[1:-1] <= x[2:])
+        self.x = x
+        self.pos = np.flatnonzero(inner)
+        levels = [x[self.pos]]
+        while 2 ** len(levels) <= len(self.pos):
+            prev, w = levels[-1], 2 ** (len(levels) - 1)
+            levels.append(np.minimum(prev[:-w], prev[w:]))
+        self.levels = levels
+
+    def __call__(self, a, b):
+        out = np.minimum(self.x[a], self.x[b])
+        lo = np.searchsorted(self.pos, a, side="right")
+        hi = np.searchsorted(self.pos, b, side="left")
+        has = hi > lo
+        if not has.any() or not len(self.pos):
+            return out
+        lo, hi = lo[has], hi[has]
+        k = np.floor(np.log2(hi - lo)).astype(int)
+        inside = np.empty(len(lo))
+        for lev in np.unique(k):
+            m = k == lev
+            tab = self.levels[lev]
+            inside[m] = np.minimum(tab[lo[m]], tab[hi[m] - 2**lev])
+        out[has] = np.minimum(out[has], inside)
+        return out
+
+
+def test_range_min_in_blocks_is_the_sparse_table():
+    """``_RangeMin`` (blocks of local minima, a sparse table over the blocks) gives the minima of the
+    full sparse table it replaces on random, quantised and plateau signals, ranges of every length
+    (within a block, across two, across many), and ``find_peaks`` its peaks and prominences.
+    """
+    from omotion.reports import motion
+    from omotion.reports.motion import _RangeMin, find_peaks
+
+    rng = np.random.default_rng(9)
+    for trial in range(30):
+        n = int(rng.integers(1, 20_000))
+        x = np.cumsum(rng.standard_normal(n))
+        if trial % 3 == 1:
+            x = np.round(x)  # plateaus
+        if trial % 3 == 2:
+            x = np.sin(np.arange(n) / 50.0) + 0.01 * rng.standard_normal(n)
+        a = rng.integers(0, n, 3000)
+        b = np.minimum(n - 1, a + rng.integers(0, max(1, n // (1 + trial % 5)), 3000))
+        got, want = _RangeMin(x)(a, b), _ReferenceRangeMin(x)(a, b)
+        assert np.array_equal(got, want), trial
+        peaks, prom = find_peaks(x, prominence=1.0, distance=3)
+        real = motion._RangeMin
+        try:
+            motion._RangeMin = _ReferenceRangeMin
+            peaks_ref, prom_ref = find_peaks(x, prominence=1.0, distance=3)
+        finally:
+            motion._RangeMin = real
+        assert np.array_equal(peaks, peaks_ref) and np.array_equal(
+            prom.view(np.uint64), prom_ref.view(np.uint64)
+        )
+    x = rng.standard_normal(5000)
+    a = rng.integers(0, 5000, 500)
+    b = np.minimum(4999, a + rng.integers(0, 300, 500))
+    brute = np.array([x[i : j + 1].min() for i, j in zip(a, b, strict=True)])
+    assert np.array_equal(_RangeMin(x)(a, b), brute)

@@ -84,9 +84,17 @@ def _nearest_higher(heights: list[float], reverse: bool) -> list[int]:
     return out
 
 
+#: Local minima per block of :class:`_RangeMin`.
+RANGE_MIN_BLOCK = 64
+
+
 class _RangeMin:
-    """Minimum of ``x`` over index ranges [a, b] (a sparse table over the weak local minima only:
-    the minimum of a range is at one of them or at an end).
+    """Minimum of ``x`` over index ranges [a, b]: the minimum of a range is at one of its ends or at
+    a weak local minimum strictly inside, so only those are searched (``pos``, their values ``v``),
+    in blocks of :data:`RANGE_MIN_BLOCK`: each block's prefix and suffix minima and a sparse table
+    over the blocks' minima. A range within one block is scanned (at most a block's values). About
+    two values held per local minimum (a sparse table over all of them held one per level: ~20 at
+    24 h, ~40 B a sample of a noisy angle); a minimum is exact, so the same results.
     """
 
     def __init__(self, x: np.ndarray) -> None:
@@ -96,11 +104,49 @@ class _RangeMin:
             inner[1:-1] = (x[1:-1] <= x[:-2]) & (x[1:-1] <= x[2:])
         self.x = x
         self.pos = np.flatnonzero(inner)
-        levels = [x[self.pos]]
-        while 2 ** len(levels) <= len(self.pos):
-            prev, w = levels[-1], 2 ** (len(levels) - 1)
-            levels.append(np.minimum(prev[:-w], prev[w:]))
+        del inner
+        self.v = v = x[self.pos]
+        m, w = len(v), RANGE_MIN_BLOCK
+        blocks = -(-m // w)
+        table = np.full(blocks * w, np.inf)
+        table[:m] = v
+        table = table.reshape(blocks, w)
+        self.prefix = np.minimum.accumulate(table, axis=1).ravel()[:m]
+        self.suffix = np.minimum.accumulate(table[:, ::-1], axis=1)[:, ::-1].ravel()[:m]
+        levels = [table.min(axis=1)] if blocks else []
+        while levels and 2 ** len(levels) <= blocks:
+            prev, step = levels[-1], 2 ** (len(levels) - 1)
+            levels.append(np.minimum(prev[:-step], prev[step:]))
         self.levels = levels
+
+    def _inside(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """min(v[lo:hi]) of each pair (hi > lo)."""
+        w = RANGE_MIN_BLOCK
+        first, last = lo // w, (hi - 1) // w
+        out = np.empty(len(lo))
+        same = first == last
+        if same.any():  # within one block: its at most w values, w vectorised steps
+            a, b = lo[same], hi[same] - 1
+            acc = self.v[a].copy()
+            for j in range(1, w):
+                np.minimum(acc, self.v[np.minimum(a + j, b)], out=acc)
+            out[same] = acc
+        apart = ~same
+        if apart.any():
+            a, b, fa, fb = lo[apart], hi[apart] - 1, first[apart], last[apart]
+            r = np.minimum(self.suffix[a], self.prefix[b])
+            mid = fb > fa + 1  # whole blocks between: the sparse table over the blocks' minima
+            if mid.any():
+                c, d = fa[mid] + 1, fb[mid]  # blocks [c, d)
+                k = np.floor(np.log2(d - c)).astype(int)
+                between = np.empty(len(c))
+                for lev in np.unique(k):
+                    sel = k == lev
+                    tab = self.levels[lev]
+                    between[sel] = np.minimum(tab[c[sel]], tab[d[sel] - 2**lev])
+                r[mid] = np.minimum(r[mid], between)
+            out[apart] = r
+        return out
 
     def __call__(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         out = np.minimum(self.x[a], self.x[b])
@@ -109,14 +155,7 @@ class _RangeMin:
         has = hi > lo
         if not has.any() or not len(self.pos):
             return out
-        lo, hi = lo[has], hi[has]
-        k = np.floor(np.log2(hi - lo)).astype(int)
-        inside = np.empty(len(lo))
-        for lev in np.unique(k):
-            m = k == lev
-            tab = self.levels[lev]
-            inside[m] = np.minimum(tab[lo[m]], tab[hi[m] - 2**lev])
-        out[has] = np.minimum(out[has], inside)
+        out[has] = np.minimum(out[has], self._inside(lo[has], hi[has]))
         return out
 
 
