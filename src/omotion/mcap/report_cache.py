@@ -211,29 +211,31 @@ class ReportData:
         truth = self.truth
         # this filter's error series against the truth: for its table and its envelope, then dropped
         series = error_series(o, truth.truth) if truth is not None else None
-        t = rec.t_s
         if first:
             angles: dict[str, np.ndarray] = {}
 
-            def angle(
-                axis: str,
-            ) -> np.ndarray:  # the movement axis' angle, for the repetitions and the figure
+            # the movement axis' angle: computed once, for the repetitions and the figure
+            def angle(axis: str) -> np.ndarray:
                 if axis not in angles:
                     angles[axis] = axis_angle_deg(o, axis)
                 return angles[axis]
 
             self.mine = mine = main_result(rec, name, o, self.calibration, self.params, angle_deg=angle)
+            t = rec.t_s  # (after the repetitions, which take their own: one (N,) time held at a time)
             euler_truth = truth.euler_deg if truth is not None else None
             self.figures = reduce_orientation(t, o.euler_deg, o.sigma_deg, euler_truth, flag_masks(o))
             if mine.rom and mine.repetitions is not None:
                 a = angle(mine.repetitions.axis)
                 peaks = F.peak_angles(t, a, mine.repetitions) if mine.repetitions.count else None
                 self.figures.update(reduce_rom(t, a, peaks))
+                del a
             del angles
             self.heading_available = bool(o.heading_available)
             self.has_sigma = o.sigma_deg is not None
             if truth is None:  # the others' differences to it: its quaternion and angles only
                 self.main = (name, dataclasses.replace(o, sigma_deg=None, flags={}))
+        else:
+            t = rec.t_s
         self.results.append(filter_result(name, o, truth, series=series, main=self.main))
         self.filters.append((name, len(o)))
         self.t_comparison, self.comparison[name] = reduce_comparison(t, o.euler_deg)
