@@ -4,13 +4,16 @@ Two synthetic raw exports at 100 Hz (a sensor turning slowly about the vertical,
 by ``write_raw``), a short one (2 min) and a longer one (60 min), each run by ``omotion run --no-pdf``
 (default three filters) in a fresh process that reports its own peak RSS (``VmHWM``). What the
 longer session adds per sample is the number that grows with a day-long recording: it must stay
-under :data:`BOUND_B_PER_SAMPLE` (the growth is printed). Measured (load 8-11, 2 cores): 2 → 60 min
+under :data:`BOUND_B_PER_SAMPLE` (the growth is printed). Measured (load 8-12, 2 cores): 2 → 60 min
 628 B a sample before the smoother's output stage in blocks and the run's report from the fuse-time
-data (session 7), 555-558 B after. The longer session is 60 min, not 20 as before: between 2 and 20 min
-the fixed costs (imports, numba kernels, ~250 MB) dominate and both codes gave ~790-800 B a sample
-(968 B once in a fresh-clone CI run beside another worker, where a bound of 900 failed), so no
-per-sample change of this size showed. The bound leaves ≥ 25 % over 558 B × the CI run's 1.21
-inflation; holding the paper filter's whole result again (~420 B a sample, estimated) exceeds it.
+data (session 7), 555-558 B after; 535 B with the report data built per filter (session 8: the
+reference filters' records not held, the main one's in float32 where the file's values are; at 60
+min the run's peak is in the smoother's stage, so little of that shows here). The longer session is
+60 min, not 20 as before: between 2 and 20 min the fixed costs (imports, numba kernels, ~250 MB)
+dominate and both codes gave ~790-800 B a sample (968 B once in a fresh-clone CI run beside another
+worker, where a bound of 900 failed), so no per-sample change of this size showed. The bound leaves
+≥ 25 % over 535 B × the CI run's 1.21 inflation (535 × 1.21 × 1.25 = 810); holding the paper
+filter's whole result again (~420 B a sample, estimated) exceeds it.
 Not a timing test.
 """
 
@@ -30,7 +33,7 @@ from omotion.ingest.rawwrite import RawVariant, write_raw
 from omotion.records import Recording, SessionInfo
 
 #: What ``omotion run`` may add per sample of a longer session, bytes.
-BOUND_B_PER_SAMPLE = 850
+BOUND_B_PER_SAMPLE = 810
 
 _CHILD = r"""
 import json, sys
