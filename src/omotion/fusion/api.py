@@ -500,6 +500,7 @@ def fuse_to_file(
         report = ReportData(recording, calibration)
 
         def done(name: str, slim: Orientation) -> None:
+            trim()  # what the filter's run freed, before its part of the report data (~150 MB at 24 h)
             report.add(name, slim)
             if keep_estimates:
                 kept[name] = slim
