@@ -167,3 +167,20 @@ def test_broad_table_aligns_long_trial_names_and_compares_with_vqf():
     starts = {line.index("smoother" if "smoother" in line else "vqf") for line in table[1:]}
     assert len(starts) == 1 and table[0].index("filter") == starts.pop()
     assert lines[-1] == "smoother vs vqf, total: better on 1 of 2 trials, worst difference +0.40 (35_x)"
+
+
+def test_fuse_without_a_magnetometer_says_heading_unavailable(tmp_path):
+    """Each filter's heading_available is said (text and --json) though no estimate is kept."""
+    import dataclasses
+
+    rec = rotation_about(2, 1.0, acc_noise=0.01, gyr_noise=0.001, mag_noise=0.2, seed=1)
+    path = write_session(dataclasses.replace(rec, mag=None), tmp_path / "nomag.mcap")
+    for extra in ([], ["--json"]):
+        out = tmp_path / f"fused{len(extra)}.mcap"
+        r = CliRunner().invoke(cli, ["fuse", str(path), "--filter", "madgwick", "-o", str(out), *extra])
+        assert r.exit_code == 0, r.output
+        if extra:
+            assert json.loads(r.output)["heading_available"] == {"madgwick": False}
+        else:
+            assert "madgwick: no magnetometer, heading unavailable" in r.output
+        assert read_fused(out).orientations["madgwick"].heading_available is False

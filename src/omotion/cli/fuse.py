@@ -214,15 +214,16 @@ def fuse(
         provenance=mcap_provenance(provenance),
         overwrite=overwrite,
         on_main=segment_step if segment is not None else None,  # else the main filter in blocks too
+        keep_estimates=False,  # what is printed needs each filter's heading_available only
     )
-    path, results = done.path, done.orientations
+    path, heading = done.path, done.heading_available
     seg = segment_step.result  # None without a location
     summary = {
         "output": str(path),
         "session": None if standalone else session.name,
         "samples": len(rec),
         "filters": names,
-        "heading_available": {n: o.heading_available for n, o in results.items()},
+        "heading_available": heading,
     }
     if seg is not None:
         summary["segment"] = segment_manifest(seg)
@@ -236,8 +237,8 @@ def fuse(
                 f"  {g['segment']}: {g['sagittal']} {g['sagittal_min_deg']:.1f} to "
                 f"{g['sagittal_max_deg']:.1f} deg; {g['topic']}"
             )
-        for n, o in results.items():
-            if not o.heading_available:
+        for n, available in heading.items():
+            if not available:
                 click.echo(f"  {n}: no magnetometer, heading unavailable (6-D result)")
 
 

@@ -347,12 +347,14 @@ class FusedFile:
     without its flags (the report's flags are the main filter's) and, when the recording has no
     truth, without its σ (used only by Table I against truth): 29 B a sample less each; empty when
     asked not to keep them (``keep_estimates=False``); ``failed``: filter → the error of a filter
-    after the first that could not run (only with ``keep_going``).
+    after the first that could not run (only with ``keep_going``); ``heading_available``: filter →
+    whether its estimate has a heading (a magnetometer was used), kept also without the estimates.
     """
 
     path: Path
     orientations: dict[str, Orientation]
     failed: dict[str, OmotionError]
+    heading_available: dict[str, bool] = dataclasses.field(default_factory=dict)
 
 
 def fuse_to_file(
@@ -407,6 +409,7 @@ def fuse_to_file(
     if isinstance(params, Mapping):
         params = {canonical_name(k) if isinstance(v, Mapping) else k: v for k, v in params.items()}
     kept: dict[str, Orientation] = {}
+    heading: dict[str, bool] = {}
     failed: dict[str, OmotionError] = {}
 
     def run(i: int, name: str) -> Orientation | None:
@@ -483,7 +486,7 @@ def fuse_to_file(
             before_close=lambda w: [step(w) for step in after],
         )
         slim = {n: _slim(o, *_kept_parts(i)) for i, (n, o) in enumerate(results.items())}
-        return FusedFile(out, slim, failed)
+        return FusedFile(out, slim, failed, {n: o.heading_available for n, o in results.items()})
     times = dataclasses.replace(recording, mag=None, truth=None, extra={})  # the time base is enough
     with SessionWriter(
         path,
@@ -502,6 +505,7 @@ def fuse_to_file(
         def done(name: str, slim: Orientation) -> None:
             trim()  # what the filter's run freed, before its part of the report data (~150 MB at 24 h)
             report.add(name, slim)
+            heading[name] = bool(slim.heading_available)
             if keep_estimates:
                 kept[name] = slim
 
@@ -534,7 +538,7 @@ def fuse_to_file(
         add_report_cache(w, report, source_session, path)  # omotion.mcap.report_cache
         for step in after:
             step(w)
-    return FusedFile(w.path, kept, failed)
+    return FusedFile(w.path, kept, failed, heading)
 
 
 def _block_for(w: Any) -> int:
