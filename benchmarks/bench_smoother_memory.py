@@ -29,10 +29,11 @@ from omotion.fusion.base import FusionInputs
 from omotion.fusion import smoother
 
 d = Path(sys.argv[1])
-if len(sys.argv) > 2:  # --spill-bytes: the smoother's per-epoch spill threshold for this run
+blocks = int(sys.argv[2])  # --blocks: 0 = run_smoother (the whole record), else run_smoother_blocks
+if sys.argv[3] != "none":  # --spill-bytes: the smoother's spill threshold for this run
     from omotion.fusion.smoother import passes
 
-    passes.SPILL_BYTES = float(sys.argv[2])
+    passes.SPILL_BYTES = float(sys.argv[3])
 meta = json.loads((d / "meta.json").read_text())
 arr = {k: np.load(d / f"{k}.npy") for k in ("time_ns", "acc", "gyr", "mag", "dt_s")}
 inp = FusionInputs(sample_rate_hz=meta["sample_rate_hz"], **arr)
@@ -48,28 +49,54 @@ def status_mb(key):  # VmHWM: this process's peak RSS (unlike ru_maxrss, not inh
 
 base = status_mb("VmHWM")
 rss0 = status_mb("VmRSS")
-t0 = time.perf_counter()
-o = smoother.run_smoother(inp)
-wall = time.perf_counter() - t0
+t0 = time.process_time()
+w0 = time.perf_counter()
+def nbytes(o):
+    arrays = [o.quat, o.euler_deg, o.sigma_deg, o.cov_rad2, o.gyro_bias_rad_s]
+    return sum(v.nbytes for v in [*arrays, *o.flags.values(), *o.diagnostics.values()] if v is not None)
+if blocks:  # what fuse_to_file does with the smoother: each block written (here: dropped) as it comes
+    n_out = out = 0
+    for o in smoother.run_smoother_blocks(inp, None, blocks):
+        n_out += len(o)
+        out = max(out, nbytes(o))
+        del o
+else:
+    o = smoother.run_smoother(inp)
+    n_out, out = len(o), nbytes(o)
+cpu = time.process_time() - t0
+wall = time.perf_counter() - w0
 peak = status_mb("VmHWM")
-out_mb = sum(v.nbytes for v in (o.quat, o.euler_deg, o.sigma_deg, o.cov_rad2, o.gyro_bias_rad_s)) / 2**20
-out_mb += sum(v.nbytes for v in [*o.flags.values(), *o.diagnostics.values()]) / 2**20
-print(json.dumps({"n": len(o), "peak_mb": peak, "base_mb": base, "rss0_mb": rss0, "wall_s": wall,
-                  "output_mb": out_mb}))
+print(json.dumps({"n": n_out, "peak_mb": peak, "base_mb": base, "rss0_mb": rss0, "wall_s": wall,
+                  "cpu_s": cpu, "output_mb": out / 2**20}))
 """
 
 
-def _make(hours: float, work: Path) -> Path:
+def _make(hours: float, work: Path, export: bool = False) -> Path:
+    """The prepared inputs of a ``hours`` session saved in ``work``: simulated knee flexion, or with
+    ``export`` the run's numpy export (``bench_scale.numpy_export``: a slow swing, what the 24 h
+    ``--run-table`` rows run; read as ``omotion run`` reads it, no calibration).
+    """
     import numpy as np
 
     from omotion.fusion.api import prepare_inputs
-    from omotion.simulation import simulate
 
-    d = work / f"knee_{hours:g}h"
+    d = work / (f"export_{hours:g}h" if export else f"knee_{hours:g}h")
     if (d / "meta.json").exists():
         return d
     d.mkdir(parents=True, exist_ok=True)
-    rec = simulate("knee-flexion", duration_s=hours * 3600.0, sample_rate_hz=100.0, seed=1)
+    if export:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from bench_scale import numpy_export
+        from omotion.ingest import open_recording
+
+        raw = d / "export.txt"
+        numpy_export(hours, raw)
+        rec = open_recording(raw)
+        raw.unlink()
+    else:
+        from omotion.simulation import simulate
+
+        rec = simulate("knee-flexion", duration_s=hours * 3600.0, sample_rate_hz=100.0, seed=1)
     inp = prepare_inputs(rec)
     for k in ("time_ns", "acc", "gyr", "mag", "dt_s"):
         np.save(d / f"{k}.npy", np.asarray(getattr(inp, k)))
@@ -87,26 +114,39 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="smoother.passes.SPILL_BYTES for the run (inf: never spill)",
     )
+    ap.add_argument(
+        "--blocks",
+        type=int,
+        default=0,
+        help="run_smoother_blocks with blocks of this many samples, each dropped as it comes (what "
+        "omotion run's fused write does with the smoother), instead of the whole record",
+    )
+    ap.add_argument("--export", action="store_true", help="bench_scale's numpy export, not the simulator")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="omotion-smoother-mem-") as tmp:
         work = args.work or Path(tmp)
         print(
             f"{'hours':>5} {'samples':>9} {'peak RSS MB':>12} {'RSS before MB':>14} {'run adds MB':>12}"
-            f" {'output MB':>10} {'wall s':>7}"
+            f" {'B/sample':>9} {'output MB':>10} {'wall s':>7} {'CPU s':>7}"
         )
         for h in args.hours:
-            d = _make(h, work)
-            extra = [] if args.spill_bytes is None else [str(args.spill_bytes)]
+            d = _make(h, work, args.export)
+            spill = "none" if args.spill_bytes is None else str(args.spill_bytes)
             r = subprocess.run(
-                [sys.executable, "-c", _CHILD, str(d), *extra], capture_output=True, text=True, check=False
+                [sys.executable, "-c", _CHILD, str(d), str(args.blocks), spill],
+                capture_output=True,
+                text=True,
+                check=False,
             )
             if r.returncode != 0:
                 print(r.stderr, file=sys.stderr)
                 return 1
             m = json.loads(r.stdout.strip().splitlines()[-1])
+            added = m["peak_mb"] - m["rss0_mb"]
             print(
-                f"{h:>5g} {m['n']:>9} {m['peak_mb']:>12.0f} {m['rss0_mb']:>14.0f}"
-                f" {m['peak_mb'] - m['rss0_mb']:>12.0f} {m['output_mb']:>10.0f} {m['wall_s']:>7.1f}"
+                f"{h:>5g} {m['n']:>9} {m['peak_mb']:>12.0f} {m['rss0_mb']:>14.0f} {added:>12.0f}"
+                f" {added * 2**20 / m['n']:>9.0f} {m['output_mb']:>10.0f} {m['wall_s']:>7.1f}"
+                f" {m['cpu_s']:>7.1f}"
             )
     return 0
 

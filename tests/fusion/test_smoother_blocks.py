@@ -64,16 +64,64 @@ def test_blocks_joined_equal_the_whole_record(rec, name, block, with_mag):
 
 
 def test_the_smoother_registers_its_blocks_and_the_output_is_not_held_whole(rec):
-    """Each block owns its covariance and σ (not views of one (N, 3, 3) array): the whole is never
-    allocated; the quaternion and angles are views of the passes' buffers.
+    """Each block owns its covariance, σ, quaternion and angles (not views of one (N, ...) array):
+    no whole output array is ever allocated (the default σ rule is per sample).
     """
     assert registry()["smoother"].run_blocks is not None and api.runs_in_blocks("smoother")
     inputs = api.prepare_inputs(rec)
     parts = list(api.run_filter_blocks("smoother", inputs, block=1000))
     for p in parts:
-        assert p.cov_rad2.base is None or p.cov_rad2.base.size == p.cov_rad2.size
-        assert p.sigma_deg.base is None or p.sigma_deg.base.size == p.sigma_deg.size
-    assert parts[0].quat.base is parts[1].quat.base is not None
+        for a in (p.cov_rad2, p.sigma_deg, p.quat, p.euler_deg):
+            assert a.base is None or a.base.size == a.size
+
+
+#: a σ rule with its windowed terms on (not the default): they need the whole quaternion, the
+#: output stage then makes it whole first (two sweeps of the finish kernel)
+WINDOWED = {"sigma_correction_gain": 0.5, "sigma_residual_gain": 0.2, "sigma_tilt_rate_s": 0.01}
+
+
+@pytest.mark.parametrize("with_mag", [True, False])
+def test_blocks_with_the_windowed_sigma_terms_equal_the_whole_record(rec, with_mag):
+    r = rec if with_mag else dataclasses.replace(rec, mag=None)
+    inputs = api.prepare_inputs(r)
+    whole = api.run_filter("smoother", inputs, WINDOWED)
+    parts = list(api.run_filter_blocks("smoother", inputs, WINDOWED, block=1237))
+    _assert_same_record(parts, whole, f"windowed terms, mag {with_mag}")
+    default = api.run_filter("smoother", inputs)
+    assert not np.array_equal(default.sigma_deg, whole.sigma_deg)  # the terms changed the σ
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.003])
+@pytest.mark.parametrize("chunk_epochs", [7, 16384])
+def test_spilled_blocks_equal_the_in_memory_whole_record(rec, tmp_path, monkeypatch, delay, chunk_epochs):
+    """The passes' per-sample arrays, per-epoch records and per-epoch results spilled to a
+    memory-mapped file (a threshold of 0 bytes) and released block by block: the blocks joined equal
+    the in-memory whole record bit for bit (with a sample delay: the advance is made per block), and
+    nothing is left in the spill folder.
+    """
+    from omotion.fusion.smoother import passes
+
+    inputs = api.prepare_inputs(rec)
+    params = {"sample_delay_s": delay}
+    whole = api.run_filter("smoother", inputs, params)
+    spilled = []
+    real_store = passes._Store.__init__
+
+    def watching(self, *a, **k):
+        real_store(self, *a, **k)
+        spilled.append(self.spilled)
+
+    monkeypatch.setattr(passes, "SPILL_BYTES", 0)
+    monkeypatch.setattr(passes, "SPILL_DIR", str(tmp_path))
+    monkeypatch.setattr(passes, "CHUNK_EPOCHS", chunk_epochs)
+    monkeypatch.setattr(passes._Store, "__init__", watching)
+    parts = []
+    for p in api.run_filter_blocks("smoother", inputs, params, block=1237):
+        assert list(tmp_path.iterdir()) == []  # unlinked at creation: never a name in the folder
+        parts.append(p)
+    assert spilled and all(spilled)
+    _assert_same_record(parts, whole, f"spilled, delay {delay}")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_a_rule_that_is_off_keeps_the_kernels_sigma_in_blocks(rec):

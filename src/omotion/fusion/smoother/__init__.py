@@ -203,7 +203,6 @@ from ...records import Orientation
 from .. import _smoother_kernels as K
 from ..base import FilterSpec, FusionInputs, register
 from ..uncertainty import heading_difference_rad
-from .latency import advance
 from .output import (
     _orientation,
     _orientation_blocks,
@@ -221,6 +220,7 @@ from .passes import (
     _backward_arrays,
     _filtered_cov,
     _forward_arrays,
+    _Store,
     unpack_cov,
 )
 from .preparation import (
@@ -284,25 +284,47 @@ def _passes(
     def one(prx: Prepared, tilt: bool) -> PassResult:
         # the tilt pass's bias and diagnostics are not used (with a magnetometer)
         full = not tilt or not pr.has_mag
-        fw = _forward_arrays(prx, _STORE_COV_DTYPE, per_sample=full or not smooth)
+        e = K.n_epochs(n, prx.epoch)
+        f8 = np.dtype(np.float64)
+        # what the output stage reads per epoch (in memory or spilled, as the records)
+        out = _Store({"cov_ep": ((e, 9), f8), "nis": ((e, 2), f8), "hc": ((e if smooth else 0,), f8)})
+        nis = out.arrays["nis"]
+
+        def nis_of(lo: int, hi: int, ep: dict[str, np.ndarray]) -> None:
+            # the normalised innovation squared per epoch (the σ rule's consistency statistic)
+            nis[lo:hi] = epoch_nis(ep["innov"][lo:hi], ep["sinv"][lo:hi])
+
+        fw = _forward_arrays(prx, _STORE_COV_DTYPE, per_sample=full or not smooth, after_chunk=nis_of)
         corr = None
         if smooth:
-            # the filtered attitude at the epochs, kept for the σ rule (the backward pass overwrites it)
+            # the backward pass's heading correction at the epochs (the σ rule's observable), per
+            # chunk from the smoothed attitude it has just written and the filtered one (``qe``)
             k_ep = K.epoch_samples(n, prx.epoch)
-            q_fw_ep = fw["q"][k_ep].copy()
+            corr = out.arrays["hc"]
+
+            def correction(lo: int, hi: int) -> None:
+                corr[lo:hi] = heading_difference_rad(fw["q"][k_ep[lo:hi]], fw["qe"][lo:hi])
+
             # in place: fw["q"], fw["b"] are not used afterwards
-            bw = _backward_arrays(prx, fw, in_place=True, with_bias=full)
-            q, b, cov_ep = bw["q"], bw["b"], bw["cov_ep"]
-            corr = heading_difference_rad(q[k_ep], q_fw_ep)
+            bw = _backward_arrays(
+                prx, fw, in_place=True, with_bias=full, after_chunk=correction, cov_ep=out.arrays["cov_ep"]
+            )
+            q, b = bw["q"], bw["b"]
         else:
-            q, b, cov_ep = fw["q"], fw["b"], _filtered_cov(fw)
-        # the normalised innovation squared per epoch (the σ rule's consistency statistic); the
-        # per-epoch covariances, gains and states (~0.5 kB per epoch) are freed on return
-        nis = epoch_nis(fw["innov"], fw["sinv"])
-        # the orientation at the timestamps, not at the samples' delayed motion (latency module)
-        advance(q, pr.gyr, rest_bias, pr.sample_delay_s)
+            q, b = fw["q"], fw["b"]
+            _filtered_cov(fw, out=out.arrays["cov_ep"])
+        # the per-epoch covariances, gains and states (~0.5 kB per epoch) are freed on return; the
+        # sample delay (latency module) is the output stage's, as it takes the samples
         return PassResult(
-            q=q, b=b, cov_ep=cov_ep, flags=fw["flags"], diag=fw["diag"], nis=nis, heading_correction_ep=corr
+            q=q,
+            b=b,
+            cov_ep=out.arrays["cov_ep"],
+            flags=fw["flags"],
+            diag=fw["diag"],
+            nis=nis,
+            heading_correction_ep=corr,
+            samples=fw["samples"],
+            epochs=out,
         )
 
     # the tilt pass ignores the magnetometer entirely (-1), so no field error can reach the inclination
@@ -324,7 +346,9 @@ def _passes(
     # the output stage needs neither the acc measurement nor its variances: release them first
     # (a frozen record: the same one with empty arrays in their place)
     del pr_t
-    pr = dataclasses.replace(pr, acc=np.empty((0, 3)), acc_var=np.empty(0), acc_var_tilt=None)
+    pr = dataclasses.replace(
+        pr, acc=np.empty((0, 3)), acc_var=np.empty(0), acc_var_tilt=None, rest_bias=rest_bias
+    )
     return name, pr, res_t, res_h
 
 

@@ -62,22 +62,26 @@ def delay_for(params_delay_s: float, inputs_delay_s: float | None) -> float:
     return 0.0 if inputs_delay_s is None else float(inputs_delay_s)
 
 
-def advance(q: np.ndarray, gyr: np.ndarray, bias_rad_s: np.ndarray, delay_s: float) -> np.ndarray:
-    """``q`` (N, 4) wxyz advanced in place by ``delay_s`` with the next sample's bias-corrected rate
-    (``gyr`` (N, 3) rad/s, ``bias_rad_s`` (3,)); the last sample uses its own rate. Returns ``q``.
-    ``delay_s`` = 0 leaves ``q`` untouched (bit for bit).
+def advance(
+    q: np.ndarray, gyr: np.ndarray, bias_rad_s: np.ndarray, delay_s: float, lo: int = 0
+) -> np.ndarray:
+    """``q`` (M, 4) wxyz, the samples ``lo .. lo + M - 1`` of a recording, advanced in place by
+    ``delay_s`` with the next sample's bias-corrected rate (``gyr`` (N, 3) rad/s, the recording's;
+    ``bias_rad_s`` (3,)); the recording's last sample uses its own rate. Returns ``q``. Per sample:
+    any cut of the recording gives the same values. ``delay_s`` = 0 leaves ``q`` untouched (bit for bit).
     """
     if delay_s == 0.0:
         return q
-    n = len(q)
+    n = len(gyr)
     b = np.asarray(bias_rad_s, dtype=float)
-    for lo in range(0, n, BLOCK):
-        hi = min(n, lo + BLOCK)
-        w = np.empty((hi - lo, 3))
-        top = min(hi + 1, n)
-        w[: top - lo - 1] = gyr[lo + 1 : top]
-        if top - lo - 1 < hi - lo:  # the last sample of the recording
+    for a in range(0, len(q), BLOCK):
+        m = min(len(q), a + BLOCK) - a
+        k = lo + a  # this part's first sample in the recording
+        w = np.empty((m, 3))
+        top = min(k + m + 1, n)
+        w[: top - k - 1] = gyr[k + 1 : top]
+        if top - k - 1 < m:  # the last sample of the recording
             w[-1] = gyr[n - 1]
         w -= b
-        q[lo:hi] = quat_normalize(quat_mul(q[lo:hi], quat_from_rotvec(w * delay_s)))
+        q[a : a + m] = quat_normalize(quat_mul(q[a : a + m], quat_from_rotvec(w * delay_s)))
     return q

@@ -19,7 +19,8 @@ from ...records import Orientation
 from .. import _smoother_kernels as K
 from ..base import FusionInputs
 from ..flags import FLAG_ACC_REJECTED, FLAG_MAG_DISTURBED, FLAG_REST
-from ..uncertainty import SigmaModelParams, apply_sigma_model, sigma_block, sigma_terms
+from ..uncertainty import SigmaModelParams, SigmaTerms, apply_sigma_model, sigma_block, sigma_terms
+from .latency import advance
 from .params import SmootherParams
 from .passes import PassResult
 from .preparation import Prepared
@@ -82,6 +83,7 @@ def _orientation(
     result's quaternion is written over ``tilt.q`` (the kernel reads each sample before it writes
     it), ``heading.q`` is released once composed, and the σ rule works in place on the new record.
     """
+    _advance(pr, tilt, heading)
     q_t = tilt.q
     n = len(q_t)
     compose = heading is not None
@@ -141,6 +143,13 @@ def _orientation(
         gyr=pr.gyr,
         in_place=True,
     )
+
+
+def _advance(pr: Prepared, *passes: PassResult | None) -> None:
+    """The passes' whole quaternions advanced in place by the sample delay (:mod:`.latency`)."""
+    for p in passes:
+        if p is not None:
+            advance(p.q, pr.gyr, pr.rest_bias, pr.sample_delay_s)
 
 
 def _info(params: SmootherParams, pr: Prepared) -> dict:
@@ -213,22 +222,97 @@ def _orientation_blocks(
     block: int = 1 << 16,
 ) -> Iterator[Orientation]:
     """:func:`_orientation` in consecutive blocks of ``block`` samples (the last shorter): the same
-    record joined, bit for bit (tests/fusion/test_smoother_blocks.py), without its (N, 3, 3)
-    covariance, (N, 3) σ and per-sample diagnostics held whole (~120 B a sample).
+    record joined, bit for bit (tests/fusion/test_smoother_blocks.py), made one block at a time
+    from the passes' per-sample quaternions and flags and their per-epoch results: nothing of the
+    output is held whole (neither the (N, 3, 3) covariance, the (N, 3) angles and σ, the per-sample
+    diagnostics, nor the composed quaternion), and the passes' spilled pages of a block are released
+    once the block has been taken (:meth:`PassResult.release`).
 
-    Two sweeps of the finish kernel: the first writes the composed quaternion (over the tilt
-    pass's, as :func:`_orientation`) and the Euler angles of every sample, which the σ rule's
-    windowed terms need whole (:func:`~omotion.fusion.uncertainty.sigma_terms`); the second gives
-    each block's covariance again (the kernel's covariance depends on the epochs and the sample's
-    index only, not on the quaternions it is given), then the rule per block
-    (:func:`~omotion.fusion.uncertainty.sigma_block`). A σ rule that is off (its identity) keeps the
-    kernel's σ: the record is then made whole and given in views.
+    The σ rule is per sample (:func:`~omotion.fusion.uncertainty.sigma_block`) unless one of its
+    windowed terms is on (residual ρ², correction κ², horizontal rate ω_h²: not by default), which
+    need the whole quaternion: then :func:`_orientation_two_sweeps`. A σ rule that is off (its
+    identity) keeps the kernel's σ: the record is then made whole and given in views.
     """
     sm = sigma_model(params)
     if sm.identity:
         o = _orientation(name, inputs, pr, tilt, params, heading=heading)
         yield from _views(o, block)
         return
+    if (sm.residual_gain > 0.0 and pr.has_mag) or sm.correction_gain > 0.0 or sm.tilt_rate_s > 0.0:
+        yield from _orientation_two_sweeps(name, inputs, pr, tilt, params, heading, block)
+        return
+    n = len(tilt.q)
+    block = max(1, int(block))
+    compose = heading is not None
+    main = heading if compose else tilt
+    ch = heading.cov_ep if compose else tilt.cov_ep
+    terms = SigmaTerms(None, None, None)  # the rule's windowed terms are off (above)
+    info = _info(params, pr)
+    t = np.asarray(inputs.time_ns)
+    m_ep = pr.epoch
+    done, done_ep = 0, 0  # what the previous blocks released from (pages shared with the next stay)
+    for lo in range(0, n, block):
+        hi = min(n, lo + block)
+        m = hi - lo
+        q = advance(tilt.q[lo:hi].copy(), pr.gyr, pr.rest_bias, pr.sample_delay_s, lo)  # the result's
+        qh = advance(heading.q[lo:hi].copy(), pr.gyr, pr.rest_bias, pr.sample_delay_s, lo) if compose else q
+        c, eul, sig = np.empty((m, 9)), np.empty((m, 3)), np.empty((m, 3))
+
+        def finish(a: int, b: int, q=q, qh=qh, c=c, eul=eul, sig=sig, lo=lo) -> None:
+            # the composed quaternion over the tilt pass's (each sample read before it is written)
+            K.finish_kernel(
+                qh[a:b], ch, q[a:b], tilt.cov_ep, compose, m_ep, lo + a, n, 1.0 / DEG, params.sigma_scale,
+                q[a:b], c[a:b], eul[a:b], sig[a:b],
+            )  # fmt: skip
+
+        in_halves(finish, m)  # as _orientation
+        del qh
+        if not pr.has_mag:
+            eul[:, 2] = np.nan
+        cov, sig = sigma_block(terms, lo, c.reshape(m, 3, 3), q, eul, sm)
+        del c
+        if not pr.has_mag:
+            sig[:, 2] = np.nan
+        flags, diagnostics = _flags_diagnostics(pr, tilt, main, n, lo, hi)
+        yield Orientation(
+            filter=name,
+            time_ns=t[lo:hi],
+            quat=q,
+            euler_deg=eul,
+            sigma_deg=sig,
+            cov_rad2=cov,
+            gyro_bias_rad_s=None if main.b is None else main.b[lo:hi],
+            flags=flags,
+            diagnostics=diagnostics,
+            heading_available=pr.has_mag,
+            params=info,
+        )
+        # taken: the passes' pages of this block (and of the epochs before its last) leave the process
+        e_hi = hi // m_ep
+        for p in (tilt, heading):
+            if p is not None:
+                p.release(done, hi, done_ep, e_hi)
+        done, done_ep = lo, max(0, e_hi - 1)
+
+
+def _orientation_two_sweeps(
+    name: str,
+    inputs: FusionInputs,
+    pr: Prepared,
+    tilt: PassResult,
+    params: SmootherParams,
+    heading: PassResult | None,
+    block: int,
+) -> Iterator[Orientation]:
+    """:func:`_orientation_blocks` when the σ rule's windowed terms are on: two sweeps of the finish
+    kernel. The first writes the composed quaternion (over the tilt pass's, as :func:`_orientation`)
+    and the Euler angles of every sample, which those terms need whole
+    (:func:`~omotion.fusion.uncertainty.sigma_terms`); the second gives each block's covariance
+    again (the kernel's covariance depends on the epochs and the sample's index only, not on the
+    quaternions it is given), then the rule per block (:func:`~omotion.fusion.uncertainty.sigma_block`).
+    """
+    sm = sigma_model(params)
+    _advance(pr, tilt, heading)
     q_t = tilt.q
     n = len(q_t)
     block = max(1, int(block))

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import mmap
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -37,6 +39,9 @@ class PassResult:
     heading_correction_ep : (E,) rad, the backward pass's correction of the forward pass's heading at
         each epoch (rotation about up of smoothed ⊗ filtered⁻¹), None without a backward pass: the
         σ rule's observable of the heading error (:mod:`omotion.fusion.uncertainty`).
+    samples, epochs : the :class:`_Store` of the per-sample arrays (``q``, ``b``, ``flags``,
+        ``diag``) and of the per-epoch results (``cov_ep``, ``nis``, ``heading_correction_ep``), or
+        None: the output stage releases their spilled pages block by block as it is done with them.
     """
 
     q: np.ndarray | None
@@ -46,6 +51,15 @@ class PassResult:
     diag: np.ndarray | None
     nis: np.ndarray
     heading_correction_ep: np.ndarray | None = None
+    samples: _Store | None = None
+    epochs: _Store | None = None
+
+    def release(self, lo: int, hi: int, e_lo: int, e_hi: int) -> None:
+        """Release the spilled pages of the samples ``lo .. hi - 1`` and the epochs ``e_lo .. e_hi - 1``."""
+        if self.samples is not None:
+            self.samples.release(lo, hi)
+        if self.epochs is not None:
+            self.epochs.release(e_lo, e_hi)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -76,10 +90,13 @@ _STORE_COV_DTYPE = np.float32
 
 
 #: epochs per call of the forward and backward kernels: after each call the spilled records of its
-#: epochs are released from this process's memory (16 384 epochs: 27 min at 100 Hz, ~8 MB of records)
+#: epochs (and the spilled per-sample arrays of its samples) are released from this process's memory
+#: (16 384 epochs: 27 min at 100 Hz, ~8 MB of records)
 CHUNK_EPOCHS = 16384
-#: the per-epoch records of one pass above this many bytes are kept in a memory-mapped temporary file
-#: (64 MiB: passes of more than ~130 000 epochs, 3.6 h at 100 Hz with 0.1 s epochs)
+#: the arrays of one store (a pass's per-epoch records; its per-sample arrays; its per-epoch
+#: results) above this many bytes are kept in a memory-mapped temporary file (64 MiB: the records of
+#: passes of more than ~130 000 epochs, 3.6 h at 100 Hz with 0.1 s epochs; the per-sample arrays of
+#: the heading pass from ~0.75 M samples, 2.1 h)
 SPILL_BYTES = 64 * 2**20
 #: the folder of those files; None: :func:`tempfile.gettempdir` (``$TMPDIR``)
 SPILL_DIR: str | None = None
@@ -87,47 +104,38 @@ SPILL_DIR: str | None = None
 _EPOCH_FIELDS = ("qe", "be", "P", "x", "G", "gain", "innov", "sinv", "hvec")
 
 
-class _EpochRecords:
-    """The per-epoch records of one pass (``qe``, ``be``, ``P``, ``x``, ``G``, ``gain``, ``innov``,
-    ``sinv``, ``hvec``; see :func:`_forward_arrays`), in memory or, above :data:`SPILL_BYTES`, in a
-    temporary file mapped into memory (``MAP_SHARED``, unlinked at creation: it disappears with its
-    last array, even if the process is killed).
+class _Store:
+    """Named arrays (``layout``: name → (shape, dtype), the first axis the rows) in memory or, above
+    :data:`SPILL_BYTES` in total, in one temporary file mapped into memory (``MAP_SHARED``, unlinked
+    at creation: it disappears with its last array, also on an error, a KeyboardInterrupt or a kill).
+    In memory the arrays named in ``zeros`` start at 0 (a spilled file is sparse: all zeros).
 
-    Spilled records are file-backed pages: :meth:`release` drops those of a range of epochs from the
+    Spilled arrays are file-backed pages: :meth:`release` drops those of a range of rows from the
     process (``madvise(MADV_DONTNEED)``; the data stays in the file and the page cache, which the OS
     can write out and reclaim under memory pressure, unlike anonymous memory on a machine without
-    swap) and the kernels fault them back in when they read them.
+    swap) and whatever reads them later faults them back in (the same values).
     """
 
-    def __init__(self, n_ep: int, cov_dtype) -> None:
-        f8 = np.dtype(np.float64)
-        layout = {
-            "qe": ((n_ep, 4), f8),
-            "be": ((n_ep, 3), f8),
-            "P": ((n_ep, 21), np.dtype(cov_dtype)),
-            "x": ((n_ep, 6), f8),
-            "G": ((n_ep, 9), f8),
-            "gain": ((n_ep, 6, 6), np.dtype(_GAIN_DTYPE)),
-            "innov": ((n_ep, 6), f8),
-            "sinv": ((n_ep, 6), f8),
-            "hvec": ((n_ep, 2), f8),
-        }
+    def __init__(
+        self, layout: dict[str, tuple[tuple[int, ...], np.dtype]], zeros: tuple[str, ...] = ()
+    ) -> None:
         page = mmap.PAGESIZE
-        self._rows: dict[str, tuple[int, int]] = {}  # name -> (byte offset, bytes per epoch)
+        self._rows: dict[str, tuple[int, int, int]] = {}  # name -> (byte offset, bytes per row, rows)
         offset = 0
         for name, (shape, dt) in layout.items():
-            row = int(np.prod(shape[1:])) * dt.itemsize
-            self._rows[name] = (offset, row)
-            offset += -(-(row * n_ep) // page) * page  # each array starts on a page
+            row = int(np.prod(shape[1:], dtype=np.int64)) * np.dtype(dt).itemsize
+            self._rows[name] = (offset, row, shape[0])
+            offset += -(-(row * shape[0]) // page) * page  # each array starts on a page
         self.nbytes = offset
         self._mm: mmap.mmap | None = None
-        if offset <= SPILL_BYTES:
-            self.arrays = {name: np.empty(shape, dtype=dt) for name, (shape, dt) in layout.items()}
-            self.arrays["sinv"][:] = 0.0
-            self.arrays["hvec"][:] = 0.0
+        if offset <= SPILL_BYTES or offset == 0:
+            self.arrays = {
+                name: (np.zeros if name in zeros else np.empty)(shape, dtype=dt)
+                for name, (shape, dt) in layout.items()
+            }
             return
         with tempfile.TemporaryFile(dir=SPILL_DIR, prefix="omotion-smoother-") as f:
-            f.truncate(offset)  # a sparse file: reads as zeros (sinv and hvec start at 0)
+            f.truncate(offset)  # a sparse file: reads as zeros
             self._mm = mmap.mmap(f.fileno(), offset)  # the mapping keeps its own descriptor
         self.arrays = {
             name: np.ndarray(shape, dtype=dt, buffer=self._mm, offset=self._rows[name][0])
@@ -136,40 +144,83 @@ class _EpochRecords:
 
     @property
     def spilled(self) -> bool:
-        """True when the records are in a memory-mapped file."""
+        """True when the arrays are in a memory-mapped file."""
         return self._mm is not None
 
-    def release(self, e_lo: int, e_hi: int) -> None:
-        """Drop the pages that hold only epochs ``e_lo .. e_hi - 1`` from this process (spilled only)."""
-        if self._mm is None or not hasattr(mmap, "MADV_DONTNEED"):
+    def release(self, lo: int, hi: int, names: tuple[str, ...] | None = None) -> None:
+        """Drop the pages that hold only rows ``lo .. hi - 1`` of the arrays (all, or ``names``) from
+        this process (spilled only; the pages shared with other rows stay).
+        """
+        if self._mm is None or not hasattr(mmap, "MADV_DONTNEED") or hi <= lo:
             return
         page = mmap.PAGESIZE
-        for offset, row in self._rows.values():
-            a = offset + e_lo * row
-            b = offset + e_hi * row
-            a = -(-a // page) * page
-            b = b // page * page
+        for name in self._rows if names is None else names:
+            offset, row, rows = self._rows[name]
+            a = -(-(offset + max(lo, 0) * row) // page) * page
+            b = (offset + min(hi, rows) * row) // page * page
             if b > a:
                 self._mm.madvise(mmap.MADV_DONTNEED, a, b - a)
 
 
-def _forward_arrays(pr: Prepared, cov_dtype=np.float64, per_sample: bool = True) -> dict[str, np.ndarray]:
+class _EpochRecords(_Store):
+    """The per-epoch records of one pass (``qe``, ``be``, ``P``, ``x``, ``G``, ``gain``, ``innov``,
+    ``sinv``, ``hvec``; see :func:`_forward_arrays`): a :class:`_Store`, ``sinv`` and ``hvec``
+    starting at 0 (the kernel writes them only where there was an update).
+    """
+
+    def __init__(self, n_ep: int, cov_dtype) -> None:
+        f8 = np.dtype(np.float64)
+        super().__init__(
+            {
+                "qe": ((n_ep, 4), f8),
+                "be": ((n_ep, 3), f8),
+                "P": ((n_ep, 21), np.dtype(cov_dtype)),
+                "x": ((n_ep, 6), f8),
+                "G": ((n_ep, 9), f8),
+                "gain": ((n_ep, 6, 6), np.dtype(_GAIN_DTYPE)),
+                "innov": ((n_ep, 6), f8),
+                "sinv": ((n_ep, 6), f8),
+                "hvec": ((n_ep, 2), f8),
+            },
+            zeros=("sinv", "hvec"),
+        )
+
+
+def _chunk_samples(n: int, m: int, e_lo: int, e_hi: int) -> tuple[int, int]:
+    """The samples ``lo .. hi - 1`` the forward kernel integrates for the epochs ``e_lo .. e_hi - 1``
+    (epoch e ends at ``min(e·m, n-1)``).
+    """
+    lo = 0 if e_lo == 0 else min((e_lo - 1) * m, n - 1) + 1
+    return lo, min((e_hi - 1) * m, n - 1) + 1
+
+
+def _forward_arrays(
+    pr: Prepared,
+    cov_dtype=np.float64,
+    per_sample: bool = True,
+    after_chunk: Callable[[int, int, dict[str, np.ndarray]], None] | None = None,
+) -> dict[str, Any]:
     """Run the forward kernel (epochs of ``pr.epoch`` samples, see :func:`K.forward_kernel`).
 
     Per sample: ``q`` (N, 4) nominal (filtered at epoch samples), ``b`` (N, 3), ``flags`` (N,),
-    ``diag`` (N, 4). Per epoch: ``qe`` (E, 4), ``be`` (E, 3), ``P`` (E, 21) packed (see
-    :func:`unpack_cov`) stored as ``cov_dtype`` (the kernel computes in float64 either way),
-    ``x``, ``G``, and the update records the backward pass reads (an :class:`_EpochRecords`, in
-    memory or spilled to a file, under ``records``). Without ``per_sample`` the per-sample ``b`` and
-    ``diag`` are not computed (None). The kernel runs over :data:`CHUNK_EPOCHS` epochs at a time,
-    the state handed from one call to the next (the same values as one call: tested).
+    ``diag`` (N, 4), in a :class:`_Store` under ``samples`` (in memory or spilled). Per epoch:
+    ``qe`` (E, 4), ``be`` (E, 3), ``P`` (E, 21) packed (see :func:`unpack_cov`) stored as
+    ``cov_dtype`` (the kernel computes in float64 either way), ``x``, ``G``, and the update records
+    the backward pass reads (an :class:`_EpochRecords` under ``records``). Without ``per_sample`` the
+    per-sample ``b`` and ``diag`` are not computed (None). The kernel runs over
+    :data:`CHUNK_EPOCHS` epochs at a time, the state handed from one call to the next (the same
+    values as one call: tested); after each call ``after_chunk(e_lo, e_hi, records)`` (what is
+    derived per epoch from the records while they are resident) and the spilled pages of the call's
+    epochs and samples are released.
     """
     n = len(pr.gyr)
     e = K.n_epochs(n, pr.epoch)
-    q = np.empty((n, 4))
-    b = np.empty((n if per_sample else 0, 3))
-    fl = np.empty(n, dtype=np.int8)
-    diag = np.empty((n if per_sample else 0, 4))
+    f8 = np.dtype(np.float64)
+    m = n if per_sample else 0
+    samples = _Store(
+        {"q": ((n, 4), f8), "b": ((m, 3), f8), "flags": ((n,), np.dtype(np.int8)), "diag": ((m, 4), f8)}
+    )
+    q, b, fl, diag = (samples.arrays[k] for k in ("q", "b", "flags", "diag"))
     rec = _EpochRecords(e, cov_dtype)
     ep = rec.arrays
     # the running state (the kernel overwrites it): copies, the Prepared record stays as it is
@@ -198,33 +249,45 @@ def _forward_arrays(pr: Prepared, cov_dtype=np.float64, per_sample: bool = True)
             diag,
             *(ep[k] for k in _EPOCH_FIELDS),
         )
+        if after_chunk is not None:
+            after_chunk(lo, hi, ep)
         rec.release(lo, hi)
+        samples.release(*_chunk_samples(n, pr.epoch, lo, hi))
     return {
         "q": q,
         "b": b if per_sample else None,
         "flags": fl,
         "diag": diag if per_sample else None,
         "records": rec,
+        "samples": samples,
         **ep,
     }
 
 
 def _backward_arrays(
-    pr: Prepared, fw: dict[str, np.ndarray], in_place: bool = False, with_bias: bool = True
+    pr: Prepared,
+    fw: dict[str, Any],
+    in_place: bool = False,
+    with_bias: bool = True,
+    after_chunk: Callable[[int, int], None] | None = None,
+    cov_ep: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Run the backward kernel: per-sample smoothed ``q`` (N, 4), ``b`` (N, 3) (None without
-    ``with_bias``), per-epoch ``cov_ep`` (E, 9) (per sample: :func:`sample_cov`).
+    ``with_bias``), per-epoch ``cov_ep`` (E, 9) (per sample: :func:`sample_cov`; written into the
+    given array when there is one).
     With ``in_place`` they overwrite the forward pass's per-sample ``fw["q"]``, ``fw["b"]`` (the
     kernel reads each nominal quaternion before it writes the smoothed one there; never the bias).
-    Runs over :data:`CHUNK_EPOCHS` epochs at a time from the last, the adjoint handed over.
+    Runs over :data:`CHUNK_EPOCHS` epochs at a time from the last, the adjoint handed over; after
+    each call ``after_chunk(e_lo, e_hi)``, then the spilled pages of its epochs and samples released.
     """
     n = len(pr.gyr)
     qs = fw["q"] if in_place else np.empty((n, 4))
     bs = (fw["b"] if in_place else np.empty((n, 3))) if with_bias else np.empty((0, 3))
     e = len(fw["qe"])
-    ce = np.empty((e, 9))
+    ce = np.empty((e, 9)) if cov_ep is None else cov_ep
     lam, Lam, carry = np.zeros(6), np.zeros((6, 6)), np.zeros(6)
     rec = fw.get("records")
+    samples = fw.get("samples") if in_place else None
     for hi in range(e, 0, -CHUNK_EPOCHS):
         lo = max(0, hi - CHUNK_EPOCHS)
         K.backward_kernel(
@@ -248,11 +311,25 @@ def _backward_arrays(
             Lam,
             carry,
         )
+        if after_chunk is not None:
+            after_chunk(lo, hi)
         if rec is not None:
             rec.release(lo, hi)
+        if samples is not None:  # this call wrote the samples of its epochs and up to the next epoch
+            samples.release(min(lo * pr.epoch, n), min((hi - 1) * pr.epoch + pr.epoch, n), ("q", "b"))
     return {"q": qs, "b": bs if with_bias else None, "cov_ep": ce}
 
 
-def _filtered_cov(fw: dict[str, np.ndarray]) -> np.ndarray:
-    """(E, 9) attitude block of the filtered covariance per epoch (forward filter output)."""
-    return np.ascontiguousarray(fw["P"][:, _ATT_FROM_PACKED], dtype=float)
+def _filtered_cov(fw: dict[str, Any], out: np.ndarray | None = None) -> np.ndarray:
+    """(E, 9) attitude block of the filtered covariance per epoch (forward filter output), made
+    :data:`CHUNK_EPOCHS` epochs at a time (into ``out`` when given).
+    """
+    P = fw["P"]
+    out = np.empty((len(P), 9)) if out is None else out
+    rec = fw.get("records")
+    for lo in range(0, len(P), CHUNK_EPOCHS):
+        hi = min(len(P), lo + CHUNK_EPOCHS)
+        out[lo:hi] = P[lo:hi, _ATT_FROM_PACKED]
+        if rec is not None:
+            rec.release(lo, hi, ("P",))
+    return out

@@ -35,7 +35,8 @@ class Prepared:
     ``q0`` (4,), ``b0`` (3,), ``P0`` (6, 6) the initial state; ``gravity_ms2``, ``mag_norm_ut``,
     ``mag_dip_deg`` the references used; ``mag_rejected`` (N,) the samples left out of the heading
     updates as inconsistent with the gyroscope (their ``mag`` rows are NaN; None: rejection off);
-    ``sample_delay_s`` the delay the estimate is advanced by, s (:mod:`.latency`).
+    ``sample_delay_s`` the delay the estimate is advanced by, s (:mod:`.latency`); ``rest_bias``
+    (3,) rad/s the median gyro at rest, the bias of that advance (set by the passes).
     """
 
     gyr: np.ndarray
@@ -57,6 +58,7 @@ class Prepared:
     acc_var_tilt: np.ndarray | None = None
     mag_rejected: np.ndarray | None = None
     sample_delay_s: float = 0.0
+    rest_bias: np.ndarray | None = None
 
 
 def _window_std(x: np.ndarray, w: int) -> tuple[np.ndarray, np.ndarray]:
