@@ -8,6 +8,7 @@ checked sample by sample against the numpy reference :mod:`omotion.fusion.refere
 from __future__ import annotations
 
 import dataclasses
+import math
 import mmap
 import os
 import tomllib
@@ -33,6 +34,7 @@ from omotion.fusion import smoother as S
 from omotion.fusion.base import FusionInputs, get_filter, params_from_dict
 from omotion.fusion.smoother import passes as SPa
 from omotion.fusion.smoother import preparation as SP
+from omotion.fusion.smoother import spill as SPs
 from omotion.fusion.smoother import threads as ST
 
 REPO = Path(__file__).resolve().parents[2]
@@ -475,6 +477,84 @@ def test_fast_composition_matches_numpy_reference():
     assert inc.max() < 1e-5 and head.max() < 1e-5  # degrees (acos near 1 amplifies rounding)
 
 
+def _acc_smooth_whole(gyr, acc, dt, bias, use, half, out, weight):
+    """The acc smoothing kernel as it was before its rings (issue 15 item 1): the relative
+    orientations and rotated samples of every sample kept, (N, 4) and (N, 3); the reference the
+    bounded kernel must equal bit for bit (compiled with the same fast-math flags).
+    """
+    _quat_exp, _quat_mul, _rotmat = S.K._quat_exp, S.K._quat_mul, S.K._rotmat
+    n = gyr.shape[0]
+    qs = np.empty((n, 4))
+    ag = np.empty((n, 3))
+    qw, qx, qy, qz = 1.0, 0.0, 0.0, 0.0
+    R = np.empty((3, 3))
+    for k in range(n):
+        if k > 0:
+            h = dt[k]
+            e0, e1, e2, e3 = _quat_exp(
+                (gyr[k, 0] - bias[0]) * h, (gyr[k, 1] - bias[1]) * h, (gyr[k, 2] - bias[2]) * h
+            )
+            qw, qx, qy, qz = _quat_mul(qw, qx, qy, qz, e0, e1, e2, e3)
+            nq = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            qw, qx, qy, qz = qw * nq, qx * nq, qy * nq, qz * nq
+        qs[k, 0], qs[k, 1], qs[k, 2], qs[k, 3] = qw, qx, qy, qz
+        _rotmat(qw, qx, qy, qz, R)
+        for i in range(3):
+            ag[k, i] = R[i, 0] * acc[k, 0] + R[i, 1] * acc[k, 1] + R[i, 2] * acc[k, 2]
+    s = np.zeros(3)
+    cnt = 0.0
+    lo = 0
+    hi = 0
+    for k in range(n):
+        want_lo = max(0, k - half)
+        want_hi = min(n, k + half + 1)
+        while hi < want_hi:
+            if use[hi]:
+                for i in range(3):
+                    s[i] += ag[hi, i]
+                cnt += 1.0
+            hi += 1
+        while lo < want_lo:
+            if use[lo]:
+                for i in range(3):
+                    s[i] -= ag[lo, i]
+                cnt -= 1.0
+            lo += 1
+        weight[k] = cnt
+        if cnt < 0.5:
+            for i in range(3):
+                out[k, i] = math.nan
+            continue
+        _rotmat(qs[k, 0], qs[k, 1], qs[k, 2], qs[k, 3], R)
+        m0, m1, m2 = s[0] / cnt, s[1] / cnt, s[2] / cnt
+        for i in range(3):
+            out[k, i] = R[0, i] * m0 + R[1, i] * m1 + R[2, i] * m2
+
+
+@pytest.mark.parametrize("half", [0, 1, 20, 100, 5000])
+def test_acc_smoothing_in_rings_equals_the_whole_array_form_bit_for_bit(half):
+    # a window longer than the recording (5000), none (0), and sparse use with gaps longer than it
+    from numba import njit
+
+    whole = njit(fastmath=S.K._FM)(_acc_smooth_whole)
+    inp, _, _, _ = simulate(seed=17, duration_s=20.0, rest_s=1.0, rate_rad_s=2.0)
+    n = len(inp.acc)
+    rng = np.random.default_rng(17)
+    use = rng.random(n) > 0.3
+    use[500:800] = False
+    bias = np.array([0.01, -0.005, 0.008])
+    want, want_w = np.empty((n, 3)), np.empty(n)
+    whole(inp.gyr, inp.acc, inp.dt_s, bias, use, half, want, want_w)
+    got, got_w = np.empty((n, 3)), np.empty(n)
+    S.K.acc_smooth_kernel(inp.gyr, inp.acc, inp.dt_s, bias, use, half, got, got_w)
+    assert got.tobytes() == want.tobytes() and got_w.tobytes() == want_w.tobytes()
+    if half == 100:
+        assert np.isnan(got).any() and np.isfinite(got).sum() > 0.9 * got.size  # the gap's middle
+    unweighted = np.empty((n, 3))
+    S.K.acc_smooth_kernel(inp.gyr, inp.acc, inp.dt_s, bias, use, half, unweighted, np.empty(0))
+    assert unweighted.tobytes() == want.tobytes()
+
+
 def test_fast_acc_smoothing_matches_numpy_reference():
     inp, _, _, _ = simulate(seed=15, duration_s=3.0, rest_s=0.5, rate_rad_s=2.0)
     n = len(inp.acc)
@@ -662,8 +742,8 @@ def test_chunked_and_spilled_passes_equal_the_in_memory_run(
     p = S.SmootherParams()
     want = {"smoother": S.run_smoother(short_session, p), "ekf": S.forward_filter(short_session, p)}
     monkeypatch.setattr(SPa, "CHUNK_EPOCHS", chunk_epochs)
-    monkeypatch.setattr(SPa, "SPILL_BYTES", 0)
-    monkeypatch.setattr(SPa, "SPILL_DIR", str(tmp_path))
+    monkeypatch.setattr(SPs, "SPILL_BYTES", 0)
+    monkeypatch.setattr(SPs, "SPILL_DIR", str(tmp_path))
     fw = S._forward_arrays(S.prepare(short_session, p), S._STORE_COV_DTYPE)
     assert fw["records"].spilled and isinstance(fw["gain"].base, mmap.mmap)
     assert len(fw["qe"]) > 5 * chunk_epochs

@@ -99,22 +99,24 @@ def test_spilled_blocks_equal_the_in_memory_whole_record(rec, tmp_path, monkeypa
     the in-memory whole record bit for bit (with a sample delay: the advance is made per block), and
     nothing is left in the spill folder.
     """
-    from omotion.fusion.smoother import passes
+    from omotion.fusion.smoother import spill
 
     inputs = api.prepare_inputs(rec)
     params = {"sample_delay_s": delay}
     whole = api.run_filter("smoother", inputs, params)
     spilled = []
-    real_store = passes._Store.__init__
+    real_store = spill._Store.__init__
 
     def watching(self, *a, **k):
         real_store(self, *a, **k)
         spilled.append(self.spilled)
 
-    monkeypatch.setattr(passes, "SPILL_BYTES", 0)
-    monkeypatch.setattr(passes, "SPILL_DIR", str(tmp_path))
+    monkeypatch.setattr(spill, "SPILL_BYTES", 0)
+    monkeypatch.setattr(spill, "SPILL_DIR", str(tmp_path))
+    monkeypatch.setattr(spill._Store, "__init__", watching)
+    from omotion.fusion.smoother import passes
+
     monkeypatch.setattr(passes, "CHUNK_EPOCHS", chunk_epochs)
-    monkeypatch.setattr(passes._Store, "__init__", watching)
     parts = []
     for p in api.run_filter_blocks("smoother", inputs, params, block=1237):
         assert list(tmp_path.iterdir()) == []  # unlinked at creation: never a name in the folder

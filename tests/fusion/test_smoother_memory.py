@@ -25,7 +25,7 @@ import numpy as np
 from omotion.conventions import quat_conj, quat_from_euler, quat_rotate
 from omotion.fusion import smoother
 from omotion.fusion.base import FusionInputs
-from omotion.fusion.smoother import passes
+from omotion.fusion.smoother import spill
 
 def status_mb(key):
     for line in open("/proc/self/status"):
@@ -49,7 +49,7 @@ inp = FusionInputs(time_ns=(t * 1e9).astype(np.int64), acc=acc, gyr=gyr, mag=mag
 del t
 smoother.run_smoother(FusionInputs(**{**inp.__dict__, **{k: getattr(inp, k)[:3000]
                       for k in ("time_ns", "acc", "gyr", "mag", "dt_s")}}))
-passes.SPILL_BYTES = 0
+spill.SPILL_BYTES = 0
 before = status_mb("VmRSS")
 o = smoother.run_smoother(inp)
 peak = status_mb("VmHWM")

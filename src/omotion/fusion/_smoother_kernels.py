@@ -902,28 +902,23 @@ def acc_smooth_kernel(gyr, acc, dt, bias, use, half, out, weight):
     The gyro (minus ``bias`` (3,)) is integrated to relative orientations ``q_k`` (from sample 0);
     every acc sample is rotated into that common frame, averaged over ``[k-half, k+half]`` (only
     samples with ``use[k]``), and rotated back to the sensor frame of sample k: linear
-    accelerations average out (velocity stays bounded) while gravity, fixed in the common frame,
-    stays. Writes ``out`` (N, 3) m/s² and ``weight`` (N,) the number of samples averaged.
-    The numpy version is ``omotion.fusion.smoother.smooth_acc_numpy``.
+    accelerations average out (velocity stays bounded) while gravity, fixed in that frame,
+    stays. Writes ``out`` (N, 3) m/s² and ``weight`` (N,) the number of samples averaged (not
+    written when ``weight`` has no rows). The numpy version is
+    ``omotion.fusion.smoother.smooth_acc_numpy``.
+
+    The orientations and rotated samples are integrated as the window's leading edge reaches them
+    and kept only while the window holds them (rings of ``2·half + 3`` rows: bounded memory,
+    issue 15 item 1); the same operations in the same order as keeping them for every sample
+    (tests: bit for bit against that form).
     """
     n = gyr.shape[0]
-    qs = np.empty((n, 4))
-    ag = np.empty((n, 3))
+    ring = min(n, 2 * half + 3) if n > 0 else 1
+    qs = np.empty((ring, 4))
+    ag = np.empty((ring, 3))
     qw, qx, qy, qz = 1.0, 0.0, 0.0, 0.0
     R = np.empty((3, 3))
-    for k in range(n):
-        if k > 0:
-            h = dt[k]
-            e0, e1, e2, e3 = _quat_exp(
-                (gyr[k, 0] - bias[0]) * h, (gyr[k, 1] - bias[1]) * h, (gyr[k, 2] - bias[2]) * h
-            )
-            qw, qx, qy, qz = _quat_mul(qw, qx, qy, qz, e0, e1, e2, e3)
-            nq = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            qw, qx, qy, qz = qw * nq, qx * nq, qy * nq, qz * nq
-        qs[k, 0], qs[k, 1], qs[k, 2], qs[k, 3] = qw, qx, qy, qz
-        _rotmat(qw, qx, qy, qz, R)
-        for i in range(3):
-            ag[k, i] = R[i, 0] * acc[k, 0] + R[i, 1] * acc[k, 1] + R[i, 2] * acc[k, 2]
+    write_w = weight.shape[0] > 0
     s = np.zeros(3)
     cnt = 0.0
     lo = 0
@@ -932,23 +927,40 @@ def acc_smooth_kernel(gyr, acc, dt, bias, use, half, out, weight):
         want_lo = max(0, k - half)
         want_hi = min(n, k + half + 1)
         while hi < want_hi:
+            # the window's new sample: its relative orientation and its acc in the common frame
+            if hi > 0:
+                h = dt[hi]
+                e0, e1, e2, e3 = _quat_exp(
+                    (gyr[hi, 0] - bias[0]) * h, (gyr[hi, 1] - bias[1]) * h, (gyr[hi, 2] - bias[2]) * h
+                )
+                qw, qx, qy, qz = _quat_mul(qw, qx, qy, qz, e0, e1, e2, e3)
+                nq = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+                qw, qx, qy, qz = qw * nq, qx * nq, qy * nq, qz * nq
+            r = hi % ring
+            qs[r, 0], qs[r, 1], qs[r, 2], qs[r, 3] = qw, qx, qy, qz
+            _rotmat(qw, qx, qy, qz, R)
+            for i in range(3):
+                ag[r, i] = R[i, 0] * acc[hi, 0] + R[i, 1] * acc[hi, 1] + R[i, 2] * acc[hi, 2]
             if use[hi]:
                 for i in range(3):
-                    s[i] += ag[hi, i]
+                    s[i] += ag[r, i]
                 cnt += 1.0
             hi += 1
         while lo < want_lo:
             if use[lo]:
+                r = lo % ring
                 for i in range(3):
-                    s[i] -= ag[lo, i]
+                    s[i] -= ag[r, i]
                 cnt -= 1.0
             lo += 1
-        weight[k] = cnt
+        if write_w:
+            weight[k] = cnt
         if cnt < 0.5:
             for i in range(3):
                 out[k, i] = math.nan
             continue
-        _rotmat(qs[k, 0], qs[k, 1], qs[k, 2], qs[k, 3], R)
+        r = k % ring
+        _rotmat(qs[r, 0], qs[r, 1], qs[r, 2], qs[r, 3], R)
         m0, m1, m2 = s[0] / cnt, s[1] / cnt, s[2] / cnt
         for i in range(3):  # Rᵀ m
             out[k, i] = R[0, i] * m0 + R[1, i] * m1 + R[2, i] * m2

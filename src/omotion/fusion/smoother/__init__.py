@@ -347,7 +347,7 @@ def _passes(
     # (a frozen record: the same one with empty arrays in their place)
     del pr_t
     pr = dataclasses.replace(
-        pr, acc=np.empty((0, 3)), acc_var=np.empty(0), acc_var_tilt=None, rest_bias=rest_bias
+        pr, acc=np.empty((0, 3)), acc_var=np.empty(0), acc_var_tilt=None, rest_bias=rest_bias, kept=None
     )
     return name, pr, res_t, res_h
 

@@ -21,6 +21,7 @@ from .. import _smoother_kernels as K
 from ..base import FusionInputs
 from .latency import delay_for
 from .params import SmootherParams
+from .spill import _Store
 from .threads import _parallel
 
 
@@ -36,7 +37,9 @@ class Prepared:
     ``mag_dip_deg`` the references used; ``mag_rejected`` (N,) the samples left out of the heading
     updates as inconsistent with the gyroscope (their ``mag`` rows are NaN; None: rejection off);
     ``sample_delay_s`` the delay the estimate is advanced by, s (:mod:`.latency`); ``rest_bias``
-    (3,) rad/s the median gyro at rest, the bias of that advance (set by the passes).
+    (3,) rad/s the median gyro at rest, the bias of that advance (set by the passes); ``kept`` the
+    :class:`~.spill._Store` that holds ``acc``, ``acc_var`` and ``acc_var_tilt`` (the passes release
+    its pages as they go; None once they are done).
     """
 
     gyr: np.ndarray
@@ -59,6 +62,7 @@ class Prepared:
     mag_rejected: np.ndarray | None = None
     sample_delay_s: float = 0.0
     rest_bias: np.ndarray | None = None
+    kept: _Store | None = None
 
 
 def _window_std(x: np.ndarray, w: int) -> tuple[np.ndarray, np.ndarray]:
@@ -132,6 +136,7 @@ def smooth_acc(
     use: np.ndarray,
     sample_rate_hz: float,
     window_s: float,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """Gyro-compensated centred average of the specific force (numba kernel).
 
@@ -139,7 +144,7 @@ def smooth_acc(
     ----------
     gyr : (N, 3) rad/s; acc : (N, 3) m/s²; dt : (N,) s; rest : (N,) bool (its median gyro is the
     bias removed before integrating); use : (N,) bool, the samples that enter the averages;
-    window_s : window length, s.
+    window_s : window length, s; out : (N, 3) float64 to write into (a new array when None).
 
     Returns
     -------
@@ -147,8 +152,8 @@ def smooth_acc(
     """
     bias = np.median(gyr[rest], axis=0) if rest.sum() >= 10 else np.zeros(3)
     half = max(0, int(round(0.5 * window_s * sample_rate_hz)))
-    out = np.empty_like(acc)
-    weight = np.empty(len(acc))
+    out = np.empty_like(acc) if out is None else out
+    weight = np.empty(0)  # the counts are not used
     K.acc_smooth_kernel(
         np.ascontiguousarray(gyr),
         np.ascontiguousarray(acc),
@@ -331,33 +336,41 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     g = float(np.median(an[rest])) if rest.sum() >= 10 else STANDARD_GRAVITY
 
     p = params
+    # the acc measurement and its variances, read by both passes: in memory or, on a long
+    # recording, in a memory-mapped file whose pages the passes release as they go (.spill)
+    tilt_own = (p.tilt_acc_motion_ms2, p.tilt_acc_lever_arm_m) != (p.acc_motion_ms2, p.acc_lever_arm_m)
+    f8 = np.dtype(np.float64)
+    kept = _Store({"acc": ((n, 3), f8), "var": ((n,), f8), "var_tilt": ((n if tilt_own else 0,), f8)})
     use_all = np.ones(n, dtype=bool)
     # every sample enters the acc averages: leaving out the large ones would bias the mean of the
     # linear acceleration, which is what averages to zero
+    acc_s = kept.arrays["acc"]
     if p.acc_smooth_window_s > 0 and _parallel(n):
         # long recording: the (GIL-free) smoothing kernel runs in a second thread meanwhile
         with ThreadPoolExecutor(max_workers=1) as ex:
-            fut = ex.submit(smooth_acc, gyr, acc, dt, rest, use_all, fs, p.acc_smooth_window_s)
+            fut = ex.submit(smooth_acc, gyr, acc, dt, rest, use_all, fs, p.acc_smooth_window_s, acc_s)
             mag_norm, mag_dip = _field_refs(inputs, acc, mag, rest, has_mag)
-            acc_s = fut.result()
+            fut.result()
     else:
         mag_norm, mag_dip = _field_refs(inputs, acc, mag, rest, has_mag)
-        acc_s = acc
         if p.acc_smooth_window_s > 0:
-            acc_s = smooth_acc(gyr, acc, dt, rest, use_all, fs, p.acc_smooth_window_s)
+            smooth_acc(gyr, acc, dt, rest, use_all, fs, p.acc_smooth_window_s, acc_s)
+    del use_all
+    kept.release(0, n)
 
     # acc direction variance per sample (rad²)
     med_dt = float(np.median(dt))
     colour_a = max(1.0, 2.0 * p.acc_motion_corr_s / med_dt)
     raw_reject = np.abs(an - g) > p.acc_reject_ms2
+    del an
+    # one fused numba pass (the numpy version, same arithmetic, is _acc_var_numpy); without the
+    # smoothing its acc (NaN -> 0) is written into the kept array, never over the input
+    acc_in = acc_s if p.acc_smooth_window_s > 0 else acc
     acc = acc_s
-    # one fused numba pass (the numpy version, same arithmetic, is _acc_var_numpy)
-    acc_out = acc if p.acc_smooth_window_s > 0 else np.empty_like(acc)  # never write the input
     wl = max(1, int(round(p.acc_level_window_s * fs)))
     scratch = np.empty(n + 1)
 
-    def acc_variance(a_in, motion_ms2, lever_m, a_out, rejected):
-        var = np.empty(n)
+    def acc_variance(a_in, motion_ms2, lever_m, a_out, rejected, var):
         K.acc_var_kernel(
             a_in,
             gyr,
@@ -377,17 +390,18 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
             rejected,
             scratch,
         )
+        kept.release(0, n)
         return var
 
     acc_rejected = np.empty(n, dtype=np.bool_)
-    acc_var = acc_variance(acc, p.acc_motion_ms2, p.acc_lever_arm_m, acc_out, acc_rejected)
-    acc = acc_out
+    acc_var = acc_variance(acc_in, p.acc_motion_ms2, p.acc_lever_arm_m, acc, acc_rejected, kept.arrays["var"])
     # the tilt pass's own motion terms (same flags: they depend on the deviation from g only)
     acc_var_tilt = acc_var
-    if (p.tilt_acc_motion_ms2, p.tilt_acc_lever_arm_m) != (p.acc_motion_ms2, p.acc_lever_arm_m):
+    if tilt_own:
         acc_var_tilt = acc_variance(
-            acc, p.tilt_acc_motion_ms2, p.tilt_acc_lever_arm_m, acc, np.empty(n, dtype=np.bool_)
-        )
+            acc, p.tilt_acc_motion_ms2, p.tilt_acc_lever_arm_m, acc, np.empty(n, dtype=np.bool_),
+            kept.arrays["var_tilt"],
+        )  # fmt: skip
 
     mag_rejected = None
     if has_mag:
@@ -447,6 +461,7 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
         mag_rejected=mag_rejected,
         sample_delay_s=delay_for(p.sample_delay_s, inputs.sample_delay_s),
         epoch=max(1, int(round(p.update_period_s * fs))),
+        kept=kept,
     )
 
 

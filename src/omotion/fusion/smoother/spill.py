@@ -1,0 +1,83 @@
+"""Large arrays of the smoother kept in memory or, above a size, in a memory-mapped temporary file
+whose pages are released as the stages are done with them (:class:`_Store`; issue 15 item 1).
+
+The file is created unlinked (``tempfile.TemporaryFile``) in :data:`SPILL_DIR` (``$TMPDIR`` when
+None) and mapped ``MAP_SHARED``: it has no name from the start, so nothing is left behind on an
+error, a KeyboardInterrupt or a kill; its space goes with the last array that maps it. Its pages
+are page cache, which the OS can write out and reclaim under memory pressure, unlike anonymous
+memory on a machine without swap; :meth:`_Store.release` drops a range of them from the process
+(``madvise(MADV_DONTNEED)``: the data stays in the file) and a later read faults them back in.
+"""
+
+from __future__ import annotations
+
+import mmap
+import tempfile
+
+import numpy as np
+
+#: the arrays of one store (a pass's per-epoch records; its per-sample arrays; its per-epoch
+#: results) above this many bytes are kept in a memory-mapped temporary file (64 MiB: the records of
+#: passes of more than ~130 000 epochs, 3.6 h at 100 Hz with 0.1 s epochs; the per-sample arrays of
+#: the heading pass from ~0.75 M samples, 2.1 h)
+SPILL_BYTES = 64 * 2**20
+#: the folder of those files; None: :func:`tempfile.gettempdir` (``$TMPDIR``)
+SPILL_DIR: str | None = None
+
+
+class _Store:
+    """Named arrays (``layout``: name → (shape, dtype), the first axis the rows) in memory or, above
+    :data:`SPILL_BYTES` in total, in one temporary file mapped into memory (``MAP_SHARED``, unlinked
+    at creation: it disappears with its last array, also on an error, a KeyboardInterrupt or a kill).
+    In memory the arrays named in ``zeros`` start at 0 (a spilled file is sparse: all zeros).
+
+    Spilled arrays are file-backed pages: :meth:`release` drops those of a range of rows from the
+    process (``madvise(MADV_DONTNEED)``; the data stays in the file and the page cache, which the OS
+    can write out and reclaim under memory pressure, unlike anonymous memory on a machine without
+    swap) and whatever reads them later faults them back in (the same values).
+    """
+
+    def __init__(
+        self, layout: dict[str, tuple[tuple[int, ...], np.dtype]], zeros: tuple[str, ...] = ()
+    ) -> None:
+        page = mmap.PAGESIZE
+        self._rows: dict[str, tuple[int, int, int]] = {}  # name -> (byte offset, bytes per row, rows)
+        offset = 0
+        for name, (shape, dt) in layout.items():
+            row = int(np.prod(shape[1:], dtype=np.int64)) * np.dtype(dt).itemsize
+            self._rows[name] = (offset, row, shape[0])
+            offset += -(-(row * shape[0]) // page) * page  # each array starts on a page
+        self.nbytes = offset
+        self._mm: mmap.mmap | None = None
+        if offset <= SPILL_BYTES or offset == 0:
+            self.arrays = {
+                name: (np.zeros if name in zeros else np.empty)(shape, dtype=dt)
+                for name, (shape, dt) in layout.items()
+            }
+            return
+        with tempfile.TemporaryFile(dir=SPILL_DIR, prefix="omotion-smoother-") as f:
+            f.truncate(offset)  # a sparse file: reads as zeros
+            self._mm = mmap.mmap(f.fileno(), offset)  # the mapping keeps its own descriptor
+        self.arrays = {
+            name: np.ndarray(shape, dtype=dt, buffer=self._mm, offset=self._rows[name][0])
+            for name, (shape, dt) in layout.items()
+        }
+
+    @property
+    def spilled(self) -> bool:
+        """True when the arrays are in a memory-mapped file."""
+        return self._mm is not None
+
+    def release(self, lo: int, hi: int, names: tuple[str, ...] | None = None) -> None:
+        """Drop the pages that hold only rows ``lo .. hi - 1`` of the arrays (all, or ``names``) from
+        this process (spilled only; the pages shared with other rows stay).
+        """
+        if self._mm is None or not hasattr(mmap, "MADV_DONTNEED") or hi <= lo:
+            return
+        page = mmap.PAGESIZE
+        for name in self._rows if names is None else names:
+            offset, row, rows = self._rows[name]
+            a = -(-(offset + max(lo, 0) * row) // page) * page
+            b = (offset + min(hi, rows) * row) // page * page
+            if b > a:
+                self._mm.madvise(mmap.MADV_DONTNEED, a, b - a)
