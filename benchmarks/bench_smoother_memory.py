@@ -31,7 +31,7 @@ from omotion.fusion import smoother
 d = Path(sys.argv[1])
 blocks = int(sys.argv[2])  # --blocks: 0 = run_smoother (the whole record), else run_smoother_blocks
 if sys.argv[3] != "none":  # --spill-bytes: the smoother's spill threshold for this run
-    from omotion.fusion.smoother import spill
+    from omotion import _spill as spill
 
     spill.SPILL_BYTES = float(sys.argv[3])
 meta = json.loads((d / "meta.json").read_text())
@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         "--spill-bytes",
         type=float,
         default=None,
-        help="smoother.spill.SPILL_BYTES for the run (inf: never spill)",
+        help="omotion._spill.SPILL_BYTES for the run (inf: never spill)",
     )
     ap.add_argument(
         "--blocks",

@@ -148,3 +148,46 @@ def test_fused_results_of_the_stream_equal_the_whole_path(raw: Path, tmp_path: P
     for name in want:
         np.testing.assert_array_equal(got[name].quat, want[name].quat)
         np.testing.assert_array_equal(got[name].sigma_deg, want[name].sigma_deg)
+
+
+def test_a_spilled_recording_is_the_same_and_leaves_memory_between_stages(
+    raw: Path, tmp_path: Path, monkeypatch
+) -> None:
+    """Above ``omotion._spill.SPILL_BYTES`` (here 0) the recording's arrays live in an unlinked
+    memory-mapped file: the same values as in memory, nothing named in the spill folder, and
+    ``trim()`` (between the run's stages) drops their pages from the process while the values stay.
+    """
+    from omotion import _spill
+    from omotion._memory import trim
+
+    spill_dir = tmp_path / "spill"
+    spill_dir.mkdir()
+    monkeypatch.setattr(_spill, "SPILL_BYTES", 0)
+    monkeypatch.setattr(_spill, "SPILL_DIR", str(spill_dir))
+    rec, _ = open_for_run(raw, tmp_path / "s.mcap", profile=None, plan=lambda r: None, provenance=_prov)
+    ref = open_recording(raw)
+    for name in ("acc", "gyr", "mag"):
+        a = getattr(rec, name)
+        assert _spill._mapping(a) is not None, f"{name} not spilled"
+        assert a.dtype == getattr(ref, name).dtype and np.array_equal(a, getattr(ref, name), equal_nan=True)
+    assert list(spill_dir.iterdir()) == []
+    resident = _resident_kb(rec.acc)
+    assert resident > 0
+    trim()
+    assert _resident_kb(rec.acc) < resident  # the pages left the process
+    assert np.array_equal(rec.acc, ref.acc) and np.array_equal(rec.mag, ref.mag, equal_nan=True)
+
+
+def _resident_kb(a: np.ndarray) -> int:
+    """Resident kB of the mapping that holds ``a`` (its ``Rss`` in /proc/self/smaps)."""
+    addr = a.__array_interface__["data"][0]
+    rss, inside = 0, False
+    with open("/proc/self/smaps") as fh:
+        for line in fh:
+            head = line.split()[0]
+            if "-" in head and not head.endswith(":"):
+                lo, hi = (int(x, 16) for x in head.split("-"))
+                inside = lo <= addr < hi
+            elif inside and head == "Rss:":
+                rss = int(line.split()[1])
+    return rss

@@ -30,7 +30,13 @@ def _malloc_trim():  # noqa: ANN202 - a ctypes function or None
 
 
 def trim() -> bool:
-    """Return the heap's free pages to the OS (``malloc_trim(0)``); whether the call was made."""
+    """Return the heap's free pages to the OS (``malloc_trim(0)``); whether the call was made. The
+    spilled arrays at rest between stages (the run's recording: :func:`omotion._spill.rest`) leave
+    the process's memory too (their data stays in their file).
+    """
+    from ._spill import release_resting
+
+    release_resting()
     fn = _malloc_trim()
     if fn is None:
         return False

@@ -26,6 +26,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from ._memory import trim
+from ._spill import _Store, rest
 from .errors import IngestError
 from .records import Recording
 
@@ -88,6 +89,15 @@ def open_for_run(
     return rec, planned
 
 
+def _array(shape: tuple[int, ...], dtype: np.dtype) -> np.ndarray:
+    """An empty array of the recording: in memory, or above ``omotion._spill.SPILL_BYTES`` in a
+    memory-mapped temporary file (pages never written are never resident, as in memory), whose
+    pages leave the process between the run's stages (``omotion._memory.trim``) and come back as a
+    stage reads them.
+    """
+    return _Store({"a": (shape, np.dtype(dtype))}).arrays["a"]
+
+
 def _rows_hint(src: Path) -> int:
     """The rows to expect in ``src``: its size over the bytes per line of its first MiB, + 25 %."""
     size = src.stat().st_size
@@ -115,7 +125,7 @@ class _Blocks:
             self.pos = 0
             cap = max(self.capacity, len(block.time_ns))
             self.arrays = {
-                k: None if a is None else np.empty((cap, *np.shape(a)[1:]), np.asarray(a).dtype)
+                k: None if a is None else _array((cap, *np.shape(a)[1:]), np.asarray(a).dtype)
                 for k, a in fields.items()
             }
         if start != self.pos or fields.keys() != self.arrays.keys():
@@ -133,7 +143,7 @@ class _Blocks:
             if dst is None:
                 continue
             if self.pos + m > len(dst):  # more rows than the hint: grow (a copy, rare)
-                grown = np.empty((max(2 * len(dst), self.pos + m), *dst.shape[1:]), dst.dtype)
+                grown = _array((max(2 * len(dst), self.pos + m), *dst.shape[1:]), dst.dtype)
                 grown[: self.pos] = dst[: self.pos]
                 self.arrays[k] = dst = grown
             dst[self.pos : self.pos + m] = a
@@ -150,7 +160,7 @@ class _Blocks:
                 "the stream's blocks do not cover the session", where=where, expected=f"{n} samples",
                 found=str(self.pos),
             )  # fmt: skip
-        joined = {k: None if a is None else a[:n] for k, a in self.arrays.items()}
+        joined = {k: None if a is None else rest(a[:n]) for k, a in self.arrays.items()}
         self.arrays = {}
         extra = {k[len("extra.") :]: v for k, v in joined.items() if k.startswith("extra.")}
         if ingested.streamed:  # the columns kept and their dtypes, decided at the end (as read_raw does)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from omotion import _spill as SPs
 from omotion.config import default_config_dir
 from omotion.conventions import (
     DEG,
@@ -34,7 +35,6 @@ from omotion.fusion import smoother as S
 from omotion.fusion.base import FusionInputs, get_filter, params_from_dict
 from omotion.fusion.smoother import passes as SPa
 from omotion.fusion.smoother import preparation as SP
-from omotion.fusion.smoother import spill as SPs
 from omotion.fusion.smoother import threads as ST
 
 REPO = Path(__file__).resolve().parents[2]

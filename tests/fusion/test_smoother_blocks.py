@@ -99,7 +99,7 @@ def test_spilled_blocks_equal_the_in_memory_whole_record(rec, tmp_path, monkeypa
     the in-memory whole record bit for bit (with a sample delay: the advance is made per block), and
     nothing is left in the spill folder.
     """
-    from omotion.fusion.smoother import spill
+    from omotion import _spill as spill
 
     inputs = api.prepare_inputs(rec)
     params = {"sample_delay_s": delay}

@@ -25,7 +25,7 @@ import numpy as np
 from omotion.conventions import quat_conj, quat_from_euler, quat_rotate
 from omotion.fusion import smoother
 from omotion.fusion.base import FusionInputs
-from omotion.fusion.smoother import spill
+from omotion import _spill as spill
 
 def status_mb(key):
     for line in open("/proc/self/status"):

@@ -13,6 +13,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from ..._spill import release_rows
 from ...conventions import DEG, quat_conj, quat_mul, quat_normalize
 from ...conventions import euler_sigma_deg as euler_sigma_deg  # moved there (one owner), re-exported
 from ...records import Orientation
@@ -287,11 +288,13 @@ def _orientation_blocks(
             heading_available=pr.has_mag,
             params=info,
         )
-        # taken: the passes' pages of this block (and of the epochs before its last) leave the process
+        # taken: the passes' pages of this block (and of the epochs before its last) leave the process,
+        # and the recording's rates the advance read (when spilled: omotion.runinput)
         e_hi = hi // m_ep
         for p in (tilt, heading):
             if p is not None:
                 p.release(done, hi, done_ep, e_hi)
+        release_rows(pr.gyr, done, hi + 1)
         done, done_ep = lo, max(0, e_hi - 1)
 
 

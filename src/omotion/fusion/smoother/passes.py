@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from ..._spill import _Store, release_rows
 from .. import _smoother_kernels as K
 from .preparation import Prepared
-from .spill import _Store
 
 
 @dataclass
@@ -189,6 +189,8 @@ def _forward_arrays(
         samples.release(s_lo, s_hi)
         if pr.kept is not None:  # the prepared acc and its variances of these samples (.preparation)
             pr.kept.release(s_lo, s_hi)
+        for a in (pr.gyr, pr.mag, pr.dt):  # the recording's, when spilled (omotion.runinput)
+            release_rows(a, s_lo, s_hi)
     return {
         "q": q,
         "b": b if per_sample else None,

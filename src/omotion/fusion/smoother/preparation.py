@@ -15,13 +15,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..._spill import _Store, release_rows
 from ...conventions import DEG, STANDARD_GRAVITY, quat_from_euler, xyzw_to_wxyz
 from ...errors import FusionError
 from .. import _smoother_kernels as K
 from ..base import FusionInputs
 from .latency import delay_for
 from .params import SmootherParams
-from .spill import _Store
 from .threads import _parallel
 
 
@@ -38,7 +38,7 @@ class Prepared:
     updates as inconsistent with the gyroscope (their ``mag`` rows are NaN; None: rejection off);
     ``sample_delay_s`` the delay the estimate is advanced by, s (:mod:`.latency`); ``rest_bias``
     (3,) rad/s the median gyro at rest, the bias of that advance (set by the passes); ``kept`` the
-    :class:`~.spill._Store` that holds ``acc``, ``acc_var`` and ``acc_var_tilt`` (the passes release
+    :class:`~omotion._spill._Store` that holds ``acc``, ``acc_var`` and ``acc_var_tilt`` (the passes release
     its pages as they go; None once they are done).
     """
 
@@ -324,7 +324,15 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     else:
         mag = np.full((n, 3), np.nan)
 
+    def done_with_inputs() -> None:
+        # the recording's arrays, when they are spilled (omotion.runinput): each step reads them
+        # whole; what it read leaves the process's memory before the next (the data stays in the file)
+        for a in (gyr, acc, mag_in, dt):
+            release_rows(a)
+
+    done_with_inputs()  # what the checks above and the inputs' preparation read
     rest = detect_rest(gyr, acc, fs, params)
+    done_with_inputs()
     an = _norm3(acc)
     if not (an > 0).any():
         raise FusionError(
@@ -337,7 +345,7 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
 
     p = params
     # the acc measurement and its variances, read by both passes: in memory or, on a long
-    # recording, in a memory-mapped file whose pages the passes release as they go (.spill)
+    # recording, in a memory-mapped file whose pages the passes release as they go (omotion._spill)
     tilt_own = (p.tilt_acc_motion_ms2, p.tilt_acc_lever_arm_m) != (p.acc_motion_ms2, p.acc_lever_arm_m)
     f8 = np.dtype(np.float64)
     kept = _Store({"acc": ((n, 3), f8), "var": ((n,), f8), "var_tilt": ((n if tilt_own else 0,), f8)})
@@ -357,6 +365,7 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
             smooth_acc(gyr, acc, dt, rest, use_all, fs, p.acc_smooth_window_s, acc_s)
     del use_all
     kept.release(0, n)
+    done_with_inputs()
 
     # acc direction variance per sample (rad²)
     med_dt = float(np.median(dt))
@@ -391,6 +400,7 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
             scratch,
         )
         kept.release(0, n)
+        done_with_inputs()
         return var
 
     acc_rejected = np.empty(n, dtype=np.bool_)
@@ -413,6 +423,7 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
             mag = mag.copy() if mag is mag_in else mag
             mag[mag_rejected] = np.nan
 
+    done_with_inputs()
     colour_m = max(1.0, 2.0 * p.mag_corr_s / med_dt)
     prm = np.zeros(K.N_PARAMS)
     prm[K.P_Q_ANGLE] = p.gyr_noise_density_rad_s_sqrt_hz**2

@@ -1,5 +1,7 @@
-"""Large arrays of the smoother kept in memory or, above a size, in a memory-mapped temporary file
-whose pages are released as the stages are done with them (:class:`_Store`; issue 15 item 1).
+"""Large arrays kept in memory or, above a size, in a memory-mapped temporary file whose pages are
+released as the stages are done with them (:class:`_Store`; issue 15 item 1): the smoother's passes
+and prepared inputs (:mod:`omotion.fusion.smoother`), the recording of ``omotion run``
+(:mod:`omotion.runinput`).
 
 The file is created unlinked (``tempfile.TemporaryFile``) in :data:`SPILL_DIR` (``$TMPDIR`` when
 None) and mapped ``MAP_SHARED``: it has no name from the start, so nothing is left behind on an
@@ -13,8 +15,15 @@ from __future__ import annotations
 
 import mmap
 import tempfile
+import weakref
 
 import numpy as np
+
+#: the mappings made here (shared file mappings, the only ones on which ``MADV_DONTNEED`` keeps the
+#: data): :func:`release_rows` acts on arrays in them only
+_OURS: weakref.WeakSet[mmap.mmap] = weakref.WeakSet()
+#: arrays at rest between the stages (the run's recording): :func:`release_resting` drops their pages
+_RESTING: weakref.WeakValueDictionary[int, np.ndarray] = weakref.WeakValueDictionary()
 
 #: the arrays of one store (a pass's per-epoch records; its per-sample arrays; its per-epoch
 #: results) above this many bytes are kept in a memory-mapped temporary file (64 MiB: the records of
@@ -58,6 +67,7 @@ class _Store:
         with tempfile.TemporaryFile(dir=SPILL_DIR, prefix="omotion-smoother-") as f:
             f.truncate(offset)  # a sparse file: reads as zeros
             self._mm = mmap.mmap(f.fileno(), offset)  # the mapping keeps its own descriptor
+        _OURS.add(self._mm)
         self.arrays = {
             name: np.ndarray(shape, dtype=dt, buffer=self._mm, offset=self._rows[name][0])
             for name, (shape, dt) in layout.items()
@@ -81,3 +91,51 @@ class _Store:
             b = (offset + min(hi, rows) * row) // page * page
             if b > a:
                 self._mm.madvise(mmap.MADV_DONTNEED, a, b - a)
+
+
+def _mapping(a: np.ndarray) -> mmap.mmap | None:
+    """The mapping of this module that holds ``a``'s data, or None."""
+    base = a
+    while isinstance(base, np.ndarray) and base.base is not None:
+        base = base.base
+    return base if isinstance(base, mmap.mmap) and base in _OURS else None
+
+
+def release_rows(a: np.ndarray | None, lo: int = 0, hi: int | None = None) -> None:
+    """Drop from this process the pages that hold only rows ``lo .. hi - 1`` (all rows by default)
+    of ``a`` when it lives in a mapping of this module (a :class:`_Store` that spilled): the data
+    stays in the file and is faulted back in when read. A no-op for any other array (memory, or a
+    mapping not made here: on a private mapping the call would lose data).
+    """
+    if a is None or a.ndim == 0 or not hasattr(mmap, "MADV_DONTNEED"):
+        return
+    mm = _mapping(a)
+    if mm is None:
+        return
+    n = a.shape[0]
+    lo, hi = max(0, lo), n if hi is None else min(n, hi)
+    if hi <= lo:
+        return
+    start = np.frombuffer(mm, np.uint8).__array_interface__["data"][0]
+    row = abs(a.strides[0])
+    first = a.__array_interface__["data"][0] - start + (lo if a.strides[0] >= 0 else n - hi) * row
+    page = mmap.PAGESIZE
+    x = -(-first // page) * page
+    y = (first + (hi - lo) * row) // page * page
+    if y > x:
+        mm.madvise(mmap.MADV_DONTNEED, x, y - x)
+
+
+def rest(a: np.ndarray) -> np.ndarray:
+    """Register ``a`` (in a spilled :class:`_Store`) as at rest between stages: :func:`release_resting`
+    (called by :func:`omotion._memory.trim` between the stages of a run) drops its pages. Returns ``a``.
+    """
+    if _mapping(a) is not None:
+        _RESTING[id(a)] = a
+    return a
+
+
+def release_resting() -> None:
+    """Drop the pages of every array registered by :func:`rest` (still alive) from this process."""
+    for a in list(_RESTING.values()):
+        release_rows(a)

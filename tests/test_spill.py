@@ -1,0 +1,58 @@
+"""omotion._spill (issue 15 item 1): arrays in memory or, above a size, in an unlinked shared file
+mapping whose pages can leave the process without losing data; the release acts on its own mappings
+only (on a private mapping, ``MADV_DONTNEED`` would throw away what was written).
+"""
+
+from __future__ import annotations
+
+import mmap
+
+import numpy as np
+import pytest
+
+from omotion import _spill
+
+
+@pytest.fixture
+def spill_dir(tmp_path, monkeypatch):
+    monkeypatch.setattr(_spill, "SPILL_DIR", str(tmp_path))
+    return tmp_path
+
+
+def test_below_the_size_in_memory_above_in_a_nameless_file(spill_dir, monkeypatch):
+    small = _spill._Store({"a": ((1000, 3), np.dtype(np.float64))})
+    assert not small.spilled and _spill._mapping(small.arrays["a"]) is None
+    monkeypatch.setattr(_spill, "SPILL_BYTES", 1000)
+    big = _spill._Store(
+        {"a": ((1000, 3), np.dtype(np.float64)), "z": ((10,), np.dtype(np.int8))}, zeros=("z",)
+    )
+    assert big.spilled and isinstance(big.arrays["a"].base, mmap.mmap)
+    assert list(spill_dir.iterdir()) == []  # unlinked at creation
+    assert not big.arrays["z"].any()  # a sparse file reads as zeros
+
+
+def test_released_rows_keep_their_values(spill_dir, monkeypatch):
+    monkeypatch.setattr(_spill, "SPILL_BYTES", 0)
+    st = _spill._Store({"a": ((200_000, 4), np.dtype(np.float64))})
+    a = st.arrays["a"]
+    want = np.random.default_rng(1).standard_normal(a.shape)
+    a[:] = want
+    st.release(0, 100_000)
+    _spill.release_rows(a[50_000:], 10, 140_000)  # a view: its rows, page-aligned inward
+    _spill.release_rows(a)
+    assert np.array_equal(a, want)
+
+
+def test_release_leaves_arrays_not_its_own_alone(tmp_path):
+    # a private (copy-on-write) mapping: MADV_DONTNEED would drop the written values; not ours
+    path = tmp_path / "x.npy"
+    np.save(path, np.zeros((100_000, 3)))
+    m = np.load(path, mmap_mode="c")
+    m[:] = 7.0
+    _spill.release_rows(m)
+    assert (m == 7.0).all()
+    mem = np.full((100_000, 3), 3.0)
+    _spill.release_rows(mem)
+    _spill.rest(mem)  # in memory: not registered, nothing to release
+    _spill.release_resting()
+    assert (mem == 3.0).all()
