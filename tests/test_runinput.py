@@ -191,3 +191,48 @@ def _resident_kb(a: np.ndarray) -> int:
             elif inside and head == "Rss:":
                 rss = int(line.split()[1])
     return rss
+
+
+def test_omotion_run_spilled_and_in_memory_write_the_same_files(
+    raw: Path, tmp_path: Path, monkeypatch
+) -> None:
+    """``omotion run`` with every store spilled (the recording, the smoother's prepared inputs,
+    passes and per-epoch results: a threshold of 0 bytes) writes the same session.mcap, fused.mcap
+    and calibration.json bytes, and the same report but its generation minute, as in memory; the
+    spill folder stays empty. The same output folder both times (its path is in the provenance).
+    """
+    import shutil
+
+    from click.testing import CliRunner
+
+    from omotion import _spill
+    from omotion.cli.main import cli
+
+    out, spill_dir = tmp_path / "out", tmp_path / "spill"
+    spill_dir.mkdir()
+    monkeypatch.setattr(_spill, "SPILL_DIR", str(spill_dir))
+
+    def run() -> dict[str, bytes]:
+        shutil.rmtree(out, ignore_errors=True)
+        res = CliRunner().invoke(cli, ["run", str(raw), "-o", str(out), "--no-pdf"], catch_exceptions=False)
+        assert res.exit_code == 0, res.output
+        files = {f: (out / f).read_bytes() for f in ("session.mcap", "fused.mcap", "calibration.json")}
+        page = (out / "report.html").read_text(encoding="utf-8").splitlines()
+        files["report.html"] = "\n".join(x for x in page if "generated" not in x).encode()
+        return files
+
+    want = run()
+    stores = []
+    real = _spill._Store.__init__
+
+    def watching(self, *a, **k):
+        real(self, *a, **k)
+        stores.append(self.spilled)
+
+    monkeypatch.setattr(_spill, "SPILL_BYTES", 0)
+    monkeypatch.setattr(_spill._Store, "__init__", watching)
+    got = run()
+    assert len(stores) >= 10 and all(stores)  # the recording (3), the smoother (1 + 3 a pass)
+    for name in want:
+        assert got[name] == want[name], f"{name} differs with the stores spilled"
+    assert list(spill_dir.iterdir()) == []
