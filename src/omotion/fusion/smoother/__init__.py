@@ -314,7 +314,9 @@ def _passes(
             q, b = fw["q"], fw["b"]
             _filtered_cov(fw, out=out.arrays["cov_ep"])
         # the per-epoch covariances, gains and states (~0.5 kB per epoch) are freed on return; the
-        # sample delay (latency module) is the output stage's, as it takes the samples
+        # per-epoch results leave the process's memory until the output stage reads them (spilled
+        # only); the sample delay (latency module) is the output stage's, as it takes the samples
+        out.release(0, e)
         return PassResult(
             q=q,
             b=b,
