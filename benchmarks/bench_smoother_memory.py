@@ -10,6 +10,12 @@ peak, it survives ``exec``), the RSS just before the run (inputs, interpreter, n
 kernels loaded on a short warm-up slice), what the run adds to it, the size of the returned arrays
 and the wall time. Run it twice after a source change: the first run also compiles the kernels. Only a
 table, never an assertion: the numbers depend on the machine.
+
+``--blocks 65536`` runs :func:`~omotion.fusion.smoother.run_smoother_blocks` instead, each block
+dropped as it comes (what ``omotion run``'s fused write does with the smoother, but for the slim
+record it gathers); ``--export`` takes ``bench_scale.numpy_export`` (the ``--run-table``
+sessions) instead of the simulator; ``--spill-bytes`` sets ``omotion._spill.SPILL_BYTES`` (e.g.
+8e6 at 4 h: every store spills, as at 24 h with the default).
 """
 
 from __future__ import annotations

@@ -14,6 +14,12 @@ the same bytes as ``write_session(open_recording(...))`` (tests/test_runinput.py
 The whole-file path stays for what the stream does not cover: binary formats (MCAP, BROAD HDF5, Tyrex
 folders) and a raw export with a simulator's ``.truth.npz`` sidecar (ingest matches it on the whole
 time column, so it reads whole anyway).
+
+Above ``omotion._spill.SPILL_BYTES`` (64 MiB an array: from ~2.8 M samples, 7.8 h at 100 Hz) the
+recording's arrays live in an unlinked memory-mapped temporary file and are registered at rest:
+between the run's stages (``omotion._memory.trim``, after the read and before each filter) their
+pages leave the process's memory, and each stage faults back in what it reads (the smoother drops
+what it has read as it goes). The values are the same (tests/test_runinput.py).
 """
 
 from __future__ import annotations

@@ -127,17 +127,22 @@ beside the field references, and the backward pass writes the smoothed q, b over
 
 Memory (issue 15 item 1): the backward pass reads per epoch only what the forward pass stored per
 epoch (≈ 0.5 kB per epoch, 52 B per sample at 100 Hz and 0.1 s epochs); per sample it reads the
-nominal quaternion, in the buffer it then overwrites with the smoothed one, which is the result's.
-Both kernels run over chunks of ``passes.CHUNK_EPOCHS`` epochs with their state handed over (bit for
-bit the same result, tested); above ``passes.SPILL_BYTES`` per pass the per-epoch records live in a
-memory-mapped temporary file (unlinked at creation) whose pages are released after each chunk, so
-they are page cache the OS can write out, not anonymous memory. The output stage takes over the
-passes' quaternion buffers and applies the σ rule in place, in blocks; ``fuse_to_file`` takes the
-record block by block (``FilterSpec.run_blocks``: :func:`run_smoother_blocks`), so the covariance,
-σ, flags and per-sample diagnostics exist one block at a time (~120 B a sample less at the peak;
-the quaternion and Euler angles are made whole first: the σ rule's windowed terms need them).
-What remains is per sample: the inputs, the prepared acc, the passes' per-sample flags, bias and
-diagnostics, and the quaternion and angles.
+nominal quaternion, in the buffer it then overwrites with the smoothed one. Both kernels run over
+chunks of ``passes.CHUNK_EPOCHS`` epochs with their state handed over (bit for bit the same result,
+tested). Every large array of the stage lives in an :class:`omotion._spill._Store`: in memory, or
+above ``omotion._spill.SPILL_BYTES`` (64 MiB) in an unlinked memory-mapped temporary file whose
+pages are released as soon as a chunk or block is done with them (page cache the OS can write out,
+not anonymous memory): the prepared acc and its variances (released after each preparation kernel
+and each forward chunk), each pass's per-epoch records, per-sample arrays (quaternion, bias, flags,
+diagnostics) and per-epoch results (covariance, NIS, heading correction). The acc smoothing keeps
+only its window (rings). ``fuse_to_file`` takes the record block by block
+(``FilterSpec.run_blocks``: :func:`run_smoother_blocks`): with the σ rule's windowed terms off
+(the default) each block is made from the passes' arrays in one sweep (the sample delay's advance,
+the composition, the angles, the covariance, σ, flags, diagnostics), nothing of the output whole;
+with them on the quaternion and angles are made whole first (they need them). When the recording
+itself is spilled (``omotion run``: :mod:`omotion.runinput`), the stage drops the pages of the
+inputs it has read, step by step. What stays in memory per sample: the rest and acc-rejected flags
+(1 B each). Measured: ``docs/decisions.md``, "The smoother's stage in bounded memory".
 Not a block-by-block (online) filter: the backward pass needs every later epoch and the preparation
 uses centred windows and whole-recording medians (gravity, field reference, gyro bias of the acc
 average), so a recording cut in blocks would give other numbers; ``run_online`` stays None.
