@@ -212,6 +212,7 @@ def run_table(hours: list[float], cache: Path) -> None:
     print(head)
     print("-" * len(head))
     first: tuple[float, float] | None = None
+    rows: list[tuple[float, float, float]] = []  # (hours, peak MB, CPU s per hour)
     for h in hours:
         raw = cache / f"scale_numpy_{h:g}h.txt"
         if not raw.is_file():
@@ -236,7 +237,27 @@ def run_table(hours: list[float], cache: Path) -> None:
             f"{_size(out / 'fused.mcap', raw_mb):>15s}",
             flush=True,
         )
+        rows.append((h, peak, per_h))
         shutil.rmtree(out, ignore_errors=True)
+    if len(rows) > 1:
+        print(run_verdict(rows), flush=True)
+
+
+def run_verdict(rows: list[tuple[float, float, float]]) -> str:
+    """The targets of issue 15 item 1 on the longest row of ``rows`` ((hours, peak MB, CPU s per
+    hour), the first the reference): peak <= 2 GB and <= 1.5x the first's, CPU per hour <= 1.1x.
+    """
+    h0, peak0, cpu0 = rows[0]
+    h, peak, cpu = max(rows, key=lambda r: r[0])
+
+    def met(ok: bool) -> str:
+        return "met" if ok else "NOT met"
+
+    return (
+        f"=> {h:g} h: peak {peak:.0f} MB (<= 2048 MB: {met(peak <= 2048)}; {peak / peak0:.2f}x the "
+        f"{h0:g} h run's, <= 1.5x: {met(peak <= 1.5 * peak0)}); CPU per hour {cpu / cpu0:.2f}x the "
+        f"{h0:g} h run's (<= 1.1x: {met(cpu <= 1.1 * cpu0)})"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
