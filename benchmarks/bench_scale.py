@@ -245,9 +245,11 @@ def run_table(hours: list[float], cache: Path) -> None:
 
 def run_verdict(rows: list[tuple[float, float, float]]) -> str:
     """The targets of issue 15 item 1 on the longest row of ``rows`` ((hours, peak MB, CPU s per
-    hour), the first the reference): peak <= 2 GB and <= 1.5x the first's, CPU per hour <= 1.1x.
+    hour)) against the last of the shortest (``--run-table 1 1 24``: the second 1 h run, kernels
+    compiled by the first): peak <= 2 GB and <= 1.5x the reference's, CPU per hour <= 1.1x.
     """
-    h0, peak0, cpu0 = rows[0]
+    shortest = min(r[0] for r in rows)
+    h0, peak0, cpu0 = [r for r in rows if r[0] == shortest][-1]
     h, peak, cpu = max(rows, key=lambda r: r[0])
 
     def met(ok: bool) -> str:
