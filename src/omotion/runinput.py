@@ -32,7 +32,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from ._memory import trim
-from ._spill import _Store, rest
+from ._spill import _Store, release_rows, rest
 from .errors import IngestError
 from .records import Recording
 
@@ -151,8 +151,10 @@ class _Blocks:
             if self.pos + m > len(dst):  # more rows than the hint: grow (a copy, rare)
                 grown = _array((max(2 * len(dst), self.pos + m), *dst.shape[1:]), dst.dtype)
                 grown[: self.pos] = dst[: self.pos]
+                release_rows(grown, 0, self.pos)
                 self.arrays[k] = dst = grown
             dst[self.pos : self.pos + m] = a
+            release_rows(dst, self.pos, self.pos + m)  # spilled: written, out of the process's memory
         self.pos += m
 
     def recording(self, ingested: Any) -> Recording:
