@@ -117,6 +117,13 @@ def test_small_blocks_and_extra_columns(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setattr(runinput, "_rows_hint", lambda src: 10)
     grown, _ = open_for_run(p, tmp_path / "t.mcap", profile=None, plan=lambda r: None, provenance=_prov)
     _same_recording(grown, ref)
+    # the same spilled (every array in a memory-mapped file, released block by block as written)
+    from omotion import _spill
+
+    monkeypatch.setattr(_spill, "SPILL_BYTES", 0)
+    spilled, _ = open_for_run(p, tmp_path / "u.mcap", profile=None, plan=lambda r: None, provenance=_prov)
+    assert _spill._mapping(spilled.gyr) is not None
+    _same_recording(spilled, ref)
 
 
 def test_fallback_to_the_whole_file_after_blocks_were_given(tmp_path: Path, monkeypatch) -> None:
