@@ -139,3 +139,15 @@ def release_resting() -> None:
     """Drop the pages of every array registered by :func:`rest` (still alive) from this process."""
     for a in list(_RESTING.values()):
         release_rows(a)
+
+
+def done_with_rows(inputs: object, lo: int, hi: int, *, first: bool = False) -> None:
+    """An online filter's block ``lo .. hi - 1`` is done: the rows of ``inputs``' ``acc``, ``gyr``
+    and ``mag`` (the run's recording, when spilled) leave the process's memory; with ``first``
+    every row does (what the inputs' checks read whole before the first block,
+    ``omotion.fusion.api.prepare_inputs``). A no-op for arrays in memory.
+    """
+    for name in ("acc", "gyr", "mag"):
+        a = getattr(inputs, name, None)
+        if isinstance(a, np.ndarray):
+            release_rows(a, 0 if first else lo, None if first else hi)

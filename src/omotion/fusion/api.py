@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import _spill
 from .._memory import trim
 from ..config import find_config, load_toml
 from ..conventions import NS_PER_S
@@ -299,6 +300,7 @@ def run_filter_blocks(
     for lo in range(0, n, block):
         o, state = spec.run_online(_slice_inputs(ref, lo, min(lo + block, n)), p, state)
         yield o
+        _spill.done_with_rows(ref, lo, lo + block, first=lo == 0)  # a spilled recording: out of memory
 
 
 def fuse(
