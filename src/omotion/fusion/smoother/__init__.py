@@ -204,6 +204,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from ..._spill import _Store
 from ...records import Orientation
 from .. import _smoother_kernels as K
 from ..base import FilterSpec, FusionInputs, register
@@ -225,7 +226,6 @@ from .passes import (
     _backward_arrays,
     _filtered_cov,
     _forward_arrays,
-    _Store,
     unpack_cov,
 )
 from .preparation import (
