@@ -117,6 +117,13 @@ def test_small_blocks_and_extra_columns(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setattr(runinput, "_rows_hint", lambda src: 10)
     grown, _ = open_for_run(p, tmp_path / "t.mcap", profile=None, plan=lambda r: None, provenance=_prov)
     _same_recording(grown, ref)
+    # the same spilled (every array in a memory-mapped file, released block by block as written)
+    from omotion import _spill
+
+    monkeypatch.setattr(_spill, "SPILL_BYTES", 0)
+    spilled, _ = open_for_run(p, tmp_path / "u.mcap", profile=None, plan=lambda r: None, provenance=_prov)
+    assert _spill._mapping(spilled.gyr) is not None
+    _same_recording(spilled, ref)
 
 
 def test_fallback_to_the_whole_file_after_blocks_were_given(tmp_path: Path, monkeypatch) -> None:
@@ -148,3 +155,91 @@ def test_fused_results_of_the_stream_equal_the_whole_path(raw: Path, tmp_path: P
     for name in want:
         np.testing.assert_array_equal(got[name].quat, want[name].quat)
         np.testing.assert_array_equal(got[name].sigma_deg, want[name].sigma_deg)
+
+
+def test_a_spilled_recording_is_the_same_and_leaves_memory_between_stages(
+    raw: Path, tmp_path: Path, monkeypatch
+) -> None:
+    """Above ``omotion._spill.SPILL_BYTES`` (here 0) the recording's arrays live in an unlinked
+    memory-mapped file: the same values as in memory, nothing named in the spill folder, and
+    ``trim()`` (between the run's stages) drops their pages from the process while the values stay.
+    """
+    from omotion import _spill
+    from omotion._memory import trim
+
+    spill_dir = tmp_path / "spill"
+    spill_dir.mkdir()
+    monkeypatch.setattr(_spill, "SPILL_BYTES", 0)
+    monkeypatch.setattr(_spill, "SPILL_DIR", str(spill_dir))
+    rec, _ = open_for_run(raw, tmp_path / "s.mcap", profile=None, plan=lambda r: None, provenance=_prov)
+    ref = open_recording(raw)
+    for name in ("acc", "gyr", "mag"):
+        a = getattr(rec, name)
+        assert _spill._mapping(a) is not None, f"{name} not spilled"
+        assert a.dtype == getattr(ref, name).dtype and np.array_equal(a, getattr(ref, name), equal_nan=True)
+    assert list(spill_dir.iterdir()) == []
+    resident = _resident_kb(rec.acc)
+    assert resident > 0
+    trim()
+    assert _resident_kb(rec.acc) < resident  # the pages left the process
+    assert np.array_equal(rec.acc, ref.acc) and np.array_equal(rec.mag, ref.mag, equal_nan=True)
+
+
+def _resident_kb(a: np.ndarray) -> int:
+    """Resident kB of the mapping that holds ``a`` (its ``Rss`` in /proc/self/smaps)."""
+    addr = a.__array_interface__["data"][0]
+    rss, inside = 0, False
+    with open("/proc/self/smaps") as fh:
+        for line in fh:
+            head = line.split()[0]
+            if "-" in head and not head.endswith(":"):
+                lo, hi = (int(x, 16) for x in head.split("-"))
+                inside = lo <= addr < hi
+            elif inside and head == "Rss:":
+                rss = int(line.split()[1])
+    return rss
+
+
+def test_omotion_run_spilled_and_in_memory_write_the_same_files(
+    raw: Path, tmp_path: Path, monkeypatch
+) -> None:
+    """``omotion run`` with every store spilled (the recording, the smoother's prepared inputs,
+    passes and per-epoch results: a threshold of 0 bytes) writes the same session.mcap, fused.mcap
+    and calibration.json bytes, and the same report but its generation minute, as in memory; the
+    spill folder stays empty. The same output folder both times (its path is in the provenance).
+    """
+    import shutil
+
+    from click.testing import CliRunner
+
+    from omotion import _spill
+    from omotion.cli.main import cli
+
+    out, spill_dir = tmp_path / "out", tmp_path / "spill"
+    spill_dir.mkdir()
+    monkeypatch.setattr(_spill, "SPILL_DIR", str(spill_dir))
+
+    def run() -> dict[str, bytes]:
+        shutil.rmtree(out, ignore_errors=True)
+        res = CliRunner().invoke(cli, ["run", str(raw), "-o", str(out), "--no-pdf"], catch_exceptions=False)
+        assert res.exit_code == 0, res.output
+        files = {f: (out / f).read_bytes() for f in ("session.mcap", "fused.mcap", "calibration.json")}
+        page = (out / "report.html").read_text(encoding="utf-8").splitlines()
+        files["report.html"] = "\n".join(x for x in page if "generated" not in x).encode()
+        return files
+
+    want = run()
+    stores = []
+    real = _spill._Store.__init__
+
+    def watching(self, *a, **k):
+        real(self, *a, **k)
+        stores.append(self.spilled)
+
+    monkeypatch.setattr(_spill, "SPILL_BYTES", 0)
+    monkeypatch.setattr(_spill._Store, "__init__", watching)
+    got = run()
+    assert len(stores) >= 10 and all(stores)  # the recording (3), the smoother (1 + 3 a pass)
+    for name in want:
+        assert got[name] == want[name], f"{name} differs with the stores spilled"
+    assert list(spill_dir.iterdir()) == []

@@ -14,6 +14,12 @@ the same bytes as ``write_session(open_recording(...))`` (tests/test_runinput.py
 The whole-file path stays for what the stream does not cover: binary formats (MCAP, BROAD HDF5, Tyrex
 folders) and a raw export with a simulator's ``.truth.npz`` sidecar (ingest matches it on the whole
 time column, so it reads whole anyway).
+
+Above ``omotion._spill.SPILL_BYTES`` (64 MiB an array: from ~2.8 M samples, 7.8 h at 100 Hz) the
+recording's arrays live in an unlinked memory-mapped temporary file and are registered at rest:
+between the run's stages (``omotion._memory.trim``, after the read and before each filter) their
+pages leave the process's memory, and each stage faults back in what it reads (the smoother drops
+what it has read as it goes). The values are the same (tests/test_runinput.py).
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from ._memory import trim
+from ._spill import _Store, release_rows, rest
 from .errors import IngestError
 from .records import Recording
 
@@ -88,6 +95,15 @@ def open_for_run(
     return rec, planned
 
 
+def _array(shape: tuple[int, ...], dtype: np.dtype) -> np.ndarray:
+    """An empty array of the recording: in memory, or above ``omotion._spill.SPILL_BYTES`` in a
+    memory-mapped temporary file (pages never written are never resident, as in memory), whose
+    pages leave the process between the run's stages (``omotion._memory.trim``) and come back as a
+    stage reads them.
+    """
+    return _Store({"a": (shape, np.dtype(dtype))}).arrays["a"]
+
+
 def _rows_hint(src: Path) -> int:
     """The rows to expect in ``src``: its size over the bytes per line of its first MiB, + 25 %."""
     size = src.stat().st_size
@@ -115,7 +131,7 @@ class _Blocks:
             self.pos = 0
             cap = max(self.capacity, len(block.time_ns))
             self.arrays = {
-                k: None if a is None else np.empty((cap, *np.shape(a)[1:]), np.asarray(a).dtype)
+                k: None if a is None else _array((cap, *np.shape(a)[1:]), np.asarray(a).dtype)
                 for k, a in fields.items()
             }
         if start != self.pos or fields.keys() != self.arrays.keys():
@@ -133,10 +149,12 @@ class _Blocks:
             if dst is None:
                 continue
             if self.pos + m > len(dst):  # more rows than the hint: grow (a copy, rare)
-                grown = np.empty((max(2 * len(dst), self.pos + m), *dst.shape[1:]), dst.dtype)
+                grown = _array((max(2 * len(dst), self.pos + m), *dst.shape[1:]), dst.dtype)
                 grown[: self.pos] = dst[: self.pos]
+                release_rows(grown, 0, self.pos)
                 self.arrays[k] = dst = grown
             dst[self.pos : self.pos + m] = a
+            release_rows(dst, self.pos, self.pos + m)  # spilled: written, out of the process's memory
         self.pos += m
 
     def recording(self, ingested: Any) -> Recording:
@@ -150,7 +168,7 @@ class _Blocks:
                 "the stream's blocks do not cover the session", where=where, expected=f"{n} samples",
                 found=str(self.pos),
             )  # fmt: skip
-        joined = {k: None if a is None else a[:n] for k, a in self.arrays.items()}
+        joined = {k: None if a is None else rest(a[:n]) for k, a in self.arrays.items()}
         self.arrays = {}
         extra = {k[len("extra.") :]: v for k, v in joined.items() if k.startswith("extra.")}
         if ingested.streamed:  # the columns kept and their dtypes, decided at the end (as read_raw does)

@@ -127,17 +127,22 @@ beside the field references, and the backward pass writes the smoothed q, b over
 
 Memory (issue 15 item 1): the backward pass reads per epoch only what the forward pass stored per
 epoch (≈ 0.5 kB per epoch, 52 B per sample at 100 Hz and 0.1 s epochs); per sample it reads the
-nominal quaternion, in the buffer it then overwrites with the smoothed one, which is the result's.
-Both kernels run over chunks of ``passes.CHUNK_EPOCHS`` epochs with their state handed over (bit for
-bit the same result, tested); above ``passes.SPILL_BYTES`` per pass the per-epoch records live in a
-memory-mapped temporary file (unlinked at creation) whose pages are released after each chunk, so
-they are page cache the OS can write out, not anonymous memory. The output stage takes over the
-passes' quaternion buffers and applies the σ rule in place, in blocks; ``fuse_to_file`` takes the
-record block by block (``FilterSpec.run_blocks``: :func:`run_smoother_blocks`), so the covariance,
-σ, flags and per-sample diagnostics exist one block at a time (~120 B a sample less at the peak;
-the quaternion and Euler angles are made whole first: the σ rule's windowed terms need them).
-What remains is per sample: the inputs, the prepared acc, the passes' per-sample flags, bias and
-diagnostics, and the quaternion and angles.
+nominal quaternion, in the buffer it then overwrites with the smoothed one. Both kernels run over
+chunks of ``passes.CHUNK_EPOCHS`` epochs with their state handed over (bit for bit the same result,
+tested). Every large array of the stage lives in an :class:`omotion._spill._Store`: in memory, or
+above ``omotion._spill.SPILL_BYTES`` (64 MiB) in an unlinked memory-mapped temporary file whose
+pages are released as soon as a chunk or block is done with them (page cache the OS can write out,
+not anonymous memory): the prepared acc and its variances (released after each preparation kernel
+and each forward chunk), each pass's per-epoch records, per-sample arrays (quaternion, bias, flags,
+diagnostics) and per-epoch results (covariance, NIS, heading correction). The acc smoothing keeps
+only its window (rings). ``fuse_to_file`` takes the record block by block
+(``FilterSpec.run_blocks``: :func:`run_smoother_blocks`): with the σ rule's windowed terms off
+(the default) each block is made from the passes' arrays in one sweep (the sample delay's advance,
+the composition, the angles, the covariance, σ, flags, diagnostics), nothing of the output whole;
+with them on the quaternion and angles are made whole first (they need them). When the recording
+itself is spilled (``omotion run``: :mod:`omotion.runinput`), the stage drops the pages of the
+inputs it has read, step by step. What stays in memory per sample: the rest and acc-rejected flags
+(1 B each). Measured: ``docs/decisions.md``, "The smoother's stage in bounded memory".
 Not a block-by-block (online) filter: the backward pass needs every later epoch and the preparation
 uses centred windows and whole-recording medians (gravity, field reference, gyro bias of the acc
 average), so a recording cut in blocks would give other numbers; ``run_online`` stays None.
@@ -199,11 +204,11 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from ..._spill import _Store
 from ...records import Orientation
 from .. import _smoother_kernels as K
 from ..base import FilterSpec, FusionInputs, register
 from ..uncertainty import heading_difference_rad
-from .latency import advance
 from .output import (
     _orientation,
     _orientation_blocks,
@@ -284,25 +289,49 @@ def _passes(
     def one(prx: Prepared, tilt: bool) -> PassResult:
         # the tilt pass's bias and diagnostics are not used (with a magnetometer)
         full = not tilt or not pr.has_mag
-        fw = _forward_arrays(prx, _STORE_COV_DTYPE, per_sample=full or not smooth)
+        e = K.n_epochs(n, prx.epoch)
+        f8 = np.dtype(np.float64)
+        # what the output stage reads per epoch (in memory or spilled, as the records)
+        out = _Store({"cov_ep": ((e, 9), f8), "nis": ((e, 2), f8), "hc": ((e if smooth else 0,), f8)})
+        nis = out.arrays["nis"]
+
+        def nis_of(lo: int, hi: int, ep: dict[str, np.ndarray]) -> None:
+            # the normalised innovation squared per epoch (the σ rule's consistency statistic)
+            nis[lo:hi] = epoch_nis(ep["innov"][lo:hi], ep["sinv"][lo:hi])
+
+        fw = _forward_arrays(prx, _STORE_COV_DTYPE, per_sample=full or not smooth, after_chunk=nis_of)
         corr = None
         if smooth:
-            # the filtered attitude at the epochs, kept for the σ rule (the backward pass overwrites it)
+            # the backward pass's heading correction at the epochs (the σ rule's observable), per
+            # chunk from the smoothed attitude it has just written and the filtered one (``qe``)
             k_ep = K.epoch_samples(n, prx.epoch)
-            q_fw_ep = fw["q"][k_ep].copy()
+            corr = out.arrays["hc"]
+
+            def correction(lo: int, hi: int) -> None:
+                corr[lo:hi] = heading_difference_rad(fw["q"][k_ep[lo:hi]], fw["qe"][lo:hi])
+
             # in place: fw["q"], fw["b"] are not used afterwards
-            bw = _backward_arrays(prx, fw, in_place=True, with_bias=full)
-            q, b, cov_ep = bw["q"], bw["b"], bw["cov_ep"]
-            corr = heading_difference_rad(q[k_ep], q_fw_ep)
+            bw = _backward_arrays(
+                prx, fw, in_place=True, with_bias=full, after_chunk=correction, cov_ep=out.arrays["cov_ep"]
+            )
+            q, b = bw["q"], bw["b"]
         else:
-            q, b, cov_ep = fw["q"], fw["b"], _filtered_cov(fw)
-        # the normalised innovation squared per epoch (the σ rule's consistency statistic); the
-        # per-epoch covariances, gains and states (~0.5 kB per epoch) are freed on return
-        nis = epoch_nis(fw["innov"], fw["sinv"])
-        # the orientation at the timestamps, not at the samples' delayed motion (latency module)
-        advance(q, pr.gyr, rest_bias, pr.sample_delay_s)
+            q, b = fw["q"], fw["b"]
+            _filtered_cov(fw, out=out.arrays["cov_ep"])
+        # the per-epoch covariances, gains and states (~0.5 kB per epoch) are freed on return; the
+        # per-epoch results leave the process's memory until the output stage reads them (spilled
+        # only); the sample delay (latency module) is the output stage's, as it takes the samples
+        out.release(0, e)
         return PassResult(
-            q=q, b=b, cov_ep=cov_ep, flags=fw["flags"], diag=fw["diag"], nis=nis, heading_correction_ep=corr
+            q=q,
+            b=b,
+            cov_ep=out.arrays["cov_ep"],
+            flags=fw["flags"],
+            diag=fw["diag"],
+            nis=nis,
+            heading_correction_ep=corr,
+            samples=fw["samples"],
+            epochs=out,
         )
 
     # the tilt pass ignores the magnetometer entirely (-1), so no field error can reach the inclination
@@ -324,7 +353,9 @@ def _passes(
     # the output stage needs neither the acc measurement nor its variances: release them first
     # (a frozen record: the same one with empty arrays in their place)
     del pr_t
-    pr = dataclasses.replace(pr, acc=np.empty((0, 3)), acc_var=np.empty(0), acc_var_tilt=None)
+    pr = dataclasses.replace(
+        pr, acc=np.empty((0, 3)), acc_var=np.empty(0), acc_var_tilt=None, rest_bias=rest_bias, kept=None
+    )
     return name, pr, res_t, res_h
 
 
