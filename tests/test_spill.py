@@ -91,3 +91,44 @@ def _rss_kb(mm: mmap.mmap) -> int:
             elif inside and head == "Rss:":
                 rss = int(line.split()[1])
     return rss
+
+
+def test_a_full_disk_is_an_error_before_the_work_not_a_sigbus(tmp_path):
+    """On a 2 MB tmpfs, an 8 MB spill: refused at creation with the folder and what it needs (a
+    sparse file would be given its blocks as the arrays are written, and the first write past the
+    disk's end would kill the process with SIGBUS). In a subprocess: a SIGBUS there is a failure here.
+    """
+    import shutil
+    import subprocess
+    import sys
+
+    d = tmp_path / "disk"
+    d.mkdir()
+    if shutil.which("mount") is None:
+        pytest.skip("no mount command: cannot make a small tmpfs")
+    p = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(d)], capture_output=True, text=True
+    )
+    if p.returncode != 0:
+        pytest.skip(f"cannot mount a 2 MB tmpfs here ({p.stderr.strip() or p.returncode}): needs root")
+    try:
+        code = (
+            "import numpy as np\n"
+            "from omotion import _spill\n"
+            "from omotion.errors import OmotionError\n"
+            f"_spill.SPILL_DIR = {str(d)!r}; _spill.SPILL_BYTES = 0\n"
+            "try:\n"
+            "    st = _spill._Store({'a': ((1_000_000,), np.dtype(np.float64))})\n"
+            "    st.arrays['a'][:] = 1.0\n"
+            "    print('WROTE')\n"
+            "except OmotionError as exc:\n"
+            "    print('REFUSED', exc)\n"
+        )
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, (r.returncode, r.stderr)  # -7 is SIGBUS
+        assert r.stdout.startswith("REFUSED"), r.stdout
+        assert "no room for a temporary file" in r.stdout and str(d) in r.stdout and "TMPDIR" in r.stdout
+        assert "8 MB free" in r.stdout
+        assert list(d.iterdir()) == []
+    finally:
+        subprocess.run(["umount", "-l", str(d)], capture_output=True)

@@ -13,11 +13,14 @@ memory on a machine without swap; :meth:`_Store.release` drops a range of them f
 
 from __future__ import annotations
 
+import errno
 import mmap
 import tempfile
 import weakref
 
 import numpy as np
+
+from .errors import OmotionError
 
 #: the mappings made here (shared file mappings, the only ones on which ``MADV_DONTNEED`` keeps the
 #: data): :func:`release_rows` acts on arrays in them only
@@ -34,11 +37,37 @@ SPILL_BYTES = 64 * 2**20
 SPILL_DIR: str | None = None
 
 
+def _reserve(fd: int, nbytes: int, name: object) -> None:
+    """Give the spill file its ``nbytes`` on disk now (it reads as zeros). A sparse file would take
+    its blocks as the arrays are written, and a full disk then kills the process with SIGBUS, no
+    message; reserved, a full disk is this error, before any work is done in the file.
+    """
+    import os
+
+    try:
+        os.posix_fallocate(fd, 0, nbytes)
+    except OSError as exc:
+        if exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+            if exc.errno in (errno.EOPNOTSUPP, errno.EINVAL, errno.ENOSYS):  # no fallocate there
+                os.ftruncate(fd, nbytes)
+                return
+            raise
+        folder = SPILL_DIR or tempfile.gettempdir()
+        raise OmotionError(
+            "no room for a temporary file of a long session",
+            where=folder,
+            expected=f"{nbytes / 2**20:,.0f} MB free in {folder} (a day at 100 Hz needs ~3 GB): free "
+            "space there, or set TMPDIR to a folder on a disk with room",
+            found=f"{exc.strerror or exc} ({name})",
+        ) from exc
+
+
 class _Store:
     """Named arrays (``layout``: name → (shape, dtype), the first axis the rows) in memory or, above
     :data:`SPILL_BYTES` in total, in one temporary file mapped into memory (``MAP_SHARED``, unlinked
     at creation: it disappears with its last array, also on an error, a KeyboardInterrupt or a kill).
-    In memory the arrays named in ``zeros`` start at 0 (a spilled file is sparse: all zeros).
+    In memory the arrays named in ``zeros`` start at 0 (a spilled file, reserved with fallocate, reads
+    as zeros).
 
     Spilled arrays are file-backed pages: :meth:`release` drops those of a range of rows from the
     process (``madvise(MADV_DONTNEED)``; the data stays in the file and the page cache, which the OS
@@ -65,7 +94,7 @@ class _Store:
             }
             return
         with tempfile.TemporaryFile(dir=SPILL_DIR, prefix="omotion-smoother-") as f:
-            f.truncate(offset)  # a sparse file: reads as zeros
+            _reserve(f.fileno(), offset, f.name)
             self._mm = mmap.mmap(f.fileno(), offset)  # the mapping keeps its own descriptor
         _OURS.add(self._mm)
         self.arrays = {
