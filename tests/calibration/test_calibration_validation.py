@@ -364,7 +364,11 @@ def test_calibrate_refuses_a_sweep_of_another_device(base):
     r = _invoke("calibrate", base["session"], "--sweep", base["other"], "-o", out, "--force")
     assert r.exit_code == 1, r.output
     assert "another device" in r.output and serial in r.output and other_serial in r.output
-    assert "--allow-other-device" in r.output and not out.exists()
+    assert "omotion calibrate SESSION --sweep SWEEP --allow-other-device" in r.output and not out.exists()
+    # the override the message names exists where it says, not in `omotion run` (which it says too)
+    assert "--allow-other-device" in _invoke("calibrate", "--help").output
+    assert "--allow-other-device" not in _invoke("run", "--help").output
+    assert "`omotion run` has no such override" in r.output
     # a sweep of the same device is accepted
     same = base["dir"] / "same-device.json"
     r = _invoke("calibrate", base["session"], "--sweep", base["sweep"], "-o", same, "--force")

@@ -320,7 +320,8 @@ def check_sweep_device(recording: Recording, sweep: Recording, *, allow_other_de
         return
     raise CalibrationError(
         f"the sweep {sweep.info.session or ''} is of another device than the session; "
-        "--allow-other-device uses it anyway (recorded in the calibration)",
+        "`omotion calibrate SESSION --sweep SWEEP --allow-other-device` makes the calibration anyway "
+        "(recorded in it; `omotion run` has no such override: fuse with that calibration)",
         where=recording.info.session or "session",
         expected=f"a sweep of device serial {a or '(none)'}",
         found=f"serial {b or '(none)'}",
