@@ -270,24 +270,8 @@ def _orientation_blocks(
         del qh
         if not pr.has_mag:
             eul[:, 2] = np.nan
-        cov, sig = sigma_block(terms, lo, c.reshape(m, 3, 3), q, eul, sm)
+        yield _block_record(name, pr, info, tilt, main, t, n, lo, hi, terms, c, q, eul, sm)
         del c
-        if not pr.has_mag:
-            sig[:, 2] = np.nan
-        flags, diagnostics = _flags_diagnostics(pr, tilt, main, n, lo, hi)
-        yield Orientation(
-            filter=name,
-            time_ns=t[lo:hi],
-            quat=q,
-            euler_deg=eul,
-            sigma_deg=sig,
-            cov_rad2=cov,
-            gyro_bias_rad_s=None if main.b is None else main.b[lo:hi],
-            flags=flags,
-            diagnostics=diagnostics,
-            heading_available=pr.has_mag,
-            params=info,
-        )
         # taken: the passes' pages of this block (and of the epochs before its last) leave the process,
         # and the recording's rates the advance read (when spilled: omotion.runinput)
         e_hi = hi // m_ep
@@ -368,24 +352,33 @@ def _orientation_two_sweeps(
             q[lo:hi], ch, q[lo:hi], cov_t, compose, pr.epoch, lo, n, 1.0 / DEG, params.sigma_scale,
             qs[: hi - lo], c, es[: hi - lo], ss[: hi - lo],
         )  # fmt: skip
-        cov, sig = sigma_block(terms, lo, c.reshape(hi - lo, 3, 3), q[lo:hi], eul[lo:hi], sm)
+        yield _block_record(name, pr, info, tilt, main, t, n, lo, hi, terms, c, q[lo:hi], eul[lo:hi], sm, hc)
         del c
-        if not pr.has_mag:
-            sig[:, 2] = np.nan
-        flags, diagnostics = _flags_diagnostics(pr, tilt, main, n, lo, hi, hc)
-        yield Orientation(
-            filter=name,
-            time_ns=t[lo:hi],
-            quat=q[lo:hi],
-            euler_deg=eul[lo:hi],
-            sigma_deg=sig,
-            cov_rad2=cov,
-            gyro_bias_rad_s=None if main.b is None else main.b[lo:hi],
-            flags=flags,
-            diagnostics=diagnostics,
-            heading_available=pr.has_mag,
-            params=info,
-        )
+
+
+def _block_record(
+    name, pr, info, tilt, main, t, n: int, lo: int, hi: int, terms, c, q, eul, sm, hc=None
+) -> Orientation:
+    """Samples ``lo:hi`` as a record: the block's covariance ``c`` (m, 9) through the σ rule, the
+    heading's σ NaN without a magnetometer, its flags and diagnostics (both output paths).
+    """
+    cov, sig = sigma_block(terms, lo, c.reshape(hi - lo, 3, 3), q, eul, sm)
+    if not pr.has_mag:
+        sig[:, 2] = np.nan
+    flags, diagnostics = _flags_diagnostics(pr, tilt, main, n, lo, hi, hc)
+    return Orientation(
+        filter=name,
+        time_ns=t[lo:hi],
+        quat=q,
+        euler_deg=eul,
+        sigma_deg=sig,
+        cov_rad2=cov,
+        gyro_bias_rad_s=None if main.b is None else main.b[lo:hi],
+        flags=flags,
+        diagnostics=diagnostics,
+        heading_available=pr.has_mag,
+        params=info,
+    )
 
 
 def _views(o: Orientation, block: int) -> Iterator[Orientation]:
