@@ -31,7 +31,7 @@ sessions in start order) is :mod:`omotion.studyplan`; the study table is :mod:`o
 This module keeps one session's driver (key, manifest, lock, stages) and the study runner, which share
 the manifest and result records.
 
-Length (~1,030 lines, kept whole for now): the driver and the runner share the private manifest,
+Length (~1,040 lines, kept whole for now): the driver and the runner share the private manifest,
 lock and result records; the next split is the session driver (``run_session`` and its stages,
 ``_pipeline``) into its own module, with the records it shares public. Not done in the sessions that
 grew it past 1,000 (the run's stages were being changed by the memory work at the same time).

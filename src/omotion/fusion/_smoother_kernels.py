@@ -12,7 +12,7 @@ passes can run in threads.
 The same algorithm is written out sample by sample in plain numpy in
 :mod:`omotion.fusion.reference_ekf`; the tests compare the two for epochs of 1 and 4 samples.
 
-Length (1,043 lines, kept whole on purpose): the forward, backward and chunked-pass kernels share
+Length (~1,055 lines, kept whole on purpose): the forward, backward and chunked-pass kernels share
 private numba helpers (quaternion algebra, the scalar and block updates) and the packed layouts
 (:data:`TRIU`, the parameter vector) of :mod:`omotion.fusion.smoother`; split across modules, those
 helpers would become cross-module API of compiled code that nothing outside the kernels should call.
