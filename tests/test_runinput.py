@@ -22,6 +22,7 @@ from omotion.mcap import provenance as mcap_provenance
 from omotion.mcap import read_session, write_session
 from omotion.runinput import open_for_run, streams
 from omotion.simulation import save_truth, simulate
+from smaps_helpers import resident_kb
 
 
 def _sha(p: Path) -> str:
@@ -178,26 +179,11 @@ def test_a_spilled_recording_is_the_same_and_leaves_memory_between_stages(
         assert _spill._mapping(a) is not None, f"{name} not spilled"
         assert a.dtype == getattr(ref, name).dtype and np.array_equal(a, getattr(ref, name), equal_nan=True)
     assert list(spill_dir.iterdir()) == []
-    resident = _resident_kb(rec.acc)
+    resident = resident_kb(rec.acc.__array_interface__["data"][0])
     assert resident > 0
     trim()
-    assert _resident_kb(rec.acc) < resident  # the pages left the process
+    assert resident_kb(rec.acc.__array_interface__["data"][0]) < resident  # the pages left the process
     assert np.array_equal(rec.acc, ref.acc) and np.array_equal(rec.mag, ref.mag, equal_nan=True)
-
-
-def _resident_kb(a: np.ndarray) -> int:
-    """Resident kB of the mapping that holds ``a`` (its ``Rss`` in /proc/self/smaps)."""
-    addr = a.__array_interface__["data"][0]
-    rss, inside = 0, False
-    with open("/proc/self/smaps") as fh:
-        for line in fh:
-            head = line.split()[0]
-            if "-" in head and not head.endswith(":"):
-                lo, hi = (int(x, 16) for x in head.split("-"))
-                inside = lo <= addr < hi
-            elif inside and head == "Rss:":
-                rss = int(line.split()[1])
-    return rss
 
 
 def test_omotion_run_spilled_and_in_memory_write_the_same_files(

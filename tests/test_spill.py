@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from omotion import _spill
+from smaps_helpers import resident_kb
 
 
 @pytest.fixture
@@ -65,7 +66,7 @@ def test_an_online_filters_blocks_drop_the_rows_they_read(spill_dir, monkeypatch
     a = _spill._Store({"a": ((300_000, 3), np.dtype(np.float64))}).arrays["a"]
     a[:] = 1.5
     mm = _spill._mapping(a)
-    resident = lambda: _rss_kb(mm)  # noqa: E731
+    resident = lambda: resident_kb(np.frombuffer(mm, np.uint8).__array_interface__["data"][0])  # noqa: E731
     full = resident()
     inputs = SimpleNamespace(acc=a, gyr=a[:, :2], mag=None)
     _spill.done_with_rows(inputs, 1000, 2000, first=True)  # the first block: every row
@@ -74,23 +75,6 @@ def test_an_online_filters_blocks_drop_the_rows_they_read(spill_dir, monkeypatch
     back = resident()
     _spill.done_with_rows(inputs, 0, 100_000)
     assert resident() < back and (a == 1.5).all()
-
-
-def _rss_kb(mm: mmap.mmap) -> int:
-    """Resident kB of ``mm`` in this process (its ``Rss`` in /proc/self/smaps; ``mincore`` would
-    report the page cache, which keeps the pages).
-    """
-    addr = np.frombuffer(mm, np.uint8).__array_interface__["data"][0]
-    rss, inside = 0, False
-    with open("/proc/self/smaps") as fh:
-        for line in fh:
-            head = line.split()[0]
-            if "-" in head and not head.endswith(":"):
-                lo, hi = (int(x, 16) for x in head.split("-"))
-                inside = lo <= addr < hi
-            elif inside and head == "Rss:":
-                rss = int(line.split()[1])
-    return rss
 
 
 def test_a_full_disk_is_an_error_before_the_work_not_a_sigbus(tmp_path):
