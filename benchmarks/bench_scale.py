@@ -20,7 +20,8 @@ prints, in one table:
 (d) with ``--run-table 1 4 24``: ``omotion run`` alone on numpy exports of those lengths (the same
     generator for every length, so that the lengths compare like for like): wall, CPU, peak RSS,
     sizes, and each against the first: the targets of issue 15 item 1 (24 h peak <= 2 GB and
-    <= 1.5x the 1 h run's; CPU per hour within 1.1x).
+    <= 1.5x the 1 h run's; CPU per hour within 1.1x); with ``--sweep``, every run given a figure-8
+    sweep, so that the calibration is applied (the calibrated path).
 
 The 1 h and 4 h sessions are simulated knee-flexion repetitions at 100 Hz (``omotion simulate``, with
 its truth sidecar), cached under ``.bench_cache/`` (git-ignored). ``--long`` adds a 24 h export
@@ -37,6 +38,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -62,14 +64,16 @@ _HWM_WRAPPER = (
 )
 
 
-def _timed(cmd: list[str]) -> tuple[float, float, int, str, float]:
+def _timed(cmd: list[str], env: dict[str, str] | None = None) -> tuple[float, float, int, str, float]:
     """Run ``cmd``: (wall s, peak RSS MB of the child, exit code, its stderr tail, CPU s). An omotion
     command (``_omotion(...)``) reports its own VmHWM; any other falls back to ``ru_maxrss``.
     """
     if cmd[1:3] == ["-m", "omotion.cli.main"]:
         cmd = [cmd[0], "-c", _HWM_WRAPPER, *cmd[3:]]
     t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=_env())
+    p = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**_env(), **(env or {})}
+    )
     err_all = p.stderr.read().decode(errors="replace") if p.stderr else ""
     _, status, usage = os.wait4(p.pid, 0)
     wall = time.perf_counter() - t0
@@ -135,8 +139,6 @@ def ingest_beside_read_csv(raw: Path, repeat: int) -> dict[str, float]:
     ingest_raw on ``raw``, the jobs interleaved (one round of each, ``repeat`` rounds) so that the
     machine's load falls on all of them alike.
     """
-    import tempfile
-
     import pandas as pd
 
     from omotion.ingest.raw import read_raw
@@ -198,13 +200,37 @@ def _size(p: Path, raw_mb: float) -> str:
     return f"{mb:.1f} ({mb / raw_mb:.2f}×)"
 
 
-def run_table(hours: list[float], cache: Path) -> None:
+def sweep_export(cache: Path) -> Path:
+    """A figure-8 sweep for the numpy exports (``omotion simulate --motion figure8 --seed 1``, cached in
+    ``cache``) without its ``# serial`` line: the exports name no device, and a sweep of another
+    device is refused. With it the run's calibration is fitted and applied (the calibrated path:
+    the calibrated copies of the recording), as a user's session with a sweep.
+    """
+    path = cache / "scale_fig8.txt"
+    if not path.is_file():
+        with tempfile.TemporaryDirectory() as d:
+            cmd = _omotion("simulate", "--motion", "figure8", "--seed", "1", "-o", d)
+            subprocess.run(cmd, check=True, env=_env(), stdout=subprocess.DEVNULL)
+            (raw,) = Path(d).glob("*.txt")
+            lines = raw.read_text(encoding="utf-8").splitlines(keepends=True)
+            tmp = path.with_suffix(".part")
+            tmp.write_text("".join(x for x in lines if not x.startswith("# serial:")), encoding="utf-8")
+            tmp.rename(path)
+    return path
+
+
+def run_table(hours: list[float], cache: Path, sweep: bool = False) -> None:
     """``omotion run RAW -o OUT --no-pdf`` on numpy exports of ``hours`` (cached in ``cache``), one
     subprocess each: wall, CPU (user + system of the child, every thread), peak RSS (the child's
     VmHWM), file sizes, and the long runs against the first (shortest) one: peak ratio (target
-    <= 1.5x the 1 h run's at 24 h, and <= 2 GB) and CPU per hour ratio (target <= 1.1).
+    <= 1.5x the 1 h run's at 24 h, and <= 2 GB) and CPU per hour ratio (target <= 1.1). With
+    ``sweep``, every run is given :func:`sweep_export` (``--sweep``): the calibrated path. Each run
+    has a calibration store of its own in a temporary folder (nothing filed under the user's home,
+    no run reusing another's calibration).
     """
     cache.mkdir(parents=True, exist_ok=True)
+    extra = ["--sweep", str(sweep_export(cache))] if sweep else []
+    print(f"omotion run on numpy exports{' with a figure-8 sweep (calibrated)' if sweep else ''}")
     head = (
         f"{'session':>8s} {'samples':>10s} {'raw MB':>7s} {'wall s':>7s} {'CPU s':>7s} {'CPU s/h':>8s} "
         f"{'peak MB':>8s} {'peak/1st':>8s} {'CPU/h/1st':>9s} {'session.mcap':>15s} {'fused.mcap':>15s}"
@@ -222,7 +248,9 @@ def run_table(hours: list[float], cache: Path) -> None:
             tmp.rename(raw)
         out = cache / f"scale_run_{h:g}h"
         shutil.rmtree(out, ignore_errors=True)
-        wall, peak, rc, err, cpu = _timed(_omotion("run", str(raw), "-o", str(out), "--no-pdf"))
+        with tempfile.TemporaryDirectory() as store:
+            cmd = _omotion("run", str(raw), *extra, "-o", str(out), "--no-pdf")
+            wall, peak, rc, err, cpu = _timed(cmd, {"OMOTION_CALIBRATION_STORE": store})
         raw_mb = raw.stat().st_size / MB
         if rc:
             print(f"{h:g} h: omotion run failed ({rc}): {err}", flush=True)
@@ -278,11 +306,14 @@ def main(argv: list[str] | None = None) -> int:
         help="only omotion run on numpy exports of these lengths (e.g. 1 4 24): wall, CPU, peak RSS, "
         "sizes, and each against the first",
     )
+    ap.add_argument(
+        "--sweep", action="store_true", help="with --run-table: every run with a figure-8 sweep (calibrated)"
+    )
     ap.add_argument("--cache", type=Path, default=CACHE, help="folder of the generated exports")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT / "src"))
     if args.run_table:
-        run_table(args.run_table, args.cache)
+        run_table(args.run_table, args.cache, sweep=args.sweep)
         return 0
     CACHE.mkdir(exist_ok=True)
 
