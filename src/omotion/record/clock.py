@@ -6,15 +6,16 @@ step back, not a wrap), so the sample spacing carries no host jitter and the jou
 same times. ``start_ns`` is the device header's ``start_time`` or, without one, the host receive time
 of the segment's first sample.
 
-:class:`ClockFit` is an online least-squares line through (device time, host receive time) points:
-its offset and drift give UTC of any sample, ``utc_ns = fit(time_ns)``, without host jitter (a ±500
-ppm crystal drifts 1.8 s an hour, far more than the jitter; the fit follows it). Only the last line
-of each read is a point (the bytes before it waited in buffers, it did not), and of those only the
-soonest received per quarter second of device time (the lower envelope: latency only adds).
+:class:`ClockFit` is an online line under (device time, host receive time) points: its offset and
+drift give UTC of any sample, ``utc_ns = fit(time_ns)``, without host jitter (a ±500 ppm crystal
+drifts 1.8 s an hour, far more than the jitter; the fit follows it). Only the last line of each read
+is a point (the bytes before it waited in buffers, it did not), of those only the soonest received
+per quarter second of device time, and the line is the lower envelope's (latency only adds).
 """
 
 from __future__ import annotations
 
+import bisect
 import copy
 import math
 from dataclasses import dataclass
@@ -109,13 +110,21 @@ CLOCK_WINDOW_S = 0.25
 
 
 class ClockFit:
-    """Online least-squares fit of host receive time against device time, on the lower envelope.
+    """Online fit of host receive time against device time: the line under the lower envelope.
 
     Host latency only ever adds (buffers, scheduling): in each :data:`CLOCK_WINDOW_S` of device time
-    only the point with the smallest receive-minus-device time is fitted. On a busy machine this cut
-    the slope's error from 70-190 ppm (every point, 4 s, 2.8 ms rms latency jitter) to a few tens of
-    ppm (docs/decisions.md). Welford updates; coordinates relative to the first point, so float64
-    holds nanoseconds exactly for days.
+    only the point with the smallest receive-minus-device time is kept, and the line is the one that
+    lies under every kept point and as close to them as a whole: it minimises the sum of the points'
+    heights above it (the linear programme of Moon, Skelly and Towsley, "Estimation and removal of
+    clock skew from network delay measurements", 1999). Its solution is the edge of the points' lower
+    convex hull over their mean device time, so only the hull (a few points) and the mean are kept,
+    updated as the points come (device times increase: a monotone chain). A window delayed as a
+    whole (a stall of the receiving process) lies above the hull and moves the line not at all,
+    where a least-squares line through the windows' minima was pulled up by it (synthetic stalls of
+    0.3-1.5 s every few seconds: 40-190 ms off, this line 0.1 ms, the latency floor; tests/record/
+    test_record_clock.py; docs/decisions.md). Coordinates are integer nanoseconds relative
+    to the first point (the hull's orientation tests are exact); ``rms_residual_ms`` is the points'
+    scatter about the line (the latency above the floor), from Welford moments.
     """
 
     def __init__(self, window_ns: int = int(CLOCK_WINDOW_S * 1e9)) -> None:
@@ -124,43 +133,69 @@ class ClockFit:
         self.seen = 0
         self._x0: int | None = None
         self._y0 = 0
-        self._mx = self._my = 0.0
-        self._sxx = self._sxy = self._syy = 0.0
-        self._win: tuple[int, float, float] | None = None  # (window index, x, y) of its best point
+        self._mx = self._mr = 0.0
+        self._sxx = self._sxr = self._srr = 0.0
+        self._hull: list[tuple[int, int]] = []  # the lower convex hull of the folded points
+        self._win: tuple[int, int, int] | None = None  # (window index, x, y) of its best point
 
     def add(self, device_ns: int, host_ns: int) -> None:
         """One point: a sample's device time (``time_ns``) and the host time it was received."""
         if self._x0 is None:
             self._x0, self._y0 = int(device_ns), int(host_ns)
         self.seen += 1
-        x = float(int(device_ns) - self._x0)
-        y = float(int(host_ns) - self._y0)
-        w = int(x // self.window_ns)
+        x = int(device_ns) - self._x0
+        y = int(host_ns) - self._y0
+        w = x // self.window_ns
         if self._win is not None and w != self._win[0]:
             self._fold(self._win[1], self._win[2])
             self._win = None
         if self._win is None or y - x < self._win[2] - self._win[1]:
             self._win = (w, x, y)
 
-    def _fold(self, x: float, y: float) -> None:
+    def _fold(self, x: int, y: int) -> None:
         self.n += 1
-        dx = x - self._mx
-        dy = y - self._my
+        # moments of (x, r = y - x): r is the latency plus the drift, small, so that the residual
+        # about a line of slope near 1 is not lost to cancellation in float64 over a day
+        fx, fr = float(x), float(y - x)
+        dx = fx - self._mx
+        dr = fr - self._mr
         self._mx += dx / self.n
-        self._my += dy / self.n
-        self._sxx += dx * (x - self._mx)
-        self._sxy += dx * (y - self._my)
-        self._syy += dy * (y - self._my)
+        self._mr += dr / self.n
+        self._sxx += dx * (fx - self._mx)
+        self._sxr += dx * (fr - self._mr)
+        self._srr += dr * (fr - self._mr)
+        h = self._hull
+        if h and x <= h[-1][0]:  # not after the last point (a counter reset starts a new segment)
+            if y < h[-1][1] and x == h[-1][0]:
+                h.pop()
+            else:
+                return
+        while len(h) >= 2:
+            (ox, oy), (ax, ay) = h[-2], h[-1]
+            if (ax - ox) * (y - oy) - (ay - oy) * (x - ox) > 0:  # a left turn: convex from below
+                break
+            h.pop()
+        h.append((x, y))
 
     def model(self) -> ClockModel | None:
         """The current line (slope 1 until two windows span some time); None before any point."""
         if self._x0 is None:
             return None
         fit = copy.copy(self)
+        fit._hull = list(self._hull)
         if fit._win is not None:
             fit._fold(fit._win[1], fit._win[2])
-        slope = fit._sxy / fit._sxx if fit.n >= 2 and fit._sxx > 0 else 1.0
-        res = max(0.0, fit._syy - slope * fit._sxy) if fit.n >= 2 else 0.0
-        rms = math.sqrt(res / fit.n) / 1e6
-        host_ref = fit._y0 + fit._my - slope * fit._mx
-        return ClockModel(fit._x0, float(host_ref), float(slope), rms, fit.n)
+        h = fit._hull
+        if len(h) < 2:
+            slope, (xa, ya) = 1.0, h[0]
+        else:
+            # the hull's edge over the mean device time (the hull spans every point's x)
+            i = min(max(bisect.bisect_right([p[0] for p in h], fit._mx) - 1, 0), len(h) - 2)
+            (xa, ya), (xb, yb) = h[i], h[i + 1]
+            slope = (yb - ya) / (xb - xa)
+        intercept = ya - slope * xa  # host time at device time x0, relative to y0
+        b = (yb - ya - (xb - xa)) / (xb - xa) if len(h) >= 2 else 0.0  # slope - 1, in r = y - x
+        gap = fit._mr - intercept - b * fit._mx  # the mean point's height above the line
+        res = fit._srr - 2.0 * b * fit._sxr + b * b * fit._sxx + fit.n * gap * gap
+        rms = math.sqrt(max(0.0, res) / fit.n) / 1e6
+        return ClockModel(fit._x0, float(fit._y0 + intercept), float(slope), rms, fit.n)
