@@ -21,7 +21,8 @@ prints, in one table:
     generator for every length, so that the lengths compare like for like): wall, CPU, peak RSS,
     sizes, and each against the first: the targets of issue 15 item 1 (24 h peak <= 2 GB and
     <= 1.5x the 1 h run's; CPU per hour within 1.1x); with ``--sweep``, every run given a figure-8
-    sweep, so that the calibration is applied (the calibrated path).
+    sweep, so that the calibration is applied (the calibrated path). Without ``--ingest-only`` or
+    ``--no-day`` (so in ``make bench``), ``--run-table 1 1 24 --sweep`` follows the table of (a).
 
 The 1 h and 4 h sessions are simulated knee-flexion repetitions at 100 Hz (``omotion simulate``, with
 its truth sidecar), cached under ``.bench_cache/`` (git-ignored). ``--long`` adds a 24 h export
@@ -309,6 +310,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--sweep", action="store_true", help="with --run-table: every run with a figure-8 sweep (calibrated)"
     )
+    ap.add_argument(
+        "--no-day",
+        action="store_true",
+        help="skip the table that follows by default: --run-table 1 1 24 --sweep (a 24 h run, ~4 CPU-min)",
+    )
     ap.add_argument("--cache", type=Path, default=CACHE, help="folder of the generated exports")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT / "src"))
@@ -387,6 +393,11 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
         print(ingest_verdict(t), flush=True)
+    if not (args.ingest_only or args.no_day):
+        # issue 15 item 1's targets, like for like: a day against an hour of the same generator,
+        # calibrated with a sweep (a user's session); the first 1 h run compiles the kernels
+        print()
+        run_table([1.0, 1.0, 24.0], args.cache, sweep=True)
     return 0
 
 
