@@ -81,36 +81,33 @@ def _device_sample_delay_s(device: str | None) -> float | None:
     return device_sample_delay_s(device)
 
 
-def prepare_inputs(recording: Recording, calibration: Calibration | None = None) -> FusionInputs:
-    """Apply the calibration and build :class:`FusionInputs` (see the module docstring)."""
+def prepare_inputs(
+    recording: Recording, calibration: Calibration | None = None, *, block: int | None = None
+) -> FusionInputs:
+    """Apply the calibration and build :class:`FusionInputs` (see the module docstring).
+
+    In blocks of ``block`` samples (default :data:`BLOCK_SAMPLES`; the same values and the same
+    errors as on the whole arrays, tests/fusion/test_prepare_blocks.py): the checks read the
+    recording block by block, and the calibrated acc, gyr and mag and the periods are written block
+    by block into one :class:`omotion._spill._Store` (in memory, or above ``_spill.SPILL_BYTES`` in a
+    memory-mapped temporary file registered at rest: ``omotion._memory.trim`` and the filters drop its
+    pages as they are done with them). A spilled recording's rows leave the process's memory behind
+    each block (``_spill.release_rows``). Without a calibration the recording's acc, gyr and mag are
+    the inputs' own (no copy), as before.
+    """
     where = recording.info.session or "recording"
     n = len(recording)
     if n < 2:
         raise FusionError(
             "recording too short to fuse", where=where, expected="at least 2 samples", found=f"{n}"
         )
+    step = max(1, int(block or BLOCK_SAMPLES))
     t = np.asarray(recording.time_ns, dtype=np.int64)
-    d = np.diff(t)
-    if (d <= 0).any():
-        i = int(np.argmax(d <= 0)) + 1
-        raise FusionError(
-            "timestamps not strictly increasing",
-            where=f"{where}, sample {i}",
-            expected="time_ns[i] > time_ns[i-1]",
-            found=f"{t[i - 1]} then {t[i]}",
-        )
+    spans = [(lo, min(lo + step, n)) for lo in range(0, n, step)]
+    _check_times(t, spans, where)
     for name in ("acc", "gyr"):
-        a = getattr(recording, name)
-        bad = ~np.isfinite(a).all(axis=1)
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise FusionError(
-                f"non-finite {name} sample",
-                where=f"{where}, sample {i} (t = {(t[i] - t[0]) / NS_PER_S:.3f} s)",
-                expected=f"finite {name} values (ingest reports NaN/inf as faults)",
-                found=f"{a[i]} in {int(bad.sum())} sample(s)",
-            )
-    if not np.asarray(recording.acc).any():
+        _check_finite(getattr(recording, name), name, t, spans, where)
+    if not _any_nonzero(recording.acc, spans):
         # no gravity in any sample (ingest refuses such a raw export; a library-written session can
         # hold one): no filter can level on it, and the smoother would divide by |g| = 0
         raise FusionError(
@@ -120,29 +117,23 @@ def prepare_inputs(recording: Recording, calibration: Calibration | None = None)
             "of a working sensor",
             found=f"acc_x = acc_y = acc_z = 0 in all {n} samples",
         )
-    dt = np.empty(n)
-    dt[1:] = d / NS_PER_S
-    dt[0] = float(np.median(dt[1:]))
     field = dip = None
-    if calibration is not None:
-        from ..calibration import apply
-
-        recording = apply(calibration, recording)
-        if calibration.mag is not None:
-            field = float(calibration.mag.field_ut)
-            metrics = calibration.mag.metrics
-            dip_v = None if metrics is None else metrics.dip_deg
-            dip = float(dip_v) if dip_v is not None else None
+    calibrated, dt = _calibrated(recording, calibration, t, spans)
+    if calibration is not None and calibration.mag is not None:
+        field = float(calibration.mag.field_ut)
+        metrics = calibration.mag.metrics
+        dip_v = None if metrics is None else metrics.dip_deg
+        dip = float(dip_v) if dip_v is not None else None
     # the sensors measure what their units say (gravity at rest; the gyroscope turns as gravity does)
     from .sensor_check import require_sensors
 
-    require_sensors(recording)
-    gyr = np.asarray(recording.gyr, dtype=float)
-    acc = np.asarray(recording.acc, dtype=float)
-    mag = None if recording.mag is None else np.asarray(recording.mag, dtype=float)
-    if mag is not None and not np.isfinite(mag).all(axis=1).any():
+    require_sensors(calibrated)
+    gyr = np.asarray(calibrated.gyr, dtype=float)
+    acc = np.asarray(calibrated.acc, dtype=float)
+    mag = None if calibrated.mag is None else np.asarray(calibrated.mag, dtype=float)
+    if mag is not None and not _any_finite_row(mag, spans):
         mag = None
-    return FusionInputs(
+    inputs = FusionInputs(
         time_ns=t,
         acc=np.ascontiguousarray(acc),
         gyr=np.ascontiguousarray(gyr),
@@ -153,6 +144,116 @@ def prepare_inputs(recording: Recording, calibration: Calibration | None = None)
         mag_dip_deg=dip,
         sample_delay_s=_device_sample_delay_s(recording.info.device),
     )
+    for a in (inputs.acc, inputs.gyr, inputs.mag, inputs.dt_s):  # spilled: out of memory until read
+        if a is not None:
+            _spill.release_rows(_spill.rest(a))
+    return inputs
+
+
+def _check_times(t: np.ndarray, spans: list[tuple[int, int]], where: str) -> None:
+    """Timestamps strictly increasing (block by block; the first failure, as on the whole array)."""
+    for lo, hi in spans:
+        d = np.diff(t[max(lo - 1, 0) : hi])
+        if (d <= 0).any():
+            i = int(np.argmax(d <= 0)) + max(lo - 1, 0) + 1
+            raise FusionError(
+                "timestamps not strictly increasing",
+                where=f"{where}, sample {i}",
+                expected="time_ns[i] > time_ns[i-1]",
+                found=f"{t[i - 1]} then {t[i]}",
+            )
+
+
+def _check_finite(
+    a: np.ndarray, name: str, t: np.ndarray, spans: list[tuple[int, int]], where: str
+) -> None:
+    """Every row of ``a`` (acc or gyr) finite, block by block; the error names the first bad sample
+    and counts them all (as on the whole array).
+    """
+    first, count = -1, 0
+    for lo, hi in spans:
+        bad = ~np.isfinite(a[lo:hi]).all(axis=1)
+        _spill.release_rows(a, lo, hi)
+        if first < 0 and not bad.any():
+            continue
+        if first < 0:
+            first = lo + int(np.argmax(bad))
+        count += int(bad.sum())
+    if first >= 0:
+        raise FusionError(
+            f"non-finite {name} sample",
+            where=f"{where}, sample {first} (t = {(t[first] - t[0]) / NS_PER_S:.3f} s)",
+            expected=f"finite {name} values (ingest reports NaN/inf as faults)",
+            found=f"{a[first]} in {count} sample(s)",
+        )
+
+
+def _any_nonzero(a: np.ndarray, spans: list[tuple[int, int]]) -> bool:
+    """Whether ``a`` has a non-zero value (block by block, up to the first)."""
+    for lo, hi in spans:
+        found = bool(np.asarray(a[lo:hi]).any())
+        _spill.release_rows(a, lo, hi)
+        if found:
+            return True
+    return False
+
+
+def _any_finite_row(a: np.ndarray, spans: list[tuple[int, int]]) -> bool:
+    """Whether (N, 3) ``a`` has a row of three finite values (block by block, up to the first)."""
+    for lo, hi in spans:
+        found = bool(np.isfinite(a[lo:hi]).all(axis=1).any())
+        _spill.release_rows(a, lo, hi)
+        if found:
+            return True
+    return False
+
+
+def _calibrated(
+    recording: Recording, calibration: Calibration | None, t: np.ndarray, spans: list[tuple[int, int]]
+) -> tuple[Recording, np.ndarray]:
+    """The recording with ``calibration`` applied (:func:`omotion.calibration.apply` block by block:
+    its operations are row by row, so the blocks are the whole's values) and the sample periods
+    ``dt_s`` (``dt_s[0]`` the median period), in one :class:`omotion._spill._Store`; without a
+    calibration the recording itself.
+    """
+    n = len(t)
+    f8 = np.dtype(np.float64)
+    mag_rows = n if calibration is not None and recording.mag is not None else 0
+    cal_rows = n if calibration is not None else 0
+    store = _spill._Store(
+        {"dt": ((n,), f8), "acc": ((cal_rows, 3), f8), "gyr": ((cal_rows, 3), f8), "mag": ((mag_rows, 3), f8)}
+    )
+    arrays = store.arrays
+    dt = arrays["dt"]
+    for lo, hi in spans:
+        a = max(lo, 1)
+        dt[a:hi] = np.diff(t[a - 1 : hi]) / NS_PER_S
+    dt[0] = float(np.median(dt[1:]))
+    store.release(0, n, ("dt",))
+    if calibration is None:
+        return recording, dt
+    from ..calibration import apply
+
+    for lo, hi in spans:
+        part = dataclasses.replace(
+            recording,
+            time_ns=recording.time_ns[lo:hi],
+            acc=recording.acc[lo:hi],
+            gyr=recording.gyr[lo:hi],
+            mag=None if recording.mag is None else recording.mag[lo:hi],
+            truth=None,
+            extra={},
+        )
+        out = apply(calibration, part)
+        arrays["acc"][lo:hi] = out.acc
+        arrays["gyr"][lo:hi] = out.gyr
+        if mag_rows:
+            arrays["mag"][lo:hi] = out.mag
+        for name in ("acc", "gyr", "mag"):
+            _spill.release_rows(getattr(recording, name), lo, hi)
+        store.release(lo, hi, ("acc", "gyr", "mag"))
+    mag = arrays["mag"] if mag_rows else None
+    return dataclasses.replace(recording, acc=arrays["acc"], gyr=arrays["gyr"], mag=mag), dt
 
 
 def filter_params(name: str, params: Mapping[str, Any] | None = None) -> Any:
@@ -414,9 +515,18 @@ def fuse_to_file(
     heading: dict[str, bool] = {}
     failed: dict[str, OmotionError] = {}
 
+    prepared: list[FusionInputs] = []
+
+    def inputs() -> FusionInputs:
+        """The filters' inputs, prepared once for every filter of the run (the first filter's
+        errors are the run's: every filter would raise the same)."""
+        if not prepared:
+            prepared.append(prepare_inputs(recording, calibration))
+        return prepared[0]
+
     def run(i: int, name: str) -> Orientation | None:
         try:
-            return run_filter(name, prepare_inputs(recording, calibration), _params_for(name, params, names))
+            return run_filter(name, inputs(), _params_for(name, params, names))
         except OmotionError as exc:
             if i == 0 or not keep_going:
                 raise
@@ -431,8 +541,7 @@ def fuse_to_file(
         block = _block_for(w)
         gathered = _gather(i)
         try:
-            inputs = prepare_inputs(recording, calibration)
-            blocks = run_filter_blocks(name, inputs, _params_for(name, params, names), block=block)
+            blocks = run_filter_blocks(name, inputs(), _params_for(name, params, names), block=block)
             first = next(blocks)
         except OmotionError as exc:
             if i == 0 or not keep_going:
