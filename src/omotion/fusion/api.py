@@ -86,8 +86,8 @@ def prepare_inputs(
 ) -> FusionInputs:
     """Apply the calibration and build :class:`FusionInputs` (see the module docstring).
 
-    In blocks of ``block`` samples (default :data:`BLOCK_SAMPLES`; the same values and the same
-    errors as on the whole arrays, tests/fusion/test_prepare_blocks.py): the checks read the
+    In blocks of ``block`` samples (default :data:`BLOCK_SAMPLES`, at least 2; the same values and
+    the same errors as on the whole arrays, tests/fusion/test_prepare_blocks.py): the checks read the
     recording block by block, and the calibrated acc, gyr and mag and the periods are written block
     by block into one :class:`omotion._spill._Store` (in memory, or above ``_spill.SPILL_BYTES`` in a
     memory-mapped temporary file registered at rest: ``omotion._memory.trim`` and the filters drop its
@@ -101,9 +101,8 @@ def prepare_inputs(
         raise FusionError(
             "recording too short to fuse", where=where, expected="at least 2 samples", found=f"{n}"
         )
-    step = max(1, int(block or BLOCK_SAMPLES))
     t = np.asarray(recording.time_ns, dtype=np.int64)
-    spans = [(lo, min(lo + step, n)) for lo in range(0, n, step)]
+    spans = _spans(n, block or BLOCK_SAMPLES)
     _check_times(t, spans, where)
     for name in ("acc", "gyr"):
         _check_finite(getattr(recording, name), name, t, spans, where)
@@ -148,6 +147,18 @@ def prepare_inputs(
         if a is not None:
             _spill.release_rows(_spill.rest(a))
     return inputs
+
+
+def _spans(n: int, block: int) -> list[tuple[int, int]]:
+    """Consecutive ``(lo, hi)`` of ``block`` samples (at least 2) covering ``0 .. n - 1``, none of one
+    sample: a last block of one joins the one before. (The calibration's ``(N, 3) @ (3, 3)`` gives a
+    row of a one-row product other last bits than the same row of a longer one: BLAS's vector path.)
+    """
+    step = max(2, int(block))
+    spans = [(lo, min(lo + step, n)) for lo in range(0, n, step)]
+    if len(spans) > 1 and spans[-1][1] - spans[-1][0] == 1:
+        spans[-2:] = [(spans[-2][0], n)]
+    return spans
 
 
 def _check_times(t: np.ndarray, spans: list[tuple[int, int]], where: str) -> None:
