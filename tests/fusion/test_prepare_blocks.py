@@ -26,7 +26,9 @@ def _prepare_whole(recording: Recording, calibration: Calibration | None = None)
     where = recording.info.session or "recording"
     n = len(recording)
     if n < 2:
-        raise FusionError("recording too short to fuse", where=where, expected="at least 2 samples", found=f"{n}")
+        raise FusionError(
+            "recording too short to fuse", where=where, expected="at least 2 samples", found=f"{n}"
+        )
     t = np.asarray(recording.time_ns, dtype=np.int64)
     d = np.diff(t)
     if (d <= 0).any():

@@ -151,8 +151,8 @@ def prepare_inputs(
 
 def _spans(n: int, block: int) -> list[tuple[int, int]]:
     """Consecutive ``(lo, hi)`` of ``block`` samples (at least 2) covering ``0 .. n - 1``, none of one
-    sample: a last block of one joins the one before. (The calibration's ``(N, 3) @ (3, 3)`` gives a
-    row of a one-row product other last bits than the same row of a longer one: BLAS's vector path.)
+    sample: a last block of one joins the one before (the calibration's ``(N, 3) @ (3, 3)`` gives
+    a one-row product other last bits than the same row of a longer one: BLAS's vector path).
     """
     step = max(2, int(block))
     spans = [(lo, min(lo + step, n)) for lo in range(0, n, step)]
@@ -175,9 +175,7 @@ def _check_times(t: np.ndarray, spans: list[tuple[int, int]], where: str) -> Non
             )
 
 
-def _check_finite(
-    a: np.ndarray, name: str, t: np.ndarray, spans: list[tuple[int, int]], where: str
-) -> None:
+def _check_finite(a: np.ndarray, name: str, t: np.ndarray, spans: list[tuple[int, int]], where: str) -> None:
     """Every row of ``a`` (acc or gyr) finite, block by block; the error names the first bad sample
     and counts them all (as on the whole array).
     """
@@ -530,7 +528,8 @@ def fuse_to_file(
 
     def inputs() -> FusionInputs:
         """The filters' inputs, prepared once for every filter of the run (the first filter's
-        errors are the run's: every filter would raise the same)."""
+        errors are the run's: every filter would raise the same).
+        """
         if not prepared:
             prepared.append(prepare_inputs(recording, calibration))
         return prepared[0]
