@@ -1,7 +1,7 @@
 """Large arrays kept in memory or, above a size, in a memory-mapped temporary file whose pages are
 released as the stages are done with them (:class:`_Store`; issue 15 item 1): the smoother's passes
 and prepared inputs (:mod:`omotion.fusion.smoother`), the recording of ``omotion run``
-(:mod:`omotion.runinput`).
+(:mod:`omotion.runinput`), the filters' calibrated inputs (``omotion.fusion.api.prepare_inputs``).
 
 The file is created unlinked (``tempfile.TemporaryFile``) in :data:`SPILL_DIR` (``$TMPDIR`` when
 None) and mapped ``MAP_SHARED``: it has no name from the start, so nothing is left behind on an
@@ -171,12 +171,12 @@ def release_resting() -> None:
 
 
 def done_with_rows(inputs: object, lo: int, hi: int, *, first: bool = False) -> None:
-    """An online filter's block ``lo .. hi - 1`` is done: the rows of ``inputs``' ``acc``, ``gyr``
-    and ``mag`` (the run's recording, when spilled) leave the process's memory; with ``first``
-    every row does (what the inputs' checks read whole before the first block,
-    ``omotion.fusion.api.prepare_inputs``). A no-op for arrays in memory.
+    """An online filter's block ``lo .. hi - 1`` is done: the rows of ``inputs``' ``acc``, ``gyr``,
+    ``mag`` and ``dt_s`` (the run's recording or its calibrated copies, when spilled) leave the
+    process's memory; with ``first`` every row does (what was read whole before the first block).
+    A no-op for arrays in memory.
     """
-    for name in ("acc", "gyr", "mag"):
+    for name in ("acc", "gyr", "mag", "dt_s"):
         a = getattr(inputs, name, None)
         if isinstance(a, np.ndarray):
             release_rows(a, 0 if first else lo, None if first else hi)
