@@ -116,3 +116,38 @@ def test_a_full_disk_is_an_error_before_the_work_not_a_sigbus(tmp_path):
         assert list(d.iterdir()) == []
     finally:
         subprocess.run(["umount", "-l", str(d)], capture_output=True)
+
+
+def test_released_behind_keeps_the_values_of_a_kernel_reading_and_writing(spill_dir, monkeypatch):
+    """A GIL-free numba kernel reads two spilled arrays and writes three while a helper thread drops
+    their pages every 0.1 ms: the same values as in memory, and at the end the pages are out.
+    """
+    from omotion.fusion import _smoother_kernels as K
+
+    rng = np.random.default_rng(2)
+    n = 400_000
+    acc, mag = rng.standard_normal((n, 3)), 40 * rng.standard_normal((n, 3))
+    mag[::7] = np.nan
+    want = np.empty(n), np.empty(n), np.empty(n, dtype=np.bool_)
+    K.mag_ref_kernel(acc, mag, *want)
+    monkeypatch.setattr(_spill, "SPILL_BYTES", 0)
+    f8, b1 = np.dtype(np.float64), np.dtype(np.bool_)
+    st = _spill._Store(
+        {"acc": ((n, 3), f8), "mag": ((n, 3), f8), "mn": ((n,), f8), "dip": ((n,), f8), "ok": ((n,), b1)}
+    )
+    a = st.arrays
+    a["acc"][:], a["mag"][:] = acc, mag
+    st.release(0, n)
+    for _ in range(3):
+        with _spill.released_behind(*a.values(), None, np.zeros(3), period_s=1e-4):
+            K.mag_ref_kernel(a["acc"], a["mag"], a["mn"], a["dip"], a["ok"])
+        for got, w in zip((a["mn"], a["dip"], a["ok"]), want, strict=True):
+            assert np.array_equal(got.view(np.uint8), w.view(np.uint8))
+        assert np.array_equal(a["acc"], acc) and np.array_equal(a["mag"].view(np.uint8), mag.view(np.uint8))
+    st.release(0, n)  # what the comparisons read
+    mm = _spill._mapping(a["acc"])
+    with _spill.released_behind(a["acc"]):
+        _ = a["acc"].sum()
+    assert resident_kb(np.frombuffer(mm, np.uint8).__array_interface__["data"][0]) < 64 * 4  # a few pages
+    with _spill.released_behind(np.ones(3)):  # nothing spilled: no thread, nothing done
+        pass

@@ -13,10 +13,13 @@ memory on a machine without swap; :meth:`_Store.release` drops a range of them f
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import mmap
 import tempfile
+import threading
 import weakref
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -180,3 +183,39 @@ def done_with_rows(inputs: object, lo: int, hi: int, *, first: bool = False) -> 
         a = getattr(inputs, name, None)
         if isinstance(a, np.ndarray):
             release_rows(a, 0 if first else lo, None if first else hi)
+
+
+@contextlib.contextmanager
+def released_behind(*arrays: np.ndarray | None, period_s: float = 0.05) -> Iterator[None]:
+    """While the ``with`` block runs, a helper thread drops the pages of ``arrays`` (those in a
+    mapping of this module; the others are ignored) from the process every ``period_s`` seconds,
+    and once more at the end: a step that streams whole spilled arrays (a numba kernel over the
+    recording, a check reading it whole) then holds what it touched in the last period, not every
+    page it has read or written.
+
+    Any moment is safe for the values: on a shared file mapping ``MADV_DONTNEED`` drops the
+    process's mapping of a page, not the page (it stays in the page cache and the file, written or
+    not), and a later read or write faults the same page back in (tests/test_spill.py: a kernel
+    reading and writing spilled arrays under a releasing thread gives the same values). What it
+    costs is a minor fault per page touched again after a release (a few µs a MB).
+    """
+    spilled = [a for a in arrays if a is not None and a.ndim > 0 and _mapping(a) is not None]
+    if not spilled or not hasattr(mmap, "MADV_DONTNEED"):
+        yield
+        return
+    stop = threading.Event()
+
+    def loop() -> None:
+        while not stop.wait(period_s):
+            for a in spilled:
+                release_rows(a)
+
+    helper = threading.Thread(target=loop, name="omotion-release", daemon=True)
+    helper.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        helper.join()
+        for a in spilled:
+            release_rows(a)

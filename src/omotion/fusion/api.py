@@ -126,7 +126,8 @@ def prepare_inputs(
     # the sensors measure what their units say (gravity at rest; the gyroscope turns as gravity does)
     from .sensor_check import require_sensors
 
-    require_sensors(calibrated)
+    with _spill.released_behind(calibrated.acc, calibrated.gyr):  # it reads them whole
+        require_sensors(calibrated)
     gyr = np.asarray(calibrated.gyr, dtype=float)
     acc = np.asarray(calibrated.acc, dtype=float)
     mag = None if calibrated.mag is None else np.asarray(calibrated.mag, dtype=float)

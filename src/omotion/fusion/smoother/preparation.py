@@ -8,6 +8,7 @@ the tests compare them with.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 from concurrent.futures import ThreadPoolExecutor
@@ -15,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..._spill import _Store, release_rows
+from ..._spill import _Store, release_rows, released_behind
 from ...conventions import DEG, STANDARD_GRAVITY, quat_from_euler, xyzw_to_wxyz
 from ...errors import FusionError
 from .. import _smoother_kernels as K
@@ -294,6 +295,8 @@ def _field_refs(
     """
     if not has_mag:
         return float("nan"), float("nan")
+    if inputs.mag_field_ut is not None and inputs.mag_dip_deg is not None:
+        return float(inputs.mag_field_ut), float(inputs.mag_dip_deg)  # both given: no medians to take
     n = len(acc)
     mn = np.empty(n)
     dip = np.empty(n)
@@ -306,7 +309,19 @@ def _field_refs(
 
 
 def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
-    """Derive the kernel inputs (rest flags, acc variances, references, initial state)."""
+    """Derive the kernel inputs (rest flags, acc variances, references, initial state).
+
+    Each step reads the inputs whole; when they are spilled (``omotion run`` of a long session:
+    the calibrated copies of ``omotion.fusion.api.prepare_inputs``, the recording) their pages, and
+    those of the prepared acc and its variances, are dropped behind the steps as they go
+    (:func:`omotion._spill.released_behind`) and again after each step.
+    """
+    with contextlib.ExitStack() as releasing:
+        releasing.enter_context(released_behind(inputs.acc, inputs.gyr, inputs.mag, inputs.dt_s))
+        return _prepare(inputs, params, releasing)
+
+
+def _prepare(inputs: FusionInputs, params: SmootherParams, releasing: contextlib.ExitStack) -> Prepared:
     n = _check_inputs(inputs)
     fs = float(inputs.sample_rate_hz)
     gyr = np.ascontiguousarray(inputs.gyr, dtype=float)
@@ -333,7 +348,9 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     done_with_inputs()  # what the checks above and the inputs' preparation read
     rest = detect_rest(gyr, acc, fs, params)
     done_with_inputs()
-    an = _norm3(acc)
+    an = np.empty(n)
+    for lo in range(0, n, 1 << 16):  # in blocks: no whole-length temporaries (the same values)
+        an[lo : lo + (1 << 16)] = _norm3(acc[lo : lo + (1 << 16)])
     if not (an > 0).any():
         raise FusionError(
             "the accelerometer reads 0 in every sample",
@@ -349,6 +366,7 @@ def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
     tilt_own = (p.tilt_acc_motion_ms2, p.tilt_acc_lever_arm_m) != (p.acc_motion_ms2, p.acc_lever_arm_m)
     f8 = np.dtype(np.float64)
     kept = _Store({"acc": ((n, 3), f8), "var": ((n,), f8), "var_tilt": ((n if tilt_own else 0,), f8)})
+    releasing.enter_context(released_behind(*kept.arrays.values()))  # its pages too, as written
     use_all = np.ones(n, dtype=bool)
     # every sample enters the acc averages: leaving out the large ones would bias the mean of the
     # linear acceleration, which is what averages to zero
