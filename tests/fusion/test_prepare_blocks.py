@@ -209,3 +209,34 @@ def test_fuse_to_file_prepares_once(monkeypatch, tmp_path):
     rec = _recording()
     out = api.fuse_to_file(rec, tmp_path / "f.mcap", filters=["smoother", "paper", "madgwick"])
     assert len(calls) == 1 and set(out.orientations) == {"smoother", "paper", "madgwick"}
+
+
+def _still_sums_whole(t: np.ndarray, acc: np.ndarray, bin_ns: int):
+    """The sensor check's per-bin count and sums before the blocks (session 8), the reference."""
+    idx = (t - t[0]) // bin_ns
+    nb = int(idx[-1]) + 1
+    cnt = np.bincount(idx, minlength=nb).astype(float)
+    s1 = np.column_stack([np.bincount(idx, acc[:, j], minlength=nb) for j in range(3)])
+    s2 = np.column_stack([np.bincount(idx, acc[:, j] * acc[:, j], minlength=nb) for j in range(3)])
+    return cnt, s1, s2, idx
+
+
+@pytest.mark.parametrize("block", [1, 3, 10, 97, 1 << 16])
+@pytest.mark.parametrize("bin_ns", [10_000_000, 100_000_000, 3_000_000_000])
+def test_sensor_check_bins_in_blocks_equal_the_whole(block, bin_ns):
+    """Bins of 1, 10 and 300 samples (longer than a block too), jittered times with a gap (empty
+    bins): the count and sums bit for bit, and each bin's first sample as the whole index's.
+    """
+    from omotion.fusion import sensor_check as sc
+
+    rng = np.random.default_rng(5)
+    n = 3000
+    t = np.cumsum(rng.integers(5_000_000, 15_000_000, n)).astype(np.int64)
+    t[1500:] += 7_000_000_000  # a gap of 7 s
+    acc = rng.standard_normal((n, 3)) * 3 + [0, 0, 9.81]
+    want = _still_sums_whole(t, acc, bin_ns)
+    got = sc._bin_sums(t, acc, bin_ns, block=block)
+    for g, w in zip(got, want[:3], strict=True):
+        assert g.shape == w.shape and np.array_equal(g.view(np.uint64), w.view(np.uint64))
+    for b in (0, 1, 5, int(want[3][-1]), int(want[3][-1]) + 1, len(want[0]) // 2):
+        assert sc._bin_start(t, b, bin_ns) == int(np.searchsorted(want[3], b))

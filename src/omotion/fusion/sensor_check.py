@@ -49,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from .._spill import release_rows
 from ..config import find_config, load_toml, reject_unknown_keys
 from ..conventions import (
     NS_PER_S,
@@ -168,16 +169,15 @@ def _still_poses(rec: Recording, p: SensorCheckParams) -> tuple[list[tuple[int, 
     """Sample spans ``(lo, hi)`` of the still poses, their gravity directions (K, 3), gravity's norm."""
     t = np.asarray(rec.time_ns, dtype=np.int64)
     acc = np.asarray(rec.acc, dtype=float)
-    idx = (t - t[0]) // max(int(p.bin_s * NS_PER_S), 1)
-    nb = int(idx[-1]) + 1
-    cnt = np.bincount(idx, minlength=nb).astype(float)
+    bin_ns = max(int(p.bin_s * NS_PER_S), 1)
+    cnt, s1, s2 = _bin_sums(t, acc, bin_ns)
+    nb = len(cnt)
     c = np.maximum(cnt, 1.0)
     mean = np.empty((nb, 3))
     var = np.empty((nb, 3))
-    for j in range(3):  # column by column: no (N, 3) temporaries
-        col = acc[:, j]
-        mean[:, j] = np.bincount(idx, col, minlength=nb) / c
-        var[:, j] = np.bincount(idx, col * col, minlength=nb) / c - mean[:, j] ** 2
+    for j in range(3):
+        mean[:, j] = s1[:, j] / c
+        var[:, j] = s2[:, j] / c - mean[:, j] ** 2
     norm = np.sqrt((mean * mean).sum(axis=1))
     filled = cnt >= 3
     if not filled.any():
@@ -197,10 +197,51 @@ def _still_poses(rec: Recording, p: SensorCheckParams) -> tuple[list[tuple[int, 
     for a, b in zip(starts[keep], ends[keep], strict=True):
         v = (mean[a:b] * cnt[a:b, None]).sum(axis=0)
         dirs.append(v / np.linalg.norm(v))
-        spans.append((int(np.searchsorted(idx, a)), int(np.searchsorted(idx, b))))
+        spans.append((_bin_start(t, a, bin_ns), _bin_start(t, b, bin_ns)))
     if spans:
         g_ref = float(np.median(norm[still]))
     return spans, np.asarray(dirs).reshape(-1, 3), g_ref
+
+
+def _bin_start(t: np.ndarray, b: int, bin_ns: int) -> int:
+    """The first sample of bin ``b`` or later (bins of ``bin_ns`` from ``t[0]``)."""
+    return int(np.searchsorted(t, t[0] + b * bin_ns, side="left"))
+
+
+def _bin_sums(
+    t: np.ndarray, acc: np.ndarray, bin_ns: int, block: int = 1 << 16
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per bin of ``bin_ns`` from ``t[0]``: the sample count (float), the sums of acc (nb, 3) and of
+    its squares (nb, 3). ``np.bincount`` over blocks of about ``block`` samples cut at a bin's start:
+    every bin is summed in one call in sample order from 0, so the sums are those of one call over
+    the whole (the same numbers), without the whole's bin index and column temporaries (8-16 B a
+    sample); a spilled ``acc``'s rows leave the process's memory behind each block.
+    """
+    n = len(t)
+    nb = int((t[-1] - t[0]) // bin_ns) + 1
+    cnt = np.zeros(nb)
+    s1 = np.zeros((nb, 3))
+    s2 = np.zeros((nb, 3))
+    lo = 0
+    while lo < n:
+        hi = n
+        if lo + block < n:
+            b = int((t[lo + block] - t[0]) // bin_ns)
+            hi = _bin_start(t, b, bin_ns)
+            if hi <= lo:  # one bin longer than the block: the whole bin
+                hi = _bin_start(t, b + 1, bin_ns)
+        idx = (t[lo:hi] - t[0]) // bin_ns
+        b0 = int(idx[0])
+        idx -= b0
+        m = int(idx[-1]) + 1
+        cnt[b0 : b0 + m] = np.bincount(idx, minlength=m)
+        for j in range(3):  # column by column: no (N, 3) temporaries
+            col = acc[lo:hi, j]
+            s1[b0 : b0 + m, j] = np.bincount(idx, col, minlength=m)
+            s2[b0 : b0 + m, j] = np.bincount(idx, col * col, minlength=m)
+        release_rows(acc, lo, hi)
+        lo = hi
+    return cnt, s1, s2
 
 
 def _turn(t_ns: np.ndarray, w: np.ndarray) -> np.ndarray:
