@@ -298,6 +298,7 @@ def _passes(
         def nis_of(lo: int, hi: int, ep: dict[str, np.ndarray]) -> None:
             # the normalised innovation squared per epoch (the σ rule's consistency statistic)
             nis[lo:hi] = epoch_nis(ep["innov"][lo:hi], ep["sinv"][lo:hi])
+            out.release(lo, hi, ("nis",))  # written: out of the process's memory (spilled only)
 
         fw = _forward_arrays(prx, _STORE_COV_DTYPE, per_sample=full or not smooth, after_chunk=nis_of)
         corr = None
@@ -309,6 +310,7 @@ def _passes(
 
             def correction(lo: int, hi: int) -> None:
                 corr[lo:hi] = heading_difference_rad(fw["q"][k_ep[lo:hi]], fw["qe"][lo:hi])
+                out.release(lo, hi, ("cov_ep", "hc"))  # this chunk's results, written
 
             # in place: fw["q"], fw["b"] are not used afterwards
             bw = _backward_arrays(
