@@ -140,8 +140,10 @@ only its window (rings). ``fuse_to_file`` takes the record block by block
 (the default) each block is made from the passes' arrays in one sweep (the sample delay's advance,
 the composition, the angles, the covariance, σ, flags, diagnostics), nothing of the output whole;
 with them on the quaternion and angles are made whole first (they need them). When the recording
-itself is spilled (``omotion run``: :mod:`omotion.runinput`), the stage drops the pages of the
-inputs it has read, step by step. What stays in memory per sample: the rest and acc-rejected flags
+itself is spilled (``omotion run``: :mod:`omotion.runinput`; its calibrated copies,
+``omotion.fusion.api.prepare_inputs``), the stage drops the pages of the inputs it has read, step
+by step, and during the preparation's whole-array steps a helper thread drops them behind the
+kernels (``omotion._spill.released_behind``). What stays in memory per sample: the rest and acc-rejected flags
 (1 B each). Measured: ``docs/decisions.md``, "The smoother's stage in bounded memory".
 Not a block-by-block (online) filter: the backward pass needs every later epoch and the preparation
 uses centred windows and whole-recording medians (gravity, field reference, gyro bias of the acc
