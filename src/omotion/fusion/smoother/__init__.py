@@ -140,8 +140,10 @@ only its window (rings). ``fuse_to_file`` takes the record block by block
 (the default) each block is made from the passes' arrays in one sweep (the sample delay's advance,
 the composition, the angles, the covariance, σ, flags, diagnostics), nothing of the output whole;
 with them on the quaternion and angles are made whole first (they need them). When the recording
-itself is spilled (``omotion run``: :mod:`omotion.runinput`), the stage drops the pages of the
-inputs it has read, step by step. What stays in memory per sample: the rest and acc-rejected flags
+itself is spilled (``omotion run``: :mod:`omotion.runinput`; its calibrated copies,
+``omotion.fusion.api.prepare_inputs``), the stage drops the pages of the inputs it has read, step
+by step, and during the preparation's whole-array steps a helper thread drops them behind the
+kernels (``omotion._spill.released_behind``). What stays in memory per sample: the rest and acc-rejected flags
 (1 B each). Measured: ``docs/decisions.md``, "The smoother's stage in bounded memory".
 Not a block-by-block (online) filter: the backward pass needs every later epoch and the preparation
 uses centred windows and whole-recording medians (gravity, field reference, gyro bias of the acc
@@ -298,6 +300,7 @@ def _passes(
         def nis_of(lo: int, hi: int, ep: dict[str, np.ndarray]) -> None:
             # the normalised innovation squared per epoch (the σ rule's consistency statistic)
             nis[lo:hi] = epoch_nis(ep["innov"][lo:hi], ep["sinv"][lo:hi])
+            out.release(lo, hi, ("nis",))  # written: out of the process's memory (spilled only)
 
         fw = _forward_arrays(prx, _STORE_COV_DTYPE, per_sample=full or not smooth, after_chunk=nis_of)
         corr = None
@@ -309,6 +312,7 @@ def _passes(
 
             def correction(lo: int, hi: int) -> None:
                 corr[lo:hi] = heading_difference_rad(fw["q"][k_ep[lo:hi]], fw["qe"][lo:hi])
+                out.release(lo, hi, ("cov_ep", "hc"))  # this chunk's results, written
 
             # in place: fw["q"], fw["b"] are not used afterwards
             bw = _backward_arrays(
