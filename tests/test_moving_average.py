@@ -113,8 +113,11 @@ def test_refusals_name_the_argument():
 
 
 def test_the_calibration_uses_it_not_scipy_ndimage():
-    """The rest detection and the consistency check call this module's function (one owner)."""
-    from omotion.calibration import consistency, gyro
+    """The consistency check calls this module's function (one owner); the rest detection its blocked
+    form (``omotion.calibration.blocks.MovingMean``, the same arithmetic with the running sum carried
+    from block to block: tests/calibration/test_blocks.py), not scipy.ndimage.
+    """
+    from omotion.calibration import blocks, consistency, gyro
 
-    assert gyro.uniform_filter1d is uniform_filter1d
+    assert gyro.MovingMean is blocks.MovingMean
     assert consistency.uniform_filter1d is uniform_filter1d

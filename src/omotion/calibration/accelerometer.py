@@ -38,10 +38,11 @@ from typing import Any
 
 import numpy as np
 
-from ..conventions import NS_PER_S
+from .._spill import release_rows
 from ..errors import CalibrationError
 from ..records import AccCalibration, Calibration, Recording
 from ..spans import runs
+from .blocks import seconds
 from .params import AccFitParams
 
 __all__ = ["static_positions", "fit_accelerometer", "correction_matrix", "describe"]
@@ -89,18 +90,19 @@ def static_positions(
     positions : (M, 3) m/s²; counts : (M,) samples per position; spans : M ``[start_s, end_s]``.
     """
     acc = np.asarray(recording.acc, dtype=float)
-    t = (np.asarray(recording.time_ns) - recording.time_ns[0]) / NS_PER_S
-    w = max(1, int(round(0.25 * recording.sample_rate_hz))) if len(t) > 1 else 1
+    time_ns = np.asarray(recording.time_ns)
+    w = max(1, int(round(0.25 * recording.sample_rate_hz))) if len(time_ns) > 1 else 1
     cos_max = np.cos(np.deg2rad(max_change_deg))
     pos, cnt, spans = [], [], []
 
     def keep(s: int, e: int) -> None:
         seg = acc[s:e]
         seg = seg[np.isfinite(seg).all(axis=1)]
-        if len(seg) >= 2 and t[e - 1] - t[s] >= min_duration_s:
+        t0, t1 = seconds(time_ns, s), seconds(time_ns, e - 1)
+        if len(seg) >= 2 and t1 - t0 >= min_duration_s:
             pos.append(seg.mean(axis=0))
             cnt.append(len(seg))
-            spans.append([round(float(t[s]), 4), round(float(t[e - 1]), 4)])
+            spans.append([round(float(t0), 4), round(float(t1), 4)])
 
     for s, e in zip(*runs(rest_mask), strict=True):
         seg = acc[s:e]
@@ -120,6 +122,7 @@ def static_positions(
                     break
             keep(s + start, s + stop)
             start = stop
+        release_rows(acc, s, e)  # the segment's pages out of the process (a spilled recording)
     return np.reshape(np.array(pos, dtype=float), (-1, 3)), np.array(cnt, dtype=int), spans
 
 

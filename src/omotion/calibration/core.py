@@ -8,9 +8,11 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from .._memory import trim
 from ..errors import CalibrationError
 from ..records import AccCalibration, Calibration, MagCalibration, Recording
 from .accelerometer import fit_accelerometer, static_positions
+from .blocks import calibrated_norms, release, selected_rows
 from .consistency import Decision, fit_consistent, held_out_decision
 from .gate import evaluate_gate
 from .gyro import check_accelerometer, detect_rest, estimate_gyro_bias
@@ -173,24 +175,28 @@ def calibrate(
             coverage_pct=None if cov is None else float(cov),
         )
         mag = dataclasses.replace(mag, metrics=k)
-    if sweep is not None and recording.has_mag:
-        m = np.asarray(recording.mag, dtype=float)
-        ok = np.isfinite(m).all(axis=1)
-        n = norm3(mag.apply(m[ok]))
+    # the session's finite samples under the sweep's fit, block by block (a day-long session); none:
+    # the session has no magnetometer (``recording.has_mag`` false, which would read it whole)
+    n = calibrated_norms(recording.mag, mag) if sweep is not None and recording.mag is not None else ()
+    if len(n):
+        mean, std = float(n.mean()), float(100.0 * n.std() / mag.field_ut)
+        n -= mag.field_ut
+        np.square(n, out=n)  # (n - B) ** 2 in place: ``** 2`` is ``np.square``
         mag = dataclasses.replace(
             mag,
             metrics=dataclasses.replace(
                 mag.metrics,
-                session_norm_mean_ut=float(n.mean()),
-                session_norm_std_pct=float(100.0 * n.std() / mag.field_ut),
-                session_residual_ut=float(np.sqrt(np.mean((n - mag.field_ut) ** 2))),
+                session_norm_mean_ut=mean,
+                session_norm_std_pct=std,
+                session_residual_ut=float(np.sqrt(np.mean(n))),
             ),
         )
+        del n
     acc_check = check_accelerometer(recording, rest[0], p.gate)
     acc, acc_text = _fit_acc(recording, rest[0], sweep, p)
     acc_check = dataclasses.replace(acc_check, calibration=acc_text)
     if acc is not None and acc_check.rest_samples:
-        n = norm3(acc.apply(np.asarray(recording.acc, dtype=float)[rest[0]]))
+        n = norm3(acc.apply(selected_rows(recording.acc, rest[0])))
         acc_check = dataclasses.replace(
             acc_check,
             calibrated_norm_error_pct=float(
@@ -215,6 +221,10 @@ def calibrate(
     }
     provenance["accelerometer_params"] = dataclasses.asdict(p.acc)
     provenance["consistency_params"] = dataclasses.asdict(p.consistency)
+    # a spilled recording (omotion.runinput): what the steps above read leaves the process's memory,
+    # and the heap the blocks' temporaries freed goes back to the OS (omotion._memory.trim)
+    release(recording.acc, recording.gyr, recording.mag)
+    trim()
     return Calibration(
         mag=mag,
         gyro_bias_rad_s=bias,

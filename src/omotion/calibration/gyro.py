@@ -4,61 +4,86 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..conventions import NS_PER_S, STANDARD_GRAVITY
-from ..moving_average import uniform_filter1d
+from .._spill import release_rows
+from ..conventions import STANDARD_GRAVITY
 from ..records import Recording
 from ..spans import runs
+from .blocks import MovingMean, RowSum, seconds, selected_rows, spans
 from .metrics import AccCheck, GyroCheck
 from .params import GateThresholds, RestParams
 
 
-def _moving_std(x: np.ndarray, w: int) -> np.ndarray:
-    """Centred moving standard deviation over ``w`` samples, per column, (N, 3) (the whole-array form;
-    :func:`detect_rest` computes the same numbers one column at a time, :func:`_quiet_columns`).
-    """
-    x = x - np.nanmean(x, axis=0)
-    m = uniform_filter1d(x, w, axis=0, mode="nearest")
-    m2 = uniform_filter1d(x * x, w, axis=0, mode="nearest")
-    return np.sqrt(np.maximum(m2 - m * m, 0.0))
+def _quiet(
+    gyr: np.ndarray, acc: np.ndarray, w: int, p: RestParams, block: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The quiet samples and the finite ones, (N,) bool each: for ``g``, ``a`` the rows of ``gyr``,
+    ``acc`` with the non-finite ones (in either) as zeros, a sample is quiet when the centred moving
+    std over ``w`` samples of every column of ``g`` and ``a`` (about the column's mean) is below
+    ``p.gyr_std_max_rad_s`` / ``p.acc_std_max_m_s2``, the norm of the moving mean of ``g`` below
+    ``p.gyr_mean_max_rad_s``, and no sample in its window is non-finite.
 
-
-def _quiet_columns(
-    x: np.ndarray, finite: np.ndarray, w: int, std_max: float, rate: np.ndarray | None = None
-) -> np.ndarray:
-    """``(_moving_std(g, w) < std_max).all(axis=1)`` for ``g = where(finite, x, 0)``, one column at a
-    time: the same arithmetic (the column means as ``nanmean(g, axis=0)`` sums them, row after row;
-    ``uniform_filter1d`` filters each column as its own line either way), so the same booleans, with
-    (N,) float64 temporaries instead of (N, 3) ones (~48 B a sample at the peak instead of ~170:
-    1.45 GB at 24 h, 100 Hz). With ``rate`` ((N,) float64, zeros), adds the square of each column's
-    moving mean of ``g`` to it (``norm(uniform_filter1d(g), axis=1)**2`` before the root).
+    Two passes of ``block`` rows over the recording, each block's pages released behind it
+    (:mod:`omotion.calibration.blocks`): the column means (the rows summed in order, as
+    ``nanmean(g, axis=0)`` sums them), then the moving averages, one column at a time, with their
+    running sums carried from block to block. The same numbers as the whole-array arithmetic
+    (``uniform_filter1d`` of each (N,) column; ``tests/calibration/test_blocks.py``) with a
+    block's temporaries instead of (N,) ones (~1.1 GB at 24 h, 100 Hz).
     """
-    n = len(x)
-    # nanmean(g, axis=0) of g without NaN: the rows summed in order (numpy's reduction along axis 0),
-    # the non-finite rows as zeros (skipped: x + 0.0 is x)
-    mean = np.add.reduce(x, axis=0, where=finite[:, None], initial=0.0) / n
-    quiet = np.ones(n, dtype=bool)
-    for j in range(x.shape[1]):
-        g = np.where(finite, x[:, j], 0.0)
-        if rate is not None:
-            f = uniform_filter1d(g, w, mode="nearest")
-            rate += f * f
-            del f
-        g -= mean[j]
-        m = uniform_filter1d(g, w, mode="nearest")
-        np.multiply(g, g, out=g)
-        m2 = uniform_filter1d(g, w, mode="nearest")
-        del g
-        m2 -= m * m
-        np.maximum(m2, 0.0, out=m2)
-        np.sqrt(m2, out=m2)
-        quiet &= m2 < std_max
-    return quiet
+    n = len(gyr)
+    finite = np.empty(n, dtype=bool)
+    sum_g, sum_a = RowSum(gyr.shape[1]), RowSum(acc.shape[1])
+    for lo, hi in spans(n, block):
+        g, a = np.asarray(gyr[lo:hi], dtype=float), np.asarray(acc[lo:hi], dtype=float)
+        f = finite[lo:hi]
+        np.logical_and(np.isfinite(g).all(axis=1), np.isfinite(a).all(axis=1), out=f)
+        sum_g.add(g, f)
+        sum_a.add(a, f)
+        release_rows(gyr, lo, hi)
+        release_rows(acc, lo, hi)
+    mean_g, mean_a = sum_g.total / n, sum_a.total / n
+    all_finite = bool(finite.all())
+    # the moving means of g (for the rate), g - mean, (g - mean)^2, a - mean, (a - mean)^2, ~finite
+    mm = [MovingMean(n, w) for _ in range(16)]
+    quiet = np.empty(n, dtype=bool)
+    for lo, hi in spans(n, block):
+        c0, c1 = mm[0].window(lo, hi)
+        fin = finite[c0:c1]
+        q = fin[lo - c0 : hi - c0].copy()
+        rate = np.zeros(hi - lo)
+        k = 0
+        sensors = ((gyr, mean_g, p.gyr_std_max_rad_s, True), (acc, mean_a, p.acc_std_max_m_s2, False))
+        for x, mean, std_max, with_rate in sensors:
+            chunk = np.asarray(x[c0:c1], dtype=float)
+            for j in range(chunk.shape[1]):
+                g = np.where(fin, chunk[:, j], 0.0)
+                if with_rate:
+                    f = mm[k].block(g, c0, lo, hi)
+                    k += 1
+                    rate += f * f
+                g -= mean[j]
+                m = mm[k].block(g, c0, lo, hi)
+                np.multiply(g, g, out=g)
+                m2 = mm[k + 1].block(g, c0, lo, hi)
+                k += 2
+                m2 -= m * m
+                np.maximum(m2, 0.0, out=m2)
+                np.sqrt(m2, out=m2)
+                q &= m2 < std_max
+        q &= np.sqrt(rate, out=rate) < p.gyr_mean_max_rad_s
+        if not all_finite:  # a window touching a non-finite sample is not quiet
+            q &= mm[15].block((~fin).astype(float), c0, lo, hi) == 0
+        quiet[lo:hi] = q
+        release_rows(gyr, c0, c1)
+        release_rows(acc, c0, c1)
+    return quiet, finite
 
 
 Spans = tuple[tuple[float, float], ...]
 
 
-def detect_rest(recording: Recording, params: RestParams | None = None) -> tuple[np.ndarray, Spans]:
+def detect_rest(
+    recording: Recording, params: RestParams | None = None, *, block: int | None = None
+) -> tuple[np.ndarray, Spans]:
     """Samples at rest, from gyroscope and accelerometer variance.
 
     Parameters
@@ -93,33 +118,21 @@ def detect_rest(recording: Recording, params: RestParams | None = None) -> tuple
         return np.zeros(n, dtype=bool), ()
     rate = recording.sample_rate_hz
     w = max(3, int(round(p.window_s * rate)))
-    gyr = np.asarray(recording.gyr, dtype=float)
-    acc = np.asarray(recording.acc, dtype=float)
-    finite = np.isfinite(gyr).all(axis=1) & np.isfinite(acc).all(axis=1)
-    # column by column (_quiet_columns): the whole-array form's numbers with a third of its memory
-    rate_sq = np.zeros(n)
-    quiet = _quiet_columns(gyr, finite, w, p.gyr_std_max_rad_s, rate=rate_sq)
-    quiet &= _quiet_columns(acc, finite, w, p.acc_std_max_m_s2)
-    quiet &= np.sqrt(rate_sq, out=rate_sq) < p.gyr_mean_max_rad_s
-    del rate_sq
-    quiet &= finite
-    # a window touching a non-finite sample is not quiet
-    if not finite.all():
-        quiet &= uniform_filter1d((~finite).astype(float), w, mode="nearest") == 0
+    quiet = _quiet(recording.gyr, recording.acc, w, p, block)[0]
     starts, stops = runs(quiet)
-    t = (recording.time_ns - recording.time_ns[0]) / NS_PER_S
+    time_ns = recording.time_ns
     mask = np.zeros(n, dtype=bool)
-    spans = []
+    found = []
     half = w // 2
     for s, e in zip(starts, stops, strict=True):
         # a sample is quiet when its centred window is: the half window at each end of a run may
         # reach into the motion's slow start or end, so it is left out (except at the recording's ends)
         s = s + half if s > 0 else s
         e = e - half if e < n else e
-        if e - s >= 2 and t[e - 1] - t[s] >= p.min_duration_s:
+        if e - s >= 2 and (t1 := seconds(time_ns, e - 1)) - (t0 := seconds(time_ns, s)) >= p.min_duration_s:
             mask[s:e] = True
-            spans.append((round(float(t[s]), 4), round(float(t[e - 1]), 4)))
-    return mask, tuple(spans)
+            found.append((round(float(t0), 4), round(float(t1), 4)))
+    return mask, tuple(found)
 
 
 def estimate_gyro_bias(
@@ -156,13 +169,16 @@ def estimate_gyro_bias(
     )
     if not mask.any():
         return np.zeros(3), GyroCheck(**check)
-    g = np.asarray(recording.gyr, dtype=float)
-    bias = g[mask].mean(axis=0)
-    noise = g[mask].std(axis=0).tolist()
+    # the rest samples only, gathered block by block (the recording's pages released behind)
+    g = selected_rows(recording.gyr, mask)
+    bias = g.mean(axis=0)
+    noise = g.std(axis=0).tolist()
     spread = None
     starts, stops = runs(mask)
     if len(starts) > 1:
-        seg = np.array([g[s:e].mean(axis=0) for s, e in zip(starts, stops, strict=True)])
+        # each segment's rows, consecutive in the selection in the order of the runs
+        ends = np.cumsum(stops - starts)
+        seg = np.array([g[e - (b - a) : e].mean(axis=0) for a, b, e in zip(starts, stops, ends, strict=True)])
         spread = seg.std(axis=0).tolist()
     return bias, GyroCheck(**check, noise_std_rad_s=noise, bias_std_rad_s=spread)
 
@@ -191,7 +207,7 @@ def check_accelerometer(
     rest = int(np.count_nonzero(rest_mask))
     if not rest:
         return AccCheck(rest_samples=0, tolerance_pct=th.acc_norm_tol_pct, flagged=False)
-    n = np.linalg.norm(np.asarray(recording.acc, dtype=float)[rest_mask], axis=1)
+    n = np.linalg.norm(selected_rows(recording.acc, rest_mask), axis=1)
     err = 100.0 * (float(n.mean()) - STANDARD_GRAVITY) / STANDARD_GRAVITY
     return AccCheck(
         rest_samples=rest,
