@@ -292,3 +292,53 @@ def test_a_spilled_recording_calibrates_the_same_and_leaves_no_pages(tmp_path, m
     assert calibrate(spilled, sweep=sweep).to_json() == want
     # the pages shared with the arrays' first and last rows may stay (release_rows: whole pages only)
     assert all(resident_kb(addr[k]) <= 8 for k in addr), {k: resident_kb(a) for k, a in addr.items()}
+
+
+def _check_stored_whole(recording, stored, params):
+    """check_stored's numbers on whole arrays (the form before issue 15): field deviation %, norm
+    std %, dip deviation, samples.
+    """
+    from omotion.calibration.metrics import dip_angles_deg
+    from omotion.conventions import STANDARD_GRAVITY
+
+    pm = params.mag
+    m = np.asarray(recording.mag, dtype=float)
+    ok = np.isfinite(m).all(axis=1)
+    b = float(stored.mag.field_ut)
+    M = stored.mag.apply(m[ok])
+    n = norm3(M)
+    acc = np.asarray(recording.acc, dtype=float)[ok]
+    gyr = np.asarray(recording.gyr, dtype=float)[ok]
+    still = (np.abs(norm3(acc) - STANDARD_GRAVITY) < pm.dip_acc_tol_m_s2) & (
+        norm3(gyr) < pm.dip_max_gyr_rad_s
+    )
+    dip = float(np.mean(dip_angles_deg(M[still], acc[still])) - float(stored.mag.metrics.dip_deg))
+    return (
+        float(100.0 * (np.median(n) - b) / b),
+        float(100.0 * n.std() / b),
+        dip,
+        int(ok.sum()),
+        int(still.sum()),
+    )
+
+
+def test_check_stored_in_blocks_equals_the_whole_array_form(monkeypatch):
+    from calsim import make_sweep
+
+    from omotion.calibration import calibrate
+    from omotion.calibration.params import CalibrationParams
+    from omotion.calibration.store import check_stored
+
+    p = CalibrationParams()
+    stored = calibrate(make_sweep(3000, seed=25).recording, params=p)
+    rec = make_sweep(3000, seed=26, planar=True, session="SIM-knee").recording
+    mag = np.array(rec.mag, float)
+    mag[1:6] = np.nan  # blocks of 7: the first has two finite rows, rows 0 and 6
+    mag[8:14] = np.nan  # and the second one (7..13): row 7 alone
+    rec = dataclasses.replace(rec, mag=mag)
+    dev, std, dip, samples, still = _check_stored_whole(rec, stored, p)
+    assert still >= 10, "the session should have still samples for the dip"
+    for block in SIZES:
+        monkeypatch.setattr(blocks, "BLOCK_ROWS", _whole(len(rec), block))
+        got = check_stored(rec, stored, p)
+        assert (got.field_dev_pct, got.norm_std_pct, got.dip_dev_deg, got.samples) == (dev, std, dip, samples)

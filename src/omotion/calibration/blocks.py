@@ -68,29 +68,40 @@ def selected_rows(a: np.ndarray, mask: np.ndarray, block: int | None = None) -> 
     return out
 
 
+def finite_rows(a: np.ndarray, block: int | None = None) -> np.ndarray:
+    """``np.isfinite(a).all(axis=1)`` of an (N, k) array, block by block with each block's pages
+    released behind it.
+    """
+    ok = np.empty(len(a), dtype=bool)
+    for lo, hi in spans(len(a), block):
+        ok[lo:hi] = np.isfinite(np.asarray(a[lo:hi], dtype=float)).all(axis=1)
+        release_rows(a, lo, hi)
+    return ok
+
+
+def applied(model: object, rows: np.ndarray) -> np.ndarray:
+    """``model.apply(rows)`` (a matrix product, BLAS) of some rows of a larger array, each row as it
+    is in the product of the whole: one row is computed as two (the row twice, the first kept), as the
+    product of a single row goes through another routine (gemv), whose sums can differ in the last
+    bit from the rows of a larger product.
+    """
+    if len(rows) == 1:
+        return model.apply(np.concatenate([rows, rows]))[:1]
+    return model.apply(rows)
+
+
 def calibrated_norms(mag: np.ndarray, model: object, block: int | None = None) -> np.ndarray:
     """``norm3(model.apply(m[ok]))`` for ``m = np.asarray(mag, dtype=float)`` and ``ok`` its finite
-    rows, (K,) float64, block by block with each block's pages released behind it.
-
-    ``model.apply`` is a matrix product (BLAS): a block of one row is computed as two (the row twice;
-    the first kept), as a product of one row goes through another routine (gemv), whose sums can
-    differ in the last bit from the rows of a larger product.
+    rows, (K,) float64, block by block with each block's pages released behind it (:func:`applied`).
     """
-    n = len(mag)
-    ok = np.empty(n, dtype=bool)
-    for lo, hi in spans(n, block):
-        ok[lo:hi] = np.isfinite(np.asarray(mag[lo:hi], dtype=float)).all(axis=1)
-        release_rows(mag, lo, hi)
+    ok = finite_rows(mag, block)
     out = np.empty(int(np.count_nonzero(ok)), dtype=float)
     k = 0
-    for lo, hi in spans(n, block):
+    for lo, hi in spans(len(mag), block):
         m = np.asarray(mag[lo:hi], dtype=float)[ok[lo:hi]]
-        c = len(m)
-        if c == 1:
-            out[k] = norm3(model.apply(np.concatenate([m, m])))[0]
-        elif c:
-            out[k : k + c] = norm3(model.apply(m))
-        k += c
+        if len(m):
+            out[k : k + len(m)] = norm3(applied(model, m))
+            k += len(m)
         release_rows(mag, lo, hi)
     return out
 

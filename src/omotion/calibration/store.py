@@ -32,9 +32,11 @@ from typing import Any
 import numpy as np
 
 from .._io import atomic_write
+from .._spill import release_rows
 from ..conventions import STANDARD_GRAVITY
 from ..errors import CalibrationError
 from ..records import Calibration, Recording
+from .blocks import applied, finite_rows, spans
 from .metrics import dip_angles_deg, norm3
 from .params import CalibrationParams
 
@@ -291,8 +293,8 @@ def check_stored(
         return StoredCheck(
             False, "the stored calibration has no magnetometer model", float("nan"), float("nan"), None, 0
         )
-    m = None if recording.mag is None else np.asarray(recording.mag, dtype=float)
-    ok = np.zeros(len(recording), dtype=bool) if m is None else np.isfinite(m).all(axis=1)
+    # block by block, each block's pages released behind it (a day-long session: omotion.runinput)
+    ok = np.zeros(len(recording), dtype=bool) if recording.mag is None else finite_rows(recording.mag)
     if ok.sum() < 10:
         return StoredCheck(
             False,
@@ -303,19 +305,35 @@ def check_stored(
             int(ok.sum()),
         )
     b = float(stored.mag.field_ut)
-    M = stored.mag.apply(m[ok])
-    n = norm3(M)
+    # the field norm of the finite samples under the stored model, and the field and specific force
+    # of the still ones among them (for the dip)
+    n = np.empty(int(ok.sum()))
+    still_m, still_a = [], []
+    k = 0
+    for lo, hi in spans(len(recording)):
+        sel = ok[lo:hi]
+        if sel.any():
+            M = applied(stored.mag, np.asarray(recording.mag[lo:hi], dtype=float)[sel])
+            acc = np.asarray(recording.acc[lo:hi], dtype=float)[sel]
+            gyr = np.asarray(recording.gyr[lo:hi], dtype=float)[sel]
+            n[k : k + len(M)] = norm3(M)
+            k += len(M)
+            still = (np.abs(norm3(acc) - STANDARD_GRAVITY) < pm.dip_acc_tol_m_s2) & (
+                norm3(gyr) < pm.dip_max_gyr_rad_s
+            )
+            still_m.append(M[still])
+            still_a.append(acc[still])
+        release_rows(recording.mag, lo, hi)
+        release_rows(recording.acc, lo, hi)
+        release_rows(recording.gyr, lo, hi)
     dev = float(100.0 * (np.median(n) - b) / b)
     std = float(100.0 * n.std() / b)
-    acc = np.asarray(recording.acc, dtype=float)[ok]
-    gyr = np.asarray(recording.gyr, dtype=float)[ok]
-    still = (np.abs(norm3(acc) - STANDARD_GRAVITY) < pm.dip_acc_tol_m_s2) & (
-        norm3(gyr) < pm.dip_max_gyr_rad_s
-    )
     ref_dip = stored.mag.metrics.dip_deg
     dip_dev = None
-    if ref_dip is not None and still.sum() >= 10:
-        dip_dev = float(np.mean(dip_angles_deg(M[still], acc[still])) - float(ref_dip))
+    if ref_dip is not None and sum(map(len, still_m)) >= 10:
+        dip_dev = float(
+            np.mean(dip_angles_deg(np.concatenate(still_m), np.concatenate(still_a))) - float(ref_dip)
+        )
     bad = []
     if abs(dev) > p.max_field_dev_pct:
         bad.append(
