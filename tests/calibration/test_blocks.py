@@ -342,3 +342,28 @@ def test_check_stored_in_blocks_equals_the_whole_array_form(monkeypatch):
         monkeypatch.setattr(blocks, "BLOCK_ROWS", _whole(len(rec), block))
         got = check_stored(rec, stored, p)
         assert (got.field_dev_pct, got.norm_std_pct, got.dip_dev_deg, got.samples) == (dev, std, dip, samples)
+
+
+def test_a_spilled_recording_that_cannot_be_calibrated_leaves_no_pages(tmp_path, monkeypatch):
+    """The error path (a planar session without a sweep: CalibrationError) releases the pages too."""
+    from calsim import make_sweep
+
+    from omotion import _spill
+    from omotion.calibration import calibrate
+    from omotion.errors import CalibrationError
+    from omotion.runinput import _array
+    from smaps_helpers import resident_kb
+
+    rec = make_sweep(3000, seed=26, planar=True, session="SIM-knee").recording
+    monkeypatch.setattr(_spill, "SPILL_BYTES", 0)
+    monkeypatch.setattr(_spill, "SPILL_DIR", str(tmp_path))
+    arrays = {}
+    for name in ("acc", "gyr", "mag"):
+        a = np.asarray(getattr(rec, name))
+        arrays[name] = _array(a.shape, a.dtype)
+        arrays[name][:] = a
+    addr = {k: a.__array_interface__["data"][0] for k, a in arrays.items()}
+    assert all(resident_kb(addr[k]) > 0 for k in addr)
+    with pytest.raises(CalibrationError, match="lie in a plane"):
+        calibrate(dataclasses.replace(rec, **arrays))
+    assert all(resident_kb(addr[k]) <= 8 for k in addr), {k: resident_kb(a) for k, a in addr.items()}

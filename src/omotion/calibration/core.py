@@ -76,6 +76,25 @@ def calibrate(
         degenerate fit, and no stored calibration that fits the session (its refusal is in the
         message). A fit that is merely poor is not an error: it is a ``fail`` verdict.
     """
+    try:
+        return _calibrate(recording, sweep, method, params, stored, stored_info)
+    finally:
+        # a spilled recording (omotion.runinput): what the steps read leaves the process's memory, also
+        # when the session cannot be calibrated (an error), and the heap the blocks' temporaries freed
+        # goes back to the OS (omotion._memory.trim)
+        release(recording.acc, recording.gyr, recording.mag)
+        trim()
+
+
+def _calibrate(
+    recording: Recording,
+    sweep: Recording | None,
+    method: str,
+    params: CalibrationParams | None,
+    stored: Calibration | None,
+    stored_info: dict[str, Any] | None,
+) -> Calibration:
+    """:func:`calibrate`'s steps (it releases the recording's pages after them)."""
     p = params if params is not None else load_params()
     rest = detect_rest(recording, p.rest)
     bias, gyro_check = estimate_gyro_bias(recording, p.rest, rest=rest)
@@ -221,10 +240,6 @@ def calibrate(
     }
     provenance["accelerometer_params"] = dataclasses.asdict(p.acc)
     provenance["consistency_params"] = dataclasses.asdict(p.consistency)
-    # a spilled recording (omotion.runinput): what the steps above read leaves the process's memory,
-    # and the heap the blocks' temporaries freed goes back to the OS (omotion._memory.trim)
-    release(recording.acc, recording.gyr, recording.mag)
-    trim()
     return Calibration(
         mag=mag,
         gyro_bias_rad_s=bias,
