@@ -145,6 +145,14 @@ class MovingMean:
         """The rows of the line that the outputs ``lo .. hi - 1`` read."""
         return max(0, lo - self.before - 1), min(self.n, hi + self.after)
 
+    def _line(self, x: np.ndarray, c0: int, a: int, b: int) -> np.ndarray:
+        """``line[clip(arange(a, b), 0, n - 1)]`` from ``x = line[c0:c1]``: a slice, except near the
+        line's ends (the extended line's repeated first and last values).
+        """
+        if a >= 0 and b <= self.n:
+            return x[a - c0 : b - c0]
+        return x[np.clip(np.arange(a, b), 0, self.n - 1) - c0]
+
     def block(self, x: np.ndarray, c0: int, lo: int, hi: int) -> np.ndarray:
         """The moving mean at ``lo .. hi - 1`` from ``x = line[c0:c1]`` (:meth:`window`)."""
         if lo != self._next or hi <= lo:
@@ -160,11 +168,10 @@ class MovingMean:
                 idx = np.clip(np.arange(size) - self.before, 0, n - 1) - c0
                 out[0] = np.cumsum(x[idx])[-1] + 0.0
                 first = 1
-            i = np.arange(first, hi)
             # each next step: the value entering the window minus the one leaving it
             np.subtract(
-                x[np.minimum(i + self.after, n - 1) - c0],
-                x[np.maximum(i - 1 - self.before, 0) - c0],
+                self._line(x, c0, first + self.after, hi + self.after),
+                self._line(x, c0, first - 1 - self.before, hi - 1 - self.before),
                 out=out[first - lo :],
             )
             if lo > 0:
