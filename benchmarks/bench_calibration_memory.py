@@ -1,0 +1,91 @@
+"""Memory of the calibration stage of ``omotion run`` on a long session (issue 15 item 1).
+
+Run: ``python benchmarks/bench_calibration_memory.py RAW [--sweep SWEEP] [--json OUT]``.
+
+The session is read as the run reads it (:func:`omotion.runinput.open_for_run`: a raw export
+streamed, its arrays spilled above ``omotion._spill.SPILL_BYTES`` and released after the read),
+then :func:`omotion.calibration.store.calibrate_with_store` runs on it, in a temporary store, as in
+``omotion run``'s pipeline. Printed: VmRSS at the stage's start, its own peak (VmHWM reset through
+``/proc/self/clear_refs`` at its start, where the kernel allows it: -1 otherwise), VmRSS after it (what
+it holds), its process CPU, and what the spilled recording still has resident (smaps ``Rss`` of the
+spill mappings). ``--json`` writes the calibration record (``calibration.json``'s bytes) to compare
+two checkouts. A measurement, never an assertion: the numbers depend on the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def _status() -> dict[str, int]:
+    """VmRSS and VmHWM of this process, MB."""
+    out = {}
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith(("VmRSS", "VmHWM")):
+                key, value = line.split(":")
+                out[key] = int(value.split()[0]) // 1024
+    return out
+
+
+def _spill_resident_mb() -> int:
+    """Resident MB of this process's spill mappings (``omotion-smoother-*`` temporary files)."""
+    total, inside = 0, False
+    with open("/proc/self/smaps") as fh:
+        for line in fh:
+            head = line.split()[0]
+            if "-" in head and not head.endswith(":"):
+                inside = "omotion-smoother" in line
+            elif inside and head == "Rss:":
+                total += int(line.split()[1])
+    return total // 1024
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("raw", type=Path, help="the session (a raw export: streamed and spilled as in the run)")
+    ap.add_argument("--sweep", type=Path, help="a sweep of the same sensor (--sweep)")
+    ap.add_argument("--json", type=Path, help="write the calibration record here")
+    args = ap.parse_args(argv)
+
+    from omotion._memory import trim
+    from omotion.calibration.store import calibrate_with_store
+    from omotion.calibration.validate import limits_for, validate_calibration
+    from omotion.runinput import open_for_run
+    from omotion.studyplan import _read_input
+
+    with tempfile.TemporaryDirectory(prefix="omotion-calmem-") as tmp:
+        rec, _ = open_for_run(
+            args.raw, Path(tmp) / "session.mcap", profile=None, plan=lambda r: None, provenance=lambda p: {}
+        )
+        sweep = _read_input(args.sweep, None) if args.sweep else None
+        trim()  # as the run does between its stages
+        start = _status()
+        try:
+            with open("/proc/self/clear_refs", "w") as fh:
+                fh.write("5")
+            own = True
+        except OSError:
+            own = False
+        cpu = time.process_time()
+        cal = calibrate_with_store(rec, root=Path(tmp) / "store", sweep=sweep)[0]
+        cpu = time.process_time() - cpu
+        end = _status()
+        cal = validate_calibration(cal, limits=limits_for(rec))
+        print(
+            f"{len(rec):,} samples: calibration start {start['VmRSS']} MB, own peak "
+            f"{end['VmHWM'] if own else -1} MB, after {end['VmRSS']} MB "
+            f"({end['VmRSS'] - start['VmRSS']:+d} held), {cpu:.1f} CPU-s (process), "
+            f"spilled recording resident {_spill_resident_mb()} MB; verdict {cal.gate.verdict}",
+            file=sys.stderr,
+        )
+        if args.json:
+            args.json.write_text(cal.to_json())
+
+
+if __name__ == "__main__":
+    main()
