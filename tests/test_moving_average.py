@@ -115,7 +115,7 @@ def test_refusals_name_the_argument():
 def test_the_calibration_uses_it_not_scipy_ndimage():
     """The consistency check calls this module's function (one owner); the rest detection its blocked
     form (``omotion.calibration.blocks.MovingMean``, the same arithmetic with the running sum carried
-    from block to block: tests/calibration/test_blocks.py), not scipy.ndimage.
+    from block to block: tests/calibration/test_calibration_blocks.py), not scipy.ndimage.
     """
     from omotion.calibration import blocks, consistency, gyro
 

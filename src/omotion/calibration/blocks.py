@@ -7,7 +7,7 @@ block's pages behind it (:func:`omotion._spill.release_rows`; a no-op for arrays
 keeps per-sample temporaries to one block, so that at 24 h, 100 Hz its own peak is the selected
 samples and a few (N,) arrays, not the recording (622 MB) and its whole-array temporaries.
 
-The numbers are those of the whole-array code, bit for bit (``tests/calibration/test_blocks.py``
+The numbers are those of the whole-array code, bit for bit (``tests/calibration/test_calibration_blocks.py``
 keeps that code as the reference): the moving averages carry their running sum from block to block
 (:class:`MovingMean`, the arithmetic of :func:`omotion.moving_average.uniform_filter1d`), the sums
 over rows carry their accumulator (:class:`RowSum`), and the reductions whose order would change
