@@ -7,12 +7,12 @@ block's pages behind it (:func:`omotion._spill.release_rows`; a no-op for arrays
 keeps per-sample temporaries to one block, so that at 24 h, 100 Hz its own peak is the selected
 samples and a few (N,) arrays, not the recording (622 MB) and its whole-array temporaries.
 
-The numbers are those of the whole-array code, bit for bit (``tests/calibration/test_calibration_blocks.py``
-keeps that code as the reference): the moving averages carry their running sum from block to block
-(:class:`MovingMean`, the arithmetic of :func:`omotion.moving_average.uniform_filter1d`), the sums
-over rows carry their accumulator (:class:`RowSum`), and the reductions whose order would change
-(``np.mean`` of a 1-D array is a pairwise sum) stay whole over the selected samples
-(:func:`selected_rows`).
+The numbers are those of the whole-array code, bit for bit
+(``tests/calibration/test_calibration_blocks.py`` keeps that code as the reference): the moving
+averages carry their running sum from block to block (:class:`MovingMean`, the arithmetic of
+:func:`omotion.moving_average.uniform_filter1d`), the sums over rows carry their accumulator
+(:class:`RowSum`), and the reductions whose order would change (``np.mean`` of a 1-D array is a
+pairwise sum) stay whole over the selected samples (:func:`selected_rows`).
 """
 
 from __future__ import annotations

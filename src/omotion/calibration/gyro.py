@@ -26,8 +26,8 @@ def _quiet(
     (:mod:`omotion.calibration.blocks`): the column means (the rows summed in order, as
     ``nanmean(g, axis=0)`` sums them), then the moving averages, one column at a time, with their
     running sums carried from block to block. The same numbers as the whole-array arithmetic
-    (``uniform_filter1d`` of each (N,) column; ``tests/calibration/test_calibration_blocks.py``) with a
-    block's temporaries instead of (N,) ones (~1.1 GB at 24 h, 100 Hz).
+    (``uniform_filter1d`` of each (N,) column; ``tests/calibration/test_calibration_blocks.py``)
+    with a block's temporaries instead of (N,) ones (~1.1 GB at 24 h, 100 Hz).
     """
     n = len(gyr)
     finite = np.empty(n, dtype=bool)
