@@ -6,10 +6,11 @@ The session is read as the run reads it (:func:`omotion.runinput.open_for_run`: 
 streamed, its arrays spilled above ``omotion._spill.SPILL_BYTES`` and released after the read),
 then :func:`omotion.calibration.store.calibrate_with_store` runs on it, in a temporary store, as in
 ``omotion run``'s pipeline. Printed: VmRSS at the stage's start, its own peak (VmHWM reset through
-``/proc/self/clear_refs`` at its start, where the kernel allows it: -1 otherwise), VmRSS after it (what
-it holds), its process CPU, and what the spilled recording still has resident (smaps ``Rss`` of the
-spill mappings). ``--json`` writes the calibration record (``calibration.json``'s bytes) to compare
-two checkouts. A measurement, never an assertion: the numbers depend on the machine.
+``/proc/self/clear_refs`` at its start, where the kernel allows it: -1 otherwise), VmRSS after it
+(what it holds), its process CPU, and what the recording's arrays still have resident after it
+(smaps ``Rss`` of their mappings: the spilled file's pages, or the arrays in memory). ``--json``
+writes the calibration record (``calibration.json``'s bytes) to compare two checkouts. A
+measurement, never an assertion: the numbers depend on the machine.
 """
 
 from __future__ import annotations
@@ -32,14 +33,25 @@ def _status() -> dict[str, int]:
     return out
 
 
-def _spill_resident_mb() -> int:
-    """Resident MB of this process's spill mappings (``omotion-smoother-*`` temporary files)."""
+def _resident_mb(*arrays: object) -> int:
+    """Resident MB (smaps ``Rss``) of the mappings that hold ``arrays``' data: the spilled recording's
+    file (an unlinked temporary, nameless in smaps), or the arrays in memory (numpy's large
+    allocations are split into several mappings, hence every mapping the data overlaps).
+    """
+    import numpy as np
+
+    spans = [
+        (p, p + a.nbytes)
+        for a in arrays
+        if isinstance(a, np.ndarray) and a.size and (p := a.__array_interface__["data"][0])
+    ]
     total, inside = 0, False
     with open("/proc/self/smaps") as fh:
         for line in fh:
             head = line.split()[0]
             if "-" in head and not head.endswith(":"):
-                inside = "omotion-smoother" in line
+                lo, hi = (int(x, 16) for x in head.split("-"))
+                inside = any(lo < y and x < hi for x, y in spans)
             elif inside and head == "Rss:":
                 total += int(line.split()[1])
     return total // 1024
@@ -80,7 +92,8 @@ def main(argv: list[str] | None = None) -> None:
             f"{len(rec):,} samples: calibration start {start['VmRSS']} MB, own peak "
             f"{end['VmHWM'] if own else -1} MB, after {end['VmRSS']} MB "
             f"({end['VmRSS'] - start['VmRSS']:+d} held), {cpu:.1f} CPU-s (process), "
-            f"spilled recording resident {_spill_resident_mb()} MB; verdict {cal.gate.verdict}",
+            f"the recording's arrays resident {_resident_mb(rec.acc, rec.gyr, rec.mag)} MB; "
+            f"verdict {cal.gate.verdict}",
             file=sys.stderr,
         )
         if args.json:
