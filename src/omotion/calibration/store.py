@@ -305,10 +305,10 @@ def check_stored(
             int(ok.sum()),
         )
     b = float(stored.mag.field_ut)
-    # the field norm of the finite samples under the stored model, and the field and specific force
-    # of the still ones among them (for the dip)
+    # the field norm of the finite samples under the stored model, and the dip of the still ones among
+    # them (row by row: the same values per block as over the whole selection)
     n = np.empty(int(ok.sum()))
-    still_m, still_a = [], []
+    dips = []
     k = 0
     for lo, hi in spans(len(recording)):
         sel = ok[lo:hi]
@@ -321,8 +321,7 @@ def check_stored(
             still = (np.abs(norm3(acc) - STANDARD_GRAVITY) < pm.dip_acc_tol_m_s2) & (
                 norm3(gyr) < pm.dip_max_gyr_rad_s
             )
-            still_m.append(M[still])
-            still_a.append(acc[still])
+            dips.append(dip_angles_deg(M[still], acc[still]))
         release_rows(recording.mag, lo, hi)
         release_rows(recording.acc, lo, hi)
         release_rows(recording.gyr, lo, hi)
@@ -330,10 +329,8 @@ def check_stored(
     std = float(100.0 * n.std() / b)
     ref_dip = stored.mag.metrics.dip_deg
     dip_dev = None
-    if ref_dip is not None and sum(map(len, still_m)) >= 10:
-        dip_dev = float(
-            np.mean(dip_angles_deg(np.concatenate(still_m), np.concatenate(still_a))) - float(ref_dip)
-        )
+    if ref_dip is not None and sum(map(len, dips)) >= 10:
+        dip_dev = float(np.mean(np.concatenate(dips)) - float(ref_dip))
     bad = []
     if abs(dev) > p.max_field_dev_pct:
         bad.append(
