@@ -367,3 +367,75 @@ def test_a_spilled_recording_that_cannot_be_calibrated_leaves_no_pages(tmp_path,
     with pytest.raises(CalibrationError, match="lie in a plane"):
         calibrate(dataclasses.replace(rec, **arrays))
     assert all(resident_kb(addr[k]) <= 8 for k in addr), {k: resident_kb(a) for k, a in addr.items()}
+
+
+def _model_metrics_whole(recording, model, p, exclude):
+    """model_on_session's metrics on whole arrays (the form before issue 15: finite_samples' copies,
+    the model applied to all of them at once).
+    """
+    from omotion.calibration.magnetometer import _affine, finite_samples
+    from omotion.calibration.metrics import dip_angles_deg, sphere_coverage_pct
+    from omotion.conventions import STANDARD_GRAVITY
+
+    s = finite_samples(recording)
+    inl = ~np.asarray(exclude, dtype=bool)[s.index]
+    fitting = model.field_ut * (model.fitting / model.field_ut)
+    M = _affine(s.mag, model.offset_ut, fitting)
+    norm = norm3(M)
+    n_in = norm[inl]
+    acc_n = norm3(s.acc)
+    still = (
+        inl
+        & np.isfinite(acc_n)
+        & (np.abs(acc_n - STANDARD_GRAVITY) < p.dip_acc_tol_m_s2)
+        & (norm3(s.gyr) < p.dip_max_gyr_rad_s)
+    )
+    dip = dip_angles_deg(M[still], s.acc[still])
+    return {
+        "norm_mean_ut": float(n_in.mean()),
+        "norm_std_pct": float(100.0 * n_in.std() / model.field_ut),
+        "residual_ut": float(np.sqrt(np.mean((n_in - model.field_ut) ** 2))),
+        "residual_all_ut": float(np.sqrt(np.mean((norm - model.field_ut) ** 2))),
+        "coverage_pct": sphere_coverage_pct(M[inl], bands=p.coverage_bands),
+        "dip_samples": int(still.sum()),
+        "dip_deg": float(dip.mean()),
+        "dip_std_deg": float(dip.std()),
+    }
+
+
+def test_model_on_session_in_blocks_equals_the_whole_array_form(session, monkeypatch):
+    """A given model's metrics on a session (the stored or identity model when the fit is not
+    adopted), read block by block from the recording: the whole-array numbers, at every block size.
+    """
+    from omotion.calibration.magnetometer import model_on_session
+    from omotion.calibration.params import MagFitParams
+    from omotion.records import MagCalibration
+
+    p = MagFitParams()
+    rec = _short(session, 4000)
+    mag = np.array(rec.mag, float)
+    mag[1:6] = np.nan  # blocks of 7: row 0 and 6 finite in the first, row 7 alone in the second
+    mag[8:14] = np.nan
+    mag[2000:2100] = np.nan
+    rec = dataclasses.replace(rec, mag=mag)
+    exclude = np.zeros(len(rec), dtype=bool)
+    exclude[3000:3200] = True
+    model = MagCalibration(
+        method="ellipsoid",
+        offset_ut=np.array([12.5, -30.25, 7.0]),
+        fitting=np.array([[1.02, 0.01, -0.003], [0.01, 0.97, 0.02], [-0.003, 0.02, 1.01]]),
+        field_ut=49.0,
+    )
+    want = _model_metrics_whole(rec, model, p, exclude)
+    assert want["dip_samples"] >= 10
+    got = {}
+    for block in SIZES:
+        monkeypatch.setattr(blocks, "BLOCK_ROWS", _whole(len(rec), block))
+        cal = model_on_session(
+            rec, model.offset_ut, model.fitting, model.field_ut, "stored", params=p, exclude=exclude
+        )
+        m = cal.metrics
+        assert {k: getattr(m, k) for k in want} == want
+        got[block] = cal
+    assert len({repr((dataclasses.asdict(c.metrics), c.excluded_spans_s)) for c in got.values()}) == 1
+    assert got[None].excluded_spans_s and got[None].metrics.samples_excluded == 200

@@ -55,16 +55,26 @@ finishes only the chosen one on every sample. The reported metrics always use ev
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
+from .._spill import release_rows
 from ..conventions import STANDARD_GRAVITY
 from ..errors import CalibrationError
 from ..records import MagCalibration, Recording
 from ..spans import runs, spans_s
+from .blocks import finite_rows, spans
 from .gate import evaluate_gate
-from .metrics import MagMetrics, dip_angles_deg, norm3, sphere_coverage_pct
+from .metrics import (
+    MagMetrics,
+    coverage_pct_of,
+    dip_angles_deg,
+    norm3,
+    sphere_bin_counts,
+    sphere_coverage_pct,
+)
 from .params import METHODS, GateThresholds, MagFitParams
 
 _VERDICT_RANK = {"pass": 0, "warn": 1, "fail": 2}
@@ -504,15 +514,41 @@ def _take(s: MagSamples, sub: np.ndarray) -> MagSamples:
 
 
 def _metrics(
-    method: str, fit: _Fit, inl: np.ndarray, it: int, s: MagSamples, p: MagFitParams, n_fit: int
+    method: str,
+    fit: _Fit,
+    inl: np.ndarray,
+    it: int,
+    s: MagSamples | _SessionRows,
+    p: MagFitParams,
+    n_fit: int,
 ) -> MagCalibration:
     b_geo = float(np.linalg.det(fit.W)) ** (-1.0 / 3.0)
     field = float(p.field_strength_ut) if p.field_strength_ut is not None else b_geo
     fitting = field * fit.W
     if method != "ellipsoid" and p.field_strength_ut is None:
         fitting = np.eye(3)  # exactly I, not I·(1 ± 1e-16)
-    M = _affine(s.mag, fit.c, fitting)
-    norm = norm3(M)
+    # block by block over the samples (row by row: the same values as over the whole; a day-long
+    # session's rows read from the recording, its pages released behind): the norms, the coverage
+    # bins' counts and the dips of the still samples; the reductions whole over them
+    norm = np.empty(len(inl))
+    counts = 0
+    dips = []
+    k = 0
+    for mag, acc, gyr in _blocks_of(s):
+        M = _affine(mag, fit.c, fitting)
+        nb = norm[k : k + len(M)]
+        nb[:] = norm3(M)
+        ib = inl[k : k + len(M)]
+        k += len(M)
+        counts = counts + sphere_bin_counts(M[ib], bands=p.coverage_bands)
+        acc_n = norm3(acc)
+        still = (
+            ib
+            & np.isfinite(acc_n)
+            & (np.abs(acc_n - STANDARD_GRAVITY) < p.dip_acc_tol_m_s2)
+            & (norm3(gyr) < p.dip_max_gyr_rad_s)
+        )
+        dips.append(dip_angles_deg(M[still], acc[still]))
     n_in = norm[inl]
     n_used, n_excl = int(inl.sum()), int((~inl).sum())
     metrics: dict[str, float | int] = {
@@ -521,7 +557,7 @@ def _metrics(
         "norm_std_pct": float(100.0 * n_in.std() / field),
         "residual_ut": float(np.sqrt(np.mean((n_in - field) ** 2))),
         "residual_all_ut": float(np.sqrt(np.mean((norm - field) ** 2))),
-        "coverage_pct": sphere_coverage_pct(M[inl], bands=p.coverage_bands),
+        "coverage_pct": coverage_pct_of(counts) if k else 0.0,
         "condition_number": float(fit.cond),
         "samples_used": n_used,
         "samples_excluded": n_excl,
@@ -529,16 +565,9 @@ def _metrics(
         "fit_samples": int(n_fit),
         "robust_iterations": int(it),
     }
-    acc_n = norm3(s.acc)
-    still = (
-        inl
-        & np.isfinite(acc_n)
-        & (np.abs(acc_n - STANDARD_GRAVITY) < p.dip_acc_tol_m_s2)
-        & (norm3(s.gyr) < p.dip_max_gyr_rad_s)
-    )
-    metrics["dip_samples"] = int(still.sum())
-    if still.sum() >= 10:
-        dip = dip_angles_deg(M[still], s.acc[still])
+    dip = np.concatenate(dips) if dips else np.zeros(0)
+    metrics["dip_samples"] = len(dip)
+    if len(dip) >= 10:
         metrics["dip_deg"] = float(dip.mean())
         metrics["dip_std_deg"] = float(dip.std())
     # strict JSON has no NaN/inf: a metric that is not finite is left out rather than written as a token
@@ -598,12 +627,66 @@ def finite_samples(recording: Recording) -> MagSamples:
     )
 
 
-def _forced(s: MagSamples, exclude: np.ndarray | None) -> np.ndarray | None:
+def _forced(s: MagSamples | _SessionRows, exclude: np.ndarray | None) -> np.ndarray | None:
     """``exclude`` (bool over the recording's rows) at the magnetometer rows, or None."""
     if exclude is None:
         return None
-    f = np.asarray(exclude, dtype=bool)[s.index]
+    f = np.asarray(exclude, dtype=bool)[s.index] if isinstance(s, MagSamples) else exclude[s.ok]
     return f if f.any() else None
+
+
+class _SessionRows:
+    """The finite magnetometer rows of a recording as :func:`finite_samples` gives them, read block by
+    block from the recording (:func:`_blocks_of`, each block's pages released behind it) instead of
+    copied: ``ok`` (N,) bool the finite rows, ``count`` of them, ``t_s`` (K,) their times, s since the
+    first sample (the same arithmetic as :func:`finite_samples`').
+
+    Raises
+    ------
+    CalibrationError
+        No magnetometer channel, or no finite sample (:func:`finite_samples`' message).
+    """
+
+    def __init__(self, recording: Recording) -> None:
+        self.recording = recording
+        self.ok = None if recording.mag is None else finite_rows(recording.mag)
+        if self.ok is None or not self.ok.any():
+            raise CalibrationError(
+                "no magnetometer samples",
+                where=_where(recording),
+                expected="a recording with finite magnetometer samples",
+                found="none",
+            )
+        self.count = int(np.count_nonzero(self.ok))
+        t = recording.time_ns
+        self.t_s = np.empty(self.count)
+        k = 0
+        for lo, hi in spans(len(t)):
+            sel = t[lo:hi][self.ok[lo:hi]]
+            self.t_s[k : k + len(sel)] = (sel - t[0]) / 1e9
+            k += len(sel)
+
+
+def _blocks_of(s: MagSamples | _SessionRows) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``(mag, acc, gyr)`` of consecutive blocks of the samples' rows (of :data:`blocks.BLOCK_ROWS`
+    rows of the recording for :class:`_SessionRows`, its pages released after each).
+    """
+    if isinstance(s, MagSamples):
+        for lo, hi in spans(len(s.mag)):
+            yield s.mag[lo:hi], s.acc[lo:hi], s.gyr[lo:hi]
+        return
+    rec = s.recording
+    for lo, hi in spans(len(rec)):
+        sel = s.ok[lo:hi]
+        if sel.any():
+            yield (
+                np.asarray(rec.mag[lo:hi], dtype=float)[sel],
+                np.asarray(rec.acc[lo:hi], dtype=float)[sel],
+                np.asarray(rec.gyr[lo:hi], dtype=float)[sel],
+            )
+        release_rows(rec.mag, lo, hi)
+        release_rows(rec.acc, lo, hi)
+        release_rows(rec.gyr, lo, hi)
 
 
 def fit_magnetometer(
@@ -735,9 +818,9 @@ def model_on_session(
     kept as given.
     """
     p = params or MagFitParams()
-    s = finite_samples(recording)
+    s = _SessionRows(recording)  # the finite rows, read block by block (no copies: a day-long session)
     f = _forced(s, exclude)
-    inl = np.ones(len(s.mag), dtype=bool) if f is None else ~f
+    inl = np.ones(s.count, dtype=bool) if f is None else ~f
     fitting = np.asarray(fitting, dtype=float)
     fit = _Fit(c=np.asarray(offset_ut, dtype=float), W=fitting / float(field_ut), cond=1.0)
     cal = _metrics("ellipsoid", fit, inl, 0, s, dataclasses.replace(p, field_strength_ut=float(field_ut)), 0)

@@ -40,26 +40,31 @@ def sphere_coverage_pct(directions: np.ndarray, bands: int = 8, min_count: int =
     float
         Coverage in % (0–100).
     """
+    return coverage_pct_of(sphere_bin_counts(directions, bands), min_count)
+
+
+def sphere_bin_counts(directions: np.ndarray, bands: int = 8) -> np.ndarray:
+    """The samples of ``directions`` ((N, 3), any length > 0; zero and non-finite rows skipped) in each
+    bin of :func:`sphere_coverage_pct`, ``(2·bands²,)`` int: additive over blocks of rows.
+    """
+    sectors = 2 * bands
     d = np.asarray(directions, dtype=float)
     if d.size == 0:
-        return 0.0
+        return np.zeros(bands * sectors, dtype=np.intp)
     n = norm3(d)
     ok = np.isfinite(n) & (n > 0)
     if not ok.all():
         d, n = d[ok], n[ok]
-    if len(n) == 0:
-        return 0.0
-    sectors = 2 * bands
     zb = ((d[:, 2] / n + 1.0) * (0.5 * bands)).astype(np.intp)
     np.clip(zb, 0, bands - 1, out=zb)
     ab = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) * (sectors / (2 * np.pi))).astype(np.intp)
     np.clip(ab, 0, sectors - 1, out=ab)
-    if min_count <= 1:
-        hit = np.zeros(bands * sectors, dtype=bool)
-        hit[zb * sectors + ab] = True
-        return float(100.0 * np.count_nonzero(hit) / hit.size)
-    counts = np.bincount(zb * sectors + ab, minlength=bands * sectors)
-    return float(100.0 * np.count_nonzero(counts >= min_count) / counts.size)
+    return np.bincount(zb * sectors + ab, minlength=bands * sectors)
+
+
+def coverage_pct_of(counts: np.ndarray, min_count: int = 1) -> float:
+    """:func:`sphere_coverage_pct` from the bins' counts (:func:`sphere_bin_counts`)."""
+    return float(100.0 * np.count_nonzero(counts >= max(min_count, 1)) / counts.size)
 
 
 def dip_angles_deg(mag: np.ndarray, acc: np.ndarray) -> np.ndarray:
