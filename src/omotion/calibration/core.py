@@ -133,6 +133,9 @@ def _calibrate(
                 ) from exc
             raise
         cand_error = str(exc)
+    finally:
+        # the fit reads the source's samples whole (mag_samples): their pages out before the next step
+        release(mag_source.acc, mag_source.gyr, mag_source.mag)
     if cand is None:
         choice = {
             "chosen": "stored",
@@ -161,6 +164,7 @@ def _calibrate(
                 exclude=exclude,
                 rest_mask=src_rest[0],
             )
+            release(mag_source.acc, mag_source.gyr, mag_source.mag)
         chosen = "fitted" if dec.adopt else ("stored" if incumbent is not None else "identity")
         choice = {
             "chosen": chosen,

@@ -513,6 +513,13 @@ def _take(s: MagSamples, sub: np.ndarray) -> MagSamples:
 # --------------------------------------------------------------------------------------------------
 
 
+def _rms_about(x: np.ndarray, value: float) -> float:
+    """``sqrt(mean((x - value) ** 2))`` with one temporary (``** 2`` is ``np.square``, here in place)."""
+    d = x - value
+    np.square(d, out=d)
+    return float(np.sqrt(np.mean(d)))
+
+
 def _metrics(
     method: str,
     fit: _Fit,
@@ -549,14 +556,16 @@ def _metrics(
             & (norm3(gyr) < p.dip_max_gyr_rad_s)
         )
         dips.append(dip_angles_deg(M[still], acc[still]))
-    n_in = norm[inl]
+    dip = np.concatenate(dips) if dips else np.zeros(0)
+    del dips
+    n_in = norm if inl.all() else norm[inl]  # the same values (a copy of every row otherwise)
     n_used, n_excl = int(inl.sum()), int((~inl).sum())
     metrics: dict[str, float | int] = {
         "norm_mean_ut": float(n_in.mean()),
         "norm_std_ut": float(n_in.std()),
         "norm_std_pct": float(100.0 * n_in.std() / field),
-        "residual_ut": float(np.sqrt(np.mean((n_in - field) ** 2))),
-        "residual_all_ut": float(np.sqrt(np.mean((norm - field) ** 2))),
+        "residual_ut": _rms_about(n_in, field),
+        "residual_all_ut": _rms_about(norm, field),
         "coverage_pct": coverage_pct_of(counts) if k else 0.0,
         "condition_number": float(fit.cond),
         "samples_used": n_used,
@@ -565,7 +574,6 @@ def _metrics(
         "fit_samples": int(n_fit),
         "robust_iterations": int(it),
     }
-    dip = np.concatenate(dips) if dips else np.zeros(0)
     metrics["dip_samples"] = len(dip)
     if len(dip) >= 10:
         metrics["dip_deg"] = float(dip.mean())
