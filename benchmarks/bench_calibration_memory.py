@@ -1,6 +1,6 @@
 """Memory of the calibration stage of ``omotion run`` on a long session (issue 15 item 1).
 
-Run: ``python benchmarks/bench_calibration_memory.py RAW [--sweep SWEEP] [--json OUT]``.
+Run: ``python benchmarks/bench_calibration_memory.py RAW [--sweep SWEEP] [--stored CAL] [--json OUT]``.
 
 The session is read as the run reads it (:func:`omotion.runinput.open_for_run`: a raw export
 streamed, its arrays spilled above ``omotion._spill.SPILL_BYTES`` and released after the read),
@@ -16,6 +16,7 @@ measurement, never an assertion: the numbers depend on the machine.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import tempfile
 import time
@@ -62,9 +63,17 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("raw", type=Path, help="the session (a raw export: streamed and spilled as in the run)")
     ap.add_argument("--sweep", type=Path, help="a sweep of the same sensor (--sweep)")
     ap.add_argument("--json", type=Path, help="write the calibration record here")
+    ap.add_argument(
+        "--stored",
+        type=Path,
+        help="a calibration.json used as the device's stored calibration (the store's limits off, so "
+        "that it is used when the session cannot be calibrated on its own: the home-recording path)",
+    )
     args = ap.parse_args(argv)
 
     from omotion._memory import trim
+    from omotion.calibration import calibrate, load_calibration
+    from omotion.calibration.params import load_params
     from omotion.calibration.store import calibrate_with_store
     from omotion.calibration.validate import limits_for, validate_calibration
     from omotion.runinput import open_for_run
@@ -75,6 +84,14 @@ def main(argv: list[str] | None = None) -> None:
             args.raw, Path(tmp) / "session.mcap", profile=None, plan=lambda r: None, provenance=lambda p: {}
         )
         sweep = _read_input(args.sweep, None) if args.sweep else None
+        stored = params = None
+        if args.stored is not None:
+            stored = load_calibration(args.stored, require_device=False)
+            params = load_params()
+            off = dataclasses.replace(
+                params.store, max_field_dev_pct=1e9, max_norm_std_pct=1e9, max_dip_dev_deg=1e9
+            )
+            params = dataclasses.replace(params, store=off)
         trim()  # as the run does between its stages
         start = _status()
         try:
@@ -84,7 +101,10 @@ def main(argv: list[str] | None = None) -> None:
         except OSError:
             own = False
         cpu = time.process_time()
-        cal = calibrate_with_store(rec, root=Path(tmp) / "store", sweep=sweep)[0]
+        if args.stored is None:
+            cal = calibrate_with_store(rec, root=Path(tmp) / "store", sweep=sweep)[0]
+        else:
+            cal = calibrate(rec, sweep=sweep, stored=stored, stored_info={"id": "bench"}, params=params)
         cpu = time.process_time() - cpu
         end = _status()
         cal = validate_calibration(cal, limits=limits_for(rec))
