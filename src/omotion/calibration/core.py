@@ -8,9 +8,11 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from .._memory import trim
 from ..errors import CalibrationError
 from ..records import AccCalibration, Calibration, MagCalibration, Recording
 from .accelerometer import fit_accelerometer, static_positions
+from .blocks import calibrated_norms, release, selected_rows
 from .consistency import Decision, fit_consistent, held_out_decision
 from .gate import evaluate_gate
 from .gyro import check_accelerometer, detect_rest, estimate_gyro_bias
@@ -74,6 +76,25 @@ def calibrate(
         degenerate fit, and no stored calibration that fits the session (its refusal is in the
         message). A fit that is merely poor is not an error: it is a ``fail`` verdict.
     """
+    try:
+        return _calibrate(recording, sweep, method, params, stored, stored_info)
+    finally:
+        # a spilled recording (omotion.runinput): what the steps read leaves the process's memory, also
+        # when the session cannot be calibrated (an error), and the heap the blocks' temporaries freed
+        # goes back to the OS (omotion._memory.trim)
+        release(recording.acc, recording.gyr, recording.mag)
+        trim()
+
+
+def _calibrate(
+    recording: Recording,
+    sweep: Recording | None,
+    method: str,
+    params: CalibrationParams | None,
+    stored: Calibration | None,
+    stored_info: dict[str, Any] | None,
+) -> Calibration:
+    """:func:`calibrate`'s steps (it releases the recording's pages after them)."""
     p = params if params is not None else load_params()
     rest = detect_rest(recording, p.rest)
     bias, gyro_check = estimate_gyro_bias(recording, p.rest, rest=rest)
@@ -112,6 +133,9 @@ def calibrate(
                 ) from exc
             raise
         cand_error = str(exc)
+    finally:
+        # the fit reads the source's samples whole (mag_samples): their pages out before the next step
+        release(mag_source.acc, mag_source.gyr, mag_source.mag)
     if cand is None:
         choice = {
             "chosen": "stored",
@@ -140,6 +164,7 @@ def calibrate(
                 exclude=exclude,
                 rest_mask=src_rest[0],
             )
+            release(mag_source.acc, mag_source.gyr, mag_source.mag)
         chosen = "fitted" if dec.adopt else ("stored" if incumbent is not None else "identity")
         choice = {
             "chosen": chosen,
@@ -173,24 +198,28 @@ def calibrate(
             coverage_pct=None if cov is None else float(cov),
         )
         mag = dataclasses.replace(mag, metrics=k)
-    if sweep is not None and recording.has_mag:
-        m = np.asarray(recording.mag, dtype=float)
-        ok = np.isfinite(m).all(axis=1)
-        n = norm3(mag.apply(m[ok]))
+    # the session's finite samples under the sweep's fit, block by block (a day-long session); none:
+    # the session has no magnetometer (``recording.has_mag`` false, which would read it whole)
+    n = calibrated_norms(recording.mag, mag) if sweep is not None and recording.mag is not None else ()
+    if len(n):
+        mean, std = float(n.mean()), float(100.0 * n.std() / mag.field_ut)
+        n -= mag.field_ut
+        np.square(n, out=n)  # (n - B) ** 2 in place: ``** 2`` is ``np.square``
         mag = dataclasses.replace(
             mag,
             metrics=dataclasses.replace(
                 mag.metrics,
-                session_norm_mean_ut=float(n.mean()),
-                session_norm_std_pct=float(100.0 * n.std() / mag.field_ut),
-                session_residual_ut=float(np.sqrt(np.mean((n - mag.field_ut) ** 2))),
+                session_norm_mean_ut=mean,
+                session_norm_std_pct=std,
+                session_residual_ut=float(np.sqrt(np.mean(n))),
             ),
         )
+        del n
     acc_check = check_accelerometer(recording, rest[0], p.gate)
     acc, acc_text = _fit_acc(recording, rest[0], sweep, p)
     acc_check = dataclasses.replace(acc_check, calibration=acc_text)
     if acc is not None and acc_check.rest_samples:
-        n = norm3(acc.apply(np.asarray(recording.acc, dtype=float)[rest[0]]))
+        n = norm3(acc.apply(selected_rows(recording.acc, rest[0])))
         acc_check = dataclasses.replace(
             acc_check,
             calibrated_norm_error_pct=float(
