@@ -180,3 +180,38 @@ def done_with_rows(inputs: object, lo: int, hi: int, *, first: bool = False) -> 
         a = getattr(inputs, name, None)
         if isinstance(a, np.ndarray):
             release_rows(a, 0 if first else lo, None if first else hi)
+
+
+# (added by reportmem, session 9: the report data's reads of the gathered records, block by block)
+
+#: Rows per block of :func:`column` and :func:`blocks`.
+READ_BLOCK = 1 << 16
+
+
+def column(a: np.ndarray, i: int | None = None, block: int = READ_BLOCK) -> np.ndarray:
+    """Column ``i`` of an (N, k) array (``i`` None: the (N,) array itself) as a new float64 (N,)
+    array, copied ``block`` rows at a time, each block's rows released from the process when ``a``
+    lives in a mapping of this module (:func:`release_rows`): the values of
+    ``np.array(a[:, i], dtype=float)`` (a float32 value converts exactly), with one block of ``a``
+    resident instead of every page of it (its columns share the pages).
+    """
+    n = len(a)
+    out = np.empty(n)
+    for lo in range(0, n, max(1, int(block))):
+        hi = min(n, lo + block)
+        out[lo:hi] = a[lo:hi] if i is None else a[lo:hi, i]
+        release_rows(a, lo, hi)
+    return out
+
+
+def blocks(*arrays: np.ndarray | None, block: int = READ_BLOCK):  # noqa: ANN201 - a generator
+    """``(lo, hi)`` of consecutive row blocks of ``arrays`` (one length), the rows of each block
+    released from the process after it (:func:`release_rows`: arrays in a spilled store only) when
+    the caller asks for the next one.
+    """
+    n = len(next(a for a in arrays if a is not None))
+    for lo in range(0, n, max(1, int(block))):
+        hi = min(n, lo + block)
+        yield lo, hi
+        for a in arrays:
+            release_rows(a, lo, hi)

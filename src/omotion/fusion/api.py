@@ -459,7 +459,9 @@ def fuse_to_file(
         float32, unless the records are returned).
         """
         n = len(recording.time_ns)
-        return _Gather(n, *_kept_parts(i), time_ns=recording.time_ns, float32=not keep_estimates)
+        return _Gather(
+            n, *_kept_parts(i), time_ns=recording.time_ns, float32=not keep_estimates, spill=not keep_estimates
+        )
 
     def _kept_parts(i: int) -> tuple[bool, bool]:
         """(flags, σ) kept of filter ``i`` for the report: the main filter's both; another's flags
@@ -574,6 +576,13 @@ class _Gather:
     values are float32 values bit for bit (what the file holds: a quaternion as read, the main
     filter's angles and σ) is kept in float32 (half the bytes, the same numbers once converted back);
     a block that is not (angles derived in float64) turns that part into float64 from there on.
+
+    With ``spill`` the parts live in an :class:`omotion._spill._Store` (a memory-mapped temporary
+    file above :data:`omotion._spill.SPILL_BYTES`: the main filter's record is 43 B a sample, 371 MB
+    at 24 h, 100 Hz): each block's rows leave the process's memory as soon as they are copied in,
+    and the parts are registered at rest (:func:`omotion._spill.rest`), so that the report data's
+    reads (block by block, :func:`omotion._spill.column`) and every ``trim()`` release them again;
+    the same values as in memory.
     """
 
     def __init__(
@@ -583,14 +592,25 @@ class _Gather:
         sigma: bool = True,
         time_ns: np.ndarray | None = None,
         float32: bool = False,
+        spill: bool = False,
     ) -> None:
         self.n, self.pos = n, 0
         self.keep = (flags, sigma)
         self.float32 = float32
+        self.spill = spill
         self.first: Orientation | None = None
         self.arrays: dict[str, np.ndarray | None] = {}
         self.flags: dict[str, np.ndarray] = {}
+        self.stores: dict[str, _spill._Store] = {}
         self.time_ns = time_ns if time_ns is not None and len(time_ns) == n else None
+
+    def _empty(self, name: str, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+        """An (uninitialised) part: in memory, or in a store of its own with ``spill``."""
+        if not self.spill:
+            return np.empty(shape, dtype)
+        store = _spill._Store({name: (shape, np.dtype(dtype))})
+        self.stores[name] = store
+        return _spill.rest(store.arrays[name])
 
     def add(self, o: Orientation) -> None:
         m = len(o.time_ns)
@@ -609,14 +629,16 @@ class _Gather:
                 dtype = None if a is None else a.dtype
                 if dtype == np.float64 and self.float32 and _float32_exact(a):
                     dtype = np.dtype(np.float32)
-                self.arrays[k] = None if a is None else np.empty((self.n, *a.shape[1:]), dtype)
+                self.arrays[k] = None if a is None else self._empty(k, (self.n, *a.shape[1:]), dtype)
             if self.keep[0]:
-                self.flags = {k: np.empty(self.n, np.asarray(v).dtype) for k, v in o.flags.items()}
+                self.flags = {
+                    k: self._empty(f"flag/{k}", (self.n,), np.asarray(v).dtype) for k, v in o.flags.items()
+                }
         if "time_ns" not in self.arrays and not np.array_equal(
             o.time_ns, self.time_ns[self.pos : self.pos + m]
         ):
             # times other than the recording's: a copy of its own from here on
-            own = np.empty(self.n, self.time_ns.dtype)
+            own = self._empty("time_ns", (self.n,), self.time_ns.dtype)
             own[: self.pos] = self.time_ns[: self.pos]
             self.arrays["time_ns"] = own
         for k, dst in self.arrays.items():
@@ -624,12 +646,17 @@ class _Gather:
                 continue
             part = getattr(o, k)
             if dst.dtype == np.float32 and not _float32_exact(part):
-                wide = np.empty(dst.shape, np.float64)  # not float32 values: float64 from here on
+                # not float32 values: float64 from here on
+                wide = self._empty(k, dst.shape, np.float64)
                 wide[: self.pos] = dst[: self.pos]
                 self.arrays[k] = dst = wide
+                if k in self.stores:
+                    self.stores[k].release(0, self.pos)
             dst[self.pos : self.pos + m] = part
         for k, dst in self.flags.items():
             dst[self.pos : self.pos + m] = o.flags[k]
+        for store in self.stores.values():
+            store.release(self.pos, self.pos + m)  # copied in: out of memory (spilled stores only)
         self.pos += m
 
     def result(self) -> Orientation:

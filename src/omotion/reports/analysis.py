@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from .._spill import release_rows
 from ..calibration.accelerometer import describe as describe_acc
 from ..conventions import quat_to_euler
 from ..errors import ReportError
@@ -91,6 +92,7 @@ __all__ = [
     "filter_differences",
     "find_repetitions",
     "gyro_rate_dps",
+    "gyro_rate_of",
     "load_analysis_params",
     "main_axis",
     "pick_filters",
@@ -152,10 +154,29 @@ def summarize_calibration(calibration: Calibration | None, error: str = "") -> C
 
 def gyro_rate_dps(recording: Recording, calibration: Calibration | None = None) -> np.ndarray:
     """Norm of the (bias-corrected when known) gyroscope, deg/s, (N,)."""
-    g = np.asarray(recording.gyr, dtype=float)
+    return gyro_rate_of(recording, calibration)(0, len(recording))
+
+
+def gyro_rate_of(
+    recording: Recording, calibration: Calibration | None = None
+) -> Callable[[int, int], np.ndarray]:
+    """``rate(lo, hi)``: :func:`gyro_rate_dps` of samples ``lo .. hi - 1`` (deg/s, (hi - lo,)), from
+    those rows of the gyroscope only: element-wise and each row's norm from its own three values
+    (``np.linalg.norm(axis=1)``: the row's squares summed in order), so the rows of the whole rate
+    (tests/reports/test_report_side_memory.py); what the repetitions' peak rates read.
+    """
+    bias = None
     if calibration is not None:
-        g = g - np.asarray(calibration.gyro_bias_rad_s, dtype=float).reshape(1, 3)
-    return np.rad2deg(np.linalg.norm(g, axis=1))
+        bias = np.asarray(calibration.gyro_bias_rad_s, dtype=float).reshape(1, 3)
+
+    def rate(lo: int, hi: int) -> np.ndarray:
+        g = np.asarray(recording.gyr[lo:hi], dtype=float)
+        release_rows(recording.gyr, lo, hi)  # a spilled recording's rows: out of memory again
+        if bias is not None:
+            g = g - bias
+        return np.rad2deg(np.linalg.norm(g, axis=1))
+
+    return rate
 
 
 def pick_filters(names: Sequence[str]) -> tuple[str, str | None]:
@@ -267,11 +288,14 @@ def main_result(
     reps = None
     if rom:
         ax = main_axis(rom)
+        # the times from time_ns where needed and the gyroscope's rate on each repetition's rows
+        # only: no (N,) time or (N, 3) float64 gyroscope held (the same numbers)
         reps = find_repetitions(
-            recording.t_s,
+            None,
             angle_deg(ax) if angle_deg is not None else axis_angle_deg(o, ax),
             axis=ax,
-            rate_dps=gyro_rate_dps(recording, calibration),
+            time_ns=recording.time_ns,
+            rate_of=gyro_rate_of(recording, calibration),
             params=params,
         )
     notes = () if o.heading_available else (f"{name}: no heading (no magnetometer), yaw not shown",)

@@ -372,25 +372,33 @@ def _t_s(time_ns: np.ndarray) -> np.ndarray:
     return (time_ns - time_ns[0]) / NS_PER_S if len(time_ns) else np.zeros(0)
 
 
-def _unwrap_deg(a_deg: np.ndarray) -> np.ndarray:
+def _unwrap_deg(a_deg: np.ndarray, *, own: bool = False) -> np.ndarray:
     """Unwrap an angle in degrees across ±180° (NaN kept), then shift by 360° so its median is in
     [-180, 180).
 
     ``np.unwrap``'s arithmetic on the finite samples, done in place on their one compacted copy
     (:func:`_unwrap_in_place`): the same numbers bit for bit with ~3 float64 arrays of the angle
-    instead of ~7 (tests/reports/test_report_cache_per_filter.py).
+    instead of ~7 (tests/reports/test_report_cache_per_filter.py). ``own``: ``a_deg`` is a float64
+    array the caller gives away: the result is written into it (non-finite samples NaN) and, when
+    every sample is finite, unwrapped in place without the copy (the same numbers).
     """
     a = np.asarray(a_deg, dtype=float)
-    out = np.full_like(a, np.nan)
+    own = own and a is a_deg and a.flags.c_contiguous and a.flags.writeable
     ok = np.isfinite(a)
     if not ok.any():
-        return out
-    u = a[ok]  # a copy: converted and unwrapped in place
+        return np.full_like(a, np.nan)
+    every = own and bool(ok.all())
+    u = a if every else a[ok]  # a copy unless given away whole: converted and unwrapped in place
     np.deg2rad(u, out=u)
     _unwrap_in_place(u)
     np.rad2deg(u, out=u)
     med = float(np.median(u))
     u -= 360.0 * np.round(med / 360.0)
+    if every:
+        return u
+    out = a if own else np.full_like(a, np.nan)
+    if own:
+        out[~ok] = np.nan
     out[ok] = u
     return out
 
@@ -444,11 +452,17 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
 
 
-def _row(quantity: str, err: np.ndarray) -> ErrorRow:
+def _row(quantity: str, err: np.ndarray, *, own: bool = False) -> ErrorRow:
     """RMS, mean and max of ``|err|`` over its finite values (one copy of ``err``, squared in place
-    last: ``e**2`` is ``np.square(e)``, the same numbers).
+    last: ``e**2`` is ``np.square(e)``, the same numbers). ``own``: ``err`` is a float64 array the
+    caller gives away (used in place instead of the copy; its values are then overwritten).
     """
-    e = np.abs(np.asarray(err, dtype=float))
+    x = np.asarray(err, dtype=float)
+    if own and x is err and x.flags.writeable and x.flags.c_contiguous:
+        e = np.abs(x, out=x)
+    else:
+        e = np.abs(x)
+    del x
     finite = np.isfinite(e)
     if not finite.all():
         e = e[finite]

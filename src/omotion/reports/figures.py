@@ -155,53 +155,97 @@ def envelope(t: np.ndarray, *ys: np.ndarray, max_buckets: int = MAX_BUCKETS):
         column's min and max in the order they occur, so the drawn line reaches every extreme of
         every pixel column. A column with no samples (a gap) gives no point.
     """
-    t = np.asarray(t, dtype=float)
-    n = len(t)
-    if n <= 2 * max_buckets:
-        return (t, *[np.asarray(y, dtype=float) for y in ys])
-    edges = _bucket_edges(t, max_buckets)
-    starts = np.unique(edges[:-1])  # empty columns (gaps) dropped
-    ends = np.append(starts[1:], n)
-    sizes = ends - starts
-    t_out = np.column_stack([t[starts], t[ends - 1]]).ravel()
-    pos = np.arange(n)
-    # columns of about equal size (no rate change inside the session): a (columns, widest) index
-    # table, each row its column's samples padded with the column's last one (a repeat after it
-    # changes neither the extremes nor which comes first), and argmin/argmax along the rows
-    widest = int(sizes.max())
-    table = None
-    if widest <= 2 * max(1, int(np.median(sizes))):
-        table = np.minimum(starts[:, None] + np.arange(widest), (ends - 1)[:, None])
-    outs = []
-    for y in ys:
-        y = np.asarray(y, dtype=float)
-        if table is not None and np.isfinite(y).all():
+    cols = envelope_columns(t, max_buckets)
+    return (cols.t_out, *[envelope_of(cols, y) for y in ys])
+
+
+#: Pixel columns per step of :func:`envelope_of` (its index table and gathered values are made for
+#: this many columns at a time: ~1/12 of a day's session at 739 columns, not the whole).
+ENVELOPE_COLUMNS_STEP = 64
+
+
+class Columns:
+    """The pixel columns of :func:`envelope` on one time base (:func:`envelope_columns`): ``t_out``
+    (M,) the output times, ``starts`` / ``ends`` / ``sizes`` the columns' sample ranges (None when
+    the series are passed through unchanged: at most 2 × columns samples), ``regular`` whether
+    the columns are of about equal size (the index-table path). Made once per time base and number
+    of columns, used for every series on it (:func:`envelope_of`): no (N,) time held.
+    """
+
+    def __init__(self, t: np.ndarray, max_buckets: int) -> None:
+        t = np.asarray(t, dtype=float)
+        self.n = n = len(t)
+        self.starts = self.ends = self.sizes = None
+        self.regular = False
+        if n <= 2 * max_buckets:
+            self.t_out = t
+            return
+        edges = _bucket_edges(t, max_buckets)
+        starts = np.unique(edges[:-1])  # empty columns (gaps) dropped
+        ends = np.append(starts[1:], n)
+        sizes = ends - starts
+        self.t_out = np.column_stack([t[starts], t[ends - 1]]).ravel()
+        self.starts, self.ends, self.sizes = starts, ends, sizes
+        # columns of about equal size (no rate change inside the session): a (columns, widest)
+        # index table, each row its column's samples padded with the column's last one (a repeat
+        # after it changes neither the extremes nor which comes first), and argmin/argmax along
+        # the rows
+        self.widest = int(sizes.max())
+        self.regular = self.widest <= 2 * max(1, int(np.median(sizes)))
+
+
+def envelope_columns(t: np.ndarray, max_buckets: int = MAX_BUCKETS) -> Columns:
+    """The :class:`Columns` of :func:`envelope` on time base ``t`` ((N,) s, increasing)."""
+    return Columns(t, max_buckets)
+
+
+def envelope_of(cols: Columns, y: np.ndarray, step: int = ENVELOPE_COLUMNS_STEP) -> np.ndarray:
+    """One series' output of :func:`envelope` on the columns ``cols`` (``y`` (N,) on their time
+    base), computed ``step`` columns at a time: each column's extremes from its own samples, so the
+    same numbers with any ``step`` (tests/reports/test_report_side_memory.py).
+    """
+    if cols.starts is None:
+        return np.asarray(y, dtype=float)
+    y = np.asarray(y, dtype=float)
+    starts, ends, sizes, n = cols.starts, cols.ends, cols.sizes, cols.n
+    k = len(starts)
+    step = max(1, int(step))
+    out = np.empty((k, 2))
+    if cols.regular and np.isfinite(y).all():
+        span = np.arange(cols.widest)
+        for c0 in range(0, k, step):
+            c1 = min(k, c0 + step)
+            table = np.minimum(starts[c0:c1, None] + span, (ends[c0:c1] - 1)[:, None])
             m = y[table]
+            del table
             jmin, jmax = m.argmin(axis=1), m.argmax(axis=1)
-            rows = np.arange(len(starts))
+            rows = np.arange(c1 - c0)
             lo, hi = m[rows, jmin], m[rows, jmax]
             first_is_min = jmin <= jmax
-            outs.append(
-                np.column_stack([np.where(first_is_min, lo, hi), np.where(first_is_min, hi, lo)]).ravel()
-            )
-            continue
-        # non-finite samples (NaN, ±inf) are ignored, as in :func:`envelope_reference`; a column of an
-        # (N, 3) array is copied first (the reductions run several times faster on contiguous data)
-        y = np.ascontiguousarray(y)
-        lo = np.fmin.reduceat(y, starts)  # NaN only for a bucket with no finite sample
-        hi = np.fmax.reduceat(y, starts)
+            out[c0:c1, 0] = np.where(first_is_min, lo, hi)
+            out[c0:c1, 1] = np.where(first_is_min, hi, lo)
+        return out.ravel()
+    # non-finite samples (NaN, ±inf) are ignored, as in :func:`envelope_reference`; a column of an
+    # (N, 3) array is copied first (the reductions run several times faster on contiguous data)
+    for c0 in range(0, k, step):
+        c1 = min(k, c0 + step)
+        a, b = int(starts[c0]), int(ends[c1 - 1])
+        part = np.ascontiguousarray(y[a:b])
+        at = starts[c0:c1] - a
+        lo = np.fmin.reduceat(part, at)  # NaN only for a bucket with no finite sample
+        hi = np.fmax.reduceat(part, at)
         if np.isinf(lo).any() or np.isinf(hi).any():  # an infinite sample shows in its bucket's min/max
-            y = np.where(np.isfinite(y), y, np.nan)
-            lo = np.fmin.reduceat(y, starts)
-            hi = np.fmax.reduceat(y, starts)
+            part = np.where(np.isfinite(part), part, np.nan)
+            lo = np.fmin.reduceat(part, at)
+            hi = np.fmax.reduceat(part, at)
         # first occurrence of each bucket's min and max (NaN never compares equal: all-NaN → n)
-        imin = np.minimum.reduceat(np.where(y == np.repeat(lo, sizes), pos, n), starts)
-        imax = np.minimum.reduceat(np.where(y == np.repeat(hi, sizes), pos, n), starts)
+        pos = np.arange(a, b)
+        imin = np.minimum.reduceat(np.where(part == np.repeat(lo, sizes[c0:c1]), pos, n), at)
+        imax = np.minimum.reduceat(np.where(part == np.repeat(hi, sizes[c0:c1]), pos, n), at)
         first_is_min = imin <= imax
-        a = np.where(first_is_min, lo, hi)
-        b = np.where(first_is_min, hi, lo)
-        outs.append(np.column_stack([a, b]).ravel())
-    return (t_out, *outs)
+        out[c0:c1, 0] = np.where(first_is_min, lo, hi)
+        out[c0:c1, 1] = np.where(first_is_min, hi, lo)
+    return out.ravel()
 
 
 def envelope_reference(t: np.ndarray, *ys: np.ndarray, max_buckets: int = MAX_BUCKETS):
@@ -239,10 +283,15 @@ def envelope_reference(t: np.ndarray, *ys: np.ndarray, max_buckets: int = MAX_BU
 
 def _mask_envelope(t: np.ndarray, mask: np.ndarray, max_buckets: int = MAX_BUCKETS):
     """A boolean mask reduced like :func:`envelope`: a bucket is True if any sample in it is."""
-    t = np.asarray(t, dtype=float)
+    return mask_envelope_of(envelope_columns(t, max_buckets), mask)
+
+
+def mask_envelope_of(cols: Columns, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_mask_envelope` on precomputed columns (:func:`envelope_columns`)."""
     m = np.asarray(mask, dtype=float)
-    t_out, m_out = envelope(t, m, max_buckets=max_buckets)
-    if len(t_out) == len(t):
+    t_out, m_out = cols.t_out, envelope_of(cols, m)
+    del m
+    if len(t_out) == cols.n:
         return t_out, m_out > 0.5
     # envelope gives (first, last) per bucket with (min, max) or (max, min): any True → max is 1
     m2 = m_out.reshape(-1, 2).max(axis=1) > 0.5

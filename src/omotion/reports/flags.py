@@ -62,15 +62,19 @@ def quality_flags(
         Defaults to ``recording.qc``.
     """
     qc = qc if qc is not None else recording.qc
-    t = recording.t_s
-    n = len(t)
+    n = len(recording.time_ns)
     dur = recording.duration_s
     out: list[FlagSummary] = []
-    # gaps from the timestamps themselves (independent of how ingest recorded them)
-    if n > 2:
+    big = None
+    med = 0.0
+    if n > 2:  # the periods first, then the times: one (N,) float64 of each held at a time
         dt = np.diff(recording.time_ns).astype(float)
         med = float(np.median(dt))
         big = np.flatnonzero(dt > 1.5 * med)
+        del dt
+    t = recording.t_s
+    # gaps from the timestamps themselves (independent of how ingest recorded them)
+    if big is not None:
         spans = tuple((float(t[i]), float(t[i + 1])) for i in big)
         missing = float(sum(b - a for a, b in spans) - len(spans) * med / NS_PER_S)
         out.append(

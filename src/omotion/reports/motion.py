@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ..conventions import EULER_SINGULAR_PITCH_DEG
+from .._spill import column
+from ..conventions import EULER_SINGULAR_PITCH_DEG, NS_PER_S
 from ..errors import ReportError
 from ..records import Orientation
 from .analysis_types import (
@@ -226,29 +227,29 @@ def range_of_motion(orientation: Orientation, *, mask: np.ndarray | None = None)
     tuple of AxisRange
         One per available axis, in the order roll, pitch, yaw.
     """
-    e = np.asarray(
-        orientation.euler_deg
-    )  # one angle at a time as float64 (a float32 record is not copied whole)
-    t = _t_s(orientation.time_ns)
-    use = np.ones(len(e), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
-    singular = np.abs(np.asarray(e[:, 1], dtype=float)) > EULER_SINGULAR_PITCH_DEG
+    # one angle at a time as float64, read block by block (a float32 record in a spilled store is
+    # not copied whole, nor brought back into memory whole)
+    e = orientation.euler_deg
+    use = None if mask is None else np.asarray(mask, dtype=bool)
+    singular = _singular(e)
     out = []
     for i, axis in enumerate(AXES):
         if axis == "yaw" and not orientation.heading_available:
             continue
-        a = np.array(e[:, i], dtype=float)
+        a = column(e, i)
         if axis != "pitch":
             a[singular] = np.nan
-        a[~use] = np.nan
-        u = _unwrap_deg(a)
+        if use is not None:
+            a[~use] = np.nan
+        u = _unwrap_deg(a, own=True)
+        del a
         if not np.isfinite(u).any():
             continue
         imin, imax = int(np.nanargmin(u)), int(np.nanargmax(u))
-        out.append(
-            AxisRange(
-                axis, float(u[imin]), float(u[imax]), float(u[imax] - u[imin]), float(t[imin]), float(t[imax])
-            )
-        )
+        lo, hi = float(u[imin]), float(u[imax])
+        del u
+        t_min, t_max = _t_at(orientation.time_ns, imin), _t_at(orientation.time_ns, imax)
+        out.append(AxisRange(axis, lo, hi, hi - lo, t_min, t_max))
     return tuple(out)
 
 
@@ -257,11 +258,27 @@ def axis_angle_deg(orientation: Orientation, axis: str) -> np.ndarray:
     |pitch| > 89° (singular). The signal that ROM and repetitions are taken from.
     """
     i = AXES.index(axis)
-    e = np.asarray(orientation.euler_deg)  # one angle at a time as float64
-    a = np.array(e[:, i], dtype=float)
+    e = orientation.euler_deg  # one angle at a time as float64, read block by block
+    a = column(e, i)
     if axis != "pitch":
-        a[np.abs(np.asarray(e[:, 1], dtype=float)) > EULER_SINGULAR_PITCH_DEG] = np.nan
-    return _unwrap_deg(a)
+        a[_singular(e)] = np.nan
+    return _unwrap_deg(a, own=True)
+
+
+def _singular(euler_deg: np.ndarray) -> np.ndarray:
+    """(N,) bool: |pitch| > :data:`~omotion.conventions.EULER_SINGULAR_PITCH_DEG` (roll and yaw
+    undefined there), from the pitch column read block by block.
+    """
+    p = column(euler_deg, 1)
+    np.abs(p, out=p)
+    return p > EULER_SINGULAR_PITCH_DEG
+
+
+def _t_at(time_ns: np.ndarray, i: int) -> float:
+    """Sample ``i``'s time, seconds since the first sample: ``_t_s(time_ns)[i]`` (the same division of
+    the same integer) without the (N,) array.
+    """
+    return float((time_ns[i] - time_ns[0]) / NS_PER_S)
 
 
 def main_axis(rom: Sequence[AxisRange]) -> str:
@@ -273,13 +290,50 @@ def main_axis(rom: Sequence[AxisRange]) -> str:
     return max(rom, key=lambda r: r.range_deg).axis
 
 
+class _Times:
+    """The sample times of :func:`find_repetitions`, seconds since the first sample: the given
+    (N,) array, or computed from ``time_ns`` where needed (the same numbers as
+    ``(time_ns - time_ns[0]) / NS_PER_S``, element by element, without holding the (N,) array).
+    """
+
+    def __init__(self, t_s: np.ndarray | None, time_ns: np.ndarray | None) -> None:
+        self.t = None if t_s is None else np.asarray(t_s, dtype=float)
+        self.ns = time_ns
+        self.shape = self.t.shape if self.t is not None else (len(time_ns),)
+        self.ndim = 1 if self.t is None else self.t.ndim
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def at(self, i: int) -> float:
+        return float(self.t[i]) if self.t is not None else _t_at(self.ns, i)
+
+    def whole(self) -> np.ndarray:
+        return self.t if self.t is not None else _t_s(self.ns)
+
+    def median_period(self, block: int = 1 << 16) -> float:
+        """``np.median(np.diff(t))`` (the differences of the times, made block by block)."""
+        n = len(self)
+        if self.t is not None:
+            return float(np.median(np.diff(self.t)))
+        d = np.empty(n - 1)
+        t0 = self.ns[0]
+        for lo in range(0, n - 1, block):
+            hi = min(n - 1, lo + block)
+            tb = (self.ns[lo : hi + 1] - t0) / NS_PER_S
+            np.subtract(tb[1:], tb[:-1], out=d[lo:hi])
+        return float(np.median(d))
+
+
 def find_repetitions(
-    t_s: np.ndarray,
+    t_s: np.ndarray | None,
     angle_deg: np.ndarray,
     *,
     axis: str = "angle",
     rate_dps: np.ndarray | None = None,
     params: AnalysisParams | None = None,
+    time_ns: np.ndarray | None = None,
+    rate_of: Callable[[int, int], np.ndarray] | None = None,
 ) -> RepetitionResult:
     """Repetitions of a movement on one axis and the peak angular rate in each.
 
@@ -291,7 +345,7 @@ def find_repetitions(
 
     Parameters
     ----------
-    t_s : (N,) float
+    t_s : (N,) float, or None with ``time_ns``
         Time, s.
     angle_deg : (N,) float
         The angle on the movement axis, degrees (unwrapped; NaN allowed and interpolated over).
@@ -301,28 +355,41 @@ def find_repetitions(
         Angular rate magnitude, deg/s (e.g. the norm of the bias-corrected gyroscope). When absent the
         rate is the absolute time derivative of ``angle_deg``.
     params : AnalysisParams, optional
+    time_ns : (N,) int64, optional
+        The sample times, ns, instead of ``t_s`` (``t_s = (time_ns - time_ns[0]) / 1e9``, computed
+        where needed: the same result without an (N,) float64 time held).
+    rate_of : callable (lo, hi) → (hi - lo,) deg/s, optional
+        The angular rate of samples ``lo .. hi - 1`` instead of ``rate_dps`` (read for each
+        repetition's samples only: :func:`omotion.reports.analysis.gyro_rate_of`; the same numbers
+        when it gives the rows of the whole rate).
 
     Returns
     -------
     RepetitionResult
     """
     p = params or AnalysisParams()
-    t = np.asarray(t_s, dtype=float)
+    times = _Times(t_s, time_ns if t_s is None else None)
     x = np.asarray(angle_deg, dtype=float)
-    if t.shape != x.shape or t.ndim != 1:
+    if times.shape != x.shape or times.ndim != 1:
         raise ReportError(
             "time and angle must be 1-D arrays of one length",
             where="find_repetitions",
             expected="(N,) and (N,)",
-            found=f"{t.shape} and {x.shape}",
+            found=f"{times.shape} and {x.shape}",
         )
     ok = np.isfinite(x)
     if ok.sum() < 3:
         return RepetitionResult(axis, 1, math.nan, (), "none")
     if not ok.all():
+        t = times.whole()
         x = np.interp(t, t[ok], x[ok])
-    if rate_dps is None:
-        rate = np.abs(np.gradient(x, t))
+        del t
+    del ok
+    rate = None
+    if rate_of is not None:
+        rate_source = "gyroscope"
+    elif rate_dps is None:
+        rate = np.abs(np.gradient(x, times.whole()))
         rate_source = "angle"
     else:
         rate = np.abs(np.asarray(rate_dps, dtype=float))
@@ -336,10 +403,10 @@ def find_repetitions(
         rate_source = "gyroscope"
     med = float(np.median(x))
     direction = 1 if (np.max(x) - med) >= (med - np.min(x)) else -1
-    y = direction * x
+    y = x if direction == 1 else -x  # (1 * x is x, value for value)
     rng = float(np.max(x) - np.min(x))
     prominence = max(p.min_prominence_deg, p.rel_prominence * rng)
-    period = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    period = times.median_period() if len(times) > 1 else 1.0
     distance = max(1, int(round(p.min_rep_period_s / period)))
     peaks, prominences = find_peaks(y, prominence=prominence, distance=distance)
     reps = []
@@ -348,8 +415,15 @@ def find_repetitions(
         hi = peaks[k + 1] if k + 1 < len(peaks) else len(y) - 1
         start = lo + int(np.argmin(y[lo : pk + 1]))
         end = pk + int(np.argmin(y[pk : hi + 1]))
-        peak_rate = float(np.nanmax(rate[start : end + 1])) if end >= start else math.nan
+        if end < start:
+            peak_rate = math.nan
+        elif rate_of is not None:
+            peak_rate = float(np.nanmax(np.abs(rate_of(int(start), int(end) + 1))))
+        else:
+            peak_rate = float(np.nanmax(rate[start : end + 1]))
         reps.append(
-            Repetition(k + 1, float(t[start]), float(t[pk]), float(t[end]), float(prominences[k]), peak_rate)
+            Repetition(
+                k + 1, times.at(start), times.at(int(pk)), times.at(end), float(prominences[k]), peak_rate
+            )
         )
     return RepetitionResult(axis, direction, float(prominence), tuple(reps), rate_source)

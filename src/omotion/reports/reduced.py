@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from .._spill import column
 from ..records import Calibration, Orientation, Recording
 from . import figures as F
 from .analysis_types import SessionAnalysis
@@ -116,17 +117,45 @@ def drawn_field(rec: Recording) -> np.ndarray | None:
     return None
 
 
-def _envelope(t: np.ndarray, columns: int, *ys: np.ndarray) -> tuple[np.ndarray, ...]:
-    return F.envelope(np.asarray(t, dtype=float), *ys, max_buckets=columns)
-
-
-def _columns3(t: np.ndarray, columns: int, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(t_out, (M, 3)) of the three columns of ``a`` (N, 3) enveloped apart (one column at a time as
-    float64: an (N, 3) float32 record gives the same values without a whole float64 copy).
+class TimeBase:
+    """A session's time base as the pixel columns of its figures' panels (:func:`F.envelope_columns`
+    at each of :func:`~omotion.reports.figures.time_columns`' counts), computed once from the
+    (N,) times, which are not kept: what the fuse-time report data envelopes every series on
+    (:class:`omotion.mcap.report_cache.ReportData`), the same outputs as from the times themselves.
     """
-    t = np.asarray(t, dtype=float)
-    outs = [_envelope(t, columns, np.asarray(a[:, i], dtype=float)) for i in range(3)]
-    return outs[0][0], np.column_stack([x[1] for x in outs])
+
+    def __init__(self, t: np.ndarray) -> None:
+        t = np.asarray(t, dtype=float)
+        self.n = len(t)
+        self._columns = {c: F.envelope_columns(t, c) for c in sorted(set(F.time_columns().values()))}
+
+    def columns(self, count: int) -> F.Columns:
+        return self._columns[count]
+
+
+def _cols(t: np.ndarray | TimeBase | F.Columns, columns: int) -> F.Columns:
+    """The columns of ``columns`` pixels on time base ``t`` (times, a :class:`TimeBase`, or the
+    columns themselves).
+    """
+    if isinstance(t, F.Columns):
+        return t
+    if isinstance(t, TimeBase):
+        return t.columns(columns)
+    return F.envelope_columns(np.asarray(t, dtype=float), columns)
+
+
+def _envelope(t: np.ndarray | TimeBase | F.Columns, columns: int, *ys: np.ndarray) -> tuple[np.ndarray, ...]:
+    cols = _cols(t, columns)
+    return (cols.t_out, *[F.envelope_of(cols, y) for y in ys])
+
+
+def _columns3(t: np.ndarray | TimeBase | F.Columns, columns: int, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(t_out, (M, 3)) of the three columns of ``a`` (N, 3) enveloped apart (one column at a time as
+    float64, read block by block: an (N, 3) float32 record, or one in a spilled store, gives the
+    same values without a whole float64 copy, nor every page of it in memory).
+    """
+    cols = _cols(t, columns)
+    return cols.t_out, np.column_stack([F.envelope_of(cols, column(a, i)) for i in range(3)])
 
 
 def reduce(fd: FigureData) -> FigureData:
@@ -170,17 +199,20 @@ def reduce_orientation(
     (N,) bool.
     """
     c = F.time_columns()["orientation"]
-    t_o, e_red = _columns3(t, c, euler)
+    cols = _cols(t, c)
+    t_o, e_red = _columns3(cols, c, euler)
     out: dict[str, Any] = {"t_orientation": t_o, "euler": e_red}
     if sigma is not None:  # each edge as orientation_figure computes it, one angle at a time
         lows, highs = [], []
         for i in range(3):  # one edge at a time (each edge's envelope depends on it alone)
-            e, s = np.asarray(euler[:, i], dtype=float), np.asarray(sigma[:, i], dtype=float)
-            lows.append(_envelope(t, c, e - 2 * s)[1])
-            highs.append(_envelope(t, c, e + 2 * s)[1])
+            e, s = column(euler, i), column(sigma, i)
+            np.multiply(s, 2, out=s)  # 2 * s, then e - 2 s and e + 2 s (the same operations)
+            lows.append(F.envelope_of(cols, np.subtract(e, s)))
+            highs.append(F.envelope_of(cols, np.add(e, s, out=e)))
+            del e, s
         out["band"] = (np.column_stack(lows), np.column_stack(highs))
-    out["truth"] = None if truth is None else _columns3(t, c, truth)[1]
-    out["masks"] = {k: F._mask_envelope(t, m, c)[1] for k, m in masks.items()}
+    out["truth"] = None if truth is None else _columns3(cols, c, truth)[1]
+    out["masks"] = {k: F.mask_envelope_of(cols, column(np.asarray(m, bool)))[1] for k, m in masks.items()}
     return out
 
 
@@ -207,11 +239,11 @@ def reduce_errors(
     at a time (``series`` may be a generator: one filter's full series held at a time; each series'
     envelope depends on it alone, so this is :func:`reduce`'s result).
     """
-    cols = F.time_columns()["errors"]
-    t_out = np.asarray(t_s, dtype=float)[:0]
+    cols = _cols(t_s, F.time_columns()["errors"])
+    t_out = cols.t_out[:0]
     out: dict[str, dict[str, np.ndarray]] = {}
     for name, s in series:
-        red = _envelope(t_s, cols, *[s[q] for q in _QUANTITIES])
+        red = (cols.t_out, *[F.envelope_of(cols, s[q]) for q in _QUANTITIES])
         t_out, out[name] = red[0], dict(zip(_QUANTITIES, red[1:], strict=True))
     return t_out, out
 
