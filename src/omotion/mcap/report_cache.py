@@ -173,6 +173,7 @@ class ReportData:
         self.comparison: dict[str, np.ndarray] = {}
         self.errors: dict[str, dict[str, np.ndarray]] = {}
         self.t_comparison = self.t_errors = None
+        self.times: Any = None
         self.heading_available = self.has_sigma = False
         self.failed: Exception | None = None
 
@@ -191,11 +192,13 @@ class ReportData:
             self.failed = exc
 
     def _add(self, name: str, o: Orientation) -> None:
+        from .._memory import trim
         from ..reports import figures as F
         from ..reports.accuracy import error_series
         from ..reports.analysis import check_length, filter_result, main_result, truth_context
         from ..reports.motion import axis_angle_deg
         from ..reports.reduced import (
+            TimeBase,
             flag_masks,
             reduce_comparison,
             reduce_errors,
@@ -208,7 +211,10 @@ class ReportData:
         first = self.mine is None
         if first:
             self.truth = truth_context(rec, o.time_ns, params=self.params)
-        truth = self.truth
+            # the figures' pixel columns on the session's times, made once (no (N,) time held)
+            self.times = TimeBase(rec.t_s)
+            trim()  # (the recording's times read: out of memory when spilled)
+        truth, times = self.truth, self.times
         # this filter's error series against the truth: for its table and its envelope, then dropped
         series = error_series(o, truth.truth) if truth is not None else None
         if first:
@@ -221,27 +227,28 @@ class ReportData:
                 return angles[axis]
 
             self.mine = mine = main_result(rec, name, o, self.calibration, self.params, angle_deg=angle)
-            t = rec.t_s  # (after the repetitions, which take their own: one (N,) time held at a time)
-            euler_truth = truth.euler_deg if truth is not None else None
-            self.figures = reduce_orientation(t, o.euler_deg, o.sigma_deg, euler_truth, flag_masks(o))
-            if mine.rom and mine.repetitions is not None:
+            rom: dict[str, Any] = {}
+            if mine.rom and mine.repetitions is not None:  # its figure, then the angle is dropped
                 a = angle(mine.repetitions.axis)
-                peaks = F.peak_angles(t, a, mine.repetitions) if mine.repetitions.count else None
-                self.figures.update(reduce_rom(t, a, peaks))
+                peaks = F.peak_angles(rec.t_s, a, mine.repetitions) if mine.repetitions.count else None
+                rom = reduce_rom(times, a, peaks)
                 del a
-            del angles
+            del angles, angle
+            euler_truth = truth.euler_deg if truth is not None else None
+            self.figures = reduce_orientation(times, o.euler_deg, o.sigma_deg, euler_truth, flag_masks(o))
+            self.figures.update(rom)
             self.heading_available = bool(o.heading_available)
             self.has_sigma = o.sigma_deg is not None
             if truth is None:  # the others' differences to it: its quaternion and angles only
                 self.main = (name, dataclasses.replace(o, sigma_deg=None, flags={}))
-        else:
-            t = rec.t_s
         self.results.append(filter_result(name, o, truth, series=series, main=self.main))
         self.filters.append((name, len(o)))
-        self.t_comparison, self.comparison[name] = reduce_comparison(t, o.euler_deg)
+        self.t_comparison, self.comparison[name] = reduce_comparison(times, o.euler_deg)
         if series is not None:
-            self.t_errors, red = reduce_errors(t, [(name, series)])
+            self.t_errors, red = reduce_errors(times, [(name, series)])
             self.errors.update(red)
+        del series
+        trim()  # the pages of the records read (spilled, at rest) and of the recording leave memory
 
     def record(
         self,
@@ -253,6 +260,7 @@ class ReportData:
         """The :data:`REPORT_CACHE` metadata (as :func:`build`); the analysis error of an :meth:`add`
         is raised here.
         """
+        from .._memory import trim
         from ..reports.analysis import assemble_analysis
         from ..reports.analysis_types import computed_to_dict
         from ..reports.reduced import FigureData, drawn_field, reduce_cloud, reduce_comparison
@@ -269,7 +277,7 @@ class ReportData:
         a = assemble_analysis(rec, main, self.mine, self.results, truth, self.calibration)
         kw: dict[str, Any] = {}
         if len(self.filters) > 1:
-            tc = None if truth is None else reduce_comparison(rec.t_s, truth.euler_deg)[1]
+            tc = None if truth is None else reduce_comparison(self.times, truth.euler_deg)[1]
             kw.update(t_comparison=self.t_comparison, eulers=dict(self.comparison), truth_comparison=tc)
         if a.errors and self.errors:
             kw.update(t_errors=self.t_errors, errors=dict(self.errors))
@@ -283,6 +291,7 @@ class ReportData:
             **kw,
         )
         arrays, layout = _figure_arrays(fd)
+        trim()  # the recording's pages read (the drawn field's rows) leave memory
         header = {
             "version": CACHE_VERSION,
             "omotion_version": __version__,

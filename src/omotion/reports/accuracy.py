@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._spill import blocks
 from ..conventions import EULER_SINGULAR_PITCH_DEG, orientation_errors_deg, quat_to_euler
 from ..errors import ReportError
 from ..records import Orientation, Truth
@@ -76,13 +77,14 @@ def errors_deg_in_blocks(
     return out
 
 
-def _broad_rows_from(errs: Mapping[str, np.ndarray], heading: bool) -> list[ErrorRow]:
+def _broad_rows_from(errs: Mapping[str, np.ndarray], heading: bool, own: bool = False) -> list[ErrorRow]:
+    """The BROAD rows of ``errs``; ``own``: the arrays are given away (:func:`_row` uses them in place)."""
     rows = []
     for name in _BROAD:
         e = errs[name]
         if name != "inclination" and not heading:
             e = np.full_like(e, np.nan)
-        rows.append(_row(name, e))
+        rows.append(_row(name, e, own=own))
     return rows
 
 
@@ -387,24 +389,18 @@ def filter_difference(
     q, qr = np.asarray(o.quat), np.asarray(ref.quat)
     e, er = np.asarray(o.euler_deg), np.asarray(ref.euler_deg)
     ok = np.empty(n, dtype=bool)
-    for a in range(0, n, block):
-        ok[a : a + block] = np.isfinite(q[a : a + block]).all(axis=1) & np.isfinite(qr[a : a + block]).all(
-            axis=1
-        )
+    for a, b in blocks(q, qr, block=block):  # (each block's rows released after it: spilled records)
+        ok[a:b] = np.isfinite(q[a:b]).all(axis=1) & np.isfinite(qr[a:b]).all(axis=1)
     m = int(ok.sum())
     every = m == n
 
     def parts(*arrays: np.ndarray):
-        """(block's rows where both are finite, as float64) of each of ``arrays``, block by block."""
-        for a in range(0, n, block):
-            keep = ok[a : a + block]
-            yield (
-                a,
-                [
-                    np.asarray(x[a : a + block] if every else x[a : a + block][keep], dtype=float)
-                    for x in arrays
-                ],
-            )
+        """(block's rows where both are finite, as float64) of each of ``arrays``, block by block
+        (the rows read released after each block when the arrays are in a spilled store).
+        """
+        for a, b in blocks(*arrays, block=block):
+            keep = ok[a:b]
+            yield (a, [np.asarray(x[a:b] if every else x[a:b][keep], dtype=float) for x in arrays])
 
     lim = EULER_SINGULAR_PITCH_DEG
     rows = []
@@ -419,7 +415,7 @@ def filter_difference(
             pos += len(x)
         if axis == "yaw" and not heading:
             d = np.full_like(d, np.nan)
-        rows.append(_row(axis, d))
+        rows.append(_row(axis, d, own=True))
         del d
     errs = {k: np.empty(m) for k in _BROAD}
     pos = 0
@@ -428,5 +424,5 @@ def filter_difference(
         for k in _BROAD:
             errs[k][pos : pos + len(qb)] = part[k]
         pos += len(qb)
-    rows += _broad_rows_from(errs, heading)
+    rows += _broad_rows_from(errs, heading, own=True)
     return FilterDifference(reference, name, tuple(rows))

@@ -285,6 +285,7 @@ def main_result(
     range-of-motion figure).
     """
     rom = range_of_motion(o)
+    flags = quality_flags(recording, o)  # (before the repetitions: the angle is not held yet)
     reps = None
     if rom:
         ax = main_axis(rom)
@@ -299,7 +300,7 @@ def main_result(
             params=params,
         )
     notes = () if o.heading_available else (f"{name}: no heading (no magnetometer), yaw not shown",)
-    return MainResult(rom, reps, quality_flags(recording, o), notes)
+    return MainResult(rom, reps, flags, notes)
 
 
 def filter_result(

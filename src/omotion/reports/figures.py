@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from .._spill import blocks
 from ..errors import ReportError
 from . import i18n as I
 from ._text import shorten
@@ -580,7 +581,12 @@ def cloud_indices(raw_ut: np.ndarray, seed: int = 0) -> np.ndarray:
     """Rows of a field cloud (N, 3) drawn: the finite ones, at most :data:`MAX_CLOUD_POINTS` of them
     (a seeded subsample, in row order).
     """
-    idx = np.flatnonzero(np.isfinite(np.asarray(raw_ut, dtype=float)).all(axis=1))
+    raw = np.asarray(raw_ut)
+    finite = np.empty(len(raw), dtype=bool)
+    for lo, hi in blocks(raw):  # block by block (a spilled recording's rows released after each)
+        finite[lo:hi] = np.isfinite(np.asarray(raw[lo:hi], dtype=float)).all(axis=1)
+    idx = np.flatnonzero(finite)
+    del finite
     if len(idx) > MAX_CLOUD_POINTS:
         idx = np.sort(np.random.default_rng(seed).choice(idx, MAX_CLOUD_POINTS, replace=False))
     return idx

@@ -15,7 +15,23 @@ from ..records import FindingKind, Orientation, QCReport, Recording
 from ..spans import spans_s
 from .analysis_types import (
     FlagSummary,
+    _t_s_blocks,
 )
+
+
+def _periods_ns(time_ns: np.ndarray, block: int = 1 << 16) -> np.ndarray:
+    """``np.diff(time_ns).astype(float)`` made ``block`` samples at a time (the same numbers), a
+    spilled recording's times released after each block.
+    """
+    from .._spill import release_rows
+
+    n = len(time_ns)
+    out = np.empty(max(0, n - 1))
+    for lo in range(0, n - 1, block):
+        hi = min(n - 1, lo + block)
+        out[lo:hi] = np.diff(time_ns[lo : hi + 1])
+        release_rows(time_ns, lo, hi)
+    return out
 
 # --------------------------------------------------------------------------------------------------
 # Quality flags
@@ -68,11 +84,11 @@ def quality_flags(
     big = None
     med = 0.0
     if n > 2:  # the periods first, then the times: one (N,) float64 of each held at a time
-        dt = np.diff(recording.time_ns).astype(float)
+        dt = _periods_ns(recording.time_ns)
         med = float(np.median(dt))
         big = np.flatnonzero(dt > 1.5 * med)
         del dt
-    t = recording.t_s
+    t = _t_s_blocks(recording.time_ns)  # recording.t_s, block by block
     # gaps from the timestamps themselves (independent of how ingest recorded them)
     if big is not None:
         spans = tuple((float(t[i]), float(t[i + 1])) for i in big)

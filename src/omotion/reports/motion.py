@@ -7,7 +7,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from .._spill import column
+from .._spill import column, release_rows
 from ..conventions import EULER_SINGULAR_PITCH_DEG, NS_PER_S
 from ..errors import ReportError
 from ..records import Orientation
@@ -27,20 +27,44 @@ from .analysis_types import (
 # --------------------------------------------------------------------------------------------------
 
 
-def _local_maxima(x: np.ndarray) -> np.ndarray:
+#: Samples per block of :func:`_local_maxima`.
+MAXIMA_BLOCK = 1 << 16
+
+
+def _local_maxima(x: np.ndarray, block: int = MAXIMA_BLOCK) -> np.ndarray:
     """Indices of the local maxima of ``x`` (a plateau: its middle, rounded down), as
     ``scipy.signal.find_peaks`` finds them: strictly higher than the samples either side of the
     plateau; a plateau touching either end of ``x`` is not a peak.
+
+    The runs of equal values are found ``block`` samples at a time, the last run of a block (its end
+    and the run after it not yet known) carried into the next: the same comparisons as on the
+    whole array (:func:`_local_maxima_whole`, the test's reference), with one block's temporaries
+    instead of three integer arrays of the runs (~27 B a sample of a noisy angle).
     """
     n = len(x)
     if n < 3:
         return np.zeros(0, dtype=np.intp)
-    start = np.flatnonzero(np.concatenate(([True], x[1:] != x[:-1])))  # runs of equal values
-    end = np.concatenate((start[1:], [n])) - 1
-    v = x[start]
-    peak = np.zeros(len(start), dtype=bool)
-    peak[1:-1] = (v[1:-1] > v[:-2]) & (v[1:-1] > v[2:])
-    return ((start[peak] + end[peak]) // 2).astype(np.intp)
+    block = max(1, int(block))
+    out: list[np.ndarray] = []
+    pend_s = np.zeros(0, dtype=np.intp)  # the last run seen (its end not known yet): start, value
+    pend_v = np.zeros(0)
+    prev_v = np.array([np.nan])  # the value of the run before it (NaN: none; never a peak)
+    for lo in range(0, n, block):
+        hi = min(n, lo + block)
+        i0 = max(lo, 1)
+        st = np.flatnonzero(x[i0:hi] != x[i0 - 1 : hi - 1]) + i0  # runs starting in the block
+        if lo == 0:
+            st = np.concatenate(([0], st))
+        if not len(st):
+            continue
+        starts = np.concatenate((pend_s, st)).astype(np.intp)
+        v = np.concatenate((pend_v, np.asarray(x[st], dtype=float)))
+        before = np.concatenate((prev_v, v[:-1]))
+        peak = (v[:-1] > before[:-1]) & (v[:-1] > v[1:])  # every run but the last: its end is known
+        ends = starts[1:] - 1
+        out.append((starts[:-1][peak] + ends[peak]) // 2)
+        pend_s, pend_v, prev_v = starts[-1:], v[-1:], before[-1:]
+    return np.concatenate(out).astype(np.intp) if out else np.zeros(0, dtype=np.intp)
 
 
 def _select_by_distance(peaks: np.ndarray, heights: np.ndarray, distance: int) -> np.ndarray:
@@ -322,6 +346,7 @@ class _Times:
             hi = min(n - 1, lo + block)
             tb = (self.ns[lo : hi + 1] - t0) / NS_PER_S
             np.subtract(tb[1:], tb[:-1], out=d[lo:hi])
+            release_rows(self.ns, lo, hi)  # a spilled recording's times: out of memory again
         return float(np.median(d))
 
 
@@ -401,12 +426,12 @@ def find_repetitions(
                 found=str(rate.shape),
             )
         rate_source = "gyroscope"
+    period = times.median_period() if len(times) > 1 else 1.0  # (its temporaries before y's)
     med = float(np.median(x))
     direction = 1 if (np.max(x) - med) >= (med - np.min(x)) else -1
     y = x if direction == 1 else -x  # (1 * x is x, value for value)
     rng = float(np.max(x) - np.min(x))
     prominence = max(p.min_prominence_deg, p.rel_prominence * rng)
-    period = times.median_period() if len(times) > 1 else 1.0
     distance = max(1, int(round(p.min_rep_period_s / period)))
     peaks, prominences = find_peaks(y, prominence=prominence, distance=distance)
     reps = []

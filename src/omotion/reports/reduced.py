@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .._spill import column
+from .._spill import blocks, column
 from ..records import Calibration, Orientation, Recording
 from . import figures as F
 from .analysis_types import SessionAnalysis
@@ -111,9 +111,14 @@ def flag_masks(main: Orientation) -> dict[str, np.ndarray]:
 
 
 def drawn_field(rec: Recording) -> np.ndarray | None:
-    """The raw field (N, 3) µT the report draws (None without a finite magnetometer sample)."""
-    if rec.mag is not None and np.isfinite(rec.mag).all(axis=1).any():
-        return rec.mag
+    """The raw field (N, 3) µT the report draws (None without a finite magnetometer sample; read
+    block by block up to the first finite row, a spilled recording's rows released after each).
+    """
+    if rec.mag is None:
+        return None
+    for lo, hi in blocks(rec.mag):
+        if np.isfinite(rec.mag[lo:hi]).all(axis=1).any():
+            return rec.mag
     return None
 
 
@@ -205,14 +210,24 @@ def reduce_orientation(
     if sigma is not None:  # each edge as orientation_figure computes it, one angle at a time
         lows, highs = [], []
         for i in range(3):  # one edge at a time (each edge's envelope depends on it alone)
-            e, s = column(euler, i), column(sigma, i)
-            np.multiply(s, 2, out=s)  # 2 * s, then e - 2 s and e + 2 s (the same operations)
-            lows.append(F.envelope_of(cols, np.subtract(e, s)))
-            highs.append(F.envelope_of(cols, np.add(e, s, out=e)))
-            del e, s
+            lows.append(F.envelope_of(cols, _edge(euler, sigma, i, -1)))
+            highs.append(F.envelope_of(cols, _edge(euler, sigma, i, 1)))
         out["band"] = (np.column_stack(lows), np.column_stack(highs))
     out["truth"] = None if truth is None else _columns3(cols, c, truth)[1]
     out["masks"] = {k: F.mask_envelope_of(cols, column(np.asarray(m, bool)))[1] for k, m in masks.items()}
+    return out
+
+
+def _edge(euler: np.ndarray, sigma: np.ndarray, i: int, sign: int) -> np.ndarray:
+    """Angle ``i``'s ±2σ edge, ``e - 2 * s`` (``sign`` -1) or ``e + 2 * s`` (+1), (N,) float64, made
+    block by block from the (N, 3) records (float32 or float64; element-wise, so the same numbers as
+    of the whole columns), the blocks' rows released when the records are in a spilled store.
+    """
+    out = np.empty(len(euler))
+    for lo, hi in blocks(euler, sigma):
+        s = np.asarray(sigma[lo:hi, i], dtype=float) * 2
+        e = np.asarray(euler[lo:hi, i], dtype=float)
+        (np.subtract if sign < 0 else np.add)(e, s, out=out[lo:hi])
     return out
 
 
@@ -228,8 +243,17 @@ def reduce_rom(t: np.ndarray, angle: np.ndarray, peak_deg: np.ndarray | None) ->
 
 
 def reduce_cloud(mag_raw: np.ndarray) -> np.ndarray:
-    """The drawn rows of the raw field (:func:`~omotion.reports.figures.cloud_indices`)."""
-    return np.asarray(mag_raw, float)[F.cloud_indices(mag_raw)]
+    """The drawn rows of the raw field (:func:`~omotion.reports.figures.cloud_indices`), taken block
+    by block (a spilled recording's rows released after each: the kernel maps the pages around each
+    row read, ~all of them for 4 000 rows spread over a day).
+    """
+    idx = F.cloud_indices(mag_raw)
+    out = np.empty((len(idx), *np.shape(mag_raw)[1:]))
+    for lo, hi in blocks(mag_raw):
+        a, b = np.searchsorted(idx, [lo, hi])
+        if b > a:
+            out[a:b] = np.asarray(mag_raw[idx[a:b]], dtype=float)
+    return out
 
 
 def reduce_errors(
