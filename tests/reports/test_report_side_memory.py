@@ -1,0 +1,437 @@
+"""The report side in bounded memory (issue 15 item 1, session 9): each function that now reads its
+records block by block, from a spilled store, or per repetition equals the whole-array code it
+replaced (kept here verbatim as the slow reference), bit for bit: blocks of 1, 7, 1000 and the
+whole, NaN rows, float32 and float64 records; and the fused file's report data made from spilled
+records is the same bytes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+
+import numpy as np
+import pytest
+
+from omotion import _spill
+from omotion.conventions import EULER_SINGULAR_PITCH_DEG, NS_PER_S
+from omotion.fusion import api
+from omotion.mcap import write_session
+from omotion.records import Orientation
+from omotion.reports import figures as F
+from omotion.reports import motion, reduced
+from omotion.reports.analysis import gyro_rate_of
+from omotion.reports.analysis_types import AXES, AxisRange, _row, _t_s, _t_s_blocks, _unwrap_deg
+from omotion.reports.flags import _periods_ns
+from omotion.simulation import simulate
+from smaps_helpers import resident_kb
+
+BLOCKS = [1, 7, 1000, None]  # None: one block of the whole
+
+
+def _bits(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape or a.dtype != b.dtype:
+        return False
+    if a.dtype.kind == "f":
+        return bool(np.array_equal(a.view(np.uint8), b.view(np.uint8)))
+    return bool(np.array_equal(a, b))
+
+
+def _whole(block, n):
+    return max(1, n) if block is None else block
+
+
+@pytest.fixture
+def spill_all(tmp_path, monkeypatch):
+    """Every store spilled (0-byte threshold) into a folder of the test's."""
+    monkeypatch.setattr(_spill, "SPILL_BYTES", 0)
+    monkeypatch.setattr(_spill, "SPILL_DIR", str(tmp_path))
+    return tmp_path
+
+
+# --------------------------------------------------------------------------------------------------
+# The replaced whole-array code (c2ec9ad), verbatim but for names
+# --------------------------------------------------------------------------------------------------
+
+
+def _old_local_maxima(x):
+    n = len(x)
+    if n < 3:
+        return np.zeros(0, dtype=np.intp)
+    start = np.flatnonzero(np.concatenate(([True], x[1:] != x[:-1])))  # runs of equal values
+    end = np.concatenate((start[1:], [n])) - 1
+    v = x[start]
+    peak = np.zeros(len(start), dtype=bool)
+    peak[1:-1] = (v[1:-1] > v[:-2]) & (v[1:-1] > v[2:])
+    return ((start[peak] + end[peak]) // 2).astype(np.intp)
+
+
+def _old_envelope(t, *ys, max_buckets):
+    t = np.asarray(t, dtype=float)
+    n = len(t)
+    if n <= 2 * max_buckets:
+        return (t, *[np.asarray(y, dtype=float) for y in ys])
+    edges = F._bucket_edges(t, max_buckets)
+    starts = np.unique(edges[:-1])
+    ends = np.append(starts[1:], n)
+    sizes = ends - starts
+    t_out = np.column_stack([t[starts], t[ends - 1]]).ravel()
+    pos = np.arange(n)
+    widest = int(sizes.max())
+    table = None
+    if widest <= 2 * max(1, int(np.median(sizes))):
+        table = np.minimum(starts[:, None] + np.arange(widest), (ends - 1)[:, None])
+    outs = []
+    for y in ys:
+        y = np.asarray(y, dtype=float)
+        if table is not None and np.isfinite(y).all():
+            m = y[table]
+            jmin, jmax = m.argmin(axis=1), m.argmax(axis=1)
+            rows = np.arange(len(starts))
+            lo, hi = m[rows, jmin], m[rows, jmax]
+            first_is_min = jmin <= jmax
+            outs.append(
+                np.column_stack([np.where(first_is_min, lo, hi), np.where(first_is_min, hi, lo)]).ravel()
+            )
+            continue
+        y = np.ascontiguousarray(y)
+        lo = np.fmin.reduceat(y, starts)
+        hi = np.fmax.reduceat(y, starts)
+        if np.isinf(lo).any() or np.isinf(hi).any():
+            y = np.where(np.isfinite(y), y, np.nan)
+            lo = np.fmin.reduceat(y, starts)
+            hi = np.fmax.reduceat(y, starts)
+        imin = np.minimum.reduceat(np.where(y == np.repeat(lo, sizes), pos, n), starts)
+        imax = np.minimum.reduceat(np.where(y == np.repeat(hi, sizes), pos, n), starts)
+        first_is_min = imin <= imax
+        a = np.where(first_is_min, lo, hi)
+        b = np.where(first_is_min, hi, lo)
+        outs.append(np.column_stack([a, b]).ravel())
+    return (t_out, *outs)
+
+
+def _old_range_of_motion(orientation, *, mask=None):
+    e = np.asarray(orientation.euler_deg)
+    t = _t_s(orientation.time_ns)
+    use = np.ones(len(e), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    singular = np.abs(np.asarray(e[:, 1], dtype=float)) > EULER_SINGULAR_PITCH_DEG
+    out = []
+    for i, axis in enumerate(AXES):
+        if axis == "yaw" and not orientation.heading_available:
+            continue
+        a = np.array(e[:, i], dtype=float)
+        if axis != "pitch":
+            a[singular] = np.nan
+        a[~use] = np.nan
+        u = _unwrap_deg(a)
+        if not np.isfinite(u).any():
+            continue
+        imin, imax = int(np.nanargmin(u)), int(np.nanargmax(u))
+        out.append(
+            AxisRange(
+                axis, float(u[imin]), float(u[imax]), float(u[imax] - u[imin]), float(t[imin]), float(t[imax])
+            )
+        )
+    return tuple(out)
+
+
+def _old_axis_angle_deg(orientation, axis):
+    i = AXES.index(axis)
+    e = np.asarray(orientation.euler_deg)
+    a = np.array(e[:, i], dtype=float)
+    if axis != "pitch":
+        a[np.abs(np.asarray(e[:, 1], dtype=float)) > EULER_SINGULAR_PITCH_DEG] = np.nan
+    return _unwrap_deg(a)
+
+
+def _old_gyro_rate_dps(recording, calibration=None):
+    g = np.asarray(recording.gyr, dtype=float)
+    if calibration is not None:
+        g = g - np.asarray(calibration.gyro_bias_rad_s, dtype=float).reshape(1, 3)
+    return np.rad2deg(np.linalg.norm(g, axis=1))
+
+
+def _old_row(err):
+    e = np.abs(np.asarray(err, dtype=float))
+    finite = np.isfinite(e)
+    if not finite.all():
+        e = e[finite]
+    if not e.size:
+        return ("nan",)
+    mean_abs, largest = float(np.mean(e)), float(np.max(e))
+    np.square(e, out=e)
+    return (float(np.sqrt(np.mean(e))), mean_abs, largest)
+
+
+# --------------------------------------------------------------------------------------------------
+# Data
+# --------------------------------------------------------------------------------------------------
+
+
+def _signals(rng):
+    """Angles of every kind the code meets: noisy, quantised (plateaus), a smooth movement, NaN
+    rows, ±inf, constant, short.
+    """
+    n = 5000
+    t = np.arange(n) / 100.0
+    smooth = 40 * np.sin(2 * np.pi * t / 4.0) + rng.normal(0, 0.3, n)
+    quant = np.round(smooth / 2.0) * 2.0
+    nan = smooth.copy()
+    nan[rng.random(n) < 0.05] = np.nan
+    nan[100:400] = np.nan
+    inf = smooth.copy()
+    inf[[7, 2000, 4999]] = [np.inf, -np.inf, np.inf]
+    return {
+        "smooth": smooth,
+        "quantised": quant,
+        "nan": nan,
+        "inf": inf,
+        "constant": np.full(n, 3.0),
+        "short": smooth[:5],
+        "two": smooth[:2],
+        "empty": smooth[:0],
+    }
+
+
+@pytest.fixture(scope="module")
+def rec():
+    return simulate("knee-flexion", duration_s=60.0, sample_rate_hz=100.0, seed=5, session="MEM")
+
+
+def _estimate(rec, f32: bool, nan_rows: bool, singular: bool, heading: bool = True):
+    o = api.run_filter("madgwick", api.prepare_inputs(rec))
+    e = o.euler_deg.copy()
+    if singular:
+        e[1000:1100, 1] = 89.5  # pitch past the singularity
+    if nan_rows:
+        e[[0, 5, 2000, 2001, len(e) - 1]] = np.nan
+    if f32:
+        e = e.astype(np.float32)
+    return dataclasses.replace(o, euler_deg=e, heading_available=heading)
+
+
+# --------------------------------------------------------------------------------------------------
+# Tests
+# --------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("block", BLOCKS)
+def test_local_maxima_in_blocks_are_the_whole_array_ones(block):
+    rng = np.random.default_rng(1)
+    cases = list(_signals(rng).values())
+    for _ in range(300):  # short random ones: plateaus at the ends and across blocks
+        n = int(rng.integers(0, 40))
+        cases.append(rng.integers(0, 3, size=n).astype(float))
+    for x in cases:
+        want = _old_local_maxima(x)
+        got = motion._local_maxima(x, _whole(block, len(x)))
+        assert _bits(got, want), (block, x)
+
+
+@pytest.mark.parametrize("step", [1, 7, 1000])
+def test_envelope_by_column_steps_is_the_whole_table(step):
+    rng = np.random.default_rng(2)
+    sig = _signals(rng)
+    n = len(sig["smooth"])
+    regular = np.arange(n) / 100.0
+    gapped = regular.copy()
+    gapped[3000:] += 7.0  # a gap: empty columns dropped
+    irregular = np.cumsum(rng.exponential(0.01, n))  # columns of unequal size: the reduceat path
+    for t in (regular, gapped, irregular):
+        for cols in (739, 498, 30, 1, 5000):
+            c = F.envelope_columns(t, cols)
+            for name, y in sig.items():
+                if len(y) != n:
+                    continue
+                for yy in (y, y.astype(np.float32)):
+                    want = _old_envelope(t, yy, max_buckets=cols)
+                    assert _bits(c.t_out, want[0])
+                    assert _bits(F.envelope_of(c, yy, step), want[1]), (name, cols, step)
+                    assert all(_bits(a, b) for a, b in zip(F.envelope(t, yy, max_buckets=cols), want))
+            mask = sig["smooth"] > 30
+            assert all(_bits(a, b) for a, b in zip(F.mask_envelope_of(c, mask), F._mask_envelope(t, mask, cols)))
+
+
+@pytest.mark.parametrize("f32", [False, True], ids=["float64", "float32"])
+@pytest.mark.parametrize("nan_rows", [False, True], ids=["finite", "nan-rows"])
+def test_range_of_motion_and_the_axis_angle_read_by_blocks_are_the_whole_array_ones(
+    rec, f32, nan_rows, spill_all
+):
+    o = _estimate(rec, f32, nan_rows, singular=True)
+    no_heading = dataclasses.replace(o, heading_available=False)
+    mask = np.ones(len(o), dtype=bool)
+    mask[3000:3500] = False
+    # the record in a spilled store, as the run's gathered records are
+    store = _spill._Store({"e": (o.euler_deg.shape, o.euler_deg.dtype)})
+    store.arrays["e"][:] = o.euler_deg
+    spilled = dataclasses.replace(o, euler_deg=store.arrays["e"])
+    assert store.spilled
+    for given in (o, no_heading, spilled):
+        assert motion.range_of_motion(given) == _old_range_of_motion(given)
+        assert motion.range_of_motion(given, mask=mask) == _old_range_of_motion(given, mask=mask)
+        for axis in AXES:
+            assert _bits(motion.axis_angle_deg(given, axis), _old_axis_angle_deg(given, axis)), axis
+    assert (store.arrays["e"] == o.euler_deg).sum() == np.isfinite(o.euler_deg).sum()  # not modified
+
+
+def test_unwrap_given_away_and_error_rows_in_place_are_the_copies():
+    rng = np.random.default_rng(3)
+    for name, y in _signals(rng).items():
+        want = _unwrap_deg(y)
+        assert _bits(_unwrap_deg(y.copy(), own=True), want), name
+        y32 = y.astype(np.float32)  # a conversion: a copy, the given array untouched
+        assert _bits(_unwrap_deg(y32, own=True), _unwrap_deg(y32.astype(float)))
+        assert _bits(y32, y.astype(np.float32))
+        row = _row("x", y)
+        got = _row("x", y.copy(), own=True)
+        assert got == row
+        ref = _old_row(y)
+        if ref != ("nan",):
+            assert (row.rmse_deg, row.mean_abs_deg, row.max_deg) == ref
+        else:
+            assert math.isnan(row.rmse_deg)
+
+
+@pytest.mark.parametrize("block", [1, 7, 1000, 1 << 16])
+def test_times_and_periods_in_blocks_are_the_whole_arrays(block):
+    rng = np.random.default_rng(4)
+    t = 1_700_000_000_000_000_000 + np.cumsum(rng.integers(9_000_000, 11_000_000, 5001)).astype(np.int64)
+    for tn in (t, t[:1], t[:2], t[:0]):
+        assert _bits(_t_s_blocks(tn, block), _t_s(tn))
+        if len(tn) > 1:
+            assert _bits(_periods_ns(tn, block), np.diff(tn).astype(float))
+            assert motion._Times(None, tn).median_period(block) == float(np.median(np.diff(_t_s(tn))))
+        for i in range(len(tn)):
+            if i % 997 == 0:
+                assert motion._t_at(tn, i) == float(_t_s(tn)[i])
+
+
+@pytest.mark.parametrize("calibrated", [False, True])
+def test_the_rate_per_repetition_is_the_whole_rate_and_the_repetitions_the_same(rec, calibrated):
+    """``gyro_rate_of``'s rows are the rows of the whole rate (slices of 1, 7, 1000 rows and the
+    whole); ``find_repetitions`` with the times from ``time_ns`` and the rate per repetition gives
+    the repetitions of the times and whole rate given.
+    """
+    cal = None
+    if calibrated:
+        from types import SimpleNamespace
+
+        cal = SimpleNamespace(gyro_bias_rad_s=np.array([0.01, -0.02, 0.003]))
+    whole = _old_gyro_rate_dps(rec, cal)
+    rate = gyro_rate_of(rec, cal)
+    n = len(rec)
+    for size in (1, 7, 1000, n):
+        for lo in range(0, n, max(size, n // 13)):
+            hi = min(n, lo + size)
+            assert _bits(rate(lo, hi), whole[lo:hi]), (size, lo)
+    o = api.run_filter("paper", api.prepare_inputs(rec))
+    for axis in AXES:
+        a = _old_axis_angle_deg(o, axis)
+        want = motion.find_repetitions(rec.t_s, a, axis=axis, rate_dps=whole)
+        got = motion.find_repetitions(None, a, axis=axis, time_ns=rec.time_ns, rate_of=rate)
+        assert got == want, axis
+        assert motion.find_repetitions(rec.t_s, a, axis=axis, rate_dps=whole) == want
+    assert want.count > 0 or axis != "pitch"
+
+
+def test_band_edges_cloud_and_field_by_blocks_are_the_whole_arrays(rec, spill_all):
+    rng = np.random.default_rng(6)
+    n = len(rec)
+    e = rng.normal(0, 30, (n, 3)).astype(np.float32)
+    s = np.abs(rng.normal(0, 2, (n, 3))).astype(np.float32)
+    s[10:20, 1] = np.nan
+    for i in range(3):
+        ee, ss = np.asarray(e[:, i], dtype=float), np.asarray(s[:, i], dtype=float)
+        assert _bits(reduced._edge(e, s, i, -1), ee - 2 * ss)
+        assert _bits(reduced._edge(e, s, i, 1), ee + 2 * ss)
+    mag = np.array(rec.mag, dtype=float)
+    mag[rng.random(n) < 0.3] = np.nan
+    store = _spill._Store({"m": (mag.shape, mag.dtype)})
+    store.arrays["m"][:] = mag
+    for m in (mag, store.arrays["m"], mag.astype(np.float32)):
+        want = np.asarray(m, float)[F.cloud_indices(m)]
+        assert _bits(reduced.reduce_cloud(m), want)
+    none = dataclasses.replace(rec, mag=np.full((n, 3), np.nan))
+    one = np.full((n, 3), np.nan)
+    one[n - 1] = 1.0
+    assert reduced.drawn_field(none) is None
+    assert reduced.drawn_field(dataclasses.replace(rec, mag=one)) is not None
+
+
+def test_column_and_blocks_release_a_spilled_array_and_keep_its_values(spill_all):
+    a = _spill._Store({"a": ((300_000, 3), np.dtype(np.float32))}).arrays["a"]
+    a[:] = np.arange(900_000, dtype=np.float32).reshape(-1, 3)
+    mm = _spill._mapping(a)
+    resident = lambda: resident_kb(np.frombuffer(mm, np.uint8).__array_interface__["data"][0])  # noqa: E731
+    _spill.release_rows(a)
+    for i in range(3):
+        assert _bits(_spill.column(a, i, block=4096), np.array(a[:, i], dtype=float))
+    _spill.release_rows(a)
+    base = resident()
+    _ = _spill.column(a, 1)
+    assert resident() <= base + 2 * 4096 * 12 // 1024 + 8  # one block's pages, not every page
+    seen = 0
+    for lo, hi in _spill.blocks(a, None, block=50_000):
+        seen += int(a[lo:hi, 0].size)
+    assert seen == 300_000 and resident() <= base + 8
+    assert float(a[-1, 2]) == 899_999.0
+
+
+def test_the_spilled_gather_is_the_in_memory_one_and_leaves_no_page(rec, spill_all):
+    """``_Gather(spill=True)`` (every part in a spilled store): the same record, bit for bit, as in
+    memory, widening included; its parts live in mappings of ``_spill`` and are released as filled.
+    """
+    n = 1000
+    o = api.run_filter("paper", api.prepare_inputs(rec))
+    e = o.euler_deg[:n].copy()
+    e[:400] = e[:400].astype(np.float32)  # float32 values in the first blocks only: widened later
+    o = dataclasses.replace(o, time_ns=o.time_ns[:n], quat=o.quat[:n].astype(np.float32).astype(np.float64),
+                            euler_deg=e, sigma_deg=o.sigma_deg[:n] if o.sigma_deg is not None else None,
+                            cov_rad2=None, gyro_bias_rad_s=None,
+                            flags={k: v[:n] for k, v in o.flags.items()}, diagnostics={})  # fmt: skip
+    got = {}
+    for spill in (False, True):
+        g = api._Gather(n, True, True, time_ns=o.time_ns, float32=True, spill=spill)
+        for b in api._block_views(o, 200):
+            g.add(b)
+        got[spill] = g.result()
+    mem, sp = got[False], got[True]
+    for k in ("quat", "euler_deg", "sigma_deg"):
+        assert _bits(getattr(sp, k), getattr(mem, k)), k
+        if getattr(sp, k) is not None:
+            assert _spill._mapping(getattr(sp, k)) is not None, k
+    assert sp.euler_deg.dtype == np.float64 and sp.quat.dtype == np.float32
+    assert sp.flags.keys() == mem.flags.keys() and all(_bits(sp.flags[k], mem.flags[k]) for k in mem.flags)
+    assert sp.time_ns is o.time_ns
+    assert not list(spill_all.iterdir())  # nameless files
+
+
+FILTERS = ["smoother", "paper", "madgwick"]
+
+
+@pytest.mark.parametrize("truth", [True, False], ids=["truth", "no-truth"])
+def test_the_report_data_from_spilled_records_is_the_same_file(rec, tmp_path, monkeypatch, truth):
+    """``fuse_to_file(keep_estimates=False)`` with every gathered record spilled (a 0-byte threshold)
+    writes the bytes of the file whose records were kept in memory (the default path).
+    """
+    r = rec if truth else dataclasses.replace(rec, truth=None)
+    session = write_session(r, tmp_path / "session.mcap")
+    kept = api.fuse_to_file(r, tmp_path / "kept.mcap", filters=FILTERS, source_session=session)
+    monkeypatch.setattr(_spill, "SPILL_BYTES", 0)
+    monkeypatch.setattr(_spill, "SPILL_DIR", str(tmp_path / "spill"))
+    (tmp_path / "spill").mkdir()
+    none = api.fuse_to_file(
+        r, tmp_path / "none.mcap", filters=FILTERS, source_session=session, keep_estimates=False
+    )
+    sha = [hashlib.sha256(p.read_bytes()).hexdigest() for p in (kept.path, none.path)]
+    assert sha[0] == sha[1]
+    assert not list((tmp_path / "spill").iterdir())
+
+
+def test_times_of_find_repetitions_must_match_the_angle():
+    with pytest.raises(Exception, match="time and angle must be 1-D arrays of one length"):
+        motion.find_repetitions(None, np.zeros(10), time_ns=np.arange(9, dtype=np.int64) * NS_PER_S)
+    o = Orientation(filter="x", time_ns=np.arange(3), quat=np.zeros((3, 4)), euler_deg=np.zeros((3, 3)))
+    assert motion.range_of_motion(o)[0].range_deg == 0.0
