@@ -249,9 +249,14 @@ def test_envelope_by_column_steps_is_the_whole_table(step):
                     want = _old_envelope(t, yy, max_buckets=cols)
                     assert _bits(c.t_out, want[0])
                     assert _bits(F.envelope_of(c, yy, step), want[1]), (name, cols, step)
-                    assert all(_bits(a, b) for a, b in zip(F.envelope(t, yy, max_buckets=cols), want))
+                    assert all(
+                        _bits(a, b) for a, b in zip(F.envelope(t, yy, max_buckets=cols), want, strict=True)
+                    )
             mask = sig["smooth"] > 30
-            assert all(_bits(a, b) for a, b in zip(F.mask_envelope_of(c, mask), F._mask_envelope(t, mask, cols)))
+            assert all(
+                _bits(a, b)
+                for a, b in zip(F.mask_envelope_of(c, mask), F._mask_envelope(t, mask, cols), strict=True)
+            )
 
 
 @pytest.mark.parametrize("f32", [False, True], ids=["float64", "float32"])

@@ -460,7 +460,11 @@ def fuse_to_file(
         """
         n = len(recording.time_ns)
         return _Gather(
-            n, *_kept_parts(i), time_ns=recording.time_ns, float32=not keep_estimates, spill=not keep_estimates
+            n,
+            *_kept_parts(i),
+            time_ns=recording.time_ns,
+            float32=not keep_estimates,
+            spill=not keep_estimates,
         )
 
     def _kept_parts(i: int) -> tuple[bool, bool]:

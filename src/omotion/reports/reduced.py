@@ -154,7 +154,9 @@ def _envelope(t: np.ndarray | TimeBase | F.Columns, columns: int, *ys: np.ndarra
     return (cols.t_out, *[F.envelope_of(cols, y) for y in ys])
 
 
-def _columns3(t: np.ndarray | TimeBase | F.Columns, columns: int, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _columns3(
+    t: np.ndarray | TimeBase | F.Columns, columns: int, a: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """(t_out, (M, 3)) of the three columns of ``a`` (N, 3) enveloped apart (one column at a time as
     float64, read block by block: an (N, 3) float32 record, or one in a spilled store, gives the
     same values without a whole float64 copy, nor every page of it in memory).
