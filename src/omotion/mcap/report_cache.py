@@ -182,10 +182,16 @@ class ReportData:
         analysis error (an :class:`~omotion.errors.OmotionError`) is kept: :meth:`record` then
         gives None and the file has no report data, as before.
         """
+        import gc
+
         from ..errors import OmotionError
 
         if self.failed is not None:
             return
+        # the filter's stage's reference cycles collected before this part's temporaries (a day's
+        # run once kept ~0.5 GB of a filter's stage alive into the next part until an automatic
+        # collection: docs/decisions.md "The report side in bounded memory")
+        gc.collect()
         try:
             self._add(name, o)
         except OmotionError as exc:
