@@ -188,9 +188,9 @@ class ReportData:
 
         if self.failed is not None:
             return
-        # the filter's stage's reference cycles collected before this part's temporaries (a day's
-        # run once kept ~0.5 GB of a filter's stage alive into the next part until an automatic
-        # collection: docs/decisions.md "The report side in bounded memory")
+        # the filter's stage's reference cycles collected before this part's temporaries (one day's
+        # run entered the last filter's part with ~0.5 GB more held, freed only later; not seen
+        # with this collection: docs/decisions.md "The report side in bounded memory")
         gc.collect()
         try:
             self._add(name, o)
