@@ -8,7 +8,7 @@ writer) or on one whole table (:func:`_assemble`, the same class on one block). 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -657,16 +657,18 @@ class RawAssembler:
                 "too few valid samples", where=name, expected="at least 2 valid sample rows", found=str(n)
             )
 
-        # sample rate, gaps: the time column of the kept rows, whole
+        # sample rate, gaps: the time column of the kept rows, whole; its steps a piece at a time
+        # (:class:`_Steps`), never whole (8 B a sample, and each median's copy of them)
         time_ns = self._times.values()
         lines = self._lines.values()
-        dt = np.diff(time_ns)
-        period = float(np.median(dt))
+        steps = _Steps(time_ns)
+        period = steps.median()
         measured = NS_PER_S / period
-        gaps = np.flatnonzero(dt > GAP_PERIODS * period)
+        gaps = steps.where_above(GAP_PERIODS * period)
         if len(gaps):
-            longest = int(np.argmax(dt[gaps]))
-            missing = int(np.sum(np.rint(dt[gaps] / period) - 1))
+            dt_gaps = time_ns[gaps + 1] - time_ns[gaps]
+            longest = int(np.argmax(dt_gaps))
+            missing = int(np.sum(np.rint(dt_gaps / period) - 1))
             g = gaps[longest]
             findings.add(
                 FindingKind.GAP,
@@ -676,11 +678,11 @@ class RawAssembler:
                 lines[gaps + 1],
                 count=len(gaps),
                 sample_range=(int(gaps[0]), int(gaps[-1]) + 2),
-                example=f"longest {dt[g] / 1e6:.6g} ms before line {lines[g + 1]} "
+                example=f"longest {dt_gaps[longest] / 1e6:.6g} ms before line {lines[g + 1]} "
                 f"(t = {(time_ns[g + 1] - time_ns[0]) / NS_PER_S:.3f} s)",
             )
-        _rate_change(dt, period, lines, prof.rate_error_fraction, findings)
-        del dt
+            del dt_gaps
+        _rate_change(steps, period, lines, prof.rate_error_fraction, findings)
         rate_val, rate_src = _merge("sample_rate_hz", hdr, options, name)
         nominal = None
         if rate_val is not None:
@@ -735,18 +737,21 @@ class RawAssembler:
             )
         mag_rate = None
         if self.layout.mag is not None:
-            fin_rows = np.flatnonzero(self._mag_rows.values())
-            if len(fin_rows) >= 2:
-                mag_rate = NS_PER_S / float(np.median(np.diff(time_ns[fin_rows])))
+            has_mag = self._mag_rows.values()
+            n_fin = int(np.count_nonzero(has_mag))
+            if n_fin >= 2:
+                # the steps between the rows with a mag sample: the time steps themselves when every row
+                # has one (the same median: period)
+                mag_period = period if n_fin == len(time_ns) else _Steps(time_ns, has_mag).median()
+                mag_rate = NS_PER_S / mag_period
                 if mag_rate < 0.95 * measured:
                     findings.add(
                         FindingKind.MAG_LOWER_RATE,
                         "info",
                         f"magnetometer at {mag_rate:.6g} Hz, acc/gyro at "
                         f"{measured:.6g} Hz: rows without a mag sample hold NaN",
-                        count=n - len(fin_rows),
+                        count=n - n_fin,
                     )
-            del fin_rows
         else:
             findings.add(
                 FindingKind.NO_MAGNETOMETER, "warning", "no magnetometer columns: heading cannot be estimated"
@@ -860,19 +865,20 @@ def _assemble(
 
 
 def _rate_change(
-    dt: np.ndarray, period: float, lines: np.ndarray, tolerance: float, findings: _Findings
+    steps: _Steps, period: float, lines: np.ndarray, tolerance: float, findings: _Findings
 ) -> None:
     """Record a ``rate_change`` when the rate of a stretch of the file departs from its median rate.
 
     The local rate is the median time step of blocks of :data:`RATE_BLOCK` steps (a lone gap or a
     jittered step does not move a block's median); a block off the file's median step ``period`` by
     more than ``tolerance`` (the profile's ``rate_error_fraction``) belongs to a stretch at another
-    rate. ``dt`` (N-1,) int64 ns, ``lines`` (N,) the rows' file lines.
+    rate. ``steps`` the time steps (N-1,) int64 ns (:class:`_Steps`), ``lines`` (N,) the rows' file
+    lines.
     """
-    nb = len(dt) // RATE_BLOCK
+    nb = len(steps) // RATE_BLOCK
     if nb < 2:
         return
-    local = np.median(dt[: nb * RATE_BLOCK].reshape(nb, RATE_BLOCK), axis=1)
+    local = steps.block_medians(RATE_BLOCK, nb)
     off = np.abs(local / period - 1.0) > tolerance
     if not off.any():
         return
@@ -883,16 +889,18 @@ def _rate_change(
     while run_end + 1 < nb and off[run_end + 1]:
         run_end += 1
     r0, r1 = NS_PER_S / period, NS_PER_S / float(np.median(local[first : run_end + 1]))
+
     # the stretch's ends to the step: its first step off the median rate, its first step back on it
-    step_off = np.abs(dt / period - 1.0) > tolerance
+    def step_off(a: int, b: int) -> np.ndarray:
+        return np.abs(steps.part(a, b) / period - 1.0) > tolerance
+
     lo = max(0, (first - 1) * RATE_BLOCK)
-    s0 = lo + int(np.argmax(step_off[lo : (first + 1) * RATE_BLOCK]))
+    s0 = lo + int(np.argmax(step_off(lo, (first + 1) * RATE_BLOCK)))
     if run_end == nb - 1:
-        s1 = len(dt)
+        s1 = len(steps)
     else:
         hi = (run_end + 1) * RATE_BLOCK - RATE_BLOCK // 2
-        back = ~step_off[hi:]
-        s1 = hi + (int(np.argmax(back)) if back.any() else len(back))
+        s1 = steps.first_from(hi, lambda a, b: ~step_off(a, b))
         s1 = max(s1, s0 + 1)
     runs = count_runs(off)
     findings.add(
@@ -905,6 +913,110 @@ def _rate_change(
         count=runs,
         sample_range=(s0 + 1, s1 + 1),
     )
+
+
+#: Time steps per piece of the end-of-file passes (:class:`_Steps`, 8 MB): the steps of a day at 100 Hz
+#: made whole were 69 MB, and each median copied them once more (docs/decisions.md, "Ingest CPU and
+#: memory").
+STEP_PIECE = 1 << 20
+#: Bins of one counting pass of :meth:`_Steps.kth` (a 64-bit range is narrowed to one value in <= 4).
+_KTH_BINS = 1 << 16
+
+
+class _Steps:
+    """The time steps ``np.diff(t)`` of a time column (N,) int64, or of its rows ``rows`` (N,) bool
+    only, made a piece of :data:`STEP_PIECE` at a time: medians, thresholds and searches over them
+    with the values of the whole-array code (tests/ingest/test_raw_steps.py) in bounded memory.
+    """
+
+    def __init__(self, t: np.ndarray, rows: np.ndarray | None = None, piece: int = STEP_PIECE) -> None:
+        self.t, self.rows, self.piece = t, rows, max(int(piece), 1)
+        self.n = max(len(t) - 1, 0) if rows is None else max(int(np.count_nonzero(rows)) - 1, 0)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def pieces(self) -> Iterator[tuple[int, np.ndarray]]:
+        """(index of the first step, the steps) of each piece, in order."""
+        t, rows, k = self.t, self.rows, self.piece
+        if rows is None:
+            for a in range(0, self.n, k):
+                yield a, np.diff(t[a : min(a + k, self.n) + 1])
+            return
+        at, last = 0, None  # steps so far; the time of the last row with rows[i] before this piece
+        for a in range(0, len(t), k):
+            tt = t[a : a + k][rows[a : a + k]]
+            if last is not None:
+                tt = np.concatenate([[last], tt])
+            if len(tt):
+                last = tt[-1]
+            d = np.diff(tt)
+            if len(d):
+                yield at, d
+                at += len(d)
+
+    def part(self, a: int, b: int) -> np.ndarray:
+        """The steps ``[a, b)`` (of the whole column only)."""
+        b = min(b, self.n)
+        return np.diff(self.t[a : b + 1]) if b > a else np.zeros(0, dtype=np.int64)
+
+    def median(self) -> float:
+        """``float(np.median(steps))``, exactly: whole below a piece, else the one or two middle values
+        found by :meth:`kth` (np.median's mean of them).
+        """
+        n = self.n
+        if n <= self.piece:
+            return float(np.median(np.concatenate([d for _, d in self.pieces()] or [np.zeros(0)])))
+        ks = [n // 2] if n % 2 else [n // 2 - 1, n // 2]
+        return float(np.mean(np.array([self.kth(k) for k in ks], dtype=np.int64)))
+
+    def kth(self, k: int) -> int:
+        """The ``k``-th smallest step (0-based): counting passes narrow the range of values that holds
+        it until at most a piece of steps is left in it, which is partitioned.
+        """
+        lo = min(int(d.min()) for _, d in self.pieces())
+        hi = max(int(d.max()) for _, d in self.pieces())
+        below = 0  # steps < lo
+        while lo < hi:
+            inside = sum(int(np.count_nonzero((d >= lo) & (d <= hi))) for _, d in self.pieces())
+            if inside <= self.piece:
+                sel = np.concatenate([d[(d >= lo) & (d <= hi)] for _, d in self.pieces()])
+                return int(np.partition(sel, k - below)[k - below])
+            width = (hi - lo) // _KTH_BINS + 1  # bins [lo + j·width, lo + (j+1)·width)
+            counts = np.zeros(_KTH_BINS, dtype=np.int64)
+            base, w = np.uint64(lo % (1 << 64)), np.uint64(width)
+            for _, d in self.pieces():
+                m = d[(d >= lo) & (d <= hi)]
+                # the offset from lo as uint64: exact for any int64 range (it is below 2**64)
+                counts += np.bincount(((m.view(np.uint64) - base) // w).astype(np.intp), minlength=_KTH_BINS)
+            j = int(np.searchsorted(np.cumsum(counts), k - below, side="right"))
+            below += int(counts[:j].sum())
+            lo, hi = lo + j * width, min(hi, lo + (j + 1) * width - 1)
+        return lo
+
+    def where_above(self, x: float) -> np.ndarray:
+        """``np.flatnonzero(steps > x)``."""
+        out = [a + np.flatnonzero(d > x) for a, d in self.pieces()]
+        return np.concatenate(out) if out else np.zeros(0, dtype=np.intp)
+
+    def block_medians(self, size: int, nb: int) -> np.ndarray:
+        """``np.median(steps[: nb·size].reshape(nb, size), axis=1)``, a piece of whole blocks at a time."""
+        per = max(self.piece // size, 1) * size
+        out = [
+            np.median(self.part(a, min(a + per, nb * size)).reshape(-1, size), axis=1)
+            for a in range(0, nb * size, per)
+        ]
+        return np.concatenate(out)
+
+    def first_from(self, a: int, test: Any) -> int:
+        """The first step index ``i >= a`` where ``test(lo, hi)`` (the bool of steps ``[lo, hi)``) holds;
+        ``len(self)`` when none does.
+        """
+        for lo in range(a, self.n, self.piece):
+            hit = test(lo, min(lo + self.piece, self.n))
+            if hit.any():
+                return lo + int(np.argmax(hit))
+        return self.n
 
 
 def _time_spikes(t: np.ndarray, max_candidates: int = 10_000) -> np.ndarray:

@@ -1,0 +1,100 @@
+"""The end-of-file passes over the time steps in pieces (``raw_assemble._Steps``, ``check_times``) equal
+the whole-array code they replaced (kept here as the reference), bit for bit, wherever the pieces end.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from raw_helpers import literal, rows
+
+from omotion.errors import McapFormatError
+from omotion.ingest import raw_assemble, read_raw
+from omotion.ingest.raw_assemble import RATE_BLOCK, _Steps
+from omotion.mcap import session as session_mod
+
+
+def _columns(rng: np.random.Generator) -> list[np.ndarray]:
+    """Time columns (int64 ns) of every kind the passes meet: regular, jittered, with gaps, stretches at
+    another rate, repeated and backward steps, a few distinct steps, steps near the int64 range.
+    """
+    n = int(rng.integers(2, 3000))
+    reg = np.arange(n, dtype=np.int64) * 10_000_000
+    jit = np.cumsum(rng.integers(9_990_000, 10_010_000, n))
+    gaps = reg.copy()
+    gaps[rng.integers(1, n, 5)] += 10**12
+    gaps = np.cumsum(np.concatenate([[0], np.maximum(np.diff(gaps), 1)]))
+    two = np.cumsum(rng.choice([5_000_000, 10_000_000], n))
+    mixed = rng.integers(-(10**6), 10**6, n)
+    wide = np.array(rng.integers(-(2**62), 2**62, n), dtype=np.int64)
+    few = np.cumsum(rng.choice([1, 2, 3], n))
+    return [reg, jit, gaps, two, mixed, wide, few]
+
+
+def _median_ref(t: np.ndarray, rows_: np.ndarray | None = None) -> float:
+    return float(np.median(np.diff(t if rows_ is None else t[rows_])))
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("piece", [5, 64, 1 << 20])
+def test_median_equals_numpy(seed, piece):
+    rng = np.random.default_rng(seed)
+    for t in _columns(rng):
+        got = _Steps(t, piece=piece).median()
+        assert np.float64(got).view(np.uint64) == np.float64(_median_ref(t)).view(np.uint64)
+        keep = rng.random(len(t)) < 0.4
+        keep[:2] = True
+        got = _Steps(t, keep, piece=piece).median()
+        assert np.float64(got).view(np.uint64) == np.float64(_median_ref(t, keep)).view(np.uint64)
+
+
+@pytest.mark.parametrize("piece", [4, 33])
+def test_kth_is_the_sorted_value(piece):
+    rng = np.random.default_rng(11)
+    for t in _columns(rng):
+        d = np.sort(np.diff(t))
+        s = _Steps(t, piece=piece)
+        for k in {0, len(d) // 3, len(d) // 2, len(d) - 1}:
+            assert s.kth(k) == d[k]
+
+
+@pytest.mark.parametrize("piece", [9, 1000, 1 << 20])
+def test_thresholds_searches_and_block_medians_equal_the_whole_steps(piece):
+    rng = np.random.default_rng(3)
+    for t in _columns(rng):
+        dt = np.diff(t)
+        s = _Steps(t, piece=piece)
+        x = float(np.median(dt)) * 1.5
+        np.testing.assert_array_equal(s.where_above(x), np.flatnonzero(dt > x))
+        nb = len(dt) // RATE_BLOCK
+        if nb:
+            want = np.median(dt[: nb * RATE_BLOCK].reshape(nb, RATE_BLOCK), axis=1)
+            np.testing.assert_array_equal(s.block_medians(RATE_BLOCK, nb), want)
+        for a in (0, len(dt) // 2, max(len(dt) - 1, 0)):
+            hit = dt > x
+            want_i = a + int(np.argmax(hit[a:])) if hit[a:].any() else len(dt)
+            assert s.first_from(a, lambda lo, hi, s=s, x=x: s.part(lo, hi) > x) == want_i
+            np.testing.assert_array_equal(s.part(a, a + 17), dt[a : a + 17])
+
+
+def test_rate_change_and_gaps_do_not_depend_on_the_pieces(tmp_path, monkeypatch):
+    body = rows(1000) + rows(400, period_ms=20.0, start_ms=10_000.0) + rows(1000, start_ms=18_000.0)
+    body += rows(600, start_ms=40_000.0)  # a gap
+    path = literal(tmp_path, body)
+    whole = read_raw(path).qc
+    monkeypatch.setattr(raw_assemble, "STEP_PIECE", 37)
+    pieces = read_raw(path).qc
+    assert pieces == whole
+    assert pieces.by_kind("rate_change") and pieces.by_kind("gap")
+
+
+@pytest.mark.parametrize("piece", [1, 3, 1 << 20])
+def test_check_times_names_the_first_bad_sample_wherever_the_pieces_end(monkeypatch, piece):
+    monkeypatch.setattr(session_mod, "_CHECK_PIECE", piece)
+    t = np.arange(20, dtype=np.int64) * 10
+    t[13] = t[12]  # a repeat at sample 13 (and one later)
+    t[17] = 0
+    with pytest.raises(McapFormatError, match=r"strictly increasing") as err:
+        session_mod.check_times(t, "x")
+    assert err.value.where == "x sample 13" and "> 120" in str(err.value)
+    np.testing.assert_array_equal(session_mod.check_times(np.arange(5) * 2, "x"), np.arange(5) * 2)
