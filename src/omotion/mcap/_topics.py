@@ -242,13 +242,19 @@ class Samples:
 class Topic:
     """One channel: its record dtype and which messages of a block of samples it writes."""
 
+    #: ``fill(records, times, seq0)`` writes the per-message header too (in one pass with the payload,
+    #: :func:`omotion.mcap._fill.fill_records`); else the writer calls ``set_times`` then ``fill(records)``
+    fills_header = False
+
     def __init__(self, channel_id: int, dtype: np.dtype) -> None:
         self.channel_id = channel_id
         self.dtype = dtype
         self.seq = 0  # messages written so far (the next message's sequence number)
 
     def messages(self, s: Samples) -> tuple[np.ndarray, Any]:
-        """(log times, fill(records)) of this channel's messages among the samples ``s``."""
+        """(log times, fill(records)) of this channel's messages among the samples ``s`` (with
+        :attr:`fills_header`, fill(records, times, seq0)).
+        """
         raise NotImplementedError
 
     def finish(self) -> None:
@@ -256,16 +262,26 @@ class Topic:
 
 
 class ImuRawTopic(Topic):
+    fills_header = True
+
     def messages(self, s: Samples) -> tuple[np.ndarray, Any]:
-        def fill(r: np.ndarray) -> None:
-            r["orientation_covariance"][:, 0] = -1.0
-            r["angular_velocity"] = s.gyr
-            r["linear_acceleration"] = s.acc
+        def fill(r: np.ndarray, times: np.ndarray, seq0: int) -> None:
+            from ._fill import fill_records  # numba: imported by the first raw chunk written
+
+            # covariance[0] = -1: ROS's "no orientation"
+            fill_records(
+                r, times, seq0,
+                const=("orientation_covariance", -1.0),
+                a=("angular_velocity", s.gyr),
+                b=("linear_acceleration", s.acc),
+            )  # fmt: skip
 
         return s.t, fill
 
 
 class MagTopic(Topic):
+    fills_header = True
+
     def __init__(self, channel_id: int, dtype: np.dtype, convert: Any) -> None:
         super().__init__(channel_id, dtype)
         self.convert = convert
@@ -275,8 +291,10 @@ class MagTopic(Topic):
         rows = np.flatnonzero(~np.isnan(mag).all(axis=1))
         sel: Any = slice(None) if len(rows) == len(s) else rows
 
-        def fill(r: np.ndarray) -> None:
-            r["magnetic_field"] = self.convert(mag[sel])
+        def fill(r: np.ndarray, times: np.ndarray, seq0: int) -> None:
+            from ._fill import fill_records
+
+            fill_records(r, times, seq0, a=("magnetic_field", self.convert(mag[sel])))
 
         return s.t[sel], fill
 

@@ -177,6 +177,10 @@ def output_path(path: str | os.PathLike[str], *, fused: bool) -> Path:
     return p
 
 
+#: Samples per piece of :func:`check_times`' step check (8 MB of steps).
+_CHECK_PIECE = 1 << 20
+
+
 def check_times(time_ns: Any, where: str) -> np.ndarray:
     t = np.asarray(time_ns)
     if t.ndim != 1 or not np.issubdtype(t.dtype, np.integer):
@@ -200,15 +204,17 @@ def check_times(time_ns: Any, where: str) -> np.ndarray:
                 where=where,
                 found=str(int(t[-1])),
             )
-        bad = np.flatnonzero(np.diff(t) <= 0)
-        if len(bad):
-            i = int(bad[0]) + 1
-            raise McapFormatError(
-                "sample times must be strictly increasing",
-                where=f"{where} sample {i}",
-                expected=f"> {int(t[i - 1])}",
-                found=str(int(t[i])),
-            )
+        # the steps a piece at a time (a day's whole steps and their mask were 78 MB)
+        for a in range(0, len(t) - 1, _CHECK_PIECE):
+            bad = np.flatnonzero(np.diff(t[a : a + _CHECK_PIECE + 1]) <= 0)
+            if len(bad):
+                i = a + int(bad[0]) + 1
+                raise McapFormatError(
+                    "sample times must be strictly increasing",
+                    where=f"{where} sample {i}",
+                    expected=f"> {int(t[i - 1])}",
+                    found=str(int(t[i])),
+                )
     return t
 
 
@@ -973,9 +979,15 @@ class SessionWriter:
                 self._offsets[(topic.dtype.itemsize, k)] = offsets
             seq0, topic.seq = topic.seq, topic.seq + k
 
-            def prepare(r: np.ndarray = r, times: Any = times, seq0: int = seq0, fill: Any = fill) -> None:
-                set_times(r, times, seq0)
-                fill(r)
+            def prepare(
+                r: np.ndarray = r, times: Any = times, seq0: int = seq0, fill: Any = fill,
+                whole: bool = topic.fills_header,
+            ) -> None:  # fmt: skip
+                if whole:
+                    fill(r, times, seq0)
+                else:
+                    set_times(r, times, seq0)
+                    fill(r)
 
             self._w.add_chunk(
                 r.data,
