@@ -120,3 +120,31 @@ def test_the_emitter_stops_with_blocks_waiting_when_cancelled() -> None:
     threading.Timer(0.05, gate.set).start()
     e.stop(cancel=True)
     assert done in ([0], [])  # the piece being emitted ends; nothing after it
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_chunk_index_bytes_equal_the_mcap_library_s(seed: int) -> None:
+    """The summary's chunk indexes, packed by the writer, are the bytes ``ChunkIndex.write`` writes."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import ChunkIndex
+
+    from omotion.mcap.writer import chunk_index_bytes
+
+    rng = np.random.default_rng(seed)
+    for _ in range(50):
+        big = [int(x) for x in rng.integers(0, 2**63, 8, dtype=np.int64)]
+        channels = rng.integers(0, 65536, rng.integers(0, 5))
+        ci = ChunkIndex(
+            message_start_time=big[0],
+            message_end_time=big[1],
+            chunk_start_offset=big[2],
+            chunk_length=big[3],
+            message_index_offsets={int(c): int(o) for c, o in zip(channels, big, strict=False)},
+            message_index_length=big[4],
+            compression=str(rng.choice(["zstd", "lz4", "", "zstd-ü"])),
+            compressed_size=big[5],
+            uncompressed_size=2**64 - 1 - big[6],
+        )
+        rb = RecordBuilder()
+        ci.write(rb)
+        assert chunk_index_bytes(ci) == rb.end()

@@ -26,7 +26,7 @@ from ..errors import McapFormatError
 from ._format import MAGIC, Opcode, chunk_crc, crc32, worker_threads
 from .schemas import LIBRARY, PROFILE
 
-__all__ = ["McapWriter", "ZSTD_LEVEL", "crc32_combine"]
+__all__ = ["McapWriter", "ZSTD_LEVEL", "chunk_index_bytes", "crc32_combine"]
 
 
 #: zstd level of the chunks. A fast (negative) level: on these records (mostly constant covariance
@@ -417,7 +417,10 @@ class McapWriter:
             channel_message_counts=dict(self.channel_counts),
         )
         group(Opcode.STATISTICS, [stats])
-        group(Opcode.CHUNK_INDEX, self.chunk_indexes)
+        start = rb.count  # the chunk indexes, one per chunk: packed here (mcap's builder: ~90 µs each)
+        rb.write(b"".join(map(chunk_index_bytes, self.chunk_indexes)))
+        if rb.count > start:
+            groups.append((Opcode.CHUNK_INDEX, summary_start + start, rb.count - start))
         group(Opcode.ATTACHMENT_INDEX, self.attachment_indexes)
         group(Opcode.METADATA_INDEX, self.metadata_indexes)
         summary_offset_start = summary_start + rb.count
@@ -431,6 +434,27 @@ class McapWriter:
             Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc)
         )
         self._write(MAGIC)
+
+
+def chunk_index_bytes(ci: Any) -> bytes:
+    """The ChunkIndex record ``ci`` (an ``mcap.records.ChunkIndex``) as ``ci.write`` writes it: opcode,
+    length, the times and offsets, the message index offsets by channel, the compression and sizes.
+    """
+    comp = ci.compression.encode()
+    offsets = ci.message_index_offsets
+    body = b"".join(
+        (
+            struct.pack(
+                "<QQQQI", ci.message_start_time, ci.message_end_time, ci.chunk_start_offset,
+                ci.chunk_length, 10 * len(offsets),
+            ),
+            b"".join(struct.pack("<HQ", c, o) for c, o in offsets.items()),
+            struct.pack("<QI", ci.message_index_length, len(comp)),
+            comp,
+            struct.pack("<QQ", ci.compressed_size, ci.uncompressed_size),
+        )
+    )  # fmt: skip
+    return struct.pack("<BQ", Opcode.CHUNK_INDEX, len(body)) + body
 
 
 def _gf2_times(mat: list[int], vec: int) -> int:
