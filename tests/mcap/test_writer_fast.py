@@ -148,3 +148,15 @@ def test_chunk_index_bytes_equal_the_mcap_library_s(seed: int) -> None:
         rb = RecordBuilder()
         ci.write(rb)
         assert chunk_index_bytes(ci) == rb.end()
+
+
+@pytest.mark.parametrize("len2", [0, 1, 7, 1000, 49_000_000, 2**40 + 3])
+def test_crc32_combine_equals_the_pure_python_one_and_zlib(len2: int) -> None:
+    from omotion.mcap.writer import _crc32_combine_py, crc32_combine
+
+    rng = np.random.default_rng(len2 % 1000)
+    a, b = (int(x) for x in rng.integers(0, 2**32, 2))
+    assert crc32_combine(a, b, len2) == _crc32_combine_py(a, b, len2)
+    if len2 <= 1000:
+        x, y = rng.bytes(37), rng.bytes(len2)
+        assert crc32_combine(zlib.crc32(x), zlib.crc32(y), len2) == zlib.crc32(x + y)

@@ -325,8 +325,8 @@ class RawAssembler:
         rows = {
             "t": np.int64(self.start_ns) + t_rel,
             "lines": lines,
-            "acc": table[:, layout.acc],  # fancy indexing: new arrays
-            "gyr": table[:, layout.gyr],
+            "acc": _scaled(table, layout.acc, self.factors["acc"]),  # new arrays, in SI units
+            "gyr": _scaled(table, layout.gyr, self.factors["gyr"]),
             "mag": mag,
         }
         for cname, j in self._extras or ():
@@ -343,9 +343,9 @@ class RawAssembler:
         layout = self.layout
         if layout.mag is None:
             return None
+        if _columns_finite(table, layout.mag):
+            return _scaled(table, layout.mag, self.factors["mag"])
         mag = table[:, layout.mag]  # a copy (fancy indexing)
-        if _columns_finite(mag, range(3)):
-            return mag
         nan_x = np.isnan(mag[:, 0])
         with np.errstate(invalid="ignore"):
             has_inf = bool(
@@ -353,7 +353,7 @@ class RawAssembler:
             )
         # the normal lower-rate case: whole rows empty, nothing else to look at
         if not has_inf and (nan_x == np.isnan(mag[:, 1])).all() and (nan_x == np.isnan(mag[:, 2])).all():
-            return mag
+            return _scaled(mag, range(3), self.factors["mag"])
         bad = ~np.isfinite(mag).all(axis=1)
         sub, sub_lines = mag[bad], lines[bad]
         inf_m = np.isinf(sub).any(axis=1)
@@ -375,7 +375,7 @@ class RawAssembler:
                 count=int(partial.sum()),
             )
         mag[bad] = np.nan
-        return mag
+        return _scaled(mag, range(3), self.factors["mag"])
 
     def _t_rel(self, t: np.ndarray, lines: np.ndarray) -> np.ndarray | None:
         """Times relative to the start, int64 ns (:func:`_times_ns` with the counter's state carried);
@@ -519,11 +519,9 @@ class RawAssembler:
         prof = self.prof
         arrays: dict[str, np.ndarray] = {}
         for s in ("acc", "gyr", "mag"):
-            a = rows[s]
+            a = rows[s]  # in SI units (:func:`_scaled`), C-contiguous
             if a is None:
                 continue
-            a = np.ascontiguousarray(a)
-            a *= self.factors[s]
             arrays[s] = a
             rng_key, base, _unit = _RANGE_BASE[s]
             rng = getattr(prof, rng_key)
@@ -1043,9 +1041,27 @@ def _take(keep: np.ndarray, *arrays: np.ndarray | None) -> tuple[np.ndarray | No
     return tuple(None if a is None else a[keep] for a in arrays)
 
 
+def _scaled(table: np.ndarray, cols: Sequence[int], factor: float) -> np.ndarray:
+    """``table[:, cols] * factor`` (the unit factor) as a new C-contiguous array, in one pass (the
+    columns of a sensor are consecutive in an export: a view, not a gathered copy, is multiplied).
+    """
+    cols = list(cols)
+    out = np.empty((table.shape[0], len(cols)))
+    c0 = cols[0] if cols else 0
+    src = table[:, c0 : c0 + len(cols)] if cols == list(range(c0, c0 + len(cols))) else table[:, cols]
+    return np.multiply(src, factor, out=out)
+
+
 def _columns_finite(table: np.ndarray, cols) -> bool:
-    """True when every value of ``table[:, cols]`` is finite (column sums: no temporary arrays)."""
+    """True when every value of ``table[:, cols]`` is finite (column sums: no temporary arrays).
+
+    A sum that overflows says "not finite" for finite values: the callers then look at the values
+    themselves (a shortcut, never a decision). Several columns: every column's sum in one reduction.
+    """
+    cols = list(cols)
     with np.errstate(invalid="ignore", over="ignore"):
+        if len(cols) > 1 and table.ndim == 2:
+            return bool(np.isfinite(np.add.reduce(table, axis=0)[cols]).all())
         return all(bool(np.isfinite(np.add.reduce(table[:, j]))) for j in cols)
 
 

@@ -288,8 +288,10 @@ class MagTopic(Topic):
 
     def messages(self, s: Samples) -> tuple[np.ndarray, Any]:
         mag: np.ndarray = s.mag  # type: ignore[assignment]  (a MagTopic topic exists only with_mag)
-        rows = np.flatnonzero(~np.isnan(mag).all(axis=1))
-        sel: Any = slice(None) if len(rows) == len(s) else rows
+        with np.errstate(invalid="ignore", over="ignore"):
+            finite = bool(np.isfinite(np.add.reduce(mag, axis=None)))  # no NaN row (the usual case)
+        rows = None if finite else np.flatnonzero(~np.isnan(mag).all(axis=1))
+        sel: Any = slice(None) if rows is None or len(rows) == len(s) else rows
 
         def fill(r: np.ndarray, times: np.ndarray, seq0: int) -> None:
             from ._fill import fill_records

@@ -473,9 +473,25 @@ def _gf2_square(mat: list[int]) -> list[int]:
 
 def crc32_combine(crc1: int, crc2: int, len2: int) -> int:
     """crc32 of ``A + B`` from ``crc1`` = crc32(A), ``crc2`` = crc32(B) and ``len2`` = len(B) (zlib's
-    ``crc32_combine``, which Python's zlib does not expose): the spooled data section is not read
-    again to checksum it.
+    ``crc32_combine``, which Python's zlib does not expose; ISA-L's ``isal_zlib`` does): the spooled
+    data section is not read again to checksum it. The pure-Python one took ~4 ms for 49 MB, in the
+    serial tail of the ingest.
     """
+    if len2 <= 0:
+        return crc1
+    if _isal_combine is not None:
+        return int(_isal_combine(crc1, crc2, len2))
+    return _crc32_combine_py(crc1, crc2, len2)
+
+
+try:  # ISA-L's (isal is a dependency; the pure-Python one gives the same values: tests/mcap)
+    from isal.isal_zlib import crc32_combine as _isal_combine
+except ImportError:  # pragma: no cover
+    _isal_combine = None
+
+
+def _crc32_combine_py(crc1: int, crc2: int, len2: int) -> int:
+    """:func:`crc32_combine` in Python (GF(2) matrices: zlib's algorithm)."""
     if len2 <= 0:
         return crc1
     odd = [0xEDB88320] + [1 << k for k in range(31)]  # the operator of one zero bit
