@@ -245,11 +245,11 @@ class McapWriter:
             return
         raw = memoryview(records).cast("B")
         if self._pool is None:
-            self._emit(self._pack(raw, prepare), index, len(raw))
+            self._emit(self._pack(raw, prepare, index), index, len(raw))
             if on_done is not None:
                 on_done()
             return
-        fut = self._pool.submit(self._pack, raw, prepare)
+        fut = self._pool.submit(self._pack, raw, prepare, index)
         self._pending.append((fut, index, len(raw), records, on_done))
         while len(self._pending) > 2 * self._threads:
             self._drain_one()
@@ -274,10 +274,25 @@ class McapWriter:
             self._pool = None
         self._pending.clear()
 
-    def _pack(self, raw: memoryview, prepare: Any = None) -> tuple[bytes, int]:
-        """(compressed records, crc32 of the uncompressed records), after ``prepare()``."""
+    def _pack(self, raw: memoryview, prepare: Any = None, index: Any = None) -> tuple[Any, ...]:
+        """(compressed records, crc32 of the uncompressed records, the first and last log time, the
+        message index records by channel), after ``prepare()``: all of a chunk that does not depend on
+        its place in the file, made on the worker thread (the writing thread only writes it).
+        """
         if prepare is not None:
             prepare()
+        t_min = t_max = 0
+        mi: list[tuple[int, int, bytes]] = []
+        if index is not None:
+            t_min = min(int(t.min()) for t, _ in index.values())
+            t_max = max(int(t.max()) for t, _ in index.values())
+            for cid, (t, off) in index.items():
+                pairs = np.empty((len(t), 2), dtype="<u8")
+                pairs[:, 0] = t
+                pairs[:, 1] = off
+                body = pairs.tobytes()
+                head = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), cid, len(body))
+                mi.append((cid, len(t), head + body))
         if self._compression == "zstd":
             import zstandard
 
@@ -291,7 +306,7 @@ class McapWriter:
             data = lz4.frame.compress(raw)
         else:
             data = bytes(raw)
-        return data, chunk_crc(raw)
+        return data, chunk_crc(raw), t_min, t_max, mi
 
     def _drain_one(self) -> None:
         fut, index, usize, _keep, on_done = self._pending.popleft()
@@ -300,13 +315,11 @@ class McapWriter:
             on_done()
 
     def _emit(
-        self, packed: tuple[bytes, int], index: dict[int, tuple[np.ndarray, np.ndarray]], usize: int
+        self, packed: tuple[Any, ...], index: dict[int, tuple[np.ndarray, np.ndarray]], usize: int
     ) -> None:
         from mcap.records import ChunkIndex
 
-        data, crc = packed
-        t_min = min(int(t.min()) for t, _ in index.values())
-        t_max = max(int(t.max()) for t, _ in index.values())
+        data, crc, t_min, t_max, mi = packed
         comp = self._compression.encode()
         head = struct.pack(
             "<BQQQQI", Opcode.CHUNK, 8 + 8 + 8 + 4 + 4 + len(comp) + 8 + len(data), t_min, t_max, usize, crc
@@ -318,16 +331,9 @@ class McapWriter:
         chunk_length = self._data_pos - chunk_start
         mi_start = self._data_pos
         offsets: dict[int, int] = {}
-        for cid, (t, off) in index.items():
-            pairs = np.empty((len(t), 2), dtype="<u8")
-            pairs[:, 0] = t
-            pairs[:, 1] = off
-            body = pairs.tobytes()
+        for cid, n, record in mi:
             offsets[cid] = self._data_pos
-            self._write_data(
-                struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), cid, len(body)) + body
-            )
-            n = len(t)
+            self._write_data(record)
             self.channel_counts[cid] = self.channel_counts.get(cid, 0) + n
             self.message_count += n
         self.chunk_indexes.append(
