@@ -98,3 +98,35 @@ def test_check_times_names_the_first_bad_sample_wherever_the_pieces_end(monkeypa
         session_mod.check_times(t, "x")
     assert err.value.where == "x sample 13" and "> 120" in str(err.value)
     np.testing.assert_array_equal(session_mod.check_times(np.arange(5) * 2, "x"), np.arange(5) * 2)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_line_runs_equal_the_whole_line_column(seed):
+    """The kept rows' lines as runs (``_Lines``) index like the whole array they replaced, fed in
+    blocks of any size, with skipped lines anywhere, and kept whole when runs would cost more.
+    """
+    from omotion.ingest.raw_assemble import _Lines
+
+    rng = np.random.default_rng(seed)
+    skip_p = [0.0, 0.001, 0.3, 0.9][seed % 4]  # a clean file .. a line skipped nearly every row
+    n = 12_000 if skip_p == 0.9 else int(rng.integers(1, 20_000))
+    steps = 1 + rng.binomial(3, skip_p, n) * (rng.random(n) < skip_p)
+    lines = 17 + np.cumsum(steps) - steps[0]
+    col = _Lines()
+    a = 0
+    while a < n:
+        b = min(n, a + int(rng.integers(0, 3000)))
+        col.put(lines[a:b].astype(np.int32 if seed % 2 else np.int64))
+        a = b
+    assert len(col) == n
+    np.testing.assert_array_equal(col.values(), lines)
+    idx = rng.integers(0, n, 500)
+    np.testing.assert_array_equal(col[idx], lines[idx])
+    assert col[n - 1] == lines[-1] and col[0] == lines[0]
+    np.testing.assert_array_equal(col[np.zeros(0, dtype=np.int64)], lines[:0])
+    with pytest.raises(IndexError):
+        col[n]
+    if skip_p == 0.9:
+        assert col.whole is not None  # kept whole: runs would have cost more
+    if skip_p == 0.0:
+        assert col.runs == 1

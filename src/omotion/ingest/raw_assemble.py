@@ -275,9 +275,10 @@ class RawAssembler:
         self._candidates = 0
         self._run_max: int | None = None
         self.n = 0
-        # the kept rows' time column, file lines and magnetometer rows, whole (13-17 bytes a sample)
+        # the kept rows' time column (8 bytes a sample), file lines (as runs of consecutive lines) and
+        # magnetometer rows (1 byte a sample)
         self._times = _Column(np.int64)
-        self._lines = _Column(np.int32)  # int64 once a line number needs it
+        self._lines = _Lines()
         self._mag_rows = _Column(np.bool_)
         self._sat = {s: _Saturation() for s in ("acc", "gyr", "mag")}
         self._acc_any = False
@@ -290,7 +291,7 @@ class RawAssembler:
     # per block ------------------------------------------------------------------------------------
     def reserve(self, rows: int) -> None:
         """Room for about ``rows`` kept rows in the whole-file columns (an estimate: more grows them)."""
-        for c in (self._times, self._lines, self._mag_rows):
+        for c in (self._times, self._mag_rows):
             c.reserve(rows)
 
     def feed(
@@ -658,7 +659,7 @@ class RawAssembler:
         # sample rate, gaps: the time column of the kept rows, whole; its steps a piece at a time
         # (:class:`_Steps`), never whole (8 B a sample, and each median's copy of them)
         time_ns = self._times.values()
-        lines = self._lines.values()
+        lines = self._lines  # indexed like the (N,) array of the kept rows' file lines
         steps = _Steps(time_ns)
         period = steps.median()
         measured = NS_PER_S / period
@@ -818,6 +819,72 @@ class _Column:
         if self.first is not None:
             return self.first
         return self.a[: self.n]
+
+
+class _Lines:
+    """The kept rows' file lines, block by block, as runs of consecutive lines (row ``i`` of a run
+    starting at row ``r`` with line ``l`` is on line ``l + i - r``): 16 bytes a run, not 4-8 a row
+    (a clean export is one run; each skipped, blank or comment line starts another). When runs would
+    cost more than the rows (a line skipped every few rows), the lines are kept whole (int64).
+    Indexed like the whole array (an int or an array of row indices); :meth:`values` gives it.
+    """
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.starts: list[np.ndarray] = []  # rows where a run starts
+        self.bases: list[np.ndarray] = []  # line - row in that run
+        self.runs = 0
+        self.last: int | None = None  # line - row of the last run
+        self.whole: _Column | None = None
+
+    def put(self, x: np.ndarray) -> None:
+        k = len(x)
+        if not k:
+            return
+        if self.whole is not None:
+            self.whole.put(np.asarray(x, dtype=np.int64))
+            self.n += k
+            return
+        d = np.asarray(x, dtype=np.int64) - np.arange(self.n, self.n + k, dtype=np.int64)
+        new = np.flatnonzero(d[1:] != d[:-1]) + 1
+        if self.last is None or int(d[0]) != self.last:
+            new = np.concatenate([[0], new])
+        if len(new):
+            self.starts.append(new + self.n)
+            self.bases.append(d[new])
+            self.runs += len(new)
+        self.last = int(d[-1])
+        self.n += k
+        if self.runs > max(self.n // 4, 1024):  # runs dearer than the rows: keep them whole
+            whole = _Column(np.int64)
+            whole.put(self.values())
+            self.whole, self.starts, self.bases = whole, [], []
+
+    def _flat(self) -> tuple[np.ndarray, np.ndarray]:
+        if len(self.starts) > 1:
+            self.starts, self.bases = [np.concatenate(self.starts)], [np.concatenate(self.bases)]
+        if not self.starts:
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        return self.starts[0], self.bases[0]
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, idx: Any) -> Any:
+        if self.whole is not None:
+            return self.whole.values()[idx]
+        starts, bases = self._flat()
+        i = np.asarray(idx, dtype=np.int64)
+        if i.size and (i.min() < 0 or i.max() >= self.n):
+            raise IndexError(f"row {int(i.min() if i.min() < 0 else i.max())} of {self.n}")
+        out = bases[np.searchsorted(starts, i, side="right") - 1] + i
+        return out if out.ndim else out[()]
+
+    def values(self) -> np.ndarray:
+        """The (N,) int64 lines, whole."""
+        if self.whole is not None:
+            return self.whole.values()
+        return self[np.arange(self.n)]
 
 
 def _assemble(
