@@ -99,3 +99,33 @@ def test_any_field_widths_and_the_times_only():
     set_times(want, t, 3)
     fill_records(only, t, 3)
     assert only.tobytes() == want.tobytes()
+
+
+def test_a_session_written_with_and_without_the_kernel_is_the_same_file(tmp_path, monkeypatch):
+    """The writer takes the kernel only where numba is loaded; the numpy fill it falls back to writes
+    the same file (a lower-rate magnetometer: NaN rows, so the mag topic's rows are selected).
+    """
+    from omotion.mcap import _topics, write_session
+    from omotion.records import Recording, SessionInfo
+
+    rng = np.random.default_rng(2)
+    n = 9000
+    mag = rng.normal(size=(n, 3)) * 40
+    mag[rng.random(n) < 0.7] = np.nan
+    rec = Recording(
+        time_ns=1_773_000_000 * 10**9 + np.arange(n, dtype=np.int64) * 10_000_000,
+        acc=rng.normal(size=(n, 3)),
+        gyr=rng.normal(size=(n, 3)),
+        mag=mag,
+        info=SessionInfo(session="fill"),
+    )
+    fast = write_session(rec, tmp_path / "fast.mcap").read_bytes()
+    monkeypatch.setattr(_topics, "_fill_records", lambda: None)
+    slow = write_session(rec, tmp_path / "slow.mcap").read_bytes()
+    assert fast == slow
+    monkeypatch.undo()
+    calls = []
+    real = _topics._fill_records()
+    assert real is not None  # numba is loaded in the tests: the kernel was taken above
+    monkeypatch.setattr(_topics, "_fill_records", lambda: lambda *a, **k: (calls.append(1), real(*a, **k)))
+    assert write_session(rec, tmp_path / "again.mcap").read_bytes() == fast and calls

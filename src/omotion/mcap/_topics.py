@@ -14,7 +14,7 @@ import numpy as np
 from ..conventions import wxyz_to_xyzw
 from ..errors import McapFormatError
 from ..records import Calibration, Orientation
-from .schemas import STATE_ENCODING_KEY, STATE_FLOAT32, dumps
+from .schemas import STATE_ENCODING_KEY, STATE_FLOAT32, dumps, set_times
 
 __all__ = [
     "ExtraColumn",
@@ -261,15 +261,34 @@ class Topic:
         """Called once after the last block (raises when messages were left unwritten)."""
 
 
+def _fill_records() -> Any:
+    """:func:`omotion.mcap._fill.fill_records` in a process that has numba loaded already (the
+    streamed ingest, a session, the recorder after its warm-up); else None: the numpy fill, the same
+    bytes, so that writing a session never costs numba's start (~1-2 CPU-s, ~150 MB) by itself (a
+    BROAD or TyREX ingest, a standalone write).
+    """
+    import sys
+
+    if "numba" not in sys.modules:
+        return None
+    from ._fill import fill_records
+
+    return fill_records
+
+
 class ImuRawTopic(Topic):
     fills_header = True
 
     def messages(self, s: Samples) -> tuple[np.ndarray, Any]:
         def fill(r: np.ndarray, times: np.ndarray, seq0: int) -> None:
-            from ._fill import fill_records  # numba: imported by the first raw chunk written
-
-            # covariance[0] = -1: ROS's "no orientation"
-            fill_records(
+            fast = _fill_records()
+            if fast is None:
+                set_times(r, times, seq0)
+                r["orientation_covariance"][:, 0] = -1.0  # ROS's "no orientation"
+                r["angular_velocity"] = s.gyr
+                r["linear_acceleration"] = s.acc
+                return
+            fast(
                 r, times, seq0,
                 const=("orientation_covariance", -1.0),
                 a=("angular_velocity", s.gyr),
@@ -294,9 +313,12 @@ class MagTopic(Topic):
         sel: Any = slice(None) if rows is None or len(rows) == len(s) else rows
 
         def fill(r: np.ndarray, times: np.ndarray, seq0: int) -> None:
-            from ._fill import fill_records
-
-            fill_records(r, times, seq0, a=("magnetic_field", self.convert(mag[sel])))
+            fast = _fill_records()
+            if fast is None:
+                set_times(r, times, seq0)
+                r["magnetic_field"] = self.convert(mag[sel])
+                return
+            fast(r, times, seq0, a=("magnetic_field", self.convert(mag[sel])))
 
         return s.t[sel], fill
 
