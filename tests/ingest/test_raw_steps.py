@@ -130,3 +130,28 @@ def test_line_runs_equal_the_whole_line_column(seed):
         assert col.whole is not None  # kept whole: runs would have cost more
     if skip_p == 0.0:
         assert col.runs == 1
+
+
+@pytest.mark.parametrize("piece", [4, 33, 1000])
+def test_neighbouring_kth_values_from_the_sample_bracket_equal_the_sorted_ones(piece):
+    rng = np.random.default_rng(21)
+    for t in _columns(rng):
+        d = np.sort(np.diff(t))
+        s = _Steps(t, piece=piece)
+        for k in {0, len(d) // 2 - 1, len(d) // 2, len(d) - 2}:
+            ks = [max(k, 0), min(max(k, 0) + 1, len(d) - 1)]
+            assert s.kths(ks) == [int(d[i]) for i in ks]
+
+
+def test_the_sample_bracket_decides_a_long_jittered_column_alone(monkeypatch):
+    """200,000 jittered steps in pieces of 2**16: the bracket holds the middle values (no narrowing
+    passes: ``kth`` is never called) and the median is numpy's.
+    """
+    rng = np.random.default_rng(8)
+    for n in (200_000, 200_001):
+        t = np.cumsum(10_000_000 + rng.integers(-5000, 5000, n))
+        s = _Steps(t, piece=1 << 16)
+        monkeypatch.setattr(_Steps, "kth", lambda self, k: pytest.fail("narrowing passes were needed"))
+        got = s.median()
+        monkeypatch.undo()
+        assert np.float64(got).view(np.uint64) == np.float64(_median_ref(t)).view(np.uint64)

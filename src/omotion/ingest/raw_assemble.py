@@ -1033,7 +1033,33 @@ class _Steps:
         if n <= self.piece:
             return float(np.median(np.concatenate([d for _, d in self.pieces()] or [np.zeros(0)])))
         ks = [n // 2] if n % 2 else [n // 2 - 1, n // 2]
-        return float(np.mean(np.array([self.kth(k) for k in ks], dtype=np.int64)))
+        return float(np.mean(np.array(self.kths(ks), dtype=np.int64)))
+
+    def kths(self, ks: list[int]) -> list[int]:
+        """The ``ks``-th smallest steps (0-based, a few neighbours): the values between two quantiles
+        of a sample of the steps (every 64th) are counted, and when they hold the ``ks`` and are at
+        most a piece, partitioned (three passes); else :meth:`kth` for each.
+        """
+        sample = np.sort(np.concatenate([d[::64] for _, d in self.pieces()]))
+        m = len(sample)
+        w = 4 * int(np.sqrt(m)) + 16
+        lo = int(sample[max(0, min(ks) * m // self.n - w)])
+        hi = int(sample[min(m - 1, max(ks) * m // self.n + w)])
+        below = inside = 0
+        for _, d in self.pieces():
+            below += int(np.count_nonzero(d < lo))
+            inside += int(np.count_nonzero(d <= hi))
+        inside -= below
+        if not (below <= min(ks) and max(ks) < below + inside):
+            return [self.kth(k) for k in ks]
+        if lo == hi:
+            return [lo for _ in ks]
+        if inside > self.piece:
+            return [self.kth(k) for k in ks]
+        sel = np.concatenate([d[(d >= lo) & (d <= hi)] for _, d in self.pieces()])
+        at = [k - below for k in ks]
+        part = np.partition(sel, at)
+        return [int(part[a]) for a in at]
 
     def kth(self, k: int) -> int:
         """The ``k``-th smallest step (0-based): counting passes narrow the range of values that holds
