@@ -1040,7 +1040,7 @@ class _Steps:
         of a sample of the steps (every 64th) are counted, and when they hold the ``ks`` and are at
         most a piece, partitioned (three passes); else :meth:`kth` for each.
         """
-        sample = np.sort(np.concatenate([d[::64] for _, d in self.pieces()]))
+        sample = np.sort(np.concatenate([d[::64].copy() for _, d in self.pieces()]))  # not views
         m = len(sample)
         w = 4 * int(np.sqrt(m)) + 16
         lo = int(sample[max(0, min(ks) * m // self.n - w)])
