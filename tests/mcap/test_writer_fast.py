@@ -120,3 +120,43 @@ def test_the_emitter_stops_with_blocks_waiting_when_cancelled() -> None:
     threading.Timer(0.05, gate.set).start()
     e.stop(cancel=True)
     assert done in ([0], [])  # the piece being emitted ends; nothing after it
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_chunk_index_bytes_equal_the_mcap_library_s(seed: int) -> None:
+    """The summary's chunk indexes, packed by the writer, are the bytes ``ChunkIndex.write`` writes."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import ChunkIndex
+
+    from omotion.mcap.writer import chunk_index_bytes
+
+    rng = np.random.default_rng(seed)
+    for _ in range(50):
+        big = [int(x) for x in rng.integers(0, 2**63, 8, dtype=np.int64)]
+        channels = rng.integers(0, 65536, rng.integers(0, 5))
+        ci = ChunkIndex(
+            message_start_time=big[0],
+            message_end_time=big[1],
+            chunk_start_offset=big[2],
+            chunk_length=big[3],
+            message_index_offsets={int(c): int(o) for c, o in zip(channels, big, strict=False)},
+            message_index_length=big[4],
+            compression=str(rng.choice(["zstd", "lz4", "", "zstd-ü"])),
+            compressed_size=big[5],
+            uncompressed_size=2**64 - 1 - big[6],
+        )
+        rb = RecordBuilder()
+        ci.write(rb)
+        assert chunk_index_bytes(ci) == rb.end()
+
+
+@pytest.mark.parametrize("len2", [0, 1, 7, 1000, 49_000_000, 2**40 + 3])
+def test_crc32_combine_equals_the_pure_python_one_and_zlib(len2: int) -> None:
+    from omotion.mcap.writer import _crc32_combine_py, crc32_combine
+
+    rng = np.random.default_rng(len2 % 1000)
+    a, b = (int(x) for x in rng.integers(0, 2**32, 2))
+    assert crc32_combine(a, b, len2) == _crc32_combine_py(a, b, len2)
+    if len2 <= 1000:
+        x, y = rng.bytes(37), rng.bytes(len2)
+        assert crc32_combine(zlib.crc32(x), zlib.crc32(y), len2) == zlib.crc32(x + y)

@@ -8,7 +8,7 @@ writer) or on one whole table (:func:`_assemble`, the same class on one block). 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -275,9 +275,10 @@ class RawAssembler:
         self._candidates = 0
         self._run_max: int | None = None
         self.n = 0
-        # the kept rows' time column, file lines and magnetometer rows, whole (13-17 bytes a sample)
+        # the kept rows' time column (8 bytes a sample), file lines (as runs of consecutive lines) and
+        # magnetometer rows (1 byte a sample)
         self._times = _Column(np.int64)
-        self._lines = _Column(np.int32)  # int64 once a line number needs it
+        self._lines = _Lines()
         self._mag_rows = _Column(np.bool_)
         self._sat = {s: _Saturation() for s in ("acc", "gyr", "mag")}
         self._acc_any = False
@@ -290,7 +291,7 @@ class RawAssembler:
     # per block ------------------------------------------------------------------------------------
     def reserve(self, rows: int) -> None:
         """Room for about ``rows`` kept rows in the whole-file columns (an estimate: more grows them)."""
-        for c in (self._times, self._lines, self._mag_rows):
+        for c in (self._times, self._mag_rows):
             c.reserve(rows)
 
     def feed(
@@ -325,8 +326,8 @@ class RawAssembler:
         rows = {
             "t": np.int64(self.start_ns) + t_rel,
             "lines": lines,
-            "acc": table[:, layout.acc],  # fancy indexing: new arrays
-            "gyr": table[:, layout.gyr],
+            "acc": _scaled(table, layout.acc, self.factors["acc"]),  # new arrays, in SI units
+            "gyr": _scaled(table, layout.gyr, self.factors["gyr"]),
             "mag": mag,
         }
         for cname, j in self._extras or ():
@@ -343,9 +344,9 @@ class RawAssembler:
         layout = self.layout
         if layout.mag is None:
             return None
+        if _columns_finite(table, layout.mag):
+            return _scaled(table, layout.mag, self.factors["mag"])
         mag = table[:, layout.mag]  # a copy (fancy indexing)
-        if _columns_finite(mag, range(3)):
-            return mag
         nan_x = np.isnan(mag[:, 0])
         with np.errstate(invalid="ignore"):
             has_inf = bool(
@@ -353,7 +354,7 @@ class RawAssembler:
             )
         # the normal lower-rate case: whole rows empty, nothing else to look at
         if not has_inf and (nan_x == np.isnan(mag[:, 1])).all() and (nan_x == np.isnan(mag[:, 2])).all():
-            return mag
+            return _scaled(mag, range(3), self.factors["mag"])
         bad = ~np.isfinite(mag).all(axis=1)
         sub, sub_lines = mag[bad], lines[bad]
         inf_m = np.isinf(sub).any(axis=1)
@@ -375,7 +376,7 @@ class RawAssembler:
                 count=int(partial.sum()),
             )
         mag[bad] = np.nan
-        return mag
+        return _scaled(mag, range(3), self.factors["mag"])
 
     def _t_rel(self, t: np.ndarray, lines: np.ndarray) -> np.ndarray | None:
         """Times relative to the start, int64 ns (:func:`_times_ns` with the counter's state carried);
@@ -519,11 +520,9 @@ class RawAssembler:
         prof = self.prof
         arrays: dict[str, np.ndarray] = {}
         for s in ("acc", "gyr", "mag"):
-            a = rows[s]
+            a = rows[s]  # in SI units (:func:`_scaled`), C-contiguous
             if a is None:
                 continue
-            a = np.ascontiguousarray(a)
-            a *= self.factors[s]
             arrays[s] = a
             rng_key, base, _unit = _RANGE_BASE[s]
             rng = getattr(prof, rng_key)
@@ -657,16 +656,18 @@ class RawAssembler:
                 "too few valid samples", where=name, expected="at least 2 valid sample rows", found=str(n)
             )
 
-        # sample rate, gaps: the time column of the kept rows, whole
+        # sample rate, gaps: the time column of the kept rows, whole; its steps a piece at a time
+        # (:class:`_Steps`), never whole (8 B a sample, and each median's copy of them)
         time_ns = self._times.values()
-        lines = self._lines.values()
-        dt = np.diff(time_ns)
-        period = float(np.median(dt))
+        lines = self._lines  # indexed like the (N,) array of the kept rows' file lines
+        steps = _Steps(time_ns)
+        period = steps.median()
         measured = NS_PER_S / period
-        gaps = np.flatnonzero(dt > GAP_PERIODS * period)
+        gaps = steps.where_above(GAP_PERIODS * period)
         if len(gaps):
-            longest = int(np.argmax(dt[gaps]))
-            missing = int(np.sum(np.rint(dt[gaps] / period) - 1))
+            dt_gaps = time_ns[gaps + 1] - time_ns[gaps]
+            longest = int(np.argmax(dt_gaps))
+            missing = int(np.sum(np.rint(dt_gaps / period) - 1))
             g = gaps[longest]
             findings.add(
                 FindingKind.GAP,
@@ -676,11 +677,11 @@ class RawAssembler:
                 lines[gaps + 1],
                 count=len(gaps),
                 sample_range=(int(gaps[0]), int(gaps[-1]) + 2),
-                example=f"longest {dt[g] / 1e6:.6g} ms before line {lines[g + 1]} "
+                example=f"longest {dt_gaps[longest] / 1e6:.6g} ms before line {lines[g + 1]} "
                 f"(t = {(time_ns[g + 1] - time_ns[0]) / NS_PER_S:.3f} s)",
             )
-        _rate_change(dt, period, lines, prof.rate_error_fraction, findings)
-        del dt
+            del dt_gaps
+        _rate_change(steps, period, lines, prof.rate_error_fraction, findings)
         rate_val, rate_src = _merge("sample_rate_hz", hdr, options, name)
         nominal = None
         if rate_val is not None:
@@ -735,18 +736,21 @@ class RawAssembler:
             )
         mag_rate = None
         if self.layout.mag is not None:
-            fin_rows = np.flatnonzero(self._mag_rows.values())
-            if len(fin_rows) >= 2:
-                mag_rate = NS_PER_S / float(np.median(np.diff(time_ns[fin_rows])))
+            has_mag = self._mag_rows.values()
+            n_fin = int(np.count_nonzero(has_mag))
+            if n_fin >= 2:
+                # the steps between the rows with a mag sample: the time steps themselves when every row
+                # has one (the same median: period)
+                mag_period = period if n_fin == len(time_ns) else _Steps(time_ns, has_mag).median()
+                mag_rate = NS_PER_S / mag_period
                 if mag_rate < 0.95 * measured:
                     findings.add(
                         FindingKind.MAG_LOWER_RATE,
                         "info",
                         f"magnetometer at {mag_rate:.6g} Hz, acc/gyro at "
                         f"{measured:.6g} Hz: rows without a mag sample hold NaN",
-                        count=n - len(fin_rows),
+                        count=n - n_fin,
                     )
-            del fin_rows
         else:
             findings.add(
                 FindingKind.NO_MAGNETOMETER, "warning", "no magnetometer columns: heading cannot be estimated"
@@ -817,6 +821,72 @@ class _Column:
         return self.a[: self.n]
 
 
+class _Lines:
+    """The kept rows' file lines, block by block, as runs of consecutive lines (row ``i`` of a run
+    starting at row ``r`` with line ``l`` is on line ``l + i - r``): 16 bytes a run, not 4-8 a row
+    (a clean export is one run; each skipped, blank or comment line starts another). When runs would
+    cost more than the rows (a line skipped every few rows), the lines are kept whole (int64).
+    Indexed like the whole array (an int or an array of row indices); :meth:`values` gives it.
+    """
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.starts: list[np.ndarray] = []  # rows where a run starts
+        self.bases: list[np.ndarray] = []  # line - row in that run
+        self.runs = 0
+        self.last: int | None = None  # line - row of the last run
+        self.whole: _Column | None = None
+
+    def put(self, x: np.ndarray) -> None:
+        k = len(x)
+        if not k:
+            return
+        if self.whole is not None:
+            self.whole.put(np.asarray(x, dtype=np.int64))
+            self.n += k
+            return
+        d = np.asarray(x, dtype=np.int64) - np.arange(self.n, self.n + k, dtype=np.int64)
+        new = np.flatnonzero(d[1:] != d[:-1]) + 1
+        if self.last is None or int(d[0]) != self.last:
+            new = np.concatenate([[0], new])
+        if len(new):
+            self.starts.append(new + self.n)
+            self.bases.append(d[new])
+            self.runs += len(new)
+        self.last = int(d[-1])
+        self.n += k
+        if self.runs > max(self.n // 4, 1024):  # runs dearer than the rows: keep them whole
+            whole = _Column(np.int64)
+            whole.put(self.values())
+            self.whole, self.starts, self.bases = whole, [], []
+
+    def _flat(self) -> tuple[np.ndarray, np.ndarray]:
+        if len(self.starts) > 1:
+            self.starts, self.bases = [np.concatenate(self.starts)], [np.concatenate(self.bases)]
+        if not self.starts:
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        return self.starts[0], self.bases[0]
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, idx: Any) -> Any:
+        if self.whole is not None:
+            return self.whole.values()[idx]
+        starts, bases = self._flat()
+        i = np.asarray(idx, dtype=np.int64)
+        if i.size and (i.min() < 0 or i.max() >= self.n):
+            raise IndexError(f"row {int(i.min() if i.min() < 0 else i.max())} of {self.n}")
+        out = bases[np.searchsorted(starts, i, side="right") - 1] + i
+        return out if out.ndim else out[()]
+
+    def values(self) -> np.ndarray:
+        """The (N,) int64 lines, whole."""
+        if self.whole is not None:
+            return self.whole.values()
+        return self[np.arange(self.n)]
+
+
 def _assemble(
     table: np.ndarray,
     lines: np.ndarray,
@@ -860,19 +930,20 @@ def _assemble(
 
 
 def _rate_change(
-    dt: np.ndarray, period: float, lines: np.ndarray, tolerance: float, findings: _Findings
+    steps: _Steps, period: float, lines: np.ndarray, tolerance: float, findings: _Findings
 ) -> None:
     """Record a ``rate_change`` when the rate of a stretch of the file departs from its median rate.
 
     The local rate is the median time step of blocks of :data:`RATE_BLOCK` steps (a lone gap or a
     jittered step does not move a block's median); a block off the file's median step ``period`` by
     more than ``tolerance`` (the profile's ``rate_error_fraction``) belongs to a stretch at another
-    rate. ``dt`` (N-1,) int64 ns, ``lines`` (N,) the rows' file lines.
+    rate. ``steps`` the time steps (N-1,) int64 ns (:class:`_Steps`), ``lines`` (N,) the rows' file
+    lines.
     """
-    nb = len(dt) // RATE_BLOCK
+    nb = len(steps) // RATE_BLOCK
     if nb < 2:
         return
-    local = np.median(dt[: nb * RATE_BLOCK].reshape(nb, RATE_BLOCK), axis=1)
+    local = steps.block_medians(RATE_BLOCK, nb)
     off = np.abs(local / period - 1.0) > tolerance
     if not off.any():
         return
@@ -883,16 +954,18 @@ def _rate_change(
     while run_end + 1 < nb and off[run_end + 1]:
         run_end += 1
     r0, r1 = NS_PER_S / period, NS_PER_S / float(np.median(local[first : run_end + 1]))
+
     # the stretch's ends to the step: its first step off the median rate, its first step back on it
-    step_off = np.abs(dt / period - 1.0) > tolerance
+    def step_off(a: int, b: int) -> np.ndarray:
+        return np.abs(steps.part(a, b) / period - 1.0) > tolerance
+
     lo = max(0, (first - 1) * RATE_BLOCK)
-    s0 = lo + int(np.argmax(step_off[lo : (first + 1) * RATE_BLOCK]))
+    s0 = lo + int(np.argmax(step_off(lo, (first + 1) * RATE_BLOCK)))
     if run_end == nb - 1:
-        s1 = len(dt)
+        s1 = len(steps)
     else:
         hi = (run_end + 1) * RATE_BLOCK - RATE_BLOCK // 2
-        back = ~step_off[hi:]
-        s1 = hi + (int(np.argmax(back)) if back.any() else len(back))
+        s1 = steps.first_from(hi, lambda a, b: ~step_off(a, b))
         s1 = max(s1, s0 + 1)
     runs = count_runs(off)
     findings.add(
@@ -905,6 +978,136 @@ def _rate_change(
         count=runs,
         sample_range=(s0 + 1, s1 + 1),
     )
+
+
+#: Time steps per piece of the end-of-file passes (:class:`_Steps`, 8 MB): the steps of a day at 100 Hz
+#: made whole were 69 MB, and each median copied them once more (docs/decisions.md, "Ingest CPU and
+#: memory").
+STEP_PIECE = 1 << 20
+#: Bins of one counting pass of :meth:`_Steps.kth` (a 64-bit range is narrowed to one value in <= 4).
+_KTH_BINS = 1 << 16
+
+
+class _Steps:
+    """The time steps ``np.diff(t)`` of a time column (N,) int64, or of its rows ``rows`` (N,) bool
+    only, made a piece of :data:`STEP_PIECE` at a time: medians, thresholds and searches over them
+    with the values of the whole-array code (tests/ingest/test_raw_steps.py) in bounded memory.
+    """
+
+    def __init__(self, t: np.ndarray, rows: np.ndarray | None = None, piece: int = STEP_PIECE) -> None:
+        self.t, self.rows, self.piece = t, rows, max(int(piece), 1)
+        self.n = max(len(t) - 1, 0) if rows is None else max(int(np.count_nonzero(rows)) - 1, 0)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def pieces(self) -> Iterator[tuple[int, np.ndarray]]:
+        """(index of the first step, the steps) of each piece, in order."""
+        t, rows, k = self.t, self.rows, self.piece
+        if rows is None:
+            for a in range(0, self.n, k):
+                yield a, np.diff(t[a : min(a + k, self.n) + 1])
+            return
+        at, last = 0, None  # steps so far; the time of the last row with rows[i] before this piece
+        for a in range(0, len(t), k):
+            tt = t[a : a + k][rows[a : a + k]]
+            if last is not None:
+                tt = np.concatenate([[last], tt])
+            if len(tt):
+                last = tt[-1]
+            d = np.diff(tt)
+            if len(d):
+                yield at, d
+                at += len(d)
+
+    def part(self, a: int, b: int) -> np.ndarray:
+        """The steps ``[a, b)`` (of the whole column only)."""
+        b = min(b, self.n)
+        return np.diff(self.t[a : b + 1]) if b > a else np.zeros(0, dtype=np.int64)
+
+    def median(self) -> float:
+        """``float(np.median(steps))``, exactly: whole below a piece, else the one or two middle values
+        found by :meth:`kth` (np.median's mean of them).
+        """
+        n = self.n
+        if n <= self.piece:
+            return float(np.median(np.concatenate([d for _, d in self.pieces()] or [np.zeros(0)])))
+        ks = [n // 2] if n % 2 else [n // 2 - 1, n // 2]
+        return float(np.mean(np.array(self.kths(ks), dtype=np.int64)))
+
+    def kths(self, ks: list[int]) -> list[int]:
+        """The ``ks``-th smallest steps (0-based, a few neighbours): the values between two quantiles
+        of a sample of the steps (every 64th) are counted, and when they hold the ``ks`` and are at
+        most a piece, partitioned (three passes); else :meth:`kth` for each.
+        """
+        sample = np.sort(np.concatenate([d[::64].copy() for _, d in self.pieces()]))  # not views
+        m = len(sample)
+        w = 4 * int(np.sqrt(m)) + 16
+        lo = int(sample[max(0, min(ks) * m // self.n - w)])
+        hi = int(sample[min(m - 1, max(ks) * m // self.n + w)])
+        below = inside = 0
+        for _, d in self.pieces():
+            below += int(np.count_nonzero(d < lo))
+            inside += int(np.count_nonzero(d <= hi))
+        inside -= below
+        if not (below <= min(ks) and max(ks) < below + inside):
+            return [self.kth(k) for k in ks]
+        if lo == hi:
+            return [lo for _ in ks]
+        if inside > self.piece:
+            return [self.kth(k) for k in ks]
+        sel = np.concatenate([d[(d >= lo) & (d <= hi)] for _, d in self.pieces()])
+        at = [k - below for k in ks]
+        part = np.partition(sel, at)
+        return [int(part[a]) for a in at]
+
+    def kth(self, k: int) -> int:
+        """The ``k``-th smallest step (0-based): counting passes narrow the range of values that holds
+        it until at most a piece of steps is left in it, which is partitioned.
+        """
+        lo = min(int(d.min()) for _, d in self.pieces())
+        hi = max(int(d.max()) for _, d in self.pieces())
+        below = 0  # steps < lo
+        while lo < hi:
+            inside = sum(int(np.count_nonzero((d >= lo) & (d <= hi))) for _, d in self.pieces())
+            if inside <= self.piece:
+                sel = np.concatenate([d[(d >= lo) & (d <= hi)] for _, d in self.pieces()])
+                return int(np.partition(sel, k - below)[k - below])
+            width = (hi - lo) // _KTH_BINS + 1  # bins [lo + j·width, lo + (j+1)·width)
+            counts = np.zeros(_KTH_BINS, dtype=np.int64)
+            base, w = np.uint64(lo % (1 << 64)), np.uint64(width)
+            for _, d in self.pieces():
+                m = d[(d >= lo) & (d <= hi)]
+                # the offset from lo as uint64: exact for any int64 range (it is below 2**64)
+                counts += np.bincount(((m.view(np.uint64) - base) // w).astype(np.intp), minlength=_KTH_BINS)
+            j = int(np.searchsorted(np.cumsum(counts), k - below, side="right"))
+            below += int(counts[:j].sum())
+            lo, hi = lo + j * width, min(hi, lo + (j + 1) * width - 1)
+        return lo
+
+    def where_above(self, x: float) -> np.ndarray:
+        """``np.flatnonzero(steps > x)``."""
+        out = [a + np.flatnonzero(d > x) for a, d in self.pieces()]
+        return np.concatenate(out) if out else np.zeros(0, dtype=np.intp)
+
+    def block_medians(self, size: int, nb: int) -> np.ndarray:
+        """``np.median(steps[: nb·size].reshape(nb, size), axis=1)``, a piece of whole blocks at a time."""
+        per = max(self.piece // size, 1) * size
+        out = [
+            np.median(self.part(a, min(a + per, nb * size)).reshape(-1, size), axis=1)
+            for a in range(0, nb * size, per)
+        ]
+        return np.concatenate(out)
+
+    def first_from(self, a: int, test: Any) -> int:
+        """The first step index ``i >= a`` where ``test(lo, hi)`` (the bool of steps ``[lo, hi)``) holds;
+        ``len(self)`` when none does.
+        """
+        for lo in range(a, self.n, self.piece):
+            hit = test(lo, min(lo + self.piece, self.n))
+            if hit.any():
+                return lo + int(np.argmax(hit))
+        return self.n
 
 
 def _time_spikes(t: np.ndarray, max_candidates: int = 10_000) -> np.ndarray:
@@ -931,9 +1134,27 @@ def _take(keep: np.ndarray, *arrays: np.ndarray | None) -> tuple[np.ndarray | No
     return tuple(None if a is None else a[keep] for a in arrays)
 
 
+def _scaled(table: np.ndarray, cols: Sequence[int], factor: float) -> np.ndarray:
+    """``table[:, cols] * factor`` (the unit factor) as a new C-contiguous array, in one pass (the
+    columns of a sensor are consecutive in an export: a view, not a gathered copy, is multiplied).
+    """
+    cols = list(cols)
+    out = np.empty((table.shape[0], len(cols)))
+    c0 = cols[0] if cols else 0
+    src = table[:, c0 : c0 + len(cols)] if cols == list(range(c0, c0 + len(cols))) else table[:, cols]
+    return np.multiply(src, factor, out=out)
+
+
 def _columns_finite(table: np.ndarray, cols) -> bool:
-    """True when every value of ``table[:, cols]`` is finite (column sums: no temporary arrays)."""
+    """True when every value of ``table[:, cols]`` is finite (column sums: no temporary arrays).
+
+    A sum that overflows says "not finite" for finite values: the callers then look at the values
+    themselves (a shortcut, never a decision). Several columns: every column's sum in one reduction.
+    """
+    cols = list(cols)
     with np.errstate(invalid="ignore", over="ignore"):
+        if len(cols) > 1 and table.ndim == 2:
+            return bool(np.isfinite(np.add.reduce(table, axis=0)[cols]).all())
         return all(bool(np.isfinite(np.add.reduce(table[:, j]))) for j in cols)
 
 

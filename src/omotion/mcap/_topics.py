@@ -14,7 +14,7 @@ import numpy as np
 from ..conventions import wxyz_to_xyzw
 from ..errors import McapFormatError
 from ..records import Calibration, Orientation
-from .schemas import STATE_ENCODING_KEY, STATE_FLOAT32, dumps
+from .schemas import STATE_ENCODING_KEY, STATE_FLOAT32, dumps, set_times
 
 __all__ = [
     "ExtraColumn",
@@ -242,41 +242,83 @@ class Samples:
 class Topic:
     """One channel: its record dtype and which messages of a block of samples it writes."""
 
+    #: ``fill(records, times, seq0)`` writes the per-message header too (in one pass with the payload,
+    #: :func:`omotion.mcap._fill.fill_records`); else the writer calls ``set_times`` then ``fill(records)``
+    fills_header = False
+
     def __init__(self, channel_id: int, dtype: np.dtype) -> None:
         self.channel_id = channel_id
         self.dtype = dtype
         self.seq = 0  # messages written so far (the next message's sequence number)
 
     def messages(self, s: Samples) -> tuple[np.ndarray, Any]:
-        """(log times, fill(records)) of this channel's messages among the samples ``s``."""
+        """(log times, fill(records)) of this channel's messages among the samples ``s`` (with
+        :attr:`fills_header`, fill(records, times, seq0)).
+        """
         raise NotImplementedError
 
     def finish(self) -> None:
         """Called once after the last block (raises when messages were left unwritten)."""
 
 
+def _fill_records() -> Any:
+    """:func:`omotion.mcap._fill.fill_records` in a process that has numba loaded already (the
+    streamed ingest, a session, the recorder after its warm-up); else None: the numpy fill, the same
+    bytes, so that writing a session never costs numba's start (~1-2 CPU-s, ~150 MB) by itself (a
+    BROAD or TyREX ingest, a standalone write).
+    """
+    import sys
+
+    if "numba" not in sys.modules:
+        return None
+    from ._fill import fill_records
+
+    return fill_records
+
+
 class ImuRawTopic(Topic):
+    fills_header = True
+
     def messages(self, s: Samples) -> tuple[np.ndarray, Any]:
-        def fill(r: np.ndarray) -> None:
-            r["orientation_covariance"][:, 0] = -1.0
-            r["angular_velocity"] = s.gyr
-            r["linear_acceleration"] = s.acc
+        def fill(r: np.ndarray, times: np.ndarray, seq0: int) -> None:
+            fast = _fill_records()
+            if fast is None:
+                set_times(r, times, seq0)
+                r["orientation_covariance"][:, 0] = -1.0  # ROS's "no orientation"
+                r["angular_velocity"] = s.gyr
+                r["linear_acceleration"] = s.acc
+                return
+            fast(
+                r, times, seq0,
+                const=("orientation_covariance", -1.0),
+                a=("angular_velocity", s.gyr),
+                b=("linear_acceleration", s.acc),
+            )  # fmt: skip
 
         return s.t, fill
 
 
 class MagTopic(Topic):
+    fills_header = True
+
     def __init__(self, channel_id: int, dtype: np.dtype, convert: Any) -> None:
         super().__init__(channel_id, dtype)
         self.convert = convert
 
     def messages(self, s: Samples) -> tuple[np.ndarray, Any]:
         mag: np.ndarray = s.mag  # type: ignore[assignment]  (a MagTopic topic exists only with_mag)
-        rows = np.flatnonzero(~np.isnan(mag).all(axis=1))
-        sel: Any = slice(None) if len(rows) == len(s) else rows
+        with np.errstate(invalid="ignore", over="ignore"):
+            finite = bool(np.isfinite(np.add.reduce(mag, axis=None)))  # no NaN row (the usual case)
+        rows = None if finite else np.flatnonzero(~np.isnan(mag).all(axis=1))
+        sel: Any = slice(None) if rows is None or len(rows) == len(s) else rows
 
-        def fill(r: np.ndarray) -> None:
-            r["magnetic_field"] = self.convert(mag[sel])
+        def fill(r: np.ndarray, times: np.ndarray, seq0: int) -> None:
+            fast = _fill_records()
+            if fast is None:
+                set_times(r, times, seq0)
+                r["magnetic_field"] = self.convert(mag[sel])
+                return
+            fast(r, times, seq0, a=("magnetic_field", self.convert(mag[sel])))
 
         return s.t[sel], fill
 

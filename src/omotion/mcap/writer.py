@@ -26,7 +26,7 @@ from ..errors import McapFormatError
 from ._format import MAGIC, Opcode, chunk_crc, crc32, worker_threads
 from .schemas import LIBRARY, PROFILE
 
-__all__ = ["McapWriter", "ZSTD_LEVEL", "crc32_combine"]
+__all__ = ["McapWriter", "ZSTD_LEVEL", "chunk_index_bytes", "crc32_combine"]
 
 
 #: zstd level of the chunks. A fast (negative) level: on these records (mostly constant covariance
@@ -245,11 +245,11 @@ class McapWriter:
             return
         raw = memoryview(records).cast("B")
         if self._pool is None:
-            self._emit(self._pack(raw, prepare), index, len(raw))
+            self._emit(self._pack(raw, prepare, index), index, len(raw))
             if on_done is not None:
                 on_done()
             return
-        fut = self._pool.submit(self._pack, raw, prepare)
+        fut = self._pool.submit(self._pack, raw, prepare, index)
         self._pending.append((fut, index, len(raw), records, on_done))
         while len(self._pending) > 2 * self._threads:
             self._drain_one()
@@ -274,10 +274,25 @@ class McapWriter:
             self._pool = None
         self._pending.clear()
 
-    def _pack(self, raw: memoryview, prepare: Any = None) -> tuple[bytes, int]:
-        """(compressed records, crc32 of the uncompressed records), after ``prepare()``."""
+    def _pack(self, raw: memoryview, prepare: Any = None, index: Any = None) -> tuple[Any, ...]:
+        """(compressed records, crc32 of the uncompressed records, the first and last log time, the
+        message index records by channel), after ``prepare()``: all of a chunk that does not depend on
+        its place in the file, made on the worker thread (the writing thread only writes it).
+        """
         if prepare is not None:
             prepare()
+        t_min = t_max = 0
+        mi: list[tuple[int, int, bytes]] = []
+        if index is not None:
+            t_min = min(int(t.min()) for t, _ in index.values())
+            t_max = max(int(t.max()) for t, _ in index.values())
+            for cid, (t, off) in index.items():
+                pairs = np.empty((len(t), 2), dtype="<u8")
+                pairs[:, 0] = t
+                pairs[:, 1] = off
+                body = pairs.tobytes()
+                head = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), cid, len(body))
+                mi.append((cid, len(t), head + body))
         if self._compression == "zstd":
             import zstandard
 
@@ -291,7 +306,7 @@ class McapWriter:
             data = lz4.frame.compress(raw)
         else:
             data = bytes(raw)
-        return data, chunk_crc(raw)
+        return data, chunk_crc(raw), t_min, t_max, mi
 
     def _drain_one(self) -> None:
         fut, index, usize, _keep, on_done = self._pending.popleft()
@@ -300,13 +315,11 @@ class McapWriter:
             on_done()
 
     def _emit(
-        self, packed: tuple[bytes, int], index: dict[int, tuple[np.ndarray, np.ndarray]], usize: int
+        self, packed: tuple[Any, ...], index: dict[int, tuple[np.ndarray, np.ndarray]], usize: int
     ) -> None:
         from mcap.records import ChunkIndex
 
-        data, crc = packed
-        t_min = min(int(t.min()) for t, _ in index.values())
-        t_max = max(int(t.max()) for t, _ in index.values())
+        data, crc, t_min, t_max, mi = packed
         comp = self._compression.encode()
         head = struct.pack(
             "<BQQQQI", Opcode.CHUNK, 8 + 8 + 8 + 4 + 4 + len(comp) + 8 + len(data), t_min, t_max, usize, crc
@@ -318,16 +331,9 @@ class McapWriter:
         chunk_length = self._data_pos - chunk_start
         mi_start = self._data_pos
         offsets: dict[int, int] = {}
-        for cid, (t, off) in index.items():
-            pairs = np.empty((len(t), 2), dtype="<u8")
-            pairs[:, 0] = t
-            pairs[:, 1] = off
-            body = pairs.tobytes()
+        for cid, n, record in mi:
             offsets[cid] = self._data_pos
-            self._write_data(
-                struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), cid, len(body)) + body
-            )
-            n = len(t)
+            self._write_data(record)
             self.channel_counts[cid] = self.channel_counts.get(cid, 0) + n
             self.message_count += n
         self.chunk_indexes.append(
@@ -417,7 +423,10 @@ class McapWriter:
             channel_message_counts=dict(self.channel_counts),
         )
         group(Opcode.STATISTICS, [stats])
-        group(Opcode.CHUNK_INDEX, self.chunk_indexes)
+        start = rb.count  # the chunk indexes, one per chunk: packed here (mcap's builder: ~90 µs each)
+        rb.write(b"".join(map(chunk_index_bytes, self.chunk_indexes)))
+        if rb.count > start:
+            groups.append((Opcode.CHUNK_INDEX, summary_start + start, rb.count - start))
         group(Opcode.ATTACHMENT_INDEX, self.attachment_indexes)
         group(Opcode.METADATA_INDEX, self.metadata_indexes)
         summary_offset_start = summary_start + rb.count
@@ -431,6 +440,27 @@ class McapWriter:
             Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc)
         )
         self._write(MAGIC)
+
+
+def chunk_index_bytes(ci: Any) -> bytes:
+    """The ChunkIndex record ``ci`` (an ``mcap.records.ChunkIndex``) as ``ci.write`` writes it: opcode,
+    length, the times and offsets, the message index offsets by channel, the compression and sizes.
+    """
+    comp = ci.compression.encode()
+    offsets = ci.message_index_offsets
+    body = b"".join(
+        (
+            struct.pack(
+                "<QQQQI", ci.message_start_time, ci.message_end_time, ci.chunk_start_offset,
+                ci.chunk_length, 10 * len(offsets),
+            ),
+            b"".join(struct.pack("<HQ", c, o) for c, o in offsets.items()),
+            struct.pack("<QI", ci.message_index_length, len(comp)),
+            comp,
+            struct.pack("<QQ", ci.compressed_size, ci.uncompressed_size),
+        )
+    )  # fmt: skip
+    return struct.pack("<BQ", Opcode.CHUNK_INDEX, len(body)) + body
 
 
 def _gf2_times(mat: list[int], vec: int) -> int:
@@ -449,9 +479,25 @@ def _gf2_square(mat: list[int]) -> list[int]:
 
 def crc32_combine(crc1: int, crc2: int, len2: int) -> int:
     """crc32 of ``A + B`` from ``crc1`` = crc32(A), ``crc2`` = crc32(B) and ``len2`` = len(B) (zlib's
-    ``crc32_combine``, which Python's zlib does not expose): the spooled data section is not read
-    again to checksum it.
+    ``crc32_combine``, which Python's zlib does not expose; ISA-L's ``isal_zlib`` does): the spooled
+    data section is not read again to checksum it. The pure-Python one took ~4 ms for 49 MB, in the
+    serial tail of the ingest.
     """
+    if len2 <= 0:
+        return crc1
+    if _isal_combine is not None:
+        return int(_isal_combine(crc1, crc2, len2))
+    return _crc32_combine_py(crc1, crc2, len2)
+
+
+try:  # ISA-L's (isal is a dependency; the pure-Python one gives the same values: tests/mcap)
+    from isal.isal_zlib import crc32_combine as _isal_combine
+except ImportError:  # pragma: no cover
+    _isal_combine = None
+
+
+def _crc32_combine_py(crc1: int, crc2: int, len2: int) -> int:
+    """:func:`crc32_combine` in Python (GF(2) matrices: zlib's algorithm)."""
     if len2 <= 0:
         return crc1
     odd = [0xEDB88320] + [1 << k for k in range(31)]  # the operator of one zero bit
