@@ -186,7 +186,7 @@ def done_with_rows(inputs: object, lo: int, hi: int, *, first: bool = False) -> 
 
 
 @contextlib.contextmanager
-def released_behind(*arrays: np.ndarray | None, period_s: float = 0.05) -> Iterator[None]:
+def released_behind(*arrays: np.ndarray | None, period_s: float = 0.01) -> Iterator[None]:
     """While the ``with`` block runs, a helper thread drops the pages of ``arrays`` (those in a
     mapping of this module; the others are ignored) from the process every ``period_s`` seconds,
     and once more at the end: a step that streams whole spilled arrays (a numba kernel over the
