@@ -9,6 +9,7 @@ import numpy as np
 
 from .. import __version__
 from .._memory import trim
+from .._spill import released_behind
 from ..errors import CalibrationError
 from ..records import AccCalibration, Calibration, MagCalibration, Recording
 from .accelerometer import fit_accelerometer, static_positions
@@ -114,28 +115,31 @@ def _calibrate(
             incumbent, incumbent_name = stored.mag, f"stored calibration {stored_rec.get('id', '')}".strip()
     cand = exclude = None
     cand_error = ""
-    try:
-        cand, exclude, _ = fit_consistent(
-            mag_source,
-            method,
-            params=p.mag,
-            gate=p.gate,
-            consistency_params=p.consistency,
-            gyro_bias_rad_s=src_bias,
-        )
-    except CalibrationError as exc:
-        if incumbent is None:
-            if stored_rec:
-                raise CalibrationError(
-                    f"{exc.args[0] if exc.args else exc}; and the stored calibration "
-                    f"{stored_rec.get('id', '')} was refused: "
-                    f"{stored_rec['reason']}"
-                ) from exc
-            raise
-        cand_error = str(exc)
-    finally:
-        # the fit reads the source's samples whole (mag_samples): their pages out before the next step
-        release(mag_source.acc, mag_source.gyr, mag_source.mag)
+    # the fit and the held-out decision read the source's samples whole (mag_samples, the
+    # consistency check): a spilled recording's pages are dropped behind them as they go
+    with released_behind(mag_source.acc, mag_source.gyr, mag_source.mag):
+        try:
+            cand, exclude, _ = fit_consistent(
+                mag_source,
+                method,
+                params=p.mag,
+                gate=p.gate,
+                consistency_params=p.consistency,
+                gyro_bias_rad_s=src_bias,
+            )
+        except CalibrationError as exc:
+            if incumbent is None:
+                if stored_rec:
+                    raise CalibrationError(
+                        f"{exc.args[0] if exc.args else exc}; and the stored calibration "
+                        f"{stored_rec.get('id', '')} was refused: "
+                        f"{stored_rec['reason']}"
+                    ) from exc
+                raise
+            cand_error = str(exc)
+        finally:
+            # the fit reads the source's samples whole (mag_samples): their pages out before the next step
+            release(mag_source.acc, mag_source.gyr, mag_source.mag)
     if cand is None:
         choice = {
             "chosen": "stored",
@@ -152,18 +156,19 @@ def _calibrate(
                 True, "adopted: the consistency check is disabled ([consistency] enabled = false)", {}
             )
         else:
-            dec = held_out_decision(
-                mag_source,
-                cand,
-                inc_model,
-                incumbent_name,
-                params=p.mag,
-                gate=p.gate,
-                consistency_params=p.consistency,
-                gyro_bias_rad_s=src_bias,
-                exclude=exclude,
-                rest_mask=src_rest[0],
-            )
+            with released_behind(mag_source.acc, mag_source.gyr, mag_source.mag):
+                dec = held_out_decision(
+                    mag_source,
+                    cand,
+                    inc_model,
+                    incumbent_name,
+                    params=p.mag,
+                    gate=p.gate,
+                    consistency_params=p.consistency,
+                    gyro_bias_rad_s=src_bias,
+                    exclude=exclude,
+                    rest_mask=src_rest[0],
+                )
             release(mag_source.acc, mag_source.gyr, mag_source.mag)
         chosen = "fitted" if dec.adopt else ("stored" if incumbent is not None else "identity")
         choice = {

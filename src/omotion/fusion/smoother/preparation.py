@@ -298,14 +298,26 @@ def _field_refs(
     if inputs.mag_field_ut is not None and inputs.mag_dip_deg is not None:
         return float(inputs.mag_field_ut), float(inputs.mag_dip_deg)  # both given: no medians to take
     n = len(acc)
-    mn = np.empty(n)
-    dip = np.empty(n)
+    f8 = np.dtype(np.float64)
+    # the per-sample norm and dip in a store (spilled on a long recording, its pages dropped as the
+    # kernel writes them); each median partitions its one boolean-index copy in place
+    # (overwrite_input: the same order statistics, so the same value, without np.median's own copy)
+    refs = _Store({"mn": ((n,), f8), "dip": ((n,), f8)})
+    mn, dip = refs.arrays["mn"], refs.arrays["dip"]
     valid = np.empty(n, dtype=np.bool_)
-    K.mag_ref_kernel(acc, mag, mn, dip, valid)  # one pass; numpy version: _mag_ref_numpy
-    use = valid & rest if (valid & rest).sum() >= 10 else valid
-    mag_norm = float(np.median(mn[use])) if inputs.mag_field_ut is None else float(inputs.mag_field_ut)
-    mag_dip = float(np.median(dip[use])) if inputs.mag_dip_deg is None else float(inputs.mag_dip_deg)
+    with released_behind(mn, dip, acc, mag):
+        K.mag_ref_kernel(acc, mag, mn, dip, valid)  # one pass; numpy version: _mag_ref_numpy
+        use = valid & rest if (valid & rest).sum() >= 10 else valid
+        del valid
+        mag_norm = _median_of(mn, use) if inputs.mag_field_ut is None else float(inputs.mag_field_ut)
+        mag_dip = _median_of(dip, use) if inputs.mag_dip_deg is None else float(inputs.mag_dip_deg)
     return mag_norm, mag_dip
+
+
+def _median_of(x: np.ndarray, use: np.ndarray) -> float:
+    """``float(np.median(x[use]))`` with one copy (the selection), partitioned in place."""
+    sel = x[use]
+    return float(np.median(sel, overwrite_input=True))
 
 
 def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
