@@ -1,6 +1,7 @@
 """The smoother's field references without a calibration (``preparation._field_refs``): the
 per-sample norm and dip in a store and the medians partitioned in place give the values of the
-whole-array code they replaced (kept here as the reference), in memory and spilled."""
+whole-array code they replaced (kept here as the reference), in memory and spilled.
+"""
 
 from __future__ import annotations
 
