@@ -1,4 +1,4 @@
-"""The end-of-file passes over the time steps in pieces (``raw_assemble._Steps``, ``check_times``) equal
+"""The end-of-file passes over the time steps in pieces (``raw_columns._Steps``, ``check_times``) equal
 the whole-array code they replaced (kept here as the reference), bit for bit, wherever the pieces end.
 """
 
@@ -9,8 +9,9 @@ import pytest
 from raw_helpers import literal, rows
 
 from omotion.errors import McapFormatError
-from omotion.ingest import raw_assemble, read_raw
-from omotion.ingest.raw_assemble import RATE_BLOCK, _Steps
+from omotion.ingest import raw_columns, read_raw
+from omotion.ingest.raw_assemble import RATE_BLOCK
+from omotion.ingest.raw_columns import _Steps
 from omotion.mcap import session as session_mod
 
 
@@ -82,7 +83,8 @@ def test_rate_change_and_gaps_do_not_depend_on_the_pieces(tmp_path, monkeypatch)
     body += rows(600, start_ms=40_000.0)  # a gap
     path = literal(tmp_path, body)
     whole = read_raw(path).qc
-    monkeypatch.setattr(raw_assemble, "STEP_PIECE", 37)
+    monkeypatch.setattr(raw_columns, "STEP_PIECE", 37)
+    assert raw_columns._Steps(np.arange(3)).piece == 37  # the pieces are in effect (read at the call)
     pieces = read_raw(path).qc
     assert pieces == whole
     assert pieces.by_kind("rate_change") and pieces.by_kind("gap")
@@ -105,7 +107,7 @@ def test_line_runs_equal_the_whole_line_column(seed):
     """The kept rows' lines as runs (``_Lines``) index like the whole array they replaced, fed in
     blocks of any size, with skipped lines anywhere, and kept whole when runs would cost more.
     """
-    from omotion.ingest.raw_assemble import _Lines
+    from omotion.ingest.raw_columns import _Lines
 
     rng = np.random.default_rng(seed)
     skip_p = [0.0, 0.001, 0.3, 0.9][seed % 4]  # a clean file .. a line skipped nearly every row
