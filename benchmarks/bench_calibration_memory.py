@@ -22,16 +22,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from run_memory_stages import rss_mb as _status  # VmRSS and VmHWM, MB: one reader
 
-def _status() -> dict[str, int]:
-    """VmRSS and VmHWM of this process, MB."""
-    out = {}
-    with open("/proc/self/status") as fh:
-        for line in fh:
-            if line.startswith(("VmRSS", "VmHWM")):
-                key, value = line.split(":")
-                out[key] = int(value.split()[0]) // 1024
-    return out
+#: a measurement aid run by hand (its own arguments): ``make bench`` (run_all.py) skips it
+RUN_ALL = False
 
 
 def _resident_mb(*arrays: object) -> int:

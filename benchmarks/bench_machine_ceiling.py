@@ -37,6 +37,9 @@ import sys
 import time
 from pathlib import Path
 
+#: a measurement aid run by hand (its own arguments): ``make bench`` (run_all.py) skips it
+RUN_ALL = False
+
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 ONE_THREAD = {
     k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")

@@ -27,6 +27,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+#: a measurement aid run by hand (its own arguments): ``make bench`` (run_all.py) skips it
+RUN_ALL = False
+
 _CHILD = r"""
 import json, sys, time
 from pathlib import Path

@@ -2,6 +2,8 @@
 
 Each ``benchmarks/bench_*.py`` exposes ``main(argv=None)``. Numbers are printed, never asserted: the
 machines are shared and noisy, so read ratios and medians. ``--only NAME`` runs one (e.g. ``fusion``).
+A module with ``RUN_ALL = False`` is a measurement aid run by hand (``bench_calibration_memory``,
+``bench_smoother_memory``, ``bench_machine_ceiling``: their own arguments, no ``--data``): skipped here.
 """
 
 from __future__ import annotations
@@ -41,13 +43,15 @@ def main(argv: list[str] | None = None) -> int:
     names += sorted(p.stem[6:] for p in HERE.glob("bench_*.py") if p.stem[6:] not in names)
     if args.only:
         names = [n for n in names if n in args.only]
+    else:  # measurement aids run by hand (their own required arguments) say RUN_ALL = False
+        names = [n for n in names if getattr(_load(n), "RUN_ALL", True)]
     failed = []
     for name in names:
         print(f"\n{'=' * 100}\n== benchmark: {name}\n{'=' * 100}", flush=True)
         t0 = time.perf_counter()
         try:
             rc = _load(name).main(["--data", args.data])
-        except Exception as exc:  # a broken benchmark must not hide the others' tables
+        except (Exception, SystemExit) as exc:  # a broken benchmark must not hide the others' tables
             print(f"benchmark {name} failed: {type(exc).__name__}: {exc}", flush=True)
             rc = 1
         print(f"-- {name}: {time.perf_counter() - t0:.1f} s", flush=True)
