@@ -116,8 +116,10 @@ def _calibrate(
     cand = exclude = None
     cand_error = ""
     # the fit and the held-out decision read the source's samples whole (mag_samples, the
-    # consistency check): a spilled recording's pages are dropped behind them as they go
-    with released_behind(mag_source.acc, mag_source.gyr, mag_source.mag):
+    # consistency check): a spilled recording's pages are dropped behind them as they go, and all
+    # of them at the end of each (released_behind)
+    source_arrays = (mag_source.acc, mag_source.gyr, mag_source.mag)
+    with released_behind(*source_arrays):
         try:
             cand, exclude, _ = fit_consistent(
                 mag_source,
@@ -137,9 +139,6 @@ def _calibrate(
                     ) from exc
                 raise
             cand_error = str(exc)
-        finally:
-            # the fit reads the source's samples whole (mag_samples): their pages out before the next step
-            release(mag_source.acc, mag_source.gyr, mag_source.mag)
     if cand is None:
         choice = {
             "chosen": "stored",
@@ -156,7 +155,7 @@ def _calibrate(
                 True, "adopted: the consistency check is disabled ([consistency] enabled = false)", {}
             )
         else:
-            with released_behind(mag_source.acc, mag_source.gyr, mag_source.mag):
+            with released_behind(*source_arrays):
                 dec = held_out_decision(
                     mag_source,
                     cand,
@@ -169,7 +168,6 @@ def _calibrate(
                     exclude=exclude,
                     rest_mask=src_rest[0],
                 )
-            release(mag_source.acc, mag_source.gyr, mag_source.mag)
         chosen = "fitted" if dec.adopt else ("stored" if incumbent is not None else "identity")
         choice = {
             "chosen": chosen,
