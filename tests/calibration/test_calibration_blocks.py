@@ -188,6 +188,12 @@ def test_row_sum_selected_rows_and_calibrated_norms_in_blocks(session):
             total.add(x[lo:hi], finite[lo:hi])
         np.testing.assert_array_equal(total.total, want_sum)
         np.testing.assert_array_equal(blocks.selected_rows(x, mask, b), x[mask])
+        # row-wise functions of the selected rows (a product through blocks.applied: one row alone
+        # would be BLAS's gemv, whose sums can differ in the last bit)
+        got = blocks.selected_values(x, mask, lambda r: np.linalg.norm(r, axis=1), b)
+        np.testing.assert_array_equal(got, np.linalg.norm(x[mask], axis=1))
+        got = blocks.selected_values(x, mask, lambda r: norm3(blocks.applied(model, r)), b)
+        np.testing.assert_array_equal(got, norm3(model.apply(x[mask])))
         if b != 1:  # block 1 below, on fewer rows
             np.testing.assert_array_equal(blocks.calibrated_norms(mag, model, b), want_norms)
     short = mag[:3000]

@@ -17,7 +17,7 @@ pairwise sum) stay whole over the selected samples (:func:`selected_rows`).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -63,6 +63,27 @@ def selected_rows(a: np.ndarray, mask: np.ndarray, block: int | None = None) -> 
         c = int(np.count_nonzero(m))
         if c:
             out[k : k + c] = a[lo:hi][m]
+            k += c
+        release_rows(a, lo, hi)
+    return out
+
+
+def selected_values(
+    a: np.ndarray, mask: np.ndarray, fn: Callable[[np.ndarray], np.ndarray], block: int | None = None
+) -> np.ndarray:
+    """``fn(np.asarray(a, dtype=float)[mask])`` for a row-wise ``fn`` ((k, ...) rows → (k,) values,
+    each value from its own row alone: a norm, a calibrated norm through :func:`applied`), made block
+    by block with each block's pages released behind it: the same values, with no copy of the
+    selected rows (at 24 h, 100 Hz, a session at rest most of the time selects ~8 M rows: 200 MB,
+    and the norm's temporaries as much again).
+    """
+    out = np.empty(int(np.count_nonzero(mask)))
+    k = 0
+    for lo, hi in spans(len(a), block):
+        m = mask[lo:hi]
+        c = int(np.count_nonzero(m))
+        if c:
+            out[k : k + c] = fn(np.asarray(a[lo:hi], dtype=float)[m])
             k += c
         release_rows(a, lo, hi)
     return out

@@ -13,7 +13,7 @@ from .._spill import released_behind
 from ..errors import CalibrationError
 from ..records import AccCalibration, Calibration, MagCalibration, Recording
 from .accelerometer import fit_accelerometer, static_positions
-from .blocks import calibrated_norms, release, selected_rows
+from .blocks import applied, calibrated_norms, release, selected_values
 from .consistency import Decision, fit_consistent, held_out_decision
 from .gate import evaluate_gate
 from .gyro import check_accelerometer, detect_rest, estimate_gyro_bias
@@ -77,8 +77,16 @@ def calibrate(
         degenerate fit, and no stored calibration that fits the session (its refusal is in the
         message). A fit that is merely poor is not an error: it is a ``fail`` verdict.
     """
+    arrays = [recording.acc, recording.gyr, recording.mag]
+    if sweep is not None:
+        arrays += [sweep.acc, sweep.gyr, sweep.mag]
     try:
-        return _calibrate(recording, sweep, method, params, stored, stored_info)
+        # every step reads the recording (and the sweep) whole at least once (rest detection, the
+        # stored model's check, the fit, the metrics, the accelerometer check): a spilled
+        # recording's pages are dropped behind them as they go (released_behind), so that the
+        # stage holds what a step touches in 10 ms and its temporaries, not every page it has read
+        with released_behind(*arrays):
+            return _calibrate(recording, sweep, method, params, stored, stored_info)
     finally:
         # a spilled recording (omotion.runinput): what the steps read leaves the process's memory, also
         # when the session cannot be calibrated (an error), and the heap the blocks' temporaries freed
@@ -222,7 +230,7 @@ def _calibrate(
     acc, acc_text = _fit_acc(recording, rest[0], sweep, p)
     acc_check = dataclasses.replace(acc_check, calibration=acc_text)
     if acc is not None and acc_check.rest_samples:
-        n = norm3(acc.apply(selected_rows(recording.acc, rest[0])))
+        n = selected_values(recording.acc, rest[0], lambda rows: norm3(applied(acc, rows)))
         acc_check = dataclasses.replace(
             acc_check,
             calibrated_norm_error_pct=float(

@@ -8,7 +8,7 @@ from .._spill import release_rows
 from ..conventions import STANDARD_GRAVITY
 from ..records import Recording
 from ..spans import runs
-from .blocks import MovingMean, RowSum, seconds, selected_rows, spans
+from .blocks import MovingMean, RowSum, seconds, selected_rows, selected_values, spans
 from .metrics import AccCheck, GyroCheck
 from .params import GateThresholds, RestParams
 
@@ -207,7 +207,7 @@ def check_accelerometer(
     rest = int(np.count_nonzero(rest_mask))
     if not rest:
         return AccCheck(rest_samples=0, tolerance_pct=th.acc_norm_tol_pct, flagged=False)
-    n = np.linalg.norm(selected_rows(recording.acc, rest_mask), axis=1)
+    n = selected_values(recording.acc, rest_mask, lambda rows: np.linalg.norm(rows, axis=1))
     err = 100.0 * (float(n.mean()) - STANDARD_GRAVITY) / STANDARD_GRAVITY
     return AccCheck(
         rest_samples=rest,

@@ -55,6 +55,7 @@ finishes only the chosen one on every sample. The reported metrics always use ev
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -537,10 +538,11 @@ def _metrics(
     # block by block over the samples (row by row: the same values as over the whole; a day-long
     # session's rows read from the recording, its pages released behind): the norms, the coverage
     # bins' counts and the dips of the still samples; the reductions whole over them
-    norm = np.empty(len(inl))
+    # the dips fill a prefix of a (K,) array (its untouched pages never resident): the same pairwise
+    # mean and std as of the blocks' dips concatenated, with no list of blocks and no copy
+    norm, dips = np.empty(len(inl)), np.empty(len(inl))
     counts = 0
-    dips = []
-    k = 0
+    k = kd = 0
     for mag, acc, gyr in _blocks_of(s):
         M = _affine(mag, fit.c, fitting)
         nb = norm[k : k + len(M)]
@@ -555,15 +557,18 @@ def _metrics(
             & (np.abs(acc_n - STANDARD_GRAVITY) < p.dip_acc_tol_m_s2)
             & (norm3(gyr) < p.dip_max_gyr_rad_s)
         )
-        dips.append(dip_angles_deg(M[still], acc[still]))
-    dip = np.concatenate(dips) if dips else np.zeros(0)
+        d = dip_angles_deg(M[still], acc[still])
+        dips[kd : kd + len(d)] = d
+        kd += len(d)
+    dip = dips[:kd]
     del dips
     n_in = norm if inl.all() else norm[inl]  # the same values (a copy of every row otherwise)
     n_used, n_excl = int(inl.sum()), int((~inl).sum())
+    n_std = n_in.std()  # once (a pass and a temporary of the samples each)
     metrics: dict[str, float | int] = {
         "norm_mean_ut": float(n_in.mean()),
-        "norm_std_ut": float(n_in.std()),
-        "norm_std_pct": float(100.0 * n_in.std() / field),
+        "norm_std_ut": float(n_std),
+        "norm_std_pct": float(100.0 * n_std / field),
         "residual_ut": _rms_about(n_in, field),
         "residual_all_ut": _rms_about(norm, field),
         "coverage_pct": coverage_pct_of(counts) if k else 0.0,
@@ -585,7 +590,9 @@ def _metrics(
         fitting=fitting,
         field_ut=field,
         metrics=MagMetrics(**{k: v for k, v in metrics.items() if np.isfinite(v)}),
-        excluded_spans_s=spans_s(s.t_s, ~inl, end="last", merge_s=p.span_merge_s, decimals=4),
+        excluded_spans_s=()
+        if n_excl == 0  # spans_s of no excluded sample: () (without reading the samples' times)
+        else spans_s(s.t_s, ~inl, end="last", merge_s=p.span_merge_s, decimals=4),
     )
 
 
@@ -666,13 +673,19 @@ class _SessionRows:
                 found="none",
             )
         self.count = int(np.count_nonzero(self.ok))
-        t = recording.time_ns
-        self.t_s = np.empty(self.count)
+
+    @functools.cached_property
+    def t_s(self) -> np.ndarray:
+        # made when first read (the excluded spans only: 69 MB at 24 h, 100 Hz, for nothing when
+        # no sample is excluded)
+        t = self.recording.time_ns
+        t_s = np.empty(self.count)
         k = 0
         for lo, hi in spans(len(t)):
             sel = t[lo:hi][self.ok[lo:hi]]
-            self.t_s[k : k + len(sel)] = (sel - t[0]) / 1e9
+            t_s[k : k + len(sel)] = (sel - t[0]) / 1e9
             k += len(sel)
+        return t_s
 
 
 def _blocks_of(s: MagSamples | _SessionRows) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:

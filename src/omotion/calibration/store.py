@@ -307,9 +307,10 @@ def check_stored(
     b = float(stored.mag.field_ut)
     # the field norm of the finite samples under the stored model, and the dip of the still ones among
     # them (row by row: the same values per block as over the whole selection)
-    n = np.empty(int(ok.sum()))
-    dips = []
-    k = 0
+    # the dips fill a prefix of a (K,) array (pages untouched are never resident): its mean is the
+    # same pairwise sum as of the blocks' dips concatenated, with no list of blocks and no copy
+    n, dips = np.empty(int(ok.sum())), np.empty(int(ok.sum()))
+    k = kd = 0
     for lo, hi in spans(len(recording)):
         sel = ok[lo:hi]
         if sel.any():
@@ -321,20 +322,25 @@ def check_stored(
             still = (np.abs(norm3(acc) - STANDARD_GRAVITY) < pm.dip_acc_tol_m_s2) & (
                 norm3(gyr) < pm.dip_max_gyr_rad_s
             )
-            dips.append(dip_angles_deg(M[still], acc[still]))
+            d = dip_angles_deg(M[still], acc[still])
+            dips[kd : kd + len(d)] = d
+            kd += len(d)
         release_rows(recording.mag, lo, hi)
         release_rows(recording.acc, lo, hi)
         release_rows(recording.gyr, lo, hi)
-    dev = float(100.0 * (np.median(n) - b) / b)
-    std = float(100.0 * n.std() / b)
     ref_dip = stored.mag.metrics.dip_deg
     dip_dev = None
-    if ref_dip is not None and sum(map(len, dips)) >= 10:
-        dip_dev = float(np.mean(np.concatenate(dips)) - float(ref_dip))
+    if ref_dip is not None and kd >= 10:
+        dip_dev = float(np.mean(dips[:kd]) - float(ref_dip))
+    del dips
+    std = float(100.0 * n.std() / b)
+    median = float(np.median(n, overwrite_input=True))  # after the std: in place, the same order statistics
+    del n
+    dev = float(100.0 * (median - b) / b)
     bad = []
     if abs(dev) > p.max_field_dev_pct:
         bad.append(
-            f"field norm {np.median(n):.1f} µT is {dev:+.1f} % from the stored {b:.1f} µT (limit "
+            f"field norm {median:.1f} µT is {dev:+.1f} % from the stored {b:.1f} µT (limit "
             f"{p.max_field_dev_pct:g} %)"
         )
     if std > p.max_norm_std_pct:
