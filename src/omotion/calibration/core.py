@@ -124,29 +124,26 @@ def _calibrate(
     cand = exclude = None
     cand_error = ""
     # the fit and the held-out decision read the source's samples whole (mag_samples, the
-    # consistency check): a spilled recording's pages are dropped behind them as they go, and all
-    # of them at the end of each (released_behind)
-    source_arrays = (mag_source.acc, mag_source.gyr, mag_source.mag)
-    with released_behind(*source_arrays):
-        try:
-            cand, exclude, _ = fit_consistent(
-                mag_source,
-                method,
-                params=p.mag,
-                gate=p.gate,
-                consistency_params=p.consistency,
-                gyro_bias_rad_s=src_bias,
-            )
-        except CalibrationError as exc:
-            if incumbent is None:
-                if stored_rec:
-                    raise CalibrationError(
-                        f"{exc.args[0] if exc.args else exc}; and the stored calibration "
-                        f"{stored_rec.get('id', '')} was refused: "
-                        f"{stored_rec['reason']}"
-                    ) from exc
-                raise
-            cand_error = str(exc)
+    # consistency check): calibrate's released_behind drops a spilled recording's pages behind them
+    try:
+        cand, exclude, _ = fit_consistent(
+            mag_source,
+            method,
+            params=p.mag,
+            gate=p.gate,
+            consistency_params=p.consistency,
+            gyro_bias_rad_s=src_bias,
+        )
+    except CalibrationError as exc:
+        if incumbent is None:
+            if stored_rec:
+                raise CalibrationError(
+                    f"{exc.args[0] if exc.args else exc}; and the stored calibration "
+                    f"{stored_rec.get('id', '')} was refused: "
+                    f"{stored_rec['reason']}"
+                ) from exc
+            raise
+        cand_error = str(exc)
     if cand is None:
         choice = {
             "chosen": "stored",
@@ -163,19 +160,18 @@ def _calibrate(
                 True, "adopted: the consistency check is disabled ([consistency] enabled = false)", {}
             )
         else:
-            with released_behind(*source_arrays):
-                dec = held_out_decision(
-                    mag_source,
-                    cand,
-                    inc_model,
-                    incumbent_name,
-                    params=p.mag,
-                    gate=p.gate,
-                    consistency_params=p.consistency,
-                    gyro_bias_rad_s=src_bias,
-                    exclude=exclude,
-                    rest_mask=src_rest[0],
-                )
+            dec = held_out_decision(
+                mag_source,
+                cand,
+                inc_model,
+                incumbent_name,
+                params=p.mag,
+                gate=p.gate,
+                consistency_params=p.consistency,
+                gyro_bias_rad_s=src_bias,
+                exclude=exclude,
+                rest_mask=src_rest[0],
+            )
         chosen = "fitted" if dec.adopt else ("stored" if incumbent is not None else "identity")
         choice = {
             "chosen": chosen,
