@@ -28,7 +28,9 @@ truncated_line        last line with too few fields, or without a line end and  
 comment_line          ``#`` line among the data rows skipped                     error
 blank_line            blank line among the data rows skipped                     finding only
 gap                   time step > 1.5 sample periods (kept, reported)            finding only
-saturation            |value| at the profile's range limit (kept, reported)      finding only
+saturation            |value| at the profile's range limit, or an axis flat at   finding only
+                      its extreme below it (clipped: :mod:`~.clipping`) (kept,
+                      reported)
 rate_mismatch         measured rate off the nominal rate by > warn fraction      finding only
 time_wrap             the µs counter wrapped at 2**32 (unwrapped)                finding only
 mag_lower_rate        magnetometer sampled at a lower rate than acc/gyro         finding only

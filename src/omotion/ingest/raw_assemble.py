@@ -20,6 +20,7 @@ from ..conventions import NS_PER_S
 from ..errors import IngestError
 from ..records import FindingKind, QCFinding, QCReport, Recording, SessionInfo
 from ..spans import count_runs
+from .clipping import Plateaus
 from .profiles import DeviceProfile
 from .raw_columns import _Column, _Lines, _Steps
 from .raw_findings import (
@@ -283,6 +284,7 @@ class RawAssembler:
         self._lines = _Lines()
         self._mag_rows = _Column(np.bool_)
         self._sat = {s: _Saturation() for s in ("acc", "gyr", "mag")}
+        self._plateaus = Plateaus(MAX_LINES_PER_FINDING)  # clipping below the profile's range
         self._acc_any = False
         self._extras: list[tuple[str, int]] | None = None  # (name, column) of the kept extra columns
         self._bad_extra: set[int] | None = None
@@ -526,6 +528,7 @@ class RawAssembler:
             if a is None:
                 continue
             arrays[s] = a
+            self._plateaus.feed(s, a, rows["lines"], self.n)
             rng_key, base, _unit = _RANGE_BASE[s]
             rng = getattr(prof, rng_key)
             if rng is None:
@@ -728,6 +731,26 @@ class RawAssembler:
                     count=sat.count,
                     sample_range=(sat.first, sat.last + 1),
                 )
+            elif s in ("acc", "gyr"):  # flat at an extreme below the range (ingest/clipping.py)
+                rng_key, base, unit_label = _RANGE_BASE[s]
+                rng = getattr(prof, rng_key)
+                clip = self._plateaus.clipped(s, None if rng is None else rng * base)
+                if clip is not None:
+                    axes = ", ".join(
+                        f"{ax} at {v / base:+.4g} {unit_label} in {c} samples ({k} plateaus)"
+                        for ax, v, c, k in clip.axes
+                    )
+                    limit = f"below its range limit (±{rng:g} {unit_label})" if rng else "(no range known)"
+                    findings.add(
+                        f"{FindingKind.SATURATION}_{s}",
+                        "warning",
+                        f"{s} clipped: flat at its extreme {limit}: {axes}; the device's range is "
+                        "likely set lower than its profile's, and the values beyond it are lost "
+                        "(peak rates, impacts)",
+                        list(clip.lines),
+                        count=clip.count,
+                        sample_range=(clip.first, clip.last + 1),
+                    )
         if not self._acc_any:
             # no gravity in any sample: a sensor that did not record (fusion cannot level on it)
             raise IngestError(
