@@ -107,6 +107,23 @@ def test_one_gyroscope_axis_of_the_wrong_sign_is_refused_naming_it(motion, axis)
     assert chk.explanation == f"the gyroscope with the sign of gyr_{'xyz'[axis]} reversed"
 
 
+def test_a_clipped_gyroscope_is_refused_saying_so(tmp_path):
+    """A knee swing clipped at ±60 °/s (a device whose range is set lower than its profile's): the
+    ingest's clipping finding is named as the cause, before the units and axes.
+    """
+    from omotion.ingest import read_raw, write_raw
+
+    rec = simulate("knee-flexion", duration_s=60.0)
+    lim = np.deg2rad(60.0)
+    clipped = read_raw(write_raw(_with(rec, gyr=np.clip(np.asarray(rec.gyr), -lim, lim)), tmp_path / "S.txt"))
+    (sat,) = clipped.qc.by_kind("saturation")
+    with pytest.raises(FusionError, match="sensor check: the gyroscope does not turn") as e:
+        require_sensors(clipped)
+    assert f"it is saturated or clipped in {sat.count} samples" in str(e.value)
+    # the same session unclipped passes
+    assert check_sensors(read_raw(write_raw(rec, tmp_path / "R.txt"))).verdict == "ok"
+
+
 def test_two_gyroscope_axes_swapped_is_refused(static):
     m = np.eye(3)[[1, 0, 2]]
     chk = check_sensors(_axes(static, m))

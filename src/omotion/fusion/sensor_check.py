@@ -375,10 +375,24 @@ def check_sensors(rec: Recording, params: SensorCheckParams | None = None) -> Se
         if float(np.median(r)) < best_res - 0.5:  # a simpler one within 0.5° wins
             best, best_res = name, float(np.median(r))
     explanation = best if best_res <= p.explain_deg else None
+    # a gyroscope saturated or clipped (the ingest's finding) loses the turns beyond its range: said
+    # first, as the likelier cause than a unit or an axis
+    qc = getattr(rec, "qc", None)
+    sat = sum(
+        int(f.count)
+        for f in (qc.findings if qc is not None else ())
+        if f.kind == "saturation" and f.message.startswith("gyr")
+    )
     return SensorCheck(
         verdict="failed",
         explanation=explanation,
         problem="the gyroscope does not turn as the accelerometer does between the still poses ("
+        + (
+            f"it is saturated or clipped in {sat} samples (the ingest's saturation finding): the "
+            "turns beyond its range are lost; "
+            if sat
+            else ""
+        )
         + (f"the data fit {explanation}; " if explanation else "")
         + "check gyr_unit and the axes of the export or its profile)",
         expected=f"gravity's direction predicted within {p.max_residual_deg:g}° (median of "
