@@ -97,13 +97,3 @@ def test_no_clipping_found_on_unclipped_motions(tmp_path, motion, lsb):
     v = RawVariant(acc_unit="lsb", gyr_unit="lsb") if lsb else RawVariant()
     got = read_raw(write_raw(rec, tmp_path / "S.txt", v))
     assert not _saturation(got), _saturation(got)
-
-
-@pytest.mark.parametrize("n", [1, 2, 7, 1000])
-def test_the_extremes_kernel_equals_numpy(n):
-    from omotion.ingest.clipping import _extremes
-
-    a = np.random.default_rng(n).normal(0, 1, (n, 3)) * [1.0, -3.0, 1e-300]
-    top, bottom = _extremes(a)
-    np.testing.assert_array_equal(top, a.max(axis=0))
-    np.testing.assert_array_equal(bottom, a.min(axis=0))

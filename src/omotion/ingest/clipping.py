@@ -28,11 +28,9 @@ and the plateaus.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 #: Plateaus (runs of >= 2 consecutive samples exactly at the extreme) that make an axis clipped.
 MIN_PLATEAUS = 3
@@ -45,25 +43,6 @@ FLOOR = {"gyr": np.deg2rad(30.0), "acc": 1.5 * 9.80665}
 
 #: The sensors judged (a magnetometer's range is seldom reached; a stuck one is the calibration's).
 SENSORS = ("acc", "gyr")
-
-
-@njit(cache=True, nogil=True)
-def _extremes(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - numba
-    """Each column's largest and smallest value of a (k, m) block, a column at a time with the running
-    extremes in registers (numpy's reductions of a strided column: ~1.2x slower, six of them; a row
-    loop updating arrays: ~2x). The values are finite (ingest skips a row whose accelerometer or
-    gyroscope is not).
-    """
-    n, m = a.shape
-    top, bottom = np.empty(m), np.empty(m)
-    for j in range(m):
-        t = b = a[0, j]
-        for i in range(1, n):
-            v = a[i, j]
-            t = max(t, v)
-            b = min(b, v)
-        top[j], bottom[j] = t, b
-    return top, bottom
 
 
 @dataclass
@@ -79,10 +58,11 @@ class _Extreme:
     lines: list[int] = field(default_factory=list)
 
     def feed(
-        self, top: float, column: Callable[[], np.ndarray], lines: np.ndarray, n0: int, max_lines: int
+        self, top: float, a: np.ndarray, j: int, sign: int, lines: np.ndarray, n0: int, max_lines: int
     ) -> None:
-        """A block whose largest value is ``top``, its values ``column()`` (made only when ``top``
-        reaches the extreme so far: most blocks of a session stay below it).
+        """A block ``a`` (k, 3) whose column ``j`` times ``sign`` has ``top`` as its largest value
+        (the column is compared only when ``top`` reaches the extreme so far: most blocks of a
+        session stay below it; the runs are found from the indices at it, O(their number)).
         """
         if top > self.value:  # a new extreme: what was counted at the old one is not at it
             self.value, self.count, self.plateaus, self.run = top, 0, 0, 0
@@ -91,9 +71,7 @@ class _Extreme:
         if top != self.value or not np.isfinite(top):  # never at it here: an open run ends before
             self._close()
             return
-        x = column()
-        eq = x == self.value
-        idx = np.flatnonzero(eq)
+        idx = np.flatnonzero(a[:, j] == sign * self.value)
         self.count += len(idx)
         if self.first < 0:
             self.first = n0 + int(idx[0])
@@ -101,15 +79,15 @@ class _Extreme:
         room = max_lines - len(self.lines)
         if room > 0:
             self.lines.extend(int(v) for v in lines[idx[:room]])
-        # the runs of eq, the first one continuing the last block's open run when eq[0]
-        d = np.diff(np.concatenate(([False], eq, [False])).astype(np.int8))
-        starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
-        lengths = ends - starts
-        if starts[0] == 0:
+        # the runs of consecutive indices, the first one continuing the last block's open run when
+        # it starts the block
+        cut = np.flatnonzero(np.diff(idx) != 1) + 1
+        lengths = np.diff(np.concatenate(([0], cut, [len(idx)])))
+        if idx[0] == 0:
             lengths[0] += self.run
         else:
             self._close()
-        if ends[-1] == len(x):  # the last run stays open into the next block
+        if idx[-1] == len(a) - 1:  # the last run stays open into the next block
             self.run = int(lengths[-1])
             lengths = lengths[:-1]
         else:
@@ -150,10 +128,14 @@ class Plateaus:
         """
         if sensor not in SENSORS or not len(a):
             return
-        tops, bottoms = _extremes(a)
+        # each column's extremes (numpy's strided reductions: ~0.7 ms for six per 32 k rows at load 9;
+        # a numba kernel took half that but its first call, loading it from numba's cache, 0.1-0.5 s
+        # in every process that ingests)
+        tops = [float(a[:, j].max()) for j in range(3)]
+        bottoms = [float(a[:, j].min()) for j in range(3)]
         for j in range(3):
-            self._x[(sensor, j, 1)].feed(float(tops[j]), lambda j=j: a[:, j], lines, n0, self.max_lines)
-            self._x[(sensor, j, -1)].feed(-float(bottoms[j]), lambda j=j: -a[:, j], lines, n0, self.max_lines)
+            self._x[(sensor, j, 1)].feed(tops[j], a, j, 1, lines, n0, self.max_lines)
+            self._x[(sensor, j, -1)].feed(-bottoms[j], a, j, -1, lines, n0, self.max_lines)
 
     def clipped(self, sensor: str, limit: float | None) -> Clipped | None:
         """``sensor``'s axes flat at an extreme below ``limit`` (its profile's range in SI units; None:
