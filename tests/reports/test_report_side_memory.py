@@ -31,7 +31,7 @@ BLOCKS = [1, 7, 1000, None]  # None: one block of the whole
 
 
 def _bits(a, b) -> bool:
-    a, b = np.asarray(a), np.asarray(b)
+    a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
     if a.shape != b.shape or a.dtype != b.dtype:
         return False
     if a.dtype.kind == "f":
@@ -73,7 +73,8 @@ def _old_envelope(t, *ys, max_buckets):
     n = len(t)
     if n <= 2 * max_buckets:
         return (t, *[np.asarray(y, dtype=float) for y in ys])
-    edges = F._bucket_edges(t, max_buckets)
+    bounds = np.linspace(t[0], t[-1], max_buckets + 1)  # (figures._bucket_edges, c2ec9ad)
+    edges = np.append(np.searchsorted(t, bounds[:-1], side="left"), len(t))
     starts = np.unique(edges[:-1])
     ends = np.append(starts[1:], n)
     sizes = ends - starts
@@ -349,8 +350,11 @@ def test_band_edges_cloud_and_field_by_blocks_are_the_whole_arrays(rec, spill_al
     s[10:20, 1] = np.nan
     for i in range(3):
         ee, ss = np.asarray(e[:, i], dtype=float), np.asarray(s[:, i], dtype=float)
-        assert _bits(reduced._edge(e, s, i, -1), ee - 2 * ss)
-        assert _bits(reduced._edge(e, s, i, 1), ee + 2 * ss)
+        for block in BLOCKS:  # the edge made per block (as envelope_of reads it) is the whole one's
+            b = _whole(block, n)
+            for sign, want in ((-1, ee - 2 * ss), (1, ee + 2 * ss)):
+                part = reduced._edge(e, s, i, sign)
+                assert _bits(np.concatenate([part(lo, min(n, lo + b)) for lo in range(0, n, b)]), want)
     mag = np.array(rec.mag, dtype=float)
     mag[rng.random(n) < 0.3] = np.nan
     store = _spill._Store({"m": (mag.shape, mag.dtype)})
@@ -440,3 +444,275 @@ def test_times_of_find_repetitions_must_match_the_angle():
         motion.find_repetitions(None, np.zeros(10), time_ns=np.arange(9, dtype=np.int64) * NS_PER_S)
     o = Orientation(filter="x", time_ns=np.arange(3), quat=np.zeros((3, 4)), euler_deg=np.zeros((3, 3)))
     assert motion.range_of_motion(o)[0].range_deg == 0.0
+
+
+# --------------------------------------------------------------------------------------------------
+# Session 10: the envelopes read their series a step at a time, the columns made from time_ns
+# --------------------------------------------------------------------------------------------------
+
+
+def _old_envelope_of(cols, y, step=F.ENVELOPE_COLUMNS_STEP):
+    """``figures.envelope_of`` of c2ec9ad..07b48e9 (the whole series converted at once; the
+    path chosen on the whole series), verbatim but for names.
+    """
+    if cols.starts is None:
+        return np.asarray(y, dtype=float)
+    y = np.asarray(y, dtype=float)
+    starts, ends, sizes, n = cols.starts, cols.ends, cols.sizes, cols.n
+    k = len(starts)
+    step = max(1, int(step))
+    out = np.empty((k, 2))
+    if cols.regular and np.isfinite(y).all():
+        span = np.arange(cols.widest)
+        for c0 in range(0, k, step):
+            c1 = min(k, c0 + step)
+            table = np.minimum(starts[c0:c1, None] + span, (ends[c0:c1] - 1)[:, None])
+            m = y[table]
+            jmin, jmax = m.argmin(axis=1), m.argmax(axis=1)
+            rows = np.arange(c1 - c0)
+            lo, hi = m[rows, jmin], m[rows, jmax]
+            first_is_min = jmin <= jmax
+            out[c0:c1, 0] = np.where(first_is_min, lo, hi)
+            out[c0:c1, 1] = np.where(first_is_min, hi, lo)
+        return out.ravel()
+    for c0 in range(0, k, step):
+        c1 = min(k, c0 + step)
+        a, b = int(starts[c0]), int(ends[c1 - 1])
+        part = np.ascontiguousarray(y[a:b])
+        at = starts[c0:c1] - a
+        lo = np.fmin.reduceat(part, at)
+        hi = np.fmax.reduceat(part, at)
+        if np.isinf(lo).any() or np.isinf(hi).any():
+            part = np.where(np.isfinite(part), part, np.nan)
+            lo = np.fmin.reduceat(part, at)
+            hi = np.fmax.reduceat(part, at)
+        pos = np.arange(a, b)
+        imin = np.minimum.reduceat(np.where(part == np.repeat(lo, sizes[c0:c1]), pos, n), at)
+        imax = np.minimum.reduceat(np.where(part == np.repeat(hi, sizes[c0:c1]), pos, n), at)
+        first_is_min = imin <= imax
+        out[c0:c1, 0] = np.where(first_is_min, lo, hi)
+        out[c0:c1, 1] = np.where(first_is_min, hi, lo)
+    return out.ravel()
+
+
+def _time_bases(rng, n):
+    regular = 1_700_000_000_000_000_000 + np.arange(n, dtype=np.int64) * 10_000_000
+    gapped = regular.copy()
+    gapped[n // 2 :] += 7 * NS_PER_S  # a gap: empty columns dropped
+    irregular = regular[0] + np.cumsum(rng.integers(1, 30_000_000, n)).astype(np.int64)  # reduceat path
+    return {"regular": regular, "gapped": gapped, "irregular": irregular}
+
+
+def _records(rng, n):
+    """(N, 3) records of every kind: finite, ±0.0 and ties, NaN and ±inf in one stretch only (the
+    other steps finite: the path is the whole series'), a constant; float64 and float32.
+    """
+    e = np.column_stack(
+        [40 * np.sin(np.arange(n) / 300.0), rng.normal(0, 20, n), np.round(rng.normal(0, 1, n))]
+    )
+    e[::5, 2] = -0.0  # zeros of both signs, ties
+    bad = e.copy()
+    bad[n // 3 : n // 3 + 50, 0] = np.nan
+    bad[n // 3 + 60, 1] = np.inf
+    bad[n - 1, 2] = -np.inf
+    const = np.full((n, 3), 2.5)
+    return {
+        "finite": e,
+        "bad": bad,
+        "constant": const,
+        "finite32": e.astype(np.float32),
+        "bad32": bad.astype(np.float32),
+    }
+
+
+@pytest.mark.parametrize("step", [1, 7, 1000, None])
+def test_envelope_read_a_step_at_a_time_is_the_whole_series_one(step, spill_all):
+    """``envelope_of`` given a column of an (N, 3) record (float32 or float64, in memory or in a
+    spilled store), a bool mask, or an edge made per step: the output of the replaced whole-series
+    function, bit for bit, at steps of 1, 7, 1000 columns and the whole; the columns made from
+    ``time_ns`` are the columns of the times.
+    """
+    rng = np.random.default_rng(11)
+    n = 6000
+    for tname, tn in _time_bases(rng, n).items():
+        t = _t_s(tn)
+        for ncols in (739, 498, 30, 1, 5000):
+            c = F.envelope_columns(t, ncols)
+            assert _bits(F.envelope_columns(None, ncols, time_ns=tn).t_out, c.t_out)
+            s = _whole(step, len(c.starts) if c.starts is not None else 1)
+            for rname, r in _records(rng, n).items():
+                store = _spill._Store({"r": (r.shape, r.dtype)})
+                store.arrays["r"][:] = r
+                assert store.spilled
+                for given in (r, store.arrays["r"]):
+                    for i in range(3):
+                        want = _old_envelope_of(c, np.asarray(r[:, i], dtype=float), s)
+                        assert _bits(F.envelope_of(c, given[:, i], s), want), (tname, ncols, rname, i)
+                        assert _bits(want, _old_envelope(t, r[:, i], max_buckets=ncols)[1])
+                sig = np.abs(r[:, ::-1]).astype(r.dtype)
+                for sign in (-1, 1):
+                    edge = np.asarray(r[:, 0], float) + sign * (np.asarray(sig[:, 0], float) * 2)
+                    got = F.envelope_of(c, reduced._edge(r, sig, 0, sign), s)
+                    assert _bits(got, _old_envelope_of(c, edge, s)), (tname, ncols, rname, sign)
+            mask = rng.random(n) < 0.01
+            old_m = _old_envelope_of(c, mask.astype(float), s)
+            assert _bits(F.envelope_of(c, mask, s), old_m)
+            assert _bits(F.mask_envelope_of(c, mask)[1], F._mask_envelope(t, mask, ncols)[1])
+
+
+@pytest.mark.parametrize("block", BLOCKS)
+def test_the_columns_and_peak_samples_from_time_ns_are_those_of_the_times(block):
+    """``Columns(None, time_ns=)`` counts the columns' bounds block by block: the columns of the
+    (N,) times (starts, ends, output times, path), also short, one-sample and empty time bases; the
+    repetitions' peak samples found the same way are the whole times' (``peak_angles``).
+    """
+    from omotion.reports.analysis_types import Repetition, RepetitionResult
+
+    rng = np.random.default_rng(12)
+    for tname, tn in _time_bases(rng, 5003).items():
+        for cut in (tn, tn[:700], tn[:1], tn[:0]):
+            t = _t_s(cut)
+            for ncols in (739, 498, 1, 40):
+                want = F.Columns(t, ncols)
+                got = F.Columns(None, ncols, time_ns=cut, block=_whole(block, len(cut)))
+                assert _bits(got.t_out, want.t_out), (tname, len(cut), ncols)
+                assert (got.n, got.regular) == (want.n, want.regular)
+                for k in ("starts", "ends", "sizes"):
+                    assert _bits(getattr(got, k), getattr(want, k)), k
+        t = _t_s(tn)
+        angle = rng.normal(0, 10, len(tn))
+        peaks = [float(t[0]), float(t[17]) + 1e-4, float(t[2500]), float(t[-1]), float(t[-1]) + 5.0]
+        reps = RepetitionResult(
+            "pitch",
+            1,
+            5.0,
+            tuple(Repetition(k + 1, p - 0.1, p, p + 0.1, 10.0, 1.0) for k, p in enumerate(peaks)),
+            "angle",
+        )
+        assert _bits(F.peak_angles(None, angle, reps, time_ns=tn), F.peak_angles(t, angle, reps))
+    with pytest.raises(Exception, match="no time base given"):
+        F.Columns(None, 10)
+
+
+def test_an_envelope_of_a_spilled_column_holds_one_step_of_its_pages(spill_all):
+    n = 400_000
+    a = _spill._Store({"a": ((n, 3), np.dtype(np.float32))}).arrays["a"]
+    a[:] = np.random.default_rng(13).normal(0, 1, (n, 3)).astype(np.float32)
+    mm = _spill._mapping(a)
+    resident = lambda: resident_kb(np.frombuffer(mm, np.uint8).__array_interface__["data"][0])  # noqa: E731
+    c = F.envelope_columns(np.arange(n) / 100.0, 739)
+    want = _old_envelope_of(c, np.asarray(a[:, 1], dtype=float))
+    _spill.release_rows(a)
+    base = resident()
+    assert _bits(F.envelope_of(c, a[:, 1]), want)
+    # one step's rows (64 columns of ~541 samples, 12 B each) and the finite pass's block at most
+    assert resident() <= base + 64 * 542 * 12 // 1024 + 2 * 4
+
+
+@pytest.mark.parametrize("block", BLOCKS)
+def test_values_compacted_in_place_are_the_copy_and_their_rows_the_old_rows(block):
+    """``_compact`` (the finite values moved to the array's start, a block at a time) gives
+    ``a[keep]``'s values, and the error row of the compacted values is the replaced code's (numpy's
+    pairwise mean of a view of the start = of the copy), on a long series with NaN and ±inf.
+    """
+    from omotion.reports.analysis_types import _compact
+
+    rng = np.random.default_rng(14)
+    n = 1_000_003
+    x = rng.normal(0, 3, n)
+    x[rng.random(n) < 0.02] = np.nan
+    x[[5, 77_777, n - 1]] = [np.inf, -np.inf, np.inf]
+    for y in (x, x[:0], np.full(9, np.nan), x[:1000]):
+        keep = np.isfinite(y)
+        got = _compact(y.copy(), keep, _whole(block, len(y)))
+        assert _bits(got, y[keep])
+        if keep.any():
+            assert float(np.mean(got)) == float(np.mean(y[keep]))
+    ref = _old_row(x)
+    row = _row("x", x.copy(), own=True)
+    assert (row.rmse_deg, row.mean_abs_deg, row.max_deg) == ref
+    assert _row("x", x) == row
+
+
+def test_the_broad_differences_in_a_spilled_store_are_the_in_memory_ones(rec, spill_all, monkeypatch):
+    """``filter_difference`` with its three BROAD series in a spilled store (every store spilled)
+    gives the rows of the series in memory; nothing is left in the spill folder.
+    """
+    from omotion.reports.accuracy import filter_difference
+
+    a = api.run_filter("paper", api.prepare_inputs(rec))
+    b = api.run_filter("madgwick", api.prepare_inputs(rec))
+    q = a.quat.copy()
+    q[100:130] = np.nan  # rows left out
+    a = dataclasses.replace(a, quat=q)
+    spilled = filter_difference("paper", a, "madgwick", b, block=1000)
+    monkeypatch.setattr(_spill, "SPILL_BYTES", 1 << 40)
+    in_memory = filter_difference("paper", a, "madgwick", b, block=1000)
+    assert spilled == in_memory
+    assert not list(spill_all.iterdir())
+
+
+def _median_cases(rng):
+    n = 300_001
+    smooth = 40 * np.sin(np.arange(n) / 3000.0) + rng.normal(0, 0.3, n)
+    yield "smooth", smooth
+    yield "even", smooth[:-1]
+    yield "quantised", np.round(smooth / 2.0) * 2.0 + 1.0  # many ties around the middle
+    yield "constant", np.full(n, 7.25)
+    yield "periods", np.diff(np.cumsum(rng.integers(9_000_000, 11_000_000, n))).astype(float)
+    yield "two-levels", np.where(np.arange(n) < n // 2, 1.0, 3.0)  # the middle between them
+    yield "jitter", np.where(rng.random(n) < 0.5, 9_999_999.0, 10_000_001.0)  # ties: counted per value
+    zeros = smooth.copy()
+    zeros[: n // 2 + 10] = -0.0  # a middle value of zero: np.median's own
+    yield "zero-middle", zeros
+    nan = smooth.copy()
+    nan[[3, n // 2]] = np.nan
+    yield "nan", nan
+    inf = smooth.copy()
+    inf[[9, 11]] = [np.inf, -np.inf]
+    yield "inf", inf
+    yield "sorted", np.sort(smooth)  # the sample's quantiles at the array's ends
+    yield "short", smooth[:65]
+
+
+@pytest.mark.parametrize("block", [1000, 1 << 16, None])
+def test_the_median_without_its_copy_is_np_median(block, monkeypatch):
+    """``analysis_types._median`` (the middle values between two quantiles of a sample, counted and
+    collected block by block) is ``float(np.median(x))`` bit for bit, decided here (no whole
+    fallback: ``whole_below`` 0) or by np.median itself (NaN, a zero middle).
+    """
+    from omotion.reports.analysis_types import _median
+
+    rng = np.random.default_rng(15)
+    median, whole = np.median, []
+
+    def counted(a, *args, **kwargs):
+        whole.append(len(a))
+        return median(a, *args, **kwargs)
+
+    for name, x in _median_cases(rng):
+        want = float(np.median(x))
+        whole.clear()
+        monkeypatch.setattr(np, "median", counted)
+        got = _median(x, _whole(block, len(x)), whole_below=0)
+        monkeypatch.setattr(np, "median", median)
+        assert bool(whole) == (name in ("zero-middle", "nan")), name  # decided without a copy
+        assert _bits(np.float64(got), np.float64(want)) or (math.isnan(got) and math.isnan(want)), name
+        assert _median(x) == want or math.isnan(want)
+
+
+@pytest.mark.parametrize("block", BLOCKS)
+def test_the_first_extremes_by_blocks_are_nanargmin_and_nanargmax(block):
+    rng = np.random.default_rng(16)
+    for name, x in _signals(rng).items():
+        if not len(x) or not np.isfinite(x).any():
+            continue
+        x = np.where(np.isinf(x), np.nan, x)  # (the unwrapped angles: finite or NaN)
+        x[len(x) // 3] = np.nanmin(x)  # the extremes twice: the first one found
+        x[len(x) // 2] = np.nanmax(x)
+        b = _whole(block, len(x))
+        assert motion._first_extreme(x, largest=False, block=b) == int(np.nanargmin(x)), name
+        assert motion._first_extreme(x, largest=True, block=b) == int(np.nanargmax(x)), name
+    z = np.array([np.nan, 0.0, -0.0, 0.0, np.nan, -0.0])
+    assert motion._first_extreme(z, largest=False, block=2) == int(np.nanargmin(z))
+    assert motion._first_extreme(z, largest=True, block=2) == int(np.nanargmax(z))

@@ -217,8 +217,8 @@ class ReportData:
         first = self.mine is None
         if first:
             self.truth = truth_context(rec, o.time_ns, params=self.params)
-            # the figures' pixel columns on the session's times, made once (no (N,) time held)
-            self.times = TimeBase(rec.t_s)
+            # the figures' pixel columns on the session's times, made once (no (N,) time made)
+            self.times = TimeBase(None, time_ns=rec.time_ns)
             trim()  # (the recording's times read: out of memory when spilled)
         truth, times = self.truth, self.times
         # this filter's error series against the truth: for its table and its envelope, then dropped
@@ -236,7 +236,9 @@ class ReportData:
             rom: dict[str, Any] = {}
             if mine.rom and mine.repetitions is not None:  # its figure, then the angle is dropped
                 a = angle(mine.repetitions.axis)
-                peaks = F.peak_angles(rec.t_s, a, mine.repetitions) if mine.repetitions.count else None
+                peaks = None
+                if mine.repetitions.count:  # (the times counted block by block: no (N,) time)
+                    peaks = F.peak_angles(None, a, mine.repetitions, time_ns=rec.time_ns)
                 rom = reduce_rom(times, a, peaks)
                 del a
             del angles, angle

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._spill import blocks
+from .._spill import _Store, blocks, release_rows
 from ..conventions import EULER_SINGULAR_PITCH_DEG, orientation_errors_deg, quat_to_euler
 from ..errors import ReportError
 from ..records import Orientation, Truth
@@ -85,6 +85,7 @@ def _broad_rows_from(errs: Mapping[str, np.ndarray], heading: bool, own: bool = 
         if name != "inclination" and not heading:
             e = np.full_like(e, np.nan)
         rows.append(_row(name, e, own=own))
+        release_rows(errs[name])  # (a spilled series: out of the process again)
     return rows
 
 
@@ -374,7 +375,8 @@ def filter_difference(
     Computed ``block`` samples at a time (default :data:`ERRORS_BLOCK`; element-wise, so the same
     numbers with any block: tests/reports/test_report_data_per_filter.py) into one (K,) series of a
     quantity at a time (the Euler ones) or the three BROAD ones: the arrays may be float32 (converted
-    block by block) and no (N, 3) or (N, 4) float64 temporary is made.
+    block by block) and no (N, 3) or (N, 4) float64 temporary is made. The three BROAD series live
+    in an :class:`omotion._spill._Store` (a day's spilled: one of them in the process at a time).
     """
     n = len(o.quat)
     if np.shape(o.quat) != np.shape(ref.quat):
@@ -417,12 +419,17 @@ def filter_difference(
             d = np.full_like(d, np.nan)
         rows.append(_row(axis, d, own=True))
         del d
-    errs = {k: np.empty(m) for k in _BROAD}
+    # the three BROAD series made in one pass, each whole for its statistics (numpy's pairwise sums
+    # of the whole series: exact), in a store of their own: spilled above SPILL_BYTES (a day's
+    # three, 207 MB, leave the process as written; each comes back alone for its row)
+    store = _Store({k: ((m,), np.dtype(np.float64)) for k in _BROAD})
+    errs = store.arrays
     pos = 0
     for _, (qb, qrb) in parts(q, qr):
         part = orientation_errors_deg(qb, qrb)
         for k in _BROAD:
             errs[k][pos : pos + len(qb)] = part[k]
+        store.release(pos, pos + len(qb))
         pos += len(qb)
     rows += _broad_rows_from(errs, heading, own=True)
     return FilterDifference(reference, name, tuple(rows))

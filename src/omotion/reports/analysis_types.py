@@ -410,7 +410,7 @@ def _unwrap_deg(a_deg: np.ndarray, *, own: bool = False) -> np.ndarray:
     np.deg2rad(u, out=u)
     _unwrap_in_place(u)
     np.rad2deg(u, out=u)
-    med = float(np.median(u))
+    med = _median(u)  # (np.median's value without its copy of u)
     u -= 360.0 * np.round(med / 360.0)
     if every:
         return u
@@ -470,10 +470,84 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
 
 
+#: :func:`_median` of at most this many values is ``np.median``'s own (its copy is small).
+MEDIAN_WHOLE_BELOW = 1 << 20
+
+
+def _median(x: np.ndarray, block: int = 1 << 16, whole_below: int | None = None) -> float:
+    """``float(np.median(x))`` of an (N,) float64 array without np.median's (N,) partitioned copy:
+    the one or two middle values (np.median's mean of them, the same formula) found between two
+    quantiles of a sample of ``x`` (every 64th value): the values below and inside counted
+    ``block`` at a time, the few inside collected and partitioned. Exact: the middle values are
+    values of ``x``, and the mean is taken as np.median takes it. ``np.median`` of the whole
+    (its copy) where that is cheap or this cannot decide exactly: up to ``whole_below`` values
+    (:data:`MEDIAN_WHOLE_BELOW`), NaN in ``x`` (np.median's NaN), a middle value of zero (which
+    zero's sign np.partition puts there is its own), a bracket missing the middle, or holding more
+    than a quarter of the values in more than 65,536 distinct ones (fewer: counted per value).
+    """
+    x = np.asarray(x)
+    n = len(x)
+    whole_below = MEDIAN_WHOLE_BELOW if whole_below is None else whole_below
+    if n <= max(whole_below, 64) or x.ndim != 1 or x.dtype != np.float64:
+        return float(np.median(x))
+    ks = [n // 2] if n % 2 else [n // 2 - 1, n // 2]
+    sample = np.sort(x[::64])
+    m = len(sample)
+    w = 4 * int(np.sqrt(m)) + 16
+    lo = sample[max(0, min(ks) * m // n - w)]
+    hi = sample[min(m - 1, max(ks) * m // n + w)]
+    del sample
+    below = inside = nans = 0
+    block = max(1, int(block))
+    for a in range(0, n, block):
+        xb = x[a : a + block]
+        below += int(np.count_nonzero(xb < lo))
+        inside += int(np.count_nonzero(xb <= hi))
+        nans += int(np.count_nonzero(np.isnan(xb)))
+    inside -= below
+    if nans or np.isnan(lo) or np.isnan(hi) or not (below <= min(ks) and max(ks) < below + inside):
+        return float(np.median(x))
+    inner = ((a, x[a : a + block]) for a in range(0, n, block))
+    if lo == hi:
+        vals = [lo for _ in ks]
+    elif inside <= max(whole_below, n // 4):  # the values inside, partitioned
+        sel = np.concatenate([xb[(xb >= lo) & (xb <= hi)] for _, xb in inner])
+        part = np.partition(sel, [k - below for k in ks])
+        vals = [part[k - below] for k in ks]
+    else:  # many values inside (ties: a few levels): the distinct ones with their counts
+        levels, counts = np.zeros(0), np.zeros(0, dtype=np.int64)
+        for _, xb in inner:
+            v, c = np.unique(xb[(xb >= lo) & (xb <= hi)], return_counts=True)
+            levels, at = np.unique(np.concatenate((levels, v)), return_inverse=True)
+            counts = np.bincount(at, np.concatenate((counts, c)), len(levels)).astype(np.int64)
+            if len(levels) > 1 << 16:
+                return float(np.median(x))
+        cum = np.cumsum(counts)
+        vals = [levels[int(np.searchsorted(cum, k - below, side="right"))] for k in ks]
+    if any(v == 0 for v in vals):
+        return float(np.median(x))
+    return float(np.mean(np.array(vals, dtype=np.float64)))
+
+
+def _compact(a: np.ndarray, keep: np.ndarray, block: int = 1 << 16) -> np.ndarray:
+    """``a[keep]`` made in place in ``a`` (a float64 array of the caller's, overwritten), ``block``
+    values at a time: the kept values in order at its start, returned as a view of them (contiguous:
+    the same reductions as on the copy ``a[keep]``) instead of a second (N,) array.
+    """
+    n, pos = len(a), 0
+    block = max(1, int(block))
+    for lo in range(0, n, block):
+        v = a[lo : lo + block][keep[lo : lo + block]]  # (a copy: read before the writes below)
+        a[pos : pos + len(v)] = v
+        pos += len(v)
+    return a[:pos]
+
+
 def _row(quantity: str, err: np.ndarray, *, own: bool = False) -> ErrorRow:
-    """RMS, mean and max of ``|err|`` over its finite values (one copy of ``err``, squared in place
-    last: ``e**2`` is ``np.square(e)``, the same numbers). ``own``: ``err`` is a float64 array the
-    caller gives away (used in place instead of the copy; its values are then overwritten).
+    """RMS, mean and max of ``|err|`` over its finite values (one copy of ``err``, its finite values
+    compacted in place (:func:`_compact`), squared in place last: ``e**2`` is ``np.square(e)``, the
+    same numbers). ``own``: ``err`` is a float64 array the caller gives away (used in place instead
+    of the copy; its values are then overwritten).
     """
     x = np.asarray(err, dtype=float)
     if own and x is err and x.flags.writeable and x.flags.c_contiguous:
@@ -483,7 +557,7 @@ def _row(quantity: str, err: np.ndarray, *, own: bool = False) -> ErrorRow:
     del x
     finite = np.isfinite(e)
     if not finite.all():
-        e = e[finite]
+        e = _compact(e, finite)
     del finite
     if not e.size:
         return ErrorRow(quantity, math.nan, math.nan, math.nan)

@@ -27,12 +27,13 @@ from __future__ import annotations
 
 import io
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-from .._spill import blocks
+from .._spill import READ_BLOCK, blocks, release_rows
+from ..conventions import NS_PER_S
 from ..errors import ReportError
 from . import i18n as I
 from ._text import shorten
@@ -128,13 +129,6 @@ def safe_label(text: object, max_len: int = 60) -> str:
     return shorten(s, max_len)
 
 
-def _bucket_edges(t: np.ndarray, buckets: int) -> np.ndarray:
-    """Sample index where each of ``buckets`` equal time columns over [t[0], t[-1]] starts (+ the end)."""
-    bounds = np.linspace(t[0], t[-1], buckets + 1)
-    edges = np.searchsorted(t, bounds[:-1], side="left")
-    return np.append(edges, len(t))
-
-
 def envelope(t: np.ndarray, *ys: np.ndarray, max_buckets: int = MAX_BUCKETS):
     """Min/max envelope decimation for plotting: one bucket per pixel column.
 
@@ -171,21 +165,33 @@ class Columns:
     the series are passed through unchanged: at most 2 × columns samples), ``regular`` whether
     the columns are of about equal size (the index-table path). Made once per time base and number
     of columns, used for every series on it (:func:`envelope_of`): no (N,) time held.
+
+    ``t`` (N,) s increasing, or None with ``time_ns`` (N,) int64 increasing: the times
+    ``(time_ns - time_ns[0]) / NS_PER_S`` (``Recording.t_s``) made ``block`` samples at a time where
+    they are needed (the columns' bounds found in each block: the same columns, no (N,) time made).
     """
 
-    def __init__(self, t: np.ndarray, max_buckets: int) -> None:
-        t = np.asarray(t, dtype=float)
-        self.n = n = len(t)
+    def __init__(
+        self,
+        t: np.ndarray | None,
+        max_buckets: int,
+        *,
+        time_ns: np.ndarray | None = None,
+        block: int = READ_BLOCK,
+    ) -> None:
+        times = _Seconds(t, time_ns)
+        self.n = n = times.n
         self.starts = self.ends = self.sizes = None
         self.regular = False
         if n <= 2 * max_buckets:
-            self.t_out = t
+            self.t_out = times.whole()
             return
-        edges = _bucket_edges(t, max_buckets)
+        bounds = np.linspace(times.at(np.array([0]))[0], times.at(np.array([n - 1]))[0], max_buckets + 1)
+        edges = np.append(times.searchsorted(bounds[:-1], block), n)  # _bucket_edges(t, max_buckets)
         starts = np.unique(edges[:-1])  # empty columns (gaps) dropped
         ends = np.append(starts[1:], n)
         sizes = ends - starts
-        self.t_out = np.column_stack([t[starts], t[ends - 1]]).ravel()
+        self.t_out = np.column_stack([times.at(starts), times.at(ends - 1)]).ravel()
         self.starts, self.ends, self.sizes = starts, ends, sizes
         # columns of about equal size (no rate change inside the session): a (columns, widest)
         # index table, each row its column's samples padded with the column's last one (a repeat
@@ -195,30 +201,115 @@ class Columns:
         self.regular = self.widest <= 2 * max(1, int(np.median(sizes)))
 
 
-def envelope_columns(t: np.ndarray, max_buckets: int = MAX_BUCKETS) -> Columns:
-    """The :class:`Columns` of :func:`envelope` on time base ``t`` ((N,) s, increasing)."""
-    return Columns(t, max_buckets)
-
-
-def envelope_of(cols: Columns, y: np.ndarray, step: int = ENVELOPE_COLUMNS_STEP) -> np.ndarray:
-    """One series' output of :func:`envelope` on the columns ``cols`` (``y`` (N,) on their time
-    base), computed ``step`` columns at a time: each column's extremes from its own samples, so the
-    same numbers with any ``step`` (tests/reports/test_report_side_memory.py).
+class _Seconds:
+    """A time base in seconds: the (N,) array ``t``, or ``(time_ns - time_ns[0]) / NS_PER_S`` made
+    where needed from ``time_ns`` (element-wise: the numbers of the whole array; a spilled
+    recording's times released after each block read).
     """
+
+    def __init__(self, t: np.ndarray | None, time_ns: np.ndarray | None) -> None:
+        self.t = None if t is None else np.asarray(t, dtype=float)
+        self.ns = None if t is not None or time_ns is None else np.asarray(time_ns)
+        if self.t is None and self.ns is None:
+            raise ReportError(
+                "no time base given", where="figures.Columns", expected="t or time_ns", found="none"
+            )
+        self.n = len(self.t) if self.t is not None else len(self.ns)
+
+    def at(self, idx: np.ndarray) -> np.ndarray:
+        """The times of samples ``idx`` (an integer array)."""
+        if self.t is not None:
+            return self.t[idx]
+        return (self.ns[idx] - self.ns[0]) / NS_PER_S
+
+    def part(self, lo: int, hi: int) -> np.ndarray:
+        if self.t is not None:
+            return self.t[lo:hi]
+        out = (self.ns[lo:hi] - self.ns[0]) / NS_PER_S
+        release_rows(self.ns, lo, hi)
+        return out
+
+    def whole(self) -> np.ndarray:
+        if self.t is not None:
+            return self.t
+        return self.part(0, self.n) if self.n else np.zeros(0)
+
+    def searchsorted(self, v: np.ndarray, block: int = READ_BLOCK) -> np.ndarray:
+        """``np.searchsorted(t, v)`` (side "left": how many times are below each value), counted
+        ``block`` samples at a time (the times increase: the counts of the blocks add up).
+        """
+        if self.t is not None:
+            return np.searchsorted(self.t, v)
+        out = np.zeros(len(v), dtype=np.intp)
+        block = max(1, int(block))
+        for lo in range(0, self.n, block):
+            out += np.searchsorted(self.part(lo, min(self.n, lo + block)), v)
+        return out
+
+
+def envelope_columns(
+    t: np.ndarray | None, max_buckets: int = MAX_BUCKETS, *, time_ns: np.ndarray | None = None
+) -> Columns:
+    """The :class:`Columns` of :func:`envelope` on time base ``t`` ((N,) s, increasing), or on the
+    times of ``time_ns`` (the recording's, (N,) int64; ``t`` None) without an (N,) time made.
+    """
+    return Columns(t, max_buckets, time_ns=time_ns)
+
+
+#: A series of :func:`envelope_of`: an (N,) array (any float or bool dtype, any stride: a column of
+#: an (N, 3) record, in a spilled store or not) or ``part(lo, hi)``, samples ``lo .. hi - 1`` as a
+#: float64 array (a series made on the fly, e.g. a ±2σ edge).
+Series = np.ndarray | Callable[[int, int], np.ndarray]
+
+
+def _reader(y: Series) -> Callable[[int, int], np.ndarray]:
+    """``part(lo, hi)``: samples ``lo .. hi - 1`` of ``y`` as a contiguous float64 array (the values
+    of ``np.asarray(y, dtype=float)[lo:hi]``: the conversion is element-wise), the rows read released
+    from the process when ``y`` lives in a spilled store (:func:`omotion._spill.release_rows`).
+    """
+    if callable(y):
+        return lambda lo, hi: np.ascontiguousarray(y(lo, hi), dtype=float)
+    y = np.asarray(y)
+
+    def part(lo: int, hi: int) -> np.ndarray:
+        out = np.ascontiguousarray(y[lo:hi], dtype=float)
+        release_rows(y, lo, hi)
+        return out
+
+    return part
+
+
+def _all_finite(part: Callable[[int, int], np.ndarray], n: int, block: int = READ_BLOCK) -> bool:
+    """``np.isfinite(y).all()`` of the series read by ``part``, ``block`` samples at a time."""
+    return all(bool(np.isfinite(part(lo, min(n, lo + block))).all()) for lo in range(0, n, block))
+
+
+def envelope_of(cols: Columns, y: Series, step: int = ENVELOPE_COLUMNS_STEP) -> np.ndarray:
+    """One series' output of :func:`envelope` on the columns ``cols`` (``y`` (N,) on their time
+    base, a :data:`Series`), computed ``step`` columns at a time: each column's extremes from its
+    own samples, so the same numbers with any ``step`` (tests/reports/test_report_side_memory.py).
+
+    ``y`` is read one step's samples at a time, converted to float64 then: no (N,) float64 copy of
+    it is made (a column of a float32 record, a mask, an edge made on the fly); the choice between
+    the index-table path and the ``reduceat`` path is the whole series' (whether every sample is
+    finite: a first pass, block by block), as on the whole array.
+    """
+    part = _reader(y)
     if cols.starts is None:
-        return np.asarray(y, dtype=float)
-    y = np.asarray(y, dtype=float)
+        return part(0, cols.n)
     starts, ends, sizes, n = cols.starts, cols.ends, cols.sizes, cols.n
     k = len(starts)
     step = max(1, int(step))
     out = np.empty((k, 2))
-    if cols.regular and np.isfinite(y).all():
+    if cols.regular and _all_finite(part, n):
         span = np.arange(cols.widest)
         for c0 in range(0, k, step):
             c1 = min(k, c0 + step)
-            table = np.minimum(starts[c0:c1, None] + span, (ends[c0:c1] - 1)[:, None])
-            m = y[table]
-            del table
+            a, b = int(starts[c0]), int(ends[c1 - 1])
+            values = part(a, b)
+            table = np.minimum(starts[c0:c1, None] - a + span, (ends[c0:c1] - 1 - a)[:, None])
+            m = values[table]
+            del table, values
             jmin, jmax = m.argmin(axis=1), m.argmax(axis=1)
             rows = np.arange(c1 - c0)
             lo, hi = m[rows, jmin], m[rows, jmax]
@@ -231,18 +322,18 @@ def envelope_of(cols: Columns, y: np.ndarray, step: int = ENVELOPE_COLUMNS_STEP)
     for c0 in range(0, k, step):
         c1 = min(k, c0 + step)
         a, b = int(starts[c0]), int(ends[c1 - 1])
-        part = np.ascontiguousarray(y[a:b])
+        part_ = part(a, b)
         at = starts[c0:c1] - a
-        lo = np.fmin.reduceat(part, at)  # NaN only for a bucket with no finite sample
-        hi = np.fmax.reduceat(part, at)
+        lo = np.fmin.reduceat(part_, at)  # NaN only for a bucket with no finite sample
+        hi = np.fmax.reduceat(part_, at)
         if np.isinf(lo).any() or np.isinf(hi).any():  # an infinite sample shows in its bucket's min/max
-            part = np.where(np.isfinite(part), part, np.nan)
-            lo = np.fmin.reduceat(part, at)
-            hi = np.fmax.reduceat(part, at)
+            part_ = np.where(np.isfinite(part_), part_, np.nan)
+            lo = np.fmin.reduceat(part_, at)
+            hi = np.fmax.reduceat(part_, at)
         # first occurrence of each bucket's min and max (NaN never compares equal: all-NaN → n)
         pos = np.arange(a, b)
-        imin = np.minimum.reduceat(np.where(part == np.repeat(lo, sizes[c0:c1]), pos, n), at)
-        imax = np.minimum.reduceat(np.where(part == np.repeat(hi, sizes[c0:c1]), pos, n), at)
+        imin = np.minimum.reduceat(np.where(part_ == np.repeat(lo, sizes[c0:c1]), pos, n), at)
+        imax = np.minimum.reduceat(np.where(part_ == np.repeat(hi, sizes[c0:c1]), pos, n), at)
         first_is_min = imin <= imax
         out[c0:c1, 0] = np.where(first_is_min, lo, hi)
         out[c0:c1, 1] = np.where(first_is_min, hi, lo)
@@ -288,10 +379,10 @@ def _mask_envelope(t: np.ndarray, mask: np.ndarray, max_buckets: int = MAX_BUCKE
 
 
 def mask_envelope_of(cols: Columns, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_mask_envelope` on precomputed columns (:func:`envelope_columns`)."""
-    m = np.asarray(mask, dtype=float)
-    t_out, m_out = cols.t_out, envelope_of(cols, m)
-    del m
+    """:func:`_mask_envelope` on precomputed columns (:func:`envelope_columns`); ``mask`` (N,) bool
+    (any stride) read a step at a time as float64 (:func:`envelope_of`).
+    """
+    t_out, m_out = cols.t_out, envelope_of(cols, mask)
     if len(t_out) == cols.n:
         return t_out, m_out > 0.5
     # envelope gives (first, last) per bucket with (min, max) or (max, min): any True → max is 1
@@ -726,12 +817,21 @@ def rom_figure(
     return fig
 
 
-def peak_angles(t_s: np.ndarray, angle_deg: np.ndarray, repetitions: RepetitionResult) -> np.ndarray:
-    """The angle (degrees) at the first sample at or after each repetition's peak time (K,)."""
-    t = np.asarray(t_s, dtype=float)
+def peak_angles(
+    t_s: np.ndarray | None,
+    angle_deg: np.ndarray,
+    repetitions: RepetitionResult,
+    *,
+    time_ns: np.ndarray | None = None,
+) -> np.ndarray:
+    """The angle (degrees) at the first sample at or after each repetition's peak time (K,); the
+    times ``t_s`` (N,) s, or None with ``time_ns`` (the recording's: its seconds counted block by
+    block, the same samples found).
+    """
+    times = _Seconds(t_s, time_ns)
     a = np.asarray(angle_deg, dtype=float)
     pk = np.array([r.peak_s for r in repetitions.repetitions])
-    ii = np.clip(np.searchsorted(t, pk), 0, len(t) - 1)
+    ii = np.clip(times.searchsorted(pk), 0, times.n - 1)
     return a[ii]
 
 

@@ -15,6 +15,7 @@ from ..records import FindingKind, Orientation, QCReport, Recording
 from ..spans import spans_s
 from .analysis_types import (
     FlagSummary,
+    _median,
     _t_s_blocks,
 )
 
@@ -86,7 +87,7 @@ def quality_flags(
     med = 0.0
     if n > 2:  # the periods first, then the times: one (N,) float64 of each held at a time
         dt = _periods_ns(recording.time_ns)
-        med = float(np.median(dt))
+        med = _median(dt)  # (np.median's value without its copy of dt)
         big = np.flatnonzero(dt > 1.5 * med)
         del dt
     t = _t_s_blocks(recording.time_ns)  # recording.t_s, block by block

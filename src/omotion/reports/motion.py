@@ -7,7 +7,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from .._spill import column, release_rows
+from .._spill import blocks, column, release_rows
 from ..conventions import EULER_SINGULAR_PITCH_DEG, NS_PER_S
 from ..errors import ReportError
 from ..records import Orientation
@@ -17,6 +17,7 @@ from .analysis_types import (
     AxisRange,
     Repetition,
     RepetitionResult,
+    _median,
     _t_s,
     _unwrap_deg,
 )
@@ -269,7 +270,7 @@ def range_of_motion(orientation: Orientation, *, mask: np.ndarray | None = None)
         del a
         if not np.isfinite(u).any():
             continue
-        imin, imax = int(np.nanargmin(u)), int(np.nanargmax(u))
+        imin, imax = _first_extreme(u, largest=False), _first_extreme(u, largest=True)
         lo, hi = float(u[imin]), float(u[imax])
         del u
         t_min, t_max = _t_at(orientation.time_ns, imin), _t_at(orientation.time_ns, imax)
@@ -291,11 +292,28 @@ def axis_angle_deg(orientation: Orientation, axis: str) -> np.ndarray:
 
 def _singular(euler_deg: np.ndarray) -> np.ndarray:
     """(N,) bool: |pitch| > :data:`~omotion.conventions.EULER_SINGULAR_PITCH_DEG` (roll and yaw
-    undefined there), from the pitch column read block by block.
+    undefined there), from the pitch column read block by block (no (N,) float64 made).
     """
-    p = column(euler_deg, 1)
-    np.abs(p, out=p)
-    return p > EULER_SINGULAR_PITCH_DEG
+    out = np.empty(len(euler_deg), dtype=bool)
+    for lo, hi in blocks(euler_deg):
+        out[lo:hi] = np.abs(np.asarray(euler_deg[lo:hi, 1], dtype=float)) > EULER_SINGULAR_PITCH_DEG
+    return out
+
+
+def _first_extreme(u: np.ndarray, *, largest: bool, block: int = 1 << 16) -> int:
+    """``int(np.nanargmax(u))`` (``largest``) or ``int(np.nanargmin(u))`` of an (N,) float array
+    with a value that is not NaN, ``block`` values at a time (np.nanargmin's copy of ``u`` made per
+    block only): the first sample of the extreme, as the whole array's.
+    """
+    best, at = None, -1
+    for lo in range(0, len(u), max(1, int(block))):
+        b = u[lo : lo + block]
+        if np.isnan(b).all():
+            continue
+        j = int(np.nanargmax(b) if largest else np.nanargmin(b))
+        if best is None or (b[j] > best if largest else b[j] < best):
+            best, at = b[j], lo + j
+    return at
 
 
 def _t_at(time_ns: np.ndarray, i: int) -> float:
@@ -347,7 +365,7 @@ class _Times:
             tb = (self.ns[lo : hi + 1] - t0) / NS_PER_S
             np.subtract(tb[1:], tb[:-1], out=d[lo:hi])
             release_rows(self.ns, lo, hi)  # a spilled recording's times: out of memory again
-        return float(np.median(d))
+        return _median(d)  # (np.median's value without its copy of d)
 
 
 def find_repetitions(
@@ -427,7 +445,7 @@ def find_repetitions(
             )
         rate_source = "gyroscope"
     period = times.median_period() if len(times) > 1 else 1.0  # (its temporaries before y's)
-    med = float(np.median(x))
+    med = _median(x)  # (np.median's value without its copy of x)
     direction = 1 if (np.max(x) - med) >= (med - np.min(x)) else -1
     y = x if direction == 1 else -x  # (1 * x is x, value for value)
     rng = float(np.max(x) - np.min(x))

@@ -17,13 +17,13 @@ No file is read or written here, nothing is computed that the analysis owns.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from .._spill import blocks, column
+from .._spill import blocks, release_rows
 from ..records import Calibration, Orientation, Recording
 from . import figures as F
 from .analysis_types import SessionAnalysis
@@ -125,14 +125,18 @@ def drawn_field(rec: Recording) -> np.ndarray | None:
 class TimeBase:
     """A session's time base as the pixel columns of its figures' panels (:func:`F.envelope_columns`
     at each of :func:`~omotion.reports.figures.time_columns`' counts), computed once from the
-    (N,) times, which are not kept: what the fuse-time report data envelopes every series on
-    (:class:`omotion.mcap.report_cache.ReportData`), the same outputs as from the times themselves.
+    (N,) times ``t``, which are not kept, or from the recording's ``time_ns`` (``t`` None: the
+    seconds made block by block, :class:`~omotion.reports.figures.Columns`, no (N,) time made): what
+    the fuse-time report data envelopes every series on (:class:`omotion.mcap.report_cache.ReportData`),
+    the same outputs as from the times themselves.
     """
 
-    def __init__(self, t: np.ndarray) -> None:
-        t = np.asarray(t, dtype=float)
-        self.n = len(t)
-        self._columns = {c: F.envelope_columns(t, c) for c in sorted(set(F.time_columns().values()))}
+    def __init__(self, t: np.ndarray | None, *, time_ns: np.ndarray | None = None) -> None:
+        counts = sorted(set(F.time_columns().values()))
+        if t is not None:
+            t = np.asarray(t, dtype=float)
+        self._columns = {c: F.envelope_columns(t, c, time_ns=time_ns) for c in counts}
+        self.n = next(iter(self._columns.values())).n
 
     def columns(self, count: int) -> F.Columns:
         return self._columns[count]
@@ -157,12 +161,14 @@ def _envelope(t: np.ndarray | TimeBase | F.Columns, columns: int, *ys: np.ndarra
 def _columns3(
     t: np.ndarray | TimeBase | F.Columns, columns: int, a: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(t_out, (M, 3)) of the three columns of ``a`` (N, 3) enveloped apart (one column at a time as
-    float64, read block by block: an (N, 3) float32 record, or one in a spilled store, gives the
-    same values without a whole float64 copy, nor every page of it in memory).
+    """(t_out, (M, 3)) of the three columns of ``a`` (N, 3) enveloped apart (each column read a step
+    of columns at a time as float64 by :func:`~omotion.reports.figures.envelope_of`: an (N, 3)
+    float32 record, or one in a spilled store, gives the same values without an (N,) float64 copy,
+    nor every page of it in memory).
     """
     cols = _cols(t, columns)
-    return cols.t_out, np.column_stack([F.envelope_of(cols, column(a, i)) for i in range(3)])
+    a = np.asarray(a)
+    return cols.t_out, np.column_stack([F.envelope_of(cols, a[:, i]) for i in range(3)])
 
 
 def reduce(fd: FigureData) -> FigureData:
@@ -216,21 +222,26 @@ def reduce_orientation(
             highs.append(F.envelope_of(cols, _edge(euler, sigma, i, 1)))
         out["band"] = (np.column_stack(lows), np.column_stack(highs))
     out["truth"] = None if truth is None else _columns3(cols, c, truth)[1]
-    out["masks"] = {k: F.mask_envelope_of(cols, column(np.asarray(m, bool)))[1] for k, m in masks.items()}
+    out["masks"] = {k: F.mask_envelope_of(cols, np.asarray(m, bool))[1] for k, m in masks.items()}
     return out
 
 
-def _edge(euler: np.ndarray, sigma: np.ndarray, i: int, sign: int) -> np.ndarray:
-    """Angle ``i``'s ±2σ edge, ``e - 2 * s`` (``sign`` -1) or ``e + 2 * s`` (+1), (N,) float64, made
-    block by block from the (N, 3) records (float32 or float64; element-wise, so the same numbers as
-    of the whole columns), the blocks' rows released when the records are in a spilled store.
+def _edge(euler: np.ndarray, sigma: np.ndarray, i: int, sign: int) -> Callable[[int, int], np.ndarray]:
+    """Angle ``i``'s ±2σ edge, ``e - 2 * s`` (``sign`` -1) or ``e + 2 * s`` (+1), as ``part(lo, hi)``
+    (:data:`~omotion.reports.figures.Series`): samples ``lo .. hi - 1`` as float64, made from those
+    rows of the (N, 3) records (float32 or float64; element-wise, so the numbers of the whole
+    columns), the rows released when the records are in a spilled store. No (N,) edge is made.
     """
-    out = np.empty(len(euler))
-    for lo, hi in blocks(euler, sigma):
+
+    def part(lo: int, hi: int) -> np.ndarray:
         s = np.asarray(sigma[lo:hi, i], dtype=float) * 2
         e = np.asarray(euler[lo:hi, i], dtype=float)
-        (np.subtract if sign < 0 else np.add)(e, s, out=out[lo:hi])
-    return out
+        out = (np.subtract if sign < 0 else np.add)(e, s)
+        release_rows(euler, lo, hi)
+        release_rows(sigma, lo, hi)
+        return out
+
+    return part
 
 
 def reduce_comparison(t: np.ndarray, euler: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
