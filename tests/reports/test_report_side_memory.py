@@ -307,7 +307,9 @@ def test_times_and_periods_in_blocks_are_the_whole_arrays(block):
     for tn in (t, t[:1], t[:2], t[:0]):
         assert _bits(_t_s_blocks(tn, block), _t_s(tn))
         if len(tn) > 1:
-            assert _bits(_periods_ns(tn, block), np.diff(tn).astype(float))
+            part, m = _periods_ns(tn), len(tn) - 1
+            got = np.concatenate([part(lo, min(m, lo + block)) for lo in range(0, m, block)])
+            assert _bits(got, np.diff(tn).astype(float))
             assert motion._Times(None, tn).median_period(block) == float(np.median(np.diff(_t_s(tn))))
         for i in range(len(tn)):
             if i % 997 == 0:
@@ -451,7 +453,7 @@ def test_times_of_find_repetitions_must_match_the_angle():
 # --------------------------------------------------------------------------------------------------
 
 
-def _old_envelope_of(cols, y, step=F.ENVELOPE_COLUMNS_STEP):
+def _old_envelope_of(cols, y, step=64):
     """``figures.envelope_of`` of c2ec9ad..07b48e9 (the whole series converted at once; the
     path chosen on the whole series), verbatim but for names.
     """
@@ -716,3 +718,98 @@ def test_the_first_extremes_by_blocks_are_nanargmin_and_nanargmax(block):
     z = np.array([np.nan, 0.0, -0.0, 0.0, np.nan, -0.0])
     assert motion._first_extreme(z, largest=False, block=2) == int(np.nanargmin(z))
     assert motion._first_extreme(z, largest=True, block=2) == int(np.nanargmax(z))
+
+
+@pytest.mark.parametrize("block", [1, 7, 1000, None])
+def test_the_local_minima_found_by_blocks_are_the_whole_masks(block, monkeypatch):
+    """``_RangeMin``'s weak local minima found a block at a time (no (N,) masks) are the ones of the
+    whole-array masks it replaced, and the prominences of ``find_peaks`` the same.
+    """
+    rng = np.random.default_rng(17)
+    for name, x in _signals(rng).items():
+        x = np.where(np.isfinite(x), x, 0.0)
+        inner = np.zeros(len(x), dtype=bool)  # (the replaced code)
+        if len(x) > 2:
+            inner[1:-1] = (x[1:-1] <= x[:-2]) & (x[1:-1] <= x[2:])
+        want = np.flatnonzero(inner)
+        monkeypatch.setattr(motion, "MAXIMA_BLOCK", _whole(block, len(x)))
+        assert _bits(motion._RangeMin(x).pos, want), name
+
+
+def test_repetitions_of_a_negative_movement_leave_the_angle_as_it_was(rec):
+    """Direction -1 (the excursions below the rest): the angle negated in place and back gives the
+    repetitions of the negated copy (a read-only angle: the copy, the code replaced) and leaves the
+    caller's array bit for bit.
+    """
+    o = api.run_filter("paper", api.prepare_inputs(rec))
+    seen = []
+    for axis in AXES:
+        for sign in (1, -1):
+            a = sign * _old_axis_angle_deg(o, axis)
+            keep = a.copy()
+            ro = a.copy()
+            ro.flags.writeable = False
+            got = motion.find_repetitions(None, a, axis=axis, time_ns=rec.time_ns)
+            assert _bits(a, keep), axis
+            want = motion.find_repetitions(None, ro, axis=axis, time_ns=rec.time_ns)
+            assert got == want, axis
+            seen.append((got.direction, got.count))
+    assert any(d == -1 and c > 0 for d, c in seen)
+
+
+@pytest.mark.parametrize("block", [1000, 1 << 16])
+def test_the_period_the_rate_and_the_gaps_without_the_periods_are_the_whole_arrays(block, monkeypatch):
+    """``median_period_ns`` / ``analysis.sample_rate_hz`` are ``np.median(np.diff(time_ns))`` and
+    ``Recording.sample_rate_hz`` (decided without the whole periods: ``MEDIAN_WHOLE_BELOW`` 0),
+    and the gaps of ``quality_flags`` those of the whole periods (the code replaced).
+    """
+    from omotion.reports import analysis_types, flags
+    from omotion.reports.analysis import sample_rate_hz
+
+    monkeypatch.setattr(analysis_types, "MEDIAN_WHOLE_BELOW", 0)
+    rng = np.random.default_rng(18)
+    base = simulate("knee-flexion", duration_s=30.0, sample_rate_hz=100.0, seed=2, session="GAPS")
+    n = len(base)
+    jitter = base.time_ns[0] + np.cumsum(rng.integers(9_990_000, 10_010_000, n)).astype(np.int64)
+    gapped = jitter.copy()
+    gapped[1000:] += 50_000_000  # one gap of 5 periods
+    gapped[2000:] += 300_000_000
+    two = base.time_ns[0] + np.cumsum(np.where(rng.random(n) < 0.5, 9_999_999, 10_000_001)).astype(np.int64)
+    for tn in (base.time_ns, jitter, gapped, two):
+        r = dataclasses.replace(base, time_ns=tn)
+        assert flags.median_period_ns(tn) == float(np.median(np.diff(tn)))
+        assert _bits(np.float64(sample_rate_hz(r)), np.float64(r.sample_rate_hz))
+        dt = np.diff(tn).astype(float)  # (the replaced code)
+        big = np.flatnonzero(dt > 1.5 * float(np.median(dt)))
+        t = _t_s(tn)
+        want = tuple((float(t[i]), float(t[i + 1])) for i in big)
+        gap = next(f for f in flags.quality_flags(r) if f.name == "gap")
+        assert gap.spans_s == want and gap.count == len(big)
+    one = dataclasses.replace(base, time_ns=base.time_ns[:1], acc=base.acc[:1], gyr=base.gyr[:1],
+                              mag=base.mag[:1], truth=None, extra={})  # fmt: skip
+    assert math.isnan(sample_rate_hz(one)) and math.isnan(one.sample_rate_hz)
+
+
+def test_the_flags_spans_from_the_times_at_their_runs_are_spans_s_of_the_whole_times(rec):
+    """``quality_flags``' orientation-flag spans (the times read at the runs' ends only) are
+    ``spans_s(rec.t_s, mask, end="next")`` (the code replaced): runs at both ends, single samples,
+    none; and the times at findings are the whole array's.
+    """
+    from omotion.reports.flags import _TimesAt, quality_flags
+    from omotion.spans import spans_s
+
+    rng = np.random.default_rng(19)
+    n = len(rec)
+    masks = {"mag_disturbed": rng.random(n) < 0.01, "acc_rejected": np.zeros(n, dtype=bool)}
+    masks["mag_disturbed"][[0, 1, n - 1]] = True
+    masks["acc_rejected"][n // 2] = True
+    o = Orientation("x", rec.time_ns, np.zeros((n, 4)), np.zeros((n, 3)), flags=masks)
+    got = {f.name: f for f in quality_flags(rec, o)}
+    for k, m in masks.items():
+        assert got[k].spans_s == spans_s(rec.t_s, m, end="next"), k
+        assert got[k].count == len(spans_s(rec.t_s, m, end="next"))
+    none = dataclasses.replace(o, flags={"rest": np.zeros(n, dtype=bool)})
+    assert next(f for f in quality_flags(rec, none) if f.name == "rest").spans_s == ()
+    t = _TimesAt(rec.time_ns)
+    idx = np.array([0, 1, 77, n - 1])
+    assert _bits(t[idx], rec.t_s[idx]) and all(float(t[int(i)]) == float(rec.t_s[i]) for i in idx)

@@ -155,8 +155,12 @@ def envelope(t: np.ndarray, *ys: np.ndarray, max_buckets: int = MAX_BUCKETS):
 
 
 #: Pixel columns per step of :func:`envelope_of` (its index table and gathered values are made for
-#: this many columns at a time: ~1/12 of a day's session at 739 columns, not the whole).
+#: this many columns at a time: ~1/12 of a day's session at 739 columns, not the whole) ...
 ENVELOPE_COLUMNS_STEP = 64
+#: ... and at most this many samples' worth of them (by the widest column; at least one column): a
+#: day at 100 Hz on 498 columns is ~17,000 samples a column, 64 of them an 8.9 MB int64 table
+#: and as many gathered values; 2^19 keeps each at 4 MB (the same numbers at any step)
+ENVELOPE_STEP_SAMPLES = 1 << 19
 
 
 class Columns:
@@ -284,9 +288,10 @@ def _all_finite(part: Callable[[int, int], np.ndarray], n: int, block: int = REA
     return all(bool(np.isfinite(part(lo, min(n, lo + block))).all()) for lo in range(0, n, block))
 
 
-def envelope_of(cols: Columns, y: Series, step: int = ENVELOPE_COLUMNS_STEP) -> np.ndarray:
+def envelope_of(cols: Columns, y: Series, step: int | None = None) -> np.ndarray:
     """One series' output of :func:`envelope` on the columns ``cols`` (``y`` (N,) on their time
-    base, a :data:`Series`), computed ``step`` columns at a time: each column's extremes from its
+    base, a :data:`Series`), computed ``step`` columns at a time (default: :data:`ENVELOPE_COLUMNS_STEP`
+    columns of at most :data:`ENVELOPE_STEP_SAMPLES` samples in all): each column's extremes from its
     own samples, so the same numbers with any ``step`` (tests/reports/test_report_side_memory.py).
 
     ``y`` is read one step's samples at a time, converted to float64 then: no (N,) float64 copy of
@@ -299,6 +304,8 @@ def envelope_of(cols: Columns, y: Series, step: int = ENVELOPE_COLUMNS_STEP) -> 
         return part(0, cols.n)
     starts, ends, sizes, n = cols.starts, cols.ends, cols.sizes, cols.n
     k = len(starts)
+    if step is None:
+        step = min(ENVELOPE_COLUMNS_STEP, ENVELOPE_STEP_SAMPLES // max(1, cols.widest))
     step = max(1, int(step))
     out = np.empty((k, 2))
     if cols.regular and _all_finite(part, n):
@@ -676,11 +683,20 @@ def cloud_indices(raw_ut: np.ndarray, seed: int = 0) -> np.ndarray:
     finite = np.empty(len(raw), dtype=bool)
     for lo, hi in blocks(raw):  # block by block (a spilled recording's rows released after each)
         finite[lo:hi] = np.isfinite(np.asarray(raw[lo:hi], dtype=float)).all(axis=1)
-    idx = np.flatnonzero(finite)
-    del finite
-    if len(idx) > MAX_CLOUD_POINTS:
-        idx = np.sort(np.random.default_rng(seed).choice(idx, MAX_CLOUD_POINTS, replace=False))
-    return idx
+    count = int(np.count_nonzero(finite))
+    if count <= MAX_CLOUD_POINTS:
+        return np.flatnonzero(finite)
+    # rng.choice(idx, k, replace=False) is idx[rng.choice(len(idx), k, replace=False)] (the same
+    # draws): the chosen finite rows' indices found block by block, not the (N,) index array
+    pos = np.sort(np.random.default_rng(seed).choice(count, MAX_CLOUD_POINTS, replace=False))
+    out = np.empty(len(pos), dtype=np.intp)
+    seen = 0
+    for lo in range(0, len(finite), READ_BLOCK):
+        rows = np.flatnonzero(finite[lo : lo + READ_BLOCK]) + lo
+        a, b = np.searchsorted(pos, [seen, seen + len(rows)])
+        out[a:b] = rows[pos[a:b] - seen]
+        seen += len(rows)
+    return out
 
 
 def mag_cloud_figure(

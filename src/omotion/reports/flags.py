@@ -4,35 +4,68 @@ spans (part of :mod:`omotion.reports.analysis`).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from .._spill import release_rows
 from ..conventions import NS_PER_S
 from ..errors import ReportError
 from ..fusion.flags import FLAG_ACC_REJECTED, FLAG_MAG_DISTURBED, FLAG_REST
 from ..records import FindingKind, Orientation, QCReport, Recording
-from ..spans import spans_s
+from ..spans import runs
 from .analysis_types import (
     FlagSummary,
-    _median,
-    _t_s_blocks,
+    _median_of_parts,
 )
 
 
-def _periods_ns(time_ns: np.ndarray, block: int = 1 << 16) -> np.ndarray:
-    """``np.diff(time_ns).astype(float)`` made ``block`` samples at a time (the same numbers), a
-    spilled recording's times released after each block.
+def _periods_ns(time_ns: np.ndarray) -> Callable[[int, int], np.ndarray]:
+    """``part(lo, hi)``: periods ``lo .. hi - 1`` of ``np.diff(time_ns).astype(float)`` (ns, float64),
+    made from those times only, a spilled recording's times released after each part.
     """
-    from .._spill import release_rows
 
-    n = len(time_ns)
-    out = np.empty(max(0, n - 1))
-    for lo in range(0, n - 1, block):
-        hi = min(n - 1, lo + block)
-        out[lo:hi] = np.diff(time_ns[lo : hi + 1])
+    def part(lo: int, hi: int) -> np.ndarray:
+        d = np.diff(time_ns[lo : hi + 1]).astype(float)
         release_rows(time_ns, lo, hi)
-    return out
+        return d
+
+    return part
+
+
+class _TimesAt:
+    """``recording.t_s``'s values at the samples asked for, ``t[i]`` (an index or an index array):
+    ``(time_ns[i] - time_ns[0]) / NS_PER_S``, the numbers of the whole array element by element,
+    without the (N,) array (what the flags read of it: the times at gaps, findings and runs).
+    """
+
+    def __init__(self, time_ns: np.ndarray) -> None:
+        self.ns = time_ns
+
+    def __len__(self) -> int:
+        return len(self.ns)
+
+    def __getitem__(self, i: int | np.ndarray) -> np.ndarray:
+        if not np.ndim(i):
+            return (self.ns[i] - self.ns[0]) / NS_PER_S
+        # rows spread over the day touch every page: read 4096 at a time, a spilled recording's
+        # pages released after each (at most 4096 pages in memory, not every page of the times)
+        i = np.asarray(i)
+        out = np.empty(i.shape)
+        for a in range(0, len(i), 4096):
+            at = i[a : a + 4096]
+            out[a : a + 4096] = (self.ns[at] - self.ns[0]) / NS_PER_S
+            release_rows(self.ns, int(at.min()), int(at.max()) + 1)
+        return out
+
+
+def median_period_ns(time_ns: np.ndarray) -> float:
+    """``float(np.median(np.diff(time_ns)))``, ns (the sample period ``Recording.sample_rate_hz`` and
+    the gaps are measured from), without the (N - 1,) periods: their median found block by block
+    (:func:`~omotion.reports.analysis_types._median_of_parts`; the values are integers, so the
+    float periods' median is the integer periods' np.median, the same mean of the middle two).
+    """
+    return _median_of_parts(_periods_ns(time_ns), len(time_ns) - 1)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -85,12 +118,16 @@ def quality_flags(
     out: list[FlagSummary] = []
     big = None
     med = 0.0
-    if n > 2:  # the periods first, then the times: one (N,) float64 of each held at a time
-        dt = _periods_ns(recording.time_ns)
-        med = _median(dt)  # (np.median's value without its copy of dt)
-        big = np.flatnonzero(dt > 1.5 * med)
-        del dt
-    t = _t_s_blocks(recording.time_ns)  # recording.t_s, block by block
+    if n > 2:  # the periods (block by block: no (N,) array of them), then the times
+        med = median_period_ns(recording.time_ns)
+        period, step = _periods_ns(recording.time_ns), 1 << 16
+        big = np.concatenate(
+            [
+                np.flatnonzero(period(lo, min(n - 1, lo + step)) > 1.5 * med) + lo
+                for lo in range(0, n - 1, step)
+            ]
+        )
+    t = _TimesAt(recording.time_ns)  # recording.t_s's values where read, no (N,) array
     # gaps from the timestamps themselves (independent of how ingest recorded them)
     if big is not None:
         spans = tuple((float(t[i]), float(t[i + 1])) for i in big)
@@ -176,10 +213,15 @@ def quality_flags(
                     expected=f"({n},)",
                     found=str(m.shape),
                 )
-            spans = spans_s(t, m, end="next")
+            # spans_s(recording.t_s, m, end="next"): the runs' (t[start], t[min(stop, N - 1)])
+            starts, stops = runs(m)
+            spans = ()
+            if len(starts):
+                spans = tuple(zip(t[starts].tolist(), t[np.minimum(stops, n - 1)].tolist(), strict=True))
             out.append(
                 FlagSummary(
                     name, label, orientation.filter, 100.0 * float(m.mean()) if n else 0.0, len(spans), spans
                 )
             )
+            release_rows(m)  # (a spilled flag's pages, read whole)
     return tuple(out)

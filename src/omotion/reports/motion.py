@@ -18,6 +18,7 @@ from .analysis_types import (
     Repetition,
     RepetitionResult,
     _median,
+    _median_of_parts,
     _t_s,
     _unwrap_deg,
 )
@@ -125,12 +126,15 @@ class _RangeMin:
 
     def __init__(self, x: np.ndarray) -> None:
         n = len(x)
-        inner = np.zeros(n, dtype=bool)
-        if n > 2:
-            inner[1:-1] = (x[1:-1] <= x[:-2]) & (x[1:-1] <= x[2:])
         self.x = x
-        self.pos = np.flatnonzero(inner)
-        del inner
+        # the weak local minima strictly inside, found a block at a time (no (N,) masks)
+        found = [np.zeros(0, dtype=np.intp)]
+        for lo in range(1, n - 1, MAXIMA_BLOCK):
+            hi = min(n - 1, lo + MAXIMA_BLOCK)
+            b = x[lo:hi]
+            found.append(np.flatnonzero((b <= x[lo - 1 : hi - 1]) & (b <= x[lo + 1 : hi + 1])) + lo)
+        self.pos = np.concatenate(found).astype(np.intp)
+        del found
         self.v = v = x[self.pos]
         m, w = len(v), RANGE_MIN_BLOCK
         blocks = -(-m // w)
@@ -354,18 +358,20 @@ class _Times:
         return self.t if self.t is not None else _t_s(self.ns)
 
     def median_period(self, block: int = 1 << 16) -> float:
-        """``np.median(np.diff(t))`` (the differences of the times, made block by block)."""
+        """``np.median(np.diff(t))`` (the differences of the times made block by block, their median
+        found without the (N - 1,) array: :func:`~omotion.reports.analysis_types._median_of_parts`).
+        """
         n = len(self)
         if self.t is not None:
             return float(np.median(np.diff(self.t)))
-        d = np.empty(n - 1)
         t0 = self.ns[0]
-        for lo in range(0, n - 1, block):
-            hi = min(n - 1, lo + block)
+
+        def diffs(lo: int, hi: int) -> np.ndarray:  # differences lo .. hi - 1
             tb = (self.ns[lo : hi + 1] - t0) / NS_PER_S
-            np.subtract(tb[1:], tb[:-1], out=d[lo:hi])
             release_rows(self.ns, lo, hi)  # a spilled recording's times: out of memory again
-        return _median(d)  # (np.median's value without its copy of d)
+            return tb[1:] - tb[:-1]
+
+        return _median_of_parts(diffs, n - 1, block)
 
 
 def find_repetitions(
@@ -447,26 +453,33 @@ def find_repetitions(
     period = times.median_period() if len(times) > 1 else 1.0  # (its temporaries before y's)
     med = _median(x)  # (np.median's value without its copy of x)
     direction = 1 if (np.max(x) - med) >= (med - np.min(x)) else -1
-    y = x if direction == 1 else -x  # (1 * x is x, value for value)
     rng = float(np.max(x) - np.min(x))
     prominence = max(p.min_prominence_deg, p.rel_prominence * rng)
     distance = max(1, int(round(p.min_rep_period_s / period)))
-    peaks, prominences = find_peaks(y, prominence=prominence, distance=distance)
-    reps = []
-    for k, pk in enumerate(peaks):
-        lo = peaks[k - 1] if k > 0 else 0
-        hi = peaks[k + 1] if k + 1 < len(peaks) else len(y) - 1
-        start = lo + int(np.argmin(y[lo : pk + 1]))
-        end = pk + int(np.argmin(y[pk : hi + 1]))
-        if end < start:
-            peak_rate = math.nan
-        elif rate_of is not None:
-            peak_rate = float(np.nanmax(np.abs(rate_of(int(start), int(end) + 1))))
-        else:
-            peak_rate = float(np.nanmax(rate[start : end + 1]))
-        reps.append(
-            Repetition(
-                k + 1, times.at(start), times.at(int(pk)), times.at(end), float(prominences[k]), peak_rate
+    # y = -x negated in place when the direction is -1 (no second (N,) float64), and negated back
+    # after (a sign flip twice: the caller's angle bit for bit); 1 * x is x, value for value
+    flip = direction == -1 and x.flags.writeable
+    y = np.negative(x, out=x) if flip else (x if direction == 1 else -x)
+    try:
+        peaks, prominences = find_peaks(y, prominence=prominence, distance=distance)
+        reps = []
+        for k, pk in enumerate(peaks):
+            lo = peaks[k - 1] if k > 0 else 0
+            hi = peaks[k + 1] if k + 1 < len(peaks) else len(y) - 1
+            start = lo + int(np.argmin(y[lo : pk + 1]))
+            end = pk + int(np.argmin(y[pk : hi + 1]))
+            if end < start:
+                peak_rate = math.nan
+            elif rate_of is not None:
+                peak_rate = float(np.nanmax(np.abs(rate_of(int(start), int(end) + 1))))
+            else:
+                peak_rate = float(np.nanmax(rate[start : end + 1]))
+            reps.append(
+                Repetition(
+                    k + 1, times.at(start), times.at(int(pk)), times.at(end), float(prominences[k]), peak_rate
+                )
             )
-        )
+    finally:
+        if flip:
+            np.negative(x, out=x)
     return RepetitionResult(axis, direction, float(prominence), tuple(reps), rate_source)
