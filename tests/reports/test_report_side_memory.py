@@ -22,7 +22,7 @@ from omotion.records import Orientation
 from omotion.reports import figures as F
 from omotion.reports import motion, reduced
 from omotion.reports.analysis import gyro_rate_of
-from omotion.reports.analysis_types import AXES, AxisRange, _row, _t_s, _t_s_blocks, _unwrap_deg
+from omotion.reports.analysis_types import AXES, AxisRange, _row, _t_s, _unwrap_deg
 from omotion.reports.flags import _periods_ns
 from omotion.simulation import simulate
 from smaps_helpers import resident_kb
@@ -305,7 +305,11 @@ def test_times_and_periods_in_blocks_are_the_whole_arrays(block):
     rng = np.random.default_rng(4)
     t = 1_700_000_000_000_000_000 + np.cumsum(rng.integers(9_000_000, 11_000_000, 5001)).astype(np.int64)
     for tn in (t, t[:1], t[:2], t[:0]):
-        assert _bits(_t_s_blocks(tn, block), _t_s(tn))
+        sec = F._Seconds(None, tn)  # the seconds made per block where needed
+        assert _bits(sec.whole(), _t_s(tn))
+        if len(tn):
+            parts = [sec.part(lo, min(len(tn), lo + block)) for lo in range(0, len(tn), block)]
+            assert _bits(np.concatenate(parts), _t_s(tn))
         if len(tn) > 1:
             part, m = _periods_ns(tn), len(tn) - 1
             got = np.concatenate([part(lo, min(m, lo + block)) for lo in range(0, m, block)])

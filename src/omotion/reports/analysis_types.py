@@ -373,24 +373,6 @@ def _t_s(time_ns: np.ndarray) -> np.ndarray:
     return (time_ns - time_ns[0]) / NS_PER_S if len(time_ns) else np.zeros(0)
 
 
-def _t_s_blocks(time_ns: np.ndarray, block: int = 1 << 16) -> np.ndarray:
-    """:func:`_t_s` made ``block`` samples at a time (element-wise: the same numbers) with one
-    block's integer temporary, a spilled recording's times released after each block.
-    """
-    from .._spill import release_rows
-
-    time_ns = np.asarray(time_ns)
-    n = len(time_ns)
-    out = np.empty(n)
-    if not n:
-        return out
-    t0 = time_ns[0]
-    for lo in range(0, n, block):
-        np.divide(time_ns[lo : lo + block] - t0, NS_PER_S, out=out[lo : lo + block])
-        release_rows(time_ns, lo, lo + block)
-    return out
-
-
 def _unwrap_deg(a_deg: np.ndarray, *, own: bool = False) -> np.ndarray:
     """Unwrap an angle in degrees across ±180° (NaN kept), then shift by 360° so its median is in
     [-180, 180).
