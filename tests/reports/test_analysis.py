@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from omotion.conventions import NS_PER_S, quat_from_euler, quat_to_euler, wxyz_to_xyzw
 from omotion.errors import ReportError
-from omotion.records import Orientation, Truth
+from omotion.records import Orientation, QCFinding, Truth
 from omotion.reports.analysis import (
     AnalysisParams,
     analyze_session,
@@ -176,6 +176,12 @@ def test_quality_flags(session):
     assert flags["skipped_rows"].count == 2
     assert flags["saturation"].count == 5
     assert flags["saturation"].spans_s == ((9.2, pytest.approx(9.24)),)
+    assert flags["saturation"].percent_time == pytest.approx(100 * 5 / 2000)
+    # the share is of the samples saturated, not of the span from the first to the last of them
+    spread = QCFinding("saturation", "warning", "gyr clipped", 12, (10,), (100, 1600))
+    rec2 = dataclasses.replace(rec, qc=dataclasses.replace(rec.qc, findings=(spread,)))
+    sat = {f.name: f for f in quality_flags(rec2, oris["omotion"])}["saturation"]
+    assert sat.percent_time == pytest.approx(100 * 12 / 2000) and sat.spans_s[0][0] == pytest.approx(1.0)
     bad = dataclasses.replace(oris["omotion"], flags={"mag_disturbed": np.zeros(3, bool)})
     with pytest.raises(ReportError, match=r"flag has the wrong length.*expected \(2000,\), found \(3,\)"):
         quality_flags(rec, bad)

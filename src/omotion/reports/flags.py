@@ -163,7 +163,9 @@ def quality_flags(
             "saturation",
             "sensor saturation",
             "ingest",
-            100.0 * (sat_samples or sat_count) / n if n else 0.0,
+            # the samples at the limit (or clipped), not the span from the first to the last of them
+            # (a clipped swing: 12 % of its samples over 85 % of the session), at most that span
+            100.0 * (min(sat_count, sat_samples) if sat_samples else sat_count) / n if n else 0.0,
             sat_count,
             sat_spans,
         )
