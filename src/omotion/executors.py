@@ -96,6 +96,9 @@ PRELOAD = (
     "omotion._worker_preload",  # numba's CPU target, loaded once
 )
 
+#: The preload's last module: numba's CPU target, then :func:`gc.freeze` of everything imported.
+_FREEZE = "omotion._worker_preload"
+
 #: Added to the forkserver's preload when it also starts a LocalCluster's workers
 #: (:func:`run_dask`): their worker code, which each one imported in its own process before.
 DASK_PRELOAD = ("distributed", "distributed.worker", "distributed.nanny")
@@ -162,7 +165,32 @@ def run_task(t: Task) -> SessionResult:
     """The per-session function every executor runs (module level: picklable)."""
     t0 = time.monotonic()
     r = _run_task(t)
+    if _settle[0] == "first" and not r.skipped:  # a session that ran: the pipeline is imported
+        _freeze_imports()
     return dataclasses.replace(r, started_s=t0, ended_s=time.monotonic(), worker_pid=os.getpid())
+
+
+#: ``"first"`` while this process is to freeze the collector's view after its next session that runs
+#: (:func:`run_serial`; a pool worker, :func:`_worker_init`); ``""`` once done, and in a Dask worker,
+#: whose process is not the study's
+_settle = [""]
+
+
+def _freeze_imports() -> None:
+    """After the first session of a process that runs sessions one after another (the batch itself at
+    ``--jobs 1``, a pool worker): collect its garbage once, then freeze every object left
+    (:func:`gc.freeze`): the modules that session imported (the whole pipeline in the batch process,
+    what the forkserver did not preload in a worker), numba's kernels loaded from the cache, the
+    per-process caches. The next sessions' full collections (``ReportData.add``: one per filter) then
+    scan only what they made (measured: 52-74 ms a collection before, 1.6 ms after, of a 0.12-0.19
+    CPU-s session of the bench's hard case). The first session's own garbage is collected first, so
+    nothing it left is kept.
+    """
+    import gc
+
+    _settle[0] = ""
+    gc.collect()
+    gc.freeze()
 
 
 def _run_task(t: Task) -> SessionResult:
@@ -225,6 +253,8 @@ def _worker_init(batch_pid: int) -> None:
     """
     import threading
 
+    _settle[0] = "first"
+
     def watch() -> None:
         try:
             fd = os.pidfd_open(batch_pid)
@@ -261,7 +291,8 @@ def pool_context(extra: Sequence[str] = ()):
         from multiprocessing import forkserver
 
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload([*PRELOAD, *extra])
+        # the module that freezes the collector's view of the preload last, after the extra modules too
+        ctx.set_forkserver_preload([*(m for m in PRELOAD if m != _FREEZE), *extra, _FREEZE])
         # the server imports numpy (its BLAS pool sized from the environment then): started here with
         # the one-thread environment, this process's own left as it was
         saved = {k: os.environ.get(k) for k in ONE_THREAD_ENV}
@@ -318,7 +349,26 @@ class Schedule:
 def run_serial(
     tasks: list[Task], done: Callable[[SessionResult], None], schedule: Schedule | None = None
 ) -> None:
-    """Run ``tasks`` one after another in this process, in the schedule's order."""
+    """Run ``tasks`` one after another in this process, in the schedule's order.
+
+    After the first session that runs, this process's objects are frozen for the collector
+    (:func:`_freeze_imports`) until the last one ends, then unfrozen (:func:`gc.unfreeze`): a library
+    caller's heap is scanned as before once the study is done (an object of it that became cyclic
+    garbage meanwhile is collected then). Not when the caller froze objects itself (it keeps its own).
+    """
+    import gc
+
+    own = len(tasks) > 1 and gc.get_freeze_count() == 0
+    _settle[0] = "first" if own else ""
+    try:
+        _run_serial(tasks, done, schedule)
+    finally:
+        _settle[0] = ""
+        if own:
+            gc.unfreeze()
+
+
+def _run_serial(tasks: list[Task], done: Callable[[SessionResult], None], schedule: Schedule | None) -> None:
     sched = schedule or Schedule(len(tasks))
     pending = set(range(len(tasks)))
     while pending:
