@@ -58,12 +58,17 @@ def _fast():
 
 
 def _worker_view() -> dict:
+    import gc
     import threading
+
+    from omotion import executors
 
     return {
         "env": {k: os.environ.get(k) for k in ONE_THREAD_ENV},
         "preloaded": [m for m in PRELOAD if m in sys.modules],
         "threads": threading.active_count(),
+        "frozen": gc.get_freeze_count(),
+        "settle": executors._settle[0],
     }
 
 
@@ -80,6 +85,55 @@ def test_pool_workers_start_preloaded_on_one_thread_and_the_batch_keeps_its_envi
     assert "omotion._worker_preload" in view["preloaded"] and "omotion.calibration.core" in view["preloaded"]
     assert len(view["preloaded"]) >= len(PRELOAD) - 2
     assert view["threads"] == 1
+    # the preload's objects are frozen for the collector in the server (its last module), so a worker's
+    # full collections do not scan them (~120,000 objects: 52-74 ms a collection measured)
+    assert view["frozen"] > 50_000, view["frozen"]
+
+
+@pytest.mark.skipif("forkserver" not in multiprocessing.get_all_start_methods(), reason="no forkserver")
+def test_a_pool_worker_freezes_what_its_first_session_left_and_only_then():
+    from omotion.executors import Task, _worker_init, run_task
+
+    task = Task("/nonexistent/a.txt", "/nonexistent/out/a", _fast(), "a")
+    with ProcessPoolExecutor(
+        max_workers=1, mp_context=pool_context(), initializer=_worker_init, initargs=(os.getpid(),)
+    ) as pool:
+        before = pool.submit(_worker_view).result(timeout=300)
+        r = pool.submit(run_task, task).result(timeout=300)
+        after = pool.submit(_worker_view).result(timeout=300)
+        r2 = pool.submit(run_task, task).result(timeout=300)
+        again = pool.submit(_worker_view).result(timeout=300)
+    assert r.status == r2.status == "failed" and "input not found" in r.error
+    assert before["settle"] == "first" and after["settle"] == again["settle"] == ""
+    # the first session's objects joined the preload's in the permanent generation, once (the flag)
+    assert after["frozen"] > before["frozen"] > 50_000
+
+
+def test_run_serial_freezes_after_its_first_session_and_unfreezes_at_its_end():
+    import gc
+
+    from omotion.executors import Task, run_serial
+
+    tasks = [Task(f"/nonexistent/{n}.txt", f"/nonexistent/out/{n}", _fast(), n) for n in "abc"]
+    counts: list[int] = []
+    gc.collect()
+    assert gc.get_freeze_count() == 0  # nothing of the test runner's frozen before
+    run_serial(tasks, lambda r: counts.append(gc.get_freeze_count()))
+    # frozen from the first session on (it ran: a failed row is a session that ran), not after the study
+    # (a frozen object that loses its last reference is still freed: the count may drop a little)
+    assert counts[0] > 10_000 and all(counts[0] - 1_000 < c <= counts[0] for c in counts[1:])
+    assert gc.get_freeze_count() == 0
+    # one session: nothing to gain, nothing frozen
+    run_serial(tasks[:1], lambda r: counts.append(gc.get_freeze_count()))
+    assert counts[3] == 0
+    # a caller that froze objects itself keeps them frozen, and nothing of the study's is added
+    gc.freeze()
+    try:
+        own = gc.get_freeze_count()
+        run_serial(tasks, lambda r: counts.append(gc.get_freeze_count()))
+        assert counts[4:] == [own] * 3 and gc.get_freeze_count() == own
+    finally:
+        gc.unfreeze()
 
 
 def _sessions(root, n: int):
