@@ -67,6 +67,8 @@ log = logging.getLogger("omotion.batch")
 #: a smoother session imports it in each worker's first session, the workers side by side, which
 #: costs the wall that the serial preload did (the forkserver is the lead's critical path: ready
 #: after 2.8-2.9 CPU-s, the batch's first submission after 1.4-1.5) and one import more of CPU.
+#: Last (also after :data:`DASK_PRELOAD`): :mod:`omotion._worker_preload`, numba's CPU target and then
+#: :func:`gc.freeze` of all that was imported, so that no worker's collections scan it.
 PRELOAD = (
     "omotion.batch",
     "omotion.executors",
