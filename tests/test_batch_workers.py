@@ -68,6 +68,7 @@ def _worker_view() -> dict:
         "preloaded": [m for m in PRELOAD if m in sys.modules],
         "threads": threading.active_count(),
         "frozen": gc.get_freeze_count(),
+        "env_all": sorted(os.environ),
         "settle": executors._settle[0],
     }
 
@@ -88,6 +89,30 @@ def test_pool_workers_start_preloaded_on_one_thread_and_the_batch_keeps_its_envi
     # the preload's objects are frozen for the collector in the server (its last module), so a worker's
     # full collections do not scan them (~120,000 objects: 52-74 ms a collection measured)
     assert view["frozen"] > 50_000, view["frozen"]
+    assert "OMOTION_FORKSERVER_FREEZE" not in view["env_all"]
+
+
+def test_the_preload_freezes_only_in_the_forkserver():
+    import json
+    import subprocess
+
+    from omotion.executors import FREEZE_ENV
+
+    code = (
+        "import gc, json, os, omotion._worker_preload\n"
+        "print(json.dumps([gc.get_freeze_count(), os.environ.get('OMOTION_FORKSERVER_FREEZE')]))"
+    )
+    env = {k: v for k, v in os.environ.items() if k != FREEZE_ENV}
+    # imported elsewhere (a test walking the package's modules): nothing frozen
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert json.loads(p.stdout) == [0, None]
+    # as the forkserver imports it: frozen, and the variable gone (the workers it forks do not carry it)
+    env[FREEZE_ENV] = "1"
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert p.returncode == 0, p.stderr[-2000:]
+    frozen, left = json.loads(p.stdout)
+    assert frozen > 50_000 and left is None
 
 
 @pytest.mark.skipif("forkserver" not in multiprocessing.get_all_start_methods(), reason="no forkserver")

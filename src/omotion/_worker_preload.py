@@ -14,13 +14,16 @@ stage's cycles) scan only what its sessions made: measured 52-74 ms a collection
 of a 0.12-0.19 CPU-s session of the bench's hard case (10 s at 50 Hz, the paper filter). Nothing is
 freed later than before (the preload's modules live as long as the process), and a session's own
 cycles are collected as before. It is last in the server's preload (:func:`omotion.executors.
-pool_context`), so that everything preloaded is frozen; imported anywhere else, it would freeze that
-process's objects as well (no other effect).
+pool_context`), so that everything preloaded is frozen. It freezes only where
+``$OMOTION_FORKSERVER_FREEZE`` is ``1`` (:data:`omotion.executors.FREEZE_ENV`: set in the server's
+environment when it is started, and removed here, so the workers it forks do not carry it): a process
+that imports this module otherwise (a test walking the package's modules) keeps its collector as it was.
 """
 
 from __future__ import annotations
 
 import gc
+import os
 
 try:
     from numba.core.registry import cpu_target
@@ -31,4 +34,5 @@ if cpu_target is not None:
     cpu_target.target_context.refresh()
     cpu_target.typing_context.refresh()
 
-gc.freeze()
+if os.environ.pop("OMOTION_FORKSERVER_FREEZE", "") == "1":
+    gc.freeze()

@@ -27,6 +27,7 @@ if TYPE_CHECKING:  # imported where used: the batch starts the forkserver (pool_
 
 __all__ = [
     "DASK_PRELOAD",
+    "FREEZE_ENV",
     "ONE_THREAD_ENV",
     "PRELOAD",
     "WORKER_DEATH_RETRIES",
@@ -98,8 +99,10 @@ PRELOAD = (
     "omotion._worker_preload",  # numba's CPU target, loaded once
 )
 
-#: The preload's last module: numba's CPU target, then :func:`gc.freeze` of everything imported.
+#: The preload's last module: numba's CPU target, then :func:`gc.freeze` of everything imported when
+#: :data:`FREEZE_ENV` is ``"1"`` (only in the forkserver: :func:`pool_context` starts it so).
 _FREEZE = "omotion._worker_preload"
+FREEZE_ENV = "OMOTION_FORKSERVER_FREEZE"
 
 #: Added to the forkserver's preload when it also starts a LocalCluster's workers
 #: (:func:`run_dask`): their worker code, which each one imported in its own process before.
@@ -296,9 +299,11 @@ def pool_context(extra: Sequence[str] = ()):
         # the module that freezes the collector's view of the preload last, after the extra modules too
         ctx.set_forkserver_preload([*(m for m in PRELOAD if m != _FREEZE), *extra, _FREEZE])
         # the server imports numpy (its BLAS pool sized from the environment then): started here with
-        # the one-thread environment, this process's own left as it was
-        saved = {k: os.environ.get(k) for k in ONE_THREAD_ENV}
-        os.environ.update(ONE_THREAD_ENV)
+        # the one-thread environment, this process's own left as it was; and told to freeze its preload
+        # (omotion._worker_preload, which freezes nothing in another process that imports it)
+        server_env = {**ONE_THREAD_ENV, FREEZE_ENV: "1"}
+        saved = {k: os.environ.get(k) for k in server_env}
+        os.environ.update(server_env)
         try:
             forkserver.ensure_running()
         finally:
