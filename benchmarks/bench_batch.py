@@ -46,8 +46,12 @@ MODES = {
 #: Modes run only when named in ``--modes``: ``jobs 2 threads`` is ``--jobs 2`` with each session's own
 #: threads left on (the MCAP zstd threads, the paper pipeline's worker thread, the smoother's parallel
 #: passes; BLAS still one thread), the A/B of ``executors.limit_threads`` on an idle machine: whether a
-#: worker's threads fill the other core while that worker waits (fsync) or runs alone (the last session)
-EXTRA_MODES = {"jobs 2 threads": ["--jobs", "2"]}
+#: worker's threads fill the other core while that worker waits (fsync) or runs alone (the last session);
+#: ``jobs 1 unfrozen`` is ``--jobs 1`` without the freeze after its first session
+#: (``executors._freeze_imports``), as before session 10: every full collection of its sessions scans the
+#: whole imported pipeline again (the pool's workers start frozen from the forkserver), the A/B of what
+#: that freeze does to ``--jobs 1`` and so to the ratio
+EXTRA_MODES = {"jobs 2 threads": ["--jobs", "2"], "jobs 1 unfrozen": ["--jobs", "1"]}
 _CLI = "from omotion.cli.main import cli; cli()"
 #: the same CLI with the study's tasks built with ``one_thread=False`` and the forkserver's environment
 #: limited to BLAS and OpenMP (the bench's patch of the batch process; the product has no such switch)
@@ -60,6 +64,15 @@ _CLI_THREADS = (
     "    object.__setattr__(self, 'one_thread', False)\n"
     "E.Task.__init__ = _threads\n" + _CLI
 )
+#: the same CLI with run_serial's freeze after the first session turned off (the bench's patch)
+_CLI_UNFROZEN = (
+    "import omotion.executors as E\n"
+    "def _no_freeze():\n"
+    "    E._settle[0] = ''\n"
+    "E._freeze_imports = _no_freeze\n" + _CLI
+)
+#: the CLI code of each extra mode
+_EXTRA_CODE = {"jobs 2 threads": _CLI_THREADS, "jobs 1 unfrozen": _CLI_UNFROZEN}
 
 
 def _load() -> str:
@@ -128,14 +141,13 @@ def _batch(
     env: dict[str, str],
     filters: list[str],
     jobs: int,
-    threads: bool = False,
+    code: str = _CLI,
 ) -> dict[str, float]:
     """One ``omotion batch`` as a process: its wall time, the CPU time of the whole process tree
     (user + system), the sessions' own CPU time (the sum of each session's, from ``--json``), the
     study's serial parts (before the first session, after the last), and where the wall went (the
     lead-in, the tail and the workers' idle share: :func:`_idle_share`), s.
     """
-    code = _CLI_THREADS if threads else _CLI
     argv = [sys.executable, "-c", code, "-q", "batch", str(study)]
     argv += ["-o", str(out), *filters, "--no-pdf", "--json", *args]
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -229,7 +241,8 @@ def main(argv: list[str] | None = None) -> int:
             # the modes in another order each round (rotated), so that no mode always runs first
             for m in modes[r % len(modes) :] + modes[: r % len(modes)]:
                 out = root / f"out-{m.replace(' ', '-')}-{r}"
-                x = _batch(study, out, {**MODES, **EXTRA_MODES}[m], env, filters, _jobs(m), m in EXTRA_MODES)
+                args_m = {**MODES, **EXTRA_MODES}[m]
+                x = _batch(study, out, args_m, env, filters, _jobs(m), _EXTRA_CODE.get(m, _CLI))
                 runs[m].append(x)
                 row = (
                     f"  round {r + 1} {m:14s} {x['wall']:7.1f} s wall {x['cpu']:7.1f} s CPU "
