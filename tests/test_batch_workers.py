@@ -142,7 +142,8 @@ def test_run_serial_freezes_after_its_first_session_and_unfreezes_at_its_end():
     tasks = [Task(f"/nonexistent/{n}.txt", f"/nonexistent/out/{n}", _fast(), n) for n in "abc"]
     counts: list[int] = []
     gc.collect()
-    assert gc.get_freeze_count() == 0  # nothing of the test runner's frozen before
+    # nothing of the test runner's frozen before (an earlier test that froze and did not unfreeze)
+    assert gc.get_freeze_count() == 0, "something earlier in this process left objects frozen"
     run_serial(tasks, lambda r: counts.append(gc.get_freeze_count()))
     # frozen from the first session on (it ran: a failed row is a session that ran), not after the study
     # (a frozen object that loses its last reference is still freed: the count may drop a little)
