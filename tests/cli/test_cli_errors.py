@@ -310,3 +310,20 @@ def test_info_with_one_bad_file_prints_the_good_ones(tmp_path, caplog):
     assert f"Error: {bad}" in res.stderr or "Error: bad.mcap" in res.stderr
     assert f"1 of 3 files could not be read: {bad}" in caplog.text
     _no_traceback(res)
+
+
+def test_a_command_exits_with_the_collector_frozen(tmp_path):
+    """Every command registers gc.freeze at exit (its finalization then skips full collections over
+    the imported pipeline): a handler registered before the CLI runs after it and sees it frozen.
+    """
+    import subprocess
+    import sys
+
+    code = (
+        "import atexit, gc; atexit.register(lambda: print('frozen', gc.get_freeze_count() > 0)); "
+        "from omotion.cli.main import cli; cli(['simulate', '--list'], prog_name='omotion')"
+    )
+    cmd = [sys.executable, "-c", code]
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().endswith("frozen True")

@@ -18,25 +18,6 @@ log = logging.getLogger("omotion.batch")
 #: Seconds between two progress lines on stderr.
 PROGRESS_INTERVAL_S = 1.0
 
-_exit_registered: list[bool] = []
-
-
-def _exit_without_collections() -> None:
-    """Freeze this process's objects for the collector when it exits (:func:`gc.freeze` as an atexit
-    handler, registered once): the interpreter's finalization otherwise runs full collections over
-    every object of the imported pipeline while it tears the modules down, after the study files are
-    written and before the shell gets its prompt back (measured: a process with what the batch
-    imports, 624 modules, exits 0.21-0.26 s after its last statement, 0.02-0.04 s frozen). Objects are
-    still freed as their last reference goes; only cycles still alive at exit are left to the OS, as
-    they are to any process that ends. Changes nothing before the exit.
-    """
-    if not _exit_registered:
-        import atexit
-        import gc
-
-        atexit.register(gc.freeze)
-        _exit_registered.append(True)
-
 
 def _start_workers(ctx: click.Context, param: click.Parameter, value):
     """Callback of --jobs, --executor and --scheduler (eager: handled before the other options, whose
@@ -130,7 +111,6 @@ def batch(
     outputs. One study at a time writes into the -o folder, one run at a time into each session folder.
     """
     out_dir = output
-    _exit_without_collections()
     if scheduler and executor == "process":
         raise click.UsageError("--scheduler runs the study on a Dask cluster: drop --executor process")
     executor = executor or ("dask" if scheduler else "process")

@@ -135,8 +135,30 @@ def cli(ctx: click.Context, verbose: int, quiet: bool) -> None:
     level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     _log_deprecations()
+    _exit_without_collections()
     ctx.ensure_object(dict)
     ctx.obj["quiet"] = quiet
+
+
+_exit_registered: list[bool] = []
+
+
+def _exit_without_collections() -> None:
+    """Freeze this process's objects for the collector when it exits (:func:`gc.freeze` as an atexit
+    handler, registered once per process): the interpreter's finalization otherwise runs full
+    collections over every object of the imported pipeline while it tears the modules down, after
+    the command's outputs are written and before the shell gets its prompt back (measured on
+    ``omotion batch``: a process with what the batch imports, 624 modules, exits 0.21-0.26 s after its
+    last statement, 0.02-0.04 s frozen). Objects are still freed as their last reference goes; only
+    cycles still alive at exit are left to the OS, as they are to any process that ends. Changes
+    nothing before the exit.
+    """
+    if not _exit_registered:
+        import atexit
+        import gc
+
+        atexit.register(gc.freeze)
+        _exit_registered.append(True)
 
 
 def _log_deprecations() -> None:
