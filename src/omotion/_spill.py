@@ -254,3 +254,190 @@ def blocks(*arrays: np.ndarray | None, block: int = READ_BLOCK):  # noqa: ANN201
         yield lo, hi
         for a in arrays:
             release_rows(a, lo, hi)
+
+
+# medians of long (spilled) arrays without a whole copy (issue 15 item 1, session 10)
+
+#: :func:`median_of_blocks` of at most this many rows takes ``np.median`` of one copy (the values
+#: are the same either way; below it the copy is small and one partition is faster)
+MEDIAN_WHOLE_ROWS = 1 << 20
+_SIGN = np.uint64(1 << 63)
+_DIGIT = 16  # bits of the key per pass of the selection
+_MASK = np.uint64((1 << _DIGIT) - 1)
+_SAMPLE = 1 << 16  # values of the bracketing sample of :func:`_median_bracketed`
+
+
+def _keys(v: np.ndarray) -> np.ndarray:
+    """Order-preserving unsigned keys of float64 values (-0.0 just below +0.0; no NaN): the bits
+    with the sign bit set for a positive value, all bits flipped for a negative one.
+    """
+    b = np.ascontiguousarray(v, dtype=np.float64).view(np.uint64)
+    return b ^ ((np.uint64(0) - (b >> np.uint64(63))) | _SIGN)
+
+
+def _value(key: np.uint64) -> float:
+    """The float64 value of a key of :func:`_keys`."""
+    k = np.uint64(key)
+    bits = k ^ _SIGN if k & _SIGN else ~k
+    return float(np.array([bits], dtype=np.uint64).view(np.float64)[0])
+
+
+def median_of_blocks(values, n: int, block: int = READ_BLOCK, whole_rows: int | None = None) -> float:  # noqa: ANN001
+    """``float(np.median(v))`` of the values ``v`` that ``values(lo, hi)`` gives for the rows
+    ``lo .. hi - 1`` of ``n`` (a 1-D float64 array each, joined in row order: e.g. the rows of a
+    mask), read ``block`` rows at a time: no copy of them all. The same value as ``np.median``: the
+    middle order statistic(s) of the same values, the mean of two middles computed as ``np.median``
+    does (``np.mean`` of the two). Two passes over ``values`` as a rule (:func:`_median_bracketed`: a
+    sample brackets the middle, the values inside the bracket are partitioned), else a radix
+    selection over the values' order-preserving 64-bit keys (:func:`_median_radix`: 16 bits a
+    pass, four or five passes). Up to ``whole_rows`` rows (default :data:`MEDIAN_WHOLE_ROWS`), and
+    when a value is NaN or there is none, ``np.median`` of the values joined (its NaN, its
+    warning). The sign of a zero median may differ where both signed zeros are among the middle
+    values (``np.median`` leaves their order to its partition).
+    """
+    limit = MEDIAN_WHOLE_ROWS if whole_rows is None else whole_rows
+    step = max(1, int(block))
+    spans = [(lo, min(n, lo + step)) for lo in range(0, n, step)]
+
+    if n <= limit:
+        return _median_whole(values, spans)
+    bracketed = _median_bracketed(values, spans, limit)
+    if bracketed is not None:
+        return bracketed
+    return _median_radix(values, spans)
+
+
+def _median_whole(values, spans: list[tuple[int, int]]) -> float:  # noqa: ANN001
+    """``np.median`` of the values joined (one copy of them)."""
+    parts = [np.asarray(values(lo, hi), dtype=np.float64) for lo, hi in spans]
+    return float(np.median(np.concatenate(parts) if parts else np.empty(0)))
+
+
+def _median_bracketed(values, spans: list[tuple[int, int]], limit: int) -> float | None:  # noqa: ANN001
+    """:func:`median_of_blocks` in two passes, or None (then the radix selection): a strided sample
+    of the values (the first pass, which also counts them) brackets the middle between two of its
+    quantiles; the second counts the values below, equal to each bracket and above, and keeps those
+    strictly between (at most ``limit``), whose partition gives the middle order statistics when
+    they fall in the bracket. None when a value is NaN, there is none, or the middle is outside.
+    """
+    sample: list[np.ndarray] = []
+    m, every, held = 0, 1, 0
+    for lo, hi in spans:
+        v = np.asarray(values(lo, hi), dtype=np.float64)
+        if np.isnan(v).any():
+            return None
+        part = v[(-m) % every :: every]  # the values at the positions 0, every, 2·every, ... of all
+        sample.append(part)
+        held += len(part)
+        m += len(v)
+        if held > 2 * _SAMPLE:  # at most ~2·_SAMPLE kept: every other one, twice the stride
+            sample = [np.concatenate(sample)[::2]]
+            held, every = len(sample[0]), 2 * every
+    if m == 0:
+        return None
+    s = np.sort(np.concatenate(sample))
+    half = 4.0 * np.sqrt(len(s)) / 2.0 + 2  # ~4 sigma of a sample quantile's rank, and a margin
+    x_lo = s[max(0, int(len(s) / 2 - half))]
+    x_hi = s[min(len(s) - 1, int(len(s) / 2 + half))]
+    del s, sample
+    below = eq_lo = eq_hi = 0
+    inside: list[np.ndarray] = []
+    n_in = 0
+    for lo, hi in spans:
+        v = np.asarray(values(lo, hi), dtype=np.float64)
+        below += int(np.count_nonzero(v < x_lo))
+        eq_lo += int(np.count_nonzero(v == x_lo))
+        if x_hi != x_lo:
+            eq_hi += int(np.count_nonzero(v == x_hi))
+            w = v[(v > x_lo) & (v < x_hi)]
+            n_in += len(w)
+            if n_in > limit:
+                return None
+            inside.append(w)
+    mid = np.concatenate(inside) if inside else np.empty(0)
+    ks = [(m - 1) // 2] if m % 2 else [m // 2 - 1, m // 2]
+    picked = []
+    for k in ks:
+        r = k - below
+        if r < 0:
+            return None
+        if r < eq_lo:
+            picked.append(x_lo)
+            continue
+        r -= eq_lo
+        if r < len(mid):
+            picked.append(float(np.partition(mid, r)[r]))
+            continue
+        r -= len(mid)
+        if r < eq_hi:
+            picked.append(x_hi)
+            continue
+        return None
+    return float(np.mean(np.array(picked, dtype=np.float64)))
+
+
+def _median_radix(values, spans: list[tuple[int, int]]) -> float:  # noqa: ANN001
+    """:func:`median_of_blocks` by the radix selection (four or five passes over ``values``)."""
+
+    # the first pass: the histogram of the keys' top 16 bits, the count, NaN
+    top = np.uint64(64 - _DIGIT)
+    hist = np.zeros(1 << _DIGIT, dtype=np.int64)
+    for lo, hi in spans:
+        v = np.asarray(values(lo, hi), dtype=np.float64)
+        if np.isnan(v).any():
+            return _median_whole(values, spans)
+        hist += np.bincount((_keys(v) >> top).astype(np.intp), minlength=1 << _DIGIT)
+    m = int(hist.sum())
+    if m == 0:
+        return _median_whole(values, spans)
+    k = (m - 1) // 2
+    first = hist
+
+    def select(k: int) -> tuple[np.uint64, int, int]:
+        """The key of the k-th smallest value (0-based), the count of values below it and equal."""
+        prefix, below, hist = np.uint64(0), 0, first
+        for level in range(64 // _DIGIT):
+            shift = np.uint64(64 - _DIGIT * (level + 1))
+            if level:
+                hist = np.zeros(1 << _DIGIT, dtype=np.int64)
+                for lo, hi in spans:
+                    kk = _keys(values(lo, hi))
+                    kk = kk[(kk >> (shift + np.uint64(_DIGIT))) == prefix]
+                    hist += np.bincount(((kk >> shift) & _MASK).astype(np.intp), minlength=1 << _DIGIT)
+            c = np.cumsum(hist)
+            d = int(np.searchsorted(c, k - below, side="right"))
+            below += int(c[d - 1]) if d else 0
+            prefix = (prefix << np.uint64(_DIGIT)) | np.uint64(d)
+        return prefix, below, int(hist[d])
+
+    key, below, equal = select(k)
+    a = _value(key)
+    if m % 2:
+        return float(np.mean(np.array([a])))
+    if below + equal > k + 1:
+        b = a
+    else:  # the next value: the smallest key above this one
+        nxt = None
+        for lo, hi in spans:
+            kk = _keys(values(lo, hi))
+            kk = kk[kk > key]
+            if len(kk):
+                low = kk.min()
+                nxt = low if nxt is None or low < nxt else nxt
+        b = _value(nxt)
+    return float(np.mean(np.array([a, b])))
+
+
+def median(a: np.ndarray, use: np.ndarray | None = None, block: int = READ_BLOCK) -> float:
+    """``float(np.median(a[use]))`` (``a`` (N,), ``use`` an (N,) bool mask or None: every row) by
+    :func:`median_of_blocks`: no whole copy of the selection (nor np.median's own), each block's rows
+    of ``a`` released from the process once copied when ``a`` lives in a mapping of this module
+    (:func:`release_rows`): one block of a spilled ``a`` resident at a time.
+    """
+
+    def values(lo: int, hi: int) -> np.ndarray:
+        v = np.array(a[lo:hi], dtype=np.float64) if use is None else np.asarray(a[lo:hi], np.float64)[use[lo:hi]]
+        release_rows(a, lo, hi)
+        return v
+
+    return median_of_blocks(values, len(a), block)
