@@ -238,7 +238,7 @@ def _calibrated(
     for lo, hi in spans:
         a = max(lo, 1)
         dt[a:hi] = np.diff(t[a - 1 : hi]) / NS_PER_S
-    dt[0] = float(np.median(dt[1:]))
+    dt[0] = _spill.median(dt[1:])  # np.median's value, no whole copy
     store.release(0, n, ("dt",))
     if calibration is None:
         return recording, dt

@@ -6,6 +6,7 @@ from dataclasses import asdict, replace
 
 import numpy as np
 
+from ..._spill import release_rows
 from ...conventions import EULER_SINGULAR_PITCH_DEG, STANDARD_GRAVITY
 from ...records import Orientation
 from .._common import has_heading, split_dt
@@ -30,7 +31,15 @@ def _mag_reference_ut(inputs: FusionInputs) -> float | None:
         return float(inputs.mag_field_ut)
     # the median field norm (over at most ~100 000 evenly spaced samples: a robust reference)
     step = max(1, len(inputs.mag) // 100_000)
-    norms = _row_norms(np.asarray(inputs.mag, dtype=float), step)
+    mag = np.asarray(inputs.mag, dtype=float)
+    # in blocks of a multiple of step rows (the same rows: 0, step, 2·step, ...), each block's pages
+    # of a spilled mag out of the process once read (the stride touches every page: 24 B a sample)
+    rows = step * max(1, (1 << 16) // step)
+    parts = []
+    for lo in range(0, len(mag), rows):
+        parts.append(_row_norms(mag[lo : lo + rows], step))
+        release_rows(mag, lo, lo + rows)
+    norms = np.concatenate(parts) if parts else np.empty(0)
     norms = norms[np.isfinite(norms)]
     return float(np.median(norms)) if len(norms) else None
 

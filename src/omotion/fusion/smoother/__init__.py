@@ -232,6 +232,7 @@ from .passes import (
 )
 from .preparation import (
     Prepared,
+    _column_medians,
     _with_coupling,
     detect_rest,
     detect_rest_numpy,
@@ -286,7 +287,7 @@ def _passes(
     pr = prepare(inputs, params)
     n = len(pr.gyr)
     name = "smoother" if smooth else "ekf"
-    rest_bias = np.median(pr.gyr[pr.rest], axis=0) if pr.rest.sum() >= 10 else np.zeros(3)
+    rest_bias = _column_medians(pr.gyr, pr.rest) if pr.rest.sum() >= 10 else np.zeros(3)
 
     def one(prx: Prepared, tilt: bool) -> PassResult:
         # the tilt pass's bias and diagnostics are not used (with a magnetometer)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..._spill import _Store, release_rows, released_behind
+from ..._spill import _Store, median, median_of_blocks, release_rows, released_behind
 from ...conventions import DEG, STANDARD_GRAVITY, quat_from_euler, xyzw_to_wxyz
 from ...errors import FusionError
 from .. import _smoother_kernels as K
@@ -151,7 +151,7 @@ def smooth_acc(
     -------
     (N, 3) m/s², sensor frame of each sample; NaN rows where the window holds no usable sample.
     """
-    bias = np.median(gyr[rest], axis=0) if rest.sum() >= 10 else np.zeros(3)
+    bias = _column_medians(gyr, rest) if rest.sum() >= 10 else np.zeros(3)
     half = max(0, int(round(0.5 * window_s * sample_rate_hz)))
     out = np.empty_like(acc) if out is None else out
     weight = np.empty(0)  # the counts are not used
@@ -233,7 +233,7 @@ def _check_inputs(inputs: FusionInputs) -> int:
             )
     for name in ("acc", "gyr"):
         a = getattr(inputs, name)
-        if np.isfinite(a).all():
+        if all(np.isfinite(a[lo:hi]).all() for lo, hi in _blocks(n)):  # no whole (N, 3) mask
             continue
         bad = ~_rows_finite(a)
         if bad.any():
@@ -244,7 +244,9 @@ def _check_inputs(inputs: FusionInputs) -> int:
                 found=f"{int(bad.sum())} bad rows",
             )
     dt = np.asarray(inputs.dt_s, dtype=float)
-    if dt.shape != (n,) or not (np.isfinite(dt).all() and (dt > 0).all()):
+    if dt.shape != (n,) or not all(
+        np.isfinite(dt[lo:hi]).all() and (dt[lo:hi] > 0).all() for lo, hi in _blocks(n)
+    ):
         raise FusionError(
             "invalid sample periods dt_s",
             where="FusionInputs",
@@ -315,9 +317,36 @@ def _field_refs(
 
 
 def _median_of(x: np.ndarray, use: np.ndarray) -> float:
-    """``float(np.median(x[use]))`` with one copy (the selection), partitioned in place."""
-    sel = x[use]
-    return float(np.median(sel, overwrite_input=True))
+    """``float(np.median(x[use]))`` without a copy of the selection (:func:`omotion._spill.median`)."""
+    return median(x, use)
+
+
+def _nan_rows(n: int) -> np.ndarray:
+    """(N, 3) NaN, the mag of a run without a magnetometer (the kernels read it, never use it): in a
+    :class:`~omotion._spill._Store` (in memory, or spilled on a long recording), filled block by
+    block, each block's pages out of the process once written (the forward chunks read it back).
+    """
+    store = _Store({"mag": ((n, 3), np.dtype(np.float64))})
+    mag = store.arrays["mag"]
+    for lo, hi in _blocks(n):
+        mag[lo:hi] = np.nan
+        store.release(lo, hi)
+    return mag
+
+
+def _column_medians(a: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """``np.median(a[use], axis=0)`` of (N, 3) ``a`` column by column, no copy of the selection
+    (:func:`omotion._spill.median_of_blocks`: the same values).
+    """
+    n = len(a)
+    return np.array(
+        [median_of_blocks(lambda lo, hi, j=j: np.asarray(a[lo:hi, j], np.float64)[use[lo:hi]], n) for j in range(3)]
+    )
+
+
+def _blocks(n: int, block: int = 1 << 16) -> list[tuple[int, int]]:
+    """``(lo, hi)`` of consecutive blocks of ``block`` rows covering ``0 .. n - 1``."""
+    return [(lo, min(n, lo + block)) for lo in range(0, n, block)]
 
 
 def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
@@ -349,7 +378,7 @@ def _prepare(inputs: FusionInputs, params: SmootherParams, releasing: contextlib
             mag = mag.copy()
             mag[bad] = np.nan
     else:
-        mag = np.full((n, 3), np.nan)
+        mag = _nan_rows(n)
 
     def done_with_inputs() -> None:
         # the recording's arrays, when they are spilled (omotion.runinput): each step reads them
@@ -360,17 +389,17 @@ def _prepare(inputs: FusionInputs, params: SmootherParams, releasing: contextlib
     done_with_inputs()  # what the checks above and the inputs' preparation read
     rest = detect_rest(gyr, acc, fs, params)
     done_with_inputs()
-    an = np.empty(n)
-    for lo in range(0, n, 1 << 16):  # in blocks: no whole-length temporaries (the same values)
-        an[lo : lo + (1 << 16)] = _norm3(acc[lo : lo + (1 << 16)])
-    if not (an > 0).any():
+    # |a| block by block, never whole (the same values: _norm3 is row by row): its any, its median
+    # at rest (g) and the raw rejection below
+    if not any((_norm3(acc[lo:hi]) > 0).any() for lo, hi in _blocks(n)):
         raise FusionError(
             "the accelerometer reads 0 in every sample",
             where="FusionInputs",
             expected="gravity (about 1 g) in the accelerometer: the smoother levels on it",
             found=f"|acc| = 0 in all {n} samples",
         )
-    g = float(np.median(an[rest])) if rest.sum() >= 10 else STANDARD_GRAVITY
+    done_with_inputs()
+    g = median_of_blocks(lambda lo, hi: _norm3(acc[lo:hi])[rest[lo:hi]], n) if rest.sum() >= 10 else STANDARD_GRAVITY
 
     p = params
     # the acc measurement and its variances, read by both passes: in memory or, on a long
@@ -398,10 +427,12 @@ def _prepare(inputs: FusionInputs, params: SmootherParams, releasing: contextlib
     done_with_inputs()
 
     # acc direction variance per sample (rad²)
-    med_dt = float(np.median(dt))
+    med_dt = median(dt)  # np.median's value, no whole copy (omotion._spill)
     colour_a = max(1.0, 2.0 * p.acc_motion_corr_s / med_dt)
-    raw_reject = np.abs(an - g) > p.acc_reject_ms2
-    del an
+    raw_reject = np.empty(n, dtype=np.bool_)
+    for lo, hi in _blocks(n):
+        raw_reject[lo:hi] = np.abs(_norm3(acc[lo:hi]) - g) > p.acc_reject_ms2
+    done_with_inputs()
     # one fused numba pass (the numpy version, same arithmetic, is _acc_var_numpy); without the
     # smoothing its acc (NaN -> 0) is written into the kept array, never over the input
     acc_in = acc_s if p.acc_smooth_window_s > 0 else acc
