@@ -90,8 +90,9 @@ _STORE_COV_DTYPE = np.float32
 
 #: epochs per call of the forward and backward kernels: after each call the spilled records of its
 #: epochs (and the spilled per-sample arrays of its samples) are released from this process's memory
-#: (16 384 epochs: 27 min at 100 Hz, ~8 MB of records)
-CHUNK_EPOCHS = 16384
+#: (4 096 epochs: 6.8 min at 100 Hz, ~2 MB of records and ~4 MB of per-sample arrays a pass; measured
+#: against 16 384 in docs/decisions.md, "The filters' stages at a day, part 2")
+CHUNK_EPOCHS = 4096
 _EPOCH_FIELDS = ("qe", "be", "P", "x", "G", "gain", "innov", "sinv", "hvec")
 
 
@@ -160,6 +161,9 @@ def _forward_arrays(
     q0 = np.array(pr.q0, dtype=float)
     b0 = np.array(pr.b0, dtype=float)
     P0 = np.array(pr.P0, dtype=float)
+    # each release starts at the previous chunk's first row: the page a chunk shares with the one
+    # before (which that one's release had to keep) goes too
+    e_done = s_done = 0
     for lo in range(0, e, CHUNK_EPOCHS):
         hi = min(e, lo + CHUNK_EPOCHS)
         K.forward_kernel(
@@ -184,13 +188,14 @@ def _forward_arrays(
         )
         if after_chunk is not None:
             after_chunk(lo, hi, ep)
-        rec.release(lo, hi)
+        rec.release(e_done, hi)
         s_lo, s_hi = _chunk_samples(n, pr.epoch, lo, hi)
-        samples.release(s_lo, s_hi)
+        samples.release(s_done, s_hi)
         if pr.kept is not None:  # the prepared acc and its variances of these samples (.preparation)
-            pr.kept.release(s_lo, s_hi)
+            pr.kept.release(s_done, s_hi)
         for a in (pr.gyr, pr.mag, pr.dt):  # the recording's, when spilled (omotion.runinput)
-            release_rows(a, s_lo, s_hi)
+            release_rows(a, s_done, s_hi)
+        e_done, s_done = lo, s_lo
     return {
         "q": q,
         "b": b if per_sample else None,
@@ -226,6 +231,7 @@ def _backward_arrays(
     lam, Lam, carry = np.zeros(6), np.zeros((6, 6)), np.zeros(6)
     rec = fw.get("records")
     samples = fw.get("samples") if in_place else None
+    e_done, s_done = e, n  # each release ends at the previous (later) chunk's last row, as forward
     for hi in range(e, 0, -CHUNK_EPOCHS):
         lo = max(0, hi - CHUNK_EPOCHS)
         K.backward_kernel(
@@ -252,9 +258,11 @@ def _backward_arrays(
         if after_chunk is not None:
             after_chunk(lo, hi)
         if rec is not None:
-            rec.release(lo, hi)
+            rec.release(lo, e_done)
+        s_lo = min(lo * pr.epoch, n)
         if samples is not None:  # this call wrote the samples of its epochs and up to the next epoch
-            samples.release(min(lo * pr.epoch, n), min((hi - 1) * pr.epoch + pr.epoch, n), ("q", "b"))
+            samples.release(s_lo, max(s_done, min((hi - 1) * pr.epoch + pr.epoch, n)), ("q", "b"))
+        e_done, s_done = hi, min((hi - 1) * pr.epoch + pr.epoch, n)
     return {"q": qs, "b": bs if with_bias else None, "cov_ep": ce}
 
 
