@@ -615,7 +615,11 @@ def fuse_to_file(
         )
         slim = {n: _slim(o, *_kept_parts(i)) for i, (n, o) in enumerate(results.items())}
         return FusedFile(out, slim, failed, {n: o.heading_available for n, o in results.items()})
-    times = dataclasses.replace(recording, mag=None, truth=None, extra={})  # the time base is enough
+    # the time base is enough; read-only, the writer keeps it by reference (not a copy: 8 B a sample
+    # for the whole fusion, 69 MB at 24 h): this function changes no value of the recording
+    base = np.asarray(recording.time_ns).view()
+    base.flags.writeable = False
+    times = dataclasses.replace(recording, time_ns=base, mag=None, truth=None, extra={})
     with SessionWriter(
         path,
         recording.info,

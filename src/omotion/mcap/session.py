@@ -427,7 +427,10 @@ class SessionWriter:
         into chunks; a thread of the writer's (:class:`~omotion.mcap._emit.Emitter`) fills, compresses
         and writes them while the caller reads the next block (at most
         :data:`~omotion.mcap._emit.EMIT_BLOCKS` blocks waiting: the caller waits when it is that far
-        ahead), so the caller must not change ``block``'s arrays afterwards.
+        ahead), so the caller must not change ``block``'s arrays afterwards. Writing by reference
+        (``source_session``), the writer keeps the times as the time base of the orientation topics:
+        a copy, or ``block.time_ns`` itself when it is read-only (``flags.writeable`` False: the
+        caller's word that its values stay until the writer closes; ``fuse_to_file`` gives that).
         An error of that thread (a failed write) is raised by the next call. The bytes written are
         the same either way.
         """
@@ -673,7 +676,9 @@ class SessionWriter:
         acc = np.asarray(block.acc, dtype=np.float64)
         gyr = np.asarray(block.gyr, dtype=np.float64)
         if getattr(self, "_source", None) is not None:  # raw topics by reference: times only matter
-            self._times.append(t.copy())  # the time base of add_orientation (8 B a sample)
+            # the time base of add_orientation (8 B a sample): a copy, unless the caller gave it
+            # read-only (fuse_to_file, whose recording's times stay as they are while it writes)
+            self._times.append(t if not t.flags.writeable else t.copy())
             return Samples(t, acc, gyr, None, None, None)
         mag = None
         if self._with_mag:
