@@ -1,5 +1,6 @@
 """The blocked medians of ``omotion._spill`` (``median_of_blocks``, ``median``) against ``np.median``:
-the same float64 bits, both selections (bracketed, radix), at block sizes 1, 7, 1000 and whole."""
+the same float64 bits, both selections (bracketed, radix), at block sizes 1, 7, 1000 and whole.
+"""
 
 from __future__ import annotations
 
@@ -80,7 +81,9 @@ def test_median_of_a_spilled_array_releases_its_rows(monkeypatch, tmp_path):
     use = rng.random(len(a)) < 0.7
     released = []
     real = _spill.release_rows
-    monkeypatch.setattr(_spill, "release_rows", lambda arr, lo=0, hi=None: (released.append((lo, hi)), real(arr, lo, hi)))
+    monkeypatch.setattr(
+        _spill, "release_rows", lambda arr, lo=0, hi=None: (released.append((lo, hi)), real(arr, lo, hi))
+    )
     assert _bits(_spill.median(a, use, block=1000)) == _bits(float(np.median(a[use])))
     assert _bits(_spill.median(a, block=1000)) == _bits(float(np.median(a)))
     assert (0, 1000) in released and (199_000, 200_000) in released

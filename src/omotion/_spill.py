@@ -378,7 +378,6 @@ def _median_bracketed(values, spans: list[tuple[int, int]], limit: int) -> float
 
 def _median_radix(values, spans: list[tuple[int, int]]) -> float:  # noqa: ANN001
     """:func:`median_of_blocks` by the radix selection (four or five passes over ``values``)."""
-
     # the first pass: the histogram of the keys' top 16 bits, the count, NaN
     top = np.uint64(64 - _DIGIT)
     hist = np.zeros(1 << _DIGIT, dtype=np.int64)
@@ -436,7 +435,11 @@ def median(a: np.ndarray, use: np.ndarray | None = None, block: int = READ_BLOCK
     """
 
     def values(lo: int, hi: int) -> np.ndarray:
-        v = np.array(a[lo:hi], dtype=np.float64) if use is None else np.asarray(a[lo:hi], np.float64)[use[lo:hi]]
+        v = (
+            np.array(a[lo:hi], dtype=np.float64)
+            if use is None
+            else np.asarray(a[lo:hi], np.float64)[use[lo:hi]]
+        )
         release_rows(a, lo, hi)
         return v
 

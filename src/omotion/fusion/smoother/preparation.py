@@ -340,7 +340,10 @@ def _column_medians(a: np.ndarray, use: np.ndarray) -> np.ndarray:
     """
     n = len(a)
     return np.array(
-        [median_of_blocks(lambda lo, hi, j=j: np.asarray(a[lo:hi, j], np.float64)[use[lo:hi]], n) for j in range(3)]
+        [
+            median_of_blocks(lambda lo, hi, j=j: np.asarray(a[lo:hi, j], np.float64)[use[lo:hi]], n)
+            for j in range(3)
+        ]
     )
 
 
@@ -399,7 +402,11 @@ def _prepare(inputs: FusionInputs, params: SmootherParams, releasing: contextlib
             found=f"|acc| = 0 in all {n} samples",
         )
     done_with_inputs()
-    g = median_of_blocks(lambda lo, hi: _norm3(acc[lo:hi])[rest[lo:hi]], n) if rest.sum() >= 10 else STANDARD_GRAVITY
+    g = (
+        median_of_blocks(lambda lo, hi: _norm3(acc[lo:hi])[rest[lo:hi]], n)
+        if rest.sum() >= 10
+        else STANDARD_GRAVITY
+    )
 
     p = params
     # the acc measurement and its variances, read by both passes: in memory or, on a long
