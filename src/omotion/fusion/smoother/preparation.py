@@ -445,7 +445,10 @@ def _prepare(inputs: FusionInputs, params: SmootherParams, releasing: contextlib
     acc_in = acc_s if p.acc_smooth_window_s > 0 else acc
     acc = acc_s
     wl = max(1, int(round(p.acc_level_window_s * fs)))
-    scratch = np.empty(n + 1)
+    # the kernel's running sum (8 B a sample): in a store, spilled on a long recording, its pages
+    # dropped behind the kernel as it writes and reads it (the same values: a shared file mapping)
+    scratch = _Store({"cs": ((n + 1,), f8)}).arrays["cs"]
+    releasing.enter_context(released_behind(scratch))
 
     def acc_variance(a_in, motion_ms2, lever_m, a_out, rejected, var):
         K.acc_var_kernel(
