@@ -290,10 +290,10 @@ def median_of_blocks(values, n: int, block: int = READ_BLOCK, whole_rows: int | 
     does (``np.mean`` of the two). Two passes over ``values`` as a rule (:func:`_median_bracketed`: a
     sample brackets the middle, the values inside the bracket are partitioned), else a radix
     selection over the values' order-preserving 64-bit keys (:func:`_median_radix`: 16 bits a
-    pass, four or five passes). Up to ``whole_rows`` rows (default :data:`MEDIAN_WHOLE_ROWS`), and
-    when a value is NaN or there is none, ``np.median`` of the values joined (its NaN, its
-    warning). The sign of a zero median may differ where both signed zeros are among the middle
-    values (``np.median`` leaves their order to its partition).
+    pass, four or five passes). Up to ``whole_rows`` rows (default :data:`MEDIAN_WHOLE_ROWS`, read
+    at the call), when a value is NaN or there is none, and when the median is zero (``np.median``
+    leaves the order of signed zeros among the middle values to its partition), ``np.median`` of
+    the values joined (its NaN, its warning, its zero).
     """
     limit = MEDIAN_WHOLE_ROWS if whole_rows is None else whole_rows
     step = max(1, int(block))
@@ -301,10 +301,12 @@ def median_of_blocks(values, n: int, block: int = READ_BLOCK, whole_rows: int | 
 
     if n <= limit:
         return _median_whole(values, spans)
-    bracketed = _median_bracketed(values, spans, limit)
-    if bracketed is not None:
-        return bracketed
-    return _median_radix(values, spans)
+    got = _median_bracketed(values, spans, limit)
+    if got is None:
+        got = _median_radix(values, spans)
+    if got == 0.0:  # a zero middle: np.median's sign of it is its partition's (the values joined)
+        return _median_whole(values, spans)
+    return got
 
 
 def _median_whole(values, spans: list[tuple[int, int]]) -> float:  # noqa: ANN001

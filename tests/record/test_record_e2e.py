@@ -17,7 +17,10 @@ from omotion.mcap import read_metadata, read_session
 @pytest.mark.parametrize("transport", ["tcp", "pty"])
 def test_samples_bit_for_bit(tmp_path: Path, transport: str) -> None:
     out = tmp_path / "out"
-    with running_emulator(transport, speed=25.0) as (emu, addr):
+    # the device holds the line after its last sample until the test ends (hold_s; stopped at the
+    # block's exit): the recorder stops on its duration, not on the device closing (with the default
+    # 0.3 s, a loaded machine's recorder reached its 950th sample after the close: a "lost" event)
+    with running_emulator(transport, speed=25.0, hold_s=60.0) as (emu, addr):
         s = record(addr, out, duration_s=9.5, session="e2e")
     assert s.stop_reason.startswith("duration")
     assert [seg.samples for seg in s.segments] == [950]

@@ -683,9 +683,9 @@ def _median_cases(rng):
 
 @pytest.mark.parametrize("block", [1000, 1 << 16, None])
 def test_the_median_without_its_copy_is_np_median(block, monkeypatch):
-    """``analysis_types._median`` (the middle values between two quantiles of a sample, counted and
-    collected block by block) is ``float(np.median(x))`` bit for bit, decided here (no whole
-    fallback: ``whole_below`` 0) or by np.median itself (NaN, a zero middle).
+    """``analysis_types._median`` (``_spill.median_of_blocks``: a bracket of the middle from a sample,
+    or the radix selection, block by block) is ``float(np.median(x))`` bit for bit, decided there (no
+    whole fallback: ``whole_below`` 0) or by np.median itself (NaN, a zero middle).
     """
     from omotion.reports.analysis_types import _median
 
@@ -764,13 +764,14 @@ def test_repetitions_of_a_negative_movement_leave_the_angle_as_it_was(rec):
 @pytest.mark.parametrize("block", [1000, 1 << 16])
 def test_the_period_the_rate_and_the_gaps_without_the_periods_are_the_whole_arrays(block, monkeypatch):
     """``median_period_ns`` / ``analysis.sample_rate_hz`` are ``np.median(np.diff(time_ns))`` and
-    ``Recording.sample_rate_hz`` (decided without the whole periods: ``MEDIAN_WHOLE_BELOW`` 0),
+    ``Recording.sample_rate_hz`` (decided without the whole periods: ``_spill.MEDIAN_WHOLE_ROWS`` 0),
     and the gaps of ``quality_flags`` those of the whole periods (the code replaced).
     """
-    from omotion.reports import analysis_types, flags
+    from omotion import _spill
+    from omotion.reports import flags
     from omotion.reports.analysis import sample_rate_hz
 
-    monkeypatch.setattr(analysis_types, "MEDIAN_WHOLE_BELOW", 0)
+    monkeypatch.setattr(_spill, "MEDIAN_WHOLE_ROWS", 0)
     rng = np.random.default_rng(18)
     base = simulate("knee-flexion", duration_s=30.0, sample_rate_hz=100.0, seed=2, session="GAPS")
     n = len(base)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -453,92 +452,18 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
 
 
-#: :func:`_median` of at most this many values is ``np.median``'s own (its copy is small).
-MEDIAN_WHOLE_BELOW = 1 << 20
-
-
 def _median(x: np.ndarray, block: int = 1 << 16, whole_below: int | None = None) -> float:
-    """``float(np.median(x))`` of an (N,) float64 array without np.median's (N,) partitioned copy
-    (:func:`_median_of_parts` of its blocks).
+    """``float(np.median(x))`` of an (N,) float64 array without np.median's (N,) partitioned copy:
+    :func:`omotion._spill.median_of_blocks` of its blocks (the one blocked median; ``whole_below``:
+    its ``whole_rows``). Another dtype or shape: ``np.median`` itself (a float32 median is a float32
+    mean of the middles).
     """
+    from .._spill import median_of_blocks
+
     x = np.asarray(x)
     if x.ndim != 1 or x.dtype != np.float64:
         return float(np.median(x))
-    return _median_of_parts(
-        lambda lo, hi: x[lo:hi], len(x), block, whole_below, whole=lambda: float(np.median(x))
-    )
-
-
-def _median_of_parts(
-    part: Callable[[int, int], np.ndarray],
-    n: int,
-    block: int = 1 << 16,
-    whole_below: int | None = None,
-    *,
-    whole: Callable[[], float] | None = None,
-) -> float:
-    """``float(np.median(x))`` of the (N,) float64 series ``x`` read by ``part(lo, hi)`` (its values
-    ``lo .. hi - 1``; ``n`` of them), without an (N,) array: the one or two middle values
-    (np.median's mean of them, the same formula) found between two quantiles of a sample of ``x``
-    (every 64th value): the values below and inside counted ``block`` at a time, the few inside
-    collected and partitioned. Exact: the middle values are values of ``x``, and the mean is taken
-    as np.median takes it. ``np.median`` of the whole series (a copy) where that is cheap or this
-    cannot decide exactly: up to ``whole_below`` values (:data:`MEDIAN_WHOLE_BELOW`), NaN in ``x``
-    (np.median's NaN), a middle value of zero (which zero's sign np.partition puts there is its
-    own), a bracket missing the middle, or holding more than a quarter of the values in more than
-    65,536 distinct ones (fewer: counted per value). ``whole``: that fallback when the caller has
-    the whole series (default: the parts joined).
-    """
-    whole_below = MEDIAN_WHOLE_BELOW if whole_below is None else whole_below
-    block = max(1, int(block))
-    starts = range(0, n, block)
-
-    if whole is None:
-
-        def whole() -> float:  # (the series made whole: the fallback's copy)
-            parts = [part(a, min(n, a + block)) for a in starts]
-            return float(np.median(np.concatenate(parts) if parts else np.zeros(0)))
-
-    if n <= max(whole_below, 64):
-        return whole()
-    ks = [n // 2] if n % 2 else [n // 2 - 1, n // 2]
-    sample = np.sort(
-        np.concatenate([part(a, min(n, a + block))[(-a) % 64 :: 64].copy() for a in starts])
-    )  # (not views: a view keeps its block)
-    m = len(sample)
-    w = 4 * int(np.sqrt(m)) + 16
-    lo = sample[max(0, min(ks) * m // n - w)]
-    hi = sample[min(m - 1, max(ks) * m // n + w)]
-    del sample
-    below = inside = nans = 0
-    for a in starts:
-        xb = part(a, min(n, a + block))
-        below += int(np.count_nonzero(xb < lo))
-        inside += int(np.count_nonzero(xb <= hi))
-        nans += int(np.count_nonzero(np.isnan(xb)))
-    inside -= below
-    if nans or np.isnan(lo) or np.isnan(hi) or not (below <= min(ks) and max(ks) < below + inside):
-        return whole()
-    inner = (part(a, min(n, a + block)) for a in starts)
-    if lo == hi:
-        vals = [lo for _ in ks]
-    elif inside <= max(whole_below, n // 4):  # the values inside, partitioned
-        sel = np.concatenate([xb[(xb >= lo) & (xb <= hi)] for xb in inner])
-        part_ = np.partition(sel, [k - below for k in ks])
-        vals = [part_[k - below] for k in ks]
-    else:  # many values inside (ties: a few levels): the distinct ones with their counts
-        levels, counts = np.zeros(0), np.zeros(0, dtype=np.int64)
-        for xb in inner:
-            v, c = np.unique(xb[(xb >= lo) & (xb <= hi)], return_counts=True)
-            levels, at = np.unique(np.concatenate((levels, v)), return_inverse=True)
-            counts = np.bincount(at, np.concatenate((counts, c)), len(levels)).astype(np.int64)
-            if len(levels) > 1 << 16:
-                return whole()
-        cum = np.cumsum(counts)
-        vals = [levels[int(np.searchsorted(cum, k - below, side="right"))] for k in ks]
-    if any(v == 0 for v in vals):
-        return whole()
-    return float(np.mean(np.array(vals, dtype=np.float64)))
+    return median_of_blocks(lambda lo, hi: x[lo:hi], len(x), block, whole_below)
 
 
 def _compact(a: np.ndarray, keep: np.ndarray, block: int = 1 << 16) -> np.ndarray:

@@ -8,7 +8,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from .._spill import release_rows
+from .._spill import median_of_blocks, release_rows
 from ..conventions import NS_PER_S
 from ..errors import ReportError
 from ..fusion.flags import FLAG_ACC_REJECTED, FLAG_MAG_DISTURBED, FLAG_REST
@@ -16,7 +16,6 @@ from ..records import FindingKind, Orientation, QCReport, Recording
 from ..spans import runs
 from .analysis_types import (
     FlagSummary,
-    _median_of_parts,
 )
 
 
@@ -62,10 +61,10 @@ class _TimesAt:
 def median_period_ns(time_ns: np.ndarray) -> float:
     """``float(np.median(np.diff(time_ns)))``, ns (the sample period ``Recording.sample_rate_hz`` and
     the gaps are measured from), without the (N - 1,) periods: their median found block by block
-    (:func:`~omotion.reports.analysis_types._median_of_parts`; the values are integers, so the
+    (:func:`omotion._spill.median_of_blocks`; the values are integers, so the
     float periods' median is the integer periods' np.median, the same mean of the middle two).
     """
-    return _median_of_parts(_periods_ns(time_ns), len(time_ns) - 1)
+    return median_of_blocks(_periods_ns(time_ns), len(time_ns) - 1)
 
 
 # --------------------------------------------------------------------------------------------------

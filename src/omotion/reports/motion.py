@@ -7,7 +7,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from .._spill import blocks, column, release_rows
+from .._spill import blocks, column, median_of_blocks, release_rows
 from ..conventions import EULER_SINGULAR_PITCH_DEG, NS_PER_S
 from ..errors import ReportError
 from ..records import Orientation
@@ -18,7 +18,6 @@ from .analysis_types import (
     Repetition,
     RepetitionResult,
     _median,
-    _median_of_parts,
     _t_s,
     _unwrap_deg,
 )
@@ -359,7 +358,7 @@ class _Times:
 
     def median_period(self, block: int = 1 << 16) -> float:
         """``np.median(np.diff(t))`` (the differences of the times made block by block, their median
-        found without the (N - 1,) array: :func:`~omotion.reports.analysis_types._median_of_parts`).
+        found without the (N - 1,) array: :func:`omotion._spill.median_of_blocks`).
         """
         n = len(self)
         if self.t is not None:
@@ -371,7 +370,7 @@ class _Times:
             release_rows(self.ns, lo, hi)  # a spilled recording's times: out of memory again
             return tb[1:] - tb[:-1]
 
-        return _median_of_parts(diffs, n - 1, block)
+        return median_of_blocks(diffs, n - 1, block)
 
 
 def find_repetitions(
