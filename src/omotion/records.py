@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Literal
@@ -244,6 +244,32 @@ class Truth:
     params: dict[str, Any] = field(default_factory=dict)
 
 
+def periods_ns(time_ns: np.ndarray) -> Callable[[int, int], np.ndarray]:
+    """``part(lo, hi)``: periods ``lo .. hi - 1`` of ``np.diff(time_ns).astype(float)`` (ns, float64),
+    made from those times only, a spilled recording's times released after each part.
+    """
+    from ._spill import release_rows
+
+    def part(lo: int, hi: int) -> np.ndarray:
+        d = np.diff(time_ns[lo : hi + 1]).astype(float)
+        release_rows(time_ns, lo, hi)
+        return d
+
+    return part
+
+
+def median_period_ns(time_ns: np.ndarray) -> float:
+    """``float(np.median(np.diff(time_ns)))``, ns (the sample period :attr:`Recording.sample_rate_hz`
+    and the report's gaps are measured from), without the (N - 1,) periods and np.median's copy of
+    them (~140 MB at 24 h, 100 Hz): their median found block by block
+    (:func:`omotion._spill.median_of_blocks`; the values are integers, so the float periods' median
+    is the integer periods' np.median, the same mean of the middle two).
+    """
+    from ._spill import median_of_blocks
+
+    return median_of_blocks(periods_ns(time_ns), len(time_ns) - 1)
+
+
 @dataclass(frozen=True)
 class Recording:
     """One session's samples, SI, on one time base.
@@ -286,10 +312,10 @@ class Recording:
 
     @property
     def sample_rate_hz(self) -> float:
-        """Measured from the timestamps (median period), never a default."""
+        """Measured from the timestamps (median period: :func:`median_period_ns`), never a default."""
         if len(self) < 2:
             return float("nan")
-        return float(NS_PER_S / np.median(np.diff(self.time_ns)))
+        return float(NS_PER_S / np.float64(median_period_ns(self.time_ns)))
 
     @property
     def has_mag(self) -> bool:

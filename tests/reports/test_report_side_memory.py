@@ -18,12 +18,11 @@ from omotion import _spill
 from omotion.conventions import EULER_SINGULAR_PITCH_DEG, NS_PER_S
 from omotion.fusion import api
 from omotion.mcap import write_session
-from omotion.records import Orientation
+from omotion.records import Orientation, periods_ns
 from omotion.reports import figures as F
 from omotion.reports import motion, reduced
 from omotion.reports.analysis import gyro_rate_of
 from omotion.reports.analysis_types import AXES, AxisRange, _row, _t_s, _unwrap_deg
-from omotion.reports.flags import _periods_ns
 from omotion.simulation import simulate
 from smaps_helpers import resident_kb
 
@@ -311,7 +310,7 @@ def test_times_and_periods_in_blocks_are_the_whole_arrays(block):
             parts = [sec.part(lo, min(len(tn), lo + block)) for lo in range(0, len(tn), block)]
             assert _bits(np.concatenate(parts), _t_s(tn))
         if len(tn) > 1:
-            part, m = _periods_ns(tn), len(tn) - 1
+            part, m = periods_ns(tn), len(tn) - 1
             got = np.concatenate([part(lo, min(m, lo + block)) for lo in range(0, m, block)])
             assert _bits(got, np.diff(tn).astype(float))
             assert motion._Times(None, tn).median_period(block) == float(np.median(np.diff(_t_s(tn))))
@@ -763,13 +762,14 @@ def test_repetitions_of_a_negative_movement_leave_the_angle_as_it_was(rec):
 
 @pytest.mark.parametrize("block", [1000, 1 << 16])
 def test_the_period_the_rate_and_the_gaps_without_the_periods_are_the_whole_arrays(block, monkeypatch):
-    """``median_period_ns`` / ``analysis.sample_rate_hz`` are ``np.median(np.diff(time_ns))`` and
-    ``Recording.sample_rate_hz`` (decided without the whole periods: ``_spill.MEDIAN_WHOLE_ROWS`` 0),
-    and the gaps of ``quality_flags`` those of the whole periods (the code replaced).
+    """``records.median_period_ns`` / ``Recording.sample_rate_hz`` are ``np.median(np.diff(time_ns))``
+    and ``NS_PER_S`` over it (decided without the whole periods: ``_spill.MEDIAN_WHOLE_ROWS`` 0), and
+    the gaps of ``quality_flags`` those of the whole periods (the code replaced).
     """
     from omotion import _spill
+    from omotion.conventions import NS_PER_S
+    from omotion.records import median_period_ns
     from omotion.reports import flags
-    from omotion.reports.analysis import sample_rate_hz
 
     monkeypatch.setattr(_spill, "MEDIAN_WHOLE_ROWS", 0)
     rng = np.random.default_rng(18)
@@ -782,8 +782,8 @@ def test_the_period_the_rate_and_the_gaps_without_the_periods_are_the_whole_arra
     two = base.time_ns[0] + np.cumsum(np.where(rng.random(n) < 0.5, 9_999_999, 10_000_001)).astype(np.int64)
     for tn in (base.time_ns, jitter, gapped, two):
         r = dataclasses.replace(base, time_ns=tn)
-        assert flags.median_period_ns(tn) == float(np.median(np.diff(tn)))
-        assert _bits(np.float64(sample_rate_hz(r)), np.float64(r.sample_rate_hz))
+        assert median_period_ns(tn) == float(np.median(np.diff(tn)))
+        assert _bits(np.float64(r.sample_rate_hz), np.float64(NS_PER_S / np.median(np.diff(tn))))
         dt = np.diff(tn).astype(float)  # (the replaced code)
         big = np.flatnonzero(dt > 1.5 * float(np.median(dt)))
         t = _t_s(tn)
@@ -792,7 +792,7 @@ def test_the_period_the_rate_and_the_gaps_without_the_periods_are_the_whole_arra
         assert gap.spans_s == want and gap.count == len(big)
     one = dataclasses.replace(base, time_ns=base.time_ns[:1], acc=base.acc[:1], gyr=base.gyr[:1],
                               mag=base.mag[:1], truth=None, extra={})  # fmt: skip
-    assert math.isnan(sample_rate_hz(one)) and math.isnan(one.sample_rate_hz)
+    assert math.isnan(one.sample_rate_hz)
 
 
 def test_the_flags_spans_from_the_times_at_their_runs_are_spans_s_of_the_whole_times(rec):

@@ -30,7 +30,7 @@ import numpy as np
 
 from .._spill import release_rows
 from ..calibration.accelerometer import describe as describe_acc
-from ..conventions import NS_PER_S, quat_to_euler
+from ..conventions import quat_to_euler
 from ..errors import ReportError
 from ..records import Calibration, Orientation, Recording
 from .accuracy import (
@@ -62,7 +62,6 @@ from .analysis_types import (
     load_analysis_params,
 )
 from .flags import (
-    median_period_ns,
     quality_flags,
 )
 from .motion import (
@@ -178,16 +177,6 @@ def gyro_rate_of(
         return np.rad2deg(np.linalg.norm(g, axis=1))
 
     return rate
-
-
-def sample_rate_hz(recording: Recording) -> float:
-    """``recording.sample_rate_hz`` (``NS_PER_S`` over the median period; NaN below two samples), the
-    median found without the (N - 1,) periods and np.median's copy of them
-    (:func:`~omotion.reports.flags.median_period_ns`): the same number, ~140 MB less at 24 h.
-    """
-    if len(recording) < 2:
-        return float("nan")
-    return float(NS_PER_S / np.float64(median_period_ns(recording.time_ns)))
 
 
 def pick_filters(names: Sequence[str]) -> tuple[str, str | None]:
@@ -364,7 +353,7 @@ def assemble_analysis(
     return SessionAnalysis(
         info=recording.info,
         duration_s=recording.duration_s,
-        sample_rate_hz=sample_rate_hz(recording),
+        sample_rate_hz=recording.sample_rate_hz,
         n_samples=len(recording),
         main_filter=main,
         reference_filter=ref,

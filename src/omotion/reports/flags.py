@@ -4,32 +4,19 @@ spans (part of :mod:`omotion.reports.analysis`).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
-from .._spill import median_of_blocks, release_rows
+from .._spill import release_rows
 from ..conventions import NS_PER_S
 from ..errors import ReportError
 from ..fusion.flags import FLAG_ACC_REJECTED, FLAG_MAG_DISTURBED, FLAG_REST
-from ..records import FindingKind, Orientation, QCReport, Recording
+from ..records import FindingKind, Orientation, QCReport, Recording, median_period_ns, periods_ns
 from ..spans import runs
 from .analysis_types import (
     FlagSummary,
 )
-
-
-def _periods_ns(time_ns: np.ndarray) -> Callable[[int, int], np.ndarray]:
-    """``part(lo, hi)``: periods ``lo .. hi - 1`` of ``np.diff(time_ns).astype(float)`` (ns, float64),
-    made from those times only, a spilled recording's times released after each part.
-    """
-
-    def part(lo: int, hi: int) -> np.ndarray:
-        d = np.diff(time_ns[lo : hi + 1]).astype(float)
-        release_rows(time_ns, lo, hi)
-        return d
-
-    return part
 
 
 class _TimesAt:
@@ -56,15 +43,6 @@ class _TimesAt:
             out[a : a + 4096] = (self.ns[at] - self.ns[0]) / NS_PER_S
             release_rows(self.ns, int(at.min()), int(at.max()) + 1)
         return out
-
-
-def median_period_ns(time_ns: np.ndarray) -> float:
-    """``float(np.median(np.diff(time_ns)))``, ns (the sample period ``Recording.sample_rate_hz`` and
-    the gaps are measured from), without the (N - 1,) periods: their median found block by block
-    (:func:`omotion._spill.median_of_blocks`; the values are integers, so the
-    float periods' median is the integer periods' np.median, the same mean of the middle two).
-    """
-    return median_of_blocks(_periods_ns(time_ns), len(time_ns) - 1)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -119,7 +97,7 @@ def quality_flags(
     med = 0.0
     if n > 2:  # the periods (block by block: no (N,) array of them), then the times
         med = median_period_ns(recording.time_ns)
-        period, step = _periods_ns(recording.time_ns), 1 << 16
+        period, step = periods_ns(recording.time_ns), 1 << 16
         big = np.concatenate(
             [
                 np.flatnonzero(period(lo, min(n - 1, lo + step)) > 1.5 * med) + lo
