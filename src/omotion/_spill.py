@@ -243,14 +243,21 @@ def column(a: np.ndarray, i: int | None = None, block: int = READ_BLOCK) -> np.n
     return out
 
 
+def row_spans(n: int, block: int = READ_BLOCK) -> list[tuple[int, int]]:
+    """``(lo, hi)`` of consecutive blocks of ``block`` rows (at least 1) covering ``0 .. n - 1``, the
+    last one shorter: the one form of the blocks a long array is read in.
+    """
+    step = max(1, int(block))
+    return [(lo, min(n, lo + step)) for lo in range(0, n, step)]
+
+
 def blocks(*arrays: np.ndarray | None, block: int = READ_BLOCK):  # noqa: ANN201 - a generator
     """``(lo, hi)`` of consecutive row blocks of ``arrays`` (one length), the rows of each block
     released from the process after it (:func:`release_rows`: arrays in a spilled store only) when
     the caller asks for the next one.
     """
     n = len(next(a for a in arrays if a is not None))
-    for lo in range(0, n, max(1, int(block))):
-        hi = min(n, lo + block)
+    for lo, hi in row_spans(n, block):
         yield lo, hi
         for a in arrays:
             release_rows(a, lo, hi)
@@ -296,8 +303,7 @@ def median_of_blocks(values, n: int, block: int = READ_BLOCK, whole_rows: int | 
     the values joined (its NaN, its warning, its zero).
     """
     limit = MEDIAN_WHOLE_ROWS if whole_rows is None else whole_rows
-    step = max(1, int(block))
-    spans = [(lo, min(n, lo + step)) for lo in range(0, n, step)]
+    spans = row_spans(n, block)
 
     if n <= limit:
         return _median_whole(values, spans)

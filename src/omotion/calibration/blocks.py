@@ -21,7 +21,7 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from .._spill import release_rows
+from .._spill import release_rows, row_spans
 from ..conventions import NS_PER_S
 from .metrics import norm3
 
@@ -34,9 +34,7 @@ def spans(n: int, block: int | None = None) -> Iterator[tuple[int, int]]:
     """``(lo, hi)`` of the blocks of ``n`` rows, ``block`` rows each (None: :data:`BLOCK_ROWS`, read at
     the call; the last block shorter).
     """
-    block = max(int(BLOCK_ROWS if block is None else block), 1)
-    for lo in range(0, n, block):
-        yield lo, min(lo + block, n)
+    yield from row_spans(n, BLOCK_ROWS if block is None else block)
 
 
 def release(*arrays: np.ndarray | None) -> None:

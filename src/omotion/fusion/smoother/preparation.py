@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..._spill import _Store, median, median_of_blocks, release_rows, released_behind
+from ..._spill import _Store, median, median_of_blocks, release_rows, released_behind, row_spans
 from ...conventions import DEG, STANDARD_GRAVITY, quat_from_euler, xyzw_to_wxyz
 from ...errors import FusionError
 from .. import _smoother_kernels as K
@@ -233,7 +233,7 @@ def _check_inputs(inputs: FusionInputs) -> int:
             )
     for name in ("acc", "gyr"):
         a = getattr(inputs, name)
-        if all(np.isfinite(a[lo:hi]).all() for lo, hi in _blocks(n)):  # no whole (N, 3) mask
+        if all(np.isfinite(a[lo:hi]).all() for lo, hi in row_spans(n)):  # no whole (N, 3) mask
             continue
         bad = ~_rows_finite(a)
         if bad.any():
@@ -245,7 +245,7 @@ def _check_inputs(inputs: FusionInputs) -> int:
             )
     dt = np.asarray(inputs.dt_s, dtype=float)
     if dt.shape != (n,) or not all(
-        np.isfinite(dt[lo:hi]).all() and (dt[lo:hi] > 0).all() for lo, hi in _blocks(n)
+        np.isfinite(dt[lo:hi]).all() and (dt[lo:hi] > 0).all() for lo, hi in row_spans(n)
     ):
         raise FusionError(
             "invalid sample periods dt_s",
@@ -328,7 +328,7 @@ def _nan_rows(n: int) -> np.ndarray:
     """
     store = _Store({"mag": ((n, 3), np.dtype(np.float64))})
     mag = store.arrays["mag"]
-    for lo, hi in _blocks(n):
+    for lo, hi in row_spans(n):
         mag[lo:hi] = np.nan
         store.release(lo, hi)
     return mag
@@ -345,11 +345,6 @@ def _column_medians(a: np.ndarray, use: np.ndarray) -> np.ndarray:
             for j in range(3)
         ]
     )
-
-
-def _blocks(n: int, block: int = 1 << 16) -> list[tuple[int, int]]:
-    """``(lo, hi)`` of consecutive blocks of ``block`` rows covering ``0 .. n - 1``."""
-    return [(lo, min(n, lo + block)) for lo in range(0, n, block)]
 
 
 def prepare(inputs: FusionInputs, params: SmootherParams) -> Prepared:
@@ -394,7 +389,7 @@ def _prepare(inputs: FusionInputs, params: SmootherParams, releasing: contextlib
     done_with_inputs()
     # |a| block by block, never whole (the same values: _norm3 is row by row): its any, its median
     # at rest (g) and the raw rejection below
-    if not any((_norm3(acc[lo:hi]) > 0).any() for lo, hi in _blocks(n)):
+    if not any((_norm3(acc[lo:hi]) > 0).any() for lo, hi in row_spans(n)):
         raise FusionError(
             "the accelerometer reads 0 in every sample",
             where="FusionInputs",
@@ -437,7 +432,7 @@ def _prepare(inputs: FusionInputs, params: SmootherParams, releasing: contextlib
     med_dt = median(dt)  # np.median's value, no whole copy (omotion._spill)
     colour_a = max(1.0, 2.0 * p.acc_motion_corr_s / med_dt)
     raw_reject = np.empty(n, dtype=np.bool_)
-    for lo, hi in _blocks(n):
+    for lo, hi in row_spans(n):
         raw_reject[lo:hi] = np.abs(_norm3(acc[lo:hi]) - g) > p.acc_reject_ms2
     done_with_inputs()
     # one fused numba pass (the numpy version, same arithmetic, is _acc_var_numpy); without the
