@@ -129,8 +129,8 @@ class Plateaus:
         if sensor not in SENSORS or not len(a):
             return
         # each column's extremes (numpy's strided reductions: ~0.7 ms for six per 32 k rows at load 9;
-        # a numba kernel took half that but its first call, loading it from numba's cache, 0.1-0.5 s
-        # in every process that ingests)
+        # a numba kernel took half that, but its first call, loading it from numba's cache, 0.49 s in
+        # a fresh process at load 12: paid by every process that ingests)
         tops = [float(a[:, j].max()) for j in range(3)]
         bottoms = [float(a[:, j].min()) for j in range(3)]
         for j in range(3):

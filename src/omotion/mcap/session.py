@@ -37,7 +37,7 @@ is written at :meth:`~SessionWriter.close`, with the last :meth:`~SessionWriter.
 :func:`write_session` gives them: the same bytes as :func:`write_session` of the whole recording. Such
 a writer cannot :meth:`~SessionWriter.flush` (nothing is recoverable before it is closed).
 
-Length (~1,105 lines, kept whole for now; the thread of ``append(wait=False)`` is in :mod:`._emit`):
+Length (~1,110 lines, kept whole for now; the thread of ``append(wait=False)`` is in :mod:`._emit`):
 most of it is the one :class:`SessionWriter`, whose raw append, orientation topics, deferred metadata
 and summary share its open state (chunk writer, channel ids, time base, spool); the candidates to move
 out are the orientation-topic methods (``add_orientation``, ``add_orientation_blocks``) over a small
