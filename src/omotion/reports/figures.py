@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from .._spill import READ_BLOCK, blocks, release_rows
+from .._spill import READ_BLOCK, blocks, release_rows, row_spans
 from ..conventions import NS_PER_S
 from ..errors import ReportError
 from . import i18n as I
@@ -285,7 +285,7 @@ def _reader(y: Series) -> Callable[[int, int], np.ndarray]:
 
 def _all_finite(part: Callable[[int, int], np.ndarray], n: int, block: int = READ_BLOCK) -> bool:
     """``np.isfinite(y).all()`` of the series read by ``part``, ``block`` samples at a time."""
-    return all(bool(np.isfinite(part(lo, min(n, lo + block))).all()) for lo in range(0, n, block))
+    return all(bool(np.isfinite(part(lo, hi)).all()) for lo, hi in row_spans(n, block))
 
 
 def envelope_of(cols: Columns, y: Series, step: int | None = None) -> np.ndarray:
